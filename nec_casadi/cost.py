@@ -1,0 +1,119 @@
+"""F_n on the motion manifold: value, Riemannian gradient and exact Hessian.
+
+Evaluates the CasADi Functions of :mod:`nec_casadi.objective` (the CasADi
+virtual machine backend), mapping the per-point kernel over the points.
+
+References: paper eq. 4.18, 5.10-5.12; the Riemannian Newton step of Section 5.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .constraints import constraint_pairs
+from .manifold import MotionManifold
+from .motion import Motion
+from .objective import (
+    curvature_5_15,
+    motion_jets_5_10,
+    normalized_epipolar_4_18,
+    normalized_epipolar_4_18_derivatives,
+)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    value: float
+    gradient: np.ndarray  # (d,)
+    hessian: np.ndarray  # (d, d)
+    terms: np.ndarray  # per-point t_i (unweighted)
+
+
+def motion_arrays(point: Motion):
+    """R = [R_1 ... R_{m-1}] (3 x 3(m-1)), P and the basis V of (5.7)."""
+    from .manifold import sphere_basis
+
+    R = np.hstack(list(point.rotations))
+    P = point.stacked_translation
+    return R, P, sphere_basis(P)
+
+
+class NormalizedEpipolarCost:
+    """F_n(R, P) = sum_i rho(t_i) for fixed data, masks and metric.
+
+    x: (n, m, 3) calibrated points; D: (m, 3, 3) metric blocks; mask: (n, 2m-3).
+    ``loss``: 'trivial' (the paper's F_n), 'huber' or 'cauchy' applied to t_i with
+    scale ``loss_scale`` (in the units of t, px^2 with the pixel metric).
+    """
+
+    def __init__(self, x, D, mask, loss: str = "trivial", loss_scale: float = 1.0):
+        self.n, self.m = x.shape[0], x.shape[1]
+        self.manifold = MotionManifold(self.m)
+        self.X = np.ascontiguousarray(np.where(np.isfinite(x), x, 0.0).reshape(self.n, -1).T)
+        self.Dflat = np.concatenate([Dj.T.reshape(-1) for Dj in D])  # column-major blocks
+        self.mask = np.ascontiguousarray(np.asarray(mask, float).T)
+        self.loss, self.loss_scale = loss, float(loss_scale)
+        self._value = normalized_epipolar_4_18(self.m).map(self.n, "serial")
+        self._deriv = normalized_epipolar_4_18_derivatives(self.m).map(
+            f"nec_map{self.n}", "serial", self.n, [1, 2, 3], [2]
+        )
+        self._jets = motion_jets_5_10(self.m)
+        self._curv = curvature_5_15(self.m)
+
+    def terms(self, point: Motion) -> np.ndarray:
+        R, P, V = motion_arrays(point)
+        e, _ = self._jets(R, P, V)
+        return np.array(self._value(self.X, self.Dflat, e, self.mask)).ravel()
+
+    def _rho(self, t):
+        c = self.loss_scale
+        if self.loss == "trivial":
+            return t, np.ones_like(t), np.zeros_like(t)
+        if self.loss == "huber":
+            # rho(t) = t for t <= c^2 ... on squared residual s = t: rho = s (s<=c), 2 sqrt(c s) - c
+            small = t <= c
+            st = np.sqrt(np.maximum(t, 1e-300))
+            rho = np.where(small, t, 2 * np.sqrt(c) * st - c)
+            d1 = np.where(small, 1.0, np.sqrt(c) / st)
+            d2 = np.where(small, 0.0, -0.5 * np.sqrt(c) / (st * np.maximum(t, 1e-300)))
+            return rho, d1, d2
+        if self.loss == "cauchy":
+            rho = c * np.log1p(t / c)
+            d1 = 1.0 / (1.0 + t / c)
+            d2 = -1.0 / (c * (1.0 + t / c) ** 2)
+            return rho, d1, d2
+        raise ValueError(f"unknown loss {self.loss!r}")
+
+    def value(self, point: Motion) -> float:
+        return float(np.sum(self._rho(self.terms(point))[0]))
+
+    def evaluate(self, point: Motion) -> Evaluation:
+        """Value, Riemannian gradient (5.12) and Hessian (5.10) in basis coordinates."""
+        R, P, V = motion_arrays(point)
+        e, Je = self._jets(R, P, V)
+        t = np.array(self._value(self.X, self.Dflat, e, self.mask)).ravel()
+        rho, d1, d2 = self._rho(t)
+        F, dFde, H1 = self._deriv(self.X, self.Dflat, e, Je, self.mask, d1[None, :])
+        dFde = np.array(dFde)  # (9L, n), weighted by rho'
+        Je = np.array(Je)
+        s = dFde.sum(axis=1)
+        g = Je.T @ s
+        H = np.array(H1) + np.array(self._curv(R, P, V, s))
+        if self.loss != "trivial":
+            gi = Je.T @ (dFde / np.where(d1 > 0, d1, 1.0)[None, :])  # unweighted per-point gradients
+            H += (gi * d2[None, :]) @ gi.T
+        H = (H + H.T) / 2
+        return Evaluation(float(rho.sum()), g, H, t)
+
+    # pymanopt-style accessors
+    def gradient(self, point: Motion) -> np.ndarray:
+        return self.evaluate(point).gradient
+
+    def hessian(self, point: Motion) -> np.ndarray:
+        return self.evaluate(point).hessian
+
+
+def pairs(m: int):
+    return constraint_pairs(m)

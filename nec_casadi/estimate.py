@@ -1,0 +1,178 @@
+"""Motion estimation by the multi-view normalized epipolar constraint.
+
+tracks -> initialization (8-point, scales) -> constraint selection (Grammian)
+-> F_n -> Riemannian Newton -> diagnostics.  The one entry point of the library.
+
+References: paper eq. 4.18, Section 5, Section 6.1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .constraints import ConstraintSelection, constraint_pairs, select_constraints
+from .cost import NormalizedEpipolarCost
+from .errors import InputError
+from .geometry import essential, motion_errors
+from .initialization import linear_initialization
+from .motion import Motion
+from .newton import NewtonOptions, NewtonResult, riemannian_newton
+from .tracks import Tracks, noise_metric
+
+
+@dataclass(frozen=True)
+class MotionEstimate:
+    """Result of :func:`estimate_motion`.  ``status`` is the solver's named stop."""
+
+    motion: Motion
+    initial: Motion
+    objective: float
+    iterations: int
+    status: str
+    converged: bool
+    gradient_norm: float
+    hessian: np.ndarray
+    hessian_eigenvalues: np.ndarray
+    selection: ConstraintSelection
+    degenerate: bool
+    degenerate_directions: tuple[str, ...]
+    metric: str
+    loss: str
+    terms: np.ndarray
+    errors: dict | None = None
+    notes: tuple[str, ...] = ()
+
+    def to_json(self) -> dict:
+        out = {
+            "rotations": self.motion.rotations.tolist(),
+            "translations": self.motion.translations.tolist(),
+            "objective": self.objective,
+            "iterations": self.iterations,
+            "status": self.status,
+            "converged": self.converged,
+            "gradient_norm": self.gradient_norm,
+            "hessian_eigenvalues": self.hessian_eigenvalues.tolist(),
+            "degenerate": self.degenerate,
+            "degenerate_directions": list(self.degenerate_directions),
+            "metric": self.metric,
+            "loss": self.loss,
+            "points_used": int(np.sum(self.selection.mask.sum(axis=1) > 0)),
+            "unobservable_points": list(self.selection.unobservable),
+            "reduced_constraint_points": len(self.selection.reduced),
+            "degenerate_configuration": self.selection.degenerate_configuration,
+            "initial": self.initial.to_json(),
+            "notes": list(self.notes),
+        }
+        if self.errors is not None:
+            out["errors"] = self.errors
+        return out
+
+
+def essentials_of(motion: Motion) -> list[np.ndarray]:
+    """E_jk for the constraint pairs of (4.4), by (4.2) on the composed motions."""
+    return [essential(*motion.pair(j, k)) for j, k in constraint_pairs(motion.views)]
+
+
+def name_direction(v: np.ndarray, m: int, P: np.ndarray) -> str:
+    """Describe a tangent direction in motion terms (rotation i, translation direction, scale)."""
+    from .manifold import sphere_basis
+
+    parts = []
+    rot = v[: 3 * (m - 1)].reshape(m - 1, 3)
+    X = sphere_basis(P) @ v[3 * (m - 1):]
+    Xs = X.reshape(m - 1, 3)
+    Ps = P.reshape(m - 1, 3)
+    weights = [(f"rotation {i + 1}", float(np.linalg.norm(rot[i]))) for i in range(m - 1)]
+    for i in range(m - 1):
+        pn = np.linalg.norm(Ps[i])
+        along = float(Xs[i] @ Ps[i] / pn) if pn > 0 else 0.0
+        perp = float(np.linalg.norm(Xs[i] - along * Ps[i] / max(pn, 1e-300)))
+        weights.append((f"translation {i + 1} direction", perp))
+        weights.append((f"translation {i + 1} length", abs(along)))
+    tot = sum(w**2 for _, w in weights)
+    for name, w in sorted(weights, key=lambda t: -t[1]):
+        if w**2 >= 0.2 * tot:
+            parts.append(name)
+    if m >= 3 and any("length" in p for p in parts):
+        return "relative scale between translations (" + ", ".join(parts) + ")"
+    return ", ".join(parts)
+
+
+def estimate_motion(
+    tracks: Tracks,
+    initial: Motion | None = None,
+    metric: str = "auto",
+    loss: str = "trivial",
+    loss_scale: float | None = None,
+    options: NewtonOptions | None = None,
+    backend: str = "python",
+    grammian_threshold: float = 1e-9,
+) -> MotionEstimate:
+    """Estimate the m-1 consecutive motions of ``tracks`` by minimizing F_n (4.18)."""
+    if tracks.m < 2:
+        raise InputError("fewer than 2 views")
+    full = tracks.complete()
+    x_all = tracks.calibrated()
+    notes = []
+    if initial is None:
+        initial = linear_initialization(full.calibrated())
+    elif initial.views != tracks.m:
+        raise InputError(f"initial motion has {initial.views} views, tracks have {tracks.m}")
+    initial = initial.normalized()
+    D = noise_metric(tracks.K, tracks.m, metric)
+    used_metric = "pixel" if (metric == "auto" and tracks.K is not None) or metric == "pixel" else "calibrated"
+    sel = select_constraints(
+        x_all, essentials_of(initial), D, constraint_pairs(tracks.m), grammian_threshold, tracks.visible
+    )
+    if sel.degenerate_configuration:
+        notes.append(
+            "degenerate configuration: the Grammian is singular for most points (rectilinear-like "
+            "motion); a reduced independent constraint set is used per point"
+        )
+    if sel.unobservable:
+        notes.append(f"{len(sel.unobservable)} point(s) with singular Grammian left out of F_n")
+    if loss != "trivial" and loss_scale is None:
+        loss_scale = _robust_scale(x_all, D, sel.mask, initial)
+    cost = _make_cost(x_all, D, sel.mask, loss, loss_scale or 1.0, backend)
+    res: NewtonResult = riemannian_newton(cost, initial, options)
+    lam, Q = np.linalg.eigh(res.hessian)
+    top = max(abs(lam[-1]), 1e-300)
+    opt = options or NewtonOptions()
+    flat = [i for i in range(lam.size) if lam[i] <= opt.degenerate_rtol * top]
+    directions = tuple(name_direction(Q[:, i], tracks.m, res.motion.stacked_translation) for i in flat)
+    degenerate = bool(flat) or sel.degenerate_configuration
+    status = res.status
+    if flat and res.converged:
+        status = "converged_degenerate"
+    errors = None
+    if tracks.truth is not None:
+        errors = motion_errors(res.motion.rotations, res.motion.translations, tracks.truth.rotations,
+                               tracks.truth.translations)
+    return MotionEstimate(
+        motion=res.motion, initial=initial, objective=res.value, iterations=res.iterations,
+        status=status, converged=res.converged, gradient_norm=res.gradient_norm,
+        hessian=res.hessian, hessian_eigenvalues=lam, selection=sel, degenerate=degenerate,
+        degenerate_directions=directions, metric=used_metric, loss=loss,
+        terms=cost.terms(res.motion), errors=errors, notes=tuple(notes),
+    )
+
+
+def _robust_scale(x, D, mask, initial) -> float:
+    """Loss scale: (2.5 sigma)^2 per constraint, sigma from the median term at the start (MAD-like)."""
+    c = NormalizedEpipolarCost(x, D, mask)
+    t = c.terms(initial)
+    t = t[mask.sum(axis=1) > 0]
+    med = float(np.median(t)) if t.size else 1.0
+    return max(6.25 * med / 0.455, 1e-300)
+
+
+def _make_cost(x, D, mask, loss, loss_scale, backend):
+    if backend == "python":
+        return NormalizedEpipolarCost(x, D, mask, loss, loss_scale)
+    if backend == "c":
+        from .c_backend import CNormalizedEpipolarCost
+
+        return CNormalizedEpipolarCost(x, D, mask, loss, loss_scale)
+    raise InputError(f"unknown backend {backend!r} (use python or c)")

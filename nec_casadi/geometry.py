@@ -1,0 +1,128 @@
+"""Rigid-motion geometry: hat map, SO(3) exp/log, sphere geodesics, essential
+matrices and the error measures of Section 6.1.
+
+References: paper eq. 2.1 (hat), 4.1-4.2 (essential matrix), 5.8-5.9
+(geodesics), 5.14 (E_{j,j+2}); Section 6.1 (error measures).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def hat(p: np.ndarray) -> np.ndarray:
+    """Skew-symmetric matrix with hat(p) q = p x q.  References: paper eq. 2.1."""
+    p = np.asarray(p, dtype=float)
+    return np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+
+
+def vee(S: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`hat` (uses the skew part of S)."""
+    return 0.5 * np.array([S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]])
+
+
+def so3_exp(w: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula exp(hat(w)).  References: paper eq. 5.8."""
+    w = np.asarray(w, dtype=float)
+    th = float(np.linalg.norm(w))
+    W = hat(w)
+    if th < 1e-8:
+        return np.eye(3) + W + 0.5 * W @ W
+    return np.eye(3) + np.sin(th) / th * W + (1.0 - np.cos(th)) / th**2 * W @ W
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector w with so3_exp(w) = R and |w| <= pi."""
+    R = np.asarray(R, dtype=float)
+    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    th = float(np.arccos(c))
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if th < 1e-6:
+        return 0.5 * (1.0 + th**2 / 6.0) * v
+    if np.pi - th < 1e-4:
+        B = (R + np.eye(3)) / 2.0
+        k = int(np.argmax(np.diag(B)))
+        axis = B[:, k] / np.sqrt(max(B[k, k], 1e-300))
+        axis /= np.linalg.norm(axis)
+        if v @ axis < 0:
+            axis = -axis
+        return th * axis
+    return th / (2.0 * np.sin(th)) * v
+
+
+def project_to_so3(M: np.ndarray) -> np.ndarray:
+    """Closest rotation to M in the Frobenius norm."""
+    U, _, Vt = np.linalg.svd(M)
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        U[:, -1] *= -1
+        R = U @ Vt
+    return R
+
+
+def sphere_exp(P: np.ndarray, X: np.ndarray, t: float = 1.0) -> np.ndarray:
+    """Great circle through unit P with tangent X.  References: paper eq. 5.9."""
+    s = float(np.linalg.norm(X))
+    if s * abs(t) < 1e-15:
+        return P.copy()
+    return P * np.cos(s * t) + X / s * np.sin(s * t)
+
+
+def sphere_log(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """Tangent X at P with sphere_exp(P, X) = Q."""
+    c = float(np.clip(P @ Q, -1.0, 1.0))
+    v = Q - c * P
+    nv = float(np.linalg.norm(v))
+    if nv < 1e-15:
+        return np.zeros_like(P)
+    return np.arccos(c) * v / nv
+
+
+def essential(R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """E_jk = R_kj^T hat(p_kj), so that x_j^T E_jk x_k = 0.  References: paper eq. 4.2."""
+    return R.T @ hat(p)
+
+
+def compose(R1: np.ndarray, p1: np.ndarray, R2: np.ndarray, p2: np.ndarray):
+    """(R2, p2) o (R1, p1): q3 = R2 (R1 q1 + p1) + p2."""
+    return R2 @ R1, R2 @ p1 + p2
+
+
+def essential_skip(E1: np.ndarray, R1: np.ndarray, E2: np.ndarray, R2: np.ndarray) -> np.ndarray:
+    """E_{j,j+2} = E_{j,j+1} R_{j+2,j+1}^T + R_{j+1,j}^T E_{j+1,j+2}.  References: paper eq. 5.14."""
+    return E1 @ R2.T + R1.T @ E2
+
+
+def rotation_error_deg(R_est: np.ndarray, R_true: np.ndarray) -> float:
+    """arccos((tr(R R~^T) - 1)/2) in degrees.  References: Section 6.1."""
+    c = (np.trace(R_true @ R_est.T) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def translation_error_deg(p_est: np.ndarray, p_true: np.ndarray) -> float:
+    """Angle between translation directions, degrees.  References: Section 6.1."""
+    a, b = np.linalg.norm(p_est), np.linalg.norm(p_true)
+    if a == 0 or b == 0:
+        return float("nan")
+    c = float(p_est @ p_true) / (a * b)
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def relative_scales(translations: np.ndarray) -> np.ndarray:
+    """|p_{i+1}| / |p_i| for consecutive translations (m-2 values)."""
+    n = np.linalg.norm(np.asarray(translations), axis=1)
+    return n[1:] / np.where(n[:-1] > 0, n[:-1], np.nan)
+
+
+def scale_errors(t_est: np.ndarray, t_true: np.ndarray) -> np.ndarray:
+    """Relative error of each consecutive scale ratio, |s_est - s_true| / s_true."""
+    se, st = relative_scales(t_est), relative_scales(t_true)
+    return np.abs(se - st) / st
+
+
+def motion_errors(rotations, translations, true_rotations, true_translations) -> dict:
+    """Per-pair errors of Section 6.1 as plain lists (JSON-ready)."""
+    rot = [rotation_error_deg(a, b) for a, b in zip(rotations, true_rotations)]
+    tra = [translation_error_deg(a, b) for a, b in zip(translations, true_translations)]
+    sc = scale_errors(np.asarray(translations), np.asarray(true_translations)).tolist()
+    return {"rotation_deg": rot, "translation_deg": tra, "scale_error": sc}
