@@ -133,10 +133,15 @@ def estimate_motion(
         )
     if sel.unobservable:
         notes.append(f"{len(sel.unobservable)} point(s) with singular Grammian left out of F_n")
+    start = initial
     if loss != "trivial" and loss_scale is None:
-        loss_scale = _robust_scale(x_all, D, sel.mask, initial)
+        # scale from the residuals at the plain F_n optimum (the start is often too poor)
+        plain = _make_cost(x_all, D, sel.mask, "trivial", 1.0, backend)
+        start = riemannian_newton(plain, initial, options).motion
+        loss_scale = _robust_scale(plain.terms(start), sel.mask)
+        notes.append(f"robust {loss} loss, scale {loss_scale:.4g} (9 x the inlier level of one term)")
     cost = _make_cost(x_all, D, sel.mask, loss, loss_scale or 1.0, backend)
-    res: NewtonResult = riemannian_newton(cost, initial, options)
+    res: NewtonResult = riemannian_newton(cost, start, options)
     lam, Q = np.linalg.eigh(res.hessian)
     top = max(abs(lam[-1]), 1e-300)
     opt = options or NewtonOptions()
@@ -159,13 +164,19 @@ def estimate_motion(
     )
 
 
-def _robust_scale(x, D, mask, initial) -> float:
-    """Loss scale: (2.5 sigma)^2 per constraint, sigma from the median term at the start (MAD-like)."""
-    c = NormalizedEpipolarCost(x, D, mask)
-    t = c.terms(initial)
-    t = t[mask.sum(axis=1) > 0]
-    med = float(np.median(t)) if t.size else 1.0
-    return max(6.25 * med / 0.455, 1e-300)
+def _robust_scale(terms: np.ndarray, mask: np.ndarray) -> float:
+    """Loss scale c = 9 s^2 with s^2 the per-dof inlier level of one term.
+
+    An inlier term is t = 4 sum of L whitened squared residuals (F_n is four times the
+    first-order reprojection error, derivations/out/errata.md), median about 4 s^2 (L - 2/3);
+    c = 9 s^2 (3 sigma) per degree of freedom of a term.
+    """
+    L = mask.sum(axis=1)
+    used = L > 0
+    if not np.any(used):
+        return 1.0
+    per_dof = np.median(terms[used] / (4.0 * np.maximum(L[used] - 2.0 / 3.0, 1.0 / 3.0)))
+    return max(9.0 * 4.0 * float(per_dof) * float(np.median(L[used])), 1e-300)
 
 
 def _make_cost(x, D, mask, loss, loss_scale, backend):

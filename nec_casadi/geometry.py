@@ -75,7 +75,7 @@ def sphere_log(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
     nv = float(np.linalg.norm(v))
     if nv < 1e-15:
         return np.zeros_like(P)
-    return np.arccos(c) * v / nv
+    return np.arctan2(nv, float(P @ Q)) * v / nv
 
 
 def essential(R: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -94,18 +94,19 @@ def essential_skip(E1: np.ndarray, R1: np.ndarray, E2: np.ndarray, R2: np.ndarra
 
 
 def rotation_error_deg(R_est: np.ndarray, R_true: np.ndarray) -> float:
-    """arccos((tr(R R~^T) - 1)/2) in degrees.  References: Section 6.1."""
-    c = (np.trace(R_true @ R_est.T) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+    """arccos((tr(R R~^T) - 1)/2) in degrees, evaluated stably by atan2.  References: Section 6.1."""
+    M = R_true @ R_est.T
+    c = (np.trace(M) - 1.0) / 2.0
+    s = 0.5 * np.linalg.norm([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]])
+    return float(np.degrees(np.arctan2(s, c)))
 
 
 def translation_error_deg(p_est: np.ndarray, p_true: np.ndarray) -> float:
-    """Angle between translation directions, degrees.  References: Section 6.1."""
-    a, b = np.linalg.norm(p_est), np.linalg.norm(p_true)
-    if a == 0 or b == 0:
+    """Angle between translation directions, degrees (atan2 form).  References: Section 6.1."""
+    a, b = np.asarray(p_est, float), np.asarray(p_true, float)
+    if np.linalg.norm(a) == 0 or np.linalg.norm(b) == 0:
         return float("nan")
-    c = float(p_est @ p_true) / (a * b)
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+    return float(np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b)), a @ b)))
 
 
 def relative_scales(translations: np.ndarray) -> np.ndarray:

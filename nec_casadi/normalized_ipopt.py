@@ -1,0 +1,72 @@
+"""F_n (4.18) posed to Ipopt: unit quaternions and the unit-norm stacked translation
+as equality constraints, exact Hessian of the Lagrangian by CasADi.
+
+The per-point kernel ``normalized_epipolar_4_18`` (same constraint masks as the
+Riemannian Newton solver) is mapped over the points in an MX graph, so the
+expression size does not grow with n.  This is the same objective as
+:mod:`nec_casadi.cost`, minimized by a general-purpose constrained solver
+instead of the Riemannian Newton method of Section 5.
+
+References: paper eq. 4.18, 5.1-5.2 (the manifold as constraints).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .constrained import (
+    IpoptOptions,
+    Measurements,
+    essentials_symbolic,
+    motion_from_vector,
+    motion_start,
+    quat_to_rotation,
+    run_ipopt,
+)
+from .motion import Motion
+from .objective import normalized_epipolar_4_18
+
+
+@dataclass(frozen=True)
+class NormalizedIpoptResult:
+    """Ipopt's minimum of F_n (units^2 of the metric)."""
+
+    motion: Motion
+    objective: float
+    iterations: int
+    time_s: float
+    status: str
+    converged: bool
+
+
+def normalized_ipopt_problem(meas: Measurements, mask: np.ndarray) -> dict:
+    """The NLP {x, f, g} of F_n with |q_i|^2 = 1 and |P|^2 = 1.  References: paper eq. 4.18."""
+    n, m = meas.n, meas.m
+    q = ca.MX.sym("q", 4 * (m - 1))
+    P = ca.MX.sym("P", 3 * (m - 1))
+    Rs = [quat_to_rotation(ca.vertsplit(q[4 * i: 4 * i + 4])) for i in range(m - 1)]
+    ps = [P[3 * i: 3 * i + 3] for i in range(m - 1)]
+    e = ca.vertcat(*[ca.vec(E) for E in essentials_symbolic(Rs, ps, m)])
+    X = np.ascontiguousarray(meas.x.reshape(n, -1).T)
+    Dflat = np.concatenate([Dj.T.reshape(-1) for Dj in meas.D])
+    W = np.ascontiguousarray(np.asarray(mask, float).T)
+    terms = normalized_epipolar_4_18(m).map(n, "serial")(X, Dflat, e, W)
+    f = ca.sum2(terms)
+    g = [ca.sumsqr(q[4 * i: 4 * i + 4]) - 1 for i in range(m - 1)] + [ca.sumsqr(P) - 1]
+    return {"x": ca.vertcat(q, P), "f": f, "g": ca.vertcat(*g)}
+
+
+def solve_normalized_ipopt(
+    meas: Measurements, initial: Motion, mask: np.ndarray, options: IpoptOptions | None = None
+) -> NormalizedIpoptResult:
+    """Minimize F_n by Ipopt from ``initial`` with per-point constraint masks ``mask``."""
+    opt = options or IpoptOptions()
+    nlp = normalized_ipopt_problem(meas, mask)
+    run = run_ipopt("normalized_epipolar_ipopt", nlp, motion_start(initial), meas.m, opt)
+    return NormalizedIpoptResult(
+        motion_from_vector(run.x, meas.m), run.objective, run.iterations, run.time_s,
+        run.status, run.converged,
+    )

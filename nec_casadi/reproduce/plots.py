@@ -1,0 +1,136 @@
+"""PNG plots of the reproduced Figures 6.2-6.4 (matplotlib, Agg backend), from the summaries.
+
+Each function takes the JSON summary of its figure and a path, writes the PNG
+atomically (temporary file + rename) and returns the path.
+
+References: paper Figures 6.2, 6.3, 6.4.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+
+LABELS = {
+    "eight_point": "8-point linear (two views)",
+    "two_view": "normalized epipolar, two views",
+    "multi_view": "normalized epipolar, three views",
+    "constrained": "constrained optimum (Ipopt)",
+}
+MARKERS = {"eight_point": "s", "two_view": "^", "multi_view": "o", "constrained": "x"}
+
+
+def _pyplot():
+    try:
+        import matplotlib
+    except ImportError:
+        raise InputError("plots need matplotlib (pip install 'nec-casadi[plots]')") from None
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
+    tmp.replace(path)
+    return path
+
+
+def _arr(v) -> np.ndarray:
+    return np.array([np.nan if x is None else x for x in v], dtype=float)
+
+
+def plot_figure_6_2(summary: dict, path: Path) -> Path:
+    """Mean error (line) and +-1 std (band) against noise, rotation and translation panels."""
+    plt = _pyplot()
+    noise = np.array(summary["noise_px"], dtype=float)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, what, title in ((axes[0], "rotation", "Rotation error"),
+                            (axes[1], "translation", "Translation error")):
+        for m, st in summary["methods"].items():
+            mean, std = _arr(st[f"{what}_deg_mean"]), _arr(st[f"{what}_deg_std"])
+            line, = ax.plot(noise, mean, marker=MARKERS.get(m, "."), label=LABELS.get(m, m))
+            ax.fill_between(noise, mean - std, mean + std, color=line.get_color(), alpha=0.08)
+        ax.set_xlabel("noise std (pixels)")
+        ax.set_ylabel("mean error (degrees)")
+        ax.set_title(title)
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"Figure 6.2 reproduced: {summary['motions']}, T/R {summary['tr_ratio']:g}, "
+                 f"{summary['points']} points, {summary['trials']} trials per noise level "
+                 f"(seed {summary['seed']}; band: +-1 std)", fontsize=9)
+    path = _save(fig, path)
+    plt.close(fig)
+    return path
+
+
+def plot_figure_6_3(summary: dict, path: Path) -> Path:
+    """Bars of mean rotation and translation error per axis combination; rectilinear hatched."""
+    plt = _pyplot()
+    combos = list(summary["combinations"])
+    entries = [summary["combinations"][c] for c in combos]
+    x = np.arange(len(combos))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    for ax, what, title in ((axes[0], "rotation", "Rotation error"),
+                            (axes[1], "translation", "Translation error")):
+        mean = _arr([e[f"{what}_deg_mean"] for e in entries])
+        std = _arr([e[f"{what}_deg_std"] for e in entries])
+        bars = ax.bar(x, mean, yerr=std, capsize=3, color="tab:blue", alpha=0.8)
+        for b, e in zip(bars, entries):
+            if e["rectilinear"]:
+                b.set_color("tab:orange")
+                b.set_hatch("//")
+        ax.set_xticks(x)
+        ax.set_xticklabels([c + (" *" if e["rectilinear"] else "") for c, e in zip(combos, entries)],
+                           rotation=45, fontsize=8)
+        ax.set_ylabel("mean error (degrees), bar: +-1 std")
+        ax.set_title(title)
+        ax.grid(axis="y", alpha=0.3)
+    fig.suptitle(f"Figure 6.3 reproduced: three-view normalized epipolar constraint, "
+                 f"{summary['noise_px']:g} px, T/R {summary['tr_ratio']:g}, {summary['trials']} "
+                 f"trials each (* hatched: rectilinear; seed {summary['seed']})", fontsize=9)
+    path = _save(fig, path)
+    plt.close(fig)
+    return path
+
+
+def plot_figure_6_4(summary: dict, path: Path) -> Path:
+    """Histograms of the estimated relative scale, rectilinear and generic, with the true scale."""
+    plt = _pyplot()
+    cases = summary["cases"]
+    true = summary["true_scale"]
+    fig, axes = plt.subplots(1, len(cases), figsize=(11, 4.2), sharex=True)
+    axes = np.atleast_1d(axes)
+    allv = np.concatenate([_arr(c["scales"]) for c in cases.values()])
+    allv = allv[np.isfinite(allv)]
+    lo, hi = (np.percentile(allv, 1), np.percentile(allv, 99)) if allv.size else (0.0, 2 * true)
+    lo, hi = min(lo, 0.5 * true), max(hi, 1.5 * true)
+    bins = np.linspace(lo, hi, 31)
+    for ax, (name, c) in zip(axes, cases.items()):
+        v = _arr(c["scales"])
+        v = v[np.isfinite(v)]
+        ax.hist(np.clip(v, lo, hi), bins=bins, color="tab:green" if name == "generic" else "tab:orange",
+                alpha=0.8)
+        ax.axvline(true, color="k", ls="--", label=f"true scale {true:g}")
+        if c["mean"] is not None:
+            ax.axvline(c["mean"], color="tab:red", label=f"mean {c['mean']:.3f}")
+        ax.set_title(f"{name} motion {c['motions']}: median {c['median']:.3f}, std {c['std']:.3f}"
+                     if c["mean"] is not None else name, fontsize=9)
+        ax.set_xlabel("estimated relative scale |p2| / |p1| (values outside the axis clipped)")
+        ax.set_ylabel("trials")
+        ax.legend(fontsize=8)
+    fig.suptitle(f"Figure 6.4 reproduced: {summary['noise_px']:g} px, T/R {summary['tr_ratio']:g}, "
+                 f"{summary['trials']} trials per case (seed {summary['seed']})", fontsize=9)
+    path = _save(fig, path)
+    plt.close(fig)
+    return path
+
+
+PLOTTERS = {"6.2": plot_figure_6_2, "6.3": plot_figure_6_3, "6.4": plot_figure_6_4}
