@@ -1,0 +1,85 @@
+"""Reproduction of the paper's simulations (Section 6): Figures 6.2, 6.3 and 6.4.
+
+``reproduce_figure("fig6.2", trials=500, seed=0, out="dir")`` builds the seeded
+trial specs of the figure, runs them (serially, on a process pool or on a Dask
+cluster), summarizes them into the JSON of issue 6 and writes the PNG, the CSV
+of every trial and the JSON summary.  ``nec reproduce`` is its command line.
+
+References: paper Section 6, Table 6.1, Figures 6.2-6.4.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import InputError
+from . import figure_6_2, figure_6_3, figure_6_4
+from .common import prepare_out, trials_csv, write_json, write_text_atomic
+from .executors import run_trials
+from .progress import Progress
+from .trials import TrialResult, TrialSpec
+
+FIGURES = {"fig6.2": figure_6_2, "fig6.3": figure_6_3, "fig6.4": figure_6_4}
+
+
+@dataclass(frozen=True)
+class FigureRun:
+    """Outcome of :func:`reproduce_figure`; ``files`` maps kind (png, csv, json) to path."""
+
+    figure: str
+    summary: dict
+    results: tuple[TrialResult, ...]
+    files: dict
+    wall_seconds: float
+    status: str  # "ok", or "failures" when some trial of some method failed
+
+
+def figure_module(name: str):
+    """The module of ``fig6.2`` / ``6.2`` / ``fig6_2``; InputError otherwise."""
+    key = "fig" + name.lower().removeprefix("fig").replace("_", ".")
+    if key not in FIGURES:
+        raise InputError(f"unknown figure {name!r} (use {', '.join(FIGURES)})")
+    return FIGURES[key]
+
+
+def figure_specs(name: str, trials: int | None = None, seed: int = 0, **options) -> list[TrialSpec]:
+    """The trial specs of a figure (default trial count: the paper's)."""
+    mod = figure_module(name)
+    trials = mod.DEFAULT_TRIALS if trials is None else int(trials)
+    if trials < 1:
+        raise InputError(f"--trials must be at least 1 (got {trials})")
+    return mod.specs(trials=trials, seed=seed, **options)
+
+
+def reproduce_figure(name: str, trials: int | None = None, seed: int = 0, out: str | Path | None = None,
+                     jobs: int | None = None, scheduler=None, progress: bool = True,
+                     plot: bool = True, **options) -> FigureRun:
+    """Run, summarize and (when ``out`` is given) write one figure's reproduction."""
+    mod = figure_module(name)
+    specs = figure_specs(name, trials, seed, **options)
+    out_dir = prepare_out(out) if out is not None else None
+    bar = Progress(len(specs), f"fig{mod.FIGURE}", enabled=progress)
+    t0 = time.perf_counter()
+    results = run_trials(specs, jobs=jobs, scheduler=scheduler, progress=bar)
+    bar.close()
+    wall = time.perf_counter() - t0
+    summary = mod.summarize(results)
+    failed = any(r.status != "ok" or any(mr.status.startswith("error") for mr in r.methods)
+                 for r in results)
+    files = {}
+    if out_dir is not None:
+        stem = "fig" + mod.FIGURE.replace(".", "_")
+        files["csv"] = out_dir / f"{stem}_trials.csv"
+        write_text_atomic(files["csv"], trials_csv(results))
+        files["json"] = out_dir / f"{stem}_summary.json"
+        write_json(files["json"], summary)
+        if plot:
+            from .plots import PLOTTERS
+
+            files["png"] = PLOTTERS[mod.FIGURE](summary, out_dir / f"{stem}.png")
+    return FigureRun(mod.FIGURE, summary, tuple(results), files, wall, "failures" if failed else "ok")
+
+
+__all__ = ["FIGURES", "FigureRun", "figure_module", "figure_specs", "reproduce_figure"]

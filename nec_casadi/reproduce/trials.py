@@ -25,12 +25,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..estimate import estimate_motion
+from ..constraints import constraint_pairs, select_constraints
+from ..estimate import essentials_of, estimate_motion
 from ..geometry import motion_errors, relative_scales
-from ..initialization import eight_point_motion
+from ..initialization import eight_point_motion, linear_initialization
 from ..motion import Motion
 from ..scenes import SceneSpec, scene_motion, simulate
-from ..tracks import Tracks
+from ..tracks import Tracks, noise_metric
 
 FIGURE_CODES = {"6.2": 62, "6.3": 63, "6.4": 64}
 METHODS = ("eight_point", "two_view", "multi_view", "constrained")
@@ -94,7 +95,7 @@ def scene_seed(seed: int, figure: str, setting_index: int, trial: int) -> int:
 def constrained_solver() -> Callable | None:
     """``nec_casadi.constrained.solve_constrained`` when that module exists, else None."""
     try:
-        from .. import constrained  # type: ignore[attr-defined]
+        from .. import constrained
     except ImportError:
         return None
     return getattr(constrained, "solve_constrained", None)
@@ -160,16 +161,27 @@ def run_multi_view(tracks: Tracks) -> MethodResult:
 
 
 def run_constrained(tracks: Tracks) -> MethodResult:
-    """The constrained optimum (4.3)-(4.4) by Ipopt, from the 8-point initialization."""
+    """The constrained optimum (4.3)-(4.4) by Ipopt, from the same 8-point initialization.
+
+    Set-up as in ``nec_casadi.constrained``: corrected points started at the
+    projections of the points triangulated at the initial motion
+    (``nec_casadi.bundle.triangulate``), constraints selected as for F_n.
+    """
     t0 = time.perf_counter()
     solve = constrained_solver()
     if solve is None:
         return _result("constrained", "unavailable", None, tracks.truth, 0, t0)
-    out = solve(tracks)
-    motion = getattr(out, "motion", out)
-    status = str(getattr(out, "status", "solved"))
-    its = int(getattr(out, "iterations", 0) or 0)
-    return _result("constrained", status, motion, tracks.truth, its, t0)
+    from ..bundle import triangulate
+    from ..constrained import measurements
+
+    meas = measurements(tracks)
+    initial = linear_initialization(tracks.complete().calibrated())
+    D = noise_metric(tracks.K, tracks.m, "auto")
+    sel = select_constraints(tracks.calibrated(), essentials_of(initial), D,
+                             constraint_pairs(tracks.m), 1e-9, tracks.visible)
+    start = triangulate(meas, initial).projections
+    out = solve(meas, initial, start, sel.mask)
+    return _result("constrained", str(out.status), out.motion, tracks.truth, int(out.iterations), t0)
 
 
 RUNNERS: dict[str, Callable[[Tracks], MethodResult]] = {
