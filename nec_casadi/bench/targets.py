@@ -1,0 +1,65 @@
+"""The speed targets of issues 5 and 8, evaluated on one benchmark run.
+
+- m = 2, n = 100: the C solver no slower than PoseLib's TRIVIAL refinement
+  (time ratio nec_c / poselib_trivial <= 1), at the same minimum.
+- (m, n) = (3, 20) and (4, 50): the C solver at least 50 times faster than Ipopt
+  on the constrained problem (4.3)-(4.4).
+- m = 4 and 6: time ratio and accuracy difference against pycolmap bundle adjustment.
+
+Each target is a small record with ``status`` "met", "missed" or "not_measured"
+(a method unavailable or a case not in the run).
+
+References: paper eq. 4.3-4.4, 4.17-4.18.
+"""
+
+from __future__ import annotations
+
+
+def _row(results: list[dict], case: str, method: str) -> dict | None:
+    for r in results:
+        if r["case"] == case and r["method"] == method and r.get("status") == "ok":
+            return r
+    return None
+
+
+def _ratio(results, case, num, den) -> float | None:
+    a, b = _row(results, case, num), _row(results, case, den)
+    if a is None or b is None or not a.get("time_s_median") or not b.get("time_s_median"):
+        return None
+    return a["time_s_median"] / b["time_s_median"]
+
+
+def _judge(value, ok) -> str:
+    return "not_measured" if value is None else ("met" if ok(value) else "missed")
+
+
+def targets(results: list[dict]) -> list[dict]:
+    out = []
+    for ours in ("nec_c", "nec_python"):
+        r = _ratio(results, "m2_n100_1px", ours, "poselib_trivial")
+        a, b = _row(results, "m2_n100_1px", ours), _row(results, "m2_n100_1px", "poselib_trivial")
+        same = None
+        if a is not None and b is not None:
+            same = a.get("rotation_diff_to_nec_python_deg_max"), b.get("rotation_diff_to_nec_python_deg_max")
+        out.append({
+            "target": f"{ours} no slower than poselib_trivial at m2_n100_1px",
+            "ratio": r, "status": _judge(r, lambda v: v <= 1.0) if ours == "nec_c" else "info",
+            "rotation_diff_to_nec_python_deg_max": same,
+        })
+    for case in ("m3_n20_1px", "m4_n50_1px"):
+        r = _ratio(results, case, "ipopt_constrained", "nec_c")
+        out.append({"target": f"nec_c >= 50x faster than ipopt_constrained at {case}",
+                    "ratio": r, "status": _judge(r, lambda v: v >= 50.0)})
+    for case in ("m4_n100_1px", "m6_n100_1px", "m4_n1000_1px", "m6_n1000_1px"):
+        for ours in ("nec_c", "nec_python"):
+            a, b = _row(results, case, ours), _row(results, case, "pycolmap_ba")
+            if a is None or b is None:
+                continue
+            out.append({
+                "target": f"{ours} vs pycolmap_ba at {case} (report)", "status": "info",
+                "time_ratio_pycolmap_ba_to_ours": b["time_s_median"] / a["time_s_median"],
+                "rotation_deg_median": [a["rotation_deg_median"], b["rotation_deg_median"]],
+                "translation_deg_median": [a["translation_deg_median"], b["translation_deg_median"]],
+                "scale_error_median": [a["scale_error_median"], b["scale_error_median"]],
+            })
+    return out
