@@ -1,0 +1,891 @@
+/*
+ * nec_solver.c: F_n (4.18) with its exact Riemannian gradient and Hessian, and
+ * the trust-region Riemannian Newton method of nec_casadi.newton, in C99.
+ *
+ * Per motion the CasADi kernels (nec_kernels.c, codegen/kernels.py) give the
+ * essential matrices e, their Jacobian Je_u and the curvature H_u in natural
+ * coordinates u = (omega_0, dp_0, omega_1, dp_1, ...).  Per point the loops
+ * below compute, as nec_casadi.objective.normalized_epipolar_4_18_derivatives:
+ *   A = E.X (masked), b = A^T x, G = A^T D A + diag(1 - w), alpha = G^-1 b,
+ *   t = b^T alpha, r = D A alpha,
+ *   dt/dE_l = 2 alpha_l w_l (2 x_j x_k^T - r_j x_k^T - x_j r_k^T),
+ *   Y = (dA) alpha, W = b' - (dA)^T r - A^T D Y,
+ *   H1 = 2 W^T G^-1 W - 2 Y^T D Y,
+ * and then grad = T^T Je_u^T s, Hess = T^T (sum H1 + H_u(s)) T - (g_p . P) I_c
+ * with s = sum_i rho'(t_i) dt_i/de and u = T delta (codegen/kernels.py).
+ *
+ * References: paper eq. 4.2, 4.4, 4.9-4.18, 5.5-5.15; Section 5 (Newton).
+ */
+#include "nec_solver.h"
+#include "nec_kernels.h"
+
+#include <float.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include <stdio.h>
+
+#define M NEC_M
+#define L NEC_L
+#define U NEC_U
+#define DD NEC_D
+#define NP (3 * (NEC_M - 1))
+#define NC (3 * NEC_M - 4)
+#define NE (9 * NEC_L)
+
+static void pairs_of(int *pj, int *pk)
+{
+    int j, l = 0;
+    for (j = 0; j < M - 1; ++j) {
+        pj[l] = j; pk[l] = j + 1; ++l;
+        if (j + 2 < M) { pj[l] = j; pk[l] = j + 2; ++l; }
+    }
+}
+
+void nec_default_options(nec_options *opt)
+{
+    opt->max_iterations = 100;
+    opt->decrement_rtol = 1e-13;
+    opt->decrement_atol = 1e-24;
+    opt->step_tol = 1e-12;
+    opt->initial_radius = 0.3;
+    opt->max_radius = 1.5;
+    opt->eta = 1e-4;
+    opt->degenerate_rtol = 1e-7;
+    opt->grammian_threshold = 1e-9;
+    opt->loss = NEC_LOSS_TRIVIAL;
+    opt->loss_scale = 1.0;
+}
+
+const char *nec_status_name(int status)
+{
+    switch (status) {
+    case NEC_CONVERGED_DECREMENT: return "converged_decrement";
+    case NEC_CONVERGED_STEP: return "converged_step";
+    case NEC_MAX_ITERATIONS: return "max_iterations";
+    case NEC_TRUST_REGION_COLLAPSED: return "trust_region_collapsed";
+    case NEC_NON_FINITE: return "non_finite";
+    case NEC_ERR_INPUT: return "input_error";
+    case NEC_ERR_CALIBRATION: return "calibration_error";
+    case NEC_ERR_MEMORY: return "memory_error";
+    default: return "unknown";
+    }
+}
+
+/* ------------------------------------------------------------------ linear algebra */
+
+/* In-place Cholesky G = C C^T (lower, row-major); returns 0, or -1 if not positive definite. */
+static int cholesky(double *G, int n)
+{
+    int i, j, k;
+    for (j = 0; j < n; ++j) {
+        double d = G[j * n + j];
+        for (k = 0; k < j; ++k) d -= G[j * n + k] * G[j * n + k];
+        if (!(d > 0.0)) return -1;
+        d = sqrt(d);
+        G[j * n + j] = d;
+        for (i = j + 1; i < n; ++i) {
+            double s = G[i * n + j];
+            for (k = 0; k < j; ++k) s -= G[i * n + k] * G[j * n + k];
+            G[i * n + j] = s / d;
+        }
+    }
+    return 0;
+}
+
+/* Forward substitution C y = b in place (b has ncol columns, row-major n x ncol). */
+static void forward(const double *C, int n, double *b, int ncol)
+{
+    int i, k, c;
+    for (i = 0; i < n; ++i) {
+        for (k = 0; k < i; ++k) {
+            double f = C[i * n + k];
+            if (f != 0.0)
+                for (c = 0; c < ncol; ++c) b[i * ncol + c] -= f * b[k * ncol + c];
+        }
+        for (c = 0; c < ncol; ++c) b[i * ncol + c] /= C[i * n + i];
+    }
+}
+
+/* Backward substitution C^T y = b in place (one column). */
+static void backward(const double *C, int n, double *b)
+{
+    int i, k;
+    for (i = n - 1; i >= 0; --i) {
+        double s = b[i];
+        for (k = i + 1; k < n; ++k) s -= C[k * n + i] * b[k];
+        b[i] = s / C[i * n + i];
+    }
+}
+
+void nec_eigh(int n, const double *A, double *lam, double *Q)
+{
+    double a[DD * DD];
+    int i, j, p, q, r, sweep;
+    for (i = 0; i < n * n; ++i) a[i] = A[i];
+    for (i = 0; i < n; ++i)
+        for (j = 0; j < n; ++j) Q[i * n + j] = (i == j) ? 1.0 : 0.0;
+    for (sweep = 0; sweep < 100; ++sweep) {
+        int rotated = 0;
+        for (p = 0; p < n - 1; ++p) {
+            for (q = p + 1; q < n; ++q) {
+                double apq = a[p * n + q], app = a[p * n + p], aqq = a[q * n + q];
+                double theta, t, c, s;
+                if (apq == 0.0) continue;
+                if (fabs(apq) <= DBL_EPSILON * 0.25 * sqrt(fabs(app) * fabs(aqq))) {
+                    a[p * n + q] = a[q * n + p] = 0.0;
+                    continue;
+                }
+                rotated = 1;
+                theta = 0.5 * (aqq - app) / apq;
+                if (fabs(theta) > 1e150) t = 0.5 / theta;
+                else {
+                    t = 1.0 / (fabs(theta) + sqrt(1.0 + theta * theta));
+                    if (theta < 0.0) t = -t;
+                }
+                c = 1.0 / sqrt(1.0 + t * t);
+                s = t * c;
+                a[p * n + p] = app - t * apq;
+                a[q * n + q] = aqq + t * apq;
+                a[p * n + q] = a[q * n + p] = 0.0;
+                for (r = 0; r < n; ++r) {
+                    double arp, arq;
+                    if (r == p || r == q) continue;
+                    arp = a[r * n + p]; arq = a[r * n + q];
+                    a[r * n + p] = a[p * n + r] = c * arp - s * arq;
+                    a[r * n + q] = a[q * n + r] = s * arp + c * arq;
+                }
+                for (r = 0; r < n; ++r) {
+                    double qrp = Q[r * n + p], qrq = Q[r * n + q];
+                    Q[r * n + p] = c * qrp - s * qrq;
+                    Q[r * n + q] = s * qrp + c * qrq;
+                }
+            }
+        }
+        if (!rotated) break;
+    }
+    for (i = 0; i < n; ++i) lam[i] = a[i * n + i];
+    for (i = 0; i < n - 1; ++i) { /* selection sort, ascending */
+        int k = i;
+        for (j = i + 1; j < n; ++j) if (lam[j] < lam[k]) k = j;
+        if (k != i) {
+            double tmp = lam[i]; lam[i] = lam[k]; lam[k] = tmp;
+            for (r = 0; r < n; ++r) {
+                tmp = Q[r * n + i]; Q[r * n + i] = Q[r * n + k]; Q[r * n + k] = tmp;
+            }
+        }
+    }
+}
+
+/* ------------------------------------------------------------------ manifold */
+
+/* Orthonormal V (NP x NC, row-major) with V^T P = 0 by a Householder reflection:
+ * nec_casadi.manifold.sphere_basis.  References: paper eq. 5.7. */
+static void sphere_basis(const double *P, double *V)
+{
+    double v[NP], nv = 0.0, s;
+    int i, c, col, k = 0;
+    for (i = 1; i < NP; ++i) if (fabs(P[i]) > fabs(P[k])) k = i;
+    s = P[k] >= 0.0 ? 1.0 : -1.0;
+    for (i = 0; i < NP; ++i) v[i] = P[i] - (i == k ? s : 0.0);
+    for (i = 0; i < NP; ++i) nv += v[i] * v[i];
+    for (i = 0; i < NP; ++i) {
+        col = 0;
+        for (c = 0; c < NP; ++c) {
+            double h;
+            if (c == k) continue;
+            h = (i == c) ? 1.0 : 0.0;
+            if (!(nv < 1e-30)) h -= 2.0 * v[i] * v[c] / nv;
+            V[i * NC + col] = h;
+            ++col;
+        }
+    }
+}
+
+static void hat3(const double *w, double *W)
+{
+    W[0] = 0.0;   W[1] = -w[2]; W[2] = w[1];
+    W[3] = w[2];  W[4] = 0.0;   W[5] = -w[0];
+    W[6] = -w[1]; W[7] = w[0];  W[8] = 0.0;
+}
+
+static void mat3_mul(const double *A, const double *B, double *C)
+{
+    int i, j, k;
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) {
+            double s = 0.0;
+            for (k = 0; k < 3; ++k) s += A[3 * i + k] * B[3 * k + j];
+            C[3 * i + j] = s;
+        }
+}
+
+/* Rodrigues' formula: nec_casadi.geometry.so3_exp.  References: paper eq. 5.8. */
+static void so3_exp(const double *w, double *E)
+{
+    double W[9], W2[9], th = sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]), a, b;
+    int i;
+    hat3(w, W);
+    mat3_mul(W, W, W2);
+    if (th < 1e-8) { a = 1.0; b = 0.5; }
+    else { a = sin(th) / th; b = (1.0 - cos(th)) / (th * th); }
+    for (i = 0; i < 9; ++i) E[i] = (i % 4 == 0 ? 1.0 : 0.0) + a * W[i] + b * W2[i];
+}
+
+static double norm(const double *v, int n)
+{
+    double s = 0.0;
+    int i;
+    for (i = 0; i < n; ++i) s += v[i] * v[i];
+    return sqrt(s);
+}
+
+/* The geodesic (5.8)-(5.9) from (R, P) along delta: nec_casadi.manifold.MotionManifold.exp. */
+static void manifold_exp(const double *R, const double *P, const double *delta, double *Rn, double *Pn)
+{
+    double V[NP * NC], X[NP], Ei[9], s, nP;
+    int i, c;
+    for (i = 0; i < M - 1; ++i) {
+        so3_exp(delta + 3 * i, Ei);
+        mat3_mul(R + 9 * i, Ei, Rn + 9 * i);
+    }
+    sphere_basis(P, V);
+    for (i = 0; i < NP; ++i) {
+        X[i] = 0.0;
+        for (c = 0; c < NC; ++c) X[i] += V[i * NC + c] * delta[3 * (M - 1) + c];
+    }
+    s = norm(X, NP);
+    if (s < 1e-15) for (i = 0; i < NP; ++i) Pn[i] = P[i];
+    else for (i = 0; i < NP; ++i) Pn[i] = P[i] * cos(s) + X[i] / s * sin(s);
+    nP = norm(Pn, NP);
+    for (i = 0; i < NP; ++i) Pn[i] /= nP;
+}
+
+/* ------------------------------------------------------------------ kernels */
+
+typedef struct {
+    double e[NE];          /* E_l entries, column-major per constraint */
+    double JT[NE * U];     /* Je_u transposed: row (9l + r + 3c), U columns */
+    double Hu[U * U];      /* accumulated Hessian in u (upper triangle used) */
+    double s[NE];          /* sum_i rho'(t_i) dt_i/de */
+    double Ju[NE * U];     /* kernel output, column-major */
+    double Hc[U * U];      /* curvature kernel output, column-major */
+    int pj[L], pk[L];
+} eval_ws;
+
+static int call_jets(const double *R, const double *P, double *e, double *Ju)
+{
+    const double *arg[NEC_JETS_SZ_ARG];
+    double *res[NEC_JETS_SZ_RES];
+    casadi_int iw[NEC_JETS_SZ_IW + 1];
+    double w[NEC_JETS_SZ_W + 1];
+    double Rk[9 * (M - 1)];
+    int i, r, c;
+    for (i = 0; i < M - 1; ++i) /* column-major 3 x 3(m-1) */
+        for (r = 0; r < 3; ++r)
+            for (c = 0; c < 3; ++c) Rk[r + 3 * (3 * i + c)] = R[9 * i + 3 * r + c];
+    arg[0] = Rk; arg[1] = P;
+    res[0] = e; res[1] = Ju;
+    return NEC_JETS(arg, res, iw, w, 0);
+}
+
+static int call_curvature(const double *R, const double *P, const double *s, double *Hu)
+{
+    const double *arg[NEC_CURV_SZ_ARG];
+    double *res[NEC_CURV_SZ_RES];
+    casadi_int iw[NEC_CURV_SZ_IW + 1];
+    double w[NEC_CURV_SZ_W + 1];
+    double Rk[9 * (M - 1)];
+    int i, r, c;
+    for (i = 0; i < M - 1; ++i)
+        for (r = 0; r < 3; ++r)
+            for (c = 0; c < 3; ++c) Rk[r + 3 * (3 * i + c)] = R[9 * i + 3 * r + c];
+    arg[0] = Rk; arg[1] = P; arg[2] = s;
+    res[0] = Hu;
+    return NEC_CURV(arg, res, iw, w, 0);
+}
+
+/* rho, rho', rho'' of nec_casadi.cost.NormalizedEpipolarCost._rho. */
+static void loss_of(int loss, double c, double t, double *rho, double *d1, double *d2)
+{
+    if (loss == NEC_LOSS_HUBER) {
+        double tt = t > 1e-300 ? t : 1e-300, st = sqrt(tt);
+        if (t <= c) { *rho = t; *d1 = 1.0; *d2 = 0.0; }
+        else {
+            *rho = 2.0 * sqrt(c) * st - c;
+            *d1 = sqrt(c) / st;
+            *d2 = -0.5 * sqrt(c) / (st * tt);
+        }
+    } else if (loss == NEC_LOSS_CAUCHY) {
+        double q = 1.0 + t / c;
+        *rho = c * log1p(t / c);
+        *d1 = 1.0 / q;
+        *d2 = -1.0 / (c * q * q);
+    } else { *rho = t; *d1 = 1.0; *d2 = 0.0; }
+}
+
+/* Per-point Grammian: columns a (block at view j: w E x_k, at view k: w E^T x_j), b, G.
+ * References: paper eq. 4.10-4.14. */
+static void point_grammian(const eval_ws *ws, const double *x, const double *D, const double *w,
+                           double *aj, double *ak, double *b, double *G)
+{
+    int l, q, r, c;
+    for (l = 0; l < L; ++l) {
+        const double *E = ws->e + 9 * l, *xj = x + 3 * ws->pj[l], *xk = x + 3 * ws->pk[l];
+        double bl = 0.0;
+        for (r = 0; r < 3; ++r) {
+            double s1 = 0.0, s2 = 0.0;
+            for (c = 0; c < 3; ++c) {
+                s1 += E[r + 3 * c] * xk[c];  /* (E x_k)_r */
+                s2 += E[c + 3 * r] * xj[c];  /* (E^T x_j)_r */
+            }
+            aj[3 * l + r] = w[l] * s1;
+            ak[3 * l + r] = w[l] * s2;
+        }
+        for (r = 0; r < 3; ++r) bl += xj[r] * aj[3 * l + r] + xk[r] * ak[3 * l + r];
+        b[l] = bl;
+    }
+    for (l = 0; l < L; ++l) {
+        for (q = l; q < L; ++q) {
+            /* sum over views shared by constraints l and q of a_l[v]^T D_v a_q[v] */
+            int vl[2], vq[2], il, iq;
+            const double *al[2], *aq[2];
+            double g = 0.0;
+            vl[0] = ws->pj[l]; vl[1] = ws->pk[l]; al[0] = aj + 3 * l; al[1] = ak + 3 * l;
+            vq[0] = ws->pj[q]; vq[1] = ws->pk[q]; aq[0] = aj + 3 * q; aq[1] = ak + 3 * q;
+            for (il = 0; il < 2; ++il)
+                for (iq = 0; iq < 2; ++iq) {
+                    const double *Dv;
+                    if (vl[il] != vq[iq]) continue;
+                    Dv = D + 9 * vl[il];
+                    for (r = 0; r < 3; ++r)
+                        for (c = 0; c < 3; ++c) g += al[il][r] * Dv[3 * r + c] * aq[iq][c];
+                }
+            if (q == l) g += 1.0 - w[l];
+            G[l * L + q] = G[q * L + l] = g;
+        }
+    }
+}
+
+/* One point: t, and (when ws_hess) s += d1 dt/de and Hu += d1 H1 (+ d2 g g^T).
+ * Returns t (NaN when G is not positive definite). */
+static double point_terms(eval_ws *ws, const double *x, const double *D, const double *Dsym,
+                          const double *w, int loss, double scale, double *rho_out, int want_derivs)
+{
+    double aj[3 * L], ak[3 * L], b[L], G[L * L], alpha[L], r[3 * M];
+    double Mj[3 * U], Nk[3 * U], Y[3 * M * U], Wm[L * U], gi[U];
+    double t = 0.0, rho, d1, d2;
+    int l, i, v, c, q, uu, rr;
+
+    point_grammian(ws, x, D, w, aj, ak, b, G);
+    if (cholesky(G, L) != 0) { *rho_out = NAN; return NAN; }
+    for (l = 0; l < L; ++l) alpha[l] = b[l];
+    forward(G, L, alpha, 1);
+    backward(G, L, alpha);
+    for (l = 0; l < L; ++l) t += b[l] * alpha[l];
+    loss_of(loss, scale, t, &rho, &d1, &d2);
+    *rho_out = rho;
+    if (!want_derivs) return t;
+
+    /* r = D A alpha, per view */
+    {
+        double Aa[3 * M];
+        for (i = 0; i < 3 * M; ++i) Aa[i] = 0.0;
+        for (l = 0; l < L; ++l)
+            for (i = 0; i < 3; ++i) {
+                Aa[3 * ws->pj[l] + i] += aj[3 * l + i] * alpha[l];
+                Aa[3 * ws->pk[l] + i] += ak[3 * l + i] * alpha[l];
+            }
+        for (v = 0; v < M; ++v)
+            for (i = 0; i < 3; ++i) {
+                double s = 0.0;
+                for (c = 0; c < 3; ++c) s += D[9 * v + 3 * i + c] * Aa[3 * v + c];
+                r[3 * v + i] = s;
+            }
+    }
+    memset(Y, 0, sizeof(Y));
+    memset(gi, 0, sizeof(gi));
+    for (l = 0; l < L; ++l) {
+        int j = ws->pj[l], k = ws->pk[l], lo = 6 * j, hi = 6 * k;
+        const double *xj = x + 3 * j, *xk = x + 3 * k, *rj = r + 3 * j, *rk = r + 3 * k;
+        double dE[9], f = 2.0 * alpha[l] * w[l];
+        /* dt/dE_l, column-major (entry r + 3c) */
+        for (rr = 0; rr < 3; ++rr)
+            for (c = 0; c < 3; ++c)
+                dE[rr + 3 * c] = f * (2.0 * xj[rr] * xk[c] - rj[rr] * xk[c] - xj[rr] * rk[c]);
+        for (i = 0; i < 9; ++i) ws->s[9 * l + i] += d1 * dE[i];
+        /* d(E x_k)/du and d(E^T x_j)/du on the columns [lo, hi) of constraint l */
+        for (i = 0; i < 3; ++i)
+            for (uu = lo; uu < hi; ++uu) { Mj[i * U + uu] = 0.0; Nk[i * U + uu] = 0.0; }
+        for (rr = 0; rr < 3; ++rr)
+            for (c = 0; c < 3; ++c) {
+                const double *Jrow = ws->JT + (size_t)(9 * l + rr + 3 * c) * U;
+                for (uu = lo; uu < hi; ++uu) {
+                    Mj[rr * U + uu] += Jrow[uu] * xk[c];
+                    Nk[c * U + uu] += Jrow[uu] * xj[rr];
+                }
+                if (loss != NEC_LOSS_TRIVIAL)
+                    for (uu = lo; uu < hi; ++uu) gi[uu] += Jrow[uu] * dE[rr + 3 * c];
+            }
+        for (uu = 0; uu < U; ++uu) Wm[l * U + uu] = 0.0;
+        for (uu = lo; uu < hi; ++uu) {
+            double bp = 0.0, at = 0.0;
+            for (i = 0; i < 3; ++i) {
+                bp += xj[i] * Mj[i * U + uu];
+                at += rj[i] * Mj[i * U + uu] + rk[i] * Nk[i * U + uu];
+                Y[(3 * j + i) * U + uu] += alpha[l] * w[l] * Mj[i * U + uu];
+                Y[(3 * k + i) * U + uu] += alpha[l] * w[l] * Nk[i * U + uu];
+            }
+            Wm[l * U + uu] = 2.0 * w[l] * bp - w[l] * at;  /* b'_l - (dA^T r)_l */
+        }
+    }
+    /* W -= A^T D Y */
+    for (l = 0; l < L; ++l) {
+        int vv[2], iv;
+        const double *av[2];
+        vv[0] = ws->pj[l]; vv[1] = ws->pk[l]; av[0] = aj + 3 * l; av[1] = ak + 3 * l;
+        for (iv = 0; iv < 2; ++iv) {
+            const double *Dv = D + 9 * vv[iv];
+            double DtA[3];
+            for (c = 0; c < 3; ++c) {
+                DtA[c] = 0.0;
+                for (i = 0; i < 3; ++i) DtA[c] += Dv[3 * i + c] * av[iv][i];
+            }
+            for (c = 0; c < 3; ++c) {
+                const double *Yr = Y + (3 * vv[iv] + c) * U;
+                if (DtA[c] == 0.0) continue;
+                for (uu = 0; uu < U; ++uu) Wm[l * U + uu] -= DtA[c] * Yr[uu];
+            }
+        }
+    }
+    /* Hu += d1 (2 Z^T Z - 2 Y^T Dsym Y) with Z = C^-1 W (G = C C^T) */
+    forward(G, L, Wm, U);
+    for (uu = 0; uu < U; ++uu)
+        for (q = uu; q < U; ++q) {
+            double zz = 0.0, ydy = 0.0;
+            for (l = 0; l < L; ++l) zz += Wm[l * U + uu] * Wm[l * U + q];
+            for (v = 0; v < M; ++v) {
+                const double *Dv = Dsym + 9 * v, *Yv = Y + 3 * v * U;
+                for (i = 0; i < 3; ++i) {
+                    double yi = Yv[i * U + uu];
+                    if (yi == 0.0) continue;
+                    for (c = 0; c < 3; ++c) ydy += yi * Dv[3 * i + c] * Yv[c * U + q];
+                }
+            }
+            ws->Hu[uu * U + q] += d1 * (2.0 * zz - 2.0 * ydy);
+        }
+    if (loss != NEC_LOSS_TRIVIAL && d2 != 0.0)
+        for (uu = 0; uu < U; ++uu)
+            for (q = uu; q < U; ++q) ws->Hu[uu * U + q] += d2 * gi[uu] * gi[q];
+    return t;
+}
+
+int nec_evaluate(int n, const double *x, const double *D, const double *mask, int loss,
+                 double loss_scale, const double *R, const double *P, double *value,
+                 double *gradient, double *hessian, double *terms)
+{
+    eval_ws *ws = (eval_ws *)malloc(sizeof(eval_ws));
+    double Dsym[9 * M], V[NP * NC], gu[U], F = 0.0, gp = 0.0;
+    int i, a, b, want = (gradient != NULL || hessian != NULL);
+    if (!ws) return NEC_ERR_MEMORY;
+    pairs_of(ws->pj, ws->pk);
+    call_jets(R, P, ws->e, ws->Ju);
+    for (i = 0; i < NE; ++i)
+        for (a = 0; a < U; ++a) ws->JT[(size_t)i * U + a] = ws->Ju[i + NE * a];
+    memset(ws->Hu, 0, sizeof(ws->Hu));
+    memset(ws->s, 0, sizeof(ws->s));
+    for (i = 0; i < M; ++i)
+        for (a = 0; a < 3; ++a)
+            for (b = 0; b < 3; ++b)
+                Dsym[9 * i + 3 * a + b] = 0.5 * (D[9 * i + 3 * a + b] + D[9 * i + 3 * b + a]);
+    for (i = 0; i < n; ++i) {
+        double rho, t = point_terms(ws, x + (size_t)3 * M * i, D, Dsym, mask + (size_t)L * i,
+                                    loss, loss_scale, &rho, want);
+        if (terms) terms[i] = t;
+        F += rho;
+    }
+    *value = F;
+    if (!want) { free(ws); return 0; }
+    /* u-gradient, then T^T: omega parts copy, c part = sum_i V_i^T g_{p_i} */
+    for (a = 0; a < U; ++a) {
+        double s = 0.0;
+        for (i = 0; i < NE; ++i) s += ws->JT[(size_t)i * U + a] * ws->s[i];
+        gu[a] = s;
+    }
+    sphere_basis(P, V);
+    for (i = 0; i < M - 1; ++i)
+        for (a = 0; a < 3; ++a) gp += gu[6 * i + 3 + a] * P[3 * i + a];
+    if (gradient) {
+        for (i = 0; i < M - 1; ++i)
+            for (a = 0; a < 3; ++a) gradient[3 * i + a] = gu[6 * i + a];
+        for (b = 0; b < NC; ++b) {
+            double s = 0.0;
+            for (i = 0; i < M - 1; ++i)
+                for (a = 0; a < 3; ++a) s += V[(3 * i + a) * NC + b] * gu[6 * i + 3 + a];
+            gradient[3 * (M - 1) + b] = s;
+        }
+    }
+    if (hessian) {
+        double *T = (double *)calloc((size_t)U * DD, sizeof(double));
+        double *HT = (double *)malloc(sizeof(double) * (size_t)U * DD);
+        if (!T || !HT) { free(T); free(HT); free(ws); return NEC_ERR_MEMORY; }
+        call_curvature(R, P, ws->s, ws->Hc);
+        for (a = 0; a < U; ++a)  /* full symmetric Hu = points (upper) + curvature */
+            for (b = a; b < U; ++b) {
+                double h = ws->Hu[a * U + b] + 0.5 * (ws->Hc[a + U * b] + ws->Hc[b + U * a]);
+                ws->Hu[a * U + b] = ws->Hu[b * U + a] = h;
+            }
+        for (i = 0; i < M - 1; ++i)
+            for (a = 0; a < 3; ++a) {
+                T[(6 * i + a) * DD + 3 * i + a] = 1.0;
+                for (b = 0; b < NC; ++b) T[(6 * i + 3 + a) * DD + 3 * (M - 1) + b] = V[(3 * i + a) * NC + b];
+            }
+        for (a = 0; a < U; ++a)
+            for (b = 0; b < DD; ++b) {
+                double s = 0.0;
+                int k;
+                for (k = 0; k < U; ++k) s += ws->Hu[a * U + k] * T[k * DD + b];
+                HT[a * DD + b] = s;
+            }
+        for (a = 0; a < DD; ++a)
+            for (b = a; b < DD; ++b) {
+                double s = 0.0;
+                int k;
+                for (k = 0; k < U; ++k) s += T[k * DD + a] * HT[k * DD + b];
+                if (a == b && a >= 3 * (M - 1)) s -= gp;
+                hessian[a * DD + b] = s;
+            }
+        for (a = 0; a < DD; ++a)
+            for (b = 0; b < a; ++b) hessian[a * DD + b] = hessian[b * DD + a];
+        free(T);
+        free(HT);
+    }
+    free(ws);
+    return 0;
+}
+
+/* ------------------------------------------------------------------ Newton */
+
+/* Exact minimizer of g^T p + p^T H p / 2 over |p| <= radius, given H = Q diag(lam) Q^T:
+ * nec_casadi.newton.trust_region_step (More-Sorensen by eigendecomposition). */
+static void trust_region_step(const double *g, const double *lam, const double *Q, double radius,
+                              double *p)
+{
+    double a[DD], y[DD], lmin = lam[0], scale = fabs(lam[DD - 1]), lo, hi, nrm;
+    int i, k, it;
+    if (scale < 1e-300) scale = 1e-300;
+    for (k = 0; k < DD; ++k) {
+        a[k] = 0.0;
+        for (i = 0; i < DD; ++i) a[k] += Q[i * DD + k] * g[i];
+    }
+#define NORM_AT(mu, out) do { double s_ = 0.0; int q_; \
+        for (q_ = 0; q_ < DD; ++q_) { double z_ = a[q_] / (lam[q_] + (mu)); s_ += z_ * z_; } \
+        (out) = sqrt(s_); } while (0)
+    if (lmin > 1e-14 * scale) {
+        for (k = 0; k < DD; ++k) y[k] = -a[k] / lam[k];
+        if (norm(y, DD) <= radius) goto back;
+    }
+    lo = (lmin < 0.0 ? -lmin : 0.0) + 1e-14 * scale;
+    NORM_AT(lo, nrm);
+    if (nrm <= radius) { /* hard case: to the boundary along the lowest eigenvector */
+        double pp = 0.0, tau;
+        for (k = 0; k < DD; ++k) { y[k] = -a[k] / (lam[k] + lo); pp += y[k] * y[k]; }
+        tau = radius * radius - pp;
+        tau = sqrt(tau > 0.0 ? tau : 0.0);
+        for (i = 0; i < DD; ++i) {
+            double s = 0.0;
+            for (k = 0; k < DD; ++k) s += Q[i * DD + k] * y[k];
+            p[i] = s + tau * Q[i * DD];
+        }
+        return;
+    }
+    hi = lo + norm(g, DD) / radius + scale;
+    for (it = 0; it < 200; ++it) {
+        double mid = 0.5 * (lo + hi);
+        NORM_AT(mid, nrm);
+        if (nrm > radius) lo = mid; else hi = mid;
+        if (hi - lo <= 1e-13 * hi) break;
+    }
+    for (k = 0; k < DD; ++k) y[k] = -a[k] / (lam[k] + hi);
+#undef NORM_AT
+back:
+    for (i = 0; i < DD; ++i) {
+        double s = 0.0;
+        for (k = 0; k < DD; ++k) s += Q[i * DD + k] * y[k];
+        p[i] = s;
+    }
+}
+
+static int all_finite(const double *v, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i) if (!isfinite(v[i])) return 0;
+    return 1;
+}
+
+typedef struct {
+    double R[9 * (M - 1)], P[NP], F, g[DD], H[DD * DD];
+} nec_point;
+
+static int evaluate_point(int n, const double *x, const double *D, const double *mask,
+                          const nec_options *o, nec_point *pt)
+{
+    return nec_evaluate(n, x, D, mask, o->loss, o->loss_scale, pt->R, pt->P, &pt->F, pt->g,
+                        pt->H, NULL);
+}
+
+int nec_newton(int n, const double *x, const double *D, const double *mask, const double *R0,
+               const double *p0, const nec_options *opt, nec_result *out, double *history)
+{
+    nec_options o;
+    nec_point *cur = (nec_point *)malloc(sizeof(nec_point));
+    nec_point *nxt = (nec_point *)malloc(sizeof(nec_point));
+    double lam[DD], Q[DD * DD], a[DD], p[DD], radius, nP, tol = 0.0;
+    int i, k, it = 0, status = NEC_MAX_ITERATIONS, rc, hl = 0;
+    if (opt) o = *opt; else nec_default_options(&o);
+    if (!cur || !nxt) { free(cur); free(nxt); out->status = NEC_ERR_MEMORY; return NEC_ERR_MEMORY; }
+    nP = norm(p0, NP);
+    if (!(nP > 0.0) || !isfinite(nP)) {
+        free(cur); free(nxt);
+        out->status = NEC_ERR_INPUT;
+        snprintf(out->message, sizeof(out->message), "initial motion has zero translation");
+        return NEC_ERR_INPUT;
+    }
+    memcpy(cur->R, R0, sizeof(cur->R));
+    for (i = 0; i < NP; ++i) cur->P[i] = p0[i] / nP;
+    rc = evaluate_point(n, x, D, mask, &o, cur);
+    if (rc) { free(cur); free(nxt); out->status = rc; return rc; }
+    radius = o.initial_radius;
+    for (it = 1; it <= o.max_iterations; ++it) {
+        double top, dec = 0.0, gflat = 0.0, meanl = 0.0, gn, pred, actual, rho, pn, gp = 0.0, pHp = 0.0;
+        gn = norm(cur->g, DD);
+        if (history) { history[3 * hl] = cur->F; history[3 * hl + 1] = gn; history[3 * hl + 2] = radius; }
+        ++hl;
+        if (!(isfinite(cur->F) && all_finite(cur->g, DD) && all_finite(cur->H, DD * DD))) {
+            status = NEC_NON_FINITE;
+            break;
+        }
+        nec_eigh(DD, cur->H, lam, Q);
+        top = fabs(lam[DD - 1]);
+        if (top < 1e-300) top = 1e-300;
+        for (k = 0; k < DD; ++k) {
+            a[k] = 0.0;
+            for (i = 0; i < DD; ++i) a[k] += Q[i * DD + k] * cur->g[i];
+            if (lam[k] > o.degenerate_rtol * top) dec += a[k] * a[k] / lam[k];
+            else gflat += a[k] * a[k];
+            meanl += fabs(lam[k]);
+        }
+        meanl /= DD;
+        tol = o.decrement_rtol * fabs(cur->F);
+        if (o.decrement_atol * meanl > tol) tol = o.decrement_atol * meanl;
+        if (gn == 0.0 || (0.5 * dec <= tol && gflat <= tol * top)) {
+            status = NEC_CONVERGED_DECREMENT;
+            it -= 1;
+            break;
+        }
+        trust_region_step(cur->g, lam, Q, radius, p);
+        for (i = 0; i < DD; ++i) {
+            double hp = 0.0;
+            for (k = 0; k < DD; ++k) hp += cur->H[i * DD + k] * p[k];
+            gp += cur->g[i] * p[i];
+            pHp += p[i] * hp;
+        }
+        pred = -(gp + 0.5 * pHp);
+        manifold_exp(cur->R, cur->P, p, nxt->R, nxt->P);
+        rc = evaluate_point(n, x, D, mask, &o, nxt);
+        if (rc) { free(cur); free(nxt); out->status = rc; return rc; }
+        actual = cur->F - nxt->F;
+        rho = pred > 0.0 ? actual / pred : (actual >= 0.0 ? 1.0 : -1.0);
+        pn = norm(p, DD);
+        if (rho < 0.25) radius = 0.25 * pn;
+        else if (rho > 0.75 && pn >= 0.99 * radius) {
+            radius = 2.0 * radius;
+            if (radius > o.max_radius) radius = o.max_radius;
+        }
+        if (rho > o.eta && isfinite(nxt->F)) {
+            nec_point *tmp = cur; cur = nxt; nxt = tmp;
+            if (pn <= o.step_tol) { status = NEC_CONVERGED_STEP; break; }
+        }
+        if (radius < o.step_tol) {
+            double lim = tol > 1e-300 ? tol : 1e-300;
+            status = pred <= lim * 1e3 ? NEC_CONVERGED_STEP : NEC_TRUST_REGION_COLLAPSED;
+            break;
+        }
+    }
+    if (it > o.max_iterations) it = o.max_iterations;
+    if (o.max_iterations < 1) it = 0;
+    for (i = 0; i < M - 1; ++i) {
+        memcpy(out->R[i], cur->R + 9 * i, 9 * sizeof(double));
+        memcpy(out->p[i], cur->P + 3 * i, 3 * sizeof(double));
+    }
+    out->value = cur->F;
+    memcpy(out->gradient, cur->g, sizeof(out->gradient));
+    memcpy(out->hessian, cur->H, sizeof(out->hessian));
+    out->iterations = it;
+    out->status = status;
+    out->history_length = hl;
+    out->message[0] = '\0';
+    free(cur);
+    free(nxt);
+    return status;
+}
+
+/* ------------------------------------------------------------------ constraint selection */
+
+/* lambda_min / lambda_max of the diagonally scaled G restricted to the constraints in w:
+ * nec_casadi.constraints._masked_rcond / reciprocal_condition. */
+static double masked_rcond(const double *G, const double *w)
+{
+    int idx[L], nk = 0, a, b;
+    double C[DD * DD], lam[DD], Qw[DD * DD], d[L], rc;
+    for (a = 0; a < L; ++a) if (w[a] != 0.0) idx[nk++] = a;
+    if (nk == 0) return 0.0;
+    for (a = 0; a < nk; ++a) {
+        double g = G[idx[a] * L + idx[a]];
+        d[a] = sqrt(g > 0.0 ? g : 0.0);
+        if (d[a] <= 1e-300) return 0.0;
+    }
+    for (a = 0; a < nk; ++a)
+        for (b = 0; b < nk; ++b) C[a * nk + b] = G[idx[a] * L + idx[b]] / d[a] / d[b];
+    nec_eigh(nk, C, lam, Qw);
+    rc = (lam[0] > 0.0 ? lam[0] : 0.0) / (lam[nk - 1] > 1e-300 ? lam[nk - 1] : 1e-300);
+    return rc;
+}
+
+int nec_select_constraints(int n, const double *x, const double *D, const double *R,
+                           const double *P, double threshold, double *mask, nec_result *out)
+{
+    eval_ws *ws = (eval_ws *)malloc(sizeof(eval_ws));
+    unsigned char *singular = (unsigned char *)malloc(n > 0 ? (size_t)n : 1);
+    double aj[3 * L], ak[3 * L], b[L], G[L * L], ones[L];
+    int i, l, nsing = 0, order[L], no = 0, degenerate;
+    if (!ws || !singular) { free(ws); free(singular); return NEC_ERR_MEMORY; }
+    pairs_of(ws->pj, ws->pk);
+    call_jets(R, P, ws->e, ws->Ju);
+    for (l = 0; l < L; ++l) ones[l] = 1.0;
+    for (l = 0; l < L; ++l) if (ws->pk[l] == ws->pj[l] + 1) order[no++] = l;
+    for (l = 0; l < L; ++l) if (ws->pk[l] == ws->pj[l] + 2) order[no++] = l;
+    for (i = 0; i < n; ++i) {
+        point_grammian(ws, x + (size_t)3 * M * i, D, ones, aj, ak, b, G);
+        singular[i] = masked_rcond(G, ones) < threshold;
+        nsing += singular[i];
+        for (l = 0; l < L; ++l) mask[(size_t)L * i + l] = 1.0;
+    }
+    degenerate = n > 0 && 2 * nsing >= n;
+    out->points_left_out = out->points_reduced = 0;
+    out->degenerate_configuration = degenerate;
+    for (i = 0; i < n; ++i) {
+        double keep[L], trial[L];
+        int q, kept = 0;
+        if (!singular[i]) continue;
+        if (!degenerate) {
+            for (l = 0; l < L; ++l) mask[(size_t)L * i + l] = 0.0;
+            out->points_left_out++;
+            continue;
+        }
+        point_grammian(ws, x + (size_t)3 * M * i, D, ones, aj, ak, b, G);
+        for (l = 0; l < L; ++l) keep[l] = 0.0;
+        for (q = 0; q < no; ++q) {
+            memcpy(trial, keep, sizeof(keep));
+            trial[order[q]] = 1.0;
+            if (masked_rcond(G, trial) >= threshold) { memcpy(keep, trial, sizeof(keep)); ++kept; }
+        }
+        if (kept == 0) out->points_left_out++; else out->points_reduced++;
+        for (l = 0; l < L; ++l) mask[(size_t)L * i + l] = keep[l];
+    }
+    out->points_used = n - out->points_left_out;
+    free(ws);
+    free(singular);
+    return 0;
+}
+
+/* ------------------------------------------------------------------ from pixels */
+
+static int fail(nec_result *out, int code, const char *msg, int view)
+{
+    out->status = code;
+    if (view >= 0) snprintf(out->message, sizeof(out->message), "%s (view %d)", msg, view + 1);
+    else snprintf(out->message, sizeof(out->message), "%s", msg);
+    return code;
+}
+
+/* K validated as nec_casadi.tracks.check_K; x = K^-1 [u v 1]; D_j = diag(K2^-1 K2^-T, 0). */
+int nec_solve(int n, const double *K, const double *uv, const double *R0, const double *p0,
+              const nec_options *opt, nec_result *out)
+{
+    nec_options o;
+    double Kn[9 * M], D[9 * M], *x, *mask, nP = 0.0;
+    int i, j, a, b, rc;
+    memset(out, 0, sizeof(*out));
+    if (opt) o = *opt; else nec_default_options(&o);
+    if (n < 1) return fail(out, NEC_ERR_INPUT, "no points", -1);
+    for (j = 0; j < M; ++j) {
+        const double *Kj = K + 9 * j;
+        double det, k22 = Kj[8];
+        if (!all_finite(Kj, 9)) return fail(out, NEC_ERR_CALIBRATION, "K has NaN or infinite entries", j);
+        det = Kj[0] * (Kj[4] * Kj[8] - Kj[5] * Kj[7]) - Kj[1] * (Kj[3] * Kj[8] - Kj[5] * Kj[6])
+            + Kj[2] * (Kj[3] * Kj[7] - Kj[4] * Kj[6]);
+        if (fabs(k22) < 1e-12 || fabs(det) < 1e-12 * fmax(1.0, fabs(Kj[0] * Kj[4])))
+            return fail(out, NEC_ERR_CALIBRATION, "K is singular", j);
+        for (i = 0; i < 9; ++i) Kn[9 * j + i] = Kj[i] / k22;
+        if (fabs(Kn[9 * j + 3]) > 1e-9 || fabs(Kn[9 * j + 6]) > 1e-9 || fabs(Kn[9 * j + 7]) > 1e-9)
+            return fail(out, NEC_ERR_CALIBRATION, "K is not upper triangular", j);
+    }
+    for (i = 0; i < M - 1; ++i) {
+        const double *Ri = R0 + 9 * i;
+        double dev = 0.0, det;
+        if (!all_finite(Ri, 9) || !all_finite(p0 + 3 * i, 3))
+            return fail(out, NEC_ERR_INPUT, "initial motion has NaN or infinite entries", i);
+        for (a = 0; a < 3; ++a)
+            for (b = 0; b < 3; ++b) {
+                double s = 0.0;
+                int c;
+                for (c = 0; c < 3; ++c) s += Ri[3 * c + a] * Ri[3 * c + b];
+                dev = fmax(dev, fabs(s - (a == b ? 1.0 : 0.0)));
+            }
+        det = Ri[0] * (Ri[4] * Ri[8] - Ri[5] * Ri[7]) - Ri[1] * (Ri[3] * Ri[8] - Ri[5] * Ri[6])
+            + Ri[2] * (Ri[3] * Ri[7] - Ri[4] * Ri[6]);
+        if (dev > 1e-6 || det < 0.0)
+            return fail(out, NEC_ERR_INPUT, "initial rotation is not a rotation matrix", i);
+        for (a = 0; a < 3; ++a) nP += p0[3 * i + a] * p0[3 * i + a];
+    }
+    if (!(nP > 0.0)) return fail(out, NEC_ERR_INPUT, "initial motion has zero translation", -1);
+    if (!all_finite(uv, 2 * M * n))
+        return fail(out, NEC_ERR_INPUT, "pixel coordinates have NaN or infinite entries", -1);
+    x = (double *)malloc(sizeof(double) * (size_t)3 * M * n);
+    mask = (double *)malloc(sizeof(double) * (size_t)L * n);
+    if (!x || !mask) { free(x); free(mask); return fail(out, NEC_ERR_MEMORY, "out of memory", -1); }
+    for (j = 0; j < M; ++j) {
+        const double *k = Kn + 9 * j;
+        double fx = k[0], s = k[1], fy = k[4];
+        /* K2^-1 = [[1/fx, -s/(fx fy)], [0, 1/fy]] */
+        double i00 = 1.0 / fx, i01 = -s / (fx * fy), i11 = 1.0 / fy;
+        for (a = 0; a < 9; ++a) D[9 * j + a] = 0.0;
+        D[9 * j + 0] = i00 * i00 + i01 * i01;
+        D[9 * j + 1] = D[9 * j + 3] = i01 * i11;
+        D[9 * j + 4] = i11 * i11;
+        for (i = 0; i < n; ++i) {
+            double u = uv[(size_t)2 * M * i + 2 * j], v = uv[(size_t)2 * M * i + 2 * j + 1];
+            double y1 = (v - k[5]) / fy, y0 = (u - k[2] - s * y1) / fx;
+            x[(size_t)3 * M * i + 3 * j] = y0;
+            x[(size_t)3 * M * i + 3 * j + 1] = y1;
+            x[(size_t)3 * M * i + 3 * j + 2] = 1.0;
+        }
+    }
+    {
+        double P[NP];
+        for (i = 0; i < NP; ++i) P[i] = p0[i] / sqrt(nP);
+        rc = nec_select_constraints(n, x, D, R0, P, o.grammian_threshold, mask, out);
+    }
+    if (rc == 0) {
+        nec_result sel = *out;
+        rc = nec_newton(n, x, D, mask, R0, p0, &o, out, NULL);
+        out->points_used = sel.points_used;
+        out->points_left_out = sel.points_left_out;
+        out->points_reduced = sel.points_reduced;
+        out->degenerate_configuration = sel.degenerate_configuration;
+    } else fail(out, rc, "out of memory", -1);
+    free(x);
+    free(mask);
+    return rc;
+}

@@ -1,0 +1,129 @@
+/*
+ * nec_solver.h: motion estimation from m views by the normalized epipolar
+ * constraint F_n (Ma, Vidal, Hsu, Sastry 2001, eq. 4.18), minimized by a
+ * Riemannian Newton method with a trust region on SO(3)^(m-1) x S^(3m-4).
+ *
+ * C99, standard library and libm only.  The number of views NEC_M is fixed at
+ * generation time (nec_config.h); the number of points n is a run-time
+ * argument and the code size does not depend on it.
+ *
+ * Conventions
+ *   - motion i (0-based, i = 0..m-2) maps frame i to frame i+1:
+ *     q_{i+1} = R_i q_i + p_i (the paper's R_{i+1,i}, p_{i+1,i});
+ *   - rotations are 3x3 row-major (9 doubles each), translations 3 doubles;
+ *   - the stacked translation P = [p_0; ...; p_{m-2}] has unit norm on output
+ *     (the overall scale is not observable);
+ *   - K of view j is 3x3 row-major, upper triangular [[fx,s,cx],[0,fy,cy],[0,0,1]];
+ *   - pixel coordinates of point i: uv[i*2m + 2j], uv[i*2m + 2j + 1] for view j;
+ *   - tangent coordinates delta = (omega_0, ..., omega_{m-2}, c) with
+ *     R_i <- R_i exp(hat(omega_i)) and P <- sphere geodesic along V c, V the
+ *     Householder basis of P's orthogonal complement (nec_casadi.manifold);
+ *     gradient and Hessian are given in these coordinates (NEC_D = 6m-7).
+ *
+ * Status codes (>= 0, the names of nec_casadi.newton):
+ *   0 converged_decrement, 1 converged_step, 2 max_iterations,
+ *   3 trust_region_collapsed, 4 non_finite.
+ * Error codes (< 0): see NEC_ERR_*; nec_result.message says what was wrong.
+ */
+#ifndef NEC_SOLVER_H
+#define NEC_SOLVER_H
+
+#include "nec_config.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define NEC_CONVERGED_DECREMENT 0
+#define NEC_CONVERGED_STEP 1
+#define NEC_MAX_ITERATIONS 2
+#define NEC_TRUST_REGION_COLLAPSED 3
+#define NEC_NON_FINITE 4
+
+#define NEC_ERR_INPUT (-1)       /* bad counts, NaN / inf, not a rotation, zero translation */
+#define NEC_ERR_CALIBRATION (-2) /* singular or non-upper-triangular K */
+#define NEC_ERR_MEMORY (-3)      /* malloc failed */
+
+/* Loss applied to each point's term t_i (nec_casadi.cost): rho(t) summed. */
+#define NEC_LOSS_TRIVIAL 0
+#define NEC_LOSS_HUBER 1
+#define NEC_LOSS_CAUCHY 2
+
+/* Stopping rules and trust-region parameters (defaults of nec_casadi.newton.NewtonOptions). */
+typedef struct {
+    int max_iterations;     /* 100 */
+    double decrement_rtol;  /* 1e-13: predicted decrease <= rtol * F */
+    double decrement_atol;  /* 1e-24: ... or <= atol * mean |Hessian eigenvalue| */
+    double step_tol;        /* 1e-12: step norm */
+    double initial_radius;  /* 0.3 */
+    double max_radius;      /* 1.5 */
+    double eta;             /* 1e-4: accept a step when actual/predicted > eta */
+    double degenerate_rtol; /* 1e-7: eigenvalue below rtol * max is a flat direction */
+    double grammian_threshold; /* 1e-9: reciprocal condition of the scaled Grammian (nec_solve only) */
+    int loss;               /* NEC_LOSS_TRIVIAL */
+    double loss_scale;      /* 1.0 */
+} nec_options;
+
+typedef struct {
+    double R[NEC_M - 1][9];   /* rotations, row-major */
+    double p[NEC_M - 1][3];   /* translations, unit stacked norm */
+    double value;             /* F_n at the result */
+    double gradient[NEC_D];   /* Riemannian gradient (tangent coordinates) */
+    double hessian[NEC_D * NEC_D]; /* exact Riemannian Hessian, row-major */
+    int iterations;
+    int status;               /* NEC_CONVERGED_* ... or NEC_ERR_* */
+    int history_length;       /* entries written to the history buffer, if any */
+    int points_used;          /* points with at least one constraint (nec_solve) */
+    int points_left_out;      /* points with a singular Grammian, left out */
+    int points_reduced;       /* points using a reduced constraint set */
+    int degenerate_configuration; /* 1 when most points had a singular Grammian */
+    char message[160];        /* what went wrong, for error codes */
+} nec_result;
+
+/* Defaults of nec_casadi.newton.NewtonOptions. */
+void nec_default_options(nec_options *opt);
+
+/* Name of a status or error code ("converged_decrement", ..., "input_error"). */
+const char *nec_status_name(int status);
+
+/*
+ * The whole pipeline from pixels: calibrated points x = K^-1 [u v 1], pixel
+ * noise metric D_j = diag(K2^-1 K2^-T, 0) (nec_casadi.tracks.noise_metric
+ * "pixel"), per-point constraint masks chosen at the initial motion as
+ * nec_casadi.constraints.select_constraints does, then Riemannian Newton.
+ * K: NEC_M * 9, uv: n * 2 * NEC_M, R0: (NEC_M-1) * 9, p0: (NEC_M-1) * 3.
+ * opt may be NULL (defaults).  Returns the status (>= 0) or an error code (< 0).
+ */
+int nec_solve(int n, const double *K, const double *uv, const double *R0, const double *p0,
+              const nec_options *opt, nec_result *out);
+
+/*
+ * Lower level: fixed calibrated points x (n * 3 * NEC_M, point-major, view
+ * blocks of 3), metric blocks D (NEC_M * 9, row-major) and constraint masks
+ * (n * NEC_L of 0/1, constraint order of (4.8)).
+ */
+
+/* F_n value, gradient (NEC_D) and Hessian (NEC_D^2, row-major) at (R, P);
+ * any of gradient, hessian, terms (n, unweighted t_i) may be NULL.
+ * Returns 0, or NEC_ERR_MEMORY. */
+int nec_evaluate(int n, const double *x, const double *D, const double *mask, int loss,
+                 double loss_scale, const double *R, const double *P, double *value,
+                 double *gradient, double *hessian, double *terms);
+
+/* Riemannian Newton from (R0, p0) (p0 is normalized first).  history, if not
+ * NULL, receives up to 3 * max_iterations doubles (F, |g|, radius) per iteration. */
+int nec_newton(int n, const double *x, const double *D, const double *mask, const double *R0,
+               const double *p0, const nec_options *opt, nec_result *out, double *history);
+
+/* Per-point constraint masks at a motion (select_constraints of nec_casadi). */
+int nec_select_constraints(int n, const double *x, const double *D, const double *R,
+                           const double *P, double threshold, double *mask, nec_result *out);
+
+/* Symmetric eigen-decomposition (cyclic Jacobi): ascending lam, Q row-major with
+ * eigenvectors as columns.  A is dim x dim row-major, dim <= NEC_D. */
+void nec_eigh(int dim, const double *A, double *lam, double *Q);
+
+#ifdef __cplusplus
+}
+#endif
+#endif

@@ -1,0 +1,227 @@
+"""The C backend: the generated C solver (codegen/) compiled on first use and loaded by ctypes.
+
+``CNormalizedEpipolarCost`` has the interface of
+:class:`nec_casadi.cost.NormalizedEpipolarCost` (``.manifold``,
+``.evaluate(point)`` -> :class:`~nec_casadi.cost.Evaluation`, ``.value``,
+``.terms``) so :func:`nec_casadi.newton.riemannian_newton` runs on it
+unchanged; :func:`solve_c` runs the whole Riemannian Newton iteration in C.
+
+The shared library is built per number of views M (and compiler flags) with
+``gcc -O2`` into the user cache folder (``$NEC_CACHE_DIR``, else
+``$XDG_CACHE_HOME/nec-casadi``, else ``~/.cache/nec-casadi``), keyed by a hash
+of the generator, its templates and the CasADi version, so a change of either
+rebuilds.  The build writes to a temporary name and renames, so concurrent
+first uses cannot load a half-written library.
+
+References: paper eq. 4.18, 5.10-5.15; Section 5 (Riemannian Newton).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+
+from .cost import Evaluation
+from .errors import InputError, SolverError
+from .manifold import MotionManifold
+from .motion import Motion
+from .newton import NewtonOptions, NewtonResult
+
+LOSSES = {"trivial": 0, "huber": 1, "cauchy": 2}
+STATUS = {
+    0: "converged_decrement", 1: "converged_step", 2: "max_iterations",
+    3: "trust_region_collapsed", 4: "non_finite",
+}
+DEFAULT_CFLAGS = ("-O2",)
+_dbl = ctypes.POINTER(ctypes.c_double)
+
+
+def cache_dir() -> Path:
+    """Where compiled solvers are kept (env NEC_CACHE_DIR overrides)."""
+    if os.environ.get("NEC_CACHE_DIR"):
+        return Path(os.environ["NEC_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "nec-casadi"
+
+
+def compiler() -> str:
+    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+    if not cc:
+        raise SolverError("the C backend needs a C compiler (gcc) on PATH")
+    return cc
+
+
+def build_library(m: int, cflags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
+    """Generate and compile the solver for ``m`` views (cached); the .so path."""
+    from codegen.generate import generate, source_fingerprint
+
+    key = hashlib.sha256(repr((m, cflags, source_fingerprint())).encode()).hexdigest()[:16]
+    target_dir = cache_dir() / f"m{m}-{key}"
+    lib = target_dir / f"libnec_m{m}.so"
+    if lib.exists():
+        return lib
+    target_dir.mkdir(parents=True, exist_ok=True)
+    src = Path(tempfile.mkdtemp(prefix="build-", dir=target_dir))
+    generate(m, src, command=f"nec_casadi.c_backend.build_library({m}, {cflags!r})")
+    tmp = src / lib.name
+    cmd = [compiler(), *cflags, "-std=c99", "-fPIC", "-shared", "-o", str(tmp),
+           str(src / "nec_solver.c"), str(src / "nec_kernels.c"), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise SolverError(f"compiling the C solver failed: {proc.stderr.strip()[:400]}")
+    tmp.replace(lib)
+    shutil.rmtree(src, ignore_errors=True)
+    return lib
+
+
+class _Options(ctypes.Structure):
+    _fields_ = [
+        ("max_iterations", ctypes.c_int), ("decrement_rtol", ctypes.c_double),
+        ("decrement_atol", ctypes.c_double), ("step_tol", ctypes.c_double),
+        ("initial_radius", ctypes.c_double), ("max_radius", ctypes.c_double),
+        ("eta", ctypes.c_double), ("degenerate_rtol", ctypes.c_double),
+        ("grammian_threshold", ctypes.c_double), ("loss", ctypes.c_int),
+        ("loss_scale", ctypes.c_double),
+    ]
+
+
+@cache
+def _result_type(m: int):
+    d = 6 * m - 7
+    return type(f"_Result{m}", (ctypes.Structure,), {"_fields_": [
+        ("R", ctypes.c_double * 9 * (m - 1)), ("p", ctypes.c_double * 3 * (m - 1)),
+        ("value", ctypes.c_double), ("gradient", ctypes.c_double * d),
+        ("hessian", ctypes.c_double * (d * d)), ("iterations", ctypes.c_int),
+        ("status", ctypes.c_int), ("history_length", ctypes.c_int),
+        ("points_used", ctypes.c_int), ("points_left_out", ctypes.c_int),
+        ("points_reduced", ctypes.c_int), ("degenerate_configuration", ctypes.c_int),
+        ("message", ctypes.c_char * 160),
+    ]})
+
+
+@cache
+def load_library(m: int, cflags: tuple[str, ...] = DEFAULT_CFLAGS) -> ctypes.CDLL:
+    """The compiled solver for ``m`` views, with argument types declared."""
+    lib = ctypes.CDLL(str(build_library(m, cflags)))
+    Res = ctypes.POINTER(_result_type(m))
+    Opt = ctypes.POINTER(_Options)
+    c_int, c_double = ctypes.c_int, ctypes.c_double
+    lib.nec_evaluate.argtypes = [c_int, _dbl, _dbl, _dbl, c_int, c_double, _dbl, _dbl, _dbl, _dbl, _dbl, _dbl]
+    lib.nec_newton.argtypes = [c_int, _dbl, _dbl, _dbl, _dbl, _dbl, Opt, Res, _dbl]
+    lib.nec_solve.argtypes = [c_int, _dbl, _dbl, _dbl, _dbl, Opt, Res]
+    lib.nec_select_constraints.argtypes = [c_int, _dbl, _dbl, _dbl, _dbl, c_double, _dbl, Res]
+    lib.nec_eigh.argtypes = [c_int, _dbl, _dbl, _dbl]
+    for f in (lib.nec_evaluate, lib.nec_newton, lib.nec_solve, lib.nec_select_constraints):
+        f.restype = c_int
+    lib.nec_eigh.restype = None
+    return lib
+
+
+def _ptr(a: np.ndarray | None):
+    return None if a is None else a.ctypes.data_as(_dbl)
+
+
+def _c(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=float)
+
+
+def _options(options: NewtonOptions | None, loss: str, loss_scale: float, threshold: float = 1e-9):
+    o = options or NewtonOptions()
+    if loss not in LOSSES:
+        raise InputError(f"unknown loss {loss!r} (use {', '.join(LOSSES)})")
+    return _Options(o.max_iterations, o.decrement_rtol, o.decrement_atol, o.step_tol, o.initial_radius,
+                    o.max_radius, o.eta, o.degenerate_rtol, threshold, LOSSES[loss], float(loss_scale))
+
+
+class CNormalizedEpipolarCost:
+    """F_n(R, P) = sum_i rho(t_i) evaluated by the compiled C kernels.
+
+    Same arguments and results as :class:`nec_casadi.cost.NormalizedEpipolarCost`:
+    x (n, m, 3) calibrated points, D (m, 3, 3) metric blocks, mask (n, 2m-3).
+    References: paper eq. 4.18, 5.10-5.12.
+    """
+
+    def __init__(self, x, D, mask, loss: str = "trivial", loss_scale: float = 1.0):
+        x = np.asarray(x, float)
+        self.n, self.m = x.shape[0], x.shape[1]
+        self.manifold = MotionManifold(self.m)
+        if loss not in LOSSES:
+            raise InputError(f"unknown loss {loss!r} (use {', '.join(LOSSES)})")
+        self.loss, self.loss_scale = loss, float(loss_scale)
+        self.X = _c(np.where(np.isfinite(x), x, 0.0).reshape(self.n, 3 * self.m))
+        self.D = _c(np.asarray(D, float).reshape(self.m, 9))
+        self.mask = _c(np.asarray(mask, float).reshape(self.n, 2 * self.m - 3))
+        self.lib = load_library(self.m)
+
+    def _call(self, point: Motion, derivs: bool):
+        d = 6 * self.m - 7
+        R = _c(point.rotations.reshape(-1))
+        P = _c(point.stacked_translation)
+        val = np.zeros(1)
+        g = np.zeros(d) if derivs else None
+        H = np.zeros((d, d)) if derivs else None
+        t = np.zeros(self.n)
+        rc = self.lib.nec_evaluate(self.n, _ptr(self.X), _ptr(self.D), _ptr(self.mask), LOSSES[self.loss],
+                                   self.loss_scale, _ptr(R), _ptr(P), _ptr(val), _ptr(g), _ptr(H), _ptr(t))
+        if rc != 0:
+            raise SolverError(f"C evaluation failed ({STATUS.get(rc, rc)})")
+        return float(val[0]), g, H, t
+
+    def terms(self, point: Motion) -> np.ndarray:
+        return self._call(point, False)[3]
+
+    def value(self, point: Motion) -> float:
+        return self._call(point, False)[0]
+
+    def evaluate(self, point: Motion) -> Evaluation:
+        """Value, Riemannian gradient and exact Hessian in basis coordinates (5.10-5.12)."""
+        F, g, H, t = self._call(point, True)
+        return Evaluation(F, g, H, t)
+
+    def gradient(self, point: Motion) -> np.ndarray:
+        return self.evaluate(point).gradient
+
+    def hessian(self, point: Motion) -> np.ndarray:
+        return self.evaluate(point).hessian
+
+
+def _motion_of(res, m: int) -> Motion:
+    R = np.array(res.R, dtype=float).reshape(m - 1, 3, 3)
+    p = np.array(res.p, dtype=float).reshape(m - 1, 3)
+    return Motion(R, p)
+
+
+def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, loss: str = "trivial",
+            loss_scale: float = 1.0) -> NewtonResult:
+    """The whole Riemannian Newton iteration (nec_casadi.newton) in C.
+
+    Same arguments as ``riemannian_newton(NormalizedEpipolarCost(x, D, mask, loss, loss_scale),
+    initial, options)`` and the same result type.  References: paper Section 5.
+    """
+    x = np.asarray(x, float)
+    n, m = x.shape[0], x.shape[1]
+    d = 6 * m - 7
+    lib = load_library(m)
+    opt = _options(options, loss, loss_scale)
+    res = _result_type(m)()
+    X = _c(np.where(np.isfinite(x), x, 0.0).reshape(n, 3 * m))
+    Dc = _c(np.asarray(D, float).reshape(m, 9))
+    W = _c(np.asarray(mask, float).reshape(n, 2 * m - 3))
+    hist = np.zeros(3 * max(opt.max_iterations, 1))
+    rc = lib.nec_newton(n, _ptr(X), _ptr(Dc), _ptr(W), _ptr(_c(initial.rotations.reshape(-1))),
+                        _ptr(_c(initial.stacked_translation)), ctypes.byref(opt), ctypes.byref(res),
+                        _ptr(hist))
+    if rc < 0:
+        raise InputError(res.message.decode() or f"C solver error {rc}")
+    history = tuple(tuple(float(v) for v in hist[3 * i: 3 * i + 3]) for i in range(res.history_length))
+    H = np.array(res.hessian, dtype=float).reshape(d, d)
+    return NewtonResult(_motion_of(res, m), float(res.value), np.array(res.gradient, dtype=float), H,
+                        int(res.iterations), STATUS[int(res.status)], history)
