@@ -193,14 +193,15 @@ def compare_methods(
 
 def _consistency_notes(out: dict, meas: Measurements, con) -> list:
     notes = []
-    if "constrained" in out and "normalized" in out and out["constrained"].objective > 0:
+    significant = 1e-12 * meas.observations
+    if "constrained" in out and "normalized" in out and out["constrained"].objective > significant:
         ratio = out["normalized"].objective / out["constrained"].objective
         notes.append(f"F_n / constrained optimum = {ratio:.4f} (first order: 4)")
     if "constrained" in out and "bundle" in out:
         c, b = out["constrained"], out["bundle"]
         rel = abs(c.objective - b.objective) / max(abs(b.objective), 1e-300)
         rot = max(rotation_error_deg(Ra, Rb) for Ra, Rb in zip(c.motion.rotations, b.motion.rotations))
-        if b.objective > 1e-20 and (rel > AGREE_OBJECTIVE_RTOL or rot > AGREE_ROTATION_DEG):
+        if b.objective > significant and (rel > AGREE_OBJECTIVE_RTOL or rot > AGREE_ROTATION_DEG):
             bad = inconsistent_corrections(meas, con.corrected, con.motion)
             where = (f"; x~ of point(s) {list(bad)} is not the projection of any 3D point (a point near "
                      "the plane of three camera centres, where (4.4) is not sufficient)") if bad else ""

@@ -33,6 +33,11 @@ from .objective import essential_4_2, essential_5_14
 from .tracks import Tracks, noise_metric
 
 SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+# Ipopt's "the search direction is becoming too small; the problem may be solved to the
+# best possible precision": typical on zero-residual (noise-free) data.  Counted as
+# converged only when the constraints hold to FEASIBILITY_TOL.
+STALLED = "Search_Direction_Becomes_Too_Small"
+FEASIBILITY_TOL = 1e-8
 
 
 @dataclass(frozen=True)
@@ -178,10 +183,11 @@ class IpoptRun:
     iterations: int
     time_s: float
     status: str
+    violation: float = float("nan")  # max |g| at the returned point
 
     @property
     def converged(self) -> bool:
-        return self.status in SUCCESS
+        return self.status in SUCCESS or (self.status == STALLED and self.violation <= FEASIBILITY_TOL)
 
 
 def run_ipopt(name: str, nlp: dict, x0: np.ndarray, ng: int, options: IpoptOptions) -> IpoptRun:
@@ -193,14 +199,15 @@ def run_ipopt(name: str, nlp: dict, x0: np.ndarray, ng: int, options: IpoptOptio
         stats = solver.stats()
         x = np.array(sol["x"]).ravel()
         f = float(sol["f"])
+        viol = float(np.max(np.abs(np.array(sol["g"])))) if ng else 0.0
         status = str(stats.get("return_status", "unknown"))
         iters = int(stats.get("iter_count", -1))
     except RuntimeError as exc:
-        x, f, iters = np.asarray(x0, float), float("nan"), 0
+        x, f, iters, viol = np.asarray(x0, float), float("nan"), 0, float("nan")
         status = "ipopt_error: " + str(exc).strip().splitlines()[-1][:160]
     if not (np.all(np.isfinite(x)) and np.isfinite(f)) and status in SUCCESS:
         status = "non_finite"
-    return IpoptRun(x, f, iters, time.perf_counter() - t0, status)
+    return IpoptRun(x, f, iters, time.perf_counter() - t0, status, viol)
 
 
 @dataclass(frozen=True)

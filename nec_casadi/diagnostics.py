@@ -136,6 +136,7 @@ class SensitivityReport:
 
     eigenvalues: np.ndarray
     near_null: tuple[str, ...]  # motion-term names of near-null directions
+    weakest: str  # motion-term name of the lowest-curvature direction
     sigma: float  # noise std estimated from the residual (metric units)
     dof: int  # N - d
     covariance: np.ndarray  # (d, d) in tangent coordinates (pseudo-inverse if near-null)
@@ -150,6 +151,7 @@ class SensitivityReport:
             "hessian_eigenvalues": self.eigenvalues.tolist(),
             "condition": float(self.eigenvalues[-1] / self.eigenvalues[0]) if self.eigenvalues[0] > 0 else None,
             "near_null_directions": list(self.near_null),
+            "weakest_direction": self.weakest,
             "sigma": self.sigma,
             "dof": self.dof,
             "covariance_formula": "Cov = 8 sigma^2 H^-1 (F_n = 4 x first-order reprojection error), "
@@ -221,4 +223,5 @@ def sensitivity_report(
         status = "near_null_directions"
     else:
         status = "ok"
-    return SensitivityReport(lam, names, sigma, dof, cov, rot, tra, sc, status)
+    weakest = name_direction(Q[:, 0], m, motion.stacked_translation)
+    return SensitivityReport(lam, names, weakest, sigma, dof, cov, rot, tra, sc, status)
