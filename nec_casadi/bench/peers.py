@@ -18,6 +18,10 @@ refinement objective).
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+
 import numpy as np
 
 from ..initialization import relative_scale
@@ -200,7 +204,8 @@ def pycolmap_bundle(trial: Trial, initial: Motion | None = None) -> tuple[Motion
     opts.refine_extra_params = False
     opts.print_summary = False
     opts.ceres.solver_options.num_threads = 1
-    pycolmap.bundle_adjustment(rec, opts)
+    with _quiet_stderr():
+        pycolmap.bundle_adjustment(rec, opts)
     poses = []
     for j in range(trial.tracks.m):
         T = rec.image(j + 1).cam_from_world()
@@ -214,11 +219,16 @@ def pycolmap_bundle(trial: Trial, initial: Motion | None = None) -> tuple[Motion
     return Motion(np.array(rot), np.array(tra)).normalized(), "ok"
 
 
-def quiet_pycolmap() -> None:
-    """Silence COLMAP's glog lines on stderr (best effort)."""
+@contextlib.contextmanager
+def _quiet_stderr():
+    """Hide COLMAP's unconditional glog lines (written to fd 2) during one call."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    null = os.open(os.devnull, os.O_WRONLY)
     try:
-        import pycolmap
-
-        pycolmap.logging.minloglevel = 2
-    except Exception:  # noqa: BLE001 - optional cosmetics
-        pass
+        os.dup2(null, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)

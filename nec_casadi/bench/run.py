@@ -1,7 +1,8 @@
 """Run the benchmark: every method on every trial of every case, timed and scored.
 
 Timing: each method is called once untimed on the first trial of a case
-(compilation, caches), then ``repeats`` times per trial; the time of a trial is
+(compilation, caches), then ``repeats`` times per trial (fewer once a trial's
+repeats took over 2 s); the time of a trial is
 the median of its repeats and the case's ``time_s_median`` the median over
 trials.  Accuracy: per-pair Section 6.1 errors pooled over trials (median and
 mean), reprojection RMS of the optimally re-triangulated structure (median over
@@ -60,6 +61,7 @@ METHODS = (
            "pycolmap.bundle_adjustment over all views from the shared start"),
 )
 METHOD_NAMES = tuple(m.name for m in METHODS)
+SLOW_S = 2.0  # stop repeating a trial once its repeats took this long
 
 
 @dataclass(frozen=True)
@@ -79,6 +81,8 @@ def run_trial(method: Method, trial: Trial, repeats: int, reference) -> TrialOut
         t0 = time.perf_counter()
         result = method.solve(trial)
         times.append(time.perf_counter() - t0)
+        if sum(times) > SLOW_S:  # slow solvers: fewer repeats, the noise is relatively small
+            break
     motion, status = result
     tr = trial.tracks
     rms = reprojection_rms_px(tr.points, tr.K, trial.x, motion) if tr.K is not None else float("nan")
@@ -124,41 +128,50 @@ def unavailable_row(case: BenchCase, method: Method, reason: str) -> dict:
 
 
 def run_case(case: BenchCase, methods, repeats: int, log=None) -> list[dict]:
-    """All methods on all trials of one case; rows in the order of ``methods``."""
+    """All methods on all trials of one case; rows in the order of ``methods``.
+
+    Trials are the outer loop and methods the inner one, so that a change of
+    machine load during the run affects all methods alike.
+    """
     try:
         trials = case_trials(case)
+        reference = {t.seed: ours.nec_solve(t)[0] for t in trials}
     except NecError as exc:
-        return [unavailable_row(case, m, f"case data unavailable: {exc}") for m in methods]
-    reference = {}
-    try:
-        for t in trials:
-            reference[t.seed] = ours.nec_solve(t)[0]
-    except NecError as exc:
-        return [unavailable_row(case, m, f"case not solvable: {exc}") for m in methods]
-    rows = []
+        return [unavailable_row(case, m, f"case data unavailable or not solvable: {exc}")
+                for m in methods]
+    live, rows = [], {}
+    outcomes: dict[str, list] = {m.name: [] for m in methods}
+    failures: dict[str, list] = {m.name: [] for m in methods}
     for method in methods:
         reason = method.unavailable()
         if reason:
-            rows.append(unavailable_row(case, method, reason))
+            rows[method.name] = unavailable_row(case, method, reason)
             continue
-        outcomes, failures = [], []
         try:
             method.solve(trials[0])  # warm-up: compilation, caches
+            live.append(method)
         except Exception as exc:  # noqa: BLE001 - a peer failing must not stop the run
-            failures.append(f"error: {type(exc).__name__}: {exc}"[:200])
-        if not failures:
-            for t in trials:
-                try:
-                    outcomes.append(run_trial(method, t, repeats, reference[t.seed]))
-                except Exception as exc:  # noqa: BLE001
-                    failures.append(f"error: {type(exc).__name__}: {exc}"[:200])
-        rows.append(summarize(case, method, outcomes, failures))
-        if log:
-            r = rows[-1]
-            log(f"{case.name:>18} {method.name:<18} {_fmt(r.get('time_s_median'))} s  "
-                f"rot {_fmt(r.get('rotation_deg_median'))} deg")
-    _ratios(rows)
-    return rows
+            failures[method.name].append(_failure(exc))
+    for t in trials:
+        for method in live:
+            try:
+                outcomes[method.name].append(run_trial(method, t, repeats, reference[t.seed]))
+            except Exception as exc:  # noqa: BLE001
+                failures[method.name].append(_failure(exc))
+    out = []
+    for method in methods:
+        row = rows.get(method.name) or summarize(case, method, outcomes[method.name],
+                                                 failures[method.name])
+        out.append(row)
+        if log and row["status"] != "unavailable":
+            log(f"{case.name:>18} {method.name:<18} {_fmt(row.get('time_s_median'))} s  "
+                f"rot {_fmt(row.get('rotation_deg_median'))} deg")
+    _ratios(out)
+    return out
+
+
+def _failure(exc: Exception) -> str:
+    return f"error: {type(exc).__name__}: {exc}"[:200]
 
 
 def _fmt(v) -> str:
@@ -186,8 +199,10 @@ def machine() -> dict:
                     break
     except OSError:
         pass
+    load = os.getloadavg() if hasattr(os, "getloadavg") else None
     return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
-            "python": platform.python_version()}
+            "python": platform.python_version(),
+            "load_average_1min_at_start": round(load[0], 2) if load else None}
 
 
 def versions() -> dict:
@@ -211,14 +226,18 @@ def versions() -> dict:
 
 def run_benchmark(cases: list[BenchCase], methods=METHODS, repeats: int = 3, log=None) -> dict:
     """The issue's JSON document: machine, versions, results (and the issue's targets)."""
-    peers.quiet_pycolmap()
+    from .targets import targets
+
+    info = machine()
+    start = time.time()
     results = []
     for case in cases:
         results += run_case(case, methods, repeats, log)
-    from .targets import targets
-
+    if hasattr(os, "getloadavg"):
+        info["load_average_1min_at_end"] = round(os.getloadavg()[0], 2)
+    info["wall_time_s"] = round(time.time() - start, 1)
     return {
-        "machine": machine(), "versions": versions(), "repeats": repeats,
+        "machine": info, "versions": versions(), "repeats": repeats,
         "cases": [c.describe() for c in cases],
         "methods": {m.name: m.description for m in methods},
         "results": results, "targets": targets(results),
