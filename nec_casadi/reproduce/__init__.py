@@ -76,9 +76,9 @@ def reproduce_figure(name: str, trials: int | None = None, seed: int = 0, out: s
         files["json"] = out_dir / f"{stem}_summary.json"
         write_json(files["json"], summary)
         if plot:
-            from .plots import PLOTTERS
+            from .plots import save_plot
 
-            files["png"] = PLOTTERS[mod.FIGURE](summary, out_dir / f"{stem}.png")
+            files["png"] = save_plot(mod.FIGURE, summary, out_dir / f"{stem}.png")
     return FigureRun(mod.FIGURE, summary, tuple(results), files, wall, "failures" if failed else "ok")
 
 

@@ -72,9 +72,9 @@ def dask_client(scheduler):
 
 def run_dask(specs: list[TrialSpec], scheduler, progress: Progress | None = None) -> list[TrialResult]:
     """On a Dask distributed cluster at ``scheduler`` (an address like tcp://host:8786, or a cluster)."""
+    client = dask_client(scheduler)
     from dask.distributed import as_completed as dask_as_completed
 
-    client = dask_client(scheduler)
     try:
         chunks = _chunks(specs, CHUNK)
         futures = client.map(run_trials_serial, chunks, pure=False)

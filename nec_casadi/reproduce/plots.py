@@ -1,7 +1,8 @@
 """PNG plots of the reproduced Figures 6.2-6.4 (matplotlib, Agg backend), from the summaries.
 
-Each function takes the JSON summary of its figure and a path, writes the PNG
-atomically (temporary file + rename) and returns the path.
+``make_figure(figure, summary)`` builds the matplotlib Figure from the JSON
+summary of a figure; ``save_plot`` writes it as a PNG atomically (temporary
+file + rename).
 
 References: paper Figures 6.2, 6.3, 6.4.
 """
@@ -46,7 +47,7 @@ def _arr(v) -> np.ndarray:
     return np.array([np.nan if x is None else x for x in v], dtype=float)
 
 
-def plot_figure_6_2(summary: dict, path: Path) -> Path:
+def figure_6_2(summary: dict):
     """Mean error (line) and +-1 std (band) against noise, rotation and translation panels."""
     plt = _pyplot()
     noise = np.array(summary["noise_px"], dtype=float)
@@ -66,12 +67,10 @@ def plot_figure_6_2(summary: dict, path: Path) -> Path:
     fig.suptitle(f"Figure 6.2 reproduced: {summary['motions']}, T/R {summary['tr_ratio']:g}, "
                  f"{summary['points']} points, {summary['trials']} trials per noise level "
                  f"(seed {summary['seed']}; band: +-1 std)", fontsize=9)
-    path = _save(fig, path)
-    plt.close(fig)
-    return path
+    return fig
 
 
-def plot_figure_6_3(summary: dict, path: Path) -> Path:
+def figure_6_3(summary: dict):
     """Bars of mean rotation and translation error per axis combination; rectilinear hatched."""
     plt = _pyplot()
     combos = list(summary["combinations"])
@@ -96,12 +95,10 @@ def plot_figure_6_3(summary: dict, path: Path) -> Path:
     fig.suptitle(f"Figure 6.3 reproduced: three-view normalized epipolar constraint, "
                  f"{summary['noise_px']:g} px, T/R {summary['tr_ratio']:g}, {summary['trials']} "
                  f"trials each (* hatched: rectilinear; seed {summary['seed']})", fontsize=9)
-    path = _save(fig, path)
-    plt.close(fig)
-    return path
+    return fig
 
 
-def plot_figure_6_4(summary: dict, path: Path) -> Path:
+def figure_6_4(summary: dict):
     """Histograms of the estimated relative scale, rectilinear and generic, with the true scale."""
     plt = _pyplot()
     cases = summary["cases"]
@@ -128,9 +125,22 @@ def plot_figure_6_4(summary: dict, path: Path) -> Path:
         ax.legend(fontsize=8)
     fig.suptitle(f"Figure 6.4 reproduced: {summary['noise_px']:g} px, T/R {summary['tr_ratio']:g}, "
                  f"{summary['trials']} trials per case (seed {summary['seed']})", fontsize=9)
-    path = _save(fig, path)
-    plt.close(fig)
-    return path
+    return fig
 
 
-PLOTTERS = {"6.2": plot_figure_6_2, "6.3": plot_figure_6_3, "6.4": plot_figure_6_4}
+BUILDERS = {"6.2": figure_6_2, "6.3": figure_6_3, "6.4": figure_6_4}
+
+
+def make_figure(figure: str, summary: dict):
+    """The matplotlib Figure of ``figure`` ("6.2", "6.3" or "6.4") from its summary."""
+    return BUILDERS[figure](summary)
+
+
+def save_plot(figure: str, summary: dict, path: Path) -> Path:
+    """Write the PNG of ``figure`` from its summary (atomically) and return the path."""
+    plt = _pyplot()
+    fig = make_figure(figure, summary)
+    try:
+        return _save(fig, path)
+    finally:
+        plt.close(fig)
