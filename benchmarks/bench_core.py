@@ -44,8 +44,8 @@ def main() -> None:
     ap.add_argument("--json")
     args = ap.parse_args()
     cases = [(2, 100), (3, 20), (4, 50), (6, 200)] + ([] if args.quick else [(10, 1000)])
-    rows = [time_case(m, n, 3 if args.quick else 5) for m, n in cases]
-    lin = [time_case(4, n, 3) for n in (100, 1000, 10000)] if not args.quick else []
+    rows = [time_case(m, n, 1 if m * n >= 5000 else (3 if args.quick else 5)) for m, n in cases]
+    lin = [time_case(4, n, 1 if n >= 10000 else 3) for n in (100, 1000, 10000)] if not args.quick else []
     print(f"{'m':>3} {'n':>6} {'iters':>5} {'ms/solve':>10} {'ms/iter':>9}  status")
     for r in rows + lin:
         print(f"{r['m']:3d} {r['n']:6d} {r['iterations']:5d} {1e3 * r['time_s_per_solve']:10.2f} "

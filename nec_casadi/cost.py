@@ -19,7 +19,7 @@ from .objective import (
     curvature_5_15,
     motion_jets_5_10,
     normalized_epipolar_4_18,
-    normalized_epipolar_4_18_derivatives,
+    normalized_epipolar_4_18_pieces,
 )
 
 
@@ -56,9 +56,10 @@ class NormalizedEpipolarCost:
         self.mask = np.ascontiguousarray(np.asarray(mask, float).T)
         self.loss, self.loss_scale = loss, float(loss_scale)
         self._value = normalized_epipolar_4_18(self.m).map(self.n, "serial")
-        self._deriv = normalized_epipolar_4_18_derivatives(self.m).map(
-            f"nec_map{self.n}", "serial", self.n, [1, 2, 3], [2]
+        self._pieces = normalized_epipolar_4_18_pieces(self.m).map(
+            f"nec_pieces{self.n}", "serial", self.n, [1, 2, 3], []
         )
+        self.D = np.asarray(D, float)
         self._jets = motion_jets_5_10(self.m)
         self._curv = curvature_5_15(self.m)
 
@@ -95,17 +96,34 @@ class NormalizedEpipolarCost:
         e, Je = self._jets(R, P, V)
         t = np.array(self._value(self.X, self.Dflat, e, self.mask)).ravel()
         rho, d1, d2 = self._rho(t)
-        F, dFde, H1 = self._deriv(self.X, self.Dflat, e, Je, self.mask, d1[None, :])
-        dFde = np.array(dFde)  # (9L, n), weighted by rho'
+        _, dFde, W, S, Y = self._pieces(self.X, self.Dflat, e, Je, self.mask)
+        dFde = np.array(dFde) * d1[None, :]  # (9L, n), weighted by rho'
         Je = np.array(Je)
         s = dFde.sum(axis=1)
         g = Je.T @ s
-        H = np.array(H1) + np.array(self._curv(R, P, V, s))
+        H1 = self._contract(np.array(W), np.array(S), np.array(Y), d1)
+        H = H1 + np.array(self._curv(R, P, V, s))
         if self.loss != "trivial":
             gi = Je.T @ (dFde / np.where(d1 > 0, d1, 1.0)[None, :])  # unweighted per-point gradients
             H += (gi * d2[None, :]) @ gi.T
         H = (H + H.T) / 2
         return Evaluation(float(rho.sum()), g, H, t)
+
+    def _contract(self, W, S, Y, weight) -> np.ndarray:
+        """sum_i weight_i (2 W_i^T G_i^-1 W_i - 2 Y_i^T D Y_i), one BLAS product each.
+
+        Mapped outputs are stacked per point side by side: W, S are (L, n d), Y is (3m, n d).
+        """
+        d, n, m = self.manifold.dim, self.n, self.m
+        L = W.shape[0]
+        Wn = W.reshape(L, n, d) * weight[None, :, None]
+        Sn = S.reshape(L, n, d)
+        Yn = Y.reshape(m, 3, n, d)
+        H = 2.0 * np.einsum("lnd,lne->de", Wn, Sn, optimize=True)
+        for j in range(m):
+            DY = np.einsum("ab,bnd->and", self.D[j], Yn[j])
+            H -= 2.0 * np.einsum("and,ane->de", Yn[j] * weight[None, :, None], DY, optimize=True)
+        return (H + H.T) / 2
 
     # pymanopt-style accessors
     def gradient(self, point: Motion) -> np.ndarray:

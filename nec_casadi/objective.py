@@ -178,19 +178,11 @@ def normalized_epipolar_4_17() -> ca.Function:
     )
 
 
-@cache
-def normalized_epipolar_4_18_derivatives(m: int) -> ca.Function:
-    """One point's weighted term, its gradient in e and its Hessian part in delta.
-
-    Inputs x (3m), D (9m), e (9L), Je (9L x d), w (L mask), weight (1).
-    Outputs F = weight t, dF_de = weight dt/de (9L), H1 = weight (2 W^T G^-1 W - 2 Y^T D Y)
-    (d x d); the full Riemannian Hessian is sum(H1) + curvature_5_15(sum(dF_de)).
-    References: paper eq. 4.18, 5.10, 5.15.
-    """
+def _derivative_pieces(m: int):
+    """Symbols and the per-point pieces t, dt/de, W, G^-1 W, Y of the structured Hessian."""
     x, D, e, w = _point_symbols(m)
     L, d = 2 * m - 3, 6 * m - 7
     Je = ca.SX.sym("Je", 9 * L, d)
-    weight = ca.SX.sym("weight")
     A, Dbig, b, G = _grammian(x, D, e, w, m)
     xs, _, _ = _blocks(x, D, e, m)
     alpha = ca.solve(G, b)
@@ -213,12 +205,46 @@ def normalized_epipolar_4_18_derivatives(m: int) -> ca.Function:
         ge.append(ca.vec(g3))
     Y = ca.vertcat(*Yblocks)
     W = ca.vertcat(*bprime) - ca.vertcat(*Atr) - A.T @ Dbig @ Y
-    H1 = 2 * W.T @ ca.solve(G, W) - 2 * Y.T @ Dbig @ Y
+    S = ca.solve(G, W)
+    return (x, D, e, Je, w), t, ca.vertcat(*ge), W, S, Y, Dbig
+
+
+@cache
+def normalized_epipolar_4_18_derivatives(m: int) -> ca.Function:
+    """One point's weighted term, its gradient in e and its Hessian part in delta.
+
+    Inputs x (3m), D (9m), e (9L), Je (9L x d), w (L mask), weight (1).
+    Outputs F = weight t, dF_de = weight dt/de (9L), H1 = weight (2 W^T G^-1 W - 2 Y^T D Y)
+    (d x d); the full Riemannian Hessian is sum(H1) + curvature_5_15(sum(dF_de)).
+    References: paper eq. 4.18, 5.10, 5.15.
+    """
+    (x, D, e, Je, w), t, ge, W, S, Y, Dbig = _derivative_pieces(m)
+    weight = ca.SX.sym("weight")
+    H1 = 2 * W.T @ S - 2 * Y.T @ Dbig @ Y
     H1 = (H1 + H1.T) / 2
     return ca.Function(
         f"normalized_epipolar_4_18_derivatives_m{m}",
         [x, D, e, Je, w, weight],
-        [weight * t, weight * ca.vertcat(*ge), weight * H1],
+        [weight * t, weight * ge, weight * H1],
         ["x", "D", "e", "Je", "w", "weight"],
         ["F", "dF_de", "H1"],
+    )
+
+
+@cache
+def normalized_epipolar_4_18_pieces(m: int) -> ca.Function:
+    """The per-point factors of the structured Hessian, contracted over the points outside.
+
+    Outputs F = t, dF_de = dt/de, W (L x d), GinvW = G^-1 W (L x d), Y (3m x d), so that
+    H1 = sum_i 2 W_i^T GinvW_i - 2 Y_i^T D Y_i: the d x d products become one matrix
+    product over all points (BLAS) instead of per-point symbolic code.
+    References: paper eq. 4.18, 5.10.
+    """
+    (x, D, e, Je, w), t, ge, W, S, Y, _ = _derivative_pieces(m)
+    return ca.Function(
+        f"normalized_epipolar_4_18_pieces_m{m}",
+        [x, D, e, Je, w],
+        [t, ge, W, S, Y],
+        ["x", "D", "e", "Je", "w"],
+        ["F", "dF_de", "W", "GinvW", "Y"],
     )
