@@ -2,9 +2,10 @@
 
 ``generate(m, out_dir)`` writes into ``out_dir``:
 
-- ``nec_kernels.c/.h``: CasADi ``CodeGenerator`` output of the motion kernels
-  ``essential_jets_5_10_m{M}`` and ``essential_curvature_5_15_m{M}``
-  (codegen/kernels.py); their size grows linearly with M and not with n;
+- ``nec_kernels.c/.h``: CasADi ``CodeGenerator`` output of the per-constraint
+  kernels ``essential_jets_4_2``, ``essential_jets_5_14``,
+  ``essential_curvature_4_2``, ``essential_curvature_5_14`` (codegen/kernels.py);
+  they do not depend on M or n (the C code loops over constraints and points);
 - ``nec_config.h``: M, the number of constraints L = 2M-3, the tangent
   dimension 6M-7 and the kernels' work sizes;
 - ``nec_solver.h/.c``: the API and the solver (templates/): per-point loops for
@@ -31,7 +32,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .kernels import essential_curvature_5_15, essential_jets_5_10
+from .kernels import all_kernels
 
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 TEMPLATE_FILES = ("nec_solver.h", "nec_solver.c", "nec_solve_main.c", "Makefile")
@@ -70,8 +71,8 @@ def _with_banner(text: str, name: str, m: int, command: str) -> str:
 def kernel_sources(m: int) -> tuple[str, str]:
     """C source and header of the CasADi kernels for M views."""
     cg = ca.CodeGenerator("nec_kernels.c", {"with_header": True, "casadi_int": "int"})
-    cg.add(essential_jets_5_10(m))
-    cg.add(essential_curvature_5_15(m))
+    for f in all_kernels():
+        cg.add(f)
     with tempfile.TemporaryDirectory() as tmp:
         cg.generate(tmp + os.sep)
         c_text = (Path(tmp) / "nec_kernels.c").read_text()
@@ -81,7 +82,7 @@ def kernel_sources(m: int) -> tuple[str, str]:
 
 def config_header(m: int) -> str:
     """Compile-time sizes and the kernels' names (nec_config.h)."""
-    jets, curv = essential_jets_5_10(m), essential_curvature_5_15(m)
+    ks = all_kernels()
     lines = [
         "#ifndef NEC_CONFIG_H",
         "#define NEC_CONFIG_H",
@@ -90,16 +91,12 @@ def config_header(m: int) -> str:
         f"#define NEC_U {6 * (m - 1)}           /* natural coordinates (omega_i, dp_i) */",
         f"#define NEC_D {6 * m - 7}           /* dimension of SO(3)^(m-1) x S^(3m-4) */",
         f'#define NEC_CASADI_VERSION "{ca.__version__}"',
-        f"#define NEC_JETS {jets.name()}",
-        f"#define NEC_CURV {curv.name()}",
+        "/* work sizes: the maximum over the kernels of nec_kernels.h */",
+        f"#define NEC_KERNEL_SZ_ARG {max(f.sz_arg() for f in ks)}",
+        f"#define NEC_KERNEL_SZ_RES {max(f.sz_res() for f in ks)}",
+        f"#define NEC_KERNEL_SZ_IW {max(f.sz_iw() for f in ks)}",
+        f"#define NEC_KERNEL_SZ_W {max(f.sz_w() for f in ks)}",
     ]
-    for tag, f in (("JETS", jets), ("CURV", curv)):
-        lines += [
-            f"#define NEC_{tag}_SZ_ARG {f.sz_arg()}",
-            f"#define NEC_{tag}_SZ_RES {f.sz_res()}",
-            f"#define NEC_{tag}_SZ_IW {f.sz_iw()}",
-            f"#define NEC_{tag}_SZ_W {f.sz_w()}",
-        ]
     lines.append("#endif")
     return "\n".join(lines) + "\n"
 

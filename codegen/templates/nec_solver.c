@@ -2,9 +2,9 @@
  * nec_solver.c: F_n (4.18) with its exact Riemannian gradient and Hessian, and
  * the trust-region Riemannian Newton method of nec_casadi.newton, in C99.
  *
- * Per motion the CasADi kernels (nec_kernels.c, codegen/kernels.py) give the
- * essential matrices e, their Jacobian Je_u and the curvature H_u in natural
- * coordinates u = (omega_0, dp_0, omega_1, dp_1, ...).  Per point the loops
+ * Per motion the CasADi kernels (nec_kernels.c, codegen/kernels.py), called once
+ * per constraint, give the essential matrices e, their Jacobian Je_u and the
+ * curvature H_u in natural coordinates u = (omega_0, dp_0, omega_1, dp_1, ...).  Per point the loops
  * below compute, as nec_casadi.objective.normalized_epipolar_4_18_derivatives:
  *   A = E.X (masked), b = A^T x, G = A^T D A + diag(1 - w), alpha = G^-1 b,
  *   t = b^T alpha, r = D A alpha,
@@ -268,41 +268,49 @@ typedef struct {
     double JT[NE * U];     /* Je_u transposed: row (9l + r + 3c), U columns */
     double Hu[U * U];      /* accumulated Hessian in u (upper triangle used) */
     double s[NE];          /* sum_i rho'(t_i) dt_i/de */
-    double Ju[NE * U];     /* kernel output, column-major */
-    double Hc[U * U];      /* curvature kernel output, column-major */
+    double Hc[U * U];      /* curvature of the essential matrices in u */
     int pj[L], pk[L];
 } eval_ws;
 
-static int call_jets(const double *R, const double *P, double *e, double *Ju)
+/* R_i (row-major) as a column-major 3x3 kernel input. */
+static void colmajor3(const double *R, double *Rk)
 {
-    const double *arg[NEC_JETS_SZ_ARG];
-    double *res[NEC_JETS_SZ_RES];
-    casadi_int iw[NEC_JETS_SZ_IW + 1];
-    double w[NEC_JETS_SZ_W + 1];
-    double Rk[9 * (M - 1)];
-    int i, r, c;
-    for (i = 0; i < M - 1; ++i) /* column-major 3 x 3(m-1) */
-        for (r = 0; r < 3; ++r)
-            for (c = 0; c < 3; ++c) Rk[r + 3 * (3 * i + c)] = R[9 * i + 3 * r + c];
-    arg[0] = Rk; arg[1] = P;
-    res[0] = e; res[1] = Ju;
-    return NEC_JETS(arg, res, iw, w, 0);
+    int r, c;
+    for (r = 0; r < 3; ++r)
+        for (c = 0; c < 3; ++c) Rk[r + 3 * c] = R[3 * r + c];
 }
 
-static int call_curvature(const double *R, const double *P, const double *s, double *Hu)
+/* e, JT (Je_u transposed) and, when s is given, Hc += curvature, by the per-constraint
+ * kernels: essential_jets_4_2 / _5_14 and essential_curvature_4_2 / _5_14 (codegen/kernels.py).
+ * Constraint (j, k) owns the u columns [6j, 6k).  References: paper eq. 4.2, 5.14, 5.15. */
+static void motion_kernels(eval_ws *ws, const double *R, const double *P, const double *s, double *Hc)
 {
-    const double *arg[NEC_CURV_SZ_ARG];
-    double *res[NEC_CURV_SZ_RES];
-    casadi_int iw[NEC_CURV_SZ_IW + 1];
-    double w[NEC_CURV_SZ_W + 1];
-    double Rk[9 * (M - 1)];
-    int i, r, c;
-    for (i = 0; i < M - 1; ++i)
-        for (r = 0; r < 3; ++r)
-            for (c = 0; c < 3; ++c) Rk[r + 3 * (3 * i + c)] = R[9 * i + 3 * r + c];
-    arg[0] = Rk; arg[1] = P; arg[2] = s;
-    res[0] = Hu;
-    return NEC_CURV(arg, res, iw, w, 0);
+    const double *arg[NEC_KERNEL_SZ_ARG + 1];
+    double *res[NEC_KERNEL_SZ_RES + 1];
+    casadi_int iw[NEC_KERNEL_SZ_IW + 1];
+    double w[NEC_KERNEL_SZ_W + 1], Rk[9 * (M - 1)], J[9 * 12], H[12 * 12];
+    int i, l, a, b;
+    for (i = 0; i < M - 1; ++i) colmajor3(R + 9 * i, Rk + 9 * i);
+    if (!s) memset(ws->JT, 0, sizeof(ws->JT));
+    for (l = 0; l < L; ++l) {
+        int j = ws->pj[l], skip = ws->pk[l] == j + 2, nz = skip ? 12 : 6;
+        arg[0] = Rk + 9 * j; arg[1] = P + 3 * j;
+        arg[2] = Rk + 9 * (j + 1); arg[3] = P + 3 * (j + 1);
+        if (!s) {
+            res[0] = ws->e + 9 * l; res[1] = J;
+            if (skip) essential_jets_5_14(arg, res, iw, w, 0);
+            else essential_jets_4_2(arg, res, iw, w, 0);
+            for (a = 0; a < 9; ++a)
+                for (b = 0; b < nz; ++b) ws->JT[(size_t)(9 * l + a) * U + 6 * j + b] = J[a + 9 * b];
+        } else {
+            arg[skip ? 4 : 2] = s + 9 * l;
+            res[0] = H;
+            if (skip) essential_curvature_5_14(arg, res, iw, w, 0);
+            else essential_curvature_4_2(arg, res, iw, w, 0);
+            for (a = 0; a < nz; ++a)
+                for (b = 0; b < nz; ++b) Hc[(6 * j + a) * U + 6 * j + b] += H[a + nz * b];
+        }
+    }
 }
 
 /* rho, rho', rho'' of nec_casadi.cost.NormalizedEpipolarCost._rho. */
@@ -489,9 +497,7 @@ int nec_evaluate(int n, const double *x, const double *D, const double *mask, in
     int i, a, b, want = (gradient != NULL || hessian != NULL);
     if (!ws) return NEC_ERR_MEMORY;
     pairs_of(ws->pj, ws->pk);
-    call_jets(R, P, ws->e, ws->Ju);
-    for (i = 0; i < NE; ++i)
-        for (a = 0; a < U; ++a) ws->JT[(size_t)i * U + a] = ws->Ju[i + NE * a];
+    motion_kernels(ws, R, P, NULL, NULL);
     memset(ws->Hu, 0, sizeof(ws->Hu));
     memset(ws->s, 0, sizeof(ws->s));
     for (i = 0; i < M; ++i)
@@ -529,10 +535,11 @@ int nec_evaluate(int n, const double *x, const double *D, const double *mask, in
         double *T = (double *)calloc((size_t)U * DD, sizeof(double));
         double *HT = (double *)malloc(sizeof(double) * (size_t)U * DD);
         if (!T || !HT) { free(T); free(HT); free(ws); return NEC_ERR_MEMORY; }
-        call_curvature(R, P, ws->s, ws->Hc);
+        memset(ws->Hc, 0, sizeof(ws->Hc));
+        motion_kernels(ws, R, P, ws->s, ws->Hc);
         for (a = 0; a < U; ++a)  /* full symmetric Hu = points (upper) + curvature */
             for (b = a; b < U; ++b) {
-                double h = ws->Hu[a * U + b] + 0.5 * (ws->Hc[a + U * b] + ws->Hc[b + U * a]);
+                double h = ws->Hu[a * U + b] + 0.5 * (ws->Hc[a * U + b] + ws->Hc[b * U + a]);
                 ws->Hu[a * U + b] = ws->Hu[b * U + a] = h;
             }
         for (i = 0; i < M - 1; ++i)
@@ -761,7 +768,7 @@ int nec_select_constraints(int n, const double *x, const double *D, const double
     int i, l, nsing = 0, order[L], no = 0, degenerate;
     if (!ws || !singular) { free(ws); free(singular); return NEC_ERR_MEMORY; }
     pairs_of(ws->pj, ws->pk);
-    call_jets(R, P, ws->e, ws->Ju);
+    motion_kernels(ws, R, P, NULL, NULL);
     for (l = 0; l < L; ++l) ones[l] = 1.0;
     for (l = 0; l < L; ++l) if (ws->pk[l] == ws->pj[l] + 1) order[no++] = l;
     for (l = 0; l < L; ++l) if (ws->pk[l] == ws->pj[l] + 2) order[no++] = l;
