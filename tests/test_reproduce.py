@@ -41,7 +41,7 @@ def key(results):
     """Everything of a result list except the timings (as text: NaN == NaN there)."""
     out = []
     for r in results:
-        ms = tuple(replace(mr, seconds=0.0) for mr in r.methods)
+        ms = tuple(replace(mr, seconds=0.0, cpu_seconds=0.0) for mr in r.methods)
         out.append(repr((r.spec, r.scene_seed, r.true_scale, r.status, ms)))
     return out
 
@@ -201,6 +201,8 @@ def test_cli_writes_png_csv_json(tmp_path, capsys):
     rows = list(csv.DictReader((out / "fig6_4_trials.csv").open()))
     assert len(rows) == 4 and {r["setting"] for r in rows} == {"rectilinear", "generic"}
     assert not list(out.glob("*.tmp"))
+    info = json.loads((out / "fig6_4_run.json").read_text())
+    assert info["trials"] == 4 and info["executor"] == "serial" and info["cpu_seconds_total"] > 0
 
 
 @pytest.mark.parametrize("argv", [

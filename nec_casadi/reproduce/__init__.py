@@ -10,6 +10,7 @@ References: paper Section 6, Table 6.1, Figures 6.2-6.4.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,7 +18,7 @@ from pathlib import Path
 from ..errors import InputError
 from . import figure_6_2, figure_6_3, figure_6_4
 from .common import prepare_out, trials_csv, write_json, write_text_atomic
-from .executors import run_trials
+from .executors import default_jobs, executor_name, run_trials
 from .progress import Progress
 from .trials import TrialResult, TrialSpec
 
@@ -34,6 +35,7 @@ class FigureRun:
     files: dict
     wall_seconds: float
     status: str  # "ok", or "failures" when some trial of some method failed
+    info: dict  # timing and machine facts of this run (also written as figX_Y_run.json)
 
 
 def figure_module(name: str):
@@ -61,10 +63,12 @@ def reproduce_figure(name: str, trials: int | None = None, seed: int = 0, out: s
     specs = figure_specs(name, trials, seed, **options)
     out_dir = prepare_out(out) if out is not None else None
     bar = Progress(len(specs), f"fig{mod.FIGURE}", enabled=progress)
+    load0 = os.getloadavg()
     t0 = time.perf_counter()
     results = run_trials(specs, jobs=jobs, scheduler=scheduler, progress=bar)
     bar.close()
     wall = time.perf_counter() - t0
+    info = run_info(results, wall, jobs, scheduler, load0)
     summary = mod.summarize(results)
     failed = any(r.status != "ok" or any(mr.status.startswith("error") for mr in r.methods)
                  for r in results)
@@ -75,11 +79,34 @@ def reproduce_figure(name: str, trials: int | None = None, seed: int = 0, out: s
         write_text_atomic(files["csv"], trials_csv(results))
         files["json"] = out_dir / f"{stem}_summary.json"
         write_json(files["json"], summary)
+        files["run"] = out_dir / f"{stem}_run.json"
+        write_json(files["run"], info)
         if plot:
             from .plots import save_plot
 
             files["png"] = save_plot(mod.FIGURE, summary, out_dir / f"{stem}.png")
-    return FigureRun(mod.FIGURE, summary, tuple(results), files, wall, "failures" if failed else "ok")
+    return FigureRun(mod.FIGURE, summary, tuple(results), files, wall,
+                     "failures" if failed else "ok", info)
+
+
+def run_info(results: list[TrialResult], wall: float, jobs: int | None, scheduler,
+             load_start: tuple[float, float, float]) -> dict:
+    """Wall time, summed per-method CPU time, executor and load average of a run."""
+    cpu: dict[str, float] = {}
+    for r in results:
+        for mr in r.methods:
+            cpu[mr.method] = cpu.get(mr.method, 0.0) + mr.cpu_seconds
+    return {
+        "trials": len(results),
+        "wall_seconds": round(wall, 3),
+        "cpu_seconds_by_method": {k: round(v, 3) for k, v in cpu.items()},
+        "cpu_seconds_total": round(sum(cpu.values()), 3),
+        "executor": executor_name(len(results), jobs, scheduler),
+        "jobs": None if scheduler is not None else (jobs or default_jobs()),
+        "cores": os.cpu_count(),
+        "load_average_start": [round(v, 2) for v in load_start],
+        "load_average_end": [round(v, 2) for v in os.getloadavg()],
+    }
 
 
 __all__ = ["FIGURES", "FigureRun", "figure_module", "figure_specs", "reproduce_figure"]

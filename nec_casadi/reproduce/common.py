@@ -88,7 +88,8 @@ def trials_csv(results: list[TrialResult]) -> str:
     fields = list(CSV_FIELDS)
     fields += [f"rotation_deg_{i + 1}{i + 2}" for i in range(pairs)]
     fields += [f"translation_deg_{i + 1}{i + 2}" for i in range(pairs)]
-    fields += ["rotation_deg_mean", "translation_deg_mean", "scale", "scale_error", "seconds"]
+    fields += ["rotation_deg_mean", "translation_deg_mean", "scale", "scale_error", "seconds",
+               "cpu_seconds"]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(fields)
@@ -103,7 +104,7 @@ def trials_csv(results: list[TrialResult]) -> str:
             tra = [_num(v) for v in mr.translation_deg] + [""] * (pairs - len(mr.translation_deg))
             w.writerow(base + [mr.method, mr.status, mr.iterations] + rot + tra
                        + [_num(mr.rotation_mean), _num(mr.translation_mean), _num(mr.scale),
-                          _num(mr.scale_error), f"{mr.seconds:.4f}"])
+                          _num(mr.scale_error), f"{mr.seconds:.4f}", f"{mr.cpu_seconds:.4f}"])
     return buf.getvalue()
 
 

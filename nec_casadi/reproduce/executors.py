@@ -90,6 +90,14 @@ def run_dask(specs: list[TrialSpec], scheduler, progress: Progress | None = None
     return [r for chunk in results for r in chunk]  # type: ignore[union-attr]
 
 
+def executor_name(n_specs: int, jobs: int | None, scheduler) -> str:
+    """Which executor :func:`run_trials` uses: "dask", "serial" or "process_pool"."""
+    if scheduler is not None:
+        return "dask"
+    jobs = default_jobs() if jobs is None else jobs
+    return "serial" if jobs == 1 or n_specs <= CHUNK else "process_pool"
+
+
 def run_trials(specs: list[TrialSpec], jobs: int | None = None, scheduler=None,
                progress: Progress | None = None) -> list[TrialResult]:
     """Run ``specs`` with the chosen executor; results in spec order.
@@ -97,12 +105,12 @@ def run_trials(specs: list[TrialSpec], jobs: int | None = None, scheduler=None,
     ``scheduler`` (Dask) wins over ``jobs``; ``jobs=1`` runs in this process;
     ``jobs=None`` uses all cores.
     """
-    if scheduler is not None:
-        return run_dask(specs, scheduler, progress)
-    jobs = default_jobs() if jobs is None else jobs
-    if jobs < 1:
+    if scheduler is None and jobs is not None and jobs < 1:
         raise InputError(f"--jobs must be at least 1 (got {jobs})")
-    if jobs == 1 or len(specs) <= CHUNK:
+    kind = executor_name(len(specs), jobs, scheduler)
+    if kind == "dask":
+        return run_dask(specs, scheduler, progress)
+    if kind == "serial":
         return run_serial(specs, progress)
-    return run_pool(specs, jobs, progress)
+    return run_pool(specs, jobs or default_jobs(), progress)
 

@@ -61,7 +61,8 @@ class MethodResult:
     scale: float  # estimated |p_2| / |p_1| (NaN when the method has no relative scale)
     scale_error: float  # |scale - true| / true
     iterations: int
-    seconds: float
+    seconds: float  # wall time of the method on this trial
+    cpu_seconds: float = 0.0  # CPU time of this process (not inflated by other load)
 
     @property
     def rotation_mean(self) -> float:
@@ -106,24 +107,29 @@ def constrained_available() -> bool:
     return constrained_solver() is not None
 
 
+def _clock() -> tuple[float, float]:
+    return time.perf_counter(), time.process_time()
+
+
 def _result(method: str, status: str, motion: Motion | None, truth: Motion, iterations: int,
-            t0: float) -> MethodResult:
+            t0: tuple[float, float]) -> MethodResult:
     if motion is None:
         nan = float("nan")
         k = truth.views - 1
         return MethodResult(method, status, (nan,) * k, (nan,) * k, nan, nan, iterations,
-                            time.perf_counter() - t0)
+                            time.perf_counter() - t0[0], time.process_time() - t0[1])
     err = motion_errors(motion.rotations, motion.translations, truth.rotations, truth.translations)
     s = relative_scales(motion.translations)
     scale = float(s[0]) if s.size else float("nan")
     serr = float(err["scale_error"][0]) if err["scale_error"] else float("nan")
     return MethodResult(method, status, tuple(err["rotation_deg"]), tuple(err["translation_deg"]),
-                        scale, serr, iterations, time.perf_counter() - t0)
+                        scale, serr, iterations, time.perf_counter() - t0[0],
+                        time.process_time() - t0[1])
 
 
 def run_eight_point(tracks: Tracks) -> MethodResult:
     """8-point per consecutive pair (scales by triangulation).  References: Section 6.1."""
-    t0 = time.perf_counter()
+    t0 = _clock()
     motion = eight_point_motion(tracks.calibrated())
     return _result("eight_point", "linear", motion, tracks.truth, 0, t0)
 
@@ -139,7 +145,7 @@ def pair_tracks(tracks: Tracks, j: int) -> Tracks:
 
 def run_two_view(tracks: Tracks) -> MethodResult:
     """The normalized epipolar constraint on each consecutive pair alone.  References: eq. 4.17."""
-    t0 = time.perf_counter()
+    t0 = _clock()
     Rs, ps, statuses, its = [], [], [], 0
     for j in range(tracks.m - 1):
         est = estimate_motion(pair_tracks(tracks, j))
@@ -155,7 +161,7 @@ def run_two_view(tracks: Tracks) -> MethodResult:
 
 def run_multi_view(tracks: Tracks) -> MethodResult:
     """The multi-view normalized epipolar constraint on all views.  References: eq. 4.18."""
-    t0 = time.perf_counter()
+    t0 = _clock()
     est = estimate_motion(tracks)
     return _result("multi_view", est.status, est.motion, tracks.truth, est.iterations, t0)
 
@@ -167,7 +173,7 @@ def run_constrained(tracks: Tracks) -> MethodResult:
     projections of the points triangulated at the initial motion
     (``nec_casadi.bundle.triangulate``), constraints selected as for F_n.
     """
-    t0 = time.perf_counter()
+    t0 = _clock()
     solve = constrained_solver()
     if solve is None:
         return _result("constrained", "unavailable", None, tracks.truth, 0, t0)
@@ -197,7 +203,7 @@ def run_method(name: str, tracks: Tracks) -> MethodResult:
 
     A long run must not die on one bad trial; failures are counted in the summaries.
     """
-    t0 = time.perf_counter()
+    t0 = _clock()
     try:
         return RUNNERS[name](tracks)
     except Exception as exc:  # noqa: BLE001 - recorded, counted and reported per trial
