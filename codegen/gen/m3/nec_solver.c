@@ -472,22 +472,33 @@ static double point_terms(eval_ws *ws, const double *x, const double *D, const d
             }
         }
     }
-    /* Hu += d1 (2 Z^T Z - 2 Y^T Dsym Y) with Z = C^-1 W (G = C C^T) */
+    /* Hu += d1 (2 Z^T Z - 2 Y^T Dsym Y) with Z = C^-1 W (G = C C^T), upper triangle,
+     * as rank-one updates by rows of Z and, per view v, on Y_v's columns [6(v-2), 6(v+2)) */
     forward(G, L, Wm, U);
-    for (uu = 0; uu < U; ++uu)
-        for (q = uu; q < U; ++q) {
-            double zz = 0.0, ydy = 0.0;
-            for (l = 0; l < L; ++l) zz += Wm[l * U + uu] * Wm[l * U + q];
-            for (v = 0; v < M; ++v) {
-                const double *Dv = Dsym + 9 * v, *Yv = Y + 3 * v * U;
-                for (i = 0; i < 3; ++i) {
-                    double yi = Yv[i * U + uu];
-                    if (yi == 0.0) continue;
-                    for (c = 0; c < 3; ++c) ydy += yi * Dv[3 * i + c] * Yv[c * U + q];
-                }
-            }
-            ws->Hu[uu * U + q] += d1 * (2.0 * zz - 2.0 * ydy);
+    for (l = 0; l < L; ++l) {
+        const double *Zl = Wm + l * U;
+        for (uu = 0; uu < U; ++uu) {
+            double z = 2.0 * d1 * Zl[uu];
+            double *Hr = ws->Hu + uu * U;
+            if (z == 0.0) continue;
+            for (q = uu; q < U; ++q) Hr[q] += z * Zl[q];
         }
+    }
+    for (v = 0; v < M; ++v) {
+        const double *Dv = Dsym + 9 * v, *Yv = Y + 3 * v * U;
+        int lo = v >= 2 ? 6 * (v - 2) : 0, hi = 6 * (v + 2) < U ? 6 * (v + 2) : U;
+        double DY[3 * U];
+        for (i = 0; i < 3; ++i)
+            for (uu = lo; uu < hi; ++uu)
+                DY[i * U + uu] = Dv[3 * i] * Yv[uu] + Dv[3 * i + 1] * Yv[U + uu] + Dv[3 * i + 2] * Yv[2 * U + uu];
+        for (i = 0; i < 3; ++i)
+            for (uu = lo; uu < hi; ++uu) {
+                double y = 2.0 * d1 * Yv[i * U + uu];
+                double *Hr = ws->Hu + uu * U;
+                if (y == 0.0) continue;
+                for (q = uu; q < hi; ++q) Hr[q] -= y * DY[i * U + q];
+            }
+    }
     if (loss != NEC_LOSS_TRIVIAL && d2 != 0.0)
         for (uu = 0; uu < U; ++uu)
             for (q = uu; q < U; ++q) ws->Hu[uu * U + q] += d2 * gi[uu] * gi[q];
