@@ -31,7 +31,7 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
-from .constraints import constraint_pairs, select_constraints
+from .constraints import constraint_pairs, grammians, reciprocal_condition
 from .cost import Evaluation, motion_arrays
 from .manifold import MotionManifold
 from .motion import Motion
@@ -255,22 +255,40 @@ class PartialNormalizedEpipolarCost:
         return self.evaluate(point).hessian
 
 
-def select_partial(x, D, groups: list[PatternGroup], motion: Motion, threshold: float = 1e-9):
+def select_partial(x, D, groups: list[PatternGroup], motion: Motion, threshold: float = 1e-9,
+                   reduce: bool = True):
     """Per-group Grammian selection (Comment 1) at ``motion``: reduced masks and dropped points.
 
-    Returns (groups with masks, unobservable point indices, reduced point indices,
-    degenerate_configuration).  References: paper eq. 4.14, Comment 1.
+    A point whose Grammian has reciprocal condition below ``threshold`` keeps a
+    greedy independent subset of its constraints (consecutive visible pairs
+    first) when ``reduce``, else it is left out.  Returns (groups with masks,
+    unobservable point indices, reduced point indices, degenerate_configuration).
+    References: paper eq. 4.14, Comment 1.
     """
     from .geometry import essential
 
     out, unobs, reduced, n_sing, n_all = [], [], [], 0, 0
     for g in groups:
+        r = len(g.views)
         xs = x[g.index][:, list(g.views)]
         E = [essential(*motion.pair(j, k)) for j, k in g.pairs]
-        sel = select_constraints(xs, E, D[list(g.views)], constraint_pairs(len(g.views)), threshold)
-        out.append(replace(g, mask=sel.mask))
-        unobs += [int(g.index[i]) for i in sel.unobservable]
-        reduced += [int(g.index[i]) for i in sel.reduced]
-        n_sing += int(np.sum(sel.rcond < threshold))
+        _, G = grammians(xs, E, D[list(g.views)], constraint_pairs(r))
+        rc = reciprocal_condition(G)
+        mask = np.ones((g.index.size, 2 * r - 3))
+        order = [l for l, (a, b) in enumerate(constraint_pairs(r)) if b == a + 1]
+        order += [l for l, (a, b) in enumerate(constraint_pairs(r)) if b == a + 2]
+        for i in np.nonzero(rc < threshold)[0]:
+            keep = np.zeros(2 * r - 3)
+            if reduce:
+                for l in order:
+                    trial = keep.copy()
+                    trial[l] = 1.0
+                    idx = np.nonzero(trial)[0]
+                    if reciprocal_condition(G[i][np.ix_(idx, idx)][None])[0] >= threshold:
+                        keep = trial
+            mask[i] = keep
+            (reduced if keep.any() else unobs).append(int(g.index[i]))
+        out.append(replace(g, mask=mask))
+        n_sing += int(np.sum(rc < threshold))
         n_all += g.index.size
     return out, tuple(sorted(unobs)), tuple(sorted(reduced)), bool(n_all and n_sing >= 0.5 * n_all)

@@ -1,0 +1,161 @@
+"""Feature tracking through m images, the pipeline of Section 7.1.1-7.1.5.
+
+Per image: Harris corners (7.1.1), undistorted when the calibration has a
+distortion model.  Per consecutive pair: correlation matching (7.1.2), LMedS
+epipolar geometry (7.1.3), re-matching within rho px of the epipolar lines
+(7.1.4).  Tracks are chains of pair matches through all frames; a chain that
+agrees with each consecutive pair can still be slid along an epipolar line in
+the next-but-one view, so each (j, j+2) pair of the chained tracks gets its own
+LMedS fit and the tracks outside its inliers are rejected.  The mean distance
+of the matches to their epipolar lines (7.1.5) is reported.
+
+References: paper Section 7.1.1-7.1.5, eq. 7.1-7.3.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import InputError
+from .features import HarrisOptions, harris_corners, read_gray
+from .matching import MatchOptions, Matches, correlation_matches, descriptors
+from .robust_epipolar import EpipolarFit, epipolar_distances, lmeds_epipolar
+from .tracks import Tracks
+
+
+@dataclass(frozen=True)
+class TrackOptions:
+    harris: HarrisOptions = field(default_factory=HarrisOptions)
+    match: MatchOptions = field(default_factory=MatchOptions)
+    subsets: int = 1000  # S of (7.2)
+    rho: float = 2.0  # re-matching band around the epipolar lines (px), 7.1.4
+    skip_check: bool = True  # reject tracks by the (j, j+2) epipolar fit
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class TrackingResult:
+    tracks: Tracks
+    corners: tuple[np.ndarray, ...]  # undistorted corner positions per image
+    pair_matches: tuple[Matches, ...]  # final matches per consecutive pair
+    summary: dict
+    status: str
+
+
+def undistort(points: np.ndarray, K: np.ndarray, dist: np.ndarray | None) -> np.ndarray:
+    """Pixel positions of the distortion-free camera with the same K."""
+    if dist is None or not np.any(np.asarray(dist)):
+        return points.copy()
+    pts = np.asarray(points, np.float64).reshape(-1, 1, 2)
+    out = cv2.undistortPoints(pts, K, np.asarray(dist, np.float64), P=K)
+    return out.reshape(-1, 2)
+
+
+def load_images(paths) -> list[np.ndarray]:
+    """Grey images, all of one size; InputError naming the first image that differs."""
+    imgs = [read_gray(p) for p in paths]
+    for p, im in zip(paths, imgs):
+        if im.shape != imgs[0].shape:
+            raise InputError(
+                f"image {p} is {im.shape[1]}x{im.shape[0]}, but {paths[0]} is {imgs[0].shape[1]}x{imgs[0].shape[0]}"
+            )
+    return imgs
+
+
+def _pair(j, imgs_desc, raw, und, K, opt, names):
+    """Correlation matches, LMedS, epipolar re-matching for images j, j+1."""
+    k = j + 1
+    pair = f"{names[j]} and {names[k]}"
+    d1, d2 = imgs_desc[j], imgs_desc[k]
+    m0 = correlation_matches(d1, raw[j], d2, raw[k], opt.match)
+    fit = lmeds_epipolar(und[j][m0.i1], und[k][m0.i2], K[j], K[k], opt.subsets, opt.seed + j, pair)
+    h1 = np.c_[und[j], np.ones(len(und[j]))]
+    h2 = np.c_[und[k], np.ones(len(und[k]))]
+    l2 = h1 @ fit.F.T  # epipolar lines in image k of every corner of j
+    l1 = h2 @ fit.F  # lines in image j of every corner of k
+    num = np.abs(l2 @ h2.T)
+    dist2 = num / np.hypot(l2[:, 0], l2[:, 1])[:, None]
+    dist1 = num / np.hypot(l1[:, 0], l1[:, 1])[None, :]
+    band = (dist2 <= opt.rho) & (dist1 <= opt.rho)
+    m1 = correlation_matches(d1, raw[j], d2, raw[k], opt.match, admissible=band)
+    if len(m1) < 8:
+        raise InputError(f"too few matches near the epipolar lines between {pair}: {len(m1)}")
+    return m0, fit, m1
+
+
+def track_images(paths, K, dist=None, opt: TrackOptions = TrackOptions()) -> TrackingResult:
+    """Tracks through all images (complete tracks only), in undistorted pixels with K."""
+    paths = [Path(p) for p in paths]
+    if len(paths) < 2:
+        raise InputError("tracking needs at least 2 images")
+    m = len(paths)
+    K = np.asarray(K, float)
+    K = np.repeat(K[None], m, axis=0) if K.shape == (3, 3) else K
+    if K.shape != (m, 3, 3):
+        raise InputError(f"K must be 3x3 or one 3x3 per image ({m})")
+    names = [p.name for p in paths]
+    imgs = load_images(paths)
+    raw = [harris_corners(im, opt.harris, str(p)) for im, p in zip(imgs, paths)]
+    und = [undistort(c, K[j], dist) for j, c in enumerate(raw)]
+    desc = [descriptors(im, c, opt.match.window) for im, c in zip(imgs, raw)]
+    pairs = [_pair(j, desc, raw, und, K, opt, names) for j in range(m - 1)]
+    chain = _chain([p[2] for p in pairs], len(raw[0]))
+    if chain.shape[0] == 0:
+        raise InputError(f"no corner of {names[0]} could be tracked through all {m} images")
+    rejected = np.zeros(chain.shape[0], bool)
+    skip_fits: list[EpipolarFit] = []
+    if opt.skip_check and m >= 3 and chain.shape[0] >= 12:
+        for j in range(m - 2):
+            u1, u2 = und[j][chain[:, j]], und[j + 2][chain[:, j + 2]]
+            fit = lmeds_epipolar(u1, u2, K[j], K[j + 2], opt.subsets, opt.seed + 100 + j,
+                                 f"{names[j]} and {names[j + 2]}")
+            skip_fits.append(fit)
+            rejected |= ~fit.inliers
+    keep = chain[~rejected]
+    pts = np.stack([und[j][keep[:, j]] for j in range(m)], axis=1)
+    mean_d = _mean_epipolar_distance(pts, [p[1] for p in pairs])
+    summary = {
+        "images": names,
+        "image_size": [int(imgs[0].shape[1]), int(imgs[0].shape[0])],
+        "corners": [int(len(c)) for c in raw],
+        "correlation_matches": [len(p[0]) for p in pairs],
+        "lmeds_inliers": [int(p[1].inliers.sum()) for p in pairs],
+        "matches": [len(p[2]) for p in pairs],
+        "chained_tracks": int(chain.shape[0]),
+        "rejected_next_but_one": int(rejected.sum()),
+        "tracks": int(keep.shape[0]),
+        "mean_epipolar_distance_px": mean_d,
+        "undistorted": bool(dist is not None and np.any(np.asarray(dist))),
+    }
+    status = "ok" if keep.shape[0] >= 8 else "too_few_tracks"
+    return TrackingResult(Tracks(pts, K), tuple(und), tuple(p[2] for p in pairs), summary, status)
+
+
+def _chain(matches: list[Matches], n0: int) -> np.ndarray:
+    """Corner index chains (N, m) following the pair matches from image 0."""
+    cur = np.arange(n0)[:, None]
+    for mt in matches:
+        nxt = np.full(int(max(mt.i1.max(initial=-1), cur[:, -1].max(initial=-1))) + 1, -1)
+        nxt[mt.i1] = mt.i2
+        last = cur[:, -1]
+        ok = last < nxt.size
+        step = np.full(last.size, -1)
+        step[ok] = nxt[last[ok]]
+        good = step >= 0
+        cur = np.c_[cur[good], step[good]]
+    return cur
+
+
+def _mean_epipolar_distance(pts: np.ndarray, fits: list[EpipolarFit]) -> float:
+    """Average distance (7.3) of the tracked points to their epipolar lines over the pairs (px)."""
+    if pts.shape[0] == 0:
+        return float("nan")
+    ds = []
+    for j, fit in enumerate(fits):
+        d2, d1 = epipolar_distances(fit.F, pts[:, j], pts[:, j + 1])
+        ds.append(np.r_[d2, d1])
+    return float(np.mean(np.concatenate(ds)))
