@@ -86,7 +86,6 @@ def full_cases(trials: int = 10) -> list[BenchCase]:
     cases = [simulated_case(m, 100, 1.0, trials) for m in (2, 3, 4, 6)]
     cases += [simulated_case(m, n, 1.0, trials) for m in (2, 4) for n in (20, 1000)]
     cases += [simulated_case(3, 20, 1.0, trials), simulated_case(4, 50, 1.0, trials)]
-    cases += [simulated_case(6, 1000, 1.0, max(3, trials // 2))]
     cases += [simulated_case(4, 100, s, trials) for s in (0.5, 2.0, 3.0)]
     cases += [simulated_case(4, 100, 1.0, trials, rectilinear=True)]
     cases += [house_case(m) for m in (2, 3, 5)]

@@ -1,8 +1,10 @@
 """Run the benchmark: every method on every trial of every case, timed and scored.
 
 Timing: each method is called once untimed on the first trial of a case
-(compilation, caches), then ``repeats`` times per trial (fewer once a trial's
-repeats took over 2 s); the time of a trial is
+(compilation, caches; not the Ipopt methods, which build a new NLP per call),
+then ``repeats`` times per trial (fewer once a trial's repeats took over 0.5 s);
+a method stops receiving further trials of a case once it has used 40 s there
+(the number of trials it ran is in ``trials``).  The time of a trial is
 the median of its repeats and the case's ``time_s_median`` the median over
 trials.  Accuracy: per-pair Section 6.1 errors pooled over trials (median and
 mean), reprojection RMS of the optimally re-triangulated structure (median over
@@ -36,6 +38,7 @@ class Method:
     unavailable: Callable[[], str | None]
     solve: Callable[[Trial], tuple]
     description: str
+    warmup: bool = True  # False when every call rebuilds its solver (nothing to warm up)
 
 
 METHODS = (
@@ -44,9 +47,10 @@ METHODS = (
     Method("nec_python", lambda: None, partial(ours.nec_solve, backend="python"),
            "F_n (4.18), Riemannian Newton, CasADi virtual machine"),
     Method("ipopt_constrained", partial(ours.ipopt_available, "constrained"),
-           partial(ours.ipopt_solve, kind="constrained"), "constrained problem (4.3)-(4.4), Ipopt"),
+           partial(ours.ipopt_solve, kind="constrained"), "constrained problem (4.3)-(4.4), Ipopt",
+           warmup=False),
     Method("ipopt_bundle", partial(ours.ipopt_available, "bundle"),
-           partial(ours.ipopt_solve, kind="bundle"), "bundle adjustment, Ipopt"),
+           partial(ours.ipopt_solve, kind="bundle"), "bundle adjustment, Ipopt", warmup=False),
     Method("opencv_5pt_ransac", peers.opencv_available, partial(peers.opencv_5pt, method="ransac"),
            "cv2.findEssentialMat RANSAC 1 px + recoverPose per pair"),
     Method("opencv_5pt_lmeds", peers.opencv_available, partial(peers.opencv_5pt, method="lmeds"),
@@ -61,7 +65,8 @@ METHODS = (
            "pycolmap.bundle_adjustment over all views from the shared start"),
 )
 METHOD_NAMES = tuple(m.name for m in METHODS)
-SLOW_S = 2.0  # stop repeating a trial once its repeats took this long
+SLOW_S = 0.5  # stop repeating a trial once its repeats took this long
+BUDGET_S = 40.0  # stop giving a method further trials of a case once it used this long
 
 
 @dataclass(frozen=True)
@@ -148,16 +153,22 @@ def run_case(case: BenchCase, methods, repeats: int, log=None) -> list[dict]:
             rows[method.name] = unavailable_row(case, method, reason)
             continue
         try:
-            method.solve(trials[0])  # warm-up: compilation, caches
+            if method.warmup:
+                method.solve(trials[0])  # warm-up: compilation, caches
             live.append(method)
         except Exception as exc:  # noqa: BLE001 - a peer failing must not stop the run
             failures[method.name].append(_failure(exc))
+    spent = {m.name: 0.0 for m in live}
     for t in trials:
         for method in live:
+            if spent[method.name] > BUDGET_S:
+                continue
+            t0 = time.perf_counter()
             try:
                 outcomes[method.name].append(run_trial(method, t, repeats, reference[t.seed]))
             except Exception as exc:  # noqa: BLE001
                 failures[method.name].append(_failure(exc))
+            spent[method.name] += time.perf_counter() - t0
     out = []
     for method in methods:
         row = rows.get(method.name) or summarize(case, method, outcomes[method.name],
