@@ -16,7 +16,13 @@ from .constraints import ConstraintSelection
 from .errors import InputError
 from .estimate import MotionEstimate, name_direction
 from .geometry import motion_errors
-from .initialization import MIN_POINTS, check_baseline, decompose_essential, eight_point_essential, relative_scale
+from .initialization import (
+    MIN_POINTS,
+    check_baseline,
+    decompose_essential,
+    eight_point_essential,
+    relative_scale,
+)
 from .motion import Motion
 from .newton import NewtonOptions, riemannian_newton
 from .tracks import Tracks, noise_metric
@@ -68,6 +74,7 @@ def estimate_motion_partial(
     loss_scale: float | None = None,
     options: NewtonOptions | None = None,
     grammian_threshold: float = 1e-9,
+    reduce: bool = True,
 ) -> MotionEstimate:
     """Estimate the m-1 motions from tracks with nulls: each point over its visible views.
 
@@ -88,7 +95,7 @@ def estimate_motion_partial(
     initial = initial.normalized()
     D = noise_metric(tracks.K, m, metric)
     used_metric = "pixel" if (metric == "auto" and tracks.K is not None) or metric == "pixel" else "calibrated"
-    groups, unobs, reduced, degenerate_cfg = select_partial(x, D, groups, initial, grammian_threshold)
+    groups, unobs, reduced, degenerate_cfg = select_partial(x, D, groups, initial, grammian_threshold, reduce)
     cost = PartialNormalizedEpipolarCost(x, D, groups)
     if loss != "trivial":
         if loss_scale is None:

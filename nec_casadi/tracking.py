@@ -22,7 +22,7 @@ import numpy as np
 
 from .errors import InputError
 from .features import HarrisOptions, harris_corners, read_gray
-from .matching import MatchOptions, Matches, correlation_matches, descriptors
+from .matching import Matches, MatchOptions, correlation_matches, descriptors
 from .robust_epipolar import EpipolarFit, epipolar_distances, lmeds_epipolar
 from .tracks import Tracks
 
@@ -87,8 +87,14 @@ def _pair(j, imgs_desc, raw, und, K, opt, names):
     return m0, fit, m1
 
 
-def track_images(paths, K, dist=None, opt: TrackOptions = TrackOptions()) -> TrackingResult:
-    """Tracks through all images (complete tracks only), in undistorted pixels with K."""
+def track_images(paths, K, dist=None, opt: TrackOptions = TrackOptions(), keep_views=None) -> TrackingResult:
+    """Tracks through all images (complete tracks only), in undistorted pixels with K.
+
+    ``keep_views``: indices of the images to output (default all).  Tracking
+    through the intermediate images of a sequence and keeping every other one
+    gives wider baselines than matching the wide pairs directly (correlation
+    windows do not survive large rotations).  K is one 3x3 or one per image.
+    """
     paths = [Path(p) for p in paths]
     if len(paths) < 2:
         raise InputError("tracking needs at least 2 images")
@@ -118,6 +124,9 @@ def track_images(paths, K, dist=None, opt: TrackOptions = TrackOptions()) -> Tra
     keep = chain[~rejected]
     pts = np.stack([und[j][keep[:, j]] for j in range(m)], axis=1)
     mean_d = _mean_epipolar_distance(pts, [p[1] for p in pairs])
+    sel = list(range(m)) if keep_views is None else [int(v) for v in keep_views]
+    if len(sel) < 2 or any(not 0 <= v < m for v in sel) or sel != sorted(set(sel)):
+        raise InputError(f"views to keep must be at least 2 increasing indices in 0..{m - 1}")
     summary = {
         "images": names,
         "image_size": [int(imgs[0].shape[1]), int(imgs[0].shape[0])],
@@ -130,9 +139,10 @@ def track_images(paths, K, dist=None, opt: TrackOptions = TrackOptions()) -> Tra
         "tracks": int(keep.shape[0]),
         "mean_epipolar_distance_px": mean_d,
         "undistorted": bool(dist is not None and np.any(np.asarray(dist))),
+        "views_kept": [names[v] for v in sel],
     }
     status = "ok" if keep.shape[0] >= 8 else "too_few_tracks"
-    return TrackingResult(Tracks(pts, K), tuple(und), tuple(p[2] for p in pairs), summary, status)
+    return TrackingResult(Tracks(pts[:, sel], K[sel]), tuple(und), tuple(p[2] for p in pairs), summary, status)
 
 
 def _chain(matches: list[Matches], n0: int) -> np.ndarray:
