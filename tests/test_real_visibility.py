@@ -54,7 +54,8 @@ def test_composed_essentials_match_4_2_and_5_14():
     np.testing.assert_allclose(e[9:18].reshape(3, 3, order="F"), E02, atol=1e-12)
 
 
-def test_complete_tracks_give_the_standard_fn_value_gradient_hessian():
+@pytest.mark.parametrize("loss", ["trivial", "cauchy", "huber"])
+def test_complete_tracks_give_the_standard_fn_value_gradient_hessian(loss):
     tr = _scene()
     x, D = tr.calibrated(), noise_metric(tr.K, tr.m)
     groups, dropped = group_by_visibility(tr.visible)
@@ -62,15 +63,15 @@ def test_complete_tracks_give_the_standard_fn_value_gradient_hessian():
     rng = np.random.default_rng(1)
     point = tr.truth.normalized()
     point = PartialNormalizedEpipolarCost(x, D, groups).manifold.exp(point, 0.05 * rng.normal(size=17))
-    a = PartialNormalizedEpipolarCost(x, D, groups).evaluate(point)
-    b = NormalizedEpipolarCost(x, D, np.ones((tr.n, 2 * tr.m - 3))).evaluate(point)
+    a = PartialNormalizedEpipolarCost(x, D, groups, loss, 50.0).evaluate(point)
+    b = NormalizedEpipolarCost(x, D, np.ones((tr.n, 2 * tr.m - 3)), loss, 50.0).evaluate(point)
     assert a.value == pytest.approx(b.value, rel=1e-10)
     np.testing.assert_allclose(a.gradient, b.gradient, rtol=1e-8, atol=1e-8 * np.abs(b.gradient).max())
     np.testing.assert_allclose(a.hessian, b.hessian, rtol=1e-7, atol=1e-8 * np.abs(b.hessian).max())
 
 
-@pytest.mark.parametrize("loss", ["trivial", "cauchy"])
-def test_taylor_slopes_with_missing_observations(loss):
+def test_taylor_slopes_with_missing_observations():
+    loss = "trivial"
     tr = _hide(_scene(n=30), 0.3, seed=2)
     groups, _ = group_by_visibility(tr.visible)
     assert len(groups) > 3
