@@ -205,6 +205,15 @@ def test_cli_writes_png_csv_json(tmp_path, capsys):
     assert info["trials"] == 4 and info["executor"] == "serial" and info["cpu_seconds_total"] > 0
 
 
+def test_cli_fig6_4_other_rectilinear_motion_gets_its_own_files(tmp_path):
+    out = tmp_path / "o"
+    assert main(["reproduce", "fig6.4", "--trials", "1", "--rectilinear", "ZZ-ZZ", "--out", str(out),
+                 "--jobs", "1", "--no-progress", "--no-plot"]) == 0
+    summary = json.loads((out / "fig6_4_zz-zz_summary.json").read_text())
+    assert summary["cases"]["rectilinear"]["motions"] == "ZZ-ZZ"
+    assert not (out / "fig6_4_zz-zz.png").exists() and not (out / "fig6_4_summary.json").exists()
+
+
 @pytest.mark.parametrize("argv", [
     ["fig6.2", "--trials", "0"],
     ["fig6.4", "--trials", "1", "--rectilinear", "XY-XY"],

@@ -74,7 +74,7 @@ def reproduce_figure(name: str, trials: int | None = None, seed: int = 0, out: s
                  for r in results)
     files = {}
     if out_dir is not None:
-        stem = "fig" + mod.FIGURE.replace(".", "_")
+        stem = getattr(mod, "output_stem", lambda **_: "fig" + mod.FIGURE.replace(".", "_"))(**options)
         files["csv"] = out_dir / f"{stem}_trials.csv"
         write_text_atomic(files["csv"], trials_csv(results))
         files["json"] = out_dir / f"{stem}_summary.json"

@@ -61,6 +61,18 @@ def error_stats(results: list[TrialResult], method: str) -> dict:
             "rotation_deg_std": rs, "translation_deg_std": ts}
 
 
+def median(v: np.ndarray) -> float | None:
+    """Median of the finite values; None when there are none."""
+    v = v[np.isfinite(v)]
+    return float(np.median(v)) if v.size else None
+
+
+def error_medians(results: list[TrialResult], method: str) -> dict:
+    """Medians over trials of the pair-averaged rotation and translation errors (deg)."""
+    return {"rotation_deg_median": median(method_values(results, method, "rotation")),
+            "translation_deg_median": median(method_values(results, method, "translation"))}
+
+
 def status_counts(results: list[TrialResult], method: str) -> dict[str, int]:
     """How often each solver status occurred (``error: ...`` statuses shortened to their type)."""
     c: Counter = Counter()

@@ -14,7 +14,7 @@ References: paper Section 6.2, Figure 6.2, Table 6.1; eq. 4.17, 4.18, 4.3-4.4.
 from __future__ import annotations
 
 from ..scenes import SceneSpec
-from .common import by_setting, error_stats, status_counts
+from .common import by_setting, error_medians, error_stats, status_counts
 from .trials import METHODS, TrialResult, TrialSpec, constrained_available
 
 FIGURE = "6.2"
@@ -65,5 +65,8 @@ def summarize(results: list[TrialResult]) -> dict:
     out["points"] = first.scene.points
     out["averaging"] = ("per trial: mean over the frame pairs 1-2 and 2-3 of the Section 6.1 "
                         "errors; then mean and std over the trials; failed trials left out")
+    meds = {m: [error_medians(groups[k], m) for k in order] for m in methods}
+    out["medians"] = {m: {key: [d[key] for d in meds[m]] for key in
+                          ("rotation_deg_median", "translation_deg_median")} for m in methods}
     out["status_counts"] = {m: [status_counts(groups[k], m) for k in order] for m in methods}
     return out

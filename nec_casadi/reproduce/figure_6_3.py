@@ -11,7 +11,14 @@ References: paper Section 6.3, Figure 6.3, eq. 4.18.
 from __future__ import annotations
 
 from ..scenes import SceneSpec
-from .common import by_setting, error_stats, mean_std, method_values, status_counts
+from .common import (
+    by_setting,
+    error_medians,
+    error_stats,
+    mean_std,
+    method_values,
+    status_counts,
+)
 from .trials import TrialResult, TrialSpec
 
 FIGURE = "6.3"
@@ -48,6 +55,7 @@ def summarize(results: list[TrialResult], method: str = "multi_view") -> dict:
         motions = g[0].spec.scene.motions
         entry = {"rectilinear": is_rectilinear(motions)}
         entry.update(error_stats(g, method))
+        entry.update(error_medians(g, method))
         sm, ss = mean_std(method_values(g, method, "scale_error"))
         entry["scale_error_mean"] = sm
         entry["scale_error_std"] = ss

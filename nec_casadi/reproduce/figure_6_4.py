@@ -36,6 +36,12 @@ def check_motions(rectilinear: str, generic: str) -> None:
         raise InputError(f"--generic {generic}: is rectilinear (use a generic motion like XX-YY)")
 
 
+def output_stem(rectilinear: str = "XX-XX", generic: str = "XX-YY", **_) -> str:
+    """File stem: ``fig6_4``, or e.g. ``fig6_4_zz-zz`` for non-default motions."""
+    extra = [m.lower() for m, d in ((rectilinear, "XX-XX"), (generic, "XX-YY")) if m.upper() != d]
+    return "_".join(["fig6_4", *extra])
+
+
 def specs(trials: int = DEFAULT_TRIALS, seed: int = 0, rectilinear: str = "XX-XX",
           generic: str = "XX-YY", noise_px: float = DEFAULT_NOISE, true_scale: float = TRUE_SCALE,
           methods: tuple[str, ...] = ("multi_view",), points: int = 20,

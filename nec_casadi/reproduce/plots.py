@@ -57,7 +57,8 @@ def figure_6_2(summary: dict):
         for m, st in summary["methods"].items():
             mean, std = _arr(st[f"{what}_deg_mean"]), _arr(st[f"{what}_deg_std"])
             line, = ax.plot(noise, mean, marker=MARKERS.get(m, "."), label=LABELS.get(m, m))
-            ax.fill_between(noise, mean - std, mean + std, color=line.get_color(), alpha=0.08)
+            ax.fill_between(noise, np.maximum(mean - std, 0), mean + std, color=line.get_color(),
+                            alpha=0.08)
         ax.set_xlabel("noise std (pixels)")
         ax.set_ylabel("mean error (degrees)")
         ax.set_title(title)
@@ -81,7 +82,10 @@ def figure_6_3(summary: dict):
                             (axes[1], "translation", "Translation error")):
         mean = _arr([e[f"{what}_deg_mean"] for e in entries])
         std = _arr([e[f"{what}_deg_std"] for e in entries])
-        bars = ax.bar(x, mean, yerr=std, capsize=3, color="tab:blue", alpha=0.8)
+        med = _arr([e.get(f"{what}_deg_median") for e in entries])
+        yerr = np.vstack([np.minimum(std, mean), std])
+        bars = ax.bar(x, mean, yerr=yerr, capsize=3, color="tab:blue", alpha=0.8, label="mean")
+        ax.plot(x, med, "kD", ms=4, label="median")
         for b, e in zip(bars, entries):
             if e["rectilinear"]:
                 b.set_color("tab:orange")
@@ -89,9 +93,11 @@ def figure_6_3(summary: dict):
         ax.set_xticks(x)
         ax.set_xticklabels([c + (" *" if e["rectilinear"] else "") for c, e in zip(combos, entries)],
                            rotation=45, fontsize=8)
-        ax.set_ylabel("mean error (degrees), bar: +-1 std")
+        ax.set_ylabel("error (degrees); bar: mean, whisker: +1 std")
         ax.set_title(title)
         ax.grid(axis="y", alpha=0.3)
+        ax.set_ylim(bottom=0)
+    axes[0].legend(fontsize=8)
     fig.suptitle(f"Figure 6.3 reproduced: three-view normalized epipolar constraint, "
                  f"{summary['noise_px']:g} px, T/R {summary['tr_ratio']:g}, {summary['trials']} "
                  f"trials each (* hatched: rectilinear; seed {summary['seed']})", fontsize=9)
@@ -113,6 +119,7 @@ def figure_6_4(summary: dict):
     for ax, (name, c) in zip(axes, cases.items()):
         v = _arr(c["scales"])
         v = v[np.isfinite(v)]
+        outside = int(np.sum((v < lo) | (v > hi)))
         ax.hist(np.clip(v, lo, hi), bins=bins, color="tab:green" if name == "generic" else "tab:orange",
                 alpha=0.8)
         ax.axvline(true, color="k", ls="--", label=f"true scale {true:g}")
@@ -120,7 +127,10 @@ def figure_6_4(summary: dict):
             ax.axvline(c["mean"], color="tab:red", label=f"mean {c['mean']:.3f}")
         ax.set_title(f"{name} motion {c['motions']}: median {c['median']:.3f}, std {c['std']:.3f}"
                      if c["mean"] is not None else name, fontsize=9)
-        ax.set_xlabel("estimated relative scale |p2| / |p1| (values outside the axis clipped)")
+        if outside:
+            ax.text(0.02, 0.97, f"{outside} outside the axis\n(drawn at its ends)", fontsize=8,
+                    transform=ax.transAxes, va="top")
+        ax.set_xlabel("estimated relative scale |p2| / |p1|")
         ax.set_ylabel("trials")
         ax.legend(fontsize=8)
     fig.suptitle(f"Figure 6.4 reproduced: {summary['noise_px']:g} px, T/R {summary['tr_ratio']:g}, "
