@@ -10,6 +10,9 @@
 2. Time per iteration of the C backend for m = 4, n = 100 ... 10000, and the
    log-log slope (1.0 = linear in n).
 3. ``nec codegen --views M`` plus ``make`` (gcc -O2) for M = 2 ... 10.
+4. The whole C solve against Ipopt on the constrained problem (4.3)-(4.4) for
+   (m, n) = (3, 20), (4, 50), and against PoseLib's refine_relative_pose (TRIVIAL
+   loss) for (2, 100), same data and initialization.
 
 Times are CPU seconds of this process (time.process_time, children's for
 make), best of a few repeats, so the ratios are not distorted by other load on
@@ -94,6 +97,60 @@ def backend_comparison(quick: bool) -> list[dict]:
     return rows
 
 
+def peer_comparison() -> dict:
+    """The whole C solve (solve_c) against Ipopt on (4.3)-(4.4) and PoseLib's refinement.
+
+    Same data and initialization.  Ipopt: nec_casadi.constrained.solve_constrained (another
+    engineer's module; start points: projections of the points triangulated at the initial
+    motion), timed as a whole call.  PoseLib: refine_relative_pose with the TRIVIAL loss
+    (Sampson error = F_n for m = 2, same minimizer since K = f I here).
+    """
+    out = {"ipopt": [], "poselib": []}
+    try:
+        from nec_casadi.bundle import triangulate
+        from nec_casadi.constrained import measurements, solve_constrained
+    except ImportError as exc:
+        out["ipopt_skipped"] = str(exc)
+    else:
+        for m, n in ((3, 20), (4, 50)):
+            spec = _sample_spec(m, n)
+            tr = simulate(spec)
+            x, D, mask, init = problem(m, n)
+            meas = measurements(tr)
+            start = triangulate(meas, init).projections
+            ip = timed(solve_constrained, 2, meas, init, start, mask)
+            cs = timed(solve_c, 20, x, D, mask, init)
+            out["ipopt"].append({
+                "m": m, "n": n, "ipopt_s": ip[0], "ipopt_status": ip[2].status, "c_solve_s": cs[0],
+                "ratio": ip[0] / cs[0], "ipopt_wall_s": ip[1], "c_solve_wall_s": cs[1],
+                "rotation_difference_deg": float(max(
+                    np.degrees(np.arccos(np.clip((np.trace(a @ b.T) - 1) / 2, -1, 1)))
+                    for a, b in zip(ip[2].motion.rotations, cs[2].motion.rotations)))})
+    try:
+        import poselib
+    except ImportError as exc:
+        out["poselib_skipped"] = str(exc)
+        return out
+    tr = simulate(_sample_spec(2, 100))
+    x, D, mask, init = problem(2, 100)
+    K = tr.K[0]
+    cam = {"model": "PINHOLE", "width": 500, "height": 500, "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
+    pose = poselib.CameraPose()
+    pose.R, pose.t = init.rotations[0], init.translations[0] / np.linalg.norm(init.translations[0])
+    opts = {"loss_type": "TRIVIAL", "max_iterations": 100, "gradient_tol": 1e-14, "step_tol": 1e-14}
+    a, b = np.ascontiguousarray(tr.points[:, 0]), np.ascontiguousarray(tr.points[:, 1])
+    pl = timed(poselib.refine_relative_pose, 200, a, b, pose, cam, cam, opts)
+    cs = timed(solve_c, 200, x, D, mask, init)
+    Rp, tp = pl[2][0].R, pl[2][0].t / np.linalg.norm(pl[2][0].t)
+    Rc, tc = cs[2].motion.rotations[0], cs[2].motion.translations[0]
+    out["poselib"].append({
+        "m": 2, "n": 100, "poselib_s": pl[0], "poselib_iterations": int(pl[2][1].get("iterations", -1)),
+        "c_solve_s": cs[0], "c_iterations": cs[2].iterations, "ratio_c_over_poselib": cs[0] / pl[0],
+        "rotation_difference_deg": float(np.degrees(np.arccos(np.clip((np.trace(Rp @ Rc.T) - 1) / 2, -1, 1)))),
+        "translation_difference": float(np.linalg.norm(tp - tc))})
+    return out
+
+
 def n_scaling(quick: bool) -> dict:
     ns = [100, 300, 1000, 3000] if quick else [100, 300, 1000, 3000, 10000]
     rows = []
@@ -133,8 +190,8 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="fewer sizes, no Python solve at m = 10")
     args = ap.parse_args()
     os.environ.setdefault("NEC_CACHE_DIR", str(Path(tempfile.gettempdir()) / "nec-bench-cache"))
-    out = {"backends": backend_comparison(args.quick), "n_scaling": n_scaling(args.quick),
-           "codegen": codegen_times(args.quick)}
+    out = {"backends": backend_comparison(args.quick), "peers": peer_comparison(),
+           "n_scaling": n_scaling(args.quick), "codegen": codegen_times(args.quick)}
     print("C backend vs Python backend (CPU seconds, best of repeats)")
     print(f"{'m':>3} {'n':>5} {'py it':>9} {'C it':>9} {'ratio':>7} {'py solve':>9} {'C solve':>9} "
           f"{'ratio':>7} {'its py/C':>9} {'|dmotion|':>9}")
@@ -144,6 +201,19 @@ def main() -> int:
               f"{r['iteration_ratio']:7.1f} {ps:9.2e} {r['c_solve_s']:9.2e} {r.get('solve_ratio', float('nan')):7.1f} "
               f"{str(r.get('python_iterations', '-')) + '/' + str(r['c_iterations']):>9} "
               f"{r.get('motion_difference', float('nan')):9.1e}")
+    peers = out["peers"]
+    print("\nWhole C solve against Ipopt (4.3)-(4.4) and PoseLib (same data and start)")
+    for r in peers.get("ipopt", []):
+        print(f"  m = {r['m']}, n = {r['n']}: Ipopt {r['ipopt_s']:.2e} s ({r['ipopt_status']}), "
+              f"C {r['c_solve_s']:.2e} s, Ipopt / C = {r['ratio']:.0f}, "
+              f"rotations differ by {r['rotation_difference_deg']:.1e} deg")
+    for r in peers.get("poselib", []):
+        print(f"  m = 2, n = 100: PoseLib {r['poselib_s']:.2e} s ({r['poselib_iterations']} its), "
+              f"C {r['c_solve_s']:.2e} s ({r['c_iterations']} its), C / PoseLib = {r['ratio_c_over_poselib']:.2f}, "
+              f"minima differ by {r['rotation_difference_deg']:.1e} deg, |dt| {r['translation_difference']:.1e}")
+    for k in ("ipopt_skipped", "poselib_skipped"):
+        if k in peers:
+            print(f"  {k}: {peers[k]}")
     s = out["n_scaling"]
     print(f"\nC time per iteration, m = 4 (log-log slope {s['loglog_slope']:.3f}; 1 = linear)")
     for r in s["rows"]:

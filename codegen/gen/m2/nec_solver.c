@@ -38,15 +38,12 @@
 #define NP (3 * (NEC_M - 1))
 #define NC (3 * NEC_M - 4)
 #define NE (9 * NEC_L)
-
-static void pairs_of(int *pj, int *pk)
-{
-    int j, l = 0;
-    for (j = 0; j < M - 1; ++j) {
-        pj[l] = j; pk[l] = j + 1; ++l;
-        if (j + 2 < M) { pj[l] = j; pk[l] = j + 2; ++l; }
-    }
-}
+/* columns of u that the Y rows of view v can touch: constraints (v-2..v+2) */
+/* constraint l of (4.4) in the order of (4.8): l = 2j -> (j, j+1), l = 2j+1 -> (j, j+2) */
+#define PJ(l) ((l) / 2)
+#define PK(l) ((l) / 2 + 1 + ((l) & 1))
+#define YLO(v) ((v) >= 2 ? 6 * ((v) - 2) : 0)
+#define YHI(v) (6 * ((v) + 2) < U ? 6 * ((v) + 2) : U)
 
 void nec_default_options(nec_options *opt)
 {
@@ -275,7 +272,6 @@ typedef struct {
     double Hu[U * U];      /* accumulated Hessian in u (upper triangle used) */
     double s[NE];          /* sum_i rho'(t_i) dt_i/de */
     double Hc[U * U];      /* curvature of the essential matrices in u */
-    int pj[L], pk[L];
 } eval_ws;
 
 /* R_i (row-major) as a column-major 3x3 kernel input. */
@@ -299,7 +295,7 @@ static void motion_kernels(eval_ws *ws, const double *R, const double *P, const 
     for (i = 0; i < M - 1; ++i) colmajor3(R + 9 * i, Rk + 9 * i);
     if (!s) memset(ws->JT, 0, sizeof(ws->JT));
     for (l = 0; l < L; ++l) {
-        int j = ws->pj[l], skip = ws->pk[l] == j + 2, nz = skip ? 12 : 6;
+        int j = PJ(l), skip = PK(l) == j + 2, nz = skip ? 12 : 6;
         arg[0] = Rk + 9 * j; arg[1] = P + 3 * j;
         arg[2] = Rk + 9 * (j + 1); arg[3] = P + 3 * (j + 1);
         if (!s) {
@@ -315,6 +311,31 @@ static void motion_kernels(eval_ws *ws, const double *R, const double *P, const 
             else essential_curvature_4_2(arg, res, iw, w, 0);
             for (a = 0; a < nz; ++a)
                 for (b = 0; b < nz; ++b) Hc[(6 * j + a) * U + 6 * j + b] += H[a + nz * b];
+        }
+    }
+}
+
+/* D_v (symmetrized) = sum_k sign_k f_k f_k^T over its nonzero eigenvalues, per view. */
+typedef struct {
+    double f[M][3][3];
+    double sign[M][3];
+    int rank[M];
+} metric_factors;
+
+static void factor_metric(const double *Dsym, metric_factors *mf)
+{
+    int v, k, r;
+    for (v = 0; v < M; ++v) {
+        double lam[3], Q[9];
+        nec_eigh(3, Dsym + 9 * v, lam, Q);
+        mf->rank[v] = 0;
+        for (k = 0; k < 3; ++k) {
+            double s;
+            if (lam[k] == 0.0) continue;
+            s = sqrt(fabs(lam[k]));
+            for (r = 0; r < 3; ++r) mf->f[v][mf->rank[v]][r] = s * Q[3 * r + k];
+            mf->sign[v][mf->rank[v]] = lam[k] > 0.0 ? 1.0 : -1.0;
+            mf->rank[v]++;
         }
     }
 }
@@ -345,7 +366,7 @@ static void point_grammian(const eval_ws *ws, const double *x, const double *D, 
 {
     int l, q, r, c;
     for (l = 0; l < L; ++l) {
-        const double *E = ws->e + 9 * l, *xj = x + 3 * ws->pj[l], *xk = x + 3 * ws->pk[l];
+        const double *E = ws->e + 9 * l, *xj = x + 3 * PJ(l), *xk = x + 3 * PK(l);
         double bl = 0.0;
         for (r = 0; r < 3; ++r) {
             double s1 = 0.0, s2 = 0.0;
@@ -365,8 +386,8 @@ static void point_grammian(const eval_ws *ws, const double *x, const double *D, 
             int vl[2], vq[2], il, iq;
             const double *al[2], *aq[2];
             double g = 0.0;
-            vl[0] = ws->pj[l]; vl[1] = ws->pk[l]; al[0] = aj + 3 * l; al[1] = ak + 3 * l;
-            vq[0] = ws->pj[q]; vq[1] = ws->pk[q]; aq[0] = aj + 3 * q; aq[1] = ak + 3 * q;
+            vl[0] = PJ(l); vl[1] = PK(l); al[0] = aj + 3 * l; al[1] = ak + 3 * l;
+            vq[0] = PJ(q); vq[1] = PK(q); aq[0] = aj + 3 * q; aq[1] = ak + 3 * q;
             for (il = 0; il < 2; ++il)
                 for (iq = 0; iq < 2; ++iq) {
                     const double *Dv;
@@ -383,7 +404,7 @@ static void point_grammian(const eval_ws *ws, const double *x, const double *D, 
 
 /* One point: t, and (when ws_hess) s += d1 dt/de and Hu += d1 H1 (+ d2 g g^T).
  * Returns t (NaN when G is not positive definite). */
-static double point_terms(eval_ws *ws, const double *x, const double *D, const double *Dsym,
+static double point_terms(eval_ws *ws, const double *x, const double *D, const metric_factors *mf,
                           const double *w, int loss, double scale, double *rho_out, int want_derivs)
 {
     double aj[3 * L], ak[3 * L], b[L], G[L * L], alpha[L], r[3 * M];
@@ -407,8 +428,8 @@ static double point_terms(eval_ws *ws, const double *x, const double *D, const d
         for (i = 0; i < 3 * M; ++i) Aa[i] = 0.0;
         for (l = 0; l < L; ++l)
             for (i = 0; i < 3; ++i) {
-                Aa[3 * ws->pj[l] + i] += aj[3 * l + i] * alpha[l];
-                Aa[3 * ws->pk[l] + i] += ak[3 * l + i] * alpha[l];
+                Aa[3 * PJ(l) + i] += aj[3 * l + i] * alpha[l];
+                Aa[3 * PK(l) + i] += ak[3 * l + i] * alpha[l];
             }
         for (v = 0; v < M; ++v)
             for (i = 0; i < 3; ++i) {
@@ -417,10 +438,12 @@ static double point_terms(eval_ws *ws, const double *x, const double *D, const d
                 r[3 * v + i] = s;
             }
     }
-    memset(Y, 0, sizeof(Y));
+    for (v = 0; v < M; ++v)
+        for (i = 0; i < 3; ++i)
+            for (uu = YLO(v); uu < YHI(v); ++uu) Y[(3 * v + i) * U + uu] = 0.0;
     memset(gi, 0, sizeof(gi));
     for (l = 0; l < L; ++l) {
-        int j = ws->pj[l], k = ws->pk[l], lo = 6 * j, hi = 6 * k;
+        int j = PJ(l), k = PK(l), lo = 6 * j, hi = 6 * k;
         const double *xj = x + 3 * j, *xk = x + 3 * k, *rj = r + 3 * j, *rk = r + 3 * k;
         double dE[9], f = 2.0 * alpha[l] * w[l];
         /* dt/dE_l, column-major (entry r + 3c) */
@@ -457,7 +480,7 @@ static double point_terms(eval_ws *ws, const double *x, const double *D, const d
     for (l = 0; l < L; ++l) {
         int vv[2], iv;
         const double *av[2];
-        vv[0] = ws->pj[l]; vv[1] = ws->pk[l]; av[0] = aj + 3 * l; av[1] = ak + 3 * l;
+        vv[0] = PJ(l); vv[1] = PK(l); av[0] = aj + 3 * l; av[1] = ak + 3 * l;
         for (iv = 0; iv < 2; ++iv) {
             const double *Dv = D + 9 * vv[iv];
             double DtA[3];
@@ -468,7 +491,7 @@ static double point_terms(eval_ws *ws, const double *x, const double *D, const d
             for (c = 0; c < 3; ++c) {
                 const double *Yr = Y + (3 * vv[iv] + c) * U;
                 if (DtA[c] == 0.0) continue;
-                for (uu = 0; uu < U; ++uu) Wm[l * U + uu] -= DtA[c] * Yr[uu];
+                for (uu = YLO(vv[iv]); uu < YHI(vv[iv]); ++uu) Wm[l * U + uu] -= DtA[c] * Yr[uu];
             }
         }
     }
@@ -485,19 +508,19 @@ static double point_terms(eval_ws *ws, const double *x, const double *D, const d
         }
     }
     for (v = 0; v < M; ++v) {
-        const double *Dv = Dsym + 9 * v, *Yv = Y + 3 * v * U;
-        int lo = v >= 2 ? 6 * (v - 2) : 0, hi = 6 * (v + 2) < U ? 6 * (v + 2) : U;
-        double DY[3 * U];
-        for (i = 0; i < 3; ++i)
-            for (uu = lo; uu < hi; ++uu)
-                DY[i * U + uu] = Dv[3 * i] * Yv[uu] + Dv[3 * i + 1] * Yv[U + uu] + Dv[3 * i + 2] * Yv[2 * U + uu];
-        for (i = 0; i < 3; ++i)
+        const double *Yv = Y + 3 * v * U;
+        int lo = YLO(v), hi = YHI(v), k;
+        for (k = 0; k < mf->rank[v]; ++k) {
+            const double *f = mf->f[v][k];
+            double fy[U], sg = 2.0 * d1 * mf->sign[v][k];
+            for (uu = lo; uu < hi; ++uu) fy[uu] = f[0] * Yv[uu] + f[1] * Yv[U + uu] + f[2] * Yv[2 * U + uu];
             for (uu = lo; uu < hi; ++uu) {
-                double y = 2.0 * d1 * Yv[i * U + uu];
+                double y = sg * fy[uu];
                 double *Hr = ws->Hu + uu * U;
                 if (y == 0.0) continue;
-                for (q = uu; q < hi; ++q) Hr[q] -= y * DY[i * U + q];
+                for (q = uu; q < hi; ++q) Hr[q] -= y * fy[q];
             }
+        }
     }
     if (loss != NEC_LOSS_TRIVIAL && d2 != 0.0)
         for (uu = 0; uu < U; ++uu)
@@ -511,9 +534,9 @@ int nec_evaluate(int n, const double *x, const double *D, const double *mask, in
 {
     eval_ws *ws = (eval_ws *)malloc(sizeof(eval_ws));
     double Dsym[9 * M], V[NP * NC], gu[U], F = 0.0, gp = 0.0;
+    metric_factors mf;
     int i, a, b, want = (gradient != NULL || hessian != NULL);
     if (!ws) return NEC_ERR_MEMORY;
-    pairs_of(ws->pj, ws->pk);
     motion_kernels(ws, R, P, NULL, NULL);
     memset(ws->Hu, 0, sizeof(ws->Hu));
     memset(ws->s, 0, sizeof(ws->s));
@@ -521,8 +544,9 @@ int nec_evaluate(int n, const double *x, const double *D, const double *mask, in
         for (a = 0; a < 3; ++a)
             for (b = 0; b < 3; ++b)
                 Dsym[9 * i + 3 * a + b] = 0.5 * (D[9 * i + 3 * a + b] + D[9 * i + 3 * b + a]);
+    factor_metric(Dsym, &mf);
     for (i = 0; i < n; ++i) {
-        double rho, t = point_terms(ws, x + (size_t)3 * M * i, D, Dsym, mask + (size_t)L * i,
+        double rho, t = point_terms(ws, x + (size_t)3 * M * i, D, &mf, mask + (size_t)L * i,
                                     loss, loss_scale, &rho, want);
         if (terms) terms[i] = t;
         F += rho;
@@ -784,11 +808,10 @@ int nec_select_constraints(int n, const double *x, const double *D, const double
     double aj[3 * L], ak[3 * L], b[L], G[L * L], ones[L];
     int i, l, nsing = 0, order[L], no = 0, degenerate;
     if (!ws || !singular) { free(ws); free(singular); return NEC_ERR_MEMORY; }
-    pairs_of(ws->pj, ws->pk);
     motion_kernels(ws, R, P, NULL, NULL);
     for (l = 0; l < L; ++l) ones[l] = 1.0;
-    for (l = 0; l < L; ++l) if (ws->pk[l] == ws->pj[l] + 1) order[no++] = l;
-    for (l = 0; l < L; ++l) if (ws->pk[l] == ws->pj[l] + 2) order[no++] = l;
+    for (l = 0; l < L; ++l) if (PK(l) == PJ(l) + 1) order[no++] = l;
+    for (l = 0; l < L; ++l) if (PK(l) == PJ(l) + 2) order[no++] = l;
     for (i = 0; i < n; ++i) {
         point_grammian(ws, x + (size_t)3 * M * i, D, ones, aj, ak, b, G);
         singular[i] = masked_rcond(G, ones) < threshold;
