@@ -87,9 +87,12 @@ def _pair(j, imgs_desc, raw, und, K, opt, names):
     return m0, fit, m1
 
 
-def track_images(paths, K, dist=None, opt: TrackOptions = TrackOptions(), keep_views=None) -> TrackingResult:
-    """Tracks through all images (complete tracks only), in undistorted pixels with K.
+def track_images(paths, K, dist=None, opt: TrackOptions = TrackOptions(), keep_views=None,
+                 min_views: int | None = None) -> TrackingResult:
+    """Tracks in undistorted pixels with K; complete tracks unless ``min_views`` is given.
 
+    ``min_views``: keep tracks seen in at least that many consecutive images
+    (null elsewhere), for the missing-observation solver.
     ``keep_views``: indices of the images to output (default all).  Tracking
     through the intermediate images of a sequence and keeping every other one
     gives wider baselines than matching the wide pairs directly (correlation
@@ -109,20 +112,27 @@ def track_images(paths, K, dist=None, opt: TrackOptions = TrackOptions(), keep_v
     und = [undistort(c, K[j], dist) for j, c in enumerate(raw)]
     desc = [descriptors(im, c, opt.match.window) for im, c in zip(imgs, raw)]
     pairs = [_pair(j, desc, raw, und, K, opt, names) for j in range(m - 1)]
-    chain = _chain([p[2] for p in pairs], len(raw[0]))
+    need = m if min_views is None else int(min_views)
+    if not 2 <= need <= m:
+        raise InputError(f"--min-views must be between 2 and {m}")
+    chain = _chain([p[2] for p in pairs], [len(c) for c in raw], need)
     if chain.shape[0] == 0:
-        raise InputError(f"no corner of {names[0]} could be tracked through all {m} images")
+        raise InputError(f"no corner could be tracked through {need} consecutive images of {m}")
     rejected = np.zeros(chain.shape[0], bool)
-    skip_fits: list[EpipolarFit] = []
-    if opt.skip_check and m >= 3 and chain.shape[0] >= 12:
+    if opt.skip_check and m >= 3:
         for j in range(m - 2):
-            u1, u2 = und[j][chain[:, j]], und[j + 2][chain[:, j + 2]]
+            both = (chain[:, j] >= 0) & (chain[:, j + 2] >= 0)
+            if both.sum() < 12:
+                continue
+            u1, u2 = und[j][chain[both, j]], und[j + 2][chain[both, j + 2]]
             fit = lmeds_epipolar(u1, u2, K[j], K[j + 2], opt.subsets, opt.seed + 100 + j,
                                  f"{names[j]} and {names[j + 2]}")
-            skip_fits.append(fit)
-            rejected |= ~fit.inliers
+            rejected[np.nonzero(both)[0][~fit.inliers]] = True
     keep = chain[~rejected]
-    pts = np.stack([und[j][keep[:, j]] for j in range(m)], axis=1)
+    pts = np.full((keep.shape[0], m, 2), np.nan)
+    for j in range(m):
+        seen = keep[:, j] >= 0
+        pts[seen, j] = und[j][keep[seen, j]]
     mean_d = _mean_epipolar_distance(pts, [p[1] for p in pairs])
     sel = list(range(m)) if keep_views is None else [int(v) for v in keep_views]
     if len(sel) < 2 or any(not 0 <= v < m for v in sel) or sel != sorted(set(sel)):
@@ -141,23 +151,43 @@ def track_images(paths, K, dist=None, opt: TrackOptions = TrackOptions(), keep_v
         "undistorted": bool(dist is not None and np.any(np.asarray(dist))),
         "views_kept": [names[v] for v in sel],
     }
-    status = "ok" if keep.shape[0] >= 8 else "too_few_tracks"
-    return TrackingResult(Tracks(pts[:, sel], K[sel]), tuple(und), tuple(p[2] for p in pairs), summary, status)
+    out = pts[:, sel]
+    out = out[np.sum(np.isfinite(out[:, :, 0]), axis=1) >= min(need, len(sel))]
+    summary["tracks"] = int(out.shape[0])
+    summary["observations"] = int(np.isfinite(out[:, :, 0]).sum())
+    status = "ok" if out.shape[0] >= 8 else "too_few_tracks"
+    return TrackingResult(Tracks(out, K[sel]), tuple(und), tuple(p[2] for p in pairs), summary, status)
 
 
-def _chain(matches: list[Matches], n0: int) -> np.ndarray:
-    """Corner index chains (N, m) following the pair matches from image 0."""
-    cur = np.arange(n0)[:, None]
-    for mt in matches:
-        nxt = np.full(int(max(mt.i1.max(initial=-1), cur[:, -1].max(initial=-1))) + 1, -1)
-        nxt[mt.i1] = mt.i2
-        last = cur[:, -1]
-        ok = last < nxt.size
-        step = np.full(last.size, -1)
-        step[ok] = nxt[last[ok]]
-        good = step >= 0
-        cur = np.c_[cur[good], step[good]]
-    return cur
+def _chain(matches: list[Matches], sizes: list[int], min_views: int) -> np.ndarray:
+    """Tracks (N, m) of corner indices, -1 where absent: maximal runs of consecutive matches.
+
+    With mutual best matches each corner has at most one successor and one
+    predecessor, so the runs are disjoint.  Runs shorter than ``min_views`` are dropped.
+    """
+    m = len(sizes)
+    nxt = []
+    has_prev = [np.zeros(n, bool) for n in sizes]
+    for j, mt in enumerate(matches):
+        f = np.full(sizes[j], -1)
+        f[mt.i1] = mt.i2
+        nxt.append(f)
+        has_prev[j + 1][mt.i2] = True
+    rows = []
+    for j in range(m - 1):
+        start = np.nonzero(~has_prev[j] & (nxt[j] >= 0))[0]
+        tr = np.full((start.size, m), -1)
+        tr[:, j] = start
+        live, cur = np.arange(start.size), start
+        for k in range(j, m - 1):
+            step = nxt[k][cur]
+            live, cur = live[step >= 0], step[step >= 0]
+            if cur.size == 0:
+                break
+            tr[live, k + 1] = cur
+        rows.append(tr)
+    chain = np.concatenate(rows) if rows else np.zeros((0, m), int)
+    return chain[np.sum(chain >= 0, axis=1) >= min_views]
 
 
 def _mean_epipolar_distance(pts: np.ndarray, fits: list[EpipolarFit]) -> float:
@@ -166,6 +196,7 @@ def _mean_epipolar_distance(pts: np.ndarray, fits: list[EpipolarFit]) -> float:
         return float("nan")
     ds = []
     for j, fit in enumerate(fits):
-        d2, d1 = epipolar_distances(fit.F, pts[:, j], pts[:, j + 1])
+        both = np.isfinite(pts[:, j, 0]) & np.isfinite(pts[:, j + 1, 0])
+        d2, d1 = epipolar_distances(fit.F, pts[both, j], pts[both, j + 1])
         ds.append(np.r_[d2, d1])
     return float(np.mean(np.concatenate(ds)))

@@ -43,9 +43,9 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out} exists and is not a folder")
     K, dist, truth, keep = tracking_inputs(args)
-    res = track_images(args.images, K, dist, options(args), keep)
+    res = track_images(args.images, K, dist, options(args), keep, args.min_views)
     if res.tracks.n < 8:
-        raise InputError(f"only {res.tracks.n} tracks through all images (need at least 8)")
+        raise InputError(f"only {res.tracks.n} tracks (need at least 8)")
     tracks = Tracks(res.tracks.points, res.tracks.K, truth)
     t_track = time.perf_counter() - t0
     est, kept = solve(tracks, loss=args.loss, reject=not args.no_reject)

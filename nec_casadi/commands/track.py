@@ -28,6 +28,9 @@ def add_tracking_arguments(p: argparse.ArgumentParser) -> None:
                    "JSON; also gives K when --calib/--K are absent")
     p.add_argument("--keep", help="indices (0-based) of the images to keep, e.g. 0,2,4,6: tracks are "
                    "followed through all images, the others only serve the tracking")
+    p.add_argument("--min-views", type=int, default=None,
+                   help="keep tracks seen in at least this many consecutive images (null elsewhere; "
+                   "default: only tracks through all images)")
     p.add_argument("--harris-k", type=float, default=0.04, help="Harris k of (7.1) (default 0.04)")
     p.add_argument("--window", type=int, default=7, help="correlation half-window w (default 7: 15x15)")
     p.add_argument("--search", type=int, default=100, help="search half-size s (default 100: 201x201)")
@@ -89,9 +92,9 @@ def options(args) -> TrackOptions:
 
 def run(args: argparse.Namespace) -> int:
     K, dist, truth, keep = tracking_inputs(args)
-    res = track_images(args.images, K, dist, options(args), keep)
+    res = track_images(args.images, K, dist, options(args), keep, args.min_views)
     if res.tracks.n < 8:
-        raise InputError(f"only {res.tracks.n} tracks through all images (need at least 8)")
+        raise InputError(f"only {res.tracks.n} tracks (need at least 8)")
     tracks = Tracks(res.tracks.points, res.tracks.K, truth)
     write_json_atomic(args.out, tracks.to_json())
     if args.json:
