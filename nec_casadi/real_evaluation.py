@@ -1,0 +1,149 @@
+"""Evaluations on the shared real data (docs/real_images.md quotes this output).
+
+    python -m nec_casadi.real_evaluation            # everything (a few minutes)
+    python -m nec_casadi.real_evaluation --only gt  # one part: gt, images, temple, calib, time
+
+Prints Markdown tables in the format of the paper's Tables 7.1-7.4: per pair of
+consecutive frames the rotation and translation errors (degrees) and per pair
+of consecutive translations the relative scale error, against the ground truth.
+
+References: paper Section 6.1 (error measures), Section 7 (Tables 7.1-7.4).
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from .datasets import data_dir, truth_for_images, vgg_image_paths, vgg_model_house
+from .partial import estimate_motion_partial
+from .pipeline import solve
+from .tracking import track_images
+from .tracks import Tracks
+
+
+def _row(label: str, est, extra: str = "") -> str:
+    e = est.errors
+    rot = " ".join(f"{v:.2f}" for v in e["rotation_deg"])
+    tra = " ".join(f"{v:.2f}" for v in e["translation_deg"])
+    sc = " ".join(f"{100 * v:.1f}%" for v in e["scale_error"]) or "-"
+    return f"| {label} | {extra} | {est.status} | {rot} | {tra} | {sc} |"
+
+
+HEAD = ("| sequence | tracks | status | rotation error per pair (deg) | translation error per pair (deg) "
+        "| scale error per pair |\n|---|---|---|---|---|---|")
+
+
+def gt_tables() -> list[str]:
+    """VGG Model House from its ground-truth corners and n-view tracks."""
+    out = ["### VGG Model House, ground-truth corners and tracks", "", HEAD]
+    for views in [(0, 1, 2), (0, 2, 4, 6), tuple(range(10))]:
+        tr = vgg_model_house(views=views)
+        obs = int(tr.visible.sum())
+        name = "-".join(str(v) for v in views) if len(views) < 10 else "0-9 (all 10)"
+        plain = estimate_motion_partial(tr)
+        out.append(_row(f"{name}, plain F_n", plain, f"{tr.n} ({obs} obs.)"))
+        robust, kept = solve(tr)
+        out.append(_row(f"{name}, robust pipeline", robust, f"{int(kept.sum())} kept"))
+    return out
+
+
+def _tracked(paths, truth_src, keep=None, min_views=None):
+    sel = paths if keep is None else [paths[k] for k in keep]
+    mot, _ = truth_for_images(truth_src, sel)
+    _, K = truth_for_images(truth_src, paths)
+    t0 = time.perf_counter()
+    res = track_images(paths, K, keep_views=keep, min_views=min_views)
+    tr = Tracks(res.tracks.points, res.tracks.K, mot)
+    est, kept = solve(tr)
+    return res, est, kept, time.perf_counter() - t0
+
+
+def image_tables() -> list[str]:
+    """VGG Model House from the images through the Section 7.1 tracker."""
+    root = data_dir() / "vgg_model_house"
+    truth = root / "3D"
+    out = ["### VGG Model House, from the images (nec track)", "", HEAD]
+    cases = [("0-1-2", list(range(3)), None, None),
+             ("0-2-4-6 (tracked through 0..6)", list(range(7)), [0, 2, 4, 6], None),
+             ("0-9, tracks of >= 3 views", list(range(10)), None, 3)]
+    for name, views, keep, mv in cases:
+        res, est, kept, secs = _tracked(vgg_image_paths(root, views), truth, keep, mv)
+        s = res.summary
+        out.append(_row(name, est, f"{int(kept.sum())} of {s['tracks']}, epi {s['mean_epipolar_distance_px']:.2f} px"))
+    return out
+
+
+def temple_tables() -> list[str]:
+    """Middlebury templeRing from the images: view triples of different baselines."""
+    root = data_dir() / "middlebury_templeRing"
+    par = root / "templeR_par.txt"
+    out = ["### Middlebury templeRing, from the images (nec track)", "", HEAD]
+    for name, first, step in [("1-2-3 (7.7 deg apart)", 1, 1), ("1-3-5 (15 deg)", 1, 2), ("1-4-7 (23 deg)", 1, 3)]:
+        paths = [root / f"templeR{v:04d}.png" for v in range(first, first + 2 * step + 1)]
+        keep = [0, step, 2 * step]
+        res, est, kept, secs = _tracked(paths, par, keep if step > 1 else None)
+        s = res.summary
+        out.append(_row(name, est, f"{int(kept.sum())} of {s['tracks']}, epi {s['mean_epipolar_distance_px']:.2f} px"))
+    return out
+
+
+def calib_table() -> list[str]:
+    from .calibration import calibrate, read_opencv_intrinsics
+
+    d = data_dir() / "opencv_chessboard_9x6"
+    cal = calibrate(sorted(d.glob("left*.jpg")))
+    Kr, _ = read_opencv_intrinsics(d / "left_intrinsics.yml")
+    rel = [100 * (cal.K[i, j] / Kr[i, j] - 1) for i, j in [(0, 0), (1, 1), (0, 2), (1, 2)]]
+    return ["### Calibration (13 left*.jpg) against left_intrinsics.yml", "",
+            "| | fx | fy | cx | cy | k1 | rms px |", "|---|---|---|---|---|---|---|",
+            f"| nec calibrate | {cal.K[0, 0]:.2f} | {cal.K[1, 1]:.2f} | {cal.K[0, 2]:.2f} | {cal.K[1, 2]:.2f} "
+            f"| {cal.dist[0]:.4f} | {cal.rms_px:.3f} |",
+            f"| OpenCV reference | {Kr[0, 0]:.2f} | {Kr[1, 1]:.2f} | {Kr[0, 2]:.2f} | {Kr[1, 2]:.2f} | - | 0.393 |",
+            "| difference | " + " | ".join(f"{v:+.3f}%" for v in rel) + " | | |"]
+
+
+def time_table() -> list[str]:
+    """Wall and CPU time of the whole ``nec run`` on four 640x480 images (a fresh process)."""
+    root = data_dir() / "middlebury_templeRing"
+    imgs = [str(root / f"templeR{v:04d}.png") for v in range(1, 5)]
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "-m", "nec_casadi", "run", *imgs, "--truth", str(root / "templeR_par.txt"),
+               "--out", tmp]
+        import resource
+
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    status = "ok" if r.returncode == 0 else f"failed: {r.stderr.strip()}"
+    return ["### Time of `nec run` on templeR0001-0004 (640x480), one fresh process", "",
+            f"wall {wall:.2f} s, CPU {cpu:.2f} s ({status})"]
+
+
+PARTS = {"calib": calib_table, "gt": gt_tables, "images": image_tables, "temple": temple_tables,
+         "time": time_table}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--only", choices=sorted(PARTS), action="append")
+    args = p.parse_args(argv)
+    if not data_dir().is_dir():
+        print(f"shared data not found at {data_dir()} (set NEC_DATA_DIR)", file=sys.stderr)
+        return 2
+    for name in args.only or list(PARTS):
+        print("\n".join(PARTS[name]()) + "\n", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    np.set_printoptions(precision=3)
+    sys.exit(main())
