@@ -308,3 +308,23 @@ def test_notebook_executes_with_small_trial_count(name, tmp_path, monkeypatch):
     assert summary["trials"] == 2
     kinds = {o.output_type for c in nb.cells for o in c.get("outputs", [])}
     assert "error" not in kinds and "display_data" in kinds
+
+
+def test_claims_from_a_small_run(tmp_path):
+    from nec_casadi.reproduce.claims import claims
+    from nec_casadi.reproduce.claims import main as claims_main
+
+    reproduce_figure("fig6.2", trials=3, out=tmp_path, jobs=1, progress=False, plot=False,
+                     noise_px=(1.0, 2.0), methods=FAST_METHODS)
+    reproduce_figure("fig6.3", trials=1, out=tmp_path, jobs=1, progress=False, plot=False)
+    reproduce_figure("fig6.4", trials=3, out=tmp_path, jobs=1, progress=False, plot=False)
+    c = claims(tmp_path)
+    summary = json.loads((tmp_path / "fig6_2_summary.json").read_text())
+    mv, tv, ep = (summary["methods"][k]["rotation_deg_mean"] for k in
+                  ("multi_view", "two_view", "eight_point"))
+    assert c["fig6.2"]["order_holds"]["rotation"] == [a < b < d for a, b, d in zip(mv, tv, ep)]
+    assert all(0 <= w <= 1 for w in c["fig6.2"]["win_rates"]["translation"]["multi_view<two_view"])
+    assert set(c["fig6.3"]["by_translation_axis"]) == set("XYZ")
+    assert set(c["fig6.4"]) == {"rectilinear XX-XX", "generic XX-YY"}
+    assert c["fig6.4"]["generic XX-YY"]["n"] == 3
+    assert claims_main([str(tmp_path / "missing")]) == 2
