@@ -16,7 +16,8 @@
 
 Times are CPU seconds of this process (time.process_time, children's for
 make), best of a few repeats, so the ratios are not distorted by other load on
-the machine; wall times are recorded in the JSON too.
+the machine; wall times are recorded in the JSON too.  The C code is compiled
+with -O2, or with the flags in the environment variable NEC_CFLAGS.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from codegen.generate import _sample_spec, generate  # noqa: E402
 from codegen.kernels import essential_curvature, essential_jets  # noqa: E402
-from nec_casadi.c_backend import CNormalizedEpipolarCost, load_library, solve_c  # noqa: E402
+from nec_casadi.c_backend import CNormalizedEpipolarCost, _cflags, load_library, solve_c  # noqa: E402
 from nec_casadi.constraints import constraint_pairs, select_constraints  # noqa: E402
 from nec_casadi.cost import NormalizedEpipolarCost  # noqa: E402
 from nec_casadi.estimate import essentials_of  # noqa: E402
@@ -73,7 +74,7 @@ def backend_comparison(quick: bool) -> list[dict]:
     rows = []
     for m, n in CASES:
         x, D, mask, init = problem(m, n)
-        load_library(m)  # compile outside the timing
+        load_library(m, _cflags())  # compile outside the timing
         py, cc = NormalizedEpipolarCost(x, D, mask), CNormalizedEpipolarCost(x, D, mask)
         reps = 2 if m == 10 else 5
         py_it = timed(py.evaluate, reps, init)
@@ -190,9 +191,9 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="fewer sizes, no Python solve at m = 10")
     args = ap.parse_args()
     os.environ.setdefault("NEC_CACHE_DIR", str(Path(tempfile.gettempdir()) / "nec-bench-cache"))
-    out = {"backends": backend_comparison(args.quick), "peers": peer_comparison(),
+    out = {"cflags": " ".join(_cflags()), "backends": backend_comparison(args.quick), "peers": peer_comparison(),
            "n_scaling": n_scaling(args.quick), "codegen": codegen_times(args.quick)}
-    print("C backend vs Python backend (CPU seconds, best of repeats)")
+    print(f"C backend vs Python backend (CPU seconds, best of repeats; C compiled with {out['cflags']})")
     print(f"{'m':>3} {'n':>5} {'py it':>9} {'C it':>9} {'ratio':>7} {'py solve':>9} {'C solve':>9} "
           f"{'ratio':>7} {'its py/C':>9} {'|dmotion|':>9}")
     for r in out["backends"]:

@@ -41,7 +41,13 @@ STATUS = {
     3: "trust_region_collapsed", 4: "non_finite",
 }
 DEFAULT_CFLAGS = ("-O2",)
-_dbl = ctypes.POINTER(ctypes.c_double)
+_vp = ctypes.c_void_p  # arrays are passed by address (a.ctypes.data): cheaper than data_as
+
+
+def _cflags() -> tuple[str, ...]:
+    """Compiler flags: env NEC_CFLAGS (e.g. "-O3 -march=native") or -O2."""
+    env = os.environ.get("NEC_CFLAGS")
+    return tuple(env.split()) if env else DEFAULT_CFLAGS
 
 
 def cache_dir() -> Path:
@@ -114,11 +120,11 @@ def load_library(m: int, cflags: tuple[str, ...] = DEFAULT_CFLAGS) -> ctypes.CDL
     Res = ctypes.POINTER(_result_type(m))
     Opt = ctypes.POINTER(_Options)
     c_int, c_double = ctypes.c_int, ctypes.c_double
-    lib.nec_evaluate.argtypes = [c_int, _dbl, _dbl, _dbl, c_int, c_double, _dbl, _dbl, _dbl, _dbl, _dbl, _dbl]
-    lib.nec_newton.argtypes = [c_int, _dbl, _dbl, _dbl, _dbl, _dbl, Opt, Res, _dbl]
-    lib.nec_solve.argtypes = [c_int, _dbl, _dbl, _dbl, _dbl, Opt, Res]
-    lib.nec_select_constraints.argtypes = [c_int, _dbl, _dbl, _dbl, _dbl, c_double, _dbl, Res]
-    lib.nec_eigh.argtypes = [c_int, _dbl, _dbl, _dbl]
+    lib.nec_evaluate.argtypes = [c_int, _vp, _vp, _vp, c_int, c_double, _vp, _vp, _vp, _vp, _vp, _vp]
+    lib.nec_newton.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, Opt, Res, _vp]
+    lib.nec_solve.argtypes = [c_int, _vp, _vp, _vp, _vp, Opt, Res]
+    lib.nec_select_constraints.argtypes = [c_int, _vp, _vp, _vp, _vp, c_double, _vp, Res]
+    lib.nec_eigh.argtypes = [c_int, _vp, _vp, _vp]
     for f in (lib.nec_evaluate, lib.nec_newton, lib.nec_solve, lib.nec_select_constraints):
         f.restype = c_int
     lib.nec_eigh.restype = None
@@ -126,7 +132,7 @@ def load_library(m: int, cflags: tuple[str, ...] = DEFAULT_CFLAGS) -> ctypes.CDL
 
 
 def _ptr(a: np.ndarray | None):
-    return None if a is None else a.ctypes.data_as(_dbl)
+    return None if a is None else a.ctypes.data
 
 
 def _c(a) -> np.ndarray:
@@ -159,7 +165,7 @@ class CNormalizedEpipolarCost:
         self.X = _c(np.where(np.isfinite(x), x, 0.0).reshape(self.n, 3 * self.m))
         self.D = _c(np.asarray(D, float).reshape(self.m, 9))
         self.mask = _c(np.asarray(mask, float).reshape(self.n, 2 * self.m - 3))
-        self.lib = load_library(self.m)
+        self.lib = load_library(self.m, _cflags())
 
     def _call(self, point: Motion, derivs: bool):
         d = 6 * self.m - 7
@@ -194,8 +200,8 @@ class CNormalizedEpipolarCost:
 
 
 def _motion_of(res, m: int) -> Motion:
-    R = np.array(res.R, dtype=float).reshape(m - 1, 3, 3)
-    p = np.array(res.p, dtype=float).reshape(m - 1, 3)
+    R = np.ctypeslib.as_array(res.R).reshape(m - 1, 3, 3).copy()
+    p = np.ctypeslib.as_array(res.p).reshape(m - 1, 3).copy()
     return Motion(R, p)
 
 
@@ -209,7 +215,7 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     x = np.asarray(x, float)
     n, m = x.shape[0], x.shape[1]
     d = 6 * m - 7
-    lib = load_library(m)
+    lib = load_library(m, _cflags())
     opt = _options(options, loss, loss_scale)
     res = _result_type(m)()
     X = _c(np.where(np.isfinite(x), x, 0.0).reshape(n, 3 * m))
@@ -221,7 +227,7 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
                         _ptr(hist))
     if rc < 0:
         raise InputError(res.message.decode() or f"C solver error {rc}")
-    history = tuple(tuple(float(v) for v in hist[3 * i: 3 * i + 3]) for i in range(res.history_length))
-    H = np.array(res.hessian, dtype=float).reshape(d, d)
-    return NewtonResult(_motion_of(res, m), float(res.value), np.array(res.gradient, dtype=float), H,
+    history = tuple(map(tuple, hist[: 3 * res.history_length].reshape(-1, 3).tolist()))
+    H = np.ctypeslib.as_array(res.hessian).reshape(d, d).copy()
+    return NewtonResult(_motion_of(res, m), float(res.value), np.ctypeslib.as_array(res.gradient).copy(), H,
                         int(res.iterations), STATUS[int(res.status)], history)

@@ -126,7 +126,7 @@ def test_c_cost_matches_casadi_cost(m, loss):
 
 
 def test_jacobi_eigh_matches_numpy():
-    from nec_casadi.c_backend import _dbl, load_library
+    from nec_casadi.c_backend import load_library
 
     lib = load_library(4)
     rng = np.random.default_rng(3)
@@ -136,7 +136,7 @@ def test_jacobi_eigh_matches_numpy():
         A = np.ascontiguousarray((B + B.T) * scale)
         A[:, 0] = A[0, :] = 0.0  # a zero eigenvalue and an indefinite matrix
         lam, Q = np.zeros(d), np.zeros((d, d))
-        lib.nec_eigh(d, A.ctypes.data_as(_dbl), lam.ctypes.data_as(_dbl), Q.ctypes.data_as(_dbl))
+        lib.nec_eigh(d, A.ctypes.data, lam.ctypes.data, Q.ctypes.data)
         ref = np.linalg.eigvalsh(A)
         assert np.max(np.abs(lam - ref)) < 1e-13 * np.max(np.abs(ref))
         assert np.max(np.abs(Q @ np.diag(lam) @ Q.T - A)) < 1e-12 * np.max(np.abs(A))
