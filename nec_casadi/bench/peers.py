@@ -67,7 +67,7 @@ def opencv_5pt(trial: Trial, method: str = "ransac") -> tuple[Motion, str]:
         a, b = _pair_points(trial, j)
         E, mask = cv2.findEssentialMat(a, b, K, method=flag, prob=0.999, threshold=1.0)
         if E is None or E.shape[0] < 3:
-            return trial.initial, "failed"
+            raise RuntimeError(f"pair {j + 1}-{j + 2}: findEssentialMat found no model")
         _, R, t, _ = cv2.recoverPose(E[:3], a, b, K, mask=mask)
         Rs.append(R)
         ts.append(t)
@@ -165,14 +165,16 @@ def pycolmap_two_view(trial: Trial) -> tuple[Motion, str]:
     n = trial.tracks.n
     matches = np.stack([np.arange(n), np.arange(n)], axis=1).astype(np.uint32)
     Rs, ts, status = [], [], "ok"
+    calibrated = int(pycolmap.TwoViewGeometryConfiguration.CALIBRATED)
     for j in range(trial.tracks.m - 1):
         a, b = _pair_points(trial, j)
         g = pycolmap.estimate_calibrated_two_view_geometry(cam, a, cam, b, matches, opts)
-        pose = g.cam2_from_cam1
-        if g.config != pycolmap.TwoViewGeometryConfiguration.CALIBRATED:
-            status = f"config_{g.config.name}"
-        if pose is None:
-            return trial.initial, "failed"
+        pose, cfg = g.cam2_from_cam1, int(g.config)
+        if pose is None or np.linalg.norm(pose.translation) == 0.0:
+            raise RuntimeError(f"pair {j + 1}-{j + 2}: no relative pose (configuration "
+                               f"{pycolmap.TwoViewGeometryConfiguration(cfg).name})")
+        if cfg != calibrated:
+            status = f"config_{pycolmap.TwoViewGeometryConfiguration(cfg).name}"
         Rs.append(pose.rotation.matrix())
         ts.append(pose.translation)
     return chain(trial, Rs, ts), status
