@@ -7,6 +7,12 @@ expression size does not grow with n.  This is the same objective as
 :mod:`nec_casadi.cost`, minimized by a general-purpose constrained solver
 instead of the Riemannian Newton method of Section 5.
 
+Cost: the exact Hessian of the Lagrangian through the symbolic solve of each
+point's G is evaluated by CasADi AD over the mapped kernel; it dominates
+(about 1.7 s per evaluation at (m, n) = (6, 200), benchmarks/bench_methods.py).
+A lifted form (y_i with G_i y_i = b_i as constraints) was tried and rejected: it
+was slower and diverged at (6, 200).
+
 References: paper eq. 4.18, 5.1-5.2 (the manifold as constraints).
 """
 
