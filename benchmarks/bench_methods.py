@@ -1,0 +1,64 @@
+"""Time each method of ``nec compare`` on (m, n) = (3, 20), (4, 50), (6, 200).
+
+Run: python benchmarks/bench_methods.py [--repeats 3] [--json FILE]
+Table 6.1 scenes (1 px, T/R 1; 8 deg rotations for m = 6 so every point stays in
+view), all methods from the same 8-point initialization.  Times are the median
+over repeats of the solver call, *including* building the CasADi/Ipopt problem
+(that is what a user of ``nec compare`` waits for); the Riemannian Newton time
+includes the Grammian constraint selection.  Also prints each method's time as
+a ratio to the Riemannian Newton solve.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+
+import numpy as np
+
+from nec_casadi.compare import METHODS, compare_methods
+from nec_casadi.scenes import SceneSpec, simulate
+
+CASES = [(3, 20, "XX-YY", 20.0), (4, 50, "XY-YZ-ZX", 20.0), (6, 200, "XY-YZ-ZX-XY-YZ", 8.0)]
+
+
+def time_case(m: int, n: int, motions: str, rot: float, repeats: int) -> dict:
+    tr = simulate(SceneSpec(motions=motions, points=n, noise_px=1.0, seed=0, rotation_deg=rot))
+    assert tr.m == m
+    compare_methods(tr)  # warm-up (cached CasADi Functions of the F_n kernels)
+    runs = [compare_methods(tr) for _ in range(repeats)]
+    out = {"m": m, "n": n, "motions": motions, "methods": {}}
+    for name in METHODS:
+        rs = [c.methods[name] for c in runs]
+        out["methods"][name] = {
+            "time_s": float(np.median([r.time_s for r in rs])), "iterations": rs[0].iterations,
+            "status": rs[0].status, "rotation_deg_max": float(max(rs[0].errors["rotation_deg"])),
+        }
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--json")
+    args = ap.parse_args()
+    rows = [time_case(*c, args.repeats) for c in CASES]
+    print(f"{'m':>2} {'n':>4}  " + "".join(f"{k:>26}" for k in METHODS))
+    for r in rows:
+        base = r["methods"]["normalized"]["time_s"]
+        cells = []
+        for k in METHODS:
+            v = r["methods"][k]
+            cells.append(f"{1e3 * v['time_s']:9.1f} ms {v['iterations']:3d} it x{v['time_s'] / base:5.1f}")
+        print(f"{r['m']:2d} {r['n']:4d}  " + "".join(f"{c:>26}" for c in cells))
+    for r in rows:
+        st = {k: v["status"] for k, v in r["methods"].items()}
+        print(f"m={r['m']} n={r['n']} statuses: {st}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"machine": platform.platform(), "cases": rows}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
