@@ -40,10 +40,14 @@ def write_plots(doc: dict, folder: str | Path) -> list[Path]:
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
         for name, pts in sorted(series.items()):
             xs, ys = zip(*pts)
-            ax.plot(xs, [y * 1e3 for y in ys], marker="o", label=name)
+            ours = name.startswith("nec_")
+            ax.plot(xs, [y * 1e3 for y in ys], marker="o", label=name, lw=2.4 if ours else 1.2,
+                    ls="-" if ours or name.startswith("ipopt_") else "--")
         ax.set_yscale("log")
         if fixed == "m":
             ax.set_xscale("log")
+        else:
+            ax.set_xticks(sorted({x for pts in series.values() for x, _ in pts}))
         ax.set_xlabel(xlabel)
         ax.set_ylabel("median time per solve (ms)")
         ax.grid(True, which="both", alpha=0.3)
