@@ -21,6 +21,7 @@ import time
 import numpy as np
 
 from .datasets import data_dir, truth_for_images, vgg_image_paths, vgg_model_house
+from .errors import NecError
 from .partial import estimate_motion_partial
 from .pipeline import solve
 from .tracking import track_images
@@ -71,6 +72,7 @@ def image_tables() -> list[str]:
     out = ["### VGG Model House, from the images (nec track)", "", HEAD]
     cases = [("0-1-2", list(range(3)), None, None),
              ("0-2-4-6 (tracked through 0..6)", list(range(7)), [0, 2, 4, 6], None),
+             ("0-2-4-6 (through 0..6, runs of >= 3 images)", list(range(7)), [0, 2, 4, 6], 3),
              ("0-9, tracks of >= 3 views", list(range(10)), None, 3)]
     for name, views, keep, mv in cases:
         res, est, kept, secs = _tracked(vgg_image_paths(root, views), truth, keep, mv)
@@ -84,10 +86,19 @@ def temple_tables() -> list[str]:
     root = data_dir() / "middlebury_templeRing"
     par = root / "templeR_par.txt"
     out = ["### Middlebury templeRing, from the images (nec track)", "", HEAD]
-    for name, first, step in [("1-2-3 (7.7 deg apart)", 1, 1), ("1-3-5 (15 deg)", 1, 2), ("1-4-7 (23 deg)", 1, 3)]:
+    cases = [("1-2-3 (7.7 deg apart)", 1, 1, None), ("1-3-5 (15 deg), complete tracks", 1, 2, None),
+             ("1-3-5 (15 deg), runs of >= 3 images", 1, 2, 3),
+             ("13-16-19 (23 deg), complete tracks", 13, 3, None),
+             ("13-16-19 (23 deg), runs of >= 4 images", 13, 3, 4),
+             ("1-4-7 (23 deg), runs of >= 4 images", 1, 3, 4)]
+    for name, first, step, mv in cases:
         paths = [root / f"templeR{v:04d}.png" for v in range(first, first + 2 * step + 1)]
         keep = [0, step, 2 * step]
-        res, est, kept, secs = _tracked(paths, par, keep if step > 1 else None)
+        try:
+            res, est, kept, secs = _tracked(paths, par, keep if step > 1 else None, mv)
+        except NecError as exc:
+            out.append(f"| {name} | - | failed: {exc} | | | |")
+            continue
         s = res.summary
         out.append(_row(name, est, f"{int(kept.sum())} of {s['tracks']}, epi {s['mean_epipolar_distance_px']:.2f} px"))
     return out

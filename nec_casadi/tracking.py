@@ -152,7 +152,7 @@ def track_images(paths, K, dist=None, opt: TrackOptions = TrackOptions(), keep_v
         "views_kept": [names[v] for v in sel],
     }
     out = pts[:, sel]
-    out = out[np.sum(np.isfinite(out[:, :, 0]), axis=1) >= min(need, len(sel))]
+    out = out[np.sum(np.isfinite(out[:, :, 0]), axis=1) >= (len(sel) if min_views is None else 2)]
     summary["tracks"] = int(out.shape[0])
     summary["observations"] = int(np.isfinite(out[:, :, 0]).sum())
     status = "ok" if out.shape[0] >= 8 else "too_few_tracks"
