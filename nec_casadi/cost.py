@@ -73,12 +73,12 @@ class NormalizedEpipolarCost:
         if self.loss == "trivial":
             return t, np.ones_like(t), np.zeros_like(t)
         if self.loss == "huber":
-            # rho(t) = t for t <= c^2 ... on squared residual s = t: rho = s (s<=c), 2 sqrt(c s) - c
+            # Huber on the residual r = sqrt(t): rho = t (t <= c), 2 sqrt(c t) - c beyond
             small = t <= c
-            st = np.sqrt(np.maximum(t, 1e-300))
+            st = np.sqrt(np.where(small, c, t))
             rho = np.where(small, t, 2 * np.sqrt(c) * st - c)
             d1 = np.where(small, 1.0, np.sqrt(c) / st)
-            d2 = np.where(small, 0.0, -0.5 * np.sqrt(c) / (st * np.maximum(t, 1e-300)))
+            d2 = np.where(small, 0.0, -0.5 * np.sqrt(c) / st**3)
             return rho, d1, d2
         if self.loss == "cauchy":
             rho = c * np.log1p(t / c)

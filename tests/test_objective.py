@@ -67,7 +67,6 @@ def test_pixel_metric_is_f2_times_paper_when_K_is_fI(m, motions):
 
 
 def test_pixel_metric_with_skew_and_aspect_differs_from_paper():
-    tr = scene("XX-YY", points=15, noise=1.0, seed=1)
     K = np.array([[600.0, 3.0, 300], [0, 480, 250], [0, 0, 1]])
     D = noise_metric(np.repeat(K[None], 3, 0), 3, "pixel")
     assert np.allclose(D[0, :2, :2], np.linalg.inv(K[:2, :2]) @ np.linalg.inv(K[:2, :2]).T)
