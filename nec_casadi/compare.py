@@ -194,9 +194,14 @@ def compare_methods(
 def _consistency_notes(out: dict, meas: Measurements, con) -> list:
     notes = []
     significant = 1e-12 * meas.observations
-    if "constrained" in out and "normalized" in out and out["constrained"].objective > significant:
-        ratio = out["normalized"].objective / out["constrained"].objective
-        notes.append(f"F_n / constrained optimum = {ratio:.4f} (first order: 4)")
+    fn = {k: out[k].objective for k in ("normalized", "normalized_ipopt") if k in out}
+    if len(fn) == 2 and abs(fn["normalized"] - fn["normalized_ipopt"]) > 1e-6 * max(min(fn.values()), significant):
+        notes.append(f"Riemannian Newton and Ipopt reached different minima of F_n: {fn['normalized']:.6g} vs "
+                     f"{fn['normalized_ipopt']:.6g} (F_n is not convex; same start, same constraint masks)")
+    if "constrained" in out and out["constrained"].objective > significant:
+        best = min(fn, key=fn.get)
+        ratio = fn[best] / out["constrained"].objective
+        notes.append(f"F_n / constrained optimum = {ratio:.4f} (lowest F_n, from {best}; first order: 4)")
     if "constrained" in out and "bundle" in out:
         c, b = out["constrained"], out["bundle"]
         rel = abs(c.objective - b.objective) / max(abs(b.objective), 1e-300)

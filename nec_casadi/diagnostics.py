@@ -62,6 +62,7 @@ class GrammianReport:
     configuration_threshold: float
     degenerate_configuration: bool
     median_inverse_condition: float
+    baseline_angles_deg: tuple[float, ...]  # angle between consecutive baselines (0: collinear)
     status: str
 
     def to_json(self) -> dict:
@@ -73,6 +74,7 @@ class GrammianReport:
             "configuration_threshold": self.configuration_threshold,
             "degenerate_configuration": self.degenerate_configuration,
             "median_inverse_condition": self.median_inverse_condition,
+            "baseline_angles_deg": list(self.baseline_angles_deg),
             "unobservable_points": list(self.unobservable),
             "per_point": {
                 "eigenvalues": self.eigenvalues.tolist(),
@@ -127,7 +129,24 @@ def grammian_report(
         status = "unobservable_points" if unobs else "observable"
     with np.errstate(divide="ignore"):
         cond = np.where(inv > 0, 1.0 / np.where(inv > 0, inv, 1.0), np.inf)
-    return GrammianReport(ev, cond, det, unobs, threshold, configuration_threshold, degenerate, med, status)
+    return GrammianReport(ev, cond, det, unobs, threshold, configuration_threshold, degenerate, med,
+                          baseline_angles(motion), status)
+
+
+def baseline_angles(motion: Motion) -> tuple[float, ...]:
+    """Angle (deg) between consecutive baselines C_{j+1} - C_j and C_{j+2} - C_{j+1}, frame 1.
+
+    0 deg for three collinear camera centres (rectilinear motion).
+    """
+    C = [np.zeros(3)]
+    for j in range(1, motion.views):
+        R, p = motion.pair(0, j)
+        C.append(-R.T @ p)
+    out = []
+    for j in range(motion.views - 2):
+        a, b = C[j + 1] - C[j], C[j + 2] - C[j + 1]
+        out.append(float(np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b)), a @ b))))
+    return tuple(out)
 
 
 @dataclass(frozen=True)

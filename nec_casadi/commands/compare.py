@@ -62,8 +62,11 @@ def format_comparison(c: Comparison) -> str:
                      + f"{a['rotation_deg']:.3e}    {a['translation_deg']:.3e}")
     g = c.grammian
     lines.append("")
-    lines.append(f"grammian     {g.status}; median lambda_min/lambda_max {g.median_inverse_condition:.3g}, "
-                 f"threshold {g.threshold:g}")
+    lines.append(f"grammian     {g.status}; median lambda_min/lambda_max {g.median_inverse_condition:.3g} "
+                 f"(degenerate below {g.configuration_threshold:g}), point threshold {g.threshold:g}")
+    if g.baseline_angles_deg:
+        lines.append("             angle between consecutive baselines (deg) "
+                     + " ".join(f"{a:.2f}" for a in g.baseline_angles_deg))
     if g.unobservable:
         lines.append(f"             unobservable points {list(g.unobservable)}")
     s = c.sensitivity
