@@ -58,7 +58,9 @@ def run(args: argparse.Namespace) -> int:
     obj["tracks_rejected_by_terms"] = int((~kept).sum())
     obj["reconstruction_status"] = rec.status
     if est.errors is not None:
-        (out / "tables.md").write_text(error_tables(est.errors))
+        tmp = out / "tables.md.tmp"
+        tmp.write_text(error_tables(est.errors))
+        tmp.replace(out / "tables.md")
     write_ply(out / "points.ply", rec.points[kept], rec.centres)
     if not args.no_figures:
         from ..tracking import load_images
