@@ -11,6 +11,11 @@ centres), the constraint of that pair has no gradient, and the point carries no
 information on the motion.  When the median point is below the looser
 ``configuration_threshold`` the whole configuration is degenerate (camera
 centres nearly collinear, rectilinear motion) and no per-point list is given.
+Measured medians of lambda_min/lambda_max (docs/constrained.md): generic Table
+6.1 motions 2e-2..3e-1, XY-XY (baselines 22 deg apart) 2.5e-3, rectilinear XX-XX / ZZ-ZZ / XX-XX-XX with 1-3 px
+noise 2e-6..3e-5 (0 without noise), VGG house views 0-2 (baselines 10 deg
+apart) 2.7e-5: the Grammian alone cannot tell "nearly collinear" from
+"collinear plus noise", so the baseline angles are reported beside it.
 
 Sensitivity (Sections 1, 5).  With c the epipolar residuals of one point and
 z = G^-1/2 c its whitened residuals, z ~ N(0, sigma^2 I) to first order and
@@ -92,7 +97,7 @@ class GrammianReport:
 
 def grammian_report(
     x: np.ndarray, D: np.ndarray, motion: Motion, visible: np.ndarray | None = None,
-    threshold: float = 1e-6, configuration_threshold: float = 1e-3,
+    threshold: float = 1e-6, configuration_threshold: float = 1e-4,
 ) -> GrammianReport:
     """Grammian diagnostics of calibrated points x (n, m, 3) at ``motion``.
 

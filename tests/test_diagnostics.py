@@ -124,3 +124,19 @@ def test_predicted_spread_matches_monte_carlo():
     assert len(pred) >= 38
     ratio = np.sqrt(np.mean(np.square(pred), axis=0)) / np.sqrt(np.mean(np.square(obs), axis=0))
     assert np.all((ratio > 0.65) & (ratio < 1.35)), ratio
+
+
+@pytest.mark.data
+def test_vgg_house_constrained_equals_bundle():
+    from nec_casadi.datasets import data_dir, vgg_model_house
+
+    root = data_dir() / "vgg_model_house"
+    if not root.exists():
+        pytest.skip(f"real data not found at {root} (set NEC_DATA_DIR)")
+    c = compare_methods(vgg_model_house(root, views=(0, 1, 2), min_views=3))
+    con, ba = c.methods["constrained"], c.methods["bundle"]
+    assert con.converged and ba.converged
+    assert abs(con.objective - ba.objective) <= 1e-4 * ba.objective
+    best_fn = min(c.methods["normalized"].objective, c.methods["normalized_ipopt"].objective)
+    assert best_fn / con.objective == pytest.approx(4.0, rel=0.05)
+    assert c.grammian.baseline_angles_deg[0] > 5.0  # nearly, not exactly, collinear centres
