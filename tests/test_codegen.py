@@ -176,6 +176,45 @@ def test_estimate_motion_backend_c_equals_python():
     assert motion_diff(a.motion, b.motion) < 1e-9
 
 
+@pytest.mark.parametrize("motions,noise,seed", [("ZY", 1.0, 20), ("XY-YZ", 1.0, 21), ("XX-XX", 0.0, 22),
+                                                 ("XX-XX-XX", 1.0, 23)])
+def test_c_constraint_selection_matches_python(motions, noise, seed):
+    """Singular points left out, or reduced sets in a degenerate configuration, as select_constraints."""
+    from nec_casadi.c_backend import _c, _result_type, load_library
+
+    tr = scene(motions, points=25, noise=noise, seed=seed)
+    m = tr.m
+    x, D = tr.calibrated(), noise_metric(tr.K, m, "pixel")
+    mot = tr.truth.normalized()
+    if m == 2:  # two points at the epipoles: a zero column of E.X, so a singular Grammian
+        R, p = mot.rotations[0], mot.translations[0]
+        x = x.copy()
+        x[:2, 0], x[:2, 1] = R.T @ p / (R.T @ p)[2], p / p[2]
+    ref = select_constraints(x, essentials_of(mot), D, constraint_pairs(m))
+    lib = load_library(m)
+    mask = np.zeros((tr.n, 2 * m - 3))
+    res = _result_type(m)()
+    X, Dc = _c(x.reshape(tr.n, 3 * m)), _c(D.reshape(m, 9))
+    R, P = _c(mot.rotations.reshape(-1)), _c(mot.stacked_translation)
+    assert lib.nec_select_constraints(tr.n, X.ctypes.data, Dc.ctypes.data, R.ctypes.data, P.ctypes.data,
+                                      1e-9, mask.ctypes.data, ctypes.byref(res)) == 0
+    assert bool(res.degenerate_configuration) == ref.degenerate_configuration
+    assert res.points_left_out == len(ref.unobservable) and res.points_reduced == len(ref.reduced)
+    assert np.array_equal(mask, ref.mask)
+    assert m > 2 or res.points_left_out == 2
+
+
+def test_library_is_cached(tmp_path, monkeypatch):
+    from nec_casadi.c_backend import build_library
+
+    monkeypatch.setenv("NEC_CACHE_DIR", str(tmp_path))
+    a = build_library(2)
+    stamp = a.stat().st_mtime_ns
+    assert a.parent.parent == tmp_path and a.exists()
+    assert build_library(2) == a and a.stat().st_mtime_ns == stamp
+    assert build_library(2, ("-O1",)) != a
+
+
 def test_unknown_loss_is_an_input_error():
     from nec_casadi.c_backend import CNormalizedEpipolarCost
     from nec_casadi.errors import InputError
