@@ -76,14 +76,14 @@ def claim_fig6_3(d: Path) -> dict:
     for a in "XYZ":
         g = [e for k, e in combos.items() if k[0] == a]
         axis[a] = {"translation_deg_mean": float(np.mean([e["translation_deg_mean"] for e in g])),
-                   "translation_deg_median": float(np.mean([e["translation_deg_median"] for e in g])),
+                   "translation_deg_median_of_combinations_mean": float(np.mean([e["translation_deg_median"] for e in g])),
                    "rotation_deg_mean": float(np.mean([e["rotation_deg_mean"] for e in g]))}
     rect = [e["translation_deg_mean"] for e in combos.values() if e["rectilinear"]]
     gen = [e["translation_deg_mean"] for e in combos.values() if not e["rectilinear"]]
     worst = max(combos, key=lambda k: combos[k]["translation_deg_mean"])
     return {"by_translation_axis": axis,
             "hardest_axis_by_mean": max(axis, key=lambda a: axis[a]["translation_deg_mean"]),
-            "hardest_axis_by_median": max(axis, key=lambda a: axis[a]["translation_deg_median"]),
+            "hardest_axis_by_median": max(axis, key=lambda a: axis[a]["translation_deg_median_of_combinations_mean"]),
             "rectilinear_translation_deg_mean": float(np.mean(rect)),
             "generic_translation_deg_mean": float(np.mean(gen)),
             "worst_combination": worst}
