@@ -84,8 +84,8 @@ def figure_6_3(summary: dict):
         std = _arr([e[f"{what}_deg_std"] for e in entries])
         med = _arr([e.get(f"{what}_deg_median") for e in entries])
         yerr = np.vstack([np.minimum(std, mean), std])
-        bars = ax.bar(x, mean, yerr=yerr, capsize=3, color="tab:blue", alpha=0.8, label="mean")
-        ax.plot(x, med, "kD", ms=4, label="median")
+        bars = ax.bar(x, mean, yerr=yerr, capsize=3, color="tab:blue", alpha=0.8)
+        ax.plot(x, med, "kD", ms=4)
         for b, e in zip(bars, entries):
             if e["rectilinear"]:
                 b.set_color("tab:orange")
@@ -97,7 +97,13 @@ def figure_6_3(summary: dict):
         ax.set_title(title)
         ax.grid(axis="y", alpha=0.3)
         ax.set_ylim(bottom=0)
-    axes[0].legend(fontsize=8)
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    axes[0].legend(handles=[Patch(color="tab:blue", alpha=0.8, label="mean, generic"),
+                            Patch(facecolor="tab:orange", hatch="//", label="mean, rectilinear"),
+                            Line2D([], [], color="k", marker="D", ls="", ms=4, label="median")],
+                   fontsize=8)
     fig.suptitle(f"Figure 6.3 reproduced: three-view normalized epipolar constraint, "
                  f"{summary['noise_px']:g} px, T/R {summary['tr_ratio']:g}, {summary['trials']} "
                  f"trials each (* hatched: rectilinear; seed {summary['seed']})", fontsize=9)
