@@ -31,8 +31,8 @@ from nec_casadi.tracks import Tracks, noise_metric
 
 from .conftest import REPO, scene
 
-pytestmark = pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None,
-                                reason="needs gcc and make")
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+needs_make = pytest.mark.skipif(shutil.which("make") is None, reason="needs make")
 GEN = REPO / "codegen" / "gen"
 
 
@@ -227,15 +227,32 @@ def test_unknown_loss_is_an_input_error():
 # ---------------------------------------------------------------- nec_solve
 
 
+def build(d, cflags="-O2"):
+    """Build a generated folder with its Makefile, or with the same gcc commands if make is absent."""
+    if shutil.which("make"):
+        cmds = [["make", "-C", str(d), f"CFLAGS={cflags}"]]
+    else:
+        fl = cflags.split() + ["-std=c99", "-Wall"]
+        cmds = [["gcc", *fl, "-c", f"{d}/nec_solver.c", "-o", f"{d}/nec_solver.o"],
+                ["gcc", *fl, "-c", f"{d}/nec_kernels.c", "-o", f"{d}/nec_kernels.o"],
+                ["ar", "rcs", f"{d}/libnec.a", f"{d}/nec_solver.o", f"{d}/nec_kernels.o"],
+                ["gcc", *fl, f"{d}/nec_solve_main.c", f"{d}/libnec.a", "-lm", "-o", f"{d}/nec_solve"]]
+    for cmd in cmds:
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            return proc
+    return proc
+
+
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
-    """The committed generated code for M = 2, 3, 4, built with make in a temp copy."""
+    """The committed generated code for M = 2, 3, 4, built in a temp copy."""
     out = {}
     for m in (2, 3, 4):
         d = tmp_path_factory.mktemp(f"m{m}")
         for f in (GEN / f"m{m}").iterdir():
             shutil.copy(f, d / f.name)
-        proc = subprocess.run(["make", "-C", str(d)], capture_output=True, text=True)
+        proc = build(d)
         assert proc.returncode == 0, proc.stderr
         assert (d / "libnec.a").exists()
         out[m] = d
@@ -357,9 +374,7 @@ def test_nec_solve_sanitizers_clean(tmp_path):
     """The example built with -fsanitize=address,undefined runs clean on good and bad input."""
     for f in (GEN / "m3").iterdir():
         shutil.copy(f, tmp_path / f.name)
-    flags = "-O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer"
-    proc = subprocess.run(["make", "-C", str(tmp_path), f"CFLAGS={flags}", "LDFLAGS="], capture_output=True,
-                          text=True)
+    proc = build(tmp_path, "-O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer")
     if proc.returncode != 0 and "asan" in proc.stderr.lower():
         pytest.skip("gcc has no AddressSanitizer runtime here")
     assert proc.returncode == 0, proc.stderr
@@ -383,6 +398,7 @@ def test_regeneration_reproduces_committed_files(tmp_path, m):
     assert not mismatch and not errors, mismatch
 
 
+@needs_make
 def test_codegen_cli_views_10_builds_and_solves(tmp_path):
     out = tmp_path / "m10"
     proc = subprocess.run([sys.executable, "-m", "nec_casadi", "codegen", "--views", "10", "--out", str(out),
