@@ -170,18 +170,21 @@ def compare_methods(
         out["normalized_ipopt"] = _report("normalized_ipopt", tracks, meas, r.motion, r.objective,
                                           r.iterations, r.time_s, r.status, r.converged)
     start = triangulate(meas, initial)
-    con = None
-    if "constrained" in methods:
-        t1 = time.perf_counter()
-        con = solve_constrained(meas, initial, start.projections, mask, options)
-        dt = time.perf_counter() - t1
-        out["constrained"] = _report("constrained", tracks, meas, con.motion, con.objective, con.iterations,
-                                     dt, con.status, con.converged,
-                                     corrected_rms=float(np.sqrt(con.objective / meas.observations)))
     if "bundle" in methods:
         b = solve_bundle(meas, initial, start.points, options)
         out["bundle"] = _report("bundle", tracks, meas, b.motion, b.objective, b.iterations, b.time_s,
                                 b.status, b.converged)
+    con = None
+    if "constrained" in methods:
+        t1 = time.perf_counter()
+        con, restart = _constrained(meas, initial, start, mask, options, est.motion, out.get("bundle"))
+        dt = time.perf_counter() - t1
+        extra = {"corrected_rms": float(np.sqrt(con.objective / meas.observations)), "start": restart["start"]}
+        if restart.get("note"):
+            notes.append(restart["note"])
+        out["constrained"] = _report("constrained", tracks, meas, con.motion, con.objective, con.iterations,
+                                     dt, con.status, con.converged, **extra)
+    out = {k: out[k] for k in METHODS if k in out}
     agree = agreement(out)
     notes += _consistency_notes(out, meas, con)
     gram = grammian_report(meas.x, meas.D, est.motion, meas.visible)
@@ -189,6 +192,33 @@ def compare_methods(
     failed = [k for k, v in out.items() if not v.converged]
     status = "ok" if not failed else "not_converged: " + ", ".join(failed)
     return Comparison(out, agree, gram, sens, meas.units, tuple(notes), status)
+
+
+def _disagree(objective: float, motion: Motion, bundle: MethodReport | None) -> bool:
+    if bundle is None or not np.isfinite(objective):
+        return False
+    rel = abs(objective - bundle.objective) / max(abs(bundle.objective), 1e-300)
+    rot = max(rotation_error_deg(Ra, Rb) for Ra, Rb in zip(motion.rotations, bundle.motion.rotations))
+    return rel > AGREE_OBJECTIVE_RTOL or rot > AGREE_ROTATION_DEG
+
+
+def _constrained(meas, initial, start, mask, options, normalized_motion, bundle):
+    """(4.3)-(4.4) from the common start; if it disagrees with bundle adjustment, once more
+    from the F_n optimum (points triangulated there), keeping the lower objective."""
+    con = solve_constrained(meas, initial, start.projections, mask, options)
+    info = {"start": "initialization"}
+    if not (con.converged and _disagree(con.objective, con.motion, bundle)):
+        return con, info
+    st2 = triangulate(meas, normalized_motion)
+    con2 = solve_constrained(meas, normalized_motion, st2.projections, mask, options)
+    keep2 = con2.converged and con2.objective < con.objective
+    info["note"] = (f"constrained from the initialization: objective {con.objective:.6g}; restarted from "
+                    f"the F_n optimum: {con2.objective:.6g} ({con2.status}); kept the "
+                    f"{'restart' if keep2 else 'first run'}")
+    if keep2:
+        info["start"] = "normalized_optimum"
+        return con2, info
+    return con, info
 
 
 def _consistency_notes(out: dict, meas: Measurements, con) -> list:
