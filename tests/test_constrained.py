@@ -151,3 +151,39 @@ def test_cli_compare_table_and_bad_input(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
     assert main(["compare", str(bad), "--json"]) == 2
+
+
+def test_constrained_below_bundle_is_explained_by_points_in_a_trifocal_plane():
+    """(4.4) is not sufficient for a point in the plane of three camera centres: there x~ can slide
+    along coinciding epipolar lines, so (4.3)-(4.4) can go below bundle adjustment.  Seed 1 of this
+    scene has such points; each one reported must lie in such a plane, the others need not."""
+    from nec_casadi.bundle import camera_poses, triangulate
+    from nec_casadi.compare import inconsistent_corrections
+    from nec_casadi.constrained import solve_constrained
+    from nec_casadi.estimate import estimate_motion
+
+    tr = scene("XY-YZ-ZX", points=50, noise=2.0, seed=1)
+    est = estimate_motion(tr)
+    meas = measurements(tr)
+    start = triangulate(meas, est.initial)
+    con = solve_constrained(meas, est.initial, start.projections, est.selection.mask)
+    bad = inconsistent_corrections(meas, con.corrected, con.motion)
+    assert con.converged and len(bad) >= 1
+    X = triangulate(meas, con.motion).points
+    Rs, ps = camera_poses(con.motion)
+    C = np.array([-R.T @ p for R, p in zip(Rs, ps)])
+
+    def plane_angle_deg(i):
+        out = []
+        for j in range(tr.m - 2):
+            nrm = np.cross(C[j + 1] - C[j], C[j + 2] - C[j])
+            nrm /= np.linalg.norm(nrm)
+            out.append(np.degrees(np.arcsin(abs((X[i] - C[j]) @ nrm) / np.linalg.norm(X[i] - C[j]))))
+        return min(out)
+
+    angles = np.array([plane_angle_deg(i) for i in range(tr.n)])
+    assert np.all(angles[list(bad)] < 0.5), angles[list(bad)]
+    assert np.median(angles) > 2.0
+    c = compare_methods(tr)
+    assert c.methods["constrained"].objective < c.methods["bundle"].objective
+    assert any("not the projection of any 3D point" in n for n in c.notes)
