@@ -181,8 +181,11 @@ def generate(m: int, out_dir: str | Path, command: str | None = None, sample_poi
     }
     for name in TEMPLATE_FILES:
         files[name] = (TEMPLATES / name).read_text()
-    for name, text in files.items():
-        _write_atomic(out / name, _with_banner(text, name, m, command))
+    try:
+        for name, text in files.items():
+            _write_atomic(out / name, _with_banner(text, name, m, command))
+    except OSError as exc:
+        raise InputError(f"cannot write to {out}: {exc.strerror}") from None
     return CodegenResult("generated", m, out, tuple(sorted(files)), time.perf_counter() - t0)
 
 
