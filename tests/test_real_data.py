@@ -121,3 +121,20 @@ def test_nec_run_on_four_temple_images(tmp_path):
     assert "| 1-2 |" in (out / "tables.md").read_text()
     ply = (out / "points.ply").read_text().splitlines()
     assert ply[0] == "ply" and int(ply[2].split()[-1]) == len(ply) - 10
+
+
+def test_nec_track_writes_a_tracks_file_that_nec_solve_reads(tmp_path):
+    from nec_casadi.tracks import load_tracks
+
+    imgs = [str(p) for p in vgg_image_paths(HOUSE, (0, 1, 2))]
+    out = tmp_path / "t.json"
+    r = subprocess.run([sys.executable, "-m", "nec_casadi", "track", *imgs, "--truth", str(HOUSE / "3D"),
+                        "--out", str(out), "--json"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    for key in ["corners", "correlation_matches", "lmeds_inliers", "matches", "tracks",
+                "mean_epipolar_distance_px"]:
+        assert key in summary
+    tr = load_tracks(out)
+    assert tr.n == summary["tracks"] and tr.K.shape == (3, 3, 3) and tr.truth is not None
+    assert abs(tr.K[1, 0, 0] - tr.K[0, 0, 0]) > 1  # per-view K from the P matrices

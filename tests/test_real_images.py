@@ -154,3 +154,32 @@ def test_motion_errors_of_solve_use_truth():
     est, kept = solve(tr)
     ref = motion_errors(est.motion.rotations, est.motion.translations, tr.truth.rotations, tr.truth.translations)
     assert est.errors == ref
+
+
+def test_undistortion_inverts_the_opencv_distortion_model():
+    from nec_casadi.tracking import undistort
+
+    K = np.array([[536.0, 0, 342.3], [0, 536.0, 235.6], [0, 0, 1]])
+    dist = np.array([-0.266, -0.0386, 0.0018, -0.0003, 0.238])
+    rng = np.random.default_rng(11)
+    X = np.c_[rng.uniform(-0.5, 0.5, (50, 2)), rng.uniform(1.5, 3.0, 50)]
+    distorted, _ = cv2.projectPoints(X, np.zeros(3), np.zeros(3), K, dist)
+    ideal, _ = cv2.projectPoints(X, np.zeros(3), np.zeros(3), K, None)
+    back = undistort(distorted.reshape(-1, 2), K, dist)
+    np.testing.assert_allclose(back, ideal.reshape(-1, 2), atol=0.05)
+    assert np.max(np.abs(distorted.reshape(-1, 2) - ideal.reshape(-1, 2))) > 5  # the model matters here
+    np.testing.assert_array_equal(undistort(ideal.reshape(-1, 2), K, None), ideal.reshape(-1, 2))
+
+
+def test_partial_track_chains_are_maximal_runs():
+    from nec_casadi.matching import Matches
+    from nec_casadi.tracking import _chain
+
+    def mt(a, b):
+        return Matches(np.array(a), np.array(b), np.ones(len(a)))
+
+    # corner 0 of image 0 runs 0->1->2->3; corner 1 of image 1 starts a run 1->2 (two views)
+    chain = _chain([mt([0], [0]), mt([0, 1], [0, 2]), mt([0], [1])], [2, 3, 3, 2], 2)
+    rows = {tuple(r) for r in chain.tolist()}
+    assert rows == {(0, 0, 0, 1), (-1, 1, 2, -1)}
+    assert _chain([mt([0], [0]), mt([0, 1], [0, 2]), mt([0], [1])], [2, 3, 3, 2], 4).shape == (1, 4)
