@@ -138,3 +138,15 @@ def test_nec_track_writes_a_tracks_file_that_nec_solve_reads(tmp_path):
     tr = load_tracks(out)
     assert tr.n == summary["tracks"] and tr.K.shape == (3, 3, 3) and tr.truth is not None
     assert abs(tr.K[1, 0, 0] - tr.K[0, 0, 0]) > 1  # per-view K from the P matrices
+
+
+def test_nec_calibrate_json_matches_the_written_file(tmp_path):
+    out = tmp_path / "calib.json"
+    imgs = [str(p) for p in sorted(CHESS.glob("left*.jpg"))[:6]]
+    r = subprocess.run([sys.executable, "-m", "nec_casadi", "calibrate", *imgs, "--out", str(out), "--json"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    obj = json.loads(r.stdout)
+    assert obj == json.loads(out.read_text())
+    assert set(obj) == {"K", "dist", "rms_px", "image_size", "images_used"}
+    assert obj["image_size"] == [640, 480] and len(obj["dist"]) == 5 and len(obj["images_used"]) == 6

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -37,6 +38,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the motion JSON on stdout")
 
 
+def _warnings(est, rec, kept) -> list[str]:
+    """Hints that the estimate may be wrong (the statuses are the evidence; nothing is hidden)."""
+    out = []
+    if not est.converged:
+        out.append(f"the solver did not converge (status {est.status})")
+    elif est.status == "converged_degenerate":
+        out.append("the Hessian has flat directions at the solution: " + "; ".join(est.degenerate_directions))
+    if rec.status != "ok":
+        out.append("more than 10% of the triangulated points are behind camera 1")
+    if kept.mean() < 0.7:
+        out.append(f"{int((~kept).sum())} of {kept.size} tracks were rejected by their F_n term")
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     out = Path(args.out)
@@ -57,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
     obj["tracking"] = res.summary
     obj["tracks_rejected_by_terms"] = int((~kept).sum())
     obj["reconstruction_status"] = rec.status
+    obj["warnings"] = _warnings(est, rec, kept)
     if est.errors is not None:
         tmp = out / "tables.md.tmp"
         tmp.write_text(error_tables(est.errors))
@@ -72,6 +88,8 @@ def run(args: argparse.Namespace) -> int:
     obj["seconds"] = {"tracking": round(t_track, 3), "estimation": round(t_est, 3),
                       "total": round(time.perf_counter() - t0, 3)}
     write_json_atomic(out / "motion.json", obj)
+    for w in obj["warnings"]:
+        print(f"nec run: warning: {w}", file=sys.stderr)
     if args.json:
         print(json.dumps(obj))
     else:
