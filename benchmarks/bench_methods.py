@@ -1,12 +1,17 @@
 """Time each method of ``nec compare`` on (m, n) = (3, 20), (4, 50), (6, 200).
 
 Run: python benchmarks/bench_methods.py [--repeats 3] [--json FILE]
+     python benchmarks/bench_methods.py --agreement 10 [--motions XX-YY]
 Table 6.1 scenes (1 px, T/R 1; 8 deg rotations for m = 6 so every point stays in
 view), all methods from the same 8-point initialization.  Times are the median
 over repeats of the solver call, *including* building the CasADi/Ipopt problem
 (that is what a user of ``nec compare`` waits for); the Riemannian Newton time
 includes the Grammian constraint selection.  Also prints each method's time as
 a ratio to the Riemannian Newton solve.
+
+``--agreement N``: N seeded Table 6.1 scenes (20 points, 1 px): median angle
+between the normalized and constrained motions, the constrained/bundle relative
+objective gap and rotation gap, and the ratio F_n / constrained optimum.
 """
 
 from __future__ import annotations
@@ -38,11 +43,34 @@ def time_case(m: int, n: int, motions: str, rot: float, repeats: int) -> dict:
     return out
 
 
+def agreement_study(trials: int, motions: str) -> None:
+    nc, cb_obj, cb_rot, ratio = [], [], [], []
+    for s in range(trials):
+        c = compare_methods(simulate(SceneSpec(motions=motions, points=20, noise_px=1.0, seed=s)),
+                            methods=("normalized", "constrained", "bundle"))
+        ag = {tuple(a["methods"]): a["rotation_deg"] for a in c.agreement}
+        M = c.methods
+        nc.append(ag[("normalized", "constrained")])
+        cb_rot.append(ag[("constrained", "bundle")])
+        cb_obj.append(abs(M["constrained"].objective - M["bundle"].objective) / M["bundle"].objective)
+        ratio.append(M["normalized"].objective / M["constrained"].objective)
+    print(f"{motions}, {trials} seeds, 20 points, 1 px")
+    print(f"normalized vs constrained rotation (deg): median {np.median(nc):.2e}, max {np.max(nc):.2e}")
+    print(f"constrained vs bundle: objective gap max {np.max(cb_obj):.1e} (relative), "
+          f"rotation max {np.max(cb_rot):.1e} deg")
+    print(f"F_n / constrained optimum: {np.min(ratio):.4f} .. {np.max(ratio):.4f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json")
+    ap.add_argument("--agreement", type=int, default=0, help="run the agreement study on N seeds instead")
+    ap.add_argument("--motions", default="XX-YY")
     args = ap.parse_args()
+    if args.agreement:
+        agreement_study(args.agreement, args.motions)
+        return
     rows = [time_case(*c, args.repeats) for c in CASES]
     print(f"{'m':>2} {'n':>4}  " + "".join(f"{k:>26}" for k in METHODS))
     for r in rows:
