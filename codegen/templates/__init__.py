@@ -1,0 +1,1 @@
+"""C templates of the generated solver (package data: *.c, *.h, Makefile)."""
