@@ -86,14 +86,16 @@ def temple_tables() -> list[str]:
     root = data_dir() / "middlebury_templeRing"
     par = root / "templeR_par.txt"
     out = ["### Middlebury templeRing, from the images (nec track)", "", HEAD]
-    cases = [("1-2-3 (7.7 deg apart)", 1, 1, None), ("1-3-5 (15 deg), complete tracks", 1, 2, None),
-             ("1-3-5 (15 deg), runs of >= 3 images", 1, 2, 3),
-             ("13-16-19 (23 deg), complete tracks", 13, 3, None),
-             ("13-16-19 (23 deg), runs of >= 4 images", 13, 3, 4),
-             ("1-4-7 (23 deg), runs of >= 4 images", 1, 3, 4)]
+    cases = [("1-2-3", 1, 1, None), ("1-3-5, complete tracks", 1, 2, None),
+             ("1-3-5, runs of >= 3 images", 1, 2, 3), ("13-16-19, complete tracks", 13, 3, None),
+             ("13-16-19, runs of >= 4 images", 13, 3, 4), ("1-4-7, runs of >= 4 images", 1, 3, 4)]
+    from .geometry import rotation_error_deg
+
     for name, first, step, mv in cases:
         paths = [root / f"templeR{v:04d}.png" for v in range(first, first + 2 * step + 1)]
         keep = [0, step, 2 * step]
+        gt, _ = truth_for_images(par, [paths[k] for k in keep])
+        name += " (GT rotations " + ", ".join(f"{rotation_error_deg(R, np.eye(3)):.1f}" for R in gt.rotations) + " deg)"
         try:
             res, est, kept, secs = _tracked(paths, par, keep if step > 1 else None, mv)
         except NecError as exc:
