@@ -328,3 +328,17 @@ def test_claims_from_a_small_run(tmp_path):
     assert set(c["fig6.4"]) == {"rectilinear XX-XX", "generic XX-YY"}
     assert c["fig6.4"]["generic XX-YY"]["n"] == 3
     assert claims_main([str(tmp_path / "missing")]) == 2
+
+
+def test_progress_bar_on_a_terminal_redraws_in_place():
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    buf = Tty()
+    p = Progress(4, "fig", stream=buf)
+    for _ in range(4):
+        p.update(1)
+    p.close()
+    text = buf.getvalue()
+    assert text.count("\r") == 5 and text.endswith("\n") and "4/4" in text and text.count("\n") == 1

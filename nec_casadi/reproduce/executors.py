@@ -65,7 +65,7 @@ def dask_client(scheduler):
             "(pip install 'nec-casadi[dask]' or pip install 'dask[distributed]')"
         ) from None
     try:
-        return Client(scheduler, timeout=30)
+        return Client(scheduler, timeout=10)
     except (OSError, TimeoutError, ValueError) as exc:
         raise InputError(f"cannot connect to the Dask scheduler {scheduler!r}: {exc}") from None
 
