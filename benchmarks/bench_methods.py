@@ -2,6 +2,7 @@
 
 Run: python benchmarks/bench_methods.py [--repeats 3] [--json FILE]
      python benchmarks/bench_methods.py --agreement 10 [--motions XX-YY]
+     python benchmarks/bench_methods.py --grammian
 Table 6.1 scenes (1 px, T/R 1; 8 deg rotations for m = 6 so every point stays in
 view), all methods from the same 8-point initialization.  Times are the median
 over repeats of the solver call, *including* building the CasADi/Ipopt problem
@@ -12,6 +13,9 @@ a ratio to the Riemannian Newton solve.
 ``--agreement N``: N seeded Table 6.1 scenes (20 points, 1 px): median angle
 between the normalized and constrained motions, the constrained/bundle relative
 objective gap and rotation gap, and the ratio F_n / constrained optimum.
+``--grammian``: median lambda_min / lambda_max of the points' Grammians and the
+angle between consecutive baselines for generic, nearly and exactly rectilinear
+scenes (seed 1), and the VGG house views 0-2 when the shared data is present.
 """
 
 from __future__ import annotations
@@ -61,13 +65,38 @@ def agreement_study(trials: int, motions: str) -> None:
     print(f"F_n / constrained optimum: {np.min(ratio):.4f} .. {np.max(ratio):.4f}")
 
 
+def grammian_study() -> None:
+    from nec_casadi.constrained import measurements
+    from nec_casadi.datasets import data_dir, vgg_model_house
+    from nec_casadi.diagnostics import grammian_report
+    from nec_casadi.estimate import estimate_motion
+
+    cases = [(f"{mo} {nz:g} px", SceneSpec(motions=mo, noise_px=nz, seed=1)) for mo, nz in
+             [("XX-YY", 1), ("ZX-YY", 1), ("XY-YZ-ZX", 1), ("XY-XY", 1), ("XX-XY", 1), ("XX-XX", 1),
+              ("XX-XX", 3), ("XX-XX-XX", 1), ("ZZ-ZZ", 1), ("XX-XX", 0)]]
+    rows = [(name, simulate(spec)) for name, spec in cases]
+    if (data_dir() / "vgg_model_house").exists():
+        rows.append(("VGG house 0-2", vgg_model_house(views=(0, 1, 2), min_views=3)))
+    print(f"{'scene':16} {'median inv. cond.':>18}  baseline angles (deg)  status")
+    for name, tr in rows:
+        est = estimate_motion(tr)
+        meas = measurements(tr)
+        g = grammian_report(meas.x, meas.D, est.motion, meas.visible)
+        ang = " ".join(f"{a:.2f}" for a in g.baseline_angles_deg)
+        print(f"{name:16} {g.median_inverse_condition:18.2e}  {ang:21}  {g.status}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json")
     ap.add_argument("--agreement", type=int, default=0, help="run the agreement study on N seeds instead")
     ap.add_argument("--motions", default="XX-YY")
+    ap.add_argument("--grammian", action="store_true", help="run the Grammian study instead")
     args = ap.parse_args()
+    if args.grammian:
+        grammian_study()
+        return
     if args.agreement:
         agreement_study(args.agreement, args.motions)
         return

@@ -43,10 +43,13 @@ from .manifold import sphere_basis
 from .motion import Motion
 
 UNOBSERVABLE_WHY = (
-    "these points' Grammian G (4.14) is singular or nearly so: their images are at the epipoles "
-    "of some pair of views (the point lies on the line through those camera centres), so the "
-    "epipolar constraint of that pair has no gradient and the point carries no information "
-    "about the motion (Comment 1); they are left out of F_n or use a reduced constraint set"
+    "these points' Grammian G (4.14) is singular or nearly so, so they carry no information about "
+    "the motion through F_n and are left out of it (or use a reduced constraint set).  Two "
+    "geometric causes (see 'reasons'): the point lies on the line through two camera centres (its "
+    "images are the epipoles, the constraint of that pair has no gradient: Comment 1), or it lies "
+    "in the plane of three camera centres, where the three pairwise epipolar constraints become "
+    "dependent (the case Proposition 3.2 excludes; the reason all points are singular under "
+    "rectilinear motion)"
 )
 DEGENERATE_WHY = (
     "the Grammian is nearly singular for most points: the camera centres are (nearly) collinear "
@@ -69,6 +72,7 @@ class GrammianReport:
     median_inverse_condition: float
     baseline_angles_deg: tuple[float, ...]  # angle between consecutive baselines (0: collinear)
     status: str
+    reasons: tuple = ()  # per unobservable point: nearest centre line / centre plane and its angle
 
     def to_json(self) -> dict:
         inv = 1.0 / self.condition
@@ -92,14 +96,18 @@ class GrammianReport:
             out["points_nearly_singular"] = int(np.sum(inv < self.threshold))
         elif self.unobservable:
             out["explanation"] = UNOBSERVABLE_WHY
+            out["reasons"] = list(self.reasons)
         return out
 
 
 def grammian_report(
     x: np.ndarray, D: np.ndarray, motion: Motion, visible: np.ndarray | None = None,
-    threshold: float = 1e-6, configuration_threshold: float = 1e-4,
+    threshold: float = 1e-6, configuration_threshold: float = 1e-4, points: np.ndarray | None = None,
 ) -> GrammianReport:
     """Grammian diagnostics of calibrated points x (n, m, 3) at ``motion``.
+
+    ``points``: optional 3D points (n, 3, frame 1) triangulated at ``motion``; with
+    them each unobservable point gets its geometric reason (:func:`point_reason`).
 
     References: paper eq. 4.14, Comment 1.
     """
@@ -134,8 +142,53 @@ def grammian_report(
         status = "unobservable_points" if unobs else "observable"
     with np.errstate(divide="ignore"):
         cond = np.where(inv > 0, 1.0 / np.where(inv > 0, inv, 1.0), np.inf)
+    reasons = tuple(point_reason(points[i], motion, i) for i in unobs) if points is not None else ()
     return GrammianReport(ev, cond, det, unobs, threshold, configuration_threshold, degenerate, med,
-                          baseline_angles(motion), status)
+                          baseline_angles(motion), status, reasons)
+
+
+LINE_TOL_DEG = 0.1  # 0.4 px at f = 250 px
+
+
+def camera_centres(motion: Motion) -> np.ndarray:
+    """Camera centres in frame 1, (m, 3)."""
+    C = [np.zeros(3)]
+    for j in range(1, motion.views):
+        R, p = motion.pair(0, j)
+        C.append(-R.T @ p)
+    return np.array(C)
+
+
+def point_reason(X: np.ndarray, motion: Motion, index: int) -> dict:
+    """Nearest centre line (pair j, k) and centre plane (j, j+1, j+2) to point X, in angle (deg).
+
+    A point on a line is in every plane through it, so the line (the more specific
+    reason) is named when it is within LINE_TOL_DEG or not more than ten times
+    farther than the plane.  Both angles are returned.  Views 1-based.
+    """
+    C = camera_centres(motion)
+    m = motion.views
+    line, plane = ([], float("inf")), ([], float("inf"))
+    v0 = X
+    for j in range(m - 1):
+        for k in range(j + 1, min(j + 3, m)):
+            d, v = C[k] - C[j], v0 - C[j]
+            a = float(np.degrees(np.arctan2(np.linalg.norm(np.cross(d, v)), abs(d @ v))))
+            if a < line[1]:
+                line = ([j + 1, k + 1], a)
+    for j in range(m - 2):
+        nrm = np.cross(C[j + 1] - C[j], C[j + 2] - C[j])
+        v = v0 - C[j]
+        if np.linalg.norm(nrm) == 0 or np.linalg.norm(v) == 0:
+            continue
+        a = float(np.degrees(np.arcsin(min(1.0, abs(v @ nrm) / np.linalg.norm(nrm) / np.linalg.norm(v)))))
+        if a < plane[1]:
+            plane = ([j + 1, j + 2, j + 3], a)
+    use_line = line[1] <= max(10.0 * plane[1], LINE_TOL_DEG)
+    kind = "line through camera centres" if use_line else "plane of camera centres"
+    views, angle = line if use_line else plane
+    return {"point": index, "kind": kind, "views": views, "angle_deg": angle,
+            "line_angle_deg": line[1], "plane_angle_deg": plane[1]}
 
 
 def baseline_angles(motion: Motion) -> tuple[float, ...]:
@@ -143,10 +196,7 @@ def baseline_angles(motion: Motion) -> tuple[float, ...]:
 
     0 deg for three collinear camera centres (rectilinear motion).
     """
-    C = [np.zeros(3)]
-    for j in range(1, motion.views):
-        R, p = motion.pair(0, j)
-        C.append(-R.T @ p)
+    C = camera_centres(motion)
     out = []
     for j in range(motion.views - 2):
         a, b = C[j + 1] - C[j], C[j + 2] - C[j + 1]

@@ -51,10 +51,25 @@ def test_point_on_the_baseline_is_the_only_unobservable_one(noise):
     assert not g.degenerate_configuration
     js = g.to_json()
     assert js["unobservable_points"] == [7] and js["threshold"] == g.threshold and "explanation" in js
+    (reason,) = g.reasons
+    assert reason["kind"] == "line through camera centres" and reason["views"] == [1, 2]
+    assert reason["angle_deg"] < 0.1
     for name, r in c.methods.items():
         assert np.all(np.isfinite(r.motion.rotations)) and np.all(np.isfinite(r.motion.translations)), name
         assert np.isfinite(r.objective) and np.isfinite(r.reprojection_rms_px), name
         assert max(r.errors["rotation_deg"]) < 0.05 + 10 * noise, (name, r.errors)
+
+
+def test_point_in_the_plane_of_the_camera_centres_is_unobservable():
+    """XY-XY seed 1: point 15 is within 1 deg of the plane of the three centres (not near any
+    baseline); its three epipolar constraints are dependent there, G is singular, and the
+    constrained optimum's x~ for it is not the projection of a 3D point."""
+    c = compare_methods(scene("XY-XY", noise=1.0, seed=1))
+    g = c.grammian
+    assert g.unobservable == (15,)
+    (reason,) = g.reasons
+    assert reason["kind"] == "plane of camera centres" and reason["angle_deg"] < 1.0
+    assert any("[15] is not the projection" in n for n in c.notes)
 
 
 def test_generic_motion_has_no_unobservable_points():

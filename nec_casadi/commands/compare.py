@@ -69,6 +69,9 @@ def format_comparison(c: Comparison) -> str:
                      + " ".join(f"{a:.2f}" for a in g.baseline_angles_deg))
     if g.unobservable:
         lines.append(f"             unobservable points {list(g.unobservable)}")
+        for r in g.reasons:
+            lines.append(f"             point {r['point']}: {r['angle_deg']:.3f} deg from the {r['kind']} "
+                         + ", ".join(str(v) for v in r["views"]))
     s = c.sensitivity
     lines.append(f"sensitivity  {s.status}; sigma {s.sigma:.4g} {c.units} (from the residual, {s.dof} dof); "
                  f"Hessian eigenvalues {s.eigenvalues[0]:.3g} .. {s.eigenvalues[-1]:.3g}")
