@@ -8,7 +8,7 @@ References: paper eq. 4.18, Section 5, Section 6.1.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -16,7 +16,7 @@ from .constraints import ConstraintSelection, constraint_pairs, select_constrain
 from .cost import NormalizedEpipolarCost
 from .errors import InputError
 from .geometry import essential, motion_errors
-from .initialization import linear_initialization
+from .initialization import linear_initialization, triangulate_depths
 from .motion import Motion
 from .newton import NewtonOptions, NewtonResult, riemannian_newton
 from .tracks import Tracks, noise_metric
@@ -142,6 +142,12 @@ def estimate_motion(
         notes.append(f"robust {loss} loss, scale {loss_scale:.4g} (9 x the inlier level of one term)")
     cost = _make_cost(x_all, D, sel.mask, loss, loss_scale or 1.0, backend)
     res: NewtonResult = riemannian_newton(cost, start, options)
+    motion, flipped = orient_by_cheirality(res.motion, x_all, tracks.visible)
+    if flipped:
+        notes.append("stacked translation reversed after the solve: F_n(R, -P) = F_n(R, P), "
+                     "the sign is fixed by positive depths")
+    res = replace(res, motion=motion)
+    notes.extend(cheirality_notes(motion, x_all, tracks.visible))
     lam, Q = np.linalg.eigh(res.hessian)
     top = max(abs(lam[-1]), 1e-300)
     opt = options or NewtonOptions()
@@ -162,6 +168,42 @@ def estimate_motion(
         degenerate_directions=directions, metric=used_metric, loss=loss,
         terms=cost.terms(res.motion), errors=errors, notes=tuple(notes),
     )
+
+
+def orient_by_cheirality(motion: Motion, x: np.ndarray, visible: np.ndarray) -> tuple[Motion, bool]:
+    """Choose the sign of the stacked translation that puts more points in front of the cameras.
+
+    F_n is invariant under P -> -P (paper eq. 5.2 with lambda = -1), so the sign is
+    not determined by the objective; it is by cheirality, as in the 8-point initialization.
+    """
+    def positive(sign: float) -> int:
+        count = 0
+        for j in range(motion.views - 1):
+            ok = visible[:, j] & visible[:, j + 1]
+            if not np.any(ok):
+                continue
+            l1, l2 = triangulate_depths(x[ok, j], x[ok, j + 1], motion.rotations[j], sign * motion.translations[j])
+            count += int(np.sum((l1 > 0) & (l2 > 0)))
+        return count
+
+    if positive(-1.0) > positive(1.0):
+        return Motion(motion.rotations, -motion.translations), True
+    return motion, False
+
+
+def cheirality_notes(motion: Motion, x: np.ndarray, visible: np.ndarray) -> list[str]:
+    """A note for each pair where most triangulated points lie behind a camera (a spurious minimum)."""
+    out = []
+    for j in range(motion.views - 1):
+        ok = visible[:, j] & visible[:, j + 1]
+        if np.sum(ok) == 0:
+            continue
+        l1, l2 = triangulate_depths(x[ok, j], x[ok, j + 1], motion.rotations[j], motion.translations[j])
+        frac = float(np.mean((l1 > 0) & (l2 > 0)))
+        if frac < 0.5:
+            out.append(f"pair {j + 1}-{j + 2}: only {100 * frac:.0f}% of the points are in front of both "
+                       "cameras: a spurious minimum (try another initialization)")
+    return out
 
 
 def _robust_scale(terms: np.ndarray, mask: np.ndarray) -> float:

@@ -31,6 +31,9 @@ class NewtonOptions:
     max_radius: float = 1.5
     eta: float = 1e-4  # accept a step when actual/predicted > eta
     degenerate_rtol: float = 1e-7  # Hessian eigenvalue below rtol * max: a flat direction
+    stall_window: int = 20  # iterations over which progress is judged
+    stall_rtol: float = 1e-2  # ... stalled when F fell by less than this fraction in the window
+    stall_radius: float = 0.1  # ... while the trust region stayed below this radius
 
 
 @dataclass(frozen=True)
@@ -68,7 +71,7 @@ def trust_region_step(g: np.ndarray, H: np.ndarray, radius: float) -> np.ndarray
     def norm_at(mu):
         return np.linalg.norm(a / (lam + mu))
 
-    lo = max(0.0, -lmin) + 1e-14 * scale
+    lo = max(0.0, -lmin) * (1.0 + 1e-12) + 1e-14 * scale
     if norm_at(lo) <= radius:
         # hard case: move to the boundary along the lowest eigenvector
         p = -a / (lam + lo)
@@ -84,6 +87,20 @@ def trust_region_step(g: np.ndarray, H: np.ndarray, radius: float) -> np.ndarray
         if hi - lo <= 1e-13 * hi:
             break
     return Q @ (-a / (lam + hi))
+
+
+def _stalled(history: list, opt: NewtonOptions) -> bool:
+    """No real progress over a window with a small trust region: an ill-conditioned valley.
+
+    F_n has such valleys where a point's Grammian is nearly singular (rectilinear-like
+    motion, a point near an epipole); Newton then creeps and would run into the cap.
+    """
+    w = opt.stall_window
+    if len(history) <= w:
+        return False
+    F_old, F_new = history[-w - 1][0], history[-1][0]
+    small = max(r for _, _, r in history[-w:]) < opt.stall_radius
+    return small and (F_old - F_new) <= opt.stall_rtol * abs(F_new)
 
 
 def riemannian_newton(cost, x0: Motion, options: NewtonOptions | None = None) -> NewtonResult:
@@ -129,6 +146,9 @@ def riemannian_newton(cost, x0: Motion, options: NewtonOptions | None = None) ->
             if pn <= opt.step_tol:
                 status = "converged_step"
                 break
+        if _stalled(history, opt):
+            status = "stalled_ill_conditioned"
+            break
         if radius < opt.step_tol:
             status = "converged_step" if pred <= max(tol, 1e-300) * 1e3 else "trust_region_collapsed"
             break
