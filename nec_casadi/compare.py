@@ -239,8 +239,13 @@ def _consistency_notes(out: dict, meas: Measurements, con) -> list:
         rot = max(rotation_error_deg(Ra, Rb) for Ra, Rb in zip(c.motion.rotations, b.motion.rotations))
         if b.objective > significant and (rel > AGREE_OBJECTIVE_RTOL or rot > AGREE_ROTATION_DEG):
             bad = inconsistent_corrections(meas, con.corrected, con.motion)
-            where = (f"; x~ of point(s) {list(bad)} is not the projection of any 3D point (a point near "
-                     "the plane of three camera centres, where (4.4) is not sufficient)") if bad else ""
+            where = ""
+            if bad:
+                partial = [i for i in bad if not meas.visible[i].all()]
+                where = (f"; x~ of point(s) {list(bad)} is not the projection of any 3D point: (4.4) is "
+                         "not sufficient there (a point near the plane of three camera centres")
+                where += (f", or a track with a missing view whose remaining pairs do not tie its views "
+                          f"together: {partial})" if partial else ")")
             notes.append(f"constrained and bundle optima disagree: objective {c.objective:.6g} vs "
                          f"{b.objective:.6g} (relative {rel:.2e}), rotations {rot:.4f} deg apart{where}")
     return notes

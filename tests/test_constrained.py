@@ -187,3 +187,21 @@ def test_constrained_below_bundle_is_explained_by_points_in_a_trifocal_plane():
     c = compare_methods(tr)
     assert c.methods["constrained"].objective < c.methods["bundle"].objective
     assert any("not the projection of any 3D point" in n for n in c.notes)
+
+
+def test_tracks_with_missing_views():
+    tr = scene("XY-YZ-ZX", points=50, noise=1.0, seed=4)
+    pts = tr.points.copy()
+    rng = np.random.default_rng(0)
+    for i in range(10, 30):
+        pts[i, rng.integers(0, 4)] = np.nan
+    from nec_casadi.tracks import Tracks
+
+    c = compare_methods(Tracks(pts, tr.K, tr.truth))
+    for name, r in c.methods.items():
+        assert r.converged, (name, r.status)
+        assert max(r.errors["rotation_deg"]) < 1.0, name
+        assert np.isfinite(r.reprojection_rms_px)
+    # (4.4) over the visible pairs only does not tie a track with a missing view together:
+    # the constrained optimum can only be at or below bundle adjustment's
+    assert c.methods["constrained"].objective <= c.methods["bundle"].objective * (1 + 1e-9)
