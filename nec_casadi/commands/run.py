@@ -54,6 +54,12 @@ def _warnings(est, rec, kept) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
+    if not args.no_figures:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise InputError("the figures need matplotlib (pip install 'nec-casadi[plots]'), "
+                             "or pass --no-figures") from None
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out} exists and is not a folder")
