@@ -238,8 +238,10 @@ def versions() -> dict:
 def run_benchmark(cases: list[BenchCase], methods=METHODS, repeats: int = 3, log=None) -> dict:
     """The issue's JSON document: machine, versions, results (and the issue's targets)."""
     from .targets import targets
+    from .threads import limit_threads
 
     info = machine()
+    info["threads"] = limit_threads(1)
     start = time.time()
     results = []
     for case in cases:
