@@ -63,6 +63,9 @@ def main(argv: list[str] | None = None) -> int:
     except NecError as exc:
         print(f"nec {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        sys.stderr.close()  # output closed early (e.g. piped into head): not an error
+        return 0
     except KeyboardInterrupt:
         print(f"nec {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -113,6 +113,13 @@ def estimate_motion(
     """Estimate the m-1 consecutive motions of ``tracks`` by minimizing F_n (4.18)."""
     if tracks.m < 2:
         raise InputError("fewer than 2 views")
+    if not np.all(tracks.visible):
+        if backend != "python":
+            raise InputError("tracks with missing observations need --backend python")
+        from .partial import estimate_motion_partial
+
+        return estimate_motion_partial(tracks, initial, metric, loss, loss_scale, options,
+                                       grammian_threshold)
     full = tracks.complete()
     x_all = tracks.calibrated()
     notes = []
@@ -142,31 +149,35 @@ def estimate_motion(
         notes.append(f"robust {loss} loss, scale {loss_scale:.4g} (9 x the inlier level of one term)")
     cost = _make_cost(x_all, D, sel.mask, loss, loss_scale or 1.0, backend)
     res: NewtonResult = riemannian_newton(cost, start, options)
-    motion, flipped = orient_by_cheirality(res.motion, x_all, tracks.visible)
+    return finalize_estimate(res, cost, tracks, x_all, initial, sel, used_metric, loss, notes, options)
+
+
+def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, initial: Motion,
+                      sel: ConstraintSelection, metric: str, loss: str, notes: list,
+                      options: NewtonOptions | None) -> MotionEstimate:
+    """Sign by cheirality, flat Hessian directions, errors against the truth: the result."""
+    motion, flipped = orient_by_cheirality(res.motion, x, tracks.visible)
     if flipped:
         notes.append("stacked translation reversed after the solve: F_n(R, -P) = F_n(R, P), "
                      "the sign is fixed by positive depths")
     res = replace(res, motion=motion)
-    notes.extend(cheirality_notes(motion, x_all, tracks.visible))
+    notes.extend(cheirality_notes(motion, x, tracks.visible))
     lam, Q = np.linalg.eigh(res.hessian)
     top = max(abs(lam[-1]), 1e-300)
     opt = options or NewtonOptions()
     flat = [i for i in range(lam.size) if lam[i] <= opt.degenerate_rtol * top]
-    directions = tuple(name_direction(Q[:, i], tracks.m, res.motion.stacked_translation) for i in flat)
-    degenerate = bool(flat) or sel.degenerate_configuration
-    status = res.status
-    if flat and res.converged:
-        status = "converged_degenerate"
+    directions = tuple(name_direction(Q[:, i], tracks.m, motion.stacked_translation) for i in flat)
+    status = "converged_degenerate" if flat and res.converged else res.status
     errors = None
     if tracks.truth is not None:
-        errors = motion_errors(res.motion.rotations, res.motion.translations, tracks.truth.rotations,
+        errors = motion_errors(motion.rotations, motion.translations, tracks.truth.rotations,
                                tracks.truth.translations)
     return MotionEstimate(
-        motion=res.motion, initial=initial, objective=res.value, iterations=res.iterations,
+        motion=motion, initial=initial, objective=res.value, iterations=res.iterations,
         status=status, converged=res.converged, gradient_norm=res.gradient_norm,
-        hessian=res.hessian, hessian_eigenvalues=lam, selection=sel, degenerate=degenerate,
-        degenerate_directions=directions, metric=used_metric, loss=loss,
-        terms=cost.terms(res.motion), errors=errors, notes=tuple(notes),
+        hessian=res.hessian, hessian_eigenvalues=lam, selection=sel,
+        degenerate=bool(flat) or sel.degenerate_configuration, degenerate_directions=directions,
+        metric=metric, loss=loss, terms=cost.terms(motion), errors=errors, notes=tuple(notes),
     )
 
 

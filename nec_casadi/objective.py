@@ -113,6 +113,42 @@ def curvature_5_15(m: int) -> ca.Function:
     return ca.Function(f"curvature_5_15_m{m}", [R, P, V, s], [H0], ["R", "P", "V", "s"], ["H"])
 
 
+def chol_solve(G, B):
+    """G^-1 B for symmetric positive definite G by an unrolled symbolic Cholesky factorization.
+
+    CasADi's symbolic ``solve`` is an unpivoted QR that loses accuracy when G is
+    ill-conditioned (near-degenerate points); Cholesky is backward stable for SPD G and
+    needs fewer instructions.  The masked G = A^T D A + diag(1 - w) is SPD whenever the
+    kept constraints are independent (constraints.select_constraints ensures that).
+    """
+    n = G.size1()
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        s = G[j, j]
+        for k in range(j):
+            s = s - L[j][k] * L[j][k]
+        L[j][j] = ca.sqrt(s)
+        for i in range(j + 1, n):
+            t = G[i, j]
+            for k in range(j):
+                t = t - L[i][k] * L[j][k]
+            L[i][j] = t / L[j][j]
+    rows = [B[i, :] for i in range(n)]
+    y = []
+    for i in range(n):
+        r = rows[i]
+        for k in range(i):
+            r = r - L[i][k] * y[k]
+        y.append(r / L[i][i])
+    x = [None] * n
+    for i in reversed(range(n)):
+        r = y[i]
+        for k in range(i + 1, n):
+            r = r - L[k][i] * x[k]
+        x[i] = r / L[i][i]
+    return ca.vertcat(*x)
+
+
 def _point_symbols(m):
     L = 2 * m - 3
     x = ca.SX.sym("x", 3 * m)
@@ -160,7 +196,7 @@ def normalized_epipolar_4_18(m: int) -> ca.Function:
     """One point's term b^T G^-1 b of F_n (4.18), masked constraint set."""
     x, D, e, w = _point_symbols(m)
     _, _, b, G = _grammian(x, D, e, w, m)
-    t = ca.dot(b, ca.solve(G, b))
+    t = ca.dot(b, chol_solve(G, b))
     return ca.Function(f"normalized_epipolar_4_18_m{m}", [x, D, e, w], [t], ["x", "D", "e", "w"], ["F"])
 
 
@@ -185,7 +221,7 @@ def _derivative_pieces(m: int):
     Je = ca.SX.sym("Je", 9 * L, d)
     A, Dbig, b, G = _grammian(x, D, e, w, m)
     xs, _, _ = _blocks(x, D, e, m)
-    alpha = ca.solve(G, b)
+    alpha = chol_solve(G, b)
     t = ca.dot(b, alpha)
     r = Dbig @ A @ alpha
     rs = [r[3 * j: 3 * j + 3] for j in range(m)]
@@ -205,7 +241,7 @@ def _derivative_pieces(m: int):
         ge.append(ca.vec(g3))
     Y = ca.vertcat(*Yblocks)
     W = ca.vertcat(*bprime) - ca.vertcat(*Atr) - A.T @ Dbig @ Y
-    S = ca.solve(G, W)
+    S = chol_solve(G, W)
     return (x, D, e, Je, w), t, ca.vertcat(*ge), W, S, Y, Dbig
 
 

@@ -14,8 +14,7 @@ import numpy as np
 
 from .constraints import ConstraintSelection
 from .errors import InputError
-from .estimate import MotionEstimate, name_direction
-from .geometry import motion_errors
+from .estimate import MotionEstimate, finalize_estimate
 from .initialization import (
     MIN_POINTS,
     check_baseline,
@@ -102,12 +101,6 @@ def estimate_motion_partial(
             loss_scale = _scale(cost, initial)
         cost = PartialNormalizedEpipolarCost(x, D, groups, loss, loss_scale)
     res = riemannian_newton(cost, initial, options)
-    lam, Q = np.linalg.eigh(res.hessian)
-    opt = options or NewtonOptions()
-    top = max(abs(lam[-1]), 1e-300)
-    flat = [i for i in range(lam.size) if lam[i] <= opt.degenerate_rtol * top]
-    directions = tuple(name_direction(Q[:, i], m, res.motion.stacked_translation) for i in flat)
-    status = "converged_degenerate" if flat and res.converged else res.status
     notes = [f"missing observations: {len(groups)} visibility patterns, view pairs used "
              f"{[(j + 1, k + 1) for j, k in cost.pairs]}"]
     if len(dropped):
@@ -115,18 +108,7 @@ def estimate_motion_partial(
     if unobs:
         notes.append(f"{len(unobs)} point(s) with singular Grammian left out of F_n")
     selection = _selection(tracks.n, groups, cost.pairs, unobs, reduced, degenerate_cfg, grammian_threshold)
-    errors = None
-    if tracks.truth is not None:
-        errors = motion_errors(res.motion.rotations, res.motion.translations,
-                               tracks.truth.rotations, tracks.truth.translations)
-    return MotionEstimate(
-        motion=res.motion, initial=initial, objective=res.value, iterations=res.iterations,
-        status=status, converged=res.converged, gradient_norm=res.gradient_norm,
-        hessian=res.hessian, hessian_eigenvalues=lam, selection=selection,
-        degenerate=bool(flat) or degenerate_cfg, degenerate_directions=directions,
-        metric=used_metric, loss=loss, terms=cost.terms(res.motion), errors=errors, notes=tuple(notes),
-    )
-
+    return finalize_estimate(res, cost, tracks, x, initial, selection, used_metric, loss, notes, options)
 
 def _selection(n, groups, pairs, unobs, reduced, degenerate, threshold) -> ConstraintSelection:
     where = {p: i for i, p in enumerate(pairs)}

@@ -35,7 +35,7 @@ from .constraints import constraint_pairs, grammians, reciprocal_condition
 from .cost import Evaluation, motion_arrays
 from .manifold import MotionManifold
 from .motion import Motion
-from .objective import _geodesic_point, _hat, _motion_symbols
+from .objective import _geodesic_point, _hat, _motion_symbols, chol_solve
 
 
 @dataclass(frozen=True)
@@ -127,7 +127,7 @@ def _kernel_parts(r: int):
 def normalized_epipolar_4_18_sub(r: int) -> ca.Function:
     """One point's term b^T G^-1 b over its r visible views.  References: paper eq. 4.18."""
     x, D, e, w, _, _, _, b, G = _kernel_parts(r)
-    t = ca.dot(b, ca.solve(G, b))
+    t = ca.dot(b, chol_solve(G, b))
     return ca.Function(f"normalized_epipolar_4_18_sub_r{r}", [x, D, e, w], [t], ["x", "D", "e", "w"], ["F"])
 
 
@@ -143,7 +143,7 @@ def normalized_epipolar_4_18_sub_derivatives(r: int, d: int) -> ca.Function:
     L = 2 * r - 3
     Je = ca.SX.sym("Je", 9 * L, d)
     weight = ca.SX.sym("weight")
-    alpha = ca.solve(G, b)
+    alpha = chol_solve(G, b)
     t = ca.dot(b, alpha)
     rv = Dbig @ A @ alpha
     rs = [rv[3 * j: 3 * j + 3] for j in range(r)]
@@ -162,7 +162,7 @@ def normalized_epipolar_4_18_sub_derivatives(r: int, d: int) -> ca.Function:
         ge.append(ca.vec(2 * alpha[l] * w[l] * (2 * xj @ xk.T - rs[j] @ xk.T - xj @ rs[k].T)))
     Y = ca.vertcat(*Yb)
     W = ca.vertcat(*bprime) - ca.vertcat(*Atr) - A.T @ Dbig @ Y
-    H1 = 2 * W.T @ ca.solve(G, W) - 2 * Y.T @ Dbig @ Y
+    H1 = 2 * W.T @ chol_solve(G, W) - 2 * Y.T @ Dbig @ Y
     H1 = (H1 + H1.T) / 2
     return ca.Function(
         f"normalized_epipolar_4_18_sub_derivatives_r{r}_d{d}", [x, D, e, Je, w, weight],

@@ -109,3 +109,18 @@ def test_api_raises_specific_exceptions():
     pts = np.stack([tr.points[:, 0], uv2], axis=1)
     with pytest.raises(DegenerateGeometryError):
         estimate_motion(Tracks(pts, tr.K))
+
+
+def test_solve_dispatches_missing_observations(tmp_path):
+    tr = scene("XX-YY-XY", points=40, noise=0.5, seed=8)
+    obj = tr.to_json()
+    for i in range(0, 40, 5):
+        obj["tracks"][i][3] = None  # unseen in the last view
+    obj["tracks"][1][0] = None
+    f = tmp_path / "partial.json"
+    f.write_text(json.dumps(obj))
+    r = nec("solve", str(f), "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["converged"] and max(out["errors"]["rotation_deg"]) < 1.0
+    assert any("missing observations" in n for n in out["notes"])
