@@ -43,8 +43,11 @@ def _exact_case(m: int, rng: ExactRNG, metric: str):
             K2 = sp.Matrix([[rng.rational(200, 400, 10), rng.rational(-5, 5, 10)], [0, rng.rational(200, 400, 10)]])
             K2i = K2.inv()
             blocks.append(sp.diag(K2i * K2i.T, 0))
-    else:  # non-symmetric blocks: tests the column-major layout of D
-        blocks = [sp.Matrix(3, 3, [rng.rational(-1, 1) for _ in range(9)]) + 3 * sp.eye(3) for _ in range(m)]
+    else:  # full symmetric positive definite blocks (the library's Cholesky needs G SPD)
+        blocks = []
+        for _ in range(m):
+            B = sp.Matrix(3, 3, [rng.rational(-1, 1) for _ in range(9)])
+            blocks.append(B.T * B + sp.eye(3))
     xs = [[sp.Matrix([rng.rational(), rng.rational(), 1]) for _ in range(m)] for _ in range(POINTS)]
     return Rs, ps, E, blocks, xs
 
@@ -98,13 +101,13 @@ def _two_view(seed: int) -> float:
 
 def derive() -> Section:
     res = {(m, metric): _compare(m, metric, 100 * m + i)
-           for m in (2, 3, 4) for i, metric in enumerate(("paper", "pixel", "nonsymmetric"))}
+           for m in (2, 3, 4) for i, metric in enumerate(("paper", "pixel", "spd"))}
     tv = _two_view(7)
     fn_ok = all(v[0] < TOL for v in res.values())
     e_ok = all(v[1] < TOL for v in res.values())
     checks = (
         check("4.18", "nec_casadi.objective.normalized_epipolar_4_18(m) equals the exact SymPy term of (4.18) "
-              "(recursion 4.10-4.11) at seeded random points, m = 2, 3, 4, paper / pixel / non-symmetric metric "
+              "(recursion 4.10-4.11) at seeded random points, m = 2, 3, 4, paper / pixel / full SPD metric "
               f"blocks, {POINTS} points each", fn_ok, "symbolic+numeric",
               {f"m{m}_{metric}_max_relative_difference": bound_text(v[0], TOL)
                for (m, metric), v in sorted(res.items())}),
@@ -122,7 +125,8 @@ The library builds $E\\cdot X$ column by column (one column per constraint pair)
 over the points; the SymPy side builds it by the paper's recursion (4.10)-(4.11) in exact rational arithmetic,
 with exact rational rotations (quaternions with small integer entries) and translations composed by (4.1)-(4.2).
 For $m = 2, 3, 4$ and three kinds of metric blocks (the paper's $D$, random pixel metrics
-$\\mathrm{{diag}}(K_2^{{-1}}K_2^{{-T}}, 0)$ and non-symmetric blocks that would expose a row/column-major mix-up),
+$\\mathrm{{diag}}(K_2^{{-1}}K_2^{{-T}}, 0)$ and full symmetric positive definite blocks; the metric blocks are
+symmetric, so the column-major layout is exercised by the non-symmetric $E_l$ in $e$),
 {POINTS} seeded points each, the relative difference of the CasADi value from the exact one is below
 {TOL:.0e}.  The library's essential matrices (`motion_jets_5_10`: (4.2) for consecutive pairs, (5.14) for the
 next-but-one) and its two-view form (4.17) agree to the same tolerance.

@@ -1,0 +1,1 @@
+"""Generated output of `nec derive` (a package only so that installs ship the files)."""
