@@ -136,7 +136,8 @@ def derive() -> Section:
               num_ok, "symbolic+numeric", value),
     )
     rows = "\n".join(
-        f"| {m} | {MOTIONS[m]} | {s:g} | {rounded(float(np.mean(ratios[(m, s)])), 3)} |"
+        f"| {m} | {MOTIONS[m]} | {s:g} | {rounded(float(np.mean(ratios[(m, s)])), 2)} | "
+        f"{bound_text(devs[(m, s)], TOLS[s])} |"
         for m in MOTIONS for s in NOISES
     )
     text = f"""\
@@ -157,10 +158,11 @@ $(E\\cdot X)^T x = 2c$, twice the value.  The minimizer over the motion is uncha
 the value of $F_n$ is 4 times the (first-order) reprojection error, so $F_n/4$ is the quantity to compare
 with a $\\chi^2$ of $n(2m-3)$ degrees of freedom scaled by the noise variance.
 
-Ipopt confirmation (mean of $F_n / \\min F$ over three seeded scenes of 8 points at the true motion):
+Ipopt confirmation ($F_n / \\min F$ over three seeded scenes of 8 points at the true motion; the deviation from 4
+shrinks linearly with the noise, as the $O(\\varepsilon^3)$ remainder predicts):
 
-| m | motions | noise (px) | mean ratio |
-|---|---|---|---|
+| m | motions | noise (px) | mean ratio | max abs(ratio/4 - 1) |
+|---|---|---|---|---|
 {rows}
 """
     errata = (
