@@ -167,11 +167,43 @@ def unit_norm_constraints(q, P, m: int):
     return ca.vertcat(*g, ca.dot(P, P) - 1)
 
 
-def essentials_symbolic(Rs, ps, m: int) -> list:
-    """E_l of the pairs of (4.4) by (4.2) and (5.14), symbolic."""
+def essentials_symbolic(Rs, ps, m: int, pairs=None) -> list:
+    """E_jk of the pairs of (4.4) (or of any pairs j < k), symbolic.
+
+    Consecutive pairs by (4.2), next-but-one by (5.14), farther pairs (tracks with
+    missing views) by (4.2) on the composed motion R_kj = R_{k-1}...R_j.
+    """
     ess, skip = essential_4_2(), essential_5_14()
     Ec = [ess(Rs[i], ps[i]) for i in range(m - 1)]
-    return [Ec[j] if k == j + 1 else skip(Ec[j], Rs[j], Ec[j + 1], Rs[j + 1]) for j, k in constraint_pairs(m)]
+    out = []
+    for j, k in (constraint_pairs(m) if pairs is None else pairs):
+        if k == j + 1:
+            out.append(Ec[j])
+        elif k == j + 2:
+            out.append(skip(Ec[j], Rs[j], Ec[j + 1], Rs[j + 1]))
+        else:
+            R, p = Rs[j], ps[j]
+            for i in range(j + 1, k):
+                R, p = Rs[i] @ R, Rs[i] @ p + ps[i]
+            out.append(ess(R, p))
+    return out
+
+
+def pairs_of_mask(meas: Measurements, mask: np.ndarray) -> tuple[tuple[int, int], ...]:
+    """The view pairs the columns of a selection mask refer to.
+
+    (4.4) for complete tracks; for tracks with missing views, the sorted union of
+    (4.4) over each point's visible sub-sequence (as nec_casadi.visibility).
+    """
+    if mask.shape[1] == 2 * meas.m - 3 and meas.visible.all():
+        return tuple(constraint_pairs(meas.m))
+    from .visibility import group_by_visibility
+
+    groups, _ = group_by_visibility(meas.visible)
+    pairs = tuple(sorted({p for g in groups for p in g.pairs}))
+    if len(pairs) != mask.shape[1]:
+        raise ValueError(f"mask has {mask.shape[1]} columns, the visibility patterns use {len(pairs)} pairs")
+    return pairs
 
 
 @dataclass(frozen=True)
@@ -242,14 +274,17 @@ def solve_constrained(
 
     start_points: (n, m, 2) initial x~ in metric units (e.g. the projections of
     points triangulated at ``initial``); mask: (n, 2m-3) constraints used per
-    point (the same selection as F_n, so unobservable points are left out).
+    point (the same selection as F_n, so unobservable points are left out); its
+    columns are the pairs of :func:`pairs_of_mask` (tracks with missing views: (4.4)
+    over each point's visible views).
     References: paper eq. 4.3-4.4.
     """
     opt = options or IpoptOptions()
     n, m = meas.n, meas.m
+    pairs = pairs_of_mask(meas, mask)
     obs = _observation_index(meas.visible)
     q, P, Rs, ps = motion_symbols(m)
-    E = essentials_symbolic(Rs, ps, m)
+    E = essentials_symbolic(Rs, ps, m, pairs)
     u = ca.SX.sym("u", 2 * meas.observations)
     Kinv = [np.linalg.inv(K) for K in meas.Kmeas]
 
@@ -259,7 +294,7 @@ def solve_constrained(
 
     cons = []
     for i in range(n):
-        for l, (j, k) in enumerate(constraint_pairs(m)):
+        for l, (j, k) in enumerate(pairs):
             if mask[i, l] > 0 and meas.visible[i, j] and meas.visible[i, k]:
                 cons.append(ca.dot(xt(i, j), ca.mtimes(E[l], xt(i, k))))
     y = meas.y[meas.visible].reshape(-1)

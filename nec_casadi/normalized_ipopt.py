@@ -1,8 +1,8 @@
 """F_n (4.18) posed to Ipopt: unit quaternions and the unit-norm stacked translation
 as equality constraints, exact Hessian of the Lagrangian by CasADi.
 
-The per-point kernel ``normalized_epipolar_4_18`` (same constraint masks as the
-Riemannian Newton solver) is mapped over the points in an MX graph, so the
+The per-point kernel (same constraint masks as the Riemannian Newton solver) is
+mapped over the points of each visibility pattern in an MX graph, so the
 expression size does not grow with n.  This is the same objective as
 :mod:`nec_casadi.cost`, minimized by a general-purpose constrained solver
 instead of the Riemannian Newton method of Section 5.
@@ -29,11 +29,11 @@ from .constrained import (
     essentials_symbolic,
     motion_from_vector,
     motion_start,
+    pairs_of_mask,
     quat_to_rotation,
     run_ipopt,
 )
 from .motion import Motion
-from .objective import normalized_epipolar_4_18
 
 
 @dataclass(frozen=True)
@@ -49,20 +49,33 @@ class NormalizedIpoptResult:
 
 
 def normalized_ipopt_problem(meas: Measurements, mask: np.ndarray) -> dict:
-    """The NLP {x, f, g} of F_n with |q_i|^2 = 1 and |P|^2 = 1.  References: paper eq. 4.18."""
-    n, m = meas.n, meas.m
+    """The NLP {x, f, g} of F_n with |q_i|^2 = 1 and |P|^2 = 1.  References: paper eq. 4.18.
+
+    Points are grouped by visibility pattern; each group maps the kernel of its r
+    visible views (``normalized_epipolar_4_18_sub``, nec_casadi.visibility), so
+    tracks with missing views get the same F_n as the Riemannian Newton solver.
+    """
+    from .visibility import group_by_visibility, normalized_epipolar_4_18_sub
+
+    m = meas.m
+    pairs = pairs_of_mask(meas, mask)
+    col = {p: i for i, p in enumerate(pairs)}
     q = ca.MX.sym("q", 4 * (m - 1))
     P = ca.MX.sym("P", 3 * (m - 1))
     Rs = [quat_to_rotation(ca.vertsplit(q[4 * i: 4 * i + 4])) for i in range(m - 1)]
     ps = [P[3 * i: 3 * i + 3] for i in range(m - 1)]
-    e = ca.vertcat(*[ca.vec(E) for E in essentials_symbolic(Rs, ps, m)])
-    X = np.ascontiguousarray(meas.x.reshape(n, -1).T)
-    Dflat = np.concatenate([Dj.T.reshape(-1) for Dj in meas.D])
-    W = np.ascontiguousarray(np.asarray(mask, float).T)
-    terms = normalized_epipolar_4_18(m).map(n, "serial")(X, Dflat, e, W)
-    f = ca.sum2(terms)
-    g = [ca.sumsqr(q[4 * i: 4 * i + 4]) - 1 for i in range(m - 1)] + [ca.sumsqr(P) - 1]
-    return {"x": ca.vertcat(q, P), "f": f, "g": ca.vertcat(*g)}
+    E = dict(zip(pairs, essentials_symbolic(Rs, ps, m, pairs)))
+    groups, _ = group_by_visibility(meas.visible)
+    f = 0
+    for g in groups:
+        v = list(g.views)
+        X = np.ascontiguousarray(meas.x[g.index][:, v].reshape(g.index.size, -1).T)
+        Dflat = np.concatenate([meas.D[j].T.reshape(-1) for j in v])
+        e = ca.vertcat(*[ca.vec(E[p]) for p in g.pairs])
+        W = np.ascontiguousarray(mask[np.ix_(g.index, [col[p] for p in g.pairs])].T)
+        f += ca.sum2(normalized_epipolar_4_18_sub(len(v)).map(g.index.size, "serial")(X, Dflat, e, W))
+    g_ = [ca.sumsqr(q[4 * i: 4 * i + 4]) - 1 for i in range(m - 1)] + [ca.sumsqr(P) - 1]
+    return {"x": ca.vertcat(q, P), "f": f, "g": ca.vertcat(*g_)}
 
 
 def solve_normalized_ipopt(

@@ -202,6 +202,8 @@ def test_tracks_with_missing_views():
         assert r.converged, (name, r.status)
         assert max(r.errors["rotation_deg"]) < 1.0, name
         assert np.isfinite(r.reprojection_rms_px)
-    # (4.4) over the visible pairs only does not tie a track with a missing view together:
-    # the constrained optimum can only be at or below bundle adjustment's
-    assert c.methods["constrained"].objective <= c.methods["bundle"].objective * (1 + 1e-9)
+    # (4.4) on each track's visible sub-sequence (nec_casadi.visibility) is sufficient again:
+    # constrained = bundle, and both F_n solvers minimize the same partial F_n
+    M = c.methods
+    assert abs(M["constrained"].objective - M["bundle"].objective) <= 1e-4 * M["bundle"].objective
+    assert M["normalized_ipopt"].objective == pytest.approx(M["normalized"].objective, rel=1e-8)
