@@ -38,7 +38,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .constraints import constraint_pairs, grammians
-from .estimate import essentials_of, name_direction
+from .estimate import name_direction
+from .geometry import essential
 from .manifold import sphere_basis
 from .motion import Motion
 
@@ -100,6 +101,24 @@ class GrammianReport:
         return out
 
 
+def _point_pairs(m: int, visible: np.ndarray | None, n: int):
+    """View pairs and, per point, which of them it uses: (4.4) on its visible views.
+
+    Complete tracks: the 2m-3 pairs of (4.4).  Missing views: the union over the
+    visibility patterns, as the core's partial F_n (nec_casadi.visibility).
+    """
+    if visible is None or np.all(visible):
+        pairs = list(constraint_pairs(m))
+        return pairs, np.ones((n, len(pairs)), bool)
+    from .visibility import visible_pairs
+
+    own = [set(visible_pairs(tuple(int(v) for v in np.nonzero(row)[0]))) if row.sum() >= 2 else set()
+           for row in np.asarray(visible, bool)]
+    pairs = sorted(set().union(*own))
+    seen = np.array([[p in o for p in pairs] for o in own], bool).reshape(n, len(pairs))
+    return pairs, seen
+
+
 def grammian_report(
     x: np.ndarray, D: np.ndarray, motion: Motion, visible: np.ndarray | None = None,
     threshold: float = 1e-6, configuration_threshold: float = 1e-4, points: np.ndarray | None = None,
@@ -112,17 +131,14 @@ def grammian_report(
     References: paper eq. 4.14, Comment 1.
     """
     m = x.shape[1]
-    pairs = constraint_pairs(m)
-    E = essentials_of(motion)
+    pairs, seen = _point_pairs(m, visible, x.shape[0])
+    E = [essential(*motion.pair(j, k)) for j, k in pairs]
     xx = np.where(np.isfinite(x), x, 0.0)
     _, G = grammians(xx, E, D, pairs)
     s = np.array([1.0 / max(np.linalg.norm(El), 1e-300) for El in E])
-    if visible is not None:
-        seen = np.stack([visible[:, j] & visible[:, k] for j, k in pairs], axis=1)
-    else:
-        seen = np.ones(G.shape[:2], bool)
     ev = np.full(G.shape[:2], np.nan)
     inv = np.zeros(G.shape[0])
+    det = np.zeros(G.shape[0])
     for i in range(G.shape[0]):
         idx = np.nonzero(seen[i])[0]
         if idx.size == 0:
@@ -131,7 +147,7 @@ def grammian_report(
         lam = np.linalg.eigvalsh(Gi)
         ev[i, : idx.size] = lam
         inv[i] = max(lam[0], 0.0) / lam[-1] if lam[-1] > 0 else 0.0
-    det = np.linalg.det(G)
+        det[i] = np.linalg.det(G[i][np.ix_(idx, idx)])
     med = float(np.median(inv)) if inv.size else 0.0
     degenerate = med < configuration_threshold
     flagged = tuple(int(i) for i in np.nonzero(inv < threshold)[0])
