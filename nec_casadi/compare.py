@@ -85,7 +85,8 @@ class Comparison:
     status: str
 
     def to_json(self) -> dict:
-        return {
+        """Strict JSON: NaN and infinities become null."""
+        return _strict({
             "status": self.status,
             "units": self.units,
             "methods": {k: v.to_json() for k, v in self.methods.items()},
@@ -93,7 +94,19 @@ class Comparison:
             "grammian": self.grammian.to_json(),
             "sensitivity": self.sensitivity.to_json(),
             "notes": list(self.notes),
-        }
+        })
+
+
+def _strict(obj):
+    if isinstance(obj, dict):
+        return {k: _strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_strict(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
 
 
 def usable_tracks(tracks: Tracks) -> Tracks:
