@@ -127,7 +127,11 @@ def test_cli_compare_json(tmp_path, capsys):
     path = tmp_path / "s.json"
     path.write_text(json.dumps(scene("XY-YZ-ZX", points=50, noise=2.0, seed=3).to_json()))
     assert main(["compare", str(path), "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
+
+    def no_nan(c):
+        raise AssertionError(f"non-strict JSON constant {c}")
+
+    out = json.loads(capsys.readouterr().out, parse_constant=no_nan)
     assert set(out["methods"]) == set(METHODS)
     for r in out["methods"].values():
         for key in ("rotations", "translations", "objective", "reprojection_rms_px", "iterations",
