@@ -76,10 +76,12 @@ def derive() -> Section:
 A point seen only in views $v_1 < \\dots < v_r$ ($r \\ge 2$) is an $r$-view problem in its own right: its relative
 motions $g_{{v_b v_a}}$ are compositions of the consecutive motions and its essential matrices are
 $E_{{v_a v_b}} = R_{{v_b v_a}}^T \\hat p_{{v_b v_a}}$ (4.2).  The argument for (4.4) applies verbatim to this
-sub-sequence.  *Sufficient:* two views determine the ray intersection up to the epipolar plane; each further view
-$v_{{a+2}}$ whose centre is not collinear with those of $v_a$, $v_{{a+1}}$ is pinned by the two coplanarity
-constraints with $v_a$ and $v_{{a+1}}$ (Section 3, Figure 3.2), so by induction the rays meet in one point and all
-multilinear constraints hold (Proposition 3.2).  *Minimal:* the $r$ images have $2r$ degrees of freedom and the
+sub-sequence.  *Sufficient:* the constraint $(v_1, v_2)$ says that the first two rays meet, at the point $q$.
+Inductively, if the rays of $v_a$ and $v_{{a+1}}$ meet at $q$, the constraints $(v_a, v_{{a+2}})$ and
+$(v_{{a+1}}, v_{{a+2}})$ make the ray of $v_{{a+2}}$ coplanar with both; unless the centre of $v_{{a+2}}$ lies in the
+plane through the centres of $v_a$, $v_{{a+1}}$ and $q$ (not the generic case, Figure 3.2), a ray meeting both
+lines passes through $q$.  So all rays meet in one point and every multilinear constraint holds
+(Proposition 3.2).  *Minimal:* the $r$ images have $2r$ degrees of freedom and the
 consistent tuples (images of one 3D point) form a 3-dimensional family, so at most $2r - 3$ constraints are
 independent; the chosen set has exactly $2r - 3$, so for generic geometry it is independent, i.e. $G$ is
 invertible.  Using pairs of the *full* sequence instead would lose constraints: a point seen in views 1, 3, 4

@@ -21,8 +21,9 @@ from .common import E3, Section, bound_text, check, is_zero, latex, mat3
 TOL = 1e-12
 
 
-def camera(name: str) -> sp.Matrix:
-    kx, s, tx, ky, ty = sp.symbols(f"{name}_kx {name}_s {name}_tx {name}_ky {name}_ty", real=True)
+def camera(name: str = "") -> sp.Matrix:
+    """A generic K of the form (2.7); ``name`` distinguishes the cameras of different views."""
+    kx, s, tx, ky, ty = sp.symbols(f"k_x{name} s{name} t_x{name} k_y{name} t_y{name}", real=True)
     return sp.Matrix([[kx, s, tx], [0, ky, ty], [0, 0, 1]])
 
 
@@ -32,7 +33,7 @@ def pixel_D(K: sp.Matrix) -> sp.Matrix:
 
 
 def _symbolic() -> dict:
-    K = camera("k")
+    K = camera()
     du, dv = sp.symbols("du dv", real=True)
     dxim = sp.Matrix([du, dv, 0])
     Dk = pixel_D(K)
@@ -49,7 +50,7 @@ def _symbolic() -> dict:
     Kf = sp.Matrix([[f, 0, cx], [0, f, cy], [0, 0, 1]])
     res["reduces"] = is_zero(pixel_D(Kf) - sp.diag(1, 1, 0) / f**2)
     # m = 2 against the Sampson error of F = K1^-T E K2^-1 on pixel points
-    K1, K2 = camera("a"), camera("b")
+    K1, K2 = camera("1"), camera("2")
     E = mat3("e")
     u1 = sp.Matrix([*sp.symbols("u1 v1", real=True), 1])
     u2 = sp.Matrix([*sp.symbols("u2 v2", real=True), 1])
@@ -93,7 +94,7 @@ def _library() -> tuple[float, float]:
 def derive() -> Section:
     r = _symbolic()
     wd, ws = _library()
-    K = camera("k")
+    K = camera()
     checks = (
         check("2.7/4.9", "pixel noise (du, dv, 0) maps to dx = (K2^-1 (du, dv), 0): zero third coordinate; "
               "its covariance is diag(K2^-1 K2^-T, 0) (generic K of 2.7)", r["perturbation"] and r["covariance"]),
