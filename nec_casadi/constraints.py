@@ -47,10 +47,30 @@ def grammians(x: np.ndarray, E: list[np.ndarray], D: np.ndarray, pairs) -> tuple
     return b, G
 
 
-def reciprocal_condition(G: np.ndarray) -> np.ndarray:
-    """lambda_min / lambda_max of the diagonally scaled G, per point (0 if a column vanishes)."""
-    d = np.sqrt(np.clip(np.einsum("ill->il", G), 0.0, None))
+def column_scales(x: np.ndarray, E: list[np.ndarray], D: np.ndarray, pairs) -> np.ndarray:
+    """Reference size of each diagonal entry of G: |E_l|^2 |x_j|^2 |x_k|^2 (tr D_j + tr D_k) / 2.
+
+    A column of E.X whose G entry is negligible against it vanishes (a point at an
+    epipole: E x = 0), which the diagonal scaling of :func:`reciprocal_condition` would hide.
+    """
+    nx = np.sum(x**2, axis=2)  # (n, m)
+    out = np.zeros((x.shape[0], len(pairs)))
+    for l, (j, k) in enumerate(pairs):
+        trD = 0.5 * (np.trace(D[j]) + np.trace(D[k]))
+        out[:, l] = np.sum(E[l] ** 2) * nx[:, j] * nx[:, k] * trD
+    return out
+
+
+def reciprocal_condition(G: np.ndarray, ref: np.ndarray | None = None) -> np.ndarray:
+    """lambda_min / lambda_max of the diagonally scaled G, per point.
+
+    0 if a column vanishes: absolutely, or below 1e-14 of its reference size ``ref``.
+    """
+    diag = np.clip(np.einsum("ill->il", G), 0.0, None)
+    d = np.sqrt(diag)
     tiny = d <= 1e-300
+    if ref is not None:
+        tiny |= diag <= 1e-14 * ref
     dd = np.where(tiny, 1.0, d)
     C = G / dd[:, :, None] / dd[:, None, :]
     ev = np.linalg.eigvalsh(C)
@@ -92,7 +112,8 @@ def select_constraints(
             mask[:, l] = (visible[:, j] & visible[:, k]).astype(float)
         x = np.where(np.isfinite(x), x, 0.0)
     b, G = grammians(x, E, D, pairs)
-    rc = np.array([_masked_rcond(G[i], mask[i]) for i in range(n)])
+    ref = column_scales(x, E, D, pairs)
+    rc = np.array([_masked_rcond(G[i], mask[i], ref[i]) for i in range(n)])
     singular = rc < threshold
     degenerate = bool(n > 0 and np.mean(singular) >= 0.5)
     unobs, reduced = [], []
@@ -110,7 +131,7 @@ def select_constraints(
                 continue
             trial = keep.copy()
             trial[l] = 1.0
-            if _masked_rcond(G[i], trial) >= threshold:
+            if _masked_rcond(G[i], trial, ref[i]) >= threshold:
                 keep = trial
         if keep.sum() == 0:
             unobs.append(int(i))
@@ -120,8 +141,8 @@ def select_constraints(
     return ConstraintSelection(mask, rc, threshold, tuple(unobs), tuple(reduced), degenerate)
 
 
-def _masked_rcond(G: np.ndarray, w: np.ndarray) -> float:
+def _masked_rcond(G: np.ndarray, w: np.ndarray, ref: np.ndarray) -> float:
     idx = np.nonzero(w)[0]
     if idx.size == 0:
         return 0.0
-    return float(reciprocal_condition(G[np.ix_(idx, idx)][None])[0])
+    return float(reciprocal_condition(G[np.ix_(idx, idx)][None], ref[idx][None])[0])

@@ -107,12 +107,13 @@ def test_structured_hessian_matches_ad_of_plain_expression(m, seed):
     assert np.abs(Hs - H).max() <= 1e-10 * np.abs(H).max()
 
 
-def test_singular_grammian_point_left_out_not_nan():
+@pytest.mark.parametrize("offset", [0.0, 1e-12])
+def test_singular_grammian_point_left_out_not_nan(offset):
     # first translation along the optical axis: a point on the line through the first two
     # camera centres images to the epipoles, so E x = 0 and G is singular (Comment 1)
     tr = scene("ZY-XY", points=20, noise=0.0, seed=2)
     mo = tr.truth
-    q = np.array([0.0, 0.0, 200.0])  # on camera 1's optical axis = the baseline line (p_1 along z)
+    q = np.array([offset, 0.0, 200.0])  # on camera 1's optical axis = the baseline line (p_1 along z)
     pts = [q]
     for i in range(2):
         pts.append(mo.rotations[i] @ pts[-1] + mo.translations[i])

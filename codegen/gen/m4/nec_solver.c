@@ -780,9 +780,25 @@ int nec_newton(int n, const double *x, const double *D, const double *mask, cons
 
 /* ------------------------------------------------------------------ constraint selection */
 
+/* Reference size of each diagonal entry of G (nec_casadi.constraints.column_scales):
+ * |E_l|^2 |x_j|^2 |x_k|^2 (tr D_j + tr D_k) / 2; an entry below 1e-14 of it is a vanished
+ * column (a point at an epipole). */
+static void column_scales(const eval_ws *ws, const double *x, const double *D, double *ref)
+{
+    int l, r;
+    for (l = 0; l < L; ++l) {
+        const double *E = ws->e + 9 * l, *xj = x + 3 * PJ(l), *xk = x + 3 * PK(l);
+        const double *Dj = D + 9 * PJ(l), *Dk = D + 9 * PK(l);
+        double e2 = 0.0, nj = 0.0, nk = 0.0;
+        for (r = 0; r < 9; ++r) e2 += E[r] * E[r];
+        for (r = 0; r < 3; ++r) { nj += xj[r] * xj[r]; nk += xk[r] * xk[r]; }
+        ref[l] = e2 * nj * nk * 0.5 * (Dj[0] + Dj[4] + Dj[8] + Dk[0] + Dk[4] + Dk[8]);
+    }
+}
+
 /* lambda_min / lambda_max of the diagonally scaled G restricted to the constraints in w:
  * nec_casadi.constraints._masked_rcond / reciprocal_condition. */
-static double masked_rcond(const double *G, const double *w)
+static double masked_rcond(const double *G, const double *w, const double *ref)
 {
     int idx[L], nk = 0, a, b;
     double C[DD * DD], lam[DD], Qw[DD * DD], d[L], rc;
@@ -791,7 +807,7 @@ static double masked_rcond(const double *G, const double *w)
     for (a = 0; a < nk; ++a) {
         double g = G[idx[a] * L + idx[a]];
         d[a] = sqrt(g > 0.0 ? g : 0.0);
-        if (d[a] <= 1e-300) return 0.0;
+        if (d[a] <= 1e-300 || g <= 1e-14 * ref[idx[a]]) return 0.0;
     }
     for (a = 0; a < nk; ++a)
         for (b = 0; b < nk; ++b) C[a * nk + b] = G[idx[a] * L + idx[b]] / d[a] / d[b];
@@ -805,7 +821,7 @@ int nec_select_constraints(int n, const double *x, const double *D, const double
 {
     eval_ws *ws = (eval_ws *)malloc(sizeof(eval_ws));
     unsigned char *singular = (unsigned char *)malloc(n > 0 ? (size_t)n : 1);
-    double aj[3 * L], ak[3 * L], b[L], G[L * L], ones[L];
+    double aj[3 * L], ak[3 * L], b[L], G[L * L], ones[L], ref[L];
     int i, l, nsing = 0, order[L], no = 0, degenerate;
     if (!ws || !singular) { free(ws); free(singular); return NEC_ERR_MEMORY; }
     motion_kernels(ws, R, P, NULL, NULL);
@@ -814,7 +830,8 @@ int nec_select_constraints(int n, const double *x, const double *D, const double
     for (l = 0; l < L; ++l) if (PK(l) == PJ(l) + 2) order[no++] = l;
     for (i = 0; i < n; ++i) {
         point_grammian(ws, x + (size_t)3 * M * i, D, ones, aj, ak, b, G);
-        singular[i] = masked_rcond(G, ones) < threshold;
+        column_scales(ws, x + (size_t)3 * M * i, D, ref);
+        singular[i] = masked_rcond(G, ones, ref) < threshold;
         nsing += singular[i];
         for (l = 0; l < L; ++l) mask[(size_t)L * i + l] = 1.0;
     }
@@ -831,11 +848,12 @@ int nec_select_constraints(int n, const double *x, const double *D, const double
             continue;
         }
         point_grammian(ws, x + (size_t)3 * M * i, D, ones, aj, ak, b, G);
+        column_scales(ws, x + (size_t)3 * M * i, D, ref);
         for (l = 0; l < L; ++l) keep[l] = 0.0;
         for (q = 0; q < no; ++q) {
             memcpy(trial, keep, sizeof(keep));
             trial[order[q]] = 1.0;
-            if (masked_rcond(G, trial) >= threshold) { memcpy(keep, trial, sizeof(keep)); ++kept; }
+            if (masked_rcond(G, trial, ref) >= threshold) { memcpy(keep, trial, sizeof(keep)); ++kept; }
         }
         if (kept == 0) out->points_left_out++; else out->points_reduced++;
         for (l = 0; l < L; ++l) mask[(size_t)L * i + l] = keep[l];
