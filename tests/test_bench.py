@@ -126,3 +126,36 @@ def test_m2_minimizer_equals_poselib_trivial_refinement(seed):
     # with the pixel metric (a different objective for this K) the minimizers differ
     pixel = estimate_motion(trial.tracks, initial=trial.initial, metric="pixel")
     assert rotation_difference_deg(pixel.motion, theirs) > 1e-3
+
+
+def test_quick_set_has_the_issues_cases():
+    from nec_casadi.bench.cases import quick_cases
+
+    assert {"m2_n100_1px", "m4_n50_1px"} <= {c.name for c in quick_cases()}
+
+
+def test_benchmark_restores_blas_threads():
+    from nec_casadi.bench.threads import _openblas_functions
+
+    setter, getter = _openblas_functions()
+    if getter is None:
+        pytest.skip("OpenBLAS thread functions not found in this numpy build")
+    before = getter()
+    doc = run_benchmark([simulated_case(2, 20, 1.0, 1)],
+                        methods=(Method("nec_python", lambda: None, lambda t: (t.initial, "stub"),
+                                        "stub"),), repeats=1)
+    assert doc["machine"]["threads"]["openblas"] == 1
+    assert getter() == before
+
+
+@pytest.mark.data
+def test_house_case_loads_with_truth():
+    from nec_casadi.bench.cases import case_trials, house_case
+
+    from .conftest import data_dir
+
+    if not (data_dir() / "vgg_model_house").is_dir():
+        pytest.skip(f"VGG Model House not found under {data_dir()} (set NEC_DATA_DIR)")
+    (trial,) = case_trials(house_case(3))
+    assert trial.tracks.m == 3 and trial.tracks.n == 298  # the data README's count for views 0-2
+    assert trial.tracks.truth is not None and 590 < trial.focal < 680

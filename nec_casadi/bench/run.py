@@ -238,14 +238,18 @@ def versions() -> dict:
 def run_benchmark(cases: list[BenchCase], methods=METHODS, repeats: int = 3, log=None) -> dict:
     """The issue's JSON document: machine, versions, results (and the issue's targets)."""
     from .targets import targets
-    from .threads import limit_threads
+    from .threads import limit_threads, restore_threads
 
     info = machine()
-    info["threads"] = limit_threads(1)
+    threads = limit_threads(1)
+    info["threads"] = {k: v for k, v in threads.items() if k != "previous"}
     start = time.time()
     results = []
-    for case in cases:
-        results += run_case(case, methods, repeats, log)
+    try:
+        for case in cases:
+            results += run_case(case, methods, repeats, log)
+    finally:
+        restore_threads(threads)
     if hasattr(os, "getloadavg"):
         info["load_average_1min_at_end"] = round(os.getloadavg()[0], 2)
     info["wall_time_s"] = round(time.time() - start, 1)

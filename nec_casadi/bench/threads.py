@@ -27,28 +27,50 @@ def _loaded_openblas() -> list[str]:
         return []
 
 
-def limit_threads(n: int = 1) -> dict:
-    """Set OpenBLAS and OpenCV to ``n`` threads; returns what was done (for the JSON)."""
-    import numpy as np
-
-    np.linalg.eigh(np.eye(2))  # make sure the BLAS library is loaded
-    done: dict = {"openblas": "not found", "opencv": "not found"}
+def _openblas_functions():
     for path in _loaded_openblas():
         try:
             lib = ctypes.CDLL(path)
         except OSError:
             continue
         for name in SETTERS:
-            fn = getattr(lib, name, None)
-            if fn is not None:
-                fn(int(n))
-                done["openblas"] = n
-                break
+            setter = getattr(lib, name, None)
+            if setter is not None:
+                getter = getattr(lib, name.replace("set_num", "get_num"), None)
+                return setter, getter
+    return None, None
+
+
+def limit_threads(n: int = 1) -> dict:
+    """Set OpenBLAS and OpenCV to ``n`` threads; returns what was done and the previous counts."""
+    import numpy as np
+
+    np.linalg.eigh(np.eye(2))  # make sure the BLAS library is loaded
+    done: dict = {"openblas": "not found", "opencv": "not found", "previous": {}}
+    setter, getter = _openblas_functions()
+    if setter is not None:
+        if getter is not None:
+            done["previous"]["openblas"] = int(getter())
+        setter(int(n))
+        done["openblas"] = n
     try:
         import cv2
 
+        done["previous"]["opencv"] = int(cv2.getNumThreads())
         cv2.setNumThreads(int(n))
         done["opencv"] = n
     except ImportError:
         pass
     return done
+
+
+def restore_threads(done: dict) -> None:
+    """Undo :func:`limit_threads` (the counts it recorded as previous)."""
+    prev = done.get("previous", {})
+    setter, _ = _openblas_functions()
+    if setter is not None and "openblas" in prev:
+        setter(prev["openblas"])
+    if "opencv" in prev:
+        import cv2
+
+        cv2.setNumThreads(prev["opencv"])
