@@ -159,3 +159,16 @@ def test_house_case_loads_with_truth():
     (trial,) = case_trials(house_case(3))
     assert trial.tracks.m == 3 and trial.tracks.n == 298  # the data README's count for views 0-2
     assert trial.tracks.truth is not None and 590 < trial.focal < 680
+
+
+@pytest.mark.parametrize("module,check", [("poselib", "poselib_available"),
+                                          ("pycolmap", "pycolmap_available"),
+                                          ("cv2", "opencv_available")])
+def test_missing_peer_gives_a_reason(monkeypatch, module, check):
+    import sys
+
+    from nec_casadi.bench import peers
+
+    monkeypatch.setitem(sys.modules, module, None)  # import now raises ImportError
+    reason = getattr(peers, check)()
+    assert reason and "not installed" in reason
