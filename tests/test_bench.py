@@ -172,3 +172,9 @@ def test_missing_peer_gives_a_reason(monkeypatch, module, check):
     monkeypatch.setitem(sys.modules, module, None)  # import now raises ImportError
     reason = getattr(peers, check)()
     assert reason and "not installed" in reason
+
+
+def test_out_into_missing_folder_exits_2_before_running(tmp_path, capsys):
+    out = tmp_path / "missing" / "bench.json"
+    assert main(["bench", "--quick", "--out", str(out)]) == 2
+    assert "does not exist" in capsys.readouterr().err

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from ..errors import InputError
 from ..tracks import write_json_atomic
@@ -43,6 +44,8 @@ def run(args: argparse.Namespace) -> int:
     from ..bench import METHODS, full_cases, quick_cases, run_benchmark
     from ..bench.cases import BenchCase
 
+    if args.out and not Path(args.out).resolve().parent.is_dir():
+        raise InputError(f"--out {args.out}: folder {Path(args.out).resolve().parent} does not exist")
     if args.trials is not None and args.trials < 1:
         raise InputError("--trials must be at least 1")
     if args.repeats is not None and args.repeats < 1:
@@ -57,7 +60,10 @@ def run(args: argparse.Namespace) -> int:
     log = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
     doc = run_benchmark(cases, methods, repeats=args.repeats or 3, log=log)
     if args.out:
-        write_json_atomic(args.out, doc)
+        try:
+            write_json_atomic(args.out, doc)
+        except OSError as exc:
+            raise InputError(f"cannot write {args.out}: {exc.strerror}") from None
     if args.plots:
         from ..bench.plots import write_plots
 
