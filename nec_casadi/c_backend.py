@@ -38,7 +38,7 @@ from .newton import NewtonOptions, NewtonResult
 LOSSES = {"trivial": 0, "huber": 1, "cauchy": 2}
 STATUS = {
     0: "converged_decrement", 1: "converged_step", 2: "max_iterations",
-    3: "trust_region_collapsed", 4: "non_finite",
+    3: "trust_region_collapsed", 4: "non_finite", 5: "stalled_ill_conditioned",
 }
 DEFAULT_CFLAGS = ("-O2",)
 _vp = ctypes.c_void_p  # arrays are passed by address (a.ctypes.data): cheaper than data_as
@@ -95,7 +95,8 @@ class _Options(ctypes.Structure):
         ("initial_radius", ctypes.c_double), ("max_radius", ctypes.c_double),
         ("eta", ctypes.c_double), ("degenerate_rtol", ctypes.c_double),
         ("grammian_threshold", ctypes.c_double), ("loss", ctypes.c_int),
-        ("loss_scale", ctypes.c_double),
+        ("loss_scale", ctypes.c_double), ("stall_window", ctypes.c_int),
+        ("stall_rtol", ctypes.c_double), ("stall_radius", ctypes.c_double),
     ]
 
 
@@ -144,7 +145,8 @@ def _options(options: NewtonOptions | None, loss: str, loss_scale: float, thresh
     if loss not in LOSSES:
         raise InputError(f"unknown loss {loss!r} (use {', '.join(LOSSES)})")
     return _Options(o.max_iterations, o.decrement_rtol, o.decrement_atol, o.step_tol, o.initial_radius,
-                    o.max_radius, o.eta, o.degenerate_rtol, threshold, LOSSES[loss], float(loss_scale))
+                    o.max_radius, o.eta, o.degenerate_rtol, threshold, LOSSES[loss], float(loss_scale),
+                    o.stall_window, o.stall_rtol, o.stall_radius)
 
 
 class CNormalizedEpipolarCost:

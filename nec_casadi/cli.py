@@ -9,7 +9,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+# The problems are small (Hessians of 6m-7 <= 53 rows): multithreaded BLAS only adds
+# overhead, and under load it can make one eigh 100x slower.  A user's setting wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 COMMANDS = {
     "demo": "run a simulated scene end to end (8-point vs normalized epipolar constraint)",

@@ -113,7 +113,12 @@ def select_constraints(
         x = np.where(np.isfinite(x), x, 0.0)
     b, G = grammians(x, E, D, pairs)
     ref = column_scales(x, E, D, pairs)
-    rc = np.array([_masked_rcond(G[i], mask[i], ref[i]) for i in range(n)])
+    full = np.all(mask == 1.0, axis=1)
+    rc = np.zeros(n)
+    if np.any(full):  # one batched eigvalsh for the points seen in every view
+        rc[full] = reciprocal_condition(G[full], ref[full])
+    for i in np.nonzero(~full)[0]:
+        rc[i] = _masked_rcond(G[i], mask[i], ref[i])
     singular = rc < threshold
     degenerate = bool(n > 0 and np.mean(singular) >= 0.5)
     unobs, reduced = [], []

@@ -148,7 +148,12 @@ def estimate_motion(
         loss_scale = _robust_scale(plain.terms(start), sel.mask)
         notes.append(f"robust {loss} loss, scale {loss_scale:.4g} (9 x the inlier level of one term)")
     cost = _make_cost(x_all, D, sel.mask, loss, loss_scale or 1.0, backend)
-    res: NewtonResult = riemannian_newton(cost, start, options)
+    if backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
+        from .c_backend import solve_c
+
+        res: NewtonResult = solve_c(x_all, D, sel.mask, start, options, loss, loss_scale or 1.0)
+    else:
+        res = riemannian_newton(cost, start, options)
     return finalize_estimate(res, cost, tracks, x_all, initial, sel, used_metric, loss, notes, options)
 
 

@@ -17,6 +17,8 @@
  * References: paper eq. 4.2, 4.4, 4.9-4.18, 5.5-5.15; Section 5 (Newton).
  */
 #include "nec_solver.h"
+
+#define NEC_STALL_RING 128
 #include "nec_kernels.h"
 
 #include <float.h>
@@ -52,6 +54,9 @@ void nec_default_options(nec_options *opt)
     opt->grammian_threshold = 1e-9;
     opt->loss = NEC_LOSS_TRIVIAL;
     opt->loss_scale = 1.0;
+    opt->stall_window = 20;
+    opt->stall_rtol = 1e-2;
+    opt->stall_radius = 0.1;
 }
 
 const char *nec_status_name(int status)
@@ -62,6 +67,7 @@ const char *nec_status_name(int status)
     case NEC_MAX_ITERATIONS: return "max_iterations";
     case NEC_TRUST_REGION_COLLAPSED: return "trust_region_collapsed";
     case NEC_NON_FINITE: return "non_finite";
+    case NEC_STALLED_ILL_CONDITIONED: return "stalled_ill_conditioned";
     case NEC_ERR_INPUT: return "input_error";
     case NEC_ERR_CALIBRATION: return "calibration_error";
     case NEC_ERR_MEMORY: return "memory_error";
@@ -683,6 +689,7 @@ int nec_newton(int n, const double *x, const double *D, const double *mask, cons
     nec_point *cur = (nec_point *)malloc(sizeof(nec_point));
     nec_point *nxt = (nec_point *)malloc(sizeof(nec_point));
     double lam[DD], Q[DD * DD], a[DD], p[DD], radius, nP, tol = 0.0;
+    double Fh[NEC_STALL_RING], Rh[NEC_STALL_RING]; /* last F and radius: the stall rule (newton._stalled) */
     int i, k, it = 0, status = NEC_MAX_ITERATIONS, rc, hl = 0;
     if (opt) o = *opt; else nec_default_options(&o);
     if (!cur || !nxt) { free(cur); free(nxt); out->status = NEC_ERR_MEMORY; return NEC_ERR_MEMORY; }
@@ -702,6 +709,8 @@ int nec_newton(int n, const double *x, const double *D, const double *mask, cons
         double top, dec = 0.0, gflat = 0.0, meanl = 0.0, gn, pred, actual, rho, pn, gp = 0.0, pHp = 0.0;
         gn = norm(cur->g, DD);
         if (history) { history[3 * hl] = cur->F; history[3 * hl + 1] = gn; history[3 * hl + 2] = radius; }
+        Fh[hl % NEC_STALL_RING] = cur->F;
+        Rh[hl % NEC_STALL_RING] = radius;
         ++hl;
         if (!(isfinite(cur->F) && all_finite(cur->g, DD) && all_finite(cur->H, DD * DD))) {
             status = NEC_NON_FINITE;
@@ -747,6 +756,15 @@ int nec_newton(int n, const double *x, const double *D, const double *mask, cons
         if (rho > o.eta && isfinite(nxt->F)) {
             nec_point *tmp = cur; cur = nxt; nxt = tmp;
             if (pn <= o.step_tol) { status = NEC_CONVERGED_STEP; break; }
+        }
+        if (o.stall_window > 0 && o.stall_window < NEC_STALL_RING && hl > o.stall_window) {
+            double F_old = Fh[(hl - 1 - o.stall_window) % NEC_STALL_RING], F_new = Fh[(hl - 1) % NEC_STALL_RING];
+            double rmax = 0.0;
+            for (k = hl - o.stall_window; k < hl; ++k) if (Rh[k % NEC_STALL_RING] > rmax) rmax = Rh[k % NEC_STALL_RING];
+            if (rmax < o.stall_radius && F_old - F_new <= o.stall_rtol * fabs(F_new)) {
+                status = NEC_STALLED_ILL_CONDITIONED;
+                break;
+            }
         }
         if (radius < o.step_tol) {
             double lim = tol > 1e-300 ? tol : 1e-300;

@@ -39,6 +39,7 @@ extern "C" {
 #define NEC_MAX_ITERATIONS 2
 #define NEC_TRUST_REGION_COLLAPSED 3
 #define NEC_NON_FINITE 4
+#define NEC_STALLED_ILL_CONDITIONED 5
 
 #define NEC_ERR_INPUT (-1)       /* bad counts, NaN / inf, not a rotation, zero translation */
 #define NEC_ERR_CALIBRATION (-2) /* singular or non-upper-triangular K */
@@ -62,6 +63,9 @@ typedef struct {
     double grammian_threshold; /* 1e-9: reciprocal condition of the scaled Grammian (nec_solve only) */
     int loss;               /* NEC_LOSS_TRIVIAL */
     double loss_scale;      /* 1.0 */
+    int stall_window;       /* 20: iterations over which progress is judged */
+    double stall_rtol;      /* 1e-2: stalled when F fell by less than this fraction in the window */
+    double stall_radius;    /* 0.1: ... while the trust region stayed below this radius */
 } nec_options;
 
 typedef struct {
