@@ -57,16 +57,6 @@ class BundleResult:
     converged: bool
 
 
-def camera_poses(motion: Motion) -> tuple[np.ndarray, np.ndarray]:
-    """(R_j1, p_j1) for j = 1..m (frame 1 to frame j), arrays (m,3,3), (m,3)."""
-    Rs, ps = [np.eye(3)], [np.zeros(3)]
-    for j in range(1, motion.views):
-        R, p = motion.pair(0, j)
-        Rs.append(R)
-        ps.append(p)
-    return np.array(Rs), np.array(ps)
-
-
 def project(meas: Measurements, Rs: np.ndarray, ps: np.ndarray, X: np.ndarray) -> np.ndarray:
     """(n, m, 2) projections of points X (n, 3) in metric units."""
     q = np.einsum("jab,ib->ija", Rs, X) + ps[None]
@@ -106,7 +96,7 @@ def triangulate(meas: Measurements, motion: Motion, iterations: int = 30) -> Str
 
     References: paper Section 4 (optimal triangulation), eq. 4.3.
     """
-    Rs, ps = camera_poses(motion)
+    Rs, ps = motion.camera_poses()
     X = triangulate_linear(meas, Rs, ps)
     r, J = _residual_jacobian(meas, Rs, ps, X)
     cost = np.sum(r**2, axis=(1, 2))

@@ -40,6 +40,26 @@ def motion_arrays(point: Motion):
     return R, P, sphere_basis(P)
 
 
+def robust_loss(t: np.ndarray, loss: str, c: float):
+    """rho(t), rho'(t), rho''(t) of the loss on a per-point term t (a squared residual).
+
+    'trivial': rho = t (the paper's F_n); 'huber': t up to c, 2 sqrt(c t) - c beyond;
+    'cauchy': c log(1 + t / c).
+    """
+    if loss == "trivial":
+        return t, np.ones_like(t), np.zeros_like(t)
+    if loss == "huber":
+        small = t <= c
+        st = np.sqrt(np.where(small, c, t))
+        rho = np.where(small, t, 2 * np.sqrt(c) * st - c)
+        d1 = np.where(small, 1.0, np.sqrt(c) / st)
+        d2 = np.where(small, 0.0, -0.5 * np.sqrt(c) / st**3)
+        return rho, d1, d2
+    if loss == "cauchy":
+        return c * np.log1p(t / c), 1.0 / (1.0 + t / c), -1.0 / (c * (1.0 + t / c) ** 2)
+    raise ValueError(f"unknown loss {loss!r}")
+
+
 class NormalizedEpipolarCost:
     """F_n(R, P) = sum_i rho(t_i) for fixed data, masks and metric.
 
@@ -69,23 +89,7 @@ class NormalizedEpipolarCost:
         return np.array(self._value(self.X, self.Dflat, e, self.mask)).ravel()
 
     def _rho(self, t):
-        c = self.loss_scale
-        if self.loss == "trivial":
-            return t, np.ones_like(t), np.zeros_like(t)
-        if self.loss == "huber":
-            # Huber on the residual r = sqrt(t): rho = t (t <= c), 2 sqrt(c t) - c beyond
-            small = t <= c
-            st = np.sqrt(np.where(small, c, t))
-            rho = np.where(small, t, 2 * np.sqrt(c) * st - c)
-            d1 = np.where(small, 1.0, np.sqrt(c) / st)
-            d2 = np.where(small, 0.0, -0.5 * np.sqrt(c) / st**3)
-            return rho, d1, d2
-        if self.loss == "cauchy":
-            rho = c * np.log1p(t / c)
-            d1 = 1.0 / (1.0 + t / c)
-            d2 = -1.0 / (c * (1.0 + t / c) ** 2)
-            return rho, d1, d2
-        raise ValueError(f"unknown loss {self.loss!r}")
+        return robust_loss(t, self.loss, self.loss_scale)
 
     def value(self, point: Motion) -> float:
         return float(np.sum(self._rho(self.terms(point))[0]))

@@ -58,6 +58,15 @@ class Motion:
             R, p = compose(R, p, self.rotations[i], self.translations[i])
         return R, p
 
+    def camera_poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """(R_k1, p_k1) of every view k relative to view 1, q_k = R_k1 q_1 + p_k1: (m,3,3), (m,3)."""
+        Rs, ps = [np.eye(3)], [np.zeros(3)]
+        for k in range(1, self.views):
+            R, p = self.pair(0, k)
+            Rs.append(R)
+            ps.append(p)
+        return np.array(Rs), np.array(ps)
+
     def to_json(self) -> dict:
         return {"rotations": self.rotations.tolist(), "translations": self.translations.tolist()}
 

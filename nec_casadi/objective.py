@@ -214,10 +214,15 @@ def normalized_epipolar_4_17() -> ca.Function:
     )
 
 
-def _derivative_pieces(m: int):
-    """Symbols and the per-point pieces t, dt/de, W, G^-1 W, Y of the structured Hessian."""
+def _derivative_pieces(m: int, d: int | None = None):
+    """Symbols and the per-point pieces t, dt/de, W, G^-1 W, Y of the structured Hessian.
+
+    d is the number of tangent coordinates the jets Je are taken in: 6m-7 for the
+    m-view problem, or that of a larger problem when the m views are the visible
+    sub-sequence of a track (nec_casadi.visibility).
+    """
     x, D, e, w = _point_symbols(m)
-    L, d = 2 * m - 3, 6 * m - 7
+    L, d = 2 * m - 3, (6 * m - 7 if d is None else d)
     Je = ca.SX.sym("Je", 9 * L, d)
     A, Dbig, b, G = _grammian(x, D, e, w, m)
     xs, _, _ = _blocks(x, D, e, m)
@@ -246,7 +251,7 @@ def _derivative_pieces(m: int):
 
 
 @cache
-def normalized_epipolar_4_18_derivatives(m: int) -> ca.Function:
+def normalized_epipolar_4_18_derivatives(m: int, d: int | None = None) -> ca.Function:
     """One point's weighted term, its gradient in e and its Hessian part in delta.
 
     Inputs x (3m), D (9m), e (9L), Je (9L x d), w (L mask), weight (1).
@@ -254,12 +259,13 @@ def normalized_epipolar_4_18_derivatives(m: int) -> ca.Function:
     (d x d); the full Riemannian Hessian is sum(H1) + curvature_5_15(sum(dF_de)).
     References: paper eq. 4.18, 5.10, 5.15.
     """
-    (x, D, e, Je, w), t, ge, W, S, Y, Dbig = _derivative_pieces(m)
+    (x, D, e, Je, w), t, ge, W, S, Y, Dbig = _derivative_pieces(m, d)
     weight = ca.SX.sym("weight")
     H1 = 2 * W.T @ S - 2 * Y.T @ Dbig @ Y
     H1 = (H1 + H1.T) / 2
+    suffix = "" if d is None else f"_d{d}"
     return ca.Function(
-        f"normalized_epipolar_4_18_derivatives_m{m}",
+        f"normalized_epipolar_4_18_derivatives_m{m}{suffix}",
         [x, D, e, Je, w, weight],
         [weight * t, weight * ge, weight * H1],
         ["x", "D", "e", "Je", "w", "weight"],

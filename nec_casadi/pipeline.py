@@ -78,16 +78,6 @@ def solve(tracks: Tracks, loss: str = "trivial", reject: bool = True, initial: M
     return est, keep
 
 
-def camera_poses(motion: Motion) -> tuple[np.ndarray, np.ndarray]:
-    """(R_k0, p_k0) of every view relative to view 0: q_k = R_k0 q_0 + p_k0."""
-    Rs, ps = [np.eye(3)], [np.zeros(3)]
-    for k in range(1, motion.views):
-        R, p = motion.pair(0, k)
-        Rs.append(R)
-        ps.append(p)
-    return np.array(Rs), np.array(ps)
-
-
 def triangulate(x: np.ndarray, motion: Motion) -> np.ndarray:
     """Linear least-squares points (n, 3) in frame 0 from calibrated x (n, m, 3), NaN = unseen.
 
@@ -95,7 +85,7 @@ def triangulate(x: np.ndarray, motion: Motion) -> np.ndarray:
     homogeneous solution is the smallest right singular vector.  References:
     paper Section 7.2 (linear least squares, its reference [22]).
     """
-    Rs, ps = camera_poses(motion)
+    Rs, ps = motion.camera_poses()
     P = np.concatenate([Rs, ps[:, :, None]], axis=2)  # (m, 3, 4)
     xx = np.where(np.isfinite(x), x, 0.0)
     r1 = xx[:, :, 0:1] * P[None, :, 2] - P[None, :, 0]  # (n, m, 4)
@@ -134,7 +124,7 @@ def reconstruct(tracks: Tracks, motion: Motion) -> Reconstruction:
     if tracks.m != motion.views:
         raise InputError("tracks and motion disagree on the number of views")
     X = triangulate(tracks.calibrated(), motion)
-    Rs, ps = camera_poses(motion)
+    Rs, ps = motion.camera_poses()
     centres = -np.einsum("kji,kj->ki", Rs, ps)
     depth_ok = np.isfinite(X[:, 2]) & (X[:, 2] > 0)
     status = "ok" if depth_ok.mean() > 0.9 else "many_points_behind_camera"

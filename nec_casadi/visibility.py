@@ -32,10 +32,16 @@ import casadi as ca
 import numpy as np
 
 from .constraints import constraint_pairs, grammians, reciprocal_condition
-from .cost import Evaluation, motion_arrays
+from .cost import Evaluation, motion_arrays, robust_loss
 from .manifold import MotionManifold
 from .motion import Motion
-from .objective import _geodesic_point, _hat, _motion_symbols, chol_solve
+from .objective import (
+    _geodesic_point,
+    _hat,
+    _motion_symbols,
+    normalized_epipolar_4_18,
+    normalized_epipolar_4_18_derivatives,
+)
 
 
 @dataclass(frozen=True)
@@ -104,85 +110,24 @@ def pair_curvature_5_15(m: int, pairs: tuple[tuple[int, int], ...]) -> ca.Functi
     return ca.Function(f"pair_curvature_5_15_m{m}_L{len(pairs)}", [R, P, V, s], [H], ["R", "P", "V", "s"], ["H"])
 
 
-def _kernel_parts(r: int):
-    L = 2 * r - 3
-    x, D, e, w = ca.SX.sym("x", 3 * r), ca.SX.sym("D", 9 * r), ca.SX.sym("e", 9 * L), ca.SX.sym("w", L)
-    xs = [x[3 * j: 3 * j + 3] for j in range(r)]
-    Ds = [ca.reshape(D[9 * j: 9 * j + 9], 3, 3) for j in range(r)]
-    Es = [ca.reshape(e[9 * l: 9 * l + 9], 3, 3) for l in range(L)]
-    cols = []
-    for l, (j, k) in enumerate(constraint_pairs(r)):
-        blocks = [ca.SX.zeros(3, 1) for _ in range(r)]
-        blocks[j] = Es[l] @ xs[k] * w[l]
-        blocks[k] = Es[l].T @ xs[j] * w[l]
-        cols.append(ca.vertcat(*blocks))
-    A = ca.horzcat(*cols)
-    Dbig = ca.diagcat(*Ds)
-    b = A.T @ x
-    G = A.T @ Dbig @ A + ca.diag(1 - w)
-    return x, D, e, w, xs, A, Dbig, b, G
-
-
 @cache
 def normalized_epipolar_4_18_sub(r: int) -> ca.Function:
-    """One point's term b^T G^-1 b over its r visible views.  References: paper eq. 4.18."""
-    x, D, e, w, _, _, _, b, G = _kernel_parts(r)
-    t = ca.dot(b, chol_solve(G, b))
-    return ca.Function(f"normalized_epipolar_4_18_sub_r{r}", [x, D, e, w], [t], ["x", "D", "e", "w"], ["F"])
+    """One point's term b^T G^-1 b over its r visible views: (4.18) for r views.
+
+    References: paper eq. 4.18; the Function is nec_casadi.objective.normalized_epipolar_4_18(r).
+    """
+    return normalized_epipolar_4_18(r)
 
 
 @cache
 def normalized_epipolar_4_18_sub_derivatives(r: int, d: int) -> ca.Function:
     """Weighted term, gradient in e and Hessian part H1 (d x d) for r visible views.
 
-    The formula of :func:`nec_casadi.objective.normalized_epipolar_4_18_derivatives`
-    (derived in derivations/fn_hessian.py) with the tangent dimension d of the
-    full m-view problem instead of 6r-7.  References: paper eq. 4.18, 5.10.
+    The structured Hessian of nec_casadi.objective (derived in derivations/fn_hessian.py)
+    with the tangent dimension d of the full m-view problem instead of 6r-7.
+    References: paper eq. 4.18, 5.10.
     """
-    x, D, e, w, xs, A, Dbig, b, G = _kernel_parts(r)
-    L = 2 * r - 3
-    Je = ca.SX.sym("Je", 9 * L, d)
-    weight = ca.SX.sym("weight")
-    alpha = chol_solve(G, b)
-    t = ca.dot(b, alpha)
-    rv = Dbig @ A @ alpha
-    rs = [rv[3 * j: 3 * j + 3] for j in range(r)]
-    ge, bprime, Atr = [], [], []
-    Yb = [ca.SX.zeros(3, d) for _ in range(r)]
-    I3 = ca.SX.eye(3)
-    for l, (j, k) in enumerate(constraint_pairs(r)):
-        Jl = Je[9 * l: 9 * l + 9, :]
-        xj, xk = xs[j], xs[k]
-        Mj = ca.kron(xk.T, I3) @ Jl
-        Nk = ca.kron(I3, xj.T) @ Jl
-        Yb[j] += alpha[l] * w[l] * Mj
-        Yb[k] += alpha[l] * w[l] * Nk
-        bprime.append(2 * w[l] * (ca.kron(xk, xj).T @ Jl))
-        Atr.append(w[l] * (rs[j].T @ Mj + rs[k].T @ Nk))
-        ge.append(ca.vec(2 * alpha[l] * w[l] * (2 * xj @ xk.T - rs[j] @ xk.T - xj @ rs[k].T)))
-    Y = ca.vertcat(*Yb)
-    W = ca.vertcat(*bprime) - ca.vertcat(*Atr) - A.T @ Dbig @ Y
-    H1 = 2 * W.T @ chol_solve(G, W) - 2 * Y.T @ Dbig @ Y
-    H1 = (H1 + H1.T) / 2
-    return ca.Function(
-        f"normalized_epipolar_4_18_sub_derivatives_r{r}_d{d}", [x, D, e, Je, w, weight],
-        [weight * t, weight * ca.vertcat(*ge), weight * H1],
-        ["x", "D", "e", "Je", "w", "weight"], ["F", "dF_de", "H1"],
-    )
-
-
-def robust_loss(t: np.ndarray, loss: str, c: float):
-    """rho(t), rho'(t), rho''(t) for 'trivial', 'huber', 'cauchy' (as in nec_casadi.cost)."""
-    if loss == "trivial":
-        return t, np.ones_like(t), np.zeros_like(t)
-    if loss == "huber":
-        small = t <= c
-        st = np.sqrt(np.maximum(t, 1e-300))
-        return (np.where(small, t, 2 * np.sqrt(c) * st - c), np.where(small, 1.0, np.sqrt(c) / st),
-                np.where(small, 0.0, -0.5 * np.sqrt(c) / (st * np.maximum(t, 1e-300))))
-    if loss == "cauchy":
-        return c * np.log1p(t / c), 1.0 / (1.0 + t / c), -1.0 / (c * (1.0 + t / c) ** 2)
-    raise ValueError(f"unknown loss {loss!r}")
+    return normalized_epipolar_4_18_derivatives(r, d)
 
 
 class PartialNormalizedEpipolarCost:

@@ -161,7 +161,7 @@ def test_constrained_below_bundle_is_explained_by_points_in_a_trifocal_plane():
     """(4.4) is not sufficient for a point in the plane of three camera centres: there x~ can slide
     along coinciding epipolar lines, so (4.3)-(4.4) can go below bundle adjustment.  Seed 1 of this
     scene has such points; each one reported must lie in such a plane, the others need not."""
-    from nec_casadi.bundle import camera_poses, triangulate
+    from nec_casadi.bundle import triangulate
     from nec_casadi.compare import inconsistent_corrections
     from nec_casadi.constrained import solve_constrained
     from nec_casadi.estimate import estimate_motion
@@ -174,7 +174,7 @@ def test_constrained_below_bundle_is_explained_by_points_in_a_trifocal_plane():
     bad = inconsistent_corrections(meas, con.corrected, con.motion)
     assert con.converged and len(bad) >= 1
     X = triangulate(meas, con.motion).points
-    Rs, ps = camera_poses(con.motion)
+    Rs, ps = con.motion.camera_poses()
     C = np.array([-R.T @ p for R, p in zip(Rs, ps)])
 
     def plane_angle_deg(i):

@@ -19,16 +19,6 @@ from ..geometry import motion_errors
 from ..motion import Motion
 
 
-def camera_poses(motion: Motion) -> tuple[np.ndarray, np.ndarray]:
-    """World = frame 1: (m,3,3) rotations and (m,3) translations of cam_j from world."""
-    Rs, ts = [np.eye(3)], [np.zeros(3)]
-    for j in range(1, motion.views):
-        R, p = motion.pair(0, j)
-        Rs.append(R)
-        ts.append(p)
-    return np.array(Rs), np.array(ts)
-
-
 def triangulate_dlt(x: np.ndarray, Rs: np.ndarray, ts: np.ndarray) -> np.ndarray:
     """Linear multi-view triangulation of calibrated points x (n, m, 3) -> (n, 3)."""
     P = np.concatenate([Rs, ts[:, :, None]], axis=2)  # (m,3,4)
@@ -71,7 +61,7 @@ def refine_points(uv, X, Rs, ts, K, iterations: int = 8) -> np.ndarray:
 
 def reprojection_rms_px(uv: np.ndarray, K: np.ndarray, x: np.ndarray, motion: Motion) -> float:
     """RMS (px) over all observations of the optimally re-triangulated structure."""
-    Rs, ts = camera_poses(motion)
+    Rs, ts = motion.camera_poses()
     X = refine_points(uv, triangulate_dlt(x, Rs, ts), Rs, ts, K)
     proj, _ = _project(X, Rs, ts, K)
     d2 = np.sum((proj - uv) ** 2, axis=2)

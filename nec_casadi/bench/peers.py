@@ -185,10 +185,10 @@ def pycolmap_bundle(trial: Trial, initial: Motion | None = None) -> tuple[Motion
     shared start with linearly triangulated points; intrinsics fixed."""
     import pycolmap
 
-    from .metrics import camera_poses, triangulate_dlt
+    from .metrics import triangulate_dlt
 
     init = initial or trial.initial
-    Rs, ts = camera_poses(init)
+    Rs, ts = init.camera_poses()
     X = triangulate_dlt(trial.x, Rs, ts)
     rec = pycolmap.Reconstruction()
     rec.add_camera_with_trivial_rig(_pycolmap_camera(trial))
