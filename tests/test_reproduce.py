@@ -327,6 +327,15 @@ def test_claims_from_a_small_run(tmp_path):
     assert set(c["fig6.3"]["by_translation_axis"]) == set("XYZ")
     assert set(c["fig6.4"]) == {"rectilinear XX-XX", "generic XX-YY"}
     assert c["fig6.4"]["generic XX-YY"]["n"] == 3
+    # solver side: status counts, scale error by converged / not converged, sign reversals
+    groups = c["fig6.4"]["rectilinear XX-XX"]["scale_error_by_status"]
+    assert groups["converged"]["n"] + groups["not_converged"]["n"] == 3
+    assert sum(c["fig6.3"]["status_counts"]["XX-XX"].values()) == 1
+    assert set(c["fig6.3"]["scale_error_by_status"]) == set(c["fig6.3"]["status_counts"])
+    assert set(c["fig6.2"]["reversed_pairs"]) == {"two_view", "multi_view"}
+    assert all(len(v) == 2 and min(v) >= 0 for v in c["fig6.2"]["reversed_pairs"].values())
+    assert all(max(v for k, v in t.items() if k != "trial") > 45
+               for t in c["fig6.2"]["far_off_trials_at_highest_noise"])
     assert claims_main([str(tmp_path / "missing")]) == 2
 
 

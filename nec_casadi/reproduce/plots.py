@@ -113,6 +113,7 @@ def figure_6_3(summary: dict):
 def figure_6_4(summary: dict):
     """Histograms of the estimated relative scale, rectilinear and generic, with the true scale."""
     plt = _pyplot()
+    from matplotlib.ticker import MaxNLocator
     cases = summary["cases"]
     true = summary["true_scale"]
     fig, axes = plt.subplots(1, len(cases), figsize=(11, 4.2), sharex=True)
@@ -138,6 +139,7 @@ def figure_6_4(summary: dict):
                     transform=ax.transAxes, va="top")
         ax.set_xlabel("estimated relative scale |p2| / |p1|")
         ax.set_ylabel("trials")
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # counts: no 17.5 trials
         ax.legend(fontsize=8)
     fig.suptitle(f"Figure 6.4 reproduced: {summary['noise_px']:g} px, T/R {summary['tr_ratio']:g}, "
                  f"{summary['trials']} trials per case (seed {summary['seed']})", fontsize=9)
