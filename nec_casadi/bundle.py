@@ -104,7 +104,9 @@ def triangulate(meas: Measurements, motion: Motion, iterations: int = 30) -> Str
     for _ in range(iterations):
         JtJ = np.einsum("ijka,ijkb->iab", J, J)
         Jtr = np.einsum("ijka,ijk->ia", J, r)
-        A = JtJ + lam[:, None, None] * (np.einsum("iaa->ia", JtJ)[:, :, None] * np.eye(3) + 1e-30 * np.eye(3))
+        diag = np.einsum("iaa->ia", JtJ)
+        floor = 1e-12 * diag.sum(axis=1) + 1e-300  # keeps A invertible when a point's J vanishes
+        A = JtJ + lam[:, None, None] * (diag[:, :, None] * np.eye(3)) + floor[:, None, None] * np.eye(3)
         dX = -np.linalg.solve(A, Jtr[:, :, None])[:, :, 0]
         Xn = X + dX
         rn, Jn = _residual_jacobian(meas, Rs, ps, Xn)

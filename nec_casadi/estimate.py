@@ -187,10 +187,13 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
 
 
 def orient_by_cheirality(motion: Motion, x: np.ndarray, visible: np.ndarray) -> tuple[Motion, bool]:
-    """Choose the sign of the stacked translation that puts more points in front of the cameras.
+    """Reverse the stacked translation when that puts decisively more points in front of the cameras.
 
     F_n is invariant under P -> -P (paper eq. 5.2 with lambda = -1), so the sign is
     not determined by the objective; it is by cheirality, as in the 8-point initialization.
+    Only a reversal that more than doubles the count of points in front is taken: at a
+    spurious minimum both signs put about half the points in front, and flipping there
+    is arbitrary (cheirality_notes reports such minima).
     """
     def positive(sign: float) -> int:
         count = 0
@@ -202,7 +205,8 @@ def orient_by_cheirality(motion: Motion, x: np.ndarray, visible: np.ndarray) -> 
             count += int(np.sum((l1 > 0) & (l2 > 0)))
         return count
 
-    if positive(-1.0) > positive(1.0):
+    pos, neg = positive(1.0), positive(-1.0)
+    if neg > 2 * pos:  # decisively behind the cameras: the other sign of P
         return Motion(motion.rotations, -motion.translations), True
     return motion, False
 
@@ -216,7 +220,7 @@ def cheirality_notes(motion: Motion, x: np.ndarray, visible: np.ndarray) -> list
             continue
         l1, l2 = triangulate_depths(x[ok, j], x[ok, j + 1], motion.rotations[j], motion.translations[j])
         frac = float(np.mean((l1 > 0) & (l2 > 0)))
-        if frac < 0.5:
+        if frac < 0.8:
             out.append(f"pair {j + 1}-{j + 2}: only {100 * frac:.0f}% of the points are in front of both "
                        "cameras: a spurious minimum (try another initialization)")
     return out
