@@ -28,7 +28,7 @@ ROW_KEYS = {
     "scale_error_mean", "reprojection_rms_px", "time_ratio_to_nec_c",
 }
 ISSUE_METHODS = {
-    "nec_c", "nec_python", "ipopt_constrained", "ipopt_bundle", "opencv_5pt_ransac",
+    "nec_c", "nec_c_solver", "nec_python", "ipopt_constrained", "ipopt_bundle", "opencv_5pt_ransac",
     "opencv_5pt_lmeds", "poselib_trivial", "poselib_default", "pycolmap_two_view", "pycolmap_ba",
 }
 
@@ -62,6 +62,40 @@ def test_json_document_on_a_tiny_case(capsys, tmp_path):
     nec = doc["results"][0]
     assert nec["time_ratio_to_nec_python"] == pytest.approx(1.0)
     assert nec["rotation_diff_to_nec_python_deg_max"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_c_solver_method_times_the_solver_and_is_a_target(capsys):
+    pytest.importorskip("nec_casadi.c_backend")
+    code = main(["bench", "--cases", "m2_n100_1px", "--trials", "1", "--repeats", "1", "--json",
+                 "--methods", "nec_c,nec_c_solver,nec_python,poselib_trivial"])
+    assert code == 0
+    doc = json.loads(capsys.readouterr().out)
+    rows = {r["method"]: r for r in doc["results"]}
+    assert {"nec_c", "nec_c_solver"} <= set(doc["methods"])
+    solver = rows["nec_c_solver"]
+    if solver["status"] == "unavailable":
+        pytest.skip(solver["reason"])
+    assert solver["status"] == "ok" and ROW_KEYS <= set(solver)
+    assert solver["time_s_median"] > 0
+    # the same minimum as the API call (same inputs, same C iteration, sign by cheirality)
+    assert solver["rotation_diff_to_nec_python_deg_max"] == pytest.approx(0.0, abs=1e-6)
+    assert solver["translation_deg_median"] == pytest.approx(rows["nec_c"]["translation_deg_median"],
+                                                            abs=1e-6)
+    names = [t["target"] for t in doc["targets"]]
+    assert "nec_c_solver no slower than poselib_trivial at m2_n100_1px" in names
+    (t,) = [t for t in doc["targets"] if t["target"].startswith("nec_c_solver no slower")]
+    assert t["status"] in ("met", "missed") and t["ratio"] > 0
+
+
+def test_untimed_prepare_and_finish_are_outside_the_timer():
+    import time
+
+    method = Method("stub", lambda: None, lambda arg: (time.sleep(0.01), arg)[1], "stub",
+                    prepare=lambda trial: (time.sleep(0.2), "prepared")[1],
+                    finish=lambda trial, res: (time.sleep(0.2), (res, "ok"))[1])
+    timer: list = []
+    assert method.call(None, timer) == ("prepared", "ok")
+    assert len(timer) == 1 and 0.01 <= timer[0] < 0.15
 
 
 def test_unavailable_method_is_reported_not_raised():

@@ -14,8 +14,9 @@ from __future__ import annotations
 import importlib
 
 from ..constraints import constraint_pairs, select_constraints
-from ..estimate import essentials_of, estimate_motion
+from ..estimate import essentials_of, estimate_motion, orient_by_cheirality
 from ..motion import Motion
+from ..tracks import noise_metric
 from .cases import Trial
 
 
@@ -23,6 +24,33 @@ def nec_solve(trial: Trial, backend: str = "python") -> tuple[Motion, str]:
     """estimate_motion from the shared start (noise metric "auto": pixel, K known)."""
     est = estimate_motion(trial.tracks, initial=trial.initial, backend=backend)
     return est.motion, est.status
+
+
+def nec_c_solver_prepare(trial: Trial) -> tuple:
+    """Untimed: the inputs of ``c_backend.solve_c`` exactly as ``estimate_motion`` makes them.
+
+    ``tracks.calibrated()``, ``noise_metric(tracks.K, m)`` (metric "auto") and the
+    constraint mask of ``select_constraints`` at the (normalized) shared start.
+    """
+    tr = trial.tracks
+    x = tr.calibrated()
+    initial = trial.initial.normalized()
+    D = noise_metric(tr.K, tr.m, "auto")
+    sel = select_constraints(x, essentials_of(initial), D, constraint_pairs(tr.m), 1e-9, tr.visible)
+    return x, D, sel.mask, initial
+
+
+def nec_c_solver_solve(prepared: tuple):
+    """Timed: only the C Newton iteration ``solve_c(x, D, mask, initial)``."""
+    from ..c_backend import solve_c
+
+    return solve_c(*prepared)
+
+
+def nec_c_solver_finish(trial: Trial, res) -> tuple[Motion, str]:
+    """Untimed: the sign of P by cheirality (as ``estimate_motion`` does), for scoring."""
+    motion, _ = orient_by_cheirality(res.motion, trial.tracks.calibrated(), trial.tracks.visible)
+    return motion, res.status
 
 
 def nec_c_available() -> str | None:

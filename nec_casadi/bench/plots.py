@@ -37,11 +37,12 @@ def write_plots(doc: dict, folder: str | Path) -> list[Path]:
     for fixed, value, xlabel, fname in (("m", 4, "n (points), m = 4 views", "bench_time_vs_n.png"),
                                         ("n", 100, "m (views), n = 100 points", "bench_time_vs_m.png")):
         series = _series(doc, fixed, value)
-        fig, ax = plt.subplots(figsize=(6.4, 4.2))
-        for name, pts in sorted(series.items()):
+        fig, ax = plt.subplots(figsize=(8.0, 4.2))
+        for i, (name, pts) in enumerate(sorted(series.items())):
             xs, ys = zip(*pts)
             ours = name.startswith("nec_")
-            ax.plot(xs, [y * 1e3 for y in ys], marker="o", label=name, lw=2.4 if ours else 1.2,
+            # markers cycle too: more methods than the 10 default colours
+            ax.plot(xs, [y * 1e3 for y in ys], marker="os^Dvp*"[i % 7], label=name, lw=2.4 if ours else 1.2,
                     ls="-" if ours or name.startswith("ipopt_") else "--")
         ax.set_yscale("log")
         if fixed == "m":
@@ -51,7 +52,7 @@ def write_plots(doc: dict, folder: str | Path) -> list[Path]:
         ax.set_xlabel(xlabel)
         ax.set_ylabel("median time per solve (ms)")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7, ncol=2)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # outside: no line hidden
         ax.set_title("1 px noise, Table 6.1 scenes")
         fig.tight_layout()
         path = folder / fname

@@ -39,11 +39,28 @@ class Method:
     solve: Callable[[Trial], tuple]
     description: str
     warmup: bool = True  # False when every call rebuilds its solver (nothing to warm up)
+    # optional untimed steps around the timed ``solve``: prepare(trial) -> solve's argument,
+    # finish(trial, solve's result) -> (motion, status)
+    prepare: Callable[[Trial], object] | None = None
+    finish: Callable[[Trial, object], tuple] | None = None
+
+    def call(self, trial: Trial, timer: list | None = None) -> tuple:
+        """(motion, status) of one call; the time of ``solve`` alone is appended to ``timer``."""
+        arg = self.prepare(trial) if self.prepare else trial
+        t0 = time.perf_counter()
+        result = self.solve(arg)
+        if timer is not None:
+            timer.append(time.perf_counter() - t0)
+        return self.finish(trial, result) if self.finish else result
 
 
 METHODS = (
     Method("nec_c", ours.nec_c_available, partial(ours.nec_solve, backend="c"),
            "F_n (4.18), Riemannian Newton, generated C backend"),
+    Method("nec_c_solver", ours.nec_c_available, ours.nec_c_solver_solve,
+           "c_backend.solve_c alone: the C Newton iteration, inputs prepared untimed as in "
+           "estimate_motion (calibrated points, noise metric, constraint mask at the start)",
+           prepare=ours.nec_c_solver_prepare, finish=ours.nec_c_solver_finish),
     Method("nec_python", lambda: None, partial(ours.nec_solve, backend="python"),
            "F_n (4.18), Riemannian Newton, CasADi virtual machine"),
     Method("ipopt_constrained", partial(ours.ipopt_available, "constrained"),
@@ -83,9 +100,7 @@ class TrialOutcome:
 def run_trial(method: Method, trial: Trial, repeats: int, reference) -> TrialOutcome:
     times, result = [], None
     for _ in range(max(1, repeats)):
-        t0 = time.perf_counter()
-        result = method.solve(trial)
-        times.append(time.perf_counter() - t0)
+        result = method.call(trial, times)
         if sum(times) > SLOW_S:  # slow solvers: fewer repeats, the noise is relatively small
             break
     motion, status = result
@@ -154,7 +169,7 @@ def run_case(case: BenchCase, methods, repeats: int, log=None) -> list[dict]:
             continue
         try:
             if method.warmup:
-                method.solve(trials[0])  # warm-up: compilation, caches
+                method.call(trials[0])  # warm-up: compilation, caches
             live.append(method)
         except Exception as exc:  # noqa: BLE001 - a peer failing must not stop the run
             failures[method.name].append(_failure(exc))

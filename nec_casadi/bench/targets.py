@@ -1,7 +1,9 @@
 """The speed targets of issues 5 and 8, evaluated on one benchmark run.
 
 - m = 2, n = 100: the C solver no slower than PoseLib's TRIVIAL refinement
-  (time ratio nec_c / poselib_trivial <= 1), at the same minimum.
+  (time ratio <= 1), at the same minimum; judged for ``nec_c_solver`` (the C
+  Newton iteration alone, as PoseLib's call is its refinement alone) and for
+  ``nec_c`` (the whole ``estimate_motion`` call).
 - (m, n) = (3, 20) and (4, 50): the C solver at least 50 times faster than Ipopt
   on the constrained problem (4.3)-(4.4).
 - m = 4 and 6: time ratio and accuracy difference against pycolmap bundle adjustment.
@@ -35,7 +37,7 @@ def _judge(value, ok) -> str:
 
 def targets(results: list[dict]) -> list[dict]:
     out = []
-    for ours in ("nec_c", "nec_python"):
+    for ours in ("nec_c_solver", "nec_c", "nec_python"):
         r = _ratio(results, "m2_n100_1px", ours, "poselib_trivial")
         a, b = _row(results, "m2_n100_1px", ours), _row(results, "m2_n100_1px", "poselib_trivial")
         same = None
@@ -43,13 +45,17 @@ def targets(results: list[dict]) -> list[dict]:
             same = a.get("rotation_diff_to_nec_python_deg_max"), b.get("rotation_diff_to_nec_python_deg_max")
         out.append({
             "target": f"{ours} no slower than poselib_trivial at m2_n100_1px",
-            "ratio": r, "status": _judge(r, lambda v: v <= 1.0) if ours == "nec_c" else "info",
+            "ratio": r, "status": _judge(r, lambda v: v <= 1.0) if ours != "nec_python" else "info",
             "rotation_diff_to_nec_python_deg_max": same,
         })
     for case in ("m3_n20_1px", "m4_n50_1px"):
         r = _ratio(results, case, "ipopt_constrained", "nec_c")
         out.append({"target": f"nec_c >= 50x faster than ipopt_constrained at {case}",
                     "ratio": r, "status": _judge(r, lambda v: v >= 50.0)})
+        r = _ratio(results, case, "ipopt_constrained", "nec_c_solver")
+        if r is not None:
+            out.append({"target": f"nec_c_solver vs ipopt_constrained at {case} (report)",
+                        "ratio": r, "status": "info"})
     for case in ("m4_n100_1px", "m6_n100_1px", "m4_n1000_1px", "m6_n1000_1px"):
         for ours in ("nec_c", "nec_python"):
             a, b = _row(results, case, ours), _row(results, case, "pycolmap_ba")
