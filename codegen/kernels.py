@@ -32,13 +32,7 @@ import casadi as ca
 import numpy as np
 
 from nec_casadi.constraints import constraint_pairs
-from nec_casadi.objective import essential_4_2, essential_5_14
-
-
-def _hat(v):
-    return ca.vertcat(
-        ca.horzcat(0, -v[2], v[1]), ca.horzcat(v[2], 0, -v[0]), ca.horzcat(-v[1], v[0], 0)
-    )
+from nec_casadi.objective import _hat, essential_4_2, essential_5_14
 
 
 def _local_pose(tag: str):

@@ -30,6 +30,7 @@ from .constrained import (
     run_ipopt,
     unit_norm_constraints,
 )
+from .geometry import triangulate_homogeneous
 from .motion import Motion
 
 
@@ -67,16 +68,9 @@ def project(meas: Measurements, Rs: np.ndarray, ps: np.ndarray, X: np.ndarray) -
 
 def triangulate_linear(meas: Measurements, Rs: np.ndarray, ps: np.ndarray) -> np.ndarray:
     """DLT triangulation in calibrated coordinates, all points at once: (n, 3)."""
-    x = meas.x
-    Pm = np.concatenate([Rs, ps[:, :, None]], axis=2)  # (m,3,4)
-    r1 = x[:, :, 0:1] * Pm[None, :, 2] - Pm[None, :, 0]
-    r2 = x[:, :, 1:2] * Pm[None, :, 2] - Pm[None, :, 1]
-    w = meas.visible[:, :, None].astype(float)
-    A = np.concatenate([r1 * w, r2 * w], axis=1)  # (n, 2m, 4)
-    _, _, Vt = np.linalg.svd(A)
-    h = Vt[:, -1]
-    h = np.where(np.abs(h[:, 3:4]) < 1e-12, np.where(h[:, 3:4] < 0, -1e-12, 1e-12), h[:, 3:4])
-    return Vt[:, -1, :3] / h
+    X = triangulate_homogeneous(np.where(meas.visible[:, :, None], meas.x, np.nan), Rs, ps)
+    w = np.where(np.abs(X[:, 3:4]) < 1e-12, np.where(X[:, 3:4] < 0, -1e-12, 1e-12), X[:, 3:4])
+    return X[:, :3] / w
 
 
 def _residual_jacobian(meas, Rs, ps, X):

@@ -93,6 +93,23 @@ def essential_skip(E1: np.ndarray, R1: np.ndarray, E2: np.ndarray, R2: np.ndarra
     return E1 @ R2.T + R1.T @ E2
 
 
+def triangulate_homogeneous(x: np.ndarray, Rs: np.ndarray, ps: np.ndarray) -> np.ndarray:
+    """Linear multi-view triangulation (DLT), homogeneous points (n, 4) in frame 1.
+
+    x: (n, m, 3) calibrated points, NaN where a view does not see the point; (Rs, ps):
+    the poses of the views relative to view 1 (``Motion.camera_poses``).  Each seeing view
+    gives two rows of x_k x (R_k X + p_k) = 0; the solution is the smallest right
+    singular vector.  References: paper Section 7.2 (linear least squares).
+    """
+    P = np.concatenate([Rs, ps[:, :, None]], axis=2)  # (m, 3, 4)
+    seen = np.all(np.isfinite(x), axis=2)[:, :, None]
+    xx = np.where(seen, x, 0.0)
+    r1 = xx[:, :, 0:1] * P[None, :, 2] - P[None, :, 0]  # (n, m, 4)
+    r2 = xx[:, :, 1:2] * P[None, :, 2] - P[None, :, 1]
+    A = np.concatenate([r1 * seen, r2 * seen], axis=1)
+    return np.linalg.svd(A)[2][:, -1]
+
+
 def rotation_error_deg(R_est: np.ndarray, R_true: np.ndarray) -> float:
     """arccos((tr(R R~^T) - 1)/2) in degrees, evaluated stably by atan2.  References: Section 6.1."""
     M = R_true @ R_est.T

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
+from .geometry import triangulate_homogeneous
 from .motion import Motion
 from .tracks import Tracks
 
@@ -85,15 +86,7 @@ def triangulate(x: np.ndarray, motion: Motion) -> np.ndarray:
     homogeneous solution is the smallest right singular vector.  References:
     paper Section 7.2 (linear least squares, its reference [22]).
     """
-    Rs, ps = motion.camera_poses()
-    P = np.concatenate([Rs, ps[:, :, None]], axis=2)  # (m, 3, 4)
-    xx = np.where(np.isfinite(x), x, 0.0)
-    r1 = xx[:, :, 0:1] * P[None, :, 2] - P[None, :, 0]  # (n, m, 4)
-    r2 = xx[:, :, 1:2] * P[None, :, 2] - P[None, :, 1]
-    seen = np.all(np.isfinite(x), axis=2)[:, :, None]
-    A = np.concatenate([r1 * seen, r2 * seen], axis=1)
-    _, _, Vt = np.linalg.svd(A)
-    X = Vt[:, -1]
+    X = triangulate_homogeneous(x, *motion.camera_poses())
     w = np.where(np.abs(X[:, 3]) > 1e-12, X[:, 3], np.nan)
     return X[:, :3] / w[:, None]
 

@@ -15,18 +15,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import motion_errors
+from ..geometry import motion_errors, triangulate_homogeneous
 from ..motion import Motion
 
 
 def triangulate_dlt(x: np.ndarray, Rs: np.ndarray, ts: np.ndarray) -> np.ndarray:
     """Linear multi-view triangulation of calibrated points x (n, m, 3) -> (n, 3)."""
-    P = np.concatenate([Rs, ts[:, :, None]], axis=2)  # (m,3,4)
-    u = x[:, :, 0:1] * P[None, :, 2, :] - P[None, :, 0, :]  # (n,m,4)
-    v = x[:, :, 1:2] * P[None, :, 2, :] - P[None, :, 1, :]
-    A = np.concatenate([u, v], axis=1)  # (n, 2m, 4)
-    _, _, Vt = np.linalg.svd(A)
-    h = Vt[:, -1, :]
+    h = triangulate_homogeneous(x, Rs, ts)
     w = np.where(np.abs(h[:, 3:4]) < 1e-300, 1e-300, h[:, 3:4])
     return h[:, :3] / w
 
