@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .constraints import constraint_pairs
 from .manifold import MotionManifold
 from .motion import Motion
 from .objective import (
@@ -136,6 +135,3 @@ class NormalizedEpipolarCost:
     def hessian(self, point: Motion) -> np.ndarray:
         return self.evaluate(point).hessian
 
-
-def pairs(m: int):
-    return constraint_pairs(m)

@@ -80,24 +80,12 @@ def rotation_only_rms(x1: np.ndarray, x2: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.arccos(c) ** 2)))
 
 
-def pair_sampson_rms(x1, x2, R, p) -> float:
-    """RMS Sampson distance (rad-like calibrated units) of pair data under (R, p)."""
-    from .geometry import hat
-
-    E = hat(p) @ R  # x2^T E x1 = 0
-    c = np.sum(x2 * (x1 @ E.T), axis=1)
-    u = x1 @ E.T
-    v = x2 @ E
-    den = u[:, 0] ** 2 + u[:, 1] ** 2 + v[:, 0] ** 2 + v[:, 1] ** 2
-    return float(np.sqrt(np.mean(c**2 / np.maximum(den, 1e-300))))
-
-
 def check_baseline(x1, x2, R, p, pair_name: str, tol: float = 1e-7) -> None:
     """Raise when a pure rotation explains the pair's points exactly (no translation defined).
 
     Noise-free pure rotation, zero baseline or all points at infinity give a
     rotation-only residual at rounding level.  With noise the two cannot be told
-    apart by this test; :func:`translation_significance` reports that case.
+    apart by this test (a known limit).
     """
     rot = rotation_only_rms(x1, x2)
     if rot < tol:
@@ -105,11 +93,6 @@ def check_baseline(x1, x2, R, p, pair_name: str, tol: float = 1e-7) -> None:
             f"views {pair_name} show no translation (pure rotation, zero baseline or points at "
             f"infinity: a rotation alone explains the points to {rot:.1e} rad RMS)"
         )
-
-
-def translation_significance(x1, x2, R, p) -> float:
-    """Ratio of the pure-rotation residual to the epipolar residual of (R, p); near 1: no translation."""
-    return rotation_only_rms(x1, x2) / max(pair_sampson_rms(x1, x2, R, p), 1e-300)
 
 
 def relative_scale(x_prev, x_mid, x_next, Ra, pa, Rb, pb) -> float:

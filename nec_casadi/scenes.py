@@ -111,7 +111,3 @@ def simulate(spec: SceneSpec) -> Tracks:
     K = np.array([[FOCAL_PX, 0, IMAGE_PX / 2], [0, FOCAL_PX, IMAGE_PX / 2], [0, 0, 1.0]])
     return Tracks(uv, np.repeat(K[None], m, axis=0), motion)
 
-
-def scene_points(spec: SceneSpec) -> np.ndarray:
-    """The 3D points (frame 1) that :func:`simulate` draws for the same spec."""
-    raise NotImplementedError  # pragma: no cover
