@@ -7,7 +7,7 @@
 unchanged; :func:`solve_c` runs the whole Riemannian Newton iteration in C.
 
 The shared library is built per number of views M (and compiler flags) with
-``gcc -O2`` into the user cache folder (``$NEC_CACHE_DIR``, else
+``gcc -O3`` into the user cache folder (``$NEC_CACHE_DIR``, else
 ``$XDG_CACHE_HOME/nec-casadi``, else ``~/.cache/nec-casadi``), keyed by a hash
 of the generator, its templates and the CasADi version, so a change of either
 rebuilds.  The build writes to a temporary name and renames, so concurrent
@@ -40,12 +40,12 @@ STATUS = {
     0: "converged_decrement", 1: "converged_step", 2: "max_iterations",
     3: "trust_region_collapsed", 4: "non_finite", 5: "stalled_ill_conditioned",
 }
-DEFAULT_CFLAGS = ("-O2",)
+DEFAULT_CFLAGS = ("-O3",)
 _vp = ctypes.c_void_p  # arrays are passed by address (a.ctypes.data): cheaper than data_as
 
 
 def _cflags() -> tuple[str, ...]:
-    """Compiler flags: env NEC_CFLAGS (e.g. "-O3 -march=native") or -O2."""
+    """Compiler flags: env NEC_CFLAGS (e.g. "-O3 -march=native") or -O3."""
     env = os.environ.get("NEC_CFLAGS")
     return tuple(env.split()) if env else DEFAULT_CFLAGS
 

@@ -1,7 +1,7 @@
 # Builds the static library libnec.a and the example program nec_solve.
 # C99, the C standard library and libm only.  `make check` runs the sample.
 CC ?= cc
-CFLAGS ?= -O2
+CFLAGS ?= -O3
 CFLAGS += -std=c99 -Wall
 AR ?= ar
 
