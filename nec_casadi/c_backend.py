@@ -24,7 +24,7 @@ import os
 import shutil
 import subprocess
 import tempfile
-from functools import cache
+from functools import cache, lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -140,7 +140,16 @@ def _c(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=float)
 
 
+def _points(x: np.ndarray) -> np.ndarray:
+    """x (n, m, 3) as the C layout (n, 3m), unseen (NaN) entries zeroed; no copy when possible."""
+    n, m = x.shape[0], x.shape[1]
+    X = _c(x).reshape(n, 3 * m)
+    return X if np.isfinite(X).all() else np.where(np.isfinite(X), X, 0.0)
+
+
+@lru_cache(maxsize=64)
 def _options(options: NewtonOptions | None, loss: str, loss_scale: float, threshold: float = 1e-9):
+    """The C options struct (cached: NewtonOptions is frozen; treat the struct as read-only)."""
     o = options or NewtonOptions()
     if loss not in LOSSES:
         raise InputError(f"unknown loss {loss!r} (use {', '.join(LOSSES)})")
@@ -164,7 +173,7 @@ class CNormalizedEpipolarCost:
         if loss not in LOSSES:
             raise InputError(f"unknown loss {loss!r} (use {', '.join(LOSSES)})")
         self.loss, self.loss_scale = loss, float(loss_scale)
-        self.X = _c(np.where(np.isfinite(x), x, 0.0).reshape(self.n, 3 * self.m))
+        self.X = _points(x)
         self.D = _c(np.asarray(D, float).reshape(self.m, 9))
         self.mask = _c(np.asarray(mask, float).reshape(self.n, 2 * self.m - 3))
         self.lib = load_library(self.m, _cflags())
@@ -202,8 +211,8 @@ class CNormalizedEpipolarCost:
 
 
 def _motion_of(res, m: int) -> Motion:
-    R = np.ctypeslib.as_array(res.R).reshape(m - 1, 3, 3).copy()
-    p = np.ctypeslib.as_array(res.p).reshape(m - 1, 3).copy()
+    R = np.frombuffer(res.R, dtype=float).reshape(m - 1, 3, 3).copy()
+    p = np.frombuffer(res.p, dtype=float).reshape(m - 1, 3).copy()
     return Motion(R, p)
 
 
@@ -212,24 +221,26 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     """The whole Riemannian Newton iteration (nec_casadi.newton) in C.
 
     Same arguments as ``riemannian_newton(NormalizedEpipolarCost(x, D, mask, loss, loss_scale),
-    initial, options)`` and the same result type.  References: paper Section 5.
+    initial, options)`` and the same result type.  The Python side only lays out
+    the arrays (no copy when they are already contiguous float64) and wraps the
+    result, a few microseconds per call.  References: paper Section 5.
     """
     x = np.asarray(x, float)
     n, m = x.shape[0], x.shape[1]
     d = 6 * m - 7
     lib = load_library(m, _cflags())
-    opt = _options(options, loss, loss_scale)
+    opt = _options(options, loss, float(loss_scale))
     res = _result_type(m)()
-    X = _c(np.where(np.isfinite(x), x, 0.0).reshape(n, 3 * m))
-    Dc = _c(np.asarray(D, float).reshape(m, 9))
-    W = _c(np.asarray(mask, float).reshape(n, 2 * m - 3))
-    hist = np.zeros(3 * max(opt.max_iterations, 1))
-    rc = lib.nec_newton(n, _ptr(X), _ptr(Dc), _ptr(W), _ptr(_c(initial.rotations.reshape(-1))),
-                        _ptr(_c(initial.stacked_translation)), ctypes.byref(opt), ctypes.byref(res),
-                        _ptr(hist))
+    X, Dc, W = _points(x), _c(D), _c(mask)
+    if Dc.size != 9 * m or W.size != n * (2 * m - 3):
+        raise InputError(f"D must be ({m}, 3, 3) and mask ({n}, {2 * m - 3}); got {Dc.shape} and {W.shape}")
+    R0, p0 = _c(initial.rotations), _c(initial.translations)
+    hist = np.empty(3 * max(opt.max_iterations, 1))
+    rc = lib.nec_newton(n, X.ctypes.data, Dc.ctypes.data, W.ctypes.data, R0.ctypes.data, p0.ctypes.data,
+                        ctypes.byref(opt), ctypes.byref(res), hist.ctypes.data)
     if rc < 0:
         raise InputError(res.message.decode() or f"C solver error {rc}")
     history = tuple(map(tuple, hist[: 3 * res.history_length].reshape(-1, 3).tolist()))
-    H = np.ctypeslib.as_array(res.hessian).reshape(d, d).copy()
-    return NewtonResult(_motion_of(res, m), float(res.value), np.ctypeslib.as_array(res.gradient).copy(), H,
+    H = np.frombuffer(res.hessian, dtype=float).reshape(d, d).copy()
+    return NewtonResult(_motion_of(res, m), float(res.value), np.frombuffer(res.gradient, dtype=float).copy(), H,
                         int(res.iterations), STATUS[int(res.status)], history)
