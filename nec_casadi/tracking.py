@@ -23,7 +23,7 @@ import numpy as np
 from .errors import InputError
 from .features import HarrisOptions, harris_corners, read_gray
 from .matching import Matches, MatchOptions, correlation_matches, descriptors
-from .robust_epipolar import EpipolarFit, epipolar_distances, lmeds_epipolar
+from .robust_epipolar import MAX_SIGMA, EpipolarFit, epipolar_distances, lmeds_epipolar
 from .tracks import Tracks
 
 
@@ -35,6 +35,8 @@ class TrackOptions:
     rho: float = 2.0  # re-matching band around the epipolar lines (px), 7.1.4
     skip_check: bool = True  # reject tracks by the (j, j+2) epipolar fit
     seed: int = 0
+    hypotheses: str = "linear"  # LMedS hypotheses (robust_epipolar.lmeds_epipolar)
+    max_sigma: float = MAX_SIGMA  # px: a pair whose LMedS fit is noisier is unreliable
 
 
 @dataclass(frozen=True)
@@ -72,7 +74,15 @@ def _pair(j, imgs_desc, raw, und, K, opt, names):
     pair = f"{names[j]} and {names[k]}"
     d1, d2 = imgs_desc[j], imgs_desc[k]
     m0 = correlation_matches(d1, raw[j], d2, raw[k], opt.match)
-    fit = lmeds_epipolar(und[j][m0.i1], und[k][m0.i2], K[j], K[k], opt.subsets, opt.seed + j, pair)
+    fit = lmeds_epipolar(und[j][m0.i1], und[k][m0.i2], K[j], K[k], opt.subsets, opt.seed + j, pair,
+                         hypotheses=opt.hypotheses)
+    if not fit.sigma <= opt.max_sigma:
+        raise InputError(
+            f"unreliable epipolar geometry between {pair}: the LMedS fit has a robust noise level of "
+            f"{fit.sigma:.1f} px (limit {opt.max_sigma:g} px, --max-sigma) with {len(m0)} correlation "
+            f"matches, so most of them are wrong (the views are probably too far apart for "
+            f"{2 * opt.match.window + 1}x{2 * opt.match.window + 1} correlation); track through "
+            f"intermediate images and choose views with --keep")
     h1 = np.c_[und[j], np.ones(len(und[j]))]
     h2 = np.c_[und[k], np.ones(len(und[k]))]
     l2 = h1 @ fit.F.T  # epipolar lines in image k of every corner of j
@@ -126,7 +136,7 @@ def track_images(paths, K, dist=None, opt: TrackOptions = TrackOptions(), keep_v
                 continue
             u1, u2 = und[j][chain[both, j]], und[j + 2][chain[both, j + 2]]
             fit = lmeds_epipolar(u1, u2, K[j], K[j + 2], opt.subsets, opt.seed + 100 + j,
-                                 f"{names[j]} and {names[j + 2]}")
+                                 f"{names[j]} and {names[j + 2]}", hypotheses=opt.hypotheses)
             rejected[np.nonzero(both)[0][~fit.inliers]] = True
     keep = chain[~rejected]
     pts = np.full((keep.shape[0], m, 2), np.nan)
@@ -144,6 +154,7 @@ def track_images(paths, K, dist=None, opt: TrackOptions = TrackOptions(), keep_v
         "correlation_matches": [len(p[0]) for p in pairs],
         "lmeds_inliers": [int(p[1].inliers.sum()) for p in pairs],
         "matches": [len(p[2]) for p in pairs],
+        "lmeds_sigma_px": [round(float(p[1].sigma), 3) for p in pairs],
         "chained_tracks": int(chain.shape[0]),
         "rejected_next_but_one": int(rejected.sum()),
         "tracks": int(keep.shape[0]),

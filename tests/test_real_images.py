@@ -135,7 +135,17 @@ def test_track_bad_input_names_the_image(tmp_path):
     assert "missing.png" in _bad_track(tmp_path, "a.png", "missing.png")
     assert "no corners found in" in _bad_track(tmp_path, "flat1.png", "flat2.png")
     err = _bad_track(tmp_path, "a.png", "other.png")
-    assert "too few matches" in err and "a.png" in err and "other.png" in err
+    # unrelated images: the LMedS fit of their chance matches is flagged as unreliable (or too few remain)
+    assert ("too few matches" in err or "unreliable epipolar geometry" in err) and "a.png" in err and "other.png" in err
+
+
+def test_track_bad_lmeds_flags(tmp_path):
+    for name in ("a.png", "b.png"):
+        cv2.imwrite(str(tmp_path / name), texture(1).astype(np.uint8))
+    err = _bad_track(tmp_path, "a.png", "b.png", extra=("--lmeds-hypotheses", "quadratic"))
+    assert "--lmeds-hypotheses" in err and "linear" in err
+    for bad in ("0", "-1", "nan"):
+        assert "--max-sigma must be > 0" in _bad_track(tmp_path, "a.png", "b.png", extra=("--max-sigma", bad))
 
 
 def test_calibrate_bad_input(tmp_path):

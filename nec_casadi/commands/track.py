@@ -14,6 +14,7 @@ from ..calibration import load_calibration, parse_K
 from ..errors import InputError
 from ..features import HarrisOptions
 from ..matching import MatchOptions
+from ..robust_epipolar import HYPOTHESES, MAX_SIGMA
 from ..tracking import TrackOptions, track_images
 from ..tracks import Tracks, write_json_atomic
 
@@ -37,6 +38,12 @@ def add_tracking_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threshold", type=float, default=0.8, help="correlation threshold (default 0.8)")
     p.add_argument("--subsets", type=int, default=1000, help="LMedS random subsets S (default 1000)")
     p.add_argument("--rho", type=float, default=2.0, help="epipolar re-matching band (px, default 2)")
+    p.add_argument("--lmeds-hypotheses", default="linear",
+                   help="LMedS scores the linear 8-point solution of each subset ('linear', default) or "
+                   "its projection to an essential matrix ('essential', the earlier behaviour)")
+    p.add_argument("--max-sigma", type=float, default=MAX_SIGMA,
+                   help=f"reject a pair whose LMedS fit has a robust noise level above this (px, default "
+                   f"{MAX_SIGMA:g}; 'inf' disables the check)")
     p.add_argument("--no-skip-check", action="store_true",
                    help="do not reject tracks by the (j, j+2) epipolar fit")
     p.add_argument("--seed", type=int, default=0)
@@ -85,9 +92,14 @@ def tracking_inputs(args):
 def options(args) -> TrackOptions:
     if args.window < 1 or args.search < 1 or args.subsets < 1 or args.rho <= 0:
         raise InputError("--window, --search, --subsets must be >= 1 and --rho > 0")
+    if args.lmeds_hypotheses not in HYPOTHESES:
+        raise InputError(f"--lmeds-hypotheses must be one of {', '.join(HYPOTHESES)}, got {args.lmeds_hypotheses!r}")
+    if not args.max_sigma > 0:
+        raise InputError(f"--max-sigma must be > 0 (px), got {args.max_sigma:g}")
     return TrackOptions(HarrisOptions(k=args.harris_k, border=args.window + 1),
                         MatchOptions(args.window, args.search, args.threshold),
-                        args.subsets, args.rho, not args.no_skip_check, args.seed)
+                        args.subsets, args.rho, not args.no_skip_check, args.seed,
+                        args.lmeds_hypotheses, args.max_sigma)
 
 
 def run(args: argparse.Namespace) -> int:
