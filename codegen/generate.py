@@ -11,6 +11,9 @@
 - ``nec_solver.h/.c``: the API and the solver (templates/): per-point loops for
   G (4.14), its solve and the exact Hessian assembly, the trust-region
   Riemannian Newton method of nec_casadi.newton, the constraint selection;
+- ``nec_partial.c``, ``nec_internal.h``: the same for tracks with missing
+  observations (each point over its visible views, nec_casadi.visibility), with
+  the jets of composed essential matrices of any span;
 - ``nec_solve_main.c``, ``Makefile`` (``make`` builds ``libnec.a`` and
   ``nec_solve``) and ``sample_input.txt`` (a simulated Table 6.1 scene).
 
@@ -35,7 +38,8 @@ import numpy as np
 from .kernels import all_kernels
 
 TEMPLATES = Path(__file__).resolve().parent / "templates"
-TEMPLATE_FILES = ("nec_solver.h", "nec_solver.c", "nec_solve_main.c", "Makefile")
+TEMPLATE_FILES = ("nec_solver.h", "nec_internal.h", "nec_solver.c", "nec_partial.c", "nec_solve_main.c",
+                  "Makefile")
 MAX_VIEWS = 60
 
 

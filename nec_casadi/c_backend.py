@@ -79,7 +79,7 @@ def build_library(m: int, cflags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
     generate(m, src, command=f"nec_casadi.c_backend.build_library({m}, {cflags!r})")
     tmp = src / lib.name
     cmd = [compiler(), *cflags, "-std=c99", "-fPIC", "-shared", "-o", str(tmp),
-           str(src / "nec_solver.c"), str(src / "nec_kernels.c"), "-lm"]
+           str(src / "nec_solver.c"), str(src / "nec_partial.c"), str(src / "nec_kernels.c"), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         raise SolverError(f"compiling the C solver failed: {proc.stderr.strip()[:400]}")

@@ -234,8 +234,9 @@ def build(d, cflags="-O2"):
     else:
         fl = cflags.split() + ["-std=c99", "-Wall"]
         cmds = [["gcc", *fl, "-c", f"{d}/nec_solver.c", "-o", f"{d}/nec_solver.o"],
+                ["gcc", *fl, "-c", f"{d}/nec_partial.c", "-o", f"{d}/nec_partial.o"],
                 ["gcc", *fl, "-c", f"{d}/nec_kernels.c", "-o", f"{d}/nec_kernels.o"],
-                ["ar", "rcs", f"{d}/libnec.a", f"{d}/nec_solver.o", f"{d}/nec_kernels.o"],
+                ["ar", "rcs", f"{d}/libnec.a", f"{d}/nec_solver.o", f"{d}/nec_partial.o", f"{d}/nec_kernels.o"],
                 ["gcc", *fl, f"{d}/nec_solve_main.c", f"{d}/libnec.a", "-lm", "-o", f"{d}/nec_solve"]]
     for cmd in cmds:
         proc = subprocess.run(cmd, capture_output=True, text=True)

@@ -22,7 +22,7 @@
  *
  * References: paper eq. 4.2, 4.4, 4.9-4.18, 5.5-5.15; Section 5 (Newton).
  */
-#include "nec_solver.h"
+#include "nec_internal.h"
 
 #define NEC_STALL_RING 128
 #include "nec_kernels.h"
@@ -33,19 +33,25 @@
 #include <string.h>
 #include <stdio.h>
 
-#define M NEC_M
-#define L NEC_L
-#define U NEC_U
-#define DD NEC_D
-#define NP (3 * (NEC_M - 1))
-#define NC (3 * NEC_M - 4)
-#define NE (9 * NEC_L)
-/* columns of u that the Y rows of view v can touch: constraints (v-2..v+2) */
 /* constraint l of (4.4) in the order of (4.8): l = 2j -> (j, j+1), l = 2j+1 -> (j, j+2) */
 #define PJ(l) ((l) / 2)
 #define PK(l) ((l) / 2 + 1 + ((l) & 1))
+/* columns of u that the Y rows of view v can touch in a complete track: constraints (v-2..v+2) */
 #define YLO(v) ((v) >= 2 ? 6 * ((v) - 2) : 0)
 #define YHI(v) (6 * ((v) + 2) < U ? 6 * ((v) + 2) : U)
+/* The per-point code reads its pairs through these: with `full` a constant 1 (the complete-track
+ * path, inlined) they are the compile-time pairs of (4.4), else the run-time list pt. */
+#define P_NL (full ? L : (pt->nl < L ? pt->nl : L))
+#define P_J(l) (full ? PJ(l) : pt->j[l])
+#define P_K(l) (full ? PK(l) : pt->k[l])
+#define P_SLOT(l) (full ? (l) : pt->slot[l])
+#define P_YLO(v) (full ? YLO(v) : pt->ylo[v])
+#define P_YHI(v) (full ? YHI(v) : pt->yhi[v])
+#if defined(__GNUC__)
+#define NEC_INLINE static inline __attribute__((always_inline))
+#else
+#define NEC_INLINE static inline
+#endif
 
 void nec_default_options(nec_options *opt)
 {
@@ -272,16 +278,48 @@ static void manifold_exp(const double *R, const double *P, const double *delta, 
 
 /* ------------------------------------------------------------------ kernels */
 
-typedef struct {
-    double e[NE];          /* E_l entries, column-major per constraint */
-    double JT[NE * U];     /* Je_u transposed: row (9l + r + 3c), U columns */
-    double Hu[U * U];      /* accumulated Hessian in u (upper triangle used) */
-    double s[NE];          /* sum_i rho'(t_i) dt_i/de */
-    double Hc[U * U];      /* curvature of the essential matrices in u */
-} eval_ws;
+nec_ws *nec_i_ws_alloc(int nslots)
+{
+    size_t ne = (size_t)9 * (nslots > 0 ? nslots : 1);
+    nec_ws *ws = (nec_ws *)malloc(sizeof(nec_ws) + sizeof(double) * (2 * ne + ne * U + 2 * U * U));
+    if (!ws) return NULL;
+    ws->nslots = nslots;
+    ws->e = (double *)(ws + 1);
+    ws->s = ws->e + ne;
+    ws->JT = ws->s + ne;
+    ws->Hu = ws->JT + ne * U;
+    ws->Hc = ws->Hu + U * U;
+    return ws;
+}
+
+void nec_i_ws_free(nec_ws *ws) { free(ws); }
+
+void nec_i_pattern_ranges(nec_pattern *pt)
+{
+    int l, v;
+    for (v = 0; v < M; ++v) { pt->ylo[v] = U; pt->yhi[v] = 0; }
+    for (l = 0; l < pt->nl; ++l) {
+        int lo = 6 * pt->j[l], hi = 6 * pt->k[l], vv[2], a;
+        vv[0] = pt->j[l]; vv[1] = pt->k[l];
+        for (a = 0; a < 2; ++a) {
+            if (lo < pt->ylo[vv[a]]) pt->ylo[vv[a]] = lo;
+            if (hi > pt->yhi[vv[a]]) pt->yhi[vv[a]] = hi;
+        }
+    }
+    for (v = 0; v < M; ++v) if (pt->yhi[v] <= pt->ylo[v]) pt->ylo[v] = pt->yhi[v] = 0;
+}
+
+/* The 2M-3 constraints of (4.4) of a complete track, slot l = constraint l. */
+static void full_pattern(nec_pattern *pt)
+{
+    int l;
+    pt->nl = L;
+    for (l = 0; l < L; ++l) { pt->j[l] = PJ(l); pt->k[l] = PK(l); pt->slot[l] = l; }
+    nec_i_pattern_ranges(pt);
+}
 
 /* R_i (row-major) as a column-major 3x3 kernel input. */
-static void colmajor3(const double *R, double *Rk)
+void nec_i_colmajor3(const double *R, double *Rk)
 {
     int r, c;
     for (r = 0; r < 3; ++r)
@@ -291,15 +329,15 @@ static void colmajor3(const double *R, double *Rk)
 /* e, JT (Je_u transposed) and, when s is given, Hc += curvature, by the per-constraint
  * kernels: essential_jets_4_2 / _5_14 and essential_curvature_4_2 / _5_14 (codegen/kernels.py).
  * Constraint (j, k) owns the u columns [6j, 6k).  References: paper eq. 4.2, 5.14, 5.15. */
-static void motion_kernels(eval_ws *ws, const double *R, const double *P, const double *s, double *Hc)
+static void motion_kernels(nec_ws *ws, const double *R, const double *P, const double *s, double *Hc)
 {
     const double *arg[NEC_KERNEL_SZ_ARG + 1];
     double *res[NEC_KERNEL_SZ_RES + 1];
     casadi_int iw[NEC_KERNEL_SZ_IW + 1];
     double w[NEC_KERNEL_SZ_W + 1], Rk[9 * (M - 1)], J[9 * 12], H[12 * 12];
     int i, l, a, b;
-    for (i = 0; i < M - 1; ++i) colmajor3(R + 9 * i, Rk + 9 * i);
-    if (!s) memset(ws->JT, 0, sizeof(ws->JT));
+    for (i = 0; i < M - 1; ++i) nec_i_colmajor3(R + 9 * i, Rk + 9 * i);
+    if (!s) memset(ws->JT, 0, sizeof(double) * NE * U);
     for (l = 0; l < L; ++l) {
         int j = PJ(l), skip = PK(l) == j + 2, nz = skip ? 12 : 6;
         arg[0] = Rk + 9 * j; arg[1] = P + 3 * j;
@@ -321,16 +359,14 @@ static void motion_kernels(eval_ws *ws, const double *R, const double *P, const 
     }
 }
 
-/* D_v (symmetrized) = sum_k sign_k f_k f_k^T over its nonzero eigenvalues, per view. */
-typedef struct {
-    double f[M][3][3];
-    double sign[M][3];
-    int rank[M];
-} metric_factors;
-
-static void factor_metric(const double *Dsym, metric_factors *mf)
+void nec_i_factor_metric(const double *D, metric_factors *mf)
 {
-    int v, k, r;
+    double Dsym[9 * M];
+    int v, k, r, a, b;
+    for (v = 0; v < M; ++v)
+        for (a = 0; a < 3; ++a)
+            for (b = 0; b < 3; ++b)
+                Dsym[9 * v + 3 * a + b] = 0.5 * (D[9 * v + 3 * a + b] + D[9 * v + 3 * b + a]);
     for (v = 0; v < M; ++v) {
         double lam[3], Q[9];
         nec_eigh(3, Dsym + 9 * v, lam, Q);
@@ -365,14 +401,16 @@ static void loss_of(int loss, double c, double t, double *rho, double *d1, doubl
     } else { *rho = t; *d1 = 1.0; *d2 = 0.0; }
 }
 
-/* Per-point Grammian: columns a (block at view j: w E x_k, at view k: w E^T x_j), b, G.
+/* Per-point Grammian: columns a (block at view j: w E x_k, at view k: w E^T x_j), b, G (nl x nl).
  * References: paper eq. 4.10-4.14. */
-static void point_grammian(const eval_ws *ws, const double *x, const double *D, const double *w,
-                           double *aj, double *ak, double *b, double *G)
+NEC_INLINE void point_grammian(const nec_ws *ws, const nec_pattern *pt, int full, const double *x,
+                               const double *D, const double *w, double *aj, double *ak, double *b,
+                               double *G)
 {
+    const int nl = P_NL;
     int l, q, r, c;
-    for (l = 0; l < L; ++l) {
-        const double *E = ws->e + 9 * l, *xj = x + 3 * PJ(l), *xk = x + 3 * PK(l);
+    for (l = 0; l < nl; ++l) {
+        const double *E = ws->e + 9 * P_SLOT(l), *xj = x + 3 * P_J(l), *xk = x + 3 * P_K(l);
         double bl = 0.0;
         for (r = 0; r < 3; ++r) {
             double s1 = 0.0, s2 = 0.0;
@@ -386,14 +424,14 @@ static void point_grammian(const eval_ws *ws, const double *x, const double *D, 
         for (r = 0; r < 3; ++r) bl += xj[r] * aj[3 * l + r] + xk[r] * ak[3 * l + r];
         b[l] = bl;
     }
-    for (l = 0; l < L; ++l) {
-        for (q = l; q < L; ++q) {
+    for (l = 0; l < nl; ++l) {
+        for (q = l; q < nl; ++q) {
             /* sum over views shared by constraints l and q of a_l[v]^T D_v a_q[v] */
             int vl[2], vq[2], il, iq;
             const double *al[2], *aq[2];
             double g = 0.0;
-            vl[0] = PJ(l); vl[1] = PK(l); al[0] = aj + 3 * l; al[1] = ak + 3 * l;
-            vq[0] = PJ(q); vq[1] = PK(q); aq[0] = aj + 3 * q; aq[1] = ak + 3 * q;
+            vl[0] = P_J(l); vl[1] = P_K(l); al[0] = aj + 3 * l; al[1] = ak + 3 * l;
+            vq[0] = P_J(q); vq[1] = P_K(q); aq[0] = aj + 3 * q; aq[1] = ak + 3 * q;
             for (il = 0; il < 2; ++il)
                 for (iq = 0; iq < 2; ++iq) {
                     const double *Dv;
@@ -403,27 +441,31 @@ static void point_grammian(const eval_ws *ws, const double *x, const double *D, 
                         for (c = 0; c < 3; ++c) g += al[il][r] * Dv[3 * r + c] * aq[iq][c];
                 }
             if (q == l) g += 1.0 - w[l];
-            G[l * L + q] = G[q * L + l] = g;
+            G[l * nl + q] = G[q * nl + l] = g;
         }
     }
 }
 
-/* One point: t, and (when ws_hess) s += d1 dt/de and Hu += d1 H1 (+ d2 g g^T).
+/* One point: t, and (when want_derivs) ws->s += d1 dt/de and ws->Hu += d1 H1 (+ d2 g g^T).
  * Returns t (NaN when G is not positive definite). */
-static double point_terms(eval_ws *ws, const double *x, const double *D, const metric_factors *mf,
-                          const double *w, int loss, double scale, double *rho_out, int want_derivs)
+NEC_INLINE double point_terms(nec_ws *ws, const nec_pattern *pt, int full, const double *x,
+                              const double *D, const metric_factors *mf, const double *w, int loss,
+                              double scale, double *rho_out, int want_derivs)
 {
     double aj[3 * L], ak[3 * L], b[L], G[L * L], alpha[L], r[3 * M];
     double Mj[3 * U], Nk[3 * U], Y[3 * M * U], Wm[L * U], gi[U];
     double t = 0.0, rho, d1, d2;
+    const int nl = P_NL;
+    double *restrict sv = ws->s, *restrict Hu = ws->Hu;  /* distinct workspace arrays */
+    const double *restrict JT = ws->JT;
     int l, i, v, c, q, uu, rr;
 
-    point_grammian(ws, x, D, w, aj, ak, b, G);
-    if (cholesky(G, L) != 0) { *rho_out = NAN; return NAN; }
-    for (l = 0; l < L; ++l) alpha[l] = b[l];
-    forward(G, L, alpha, 1);
-    backward(G, L, alpha);
-    for (l = 0; l < L; ++l) t += b[l] * alpha[l];
+    point_grammian(ws, pt, full, x, D, w, aj, ak, b, G);
+    if (cholesky(G, nl) != 0) { *rho_out = NAN; return NAN; }
+    for (l = 0; l < nl; ++l) alpha[l] = b[l];
+    forward(G, nl, alpha, 1);
+    backward(G, nl, alpha);
+    for (l = 0; l < nl; ++l) t += b[l] * alpha[l];
     loss_of(loss, scale, t, &rho, &d1, &d2);
     *rho_out = rho;
     if (!want_derivs) return t;
@@ -432,10 +474,10 @@ static double point_terms(eval_ws *ws, const double *x, const double *D, const m
     {
         double Aa[3 * M];
         for (i = 0; i < 3 * M; ++i) Aa[i] = 0.0;
-        for (l = 0; l < L; ++l)
+        for (l = 0; l < nl; ++l)
             for (i = 0; i < 3; ++i) {
-                Aa[3 * PJ(l) + i] += aj[3 * l + i] * alpha[l];
-                Aa[3 * PK(l) + i] += ak[3 * l + i] * alpha[l];
+                Aa[3 * P_J(l) + i] += aj[3 * l + i] * alpha[l];
+                Aa[3 * P_K(l) + i] += ak[3 * l + i] * alpha[l];
             }
         for (v = 0; v < M; ++v)
             for (i = 0; i < 3; ++i) {
@@ -446,23 +488,23 @@ static double point_terms(eval_ws *ws, const double *x, const double *D, const m
     }
     for (v = 0; v < M; ++v)
         for (i = 0; i < 3; ++i)
-            for (uu = YLO(v); uu < YHI(v); ++uu) Y[(3 * v + i) * U + uu] = 0.0;
+            for (uu = P_YLO(v); uu < P_YHI(v); ++uu) Y[(3 * v + i) * U + uu] = 0.0;
     memset(gi, 0, sizeof(gi));
-    for (l = 0; l < L; ++l) {
-        int j = PJ(l), k = PK(l), lo = 6 * j, hi = 6 * k;
+    for (l = 0; l < nl; ++l) {
+        int j = P_J(l), k = P_K(l), lo = 6 * j, hi = 6 * k, sl = P_SLOT(l);
         const double *xj = x + 3 * j, *xk = x + 3 * k, *rj = r + 3 * j, *rk = r + 3 * k;
         double dE[9], f = 2.0 * alpha[l] * w[l];
         /* dt/dE_l, column-major (entry r + 3c) */
         for (rr = 0; rr < 3; ++rr)
             for (c = 0; c < 3; ++c)
                 dE[rr + 3 * c] = f * (2.0 * xj[rr] * xk[c] - rj[rr] * xk[c] - xj[rr] * rk[c]);
-        for (i = 0; i < 9; ++i) ws->s[9 * l + i] += d1 * dE[i];
+        for (i = 0; i < 9; ++i) sv[9 * sl + i] += d1 * dE[i];
         /* d(E x_k)/du and d(E^T x_j)/du on the columns [lo, hi) of constraint l */
         for (i = 0; i < 3; ++i)
             for (uu = lo; uu < hi; ++uu) { Mj[i * U + uu] = 0.0; Nk[i * U + uu] = 0.0; }
         for (rr = 0; rr < 3; ++rr)
             for (c = 0; c < 3; ++c) {
-                const double *Jrow = ws->JT + (size_t)(9 * l + rr + 3 * c) * U;
+                const double *Jrow = JT + (size_t)(9 * sl + rr + 3 * c) * U;
                 for (uu = lo; uu < hi; ++uu) {
                     Mj[rr * U + uu] += Jrow[uu] * xk[c];
                     Nk[c * U + uu] += Jrow[uu] * xj[rr];
@@ -483,10 +525,10 @@ static double point_terms(eval_ws *ws, const double *x, const double *D, const m
         }
     }
     /* W -= A^T D Y */
-    for (l = 0; l < L; ++l) {
+    for (l = 0; l < nl; ++l) {
         int vv[2], iv;
         const double *av[2];
-        vv[0] = PJ(l); vv[1] = PK(l); av[0] = aj + 3 * l; av[1] = ak + 3 * l;
+        vv[0] = P_J(l); vv[1] = P_K(l); av[0] = aj + 3 * l; av[1] = ak + 3 * l;
         for (iv = 0; iv < 2; ++iv) {
             const double *Dv = D + 9 * vv[iv];
             double DtA[3];
@@ -497,32 +539,33 @@ static double point_terms(eval_ws *ws, const double *x, const double *D, const m
             for (c = 0; c < 3; ++c) {
                 const double *Yr = Y + (3 * vv[iv] + c) * U;
                 if (DtA[c] == 0.0) continue;
-                for (uu = YLO(vv[iv]); uu < YHI(vv[iv]); ++uu) Wm[l * U + uu] -= DtA[c] * Yr[uu];
+                for (uu = P_YLO(vv[iv]); uu < P_YHI(vv[iv]); ++uu) Wm[l * U + uu] -= DtA[c] * Yr[uu];
             }
         }
     }
     /* Hu += d1 (2 Z^T Z - 2 Y^T Dsym Y) with Z = C^-1 W (G = C C^T), upper triangle,
-     * as rank-one updates by rows of Z and, per view v, on Y_v's columns [6(v-2), 6(v+2)) */
-    forward(G, L, Wm, U);
-    for (l = 0; l < L; ++l) {
+     * as rank-one updates by rows of Z and, per view v, on Y_v's columns [ylo, yhi) */
+    forward(G, nl, Wm, U);
+    for (l = 0; l < nl; ++l) {
         const double *Zl = Wm + l * U;
         for (uu = 0; uu < U; ++uu) {
             double z = 2.0 * d1 * Zl[uu];
-            double *Hr = ws->Hu + uu * U;
+            double *Hr = Hu + uu * U;
             if (z == 0.0) continue;
             for (q = uu; q < U; ++q) Hr[q] += z * Zl[q];
         }
     }
     for (v = 0; v < M; ++v) {
         const double *Yv = Y + 3 * v * U;
-        int lo = YLO(v), hi = YHI(v), k;
+        int lo = P_YLO(v), hi = P_YHI(v), k;
+        if (hi <= lo) continue;
         for (k = 0; k < mf->rank[v]; ++k) {
             const double *f = mf->f[v][k];
             double fy[U], sg = 2.0 * d1 * mf->sign[v][k];
             for (uu = lo; uu < hi; ++uu) fy[uu] = f[0] * Yv[uu] + f[1] * Yv[U + uu] + f[2] * Yv[2 * U + uu];
             for (uu = lo; uu < hi; ++uu) {
                 double y = sg * fy[uu];
-                double *Hr = ws->Hu + uu * U;
+                double *Hr = Hu + uu * U;
                 if (y == 0.0) continue;
                 for (q = uu; q < hi; ++q) Hr[q] -= y * fy[q];
             }
@@ -530,39 +573,32 @@ static double point_terms(eval_ws *ws, const double *x, const double *D, const m
     }
     if (loss != NEC_LOSS_TRIVIAL && d2 != 0.0)
         for (uu = 0; uu < U; ++uu)
-            for (q = uu; q < U; ++q) ws->Hu[uu * U + q] += d2 * gi[uu] * gi[q];
+            for (q = uu; q < U; ++q) Hu[uu * U + q] += d2 * gi[uu] * gi[q];
     return t;
 }
 
-int nec_evaluate(int n, const double *x, const double *D, const double *mask, int loss,
-                 double loss_scale, const double *R, const double *P, double *value,
-                 double *gradient, double *hessian, double *terms)
+void nec_i_point_grammian(const nec_ws *ws, const nec_pattern *pt, const double *x, const double *D,
+                          const double *w, double *aj, double *ak, double *b, double *G)
 {
-    eval_ws *ws = (eval_ws *)malloc(sizeof(eval_ws));
-    double Dsym[9 * M], V[NP * NC], gu[U], F = 0.0, gp = 0.0;
-    metric_factors mf;
-    int i, a, b, want = (gradient != NULL || hessian != NULL);
-    if (!ws) return NEC_ERR_MEMORY;
-    motion_kernels(ws, R, P, NULL, NULL);
-    memset(ws->Hu, 0, sizeof(ws->Hu));
-    memset(ws->s, 0, sizeof(ws->s));
-    for (i = 0; i < M; ++i)
-        for (a = 0; a < 3; ++a)
-            for (b = 0; b < 3; ++b)
-                Dsym[9 * i + 3 * a + b] = 0.5 * (D[9 * i + 3 * a + b] + D[9 * i + 3 * b + a]);
-    factor_metric(Dsym, &mf);
-    for (i = 0; i < n; ++i) {
-        double rho, t = point_terms(ws, x + (size_t)3 * M * i, D, &mf, mask + (size_t)L * i,
-                                    loss, loss_scale, &rho, want);
-        if (terms) terms[i] = t;
-        F += rho;
-    }
-    *value = F;
-    if (!want) { free(ws); return 0; }
+    point_grammian(ws, pt, 0, x, D, w, aj, ak, b, G);
+}
+
+double nec_i_point_terms(nec_ws *ws, const nec_pattern *pt, const double *x, const double *D,
+                         const metric_factors *mf, const double *w, int loss, double scale,
+                         double *rho_out, int want_derivs)
+{
+    return point_terms(ws, pt, 0, x, D, mf, w, loss, scale, rho_out, want_derivs);
+}
+
+int nec_i_finish(const nec_ws *ws, const double *P, double *gradient, double *hessian)
+{
+    double V[NP * NC], gu[U], gp = 0.0;
+    const int ne = 9 * ws->nslots;
+    int i, a, b;
     /* u-gradient, then T^T: omega parts copy, c part = sum_i V_i^T g_{p_i} */
     for (a = 0; a < U; ++a) {
         double s = 0.0;
-        for (i = 0; i < NE; ++i) s += ws->JT[(size_t)i * U + a] * ws->s[i];
+        for (i = 0; i < ne; ++i) s += ws->JT[(size_t)i * U + a] * ws->s[i];
         gu[a] = s;
     }
     sphere_basis(P, V);
@@ -581,9 +617,7 @@ int nec_evaluate(int n, const double *x, const double *D, const double *mask, in
     if (hessian) {
         double *T = (double *)calloc((size_t)U * DD, sizeof(double));
         double *HT = (double *)malloc(sizeof(double) * (size_t)U * DD);
-        if (!T || !HT) { free(T); free(HT); free(ws); return NEC_ERR_MEMORY; }
-        memset(ws->Hc, 0, sizeof(ws->Hc));
-        motion_kernels(ws, R, P, ws->s, ws->Hc);
+        if (!T || !HT) { free(T); free(HT); return NEC_ERR_MEMORY; }
         for (a = 0; a < U; ++a)  /* full symmetric Hu = points (upper) + curvature */
             for (b = a; b < U; ++b) {
                 double h = ws->Hu[a * U + b] + 0.5 * (ws->Hc[a * U + b] + ws->Hc[b * U + a]);
@@ -614,8 +648,39 @@ int nec_evaluate(int n, const double *x, const double *D, const double *mask, in
         free(T);
         free(HT);
     }
-    free(ws);
     return 0;
+}
+
+int nec_evaluate(int n, const double *x, const double *D, const double *mask, int loss,
+                 double loss_scale, const double *R, const double *P, double *value,
+                 double *gradient, double *hessian, double *terms)
+{
+    nec_ws *ws = nec_i_ws_alloc(L);
+    nec_pattern pt;
+    double F = 0.0;
+    metric_factors mf;
+    int i, rc, want = (gradient != NULL || hessian != NULL);
+    if (!ws) return NEC_ERR_MEMORY;
+    full_pattern(&pt);
+    motion_kernels(ws, R, P, NULL, NULL);
+    memset(ws->Hu, 0, sizeof(double) * U * U);
+    memset(ws->s, 0, sizeof(double) * NE);
+    nec_i_factor_metric(D, &mf);
+    for (i = 0; i < n; ++i) {
+        double rho, t = point_terms(ws, &pt, 1, x + (size_t)3 * M * i, D, &mf, mask + (size_t)L * i,
+                                    loss, loss_scale, &rho, want);
+        if (terms) terms[i] = t;
+        F += rho;
+    }
+    *value = F;
+    if (!want) { nec_i_ws_free(ws); return 0; }
+    if (hessian) {
+        memset(ws->Hc, 0, sizeof(double) * U * U);
+        motion_kernels(ws, R, P, ws->s, ws->Hc);
+    }
+    rc = nec_i_finish(ws, P, gradient, hessian);
+    nec_i_ws_free(ws);
+    return rc;
 }
 
 /* ------------------------------------------------------------------ Newton */
@@ -681,15 +746,28 @@ typedef struct {
     double R[9 * (M - 1)], P[NP], F, g[DD], H[DD * DD];
 } nec_point;
 
-static int evaluate_point(int n, const double *x, const double *D, const double *mask,
-                          const nec_options *o, nec_point *pt)
+typedef struct {
+    int n;
+    const double *x, *D, *mask;
+} full_problem;
+
+static int evaluate_full(void *ctx, const nec_options *o, const double *R, const double *P, double *F,
+                         double *g, double *H)
 {
-    return nec_evaluate(n, x, D, mask, o->loss, o->loss_scale, pt->R, pt->P, &pt->F, pt->g,
-                        pt->H, NULL);
+    const full_problem *pb = (const full_problem *)ctx;
+    return nec_evaluate(pb->n, pb->x, pb->D, pb->mask, o->loss, o->loss_scale, R, P, F, g, H, NULL);
 }
 
 int nec_newton(int n, const double *x, const double *D, const double *mask, const double *R0,
                const double *p0, const nec_options *opt, nec_result *out, double *history)
+{
+    full_problem pb;
+    pb.n = n; pb.x = x; pb.D = D; pb.mask = mask;
+    return nec_i_newton(evaluate_full, &pb, R0, p0, opt, out, history);
+}
+
+int nec_i_newton(nec_i_evaluator evaluate, void *ctx, const double *R0, const double *p0,
+                 const nec_options *opt, nec_result *out, double *history)
 {
     nec_options o;
     nec_point *cur = (nec_point *)malloc(sizeof(nec_point));
@@ -708,7 +786,7 @@ int nec_newton(int n, const double *x, const double *D, const double *mask, cons
     }
     memcpy(cur->R, R0, sizeof(cur->R));
     for (i = 0; i < NP; ++i) cur->P[i] = p0[i] / nP;
-    rc = evaluate_point(n, x, D, mask, &o, cur);
+    rc = evaluate(ctx, &o, cur->R, cur->P, &cur->F, cur->g, cur->H);
     if (rc) { free(cur); free(nxt); out->status = rc; return rc; }
     radius = o.initial_radius;
     for (it = 1; it <= o.max_iterations; ++it) {
@@ -749,7 +827,7 @@ int nec_newton(int n, const double *x, const double *D, const double *mask, cons
         }
         pred = -(gp + 0.5 * pHp);
         manifold_exp(cur->R, cur->P, p, nxt->R, nxt->P);
-        rc = evaluate_point(n, x, D, mask, &o, nxt);
+        rc = evaluate(ctx, &o, nxt->R, nxt->P, &nxt->F, nxt->g, nxt->H);
         if (rc) { free(cur); free(nxt); out->status = rc; return rc; }
         actual = cur->F - nxt->F;
         rho = pred > 0.0 ? actual / pred : (actual >= 0.0 ? 1.0 : -1.0);
@@ -801,7 +879,7 @@ int nec_newton(int n, const double *x, const double *D, const double *mask, cons
 /* Reference size of each diagonal entry of G (nec_casadi.constraints.column_scales):
  * |E_l|^2 |x_j|^2 |x_k|^2 (tr D_j + tr D_k) / 2; an entry below 1e-14 of it is a vanished
  * column (a point at an epipole). */
-static void column_scales(const eval_ws *ws, const double *x, const double *D, double *ref)
+static void column_scales(const nec_ws *ws, const double *x, const double *D, double *ref)
 {
     int l, r;
     for (l = 0; l < L; ++l) {
@@ -816,19 +894,19 @@ static void column_scales(const eval_ws *ws, const double *x, const double *D, d
 
 /* lambda_min / lambda_max of the diagonally scaled G restricted to the constraints in w:
  * nec_casadi.constraints._masked_rcond / reciprocal_condition. */
-static double masked_rcond(const double *G, const double *w, const double *ref)
+double nec_i_masked_rcond(const double *G, int nl, const double *w, const double *ref)
 {
     int idx[L], nk = 0, a, b;
     double C[DD * DD], lam[DD], Qw[DD * DD], d[L], rc;
-    for (a = 0; a < L; ++a) if (w[a] != 0.0) idx[nk++] = a;
+    for (a = 0; a < nl; ++a) if (w[a] != 0.0) idx[nk++] = a;
     if (nk == 0) return 0.0;
     for (a = 0; a < nk; ++a) {
-        double g = G[idx[a] * L + idx[a]];
+        double g = G[idx[a] * nl + idx[a]];
         d[a] = sqrt(g > 0.0 ? g : 0.0);
-        if (d[a] <= 1e-300 || g <= 1e-14 * ref[idx[a]]) return 0.0;
+        if (d[a] <= 1e-300 || (ref && g <= 1e-14 * ref[idx[a]])) return 0.0;
     }
     for (a = 0; a < nk; ++a)
-        for (b = 0; b < nk; ++b) C[a * nk + b] = G[idx[a] * L + idx[b]] / d[a] / d[b];
+        for (b = 0; b < nk; ++b) C[a * nk + b] = G[idx[a] * nl + idx[b]] / d[a] / d[b];
     nec_eigh(nk, C, lam, Qw);
     rc = (lam[0] > 0.0 ? lam[0] : 0.0) / (lam[nk - 1] > 1e-300 ? lam[nk - 1] : 1e-300);
     return rc;
@@ -837,19 +915,21 @@ static double masked_rcond(const double *G, const double *w, const double *ref)
 int nec_select_constraints(int n, const double *x, const double *D, const double *R,
                            const double *P, double threshold, double *mask, nec_result *out)
 {
-    eval_ws *ws = (eval_ws *)malloc(sizeof(eval_ws));
+    nec_ws *ws = nec_i_ws_alloc(L);
     unsigned char *singular = (unsigned char *)malloc(n > 0 ? (size_t)n : 1);
     double aj[3 * L], ak[3 * L], b[L], G[L * L], ones[L], ref[L];
     int i, l, nsing = 0, order[L], no = 0, degenerate;
-    if (!ws || !singular) { free(ws); free(singular); return NEC_ERR_MEMORY; }
+    nec_pattern pt;
+    if (!ws || !singular) { nec_i_ws_free(ws); free(singular); return NEC_ERR_MEMORY; }
+    full_pattern(&pt);
     motion_kernels(ws, R, P, NULL, NULL);
     for (l = 0; l < L; ++l) ones[l] = 1.0;
     for (l = 0; l < L; ++l) if (PK(l) == PJ(l) + 1) order[no++] = l;
     for (l = 0; l < L; ++l) if (PK(l) == PJ(l) + 2) order[no++] = l;
     for (i = 0; i < n; ++i) {
-        point_grammian(ws, x + (size_t)3 * M * i, D, ones, aj, ak, b, G);
+        nec_i_point_grammian(ws, &pt, x + (size_t)3 * M * i, D, ones, aj, ak, b, G);
         column_scales(ws, x + (size_t)3 * M * i, D, ref);
-        singular[i] = masked_rcond(G, ones, ref) < threshold;
+        singular[i] = nec_i_masked_rcond(G, L, ones, ref) < threshold;
         nsing += singular[i];
         for (l = 0; l < L; ++l) mask[(size_t)L * i + l] = 1.0;
     }
@@ -865,26 +945,26 @@ int nec_select_constraints(int n, const double *x, const double *D, const double
             out->points_left_out++;
             continue;
         }
-        point_grammian(ws, x + (size_t)3 * M * i, D, ones, aj, ak, b, G);
+        nec_i_point_grammian(ws, &pt, x + (size_t)3 * M * i, D, ones, aj, ak, b, G);
         column_scales(ws, x + (size_t)3 * M * i, D, ref);
         for (l = 0; l < L; ++l) keep[l] = 0.0;
         for (q = 0; q < no; ++q) {
             memcpy(trial, keep, sizeof(keep));
             trial[order[q]] = 1.0;
-            if (masked_rcond(G, trial, ref) >= threshold) { memcpy(keep, trial, sizeof(keep)); ++kept; }
+            if (nec_i_masked_rcond(G, L, trial, ref) >= threshold) { memcpy(keep, trial, sizeof(keep)); ++kept; }
         }
         if (kept == 0) out->points_left_out++; else out->points_reduced++;
         for (l = 0; l < L; ++l) mask[(size_t)L * i + l] = keep[l];
     }
     out->points_used = n - out->points_left_out;
-    free(ws);
+    nec_i_ws_free(ws);
     free(singular);
     return 0;
 }
 
 /* ------------------------------------------------------------------ from pixels */
 
-static int fail(nec_result *out, int code, const char *msg, int view)
+int nec_i_fail(nec_result *out, int code, const char *msg, int view)
 {
     out->status = code;
     if (view >= 0) snprintf(out->message, sizeof(out->message), "%s (view %d)", msg, view + 1);
@@ -893,32 +973,29 @@ static int fail(nec_result *out, int code, const char *msg, int view)
 }
 
 /* K validated as nec_casadi.tracks.check_K; x = K^-1 [u v 1]; D_j = diag(K2^-1 K2^-T, 0). */
-int nec_solve(int n, const double *K, const double *uv, const double *R0, const double *p0,
-              const nec_options *opt, nec_result *out)
+int nec_i_from_pixels(int n, const double *K, const double *uv, const int *visible, const double *R0,
+                      const double *p0, nec_result *out, double *x, double *D, double *Pn)
 {
-    nec_options o;
-    double Kn[9 * M], D[9 * M], *x, *mask, nP = 0.0;
-    int i, j, a, b, rc;
-    memset(out, 0, sizeof(*out));
-    if (opt) o = *opt; else nec_default_options(&o);
-    if (n < 1) return fail(out, NEC_ERR_INPUT, "no points", -1);
+    double Kn[9 * M], nP = 0.0;
+    int i, j, a, b;
+    if (n < 1) return nec_i_fail(out, NEC_ERR_INPUT, "no points", -1);
     for (j = 0; j < M; ++j) {
         const double *Kj = K + 9 * j;
         double det, k22 = Kj[8];
-        if (!all_finite(Kj, 9)) return fail(out, NEC_ERR_CALIBRATION, "K has NaN or infinite entries", j);
+        if (!all_finite(Kj, 9)) return nec_i_fail(out, NEC_ERR_CALIBRATION, "K has NaN or infinite entries", j);
         det = Kj[0] * (Kj[4] * Kj[8] - Kj[5] * Kj[7]) - Kj[1] * (Kj[3] * Kj[8] - Kj[5] * Kj[6])
             + Kj[2] * (Kj[3] * Kj[7] - Kj[4] * Kj[6]);
         if (fabs(k22) < 1e-12 || fabs(det) < 1e-12 * fmax(1.0, fabs(Kj[0] * Kj[4])))
-            return fail(out, NEC_ERR_CALIBRATION, "K is singular", j);
+            return nec_i_fail(out, NEC_ERR_CALIBRATION, "K is singular", j);
         for (i = 0; i < 9; ++i) Kn[9 * j + i] = Kj[i] / k22;
         if (fabs(Kn[9 * j + 3]) > 1e-9 || fabs(Kn[9 * j + 6]) > 1e-9 || fabs(Kn[9 * j + 7]) > 1e-9)
-            return fail(out, NEC_ERR_CALIBRATION, "K is not upper triangular", j);
+            return nec_i_fail(out, NEC_ERR_CALIBRATION, "K is not upper triangular", j);
     }
     for (i = 0; i < M - 1; ++i) {
         const double *Ri = R0 + 9 * i;
         double dev = 0.0, det;
         if (!all_finite(Ri, 9) || !all_finite(p0 + 3 * i, 3))
-            return fail(out, NEC_ERR_INPUT, "initial motion has NaN or infinite entries", i);
+            return nec_i_fail(out, NEC_ERR_INPUT, "initial motion has NaN or infinite entries", i);
         for (a = 0; a < 3; ++a)
             for (b = 0; b < 3; ++b) {
                 double s = 0.0;
@@ -929,15 +1006,14 @@ int nec_solve(int n, const double *K, const double *uv, const double *R0, const 
         det = Ri[0] * (Ri[4] * Ri[8] - Ri[5] * Ri[7]) - Ri[1] * (Ri[3] * Ri[8] - Ri[5] * Ri[6])
             + Ri[2] * (Ri[3] * Ri[7] - Ri[4] * Ri[6]);
         if (dev > 1e-6 || det < 0.0)
-            return fail(out, NEC_ERR_INPUT, "initial rotation is not a rotation matrix", i);
+            return nec_i_fail(out, NEC_ERR_INPUT, "initial rotation is not a rotation matrix", i);
         for (a = 0; a < 3; ++a) nP += p0[3 * i + a] * p0[3 * i + a];
     }
-    if (!(nP > 0.0)) return fail(out, NEC_ERR_INPUT, "initial motion has zero translation", -1);
-    if (!all_finite(uv, 2 * M * n))
-        return fail(out, NEC_ERR_INPUT, "pixel coordinates have NaN or infinite entries", -1);
-    x = (double *)malloc(sizeof(double) * (size_t)3 * M * n);
-    mask = (double *)malloc(sizeof(double) * (size_t)L * n);
-    if (!x || !mask) { free(x); free(mask); return fail(out, NEC_ERR_MEMORY, "out of memory", -1); }
+    if (!(nP > 0.0)) return nec_i_fail(out, NEC_ERR_INPUT, "initial motion has zero translation", -1);
+    for (i = 0; i < n; ++i)
+        for (j = 0; j < M; ++j)
+            if ((!visible || visible[(size_t)M * i + j]) && !all_finite(uv + (size_t)2 * M * i + 2 * j, 2))
+                return nec_i_fail(out, NEC_ERR_INPUT, "pixel coordinates have NaN or infinite entries", -1);
     for (j = 0; j < M; ++j) {
         const double *k = Kn + 9 * j;
         double fx = k[0], s = k[1], fy = k[4];
@@ -948,26 +1024,45 @@ int nec_solve(int n, const double *K, const double *uv, const double *R0, const 
         D[9 * j + 1] = D[9 * j + 3] = i01 * i11;
         D[9 * j + 4] = i11 * i11;
         for (i = 0; i < n; ++i) {
-            double u = uv[(size_t)2 * M * i + 2 * j], v = uv[(size_t)2 * M * i + 2 * j + 1];
-            double y1 = (v - k[5]) / fy, y0 = (u - k[2] - s * y1) / fx;
-            x[(size_t)3 * M * i + 3 * j] = y0;
-            x[(size_t)3 * M * i + 3 * j + 1] = y1;
-            x[(size_t)3 * M * i + 3 * j + 2] = 1.0;
+            double *xi = x + (size_t)3 * M * i + 3 * j;
+            if (visible && !visible[(size_t)M * i + j]) { xi[0] = xi[1] = xi[2] = 0.0; continue; }
+            {
+                double u = uv[(size_t)2 * M * i + 2 * j], v = uv[(size_t)2 * M * i + 2 * j + 1];
+                double y1 = (v - k[5]) / fy, y0 = (u - k[2] - s * y1) / fx;
+                xi[0] = y0;
+                xi[1] = y1;
+                xi[2] = 1.0;
+            }
         }
     }
-    {
-        double P[NP];
-        for (i = 0; i < NP; ++i) P[i] = p0[i] / sqrt(nP);
-        rc = nec_select_constraints(n, x, D, R0, P, o.grammian_threshold, mask, out);
-    }
+    for (i = 0; i < NP; ++i) Pn[i] = p0[i] / sqrt(nP);
+    return 0;
+}
+
+int nec_solve(int n, const double *K, const double *uv, const double *R0, const double *p0,
+              const nec_options *opt, nec_result *out)
+{
+    nec_options o;
+    double D[9 * M], *x, *mask, P[NP];
+    int rc;
+    memset(out, 0, sizeof(*out));
+    if (opt) o = *opt; else nec_default_options(&o);
+    if (n < 1) return nec_i_fail(out, NEC_ERR_INPUT, "no points", -1);
+    x = (double *)malloc(sizeof(double) * (size_t)3 * M * n);
+    mask = (double *)malloc(sizeof(double) * (size_t)L * n);
+    if (!x || !mask) { free(x); free(mask); return nec_i_fail(out, NEC_ERR_MEMORY, "out of memory", -1); }
+    rc = nec_i_from_pixels(n, K, uv, NULL, R0, p0, out, x, D, P);
     if (rc == 0) {
-        nec_result sel = *out;
-        rc = nec_newton(n, x, D, mask, R0, p0, &o, out, NULL);
-        out->points_used = sel.points_used;
-        out->points_left_out = sel.points_left_out;
-        out->points_reduced = sel.points_reduced;
-        out->degenerate_configuration = sel.degenerate_configuration;
-    } else fail(out, rc, "out of memory", -1);
+        rc = nec_select_constraints(n, x, D, R0, P, o.grammian_threshold, mask, out);
+        if (rc == 0) {
+            nec_result sel = *out;
+            rc = nec_newton(n, x, D, mask, R0, p0, &o, out, NULL);
+            out->points_used = sel.points_used;
+            out->points_left_out = sel.points_left_out;
+            out->points_reduced = sel.points_reduced;
+            out->degenerate_configuration = sel.degenerate_configuration;
+        } else nec_i_fail(out, rc, "out of memory", -1);
+    }
     free(x);
     free(mask);
     return rc;

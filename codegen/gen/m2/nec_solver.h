@@ -129,6 +129,58 @@ int nec_newton(int n, const double *x, const double *D, const double *mask, cons
 int nec_select_constraints(int n, const double *x, const double *D, const double *R,
                            const double *P, double threshold, double *mask, nec_result *out);
 
+/*
+ * Missing observations (nec_casadi.visibility, nec_casadi.partial).
+ *
+ * visible: n * NEC_M ints, visible[i * NEC_M + j] != 0 when view j sees point i.
+ * A point seen in views v_0 < ... < v_{r-1} with r >= 2 uses (4.4) on that visible
+ * sub-sequence: the pairs (v_a, v_{a+1}) and (v_a, v_{a+2}), 2r-3 constraints, in the
+ * order of nec_casadi.constraints.constraint_pairs(r) (l = 2a: (v_a, v_{a+1}),
+ * l = 2a+1: (v_a, v_{a+2})).  mask: n * NEC_L doubles; point i uses its first 2r_i-3
+ * entries in that order (the rows of PatternGroup.mask), the rest are ignored.
+ * Points with r < 2 contribute nothing (their term is 0).  The entries of x (and uv)
+ * at unseen views are never read.  E_jk of a pair that skips views is composed
+ * exactly from the consecutive motions: E_jk = R_kj^T hat(p_kj), R_kj = R_{k-1}...R_j.
+ * With every point seen in every view these equal the functions above.
+ */
+
+/* As nec_evaluate, for points with missing observations (see above). */
+int nec_evaluate_partial(int n, const double *x, const double *D, const int *visible,
+                         const double *mask, int loss, double loss_scale, const double *R,
+                         const double *P, double *value, double *gradient, double *hessian,
+                         double *terms);
+
+/* As nec_newton, for points with missing observations. */
+int nec_newton_partial(int n, const double *x, const double *D, const int *visible,
+                       const double *mask, const double *R0, const double *p0,
+                       const nec_options *opt, nec_result *out, double *history);
+
+/* Per-point masks at a motion, as nec_casadi.visibility.select_partial: a point whose
+ * Grammian over its 2r-3 constraints has reciprocal condition (diagonally scaled, no
+ * column-scale test) below threshold keeps, when reduce != 0, a greedy independent
+ * subset (consecutive visible pairs first, then next-but-one), else it is left out.
+ * out->points_left_out counts those left out and the points seen in fewer than 2
+ * views; degenerate_configuration is set when at least half the points with r >= 2
+ * are singular.  Returns 0 or NEC_ERR_MEMORY. */
+int nec_select_constraints_partial(int n, const double *x, const double *D, const int *visible,
+                                   const double *R, const double *P, double threshold, int reduce,
+                                   double *mask, nec_result *out);
+
+/* As nec_solve, from pixels with missing observations: uv entries of unseen views are
+ * ignored (may be NaN), seen ones must be finite.  Masks by
+ * nec_select_constraints_partial (reduce = 1).  Points seen in fewer than 2 views are
+ * counted in points_left_out; it is an input error when no point is seen twice. */
+int nec_solve_partial(int n, const double *K, const double *uv, const int *visible,
+                      const double *R0, const double *p0, const nec_options *opt, nec_result *out);
+
+/* The essential matrix E_jk (0 <= j < k < NEC_M) of arbitrary span at (R, P), composed
+ * as above: e (9, column-major), J (9 x 6(k-j), J[a + 9 b]) in the local coordinates
+ * z = (omega_j, dp_j, ..., omega_{k-1}, dp_{k-1}) (the u columns [6j, 6k)), and, when
+ * s (9) is given, H = Hessian of s^T e in z (6(k-j) squared, H[a + 6(k-j) b]).
+ * Returns 0, NEC_ERR_INPUT or NEC_ERR_MEMORY. */
+int nec_essential_jets(int j, int k, const double *R, const double *P, const double *s, double *e,
+                       double *J, double *H);
+
 /* Symmetric eigen-decomposition (cyclic Jacobi): ascending lam, Q row-major with
  * eigenvectors as columns.  A is dim x dim row-major, dim <= NEC_D. */
 void nec_eigh(int dim, const double *A, double *lam, double *Q);

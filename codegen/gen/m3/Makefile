@@ -9,15 +9,18 @@ CFLAGS ?= -O3
 CFLAGS += -std=c99 -Wall
 AR ?= ar
 
-OBJ = nec_solver.o nec_kernels.o
+OBJ = nec_solver.o nec_partial.o nec_kernels.o
 
 all: libnec.a nec_solve
 
 nec_kernels.o: nec_kernels.c nec_kernels.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_kernels.c -o $@
 
-nec_solver.o: nec_solver.c nec_solver.h nec_kernels.h nec_config.h
+nec_solver.o: nec_solver.c nec_solver.h nec_internal.h nec_kernels.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_solver.c -o $@
+
+nec_partial.o: nec_partial.c nec_solver.h nec_internal.h nec_kernels.h nec_config.h
+	$(CC) $(CFLAGS) -c nec_partial.c -o $@
 
 libnec.a: $(OBJ)
 	$(AR) rcs $@ $(OBJ)

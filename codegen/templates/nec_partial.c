@@ -1,0 +1,453 @@
+/*
+ * nec_partial.c: F_n with missing observations (nec_casadi.visibility), in C99.
+ *
+ * A point seen in views v_0 < ... < v_{r-1} (r >= 2) uses (4.4) on its visible
+ * sub-sequence: pairs (v_a, v_{a+1}) and (v_a, v_{a+2}), 2r-3 constraints, in the
+ * order of nec_casadi.constraints.constraint_pairs(r).  The per-point code is the
+ * one of nec_solver.c (nec_i_point_terms) on that run-time pair list; each distinct
+ * pair (j, k) used by some point has one workspace slot holding E_jk, its Jacobian
+ * in u and, for the Hessian, its curvature.
+ *
+ * E_jk = R_kj^T hat(p_kj) with R_kj = R_{k-1} ... R_j, p_kj = R_{k-1} p_{k-1,j} + p_{k-1}
+ * (4.2).  Spans k - j = 1, 2 use the CasADi kernels (essential_jets_4_2 / _5_14,
+ * essential_curvature_4_2 / _5_14).  Longer spans compose second-order jets of the
+ * factors R_i(z) = R_i (I + W + W^2/2), p_i(z) = p_i + dp_i by the product rule
+ * (composed_jets below): exact e, Jacobian and Hessian of s^T e in the u columns
+ * [6j, 6k).  The code size does not depend on the span (CasADi kernels per span grow
+ * to about 1 MB and 35 s of gcc -O3 at span 9; docs/codegen.md).
+ *
+ * References: paper eq. 4.2, 4.4, 4.14, 4.18, 5.10, 5.14, 5.15.
+ */
+#include "nec_internal.h"
+#include "nec_kernels.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* ------------------------------------------------------------------ composed jets */
+
+/* hat(e_c), row-major */
+static void hat_basis(int c, double *G)
+{
+    int i;
+    for (i = 0; i < 9; ++i) G[i] = 0.0;
+    if (c == 0) { G[5] = -1.0; G[7] = 1.0; }
+    else if (c == 1) { G[2] = 1.0; G[6] = -1.0; }
+    else { G[1] = -1.0; G[3] = 1.0; }
+}
+
+static void mul3(const double *A, const double *B, double *C)
+{
+    int i, j, k;
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) {
+            double s = 0.0;
+            for (k = 0; k < 3; ++k) s += A[3 * i + k] * B[3 * k + j];
+            C[3 * i + j] = s;
+        }
+}
+
+/* Local jets of R_i(omega) = R_i (I + W + W^2/2) at 0: Fg[c] = R_i hat(e_c),
+ * Fh[c][d] = R_i (hat(e_c) hat(e_d) + hat(e_d) hat(e_c)) / 2 (all row-major). */
+static void factor_jets(const double *Ri, double Fg[3][9], double Fh[3][3][9])
+{
+    double G[3][9], GG[9], GH[9], S[9];
+    int c, d, i;
+    for (c = 0; c < 3; ++c) { hat_basis(c, G[c]); mul3(Ri, G[c], Fg[c]); }
+    for (c = 0; c < 3; ++c)
+        for (d = 0; d < 3; ++d) {
+            mul3(G[c], G[d], GG);
+            mul3(G[d], G[c], GH);
+            for (i = 0; i < 9; ++i) S[i] = 0.5 * (GG[i] + GH[i]);
+            mul3(Ri, S, Fh[c][d]);
+        }
+}
+
+/* A jet over N coordinates: v, g[N], h[N*N] (row-major), stored contiguously. */
+#define JET(base, q, N) ((base) + (size_t)(q) * (1 + (N) + (size_t)(N) * (N)))
+
+/*
+ * The composed E_jk of span = k - j >= 1 from R (row-major, per motion) and P:
+ * e (9, column-major), J (9 x 6 span, J[a + 9 b]) and, with s, H = Hessian of
+ * s^T e in the local coordinates z = (omega_j, dp_j, ..., omega_{k-1}, dp_{k-1})
+ * (6 span x 6 span, H[a + N b]).  work: 24 jets of N = 6 span.  Returns 0.
+ */
+static void composed_jets(int j, int k, const double *R, const double *P, const double *s, double *e,
+                          double *J, double *H, double *work)
+{
+    const int N = 6 * (k - j), NN = N * N;
+    const int want_h = s != NULL;
+    double *X = work, *Y = JET(work, 12, N), Fg[3][9], Fh[3][3][9];
+    int t, q, a, b, c, u, w;
+    /* X: entries 0..8 R (row-major), 9..11 p; start at motion j with coordinates [0, 6) */
+    memset(X, 0, sizeof(double) * 12 * (1 + N + (size_t)NN));
+    factor_jets(R + 9 * j, Fg, Fh);
+    for (q = 0; q < 9; ++q) {
+        double *x = JET(X, q, N);
+        x[0] = R[9 * j + q];
+        for (c = 0; c < 3; ++c) x[1 + c] = Fg[c][q];
+        if (want_h)
+            for (c = 0; c < 3; ++c)
+                for (a = 0; a < 3; ++a) x[1 + N + c * N + a] = Fh[c][a][q];
+    }
+    for (q = 0; q < 3; ++q) {
+        double *x = JET(X, 9 + q, N);
+        x[0] = P[3 * j + q];
+        x[1 + 3 + q] = 1.0;
+    }
+    /* (R, p) <- (F R, F p + q) with F = R_i(omega_i), q = p_i + dp_i on coordinates [off, off + 6) */
+    for (t = 1; t < k - j; ++t) {
+        const int i = j + t, off = 6 * t;
+        const double *Ri = R + 9 * i;
+        double *tmp;
+        factor_jets(Ri, Fg, Fh);
+        memset(Y, 0, sizeof(double) * 12 * (1 + N + (size_t)NN));
+        for (q = 0; q < 12; ++q) {
+            /* output row a, column b of R (q < 9), or entry a of p (q >= 9) */
+            int isp = q >= 9, ra = isp ? q - 9 : q / 3, cb = isp ? 0 : q % 3;
+            double *y = JET(Y, q, N);
+            for (c = 0; c < 3; ++c) {
+                const double *x = JET(X, isp ? 9 + c : 3 * c + cb, N);
+                double fv = Ri[3 * ra + c], fg[3], fh[3][3];
+                int d;
+                for (d = 0; d < 3; ++d) fg[d] = Fg[d][3 * ra + c];
+                for (d = 0; d < 3; ++d)
+                    for (a = 0; a < 3; ++a) fh[d][a] = Fh[d][a][3 * ra + c];
+                y[0] += fv * x[0];
+                for (u = 0; u < off; ++u) y[1 + u] += fv * x[1 + u];
+                for (d = 0; d < 3; ++d) y[1 + off + d] += fg[d] * x[0];
+                if (!want_h) continue;
+                for (u = 0; u < off; ++u) {
+                    const double *xr = x + 1 + N + (size_t)u * N;
+                    double *yr = y + 1 + N + (size_t)u * N;
+                    for (w = 0; w < off; ++w) yr[w] += fv * xr[w];
+                    for (d = 0; d < 3; ++d) {
+                        double cross = fg[d] * x[1 + u];
+                        yr[off + d] += cross;
+                        y[1 + N + (size_t)(off + d) * N + u] += cross;
+                    }
+                }
+                for (d = 0; d < 3; ++d)
+                    for (a = 0; a < 3; ++a) y[1 + N + (size_t)(off + d) * N + off + a] += fh[d][a] * x[0];
+            }
+            if (isp) { y[0] += P[3 * i + ra]; y[1 + off + 3 + ra] += 1.0; }
+        }
+        tmp = X; X = Y; Y = tmp;
+    }
+    /* E_ab = sum_c R_ca hat(p)_cb, hat(p)_cb = sum_d hp[c][b][d] p_d */
+    {
+        static const double hp[3][3][3] = {{{0, 0, 0}, {0, 0, -1}, {0, 1, 0}},
+                                           {{0, 0, 1}, {0, 0, 0}, {-1, 0, 0}},
+                                           {{0, -1, 0}, {1, 0, 0}, {0, 0, 0}}};
+        for (a = 0; a < 3; ++a)
+            for (b = 0; b < 3; ++b) {
+                double v = 0.0;
+                for (u = 0; u < N; ++u) J[a + 3 * b + 9 * u] = 0.0;
+                for (c = 0; c < 3; ++c) {
+                    const double *rc = JET(X, 3 * c + a, N);
+                    int d;
+                    for (d = 0; d < 3; ++d) {
+                        const double *pd = JET(X, 9 + d, N);
+                        double h = hp[c][b][d];
+                        if (h == 0.0) continue;
+                        v += h * rc[0] * pd[0];
+                        for (u = 0; u < N; ++u) J[a + 3 * b + 9 * u] += h * (rc[1 + u] * pd[0] + rc[0] * pd[1 + u]);
+                    }
+                }
+                e[a + 3 * b] = v;
+            }
+        if (!want_h) return;
+        /* s^T e = sum_{c,a} R_ca T_ca, T_ca = sum_{b,d} s_ab hp[c][b][d] p_d (linear in p) */
+        for (u = 0; u < NN; ++u) H[u] = 0.0;
+        for (c = 0; c < 3; ++c)
+            for (a = 0; a < 3; ++a) {
+                const double *rc = JET(X, 3 * c + a, N);
+                double coef[3] = {0.0, 0.0, 0.0}, tv = 0.0;
+                int d;
+                for (b = 0; b < 3; ++b)
+                    for (d = 0; d < 3; ++d) coef[d] += s[a + 3 * b] * hp[c][b][d];
+                for (d = 0; d < 3; ++d) tv += coef[d] * JET(X, 9 + d, N)[0];
+                for (u = 0; u < N; ++u) {
+                    double tg_u = 0.0;
+                    for (d = 0; d < 3; ++d) tg_u += coef[d] * JET(X, 9 + d, N)[1 + u];
+                    for (w = 0; w < N; ++w) {
+                        double th = 0.0, tg_w = 0.0;
+                        for (d = 0; d < 3; ++d) {
+                            const double *pd = JET(X, 9 + d, N);
+                            th += coef[d] * pd[1 + N + (size_t)u * N + w];
+                            tg_w += coef[d] * pd[1 + w];
+                        }
+                        H[u + N * w] += rc[1 + N + (size_t)u * N + w] * tv + rc[0] * th
+                                      + rc[1 + u] * tg_w + tg_u * rc[1 + w];
+                    }
+                }
+            }
+    }
+}
+
+int nec_essential_jets(int j, int k, const double *R, const double *P, const double *s, double *e,
+                       double *J, double *H)
+{
+    int N = 6 * (k - j);
+    double *work;
+    if (j < 0 || k <= j || k >= M) return NEC_ERR_INPUT;
+    work = (double *)malloc(sizeof(double) * 24 * (1 + N + (size_t)N * N));
+    if (!work) return NEC_ERR_MEMORY;
+    composed_jets(j, k, R, P, s, e, J, H, work);
+    free(work);
+    return 0;
+}
+
+/* ------------------------------------------------------------------ pair table */
+
+typedef struct {
+    int np;                  /* distinct pairs used (slots) */
+    int j[M * M], k[M * M];  /* slot -> pair */
+    int slot[M * M];         /* j * M + k -> slot, or -1 */
+    int maxspan;
+} pair_table;
+
+/* A point's pattern: (4.4) on its visible sub-sequence (constraint_pairs(r) order). */
+static void point_pattern(const int *vis, const pair_table *tab, nec_pattern *pt)
+{
+    int v[M], r = 0, a, l = 0;
+    for (a = 0; a < M; ++a) if (vis[a]) v[r++] = a;
+    pt->nl = 0;
+    if (r < 2) { nec_i_pattern_ranges(pt); return; }
+    for (a = 0; a + 1 < r; ++a) {
+        pt->j[l] = v[a]; pt->k[l] = v[a + 1]; ++l;
+        if (a + 2 < r) { pt->j[l] = v[a]; pt->k[l] = v[a + 2]; ++l; }
+    }
+    pt->nl = l;
+    for (l = 0; l < pt->nl; ++l) pt->slot[l] = tab ? tab->slot[pt->j[l] * M + pt->k[l]] : -1;
+    nec_i_pattern_ranges(pt);
+}
+
+static void build_table(int n, const int *visible, pair_table *tab)
+{
+    nec_pattern pt;
+    int i, l, a, b;
+    for (a = 0; a < M * M; ++a) tab->slot[a] = 0;
+    for (i = 0; i < n; ++i) {
+        point_pattern(visible + (size_t)M * i, NULL, &pt);
+        for (l = 0; l < pt.nl; ++l) tab->slot[pt.j[l] * M + pt.k[l]] = 1;
+    }
+    tab->np = 0;
+    tab->maxspan = 0;
+    for (a = 0; a < M; ++a)
+        for (b = 0; b < M; ++b) {
+            if (!tab->slot[a * M + b]) { tab->slot[a * M + b] = -1; continue; }
+            tab->slot[a * M + b] = tab->np;
+            tab->j[tab->np] = a; tab->k[tab->np] = b;
+            if (b - a > tab->maxspan) tab->maxspan = b - a;
+            tab->np++;
+        }
+}
+
+/* e, JT or (with s) Hc += curvature for every slot of the table. */
+static int pair_kernels(nec_ws *ws, const pair_table *tab, const double *R, const double *P, const double *s,
+                        double *Hc)
+{
+    const double *arg[NEC_KERNEL_SZ_ARG + 1];
+    double *res[NEC_KERNEL_SZ_RES + 1];
+    casadi_int iw[NEC_KERNEL_SZ_IW + 1];
+    double w[NEC_KERNEL_SZ_W + 1], Rk[9 * (M - 1)], *J, *H, *work = NULL;
+    int i, sl, a, b, Nmax = 6 * (tab->maxspan > 2 ? tab->maxspan : 2);
+    J = (double *)malloc(sizeof(double) * ((size_t)9 * Nmax + (size_t)Nmax * Nmax));
+    if (!J) return NEC_ERR_MEMORY;
+    H = J + 9 * Nmax;
+    if (tab->maxspan > 2) {
+        work = (double *)malloc(sizeof(double) * 24 * (1 + Nmax + (size_t)Nmax * Nmax));
+        if (!work) { free(J); return NEC_ERR_MEMORY; }
+    }
+    for (i = 0; i < M - 1; ++i) nec_i_colmajor3(R + 9 * i, Rk + 9 * i);
+    if (!s) memset(ws->JT, 0, sizeof(double) * 9 * (size_t)ws->nslots * U);
+    for (sl = 0; sl < tab->np; ++sl) {
+        int j = tab->j[sl], span = tab->k[sl] - j, nz = 6 * span;
+        if (span <= 2) {
+            arg[0] = Rk + 9 * j; arg[1] = P + 3 * j;
+            arg[2] = Rk + 9 * (j + 1); arg[3] = P + 3 * (j + 1);
+        }
+        if (!s) {
+            if (span == 2) { res[0] = ws->e + 9 * sl; res[1] = J; essential_jets_5_14(arg, res, iw, w, 0); }
+            else if (span == 1) { res[0] = ws->e + 9 * sl; res[1] = J; essential_jets_4_2(arg, res, iw, w, 0); }
+            else composed_jets(j, tab->k[sl], R, P, NULL, ws->e + 9 * sl, J, NULL, work);
+            for (a = 0; a < 9; ++a)
+                for (b = 0; b < nz; ++b) ws->JT[(size_t)(9 * sl + a) * U + 6 * j + b] = J[a + 9 * b];
+        } else {
+            if (span <= 2) {
+                arg[span == 2 ? 4 : 2] = s + 9 * sl;
+                res[0] = H;
+                if (span == 2) essential_curvature_5_14(arg, res, iw, w, 0);
+                else essential_curvature_4_2(arg, res, iw, w, 0);
+            } else {
+                double e[9];
+                composed_jets(j, tab->k[sl], R, P, s + 9 * sl, e, J, H, work);
+            }
+            for (a = 0; a < nz; ++a)
+                for (b = 0; b < nz; ++b) Hc[(6 * j + a) * U + 6 * j + b] += H[a + nz * b];
+        }
+    }
+    free(work);
+    free(J);
+    return 0;
+}
+
+/* ------------------------------------------------------------------ F_n */
+
+int nec_evaluate_partial(int n, const double *x, const double *D, const int *visible, const double *mask,
+                         int loss, double loss_scale, const double *R, const double *P, double *value,
+                         double *gradient, double *hessian, double *terms)
+{
+    pair_table *tab = (pair_table *)malloc(sizeof(pair_table));
+    nec_ws *ws = NULL;
+    nec_pattern pt;
+    metric_factors mf;
+    double F = 0.0;
+    int i, rc = 0, want = (gradient != NULL || hessian != NULL);
+    if (!tab) return NEC_ERR_MEMORY;
+    build_table(n, visible, tab);
+    ws = nec_i_ws_alloc(tab->np);
+    if (!ws) { free(tab); return NEC_ERR_MEMORY; }
+    rc = pair_kernels(ws, tab, R, P, NULL, NULL);
+    if (rc) goto done;
+    memset(ws->Hu, 0, sizeof(double) * U * U);
+    memset(ws->s, 0, sizeof(double) * 9 * (size_t)(tab->np > 0 ? tab->np : 1));
+    nec_i_factor_metric(D, &mf);
+    for (i = 0; i < n; ++i) {
+        double rho = 0.0, t = 0.0;
+        point_pattern(visible + (size_t)M * i, tab, &pt);
+        if (pt.nl > 0)
+            t = nec_i_point_terms(ws, &pt, x + (size_t)3 * M * i, D, &mf, mask + (size_t)L * i, loss,
+                                  loss_scale, &rho, want);
+        if (terms) terms[i] = t;
+        F += rho;
+    }
+    *value = F;
+    if (!want) goto done;
+    if (hessian) {
+        memset(ws->Hc, 0, sizeof(double) * U * U);
+        rc = pair_kernels(ws, tab, R, P, ws->s, ws->Hc);
+        if (rc) goto done;
+    }
+    rc = nec_i_finish(ws, P, gradient, hessian);
+done:
+    nec_i_ws_free(ws);
+    free(tab);
+    return rc;
+}
+
+typedef struct {
+    int n;
+    const double *x, *D, *mask;
+    const int *visible;
+} partial_problem;
+
+static int evaluate_partial(void *ctx, const nec_options *o, const double *R, const double *P, double *F,
+                            double *g, double *H)
+{
+    const partial_problem *pb = (const partial_problem *)ctx;
+    return nec_evaluate_partial(pb->n, pb->x, pb->D, pb->visible, pb->mask, o->loss, o->loss_scale, R, P,
+                                F, g, H, NULL);
+}
+
+int nec_newton_partial(int n, const double *x, const double *D, const int *visible, const double *mask,
+                       const double *R0, const double *p0, const nec_options *opt, nec_result *out,
+                       double *history)
+{
+    partial_problem pb;
+    pb.n = n; pb.x = x; pb.D = D; pb.visible = visible; pb.mask = mask;
+    return nec_i_newton(evaluate_partial, &pb, R0, p0, opt, out, history);
+}
+
+/* ------------------------------------------------------------------ selection */
+
+int nec_select_constraints_partial(int n, const double *x, const double *D, const int *visible,
+                                   const double *R, const double *P, double threshold, int reduce,
+                                   double *mask, nec_result *out)
+{
+    pair_table *tab = (pair_table *)malloc(sizeof(pair_table));
+    nec_ws *ws = NULL;
+    nec_pattern pt;
+    double aj[3 * L], ak[3 * L], b[L], G[L * L], ones[L];
+    int i, l, rc, nsing = 0, nall = 0, order[L];
+    if (!tab) return NEC_ERR_MEMORY;
+    build_table(n, visible, tab);
+    ws = nec_i_ws_alloc(tab->np);
+    if (!ws) { free(tab); return NEC_ERR_MEMORY; }
+    rc = pair_kernels(ws, tab, R, P, NULL, NULL);
+    if (rc) { nec_i_ws_free(ws); free(tab); return rc; }
+    for (l = 0; l < L; ++l) ones[l] = 1.0;
+    out->points_used = out->points_left_out = out->points_reduced = 0;
+    for (i = 0; i < n; ++i) {
+        double *mi = mask + (size_t)L * i;
+        int nl, no = 0;
+        point_pattern(visible + (size_t)M * i, tab, &pt);
+        nl = pt.nl;
+        for (l = 0; l < L; ++l) mi[l] = l < nl ? 1.0 : 0.0;
+        if (nl == 0) { out->points_left_out++; continue; }
+        ++nall;
+        /* visibility.select_partial: reciprocal condition without column scales */
+        nec_i_point_grammian(ws, &pt, x + (size_t)3 * M * i, D, ones, aj, ak, b, G);
+        if (nec_i_masked_rcond(G, nl, ones, NULL) >= threshold) { out->points_used++; continue; }
+        ++nsing;
+        for (l = 0; l < nl; ++l) mi[l] = 0.0;
+        if (reduce) {  /* greedy: consecutive visible pairs (even l) first, then next-but-one */
+            double trial[L];
+            int q;
+            for (l = 0; l < nl; l += 2) order[no++] = l;
+            for (l = 1; l < nl; l += 2) order[no++] = l;
+            for (q = 0; q < no; ++q) {
+                memcpy(trial, mi, sizeof(double) * nl);
+                trial[order[q]] = 1.0;
+                if (nec_i_masked_rcond(G, nl, trial, NULL) >= threshold) memcpy(mi, trial, sizeof(double) * nl);
+            }
+        }
+        for (l = 0; l < nl && mi[l] == 0.0; ++l) {}
+        if (l < nl) { out->points_reduced++; out->points_used++; }
+        else out->points_left_out++;
+    }
+    out->degenerate_configuration = nall > 0 && 2 * nsing >= nall;
+    nec_i_ws_free(ws);
+    free(tab);
+    return 0;
+}
+
+/* ------------------------------------------------------------------ from pixels */
+
+int nec_solve_partial(int n, const double *K, const double *uv, const int *visible, const double *R0,
+                      const double *p0, const nec_options *opt, nec_result *out)
+{
+    nec_options o;
+    double D[9 * M], *x, *mask, P[NP];
+    int i, j, rc, usable = 0;
+    memset(out, 0, sizeof(*out));
+    if (opt) o = *opt; else nec_default_options(&o);
+    if (n < 1) return nec_i_fail(out, NEC_ERR_INPUT, "no points", -1);
+    for (i = 0; i < n; ++i) {
+        int r = 0;
+        for (j = 0; j < M; ++j) r += visible[(size_t)M * i + j] != 0;
+        usable += r >= 2;
+    }
+    if (usable == 0) return nec_i_fail(out, NEC_ERR_INPUT, "no point is seen in two or more views", -1);
+    x = (double *)malloc(sizeof(double) * (size_t)3 * M * n);
+    mask = (double *)malloc(sizeof(double) * (size_t)L * n);
+    if (!x || !mask) { free(x); free(mask); return nec_i_fail(out, NEC_ERR_MEMORY, "out of memory", -1); }
+    rc = nec_i_from_pixels(n, K, uv, visible, R0, p0, out, x, D, P);
+    if (rc == 0) {
+        rc = nec_select_constraints_partial(n, x, D, visible, R0, P, o.grammian_threshold, 1, mask, out);
+        if (rc == 0) {
+            nec_result sel = *out;
+            rc = nec_newton_partial(n, x, D, visible, mask, R0, p0, &o, out, NULL);
+            out->points_used = sel.points_used;
+            out->points_left_out = sel.points_left_out;
+            out->points_reduced = sel.points_reduced;
+            out->degenerate_configuration = sel.degenerate_configuration;
+        } else nec_i_fail(out, rc, "out of memory", -1);
+    }
+    free(x);
+    free(mask);
+    return rc;
+}
