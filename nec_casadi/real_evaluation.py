@@ -1,7 +1,7 @@
 """Evaluations on the shared real data (docs/real_images.md quotes this output).
 
     python -m nec_casadi.real_evaluation            # everything (a few minutes)
-    python -m nec_casadi.real_evaluation --only gt  # one part: gt, images, temple, calib, time
+    python -m nec_casadi.real_evaluation --only gt  # one part: gt, matching, images, temple, calib, time
 
 Prints Markdown tables in the format of the paper's Tables 7.1-7.4: per pair of
 consecutive frames the rotation and translation errors (degrees) and per pair
@@ -23,7 +23,7 @@ import numpy as np
 from .datasets import data_dir, truth_for_images, vgg_image_paths, vgg_model_house
 from .errors import NecError
 from .partial import estimate_motion_partial
-from .pipeline import solve
+from .pipeline import GRAMMIAN_THRESHOLD, solve
 from .tracking import track_images
 from .tracks import Tracks
 
@@ -47,8 +47,11 @@ def gt_tables() -> list[str]:
         tr = vgg_model_house(views=views)
         obs = int(tr.visible.sum())
         name = "-".join(str(v) for v in views) if len(views) < 10 else "0-9 (all 10)"
-        plain = estimate_motion_partial(tr)
-        out.append(_row(f"{name}, plain F_n", plain, f"{tr.n} ({obs} obs.)"))
+        if len(views) == 10:  # the default Grammian rule of estimate_motion_partial (1e-9)
+            plain = estimate_motion_partial(tr)
+            out.append(_row(f"{name}, plain F_n, Grammian rule 1e-9", plain, f"{tr.n} ({obs} obs.)"))
+        plain = estimate_motion_partial(tr, grammian_threshold=GRAMMIAN_THRESHOLD)
+        out.append(_row(f"{name}, plain F_n, Grammian rule {GRAMMIAN_THRESHOLD:g}", plain, f"{tr.n} ({obs} obs.)"))
         robust, kept = solve(tr)
         out.append(_row(f"{name}, robust pipeline", robust, f"{int(kept.sum())} kept"))
     return out
@@ -71,6 +74,7 @@ def image_tables() -> list[str]:
     truth = root / "3D"
     out = ["### VGG Model House, from the images (nec track)", "", HEAD]
     cases = [("0-1-2", list(range(3)), None, None),
+             ("0-2-4-6 (matched directly)", [0, 2, 4, 6], None, None),
              ("0-2-4-6 (tracked through 0..6)", list(range(7)), [0, 2, 4, 6], None),
              ("0-2-4-6 (through 0..6, runs of >= 3 images)", list(range(7)), [0, 2, 4, 6], 3),
              ("0-9, tracks of >= 3 views", list(range(10)), None, 3)]
@@ -86,23 +90,82 @@ def temple_tables() -> list[str]:
     root = data_dir() / "middlebury_templeRing"
     par = root / "templeR_par.txt"
     out = ["### Middlebury templeRing, from the images (nec track)", "", HEAD]
-    cases = [("1-2-3", 1, 1, None), ("1-3-5, complete tracks", 1, 2, None),
+    cases = [("1-2-3", 1, 1, None), ("1-3-5, matched directly", 1, -2, None),
+             ("1-4-7, matched directly", 1, -3, None), ("1-3-5, complete tracks", 1, 2, None),
              ("1-3-5, runs of >= 3 images", 1, 2, 3), ("13-16-19, complete tracks", 13, 3, None),
              ("13-16-19, runs of >= 4 images", 13, 3, 4), ("1-4-7, runs of >= 4 images", 1, 3, 4)]
     from .geometry import rotation_error_deg
 
     for name, first, step, mv in cases:
-        paths = [root / f"templeR{v:04d}.png" for v in range(first, first + 2 * step + 1)]
-        keep = [0, step, 2 * step]
+        direct = step < 0  # negative step: only the three views, matched directly
+        step = abs(step)
+        paths = [root / f"templeR{v:04d}.png" for v in range(first, first + 2 * step + 1, step if direct else 1)]
+        keep = [0, 1, 2] if direct else [0, step, 2 * step]
         gt, _ = truth_for_images(par, [paths[k] for k in keep])
         name += " (GT rotations " + ", ".join(f"{rotation_error_deg(R, np.eye(3)):.1f}" for R in gt.rotations) + " deg)"
         try:
-            res, est, kept, secs = _tracked(paths, par, keep if step > 1 else None, mv)
+            res, est, kept, secs = _tracked(paths, par, keep if step > 1 and not direct else None, mv)
         except NecError as exc:
             out.append(f"| {name} | - | failed: {exc} | | | |")
             continue
         s = res.summary
         out.append(_row(name, est, f"{int(kept.sum())} of {s['tracks']}, epi {s['mean_epipolar_distance_px']:.2f} px"))
+    return out
+
+
+def _correct(F, u1, u2, tol=2.0) -> np.ndarray:
+    """Matches within tol px (rms of the two distances (7.3)) of the ground-truth epipolar lines."""
+    from .robust_epipolar import epipolar_distances
+
+    d2, d1 = epipolar_distances(F, u1, u2)
+    return np.sqrt((d2**2 + d1**2) / 2) < tol
+
+
+def matching_table() -> list[str]:
+    """Correct-match fractions against the ground truth, per stage, for pairs matched directly.
+
+    A match is counted correct when it lies within 2 px of the ground-truth
+    epipolar lines (a wrong match slid along its line counts as correct: an upper
+    bound).  Both LMedS hypothesis rules ("essential": every 8-point solution
+    projected to an essential matrix before scoring, the earlier rule; "linear":
+    the default) with the unreliable-pair check disabled.
+    """
+    from .features import harris_corners, read_gray
+    from .geometry import hat, rotation_error_deg
+    from .matching import correlation_matches, descriptors
+    from .robust_epipolar import lmeds_epipolar, pixel_F
+    from .tracking import TrackOptions, track_images
+
+    house, temple = data_dir() / "vgg_model_house", data_dir() / "middlebury_templeRing"
+    pairs = [(f"house {j}-{k}", vgg_image_paths(house, (j, k)), house / "3D") for j, k in
+             [(0, 1), (0, 2), (2, 4), (4, 6), (0, 3)]]
+    pairs += [(f"templeRing {j}-{k}", [temple / f"templeR{j:04d}.png", temple / f"templeR{k:04d}.png"],
+               temple / "templeR_par.txt") for j, k in [(1, 2), (1, 3), (3, 5), (1, 4), (4, 7)]]
+    out = ["### Correct matches against the ground truth, pairs matched directly", "",
+           "| pair (GT rotation) | correlation matches | LMedS rule | LMedS sigma px | LMedS inliers "
+           "(correct) | after re-matching (correct) |", "|---|---|---|---|---|---|"]
+    for name, paths, src in pairs:
+        mot, K = truth_for_images(src, paths)
+        R, p = mot.rotations[0], mot.translations[0]
+        F = pixel_F(hat(p) @ R, K[0], K[1])
+        imgs = [read_gray(q) for q in paths]
+        c = [harris_corners(im) for im in imgs]
+        d = [descriptors(im, cc) for im, cc in zip(imgs, c)]
+        m0 = correlation_matches(d[0], c[0], d[1], c[1])
+        ok0 = _correct(F, c[0][m0.i1], c[1][m0.i2])
+        label = f"{name} ({rotation_error_deg(R, np.eye(3)):.1f} deg)"
+        for rule in ("essential", "linear"):
+            fit = lmeds_epipolar(c[0][m0.i1], c[1][m0.i2], K[0], K[1], hypotheses=rule)
+            try:
+                res = track_images(paths, K, opt=TrackOptions(hypotheses=rule, max_sigma=np.inf))
+                mt = res.pair_matches[0]
+                ok1 = _correct(F, res.corners[0][mt.i1], res.corners[1][mt.i2])
+                rem = f"{len(mt)} ({100 * ok1.mean():.0f}%)"
+            except NecError as exc:
+                rem = f"failed: {exc}"
+            out.append(f"| {label} | {len(m0)} ({100 * ok0.mean():.0f}% correct) | {rule} | {fit.sigma:.2f} | "
+                       f"{int(fit.inliers.sum())} ({100 * ok0[fit.inliers].mean():.0f}%) | {rem} |")
+            label = ""
     return out
 
 
@@ -141,8 +204,8 @@ def time_table() -> list[str]:
             f"wall {wall:.2f} s, CPU {cpu:.2f} s ({status})"]
 
 
-PARTS = {"calib": calib_table, "gt": gt_tables, "images": image_tables, "temple": temple_tables,
-         "time": time_table}
+PARTS = {"calib": calib_table, "gt": gt_tables, "matching": matching_table, "images": image_tables,
+         "temple": temple_tables, "time": time_table}
 
 
 def main(argv=None) -> int:

@@ -148,6 +148,17 @@ def test_track_bad_lmeds_flags(tmp_path):
         assert "--max-sigma must be > 0" in _bad_track(tmp_path, "a.png", "b.png", extra=("--max-sigma", bad))
 
 
+def test_solve_bad_grammian_threshold(tmp_path):
+    import json
+
+    f = tmp_path / "s.json"
+    f.write_text(json.dumps(simulate(SceneSpec(motions="XX-YY", points=20, seed=0)).to_json()))
+    for bad in ("-1", "1", "nan"):
+        r = _nec("solve", str(f), "--grammian-threshold", bad)
+        assert r.returncode == 2, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and "--grammian-threshold must be in [0, 1)" in r.stderr
+
+
 def test_calibrate_bad_input(tmp_path):
     for i in range(3):
         cv2.imwrite(str(tmp_path / f"c{i}.png"), texture(i).astype(np.uint8))

@@ -29,6 +29,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="robust loss scale in units of the per-point term (default: from the median term)")
     p.add_argument("--init", help="JSON file with an initial motion {rotations, translations}")
     p.add_argument("--max-iterations", type=int, default=100)
+    p.add_argument("--grammian-threshold", type=float, default=1e-9,
+                   help="a point whose Grammian (4.14) has reciprocal condition below this keeps a reduced "
+                   "independent constraint set (default 1e-9; real tracks: 1e-4, as nec run uses, see "
+                   "docs/real_images.md)")
 
 
 def _load_initial(path: str | None) -> Motion | None:
@@ -47,12 +51,14 @@ def run(args: argparse.Namespace) -> int:
     tracks = load_tracks(args.tracks)
     if args.max_iterations < 1:
         raise InputError("--max-iterations must be at least 1")
+    if not 0 <= args.grammian_threshold < 1:
+        raise InputError(f"--grammian-threshold must be in [0, 1), got {args.grammian_threshold:g}")
     if args.table and tracks.truth is None:
         raise InputError(f"{args.tracks}: --table needs a truth in the tracks file")
     est = estimate_motion(
         tracks, initial=_load_initial(args.init), metric=args.metric, loss=args.loss,
         loss_scale=args.loss_scale, options=NewtonOptions(max_iterations=args.max_iterations),
-        backend=args.backend,
+        backend=args.backend, grammian_threshold=args.grammian_threshold,
     )
     out = est.to_json()
     if args.out:
