@@ -12,7 +12,9 @@
 3. ``nec codegen --views M`` plus ``make`` (gcc -O2) for M = 2 ... 10.
 4. The whole C solve against Ipopt on the constrained problem (4.3)-(4.4) for
    (m, n) = (3, 20), (4, 50), and against PoseLib's refine_relative_pose (TRIVIAL
-   loss) for (2, 100), same data and initialization.
+   loss) for (2, 100), same data and initialization; PoseLib at full precision
+   (tolerances 1e-14: the same minimum) and at its own defaults, the calls
+   interleaved so that both see the same machine load.
 
 Times are CPU seconds of this process (time.process_time, children's for
 make), best of a few repeats, so the ratios are not distorted by other load on
@@ -138,18 +140,42 @@ def peer_comparison() -> dict:
     cam = {"model": "PINHOLE", "width": 500, "height": 500, "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
     pose = poselib.CameraPose()
     pose.R, pose.t = init.rotations[0], init.translations[0] / np.linalg.norm(init.translations[0])
-    opts = {"loss_type": "TRIVIAL", "max_iterations": 100, "gradient_tol": 1e-14, "step_tol": 1e-14}
     a, b = np.ascontiguousarray(tr.points[:, 0]), np.ascontiguousarray(tr.points[:, 1])
-    pl = timed(poselib.refine_relative_pose, 200, a, b, pose, cam, cam, opts)
-    cs = timed(solve_c, 200, x, D, mask, init)
-    Rp, tp = pl[2][0].R, pl[2][0].t / np.linalg.norm(pl[2][0].t)
+    settings = {  # full precision (the "same minimum" of issue 5) and PoseLib's own defaults
+        "full_precision": {"loss_type": "TRIVIAL", "max_iterations": 100, "gradient_tol": 1e-14, "step_tol": 1e-14},
+        "poselib_defaults": {"loss_type": "TRIVIAL"},
+    }
+    pl_fns = {k: (lambda o=o: poselib.refine_relative_pose(a, b, pose, cam, cam, o)) for k, o in settings.items()}
+    times = interleaved({**pl_fns, "c": lambda: solve_c(x, D, mask, init)}, 300)
+    cs = times["c"]
     Rc, tc = cs[2].motion.rotations[0], cs[2].motion.translations[0]
-    out["poselib"].append({
-        "m": 2, "n": 100, "poselib_s": pl[0], "poselib_iterations": int(pl[2][1].get("iterations", -1)),
-        "c_solve_s": cs[0], "c_iterations": cs[2].iterations, "ratio_c_over_poselib": cs[0] / pl[0],
-        "rotation_difference_deg": float(np.degrees(np.arccos(np.clip((np.trace(Rp @ Rc.T) - 1) / 2, -1, 1)))),
-        "translation_difference": float(np.linalg.norm(tp - tc))})
+    for name in settings:
+        pl = times[name]
+        Rp, tp = pl[2][0].R, pl[2][0].t / np.linalg.norm(pl[2][0].t)
+        out["poselib"].append({
+            "m": 2, "n": 100, "setting": name, "poselib_s": pl[0],
+            "poselib_iterations": int(pl[2][1].get("iterations", -1)),
+            "c_solve_s": cs[0], "c_iterations": cs[2].iterations, "ratio_c_over_poselib": cs[0] / pl[0],
+            "rotation_difference_deg": float(np.degrees(np.arccos(np.clip((np.trace(Rp @ Rc.T) - 1) / 2, -1, 1)))),
+            "translation_difference": float(np.linalg.norm(tp - tc))})
     return out
+
+
+def interleaved(fns: dict, repeats: int) -> dict:
+    """Best CPU time of each function over ``repeats`` rounds that call them in turn.
+
+    Alternating the calls exposes every method to the same machine load, so the
+    ratios stay meaningful on a shared machine.  Returns name -> (cpu, wall, last result).
+    """
+    best = {k: [np.inf, np.inf, None] for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            c0, w0 = time.process_time(), time.perf_counter()
+            r = fn()
+            c1, w1 = time.process_time(), time.perf_counter()
+            b = best[k]
+            b[0], b[1], b[2] = min(b[0], c1 - c0), min(b[1], w1 - w0), r
+    return {k: tuple(v) for k, v in best.items()}
 
 
 def n_scaling(quick: bool) -> dict:
@@ -209,7 +235,7 @@ def main() -> int:
               f"C {r['c_solve_s']:.2e} s, Ipopt / C = {r['ratio']:.0f}, "
               f"rotations differ by {r['rotation_difference_deg']:.1e} deg")
     for r in peers.get("poselib", []):
-        print(f"  m = 2, n = 100: PoseLib {r['poselib_s']:.2e} s ({r['poselib_iterations']} its), "
+        print(f"  m = 2, n = 100, {r['setting']}: PoseLib {r['poselib_s']:.2e} s ({r['poselib_iterations']} its), "
               f"C {r['c_solve_s']:.2e} s ({r['c_iterations']} its), C / PoseLib = {r['ratio_c_over_poselib']:.2f}, "
               f"minima differ by {r['rotation_difference_deg']:.1e} deg, |dt| {r['translation_difference']:.1e}")
     for k in ("ipopt_skipped", "poselib_skipped"):

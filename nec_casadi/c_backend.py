@@ -7,10 +7,10 @@
 unchanged; :func:`solve_c` runs the whole Riemannian Newton iteration in C.
 
 The shared library is built per number of views M (and compiler flags) with
-``gcc -O3`` into the user cache folder (``$NEC_CACHE_DIR``, else
+``gcc -O3 -march=native`` into the user cache folder (``$NEC_CACHE_DIR``, else
 ``$XDG_CACHE_HOME/nec-casadi``, else ``~/.cache/nec-casadi``), keyed by a hash
-of the generator, its templates and the CasADi version, so a change of either
-rebuilds.  The build writes to a temporary name and renames, so concurrent
+of the generator, its templates, the CasADi version and (for -march=native)
+the CPU, so a change of any of them rebuilds.  The build writes to a temporary name and renames, so concurrent
 first uses cannot load a half-written library.
 
 References: paper eq. 4.18, 5.10-5.15; Section 5 (Riemannian Newton).
@@ -40,14 +40,37 @@ STATUS = {
     0: "converged_decrement", 1: "converged_step", 2: "max_iterations",
     3: "trust_region_collapsed", 4: "non_finite", 5: "stalled_ill_conditioned",
 }
-DEFAULT_CFLAGS = ("-O3",)
+# The cached library is built on the machine that runs it, so it targets that CPU
+# (the cache key includes the CPU, see host_cpu); the generated Makefile for
+# embedding stays portable (-O3).  NEC_CFLAGS overrides, e.g. NEC_CFLAGS=-O3.
+DEFAULT_CFLAGS = ("-O3", "-march=native")
 _vp = ctypes.c_void_p  # arrays are passed by address (a.ctypes.data): cheaper than data_as
 
 
 def _cflags() -> tuple[str, ...]:
-    """Compiler flags: env NEC_CFLAGS (e.g. "-O3 -march=native") or -O3."""
+    """Compiler flags: env NEC_CFLAGS (e.g. "-O3") or DEFAULT_CFLAGS."""
     env = os.environ.get("NEC_CFLAGS")
     return tuple(env.split()) if env else DEFAULT_CFLAGS
+
+
+@cache
+def host_cpu() -> str:
+    """The CPU model and feature flags (Linux /proc/cpuinfo), else platform's names.
+
+    Part of the cache key of -march=native builds, so a cache folder shared by
+    different machines never loads code built for another CPU.
+    """
+    import platform
+
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        keep = [ln for ln in lines if ln.split(":")[0].strip() in ("model name", "flags", "Features", "CPU part")]
+        seen = list(dict.fromkeys(keep))
+        if seen:
+            return "\n".join(seen)
+    except OSError:
+        pass
+    return f"{platform.machine()} {platform.processor()}"
 
 
 def cache_dir() -> Path:
@@ -69,7 +92,9 @@ def build_library(m: int, cflags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
     """Generate and compile the solver for ``m`` views (cached); the .so path."""
     from codegen.generate import generate, source_fingerprint
 
-    key = hashlib.sha256(repr((m, cflags, source_fingerprint())).encode()).hexdigest()[:16]
+    native = "-march=native" in cflags
+    key = hashlib.sha256(repr((m, cflags, source_fingerprint(), host_cpu() if native else "")).encode())
+    key = key.hexdigest()[:16]
     target_dir = cache_dir() / f"m{m}-{key}"
     lib = target_dir / f"libnec_m{m}.so"
     if lib.exists():
@@ -81,6 +106,9 @@ def build_library(m: int, cflags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
     cmd = [compiler(), *cflags, "-std=c99", "-fPIC", "-shared", "-o", str(tmp),
            str(src / "nec_solver.c"), str(src / "nec_partial.c"), str(src / "nec_kernels.c"), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0 and native:  # a compiler without -march=native: build portable code
+        shutil.rmtree(src, ignore_errors=True)
+        return build_library(m, tuple(f for f in cflags if f != "-march=native"))
     if proc.returncode != 0:
         raise SolverError(f"compiling the C solver failed: {proc.stderr.strip()[:400]}")
     tmp.replace(lib)
@@ -211,9 +239,12 @@ class CNormalizedEpipolarCost:
 
 
 def _motion_of(res, m: int) -> Motion:
-    R = np.frombuffer(res.R, dtype=float).reshape(m - 1, 3, 3).copy()
-    p = np.frombuffer(res.p, dtype=float).reshape(m - 1, 3).copy()
-    return Motion(R, p)
+    """The motion of a result struct: R and p are its first 12(m-1) doubles."""
+    Rp = np.frombuffer(res, dtype=float, count=12 * (m - 1)).copy()
+    R, p = Rp[: 9 * (m - 1)].reshape(m - 1, 3, 3), Rp[9 * (m - 1):].reshape(m - 1, 3)
+    if np.isfinite(Rp).all():
+        return Motion.trusted(R, p)
+    return Motion(R, p)  # raises InputError naming the problem
 
 
 def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, loss: str = "trivial",

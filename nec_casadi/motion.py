@@ -36,6 +36,18 @@ class Motion:
         object.__setattr__(self, "rotations", R)
         object.__setattr__(self, "translations", p)
 
+    @classmethod
+    def trusted(cls, rotations: np.ndarray, translations: np.ndarray) -> Motion:
+        """A Motion from float arrays already known to be (m-1, 3, 3) and (m-1, 3) and finite.
+
+        For solver outputs on the hot path (the C backend), where the checks of the
+        constructor would cost more than the solve itself.
+        """
+        motion = object.__new__(cls)
+        object.__setattr__(motion, "rotations", rotations)
+        object.__setattr__(motion, "translations", translations)
+        return motion
+
     @property
     def views(self) -> int:
         return self.rotations.shape[0] + 1
