@@ -114,12 +114,10 @@ def estimate_motion(
     if tracks.m < 2:
         raise InputError("fewer than 2 views")
     if not np.all(tracks.visible):
-        if backend != "python":
-            raise InputError("tracks with missing observations need --backend python")
         from .partial import estimate_motion_partial
 
         return estimate_motion_partial(tracks, initial, metric, loss, loss_scale, options,
-                                       grammian_threshold)
+                                       grammian_threshold, backend=backend)
     full = tracks.complete()
     x_all = tracks.calibrated()
     notes = []

@@ -74,13 +74,18 @@ def estimate_motion_partial(
     options: NewtonOptions | None = None,
     grammian_threshold: float = 1e-9,
     reduce: bool = True,
+    backend: str = "python",
 ) -> MotionEstimate:
     """Estimate the m-1 motions from tracks with nulls: each point over its visible views.
 
     ``selection.mask`` is (n, number of view pairs used) over the pairs listed in
     the notes.  With complete tracks this is the standard F_n of
-    :func:`nec_casadi.estimate.estimate_motion`.
+    :func:`nec_casadi.estimate.estimate_motion`.  ``backend="c"`` evaluates F_n and
+    runs the whole Newton iteration in the generated C (:mod:`nec_casadi.c_backend_partial`);
+    the selection and the initialization are the same for both backends.
     """
+    if backend not in ("python", "c"):
+        raise InputError(f"unknown backend {backend!r} (use python or c)")
     m = tracks.m
     x = tracks.calibrated()
     vis = tracks.visible
@@ -95,12 +100,22 @@ def estimate_motion_partial(
     D = noise_metric(tracks.K, m, metric)
     used_metric = "pixel" if (metric == "auto" and tracks.K is not None) or metric == "pixel" else "calibrated"
     groups, unobs, reduced, degenerate_cfg = select_partial(x, D, groups, initial, grammian_threshold, reduce)
-    cost = PartialNormalizedEpipolarCost(x, D, groups)
+    cost_type = PartialNormalizedEpipolarCost
+    if backend == "c":
+        from .c_backend_partial import CPartialNormalizedEpipolarCost
+
+        cost_type = CPartialNormalizedEpipolarCost
+    cost = cost_type(x, D, groups)
     if loss != "trivial":
         if loss_scale is None:
             loss_scale = _scale(cost, initial)
-        cost = PartialNormalizedEpipolarCost(x, D, groups, loss, loss_scale)
-    res = riemannian_newton(cost, initial, options)
+        cost = cost_type(x, D, groups, loss, loss_scale)
+    if backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
+        from .c_backend_partial import solve_c_partial
+
+        res = solve_c_partial(x, D, groups, initial, options, loss, cost.loss_scale)
+    else:
+        res = riemannian_newton(cost, initial, options)
     notes = [f"missing observations: {len(groups)} visibility patterns, view pairs used "
              f"{[(j + 1, k + 1) for j, k in cost.pairs]}"]
     if len(dropped):

@@ -12,7 +12,15 @@
  *   m lines of K (9 numbers, row-major)
  *   m-1 lines of the initial motion (9 numbers of R row-major, then 3 of p)
  *   n lines of 2m pixel coordinates u_1 v_1 ... u_m v_m
- * Prints "STATUS ITERATIONS F_N", then m-1 lines of R (9 numbers) and p (3).
+ * A view that does not see a point (a missing observation) is written as the
+ * token '-' for both its u and its v ("- -"); the point then uses (4.4) on the
+ * views that see it (nec_solve_partial).  NaN or inf is bad input, and so is '-'
+ * for only one of u, v.  Points seen in fewer than 2 views are left out (not an
+ * error) unless no point is seen twice.
+ * Prints "STATUS ITERATIONS F_N", then m-1 lines of R (9 numbers) and p (3);
+ * when the input had missing observations, then a line
+ * "# points used U, left out L, reduced R" (left out: seen fewer than twice, or
+ * a singular Grammian).
  * Bad input gives one line on stderr and exit status 2; a solver that did not
  * converge still prints its result and exits 0 (the status says so).
  */
@@ -62,8 +70,9 @@ static char *next_line(void)
     }
 }
 
-/* Parse exactly `count` finite numbers from the next line into out. */
-static void read_numbers(double *out, int count, const char *what)
+/* Parse exactly `count` finite numbers from the next line into out; with missing != NULL
+ * a token '-' is allowed and sets missing[k] = 1 (out[k] = 0) for that entry. */
+static void read_entries(double *out, int *missing, int count, const char *what)
 {
     char msg[200], *line = next_line(), *p, *end;
     int got = 0;
@@ -77,6 +86,12 @@ static void read_numbers(double *out, int count, const char *what)
         double v;
         while (*p == ' ' || *p == '\t' || *p == '\r' || *p == ',') ++p;
         if (*p == '\0') break;
+        if (missing && *p == '-' && (p[1] == '\0' || p[1] == ' ' || p[1] == '\t' || p[1] == '\r' || p[1] == ',')) {
+            if (got < count) { out[got] = 0.0; missing[got] = 1; }
+            ++got;
+            ++p;
+            continue;
+        }
         errno = 0;
         v = strtod(p, &end);
         if (end == p) {
@@ -100,12 +115,17 @@ static void read_numbers(double *out, int count, const char *what)
     }
 }
 
+static void read_numbers(double *out, int count, const char *what)
+{
+    read_entries(out, NULL, count, what);
+}
+
 int main(void)
 {
     double head[2], K[9 * NEC_M], R0[9 * (NEC_M - 1)], p0[3 * (NEC_M - 1)], *uv, row[12];
     char what[64];
     nec_result *res;
-    int m, n, i, j, rc;
+    int m, n, i, j, rc, *visible, any_missing = 0, miss[2 * NEC_M];
     char *tail;
 
     read_numbers(head, 2, "header 'm n'");
@@ -130,21 +150,35 @@ int main(void)
         memcpy(p0 + 3 * i, row + 9, 3 * sizeof(double));
     }
     uv = (double *)malloc(sizeof(double) * (size_t)2 * NEC_M * (size_t)n);
+    visible = (int *)malloc(sizeof(int) * (size_t)NEC_M * (size_t)n);
     res = (nec_result *)malloc(sizeof(nec_result));
-    if (!uv || !res) die("out of memory");
+    if (!uv || !visible || !res) die("out of memory");
     for (i = 0; i < n; ++i) {
         snprintf(what, sizeof(what), "point %d", i + 1);
-        read_numbers(uv + (size_t)2 * NEC_M * i, 2 * NEC_M, what);
+        memset(miss, 0, sizeof(miss));
+        read_entries(uv + (size_t)2 * NEC_M * i, miss, 2 * NEC_M, what);
+        for (j = 0; j < NEC_M; ++j) {
+            if (miss[2 * j] != miss[2 * j + 1]) {
+                char msg[120];
+                snprintf(msg, sizeof(msg), "point %d, view %d: '-' (missing) must be given for both u and v",
+                         i + 1, j + 1);
+                die(msg);
+            }
+            visible[(size_t)NEC_M * i + j] = !miss[2 * j];
+            any_missing |= miss[2 * j];
+        }
     }
     tail = next_line();
     if (tail) {
         free(tail);
         die("more point lines than n");
     }
-    rc = nec_solve(n, K, uv, R0, p0, NULL, res);
+    if (any_missing) rc = nec_solve_partial(n, K, uv, visible, R0, p0, NULL, res);
+    else rc = nec_solve(n, K, uv, R0, p0, NULL, res);
     if (rc < 0) {
         fprintf(stderr, "nec_solve: error: %s\n", res->message[0] ? res->message : nec_status_name(rc));
         free(uv);
+        free(visible);
         free(res);
         return 2;
     }
@@ -153,7 +187,11 @@ int main(void)
         for (j = 0; j < 9; ++j) printf("%.17g ", res->R[i][j]);
         printf("%.17g %.17g %.17g\n", res->p[i][0], res->p[i][1], res->p[i][2]);
     }
+    if (any_missing)
+        printf("# points used %d, left out %d, reduced %d\n", res->points_used, res->points_left_out,
+               res->points_reduced);
     free(uv);
+    free(visible);
     free(res);
     return 0;
 }
