@@ -48,12 +48,12 @@ def private_cache(tmp_path_factory):
 
 
 def hide(pts: np.ndarray, frac: float, seed: int, long_gaps: bool = True) -> np.ndarray:
-    """Remove about ``frac`` of the observations; with ``long_gaps`` some points skip 3+ views."""
+    """Remove about ``frac`` of the observations; with ``long_gaps`` some points skip m-2 >= 2 views."""
     rng = np.random.default_rng(seed)
     pts = pts.copy()
     n, m = pts.shape[:2]
     pts[rng.random((n, m)) < frac] = np.nan
-    if long_gaps and m >= 5:
+    if long_gaps and m >= 4:
         for i in range(0, n, 7):  # seen in the first and last view only, or around a gap of 3
             pts[i, 1:m - 1] = np.nan
             if i + 1 < n:
@@ -128,8 +128,8 @@ def test_c_partial_cost_matches_python(m, loss):
     py = PartialNormalizedEpipolarCost(x, D, groups, loss, 0.3)
     cc = CPartialNormalizedEpipolarCost(x, D, groups, loss, 0.3)
     assert cc.pairs == py.pairs
-    if m == 6:
-        assert max(k - j for j, k in py.pairs) >= 3 and dropped.size > 0
+    if m >= 4:  # composed E_jk of span 3 and more
+        assert max(k - j for j, k in py.pairs) == m - 1 and dropped.size > 0
     for _ in range(2):
         pt = py.manifold.random_point(rng)
         a, b = py.evaluate(pt), cc.evaluate(pt)
