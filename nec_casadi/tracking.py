@@ -7,7 +7,11 @@ epipolar geometry (7.1.3), re-matching within rho px of the epipolar lines
 agrees with each consecutive pair can still be slid along an epipolar line in
 the next-but-one view, so each (j, j+2) pair of the chained tracks gets its own
 LMedS fit and the tracks outside its inliers are rejected.  The mean distance
-of the matches to their epipolar lines (7.1.5) is reported.
+of the matches to their epipolar lines (7.1.5) is reported.  A consecutive pair
+whose LMedS fit has a robust noise level above ``max_sigma`` px (beyond the 50%
+breakdown point the median residual is that of wrong matches: measured 8-76 px
+on such pairs, at most 1.8 px on pairs LMedS gets right) is an error naming the
+pair, not a silently wrong geometry.
 
 References: paper Section 7.1.1-7.1.5, eq. 7.1-7.3.
 """
@@ -81,8 +85,8 @@ def _pair(j, imgs_desc, raw, und, K, opt, names):
             f"unreliable epipolar geometry between {pair}: the LMedS fit has a robust noise level of "
             f"{fit.sigma:.1f} px (limit {opt.max_sigma:g} px, --max-sigma) with {len(m0)} correlation "
             f"matches, so most of them are wrong (the views are probably too far apart for "
-            f"{2 * opt.match.window + 1}x{2 * opt.match.window + 1} correlation); track through "
-            f"intermediate images and choose views with --keep")
+            f"{2 * opt.match.window + 1}x{2 * opt.match.window + 1} correlation); use views closer "
+            f"together, e.g. track through intermediate images and choose views with --keep")
     h1 = np.c_[und[j], np.ones(len(und[j]))]
     h2 = np.c_[und[k], np.ones(len(und[k]))]
     l2 = h1 @ fit.F.T  # epipolar lines in image k of every corner of j
