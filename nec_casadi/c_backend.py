@@ -262,16 +262,28 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     lib = load_library(m, _cflags())
     opt = _options(options, loss, float(loss_scale))
     res = _result_type(m)()
-    X, Dc, W = _points(x), _c(D), _c(mask)
-    if Dc.size != 9 * m or W.size != n * (2 * m - 3):
-        raise InputError(f"D must be ({m}, 3, 3) and mask ({n}, {2 * m - 3}); got {Dc.shape} and {W.shape}")
-    R0, p0 = _c(initial.rotations), _c(initial.translations)
-    hist = np.empty(3 * max(opt.max_iterations, 1))
-    rc = lib.nec_newton(n, X.ctypes.data, Dc.ctypes.data, W.ctypes.data, R0.ctypes.data, p0.ctypes.data,
-                        ctypes.byref(opt), ctypes.byref(res), hist.ctypes.data)
+    nx, nd, nw = 3 * m * n, 9 * m, n * (2 * m - 3)
+    D, mask = np.asarray(D, float), np.asarray(mask, float)
+    if D.size != nd or mask.size != nw:
+        raise InputError(f"D must be ({m}, 3, 3) and mask ({n}, {2 * m - 3}); got {D.shape} and {mask.shape}")
+    # one buffer for every array argument: a single pointer look-up (each costs about 1 us)
+    hl = 3 * max(opt.max_iterations, 1)
+    buf = np.concatenate((x.ravel(), D.ravel(), mask.ravel(), initial.rotations.ravel(),
+                          initial.translations.ravel(), np.empty(hl)))
+    X = buf[:nx]
+    if not np.isfinite(X).all():  # unseen observations of partial tracks: not read, zeroed
+        X[~np.isfinite(X)] = 0.0
+    at = buf.ctypes.data
+    o_d = at + 8 * nx
+    o_w = o_d + 8 * nd
+    o_r = o_w + 8 * nw
+    o_p = o_r + 8 * 9 * (m - 1)
+    o_h = o_p + 8 * 3 * (m - 1)
+    rc = lib.nec_newton(n, at, o_d, o_w, o_r, o_p, ctypes.byref(opt), ctypes.byref(res), o_h)
     if rc < 0:
         raise InputError(res.message.decode() or f"C solver error {rc}")
-    history = tuple(map(tuple, hist[: 3 * res.history_length].reshape(-1, 3).tolist()))
+    hist = buf[buf.size - hl: buf.size - hl + 3 * res.history_length]
+    history = tuple(map(tuple, hist.reshape(-1, 3).tolist()))
     H = np.frombuffer(res.hessian, dtype=float).reshape(d, d).copy()
     return NewtonResult(_motion_of(res, m), float(res.value), np.frombuffer(res.gradient, dtype=float).copy(), H,
                         int(res.iterations), STATUS[int(res.status)], history)

@@ -36,17 +36,12 @@
 /* constraint l of (4.4) in the order of (4.8): l = 2j -> (j, j+1), l = 2j+1 -> (j, j+2) */
 #define PJ(l) ((l) / 2)
 #define PK(l) ((l) / 2 + 1 + ((l) & 1))
-/* columns of u that the Y rows of view v can touch in a complete track: constraints (v-2..v+2) */
-#define YLO(v) ((v) >= 2 ? 6 * ((v) - 2) : 0)
-#define YHI(v) (6 * ((v) + 2) < U ? 6 * ((v) + 2) : U)
 /* The per-point code reads its pairs through these: with `full` a constant 1 (the complete-track
  * path, inlined) they are the compile-time pairs of (4.4), else the run-time list pt. */
 #define P_NL (full ? L : (pt->nl < L ? pt->nl : L))
 #define P_J(l) (full ? PJ(l) : pt->j[l])
 #define P_K(l) (full ? PK(l) : pt->k[l])
 #define P_SLOT(l) (full ? (l) : pt->slot[l])
-#define P_YLO(v) (full ? YLO(v) : pt->ylo[v])
-#define P_YHI(v) (full ? YHI(v) : pt->yhi[v])
 #if defined(__GNUC__)
 #define NEC_INLINE static inline __attribute__((always_inline))
 #else
@@ -118,7 +113,11 @@ static void forward(const double *C, int n, double *b, int ncol)
             if (f != 0.0)
                 for (c = 0; c < ncol; ++c) b[i * ncol + c] -= f * b[k * ncol + c];
         }
-        for (c = 0; c < ncol; ++c) b[i * ncol + c] /= C[i * n + i];
+        if (ncol == 1) b[i] /= C[i * n + i];
+        else {  /* one division per row */
+            double inv = 1.0 / C[i * n + i];
+            for (c = 0; c < ncol; ++c) b[i * ncol + c] *= inv;
+        }
     }
 }
 
@@ -280,7 +279,7 @@ static void manifold_exp(const double *R, const double *P, const double *delta, 
 
 nec_ws *nec_i_ws_alloc(int nslots)
 {
-    size_t ne = (size_t)9 * (nslots > 0 ? nslots : 1);
+    size_t ne = (size_t)9 * (nslots > 0 ? nslots : 1), ns = (size_t)(nslots > 0 ? nslots : 1);
     nec_ws *ws = (nec_ws *)malloc(sizeof(nec_ws) + sizeof(double) * (2 * ne + ne * U + 2 * U * U));
     if (!ws) return NULL;
     ws->nslots = nslots;
@@ -289,24 +288,98 @@ nec_ws *nec_i_ws_alloc(int nslots)
     ws->JT = ws->s + ne;
     ws->Hu = ws->JT + ne * U;
     ws->Hc = ws->Hu + U * U;
+    ws->mkey = (int *)calloc(ns * ns, sizeof(int));  /* zero pages: touched only where used */
+    ws->mom = NULL;
+    ws->nmom = ws->capmom = ws->oom = 0;
+    ws->D = NULL;
+    ws->ntri = -1;
+    if (!ws->mkey) { free(ws); return NULL; }
     return ws;
 }
 
-void nec_i_ws_free(nec_ws *ws) { free(ws); }
-
-void nec_i_pattern_ranges(nec_pattern *pt)
+void nec_i_ws_free(nec_ws *ws)
 {
-    int l, v;
-    for (v = 0; v < M; ++v) { pt->ylo[v] = U; pt->yhi[v] = 0; }
-    for (l = 0; l < pt->nl; ++l) {
-        int lo = 6 * pt->j[l], hi = 6 * pt->k[l], vv[2], a;
-        vv[0] = pt->j[l]; vv[1] = pt->k[l];
-        for (a = 0; a < 2; ++a) {
-            if (lo < pt->ylo[vv[a]]) pt->ylo[vv[a]] = lo;
-            if (hi > pt->yhi[vv[a]]) pt->yhi[vv[a]] = hi;
+    if (!ws) return;
+    free(ws->mkey);
+    free(ws->mom);
+    free(ws);
+}
+
+/* The moment of slots a <= b at their shared view (a == b: two, side 0 then 1), created
+ * on first use; NULL when out of memory (ws->oom is set). */
+static double *moment_of(nec_ws *ws, int a, int b, int ja, int ka, int jb, int kb, int v, int sa, int sb)
+{
+    int *key = ws->mkey + (size_t)a * ws->nslots + b, idx, c, k;
+    if (!*key) {
+        int need = ws->nmom + (a == b ? 2 : 1);
+        if (need > ws->capmom) {
+            int cap = ws->capmom ? 2 * ws->capmom : 4 * L + 4;
+            nec_moment *nm;
+            while (cap < need) cap *= 2;
+            nm = (nec_moment *)realloc(ws->mom, sizeof(nec_moment) * (size_t)cap);
+            if (!nm) { ws->oom = 1; return NULL; }
+            ws->mom = nm;
+            ws->capmom = cap;
         }
+        for (c = 0; c < (a == b ? 2 : 1); ++c) {
+            nec_moment *mo = ws->mom + ws->nmom + c;
+            mo->a = a; mo->b = b;
+            mo->sa = a == b ? c : sa;
+            mo->sb = a == b ? c : sb;
+            mo->v = a == b ? (c ? ka : ja) : v;
+            mo->lo_a = 6 * ja; mo->hi_a = 6 * ka; mo->lo_b = 6 * jb; mo->hi_b = 6 * kb;
+            for (k = 0; k < 9; ++k) mo->m[k] = 0.0;
+        }
+        *key = ws->nmom + 1;
+        ws->nmom = need;
     }
-    for (v = 0; v < M; ++v) if (pt->yhi[v] <= pt->ylo[v]) pt->ylo[v] = pt->yhi[v] = 0;
+    idx = *key - 1 + (a == b ? sa : 0);
+    return ws->mom[idx].m;
+}
+
+/* Hu -= 2 sum_i d1 Y^T Dsym Y from the moments: per moment, Je_a^T K Je_b with
+ * K[(r,c),(r',c')] = Dsym_v[d, d'] m[o, o'] ((d, o) = (r, c) on side 0, (c, r) on side 1),
+ * and its transpose when a != b.  Exact: Y_v = sum_q c_q B_qv Je_q, and B_av^T Dsym_v B_bv
+ * is Dsym_v on one index of E and y z^T on the other (docs/codegen.md, "Moments"). */
+static int add_moments(nec_ws *ws)
+{
+    double *Hy, K[81], KJ[9 * U], Ds[9];
+    int t, e, f, uu, q;
+    if (ws->oom) return NEC_ERR_MEMORY;
+    if (!ws->nmom || !ws->D) return 0;
+    Hy = (double *)calloc((size_t)U * U, sizeof(double));
+    if (!Hy) return NEC_ERR_MEMORY;
+    for (t = 0; t < ws->nmom; ++t) {
+        const nec_moment *mo = ws->mom + t;
+        const double *Dv = ws->D + 9 * mo->v, *JTa = ws->JT + (size_t)9 * mo->a * U,
+                     *JTb = ws->JT + (size_t)9 * mo->b * U;
+        for (e = 0; e < 3; ++e)
+            for (f = 0; f < 3; ++f) Ds[3 * e + f] = 0.5 * (Dv[3 * e + f] + Dv[3 * f + e]);
+        for (e = 0; e < 9; ++e) {
+            int d = mo->sa ? e / 3 : e % 3, o = mo->sa ? e % 3 : e / 3;
+            for (f = 0; f < 9; ++f) {
+                int d2 = mo->sb ? f / 3 : f % 3, o2 = mo->sb ? f % 3 : f / 3;
+                K[9 * e + f] = Ds[3 * d + d2] * mo->m[3 * o + o2];
+            }
+        }
+        for (e = 0; e < 9; ++e)
+            for (uu = mo->lo_b; uu < mo->hi_b; ++uu) {
+                double acc = 0.0;
+                for (f = 0; f < 9; ++f) acc += K[9 * e + f] * JTb[(size_t)f * U + uu];
+                KJ[e * U + uu] = acc;
+            }
+        for (uu = mo->lo_a; uu < mo->hi_a; ++uu)
+            for (q = mo->lo_b; q < mo->hi_b; ++q) {
+                double acc = 0.0;
+                for (e = 0; e < 9; ++e) acc += JTa[(size_t)e * U + uu] * KJ[e * U + q];
+                Hy[uu * U + q] += acc;
+                if (mo->a != mo->b) Hy[q * U + uu] += acc;
+            }
+    }
+    for (uu = 0; uu < U; ++uu)
+        for (q = uu; q < U; ++q) ws->Hu[uu * U + q] -= 2.0 * Hy[uu * U + q];
+    free(Hy);
+    return 0;
 }
 
 /* The 2M-3 constraints of (4.4) of a complete track, slot l = constraint l. */
@@ -315,7 +388,6 @@ static void full_pattern(nec_pattern *pt)
     int l;
     pt->nl = L;
     for (l = 0; l < L; ++l) { pt->j[l] = PJ(l); pt->k[l] = PK(l); pt->slot[l] = l; }
-    nec_i_pattern_ranges(pt);
 }
 
 /* R_i (row-major) as a column-major 3x3 kernel input. */
@@ -355,29 +427,6 @@ static void motion_kernels(nec_ws *ws, const double *R, const double *P, const d
             else essential_curvature_4_2(arg, res, iw, w, 0);
             for (a = 0; a < nz; ++a)
                 for (b = 0; b < nz; ++b) Hc[(6 * j + a) * U + 6 * j + b] += H[a + nz * b];
-        }
-    }
-}
-
-void nec_i_factor_metric(const double *D, metric_factors *mf)
-{
-    double Dsym[9 * M];
-    int v, k, r, a, b;
-    for (v = 0; v < M; ++v)
-        for (a = 0; a < 3; ++a)
-            for (b = 0; b < 3; ++b)
-                Dsym[9 * v + 3 * a + b] = 0.5 * (D[9 * v + 3 * a + b] + D[9 * v + 3 * b + a]);
-    for (v = 0; v < M; ++v) {
-        double lam[3], Q[9];
-        nec_eigh(3, Dsym + 9 * v, lam, Q);
-        mf->rank[v] = 0;
-        for (k = 0; k < 3; ++k) {
-            double s;
-            if (lam[k] == 0.0) continue;
-            s = sqrt(fabs(lam[k]));
-            for (r = 0; r < 3; ++r) mf->f[v][mf->rank[v]][r] = s * Q[3 * r + k];
-            mf->sign[v][mf->rank[v]] = lam[k] > 0.0 ? 1.0 : -1.0;
-            mf->rank[v]++;
         }
     }
 }
@@ -446,14 +495,97 @@ NEC_INLINE void point_grammian(const nec_ws *ws, const nec_pattern *pt, int full
     }
 }
 
+/* h += coef (g x_k^T) (side 0: the view j of pair (j, k)) or coef (x_j g^T) (side 1), as a
+ * column-major 3x3: then h . vec(dE) = coef g^T d(E x_k) (side 0) or coef g^T d(E^T x_j). */
+NEC_INLINE void vec_form(const double *x, int j, int k, int side, const double *g, double coef, double *h)
+{
+    const double *u = side ? x + 3 * j : g, *v = side ? g : x + 3 * k;
+    int r, c;
+    for (c = 0; c < 3; ++c) {
+        double vc = coef * v[c];
+        for (r = 0; r < 3; ++r) h[r + 3 * c] += u[r] * vc;
+    }
+}
+
+/* out[u] += sum_e h[e] Je_slot[e][u] over the u columns [6j, 6k) of the slot's pair (j, k). */
+NEC_INLINE void add_row(const double *JT, int slot, int j, int k, const double *h, double *out)
+{
+    int e, uu, lo = 6 * j, hi = 6 * k;
+    for (e = 0; e < 9; ++e) {
+        const double *Jrow = JT + (size_t)(9 * slot + e) * U;
+        double he = h[e];
+        if (he == 0.0) continue;
+        for (uu = lo; uu < hi; ++uu) out[uu] += he * Jrow[uu];
+    }
+}
+
+/* The moment of constraint slots a, b (either order) at the view shared on sides (il, iq). */
+static double *pair_moment(nec_ws *ws, int a, int b, int jl, int kl, int jq, int kq, int il, int iq)
+{
+    int v = il ? kl : jl;
+    if (a > b) return moment_of(ws, b, a, jq, kq, jl, kl, v, iq, il);
+    return moment_of(ws, a, b, jl, kl, jq, kq, v, il, iq);
+}
+
+/* Complete tracks: the list of constraint pairs (l <= q) sharing a view, with their moments. */
+static void list_pairs(nec_ws *ws, const nec_pattern *pt)
+{
+    int l, q, il, iq;
+    (void)pt;
+    ws->ntri = 0;
+    for (l = 0; l < L; ++l)
+        for (q = l; q < L; ++q)
+            for (il = 0; il < 2; ++il)
+                for (iq = 0; iq < 2; ++iq) {
+                    int vl = il ? PK(l) : PJ(l), vq = iq ? PK(q) : PJ(q), *tr = ws->tri[ws->ntri];
+                    if (vl != vq || (q == l && il != iq)) continue;
+                    if (!pair_moment(ws, l, q, PJ(l), PK(l), PJ(q), PK(q), il, iq)) { ws->ntri = 0; return; }
+                    tr[0] = l; tr[1] = q; tr[2] = il; tr[3] = iq;
+                    tr[4] = ws->mkey[l * ws->nslots + q] - 1 + (l == q ? il : 0);
+                    ws->ntri++;
+                }
+}
+
+/* Constraints l <= q of one point sharing the view on sides (il, iq): their terms of W
+ * (h-vectors times Je, see point_terms) and the moment d1 c_l c_q y z^T (mo may be NULL
+ * after a failed allocation: ws->oom reports it). */
+NEC_INLINE void pair_terms(nec_ws *ws, const double *x, int l, int q, int jl, int kl, int jq, int kq,
+                           int il, int iq, int a, int b, const double *alpha, const double *w,
+                           const double *gv, double d1, double *hs, double *Wm, double *mo)
+{
+    const double *gl = gv + 6 * l + 3 * il, *gq = gv + 6 * q + 3 * iq, *y, *z;
+    double cl = alpha[l] * w[l], cq = alpha[q] * w[q], hv[9], f;
+    int c;
+    if (q == l) vec_form(x, jq, kq, iq, gl, -cq, hs + 9 * l);
+    else {
+        for (c = 0; c < 9; ++c) hv[c] = 0.0;
+        vec_form(x, jq, kq, iq, gl, -cq, hv);
+        add_row(ws->JT, b, jq, kq, hv, Wm + l * U);
+        for (c = 0; c < 9; ++c) hv[c] = 0.0;
+        vec_form(x, jl, kl, il, gq, -cl, hv);
+        add_row(ws->JT, a, jl, kl, hv, Wm + q * U);
+    }
+    f = d1 * cl * cq;
+    if (f == 0.0 || !mo) return;
+    y = x + 3 * (il ? jl : kl);  /* the other view of pair l */
+    z = x + 3 * (iq ? jq : kq);
+    if (a > b) { const double *tmp = y; y = z; z = tmp; }
+    {
+        double f0 = f * y[0], f1 = f * y[1], f2 = f * y[2];
+        mo[0] += f0 * z[0]; mo[1] += f0 * z[1]; mo[2] += f0 * z[2];
+        mo[3] += f1 * z[0]; mo[4] += f1 * z[1]; mo[5] += f1 * z[2];
+        mo[6] += f2 * z[0]; mo[7] += f2 * z[1]; mo[8] += f2 * z[2];
+    }
+}
+
 /* One point: t, and (when want_derivs) ws->s += d1 dt/de and ws->Hu += d1 H1 (+ d2 g g^T).
  * Returns t (NaN when G is not positive definite). */
 NEC_INLINE double point_terms(nec_ws *ws, const nec_pattern *pt, int full, const double *x,
-                              const double *D, const metric_factors *mf, const double *w, int loss,
+                              const double *D, const double *w, int loss,
                               double scale, double *rho_out, int want_derivs)
 {
     double aj[3 * L], ak[3 * L], b[L], G[L * L], alpha[L], r[3 * M];
-    double Mj[3 * U], Nk[3 * U], Y[3 * M * U], Wm[L * U], gi[U];
+    double dE[9 * L], hs[9 * L], gv[6 * L], Wm[L * U], gi[U];
     double t = 0.0, rho, d1, d2;
     const int nl = P_NL;
     double *restrict sv = ws->s, *restrict Hu = ws->Hu;  /* distinct workspace arrays */
@@ -486,65 +618,56 @@ NEC_INLINE double point_terms(nec_ws *ws, const nec_pattern *pt, int full, const
                 r[3 * v + i] = s;
             }
     }
-    for (v = 0; v < M; ++v)
-        for (i = 0; i < 3; ++i)
-            for (uu = P_YLO(v); uu < P_YHI(v); ++uu) Y[(3 * v + i) * U + uu] = 0.0;
-    memset(gi, 0, sizeof(gi));
+    /* dt/dE_l (dE), the own 9-vector of W_l (hs) and g_{l,v} = D_v^T a_{l,v} at both views */
     for (l = 0; l < nl; ++l) {
-        int j = P_J(l), k = P_K(l), lo = 6 * j, hi = 6 * k, sl = P_SLOT(l);
+        int j = P_J(l), k = P_K(l), sl = P_SLOT(l);
         const double *xj = x + 3 * j, *xk = x + 3 * k, *rj = r + 3 * j, *rk = r + 3 * k;
-        double dE[9], f = 2.0 * alpha[l] * w[l];
-        /* dt/dE_l, column-major (entry r + 3c) */
-        for (rr = 0; rr < 3; ++rr)
-            for (c = 0; c < 3; ++c)
-                dE[rr + 3 * c] = f * (2.0 * xj[rr] * xk[c] - rj[rr] * xk[c] - xj[rr] * rk[c]);
-        for (i = 0; i < 9; ++i) sv[9 * sl + i] += d1 * dE[i];
-        /* d(E x_k)/du and d(E^T x_j)/du on the columns [lo, hi) of constraint l */
-        for (i = 0; i < 3; ++i)
-            for (uu = lo; uu < hi; ++uu) { Mj[i * U + uu] = 0.0; Nk[i * U + uu] = 0.0; }
+        const double *Dj = D + 9 * j, *Dk = D + 9 * k;
+        double f = 2.0 * alpha[l] * w[l];
         for (rr = 0; rr < 3; ++rr)
             for (c = 0; c < 3; ++c) {
-                const double *Jrow = JT + (size_t)(9 * sl + rr + 3 * c) * U;
-                for (uu = lo; uu < hi; ++uu) {
-                    Mj[rr * U + uu] += Jrow[uu] * xk[c];
-                    Nk[c * U + uu] += Jrow[uu] * xj[rr];
-                }
-                if (loss != NEC_LOSS_TRIVIAL)
-                    for (uu = lo; uu < hi; ++uu) gi[uu] += Jrow[uu] * dE[rr + 3 * c];
+                double qv = 2.0 * xj[rr] * xk[c] - rj[rr] * xk[c] - xj[rr] * rk[c];
+                dE[9 * l + rr + 3 * c] = f * qv;  /* column-major (entry r + 3c) */
+                hs[9 * l + rr + 3 * c] = w[l] * qv;
             }
-        for (uu = 0; uu < U; ++uu) Wm[l * U + uu] = 0.0;
-        for (uu = lo; uu < hi; ++uu) {
-            double bp = 0.0, at = 0.0;
-            for (i = 0; i < 3; ++i) {
-                bp += xj[i] * Mj[i * U + uu];
-                at += rj[i] * Mj[i * U + uu] + rk[i] * Nk[i * U + uu];
-                Y[(3 * j + i) * U + uu] += alpha[l] * w[l] * Mj[i * U + uu];
-                Y[(3 * k + i) * U + uu] += alpha[l] * w[l] * Nk[i * U + uu];
-            }
-            Wm[l * U + uu] = 2.0 * w[l] * bp - w[l] * at;  /* b'_l - (dA^T r)_l */
+        for (i = 0; i < 9; ++i) sv[9 * sl + i] += d1 * dE[9 * l + i];
+        for (c = 0; c < 3; ++c) {
+            double gj = 0.0, gk = 0.0;
+            for (i = 0; i < 3; ++i) { gj += Dj[3 * i + c] * aj[3 * l + i]; gk += Dk[3 * i + c] * ak[3 * l + i]; }
+            gv[6 * l + c] = gj;
+            gv[6 * l + 3 + c] = gk;
         }
     }
-    /* W -= A^T D Y */
-    for (l = 0; l < nl; ++l) {
-        int vv[2], iv;
-        const double *av[2];
-        vv[0] = P_J(l); vv[1] = P_K(l); av[0] = aj + 3 * l; av[1] = ak + 3 * l;
-        for (iv = 0; iv < 2; ++iv) {
-            const double *Dv = D + 9 * vv[iv];
-            double DtA[3];
-            for (c = 0; c < 3; ++c) {
-                DtA[c] = 0.0;
-                for (i = 0; i < 3; ++i) DtA[c] += Dv[3 * i + c] * av[iv][i];
-            }
-            for (c = 0; c < 3; ++c) {
-                const double *Yr = Y + (3 * vv[iv] + c) * U;
-                if (DtA[c] == 0.0) continue;
-                for (uu = P_YLO(vv[iv]); uu < P_YHI(vv[iv]); ++uu) Wm[l * U + uu] -= DtA[c] * Yr[uu];
-            }
+    /* W_l = sum_q h_lq^T Je_q (the row of constraint l of W = B' - dA^T r - A^T D Y): the own
+     * term hs_l and, for each constraint q sharing a view v with l, -c_q (g_{l,v} x_k^T) when
+     * v = j_q or -c_q (x_j g_{l,v}^T) when v = k_q, with c_q = alpha_q w_q.  The same pairs
+     * (l, q, v) accumulate the moments of -2 Y^T D Y (add_moments). */
+    for (i = 0; i < nl * U; ++i) Wm[i] = 0.0;
+    ws->D = D;
+    if (full && ws->ntri < 0) list_pairs(ws, pt);
+    if (full) {
+        for (i = 0; i < ws->ntri; ++i) {
+            const int *tr = ws->tri[i];
+            pair_terms(ws, x, tr[0], tr[1], PJ(tr[0]), PK(tr[0]), PJ(tr[1]), PK(tr[1]), tr[2], tr[3],
+                       tr[0], tr[1], alpha, w, gv, d1, hs, Wm, ws->mom[tr[4]].m);
         }
+    } else {
+        for (l = 0; l < nl; ++l)
+            for (q = l; q < nl; ++q) {
+                int il, iq;
+                for (il = 0; il < 2; ++il)
+                    for (iq = 0; iq < 2; ++iq) {
+                        int vl = il ? P_K(l) : P_J(l), vq = iq ? P_K(q) : P_J(q);
+                        double *mo;
+                        if (vl != vq || (q == l && il != iq)) continue;
+                        mo = pair_moment(ws, P_SLOT(l), P_SLOT(q), P_J(l), P_K(l), P_J(q), P_K(q), il, iq);
+                        pair_terms(ws, x, l, q, P_J(l), P_K(l), P_J(q), P_K(q), il, iq, P_SLOT(l), P_SLOT(q),
+                                   alpha, w, gv, d1, hs, Wm, mo);
+                    }
+            }
     }
-    /* Hu += d1 (2 Z^T Z - 2 Y^T Dsym Y) with Z = C^-1 W (G = C C^T), upper triangle,
-     * as rank-one updates by rows of Z and, per view v, on Y_v's columns [ylo, yhi) */
+    for (l = 0; l < nl; ++l) add_row(JT, P_SLOT(l), P_J(l), P_K(l), hs + 9 * l, Wm + l * U);
+    /* Hu += 2 d1 Z^T Z with Z = C^-1 W (G = C C^T), upper triangle, rank-one updates by rows */
     forward(G, nl, Wm, U);
     for (l = 0; l < nl; ++l) {
         const double *Zl = Wm + l * U;
@@ -555,25 +678,12 @@ NEC_INLINE double point_terms(nec_ws *ws, const nec_pattern *pt, int full, const
             for (q = uu; q < U; ++q) Hr[q] += z * Zl[q];
         }
     }
-    for (v = 0; v < M; ++v) {
-        const double *Yv = Y + 3 * v * U;
-        int lo = P_YLO(v), hi = P_YHI(v), k;
-        if (hi <= lo) continue;
-        for (k = 0; k < mf->rank[v]; ++k) {
-            const double *f = mf->f[v][k];
-            double fy[U], sg = 2.0 * d1 * mf->sign[v][k];
-            for (uu = lo; uu < hi; ++uu) fy[uu] = f[0] * Yv[uu] + f[1] * Yv[U + uu] + f[2] * Yv[2 * U + uu];
-            for (uu = lo; uu < hi; ++uu) {
-                double y = sg * fy[uu];
-                double *Hr = Hu + uu * U;
-                if (y == 0.0) continue;
-                for (q = uu; q < hi; ++q) Hr[q] -= y * fy[q];
-            }
-        }
-    }
-    if (loss != NEC_LOSS_TRIVIAL && d2 != 0.0)
+    if (loss != NEC_LOSS_TRIVIAL && d2 != 0.0) {
+        for (uu = 0; uu < U; ++uu) gi[uu] = 0.0;
+        for (l = 0; l < nl; ++l) add_row(JT, P_SLOT(l), P_J(l), P_K(l), dE + 9 * l, gi);
         for (uu = 0; uu < U; ++uu)
             for (q = uu; q < U; ++q) Hu[uu * U + q] += d2 * gi[uu] * gi[q];
+    }
     return t;
 }
 
@@ -584,10 +694,10 @@ void nec_i_point_grammian(const nec_ws *ws, const nec_pattern *pt, const double 
 }
 
 double nec_i_point_terms(nec_ws *ws, const nec_pattern *pt, const double *x, const double *D,
-                         const metric_factors *mf, const double *w, int loss, double scale,
+                         const double *w, int loss, double scale,
                          double *rho_out, int want_derivs)
 {
-    return point_terms(ws, pt, 0, x, D, mf, w, loss, scale, rho_out, want_derivs);
+    return point_terms(ws, pt, 0, x, D, w, loss, scale, rho_out, want_derivs);
 }
 
 int nec_i_finish(const nec_ws *ws, const double *P, double *gradient, double *hessian)
@@ -615,8 +725,11 @@ int nec_i_finish(const nec_ws *ws, const double *P, double *gradient, double *he
         }
     }
     if (hessian) {
-        double *T = (double *)calloc((size_t)U * DD, sizeof(double));
-        double *HT = (double *)malloc(sizeof(double) * (size_t)U * DD);
+        double *T, *HT;
+        int rc = add_moments((nec_ws *)ws);
+        if (rc) return rc;
+        T = (double *)calloc((size_t)U * DD, sizeof(double));
+        HT = (double *)malloc(sizeof(double) * (size_t)U * DD);
         if (!T || !HT) { free(T); free(HT); return NEC_ERR_MEMORY; }
         for (a = 0; a < U; ++a)  /* full symmetric Hu = points (upper) + curvature */
             for (b = a; b < U; ++b) {
@@ -658,16 +771,14 @@ int nec_evaluate(int n, const double *x, const double *D, const double *mask, in
     nec_ws *ws = nec_i_ws_alloc(L);
     nec_pattern pt;
     double F = 0.0;
-    metric_factors mf;
     int i, rc, want = (gradient != NULL || hessian != NULL);
     if (!ws) return NEC_ERR_MEMORY;
     full_pattern(&pt);
     motion_kernels(ws, R, P, NULL, NULL);
     memset(ws->Hu, 0, sizeof(double) * U * U);
     memset(ws->s, 0, sizeof(double) * NE);
-    nec_i_factor_metric(D, &mf);
     for (i = 0; i < n; ++i) {
-        double rho, t = point_terms(ws, &pt, 1, x + (size_t)3 * M * i, D, &mf, mask + (size_t)L * i,
+        double rho, t = point_terms(ws, &pt, 1, x + (size_t)3 * M * i, D, mask + (size_t)L * i,
                                     loss, loss_scale, &rho, want);
         if (terms) terms[i] = t;
         F += rho;

@@ -221,14 +221,13 @@ static void point_pattern(const int *vis, const pair_table *tab, nec_pattern *pt
     int v[M], r = 0, a, l = 0;
     for (a = 0; a < M; ++a) if (vis[a]) v[r++] = a;
     pt->nl = 0;
-    if (r < 2) { nec_i_pattern_ranges(pt); return; }
+    if (r < 2) return;
     for (a = 0; a + 1 < r; ++a) {
         pt->j[l] = v[a]; pt->k[l] = v[a + 1]; ++l;
         if (a + 2 < r) { pt->j[l] = v[a]; pt->k[l] = v[a + 2]; ++l; }
     }
     pt->nl = l;
     for (l = 0; l < pt->nl; ++l) pt->slot[l] = tab ? tab->slot[pt->j[l] * M + pt->k[l]] : -1;
-    nec_i_pattern_ranges(pt);
 }
 
 static void build_table(int n, const int *visible, pair_table *tab)
@@ -310,7 +309,6 @@ int nec_evaluate_partial(int n, const double *x, const double *D, const int *vis
     pair_table *tab = (pair_table *)malloc(sizeof(pair_table));
     nec_ws *ws = NULL;
     nec_pattern pt;
-    metric_factors mf;
     double F = 0.0;
     int i, rc = 0, want = (gradient != NULL || hessian != NULL);
     if (!tab) return NEC_ERR_MEMORY;
@@ -321,12 +319,11 @@ int nec_evaluate_partial(int n, const double *x, const double *D, const int *vis
     if (rc) goto done;
     memset(ws->Hu, 0, sizeof(double) * U * U);
     memset(ws->s, 0, sizeof(double) * 9 * (size_t)(tab->np > 0 ? tab->np : 1));
-    nec_i_factor_metric(D, &mf);
     for (i = 0; i < n; ++i) {
         double rho = 0.0, t = 0.0;
         point_pattern(visible + (size_t)M * i, tab, &pt);
         if (pt.nl > 0)
-            t = nec_i_point_terms(ws, &pt, x + (size_t)3 * M * i, D, &mf, mask + (size_t)L * i, loss,
+            t = nec_i_point_terms(ws, &pt, x + (size_t)3 * M * i, D, mask + (size_t)L * i, loss,
                                   loss_scale, &rho, want);
         if (terms) terms[i] = t;
         F += rho;

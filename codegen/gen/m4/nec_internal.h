@@ -27,13 +27,21 @@
 #define NC (3 * NEC_M - 4)
 #define NE (9 * NEC_L)
 
-/* One point's constraints: pair l = (j[l], k[l]) (global views, j < k) reads slot[l];
- * the Y rows of view v touch the u columns [ylo[v], yhi[v]) (empty for unused views). */
+/* One point's constraints: pair l = (j[l], k[l]) (global views, j < k) reads slot[l]. */
 typedef struct {
     int nl;
     int j[NEC_L], k[NEC_L], slot[NEC_L];
-    int ylo[NEC_M], yhi[NEC_M];
 } nec_pattern;
+
+/* The part -2 Y^T D Y of the Hessian, summed over the points by moments: for two pair
+ * slots a <= b sharing view v, m = sum_i d1 c_a c_b y_i z_i^T (3x3, row-major) with y, z
+ * the points' coordinates in the other view of each pair (docs/codegen.md, "Moments").
+ * side 0: v is the pair's first view j (the term d(E x_k)), side 1: its second view k. */
+typedef struct {
+    int a, b, v, sa, sb;
+    int lo_a, hi_a, lo_b, hi_b;  /* u columns of the two slots: [6j, 6k) */
+    double m[9];
+} nec_moment;
 
 /* Per-evaluation workspace over nslots pair slots. */
 typedef struct {
@@ -43,24 +51,21 @@ typedef struct {
     double *s;   /* 9 per slot: sum_i rho'(t_i) dt_i/de */
     double *Hu;  /* U x U: accumulated Hessian in u (upper triangle used) */
     double *Hc;  /* U x U: curvature of the essential matrices in u */
+    int *mkey;   /* nslots^2: 1 + index into mom of the slot pair (a <= b), 0 = not yet used */
+    nec_moment *mom;
+    int nmom, capmom, oom;
+    const double *D;  /* the metric blocks of the evaluation (set by the points) */
+    int ntri;         /* complete tracks: the pairs (l <= q, views il, iq) sharing a view, once */
+    int tri[4 * NEC_L * NEC_L][5];  /* l, q, il, iq, moment index */
 } nec_ws;
 
-/* D_v (symmetrized) = sum_k sign_k f_k f_k^T over its nonzero eigenvalues, per view. */
-typedef struct {
-    double f[NEC_M][3][3];
-    double sign[NEC_M][3];
-    int rank[NEC_M];
-} metric_factors;
 
 nec_ws *nec_i_ws_alloc(int nslots);
 void nec_i_ws_free(nec_ws *ws);
-/* Fill ylo / yhi of a pattern from its pairs. */
-void nec_i_pattern_ranges(nec_pattern *pt);
-void nec_i_factor_metric(const double *D, metric_factors *mf);
 void nec_i_point_grammian(const nec_ws *ws, const nec_pattern *pt, const double *x, const double *D,
                           const double *w, double *aj, double *ak, double *b, double *G);
 double nec_i_point_terms(nec_ws *ws, const nec_pattern *pt, const double *x, const double *D,
-                         const metric_factors *mf, const double *w, int loss, double scale,
+                         const double *w, int loss, double scale,
                          double *rho_out, int want_derivs);
 /* gradient / hessian (either may be NULL) from ws->JT, ws->s, ws->Hu and the curvature ws->Hc. */
 int nec_i_finish(const nec_ws *ws, const double *P, double *gradient, double *hessian);
