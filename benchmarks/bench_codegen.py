@@ -9,7 +9,7 @@
    the C backend (solve_c: the whole Newton iteration in C); ratio Python / C.
 2. Time per iteration of the C backend for m = 4, n = 100 ... 10000, and the
    log-log slope (1.0 = linear in n).
-3. ``nec codegen --views M`` plus ``make`` (gcc -O2) for M = 2 ... 10.
+3. ``nec codegen --views M`` plus ``make`` (the generated Makefile: gcc -O3) for M = 2 ... 10.
 4. The whole C solve against Ipopt on the constrained problem (4.3)-(4.4) for
    (m, n) = (3, 20), (4, 50), and against PoseLib's refine_relative_pose (TRIVIAL
    loss) for (2, 100), same data and initialization; PoseLib at full precision
@@ -19,7 +19,8 @@
 Times are CPU seconds of this process (time.process_time, children's for
 make), best of a few repeats, so the ratios are not distorted by other load on
 the machine; wall times are recorded in the JSON too.  The C code is compiled
-with -O2, or with the flags in the environment variable NEC_CFLAGS.
+with -O3 -march=native (nec_casadi.c_backend.DEFAULT_CFLAGS), or with the flags
+in the environment variable NEC_CFLAGS.
 """
 
 from __future__ import annotations
@@ -245,7 +246,7 @@ def main() -> int:
     print(f"\nC time per iteration, m = 4 (log-log slope {s['loglog_slope']:.3f}; 1 = linear)")
     for r in s["rows"]:
         print(f"  n = {r['n']:>6}: {r['c_iteration_s']:.2e} s  ({r['per_point_us']:.2f} us per point)")
-    print("\nnec codegen + make (gcc -O2)")
+    print("\nnec codegen + make (generated Makefile, gcc -O3)")
     for r in out["codegen"]:
         print(f"  M = {r['m']:>2}: codegen {r['codegen_s']:.2f} s, make {r['make_cpu_s']:.2f} s CPU "
               f"({r['make_wall_s']:.2f} s wall), {r['c_source_bytes'] / 1e3:.0f} kB of C")
