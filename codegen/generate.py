@@ -8,12 +8,18 @@
   they do not depend on M or n (the C code loops over constraints and points);
 - ``nec_config.h``: M, the number of constraints L = 2M-3, the tangent
   dimension 6M-7 and the kernels' work sizes;
-- ``nec_solver.h/.c``: the API and the solver (templates/): per-point loops for
-  G (4.14), its solve and the exact Hessian assembly, the trust-region
-  Riemannian Newton method of nec_casadi.newton, the constraint selection;
-- ``nec_partial.c``, ``nec_internal.h``: the same for tracks with missing
-  observations (each point over its visible views, nec_casadi.visibility), with
-  the jets of composed essential matrices of any span;
+- ``nec_solver.h``: the API; the solver (templates/, LIBRARY_SOURCES), one
+  concept per file: ``nec_linalg.c`` (eigensolver, 3x3 helpers, sphere basis,
+  geodesic), ``nec_objective.c`` (workspace, kernels of complete tracks,
+  per-point loops for G (4.14), its solve and the exact Hessian terms;
+  nec_evaluate), ``nec_assemble.c`` (moments, gradient and Hessian assembly),
+  ``nec_newton.c`` (the trust-region Riemannian Newton method of
+  nec_casadi.newton), ``nec_select.c`` (constraint selection), ``nec_pixels.c``
+  (nec_solve from pixels);
+- ``nec_partial.c``: the same for tracks with missing observations (each point
+  over its visible views, nec_casadi.visibility), with the jets of composed
+  essential matrices of any span (``nec_composed_jets.c``); ``nec_internal.h``
+  is what the C files share;
 - ``nec_solve_main.c``, ``Makefile`` (``make`` builds ``libnec.a`` and
   ``nec_solve``) and ``sample_input.txt`` (a simulated Table 6.1 scene).
 
@@ -38,8 +44,12 @@ import numpy as np
 from .kernels import all_kernels
 
 TEMPLATES = Path(__file__).resolve().parent / "templates"
-TEMPLATE_FILES = ("nec_solver.h", "nec_internal.h", "nec_solver.c", "nec_partial.c", "nec_solve_main.c",
-                  "Makefile")
+# The .c files of libnec (every build lists these: templates/Makefile's OBJ, c_backend, the tests);
+# nec_kernels.c is CasADi's output, the others are templates.
+LIBRARY_SOURCES = ("nec_linalg.c", "nec_objective.c", "nec_assemble.c", "nec_newton.c", "nec_select.c",
+                   "nec_pixels.c", "nec_composed_jets.c", "nec_partial.c", "nec_kernels.c")
+TEMPLATE_FILES = ("nec_solver.h", "nec_internal.h", *(f for f in LIBRARY_SOURCES if f != "nec_kernels.c"),
+                  "nec_solve_main.c", "Makefile")
 MAX_VIEWS = 60
 
 

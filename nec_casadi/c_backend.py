@@ -90,7 +90,7 @@ def compiler() -> str:
 
 def build_library(m: int, cflags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
     """Generate and compile the solver for ``m`` views (cached); the .so path."""
-    from codegen.generate import generate, source_fingerprint
+    from codegen.generate import LIBRARY_SOURCES, generate, source_fingerprint
 
     native = "-march=native" in cflags
     key = hashlib.sha256(repr((m, cflags, source_fingerprint(), host_cpu() if native else "")).encode())
@@ -104,7 +104,7 @@ def build_library(m: int, cflags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
     generate(m, src, command=f"nec_casadi.c_backend.build_library({m}, {cflags!r})")
     tmp = src / lib.name
     cmd = [compiler(), *cflags, "-std=c99", "-fPIC", "-shared", "-o", str(tmp),
-           str(src / "nec_solver.c"), str(src / "nec_partial.c"), str(src / "nec_kernels.c"), "-lm"]
+           *(str(src / f) for f in LIBRARY_SOURCES), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0 and native:  # a compiler without -march=native: build portable code
         shutil.rmtree(src, ignore_errors=True)

@@ -17,7 +17,7 @@ import sys
 import numpy as np
 import pytest
 
-from codegen.generate import generate, read_sample_input
+from codegen.generate import LIBRARY_SOURCES, TEMPLATES, generate, read_sample_input
 from codegen.kernels import all_kernels, jets_in_delta
 from nec_casadi.constraints import constraint_pairs, select_constraints
 from nec_casadi.cost import NormalizedEpipolarCost, motion_arrays
@@ -233,11 +233,10 @@ def build(d, cflags="-O2"):
         cmds = [["make", "-C", str(d), f"CFLAGS={cflags}"]]
     else:
         fl = cflags.split() + ["-std=c99", "-Wall"]
-        cmds = [["gcc", *fl, "-c", f"{d}/nec_solver.c", "-o", f"{d}/nec_solver.o"],
-                ["gcc", *fl, "-c", f"{d}/nec_partial.c", "-o", f"{d}/nec_partial.o"],
-                ["gcc", *fl, "-c", f"{d}/nec_kernels.c", "-o", f"{d}/nec_kernels.o"],
-                ["ar", "rcs", f"{d}/libnec.a", f"{d}/nec_solver.o", f"{d}/nec_partial.o", f"{d}/nec_kernels.o"],
-                ["gcc", *fl, f"{d}/nec_solve_main.c", f"{d}/libnec.a", "-lm", "-o", f"{d}/nec_solve"]]
+        objs = [f"{d}/{src[:-2]}.o" for src in LIBRARY_SOURCES]
+        cmds = [["gcc", *fl, "-c", f"{d}/{src}", "-o", obj] for src, obj in zip(LIBRARY_SOURCES, objs)]
+        cmds += [["ar", "rcs", f"{d}/libnec.a", *objs],
+                 ["gcc", *fl, f"{d}/nec_solve_main.c", f"{d}/libnec.a", "-lm", "-o", f"{d}/nec_solve"]]
     for cmd in cmds:
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
@@ -397,6 +396,15 @@ def test_regeneration_reproduces_committed_files(tmp_path, m):
     assert committed == sorted(res.files)
     match, mismatch, errors = filecmp.cmpfiles(GEN / f"m{m}", tmp_path, committed, shallow=False)
     assert not mismatch and not errors, mismatch
+
+
+def test_makefile_builds_the_library_sources():
+    """templates/Makefile's OBJ and its rules are LIBRARY_SOURCES, the list every other build uses."""
+    text = (TEMPLATES / "Makefile").read_text().replace("\\\n", " ")
+    obj = next(ln for ln in text.splitlines() if ln.startswith("OBJ ="))
+    assert obj.split("=", 1)[1].split() == [f[:-2] + ".o" for f in LIBRARY_SOURCES]
+    for f in LIBRARY_SOURCES:
+        assert f"{f[:-2]}.o: {f} " in text and f"-c {f} -o $@" in text, f
 
 
 @needs_make

@@ -5,15 +5,35 @@ CFLAGS ?= -O3
 CFLAGS += -std=c99 -Wall
 AR ?= ar
 
-OBJ = nec_solver.o nec_partial.o nec_kernels.o
+# the library's sources in the order of LIBRARY_SOURCES (codegen/generate.py)
+OBJ = nec_linalg.o nec_objective.o nec_assemble.o nec_newton.o nec_select.o nec_pixels.o \
+      nec_composed_jets.o nec_partial.o nec_kernels.o
 
 all: libnec.a nec_solve
 
 nec_kernels.o: nec_kernels.c nec_kernels.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_kernels.c -o $@
 
-nec_solver.o: nec_solver.c nec_solver.h nec_internal.h nec_kernels.h nec_config.h
-	$(CC) $(CFLAGS) -c nec_solver.c -o $@
+nec_linalg.o: nec_linalg.c nec_solver.h nec_internal.h nec_config.h
+	$(CC) $(CFLAGS) -c nec_linalg.c -o $@
+
+nec_objective.o: nec_objective.c nec_solver.h nec_internal.h nec_kernels.h nec_config.h
+	$(CC) $(CFLAGS) -c nec_objective.c -o $@
+
+nec_assemble.o: nec_assemble.c nec_solver.h nec_internal.h nec_config.h
+	$(CC) $(CFLAGS) -c nec_assemble.c -o $@
+
+nec_newton.o: nec_newton.c nec_solver.h nec_internal.h nec_config.h
+	$(CC) $(CFLAGS) -c nec_newton.c -o $@
+
+nec_select.o: nec_select.c nec_solver.h nec_internal.h nec_config.h
+	$(CC) $(CFLAGS) -c nec_select.c -o $@
+
+nec_pixels.o: nec_pixels.c nec_solver.h nec_internal.h nec_config.h
+	$(CC) $(CFLAGS) -c nec_pixels.c -o $@
+
+nec_composed_jets.o: nec_composed_jets.c nec_solver.h nec_internal.h nec_config.h
+	$(CC) $(CFLAGS) -c nec_composed_jets.c -o $@
 
 nec_partial.o: nec_partial.c nec_solver.h nec_internal.h nec_kernels.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_partial.c -o $@

@@ -5,7 +5,7 @@
  * Edit codegen/templates/ or codegen/kernels.py and regenerate instead.
  */
 /*
- * nec_internal.h: what nec_solver.c shares with nec_partial.c (not part of the API).
+ * nec_internal.h: what the C files of the solver share (not part of the API).
  *
  * A point's constraint list (nec_pattern) is a run-time list of view pairs: the
  * 2M-3 pairs of (4.4) for a complete track, the 2r-3 pairs of (4.4) on the visible
@@ -13,6 +13,12 @@
  * essential matrix, Jacobian rows and gradient accumulator from a slot of the
  * workspace (nec_ws): slot l = constraint l for complete tracks, one slot per
  * distinct pair used for partial tracks.
+ *
+ * Files: nec_linalg.c (eigensolver, 3x3 helpers, sphere basis, geodesic),
+ * nec_objective.c (workspace, kernels of complete tracks, per-point terms,
+ * nec_evaluate), nec_assemble.c (moments, gradient and Hessian), nec_newton.c,
+ * nec_select.c, nec_pixels.c (nec_solve), nec_composed_jets.c (E_jk of any span)
+ * and nec_partial.c (missing observations).
  */
 #ifndef NEC_INTERNAL_H
 #define NEC_INTERNAL_H
@@ -26,6 +32,10 @@
 #define NP (3 * (NEC_M - 1))
 #define NC (3 * NEC_M - 4)
 #define NE (9 * NEC_L)
+
+/* constraint l of (4.4) in the order of (4.8): l = 2j -> (j, j+1), l = 2j+1 -> (j, j+2) */
+#define PJ(l) ((l) / 2)
+#define PK(l) ((l) / 2 + 1 + ((l) & 1))
 
 /* One point's constraints: pair l = (j[l], k[l]) (global views, j < k) reads slot[l]. */
 typedef struct {
@@ -59,29 +69,55 @@ typedef struct {
     int tri[4 * NEC_L * NEC_L][5];  /* l, q, il, iq, moment index */
 } nec_ws;
 
+/* nec_linalg.c */
+/* Orthonormal V (NP x NC, row-major) with V^T P = 0 (5.7). */
+void nec_i_sphere_basis(const double *P, double *V);
+/* (Rn, Pn) = the geodesic (5.8)-(5.9) from (R, P) along the tangent vector delta (DD). */
+void nec_i_manifold_exp(const double *R, const double *P, const double *delta, double *Rn, double *Pn);
+void nec_i_mat3_mul(const double *A, const double *B, double *C);  /* C = A B, 3x3 row-major */
+double nec_i_norm(const double *v, int n);
+int nec_i_all_finite(const double *v, int n);
+void nec_i_colmajor3(const double *R, double *Rk);
 
+/* nec_objective.c */
 nec_ws *nec_i_ws_alloc(int nslots);
 void nec_i_ws_free(nec_ws *ws);
+void nec_i_full_pattern(nec_pattern *pt);
+/* Complete tracks: e and JT, or (s given) Hc += the curvature H_u(s), by the CasADi kernels. */
+void nec_i_motion_kernels(nec_ws *ws, const double *R, const double *P, const double *s, double *Hc);
 void nec_i_point_grammian(const nec_ws *ws, const nec_pattern *pt, const double *x, const double *D,
                           const double *w, double *aj, double *ak, double *b, double *G);
 double nec_i_point_terms(nec_ws *ws, const nec_pattern *pt, const double *x, const double *D,
                          const double *w, int loss, double scale,
                          double *rho_out, int want_derivs);
+
+/* nec_assemble.c */
+/* The moment of slots a <= b (pairs (ja, ka), (jb, kb)) at view v on sides (sa, sb), created on
+ * first use; NULL when out of memory (ws->oom is set). */
+double *nec_i_moment_of(nec_ws *ws, int a, int b, int ja, int ka, int jb, int kb, int v, int sa, int sb);
 /* gradient / hessian (either may be NULL) from ws->JT, ws->s, ws->Hu and the curvature ws->Hc. */
 int nec_i_finish(const nec_ws *ws, const double *P, double *gradient, double *hessian);
+
+/* nec_select.c */
 /* lambda_min / lambda_max of the diagonally scaled G (nl x nl) restricted to w; ref may be NULL. */
 double nec_i_masked_rcond(const double *G, int nl, const double *w, const double *ref);
-void nec_i_colmajor3(const double *R, double *Rk);
 
-/* The trust-region Newton iteration on an evaluator (value, gradient, Hessian at (R, P)). */
+/* nec_newton.c: the trust-region Newton iteration on an evaluator (value, gradient, Hessian at (R, P)). */
 typedef int (*nec_i_evaluator)(void *ctx, const nec_options *o, const double *R, const double *P,
                                double *F, double *g, double *H);
 int nec_i_newton(nec_i_evaluator f, void *ctx, const double *R0, const double *p0,
                  const nec_options *opt, nec_result *out, double *history);
-/* Checks of nec_solve and the pixel conversion: x = K^-1 [u v 1] (0 where visible[i M + j] == 0
- * when visible is given), D_j = diag(K2^-1 K2^-T, 0).  x: n * 3M, D: 9M.  0 or an error code. */
+
+/* nec_pixels.c: checks of nec_solve and the pixel conversion: x = K^-1 [u v 1] (0 where
+ * visible[i M + j] == 0 when visible is given), D_j = diag(K2^-1 K2^-T, 0).  x: n * 3M, D: 9M.
+ * 0 or an error code. */
 int nec_i_from_pixels(int n, const double *K, const double *uv, const int *visible, const double *R0,
                       const double *p0, nec_result *out, double *x, double *D, double *Pn);
 int nec_i_fail(nec_result *out, int code, const char *msg, int view);
+
+/* nec_composed_jets.c: e, J (9 x 6 span) and, with s, the Hessian of s^T e of the composed E_jk
+ * (layout of nec_essential_jets); work: 24 jets of N = 6 (k - j), 24 (1 + N + N^2) doubles. */
+void nec_i_composed_jets(int j, int k, const double *R, const double *P, const double *s, double *e,
+                         double *J, double *H, double *work);
 
 #endif

@@ -1,0 +1,179 @@
+/*
+ * nec_linalg.c: generic numerics and the geometry of the motion manifold, in C99.
+ *
+ * The cyclic-Jacobi eigensolver nec_eigh (trust-region step, constraint
+ * selection), small 3x3 and vector helpers, and the manifold
+ * SO(3)^(M-1) x S^(3M-4) of nec_casadi.manifold: the Householder basis V of the
+ * sphere's tangent space (5.7), Rodrigues' formula and the geodesic (5.8)-(5.9).
+ * The Cholesky factorization and triangular solves of the per-point code are in
+ * nec_objective.c, where they are inlined into point_terms.
+ *
+ * References: paper eq. 5.5-5.9; Section 5.
+ */
+#include "nec_internal.h"
+
+#include <float.h>
+#include <math.h>
+
+/* ------------------------------------------------------------------ eigensolver */
+
+/* Cyclic Jacobi, eigenvalues ascending, eigenvectors in the columns of Q (API: nec_solver.h). */
+void nec_eigh(int n, const double *A, double *lam, double *Q)
+{
+    double a[DD * DD];
+    int i, j, p, q, r, sweep;
+    for (i = 0; i < n * n; ++i) a[i] = A[i];
+    for (i = 0; i < n; ++i)
+        for (j = 0; j < n; ++j) Q[i * n + j] = (i == j) ? 1.0 : 0.0;
+    for (sweep = 0; sweep < 100; ++sweep) {
+        int rotated = 0;
+        for (p = 0; p < n - 1; ++p) {
+            for (q = p + 1; q < n; ++q) {
+                double apq = a[p * n + q], app = a[p * n + p], aqq = a[q * n + q];
+                double theta, t, c, s;
+                if (apq == 0.0) continue;
+                if (fabs(apq) <= DBL_EPSILON * 0.25 * sqrt(fabs(app) * fabs(aqq))) {
+                    a[p * n + q] = a[q * n + p] = 0.0;
+                    continue;
+                }
+                rotated = 1;
+                theta = 0.5 * (aqq - app) / apq;
+                if (fabs(theta) > 1e150) t = 0.5 / theta;
+                else {
+                    t = 1.0 / (fabs(theta) + sqrt(1.0 + theta * theta));
+                    if (theta < 0.0) t = -t;
+                }
+                c = 1.0 / sqrt(1.0 + t * t);
+                s = t * c;
+                a[p * n + p] = app - t * apq;
+                a[q * n + q] = aqq + t * apq;
+                a[p * n + q] = a[q * n + p] = 0.0;
+                for (r = 0; r < n; ++r) {
+                    double arp, arq;
+                    if (r == p || r == q) continue;
+                    arp = a[r * n + p]; arq = a[r * n + q];
+                    a[r * n + p] = a[p * n + r] = c * arp - s * arq;
+                    a[r * n + q] = a[q * n + r] = s * arp + c * arq;
+                }
+                for (r = 0; r < n; ++r) {
+                    double qrp = Q[r * n + p], qrq = Q[r * n + q];
+                    Q[r * n + p] = c * qrp - s * qrq;
+                    Q[r * n + q] = s * qrp + c * qrq;
+                }
+            }
+        }
+        if (!rotated) break;
+    }
+    for (i = 0; i < n; ++i) lam[i] = a[i * n + i];
+    for (i = 0; i < n - 1; ++i) { /* selection sort, ascending */
+        int k = i;
+        for (j = i + 1; j < n; ++j) if (lam[j] < lam[k]) k = j;
+        if (k != i) {
+            double tmp = lam[i]; lam[i] = lam[k]; lam[k] = tmp;
+            for (r = 0; r < n; ++r) {
+                tmp = Q[r * n + i]; Q[r * n + i] = Q[r * n + k]; Q[r * n + k] = tmp;
+            }
+        }
+    }
+}
+
+/* ------------------------------------------------------------------ manifold */
+
+/* Orthonormal V (NP x NC, row-major) with V^T P = 0 by a Householder reflection:
+ * nec_casadi.manifold.sphere_basis.  References: paper eq. 5.7. */
+void nec_i_sphere_basis(const double *P, double *V)
+{
+    double v[NP], nv = 0.0, s;
+    int i, c, col, k = 0;
+    for (i = 1; i < NP; ++i) if (fabs(P[i]) > fabs(P[k])) k = i;
+    s = P[k] >= 0.0 ? 1.0 : -1.0;
+    for (i = 0; i < NP; ++i) v[i] = P[i] - (i == k ? s : 0.0);
+    for (i = 0; i < NP; ++i) nv += v[i] * v[i];
+    for (i = 0; i < NP; ++i) {
+        col = 0;
+        for (c = 0; c < NP; ++c) {
+            double h;
+            if (c == k) continue;
+            h = (i == c) ? 1.0 : 0.0;
+            if (!(nv < 1e-30)) h -= 2.0 * v[i] * v[c] / nv;
+            V[i * NC + col] = h;
+            ++col;
+        }
+    }
+}
+
+static void hat3(const double *w, double *W)
+{
+    W[0] = 0.0;   W[1] = -w[2]; W[2] = w[1];
+    W[3] = w[2];  W[4] = 0.0;   W[5] = -w[0];
+    W[6] = -w[1]; W[7] = w[0];  W[8] = 0.0;
+}
+
+void nec_i_mat3_mul(const double *A, const double *B, double *C)
+{
+    int i, j, k;
+    for (i = 0; i < 3; ++i)
+        for (j = 0; j < 3; ++j) {
+            double s = 0.0;
+            for (k = 0; k < 3; ++k) s += A[3 * i + k] * B[3 * k + j];
+            C[3 * i + j] = s;
+        }
+}
+
+/* Rodrigues' formula: nec_casadi.geometry.so3_exp.  References: paper eq. 5.8. */
+static void so3_exp(const double *w, double *E)
+{
+    double W[9], W2[9], th = sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]), a, b;
+    int i;
+    hat3(w, W);
+    nec_i_mat3_mul(W, W, W2);
+    if (th < 1e-8) { a = 1.0; b = 0.5; }
+    else { a = sin(th) / th; b = (1.0 - cos(th)) / (th * th); }
+    for (i = 0; i < 9; ++i) E[i] = (i % 4 == 0 ? 1.0 : 0.0) + a * W[i] + b * W2[i];
+}
+
+double nec_i_norm(const double *v, int n)
+{
+    double s = 0.0;
+    int i;
+    for (i = 0; i < n; ++i) s += v[i] * v[i];
+    return sqrt(s);
+}
+
+/* The geodesic (5.8)-(5.9) from (R, P) along delta: nec_casadi.manifold.MotionManifold.exp. */
+void nec_i_manifold_exp(const double *R, const double *P, const double *delta, double *Rn, double *Pn)
+{
+    double V[NP * NC], X[NP], Ei[9], s, nP;
+    int i, c;
+    for (i = 0; i < M - 1; ++i) {
+        so3_exp(delta + 3 * i, Ei);
+        nec_i_mat3_mul(R + 9 * i, Ei, Rn + 9 * i);
+    }
+    nec_i_sphere_basis(P, V);
+    for (i = 0; i < NP; ++i) {
+        X[i] = 0.0;
+        for (c = 0; c < NC; ++c) X[i] += V[i * NC + c] * delta[3 * (M - 1) + c];
+    }
+    s = nec_i_norm(X, NP);
+    if (s < 1e-15) for (i = 0; i < NP; ++i) Pn[i] = P[i];
+    else for (i = 0; i < NP; ++i) Pn[i] = P[i] * cos(s) + X[i] / s * sin(s);
+    nP = nec_i_norm(Pn, NP);
+    for (i = 0; i < NP; ++i) Pn[i] /= nP;
+}
+
+/* ------------------------------------------------------------------ helpers */
+
+/* R_i (row-major) as a column-major 3x3 kernel input. */
+void nec_i_colmajor3(const double *R, double *Rk)
+{
+    int r, c;
+    for (r = 0; r < 3; ++r)
+        for (c = 0; c < 3; ++c) Rk[r + 3 * c] = R[3 * r + c];
+}
+
+int nec_i_all_finite(const double *v, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i) if (!isfinite(v[i])) return 0;
+    return 1;
+}

@@ -1,0 +1,239 @@
+/*
+ * nec_newton.c: the trust-region Riemannian Newton method of nec_casadi.newton,
+ * in C99.
+ *
+ * nec_i_newton iterates on any evaluator of (F, gradient, Hessian): the exact
+ * trust-region step by eigendecomposition (More-Sorensen), the update along the
+ * geodesic (nec_linalg.c), the decrement, step, trust-region and stall rules that
+ * end in the status codes of nec_solver.h.  nec_newton runs it on nec_evaluate,
+ * nec_newton_partial (nec_partial.c) on nec_evaluate_partial.  Also the default
+ * options and the status names.
+ *
+ * References: paper Section 5 (Newton), eq. 5.8-5.13.
+ */
+#include "nec_internal.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define NEC_STALL_RING 128
+
+void nec_default_options(nec_options *opt)
+{
+    opt->max_iterations = 100;
+    opt->decrement_rtol = 1e-13;
+    opt->decrement_atol = 1e-24;
+    opt->step_tol = 1e-12;
+    opt->initial_radius = 0.3;
+    opt->max_radius = 1.5;
+    opt->eta = 1e-4;
+    opt->degenerate_rtol = 1e-7;
+    opt->grammian_threshold = 1e-9;
+    opt->loss = NEC_LOSS_TRIVIAL;
+    opt->loss_scale = 1.0;
+    opt->stall_window = 20;
+    opt->stall_rtol = 1e-2;
+    opt->stall_radius = 0.1;
+}
+
+const char *nec_status_name(int status)
+{
+    switch (status) {
+    case NEC_CONVERGED_DECREMENT: return "converged_decrement";
+    case NEC_CONVERGED_STEP: return "converged_step";
+    case NEC_MAX_ITERATIONS: return "max_iterations";
+    case NEC_TRUST_REGION_COLLAPSED: return "trust_region_collapsed";
+    case NEC_NON_FINITE: return "non_finite";
+    case NEC_STALLED_ILL_CONDITIONED: return "stalled_ill_conditioned";
+    case NEC_ERR_INPUT: return "input_error";
+    case NEC_ERR_CALIBRATION: return "calibration_error";
+    case NEC_ERR_MEMORY: return "memory_error";
+    default: return "unknown";
+    }
+}
+
+/* ------------------------------------------------------------------ Newton */
+
+/* Exact minimizer of g^T p + p^T H p / 2 over |p| <= radius, given H = Q diag(lam) Q^T:
+ * nec_casadi.newton.trust_region_step (More-Sorensen by eigendecomposition). */
+static void trust_region_step(const double *g, const double *lam, const double *Q, double radius,
+                              double *p)
+{
+    double a[DD], y[DD], lmin = lam[0], scale = fabs(lam[DD - 1]), lo, hi, nrm;
+    int i, k, it;
+    if (scale < 1e-300) scale = 1e-300;
+    for (k = 0; k < DD; ++k) {
+        a[k] = 0.0;
+        for (i = 0; i < DD; ++i) a[k] += Q[i * DD + k] * g[i];
+    }
+#define NORM_AT(mu, out) do { double s_ = 0.0; int q_; \
+        for (q_ = 0; q_ < DD; ++q_) { double z_ = a[q_] / (lam[q_] + (mu)); s_ += z_ * z_; } \
+        (out) = sqrt(s_); } while (0)
+    if (lmin > 1e-14 * scale) {
+        for (k = 0; k < DD; ++k) y[k] = -a[k] / lam[k];
+        if (nec_i_norm(y, DD) <= radius) goto back;
+    }
+    lo = (lmin < 0.0 ? -lmin : 0.0) + 1e-14 * scale;
+    NORM_AT(lo, nrm);
+    if (nrm <= radius) { /* hard case: to the boundary along the lowest eigenvector */
+        double pp = 0.0, tau;
+        for (k = 0; k < DD; ++k) { y[k] = -a[k] / (lam[k] + lo); pp += y[k] * y[k]; }
+        tau = radius * radius - pp;
+        tau = sqrt(tau > 0.0 ? tau : 0.0);
+        for (i = 0; i < DD; ++i) {
+            double s = 0.0;
+            for (k = 0; k < DD; ++k) s += Q[i * DD + k] * y[k];
+            p[i] = s + tau * Q[i * DD];
+        }
+        return;
+    }
+    hi = lo + nec_i_norm(g, DD) / radius + scale;
+    for (it = 0; it < 200; ++it) {
+        double mid = 0.5 * (lo + hi);
+        NORM_AT(mid, nrm);
+        if (nrm > radius) lo = mid; else hi = mid;
+        if (hi - lo <= 1e-13 * hi) break;
+    }
+    for (k = 0; k < DD; ++k) y[k] = -a[k] / (lam[k] + hi);
+#undef NORM_AT
+back:
+    for (i = 0; i < DD; ++i) {
+        double s = 0.0;
+        for (k = 0; k < DD; ++k) s += Q[i * DD + k] * y[k];
+        p[i] = s;
+    }
+}
+
+typedef struct {
+    double R[9 * (M - 1)], P[NP], F, g[DD], H[DD * DD];
+} nec_point;
+
+typedef struct {
+    int n;
+    const double *x, *D, *mask;
+} full_problem;
+
+static int evaluate_full(void *ctx, const nec_options *o, const double *R, const double *P, double *F,
+                         double *g, double *H)
+{
+    const full_problem *pb = (const full_problem *)ctx;
+    return nec_evaluate(pb->n, pb->x, pb->D, pb->mask, o->loss, o->loss_scale, R, P, F, g, H, NULL);
+}
+
+int nec_newton(int n, const double *x, const double *D, const double *mask, const double *R0,
+               const double *p0, const nec_options *opt, nec_result *out, double *history)
+{
+    full_problem pb;
+    pb.n = n; pb.x = x; pb.D = D; pb.mask = mask;
+    return nec_i_newton(evaluate_full, &pb, R0, p0, opt, out, history);
+}
+
+int nec_i_newton(nec_i_evaluator evaluate, void *ctx, const double *R0, const double *p0,
+                 const nec_options *opt, nec_result *out, double *history)
+{
+    nec_options o;
+    nec_point *cur = (nec_point *)malloc(sizeof(nec_point));
+    nec_point *nxt = (nec_point *)malloc(sizeof(nec_point));
+    double lam[DD], Q[DD * DD], a[DD], p[DD], radius, nP, tol = 0.0;
+    double Fh[NEC_STALL_RING], Rh[NEC_STALL_RING]; /* last F and radius: the stall rule (newton._stalled) */
+    int i, k, it = 0, status = NEC_MAX_ITERATIONS, rc, hl = 0;
+    if (opt) o = *opt; else nec_default_options(&o);
+    if (!cur || !nxt) { free(cur); free(nxt); out->status = NEC_ERR_MEMORY; return NEC_ERR_MEMORY; }
+    nP = nec_i_norm(p0, NP);
+    if (!(nP > 0.0) || !isfinite(nP)) {
+        free(cur); free(nxt);
+        out->status = NEC_ERR_INPUT;
+        snprintf(out->message, sizeof(out->message), "initial motion has zero translation");
+        return NEC_ERR_INPUT;
+    }
+    memcpy(cur->R, R0, sizeof(cur->R));
+    for (i = 0; i < NP; ++i) cur->P[i] = p0[i] / nP;
+    rc = evaluate(ctx, &o, cur->R, cur->P, &cur->F, cur->g, cur->H);
+    if (rc) { free(cur); free(nxt); out->status = rc; return rc; }
+    radius = o.initial_radius;
+    for (it = 1; it <= o.max_iterations; ++it) {
+        double top, dec = 0.0, gflat = 0.0, meanl = 0.0, gn, pred, actual, rho, pn, gp = 0.0, pHp = 0.0;
+        gn = nec_i_norm(cur->g, DD);
+        if (history) { history[3 * hl] = cur->F; history[3 * hl + 1] = gn; history[3 * hl + 2] = radius; }
+        Fh[hl % NEC_STALL_RING] = cur->F;
+        Rh[hl % NEC_STALL_RING] = radius;
+        ++hl;
+        if (!(isfinite(cur->F) && nec_i_all_finite(cur->g, DD) && nec_i_all_finite(cur->H, DD * DD))) {
+            status = NEC_NON_FINITE;
+            break;
+        }
+        nec_eigh(DD, cur->H, lam, Q);
+        top = fabs(lam[DD - 1]);
+        if (top < 1e-300) top = 1e-300;
+        for (k = 0; k < DD; ++k) {
+            a[k] = 0.0;
+            for (i = 0; i < DD; ++i) a[k] += Q[i * DD + k] * cur->g[i];
+            if (lam[k] > o.degenerate_rtol * top) dec += a[k] * a[k] / lam[k];
+            else gflat += a[k] * a[k];
+            meanl += fabs(lam[k]);
+        }
+        meanl /= DD;
+        tol = o.decrement_rtol * fabs(cur->F);
+        if (o.decrement_atol * meanl > tol) tol = o.decrement_atol * meanl;
+        if (gn == 0.0 || (0.5 * dec <= tol && gflat <= tol * top)) {
+            status = NEC_CONVERGED_DECREMENT;
+            it -= 1;
+            break;
+        }
+        trust_region_step(cur->g, lam, Q, radius, p);
+        for (i = 0; i < DD; ++i) {
+            double hp = 0.0;
+            for (k = 0; k < DD; ++k) hp += cur->H[i * DD + k] * p[k];
+            gp += cur->g[i] * p[i];
+            pHp += p[i] * hp;
+        }
+        pred = -(gp + 0.5 * pHp);
+        nec_i_manifold_exp(cur->R, cur->P, p, nxt->R, nxt->P);
+        rc = evaluate(ctx, &o, nxt->R, nxt->P, &nxt->F, nxt->g, nxt->H);
+        if (rc) { free(cur); free(nxt); out->status = rc; return rc; }
+        actual = cur->F - nxt->F;
+        rho = pred > 0.0 ? actual / pred : (actual >= 0.0 ? 1.0 : -1.0);
+        pn = nec_i_norm(p, DD);
+        if (rho < 0.25) radius = 0.25 * pn;
+        else if (rho > 0.75 && pn >= 0.99 * radius) {
+            radius = 2.0 * radius;
+            if (radius > o.max_radius) radius = o.max_radius;
+        }
+        if (rho > o.eta && isfinite(nxt->F)) {
+            nec_point *tmp = cur; cur = nxt; nxt = tmp;
+            if (pn <= o.step_tol) { status = NEC_CONVERGED_STEP; break; }
+        }
+        if (o.stall_window > 0 && o.stall_window < NEC_STALL_RING && hl > o.stall_window) {
+            double F_old = Fh[(hl - 1 - o.stall_window) % NEC_STALL_RING], F_new = Fh[(hl - 1) % NEC_STALL_RING];
+            double rmax = 0.0;
+            for (k = hl - o.stall_window; k < hl; ++k) if (Rh[k % NEC_STALL_RING] > rmax) rmax = Rh[k % NEC_STALL_RING];
+            if (rmax < o.stall_radius && F_old - F_new <= o.stall_rtol * fabs(F_new)) {
+                status = NEC_STALLED_ILL_CONDITIONED;
+                break;
+            }
+        }
+        if (radius < o.step_tol) {
+            double lim = tol > 1e-300 ? tol : 1e-300;
+            status = pred <= lim * 1e3 ? NEC_CONVERGED_STEP : NEC_TRUST_REGION_COLLAPSED;
+            break;
+        }
+    }
+    if (it > o.max_iterations) it = o.max_iterations;
+    if (o.max_iterations < 1) it = 0;
+    for (i = 0; i < M - 1; ++i) {
+        memcpy(out->R[i], cur->R + 9 * i, 9 * sizeof(double));
+        memcpy(out->p[i], cur->P + 3 * i, 3 * sizeof(double));
+    }
+    out->value = cur->F;
+    memcpy(out->gradient, cur->g, sizeof(out->gradient));
+    memcpy(out->hessian, cur->H, sizeof(out->hessian));
+    out->iterations = it;
+    out->status = status;
+    out->history_length = hl;
+    out->message[0] = '\0';
+    free(cur);
+    free(nxt);
+    return status;
+}

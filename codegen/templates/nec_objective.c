@@ -1,0 +1,470 @@
+/*
+ * nec_objective.c: F_n (4.18) point by point with its exact derivatives, and
+ * nec_evaluate (value, Riemannian gradient and Hessian).
+ *
+ * The workspace of an evaluation (nec_ws) is filled per motion by the CasADi
+ * kernels (nec_kernels.c, codegen/kernels.py), called once per constraint: the
+ * essential matrices e, their Jacobian Je_u and the curvature H_u in natural
+ * coordinates u = (omega_0, dp_0, omega_1, dp_1, ...).  Per point the loops below
+ * compute, as nec_casadi.objective.normalized_epipolar_4_18_derivatives:
+ *   A = E.X (masked), b = A^T x, G = A^T D A + diag(1 - w), alpha = G^-1 b,
+ *   t = b^T alpha, r = D A alpha,
+ *   dt/dE_l = 2 alpha_l w_l (2 x_j x_k^T - r_j x_k^T - x_j r_k^T),
+ *   Y = (dA) alpha, W = b' - (dA)^T r - A^T D Y,
+ *   H1 = 2 W^T G^-1 W - 2 Y^T D Y,
+ * and add rho'(t) dt/de, rho'(t) H1 (+ rho''(t) g g^T) to the workspace, the part
+ * -2 Y^T D Y as moments; nec_i_finish (nec_assemble.c) turns it into the gradient
+ * and Hessian.  point_terms, its NEC_INLINE helpers and the Cholesky solves stay
+ * in this file: nec_evaluate inlines them with the 2M-3 pairs of (4.4) known at
+ * compile time (full = 1); nec_i_point_terms runs them on a run-time pair list
+ * (nec_partial.c).
+ *
+ * References: paper eq. 4.2, 4.4, 4.9-4.18, 5.10-5.15.
+ */
+#include "nec_internal.h"
+#include "nec_kernels.h"
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* The per-point code reads its pairs through these: with `full` a constant 1 (the complete-track
+ * path, inlined) they are the compile-time pairs of (4.4), else the run-time list pt. */
+#define P_NL (full ? L : (pt->nl < L ? pt->nl : L))
+#define P_J(l) (full ? PJ(l) : pt->j[l])
+#define P_K(l) (full ? PK(l) : pt->k[l])
+#define P_SLOT(l) (full ? (l) : pt->slot[l])
+#if defined(__GNUC__)
+#define NEC_INLINE static inline __attribute__((always_inline))
+#else
+#define NEC_INLINE static inline
+#endif
+
+/* ------------------------------------------------------------------ workspace and kernels */
+
+/* Here with the per-point code: in another translation unit they make nec_evaluate about 2%
+ * slower at M = 2 (the compiler sees less of what the point loop may assume). */
+
+nec_ws *nec_i_ws_alloc(int nslots)
+{
+    size_t ne = (size_t)9 * (nslots > 0 ? nslots : 1), ns = (size_t)(nslots > 0 ? nslots : 1);
+    nec_ws *ws = (nec_ws *)malloc(sizeof(nec_ws) + sizeof(double) * (2 * ne + ne * U + 2 * U * U));
+    if (!ws) return NULL;
+    ws->nslots = nslots;
+    ws->e = (double *)(ws + 1);
+    ws->s = ws->e + ne;
+    ws->JT = ws->s + ne;
+    ws->Hu = ws->JT + ne * U;
+    ws->Hc = ws->Hu + U * U;
+    ws->mkey = (int *)calloc(ns * ns, sizeof(int));  /* zero pages: touched only where used */
+    ws->mom = NULL;
+    ws->nmom = ws->capmom = ws->oom = 0;
+    ws->D = NULL;
+    ws->ntri = -1;
+    if (!ws->mkey) { free(ws); return NULL; }
+    return ws;
+}
+
+void nec_i_ws_free(nec_ws *ws)
+{
+    if (!ws) return;
+    free(ws->mkey);
+    free(ws->mom);
+    free(ws);
+}
+
+/* The 2M-3 constraints of (4.4) of a complete track, slot l = constraint l. */
+void nec_i_full_pattern(nec_pattern *pt)
+{
+    int l;
+    pt->nl = L;
+    for (l = 0; l < L; ++l) { pt->j[l] = PJ(l); pt->k[l] = PK(l); pt->slot[l] = l; }
+}
+
+/* e, JT (Je_u transposed) and, when s is given, Hc += curvature, by the per-constraint
+ * kernels: essential_jets_4_2 / _5_14 and essential_curvature_4_2 / _5_14 (codegen/kernels.py).
+ * Constraint (j, k) owns the u columns [6j, 6k).  References: paper eq. 4.2, 5.14, 5.15. */
+void nec_i_motion_kernels(nec_ws *ws, const double *R, const double *P, const double *s, double *Hc)
+{
+    const double *arg[NEC_KERNEL_SZ_ARG + 1];
+    double *res[NEC_KERNEL_SZ_RES + 1];
+    casadi_int iw[NEC_KERNEL_SZ_IW + 1];
+    double w[NEC_KERNEL_SZ_W + 1], Rk[9 * (M - 1)], J[9 * 12], H[12 * 12];
+    int i, l, a, b;
+    for (i = 0; i < M - 1; ++i) nec_i_colmajor3(R + 9 * i, Rk + 9 * i);
+    if (!s) memset(ws->JT, 0, sizeof(double) * NE * U);
+    for (l = 0; l < L; ++l) {
+        int j = PJ(l), skip = PK(l) == j + 2, nz = skip ? 12 : 6;
+        arg[0] = Rk + 9 * j; arg[1] = P + 3 * j;
+        arg[2] = Rk + 9 * (j + 1); arg[3] = P + 3 * (j + 1);
+        if (!s) {
+            res[0] = ws->e + 9 * l; res[1] = J;
+            if (skip) essential_jets_5_14(arg, res, iw, w, 0);
+            else essential_jets_4_2(arg, res, iw, w, 0);
+            for (a = 0; a < 9; ++a)
+                for (b = 0; b < nz; ++b) ws->JT[(size_t)(9 * l + a) * U + 6 * j + b] = J[a + 9 * b];
+        } else {
+            arg[skip ? 4 : 2] = s + 9 * l;
+            res[0] = H;
+            if (skip) essential_curvature_5_14(arg, res, iw, w, 0);
+            else essential_curvature_4_2(arg, res, iw, w, 0);
+            for (a = 0; a < nz; ++a)
+                for (b = 0; b < nz; ++b) Hc[(6 * j + a) * U + 6 * j + b] += H[a + nz * b];
+        }
+    }
+}
+
+
+/* ------------------------------------------------------------------ Cholesky */
+
+/* Here rather than in nec_linalg.c: inlined into point_terms they are specialized to nl = L and
+ * ncol = 1 or U (in another translation unit nec_evaluate is about 1.5x slower at M = 2). */
+
+/* In-place Cholesky G = C C^T (lower, row-major); returns 0, or -1 if not positive definite. */
+static int cholesky(double *G, int n)
+{
+    int i, j, k;
+    for (j = 0; j < n; ++j) {
+        double d = G[j * n + j];
+        for (k = 0; k < j; ++k) d -= G[j * n + k] * G[j * n + k];
+        if (!(d > 0.0)) return -1;
+        d = sqrt(d);
+        G[j * n + j] = d;
+        for (i = j + 1; i < n; ++i) {
+            double s = G[i * n + j];
+            for (k = 0; k < j; ++k) s -= G[i * n + k] * G[j * n + k];
+            G[i * n + j] = s / d;
+        }
+    }
+    return 0;
+}
+
+/* Forward substitution C y = b in place (b has ncol columns, row-major n x ncol). */
+static void forward(const double *C, int n, double *b, int ncol)
+{
+    int i, k, c;
+    for (i = 0; i < n; ++i) {
+        for (k = 0; k < i; ++k) {
+            double f = C[i * n + k];
+            if (f != 0.0)
+                for (c = 0; c < ncol; ++c) b[i * ncol + c] -= f * b[k * ncol + c];
+        }
+        if (ncol == 1) b[i] /= C[i * n + i];
+        else {  /* one division per row */
+            double inv = 1.0 / C[i * n + i];
+            for (c = 0; c < ncol; ++c) b[i * ncol + c] *= inv;
+        }
+    }
+}
+
+/* Backward substitution C^T y = b in place (one column). */
+static void backward(const double *C, int n, double *b)
+{
+    int i, k;
+    for (i = n - 1; i >= 0; --i) {
+        double s = b[i];
+        for (k = i + 1; k < n; ++k) s -= C[k * n + i] * b[k];
+        b[i] = s / C[i * n + i];
+    }
+}
+
+/* ------------------------------------------------------------------ per point */
+
+/* rho, rho', rho'' of nec_casadi.cost.NormalizedEpipolarCost._rho. */
+static void loss_of(int loss, double c, double t, double *rho, double *d1, double *d2)
+{
+    if (loss == NEC_LOSS_HUBER) {
+        double tt = t > 1e-300 ? t : 1e-300, st = sqrt(tt);
+        if (t <= c) { *rho = t; *d1 = 1.0; *d2 = 0.0; }
+        else {
+            *rho = 2.0 * sqrt(c) * st - c;
+            *d1 = sqrt(c) / st;
+            *d2 = -0.5 * sqrt(c) / (st * tt);
+        }
+    } else if (loss == NEC_LOSS_CAUCHY) {
+        double q = 1.0 + t / c;
+        *rho = c * log1p(t / c);
+        *d1 = 1.0 / q;
+        *d2 = -1.0 / (c * q * q);
+    } else { *rho = t; *d1 = 1.0; *d2 = 0.0; }
+}
+
+/* Per-point Grammian: columns a (block at view j: w E x_k, at view k: w E^T x_j), b, G (nl x nl).
+ * References: paper eq. 4.10-4.14. */
+NEC_INLINE void point_grammian(const nec_ws *ws, const nec_pattern *pt, int full, const double *x,
+                               const double *D, const double *w, double *aj, double *ak, double *b,
+                               double *G)
+{
+    const int nl = P_NL;
+    int l, q, r, c;
+    for (l = 0; l < nl; ++l) {
+        const double *E = ws->e + 9 * P_SLOT(l), *xj = x + 3 * P_J(l), *xk = x + 3 * P_K(l);
+        double bl = 0.0;
+        for (r = 0; r < 3; ++r) {
+            double s1 = 0.0, s2 = 0.0;
+            for (c = 0; c < 3; ++c) {
+                s1 += E[r + 3 * c] * xk[c];  /* (E x_k)_r */
+                s2 += E[c + 3 * r] * xj[c];  /* (E^T x_j)_r */
+            }
+            aj[3 * l + r] = w[l] * s1;
+            ak[3 * l + r] = w[l] * s2;
+        }
+        for (r = 0; r < 3; ++r) bl += xj[r] * aj[3 * l + r] + xk[r] * ak[3 * l + r];
+        b[l] = bl;
+    }
+    for (l = 0; l < nl; ++l) {
+        for (q = l; q < nl; ++q) {
+            /* sum over views shared by constraints l and q of a_l[v]^T D_v a_q[v] */
+            int vl[2], vq[2], il, iq;
+            const double *al[2], *aq[2];
+            double g = 0.0;
+            vl[0] = P_J(l); vl[1] = P_K(l); al[0] = aj + 3 * l; al[1] = ak + 3 * l;
+            vq[0] = P_J(q); vq[1] = P_K(q); aq[0] = aj + 3 * q; aq[1] = ak + 3 * q;
+            for (il = 0; il < 2; ++il)
+                for (iq = 0; iq < 2; ++iq) {
+                    const double *Dv;
+                    if (vl[il] != vq[iq]) continue;
+                    Dv = D + 9 * vl[il];
+                    for (r = 0; r < 3; ++r)
+                        for (c = 0; c < 3; ++c) g += al[il][r] * Dv[3 * r + c] * aq[iq][c];
+                }
+            if (q == l) g += 1.0 - w[l];
+            G[l * nl + q] = G[q * nl + l] = g;
+        }
+    }
+}
+
+/* h += coef (g x_k^T) (side 0: the view j of pair (j, k)) or coef (x_j g^T) (side 1), as a
+ * column-major 3x3: then h . vec(dE) = coef g^T d(E x_k) (side 0) or coef g^T d(E^T x_j). */
+NEC_INLINE void vec_form(const double *x, int j, int k, int side, const double *g, double coef, double *h)
+{
+    const double *u = side ? x + 3 * j : g, *v = side ? g : x + 3 * k;
+    int r, c;
+    for (c = 0; c < 3; ++c) {
+        double vc = coef * v[c];
+        for (r = 0; r < 3; ++r) h[r + 3 * c] += u[r] * vc;
+    }
+}
+
+/* out[u] += sum_e h[e] Je_slot[e][u] over the u columns [6j, 6k) of the slot's pair (j, k). */
+NEC_INLINE void add_row(const double *JT, int slot, int j, int k, const double *h, double *out)
+{
+    int e, uu, lo = 6 * j, hi = 6 * k;
+    for (e = 0; e < 9; ++e) {
+        const double *Jrow = JT + (size_t)(9 * slot + e) * U;
+        double he = h[e];
+        if (he == 0.0) continue;
+        for (uu = lo; uu < hi; ++uu) out[uu] += he * Jrow[uu];
+    }
+}
+
+/* The moment of constraint slots a, b (either order) at the view shared on sides (il, iq). */
+static double *pair_moment(nec_ws *ws, int a, int b, int jl, int kl, int jq, int kq, int il, int iq)
+{
+    int v = il ? kl : jl;
+    if (a > b) return nec_i_moment_of(ws, b, a, jq, kq, jl, kl, v, iq, il);
+    return nec_i_moment_of(ws, a, b, jl, kl, jq, kq, v, il, iq);
+}
+
+/* Complete tracks: the list of constraint pairs (l <= q) sharing a view, with their moments. */
+static void list_pairs(nec_ws *ws, const nec_pattern *pt)
+{
+    int l, q, il, iq;
+    (void)pt;
+    ws->ntri = 0;
+    for (l = 0; l < L; ++l)
+        for (q = l; q < L; ++q)
+            for (il = 0; il < 2; ++il)
+                for (iq = 0; iq < 2; ++iq) {
+                    int vl = il ? PK(l) : PJ(l), vq = iq ? PK(q) : PJ(q), *tr = ws->tri[ws->ntri];
+                    if (vl != vq || (q == l && il != iq)) continue;
+                    if (!pair_moment(ws, l, q, PJ(l), PK(l), PJ(q), PK(q), il, iq)) { ws->ntri = 0; return; }
+                    tr[0] = l; tr[1] = q; tr[2] = il; tr[3] = iq;
+                    tr[4] = ws->mkey[l * ws->nslots + q] - 1 + (l == q ? il : 0);
+                    ws->ntri++;
+                }
+}
+
+/* Constraints l <= q of one point sharing the view on sides (il, iq): their terms of W
+ * (h-vectors times Je, see point_terms) and the moment d1 c_l c_q y z^T (mo may be NULL
+ * after a failed allocation: ws->oom reports it). */
+NEC_INLINE void pair_terms(nec_ws *ws, const double *x, int l, int q, int jl, int kl, int jq, int kq,
+                           int il, int iq, int a, int b, const double *alpha, const double *w,
+                           const double *gv, double d1, double *hs, double *Wm, double *mo)
+{
+    const double *gl = gv + 6 * l + 3 * il, *gq = gv + 6 * q + 3 * iq, *y, *z;
+    double cl = alpha[l] * w[l], cq = alpha[q] * w[q], hv[9], f;
+    int c;
+    if (q == l) vec_form(x, jq, kq, iq, gl, -cq, hs + 9 * l);
+    else {
+        for (c = 0; c < 9; ++c) hv[c] = 0.0;
+        vec_form(x, jq, kq, iq, gl, -cq, hv);
+        add_row(ws->JT, b, jq, kq, hv, Wm + l * U);
+        for (c = 0; c < 9; ++c) hv[c] = 0.0;
+        vec_form(x, jl, kl, il, gq, -cl, hv);
+        add_row(ws->JT, a, jl, kl, hv, Wm + q * U);
+    }
+    f = d1 * cl * cq;
+    if (f == 0.0 || !mo) return;
+    y = x + 3 * (il ? jl : kl);  /* the other view of pair l */
+    z = x + 3 * (iq ? jq : kq);
+    if (a > b) { const double *tmp = y; y = z; z = tmp; }
+    {
+        double f0 = f * y[0], f1 = f * y[1], f2 = f * y[2];
+        mo[0] += f0 * z[0]; mo[1] += f0 * z[1]; mo[2] += f0 * z[2];
+        mo[3] += f1 * z[0]; mo[4] += f1 * z[1]; mo[5] += f1 * z[2];
+        mo[6] += f2 * z[0]; mo[7] += f2 * z[1]; mo[8] += f2 * z[2];
+    }
+}
+
+/* One point: t, and (when want_derivs) ws->s += d1 dt/de and ws->Hu += d1 H1 (+ d2 g g^T).
+ * Returns t (NaN when G is not positive definite). */
+NEC_INLINE double point_terms(nec_ws *ws, const nec_pattern *pt, int full, const double *x,
+                              const double *D, const double *w, int loss,
+                              double scale, double *rho_out, int want_derivs)
+{
+    double aj[3 * L], ak[3 * L], b[L], G[L * L], alpha[L], r[3 * M];
+    double dE[9 * L], hs[9 * L], gv[6 * L], Wm[L * U], gi[U];
+    double t = 0.0, rho, d1, d2;
+    const int nl = P_NL;
+    double *restrict sv = ws->s, *restrict Hu = ws->Hu;  /* distinct workspace arrays */
+    const double *restrict JT = ws->JT;
+    int l, i, v, c, q, uu, rr;
+
+    point_grammian(ws, pt, full, x, D, w, aj, ak, b, G);
+    if (cholesky(G, nl) != 0) { *rho_out = NAN; return NAN; }
+    for (l = 0; l < nl; ++l) alpha[l] = b[l];
+    forward(G, nl, alpha, 1);
+    backward(G, nl, alpha);
+    for (l = 0; l < nl; ++l) t += b[l] * alpha[l];
+    loss_of(loss, scale, t, &rho, &d1, &d2);
+    *rho_out = rho;
+    if (!want_derivs) return t;
+
+    /* r = D A alpha, per view */
+    {
+        double Aa[3 * M];
+        for (i = 0; i < 3 * M; ++i) Aa[i] = 0.0;
+        for (l = 0; l < nl; ++l)
+            for (i = 0; i < 3; ++i) {
+                Aa[3 * P_J(l) + i] += aj[3 * l + i] * alpha[l];
+                Aa[3 * P_K(l) + i] += ak[3 * l + i] * alpha[l];
+            }
+        for (v = 0; v < M; ++v)
+            for (i = 0; i < 3; ++i) {
+                double s = 0.0;
+                for (c = 0; c < 3; ++c) s += D[9 * v + 3 * i + c] * Aa[3 * v + c];
+                r[3 * v + i] = s;
+            }
+    }
+    /* dt/dE_l (dE), the own 9-vector of W_l (hs) and g_{l,v} = D_v^T a_{l,v} at both views */
+    for (l = 0; l < nl; ++l) {
+        int j = P_J(l), k = P_K(l), sl = P_SLOT(l);
+        const double *xj = x + 3 * j, *xk = x + 3 * k, *rj = r + 3 * j, *rk = r + 3 * k;
+        const double *Dj = D + 9 * j, *Dk = D + 9 * k;
+        double f = 2.0 * alpha[l] * w[l];
+        for (rr = 0; rr < 3; ++rr)
+            for (c = 0; c < 3; ++c) {
+                double qv = 2.0 * xj[rr] * xk[c] - rj[rr] * xk[c] - xj[rr] * rk[c];
+                dE[9 * l + rr + 3 * c] = f * qv;  /* column-major (entry r + 3c) */
+                hs[9 * l + rr + 3 * c] = w[l] * qv;
+            }
+        for (i = 0; i < 9; ++i) sv[9 * sl + i] += d1 * dE[9 * l + i];
+        for (c = 0; c < 3; ++c) {
+            double gj = 0.0, gk = 0.0;
+            for (i = 0; i < 3; ++i) { gj += Dj[3 * i + c] * aj[3 * l + i]; gk += Dk[3 * i + c] * ak[3 * l + i]; }
+            gv[6 * l + c] = gj;
+            gv[6 * l + 3 + c] = gk;
+        }
+    }
+    /* W_l = sum_q h_lq^T Je_q (the row of constraint l of W = B' - dA^T r - A^T D Y): the own
+     * term hs_l and, for each constraint q sharing a view v with l, -c_q (g_{l,v} x_k^T) when
+     * v = j_q or -c_q (x_j g_{l,v}^T) when v = k_q, with c_q = alpha_q w_q.  The same pairs
+     * (l, q, v) accumulate the moments of -2 Y^T D Y (add_moments). */
+    for (i = 0; i < nl * U; ++i) Wm[i] = 0.0;
+    ws->D = D;
+    if (full && ws->ntri < 0) list_pairs(ws, pt);
+    if (full) {
+        for (i = 0; i < ws->ntri; ++i) {
+            const int *tr = ws->tri[i];
+            pair_terms(ws, x, tr[0], tr[1], PJ(tr[0]), PK(tr[0]), PJ(tr[1]), PK(tr[1]), tr[2], tr[3],
+                       tr[0], tr[1], alpha, w, gv, d1, hs, Wm, ws->mom[tr[4]].m);
+        }
+    } else {
+        for (l = 0; l < nl; ++l)
+            for (q = l; q < nl; ++q) {
+                int il, iq;
+                for (il = 0; il < 2; ++il)
+                    for (iq = 0; iq < 2; ++iq) {
+                        int vl = il ? P_K(l) : P_J(l), vq = iq ? P_K(q) : P_J(q);
+                        double *mo;
+                        if (vl != vq || (q == l && il != iq)) continue;
+                        mo = pair_moment(ws, P_SLOT(l), P_SLOT(q), P_J(l), P_K(l), P_J(q), P_K(q), il, iq);
+                        pair_terms(ws, x, l, q, P_J(l), P_K(l), P_J(q), P_K(q), il, iq, P_SLOT(l), P_SLOT(q),
+                                   alpha, w, gv, d1, hs, Wm, mo);
+                    }
+            }
+    }
+    for (l = 0; l < nl; ++l) add_row(JT, P_SLOT(l), P_J(l), P_K(l), hs + 9 * l, Wm + l * U);
+    /* Hu += 2 d1 Z^T Z with Z = C^-1 W (G = C C^T), upper triangle, rank-one updates by rows */
+    forward(G, nl, Wm, U);
+    for (l = 0; l < nl; ++l) {
+        const double *Zl = Wm + l * U;
+        for (uu = 0; uu < U; ++uu) {
+            double z = 2.0 * d1 * Zl[uu];
+            double *Hr = Hu + uu * U;
+            if (z == 0.0) continue;
+            for (q = uu; q < U; ++q) Hr[q] += z * Zl[q];
+        }
+    }
+    if (loss != NEC_LOSS_TRIVIAL && d2 != 0.0) {
+        for (uu = 0; uu < U; ++uu) gi[uu] = 0.0;
+        for (l = 0; l < nl; ++l) add_row(JT, P_SLOT(l), P_J(l), P_K(l), dE + 9 * l, gi);
+        for (uu = 0; uu < U; ++uu)
+            for (q = uu; q < U; ++q) Hu[uu * U + q] += d2 * gi[uu] * gi[q];
+    }
+    return t;
+}
+
+void nec_i_point_grammian(const nec_ws *ws, const nec_pattern *pt, const double *x, const double *D,
+                          const double *w, double *aj, double *ak, double *b, double *G)
+{
+    point_grammian(ws, pt, 0, x, D, w, aj, ak, b, G);
+}
+
+double nec_i_point_terms(nec_ws *ws, const nec_pattern *pt, const double *x, const double *D,
+                         const double *w, int loss, double scale,
+                         double *rho_out, int want_derivs)
+{
+    return point_terms(ws, pt, 0, x, D, w, loss, scale, rho_out, want_derivs);
+}
+
+int nec_evaluate(int n, const double *x, const double *D, const double *mask, int loss,
+                 double loss_scale, const double *R, const double *P, double *value,
+                 double *gradient, double *hessian, double *terms)
+{
+    nec_ws *ws = nec_i_ws_alloc(L);
+    nec_pattern pt;
+    double F = 0.0;
+    int i, rc, want = (gradient != NULL || hessian != NULL);
+    if (!ws) return NEC_ERR_MEMORY;
+    nec_i_full_pattern(&pt);
+    nec_i_motion_kernels(ws, R, P, NULL, NULL);
+    memset(ws->Hu, 0, sizeof(double) * U * U);
+    memset(ws->s, 0, sizeof(double) * NE);
+    for (i = 0; i < n; ++i) {
+        double rho, t = point_terms(ws, &pt, 1, x + (size_t)3 * M * i, D, mask + (size_t)L * i,
+                                    loss, loss_scale, &rho, want);
+        if (terms) terms[i] = t;
+        F += rho;
+    }
+    *value = F;
+    if (!want) { nec_i_ws_free(ws); return 0; }
+    if (hessian) {
+        memset(ws->Hc, 0, sizeof(double) * U * U);
+        nec_i_motion_kernels(ws, R, P, ws->s, ws->Hc);
+    }
+    rc = nec_i_finish(ws, P, gradient, hessian);
+    nec_i_ws_free(ws);
+    return rc;
+}
