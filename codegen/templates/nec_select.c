@@ -36,7 +36,7 @@ static void column_scales(const nec_ws *ws, const double *x, const double *D, do
  * nec_casadi.constraints._masked_rcond / reciprocal_condition. */
 double nec_i_masked_rcond(const double *G, int nl, const double *w, const double *ref)
 {
-    int idx[L], nk = 0, a, b;
+    int idx[L] = {0}, nk = 0, a, b;  /* = {0}: gcc -Wmaybe-uninitialized at L = 1 */
     double C[DD * DD], lam[DD], Qw[DD * DD], d[L], rc;
     for (a = 0; a < nl; ++a) if (w[a] != 0.0) idx[nk++] = a;
     if (nk == 0) return 0.0;

@@ -329,7 +329,7 @@ NEC_INLINE double point_terms(nec_ws *ws, const nec_pattern *pt, int full, const
                               const double *D, const double *w, int loss,
                               double scale, double *rho_out, int want_derivs)
 {
-    double aj[3 * L], ak[3 * L], b[L], G[L * L], alpha[L], r[3 * M];
+    double aj[3 * L], ak[3 * L], b[L], G[L * L], alpha[L] = {0.0}, r[3 * M];  /* alpha: gcc -Wmaybe-uninitialized */
     double dE[9 * L], hs[9 * L], gv[6 * L], Wm[L * U], gi[U];
     double t = 0.0, rho, d1, d2;
     const int nl = P_NL;
