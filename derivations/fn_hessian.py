@@ -140,6 +140,44 @@ def _blockdiag(D):
     return out
 
 
+def _moment_identities() -> bool:
+    """The two rearrangements of the C code (docs/codegen.md, "Moments"), for generic symbols.
+
+    With B_0(E) = E x_k (side 0: the view j of pair (j, k)) and B_1(E) = E^T x_j (side 1):
+    (B_sa(P))^T D (B_sb(Q)) = sum D[d, d'] y[o] z[o'] P[r, c] Q[r', c'] with (d, o) = (r, c) on
+    side 0, (c, r) on side 1, y and z the pairs' coordinates in their other views; and
+    g^T B_0(P) = vec(g x_k^T) . vec(P), g^T B_1(P) = vec(x_j g^T) . vec(P).
+    """
+    P, Q = mat3("P"), mat3("Q")
+    d11, d12, d13, d22, d23, d33 = sp.symbols("d11 d12 d13 d22 d23 d33", real=True)
+    D = sp.Matrix([[d11, d12, d13], [d12, d22, d23], [d13, d23, d33]])
+    xa = (image_point("aj"), image_point("ak"))
+    xb = (image_point("bj"), image_point("bk"))
+    g = sp.Matrix(sp.symbols("g1:4", real=True))
+
+    def B(E, side, x):
+        return E * x[1] if side == 0 else E.T * x[0]
+
+    ok = True
+    for sa in (0, 1):
+        for sb in (0, 1):
+            y, z = xa[1 - sa], xb[1 - sb]
+            lhs = (B(P, sa, xa).T * D * B(Q, sb, xb))[0]
+            rhs = 0
+            for r in range(3):
+                for c in range(3):
+                    d, o = (r, c) if sa == 0 else (c, r)
+                    for r2 in range(3):
+                        for c2 in range(3):
+                            d2, o2 = (r2, c2) if sb == 0 else (c2, r2)
+                            rhs += D[d, d2] * y[o] * z[o2] * P[r, c] * Q[r2, c2]
+            ok = ok and is_zero(lhs - rhs)
+    xj, xk = xa
+    ok = ok and is_zero((g.T * P * xk)[0] - sum(g[r] * xk[c] * P[r, c] for r in range(3) for c in range(3)))
+    ok = ok and is_zero((g.T * P.T * xj)[0] - sum(xj[r] * g[c] * P[r, c] for r in range(3) for c in range(3)))
+    return ok
+
+
 def derive() -> Section:
     ok1, ok2 = _symbolic_m2()
     num = {m: _numeric(m, 30 + m) for m in (2, 3, 4)}
@@ -149,6 +187,9 @@ def derive() -> Section:
               "generic symmetric per-view metric)", ok1),
         check("5.10/5.15", "t'' = 2 W^T G^-1 W - 2 Y^T D Y + (dt/de) . e'' with W = b' - G' alpha, Y = A' alpha "
               "(m = 2, generic)", ok2),
+        check("5.10/5.15", "the C code's rearrangements of H1: Y^T D Y summed by 3x3 moments, (B_a P)^T D (B_b Q) = "
+              "D (x) y z^T on the entries of E for all four sides, and the rows of W as 9-vectors times dE "
+              "(generic E directions, points and symmetric metric)", _moment_identities()),
         check("5.10/5.15", "nec_casadi's Riemannian gradient and Hessian (sum H1 + curvature_5_15) equal CasADi AD "
               "of an independent F_n along the geodesics (m = 2, 3, 4; 12 points, 1 px, pixel metric)",
               worst < TOL, "symbolic+numeric",
@@ -166,5 +207,12 @@ $\\sum_i \\partial t_i/\\partial e$).  SymPy verifies $t'$ and $t''$ for $m = 2$
 (including a symmetric per-view metric, so the pixel metric is covered); the matrix form used by the library is
 the polarization (5.11) of $t''$ over the basis directions, compared numerically with CasADi automatic
 differentiation of an independently written $F_n$ along the geodesics (5.8)-(5.9) for $m = 2, 3, 4$.
+
+The generated C code (docs/codegen.md, "Moments") rearranges $H_1$ without changing it: with
+$B_0(E) = E x_k$ and $B_1(E) = E^T x_j$ the two ways a constraint $(j, k)$ enters the view blocks of $A$,
+$(B_a P)^T D_v (B_b Q) = \\sum D_v[d, d']\\, y_o z_{o'}\\, P_{rc} Q_{r'c'}$ ($D_v$ on one index of $E$, the points
+$y, z$ of the other views on the other), so $\\sum_i Y_i^T D Y_i$ needs only the 3x3 moments
+$\\sum_i d_1 c_a c_b\\, y_i z_i^T$; and each row of $W$ is a sum of 9-vectors times $\\partial e/\\partial u$.
+SymPy verifies both identities for generic symbols.
 """
     return Section("fn_hessian", "The structured Hessian of F_n", text, checks)
