@@ -57,31 +57,37 @@ double *nec_i_moment_of(nec_ws *ws, int a, int b, int ja, int ka, int jb, int kb
  * is Dsym_v on one index of E and y z^T on the other (docs/codegen.md, "Moments"). */
 static int add_moments(nec_ws *ws)
 {
-    double *Hy, K[81], KJ[9 * U], Ds[9];
-    int t, e, f, uu, q;
+    double *Hy, KJ[9 * U], Ds[9];
+    int t, e, f, uu, q, d, o, k;
     if (ws->oom) return NEC_ERR_MEMORY;
     if (!ws->nmom || !ws->D) return 0;
     Hy = (double *)calloc((size_t)U * U, sizeof(double));
     if (!Hy) return NEC_ERR_MEMORY;
     for (t = 0; t < ws->nmom; ++t) {
         const nec_moment *mo = ws->mom + t;
-        const double *Dv = ws->D + 9 * mo->v, *JTa = ws->JT + (size_t)9 * mo->a * U,
+        const double *Dv = ws->D + 9 * mo->v, *Mo = mo->m, *JTa = ws->JT + (size_t)9 * mo->a * U,
                      *JTb = ws->JT + (size_t)9 * mo->b * U;
         for (e = 0; e < 3; ++e)
             for (f = 0; f < 3; ++f) Ds[3 * e + f] = 0.5 * (Dv[3 * e + f] + Dv[3 * f + e]);
-        for (e = 0; e < 9; ++e) {
-            int d = mo->sa ? e / 3 : e % 3, o = mo->sa ? e % 3 : e / 3;
-            for (f = 0; f < 9; ++f) {
-                int d2 = mo->sb ? f / 3 : f % 3, o2 = mo->sb ? f % 3 : f / 3;
-                K[9 * e + f] = Ds[3 * d + d2] * mo->m[3 * o + o2];
-            }
+        /* KJ[e][u] = (K Je_b)[e][u] by the Kronecker structure of K: with Jb the 3x3 matrix
+         * Jb[d][o] = Je_b[(d, o) on side sb][u], (K Je_b)[(d, o) on side sa] = (Ds Jb Mo^T)[d][o] */
+        for (uu = mo->lo_b; uu < mo->hi_b; ++uu) {
+            double Jb[9], DJ[9];
+            for (d = 0; d < 3; ++d)
+                for (o = 0; o < 3; ++o) Jb[3 * d + o] = JTb[(size_t)(mo->sb ? o + 3 * d : d + 3 * o) * U + uu];
+            for (d = 0; d < 3; ++d)
+                for (o = 0; o < 3; ++o) {
+                    double acc = 0.0;
+                    for (k = 0; k < 3; ++k) acc += Ds[3 * d + k] * Jb[3 * k + o];
+                    DJ[3 * d + o] = acc;
+                }
+            for (d = 0; d < 3; ++d)
+                for (o = 0; o < 3; ++o) {
+                    double acc = 0.0;
+                    for (k = 0; k < 3; ++k) acc += DJ[3 * d + k] * Mo[3 * o + k];
+                    KJ[(mo->sa ? o + 3 * d : d + 3 * o) * U + uu] = acc;
+                }
         }
-        for (e = 0; e < 9; ++e)
-            for (uu = mo->lo_b; uu < mo->hi_b; ++uu) {
-                double acc = 0.0;
-                for (f = 0; f < 9; ++f) acc += K[9 * e + f] * JTb[(size_t)f * U + uu];
-                KJ[e * U + uu] = acc;
-            }
         for (uu = mo->lo_a; uu < mo->hi_a; ++uu)
             for (q = mo->lo_b; q < mo->hi_b; ++q) {
                 double acc = 0.0;
