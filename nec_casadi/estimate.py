@@ -165,6 +165,7 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
                      "the sign is fixed by positive depths")
     res = replace(res, motion=motion)
     notes.extend(cheirality_notes(motion, x, tracks.visible))
+    notes.extend(grammian_notes(res, sel))
     lam, Q = np.linalg.eigh(res.hessian)
     top = max(abs(lam[-1]), 1e-300)
     opt = options or NewtonOptions()
@@ -182,6 +183,29 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
         degenerate=bool(flat) or sel.degenerate_configuration, degenerate_directions=directions,
         metric=metric, loss=loss, terms=cost.terms(motion), errors=errors, notes=tuple(notes),
     )
+
+
+NEAR_SINGULAR_RCOND = 1e-4  # the real-data rule of nec run (docs/real_images.md)
+
+
+def grammian_notes(res: NewtonResult, sel: ConstraintSelection) -> list[str]:
+    """A hint when Newton did not converge and many Grammians (4.14) are nearly singular.
+
+    Near-rectilinear real sequences give many points whose G is nearly singular
+    but above the default selection threshold; their terms make steep, curved
+    valleys in which the trust region stalls (docs/real_images.md, plain F_n on the
+    10 house views).  Reducing their constraint sets (Comment 1) at 1e-4 fixes it.
+    """
+    if res.converged or sel.threshold >= NEAR_SINGULAR_RCOND:
+        return []
+    rc = np.asarray(sel.rcond, float)
+    near = int(np.sum(np.isfinite(rc) & (rc < NEAR_SINGULAR_RCOND) & (rc >= sel.threshold)))
+    if near < max(1, 0.2 * rc.size):
+        return []
+    return [f"{near} of {rc.size} points have a nearly singular Grammian (4.14) (reciprocal condition "
+            f"below {NEAR_SINGULAR_RCOND:g} at the start, geometry close to rectilinear) and Newton did not "
+            f"converge ({res.status}): retry with grammian_threshold={NEAR_SINGULAR_RCOND:g} "
+            f"(nec solve --grammian-threshold {NEAR_SINGULAR_RCOND:g}, as nec run does)"]
 
 
 def orient_by_cheirality(motion: Motion, x: np.ndarray, visible: np.ndarray) -> tuple[Motion, bool]:

@@ -132,4 +132,7 @@ def _selection(n, groups, pairs, unobs, reduced, degenerate, threshold) -> Const
         cols = [where[p] for p in g.pairs]
         mask[np.ix_(g.index, cols)] = g.mask
     rc = np.full(n, np.nan)
+    for g in groups:
+        if g.rcond is not None:
+            rc[g.index] = g.rcond
     return ConstraintSelection(mask, rc, threshold, unobs, reduced, degenerate)

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
+from .estimate import NEAR_SINGULAR_RCOND
 from .geometry import triangulate_homogeneous
 from .motion import Motion
 from .tracks import Tracks
@@ -42,7 +43,7 @@ def term_outliers(terms: np.ndarray, dof: np.ndarray, z: float = Z999) -> np.nda
     return ok & (terms > chi2_quantile(np.maximum(dof, 1), z) * max(s2, 1e-300))
 
 
-GRAMMIAN_THRESHOLD = 1e-4  # real data: reduce the constraint set of points this close to singular G
+GRAMMIAN_THRESHOLD = NEAR_SINGULAR_RCOND  # real data: reduce the constraint set of points this close to singular G
 
 
 def solve(tracks: Tracks, loss: str = "trivial", reject: bool = True, initial: Motion | None = None,

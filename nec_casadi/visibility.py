@@ -52,6 +52,7 @@ class PatternGroup:
     index: np.ndarray  # (n_g,) point indices
     pairs: tuple[tuple[int, int], ...]
     mask: np.ndarray  # (n_g, 2r-3)
+    rcond: np.ndarray | None = None  # (n_g,) reciprocal condition of the full G (select_partial)
 
 
 def visible_pairs(views) -> tuple[tuple[int, int], ...]:
@@ -233,7 +234,7 @@ def select_partial(x, D, groups: list[PatternGroup], motion: Motion, threshold: 
                         keep = trial
             mask[i] = keep
             (reduced if keep.any() else unobs).append(int(g.index[i]))
-        out.append(replace(g, mask=mask))
+        out.append(replace(g, mask=mask, rcond=rc))
         n_sing += int(np.sum(rc < threshold))
         n_all += g.index.size
     return out, tuple(sorted(unobs)), tuple(sorted(reduced)), bool(n_all and n_sing >= 0.5 * n_all)

@@ -35,3 +35,16 @@ def test_plain_fn_on_the_ten_gt_house_views_converges_with_the_real_data_grammia
     assert max(est.errors["rotation_deg"]) < 0.3  # measured: 0.03-0.15 deg (1e-9 rule: up to 0.51)
     assert max(est.errors["translation_deg"]) < 1.0
     assert len(est.selection.reduced) > 100 and not est.selection.unobservable
+
+
+def test_default_rule_on_the_ten_gt_house_views_reports_the_near_singular_grammians():
+    """With the default rule the stop is not a convergence, and the notes say what to do."""
+    from nec_casadi.newton import NewtonOptions
+    from nec_casadi.partial import estimate_motion_partial
+
+    tr = vgg_model_house(views=range(10))
+    est = estimate_motion_partial(tr, options=NewtonOptions(max_iterations=15))
+    assert not est.converged, est.status
+    hint = [n for n in est.notes if "nearly singular Grammian" in n]
+    assert hint and "--grammian-threshold 0.0001" in hint[0], est.notes
+    assert int(hint[0].split(" of ")[0]) > 100  # measured: several hundred of 672
