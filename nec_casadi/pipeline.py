@@ -11,7 +11,7 @@ References: paper Section 7.1-7.4, eq. 4.18, 6.1 (error measures).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -44,6 +44,7 @@ def term_outliers(terms: np.ndarray, dof: np.ndarray, z: float = Z999) -> np.nda
 
 
 GRAMMIAN_THRESHOLD = NEAR_SINGULAR_RCOND  # real data: reduce the constraint set of points this close to singular G
+MIN_GRAMMIAN_THRESHOLD = 1e-9  # the default rule of estimate_motion: where lowering it stops
 
 
 def solve(tracks: Tracks, loss: str = "trivial", reject: bool = True, initial: Motion | None = None,
@@ -60,7 +61,10 @@ def solve(tracks: Tracks, loss: str = "trivial", reject: bool = True, initial: M
     that stall Newton; a point whose G has reciprocal condition below
     ``grammian_threshold`` at the start of a stage keeps a reduced independent
     constraint set (consecutive pairs first).  A stage-2 run that does not
-    converge is restarted (``restarts`` times) from its end point.
+    converge is restarted (``restarts`` times) from its end point.  When the
+    reduced sets leave a flat Hessian direction (every point of an arc dropping
+    its (j, j+2) constraint makes a relative scale unobservable), stage 2 is
+    redone with the rule lowered tenfold, down to 1e-9; the notes say so.
     """
     from .partial import estimate_motion_partial as est_fn
 
@@ -72,12 +76,32 @@ def solve(tracks: Tracks, loss: str = "trivial", reject: bool = True, initial: M
     dof = first.selection.mask.sum(axis=1)
     keep = ~term_outliers(first.terms, dof)
     kept = Tracks(tracks.points[keep], tracks.K, tracks.truth)
-    est = est_fn(kept, initial=first.motion, loss=loss, **kw)
+    threshold, lowered = grammian_threshold, []
+    est = _stage(est_fn, kept, first.motion, loss, threshold, restarts)
+    while est.degenerate_directions and est.selection.reduced and threshold > MIN_GRAMMIAN_THRESHOLD:
+        # The reduced constraint sets themselves made a direction flat (on an arc every point
+        # may drop its (j, j+2) constraint, and a relative scale is no longer observed): reduce
+        # fewer points.  Real degeneracies stay flat down to the default rule and are reported.
+        lower = max(threshold / 10.0, MIN_GRAMMIAN_THRESHOLD)
+        lowered.append(f"Grammian rule lowered from {threshold:g} to {lower:g}: at {threshold:g} the reduced "
+                       f"constraint sets of {len(est.selection.reduced)} points left a flat direction "
+                       f"({'; '.join(est.degenerate_directions)})")
+        threshold = lower
+        est = _stage(est_fn, kept, first.motion, loss, threshold, restarts)
+    if lowered:
+        est = replace(est, notes=est.notes + tuple(lowered))
+    return est, keep
+
+
+def _stage(est_fn, tracks: Tracks, initial: Motion, loss: str, threshold: float, restarts: int):
+    """One estimate at a Grammian rule, restarted from its end point while not converged."""
+    kw = {"grammian_threshold": threshold, "reduce": True}
+    est = est_fn(tracks, initial=initial, loss=loss, **kw)
     for _ in range(restarts):
         if est.converged:
             break
-        est = est_fn(kept, initial=est.motion, loss=loss, **kw)
-    return est, keep
+        est = est_fn(tracks, initial=est.motion, loss=loss, **kw)
+    return est
 
 
 def triangulate(x: np.ndarray, motion: Motion) -> np.ndarray:

@@ -117,7 +117,9 @@ def test_nec_run_on_four_temple_images(tmp_path):
                  "reconstruction.png"]:
         assert (out / name).stat().st_size > 0, name
     assert obj["converged"], obj["status"]
+    assert obj["status"] == "converged_decrement" and not obj["degenerate_directions"], obj["notes"]
     assert max(obj["errors"]["rotation_deg"]) < 2.0
+    assert max(obj["errors"]["scale_error"]) < 0.08  # measured 3.8%, 3.9% (9% with the flat scale)
     assert "| 1-2 |" in (out / "tables.md").read_text()
     ply = (out / "points.ply").read_text().splitlines()
     assert ply[0] == "ply" and int(ply[2].split()[-1]) == len(ply) - 10
