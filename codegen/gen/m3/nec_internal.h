@@ -64,7 +64,7 @@ typedef struct {
     int *mkey;   /* nslots^2: 1 + index into mom of the slot pair (a <= b), 0 = not yet used */
     nec_moment *mom;
     int nmom, capmom, oom;
-    const double *D;  /* the metric blocks of the evaluation (set by the points) */
+    const double *D;  /* the metric blocks of the evaluation (given to nec_i_ws_alloc) */
     int ntri;         /* complete tracks: the pairs (l <= q, views il, iq) sharing a view, once */
     int tri[4 * NEC_L * NEC_L][5];  /* l, q, il, iq, moment index */
 } nec_ws;
@@ -80,7 +80,7 @@ int nec_i_all_finite(const double *v, int n);
 void nec_i_colmajor3(const double *R, double *Rk);
 
 /* nec_objective.c */
-nec_ws *nec_i_ws_alloc(int nslots);
+nec_ws *nec_i_ws_alloc(int nslots, const double *D);
 void nec_i_ws_free(nec_ws *ws);
 void nec_i_full_pattern(nec_pattern *pt);
 /* Complete tracks: e and JT, or (s given) Hc += the curvature H_u(s), by the CasADi kernels. */
@@ -114,6 +114,9 @@ int nec_i_newton(nec_i_evaluator f, void *ctx, const double *R0, const double *p
 int nec_i_from_pixels(int n, const double *K, const double *uv, const int *visible, const double *R0,
                       const double *p0, nec_result *out, double *x, double *D, double *Pn);
 int nec_i_fail(nec_result *out, int code, const char *msg, int view);
+/* nec_solve / nec_solve_partial (visible != NULL) from pixels. */
+int nec_i_solve_pixels(int n, const double *K, const double *uv, const int *visible, const double *R0,
+                       const double *p0, const nec_options *opt, nec_result *out);
 
 /* nec_composed_jets.c: e, J (9 x 6 span) and, with s, the Hessian of s^T e of the composed E_jk
  * (layout of nec_essential_jets); work: 24 jets of N = 6 (k - j), 24 (1 + N + N^2) doubles. */

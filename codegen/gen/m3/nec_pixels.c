@@ -97,24 +97,36 @@ int nec_i_from_pixels(int n, const double *K, const double *uv, const int *visib
     return 0;
 }
 
-int nec_solve(int n, const double *K, const double *uv, const double *R0, const double *p0,
-              const nec_options *opt, nec_result *out)
+/* nec_solve and nec_solve_partial (visible != NULL): pixel checks, calibrated points and metric,
+ * constraint masks at the initial motion, Newton. */
+int nec_i_solve_pixels(int n, const double *K, const double *uv, const int *visible, const double *R0,
+                       const double *p0, const nec_options *opt, nec_result *out)
 {
     nec_options o;
     double D[9 * M], *x, *mask, P[NP];
-    int rc;
+    int i, j, rc, usable = 0;
     memset(out, 0, sizeof(*out));
     if (opt) o = *opt; else nec_default_options(&o);
     if (n < 1) return nec_i_fail(out, NEC_ERR_INPUT, "no points", -1);
+    if (visible) {
+        for (i = 0; i < n; ++i) {
+            int r = 0;
+            for (j = 0; j < M; ++j) r += visible[(size_t)M * i + j] != 0;
+            usable += r >= 2;
+        }
+        if (usable == 0) return nec_i_fail(out, NEC_ERR_INPUT, "no point is seen in two or more views", -1);
+    }
     x = (double *)malloc(sizeof(double) * (size_t)3 * M * n);
     mask = (double *)malloc(sizeof(double) * (size_t)L * n);
     if (!x || !mask) { free(x); free(mask); return nec_i_fail(out, NEC_ERR_MEMORY, "out of memory", -1); }
-    rc = nec_i_from_pixels(n, K, uv, NULL, R0, p0, out, x, D, P);
+    rc = nec_i_from_pixels(n, K, uv, visible, R0, p0, out, x, D, P);
     if (rc == 0) {
-        rc = nec_select_constraints(n, x, D, R0, P, o.grammian_threshold, mask, out);
+        rc = visible ? nec_select_constraints_partial(n, x, D, visible, R0, P, o.grammian_threshold, 1, mask, out)
+                     : nec_select_constraints(n, x, D, R0, P, o.grammian_threshold, mask, out);
         if (rc == 0) {
             nec_result sel = *out;
-            rc = nec_newton(n, x, D, mask, R0, p0, &o, out, NULL);
+            rc = visible ? nec_newton_partial(n, x, D, visible, mask, R0, p0, &o, out, NULL)
+                         : nec_newton(n, x, D, mask, R0, p0, &o, out, NULL);
             out->points_used = sel.points_used;
             out->points_left_out = sel.points_left_out;
             out->points_reduced = sel.points_reduced;
@@ -124,4 +136,10 @@ int nec_solve(int n, const double *K, const double *uv, const double *R0, const 
     free(x);
     free(mask);
     return rc;
+}
+
+int nec_solve(int n, const double *K, const double *uv, const double *R0, const double *p0,
+              const nec_options *opt, nec_result *out)
+{
+    return nec_i_solve_pixels(n, K, uv, NULL, R0, p0, opt, out);
 }

@@ -51,7 +51,7 @@
 /* Here with the per-point code: in another translation unit they make nec_evaluate about 2%
  * slower at M = 2 (the compiler sees less of what the point loop may assume). */
 
-nec_ws *nec_i_ws_alloc(int nslots)
+nec_ws *nec_i_ws_alloc(int nslots, const double *D)
 {
     size_t ne = (size_t)9 * (nslots > 0 ? nslots : 1), ns = (size_t)(nslots > 0 ? nslots : 1);
     nec_ws *ws = (nec_ws *)malloc(sizeof(nec_ws) + sizeof(double) * (2 * ne + ne * U + 2 * U * U));
@@ -65,7 +65,7 @@ nec_ws *nec_i_ws_alloc(int nslots)
     ws->mkey = (int *)calloc(ns * ns, sizeof(int));  /* zero pages: touched only where used */
     ws->mom = NULL;
     ws->nmom = ws->capmom = ws->oom = 0;
-    ws->D = NULL;
+    ws->D = D;
     ws->ntri = -1;
     if (!ws->mkey) { free(ws); return NULL; }
     return ws;
@@ -388,7 +388,6 @@ NEC_INLINE double point_terms(nec_ws *ws, const nec_pattern *pt, int full, const
      * v = j_q or -c_q (x_j g_{l,v}^T) when v = k_q, with c_q = alpha_q w_q.  The same pairs
      * (l, q, v) accumulate the moments of -2 Y^T D Y (add_moments). */
     for (i = 0; i < nl * U; ++i) Wm[i] = 0.0;
-    ws->D = D;
     if (full && ws->ntri < 0) list_pairs(ws, pt);
     if (full) {
         for (i = 0; i < ws->ntri; ++i) {
@@ -449,7 +448,7 @@ int nec_evaluate(int n, const double *x, const double *D, const double *mask, in
                  double loss_scale, const double *R, const double *P, double *value,
                  double *gradient, double *hessian, double *terms)
 {
-    nec_ws *ws = nec_i_ws_alloc(L);
+    nec_ws *ws = nec_i_ws_alloc(L, D);
     nec_pattern pt;
     double F = 0.0;
     int i, rc, want = (gradient != NULL || hessian != NULL);

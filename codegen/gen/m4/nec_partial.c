@@ -132,7 +132,7 @@ int nec_evaluate_partial(int n, const double *x, const double *D, const int *vis
     int i, rc = 0, want = (gradient != NULL || hessian != NULL);
     if (!tab) return NEC_ERR_MEMORY;
     build_table(n, visible, tab);
-    ws = nec_i_ws_alloc(tab->np);
+    ws = nec_i_ws_alloc(tab->np, D);
     if (!ws) { free(tab); return NEC_ERR_MEMORY; }
     rc = pair_kernels(ws, tab, R, P, NULL, NULL);
     if (rc) goto done;
@@ -197,7 +197,7 @@ int nec_select_constraints_partial(int n, const double *x, const double *D, cons
     int i, l, rc, nsing = 0, nall = 0, order[L];
     if (!tab) return NEC_ERR_MEMORY;
     build_table(n, visible, tab);
-    ws = nec_i_ws_alloc(tab->np);
+    ws = nec_i_ws_alloc(tab->np, D);
     if (!ws) { free(tab); return NEC_ERR_MEMORY; }
     rc = pair_kernels(ws, tab, R, P, NULL, NULL);
     if (rc) { nec_i_ws_free(ws); free(tab); return rc; }
@@ -242,34 +242,6 @@ int nec_select_constraints_partial(int n, const double *x, const double *D, cons
 int nec_solve_partial(int n, const double *K, const double *uv, const int *visible, const double *R0,
                       const double *p0, const nec_options *opt, nec_result *out)
 {
-    nec_options o;
-    double D[9 * M], *x, *mask, P[NP];
-    int i, j, rc, usable = 0;
-    memset(out, 0, sizeof(*out));
-    if (opt) o = *opt; else nec_default_options(&o);
-    if (n < 1) return nec_i_fail(out, NEC_ERR_INPUT, "no points", -1);
-    for (i = 0; i < n; ++i) {
-        int r = 0;
-        for (j = 0; j < M; ++j) r += visible[(size_t)M * i + j] != 0;
-        usable += r >= 2;
-    }
-    if (usable == 0) return nec_i_fail(out, NEC_ERR_INPUT, "no point is seen in two or more views", -1);
-    x = (double *)malloc(sizeof(double) * (size_t)3 * M * n);
-    mask = (double *)malloc(sizeof(double) * (size_t)L * n);
-    if (!x || !mask) { free(x); free(mask); return nec_i_fail(out, NEC_ERR_MEMORY, "out of memory", -1); }
-    rc = nec_i_from_pixels(n, K, uv, visible, R0, p0, out, x, D, P);
-    if (rc == 0) {
-        rc = nec_select_constraints_partial(n, x, D, visible, R0, P, o.grammian_threshold, 1, mask, out);
-        if (rc == 0) {
-            nec_result sel = *out;
-            rc = nec_newton_partial(n, x, D, visible, mask, R0, p0, &o, out, NULL);
-            out->points_used = sel.points_used;
-            out->points_left_out = sel.points_left_out;
-            out->points_reduced = sel.points_reduced;
-            out->degenerate_configuration = sel.degenerate_configuration;
-        } else nec_i_fail(out, rc, "out of memory", -1);
-    }
-    free(x);
-    free(mask);
-    return rc;
+    if (!visible) { memset(out, 0, sizeof(*out)); return nec_i_fail(out, NEC_ERR_INPUT, "no visibility given", -1); }
+    return nec_i_solve_pixels(n, K, uv, visible, R0, p0, opt, out);
 }

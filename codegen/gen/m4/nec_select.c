@@ -61,7 +61,7 @@ double nec_i_masked_rcond(const double *G, int nl, const double *w, const double
 int nec_select_constraints(int n, const double *x, const double *D, const double *R,
                            const double *P, double threshold, double *mask, nec_result *out)
 {
-    nec_ws *ws = nec_i_ws_alloc(L);
+    nec_ws *ws = nec_i_ws_alloc(L, D);
     unsigned char *singular = (unsigned char *)malloc(n > 0 ? (size_t)n : 1);
     double aj[3 * L], ak[3 * L], b[L], G[L * L], ones[L], ref[L];
     int i, l, nsing = 0, order[L], no = 0, degenerate;
