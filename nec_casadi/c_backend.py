@@ -24,6 +24,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+from abc import ABC, abstractmethod
 from functools import cache, lru_cache
 from pathlib import Path
 
@@ -154,7 +155,15 @@ def load_library(m: int, cflags: tuple[str, ...] = DEFAULT_CFLAGS) -> ctypes.CDL
     lib.nec_solve.argtypes = [c_int, _vp, _vp, _vp, _vp, Opt, Res]
     lib.nec_select_constraints.argtypes = [c_int, _vp, _vp, _vp, _vp, c_double, _vp, Res]
     lib.nec_eigh.argtypes = [c_int, _vp, _vp, _vp]
-    for f in (lib.nec_evaluate, lib.nec_newton, lib.nec_solve, lib.nec_select_constraints):
+    # tracks with missing observations (nec_partial.c, nec_composed_jets.c)
+    lib.nec_evaluate_partial.argtypes = [c_int, _vp, _vp, _vp, _vp, c_int, c_double, _vp, _vp, _vp, _vp, _vp, _vp]
+    lib.nec_newton_partial.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, _vp, Opt, Res, _vp]
+    lib.nec_select_constraints_partial.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, c_double, c_int, _vp, Res]
+    lib.nec_solve_partial.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, Opt, Res]
+    lib.nec_essential_jets.argtypes = [c_int, c_int, _vp, _vp, _vp, _vp, _vp, _vp]
+    for f in (lib.nec_evaluate, lib.nec_newton, lib.nec_solve, lib.nec_select_constraints,
+              lib.nec_evaluate_partial, lib.nec_newton_partial, lib.nec_select_constraints_partial,
+              lib.nec_solve_partial, lib.nec_essential_jets):
         f.restype = c_int
     lib.nec_eigh.restype = None
     return lib
@@ -186,25 +195,23 @@ def _options(options: NewtonOptions | None, loss: str, loss_scale: float, thresh
                     o.stall_window, o.stall_rtol, o.stall_radius)
 
 
-class CNormalizedEpipolarCost:
-    """F_n(R, P) = sum_i rho(t_i) evaluated by the compiled C kernels.
-
-    Same arguments and results as :class:`nec_casadi.cost.NormalizedEpipolarCost`:
-    x (n, m, 3) calibrated points, D (m, 3, 3) metric blocks, mask (n, 2m-3).
-    References: paper eq. 4.18, 5.10-5.12.
+class CCost(ABC):
+    """The cost interface of nec_casadi.cost (``.manifold``, ``.terms``, ``.value``, ``.evaluate``)
+    over a compiled C evaluation; subclasses define ``_evaluate_c``.  References: paper eq. 4.18, 5.10.
     """
 
-    def __init__(self, x, D, mask, loss: str = "trivial", loss_scale: float = 1.0):
+    def __init__(self, x, loss: str, loss_scale: float):
         x = np.asarray(x, float)
         self.n, self.m = x.shape[0], x.shape[1]
         self.manifold = MotionManifold(self.m)
         if loss not in LOSSES:
             raise InputError(f"unknown loss {loss!r} (use {', '.join(LOSSES)})")
         self.loss, self.loss_scale = loss, float(loss_scale)
-        self.X = _points(x)
-        self.D = _c(np.asarray(D, float).reshape(self.m, 9))
-        self.mask = _c(np.asarray(mask, float).reshape(self.n, 2 * self.m - 3))
         self.lib = load_library(self.m, _cflags())
+
+    @abstractmethod
+    def _evaluate_c(self, R, P, val, g, H, t) -> int:
+        """Call the C evaluation with these pointers (g, H may be None); its return code."""
 
     def _call(self, point: Motion, derivs: bool):
         d = 6 * self.m - 7
@@ -214,8 +221,7 @@ class CNormalizedEpipolarCost:
         g = np.zeros(d) if derivs else None
         H = np.zeros((d, d)) if derivs else None
         t = np.zeros(self.n)
-        rc = self.lib.nec_evaluate(self.n, _ptr(self.X), _ptr(self.D), _ptr(self.mask), LOSSES[self.loss],
-                                   self.loss_scale, _ptr(R), _ptr(P), _ptr(val), _ptr(g), _ptr(H), _ptr(t))
+        rc = self._evaluate_c(_ptr(R), _ptr(P), _ptr(val), _ptr(g), _ptr(H), _ptr(t))
         if rc != 0:
             raise SolverError(f"C evaluation failed ({STATUS.get(rc, rc)})")
         return float(val[0]), g, H, t
@@ -228,14 +234,32 @@ class CNormalizedEpipolarCost:
 
     def evaluate(self, point: Motion) -> Evaluation:
         """Value, Riemannian gradient and exact Hessian in basis coordinates (5.10-5.12)."""
-        F, g, H, t = self._call(point, True)
-        return Evaluation(F, g, H, t)
+        return Evaluation(*self._call(point, True))
 
     def gradient(self, point: Motion) -> np.ndarray:
         return self.evaluate(point).gradient
 
     def hessian(self, point: Motion) -> np.ndarray:
         return self.evaluate(point).hessian
+
+
+class CNormalizedEpipolarCost(CCost):
+    """F_n(R, P) = sum_i rho(t_i) evaluated by the compiled C kernels.
+
+    Same arguments and results as :class:`nec_casadi.cost.NormalizedEpipolarCost`:
+    x (n, m, 3) calibrated points, D (m, 3, 3) metric blocks, mask (n, 2m-3).
+    References: paper eq. 4.18, 5.10-5.12.
+    """
+
+    def __init__(self, x, D, mask, loss: str = "trivial", loss_scale: float = 1.0):
+        super().__init__(x, loss, loss_scale)
+        self.X = _points(np.asarray(x, float))
+        self.D = _c(np.asarray(D, float).reshape(self.m, 9))
+        self.mask = _c(np.asarray(mask, float).reshape(self.n, 2 * self.m - 3))
+
+    def _evaluate_c(self, R, P, val, g, H, t) -> int:
+        return self.lib.nec_evaluate(self.n, _ptr(self.X), _ptr(self.D), _ptr(self.mask), LOSSES[self.loss],
+                                     self.loss_scale, R, P, val, g, H, t)
 
 
 def _motion_of(res, m: int) -> Motion:
@@ -258,7 +282,6 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     """
     x = np.asarray(x, float)
     n, m = x.shape[0], x.shape[1]
-    d = 6 * m - 7
     lib = load_library(m, _cflags())
     opt = _options(options, loss, float(loss_scale))
     res = _result_type(m)()
@@ -280,10 +303,15 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     o_p = o_r + 8 * 9 * (m - 1)
     o_h = o_p + 8 * 3 * (m - 1)
     rc = lib.nec_newton(n, at, o_d, o_w, o_r, o_p, ctypes.byref(opt), ctypes.byref(res), o_h)
+    return newton_result(rc, res, m, buf[buf.size - hl:])
+
+
+def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
+    """The NewtonResult of a nec_newton* call (rc, its result struct, its history buffer)."""
     if rc < 0:
         raise InputError(res.message.decode() or f"C solver error {rc}")
-    hist = buf[buf.size - hl: buf.size - hl + 3 * res.history_length]
-    history = tuple(map(tuple, hist.reshape(-1, 3).tolist()))
+    d = 6 * m - 7
+    hist = history[: 3 * res.history_length].reshape(-1, 3).tolist()
     H = np.frombuffer(res.hessian, dtype=float).reshape(d, d).copy()
     return NewtonResult(_motion_of(res, m), float(res.value), np.frombuffer(res.gradient, dtype=float).copy(), H,
-                        int(res.iterations), STATUS[int(res.status)], history)
+                        int(res.iterations), STATUS[int(res.status)], tuple(map(tuple, hist)))
