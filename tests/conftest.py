@@ -24,3 +24,15 @@ def rng():
 
 def scene(motions="XX-YY", points=20, noise=1.0, seed=0, **kw):
     return simulate(SceneSpec(motions=motions, points=points, noise_px=noise, seed=seed, **kw))
+
+
+@pytest.fixture(scope="module")
+def private_cache(tmp_path_factory):
+    """Compile the C backend into a fresh cache folder (NEC_CACHE_DIR) so the build itself is tested."""
+    old = os.environ.get("NEC_CACHE_DIR")
+    os.environ["NEC_CACHE_DIR"] = str(tmp_path_factory.mktemp("nec-cache"))
+    yield
+    if old is None:
+        os.environ.pop("NEC_CACHE_DIR", None)
+    else:
+        os.environ["NEC_CACHE_DIR"] = old

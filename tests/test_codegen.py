@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import ctypes
 import filecmp
-import os
 import shutil
 import subprocess
 import sys
@@ -31,21 +30,10 @@ from nec_casadi.tracks import Tracks, noise_metric
 
 from .conftest import REPO, scene
 
-pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+pytestmark = [pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc"),
+              pytest.mark.usefixtures("private_cache")]
 needs_make = pytest.mark.skipif(shutil.which("make") is None, reason="needs make")
 GEN = REPO / "codegen" / "gen"
-
-
-@pytest.fixture(scope="module", autouse=True)
-def private_cache(tmp_path_factory):
-    """Compile into a fresh cache folder (NEC_CACHE_DIR) so the build itself is tested."""
-    old = os.environ.get("NEC_CACHE_DIR")
-    os.environ["NEC_CACHE_DIR"] = str(tmp_path_factory.mktemp("nec-cache"))
-    yield
-    if old is None:
-        os.environ.pop("NEC_CACHE_DIR", None)
-    else:
-        os.environ["NEC_CACHE_DIR"] = old
 
 
 def rel(a, b) -> float:

@@ -9,7 +9,6 @@ input and valgrind; complete tracks through the partial API.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -31,20 +30,9 @@ from nec_casadi.visibility import PartialNormalizedEpipolarCost, group_by_visibi
 from .conftest import REPO, scene
 from .test_codegen import build, motion_diff, parse_output, rel, run_solver, to_input
 
-pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+pytestmark = [pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc"),
+              pytest.mark.usefixtures("private_cache")]
 GEN = REPO / "codegen" / "gen"
-
-
-@pytest.fixture(scope="module", autouse=True)
-def private_cache(tmp_path_factory):
-    """Compile into a fresh cache folder (NEC_CACHE_DIR) so the build itself is tested."""
-    old = os.environ.get("NEC_CACHE_DIR")
-    os.environ["NEC_CACHE_DIR"] = str(tmp_path_factory.mktemp("nec-cache"))
-    yield
-    if old is None:
-        os.environ.pop("NEC_CACHE_DIR", None)
-    else:
-        os.environ["NEC_CACHE_DIR"] = old
 
 
 def hide(pts: np.ndarray, frac: float, seed: int, long_gaps: bool = True) -> np.ndarray:
