@@ -55,13 +55,7 @@ CASES = [(2, 100), (3, 20), (4, 50), (6, 200), (10, 1000)]
 
 def timed(fn, repeats: int, *args):
     """Best CPU and wall time of ``repeats`` calls fn(*args), and the last result."""
-    best_cpu, best_wall, out = np.inf, np.inf, None
-    for _ in range(repeats):
-        c0, w0 = time.process_time(), time.perf_counter()
-        out = fn(*args)
-        best_cpu = min(best_cpu, time.process_time() - c0)
-        best_wall = min(best_wall, time.perf_counter() - w0)
-    return best_cpu, best_wall, out
+    return interleaved({"fn": lambda: fn(*args)}, repeats)["fn"]
 
 
 def problem(m: int, n: int, seed: int = 0):

@@ -68,8 +68,7 @@ def solve(tracks: Tracks, loss: str = "trivial", reject: bool = True, initial: M
     """
     from .partial import estimate_motion_partial as est_fn
 
-    kw = {"grammian_threshold": grammian_threshold, "reduce": True}
-    first = est_fn(tracks, initial=initial, loss="cauchy" if reject else loss, **kw)
+    first = _stage(est_fn, tracks, initial, "cauchy" if reject else loss, grammian_threshold, restarts=0)
     keep = np.ones(tracks.n, bool)
     if not reject:
         return first, keep
