@@ -36,6 +36,17 @@ needs_make = pytest.mark.skipif(shutil.which("make") is None, reason="needs make
 GEN = REPO / "codegen" / "gen"
 
 
+def assert_costs_agree(py, cc, pt):
+    """The C cost equals the CasADi one at pt: value, gradient, Hessian, terms (1e-10 relative)."""
+    a, b = py.evaluate(pt), cc.evaluate(pt)
+    assert abs(a.value - b.value) <= 1e-10 * abs(a.value)
+    assert rel(a.gradient, b.gradient) < 1e-10
+    assert rel(a.hessian, b.hessian) < 1e-10
+    assert rel(a.terms, b.terms) < 1e-10
+    assert np.array_equal(b.hessian, b.hessian.T)
+    assert cc.value(pt) == pytest.approx(b.value, rel=1e-14)
+
+
 def rel(a, b) -> float:
     a, b = np.asarray(a, float), np.asarray(b, float)
     return float(np.max(np.abs(a - b)) / max(np.max(np.abs(a)), 1e-300))
@@ -104,13 +115,7 @@ def test_c_cost_matches_casadi_cost(m, loss):
     cc = CNormalizedEpipolarCost(x, D, mask, loss, 0.3)
     for _ in range(3):
         pt = py.manifold.random_point(rng)
-        a, b = py.evaluate(pt), cc.evaluate(pt)
-        assert abs(a.value - b.value) <= 1e-10 * abs(a.value)
-        assert rel(a.gradient, b.gradient) < 1e-10
-        assert rel(a.hessian, b.hessian) < 1e-10
-        assert rel(a.terms, b.terms) < 1e-10
-        assert np.array_equal(b.hessian, b.hessian.T)
-        assert cc.value(pt) == pytest.approx(b.value, rel=1e-14)
+        assert_costs_agree(py, cc, pt)
 
 
 def test_jacobi_eigh_matches_numpy():

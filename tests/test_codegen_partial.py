@@ -28,7 +28,15 @@ from nec_casadi.tracks import Tracks, noise_metric
 from nec_casadi.visibility import PartialNormalizedEpipolarCost, group_by_visibility, select_partial
 
 from .conftest import REPO, scene
-from .test_codegen import build, motion_diff, parse_output, rel, run_solver, to_input
+from .test_codegen import (
+    assert_costs_agree,
+    build,
+    motion_diff,
+    parse_output,
+    rel,
+    run_solver,
+    to_input,
+)
 
 pytestmark = [pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc"),
               pytest.mark.usefixtures("private_cache")]
@@ -120,13 +128,7 @@ def test_c_partial_cost_matches_python(m, loss):
         assert max(k - j for j, k in py.pairs) == m - 1 and dropped.size > 0
     for _ in range(2):
         pt = py.manifold.random_point(rng)
-        a, b = py.evaluate(pt), cc.evaluate(pt)
-        assert abs(a.value - b.value) <= 1e-10 * abs(a.value)
-        assert rel(a.gradient, b.gradient) < 1e-10
-        assert rel(a.hessian, b.hessian) < 1e-10
-        assert rel(a.terms, b.terms) < 1e-10
-        assert np.array_equal(b.hessian, b.hessian.T)
-        assert cc.value(pt) == pytest.approx(b.value, rel=1e-14)
+        assert_costs_agree(py, cc, pt)
 
 
 def test_complete_tracks_through_the_partial_api_equal_the_complete_api():
