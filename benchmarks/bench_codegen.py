@@ -19,7 +19,7 @@
 Times are CPU seconds of this process (time.process_time, children's for
 make), best of a few repeats, so the ratios are not distorted by other load on
 the machine; wall times are recorded in the JSON too.  The C code is compiled
-with -O3 -march=native (nec_casadi.c_backend.DEFAULT_CFLAGS), or with the flags
+with -O3 -march=native (nec_casadi.backends.generated_c.DEFAULT_CFLAGS), or with the flags
 in the environment variable NEC_CFLAGS.
 """
 
@@ -39,16 +39,17 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from codegen.generate import _sample_spec, generate  # noqa: E402
-from codegen.kernels import essential_curvature, essential_jets  # noqa: E402
-from nec_casadi.c_backend import CNormalizedEpipolarCost, _cflags, load_library, solve_c  # noqa: E402
-from nec_casadi.constraints import constraint_pairs, select_constraints  # noqa: E402
-from nec_casadi.cost import NormalizedEpipolarCost  # noqa: E402
-from nec_casadi.estimate import essentials_of  # noqa: E402
-from nec_casadi.initialization import linear_initialization  # noqa: E402
-from nec_casadi.newton import riemannian_newton  # noqa: E402
-from nec_casadi.scenes import simulate  # noqa: E402
-from nec_casadi.tracks import noise_metric  # noqa: E402
+from nec_casadi.codegen.generate import _sample_spec, generate  # noqa: E402
+from nec_casadi.codegen.kernels import essential_curvature, essential_jets  # noqa: E402
+
+from nec_casadi.backends.casadi_vm import NormalizedEpipolarCost  # noqa: E402
+from nec_casadi.backends.generated_c import CNormalizedEpipolarCost, _cflags, load_library, solve_c  # noqa: E402
+from nec_casadi.data.scenes import simulate  # noqa: E402
+from nec_casadi.data.tracks import noise_metric  # noqa: E402
+from nec_casadi.objective.constraints import constraint_pairs, select_constraints  # noqa: E402
+from nec_casadi.solvers.estimate import essentials_of  # noqa: E402
+from nec_casadi.solvers.initialization import linear_initialization  # noqa: E402
+from nec_casadi.solvers.newton import riemannian_newton  # noqa: E402
 
 CASES = [(2, 100), (3, 20), (4, 50), (6, 200), (10, 1000)]
 
@@ -98,15 +99,15 @@ def backend_comparison(quick: bool) -> list[dict]:
 def peer_comparison() -> dict:
     """The whole C solve (solve_c) against Ipopt on (4.3)-(4.4) and PoseLib's refinement.
 
-    Same data and initialization.  Ipopt: nec_casadi.constrained.solve_constrained (another
+    Same data and initialization.  Ipopt: nec_casadi.comparisons.constrained.solve_constrained (another
     engineer's module; start points: projections of the points triangulated at the initial
     motion), timed as a whole call.  PoseLib: refine_relative_pose with the TRIVIAL loss
     (Sampson error = F_n for m = 2, same minimizer since K = f I here).
     """
     out = {"ipopt": [], "poselib": []}
     try:
-        from nec_casadi.bundle import triangulate
-        from nec_casadi.constrained import measurements, solve_constrained
+        from nec_casadi.comparisons.bundle import triangulate
+        from nec_casadi.comparisons.constrained import measurements, solve_constrained
     except ImportError as exc:
         out["ipopt_skipped"] = str(exc)
     else:

@@ -18,8 +18,8 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from nec_casadi.estimate import estimate_motion  # noqa: E402
-from nec_casadi.scenes import SceneSpec, simulate  # noqa: E402
+from nec_casadi.data.scenes import SceneSpec, simulate  # noqa: E402
+from nec_casadi.solvers.estimate import estimate_motion  # noqa: E402
 
 MOTIONS = ["XX-YY", "XY-YZ", "ZX-XY", "YZ-ZX", "XY-YX"]
 

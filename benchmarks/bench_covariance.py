@@ -17,10 +17,10 @@ import sys
 
 import numpy as np
 
-from nec_casadi.diagnostics import sensitivity_report
-from nec_casadi.estimate import estimate_motion
+from nec_casadi.data.scenes import SceneSpec, simulate
+from nec_casadi.diagnostics.observability import sensitivity_report
 from nec_casadi.geometry import motion_errors, relative_scales
-from nec_casadi.scenes import SceneSpec, simulate
+from nec_casadi.solvers.estimate import estimate_motion
 
 
 def trial(motions: str, seed: int, noise: float):

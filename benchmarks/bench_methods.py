@@ -26,8 +26,8 @@ import platform
 
 import numpy as np
 
-from nec_casadi.compare import METHODS, compare_methods
-from nec_casadi.scenes import SceneSpec, simulate
+from nec_casadi.comparisons.compare import METHODS, compare_methods
+from nec_casadi.data.scenes import SceneSpec, simulate
 
 CASES = [(3, 20, "XX-YY", 20.0), (4, 50, "XY-YZ-ZX", 20.0), (6, 200, "XY-YZ-ZX-XY-YZ", 8.0)]
 
@@ -66,10 +66,10 @@ def agreement_study(trials: int, motions: str) -> None:
 
 
 def grammian_study() -> None:
-    from nec_casadi.constrained import measurements
-    from nec_casadi.datasets import data_dir, vgg_model_house
-    from nec_casadi.diagnostics import grammian_report
-    from nec_casadi.estimate import estimate_motion
+    from nec_casadi.comparisons.constrained import measurements
+    from nec_casadi.data.datasets import data_dir, vgg_model_house
+    from nec_casadi.diagnostics.observability import grammian_report
+    from nec_casadi.solvers.estimate import estimate_motion
 
     cases = [(f"{mo} {nz:g} px", SceneSpec(motions=mo, noise_px=nz, seed=1)) for mo, nz in
              [("XX-YY", 1), ("ZX-YY", 1), ("XY-YZ-ZX", 1), ("XY-XY", 1), ("XX-XY", 1), ("XX-XX", 1),

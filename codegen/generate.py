@@ -14,10 +14,10 @@
   per-point loops for G (4.14), its solve and the exact Hessian terms;
   nec_evaluate), ``nec_assemble.c`` (moments, gradient and Hessian assembly),
   ``nec_newton.c`` (the trust-region Riemannian Newton method of
-  nec_casadi.newton), ``nec_select.c`` (constraint selection), ``nec_pixels.c``
+  nec_casadi.solvers.newton), ``nec_select.c`` (constraint selection), ``nec_pixels.c``
   (nec_solve from pixels);
 - ``nec_partial.c``: the same for tracks with missing observations (each point
-  over its visible views, nec_casadi.visibility), with the jets of composed
+  over its visible views, nec_casadi.objective.visibility), with the jets of composed
   essential matrices of any span (``nec_composed_jets.c``); ``nec_internal.h``
   is what the C files share;
 - ``nec_solve_main.c``, ``Makefile`` (``make`` builds ``libnec.a`` and
@@ -40,8 +40,7 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
-
-from .kernels import all_kernels
+from nec_casadi.codegen.kernels import all_kernels
 
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 # The .c files of libnec (every build lists these: templates/Makefile's OBJ, c_backend, the tests);
@@ -116,7 +115,7 @@ def config_header(m: int) -> str:
 
 
 def _sample_spec(m: int, points: int):
-    from nec_casadi.scenes import SceneSpec
+    from nec_casadi.data.scenes import SceneSpec
 
     trans, rots = "XYZ", "YZX"
     motions = "-".join(trans[i % 3] + rots[i % 3] for i in range(m - 1))
@@ -126,8 +125,8 @@ def _sample_spec(m: int, points: int):
 
 def sample_initial(truth):
     """A deterministic perturbation of the true motion (about 1.5 deg, 5% of |p|)."""
+    from nec_casadi.data.motion import Motion
     from nec_casadi.geometry import so3_exp
-    from nec_casadi.motion import Motion
 
     dR = so3_exp(np.array([0.02, -0.01, 0.015]))
     Rs = np.array([R @ dR for R in truth.rotations])
@@ -137,7 +136,7 @@ def sample_initial(truth):
 
 def sample_input(m: int, points: int = 30) -> str:
     """A simulated scene in the nec_solve text format (initial motion: perturbed truth)."""
-    from nec_casadi.scenes import simulate
+    from nec_casadi.data.scenes import simulate
 
     tracks = simulate(_sample_spec(m, points))
     init = sample_initial(tracks.truth)
@@ -152,7 +151,7 @@ def sample_input(m: int, points: int = 30) -> str:
 
 def read_sample_input(text: str):
     """Parse the nec_solve text format: (K (m,3,3), initial Motion, points (n,m,2))."""
-    from nec_casadi.motion import Motion
+    from nec_casadi.data.motion import Motion
 
     rows = [ln.split() for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     m, n = int(rows[0][0]), int(rows[0][1])

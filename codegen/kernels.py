@@ -3,19 +3,19 @@
 The C solver never differentiates a per-point expression.  It needs, per
 motion, the entries e of the essential matrices E_l of (4.4) and their first
 and second derivatives; everything per point (G, its solve, the Hessian
-assembly 2 W^T G^-1 W - 2 Y^T D Y of nec_casadi.objective) is loops in C.
+assembly 2 W^T G^-1 W - 2 Y^T D Y of nec_casadi.objective.functions) is loops in C.
 
 Natural coordinates u = (omega_1, dp_1, omega_2, dp_2, ..., omega_{m-1}, dp_{m-1})
 (6 per motion, interleaved so that constraint (j, k) touches the contiguous
 range [6j, 6k)): R_i(u) = R_i (I + W + W^2/2), W = hat(omega_i) (second-order
 exact geodesic 5.8), p_i(u) = p_i + dp_i.  The tangent coordinates delta =
-(omega, c) of nec_casadi.manifold map to u linearly, u = T delta with
+(omega, c) of nec_casadi.solvers.manifold map to u linearly, u = T delta with
 dp_i = V_i c, plus the sphere's second-order term p_i = P_i (1 - c^T c / 2) + V_i c
 (5.9).  So, with g_u = Je_u^T s and H_u = Hessian of s^T e(u),
 
     Je = Je_u T,    Hess_delta(s^T e) = T^T H_u T - (g_p . P) I_c,
 
-which reproduces motion_jets_5_10 and curvature_5_15 of nec_casadi.objective
+which reproduces motion_jets_5_10 and curvature_5_15 of nec_casadi.objective.functions
 exactly (tests/test_codegen.py checks it).  Each E_l depends only on the
 coordinates of its own pair: four small kernels (consecutive pair by (4.2),
 next-but-one by (5.14); jets and curvature) serve every M, and the C code
@@ -31,8 +31,8 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
-from nec_casadi.constraints import constraint_pairs
-from nec_casadi.objective import _hat, essential_4_2, essential_5_14
+from nec_casadi.objective.constraints import constraint_pairs
+from nec_casadi.objective.functions import _hat, essential_4_2, essential_5_14
 
 
 def _local_pose(tag: str):

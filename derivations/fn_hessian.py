@@ -1,4 +1,4 @@
-"""The structured Hessian of F_n used by nec_casadi.objective (chain rule through G).
+"""The structured Hessian of F_n used by nec_casadi.objective.functions (chain rule through G).
 
 With A = E.X linear in the entries e of the essential matrices, b = A^T x,
 G = A^T D A, alpha = G^-1 b, and a path e(s) = e0 + s e1 + s^2 e2 / 2:
@@ -21,8 +21,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import sympy as sp
-
-from .common import Section, bound_text, check, image_point, is_zero, mat3
+from nec_casadi.derivations.common import Section, bound_text, check, image_point, is_zero, mat3
 
 TOL = 1e-8
 
@@ -93,11 +92,11 @@ def _geodesic_e(R, P, V, delta, m, pairs):
 
 
 def _numeric(m: int, seed: int) -> tuple[float, float]:
-    from nec_casadi.constraints import constraint_pairs
-    from nec_casadi.cost import NormalizedEpipolarCost
-    from nec_casadi.manifold import MotionManifold, sphere_basis
-    from nec_casadi.scenes import SceneSpec, simulate
-    from nec_casadi.tracks import noise_metric
+    from nec_casadi.backends.casadi_vm import NormalizedEpipolarCost
+    from nec_casadi.data.scenes import SceneSpec, simulate
+    from nec_casadi.data.tracks import noise_metric
+    from nec_casadi.objective.constraints import constraint_pairs
+    from nec_casadi.solvers.manifold import MotionManifold, sphere_basis
 
     motions = "-".join(["XY", "YZ", "ZX"][: m - 1])
     tr = simulate(SceneSpec(motions=motions, points=12, noise_px=1.0, seed=seed))

@@ -19,9 +19,18 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import sympy as sp
-
-from .common import Erratum, Section, bound_text, check, image_point, is_zero, mat3, rounded, vec3
-from .multiview import big_D, pairs, pseudo_array, stack
+from nec_casadi.derivations.common import (
+    Erratum,
+    Section,
+    bound_text,
+    check,
+    image_point,
+    is_zero,
+    mat3,
+    rounded,
+    vec3,
+)
+from nec_casadi.derivations.multiview import big_D, pairs, pseudo_array, stack
 
 FACTOR = 4
 MOTIONS = {2: "XY", 3: "XX-YY", 4: "XY-YZ-ZX"}
@@ -86,9 +95,9 @@ def _series_m3() -> bool:
 
 def _ipopt_ratio(m: int, noise_px: float, seed: int) -> float:
     """F_n / min_{x~} sum ||x~ - x||^2 s.t. (4.4), at the true motion (calibrated metric)."""
-    from nec_casadi.constraints import constraint_pairs, grammians
-    from nec_casadi.estimate import essentials_of
-    from nec_casadi.scenes import SceneSpec, simulate
+    from nec_casadi.data.scenes import SceneSpec, simulate
+    from nec_casadi.objective.constraints import constraint_pairs, grammians
+    from nec_casadi.solvers.estimate import essentials_of
 
     tr = simulate(SceneSpec(motions=MOTIONS[m], points=8, noise_px=noise_px, seed=seed))
     x = tr.calibrated()
@@ -172,7 +181,7 @@ shrinks linearly with the noise, as the $O(\\varepsilon^3)$ remainder predicts):
             "F_n = 4 min_{x~} F(G, x~) + O(noise^3): (4.18) is four times the first-order reprojection error",
             "At the exact x~, (E.X~)^T x = (E.X~)^T Delta x; replacing x~ by x gives (E.X)^T x = 2c, which "
             "doubles b and multiplies the quadratic form by 4. The minimizer is unchanged.",
-            "nec_casadi.objective.normalized_epipolar_4_18 and normalized_epipolar_4_17 keep the paper's "
+            "nec_casadi.objective.functions.normalized_epipolar_4_18 and normalized_epipolar_4_17 keep the paper's "
             "scale (the factor 2 in the numerator of 4.17); divide by 4 for a reprojection error.",
         ),
     )

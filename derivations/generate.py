@@ -21,7 +21,7 @@ import tempfile
 from functools import cache
 from pathlib import Path
 
-from .common import STATUS_OK, Section
+from nec_casadi.derivations.common import STATUS_OK, Section
 
 OUT = Path(__file__).resolve().parent / "out"
 MODULES = (
@@ -53,7 +53,7 @@ of Ma, Vidal, Hsu, Sastry, "Optimal motion estimation from multiple images by no
 @cache
 def sections() -> tuple[Section, ...]:
     """Run every derivation module once (cached for the process: the output is deterministic)."""
-    return tuple(importlib.import_module(f"derivations.{name}").derive() for name in MODULES)
+    return tuple(importlib.import_module(f"{__package__}.{name}").derive() for name in MODULES)
 
 
 def render(secs) -> dict[str, str]:

@@ -16,8 +16,7 @@ from __future__ import annotations
 
 import mpmath
 import sympy as sp
-
-from .common import (
+from nec_casadi.derivations.common import (
     D_PAPER,
     E3,
     Erratum,
@@ -29,7 +28,7 @@ from .common import (
     is_zero,
     vec3,
 )
-from .multiview import big_D, pairs, pseudo_array
+from nec_casadi.derivations.multiview import big_D, pairs, pseudo_array
 
 C, S = sp.Rational(12, 13), sp.Rational(5, 13)
 ROT = {
@@ -186,7 +185,7 @@ number $\\lambda_{{min}}/\\lambda_{{max}}$ of $G$ over the points):
 line is wrong: noise-free, $G$ is singular for every point ($m \\ge 3$); with noise it is singular for every point
 when $m \\ge 4$ and the translation is parallel to the image planes, and invertible but ill-conditioned otherwise
 (table).  The library therefore selects a reduced independent constraint set per
-point in degenerate configurations (`nec_casadi.constraints.select_constraints`).
+point in degenerate configurations (`nec_casadi.objective.constraints.select_constraints`).
 """
     errata = (
         Erratum(
@@ -198,7 +197,7 @@ point in degenerate configurations (`nec_casadi.constraints.select_constraints`)
             "planes (XX-XX-XX: rank 4 of 5); otherwise G is invertible but ill-conditioned",
             "Every block of E.X is orthogonal to the epipole of its view for any x; with collinear centres the "
             "epipoles of a view coincide. Exact ranks from rational scenes in derivations/grammian_rank.py.",
-            "nec_casadi.constraints.select_constraints keeps a reduced independent constraint set per point "
+            "nec_casadi.objective.constraints.select_constraints keeps a reduced independent constraint set per point "
             "when most Grammians are singular, and leaves out isolated singular points.",
         ),
     )

@@ -10,8 +10,15 @@ References: paper eq. 2.1, 4.1, 4.2, 5.14.
 from __future__ import annotations
 
 import sympy as sp
-
-from .common import Section, check, generic_rotation, hat, is_zero, latex, vec3
+from nec_casadi.derivations.common import (
+    Section,
+    check,
+    generic_rotation,
+    hat,
+    is_zero,
+    latex,
+    vec3,
+)
 
 
 def _hat_cross() -> bool:
@@ -71,7 +78,7 @@ so $E_{{jk}} = R_{{kj}}^T \\hat p_{{kj}}$; SymPy cancels the rational expression
 gives $R_{{j+2,j}} = R_2 R_1$, $p_{{j+2,j}} = R_2 p_1 + p_2$, and with the lemma
 $\\widehat{{R p}} = R \\hat p R^T$ (checked for generic $R$):
 $$E_{{j,j+2}} = R_1^T R_2^T (R_2 \\hat p_1 R_2^T + \\hat p_2) = E_{{j,j+1}} R_{{j+2,j+1}}^T + R_{{j+1,j}}^T E_{{j+1,j+2}}.$$
-The library builds $E_{{j,j+2}}$ this way (`nec_casadi.objective.essential_5_14`).
+The library builds $E_{{j,j+2}}$ this way (`nec_casadi.objective.functions.essential_5_14`).
 """
     checks = (
         check("2.1", "p x q = hat(p) q for all p, q in R^3", ok_hat),

@@ -12,9 +12,19 @@ References: paper eq. 4.4-4.13.
 from __future__ import annotations
 
 import sympy as sp
-
-from .common import D_PAPER, E3, Erratum, Section, check, hat, is_zero, latex, mat3, vec3
-from .multiview import big_D, pairs, pseudo_array, stack
+from nec_casadi.derivations.common import (
+    D_PAPER,
+    E3,
+    Erratum,
+    Section,
+    check,
+    hat,
+    is_zero,
+    latex,
+    mat3,
+    vec3,
+)
+from nec_casadi.derivations.multiview import big_D, pairs, pseudo_array, stack
 
 
 def _symbols(m: int):
@@ -119,7 +129,7 @@ $\\tilde x_j^T E_{{jk}} \\tilde x_k + \\tilde x_k^T E_{{jk}}^T \\tilde x_j$.
             "beta_j^i",
             "Index typos (view index j printed as the point index i) in the project's copy of the paper; "
             "SymPy's gradient of (4.5) has the ranges of (4.6).",
-            "nec_casadi.constraints.constraint_pairs uses the pairs (j, j+1), (j, j+2).",
+            "nec_casadi.objective.constraints.constraint_pairs uses the pairs (j, j+1), (j, j+2).",
         ),
     )
     return Section("lagrangian", "Lagrangian, stationarity and the matrix form", text, checks, errata)

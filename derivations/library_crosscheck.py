@@ -3,7 +3,7 @@
 At seeded random exact points (rational rotations, translations, images and
 metrics) the SymPy term x^T (E.X) G^-1 (E.X)^T x, built by the paper's recursion
 (4.10)-(4.11) in exact arithmetic, is compared with
-``nec_casadi.objective.normalized_epipolar_4_18(m)`` (inputs: x stacked 3m, D
+``nec_casadi.objective.functions.normalized_epipolar_4_18(m)`` (inputs: x stacked 3m, D
 per-view 3x3 blocks column-major 9m, e = vec (column-major) of each E_l in
 ``constraint_pairs(m)`` order, w = ones), for m = 2, 3, 4.  Also the library's
 essential matrices (``motion_jets_5_10``: 4.2 and 5.14) and the two-view closed
@@ -16,10 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 import sympy as sp
-
-from .common import ExactRNG, Section, bound_text, check, hat
-from .multiview import big_D, fn_term, pairs
-from .two_view import printed_4_17
+from nec_casadi.derivations.common import ExactRNG, Section, bound_text, check, hat
+from nec_casadi.derivations.multiview import big_D, fn_term, pairs
+from nec_casadi.derivations.two_view import printed_4_17
 
 TOL = 1e-12
 POINTS = 5
@@ -57,8 +56,8 @@ def _colmajor(M: sp.Matrix) -> np.ndarray:
 
 
 def _compare(m: int, metric: str, seed: int) -> tuple[float, float]:
-    from nec_casadi.manifold import sphere_basis
-    from nec_casadi.objective import motion_jets_5_10, normalized_epipolar_4_18
+    from nec_casadi.objective.functions import motion_jets_5_10, normalized_epipolar_4_18
+    from nec_casadi.solvers.manifold import sphere_basis
 
     rng = ExactRNG(seed)
     Rs, ps, E, blocks, xs = _exact_case(m, rng, metric)
@@ -81,7 +80,7 @@ def _compare(m: int, metric: str, seed: int) -> tuple[float, float]:
 
 
 def _two_view(seed: int) -> float:
-    from nec_casadi.objective import normalized_epipolar_4_17
+    from nec_casadi.objective.functions import normalized_epipolar_4_17
 
     rng = ExactRNG(seed)
     _, _, E, blocks, xs = _exact_case(2, rng, "pixel")
@@ -106,17 +105,17 @@ def derive() -> Section:
     fn_ok = all(v[0] < TOL for v in res.values())
     e_ok = all(v[1] < TOL for v in res.values())
     checks = (
-        check("4.18", "nec_casadi.objective.normalized_epipolar_4_18(m) equals the exact SymPy term of (4.18) "
+        check("4.18", "nec_casadi.objective.functions.normalized_epipolar_4_18(m) equals the exact SymPy term of (4.18) "
               "(recursion 4.10-4.11) at seeded random points, m = 2, 3, 4, paper / pixel / full SPD metric "
               f"blocks, {POINTS} points each", fn_ok, "symbolic+numeric",
               {f"m{m}_{metric}_max_relative_difference": bound_text(v[0], TOL)
                for (m, metric), v in sorted(res.items())}),
-        check("4.2/5.14", "nec_casadi.objective.motion_jets_5_10(m) returns e = vec (column-major) of E_l in "
+        check("4.2/5.14", "nec_casadi.objective.functions.motion_jets_5_10(m) returns e = vec (column-major) of E_l in "
               "constraint_pairs(m) order, equal to the exact E_jk = R_kj^T hat(p_kj) of the composed motions",
               e_ok, "symbolic+numeric",
               {f"m{m}_max_relative_difference": bound_text(max(v[1] for k, v in res.items() if k[0] == m), TOL)
                for m in (2, 3, 4)}),
-        check("4.17", "nec_casadi.objective.normalized_epipolar_4_17 equals the exact m = 2 term (pixel metric), "
+        check("4.17", "nec_casadi.objective.functions.normalized_epipolar_4_17 equals the exact m = 2 term (pixel metric), "
               "and the printed (4.17) at x~ = x equals the general term", tv < TOL, "symbolic+numeric",
               {"max_relative_difference": bound_text(tv, TOL)}),
     )

@@ -8,8 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import sympy as sp
-
-from .common import (
+from nec_casadi.derivations.common import (
     Erratum,
     Section,
     bound_text,
@@ -21,7 +20,7 @@ from .common import (
     mat3,
     vec3,
 )
-from .two_view import printed_4_17
+from nec_casadi.derivations.two_view import printed_4_17
 
 TOL = 1e-12
 
@@ -40,8 +39,8 @@ def _scale_invariance() -> tuple[bool, bool]:
 
 
 def _scale_numeric() -> float:
-    from nec_casadi.manifold import MotionManifold, sphere_basis
-    from nec_casadi.objective import motion_jets_5_10, normalized_epipolar_4_18
+    from nec_casadi.objective.functions import motion_jets_5_10, normalized_epipolar_4_18
+    from nec_casadi.solvers.manifold import MotionManifold, sphere_basis
 
     rng = np.random.default_rng(52)
     worst = 0.0
@@ -70,8 +69,8 @@ def _metric_is_stiefel() -> bool:
 
 
 def _basis_numeric() -> float:
-    from nec_casadi.manifold import sphere_basis
-    from nec_casadi.motion import Motion  # noqa: F401  (documents the convention)
+    from nec_casadi.data.motion import Motion  # noqa: F401  (documents the convention)
+    from nec_casadi.solvers.manifold import sphere_basis
 
     rng = np.random.default_rng(55)
     worst = 0.0
@@ -175,7 +174,7 @@ def derive() -> Section:
         check("5.5", "the metric (5.5) is the canonical Stiefel metric tr(X^T (I - R R^T/2) X) = omega^T omega "
               "on SO(3) (generic rotation)", ok_metric),
         check("5.6/5.7", "the basis (5.6)-(5.7) is orthonormal in (5.5): Phi(R e_j^, R e_k^) = delta_jk; "
-              "nec_casadi.manifold.sphere_basis gives V^T V = I, V^T P = 0 (m = 2..5)", b_num < TOL,
+              "nec_casadi.solvers.manifold.sphere_basis gives V^T V = I, V^T P = 0 (m = 2..5)", b_num < TOL,
               "symbolic+numeric", {"max_abs_deviation": bound_text(b_num, TOL)}),
         check("5.8", "R exp(t w^) stays on SO(3), has tangent R w^ at t = 0 and normal acceleration "
               "R(t) w^2 (a geodesic)", geo["so3"] and geo["so3_tangent"] and geo["so3_geodesic"]),
@@ -223,7 +222,7 @@ $p\\cos\\sigma t + \\dots$).  They agree only for $m = 2$ (errata).
             "Along the great circle (5.9) every block of P(t) has second derivative -sigma^2 p_{i+1,i} with "
             "sigma = ||X_P|| the norm of the whole stacked tangent; the printed form is correct only for m = 2. "
             "The terms w^T R^T p^ (= (R w^)^T p^) and w^2 R^T (w^2 symmetric) are correct as printed.",
-            "nec_casadi.objective._geodesic_point uses P (1 - |xi|^2/2) + xi with the total |xi|^2 "
+            "nec_casadi.objective.functions._geodesic_point uses P (1 - |xi|^2/2) + xi with the total |xi|^2 "
             "(motion_jets_5_10, curvature_5_15).",
         ),
     )

@@ -14,10 +14,9 @@ from __future__ import annotations
 import itertools
 
 import sympy as sp
-
-from .common import Section, check, hat
-from .grammian_rank import AXIS, ROT
-from .multiview import big_D
+from nec_casadi.derivations.common import Section, check, hat
+from nec_casadi.derivations.grammian_rank import AXIS, ROT
+from nec_casadi.derivations.multiview import big_D
 
 PATTERNS = ((1, 3, 4), (1, 2, 4, 5), (2, 5), (1, 3, 5), (1, 2, 3, 4, 5), (2, 3, 5))
 

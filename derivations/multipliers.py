@@ -12,9 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 import sympy as sp
-
-from .common import Section, bound_text, check, is_zero, mat3, vec3
-from .multiview import big_D, pairs, pseudo_array, stack
+from nec_casadi.derivations.common import Section, bound_text, check, is_zero, mat3, vec3
+from nec_casadi.derivations.multiview import big_D, pairs, pseudo_array, stack
 
 TOL = 1e-9
 
@@ -64,9 +63,9 @@ def _m2_direct() -> bool:
 
 def _numeric(m: int, seed: int) -> tuple[float, float, float]:
     """Max relative differences (alpha, ||dx||^2, dx) of (4.14)-(4.15) vs a KKT solve."""
-    from nec_casadi.constraints import constraint_pairs, grammians
-    from nec_casadi.estimate import essentials_of
-    from nec_casadi.scenes import SceneSpec, simulate
+    from nec_casadi.data.scenes import SceneSpec, simulate
+    from nec_casadi.objective.constraints import constraint_pairs, grammians
+    from nec_casadi.solvers.estimate import essentials_of
 
     motions = "-".join(["XY", "YZ", "ZX", "XZ"][: m - 1])
     tr = simulate(SceneSpec(motions=motions, points=6, noise_px=0.0, seed=seed))

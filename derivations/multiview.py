@@ -11,8 +11,7 @@ References: paper eq. 4.8-4.11, 4.14, 4.16, 4.18.
 from __future__ import annotations
 
 import sympy as sp
-
-from .common import D_PAPER
+from nec_casadi.derivations.common import D_PAPER
 
 
 def pairs(m: int) -> list[tuple[int, int]]:

@@ -8,15 +8,14 @@ induces on calibrated coordinates; for K = f I (plus principal point) D_j = D / 
 For m = 2 the resulting F_n is 4 times the Sampson error in pixels of
 F = K1^-T E K2^-1.
 
-References: paper eq. 2.7, 4.6-4.15, 4.17; nec_casadi.tracks.noise_metric.
+References: paper eq. 2.7, 4.6-4.15, 4.17; nec_casadi.data.tracks.noise_metric.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import sympy as sp
-
-from .common import E3, Section, bound_text, check, is_zero, latex, mat3
+from nec_casadi.derivations.common import E3, Section, bound_text, check, is_zero, latex, mat3
 
 TOL = 1e-12
 
@@ -65,10 +64,10 @@ def _symbolic() -> dict:
 
 
 def _library() -> tuple[float, float]:
-    """nec_casadi.tracks.noise_metric vs diag(K2^-1 K2^-T, 0); library F_n (m = 2, pixel) vs 4 Sampson."""
-    from nec_casadi.constraints import grammians
+    """nec_casadi.data.tracks.noise_metric vs diag(K2^-1 K2^-T, 0); library F_n (m = 2, pixel) vs 4 Sampson."""
+    from nec_casadi.data.tracks import noise_metric
     from nec_casadi.geometry import essential, so3_exp
-    from nec_casadi.tracks import noise_metric
+    from nec_casadi.objective.constraints import grammians
 
     rng = np.random.default_rng(77)
     Ks = np.array([[[300 + 50 * rng.random(), 3 * rng.random(), 250], [0, 280 + 40 * rng.random(), 240],
@@ -106,7 +105,7 @@ def derive() -> Section:
         check("4.17", "m = 2 with per-view K1, K2 (generic): the pixel-metric F_n = 4 (u1^T F u2)^2 / "
               "((F u2)_1^2 + (F u2)_2^2 + (F^T u1)_1^2 + (F^T u1)_2^2), F = K1^-T E K2^-1 (Sampson in pixels)",
               r["sampson"]),
-        check("4.9", "nec_casadi.tracks.noise_metric('pixel') equals diag(K2^-1 K2^-T, 0), and the library's "
+        check("4.9", "nec_casadi.data.tracks.noise_metric('pixel') equals diag(K2^-1 K2^-T, 0), and the library's "
               "m = 2 pixel-metric F_n equals 4 x the Sampson error in pixels (random K with skew)",
               wd < TOL and ws < 1e-10, "symbolic+numeric",
               {"noise_metric_max_relative_difference": bound_text(wd, TOL),

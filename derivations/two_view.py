@@ -11,9 +11,8 @@ References: paper eq. 4.11, 4.16, 4.17, 4.18.
 from __future__ import annotations
 
 import sympy as sp
-
-from .common import E3, Section, check, hat, image_point, is_zero, latex, mat3
-from .multiview import fn_term
+from nec_casadi.derivations.common import E3, Section, check, hat, image_point, is_zero, latex, mat3
+from nec_casadi.derivations.multiview import fn_term
 
 
 def printed_4_17(E, x1, x2, xt1, xt2):

@@ -15,11 +15,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .errors import InputError
-from .estimate import NEAR_SINGULAR_RCOND
-from .geometry import triangulate_homogeneous
-from .motion import Motion
-from .tracks import Tracks
+from nec_casadi.data.motion import Motion
+from nec_casadi.data.tracks import Tracks
+from nec_casadi.errors import InputError
+from nec_casadi.geometry import triangulate_homogeneous
+from nec_casadi.solvers.estimate import NEAR_SINGULAR_RCOND
 
 Z999 = 3.090  # standard normal 0.999 quantile
 
@@ -54,7 +54,7 @@ def solve(tracks: Tracks, loss: str = "trivial", reject: bool = True, initial: M
     Stage 1: Cauchy loss from the linear initialization.  Stage 2 (``reject``):
     drop the tracks whose terms are chi-square outliers at stage 1 and minimize
     F_n with ``loss`` from the stage-1 motion.  Both go through
-    :func:`nec_casadi.partial.estimate_motion_partial` (the standard F_n for
+    :func:`nec_casadi.solvers.partial.estimate_motion_partial` (the standard F_n for
     complete tracks, each point over its visible views otherwise).  Real
     sequences are often close to rectilinear (a lateral track, an arc of a
     ring), where many Grammians are nearly singular and F_n has steep valleys
@@ -66,7 +66,7 @@ def solve(tracks: Tracks, loss: str = "trivial", reject: bool = True, initial: M
     its (j, j+2) constraint makes a relative scale unobservable), stage 2 is
     redone with the rule lowered tenfold, down to 1e-9; the notes say so.
     """
-    from .partial import estimate_motion_partial as est_fn
+    from nec_casadi.solvers.partial import estimate_motion_partial as est_fn
 
     first = _stage(est_fn, tracks, initial, "cauchy" if reject else loss, grammian_threshold, restarts=0)
     keep = np.ones(tracks.n, bool)

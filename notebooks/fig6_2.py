@@ -16,7 +16,7 @@
 # T/R ratio 1, 20 points, 3 views, 500 trials per noise level. Methods: the
 # linear 8-point algorithm on each consecutive pair, the two-view normalized
 # epipolar constraint (4.17) on each pair alone, the three-view normalized
-# epipolar constraint (4.18), and (when `nec_casadi.constrained` is installed)
+# epipolar constraint (4.18), and (when `nec_casadi.comparisons.constrained` is installed)
 # the constrained optimum (4.3)-(4.4) by Ipopt.
 #
 # Environment: `NEC_TRIALS` (trials per noise level, default the paper's 500),
@@ -30,7 +30,7 @@ import tempfile
 
 from IPython.display import Image, display
 
-from nec_casadi.reproduce import reproduce_figure
+from nec_casadi.studies.reproduce import reproduce_figure
 
 TRIALS = int(os.environ.get("NEC_TRIALS", "500"))
 JOBS = int(os.environ["NEC_JOBS"]) if os.environ.get("NEC_JOBS") else None

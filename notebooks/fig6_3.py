@@ -27,7 +27,7 @@ import tempfile
 
 from IPython.display import Image, display
 
-from nec_casadi.reproduce import reproduce_figure
+from nec_casadi.studies.reproduce import reproduce_figure
 
 TRIALS = int(os.environ.get("NEC_TRIALS", "100"))
 JOBS = int(os.environ["NEC_JOBS"]) if os.environ.get("NEC_JOBS") else None

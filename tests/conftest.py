@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nec_casadi.scenes import SceneSpec, simulate
+from nec_casadi.data.scenes import SceneSpec, simulate
 
 REPO = Path(__file__).resolve().parents[1]
 

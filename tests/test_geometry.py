@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from nec_casadi.data.motion import Motion
 from nec_casadi.geometry import (
     essential,
     essential_skip,
@@ -12,7 +13,6 @@ from nec_casadi.geometry import (
     sphere_log,
     translation_error_deg,
 )
-from nec_casadi.motion import Motion
 
 
 @pytest.mark.parametrize("seed", range(5))

@@ -1,0 +1,317 @@
+"""The C backend: the generated C solver (codegen/) compiled on first use and loaded by ctypes.
+
+``CNormalizedEpipolarCost`` has the interface of
+:class:`nec_casadi.backends.casadi_vm.NormalizedEpipolarCost` (``.manifold``,
+``.evaluate(point)`` -> :class:`~nec_casadi.backends.casadi_vm.Evaluation`, ``.value``,
+``.terms``) so :func:`nec_casadi.solvers.newton.riemannian_newton` runs on it
+unchanged; :func:`solve_c` runs the whole Riemannian Newton iteration in C.
+
+The shared library is built per number of views M (and compiler flags) with
+``gcc -O3 -march=native`` into the user cache folder (``$NEC_CACHE_DIR``, else
+``$XDG_CACHE_HOME/nec-casadi``, else ``~/.cache/nec-casadi``), keyed by a hash
+of the generator, its templates, the CasADi version and (for -march=native)
+the CPU, so a change of any of them rebuilds.  The build writes to a temporary name and renames, so concurrent
+first uses cannot load a half-written library.
+
+References: paper eq. 4.18, 5.10-5.15; Section 5 (Riemannian Newton).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from abc import ABC, abstractmethod
+from functools import cache, lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from nec_casadi.backends.casadi_vm import Evaluation
+from nec_casadi.data.motion import Motion
+from nec_casadi.errors import InputError, SolverError
+from nec_casadi.solvers.manifold import MotionManifold
+from nec_casadi.solvers.newton import NewtonOptions, NewtonResult
+
+LOSSES = {"trivial": 0, "huber": 1, "cauchy": 2}
+STATUS = {
+    0: "converged_decrement", 1: "converged_step", 2: "max_iterations",
+    3: "trust_region_collapsed", 4: "non_finite", 5: "stalled_ill_conditioned",
+}
+# The cached library is built on the machine that runs it, so it targets that CPU
+# (the cache key includes the CPU, see host_cpu); the generated Makefile for
+# embedding stays portable (-O3).  NEC_CFLAGS overrides, e.g. NEC_CFLAGS=-O3.
+DEFAULT_CFLAGS = ("-O3", "-march=native")
+_vp = ctypes.c_void_p  # arrays are passed by address (a.ctypes.data): cheaper than data_as
+
+
+def _cflags() -> tuple[str, ...]:
+    """Compiler flags: env NEC_CFLAGS (e.g. "-O3") or DEFAULT_CFLAGS."""
+    env = os.environ.get("NEC_CFLAGS")
+    return tuple(env.split()) if env else DEFAULT_CFLAGS
+
+
+@cache
+def host_cpu() -> str:
+    """The CPU model and feature flags (Linux /proc/cpuinfo), else platform's names.
+
+    Part of the cache key of -march=native builds, so a cache folder shared by
+    different machines never loads code built for another CPU.
+    """
+    import platform
+
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        keep = [ln for ln in lines if ln.split(":")[0].strip() in ("model name", "flags", "Features", "CPU part")]
+        seen = list(dict.fromkeys(keep))
+        if seen:
+            return "\n".join(seen)
+    except OSError:
+        pass
+    return f"{platform.machine()} {platform.processor()}"
+
+
+def cache_dir() -> Path:
+    """Where compiled solvers are kept (env NEC_CACHE_DIR overrides)."""
+    if os.environ.get("NEC_CACHE_DIR"):
+        return Path(os.environ["NEC_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "nec-casadi"
+
+
+def compiler() -> str:
+    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+    if not cc:
+        raise SolverError("the C backend needs a C compiler (gcc) on PATH")
+    return cc
+
+
+def build_library(m: int, cflags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
+    """Generate and compile the solver for ``m`` views (cached); the .so path."""
+    from nec_casadi.codegen.generate import LIBRARY_SOURCES, generate, source_fingerprint
+
+    native = "-march=native" in cflags
+    key = hashlib.sha256(repr((m, cflags, source_fingerprint(), host_cpu() if native else "")).encode())
+    key = key.hexdigest()[:16]
+    target_dir = cache_dir() / f"m{m}-{key}"
+    lib = target_dir / f"libnec_m{m}.so"
+    if lib.exists():
+        return lib
+    target_dir.mkdir(parents=True, exist_ok=True)
+    src = Path(tempfile.mkdtemp(prefix="build-", dir=target_dir))
+    generate(m, src, command=f"nec_casadi.backends.generated_c.build_library({m}, {cflags!r})")
+    tmp = src / lib.name
+    cmd = [compiler(), *cflags, "-std=c99", "-fPIC", "-shared", "-o", str(tmp),
+           *(str(src / f) for f in LIBRARY_SOURCES), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0 and native:  # a compiler without -march=native: build portable code
+        shutil.rmtree(src, ignore_errors=True)
+        return build_library(m, tuple(f for f in cflags if f != "-march=native"))
+    if proc.returncode != 0:
+        raise SolverError(f"compiling the C solver failed: {proc.stderr.strip()[:400]}")
+    tmp.replace(lib)
+    shutil.rmtree(src, ignore_errors=True)
+    return lib
+
+
+class _Options(ctypes.Structure):
+    _fields_ = [
+        ("max_iterations", ctypes.c_int), ("decrement_rtol", ctypes.c_double),
+        ("decrement_atol", ctypes.c_double), ("step_tol", ctypes.c_double),
+        ("initial_radius", ctypes.c_double), ("max_radius", ctypes.c_double),
+        ("eta", ctypes.c_double), ("degenerate_rtol", ctypes.c_double),
+        ("grammian_threshold", ctypes.c_double), ("loss", ctypes.c_int),
+        ("loss_scale", ctypes.c_double), ("stall_window", ctypes.c_int),
+        ("stall_rtol", ctypes.c_double), ("stall_radius", ctypes.c_double),
+    ]
+
+
+@cache
+def _result_type(m: int):
+    d = 6 * m - 7
+    return type(f"_Result{m}", (ctypes.Structure,), {"_fields_": [
+        ("R", ctypes.c_double * 9 * (m - 1)), ("p", ctypes.c_double * 3 * (m - 1)),
+        ("value", ctypes.c_double), ("gradient", ctypes.c_double * d),
+        ("hessian", ctypes.c_double * (d * d)), ("iterations", ctypes.c_int),
+        ("status", ctypes.c_int), ("history_length", ctypes.c_int),
+        ("points_used", ctypes.c_int), ("points_left_out", ctypes.c_int),
+        ("points_reduced", ctypes.c_int), ("degenerate_configuration", ctypes.c_int),
+        ("message", ctypes.c_char * 160),
+    ]})
+
+
+@cache
+def load_library(m: int, cflags: tuple[str, ...] = DEFAULT_CFLAGS) -> ctypes.CDLL:
+    """The compiled solver for ``m`` views, with argument types declared."""
+    lib = ctypes.CDLL(str(build_library(m, cflags)))
+    Res = ctypes.POINTER(_result_type(m))
+    Opt = ctypes.POINTER(_Options)
+    c_int, c_double = ctypes.c_int, ctypes.c_double
+    lib.nec_evaluate.argtypes = [c_int, _vp, _vp, _vp, c_int, c_double, _vp, _vp, _vp, _vp, _vp, _vp]
+    lib.nec_newton.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, Opt, Res, _vp]
+    lib.nec_solve.argtypes = [c_int, _vp, _vp, _vp, _vp, Opt, Res]
+    lib.nec_select_constraints.argtypes = [c_int, _vp, _vp, _vp, _vp, c_double, _vp, Res]
+    lib.nec_eigh.argtypes = [c_int, _vp, _vp, _vp]
+    # tracks with missing observations (nec_partial.c, nec_composed_jets.c)
+    lib.nec_evaluate_partial.argtypes = [c_int, _vp, _vp, _vp, _vp, c_int, c_double, _vp, _vp, _vp, _vp, _vp, _vp]
+    lib.nec_newton_partial.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, _vp, Opt, Res, _vp]
+    lib.nec_select_constraints_partial.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, c_double, c_int, _vp, Res]
+    lib.nec_solve_partial.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, Opt, Res]
+    lib.nec_essential_jets.argtypes = [c_int, c_int, _vp, _vp, _vp, _vp, _vp, _vp]
+    for f in (lib.nec_evaluate, lib.nec_newton, lib.nec_solve, lib.nec_select_constraints,
+              lib.nec_evaluate_partial, lib.nec_newton_partial, lib.nec_select_constraints_partial,
+              lib.nec_solve_partial, lib.nec_essential_jets):
+        f.restype = c_int
+    lib.nec_eigh.restype = None
+    return lib
+
+
+def _ptr(a: np.ndarray | None):
+    return None if a is None else a.ctypes.data
+
+
+def _c(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=float)
+
+
+def _points(x: np.ndarray) -> np.ndarray:
+    """x (n, m, 3) as the C layout (n, 3m), unseen (NaN) entries zeroed; no copy when possible."""
+    n, m = x.shape[0], x.shape[1]
+    X = _c(x).reshape(n, 3 * m)
+    return X if np.isfinite(X).all() else np.where(np.isfinite(X), X, 0.0)
+
+
+@lru_cache(maxsize=64)
+def _options(options: NewtonOptions | None, loss: str, loss_scale: float, threshold: float = 1e-9):
+    """The C options struct (cached: NewtonOptions is frozen; treat the struct as read-only)."""
+    o = options or NewtonOptions()
+    if loss not in LOSSES:
+        raise InputError(f"unknown loss {loss!r} (use {', '.join(LOSSES)})")
+    return _Options(o.max_iterations, o.decrement_rtol, o.decrement_atol, o.step_tol, o.initial_radius,
+                    o.max_radius, o.eta, o.degenerate_rtol, threshold, LOSSES[loss], float(loss_scale),
+                    o.stall_window, o.stall_rtol, o.stall_radius)
+
+
+class CCost(ABC):
+    """The cost interface of nec_casadi.backends.casadi_vm (``.manifold``, ``.terms``, ``.value``, ``.evaluate``)
+    over a compiled C evaluation; subclasses define ``_evaluate_c``.  References: paper eq. 4.18, 5.10.
+    """
+
+    def __init__(self, x, loss: str, loss_scale: float):
+        x = np.asarray(x, float)
+        self.n, self.m = x.shape[0], x.shape[1]
+        self.manifold = MotionManifold(self.m)
+        if loss not in LOSSES:
+            raise InputError(f"unknown loss {loss!r} (use {', '.join(LOSSES)})")
+        self.loss, self.loss_scale = loss, float(loss_scale)
+        self.lib = load_library(self.m, _cflags())
+
+    @abstractmethod
+    def _evaluate_c(self, R, P, val, g, H, t) -> int:
+        """Call the C evaluation with these pointers (g, H may be None); its return code."""
+
+    def _call(self, point: Motion, derivs: bool):
+        d = 6 * self.m - 7
+        R = _c(point.rotations.reshape(-1))
+        P = _c(point.stacked_translation)
+        val = np.zeros(1)
+        g = np.zeros(d) if derivs else None
+        H = np.zeros((d, d)) if derivs else None
+        t = np.zeros(self.n)
+        rc = self._evaluate_c(_ptr(R), _ptr(P), _ptr(val), _ptr(g), _ptr(H), _ptr(t))
+        if rc != 0:
+            raise SolverError(f"C evaluation failed ({STATUS.get(rc, rc)})")
+        return float(val[0]), g, H, t
+
+    def terms(self, point: Motion) -> np.ndarray:
+        return self._call(point, False)[3]
+
+    def value(self, point: Motion) -> float:
+        return self._call(point, False)[0]
+
+    def evaluate(self, point: Motion) -> Evaluation:
+        """Value, Riemannian gradient and exact Hessian in basis coordinates (5.10-5.12)."""
+        return Evaluation(*self._call(point, True))
+
+    def gradient(self, point: Motion) -> np.ndarray:
+        return self.evaluate(point).gradient
+
+    def hessian(self, point: Motion) -> np.ndarray:
+        return self.evaluate(point).hessian
+
+
+class CNormalizedEpipolarCost(CCost):
+    """F_n(R, P) = sum_i rho(t_i) evaluated by the compiled C kernels.
+
+    Same arguments and results as :class:`nec_casadi.backends.casadi_vm.NormalizedEpipolarCost`:
+    x (n, m, 3) calibrated points, D (m, 3, 3) metric blocks, mask (n, 2m-3).
+    References: paper eq. 4.18, 5.10-5.12.
+    """
+
+    def __init__(self, x, D, mask, loss: str = "trivial", loss_scale: float = 1.0):
+        super().__init__(x, loss, loss_scale)
+        self.X = _points(np.asarray(x, float))
+        self.D = _c(np.asarray(D, float).reshape(self.m, 9))
+        self.mask = _c(np.asarray(mask, float).reshape(self.n, 2 * self.m - 3))
+
+    def _evaluate_c(self, R, P, val, g, H, t) -> int:
+        return self.lib.nec_evaluate(self.n, _ptr(self.X), _ptr(self.D), _ptr(self.mask), LOSSES[self.loss],
+                                     self.loss_scale, R, P, val, g, H, t)
+
+
+def _motion_of(res, m: int) -> Motion:
+    """The motion of a result struct: R and p are its first 12(m-1) doubles."""
+    Rp = np.frombuffer(res, dtype=float, count=12 * (m - 1)).copy()
+    R, p = Rp[: 9 * (m - 1)].reshape(m - 1, 3, 3), Rp[9 * (m - 1):].reshape(m - 1, 3)
+    if np.isfinite(Rp).all():
+        return Motion.trusted(R, p)
+    return Motion(R, p)  # raises InputError naming the problem
+
+
+def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, loss: str = "trivial",
+            loss_scale: float = 1.0) -> NewtonResult:
+    """The whole Riemannian Newton iteration (nec_casadi.solvers.newton) in C.
+
+    Same arguments as ``riemannian_newton(NormalizedEpipolarCost(x, D, mask, loss, loss_scale),
+    initial, options)`` and the same result type.  The Python side only lays out
+    the arrays (no copy when they are already contiguous float64) and wraps the
+    result, a few microseconds per call.  References: paper Section 5.
+    """
+    x = np.asarray(x, float)
+    n, m = x.shape[0], x.shape[1]
+    lib = load_library(m, _cflags())
+    opt = _options(options, loss, float(loss_scale))
+    res = _result_type(m)()
+    nx, nd, nw = 3 * m * n, 9 * m, n * (2 * m - 3)
+    D, mask = np.asarray(D, float), np.asarray(mask, float)
+    if D.size != nd or mask.size != nw:
+        raise InputError(f"D must be ({m}, 3, 3) and mask ({n}, {2 * m - 3}); got {D.shape} and {mask.shape}")
+    # one buffer for every array argument: a single pointer look-up (each costs about 1 us)
+    hl = 3 * max(opt.max_iterations, 1)
+    buf = np.concatenate((x.ravel(), D.ravel(), mask.ravel(), initial.rotations.ravel(),
+                          initial.translations.ravel(), np.empty(hl)))
+    X = buf[:nx]
+    if not np.isfinite(X).all():  # unseen observations of partial tracks: not read, zeroed
+        X[~np.isfinite(X)] = 0.0
+    at = buf.ctypes.data
+    o_d = at + 8 * nx
+    o_w = o_d + 8 * nd
+    o_r = o_w + 8 * nw
+    o_p = o_r + 8 * 9 * (m - 1)
+    o_h = o_p + 8 * 3 * (m - 1)
+    rc = lib.nec_newton(n, at, o_d, o_w, o_r, o_p, ctypes.byref(opt), ctypes.byref(res), o_h)
+    return newton_result(rc, res, m, buf[buf.size - hl:])
+
+
+def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
+    """The NewtonResult of a nec_newton* call (rc, its result struct, its history buffer)."""
+    if rc < 0:
+        raise InputError(res.message.decode() or f"C solver error {rc}")
+    d = 6 * m - 7
+    hist = history[: 3 * res.history_length].reshape(-1, 3).tolist()
+    H = np.frombuffer(res.hessian, dtype=float).reshape(d, d).copy()
+    return NewtonResult(_motion_of(res, m), float(res.value), np.frombuffer(res.gradient, dtype=float).copy(), H,
+                        int(res.iterations), STATUS[int(res.status)], tuple(map(tuple, hist)))

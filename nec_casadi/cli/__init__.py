@@ -1,0 +1,1 @@
+"""The ``nec`` command line: one module per command in ``commands/``."""

@@ -1,0 +1,122 @@
+"""``nec track IMAGES... (--calib FILE | --K fx,fy,cx,cy) --out tracks.json``: Section 7.1 tracking.
+
+References: paper Section 7.1.1-7.1.5.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from nec_casadi.data.tracks import Tracks, write_json_atomic
+from nec_casadi.errors import InputError
+from nec_casadi.images.calibration import load_calibration, parse_K
+from nec_casadi.images.features import HarrisOptions
+from nec_casadi.images.matching import MatchOptions
+from nec_casadi.images.robust_epipolar import HYPOTHESES, MAX_SIGMA
+from nec_casadi.images.tracking import TrackOptions, track_images
+
+
+def add_tracking_arguments(p: argparse.ArgumentParser) -> None:
+    """Options shared by ``nec track`` and ``nec run``."""
+    p.add_argument("images", nargs="+", help="images of one sequence, in order (same size)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--calib", help="calibration JSON (nec calibrate): K (one, or one per image) and dist")
+    g.add_argument("--K", help="fx,fy,cx,cy (no distortion)")
+    p.add_argument("--truth", help="ground truth: a Middlebury _par.txt, a VGG 3D folder, or a motion "
+                   "JSON; also gives K when --calib/--K are absent")
+    p.add_argument("--keep", help="indices (0-based) of the images to keep, e.g. 0,2,4,6: tracks are "
+                   "followed through all images, the others only serve the tracking")
+    p.add_argument("--min-views", type=int, default=None,
+                   help="keep tracks seen in at least this many consecutive images (null elsewhere; "
+                   "default: only tracks through all images)")
+    p.add_argument("--harris-k", type=float, default=0.04, help="Harris k of (7.1) (default 0.04)")
+    p.add_argument("--window", type=int, default=7, help="correlation half-window w (default 7: 15x15)")
+    p.add_argument("--search", type=int, default=100, help="search half-size s (default 100: 201x201)")
+    p.add_argument("--threshold", type=float, default=0.8, help="correlation threshold (default 0.8)")
+    p.add_argument("--subsets", type=int, default=1000, help="LMedS random subsets S (default 1000)")
+    p.add_argument("--rho", type=float, default=2.0, help="epipolar re-matching band (px, default 2)")
+    p.add_argument("--lmeds-hypotheses", default="linear",
+                   help="LMedS scores the linear 8-point solution of each subset ('linear', default) or "
+                   "its projection to an essential matrix ('essential', the earlier behaviour)")
+    p.add_argument("--max-sigma", type=float, default=MAX_SIGMA,
+                   help=f"reject a pair whose LMedS fit has a robust noise level above this (px, default "
+                   f"{MAX_SIGMA:g}; 'inf' disables the check)")
+    p.add_argument("--no-skip-check", action="store_true",
+                   help="do not reject tracks by the (j, j+2) epipolar fit")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_tracking_arguments(p)
+    p.add_argument("--out", required=True, help="tracks JSON to write (pixels, with the K used)")
+    p.add_argument("--json", action="store_true", help="print a summary JSON on stdout")
+
+
+def parse_keep(text: str | None):
+    if text is None:
+        return None
+    try:
+        return [int(v) for v in text.split(",")]
+    except ValueError:
+        raise InputError(f"--keep must be comma-separated image indices, got {text!r}") from None
+
+
+def tracking_inputs(args):
+    """(K per image, dist, truth motion or None, keep) from the command line."""
+    from nec_casadi.data.datasets import truth_for_images
+
+    keep = parse_keep(args.keep)
+    truth, K_truth = None, None
+    if args.truth:
+        sel = args.images if keep is None else [args.images[k] for k in keep if 0 <= k < len(args.images)]
+        truth, _ = truth_for_images(args.truth, sel)
+        _, K_truth = truth_for_images(args.truth, args.images) if not args.calib and not args.K else (None, None)
+    dist = None
+    if args.calib:
+        K, dist = load_calibration(args.calib)
+    elif args.K:
+        K = parse_K(args.K)
+    elif K_truth is not None:
+        K = K_truth
+    else:
+        raise InputError("give the camera: --calib FILE or --K fx,fy,cx,cy (or a --truth with K)")
+    K = np.asarray(K, float)
+    if K.ndim == 3 and K.shape[0] != len(args.images):
+        raise InputError(f"the calibration has {K.shape[0]} K matrices for {len(args.images)} images")
+    return K, dist, truth, keep
+
+
+def options(args) -> TrackOptions:
+    if args.window < 1 or args.search < 1 or args.subsets < 1 or args.rho <= 0:
+        raise InputError("--window, --search, --subsets must be >= 1 and --rho > 0")
+    if args.lmeds_hypotheses not in HYPOTHESES:
+        raise InputError(f"--lmeds-hypotheses must be one of {', '.join(HYPOTHESES)}, got {args.lmeds_hypotheses!r}")
+    if not args.max_sigma > 0:
+        raise InputError(f"--max-sigma must be > 0 (px), got {args.max_sigma:g}")
+    return TrackOptions(HarrisOptions(k=args.harris_k, border=args.window + 1),
+                        MatchOptions(args.window, args.search, args.threshold),
+                        args.subsets, args.rho, not args.no_skip_check, args.seed,
+                        args.lmeds_hypotheses, args.max_sigma)
+
+
+def run(args: argparse.Namespace) -> int:
+    K, dist, truth, keep = tracking_inputs(args)
+    res = track_images(args.images, K, dist, options(args), keep, args.min_views)
+    if res.tracks.n < 8:
+        raise InputError(f"only {res.tracks.n} tracks (need at least 8)")
+    tracks = Tracks(res.tracks.points, res.tracks.K, truth)
+    write_json_atomic(args.out, tracks.to_json())
+    if args.json:
+        print(json.dumps(res.summary))
+    else:
+        s = res.summary
+        print(f"corners per image: {s['corners']}")
+        print(f"matches per pair: correlation {s['correlation_matches']}, LMedS inliers "
+              f"{s['lmeds_inliers']}, epipolar re-matching {s['matches']}")
+        print(f"tracks: {s['chained_tracks']} chained, {s['rejected_next_but_one']} rejected by the "
+              f"(j, j+2) check, {s['tracks']} kept -> {args.out}")
+        print(f"mean distance to the epipolar lines: {s['mean_epipolar_distance_px']:.3f} px")
+    return 0

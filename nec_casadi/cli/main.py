@@ -1,0 +1,76 @@
+"""The ``nec`` command line.
+
+Each subcommand lives in ``nec_casadi.cli.commands.<name>`` and provides
+``add_arguments(parser)`` and ``run(args) -> int``.  Errors derived from
+:class:`nec_casadi.errors.NecError` become one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+
+# The problems are small (Hessians of 6m-7 <= 53 rows): multithreaded BLAS only adds
+# overhead, and under load it can make one eigh 100x slower.  A user's setting wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+COMMANDS = {
+    "demo": "run a simulated scene end to end (8-point vs normalized epipolar constraint)",
+    "simulate": "write a simulated Table 6.1 scene as a tracks file",
+    "solve": "estimate the motion of a tracks file by the normalized epipolar constraint",
+    "compare": "normalized vs constrained (Ipopt) vs bundle adjustment on one tracks file",
+    "derive": "regenerate (or --check) the SymPy derivations in derivations/out/",
+    "codegen": "generate C code (kernels and a standalone Riemannian Newton solver)",
+    "reproduce": "reproduce the paper's Figures 6.2-6.4",
+    "calibrate": "Zhang calibration from chessboard images",
+    "track": "Harris corners, correlation matching, LMedS and tracking (Section 7.1)",
+    "run": "images -> tracks -> motion -> structure, with tables and figures",
+    "bench": "benchmarks against OpenCV, PoseLib and pycolmap",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="nec",
+        description="Optimal motion estimation from multiple images by the normalized epipolar "
+        "constraint (Ma, Vidal, Hsu, Sastry 2001).",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, help_text in COMMANDS.items():
+        try:
+            mod = importlib.import_module(f"nec_casadi.cli.commands.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name and exc.name.startswith("nec_casadi.cli.commands"):
+                continue
+            raise
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from nec_casadi.errors import NecError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except NecError as exc:
+        print(f"nec {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:
+        sys.stderr.close()  # output closed early (e.g. piped into head): not an error
+        return 0
+    except KeyboardInterrupt:
+        print(f"nec {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

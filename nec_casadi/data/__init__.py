@@ -1,0 +1,1 @@
+"""Data and formats: tracks, motions, simulated scenes, dataset loaders."""

@@ -1,0 +1,90 @@
+"""The motion of m frames: m-1 consecutive rotations and translations.
+
+Convention: motion i maps frame i to frame i+1, q_{i+1} = R_i q_i + p_i
+(the paper's R_{i+1,i}, p_{i+1,i}).  The stacked translation
+P = [p_1; ...; p_{m-1}] is a point of the sphere S^{3m-4} (unit norm).
+
+References: paper eq. 5.1-5.2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nec_casadi.errors import InputError
+from nec_casadi.geometry import compose
+
+
+@dataclass(frozen=True)
+class Motion:
+    """m-1 consecutive motions; ``translations`` rows are p_i."""
+
+    rotations: np.ndarray  # (m-1, 3, 3)
+    translations: np.ndarray  # (m-1, 3)
+
+    def __post_init__(self):
+        R = np.asarray(self.rotations, dtype=float).reshape(-1, 3, 3)
+        p = np.asarray(self.translations, dtype=float).reshape(-1, 3)
+        if R.shape[0] != p.shape[0] or R.shape[0] < 1:
+            raise InputError(
+                f"motion needs as many rotations as translations (got {R.shape[0]} and {p.shape[0]})"
+            )
+        if not (np.all(np.isfinite(R)) and np.all(np.isfinite(p))):
+            raise InputError("motion has NaN or infinite entries")
+        object.__setattr__(self, "rotations", R)
+        object.__setattr__(self, "translations", p)
+
+    @classmethod
+    def trusted(cls, rotations: np.ndarray, translations: np.ndarray) -> Motion:
+        """A Motion from float arrays already known to be (m-1, 3, 3) and (m-1, 3) and finite.
+
+        For solver outputs on the hot path (the C backend), where the checks of the
+        constructor would cost more than the solve itself.
+        """
+        motion = object.__new__(cls)
+        object.__setattr__(motion, "rotations", rotations)
+        object.__setattr__(motion, "translations", translations)
+        return motion
+
+    @property
+    def views(self) -> int:
+        return self.rotations.shape[0] + 1
+
+    @property
+    def stacked_translation(self) -> np.ndarray:
+        return self.translations.reshape(-1)
+
+    def normalized(self) -> Motion:
+        """The same motion with unit-norm stacked translation (paper eq. 5.2)."""
+        n = float(np.linalg.norm(self.translations))
+        if n == 0.0:
+            raise InputError("motion has zero translation: the stacked translation has no direction")
+        return Motion(self.rotations, self.translations / n)
+
+    def pair(self, j: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(R_kj, p_kj) mapping frame j to frame k (0-based, j < k)."""
+        R, p = np.eye(3), np.zeros(3)
+        for i in range(j, k):
+            R, p = compose(R, p, self.rotations[i], self.translations[i])
+        return R, p
+
+    def camera_poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """(R_k1, p_k1) of every view k relative to view 1, q_k = R_k1 q_1 + p_k1: (m,3,3), (m,3)."""
+        Rs, ps = [np.eye(3)], [np.zeros(3)]
+        for k in range(1, self.views):
+            R, p = self.pair(0, k)
+            Rs.append(R)
+            ps.append(p)
+        return np.array(Rs), np.array(ps)
+
+    def to_json(self) -> dict:
+        return {"rotations": self.rotations.tolist(), "translations": self.translations.tolist()}
+
+    @staticmethod
+    def from_json(obj: dict) -> Motion:
+        try:
+            return Motion(np.array(obj["rotations"], float), np.array(obj["translations"], float))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"malformed motion object: {exc}") from None

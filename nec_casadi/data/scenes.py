@@ -1,0 +1,113 @@
+"""Simulated scenes of Table 6.1 and Section 6.1.
+
+n points uniformly in the truncated pyramid of a 90 deg field of view between
+depths 100 and 400 units of focal length (u.f.l.), seen by a 500 x 500 px camera
+with focal length 250 px (principal point at the image centre), Gaussian pixel
+noise.  Motions are written as in the paper: ``XY-YY`` is a first motion with
+translation along X and rotation about Y, then one along Y about Y.  The
+translation is set by the T/R ratio at the centre of the cloud:
+||p_i|| = ratio * theta * depth_centre * scale_i.
+
+References: paper Table 6.1, Section 6.1, Figure 6.1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nec_casadi.data.motion import Motion
+from nec_casadi.data.tracks import Tracks
+from nec_casadi.errors import InputError
+from nec_casadi.geometry import so3_exp
+
+AXES = {"X": np.array([1.0, 0, 0]), "Y": np.array([0, 1.0, 0]), "Z": np.array([0, 0, 1.0])}
+FOCAL_PX = 250.0
+IMAGE_PX = 500
+DEPTH_RANGE = (100.0, 400.0)
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """Parameters of one simulated scene (Table 6.1 defaults)."""
+
+    motions: str = "XX-YY"
+    points: int = 20
+    noise_px: float = 1.0
+    tr_ratio: float = 1.0
+    rotation_deg: float = 20.0
+    scales: tuple[float, ...] | None = None
+    fov_deg: float = 90.0
+    depth: tuple[float, float] = DEPTH_RANGE
+    seed: int = 0
+
+
+def parse_motions(text: str) -> list[tuple[str, str]]:
+    """'XY-YY' -> [('X','Y'), ('Y','Y')] (translation axis, rotation axis)."""
+    parts = text.strip().upper().split("-")
+    out = []
+    for p in parts:
+        if len(p) != 2 or p[0] not in AXES or p[1] not in AXES:
+            raise InputError(f"bad motion {p!r} in {text!r}: use pairs like XY (translation X, rotation Y)")
+        out.append((p[0], p[1]))
+    return out
+
+
+def scene_motion(spec: SceneSpec) -> Motion:
+    """The true motion of a scene (unnormalized: ||p_i|| from the T/R ratio)."""
+    pairs = parse_motions(spec.motions)
+    scales = spec.scales or tuple([1.0] * len(pairs))
+    if len(scales) != len(pairs):
+        raise InputError(f"{len(scales)} scales given for {len(pairs)} motions")
+    theta = np.radians(spec.rotation_deg)
+    centre = 0.5 * (spec.depth[0] + spec.depth[1])
+    cum = np.cumprod([1.0] + list(scales[1:]) if len(scales) else [1.0])
+    Rs, ps = [], []
+    for i, (ta, ra) in enumerate(pairs):
+        Rs.append(so3_exp(theta * AXES[ra]))
+        ps.append(spec.tr_ratio * theta * centre * scales[0] * cum[i] * AXES[ta])
+    return Motion(np.array(Rs), np.array(ps))
+
+
+def simulate(spec: SceneSpec) -> Tracks:
+    """Tracks (pixels, with K and truth) of a seeded random scene.
+
+    Points are drawn in camera 1's pyramid and kept only when they are in front
+    of every camera (depth > 1 u.f.l.) and inside every image.
+    """
+    if spec.points < 1:
+        raise InputError("a scene needs at least one point")
+    if spec.noise_px < 0:
+        raise InputError("noise std must be non-negative")
+    rng = np.random.default_rng(spec.seed)
+    motion = scene_motion(spec)
+    m = motion.views
+    half = np.tan(np.radians(spec.fov_deg) / 2)
+    pts, proj = [], []
+    tries = 0
+    while len(pts) < spec.points:
+        tries += 1
+        if tries > 200:
+            raise InputError(f"motion {spec.motions} leaves too few points visible in every view")
+        N = 4 * spec.points
+        z = rng.uniform(spec.depth[0], spec.depth[1], N)
+        X = np.stack([rng.uniform(-1, 1, N) * half * z, rng.uniform(-1, 1, N) * half * z, z], 1)
+        ok = np.ones(N, bool)
+        imgs = []
+        q = X.copy()
+        for j in range(m):
+            if j > 0:
+                q = q @ motion.rotations[j - 1].T + motion.translations[j - 1]
+            uv = FOCAL_PX * q[:, :2] / np.where(q[:, 2:3] > 1.0, q[:, 2:3], 1.0) + IMAGE_PX / 2
+            ok &= (q[:, 2] > 1.0) & np.all((uv >= 0) & (uv <= IMAGE_PX), axis=1)
+            imgs.append(uv)
+        for i in np.nonzero(ok)[0]:
+            if len(pts) < spec.points:
+                pts.append(X[i])
+                proj.append([imgs[j][i] for j in range(m)])
+    uv = np.array(proj)  # (n, m, 2)
+    uv = uv + rng.normal(scale=spec.noise_px, size=uv.shape)
+    K = np.array([[FOCAL_PX, 0, IMAGE_PX / 2], [0, FOCAL_PX, IMAGE_PX / 2], [0, 0, 1.0]])
+    return Tracks(uv, np.repeat(K[None], m, axis=0), motion)
+

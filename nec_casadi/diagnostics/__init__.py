@@ -1,0 +1,1 @@
+"""Diagnostics: observability Grammians, Hessian sensitivity, covariance."""

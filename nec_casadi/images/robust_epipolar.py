@@ -1,0 +1,185 @@
+"""Least-median-of-squares epipolar geometry (Section 7.1.3).
+
+Over S random subsets of 8 correspondences (one batched 8-point solve, the
+linear algorithm of :mod:`nec_casadi.solvers.initialization` vectorized over the
+subsets), the subset minimizing the median over all matches of
+d^2(x2, E x1) + d^2(x1, E^T x2), with d the point-to-line distance (7.3) in
+pixels, is kept.  (The paper prints max in (7.2); a least *median* of squares
+estimator takes the median, as in its reference [11].)  Inliers are the matches
+within 2.5 robust standard deviations; E is then re-estimated on them by the
+two-view normalized epipolar constraint (4.17) and the inliers recomputed (at
+most three rounds).
+
+Hypotheses.  The paper scores each subset by the motion its own (optimal)
+algorithm finds on it.  The default here scores the linear 8-point solution
+itself (``hypotheses="linear"``, an exact fit of the 8 points, as an LMedS on
+the fundamental matrix does) and projects only the winner to the essential
+manifold.  Projecting every minimal solution (``hypotheses="essential"``, the
+earlier behaviour) is a poor surrogate for the per-subset motion: the linear
+solution of 8 noisy points has singular values far from (s, s, 0), and its
+projection no longer fits the subset.  Measured on all-correct subsets of the
+house 0-2 matches: median over subsets of the LMedS score 980 px^2 projected,
+29 px^2 linear (ground truth 0.7 px^2), so with 38% wrong matches the
+projected winner was a wrong, plane-dominated geometry (see docs/real_images.md).
+
+Failure detection.  The LMedS breakdown point is 50%; beyond it the median
+residual is that of the wrong matches.  ``sigma`` (the robust noise level of the
+final fit, px) is returned and the caller rejects a pair whose sigma exceeds a
+limit (:data:`MAX_SIGMA`).
+
+References: paper eq. 7.2, 7.3, Section 7.1.3.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nec_casadi.errors import InputError
+
+MIN_MATCHES = 12
+HYPOTHESES = ("linear", "essential")
+MAX_SIGMA = 3.0  # px: a fit with a larger robust noise level is reported as unreliable
+
+
+@dataclass(frozen=True)
+class EpipolarFit:
+    """E with x2^T E x1 = 0 (calibrated), the pixel F, inlier mask and distances (px)."""
+
+    E: np.ndarray
+    F: np.ndarray
+    inliers: np.ndarray
+    distance: np.ndarray  # sqrt of the symmetric squared distance / 2, per match (px)
+    median_sq: float
+    sigma: float
+    status: str
+
+
+def pixel_F(E: np.ndarray, K1: np.ndarray, K2: np.ndarray) -> np.ndarray:
+    """F = K2^-T E K1^-1, so that u2^T F u1 = 0 for pixel points."""
+    return np.linalg.inv(K2).T @ E @ np.linalg.inv(K1)
+
+
+def epipolar_distances(F: np.ndarray, u1: np.ndarray, u2: np.ndarray):
+    """d(u2, F u1) and d(u1, F^T u2) of (7.3), for F (..., 3, 3) and points (n, 2); px."""
+    h1 = np.c_[u1, np.ones(len(u1))]
+    h2 = np.c_[u2, np.ones(len(u2))]
+    l2 = np.einsum("...ij,nj->...ni", F, h1)  # lines in image 2
+    l1 = np.einsum("...ji,nj->...ni", F, h2)  # lines in image 1
+    c = np.sum(l2 * h2, axis=-1)
+    d2 = np.abs(c) / np.maximum(np.hypot(l2[..., 0], l2[..., 1]), 1e-300)
+    d1 = np.abs(c) / np.maximum(np.hypot(l1[..., 0], l1[..., 1]), 1e-300)
+    return d2, d1
+
+
+def _batched_eight_point(a: np.ndarray, b: np.ndarray, T1: np.ndarray, T2: np.ndarray,
+                         project: bool = True) -> np.ndarray:
+    """Matrices (S, 3, 3) with x2^T E x1 = 0 from (S, 8, 3) Hartley-normalized points.
+
+    The linear solution is mapped back to calibrated coordinates and, with
+    ``project``, projected to the essential manifold (singular values 1, 1, 0).
+    """
+    A = np.einsum("sni,snj->snij", b, a).reshape(a.shape[0], a.shape[1], 9)
+    _, _, Vt = np.linalg.svd(A)
+    E = T2.T @ Vt[:, -1].reshape(-1, 3, 3) @ T1
+    return project_essential(E) if project else E
+
+
+def project_essential(E: np.ndarray) -> np.ndarray:
+    """Nearest essential matrix (Frobenius) of unit singular values, for (..., 3, 3)."""
+    U, _, Vt = np.linalg.svd(E)
+    return U @ np.diag([1.0, 1.0, 0.0]) @ Vt
+
+
+def _normalizer(x: np.ndarray) -> np.ndarray:
+    c = x[:, :2].mean(axis=0)
+    s = np.sqrt(2) / max(np.mean(np.linalg.norm(x[:, :2] - c, axis=1)), 1e-300)
+    return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])
+
+
+def lmeds_epipolar(u1, u2, K1, K2, subsets: int = 1000, seed: int = 0, name: str = "images",
+                   refine: bool = True, hypotheses: str = "linear") -> EpipolarFit:
+    """LMedS fit of the epipolar geometry of pixel matches u1 <-> u2 (undistorted px).
+
+    ``hypotheses``: "linear" scores the 8-point solutions as they are and
+    projects the winner to an essential matrix; "essential" projects every
+    hypothesis before scoring (see the module notes).
+    """
+    n = len(u1)
+    if n < MIN_MATCHES:
+        raise InputError(f"too few matches for LMedS between {name}: {n} (need at least {MIN_MATCHES})")
+    if hypotheses not in HYPOTHESES:
+        raise InputError(f"LMedS hypotheses must be one of {', '.join(HYPOTHESES)}, got {hypotheses!r}")
+    x1 = np.c_[u1, np.ones(n)] @ np.linalg.inv(K1).T
+    x2 = np.c_[u2, np.ones(n)] @ np.linalg.inv(K2).T
+    T1, T2 = _normalizer(x1), _normalizer(x2)
+    a, b = x1 @ T1.T, x2 @ T2.T
+    rng = np.random.default_rng(seed)
+    idx = np.argsort(rng.random((subsets, n)), axis=1)[:, :8]
+    E = _batched_eight_point(a[idx], b[idx], T1, T2, project=hypotheses == "essential")
+    F = np.linalg.inv(K2).T @ E @ np.linalg.inv(K1)
+    d2, d1 = epipolar_distances(F, u1, u2)
+    med = np.median(d2**2 + d1**2, axis=1)
+    best = int(np.argmin(med))
+    med_best = float(med[best])
+    sigma = 1.4826 * (1 + 5.0 / max(n - 8, 1)) * np.sqrt(med_best)
+    inl = d2[best] ** 2 + d1[best] ** 2 <= (2.5 * max(sigma, 1e-3)) ** 2
+    E_best = project_essential(E[best])
+    status = "ok"
+    if inl.sum() >= 8:
+        # the least-squares 8-point on all inliers (Rousseeuw's reweighting step):
+        # its projection is a far better start than that of the minimal solution
+        from nec_casadi.solvers.initialization import eight_point_essential
+
+        E_best = eight_point_essential(x1[inl], x2[inl])
+    for _ in range(3 if refine else 0):
+        if inl.sum() < 8:
+            break
+        E_ref = refine_essential(x1[inl], x2[inl], E_best, K1, K2)
+        if E_ref is None:
+            status = "refinement_failed"
+            break
+        E_best = E_ref
+        d2, d1 = epipolar_distances(pixel_F(E_best, K1, K2), u1, u2)
+        sigma = 1.4826 * np.sqrt(np.median(d2**2 + d1**2))
+        new = _inliers(E_best, u1, u2, K1, K2, sigma)
+        if np.array_equal(new, inl):
+            break
+        inl = new
+    Fp = pixel_F(E_best, K1, K2)
+    d2, d1 = epipolar_distances(Fp, u1, u2)
+    if inl.sum() < MIN_MATCHES:
+        status = "too_few_inliers"
+    return EpipolarFit(E_best, Fp, inl, np.sqrt((d2**2 + d1**2) / 2), med_best, float(sigma), status)
+
+
+def refine_essential(x1, x2, E, K1, K2) -> np.ndarray | None:
+    """E re-estimated on the inliers by the two-view normalized epipolar constraint (4.17).
+
+    Started at the LMedS motion, with a Cauchy loss on the per-point terms so that
+    the few outliers left among the inliers do not pull it; None when the solver
+    does not converge.
+    References: paper eq. 4.17, Section 7.1.3 (the paper runs its own algorithm per subset).
+    """
+    from nec_casadi.data.motion import Motion
+    from nec_casadi.data.tracks import Tracks
+    from nec_casadi.errors import NecError
+    from nec_casadi.geometry import hat
+    from nec_casadi.solvers.estimate import estimate_motion
+    from nec_casadi.solvers.initialization import decompose_essential
+
+    R, p = decompose_essential(E, x1, x2)
+    u = np.stack([x1 @ K1.T, x2 @ K2.T], axis=1)[:, :, :2]
+    try:
+        est = estimate_motion(Tracks(u, np.array([K1, K2])), initial=Motion(R[None], p[None]), loss="cauchy")
+    except NecError:
+        return None
+    if not est.converged:
+        return None
+    return hat(est.motion.translations[0]) @ est.motion.rotations[0]
+
+
+def _inliers(E, u1, u2, K1, K2, sigma) -> np.ndarray:
+    d2, d1 = epipolar_distances(pixel_F(E, K1, K2), u1, u2)
+    return d2**2 + d1**2 <= (2.5 * max(sigma, 1e-3)) ** 2

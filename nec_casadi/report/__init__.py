@@ -1,0 +1,1 @@
+"""Reports: text summaries and the paper's error tables."""

@@ -1,0 +1,47 @@
+"""Human-readable reports of a motion estimate (the JSON form is ``MotionEstimate.to_json``).
+
+References: paper Section 6.1 (error measures), Tables 7.1-7.4.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nec_casadi.geometry import so3_log
+from nec_casadi.solvers.estimate import MotionEstimate
+
+
+def _fmt_vec(v) -> str:
+    return "[" + ", ".join(f"{x:+.6f}" for x in v) + "]"
+
+
+def format_estimate(est: MotionEstimate) -> str:
+    """A readable summary: motion per pair, objective, status, diagnostics, errors."""
+    lines = [
+        f"status      {est.status} after {est.iterations} iterations (converged: {est.converged})",
+        f"objective   F_n = {est.objective:.6g} ({est.metric} metric, {est.loss} loss)",
+        f"gradient    |grad F_n| = {est.gradient_norm:.3g}",
+        f"Hessian     eigenvalues {est.hessian_eigenvalues.min():.3g} .. {est.hessian_eigenvalues.max():.3g}",
+        f"points      {int(np.sum(est.selection.mask.sum(axis=1) > 0))} used, "
+        f"{len(est.selection.unobservable)} unobservable, {len(est.selection.reduced)} with reduced constraints",
+    ]
+    for d in est.degenerate_directions:
+        lines.append(f"degenerate  flat direction: {d}")
+    for note in est.notes:
+        lines.append(f"note        {note}")
+    lines.append("")
+    lines.append("pair   rotation angle (deg)  axis                           translation (unit stack)")
+    for i, (R, p) in enumerate(zip(est.motion.rotations, est.motion.translations)):
+        w = so3_log(R)
+        ang = np.degrees(np.linalg.norm(w))
+        axis = w / np.linalg.norm(w) if np.linalg.norm(w) > 0 else w
+        lines.append(f"{i + 1}-{i + 2}    {ang:10.4f}            {_fmt_vec(axis)}  {_fmt_vec(p)}")
+    if est.errors is not None:
+        lines.append("")
+        lines.append("errors against the truth (Section 6.1)")
+        lines.append("pair   rotation (deg)   translation (deg)")
+        for i, (r, t) in enumerate(zip(est.errors["rotation_deg"], est.errors["translation_deg"])):
+            lines.append(f"{i + 1}-{i + 2}    {r:12.4f}   {t:15.4f}")
+        for i, s in enumerate(est.errors["scale_error"]):
+            lines.append(f"scale |p{i + 2}|/|p{i + 1}| error {100 * s:.2f}%")
+    return "\n".join(lines)

@@ -1,0 +1,1 @@
+"""Solvers: initialization, the motion manifold, Riemannian Newton, estimation."""

@@ -1,0 +1,137 @@
+"""Initialization of Section 6.1: the linear 8-point algorithm per consecutive
+pair, the four-fold (R, p) ambiguity resolved by positive depths, and the
+relative scales between consecutive translations by triangulation.
+
+References: paper Section 6.1 and 7.1.7; eq. 4.2.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nec_casadi.data.motion import Motion
+from nec_casadi.errors import DegenerateGeometryError, InputError
+from nec_casadi.geometry import project_to_so3
+
+MIN_POINTS = 8
+
+
+def _normalize(x: np.ndarray):
+    c = x[:, :2].mean(axis=0)
+    s = np.sqrt(2) / max(np.mean(np.linalg.norm(x[:, :2] - c, axis=1)), 1e-300)
+    T = np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])
+    return x @ T.T, T
+
+
+def eight_point_essential(x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+    """Linear estimate of Ehat with x2^T Ehat x1 = 0 (Ehat = hat(p) R), projected to
+    the essential manifold.  x1, x2: (n, 3) calibrated, n >= 8.
+    """
+    if x1.shape[0] < MIN_POINTS:
+        raise InputError(f"the 8-point initialization needs at least 8 tracks (got {x1.shape[0]})")
+    a, Ta = _normalize(x1)
+    b, Tb = _normalize(x2)
+    A = np.einsum("ni,nj->nij", b, a).reshape(-1, 9)
+    _, _, Vt = np.linalg.svd(A)
+    F = Vt[-1].reshape(3, 3)
+    E = Tb.T @ F @ Ta
+    U, _, Vt = np.linalg.svd(E)
+    return U @ np.diag([1.0, 1.0, 0.0]) @ Vt
+
+
+def triangulate_depths(x1, x2, R, p):
+    """Depths (lambda1, lambda2) with lambda2 x2 = R lambda1 x1 + p, least squares per point."""
+    Rx1 = x1 @ R.T
+    A = np.stack([Rx1, -x2], axis=2)  # (n,3,2)
+    AtA = np.einsum("nia,nib->nab", A, A)
+    Atb = np.einsum("nia,i->na", A, -p)
+    det = AtA[:, 0, 0] * AtA[:, 1, 1] - AtA[:, 0, 1] ** 2
+    det = np.where(np.abs(det) < 1e-300, 1e-300, det)
+    l1 = (AtA[:, 1, 1] * Atb[:, 0] - AtA[:, 0, 1] * Atb[:, 1]) / det
+    l2 = (AtA[:, 0, 0] * Atb[:, 1] - AtA[:, 0, 1] * Atb[:, 0]) / det
+    return l1, l2
+
+
+def decompose_essential(Ehat: np.ndarray, x1: np.ndarray, x2: np.ndarray):
+    """(R, p) with q2 = R q1 + p, |p| = 1, of the four choices the one with most positive depths."""
+    U, _, Vt = np.linalg.svd(Ehat)
+    if np.linalg.det(U) < 0:
+        U = -U
+    if np.linalg.det(Vt) < 0:
+        Vt = -Vt
+    W = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]])
+    best, best_count = None, -1
+    for R in (U @ W @ Vt, U @ W.T @ Vt):
+        R = project_to_so3(R)
+        for p in (U[:, 2], -U[:, 2]):
+            l1, l2 = triangulate_depths(x1, x2, R, p)
+            count = int(np.sum((l1 > 0) & (l2 > 0)))
+            if count > best_count:
+                best, best_count = (R, p / np.linalg.norm(p)), count
+    return best
+
+
+def rotation_only_rms(x1: np.ndarray, x2: np.ndarray) -> float:
+    """RMS angular residual (rad) of the best pure-rotation fit x2 ~ R x1 (Procrustes)."""
+    a = x1 / np.linalg.norm(x1, axis=1, keepdims=True)
+    b = x2 / np.linalg.norm(x2, axis=1, keepdims=True)
+    R = project_to_so3(b.T @ a)
+    c = np.clip(np.sum((a @ R.T) * b, axis=1), -1, 1)
+    return float(np.sqrt(np.mean(np.arccos(c) ** 2)))
+
+
+def check_baseline(x1, x2, R, p, pair_name: str, tol: float = 1e-7) -> None:
+    """Raise when a pure rotation explains the pair's points exactly (no translation defined).
+
+    Noise-free pure rotation, zero baseline or all points at infinity give a
+    rotation-only residual at rounding level.  With noise the two cannot be told
+    apart by this test (a known limit).
+    """
+    rot = rotation_only_rms(x1, x2)
+    if rot < tol:
+        raise DegenerateGeometryError(
+            f"views {pair_name} show no translation (pure rotation, zero baseline or points at "
+            f"infinity: a rotation alone explains the points to {rot:.1e} rad RMS)"
+        )
+
+
+def relative_scale(x_prev, x_mid, x_next, Ra, pa, Rb, pb) -> float:
+    """|p_b| / |p_a| by triangulating each pair at unit translation (depths in the middle frame)."""
+    _, l_mid_a = triangulate_depths(x_prev, x_mid, Ra, pa)
+    l_mid_b, _ = triangulate_depths(x_mid, x_next, Rb, pb)
+    ok = (l_mid_a > 0) & (l_mid_b > 0) & np.isfinite(l_mid_a) & np.isfinite(l_mid_b)
+    if ok.sum() < 3:
+        return 1.0
+    ratio = np.median(l_mid_a[ok] / l_mid_b[ok])
+    return float(ratio) if np.isfinite(ratio) and ratio > 0 else 1.0
+
+
+def linear_initialization(x: np.ndarray, check_translation: bool = True) -> Motion:
+    """8-point per consecutive pair, scales by triangulation; unit stacked translation.
+
+    x: (n, m, 3) calibrated points, complete tracks.  References: paper Section 6.1.
+    """
+    n, m, _ = x.shape
+    if n < MIN_POINTS:
+        raise InputError(f"the 8-point initialization needs at least 8 tracks seen in all views (got {n})")
+    Rs, ps = [], []
+    for j in range(m - 1):
+        Eh = eight_point_essential(x[:, j], x[:, j + 1])
+        R, p = decompose_essential(Eh, x[:, j], x[:, j + 1])
+        if check_translation:
+            check_baseline(x[:, j], x[:, j + 1], R, p, f"{j + 1}-{j + 2}")
+        Rs.append(R)
+        ps.append(p)
+    scales = [1.0]
+    for j in range(m - 2):
+        s = relative_scale(x[:, j], x[:, j + 1], x[:, j + 2], Rs[j], ps[j], Rs[j + 1], ps[j + 1])
+        scales.append(scales[-1] * s)
+    P = np.array([ps[j] * scales[j] for j in range(m - 1)])
+    return Motion(np.array(Rs), P).normalized()
+
+
+def eight_point_motion(x: np.ndarray) -> Motion:
+    """The 8-point estimate alone (no baseline check), for comparisons."""
+    return linear_initialization(x, check_translation=False)
+
+

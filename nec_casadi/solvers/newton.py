@@ -1,0 +1,155 @@
+"""Riemannian Newton's method for F_n on SO(3)^(m-1) x S^(3m-4), made dependable.
+
+Section 5's steps 1-3 (gradient g and Hessian H in the orthonormal basis
+(5.6)-(5.7), Newton step delta = -H^-1 g, update along the geodesic (5.8)-(5.9))
+with a trust region (exact subproblem by eigendecomposition, so an indefinite or
+singular Hessian is handled) and stopping rules that end in a named status.
+
+References: paper Section 5 (Riemannian Newton's algorithm), eq. 5.8-5.13.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nec_casadi.data.motion import Motion
+
+CONVERGED = ("converged_gradient", "converged_decrement", "converged_step")
+
+
+@dataclass(frozen=True)
+class NewtonOptions:
+    """Stopping rules and trust-region parameters."""
+
+    max_iterations: int = 100
+    decrement_rtol: float = 1e-13  # predicted decrease <= rtol * F
+    decrement_atol: float = 1e-24  # ... or <= atol * mean Hessian eigenvalue
+    step_tol: float = 1e-12  # step norm (radians / sphere arc)
+    initial_radius: float = 0.3
+    max_radius: float = 1.5
+    eta: float = 1e-4  # accept a step when actual/predicted > eta
+    degenerate_rtol: float = 1e-7  # Hessian eigenvalue below rtol * max: a flat direction
+    stall_window: int = 20  # iterations over which progress is judged
+    stall_rtol: float = 1e-2  # ... stalled when F fell by less than this fraction in the window
+    stall_radius: float = 0.1  # ... while the trust region stayed below this radius
+
+
+@dataclass(frozen=True)
+class NewtonResult:
+    """Outcome of one Riemannian Newton run."""
+
+    motion: Motion
+    value: float
+    gradient: np.ndarray
+    hessian: np.ndarray
+    iterations: int
+    status: str
+    history: tuple = field(default_factory=tuple)  # (F, |g|, radius) per iteration
+
+    @property
+    def converged(self) -> bool:
+        return self.status in CONVERGED
+
+    @property
+    def gradient_norm(self) -> float:
+        return float(np.linalg.norm(self.gradient))
+
+
+def trust_region_step(g: np.ndarray, H: np.ndarray, radius: float) -> np.ndarray:
+    """Exact minimizer of g^T p + p^T H p / 2 over |p| <= radius (More-Sorensen by eigh)."""
+    lam, Q = np.linalg.eigh(H)
+    a = Q.T @ g
+    lmin = lam[0]
+    scale = max(abs(lam[-1]), 1e-300)
+    if lmin > 1e-14 * scale:
+        p = -a / lam
+        if np.linalg.norm(p) <= radius:
+            return Q @ p
+
+    def norm_at(mu):
+        return np.linalg.norm(a / (lam + mu))
+
+    lo = max(0.0, -lmin) * (1.0 + 1e-12) + 1e-14 * scale
+    if norm_at(lo) <= radius:
+        # hard case: move to the boundary along the lowest eigenvector
+        p = -a / (lam + lo)
+        tau = np.sqrt(max(radius**2 - p @ p, 0.0))
+        return Q @ p + tau * Q[:, 0]
+    hi = lo + np.linalg.norm(g) / radius + scale
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if norm_at(mid) > radius:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-13 * hi:
+            break
+    return Q @ (-a / (lam + hi))
+
+
+def _stalled(history: list, opt: NewtonOptions) -> bool:
+    """No real progress over a window with a small trust region: an ill-conditioned valley.
+
+    F_n has such valleys where a point's Grammian is nearly singular (rectilinear-like
+    motion, a point near an epipole); Newton then creeps and would run into the cap.
+    """
+    w = opt.stall_window
+    if len(history) <= w:
+        return False
+    F_old, F_new = history[-w - 1][0], history[-1][0]
+    small = max(r for _, _, r in history[-w:]) < opt.stall_radius
+    return small and (F_old - F_new) <= opt.stall_rtol * abs(F_new)
+
+
+def riemannian_newton(cost, x0: Motion, options: NewtonOptions | None = None) -> NewtonResult:
+    """Minimize ``cost`` (with ``.manifold`` and ``.evaluate(point)``) from x0."""
+    opt = options or NewtonOptions()
+    M = cost.manifold
+    x = x0.normalized()
+    ev = cost.evaluate(x)
+    radius = opt.initial_radius
+    history = []
+    status = "max_iterations"
+    it = 0
+    for it in range(1, opt.max_iterations + 1):
+        g, H, F = ev.gradient, ev.hessian, ev.value
+        history.append((F, float(np.linalg.norm(g)), radius))
+        if not (np.isfinite(F) and np.all(np.isfinite(g)) and np.all(np.isfinite(H))):
+            status = "non_finite"
+            break
+        lam, Q = np.linalg.eigh(H)
+        top = max(abs(lam[-1]), 1e-300)
+        good = lam > opt.degenerate_rtol * top
+        a = Q.T @ g
+        dec = float(np.sum(a[good] ** 2 / lam[good]))
+        g_flat = float(np.linalg.norm(a[~good]))
+        tol = max(opt.decrement_rtol * abs(F), opt.decrement_atol * float(np.mean(np.abs(lam))))
+        if np.linalg.norm(g) == 0.0 or (0.5 * dec <= tol and g_flat**2 <= tol * top):
+            status = "converged_decrement"
+            it -= 1
+            break
+        p = trust_region_step(g, H, radius)
+        pred = -(g @ p + 0.5 * p @ H @ p)
+        x_new = M.exp(x, p)
+        ev_new = cost.evaluate(x_new)
+        actual = F - ev_new.value
+        rho = actual / pred if pred > 0 else (1.0 if actual >= 0 else -1.0)
+        pn = float(np.linalg.norm(p))
+        if rho < 0.25:
+            radius = 0.25 * pn
+        elif rho > 0.75 and pn >= 0.99 * radius:
+            radius = min(2.0 * radius, opt.max_radius)
+        if rho > opt.eta and np.isfinite(ev_new.value):
+            x, ev = x_new, ev_new
+            if pn <= opt.step_tol:
+                status = "converged_step"
+                break
+        if _stalled(history, opt):
+            status = "stalled_ill_conditioned"
+            break
+        if radius < opt.step_tol:
+            status = "converged_step" if pred <= max(tol, 1e-300) * 1e3 else "trust_region_collapsed"
+            break
+    return NewtonResult(x, ev.value, ev.gradient, ev.hessian, it, status, tuple(history))

@@ -1,0 +1,1 @@
+"""Studies: the paper's simulations (reproduce) and benchmarks against peers (bench)."""

@@ -1,0 +1,98 @@
+"""Our methods in the benchmark: F_n (4.18) by Riemannian Newton with the Python
+(CasADi virtual machine) and the C backends, and the Ipopt formulations of the
+constrained problem (4.3)-(4.4) and of bundle adjustment.
+
+The C backend and the Ipopt modules are written by other engineers; each
+method is picked up as soon as its module imports, and is reported
+"unavailable" with the reason until then.
+
+References: paper eq. 4.18 (F_n), Section 5 (Newton), eq. 4.3-4.4 (constrained problem).
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from nec_casadi.data.motion import Motion
+from nec_casadi.data.tracks import noise_metric
+from nec_casadi.objective.constraints import constraint_pairs, select_constraints
+from nec_casadi.solvers.estimate import essentials_of, estimate_motion, orient_by_cheirality
+from nec_casadi.studies.bench.cases import Trial
+
+
+def nec_solve(trial: Trial, backend: str = "python") -> tuple[Motion, str]:
+    """estimate_motion from the shared start (noise metric "auto": pixel, K known)."""
+    est = estimate_motion(trial.tracks, initial=trial.initial, backend=backend)
+    return est.motion, est.status
+
+
+def nec_c_solver_prepare(trial: Trial) -> tuple:
+    """Untimed: the inputs of ``c_backend.solve_c`` exactly as ``estimate_motion`` makes them.
+
+    ``tracks.calibrated()``, ``noise_metric(tracks.K, m)`` (metric "auto") and the
+    constraint mask of ``select_constraints`` at the (normalized) shared start.
+    """
+    tr = trial.tracks
+    x = tr.calibrated()
+    initial = trial.initial.normalized()
+    D = noise_metric(tr.K, tr.m, "auto")
+    sel = select_constraints(x, essentials_of(initial), D, constraint_pairs(tr.m), 1e-9, tr.visible)
+    return x, D, sel.mask, initial
+
+
+def nec_c_solver_solve(prepared: tuple):
+    """Timed: only the C Newton iteration ``solve_c(x, D, mask, initial)``."""
+    from nec_casadi.backends.generated_c import solve_c
+
+    return solve_c(*prepared)
+
+
+def nec_c_solver_finish(trial: Trial, res) -> tuple[Motion, str]:
+    """Untimed: the sign of P by cheirality (as ``estimate_motion`` does), for scoring."""
+    motion, _ = orient_by_cheirality(res.motion, trial.tracks.calibrated(), trial.tracks.visible)
+    return motion, res.status
+
+
+def nec_c_available() -> str | None:
+    try:
+        importlib.import_module("nec_casadi.backends.generated_c")
+    except ImportError as exc:
+        return f"nec_casadi.backends.generated_c not importable ({exc})"
+    return None
+
+
+def ipopt_available(kind: str) -> str | None:
+    module = "nec_casadi.comparisons.constrained" if kind == "constrained" else "nec_casadi.comparisons.bundle"
+    name = "solve_constrained" if kind == "constrained" else "solve_bundle"
+    try:
+        mod = importlib.import_module(module)
+    except ImportError as exc:
+        return f"{module} not importable ({exc})"
+    if not callable(getattr(mod, name, None)):
+        return f"{module} has no {name}"
+    try:
+        importlib.import_module("nec_casadi.comparisons.bundle").triangulate  # noqa: B018
+    except (ImportError, AttributeError) as exc:
+        return f"nec_casadi.comparisons.bundle.triangulate unavailable ({exc})"
+    return None
+
+
+def ipopt_solve(trial: Trial, kind: str) -> tuple[Motion, str]:
+    """Ipopt from the shared start; timed whole (set-up of the NLP for these data included).
+
+    Constrained (4.3)-(4.4): the corrected points start at the projections of the
+    points optimally triangulated at the start, with the same constraint
+    selection as F_n.  Bundle adjustment: the points start at that triangulation.
+    """
+    from nec_casadi.comparisons.bundle import solve_bundle, triangulate
+    from nec_casadi.comparisons.constrained import measurements, solve_constrained
+
+    meas = measurements(trial.tracks)
+    structure = triangulate(meas, trial.initial)
+    if kind == "constrained":
+        sel = select_constraints(trial.x, essentials_of(trial.initial), meas.D,
+                                 constraint_pairs(trial.tracks.m), 1e-9, trial.tracks.visible)
+        out = solve_constrained(meas, trial.initial, structure.projections, sel.mask)
+    else:
+        out = solve_bundle(meas, trial.initial, structure.points)
+    return out.motion.normalized(), str(out.status)

@@ -1,0 +1,239 @@
+"""Check the paper's three simulation claims against the outputs of ``nec reproduce``.
+
+``python -m nec_casadi.studies.reproduce.claims DIR [--json]`` reads the summaries and
+per-trial CSVs that ``nec reproduce fig6.2|fig6.3|fig6.4 --out DIR`` wrote and
+prints, claim by claim, the numbers quoted in docs/reproduce.md:
+
+1. multi-view beats two-view beats 8-point (Figure 6.2): the order of the mean
+   errors at every noise level, and paired win rates (the share of trials in which
+   one method's pair-averaged error is below the other's on the same scene);
+2. translation along Z is the hardest (Figure 6.3): errors grouped by translation axis;
+3. the relative scale is a statistically stable solution even under rectilinear
+   motion (Figure 6.4): centre, spread, share within 10% of the truth, and a
+   Shapiro-Wilk normality test of the middle 90% of the estimates.
+
+It also prints the solver side of each figure: the Newton status counts, the
+median scale error of the trials that converged and of those that did not
+(``stalled_ill_conditioned``, ``max_iterations``, ...), and for Figure 6.2 the
+heavy tail (trials whose translation error is far off) and the number of pair
+translation errors above 90 deg (a reversed translation).
+
+References: paper Sections 6.2-6.4, Comment 5.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from nec_casadi.errors import InputError
+
+
+def _load(path: Path):
+    try:
+        return json.loads(path.read_text()) if path.suffix == ".json" else \
+            list(csv.DictReader(path.open()))
+    except OSError as exc:
+        raise InputError(f"cannot read {path}: {exc.strerror} (run nec reproduce first)") from None
+
+
+def _per_trial(rows, method: str, setting: int, what: str) -> dict[int, float]:
+    return {int(r["trial"]): float(r[f"{what}_deg_mean"]) for r in rows
+            if r["method"] == method and int(r["setting_index"]) == setting and r[f"{what}_deg_mean"]}
+
+
+# Newton statuses that end at a minimum (``converged_degenerate``: at a minimum with a
+# flat Hessian direction); every other status (``stalled_ill_conditioned``,
+# ``max_iterations``, ``trust_region_collapsed``, ``non_finite``, ``error: ...``) did not.
+CONVERGED_STATUSES = ("converged_gradient", "converged_decrement", "converged_step",
+                      "converged_degenerate")
+FAR_OFF_DEG = 45.0  # a trial's pair-averaged translation error above this is "far off"
+REVERSED_DEG = 90.0  # a pair's translation error above this: the direction is (nearly) reversed
+
+
+def _float(v: str) -> float:
+    return float(v) if v not in ("", None) else float("nan")
+
+
+def _median(v) -> float | None:
+    v = np.asarray([x for x in v if np.isfinite(x)], dtype=float)
+    return float(np.median(v)) if v.size else None
+
+
+def status_groups(rows, method: str, setting: int) -> dict:
+    """Trial count and median scale error of the converged and of the other trials."""
+    out = {}
+    for name, keep in (("converged", True), ("not_converged", False)):
+        g = [r for r in rows if r["method"] == method and int(r["setting_index"]) == setting
+             and (r["status"] in CONVERGED_STATUSES) == keep]
+        out[name] = {"n": len(g), "scale_error_median": _median([_float(r["scale_error"]) for r in g])}
+    return out
+
+
+def reversed_pairs(rows, method: str, setting: int) -> int:
+    """How many pair translation errors of the method exceed :data:`REVERSED_DEG`."""
+    keys = [k for k in (rows[0] if rows else {}) if k.startswith("translation_deg_") and k[-1].isdigit()]
+    return sum(_float(r[k]) > REVERSED_DEG for r in rows
+               if r["method"] == method and int(r["setting_index"]) == setting for k in keys)
+
+
+def far_off_trials(rows, setting: int, methods: tuple[str, ...]) -> list[dict]:
+    """Trials where some method's pair-averaged translation error exceeds :data:`FAR_OFF_DEG`."""
+    by_trial: dict[int, dict] = {}
+    for r in rows:
+        if int(r["setting_index"]) == setting and r["method"] in methods:
+            by_trial.setdefault(int(r["trial"]), {})[r["method"]] = _float(r["translation_deg_mean"])
+    return [{"trial": t, **{m: e.get(m, float("nan")) for m in methods}}
+            for t, e in sorted(by_trial.items())
+            if any(v > FAR_OFF_DEG for v in e.values())]
+
+
+def win_rate(rows, a: str, b: str, setting: int, what: str) -> float:
+    """Share of trials (where both succeeded) in which method a's error is below method b's."""
+    ea, eb = _per_trial(rows, a, setting, what), _per_trial(rows, b, setting, what)
+    common = sorted(set(ea) & set(eb))
+    return float(np.mean([ea[t] < eb[t] for t in common])) if common else float("nan")
+
+
+def claim_fig6_2(d: Path) -> dict:
+    s = _load(d / "fig6_2_summary.json")
+    rows = _load(d / "fig6_2_trials.csv")
+    m = s["methods"]
+    out = {"noise_px": s["noise_px"], "trials": s["trials"], "order_holds": {}, "win_rates": {}}
+    for what in ("rotation", "translation"):
+        mv, tv, ep = (m[k][f"{what}_deg_mean"] for k in ("multi_view", "two_view", "eight_point"))
+        out["order_holds"][what] = [a < b < c for a, b, c in zip(mv, tv, ep)]
+        out["win_rates"][what] = {
+            "multi_view<two_view": [win_rate(rows, "multi_view", "two_view", k, what)
+                                    for k in range(len(s["noise_px"]))],
+            "two_view<eight_point": [win_rate(rows, "two_view", "eight_point", k, what)
+                                     for k in range(len(s["noise_px"]))],
+        }
+        if "constrained" in m:
+            c = m["constrained"][f"{what}_deg_mean"]
+            out.setdefault("constrained_minus_multi_view", {})[what] = [
+                None if a is None or b is None else b - a for a, b in zip(mv, c)]
+    med = s.get("medians", {})
+    if med:
+        out["translation_deg_median"] = {k: v["translation_deg_median"] for k, v in med.items()}
+        if "constrained" in med:
+            out["constrained_minus_multi_view_median"] = {
+                what: [None if a is None or b is None else b - a for a, b in
+                       zip(med["multi_view"][f"{what}_deg_median"], med["constrained"][f"{what}_deg_median"])]
+                for what in ("rotation", "translation")}
+    levels = range(len(s["noise_px"]))
+    out["status_counts"] = {k: v for k, v in s.get("status_counts", {}).items() if k != "eight_point"}
+    nonlinear = tuple(k for k in ("two_view", "multi_view", "constrained") if k in m)
+    out["reversed_pairs"] = {k: [reversed_pairs(rows, k, i) for i in levels] for k in nonlinear}
+    out["far_off_trials_at_highest_noise"] = far_off_trials(rows, len(s["noise_px"]) - 1,
+                                                            ("eight_point", *nonlinear))
+    return out
+
+
+def claim_fig6_3(d: Path) -> dict:
+    s = _load(d / "fig6_3_summary.json")
+    rows = _load(d / "fig6_3_trials.csv")
+    combos = s["combinations"]
+    axis = {}
+    for a in "XYZ":
+        g = [e for k, e in combos.items() if k[0] == a]
+        axis[a] = {"translation_deg_mean": float(np.mean([e["translation_deg_mean"] for e in g])),
+                   "translation_deg_median_of_combinations_mean": float(np.mean([e["translation_deg_median"] for e in g])),
+                   "rotation_deg_mean": float(np.mean([e["rotation_deg_mean"] for e in g]))}
+    rect = [e["translation_deg_mean"] for e in combos.values() if e["rectilinear"]]
+    gen = [e["translation_deg_mean"] for e in combos.values() if not e["rectilinear"]]
+    worst = max(combos, key=lambda k: combos[k]["translation_deg_mean"])
+    return {"by_translation_axis": axis,
+            "hardest_axis_by_mean": max(axis, key=lambda a: axis[a]["translation_deg_mean"]),
+            "hardest_axis_by_median": max(axis, key=lambda a: axis[a]["translation_deg_median_of_combinations_mean"]),
+            "rectilinear_translation_deg_mean": float(np.mean(rect)),
+            "generic_translation_deg_mean": float(np.mean(gen)),
+            "worst_combination": worst,
+            "status_counts": {k: e["status_counts"] for k, e in combos.items()},
+            "scale_error_by_status": {k: status_groups(rows, s["method"], i)
+                                      for i, k in enumerate(combos)}}
+
+
+def scale_stats(scales: list, true: float) -> dict:
+    v = np.array([x for x in scales if x is not None], dtype=float)
+    lo, hi = np.percentile(v, [5, 95])
+    mid = v[(v >= lo) & (v <= hi)]
+    try:
+        from scipy.stats import shapiro
+
+        p = float(shapiro(mid).pvalue) if mid.size >= 3 else float("nan")
+    except ImportError:  # pragma: no cover - scipy is optional
+        p = float("nan")
+    return {"n": int(v.size), "min": float(v.min()), "max": float(v.max()),
+            "mean": float(v.mean()), "median": float(np.median(v)),
+            "std": float(v.std()), "mad": float(np.median(np.abs(v - np.median(v)))),
+            "within_10pct": float(np.mean(np.abs(v - true) <= 0.1 * true)),
+            "shapiro_p_middle_90pct": p}
+
+
+def claim_fig6_4(d: Path) -> dict:
+    out = {}
+    for path in sorted(d.glob("fig6_4*_summary.json")):
+        s = _load(path)
+        rows = _load(path.with_name(path.name.replace("_summary.json", "_trials.csv")))
+        for k, (name, c) in enumerate(s["cases"].items()):
+            key = f"{name} {c['motions']}"
+            if key in out:
+                continue
+            out[key] = scale_stats(c["scales"], s["true_scale"])
+            out[key]["status_counts"] = c["status_counts"]
+            out[key]["scale_error_by_status"] = status_groups(rows, s["method"], k)
+    return out
+
+
+def claims(d: str | Path) -> dict:
+    d = Path(d)
+    return {"fig6.2": claim_fig6_2(d), "fig6.3": claim_fig6_3(d), "fig6.4": claim_fig6_4(d)}
+
+
+def _fmt(x) -> str:
+    if isinstance(x, float):
+        return f"{x:.3f}"
+    if isinstance(x, list):
+        return "[" + ", ".join(_fmt(v) for v in x) + "]"
+    if isinstance(x, dict):
+        return "{" + ", ".join(f"{k}: {_fmt(v)}" for k, v in x.items()) + "}"
+    return str(x)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m nec_casadi.studies.reproduce.claims", description=__doc__)
+    p.add_argument("dir", help="the --out directory of nec reproduce (e.g. docs/figures)")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    try:
+        res = claims(args.dir)
+    except InputError as exc:
+        print(f"claims: error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(res, indent=1))
+        return 0
+    for fig, r in res.items():
+        print(f"== {fig}")
+        for k, v in r.items():
+            if isinstance(v, dict) and v and any(isinstance(x, (dict, list)) for x in v.values()):
+                print(f"  {k}:")
+                for kk, vv in v.items():
+                    print(f"    {kk}: {_fmt(vv)}")
+            elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+                print(f"  {k}:")
+                for vv in v:
+                    print(f"    {_fmt(vv)}")
+            else:
+                print(f"  {k}: {_fmt(v)}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
