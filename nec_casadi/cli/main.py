@@ -28,24 +28,29 @@ COMMANDS = {
     "track": "Harris corners, correlation matching, LMedS and tracking (Section 7.1)",
     "run": "images -> tracks -> motion -> structure, with tables and figures",
     "bench": "benchmarks against OpenCV, PoseLib and pycolmap",
+    "import-colmap": "a COLMAP sparse model (text, or binary with pycolmap) as a tracks file",
 }
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from nec_casadi.cli.help_format import DefaultsHelpFormatter, version
+
     parser = argparse.ArgumentParser(
-        prog="nec",
+        prog="nec", formatter_class=DefaultsHelpFormatter,
         description="Optimal motion estimation from multiple images by the normalized epipolar "
         "constraint (Ma, Vidal, Hsu, Sastry 2001).",
     )
+    parser.add_argument("--version", action="version", version=f"nec {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, help_text in COMMANDS.items():
         try:
-            mod = importlib.import_module(f"nec_casadi.cli.commands.{name}")
+            mod = importlib.import_module(f"nec_casadi.cli.commands.{name.replace('-', '_')}")
         except ModuleNotFoundError as exc:
             if exc.name and exc.name.startswith("nec_casadi.cli.commands"):
                 continue
             raise
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        p = sub.add_parser(name, help=help_text, description=help_text,
+                           formatter_class=DefaultsHelpFormatter)
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser

@@ -47,6 +47,7 @@ class MotionEstimate:
     terms: np.ndarray
     errors: dict | None = None
     notes: tuple[str, ...] = ()
+    uncertainty: object | None = None  # nec_casadi.diagnostics.uncertainty.Uncertainty
 
     def to_json(self) -> dict:
         out = {
@@ -71,6 +72,8 @@ class MotionEstimate:
         }
         if self.errors is not None:
             out["errors"] = self.errors
+        if self.uncertainty is not None:
+            out["uncertainty"] = self.uncertainty.to_json()
         return out
 
 
@@ -167,7 +170,9 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
     if flipped:
         notes.append("stacked translation reversed after the solve: F_n(R, -P) = F_n(R, P), "
                      "the sign is fixed by positive depths")
-    res = replace(res, motion=motion)
+    from nec_casadi.diagnostics.uncertainty import motion_uncertainty, reverse_translation
+
+    res = replace(res, motion=motion, hessian=reverse_translation(res.hessian, tracks.m) if flipped else res.hessian)
     notes.extend(cheirality_notes(motion, x, tracks.visible))
     notes.extend(grammian_notes(res, sel))
     lam, Q = np.linalg.eigh(res.hessian)
@@ -186,6 +191,8 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
         hessian=res.hessian, hessian_eigenvalues=lam, selection=sel,
         degenerate=bool(flat) or sel.degenerate_configuration, degenerate_directions=directions,
         metric=metric, loss=loss, terms=cost.terms(motion), errors=errors, notes=tuple(notes),
+        uncertainty=motion_uncertainty(res.hessian, res.value, sel.mask, motion, res.converged, loss, metric,
+                                       opt.degenerate_rtol),
     )
 
 

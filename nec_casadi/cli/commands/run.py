@@ -36,6 +36,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="no robust pass: keep every track (no chi-square rejection by F_n terms)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--json", action="store_true", help="print the motion JSON on stdout")
+    p.add_argument("--colmap", metavar="DIR", help="also write the motion and the kept tracks' points as a "
+                   "COLMAP text model in DIR (created)")
 
 
 def _warnings(est, rec, kept) -> list[str]:
@@ -64,6 +66,10 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out} exists and is not a folder")
     K, dist, truth, keep = tracking_inputs(args)
+    if args.colmap:
+        from nec_casadi.data.colmap_write import check_model_folder
+
+        check_model_folder(args.colmap)
     res = track_images(args.images, K, dist, options(args), keep, args.min_views)
     if res.tracks.n < 8:
         raise InputError(f"only {res.tracks.n} tracks (need at least 8)")
@@ -84,6 +90,11 @@ def run(args: argparse.Namespace) -> int:
         tmp.write_text(error_tables(est.errors))
         tmp.replace(out / "tables.md")
     write_ply(out / "points.ply", rec.points[kept], rec.centres)
+    if args.colmap:
+        from nec_casadi.data.colmap_write import write_colmap_text
+
+        names = [Path(f).name for f in (args.images if keep is None else [args.images[k] for k in keep])]
+        write_colmap_text(args.colmap, Tracks(tracks.points[kept], tracks.K), est.motion, rec.points[kept], names)
     if not args.no_figures:
         from nec_casadi.images.tracking import load_images
 

@@ -28,7 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--loss-scale", type=float, default=None,
                    help="robust loss scale in units of the per-point term (default: from the median term)")
     p.add_argument("--init", help="JSON file with an initial motion {rotations, translations}")
-    p.add_argument("--max-iterations", type=int, default=100)
+    p.add_argument("--max-iterations", type=int, default=100, help="Newton iteration limit")
+    p.add_argument("--colmap", metavar="DIR", help="also write the motion and triangulated points as a "
+                   "COLMAP text model in DIR (created)")
     p.add_argument("--grammian-threshold", type=float, default=1e-9,
                    help="a point whose Grammian (4.14) has reciprocal condition below this keeps a reduced "
                    "independent constraint set (default 1e-9; real tracks: 1e-4, as nec run uses, see "
@@ -49,6 +51,10 @@ def _load_initial(path: str | None) -> Motion | None:
 
 def run(args: argparse.Namespace) -> int:
     tracks = load_tracks(args.tracks)
+    if args.colmap:
+        from nec_casadi.data.colmap_write import check_model_folder
+
+        check_model_folder(args.colmap)
     if args.max_iterations < 1:
         raise InputError("--max-iterations must be at least 1")
     if not 0 <= args.grammian_threshold < 1:
@@ -63,6 +69,10 @@ def run(args: argparse.Namespace) -> int:
     out = est.to_json()
     if args.out:
         write_json_atomic(args.out, out)
+    if args.colmap:
+        from nec_casadi.data.colmap_write import image_names_of, write_estimate_model
+
+        write_estimate_model(args.colmap, tracks, est.motion, image_names_of(args.tracks, tracks.m))
     if args.json:
         print(json.dumps(out))
     elif args.table:
