@@ -16,6 +16,7 @@ from pathlib import Path
 
 from nec_casadi.data.tracks import write_json_atomic
 from nec_casadi.errors import InputError
+from nec_casadi.optional import MissingDependencyError, require
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -44,6 +45,8 @@ def run(args: argparse.Namespace) -> int:
     from nec_casadi.studies.bench import METHODS, full_cases, quick_cases, run_benchmark
     from nec_casadi.studies.bench.cases import BenchCase
 
+    if args.plots:  # optional dependencies first, before any trial
+        require("matplotlib", "plots", "nec bench --plots")
     if args.out and not Path(args.out).resolve().parent.is_dir():
         raise InputError(f"--out {args.out}: folder {Path(args.out).resolve().parent} does not exist")
     if args.trials is not None and args.trials < 1:
@@ -57,6 +60,10 @@ def run(args: argparse.Namespace) -> int:
         pool = {c.name: c for c in quick_cases() + full_cases(args.trials or 10)}
         cases = _select(pool.values(), args.cases, lambda c: c.name, "case")
     methods = _select(METHODS, args.methods, lambda m: m.name, "method")
+    if args.methods:  # asked for by name: a missing peer is an error, not an 'unavailable' row
+        for m in methods:
+            if (why := m.unavailable()) is not None:
+                raise MissingDependencyError(f"--methods {m.name}: {why}")
     log = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
     doc = run_benchmark(cases, methods, repeats=args.repeats or 3, log=log)
     if args.out:

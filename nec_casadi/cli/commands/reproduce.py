@@ -13,6 +13,7 @@ import json
 import sys
 
 from nec_casadi.errors import InputError
+from nec_casadi.optional import require
 from nec_casadi.studies.reproduce import FIGURES, figure_module, reproduce_figure
 from nec_casadi.studies.reproduce.executors import default_jobs
 
@@ -70,6 +71,10 @@ def _options(args) -> dict:
 
 
 def run(args) -> int:
+    if not args.no_plot:  # optional dependencies first, before any trial
+        require("matplotlib", "plots", "nec reproduce (the figure; or pass --no-plot)")
+    if args.scheduler:
+        require("dask.distributed", "dask", "nec reproduce --scheduler")
     mod = figure_module(args.figure)
     if args.jobs is not None and args.jobs < 1:
         raise InputError(f"--jobs must be at least 1 (got {args.jobs})")

@@ -22,12 +22,12 @@ def parse_scales(text: str | None) -> tuple[float, ...] | None:
 
 def add_scene_arguments(p: argparse.ArgumentParser, points: int = 20) -> None:
     p.add_argument("--motions", default="XX-YY", help="e.g. XY-YY: translation axis then rotation axis per motion")
-    p.add_argument("--points", type=int, default=points)
-    p.add_argument("--noise-px", type=float, default=1.0)
+    p.add_argument("--points", type=int, default=points, help="number of points")
+    p.add_argument("--noise-px", type=float, default=1.0, help="image noise std in pixels")
     p.add_argument("--tr-ratio", type=float, default=1.0, help="T/R ratio at the centre of the cloud")
-    p.add_argument("--rotation-deg", type=float, default=20.0)
+    p.add_argument("--rotation-deg", type=float, default=20.0, help="rotation angle of each motion in degrees")
     p.add_argument("--scales", help="relative scales of consecutive translations, e.g. 1,2")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="random seed")
 
 
 def spec_from_args(args) -> SceneSpec:

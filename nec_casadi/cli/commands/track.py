@@ -46,7 +46,7 @@ def add_tracking_arguments(p: argparse.ArgumentParser) -> None:
                    f"{MAX_SIGMA:g}; 'inf' disables the check)")
     p.add_argument("--no-skip-check", action="store_true",
                    help="do not reject tracks by the (j, j+2) epipolar fit")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="random seed of the robust fit")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

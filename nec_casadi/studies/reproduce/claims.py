@@ -159,21 +159,32 @@ def claim_fig6_3(d: Path) -> dict:
                                       for i, k in enumerate(combos)}}
 
 
+def jarque_bera_p(v: np.ndarray) -> float:
+    """p-value of the Jarque-Bera normality test (no scipy): JB = n/6 (S^2 + (K-3)^2/4).
+
+    S is the sample skewness and K the kurtosis; under normality JB is asymptotically
+    chi-square with 2 degrees of freedom, whose survival function is exp(-JB/2).  Applied
+    to the middle 90% of a sample (as here) it is a rough indicator: a trimmed normal
+    sample has K < 3 and gives small p for large n.
+    """
+    v = np.asarray(v, float)
+    if v.size < 8 or float(np.std(v)) == 0.0:
+        return float("nan")
+    z = (v - v.mean()) / v.std()
+    S, K = float(np.mean(z**3)), float(np.mean(z**4))
+    return float(np.exp(-v.size / 6.0 * (S**2 + (K - 3.0) ** 2 / 4.0) / 2.0))
+
+
 def scale_stats(scales: list, true: float) -> dict:
     v = np.array([x for x in scales if x is not None], dtype=float)
     lo, hi = np.percentile(v, [5, 95])
     mid = v[(v >= lo) & (v <= hi)]
-    try:
-        from scipy.stats import shapiro
-
-        p = float(shapiro(mid).pvalue) if mid.size >= 3 else float("nan")
-    except ImportError:  # pragma: no cover - scipy is optional
-        p = float("nan")
+    p = jarque_bera_p(mid)
     return {"n": int(v.size), "min": float(v.min()), "max": float(v.max()),
             "mean": float(v.mean()), "median": float(np.median(v)),
             "std": float(v.std()), "mad": float(np.median(np.abs(v - np.median(v)))),
             "within_10pct": float(np.mean(np.abs(v - true) <= 0.1 * true)),
-            "shapiro_p_middle_90pct": p}
+            "jarque_bera_p_middle_90pct": p}
 
 
 def claim_fig6_4(d: Path) -> dict:
