@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -249,3 +250,24 @@ def test_colmap_output_folder_checked_before_the_solve(tmp_path):
     assert main(["solve", str(tmp_path / "t.json"), "--colmap", str(tmp_path / "m")]) == 2
     (tmp_path / "f").write_text("x")
     assert main(["solve", str(tmp_path / "t.json"), "--colmap", str(tmp_path / "f")]) == 2
+
+
+@pytest.mark.data
+def test_run_colmap_on_templering_loads_in_pycolmap(tmp_path):
+    pycolmap = pytest.importorskip("pycolmap")
+    from nec_casadi.data.datasets import data_dir
+
+    root = data_dir() / "middlebury_templeRing"
+    if not root.exists():
+        pytest.skip(f"real data not found at {root} (set NEC_DATA_DIR)")
+    images = [str(root / f"templeR000{k}.png") for k in (1, 2, 3)]
+    model = tmp_path / "model"
+    assert main(["run", *images, "--truth", str(root / "templeR_par.txt"), "--out", str(tmp_path / "o"),
+                 "--no-figures", "--colmap", str(model)]) == 0
+    rec = pycolmap.Reconstruction(str(model))
+    assert sorted(im.name for im in rec.images.values()) == [Path(f).name for f in images]
+    assert rec.num_points3D() > 50 and rec.compute_mean_reprojection_error() < 1.0
+    motion = json.loads((tmp_path / "o" / "motion.json").read_text())
+    back = import_colmap(model).tracks.truth
+    assert np.allclose(back.rotations, motion["rotations"], atol=1e-12)
+    assert motion["uncertainty"]["meaningful"]
