@@ -257,6 +257,7 @@ class ColmapImport:
     names: tuple[str, ...]
     dropped_points: int  # seen in fewer than 2 chosen views
     not_undistorted: int  # observations outside the invertible region of the distortion
+    repeated: int = 0  # second observations of a point in one image (COLMAP allows them): first kept
 
 
 def tracks_from_model(model: ColmapModel, names: list[str] | None = None) -> ColmapImport:
@@ -269,6 +270,7 @@ def tracks_from_model(model: ColmapModel, names: list[str] | None = None) -> Col
     pids = sorted(model.tracks)
     row = {pid: r for r, pid in enumerate(pids)}
     raw = np.full((len(pids), m, 2), np.nan)
+    repeated = 0
     for pid in pids:
         for iid, idx in model.tracks[pid]:
             j = index.get(iid)
@@ -280,6 +282,8 @@ def tracks_from_model(model: ColmapModel, names: list[str] | None = None) -> Col
                                  f"{im.name}, which has {len(im.xy)}")
             if np.isnan(raw[row[pid], j, 0]):
                 raw[row[pid], j] = im.xy[idx]
+            else:
+                repeated += 1
     pts = np.full_like(raw, np.nan)
     bad = 0
     for j, im in enumerate(chosen):
@@ -293,7 +297,7 @@ def tracks_from_model(model: ColmapModel, names: list[str] | None = None) -> Col
         raise InputError(f"{model.source}: no 3D point is seen in 2 or more of the chosen images")
     K = np.array([model.cameras[im.camera_id].K for im in chosen])
     tracks = Tracks(pts[keep], K, truth_motion(chosen))
-    return ColmapImport(tracks, tuple(im.name for im in chosen), int(np.sum(~keep)), bad)
+    return ColmapImport(tracks, tuple(im.name for im in chosen), int(np.sum(~keep)), bad, repeated)
 
 
 def truth_motion(images: list[ColmapImage]) -> Motion:

@@ -271,3 +271,14 @@ def test_run_colmap_on_templering_loads_in_pycolmap(tmp_path):
     back = import_colmap(model).tracks.truth
     assert np.allclose(back.rotations, motion["rotations"], atol=1e-12)
     assert motion["uncertainty"]["meaningful"]
+
+
+def test_repeated_observation_in_one_image_keeps_the_first(tmp_path):
+    tr = scene_with_gaps()
+    write_colmap_text(tmp_path, tr, tr.truth, triangulated_points(tr, tr.truth))
+    lines = (tmp_path / "points3D.txt").read_text().splitlines()
+    lines[2] += " 2 5"  # point 1 seen again in image 2 (another 2D point)
+    (tmp_path / "points3D.txt").write_text("\n".join(lines) + "\n")
+    res = import_colmap(tmp_path)
+    assert res.repeated == 1
+    assert np.nanmax(np.abs(res.tracks.points - tr.points)) < 1e-9

@@ -41,13 +41,15 @@ def run(args: argparse.Namespace) -> int:
     obj["images"] = list(res.names)
     write_json_atomic(out, obj)
     summary = {"out": str(out), "images": list(res.names), "tracks": res.tracks.n,
-               "dropped_points": res.dropped_points, "not_undistorted": res.not_undistorted}
+               "dropped_points": res.dropped_points, "not_undistorted": res.not_undistorted, "repeated_observations": res.repeated}
     if args.json:
         print(json.dumps(summary))
     else:
         print(f"{res.tracks.n} tracks through {res.tracks.m} views ({', '.join(res.names)}) -> {out}")
         if res.dropped_points:
             print(f"{res.dropped_points} points seen in fewer than 2 of these views left out")
+        if res.repeated:
+            print(f"{res.repeated} repeated observations of a point in one image: the first kept")
         if res.not_undistorted:
             print(f"{res.not_undistorted} observations outside the invertible range of the lens "
                   "distortion left out")
