@@ -9,6 +9,7 @@ References: paper eq. 4.18, Section 5, Section 6.1.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -47,7 +48,15 @@ class MotionEstimate:
     terms: np.ndarray
     errors: dict | None = None
     notes: tuple[str, ...] = ()
-    uncertainty: object | None = None  # nec_casadi.diagnostics.uncertainty.Uncertainty
+    null_rtol: float = 1e-7  # the flat-direction rule of the solve (NewtonOptions.degenerate_rtol)
+
+    @cached_property
+    def uncertainty(self):
+        """Predicted spread, nec_casadi.diagnostics.uncertainty.Uncertainty (computed on first use)."""
+        from nec_casadi.diagnostics.uncertainty import motion_uncertainty
+
+        return motion_uncertainty(self.hessian, self.objective, self.selection.mask, self.motion,
+                                  self.converged, self.loss, self.metric, self.null_rtol)
 
     def to_json(self) -> dict:
         out = {
@@ -72,8 +81,7 @@ class MotionEstimate:
         }
         if self.errors is not None:
             out["errors"] = self.errors
-        if self.uncertainty is not None:
-            out["uncertainty"] = self.uncertainty.to_json()
+        out["uncertainty"] = self.uncertainty.to_json()
         return out
 
 
@@ -170,7 +178,7 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
     if flipped:
         notes.append("stacked translation reversed after the solve: F_n(R, -P) = F_n(R, P), "
                      "the sign is fixed by positive depths")
-    from nec_casadi.diagnostics.uncertainty import motion_uncertainty, reverse_translation
+    from nec_casadi.diagnostics.uncertainty import reverse_translation
 
     res = replace(res, motion=motion, hessian=reverse_translation(res.hessian, tracks.m) if flipped else res.hessian)
     notes.extend(cheirality_notes(motion, x, tracks.visible))
@@ -191,8 +199,7 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
         hessian=res.hessian, hessian_eigenvalues=lam, selection=sel,
         degenerate=bool(flat) or sel.degenerate_configuration, degenerate_directions=directions,
         metric=metric, loss=loss, terms=cost.terms(motion), errors=errors, notes=tuple(notes),
-        uncertainty=motion_uncertainty(res.hessian, res.value, sel.mask, motion, res.converged, loss, metric,
-                                       opt.degenerate_rtol),
+        null_rtol=opt.degenerate_rtol,
     )
 
 
