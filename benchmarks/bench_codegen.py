@@ -43,7 +43,7 @@ from nec_casadi.codegen.generate import _sample_spec, generate  # noqa: E402
 from nec_casadi.codegen.kernels import essential_curvature, essential_jets  # noqa: E402
 
 from nec_casadi.backends.casadi_vm import NormalizedEpipolarCost  # noqa: E402
-from nec_casadi.backends.generated_c import CNormalizedEpipolarCost, _cflags, load_library, solve_c  # noqa: E402
+from nec_casadi.backends.generated_c import CNormalizedEpipolarCost, cflags, load_library, solve_c  # noqa: E402
 from nec_casadi.data.scenes import simulate  # noqa: E402
 from nec_casadi.data.tracks import noise_metric  # noqa: E402
 from nec_casadi.objective.constraints import constraint_pairs, select_constraints  # noqa: E402
@@ -72,7 +72,7 @@ def backend_comparison(quick: bool) -> list[dict]:
     rows = []
     for m, n in CASES:
         x, D, mask, init = problem(m, n)
-        load_library(m, _cflags())  # compile outside the timing
+        load_library(m, cflags())  # compile outside the timing
         py, cc = NormalizedEpipolarCost(x, D, mask), CNormalizedEpipolarCost(x, D, mask)
         reps = 2 if m == 10 else 5
         py_it = timed(py.evaluate, reps, init)
@@ -213,7 +213,7 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="fewer sizes, no Python solve at m = 10")
     args = ap.parse_args()
     os.environ.setdefault("NEC_CACHE_DIR", str(Path(tempfile.gettempdir()) / "nec-bench-cache"))
-    out = {"cflags": " ".join(_cflags()), "backends": backend_comparison(args.quick), "peers": peer_comparison(),
+    out = {"cflags": " ".join(cflags()), "backends": backend_comparison(args.quick), "peers": peer_comparison(),
            "n_scaling": n_scaling(args.quick), "codegen": codegen_times(args.quick)}
     print(f"C backend vs Python backend (CPU seconds, best of repeats; C compiled with {out['cflags']})")
     print(f"{'m':>3} {'n':>5} {'py it':>9} {'C it':>9} {'ratio':>7} {'py solve':>9} {'C solve':>9} "

@@ -5,7 +5,7 @@
  * E_jk = R_kj^T hat(p_kj) with R_kj = R_{k-1} ... R_j, p_kj = R_{k-1} p_{k-1,j} + p_{k-1}
  * (4.2).  Second-order jets of the factors R_i(z) = R_i (I + W + W^2/2),
  * p_i(z) = p_i + dp_i are composed by the product rule: exact e, Jacobian and
- * Hessian of s^T e in the u columns [6j, 6k).  nec_partial.c uses them for spans
+ * Hessian of s^T e in the u columns [6j, 6k).  nec_visibility.c uses them for spans
  * k - j >= 3 (spans 1, 2 have CasADi kernels); the code size does not depend on
  * the span (CasADi kernels per span grow to about 1 MB and 35 s of gcc -O3 at
  * span 9; docs/codegen.md).  nec_essential_jets is the API to them.

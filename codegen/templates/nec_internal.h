@@ -6,13 +6,13 @@
  * sub-sequence for a track with missing observations.  Each pair reads its
  * essential matrix, Jacobian rows and gradient accumulator from a slot of the
  * workspace (nec_ws): slot l = constraint l for complete tracks, one slot per
- * distinct pair used for partial tracks.
+ * distinct pair used for tracks with missing observations.
  *
  * Files: nec_linalg.c (eigensolver, 3x3 helpers, sphere basis, geodesic),
  * nec_objective.c (workspace, kernels of complete tracks, per-point terms,
  * nec_evaluate), nec_assemble.c (moments, gradient and Hessian), nec_newton.c,
  * nec_select.c, nec_pixels.c (nec_solve), nec_composed_jets.c (E_jk of any span)
- * and nec_partial.c (missing observations).
+ * and nec_visibility.c (missing observations: the visible != NULL branch of the API).
  */
 #ifndef NEC_INTERNAL_H
 #define NEC_INTERNAL_H
@@ -46,6 +46,14 @@ typedef struct {
     int lo_a, hi_a, lo_b, hi_b;  /* u columns of the two slots: [6j, 6k) */
     double m[9];
 } nec_moment;
+
+/* The distinct view pairs used by the points of a visibility pattern (one workspace slot each). */
+typedef struct {
+    int np;                  /* distinct pairs used (slots) */
+    int j[NEC_M * NEC_M], k[NEC_M * NEC_M];  /* slot -> pair */
+    int slot[NEC_M * NEC_M]; /* j * M + k -> slot, or -1 */
+    int maxspan;
+} nec_pair_table;
 
 /* Per-evaluation workspace over nslots pair slots. */
 typedef struct {
@@ -95,6 +103,8 @@ int nec_i_finish(const nec_ws *ws, const double *P, double *gradient, double *he
 /* nec_select.c */
 /* lambda_min / lambda_max of the diagonally scaled G (nl x nl) restricted to w; ref may be NULL. */
 double nec_i_masked_rcond(const double *G, int nl, const double *w, const double *ref);
+/* 1 when visible is NULL or every entry of visible (n * M) is nonzero: the complete-track path. */
+int nec_i_all_visible(int n, const int *visible);
 
 /* nec_newton.c: the trust-region Newton iteration on an evaluator (value, gradient, Hessian at (R, P)). */
 typedef int (*nec_i_evaluator)(void *ctx, const nec_options *o, const double *R, const double *P,
@@ -108,9 +118,19 @@ int nec_i_newton(nec_i_evaluator f, void *ctx, const double *R0, const double *p
 int nec_i_from_pixels(int n, const double *K, const double *uv, const int *visible, const double *R0,
                       const double *p0, nec_result *out, double *x, double *D, double *Pn);
 int nec_i_fail(nec_result *out, int code, const char *msg, int view);
-/* nec_solve / nec_solve_partial (visible != NULL) from pixels. */
-int nec_i_solve_pixels(int n, const double *K, const double *uv, const int *visible, const double *R0,
-                       const double *p0, const nec_options *opt, nec_result *out);
+
+/* nec_visibility.c: tracks with missing observations (visible != NULL, not all visible). */
+/* A point's pattern: (4.4) on its visible sub-sequence; slots from tab (-1 when tab is NULL). */
+void nec_i_point_pattern(const int *vis, const nec_pair_table *tab, nec_pattern *pt);
+/* The distinct pairs used by the n points. */
+void nec_i_build_table(int n, const int *visible, nec_pair_table *tab);
+/* e, JT or (with s) Hc += curvature for every slot of the table; 0 or NEC_ERR_MEMORY. */
+int nec_i_pair_kernels(nec_ws *ws, const nec_pair_table *tab, const double *R, const double *P, const double *s,
+                       double *Hc);
+/* nec_evaluate for visible != NULL. */
+int nec_i_evaluate_visible(int n, const double *x, const double *D, const int *visible, const double *mask,
+                           int loss, double loss_scale, const double *R, const double *P, double *value,
+                           double *gradient, double *hessian, double *terms);
 
 /* nec_composed_jets.c: e, J (9 x 6 span) and, with s, the Hessian of s^T e of the composed E_jk
  * (layout of nec_essential_jets); work: 24 jets of N = 6 (k - j), 24 (1 + N + N^2) doubles. */

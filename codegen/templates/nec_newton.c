@@ -5,8 +5,8 @@
  * nec_i_newton iterates on any evaluator of (F, gradient, Hessian): the exact
  * trust-region step by eigendecomposition (More-Sorensen), the update along the
  * geodesic (nec_linalg.c), the decrement, step, trust-region and stall rules that
- * end in the status codes of nec_solver.h.  nec_newton runs it on nec_evaluate,
- * nec_newton_partial (nec_partial.c) on nec_evaluate_partial.  Also the default
+ * end in the status codes of nec_solver.h.  nec_newton runs it on nec_evaluate
+ * (complete tracks or, with visible, missing observations).  Also the default
  * options and the status names.
  *
  * References: paper Section 5 (Newton), eq. 5.8-5.13.
@@ -36,6 +36,7 @@ void nec_default_options(nec_options *opt)
     opt->stall_window = 20;
     opt->stall_rtol = 1e-2;
     opt->stall_radius = 0.1;
+    opt->reduce = NEC_REDUCE_IF_DEGENERATE;
 }
 
 const char *nec_status_name(int status)
@@ -113,21 +114,24 @@ typedef struct {
 typedef struct {
     int n;
     const double *x, *D, *mask;
-} full_problem;
+    const int *visible;  /* NULL for complete tracks (resolved once, before the iteration) */
+} problem;
 
-static int evaluate_full(void *ctx, const nec_options *o, const double *R, const double *P, double *F,
-                         double *g, double *H)
+static int evaluate_problem(void *ctx, const nec_options *o, const double *R, const double *P, double *F,
+                            double *g, double *H)
 {
-    const full_problem *pb = (const full_problem *)ctx;
-    return nec_evaluate(pb->n, pb->x, pb->D, pb->mask, o->loss, o->loss_scale, R, P, F, g, H, NULL);
+    const problem *pb = (const problem *)ctx;
+    return nec_evaluate(pb->n, pb->x, pb->D, pb->visible, pb->mask, o->loss, o->loss_scale, R, P, F, g, H,
+                        NULL);
 }
 
-int nec_newton(int n, const double *x, const double *D, const double *mask, const double *R0,
-               const double *p0, const nec_options *opt, nec_result *out, double *history)
+int nec_newton(int n, const double *x, const double *D, const int *visible, const double *mask,
+               const double *R0, const double *p0, const nec_options *opt, nec_result *out, double *history)
 {
-    full_problem pb;
+    problem pb;
     pb.n = n; pb.x = x; pb.D = D; pb.mask = mask;
-    return nec_i_newton(evaluate_full, &pb, R0, p0, opt, out, history);
+    pb.visible = nec_i_all_visible(n, visible) ? NULL : visible;
+    return nec_i_newton(evaluate_problem, &pb, R0, p0, opt, out, history);
 }
 
 int nec_i_newton(nec_i_evaluator evaluate, void *ctx, const double *R0, const double *p0,

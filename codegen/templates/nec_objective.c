@@ -16,8 +16,8 @@
  * -2 Y^T D Y as moments; nec_i_finish (nec_assemble.c) turns it into the gradient
  * and Hessian.  point_terms, its NEC_INLINE helpers and the Cholesky solves stay
  * in this file: nec_evaluate inlines them with the 2M-3 pairs of (4.4) known at
- * compile time (full = 1); nec_i_point_terms runs them on a run-time pair list
- * (nec_partial.c).
+ * compile time (full = 1) when every view sees every point (visible NULL or all
+ * nonzero); nec_i_point_terms runs them on a run-time pair list (nec_visibility.c).
  *
  * References: paper eq. 4.2, 4.4, 4.9-4.18, 5.10-5.15.
  */
@@ -438,9 +438,10 @@ double nec_i_point_terms(nec_ws *ws, const nec_pattern *pt, const double *x, con
     return point_terms(ws, pt, 0, x, D, w, loss, scale, rho_out, want_derivs);
 }
 
-int nec_evaluate(int n, const double *x, const double *D, const double *mask, int loss,
-                 double loss_scale, const double *R, const double *P, double *value,
-                 double *gradient, double *hessian, double *terms)
+/* nec_evaluate for complete tracks: point_terms inlined with the compile-time pairs of (4.4). */
+static int evaluate_complete(int n, const double *x, const double *D, const double *mask, int loss,
+                             double loss_scale, const double *R, const double *P, double *value,
+                             double *gradient, double *hessian, double *terms)
 {
     nec_ws *ws = nec_i_ws_alloc(L, D);
     nec_pattern pt;
@@ -466,4 +467,14 @@ int nec_evaluate(int n, const double *x, const double *D, const double *mask, in
     rc = nec_i_finish(ws, P, gradient, hessian);
     nec_i_ws_free(ws);
     return rc;
+}
+
+int nec_evaluate(int n, const double *x, const double *D, const int *visible, const double *mask, int loss,
+                 double loss_scale, const double *R, const double *P, double *value,
+                 double *gradient, double *hessian, double *terms)
+{
+    if (nec_i_all_visible(n, visible))
+        return evaluate_complete(n, x, D, mask, loss, loss_scale, R, P, value, gradient, hessian, terms);
+    return nec_i_evaluate_visible(n, x, D, visible, mask, loss, loss_scale, R, P, value, gradient, hessian,
+                                  terms);
 }

@@ -4,8 +4,10 @@
  * Checks K (as nec_casadi.tracks.check_K), the initial motion and the pixels,
  * converts them to x = K^-1 [u v 1] with the metric D_j = diag(K2^-1 K2^-T, 0)
  * (nec_casadi.tracks.noise_metric), then runs the constraint selection
- * (nec_select.c) and the Newton method (nec_newton.c).  nec_i_from_pixels and
- * nec_i_fail also serve nec_solve_partial.
+ * (nec_select.c) and the Newton method (nec_newton.c), for complete tracks
+ * (visible NULL) and tracks with missing observations alike.  Too few points for
+ * the 6M-7 unknowns (fewer constraints than unknowns, before or after the
+ * selection) is an input error, not a "converged" motion.
  *
  * References: paper eq. 4.9, 4.18; Section 5.
  */
@@ -15,6 +17,9 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+
+/* |K^-1 [u v 1]| beyond this overflows the products of F_n (about |x|^4 |E|^2 / |D|). */
+#define NEC_MAX_CALIBRATED 1e50
 
 int nec_i_fail(nec_result *out, int code, const char *msg, int view)
 {
@@ -61,6 +66,7 @@ int nec_i_from_pixels(int n, const double *K, const double *uv, const int *visib
             return nec_i_fail(out, NEC_ERR_INPUT, "initial rotation is not a rotation matrix", i);
         for (a = 0; a < 3; ++a) nP += p0[3 * i + a] * p0[3 * i + a];
     }
+    if (!isfinite(nP)) return nec_i_fail(out, NEC_ERR_INPUT, "initial translation too large (its norm overflows)", -1);
     if (!(nP > 0.0)) return nec_i_fail(out, NEC_ERR_INPUT, "initial motion has zero translation", -1);
     for (i = 0; i < n; ++i)
         for (j = 0; j < M; ++j)
@@ -81,6 +87,9 @@ int nec_i_from_pixels(int n, const double *K, const double *uv, const int *visib
             {
                 double u = uv[(size_t)2 * M * i + 2 * j], v = uv[(size_t)2 * M * i + 2 * j + 1];
                 double y1 = (v - k[5]) / fy, y0 = (u - k[2] - s * y1) / fx;
+                if (!(fabs(y0) <= NEC_MAX_CALIBRATED && fabs(y1) <= NEC_MAX_CALIBRATED))
+                    return nec_i_fail(out, NEC_ERR_INPUT, "calibrated point coordinates beyond 1e50 (pixels far outside "
+                                      "the image, or a tiny focal length)", j);
                 xi[0] = y0;
                 xi[1] = y1;
                 xi[2] = 1.0;
@@ -91,17 +100,45 @@ int nec_i_from_pixels(int n, const double *K, const double *uv, const int *visib
     return 0;
 }
 
-/* nec_solve and nec_solve_partial (visible != NULL): pixel checks, calibrated points and metric,
- * constraint masks at the initial motion, Newton. */
-int nec_i_solve_pixels(int n, const double *K, const double *uv, const int *visible, const double *R0,
-                       const double *p0, const nec_options *opt, nec_result *out)
+/* The constraints the points give: 2r-3 per point seen in r >= 2 views (all masked ones when
+ * mask is given).  Fewer than the NEC_D unknowns of the motion cannot determine it. */
+static long constraint_count(int n, const int *visible, const double *mask)
+{
+    long total = 0;
+    int i, j, l;
+    for (i = 0; i < n; ++i) {
+        if (mask) {
+            for (l = 0; l < L; ++l) total += mask[(size_t)L * i + l] != 0.0;
+            continue;
+        }
+        if (!visible) { total += L; continue; }
+        for (l = 0, j = 0; j < M; ++j) l += visible[(size_t)M * i + j] != 0;
+        if (l >= 2) total += 2 * l - 3;
+    }
+    return total;
+}
+
+static int too_few(nec_result *out, long have, const char *what)
+{
+    char msg[160];
+    snprintf(msg, sizeof(msg), "too few points: %s %ld constraints, the motion has %d unknowns", what, have,
+             DD);
+    return nec_i_fail(out, NEC_ERR_INPUT, msg, -1);
+}
+
+/* Pixel checks, calibrated points and metric, constraint masks at the initial motion (the rule
+ * opt->reduce), Newton.  visible NULL: every view sees every point. */
+int nec_solve(int n, const double *K, const double *uv, const int *visible, const double *R0,
+              const double *p0, const nec_options *opt, nec_result *out)
 {
     nec_options o;
     double D[9 * M], *x, *mask, P[NP];
     int i, j, rc, usable = 0;
+    long have;
     memset(out, 0, sizeof(*out));
     if (opt) o = *opt; else nec_default_options(&o);
     if (n < 1) return nec_i_fail(out, NEC_ERR_INPUT, "no points", -1);
+    if (nec_i_all_visible(n, visible)) visible = NULL;
     if (visible) {
         for (i = 0; i < n; ++i) {
             int r = 0;
@@ -110,30 +147,26 @@ int nec_i_solve_pixels(int n, const double *K, const double *uv, const int *visi
         }
         if (usable == 0) return nec_i_fail(out, NEC_ERR_INPUT, "no point is seen in two or more views", -1);
     }
+    have = constraint_count(n, visible, NULL);
+    if (have < DD) return too_few(out, have, "the tracks give");
     x = (double *)malloc(sizeof(double) * (size_t)3 * M * n);
     mask = (double *)malloc(sizeof(double) * (size_t)L * n);
     if (!x || !mask) { free(x); free(mask); return nec_i_fail(out, NEC_ERR_MEMORY, "out of memory", -1); }
     rc = nec_i_from_pixels(n, K, uv, visible, R0, p0, out, x, D, P);
     if (rc == 0) {
-        rc = visible ? nec_select_constraints_partial(n, x, D, visible, R0, P, o.grammian_threshold, 1, mask, out)
-                     : nec_select_constraints(n, x, D, R0, P, o.grammian_threshold, mask, out);
-        if (rc == 0) {
+        rc = nec_select_constraints(n, x, D, visible, R0, P, o.grammian_threshold, o.reduce, mask, out);
+        if (rc != 0) nec_i_fail(out, rc, "out of memory", -1);
+        else if ((have = constraint_count(n, NULL, mask)) < DD) rc = too_few(out, have, "the selection keeps");
+        else {
             nec_result sel = *out;
-            rc = visible ? nec_newton_partial(n, x, D, visible, mask, R0, p0, &o, out, NULL)
-                         : nec_newton(n, x, D, mask, R0, p0, &o, out, NULL);
+            rc = nec_newton(n, x, D, visible, mask, R0, p0, &o, out, NULL);
             out->points_used = sel.points_used;
             out->points_left_out = sel.points_left_out;
             out->points_reduced = sel.points_reduced;
             out->degenerate_configuration = sel.degenerate_configuration;
-        } else nec_i_fail(out, rc, "out of memory", -1);
+        }
     }
     free(x);
     free(mask);
     return rc;
-}
-
-int nec_solve(int n, const double *K, const double *uv, const double *R0, const double *p0,
-              const nec_options *opt, nec_result *out)
-{
-    return nec_i_solve_pixels(n, K, uv, NULL, R0, p0, opt, out);
 }

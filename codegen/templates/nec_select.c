@@ -1,14 +1,18 @@
 /*
- * nec_select.c: the constraint selection for complete tracks, as
- * nec_casadi.constraints.
+ * nec_select.c: the per-point constraint selection (Comment 1), one rule for
+ * complete tracks and tracks with missing observations.
  *
- * A point whose diagonally scaled Grammian G (4.14) has a reciprocal condition
- * below the threshold is left out, unless at least half of the points are (a
- * degenerate configuration): then each such point keeps the constraints that a
- * greedy pass (pairs (j, j+1) first, then (j, j+2)) can add while G stays well
- * conditioned.  nec_i_masked_rcond also serves nec_select_constraints_partial.
+ * Each point's Grammian G (4.14) over its constraints (the 2M-3 of (4.4), or the
+ * 2r-3 of its visible sub-sequence) is diagonally scaled; a point is singular when
+ * the reciprocal condition is below the threshold or a column vanishes against its
+ * reference size (a point at an epipole).  A singular point is then, by `reduce`:
+ * left out (NEC_REDUCE_NONE); given the constraints a greedy pass (consecutive pairs
+ * first, then next-but-one) can add while G stays well conditioned (NEC_REDUCE_EACH);
+ * or reduced so only when at least half of the points are singular, a degenerate
+ * (rectilinear-like) configuration, else left out (NEC_REDUCE_IF_DEGENERATE, the rule
+ * of nec_casadi.objective.constraints.select_constraints).
  *
- * References: paper eq. 4.4, 4.8, 4.14.
+ * References: paper eq. 4.4, 4.8, 4.14, Comment 1.
  */
 #include "nec_internal.h"
 
@@ -16,15 +20,24 @@
 #include <stdlib.h>
 #include <string.h>
 
-/* Reference size of each diagonal entry of G (nec_casadi.constraints.column_scales):
- * |E_l|^2 |x_j|^2 |x_k|^2 (tr D_j + tr D_k) / 2; an entry below 1e-14 of it is a vanished
- * column (a point at an epipole). */
-static void column_scales(const nec_ws *ws, const double *x, const double *D, double *ref)
+int nec_i_all_visible(int n, const int *visible)
+{
+    size_t i, nv = (size_t)n * M;
+    if (!visible) return 1;
+    for (i = 0; i < nv; ++i) if (!visible[i]) return 0;
+    return 1;
+}
+
+/* Reference size of each diagonal entry of G (nec_casadi.objective.constraints.column_scales):
+ * |E_l|^2 |x_j|^2 |x_k|^2 (tr D_j + tr D_k) / 2 for the point's pairs; an entry below 1e-14 of
+ * it is a vanished column (a point at an epipole). */
+static void column_scales(const nec_ws *ws, const nec_pattern *pt, const double *x, const double *D,
+                          double *ref)
 {
     int l, r;
-    for (l = 0; l < L; ++l) {
-        const double *E = ws->e + 9 * l, *xj = x + 3 * PJ(l), *xk = x + 3 * PK(l);
-        const double *Dj = D + 9 * PJ(l), *Dk = D + 9 * PK(l);
+    for (l = 0; l < pt->nl; ++l) {
+        const double *E = ws->e + 9 * pt->slot[l], *xj = x + 3 * pt->j[l], *xk = x + 3 * pt->k[l];
+        const double *Dj = D + 9 * pt->j[l], *Dk = D + 9 * pt->k[l];
         double e2 = 0.0, nj = 0.0, nk = 0.0;
         for (r = 0; r < 9; ++r) e2 += E[r] * E[r];
         for (r = 0; r < 3; ++r) { nj += xj[r] * xj[r]; nk += xk[r] * xk[r]; }
@@ -52,52 +65,116 @@ double nec_i_masked_rcond(const double *G, int nl, const double *w, const double
     return rc;
 }
 
-int nec_select_constraints(int n, const double *x, const double *D, const double *R,
-                           const double *P, double threshold, double *mask, nec_result *out)
+/* The workspace with every used pair's E at (R, P), and each point's pattern. */
+typedef struct {
+    nec_ws *ws;
+    nec_pair_table *tab;  /* NULL for complete tracks */
+    const int *visible;
+    nec_pattern full;
+} pairs_at;
+
+static int pairs_at_open(pairs_at *pa, int n, const double *D, const int *visible, const double *R,
+                         const double *P)
 {
-    nec_ws *ws = nec_i_ws_alloc(L, D);
-    unsigned char *singular = (unsigned char *)malloc(n > 0 ? (size_t)n : 1);
-    double aj[3 * L], ak[3 * L], b[L], G[L * L], ones[L], ref[L];
-    int i, l, nsing = 0, order[L], no = 0, degenerate;
-    nec_pattern pt;
-    if (!ws || !singular) { nec_i_ws_free(ws); free(singular); return NEC_ERR_MEMORY; }
-    nec_i_full_pattern(&pt);
-    nec_i_motion_kernels(ws, R, P, NULL, NULL);
-    for (l = 0; l < L; ++l) ones[l] = 1.0;
-    for (l = 0; l < L; ++l) if (PK(l) == PJ(l) + 1) order[no++] = l;
-    for (l = 0; l < L; ++l) if (PK(l) == PJ(l) + 2) order[no++] = l;
-    for (i = 0; i < n; ++i) {
-        nec_i_point_grammian(ws, &pt, x + (size_t)3 * M * i, D, ones, aj, ak, b, G);
-        column_scales(ws, x + (size_t)3 * M * i, D, ref);
-        singular[i] = nec_i_masked_rcond(G, L, ones, ref) < threshold;
-        nsing += singular[i];
-        for (l = 0; l < L; ++l) mask[(size_t)L * i + l] = 1.0;
+    pa->tab = NULL;
+    pa->visible = nec_i_all_visible(n, visible) ? NULL : visible;
+    nec_i_full_pattern(&pa->full);
+    if (!pa->visible) {
+        pa->ws = nec_i_ws_alloc(L, D);
+        if (!pa->ws) return NEC_ERR_MEMORY;
+        nec_i_motion_kernels(pa->ws, R, P, NULL, NULL);
+        return 0;
     }
-    degenerate = n > 0 && 2 * nsing >= n;
-    out->points_left_out = out->points_reduced = 0;
+    pa->tab = (nec_pair_table *)malloc(sizeof(nec_pair_table));
+    if (!pa->tab) return NEC_ERR_MEMORY;
+    nec_i_build_table(n, pa->visible, pa->tab);
+    pa->ws = nec_i_ws_alloc(pa->tab->np, D);
+    if (!pa->ws) return NEC_ERR_MEMORY;
+    return nec_i_pair_kernels(pa->ws, pa->tab, R, P, NULL, NULL);
+}
+
+static void pairs_at_close(pairs_at *pa)
+{
+    nec_i_ws_free(pa->ws);
+    free(pa->tab);
+}
+
+static void pattern_of(const pairs_at *pa, int i, nec_pattern *pt)
+{
+    if (pa->visible) nec_i_point_pattern(pa->visible + (size_t)M * i, pa->tab, pt);
+    else *pt = pa->full;
+}
+
+/* G and the column references of point i over its pattern. */
+static void point_system(const pairs_at *pa, const nec_pattern *pt, const double *xi, const double *D,
+                         double *G, double *ref)
+{
+    double aj[3 * L], ak[3 * L], b[L], ones[L];
+    int l;
+    for (l = 0; l < L; ++l) ones[l] = 1.0;
+    nec_i_point_grammian(pa->ws, pt, xi, D, ones, aj, ak, b, G);
+    column_scales(pa->ws, pt, xi, D, ref);
+}
+
+/* The greedy independent subset of a singular point's constraints: consecutive pairs (even l),
+ * then next-but-one (odd l), each kept when G restricted to the kept set stays well conditioned. */
+static int greedy_subset(const double *G, const double *ref, int nl, double threshold, double *keep)
+{
+    double trial[L];
+    int l, pass, kept = 0;
+    for (l = 0; l < nl; ++l) keep[l] = 0.0;
+    for (pass = 0; pass < 2; ++pass)
+        for (l = pass; l < nl; l += 2) {
+            memcpy(trial, keep, sizeof(double) * nl);
+            trial[l] = 1.0;
+            if (nec_i_masked_rcond(G, nl, trial, ref) >= threshold) { memcpy(keep, trial, sizeof(double) * nl); ++kept; }
+        }
+    return kept;
+}
+
+int nec_select_constraints(int n, const double *x, const double *D, const int *visible, const double *R,
+                           const double *P, double threshold, int reduce, double *mask, nec_result *out)
+{
+    pairs_at pa;
+    unsigned char *singular = (unsigned char *)malloc(n > 0 ? (size_t)n : 1);
+    double G[L * L], ref[L], ones[L];
+    int i, l, nsing = 0, nall = 0, degenerate, rc;
+    nec_pattern pt;
+    memset(&pa, 0, sizeof(pa));
+    rc = singular ? pairs_at_open(&pa, n, D, visible, R, P) : NEC_ERR_MEMORY;
+    if (rc) { pairs_at_close(&pa); free(singular); return rc; }
+    for (l = 0; l < L; ++l) ones[l] = 1.0;
+    out->points_used = out->points_left_out = out->points_reduced = 0;
+    for (i = 0; i < n; ++i) {
+        double *mi = mask + (size_t)L * i;
+        pattern_of(&pa, i, &pt);
+        for (l = 0; l < L; ++l) mi[l] = l < pt.nl ? 1.0 : 0.0;
+        singular[i] = 0;
+        if (pt.nl == 0) continue;  /* seen in fewer than 2 views */
+        ++nall;
+        point_system(&pa, &pt, x + (size_t)3 * M * i, D, G, ref);
+        singular[i] = nec_i_masked_rcond(G, pt.nl, ones, ref) < threshold;
+        nsing += singular[i];
+    }
+    degenerate = nall > 0 && 2 * nsing >= nall;
     out->degenerate_configuration = degenerate;
     for (i = 0; i < n; ++i) {
-        double keep[L], trial[L];
-        int q, kept = 0;
-        if (!singular[i]) continue;
-        if (!degenerate) {
-            for (l = 0; l < L; ++l) mask[(size_t)L * i + l] = 0.0;
-            out->points_left_out++;
-            continue;
+        double *mi = mask + (size_t)L * i;
+        pattern_of(&pa, i, &pt);
+        if (pt.nl == 0) { out->points_left_out++; continue; }
+        if (!singular[i]) { out->points_used++; continue; }
+        if (reduce == NEC_REDUCE_EACH || (reduce == NEC_REDUCE_IF_DEGENERATE && degenerate)) {
+            point_system(&pa, &pt, x + (size_t)3 * M * i, D, G, ref);
+            if (greedy_subset(G, ref, pt.nl, threshold, mi) > 0) {
+                out->points_reduced++;
+                out->points_used++;
+                continue;
+            }
         }
-        nec_i_point_grammian(ws, &pt, x + (size_t)3 * M * i, D, ones, aj, ak, b, G);
-        column_scales(ws, x + (size_t)3 * M * i, D, ref);
-        for (l = 0; l < L; ++l) keep[l] = 0.0;
-        for (q = 0; q < no; ++q) {
-            memcpy(trial, keep, sizeof(keep));
-            trial[order[q]] = 1.0;
-            if (nec_i_masked_rcond(G, L, trial, ref) >= threshold) { memcpy(keep, trial, sizeof(keep)); ++kept; }
-        }
-        if (kept == 0) out->points_left_out++; else out->points_reduced++;
-        for (l = 0; l < L; ++l) mask[(size_t)L * i + l] = keep[l];
+        for (l = 0; l < L; ++l) mi[l] = 0.0;
+        out->points_left_out++;
     }
-    out->points_used = n - out->points_left_out;
-    nec_i_ws_free(ws);
+    pairs_at_close(&pa);
     free(singular);
     return 0;
 }

@@ -17,12 +17,20 @@
  *   - pixel coordinates of point i: uv[i*2m + 2j], uv[i*2m + 2j + 1] for view j;
  *   - tangent coordinates delta = (omega_0, ..., omega_{m-2}, c) with
  *     R_i <- R_i exp(hat(omega_i)) and P <- sphere geodesic along V c, V the
- *     Householder basis of P's orthogonal complement (nec_casadi.manifold);
+ *     Householder basis of P's orthogonal complement (nec_casadi.solvers.manifold);
  *     gradient and Hessian are given in these coordinates (NEC_D = 6m-7).
+ *   - visibility: visible is NULL (every view sees every point: the fast path of
+ *     complete tracks) or n * NEC_M ints, visible[i * NEC_M + j] != 0 when view j
+ *     sees point i (see "Missing observations" below);
+ *   - masks: n * NEC_L doubles; point i seen in views v_0 < ... < v_{r-1} uses its
+ *     first 2r-3 entries, for the pairs of (4.4) on that sub-sequence in the order of
+ *     nec_casadi.objective.constraints.constraint_pairs(r) (l = 2a: (v_a, v_{a+1}),
+ *     l = 2a+1: (v_a, v_{a+2})); the rest are ignored.  For a complete track these
+ *     are the 2m-3 constraints of (4.4) in the order of (4.8).
  *
- * Status codes (>= 0, the names of nec_casadi.newton):
+ * Status codes (>= 0, nec_casadi.status.Status; the NEC_<NAME> defines below):
  *   0 converged_decrement, 1 converged_step, 2 max_iterations,
- *   3 trust_region_collapsed, 4 non_finite.
+ *   3 trust_region_collapsed, 4 non_finite, 5 stalled_ill_conditioned.
  * Error codes (< 0): see NEC_ERR_*; nec_result.message says what was wrong.
  */
 #ifndef NEC_SOLVER_H
@@ -41,16 +49,22 @@ extern "C" {
 #define NEC_NON_FINITE 4
 #define NEC_STALLED_ILL_CONDITIONED 5
 
-#define NEC_ERR_INPUT (-1)       /* bad counts, NaN / inf, not a rotation, zero translation */
+#define NEC_ERR_INPUT (-1)       /* bad counts, NaN / inf, not a rotation, zero translation,
+                                    fewer constraints than the NEC_D unknowns */
 #define NEC_ERR_CALIBRATION (-2) /* singular or non-upper-triangular K */
 #define NEC_ERR_MEMORY (-3)      /* malloc failed */
 
-/* Loss applied to each point's term t_i (nec_casadi.cost): rho(t) summed. */
+/* Loss applied to each point's term t_i (nec_casadi.backends.casadi_vm): rho(t) summed. */
 #define NEC_LOSS_TRIVIAL 0
 #define NEC_LOSS_HUBER 1
 #define NEC_LOSS_CAUCHY 2
 
-/* Stopping rules and trust-region parameters (defaults of nec_casadi.newton.NewtonOptions). */
+/* What nec_select_constraints does with a point whose Grammian is singular. */
+#define NEC_REDUCE_NONE 0          /* leave it out */
+#define NEC_REDUCE_EACH 1          /* keep a greedy independent subset of its constraints */
+#define NEC_REDUCE_IF_DEGENERATE 2 /* the subset when at least half the points are singular, else out */
+
+/* Stopping rules and trust-region parameters (defaults of nec_casadi.solvers.newton.NewtonOptions). */
 typedef struct {
     int max_iterations;     /* 100 */
     double decrement_rtol;  /* 1e-13: predicted decrease <= rtol * F */
@@ -66,6 +80,7 @@ typedef struct {
     int stall_window;       /* 20: iterations over which progress is judged */
     double stall_rtol;      /* 1e-2: stalled when F fell by less than this fraction in the window */
     double stall_radius;    /* 0.1: ... while the trust region stayed below this radius */
+    int reduce;             /* NEC_REDUCE_IF_DEGENERATE: the selection rule of nec_solve */
 } nec_options;
 
 typedef struct {
@@ -84,7 +99,7 @@ typedef struct {
     char message[160];        /* what went wrong, for error codes */
 } nec_result;
 
-/* Defaults of nec_casadi.newton.NewtonOptions. */
+/* Defaults of nec_casadi.solvers.newton.NewtonOptions. */
 void nec_default_options(nec_options *opt);
 
 /* Name of a status or error code ("converged_decrement", ..., "input_error"). */
@@ -92,80 +107,54 @@ const char *nec_status_name(int status);
 
 /*
  * The whole pipeline from pixels: calibrated points x = K^-1 [u v 1], pixel
- * noise metric D_j = diag(K2^-1 K2^-T, 0) (nec_casadi.tracks.noise_metric
- * "pixel"), per-point constraint masks chosen at the initial motion as
- * nec_casadi.constraints.select_constraints does, then Riemannian Newton.
- * K: NEC_M * 9, uv: n * 2 * NEC_M, R0: (NEC_M-1) * 9, p0: (NEC_M-1) * 3.
+ * noise metric D_j = diag(K2^-1 K2^-T, 0) (nec_casadi.data.tracks.noise_metric
+ * "pixel"), per-point constraint masks chosen at the initial motion by
+ * nec_select_constraints with opt->reduce, then Riemannian Newton.
+ * K: NEC_M * 9, uv: n * 2 * NEC_M, visible: NULL or n * NEC_M, R0: (NEC_M-1) * 9,
+ * p0: (NEC_M-1) * 3.  uv entries of unseen views are not read (may be NaN); seen
+ * ones must be finite.  Points seen in fewer than 2 views are counted in
+ * points_left_out; it is an input error when no point is seen twice, or when the
+ * points give (or the selection keeps) fewer constraints than the NEC_D unknowns.
  * opt may be NULL (defaults).  Returns the status (>= 0) or an error code (< 0).
  */
-int nec_solve(int n, const double *K, const double *uv, const double *R0, const double *p0,
-              const nec_options *opt, nec_result *out);
+int nec_solve(int n, const double *K, const double *uv, const int *visible, const double *R0,
+              const double *p0, const nec_options *opt, nec_result *out);
 
 /*
  * Lower level: fixed calibrated points x (n * 3 * NEC_M, point-major, view
- * blocks of 3), metric blocks D (NEC_M * 9, row-major) and constraint masks
- * (n * NEC_L of 0/1, constraint order of (4.8)).
+ * blocks of 3; entries of unseen views are not read), metric blocks D
+ * (NEC_M * 9, row-major), visible (NULL or n * NEC_M) and masks (n * NEC_L) as
+ * in the conventions above.
+ *
+ * Missing observations.  A point seen in views v_0 < ... < v_{r-1} with r >= 2
+ * uses (4.4) on that visible sub-sequence (nec_casadi.objective.visibility): the
+ * pairs (v_a, v_{a+1}) and (v_a, v_{a+2}), 2r-3 constraints.  Points with r < 2
+ * contribute nothing (their term is 0).  E_jk of a pair that skips views is
+ * composed exactly from the consecutive motions: E_jk = R_kj^T hat(p_kj),
+ * R_kj = R_{k-1}...R_j.  A visible array with every entry nonzero takes the
+ * complete-track path, as NULL does (same results).
  */
 
 /* F_n value, gradient (NEC_D) and Hessian (NEC_D^2, row-major) at (R, P);
  * any of gradient, hessian, terms (n, unweighted t_i) may be NULL.
  * Returns 0, or NEC_ERR_MEMORY. */
-int nec_evaluate(int n, const double *x, const double *D, const double *mask, int loss,
+int nec_evaluate(int n, const double *x, const double *D, const int *visible, const double *mask, int loss,
                  double loss_scale, const double *R, const double *P, double *value,
                  double *gradient, double *hessian, double *terms);
 
 /* Riemannian Newton from (R0, p0) (p0 is normalized first).  history, if not
  * NULL, receives up to 3 * max_iterations doubles (F, |g|, radius) per iteration. */
-int nec_newton(int n, const double *x, const double *D, const double *mask, const double *R0,
-               const double *p0, const nec_options *opt, nec_result *out, double *history);
+int nec_newton(int n, const double *x, const double *D, const int *visible, const double *mask,
+               const double *R0, const double *p0, const nec_options *opt, nec_result *out, double *history);
 
-/* Per-point constraint masks at a motion (select_constraints of nec_casadi). */
-int nec_select_constraints(int n, const double *x, const double *D, const double *R,
-                           const double *P, double threshold, double *mask, nec_result *out);
-
-/*
- * Missing observations (nec_casadi.visibility, nec_casadi.partial).
- *
- * visible: n * NEC_M ints, visible[i * NEC_M + j] != 0 when view j sees point i.
- * A point seen in views v_0 < ... < v_{r-1} with r >= 2 uses (4.4) on that visible
- * sub-sequence: the pairs (v_a, v_{a+1}) and (v_a, v_{a+2}), 2r-3 constraints, in the
- * order of nec_casadi.constraints.constraint_pairs(r) (l = 2a: (v_a, v_{a+1}),
- * l = 2a+1: (v_a, v_{a+2})).  mask: n * NEC_L doubles; point i uses its first 2r_i-3
- * entries in that order (the rows of PatternGroup.mask), the rest are ignored.
- * Points with r < 2 contribute nothing (their term is 0).  The entries of x (and uv)
- * at unseen views are never read.  E_jk of a pair that skips views is composed
- * exactly from the consecutive motions: E_jk = R_kj^T hat(p_kj), R_kj = R_{k-1}...R_j.
- * With every point seen in every view these equal the functions above.
- */
-
-/* As nec_evaluate, for points with missing observations (see above). */
-int nec_evaluate_partial(int n, const double *x, const double *D, const int *visible,
-                         const double *mask, int loss, double loss_scale, const double *R,
-                         const double *P, double *value, double *gradient, double *hessian,
-                         double *terms);
-
-/* As nec_newton, for points with missing observations. */
-int nec_newton_partial(int n, const double *x, const double *D, const int *visible,
-                       const double *mask, const double *R0, const double *p0,
-                       const nec_options *opt, nec_result *out, double *history);
-
-/* Per-point masks at a motion, as nec_casadi.visibility.select_partial: a point whose
- * Grammian over its 2r-3 constraints has reciprocal condition (diagonally scaled, no
- * column-scale test) below threshold keeps, when reduce != 0, a greedy independent
- * subset (consecutive visible pairs first, then next-but-one), else it is left out.
- * out->points_left_out counts those left out and the points seen in fewer than 2
- * views; degenerate_configuration is set when at least half the points with r >= 2
- * are singular.  Returns 0 or NEC_ERR_MEMORY. */
-int nec_select_constraints_partial(int n, const double *x, const double *D, const int *visible,
-                                   const double *R, const double *P, double threshold, int reduce,
-                                   double *mask, nec_result *out);
-
-/* As nec_solve, from pixels with missing observations: uv entries of unseen views are
- * ignored (may be NaN), seen ones must be finite.  Masks by
- * nec_select_constraints_partial (reduce = 1).  Points seen in fewer than 2 views are
- * counted in points_left_out; it is an input error when no point is seen twice. */
-int nec_solve_partial(int n, const double *K, const double *uv, const int *visible,
-                      const double *R0, const double *p0, const nec_options *opt, nec_result *out);
+/* Per-point masks at a motion (the rule of nec_select.c): a point whose Grammian over its
+ * constraints has reciprocal condition (diagonally scaled) below threshold, or a vanished
+ * column, is singular; reduce (NEC_REDUCE_*) says whether it is left out or keeps a greedy
+ * independent subset (consecutive pairs first, then next-but-one).  out->points_left_out
+ * counts those left out and the points seen in fewer than 2 views; degenerate_configuration
+ * is set when at least half the points with r >= 2 are singular.  Returns 0 or NEC_ERR_MEMORY. */
+int nec_select_constraints(int n, const double *x, const double *D, const int *visible, const double *R,
+                           const double *P, double threshold, int reduce, double *mask, nec_result *out);
 
 /* The essential matrix E_jk (0 <= j < k < NEC_M) of arbitrary span at (R, P), composed
  * as above: e (9, column-major), J (9 x 6(k-j), J[a + 9 b]) in the local coordinates

@@ -1,10 +1,15 @@
 """The C backend: the generated C solver (codegen/) compiled on first use and loaded by ctypes.
 
-``CNormalizedEpipolarCost`` has the interface of
-:class:`nec_casadi.backends.casadi_vm.NormalizedEpipolarCost` (``.manifold``,
+One API for complete tracks and tracks with missing observations (the cost contract):
+``CNormalizedEpipolarCost(x, D, mask, visible=None, loss=, loss_scale=)`` has the
+interface of :class:`nec_casadi.backends.casadi_vm.NormalizedEpipolarCost` (``.manifold``,
 ``.evaluate(point)`` -> :class:`~nec_casadi.backends.casadi_vm.Evaluation`, ``.value``,
 ``.terms``) so :func:`nec_casadi.solvers.newton.riemannian_newton` runs on it
-unchanged; :func:`solve_c` runs the whole Riemannian Newton iteration in C.
+unchanged; :func:`solve_c` runs the whole Riemannian Newton iteration in C and
+:func:`select_c` the per-point constraint selection.  ``visible`` (n, m) bool or None:
+None (or all True) is the fast complete-track path of the C code; otherwise a point
+seen in views v_0 < ... < v_{r-1} uses (4.4) on that sub-sequence and the first 2r-3
+entries of its mask row (nec_casadi.objective.visibility.visible_pairs order).
 
 The shared library is built per number of views M (and compiler flags) with
 ``gcc -O3 -march=native`` into the user cache folder (``$NEC_CACHE_DIR``, else
@@ -20,11 +25,12 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import math
 import os
 import shutil
 import subprocess
 import tempfile
-from abc import ABC, abstractmethod
+from dataclasses import dataclass
 from functools import cache, lru_cache
 from pathlib import Path
 
@@ -33,14 +39,18 @@ import numpy as np
 from nec_casadi.backends.casadi_vm import Evaluation
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError, SolverError
+from nec_casadi.objective.constraints import constraint_pairs
+from nec_casadi.objective.visibility import visible_pairs
 from nec_casadi.solvers.manifold import MotionManifold
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult
+from nec_casadi.status import from_code
 
+# NEC_LOSS_* of nec_solver.h
 LOSSES = {"trivial": 0, "huber": 1, "cauchy": 2}
-STATUS = {
-    0: "converged_decrement", 1: "converged_step", 2: "max_iterations",
-    3: "trust_region_collapsed", 4: "non_finite", 5: "stalled_ill_conditioned",
-}
+# NEC_REDUCE_* of nec_solver.h: what the selection does with a point whose Grammian is singular
+REDUCE_RULES = {"none": 0, "each": 1, "if_degenerate": 2}
+# C error codes (NEC_ERR_*, negative)
+ERRORS = {-1: "input_error", -2: "calibration_error", -3: "memory_error"}
 # The cached library is built on the machine that runs it, so it targets that CPU
 # (the cache key includes the CPU, see host_cpu); the generated Makefile for
 # embedding stays portable (-O3).  NEC_CFLAGS overrides, e.g. NEC_CFLAGS=-O3.
@@ -48,7 +58,7 @@ DEFAULT_CFLAGS = ("-O3", "-march=native")
 _vp = ctypes.c_void_p  # arrays are passed by address (a.ctypes.data): cheaper than data_as
 
 
-def _cflags() -> tuple[str, ...]:
+def cflags() -> tuple[str, ...]:
     """Compiler flags: env NEC_CFLAGS (e.g. "-O3") or DEFAULT_CFLAGS."""
     env = os.environ.get("NEC_CFLAGS")
     return tuple(env.split()) if env else DEFAULT_CFLAGS
@@ -89,12 +99,12 @@ def compiler() -> str:
     return cc
 
 
-def build_library(m: int, cflags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
+def build_library(m: int, flags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
     """Generate and compile the solver for ``m`` views (cached); the .so path."""
     from nec_casadi.codegen.generate import LIBRARY_SOURCES, generate, source_fingerprint
 
-    native = "-march=native" in cflags
-    key = hashlib.sha256(repr((m, cflags, source_fingerprint(), host_cpu() if native else "")).encode())
+    native = "-march=native" in flags
+    key = hashlib.sha256(repr((m, flags, source_fingerprint(), host_cpu() if native else "")).encode())
     key = key.hexdigest()[:16]
     target_dir = cache_dir() / f"m{m}-{key}"
     lib = target_dir / f"libnec_m{m}.so"
@@ -102,14 +112,14 @@ def build_library(m: int, cflags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
         return lib
     target_dir.mkdir(parents=True, exist_ok=True)
     src = Path(tempfile.mkdtemp(prefix="build-", dir=target_dir))
-    generate(m, src, command=f"nec_casadi.backends.generated_c.build_library({m}, {cflags!r})")
+    generate(m, src, command=f"nec_casadi.backends.generated_c.build_library({m}, {flags!r})")
     tmp = src / lib.name
-    cmd = [compiler(), *cflags, "-std=c99", "-fPIC", "-shared", "-o", str(tmp),
+    cmd = [compiler(), *flags, "-std=c99", "-fPIC", "-shared", "-o", str(tmp),
            *(str(src / f) for f in LIBRARY_SOURCES), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0 and native:  # a compiler without -march=native: build portable code
         shutil.rmtree(src, ignore_errors=True)
-        return build_library(m, tuple(f for f in cflags if f != "-march=native"))
+        return build_library(m, tuple(f for f in flags if f != "-march=native"))
     if proc.returncode != 0:
         raise SolverError(f"compiling the C solver failed: {proc.stderr.strip()[:400]}")
     tmp.replace(lib)
@@ -118,6 +128,8 @@ def build_library(m: int, cflags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
 
 
 class _Options(ctypes.Structure):
+    """nec_options of nec_solver.h."""
+
     _fields_ = [
         ("max_iterations", ctypes.c_int), ("decrement_rtol", ctypes.c_double),
         ("decrement_atol", ctypes.c_double), ("step_tol", ctypes.c_double),
@@ -126,6 +138,7 @@ class _Options(ctypes.Structure):
         ("grammian_threshold", ctypes.c_double), ("loss", ctypes.c_int),
         ("loss_scale", ctypes.c_double), ("stall_window", ctypes.c_int),
         ("stall_rtol", ctypes.c_double), ("stall_radius", ctypes.c_double),
+        ("reduce", ctypes.c_int),
     ]
 
 
@@ -144,26 +157,19 @@ def _result_type(m: int):
 
 
 @cache
-def load_library(m: int, cflags: tuple[str, ...] = DEFAULT_CFLAGS) -> ctypes.CDLL:
+def load_library(m: int, flags: tuple[str, ...] = DEFAULT_CFLAGS) -> ctypes.CDLL:
     """The compiled solver for ``m`` views, with argument types declared."""
-    lib = ctypes.CDLL(str(build_library(m, cflags)))
+    lib = ctypes.CDLL(str(build_library(m, flags)))
     Res = ctypes.POINTER(_result_type(m))
     Opt = ctypes.POINTER(_Options)
     c_int, c_double = ctypes.c_int, ctypes.c_double
-    lib.nec_evaluate.argtypes = [c_int, _vp, _vp, _vp, c_int, c_double, _vp, _vp, _vp, _vp, _vp, _vp]
-    lib.nec_newton.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, Opt, Res, _vp]
-    lib.nec_solve.argtypes = [c_int, _vp, _vp, _vp, _vp, Opt, Res]
-    lib.nec_select_constraints.argtypes = [c_int, _vp, _vp, _vp, _vp, c_double, _vp, Res]
-    lib.nec_eigh.argtypes = [c_int, _vp, _vp, _vp]
-    # tracks with missing observations (nec_partial.c, nec_composed_jets.c)
-    lib.nec_evaluate_partial.argtypes = [c_int, _vp, _vp, _vp, _vp, c_int, c_double, _vp, _vp, _vp, _vp, _vp, _vp]
-    lib.nec_newton_partial.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, _vp, Opt, Res, _vp]
-    lib.nec_select_constraints_partial.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, c_double, c_int, _vp, Res]
-    lib.nec_solve_partial.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, Opt, Res]
+    lib.nec_evaluate.argtypes = [c_int, _vp, _vp, _vp, _vp, c_int, c_double, _vp, _vp, _vp, _vp, _vp, _vp]
+    lib.nec_newton.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, _vp, Opt, Res, _vp]
+    lib.nec_solve.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, Opt, Res]
+    lib.nec_select_constraints.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, c_double, c_int, _vp, Res]
     lib.nec_essential_jets.argtypes = [c_int, c_int, _vp, _vp, _vp, _vp, _vp, _vp]
-    for f in (lib.nec_evaluate, lib.nec_newton, lib.nec_solve, lib.nec_select_constraints,
-              lib.nec_evaluate_partial, lib.nec_newton_partial, lib.nec_select_constraints_partial,
-              lib.nec_solve_partial, lib.nec_essential_jets):
+    lib.nec_eigh.argtypes = [c_int, _vp, _vp, _vp]
+    for f in (lib.nec_evaluate, lib.nec_newton, lib.nec_solve, lib.nec_select_constraints, lib.nec_essential_jets):
         f.restype = c_int
     lib.nec_eigh.restype = None
     return lib
@@ -184,34 +190,91 @@ def _points(x: np.ndarray) -> np.ndarray:
     return X if np.isfinite(X).all() else np.where(np.isfinite(X), X, 0.0)
 
 
-@lru_cache(maxsize=64)
-def _options(options: NewtonOptions | None, loss: str, loss_scale: float, threshold: float = 1e-9):
-    """The C options struct (cached: NewtonOptions is frozen; treat the struct as read-only)."""
-    o = options or NewtonOptions()
+def visibility_array(visible, n: int, m: int) -> np.ndarray | None:
+    """visible (n, m) bool as the C int array, or None when absent or every entry is True.
+
+    None is the complete-track path of the C code (the fast one).
+    """
+    if visible is None:
+        return None
+    vis = np.asarray(visible)
+    if vis.shape != (n, m):
+        raise InputError(f"visible must be ({n}, {m}); got {vis.shape}")
+    vis = vis.astype(bool)
+    return None if vis.all() else np.ascontiguousarray(vis, dtype=np.int32)
+
+
+def mask_of_groups(groups, n: int, m: int) -> np.ndarray:
+    """The (n, 2m-3) mask of the cost contract from visibility groups (PatternGroup rows).
+
+    Points in no group (seen fewer than twice) get a zero row.
+    """
+    mask = np.zeros((n, 2 * m - 3))
+    for g in groups:
+        mask[g.index, : g.mask.shape[1]] = g.mask
+    return mask
+
+
+def _check_loss(loss: str, loss_scale: float) -> None:
     if loss not in LOSSES:
         raise InputError(f"unknown loss {loss!r} (use {', '.join(LOSSES)})")
+    if not (isinstance(loss_scale, (int, float)) and math.isfinite(loss_scale) and loss_scale > 0):
+        raise InputError(f"the loss scale must be a finite number > 0 (got {loss_scale!r})")
+
+
+def _reduce_code(reduce: bool | str) -> int:
+    rule = {True: "each", False: "none"}.get(reduce, reduce) if isinstance(reduce, bool) else reduce
+    if rule not in REDUCE_RULES:
+        raise InputError(f"unknown reduce rule {reduce!r} (use True, False or {', '.join(REDUCE_RULES)})")
+    return REDUCE_RULES[rule]
+
+
+@lru_cache(maxsize=64)
+def _options(options: NewtonOptions | None, loss: str, loss_scale: float, threshold: float = 1e-9,
+             reduce: bool | str = "if_degenerate"):
+    """The C options struct (cached: NewtonOptions is frozen; treat the struct as read-only)."""
+    o = options or NewtonOptions()
+    _check_loss(loss, loss_scale)
     return _Options(o.max_iterations, o.decrement_rtol, o.decrement_atol, o.step_tol, o.initial_radius,
                     o.max_radius, o.eta, o.degenerate_rtol, threshold, LOSSES[loss], float(loss_scale),
-                    o.stall_window, o.stall_rtol, o.stall_radius)
+                    o.stall_window, o.stall_rtol, o.stall_radius, _reduce_code(reduce))
 
 
-class CCost(ABC):
-    """The cost interface of nec_casadi.backends.casadi_vm (``.manifold``, ``.terms``, ``.value``, ``.evaluate``)
-    over a compiled C evaluation; subclasses define ``_evaluate_c``.  References: paper eq. 4.18, 5.10.
+def _error_name(rc: int) -> str:
+    return ERRORS.get(rc, f"code {rc}")
+
+
+class CNormalizedEpipolarCost:
+    """F_n(R, P) = sum_i rho(t_i) evaluated by the compiled C kernels (the cost contract).
+
+    Same arguments and results as :class:`nec_casadi.backends.casadi_vm.NormalizedEpipolarCost`:
+    x (n, m, 3) calibrated points (any value where unseen), D (m, 3, 3) metric blocks,
+    mask (n, 2m-3) constraint weights (a point seen in r views: its first 2r-3 entries),
+    visible (n, m) bool or None (every view sees every point), loss and its scale.
+    References: paper eq. 4.4, 4.18, 5.10-5.12.
     """
 
-    def __init__(self, x, loss: str, loss_scale: float):
+    def __init__(self, x, D, mask, visible=None, loss: str = "trivial", loss_scale: float = 1.0):
         x = np.asarray(x, float)
+        if x.ndim != 3 or x.shape[2] != 3:
+            raise InputError(f"x must be (n, m, 3); got {x.shape}")
         self.n, self.m = x.shape[0], x.shape[1]
+        _check_loss(loss, loss_scale)
         self.manifold = MotionManifold(self.m)
-        if loss not in LOSSES:
-            raise InputError(f"unknown loss {loss!r} (use {', '.join(LOSSES)})")
         self.loss, self.loss_scale = loss, float(loss_scale)
-        self.lib = load_library(self.m, _cflags())
+        self.lib = load_library(self.m, cflags())
+        self.X = _points(x)
+        self.D = _c(np.asarray(D, float).reshape(self.m, 9))
+        self.mask = _c(np.asarray(mask, float).reshape(self.n, 2 * self.m - 3))
+        self.visible = visibility_array(visible, self.n, self.m)
 
-    @abstractmethod
-    def _evaluate_c(self, R, P, val, g, H, t) -> int:
-        """Call the C evaluation with these pointers (g, H may be None); its return code."""
+    @property
+    def pairs(self) -> tuple[tuple[int, int], ...]:
+        """The distinct view pairs (j, k) that some point uses, sorted."""
+        if self.visible is None:
+            return tuple(sorted(constraint_pairs(self.m)))
+        rows = {tuple(np.nonzero(r)[0].tolist()) for r in self.visible}
+        return tuple(sorted({p for v in rows if len(v) >= 2 for p in visible_pairs(v)}))
 
     def _call(self, point: Motion, derivs: bool):
         d = 6 * self.m - 7
@@ -221,15 +284,19 @@ class CCost(ABC):
         g = np.zeros(d) if derivs else None
         H = np.zeros((d, d)) if derivs else None
         t = np.zeros(self.n)
-        rc = self._evaluate_c(_ptr(R), _ptr(P), _ptr(val), _ptr(g), _ptr(H), _ptr(t))
+        rc = self.lib.nec_evaluate(self.n, _ptr(self.X), _ptr(self.D), _ptr(self.visible), _ptr(self.mask),
+                                   LOSSES[self.loss], self.loss_scale, _ptr(R), _ptr(P), _ptr(val), _ptr(g),
+                                   _ptr(H), _ptr(t))
         if rc != 0:
-            raise SolverError(f"C evaluation failed ({STATUS.get(rc, rc)})")
+            raise SolverError(f"C evaluation failed ({_error_name(rc)})")
         return float(val[0]), g, H, t
 
     def terms(self, point: Motion) -> np.ndarray:
+        """Per-point terms t_i (unweighted by the loss).  References: paper eq. 4.18."""
         return self._call(point, False)[3]
 
     def value(self, point: Motion) -> float:
+        """F_n = sum_i rho(t_i).  References: paper eq. 4.18."""
         return self._call(point, False)[0]
 
     def evaluate(self, point: Motion) -> Evaluation:
@@ -243,25 +310,6 @@ class CCost(ABC):
         return self.evaluate(point).hessian
 
 
-class CNormalizedEpipolarCost(CCost):
-    """F_n(R, P) = sum_i rho(t_i) evaluated by the compiled C kernels.
-
-    Same arguments and results as :class:`nec_casadi.backends.casadi_vm.NormalizedEpipolarCost`:
-    x (n, m, 3) calibrated points, D (m, 3, 3) metric blocks, mask (n, 2m-3).
-    References: paper eq. 4.18, 5.10-5.12.
-    """
-
-    def __init__(self, x, D, mask, loss: str = "trivial", loss_scale: float = 1.0):
-        super().__init__(x, loss, loss_scale)
-        self.X = _points(np.asarray(x, float))
-        self.D = _c(np.asarray(D, float).reshape(self.m, 9))
-        self.mask = _c(np.asarray(mask, float).reshape(self.n, 2 * self.m - 3))
-
-    def _evaluate_c(self, R, P, val, g, H, t) -> int:
-        return self.lib.nec_evaluate(self.n, _ptr(self.X), _ptr(self.D), _ptr(self.mask), LOSSES[self.loss],
-                                     self.loss_scale, R, P, val, g, H, t)
-
-
 def _motion_of(res, m: int) -> Motion:
     """The motion of a result struct: R and p are its first 12(m-1) doubles."""
     Rp = np.frombuffer(res, dtype=float, count=12 * (m - 1)).copy()
@@ -272,29 +320,30 @@ def _motion_of(res, m: int) -> Motion:
 
 
 def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, loss: str = "trivial",
-            loss_scale: float = 1.0) -> NewtonResult:
+            loss_scale: float = 1.0, visible=None) -> NewtonResult:
     """The whole Riemannian Newton iteration (nec_casadi.solvers.newton) in C.
 
-    Same arguments as ``riemannian_newton(NormalizedEpipolarCost(x, D, mask, loss, loss_scale),
+    Same arguments as ``riemannian_newton(NormalizedEpipolarCost(x, D, mask, visible, loss, loss_scale),
     initial, options)`` and the same result type.  The Python side only lays out
     the arrays (no copy when they are already contiguous float64) and wraps the
     result, a few microseconds per call.  References: paper Section 5.
     """
     x = np.asarray(x, float)
     n, m = x.shape[0], x.shape[1]
-    lib = load_library(m, _cflags())
+    lib = load_library(m, cflags())
     opt = _options(options, loss, float(loss_scale))
     res = _result_type(m)()
     nx, nd, nw = 3 * m * n, 9 * m, n * (2 * m - 3)
     D, mask = np.asarray(D, float), np.asarray(mask, float)
     if D.size != nd or mask.size != nw:
         raise InputError(f"D must be ({m}, 3, 3) and mask ({n}, {2 * m - 3}); got {D.shape} and {mask.shape}")
+    vis = visibility_array(visible, n, m)
     # one buffer for every array argument: a single pointer look-up (each costs about 1 us)
     hl = 3 * max(opt.max_iterations, 1)
     buf = np.concatenate((x.ravel(), D.ravel(), mask.ravel(), initial.rotations.ravel(),
                           initial.translations.ravel(), np.empty(hl)))
     X = buf[:nx]
-    if not np.isfinite(X).all():  # unseen observations of partial tracks: not read, zeroed
+    if not np.isfinite(X).all():  # unseen observations: not read, zeroed
         X[~np.isfinite(X)] = 0.0
     at = buf.ctypes.data
     o_d = at + 8 * nx
@@ -302,16 +351,78 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     o_r = o_w + 8 * nw
     o_p = o_r + 8 * 9 * (m - 1)
     o_h = o_p + 8 * 3 * (m - 1)
-    rc = lib.nec_newton(n, at, o_d, o_w, o_r, o_p, ctypes.byref(opt), ctypes.byref(res), o_h)
-    return newton_result(rc, res, m, buf[buf.size - hl:])
+    rc = lib.nec_newton(n, at, o_d, _ptr(vis), o_w, o_r, o_p, ctypes.byref(opt), ctypes.byref(res), o_h)
+    return _newton_result(rc, res, m, buf[buf.size - hl:])
 
 
-def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
-    """The NewtonResult of a nec_newton* call (rc, its result struct, its history buffer)."""
+def _newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
+    """The NewtonResult of a nec_newton call (rc, its result struct, its history buffer)."""
     if rc < 0:
-        raise InputError(res.message.decode() or f"C solver error {rc}")
+        raise InputError(res.message.decode() or f"C solver error ({_error_name(rc)})")
     d = 6 * m - 7
     hist = history[: 3 * res.history_length].reshape(-1, 3).tolist()
     H = np.frombuffer(res.hessian, dtype=float).reshape(d, d).copy()
     return NewtonResult(_motion_of(res, m), float(res.value), np.frombuffer(res.gradient, dtype=float).copy(), H,
-                        int(res.iterations), STATUS[int(res.status)], tuple(map(tuple, hist)))
+                        int(res.iterations), from_code(int(res.status)), tuple(map(tuple, hist)))
+
+
+@dataclass(frozen=True)
+class CSelection:
+    """The C constraint selection (nec_select_constraints): masks and which points are affected."""
+
+    mask: np.ndarray  # (n, 2m-3) of 0.0 / 1.0, layout of the cost contract
+    unobservable: tuple[int, ...]  # points seen twice or more, left out (singular Grammian)
+    reduced: tuple[int, ...]  # points using a reduced constraint set
+    unseen: tuple[int, ...]  # points seen in fewer than two views (contribute nothing)
+    degenerate_configuration: bool  # at least half the points singular: rectilinear-like motion
+    status: str = "selected"
+
+
+def select_c(x, D, motion: Motion, threshold: float = 1e-9, reduce: bool | str = True,
+             visible=None) -> CSelection:
+    """Per-point constraint masks at ``motion`` by the C selection rule (nec_select.c).
+
+    A point whose diagonally scaled Grammian (4.14) has reciprocal condition below
+    ``threshold`` (or a vanished column) is singular.  ``reduce``: True (or "each") keeps a
+    greedy independent subset of each singular point's constraints, consecutive pairs
+    first; False (or "none") leaves it out; "if_degenerate" reduces only when at least
+    half the points are singular (select_constraints' rule), else leaves them out.
+    References: paper eq. 4.14, Comment 1.
+    """
+    x = np.asarray(x, float)
+    n, m = x.shape[0], x.shape[1]
+    code = _reduce_code(reduce)
+    lib = load_library(m, cflags())
+    res = _result_type(m)()
+    vis = visibility_array(visible, n, m)
+    mask = np.zeros((n, 2 * m - 3))
+    # the arrays are named so that they outlive the call (a bare temporary's pointer would dangle)
+    X, Dc = _points(x), _c(np.asarray(D, float).reshape(m, 9))
+    R, P = _c(motion.rotations.reshape(-1)), _c(motion.stacked_translation)
+    rc = lib.nec_select_constraints(n, _ptr(X), _ptr(Dc), _ptr(vis), _ptr(R), _ptr(P), float(threshold), code,
+                                    _ptr(mask), ctypes.byref(res))
+    if rc != 0:
+        raise SolverError(f"C selection failed ({_error_name(rc)})")
+    r = np.full(n, m) if vis is None else vis.sum(axis=1)
+    kept = mask.sum(axis=1)
+    seen = r >= 2
+    unobs = np.nonzero(seen & (kept == 0))[0]
+    reduced = np.nonzero(seen & (kept > 0) & (kept < 2 * r - 3))[0]
+    return CSelection(mask, tuple(map(int, unobs)), tuple(map(int, reduced)), tuple(map(int, np.nonzero(~seen)[0])),
+                      bool(res.degenerate_configuration))
+
+
+def essential_jets_c(m: int, j: int, k: int, motion: Motion, s=None):
+    """nec_essential_jets: e (9), J (9 x 6(k-j)) and, with s, H of s^T e (for tests).
+
+    References: paper eq. 4.2, 5.14 (composed for spans k - j >= 3).
+    """
+    lib = load_library(m, cflags())
+    N = 6 * (k - j)
+    e, J, H = np.zeros(9), np.zeros(9 * N), np.zeros(N * N)
+    sv = None if s is None else _c(s)
+    R, P = _c(motion.rotations.reshape(-1)), _c(motion.stacked_translation)
+    rc = lib.nec_essential_jets(j, k, _ptr(R), _ptr(P), _ptr(sv), _ptr(e), _ptr(J), _ptr(H))
+    if rc != 0:
+        raise SolverError(f"nec_essential_jets failed ({_error_name(rc)})")
+    return e, J.reshape(N, 9).T, (None if s is None else H.reshape(N, N).T)

@@ -273,5 +273,5 @@ def _make_cost(x, D, mask, loss, loss_scale, backend):
     if backend == "c":
         from nec_casadi.backends.generated_c import CNormalizedEpipolarCost
 
-        return CNormalizedEpipolarCost(x, D, mask, loss, loss_scale)
+        return CNormalizedEpipolarCost(x, D, mask, loss=loss, loss_scale=loss_scale)
     raise InputError(f"unknown backend {backend!r} (use python or c)")

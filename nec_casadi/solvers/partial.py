@@ -106,18 +106,19 @@ def estimate_motion_partial(
     groups, unobs, reduced, degenerate_cfg = select_partial(x, D, groups, initial, grammian_threshold, reduce)
     cost_type = PartialNormalizedEpipolarCost
     if backend == "c":
-        from nec_casadi.backends.generated_c_partial import CPartialNormalizedEpipolarCost
+        from nec_casadi.backends.generated_c import CNormalizedEpipolarCost, mask_of_groups
 
-        cost_type = CPartialNormalizedEpipolarCost
+        def cost_type(x, D, groups, loss="trivial", loss_scale=1.0):  # the one C cost, with visibility
+            return CNormalizedEpipolarCost(x, D, mask_of_groups(groups, x.shape[0], m), vis, loss, loss_scale)
     cost = cost_type(x, D, groups)
     if loss != "trivial":
         if loss_scale is None:
             loss_scale = _scale(cost, initial)
         cost = cost_type(x, D, groups, loss, loss_scale)
     if backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
-        from nec_casadi.backends.generated_c_partial import solve_c_partial
+        from nec_casadi.backends.generated_c import mask_of_groups, solve_c
 
-        res = solve_c_partial(x, D, groups, initial, options, loss, cost.loss_scale)
+        res = solve_c(x, D, mask_of_groups(groups, x.shape[0], m), initial, options, loss, cost.loss_scale, vis)
     else:
         res = riemannian_newton(cost, initial, options)
     notes = [f"missing observations: {len(groups)} visibility patterns, view pairs used "
