@@ -1,8 +1,10 @@
-"""C code generation and the C backend (issue 5).
+"""C code generation and the C backend (issue 5) on complete tracks (visible = None).
 
 Compiles with gcc; compares the compiled kernels, the C cost and the C Newton
 solver with the CasADi Functions and the Python backend; bad input, valgrind,
-byte-for-byte regeneration of codegen/gen/m{2,3,4}, M = 10 end to end.
+byte-for-byte regeneration of codegen/gen/m{2,3,4}, the header's status codes
+against nec_casadi.status, M = 10 end to end.  Missing observations:
+test_codegen_visibility.py; the nec_solve reader under sanitizers: test_reader.py.
 """
 
 from __future__ import annotations
@@ -110,8 +112,10 @@ def test_c_cost_matches_casadi_cost(m, loss):
 
     rng = np.random.default_rng(10 * m + len(loss))
     x, D, mask = random_problem(m, 25, rng)
-    py = NormalizedEpipolarCost(x, D, mask, loss, 0.3)
-    cc = CNormalizedEpipolarCost(x, D, mask, loss, 0.3)
+    py = NormalizedEpipolarCost(x, D, mask, loss=loss, loss_scale=0.3)
+    cc = CNormalizedEpipolarCost(x, D, mask, loss=loss, loss_scale=0.3)
+    allseen = CNormalizedEpipolarCost(x, D, mask, np.ones((25, m), bool), loss=loss, loss_scale=0.3)
+    assert allseen.visible is None  # every view sees every point: the complete-track path
     for _ in range(3):
         pt = py.manifold.random_point(rng)
         assert_costs_agree(py, cc, pt)
@@ -172,7 +176,7 @@ def test_estimate_motion_backend_c_equals_python():
                                                  ("XX-XX-XX", 1.0, 23)])
 def test_c_constraint_selection_matches_python(motions, noise, seed):
     """Singular points left out, or reduced sets in a degenerate configuration, as select_constraints."""
-    from nec_casadi.backends.generated_c import _c, _result_type, load_library
+    from nec_casadi.backends.generated_c import select_c
 
     tr = scene(motions, points=25, noise=noise, seed=seed)
     m = tr.m
@@ -183,17 +187,15 @@ def test_c_constraint_selection_matches_python(motions, noise, seed):
         x = x.copy()
         x[:2, 0], x[:2, 1] = R.T @ p / (R.T @ p)[2], p / p[2]
     ref = select_constraints(x, essentials_of(mot), D, constraint_pairs(m))
-    lib = load_library(m)
-    mask = np.zeros((tr.n, 2 * m - 3))
-    res = _result_type(m)()
-    X, Dc = _c(x.reshape(tr.n, 3 * m)), _c(D.reshape(m, 9))
-    R, P = _c(mot.rotations.reshape(-1)), _c(mot.stacked_translation)
-    assert lib.nec_select_constraints(tr.n, X.ctypes.data, Dc.ctypes.data, R.ctypes.data, P.ctypes.data,
-                                      1e-9, mask.ctypes.data, ctypes.byref(res)) == 0
-    assert bool(res.degenerate_configuration) == ref.degenerate_configuration
-    assert res.points_left_out == len(ref.unobservable) and res.points_reduced == len(ref.reduced)
-    assert np.array_equal(mask, ref.mask)
-    assert m > 2 or res.points_left_out == 2
+    sel = select_c(x, D, mot, reduce="if_degenerate")
+    assert sel.degenerate_configuration == ref.degenerate_configuration
+    assert sel.unobservable == ref.unobservable and sel.reduced == ref.reduced and sel.unseen == ()
+    assert np.array_equal(sel.mask, ref.mask)
+    assert m > 2 or sel.unobservable == (0, 1)
+    each = select_c(x, D, mot, reduce=True)  # every singular point reduced, whatever their number
+    assert set(each.reduced) | set(each.unobservable) == set(ref.unobservable) | set(ref.reduced)
+    none = select_c(x, D, mot, reduce=False)
+    assert none.reduced == () and none.unobservable == tuple(sorted(ref.unobservable + ref.reduced))
 
 
 def test_library_is_cached(tmp_path, monkeypatch):
@@ -214,6 +216,33 @@ def test_unknown_loss_is_an_input_error():
     x, D, mask = random_problem(2, 5, np.random.default_rng(0))
     with pytest.raises(InputError):
         CNormalizedEpipolarCost(x, D, mask, loss="l1")
+
+
+def test_header_status_codes_are_nec_casadi_status():
+    """Every `#define NEC_<NAME> <code>` status of nec_solver.h is a Status with that C code, and back."""
+    import re
+
+    from nec_casadi.status import C_CODES
+
+    text = (TEMPLATES / "nec_solver.h").read_text()
+    found = {name.lower(): int(code) for name, code in re.findall(r"^#define NEC_([A-Z_]+) (\d+)\s*$", text, re.M)
+             if not name.startswith(("LOSS_", "REDUCE_", "ERR_"))}
+    assert found == {s.value: code for s, code in C_CODES.items()}
+    comment = text[: text.index("#ifndef NEC_SOLVER_H")]
+    for status, code in C_CODES.items():  # the header comment lists every status
+        assert f"{code} {status.value}" in comment
+
+
+def test_bad_reduce_rule_and_loss_scale_are_input_errors():
+    from nec_casadi.backends.generated_c import CNormalizedEpipolarCost, select_c
+    from nec_casadi.errors import InputError
+
+    x, D, mask = random_problem(2, 5, np.random.default_rng(0))
+    with pytest.raises(InputError, match="reduce"):
+        select_c(x, D, MotionManifold(2).random_point(np.random.default_rng(1)), reduce="sometimes")
+    for scale in (-1.0, float("nan"), 0.0):
+        with pytest.raises(InputError, match="scale"):
+            CNormalizedEpipolarCost(x, D, mask, loss="huber", loss_scale=scale)
 
 
 # ---------------------------------------------------------------- nec_solve
@@ -339,6 +368,9 @@ def bad_inputs(good: str):
     yield "not a rotation", "\n".join([head] + Ks + ["2 0 0 0 1 0 0 0 1 1 0 0", mot[1]] + pts)
     yield "zero translation", "\n".join([head] + Ks + [" ".join(["1", "0", "0", "0", "1", "0", "0", "0", "1"] + ["0"] * 3)] * 2 + pts)
     yield "non-integer header", "3.5 30\n" + "\n".join(body[1:])
+    yield "header 1e300 30 (UB before: cast to int unchecked)", "1e300 30\n" + "\n".join(body[1:])
+    yield "negative n", head.split()[0] + " -5\n" + "\n".join(body[1:])
+    yield "one point only", head.split()[0] + " 1\n" + "\n".join(body[1:7])
 
 
 def test_nec_solve_bad_input_fails_cleanly(built):
