@@ -35,7 +35,7 @@ from nec_casadi.objective.constraints import constraint_pairs
 from nec_casadi.objective.functions import _hat, essential_4_2, essential_5_14
 
 
-def _local_pose(tag: str):
+def local_pose(tag: str):
     """R (3x3), p (3), local coordinates z = (omega, dp) and the perturbed (R(z), p(z))."""
     R, p = ca.SX.sym(f"R{tag}", 3, 3), ca.SX.sym(f"p{tag}", 3)
     z = ca.SX.sym(f"z{tag}", 6)
@@ -45,11 +45,11 @@ def _local_pose(tag: str):
 
 def _local_essential(skip: bool):
     """Inputs, local coordinates z and vec(E_l(z)) of one constraint, by (4.2) or (5.14)."""
-    R1, p1, z1, R1z, p1z = _local_pose("1")
+    R1, p1, z1, R1z, p1z = local_pose("1")
     E1 = essential_4_2()(R1z, p1z)
     if not skip:
         return [R1, p1], z1, ca.vec(E1)
-    R2, p2, z2, R2z, p2z = _local_pose("2")
+    R2, p2, z2, R2z, p2z = local_pose("2")
     E2 = essential_4_2()(R2z, p2z)
     return [R1, p1, R2, p2], ca.vertcat(z1, z2), ca.vec(essential_5_14()(E1, R1z, E2, R2z))
 

@@ -1,9 +1,10 @@
-"""The generated C solver with missing observations (nec_partial.c, nec_casadi.backends.generated_c_partial).
+"""The generated C solver with missing observations: the visible != NULL branch of the one API
+(nec_visibility.c; nec_casadi.backends.generated_c with ``visible``).
 
-Compares the C partial F_n (value, gradient, exact Hessian), the jets of composed
+Compares the C F_n with gaps (value, gradient, exact Hessian), the jets of composed
 essential matrices of any span, the C selection and the C Newton with the Python
 side (nec_casadi.objective.visibility, nec_casadi.solvers.partial); nec_solve with '-' tokens, its bad
-input and valgrind; complete tracks through the partial API.
+input and valgrind; complete tracks given an all-True visibility.
 """
 
 from __future__ import annotations
@@ -17,10 +18,9 @@ import casadi as ca
 import numpy as np
 import pytest
 from nec_casadi.codegen.generate import read_sample_input
-from nec_casadi.codegen.kernels import _local_pose, essential_curvature, essential_jets
+from nec_casadi.codegen.kernels import local_pose, essential_curvature, essential_jets
 
 from nec_casadi.data.tracks import Tracks, noise_metric
-from nec_casadi.objective.functions import _hat
 from nec_casadi.objective.visibility import (
     PartialNormalizedEpipolarCost,
     group_by_visibility,
@@ -80,12 +80,12 @@ def _composed_reference(span: int):
     """CasADi AD of vec(E_jk(z)) for a span: e, J and the Hessian of s^T e at z = 0."""
     args, zs, R, p = [], [], None, None
     for i in range(span):
-        Ri, pi, zi, Riz, piz = _local_pose(str(i))
+        Ri, pi, zi, Riz, piz = local_pose(str(i))
         args += [Ri, pi]
         zs.append(zi)
         R, p = (Riz, piz) if R is None else (Riz @ R, Riz @ p + piz)
     z = ca.vertcat(*zs)
-    e = ca.vec(R.T @ _hat(p))
+    e = ca.vec(R.T @ ca.skew(p))
     s = ca.SX.sym("s", 9)
     zero = ca.DM.zeros(z.shape[0])
     outs = [ca.substitute(e, z, zero), ca.substitute(ca.jacobian(e, z), z, zero),
@@ -94,7 +94,7 @@ def _composed_reference(span: int):
 
 
 def test_composed_jets_match_casadi_for_every_span():
-    from nec_casadi.backends.generated_c_partial import essential_jets_c
+    from nec_casadi.backends.generated_c import essential_jets_c
 
     m = 6
     rng = np.random.default_rng(4)
@@ -118,14 +118,14 @@ def test_composed_jets_match_casadi_for_every_span():
 
 @pytest.mark.parametrize("m", [3, 4, 6])
 @pytest.mark.parametrize("loss", ["trivial", "huber", "cauchy"])
-def test_c_partial_cost_matches_python(m, loss):
-    from nec_casadi.backends.generated_c_partial import CPartialNormalizedEpipolarCost
+def test_c_cost_with_gaps_matches_python(m, loss):
+    from nec_casadi.backends.generated_c import CNormalizedEpipolarCost, mask_of_groups
 
     rng = np.random.default_rng(30 * m + len(loss))
     x, D, vis = random_partial(m, 30, rng)
     groups, dropped = group_by_visibility(vis)
     py = PartialNormalizedEpipolarCost(x, D, groups, loss, 0.3)
-    cc = CPartialNormalizedEpipolarCost(x, D, groups, loss, 0.3)
+    cc = CNormalizedEpipolarCost(x, D, mask_of_groups(groups, 30, m), vis, loss=loss, loss_scale=0.3)
     assert cc.pairs == py.pairs
     if m >= 4:  # composed E_jk of span 3 and more
         assert max(k - j for j, k in py.pairs) == m - 1 and dropped.size > 0
@@ -134,34 +134,41 @@ def test_c_partial_cost_matches_python(m, loss):
         assert_costs_agree(py, cc, pt)
 
 
-def test_complete_tracks_through_the_partial_api_equal_the_complete_api():
+def test_complete_tracks_through_the_gap_path_equal_the_complete_path():
+    """The run-time pair list (a point seen everywhere, beside one point with a gap) equals the
+    compile-time complete-track path on the complete points."""
     from nec_casadi.backends.generated_c import CNormalizedEpipolarCost, solve_c
-    from nec_casadi.backends.generated_c_partial import (
-        CPartialNormalizedEpipolarCost,
-        solve_c_partial,
-    )
 
     tr = scene("XY-YZ-ZX", points=25, seed=3)
     x, D = tr.calibrated(), noise_metric(tr.K, tr.m, "pixel")
-    groups, _ = group_by_visibility(tr.visible)
     mask = np.ones((tr.n, 2 * tr.m - 3))
+    gap = np.ones((tr.n + 1, tr.m), bool)
+    gap[-1, 1] = False  # one extra point with a gap: every other point goes through the gap path
+    xg = np.concatenate([x, x[:1]])
+    mg = np.concatenate([mask, [[1.0, 1.0, 1.0, 0.0, 0.0]]])
     pt = MotionManifold(4).random_point(np.random.default_rng(2))
-    a = CNormalizedEpipolarCost(x, D, mask, "cauchy", 5.0).evaluate(pt)
-    b = CPartialNormalizedEpipolarCost(x, D, groups, "cauchy", 5.0).evaluate(pt)
-    assert b.value == pytest.approx(a.value, rel=1e-13)
-    assert rel(a.gradient, b.gradient) < 1e-13 and rel(a.hessian, b.hessian) < 1e-13
+    a = CNormalizedEpipolarCost(x, D, mask, loss="cauchy", loss_scale=5.0)
+    b = CNormalizedEpipolarCost(xg, D, mg, gap, loss="cauchy", loss_scale=5.0)
+    assert a.visible is None and b.visible is not None
+    ea, eb = a.evaluate(pt), b.evaluate(pt)
+    t_last = eb.terms[-1]
+    assert 0.0 < t_last and rel(ea.terms, eb.terms[:-1]) < 1e-13
+    lone = CNormalizedEpipolarCost(xg[-1:], D, mg[-1:], gap[-1:], loss="cauchy", loss_scale=5.0).evaluate(pt)
+    assert eb.value == pytest.approx(ea.value + lone.value, rel=1e-13)
+    assert rel(ea.gradient + lone.gradient, eb.gradient) < 1e-12
+    assert rel(ea.hessian + lone.hessian, eb.hessian) < 1e-12
     init = partial_initialization(x, tr.visible)
-    r1, r2 = solve_c(x, D, mask, init), solve_c_partial(x, D, groups, init)
+    r1, r2 = solve_c(x, D, mask, init), solve_c(x, D, mask, init, visible=np.ones((tr.n, tr.m), bool))
     assert r1.status == r2.status and r1.iterations == r2.iterations
-    assert motion_diff(r1.motion, r2.motion) < 1e-12
+    assert motion_diff(r1.motion, r2.motion) == 0.0
 
 
 # ---------------------------------------------------------------- selection and Newton
 
 
 @pytest.mark.parametrize("motions,noise,seed", [("XY-YZ-ZX", 1.0, 5), ("XX-XX-XX", 0.0, 6)])
-def test_c_partial_selection_matches_python(motions, noise, seed):
-    from nec_casadi.backends.generated_c_partial import select_c_partial
+def test_c_selection_with_gaps_matches_python(motions, noise, seed):
+    from nec_casadi.backends.generated_c import select_c
 
     tr = scene(motions, points=30, noise=noise, seed=seed)
     tr = Tracks(hide(tr.points, 0.25, seed, long_gaps=False), tr.K, tr.truth)
@@ -169,17 +176,17 @@ def test_c_partial_selection_matches_python(motions, noise, seed):
     mot = tr.truth.normalized()
     groups, dropped = group_by_visibility(tr.visible)
     ref, unobs, reduced, degenerate = select_partial(x, D, groups, mot)
-    mask, res = select_c_partial(x, D, tr.visible, mot)
+    sel = select_c(x, D, mot, reduce=True, visible=tr.visible)
     for g in ref:
-        np.testing.assert_array_equal(mask[g.index, : g.mask.shape[1]], g.mask)
-    assert res.points_reduced == len(reduced) and res.points_left_out == len(unobs) + dropped.size
-    assert bool(res.degenerate_configuration) == degenerate
+        np.testing.assert_array_equal(sel.mask[g.index, : g.mask.shape[1]], g.mask)
+    assert sel.reduced == reduced and sel.unobservable == unobs and sel.unseen == tuple(dropped.tolist())
+    assert sel.degenerate_configuration == degenerate
     assert noise > 0 or len(reduced) > 0
 
 
 @pytest.mark.parametrize("motions,n,seed", [("XY-YZ", 30, 1), ("XY-YZ-ZX", 40, 2), ("XY-YZ-ZX-XZ-YX", 60, 3)])
-def test_c_partial_newton_matches_python_newton(motions, n, seed):
-    from nec_casadi.backends.generated_c_partial import solve_c_partial
+def test_c_newton_with_gaps_matches_python_newton(motions, n, seed):
+    from nec_casadi.backends.generated_c import mask_of_groups, solve_c
 
     tr = partial_tracks(motions, n, seed)
     x, D = tr.calibrated(), noise_metric(tr.K, tr.m, "pixel")
@@ -187,7 +194,7 @@ def test_c_partial_newton_matches_python_newton(motions, n, seed):
     groups, _ = group_by_visibility(tr.visible)
     groups = select_partial(x, D, groups, init)[0]
     py = riemannian_newton(PartialNormalizedEpipolarCost(x, D, groups), init)
-    cc = solve_c_partial(x, D, groups, init)
+    cc = solve_c(x, D, mask_of_groups(groups, n, tr.m), init, visible=tr.visible)
     assert py.converged and cc.status == py.status and cc.iterations == py.iterations
     assert motion_diff(py.motion, cc.motion) < 1e-9
     assert cc.value == pytest.approx(py.value, rel=1e-9)
