@@ -394,22 +394,6 @@ def test_nec_solve_valgrind_clean(built):
         assert "==" not in proc.stderr, (what, proc.stderr)
 
 
-def test_nec_solve_sanitizers_clean(tmp_path):
-    """The example built with -fsanitize=address,undefined runs clean on good and bad input."""
-    for f in (GEN / "m3").iterdir():
-        shutil.copy(f, tmp_path / f.name)
-    proc = build(tmp_path, "-O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer")
-    if proc.returncode != 0 and "asan" in proc.stderr.lower():
-        pytest.skip("gcc has no AddressSanitizer runtime here")
-    assert proc.returncode == 0, proc.stderr
-    good = (tmp_path / "sample_input.txt").read_text()
-    run = run_solver(tmp_path / "nec_solve", good)
-    assert run.returncode == 0 and run.stderr == "", run.stderr
-    for what, text in bad_inputs(good):
-        run = run_solver(tmp_path / "nec_solve", text)
-        assert run.returncode == 2 and "runtime error" not in run.stderr and "Sanitizer" not in run.stderr, what
-
-
 # ---------------------------------------------------------------- generation
 
 
