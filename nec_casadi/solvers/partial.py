@@ -85,7 +85,7 @@ def estimate_motion_partial(
     ``selection.mask`` is (n, number of view pairs used) over the pairs listed in
     the notes.  With complete tracks this is the standard F_n of
     :func:`nec_casadi.solvers.estimate.estimate_motion`.  ``backend="c"`` evaluates F_n and
-    runs the whole Newton iteration in the generated C (:mod:`nec_casadi.backends.generated_c_partial`);
+    runs the whole Newton iteration in the generated C (:mod:`nec_casadi.backends.generated_c`, with ``visible``);
     the selection and the initialization are the same for both backends.
     """
     if backend not in ("python", "c"):

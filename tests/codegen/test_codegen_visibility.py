@@ -18,7 +18,7 @@ import casadi as ca
 import numpy as np
 import pytest
 from nec_casadi.codegen.generate import read_sample_input
-from nec_casadi.codegen.kernels import local_pose, essential_curvature, essential_jets
+from nec_casadi.codegen.kernels import essential_curvature, essential_jets, local_pose
 
 from nec_casadi.data.tracks import Tracks, noise_metric
 from nec_casadi.objective.visibility import (
