@@ -1,5 +1,5 @@
 /*
- * nec_newton.c: the trust-region Riemannian Newton method of nec_casadi.newton,
+ * nec_newton.c: the trust-region Riemannian Newton method of nec_casadi.solvers.newton,
  * in C99.
  *
  * nec_i_newton iterates on any evaluator of (F, gradient, Hessian): the exact
@@ -58,7 +58,7 @@ const char *nec_status_name(int status)
 /* ------------------------------------------------------------------ Newton */
 
 /* Exact minimizer of g^T p + p^T H p / 2 over |p| <= radius, given H = Q diag(lam) Q^T:
- * nec_casadi.newton.trust_region_step (More-Sorensen by eigendecomposition). */
+ * nec_casadi.solvers.newton.trust_region_step (More-Sorensen by eigendecomposition). */
 static void trust_region_step(const double *g, const double *lam, const double *Q, double radius,
                               double *p)
 {

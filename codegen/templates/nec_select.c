@@ -46,7 +46,7 @@ static void column_scales(const nec_ws *ws, const nec_pattern *pt, const double 
 }
 
 /* lambda_min / lambda_max of the diagonally scaled G restricted to the constraints in w:
- * nec_casadi.constraints._masked_rcond / reciprocal_condition. */
+ * nec_casadi.objective.constraints._masked_rcond / reciprocal_condition. */
 double nec_i_masked_rcond(const double *G, int nl, const double *w, const double *ref)
 {
     int idx[L] = {0}, nk = 0, a, b;  /* = {0}: gcc -Wmaybe-uninitialized at L = 1 */

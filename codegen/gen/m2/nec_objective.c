@@ -12,7 +12,7 @@
  * kernels (nec_kernels.c, codegen/kernels.py), called once per constraint: the
  * essential matrices e, their Jacobian Je_u and the curvature H_u in natural
  * coordinates u = (omega_0, dp_0, omega_1, dp_1, ...).  Per point the loops below
- * compute, as nec_casadi.objective.normalized_epipolar_4_18_derivatives:
+ * compute, as nec_casadi.objective.functions.normalized_epipolar_4_18_derivatives:
  *   A = E.X (masked), b = A^T x, G = A^T D A + diag(1 - w), alpha = G^-1 b,
  *   t = b^T alpha, r = D A alpha,
  *   dt/dE_l = 2 alpha_l w_l (2 x_j x_k^T - r_j x_k^T - x_j r_k^T),
@@ -176,7 +176,7 @@ static void backward(const double *C, int n, double *b)
 
 /* ------------------------------------------------------------------ per point */
 
-/* rho, rho', rho'' of nec_casadi.cost.NormalizedEpipolarCost._rho. */
+/* rho, rho', rho'' of nec_casadi.backends.casadi_vm.NormalizedEpipolarCost._rho. */
 static void loss_of(int loss, double c, double t, double *rho, double *d1, double *d2)
 {
     if (loss == NEC_LOSS_HUBER) {

@@ -9,7 +9,7 @@
  *
  * The cyclic-Jacobi eigensolver nec_eigh (trust-region step, constraint
  * selection), small 3x3 and vector helpers, and the manifold
- * SO(3)^(M-1) x S^(3M-4) of nec_casadi.manifold: the Householder basis V of the
+ * SO(3)^(M-1) x S^(3M-4) of nec_casadi.solvers.manifold: the Householder basis V of the
  * sphere's tangent space (5.7), Rodrigues' formula and the geodesic (5.8)-(5.9).
  * The Cholesky factorization and triangular solves of the per-point code are in
  * nec_objective.c, where they are inlined into point_terms.
@@ -86,7 +86,7 @@ void nec_eigh(int n, const double *A, double *lam, double *Q)
 /* ------------------------------------------------------------------ manifold */
 
 /* Orthonormal V (NP x NC, row-major) with V^T P = 0 by a Householder reflection:
- * nec_casadi.manifold.sphere_basis.  References: paper eq. 5.7. */
+ * nec_casadi.solvers.manifold.sphere_basis.  References: paper eq. 5.7. */
 void nec_i_sphere_basis(const double *P, double *V)
 {
     double v[NP], nv = 0.0, s;
@@ -146,7 +146,7 @@ double nec_i_norm(const double *v, int n)
     return sqrt(s);
 }
 
-/* The geodesic (5.8)-(5.9) from (R, P) along delta: nec_casadi.manifold.MotionManifold.exp. */
+/* The geodesic (5.8)-(5.9) from (R, P) along delta: nec_casadi.solvers.manifold.MotionManifold.exp. */
 void nec_i_manifold_exp(const double *R, const double *P, const double *delta, double *Rn, double *Pn)
 {
     double V[NP * NC], X[NP], Ei[9], s, nP;

@@ -7,9 +7,9 @@
 /*
  * nec_pixels.c: the pixel entry point nec_solve.
  *
- * Checks K (as nec_casadi.tracks.check_K), the initial motion and the pixels,
+ * Checks K (as nec_casadi.data.tracks.check_K), the initial motion and the pixels,
  * converts them to x = K^-1 [u v 1] with the metric D_j = diag(K2^-1 K2^-T, 0)
- * (nec_casadi.tracks.noise_metric), then runs the constraint selection
+ * (nec_casadi.data.tracks.noise_metric), then runs the constraint selection
  * (nec_select.c) and the Newton method (nec_newton.c), for complete tracks
  * (visible NULL) and tracks with missing observations alike.  Too few points for
  * the 6M-7 unknowns (fewer constraints than unknowns, before or after the
@@ -35,7 +35,7 @@ int nec_i_fail(nec_result *out, int code, const char *msg, int view)
     return code;
 }
 
-/* K validated as nec_casadi.tracks.check_K; x = K^-1 [u v 1]; D_j = diag(K2^-1 K2^-T, 0). */
+/* K validated as nec_casadi.data.tracks.check_K; x = K^-1 [u v 1]; D_j = diag(K2^-1 K2^-T, 0). */
 int nec_i_from_pixels(int n, const double *K, const double *uv, const int *visible, const double *R0,
                       const double *p0, nec_result *out, double *x, double *D, double *Pn)
 {
