@@ -473,7 +473,7 @@ int nec_evaluate(int n, const double *x, const double *D, const int *visible, co
                  double loss_scale, const double *R, const double *P, double *value,
                  double *gradient, double *hessian, double *terms)
 {
-    if (nec_i_all_visible(n, visible))
+    if (!visible || nec_i_all_visible(n, visible))  /* NULL first: no call on the fast path */
         return evaluate_complete(n, x, D, mask, loss, loss_scale, R, P, value, gradient, hessian, terms);
     return nec_i_evaluate_visible(n, x, D, visible, mask, loss, loss_scale, R, P, value, gradient, hessian,
                                   terms);

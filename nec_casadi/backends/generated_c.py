@@ -143,7 +143,8 @@ class _Options(ctypes.Structure):
 
 
 @cache
-def _result_type(m: int):
+def result_type(m: int):
+    """The ctypes type of nec_result for ``m`` views."""
     d = 6 * m - 7
     return type(f"_Result{m}", (ctypes.Structure,), {"_fields_": [
         ("R", ctypes.c_double * 9 * (m - 1)), ("p", ctypes.c_double * 3 * (m - 1)),
@@ -160,7 +161,7 @@ def _result_type(m: int):
 def load_library(m: int, flags: tuple[str, ...] = DEFAULT_CFLAGS) -> ctypes.CDLL:
     """The compiled solver for ``m`` views, with argument types declared."""
     lib = ctypes.CDLL(str(build_library(m, flags)))
-    Res = ctypes.POINTER(_result_type(m))
+    Res = ctypes.POINTER(result_type(m))
     Opt = ctypes.POINTER(_Options)
     c_int, c_double = ctypes.c_int, ctypes.c_double
     lib.nec_evaluate.argtypes = [c_int, _vp, _vp, _vp, _vp, c_int, c_double, _vp, _vp, _vp, _vp, _vp, _vp]
@@ -230,9 +231,9 @@ def _reduce_code(reduce: bool | str) -> int:
 
 
 @lru_cache(maxsize=64)
-def _options(options: NewtonOptions | None, loss: str, loss_scale: float, threshold: float = 1e-9,
+def c_options(options: NewtonOptions | None, loss: str, loss_scale: float, threshold: float = 1e-9,
              reduce: bool | str = "if_degenerate"):
-    """The C options struct (cached: NewtonOptions is frozen; treat the struct as read-only)."""
+    """The C options struct nec_options (cached: NewtonOptions is frozen; treat the struct as read-only)."""
     o = options or NewtonOptions()
     _check_loss(loss, loss_scale)
     return _Options(o.max_iterations, o.decrement_rtol, o.decrement_atol, o.step_tol, o.initial_radius,
@@ -331,8 +332,8 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     x = np.asarray(x, float)
     n, m = x.shape[0], x.shape[1]
     lib = load_library(m, cflags())
-    opt = _options(options, loss, float(loss_scale))
-    res = _result_type(m)()
+    opt = c_options(options, loss, float(loss_scale))
+    res = result_type(m)()
     nx, nd, nw = 3 * m * n, 9 * m, n * (2 * m - 3)
     D, mask = np.asarray(D, float), np.asarray(mask, float)
     if D.size != nd or mask.size != nw:
@@ -393,7 +394,7 @@ def select_c(x, D, motion: Motion, threshold: float = 1e-9, reduce: bool | str =
     n, m = x.shape[0], x.shape[1]
     code = _reduce_code(reduce)
     lib = load_library(m, cflags())
-    res = _result_type(m)()
+    res = result_type(m)()
     vis = visibility_array(visible, n, m)
     mask = np.zeros((n, 2 * m - 3))
     # the arrays are named so that they outlive the call (a bare temporary's pointer would dangle)
