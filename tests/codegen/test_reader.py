@@ -55,6 +55,16 @@ def good_input() -> str:
     return (GEN / f"m{M}" / "sample_input.txt").read_text()
 
 
+def gap_input() -> str:
+    """The sample with every third point unseen in view 2 ('- -'): the visible != NULL path."""
+    body = body_lines(good_input())
+    pts = body[2 * M:]
+    for i in range(0, len(pts), 3):
+        tok = pts[i].split()
+        pts[i] = " ".join(tok[:2] + ["-", "-"] + tok[4:])
+    return "\n".join(body[: 2 * M] + pts) + "\n"
+
+
 def body_lines(text: str) -> list[str]:
     return [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
 
@@ -113,11 +123,14 @@ def hostile_inputs(good: str):
     yield "three points", "\n".join(["3 3"] + body[1:2 * M] + pts[:3]) + "\n", "too few points"
     yield "one view seen per point", "\n".join([f"3 {n}"] + body[1:2 * M] + [
         " ".join(p.split()[:2] + ["-"] * 4) for p in pts]) + "\n", "no point is seen in two"
+    yield "each point in two views, 5 < 11 constraints", "\n".join(["3 5"] + body[1:2 * M] + [
+        " ".join(p.split()[:4] + ["-", "-"]) for p in pts[:5]]) + "\n", "too few points"
     yield "a very long line", good.replace(pts[0], pts[0] + " 1" * 100000, 1), "expected 6 numbers"
     yield "only comments", "# nothing\n\n# at all\n", "unexpected end of input"
     yield "CRLF line ends", good.replace("\n", "\r\n"), None
     yield "commas and comments", good.replace(pts[1], "# a comment\n" + pts[1], 1).replace(" ", ", "), None
     yield "the sample", good, None
+    yield "the sample with gaps", gap_input(), None
     assert head.split() == ["3", str(n)]
 
 
@@ -164,12 +177,13 @@ def mutate(text: str, rng: np.random.Generator) -> str:
 
 
 def test_reader_fuzz(asan_solver):
-    """300 seeded mutations of the sample input: a valid result or one error line, never a crash."""
+    """300 seeded mutations of the sample input, half of them with gaps ('- -'): a valid result
+    or one error line, never a crash or a sanitizer report."""
     rng = np.random.default_rng(2026)
-    good = good_input()
+    bases = [good_input(), gap_input()]
     outcomes = {"ok": 0, "error": 0}
     for case in range(300):
-        text = mutate(good, rng)
+        text = mutate(bases[case % 2], rng)
         proc = subprocess.run([str(asan_solver)], input=text.encode("latin-1"), capture_output=True, timeout=60)
         proc = subprocess.CompletedProcess(proc.args, proc.returncode, proc.stdout.decode("latin-1"),
                                            proc.stderr.decode("latin-1"))
