@@ -47,8 +47,6 @@ from nec_casadi.status import from_code
 
 # NEC_LOSS_* of nec_solver.h
 LOSSES = {"trivial": 0, "huber": 1, "cauchy": 2}
-# NEC_REDUCE_* of nec_solver.h: what the selection does with a point whose Grammian is singular
-REDUCE_RULES = {"none": 0, "each": 1, "if_degenerate": 2}
 # C error codes (NEC_ERR_*, negative)
 ERRORS = {-1: "input_error", -2: "calibration_error", -3: "memory_error"}
 # The cached library is built on the machine that runs it, so it targets that CPU
@@ -223,16 +221,16 @@ def _check_loss(loss: str, loss_scale: float) -> None:
         raise InputError(f"the loss scale must be a finite number > 0 (got {loss_scale!r})")
 
 
-def _reduce_code(reduce: bool | str) -> int:
-    rule = {True: "each", False: "none"}.get(reduce, reduce) if isinstance(reduce, bool) else reduce
-    if rule not in REDUCE_RULES:
-        raise InputError(f"unknown reduce rule {reduce!r} (use True, False or {', '.join(REDUCE_RULES)})")
-    return REDUCE_RULES[rule]
+def _reduce_code(reduce: bool) -> int:
+    """NEC_REDUCE_EACH (1) for True, NEC_REDUCE_NONE (0) for False."""
+    if not isinstance(reduce, (bool, np.bool_)):
+        raise InputError(f"reduce must be True or False (got {reduce!r})")
+    return int(reduce)
 
 
 @lru_cache(maxsize=64)
 def c_options(options: NewtonOptions | None, loss: str, loss_scale: float, threshold: float = 1e-9,
-             reduce: bool | str = "if_degenerate"):
+             reduce: bool = True):
     """The C options struct nec_options (cached: NewtonOptions is frozen; treat the struct as read-only)."""
     o = options or NewtonOptions()
     _check_loss(loss, loss_scale)
@@ -379,15 +377,13 @@ class CSelection:
     status: str = "selected"
 
 
-def select_c(x, D, motion: Motion, threshold: float = 1e-9, reduce: bool | str = True,
+def select_c(x, D, motion: Motion, threshold: float = 1e-9, reduce: bool = True,
              visible=None) -> CSelection:
-    """Per-point constraint masks at ``motion`` by the C selection rule (nec_select.c).
+    """Per-point constraint masks at ``motion`` by the C selection (nec_select.c), the one rule.
 
     A point whose diagonally scaled Grammian (4.14) has reciprocal condition below
-    ``threshold`` (or a vanished column) is singular.  ``reduce``: True (or "each") keeps a
-    greedy independent subset of each singular point's constraints, consecutive pairs
-    first; False (or "none") leaves it out; "if_degenerate" reduces only when at least
-    half the points are singular (select_constraints' rule), else leaves them out.
+    ``threshold`` (or a vanished column) is singular; with ``reduce`` it keeps a greedy
+    independent subset of its constraints, consecutive pairs first, else it is left out.
     References: paper eq. 4.14, Comment 1.
     """
     x = np.asarray(x, float)

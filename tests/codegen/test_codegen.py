@@ -175,7 +175,7 @@ def test_estimate_motion_backend_c_equals_python():
 @pytest.mark.parametrize("motions,noise,seed", [("ZY", 1.0, 20), ("XY-YZ", 1.0, 21), ("XX-XX", 0.0, 22),
                                                  ("XX-XX-XX", 1.0, 23)])
 def test_c_constraint_selection_matches_python(motions, noise, seed):
-    """Singular points left out, or reduced sets in a degenerate configuration, as select_constraints."""
+    """Singular points reduced (or left out when nothing can be kept), as select_constraints."""
     from nec_casadi.backends.generated_c import select_c
 
     tr = scene(motions, points=25, noise=noise, seed=seed)
@@ -187,13 +187,12 @@ def test_c_constraint_selection_matches_python(motions, noise, seed):
         x = x.copy()
         x[:2, 0], x[:2, 1] = R.T @ p / (R.T @ p)[2], p / p[2]
     ref = select_constraints(x, essentials_of(mot), D, constraint_pairs(m))
-    sel = select_c(x, D, mot, reduce="if_degenerate")
+    sel = select_c(x, D, mot)
     assert sel.degenerate_configuration == ref.degenerate_configuration
     assert sel.unobservable == ref.unobservable and sel.reduced == ref.reduced and sel.unseen == ()
     assert np.array_equal(sel.mask, ref.mask)
     assert m > 2 or sel.unobservable == (0, 1)
-    each = select_c(x, D, mot, reduce=True)  # every singular point reduced, whatever their number
-    assert set(each.reduced) | set(each.unobservable) == set(ref.unobservable) | set(ref.reduced)
+    assert noise > 0 or len(sel.reduced) == tr.n  # noise-free rectilinear: every point reduced
     none = select_c(x, D, mot, reduce=False)
     assert none.reduced == () and none.unobservable == tuple(sorted(ref.unobservable + ref.reduced))
 
@@ -239,7 +238,7 @@ def test_bad_reduce_rule_and_loss_scale_are_input_errors():
 
     x, D, mask = random_problem(2, 5, np.random.default_rng(0))
     with pytest.raises(InputError, match="reduce"):
-        select_c(x, D, MotionManifold(2).random_point(np.random.default_rng(1)), reduce="sometimes")
+        select_c(x, D, MotionManifold(2).random_point(np.random.default_rng(1)), reduce="each")
     for scale in (-1.0, float("nan"), 0.0):
         with pytest.raises(InputError, match="scale"):
             CNormalizedEpipolarCost(x, D, mask, loss="huber", loss_scale=scale)

@@ -176,7 +176,7 @@ def test_c_selection_with_gaps_matches_python(motions, noise, seed):
     mot = tr.truth.normalized()
     groups, dropped = group_by_visibility(tr.visible)
     ref, unobs, reduced, degenerate = select_partial(x, D, groups, mot)
-    sel = select_c(x, D, mot, reduce=True, visible=tr.visible)
+    sel = select_c(x, D, mot, visible=tr.visible)
     for g in ref:
         np.testing.assert_array_equal(sel.mask[g.index, : g.mask.shape[1]], g.mask)
     assert sel.reduced == reduced and sel.unobservable == unobs and sel.unseen == tuple(dropped.tolist())

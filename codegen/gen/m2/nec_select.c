@@ -6,17 +6,17 @@
  */
 /*
  * nec_select.c: the per-point constraint selection (Comment 1), one rule for
- * complete tracks and tracks with missing observations.
+ * complete tracks and tracks with missing observations (the rule of
+ * nec_casadi.objective.constraints).
  *
  * Each point's Grammian G (4.14) over its constraints (the 2M-3 of (4.4), or the
  * 2r-3 of its visible sub-sequence) is diagonally scaled; a point is singular when
  * the reciprocal condition is below the threshold or a column vanishes against its
- * reference size (a point at an epipole).  A singular point is then, by `reduce`:
- * left out (NEC_REDUCE_NONE); given the constraints a greedy pass (consecutive pairs
- * first, then next-but-one) can add while G stays well conditioned (NEC_REDUCE_EACH);
- * or reduced so only when at least half of the points are singular, a degenerate
- * (rectilinear-like) configuration, else left out (NEC_REDUCE_IF_DEGENERATE, the rule
- * of nec_casadi.objective.constraints.select_constraints).
+ * reference size (a point at an epipole).  With reduce (NEC_REDUCE_EACH) a singular
+ * point keeps the constraints a greedy pass (consecutive pairs first, then
+ * next-but-one) can add while G stays well conditioned; without, or when none can
+ * be kept, it is left out.  degenerate_configuration: at least half of the points
+ * are singular (rectilinear-like motion).
  *
  * References: paper eq. 4.4, 4.8, 4.14, Comment 1.
  */
@@ -169,7 +169,7 @@ int nec_select_constraints(int n, const double *x, const double *D, const int *v
         pattern_of(&pa, i, &pt);
         if (pt.nl == 0) { out->points_left_out++; continue; }
         if (!singular[i]) { out->points_used++; continue; }
-        if (reduce == NEC_REDUCE_EACH || (reduce == NEC_REDUCE_IF_DEGENERATE && degenerate)) {
+        if (reduce) {
             point_system(&pa, &pt, x + (size_t)3 * M * i, D, G, ref);
             if (greedy_subset(G, ref, pt.nl, threshold, mi) > 0) {
                 out->points_reduced++;

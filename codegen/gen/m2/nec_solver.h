@@ -66,9 +66,8 @@ extern "C" {
 #define NEC_LOSS_CAUCHY 2
 
 /* What nec_select_constraints does with a point whose Grammian is singular. */
-#define NEC_REDUCE_NONE 0          /* leave it out */
-#define NEC_REDUCE_EACH 1          /* keep a greedy independent subset of its constraints */
-#define NEC_REDUCE_IF_DEGENERATE 2 /* the subset when at least half the points are singular, else out */
+#define NEC_REDUCE_NONE 0 /* leave it out */
+#define NEC_REDUCE_EACH 1 /* keep a greedy independent subset of its constraints (the default) */
 
 /* Stopping rules and trust-region parameters (defaults of nec_casadi.solvers.newton.NewtonOptions). */
 typedef struct {
@@ -86,7 +85,7 @@ typedef struct {
     int stall_window;       /* 20: iterations over which progress is judged */
     double stall_rtol;      /* 1e-2: stalled when F fell by less than this fraction in the window */
     double stall_radius;    /* 0.1: ... while the trust region stayed below this radius */
-    int reduce;             /* NEC_REDUCE_IF_DEGENERATE: the selection rule of nec_solve */
+    int reduce;             /* NEC_REDUCE_EACH: what nec_solve's selection does with a singular point */
 } nec_options;
 
 typedef struct {
@@ -115,7 +114,8 @@ const char *nec_status_name(int status);
  * The whole pipeline from pixels: calibrated points x = K^-1 [u v 1], pixel
  * noise metric D_j = diag(K2^-1 K2^-T, 0) (nec_casadi.data.tracks.noise_metric
  * "pixel"), per-point constraint masks chosen at the initial motion by
- * nec_select_constraints with opt->reduce, then Riemannian Newton.
+ * nec_select_constraints with opt->reduce (default: reduce each singular point), then
+ * Riemannian Newton.
  * K: NEC_M * 9, uv: n * 2 * NEC_M, visible: NULL or n * NEC_M, R0: (NEC_M-1) * 9,
  * p0: (NEC_M-1) * 3.  uv entries of unseen views are not read (may be NaN); seen
  * ones must be finite.  Points seen in fewer than 2 views are counted in
@@ -153,10 +153,11 @@ int nec_evaluate(int n, const double *x, const double *D, const int *visible, co
 int nec_newton(int n, const double *x, const double *D, const int *visible, const double *mask,
                const double *R0, const double *p0, const nec_options *opt, nec_result *out, double *history);
 
-/* Per-point masks at a motion (the rule of nec_select.c): a point whose Grammian over its
- * constraints has reciprocal condition (diagonally scaled) below threshold, or a vanished
- * column, is singular; reduce (NEC_REDUCE_*) says whether it is left out or keeps a greedy
- * independent subset (consecutive pairs first, then next-but-one).  out->points_left_out
+/* Per-point masks at a motion, one rule for every track (nec_casadi.objective.constraints): a
+ * point whose Grammian over its constraints has reciprocal condition (diagonally scaled) below
+ * threshold, or a vanished column, is singular; it keeps a greedy independent subset of its
+ * constraints (consecutive pairs first, then next-but-one) when reduce is NEC_REDUCE_EACH, and
+ * is left out when reduce is NEC_REDUCE_NONE (or when no constraint can be kept).  out->points_left_out
  * counts those left out and the points seen in fewer than 2 views; degenerate_configuration
  * is set when at least half the points with r >= 2 are singular.  Returns 0 or NEC_ERR_MEMORY. */
 int nec_select_constraints(int n, const double *x, const double *D, const int *visible, const double *R,

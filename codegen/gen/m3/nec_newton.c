@@ -42,7 +42,7 @@ void nec_default_options(nec_options *opt)
     opt->stall_window = 20;
     opt->stall_rtol = 1e-2;
     opt->stall_radius = 0.1;
-    opt->reduce = NEC_REDUCE_IF_DEGENERATE;
+    opt->reduce = NEC_REDUCE_EACH;
 }
 
 const char *nec_status_name(int status)
