@@ -21,15 +21,11 @@ from nec_casadi.codegen.generate import read_sample_input
 from nec_casadi.codegen.kernels import essential_curvature, essential_jets, local_pose
 
 from nec_casadi.data.tracks import Tracks, noise_metric
-from nec_casadi.objective.visibility import (
-    PartialNormalizedEpipolarCost,
-    group_by_visibility,
-    select_partial,
-)
+from nec_casadi.objective.visibility import visible_pairs
 from nec_casadi.solvers.estimate import estimate_motion
 from nec_casadi.solvers.manifold import MotionManifold
 from nec_casadi.solvers.newton import riemannian_newton
-from nec_casadi.solvers.partial import partial_initialization
+from tests.codegen.reference import initial_with_gaps, python_cost, python_select
 from tests.codegen.test_codegen import (
     assert_costs_agree,
     build,
@@ -119,16 +115,19 @@ def test_composed_jets_match_casadi_for_every_span():
 @pytest.mark.parametrize("m", [3, 4, 6])
 @pytest.mark.parametrize("loss", ["trivial", "huber", "cauchy"])
 def test_c_cost_with_gaps_matches_python(m, loss):
-    from nec_casadi.backends.generated_c import CNormalizedEpipolarCost, mask_of_groups
+    from nec_casadi.backends.generated_c import CNormalizedEpipolarCost
 
     rng = np.random.default_rng(30 * m + len(loss))
     x, D, vis = random_partial(m, 30, rng)
-    groups, dropped = group_by_visibility(vis)
-    py = PartialNormalizedEpipolarCost(x, D, groups, loss, 0.3)
-    cc = CNormalizedEpipolarCost(x, D, mask_of_groups(groups, 30, m), vis, loss=loss, loss_scale=0.3)
-    assert cc.pairs == py.pairs
-    if m >= 4:  # composed E_jk of span 3 and more
-        assert max(k - j for j, k in py.pairs) == m - 1 and dropped.size > 0
+    r = vis.sum(axis=1)
+    mask = (rng.random((30, 2 * m - 3)) > 0.15).astype(float)  # some constraints off, as a selection leaves
+    mask[np.arange(2 * m - 3)[None, :] >= (2 * r - 3)[:, None]] = 0.0  # the contract: 0 beyond 2r-3
+    py = python_cost(x, D, mask, vis, loss, 0.3)
+    cc = CNormalizedEpipolarCost(x, D, mask, vis, loss=loss, loss_scale=0.3)
+    rows = {tuple(np.nonzero(v)[0]) for v in vis if v.sum() >= 2}
+    assert cc.pairs == tuple(sorted({p for v in rows for p in visible_pairs(v)}))
+    if m >= 4:  # composed E_jk of span 3 and more, and points seen fewer than twice
+        assert max(k - j for j, k in cc.pairs) == m - 1 and np.any(r < 2)
     for _ in range(2):
         pt = py.manifold.random_point(rng)
         assert_costs_agree(py, cc, pt)
@@ -157,7 +156,7 @@ def test_complete_tracks_through_the_gap_path_equal_the_complete_path():
     assert eb.value == pytest.approx(ea.value + lone.value, rel=1e-13)
     assert rel(ea.gradient + lone.gradient, eb.gradient) < 1e-12
     assert rel(ea.hessian + lone.hessian, eb.hessian) < 1e-12
-    init = partial_initialization(x, tr.visible)
+    init = initial_with_gaps(x, tr.visible)
     r1, r2 = solve_c(x, D, mask, init), solve_c(x, D, mask, init, visible=np.ones((tr.n, tr.m), bool))
     assert r1.status == r2.status and r1.iterations == r2.iterations
     assert motion_diff(r1.motion, r2.motion) == 0.0
@@ -174,27 +173,24 @@ def test_c_selection_with_gaps_matches_python(motions, noise, seed):
     tr = Tracks(hide(tr.points, 0.25, seed, long_gaps=False), tr.K, tr.truth)
     x, D = tr.calibrated(), noise_metric(tr.K, tr.m, "pixel")
     mot = tr.truth.normalized()
-    groups, dropped = group_by_visibility(tr.visible)
-    ref, unobs, reduced, degenerate = select_partial(x, D, groups, mot)
+    mask, unobs, reduced, unseen, degenerate = python_select(x, D, mot, tr.visible)
     sel = select_c(x, D, mot, visible=tr.visible)
-    for g in ref:
-        np.testing.assert_array_equal(sel.mask[g.index, : g.mask.shape[1]], g.mask)
-    assert sel.reduced == reduced and sel.unobservable == unobs and sel.unseen == tuple(dropped.tolist())
+    np.testing.assert_array_equal(sel.mask, mask)
+    assert sel.reduced == reduced and sel.unobservable == unobs and sel.unseen == unseen
     assert sel.degenerate_configuration == degenerate
     assert noise > 0 or len(reduced) > 0
 
 
 @pytest.mark.parametrize("motions,n,seed", [("XY-YZ", 30, 1), ("XY-YZ-ZX", 40, 2), ("XY-YZ-ZX-XZ-YX", 60, 3)])
 def test_c_newton_with_gaps_matches_python_newton(motions, n, seed):
-    from nec_casadi.backends.generated_c import mask_of_groups, solve_c
+    from nec_casadi.backends.generated_c import solve_c
 
     tr = partial_tracks(motions, n, seed)
     x, D = tr.calibrated(), noise_metric(tr.K, tr.m, "pixel")
-    init = partial_initialization(x, tr.visible)
-    groups, _ = group_by_visibility(tr.visible)
-    groups = select_partial(x, D, groups, init)[0]
-    py = riemannian_newton(PartialNormalizedEpipolarCost(x, D, groups), init)
-    cc = solve_c(x, D, mask_of_groups(groups, n, tr.m), init, visible=tr.visible)
+    init = initial_with_gaps(x, tr.visible)
+    mask = python_select(x, D, init, tr.visible)[0]
+    py = riemannian_newton(python_cost(x, D, mask, tr.visible), init)
+    cc = solve_c(x, D, mask, init, visible=tr.visible)
     assert py.converged and cc.status == py.status and cc.iterations == py.iterations
     assert motion_diff(py.motion, cc.motion) < 1e-9
     assert cc.value == pytest.approx(py.value, rel=1e-9)
@@ -265,7 +261,7 @@ def test_nec_solve_with_missing_observations_matches_nec_solve_python(built5, tm
     tr = partial_tracks("XY-YZ-ZX-XZ", 60, 11)
     pts = _points_with_lonely(tr)
     x = Tracks(pts, tr.K).calibrated()
-    init = partial_initialization(x, np.all(np.isfinite(pts), axis=2))
+    init = initial_with_gaps(x, np.all(np.isfinite(pts), axis=2))
     proc = run_solver(built5 / "nec_solve", partial_input(tr.K, init, pts))
     assert proc.returncode == 0, proc.stderr
     status, it, F, mot = parse_output(proc.stdout, 5)
