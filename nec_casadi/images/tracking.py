@@ -1,9 +1,11 @@
 """Feature tracking through m images, the pipeline of Section 7.1.1-7.1.5.
 
-Per image: Harris corners (7.1.1), undistorted when the calibration has a
-distortion model.  Per consecutive pair: correlation matching (7.1.2), LMedS
-epipolar geometry (7.1.3), re-matching within rho px of the epipolar lines
-(7.1.4).  Tracks are chains of pair matches through all frames; a chain that
+Per image: features (the paper's Harris corners (7.1.1), or SIFT / ORB
+keypoints: :mod:`nec_casadi.images.descriptors`), undistorted when the
+calibration has a distortion model.  Per consecutive pair: matching (the
+paper's correlation (7.1.2), or descriptors with the ratio test and a mutual
+check), LMedS epipolar geometry (7.1.3), re-matching by the same matcher within
+rho px of the epipolar lines (7.1.4).  Tracks are chains of pair matches through all frames; a chain that
 agrees with each consecutive pair can still be slid along an epipolar line in
 the next-but-one view, so each (j, j+2) pair of the chained tracks gets its own
 LMedS fit and the tracks outside its inliers are rejected.  The mean distance
@@ -26,8 +28,15 @@ import numpy as np
 
 from nec_casadi.data.tracks import Tracks
 from nec_casadi.errors import InputError
-from nec_casadi.images.features import HarrisOptions, harris_corners, read_gray
-from nec_casadi.images.matching import Matches, MatchOptions, correlation_matches, descriptors
+from nec_casadi.images.descriptors import (
+    DEFAULT_FEATURES,
+    DescriptorOptions,
+    Features,
+    Matcher,
+    make_matcher,
+)
+from nec_casadi.images.features import HarrisOptions, read_gray
+from nec_casadi.images.matching import Matches, MatchOptions
 from nec_casadi.images.robust_epipolar import (
     MAX_SIGMA,
     EpipolarFit,
@@ -46,12 +55,17 @@ class TrackOptions:
     seed: int = 0
     hypotheses: str = "linear"  # LMedS hypotheses (robust_epipolar.lmeds_epipolar)
     max_sigma: float = MAX_SIGMA  # px: a pair whose LMedS fit is noisier is unreliable
+    features: str = DEFAULT_FEATURES  # harris (the paper's correlation), sift or orb
+    descriptor: DescriptorOptions = field(default_factory=DescriptorOptions)
+
+    def matcher(self) -> Matcher:
+        return make_matcher(self.features, self.harris, self.match, self.descriptor)
 
 
 @dataclass(frozen=True)
 class TrackingResult:
     tracks: Tracks
-    corners: tuple[np.ndarray, ...]  # undistorted corner positions per image
+    corners: tuple[np.ndarray, ...]  # undistorted feature positions per image
     pair_matches: tuple[Matches, ...]  # final matches per consecutive pair
     summary: dict
     status: str
@@ -77,21 +91,28 @@ def load_images(paths) -> list[np.ndarray]:
     return imgs
 
 
-def _pair(j, imgs_desc, raw, und, K, opt, names):
-    """Correlation matches, LMedS, epipolar re-matching for images j, j+1."""
+def _front_end(opt: TrackOptions) -> str:
+    """How the matches of ``opt`` are made, for messages."""
+    if opt.features == "harris":
+        w = 2 * opt.match.window + 1
+        return f"{w}x{w} correlation"
+    return f"{opt.features.upper()} matching"
+
+
+def _pair(j, feats: list[Features], und, K, opt: TrackOptions, matcher: Matcher, names):
+    """Initial matches, LMedS, epipolar re-matching for images j, j+1."""
     k = j + 1
     pair = f"{names[j]} and {names[k]}"
-    d1, d2 = imgs_desc[j], imgs_desc[k]
-    m0 = correlation_matches(d1, raw[j], d2, raw[k], opt.match)
+    m0 = matcher.match(feats[j], feats[k])
     fit = lmeds_epipolar(und[j][m0.i1], und[k][m0.i2], K[j], K[k], opt.subsets, opt.seed + j, pair,
                          hypotheses=opt.hypotheses)
     if not fit.sigma <= opt.max_sigma:
         raise InputError(
             f"unreliable epipolar geometry between {pair}: the LMedS fit has a robust noise level of "
-            f"{fit.sigma:.1f} px (limit {opt.max_sigma:g} px, --max-sigma) with {len(m0)} correlation "
+            f"{fit.sigma:.1f} px (limit {opt.max_sigma:g} px, --max-sigma) with {len(m0)} initial "
             f"matches, so most of them are wrong (the views are probably too far apart for "
-            f"{2 * opt.match.window + 1}x{2 * opt.match.window + 1} correlation); use views closer "
-            f"together, e.g. track through intermediate images and choose views with --keep")
+            f"{_front_end(opt)}); use views closer together, e.g. track through intermediate images "
+            f"and choose views with --keep" + ("" if opt.features != "harris" else ", or --features sift"))
     h1 = np.c_[und[j], np.ones(len(und[j]))]
     h2 = np.c_[und[k], np.ones(len(und[k]))]
     l2 = h1 @ fit.F.T  # epipolar lines in image k of every corner of j
@@ -100,7 +121,7 @@ def _pair(j, imgs_desc, raw, und, K, opt, names):
     dist2 = num / np.hypot(l2[:, 0], l2[:, 1])[:, None]
     dist1 = num / np.hypot(l1[:, 0], l1[:, 1])[None, :]
     band = (dist2 <= opt.rho) & (dist1 <= opt.rho)
-    m1 = correlation_matches(d1, raw[j], d2, raw[k], opt.match, admissible=band)
+    m1 = matcher.match(feats[j], feats[k], admissible=band)
     if len(m1) < 8:
         raise InputError(f"too few matches near the epipolar lines between {pair}: {len(m1)}")
     return m0, fit, m1
@@ -127,10 +148,11 @@ def track_images(paths, K, dist=None, opt: TrackOptions = TrackOptions(), keep_v
         raise InputError(f"K must be 3x3 or one 3x3 per image ({m})")
     names = [p.name for p in paths]
     imgs = load_images(paths)
-    raw = [harris_corners(im, opt.harris, str(p)) for im, p in zip(imgs, paths)]
+    matcher = opt.matcher()
+    feats = [matcher.detect(im, str(p)) for im, p in zip(imgs, paths)]
+    raw = [f.points for f in feats]
     und = [undistort(c, K[j], dist) for j, c in enumerate(raw)]
-    desc = [descriptors(im, c, opt.match.window) for im, c in zip(imgs, raw)]
-    pairs = [_pair(j, desc, raw, und, K, opt, names) for j in range(m - 1)]
+    pairs = [_pair(j, feats, und, K, opt, matcher, names) for j in range(m - 1)]
     need = m if min_views is None else int(min_views)
     if not 2 <= need <= m:
         raise InputError(f"--min-views must be between 2 and {m}")
@@ -159,8 +181,9 @@ def track_images(paths, K, dist=None, opt: TrackOptions = TrackOptions(), keep_v
     summary = {
         "images": names,
         "image_size": [int(imgs[0].shape[1]), int(imgs[0].shape[0])],
+        "features": opt.features,
         "corners": [int(len(c)) for c in raw],
-        "correlation_matches": [len(p[0]) for p in pairs],
+        "initial_matches": [len(p[0]) for p in pairs],
         "lmeds_inliers": [int(p[1].inliers.sum()) for p in pairs],
         "matches": [len(p[2]) for p in pairs],
         "lmeds_sigma_px": [round(float(p[1].sigma), 3) for p in pairs],
