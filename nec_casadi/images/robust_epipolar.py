@@ -39,7 +39,7 @@ import numpy as np
 from nec_casadi.errors import InputError
 
 MIN_MATCHES = 12
-HYPOTHESES = ("linear", "essential")
+HYPOTHESES = ("linear", "essential", "five_point")
 MAX_SIGMA = 3.0  # px: a fit with a larger robust noise level is reported as unreliable
 
 
@@ -86,6 +86,31 @@ def _batched_eight_point(a: np.ndarray, b: np.ndarray, T1: np.ndarray, T2: np.nd
     return project_essential(E) if project else E
 
 
+def five_point_hypotheses(x1: np.ndarray, x2: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Every essential matrix (H, 3, 3) of the minimal 5-point problems of the subsets ``idx`` (S, 5).
+
+    OpenCV's 5-point solver (Nister) through ``cv2.findEssentialMat``, which returns
+    all (up to 10) solutions of a minimal sample stacked; a subset it cannot solve
+    (collinear or repeated points) contributes nothing.  Unlike the 8-point
+    solution, the calibrated 5-point problem is not degenerate when the points lie
+    on a plane.
+    """
+    import cv2
+
+    out = []
+    for s in idx:
+        try:
+            E, _ = cv2.findEssentialMat(x1[s, :2] / x1[s, 2:], x2[s, :2] / x2[s, 2:], np.eye(3),
+                                        method=cv2.RANSAC, prob=0.999, threshold=1e-3)
+        except cv2.error:
+            continue
+        if E is not None and E.shape[0] % 3 == 0 and E.shape[1] == 3:
+            out.append(E.reshape(-1, 3, 3))
+    if not out:
+        return np.zeros((1, 3, 3))
+    return np.concatenate(out)
+
+
 def project_essential(E: np.ndarray) -> np.ndarray:
     """Nearest essential matrix (Frobenius) of unit singular values, for (..., 3, 3)."""
     U, _, Vt = np.linalg.svd(E)
@@ -104,7 +129,8 @@ def lmeds_epipolar(u1, u2, K1, K2, subsets: int = 1000, seed: int = 0, name: str
 
     ``hypotheses``: "linear" scores the 8-point solutions as they are and
     projects the winner to an essential matrix; "essential" projects every
-    hypothesis before scoring (see the module notes).
+    hypothesis before scoring; "five_point" scores every solution of the
+    minimal 5-point problem of each subset (see the module notes).
     """
     n = len(u1)
     if n < MIN_MATCHES:
@@ -116,8 +142,11 @@ def lmeds_epipolar(u1, u2, K1, K2, subsets: int = 1000, seed: int = 0, name: str
     T1, T2 = _normalizer(x1), _normalizer(x2)
     a, b = x1 @ T1.T, x2 @ T2.T
     rng = np.random.default_rng(seed)
-    idx = np.argsort(rng.random((subsets, n)), axis=1)[:, :8]
-    E = _batched_eight_point(a[idx], b[idx], T1, T2, project=hypotheses == "essential")
+    if hypotheses == "five_point":
+        E = five_point_hypotheses(x1, x2, np.argsort(rng.random((subsets, n)), axis=1)[:, :5])
+    else:
+        idx = np.argsort(rng.random((subsets, n)), axis=1)[:, :8]
+        E = _batched_eight_point(a[idx], b[idx], T1, T2, project=hypotheses == "essential")
     F = np.linalg.inv(K2).T @ E @ np.linalg.inv(K1)
     d2, d1 = epipolar_distances(F, u1, u2)
     med = np.median(d2**2 + d1**2, axis=1)

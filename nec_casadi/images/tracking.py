@@ -53,13 +53,26 @@ class TrackOptions:
     rho: float = 2.0  # re-matching band around the epipolar lines (px), 7.1.4
     skip_check: bool = True  # reject tracks by the (j, j+2) epipolar fit
     seed: int = 0
-    hypotheses: str = "linear"  # LMedS hypotheses (robust_epipolar.lmeds_epipolar)
+    hypotheses: str | None = None  # LMedS hypotheses (robust_epipolar); None: the front end's default
     max_sigma: float = MAX_SIGMA  # px: a pair whose LMedS fit is noisier is unreliable
     features: str = DEFAULT_FEATURES  # harris (the paper's correlation), sift or orb
     descriptor: DescriptorOptions = field(default_factory=DescriptorOptions)
 
     def matcher(self) -> Matcher:
         return make_matcher(self.features, self.harris, self.match, self.descriptor)
+
+    def lmeds_hypotheses(self) -> str:
+        """The LMedS hypotheses: as given, else "linear" for harris and "five_point" for descriptors.
+
+        Descriptor matches concentrate on the dominant plane of a scene (house 0-2:
+        67% of the SIFT matches on one homography, 41% of the correlation matches);
+        8-point hypotheses of coplanar subsets then fit the plane and can win the
+        LMedS with a wrong geometry, while the calibrated 5-point problem is not
+        degenerate on a plane (docs/real_images.md, "Feature front ends").
+        """
+        if self.hypotheses is not None:
+            return self.hypotheses
+        return "linear" if self.features == "harris" else "five_point"
 
 
 @dataclass(frozen=True)
@@ -105,7 +118,7 @@ def _pair(j, feats: list[Features], und, K, opt: TrackOptions, matcher: Matcher,
     pair = f"{names[j]} and {names[k]}"
     m0 = matcher.match(feats[j], feats[k])
     fit = lmeds_epipolar(und[j][m0.i1], und[k][m0.i2], K[j], K[k], opt.subsets, opt.seed + j, pair,
-                         hypotheses=opt.hypotheses)
+                         hypotheses=opt.lmeds_hypotheses())
     if not fit.sigma <= opt.max_sigma:
         raise InputError(
             f"unreliable epipolar geometry between {pair}: the LMedS fit has a robust noise level of "
@@ -167,7 +180,7 @@ def track_images(paths, K, dist=None, opt: TrackOptions = TrackOptions(), keep_v
                 continue
             u1, u2 = und[j][chain[both, j]], und[j + 2][chain[both, j + 2]]
             fit = lmeds_epipolar(u1, u2, K[j], K[j + 2], opt.subsets, opt.seed + 100 + j,
-                                 f"{names[j]} and {names[j + 2]}", hypotheses=opt.hypotheses)
+                                 f"{names[j]} and {names[j + 2]}", hypotheses=opt.lmeds_hypotheses())
             rejected[np.nonzero(both)[0][~fit.inliers]] = True
     keep = chain[~rejected]
     pts = np.full((keep.shape[0], m, 2), np.nan)
@@ -182,6 +195,7 @@ def track_images(paths, K, dist=None, opt: TrackOptions = TrackOptions(), keep_v
         "images": names,
         "image_size": [int(imgs[0].shape[1]), int(imgs[0].shape[0])],
         "features": opt.features,
+        "lmeds_hypotheses": opt.lmeds_hypotheses(),
         "corners": [int(len(c)) for c in raw],
         "initial_matches": [len(p[0]) for p in pairs],
         "lmeds_inliers": [int(p[1].inliers.sum()) for p in pairs],

@@ -1,5 +1,9 @@
 """``nec track IMAGES... (--calib FILE | --K fx,fy,cx,cy) --out tracks.json``: Section 7.1 tracking.
 
+``--features harris|sift|orb`` chooses the front end (the paper's Harris +
+correlation, or OpenCV descriptors with the ratio test and a mutual check);
+``--calib`` reads the JSON of ``nec calibrate`` or OpenCV's YAML / XML.
+
 References: paper Section 7.1.1-7.1.5.
 """
 
@@ -12,7 +16,9 @@ import numpy as np
 
 from nec_casadi.data.tracks import Tracks, write_json_atomic
 from nec_casadi.errors import InputError
-from nec_casadi.images.calibration import load_calibration, parse_K
+from nec_casadi.images.calibration import parse_K
+from nec_casadi.images.calibration_files import load_camera
+from nec_casadi.images.descriptors import DEFAULT_FEATURES, FEATURES, DescriptorOptions
 from nec_casadi.images.features import HarrisOptions
 from nec_casadi.images.matching import MatchOptions
 from nec_casadi.images.robust_epipolar import HYPOTHESES, MAX_SIGMA
@@ -23,7 +29,9 @@ def add_tracking_arguments(p: argparse.ArgumentParser) -> None:
     """Options shared by ``nec track`` and ``nec run``."""
     p.add_argument("images", nargs="+", help="images of one sequence, in order (same size)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--calib", help="calibration JSON (nec calibrate): K (one, or one per image) and dist")
+    g.add_argument("--calib", help="calibration file: the JSON of nec calibrate (K, one or one per image, "
+                   "and dist) or OpenCV's YAML/XML (*.yml, *.yaml, *.xml: camera_matrix, "
+                   "distortion_coefficients)")
     g.add_argument("--K", help="fx,fy,cx,cy (no distortion)")
     p.add_argument("--truth", help="ground truth: a Middlebury _par.txt, a VGG 3D folder, or a motion "
                    "JSON; also gives K when --calib/--K are absent")
@@ -32,15 +40,25 @@ def add_tracking_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--min-views", type=int, default=None,
                    help="keep tracks seen in at least this many consecutive images (null elsewhere; "
                    "default: only tracks through all images)")
+    p.add_argument("--features", choices=FEATURES, default=DEFAULT_FEATURES,
+                   help=f"feature front end: harris (the paper's Harris corners + 15x15 correlation), sift or "
+                   f"orb (OpenCV descriptors, ratio test, mutual check) (default {DEFAULT_FEATURES})")
+    p.add_argument("--ratio", type=float, default=DescriptorOptions.ratio,
+                   help=f"sift/orb: Lowe's ratio test, best distance below this times the second best "
+                   f"(default {DescriptorOptions.ratio:g})")
+    p.add_argument("--max-features", type=int, default=DescriptorOptions.max_features,
+                   help=f"sift/orb: keypoints per image (default {DescriptorOptions.max_features})")
     p.add_argument("--harris-k", type=float, default=0.04, help="Harris k of (7.1) (default 0.04)")
     p.add_argument("--window", type=int, default=7, help="correlation half-window w (default 7: 15x15)")
     p.add_argument("--search", type=int, default=100, help="search half-size s (default 100: 201x201)")
     p.add_argument("--threshold", type=float, default=0.8, help="correlation threshold (default 0.8)")
     p.add_argument("--subsets", type=int, default=1000, help="LMedS random subsets S (default 1000)")
     p.add_argument("--rho", type=float, default=2.0, help="epipolar re-matching band (px, default 2)")
-    p.add_argument("--lmeds-hypotheses", default="linear",
-                   help="LMedS scores the linear 8-point solution of each subset ('linear', default) or "
-                   "its projection to an essential matrix ('essential', the earlier behaviour)")
+    p.add_argument("--lmeds-hypotheses", default=None,
+                   help="LMedS scores the linear 8-point solution of each subset ('linear'), its projection "
+                   "to an essential matrix ('essential', the earlier behaviour) or every solution of the "
+                   "minimal 5-point problem ('five_point') (default: linear for harris, five_point for "
+                   "sift and orb)")
     p.add_argument("--max-sigma", type=float, default=MAX_SIGMA,
                    help=f"reject a pair whose LMedS fit has a robust noise level above this (px, default "
                    f"{MAX_SIGMA:g}; 'inf' disables the check)")
@@ -76,7 +94,7 @@ def tracking_inputs(args):
         _, K_truth = truth_for_images(args.truth, args.images) if not args.calib and not args.K else (None, None)
     dist = None
     if args.calib:
-        K, dist = load_calibration(args.calib)
+        K, dist = load_camera(args.calib)
     elif args.K:
         K = parse_K(args.K)
     elif K_truth is not None:
@@ -92,14 +110,18 @@ def tracking_inputs(args):
 def options(args) -> TrackOptions:
     if args.window < 1 or args.search < 1 or args.subsets < 1 or args.rho <= 0:
         raise InputError("--window, --search, --subsets must be >= 1 and --rho > 0")
-    if args.lmeds_hypotheses not in HYPOTHESES:
+    if args.lmeds_hypotheses is not None and args.lmeds_hypotheses not in HYPOTHESES:
         raise InputError(f"--lmeds-hypotheses must be one of {', '.join(HYPOTHESES)}, got {args.lmeds_hypotheses!r}")
     if not args.max_sigma > 0:
         raise InputError(f"--max-sigma must be > 0 (px), got {args.max_sigma:g}")
+    if not 0 < args.ratio <= 1 or args.max_features < 8:
+        raise InputError(f"--ratio must be in (0, 1] and --max-features >= 8, got {args.ratio:g} and "
+                         f"{args.max_features}")
     return TrackOptions(HarrisOptions(k=args.harris_k, border=args.window + 1),
                         MatchOptions(args.window, args.search, args.threshold),
                         args.subsets, args.rho, not args.no_skip_check, args.seed,
-                        args.lmeds_hypotheses, args.max_sigma)
+                        args.lmeds_hypotheses, args.max_sigma, args.features,
+                        DescriptorOptions(args.ratio, args.max_features))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -113,8 +135,8 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(res.summary))
     else:
         s = res.summary
-        print(f"corners per image: {s['corners']}")
-        print(f"matches per pair: correlation {s['correlation_matches']}, LMedS inliers "
+        print(f"{s['features']} features per image: {s['corners']}")
+        print(f"matches per pair: initial {s['initial_matches']}, LMedS inliers "
               f"{s['lmeds_inliers']}, epipolar re-matching {s['matches']}")
         print(f"tracks: {s['chained_tracks']} chained, {s['rejected_next_but_one']} rejected by the "
               f"(j, j+2) check, {s['tracks']} kept -> {args.out}")
