@@ -35,7 +35,7 @@ from nec_casadi.images.features import HarrisOptions, harris_corners
 from nec_casadi.images.matching import Matches, MatchOptions, correlation_matches, descriptors
 
 FEATURES = ("harris", "sift", "orb")
-DEFAULT_FEATURES = "harris"  # chosen by the measurement in docs/real_images.md ("Feature front ends")
+DEFAULT_FEATURES = "harris"  # by measurement: docs/real_images.md, "Feature front ends"
 
 
 @dataclass(frozen=True)

@@ -81,14 +81,14 @@ def pair_row(name, paths, src, features: str) -> str:
             f"{e['rotation_deg'][0]:.3f} | {e['translation_deg'][0]:.2f} |")
 
 
-def pairs_table() -> list[str]:
-    out = ["### Feature front ends on pairs matched directly", "",
-           "| pair (GT rotation) | features | initial matches (correct) | LMedS sigma px | final matches "
-           "(correct) | rotation error deg | translation error deg |", "|---|---|---|---|---|---|---|"]
+def pairs_table():
+    """Rows of the pairs table (yielded as they are measured)."""
+    yield from ["### Feature front ends on pairs matched directly", "",
+                "| pair (GT rotation) | features | initial matches (correct) | LMedS sigma px | final matches "
+                "(correct) | rotation error deg | translation error deg |", "|---|---|---|---|---|---|---|"]
     for name, paths, src in PAIRS:
         for features in FEATURES:
-            out.append(pair_row(name, paths, src, features))
-    return out
+            yield pair_row(name, paths, src, features)
 
 
 SEQUENCES = [(_house(0, 1, 2), None, None), (_house(0, 2, 4, 6), None, None),
@@ -113,14 +113,14 @@ def sequence_row(name, paths, src, keep, min_views, features: str) -> str:
             f"{max(e['translation_deg']):.2f} |")
 
 
-def sequences_table() -> list[str]:
-    out = ["### Feature front ends on sequences (views matched directly)", "",
-           "| sequence | features | tracks kept | status | rotation error per pair (deg) "
-           "| max translation error (deg) |", "|---|---|---|---|---|---|"]
+def sequences_table():
+    """Rows of the sequences table (yielded as they are measured)."""
+    yield from ["### Feature front ends on sequences (views matched directly)", "",
+                "| sequence | features | tracks kept | status | rotation error per pair (deg) "
+                "| max translation error (deg) |", "|---|---|---|---|---|---|"]
     for (name, paths, src), keep, mv in SEQUENCES:
         for features in FEATURES:
-            out.append(sequence_row(name, paths, src, keep, mv, features))
-    return out
+            yield sequence_row(name, paths, src, keep, mv, features)
 
 
 PARTS = {"pairs": pairs_table, "sequences": sequences_table}
@@ -134,7 +134,9 @@ def main(argv=None) -> int:
         print(f"shared data not found at {data_dir()} (set NEC_DATA_DIR)", file=sys.stderr)
         return 2
     for name in args.only or list(PARTS):
-        print("\n".join(PARTS[name]()) + "\n", flush=True)
+        for line in PARTS[name]():
+            print(line, flush=True)
+        print()
     return 0
 
 

@@ -1,5 +1,9 @@
 """Evaluations on the shared real data (docs/real_images.md quotes this output).
 
+The tables from the images use the paper's Harris + correlation front end
+(``features="harris"``); the other front ends are compared by
+:mod:`nec_casadi.studies.feature_front_ends`.
+
     python -m nec_casadi.studies.real_images            # everything (a few minutes)
     python -m nec_casadi.studies.real_images --only gt  # one part: gt, matching, images, temple, calib, time
 
@@ -23,7 +27,7 @@ import numpy as np
 from nec_casadi.data.datasets import data_dir, truth_for_images, vgg_image_paths, vgg_model_house
 from nec_casadi.data.tracks import Tracks
 from nec_casadi.errors import NecError
-from nec_casadi.images.tracking import track_images
+from nec_casadi.images.tracking import TrackOptions, track_images
 from nec_casadi.pipeline import GRAMMIAN_THRESHOLD, solve
 from nec_casadi.solvers.partial import estimate_motion_partial
 
@@ -62,7 +66,7 @@ def _tracked(paths, truth_src, keep=None, min_views=None):
     mot, _ = truth_for_images(truth_src, sel)
     _, K = truth_for_images(truth_src, paths)
     t0 = time.perf_counter()
-    res = track_images(paths, K, keep_views=keep, min_views=min_views)
+    res = track_images(paths, K, opt=TrackOptions(features="harris"), keep_views=keep, min_views=min_views)
     tr = Tracks(res.tracks.points, res.tracks.K, mot)
     est, kept = solve(tr)
     return res, est, kept, time.perf_counter() - t0
@@ -134,8 +138,6 @@ def matching_table() -> list[str]:
     from nec_casadi.images.features import harris_corners, read_gray
     from nec_casadi.images.matching import correlation_matches, descriptors
     from nec_casadi.images.robust_epipolar import lmeds_epipolar, pixel_F
-    from nec_casadi.images.tracking import TrackOptions, track_images
-
     house, temple = data_dir() / "vgg_model_house", data_dir() / "middlebury_templeRing"
     pairs = [(f"house {j}-{k}", vgg_image_paths(house, (j, k)), house / "3D") for j, k in
              [(0, 1), (0, 2), (2, 4), (4, 6), (0, 3)]]
@@ -157,7 +159,8 @@ def matching_table() -> list[str]:
         for rule in ("essential", "linear"):
             fit = lmeds_epipolar(c[0][m0.i1], c[1][m0.i2], K[0], K[1], hypotheses=rule)
             try:
-                res = track_images(paths, K, opt=TrackOptions(hypotheses=rule, max_sigma=np.inf))
+                res = track_images(paths, K, opt=TrackOptions(features="harris", hypotheses=rule,
+                                                              max_sigma=np.inf))
                 mt = res.pair_matches[0]
                 ok1 = _correct(F, res.corners[0][mt.i1], res.corners[1][mt.i2])
                 rem = f"{len(mt)} ({100 * ok1.mean():.0f}%)"

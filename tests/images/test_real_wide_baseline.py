@@ -38,8 +38,8 @@ def test_linear_lmeds_hypotheses_raise_the_correct_match_fraction_on_a_wide_pair
 
     paths = vgg_image_paths(HOUSE, (0, 2))  # about 20 deg apart, 38% of the correlation matches wrong
     mot, K = truth_for_images(HOUSE / "3D", paths)
-    old = track_images(paths, K, opt=TrackOptions(hypotheses="essential", max_sigma=np.inf))
-    new = track_images(paths, K)
+    old = track_images(paths, K, opt=TrackOptions(features="harris", hypotheses="essential", max_sigma=np.inf))
+    new = track_images(paths, K, opt=TrackOptions(features="harris"))
     f_old, n_old = _correct_fraction(old, mot, K)
     f_new, n_new = _correct_fraction(new, mot, K)
     # measured: essential 0.92 of 99 matches, linear 1.00 of 185
@@ -50,12 +50,12 @@ def test_linear_lmeds_hypotheses_raise_the_correct_match_fraction_on_a_wide_pair
 
 def test_house_views_0_2_4_6_matched_directly_give_the_motion():
     from nec_casadi.data.tracks import Tracks
-    from nec_casadi.images.tracking import track_images
+    from nec_casadi.images.tracking import TrackOptions, track_images
     from nec_casadi.pipeline import solve
 
     paths = vgg_image_paths(HOUSE, (0, 2, 4, 6))
     mot, K = truth_for_images(HOUSE / "3D", paths)
-    res = track_images(paths, K)
+    res = track_images(paths, K, opt=TrackOptions(features="harris"))
     est, kept = solve(Tracks(res.tracks.points, res.tracks.K, mot))
     assert est.converged, est.status
     # measured: 0.09 0.25 0.30 deg (before: 22 19 22 deg from 12 tracks)
@@ -67,7 +67,8 @@ def test_nec_track_reports_a_pair_too_wide_for_correlation(tmp_path):
     imgs = [str(TEMPLE / f"templeR{v:04d}.png") for v in (4, 7)]  # 61 deg apart: 15% correct matches
     out = tmp_path / "t.json"
     r = subprocess.run([sys.executable, "-m", "nec_casadi", "track", *imgs, "--truth",
-                        str(TEMPLE / "templeR_par.txt"), "--out", str(out)], capture_output=True, text=True)
+                        str(TEMPLE / "templeR_par.txt"), "--out", str(out), "--features", "harris"],
+                       capture_output=True, text=True)
     assert r.returncode == 2, r.stderr
     err = r.stderr.strip()
     assert len(err.splitlines()) == 1 and "Traceback" not in err
