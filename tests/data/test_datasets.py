@@ -134,7 +134,7 @@ def test_nec_track_writes_a_tracks_file_that_nec_solve_reads(tmp_path):
                         "--out", str(out), "--json"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
-    for key in ["corners", "correlation_matches", "lmeds_inliers", "matches", "tracks",
+    for key in ["corners", "initial_matches", "lmeds_inliers", "matches", "tracks",
                 "mean_epipolar_distance_px"]:
         assert key in summary
     tr = load_tracks(out)
