@@ -177,7 +177,7 @@ def test_nec_track_reads_an_opencv_calibration_and_reports_bad_ones(tmp_path):
     assert len(r.stderr.strip().splitlines()) == 1 and not out.exists()
     r = track("cam.yml", "--features", "sift", "--ratio", "0")
     assert r.returncode == 2 and "--ratio must be in (0, 1]" in r.stderr and not out.exists()
-    r = track("cam.yml", "--features", "sift")
+    r = track("cam.yml", "--features", "harris")
     # a warped plane: LMedS may fit it or call it unreliable, but the YAML camera is what is used
     assert r.returncode in (0, 2) and "Traceback" not in r.stderr, r.stderr
     if r.returncode == 0:
