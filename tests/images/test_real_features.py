@@ -71,7 +71,7 @@ def test_sift_tracks_the_wide_house_pair_that_correlation_cannot_match():
     R, p = mot.pair(0, 1)
     mt = res.pair_matches[0]
     frac = correct_fraction(pixel_F(hat(p) @ R, K[0], K[1]), res.corners[0][mt.i1], res.corners[1][mt.i2])
-    # measured: 206 final matches, 95% within 2 px of the GT epipolar lines; 0.30 deg rotation error
+    # measured: 207 final matches, 100% within 2 px of the GT epipolar lines; 0.40 deg rotation error
     assert len(mt) > 120 and frac > 0.9
     assert est.converged and est.errors["rotation_deg"][0] < 1.0
 
