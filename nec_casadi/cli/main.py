@@ -25,7 +25,7 @@ COMMANDS = {
     "codegen": "generate C code (kernels and a standalone Riemannian Newton solver)",
     "reproduce": "reproduce the paper's Figures 6.2-6.4",
     "calibrate": "Zhang calibration from chessboard images",
-    "track": "Harris corners, correlation matching, LMedS and tracking (Section 7.1)",
+    "track": "features (Harris + correlation, SIFT or ORB), LMedS and tracking (Section 7.1)",
     "run": "images -> tracks -> motion -> structure, with tables and figures",
     "bench": "benchmarks against OpenCV, PoseLib and pycolmap",
 }

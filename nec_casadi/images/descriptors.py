@@ -90,6 +90,10 @@ class DescriptorMatcher:
     name: str = "sift"
     options: DescriptorOptions = field(default_factory=DescriptorOptions)
 
+    def __post_init__(self) -> None:
+        if self.name not in ("sift", "orb"):
+            raise InputError(f"descriptor features must be sift or orb, got {self.name!r}")
+
     def detect(self, img: np.ndarray, name: str = "image") -> Features:
         img8 = np.clip(np.rint(img), 0, 255).astype(np.uint8)
         n = self.options.max_features
