@@ -2,7 +2,9 @@
 
 Each subcommand lives in ``nec_casadi.cli.commands.<name>`` and provides
 ``add_arguments(parser)`` and ``run(args) -> int``.  Errors derived from
-:class:`nec_casadi.errors.NecError` become one line on stderr and exit status 2.
+:class:`nec_casadi.errors.NecError` become one line on stderr and exit status 2;
+Ctrl-C is one line and exit status 130 (outputs are written atomically, so no
+partial file is left: nec_casadi.report.output).
 """
 
 from __future__ import annotations
@@ -51,6 +53,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def one_line(exc: BaseException) -> str:
+    """The message of an error on one line (newlines folded), never empty."""
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
     from nec_casadi.errors import NecError
 
@@ -62,7 +70,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args._run(args) or 0)
     except NecError as exc:
-        print(f"nec {args.command}: error: {exc}", file=sys.stderr)
+        print(f"nec {args.command}: error: {one_line(exc)}", file=sys.stderr)
+        return 2
+    except RecursionError:
+        print(f"nec {args.command}: error: input nested too deep", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print(f"nec {args.command}: error: out of memory (input too large for this machine)", file=sys.stderr)
         return 2
     except BrokenPipeError:
         sys.stderr.close()  # output closed early (e.g. piped into head): not an error

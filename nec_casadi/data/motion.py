@@ -83,8 +83,34 @@ class Motion:
         return {"rotations": self.rotations.tolist(), "translations": self.translations.tolist()}
 
     @staticmethod
-    def from_json(obj: dict) -> Motion:
-        try:
-            return Motion(np.array(obj["rotations"], float), np.array(obj["translations"], float))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise InputError(f"malformed motion object: {exc}") from None
+    def from_json(obj, source: str = "motion") -> Motion:
+        """A motion given by the user (truth, --init): JSON numbers, rotations checked as rotations."""
+        from nec_casadi.data.tracks import numbers
+
+        if not isinstance(obj, dict) or "rotations" not in obj or "translations" not in obj:
+            raise InputError(f"{source}: expected an object with 'rotations' and 'translations'")
+        R = numbers(obj["rotations"], (-1, 3, 3), f"{source}: rotations")
+        p = numbers(obj["translations"], (-1, 3), f"{source}: translations")
+        if R.shape[0] != p.shape[0]:
+            raise InputError(f"{source}: {R.shape[0]} rotations but {p.shape[0]} translations")
+        check_rotations(R, source)
+        return Motion(R, p)
+
+
+ROTATION_TOL = 1e-6
+
+
+def check_rotations(R: np.ndarray, source: str = "motion") -> None:
+    """Each R_i orthogonal within ROTATION_TOL (max |R^T R - I|) with determinant +1.
+
+    References: paper Section 2 (R in SO(3)).
+    """
+    R = np.asarray(R, dtype=float).reshape(-1, 3, 3)
+    for i, Ri in enumerate(R):
+        err = float(np.max(np.abs(Ri.T @ Ri - np.eye(3))))
+        if not err <= ROTATION_TOL:
+            raise InputError(f"{source}: rotation {i + 1} is not a rotation (|R^T R - I| = {err:.2g}, "
+                             f"tolerance {ROTATION_TOL:g})")
+        det = float(np.linalg.det(Ri))
+        if det < 0:
+            raise InputError(f"{source}: rotation {i + 1} has determinant {det:.3g} (a reflection, not a rotation)")

@@ -70,16 +70,32 @@ def scene_motion(spec: SceneSpec) -> Motion:
     return Motion(np.array(Rs), np.array(ps))
 
 
+MAX_POINTS = 10**7
+
+
+def check_spec(spec: SceneSpec) -> None:
+    """Every number of a scene finite and in range (an :class:`InputError` otherwise)."""
+    if not 1 <= spec.points <= MAX_POINTS:
+        raise InputError(f"a scene needs between 1 and {MAX_POINTS:g} points (got {spec.points})")
+    checks = [("noise std (--noise-px)", spec.noise_px, 0.0, 1e4),
+              ("T/R ratio (--tr-ratio)", spec.tr_ratio, 0.0, 1e6),
+              ("rotation angle (--rotation-deg)", spec.rotation_deg, -360.0, 360.0),
+              ("field of view", spec.fov_deg, 1e-3, 179.0)]
+    checks += [("relative scale (--scales)", v, 1e-6, 1e6) for v in (spec.scales or ())]
+    for name, v, lo, hi in checks:
+        if not (np.isfinite(v) and lo <= v <= hi):
+            raise InputError(f"{name} must be a finite number in [{lo:g}, {hi:g}] (got {v:g})")
+    if not (0 < spec.depth[0] < spec.depth[1] < 1e8):
+        raise InputError(f"depth range must satisfy 0 < near < far < 1e8 (got {spec.depth})")
+
+
 def simulate(spec: SceneSpec) -> Tracks:
     """Tracks (pixels, with K and truth) of a seeded random scene.
 
     Points are drawn in camera 1's pyramid and kept only when they are in front
     of every camera (depth > 1 u.f.l.) and inside every image.
     """
-    if spec.points < 1:
-        raise InputError("a scene needs at least one point")
-    if spec.noise_px < 0:
-        raise InputError("noise std must be non-negative")
+    check_spec(spec)
     rng = np.random.default_rng(spec.seed)
     motion = scene_motion(spec)
     m = motion.views

@@ -20,14 +20,41 @@ import numpy as np
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import CalibrationError, InputError
 
+MAX_ABS = 1e8  # |coordinate|, |K entry|, |calibrated coordinate|: products of three stay far from overflow
+K_TOL = 1e-9
+
 
 @dataclass(frozen=True)
 class Tracks:
-    """n tracks through m views; ``points`` is (n, m, 2) with NaN where unseen."""
+    """n tracks through m views; ``points`` is (n, m, 2) with NaN where unseen.
+
+    ``K`` is one 3x3 matrix (the same camera in every view) or (m, 3, 3); it is stored
+    as (m, 3, 3).  The constructor validates everything (:class:`InputError`): shapes,
+    finite coordinates below ``MAX_ABS`` (NaN only as a whole unseen pair), each K of
+    the form (2.7), calibrated coordinates below ``MAX_ABS``, a truth with m views.
+    """
 
     points: np.ndarray
     K: np.ndarray | None = None  # (m, 3, 3) or None for calibrated input
     truth: Motion | None = None
+
+    def __post_init__(self):
+        pts = check_points(self.points)
+        object.__setattr__(self, "points", pts)
+        m = pts.shape[1]
+        if self.K is not None:
+            object.__setattr__(self, "K", check_K_views(self.K, m))
+        if self.truth is not None:
+            if not isinstance(self.truth, Motion):
+                raise InputError("truth must be a Motion")
+            if self.truth.views != m:
+                raise InputError(f"truth has {self.truth.views - 1} motions, expected {m - 1}")
+        x = self.calibrated()
+        big = np.abs(x[..., :2]) > MAX_ABS
+        if np.any(big):
+            i, j = (int(v) for v in np.argwhere(big)[0][:2])
+            raise InputError(f"track {i} view {j}: calibrated coordinate above {MAX_ABS:g} (a focal length "
+                             "too small for the coordinates, or a point at 90 deg from the optical axis)")
 
     @property
     def n(self) -> int:
@@ -44,6 +71,8 @@ class Tracks:
     def complete(self) -> Tracks:
         """Only the tracks seen in every view."""
         keep = np.all(self.visible, axis=1)
+        if not np.any(keep):
+            raise InputError("no track is seen in every view")
         return Tracks(self.points[keep], self.K, self.truth)
 
     def calibrated(self) -> np.ndarray:
@@ -72,29 +101,99 @@ class Tracks:
         write_json_atomic(path, self.to_json())
 
 
+def check_points(points) -> np.ndarray:
+    """(n, m, 2) float coordinates, finite below MAX_ABS, NaN only as a whole unseen [u, v]."""
+    try:
+        pts = np.asarray(points, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError("points must be an (n, m, 2) array of numbers") from None
+    if pts.ndim != 3 or pts.shape[2] != 2 or pts.shape[0] < 1 or pts.shape[1] < 2:
+        raise InputError(f"points must be (n >= 1, m >= 2, 2), got shape {pts.shape}")
+    nan = np.isnan(pts)
+    half = nan[..., 0] != nan[..., 1]
+    bad = half | np.any(np.isinf(pts) | (np.abs(np.where(nan, 0.0, pts)) > MAX_ABS), axis=2)
+    if np.any(bad):
+        i, j = (int(v) for v in np.argwhere(bad)[0])
+        what = "one NaN coordinate (unseen is both NaN)" if half[i, j] else f"an infinite coordinate or one above {MAX_ABS:g}"
+        raise InputError(f"track {i} view {j} has {what}")
+    return pts
+
+
+def check_K_views(K, m: int) -> np.ndarray:
+    """One 3x3 K (the same in every view) or m of them -> (m, 3, 3), each checked by :func:`check_K`."""
+    try:
+        Kf = np.asarray(K, dtype=float)
+    except (TypeError, ValueError):
+        raise CalibrationError("K must be a 3x3 matrix or a list of m 3x3 matrices of numbers") from None
+    if Kf.shape == (3, 3):
+        Kf = np.repeat(Kf[None], m, axis=0)
+    if Kf.shape != (m, 3, 3):
+        raise CalibrationError(f"K must be 3x3 or {m} matrices of 3x3 (got shape {Kf.shape})")
+    return np.array([check_K(Kf[j], f"K of view {j}" if m > 1 else "K") for j in range(m)])
+
+
 def write_json_atomic(path: str | Path, obj) -> None:
-    """Write JSON so that a failure never leaves a truncated file behind."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1) + "\n")
-    tmp.replace(path)
+    """Write standard JSON so that a failure never leaves a truncated file behind."""
+    from nec_casadi.report.output import write_json_atomic as write
+
+    write(path, obj)
 
 
 def check_K(K: np.ndarray, what: str = "K") -> np.ndarray:
-    """Validate a 3x3 camera matrix of the form (2.7)."""
+    """Validate a 3x3 camera matrix of the form (2.7): [[fx, s, cx], [0, fy, cy], [0, 0, 1]].
+
+    Finite entries below MAX_ABS, upper triangular, last row [0, 0, 1], fx > 0, fy > 0,
+    and not numerically singular.  References: paper eq. 2.7.
+    """
     K = np.asarray(K, dtype=float)
     if K.shape != (3, 3) or not np.all(np.isfinite(K)):
         raise CalibrationError(f"{what} must be a finite 3x3 matrix")
-    if abs(K[2, 2]) < 1e-12 or abs(np.linalg.det(K)) < 1e-12 * max(1.0, abs(K[0, 0] * K[1, 1])):
-        raise CalibrationError(f"{what} is singular")
-    K = K / K[2, 2]
-    if abs(K[1, 0]) > 1e-9 or abs(K[2, 0]) > 1e-9 or abs(K[2, 1]) > 1e-9:
+    if np.max(np.abs(K)) > MAX_ABS:
+        raise CalibrationError(f"{what} has an entry above {MAX_ABS:g} in absolute value")
+    if abs(K[1, 0]) > K_TOL or abs(K[2, 0]) > K_TOL or abs(K[2, 1]) > K_TOL:
         raise CalibrationError(f"{what} is not upper triangular (expected [[fx,s,cx],[0,fy,cy],[0,0,1]])")
+    if abs(K[2, 2] - 1.0) > K_TOL:
+        raise CalibrationError(f"{what} must have last row [0, 0, 1] (got K[2][2] = {K[2, 2]:g})")
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise CalibrationError(f"{what} needs positive focal lengths (got fx = {K[0, 0]:g}, fy = {K[1, 1]:g})")
+    if K[0, 0] * K[1, 1] < 1e-12 * max(1.0, float(np.max(np.abs(K[:2, 2])))) ** 2:
+        raise CalibrationError(f"{what} is singular (focal lengths {K[0, 0]:g}, {K[1, 1]:g})")
+    K = K.copy()
+    K[1, 0] = K[2, 0] = K[2, 1] = 0.0
+    K[2, 2] = 1.0
     return K
 
 
+def _number(v, where: str) -> float:
+    """A JSON number (int or float, not a bool or a string), finite and below MAX_ABS."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise InputError(f"{where} is not a number (got {type(v).__name__} {str(v)[:20]!r})")
+    f = float(v) if abs(v) < 1e300 or isinstance(v, float) else math.inf
+    if not math.isfinite(f):
+        raise InputError(f"{where} is NaN or infinite")
+    if abs(f) > MAX_ABS:
+        raise InputError(f"{where} is {f:.3g}, above {MAX_ABS:g} in absolute value")
+    return f
+
+
+def numbers(obj, shape: tuple[int, ...], where: str) -> np.ndarray:
+    """A nested list of JSON numbers of the given shape (-1: any length >= 1) as a float array."""
+    def walk(o, dims, path):
+        if not dims:
+            return _number(o, f"{where}{path}")
+        if not isinstance(o, list):
+            raise InputError(f"{where}{path} is not a list")
+        if dims[0] >= 0 and len(o) != dims[0]:
+            raise InputError(f"{where}{path} has {len(o)} entries, expected {dims[0]}")
+        if len(o) == 0:
+            raise InputError(f"{where}{path} is empty")
+        return [walk(v, dims[1:], f"{path}[{k}]") for k, v in enumerate(o)]
+
+    return np.array(walk(obj, list(shape), ""), dtype=float)
+
+
 def tracks_from_json(obj, source: str = "tracks") -> Tracks:
-    """Parse and validate the tracks JSON object."""
+    """Parse and validate the tracks JSON object (numbers must be JSON numbers)."""
     if not isinstance(obj, dict) or "tracks" not in obj:
         raise InputError(f"{source}: expected an object with a 'tracks' list")
     raw = obj["tracks"]
@@ -116,35 +215,45 @@ def tracks_from_json(obj, source: str = "tracks") -> Tracks:
                 continue
             if not (isinstance(p, list) and len(p) == 2):
                 raise InputError(f"{source}: track {i} view {j} is not a [u, v] pair or null")
-            try:
-                u, v = float(p[0]), float(p[1])
-            except (TypeError, ValueError):
-                raise InputError(f"{source}: track {i} view {j} has a non-numeric coordinate") from None
-            if not (math.isfinite(u) and math.isfinite(v)):
-                raise InputError(f"{source}: track {i} view {j} has a NaN or infinite coordinate")
-            row.append([u, v])
+            row.append([_number(p[0], f"{source}: track {i} view {j} u"),
+                        _number(p[1], f"{source}: track {i} view {j} v")])
         rows.append(row)
     if m is None or m < 2:
         raise InputError(f"{source}: fewer than 2 views (got {m})")
     points = np.array(rows, dtype=float)
     K = None
     if obj.get("K") is not None:
-        Karr = np.asarray(obj["K"], dtype=object)
-        try:
-            Kf = np.array(obj["K"], dtype=float)
-        except (TypeError, ValueError):
-            raise InputError(f"{source}: 'K' must be a 3x3 matrix or a list of m 3x3 matrices") from None
-        if Kf.shape == (3, 3):
-            Kf = np.repeat(Kf[None], m, axis=0)
-        if Kf.shape != (m, 3, 3):
-            raise InputError(f"{source}: 'K' must be 3x3 or {m} matrices of 3x3 (got shape {Karr.shape})")
-        K = np.array([check_K(Kf[j], f"K of view {j}") for j in range(m)])
+        rawK = obj["K"]
+        depth = 0
+        probe = rawK
+        while isinstance(probe, list) and probe:
+            probe, depth = probe[0], depth + 1
+        K = numbers(rawK, (3, 3) if depth == 2 else (m, 3, 3), f"{source}: K")
     truth = None
     if obj.get("truth") is not None:
-        truth = Motion.from_json(obj["truth"])
+        truth = Motion.from_json(obj["truth"], f"{source}: truth")
         if truth.views != m:
             raise InputError(f"{source}: truth has {truth.views - 1} motions, expected {m - 1}")
-    return Tracks(points, K, truth)
+    try:
+        return Tracks(points, K, truth)
+    except InputError as exc:
+        raise type(exc)(f"{source}: {exc}") from None
+
+
+def _reject_constant(name: str):
+    raise InputError(f"non-standard JSON constant {name} (use null for an unseen point)")
+
+
+def parse_json(text: str, source: str):
+    """json.loads with every problem (syntax, NaN/Infinity literals, nesting depth) as InputError."""
+    try:
+        return json.loads(text, parse_constant=_reject_constant)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{source}: malformed JSON ({exc.msg} at line {exc.lineno})") from None
+    except RecursionError:
+        raise InputError(f"{source}: JSON nested too deep") from None
+    except InputError as exc:
+        raise InputError(f"{source}: {exc}") from None
 
 
 def load_tracks(path: str | Path) -> Tracks:
@@ -154,11 +263,12 @@ def load_tracks(path: str | Path) -> Tracks:
         text = path.read_text()
     except OSError as exc:
         raise InputError(f"cannot read {path}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a UTF-8 text file") from None
     try:
-        obj = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: malformed JSON ({exc.msg} at line {exc.lineno})") from None
-    return tracks_from_json(obj, str(path))
+        return tracks_from_json(parse_json(text, str(path)), str(path))
+    except RecursionError:
+        raise InputError(f"{path}: JSON nested too deep") from None
 
 
 def noise_metric(K: np.ndarray | None, m: int, metric: str = "auto") -> np.ndarray:

@@ -10,14 +10,13 @@ References: paper Section 7.1.6 (Zhang's technique, its reference [21]); eq. 2.7
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from nec_casadi.data.tracks import check_K
+from nec_casadi.data.tracks import check_K, numbers, parse_json
 from nec_casadi.errors import CalibrationError, InputError
 
 
@@ -28,13 +27,56 @@ class Calibration:
     rms_px: float
     image_size: tuple[int, int]
     images_used: tuple[str, ...]
-    status: str = "ok"
+    status: str = "ok"  # "ok", or "weak" when the views do not constrain the intrinsics well
+    warnings: tuple[str, ...] = ()
+    std_intrinsics: tuple[float, ...] = ()  # fx, fy, cx, cy std (px) from OpenCV
 
     def to_json(self) -> dict:
         return {
             "K": self.K.tolist(), "dist": self.dist.tolist(), "rms_px": self.rms_px,
             "image_size": list(self.image_size), "images_used": list(self.images_used),
+            "status": self.status, "warnings": list(self.warnings),
+            "std_intrinsics_px": list(self.std_intrinsics),
         }
+
+
+SAME_POSE_PX = 0.05  # two boards whose corners agree to this are one view
+MIN_TILT_DEG = 5.0  # board normals must spread at least this much (Zhang: non-parallel planes)
+MAX_REL_STD = 0.05  # a focal length with a larger relative std is "poorly constrained"
+
+
+def distinct_views(img_pts: list[np.ndarray], names: list[str]) -> list[int]:
+    """Indices of the board detections that differ from every earlier one; a CalibrationError
+    when fewer than 3 remain (e.g. one image given three times)."""
+    keep: list[int] = []
+    same = []
+    for i, c in enumerate(img_pts):
+        dup = next((k for k in keep if np.max(np.abs(img_pts[k] - c)) < SAME_POSE_PX), None)
+        if dup is None:
+            keep.append(i)
+        else:
+            same.append(f"{names[i]} = {names[dup]}")
+    if len(keep) < 3:
+        raise CalibrationError(f"only {len(keep)} distinct board view(s) ({'; '.join(same)}): Zhang's method "
+                               "needs at least 3 different board poses to determine K")
+    return keep
+
+
+def pose_warnings(rvecs, std: np.ndarray, K: np.ndarray) -> list[str]:
+    """Warnings when the board poses do not constrain the intrinsics (near-parallel boards,
+    large predicted standard deviations of the focal lengths)."""
+    normals = np.array([cv2.Rodrigues(np.asarray(r, float))[0][:, 2] for r in rvecs])
+    cosines = np.clip(np.abs(normals @ normals.T), -1.0, 1.0)
+    spread = float(np.degrees(np.arccos(np.min(cosines))))
+    out = []
+    if spread < MIN_TILT_DEG:
+        out.append(f"the board normals differ by at most {spread:.2f} deg: near-identical board poses do "
+                   "not constrain the intrinsics (tilt the board between images)")
+    rel = [std[0] / K[0, 0], std[1] / K[1, 1]] if std.size >= 2 else []
+    if rel and (not np.all(np.isfinite(rel)) or max(rel) > MAX_REL_STD):
+        out.append(f"focal length poorly constrained: predicted std fx {std[0]:.3g} px, fy {std[1]:.3g} px "
+                   f"({100 * max(rel):.1f}% of f)")
+    return out
 
 
 def parse_board(text: str) -> tuple[int, int]:
@@ -92,28 +134,34 @@ def calibrate(paths, board=(9, 6), square: float = 0.025, fix_aspect: bool = Fal
         used.append(p.name)
     if len(used) < 3:
         raise InputError(f"chessboard found in only {len(used)} image(s); need at least 3")
+    keep = distinct_views(img_pts, used)
+    obj, img_pts, used = [obj[i] for i in keep], [img_pts[i] for i in keep], [used[i] for i in keep]
     flags = cv2.CALIB_FIX_ASPECT_RATIO if fix_aspect else 0
-    rms, K, dist, _, _ = cv2.calibrateCamera(obj, img_pts, size, np.eye(3), None, flags=flags)
-    if not np.isfinite(rms):
+    rms, K, dist, rvecs, _, std, _, _ = cv2.calibrateCameraExtended(obj, img_pts, size, np.eye(3), None,
+                                                                    flags=flags)
+    if not np.isfinite(rms) or not np.all(np.isfinite(K)):
         raise CalibrationError("calibration did not converge")
-    return Calibration(check_K(K), np.asarray(dist, float).ravel(), float(rms), size, tuple(used))
+    std = np.asarray(std, float).ravel()[:4]
+    warnings = tuple(pose_warnings(rvecs, std, K))
+    return Calibration(check_K(K), np.asarray(dist, float).ravel(), float(rms), size, tuple(used),
+                       "weak" if warnings else "ok", warnings, tuple(float(v) for v in std))
 
 
 def load_calibration(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
     """(K, dist) from a calibration JSON (or a tracks JSON with "K"); K may be one per view."""
     path = Path(path)
     try:
-        obj = json.loads(path.read_text())
+        obj = parse_json(path.read_text(), str(path))
     except OSError as exc:
         raise InputError(f"cannot read calibration {path}: {exc.strerror}") from None
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: malformed JSON ({exc.msg} at line {exc.lineno})") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a UTF-8 text file") from None
     if not isinstance(obj, dict) or obj.get("K") is None:
         raise InputError(f"{path}: expected an object with 'K'")
-    try:
-        K = np.asarray(obj["K"], float)
-    except (TypeError, ValueError):
-        raise InputError(f"{path}: 'K' must be a 3x3 matrix") from None
+    depth, probe = 0, obj["K"]
+    while isinstance(probe, list) and probe:
+        probe, depth = probe[0], depth + 1
+    K = numbers(obj["K"], (3, 3) if depth == 2 else (-1, 3, 3), f"{path}: K")
     if K.shape == (3, 3):
         K = check_K(K, f"K of {path}")
     elif K.ndim == 3 and K.shape[1:] == (3, 3):

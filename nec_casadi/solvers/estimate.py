@@ -163,6 +163,13 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
                       sel: ConstraintSelection, metric: str, loss: str, notes: list,
                       options: NewtonOptions | None) -> MotionEstimate:
     """Sign by cheirality, flat Hessian directions, errors against the truth: the result."""
+    from nec_casadi.diagnostics.degeneracy import (
+        check_enough_points,
+        judge_degeneracy,
+        second_start_notes,
+    )
+
+    check_enough_points(sel.mask, tracks.m, tracks.n)
     motion, flipped = orient_by_cheirality(res.motion, x, tracks.visible)
     if flipped:
         notes.append("stacked translation reversed after the solve: F_n(R, -P) = F_n(R, P), "
@@ -175,7 +182,11 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
     opt = options or NewtonOptions()
     flat = [i for i in range(lam.size) if lam[i] <= opt.degenerate_rtol * top]
     directions = tuple(name_direction(Q[:, i], tracks.m, motion.stacked_translation) for i in flat)
-    status = "converged_degenerate" if flat and res.converged else res.status
+    verdict = judge_degeneracy(x, tracks.visible, tracks.K, metric, res.value, sel.mask, motion, res.hessian,
+                               res.converged)
+    notes.extend(verdict.notes + tuple(second_start_notes(cost, x, tracks.visible, res.value, res.converged, options)))
+    directions += verdict.directions
+    status = "converged_degenerate" if (flat or verdict.degenerate) and res.converged else res.status
     errors = None
     if tracks.truth is not None:
         errors = motion_errors(motion.rotations, motion.translations, tracks.truth.rotations,
@@ -184,7 +195,8 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
         motion=motion, initial=initial, objective=res.value, iterations=res.iterations,
         status=status, converged=res.converged, gradient_norm=res.gradient_norm,
         hessian=res.hessian, hessian_eigenvalues=lam, selection=sel,
-        degenerate=bool(flat) or sel.degenerate_configuration, degenerate_directions=directions,
+        degenerate=bool(flat) or sel.degenerate_configuration or verdict.degenerate,
+        degenerate_directions=directions,
         metric=metric, loss=loss, terms=cost.terms(motion), errors=errors, notes=tuple(notes),
     )
 

@@ -18,9 +18,40 @@ MIN_POINTS = 8
 
 def _normalize(x: np.ndarray):
     c = x[:, :2].mean(axis=0)
-    s = np.sqrt(2) / max(np.mean(np.linalg.norm(x[:, :2] - c, axis=1)), 1e-300)
+    spread = float(np.mean(np.linalg.norm(x[:, :2] - c, axis=1)))
+    if not spread > 1e-12 * (1.0 + float(np.max(np.abs(c)))):
+        raise DegenerateGeometryError(f"all {x.shape[0]} tracks are at the same point of an image "
+                                      "(identical tracks): no motion can be estimated")
+    s = np.sqrt(2) / spread
     T = np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1.0]])
     return x @ T.T, T
+
+
+RANK_RTOL = 1e-12
+CHUNK = 65536
+
+
+def design_svd(b: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Singular values and V^T of the n x 9 design matrix A (rows kron(b_i, a_i)), in O(n) memory.
+
+    A is never formed whole: it is reduced by QR in chunks of CHUNK rows (R of [R_prev; A_chunk]),
+    then the 9 x 9 triangle R, which has the singular values and right singular vectors of A,
+    is decomposed.  Same accuracy as the SVD of A (QR is backward stable); the full SVD of
+    n x 9 allocated an n x n U.  References: paper Section 6.1 (the linear 8-point step).
+    """
+    R = np.zeros((0, 9))
+    for k in range(0, a.shape[0], CHUNK):
+        block = np.einsum("ni,nj->nij", b[k:k + CHUNK], a[k:k + CHUNK]).reshape(-1, 9)
+        R = np.linalg.qr(np.vstack([R, block]), mode="r")
+    if R.shape[0] < 9:
+        R = np.vstack([R, np.zeros((9 - R.shape[0], 9))])
+    _, s, Vt = np.linalg.svd(R)
+    return s, Vt
+
+
+def distinct_pairs(x1: np.ndarray, x2: np.ndarray) -> int:
+    """Number of distinct (x1, x2) correspondences."""
+    return int(np.unique(np.concatenate([x1, x2], axis=1), axis=0).shape[0])
 
 
 def eight_point_essential(x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
@@ -29,10 +60,16 @@ def eight_point_essential(x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
     """
     if x1.shape[0] < MIN_POINTS:
         raise InputError(f"the 8-point initialization needs at least 8 tracks (got {x1.shape[0]})")
+    if not (np.all(np.isfinite(x1)) and np.all(np.isfinite(x2))):
+        raise InputError("the 8-point initialization got NaN or infinite coordinates")
     a, Ta = _normalize(x1)
     b, Tb = _normalize(x2)
-    A = np.einsum("ni,nj->nij", b, a).reshape(-1, 9)
-    _, _, Vt = np.linalg.svd(A)
+    s, Vt = design_svd(b, a)
+    if not s[7] > RANK_RTOL * s[0]:
+        raise DegenerateGeometryError(
+            f"the 8-point initialization needs 8 tracks in general position: the epipolar equations "
+            f"have rank below 8 ({distinct_pairs(x1, x2)} distinct tracks of {x1.shape[0]}; identical "
+            "tracks, or noise-free points on a plane or a line)")
     F = Vt[-1].reshape(3, 3)
     E = Tb.T @ F @ Ta
     U, _, Vt = np.linalg.svd(E)

@@ -6,10 +6,11 @@ References: paper Section 7.1.6.
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 
-from nec_casadi.data.tracks import write_json_atomic
+from nec_casadi.errors import InputError
 from nec_casadi.images.calibration import calibrate, parse_board
+from nec_casadi.report.output import check_output_file, json_text, write_json_atomic
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -23,14 +24,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_output_file(args.out)
+    if not (args.square > 0 and args.square < 1e6):
+        raise InputError(f"--square must be a positive size below 1e6 (got {args.square:g})")
     cal = calibrate(args.images, parse_board(args.board), args.square, args.fix_aspect, args.skip_failures)
     obj = cal.to_json()
     write_json_atomic(args.out, obj)
     if args.json:
-        print(json.dumps(obj))
+        print(json_text(obj))
     else:
         K = cal.K
         print(f"fx {K[0, 0]:.3f}  fy {K[1, 1]:.3f}  cx {K[0, 2]:.3f}  cy {K[1, 2]:.3f}  skew {K[0, 1]:.3g}")
         print("dist (k1 k2 p1 p2 k3): " + " ".join(f"{d:.5f}" for d in cal.dist))
         print(f"rms reprojection error {cal.rms_px:.3f} px over {len(cal.images_used)} images -> {args.out}")
+    for w in cal.warnings:
+        print(f"nec calibrate: warning: {w}", file=sys.stderr)
     return 0

@@ -26,7 +26,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     from nec_casadi.codegen.generate import generate
+    from nec_casadi.report.output import check_output_dir
 
+    check_output_dir(args.out)
     if args.sample_points < 1:
         raise InputError("--sample-points must be at least 1")
     res = generate(args.views, args.out, sample_points=args.sample_points)

@@ -6,15 +6,13 @@ References: paper eq. 4.3-4.4, 4.18, Comment 1, Section 5.
 from __future__ import annotations
 
 import argparse
-import json
-
-import numpy as np
 
 from nec_casadi.cli.commands.solve import _load_initial
 from nec_casadi.comparisons.compare import METHODS, Comparison, compare_methods
 from nec_casadi.comparisons.constrained import IpoptOptions
-from nec_casadi.data.tracks import load_tracks, write_json_atomic
+from nec_casadi.data.tracks import load_tracks
 from nec_casadi.errors import InputError
+from nec_casadi.report.output import check_output_file, json_text, write_json_atomic
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -87,6 +85,7 @@ def format_comparison(c: Comparison) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_output_file(args.out)
     tracks = load_tracks(args.tracks)
     if args.ipopt_max_iter < 1:
         raise InputError("--ipopt-max-iter must be at least 1")
@@ -100,13 +99,8 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         write_json_atomic(args.out, out)
     if args.json:
-        print(json.dumps(out, default=_json_default))
+        print(json_text(out))
     else:
         print(format_comparison(c))
     return 0
 
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    raise TypeError(f"not JSON serializable: {type(o).__name__}")

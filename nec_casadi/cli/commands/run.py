@@ -8,10 +8,8 @@ References: paper Section 7 (7.1 tracking, 7.2 structure, Tables 7.1-7.4).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
-from pathlib import Path
 
 from nec_casadi.cli.commands.track import add_tracking_arguments, options, tracking_inputs
 from nec_casadi.data.tracks import Tracks, write_json_atomic
@@ -25,6 +23,7 @@ from nec_casadi.pipeline import (
     solve,
     write_ply,
 )
+from nec_casadi.report.output import check_output_dir, json_text, write_text_atomic
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -60,9 +59,7 @@ def run(args: argparse.Namespace) -> int:
         except ImportError:
             raise InputError("the figures need matplotlib (pip install 'nec-casadi[plots]'), "
                              "or pass --no-figures") from None
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out} exists and is not a folder")
+    out = check_output_dir(args.out)
     K, dist, truth, keep = tracking_inputs(args)
     res = track_images(args.images, K, dist, options(args), keep, args.min_views)
     if res.tracks.n < 8:
@@ -80,9 +77,7 @@ def run(args: argparse.Namespace) -> int:
     obj["reconstruction_status"] = rec.status
     obj["warnings"] = _warnings(est, rec, kept)
     if est.errors is not None:
-        tmp = out / "tables.md.tmp"
-        tmp.write_text(error_tables(est.errors))
-        tmp.replace(out / "tables.md")
+        write_text_atomic(out / "tables.md", error_tables(est.errors))
     write_ply(out / "points.ply", rec.points[kept], rec.centres)
     if not args.no_figures:
         from nec_casadi.images.tracking import load_images
@@ -97,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     for w in obj["warnings"]:
         print(f"nec run: warning: {w}", file=sys.stderr)
     if args.json:
-        print(json.dumps(obj))
+        print(json_text(obj))
     else:
         s = res.summary
         print(f"{s['tracks']} tracks ({obj['tracks_rejected_by_terms']} rejected by their F_n term), "

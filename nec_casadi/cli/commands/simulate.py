@@ -43,6 +43,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from nec_casadi.report.output import check_output_file
+
+    check_output_file(args.out)
     tracks = simulate(spec_from_args(args))
     tracks.save(args.out)
     print(f"wrote {args.out}: {tracks.n} tracks through {tracks.m} views ({args.motions}, {args.noise_px} px)")

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from nec_casadi.data.motion import Motion
-from nec_casadi.data.tracks import load_tracks, write_json_atomic
+from nec_casadi.data.tracks import load_tracks, parse_json
 from nec_casadi.errors import InputError
+from nec_casadi.report.output import check_output_file, check_positive, json_text, write_json_atomic
 from nec_casadi.report.text import format_estimate
 from nec_casadi.solvers.estimate import estimate_motion
 from nec_casadi.solvers.newton import NewtonOptions
@@ -39,15 +39,17 @@ def _load_initial(path: str | None) -> Motion | None:
     if path is None:
         return None
     try:
-        obj = json.loads(Path(path).read_text())
+        text = Path(path).read_text()
     except OSError as exc:
         raise InputError(f"cannot read {path}: {exc.strerror}") from None
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: malformed JSON ({exc.msg} at line {exc.lineno})") from None
-    return Motion.from_json(obj)
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a UTF-8 text file") from None
+    return Motion.from_json(parse_json(text, path), f"--init {path}")
 
 
 def run(args: argparse.Namespace) -> int:
+    check_output_file(args.out)
+    check_positive(args.loss_scale, "--loss-scale")
     tracks = load_tracks(args.tracks)
     if args.max_iterations < 1:
         raise InputError("--max-iterations must be at least 1")
@@ -64,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         write_json_atomic(args.out, out)
     if args.json:
-        print(json.dumps(out))
+        print(json_text(out))
     elif args.table:
         from nec_casadi.report.tables import format_error_table
 

@@ -103,6 +103,9 @@ def options(args) -> TrackOptions:
 
 
 def run(args: argparse.Namespace) -> int:
+    from nec_casadi.report.output import check_output_file
+
+    check_output_file(args.out)
     K, dist, truth, keep = tracking_inputs(args)
     res = track_images(args.images, K, dist, options(args), keep, args.min_views)
     if res.tracks.n < 8:

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from nec_casadi.errors import InputError
+from nec_casadi.report.output import check_output_file
 from nec_casadi.studies.reproduce import figure_6_2, figure_6_3, figure_6_4
 from nec_casadi.studies.reproduce.common import (
     prepare_out,
@@ -67,6 +68,10 @@ def reproduce_figure(name: str, trials: int | None = None, seed: int = 0, out: s
     mod = figure_module(name)
     specs = figure_specs(name, trials, seed, **options)
     out_dir = prepare_out(out) if out is not None else None
+    stem = getattr(mod, "output_stem", lambda **_: "fig" + mod.FIGURE.replace(".", "_"))(**options)
+    if out_dir is not None:  # every output path checked before the trials run
+        for suffix in ("_trials.csv", "_summary.json", "_run.json") + ((".png",) if plot else ()):
+            check_output_file(out_dir / f"{stem}{suffix}")
     bar = Progress(len(specs), f"fig{mod.FIGURE}", enabled=progress)
     load0 = os.getloadavg()
     t0 = time.perf_counter()
@@ -79,7 +84,6 @@ def reproduce_figure(name: str, trials: int | None = None, seed: int = 0, out: s
                  for r in results)
     files = {}
     if out_dir is not None:
-        stem = getattr(mod, "output_stem", lambda **_: "fig" + mod.FIGURE.replace(".", "_"))(**options)
         files["csv"] = out_dir / f"{stem}_trials.csv"
         write_text_atomic(files["csv"], trials_csv(results))
         files["json"] = out_dir / f"{stem}_summary.json"

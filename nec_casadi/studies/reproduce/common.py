@@ -126,9 +126,9 @@ def _num(v: float) -> str:
 
 def write_text_atomic(path: Path, text: str) -> None:
     """Write via a temporary file and rename, so a failure leaves no truncated file."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    from nec_casadi.report.output import write_text_atomic as write
+
+    write(path, text)
 
 
 def write_json(path: Path, obj: dict) -> None:

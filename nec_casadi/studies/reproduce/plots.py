@@ -36,10 +36,10 @@ def _pyplot():
 
 
 def _save(fig, path: Path) -> Path:
+    from nec_casadi.report.output import write_text_atomic
+
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
-    tmp.replace(path)
+    write_text_atomic(path, writer=lambda tmp: fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight"))
     return path
 
 

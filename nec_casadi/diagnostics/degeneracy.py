@@ -1,0 +1,230 @@
+"""Degeneracy judged against the noise: is the translation (and each relative scale) observable?
+
+At exact zero (noise-free pure rotation) the initialization refuses the data
+(``initialization.check_baseline``).  With noise a pure rotation, a tiny baseline or
+points at infinity still give a "converged" F_n minimum whose translation is noise.
+The test here asks whether a rotation alone explains the points *within the noise*:
+
+- sigma^2 from the estimate: sigma^2 = (F_n / 4) / (N - (6m - 7))
+  (diagnostics/observability.py: F_n is four times the first-order reprojection error);
+- per consecutive pair j, j+1 the best pure-rotation fit x_{j+1} ~ R x_j (Procrustes
+  on the bearings, then Gauss-Newton on the whitened transfer residuals
+  r = x_{j+1} - pi(R x_j), covariance sigma^2 (D_{j+1} + J D_j J^T), J = d pi(R x) / dx);
+  its residual S_R = sum r^T (D_{j+1} + J D_j J^T)^-1 r has 2 n_j - 3 degrees of freedom;
+- likelihood-ratio (F) test: T = (S_R / (2 n_j - 3)) / sigma^2 is about F(2 n_j - 3, N - d)
+  when the pair is a pure rotation; T at most 1 + z sqrt(2 / (2 n_j - 3) + 2 / (N - d))
+  (z = 2.33, 1% one-sided) means a rotation explains the pair within the noise: its
+  translation direction is not observable, nor are the relative scales next to it;
+- the predicted angular standard deviation of each translation (and the std of each
+  relative scale) from Cov = 8 sigma^2 H^-1 is reported with it.
+
+Also: too few points left in F_n to determine the 6m - 7 unknowns (e.g. every point left
+out after coordinates x 1e12) is a :class:`DegenerateGeometryError`, never "converged".
+
+References: paper Section 6.1 (initialization, T/R ratio), Comment 5, Sections 1 and 5
+(Hessian, covariance), eq. 4.9 (D).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nec_casadi.data.tracks import noise_metric
+from nec_casadi.errors import DegenerateGeometryError
+from nec_casadi.geometry import project_to_so3, so3_exp
+
+Z_ONE_PERCENT = 2.326  # one-sided 1% normal quantile
+SCALE_STD_MAX = 0.5  # a relative scale with a larger predicted std is "not determined"
+
+
+@dataclass(frozen=True)
+class PairTest:
+    """Pure-rotation test of one consecutive pair."""
+
+    pair: str
+    points: int
+    statistic: float  # T = (S_R / dof) / sigma^2
+    threshold: float
+    translation_std_deg: float
+
+    @property
+    def observable(self) -> bool:
+        return not self.statistic <= self.threshold
+
+
+@dataclass(frozen=True)
+class Degeneracy:
+    """Verdict of :func:`judge_degeneracy`: notes to add, and whether the result is degenerate."""
+
+    sigma: float
+    pairs: tuple[PairTest, ...]
+    scale_std: tuple[float, ...]
+    notes: tuple[str, ...]
+    degenerate: bool
+    directions: tuple[str, ...]
+    status: str  # "observable", "translation_unobservable", "scale_unobservable" or "untested"
+
+
+def minimum_points(m: int) -> int:
+    """Fewest points whose 2m-3 constraints each can fix the 6m-7 unknowns: ceil((6m-7)/(2m-3))."""
+    return -(-(6 * m - 7) // (2 * m - 3))
+
+
+def check_enough_points(mask: np.ndarray, m: int, n_total: int) -> None:
+    """DegenerateGeometryError when fewer points enter F_n than the unknowns need."""
+    used = int(np.sum(np.asarray(mask).sum(axis=1) > 0))
+    need = minimum_points(m)
+    if used < need:
+        raise DegenerateGeometryError(
+            f"only {used} of {n_total} points enter F_n (the others have singular Grammians or are "
+            f"unseen): at least {need} are needed for the {6 * m - 7} unknowns of {m} views")
+
+
+def _transfer(R: np.ndarray, a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray):
+    """Whitened residuals (n, 2) of b ~ pi(R a), or None when a point falls behind the camera."""
+    y = a @ R.T
+    if np.any(y[:, 2] <= 1e-12 * np.linalg.norm(y, axis=1)):
+        return None
+    u = y[:, :2] / y[:, 2:3]
+    r = b[:, :2] - u
+    J = (R[None, :2, :2] - u[:, :, None] * R[None, 2:3, :2]) / y[:, 2, None, None]
+    C = D2[None] + J @ D1 @ np.transpose(J, (0, 2, 1))
+    C = C + 1e-300 * np.eye(2)
+    L = np.linalg.cholesky(np.linalg.inv(C))  # C^-1 = L L^T
+    return np.einsum("nba,nb->na", L, r)
+
+
+def rotation_only_residual(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray,
+                           steps: int = 5) -> float:
+    """S_R: the whitened squared transfer residual of the best pure rotation (inf if none fits)."""
+    na = a / np.linalg.norm(a, axis=1, keepdims=True)
+    nb = b / np.linalg.norm(b, axis=1, keepdims=True)
+    R = project_to_so3(nb.T @ na)
+    r = _transfer(R, a, b, D1, D2)
+    if r is None:
+        return float("inf")
+    best = float(np.sum(r**2))
+    h = 1e-7
+    for _ in range(steps):
+        cols = []
+        for k in range(3):
+            w = np.zeros(3)
+            w[k] = h
+            rk = _transfer(so3_exp(w) @ R, a, b, D1, D2)
+            if rk is None:
+                return best
+            cols.append(((rk - r) / h).ravel())
+        J = np.stack(cols, axis=1)
+        step, *_ = np.linalg.lstsq(J, -r.ravel(), rcond=None)
+        Rn = so3_exp(step) @ R
+        rn = _transfer(Rn, a, b, D1, D2)
+        if rn is None or float(np.sum(rn**2)) >= best:
+            break
+        R, r, best = Rn, rn, float(np.sum(rn**2))
+    return best
+
+
+def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objective: float,
+                     mask: np.ndarray, motion, hessian: np.ndarray, converged: bool = True) -> Degeneracy:
+    """Whether each translation and relative scale is observable at the estimated noise.
+
+    x (n, m, 3) calibrated points, visible (n, m), K as in Tracks, metric "pixel" or
+    "calibrated", objective F_n and mask (n, 2m-3) at the estimate, hessian of F_n there.
+    """
+    from nec_casadi.diagnostics.observability import noise_sigma, sensitivity_report
+
+    m = x.shape[1]
+    N = float(np.sum(mask))
+    sigma, dof = noise_sigma(objective, int(round(N)), m)
+    units = "px" if metric == "pixel" else "(calibrated units)"
+    if not (converged and np.isfinite(sigma) and sigma > 0):  # sigma of a non-minimum means nothing
+        return Degeneracy(sigma, (), (), (), False, (), "untested")
+    try:
+        sens = sensitivity_report(hessian, objective, int(round(N)), motion)
+        tra_std, scale_std = sens.translation_deg, sens.scale
+    except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
+        tra_std, scale_std = np.full(m - 1, np.nan), np.full(max(m - 2, 0), np.nan)
+    D = noise_metric(K, m, metric)
+    tests = []
+    for j in range(m - 1):
+        ok = visible[:, j] & visible[:, j + 1] & (mask.sum(axis=1) > 0)
+        nj = int(np.sum(ok))
+        dof_r = 2 * nj - 3
+        if dof_r < 1:
+            continue
+        S = rotation_only_residual(x[ok, j], x[ok, j + 1], D[j][:2, :2], D[j + 1][:2, :2])
+        T = S / dof_r / sigma**2
+        thr = 1.0 + Z_ONE_PERCENT * np.sqrt(2.0 / dof_r + 2.0 / max(dof, 1))
+        tests.append(PairTest(f"{j + 1}-{j + 2}", nj, float(T), float(thr), float(tra_std[j])))
+    notes, directions = [], []
+    bad = [t for t in tests if not t.observable]
+    low = [t for t in bad if t.statistic < 2.0 - t.threshold]  # significantly below 1
+    if low:
+        notes.append(f"suspect minimum: a pure rotation fits pair(s) {', '.join(t.pair for t in low)} better "
+                     f"than the estimate does (rotation-only residual {min(t.statistic for t in low):.2f} x "
+                     "sigma^2 per dof, expected about 1): F_n is at a spurious local minimum, try another start")
+    for t in bad:
+        notes.append(f"translation {t.pair} not observable at this noise: a pure rotation explains the points "
+                     f"within the noise (sigma {sigma:.3g} {units}; rotation-only residual {t.statistic:.2f} x "
+                     f"sigma^2 per dof, threshold {t.threshold:.2f}; predicted translation std "
+                     f"{t.translation_std_deg:.3g} deg): its direction and the scales next to it are noise")
+        directions.append(f"translation {t.pair} direction (not observable at this noise)")
+    bad_pairs = {int(t.pair.split("-")[0]) - 1 for t in bad}
+    scale_bad = []
+    for i, s in enumerate(scale_std):
+        if i in bad_pairs or i + 1 in bad_pairs:
+            scale_bad.append(i)
+        elif not s <= SCALE_STD_MAX:
+            scale_bad.append(i)
+            notes.append(f"relative scale between translations {i + 1}-{i + 2} and {i + 2}-{i + 3} not "
+                         f"determined at this noise: predicted std {100 * s:.0f}%")
+            directions.append(f"relative scale {i + 1} (not determined at this noise)")
+    status = ("translation_unobservable" if bad else "scale_unobservable" if scale_bad else "observable")
+    return Degeneracy(float(sigma), tuple(tests), tuple(float(s) for s in scale_std), tuple(notes),
+                      bool(bad or scale_bad), tuple(directions), status)
+
+
+SECOND_START_MAX_POINTS = 200  # wrong minima are a small-n effect; above this the check is skipped
+MUCH_LOWER = 0.8  # a second start below this fraction of F_n makes the result suspect
+
+
+def unit_scale_start(x: np.ndarray):
+    """A truth-free alternative start: the 8-point pairs with unit relative scales (no triangulation)."""
+    from nec_casadi.data.motion import Motion
+    from nec_casadi.solvers.initialization import decompose_essential, eight_point_essential
+
+    Rs, ps = [], []
+    for j in range(x.shape[1] - 1):
+        R, p = decompose_essential(eight_point_essential(x[:, j], x[:, j + 1]), x[:, j], x[:, j + 1])
+        Rs.append(R)
+        ps.append(p)
+    return Motion(np.array(Rs), np.array(ps)).normalized()
+
+
+def second_start_notes(cost, x: np.ndarray, visible: np.ndarray, objective: float, converged: bool,
+                       options=None) -> list[str]:
+    """A note when a cheap second start reaches a much lower F_n (the result is a local minimum).
+
+    Only for m >= 3 views (with two views the second start is the first), complete tracks,
+    at most SECOND_START_MAX_POINTS points and a converged first solve.  The result is not
+    replaced: this is a diagnostic (better starts: docs/optimality.md).
+    """
+    from nec_casadi.errors import NecError
+    from nec_casadi.solvers.newton import NewtonOptions, riemannian_newton
+
+    n, m, _ = x.shape
+    if m < 3 or n > SECOND_START_MAX_POINTS or not converged or not np.all(visible):
+        return []
+    try:
+        start = unit_scale_start(x)
+        opt = options or NewtonOptions()
+        other = riemannian_newton(cost, start, opt)
+    except (NecError, np.linalg.LinAlgError, ValueError):
+        return []
+    if not other.value < MUCH_LOWER * objective:
+        return []
+    return [f"suspect minimum: a second start (the 8-point pairs with unit relative scales) reaches F_n = "
+            f"{other.value:.6g}, {objective / max(other.value, 1e-300):.2g} times lower than this result "
+            f"({objective:.6g}): the result is a local minimum, its errors may be large (try another --init)"]

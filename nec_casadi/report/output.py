@@ -1,0 +1,146 @@
+"""Output files of every command: standard JSON, atomic writes and output paths checked first.
+
+- :func:`json_text`: standard JSON only (RFC 8259): a NaN or infinite number is written
+  as ``null`` ("undefined", e.g. a translation error when the true translation is zero),
+  the same in every command; numpy scalars and arrays become plain numbers and lists.
+- :func:`write_text_atomic` / :func:`write_json_atomic`: a temporary file in the same
+  folder, then ``os.replace``; the temporary file is removed on any error (Ctrl-C
+  included), so a failure never leaves a partial or a ``.tmp`` file behind.
+- :func:`check_output_file` / :func:`check_output_dir`: an unusable output path (missing
+  parent folder, parent is a file, not writable, a pseudo file system such as /proc) is
+  an :class:`~nec_casadi.errors.InputError` raised *before* the work starts.
+
+References: none (file handling; the paper's quantities are written unchanged).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from nec_casadi.errors import InputError
+
+PSEUDO_FILE_SYSTEMS = ("/proc", "/sys", "/dev")
+
+
+def standard(obj):
+    """``obj`` with every non-finite float replaced by None and numpy values made plain."""
+    if isinstance(obj, dict):
+        return {str(k): standard(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [standard(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return standard(obj.tolist())
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    return obj
+
+
+def json_text(obj, indent: int | None = None) -> str:
+    """Standard JSON text of ``obj`` (no NaN or Infinity literals: those become null)."""
+    return json.dumps(standard(obj), indent=indent, allow_nan=False)
+
+
+def write_text_atomic(path: str | Path, text: str | None = None, writer: Callable[[Path], None] | None = None) -> None:
+    """Write ``text`` (or call ``writer(temporary_path)``) then rename onto ``path``.
+
+    The temporary file lives in the destination folder (same file system, so the
+    rename is atomic) and is removed on any error, KeyboardInterrupt included.
+    """
+    path = Path(path)
+    try:
+        fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
+    except OSError as exc:
+        raise InputError(f"cannot write {path}: {exc.strerror or exc}") from None
+    tmp = Path(name)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            if text is not None:
+                fh.write(text)
+        if writer is not None:
+            writer(tmp)
+        os.replace(tmp, path)
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise InputError(f"cannot write {path}: {exc.strerror or exc}") from None
+        raise
+
+
+def write_json_atomic(path: str | Path, obj, indent: int = 1) -> None:
+    """Standard JSON (see :func:`json_text`) written atomically."""
+    write_text_atomic(path, json_text(obj, indent=indent) + "\n")
+
+
+def check_positive(value: float | None, option: str, upper: float = 1e300) -> float | None:
+    """A finite number in (0, upper] (None passes: "use the default")."""
+    if value is None:
+        return None
+    if not (math.isfinite(value) and 0 < value <= upper):
+        raise InputError(f"{option} must be a finite number in (0, {upper:g}] (got {value:g})")
+    return value
+
+
+def _pseudo(path: Path) -> bool:
+    s = str(path)
+    return any(s == p or s.startswith(p + "/") for p in PSEUDO_FILE_SYSTEMS)
+
+
+def _writable_folder(folder: Path, option: str, target: Path) -> None:
+    if not folder.exists():
+        raise InputError(f"{option} {target}: folder {folder} does not exist")
+    if not folder.is_dir():
+        raise InputError(f"{option} {target}: {folder} is not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"{option} {target}: folder {folder} is not writable")
+
+
+def check_output_file(path: str | Path | None, option: str = "--out") -> Path | None:
+    """Check that a file can be written at ``path`` (before any work); None passes."""
+    if path is None:
+        return None
+    target = Path(path)
+    full = Path(os.path.abspath(target))
+    if _pseudo(full):
+        raise InputError(f"{option} {target}: cannot write under /{full.parts[1]}")
+    if full.is_dir():
+        raise InputError(f"{option} {target} is a folder, not a file")
+    if full.exists() and not os.access(full, os.W_OK):
+        raise InputError(f"{option} {target} exists and is not writable")
+    _writable_folder(full.parent, option, target)
+    return target
+
+
+def check_output_dir(path: str | Path, option: str = "--out", create_parents: bool = True) -> Path:
+    """Check that ``path`` is, or can be created as, a writable folder (before any work).
+
+    With ``create_parents`` the closest existing ancestor must be a writable folder
+    (``mkdir -p`` semantics); without it the parent itself must exist.
+    """
+    target = Path(path)
+    full = Path(os.path.abspath(target))
+    if _pseudo(full):
+        raise InputError(f"{option} {target}: cannot write under /{full.parts[1]}")
+    if full.exists():
+        if not full.is_dir():
+            raise InputError(f"{option} {target} exists and is not a folder")
+        if not os.access(full, os.W_OK | os.X_OK):
+            raise InputError(f"{option} {target}: folder is not writable")
+        return target
+    parent = full.parent
+    if create_parents:
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
+    _writable_folder(parent, option, target)
+    return target
