@@ -143,7 +143,11 @@ def calibrate(paths, board=(9, 6), square: float = 0.025, fix_aspect: bool = Fal
         raise CalibrationError("calibration did not converge")
     std = np.asarray(std, float).ravel()[:4]
     warnings = tuple(pose_warnings(rvecs, std, K))
-    return Calibration(check_K(K), np.asarray(dist, float).ravel(), float(rms), size, tuple(used),
+    try:
+        K = check_K(K, "the calibrated K")
+    except CalibrationError as exc:
+        raise CalibrationError(f"{exc}: " + ("; ".join(warnings) or "the board views do not constrain the intrinsics (near-parallel boards: tilt the board between images)")) from None
+    return Calibration(K, np.asarray(dist, float).ravel(), float(rms), size, tuple(used),
                        "weak" if warnings else "ok", warnings, tuple(float(v) for v in std))
 
 

@@ -15,6 +15,12 @@ def _fmt_vec(v) -> str:
     return "[" + ", ".join(f"{x:+.6f}" for x in v) + "]"
 
 
+def _num(v, spec: str) -> str:
+    """A number, or "n/a" (e.g. a translation error when the true translation is zero)."""
+    width = int(spec.split(".")[0] or 0)
+    return format(v, spec) if v is not None and np.isfinite(v) else "n/a".rjust(width)
+
+
 def format_estimate(est: MotionEstimate) -> str:
     """A readable summary: motion per pair, objective, status, diagnostics, errors."""
     lines = [
@@ -26,7 +32,7 @@ def format_estimate(est: MotionEstimate) -> str:
         f"{len(est.selection.unobservable)} unobservable, {len(est.selection.reduced)} with reduced constraints",
     ]
     for d in est.degenerate_directions:
-        lines.append(f"degenerate  flat direction: {d}")
+        lines.append(f"degenerate  {d}" if "(" in d else f"degenerate  flat direction: {d}")
     for note in est.notes:
         lines.append(f"note        {note}")
     lines.append("")
@@ -41,7 +47,8 @@ def format_estimate(est: MotionEstimate) -> str:
         lines.append("errors against the truth (Section 6.1)")
         lines.append("pair   rotation (deg)   translation (deg)")
         for i, (r, t) in enumerate(zip(est.errors["rotation_deg"], est.errors["translation_deg"])):
-            lines.append(f"{i + 1}-{i + 2}    {r:12.4f}   {t:15.4f}")
+            lines.append(f"{i + 1}-{i + 2}    {_num(r, '12.4f')}   {_num(t, '15.4f')}")
         for i, s in enumerate(est.errors["scale_error"]):
-            lines.append(f"scale |p{i + 2}|/|p{i + 1}| error {100 * s:.2f}%")
+            pct = None if s is None else 100 * s
+            lines.append(f"scale |p{i + 2}|/|p{i + 1}| error " + (f"{pct:.2f}%" if pct is not None and np.isfinite(pct) else "n/a"))
     return "\n".join(lines)

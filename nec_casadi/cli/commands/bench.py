@@ -10,12 +10,10 @@ References: paper Table 6.1, Section 6.1; issue 8.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from pathlib import Path
 
-from nec_casadi.data.tracks import write_json_atomic
 from nec_casadi.errors import InputError
+from nec_casadi.report.output import check_output_file, json_text, write_json_atomic
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -44,8 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from nec_casadi.studies.bench import METHODS, full_cases, quick_cases, run_benchmark
     from nec_casadi.studies.bench.cases import BenchCase
 
-    if args.out and not Path(args.out).resolve().parent.is_dir():
-        raise InputError(f"--out {args.out}: folder {Path(args.out).resolve().parent} does not exist")
+    check_output_file(args.out)
     if args.trials is not None and args.trials < 1:
         raise InputError("--trials must be at least 1")
     if args.repeats is not None and args.repeats < 1:
@@ -70,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
         for path in write_plots(doc, args.plots):
             print(f"wrote {path}", file=sys.stderr)
     if args.json:
-        print(json.dumps(doc, indent=1))
+        print(json_text(doc, indent=1))
     else:
         from nec_casadi.studies.bench.table import markdown_table
 

@@ -9,7 +9,6 @@ References: paper Section 6, Figures 6.2-6.4, Table 6.1.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from nec_casadi.errors import InputError
@@ -74,14 +73,14 @@ def run(args) -> int:
     if args.jobs is not None and args.jobs < 1:
         raise InputError(f"--jobs must be at least 1 (got {args.jobs})")
     out = args.out or f"reproduce-{args.figure}"
-    from nec_casadi.report.output import check_output_dir
+    from nec_casadi.report.output import check_output_dir, json_text
 
     check_output_dir(out)
     res = reproduce_figure(args.figure, trials=args.trials, seed=args.seed, out=out, jobs=args.jobs,
                            scheduler=args.scheduler, progress=not args.no_progress,
                            plot=not args.no_plot, **_options(args))
     if args.json:
-        print(json.dumps(res.summary, indent=1, allow_nan=False))
+        print(json_text(res.summary, indent=1))
     n = len(res.results)
     files = ", ".join(str(p) for p in res.files.values())
     print(f"nec reproduce: figure {mod.FIGURE}, {n} trials in {res.wall_seconds:.1f} s "

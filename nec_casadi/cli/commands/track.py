@@ -6,7 +6,6 @@ References: paper Section 7.1.1-7.1.5.
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 
@@ -113,7 +112,9 @@ def run(args: argparse.Namespace) -> int:
     tracks = Tracks(res.tracks.points, res.tracks.K, truth)
     write_json_atomic(args.out, tracks.to_json())
     if args.json:
-        print(json.dumps(res.summary))
+        from nec_casadi.report.output import json_text
+
+        print(json_text(res.summary))
     else:
         s = res.summary
         print(f"corners per image: {s['corners']}")

@@ -217,7 +217,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"claims: error: {exc}", file=sys.stderr)
         return 2
     if args.json:
-        print(json.dumps(res, indent=1))
+        from nec_casadi.report.output import json_text
+
+        print(json_text(res, indent=1))
         return 0
     for fig, r in res.items():
         print(f"== {fig}")

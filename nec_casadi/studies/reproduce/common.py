@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 from collections import Counter
 from pathlib import Path
@@ -132,7 +131,9 @@ def write_text_atomic(path: Path, text: str) -> None:
 
 
 def write_json(path: Path, obj: dict) -> None:
-    write_text_atomic(path, json.dumps(obj, indent=1, allow_nan=False) + "\n")
+    from nec_casadi.report.output import json_text
+
+    write_text_atomic(path, json_text(obj, indent=1) + "\n")
 
 
 def prepare_out(out: str | Path) -> Path:
