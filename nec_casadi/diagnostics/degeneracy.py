@@ -36,7 +36,8 @@ from nec_casadi.errors import DegenerateGeometryError
 from nec_casadi.geometry import project_to_so3, so3_exp
 
 Z_ONE_PERCENT = 2.326  # one-sided 1% normal quantile
-SCALE_STD_MAX = 0.5  # a relative scale with a larger predicted std is "not determined"
+SCALE_STD_MAX = 0.5
+TEST_POINTS = 5000  # the pure-rotation test uses at most about this many points per pair  # a relative scale with a larger predicted std is "not determined"
 
 
 @dataclass(frozen=True)
@@ -83,17 +84,31 @@ def check_enough_points(mask: np.ndarray, m: int, n_total: int) -> None:
 
 
 def _transfer(R: np.ndarray, a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray):
-    """Whitened residuals (n, 2) of b ~ pi(R a), or None when a point falls behind the camera."""
+    """Whitened residuals (n, 2) of b ~ pi(R a), or None when a point falls behind the camera.
+
+    2 x 2 algebra written out element-wise (linear time, no batched tiny matmuls):
+    C = D2 + J D1 J^T, W = C^-1 = L L^T (Cholesky), z = L^T r.
+    """
     y = a @ R.T
     if np.any(y[:, 2] <= 1e-12 * np.linalg.norm(y, axis=1)):
         return None
     u = y[:, :2] / y[:, 2:3]
     r = b[:, :2] - u
-    J = (R[None, :2, :2] - u[:, :, None] * R[None, 2:3, :2]) / y[:, 2, None, None]
-    C = D2[None] + J @ D1 @ np.transpose(J, (0, 2, 1))
-    C = C + 1e-300 * np.eye(2)
-    L = np.linalg.cholesky(np.linalg.inv(C))  # C^-1 = L L^T
-    return np.einsum("nba,nb->na", L, r)
+    w = y[:, 2]
+    j11 = (R[0, 0] - u[:, 0] * R[2, 0]) / w
+    j12 = (R[0, 1] - u[:, 0] * R[2, 1]) / w
+    j21 = (R[1, 0] - u[:, 1] * R[2, 0]) / w
+    j22 = (R[1, 1] - u[:, 1] * R[2, 1]) / w
+    d11, d12, d22 = D1[0, 0], D1[0, 1], D1[1, 1]
+    c11 = D2[0, 0] + j11 * (d11 * j11 + d12 * j12) + j12 * (d12 * j11 + d22 * j12)
+    c12 = D2[0, 1] + j11 * (d11 * j21 + d12 * j22) + j12 * (d12 * j21 + d22 * j22)
+    c22 = D2[1, 1] + j21 * (d11 * j21 + d12 * j22) + j22 * (d12 * j21 + d22 * j22)
+    det = np.maximum(c11 * c22 - c12**2, 1e-300)
+    w11, w12, w22 = c22 / det, -c12 / det, c11 / det
+    l11 = np.sqrt(np.maximum(w11, 1e-300))
+    l21 = w12 / l11
+    l22 = np.sqrt(np.maximum(w22 - l21**2, 0.0))
+    return np.stack([l11 * r[:, 0] + l21 * r[:, 1], l22 * r[:, 1]], axis=1)
 
 
 def rotation_only_residual(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray,
@@ -154,7 +169,9 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
         dof_r = 2 * nj - 3
         if dof_r < 1:
             continue
-        S = rotation_only_residual(x[ok, j], x[ok, j + 1], D[j][:2, :2], D[j + 1][:2, :2])
+        idx = np.nonzero(ok)[0][:: max(1, nj // TEST_POINTS)]  # an even subset: linear time, ample power
+        dof_r = 2 * idx.size - 3
+        S = rotation_only_residual(x[idx, j], x[idx, j + 1], D[j][:2, :2], D[j + 1][:2, :2])
         T = S / dof_r / sigma**2
         thr = 1.0 + Z_ONE_PERCENT * np.sqrt(2.0 / dof_r + 2.0 / max(dof, 1))
         tests.append(PairTest(f"{j + 1}-{j + 2}", nj, float(T), float(thr), float(tra_std[j])))

@@ -77,15 +77,21 @@ def eight_point_essential(x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
 
 
 def triangulate_depths(x1, x2, R, p):
-    """Depths (lambda1, lambda2) with lambda2 x2 = R lambda1 x1 + p, least squares per point."""
+    """Depths (lambda1, lambda2) with lambda2 x2 = R lambda1 x1 + p, least squares per point.
+
+    The 2 x 2 normal equations of A = [R x1, -x2], A^T A l = -A^T p, solved element-wise
+    (linear time and memory).
+    """
     Rx1 = x1 @ R.T
-    A = np.stack([Rx1, -x2], axis=2)  # (n,3,2)
-    AtA = np.einsum("nia,nib->nab", A, A)
-    Atb = np.einsum("nia,i->na", A, -p)
-    det = AtA[:, 0, 0] * AtA[:, 1, 1] - AtA[:, 0, 1] ** 2
+    a11 = np.sum(Rx1 * Rx1, axis=1)
+    a12 = -np.sum(Rx1 * x2, axis=1)
+    a22 = np.sum(x2 * x2, axis=1)
+    b1 = -(Rx1 @ p)
+    b2 = x2 @ p
+    det = a11 * a22 - a12**2
     det = np.where(np.abs(det) < 1e-300, 1e-300, det)
-    l1 = (AtA[:, 1, 1] * Atb[:, 0] - AtA[:, 0, 1] * Atb[:, 1]) / det
-    l2 = (AtA[:, 0, 0] * Atb[:, 1] - AtA[:, 0, 1] * Atb[:, 0]) / det
+    l1 = (a22 * b1 - a12 * b2) / det
+    l2 = (a11 * b2 - a12 * b1) / det
     return l1, l2
 
 
