@@ -347,5 +347,48 @@ def test_ctrl_c_exits_130_without_partial_file(tmp_path):
     if proc.returncode == 0:
         pytest.skip("the command finished before SIGINT arrived (machine too fast)")
     assert proc.returncode == 130, err
-    assert err.strip().splitlines() == ["nec simulate: interrupted"]
+    assert err.strip().splitlines() in (["nec simulate: interrupted"], ["nec: interrupted"]), err
     assert os.listdir(tmp_path) == []
+
+
+# --- the API: the same checks raise InputError (or a subclass) ---------------------------------
+
+def test_tracks_constructor_accepts_one_K_and_validates():
+    from nec_casadi.data.tracks import Tracks
+    from nec_casadi.errors import CalibrationError, InputError
+
+    t = simulate(SceneSpec(motions="XX-YY", points=12, noise_px=1.0, seed=4))
+    one = Tracks(t.points, t.K[0])
+    assert one.K.shape == (3, 3, 3) and np.array_equal(one.K, t.K)
+    assert np.array_equal(one.calibrated(), t.calibrated())
+    bad_K = t.K[0].copy()
+    bad_K[0, 0] = -bad_K[0, 0]
+    with pytest.raises(CalibrationError, match="positive focal"):
+        Tracks(t.points, bad_K)
+    pts = t.points.copy()
+    pts[0, 0, 0] = np.inf
+    with pytest.raises(InputError, match="track 0 view 0"):
+        Tracks(pts, t.K)
+    with pytest.raises(InputError, match="shape"):
+        Tracks(t.points[:, :, :1])
+
+
+def test_user_rotation_checked_in_the_api():
+    from nec_casadi.data.motion import Motion
+    from nec_casadi.errors import InputError
+
+    with pytest.raises(InputError, match="not a rotation"):
+        Motion.from_json({"rotations": [np.diag([2.0, 1, 1]).tolist()], "translations": [[1, 0, 0]]})
+    with pytest.raises(InputError, match="determinant"):
+        Motion.from_json({"rotations": [np.diag([-1.0, 1, 1]).tolist()], "translations": [[1, 0, 0]]})
+
+
+def test_eight_point_refuses_identical_tracks():
+    from nec_casadi.errors import DegenerateGeometryError
+    from nec_casadi.solvers.initialization import linear_initialization
+
+    t = simulate(SceneSpec(motions="XX-YY", points=12, noise_px=1.0, seed=5))
+    x = t.calibrated()
+    x[6:] = x[0]  # 6 distinct tracks of 12: rank below 8
+    with pytest.raises(DegenerateGeometryError, match="6 distinct tracks of 12"):
+        linear_initialization(x)

@@ -62,7 +62,11 @@ def one_line(exc: BaseException) -> str:
 def main(argv: list[str] | None = None) -> int:
     from nec_casadi.errors import NecError
 
-    parser = build_parser()
+    try:
+        parser = build_parser()  # imports every command: Ctrl-C here is an interrupt too
+    except KeyboardInterrupt:
+        print("nec: interrupted", file=sys.stderr)
+        return 130
     args = parser.parse_args(argv)
     if not getattr(args, "_run", None):
         parser.print_help()

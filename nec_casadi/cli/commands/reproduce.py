@@ -73,9 +73,7 @@ def run(args) -> int:
     if args.jobs is not None and args.jobs < 1:
         raise InputError(f"--jobs must be at least 1 (got {args.jobs})")
     out = args.out or f"reproduce-{args.figure}"
-    from nec_casadi.report.output import check_output_dir, json_text
-
-    check_output_dir(out)
+    from nec_casadi.report.output import json_text
     res = reproduce_figure(args.figure, trials=args.trials, seed=args.seed, out=out, jobs=args.jobs,
                            scheduler=args.scheduler, progress=not args.no_progress,
                            plot=not args.no_plot, **_options(args))
