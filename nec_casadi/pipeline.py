@@ -160,19 +160,18 @@ def write_ply(path, points: np.ndarray, centres: np.ndarray | None = None) -> No
             "property float y", "property float z", "property uchar red", "property uchar green",
             "property uchar blue", "end_header"]
     body = [f"{p[0]:.6g} {p[1]:.6g} {p[2]:.6g} {c[0]} {c[1]} {c[2]}" for p, c in rows]
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("\n".join(head + body) + "\n")
-    tmp.replace(path)
+    from nec_casadi.report.output import write_text_atomic
+
+    write_text_atomic(Path(path), "\n".join(head + body) + "\n")
 
 
 def _atomic_savefig(fig, path) -> None:
     from pathlib import Path
 
-    path = Path(path)
-    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
-    fig.savefig(tmp, dpi=90)
-    tmp.replace(path)
+    from nec_casadi.report.output import write_text_atomic
+
+    fmt = Path(path).suffix.lstrip(".") or "png"
+    write_text_atomic(Path(path), writer=lambda tmp: fig.savefig(tmp, dpi=90, format=fmt))
 
 
 def plot_correspondences(images, tracks: Tracks, path) -> None:

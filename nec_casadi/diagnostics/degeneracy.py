@@ -245,3 +245,18 @@ def second_start_notes(cost, x: np.ndarray, visible: np.ndarray, objective: floa
     return [f"suspect minimum: a second start (the 8-point pairs with unit relative scales) reaches F_n = "
             f"{other.value:.6g}, {objective / max(other.value, 1e-300):.2g} times lower than this result "
             f"({objective:.6g}): the result is a local minimum, its errors may be large (try another --init)"]
+
+
+def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: str, motion,
+                    options=None) -> Degeneracy:
+    """The one hook of the estimate: too few points (an error), observability at the noise,
+    and the second-start check, as one :class:`Degeneracy` (notes include the second start's).
+
+    ``res``: the NewtonResult; ``motion``: the oriented result; the rest as in the estimate.
+    """
+    check_enough_points(mask, tracks.m, tracks.n)
+    verdict = judge_degeneracy(x, tracks.visible, tracks.K, metric, res.value, mask, motion, res.hessian,
+                               res.converged)
+    extra = second_start_notes(cost, x, tracks.visible, res.value, res.converged, options)
+    return Degeneracy(verdict.sigma, verdict.pairs, verdict.scale_std, verdict.notes + tuple(extra),
+                      verdict.degenerate, verdict.directions, verdict.status)

@@ -65,6 +65,7 @@ def write_text_atomic(path: str | Path, text: str | None = None, writer: Callabl
         raise InputError(f"cannot write {path}: {exc.strerror or exc}") from None
     tmp = Path(name)
     try:
+        os.chmod(tmp, 0o666 & ~current_umask())  # mkstemp makes 0600: give the usual mode
         with os.fdopen(fd, "w") as fh:
             if text is not None:
                 fh.write(text)
@@ -76,6 +77,13 @@ def write_text_atomic(path: str | Path, text: str | None = None, writer: Callabl
         if isinstance(exc, OSError):
             raise InputError(f"cannot write {path}: {exc.strerror or exc}") from None
         raise
+
+
+def current_umask() -> int:
+    """The process umask (read by setting and restoring it)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def write_json_atomic(path: str | Path, obj, indent: int = 1) -> None:

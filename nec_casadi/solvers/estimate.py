@@ -163,13 +163,8 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
                       sel: ConstraintSelection, metric: str, loss: str, notes: list,
                       options: NewtonOptions | None) -> MotionEstimate:
     """Sign by cheirality, flat Hessian directions, errors against the truth: the result."""
-    from nec_casadi.diagnostics.degeneracy import (
-        check_enough_points,
-        judge_degeneracy,
-        second_start_notes,
-    )
+    from nec_casadi.diagnostics.degeneracy import assess_estimate
 
-    check_enough_points(sel.mask, tracks.m, tracks.n)
     motion, flipped = orient_by_cheirality(res.motion, x, tracks.visible)
     if flipped:
         notes.append("stacked translation reversed after the solve: F_n(R, -P) = F_n(R, P), "
@@ -182,9 +177,8 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
     opt = options or NewtonOptions()
     flat = [i for i in range(lam.size) if lam[i] <= opt.degenerate_rtol * top]
     directions = tuple(name_direction(Q[:, i], tracks.m, motion.stacked_translation) for i in flat)
-    verdict = judge_degeneracy(x, tracks.visible, tracks.K, metric, res.value, sel.mask, motion, res.hessian,
-                               res.converged)
-    notes.extend(verdict.notes + tuple(second_start_notes(cost, x, tracks.visible, res.value, res.converged, options)))
+    verdict = assess_estimate(res, cost, tracks, x, sel.mask, metric, motion, options)  # issue 14
+    notes.extend(verdict.notes)
     directions += verdict.directions
     status = "converged_degenerate" if (flat or verdict.degenerate) and res.converged else res.status
     errors = None
