@@ -150,5 +150,7 @@ def test_nec_calibrate_json_matches_the_written_file(tmp_path):
     assert r.returncode == 0, r.stderr
     obj = json.loads(r.stdout)
     assert obj == json.loads(out.read_text())
-    assert set(obj) == {"K", "dist", "rms_px", "image_size", "images_used"}
+    assert set(obj) == {"K", "dist", "rms_px", "image_size", "images_used", "status", "warnings",
+                        "std_intrinsics_px"}
+    assert obj["status"] == "ok" and obj["warnings"] == []
     assert obj["image_size"] == [640, 480] and len(obj["dist"]) == 5 and len(obj["images_used"]) == 6

@@ -1,0 +1,54 @@
+"""Degeneracy judged against the noise (diagnostics/degeneracy.py), on seeded Table 6.1 scenes."""
+
+import numpy as np
+import pytest
+
+from nec_casadi.diagnostics.degeneracy import minimum_points, rotation_only_residual
+from nec_casadi.geometry import so3_exp
+from nec_casadi.solvers.estimate import estimate_motion
+from tests.conftest import scene
+
+
+def _unobservable(est) -> bool:
+    return any("not observable at this noise" in n for n in est.notes)
+
+
+def test_no_false_alarm_on_generic_scenes():
+    """XX-YY and XY-YY, 1 px, T/R 1: never "not observable" (benchmarks/bench_degeneracy.py: 0 in 688)."""
+    for seed in range(12):
+        for motions in ("XX-YY", "XY-YY"):
+            est = estimate_motion(scene(motions, points=20, noise=1.0, seed=seed))
+            assert not _unobservable(est), (motions, seed, est.notes)
+            assert est.status != "converged_degenerate", (motions, seed)
+
+
+@pytest.mark.parametrize("ratio", [0.0, 1e-6])
+def test_pure_rotation_and_tiny_baseline_flagged(ratio):
+    flagged = converged = 0
+    for seed in range(10):
+        est = estimate_motion(scene("XX-YY", points=20, noise=1.0, seed=seed, tr_ratio=ratio))
+        if est.converged:
+            converged += 1
+            flagged += _unobservable(est) and est.status == "converged_degenerate"
+    assert converged >= 5 and flagged >= converged - 1, (flagged, converged)
+
+
+def test_rotation_only_residual_is_chi_square():
+    """Pure rotation with unit noise in both images: S_R / (2n - 3) close to 1 (whitened residuals)."""
+    rng = np.random.default_rng(7)
+    n = 4000
+    R = so3_exp([0.1, -0.2, 0.05])
+    a = np.c_[rng.uniform(-0.8, 0.8, (n, 2)), np.ones(n)]
+    y = a @ R.T
+    b = y / y[:, 2:3]
+    s = 1e-3
+    a_noisy, b_noisy = a.copy(), b.copy()
+    a_noisy[:, :2] += rng.normal(scale=s, size=(n, 2))
+    b_noisy[:, :2] += rng.normal(scale=s, size=(n, 2))
+    D = np.eye(2) * s**2
+    ratio = rotation_only_residual(a_noisy, b_noisy, D, D) / (2 * n - 3)
+    assert 0.9 < ratio < 1.1, ratio
+
+
+def test_minimum_points():
+    assert [minimum_points(m) for m in (2, 3, 4, 10)] == [5, 4, 4, 4]
