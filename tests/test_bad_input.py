@@ -371,6 +371,12 @@ def test_tracks_constructor_accepts_one_K_and_validates():
         Tracks(pts, t.K)
     with pytest.raises(InputError, match="shape"):
         Tracks(t.points[:, :, :1])
+    with pytest.raises(InputError, match="dtype"):
+        Tracks(t.points.astype(str))
+    with pytest.raises(InputError, match="ragged"):
+        Tracks([[[1.0], [1.0, 2.0]]])
+    with pytest.raises(CalibrationError, match="last row"):
+        Tracks(t.points, 2.0 * t.K[0])
 
 
 def test_user_rotation_checked_in_the_api():

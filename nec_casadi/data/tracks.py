@@ -104,9 +104,12 @@ class Tracks:
 def check_points(points) -> np.ndarray:
     """(n, m, 2) float coordinates, finite below MAX_ABS, NaN only as a whole unseen [u, v]."""
     try:
-        pts = np.asarray(points, dtype=float)
+        raw = np.asarray(points) if not isinstance(points, np.ndarray) else points
     except (TypeError, ValueError):
-        raise InputError("points must be an (n, m, 2) array of numbers") from None
+        raise InputError("points must be an (n, m, 2) array of numbers (ragged nesting)") from None
+    if raw.dtype.kind not in "fiu":  # strings, booleans and objects are not coordinates
+        raise InputError(f"points must be an (n, m, 2) array of numbers (got dtype {raw.dtype})")
+    pts = np.asarray(raw, dtype=float)
     if pts.ndim != 3 or pts.shape[2] != 2 or pts.shape[0] < 1 or pts.shape[1] < 2:
         raise InputError(f"points must be (n >= 1, m >= 2, 2), got shape {pts.shape}")
     nan = np.isnan(pts)
@@ -122,9 +125,12 @@ def check_points(points) -> np.ndarray:
 def check_K_views(K, m: int) -> np.ndarray:
     """One 3x3 K (the same in every view) or m of them -> (m, 3, 3), each checked by :func:`check_K`."""
     try:
-        Kf = np.asarray(K, dtype=float)
+        raw = np.asarray(K) if not isinstance(K, np.ndarray) else K
     except (TypeError, ValueError):
-        raise CalibrationError("K must be a 3x3 matrix or a list of m 3x3 matrices of numbers") from None
+        raise CalibrationError("K must be a 3x3 matrix or a list of m 3x3 matrices (ragged nesting)") from None
+    if raw.dtype.kind not in "fiu":
+        raise CalibrationError(f"K must be a 3x3 matrix or a list of m 3x3 matrices of numbers (got dtype {raw.dtype})")
+    Kf = np.asarray(raw, dtype=float)
     if Kf.shape == (3, 3):
         Kf = np.repeat(Kf[None], m, axis=0)
     if Kf.shape != (m, 3, 3):
