@@ -220,12 +220,46 @@ def unit_scale_start(x: np.ndarray):
     return Motion(np.array(Rs), np.array(ps)).normalized()
 
 
+PAIRWISE_MAX_POINTS = 50  # the pairwise-refined start (m - 1 two-view solves) only for m >= 4 and small n
+
+
+def pairwise_start(x: np.ndarray, K, metric: str, options=None):
+    """A truth-free alternative start: each consecutive pair refined alone by two-view F_n
+    Newton from its 8-point estimate, the relative scales then triangulated (Section 6.1)."""
+    from nec_casadi.backends.casadi_vm import NormalizedEpipolarCost
+    from nec_casadi.data.motion import Motion
+    from nec_casadi.solvers.initialization import (
+        decompose_essential,
+        eight_point_essential,
+        relative_scale,
+    )
+    from nec_casadi.solvers.newton import riemannian_newton
+
+    n, m, _ = x.shape
+    D = noise_metric(K, m, metric)
+    Rs, ps = [], []
+    for j in range(m - 1):
+        a, b = x[:, j], x[:, j + 1]
+        R, p = decompose_essential(eight_point_essential(a, b), a, b)
+        cost = NormalizedEpipolarCost(x[:, j:j + 2], D[j:j + 2], np.ones((n, 1)))
+        two = riemannian_newton(cost, Motion(R[None], p[None]), options).motion
+        Rs.append(two.rotations[0])
+        ps.append(two.translations[0] / np.linalg.norm(two.translations[0]))
+    scales = [1.0]
+    for j in range(m - 2):
+        scales.append(scales[-1] * relative_scale(x[:, j], x[:, j + 1], x[:, j + 2], Rs[j], ps[j], Rs[j + 1],
+                                                  ps[j + 1]))
+    return Motion(np.array(Rs), np.array([ps[j] * scales[j] for j in range(m - 1)])).normalized()
+
+
 def second_start_notes(cost, x: np.ndarray, visible: np.ndarray, objective: float, converged: bool,
-                       options=None) -> list[str]:
+                       options=None, K=None, metric: str = "calibrated") -> list[str]:
     """A note when a cheap second start reaches a much lower F_n (the result is a local minimum).
 
-    Only for m >= 3 views (with two views the second start is the first), complete tracks,
-    at most SECOND_START_MAX_POINTS points and a converged first solve.  The result is not
+    Starts: the 8-point pairs with unit relative scales; for m >= 4 and n <= PAIRWISE_MAX_POINTS
+    also each pair refined alone (:func:`pairwise_start`).  Only for m >= 3 views (with two
+    views the second start is the first), complete tracks, at most SECOND_START_MAX_POINTS
+    points and a converged first solve.  The result is not
     replaced: this is a diagnostic (better starts: docs/optimality.md).
     """
     from nec_casadi.errors import NecError
@@ -234,17 +268,20 @@ def second_start_notes(cost, x: np.ndarray, visible: np.ndarray, objective: floa
     n, m, _ = x.shape
     if m < 3 or n > SECOND_START_MAX_POINTS or not converged or not np.all(visible):
         return []
-    try:
-        start = unit_scale_start(x)
-        opt = options or NewtonOptions()
-        other = riemannian_newton(cost, start, opt)
-    except (NecError, np.linalg.LinAlgError, ValueError):
-        return []
-    if not other.value < MUCH_LOWER * objective:
-        return []
-    return [f"suspect minimum: a second start (the 8-point pairs with unit relative scales) reaches F_n = "
-            f"{other.value:.6g}, {objective / max(other.value, 1e-300):.2g} times lower than this result "
-            f"({objective:.6g}): the result is a local minimum, its errors may be large (try another --init)"]
+    starts = [("the 8-point pairs with unit relative scales", lambda: unit_scale_start(x))]
+    if m >= 4 and n <= PAIRWISE_MAX_POINTS:
+        starts.append(("each pair refined alone, then the scales", lambda: pairwise_start(x, K, metric, options)))
+    opt = options or NewtonOptions()
+    for name, make in starts:
+        try:
+            other = riemannian_newton(cost, make(), opt)
+        except (NecError, np.linalg.LinAlgError, ValueError):
+            continue
+        if other.value < MUCH_LOWER * objective:
+            return [f"suspect minimum: a second start ({name}) reaches F_n = {other.value:.6g}, "
+                    f"{objective / max(other.value, 1e-300):.2g} times lower than this result ({objective:.6g}): "
+                    "the result is a local minimum, its errors may be large (try another --init)"]
+    return []
 
 
 def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: str, motion,
@@ -257,6 +294,6 @@ def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: 
     check_enough_points(mask, tracks.m, tracks.n)
     verdict = judge_degeneracy(x, tracks.visible, tracks.K, metric, res.value, mask, motion, res.hessian,
                                res.converged)
-    extra = second_start_notes(cost, x, tracks.visible, res.value, res.converged, options)
+    extra = second_start_notes(cost, x, tracks.visible, res.value, res.converged, options, tracks.K, metric)
     return Degeneracy(verdict.sigma, verdict.pairs, verdict.scale_std, verdict.notes + tuple(extra),
                       verdict.degenerate, verdict.directions, verdict.status)
