@@ -10,10 +10,12 @@ References: paper Table 6.1, Section 6.1; issue 8.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from pathlib import Path
 
+from nec_casadi.data.tracks import write_json_atomic
 from nec_casadi.errors import InputError
-from nec_casadi.report.output import check_output_file, json_text, write_json_atomic
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -42,11 +44,15 @@ def run(args: argparse.Namespace) -> int:
     from nec_casadi.studies.bench import METHODS, full_cases, quick_cases, run_benchmark
     from nec_casadi.studies.bench.cases import BenchCase
 
-    check_output_file(args.out)
+    if args.out and not Path(args.out).resolve().parent.is_dir():
+        raise InputError(f"--out {args.out}: folder {Path(args.out).resolve().parent} does not exist")
     if args.trials is not None and args.trials < 1:
         raise InputError("--trials must be at least 1")
     if args.repeats is not None and args.repeats < 1:
         raise InputError("--repeats must be at least 1")
+    from nec_casadi.report.output import check_output_file, json_text
+
+    check_output_file(args.out)  # writable, not a folder, not under /proc (issue 14)
     cases = quick_cases() if args.quick else full_cases(args.trials or 10)
     if args.quick and args.trials:
         cases = [BenchCase(c.name, c.m, c.n, c.noise_px, c.motions, args.trials, c.kind) for c in cases]
