@@ -10,7 +10,6 @@ References: paper Table 6.1, Section 6.1; issue 8.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
