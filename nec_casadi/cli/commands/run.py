@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 from nec_casadi.cli.commands.track import add_tracking_arguments, options, tracking_inputs
 from nec_casadi.data.tracks import Tracks, write_json_atomic
@@ -59,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
         except ImportError:
             raise InputError("the figures need matplotlib (pip install 'nec-casadi[plots]'), "
                              "or pass --no-figures") from None
-    out = check_output_dir(args.out)
+    out = Path(check_output_dir(args.out))  # checked before the work (issue 14)
     K, dist, truth, keep = tracking_inputs(args)
     res = track_images(args.images, K, dist, options(args), keep, args.min_views)
     if res.tracks.n < 8:
