@@ -174,6 +174,8 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
                       sel: ConstraintSelection, metric: str, loss: str, notes: list,
                       options: NewtonOptions | None) -> MotionEstimate:
     """Sign by cheirality, flat Hessian directions, errors against the truth: the result."""
+    from nec_casadi.diagnostics.degeneracy import assess_estimate
+
     motion, flipped = orient_by_cheirality(res.motion, x, tracks.visible)
     if flipped:
         notes.append("stacked translation reversed after the solve: F_n(R, -P) = F_n(R, P), "
@@ -188,7 +190,10 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
     opt = options or NewtonOptions()
     flat = [i for i in range(lam.size) if lam[i] <= opt.degenerate_rtol * top]
     directions = tuple(name_direction(Q[:, i], tracks.m, motion.stacked_translation) for i in flat)
-    status = "converged_degenerate" if flat and res.converged else res.status
+    verdict = assess_estimate(res, cost, tracks, x, sel.mask, metric, motion, options)  # issue 14
+    notes.extend(verdict.notes)
+    directions += verdict.directions
+    status = "converged_degenerate" if (flat or verdict.degenerate) and res.converged else res.status
     errors = None
     if tracks.truth is not None:
         errors = motion_errors(motion.rotations, motion.translations, tracks.truth.rotations,
@@ -197,7 +202,8 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
         motion=motion, initial=initial, objective=res.value, iterations=res.iterations,
         status=status, converged=res.converged, gradient_norm=res.gradient_norm,
         hessian=res.hessian, hessian_eigenvalues=lam, selection=sel,
-        degenerate=bool(flat) or sel.degenerate_configuration, degenerate_directions=directions,
+        degenerate=bool(flat) or sel.degenerate_configuration or verdict.degenerate,
+        degenerate_directions=directions,
         metric=metric, loss=loss, terms=cost.terms(motion), errors=errors, notes=tuple(notes),
         null_rtol=opt.degenerate_rtol,
     )

@@ -10,7 +10,6 @@ References: paper Table 6.1, Section 6.1; issue 8.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -53,6 +52,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--trials must be at least 1")
     if args.repeats is not None and args.repeats < 1:
         raise InputError("--repeats must be at least 1")
+    from nec_casadi.report.output import check_output_file, json_text
+
+    check_output_file(args.out)  # writable, not a folder, not under /proc (issue 14)
     cases = quick_cases() if args.quick else full_cases(args.trials or 10)
     if args.quick and args.trials:
         cases = [BenchCase(c.name, c.m, c.n, c.noise_px, c.motions, args.trials, c.kind) for c in cases]
@@ -77,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
         for path in write_plots(doc, args.plots):
             print(f"wrote {path}", file=sys.stderr)
     if args.json:
-        print(json.dumps(doc, indent=1))
+        print(json_text(doc, indent=1))
     else:
         from nec_casadi.studies.bench.table import markdown_table
 

@@ -10,7 +10,6 @@ References: paper Section 7.1.1-7.1.5.
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 
@@ -125,6 +124,9 @@ def options(args) -> TrackOptions:
 
 
 def run(args: argparse.Namespace) -> int:
+    from nec_casadi.report.output import check_output_file
+
+    check_output_file(args.out)
     K, dist, truth, keep = tracking_inputs(args)
     res = track_images(args.images, K, dist, options(args), keep, args.min_views)
     if res.tracks.n < 8:
@@ -132,7 +134,9 @@ def run(args: argparse.Namespace) -> int:
     tracks = Tracks(res.tracks.points, res.tracks.K, truth)
     write_json_atomic(args.out, tracks.to_json())
     if args.json:
-        print(json.dumps(res.summary))
+        from nec_casadi.report.output import json_text
+
+        print(json_text(res.summary))
     else:
         s = res.summary
         print(f"{s['features']} features per image: {s['corners']}")

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 from collections import Counter
 from pathlib import Path
@@ -126,13 +125,15 @@ def _num(v: float) -> str:
 
 def write_text_atomic(path: Path, text: str) -> None:
     """Write via a temporary file and rename, so a failure leaves no truncated file."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    from nec_casadi.report.output import write_text_atomic as write
+
+    write(path, text)
 
 
 def write_json(path: Path, obj: dict) -> None:
-    write_text_atomic(path, json.dumps(obj, indent=1, allow_nan=False) + "\n")
+    from nec_casadi.report.output import json_text
+
+    write_text_atomic(path, json_text(obj, indent=1) + "\n")
 
 
 def prepare_out(out: str | Path) -> Path:
