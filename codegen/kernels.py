@@ -32,7 +32,8 @@ import casadi as ca
 import numpy as np
 
 from nec_casadi.objective.constraints import constraint_pairs
-from nec_casadi.objective.functions import _hat, essential_4_2, essential_5_14
+from nec_casadi.objective.functions import essential_4_2, essential_5_14
+from nec_casadi.objective.functions import hat as _hat
 
 
 def _local_pose(tag: str):

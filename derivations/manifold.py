@@ -222,7 +222,7 @@ $p\\cos\\sigma t + \\dots$).  They agree only for $m = 2$ (errata).
             "Along the great circle (5.9) every block of P(t) has second derivative -sigma^2 p_{i+1,i} with "
             "sigma = ||X_P|| the norm of the whole stacked tangent; the printed form is correct only for m = 2. "
             "The terms w^T R^T p^ (= (R w^)^T p^) and w^2 R^T (w^2 symmetric) are correct as printed.",
-            "nec_casadi.objective.functions._geodesic_point uses P (1 - |xi|^2/2) + xi with the total |xi|^2 "
+            "nec_casadi.objective.functions.geodesic_point uses P (1 - |xi|^2/2) + xi with the total |xi|^2 "
             "(motion_jets_5_10, curvature_5_15).",
         ),
     )

@@ -1,17 +1,16 @@
 """Images -> tracks -> motion -> structure, the whole of Section 7.
 
 Tracking (Section 7.1), motion by the multi-view normalized epipolar
-constraint (4.18) from the two-view linear initialization (7.1.7), a robust
-pass (Cauchy loss) whose per-track F_n terms reject the tracks beyond a
-chi-square threshold, the final estimate with the requested loss on the kept
-tracks, and the structure by linear least squares triangulation (Experiment 1).
+constraint (4.18) through the robust pass of ``estimate_motion(..., robust=True)``
+(nec_casadi.solvers.robust), and the structure by linear least squares
+triangulation (Experiment 1).
 
 References: paper Section 7.1-7.4, eq. 4.18, 6.1 (error measures).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -19,88 +18,27 @@ from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import Tracks
 from nec_casadi.errors import InputError
 from nec_casadi.geometry import triangulate_homogeneous
-from nec_casadi.solvers.estimate import NEAR_SINGULAR_RCOND
-
-Z999 = 3.090  # standard normal 0.999 quantile
-
-
-def chi2_quantile(k: np.ndarray, z: float) -> np.ndarray:
-    """Wilson-Hilferty approximation of the chi-square quantile with k dof at normal quantile z."""
-    k = np.asarray(k, float)
-    return k * (1 - 2 / (9 * k) + z * np.sqrt(2 / (9 * k))) ** 3
-
-
-def term_outliers(terms: np.ndarray, dof: np.ndarray, z: float = Z999) -> np.ndarray:
-    """Tracks whose F_n term exceeds the chi-square(dof) threshold at a robust noise level.
-
-    sigma^2 = median(t_i / median_chi2(dof_i)); with the pixel metric t_i is about
-    sigma^2 chi2(dof_i) for inliers (dof_i = constraints used).  References: eq. 4.18.
-    """
-    ok = dof > 0
-    if not np.any(ok):
-        return np.zeros(terms.shape, bool)
-    s2 = float(np.median(terms[ok] / chi2_quantile(dof[ok], 0.0)))
-    return ok & (terms > chi2_quantile(np.maximum(dof, 1), z) * max(s2, 1e-300))
-
+from nec_casadi.objective.losses import chi2_quantile, term_outliers  # noqa: F401 (re-exported)
+from nec_casadi.solvers.estimate import estimate_motion
+from nec_casadi.solvers.robust import NEAR_SINGULAR_RCOND
 
 GRAMMIAN_THRESHOLD = NEAR_SINGULAR_RCOND  # real data: reduce the constraint set of points this close to singular G
-MIN_GRAMMIAN_THRESHOLD = 1e-9  # the default rule of estimate_motion: where lowering it stops
 
 
 def solve(tracks: Tracks, loss: str = "trivial", reject: bool = True, initial: Motion | None = None,
-          grammian_threshold: float = GRAMMIAN_THRESHOLD, restarts: int = 2):
+          grammian_threshold: float = GRAMMIAN_THRESHOLD):
     """Robust two-stage estimate; returns (estimate, kept track mask).
 
-    Stage 1: Cauchy loss from the linear initialization.  Stage 2 (``reject``):
-    drop the tracks whose terms are chi-square outliers at stage 1 and minimize
-    F_n with ``loss`` from the stage-1 motion.  Both go through
-    :func:`nec_casadi.solvers.partial.estimate_motion_partial` (the standard F_n for
-    complete tracks, each point over its visible views otherwise).  Real
-    sequences are often close to rectilinear (a lateral track, an arc of a
-    ring), where many Grammians are nearly singular and F_n has steep valleys
-    that stall Newton; a point whose G has reciprocal condition below
-    ``grammian_threshold`` at the start of a stage keeps a reduced independent
-    constraint set (consecutive pairs first).  A stage-2 run that does not
-    converge is restarted (``restarts`` times) from its end point.  When the
-    reduced sets leave a flat Hessian direction (every point of an arc dropping
-    its (j, j+2) constraint makes a relative scale unobservable), stage 2 is
-    redone with the rule lowered tenfold, down to 1e-9; the notes say so.
+    ``reject``: ``estimate_motion(..., robust=True)`` (:mod:`nec_casadi.solvers.robust`:
+    Cauchy start, chi-square rejection of tracks by their F_n terms, final estimate
+    with ``loss`` on the kept tracks, the tenfold Grammian retry); else one estimate
+    with ``loss`` on every track.  Both at the real-data Grammian rule
+    ``grammian_threshold`` (1e-4).  References: paper eq. 4.18, Comment 1.
     """
-    from nec_casadi.solvers.partial import estimate_motion_partial as est_fn
-
-    first = _stage(est_fn, tracks, initial, "cauchy" if reject else loss, grammian_threshold, restarts=0)
+    est = estimate_motion(tracks, initial, loss=loss, grammian_threshold=grammian_threshold, robust=reject)
     keep = np.ones(tracks.n, bool)
-    if not reject:
-        return first, keep
-    dof = first.selection.mask.sum(axis=1)
-    keep = ~term_outliers(first.terms, dof)
-    kept = Tracks(tracks.points[keep], tracks.K, tracks.truth)
-    threshold, lowered = grammian_threshold, []
-    est = _stage(est_fn, kept, first.motion, loss, threshold, restarts)
-    while est.degenerate_directions and est.selection.reduced and threshold > MIN_GRAMMIAN_THRESHOLD:
-        # The reduced constraint sets themselves made a direction flat (on an arc every point
-        # may drop its (j, j+2) constraint, and a relative scale is no longer observed): reduce
-        # fewer points.  Real degeneracies stay flat down to the default rule and are reported.
-        lower = max(threshold / 10.0, MIN_GRAMMIAN_THRESHOLD)
-        lowered.append(f"Grammian rule lowered from {threshold:g} to {lower:g}: at {threshold:g} the reduced "
-                       f"constraint sets of {len(est.selection.reduced)} points left a flat direction "
-                       f"({'; '.join(est.degenerate_directions)})")
-        threshold = lower
-        est = _stage(est_fn, kept, first.motion, loss, threshold, restarts)
-    if lowered:
-        est = replace(est, notes=est.notes + tuple(lowered))
+    keep[list(est.rejected_tracks)] = False
     return est, keep
-
-
-def _stage(est_fn, tracks: Tracks, initial: Motion, loss: str, threshold: float, restarts: int):
-    """One estimate at a Grammian rule, restarted from its end point while not converged."""
-    kw = {"grammian_threshold": threshold, "reduce": True}
-    est = est_fn(tracks, initial=initial, loss=loss, **kw)
-    for _ in range(restarts):
-        if est.converged:
-            break
-        est = est_fn(tracks, initial=est.motion, loss=loss, **kw)
-    return est
 
 
 def triangulate(x: np.ndarray, motion: Motion) -> np.ndarray:

@@ -29,7 +29,8 @@ import casadi as ca
 from nec_casadi.objective.constraints import constraint_pairs
 
 
-def _hat(v):
+def hat(v):
+    """The skew matrix hat(v) with hat(v) w = v x w (symbolic).  References: paper eq. 4.2."""
     return ca.vertcat(
         ca.horzcat(0, -v[2], v[1]), ca.horzcat(v[2], 0, -v[0]), ca.horzcat(-v[1], v[0], 0)
     )
@@ -39,7 +40,7 @@ def _hat(v):
 def essential_4_2() -> ca.Function:
     """E_jk = R_kj^T hat(p_kj).  References: paper eq. 4.2."""
     R, p = ca.SX.sym("R", 3, 3), ca.SX.sym("p", 3)
-    return ca.Function("essential_4_2", [R, p], [R.T @ _hat(p)], ["R", "p"], ["E"])
+    return ca.Function("essential_4_2", [R, p], [R.T @ hat(p)], ["R", "p"], ["E"])
 
 
 @cache
@@ -62,21 +63,29 @@ def _essentials(Rs, ps, m):
     return out
 
 
-def _geodesic_point(R, P, V, delta, m):
-    """Second-order geodesic (5.8)-(5.9): exact value, gradient and Hessian at delta = 0."""
+def geodesic_point(R, P, V, delta, m):
+    """The motions (R_i, p_i) at tangent coordinates delta along second-order geodesics.
+
+    Exact value, gradient and Hessian at delta = 0 (rotations R_i (I + W + W^2/2),
+    sphere point P (1 - |xi|^2/2) + xi).  References: paper eq. 5.8-5.9.
+    """
     Rs, ps = [], []
     xi = V @ delta[3 * (m - 1):]
     s = ca.dot(xi, xi)
     Pt = P * (1 - s / 2) + xi
     for i in range(m - 1):
-        W = _hat(delta[3 * i: 3 * i + 3])
+        W = hat(delta[3 * i: 3 * i + 3])
         Ri = R[:, 3 * i: 3 * i + 3]
         Rs.append(Ri @ (ca.SX.eye(3) + W + W @ W / 2))
         ps.append(Pt[3 * i: 3 * i + 3])
     return Rs, ps
 
 
-def _motion_symbols(m):
+def motion_symbols(m):
+    """Symbols R (3 x 3(m-1)), P (3m-3), V ((3m-3) x (3m-4)) and delta (6m-7) of an m-view motion.
+
+    References: paper eq. 5.6-5.7 (the tangent basis).
+    """
     R = ca.SX.sym("R", 3, 3 * (m - 1))
     P = ca.SX.sym("P", 3 * (m - 1))
     V = ca.SX.sym("V", 3 * (m - 1), 3 * m - 4)
@@ -91,8 +100,8 @@ def motion_jets_5_10(m: int) -> ca.Function:
     Inputs: R = [R_1 ... R_{m-1}] (3 x 3(m-1)), P (unit, 3m-3), V (basis of
     P's orthogonal complement, (3m-3) x (3m-4)).  References: paper eq. 5.6-5.10, 5.15.
     """
-    R, P, V, delta = _motion_symbols(m)
-    Rs, ps = _geodesic_point(R, P, V, delta, m)
+    R, P, V, delta = motion_symbols(m)
+    Rs, ps = geodesic_point(R, P, V, delta, m)
     e = ca.vertcat(*[ca.vec(E) for E in _essentials(Rs, ps, m)])
     Je = ca.jacobian(e, delta)
     e0 = ca.substitute(e, delta, ca.DM.zeros(6 * m - 7))
@@ -103,10 +112,10 @@ def motion_jets_5_10(m: int) -> ca.Function:
 @cache
 def curvature_5_15(m: int) -> ca.Function:
     """Hessian of s^T e(delta) at delta = 0 (the second derivatives of the E_l, 5.15)."""
-    R, P, V, delta = _motion_symbols(m)
+    R, P, V, delta = motion_symbols(m)
     L = 2 * m - 3
     s = ca.SX.sym("s", 9 * L)
-    Rs, ps = _geodesic_point(R, P, V, delta, m)
+    Rs, ps = geodesic_point(R, P, V, delta, m)
     e = ca.vertcat(*[ca.vec(E) for E in _essentials(Rs, ps, m)])
     H = ca.hessian(ca.dot(s, e), delta)[0]
     H0 = ca.substitute(H, delta, ca.DM.zeros(6 * m - 7))

@@ -1,7 +1,9 @@
 """Motion estimation by the multi-view normalized epipolar constraint.
 
-tracks -> initialization (8-point, scales) -> constraint selection (Grammian)
--> F_n -> Riemannian Newton -> diagnostics.  The one entry point of the library.
+tracks (complete, or null where unseen) -> initialization (8-point, scales) ->
+constraint selection (Grammian) -> F_n -> Riemannian Newton -> diagnostics.  The
+one entry point of the library; ``robust=True`` adds the two-stage pass of
+:mod:`nec_casadi.solvers.robust`.
 
 References: paper eq. 4.18, Section 5, Section 6.1.
 """
@@ -17,13 +19,21 @@ from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import Tracks, noise_metric
 from nec_casadi.errors import InputError
 from nec_casadi.geometry import essential, motion_errors
-from nec_casadi.objective.constraints import (
-    ConstraintSelection,
-    constraint_pairs,
-    select_constraints,
+from nec_casadi.objective.constraints import ConstraintSelection, constraint_pairs, select
+from nec_casadi.objective.losses import Loss, make_loss, robust_scale, term_outliers
+from nec_casadi.objective.visibility import group_by_visibility, union_pairs
+from nec_casadi.solvers.initialization import (
+    MIN_POINTS,
+    check_baseline,
+    decompose_essential,
+    eight_point_essential,
+    linear_initialization,
+    relative_scale,
+    triangulate_depths,
 )
-from nec_casadi.solvers.initialization import linear_initialization, triangulate_depths
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult, riemannian_newton
+from nec_casadi.solvers.robust import MIN_GRAMMIAN_THRESHOLD, NEAR_SINGULAR_RCOND, robust_estimate
+from nec_casadi.status import Status
 
 
 @dataclass(frozen=True)
@@ -47,6 +57,7 @@ class MotionEstimate:
     terms: np.ndarray
     errors: dict | None = None
     notes: tuple[str, ...] = ()
+    rejected_tracks: tuple[int, ...] = ()  # tracks left out by the robust pass (input indices)
 
     def to_json(self) -> dict:
         out = {
@@ -68,6 +79,7 @@ class MotionEstimate:
             "degenerate_configuration": self.selection.degenerate_configuration,
             "initial": self.initial.to_json(),
             "notes": list(self.notes),
+            "rejected_tracks": list(self.rejected_tracks),
         }
         if self.errors is not None:
             out["errors"] = self.errors
@@ -104,6 +116,40 @@ def name_direction(v: np.ndarray, m: int, P: np.ndarray) -> str:
     return ", ".join(parts)
 
 
+def initial_motion(x: np.ndarray, visible: np.ndarray) -> Motion:
+    """The one initialization: 8-point per consecutive pair, relative scales by triangulation.
+
+    Complete tracks: :func:`nec_casadi.solvers.initialization.linear_initialization`.
+    With gaps, each pair uses the points both views see and each scale the points
+    three consecutive views see (a scale with fewer than 3 such points is set to 1).
+    References: paper Section 6.1, 7.1.7.
+    """
+    n, m, _ = x.shape
+    if np.all(visible):
+        return linear_initialization(x)
+    Rs, ps = [], []
+    for j in range(m - 1):
+        both = visible[:, j] & visible[:, j + 1]
+        if both.sum() < MIN_POINTS:
+            raise InputError(
+                f"views {j + 1} and {j + 2} share {int(both.sum())} tracks; the 8-point "
+                f"initialization needs at least {MIN_POINTS}"
+            )
+        a, b = x[both, j], x[both, j + 1]
+        R, p = decompose_essential(eight_point_essential(a, b), a, b)
+        check_baseline(a, b, R, p, f"{j + 1}-{j + 2}")
+        Rs.append(R)
+        ps.append(p)
+    scales = [1.0]
+    for j in range(m - 2):
+        tri = visible[:, j] & visible[:, j + 1] & visible[:, j + 2]
+        s = 1.0
+        if tri.sum() >= 3:
+            s = relative_scale(x[tri, j], x[tri, j + 1], x[tri, j + 2], Rs[j], ps[j], Rs[j + 1], ps[j + 1])
+        scales.append(scales[-1] * s)
+    return Motion(np.array(Rs), np.array([ps[j] * scales[j] for j in range(m - 1)])).normalized()
+
+
 def estimate_motion(
     tracks: Tracks,
     initial: Motion | None = None,
@@ -112,29 +158,70 @@ def estimate_motion(
     loss_scale: float | None = None,
     options: NewtonOptions | None = None,
     backend: str = "python",
-    grammian_threshold: float = 1e-9,
+    grammian_threshold: float | None = None,
+    reduce: bool = True,
+    robust: bool = False,
 ) -> MotionEstimate:
-    """Estimate the m-1 consecutive motions of ``tracks`` by minimizing F_n (4.18)."""
+    """Estimate the m-1 consecutive motions of ``tracks`` by minimizing F_n (4.18).
+
+    Complete tracks and tracks with gaps (null where unseen) go through the same
+    steps: initialization (:func:`initial_motion`), the one constraint selection
+    (:func:`nec_casadi.objective.constraints.select`), the one cost
+    (:class:`nec_casadi.backends.casadi_vm.NormalizedEpipolarCost`, or the generated C
+    with ``backend="c"``) and Riemannian Newton.  ``robust``: the two-stage pass of
+    :mod:`nec_casadi.solvers.robust` (Cauchy start, chi-square rejection of tracks by
+    their terms, final estimate with ``loss`` on the kept tracks).  ``grammian_threshold``:
+    the Grammian rule of the selection, default 1e-9 (1e-4 with ``robust``: real tracks).
+    References: paper eq. 4.18, Section 5, Section 6.1.
+    """
+    if backend not in ("python", "c"):
+        raise InputError(f"unknown backend {backend!r} (use python or c)")
     if tracks.m < 2:
         raise InputError("fewer than 2 views")
-    if not np.all(tracks.visible):
-        from nec_casadi.solvers.partial import estimate_motion_partial
+    make_loss(loss, 1.0 if loss_scale is None else loss_scale)  # validate before any work
+    if robust:
+        def single(tr, start, stage_loss, threshold):
+            return estimate_motion(tr, start, metric, stage_loss, loss_scale if stage_loss == loss else None,
+                                   options, backend, threshold, reduce)
 
-        return estimate_motion_partial(tracks, initial, metric, loss, loss_scale, options,
-                                       grammian_threshold, backend=backend)
-    full = tracks.complete()
-    x_all = tracks.calibrated()
-    notes = []
+        return robust_estimate(single, tracks, initial, loss, grammian_threshold)
+    grammian_threshold = DEFAULT_GRAMMIAN_THRESHOLD if grammian_threshold is None else grammian_threshold
+    x, vis = tracks.calibrated(), tracks.visible
+    visible = None if np.all(vis) else vis
     if initial is None:
-        initial = linear_initialization(full.calibrated())
+        initial = initial_motion(x, vis)
     elif initial.views != tracks.m:
         raise InputError(f"initial motion has {initial.views} views, tracks have {tracks.m}")
     initial = initial.normalized()
     D = noise_metric(tracks.K, tracks.m, metric)
     used_metric = "pixel" if (metric == "auto" and tracks.K is not None) or metric == "pixel" else "calibrated"
-    sel = select_constraints(
-        x_all, essentials_of(initial), D, constraint_pairs(tracks.m), grammian_threshold, tracks.visible
-    )
+    sel = select(x, D, initial, grammian_threshold, reduce, visible)
+    notes = selection_notes(sel, visible)
+    dof = sel.mask.sum(axis=1)
+    if loss != "trivial" and loss_scale is None:
+        plain = _cost(x, D, sel.mask, visible, make_loss(), backend)
+        loss_scale = robust_scale(plain.terms(initial), dof)
+        notes.append(f"robust {loss} loss, scale {loss_scale:.4g} (9 median(L) x the per-dof level of "
+                     "the terms at the start)")
+    rho = make_loss(loss, loss_scale)
+    cost = _cost(x, D, sel.mask, visible, rho, backend)
+    if backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
+        res = _solve_c(x, D, sel.mask, visible, initial, options, rho)
+    else:
+        res = riemannian_newton(cost, initial, options)
+    est = finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options)
+    return replace(est, notes=est.notes + tuple(outlier_notes(est.terms, dof, rho)))
+
+
+def selection_notes(sel: ConstraintSelection, visible: np.ndarray | None) -> list[str]:
+    """What the constraint selection did: gaps, degenerate configuration, points left out."""
+    notes = []
+    if visible is not None:
+        groups, _ = group_by_visibility(visible)
+        notes.append(f"missing observations: {len(groups)} visibility patterns, view pairs used "
+                     f"{[(j + 1, k + 1) for j, k in union_pairs(groups)]}")
+    if sel.unseen:
+        notes.append(f"{len(sel.unseen)} track(s) seen in fewer than 2 views left out")
     if sel.degenerate_configuration:
         notes.append(
             "degenerate configuration: the Grammian is singular for most points (rectilinear-like "
@@ -142,21 +229,21 @@ def estimate_motion(
         )
     if sel.unobservable:
         notes.append(f"{len(sel.unobservable)} point(s) with singular Grammian left out of F_n")
-    start = initial
-    if loss != "trivial" and loss_scale is None:
-        # scale from the residuals at the plain F_n optimum (the start is often too poor)
-        plain = _make_cost(x_all, D, sel.mask, "trivial", 1.0, backend)
-        start = riemannian_newton(plain, initial, options).motion
-        loss_scale = _robust_scale(plain.terms(start), sel.mask)
-        notes.append(f"robust {loss} loss, scale {loss_scale:.4g} (9 x the inlier level of one term)")
-    cost = _make_cost(x_all, D, sel.mask, loss, loss_scale or 1.0, backend)
-    if backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
-        from nec_casadi.backends.generated_c import solve_c
+    return notes
 
-        res: NewtonResult = solve_c(x_all, D, sel.mask, start, options, loss, loss_scale or 1.0)
-    else:
-        res = riemannian_newton(cost, start, options)
-    return finalize_estimate(res, cost, tracks, x_all, initial, sel, used_metric, loss, notes, options)
+
+OUTLIER_FRACTION = 0.05  # more terms than this beyond the chi-square 0.999 quantile: many outliers
+
+
+def outlier_notes(terms: np.ndarray, dof: np.ndarray, rho: Loss) -> list[str]:
+    """A note naming the robust pass when many per-track terms are chi-square outliers."""
+    out = term_outliers(terms, dof)
+    used = int(np.sum(dof > 0))
+    if not used or out.sum() <= OUTLIER_FRACTION * used:
+        return []
+    return [f"{int(out.sum())} of {used} tracks have terms beyond the chi-square 0.999 quantile at the "
+            f"robust noise level (loss {rho.name}): many outliers; use estimate_motion(..., robust=True) "
+            "(nec solve --robust) to reject them"]
 
 
 def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, initial: Motion,
@@ -175,21 +262,21 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
     opt = options or NewtonOptions()
     flat = [i for i in range(lam.size) if lam[i] <= opt.degenerate_rtol * top]
     directions = tuple(name_direction(Q[:, i], tracks.m, motion.stacked_translation) for i in flat)
-    status = "converged_degenerate" if flat and res.converged else res.status
+    status = Status.CONVERGED_DEGENERATE if flat and res.converged else Status(res.status)
     errors = None
     if tracks.truth is not None:
         errors = motion_errors(motion.rotations, motion.translations, tracks.truth.rotations,
                                tracks.truth.translations)
     return MotionEstimate(
         motion=motion, initial=initial, objective=res.value, iterations=res.iterations,
-        status=status, converged=res.converged, gradient_norm=res.gradient_norm,
+        status=str(status), converged=status.converged, gradient_norm=res.gradient_norm,
         hessian=res.hessian, hessian_eigenvalues=lam, selection=sel,
         degenerate=bool(flat) or sel.degenerate_configuration, degenerate_directions=directions,
         metric=metric, loss=loss, terms=cost.terms(motion), errors=errors, notes=tuple(notes),
     )
 
 
-NEAR_SINGULAR_RCOND = 1e-4  # the real-data rule of nec run (docs/real_images.md)
+DEFAULT_GRAMMIAN_THRESHOLD = MIN_GRAMMIAN_THRESHOLD  # the Grammian rule without robust
 
 
 def grammian_notes(res: NewtonResult, sel: ConstraintSelection) -> list[str]:
@@ -252,26 +339,35 @@ def cheirality_notes(motion: Motion, x: np.ndarray, visible: np.ndarray) -> list
     return out
 
 
-def _robust_scale(terms: np.ndarray, mask: np.ndarray) -> float:
-    """Loss scale c = 9 s^2 with s^2 the per-dof inlier level of one term.
-
-    An inlier term is t = 4 sum of L whitened squared residuals (F_n is four times the
-    first-order reprojection error, derivations/out/errata.md), median about 4 s^2 (L - 2/3);
-    c = 9 s^2 (3 sigma) per degree of freedom of a term.
-    """
-    L = mask.sum(axis=1)
-    used = L > 0
-    if not np.any(used):
-        return 1.0
-    per_dof = np.median(terms[used] / (4.0 * np.maximum(L[used] - 2.0 / 3.0, 1.0 / 3.0)))
-    return max(9.0 * 4.0 * float(per_dof) * float(np.median(L[used])), 1e-300)
-
-
-def _make_cost(x, D, mask, loss, loss_scale, backend):
+def _cost(x, D, mask, visible, rho: Loss, backend: str):
+    """The F_n cost of a backend (the C one needs a compiler; built on first use)."""
     if backend == "python":
-        return NormalizedEpipolarCost(x, D, mask, loss, loss_scale)
-    if backend == "c":
-        from nec_casadi.backends.generated_c import CNormalizedEpipolarCost
+        return NormalizedEpipolarCost(x, D, mask, visible, loss=rho)
+    from nec_casadi.backends import generated_c
 
-        return CNormalizedEpipolarCost(x, D, mask, loss, loss_scale)
-    raise InputError(f"unknown backend {backend!r} (use python or c)")
+    if visible is None:
+        return generated_c.CNormalizedEpipolarCost(x, D, mask, rho.name, rho.scale)
+    try:  # the unified signature of the one C cost (issue 12)
+        return generated_c.CNormalizedEpipolarCost(x, D, mask, visible, loss=rho.name, loss_scale=rho.scale)
+    except TypeError:
+        from nec_casadi.backends.generated_c_partial import CPartialNormalizedEpipolarCost
+
+        groups, _ = group_by_visibility(visible, mask)
+        return CPartialNormalizedEpipolarCost(x, D, groups, rho.name, rho.scale)
+
+
+def _solve_c(x, D, mask, visible, initial: Motion, options, rho: Loss) -> NewtonResult:
+    """The whole Newton iteration in C (one call; the partial entry until the unified one lands)."""
+    from nec_casadi.backends import generated_c
+
+    if visible is None:
+        res = generated_c.solve_c(x, D, mask, initial, options, rho.name, rho.scale)
+    else:
+        try:
+            res = generated_c.solve_c(x, D, mask, initial, options, rho.name, rho.scale, visible=visible)
+        except TypeError:
+            from nec_casadi.backends.generated_c_partial import solve_c_partial
+
+            groups, _ = group_by_visibility(visible, mask)
+            res = solve_c_partial(x, D, groups, initial, options, rho.name, rho.scale)
+    return replace(res, status=Status(res.status))

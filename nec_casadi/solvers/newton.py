@@ -15,8 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nec_casadi.data.motion import Motion
-
-CONVERGED = ("converged_gradient", "converged_decrement", "converged_step")
+from nec_casadi.status import Status
 
 
 @dataclass(frozen=True)
@@ -45,12 +44,12 @@ class NewtonResult:
     gradient: np.ndarray
     hessian: np.ndarray
     iterations: int
-    status: str
+    status: Status  # a str enum: compares equal to its JSON string
     history: tuple = field(default_factory=tuple)  # (F, |g|, radius) per iteration
 
     @property
     def converged(self) -> bool:
-        return self.status in CONVERGED
+        return Status(self.status).converged
 
     @property
     def gradient_norm(self) -> float:
@@ -111,13 +110,13 @@ def riemannian_newton(cost, x0: Motion, options: NewtonOptions | None = None) ->
     ev = cost.evaluate(x)
     radius = opt.initial_radius
     history = []
-    status = "max_iterations"
+    status = Status.MAX_ITERATIONS
     it = 0
     for it in range(1, opt.max_iterations + 1):
         g, H, F = ev.gradient, ev.hessian, ev.value
         history.append((F, float(np.linalg.norm(g)), radius))
         if not (np.isfinite(F) and np.all(np.isfinite(g)) and np.all(np.isfinite(H))):
-            status = "non_finite"
+            status = Status.NON_FINITE
             break
         lam, Q = np.linalg.eigh(H)
         top = max(abs(lam[-1]), 1e-300)
@@ -127,7 +126,7 @@ def riemannian_newton(cost, x0: Motion, options: NewtonOptions | None = None) ->
         g_flat = float(np.linalg.norm(a[~good]))
         tol = max(opt.decrement_rtol * abs(F), opt.decrement_atol * float(np.mean(np.abs(lam))))
         if np.linalg.norm(g) == 0.0 or (0.5 * dec <= tol and g_flat**2 <= tol * top):
-            status = "converged_decrement"
+            status = Status.CONVERGED_DECREMENT
             it -= 1
             break
         p = trust_region_step(g, H, radius)
@@ -144,12 +143,13 @@ def riemannian_newton(cost, x0: Motion, options: NewtonOptions | None = None) ->
         if rho > opt.eta and np.isfinite(ev_new.value):
             x, ev = x_new, ev_new
             if pn <= opt.step_tol:
-                status = "converged_step"
+                status = Status.CONVERGED_STEP
                 break
         if _stalled(history, opt):
-            status = "stalled_ill_conditioned"
+            status = Status.STALLED_ILL_CONDITIONED
             break
         if radius < opt.step_tol:
-            status = "converged_step" if pred <= max(tol, 1e-300) * 1e3 else "trust_region_collapsed"
+            status = (Status.CONVERGED_STEP if pred <= max(tol, 1e-300) * 1e3
+                      else Status.TRUST_REGION_COLLAPSED)
             break
     return NewtonResult(x, ev.value, ev.gradient, ev.hessian, it, status, tuple(history))

@@ -25,7 +25,7 @@ from nec_casadi.data.tracks import Tracks
 from nec_casadi.errors import NecError
 from nec_casadi.images.tracking import track_images
 from nec_casadi.pipeline import GRAMMIAN_THRESHOLD, solve
-from nec_casadi.solvers.partial import estimate_motion_partial
+from nec_casadi.solvers.estimate import estimate_motion as estimate_motion_partial
 
 
 def _row(label: str, est, extra: str = "") -> str:

@@ -74,8 +74,8 @@ def test_pixel_metric_with_skew_and_aspect_differs_from_paper():
 
 def _ad_reference(m):
     """Plain expression of one point's term along the geodesic, differentiated by CasADi AD."""
-    Rs_, P_, V_, delta = ob._motion_symbols(m)
-    Rs, ps = ob._geodesic_point(Rs_, P_, V_, delta, m)
+    Rs_, P_, V_, delta = ob.motion_symbols(m)
+    Rs, ps = ob.geodesic_point(Rs_, P_, V_, delta, m)
     e = ca.vertcat(*[ca.vec(E) for E in ob._essentials(Rs, ps, m)])
     x, D, w = ca.SX.sym("x", 3 * m), ca.SX.sym("D", 9 * m), ca.SX.sym("w", 2 * m - 3)
     t = ob.normalized_epipolar_4_18(m)(x, D, e, w)
@@ -107,7 +107,7 @@ def test_structured_hessian_matches_ad_of_plain_expression(m, seed):
 
 
 @pytest.mark.parametrize("offset", [0.0, 1e-12])
-def test_singular_grammian_point_left_out_not_nan(offset):
+def test_singular_grammian_point_keeps_its_independent_constraints_not_nan(offset):
     # first translation along the optical axis: a point on the line through the first two
     # camera centres images to the epipoles, so E x = 0 and G is singular (Comment 1)
     tr = scene("ZY-XY", points=20, noise=0.0, seed=2)
@@ -121,7 +121,12 @@ def test_singular_grammian_point_left_out_not_nan(offset):
     tr2 = Tracks(points, tr.K, tr.truth)
     sel = select_constraints(tr2.calibrated(), essentials_of(mo.normalized()), noise_metric(tr.K, 3),
                              constraint_pairs(3))
-    assert sel.unobservable == (tr2.n - 1,)
+    # the one rule (constraints.reduce_masks): its full G is singular (the three constraints
+    # are dependent), and the point keeps the independent consecutive (1,2), (2,3) pair;
+    # nothing else is touched
+    assert sel.reduced == (tr2.n - 1,) and sel.unobservable == ()
+    np.testing.assert_array_equal(sel.mask[-1], [1.0, 0.0, 1.0])
+    assert np.all(sel.mask[:-1] == 1.0) and not sel.degenerate_configuration
     cost = NormalizedEpipolarCost(tr2.calibrated(), noise_metric(tr.K, 3), sel.mask)
     ev = cost.evaluate(mo.normalized())
     assert np.isfinite(ev.value) and np.all(np.isfinite(ev.hessian))

@@ -9,16 +9,10 @@ from nec_casadi.backends.casadi_vm import NormalizedEpipolarCost
 from nec_casadi.data.scenes import SceneSpec, simulate
 from nec_casadi.data.tracks import Tracks, noise_metric
 from nec_casadi.geometry import essential, essential_skip
-from nec_casadi.objective.visibility import (
-    PartialNormalizedEpipolarCost,
-    group_by_visibility,
-    pair_jets_4_2,
-    select_partial,
-    visible_pairs,
-)
-from nec_casadi.solvers.estimate import estimate_motion
+from nec_casadi.objective.constraints import select
+from nec_casadi.objective.visibility import group_by_visibility, pair_jets_4_2, visible_pairs
+from nec_casadi.solvers.estimate import estimate_motion, initial_motion
 from nec_casadi.solvers.manifold import taylor_slopes
-from nec_casadi.solvers.partial import estimate_motion_partial, partial_initialization
 
 
 def _scene(motions="XX-YY-ZX", n=40, seed=3, noise=1.0):
@@ -54,20 +48,24 @@ def test_composed_essentials_match_4_2_and_5_14():
     np.testing.assert_allclose(e[9:18].reshape(3, 3, order="F"), E02, atol=1e-12)
 
 
-@pytest.mark.parametrize("loss", ["trivial", "cauchy", "huber"])
-def test_complete_tracks_give_the_standard_fn_value_gradient_hessian(loss):
-    tr = _scene()
-    x, D = tr.calibrated(), noise_metric(tr.K, tr.m)
-    groups, dropped = group_by_visibility(tr.visible)
-    assert len(groups) == 1 and dropped.size == 0
-    rng = np.random.default_rng(1)
-    point = tr.truth.normalized()
-    point = PartialNormalizedEpipolarCost(x, D, groups).manifold.exp(point, 0.05 * rng.normal(size=17))
-    a = PartialNormalizedEpipolarCost(x, D, groups, loss, 50.0).evaluate(point)
-    b = NormalizedEpipolarCost(x, D, np.ones((tr.n, 2 * tr.m - 3)), loss, 50.0).evaluate(point)
-    assert a.value == pytest.approx(b.value, rel=1e-10)
-    np.testing.assert_allclose(a.gradient, b.gradient, rtol=1e-8, atol=1e-8 * np.abs(b.gradient).max())
-    np.testing.assert_allclose(a.hessian, b.hessian, rtol=1e-7, atol=1e-8 * np.abs(b.hessian).max())
+def test_gap_terms_are_the_complete_and_two_view_terms():
+    """Complete tracks take the m-view fast path; a track seen in two views gives (4.17)."""
+    tr = _scene(n=30)
+    pts = tr.points.copy()
+    pts[:10, 1:3] = np.nan  # seen in views 0 and 3 only
+    gappy = Tracks(pts, tr.K, tr.truth)
+    x, D, vis = gappy.calibrated(), noise_metric(tr.K, tr.m), gappy.visible
+    mot = tr.truth.normalized()
+    mask = select(x, D, mot, visible=vis).mask
+    t = NormalizedEpipolarCost(x, D, mask, vis).terms(mot)
+    t_full = NormalizedEpipolarCost(x[10:], D, mask[10:]).terms(mot)
+    np.testing.assert_allclose(t[10:], t_full, rtol=1e-12)
+    E = essential(*mot.pair(0, 3))
+    for i in range(10):
+        a, b = x[i, 0], x[i, 3]
+        u, v = E @ b, E.T @ a
+        ref = (2 * a @ E @ b) ** 2 / (u @ D[0] @ u + v @ D[3] @ v)
+        assert t[i] == pytest.approx(ref, rel=1e-10)
 
 
 def test_taylor_slopes_with_missing_observations():
@@ -75,7 +73,9 @@ def test_taylor_slopes_with_missing_observations():
     tr = _hide(_scene(n=30), 0.3, seed=2)
     groups, _ = group_by_visibility(tr.visible)
     assert len(groups) > 3
-    cost = PartialNormalizedEpipolarCost(tr.calibrated(), noise_metric(tr.K, tr.m), groups, loss, 5.0)
+    x, D = tr.calibrated(), noise_metric(tr.K, tr.m)
+    mask = select(x, D, tr.truth.normalized(), visible=tr.visible).mask
+    cost = NormalizedEpipolarCost(x, D, mask, tr.visible, loss=loss, loss_scale=5.0)
     rng = np.random.default_rng(4)
     M = cost.manifold
     ts = np.logspace(-3, -1, 9)  # F_n is O(1e3) here: smaller t are rounding-limited
@@ -91,20 +91,11 @@ def test_taylor_slopes_with_missing_observations():
         assert s2_wrong < 2.3, s2_wrong  # the check can tell a wrong Hessian
 
 
-def test_partial_estimate_equals_standard_estimate_on_complete_tracks():
-    tr = _scene(motions="XX-YY", n=30, seed=5)
-    a = estimate_motion(tr)
-    b = estimate_motion_partial(tr)
-    assert b.converged and a.converged
-    assert b.objective == pytest.approx(a.objective, rel=1e-8)
-    np.testing.assert_allclose(b.motion.rotations, a.motion.rotations, atol=1e-6)
-
-
 def test_partial_estimate_recovers_motion_with_gaps():
     tr = _scene(motions="XX-YY-ZX-YY", n=60, seed=7, noise=0.5)
     gappy = _hide(tr, 0.3, seed=8)
     assert not np.all(gappy.visible)
-    est = estimate_motion_partial(gappy)
+    est = estimate_motion(gappy)
     assert est.converged
     # the gaps keep the estimate close to the complete-data estimate and the truth
     full = estimate_motion(tr)
@@ -120,13 +111,12 @@ def test_points_seen_once_are_dropped_and_pairs_need_eight_tracks():
     assert list(dropped) == [0]
     pts[:15, 1] = np.nan  # views 1-2 now share only 5 tracks
     with pytest.raises(Exception, match="views 1 and 2 share"):
-        partial_initialization(Tracks(pts, tr.K).calibrated(), np.all(np.isfinite(pts), axis=2))
+        initial_motion(Tracks(pts, tr.K).calibrated(), np.all(np.isfinite(pts), axis=2))
 
 
 def test_reduced_constraints_keep_an_independent_set_under_rectilinear_motion():
     tr = simulate(SceneSpec(motions="XX-XX", points=20, noise_px=0.0, seed=1))
     x, D = tr.calibrated(), noise_metric(tr.K, tr.m)
-    groups, _ = group_by_visibility(tr.visible)
-    sel, unobs, reduced, degenerate = select_partial(x, D, groups, tr.truth.normalized(), 1e-9)
-    assert degenerate and len(reduced) > 0
-    assert all(0 < m.sum() < 3 for m in sel[0].mask[list(reduced)])
+    sel = select(x, D, tr.truth.normalized(), 1e-9, visible=tr.visible)
+    assert sel.degenerate_configuration and len(sel.reduced) > 0
+    assert all(0 < m.sum() < 3 for m in sel.mask[list(sel.reduced)])

@@ -25,6 +25,7 @@ from nec_casadi.pipeline import (
     solve,
     write_ply,
 )
+from nec_casadi.status import Status
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -43,7 +44,7 @@ def _warnings(est, rec, kept) -> list[str]:
     out = []
     if not est.converged:
         out.append(f"the solver did not converge (status {est.status})")
-    elif est.status == "converged_degenerate":
+    elif est.status == Status.CONVERGED_DEGENERATE:
         out.append("the Hessian has flat directions at the solution: " + "; ".join(est.degenerate_directions))
     if rec.status != "ok":
         out.append("more than 10% of the triangulated points are behind camera 1")

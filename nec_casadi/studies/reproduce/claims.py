@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from nec_casadi.errors import InputError
+from nec_casadi.status import CONVERGED
 
 
 def _load(path: Path):
@@ -50,8 +51,7 @@ def _per_trial(rows, method: str, setting: int, what: str) -> dict[int, float]:
 # Newton statuses that end at a minimum (``converged_degenerate``: at a minimum with a
 # flat Hessian direction); every other status (``stalled_ill_conditioned``,
 # ``max_iterations``, ``trust_region_collapsed``, ``non_finite``, ``error: ...``) did not.
-CONVERGED_STATUSES = ("converged_gradient", "converged_decrement", "converged_step",
-                      "converged_degenerate")
+CONVERGED_STATUSES = tuple(sorted(s.value for s in CONVERGED))
 FAR_OFF_DEG = 45.0  # a trial's pair-averaged translation error above this is "far off"
 REVERSED_DEG = 90.0  # a pair's translation error above this: the direction is (nearly) reversed
 
