@@ -60,11 +60,11 @@ class NormalizedEpipolarCost:
     the first 2r-3 over ``visible_pairs(views)``; visible: (n, m) bool or None (every
     view sees every point).  ``loss``: 'trivial' (the paper's F_n), 'huber' or
     'cauchy' (or a :class:`nec_casadi.objective.losses.Loss`) on t_i with scale
-    ``loss_scale`` (in the units of t, px^2 with the pixel metric).
+    ``loss_scale`` (in the units of t, px^2 with the pixel metric; None: 1, or the Loss's own).
     References: paper eq. 4.18, 5.10-5.12.
     """
 
-    def __init__(self, x, D, mask, visible=None, loss: str | Loss = "trivial", loss_scale: float | None = 1.0):
+    def __init__(self, x, D, mask, visible=None, loss: str | Loss = "trivial", loss_scale: float | None = None):
         x, mask = np.asarray(x, float), np.asarray(mask, float)
         self.n, self.m = x.shape[0], x.shape[1]
         self.manifold = MotionManifold(self.m)

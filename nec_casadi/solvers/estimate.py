@@ -199,12 +199,12 @@ def estimate_motion(
     notes = selection_notes(sel, visible)
     dof = sel.mask.sum(axis=1)
     if loss != "trivial" and loss_scale is None:
-        plain = _cost(x, D, sel.mask, visible, make_loss(), backend)
+        plain = make_cost(x, D, sel.mask, visible, backend=backend)
         loss_scale = robust_scale(plain.terms(initial), dof)
         notes.append(f"robust {loss} loss, scale {loss_scale:.4g} (9 median(L) x the per-dof level of "
                      "the terms at the start)")
     rho = make_loss(loss, loss_scale)
-    cost = _cost(x, D, sel.mask, visible, rho, backend)
+    cost = make_cost(x, D, sel.mask, visible, rho, backend=backend)
     if backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
         res = _solve_c(x, D, sel.mask, visible, initial, options, rho)
     else:
@@ -339,8 +339,14 @@ def cheirality_notes(motion: Motion, x: np.ndarray, visible: np.ndarray) -> list
     return out
 
 
-def _cost(x, D, mask, visible, rho: Loss, backend: str):
-    """The F_n cost of a backend (the C one needs a compiler; built on first use)."""
+def make_cost(x, D, mask, visible=None, loss: Loss | str = "trivial", loss_scale: float | None = 1.0,
+              backend: str = "python"):
+    """The one F_n cost of a backend, ``Cost(x, D, mask, visible, loss, loss_scale)``.
+
+    ``backend``: "python" (the CasADi VM) or "c" (the generated C, compiled on first use).
+    References: paper eq. 4.18.
+    """
+    rho = make_loss(loss, loss_scale)
     if backend == "python":
         return NormalizedEpipolarCost(x, D, mask, visible, loss=rho)
     from nec_casadi.backends import generated_c

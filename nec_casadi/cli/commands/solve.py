@@ -1,9 +1,17 @@
-"""``nec solve TRACKS.json``: motion by the multi-view normalized epipolar constraint."""
+"""``nec solve TRACKS.json``: motion by the multi-view normalized epipolar constraint.
+
+Exit status per solver status (the JSON is written in every case): 0 for a
+converged status (``converged_decrement``, ``converged_step``,
+``converged_degenerate``), 3 when the solver stopped without converging
+(``max_iterations``, ``trust_region_collapsed``, ``stalled_ill_conditioned``,
+``non_finite``; a one-line warning on stderr), 2 for bad input (cli.main).
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from nec_casadi.data.motion import Motion
@@ -12,6 +20,9 @@ from nec_casadi.errors import InputError
 from nec_casadi.report.text import format_estimate
 from nec_casadi.solvers.estimate import estimate_motion
 from nec_casadi.solvers.newton import NewtonOptions
+from nec_casadi.status import Status
+
+EXIT_NOT_CONVERGED = 3  # the solver stopped without converging (the JSON is still written)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -28,11 +39,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--loss-scale", type=float, default=None,
                    help="robust loss scale in units of the per-point term (default: from the median term)")
     p.add_argument("--init", help="JSON file with an initial motion {rotations, translations}")
+    p.add_argument("--robust", action="store_true",
+                   help="two-stage robust pass for tracks from any matcher (as nec run): Cauchy start, "
+                   "chi-square rejection of tracks by their F_n terms, final --loss estimate on the kept "
+                   "tracks; the rejected track indices are in the JSON (rejected_tracks)")
     p.add_argument("--max-iterations", type=int, default=100)
-    p.add_argument("--grammian-threshold", type=float, default=1e-9,
+    p.add_argument("--grammian-threshold", type=float, default=None,
                    help="a point whose Grammian (4.14) has reciprocal condition below this keeps a reduced "
-                   "independent constraint set (default 1e-9; real tracks: 1e-4, as nec run uses, see "
-                   "docs/real_images.md)")
+                   "independent constraint set (default 1e-9, 1e-4 with --robust as nec run uses: real "
+                   "tracks, see docs/real_images.md)")
 
 
 def _load_initial(path: str | None) -> Motion | None:
@@ -51,14 +66,14 @@ def run(args: argparse.Namespace) -> int:
     tracks = load_tracks(args.tracks)
     if args.max_iterations < 1:
         raise InputError("--max-iterations must be at least 1")
-    if not 0 <= args.grammian_threshold < 1:
+    if args.grammian_threshold is not None and not 0 <= args.grammian_threshold < 1:
         raise InputError(f"--grammian-threshold must be in [0, 1), got {args.grammian_threshold:g}")
     if args.table and tracks.truth is None:
         raise InputError(f"{args.tracks}: --table needs a truth in the tracks file")
     est = estimate_motion(
         tracks, initial=_load_initial(args.init), metric=args.metric, loss=args.loss,
         loss_scale=args.loss_scale, options=NewtonOptions(max_iterations=args.max_iterations),
-        backend=args.backend, grammian_threshold=args.grammian_threshold,
+        backend=args.backend, grammian_threshold=args.grammian_threshold, robust=args.robust,
     )
     out = est.to_json()
     if args.out:
@@ -71,4 +86,13 @@ def run(args: argparse.Namespace) -> int:
         print(format_error_table(est.errors))
     else:
         print(format_estimate(est))
-    return 0
+    return exit_status(est.status)
+
+
+def exit_status(status: str) -> int:
+    """0 for a converged status, 3 otherwise (with a one-line warning on stderr)."""
+    if Status(status).converged:
+        return 0
+    print(f"nec solve: warning: the solver did not converge (status {status}); the result is written "
+          "but is not a minimum (see the notes)", file=sys.stderr)
+    return EXIT_NOT_CONVERGED
