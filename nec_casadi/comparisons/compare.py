@@ -182,7 +182,11 @@ def compare_methods(
     t0 = time.perf_counter()
     est = estimate_motion(tracks, initial=initial, metric=metric)
     t_newton = time.perf_counter() - t0
-    mask = est.selection.mask
+    mask = est.selection.mask  # the contract layout; the Ipopt problems take one column per view pair
+    if not np.all(tracks.visible):
+        from nec_casadi.objective.visibility import mask_by_pair
+
+        mask = mask_by_pair(mask, tracks.visible)[1]
     notes = list(est.notes)
     out = {}
     out["normalized"] = _report("normalized", tracks, meas, est.motion, est.objective, est.iterations,

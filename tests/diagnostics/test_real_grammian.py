@@ -39,8 +39,8 @@ def test_plain_fn_on_the_ten_gt_house_views_converges_with_the_real_data_grammia
 
 def test_default_rule_on_the_ten_gt_house_views_reports_the_near_singular_grammians():
     """With the default rule the stop is not a convergence, and the notes say what to do."""
-    from nec_casadi.solvers.newton import NewtonOptions
     from nec_casadi.solvers.estimate import estimate_motion as estimate_motion_partial
+    from nec_casadi.solvers.newton import NewtonOptions
 
     tr = vgg_model_house(views=range(10))
     est = estimate_motion_partial(tr, options=NewtonOptions(max_iterations=15))
