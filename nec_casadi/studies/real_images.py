@@ -25,7 +25,7 @@ from nec_casadi.data.tracks import Tracks
 from nec_casadi.errors import NecError
 from nec_casadi.images.tracking import track_images
 from nec_casadi.pipeline import GRAMMIAN_THRESHOLD, solve
-from nec_casadi.solvers.estimate import estimate_motion as estimate_motion_partial
+from nec_casadi.solvers.estimate import estimate_motion
 
 
 def _row(label: str, est, extra: str = "") -> str:
@@ -47,10 +47,10 @@ def gt_tables() -> list[str]:
         tr = vgg_model_house(views=views)
         obs = int(tr.visible.sum())
         name = "-".join(str(v) for v in views) if len(views) < 10 else "0-9 (all 10)"
-        if len(views) == 10:  # the default Grammian rule of estimate_motion_partial (1e-9)
-            plain = estimate_motion_partial(tr)
+        if len(views) == 10:  # the default Grammian rule of estimate_motion (1e-9)
+            plain = estimate_motion(tr)
             out.append(_row(f"{name}, plain F_n, Grammian rule 1e-9", plain, f"{tr.n} ({obs} obs.)"))
-        plain = estimate_motion_partial(tr, grammian_threshold=GRAMMIAN_THRESHOLD)
+        plain = estimate_motion(tr, grammian_threshold=GRAMMIAN_THRESHOLD)
         out.append(_row(f"{name}, plain F_n, Grammian rule {GRAMMIAN_THRESHOLD:g}", plain, f"{tr.n} ({obs} obs.)"))
         robust, kept = solve(tr)
         out.append(_row(f"{name}, robust pipeline", robust, f"{int(kept.sum())} kept"))

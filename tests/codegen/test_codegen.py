@@ -110,7 +110,7 @@ def test_c_cost_matches_casadi_cost(m, loss):
 
     rng = np.random.default_rng(10 * m + len(loss))
     x, D, mask = random_problem(m, 25, rng)
-    py = NormalizedEpipolarCost(x, D, mask, loss, 0.3)
+    py = NormalizedEpipolarCost(x, D, mask, loss=loss, loss_scale=0.3)
     cc = CNormalizedEpipolarCost(x, D, mask, loss, 0.3)
     for _ in range(3):
         pt = py.manifold.random_point(rng)

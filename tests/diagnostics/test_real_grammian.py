@@ -24,10 +24,10 @@ pytestmark = [
 
 def test_plain_fn_on_the_ten_gt_house_views_converges_with_the_real_data_grammian_rule():
     from nec_casadi.pipeline import GRAMMIAN_THRESHOLD
-    from nec_casadi.solvers.estimate import estimate_motion as estimate_motion_partial
+    from nec_casadi.solvers.estimate import estimate_motion
 
     tr = vgg_model_house(views=range(10))  # all 672 tracks, the 6 GT outlier points included
-    est = estimate_motion_partial(tr, grammian_threshold=GRAMMIAN_THRESHOLD)  # trivial loss
+    est = estimate_motion(tr, grammian_threshold=GRAMMIAN_THRESHOLD)  # trivial loss
     assert est.status == "converged_decrement", est.status
     assert est.iterations <= 20  # measured: 9
     assert est.gradient_norm < 1.0  # measured: 6e-4 px^2/rad (the unconverged end point: 9e4)
@@ -39,11 +39,11 @@ def test_plain_fn_on_the_ten_gt_house_views_converges_with_the_real_data_grammia
 
 def test_default_rule_on_the_ten_gt_house_views_reports_the_near_singular_grammians():
     """With the default rule the stop is not a convergence, and the notes say what to do."""
-    from nec_casadi.solvers.estimate import estimate_motion as estimate_motion_partial
+    from nec_casadi.solvers.estimate import estimate_motion
     from nec_casadi.solvers.newton import NewtonOptions
 
     tr = vgg_model_house(views=range(10))
-    est = estimate_motion_partial(tr, options=NewtonOptions(max_iterations=15))
+    est = estimate_motion(tr, options=NewtonOptions(max_iterations=15))
     assert not est.converged, est.status
     hint = [n for n in est.notes if "nearly singular Grammian" in n]
     assert hint and "--grammian-threshold 0.0001" in hint[0], est.notes

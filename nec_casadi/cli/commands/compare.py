@@ -10,7 +10,7 @@ import json
 
 import numpy as np
 
-from nec_casadi.cli.commands.solve import _load_initial
+from nec_casadi.cli.commands.solve import load_initial
 from nec_casadi.comparisons.compare import METHODS, Comparison, compare_methods
 from nec_casadi.comparisons.constrained import IpoptOptions
 from nec_casadi.data.tracks import load_tracks, write_json_atomic
@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     if bad:
         raise InputError(f"unknown method(s) {', '.join(bad)} (use {', '.join(METHODS)})")
     c = compare_methods(tracks, metric=args.metric, options=IpoptOptions(max_iter=args.ipopt_max_iter),
-                        initial=_load_initial(args.init), methods=methods)
+                        initial=load_initial(args.init), methods=methods)
     out = c.to_json()
     if args.out:
         write_json_atomic(args.out, out)

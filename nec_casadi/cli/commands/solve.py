@@ -50,7 +50,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "tracks, see docs/real_images.md)")
 
 
-def _load_initial(path: str | None) -> Motion | None:
+def load_initial(path: str | None) -> Motion | None:
+    """The initial motion of ``--init`` (None without it); bad files raise InputError."""
     if path is None:
         return None
     try:
@@ -71,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     if args.table and tracks.truth is None:
         raise InputError(f"{args.tracks}: --table needs a truth in the tracks file")
     est = estimate_motion(
-        tracks, initial=_load_initial(args.init), metric=args.metric, loss=args.loss,
+        tracks, initial=load_initial(args.init), metric=args.metric, loss=args.loss,
         loss_scale=args.loss_scale, options=NewtonOptions(max_iterations=args.max_iterations),
         backend=args.backend, grammian_threshold=args.grammian_threshold, robust=args.robust,
     )
