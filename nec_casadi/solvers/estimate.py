@@ -155,7 +155,7 @@ def estimate_motion(
     initial: Motion | None = None,
     metric: str = "auto",
     loss: str = "trivial",
-    loss_scale: float | None = None,
+    loss_scale: float | str | None = None,
     options: NewtonOptions | None = None,
     backend: str = "python",
     grammian_threshold: float | None = None,
@@ -172,19 +172,21 @@ def estimate_motion(
     :mod:`nec_casadi.solvers.robust` (Cauchy start, chi-square rejection of tracks by
     their terms, final estimate with ``loss`` on the kept tracks).  ``grammian_threshold``:
     the Grammian rule of the selection, default 1e-9 (1e-4 with ``robust``: real tracks).
+    ``loss_scale`` of a robust loss: a number, None (the one rule
+    :func:`nec_casadi.objective.losses.robust_scale` on the terms at the plain F_n minimum,
+    where the robust solve then starts) or "start" (the rule on the terms at the start).
     References: paper eq. 4.18, Section 5, Section 6.1.
     """
     if backend not in ("python", "c"):
         raise InputError(f"unknown backend {backend!r} (use python or c)")
     if tracks.m < 2:
         raise InputError("fewer than 2 views")
-    make_loss(loss, 1.0 if loss_scale is None else loss_scale)  # validate before any work
+    make_loss(loss, 1.0 if loss_scale in (None, "start") else loss_scale)  # validate before any work
     if robust:
-        def single(tr, start, stage_loss, threshold):
-            return estimate_motion(tr, start, metric, stage_loss, loss_scale if stage_loss == loss else None,
-                                   options, backend, threshold, reduce)
+        def single(tr, start, stage_loss, stage_scale, threshold):
+            return estimate_motion(tr, start, metric, stage_loss, stage_scale, options, backend, threshold, reduce)
 
-        return robust_estimate(single, tracks, initial, loss, grammian_threshold)
+        return robust_estimate(single, tracks, initial, loss, loss_scale, grammian_threshold)
     grammian_threshold = DEFAULT_GRAMMIAN_THRESHOLD if grammian_threshold is None else grammian_threshold
     x, vis = tracks.calibrated(), tracks.visible
     visible = None if np.all(vis) else vis
@@ -198,17 +200,22 @@ def estimate_motion(
     sel = select(x, D, initial, grammian_threshold, reduce, visible)
     notes = selection_notes(sel, visible)
     dof = sel.mask.sum(axis=1)
-    if loss != "trivial" and loss_scale is None:
+    start = initial
+    if loss != "trivial" and (loss_scale is None or loss_scale == "start"):
+        # the one scale rule on the terms at the plain F_n minimum (the start is often too
+        # poor), from which the robust solve starts; "start": on the terms at the start
         plain = make_cost(x, D, sel.mask, visible, backend=backend)
-        loss_scale = robust_scale(plain.terms(initial), dof)
-        notes.append(f"robust {loss} loss, scale {loss_scale:.4g} (9 median(L) x the per-dof level of "
-                     "the terms at the start)")
+        if loss_scale is None:
+            start = riemannian_newton(plain, initial, options).motion
+        loss_scale = robust_scale(plain.terms(start), dof)
+        notes.append(f"robust {loss} loss, scale {loss_scale:.4g} (9 median(L) x the per-dof level of the "
+                     f"terms at the {'start' if start is initial else 'plain F_n minimum'})")
     rho = make_loss(loss, loss_scale)
     cost = make_cost(x, D, sel.mask, visible, rho, backend=backend)
     if backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
-        res = _solve_c(x, D, sel.mask, visible, initial, options, rho)
+        res = _solve_c(x, D, sel.mask, visible, start, options, rho)
     else:
-        res = riemannian_newton(cost, initial, options)
+        res = riemannian_newton(cost, start, options)
     est = finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options)
     return replace(est, notes=est.notes + tuple(outlier_notes(est.terms, dof, rho)))
 

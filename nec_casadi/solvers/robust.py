@@ -1,7 +1,8 @@
 """Robust estimation for tracks from any matcher: the two-stage pass of ``estimate_motion(robust=True)``.
 
-Stage 1: F_n with the Cauchy loss (scale by the one rule of
-:func:`nec_casadi.objective.losses.robust_scale`) from the linear initialization.
+Stage 1: F_n with the Cauchy loss from the linear initialization, its scale by the
+one rule of :func:`nec_casadi.objective.losses.robust_scale` on the terms at the
+start (``loss_scale="start"``: no plain solve on the tracks with outliers first).
 Rejection: the tracks whose per-track term at the stage-1 motion is beyond the
 chi-square(L_i) 0.999 quantile at the robust noise level
 (:func:`nec_casadi.objective.losses.term_outliers`).  Stage 2: F_n with the
@@ -34,24 +35,25 @@ NEAR_SINGULAR_RCOND = 1e-4  # the real-data Grammian rule (docs/real_images.md)
 MIN_GRAMMIAN_THRESHOLD = 1e-9  # the default rule of estimate_motion: where lowering it stops
 RESTARTS = 2  # stage-2 restarts from the end point while not converged
 
-# one estimate: (tracks, initial, loss, grammian_threshold) -> MotionEstimate
-Single = Callable[[Tracks, "Motion | None", str, float], object]
+# one estimate: (tracks, initial, loss, loss_scale, grammian_threshold) -> MotionEstimate
+Single = Callable[[Tracks, "Motion | None", str, "float | str | None", float], object]
 
 
 def robust_estimate(single: Single, tracks: Tracks, initial: Motion | None = None, loss: str = "trivial",
-                    grammian_threshold: float | None = None, restarts: int = RESTARTS):
+                    loss_scale: float | str | None = None, grammian_threshold: float | None = None,
+                    restarts: int = RESTARTS):
     """The two-stage robust estimate; ``single`` is one plain estimate (estimate_motion's steps).
 
     Returns the stage-2 MotionEstimate over all input tracks, with ``rejected_tracks``.
     References: paper eq. 4.18, Comment 1.
     """
     threshold = NEAR_SINGULAR_RCOND if grammian_threshold is None else grammian_threshold
-    first = single(tracks, initial, "cauchy", threshold)
+    first = single(tracks, initial, "cauchy", "start", threshold)
     dof = first.selection.mask.sum(axis=1)
     keep = ~term_outliers(first.terms, dof)
     kept = Tracks(tracks.points[keep], tracks.K, tracks.truth)
     lowered = []
-    est = _stage(single, kept, first.motion, loss, threshold, restarts)
+    est = _stage(single, kept, first.motion, loss, loss_scale, threshold, restarts)
     while est.degenerate_directions and est.selection.reduced and threshold > MIN_GRAMMIAN_THRESHOLD:
         # The reduced constraint sets themselves made a direction flat (on an arc every point
         # may drop its (j, j+2) constraint, and a relative scale is no longer observed): reduce
@@ -61,7 +63,7 @@ def robust_estimate(single: Single, tracks: Tracks, initial: Motion | None = Non
                        f"constraint sets of {len(est.selection.reduced)} points left a flat direction "
                        f"({'; '.join(est.degenerate_directions)})")
         threshold = lower
-        est = _stage(single, kept, first.motion, loss, threshold, restarts)
+        est = _stage(single, kept, first.motion, loss, loss_scale, threshold, restarts)
     rejected = tuple(int(i) for i in np.nonzero(~keep)[0])
     notes = (f"robust pass: Cauchy start, {len(rejected)} of {tracks.n} tracks rejected by their F_n term "
              f"(chi-square 0.999), final {loss} estimate on the kept tracks",) + tuple(lowered)
@@ -69,13 +71,14 @@ def robust_estimate(single: Single, tracks: Tracks, initial: Motion | None = Non
                    notes=est.notes + notes, rejected_tracks=rejected)
 
 
-def _stage(single: Single, tracks: Tracks, initial: Motion, loss: str, threshold: float, restarts: int):
+def _stage(single: Single, tracks: Tracks, initial: Motion, loss: str, loss_scale, threshold: float,
+           restarts: int):
     """One estimate at a Grammian rule, restarted from its end point while not converged."""
-    est = single(tracks, initial, loss, threshold)
+    est = single(tracks, initial, loss, loss_scale, threshold)
     for _ in range(restarts):
         if est.converged:
             break
-        est = single(tracks, est.motion, loss, threshold)
+        est = single(tracks, est.motion, loss, loss_scale, threshold)
     return est
 
 
