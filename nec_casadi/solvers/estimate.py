@@ -346,7 +346,7 @@ def cheirality_notes(motion: Motion, x: np.ndarray, visible: np.ndarray) -> list
     return out
 
 
-def make_cost(x, D, mask, visible=None, loss: Loss | str = "trivial", loss_scale: float | None = 1.0,
+def make_cost(x, D, mask, visible=None, loss: Loss | str = "trivial", loss_scale: float | None = None,
               backend: str = "python"):
     """The one F_n cost of a backend, ``Cost(x, D, mask, visible, loss, loss_scale)``.
 
@@ -359,14 +359,19 @@ def make_cost(x, D, mask, visible=None, loss: Loss | str = "trivial", loss_scale
     from nec_casadi.backends import generated_c
 
     if visible is None:
-        return generated_c.CNormalizedEpipolarCost(x, D, mask, rho.name, rho.scale)
-    try:  # the unified signature of the one C cost (issue 12)
+        return generated_c.CNormalizedEpipolarCost(x, D, mask, loss=rho.name, loss_scale=rho.scale)
+    if _takes_visible(generated_c.CNormalizedEpipolarCost):  # the one C cost (issue 12, H2)
         return generated_c.CNormalizedEpipolarCost(x, D, mask, visible, loss=rho.name, loss_scale=rho.scale)
-    except TypeError:
-        from nec_casadi.backends.generated_c_partial import CPartialNormalizedEpipolarCost
+    from nec_casadi.backends.generated_c_partial import CPartialNormalizedEpipolarCost
 
-        groups, _ = group_by_visibility(visible, mask)
-        return CPartialNormalizedEpipolarCost(x, D, groups, rho.name, rho.scale)
+    groups, _ = group_by_visibility(visible, mask)
+    return CPartialNormalizedEpipolarCost(x, D, groups, rho.name, rho.scale)
+
+
+def _takes_visible(fn) -> bool:
+    import inspect
+
+    return "visible" in inspect.signature(fn).parameters
 
 
 def _solve_c(x, D, mask, visible, initial: Motion, options, rho: Loss) -> NewtonResult:
@@ -375,12 +380,11 @@ def _solve_c(x, D, mask, visible, initial: Motion, options, rho: Loss) -> Newton
 
     if visible is None:
         res = generated_c.solve_c(x, D, mask, initial, options, rho.name, rho.scale)
+    elif _takes_visible(generated_c.solve_c):  # the unified signature (issue 12, H2)
+        res = generated_c.solve_c(x, D, mask, initial, options, rho.name, rho.scale, visible=visible)
     else:
-        try:
-            res = generated_c.solve_c(x, D, mask, initial, options, rho.name, rho.scale, visible=visible)
-        except TypeError:
-            from nec_casadi.backends.generated_c_partial import solve_c_partial
+        from nec_casadi.backends.generated_c_partial import solve_c_partial
 
-            groups, _ = group_by_visibility(visible, mask)
-            res = solve_c_partial(x, D, groups, initial, options, rho.name, rho.scale)
+        groups, _ = group_by_visibility(visible, mask)
+        res = solve_c_partial(x, D, groups, initial, options, rho.name, rho.scale)
     return replace(res, status=Status(res.status))
