@@ -91,3 +91,13 @@ def test_nec_solve_bad_loss_scale_is_exit_2(tmp_path, capsys):
     path.write_text(json.dumps(tr.to_json()))
     assert main(["solve", str(path), "--loss", "cauchy", "--loss-scale", "-1"]) == 2
     assert "loss scale" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(__import__("shutil").which("gcc") is None, reason="the C backend needs gcc")
+@pytest.mark.parametrize("gaps", [False, True])
+def test_robust_pass_in_c_equals_python(gaps):
+    tr, _ = _with_outliers(gaps=gaps)
+    a, b = estimate_motion(tr, robust=True), estimate_motion(tr, robust=True, backend="c")
+    assert a.rejected_tracks == b.rejected_tracks and a.status == b.status
+    assert b.objective == pytest.approx(a.objective, rel=1e-10)
+    np.testing.assert_allclose(b.motion.rotations, a.motion.rotations, atol=1e-10)
