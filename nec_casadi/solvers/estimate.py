@@ -181,7 +181,9 @@ def estimate_motion(
         raise InputError(f"unknown backend {backend!r} (use python or c)")
     if tracks.m < 2:
         raise InputError("fewer than 2 views")
-    make_loss(loss, 1.0 if loss_scale in (None, "start") else loss_scale)  # validate before any work
+    if isinstance(loss_scale, str) and loss_scale != "start":
+        raise InputError(f"loss scale must be a number, None or 'start', got {loss_scale!r}")
+    make_loss(loss, None if isinstance(loss_scale, str) else loss_scale)  # validate before any work
     if robust:
         def single(tr, start, stage_loss, stage_scale, threshold):
             return estimate_motion(tr, start, metric, stage_loss, stage_scale, options, backend, threshold, reduce)
@@ -210,7 +212,7 @@ def estimate_motion(
         loss_scale = robust_scale(plain.terms(start), dof)
         notes.append(f"robust {loss} loss, scale {loss_scale:.4g} (9 median(L) x the per-dof level of the "
                      f"terms at the {'start' if start is initial else 'plain F_n minimum'})")
-    rho = make_loss(loss, loss_scale)
+    rho = make_loss(loss, None if isinstance(loss_scale, str) else loss_scale)
     cost = make_cost(x, D, sel.mask, visible, rho, backend=backend)
     if backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
         res = _solve_c(x, D, sel.mask, visible, start, options, rho)

@@ -20,7 +20,7 @@ from nec_casadi.codegen.generate import read_sample_input
 from nec_casadi.codegen.kernels import _local_pose, essential_curvature, essential_jets
 
 from nec_casadi.data.tracks import Tracks, noise_metric
-from nec_casadi.objective.functions import hat as _hat
+from nec_casadi.objective.functions import _hat
 from nec_casadi.objective.visibility import (
     PartialNormalizedEpipolarCost,
     group_by_visibility,
