@@ -186,9 +186,17 @@ def estimate_motion(
     make_loss(loss, None if isinstance(loss_scale, str) else loss_scale)  # validate before any work
     if robust:
         def single(tr, start, stage_loss, stage_scale, threshold):
-            return estimate_motion(tr, start, metric, stage_loss, stage_scale, options, backend, threshold, reduce)
+            return _estimate_once(tr, start, metric, stage_loss, stage_scale, options, backend, threshold, reduce)
 
         return robust_estimate(single, tracks, initial, loss, loss_scale, grammian_threshold)
+    est = _estimate_once(tracks, initial, metric, loss, loss_scale, options, backend, grammian_threshold, reduce)
+    return replace(est, notes=est.notes + tuple(outlier_notes(est.terms, est.selection.mask.sum(axis=1), loss)))
+
+
+def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: str, loss_scale,
+                   options: NewtonOptions | None, backend: str, grammian_threshold: float | None,
+                   reduce: bool) -> MotionEstimate:
+    """One estimate: initialization, selection, loss scale, Newton (the steps of estimate_motion)."""
     grammian_threshold = DEFAULT_GRAMMIAN_THRESHOLD if grammian_threshold is None else grammian_threshold
     x, vis = tracks.calibrated(), tracks.visible
     visible = None if np.all(vis) else vis
@@ -218,8 +226,7 @@ def estimate_motion(
         res = _solve_c(x, D, sel.mask, visible, start, options, rho)
     else:
         res = riemannian_newton(cost, start, options)
-    est = finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options)
-    return replace(est, notes=est.notes + tuple(outlier_notes(est.terms, dof, rho)))
+    return finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options)
 
 
 def selection_notes(sel: ConstraintSelection, visible: np.ndarray | None) -> list[str]:
@@ -244,14 +251,14 @@ def selection_notes(sel: ConstraintSelection, visible: np.ndarray | None) -> lis
 OUTLIER_FRACTION = 0.05  # more terms than this beyond the chi-square 0.999 quantile: many outliers
 
 
-def outlier_notes(terms: np.ndarray, dof: np.ndarray, rho: Loss) -> list[str]:
+def outlier_notes(terms: np.ndarray, dof: np.ndarray, loss: str) -> list[str]:
     """A note naming the robust pass when many per-track terms are chi-square outliers."""
     out = term_outliers(terms, dof)
     used = int(np.sum(dof > 0))
     if not used or out.sum() <= OUTLIER_FRACTION * used:
         return []
     return [f"{int(out.sum())} of {used} tracks have terms beyond the chi-square 0.999 quantile at the "
-            f"robust noise level (loss {rho.name}): many outliers; use estimate_motion(..., robust=True) "
+            f"robust noise level (loss {loss}): many outliers; use estimate_motion(..., robust=True) "
             "(nec solve --robust) to reject them"]
 
 
