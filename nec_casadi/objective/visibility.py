@@ -8,8 +8,9 @@ The essential matrix of any pair j < k is composed exactly from the
 consecutive motions, E_jk = R_kj^T hat(p_kj) with R_kj = R_{k-1}...R_j and
 p_kj = R_{k-1} p_{k-1,j} + p_{k-1} (4.2); for k = j+2 this equals (5.14).
 
-Points are grouped by visibility pattern; one per-point kernel per sub-sequence
-length r (the structured exact Hessian of :mod:`nec_casadi.objective.functions`, with the
+Points are grouped by visibility pattern (the gap path of the one cost,
+:class:`nec_casadi.backends.casadi_vm.NormalizedEpipolarCost`; complete tracks take
+its m-view fast path); one per-point kernel per sub-sequence length r (the structured exact Hessian of :mod:`nec_casadi.objective.functions`, with the
 tangent dimension d = 6m-7 of the full problem as a parameter) is mapped over
 each group.  The jets e, de/ddelta of the union of the pairs used and the
 curvature term (5.15) of the composed E_jk are one CasADi Function each.
