@@ -37,7 +37,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--loss", choices=["trivial", "huber", "cauchy"], default="trivial",
                    help="robust loss on the per-point terms of F_n")
     p.add_argument("--loss-scale", type=float, default=None,
-                   help="robust loss scale in units of the per-point term (default: from the median term)")
+                   help="robust loss scale in units of the per-point term (default: 9 median(L) x the per-dof "
+                   "level of the terms at the plain F_n minimum, objective.losses.robust_scale)")
     p.add_argument("--init", help="JSON file with an initial motion {rotations, translations}")
     p.add_argument("--robust", action="store_true",
                    help="two-stage robust pass for tracks from any matcher (as nec run): Cauchy start, "
