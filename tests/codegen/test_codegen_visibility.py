@@ -3,7 +3,7 @@
 
 Compares the C F_n with gaps (value, gradient, exact Hessian), the jets of composed
 essential matrices of any span, the C selection and the C Newton with the Python
-side (nec_casadi.objective.visibility, nec_casadi.solvers.partial); nec_solve with '-' tokens, its bad
+side (nec_casadi.objective.visibility, nec_casadi.solvers.estimate); nec_solve with '-' tokens, its bad
 input and valgrind; complete tracks given an all-True visibility.
 """
 
