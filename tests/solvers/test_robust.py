@@ -90,7 +90,7 @@ def test_nec_solve_bad_loss_scale_is_exit_2(tmp_path, capsys):
     path = tmp_path / "tracks.json"
     path.write_text(json.dumps(tr.to_json()))
     assert main(["solve", str(path), "--loss", "cauchy", "--loss-scale", "-1"]) == 2
-    assert "loss scale" in capsys.readouterr().err
+    assert "--loss-scale" in capsys.readouterr().err
 
 
 @pytest.mark.skipif(__import__("shutil").which("gcc") is None, reason="the C backend needs gcc")
