@@ -39,7 +39,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from nec_casadi.codegen.generate import _sample_spec, generate  # noqa: E402
+from nec_casadi.codegen.generate import sample_spec, generate  # noqa: E402
 from nec_casadi.codegen.kernels import essential_curvature, essential_jets  # noqa: E402
 
 from nec_casadi.backends.casadi_vm import NormalizedEpipolarCost  # noqa: E402
@@ -60,7 +60,7 @@ def timed(fn, repeats: int, *args):
 
 
 def problem(m: int, n: int, seed: int = 0):
-    spec = _sample_spec(m, n)
+    spec = sample_spec(m, n)
     tr = simulate(type(spec)(**{**spec.__dict__, "seed": seed}))
     x, D = tr.calibrated(), noise_metric(tr.K, m, "pixel")
     init = linear_initialization(x).normalized()
@@ -112,7 +112,7 @@ def peer_comparison() -> dict:
         out["ipopt_skipped"] = str(exc)
     else:
         for m, n in ((3, 20), (4, 50)):
-            spec = _sample_spec(m, n)
+            spec = sample_spec(m, n)
             tr = simulate(spec)
             x, D, mask, init = problem(m, n)
             meas = measurements(tr)
@@ -130,7 +130,7 @@ def peer_comparison() -> dict:
     except ImportError as exc:
         out["poselib_skipped"] = str(exc)
         return out
-    tr = simulate(_sample_spec(2, 100))
+    tr = simulate(sample_spec(2, 100))
     x, D, mask, init = problem(2, 100)
     K = tr.K[0]
     cam = {"model": "PINHOLE", "width": 500, "height": 500, "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}

@@ -114,7 +114,7 @@ def config_header(m: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _sample_spec(m: int, points: int):
+def sample_spec(m: int, points: int):
     from nec_casadi.data.scenes import SceneSpec
 
     trans, rots = "XYZ", "YZX"
@@ -138,9 +138,9 @@ def sample_input(m: int, points: int = 30) -> str:
     """A simulated scene in the nec_solve text format (initial motion: perturbed truth)."""
     from nec_casadi.data.scenes import simulate
 
-    tracks = simulate(_sample_spec(m, points))
+    tracks = simulate(sample_spec(m, points))
     init = sample_initial(tracks.truth)
-    out = [f"# simulated scene {_sample_spec(m, points).motions}, 1 px noise, seed 0", f"{m} {tracks.n}"]
+    out = [f"# simulated scene {sample_spec(m, points).motions}, 1 px noise, seed 0", f"{m} {tracks.n}"]
     out += [" ".join(f"{v:.12g}" for v in K.reshape(-1)) for K in tracks.K]
     for R, p in zip(init.rotations, init.translations):
         out.append(" ".join(f"{v:.12g}" for v in np.concatenate([R.reshape(-1), p])))
