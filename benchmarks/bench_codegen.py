@@ -39,7 +39,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from nec_casadi.codegen.generate import sample_spec, generate  # noqa: E402
+from nec_casadi.codegen.generate import generate, sample_spec  # noqa: E402
 from nec_casadi.codegen.kernels import essential_curvature, essential_jets  # noqa: E402
 
 from nec_casadi.backends.casadi_vm import NormalizedEpipolarCost  # noqa: E402
