@@ -1,0 +1,159 @@
+"""The corrected normalized epipolar cost on the motion manifold (CasADi VM).
+
+:class:`LinearizedCost`: sum_i t_i(xbar_i; motion) for fixed linearization points
+xbar, with the exact Riemannian gradient and Hessian (the structured chain rule of
+objective/corrected.py).  :func:`project_points`: at a fixed motion, iterate the
+correction xbar <- x~(xbar) (4.16) to its fixed point, the exact constrained optimum
+(4.3)-(4.4) of every point.  :class:`ConstrainedReducedCost`: the reduced objective
+f(motion) = sum_i t_i(xbar_i*(motion); motion) = 4 min_{x~ on (4.4)} sum |x~ - x|^2_D,
+with its exact gradient (envelope: the xbar-derivative of t vanishes at the fixed
+point, derivations/corrected.py) and the fixed-xbar Hessian as its model Hessian.
+
+References: paper eq. 4.3-4.4, 4.16-4.18, 5.10-5.15.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nec_casadi.backends.casadi_vm import Evaluation, motion_arrays
+from nec_casadi.data.motion import Motion
+from nec_casadi.objective.corrected import (
+    corrected_points_4_16,
+    normalized_epipolar_corrected_4_18,
+    normalized_epipolar_corrected_4_18_pieces,
+)
+from nec_casadi.objective.functions import curvature_5_15, motion_jets_5_10
+from nec_casadi.solvers.manifold import MotionManifold
+
+
+@dataclass(frozen=True)
+class Projection:
+    """Fixed point of the correction at one motion.  ``points``: (3m, n) column per point."""
+
+    points: np.ndarray
+    terms: np.ndarray  # t_i at the fixed point (4 x squared correction)
+    iterations: int
+    converged: bool
+
+
+class _Data:
+    """Column-major data arrays shared by the costs (x, D, mask as the F_n cost)."""
+
+    def __init__(self, x, D, mask):
+        self.n, self.m = x.shape[0], x.shape[1]
+        self.manifold = MotionManifold(self.m)
+        self.X = np.ascontiguousarray(np.where(np.isfinite(x), x, 0.0).reshape(self.n, -1).T)
+        self.Dflat = np.concatenate([Dj.T.reshape(-1) for Dj in D])
+        self.D = np.asarray(D, float)
+        self.mask = np.ascontiguousarray(np.asarray(mask, float).T)
+        self.jets = motion_jets_5_10(self.m)
+        self.curv = curvature_5_15(self.m)
+
+
+def project_points(data: _Data, e, start: np.ndarray | None = None, max_iterations: int = 50,
+                   rtol: float = 1e-13) -> Projection:
+    """Iterate xbar <- x - D A(xbar) G(xbar)^-1 bt / 2 from ``start`` (default x) at motion e.
+
+    Stops when no coordinate moves by more than rtol (calibrated units, relative to 1).
+    References: paper eq. 4.16 (re-linearized), 4.3-4.4.
+    """
+    step = corrected_points_4_16(data.m).map(data.n, "serial")
+    xbar = data.X if start is None else start
+    t = np.zeros(data.n)
+    for it in range(1, max_iterations + 1):
+        xt, t = step(data.X, xbar, data.Dflat, e, data.mask)
+        xt, t = np.array(xt), np.array(t).ravel()
+        moved = float(np.max(np.abs(xt - xbar))) if xt.size else 0.0
+        xbar = xt
+        if not np.isfinite(moved):
+            return Projection(xbar, t, it, False)
+        if moved <= rtol:
+            return Projection(xbar, t, it, True)
+    return Projection(xbar, t, max_iterations, False)
+
+
+class LinearizedCost(_Data):
+    """sum_i t_i(xbar_i; R, P) for fixed xbar (3m, n): value, exact gradient and Hessian."""
+
+    def __init__(self, x, D, mask, xbar: np.ndarray | None = None):
+        super().__init__(x, D, mask)
+        self.xbar = self.X if xbar is None else np.ascontiguousarray(xbar)
+        self._value = normalized_epipolar_corrected_4_18(self.m).map(self.n, "serial")
+        self._pieces = normalized_epipolar_corrected_4_18_pieces(self.m).map(
+            f"nec_corrected_pieces{self.n}", "serial", self.n, [2, 3, 4], []
+        )
+
+    def terms(self, point: Motion) -> np.ndarray:
+        R, P, V = motion_arrays(point)
+        e, _ = self.jets(R, P, V)
+        return np.array(self._value(self.X, self.xbar, self.Dflat, e, self.mask)).ravel()
+
+    def value(self, point: Motion) -> float:
+        return float(np.sum(self.terms(point)))
+
+    def evaluate(self, point: Motion) -> Evaluation:
+        """Value, Riemannian gradient and exact Hessian (basis coordinates, paper eq. 5.10)."""
+        R, P, V = motion_arrays(point)
+        e, Je = self.jets(R, P, V)
+        return self.evaluate_at(R, P, V, e, Je)
+
+    def evaluate_at(self, R, P, V, e, Je) -> Evaluation:
+        t, dFde, W, S, Y = self._pieces(self.X, self.xbar, self.Dflat, e, Je, self.mask)
+        t = np.array(t).ravel()
+        s = np.array(dFde).sum(axis=1)
+        g = np.array(Je).T @ s
+        H = self._contract(np.array(W), np.array(S), np.array(Y)) + np.array(self.curv(R, P, V, s))
+        return Evaluation(float(t.sum()), g, (H + H.T) / 2, t)
+
+    def _contract(self, W, S, Y) -> np.ndarray:
+        """sum_i 2 W_i^T G_i^-1 W_i - 2 Y_i^T D Y_i (mapped outputs side by side per point)."""
+        d, n, m = self.manifold.dim, self.n, self.m
+        L = W.shape[0]
+        H = 2.0 * np.einsum("lnd,lne->de", W.reshape(L, n, d), S.reshape(L, n, d), optimize=True)
+        Yn = Y.reshape(m, 3, n, d)
+        for j in range(m):
+            DY = np.einsum("ab,bnd->and", self.D[j], Yn[j])
+            H -= 2.0 * np.einsum("and,ane->de", Yn[j], DY, optimize=True)
+        return H
+
+    def gradient(self, point: Motion) -> np.ndarray:
+        return self.evaluate(point).gradient
+
+    def hessian(self, point: Motion) -> np.ndarray:
+        return self.evaluate(point).hessian
+
+
+class ConstrainedReducedCost(LinearizedCost):
+    """f(motion) = sum_i t_i(xbar_i*(motion)): (4.3)-(4.4) with x~ eliminated exactly.
+
+    Every evaluation projects the points at the motion (from the measured x), so the value
+    is a function of the motion alone and a trust-region method on it decreases the exact
+    constrained objective.  ``last`` holds the projection of the latest evaluation.
+    References: paper eq. 4.3-4.4, 4.16.
+    """
+
+    def __init__(self, x, D, mask):
+        super().__init__(x, D, mask)
+        self.last: Projection | None = None
+
+    def project(self, point: Motion) -> Projection:
+        R, P, V = motion_arrays(point)
+        e, _ = self.jets(R, P, V)
+        return project_points(self, e)
+
+    def terms(self, point: Motion) -> np.ndarray:
+        return self.project(point).terms
+
+    def evaluate(self, point: Motion) -> Evaluation:
+        R, P, V = motion_arrays(point)
+        e, Je = self.jets(R, P, V)
+        proj = project_points(self, e)
+        self.last, self.xbar = proj, proj.points
+        return self.evaluate_at(R, P, V, e, Je)
+
+    def constrained_objective(self, point: Motion) -> float:
+        """min_{x~ on (4.4)} sum |x~ - x|^2_D at the motion (units of the metric squared)."""
+        return float(np.sum(self.terms(point))) / 4.0
