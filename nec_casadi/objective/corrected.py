@@ -136,3 +136,45 @@ def normalized_epipolar_corrected_4_18_pieces(m: int) -> ca.Function:
         [x, xbar, D, e, Je, w], [t, ca.vertcat(*ge), W, S, Y],
         ["x", "xbar", "D", "e", "Je", "w"], ["F", "dF_de", "W", "GinvW", "Y"],
     )
+
+
+@cache
+def constrained_kkt_4_5(m: int) -> ca.Function:
+    """The KKT blocks of one point's constrained problem (4.3)-(4.5) at its optimum x~.
+
+    Lagrangian l(u, lambda; e) = |x~ - x|^2_D + sum_l w_l lambda_l x~_j^T E_l x~_k with
+    u the 2m image-plane coordinates of x~ and the multipliers lambda = G^-1 bt of the
+    correction linearized at xbar = x~ (at the fixed point: the exact multipliers).
+    Outputs K = d2l/dy2 + diag(0, 1 - w) (y = (u, lambda)), B = d2l/dy de Je, and
+    l_e = dl/de.  The reduced objective min_x~ |x~ - x|^2 has Riemannian Hessian
+    sum_i (-B_i^T K_i^-1 B_i) + curvature_5_15(sum_i l_e,i) (sensitivity of the KKT point).
+    References: paper eq. 4.3-4.7.
+    """
+    x, xt, D, e, w = _symbols(m)
+    L, d = 2 * m - 3, 6 * m - 7
+    Je = ca.SX.sym("Je", 9 * L, d)
+    A, _, _, bt, G = _linearization(x, xt, D, e, w, m)
+    lam_value = chol_solve(G, bt)
+    u = ca.SX.sym("u", 2 * m)
+    lam = ca.SX.sym("lam", L)
+    xs = [ca.vertcat(u[2 * j: 2 * j + 2], 1) for j in range(m)]
+    Ds = [ca.reshape(dd, 3, 3) for dd in _split(D, m, 9)]
+    ell = 0
+    for j in range(m):
+        Dj = Ds[j][:2, :2]
+        det = Dj[0, 0] * Dj[1, 1] - Dj[0, 1] * Dj[1, 0]
+        Dinv = ca.vertcat(ca.horzcat(Dj[1, 1], -Dj[0, 1]), ca.horzcat(-Dj[1, 0], Dj[0, 0])) / det
+        dx = u[2 * j: 2 * j + 2] - x[3 * j: 3 * j + 2]
+        ell += ca.dot(dx, Dinv @ dx)
+    for l, (j, k) in enumerate(constraint_pairs(m)):
+        El = ca.reshape(e[9 * l: 9 * l + 9], 3, 3)
+        ell += w[l] * lam[l] * ca.dot(xs[j], El @ xs[k])
+    y = ca.vertcat(u, lam)
+    gy = ca.gradient(ell, y)
+    K = ca.jacobian(gy, y) + ca.diag(ca.vertcat(ca.SX.zeros(2 * m), 1 - w))
+    B = ca.jacobian(gy, e) @ Je
+    le = ca.gradient(ell, e)
+    u_value = ca.vertcat(*[xt[3 * j: 3 * j + 2] for j in range(m)])
+    K, B, le = ca.substitute([K, B, le], [u, lam], [u_value, lam_value])
+    return ca.Function(f"constrained_kkt_4_5_m{m}", [x, xt, D, e, Je, w], [K, B, le],
+                       ["x", "xt", "D", "e", "Je", "w"], ["K", "B", "l_e"])

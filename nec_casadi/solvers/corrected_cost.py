@@ -19,8 +19,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from nec_casadi.backends.casadi_vm import Evaluation, motion_arrays
+from nec_casadi.comparisons.bundle import triangulate
+from nec_casadi.comparisons.constrained import Measurements
 from nec_casadi.data.motion import Motion
 from nec_casadi.objective.corrected import (
+    constrained_kkt_4_5,
     corrected_points_4_16,
     normalized_epipolar_corrected_4_18,
     normalized_epipolar_corrected_4_18_pieces,
@@ -54,7 +57,7 @@ class _Data:
 
 
 def project_points(data: _Data, e, start: np.ndarray | None = None, max_iterations: int = 50,
-                   rtol: float = 1e-13) -> Projection:
+                   rtol: float = 1e-10) -> Projection:
     """Iterate xbar <- x - D A(xbar) G(xbar)^-1 bt / 2 from ``start`` (default x) at motion e.
 
     Stops when no coordinate moves by more than rtol (calibrated units, relative to 1).
@@ -73,6 +76,22 @@ def project_points(data: _Data, e, start: np.ndarray | None = None, max_iteratio
         if moved <= rtol:
             return Projection(xbar, t, it, True)
     return Projection(xbar, t, max_iterations, False)
+
+
+def metric_measurements(x: np.ndarray, D: np.ndarray) -> Measurements:
+    """Measurements in the units of the metric D: y = C x with C^T C the inverse of D's 2x2 block.
+
+    For the pixel metric D_j = diag(K2^-1 K2^-T, 0) this is K up to a rotation of the
+    image plane; |C (x~ - x)|^2 = (x~ - x)^T D^+ (x~ - x), the objective of (4.3).
+    """
+    m = x.shape[1]
+    C = np.repeat(np.eye(3)[None], m, axis=0)
+    for j in range(m):
+        C[j, :2, :2] = np.linalg.cholesky(np.linalg.inv(D[j][:2, :2])).T
+    vis = np.isfinite(x).all(axis=2)
+    xx = np.where(vis[:, :, None], x, 0.0)
+    y = np.einsum("jab,ijb->ija", C, xx)[:, :, :2]
+    return Measurements(xx, np.where(vis[:, :, None], y, np.nan), C, vis, np.asarray(D, float), "metric")
 
 
 class LinearizedCost(_Data):
@@ -135,24 +154,48 @@ class ConstrainedReducedCost(LinearizedCost):
     References: paper eq. 4.3-4.4, 4.16.
     """
 
-    def __init__(self, x, D, mask):
+    def __init__(self, x, D, mask, exact_hessian: bool = True):
         super().__init__(x, D, mask)
+        self.exact_hessian = exact_hessian
+        self._kkt = constrained_kkt_4_5(self.m).map(f"nec_kkt{self.n}", "serial", self.n, [2, 3, 4], [])
         self.last: Projection | None = None
+        self.meas = metric_measurements(x, D)
+        self.Kinv = np.linalg.inv(self.meas.Kmeas)
+
+    def start_points(self, point: Motion) -> np.ndarray:
+        """Projections of the points optimally triangulated at the motion (3m, n): feasible."""
+        y = triangulate(self.meas, point).projections
+        h = np.concatenate([y, np.ones(y.shape[:2] + (1,))], axis=2)
+        xt = np.einsum("jab,ijb->ija", self.Kinv, h)
+        return np.ascontiguousarray(np.where(np.isfinite(xt), xt, self.X.T.reshape(xt.shape)).reshape(self.n, -1).T)
+
+    def project_at(self, point: Motion, e) -> Projection:
+        return project_points(self, e, self.start_points(point))
 
     def project(self, point: Motion) -> Projection:
         R, P, V = motion_arrays(point)
         e, _ = self.jets(R, P, V)
-        return project_points(self, e)
+        return self.project_at(point, e)
 
     def terms(self, point: Motion) -> np.ndarray:
         return self.project(point).terms
 
     def evaluate(self, point: Motion) -> Evaluation:
+        """Value, exact gradient (envelope) and exact Hessian (KKT sensitivity) of f."""
         R, P, V = motion_arrays(point)
         e, Je = self.jets(R, P, V)
-        proj = project_points(self, e)
+        proj = self.project_at(point, e)
         self.last, self.xbar = proj, proj.points
-        return self.evaluate_at(R, P, V, e, Je)
+        if not self.exact_hessian:
+            return self.evaluate_at(R, P, V, e, Je)
+        K, B, le = (np.array(v) for v in self._kkt(self.X, proj.points, self.Dflat, e, Je, self.mask))
+        n, d, s = self.n, self.manifold.dim, K.shape[0]
+        Kn = K.reshape(s, n, s).transpose(1, 0, 2)
+        Bn = B.reshape(s, n, d).transpose(1, 0, 2)
+        H = -4.0 * np.einsum("nsd,nse->de", Bn, np.linalg.solve(Kn, Bn), optimize=True)
+        s4 = 4.0 * le.sum(axis=1)
+        H += np.array(self.curv(R, P, V, s4))
+        return Evaluation(float(proj.terms.sum()), np.array(Je).T @ s4, (H + H.T) / 2, proj.terms)
 
     def constrained_objective(self, point: Motion) -> float:
         """min_{x~ on (4.4)} sum |x~ - x|^2_D at the motion (units of the metric squared)."""

@@ -22,6 +22,7 @@ from nec_casadi.objective.constraints import (
     constraint_pairs,
     select_constraints,
 )
+from nec_casadi.solvers.corrected import check_estimator, corrected_notes, refine_corrected
 from nec_casadi.solvers.initialization import linear_initialization, triangulate_depths
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult, riemannian_newton
 
@@ -113,10 +114,16 @@ def estimate_motion(
     options: NewtonOptions | None = None,
     backend: str = "python",
     grammian_threshold: float = 1e-9,
+    estimator: str = "fn",
 ) -> MotionEstimate:
-    """Estimate the m-1 consecutive motions of ``tracks`` by minimizing F_n (4.18)."""
+    """Estimate the m-1 consecutive motions of ``tracks`` by minimizing F_n (4.18).
+
+    ``estimator="corrected"`` continues from the F_n minimum to the constrained optimum
+    (4.3)-(4.4) (nec_casadi.solvers.corrected).
+    """
     if tracks.m < 2:
         raise InputError("fewer than 2 views")
+    check_estimator(estimator, loss, bool(np.all(tracks.visible)))
     if not np.all(tracks.visible):
         from nec_casadi.solvers.partial import estimate_motion_partial
 
@@ -156,6 +163,9 @@ def estimate_motion(
         res: NewtonResult = solve_c(x_all, D, sel.mask, start, options, loss, loss_scale or 1.0)
     else:
         res = riemannian_newton(cost, start, options)
+    if estimator == "corrected":
+        res, cost = refine_corrected(x_all, D, sel.mask, res, options)
+        notes.extend(corrected_notes(cost, res.motion))
     return finalize_estimate(res, cost, tracks, x_all, initial, sel, used_metric, loss, notes, options)
 
 

@@ -27,6 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="robust loss on the per-point terms of F_n")
     p.add_argument("--loss-scale", type=float, default=None,
                    help="robust loss scale in units of the per-point term (default: from the median term)")
+    p.add_argument("--estimator", choices=["fn", "corrected"], default="fn",
+                   help="fn: the paper's F_n (4.18); corrected: continue to the constrained optimum "
+                   "(4.3)-(4.4) by re-linearized F_n (docs/optimality.md)")
     p.add_argument("--init", help="JSON file with an initial motion {rotations, translations}")
     p.add_argument("--max-iterations", type=int, default=100)
     p.add_argument("--grammian-threshold", type=float, default=1e-9,
@@ -58,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     est = estimate_motion(
         tracks, initial=_load_initial(args.init), metric=args.metric, loss=args.loss,
         loss_scale=args.loss_scale, options=NewtonOptions(max_iterations=args.max_iterations),
-        backend=args.backend, grammian_threshold=args.grammian_threshold,
+        backend=args.backend, grammian_threshold=args.grammian_threshold, estimator=args.estimator,
     )
     out = est.to_json()
     if args.out:

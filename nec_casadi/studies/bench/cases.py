@@ -24,7 +24,8 @@ from nec_casadi.data.tracks import Tracks
 from nec_casadi.errors import InputError
 from nec_casadi.solvers.initialization import linear_initialization
 
-GENERIC = {2: "XY", 3: "XX-YY", 4: "XX-YY-XY", 6: "XX-YY-ZX-YZ-XX"}
+GENERIC = {2: "XY", 3: "XX-YY", 4: "XX-YY-XY", 6: "XX-YY-ZX-YZ-XX", 8: "XX-YY-ZX-YZ-XX-YY-ZX",
+           10: "XX-YY-ZX-YZ-XX-YY-ZX-YZ-XX"}
 RECTILINEAR = {3: "XX-XX", 4: "XX-XX-XX"}
 
 

@@ -1,0 +1,65 @@
+"""The corrected estimator: the constrained optimum (4.3)-(4.4) from the F_n (4.18) minimum.
+
+F_n linearizes the constraints (4.4) at the measured points; the corrected estimator
+re-linearizes them at the corrected points until they are the exact constrained
+optimum.  It minimizes the reduced objective
+
+    f(R, P) = sum_i t_i(xbar_i*(R, P); R, P) = 4 min_{x~ on (4.4)} sum_i |x~_i - x_i|^2_D
+
+by the trust-region Riemannian Newton method of solvers/newton.py: every evaluation
+projects the points onto the constraints at the motion (the correction (4.16) iterated
+to its fixed point), the gradient is exact (envelope theorem, derivations/corrected.py),
+the model Hessian is the exact Hessian at fixed xbar.  A step is accepted only when the
+exact constrained objective decreases, so the passes cannot oscillate; the fixed point
+is a stationary point of (4.3)-(4.4).
+
+References: paper eq. 4.3-4.4, 4.16-4.18, Section 5.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from nec_casadi.data.motion import Motion
+from nec_casadi.errors import InputError
+from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost
+from nec_casadi.solvers.newton import NewtonOptions, NewtonResult, riemannian_newton
+
+ESTIMATORS = ("fn", "corrected")
+
+
+def check_estimator(estimator: str, loss: str, complete: bool) -> None:
+    """One-line InputError for an unknown estimator or an unsupported combination."""
+    if estimator not in ESTIMATORS:
+        raise InputError(f"unknown estimator {estimator!r} (use {' or '.join(ESTIMATORS)})")
+    if estimator == "corrected" and loss != "trivial":
+        raise InputError(f"estimator 'corrected' supports loss 'trivial' only, got {loss!r}")
+    if estimator == "corrected" and not complete:
+        raise InputError("estimator 'corrected' needs complete tracks (every point in every view); "
+                         "use --estimator fn")
+
+
+def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, fn_result: NewtonResult,
+                     options: NewtonOptions | None = None) -> tuple[NewtonResult, ConstrainedReducedCost]:
+    """Minimize the reduced constrained objective from the F_n minimum ``fn_result.motion``.
+
+    x: (n, m, 3) calibrated points, D: (m, 3, 3) metric blocks, mask: (n, 2m-3) the F_n
+    constraint selection.  Returns the Newton result on f (iterations and history of both
+    stages, F_n first) and the cost (its ``last`` projection holds the corrected points).
+    References: paper eq. 4.3-4.4, 4.16.
+    """
+    cost = ConstrainedReducedCost(x, D, mask)
+    res = riemannian_newton(cost, fn_result.motion, options)
+    return replace(res, iterations=fn_result.iterations + res.iterations,
+                   history=tuple(fn_result.history) + tuple(res.history)), cost
+
+
+def corrected_notes(cost: ConstrainedReducedCost, motion: Motion) -> list[str]:
+    """A note when the projection onto (4.4) did not converge for some point at the result."""
+    proj = cost.project(motion)
+    if proj.converged:
+        return []
+    return [f"corrected estimator: the correction (4.16) did not reach its fixed point in "
+            f"{proj.iterations} iterations at the result (points near an epipole)"]
