@@ -36,6 +36,7 @@ MODULES = (
     "grammian_rank",
     "missing_views",
     "library_crosscheck",
+    "corrected",
 )
 FILES = ("derivations.md", "checks.json", "errata.md")
 
