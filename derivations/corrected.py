@@ -25,8 +25,8 @@ from __future__ import annotations
 
 import sympy as sp
 from nec_casadi.derivations.common import (
-    ExactRNG,
     Erratum,
+    ExactRNG,
     Section,
     bound_text,
     check,

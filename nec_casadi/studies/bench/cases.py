@@ -90,7 +90,13 @@ def full_cases(trials: int = 10) -> list[BenchCase]:
     cases += [simulated_case(4, 100, s, trials) for s in (0.5, 2.0, 3.0)]
     cases += [simulated_case(4, 100, 1.0, trials, rectilinear=True)]
     cases += [house_case(m) for m in (2, 3, 5)]
-    return cases
+    return cases + optimality_cases(trials)
+
+
+def optimality_cases(trials: int = 10) -> list[BenchCase]:
+    """Issue 13's long sequences: m = 8 and 10 generic motions (every point in every view)."""
+    return [simulated_case(8, 100, 1.0, trials), simulated_case(10, 100, 1.0, trials),
+            simulated_case(10, 1000, 1.0, trials)]
 
 
 def case_trials(case: BenchCase) -> list[Trial]:

@@ -20,9 +20,9 @@ from nec_casadi.solvers.estimate import essentials_of, estimate_motion, orient_b
 from nec_casadi.studies.bench.cases import Trial
 
 
-def nec_solve(trial: Trial, backend: str = "python") -> tuple[Motion, str]:
+def nec_solve(trial: Trial, backend: str = "python", estimator: str = "fn") -> tuple[Motion, str]:
     """estimate_motion from the shared start (noise metric "auto": pixel, K known)."""
-    est = estimate_motion(trial.tracks, initial=trial.initial, backend=backend)
+    est = estimate_motion(trial.tracks, initial=trial.initial, backend=backend, estimator=estimator)
     return est.motion, est.status
 
 

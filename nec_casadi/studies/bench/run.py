@@ -63,6 +63,8 @@ METHODS = (
            prepare=ours.nec_c_solver_prepare, finish=ours.nec_c_solver_finish),
     Method("nec_python", lambda: None, partial(ours.nec_solve, backend="python"),
            "F_n (4.18), Riemannian Newton, CasADi virtual machine"),
+    Method("nec_python_corrected", lambda: None, partial(ours.nec_solve, backend="python", estimator="corrected"),
+           "corrected estimator: from the F_n minimum to the constrained optimum (4.3)-(4.4), CasADi VM"),
     Method("ipopt_constrained", partial(ours.ipopt_available, "constrained"),
            partial(ours.ipopt_solve, kind="constrained"), "constrained problem (4.3)-(4.4), Ipopt",
            warmup=False),

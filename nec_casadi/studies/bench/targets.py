@@ -68,4 +68,21 @@ def targets(results: list[dict]) -> list[dict]:
                 "translation_deg_median": [a["translation_deg_median"], b["translation_deg_median"]],
                 "scale_error_median": [a["scale_error_median"], b["scale_error_median"]],
             })
+    out.extend(accuracy_targets(results))
+    return out
+
+
+def accuracy_targets(results: list[dict]) -> list[dict]:
+    """Issue 13: mean rotation error within 2% of bundle adjustment (Ipopt) at every m."""
+    out = []
+    cases = sorted({r["case"] for r in results})
+    for case in cases:
+        b = _row(results, case, "ipopt_bundle")
+        for ours in ("nec_python_corrected", "nec_python"):
+            a = _row(results, case, ours)
+            if a is None or b is None or not b.get("rotation_deg_mean"):
+                continue
+            r = a["rotation_deg_mean"] / b["rotation_deg_mean"]
+            out.append({"target": f"{ours} mean rotation error within 2% of ipopt_bundle at {case}",
+                        "ratio": r, "status": _judge(r, lambda v: v <= 1.02)})
     return out
