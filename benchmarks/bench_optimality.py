@@ -132,9 +132,9 @@ def main(argv=None) -> int:
         res = run_case(simulated_case(m, n, noise, args.trials), meths)
         print(format_case(res), flush=True)
         results.append(res)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=1)
+        if args.json:  # after every case: a long run keeps what it measured
+            with open(args.json, "w") as f:
+                json.dump(results, f, indent=1)
     return 0
 
 

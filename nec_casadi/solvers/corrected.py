@@ -1,4 +1,4 @@
-"""The corrected estimator: the constrained optimum (4.3)-(4.4) from the F_n (4.18) minimum.
+"""The corrected estimator: the constrained optimum (4.3)-(4.4) with the corrected points eliminated.
 
 F_n linearizes the constraints (4.4) at the measured points; the corrected estimator
 re-linearizes them at the corrected points until they are the exact constrained
@@ -9,7 +9,8 @@ optimum.  It minimizes the reduced objective
 by the trust-region Riemannian Newton method of solvers/newton.py: every evaluation
 projects the points onto the constraints at the motion (the correction (4.16) iterated
 to its fixed point), the gradient is exact (envelope theorem, derivations/corrected.py),
-the model Hessian is the exact Hessian at fixed xbar.  A step is accepted only when the
+the Hessian is exact (the sensitivity of each point's KKT system, objective/corrected.py
+constrained_kkt_4_5; the Hessian at fixed xbar alone makes the trust region creep).  A step is accepted only when the
 exact constrained objective decreases, so the passes cannot oscillate; the fixed point
 is a stationary point of (4.3)-(4.4).
 
@@ -41,19 +42,23 @@ def check_estimator(estimator: str, loss: str, complete: bool) -> None:
                          "use --estimator fn")
 
 
-def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, fn_result: NewtonResult,
+def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Motion | NewtonResult,
                      options: NewtonOptions | None = None) -> tuple[NewtonResult, ConstrainedReducedCost]:
-    """Minimize the reduced constrained objective from the F_n minimum ``fn_result.motion``.
+    """Minimize the reduced constrained objective f from ``start``.
 
     x: (n, m, 3) calibrated points, D: (m, 3, 3) metric blocks, mask: (n, 2m-3) the F_n
-    constraint selection.  Returns the Newton result on f (iterations and history of both
-    stages, F_n first) and the cost (its ``last`` projection holds the corrected points).
+    constraint selection.  ``start``: a motion (estimate_motion passes the 8-point
+    initialization: with the exact Hessian, 3-7 iterations at m = 6-8) or an F_n result
+    (its minimum is the start; iterations and history then count both stages).
+    Returns the Newton result on f and the cost (``last`` holds the corrected points).
     References: paper eq. 4.3-4.4, 4.16.
     """
     cost = ConstrainedReducedCost(x, D, mask)
-    res = riemannian_newton(cost, fn_result.motion, options)
-    return replace(res, iterations=fn_result.iterations + res.iterations,
-                   history=tuple(fn_result.history) + tuple(res.history)), cost
+    if isinstance(start, Motion):
+        return riemannian_newton(cost, start, options), cost
+    res = riemannian_newton(cost, start.motion, options)
+    return replace(res, iterations=start.iterations + res.iterations,
+                   history=tuple(start.history) + tuple(res.history)), cost
 
 
 def corrected_notes(cost: ConstrainedReducedCost, motion: Motion) -> list[str]:

@@ -118,8 +118,8 @@ def estimate_motion(
 ) -> MotionEstimate:
     """Estimate the m-1 consecutive motions of ``tracks`` by minimizing F_n (4.18).
 
-    ``estimator="corrected"`` continues from the F_n minimum to the constrained optimum
-    (4.3)-(4.4) (nec_casadi.solvers.corrected).
+    ``estimator="corrected"`` minimizes the constrained objective (4.3)-(4.4) with the
+    corrected points eliminated exactly instead (nec_casadi.solvers.corrected).
     """
     if tracks.m < 2:
         raise InputError("fewer than 2 views")
@@ -157,15 +157,15 @@ def estimate_motion(
         loss_scale = _robust_scale(plain.terms(start), sel.mask)
         notes.append(f"robust {loss} loss, scale {loss_scale:.4g} (9 x the inlier level of one term)")
     cost = _make_cost(x_all, D, sel.mask, loss, loss_scale or 1.0, backend)
-    if backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
+    if estimator == "corrected":  # the constrained optimum (4.3)-(4.4) without 3D points
+        res, cost = refine_corrected(x_all, D, sel.mask, start, options)
+        notes.extend(corrected_notes(cost, res.motion))
+    elif backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
         from nec_casadi.backends.generated_c import solve_c
 
         res: NewtonResult = solve_c(x_all, D, sel.mask, start, options, loss, loss_scale or 1.0)
     else:
         res = riemannian_newton(cost, start, options)
-    if estimator == "corrected":
-        res, cost = refine_corrected(x_all, D, sel.mask, res, options)
-        notes.extend(corrected_notes(cost, res.motion))
     return finalize_estimate(res, cost, tracks, x_all, initial, sel, used_metric, loss, notes, options)
 
 
