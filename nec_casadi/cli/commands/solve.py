@@ -28,8 +28,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--loss-scale", type=float, default=None,
                    help="robust loss scale in units of the per-point term (default: from the median term)")
     p.add_argument("--estimator", choices=["fn", "corrected"], default="fn",
-                   help="fn: the paper's F_n (4.18); corrected: continue to the constrained optimum "
-                   "(4.3)-(4.4) by re-linearized F_n (docs/optimality.md)")
+                   help="fn: the paper's F_n (4.18); corrected: the constrained optimum (4.3)-(4.4), the "
+                   "corrected points eliminated exactly (re-linearized F_n, docs/optimality.md)")
     p.add_argument("--init", help="JSON file with an initial motion {rotations, translations}")
     p.add_argument("--max-iterations", type=int, default=100)
     p.add_argument("--grammian-threshold", type=float, default=1e-9,
