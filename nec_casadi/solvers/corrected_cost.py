@@ -7,7 +7,9 @@ correction xbar <- x~(xbar) (4.16) to its fixed point, the exact constrained opt
 (4.3)-(4.4) of every point.  :class:`ConstrainedReducedCost`: the reduced objective
 f(motion) = sum_i t_i(xbar_i*(motion); motion) = 4 min_{x~ on (4.4)} sum |x~ - x|^2_D,
 with its exact gradient (envelope: the xbar-derivative of t vanishes at the fixed
-point, derivations/corrected.py) and the fixed-xbar Hessian as its model Hessian.
+point, derivations/corrected.py) and its exact Hessian (sensitivity of each point's KKT
+system, objective/corrected.py constrained_kkt_4_5; ``exact_hessian=False`` gives the
+fixed-xbar Hessian instead, with which the trust region creeps).
 
 References: paper eq. 4.3-4.4, 4.16-4.18, 5.10-5.15.
 """
