@@ -5,7 +5,8 @@ Default cases: m = 3, 4, 6, 8, 10 (n = 100, 1 px) and m = 6 at 3 px (Table 6.1 g
 motions of nec_casadi.studies.bench.cases, every point in front of and inside every view).
 Every method starts from the same 8-point initialization of the trial.  Per method: the
 mean over trials of the mean rotation error over the m-1 motions (deg), its ratio to
-bundle adjustment, the worst per-trial excess over bundle adjustment (deg), the median
+bundle adjustment (Ipopt, and pycolmap when installed), the worst per-trial excess over
+it (deg), the median
 iterations and the median time of the call (s; Ipopt includes building the NLP).
 Methods: ``8point`` (the start), ``fn`` (estimate_motion, the paper's F_n 4.18),
 ``corrected`` (estimate_motion(estimator="corrected")), ``constrained`` (4.3)-(4.4) by Ipopt,
@@ -88,6 +89,9 @@ def run_case(case: BenchCase, meths: dict) -> dict:
             r["time"].append(dt)
             r["status"].append(status)
     ba = np.array(rows["bundle"]["rot"])
+    # pycolmap's bundle adjustment as the second reference: Ipopt's bundle adjustment can fail
+    # (m = 8, seed 19: Error_In_Step_Computation, 11.4 deg)
+    ref = np.array(rows["pycolmap"]["rot"]) if "pycolmap" in rows else ba
     out = {"case": case.name, "trials": case.trials, "methods": {}}
     for name, r in rows.items():
         rot = np.array(r["rot"])
@@ -95,6 +99,8 @@ def run_case(case: BenchCase, meths: dict) -> dict:
             "mean_rotation_deg": float(rot.mean()),
             "ratio_to_bundle": float(rot.mean() / ba.mean()),
             "worst_excess_deg": float(np.max(rot - ba)),
+            "ratio_to_pycolmap": float(rot.mean() / ref.mean()),
+            "worst_excess_pycolmap_deg": float(np.max(rot - ref)),
             "median_iterations": float(np.median(r["iters"])),
             "median_time_s": float(np.median(r["time"])),
             "per_trial_deg": [round(v, 6) for v in rot.tolist()],
@@ -106,10 +112,11 @@ def run_case(case: BenchCase, meths: dict) -> dict:
 def format_case(res: dict) -> str:
     lines = [f"{res['case']} ({res['trials']} trials)",
              f"  {'method':12s} {'rot. err (deg)':>14s} {'/ bundle':>9s} {'worst excess':>13s} "
-             f"{'iters':>6s} {'time (s)':>9s}"]
+             f"{'/ pycolmap':>11s} {'worst excess':>13s} {'iters':>6s} {'time (s)':>9s}"]
     for name, r in res["methods"].items():
         lines.append(f"  {name:12s} {r['mean_rotation_deg']:14.4f} {r['ratio_to_bundle']:9.4f} "
-                     f"{r['worst_excess_deg']:13.4f} {r['median_iterations']:6.0f} {r['median_time_s']:9.4f}")
+                     f"{r['worst_excess_deg']:13.4f} {r['ratio_to_pycolmap']:11.4f} "
+                     f"{r['worst_excess_pycolmap_deg']:13.4f} {r['median_iterations']:6.0f} {r['median_time_s']:9.4f}")
     return "\n".join(lines)
 
 
