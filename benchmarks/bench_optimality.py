@@ -125,6 +125,7 @@ def main(argv=None) -> int:
     p.add_argument("--trials", type=int, default=20)
     p.add_argument("--cases", nargs="*", help="case names m{M}_n{N}_{NOISE}px (default: the six above)")
     p.add_argument("--json", help="write the results to this JSON file")
+    p.add_argument("--methods", help="comma-separated subset of the methods (bundle is always run)")
     args = p.parse_args(argv)
     if args.cases:
         specs = []
@@ -134,6 +135,9 @@ def main(argv=None) -> int:
     else:
         specs = [(m, 100, s) for m, s in DEFAULT]
     meths = methods()
+    if args.methods:
+        keep = set(args.methods.split(",")) | {"bundle"}
+        meths = {k: v for k, v in meths.items() if k in keep}
     results = []
     for m, n, noise in specs:
         res = run_case(simulated_case(m, n, noise, args.trials), meths)

@@ -66,5 +66,6 @@ def corrected_notes(cost: ConstrainedReducedCost, motion: Motion) -> list[str]:
     proj = cost.project(motion)
     if proj.converged:
         return []
-    return [f"corrected estimator: the correction (4.16) did not reach its fixed point in "
-            f"{proj.iterations} iterations at the result (points near an epipole)"]
+    return [f"corrected estimator: for {proj.stuck} point(s) the correction (4.16) did not settle in "
+            f"{proj.iterations} iterations at the result (nearly singular Grammian); they keep their "
+            "optimally triangulated projection"]

@@ -42,6 +42,7 @@ class Projection:
     terms: np.ndarray  # t_i at the fixed point (4 x squared correction)
     iterations: int
     converged: bool
+    stuck: int = 0  # points whose iteration did not settle (kept at the triangulated start)
 
 
 class _Data:
@@ -58,26 +59,40 @@ class _Data:
         self.curv = curvature_5_15(self.m)
 
 
-def project_points(data: _Data, e, start: np.ndarray | None = None, max_iterations: int = 50,
+def project_points(data: _Data, e, start: np.ndarray | None = None, max_iterations: int = 12,
                    rtol: float = 1e-10) -> Projection:
     """Iterate xbar <- x - D A(xbar) G(xbar)^-1 bt / 2 from ``start`` (default x) at motion e.
 
-    Stops when no coordinate moves by more than rtol (calibrated units, relative to 1).
+    A point is done once no coordinate moves by more than rtol (calibrated units); its
+    term is t at that xbar (error second order in the move: t is stationary there).  A
+    point not done after ``max_iterations`` (a nearly singular Grammian, where the fixed
+    point is not isolated and the iteration wanders by round-off) keeps ``start``: the
+    projection of its optimally triangulated point, feasible and smooth in the motion.
     References: paper eq. 4.16 (re-linearized), 4.3-4.4.
     """
     step = corrected_points_4_16(data.m).map(data.n, "serial")
-    xbar = data.X if start is None else start
-    t = np.zeros(data.n)
+    xbar = (data.X if start is None else start).copy()
+    first, t = None, np.zeros(data.n)
+    done = np.zeros(data.n, bool)
     for it in range(1, max_iterations + 1):
-        xt, t = step(data.X, xbar, data.Dflat, e, data.mask)
-        xt, t = np.array(xt), np.array(t).ravel()
-        moved = float(np.max(np.abs(xt - xbar))) if xt.size else 0.0
-        xbar = xt
-        if not np.isfinite(moved):
-            return Projection(xbar, t, it, False)
-        if moved <= rtol:
+        xt, tn = step(data.X, xbar, data.Dflat, e, data.mask)
+        xt, tn = np.array(xt), np.array(tn).ravel()
+        first = tn if first is None else first
+        moved = np.max(np.abs(xt - xbar), axis=0) if xt.size else np.zeros(data.n)
+        now = ~done & (moved <= rtol)
+        t[now] = tn[now]
+        done |= now
+        live = ~done
+        xbar[:, live] = xt[:, live]
+        if done.all():
             return Projection(xbar, t, it, True)
-    return Projection(xbar, t, max_iterations, False)
+    stuck = ~done
+    if start is not None:
+        xbar[:, stuck] = start[:, stuck]
+        t[stuck] = first[stuck]
+    else:
+        t[stuck] = tn[stuck]
+    return Projection(xbar, t, max_iterations, False, int(stuck.sum()))
 
 
 def metric_measurements(x: np.ndarray, D: np.ndarray) -> Measurements:
