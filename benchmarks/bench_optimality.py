@@ -88,10 +88,10 @@ def run_case(case: BenchCase, meths: dict) -> dict:
             r["iters"].append(iters)
             r["time"].append(dt)
             r["status"].append(status)
-    ba = np.array(rows["bundle"]["rot"])
     # pycolmap's bundle adjustment as the second reference: Ipopt's bundle adjustment can fail
     # (m = 8, seed 19: Error_In_Step_Computation, 11.4 deg)
-    ref = np.array(rows["pycolmap"]["rot"]) if "pycolmap" in rows else ba
+    ref = np.array(rows["pycolmap"]["rot"] if "pycolmap" in rows else rows["bundle"]["rot"])
+    ba = np.array(rows["bundle"]["rot"]) if "bundle" in rows else ref
     out = {"case": case.name, "trials": case.trials, "methods": {}}
     for name, r in rows.items():
         rot = np.array(r["rot"])
@@ -125,7 +125,8 @@ def main(argv=None) -> int:
     p.add_argument("--trials", type=int, default=20)
     p.add_argument("--cases", nargs="*", help="case names m{M}_n{N}_{NOISE}px (default: the six above)")
     p.add_argument("--json", help="write the results to this JSON file")
-    p.add_argument("--methods", help="comma-separated subset of the methods (bundle is always run)")
+    p.add_argument("--methods", help="comma-separated subset of the methods (a bundle adjustment, bundle or "
+                   "pycolmap, must be among them)")
     args = p.parse_args(argv)
     if args.cases:
         specs = []
@@ -136,7 +137,7 @@ def main(argv=None) -> int:
         specs = [(m, 100, s) for m, s in DEFAULT]
     meths = methods()
     if args.methods:
-        keep = set(args.methods.split(",")) | {"bundle"}
+        keep = set(args.methods.split(","))
         meths = {k: v for k, v in meths.items() if k in keep}
     results = []
     for m, n, noise in specs:

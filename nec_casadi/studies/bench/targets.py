@@ -73,16 +73,21 @@ def targets(results: list[dict]) -> list[dict]:
 
 
 def accuracy_targets(results: list[dict]) -> list[dict]:
-    """Issue 13: mean rotation error within 2% of bundle adjustment (Ipopt) at every m."""
+    """Issue 13: mean rotation error within 2% of bundle adjustment at every m.
+
+    The reference is pycolmap_ba when it ran (Ipopt's bundle adjustment fails in some
+    m >= 8 trials, docs/optimality.md), else ipopt_bundle.
+    """
     out = []
     cases = sorted({r["case"] for r in results})
     for case in cases:
-        b = _row(results, case, "ipopt_bundle")
+        b = _row(results, case, "pycolmap_ba") or _row(results, case, "ipopt_bundle")
         for ours in ("nec_python_corrected", "nec_python"):
             a = _row(results, case, ours)
             if a is None or b is None or not b.get("rotation_deg_mean"):
                 continue
             r = a["rotation_deg_mean"] / b["rotation_deg_mean"]
-            out.append({"target": f"{ours} mean rotation error within 2% of ipopt_bundle at {case}",
+            ref = "pycolmap_ba" if _row(results, case, "pycolmap_ba") else "ipopt_bundle"
+            out.append({"target": f"{ours} mean rotation error within 2% of {ref} at {case}",
                         "ratio": r, "status": _judge(r, lambda v: v <= 1.02)})
     return out
