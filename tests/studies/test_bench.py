@@ -210,3 +210,19 @@ def test_out_into_missing_folder_exits_2_before_running(tmp_path, capsys):
     out = tmp_path / "missing" / "bench.json"
     assert main(["bench", "--quick", "--out", str(out)]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_accuracy_targets_use_pycolmap_when_it_ran():
+    from nec_casadi.studies.bench.targets import accuracy_targets
+
+    def row(method, mean):
+        return {"case": "m8_n100_1px", "method": method, "status": "ok", "rotation_deg_mean": mean}
+
+    rows = [row("ipopt_bundle", 0.75), row("pycolmap_ba", 0.19), row("nec_python_corrected", 0.1905),
+            row("nec_python", 0.229)]
+    out = {t["target"]: t for t in accuracy_targets(rows)}
+    a = out["nec_python_corrected mean rotation error within 2% of pycolmap_ba at m8_n100_1px"]
+    assert a["status"] == "met" and a["ratio"] == pytest.approx(0.1905 / 0.19)
+    assert out["nec_python mean rotation error within 2% of pycolmap_ba at m8_n100_1px"]["status"] == "missed"
+    only_ipopt = accuracy_targets([r for r in rows if r["method"] != "pycolmap_ba"])
+    assert len(only_ipopt) == 2 and all("ipopt_bundle" in t["target"] for t in only_ipopt)
