@@ -23,6 +23,7 @@ from nec_casadi.geometry import essential, motion_errors
 from nec_casadi.objective.constraints import ConstraintSelection, constraint_pairs, select
 from nec_casadi.objective.losses import Loss, make_loss, robust_scale, term_outliers
 from nec_casadi.objective.visibility import group_by_visibility, union_pairs
+from nec_casadi.solvers.corrected import check_estimator, corrected_notes, refine_corrected
 from nec_casadi.solvers.initialization import (
     MIN_POINTS,
     check_baseline,
@@ -172,6 +173,7 @@ def estimate_motion(
     grammian_threshold: float | None = None,
     reduce: bool = True,
     robust: bool = False,
+    estimator: str = "fn",
 ) -> MotionEstimate:
     """Estimate the m-1 consecutive motions of ``tracks`` by minimizing F_n (4.18).
 
@@ -186,7 +188,11 @@ def estimate_motion(
     ``loss_scale`` of a robust loss: a number, None (the one rule
     :func:`nec_casadi.objective.losses.robust_scale` on the terms at the plain F_n minimum,
     where the robust solve then starts) or "start" (the rule on the terms at the start).
-    References: paper eq. 4.18, Section 5, Section 6.1.
+    ``estimator``: "fn" (the paper's F_n) or "corrected" (the constrained optimum
+    (4.3)-(4.4) with the corrected points eliminated exactly, :mod:`nec_casadi.solvers.corrected`;
+    complete tracks and the trivial loss; in Python for either backend; with ``robust`` the
+    Cauchy stage uses F_n and the final stage the corrected estimator).
+    References: paper eq. 4.16-4.18, Section 5, Section 6.1.
     """
     if backend not in ("python", "c"):
         raise InputError(f"unknown backend {backend!r} (use python or c)")
@@ -195,18 +201,22 @@ def estimate_motion(
     if isinstance(loss_scale, str) and loss_scale != "start":
         raise InputError(f"loss scale must be a number, None or 'start', got {loss_scale!r}")
     make_loss(loss, None if isinstance(loss_scale, str) else loss_scale)  # validate before any work
+    check_estimator(estimator, loss, bool(np.all(tracks.visible)))
     if robust:
         def single(tr, start, stage_loss, stage_scale, threshold):
-            return _estimate_once(tr, start, metric, stage_loss, stage_scale, options, backend, threshold, reduce)
+            stage_estimator = estimator if stage_loss == "trivial" else "fn"
+            return _estimate_once(tr, start, metric, stage_loss, stage_scale, options, backend, threshold, reduce,
+                                  stage_estimator)
 
         return robust_estimate(single, tracks, initial, loss, loss_scale, grammian_threshold)
-    est = _estimate_once(tracks, initial, metric, loss, loss_scale, options, backend, grammian_threshold, reduce)
+    est = _estimate_once(tracks, initial, metric, loss, loss_scale, options, backend, grammian_threshold, reduce,
+                         estimator)
     return replace(est, notes=est.notes + tuple(outlier_notes(est.terms, est.selection.mask.sum(axis=1), loss)))
 
 
 def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: str, loss_scale,
                    options: NewtonOptions | None, backend: str, grammian_threshold: float | None,
-                   reduce: bool) -> MotionEstimate:
+                   reduce: bool, estimator: str = "fn") -> MotionEstimate:
     """One estimate: initialization, selection, loss scale, Newton (the steps of estimate_motion)."""
     grammian_threshold = DEFAULT_GRAMMIAN_THRESHOLD if grammian_threshold is None else grammian_threshold
     x, vis = tracks.calibrated(), tracks.visible
@@ -233,7 +243,12 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
                      f"terms at the {'start' if start is initial else 'plain F_n minimum'})")
     rho = make_loss(loss, None if isinstance(loss_scale, str) else loss_scale)
     cost = make_cost(x, D, sel.mask, visible, rho, backend=backend)
-    if backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
+    if estimator == "corrected":  # the constrained optimum (4.3)-(4.4) without 3D points
+        res, cost = refine_corrected(x, D, sel.mask, start, options)
+        notes.extend(corrected_notes(cost, res.motion))
+        if backend == "c":
+            notes.append("estimator 'corrected' ran in Python (the generated C has F_n only)")
+    elif backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
         res = _solve_c(x, D, sel.mask, visible, start, options, rho)
     else:
         res = riemannian_newton(cost, start, options)

@@ -39,6 +39,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--loss-scale", type=float, default=None,
                    help="robust loss scale in units of the per-point term (default: 9 median(L) x the per-dof "
                    "level of the terms at the plain F_n minimum, objective.losses.robust_scale)")
+    p.add_argument("--estimator", choices=["fn", "corrected"], default="fn",
+                   help="fn: the paper's F_n (4.18); corrected: the constrained optimum (4.3)-(4.4), the "
+                   "corrected points eliminated exactly (re-linearized F_n, docs/optimality.md)")
     p.add_argument("--init", help="JSON file with an initial motion {rotations, translations}")
     p.add_argument("--robust", action="store_true",
                    help="two-stage robust pass for tracks from any matcher (as nec run): Cauchy start, "
@@ -84,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
         tracks, initial=load_initial(args.init), metric=args.metric, loss=args.loss,
         loss_scale=args.loss_scale, options=NewtonOptions(max_iterations=args.max_iterations),
         backend=args.backend, grammian_threshold=args.grammian_threshold, robust=args.robust,
+        estimator=args.estimator,
     )
     out = est.to_json()
     if args.out:
