@@ -37,20 +37,9 @@ def _ours(trial, estimator: str):
 
 
 def _ipopt(trial, kind: str):
-    from nec_casadi.comparisons.bundle import solve_bundle, triangulate
-    from nec_casadi.comparisons.constrained import measurements, solve_constrained
-    from nec_casadi.objective.constraints import constraint_pairs, select_constraints
-    from nec_casadi.solvers.estimate import essentials_of
+    from nec_casadi.studies.bench.ours import ipopt_run
 
-    meas = measurements(trial.tracks)
-    structure = triangulate(meas, trial.initial)
-    if kind == "constrained":
-        sel = select_constraints(trial.x, essentials_of(trial.initial), meas.D,
-                                 constraint_pairs(trial.tracks.m), 1e-9, trial.tracks.visible)
-        out = solve_constrained(meas, trial.initial, structure.projections, sel.mask)
-    else:
-        out = solve_bundle(meas, trial.initial, structure.points)
-    return out.motion.normalized(), out.iterations, str(out.status)
+    return ipopt_run(trial, kind)
 
 
 def _pycolmap(trial):

@@ -77,8 +77,8 @@ def ipopt_available(kind: str) -> str | None:
     return None
 
 
-def ipopt_solve(trial: Trial, kind: str) -> tuple[Motion, str]:
-    """Ipopt from the shared start; timed whole (set-up of the NLP for these data included).
+def ipopt_run(trial: Trial, kind: str) -> tuple[Motion, int, str]:
+    """Ipopt from the shared start (motion, iterations, status); timed whole (set-up of the NLP for these data included).
 
     Constrained (4.3)-(4.4): the corrected points start at the projections of the
     points optimally triangulated at the start, with the same constraint
@@ -95,4 +95,10 @@ def ipopt_solve(trial: Trial, kind: str) -> tuple[Motion, str]:
         out = solve_constrained(meas, trial.initial, structure.projections, sel.mask)
     else:
         out = solve_bundle(meas, trial.initial, structure.points)
-    return out.motion.normalized(), str(out.status)
+    return out.motion.normalized(), out.iterations, str(out.status)
+
+
+def ipopt_solve(trial: Trial, kind: str) -> tuple[Motion, str]:
+    """:func:`ipopt_run` as a bench method: (motion, status)."""
+    motion, _, status = ipopt_run(trial, kind)
+    return motion, status
