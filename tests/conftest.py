@@ -8,13 +8,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from nec_casadi.data.datasets import data_dir
 from nec_casadi.data.scenes import SceneSpec, simulate
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def data_dir() -> Path:
-    return Path(os.environ.get("NEC_DATA_DIR", REPO.parent / "shared" / "data"))
+DATA = data_dir()  # the shared real data (env NEC_DATA_DIR); tests that need it skip without it
+NEEDS_DATA = [
+    pytest.mark.data,
+    pytest.mark.skipif(not DATA.is_dir(), reason=f"shared data not found at {DATA} (set NEC_DATA_DIR)"),
+]
+HOUSE = DATA / "vgg_model_house"
+TEMPLE = DATA / "middlebury_templeRing"
+CHESS = DATA / "opencv_chessboard_9x6"
 
 
 @pytest.fixture

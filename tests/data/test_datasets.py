@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from nec_casadi.data.datasets import (
-    data_dir,
     read_middlebury_par,
     relative_motion,
     truth_for_images,
@@ -23,15 +22,9 @@ from nec_casadi.data.datasets import (
 )
 from nec_casadi.geometry import hat
 from nec_casadi.images.robust_epipolar import epipolar_distances, pixel_F
+from tests.conftest import CHESS, HOUSE, NEEDS_DATA, TEMPLE
 
-DATA = data_dir()
-pytestmark = [
-    pytest.mark.data,
-    pytest.mark.skipif(not DATA.is_dir(), reason=f"shared data not found at {DATA} (set NEC_DATA_DIR)"),
-]
-HOUSE = DATA / "vgg_model_house"
-TEMPLE = DATA / "middlebury_templeRing"
-CHESS = DATA / "opencv_chessboard_9x6"
+pytestmark = NEEDS_DATA
 
 
 def test_vgg_loader_reproduces_the_readme_worked_example():

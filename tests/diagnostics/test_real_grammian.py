@@ -11,15 +11,11 @@ Skipped with a clear message when the shared data is absent.
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
-from nec_casadi.data.datasets import data_dir, vgg_model_house
+from nec_casadi.data.datasets import vgg_model_house
+from tests.conftest import NEEDS_DATA
 
-DATA = data_dir()
-pytestmark = [
-    pytest.mark.data,
-    pytest.mark.skipif(not DATA.is_dir(), reason=f"shared data not found at {DATA} (set NEC_DATA_DIR)"),
-]
+pytestmark = NEEDS_DATA
 
 
 def test_plain_fn_on_the_ten_gt_house_views_converges_with_the_real_data_grammian_rule():

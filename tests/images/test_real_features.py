@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import pytest
 
-from nec_casadi.data.datasets import data_dir, truth_for_images, vgg_image_paths
+from nec_casadi.data.datasets import truth_for_images, vgg_image_paths
 from nec_casadi.data.tracks import Tracks
 from nec_casadi.errors import InputError
 from nec_casadi.geometry import hat
@@ -22,14 +22,9 @@ from nec_casadi.images.robust_epipolar import pixel_F
 from nec_casadi.images.tracking import TrackOptions, track_images
 from nec_casadi.pipeline import solve
 from nec_casadi.studies.feature_front_ends import correct_fraction
+from tests.conftest import DATA, HOUSE, NEEDS_DATA, TEMPLE
 
-DATA = data_dir()
-pytestmark = [
-    pytest.mark.data,
-    pytest.mark.skipif(not DATA.is_dir(), reason=f"shared data not found at {DATA} (set NEC_DATA_DIR)"),
-]
-HOUSE = DATA / "vgg_model_house"
-TEMPLE = DATA / "middlebury_templeRing"
+pytestmark = NEEDS_DATA
 SIFT = TrackOptions(features="sift")
 
 

@@ -9,19 +9,13 @@ import subprocess
 import sys
 
 import numpy as np
-import pytest
 
-from nec_casadi.data.datasets import data_dir, truth_for_images, vgg_image_paths
+from nec_casadi.data.datasets import truth_for_images, vgg_image_paths
 from nec_casadi.geometry import hat
 from nec_casadi.images.robust_epipolar import epipolar_distances, pixel_F
+from tests.conftest import HOUSE, NEEDS_DATA, TEMPLE
 
-DATA = data_dir()
-pytestmark = [
-    pytest.mark.data,
-    pytest.mark.skipif(not DATA.is_dir(), reason=f"shared data not found at {DATA} (set NEC_DATA_DIR)"),
-]
-HOUSE = DATA / "vgg_model_house"
-TEMPLE = DATA / "middlebury_templeRing"
+pytestmark = NEEDS_DATA
 
 
 def _correct_fraction(res, mot, K, tol=2.0):
