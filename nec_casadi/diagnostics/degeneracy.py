@@ -84,21 +84,28 @@ def check_enough_points(mask: np.ndarray, m: int, n_total: int) -> None:
 
 
 def _transfer(R: np.ndarray, a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray):
-    """Whitened residuals (n, 2) of b ~ pi(R a), or None when a point falls behind the camera.
+    """Whitened residuals (n, 2) of b ~ pi(R a), or None when a point falls behind the camera."""
+    z = transfer_stack(R[None], a, b, D1, D2)
+    return None if z[0] is None else z[0]
 
-    2 x 2 algebra written out element-wise (linear time, no batched tiny matmuls):
-    C = D2 + J D1 J^T, W = C^-1 = L L^T (Cholesky), z = L^T r.
+
+def transfer_stack(Rs: np.ndarray, a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray) -> list:
+    """Whitened residuals (n, 2) of b ~ pi(R a) for each R of a stack (k, 3, 3); None where a point
+    falls behind the camera.
+
+    2 x 2 algebra written out element-wise (linear time, no batched tiny matmuls), all the
+    rotations in one pass: C = D2 + J D1 J^T, W = C^-1 = L L^T (Cholesky), z = L^T r.
     """
-    y = a @ R.T
-    if np.any(y[:, 2] <= 1e-12 * np.linalg.norm(y, axis=1)):
-        return None
-    u = y[:, :2] / y[:, 2:3]
-    r = b[:, :2] - u
-    w = y[:, 2]
-    j11 = (R[0, 0] - u[:, 0] * R[2, 0]) / w
-    j12 = (R[0, 1] - u[:, 0] * R[2, 1]) / w
-    j21 = (R[1, 0] - u[:, 1] * R[2, 0]) / w
-    j22 = (R[1, 1] - u[:, 1] * R[2, 1]) / w
+    y = np.matmul(a[None], np.transpose(Rs, (0, 2, 1)))  # (k, n, 3), slice i = a @ Rs[i].T
+    behind = np.any(y[:, :, 2] <= 1e-12 * np.sqrt(np.sum(y * y, axis=2)), axis=1)
+    w = y[:, :, 2]
+    u0, u1 = y[:, :, 0] / w, y[:, :, 1] / w
+    r0, r1 = b[None, :, 0] - u0, b[None, :, 1] - u1
+    R = Rs[:, :, :, None]  # (k, 3, 3, 1): R[:, i, j] broadcasts over the points
+    j11 = (R[:, 0, 0] - u0 * R[:, 2, 0]) / w
+    j12 = (R[:, 0, 1] - u0 * R[:, 2, 1]) / w
+    j21 = (R[:, 1, 0] - u1 * R[:, 2, 0]) / w
+    j22 = (R[:, 1, 1] - u1 * R[:, 2, 1]) / w
     d11, d12, d22 = D1[0, 0], D1[0, 1], D1[1, 1]
     c11 = D2[0, 0] + j11 * (d11 * j11 + d12 * j12) + j12 * (d12 * j11 + d22 * j12)
     c12 = D2[0, 1] + j11 * (d11 * j21 + d12 * j22) + j12 * (d12 * j21 + d22 * j22)
@@ -108,33 +115,44 @@ def _transfer(R: np.ndarray, a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: n
     l11 = np.sqrt(np.maximum(w11, 1e-300))
     l21 = w12 / l11
     l22 = np.sqrt(np.maximum(w22 - l21**2, 0.0))
-    return np.stack([l11 * r[:, 0] + l21 * r[:, 1], l22 * r[:, 1]], axis=1)
+    z = np.stack([l11 * r0 + l21 * r1, l22 * r1], axis=2)
+    return [None if behind[i] else z[i] for i in range(len(Rs))]
+
+
+FD_STEP = 1e-7  # forward-difference step of the rotation-only Gauss-Newton (radians)
+
+
+PROBES = np.stack([np.eye(3)] + [so3_exp(FD_STEP * np.eye(3)[k]) for k in range(3)])  # I, exp(h e_k)
+
+
+def _with_probes(R: np.ndarray) -> np.ndarray:
+    """R and its three forward-difference probes exp(h e_k) R, as one stack (4, 3, 3)."""
+    return PROBES @ R
 
 
 def rotation_only_residual(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray,
                            steps: int = 5) -> float:
-    """S_R: the whitened squared transfer residual of the best pure rotation (inf if none fits)."""
+    """S_R: the whitened squared transfer residual of the best pure rotation (inf if none fits).
+
+    Gauss-Newton on the rotation with a forward-difference Jacobian; each candidate is
+    evaluated together with its three probes (one vectorized pass per step).
+    """
     na = a / np.linalg.norm(a, axis=1, keepdims=True)
     nb = b / np.linalg.norm(b, axis=1, keepdims=True)
     R = project_to_so3(nb.T @ na)
-    r = _transfer(R, a, b, D1, D2)
+    r, *probes = transfer_stack(_with_probes(R), a, b, D1, D2)
     if r is None:
         return float("inf")
     best = float(np.sum(r**2))
-    h = 1e-7
-    for _ in range(steps):
-        cols = []
-        for k in range(3):
-            w = np.zeros(3)
-            w[k] = h
-            rk = _transfer(so3_exp(w) @ R, a, b, D1, D2)
-            if rk is None:
-                return best
-            cols.append(((rk - r) / h).ravel())
-        J = np.stack(cols, axis=1)
+    for it in range(steps):
+        if any(rk is None for rk in probes):
+            return best
+        J = np.stack([((rk - r) / FD_STEP).ravel() for rk in probes], axis=1)
         step, *_ = np.linalg.lstsq(J, -r.ravel(), rcond=None)
         Rn = so3_exp(step) @ R
-        rn = _transfer(Rn, a, b, D1, D2)
+        # the candidate's probes are needed only if it is accepted and another step follows
+        stack = _with_probes(Rn) if it + 1 < steps else Rn[None]
+        rn, *probes = transfer_stack(stack, a, b, D1, D2)
         if rn is None or float(np.sum(rn**2)) >= best:
             break
         R, r, best = Rn, rn, float(np.sum(rn**2))
@@ -253,14 +271,16 @@ def pairwise_start(x: np.ndarray, K, metric: str, options=None):
 
 
 def second_start_notes(cost, x: np.ndarray, visible: np.ndarray, objective: float, converged: bool,
-                       options=None, K=None, metric: str = "calibrated") -> list[str]:
+                       options=None, K=None, metric: str = "calibrated", solve=None) -> list[str]:
     """A note when a cheap second start reaches a much lower F_n (the result is a local minimum).
 
     Starts: the 8-point pairs with unit relative scales; for m >= 4 and n <= PAIRWISE_MAX_POINTS
     also each pair refined alone (:func:`pairwise_start`).  Only for m >= 3 views (with two
     views the second start is the first), complete tracks, at most SECOND_START_MAX_POINTS
     points and a converged first solve.  The result is not
-    replaced: this is a diagnostic (better starts: docs/optimality.md).
+    replaced: this is a diagnostic (better starts: docs/optimality.md).  ``solve``: the
+    estimate's own solver, start -> NewtonResult (the C iteration with ``backend="c"``);
+    None: :func:`nec_casadi.solvers.newton.riemannian_newton` on ``cost``.
     """
     from nec_casadi.errors import NecError
     from nec_casadi.solvers.newton import NewtonOptions, riemannian_newton
@@ -272,9 +292,12 @@ def second_start_notes(cost, x: np.ndarray, visible: np.ndarray, objective: floa
     if m >= 4 and n <= PAIRWISE_MAX_POINTS:
         starts.append(("each pair refined alone, then the scales", lambda: pairwise_start(x, K, metric, options)))
     opt = options or NewtonOptions()
+    if solve is None:
+        def solve(start):
+            return riemannian_newton(cost, start, opt)
     for name, make in starts:
         try:
-            other = riemannian_newton(cost, make(), opt)
+            other = solve(make())
         except (NecError, np.linalg.LinAlgError, ValueError):
             continue
         if other.value < MUCH_LOWER * objective:
@@ -285,15 +308,16 @@ def second_start_notes(cost, x: np.ndarray, visible: np.ndarray, objective: floa
 
 
 def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: str, motion,
-                    options=None) -> Degeneracy:
+                    options=None, solve=None) -> Degeneracy:
     """The one hook of the estimate: too few points (an error), observability at the noise,
     and the second-start check, as one :class:`Degeneracy` (notes include the second start's).
 
-    ``res``: the NewtonResult; ``motion``: the oriented result; the rest as in the estimate.
+    ``res``: the NewtonResult; ``motion``: the oriented result; ``solve``: the estimate's
+    solver for the second start (see :func:`second_start_notes`); the rest as in the estimate.
     """
     check_enough_points(mask, tracks.m, tracks.n)
     verdict = judge_degeneracy(x, tracks.visible, tracks.K, metric, res.value, mask, motion, res.hessian,
                                res.converged)
-    extra = second_start_notes(cost, x, tracks.visible, res.value, res.converged, options, tracks.K, metric)
+    extra = second_start_notes(cost, x, tracks.visible, res.value, res.converged, options, tracks.K, metric, solve)
     return Degeneracy(verdict.sigma, verdict.pairs, verdict.scale_std, verdict.notes + tuple(extra),
                       verdict.degenerate, verdict.directions, verdict.status)

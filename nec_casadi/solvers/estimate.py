@@ -242,6 +242,7 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
         notes.append(f"robust {loss} loss, scale {loss_scale:.4g} (9 median(L) x the per-dof level of the "
                      f"terms at the {'start' if start is initial else 'plain F_n minimum'})")
     rho = make_loss(loss, None if isinstance(loss_scale, str) else loss_scale)
+    solver = None  # the solver of the second-start check: riemannian_newton on cost, or the C iteration
     cost = make_cost(x, D, sel.mask, visible, rho, backend=backend)
     if estimator == "corrected":  # the constrained optimum (4.3)-(4.4) without 3D points
         res, cost = refine_corrected(x, D, sel.mask, start, options)
@@ -249,10 +250,13 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
         if backend == "c":
             notes.append("estimator 'corrected' ran in Python (the generated C has F_n only)")
     elif backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
-        res = _solve_c(x, D, sel.mask, visible, start, options, rho)
+        def solver(s: Motion) -> NewtonResult:
+            return _solve_c(x, D, sel.mask, visible, s, options, rho)
+
+        res = solver(start)
     else:
         res = riemannian_newton(cost, start, options)
-    return finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options)
+    return finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options, solver)
 
 
 def selection_notes(sel: ConstraintSelection, visible: np.ndarray | None) -> list[str]:
@@ -290,8 +294,12 @@ def outlier_notes(terms: np.ndarray, dof: np.ndarray, loss: str) -> list[str]:
 
 def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, initial: Motion,
                       sel: ConstraintSelection, metric: str, loss: str, notes: list,
-                      options: NewtonOptions | None) -> MotionEstimate:
-    """Sign by cheirality, flat Hessian directions, errors against the truth: the result."""
+                      options: NewtonOptions | None, solver=None) -> MotionEstimate:
+    """Sign by cheirality, flat Hessian directions, errors against the truth: the result.
+
+    ``solver``: start -> NewtonResult, the estimate's own iteration for the second-start
+    check of :func:`nec_casadi.diagnostics.degeneracy.assess_estimate` (None: Python Newton on ``cost``).
+    """
     from nec_casadi.diagnostics.degeneracy import assess_estimate
 
     motion, flipped = orient_by_cheirality(res.motion, x, tracks.visible)
@@ -308,7 +316,7 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
     opt = options or NewtonOptions()
     flat = [i for i in range(lam.size) if lam[i] <= opt.degenerate_rtol * top]
     directions = tuple(name_direction(Q[:, i], tracks.m, motion.stacked_translation) for i in flat)
-    verdict = assess_estimate(res, cost, tracks, x, sel.mask, metric, motion, options)  # issue 14
+    verdict = assess_estimate(res, cost, tracks, x, sel.mask, metric, motion, options, solver)  # issue 14
     notes.extend(verdict.notes)
     directions += verdict.directions
     converged = Status(res.status).converged
