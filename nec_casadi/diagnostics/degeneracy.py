@@ -307,10 +307,39 @@ def second_start_notes(cost, x: np.ndarray, visible: np.ndarray, objective: floa
     return []
 
 
+SLOW_SOLVE_ITERATIONS = 15  # a first solve longer than this is evidence of a poor basin
+FRONT_FRACTION_MIN = 0.95  # fewer points in front of both cameras of some pair: evidence too
+
+
+def wrong_minimum_evidence(res, x: np.ndarray, visible: np.ndarray, motion) -> bool:
+    """Cheap evidence that the first solve may sit in a wrong basin (worth a second start).
+
+    A long solve (more than SLOW_SOLVE_ITERATIONS Newton iterations: measured on the
+    wrong minima of benchmarks/bench_degeneracy.py, 22-63 iterations against a median
+    of 8-12 elsewhere) or a pair with fewer than FRONT_FRACTION_MIN of its points in
+    front of both cameras.  References: paper Section 6.1 (cheirality of the 8-point start).
+    """
+    from nec_casadi.solvers.initialization import triangulate_depths
+
+    n, m, _ = x.shape
+    if m < 3 or n > SECOND_START_MAX_POINTS or not res.converged or not np.all(visible):
+        return False  # second_start_notes would not run anyway
+    if res.iterations > SLOW_SOLVE_ITERATIONS:
+        return True
+    for j in range(motion.views - 1):
+        ok = visible[:, j] & visible[:, j + 1]
+        if np.any(ok):
+            l1, l2 = triangulate_depths(x[ok, j], x[ok, j + 1], motion.rotations[j], motion.translations[j])
+            if np.mean((l1 > 0) & (l2 > 0)) < FRONT_FRACTION_MIN:
+                return True
+    return False
+
+
 def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: str, motion,
                     options=None, solve=None) -> Degeneracy:
     """The one hook of the estimate: too few points (an error), observability at the noise,
-    and the second-start check, as one :class:`Degeneracy` (notes include the second start's).
+    and the second-start check (run only on :func:`wrong_minimum_evidence`), as one
+    :class:`Degeneracy` (notes include the second start's).
 
     ``res``: the NewtonResult; ``motion``: the oriented result; ``solve``: the estimate's
     solver for the second start (see :func:`second_start_notes`); the rest as in the estimate.
@@ -318,6 +347,9 @@ def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: 
     check_enough_points(mask, tracks.m, tracks.n)
     verdict = judge_degeneracy(x, tracks.visible, tracks.K, metric, res.value, mask, motion, res.hessian,
                                res.converged)
-    extra = second_start_notes(cost, x, tracks.visible, res.value, res.converged, options, tracks.K, metric, solve)
+    extra = []
+    if wrong_minimum_evidence(res, x, tracks.visible, motion):
+        extra = second_start_notes(cost, x, tracks.visible, res.value, res.converged, options, tracks.K, metric,
+                                   solve)
     return Degeneracy(verdict.sigma, verdict.pairs, verdict.scale_std, verdict.notes + tuple(extra),
                       verdict.degenerate, verdict.directions, verdict.status)
