@@ -27,7 +27,7 @@ ROW_KEYS = {
     "scale_error_mean", "reprojection_rms_px", "time_ratio_to_nec_c",
 }
 ISSUE_METHODS = {
-    "nec_c", "nec_c_solver", "nec_python", "ipopt_constrained", "ipopt_bundle", "opencv_5pt_ransac",
+    "nec_c", "nec_c_default_start", "nec_c_solver", "nec_python", "ipopt_constrained", "ipopt_bundle", "opencv_5pt_ransac",
     "opencv_5pt_lmeds", "poselib_trivial", "poselib_default", "pycolmap_two_view", "pycolmap_ba",
     "nec_python_corrected",
 }

@@ -26,6 +26,13 @@ def nec_solve(trial: Trial, backend: str = "python", estimator: str = "fn") -> t
     return est.motion, est.status
 
 
+def nec_solve_default_start(trial: Trial, backend: str = "c") -> tuple[Motion, str]:
+    """The whole API call as a user makes it: ``estimate_motion(tracks, backend=...)``, its own
+    8-point initialization included (the start the peers are given is computed inside, timed)."""
+    est = estimate_motion(trial.tracks, backend=backend)
+    return est.motion, est.status
+
+
 def nec_c_solver_prepare(trial: Trial) -> tuple:
     """Untimed: the inputs of ``c_backend.solve_c`` exactly as ``estimate_motion`` makes them.
 
@@ -36,7 +43,7 @@ def nec_c_solver_prepare(trial: Trial) -> tuple:
     x = tr.calibrated()
     initial = trial.initial.normalized()
     D = noise_metric(tr.K, tr.m, "auto")
-    sel = select_constraints(x, essentials_of(initial), D, constraint_pairs(tr.m), 1e-9, tr.visible)
+    sel = select_constraints(x, essentials_of(initial), D, constraint_pairs(tr.m), 1e-9, True)
     return x, D, sel.mask, initial
 
 

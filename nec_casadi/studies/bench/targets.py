@@ -7,6 +7,11 @@
 - (m, n) = (3, 20) and (4, 50): the C solver at least 50 times faster than Ipopt
   on the constrained problem (4.3)-(4.4).
 - m = 4 and 6: time ratio and accuracy difference against pycolmap bundle adjustment.
+- issue 13 item 5 (:func:`speed_targets`): at (m, n) = (6, 100) and (10, 1000) the C
+  solver <= 0.5x pycolmap bundle adjustment and the whole call <= 1.0x; at m = 2, n = 100
+  the C solver <= 0.5x PoseLib's TRIVIAL refinement and the whole call <= 2x.  The whole
+  call is judged twice: ``nec_c`` (from the shared start, as the peers) and
+  ``nec_c_default_start`` (estimate_motion's own initialization included).
 
 Each target is a small record with ``status`` "met", "missed" or "not_measured"
 (a method unavailable or a case not in the run).
@@ -68,7 +73,31 @@ def targets(results: list[dict]) -> list[dict]:
                 "translation_deg_median": [a["translation_deg_median"], b["translation_deg_median"]],
                 "scale_error_median": [a["scale_error_median"], b["scale_error_median"]],
             })
+    out.extend(speed_targets(results))
     out.extend(accuracy_targets(results))
+    return out
+
+
+SPEED_TARGETS = (  # (case, peer, our method, largest time ratio ours / peer), issue 13 item 5
+    ("m2_n100_1px", "poselib_trivial", "nec_c_solver", 0.5),
+    ("m2_n100_1px", "poselib_trivial", "nec_c", 2.0),
+    ("m2_n100_1px", "poselib_trivial", "nec_c_default_start", 2.0),
+    ("m6_n100_1px", "pycolmap_ba", "nec_c_solver", 0.5),
+    ("m6_n100_1px", "pycolmap_ba", "nec_c", 1.0),
+    ("m6_n100_1px", "pycolmap_ba", "nec_c_default_start", 1.0),
+    ("m10_n1000_1px", "pycolmap_ba", "nec_c_solver", 0.5),
+    ("m10_n1000_1px", "pycolmap_ba", "nec_c", 1.0),
+    ("m10_n1000_1px", "pycolmap_ba", "nec_c_default_start", 1.0),
+)
+
+
+def speed_targets(results: list[dict]) -> list[dict]:
+    """Issue 13 item 5: time ratios ours / peer (medians of one run) against their limits."""
+    out = []
+    for case, peer, ours, limit in SPEED_TARGETS:
+        r = _ratio(results, case, ours, peer)
+        out.append({"target": f"{ours} <= {limit:g}x {peer} at {case}", "ratio": r, "limit": limit,
+                    "status": _judge(r, lambda v, lim=limit: v <= lim)})
     return out
 
 
