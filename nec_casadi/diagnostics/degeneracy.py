@@ -130,12 +130,19 @@ def _with_probes(R: np.ndarray) -> np.ndarray:
     return PROBES @ R
 
 
+STOP_MARGIN = 100.0  # stop once S_R exceeds stop_above by this many times the last decrease
+
+
 def rotation_only_residual(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray,
-                           steps: int = 5) -> float:
+                           steps: int = 5, stop_above: float | None = None) -> float:
     """S_R: the whitened squared transfer residual of the best pure rotation (inf if none fits).
 
     Gauss-Newton on the rotation with a forward-difference Jacobian; each candidate is
-    evaluated together with its three probes (one vectorized pass per step).
+    evaluated together with its three probes (one vectorized pass per step).  The
+    iteration converges linearly (each decrease about 1e-2 of the previous one), so once
+    S_R - ``stop_above`` exceeds STOP_MARGIN times the last decrease, the remaining steps
+    cannot bring S_R down to ``stop_above``: the test's verdict is settled and the loop stops
+    (S_R then exceeds its converged value by about 1e-4 relative).
     """
     na = a / np.linalg.norm(a, axis=1, keepdims=True)
     nb = b / np.linalg.norm(b, axis=1, keepdims=True)
@@ -155,7 +162,11 @@ def rotation_only_residual(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.
         rn, *probes = transfer_stack(stack, a, b, D1, D2)
         if rn is None or float(np.sum(rn**2)) >= best:
             break
-        R, r, best = Rn, rn, float(np.sum(rn**2))
+        value = float(np.sum(rn**2))
+        decrease = best - value
+        R, r, best = Rn, rn, value
+        if stop_above is not None and best - stop_above > STOP_MARGIN * decrease:
+            break
     return best
 
 
@@ -189,9 +200,10 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
             continue
         idx = np.nonzero(ok)[0][:: max(1, nj // TEST_POINTS)]  # an even subset: linear time, ample power
         dof_r = 2 * idx.size - 3
-        S = rotation_only_residual(x[idx, j], x[idx, j + 1], D[j][:2, :2], D[j + 1][:2, :2])
-        T = S / dof_r / sigma**2
         thr = 1.0 + Z_ONE_PERCENT * np.sqrt(2.0 / dof_r + 2.0 / max(dof, 1))
+        S = rotation_only_residual(x[idx, j], x[idx, j + 1], D[j][:2, :2], D[j + 1][:2, :2],
+                                   stop_above=thr * dof_r * sigma**2)
+        T = S / dof_r / sigma**2
         tests.append(PairTest(f"{j + 1}-{j + 2}", nj, float(T), float(thr), float(tra_std[j])))
     notes, directions = [], []
     bad = [t for t in tests if not t.observable]
