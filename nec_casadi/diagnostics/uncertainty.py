@@ -58,7 +58,11 @@ class Uncertainty:
 
     def to_json(self) -> dict:
         def num(v):
-            return [float(a) if np.isfinite(a) else None for a in np.asarray(v, float).ravel()]
+            a = np.asarray(v, float).ravel()
+            out = a.tolist()  # Python floats in one call; None where not finite
+            if not np.all(np.isfinite(a)):
+                out = [None if not f else x for x, f in zip(out, np.isfinite(a).tolist())]
+            return out
 
         cov = self.covariance
         return {

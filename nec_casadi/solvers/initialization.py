@@ -106,9 +106,10 @@ def decompose_essential(Ehat: np.ndarray, x1: np.ndarray, x2: np.ndarray):
     best, best_count = None, -1
     for R in (U @ W @ Vt, U @ W.T @ Vt):
         R = project_to_so3(R)
-        for p in (U[:, 2], -U[:, 2]):
-            l1, l2 = triangulate_depths(x1, x2, R, p)
-            count = int(np.sum((l1 > 0) & (l2 > 0)))
+        # the depths are linear in p: those of -p are the negated depths of p (one triangulation)
+        l1, l2 = triangulate_depths(x1, x2, R, U[:, 2])
+        counts = (int(np.sum((l1 > 0) & (l2 > 0))), int(np.sum((l1 < 0) & (l2 < 0))))
+        for p, count in zip((U[:, 2], -U[:, 2]), counts):
             if count > best_count:
                 best, best_count = (R, p / np.linalg.norm(p)), count
     return best
