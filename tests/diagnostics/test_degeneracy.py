@@ -52,3 +52,34 @@ def test_rotation_only_residual_is_chi_square():
 
 def test_minimum_points():
     assert [minimum_points(m) for m in (2, 3, 4, 10)] == [5, 4, 4, 4]
+
+
+def test_early_stop_keeps_the_residual_above_the_verdict():
+    """stop_above: S_R of a translating pair stays within 1e-3 of the converged value, above the bound."""
+    from nec_casadi.data.tracks import noise_metric
+
+    tr = scene("XX-YY", points=40, noise=1.0, seed=3)
+    x = tr.calibrated()
+    D = noise_metric(tr.K, tr.m, "pixel")
+    args = (x[:, 0], x[:, 1], D[0][:2, :2], D[1][:2, :2])
+    full = rotation_only_residual(*args)
+    bound = 1e-3 * full  # far below: the verdict "observable" is settled early
+    early = rotation_only_residual(*args, stop_above=bound)
+    assert full <= early <= full * (1 + 1e-3) and early > bound
+
+
+def test_second_start_needs_evidence():
+    """A short solve with every point in front gives no evidence; a long one does (m >= 3 only)."""
+    from nec_casadi.diagnostics.degeneracy import SLOW_SOLVE_ITERATIONS, wrong_minimum_evidence
+
+    tr = scene("XX-YY", points=30, noise=1.0, seed=1)
+    est = estimate_motion(tr, backend="c")
+    x = tr.calibrated()
+    res = type("Res", (), {"iterations": est.iterations, "converged": est.converged})()
+    assert est.iterations <= SLOW_SOLVE_ITERATIONS
+    assert not wrong_minimum_evidence(res, x, tr.visible, est.motion)
+    res.iterations = SLOW_SOLVE_ITERATIONS + 1
+    assert wrong_minimum_evidence(res, x, tr.visible, est.motion)
+    two = scene("XY", points=30, noise=1.0, seed=1)
+    e2 = estimate_motion(two, backend="c")
+    assert not wrong_minimum_evidence(res, two.calibrated(), two.visible, e2.motion)
