@@ -39,7 +39,15 @@ import numpy as np
 
 from nec_casadi.data.motion import Motion
 from nec_casadi.geometry import essential
-from nec_casadi.objective.constraints import constraint_pairs, grammians
+from nec_casadi.objective.constraints import (
+    NOISE_K,
+    constraint_pairs,
+    gradient_noise,
+    grammians,
+    noise_level,
+    residual_levels,
+    whitened_min_eigenvalue,
+)
 from nec_casadi.solvers.estimate import name_direction
 from nec_casadi.solvers.manifold import sphere_basis
 
@@ -74,13 +82,20 @@ class GrammianReport:
     baseline_angles_deg: tuple[float, ...]  # angle between consecutive baselines (0: collinear)
     status: str
     reasons: tuple = ()  # per unobservable point: nearest centre line / centre plane and its angle
+    snr: np.ndarray | None = None  # (n,) lambda_min of the whitened G^ (the noise rule; inf when off)
+    sigma: float = float("nan")  # noise level of the rule, units of the metric D
+    noise_k: float = 0.0
 
     def to_json(self) -> dict:
         inv = 1.0 / self.condition
         out = {
             "status": self.status,
             "threshold": self.threshold,
-            "criterion": "lambda_min/lambda_max of G with columns scaled by 1/|E_l|_F below threshold",
+            "criterion": "lambda_min/lambda_max of G with columns scaled by 1/|E_l|_F below threshold, or "
+            "lambda_min of the whitened G^ = diag(u)^-1/2 G diag(u)^-1/2 / sigma^2 below noise_k^2 "
+            "(a gradient combination within noise_k standard deviations of its own noise)",
+            "noise_k": self.noise_k,
+            "sigma": float(self.sigma) if np.isfinite(self.sigma) else None,
             "configuration_threshold": self.configuration_threshold,
             "degenerate_configuration": self.degenerate_configuration,
             "median_inverse_condition": self.median_inverse_condition,
@@ -90,6 +105,8 @@ class GrammianReport:
                 "eigenvalues": self.eigenvalues.tolist(),
                 "inverse_condition": inv.tolist(),
                 "det": self.det.tolist(),
+                "whitened_min_eigenvalue": [float(v) if np.isfinite(v) else None
+                                            for v in (self.snr if self.snr is not None else inv * np.inf)],
             },
         }
         if self.degenerate_configuration:
@@ -122,11 +139,15 @@ def _point_pairs(m: int, visible: np.ndarray | None, n: int):
 def grammian_report(
     x: np.ndarray, D: np.ndarray, motion: Motion, visible: np.ndarray | None = None,
     threshold: float = 1e-6, configuration_threshold: float = 1e-4, points: np.ndarray | None = None,
+    noise_k: float = NOISE_K, sigma: float | None = None,
 ) -> GrammianReport:
     """Grammian diagnostics of calibrated points x (n, m, 3) at ``motion``.
 
     ``points``: optional 3D points (n, 3, frame 1) triangulated at ``motion``; with
     them each unobservable point gets its geometric reason (:func:`point_reason`).
+    A point is flagged by the selection's rule (nec_casadi.objective.constraints):
+    reciprocal condition below ``threshold``, or (``noise_k`` > 0) its whitened G^ has
+    lambda_min below noise_k^2, sigma estimated at ``motion`` unless given.
 
     References: paper eq. 4.14, Comment 1.
     """
@@ -134,11 +155,13 @@ def grammian_report(
     pairs, seen = _point_pairs(m, visible, x.shape[0])
     E = [essential(*motion.pair(j, k)) for j, k in pairs]
     xx = np.where(np.isfinite(x), x, 0.0)
-    _, G = grammians(xx, E, D, pairs)
+    b, G = grammians(xx, E, D, pairs)
     s = np.array([1.0 / max(np.linalg.norm(El), 1e-300) for El in E])
+    u = gradient_noise(E, D, pairs)
     ev = np.full(G.shape[:2], np.nan)
     inv = np.zeros(G.shape[0])
     det = np.zeros(G.shape[0])
+    levels = np.full(G.shape[0], np.nan)
     for i in range(G.shape[0]):
         idx = np.nonzero(seen[i])[0]
         if idx.size == 0:
@@ -148,9 +171,18 @@ def grammian_report(
         ev[i, : idx.size] = lam
         inv[i] = max(lam[0], 0.0) / lam[-1] if lam[-1] > 0 else 0.0
         det[i] = np.linalg.det(G[i][np.ix_(idx, idx)])
+        levels[i] = residual_levels(b[i, idx][None], G[i][np.ix_(idx, idx)][None], inv[i:i + 1])[0]
+    sigma2 = (noise_level(levels) if sigma is None else float(sigma) ** 2) if noise_k > 0 else float("nan")
+    snr = np.full(G.shape[0], np.inf)
+    if noise_k > 0:
+        for i in range(G.shape[0]):
+            idx = np.nonzero(seen[i])[0]
+            if idx.size:
+                snr[i] = whitened_min_eigenvalue(G[i][np.ix_(idx, idx)][None], u[idx], sigma2)[0]
+    noisy = snr < noise_k**2
     med = float(np.median(inv)) if inv.size else 0.0
-    degenerate = med < configuration_threshold
-    flagged = tuple(int(i) for i in np.nonzero(inv < threshold)[0])
+    degenerate = med < configuration_threshold or bool(inv.size and np.sum(noisy) >= 0.5 * inv.size)
+    flagged = tuple(int(i) for i in np.nonzero((inv < threshold) | noisy)[0])
     unobs = () if degenerate else flagged
     if degenerate:
         status = "degenerate_configuration"
@@ -159,8 +191,9 @@ def grammian_report(
     with np.errstate(divide="ignore"):
         cond = np.where(inv > 0, 1.0 / np.where(inv > 0, inv, 1.0), np.inf)
     reasons = tuple(point_reason(points[i], motion, i) for i in unobs) if points is not None else ()
+    sig = float(np.sqrt(sigma2)) if np.isfinite(sigma2) else float("nan")
     return GrammianReport(ev, cond, det, unobs, threshold, configuration_threshold, degenerate, med,
-                          baseline_angles(motion), status, reasons)
+                          baseline_angles(motion), status, reasons, snr, sig, noise_k)
 
 
 LINE_TOL_DEG = 0.1  # 0.4 px at f = 250 px

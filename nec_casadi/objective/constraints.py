@@ -13,6 +13,18 @@ the one rule, for complete tracks and tracks with gaps alike (:func:`select`);
 a point keeps every constraint that is independent of the others, so it is left
 out only when none is (both views of a pair at an epipole).
 
+"Singular" is judged against the noise (:func:`whitened_min_eigenvalue`): the
+columns of E.X are the gradients of the constraints in x, measured with the
+noisy x; noise of covariance sigma^2 D moves gradient l by sigma^2 u_l in
+squared size (u_l = 2 tr(D_j E_l^T D_k E_l), :func:`gradient_noise`).  With
+G^ = diag(u)^-1/2 G diag(u)^-1/2 / sigma^2, lambda_min(G^) is the squared
+signal-to-noise of the weakest combination of gradients; below ``noise_k``^2
+(3^2: within three standard deviations of its own noise) that combination is
+not informative and the point is singular.  sigma is estimated from the
+whitened residuals at the same motion (:func:`noise_level`).  The reciprocal
+condition ``threshold`` stays as the numerical floor (G not invertible).
+See derivations/noise_grammian.py.
+
 References: paper eq. 4.4, 4.8, 4.14, Comment 1.
 """
 
@@ -107,52 +119,118 @@ class ConstraintSelection:
     reduced: tuple[int, ...]  # points using a reduced constraint set
     degenerate_configuration: bool  # most points singular: rectilinear-like motion
     unseen: tuple[int, ...] = ()  # points seen in fewer than 2 views (no constraint)
+    snr: np.ndarray | None = None  # (n,) lambda_min of the whitened G^ (inf when the noise rule is off)
+    sigma: float = float("nan")  # noise level of the rule (units of the metric D)
+    noise_k: float = 0.0  # the rule: singular when snr < noise_k^2 (0: absolute rule only)
 
 
-def reduce_masks(G: np.ndarray, ref: np.ndarray, threshold: float, reduce: bool = True):
+NOISE_K = 3.0  # a gradient combination within 3 standard deviations of its own noise is not informative
+
+
+def gradient_noise(E: list[np.ndarray], D: np.ndarray, pairs) -> np.ndarray:
+    """u_l = 2 tr(D_j E_l^T D_k E_l): squared size (in D) of the noise of gradient l per unit sigma^2.
+
+    Column l of E.X holds E_l^T x_k (view j) and E_l x_j (view k); noise of covariance
+    sigma^2 D_j, sigma^2 D_k in x_j, x_k moves them by E(|E^T dx_k|_{D_j}^2) +
+    E(|E dx_j|_{D_k}^2) = 2 sigma^2 tr(D_j E^T D_k E).  References: paper eq. 4.9, 4.14.
+    """
+    return np.array([2.0 * np.trace(D[j] @ E[l].T @ D[k] @ E[l]) for l, (j, k) in enumerate(pairs)])
+
+
+def residual_levels(b: np.ndarray, G: np.ndarray, rc: np.ndarray) -> np.ndarray:
+    """Per point c^T G^-1 c / median(chi^2_L) (NaN where G is ill-conditioned, rc < 1e-6).
+
+    c = b / 2 ~ N(0, sigma^2 G) to first order (eq. 4.16), so c^T G^-1 c ~ sigma^2 chi^2_L
+    and the median of these values estimates sigma^2 (:func:`noise_level`).  The chi^2_L
+    median is Wilson-Hilferty's L (1 - 2/(9L))^3.  References: paper eq. 4.16.
+    """
+    out = np.full(G.shape[0], np.nan)
+    L = G.shape[1]
+    ok = rc >= 1e-6
+    if not np.any(ok) or L == 0:
+        return out
+    c = b[ok] / 2.0
+    q = np.einsum("il,il->i", c, np.linalg.solve(G[ok], c[..., None])[..., 0])
+    out[ok] = q / (L * (1.0 - 2.0 / (9.0 * L)) ** 3)
+    return out
+
+
+def noise_level(levels: np.ndarray) -> float:
+    """sigma^2 = the median of :func:`residual_levels` over the points (robust to outliers and
+    to the nearly singular points the rule judges); NaN when no point is well conditioned."""
+    v = levels[np.isfinite(levels)]
+    return float(np.median(v)) if v.size else float("nan")
+
+
+def whitened_min_eigenvalue(G: np.ndarray, u: np.ndarray, sigma2: float) -> np.ndarray:
+    """lambda_min of G^ = diag(u)^-1/2 G diag(u)^-1/2 / sigma^2 per point (n,): the squared SNR.
+
+    References: derivations/noise_grammian.py.
+    """
+    if G.shape[0] == 0:
+        return np.zeros(0)
+    if not np.isfinite(sigma2) or sigma2 <= 0:
+        return np.full(G.shape[0], np.inf)
+    s = 1.0 / np.sqrt(np.maximum(u, 1e-300))
+    W = G * s[None, :, None] * s[None, None, :] / sigma2
+    return np.linalg.eigvalsh(W)[:, 0]
+
+
+def reduce_masks(G: np.ndarray, ref: np.ndarray, threshold: float, reduce: bool = True,
+                 noise: np.ndarray | None = None, noise_k: float = 0.0):
     """The one selection rule on the Grammians G (n, L, L) of points sharing one pattern.
 
-    A point whose G, with column scales ``ref`` (:func:`column_scales`), has reciprocal
-    condition below ``threshold`` is singular; it keeps a greedy maximal subset of its
-    constraints (consecutive pairs first, then next-but-one) whose masked G stays
-    above the threshold when ``reduce``, else none.  Returns (mask (n, L), rcond (n,)).
+    A point is singular when its G, with column scales ``ref`` (:func:`column_scales`), has
+    reciprocal condition below ``threshold``, or (``noise_k`` > 0) when the smallest
+    eigenvalue of its whitened G^ is below noise_k^2 (``noise``: sigma^2 u, (L,)).  It keeps
+    a greedy maximal subset of its constraints (consecutive pairs first, then next-but-one)
+    whose masked G passes both tests when ``reduce``, else none.
+    Returns (mask (n, L), rcond (n,), snr (n,)).
     References: paper eq. 4.14, Comment 1.
     """
     n, L = G.shape[0], G.shape[1]
     r = (L + 3) // 2
     mask = np.ones((n, L))
     rc = reciprocal_condition(G, ref) if n else np.zeros(0)
+    use_noise = noise is not None and noise_k > 0 and np.all(np.isfinite(noise))
+    snr = whitened_min_eigenvalue(G, noise, 1.0) if use_noise else np.full(n, np.inf)
+    k2 = noise_k**2
     pairs = constraint_pairs(r)
     order = [l for l, (j, k) in enumerate(pairs) if k == j + 1] + [l for l, (j, k) in enumerate(pairs) if k == j + 2]
-    for i in np.nonzero(rc < threshold)[0]:
+    for i in np.nonzero((rc < threshold) | (snr < k2))[0]:
         keep = np.zeros(L)
         for l in order if reduce else ():
             trial = keep.copy()
             trial[l] = 1.0
-            if _masked_rcond(G[i], trial, ref[i]) >= threshold:
+            if _masked_passes(G[i], trial, ref[i], threshold, noise if use_noise else None, k2):
                 keep = trial
         mask[i] = keep
-    return mask, rc
+    return mask, rc, snr
 
 
 def select(x: np.ndarray, D: np.ndarray, motion, threshold: float = 1e-9, reduce: bool = True,
-           visible: np.ndarray | None = None) -> ConstraintSelection:
+           visible: np.ndarray | None = None, noise_k: float = NOISE_K,
+           sigma: float | None = None) -> ConstraintSelection:
     """Per-point constraint masks at ``motion`` (usually the initial one), for any visibility.
 
-    Each point uses (4.4) over its visible views; a singular point (Comment 1) keeps
-    a reduced independent set (:func:`reduce_masks`).  ``degenerate_configuration``
-    when at least half the points are singular (rectilinear-like motion).
-    Same rule as the C ``select_c``.  References: paper eq. 4.4, 4.14, Comment 1.
+    Each point uses (4.4) over its visible views; a singular point (Comment 1: the
+    reciprocal condition below ``threshold``, or its weakest gradient combination within
+    ``noise_k`` standard deviations of its noise, sigma estimated at ``motion`` unless
+    given) keeps a reduced independent set (:func:`reduce_masks`).
+    ``degenerate_configuration`` when at least half the points are singular
+    (rectilinear-like motion).  The C ``select_c`` mirrors the rule with ``noise_k=0``.
+    References: paper eq. 4.4, 4.14, Comment 1.
     """
     from nec_casadi.geometry import essential
 
     n, m, _ = x.shape
     vis = np.ones((n, m), bool) if visible is None else np.asarray(visible, bool)
     x = np.where(np.isfinite(x), x, 0.0)
-    mask, rc = np.zeros((n, 2 * m - 3)), np.zeros(n)
+    mask, rc, snr = np.zeros((n, 2 * m - 3)), np.zeros(n), np.full(n, np.inf)
     counts = vis.sum(axis=1)
     pats, inv = np.unique(vis, axis=0, return_inverse=True)
     inv = np.asarray(inv).ravel()
+    groups, levels = [], np.full(n, np.nan)
     for g, pat in enumerate(pats):
         views = [int(v) for v in np.nonzero(pat)[0]]
         if len(views) < 2:
@@ -162,15 +240,23 @@ def select(x: np.ndarray, D: np.ndarray, motion, threshold: float = 1e-9, reduce
         E = [essential(*motion.pair(j, k)) for j, k in pairs]
         sub_pairs = constraint_pairs(len(views))
         xs, Ds = x[idx][:, views], D[views]
-        _, G = grammians(xs, E, Ds, sub_pairs)
-        gm, grc = reduce_masks(G, column_scales(xs, E, Ds, sub_pairs), threshold, reduce)
-        mask[np.ix_(idx, range(len(pairs)))] = gm
+        bb, G = grammians(xs, E, Ds, sub_pairs)
+        ref = column_scales(xs, E, Ds, sub_pairs)
+        if noise_k > 0 and sigma is None:
+            levels[idx] = residual_levels(bb, G, reciprocal_condition(G, ref))
+        groups.append((idx, len(pairs), G, ref, gradient_noise(E, Ds, sub_pairs)))
+    sigma2 = (noise_level(levels) if sigma is None else float(sigma) ** 2) if noise_k > 0 else float("nan")
+    for idx, L, G, ref, u in groups:
+        gm, grc, gsnr = reduce_masks(G, ref, threshold, reduce, sigma2 * u, noise_k)
+        mask[np.ix_(idx, range(L))] = gm
         rc[idx] = grc
-    return _selection(mask, rc, threshold, counts)
+        snr[idx] = gsnr
+    return _selection(mask, rc, threshold, counts, snr, sigma2, noise_k)
 
 
 def select_constraints(
     x: np.ndarray, E: list[np.ndarray], D: np.ndarray, pairs, threshold: float = 1e-9, reduce: bool = True,
+    noise_k: float = NOISE_K, sigma: float | None = None,
 ) -> ConstraintSelection:
     """:func:`select` for complete tracks with the essential matrices E of ``pairs`` given.
 
@@ -178,24 +264,33 @@ def select_constraints(
     References: paper eq. 4.14, Comment 1.
     """
     x = np.where(np.isfinite(x), x, 0.0)
-    _, G = grammians(x, E, D, pairs)
-    mask, rc = reduce_masks(G, column_scales(x, E, D, pairs), threshold, reduce)
-    return _selection(mask, rc, threshold, np.full(x.shape[0], x.shape[1]))
+    b, G = grammians(x, E, D, pairs)
+    ref = column_scales(x, E, D, pairs)
+    sigma2 = float("nan")
+    if noise_k > 0:
+        sigma2 = noise_level(residual_levels(b, G, reciprocal_condition(G, ref))) if sigma is None else sigma**2
+    mask, rc, snr = reduce_masks(G, ref, threshold, reduce, sigma2 * gradient_noise(E, D, pairs), noise_k)
+    return _selection(mask, rc, threshold, np.full(x.shape[0], x.shape[1]), snr, sigma2, noise_k)
 
 
-def _selection(mask, rc, threshold, counts) -> ConstraintSelection:
+def _selection(mask, rc, threshold, counts, snr, sigma2, noise_k) -> ConstraintSelection:
     seen = counts >= 2
-    singular = seen & (rc < threshold)
+    singular = seen & ((rc < threshold) | (snr < noise_k**2))
     used = mask.sum(axis=1) > 0
     unobs = tuple(int(i) for i in np.nonzero(singular & ~used)[0])
     reduced = tuple(int(i) for i in np.nonzero(singular & used)[0])
     degenerate = bool(np.any(seen) and np.sum(singular) >= 0.5 * np.sum(seen))
     unseen = tuple(int(i) for i in np.nonzero(~seen)[0])
-    return ConstraintSelection(mask, rc, threshold, unobs, reduced, degenerate, unseen)
+    sigma = float(np.sqrt(sigma2)) if np.isfinite(sigma2) else float("nan")
+    return ConstraintSelection(mask, rc, threshold, unobs, reduced, degenerate, unseen, snr, sigma, noise_k)
 
 
-def _masked_rcond(G: np.ndarray, w: np.ndarray, ref: np.ndarray) -> float:
+def _masked_passes(G: np.ndarray, w: np.ndarray, ref: np.ndarray, threshold: float,
+                   noise: np.ndarray | None, k2: float) -> bool:
     idx = np.nonzero(w)[0]
     if idx.size == 0:
-        return 0.0
-    return float(reciprocal_condition(G[np.ix_(idx, idx)][None], ref[idx][None])[0])
+        return False
+    sub = G[np.ix_(idx, idx)][None]
+    if float(reciprocal_condition(sub, ref[idx][None])[0]) < threshold:
+        return False
+    return noise is None or float(whitened_min_eigenvalue(sub, noise[idx], 1.0)[0]) >= k2

@@ -242,17 +242,42 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
         notes.append(f"robust {loss} loss, scale {loss_scale:.4g} (9 median(L) x the per-dof level of the "
                      f"terms at the {'start' if start is initial else 'plain F_n minimum'})")
     rho = make_loss(loss, None if isinstance(loss_scale, str) else loss_scale)
-    cost = make_cost(x, D, sel.mask, visible, rho, backend=backend)
-    if estimator == "corrected":  # the constrained optimum (4.3)-(4.4) without 3D points
-        res, cost = refine_corrected(x, D, sel.mask, start, options)
+    for attempt in range(2):  # the Grammian rule at the start, then once at the estimate (fixed in each solve)
+        cost = make_cost(x, D, sel.mask, visible, rho, backend=backend)
+        if estimator == "corrected":  # the constrained optimum (4.3)-(4.4) without 3D points
+            res, cost = refine_corrected(x, D, sel.mask, start, options)
+        elif backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
+            res = _solve_c(x, D, sel.mask, visible, start, options, rho)
+        else:
+            res = riemannian_newton(cost, start, options)
+        again = reselect(x, D, res, sel, grammian_threshold, reduce, visible) if attempt == 0 else None
+        if again is None:
+            break
+        notes.append(again[1])
+        sel, start = again[0], res.motion
+    if estimator == "corrected":
         notes.extend(corrected_notes(cost, res.motion))
         if backend == "c":
             notes.append("estimator 'corrected' ran in Python (the generated C has F_n only)")
-    elif backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
-        res = _solve_c(x, D, sel.mask, visible, start, options, rho)
-    else:
-        res = riemannian_newton(cost, start, options)
     return finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options)
+
+
+def reselect(x, D, res: NewtonResult, sel: ConstraintSelection, threshold: float, reduce: bool,
+             visible) -> tuple[ConstraintSelection, str] | None:
+    """The selection rule again at a converged estimate: (selection, note) when its masks differ.
+
+    The noise rule needs the epipoles of the estimate, not of the start (issue 13 item 2):
+    a point at an epipole of the true motion is seen there only when the motion is close.
+    References: paper Comment 1; nec_casadi.objective.constraints.
+    """
+    if not Status(res.status).converged:
+        return None
+    again = select(x, D, res.motion, threshold, reduce, visible)
+    changed = int(np.sum(np.any(again.mask != sel.mask, axis=1)))
+    if not changed:
+        return None
+    return again, (f"constraint selection re-applied at the estimate: {changed} point(s) changed "
+                   f"({len(again.reduced)} reduced, {len(again.unobservable)} left out); re-solved from there")
 
 
 def selection_notes(sel: ConstraintSelection, visible: np.ndarray | None) -> list[str]:
