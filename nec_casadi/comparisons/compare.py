@@ -214,9 +214,9 @@ def compare_methods(
     out = {k: out[k] for k in METHODS if k in out}
     agree = agreement(out)
     notes += _consistency_notes(out, meas, con)
-    gram = grammian_report(meas.x, meas.D, est.motion, meas.visible,
-                           points=triangulate(meas, est.motion).points)
     sens = sensitivity_report(est.hessian, est.objective, int(mask.sum()), est.motion)
+    gram = grammian_report(meas.x, meas.D, est.motion, meas.visible,
+                           points=triangulate(meas, est.motion).points, covariance=sens.covariance)
     failed = [k for k, v in out.items() if not v.converged]
     status = "ok" if not failed else "not_converged: " + ", ".join(failed)
     return Comparison(out, agree, gram, sens, meas.units, tuple(notes), status)

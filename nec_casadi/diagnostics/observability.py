@@ -46,7 +46,9 @@ from nec_casadi.objective.constraints import (
     grammians,
     noise_level,
     residual_levels,
-    whitened_min_eigenvalue,
+    essential_derivatives,
+    gradient_snr,
+    motion_gradient_noise,
 )
 from nec_casadi.solvers.estimate import name_direction
 from nec_casadi.solvers.manifold import sphere_basis
@@ -82,7 +84,7 @@ class GrammianReport:
     baseline_angles_deg: tuple[float, ...]  # angle between consecutive baselines (0: collinear)
     status: str
     reasons: tuple = ()  # per unobservable point: nearest centre line / centre plane and its angle
-    snr: np.ndarray | None = None  # (n,) lambda_min of the whitened G^ (the noise rule; inf when off)
+    snr: np.ndarray | None = None  # (n,) min_l G_ll / (sigma^2 u_l) (the noise rule; inf when off)
     sigma: float = float("nan")  # noise level of the rule, units of the metric D
     noise_k: float = 0.0
 
@@ -92,8 +94,8 @@ class GrammianReport:
             "status": self.status,
             "threshold": self.threshold,
             "criterion": "lambda_min/lambda_max of G with columns scaled by 1/|E_l|_F below threshold, or "
-            "lambda_min of the whitened G^ = diag(u)^-1/2 G diag(u)^-1/2 / sigma^2 below noise_k^2 "
-            "(a gradient combination within noise_k standard deviations of its own noise)",
+            "a constraint gradient within noise_k standard deviations of its own noise: "
+            "G_ll / (sigma^2 u_l) below noise_k^2, u_l = 2 tr(D_j E_l^T D_k E_l)",
             "noise_k": self.noise_k,
             "sigma": float(self.sigma) if np.isfinite(self.sigma) else None,
             "configuration_threshold": self.configuration_threshold,
@@ -105,7 +107,7 @@ class GrammianReport:
                 "eigenvalues": self.eigenvalues.tolist(),
                 "inverse_condition": inv.tolist(),
                 "det": self.det.tolist(),
-                "whitened_min_eigenvalue": [float(v) if np.isfinite(v) else None
+                "gradient_snr": [float(v) if np.isfinite(v) else None
                                             for v in (self.snr if self.snr is not None else inv * np.inf)],
             },
         }
@@ -139,15 +141,16 @@ def _point_pairs(m: int, visible: np.ndarray | None, n: int):
 def grammian_report(
     x: np.ndarray, D: np.ndarray, motion: Motion, visible: np.ndarray | None = None,
     threshold: float = 1e-6, configuration_threshold: float = 1e-4, points: np.ndarray | None = None,
-    noise_k: float = NOISE_K, sigma: float | None = None,
+    noise_k: float = NOISE_K, sigma: float | None = None, covariance: np.ndarray | None = None,
 ) -> GrammianReport:
     """Grammian diagnostics of calibrated points x (n, m, 3) at ``motion``.
 
     ``points``: optional 3D points (n, 3, frame 1) triangulated at ``motion``; with
     them each unobservable point gets its geometric reason (:func:`point_reason`).
     A point is flagged by the selection's rule (nec_casadi.objective.constraints):
-    reciprocal condition below ``threshold``, or (``noise_k`` > 0) its whitened G^ has
-    lambda_min below noise_k^2, sigma estimated at ``motion`` unless given.
+    reciprocal condition below ``threshold``, or (``noise_k`` > 0) a constraint gradient
+    within noise_k standard deviations of its noise, sigma estimated at ``motion`` unless given,
+    the epipoles' uncertainty included with ``covariance`` (of ``motion``, e.g. 8 sigma^2 H^-1).
 
     References: paper eq. 4.14, Comment 1.
     """
@@ -175,10 +178,12 @@ def grammian_report(
     sigma2 = (noise_level(levels) if sigma is None else float(sigma) ** 2) if noise_k > 0 else float("nan")
     snr = np.full(G.shape[0], np.inf)
     if noise_k > 0:
+        noise = sigma2 * np.tile(u, (G.shape[0], 1)) + (0.0 if covariance is None else motion_gradient_noise(
+            xx, essential_derivatives(motion, pairs), D, pairs, covariance))
         for i in range(G.shape[0]):
             idx = np.nonzero(seen[i])[0]
             if idx.size:
-                snr[i] = whitened_min_eigenvalue(G[i][np.ix_(idx, idx)][None], u[idx], sigma2)[0]
+                snr[i] = float(np.min(gradient_snr(G[i][np.ix_(idx, idx)][None], noise[i, idx])))
     noisy = snr < noise_k**2
     med = float(np.median(inv)) if inv.size else 0.0
     degenerate = med < configuration_threshold or bool(inv.size and np.sum(noisy) >= 0.5 * inv.size)

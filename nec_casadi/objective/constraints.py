@@ -119,7 +119,7 @@ class ConstraintSelection:
     reduced: tuple[int, ...]  # points using a reduced constraint set
     degenerate_configuration: bool  # most points singular: rectilinear-like motion
     unseen: tuple[int, ...] = ()  # points seen in fewer than 2 views (no constraint)
-    snr: np.ndarray | None = None  # (n,) lambda_min of the whitened G^ (inf when the noise rule is off)
+    snr: np.ndarray | None = None  # (n,) min_l G_ll / (sigma^2 u_l) (inf when the noise rule is off)
     sigma: float = float("nan")  # noise level of the rule (units of the metric D)
     noise_k: float = 0.0  # the rule: singular when snr < noise_k^2 (0: absolute rule only)
 
@@ -137,21 +137,58 @@ def gradient_noise(E: list[np.ndarray], D: np.ndarray, pairs) -> np.ndarray:
     return np.array([2.0 * np.trace(D[j] @ E[l].T @ D[k] @ E[l]) for l, (j, k) in enumerate(pairs)])
 
 
-def residual_levels(b: np.ndarray, G: np.ndarray, rc: np.ndarray) -> np.ndarray:
-    """Per point c^T G^-1 c / median(chi^2_L) (NaN where G is ill-conditioned, rc < 1e-6).
+def essential_derivatives(motion, pairs, h: float = 1e-6) -> np.ndarray:
+    """dE_l / d delta_a (L, d, 3, 3) along the tangent basis of the motion manifold (5.6)-(5.7).
 
-    c = b / 2 ~ N(0, sigma^2 G) to first order (eq. 4.16), so c^T G^-1 c ~ sigma^2 chi^2_L
-    and the median of these values estimates sigma^2 (:func:`noise_level`).  The chi^2_L
-    median is Wilson-Hilferty's L (1 - 2/(9L))^3.  References: paper eq. 4.16.
+    Central differences of E_l (4.2) along the geodesics (5.8)-(5.9) (E is smooth in delta;
+    the O(h^2) error is far below the noise this serves).  References: paper eq. 4.2, 5.6-5.9.
+    """
+    from nec_casadi.geometry import essential
+    from nec_casadi.solvers.manifold import MotionManifold
+
+    mf = MotionManifold(motion.views)
+    out = np.zeros((len(pairs), mf.dim, 3, 3))
+    for a in range(mf.dim):
+        e = np.zeros(mf.dim)
+        e[a] = h
+        up, dn = mf.exp(motion, e), mf.exp(motion, -e)
+        for l, (j, k) in enumerate(pairs):
+            out[l, a] = (essential(*up.pair(j, k)) - essential(*dn.pair(j, k))) / (2 * h)
+    return out
+
+
+def motion_gradient_noise(x: np.ndarray, dE: np.ndarray, D: np.ndarray, local_pairs, cov: np.ndarray) -> np.ndarray:
+    """E|dA_l|_D^2 (n, L) from the uncertainty of the motion: dE = sum_a dE/ddelta_a ddelta_a,
+    Cov(ddelta) = ``cov`` (8 sigma^2 H^-1 at an F_n minimum).
+
+    Column l of E.X is (E^T x_k, E x_j); a motion error moves it by (dE^T x_k, dE x_j), the
+    epipoles' uncertainty: E|dE x_j|_{D_k}^2 + E|dE^T x_k|_{D_j}^2 = tr(C Y^T D_k Y) + tr(C Z^T D_j Z)
+    with Y_a = dE_a x_j, Z_a = dE_a^T x_k.  References: paper eq. 4.14; diagnostics.uncertainty.
+    """
+    out = np.zeros((x.shape[0], len(local_pairs)))
+    for l, (j, k) in enumerate(local_pairs):
+        Y = np.einsum("apq,iq->iap", dE[l], x[:, j])
+        Z = np.einsum("aqp,iq->iap", dE[l], x[:, k])
+        out[:, l] = (np.einsum("ab,iap,pq,ibq->i", cov, Y, D[k], Y)
+                     + np.einsum("ab,iap,pq,ibq->i", cov, Z, D[j], Z))
+    return out
+
+
+def residual_levels(b: np.ndarray, G: np.ndarray, rc: np.ndarray) -> np.ndarray:
+    """Per point the median over its constraints of c_l^2 / G_ll / 0.4549 (NaN where rc is 0).
+
+    c = b / 2 ~ N(0, sigma^2 G) to first order (eq. 4.16), so each c_l^2 / G_ll is sigma^2
+    chi^2_1 (median 0.4549) whatever the dependence between the constraints; unlike
+    c^T G^-1 c this does not blow up where G is nearly singular (rectilinear motion), and
+    the median over points (:func:`noise_level`) is robust to outliers.
+    References: paper eq. 4.16.
     """
     out = np.full(G.shape[0], np.nan)
-    L = G.shape[1]
-    ok = rc >= 1e-6
-    if not np.any(ok) or L == 0:
+    diag = np.einsum("ill->il", G)
+    ok = (rc > 0) & np.all(diag > 0, axis=1)
+    if G.shape[1] == 0 or not np.any(ok):
         return out
-    c = b[ok] / 2.0
-    q = np.einsum("il,il->i", c, np.linalg.solve(G[ok], c[..., None])[..., 0])
-    out[ok] = q / (L * (1.0 - 2.0 / (9.0 * L)) ** 3)
+    out[ok] = np.median((b[ok] / 2.0) ** 2 / diag[ok], axis=1) / 0.4549
     return out
 
 
@@ -162,18 +199,18 @@ def noise_level(levels: np.ndarray) -> float:
     return float(np.median(v)) if v.size else float("nan")
 
 
-def whitened_min_eigenvalue(G: np.ndarray, u: np.ndarray, sigma2: float) -> np.ndarray:
-    """lambda_min of G^ = diag(u)^-1/2 G diag(u)^-1/2 / sigma^2 per point (n,): the squared SNR.
+def gradient_snr(G: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """G_ll / noise_l per point and constraint (n, L): each gradient's squared size over the
+    expected squared size of its noise (``noise`` (L,) or (n, L): sigma^2 u of
+    :func:`gradient_noise`, plus :func:`motion_gradient_noise` when the motion's covariance is known).
 
-    References: derivations/noise_grammian.py.
+    References: paper eq. 4.14; derivations/noise_grammian.py.
     """
-    if G.shape[0] == 0:
-        return np.zeros(0)
-    if not np.isfinite(sigma2) or sigma2 <= 0:
-        return np.full(G.shape[0], np.inf)
-    s = 1.0 / np.sqrt(np.maximum(u, 1e-300))
-    W = G * s[None, :, None] * s[None, None, :] / sigma2
-    return np.linalg.eigvalsh(W)[:, 0]
+    diag = np.einsum("ill->il", G)
+    noise = np.broadcast_to(noise, diag.shape)
+    if G.shape[0] == 0 or not np.all(np.isfinite(noise)) or np.any(noise <= 0):
+        return np.full(diag.shape, np.inf)
+    return diag / noise
 
 
 def reduce_masks(G: np.ndarray, ref: np.ndarray, threshold: float, reduce: bool = True,
@@ -181,10 +218,11 @@ def reduce_masks(G: np.ndarray, ref: np.ndarray, threshold: float, reduce: bool 
     """The one selection rule on the Grammians G (n, L, L) of points sharing one pattern.
 
     A point is singular when its G, with column scales ``ref`` (:func:`column_scales`), has
-    reciprocal condition below ``threshold``, or (``noise_k`` > 0) when the smallest
-    eigenvalue of its whitened G^ is below noise_k^2 (``noise``: sigma^2 u, (L,)).  It keeps
-    a greedy maximal subset of its constraints (consecutive pairs first, then next-but-one)
-    whose masked G passes both tests when ``reduce``, else none.
+    reciprocal condition below ``threshold``, or (``noise_k`` > 0) when the gradient of one
+    of its constraints is within noise_k standard deviations of its own noise
+    (:func:`gradient_snr` below noise_k^2; ``noise``: sigma^2 u, (L,)).  It keeps a greedy
+    maximal subset of its informative constraints (consecutive pairs first, then
+    next-but-one) whose masked G stays above ``threshold`` when ``reduce``, else none.
     Returns (mask (n, L), rcond (n,), snr (n,)).
     References: paper eq. 4.14, Comment 1.
     """
@@ -192,17 +230,19 @@ def reduce_masks(G: np.ndarray, ref: np.ndarray, threshold: float, reduce: bool 
     r = (L + 3) // 2
     mask = np.ones((n, L))
     rc = reciprocal_condition(G, ref) if n else np.zeros(0)
-    use_noise = noise is not None and noise_k > 0 and np.all(np.isfinite(noise))
-    snr = whitened_min_eigenvalue(G, noise, 1.0) if use_noise else np.full(n, np.inf)
     k2 = noise_k**2
+    informative = gradient_snr(G, noise) >= k2 if noise is not None and noise_k > 0 else np.ones((n, L), bool)
+    snr = np.min(gradient_snr(G, noise), axis=1) if noise is not None and noise_k > 0 and L else np.full(n, np.inf)
     pairs = constraint_pairs(r)
     order = [l for l, (j, k) in enumerate(pairs) if k == j + 1] + [l for l, (j, k) in enumerate(pairs) if k == j + 2]
-    for i in np.nonzero((rc < threshold) | (snr < k2))[0]:
+    for i in np.nonzero((rc < threshold) | ~np.all(informative, axis=1))[0]:
         keep = np.zeros(L)
         for l in order if reduce else ():
+            if not informative[i, l]:
+                continue
             trial = keep.copy()
             trial[l] = 1.0
-            if _masked_passes(G[i], trial, ref[i], threshold, noise if use_noise else None, k2):
+            if _masked_rcond(G[i], trial, ref[i]) >= threshold:
                 keep = trial
         mask[i] = keep
     return mask, rc, snr
@@ -210,13 +250,15 @@ def reduce_masks(G: np.ndarray, ref: np.ndarray, threshold: float, reduce: bool 
 
 def select(x: np.ndarray, D: np.ndarray, motion, threshold: float = 1e-9, reduce: bool = True,
            visible: np.ndarray | None = None, noise_k: float = NOISE_K,
-           sigma: float | None = None) -> ConstraintSelection:
+           sigma: float | None = None, covariance: np.ndarray | None = None) -> ConstraintSelection:
     """Per-point constraint masks at ``motion`` (usually the initial one), for any visibility.
 
     Each point uses (4.4) over its visible views; a singular point (Comment 1: the
     reciprocal condition below ``threshold``, or its weakest gradient combination within
     ``noise_k`` standard deviations of its noise, sigma estimated at ``motion`` unless
-    given) keeps a reduced independent set (:func:`reduce_masks`).
+    given; with ``covariance`` (of ``motion``, tangent basis) the noise of the gradients
+    includes the epipoles' uncertainty, :func:`motion_gradient_noise`) keeps a reduced
+    independent set (:func:`reduce_masks`).
     ``degenerate_configuration`` when at least half the points are singular
     (rectilinear-like motion).  The C ``select_c`` mirrors the rule with ``noise_k=0``.
     References: paper eq. 4.4, 4.14, Comment 1.
@@ -244,10 +286,13 @@ def select(x: np.ndarray, D: np.ndarray, motion, threshold: float = 1e-9, reduce
         ref = column_scales(xs, E, Ds, sub_pairs)
         if noise_k > 0 and sigma is None:
             levels[idx] = residual_levels(bb, G, reciprocal_condition(G, ref))
-        groups.append((idx, len(pairs), G, ref, gradient_noise(E, Ds, sub_pairs)))
+        extra = 0.0
+        if covariance is not None and noise_k > 0:
+            extra = motion_gradient_noise(xs, essential_derivatives(motion, pairs), Ds, sub_pairs, covariance)
+        groups.append((idx, len(pairs), G, ref, gradient_noise(E, Ds, sub_pairs), extra))
     sigma2 = (noise_level(levels) if sigma is None else float(sigma) ** 2) if noise_k > 0 else float("nan")
-    for idx, L, G, ref, u in groups:
-        gm, grc, gsnr = reduce_masks(G, ref, threshold, reduce, sigma2 * u, noise_k)
+    for idx, L, G, ref, u, extra in groups:
+        gm, grc, gsnr = reduce_masks(G, ref, threshold, reduce, sigma2 * u + extra, noise_k)
         mask[np.ix_(idx, range(L))] = gm
         rc[idx] = grc
         snr[idx] = gsnr
@@ -285,12 +330,8 @@ def _selection(mask, rc, threshold, counts, snr, sigma2, noise_k) -> ConstraintS
     return ConstraintSelection(mask, rc, threshold, unobs, reduced, degenerate, unseen, snr, sigma, noise_k)
 
 
-def _masked_passes(G: np.ndarray, w: np.ndarray, ref: np.ndarray, threshold: float,
-                   noise: np.ndarray | None, k2: float) -> bool:
+def _masked_rcond(G: np.ndarray, w: np.ndarray, ref: np.ndarray) -> float:
     idx = np.nonzero(w)[0]
     if idx.size == 0:
-        return False
-    sub = G[np.ix_(idx, idx)][None]
-    if float(reciprocal_condition(sub, ref[idx][None])[0]) < threshold:
-        return False
-    return noise is None or float(whitened_min_eigenvalue(sub, noise[idx], 1.0)[0]) >= k2
+        return 0.0
+    return float(reciprocal_condition(G[np.ix_(idx, idx)][None], ref[idx][None])[0])

@@ -266,13 +266,17 @@ def reselect(x, D, res: NewtonResult, sel: ConstraintSelection, threshold: float
              visible) -> tuple[ConstraintSelection, str] | None:
     """The selection rule again at a converged estimate: (selection, note) when its masks differ.
 
-    The noise rule needs the epipoles of the estimate, not of the start (issue 13 item 2):
-    a point at an epipole of the true motion is seen there only when the motion is close.
+    The noise rule needs the epipoles of the estimate and their uncertainty (8 sigma^2 H^-1),
+    not those of the start (issue 13 item 2): a point at an epipole of the true motion is
+    seen there only when the motion is close.
     References: paper Comment 1; nec_casadi.objective.constraints.
     """
+    from nec_casadi.diagnostics.observability import sensitivity_report
+
     if not Status(res.status).converged:
         return None
-    again = select(x, D, res.motion, threshold, reduce, visible)
+    cov = sensitivity_report(res.hessian, res.value, int(np.count_nonzero(sel.mask)), res.motion).covariance
+    again = select(x, D, res.motion, threshold, reduce, visible, covariance=cov if np.all(np.isfinite(cov)) else None)
     changed = int(np.sum(np.any(again.mask != sel.mask, axis=1)))
     if not changed:
         return None

@@ -21,7 +21,7 @@ def python_cost(x, D, mask, visible=None, loss: str = "trivial", loss_scale: flo
 
 def python_select(x, D, motion, visible, threshold: float = 1e-9):
     """(mask (n, 2m-3), unobservable, reduced, unseen, degenerate_configuration) of the Python rule."""
-    s = constraints.select(x, D, motion, threshold, True, visible)
+    s = constraints.select(x, D, motion, threshold, True, visible, noise_k=0.0)  # the C rule: no noise test
     return s.mask, s.unobservable, s.reduced, s.unseen, s.degenerate_configuration
 
 

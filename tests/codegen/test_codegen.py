@@ -186,7 +186,7 @@ def test_c_constraint_selection_matches_python(motions, noise, seed):
         R, p = mot.rotations[0], mot.translations[0]
         x = x.copy()
         x[:2, 0], x[:2, 1] = R.T @ p / (R.T @ p)[2], p / p[2]
-    ref = select_constraints(x, essentials_of(mot), D, constraint_pairs(m))
+    ref = select_constraints(x, essentials_of(mot), D, constraint_pairs(m), noise_k=0.0)  # C: absolute rule
     sel = select_c(x, D, mot)
     assert sel.degenerate_configuration == ref.degenerate_configuration
     assert sel.unobservable == ref.unobservable and sel.reduced == ref.reduced and sel.unseen == ()
