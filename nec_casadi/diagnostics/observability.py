@@ -42,13 +42,13 @@ from nec_casadi.geometry import essential
 from nec_casadi.objective.constraints import (
     NOISE_K,
     constraint_pairs,
+    essential_derivatives,
     gradient_noise,
+    gradient_snr,
     grammians,
+    motion_gradient_noise,
     noise_level,
     residual_levels,
-    essential_derivatives,
-    gradient_snr,
-    motion_gradient_noise,
 )
 from nec_casadi.solvers.estimate import name_direction
 from nec_casadi.solvers.manifold import sphere_basis
@@ -185,8 +185,10 @@ def grammian_report(
             if idx.size:
                 snr[i] = float(np.min(gradient_snr(G[i][np.ix_(idx, idx)][None], noise[i, idx])))
     noisy = snr < noise_k**2
+    if np.sum(noisy) >= 0.5 * max(noisy.size, 1):  # the whole configuration (pure rotation): not points
+        noisy[:] = False
     med = float(np.median(inv)) if inv.size else 0.0
-    degenerate = med < configuration_threshold or bool(inv.size and np.sum(noisy) >= 0.5 * inv.size)
+    degenerate = med < configuration_threshold
     flagged = tuple(int(i) for i in np.nonzero((inv < threshold) | noisy)[0])
     unobs = () if degenerate else flagged
     if degenerate:

@@ -248,6 +248,18 @@ def reduce_masks(G: np.ndarray, ref: np.ndarray, threshold: float, reduce: bool 
     return mask, rc, snr
 
 
+def configuration_noise(snrs: list[np.ndarray], noise_k: float) -> bool:
+    """True when at least half the points have a gradient within noise_k standard deviations of
+    its noise: a property of the whole configuration (pure rotation, a tiny baseline: every
+    epipolar gradient is noise), not of points; the per-point rule is then not applied
+    (nec_casadi.diagnostics.degeneracy judges it).  References: paper Comment 1, Section 7.1."""
+    flags = [np.any(v < noise_k**2, axis=1) for v in snrs if v.size]
+    if not flags:
+        return False
+    f = np.concatenate(flags)
+    return bool(np.sum(f) >= 0.5 * f.size)
+
+
 def select(x: np.ndarray, D: np.ndarray, motion, threshold: float = 1e-9, reduce: bool = True,
            visible: np.ndarray | None = None, noise_k: float = NOISE_K,
            sigma: float | None = None, covariance: np.ndarray | None = None) -> ConstraintSelection:
@@ -291,6 +303,9 @@ def select(x: np.ndarray, D: np.ndarray, motion, threshold: float = 1e-9, reduce
             extra = motion_gradient_noise(xs, essential_derivatives(motion, pairs), Ds, sub_pairs, covariance)
         groups.append((idx, len(pairs), G, ref, gradient_noise(E, Ds, sub_pairs), extra))
     sigma2 = (noise_level(levels) if sigma is None else float(sigma) ** 2) if noise_k > 0 else float("nan")
+    if noise_k > 0 and configuration_noise([gradient_snr(G, sigma2 * u + extra) for _, _, G, _, u, extra in groups],
+                                           noise_k):
+        noise_k = 0.0
     for idx, L, G, ref, u, extra in groups:
         gm, grc, gsnr = reduce_masks(G, ref, threshold, reduce, sigma2 * u + extra, noise_k)
         mask[np.ix_(idx, range(L))] = gm
@@ -314,7 +329,10 @@ def select_constraints(
     sigma2 = float("nan")
     if noise_k > 0:
         sigma2 = noise_level(residual_levels(b, G, reciprocal_condition(G, ref))) if sigma is None else sigma**2
-    mask, rc, snr = reduce_masks(G, ref, threshold, reduce, sigma2 * gradient_noise(E, D, pairs), noise_k)
+    noise = sigma2 * gradient_noise(E, D, pairs)
+    if noise_k > 0 and configuration_noise([gradient_snr(G, noise)], noise_k):
+        noise_k = 0.0
+    mask, rc, snr = reduce_masks(G, ref, threshold, reduce, noise, noise_k)
     return _selection(mask, rc, threshold, np.full(x.shape[0], x.shape[1]), snr, sigma2, noise_k)
 
 
