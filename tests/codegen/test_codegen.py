@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import ctypes
 import filecmp
+import functools
 import shutil
 import subprocess
 import sys
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -23,8 +25,10 @@ from nec_casadi.codegen.kernels import all_kernels, jets_in_delta
 from nec_casadi.backends.casadi_vm import NormalizedEpipolarCost, motion_arrays
 from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import Tracks, noise_metric
+from nec_casadi.objective import constraints
 from nec_casadi.objective.constraints import constraint_pairs, select_constraints
 from nec_casadi.objective.functions import curvature_5_15, motion_jets_5_10
+from nec_casadi.solvers import estimate as estimate_module
 from nec_casadi.solvers.estimate import essentials_of, estimate_motion
 from nec_casadi.solvers.initialization import linear_initialization
 from nec_casadi.solvers.manifold import MotionManifold
@@ -307,7 +311,11 @@ def check_against_python(exe, K, init, pts):
     proc = run_solver(exe, to_input(K, init, pts))
     assert proc.returncode == 0, proc.stderr
     status, it, F, mot = parse_output(proc.stdout, pts.shape[1])
-    ref = estimate_motion(Tracks(pts, K), initial=init, backend="python")
+    # the standalone nec_solve keeps the absolute Grammian rule (docs/codegen.md): compare with it
+    absolute = functools.partial(constraints.select, noise_k=0.0)
+    with mock.patch.object(estimate_module, "select", absolute), \
+            mock.patch.object(estimate_module, "reselect", lambda *a, **k: None):
+        ref = estimate_motion(Tracks(pts, K), initial=init, backend="python")
     assert status == ref.status.replace("converged_degenerate", status)
     assert it == ref.iterations
     assert F == pytest.approx(ref.objective, rel=1e-9)
