@@ -95,7 +95,7 @@ class GrammianReport:
             "threshold": self.threshold,
             "criterion": "lambda_min/lambda_max of G with columns scaled by 1/|E_l|_F below threshold, or "
             "a constraint gradient within noise_k standard deviations of its own noise: "
-            "G_ll / (sigma^2 u_l) below noise_k^2, u_l = 2 tr(D_j E_l^T D_k E_l)",
+            "G_ll / (sigma^2 u_l + epipole uncertainty) below noise_k^2, u_l = 2 tr(D_j E_l D_k E_l^T)",
             "noise_k": self.noise_k,
             "sigma": float(self.sigma) if np.isfinite(self.sigma) else None,
             "configuration_threshold": self.configuration_threshold,

@@ -13,16 +13,20 @@ the one rule, for complete tracks and tracks with gaps alike (:func:`select`);
 a point keeps every constraint that is independent of the others, so it is left
 out only when none is (both views of a pair at an epipole).
 
-"Singular" is judged against the noise (:func:`whitened_min_eigenvalue`): the
+"Singular" is judged against the noise (:func:`gradient_snr`): the
 columns of E.X are the gradients of the constraints in x, measured with the
-noisy x; noise of covariance sigma^2 D moves gradient l by sigma^2 u_l in
-squared size (u_l = 2 tr(D_j E_l^T D_k E_l), :func:`gradient_noise`).  With
-G^ = diag(u)^-1/2 G diag(u)^-1/2 / sigma^2, lambda_min(G^) is the squared
-signal-to-noise of the weakest combination of gradients; below ``noise_k``^2
-(3^2: within three standard deviations of its own noise) that combination is
-not informative and the point is singular.  sigma is estimated from the
-whitened residuals at the same motion (:func:`noise_level`).  The reciprocal
-condition ``threshold`` stays as the numerical floor (G not invertible).
+noisy x and the estimated motion.  Noise of covariance sigma^2 D moves gradient
+l by sigma^2 u_l in squared size (u_l = 2 tr(D_j E_l D_k E_l^T),
+:func:`gradient_noise`); a motion covariance (8 sigma^2 H^-1 at an estimate)
+adds the uncertainty of the epipoles (:func:`motion_gradient_noise`).  A
+constraint with G_ll below ``noise_k``^2 times that (3^2: within three standard
+deviations of its own noise, :func:`gradient_snr`) is not informative: the point
+is singular and that constraint is dropped.  sigma is estimated from the
+residuals at the same motion (:func:`noise_level`).  The reciprocal condition
+``threshold`` stays for dependent constraints (a point in the plane of three
+camera centres, rectilinear motion), where reducing by the noise rule loses
+accuracy (Simulation 3).  When the noise rule flags most points the
+configuration is degenerate (pure rotation) and the per-point rule is not applied.
 See derivations/noise_grammian.py.
 
 References: paper eq. 4.4, 4.8, 4.14, Comment 1.
@@ -128,13 +132,14 @@ NOISE_K = 3.0  # a gradient combination within 3 standard deviations of its own 
 
 
 def gradient_noise(E: list[np.ndarray], D: np.ndarray, pairs) -> np.ndarray:
-    """u_l = 2 tr(D_j E_l^T D_k E_l): squared size (in D) of the noise of gradient l per unit sigma^2.
+    """u_l = 2 tr(D_j E_l D_k E_l^T): squared size (in D) of the noise of gradient l per unit sigma^2.
 
-    Column l of E.X holds E_l^T x_k (view j) and E_l x_j (view k); noise of covariance
-    sigma^2 D_j, sigma^2 D_k in x_j, x_k moves them by E(|E^T dx_k|_{D_j}^2) +
-    E(|E dx_j|_{D_k}^2) = 2 sigma^2 tr(D_j E^T D_k E).  References: paper eq. 4.9, 4.14.
+    Column l of E.X is the gradient of c_l = x_j^T E_l x_k: E_l x_k (view j) and E_l^T x_j
+    (view k); noise of covariance sigma^2 D_j, sigma^2 D_k in x_j, x_k moves them by
+    E|E dx_k|_{D_j}^2 + E|E^T dx_j|_{D_k}^2 = 2 sigma^2 tr(D_j E D_k E^T).
+    References: paper eq. 4.9, 4.14; derivations/noise_grammian.py.
     """
-    return np.array([2.0 * np.trace(D[j] @ E[l].T @ D[k] @ E[l]) for l, (j, k) in enumerate(pairs)])
+    return np.array([2.0 * np.trace(D[j] @ E[l] @ D[k] @ E[l].T) for l, (j, k) in enumerate(pairs)])
 
 
 def essential_derivatives(motion, pairs, h: float = 1e-6) -> np.ndarray:
@@ -161,16 +166,16 @@ def motion_gradient_noise(x: np.ndarray, dE: np.ndarray, D: np.ndarray, local_pa
     """E|dA_l|_D^2 (n, L) from the uncertainty of the motion: dE = sum_a dE/ddelta_a ddelta_a,
     Cov(ddelta) = ``cov`` (8 sigma^2 H^-1 at an F_n minimum).
 
-    Column l of E.X is (E^T x_k, E x_j); a motion error moves it by (dE^T x_k, dE x_j), the
-    epipoles' uncertainty: E|dE x_j|_{D_k}^2 + E|dE^T x_k|_{D_j}^2 = tr(C Y^T D_k Y) + tr(C Z^T D_j Z)
-    with Y_a = dE_a x_j, Z_a = dE_a^T x_k.  References: paper eq. 4.14; diagnostics.uncertainty.
+    Column l of E.X is (E x_k, E^T x_j); a motion error moves it by (dE x_k, dE^T x_j), the
+    epipoles' uncertainty: E|dE x_k|_{D_j}^2 + E|dE^T x_j|_{D_k}^2 = tr(C Y^T D_j Y) + tr(C Z^T D_k Z)
+    with Y_a = dE_a x_k, Z_a = dE_a^T x_j.  References: paper eq. 4.14; diagnostics.uncertainty.
     """
     out = np.zeros((x.shape[0], len(local_pairs)))
     for l, (j, k) in enumerate(local_pairs):
-        Y = np.einsum("apq,iq->iap", dE[l], x[:, j])
-        Z = np.einsum("aqp,iq->iap", dE[l], x[:, k])
-        out[:, l] = (np.einsum("ab,iap,pq,ibq->i", cov, Y, D[k], Y)
-                     + np.einsum("ab,iap,pq,ibq->i", cov, Z, D[j], Z))
+        Y = np.einsum("apq,iq->iap", dE[l], x[:, k])
+        Z = np.einsum("aqp,iq->iap", dE[l], x[:, j])
+        out[:, l] = (np.einsum("ab,iap,pq,ibq->i", cov, Y, D[j], Y)
+                     + np.einsum("ab,iap,pq,ibq->i", cov, Z, D[k], Z))
     return out
 
 
