@@ -37,6 +37,7 @@ MODULES = (
     "missing_views",
     "library_crosscheck",
     "corrected",
+    "noise_grammian",
 )
 FILES = ("derivations.md", "checks.json", "errata.md")
 
