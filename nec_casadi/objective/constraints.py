@@ -174,8 +174,8 @@ def motion_gradient_noise(x: np.ndarray, dE: np.ndarray, D: np.ndarray, local_pa
     for l, (j, k) in enumerate(local_pairs):
         Y = np.einsum("apq,iq->iap", dE[l], x[:, k])
         Z = np.einsum("aqp,iq->iap", dE[l], x[:, j])
-        out[:, l] = (np.einsum("ab,iap,pq,ibq->i", cov, Y, D[j], Y)
-                     + np.einsum("ab,iap,pq,ibq->i", cov, Z, D[k], Z))
+        out[:, l] = (np.einsum("ab,iab->i", cov, (Y @ D[j]) @ Y.transpose(0, 2, 1))
+                     + np.einsum("ab,iab->i", cov, (Z @ D[k]) @ Z.transpose(0, 2, 1)))
     return out
 
 
