@@ -242,6 +242,7 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
         notes.append(f"robust {loss} loss, scale {loss_scale:.4g} (9 median(L) x the per-dof level of the "
                      f"terms at the {'start' if start is initial else 'plain F_n minimum'})")
     rho = make_loss(loss, None if isinstance(loss_scale, str) else loss_scale)
+    iterations = 0
     for attempt in range(2):  # the Grammian rule at the start, then once at the estimate (fixed in each solve)
         cost = make_cost(x, D, sel.mask, visible, rho, backend=backend)
         if estimator == "corrected":  # the constrained optimum (4.3)-(4.4) without 3D points
@@ -250,11 +251,13 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
             res = _solve_c(x, D, sel.mask, visible, start, options, rho)
         else:
             res = riemannian_newton(cost, start, options)
+        iterations += res.iterations
         again = reselect(x, D, res, sel, grammian_threshold, reduce, visible) if attempt == 0 else None
         if again is None:
             break
         notes.append(again[1])
         sel, start = again[0], res.motion
+    res = replace(res, iterations=iterations)  # both solves counted
     if estimator == "corrected":
         notes.extend(corrected_notes(cost, res.motion))
         if backend == "c":
