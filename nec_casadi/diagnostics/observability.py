@@ -49,9 +49,11 @@ from nec_casadi.objective.constraints import (
     motion_gradient_noise,
     noise_level,
     residual_levels,
+    select,
 )
 from nec_casadi.solvers.estimate import name_direction
 from nec_casadi.solvers.manifold import sphere_basis
+from nec_casadi.status import Status
 
 UNOBSERVABLE_WHY = (
     "these points' Grammian G (4.14) is singular or nearly so, so they carry no information about "
@@ -201,6 +203,26 @@ def grammian_report(
     sig = float(np.sqrt(sigma2)) if np.isfinite(sigma2) else float("nan")
     return GrammianReport(ev, cond, det, unobs, threshold, configuration_threshold, degenerate, med,
                           baseline_angles(motion), status, reasons, snr, sig, noise_k)
+
+
+def reselect(x, D, res, sel, threshold: float, reduce: bool,
+             visible) -> tuple | None:
+    """The selection rule again at a converged estimate: (selection, note) when its masks differ.
+
+    The noise rule needs the epipoles of the estimate and their uncertainty (8 sigma^2 H^-1),
+    not those of the start (issue 13 item 2): a point at an epipole of the true motion is
+    seen there only when the motion is close.
+    References: paper Comment 1; nec_casadi.objective.constraints.
+    """
+    if not Status(res.status).converged:
+        return None
+    cov = sensitivity_report(res.hessian, res.value, int(np.count_nonzero(sel.mask)), res.motion).covariance
+    again = select(x, D, res.motion, threshold, reduce, visible, covariance=cov if np.all(np.isfinite(cov)) else None)
+    changed = int(np.sum(np.any(again.mask != sel.mask, axis=1)))
+    if not changed:
+        return None
+    return again, (f"constraint selection re-applied at the estimate: {changed} point(s) changed "
+                   f"({len(again.reduced)} reduced, {len(again.unobservable)} left out); re-solved from there")
 
 
 LINE_TOL_DEG = 0.1  # 0.4 px at f = 250 px

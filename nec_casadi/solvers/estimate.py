@@ -218,6 +218,8 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
                    options: NewtonOptions | None, backend: str, grammian_threshold: float | None,
                    reduce: bool, estimator: str = "fn") -> MotionEstimate:
     """One estimate: initialization, selection, loss scale, Newton (the steps of estimate_motion)."""
+    from nec_casadi.diagnostics.observability import reselect
+
     grammian_threshold = DEFAULT_GRAMMIAN_THRESHOLD if grammian_threshold is None else grammian_threshold
     x, vis = tracks.calibrated(), tracks.visible
     visible = None if np.all(vis) else vis
@@ -252,7 +254,7 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
         else:
             res = riemannian_newton(cost, start, options)
         iterations += res.iterations
-        again = reselect(x, D, res, sel, grammian_threshold, reduce, visible) if attempt == 0 else None
+        again = None if attempt else reselect(x, D, res, sel, grammian_threshold, reduce, visible)
         if again is None:
             break
         notes.append(again[1])
@@ -263,28 +265,6 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
         if backend == "c":
             notes.append("estimator 'corrected' ran in Python (the generated C has F_n only)")
     return finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options)
-
-
-def reselect(x, D, res: NewtonResult, sel: ConstraintSelection, threshold: float, reduce: bool,
-             visible) -> tuple[ConstraintSelection, str] | None:
-    """The selection rule again at a converged estimate: (selection, note) when its masks differ.
-
-    The noise rule needs the epipoles of the estimate and their uncertainty (8 sigma^2 H^-1),
-    not those of the start (issue 13 item 2): a point at an epipole of the true motion is
-    seen there only when the motion is close.
-    References: paper Comment 1; nec_casadi.objective.constraints.
-    """
-    from nec_casadi.diagnostics.observability import sensitivity_report
-
-    if not Status(res.status).converged:
-        return None
-    cov = sensitivity_report(res.hessian, res.value, int(np.count_nonzero(sel.mask)), res.motion).covariance
-    again = select(x, D, res.motion, threshold, reduce, visible, covariance=cov if np.all(np.isfinite(cov)) else None)
-    changed = int(np.sum(np.any(again.mask != sel.mask, axis=1)))
-    if not changed:
-        return None
-    return again, (f"constraint selection re-applied at the estimate: {changed} point(s) changed "
-                   f"({len(again.reduced)} reduced, {len(again.unobservable)} left out); re-solved from there")
 
 
 def selection_notes(sel: ConstraintSelection, visible: np.ndarray | None) -> list[str]:

@@ -25,6 +25,7 @@ from nec_casadi.codegen.kernels import all_kernels, jets_in_delta
 from nec_casadi.backends.casadi_vm import NormalizedEpipolarCost, motion_arrays
 from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import Tracks, noise_metric
+from nec_casadi.diagnostics import observability
 from nec_casadi.objective import constraints
 from nec_casadi.objective.constraints import constraint_pairs, select_constraints
 from nec_casadi.objective.functions import curvature_5_15, motion_jets_5_10
@@ -314,7 +315,7 @@ def check_against_python(exe, K, init, pts):
     # the standalone nec_solve keeps the absolute Grammian rule (docs/codegen.md): compare with it
     absolute = functools.partial(constraints.select, noise_k=0.0)
     with mock.patch.object(estimate_module, "select", absolute), \
-            mock.patch.object(estimate_module, "reselect", lambda *a, **k: None):
+            mock.patch.object(observability, "reselect", lambda *a, **k: None):
         ref = estimate_motion(Tracks(pts, K), initial=init, backend="python")
     assert status == ref.status.replace("converged_degenerate", status)
     assert it == ref.iterations
