@@ -225,7 +225,8 @@ def reduce_masks(G: np.ndarray, ref: np.ndarray, threshold: float, reduce: bool 
     A point is singular when its G, with column scales ``ref`` (:func:`column_scales`), has
     reciprocal condition below ``threshold``, or (``noise_k`` > 0) when the gradient of one
     of its constraints is within noise_k standard deviations of its own noise
-    (:func:`gradient_snr` below noise_k^2; ``noise``: sigma^2 u, (L,)).  It keeps a greedy
+    (:func:`gradient_snr` below noise_k^2; ``noise``: sigma^2 u (L,), or (n, L) with the
+    epipoles' part).  With sigma = 0 (noise-free data) the noise part is off.  It keeps a greedy
     maximal subset of its informative constraints (consecutive pairs first, then
     next-but-one) whose masked G stays above ``threshold`` when ``reduce``, else none.
     Returns (mask (n, L), rcond (n,), snr (n,)).
@@ -236,8 +237,9 @@ def reduce_masks(G: np.ndarray, ref: np.ndarray, threshold: float, reduce: bool 
     mask = np.ones((n, L))
     rc = reciprocal_condition(G, ref) if n else np.zeros(0)
     k2 = noise_k**2
-    informative = gradient_snr(G, noise) >= k2 if noise is not None and noise_k > 0 else np.ones((n, L), bool)
-    snr = np.min(gradient_snr(G, noise), axis=1) if noise is not None and noise_k > 0 and L else np.full(n, np.inf)
+    per = gradient_snr(G, noise) if noise is not None and noise_k > 0 else np.full((n, L), np.inf)
+    informative = per >= k2
+    snr = np.min(per, axis=1) if L else np.full(n, np.inf)
     pairs = constraint_pairs(r)
     order = [l for l, (j, k) in enumerate(pairs) if k == j + 1] + [l for l, (j, k) in enumerate(pairs) if k == j + 2]
     for i in np.nonzero((rc < threshold) | ~np.all(informative, axis=1))[0]:
