@@ -39,9 +39,21 @@ import numpy as np
 
 from nec_casadi.data.motion import Motion
 from nec_casadi.geometry import essential
-from nec_casadi.objective.constraints import constraint_pairs, grammians
+from nec_casadi.objective.constraints import (
+    NOISE_K,
+    constraint_pairs,
+    essential_derivatives,
+    gradient_noise,
+    gradient_snr,
+    grammians,
+    motion_gradient_noise,
+    noise_level,
+    residual_levels,
+    select,
+)
 from nec_casadi.solvers.estimate import name_direction
 from nec_casadi.solvers.manifold import sphere_basis
+from nec_casadi.status import Status
 
 UNOBSERVABLE_WHY = (
     "these points' Grammian G (4.14) is singular or nearly so, so they carry no information about "
@@ -74,13 +86,20 @@ class GrammianReport:
     baseline_angles_deg: tuple[float, ...]  # angle between consecutive baselines (0: collinear)
     status: str
     reasons: tuple = ()  # per unobservable point: nearest centre line / centre plane and its angle
+    snr: np.ndarray | None = None  # (n,) min_l G_ll / (sigma^2 u_l) (the noise rule; inf when off)
+    sigma: float = float("nan")  # noise level of the rule, units of the metric D
+    noise_k: float = 0.0
 
     def to_json(self) -> dict:
         inv = 1.0 / self.condition
         out = {
             "status": self.status,
             "threshold": self.threshold,
-            "criterion": "lambda_min/lambda_max of G with columns scaled by 1/|E_l|_F below threshold",
+            "criterion": "lambda_min/lambda_max of G with columns scaled by 1/|E_l|_F below threshold, or "
+            "a constraint gradient within noise_k standard deviations of its own noise: "
+            "G_ll / (sigma^2 u_l + epipole uncertainty) below noise_k^2, u_l = 2 tr(D_j E_l D_k E_l^T)",
+            "noise_k": self.noise_k,
+            "sigma": float(self.sigma) if np.isfinite(self.sigma) else None,
             "configuration_threshold": self.configuration_threshold,
             "degenerate_configuration": self.degenerate_configuration,
             "median_inverse_condition": self.median_inverse_condition,
@@ -90,6 +109,8 @@ class GrammianReport:
                 "eigenvalues": self.eigenvalues.tolist(),
                 "inverse_condition": inv.tolist(),
                 "det": self.det.tolist(),
+                "gradient_snr": [float(v) if np.isfinite(v) else None
+                                            for v in (self.snr if self.snr is not None else inv * np.inf)],
             },
         }
         if self.degenerate_configuration:
@@ -122,11 +143,16 @@ def _point_pairs(m: int, visible: np.ndarray | None, n: int):
 def grammian_report(
     x: np.ndarray, D: np.ndarray, motion: Motion, visible: np.ndarray | None = None,
     threshold: float = 1e-6, configuration_threshold: float = 1e-4, points: np.ndarray | None = None,
+    noise_k: float = NOISE_K, sigma: float | None = None, covariance: np.ndarray | None = None,
 ) -> GrammianReport:
     """Grammian diagnostics of calibrated points x (n, m, 3) at ``motion``.
 
     ``points``: optional 3D points (n, 3, frame 1) triangulated at ``motion``; with
     them each unobservable point gets its geometric reason (:func:`point_reason`).
+    A point is flagged by the selection's rule (nec_casadi.objective.constraints):
+    reciprocal condition below ``threshold``, or (``noise_k`` > 0) a constraint gradient
+    within noise_k standard deviations of its noise, sigma estimated at ``motion`` unless given,
+    the epipoles' uncertainty included with ``covariance`` (of ``motion``, e.g. 8 sigma^2 H^-1).
 
     References: paper eq. 4.14, Comment 1.
     """
@@ -134,11 +160,13 @@ def grammian_report(
     pairs, seen = _point_pairs(m, visible, x.shape[0])
     E = [essential(*motion.pair(j, k)) for j, k in pairs]
     xx = np.where(np.isfinite(x), x, 0.0)
-    _, G = grammians(xx, E, D, pairs)
+    b, G = grammians(xx, E, D, pairs)
     s = np.array([1.0 / max(np.linalg.norm(El), 1e-300) for El in E])
+    u = gradient_noise(E, D, pairs)
     ev = np.full(G.shape[:2], np.nan)
     inv = np.zeros(G.shape[0])
     det = np.zeros(G.shape[0])
+    levels = np.full(G.shape[0], np.nan)
     for i in range(G.shape[0]):
         idx = np.nonzero(seen[i])[0]
         if idx.size == 0:
@@ -148,9 +176,22 @@ def grammian_report(
         ev[i, : idx.size] = lam
         inv[i] = max(lam[0], 0.0) / lam[-1] if lam[-1] > 0 else 0.0
         det[i] = np.linalg.det(G[i][np.ix_(idx, idx)])
+        levels[i] = residual_levels(b[i, idx][None], G[i][np.ix_(idx, idx)][None], inv[i:i + 1])[0]
+    sigma2 = (noise_level(levels) if sigma is None else float(sigma) ** 2) if noise_k > 0 else float("nan")
+    snr = np.full(G.shape[0], np.inf)
+    if noise_k > 0:
+        noise = sigma2 * np.tile(u, (G.shape[0], 1)) + (0.0 if covariance is None else motion_gradient_noise(
+            xx, essential_derivatives(motion, pairs), D, pairs, covariance))
+        for i in range(G.shape[0]):
+            idx = np.nonzero(seen[i])[0]
+            if idx.size:
+                snr[i] = float(np.min(gradient_snr(G[i][np.ix_(idx, idx)][None], noise[i, idx])))
+    noisy = snr < noise_k**2
+    if np.sum(noisy) >= 0.5 * max(noisy.size, 1):  # the whole configuration (pure rotation): not points
+        noisy[:] = False
     med = float(np.median(inv)) if inv.size else 0.0
     degenerate = med < configuration_threshold
-    flagged = tuple(int(i) for i in np.nonzero(inv < threshold)[0])
+    flagged = tuple(int(i) for i in np.nonzero((inv < threshold) | noisy)[0])
     unobs = () if degenerate else flagged
     if degenerate:
         status = "degenerate_configuration"
@@ -159,8 +200,29 @@ def grammian_report(
     with np.errstate(divide="ignore"):
         cond = np.where(inv > 0, 1.0 / np.where(inv > 0, inv, 1.0), np.inf)
     reasons = tuple(point_reason(points[i], motion, i) for i in unobs) if points is not None else ()
+    sig = float(np.sqrt(sigma2)) if np.isfinite(sigma2) else float("nan")
     return GrammianReport(ev, cond, det, unobs, threshold, configuration_threshold, degenerate, med,
-                          baseline_angles(motion), status, reasons)
+                          baseline_angles(motion), status, reasons, snr, sig, noise_k)
+
+
+def reselect(x, D, res, sel, threshold: float, reduce: bool,
+             visible) -> tuple | None:
+    """The selection rule again at a converged estimate: (selection, note) when its masks differ.
+
+    The noise rule needs the epipoles of the estimate and their uncertainty (8 sigma^2 H^-1),
+    not those of the start (issue 13 item 2): a point at an epipole of the true motion is
+    seen there only when the motion is close.
+    References: paper Comment 1; nec_casadi.objective.constraints.
+    """
+    if not Status(res.status).converged:
+        return None
+    cov = sensitivity_report(res.hessian, res.value, int(np.count_nonzero(sel.mask)), res.motion).covariance
+    again = select(x, D, res.motion, threshold, reduce, visible, covariance=cov if np.all(np.isfinite(cov)) else None)
+    changed = int(np.sum(np.any(again.mask != sel.mask, axis=1)))
+    if not changed:
+        return None
+    return again, (f"constraint selection re-applied at the estimate: {changed} point(s) changed "
+                   f"({len(again.reduced)} reduced, {len(again.unobservable)} left out); re-solved from there")
 
 
 LINE_TOL_DEG = 0.1  # 0.4 px at f = 250 px

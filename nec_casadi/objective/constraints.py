@@ -13,6 +13,22 @@ the one rule, for complete tracks and tracks with gaps alike (:func:`select`);
 a point keeps every constraint that is independent of the others, so it is left
 out only when none is (both views of a pair at an epipole).
 
+"Singular" is judged against the noise (:func:`gradient_snr`): the
+columns of E.X are the gradients of the constraints in x, measured with the
+noisy x and the estimated motion.  Noise of covariance sigma^2 D moves gradient
+l by sigma^2 u_l in squared size (u_l = 2 tr(D_j E_l D_k E_l^T),
+:func:`gradient_noise`); a motion covariance (8 sigma^2 H^-1 at an estimate)
+adds the uncertainty of the epipoles (:func:`motion_gradient_noise`).  A
+constraint with G_ll below ``noise_k``^2 times that (3^2: within three standard
+deviations of its own noise, :func:`gradient_snr`) is not informative: the point
+is singular and that constraint is dropped.  sigma is estimated from the
+residuals at the same motion (:func:`noise_level`).  The reciprocal condition
+``threshold`` stays for dependent constraints (a point in the plane of three
+camera centres, rectilinear motion), where reducing by the noise rule loses
+accuracy (Simulation 3).  When the noise rule flags most points the
+configuration is degenerate (pure rotation) and the per-point rule is not applied.
+See derivations/noise_grammian.py.
+
 References: paper eq. 4.4, 4.8, 4.14, Comment 1.
 """
 
@@ -107,52 +123,175 @@ class ConstraintSelection:
     reduced: tuple[int, ...]  # points using a reduced constraint set
     degenerate_configuration: bool  # most points singular: rectilinear-like motion
     unseen: tuple[int, ...] = ()  # points seen in fewer than 2 views (no constraint)
+    snr: np.ndarray | None = None  # (n,) min_l G_ll / (sigma^2 u_l) (inf when the noise rule is off)
+    sigma: float = float("nan")  # noise level of the rule (units of the metric D)
+    noise_k: float = 0.0  # the rule: singular when snr < noise_k^2 (0: absolute rule only)
 
 
-def reduce_masks(G: np.ndarray, ref: np.ndarray, threshold: float, reduce: bool = True):
+NOISE_K = 3.0  # a gradient combination within 3 standard deviations of its own noise is not informative
+
+
+def gradient_noise(E: list[np.ndarray], D: np.ndarray, pairs) -> np.ndarray:
+    """u_l = 2 tr(D_j E_l D_k E_l^T): squared size (in D) of the noise of gradient l per unit sigma^2.
+
+    Column l of E.X is the gradient of c_l = x_j^T E_l x_k: E_l x_k (view j) and E_l^T x_j
+    (view k); noise of covariance sigma^2 D_j, sigma^2 D_k in x_j, x_k moves them by
+    E|E dx_k|_{D_j}^2 + E|E^T dx_j|_{D_k}^2 = 2 sigma^2 tr(D_j E D_k E^T).
+    References: paper eq. 4.9, 4.14; derivations/noise_grammian.py.
+    """
+    return np.array([2.0 * np.trace(D[j] @ E[l] @ D[k] @ E[l].T) for l, (j, k) in enumerate(pairs)])
+
+
+def essential_derivatives(motion, pairs, h: float = 1e-6) -> np.ndarray:
+    """dE_l / d delta_a (L, d, 3, 3) along the tangent basis of the motion manifold (5.6)-(5.7).
+
+    Central differences of E_l (4.2) along the geodesics (5.8)-(5.9) (E is smooth in delta;
+    the O(h^2) error is far below the noise this serves).  References: paper eq. 4.2, 5.6-5.9.
+    """
+    from nec_casadi.geometry import essential
+    from nec_casadi.solvers.manifold import MotionManifold
+
+    mf = MotionManifold(motion.views)
+    out = np.zeros((len(pairs), mf.dim, 3, 3))
+    for a in range(mf.dim):
+        e = np.zeros(mf.dim)
+        e[a] = h
+        up, dn = mf.exp(motion, e), mf.exp(motion, -e)
+        for l, (j, k) in enumerate(pairs):
+            out[l, a] = (essential(*up.pair(j, k)) - essential(*dn.pair(j, k))) / (2 * h)
+    return out
+
+
+def motion_gradient_noise(x: np.ndarray, dE: np.ndarray, D: np.ndarray, local_pairs, cov: np.ndarray) -> np.ndarray:
+    """E|dA_l|_D^2 (n, L) from the uncertainty of the motion: dE = sum_a dE/ddelta_a ddelta_a,
+    Cov(ddelta) = ``cov`` (8 sigma^2 H^-1 at an F_n minimum).
+
+    Column l of E.X is (E x_k, E^T x_j); a motion error moves it by (dE x_k, dE^T x_j), the
+    epipoles' uncertainty: E|dE x_k|_{D_j}^2 + E|dE^T x_j|_{D_k}^2 = tr(C Y^T D_j Y) + tr(C Z^T D_k Z)
+    with Y_a = dE_a x_k, Z_a = dE_a^T x_j.  References: paper eq. 4.14; diagnostics.uncertainty.
+    """
+    out = np.zeros((x.shape[0], len(local_pairs)))
+    for l, (j, k) in enumerate(local_pairs):
+        Y = np.einsum("apq,iq->iap", dE[l], x[:, k])
+        Z = np.einsum("aqp,iq->iap", dE[l], x[:, j])
+        out[:, l] = (np.einsum("ab,iab->i", cov, (Y @ D[j]) @ Y.transpose(0, 2, 1))
+                     + np.einsum("ab,iab->i", cov, (Z @ D[k]) @ Z.transpose(0, 2, 1)))
+    return out
+
+
+def residual_levels(b: np.ndarray, G: np.ndarray, rc: np.ndarray) -> np.ndarray:
+    """Per point the median over its constraints of c_l^2 / G_ll / 0.4549 (NaN where rc is 0).
+
+    c = b / 2 ~ N(0, sigma^2 G) to first order (eq. 4.16), so each c_l^2 / G_ll is sigma^2
+    chi^2_1 (median 0.4549) whatever the dependence between the constraints; unlike
+    c^T G^-1 c this does not blow up where G is nearly singular (rectilinear motion), and
+    the median over points (:func:`noise_level`) is robust to outliers.
+    References: paper eq. 4.16.
+    """
+    out = np.full(G.shape[0], np.nan)
+    diag = np.einsum("ill->il", G)
+    ok = (rc > 0) & np.all(diag > 0, axis=1)
+    if G.shape[1] == 0 or not np.any(ok):
+        return out
+    out[ok] = np.median((b[ok] / 2.0) ** 2 / diag[ok], axis=1) / 0.4549
+    return out
+
+
+def noise_level(levels: np.ndarray) -> float:
+    """sigma^2 = the median of :func:`residual_levels` over the points (robust to outliers and
+    to the nearly singular points the rule judges); NaN when no point is well conditioned."""
+    v = levels[np.isfinite(levels)]
+    return float(np.median(v)) if v.size else float("nan")
+
+
+def gradient_snr(G: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """G_ll / noise_l per point and constraint (n, L): each gradient's squared size over the
+    expected squared size of its noise (``noise`` (L,) or (n, L): sigma^2 u of
+    :func:`gradient_noise`, plus :func:`motion_gradient_noise` when the motion's covariance is known).
+
+    References: paper eq. 4.14; derivations/noise_grammian.py.
+    """
+    diag = np.einsum("ill->il", G)
+    noise = np.broadcast_to(noise, diag.shape)
+    if G.shape[0] == 0 or not np.all(np.isfinite(noise)) or np.any(noise <= 0):
+        return np.full(diag.shape, np.inf)
+    return diag / noise
+
+
+def reduce_masks(G: np.ndarray, ref: np.ndarray, threshold: float, reduce: bool = True,
+                 noise: np.ndarray | None = None, noise_k: float = 0.0):
     """The one selection rule on the Grammians G (n, L, L) of points sharing one pattern.
 
-    A point whose G, with column scales ``ref`` (:func:`column_scales`), has reciprocal
-    condition below ``threshold`` is singular; it keeps a greedy maximal subset of its
-    constraints (consecutive pairs first, then next-but-one) whose masked G stays
-    above the threshold when ``reduce``, else none.  Returns (mask (n, L), rcond (n,)).
+    A point is singular when its G, with column scales ``ref`` (:func:`column_scales`), has
+    reciprocal condition below ``threshold``, or (``noise_k`` > 0) when the gradient of one
+    of its constraints is within noise_k standard deviations of its own noise
+    (:func:`gradient_snr` below noise_k^2; ``noise``: sigma^2 u (L,), or (n, L) with the
+    epipoles' part).  With sigma = 0 (noise-free data) the noise part is off.  It keeps a greedy
+    maximal subset of its informative constraints (consecutive pairs first, then
+    next-but-one) whose masked G stays above ``threshold`` when ``reduce``, else none.
+    Returns (mask (n, L), rcond (n,), snr (n,)).
     References: paper eq. 4.14, Comment 1.
     """
     n, L = G.shape[0], G.shape[1]
     r = (L + 3) // 2
     mask = np.ones((n, L))
     rc = reciprocal_condition(G, ref) if n else np.zeros(0)
+    k2 = noise_k**2
+    per = gradient_snr(G, noise) if noise is not None and noise_k > 0 else np.full((n, L), np.inf)
+    informative = per >= k2
+    snr = np.min(per, axis=1) if L else np.full(n, np.inf)
     pairs = constraint_pairs(r)
     order = [l for l, (j, k) in enumerate(pairs) if k == j + 1] + [l for l, (j, k) in enumerate(pairs) if k == j + 2]
-    for i in np.nonzero(rc < threshold)[0]:
+    for i in np.nonzero((rc < threshold) | ~np.all(informative, axis=1))[0]:
         keep = np.zeros(L)
         for l in order if reduce else ():
+            if not informative[i, l]:
+                continue
             trial = keep.copy()
             trial[l] = 1.0
             if _masked_rcond(G[i], trial, ref[i]) >= threshold:
                 keep = trial
         mask[i] = keep
-    return mask, rc
+    return mask, rc, snr
+
+
+def configuration_noise(snrs: list[np.ndarray], noise_k: float) -> bool:
+    """True when at least half the points have a gradient within noise_k standard deviations of
+    its noise: a property of the whole configuration (pure rotation, a tiny baseline: every
+    epipolar gradient is noise), not of points; the per-point rule is then not applied
+    (nec_casadi.diagnostics.degeneracy judges it).  References: paper Comment 1, Section 7.1."""
+    flags = [np.any(v < noise_k**2, axis=1) for v in snrs if v.size]
+    if not flags:
+        return False
+    f = np.concatenate(flags)
+    return bool(np.sum(f) >= 0.5 * f.size)
 
 
 def select(x: np.ndarray, D: np.ndarray, motion, threshold: float = 1e-9, reduce: bool = True,
-           visible: np.ndarray | None = None) -> ConstraintSelection:
+           visible: np.ndarray | None = None, noise_k: float = NOISE_K,
+           sigma: float | None = None, covariance: np.ndarray | None = None) -> ConstraintSelection:
     """Per-point constraint masks at ``motion`` (usually the initial one), for any visibility.
 
-    Each point uses (4.4) over its visible views; a singular point (Comment 1) keeps
-    a reduced independent set (:func:`reduce_masks`).  ``degenerate_configuration``
-    when at least half the points are singular (rectilinear-like motion).
-    Same rule as the C ``select_c``.  References: paper eq. 4.4, 4.14, Comment 1.
+    Each point uses (4.4) over its visible views; a singular point (Comment 1: the
+    reciprocal condition below ``threshold``, or its weakest gradient combination within
+    ``noise_k`` standard deviations of its noise, sigma estimated at ``motion`` unless
+    given; with ``covariance`` (of ``motion``, tangent basis) the noise of the gradients
+    includes the epipoles' uncertainty, :func:`motion_gradient_noise`) keeps a reduced
+    independent set (:func:`reduce_masks`).
+    ``degenerate_configuration`` when at least half the points are singular
+    (rectilinear-like motion).  The C ``select_c`` mirrors the rule with ``noise_k=0``.
+    References: paper eq. 4.4, 4.14, Comment 1.
     """
     from nec_casadi.geometry import essential
 
     n, m, _ = x.shape
     vis = np.ones((n, m), bool) if visible is None else np.asarray(visible, bool)
     x = np.where(np.isfinite(x), x, 0.0)
-    mask, rc = np.zeros((n, 2 * m - 3)), np.zeros(n)
+    mask, rc, snr = np.zeros((n, 2 * m - 3)), np.zeros(n), np.full(n, np.inf)
     counts = vis.sum(axis=1)
     pats, inv = np.unique(vis, axis=0, return_inverse=True)
     inv = np.asarray(inv).ravel()
+    groups, levels = [], np.full(n, np.nan)
     for g, pat in enumerate(pats):
         views = [int(v) for v in np.nonzero(pat)[0]]
         if len(views) < 2:
@@ -162,15 +301,29 @@ def select(x: np.ndarray, D: np.ndarray, motion, threshold: float = 1e-9, reduce
         E = [essential(*motion.pair(j, k)) for j, k in pairs]
         sub_pairs = constraint_pairs(len(views))
         xs, Ds = x[idx][:, views], D[views]
-        _, G = grammians(xs, E, Ds, sub_pairs)
-        gm, grc = reduce_masks(G, column_scales(xs, E, Ds, sub_pairs), threshold, reduce)
-        mask[np.ix_(idx, range(len(pairs)))] = gm
+        bb, G = grammians(xs, E, Ds, sub_pairs)
+        ref = column_scales(xs, E, Ds, sub_pairs)
+        if noise_k > 0 and sigma is None:
+            levels[idx] = residual_levels(bb, G, reciprocal_condition(G, ref))
+        extra = 0.0
+        if covariance is not None and noise_k > 0:
+            extra = motion_gradient_noise(xs, essential_derivatives(motion, pairs), Ds, sub_pairs, covariance)
+        groups.append((idx, len(pairs), G, ref, gradient_noise(E, Ds, sub_pairs), extra))
+    sigma2 = (noise_level(levels) if sigma is None else float(sigma) ** 2) if noise_k > 0 else float("nan")
+    if noise_k > 0 and configuration_noise([gradient_snr(G, sigma2 * u + extra) for _, _, G, _, u, extra in groups],
+                                           noise_k):
+        noise_k = 0.0
+    for idx, L, G, ref, u, extra in groups:
+        gm, grc, gsnr = reduce_masks(G, ref, threshold, reduce, sigma2 * u + extra, noise_k)
+        mask[np.ix_(idx, range(L))] = gm
         rc[idx] = grc
-    return _selection(mask, rc, threshold, counts)
+        snr[idx] = gsnr
+    return _selection(mask, rc, threshold, counts, snr, sigma2, noise_k)
 
 
 def select_constraints(
     x: np.ndarray, E: list[np.ndarray], D: np.ndarray, pairs, threshold: float = 1e-9, reduce: bool = True,
+    noise_k: float = NOISE_K, sigma: float | None = None,
 ) -> ConstraintSelection:
     """:func:`select` for complete tracks with the essential matrices E of ``pairs`` given.
 
@@ -178,20 +331,28 @@ def select_constraints(
     References: paper eq. 4.14, Comment 1.
     """
     x = np.where(np.isfinite(x), x, 0.0)
-    _, G = grammians(x, E, D, pairs)
-    mask, rc = reduce_masks(G, column_scales(x, E, D, pairs), threshold, reduce)
-    return _selection(mask, rc, threshold, np.full(x.shape[0], x.shape[1]))
+    b, G = grammians(x, E, D, pairs)
+    ref = column_scales(x, E, D, pairs)
+    sigma2 = float("nan")
+    if noise_k > 0:
+        sigma2 = noise_level(residual_levels(b, G, reciprocal_condition(G, ref))) if sigma is None else sigma**2
+    noise = sigma2 * gradient_noise(E, D, pairs)
+    if noise_k > 0 and configuration_noise([gradient_snr(G, noise)], noise_k):
+        noise_k = 0.0
+    mask, rc, snr = reduce_masks(G, ref, threshold, reduce, noise, noise_k)
+    return _selection(mask, rc, threshold, np.full(x.shape[0], x.shape[1]), snr, sigma2, noise_k)
 
 
-def _selection(mask, rc, threshold, counts) -> ConstraintSelection:
+def _selection(mask, rc, threshold, counts, snr, sigma2, noise_k) -> ConstraintSelection:
     seen = counts >= 2
-    singular = seen & (rc < threshold)
+    singular = seen & ((rc < threshold) | (snr < noise_k**2))
     used = mask.sum(axis=1) > 0
     unobs = tuple(int(i) for i in np.nonzero(singular & ~used)[0])
     reduced = tuple(int(i) for i in np.nonzero(singular & used)[0])
     degenerate = bool(np.any(seen) and np.sum(singular) >= 0.5 * np.sum(seen))
     unseen = tuple(int(i) for i in np.nonzero(~seen)[0])
-    return ConstraintSelection(mask, rc, threshold, unobs, reduced, degenerate, unseen)
+    sigma = float(np.sqrt(sigma2)) if np.isfinite(sigma2) else float("nan")
+    return ConstraintSelection(mask, rc, threshold, unobs, reduced, degenerate, unseen, snr, sigma, noise_k)
 
 
 def _masked_rcond(G: np.ndarray, w: np.ndarray, ref: np.ndarray) -> float:

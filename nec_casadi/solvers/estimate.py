@@ -218,6 +218,8 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
                    options: NewtonOptions | None, backend: str, grammian_threshold: float | None,
                    reduce: bool, estimator: str = "fn") -> MotionEstimate:
     """One estimate: initialization, selection, loss scale, Newton (the steps of estimate_motion)."""
+    from nec_casadi.diagnostics.observability import reselect
+
     grammian_threshold = DEFAULT_GRAMMIAN_THRESHOLD if grammian_threshold is None else grammian_threshold
     x, vis = tracks.calibrated(), tracks.visible
     visible = None if np.all(vis) else vis
@@ -242,20 +244,32 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
         notes.append(f"robust {loss} loss, scale {loss_scale:.4g} (9 median(L) x the per-dof level of the "
                      f"terms at the {'start' if start is initial else 'plain F_n minimum'})")
     rho = make_loss(loss, None if isinstance(loss_scale, str) else loss_scale)
+    iterations = 0
+    for attempt in range(2):  # the Grammian rule at the start, then once at the estimate (fixed in each solve)
+        cost = make_cost(x, D, sel.mask, visible, rho, backend=backend)
+        if estimator == "corrected":  # the constrained optimum (4.3)-(4.4) without 3D points
+            res, cost = refine_corrected(x, D, sel.mask, start, options)
+        elif backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
+            res = _solve_c(x, D, sel.mask, visible, start, options, rho)
+        else:
+            res = riemannian_newton(cost, start, options)
+        iterations += res.iterations
+        again = None if attempt else reselect(x, D, res, sel, grammian_threshold, reduce, visible)
+        if again is None:
+            break
+        notes.append(again[1])
+        sel, start = again[0], res.motion
+    res = replace(res, iterations=iterations)  # both solves counted
     solver = None  # the solver of the second-start check: riemannian_newton on cost, or the C iteration
-    cost = make_cost(x, D, sel.mask, visible, rho, backend=backend)
-    if estimator == "corrected":  # the constrained optimum (4.3)-(4.4) without 3D points
-        res, cost = refine_corrected(x, D, sel.mask, start, options)
+    if estimator == "corrected":
         notes.extend(corrected_notes(cost, res.motion))
         if backend == "c":
             notes.append("estimator 'corrected' ran in Python (the generated C has F_n only)")
-    elif backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
-        def solver(s: Motion) -> NewtonResult:
-            return _solve_c(x, D, sel.mask, visible, s, options, rho)
+    elif backend == "c":
+        final_mask = sel.mask
 
-        res = solver(start)
-    else:
-        res = riemannian_newton(cost, start, options)
+        def solver(s: Motion) -> NewtonResult:
+            return _solve_c(x, D, final_mask, visible, s, options, rho)
     return finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options, solver)
 
 

@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import ctypes
 import filecmp
+import functools
 import shutil
 import subprocess
 import sys
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -23,8 +25,11 @@ from nec_casadi.codegen.kernels import all_kernels, jets_in_delta
 from nec_casadi.backends.casadi_vm import NormalizedEpipolarCost, motion_arrays
 from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import Tracks, noise_metric
+from nec_casadi.diagnostics import observability
+from nec_casadi.objective import constraints
 from nec_casadi.objective.constraints import constraint_pairs, select_constraints
 from nec_casadi.objective.functions import curvature_5_15, motion_jets_5_10
+from nec_casadi.solvers import estimate as estimate_module
 from nec_casadi.solvers.estimate import essentials_of, estimate_motion
 from nec_casadi.solvers.initialization import linear_initialization
 from nec_casadi.solvers.manifold import MotionManifold
@@ -186,7 +191,7 @@ def test_c_constraint_selection_matches_python(motions, noise, seed):
         R, p = mot.rotations[0], mot.translations[0]
         x = x.copy()
         x[:2, 0], x[:2, 1] = R.T @ p / (R.T @ p)[2], p / p[2]
-    ref = select_constraints(x, essentials_of(mot), D, constraint_pairs(m))
+    ref = select_constraints(x, essentials_of(mot), D, constraint_pairs(m), noise_k=0.0)  # C: absolute rule
     sel = select_c(x, D, mot)
     assert sel.degenerate_configuration == ref.degenerate_configuration
     assert sel.unobservable == ref.unobservable and sel.reduced == ref.reduced and sel.unseen == ()
@@ -307,7 +312,11 @@ def check_against_python(exe, K, init, pts):
     proc = run_solver(exe, to_input(K, init, pts))
     assert proc.returncode == 0, proc.stderr
     status, it, F, mot = parse_output(proc.stdout, pts.shape[1])
-    ref = estimate_motion(Tracks(pts, K), initial=init, backend="python")
+    # the standalone nec_solve keeps the absolute Grammian rule (docs/codegen.md): compare with it
+    absolute = functools.partial(constraints.select, noise_k=0.0)
+    with mock.patch.object(estimate_module, "select", absolute), \
+            mock.patch.object(observability, "reselect", lambda *a, **k: None):
+        ref = estimate_motion(Tracks(pts, K), initial=init, backend="python")
     assert status == ref.status.replace("converged_degenerate", status)
     assert it == ref.iterations
     assert F == pytest.approx(ref.objective, rel=1e-9)
