@@ -27,6 +27,21 @@ residual is that of the wrong matches.  ``sigma`` (the robust noise level of the
 final fit, px) is returned and the caller rejects a pair whose sigma exceeds a
 limit (:data:`MAX_SIGMA`).
 
+Low inlier fractions (:func:`msac_epipolar`).  Where fewer than half of the
+matches are right (ASIFT on templeRing 5-6: about 35%), the least median is
+that of wrong matches.  MSAC (Torr and Zisserman 2000) scores the same 5-point
+hypotheses by sum min(e, t^2), e = (d^2(x2, E x1) + d^2(x1, E^T x2)) / 2, with
+the fixed threshold t = 2 px on the rms distance (:data:`MSAC_THRESHOLD_PX`:
+about 4 sigma of the noise that LMedS measures on the SIFT pairs it fits,
+0.2-0.6 px, and the bound used for a correct match in docs/real_images.md), and
+draws subsets until 1 - (1 - w^5)^S >= 0.999 for the best inlier fraction w
+(at most :data:`MSAC_MAX_SUBSETS`).  The same 8-point and F_n refinement
+follows, with inliers within t.  Where few matches are right, many motions
+can fit about as many of them (ASIFT on templeRing 5-6: hypotheses 38-40 deg
+from the truth score 2.91-2.95 px^2 per match, the ground truth 2.91); the
+tracker therefore runs MSAC from two seeds and reports the pair as ambiguous
+when their rotations differ by more than :data:`MSAC_AGREEMENT_DEG`.
+
 References: paper eq. 7.2, 7.3, Section 7.1.3.
 """
 
@@ -41,6 +56,10 @@ from nec_casadi.errors import InputError
 MIN_MATCHES = 12
 HYPOTHESES = ("linear", "essential", "five_point")
 MAX_SIGMA = 3.0  # px: a fit with a larger robust noise level is reported as unreliable
+MSAC_THRESHOLD_PX = 2.0  # rms epipolar distance of an MSAC inlier (module notes)
+MSAC_MAX_SUBSETS = 20000
+MSAC_CONFIDENCE = 0.999
+MSAC_AGREEMENT_DEG = 1.0  # two MSAC runs (different seeds) must agree this well in rotation
 
 
 @dataclass(frozen=True)
@@ -154,7 +173,16 @@ def lmeds_epipolar(u1, u2, K1, K2, subsets: int = 1000, seed: int = 0, name: str
     med_best = float(med[best])
     sigma = 1.4826 * (1 + 5.0 / max(n - 8, 1)) * np.sqrt(med_best)
     inl = d2[best] ** 2 + d1[best] ** 2 <= (2.5 * max(sigma, 1e-3)) ** 2
-    E_best = project_essential(E[best])
+    return _reweight(E[best], inl, x1, x2, u1, u2, K1, K2, med_best, float(sigma), refine, None)
+
+
+def _reweight(E0, inl, x1, x2, u1, u2, K1, K2, score, sigma, refine, threshold) -> EpipolarFit:
+    """8-point on the inliers of hypothesis E0, then up to 3 rounds of F_n refinement.
+
+    Inliers within 2.5 robust sigma (``threshold`` None, LMedS) or within
+    ``threshold`` px rms (MSAC; sigma is then that of the inliers).
+    """
+    E_best = project_essential(E0)
     status = "ok"
     if inl.sum() >= 8:
         # the least-squares 8-point on all inliers (Rousseeuw's reweighting step):
@@ -171,8 +199,12 @@ def lmeds_epipolar(u1, u2, K1, K2, subsets: int = 1000, seed: int = 0, name: str
             break
         E_best = E_ref
         d2, d1 = epipolar_distances(pixel_F(E_best, K1, K2), u1, u2)
-        sigma = 1.4826 * np.sqrt(np.median(d2**2 + d1**2))
-        new = _inliers(E_best, u1, u2, K1, K2, sigma)
+        if threshold is None:
+            sigma = 1.4826 * np.sqrt(np.median(d2**2 + d1**2))
+            new = _inliers(E_best, u1, u2, K1, K2, sigma)
+        else:
+            new = (d2**2 + d1**2) / 2 <= threshold**2
+            sigma = _inlier_sigma(d2, d1, new)
         if np.array_equal(new, inl):
             break
         inl = new
@@ -180,7 +212,68 @@ def lmeds_epipolar(u1, u2, K1, K2, subsets: int = 1000, seed: int = 0, name: str
     d2, d1 = epipolar_distances(Fp, u1, u2)
     if inl.sum() < MIN_MATCHES:
         status = "too_few_inliers"
-    return EpipolarFit(E_best, Fp, inl, np.sqrt((d2**2 + d1**2) / 2), med_best, float(sigma), status)
+    return EpipolarFit(E_best, Fp, inl, np.sqrt((d2**2 + d1**2) / 2), score, float(sigma), status)
+
+
+def _inlier_sigma(d2, d1, inl) -> float:
+    """The LMedS noise level measured on the inliers only (px), inf without inliers."""
+    return float(1.4826 * np.sqrt(np.median(d2[inl] ** 2 + d1[inl] ** 2))) if inl.any() else float("inf")
+
+
+def msac_epipolar(u1, u2, K1, K2, subsets: int = 1000, seed: int = 0, name: str = "images",
+                  refine: bool = True, threshold: float = MSAC_THRESHOLD_PX) -> EpipolarFit:
+    """MSAC fit of the epipolar geometry on 5-point hypotheses, for inlier fractions below 50%.
+
+    At least ``subsets`` subsets, more until the best inlier fraction w gives
+    1 - (1 - w^5)^S >= :data:`MSAC_CONFIDENCE` (at most :data:`MSAC_MAX_SUBSETS`).
+    ``median_sq`` of the result is the MSAC score per match (px^2), ``sigma`` the
+    noise level of the inliers.
+    """
+    n = len(u1)
+    if n < MIN_MATCHES:
+        raise InputError(f"too few matches for MSAC between {name}: {n} (need at least {MIN_MATCHES})")
+    x1 = np.c_[u1, np.ones(n)] @ np.linalg.inv(K1).T
+    x2 = np.c_[u2, np.ones(n)] @ np.linalg.inv(K2).T
+    rng = np.random.default_rng(seed)
+    best_cost, best_E, drawn, need = np.inf, None, 0, subsets
+    while drawn < min(need, MSAC_MAX_SUBSETS):
+        batch = min(subsets, MSAC_MAX_SUBSETS - drawn)
+        E = five_point_hypotheses(x1, x2, np.argsort(rng.random((batch, n)), axis=1)[:, :5])
+        drawn += batch
+        d2, d1 = epipolar_distances(np.linalg.inv(K2).T @ E @ np.linalg.inv(K1), u1, u2)
+        e = (d2**2 + d1**2) / 2
+        cost = np.minimum(e, threshold**2).sum(axis=1)
+        k = int(np.argmin(cost))
+        if cost[k] < best_cost:
+            best_cost, best_E = float(cost[k]), E[k]
+            w = float(np.mean(e[k] <= threshold**2))
+            need = required_subsets(w, 5, MSAC_CONFIDENCE)
+    d2, d1 = epipolar_distances(pixel_F(best_E, K1, K2), u1, u2)
+    inl = (d2**2 + d1**2) / 2 <= threshold**2
+    return _reweight(best_E, inl, x1, x2, u1, u2, K1, K2, best_cost / n, _inlier_sigma(d2, d1, inl),
+                     refine, threshold)
+
+
+def rotation_disagreement_deg(a: EpipolarFit, b: EpipolarFit, u1, u2, K1, K2) -> float:
+    """Angle (deg) between the rotations of two fits of the same matches (each on its inliers)."""
+    from nec_casadi.geometry import rotation_error_deg
+    from nec_casadi.solvers.initialization import decompose_essential
+
+    x1 = np.c_[u1, np.ones(len(u1))] @ np.linalg.inv(K1).T
+    x2 = np.c_[u2, np.ones(len(u2))] @ np.linalg.inv(K2).T
+    Ra, _ = decompose_essential(a.E, x1[a.inliers], x2[a.inliers])
+    Rb, _ = decompose_essential(b.E, x1[b.inliers], x2[b.inliers])
+    return float(rotation_error_deg(Ra, Rb))
+
+
+def required_subsets(w: float, size: int, confidence: float) -> float:
+    """Subsets of ``size`` needed to draw one all-inlier subset with ``confidence`` at inlier fraction w."""
+    p = w**size
+    if p <= 0:
+        return float("inf")
+    if p >= 1:
+        return 1.0
+    return float(np.log(1 - confidence) / np.log1p(-p))
 
 
 def refine_essential(x1, x2, E, K1, K2) -> np.ndarray | None:

@@ -39,10 +39,16 @@ from nec_casadi.images.features import HarrisOptions, read_gray
 from nec_casadi.images.matching import Matches, MatchOptions
 from nec_casadi.images.robust_epipolar import (
     MAX_SIGMA,
+    MSAC_AGREEMENT_DEG,
+    MSAC_THRESHOLD_PX,
     EpipolarFit,
     epipolar_distances,
     lmeds_epipolar,
+    msac_epipolar,
+    rotation_disagreement_deg,
 )
+
+ROBUST = ("auto", "lmeds", "msac")
 
 
 @dataclass(frozen=True)
@@ -57,6 +63,7 @@ class TrackOptions:
     max_sigma: float = MAX_SIGMA  # px: a pair whose LMedS fit is noisier is unreliable
     features: str = DEFAULT_FEATURES  # harris (the paper's correlation), sift or orb
     descriptor: DescriptorOptions = field(default_factory=DescriptorOptions)
+    robust: str = "auto"  # lmeds; msac; auto: lmeds, and msac for descriptors where lmeds is unreliable
 
     def matcher(self) -> Matcher:
         return make_matcher(self.features, self.harris, self.match, self.descriptor)
@@ -112,13 +119,41 @@ def _front_end(opt: TrackOptions) -> str:
     return f"{opt.features.upper()} matching"
 
 
+def _robust_fit(u1, u2, K1, K2, opt: TrackOptions, seed: int, pair: str) -> EpipolarFit:
+    """LMedS (7.2); MSAC on 5-point hypotheses with ``robust="msac"``, or with "auto" when a
+    descriptor front end's LMedS fit is above ``max_sigma`` (fewer than half the matches right)."""
+    if opt.robust not in ROBUST:
+        raise InputError(f"robust fit must be one of {', '.join(ROBUST)}, got {opt.robust!r}")
+    if opt.robust == "lmeds" or (opt.robust == "auto" and opt.features == "harris"):
+        return lmeds_epipolar(u1, u2, K1, K2, opt.subsets, seed, pair, hypotheses=opt.lmeds_hypotheses())
+    if opt.robust == "auto":
+        fit = lmeds_epipolar(u1, u2, K1, K2, opt.subsets, seed, pair, hypotheses=opt.lmeds_hypotheses())
+        if fit.sigma <= opt.max_sigma:
+            return fit
+    return _agreed_msac(u1, u2, K1, K2, opt, seed, pair)
+
+
+def _agreed_msac(u1, u2, K1, K2, opt: TrackOptions, seed: int, pair: str) -> EpipolarFit:
+    """MSAC from two seeds; InputError when their rotations differ (the matches do not fix the motion)."""
+    fit = msac_epipolar(u1, u2, K1, K2, opt.subsets, seed, pair)
+    other = msac_epipolar(u1, u2, K1, K2, opt.subsets, seed + 7919, pair)
+    gap = rotation_disagreement_deg(fit, other, u1, u2, K1, K2)
+    if not gap <= MSAC_AGREEMENT_DEG:
+        raise InputError(
+            f"ambiguous epipolar geometry between {pair}: two MSAC fits of the {len(u1)} matches "
+            f"({int(fit.inliers.sum())} and {int(other.inliers.sum())} inliers within "
+            f"{MSAC_THRESHOLD_PX:g} px) differ by {gap:.1f} deg in rotation (limit "
+            f"{MSAC_AGREEMENT_DEG:g}), so the right matches are too few to fix the motion; use views "
+            f"closer together")
+    return fit
+
+
 def _pair(j, feats: list[Features], und, K, opt: TrackOptions, matcher: Matcher, names):
     """Initial matches, LMedS, epipolar re-matching for images j, j+1."""
     k = j + 1
     pair = f"{names[j]} and {names[k]}"
     m0 = matcher.match(feats[j], feats[k])
-    fit = lmeds_epipolar(und[j][m0.i1], und[k][m0.i2], K[j], K[k], opt.subsets, opt.seed + j, pair,
-                         hypotheses=opt.lmeds_hypotheses())
+    fit = _robust_fit(und[j][m0.i1], und[k][m0.i2], K[j], K[k], opt, opt.seed + j, pair)
     if not fit.sigma <= opt.max_sigma:
         raise InputError(
             f"unreliable epipolar geometry between {pair}: the LMedS fit has a robust noise level of "
@@ -179,8 +214,7 @@ def track_images(paths, K, dist=None, opt: TrackOptions = TrackOptions(), keep_v
             if both.sum() < 12:
                 continue
             u1, u2 = und[j][chain[both, j]], und[j + 2][chain[both, j + 2]]
-            fit = lmeds_epipolar(u1, u2, K[j], K[j + 2], opt.subsets, opt.seed + 100 + j,
-                                 f"{names[j]} and {names[j + 2]}", hypotheses=opt.lmeds_hypotheses())
+            fit = _robust_fit(u1, u2, K[j], K[j + 2], opt, opt.seed + 100 + j, f"{names[j]} and {names[j + 2]}")
             rejected[np.nonzero(both)[0][~fit.inliers]] = True
     keep = chain[~rejected]
     pts = np.full((keep.shape[0], m, 2), np.nan)
@@ -196,6 +230,7 @@ def track_images(paths, K, dist=None, opt: TrackOptions = TrackOptions(), keep_v
         "image_size": [int(imgs[0].shape[1]), int(imgs[0].shape[0])],
         "features": opt.features,
         "lmeds_hypotheses": opt.lmeds_hypotheses(),
+        "robust": opt.robust,
         "corners": [int(len(c)) for c in raw],
         "initial_matches": [len(p[0]) for p in pairs],
         "lmeds_inliers": [int(p[1].inliers.sum()) for p in pairs],
