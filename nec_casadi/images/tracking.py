@@ -65,6 +65,10 @@ class TrackOptions:
     descriptor: DescriptorOptions = field(default_factory=DescriptorOptions)
     robust: str = "auto"  # lmeds; msac; auto: lmeds, and msac for descriptors where lmeds is unreliable
 
+    def __post_init__(self) -> None:
+        if self.robust not in ROBUST:
+            raise InputError(f"robust fit must be one of {', '.join(ROBUST)}, got {self.robust!r}")
+
     def matcher(self) -> Matcher:
         return make_matcher(self.features, self.harris, self.match, self.descriptor)
 
@@ -122,8 +126,6 @@ def _front_end(opt: TrackOptions) -> str:
 def _robust_fit(u1, u2, K1, K2, opt: TrackOptions, seed: int, pair: str) -> EpipolarFit:
     """LMedS (7.2); MSAC on 5-point hypotheses with ``robust="msac"``, or with "auto" when a
     descriptor front end's LMedS fit is above ``max_sigma`` (fewer than half the matches right)."""
-    if opt.robust not in ROBUST:
-        raise InputError(f"robust fit must be one of {', '.join(ROBUST)}, got {opt.robust!r}")
     if opt.robust == "lmeds" or (opt.robust == "auto" and opt.features == "harris"):
         return lmeds_epipolar(u1, u2, K1, K2, opt.subsets, seed, pair, hypotheses=opt.lmeds_hypotheses())
     if opt.robust == "auto":

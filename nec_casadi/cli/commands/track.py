@@ -1,7 +1,8 @@
 """``nec track IMAGES... (--calib FILE | --K fx,fy,cx,cy) --out tracks.json``: Section 7.1 tracking.
 
-``--features harris|sift|orb`` chooses the front end (the paper's Harris +
-correlation, or OpenCV descriptors with the ratio test and a mutual check);
+``--features harris|sift|orb|asift`` chooses the front end (the paper's Harris +
+correlation, or OpenCV descriptors with the ratio test and a mutual check;
+asift is affine-simulated SIFT for large viewpoint changes);
 ``--calib`` reads the JSON of ``nec calibrate`` or OpenCV's YAML / XML.
 
 References: paper Section 7.1.1-7.1.5.
@@ -21,7 +22,7 @@ from nec_casadi.images.descriptors import DEFAULT_FEATURES, FEATURES, Descriptor
 from nec_casadi.images.features import HarrisOptions
 from nec_casadi.images.matching import MatchOptions
 from nec_casadi.images.robust_epipolar import HYPOTHESES, MAX_SIGMA
-from nec_casadi.images.tracking import TrackOptions, track_images
+from nec_casadi.images.tracking import ROBUST, TrackOptions, track_images
 
 
 def add_tracking_arguments(p: argparse.ArgumentParser) -> None:
@@ -40,13 +41,14 @@ def add_tracking_arguments(p: argparse.ArgumentParser) -> None:
                    help="keep tracks seen in at least this many consecutive images (null elsewhere; "
                    "default: only tracks through all images)")
     p.add_argument("--features", choices=FEATURES, default=DEFAULT_FEATURES,
-                   help=f"feature front end: harris (the paper's Harris corners + 15x15 correlation), sift or "
-                   f"orb (OpenCV descriptors, ratio test, mutual check) (default {DEFAULT_FEATURES})")
+                   help=f"feature front end: harris (the paper's Harris corners + 15x15 correlation), sift, "
+                   f"orb or asift (OpenCV descriptors, ratio test, mutual check; asift: affine-simulated "
+                   f"SIFT, slower, for wide baselines) (default {DEFAULT_FEATURES})")
     p.add_argument("--ratio", type=float, default=DescriptorOptions.ratio,
-                   help=f"sift/orb: Lowe's ratio test, best distance below this times the second best "
+                   help=f"sift/orb/asift: Lowe's ratio test, best distance below this times the second best "
                    f"(default {DescriptorOptions.ratio:g})")
     p.add_argument("--max-features", type=int, default=DescriptorOptions.max_features,
-                   help=f"sift/orb: keypoints per image (default {DescriptorOptions.max_features})")
+                   help=f"sift/orb: keypoints per image (asift: per simulated view) (default {DescriptorOptions.max_features})")
     p.add_argument("--harris-k", type=float, default=0.04, help="Harris k of (7.1) (default 0.04)")
     p.add_argument("--window", type=int, default=7, help="correlation half-window w (default 7: 15x15)")
     p.add_argument("--search", type=int, default=100, help="search half-size s (default 100: 201x201)")
@@ -61,6 +63,10 @@ def add_tracking_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-sigma", type=float, default=MAX_SIGMA,
                    help=f"reject a pair whose LMedS fit has a robust noise level above this (px, default "
                    f"{MAX_SIGMA:g}; 'inf' disables the check)")
+    p.add_argument("--epipolar-fit", choices=ROBUST, default="auto",
+                   help="robust two-view fit: lmeds (7.2), msac (5-point hypotheses, 2 px threshold, for "
+                   "fewer than half right matches; two seeds must agree), auto (lmeds; msac for sift/orb/"
+                   "asift pairs above --max-sigma) (default auto)")
     p.add_argument("--no-skip-check", action="store_true",
                    help="do not reject tracks by the (j, j+2) epipolar fit")
     p.add_argument("--seed", type=int, default=0, help="random seed of the robust fit")
@@ -120,7 +126,7 @@ def options(args) -> TrackOptions:
                         MatchOptions(args.window, args.search, args.threshold),
                         args.subsets, args.rho, not args.no_skip_check, args.seed,
                         args.lmeds_hypotheses, args.max_sigma, args.features,
-                        DescriptorOptions(args.ratio, args.max_features))
+                        DescriptorOptions(args.ratio, args.max_features), args.epipolar_fit)
 
 
 def run(args: argparse.Namespace) -> int:
