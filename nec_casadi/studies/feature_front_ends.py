@@ -1,6 +1,6 @@
-"""Harris + correlation, SIFT and ORB front ends on the shared real data (docs/real_images.md).
+"""Harris + correlation, SIFT, ORB and ASIFT front ends on the shared real data (docs/real_images.md).
 
-    python -m nec_casadi.studies.feature_front_ends               # both tables (a few minutes)
+    python -m nec_casadi.studies.feature_front_ends               # both tables (asift: 1-4 min a row)
     python -m nec_casadi.studies.feature_front_ends --only pairs  # or: --only sequences
 
 Per image pair matched directly: the initial matches and the final matches
