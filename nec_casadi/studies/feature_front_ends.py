@@ -14,7 +14,6 @@ References: paper Section 6.1 (error measures), Section 7.1 (tracking), Tables 7
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 import numpy as np
@@ -28,6 +27,7 @@ from nec_casadi.images.features import read_gray
 from nec_casadi.images.robust_epipolar import epipolar_distances, pixel_F
 from nec_casadi.images.tracking import TrackOptions, track_images
 from nec_casadi.pipeline import solve
+from nec_casadi.studies.real_images import run_parts
 
 TOL_PX = 2.0  # a match is correct within this distance (rms of the two (7.3)) of the GT epipolar lines
 
@@ -127,17 +127,7 @@ PARTS = {"pairs": pairs_table, "sequences": sequences_table}
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--only", choices=sorted(PARTS), action="append")
-    args = p.parse_args(argv)
-    if not data_dir().is_dir():
-        print(f"shared data not found at {data_dir()} (set NEC_DATA_DIR)", file=sys.stderr)
-        return 2
-    for name in args.only or list(PARTS):
-        for line in PARTS[name]():
-            print(line, flush=True)
-        print()
-    return 0
+    return run_parts(PARTS, __doc__.splitlines()[0], argv)
 
 
 if __name__ == "__main__":

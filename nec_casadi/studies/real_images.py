@@ -211,16 +211,23 @@ PARTS = {"calib": calib_table, "gt": gt_tables, "matching": matching_table, "ima
          "temple": temple_tables, "time": time_table}
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--only", choices=sorted(PARTS), action="append")
+def run_parts(parts: dict, description: str, argv=None) -> int:
+    """The command line of a study: ``--only PART`` (repeatable) prints those tables, else all."""
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--only", choices=sorted(parts), action="append")
     args = p.parse_args(argv)
     if not data_dir().is_dir():
         print(f"shared data not found at {data_dir()} (set NEC_DATA_DIR)", file=sys.stderr)
         return 2
-    for name in args.only or list(PARTS):
-        print("\n".join(PARTS[name]()) + "\n", flush=True)
+    for name in args.only or list(parts):
+        for line in parts[name]():  # lists, or generators that yield rows as they are measured
+            print(line, flush=True)
+        print()
     return 0
+
+
+def main(argv=None) -> int:
+    return run_parts(PARTS, __doc__.splitlines()[0], argv)
 
 
 if __name__ == "__main__":
