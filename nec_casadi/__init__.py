@@ -26,7 +26,7 @@ _API = {
     "Tracks": "nec_casadi.data.tracks",
     "load_tracks": "nec_casadi.data.tracks",
     "tracks_from_json": "nec_casadi.data.tracks",
-    "write_json_atomic": "nec_casadi.data.tracks",
+    "write_json_atomic": "nec_casadi.report.output",
     "noise_metric": "nec_casadi.data.tracks",
     "Motion": "nec_casadi.data.motion",
     "SceneSpec": "nec_casadi.data.scenes",

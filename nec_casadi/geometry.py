@@ -110,6 +110,16 @@ def triangulate_homogeneous(x: np.ndarray, Rs: np.ndarray, ps: np.ndarray) -> np
     return np.linalg.svd(A)[2][:, -1]
 
 
+def triangulate_euclidean(x: np.ndarray, Rs: np.ndarray, ps: np.ndarray) -> np.ndarray:
+    """:func:`triangulate_homogeneous` as points (n, 3) in frame 1, NaN where the DLT point is at infinity.
+
+    References: paper Section 7.2 (linear least squares).
+    """
+    X = triangulate_homogeneous(x, Rs, ps)
+    w = np.where(np.abs(X[:, 3]) > 1e-12, X[:, 3], np.nan)
+    return X[:, :3] / w[:, None]
+
+
 def rotation_error_deg(R_est: np.ndarray, R_true: np.ndarray) -> float:
     """arccos((tr(R R~^T) - 1)/2) in degrees, evaluated stably by atan2.  References: Section 6.1."""
     M = R_true @ R_est.T

@@ -17,7 +17,7 @@ import numpy as np
 from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import Tracks
 from nec_casadi.errors import InputError
-from nec_casadi.geometry import triangulate_homogeneous
+from nec_casadi.geometry import triangulate_euclidean
 from nec_casadi.objective.losses import chi2_quantile, term_outliers  # noqa: F401 (re-exported)
 from nec_casadi.solvers.estimate import estimate_motion
 from nec_casadi.solvers.robust import NEAR_SINGULAR_RCOND
@@ -48,9 +48,7 @@ def triangulate(x: np.ndarray, motion: Motion) -> np.ndarray:
     homogeneous solution is the smallest right singular vector.  References:
     paper Section 7.2 (linear least squares, its reference [22]).
     """
-    X = triangulate_homogeneous(x, *motion.camera_poses())
-    w = np.where(np.abs(X[:, 3]) > 1e-12, X[:, 3], np.nan)
-    return X[:, :3] / w[:, None]
+    return triangulate_euclidean(x, *motion.camera_poses())
 
 
 def error_tables(errors: dict) -> str:

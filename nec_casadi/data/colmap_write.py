@@ -21,7 +21,7 @@ from nec_casadi.data.colmap import BINARY_FILES, rotation_to_quaternion
 from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import Tracks
 from nec_casadi.errors import InputError
-from nec_casadi.geometry import triangulate_homogeneous
+from nec_casadi.geometry import triangulate_euclidean
 
 
 def default_names(m: int) -> list[str]:
@@ -31,9 +31,7 @@ def default_names(m: int) -> list[str]:
 
 def triangulated_points(tracks: Tracks, motion: Motion) -> np.ndarray:
     """Linear least-squares points (n, 3) in frame 1 (NaN where the DLT fails).  References: Section 7.2."""
-    X = triangulate_homogeneous(tracks.calibrated(), *motion.camera_poses())
-    w = np.where(np.abs(X[:, 3]) > 1e-12, X[:, 3], np.nan)
-    return X[:, :3] / w[:, None]
+    return triangulate_euclidean(tracks.calibrated(), *motion.camera_poses())
 
 
 def _fmt(v: float) -> str:

@@ -19,6 +19,7 @@ import numpy as np
 
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import CalibrationError, InputError
+from nec_casadi.report.output import write_json_atomic
 
 MAX_ABS = 1e8  # |coordinate|, |K entry|, |calibrated coordinate|: products of three stay far from overflow
 K_TOL = 1e-9
@@ -136,13 +137,6 @@ def check_K_views(K, m: int) -> np.ndarray:
     if Kf.shape != (m, 3, 3):
         raise CalibrationError(f"K must be 3x3 or {m} matrices of 3x3 (got shape {Kf.shape})")
     return np.array([check_K(Kf[j], f"K of view {j}" if m > 1 else "K") for j in range(m)])
-
-
-def write_json_atomic(path: str | Path, obj) -> None:
-    """Write standard JSON so that a failure never leaves a truncated file behind."""
-    from nec_casadi.report.output import write_json_atomic as write
-
-    write(path, obj)
 
 
 def check_K(K: np.ndarray, what: str = "K") -> np.ndarray:

@@ -13,9 +13,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from nec_casadi.data.tracks import write_json_atomic
 from nec_casadi.errors import InputError
 from nec_casadi.optional import MissingDependencyError, require
+from nec_casadi.report.output import write_json_atomic
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -10,8 +10,8 @@ import json
 from pathlib import Path
 
 from nec_casadi.data.colmap import import_colmap
-from nec_casadi.data.tracks import write_json_atomic
 from nec_casadi.errors import InputError
+from nec_casadi.report.output import write_json_atomic
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from nec_casadi.cli.commands.track import add_tracking_arguments, options, tracking_inputs
-from nec_casadi.data.tracks import Tracks, write_json_atomic
+from nec_casadi.data.tracks import Tracks
 from nec_casadi.errors import InputError
 from nec_casadi.images.tracking import track_images
 from nec_casadi.pipeline import (
@@ -24,7 +24,12 @@ from nec_casadi.pipeline import (
     solve,
     write_ply,
 )
-from nec_casadi.report.output import check_output_dir, json_text, write_text_atomic
+from nec_casadi.report.output import (
+    check_output_dir,
+    json_text,
+    write_json_atomic,
+    write_text_atomic,
+)
 from nec_casadi.status import Status
 
 

@@ -14,7 +14,7 @@ import argparse
 
 import numpy as np
 
-from nec_casadi.data.tracks import Tracks, write_json_atomic
+from nec_casadi.data.tracks import Tracks
 from nec_casadi.errors import InputError
 from nec_casadi.images.calibration import parse_K
 from nec_casadi.images.calibration_files import load_camera
@@ -23,6 +23,7 @@ from nec_casadi.images.features import HarrisOptions
 from nec_casadi.images.matching import MatchOptions
 from nec_casadi.images.robust_epipolar import HYPOTHESES, MAX_SIGMA
 from nec_casadi.images.tracking import ROBUST, TrackOptions, track_images
+from nec_casadi.report.output import write_json_atomic
 
 
 def add_tracking_arguments(p: argparse.ArgumentParser) -> None:
