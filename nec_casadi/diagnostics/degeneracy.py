@@ -331,20 +331,15 @@ def wrong_minimum_evidence(res, x: np.ndarray, visible: np.ndarray, motion) -> b
     of 8-12 elsewhere) or a pair with fewer than FRONT_FRACTION_MIN of its points in
     front of both cameras.  References: paper Section 6.1 (cheirality of the 8-point start).
     """
-    from nec_casadi.solvers.initialization import triangulate_depths
+    from nec_casadi.solvers.initialization import front_counts
 
     n, m, _ = x.shape
     if m < 3 or n > SECOND_START_MAX_POINTS or not res.converged or not np.all(visible):
         return False  # second_start_notes would not run anyway
     if res.iterations > SLOW_SOLVE_ITERATIONS:
         return True
-    for j in range(motion.views - 1):
-        ok = visible[:, j] & visible[:, j + 1]
-        if np.any(ok):
-            l1, l2 = triangulate_depths(x[ok, j], x[ok, j + 1], motion.rotations[j], motion.translations[j])
-            if np.mean((l1 > 0) & (l2 > 0)) < FRONT_FRACTION_MIN:
-                return True
-    return False
+    front, seen = front_counts(motion, x, visible)
+    return bool(np.any(front[seen > 0] / seen[seen > 0] < FRONT_FRACTION_MIN))
 
 
 def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: str, motion,

@@ -29,9 +29,9 @@ from nec_casadi.solvers.initialization import (
     check_baseline,
     decompose_essential,
     eight_point_essential,
+    front_counts,
     linear_initialization,
     relative_scale,
-    triangulate_depths,
 )
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult, riemannian_newton
 from nec_casadi.solvers.robust import MIN_GRAMMIAN_THRESHOLD, NEAR_SINGULAR_RCOND, robust_estimate
@@ -382,17 +382,7 @@ def orient_by_cheirality(motion: Motion, x: np.ndarray, visible: np.ndarray) -> 
     spurious minimum both signs put about half the points in front, and flipping there
     is arbitrary (cheirality_notes reports such minima).
     """
-    def positive(sign: float) -> int:
-        count = 0
-        for j in range(motion.views - 1):
-            ok = visible[:, j] & visible[:, j + 1]
-            if not np.any(ok):
-                continue
-            l1, l2 = triangulate_depths(x[ok, j], x[ok, j + 1], motion.rotations[j], sign * motion.translations[j])
-            count += int(np.sum((l1 > 0) & (l2 > 0)))
-        return count
-
-    pos, neg = positive(1.0), positive(-1.0)
+    pos, neg = (int(front_counts(motion, x, visible, sign)[0].sum()) for sign in (1.0, -1.0))
     if neg > 2 * pos:  # decisively behind the cameras: the other sign of P
         return Motion(motion.rotations, -motion.translations), True
     return motion, False
@@ -401,12 +391,9 @@ def orient_by_cheirality(motion: Motion, x: np.ndarray, visible: np.ndarray) -> 
 def cheirality_notes(motion: Motion, x: np.ndarray, visible: np.ndarray) -> list[str]:
     """A note for each pair where most triangulated points lie behind a camera (a spurious minimum)."""
     out = []
-    for j in range(motion.views - 1):
-        ok = visible[:, j] & visible[:, j + 1]
-        if np.sum(ok) == 0:
-            continue
-        l1, l2 = triangulate_depths(x[ok, j], x[ok, j + 1], motion.rotations[j], motion.translations[j])
-        frac = float(np.mean((l1 > 0) & (l2 > 0)))
+    front, seen = front_counts(motion, x, visible)
+    for j in np.nonzero(seen)[0]:
+        frac = float(front[j] / seen[j])
         if frac < 0.8:
             out.append(f"pair {j + 1}-{j + 2}: only {100 * frac:.0f}% of the points are in front of both "
                        "cameras: a spurious minimum (try another initialization)")

@@ -95,6 +95,23 @@ def triangulate_depths(x1, x2, R, p):
     return l1, l2
 
 
+def front_counts(motion, x: np.ndarray, visible: np.ndarray, sign: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Per consecutive pair: the points in front of both cameras, and the points both views see.
+
+    ``motion``: a Motion (its translations taken times ``sign``); x (n, m, 3) calibrated points.
+    Cheirality of the triangulated depths (:func:`triangulate_depths`).  References: paper Section 6.1.
+    """
+    front = np.zeros(motion.views - 1, int)
+    seen = np.zeros(motion.views - 1, int)
+    for j in range(motion.views - 1):
+        ok = visible[:, j] & visible[:, j + 1]
+        seen[j] = int(np.sum(ok))
+        if seen[j]:
+            l1, l2 = triangulate_depths(x[ok, j], x[ok, j + 1], motion.rotations[j], sign * motion.translations[j])
+            front[j] = int(np.sum((l1 > 0) & (l2 > 0)))
+    return front, seen
+
+
 def decompose_essential(Ehat: np.ndarray, x1: np.ndarray, x2: np.ndarray):
     """(R, p) with q2 = R q1 + p, |p| = 1, of the four choices the one with most positive depths."""
     U, _, Vt = np.linalg.svd(Ehat)
