@@ -9,7 +9,8 @@ mean of the observed squared errors against the truth, per rotation and translat
 direction, and the mean estimated sigma^2 with the true noise variance.  The pass rule
 is the Monte Carlo's own spread: |ratio - 1| within three standard errors of the
 observed mean square plus 10% (the first-order approximation).  Exit status 1 if not.
-The fast version (200 trials, one m = 3 scene) is tests/diagnostics/test_uncertainty.py.
+The fast version (200 trials, one m = 3 scene) is tests/diagnostics/test_uncertainty.py;
+both use nec_casadi.studies.uncertainty_trials.
 """
 
 from __future__ import annotations
@@ -20,28 +21,7 @@ import sys
 
 import numpy as np
 
-from nec_casadi.data.scenes import SceneSpec, simulate
-from nec_casadi.data.tracks import Tracks
-from nec_casadi.geometry import motion_errors
-from nec_casadi.solvers.estimate import estimate_motion
-
-
-def scene_trials(motions: str, points: int, noise: float, trials: int):
-    clean = simulate(SceneSpec(motions=motions, points=points, noise_px=0.0, seed=7))
-    rng = np.random.default_rng(2024)
-    pred, obs, sig = [], [], []
-    for _ in range(trials):
-        tr = Tracks(clean.points + rng.normal(scale=noise, size=clean.points.shape), clean.K, clean.truth)
-        est = estimate_motion(tr)
-        u = est.uncertainty
-        if not u.meaningful:
-            continue
-        e = motion_errors(est.motion.rotations, est.motion.translations, tr.truth.rotations,
-                          tr.truth.translations)
-        pred.append(np.concatenate([u.rotation_deg, u.translation_deg]))
-        obs.append(np.concatenate([e["rotation_deg"], e["translation_deg"]]))
-        sig.append(u.sigma_px)
-    return np.array(pred), np.array(obs), np.array(sig), clean.m
+from nec_casadi.studies.uncertainty_trials import monte_carlo, spread_ratios
 
 
 def main() -> int:
@@ -54,21 +34,21 @@ def main() -> int:
     args = ap.parse_args()
     report, passed = [], True
     for motions in args.scenes.split(","):
-        pred, obs, sig, m = scene_trials(motions, args.points, args.noise_px, args.trials)
-        ms_p, ms_o = np.mean(pred**2, axis=0), np.mean(obs**2, axis=0)
-        se = np.std(obs**2, axis=0) / np.sqrt(len(obs)) / ms_o
-        ratio = ms_p / ms_o
-        ok = np.abs(ratio - 1) <= 3 * se + 0.10
+        mc = monte_carlo(motions, args.points, args.noise_px, args.trials)
+        obs, sig, m = mc.observed, mc.sigma, mc.m
+        ms_p, ms_o = np.mean(mc.predicted**2, axis=0), np.mean(obs**2, axis=0)
+        ratio, tol = spread_ratios(mc)
+        ok = np.abs(ratio - 1) <= tol
         passed &= bool(np.all(ok))
         labels = [f"rotation {i + 1}" for i in range(m - 1)] + [f"translation {i + 1}" for i in range(m - 1)]
         print(f"{motions} (m = {m}), {len(obs)} of {args.trials} trials meaningful, {args.noise_px} px: "
               f"mean estimated sigma^2 {np.mean(sig**2):.4f} px^2 (true {args.noise_px**2:.4f})")
         print(f"  {'quantity':14} {'pred RMS':>9} {'obs RMS':>9} {'MS ratio':>9} {'tol':>6}")
-        for lab, a, b, r, s, k in zip(labels, np.sqrt(ms_p), np.sqrt(ms_o), ratio, se, ok):
-            print(f"  {lab:14} {a:9.4f} {b:9.4f} {r:9.3f} {3 * s + 0.1:6.3f}{'' if k else '  FAIL'}")
+        for lab, a, b, r, s, k in zip(labels, np.sqrt(ms_p), np.sqrt(ms_o), ratio, tol, ok):
+            print(f"  {lab:14} {a:9.4f} {b:9.4f} {r:9.3f} {s:6.3f}{'' if k else '  FAIL'}")
         report.append({"motions": motions, "m": m, "trials": len(obs), "labels": labels,
                        "predicted_rms_deg": np.sqrt(ms_p).tolist(), "observed_rms_deg": np.sqrt(ms_o).tolist(),
-                       "ms_ratio": ratio.tolist(), "tolerance": (3 * se + 0.1).tolist(),
+                       "ms_ratio": ratio.tolist(), "tolerance": tol.tolist(),
                        "mean_sigma2": float(np.mean(sig**2))})
     print("all within tolerance:", "yes" if passed else "NO")
     if args.json:

@@ -12,30 +12,12 @@ from nec_casadi.data.motion import Motion
 from nec_casadi.data.scenes import SceneSpec, simulate
 from nec_casadi.data.tracks import Tracks, noise_metric
 from nec_casadi.diagnostics.uncertainty import basis_name, reverse_translation
-from nec_casadi.geometry import motion_errors
 from nec_casadi.objective.constraints import constraint_pairs
 from nec_casadi.solvers.estimate import estimate_motion
 from nec_casadi.solvers.newton import NewtonOptions
+from nec_casadi.studies.uncertainty_trials import monte_carlo, spread_ratios
 
 TRIALS = 200
-
-
-def one_scene_trials(trials: int = TRIALS, noise: float = 1.0):
-    """One fixed scene (XX-YY, 20 points, T/R 1), fresh 1 px noise per trial: (predicted, observed, sigma)."""
-    clean = simulate(SceneSpec(motions="XX-YY", points=20, noise_px=0.0, seed=7))
-    rng = np.random.default_rng(2024)
-    pred, obs, sig = [], [], []
-    for _ in range(trials):
-        tr = Tracks(clean.points + rng.normal(scale=noise, size=clean.points.shape), clean.K, clean.truth)
-        est = estimate_motion(tr)
-        u = est.uncertainty
-        assert u.meaningful, u.reason
-        e = motion_errors(est.motion.rotations, est.motion.translations, tr.truth.rotations,
-                          tr.truth.translations)
-        pred.append(np.concatenate([u.rotation_deg, u.translation_deg]))
-        obs.append(np.concatenate([e["rotation_deg"], e["translation_deg"]]))
-        sig.append(u.sigma_px)
-    return np.array(pred), np.array(obs), np.array(sig), u.dof
 
 
 def test_predicted_spread_matches_monte_carlo_of_one_scene():
@@ -46,15 +28,13 @@ def test_predicted_spread_matches_monte_carlo_of_one_scene():
     the first-order approximation.  The predicted numbers are each trial's own (sigma
     estimated from its F_n), as a user gets them.
     """
-    pred, obs, sig, dof = one_scene_trials()
-    ms_pred = np.mean(pred**2, axis=0)
-    ms_obs = np.mean(obs**2, axis=0)
-    se = np.std(obs**2, axis=0) / np.sqrt(len(obs)) / ms_obs
-    ratio = ms_pred / ms_obs
-    assert np.all(np.abs(ratio - 1) <= 3 * se + 0.10), (ratio, se)
+    mc = monte_carlo("XX-YY", 20, 1.0, TRIALS)
+    assert not mc.not_meaningful, mc.not_meaningful[:3]
+    ratio, tol = spread_ratios(mc)
+    assert np.all(np.abs(ratio - 1) <= tol), (ratio, tol)
     # sigma^2 = F_n / 4 / dof is unbiased to first order; its relative std per trial is sqrt(2 / dof)
-    rel = np.sqrt(2.0 / dof) / np.sqrt(len(sig))
-    assert np.mean(sig**2) == pytest.approx(1.0, abs=4 * rel + 0.02)
+    rel = np.sqrt(2.0 / mc.dof) / np.sqrt(len(mc.sigma))
+    assert np.mean(mc.sigma**2) == pytest.approx(1.0, abs=4 * rel + 0.02)
 
 
 def test_uncertainty_fields_in_the_estimate_json():
