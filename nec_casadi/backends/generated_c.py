@@ -40,13 +40,13 @@ from nec_casadi.backends.casadi_vm import Evaluation
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError, SolverError
 from nec_casadi.objective.constraints import constraint_pairs
+from nec_casadi.objective.losses import LOSS_CODES
 from nec_casadi.objective.visibility import visible_pairs
 from nec_casadi.solvers.manifold import MotionManifold
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult
 from nec_casadi.status import from_code
 
 # NEC_LOSS_* of nec_solver.h
-LOSSES = {"trivial": 0, "huber": 1, "cauchy": 2}
 # C error codes (NEC_ERR_*, negative)
 ERRORS = {-1: "input_error", -2: "calibration_error", -3: "memory_error"}
 # The cached library is built on the machine that runs it, so it targets that CPU
@@ -203,20 +203,9 @@ def visibility_array(visible, n: int, m: int) -> np.ndarray | None:
     return None if vis.all() else np.ascontiguousarray(vis, dtype=np.int32)
 
 
-def mask_of_groups(groups, n: int, m: int) -> np.ndarray:
-    """The (n, 2m-3) mask of the cost contract from visibility groups (PatternGroup rows).
-
-    Points in no group (seen fewer than twice) get a zero row.
-    """
-    mask = np.zeros((n, 2 * m - 3))
-    for g in groups:
-        mask[g.index, : g.mask.shape[1]] = g.mask
-    return mask
-
-
 def _check_loss(loss: str, loss_scale: float) -> None:
-    if loss not in LOSSES:
-        raise InputError(f"unknown loss {loss!r} (use {', '.join(LOSSES)})")
+    if loss not in LOSS_CODES:
+        raise InputError(f"unknown loss {loss!r} (use {', '.join(LOSS_CODES)})")
     if not (isinstance(loss_scale, (int, float)) and math.isfinite(loss_scale) and loss_scale > 0):
         raise InputError(f"the loss scale must be a finite number > 0 (got {loss_scale!r})")
 
@@ -235,7 +224,7 @@ def c_options(options: NewtonOptions | None, loss: str, loss_scale: float, thres
     o = options or NewtonOptions()
     _check_loss(loss, loss_scale)
     return _Options(o.max_iterations, o.decrement_rtol, o.decrement_atol, o.step_tol, o.initial_radius,
-                    o.max_radius, o.eta, o.degenerate_rtol, threshold, LOSSES[loss], float(loss_scale),
+                    o.max_radius, o.eta, o.degenerate_rtol, threshold, LOSS_CODES[loss], float(loss_scale),
                     o.stall_window, o.stall_rtol, o.stall_radius, _reduce_code(reduce))
 
 
@@ -284,7 +273,7 @@ class CNormalizedEpipolarCost:
         H = np.zeros((d, d)) if derivs else None
         t = np.zeros(self.n)
         rc = self.lib.nec_evaluate(self.n, _ptr(self.X), _ptr(self.D), _ptr(self.visible), _ptr(self.mask),
-                                   LOSSES[self.loss], self.loss_scale, _ptr(R), _ptr(P), _ptr(val), _ptr(g),
+                                   LOSS_CODES[self.loss], self.loss_scale, _ptr(R), _ptr(P), _ptr(val), _ptr(g),
                                    _ptr(H), _ptr(t))
         if rc != 0:
             raise SolverError(f"C evaluation failed ({_error_name(rc)})")
