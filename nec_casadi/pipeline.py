@@ -26,16 +26,17 @@ GRAMMIAN_THRESHOLD = NEAR_SINGULAR_RCOND  # real data: reduce the constraint set
 
 
 def solve(tracks: Tracks, loss: str = "trivial", reject: bool = True, initial: Motion | None = None,
-          grammian_threshold: float = GRAMMIAN_THRESHOLD):
+          grammian_threshold: float = GRAMMIAN_THRESHOLD, estimator: str = "corrected"):
     """Robust two-stage estimate; returns (estimate, kept track mask).
 
     ``reject``: ``estimate_motion(..., robust=True)`` (:mod:`nec_casadi.solvers.robust`:
     Cauchy start, chi-square rejection of tracks by their F_n terms, final estimate
     with ``loss`` on the kept tracks, the tenfold Grammian retry); else one estimate
     with ``loss`` on every track.  Both at the real-data Grammian rule
-    ``grammian_threshold`` (1e-4).  References: paper eq. 4.18, Comment 1.
+    ``grammian_threshold`` (1e-4).  ``estimator``: as estimate_motion's.  References: paper eq. 4.18, Comment 1.
     """
-    est = estimate_motion(tracks, initial, loss=loss, grammian_threshold=grammian_threshold, robust=reject)
+    est = estimate_motion(tracks, initial, loss=loss, grammian_threshold=grammian_threshold, robust=reject,
+                          estimator=estimator)
     keep = np.ones(tracks.n, bool)
     keep[list(est.rejected_tracks)] = False
     return est, keep

@@ -180,7 +180,7 @@ def compare_methods(
         initial = linear_initialization(tracks.complete().calibrated())
     initial = initial.normalized()
     t0 = time.perf_counter()
-    est = estimate_motion(tracks, initial=initial, metric=metric)
+    est = estimate_motion(tracks, initial=initial, metric=metric, estimator="fn")  # "normalized": F_n (4.18)
     t_newton = time.perf_counter() - t0
     mask = est.selection.mask  # the contract layout; the Ipopt problems take one column per view pair
     if not np.all(tracks.visible):

@@ -294,7 +294,8 @@ def refine_essential(x1, x2, E, K1, K2) -> np.ndarray | None:
     R, p = decompose_essential(E, x1, x2)
     u = np.stack([x1 @ K1.T, x2 @ K2.T], axis=1)[:, :, :2]
     try:
-        est = estimate_motion(Tracks(u, np.array([K1, K2])), initial=Motion(R[None], p[None]), loss="cauchy")
+        est = estimate_motion(Tracks(u, np.array([K1, K2])), initial=Motion(R[None], p[None]), loss="cauchy",
+                              estimator="fn")
     except NecError:
         return None
     if not est.converged:

@@ -139,7 +139,7 @@ def normalized_epipolar_corrected_4_18_pieces(m: int) -> ca.Function:
 
 
 @cache
-def constrained_kkt_4_5(m: int) -> ca.Function:
+def constrained_kkt_4_5(m: int, d: int | None = None) -> ca.Function:
     """The KKT blocks of one point's constrained problem (4.3)-(4.5) at its optimum x~.
 
     Lagrangian l(u, lambda; e) = |x~ - x|^2_D + sum_l w_l lambda_l x~_j^T E_l x~_k with
@@ -148,10 +148,11 @@ def constrained_kkt_4_5(m: int) -> ca.Function:
     Outputs K = d2l/dy2 + diag(0, 1 - w) (y = (u, lambda)), B = d2l/dy de Je, and
     l_e = dl/de.  The reduced objective min_x~ |x~ - x|^2 has Riemannian Hessian
     sum_i (-B_i^T K_i^-1 B_i) + curvature_5_15(sum_i l_e,i) (sensitivity of the KKT point).
+    ``d``: the columns of Je (default 6m-7; a point seen in m of M views uses 6M-7).
     References: paper eq. 4.3-4.7.
     """
     x, xt, D, e, w = _symbols(m)
-    L, d = 2 * m - 3, 6 * m - 7
+    L, d = 2 * m - 3, 6 * m - 7 if d is None else d
     Je = ca.SX.sym("Je", 9 * L, d)
     A, _, _, bt, G = _linearization(x, xt, D, e, w, m)
     lam_value = chol_solve(G, bt)
@@ -176,5 +177,6 @@ def constrained_kkt_4_5(m: int) -> ca.Function:
     le = ca.gradient(ell, e)
     u_value = ca.vertcat(*[xt[3 * j: 3 * j + 2] for j in range(m)])
     K, B, le = ca.substitute([K, B, le], [u, lam], [u_value, lam_value])
-    return ca.Function(f"constrained_kkt_4_5_m{m}", [x, xt, D, e, Je, w], [K, B, le],
+    name = f"constrained_kkt_4_5_m{m}" + ("" if d == 6 * m - 7 else f"_d{d}")
+    return ca.Function(name, [x, xt, D, e, Je, w], [K, B, le],
                        ["x", "xt", "D", "e", "Je", "w"], ["K", "B", "l_e"])

@@ -25,35 +25,34 @@ import numpy as np
 
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError
+from nec_casadi.objective.losses import Loss
 from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult, riemannian_newton
 
-ESTIMATORS = ("fn", "corrected")
+ESTIMATORS = ("corrected", "fn")  # the first is the default
 
 
-def check_estimator(estimator: str, loss: str, complete: bool) -> None:
-    """One-line InputError for an unknown estimator or an unsupported combination."""
+def check_estimator(estimator: str) -> None:
+    """One-line InputError for an unknown estimator."""
     if estimator not in ESTIMATORS:
-        raise InputError(f"unknown estimator {estimator!r} (use {' or '.join(ESTIMATORS)})")
-    if estimator == "corrected" and loss != "trivial":
-        raise InputError(f"estimator 'corrected' supports loss 'trivial' only, got {loss!r}")
-    if estimator == "corrected" and not complete:
-        raise InputError("estimator 'corrected' needs complete tracks (every point in every view); "
-                         "use --estimator fn")
+        raise InputError(f"unknown estimator {estimator!r} (use {', '.join(ESTIMATORS)})")
 
 
 def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Motion | NewtonResult,
-                     options: NewtonOptions | None = None) -> tuple[NewtonResult, ConstrainedReducedCost]:
-    """Minimize the reduced constrained objective f from ``start``.
+                     options: NewtonOptions | None = None, visible: np.ndarray | None = None,
+                     loss: Loss | str = "trivial", loss_scale: float | None = None,
+                     ) -> tuple[NewtonResult, ConstrainedReducedCost]:
+    """Minimize the reduced constrained objective f = sum_i rho(t_i) from ``start``.
 
     x: (n, m, 3) calibrated points, D: (m, 3, 3) metric blocks, mask: (n, 2m-3) the F_n
-    constraint selection.  ``start``: a motion (estimate_motion passes the 8-point
+    constraint selection, visible: (n, m) or None (complete tracks), loss: as the F_n
+    cost's.  ``start``: a motion (estimate_motion passes the 8-point
     initialization: with the exact Hessian, 3-7 iterations at m = 6-8) or an F_n result
     (its minimum is the start; iterations and history then count both stages).
     Returns the Newton result on f and the cost (``last`` holds the corrected points).
     References: paper eq. 4.3-4.4, 4.16.
     """
-    cost = ConstrainedReducedCost(x, D, mask)
+    cost = ConstrainedReducedCost(x, D, mask, visible=visible, loss=loss, loss_scale=loss_scale)
     if isinstance(start, Motion):
         return riemannian_newton(cost, start, options), cost
     res = riemannian_newton(cost, start.motion, options)

@@ -24,6 +24,8 @@ from nec_casadi.backends.casadi_vm import Evaluation, motion_arrays
 from nec_casadi.comparisons.bundle import triangulate
 from nec_casadi.comparisons.constrained import Measurements
 from nec_casadi.data.motion import Motion
+from nec_casadi.errors import InputError
+from nec_casadi.objective.constraints import constraint_pairs
 from nec_casadi.objective.corrected import (
     constrained_kkt_4_5,
     corrected_points_4_16,
@@ -31,6 +33,13 @@ from nec_casadi.objective.corrected import (
     normalized_epipolar_corrected_4_18_pieces,
 )
 from nec_casadi.objective.functions import curvature_5_15, motion_jets_5_10
+from nec_casadi.objective.losses import Loss, make_loss
+from nec_casadi.objective.visibility import (
+    group_by_visibility,
+    pair_curvature_5_15,
+    pair_jets_4_2,
+    union_pairs,
+)
 from nec_casadi.solvers.manifold import MotionManifold
 
 
@@ -92,7 +101,18 @@ def project_points(data: _Data, e, start: np.ndarray | None = None, max_iteratio
         t[stuck] = first[stuck]
     else:
         t[stuck] = tn[stuck]
+    lost = stuck & ~np.isfinite(t)  # G singular even at the start: the feasible start's own distance
+    t[lost] = 4.0 * squared_distance(data, xbar[:, lost], lost)
     return Projection(xbar, t, max_iterations, False, int(stuck.sum()))
+
+
+def squared_distance(data: _Data, xt: np.ndarray, which: np.ndarray) -> np.ndarray:
+    """|x~ - x|^2_D per point (the objective of (4.3)) for the points ``which``; xt (3m, k)."""
+    out = np.zeros(xt.shape[1])
+    for j in range(data.m):
+        r = xt[3 * j: 3 * j + 2] - data.X[3 * j: 3 * j + 2][:, which]
+        out += np.einsum("ak,ab,bk->k", r, np.linalg.inv(data.D[j][:2, :2]), r)
+    return out
 
 
 def metric_measurements(x: np.ndarray, D: np.ndarray) -> Measurements:
@@ -162,22 +182,73 @@ class LinearizedCost(_Data):
         return self.evaluate(point).hessian
 
 
-class ConstrainedReducedCost(LinearizedCost):
-    """f(motion) = sum_i t_i(xbar_i*(motion)): (4.3)-(4.4) with x~ eliminated exactly.
+class _Block(_Data):
+    """The points of one visibility pattern over their r visible views (r = m: complete tracks).
 
+    ``rows``: the rows of the cost's stacked essentials e for this pattern's pairs.
+    """
+
+    def __init__(self, index, x, D, mask, views, rows, d: int):
+        super().__init__(x, D, mask)
+        self.index, self.views, self.rows = index, tuple(views), rows
+        self._kkt = constrained_kkt_4_5(self.m, d).map(f"nec_kkt{self.n}", "serial", self.n, [2, 3, 4], [])
+
+
+def _blocks(x, D, mask, visible, m: int):
+    """The blocks of the points and the stacked pairs: all points in one block when complete.
+
+    Returns (blocks, pairs, jets, curvature): e, de/ddelta of the pairs and their (5.15).
+    """
+    d = 6 * m - 7
+    if visible is None or np.all(visible):
+        pairs = tuple(constraint_pairs(m))
+        rows = np.arange(9 * len(pairs))
+        block = _Block(np.arange(x.shape[0]), x, D, mask, range(m), rows, d)
+        return [block], pairs, motion_jets_5_10(m), curvature_5_15(m)
+    groups, _ = group_by_visibility(visible, mask)
+    pairs = union_pairs(groups)
+    where = {p: i for i, p in enumerate(pairs)}
+    blocks = []
+    for g in groups:
+        rows = np.concatenate([9 * where[p] + np.arange(9) for p in g.pairs])
+        blocks.append(_Block(g.index, x[g.index][:, list(g.views)], D[list(g.views)], g.mask, g.views, rows, d))
+    return blocks, pairs, pair_jets_4_2(m, pairs), pair_curvature_5_15(m, pairs)
+
+
+class ConstrainedReducedCost:
+    """f(motion) = sum_i rho(t_i(xbar_i*(motion))): (4.3)-(4.4) with x~ eliminated exactly.
+
+    The cost contract of the F_n cost, ``Cost(x, D, mask, visible=None, loss=, loss_scale=)``:
+    a point seen in views v_0 < ... < v_{r-1} uses (4.4) on that sub-sequence (as F_n,
+    nec_casadi.objective.visibility), with the composed E_jk of the pairs that skip views.
     Every evaluation projects the points at the motion (from the measured x), so the value
     is a function of the motion alone and a trust-region method on it decreases the exact
-    constrained objective.  ``last`` holds the projection of the latest evaluation.
+    constrained objective (the loss ``rho`` on each point's term: a robust reprojection
+    error without 3D points).  ``last`` holds the projection of the latest evaluation.
     References: paper eq. 4.3-4.4, 4.16.
     """
 
-    def __init__(self, x, D, mask, exact_hessian: bool = True):
-        super().__init__(x, D, mask)
+    def __init__(self, x, D, mask, exact_hessian: bool = True, visible=None,
+                 loss: str | Loss = "trivial", loss_scale: float | None = None):
+        x, mask, D = np.asarray(x, float), np.asarray(mask, float), np.asarray(D, float)
+        self.n, self.m = x.shape[0], x.shape[1]
+        self.manifold = MotionManifold(self.m)
+        self.rho = make_loss(loss, loss_scale)
+        self.loss, self.loss_scale = self.rho.name, self.rho.scale
         self.exact_hessian = exact_hessian
-        self._kkt = constrained_kkt_4_5(self.m).map(f"nec_kkt{self.n}", "serial", self.n, [2, 3, 4], [])
-        self.last: Projection | None = None
+        vis = np.isfinite(x).all(axis=2) if visible is None else np.asarray(visible, bool)
+        self.visible = None if np.all(vis) else vis
+        if not exact_hessian and self.visible is not None:
+            raise InputError("the fixed-xbar Hessian (exact_hessian=False) needs complete tracks")
+        x = np.where(vis[:, :, None], x, np.nan)
+        self.blocks, self.pairs, self.jets, self.curv = _blocks(x, D, mask, self.visible, self.m)
+        self.X = np.zeros((3 * self.m, self.n))
+        for b in self.blocks:
+            self.X[_point_rows(b.views), b.index[:, None]] = b.X.T
         self.meas = metric_measurements(x, D)
         self.Kinv = np.linalg.inv(self.meas.Kmeas)
+        self.last: Projection | None = None
+        self._linearized = LinearizedCost(x, D, mask) if not exact_hessian else None
 
     def start_points(self, point: Motion) -> np.ndarray:
         """Projections of the points optimally triangulated at the motion (3m, n): feasible."""
@@ -187,7 +258,18 @@ class ConstrainedReducedCost(LinearizedCost):
         return np.ascontiguousarray(np.where(np.isfinite(xt), xt, self.X.T.reshape(xt.shape)).reshape(self.n, -1).T)
 
     def project_at(self, point: Motion, e) -> Projection:
-        return project_points(self, e, self.start_points(point))
+        """The fixed point of the correction (4.16) of every point at the motion."""
+        start = self.start_points(point)
+        e = np.array(e).ravel()
+        pts, t = self.X.copy(), np.zeros(self.n)
+        its, stuck = 0, 0
+        for b in self.blocks:
+            rows = _point_rows(b.views)
+            pb = project_points(b, e[b.rows], np.ascontiguousarray(start[rows][:, b.index]))
+            pts[rows[:, None], b.index[None, :]] = pb.points
+            t[b.index] = pb.terms
+            its, stuck = max(its, pb.iterations), stuck + pb.stuck
+        return Projection(pts, t, its, stuck == 0, stuck)
 
     def project(self, point: Motion) -> Projection:
         R, P, V = motion_arrays(point)
@@ -195,25 +277,59 @@ class ConstrainedReducedCost(LinearizedCost):
         return self.project_at(point, e)
 
     def terms(self, point: Motion) -> np.ndarray:
+        """Per-point terms t_i = 4 |x~_i - x_i|^2_D at the constrained optimum (unweighted)."""
         return self.project(point).terms
+
+    def value(self, point: Motion) -> float:
+        return float(np.sum(self.rho(self.terms(point))[0]))
 
     def evaluate(self, point: Motion) -> Evaluation:
         """Value, exact gradient (envelope) and exact Hessian (KKT sensitivity) of f."""
         R, P, V = motion_arrays(point)
         e, Je = self.jets(R, P, V)
         proj = self.project_at(point, e)
-        self.last, self.xbar = proj, proj.points
+        self.last = proj
         if not self.exact_hessian:
-            return self.evaluate_at(R, P, V, e, Je)
-        K, B, le = (np.array(v) for v in self._kkt(self.X, proj.points, self.Dflat, e, Je, self.mask))
-        n, d, s = self.n, self.manifold.dim, K.shape[0]
-        Kn = K.reshape(s, n, s).transpose(1, 0, 2)
-        Bn = B.reshape(s, n, d).transpose(1, 0, 2)
-        H = -4.0 * np.einsum("nsd,nse->de", Bn, np.linalg.solve(Kn, Bn), optimize=True)
-        s4 = 4.0 * le.sum(axis=1)
+            self._linearized.xbar = proj.points
+            return self._linearized.evaluate_at(R, P, V, e, Je)
+        e, Je = np.array(e).ravel(), np.array(Je)
+        d = self.manifold.dim
+        H, s4 = np.zeros((d, d)), np.zeros(e.size)
+        r, d1, d2 = self.rho(proj.terms)
+        for b in self.blocks:
+            rows = _point_rows(b.views)
+            xt = np.ascontiguousarray(proj.points[rows][:, b.index])
+            K, B, le = (np.array(v) for v in b._kkt(b.X, xt, b.Dflat, e[b.rows], Je[b.rows], b.mask))
+            n, sz = b.n, K.shape[0]
+            Kn = K.reshape(sz, n, sz).transpose(1, 0, 2)
+            Bn = B.reshape(sz, n, d).transpose(1, 0, 2)
+            # a point whose KKT system is not finite (G singular at its start, the projection
+            # stuck) keeps its term but adds no derivative: counted in the stuck note
+            ok = np.isfinite(Kn).all(axis=(1, 2)) & np.isfinite(Bn).all(axis=(1, 2)) & np.isfinite(le).all(axis=0)
+            w = np.where(ok, d1[b.index], 0.0)
+            if not ok.all():
+                Kn, Bn, le = Kn.copy(), Bn.copy(), np.where(ok[None, :], le, 0.0)
+                Kn[~ok], Bn[~ok] = np.eye(sz), 0.0
+            H -= 4.0 * np.einsum("nsd,nse->de", Bn * w[:, None, None], np.linalg.solve(Kn, Bn), optimize=True)
+            s_b = 4.0 * le  # (9 L_b, n): d t_i / d e
+            s4[b.rows] += s_b @ w
+            if not self.rho.trivial:
+                gi = Je[b.rows].T @ s_b
+                H += (gi * np.where(ok, d2[b.index], 0.0)[None, :]) @ gi.T
         H += np.array(self.curv(R, P, V, s4))
-        return Evaluation(float(proj.terms.sum()), np.array(Je).T @ s4, (H + H.T) / 2, proj.terms)
+        return Evaluation(float(r.sum()), Je.T @ s4, (H + H.T) / 2, proj.terms)
+
+    def gradient(self, point: Motion) -> np.ndarray:
+        return self.evaluate(point).gradient
+
+    def hessian(self, point: Motion) -> np.ndarray:
+        return self.evaluate(point).hessian
 
     def constrained_objective(self, point: Motion) -> float:
         """min_{x~ on (4.4)} sum |x~ - x|^2_D at the motion (units of the metric squared)."""
         return float(np.sum(self.terms(point))) / 4.0
+
+
+def _point_rows(views) -> np.ndarray:
+    """Rows of the (3m, n) point arrays for the given views."""
+    return np.concatenate([3 * v + np.arange(3) for v in views])

@@ -61,6 +61,7 @@ class MotionEstimate:
     notes: tuple[str, ...] = ()
     rejected_tracks: tuple[int, ...] = ()  # tracks left out by the robust pass (input indices)
     null_rtol: float = 1e-7  # the flat-direction rule of the solve (NewtonOptions.degenerate_rtol)
+    estimator: str = "fn"  # the estimator that ran: "fn" (4.18) or "corrected" ((4.3)-(4.4))
 
     @cached_property
     def uncertainty(self):
@@ -84,6 +85,7 @@ class MotionEstimate:
             "degenerate_directions": list(self.degenerate_directions),
             "metric": self.metric,
             "loss": self.loss,
+            "estimator": self.estimator,
             "points_used": int(np.sum(self.selection.mask.sum(axis=1) > 0)),
             "unobservable_points": list(self.selection.unobservable),
             "reduced_constraint_points": len(self.selection.reduced),
@@ -173,7 +175,7 @@ def estimate_motion(
     grammian_threshold: float | None = None,
     reduce: bool = True,
     robust: bool = False,
-    estimator: str = "fn",
+    estimator: str = "corrected",
 ) -> MotionEstimate:
     """Estimate the m-1 consecutive motions of ``tracks`` by minimizing F_n (4.18).
 
@@ -188,10 +190,10 @@ def estimate_motion(
     ``loss_scale`` of a robust loss: a number, None (the one rule
     :func:`nec_casadi.objective.losses.robust_scale` on the terms at the plain F_n minimum,
     where the robust solve then starts) or "start" (the rule on the terms at the start).
-    ``estimator``: "fn" (the paper's F_n) or "corrected" (the constrained optimum
-    (4.3)-(4.4) with the corrected points eliminated exactly, :mod:`nec_casadi.solvers.corrected`;
-    complete tracks and the trivial loss; in Python for either backend; with ``robust`` the
-    Cauchy stage uses F_n and the final stage the corrected estimator).
+    ``estimator``: "corrected" (the default: the constrained optimum (4.3)-(4.4) with the
+    corrected points eliminated exactly, :mod:`nec_casadi.solvers.corrected`, any visibility
+    and loss; docs/optimality.md) or "fn" (the paper's F_n (4.18)).  With ``robust`` the
+    Cauchy stage uses F_n and the final stage the estimator.
     References: paper eq. 4.16-4.18, Section 5, Section 6.1.
     """
     if backend not in ("python", "c"):
@@ -201,12 +203,11 @@ def estimate_motion(
     if isinstance(loss_scale, str) and loss_scale != "start":
         raise InputError(f"loss scale must be a number, None or 'start', got {loss_scale!r}")
     make_loss(loss, None if isinstance(loss_scale, str) else loss_scale)  # validate before any work
-    check_estimator(estimator, loss, bool(np.all(tracks.visible)))
+    check_estimator(estimator)
     if robust:
-        def single(tr, start, stage_loss, stage_scale, threshold):
-            stage_estimator = estimator if stage_loss == "trivial" else "fn"
+        def single(tr, start, stage_loss, stage_scale, threshold, stage_estimator):
             return _estimate_once(tr, start, metric, stage_loss, stage_scale, options, backend, threshold, reduce,
-                                  stage_estimator)
+                                  stage_estimator or estimator)
 
         return robust_estimate(single, tracks, initial, loss, loss_scale, grammian_threshold)
     est = _estimate_once(tracks, initial, metric, loss, loss_scale, options, backend, grammian_threshold, reduce,
@@ -216,7 +217,7 @@ def estimate_motion(
 
 def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: str, loss_scale,
                    options: NewtonOptions | None, backend: str, grammian_threshold: float | None,
-                   reduce: bool, estimator: str = "fn") -> MotionEstimate:
+                   reduce: bool, estimator: str = "corrected") -> MotionEstimate:
     """One estimate: initialization, selection, loss scale, Newton (the steps of estimate_motion)."""
     from nec_casadi.diagnostics.observability import reselect
 
@@ -248,7 +249,7 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
     for attempt in range(2):  # the Grammian rule at the start, then once at the estimate (fixed in each solve)
         cost = make_cost(x, D, sel.mask, visible, rho, backend=backend)
         if estimator == "corrected":  # the constrained optimum (4.3)-(4.4) without 3D points
-            res, cost = refine_corrected(x, D, sel.mask, start, options)
+            res, cost = refine_corrected(x, D, sel.mask, start, options, visible, rho)
         elif backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
             res = _solve_c(x, D, sel.mask, visible, start, options, rho)
         else:
@@ -270,7 +271,8 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
 
         def solver(s: Motion) -> NewtonResult:
             return _solve_c(x, D, final_mask, visible, s, options, rho)
-    return finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options, solver)
+    est = finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options, solver)
+    return replace(est, estimator=estimator)
 
 
 def selection_notes(sel: ConstraintSelection, visible: np.ndarray | None) -> list[str]:

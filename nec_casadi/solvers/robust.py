@@ -1,12 +1,12 @@
 """Robust estimation for tracks from any matcher: the two-stage pass of ``estimate_motion(robust=True)``.
 
-Stage 1: F_n with the Cauchy loss from the linear initialization, its scale by the
+Stage 1: F_n (whatever the final estimator) with the Cauchy loss from the linear initialization, its scale by the
 one rule of :func:`nec_casadi.objective.losses.robust_scale` on the terms at the
 start (``loss_scale="start"``: no plain solve on the tracks with outliers first).
 Rejection: the tracks whose per-track term at the stage-1 motion is beyond the
 chi-square(L_i) 0.999 quantile at the robust noise level
-(:func:`nec_casadi.objective.losses.term_outliers`).  Stage 2: F_n with the
-requested loss on the kept tracks from the stage-1 motion, restarted from its end
+(:func:`nec_casadi.objective.losses.term_outliers`).  Stage 2: the estimator with the
+requested loss and estimator on the kept tracks from the stage-1 motion, restarted from its end
 point while not converged.  Real sequences are often close to rectilinear, so the
 Grammian rule is 1e-4 by default here (points with a nearly singular G keep a
 reduced independent constraint set); when the reduced sets leave a flat Hessian
@@ -35,8 +35,9 @@ NEAR_SINGULAR_RCOND = 1e-4  # the real-data Grammian rule (docs/real_images.md)
 MIN_GRAMMIAN_THRESHOLD = 1e-9  # the default rule of estimate_motion: where lowering it stops
 RESTARTS = 2  # stage-2 restarts from the end point while not converged
 
-# one estimate: (tracks, initial, loss, loss_scale, grammian_threshold) -> MotionEstimate
-Single = Callable[[Tracks, "Motion | None", str, "float | str | None", float], object]
+# one estimate: (tracks, initial, loss, loss_scale, grammian_threshold, estimator) -> MotionEstimate
+# (estimator None: the one the caller asked for)
+Single = Callable[[Tracks, "Motion | None", str, "float | str | None", float, "str | None"], object]
 
 
 def robust_estimate(single: Single, tracks: Tracks, initial: Motion | None = None, loss: str = "trivial",
@@ -48,7 +49,7 @@ def robust_estimate(single: Single, tracks: Tracks, initial: Motion | None = Non
     References: paper eq. 4.18, Comment 1.
     """
     threshold = NEAR_SINGULAR_RCOND if grammian_threshold is None else grammian_threshold
-    first = single(tracks, initial, "cauchy", "start", threshold)
+    first = single(tracks, initial, "cauchy", "start", threshold, "fn")  # a start: F_n is enough
     dof = first.selection.mask.sum(axis=1)
     keep = ~term_outliers(first.terms, dof)
     kept = Tracks(tracks.points[keep], tracks.K, tracks.truth)
@@ -74,11 +75,11 @@ def robust_estimate(single: Single, tracks: Tracks, initial: Motion | None = Non
 def _stage(single: Single, tracks: Tracks, initial: Motion, loss: str, loss_scale, threshold: float,
            restarts: int):
     """One estimate at a Grammian rule, restarted from its end point while not converged."""
-    est = single(tracks, initial, loss, loss_scale, threshold)
+    est = single(tracks, initial, loss, loss_scale, threshold, None)
     for _ in range(restarts):
         if est.converged:
             break
-        est = single(tracks, est.motion, loss, loss_scale, threshold)
+        est = single(tracks, est.motion, loss, loss_scale, threshold, None)
     return est
 
 

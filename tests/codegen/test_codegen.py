@@ -316,7 +316,7 @@ def check_against_python(exe, K, init, pts):
     absolute = functools.partial(constraints.select, noise_k=0.0)
     with mock.patch.object(estimate_module, "select", absolute), \
             mock.patch.object(observability, "reselect", lambda *a, **k: None):
-        ref = estimate_motion(Tracks(pts, K), initial=init, backend="python")
+        ref = estimate_motion(Tracks(pts, K), initial=init, backend="python", estimator="fn")
     assert status == ref.status.replace("converged_degenerate", status)
     assert it == ref.iterations
     assert F == pytest.approx(ref.objective, rel=1e-9)

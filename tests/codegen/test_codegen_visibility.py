@@ -201,8 +201,8 @@ def test_c_newton_with_gaps_matches_python_newton(motions, n, seed):
 def test_estimate_motion_backend_c_with_nulls_equals_python(loss):
     tr = partial_tracks("XY-YZ-ZX-XZ-YX", 60, 8)
     assert not np.all(tr.visible)
-    a = estimate_motion(tr, backend="python", loss=loss)
-    b = estimate_motion(tr, backend="c", loss=loss)
+    a = estimate_motion(tr, backend="python", loss=loss, estimator="fn")
+    b = estimate_motion(tr, backend="c", loss=loss, estimator="fn")
     assert a.status == b.status and a.iterations == b.iterations
     assert motion_diff(a.motion, b.motion) < 1e-9
     assert b.objective == pytest.approx(a.objective, rel=1e-9)
@@ -270,7 +270,7 @@ def test_nec_solve_with_missing_observations_matches_nec_solve_python(built5, tm
     path, ipath = tmp_path / "t.json", tmp_path / "init.json"
     path.write_text(json.dumps(Tracks(pts, tr.K).to_json()))
     ipath.write_text(json.dumps(init.to_json()))
-    cli = subprocess.run([sys.executable, "-m", "nec_casadi", "solve", str(path), "--json", "--backend", "python",
+    cli = subprocess.run([sys.executable, "-m", "nec_casadi", "solve", str(path), "--json", "--backend", "python", "--estimator", "fn",
                           "--init", str(ipath)], capture_output=True, text=True, timeout=120)
     assert cli.returncode == 0, cli.stderr
     ref = json.loads(cli.stdout)

@@ -167,7 +167,7 @@ def test_constrained_below_bundle_is_explained_by_points_in_a_trifocal_plane():
     from nec_casadi.solvers.estimate import estimate_motion
 
     tr = scene("XY-YZ-ZX", points=50, noise=2.0, seed=1)
-    est = estimate_motion(tr)
+    est = estimate_motion(tr, estimator="fn")
     meas = measurements(tr)
     start = triangulate(meas, est.initial)
     con = solve_constrained(meas, est.initial, start.projections, est.selection.mask)

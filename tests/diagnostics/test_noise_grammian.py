@@ -124,7 +124,7 @@ def test_masks_are_fixed_in_each_solve_and_the_final_one_is_a_minimum():
     """F_n stays smooth: the rule is applied at the start and once at the estimate, never in Newton;
     the final estimate is a stationary point of F_n with the final masks."""
     tr = _baseline_case(5)
-    est = estimate_motion(tr)
+    est = estimate_motion(tr, estimator="fn")
     assert sum("re-applied at the estimate" in n for n in est.notes) <= 1
     cost = NormalizedEpipolarCost(tr.calibrated(), noise_metric(tr.K, tr.m), est.selection.mask)
     g = cost.evaluate(est.motion).gradient

@@ -39,7 +39,7 @@ def test_default_rule_on_the_ten_gt_house_views_reports_the_near_singular_grammi
     from nec_casadi.solvers.newton import NewtonOptions
 
     tr = vgg_model_house(views=range(10))
-    est = estimate_motion(tr, options=NewtonOptions(max_iterations=15))
+    est = estimate_motion(tr, options=NewtonOptions(max_iterations=15), estimator="fn")
     assert not est.converged, est.status
     hint = [n for n in est.notes if "nearly singular Grammian" in n]
     assert hint and "--grammian-threshold 0.0001" in hint[0], est.notes

@@ -72,15 +72,13 @@ def test_corrected_estimator_equals_ipopt_constrained_optimum(motions, seed):
         assert rotation_error_deg(Ra, Rb) < 1e-6
     assert np.allclose(est.motion.normalized().stacked_translation, con.motion.stacked_translation, atol=1e-8)
     f = ConstrainedReducedCost(x, D, est.selection.mask).value
-    assert f(estimate_motion(tr).motion) > f(est.motion)  # the F_n minimum is not the constrained one
+    assert f(estimate_motion(tr, estimator="fn").motion) > f(est.motion)  # the F_n minimum is not the constrained one
 
 
 def test_estimator_option_errors():
     tr = scene("XX-YY", points=12, noise=1.0, seed=0)
     with pytest.raises(InputError, match="unknown estimator"):
         estimate_motion(tr, estimator="bundle")
-    with pytest.raises(InputError, match="loss 'trivial' only"):
-        estimate_motion(tr, estimator="corrected", loss="huber")
 
 
 def test_cli_estimator(tmp_path, capsys):
@@ -90,9 +88,13 @@ def test_cli_estimator(tmp_path, capsys):
     assert main(["solve", str(path), "--json", "--estimator", "corrected"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["converged"]
-    assert main(["solve", str(path), "--json"]) == 0
+    assert out["converged"] and out["estimator"] == "corrected"
+    assert main(["solve", str(path), "--json", "--estimator", "fn"]) == 0
     fn = json.loads(capsys.readouterr().out)
-    assert out["rotations"] != fn["rotations"]
+    assert out["rotations"] != fn["rotations"] and fn["estimator"] == "fn"
+    assert main(["solve", str(path), "--json"]) == 0  # the default
+    auto = json.loads(capsys.readouterr().out)
+    assert auto["rotations"] == out["rotations"] and auto["estimator"] == "corrected"
     with pytest.raises(SystemExit) as exc:
         main(["solve", str(path), "--estimator", "nope"])
     assert exc.value.code == 2

@@ -29,7 +29,7 @@ ROW_KEYS = {
 ISSUE_METHODS = {
     "nec_c", "nec_c_default_start", "nec_c_solver", "nec_python", "ipopt_constrained", "ipopt_bundle", "opencv_5pt_ransac",
     "opencv_5pt_lmeds", "poselib_trivial", "poselib_default", "pycolmap_two_view", "pycolmap_ba",
-    "nec_python_corrected",
+    "nec_python_corrected", "nec_c_fn_default_start",
 }
 
 
@@ -149,7 +149,7 @@ def test_m2_minimizer_equals_poselib_trivial_refinement(seed):
     from nec_casadi.studies.bench.peers import poselib_refine
 
     trial = _trial(_anisotropic(seed), seed)
-    ours = estimate_motion(trial.tracks, initial=trial.initial, metric="calibrated")
+    ours = estimate_motion(trial.tracks, initial=trial.initial, metric="calibrated", estimator="fn")
     theirs, status = poselib_refine(trial)
     assert ours.converged and status == "ok"
     # both moved well away from the shared 8-point start ...
@@ -158,7 +158,7 @@ def test_m2_minimizer_equals_poselib_trivial_refinement(seed):
     assert rotation_difference_deg(ours.motion, theirs) < 1e-4
     assert translation_error_deg(ours.motion.translations[0], theirs.translations[0]) < 1e-4
     # with the pixel metric (a different objective for this K) the minimizers differ
-    pixel = estimate_motion(trial.tracks, initial=trial.initial, metric="pixel")
+    pixel = estimate_motion(trial.tracks, initial=trial.initial, metric="pixel", estimator="fn")
     assert rotation_difference_deg(pixel.motion, theirs) > 1e-3
 
 

@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+from nec_casadi.cli.commands.solve import add_estimator_argument
 from nec_casadi.cli.commands.track import add_tracking_arguments, options, tracking_inputs
 from nec_casadi.data.tracks import Tracks
 from nec_casadi.errors import InputError
@@ -40,6 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="loss on the per-point terms of F_n in the final estimate (default: the paper's)")
     p.add_argument("--no-reject", action="store_true",
                    help="no robust pass: keep every track (no chi-square rejection by F_n terms)")
+    add_estimator_argument(p)
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--json", action="store_true", help="print the motion JSON on stdout")
     p.add_argument("--colmap", metavar="DIR", help="also write the motion and the kept tracks' points as a "
@@ -79,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"only {res.tracks.n} tracks (need at least 8)")
     tracks = Tracks(res.tracks.points, res.tracks.K, truth)
     t_track = time.perf_counter() - t0
-    est, kept = solve(tracks, loss=args.loss, reject=not args.no_reject)
+    est, kept = solve(tracks, loss=args.loss, reject=not args.no_reject, estimator=args.estimator)
     rec = reconstruct(tracks, est.motion)
     t_est = time.perf_counter() - t0 - t_track
     out.mkdir(parents=True, exist_ok=True)

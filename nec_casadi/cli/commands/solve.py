@@ -18,11 +18,19 @@ from nec_casadi.data.tracks import load_tracks, parse_json
 from nec_casadi.errors import InputError
 from nec_casadi.report.output import check_output_file, check_positive, json_text, write_json_atomic
 from nec_casadi.report.text import format_estimate
+from nec_casadi.solvers.corrected import ESTIMATORS
 from nec_casadi.solvers.estimate import estimate_motion
 from nec_casadi.solvers.newton import NewtonOptions
 from nec_casadi.status import Status
 
 EXIT_NOT_CONVERGED = 3  # the solver stopped without converging (the JSON is still written)
+
+
+def add_estimator_argument(p: argparse.ArgumentParser) -> None:
+    """--estimator of nec solve and nec run (nec_casadi.solvers.estimate.choose_estimator)."""
+    p.add_argument("--estimator", choices=list(ESTIMATORS), default=ESTIMATORS[0],
+                   help="corrected (default): the constrained optimum (4.3)-(4.4), the corrected points "
+                   "eliminated exactly (docs/optimality.md); fn: the paper's F_n (4.18)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -39,9 +47,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--loss-scale", type=float, default=None,
                    help="robust loss scale in units of the per-point term (default: 9 median(L) x the per-dof "
                    "level of the terms at the plain F_n minimum, objective.losses.robust_scale)")
-    p.add_argument("--estimator", choices=["fn", "corrected"], default="fn",
-                   help="fn: the paper's F_n (4.18); corrected: the constrained optimum (4.3)-(4.4), the "
-                   "corrected points eliminated exactly (re-linearized F_n, docs/optimality.md)")
+    add_estimator_argument(p)
     p.add_argument("--init", help="JSON file with an initial motion {rotations, translations}")
     p.add_argument("--robust", action="store_true",
                    help="two-stage robust pass for tracks from any matcher (as nec run): Cauchy start, "

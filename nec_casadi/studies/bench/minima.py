@@ -43,9 +43,9 @@ def compare_minima(case_name: str, seed: int, backend: str = "python",
     if not trials:
         raise InputError(f"case {case_name} has no trial with seed {seed}")
     t = trials[0]
-    a = estimate_motion(t.tracks, initial=t.initial, backend=backend, metric=metric)
+    a = estimate_motion(t.tracks, initial=t.initial, backend=backend, metric=metric, estimator="fn")
     ba, _ = pycolmap_bundle(t)
-    b = estimate_motion(t.tracks, initial=ba, backend=backend, metric=metric)
+    b = estimate_motion(t.tracks, initial=ba, backend=backend, metric=metric, estimator="fn")
     return MinimaReport(case_name, seed, a.objective, b.objective,
                         rotation_difference_deg(a.motion, b.motion),
                         accuracy(a.motion, t.tracks.truth)["rotation_deg"],

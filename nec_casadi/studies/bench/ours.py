@@ -26,10 +26,10 @@ def nec_solve(trial: Trial, backend: str = "python", estimator: str = "fn") -> t
     return est.motion, est.status
 
 
-def nec_solve_default_start(trial: Trial, backend: str = "c") -> tuple[Motion, str]:
+def nec_solve_default_start(trial: Trial, backend: str = "c", estimator: str = "corrected") -> tuple[Motion, str]:
     """The whole API call as a user makes it: ``estimate_motion(tracks, backend=...)``, its own
     8-point initialization included (the start the peers are given is computed inside, timed)."""
-    est = estimate_motion(trial.tracks, backend=backend)
+    est = estimate_motion(trial.tracks, backend=backend, estimator=estimator)
     return est.motion, est.status
 
 

@@ -58,7 +58,11 @@ METHODS = (
     Method("nec_c", ours.nec_c_available, partial(ours.nec_solve, backend="c"),
            "F_n (4.18), Riemannian Newton, generated C backend"),
     Method("nec_c_default_start", ours.nec_c_available, ours.nec_solve_default_start,
-           "estimate_motion(tracks, backend='c'): the whole call with its own initialization (timed)"),
+           "estimate_motion(tracks, backend='c'): the whole call as a user makes it (default estimator "
+           "'corrected'), with its own initialization (timed)"),
+    Method("nec_c_fn_default_start", ours.nec_c_available, partial(ours.nec_solve_default_start, estimator="fn"),
+           "estimate_motion(tracks, backend='c', estimator='fn'): the whole F_n call with its own "
+           "initialization (timed)"),
     Method("nec_c_solver", ours.nec_c_available, ours.nec_c_solver_solve,
            "c_backend.solve_c alone: the C Newton iteration, inputs prepared untimed as in "
            "estimate_motion (calibrated points, noise metric, constraint mask at the start)",

@@ -148,7 +148,7 @@ def run_two_view(tracks: Tracks) -> MethodResult:
     t0 = _clock()
     Rs, ps, statuses, its = [], [], [], 0
     for j in range(tracks.m - 1):
-        est = estimate_motion(pair_tracks(tracks, j))
+        est = estimate_motion(pair_tracks(tracks, j), estimator="fn")
         Rs.append(est.motion.rotations[0])
         ps.append(est.motion.translations[0])
         statuses.append(est.status)
@@ -162,7 +162,7 @@ def run_two_view(tracks: Tracks) -> MethodResult:
 def run_multi_view(tracks: Tracks) -> MethodResult:
     """The multi-view normalized epipolar constraint on all views.  References: eq. 4.18."""
     t0 = _clock()
-    est = estimate_motion(tracks)
+    est = estimate_motion(tracks, estimator="fn")  # the paper's F_n
     return _result("multi_view", est.status, est.motion, tracks.truth, est.iterations, t0)
 
 
