@@ -109,6 +109,29 @@ def format_case(res: dict) -> str:
     return "\n".join(lines)
 
 
+RECTILINEAR = ("XX-XX", "ZZ-ZZ", "XX-XX-XX")  # Simulation 3's motions: (4.4) is not sufficient there
+
+
+def rectilinear(trials: int, points: int = 50, noise: float = 1.0) -> list[dict]:
+    """F_n against the corrected estimator on rectilinear motion (seeds 0..trials-1, default starts)."""
+    from nec_casadi.data.scenes import SceneSpec, simulate
+    from nec_casadi.solvers.estimate import estimate_motion
+
+    out = []
+    for motions in RECTILINEAR:
+        err = {"fn": [], "corrected": []}
+        for seed in range(trials):
+            tr = simulate(SceneSpec(motions=motions, points=points, noise_px=noise, seed=seed))
+            for name in err:
+                err[name].append(float(np.mean(estimate_motion(tr, estimator=name).errors["rotation_deg"])))
+        fn, co = np.array(err["fn"]), np.array(err["corrected"])
+        out.append({"motions": motions, "trials": trials, "fn_mean_rotation_deg": float(fn.mean()),
+                    "corrected_mean_rotation_deg": float(co.mean()), "corrected_better": int(np.sum(co < fn))})
+        print(f"{motions:9s} F_n {fn.mean():.4f} deg  corrected {co.mean():.4f} deg  "
+              f"corrected better in {int(np.sum(co < fn))} of {trials}", flush=True)
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--trials", type=int, default=20)
@@ -116,7 +139,15 @@ def main(argv=None) -> int:
     p.add_argument("--json", help="write the results to this JSON file")
     p.add_argument("--methods", help="comma-separated subset of the methods (a bundle adjustment, bundle or "
                    "pycolmap, must be among them)")
+    p.add_argument("--rectilinear", action="store_true", help="only F_n against corrected on Simulation 3's "
+                   "rectilinear motions (50 points, 1 px, seeds 0..trials-1)")
     args = p.parse_args(argv)
+    if args.rectilinear:
+        res = rectilinear(args.trials)
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(res, f, indent=1)
+        return 0
     if args.cases:
         specs = []
         for name in args.cases:
