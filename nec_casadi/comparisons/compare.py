@@ -45,7 +45,7 @@ from nec_casadi.geometry import motion_errors, rotation_error_deg, translation_e
 from nec_casadi.solvers.estimate import estimate_motion
 from nec_casadi.solvers.initialization import linear_initialization
 
-METHODS = ("normalized", "normalized_ipopt", "constrained", "bundle")
+METHODS = ("normalized", "corrected", "normalized_ipopt", "constrained", "bundle")
 AGREE_OBJECTIVE_RTOL = 1e-4
 AGREE_ROTATION_DEG = 0.002
 
@@ -192,6 +192,12 @@ def compare_methods(
     out["normalized"] = _report("normalized", tracks, meas, est.motion, est.objective, est.iterations,
                                 t_newton, est.status, est.converged,
                                 first_order_rms=float(np.sqrt(est.objective / 4 / meas.observations)))
+    if "corrected" in methods:  # (4.3)-(4.4) by the corrected estimator: objective in constrained units
+        t1 = time.perf_counter()
+        cor = estimate_motion(tracks, initial=initial, metric=metric, estimator="corrected")
+        out["corrected"] = _report("corrected", tracks, meas, cor.motion, cor.objective / 4, cor.iterations,
+                                   time.perf_counter() - t1, cor.status, cor.converged,
+                                   corrected_rms=float(np.sqrt(cor.objective / 4 / meas.observations)))
     if "normalized_ipopt" in methods:
         r = solve_normalized_ipopt(meas, initial, mask, options)
         out["normalized_ipopt"] = _report("normalized_ipopt", tracks, meas, r.motion, r.objective,

@@ -72,6 +72,15 @@ def test_constrained_and_bundle_coincide_for_generic_motion(table_6_1_runs):
         assert not any("disagree" in n for n in c.notes)
 
 
+def test_corrected_estimator_reaches_the_ipopt_constrained_optimum(table_6_1_runs):
+    """Two solvers of (4.3)-(4.4): the corrected estimator (x~ eliminated) and Ipopt (x~ unknowns)."""
+    for c in table_6_1_runs:
+        cor, con = c.methods["corrected"], c.methods["constrained"]
+        assert cor.converged and cor.objective == pytest.approx(con.objective, rel=1e-8)
+        assert _agree(c, "corrected", "constrained")["rotation_deg"] < 1e-5
+        assert cor.extra["corrected_rms"] == pytest.approx(con.extra["corrected_rms"], rel=1e-8)
+
+
 def test_fn_is_four_times_the_constrained_optimum(table_6_1_runs):
     # derivations/fn_vs_reprojection.py: F_n = 4 min_x~ F + O(noise^3)
     ratios = [c.methods["normalized"].objective / c.methods["constrained"].objective for c in table_6_1_runs]
@@ -138,7 +147,7 @@ def test_cli_compare_json(tmp_path, capsys):
                     "time_s", "status", "errors"):
             assert key in r
         assert np.linalg.norm(r["translations"]) == pytest.approx(1.0)
-    assert len(out["agreement"]) == 6
+    assert len(out["agreement"]) == len(METHODS) * (len(METHODS) - 1) // 2
     assert "unobservable_points" in out["grammian"] and "threshold" in out["grammian"]
     assert len(out["sensitivity"]["std"]["rotation_deg"]) == 3
 

@@ -117,7 +117,7 @@ def test_two_view_is_estimate_on_the_pair_alone():
     from nec_casadi.studies.reproduce.trials import run_two_view
 
     tv = run_two_view(tracks)
-    direct = estimate_motion(sub).errors
+    direct = estimate_motion(sub, estimator="fn").errors  # the paper's two-view F_n (4.17)
     assert tv.rotation_deg[1] == pytest.approx(direct["rotation_deg"][0])
     assert tv.translation_deg[1] == pytest.approx(direct["translation_deg"][0])
     assert np.isnan(tv.scale)

@@ -1,4 +1,4 @@
-"""``nec compare TRACKS.json [--json]``: normalized (Newton and Ipopt) vs constrained vs bundle.
+"""``nec compare TRACKS.json [--json]``: normalized (Newton and Ipopt) vs corrected vs constrained vs bundle.
 
 References: paper eq. 4.3-4.4, 4.18, Comment 1, Section 5.
 """
