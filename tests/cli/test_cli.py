@@ -36,7 +36,7 @@ def test_simulate_then_solve_json(tmp_path):
 def test_demo_runs():
     r = nec("demo")
     assert r.returncode == 0, r.stderr
-    assert "8-point" in r.stdout and "normalized" in r.stdout
+    assert "8-point" in r.stdout and "normalized" in r.stdout and "corrected" in r.stdout
 
 
 def _good(n=12, m=3):
