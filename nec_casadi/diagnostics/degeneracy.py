@@ -323,13 +323,14 @@ SLOW_SOLVE_ITERATIONS = 15  # a first solve longer than this is evidence of a po
 FRONT_FRACTION_MIN = 0.95  # fewer points in front of both cameras of some pair: evidence too
 
 
-def wrong_minimum_evidence(res, x: np.ndarray, visible: np.ndarray, motion) -> bool:
+def wrong_minimum_evidence(res, x: np.ndarray, visible: np.ndarray, motion, counts: tuple | None = None) -> bool:
     """Cheap evidence that the first solve may sit in a wrong basin (worth a second start).
 
     A long solve (more than SLOW_SOLVE_ITERATIONS Newton iterations: measured on the
     wrong minima of benchmarks/bench_degeneracy.py, 22-63 iterations against a median
     of 8-12 elsewhere) or a pair with fewer than FRONT_FRACTION_MIN of its points in
-    front of both cameras.  References: paper Section 6.1 (cheirality of the 8-point start).
+    front of both cameras (``counts``: (in front, seen) per pair of ``motion`` when already known).
+    References: paper Section 6.1 (cheirality of the 8-point start).
     """
     from nec_casadi.solvers.initialization import front_counts
 
@@ -338,24 +339,25 @@ def wrong_minimum_evidence(res, x: np.ndarray, visible: np.ndarray, motion) -> b
         return False  # second_start_notes would not run anyway
     if res.iterations > SLOW_SOLVE_ITERATIONS:
         return True
-    front, seen = front_counts(motion, x, visible)
+    front, seen = front_counts(motion, x, visible) if counts is None else counts
     return bool(np.any(front[seen > 0] / seen[seen > 0] < FRONT_FRACTION_MIN))
 
 
 def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: str, motion,
-                    options=None, solve=None) -> Degeneracy:
+                    options=None, solve=None, counts: tuple | None = None) -> Degeneracy:
     """The one hook of the estimate: too few points (an error), observability at the noise,
     and the second-start check (run only on :func:`wrong_minimum_evidence`), as one
     :class:`Degeneracy` (notes include the second start's).
 
     ``res``: the NewtonResult; ``motion``: the oriented result; ``solve``: the estimate's
-    solver for the second start (see :func:`second_start_notes`); the rest as in the estimate.
+    solver for the second start (see :func:`second_start_notes`); ``counts``: the cheirality
+    counts (in front, seen) of ``motion`` when known; the rest as in the estimate.
     """
     check_enough_points(mask, tracks.m, tracks.n)
     verdict = judge_degeneracy(x, tracks.visible, tracks.K, metric, res.value, mask, motion, res.hessian,
                                res.converged)
     extra = []
-    if wrong_minimum_evidence(res, x, tracks.visible, motion):
+    if wrong_minimum_evidence(res, x, tracks.visible, motion, counts):
         extra = second_start_notes(cost, x, tracks.visible, res.value, res.converged, options, tracks.K, metric,
                                    solve)
     return Degeneracy(verdict.sigma, verdict.pairs, verdict.scale_std, verdict.notes + tuple(extra),

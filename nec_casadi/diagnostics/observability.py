@@ -216,7 +216,7 @@ def reselect(x, D, res, sel, threshold: float, reduce: bool,
     """
     if not Status(res.status).converged:
         return None
-    cov = sensitivity_report(res.hessian, res.value, int(np.count_nonzero(sel.mask)), res.motion).covariance
+    cov = motion_covariance(res.hessian, res.value, int(np.count_nonzero(sel.mask)), res.motion.views)[0]
     again = select(x, D, res.motion, threshold, reduce, visible, covariance=cov if np.all(np.isfinite(cov)) else None)
     changed = int(np.sum(np.any(again.mask != sel.mask, axis=1)))
     if not changed:
@@ -350,6 +350,23 @@ def motion_std(cov: np.ndarray, motion: Motion) -> tuple[np.ndarray, np.ndarray,
     return rot, np.array(tra), np.array(scale)
 
 
+def motion_covariance(hessian: np.ndarray, objective: float, constraints: int, m: int, null_rtol: float = 1e-6):
+    """Cov = 8 sigma^2 H^-1 at an F_n optimum (pseudo-inverse: the near-null directions, eigenvalues
+    at most ``null_rtol`` times the largest, left out), with what it is made of.
+
+    Returns (cov, eigenvalues, eigenvectors, near-null flags, sigma, dof) of the symmetrized Hessian.
+    References: paper Sections 1 and 5; the derivation in the module docstring.
+    """
+    H = (hessian + hessian.T) / 2
+    lam, Q = np.linalg.eigh(H)
+    top = max(abs(lam[-1]), 1e-300)
+    null = lam <= null_rtol * top
+    sigma, dof = noise_sigma(objective, constraints, m)
+    good = ~null
+    cov = 8.0 * sigma**2 * ((Q[:, good] / lam[good]) @ Q[:, good].T)
+    return cov, lam, Q, null, sigma, dof
+
+
 def sensitivity_report(
     hessian: np.ndarray, objective: float, constraints: int, motion: Motion, null_rtol: float = 1e-6,
 ) -> SensitivityReport:
@@ -359,15 +376,8 @@ def sensitivity_report(
     References: paper Sections 1 and 5, Comment 5.
     """
     m = motion.views
-    H = (hessian + hessian.T) / 2
-    lam, Q = np.linalg.eigh(H)
-    top = max(abs(lam[-1]), 1e-300)
-    null = lam <= null_rtol * top
+    cov, lam, Q, null, sigma, dof = motion_covariance(hessian, objective, constraints, m, null_rtol)
     names = tuple(name_direction(Q[:, i], m, motion.stacked_translation) for i in np.nonzero(null)[0])
-    sigma, dof = noise_sigma(objective, constraints, m)
-    good = ~null
-    Hinv = (Q[:, good] / lam[good]) @ Q[:, good].T
-    cov = 8.0 * sigma**2 * Hinv
     rot, tra, sc = motion_std(cov, motion)
     if not np.isfinite(sigma):
         status = "no_redundancy"

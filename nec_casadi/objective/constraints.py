@@ -62,16 +62,25 @@ def grammians(x: np.ndarray, E: list[np.ndarray], D: np.ndarray, pairs) -> tuple
     """Per-point b = (E.X)^T x and G = (E.X)^T D (E.X) for all points, numpy.
 
     x: (n, m, 3) calibrated points; E: list of E_jk per pair; D: (m, 3, 3).
-    Returns b (n, L) and G (n, L, L).  References: paper eq. 4.10-4.14.
+    Returns b (n, L) and G (n, L, L).  Column l of E.X is E_l x_k in view j and E_l^T x_j
+    in view k (zero elsewhere), so G_lk sums a_l,v^T D_v a_k,v over the views v the two
+    constraints share (at most 4 constraints per view): linear time in m.
+    References: paper eq. 4.10-4.14.
     """
-    n, m, _ = x.shape
+    n = x.shape[0]
     L = len(pairs)
-    A = np.zeros((n, m, 3, L))
+    cols: dict[int, list] = {}  # view -> [(l, a_l,v (n, 3))]
     for l, (j, k) in enumerate(pairs):
-        A[:, j, :, l] += x[:, k] @ E[l].T
-        A[:, k, :, l] += x[:, j] @ E[l]
-    b = np.einsum("ija,ijal->il", x, A)
-    G = np.einsum("ijal,jab,ijbk->ilk", A, D, A)
+        cols.setdefault(j, []).append((l, x[:, k] @ E[l].T))
+        cols.setdefault(k, []).append((l, x[:, j] @ E[l]))
+    b = np.zeros((n, L))
+    G = np.zeros((n, L, L))
+    for v, cv in cols.items():
+        for l, a in cv:
+            b[:, l] += np.einsum("ia,ia->i", x[:, v], a)
+            Da = a @ D[v]  # D symmetric
+            for k, c in cv:
+                G[:, l, k] += np.einsum("ia,ia->i", Da, c)
     return b, G
 
 
@@ -94,6 +103,8 @@ def reciprocal_condition(G: np.ndarray, ref: np.ndarray | None = None) -> np.nda
 
     0 if a column vanishes: absolutely, or below 1e-14 of its reference size ``ref``.
     """
+    if G.shape[0] == 0:
+        return np.zeros(0)
     diag = np.clip(np.einsum("ill->il", G), 0.0, None)
     d = np.sqrt(diag)
     tiny = d <= 1e-300
@@ -142,23 +153,44 @@ def gradient_noise(E: list[np.ndarray], D: np.ndarray, pairs) -> np.ndarray:
     return np.array([2.0 * np.trace(D[j] @ E[l] @ D[k] @ E[l].T) for l, (j, k) in enumerate(pairs)])
 
 
-def essential_derivatives(motion, pairs, h: float = 1e-6) -> np.ndarray:
+_EPS = np.zeros((3, 3, 3))  # Levi-Civita: hat(v)_ac = eps_abc v_b
+_EPS[0, 1, 2] = _EPS[1, 2, 0] = _EPS[2, 0, 1] = 1.0
+_EPS[0, 2, 1] = _EPS[2, 1, 0] = _EPS[1, 0, 2] = -1.0
+
+
+def _hats(v: np.ndarray) -> np.ndarray:
+    """hat(v) (2.1) of a stack of vectors v (..., 3)."""
+    return np.einsum("abc,...b->...ac", _EPS, v)
+
+
+def essential_derivatives(motion, pairs) -> np.ndarray:
     """dE_l / d delta_a (L, d, 3, 3) along the tangent basis of the motion manifold (5.6)-(5.7).
 
-    Central differences of E_l (4.2) along the geodesics (5.8)-(5.9) (E is smooth in delta;
-    the O(h^2) error is far below the noise this serves).  References: paper eq. 4.2, 5.6-5.9.
+    Exact, at t = 0 of the geodesics (5.8)-(5.9): dR_i = R_i hat(omega_i), dP = V c / |P|
+    (the geodesic of the unit sphere, the stacked translation then normalized), carried
+    through the composition (R, p) -> (R_i R, R_i p + p_i) of ``motion.pair`` and
+    E = R^T hat(p) (4.2): dE = dR^T hat(p) + R^T hat(dp).  All d directions at once.
+    References: paper eq. 4.2, 5.6-5.9.
     """
-    from nec_casadi.geometry import essential
-    from nec_casadi.solvers.manifold import MotionManifold
+    from nec_casadi.solvers.manifold import sphere_basis
 
-    mf = MotionManifold(motion.views)
-    out = np.zeros((len(pairs), mf.dim, 3, 3))
-    for a in range(mf.dim):
-        e = np.zeros(mf.dim)
-        e[a] = h
-        up, dn = mf.exp(motion, e), mf.exp(motion, -e)
-        for l, (j, k) in enumerate(pairs):
-            out[l, a] = (essential(*up.pair(j, k)) - essential(*dn.pair(j, k))) / (2 * h)
+    m = motion.views
+    d, nr = 6 * m - 7, 3 * (m - 1)
+    Rs, ps = motion.rotations, motion.translations
+    P = motion.stacked_translation
+    dR = np.zeros((m - 1, d, 3, 3))
+    for i in range(m - 1):
+        dR[i, 3 * i: 3 * i + 3] = Rs[i] @ _hats(np.eye(3))
+    dp = np.zeros((m - 1, d, 3))
+    dp[:, nr:] = (sphere_basis(P) / np.linalg.norm(P)).T.reshape(d - nr, m - 1, 3).transpose(1, 0, 2)
+    out = np.zeros((len(pairs), d, 3, 3))
+    for l, (j, k) in enumerate(pairs):
+        R, p, dRc, dpc = Rs[j], ps[j], dR[j], dp[j]
+        for i in range(j + 1, k):
+            dRc = dR[i] @ R + Rs[i] @ dRc
+            dpc = dR[i] @ p + dpc @ Rs[i].T + dp[i]
+            R, p = Rs[i] @ R, Rs[i] @ p + ps[i]
+        out[l] = dRc.transpose(0, 2, 1) @ _hats(p) + R.T @ _hats(dpc)
     return out
 
 
@@ -168,14 +200,19 @@ def motion_gradient_noise(x: np.ndarray, dE: np.ndarray, D: np.ndarray, local_pa
 
     Column l of E.X is (E x_k, E^T x_j); a motion error moves it by (dE x_k, dE^T x_j), the
     epipoles' uncertainty: E|dE x_k|_{D_j}^2 + E|dE^T x_j|_{D_k}^2 = tr(C Y^T D_j Y) + tr(C Z^T D_k Z)
-    with Y_a = dE_a x_k, Z_a = dE_a^T x_j.  References: paper eq. 4.14; diagnostics.uncertainty.
+    with Y_a = dE_a x_k, Z_a = dE_a^T x_j.  Both are quadratic forms in the point:
+    x_k^T A_l x_k + x_j^T B_l x_j with S_l = Cov(vec dE_l) = dE_l^T C dE_l (9 x 9, per pair),
+    A_l[q, s] = sum_pr D_j[p, r] S_l[pq, rs] and B_l[q, s] = sum_pr D_k[p, r] S_l[qp, sr]
+    (linear time in the points).  References: paper eq. 4.14; diagnostics.uncertainty.
     """
     out = np.zeros((x.shape[0], len(local_pairs)))
     for l, (j, k) in enumerate(local_pairs):
-        Y = np.einsum("apq,iq->iap", dE[l], x[:, k])
-        Z = np.einsum("aqp,iq->iap", dE[l], x[:, j])
-        out[:, l] = (np.einsum("ab,iab->i", cov, (Y @ D[j]) @ Y.transpose(0, 2, 1))
-                     + np.einsum("ab,iab->i", cov, (Z @ D[k]) @ Z.transpose(0, 2, 1)))
+        F = dE[l].reshape(dE.shape[1], 9)
+        S = (F.T @ cov @ F).reshape(3, 3, 3, 3)
+        A = np.einsum("pr,pqrs->qs", D[j], S)
+        B = np.einsum("pr,qpsr->qs", D[k], S)
+        out[:, l] = (np.einsum("iq,qs,is->i", x[:, k], A, x[:, k])
+                     + np.einsum("iq,qs,is->i", x[:, j], B, x[:, j]))
     return out
 
 
@@ -219,39 +256,45 @@ def gradient_snr(G: np.ndarray, noise: np.ndarray) -> np.ndarray:
 
 
 def reduce_masks(G: np.ndarray, ref: np.ndarray, threshold: float, reduce: bool = True,
-                 noise: np.ndarray | None = None, noise_k: float = 0.0):
+                 per: np.ndarray | None = None, noise_k: float = 0.0, rc: np.ndarray | None = None):
     """The one selection rule on the Grammians G (n, L, L) of points sharing one pattern.
 
     A point is singular when its G, with column scales ``ref`` (:func:`column_scales`), has
-    reciprocal condition below ``threshold``, or (``noise_k`` > 0) when the gradient of one
-    of its constraints is within noise_k standard deviations of its own noise
-    (:func:`gradient_snr` below noise_k^2; ``noise``: sigma^2 u (L,), or (n, L) with the
-    epipoles' part).  With sigma = 0 (noise-free data) the noise part is off.  It keeps a greedy
-    maximal subset of its informative constraints (consecutive pairs first, then
-    next-but-one) whose masked G stays above ``threshold`` when ``reduce``, else none.
-    Returns (mask (n, L), rcond (n,), snr (n,)).
+    reciprocal condition below ``threshold`` (``rc``: :func:`reciprocal_condition`, computed
+    when not given), or (``noise_k`` > 0) when the gradient of one of its constraints is within
+    noise_k standard deviations of its own noise (``per`` (n, L): :func:`gradient_snr` with
+    sigma^2 u, plus the epipoles' part, below noise_k^2; None: the noise part is off, as with
+    sigma = 0, noise-free data).  It keeps a greedy maximal subset of its informative
+    constraints (consecutive pairs first, then next-but-one) whose masked G stays above
+    ``threshold`` when ``reduce``, else none; the greedy pass runs over all singular points
+    at once (:func:`masked_rcond`).  Returns (mask (n, L), rcond (n,), snr (n,)).
     References: paper eq. 4.14, Comment 1.
     """
     n, L = G.shape[0], G.shape[1]
     r = (L + 3) // 2
     mask = np.ones((n, L))
-    rc = reciprocal_condition(G, ref) if n else np.zeros(0)
-    k2 = noise_k**2
-    per = gradient_snr(G, noise) if noise is not None and noise_k > 0 else np.full((n, L), np.inf)
-    informative = per >= k2
+    if rc is None:
+        rc = reciprocal_condition(G, ref) if n else np.zeros(0)
+    if per is None or noise_k <= 0:
+        per = np.full((n, L), np.inf)
+    informative = per >= noise_k**2
     snr = np.min(per, axis=1) if L else np.full(n, np.inf)
     pairs = constraint_pairs(r)
     order = [l for l, (j, k) in enumerate(pairs) if k == j + 1] + [l for l, (j, k) in enumerate(pairs) if k == j + 2]
-    for i in np.nonzero((rc < threshold) | ~np.all(informative, axis=1))[0]:
-        keep = np.zeros(L)
-        for l in order if reduce else ():
-            if not informative[i, l]:
-                continue
-            trial = keep.copy()
-            trial[l] = 1.0
-            if _masked_rcond(G[i], trial, ref[i]) >= threshold:
-                keep = trial
-        mask[i] = keep
+    singular = np.nonzero((rc < threshold) | ~np.all(informative, axis=1))[0]
+    if singular.size == 0:
+        return mask, rc, snr
+    keep = np.zeros((singular.size, L))
+    Gs, refs, inf_s = G[singular], ref[singular], informative[singular]
+    for l in order if reduce else ():
+        rows = np.nonzero(inf_s[:, l])[0]
+        if rows.size == 0:
+            continue
+        trial = keep[rows]
+        trial[:, l] = 1.0
+        ok = masked_rcond(Gs[rows], trial, refs[rows]) >= threshold
+        keep[rows[ok], l] = 1.0
+    mask[singular] = keep
     return mask, rc, snr
 
 
@@ -285,37 +328,43 @@ def select(x: np.ndarray, D: np.ndarray, motion, threshold: float = 1e-9, reduce
     from nec_casadi.geometry import essential
 
     n, m, _ = x.shape
-    vis = np.ones((n, m), bool) if visible is None else np.asarray(visible, bool)
     x = np.where(np.isfinite(x), x, 0.0)
+    if visible is None or np.all(visible):  # one pattern: every view
+        counts, patterns = np.full(n, m), [(np.arange(n), list(range(m)))]
+    else:
+        vis = np.asarray(visible, bool)
+        counts = vis.sum(axis=1)
+        pats, inv = np.unique(vis, axis=0, return_inverse=True)
+        inv = np.asarray(inv).ravel()
+        patterns = [(np.nonzero(inv == g)[0], [int(v) for v in np.nonzero(pat)[0]]) for g, pat in enumerate(pats)]
     mask, rc, snr = np.zeros((n, 2 * m - 3)), np.zeros(n), np.full(n, np.inf)
-    counts = vis.sum(axis=1)
-    pats, inv = np.unique(vis, axis=0, return_inverse=True)
-    inv = np.asarray(inv).ravel()
+    with_cov = covariance is not None and noise_k > 0
+    union = sorted({p for _, views in patterns if len(views) >= 2 for p in visible_pairs(views)})
+    slot = {p: i for i, p in enumerate(union)}
+    Es = [essential(*motion.pair(j, k)) for j, k in union]
+    dEs = essential_derivatives(motion, union) if with_cov and union else None
     groups, levels = [], np.full(n, np.nan)
-    for g, pat in enumerate(pats):
-        views = [int(v) for v in np.nonzero(pat)[0]]
+    for idx, views in patterns:
         if len(views) < 2:
             continue
-        idx = np.nonzero(inv == g)[0]
-        pairs = visible_pairs(views)
-        E = [essential(*motion.pair(j, k)) for j, k in pairs]
+        at = [slot[p] for p in visible_pairs(views)]
+        E = [Es[i] for i in at]
         sub_pairs = constraint_pairs(len(views))
-        xs, Ds = x[idx][:, views], D[views]
+        xs, Ds = (x, D) if len(idx) == n else (x[idx][:, views], D[views])
         bb, G = grammians(xs, E, Ds, sub_pairs)
         ref = column_scales(xs, E, Ds, sub_pairs)
+        grc = reciprocal_condition(G, ref)
         if noise_k > 0 and sigma is None:
-            levels[idx] = residual_levels(bb, G, reciprocal_condition(G, ref))
-        extra = 0.0
-        if covariance is not None and noise_k > 0:
-            extra = motion_gradient_noise(xs, essential_derivatives(motion, pairs), Ds, sub_pairs, covariance)
-        groups.append((idx, len(pairs), G, ref, gradient_noise(E, Ds, sub_pairs), extra))
+            levels[idx] = residual_levels(bb, G, grc)
+        extra = motion_gradient_noise(xs, dEs[at], Ds, sub_pairs, covariance) if with_cov else 0.0
+        groups.append((idx, len(at), G, ref, grc, gradient_noise(E, Ds, sub_pairs), extra))
     sigma2 = (noise_level(levels) if sigma is None else float(sigma) ** 2) if noise_k > 0 else float("nan")
-    if noise_k > 0 and configuration_noise([gradient_snr(G, sigma2 * u + extra) for _, _, G, _, u, extra in groups],
-                                           noise_k):
+    pers = [gradient_snr(G, sigma2 * u + extra) if noise_k > 0 else None for _, _, G, _, _, u, extra in groups]
+    if noise_k > 0 and configuration_noise(pers, noise_k):
         noise_k = 0.0
-    for idx, L, G, ref, u, extra in groups:
-        gm, grc, gsnr = reduce_masks(G, ref, threshold, reduce, sigma2 * u + extra, noise_k)
-        mask[np.ix_(idx, range(L))] = gm
+    for (idx, L, G, ref, grc, _, _), per in zip(groups, pers):
+        gm, grc, gsnr = reduce_masks(G, ref, threshold, reduce, per, noise_k, grc)
+        mask[idx, :L] = gm
         rc[idx] = grc
         snr[idx] = gsnr
     return _selection(mask, rc, threshold, counts, snr, sigma2, noise_k)
@@ -333,13 +382,14 @@ def select_constraints(
     x = np.where(np.isfinite(x), x, 0.0)
     b, G = grammians(x, E, D, pairs)
     ref = column_scales(x, E, D, pairs)
-    sigma2 = float("nan")
+    rc = reciprocal_condition(G, ref)
+    sigma2, per = float("nan"), None
     if noise_k > 0:
-        sigma2 = noise_level(residual_levels(b, G, reciprocal_condition(G, ref))) if sigma is None else sigma**2
-    noise = sigma2 * gradient_noise(E, D, pairs)
-    if noise_k > 0 and configuration_noise([gradient_snr(G, noise)], noise_k):
-        noise_k = 0.0
-    mask, rc, snr = reduce_masks(G, ref, threshold, reduce, noise, noise_k)
+        sigma2 = noise_level(residual_levels(b, G, rc)) if sigma is None else sigma**2
+        per = gradient_snr(G, sigma2 * gradient_noise(E, D, pairs))
+        if configuration_noise([per], noise_k):
+            noise_k = 0.0
+    mask, rc, snr = reduce_masks(G, ref, threshold, reduce, per, noise_k, rc)
     return _selection(mask, rc, threshold, np.full(x.shape[0], x.shape[1]), snr, sigma2, noise_k)
 
 
@@ -355,8 +405,21 @@ def _selection(mask, rc, threshold, counts, snr, sigma2, noise_k) -> ConstraintS
     return ConstraintSelection(mask, rc, threshold, unobs, reduced, degenerate, unseen, snr, sigma, noise_k)
 
 
-def _masked_rcond(G: np.ndarray, w: np.ndarray, ref: np.ndarray) -> float:
-    idx = np.nonzero(w)[0]
-    if idx.size == 0:
-        return 0.0
-    return float(reciprocal_condition(G[np.ix_(idx, idx)][None], ref[idx][None])[0])
+def masked_rcond(G: np.ndarray, w: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """:func:`reciprocal_condition` of each G (p, L, L) restricted to the constraints w (p, L) != 0.
+
+    The dropped rows and columns are replaced by those of the identity: the scaled G has a
+    unit diagonal, so its extreme eigenvalues bracket 1 and the added unit eigenvalues change
+    neither; all the points in one batched eigvalsh.  0 where nothing is kept.
+    """
+    on = w != 0
+    diag = np.clip(np.einsum("ill->il", G), 0.0, None)
+    d = np.sqrt(diag)
+    tiny = on & ((d <= 1e-300) | (diag <= 1e-14 * ref))
+    dd = np.where(on & ~tiny, d, 1.0)
+    both = on[:, :, None] & on[:, None, :]
+    C = np.where(both, G / dd[:, :, None] / dd[:, None, :], np.eye(G.shape[1]))
+    ev = np.linalg.eigvalsh(C)
+    rc = np.clip(ev[:, 0], 0.0, None) / np.maximum(ev[:, -1], 1e-300)
+    rc[np.any(tiny, axis=1) | ~np.any(on, axis=1)] = 0.0
+    return rc

@@ -32,6 +32,7 @@ from nec_casadi.solvers.initialization import (
     front_counts,
     linear_initialization,
     relative_scale,
+    signed_front_counts,
 )
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult, riemannian_newton
 from nec_casadi.solvers.robust import MIN_GRAMMIAN_THRESHOLD, NEAR_SINGULAR_RCOND, robust_estimate
@@ -316,21 +317,25 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
     """
     from nec_casadi.diagnostics.degeneracy import assess_estimate
 
-    motion, flipped = orient_by_cheirality(res.motion, x, tracks.visible)
+    front, behind, seen = signed_front_counts(res.motion, x, tracks.visible)  # both signs, one triangulation
+    motion, flipped = orient_by_cheirality(res.motion, x, tracks.visible, (front, behind))
+    if flipped:
+        front, behind = behind, front
     if flipped:
         notes.append("stacked translation reversed after the solve: F_n(R, -P) = F_n(R, P), "
                      "the sign is fixed by positive depths")
     from nec_casadi.diagnostics.uncertainty import reverse_translation
 
     res = replace(res, motion=motion, hessian=reverse_translation(res.hessian, tracks.m) if flipped else res.hessian)
-    notes.extend(cheirality_notes(motion, x, tracks.visible))
+    notes.extend(cheirality_notes(motion, x, tracks.visible, (front, seen)))
     notes.extend(grammian_notes(res, sel))
     lam, Q = np.linalg.eigh(res.hessian)
     top = max(abs(lam[-1]), 1e-300)
     opt = options or NewtonOptions()
     flat = [i for i in range(lam.size) if lam[i] <= opt.degenerate_rtol * top]
     directions = tuple(name_direction(Q[:, i], tracks.m, motion.stacked_translation) for i in flat)
-    verdict = assess_estimate(res, cost, tracks, x, sel.mask, metric, motion, options, solver)  # issue 14
+    verdict = assess_estimate(res, cost, tracks, x, sel.mask, metric, motion, options, solver,
+                              (front, seen))  # issue 14
     notes.extend(verdict.notes)
     directions += verdict.directions
     converged = Status(res.status).converged
@@ -373,25 +378,30 @@ def grammian_notes(res: NewtonResult, sel: ConstraintSelection) -> list[str]:
             f"(nec solve --grammian-threshold {NEAR_SINGULAR_RCOND:g}, as nec run does)"]
 
 
-def orient_by_cheirality(motion: Motion, x: np.ndarray, visible: np.ndarray) -> tuple[Motion, bool]:
+def orient_by_cheirality(motion: Motion, x: np.ndarray, visible: np.ndarray,
+                         counts: tuple | None = None) -> tuple[Motion, bool]:
     """Reverse the stacked translation when that puts decisively more points in front of the cameras.
 
     F_n is invariant under P -> -P (paper eq. 5.2 with lambda = -1), so the sign is
     not determined by the objective; it is by cheirality, as in the 8-point initialization.
     Only a reversal that more than doubles the count of points in front is taken: at a
     spurious minimum both signs put about half the points in front, and flipping there
-    is arbitrary (cheirality_notes reports such minima).
+    is arbitrary (cheirality_notes reports such minima).  ``counts``: (in front with +P, with -P)
+    per pair when already known (:func:`nec_casadi.solvers.initialization.signed_front_counts`).
     """
-    pos, neg = (int(front_counts(motion, x, visible, sign)[0].sum()) for sign in (1.0, -1.0))
+    front, behind = signed_front_counts(motion, x, visible)[:2] if counts is None else counts
+    pos, neg = int(front.sum()), int(behind.sum())
     if neg > 2 * pos:  # decisively behind the cameras: the other sign of P
         return Motion(motion.rotations, -motion.translations), True
     return motion, False
 
 
-def cheirality_notes(motion: Motion, x: np.ndarray, visible: np.ndarray) -> list[str]:
-    """A note for each pair where most triangulated points lie behind a camera (a spurious minimum)."""
+def cheirality_notes(motion: Motion, x: np.ndarray, visible: np.ndarray, counts: tuple | None = None) -> list[str]:
+    """A note for each pair where most triangulated points lie behind a camera (a spurious minimum).
+
+    ``counts``: (in front, seen) per pair of ``motion`` when already known (front_counts)."""
     out = []
-    front, seen = front_counts(motion, x, visible)
+    front, seen = front_counts(motion, x, visible) if counts is None else counts
     for j in np.nonzero(seen)[0]:
         frac = float(front[j] / seen[j])
         if frac < 0.8:

@@ -98,18 +98,29 @@ def triangulate_depths(x1, x2, R, p):
 def front_counts(motion, x: np.ndarray, visible: np.ndarray, sign: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Per consecutive pair: the points in front of both cameras, and the points both views see.
 
-    ``motion``: a Motion (its translations taken times ``sign``); x (n, m, 3) calibrated points.
-    Cheirality of the triangulated depths (:func:`triangulate_depths`).  References: paper Section 6.1.
+    ``motion``: a Motion (its translations taken times ``sign``, +1 or -1); x (n, m, 3) calibrated
+    points.  Cheirality of the triangulated depths (:func:`triangulate_depths`).  References: paper Section 6.1.
+    """
+    front, behind, seen = signed_front_counts(motion, x, visible)
+    return (front if sign > 0 else behind), seen
+
+
+def signed_front_counts(motion, x: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`front_counts` for both signs of the translations from one triangulation per pair:
+    (in front with +P, in front with -P, seen).  The depths are linear in p, so those of -p are
+    the negated depths of p (exactly, in floating point).  References: paper Section 6.1.
     """
     front = np.zeros(motion.views - 1, int)
+    behind = np.zeros(motion.views - 1, int)
     seen = np.zeros(motion.views - 1, int)
     for j in range(motion.views - 1):
         ok = visible[:, j] & visible[:, j + 1]
         seen[j] = int(np.sum(ok))
         if seen[j]:
-            l1, l2 = triangulate_depths(x[ok, j], x[ok, j + 1], motion.rotations[j], sign * motion.translations[j])
+            l1, l2 = triangulate_depths(x[ok, j], x[ok, j + 1], motion.rotations[j], motion.translations[j])
             front[j] = int(np.sum((l1 > 0) & (l2 > 0)))
-    return front, seen
+            behind[j] = int(np.sum((l1 < 0) & (l2 < 0)))
+    return front, behind, seen
 
 
 def decompose_essential(Ehat: np.ndarray, x1: np.ndarray, x2: np.ndarray):
