@@ -166,8 +166,8 @@ def _hats(v: np.ndarray) -> np.ndarray:
 def essential_derivatives(motion, pairs) -> np.ndarray:
     """dE_l / d delta_a (L, d, 3, 3) along the tangent basis of the motion manifold (5.6)-(5.7).
 
-    Exact, at t = 0 of the geodesics (5.8)-(5.9): dR_i = R_i hat(omega_i), dP = V c / |P|
-    (the geodesic of the unit sphere, the stacked translation then normalized), carried
+    ``motion`` with unit stacked translation (every start and estimate is normalized).
+    Exact, at t = 0 of the geodesics (5.8)-(5.9): dR_i = R_i hat(omega_i), dP = V c, carried
     through the composition (R, p) -> (R_i R, R_i p + p_i) of ``motion.pair`` and
     E = R^T hat(p) (4.2): dE = dR^T hat(p) + R^T hat(dp).  All d directions at once.
     References: paper eq. 4.2, 5.6-5.9.
@@ -182,7 +182,7 @@ def essential_derivatives(motion, pairs) -> np.ndarray:
     for i in range(m - 1):
         dR[i, 3 * i: 3 * i + 3] = Rs[i] @ _hats(np.eye(3))
     dp = np.zeros((m - 1, d, 3))
-    dp[:, nr:] = (sphere_basis(P) / np.linalg.norm(P)).T.reshape(d - nr, m - 1, 3).transpose(1, 0, 2)
+    dp[:, nr:] = sphere_basis(P).T.reshape(d - nr, m - 1, 3).transpose(1, 0, 2)
     out = np.zeros((len(pairs), d, 3, 3))
     for l, (j, k) in enumerate(pairs):
         R, p, dRc, dpc = Rs[j], ps[j], dR[j], dp[j]
