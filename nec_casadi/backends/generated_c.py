@@ -166,6 +166,9 @@ def load_library(m: int, flags: tuple[str, ...] = DEFAULT_CFLAGS) -> ctypes.CDLL
     lib.nec_newton.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, _vp, Opt, Res, _vp]
     lib.nec_solve.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, Opt, Res]
     lib.nec_select_constraints.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, c_double, c_int, _vp, Res]
+    lib.nec_select_noise.argtypes = [c_int, _vp, _vp, _vp, _vp, c_int, _vp, _vp, c_double, c_int, c_double,
+                                     c_double, _vp, _vp, _vp, _vp, _vp]
+    lib.nec_select_noise.restype = c_int
     lib.nec_essential_jets.argtypes = [c_int, c_int, _vp, _vp, _vp, _vp, _vp, _vp]
     lib.nec_eigh.argtypes = [c_int, _vp, _vp, _vp]
     for f in (lib.nec_evaluate, lib.nec_newton, lib.nec_solve, lib.nec_select_constraints, lib.nec_essential_jets):
@@ -396,6 +399,32 @@ def select_c(x, D, motion: Motion, threshold: float = 1e-9, reduce: bool = True,
     reduced = np.nonzero(seen & (kept > 0) & (kept < 2 * r - 3))[0]
     return CSelection(mask, tuple(map(int, unobs)), tuple(map(int, reduced)), tuple(map(int, np.nonzero(~seen)[0])),
                       bool(res.degenerate_configuration))
+
+
+def select_noise_c(x, D, motion: Motion, threshold: float, reduce: bool, visible, group, ngroups: int,
+                   noise_k: float, sigma2: float, forms) -> tuple:
+    """The noise-grounded selection rule in C (nec_select_noise), the mirror of
+    :func:`nec_casadi.objective.constraints.select` (which calls it with ``backend="c"``).
+
+    ``group``: None or (n,) visibility-pattern ids; ``sigma2``: NaN to estimate it; ``forms``: None or
+    (m, m, 2, 3, 3) quadratic forms of the epipoles' uncertainty.  Returns (mask, rcond, snr,
+    sigma2, noise_k used).  References: paper eq. 4.14, Comment 1.
+    """
+    x = np.asarray(x, float)
+    n, m = x.shape[0], x.shape[1]
+    lib = load_library(m, cflags())
+    vis = visibility_array(visible, n, m)
+    X, Dc = _points(x), _c(np.asarray(D, float).reshape(m, 9))
+    R, P = _c(motion.rotations.reshape(-1)), _c(motion.stacked_translation)
+    grp = None if group is None else np.ascontiguousarray(group, dtype=np.int32)
+    F = None if forms is None else _c(forms)
+    mask, rcond, snr, info = np.zeros((n, 2 * m - 3)), np.zeros(n), np.zeros(n), np.zeros(2)
+    rc = lib.nec_select_noise(n, _ptr(X), _ptr(Dc), _ptr(vis), _ptr(grp), max(int(ngroups), 1), _ptr(R), _ptr(P),
+                              float(threshold), _reduce_code(reduce), float(noise_k), float(sigma2), _ptr(F),
+                              _ptr(mask), _ptr(rcond), _ptr(snr), _ptr(info))
+    if rc != 0:
+        raise SolverError(f"C selection failed ({_error_name(rc)})")
+    return mask, rcond, snr, float(info[0]), float(info[1])
 
 
 def essential_jets_c(m: int, j: int, k: int, motion: Motion, s=None):

@@ -206,18 +206,19 @@ def grammian_report(
 
 
 def reselect(x, D, res, sel, threshold: float, reduce: bool,
-             visible) -> tuple | None:
+             visible, backend: str = "python") -> tuple | None:
     """The selection rule again at a converged estimate: (selection, note) when its masks differ.
 
     The noise rule needs the epipoles of the estimate and their uncertainty (8 sigma^2 H^-1),
     not those of the start (issue 13 item 2): a point at an epipole of the true motion is
-    seen there only when the motion is close.
+    seen there only when the motion is close.  ``backend``: that of the selection (select).
     References: paper Comment 1; nec_casadi.objective.constraints.
     """
     if not Status(res.status).converged:
         return None
     cov = motion_covariance(res.hessian, res.value, int(np.count_nonzero(sel.mask)), res.motion.views)[0]
-    again = select(x, D, res.motion, threshold, reduce, visible, covariance=cov if np.all(np.isfinite(cov)) else None)
+    again = select(x, D, res.motion, threshold, reduce, visible, covariance=cov if np.all(np.isfinite(cov)) else None,
+                   backend=backend)
     changed = int(np.sum(np.any(again.mask != sel.mask, axis=1)))
     if not changed:
         return None

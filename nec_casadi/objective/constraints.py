@@ -207,13 +207,19 @@ def motion_gradient_noise(x: np.ndarray, dE: np.ndarray, D: np.ndarray, local_pa
     """
     out = np.zeros((x.shape[0], len(local_pairs)))
     for l, (j, k) in enumerate(local_pairs):
-        F = dE[l].reshape(dE.shape[1], 9)
-        S = (F.T @ cov @ F).reshape(3, 3, 3, 3)
-        A = np.einsum("pr,pqrs->qs", D[j], S)
-        B = np.einsum("pr,qpsr->qs", D[k], S)
+        A, B = noise_forms(dE[l], D[j], D[k], cov)
         out[:, l] = (np.einsum("iq,qs,is->i", x[:, k], A, x[:, k])
                      + np.einsum("iq,qs,is->i", x[:, j], B, x[:, j]))
     return out
+
+
+def noise_forms(dE: np.ndarray, Dj: np.ndarray, Dk: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The 3 x 3 forms (A, B) of :func:`motion_gradient_noise` for one pair: dE (d, 3, 3) along the
+    tangent basis, S = Cov(vec dE) = dE^T C dE, A[q, s] = sum_pr D_j[p, r] S[pq, rs],
+    B[q, s] = sum_pr D_k[p, r] S[qp, sr].  References: paper eq. 4.14."""
+    F = dE.reshape(dE.shape[0], 9)
+    S = (F.T @ cov @ F).reshape(3, 3, 3, 3)
+    return np.einsum("pr,pqrs->qs", Dj, S), np.einsum("pr,qpsr->qs", Dk, S)
 
 
 def residual_levels(b: np.ndarray, G: np.ndarray, rc: np.ndarray) -> np.ndarray:
@@ -312,7 +318,8 @@ def configuration_noise(snrs: list[np.ndarray], noise_k: float) -> bool:
 
 def select(x: np.ndarray, D: np.ndarray, motion, threshold: float = 1e-9, reduce: bool = True,
            visible: np.ndarray | None = None, noise_k: float = NOISE_K,
-           sigma: float | None = None, covariance: np.ndarray | None = None) -> ConstraintSelection:
+           sigma: float | None = None, covariance: np.ndarray | None = None,
+           backend: str = "python") -> ConstraintSelection:
     """Per-point constraint masks at ``motion`` (usually the initial one), for any visibility.
 
     Each point uses (4.4) over its visible views; a singular point (Comment 1: the
@@ -322,27 +329,41 @@ def select(x: np.ndarray, D: np.ndarray, motion, threshold: float = 1e-9, reduce
     includes the epipoles' uncertainty, :func:`motion_gradient_noise`) keeps a reduced
     independent set (:func:`reduce_masks`).
     ``degenerate_configuration`` when at least half the points are singular
-    (rectilinear-like motion).  The C ``select_c`` mirrors the rule with ``noise_k=0``.
+    (rectilinear-like motion).  ``backend="c"``: the same rule run by the generated C
+    (``nec_select_noise``, its mirror; tests/objective/test_constraints_fast.py compares them).
     References: paper eq. 4.4, 4.14, Comment 1.
     """
     from nec_casadi.geometry import essential
 
     n, m, _ = x.shape
     x = np.where(np.isfinite(x), x, 0.0)
+    group = None
     if visible is None or np.all(visible):  # one pattern: every view
-        counts, patterns = np.full(n, m), [(np.arange(n), list(range(m)))]
+        visible, counts, patterns = None, np.full(n, m), [(np.arange(n), list(range(m)))]
     else:
         vis = np.asarray(visible, bool)
         counts = vis.sum(axis=1)
-        pats, inv = np.unique(vis, axis=0, return_inverse=True)
-        inv = np.asarray(inv).ravel()
-        patterns = [(np.nonzero(inv == g)[0], [int(v) for v in np.nonzero(pat)[0]]) for g, pat in enumerate(pats)]
-    mask, rc, snr = np.zeros((n, 2 * m - 3)), np.zeros(n), np.full(n, np.inf)
+        pats, group = np.unique(vis, axis=0, return_inverse=True)
+        group = np.asarray(group).ravel()
+        patterns = [(np.nonzero(group == g)[0], [int(v) for v in np.nonzero(pat)[0]]) for g, pat in enumerate(pats)]
     with_cov = covariance is not None and noise_k > 0
     union = sorted({p for _, views in patterns if len(views) >= 2 for p in visible_pairs(views)})
+    dEs = essential_derivatives(motion, union) if with_cov and union else None
+    if backend == "c":  # the same rule in C (nec_select_noise)
+        from nec_casadi.backends.generated_c import select_noise_c
+
+        forms = None
+        if with_cov:
+            forms = np.zeros((m, m, 2, 3, 3))
+            for (j, k), dE in zip(union, dEs):
+                forms[j, k] = noise_forms(dE, D[j], D[k], covariance)
+        sigma2 = float("nan") if sigma is None else float(sigma) ** 2
+        mask, rc, snr, sigma2, noise_k = select_noise_c(x, D, motion, threshold, reduce, visible, group,
+                                                        len(patterns), noise_k, sigma2, forms)
+        return _selection(mask, rc, threshold, counts, snr, sigma2, noise_k)
+    mask, rc, snr = np.zeros((n, 2 * m - 3)), np.zeros(n), np.full(n, np.inf)
     slot = {p: i for i, p in enumerate(union)}
     Es = [essential(*motion.pair(j, k)) for j, k in union]
-    dEs = essential_derivatives(motion, union) if with_cov and union else None
     groups, levels = [], np.full(n, np.nan)
     for idx, views in patterns:
         if len(views) < 2:

@@ -231,7 +231,7 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
     initial = initial.normalized()
     D = noise_metric(tracks.K, tracks.m, metric)
     used_metric = "pixel" if (metric == "auto" and tracks.K is not None) or metric == "pixel" else "calibrated"
-    sel = select(x, D, initial, grammian_threshold, reduce, visible)
+    sel = select(x, D, initial, grammian_threshold, reduce, visible, backend=backend)
     notes = selection_notes(sel, visible)
     dof = sel.mask.sum(axis=1)
     start = initial
@@ -255,7 +255,7 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
         else:
             res = riemannian_newton(cost, start, options)
         iterations += res.iterations
-        again = None if attempt else reselect(x, D, res, sel, grammian_threshold, reduce, visible)
+        again = None if attempt else reselect(x, D, res, sel, grammian_threshold, reduce, visible, backend)
         if again is None:
             break
         notes.append(again[1])

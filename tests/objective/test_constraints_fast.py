@@ -11,6 +11,8 @@ baseline, rectilinear motion and generic motion.  References: paper eq. 4.14, Co
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 
@@ -157,6 +159,7 @@ def _scenes():
 
 
 SCENES = _scenes()
+NEEDS_GCC = pytest.mark.skipif(shutil.which("gcc") is None, reason="the C backend needs gcc")
 
 
 def _same_selection(fast, ref):
@@ -231,7 +234,7 @@ def test_signed_front_counts_are_the_counts_of_both_signs():
 
 
 def _reference_select_for(x, D, motion, threshold=1e-9, reduce=True, visible=None, noise_k=C.NOISE_K, sigma=None,
-                          covariance=None):
+                          covariance=None, backend="python"):
     r = ref_select(x, D, motion, threshold, reduce, visible, noise_k, sigma, covariance)
     n, m = x.shape[0], x.shape[1]
     counts = np.full(n, m) if visible is None else np.asarray(visible, bool).sum(axis=1)
@@ -242,10 +245,40 @@ def _reference_select_for(x, D, motion, threshold=1e-9, reduce=True, visible=Non
                                  r["noise_k"])
 
 
+@NEEDS_GCC
+@pytest.mark.parametrize("name,tr", SCENES, ids=[s[0] for s in SCENES])
+def test_c_selection_equals_the_python_one(name, tr):
+    """select(backend="c") (nec_select_noise) is the mirror of the Python rule: the same masks and
+    decisions; sigma and the snr agree where no point's reciprocal condition is at rounding level
+    (there the sign of a rounding error decides whether the point enters the noise level)."""
+    rng = np.random.default_rng(8)
+    x, D = tr.calibrated(), noise_metric(tr.K, tr.m)
+    vis = None if np.all(tr.visible) else tr.visible
+    d = 6 * tr.m - 7
+    B = rng.standard_normal((d, d)) * 3e-3
+    for motion in (tr.truth.normalized(), MotionManifold(tr.m).exp(tr.truth.normalized(), 0.02 * rng.standard_normal(d))):
+        for threshold in (1e-9, 1e-4):
+            for kw in ({}, {"covariance": B @ B.T}, {"noise_k": 0.0}, {"sigma": 0.01}):
+                for reduce in (True, False):
+                    c = C.select(x, D, motion, threshold, reduce, vis, backend="c", **kw)
+                    py = C.select(x, D, motion, threshold, reduce, vis, **kw)
+                    assert np.array_equal(c.mask, py.mask)
+                    assert (c.reduced, c.unobservable, c.unseen) == (py.reduced, py.unobservable, py.unseen)
+                    assert c.degenerate_configuration == py.degenerate_configuration and c.noise_k == py.noise_k
+                    np.testing.assert_allclose(c.rcond, py.rcond, rtol=1e-8, atol=1e-14)
+                    seen = py.rcond[tr.visible.sum(axis=1) >= 2]
+                    if np.isfinite(py.sigma) and py.sigma > 1e-10 and np.min(seen) > 1e-12:
+                        assert c.sigma == pytest.approx(py.sigma, rel=1e-10)
+                        fin = np.isfinite(py.snr)
+                        assert np.array_equal(np.isfinite(c.snr), fin)
+                        np.testing.assert_allclose(c.snr[fin], py.snr[fin], rtol=1e-8)
+
+
+@NEEDS_GCC
 @pytest.mark.parametrize("name,tr", SCENES, ids=[s[0] for s in SCENES])
 def test_estimate_equals_the_estimate_with_the_reference_selection(name, tr, monkeypatch):
-    """motion, status, masks, notes and terms of estimate_motion (C backend; the re-selection at the
-    estimate included) with the fast selection and with the reference one."""
+    """motion, status, masks, notes and terms of estimate_motion (C backend, whose selection runs in C;
+    the re-selection at the estimate included) with the fast selection and with the reference one."""
     fast = estimate_motion(tr, backend="c")
     monkeypatch.setattr(est_module, "select", _reference_select_for)
     monkeypatch.setattr(observability, "select", _reference_select_for)
