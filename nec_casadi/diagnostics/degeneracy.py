@@ -177,7 +177,7 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
     x (n, m, 3) calibrated points, visible (n, m), K as in Tracks, metric "pixel" or
     "calibrated", objective F_n and mask (n, 2m-3) at the estimate, hessian of F_n there.
     """
-    from nec_casadi.diagnostics.observability import noise_sigma, sensitivity_report
+    from nec_casadi.diagnostics.observability import motion_covariance, motion_std, noise_sigma
 
     m = x.shape[1]
     N = float(np.sum(mask))
@@ -186,8 +186,8 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
     if not (converged and np.isfinite(sigma) and sigma > 0):  # sigma of a non-minimum means nothing
         return Degeneracy(sigma, (), (), (), False, (), "untested")
     try:
-        sens = sensitivity_report(hessian, objective, int(round(N)), motion)
-        tra_std, scale_std = sens.translation_deg, sens.scale
+        cov = motion_covariance(hessian, objective, int(round(N)), m)[0]  # the sensitivity report's numbers
+        _, tra_std, scale_std = motion_std(cov, motion)
     except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
         tra_std, scale_std = np.full(m - 1, np.nan), np.full(max(m - 2, 0), np.nan)
     D = noise_metric(K, m, metric)

@@ -418,10 +418,10 @@ def _selection(mask, rc, threshold, counts, snr, sigma2, noise_k) -> ConstraintS
     seen = counts >= 2
     singular = seen & ((rc < threshold) | (snr < noise_k**2))
     used = mask.sum(axis=1) > 0
-    unobs = tuple(int(i) for i in np.nonzero(singular & ~used)[0])
-    reduced = tuple(int(i) for i in np.nonzero(singular & used)[0])
+    unobs = tuple(np.flatnonzero(singular & ~used).tolist())
+    reduced = tuple(np.flatnonzero(singular & used).tolist())
     degenerate = bool(np.any(seen) and np.sum(singular) >= 0.5 * np.sum(seen))
-    unseen = tuple(int(i) for i in np.nonzero(~seen)[0])
+    unseen = tuple(np.flatnonzero(~seen).tolist())
     sigma = float(np.sqrt(sigma2)) if np.isfinite(sigma2) else float("nan")
     return ConstraintSelection(mask, rc, threshold, unobs, reduced, degenerate, unseen, snr, sigma, noise_k)
 

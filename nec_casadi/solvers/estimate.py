@@ -431,5 +431,4 @@ def _solve_c(x, D, mask, visible, initial: Motion, options, rho: Loss) -> Newton
     """The whole Newton iteration in C (one call, the one C entry of any visibility)."""
     from nec_casadi.backends import generated_c
 
-    res = generated_c.solve_c(x, D, mask, initial, options, rho.name, rho.scale, visible=visible)
-    return replace(res, status=Status(res.status))
+    return generated_c.solve_c(x, D, mask, initial, options, rho.name, rho.scale, visible=visible)  # a Status
