@@ -22,6 +22,7 @@
  */
 #include "nec_internal.h"
 
+#include <float.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -51,12 +52,95 @@ static void column_scales(const nec_ws *ws, const nec_pattern *pt, const double 
     }
 }
 
+/* Eigenvalues (ascending) of the symmetric n x n matrix a (row-major, overwritten): Householder
+ * tridiagonalization, then the implicit QL iteration with Wilkinson shifts (tred2 / tqli without
+ * eigenvectors, as LAPACK's dsterf path of numpy.linalg.eigvalsh), O(n^3) with a small constant:
+ * the selection needs only lambda_min / lambda_max. */
+static void eigvalsh(int n, double *a, double *d)
+{
+    double e[L];
+    int i, j, k, l, m, iter;
+    for (i = n - 1; i > 0; --i) {
+        double h = 0.0, scale = 0.0;
+        l = i - 1;
+        if (l > 0) {
+            for (k = 0; k <= l; ++k) scale += fabs(a[i * n + k]);
+            if (scale == 0.0) e[i] = a[i * n + l];
+            else {
+                double f, g, hh;
+                for (k = 0; k <= l; ++k) { a[i * n + k] /= scale; h += a[i * n + k] * a[i * n + k]; }
+                f = a[i * n + l];
+                g = f >= 0.0 ? -sqrt(h) : sqrt(h);
+                e[i] = scale * g;
+                h -= f * g;
+                a[i * n + l] = f - g;
+                f = 0.0;
+                for (j = 0; j <= l; ++j) {
+                    g = 0.0;
+                    for (k = 0; k <= j; ++k) g += a[j * n + k] * a[i * n + k];
+                    for (k = j + 1; k <= l; ++k) g += a[k * n + j] * a[i * n + k];
+                    e[j] = g / h;
+                    f += e[j] * a[i * n + j];
+                }
+                hh = f / (h + h);
+                for (j = 0; j <= l; ++j) {
+                    f = a[i * n + j];
+                    e[j] = g = e[j] - hh * f;
+                    for (k = 0; k <= j; ++k) a[j * n + k] -= f * e[k] + g * a[i * n + k];
+                }
+            }
+        } else e[i] = a[i * n + l];
+    }
+    for (i = 0; i < n; ++i) d[i] = a[i * n + i];
+    for (i = 1; i < n; ++i) e[i - 1] = e[i];
+    if (n > 0) e[n - 1] = 0.0;
+    for (l = 0; l < n; ++l) {
+        iter = 0;
+        do {
+            for (m = l; m < n - 1; ++m) {
+                double dd = fabs(d[m]) + fabs(d[m + 1]);
+                if (fabs(e[m]) <= DBL_EPSILON * dd) break;
+            }
+            if (m != l) {
+                double g, r, s, c, p, f, b;
+                if (iter++ == 60) break;
+                g = (d[l + 1] - d[l]) / (2.0 * e[l]);
+                r = hypot(g, 1.0);
+                g = d[m] - d[l] + e[l] / (g + (g >= 0.0 ? fabs(r) : -fabs(r)));
+                s = c = 1.0;
+                p = 0.0;
+                for (i = m - 1; i >= l; --i) {
+                    f = s * e[i];
+                    b = c * e[i];
+                    e[i + 1] = (r = hypot(f, g));
+                    if (r == 0.0) { d[i + 1] -= p; e[m] = 0.0; break; }
+                    s = f / r;
+                    c = g / r;
+                    g = d[i + 1] - p;
+                    r = (d[i] - g) * s + 2.0 * c * b;
+                    d[i + 1] = g + (p = s * r);
+                    g = c * r - b;
+                }
+                if (r == 0.0 && i >= l) continue;
+                d[l] -= p;
+                e[l] = g;
+                e[m] = 0.0;
+            }
+        } while (m != l);
+    }
+    for (i = 1; i < n; ++i) {  /* insertion sort, ascending */
+        double v = d[i];
+        for (j = i - 1; j >= 0 && d[j] > v; --j) d[j + 1] = d[j];
+        d[j + 1] = v;
+    }
+}
+
 /* lambda_min / lambda_max of the diagonally scaled G restricted to the constraints in w:
  * nec_casadi.objective.constraints._masked_rcond / reciprocal_condition. */
 double nec_i_masked_rcond(const double *G, int nl, const double *w, const double *ref)
 {
     int idx[L] = {0}, nk = 0, a, b;  /* = {0}: gcc -Wmaybe-uninitialized at L = 1 */
-    double C[DD * DD], lam[DD], Qw[DD * DD], d[L], rc;
+    double C[L * L], lam[L], d[L], rc;
     for (a = 0; a < nl; ++a) if (w[a] != 0.0) idx[nk++] = a;
     if (nk == 0) return 0.0;
     for (a = 0; a < nk; ++a) {
@@ -66,7 +150,7 @@ double nec_i_masked_rcond(const double *G, int nl, const double *w, const double
     }
     for (a = 0; a < nk; ++a)
         for (b = 0; b < nk; ++b) C[a * nk + b] = G[idx[a] * nl + idx[b]] / d[a] / d[b];
-    nec_eigh(nk, C, lam, Qw);
+    eigvalsh(nk, C, lam);
     rc = (lam[0] > 0.0 ? lam[0] : 0.0) / (lam[nk - 1] > 1e-300 ? lam[nk - 1] : 1e-300);
     return rc;
 }
@@ -183,4 +267,191 @@ int nec_select_constraints(int n, const double *x, const double *D, const int *v
     pairs_at_close(&pa);
     free(singular);
     return 0;
+}
+
+/* ------------------------------------------------------------------ the noise-grounded rule */
+
+/* u = 2 tr(D_j E D_k E^T) (nec_casadi.objective.constraints.gradient_noise); E column-major. */
+static double gradient_noise(const double *E, const double *Dj, const double *Dk)
+{
+    double A[9], B[9], t = 0.0;
+    int r, c, q;
+    for (r = 0; r < 3; ++r)  /* A = E D_k */
+        for (c = 0; c < 3; ++c) {
+            double s = 0.0;
+            for (q = 0; q < 3; ++q) s += E[r + 3 * q] * Dk[3 * q + c];
+            A[3 * r + c] = s;
+        }
+    for (r = 0; r < 3; ++r)  /* B = A E^T */
+        for (c = 0; c < 3; ++c) {
+            double s = 0.0;
+            for (q = 0; q < 3; ++q) s += A[3 * r + q] * E[c + 3 * q];
+            B[3 * r + c] = s;
+        }
+    for (r = 0; r < 3; ++r)
+        for (c = 0; c < 3; ++c) t += Dj[3 * r + c] * B[3 * c + r];
+    return 2.0 * t;
+}
+
+static double quad3(const double *A, const double *v)
+{
+    double s = 0.0;
+    int r, c;
+    for (r = 0; r < 3; ++r)
+        for (c = 0; c < 3; ++c) s += v[r] * A[3 * r + c] * v[c];
+    return s;
+}
+
+static int cmp_double(const void *a, const void *b)
+{
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+/* The median of v[0..n) (sorted in place), as numpy.median: the mean of the two middle values. */
+static double median(double *v, int n)
+{
+    qsort(v, (size_t)n, sizeof(double), cmp_double);
+    return (n % 2) ? v[n / 2] : (v[n / 2 - 1] + v[n / 2]) / 2.0;
+}
+
+/* The greedy subset of greedy_subset restricted to the informative constraints (inf[l] != 0). */
+static void greedy_informative(const double *G, const double *ref, int nl, double threshold,
+                               const unsigned char *inf, double *keep)
+{
+    double trial[L];
+    int l, pass;
+    for (l = 0; l < nl; ++l) keep[l] = 0.0;
+    for (pass = 0; pass < 2; ++pass)
+        for (l = pass; l < nl; l += 2) {
+            if (!inf[l]) continue;
+            memcpy(trial, keep, sizeof(double) * nl);
+            trial[l] = 1.0;
+            if (nec_i_masked_rcond(G, nl, trial, ref) >= threshold) memcpy(keep, trial, sizeof(double) * nl);
+        }
+}
+
+/* The noise-grounded rule of nec_casadi.objective.constraints.select (its C mirror; the Python
+ * select is the reference, tests/objective/test_constraints_fast.py compares them). */
+int nec_select_noise(int n, const double *x, const double *D, const int *visible, const int *group, int ngroups,
+                     const double *R, const double *P, double threshold, int reduce, double noise_k,
+                     double sigma2, const double *forms, double *mask, double *rcond, double *snr, double *info)
+{
+    pairs_at pa;
+    size_t nL = (size_t)n * L;
+    double *diag = (double *)malloc(sizeof(double) * (nL ? nL : 1));
+    double *u = (double *)malloc(sizeof(double) * (nL ? nL : 1));
+    double *extra = (double *)malloc(sizeof(double) * (nL ? nL : 1));
+    double *level = (double *)malloc(sizeof(double) * (n > 0 ? (size_t)n : 1));
+    double *uslot = NULL;
+    unsigned char *bad = (unsigned char *)calloc(ngroups > 0 ? (size_t)ngroups : 1, 1);
+    double G[L * L], ref[L], b[L], ones[L], aj[3 * L], ak[3 * L], c2[L];
+    unsigned char inf[L];
+    int i, l, s, nlev = 0, seen = 0, flagged = 0, rc = 0, nslots = 0;
+    nec_pattern pt;
+    memset(&pa, 0, sizeof(pa));
+    if (!diag || !u || !extra || !level || !bad) rc = NEC_ERR_MEMORY;
+    if (!rc) rc = pairs_at_open(&pa, n, D, visible, R, P);
+    if (!rc) {
+        nslots = pa.tab ? pa.tab->np : L;
+        uslot = (double *)malloc(sizeof(double) * (size_t)(nslots > 0 ? nslots : 1));
+        if (!uslot) rc = NEC_ERR_MEMORY;
+    }
+    if (rc) goto done;
+    for (s = 0; s < nslots; ++s) {
+        int j = pa.tab ? pa.tab->j[s] : pa.full.j[s], k = pa.tab ? pa.tab->k[s] : pa.full.k[s];
+        uslot[s] = gradient_noise(pa.ws->e + 9 * s, D + 9 * j, D + 9 * k);
+    }
+    for (l = 0; l < L; ++l) ones[l] = 1.0;
+    /* pass 1: G, its reciprocal condition, the residual level, the gradients' noise per unit sigma^2 */
+    for (i = 0; i < n; ++i) {
+        const double *xi = x + (size_t)3 * M * i;
+        int ok;
+        pattern_of(&pa, i, &pt);
+        for (l = 0; l < L; ++l) mask[(size_t)L * i + l] = l < pt.nl ? 1.0 : 0.0;
+        rcond[i] = 0.0;
+        snr[i] = INFINITY;
+        level[i] = NAN;
+        if (pt.nl == 0) continue;
+        ++seen;
+        nec_i_point_grammian(pa.ws, &pt, xi, D, ones, aj, ak, b, G);
+        column_scales(pa.ws, &pt, xi, D, ref);
+        rcond[i] = nec_i_masked_rcond(G, pt.nl, ones, ref);
+        ok = rcond[i] > 0.0;
+        for (l = 0; l < pt.nl; ++l) {
+            double g = G[l * pt.nl + l];
+            size_t il = (size_t)L * i + l;
+            diag[il] = g;
+            ok = ok && g > 0.0;
+            u[il] = uslot[pa.tab ? pt.slot[l] : l];
+            extra[il] = 0.0;
+            if (forms) {
+                const double *f = forms + (size_t)18 * (pt.j[l] * M + pt.k[l]);
+                extra[il] = quad3(f, xi + 3 * pt.k[l]) + quad3(f + 9, xi + 3 * pt.j[l]);
+            }
+            c2[l] = (b[l] / 2.0) * (b[l] / 2.0) / g;
+        }
+        if (ok) { level[i] = median(c2, pt.nl) / 0.4549; ++nlev; }
+    }
+    if (noise_k > 0.0 && isnan(sigma2)) {  /* sigma^2 = the median level over the points (noise_level) */
+        double *tmp = (double *)malloc(sizeof(double) * (nlev > 0 ? (size_t)nlev : 1));
+        int t = 0;
+        if (!tmp) { rc = NEC_ERR_MEMORY; goto done; }
+        for (i = 0; i < n; ++i) if (isfinite(level[i])) tmp[t++] = level[i];
+        sigma2 = t ? median(tmp, t) : NAN;
+        free(tmp);
+    }
+    if (noise_k <= 0.0) sigma2 = NAN;
+    /* pass 2: noise = sigma^2 u + extra; a group (visibility pattern) with any noise not finite and
+     * positive has the noise part off (gradient_snr); then the configuration check */
+    if (noise_k > 0.0) {
+        for (i = 0; i < n; ++i) {
+            int g = group ? group[i] : 0;
+            pattern_of(&pa, i, &pt);
+            for (l = 0; l < pt.nl; ++l) {
+                size_t il = (size_t)L * i + l;
+                double z = sigma2 * u[il] + extra[il];
+                u[il] = z;
+                if (!(isfinite(z) && z > 0.0)) bad[g] = 1;
+            }
+        }
+        for (i = 0; i < n; ++i) {
+            int g = group ? group[i] : 0, any = 0;
+            pattern_of(&pa, i, &pt);
+            for (l = 0; l < pt.nl; ++l) {
+                size_t il = (size_t)L * i + l;
+                double per = bad[g] ? INFINITY : diag[il] / u[il];
+                diag[il] = per;  /* diag now holds the gradient snr */
+                if (!(per >= noise_k * noise_k)) any = 1;
+            }
+            flagged += pt.nl > 0 && any;
+        }
+        if (2 * flagged >= seen && seen > 0) noise_k = 0.0;  /* configuration_noise: not points */
+    }
+    /* pass 3: singular points keep a greedy subset of their informative constraints */
+    for (i = 0; i < n; ++i) {
+        double *mi = mask + (size_t)L * i;
+        int all = 1;
+        pattern_of(&pa, i, &pt);
+        if (pt.nl == 0) continue;
+        for (l = 0; l < pt.nl; ++l) {
+            double per = noise_k > 0.0 ? diag[(size_t)L * i + l] : INFINITY;
+            inf[l] = per >= noise_k * noise_k;
+            all = all && inf[l];
+            if (l == 0 || per < snr[i]) snr[i] = per;
+        }
+        if (rcond[i] >= threshold && all) continue;
+        if (reduce) {
+            point_system(&pa, &pt, x + (size_t)3 * M * i, D, G, ref);
+            greedy_informative(G, ref, pt.nl, threshold, inf, mi);
+        } else {
+            for (l = 0; l < L; ++l) mi[l] = 0.0;
+        }
+    }
+    info[0] = sigma2;
+    info[1] = noise_k;
+done:
+    free(diag); free(u); free(extra); free(level); free(uslot); free(bad);
+    pairs_at_close(&pa);
+    return rc;
 }

@@ -163,6 +163,20 @@ int nec_newton(int n, const double *x, const double *D, const int *visible, cons
 int nec_select_constraints(int n, const double *x, const double *D, const int *visible, const double *R,
                            const double *P, double threshold, int reduce, double *mask, nec_result *out);
 
+/* The selection with the noise-grounded rule (nec_casadi.objective.constraints.select, its C
+ * mirror): a point is singular when its reciprocal condition is below threshold or a constraint
+ * gradient is within noise_k standard deviations of its noise, G_ll < noise_k^2 (sigma^2 u_l +
+ * x_k^T A x_k + x_j^T B x_j) with u_l = 2 tr(D_j E_l D_k E_l^T); sigma2 NaN: estimated as the median
+ * over the points of median_l (b_l / 2)^2 / G_ll / 0.4549.  forms: NULL or M * M * 18 doubles, A then
+ * B (3x3 row-major) of pair (j, k) at 18 (j M + k): the epipoles' uncertainty.  group: NULL (one
+ * group) or n ids < ngroups (the visibility patterns): a group whose noise is not finite and positive
+ * everywhere has the noise part off; when at least half the points seen twice have a gradient in the
+ * noise the noise part is off (the configuration, not points).  Outputs mask (n * NEC_L), rcond (n),
+ * snr (n: min_l G_ll / noise_l, inf when off), info = {sigma2, noise_k used}.  Returns 0 or an error. */
+int nec_select_noise(int n, const double *x, const double *D, const int *visible, const int *group, int ngroups,
+                     const double *R, const double *P, double threshold, int reduce, double noise_k,
+                     double sigma2, const double *forms, double *mask, double *rcond, double *snr, double *info);
+
 /* The essential matrix E_jk (0 <= j < k < NEC_M) of arbitrary span at (R, P), composed
  * as above: e (9, column-major), J (9 x 6(k-j), J[a + 9 b]) in the local coordinates
  * z = (omega_j, dp_j, ..., omega_{k-1}, dp_{k-1}) (the u columns [6j, 6k)), and, when
