@@ -137,4 +137,21 @@ int nec_i_evaluate_visible(int n, const double *x, const double *D, const int *v
 void nec_i_composed_jets(int j, int k, const double *R, const double *P, const double *s, double *e,
                          double *J, double *H, double *work);
 
+/* nec_corrected_points.c: small dense algebra and the corrected points of one point. */
+int nec_i_chol(double *G, int n);  /* in place, lower, row-major; -1 when not positive definite */
+void nec_i_forward(const double *C, int n, double *b, int ncol, int ld);  /* b <- C^-1 b */
+void nec_i_backward(const double *C, int n, double *b);                  /* b <- C^-T b, one column */
+int nec_i_lu(double *A, int n, int *piv);  /* partial pivoting, in place; -1 when singular */
+void nec_i_lu_solve(const double *A, int n, const int *piv, double *b, int ncol);
+/* Poses relative to view 0 (Rs 9M, ps 3M) and metric factors C_j (4M: C_j^T C_j = D_j2^-1). */
+void nec_i_camera_frames(const double *R, const double *P, const double *D, double *Rs, double *ps, double *C2);
+/* The projections (3M) of the optimally triangulated point (DLT + Levenberg-Marquardt). */
+void nec_i_triangulated_start(const double *x, const double *Rs, const double *ps, const double *C2, double *start);
+/* One correction pass at xbar (complete track, e of the L constraints); returns t. */
+double nec_i_correction_pass(const double *e, const double *x, const double *xbar, const double *D, const double *w,
+                             double *aj, double *ak, double *G, double *alpha, double *xt);
+/* The correction iterated from start: xbar, multipliers alpha, term t; 1 when settled. */
+int nec_i_project_point(const double *e, const double *x, const double *D, const double *w, const double *start,
+                        double *xbar, double *alpha, double *t, int *iterations);
+
 #endif

@@ -155,6 +155,12 @@ def result_type(m: int):
     ]})
 
 
+class CorrectedInfo(ctypes.Structure):
+    """nec_corrected_info of nec_solver.h."""
+
+    _fields_ = [("stuck", ctypes.c_int), ("iterations", ctypes.c_int), ("singular", ctypes.c_int)]
+
+
 @cache
 def load_library(m: int, flags: tuple[str, ...] = DEFAULT_CFLAGS) -> ctypes.CDLL:
     """The compiled solver for ``m`` views, with argument types declared."""
@@ -168,7 +174,11 @@ def load_library(m: int, flags: tuple[str, ...] = DEFAULT_CFLAGS) -> ctypes.CDLL
     lib.nec_select_constraints.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, c_double, c_int, _vp, Res]
     lib.nec_essential_jets.argtypes = [c_int, c_int, _vp, _vp, _vp, _vp, _vp, _vp]
     lib.nec_eigh.argtypes = [c_int, _vp, _vp, _vp]
-    for f in (lib.nec_evaluate, lib.nec_newton, lib.nec_solve, lib.nec_select_constraints, lib.nec_essential_jets):
+    lib.nec_corrected_evaluate.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, _vp, _vp, _vp, _vp, _vp, _vp,
+                                           ctypes.POINTER(CorrectedInfo)]
+    lib.nec_corrected_newton.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, _vp, Opt, Res, _vp]
+    for f in (lib.nec_evaluate, lib.nec_newton, lib.nec_solve, lib.nec_select_constraints, lib.nec_essential_jets,
+              lib.nec_corrected_evaluate, lib.nec_corrected_newton):
         f.restype = c_int
     lib.nec_eigh.restype = None
     return lib
@@ -308,14 +318,25 @@ def _motion_of(res, m: int) -> Motion:
 
 
 def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, loss: str = "trivial",
-            loss_scale: float = 1.0, visible=None) -> NewtonResult:
+            loss_scale: float = 1.0, visible=None, estimator: str = "fn") -> NewtonResult:
     """The whole Riemannian Newton iteration (nec_casadi.solvers.newton) in C.
 
     Same arguments as ``riemannian_newton(NormalizedEpipolarCost(x, D, mask, visible, loss, loss_scale),
     initial, options)`` and the same result type.  The Python side only lays out
     the arrays (no copy when they are already contiguous float64) and wraps the
-    result, a few microseconds per call.  References: paper Section 5.
+    result, a few microseconds per call.  ``estimator="corrected"``: the corrected
+    estimator (:func:`nec_casadi.backends.generated_corrected.solve_c_corrected`).
+    References: paper Section 5.
     """
+    if estimator != "fn":
+        from nec_casadi.backends.generated_corrected import solve_c_corrected
+
+        if estimator != "corrected":
+            raise InputError(f"unknown estimator {estimator!r} (use fn or corrected)")
+        _check_loss(loss, loss_scale)
+        if loss != "trivial":
+            raise InputError(f"estimator 'corrected' supports loss 'trivial' only, got {loss!r}")
+        return solve_c_corrected(x, D, mask, initial, options, visible=visible)
     x = np.asarray(x, float)
     n, m = x.shape[0], x.shape[1]
     lib = load_library(m, cflags())
@@ -340,10 +361,10 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     o_p = o_r + 8 * 9 * (m - 1)
     o_h = o_p + 8 * 3 * (m - 1)
     rc = lib.nec_newton(n, at, o_d, _ptr(vis), o_w, o_r, o_p, ctypes.byref(opt), ctypes.byref(res), o_h)
-    return _newton_result(rc, res, m, buf[buf.size - hl:])
+    return newton_result(rc, res, m, buf[buf.size - hl:])
 
 
-def _newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
+def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
     """The NewtonResult of a nec_newton call (rc, its result struct, its history buffer)."""
     if rc < 0:
         raise InputError(res.message.decode() or f"C solver error ({_error_name(rc)})")

@@ -153,6 +153,42 @@ int nec_evaluate(int n, const double *x, const double *D, const int *visible, co
 int nec_newton(int n, const double *x, const double *D, const int *visible, const double *mask,
                const double *R0, const double *p0, const nec_options *opt, nec_result *out, double *history);
 
+/*
+ * The corrected estimator (nec_casadi.solvers.corrected; docs/codegen.md, "The corrected
+ * estimator"): the reduced constrained objective
+ *     f(R, P) = sum_i t_i = 4 min_{x~ on (4.4)} sum_i |x~_i - x_i|^2_D
+ * (4.3)-(4.4) with the corrected points x~ eliminated exactly: per point, the correction
+ * (4.16) re-linearized at xbar and iterated to its fixed point (at most
+ * NEC_CORRECTED_ITERATIONS passes, until no coordinate moves by more than NEC_CORRECTED_RTOL)
+ * from the projections of the optimally triangulated point; a point that does not settle keeps
+ * that start ("stuck", nearly singular Grammian).  Exact gradient (envelope theorem) and exact
+ * Hessian (sensitivity of each point's KKT system).  Complete tracks only (visible NULL or all
+ * nonzero, else NEC_ERR_INPUT) and the trivial loss; x, D, mask as for nec_evaluate.
+ */
+#define NEC_CORRECTED_ITERATIONS 12
+#define NEC_CORRECTED_RTOL 1e-10
+
+typedef struct {
+    int stuck;      /* points whose correction did not settle (they keep the triangulated start) */
+    int iterations; /* most correction passes any point needed */
+    int singular;   /* points whose KKT matrix was singular (the value is then NaN) */
+} nec_corrected_info;
+
+/* f, its gradient (NEC_D), Hessian (NEC_D^2, row-major), the terms t_i (n), the corrected
+ * points (n * 3 * NEC_M, layout of x) and info at (R, P); any output but value may be NULL
+ * (without gradient and Hessian only the points are projected).  Returns 0, NEC_ERR_INPUT
+ * (gaps, n < 1) or NEC_ERR_MEMORY. */
+int nec_corrected_evaluate(int n, const double *x, const double *D, const int *visible, const double *mask,
+                           const double *R, const double *P, double *value, double *gradient, double *hessian,
+                           double *terms, double *points, nec_corrected_info *info);
+
+/* The trust-region Riemannian Newton of nec_newton on f from (R0, p0): same options, result
+ * and history; out->value is f.  opt->loss must be NEC_LOSS_TRIVIAL (else NEC_ERR_INPUT with
+ * a message, as for gaps). */
+int nec_corrected_newton(int n, const double *x, const double *D, const int *visible, const double *mask,
+                         const double *R0, const double *p0, const nec_options *opt, nec_result *out,
+                         double *history);
+
 /* Per-point masks at a motion, one rule for every track (nec_casadi.objective.constraints): a
  * point whose Grammian over its constraints has reciprocal condition (diagonally scaled) below
  * threshold, or a vanished column, is singular; it keeps a greedy independent subset of its

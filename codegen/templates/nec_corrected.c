@@ -1,0 +1,283 @@
+/*
+ * nec_corrected.c: the corrected estimator in C (nec_casadi.solvers.corrected): the reduced
+ * constrained objective
+ *     f(R, P) = sum_i t_i(xbar_i*(R, P)) = 4 min_{x~ on (4.4)} sum_i |x~_i - x_i|^2_D,
+ * its exact Riemannian gradient and Hessian, and the trust-region Newton on it (nec_i_newton).
+ * Complete tracks and the trivial loss only.
+ *
+ * Per point (nec_corrected_points.c gives xbar = x~ and the multipliers lambda = G^-1 bt at
+ * xbar), as nec_casadi.objective.corrected.constrained_kkt_4_5: the Lagrangian
+ *     l(u, lambda; e) = sum_j du_j^T W_j du_j + sum_l w_l lambda_l x~_j^T E_l x~_k,
+ * u the 2M image-plane coordinates of x~ (x~_j = [u_j; 1]), W_j = D_j2^-1, y = (u, lambda);
+ * with A_l the columns of A = E.Xbar restricted to the image planes (4.10):
+ *     K = [[Kuu, Kul], [Kul^T, diag(1 - w)]],  Kuu = blockdiag(2 W_j) + sum_l w_l lambda_l (E_l2 at (j, k)),
+ *     Kul = (w_l (E_l x~_k)_2 at u_j, w_l (E_l^T x~_j)_2 at u_k),
+ *     B_u = rows w_l lambda_l d(E_l x~_k)_2 / d(E^T_l x~_j)_2 times Je,  B_lambda,l = w_l d(x~_j^T E_l x~_k),
+ *     l_e = w_l lambda_l vec(x~_j x~_k^T);
+ * gradient Je^T (4 sum l_e) (envelope), Hessian -4 sum B^T K^-1 B + curvature_5_15(4 sum l_e)
+ * (KKT sensitivity).  B^T K^-1 B by the Schur complement on the u-block (derived in
+ * derivations/corrected.py, "Schur"): with C C^T = Kuu, Z = C^-1 B_u, Ma = C^-1 Kul,
+ *     N = Ma^T Ma - diag(1 - w)  (= -S, positive definite when the kept constraints are independent),
+ *     B^T K^-1 B = Z^T Z - Q^T Q,  Q = Cn^-1 (B_lambda - Ma^T Z),  Cn Cn^T = N,
+ * over the constraints with w_l != 0 (a constraint with w_l = 0 decouples: its row of B and
+ * column of Kul vanish); if Kuu or N is not positive definite (K is indefinite; an unusual
+ * point far from its optimum), a pivoted LU of the whole K instead.  In natural coordinates u
+ * (the kernels' Je_u, ws->JT); nec_i_finish maps to the tangent coordinates.
+ *
+ * References: paper eq. 4.3-4.7, 4.10-4.18, 5.10-5.15.
+ */
+#include "nec_internal.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define NU (2 * NEC_M)           /* image-plane unknowns of one point */
+#define NS (2 * NEC_M + NEC_L)   /* size of one point's KKT system */
+
+/* Scratch of one evaluation (one malloc per evaluation, not per point). */
+typedef struct {
+    double Kuu[NU * NU], Kul[NU * L], Bu[NU * U], Bl[L * U], N[L * L], Kf[NS * NS], Bf[NS * U], Xf[NS * U];
+    int act[L], piv[NS];
+} kkt_scratch;
+
+/* Row h . Je_l of B (columns [6j, 6k) of constraint l): out[u] += sum_e h[e] JT[9 l + e][u]. */
+static void add_je(const double *JT, int l, const double *h, double *out)
+{
+    int e, uu, lo = 6 * PJ(l), hi = 6 * PK(l);
+    for (e = 0; e < 9; ++e) {
+        const double *Jr = JT + (size_t)(9 * l + e) * U;
+        double he = h[e];
+        if (he == 0.0) continue;
+        for (uu = lo; uu < hi; ++uu) out[uu] += he * Jr[uu];
+    }
+}
+
+/* Kuu, Kul (active columns), Bu, Bl (active rows) and s += 4 l_e of one point; returns the active count. */
+static int assemble_kkt(const nec_ws *ws, const double *xb, const double *D, const double *w, const double *lam,
+                        double *s, kkt_scratch *k)
+{
+    int j, l, a, b, c, na = 0;
+    memset(k->Kuu, 0, sizeof(k->Kuu));
+    memset(k->Bu, 0, sizeof(k->Bu));
+    for (j = 0; j < M; ++j) {  /* 2 W_j = 2 D_j2^-1 (constrained_kkt_4_5's Dinv) */
+        const double *Dj = D + 9 * j;
+        double det = Dj[0] * Dj[4] - Dj[1] * Dj[3];
+        k->Kuu[(2 * j) * NU + 2 * j] = 2.0 * Dj[4] / det;
+        k->Kuu[(2 * j) * NU + 2 * j + 1] = -2.0 * Dj[1] / det;
+        k->Kuu[(2 * j + 1) * NU + 2 * j] = -2.0 * Dj[3] / det;
+        k->Kuu[(2 * j + 1) * NU + 2 * j + 1] = 2.0 * Dj[0] / det;
+    }
+    for (l = 0; l < L; ++l) {
+        const double *E = ws->e + 9 * l;
+        double xj[3], xk[3], wl = w[l], cl = w[l] * lam[l], h[9];
+        int jj = PJ(l), kk = PK(l);
+        if (wl == 0.0) continue;
+        xj[0] = xb[3 * jj]; xj[1] = xb[3 * jj + 1]; xj[2] = 1.0;
+        xk[0] = xb[3 * kk]; xk[1] = xb[3 * kk + 1]; xk[2] = 1.0;
+        for (a = 0; a < 2; ++a)
+            for (b = 0; b < 2; ++b) {
+                k->Kuu[(2 * jj + a) * NU + 2 * kk + b] += cl * E[a + 3 * b];
+                k->Kuu[(2 * kk + b) * NU + 2 * jj + a] += cl * E[a + 3 * b];
+            }
+        for (a = 0; a < NU; ++a) k->Kul[a * L + na] = 0.0;
+        for (a = 0; a < 2; ++a) {
+            double s1 = 0.0, s2 = 0.0;
+            for (c = 0; c < 3; ++c) { s1 += E[a + 3 * c] * xk[c]; s2 += E[c + 3 * a] * xj[c]; }
+            k->Kul[(2 * jj + a) * L + na] = wl * s1;
+            k->Kul[(2 * kk + a) * L + na] = wl * s2;
+        }
+        for (a = 0; a < 2; ++a) {  /* rows u_j, a: d(E x~_k)_a; rows u_k, a: d(E^T x~_j)_a */
+            for (c = 0; c < 9; ++c) h[c] = 0.0;
+            for (c = 0; c < 3; ++c) h[a + 3 * c] = cl * xk[c];
+            add_je(ws->JT, l, h, k->Bu + (2 * jj + a) * U);
+            for (c = 0; c < 9; ++c) h[c] = 0.0;
+            for (c = 0; c < 3; ++c) h[c + 3 * a] = cl * xj[c];
+            add_je(ws->JT, l, h, k->Bu + (2 * kk + a) * U);
+        }
+        for (a = 0; a < 3; ++a)
+            for (c = 0; c < 3; ++c) {
+                h[a + 3 * c] = wl * xj[a] * xk[c];
+                s[9 * l + a + 3 * c] += 4.0 * lam[l] * h[a + 3 * c];
+            }
+        memset(k->Bl + na * U, 0, sizeof(double) * U);
+        add_je(ws->JT, l, h, k->Bl + na * U);
+        k->act[na++] = l;
+    }
+    return na;
+}
+
+/* Hu (upper) += f sum_r Z_r Z_r^T over the nr rows of Z (nr x U). */
+static void rank_update(double *Hu, const double *Z, int nr, double f)
+{
+    int r, a, b;
+    for (r = 0; r < nr; ++r) {
+        const double *Zr = Z + (size_t)r * U;
+        for (a = 0; a < U; ++a) {
+            double z = f * Zr[a], *Hr = Hu + a * U;
+            if (z == 0.0) continue;
+            for (b = a; b < U; ++b) Hr[b] += z * Zr[b];
+        }
+    }
+}
+
+/* Hu -= 4 B^T K^-1 B by a pivoted LU of the whole K (every constraint); -1 when K is singular. */
+static int kkt_lu(const nec_ws *ws, const double *w, double *Hu, kkt_scratch *k, int na)
+{
+    int a, b, r, q;
+    memset(k->Kf, 0, sizeof(k->Kf));
+    memset(k->Bf, 0, sizeof(k->Bf));
+    for (a = 0; a < NU; ++a) {
+        for (b = 0; b < NU; ++b) k->Kf[a * NS + b] = k->Kuu[a * NU + b];
+        for (q = 0; q < na; ++q) k->Kf[a * NS + NU + k->act[q]] = k->Kf[(NU + k->act[q]) * NS + a] = k->Kul[a * L + q];
+        memcpy(k->Bf + a * U, k->Bu + a * U, sizeof(double) * U);
+    }
+    for (q = 0; q < L; ++q) k->Kf[(NU + q) * NS + NU + q] = 1.0 - w[q];
+    for (q = 0; q < na; ++q) memcpy(k->Bf + (NU + k->act[q]) * U, k->Bl + q * U, sizeof(double) * U);
+    memcpy(k->Xf, k->Bf, sizeof(k->Bf));
+    if (nec_i_lu(k->Kf, NS, k->piv) != 0) return -1;
+    nec_i_lu_solve(k->Kf, NS, k->piv, k->Xf, U);
+    (void)ws;
+    for (r = 0; r < NS; ++r)
+        for (a = 0; a < U; ++a) {
+            double f = -4.0 * k->Bf[r * U + a];
+            if (f == 0.0) continue;
+            for (b = a; b < U; ++b) Hu[a * U + b] += f * k->Xf[r * U + b];
+        }
+    return 0;
+}
+
+/* One point's part of the exact Hessian: Hu += -4 B^T K^-1 B; s += 4 l_e.  0, or -1 (K singular). */
+static int point_hessian(const nec_ws *ws, const double *xb, const double *D, const double *w, const double *lam,
+                         double *s, double *Hu, kkt_scratch *k)
+{
+    int na = assemble_kkt(ws, xb, D, w, lam, s, k), a, b, q;
+    if (nec_i_chol(k->Kuu, NU) != 0) goto lu;
+    nec_i_forward(k->Kuu, NU, k->Bu, U, U);       /* Z = C^-1 B_u */
+    nec_i_forward(k->Kuu, NU, k->Kul, na, L);     /* Ma = C^-1 Kul */
+    for (a = 0; a < na; ++a)
+        for (b = a; b < na; ++b) {
+            double g = a == b ? -(1.0 - w[k->act[a]]) : 0.0;
+            for (q = 0; q < NU; ++q) g += k->Kul[q * L + a] * k->Kul[q * L + b];
+            k->N[a * na + b] = k->N[b * na + a] = g;
+        }
+    if (nec_i_chol(k->N, na) != 0) goto lu;
+    for (a = 0; a < na; ++a) {                     /* Y = B_lambda - Ma^T Z (in Bl) */
+        double *Ya = k->Bl + a * U;
+        for (q = 0; q < NU; ++q) {
+            double f = k->Kul[q * L + a];
+            const double *Zq = k->Bu + q * U;
+            if (f != 0.0) for (b = 0; b < U; ++b) Ya[b] -= f * Zq[b];
+        }
+    }
+    nec_i_forward(k->N, na, k->Bl, U, U);          /* Q = Cn^-1 Y */
+    rank_update(Hu, k->Bu, NU, -4.0);
+    rank_update(Hu, k->Bl, na, 4.0);
+    return 0;
+lu:
+    /* the factorizations above overwrote Kuu / Kul / Bu: assemble again (s only once) */
+    {
+        double s_dummy[9 * L];
+        memset(s_dummy, 0, sizeof(s_dummy));
+        na = assemble_kkt(ws, xb, D, w, lam, s_dummy, k);
+    }
+    return kkt_lu(ws, w, Hu, k, na);
+}
+
+static int input_check(int n, const int *visible, const nec_options *opt, char *msg, size_t len)
+{
+    if (n < 1) { snprintf(msg, len, "corrected estimator: need at least one point (n = %d)", n); return NEC_ERR_INPUT; }
+    if (visible && !nec_i_all_visible(n, visible)) {
+        snprintf(msg, len, "estimator 'corrected' needs complete tracks (every point in every view)");
+        return NEC_ERR_INPUT;
+    }
+    if (opt && opt->loss != NEC_LOSS_TRIVIAL) {
+        snprintf(msg, len, "estimator 'corrected' supports loss 'trivial' only");
+        return NEC_ERR_INPUT;
+    }
+    return 0;
+}
+
+static int corrected_evaluate(int n, const double *x, const double *D, const double *mask, const double *R,
+                              const double *P, double *value, double *gradient, double *hessian, double *terms,
+                              double *points, nec_corrected_info *info)
+{
+    nec_ws *ws = nec_i_ws_alloc(L, D);
+    kkt_scratch *k = NULL;
+    double Rs[9 * M], ps[3 * M], C2[4 * M], start[3 * M], xb[3 * M], lam[L], F = 0.0;
+    int i, rc = 0, want = gradient != NULL || hessian != NULL, stuck = 0, maxit = 0, singular = 0;
+    if (!ws) return NEC_ERR_MEMORY;
+    if (hessian && !(k = (kkt_scratch *)malloc(sizeof(kkt_scratch)))) { nec_i_ws_free(ws); return NEC_ERR_MEMORY; }
+    nec_i_motion_kernels(ws, R, P, NULL, NULL);
+    memset(ws->Hu, 0, sizeof(double) * U * U);
+    memset(ws->s, 0, sizeof(double) * NE);
+    nec_i_camera_frames(R, P, D, Rs, ps, C2);
+    for (i = 0; i < n; ++i) {
+        const double *xi = x + (size_t)3 * M * i, *wi = mask + (size_t)L * i;
+        double t;
+        int it, l;
+        nec_i_triangulated_start(xi, Rs, ps, C2, start);
+        if (!nec_i_project_point(ws->e, xi, D, wi, start, xb, lam, &t, &it)) ++stuck;
+        if (it > maxit) maxit = it;
+        if (terms) terms[i] = t;
+        if (points) memcpy(points + (size_t)3 * M * i, xb, sizeof(xb));
+        F += t;
+        if (hessian) {
+            if (point_hessian(ws, xb, D, wi, lam, ws->s, ws->Hu, k) != 0) ++singular;
+        } else if (gradient) {
+            for (l = 0; l < L; ++l) {
+                int jj = PJ(l), kk = PK(l), a, c;
+                double xj[3] = {xb[3 * jj], xb[3 * jj + 1], 1.0}, xk[3] = {xb[3 * kk], xb[3 * kk + 1], 1.0};
+                for (a = 0; a < 3; ++a)
+                    for (c = 0; c < 3; ++c) ws->s[9 * l + a + 3 * c] += 4.0 * wi[l] * lam[l] * xj[a] * xk[c];
+            }
+        }
+    }
+    *value = singular ? NAN : F;
+    if (info) { info->stuck = stuck; info->iterations = maxit; info->singular = singular; }
+    if (want) {
+        if (hessian) {
+            memset(ws->Hc, 0, sizeof(double) * U * U);
+            nec_i_motion_kernels(ws, R, P, ws->s, ws->Hc);
+        }
+        rc = nec_i_finish(ws, P, gradient, hessian);
+    }
+    free(k);
+    nec_i_ws_free(ws);
+    return rc;
+}
+
+int nec_corrected_evaluate(int n, const double *x, const double *D, const int *visible, const double *mask,
+                           const double *R, const double *P, double *value, double *gradient, double *hessian,
+                           double *terms, double *points, nec_corrected_info *info)
+{
+    char msg[160];
+    int rc = input_check(n, visible, NULL, msg, sizeof(msg));
+    if (rc) return rc;
+    return corrected_evaluate(n, x, D, mask, R, P, value, gradient, hessian, terms, points, info);
+}
+
+typedef struct {
+    int n;
+    const double *x, *D, *mask;
+} corrected_problem;
+
+static int evaluate_corrected(void *ctx, const nec_options *o, const double *R, const double *P, double *F,
+                              double *g, double *H)
+{
+    const corrected_problem *pb = (const corrected_problem *)ctx;
+    (void)o;
+    return corrected_evaluate(pb->n, pb->x, pb->D, pb->mask, R, P, F, g, H, NULL, NULL, NULL);
+}
+
+int nec_corrected_newton(int n, const double *x, const double *D, const int *visible, const double *mask,
+                         const double *R0, const double *p0, const nec_options *opt, nec_result *out,
+                         double *history)
+{
+    corrected_problem pb;
+    int rc = input_check(n, visible, opt, out->message, sizeof(out->message));
+    if (rc) { out->status = rc; return rc; }
+    pb.n = n; pb.x = x; pb.D = D; pb.mask = mask;
+    return nec_i_newton(evaluate_corrected, &pb, R0, p0, opt, out, history);
+}

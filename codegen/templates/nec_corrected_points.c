@@ -1,0 +1,339 @@
+/*
+ * nec_corrected_points.c: the corrected points of the corrected estimator, per point, at a
+ * fixed motion: the exact constrained optimum x~ of (4.3)-(4.4) (one point, complete track).
+ *
+ * As nec_casadi.solvers.corrected_cost (ConstrainedReducedCost.start_points, project_points):
+ *   1. start: the projections of the optimally triangulated point (nec_casadi.comparisons.bundle
+ *      .triangulate: DLT, then up to 30 Levenberg-Marquardt steps on the reprojection error in
+ *      the units of the metric D, |C_j (pi(R_j X + p_j) - x_j)|^2 with C_j^T C_j = D_j2^-1);
+ *   2. the correction (4.16) re-linearized at xbar, iterated from the start:
+ *        A = E.Xbar (masked, 4.10), z = 2x - xbar, bt = A^T z, G = A^T D A + diag(1 - w),
+ *        alpha = G^-1 bt, x~ = x - D A alpha / 2, t = bt^T alpha,
+ *      until no coordinate moves by more than NEC_CORRECTED_RTOL (1e-10): then t is the term at
+ *      that xbar and xbar the point's constrained optimum (its fixed point; derived in
+ *      derivations/corrected.py).  A point not settled after NEC_CORRECTED_ITERATIONS (12)
+ *      passes, or whose G is not positive definite, keeps the start and the term at the start
+ *      (the first pass), exactly as project_points: "stuck" (a nearly singular Grammian).
+ * Per-point LM stops on its own step (Python stops when every point's step is small: the
+ * extra steps of a converged point move it by round-off only).
+ *
+ * References: paper eq. 4.3-4.4, 4.10-4.16; Section 4 (optimal triangulation).
+ */
+#include "nec_internal.h"
+
+#include <math.h>
+#include <string.h>
+
+/* ------------------------------------------------------------------ small dense algebra */
+
+int nec_i_chol(double *G, int n)
+{
+    int i, j, k;
+    for (j = 0; j < n; ++j) {
+        double d = G[j * n + j];
+        for (k = 0; k < j; ++k) d -= G[j * n + k] * G[j * n + k];
+        if (!(d > 0.0)) return -1;
+        d = sqrt(d);
+        G[j * n + j] = d;
+        for (i = j + 1; i < n; ++i) {
+            double s = G[i * n + j];
+            for (k = 0; k < j; ++k) s -= G[i * n + k] * G[j * n + k];
+            G[i * n + j] = s / d;
+        }
+    }
+    return 0;
+}
+
+/* b (n x ncol, row-major, leading dimension ld) <- C^-1 b, C lower triangular (row-major n x n). */
+void nec_i_forward(const double *C, int n, double *b, int ncol, int ld)
+{
+    int i, k, c;
+    for (i = 0; i < n; ++i) {
+        double inv = 1.0 / C[i * n + i], *bi = b + (size_t)i * ld;
+        for (k = 0; k < i; ++k) {
+            double f = C[i * n + k];
+            const double *bk = b + (size_t)k * ld;
+            if (f != 0.0)
+                for (c = 0; c < ncol; ++c) bi[c] -= f * bk[c];
+        }
+        for (c = 0; c < ncol; ++c) bi[c] *= inv;
+    }
+}
+
+/* b <- C^-T b, one column. */
+void nec_i_backward(const double *C, int n, double *b)
+{
+    int i, k;
+    for (i = n - 1; i >= 0; --i) {
+        double s = b[i];
+        for (k = i + 1; k < n; ++k) s -= C[k * n + i] * b[k];
+        b[i] = s / C[i * n + i];
+    }
+}
+
+/* In-place LU with partial pivoting of A (n x n row-major), piv (n); -1 when singular. */
+int nec_i_lu(double *A, int n, int *piv)
+{
+    int i, j, k;
+    for (k = 0; k < n; ++k) {
+        int p = k;
+        double big = fabs(A[k * n + k]);
+        for (i = k + 1; i < n; ++i) if (fabs(A[i * n + k]) > big) { big = fabs(A[i * n + k]); p = i; }
+        piv[k] = p;
+        if (!(big > 0.0)) return -1;
+        if (p != k)
+            for (j = 0; j < n; ++j) { double t = A[k * n + j]; A[k * n + j] = A[p * n + j]; A[p * n + j] = t; }
+        for (i = k + 1; i < n; ++i) {
+            double f = A[i * n + k] / A[k * n + k];
+            A[i * n + k] = f;
+            if (f != 0.0) for (j = k + 1; j < n; ++j) A[i * n + j] -= f * A[k * n + j];
+        }
+    }
+    return 0;
+}
+
+/* b (n x ncol row-major) <- A^-1 b from nec_i_lu. */
+void nec_i_lu_solve(const double *A, int n, const int *piv, double *b, int ncol)
+{
+    int i, k, c;
+    for (k = 0; k < n; ++k)
+        if (piv[k] != k)
+            for (c = 0; c < ncol; ++c) {
+                double t = b[k * ncol + c]; b[k * ncol + c] = b[piv[k] * ncol + c]; b[piv[k] * ncol + c] = t;
+            }
+    for (i = 0; i < n; ++i)
+        for (k = 0; k < i; ++k) {
+            double f = A[i * n + k];
+            if (f != 0.0) for (c = 0; c < ncol; ++c) b[i * ncol + c] -= f * b[k * ncol + c];
+        }
+    for (i = n - 1; i >= 0; --i) {
+        double inv = 1.0 / A[i * n + i];
+        for (k = i + 1; k < n; ++k) {
+            double f = A[i * n + k];
+            if (f != 0.0) for (c = 0; c < ncol; ++c) b[i * ncol + c] -= f * b[k * ncol + c];
+        }
+        for (c = 0; c < ncol; ++c) b[i * ncol + c] *= inv;
+    }
+}
+
+/* ------------------------------------------------------------------ the start: triangulation */
+
+/* Poses of every view relative to view 0 (Motion.camera_poses): Rs (9 M row-major), ps (3 M),
+ * and the metric factors C_j (upper 2x2, row-major: np.linalg.cholesky(inv(D_j2)).T). */
+void nec_i_camera_frames(const double *R, const double *P, const double *D, double *Rs, double *ps, double *C2)
+{
+    int j, a;
+    memset(Rs, 0, 9 * sizeof(double));
+    Rs[0] = Rs[4] = Rs[8] = 1.0;
+    ps[0] = ps[1] = ps[2] = 0.0;
+    for (j = 1; j < M; ++j) {
+        const double *Ri = R + 9 * (j - 1), *pi = P + 3 * (j - 1);
+        nec_i_mat3_mul(Ri, Rs + 9 * (j - 1), Rs + 9 * j);
+        for (a = 0; a < 3; ++a)
+            ps[3 * j + a] = Ri[3 * a] * ps[3 * j - 3] + Ri[3 * a + 1] * ps[3 * j - 2] + Ri[3 * a + 2] * ps[3 * j - 1]
+                            + pi[a];
+    }
+    for (j = 0; j < M; ++j) {
+        const double *Dj = D + 9 * j;
+        double det = Dj[0] * Dj[4] - Dj[1] * Dj[3];
+        double a00 = Dj[4] / det, a10 = -Dj[3] / det, a11 = Dj[0] / det;
+        double l00 = sqrt(a00), l10 = a10 / l00, l11 = sqrt(a11 - l10 * l10);
+        C2[4 * j] = l00; C2[4 * j + 1] = l10; C2[4 * j + 2] = 0.0; C2[4 * j + 3] = l11;
+    }
+}
+
+/* Residuals r (2M) and Jacobian J (2M x 3) of the reprojection in metric units
+ * (bundle._residual_jacobian); returns the cost sum r^2. */
+static double reprojection(const double *Rs, const double *ps, const double *C2, const double *y, const double *X,
+                           double *r, double *J)
+{
+    double cost = 0.0;
+    int j, a, b;
+    for (j = 0; j < M; ++j) {
+        const double *Rj = Rs + 9 * j, *C = C2 + 4 * j;
+        double q[3], z, pr[2], dh[9];
+        for (a = 0; a < 3; ++a) q[a] = Rj[3 * a] * X[0] + Rj[3 * a + 1] * X[1] + Rj[3 * a + 2] * X[2] + ps[3 * j + a];
+        z = fabs(q[2]) > 1e-300 ? q[2] : 1e-300;
+        pr[0] = (C[0] * q[0] + C[1] * q[1]) / z;
+        pr[1] = (C[3] * q[1]) / z;
+        for (b = 0; b < 3; ++b) {
+            dh[b] = C[0] * Rj[b] + C[1] * Rj[3 + b];
+            dh[3 + b] = C[3] * Rj[3 + b];
+            dh[6 + b] = Rj[6 + b];
+        }
+        for (a = 0; a < 2; ++a) {
+            r[2 * j + a] = pr[a] - y[2 * j + a];
+            cost += r[2 * j + a] * r[2 * j + a];
+            for (b = 0; b < 3; ++b) J[(2 * j + a) * 3 + b] = (dh[3 * a + b] - pr[a] * dh[6 + b]) / z;
+        }
+    }
+    return cost;
+}
+
+/* 3x3 solve by Gaussian elimination with partial pivoting (np.linalg.solve). */
+static void solve3(double *A, double *b)
+{
+    int i, j, k;
+    for (k = 0; k < 3; ++k) {
+        int p = k;
+        for (i = k + 1; i < 3; ++i) if (fabs(A[3 * i + k]) > fabs(A[3 * p + k])) p = i;
+        if (p != k) {
+            for (j = 0; j < 3; ++j) { double t = A[3 * k + j]; A[3 * k + j] = A[3 * p + j]; A[3 * p + j] = t; }
+            { double t = b[k]; b[k] = b[p]; b[p] = t; }
+        }
+        for (i = k + 1; i < 3; ++i) {
+            double f = A[3 * i + k] / A[3 * k + k];
+            for (j = k; j < 3; ++j) A[3 * i + j] -= f * A[3 * k + j];
+            b[i] -= f * b[k];
+        }
+    }
+    for (i = 2; i >= 0; --i) {
+        double s = b[i];
+        for (j = i + 1; j < 3; ++j) s -= A[3 * i + j] * b[j];
+        b[i] = s / A[3 * i + i];
+    }
+}
+
+/* The start of one point (3M): [pi(R_j X + p_j), 1] of its optimally triangulated point X. */
+void nec_i_triangulated_start(const double *x, const double *Rs, const double *ps, const double *C2, double *start)
+{
+    double A[16] = {0.0}, lam[4], Q[16], X[3], y[2 * M], r[2 * M], J[6 * M], rn[2 * M], Jn[6 * M], w, cost, lm = 1e-3;
+    int j, a, b, c, it;
+    for (j = 0; j < M; ++j) {  /* DLT: smallest eigenvector of A^T A, rows x_a P_2 - P_a */
+        const double *Rj = Rs + 9 * j, *pj = ps + 3 * j, *xj = x + 3 * j;
+        for (a = 0; a < 2; ++a) {
+            double row[4];
+            for (b = 0; b < 3; ++b) row[b] = xj[a] * Rj[6 + b] - Rj[3 * a + b];
+            row[3] = xj[a] * pj[2] - pj[a];
+            for (b = 0; b < 4; ++b) for (c = 0; c < 4; ++c) A[4 * b + c] += row[b] * row[c];
+        }
+        y[2 * j] = C2[4 * j] * xj[0] + C2[4 * j + 1] * xj[1];
+        y[2 * j + 1] = C2[4 * j + 3] * xj[1];
+    }
+    nec_eigh(4, A, lam, Q);
+    w = Q[12];
+    if (fabs(w) < 1e-12) w = w < 0.0 ? -1e-12 : 1e-12;
+    for (a = 0; a < 3; ++a) X[a] = Q[4 * a] / w;
+    cost = reprojection(Rs, ps, C2, y, X, r, J);
+    for (it = 0; it < 30; ++it) {  /* Levenberg-Marquardt (bundle.triangulate) */
+        double JtJ[9] = {0.0}, g[3] = {0.0}, Xn[3], floor_, cn, small = 1.0;
+        for (a = 0; a < 2 * M; ++a)
+            for (b = 0; b < 3; ++b) {
+                g[b] += J[3 * a + b] * r[a];
+                for (c = 0; c < 3; ++c) JtJ[3 * b + c] += J[3 * a + b] * J[3 * a + c];
+            }
+        floor_ = 1e-12 * (JtJ[0] + JtJ[4] + JtJ[8]) + 1e-300;
+        for (b = 0; b < 3; ++b) JtJ[4 * b] += lm * JtJ[4 * b] + floor_;
+        solve3(JtJ, g);
+        for (b = 0; b < 3; ++b) Xn[b] = X[b] - g[b];
+        cn = reprojection(Rs, ps, C2, y, Xn, rn, Jn);
+        if (isfinite(cn) && cn <= cost) {
+            memcpy(X, Xn, sizeof(X));
+            memcpy(r, rn, sizeof(r));
+            memcpy(J, Jn, sizeof(J));
+            cost = cn;
+            lm /= 10.0;
+        } else lm *= 10.0;
+        for (b = 0; b < 3; ++b) if (!(fabs(g[b]) <= 1e-14 * (1.0 + fabs(X[b])))) small = 0.0;
+        if (small != 0.0) break;
+    }
+    for (j = 0; j < M; ++j) {
+        const double *Rj = Rs + 9 * j;
+        double q[3];
+        for (a = 0; a < 3; ++a) q[a] = Rj[3 * a] * X[0] + Rj[3 * a + 1] * X[1] + Rj[3 * a + 2] * X[2] + ps[3 * j + a];
+        start[3 * j] = q[0] / q[2];
+        start[3 * j + 1] = q[1] / q[2];
+        start[3 * j + 2] = 1.0;
+        for (a = 0; a < 3; ++a) if (!isfinite(start[3 * j + a])) start[3 * j + a] = x[3 * j + a];
+    }
+}
+
+/* ------------------------------------------------------------------ the correction, iterated */
+
+/* One pass at xbar: aj, ak (3 L: the blocks w E xbar_k, w E^T xbar_j of A), bt = A^T (2x - xbar),
+ * G = A^T D A + diag(1 - w) factored in place (Cholesky), alpha, the corrected xt; returns t
+ * (NaN when G is not positive definite).  References: paper eq. 4.10-4.16 (at xbar). */
+double nec_i_correction_pass(const double *e, const double *x, const double *xbar, const double *D, const double *w,
+                             double *aj, double *ak, double *G, double *alpha, double *xt)
+{
+    double Aa[3 * M], t = 0.0;
+    int l, q, r, c, v;
+    for (l = 0; l < L; ++l) {
+        const double *E = e + 9 * l, *xj = xbar + 3 * PJ(l), *xk = xbar + 3 * PK(l);
+        const double *zj = x + 3 * PJ(l), *zk = x + 3 * PK(l);
+        double bl = 0.0;
+        for (r = 0; r < 3; ++r) {
+            double s1 = 0.0, s2 = 0.0;
+            for (c = 0; c < 3; ++c) { s1 += E[r + 3 * c] * xk[c]; s2 += E[c + 3 * r] * xj[c]; }
+            aj[3 * l + r] = w[l] * s1;
+            ak[3 * l + r] = w[l] * s2;
+        }
+        for (r = 0; r < 3; ++r)
+            bl += (2.0 * zj[r] - xj[r]) * aj[3 * l + r] + (2.0 * zk[r] - xk[r]) * ak[3 * l + r];
+        alpha[l] = bl;
+    }
+    for (l = 0; l < L; ++l)
+        for (q = l; q < L; ++q) {
+            int vl[2] = {PJ(l), PK(l)}, vq[2] = {PJ(q), PK(q)}, il, iq;
+            const double *al[2] = {aj + 3 * l, ak + 3 * l}, *aq[2] = {aj + 3 * q, ak + 3 * q};
+            double g = q == l ? 1.0 - w[l] : 0.0;
+            for (il = 0; il < 2; ++il)
+                for (iq = 0; iq < 2; ++iq) {
+                    const double *Dv = D + 9 * vl[il];
+                    if (vl[il] != vq[iq]) continue;
+                    for (r = 0; r < 3; ++r)
+                        for (c = 0; c < 3; ++c) g += al[il][r] * Dv[3 * r + c] * aq[iq][c];
+                }
+            G[l * L + q] = G[q * L + l] = g;
+        }
+    if (nec_i_chol(G, L) != 0) return NAN;
+    {
+        double bt[L];
+        memcpy(bt, alpha, sizeof(bt));
+        nec_i_forward(G, L, alpha, 1, 1);
+        nec_i_backward(G, L, alpha);
+        for (l = 0; l < L; ++l) t += bt[l] * alpha[l];
+    }
+    for (v = 0; v < 3 * M; ++v) Aa[v] = 0.0;
+    for (l = 0; l < L; ++l)
+        for (r = 0; r < 3; ++r) {
+            Aa[3 * PJ(l) + r] += aj[3 * l + r] * alpha[l];
+            Aa[3 * PK(l) + r] += ak[3 * l + r] * alpha[l];
+        }
+    for (v = 0; v < M; ++v)
+        for (r = 0; r < 3; ++r) {
+            double s = 0.0;
+            for (c = 0; c < 3; ++c) s += D[9 * v + 3 * r + c] * Aa[3 * v + c];
+            xt[3 * v + r] = x[3 * v + r] - 0.5 * s;
+        }
+    return t;
+}
+
+/* project_points for one point from start: xbar (3M, the corrected point or the start when
+ * stuck), its multipliers alpha (L) and term; *iterations the passes made; returns 1 when settled. */
+int nec_i_project_point(const double *e, const double *x, const double *D, const double *w, const double *start,
+                        double *xbar, double *alpha, double *t, int *iterations)
+{
+    double aj[3 * L], ak[3 * L], G[L * L], xt[3 * M], first = NAN, alpha0[L];
+    int it, i;
+    memcpy(xbar, start, sizeof(double) * 3 * M);
+    for (it = 1; it <= NEC_CORRECTED_ITERATIONS; ++it) {
+        double tn = nec_i_correction_pass(e, x, xbar, D, w, aj, ak, G, alpha, xt), moved = 0.0;
+        if (it == 1) {
+            first = tn;
+            for (i = 0; i < L; ++i) alpha0[i] = isfinite(tn) ? alpha[i] : NAN;
+        }
+        if (!isfinite(tn)) break;  /* NaN stays NaN in project_points: stuck */
+        for (i = 0; i < 3 * M; ++i) {
+            double d = fabs(xt[i] - xbar[i]);
+            if (!(d <= moved)) moved = d;
+        }
+        if (moved <= NEC_CORRECTED_RTOL) { *t = tn; *iterations = it; return 1; }
+        memcpy(xbar, xt, sizeof(xt));
+    }
+    memcpy(xbar, start, sizeof(double) * 3 * M);
+    memcpy(alpha, alpha0, sizeof(alpha0));
+    *t = first;
+    *iterations = it > NEC_CORRECTED_ITERATIONS ? NEC_CORRECTED_ITERATIONS : it;
+    return 0;
+}

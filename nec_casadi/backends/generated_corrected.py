@@ -1,0 +1,134 @@
+"""The corrected estimator in the generated C (nec_corrected.c): its cost and its Newton solve.
+
+:class:`CCorrectedCost` has the interface of
+:class:`nec_casadi.solvers.corrected_cost.ConstrainedReducedCost` (the cost contract
+``.manifold``, ``.terms``, ``.value``, ``.evaluate`` and ``.project``, ``.last``,
+``.constrained_objective``): the reduced constrained objective
+f(motion) = sum_i t_i = 4 min_{x~ on (4.4)} sum |x~ - x|^2_D, its exact gradient and
+Hessian, evaluated by ``nec_corrected_evaluate``.  :func:`solve_c_corrected` runs the whole
+trust-region Newton iteration on it in C (``nec_corrected_newton``), the same steps as
+``riemannian_newton(ConstrainedReducedCost(x, D, mask), initial, options)``.  Complete tracks
+and the trivial loss only (one-line :class:`~nec_casadi.errors.InputError` otherwise).
+
+References: paper eq. 4.3-4.4, 4.16-4.18; Section 5.
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+
+from nec_casadi.backends.casadi_vm import Evaluation
+from nec_casadi.backends.generated_c import (
+    CorrectedInfo,
+    c_options,
+    cflags,
+    load_library,
+    newton_result,
+    result_type,
+    visibility_array,
+)
+from nec_casadi.data.motion import Motion
+from nec_casadi.errors import InputError, SolverError
+from nec_casadi.solvers.corrected_cost import Projection
+from nec_casadi.solvers.manifold import MotionManifold
+from nec_casadi.solvers.newton import NewtonOptions, NewtonResult
+
+GAPS = "estimator 'corrected' needs complete tracks (every point in every view); use --estimator fn"
+
+
+def _arrays(x, D, mask, visible):
+    """x (n, 3m), D (m, 9), mask (n, 2m-3) as contiguous float64; gaps are an InputError."""
+    x = np.asarray(x, float)
+    if x.ndim != 3 or x.shape[2] != 3:
+        raise InputError(f"x must be (n, m, 3); got {x.shape}")
+    n, m = x.shape[0], x.shape[1]
+    if visibility_array(visible, n, m) is not None or not np.isfinite(x).all():
+        raise InputError(GAPS)
+    D, mask = np.asarray(D, float), np.asarray(mask, float)
+    if D.size != 9 * m or mask.size != n * (2 * m - 3):
+        raise InputError(f"D must be ({m}, 3, 3) and mask ({n}, {2 * m - 3}); got {D.shape} and {mask.shape}")
+    return (np.ascontiguousarray(x.reshape(n, 3 * m)), np.ascontiguousarray(D.reshape(m, 9)),
+            np.ascontiguousarray(mask.reshape(n, 2 * m - 3)))
+
+
+class CCorrectedCost:
+    """f(R, P) = 4 min_{x~ on (4.4)} sum |x~ - x|^2_D by the compiled C (the cost contract).
+
+    Same arguments as :class:`nec_casadi.solvers.corrected_cost.ConstrainedReducedCost`;
+    ``visible`` must be None or all True.  ``last``: the :class:`Projection` of the latest
+    :meth:`evaluate`.  References: paper eq. 4.3-4.4, 4.16.
+    """
+
+    def __init__(self, x, D, mask, visible=None, loss: str = "trivial", loss_scale: float = 1.0):
+        if loss != "trivial":
+            raise InputError(f"estimator 'corrected' supports loss 'trivial' only, got {loss!r}")
+        self.X, self.D, self.mask = _arrays(x, D, mask, visible)
+        self.n, self.m = self.mask.shape[0], self.D.shape[0]
+        self.manifold = MotionManifold(self.m)
+        self.lib = load_library(self.m, cflags())
+        self.last: Projection | None = None
+
+    def _call(self, point: Motion, derivs: bool):
+        d = 6 * self.m - 7
+        R = np.ascontiguousarray(point.rotations.reshape(-1), dtype=float)
+        P = np.ascontiguousarray(point.stacked_translation, dtype=float)
+        val = np.zeros(1)
+        g = np.zeros(d) if derivs else None
+        H = np.zeros((d, d)) if derivs else None
+        t, pts, info = np.zeros(self.n), np.zeros((self.n, 3 * self.m)), CorrectedInfo()
+        rc = self.lib.nec_corrected_evaluate(
+            self.n, self.X.ctypes.data, self.D.ctypes.data, None, self.mask.ctypes.data, R.ctypes.data,
+            P.ctypes.data, val.ctypes.data, None if g is None else g.ctypes.data,
+            None if H is None else H.ctypes.data, t.ctypes.data, pts.ctypes.data, ctypes.byref(info))
+        if rc != 0:
+            raise SolverError(f"C corrected evaluation failed (code {rc})")
+        proj = Projection(np.ascontiguousarray(pts.T), t, int(info.iterations), info.stuck == 0, int(info.stuck))
+        return float(val[0]), g, H, proj
+
+    def project(self, point: Motion) -> Projection:
+        """The corrected points and terms at the motion (fixed points of the correction (4.16))."""
+        return self._call(point, False)[3]
+
+    def terms(self, point: Motion) -> np.ndarray:
+        return self.project(point).terms
+
+    def value(self, point: Motion) -> float:
+        return self._call(point, False)[0]
+
+    def evaluate(self, point: Motion) -> Evaluation:
+        """Value, exact gradient (envelope) and exact Hessian (KKT sensitivity) of f."""
+        F, g, H, proj = self._call(point, True)
+        self.last = proj
+        return Evaluation(F, g, H, proj.terms)
+
+    def gradient(self, point: Motion) -> np.ndarray:
+        return self.evaluate(point).gradient
+
+    def hessian(self, point: Motion) -> np.ndarray:
+        return self.evaluate(point).hessian
+
+    def constrained_objective(self, point: Motion) -> float:
+        """min_{x~ on (4.4)} sum |x~ - x|^2_D at the motion (units of the metric squared)."""
+        return float(np.sum(self.terms(point))) / 4.0
+
+
+def solve_c_corrected(x, D, mask, initial: Motion, options: NewtonOptions | None = None,
+                      visible=None) -> NewtonResult:
+    """The trust-region Newton on the corrected objective, the whole iteration in C.
+
+    Same arguments and result as ``riemannian_newton(ConstrainedReducedCost(x, D, mask), initial,
+    options)``.  References: paper eq. 4.3-4.4; Section 5.
+    """
+    X, Dc, W = _arrays(x, D, mask, visible)
+    n, m = W.shape[0], Dc.shape[0]
+    lib = load_library(m, cflags())
+    opt = c_options(options, "trivial", 1.0)
+    res = result_type(m)()
+    R = np.ascontiguousarray(initial.rotations.reshape(-1), dtype=float)
+    p = np.ascontiguousarray(initial.translations.reshape(-1), dtype=float)
+    hist = np.empty(3 * max(opt.max_iterations, 1))
+    rc = lib.nec_corrected_newton(n, X.ctypes.data, Dc.ctypes.data, None, W.ctypes.data, R.ctypes.data,
+                                  p.ctypes.data, ctypes.byref(opt), ctypes.byref(res), hist.ctypes.data)
+    return newton_result(rc, res, m, hist)
