@@ -27,6 +27,7 @@ from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError
 from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult, riemannian_newton
+from nec_casadi.status import Status
 
 ESTIMATORS = ("fn", "corrected")
 
@@ -43,25 +44,38 @@ def check_estimator(estimator: str, loss: str, complete: bool) -> None:
 
 
 def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Motion | NewtonResult,
-                     options: NewtonOptions | None = None) -> tuple[NewtonResult, ConstrainedReducedCost]:
+                     options: NewtonOptions | None = None, backend: str = "python"):
     """Minimize the reduced constrained objective f from ``start``.
 
     x: (n, m, 3) calibrated points, D: (m, 3, 3) metric blocks, mask: (n, 2m-3) the F_n
     constraint selection.  ``start``: a motion (estimate_motion passes the 8-point
     initialization: with the exact Hessian, 3-7 iterations at m = 6-8) or an F_n result
     (its minimum is the start; iterations and history then count both stages).
+    ``backend``: "python" (ConstrainedReducedCost, the CasADi VM) or "c" (the whole
+    iteration in the generated C, nec_corrected.c: the same steps; the cost returned is
+    the C one, :class:`nec_casadi.backends.generated_corrected.CCorrectedCost`).
     Returns the Newton result on f and the cost (``last`` holds the corrected points).
     References: paper eq. 4.3-4.4, 4.16.
     """
-    cost = ConstrainedReducedCost(x, D, mask)
+    first = start if isinstance(start, Motion) else start.motion
+    if backend == "c":
+        from nec_casadi.backends.generated_corrected import CCorrectedCost, solve_c_corrected
+
+        cost = CCorrectedCost(x, D, mask)
+        res = solve_c_corrected(x, D, mask, first, options)
+        res = replace(res, status=Status(res.status))
+    elif backend == "python":
+        cost = ConstrainedReducedCost(x, D, mask)
+        res = riemannian_newton(cost, first, options)
+    else:
+        raise InputError(f"unknown backend {backend!r} (use python or c)")
     if isinstance(start, Motion):
-        return riemannian_newton(cost, start, options), cost
-    res = riemannian_newton(cost, start.motion, options)
+        return res, cost
     return replace(res, iterations=start.iterations + res.iterations,
                    history=tuple(start.history) + tuple(res.history)), cost
 
 
-def corrected_notes(cost: ConstrainedReducedCost, motion: Motion) -> list[str]:
+def corrected_notes(cost, motion: Motion) -> list[str]:
     """A note when the projection onto (4.4) did not converge for some point at the result."""
     proj = cost.project(motion)
     if proj.converged:

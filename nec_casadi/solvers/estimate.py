@@ -190,7 +190,7 @@ def estimate_motion(
     where the robust solve then starts) or "start" (the rule on the terms at the start).
     ``estimator``: "fn" (the paper's F_n) or "corrected" (the constrained optimum
     (4.3)-(4.4) with the corrected points eliminated exactly, :mod:`nec_casadi.solvers.corrected`;
-    complete tracks and the trivial loss; in Python for either backend; with ``robust`` the
+    complete tracks and the trivial loss; in C with ``backend="c"``; with ``robust`` the
     Cauchy stage uses F_n and the final stage the corrected estimator).
     References: paper eq. 4.16-4.18, Section 5, Section 6.1.
     """
@@ -248,7 +248,7 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
     for attempt in range(2):  # the Grammian rule at the start, then once at the estimate (fixed in each solve)
         cost = make_cost(x, D, sel.mask, visible, rho, backend=backend)
         if estimator == "corrected":  # the constrained optimum (4.3)-(4.4) without 3D points
-            res, cost = refine_corrected(x, D, sel.mask, start, options)
+            res, cost = refine_corrected(x, D, sel.mask, start, options, backend)
         elif backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
             res = _solve_c(x, D, sel.mask, visible, start, options, rho)
         else:
@@ -263,8 +263,6 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
     solver = None  # the solver of the second-start check: riemannian_newton on cost, or the C iteration
     if estimator == "corrected":
         notes.extend(corrected_notes(cost, res.motion))
-        if backend == "c":
-            notes.append("estimator 'corrected' ran in Python (the generated C has F_n only)")
     elif backend == "c":
         final_mask = sel.mask
 

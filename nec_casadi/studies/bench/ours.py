@@ -54,6 +54,13 @@ def nec_c_solver_solve(prepared: tuple):
     return solve_c(*prepared)
 
 
+def nec_c_corrected_solver_solve(prepared: tuple):
+    """Timed: only the C Newton iteration of the corrected estimator ``solve_c_corrected``."""
+    from nec_casadi.backends.generated_corrected import solve_c_corrected
+
+    return solve_c_corrected(*prepared)
+
+
 def nec_c_solver_finish(trial: Trial, res) -> tuple[Motion, str]:
     """Untimed: the sign of P by cheirality (as ``estimate_motion`` does), for scoring."""
     motion, _ = orient_by_cheirality(res.motion, trial.tracks.calibrated(), trial.tracks.visible)

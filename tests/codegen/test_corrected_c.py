@@ -1,0 +1,211 @@
+"""The corrected estimator in the generated C (nec_corrected.c) against the Python one.
+
+Value, gradient, Hessian, terms and corrected points of ``CCorrectedCost`` equal
+``ConstrainedReducedCost`` (m = 2, 3, 4, 6); Taylor slopes 2 and 3 of the C evaluation; the
+C Newton (``solve_c_corrected``) takes the steps of the Python Newton on the Python cost;
+``estimate_motion(backend="c", estimator="corrected")`` equals the Python backend; gaps and
+robust losses are one-line input errors (Python and C API); the new C code runs clean under
+valgrind and ASan/UBSan (a small driver on the committed M = 3 code).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from nec_casadi.backends.generated_c import cflags, load_library, result_type, solve_c
+from nec_casadi.backends.generated_corrected import CCorrectedCost, solve_c_corrected
+from nec_casadi.data.scenes import SceneSpec, simulate
+from nec_casadi.data.tracks import noise_metric
+from nec_casadi.errors import InputError
+from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost
+from nec_casadi.solvers.estimate import estimate_motion, initial_motion
+from nec_casadi.solvers.newton import riemannian_newton
+from tests.codegen.test_codegen import build
+from tests.codegen.test_reader import SANITIZE, sanitizers_supported
+from tests.conftest import REPO
+
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+MOTIONS = {2: "XY", 3: "XY-YZ", 4: "XY-YZ-ZX", 6: "XY-YZ-ZX-XY-YZ"}
+
+
+def problem(m: int, n: int, seed: int, noise: float = 1.0):
+    tr = simulate(SceneSpec(motions=MOTIONS[m], points=n, noise_px=noise, seed=seed, rotation_deg=10.0))
+    x, D = tr.calibrated(), noise_metric(tr.K, tr.m, "pixel")
+    return tr, x, D, np.ones((n, 2 * m - 3))
+
+
+def rel(a, b) -> float:
+    return float(np.abs(np.asarray(a) - np.asarray(b)).max() / max(np.abs(np.asarray(b)).max(), 1e-300))
+
+
+@pytest.mark.parametrize("m,n", [(2, 30), (3, 25), (4, 20), (6, 15)])
+def test_c_evaluation_equals_python(m, n):
+    tr, x, D, mask = problem(m, n, seed=m)
+    mask[3, -1] = 0.0  # a reduced constraint set for one point
+    motions = [tr.truth.normalized(), initial_motion(x, tr.visible).normalized()]
+    py, c = ConstrainedReducedCost(x, D, mask), CCorrectedCost(x, D, mask)
+    for mot in motions:
+        ep, ec = py.evaluate(mot), c.evaluate(mot)
+        assert rel(ec.value, ep.value) < 1e-12
+        assert rel(ec.terms, ep.terms) < 1e-9
+        assert rel(ec.gradient, ep.gradient) < 1e-9
+        assert rel(ec.hessian, ep.hessian) < 1e-9
+        assert np.abs(c.last.points - py.last.points).max() < 1e-9  # both within rtol 1e-10 of the fixed point
+        assert c.last.stuck == py.last.stuck == 0
+        assert rel(c.terms(mot), ep.terms) < 1e-9 and rel(c.value(mot), ep.value) < 1e-12
+
+
+@pytest.mark.parametrize("m", [3, 4])
+def test_c_evaluation_taylor_slopes(m):
+    tr, x, D, mask = problem(m, 25, seed=11)
+    c = CCorrectedCost(x, D, mask)
+    mot = initial_motion(x, tr.visible).normalized()
+    ev = c.evaluate(mot)
+    delta = np.random.default_rng(5).normal(size=6 * m - 7)
+    hs = np.array([1e-2, 5e-3, 2.5e-3, 1.25e-3])
+    r1, r2 = [], []
+    for h in hs:
+        f = c.value(c.manifold.exp(mot, delta, h))
+        lin = ev.value + h * ev.gradient @ delta
+        r1.append(abs(f - lin))
+        r2.append(abs(f - lin - 0.5 * h * h * delta @ ev.hessian @ delta))
+    s1 = np.polyfit(np.log(hs), np.log(r1), 1)[0]
+    s2 = np.polyfit(np.log(hs), np.log(r2), 1)[0]
+    assert 1.8 < s1 < 2.2 and 2.7 < s2 < 3.3, (s1, s2)
+
+
+@pytest.mark.parametrize("m,n,seed", [(2, 40, 0), (3, 25, 1), (4, 20, 2)])
+def test_c_newton_equals_python_newton(m, n, seed):
+    tr, x, D, mask = problem(m, n, seed)
+    start = initial_motion(x, tr.visible).normalized()
+    rp = riemannian_newton(ConstrainedReducedCost(x, D, mask), start)
+    rc = solve_c_corrected(x, D, mask, start)
+    assert rc.status == rp.status and rc.iterations == rp.iterations
+    assert np.abs(rc.motion.rotations - rp.motion.rotations).max() < 1e-8
+    assert np.abs(rc.motion.translations - rp.motion.translations).max() < 1e-8
+    assert rel(rc.value, rp.value) < 1e-9
+    via = solve_c(x, D, mask, start, estimator="corrected")
+    assert np.array_equal(via.motion.rotations, rc.motion.rotations)
+
+
+def test_estimate_motion_backend_c_equals_python():
+    tr, *_ = problem(4, 30, seed=4)
+    ep = estimate_motion(tr, backend="python", estimator="corrected")
+    ec = estimate_motion(tr, backend="c", estimator="corrected")
+    assert ec.status == ep.status and ec.iterations == ep.iterations
+    assert np.abs(ec.motion.rotations - ep.motion.rotations).max() < 1e-8
+    assert not any("ran in Python" in note for note in ec.notes)
+
+
+def test_gaps_and_robust_losses_are_one_line_input_errors():
+    tr, x, D, mask = problem(3, 20, seed=6)
+    start = tr.truth.normalized()
+    gappy = x.copy()
+    gappy[2, 1] = np.nan
+    vis = np.ones((20, 3), bool)
+    vis[2, 1] = False
+    for call in (lambda: CCorrectedCost(gappy, D, mask), lambda: CCorrectedCost(x, D, mask, visible=vis),
+                 lambda: solve_c_corrected(x, D, mask, start, visible=vis),
+                 lambda: CCorrectedCost(x, D, mask, loss="huber"),
+                 lambda: solve_c(x, D, mask, start, loss="cauchy", estimator="corrected"),
+                 lambda: solve_c(x, D, mask, start, estimator="bundle")):
+        with pytest.raises(InputError) as err:
+            call()
+        assert "\n" not in str(err.value) and str(err.value)
+    # the C API itself refuses gaps and robust losses with a message
+    lib = load_library(3, cflags())
+    res = result_type(3)()
+    X, Dc = np.ascontiguousarray(x.reshape(20, 9)), np.ascontiguousarray(D.reshape(3, 9))
+    R, p = np.ascontiguousarray(start.rotations.ravel()), np.ascontiguousarray(start.translations.ravel())
+    V = np.ones(60, np.int32)
+    V[7] = 0
+    rc = lib.nec_corrected_newton(20, X.ctypes.data, Dc.ctypes.data, V.ctypes.data, mask.ctypes.data, R.ctypes.data,
+                                  p.ctypes.data, None, ctypes.byref(res), None)
+    assert rc == -1 and b"complete tracks" in res.message
+
+
+DRIVER = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include "nec_solver.h"
+/* reads n, then x (n 3M), D (9M), mask (n L), R0, p0 as doubles; evaluates and solves */
+int main(int argc, char **argv) {
+    FILE *f = fopen(argv[1], "rb");
+    double nd, *x, D[9 * NEC_M], *mask, R[9 * (NEC_M - 1)], p[3 * (NEC_M - 1)], v, g[NEC_D], H[NEC_D * NEC_D];
+    double *t, *pts, hist[300];
+    nec_corrected_info info;
+    nec_result res;
+    int n, rc;
+    if (!f || fread(&nd, 8, 1, f) != 1) return 3;
+    n = (int)nd;
+    x = malloc(sizeof(double) * 3 * NEC_M * n); mask = malloc(sizeof(double) * NEC_L * n);
+    t = malloc(sizeof(double) * n); pts = malloc(sizeof(double) * 3 * NEC_M * n);
+    if (fread(x, 8, 3 * NEC_M * n, f) + fread(D, 8, 9 * NEC_M, f) + fread(mask, 8, NEC_L * n, f)
+        + fread(R, 8, 9 * (NEC_M - 1), f) + fread(p, 8, 3 * (NEC_M - 1), f) == 0) return 3;
+    fclose(f);
+    rc = nec_corrected_evaluate(n, x, D, NULL, mask, R, p, &v, g, H, t, pts, &info);
+    printf("%d %.17g %d\n", rc, v, info.stuck);
+    rc = nec_corrected_newton(n, x, D, NULL, mask, R, p, NULL, &res, hist);
+    printf("%d %d %.17g\n", rc, res.iterations, res.value);
+    free(x); free(mask); free(t); free(pts);
+    return 0;
+}
+"""
+
+
+@pytest.fixture(scope="module")
+def driver_input(tmp_path_factory):
+    d = tmp_path_factory.mktemp("corrected_driver")
+    tr, x, D, mask = problem(3, 20, seed=8)
+    mask[0, 2] = 0.0
+    x0 = initial_motion(x, tr.visible).normalized()
+    data = np.concatenate([[20.0], x.ravel(), D.ravel(), mask.ravel(), x0.rotations.ravel(), x0.translations.ravel()])
+    (d / "input.bin").write_bytes(data.astype("<f8").tobytes())
+    (d / "driver.c").write_text(DRIVER)
+    return d, solve_c_corrected(x, D, mask, x0)
+
+
+def _build_driver(d, flags: str):
+    for f in (REPO / "codegen" / "gen" / "m3").iterdir():
+        shutil.copy(f, d / f.name)
+    proc = build(d, flags)
+    assert proc.returncode == 0, proc.stderr
+    cmd = ["gcc", *flags.split(), "-std=c99", f"-I{d}", str(d / "driver.c"), str(d / "libnec.a"), "-lm",
+           "-o", str(d / "driver")]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return d / "driver"
+
+
+def _check_output(out: str, expected) -> None:
+    ev, nt = out.split("\n")[:2]
+    assert ev.split()[0] == "0" and ev.split()[2] == "0"
+    rc, it, value = nt.split()
+    assert int(rc) == 0 and int(it) == expected.iterations and abs(float(value) - expected.value) < 1e-9 * expected.value
+
+
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind not installed")
+def test_corrected_c_valgrind_clean(driver_input, tmp_path):
+    d, expected = driver_input
+    shutil.copy(d / "driver.c", tmp_path / "driver.c")
+    exe = _build_driver(tmp_path, "-O2 -g")
+    proc = subprocess.run(["valgrind", "--error-exitcode=9", "--leak-check=full", "-q", str(exe), str(d / "input.bin")],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+    _check_output(proc.stdout, expected)
+
+
+def test_corrected_c_sanitizers_clean(driver_input, tmp_path):
+    d, expected = driver_input
+    if not sanitizers_supported(tmp_path):
+        pytest.skip("gcc has no AddressSanitizer / UBSan runtime here")
+    shutil.copy(d / "driver.c", tmp_path / "driver.c")
+    exe = _build_driver(tmp_path, SANITIZE)
+    proc = subprocess.run([str(exe), str(d / "input.bin")], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+    _check_output(proc.stdout, expected)
