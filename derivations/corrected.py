@@ -117,6 +117,84 @@ def _envelope(m: int, seed: int) -> tuple[bool, bool]:
     return fixed, all(sp.simplify(g) == 0 for g in grad)
 
 
+def _kkt_blocks(m: int) -> dict:
+    """The KKT blocks of one point written out (as nec_corrected.c assembles them) against SymPy's
+    derivatives of l(u, lambda; E) = sum_j du_j^T W_j du_j + sum_l lambda_l x~_j^T E_l x~_k.
+
+    Kuu = blockdiag(2 W_j) + lambda_l E_l[:2, :2] at (u_j, u_k); Kul = (E_l x~_k)_2 at u_j,
+    (E_l^T x~_j)_2 at u_k; d(g_u)/dE_l: lambda_l x~_k[c] at entry (a, c) for row (u_j, a),
+    lambda_l x~_j[c] at entry (c, a) for row (u_k, a); d(g_lambda_l)/dE_l = x~_j x~_k^T;
+    dl/dE_l = lambda_l x~_j x~_k^T (unit weights w; the C scales each constraint by w_l).
+    """
+    us = [sp.Matrix(sp.symbols(f"u{j}_1:3", real=True)) for j in range(m)]
+    xs = [sp.Matrix(sp.symbols(f"x{j}_1:3", real=True)) for j in range(m)]
+    Ws = [sp.Matrix(2, 2, [*sp.symbols(f"W{j}_a W{j}_b", real=True), sp.Symbol(f"W{j}_b", real=True),
+                           sp.Symbol(f"W{j}_c", real=True)]) for j in range(m)]
+    prs = [(j - 1, k - 1) for j, k in pairs(m)]
+    E = {pq: mat3(f"F{pq[0]}{pq[1]}_") for pq in prs}
+    lam = sp.Matrix(sp.symbols(f"lam1:{len(prs) + 1}", real=True))
+    xt = [sp.Matrix.vstack(u, sp.Matrix([1])) for u in us]
+    ell = sum(((us[j] - xs[j]).T * Ws[j] * (us[j] - xs[j]))[0] for j in range(m))
+    ell += sum(lam[l] * (xt[j].T * E[(j, k)] * xt[k])[0] for l, (j, k) in enumerate(prs))
+    u = sp.Matrix.vstack(*us)
+    y = sp.Matrix.vstack(u, lam)
+    evec = sp.Matrix.vstack(*[E[pq].reshape(9, 1) for pq in prs])  # row-major entries (a, c) -> 3a + c
+    gy = sp.Matrix([sp.diff(ell, v) for v in y])
+    K = gy.jacobian(y)
+    Bhat = gy.jacobian(evec)
+    le = sp.Matrix([sp.diff(ell, v) for v in evec])
+    nu, L = 2 * m, len(prs)
+    Kc, Bc, lc = sp.zeros(nu + L, nu + L), sp.zeros(nu + L, 9 * L), sp.zeros(9 * L, 1)
+    for j in range(m):
+        Kc[2 * j: 2 * j + 2, 2 * j: 2 * j + 2] = 2 * Ws[j]
+    for l, (j, k) in enumerate(prs):
+        El = E[(j, k)]
+        for a in range(2):
+            for b in range(2):
+                Kc[2 * j + a, 2 * k + b] += lam[l] * El[a, b]
+                Kc[2 * k + b, 2 * j + a] += lam[l] * El[a, b]
+            Kc[2 * j + a, nu + l] = Kc[nu + l, 2 * j + a] = (El * xt[k])[a]
+            Kc[2 * k + a, nu + l] = Kc[nu + l, 2 * k + a] = (El.T * xt[j])[a]
+            for c in range(3):
+                Bc[2 * j + a, 9 * l + 3 * a + c] += lam[l] * xt[k][c]
+                Bc[2 * k + a, 9 * l + 3 * c + a] += lam[l] * xt[j][c]
+        for a in range(3):
+            for c in range(3):
+                Bc[nu + l, 9 * l + 3 * a + c] = xt[j][a] * xt[k][c]
+                lc[9 * l + 3 * a + c] = lam[l] * xt[j][a] * xt[k][c]
+    return {"K": is_zero(K - Kc), "B": is_zero(Bhat - Bc), "l_e": is_zero(le - lc)}
+
+
+def _schur(seed: int, weights) -> bool:
+    """Exact rationals: B^T K^-1 B = Bu^T Kuu^-1 Bu - Y^T N^-1 Y over the constraints with w != 0,
+    N = Kul^T Kuu^-1 Kul - diag(1 - w), Y = B_lambda - Kul^T Kuu^-1 Bu (the Schur complement on the
+    u-block); a constraint with w = 0 (zero column of Kul, zero row of B_lambda, K entry 1) drops out.
+    Augmented (the C's form): with Gamma = diag(g_a) on the constraints with w_a = 1 (K entry 0),
+    Kuu' = Kuu + Kul Gamma Kul^T, Bu' = Bu + Kul Gamma B_lambda: B^T K^-1 B = B'^T K'^-1 B' -
+    B_lambda^T Gamma B_lambda (K' X = B' has the solution of K X = B, as Kul^T X_u = B_lambda)."""
+    rng = ExactRNG(seed)
+    nu, L, d = 4, len(weights), 3
+    Mq = sp.Matrix(nu, nu, [rng.rational() for _ in range(nu * nu)])
+    Kuu = Mq.T * Mq + sp.eye(nu)
+    Kul = sp.Matrix(nu, L, [rng.rational() if weights[c] != 0 else 0 for _ in range(nu) for c in range(L)])
+    Bu = sp.Matrix(nu, d, [rng.rational() for _ in range(nu * d)])
+    Bl = sp.Matrix(L, d, [rng.rational() if weights[r] != 0 else 0 for r in range(L) for _ in range(d)])
+    K = sp.Matrix.vstack(sp.Matrix.hstack(Kuu, Kul), sp.Matrix.hstack(Kul.T, sp.diag(*[1 - w for w in weights])))
+    B = sp.Matrix.vstack(Bu, Bl)
+    full = B.T * K.LUsolve(B)
+    act = [c for c in range(L) if weights[c] != 0]
+    Ka, Ba = Kul[:, act], Bl[act, :]
+    N = Ka.T * Kuu.LUsolve(Ka) - sp.diag(*[1 - weights[c] for c in act])
+    Y = Ba - Ka.T * Kuu.LUsolve(Bu)
+    schur = is_zero(full - (Bu.T * Kuu.LUsolve(Bu) - Y.T * N.LUsolve(Y)))
+    # augmented: Kuu' = Kuu + sum g_a c_a c_a^T, Bu' = Bu + sum g_a c_a Bl_a over w_a = 1 (c_a = column a of Kul)
+    G = sp.diag(*[rng.rational(0.5, 2) if weights[c] == 1 else 0 for c in range(L)])
+    Kq = sp.Matrix.vstack(sp.Matrix.hstack(Kuu + Kul * G * Kul.T, Kul), K[nu:, :])
+    Bq = sp.Matrix.vstack(Bu + Kul * G * Bl, Bl)
+    augmented = is_zero(full - (Bq.T * Kq.LUsolve(Bq) - Bl.T * G * Bl))
+    return schur and augmented
+
+
 def _library(seed: int = 0) -> dict:
     """The estimator against Ipopt on (4.3)-(4.4), and the two gradient paths, m = 3."""
     import numpy as np
@@ -172,6 +250,19 @@ def derive() -> Section:
         check("envelope", "library, m = 3: the gradient of the reduced objective by the KKT multipliers equals the "
               f"fixed-xbar gradient (two code paths), relative difference {bound_text(lib['gradient'], 1e-8)}",
               lib["gradient"] < 1e-8, "symbolic+numeric"),
+    )
+    kkt = {m: _kkt_blocks(m) for m in (2, 3)}
+    checks += (
+        check("4.5-4.7", "the KKT blocks of one point as the C assembles them (nec_corrected.c): K = d2l/dy2 with "
+              "Kuu = blockdiag(2 W_j) + lambda_l E_l[:2,:2] at (u_j, u_k), Kul = the image-plane rows of E.X~, "
+              "B = d2l/dy dE and l_e = dl/dE = lambda_l x~_j x~_k^T, against SymPy's derivatives (m = 2, 3)",
+              all(all(v.values()) for v in kkt.values())),
+        check("Schur", "exact rationals: B^T K^-1 B = Bu^T Kuu^-1 Bu - Y^T N^-1 Y with N = Kul^T Kuu^-1 Kul - "
+              "diag(1 - w), Y = B_lambda - Kul^T Kuu^-1 Bu over the constraints with w != 0 (the C's Schur "
+              "complement on the u-block; w in {1, 1, 0} and fractional w); augmented: with Gamma = diag(g) on "
+              "the w = 1 constraints, Kuu' = Kuu + Kul Gamma Kul^T, Bu' = Bu + Kul Gamma B_lambda, "
+              "B^T K^-1 B = B'^T K'^-1 B' - B_lambda^T Gamma B_lambda",
+              _schur(3, (1, 1, 0)) and _schur(4, (1, sp.Rational(1, 3), 1))),
     )
     text = __doc__.split("\n\n", 1)[1].split("References:")[0].strip()
     errata = (

@@ -45,6 +45,7 @@
 /* Scratch of one evaluation (one malloc per evaluation, not per point). */
 typedef struct {
     double Kuu[NU * NU], Kul[NU * L], Bu[NU * U], Bl[L * U], N[L * L], Kf[NS * NS], Bf[NS * U], Xf[NS * U];
+    double gam[L];
     int act[L], piv[NS];
 } kkt_scratch;
 
@@ -57,6 +58,34 @@ static void add_je(const double *JT, int l, const double *h, double *out)
         double he = h[e];
         if (he == 0.0) continue;
         for (uu = lo; uu < hi; ++uu) out[uu] += he * Jr[uu];
+    }
+}
+
+/* The augmented form of the KKT system (derived in derivations/corrected.py, "augmented"): for the
+ * constraints with w_a = 1 (K's lambda-entry 0), Kuu' = Kuu + g_a c_a c_a^T and Bu' = Bu + g_a c_a
+ * B_lambda,a (c_a the column a of Kul) give B^T K^-1 B = B'^T K'^-1 B' - sum_a g_a B_lambda,a^T B_lambda,a,
+ * and make Kuu' positive definite near the point's optimum, where only the reduced Hessian on the
+ * constraints' tangent space is known to be (about 15% of the points at m = 10 have an indefinite
+ * Kuu).  g_a = mean diag(Kuu) / |c_a|^2 (0 for the others, k->gam). */
+static void augment(kkt_scratch *k, const double *w, int na)
+{
+    double sc = 0.0;
+    int a, r, q, c;
+    for (r = 0; r < NU; ++r) sc += k->Kuu[r * NU + r];
+    sc /= NU;
+    for (a = 0; a < na; ++a) {
+        double cc = 0.0, g;
+        k->gam[a] = 0.0;
+        if (w[k->act[a]] != 1.0) continue;
+        for (r = 0; r < NU; ++r) cc += k->Kul[r * L + a] * k->Kul[r * L + a];
+        if (!(cc > 0.0)) continue;
+        g = k->gam[a] = sc / cc;
+        for (r = 0; r < NU; ++r) {
+            double cr = g * k->Kul[r * L + a];
+            if (cr == 0.0) continue;
+            for (q = 0; q < NU; ++q) k->Kuu[r * NU + q] += cr * k->Kul[q * L + a];
+            for (c = 0; c < U; ++c) k->Bu[r * U + c] += cr * k->Bl[a * U + c];
+        }
     }
 }
 
@@ -111,6 +140,7 @@ static int assemble_kkt(const nec_ws *ws, const double *xb, const double *D, con
         add_je(ws->JT, l, h, k->Bl + na * U);
         k->act[na++] = l;
     }
+    augment(k, w, na);
     return na;
 }
 
@@ -154,11 +184,28 @@ static int kkt_lu(const nec_ws *ws, const double *w, double *Hu, kkt_scratch *k,
     return 0;
 }
 
+/* Hu (upper) += 4 sum_a g_a B_lambda,a B_lambda,a^T: the augmentation's correction (a row of B_lambda
+ * lives in the columns [6j, 6k) of its constraint). */
+static void augment_correction(double *Hu, const kkt_scratch *k, int na)
+{
+    int a, b, c;
+    for (a = 0; a < na; ++a) {
+        const double *Ba = k->Bl + a * U;
+        int lo = 6 * PJ(k->act[a]), hi = 6 * PK(k->act[a]);
+        if (k->gam[a] == 0.0) continue;
+        for (b = lo; b < hi; ++b) {
+            double f = 4.0 * k->gam[a] * Ba[b];
+            for (c = b; c < hi; ++c) Hu[b * U + c] += f * Ba[c];
+        }
+    }
+}
+
 /* One point's part of the exact Hessian: Hu += -4 B^T K^-1 B; s += 4 l_e.  0, or -1 (K singular). */
 static int point_hessian(const nec_ws *ws, const double *xb, const double *D, const double *w, const double *lam,
                          double *s, double *Hu, kkt_scratch *k)
 {
     int na = assemble_kkt(ws, xb, D, w, lam, s, k), a, b, q;
+    augment_correction(Hu, k, na);
     if (nec_i_chol(k->Kuu, NU) != 0) goto lu;
     nec_i_forward(k->Kuu, NU, k->Bu, U, U);       /* Z = C^-1 B_u */
     nec_i_forward(k->Kuu, NU, k->Kul, na, L);     /* Ma = C^-1 Kul */
