@@ -41,10 +41,11 @@
 
 #define NU (2 * NEC_M)           /* image-plane unknowns of one point */
 #define NS (2 * NEC_M + NEC_L)   /* size of one point's KKT system */
+#define UP ((NEC_U + 7) & ~7)    /* row stride of B_u, B_lambda: whole 8-column tiles, padding zero */
 
 /* Scratch of one evaluation (one malloc per evaluation, not per point). */
 typedef struct {
-    double Kuu[NU * NU], Kul[NU * L], Bu[NU * U], Bl[L * U], N[L * L], Kf[NS * NS], Bf[NS * U], Xf[NS * U];
+    double Kuu[NU * NU], Kul[NU * L], Bu[NU * UP], Bl[L * UP], N[L * L], Kf[NS * NS], Bf[NS * U], Xf[NS * U];
     double gam[L];
     int act[L], piv[NS];
 } kkt_scratch;
@@ -84,7 +85,7 @@ static void augment(kkt_scratch *k, const double *w, int na)
             double cr = g * k->Kul[r * L + a];
             if (cr == 0.0) continue;
             for (q = 0; q < NU; ++q) k->Kuu[r * NU + q] += cr * k->Kul[q * L + a];
-            for (c = 0; c < U; ++c) k->Bu[r * U + c] += cr * k->Bl[a * U + c];
+            for (c = 0; c < U; ++c) k->Bu[r * UP + c] += cr * k->Bl[a * UP + c];
         }
     }
 }
@@ -126,36 +127,43 @@ static int assemble_kkt(const nec_ws *ws, const double *xb, const double *D, con
         for (a = 0; a < 2; ++a) {  /* rows u_j, a: d(E x~_k)_a; rows u_k, a: d(E^T x~_j)_a */
             for (c = 0; c < 9; ++c) h[c] = 0.0;
             for (c = 0; c < 3; ++c) h[a + 3 * c] = cl * xk[c];
-            add_je(ws->JT, l, h, k->Bu + (2 * jj + a) * U);
+            add_je(ws->JT, l, h, k->Bu + (2 * jj + a) * UP);
             for (c = 0; c < 9; ++c) h[c] = 0.0;
             for (c = 0; c < 3; ++c) h[c + 3 * a] = cl * xj[c];
-            add_je(ws->JT, l, h, k->Bu + (2 * kk + a) * U);
+            add_je(ws->JT, l, h, k->Bu + (2 * kk + a) * UP);
         }
         for (a = 0; a < 3; ++a)
             for (c = 0; c < 3; ++c) {
                 h[a + 3 * c] = wl * xj[a] * xk[c];
                 s[9 * l + a + 3 * c] += 4.0 * lam[l] * h[a + 3 * c];
             }
-        memset(k->Bl + na * U, 0, sizeof(double) * U);
-        add_je(ws->JT, l, h, k->Bl + na * U);
+        memset(k->Bl + na * UP, 0, sizeof(double) * UP);
+        add_je(ws->JT, l, h, k->Bl + na * UP);
         k->act[na++] = l;
     }
     augment(k, w, na);
     return na;
 }
 
-/* Hu (upper) += f sum_r Z_r Z_r^T over the nr rows of Z (nr x U). */
+/* Hu (upper triangle, row stride U) += f sum_r Z_r Z_r^T over the nr rows of Z (row stride UP, zero
+ * padding): 4 x 8 tiles accumulated in registers over all rows (the per-point cost at m >= 6). */
 static void rank_update(double *Hu, const double *Z, int nr, double f)
 {
-    int r, a, b;
-    for (r = 0; r < nr; ++r) {
-        const double *Zr = Z + (size_t)r * U;
-        for (a = 0; a < U; ++a) {
-            double z = f * Zr[a], *Hr = Hu + a * U;
-            if (z == 0.0) continue;
-            for (b = a; b < U; ++b) Hr[b] += z * Zr[b];
+    int i0, j0, r, a, b;
+    for (i0 = 0; i0 < U; i0 += 4)
+        for (j0 = i0 & ~7; j0 < U; j0 += 8) {
+            double acc[4][8] = {{0.0}};
+            for (r = 0; r < nr; ++r) {
+                const double *zr = Z + (size_t)r * UP;
+                for (a = 0; a < 4; ++a) {
+                    double za = i0 + a < UP ? zr[i0 + a] : 0.0;
+                    for (b = 0; b < 8; ++b) acc[a][b] += za * zr[j0 + b];
+                }
+            }
+            for (a = 0; a < 4 && i0 + a < U; ++a)
+                for (b = 0; b < 8 && j0 + b < U; ++b)
+                    if (j0 + b >= i0 + a) Hu[(i0 + a) * U + j0 + b] += f * acc[a][b];
         }
-    }
 }
 
 /* Hu -= 4 B^T K^-1 B by a pivoted LU of the whole K (every constraint); -1 when K is singular. */
@@ -167,10 +175,10 @@ static int kkt_lu(const nec_ws *ws, const double *w, double *Hu, kkt_scratch *k,
     for (a = 0; a < NU; ++a) {
         for (b = 0; b < NU; ++b) k->Kf[a * NS + b] = k->Kuu[a * NU + b];
         for (q = 0; q < na; ++q) k->Kf[a * NS + NU + k->act[q]] = k->Kf[(NU + k->act[q]) * NS + a] = k->Kul[a * L + q];
-        memcpy(k->Bf + a * U, k->Bu + a * U, sizeof(double) * U);
+        memcpy(k->Bf + a * U, k->Bu + a * UP, sizeof(double) * U);
     }
     for (q = 0; q < L; ++q) k->Kf[(NU + q) * NS + NU + q] = 1.0 - w[q];
-    for (q = 0; q < na; ++q) memcpy(k->Bf + (NU + k->act[q]) * U, k->Bl + q * U, sizeof(double) * U);
+    for (q = 0; q < na; ++q) memcpy(k->Bf + (NU + k->act[q]) * U, k->Bl + q * UP, sizeof(double) * U);
     memcpy(k->Xf, k->Bf, sizeof(k->Bf));
     if (nec_i_lu(k->Kf, NS, k->piv) != 0) return -1;
     nec_i_lu_solve(k->Kf, NS, k->piv, k->Xf, U);
@@ -190,7 +198,7 @@ static void augment_correction(double *Hu, const kkt_scratch *k, int na)
 {
     int a, b, c;
     for (a = 0; a < na; ++a) {
-        const double *Ba = k->Bl + a * U;
+        const double *Ba = k->Bl + a * UP;
         int lo = 6 * PJ(k->act[a]), hi = 6 * PK(k->act[a]);
         if (k->gam[a] == 0.0) continue;
         for (b = lo; b < hi; ++b) {
@@ -207,24 +215,30 @@ static int point_hessian(const nec_ws *ws, const double *xb, const double *D, co
     int na = assemble_kkt(ws, xb, D, w, lam, s, k), a, b, q;
     augment_correction(Hu, k, na);
     if (nec_i_chol(k->Kuu, NU) != 0) goto lu;
-    nec_i_forward(k->Kuu, NU, k->Bu, U, U);       /* Z = C^-1 B_u */
+    nec_i_forward(k->Kuu, NU, k->Bu, UP, UP);     /* Z = C^-1 B_u */
     nec_i_forward(k->Kuu, NU, k->Kul, na, L);     /* Ma = C^-1 Kul */
-    for (a = 0; a < na; ++a)
-        for (b = a; b < na; ++b) {
-            double g = a == b ? -(1.0 - w[k->act[a]]) : 0.0;
-            for (q = 0; q < NU; ++q) g += k->Kul[q * L + a] * k->Kul[q * L + b];
-            k->N[a * na + b] = k->N[b * na + a] = g;
-        }
-    if (nec_i_chol(k->N, na) != 0) goto lu;
-    for (a = 0; a < na; ++a) {                     /* Y = B_lambda - Ma^T Z (in Bl) */
-        double *Ya = k->Bl + a * U;
-        for (q = 0; q < NU; ++q) {
-            double f = k->Kul[q * L + a];
-            const double *Zq = k->Bu + q * U;
-            if (f != 0.0) for (b = 0; b < U; ++b) Ya[b] -= f * Zq[b];
+    for (a = 0; a < na * na; ++a) k->N[a] = 0.0;
+    for (q = 0; q < NU; ++q) {                     /* N = Ma^T Ma - diag(1 - w), by rows of Ma */
+        const double *Mq = k->Kul + q * L;
+        for (a = 0; a < na; ++a) {
+            double f = Mq[a];
+            if (f != 0.0) for (b = a; b < na; ++b) k->N[a * na + b] += f * Mq[b];
         }
     }
-    nec_i_forward(k->N, na, k->Bl, U, U);          /* Q = Cn^-1 Y */
+    for (a = 0; a < na; ++a) {
+        k->N[a * na + a] -= 1.0 - w[k->act[a]];
+        for (b = a + 1; b < na; ++b) k->N[b * na + a] = k->N[a * na + b];
+    }
+    if (nec_i_chol(k->N, na) != 0) goto lu;
+    for (a = 0; a < na; ++a) {                     /* Y = B_lambda - Ma^T Z (in Bl) */
+        double *Ya = k->Bl + a * UP;
+        for (q = 0; q < NU; ++q) {
+            double f = k->Kul[q * L + a];
+            const double *Zq = k->Bu + q * UP;
+            if (f != 0.0) for (b = 0; b < UP; ++b) Ya[b] -= f * Zq[b];
+        }
+    }
+    nec_i_forward(k->N, na, k->Bl, UP, UP);        /* Q = Cn^-1 Y */
     rank_update(Hu, k->Bu, NU, -4.0);
     rank_update(Hu, k->Bl, na, 4.0);
     return 0;

@@ -278,8 +278,9 @@ double nec_i_correction_pass(const double *e, const double *x, const double *xba
             bl += (2.0 * zj[r] - xj[r]) * aj[3 * l + r] + (2.0 * zk[r] - xk[r]) * ak[3 * l + r];
         alpha[l] = bl;
     }
+    memset(G, 0, sizeof(double) * L * L);
     for (l = 0; l < L; ++l)
-        for (q = l; q < L; ++q) {
+        for (q = l; q < L && q < l + 6; ++q) {  /* constraints more than 5 apart share no view */
             int vl[2] = {PJ(l), PK(l)}, vq[2] = {PJ(q), PK(q)}, il, iq;
             const double *al[2] = {aj + 3 * l, ak + 3 * l}, *aq[2] = {aj + 3 * q, ak + 3 * q};
             double g = q == l ? 1.0 - w[l] : 0.0;
