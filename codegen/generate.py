@@ -20,6 +20,10 @@
   over its visible views, nec_casadi.objective.visibility; the ``visible != NULL``
   branch of the one API), with the jets of composed essential matrices of any span
   (``nec_composed_jets.c``); ``nec_internal.h`` is what the C files share;
+- ``nec_corrected_points.c``, ``nec_corrected.c``: the corrected estimator
+  (nec_casadi.solvers.corrected): per point the triangulated start, the correction
+  (4.16) iterated to its fixed point and the KKT sensitivity; ``nec_corrected_evaluate``
+  and ``nec_corrected_newton`` (complete tracks, trivial loss);
 - ``nec_solve_main.c``, ``Makefile`` (``make`` builds ``libnec.a`` and
   ``nec_solve``) and ``sample_input.txt`` (a simulated Table 6.1 scene).
 

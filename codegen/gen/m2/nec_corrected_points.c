@@ -124,11 +124,12 @@ void nec_i_lu_solve(const double *A, int n, const int *piv, double *b, int ncol)
 
 /* ------------------------------------------------------------------ the start: triangulation */
 
-/* Poses of every view relative to view 0 (Motion.camera_poses): Rs (9 M row-major), ps (3 M),
- * and the metric factors C_j (upper 2x2, row-major: np.linalg.cholesky(inv(D_j2)).T). */
-void nec_i_camera_frames(const double *R, const double *P, const double *D, double *Rs, double *ps, double *C2)
+/* Poses of every view relative to view 0 (Motion.camera_poses) and, per view, the metric factor
+ * C_j (upper 2x2: np.linalg.cholesky(inv(D_j2)).T), Kmeas_j R_j and Kmeas_j p_j (Kmeas_j = diag(C_j, 1)). */
+void nec_i_camera_frames(const double *R, const double *P, const double *D, nec_frames *fr)
 {
-    int j, a;
+    double *Rs = fr->Rs, *ps = fr->ps;
+    int j, a, b;
     memset(Rs, 0, 9 * sizeof(double));
     Rs[0] = Rs[4] = Rs[8] = 1.0;
     ps[0] = ps[1] = ps[2] = 0.0;
@@ -140,37 +141,39 @@ void nec_i_camera_frames(const double *R, const double *P, const double *D, doub
                             + pi[a];
     }
     for (j = 0; j < M; ++j) {
-        const double *Dj = D + 9 * j;
+        const double *Dj = D + 9 * j, *Rj = Rs + 9 * j, *pj = ps + 3 * j;
         double det = Dj[0] * Dj[4] - Dj[1] * Dj[3];
         double a00 = Dj[4] / det, a10 = -Dj[3] / det, a11 = Dj[0] / det;
-        double l00 = sqrt(a00), l10 = a10 / l00, l11 = sqrt(a11 - l10 * l10);
-        C2[4 * j] = l00; C2[4 * j + 1] = l10; C2[4 * j + 2] = 0.0; C2[4 * j + 3] = l11;
+        double l00 = sqrt(a00), l10 = a10 / l00, l11 = sqrt(a11 - l10 * l10), *C = fr->C2 + 4 * j, *KR = fr->KR + 9 * j;
+        C[0] = l00; C[1] = l10; C[2] = 0.0; C[3] = l11;
+        for (b = 0; b < 3; ++b) {
+            KR[b] = C[0] * Rj[b] + C[1] * Rj[3 + b];
+            KR[3 + b] = C[3] * Rj[3 + b];
+            KR[6 + b] = Rj[6 + b];
+        }
+        fr->Kp[3 * j] = C[0] * pj[0] + C[1] * pj[1];
+        fr->Kp[3 * j + 1] = C[3] * pj[1];
+        fr->Kp[3 * j + 2] = pj[2];
     }
 }
 
 /* Residuals r (2M) and Jacobian J (2M x 3) of the reprojection in metric units
- * (bundle._residual_jacobian); returns the cost sum r^2. */
-static double reprojection(const double *Rs, const double *ps, const double *C2, const double *y, const double *X,
-                           double *r, double *J)
+ * (bundle._residual_jacobian): h = Kmeas_j (R_j X + p_j), r = h_2 / h_z - y; returns sum r^2. */
+static double reprojection(const nec_frames *fr, const double *y, const double *X, double *r, double *J)
 {
     double cost = 0.0;
     int j, a, b;
     for (j = 0; j < M; ++j) {
-        const double *Rj = Rs + 9 * j, *C = C2 + 4 * j;
-        double q[3], z, pr[2], dh[9];
-        for (a = 0; a < 3; ++a) q[a] = Rj[3 * a] * X[0] + Rj[3 * a + 1] * X[1] + Rj[3 * a + 2] * X[2] + ps[3 * j + a];
-        z = fabs(q[2]) > 1e-300 ? q[2] : 1e-300;
-        pr[0] = (C[0] * q[0] + C[1] * q[1]) / z;
-        pr[1] = (C[3] * q[1]) / z;
-        for (b = 0; b < 3; ++b) {
-            dh[b] = C[0] * Rj[b] + C[1] * Rj[3 + b];
-            dh[3 + b] = C[3] * Rj[3 + b];
-            dh[6 + b] = Rj[6 + b];
-        }
+        const double *KR = fr->KR + 9 * j, *Kp = fr->Kp + 3 * j;
+        double h[3], z, iz;
+        for (a = 0; a < 3; ++a) h[a] = KR[3 * a] * X[0] + KR[3 * a + 1] * X[1] + KR[3 * a + 2] * X[2] + Kp[a];
+        z = fabs(h[2]) > 1e-300 ? h[2] : 1e-300;
+        iz = 1.0 / z;
         for (a = 0; a < 2; ++a) {
-            r[2 * j + a] = pr[a] - y[2 * j + a];
+            double pr = h[a] * iz;
+            r[2 * j + a] = pr - y[2 * j + a];
             cost += r[2 * j + a] * r[2 * j + a];
-            for (b = 0; b < 3; ++b) J[(2 * j + a) * 3 + b] = (dh[3 * a + b] - pr[a] * dh[6 + b]) / z;
+            for (b = 0; b < 3; ++b) J[(2 * j + a) * 3 + b] = (KR[3 * a + b] - pr * KR[6 + b]) * iz;
         }
     }
     return cost;
@@ -200,10 +203,33 @@ static void solve3(double *A, double *b)
     }
 }
 
-/* The start of one point (3M): [pi(R_j X + p_j), 1] of its optimally triangulated point X. */
-void nec_i_triangulated_start(const double *x, const double *Rs, const double *ps, const double *C2, double *start)
+/* The DLT point: the eigenvector v (4) of the smallest eigenvalue of A^T A (4x4, positive semi-definite;
+ * the smallest right singular vector of the DLT matrix, as geometry.triangulate_homogeneous) by three
+ * steps of inverse iteration with a shift of 1e-13 trace (the eigenvalue ratio is the squared relative
+ * noise, so the error after three steps is far below the accuracy LM needs from its start; the start
+ * only seeds the LM, whose converged optimum is what is used). */
+static void dlt_vector(const double *A, double *v)
 {
-    double A[16] = {0.0}, lam[4], Q[16], X[3], y[2 * M], r[2 * M], J[6 * M], rn[2 * M], Jn[6 * M], w, cost, lm = 1e-3;
+    double F[16], tr = A[0] + A[5] + A[10] + A[15], nv;
+    int piv[4], i, it;
+    for (i = 0; i < 16; ++i) F[i] = A[i];
+    for (i = 0; i < 4; ++i) F[5 * i] += 1e-13 * tr + 1e-300;
+    v[0] = v[1] = v[2] = 0.5; v[3] = 0.5;
+    if (nec_i_lu(F, 4, piv) != 0) { v[0] = v[1] = v[2] = 0.0; v[3] = 1.0; return; }
+    for (it = 0; it < 3; ++it) {
+        nec_i_lu_solve(F, 4, piv, v, 1);
+        nv = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + v[3] * v[3]);
+        if (!(nv > 0.0) || !isfinite(nv)) { v[0] = v[1] = v[2] = 0.0; v[3] = 1.0; return; }
+        for (i = 0; i < 4; ++i) v[i] /= nv;
+    }
+}
+
+/* The start of one point (3M): [pi(R_j X + p_j), 1] of its optimally triangulated point X. */
+void nec_i_triangulated_start(const double *x, const nec_frames *fr, double *start)
+{
+    const double *Rs = fr->Rs, *ps = fr->ps, *C2 = fr->C2;
+    double A[16] = {0.0}, Q[4], X[3], y[2 * M], rb[2][2 * M], Jb[2][6 * M], w, cost, lm = 1e-3;
+    double *r = rb[0], *J = Jb[0], *rn = rb[1], *Jn = Jb[1];
     int j, a, b, c, it;
     for (j = 0; j < M; ++j) {  /* DLT: smallest eigenvector of A^T A, rows x_a P_2 - P_a */
         const double *Rj = Rs + 9 * j, *pj = ps + 3 * j, *xj = x + 3 * j;
@@ -216,11 +242,11 @@ void nec_i_triangulated_start(const double *x, const double *Rs, const double *p
         y[2 * j] = C2[4 * j] * xj[0] + C2[4 * j + 1] * xj[1];
         y[2 * j + 1] = C2[4 * j + 3] * xj[1];
     }
-    nec_eigh(4, A, lam, Q);
-    w = Q[12];
+    dlt_vector(A, Q);
+    w = Q[3];
     if (fabs(w) < 1e-12) w = w < 0.0 ? -1e-12 : 1e-12;
-    for (a = 0; a < 3; ++a) X[a] = Q[4 * a] / w;
-    cost = reprojection(Rs, ps, C2, y, X, r, J);
+    for (a = 0; a < 3; ++a) X[a] = Q[a] / w;
+    cost = reprojection(fr, y, X, r, J);
     for (it = 0; it < 30; ++it) {  /* Levenberg-Marquardt (bundle.triangulate) */
         double JtJ[9] = {0.0}, g[3] = {0.0}, Xn[3], floor_, cn, small = 1.0;
         for (a = 0; a < 2 * M; ++a)
@@ -232,11 +258,12 @@ void nec_i_triangulated_start(const double *x, const double *Rs, const double *p
         for (b = 0; b < 3; ++b) JtJ[4 * b] += lm * JtJ[4 * b] + floor_;
         solve3(JtJ, g);
         for (b = 0; b < 3; ++b) Xn[b] = X[b] - g[b];
-        cn = reprojection(Rs, ps, C2, y, Xn, rn, Jn);
+        cn = reprojection(fr, y, Xn, rn, Jn);
         if (isfinite(cn) && cn <= cost) {
+            double *tmp = r;
+            r = rn; rn = tmp;
+            tmp = J; J = Jn; Jn = tmp;
             memcpy(X, Xn, sizeof(X));
-            memcpy(r, rn, sizeof(r));
-            memcpy(J, Jn, sizeof(J));
             cost = cn;
             lm /= 10.0;
         } else lm *= 10.0;

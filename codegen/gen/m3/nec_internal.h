@@ -149,10 +149,14 @@ void nec_i_forward(const double *C, int n, double *b, int ncol, int ld);  /* b <
 void nec_i_backward(const double *C, int n, double *b);                  /* b <- C^-T b, one column */
 int nec_i_lu(double *A, int n, int *piv);  /* partial pivoting, in place; -1 when singular */
 void nec_i_lu_solve(const double *A, int n, const int *piv, double *b, int ncol);
-/* Poses relative to view 0 (Rs 9M, ps 3M) and metric factors C_j (4M: C_j^T C_j = D_j2^-1). */
-void nec_i_camera_frames(const double *R, const double *P, const double *D, double *Rs, double *ps, double *C2);
+/* Poses relative to view 0 (Rs, ps), metric factors C_j (C_j^T C_j = D_j2^-1, upper 2x2 row-major) and
+ * Kmeas_j R_j, Kmeas_j p_j (Kmeas_j = diag(C_j, 1): the metric units of the reprojection error). */
+typedef struct {
+    double Rs[9 * NEC_M], ps[3 * NEC_M], C2[4 * NEC_M], KR[9 * NEC_M], Kp[3 * NEC_M];
+} nec_frames;
+void nec_i_camera_frames(const double *R, const double *P, const double *D, nec_frames *fr);
 /* The projections (3M) of the optimally triangulated point (DLT + Levenberg-Marquardt). */
-void nec_i_triangulated_start(const double *x, const double *Rs, const double *ps, const double *C2, double *start);
+void nec_i_triangulated_start(const double *x, const nec_frames *fr, double *start);
 /* One correction pass at xbar (complete track, e of the L constraints); returns t. */
 double nec_i_correction_pass(const double *e, const double *x, const double *xbar, const double *D, const double *w,
                              double *aj, double *ak, double *G, double *alpha, double *xt);

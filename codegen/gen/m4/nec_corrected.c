@@ -46,7 +46,7 @@
 /* Scratch of one evaluation (one malloc per evaluation, not per point). */
 typedef struct {
     double Kuu[NU * NU], Kul[NU * L], Bu[NU * UP], Bl[L * UP], N[L * L], Kf[NS * NS], Bf[NS * U], Xf[NS * U];
-    double gam[L];
+    double gam[L], Hp[UP * UP];
     int act[L], piv[NS];
 } kkt_scratch;
 
@@ -90,6 +90,30 @@ static void augment(kkt_scratch *k, const double *w, int na)
     }
 }
 
+/* b (n x UP, row-major) <- C^-1 b, C lower triangular n x n (nec_i_forward with the column count known). */
+static void forward_up(const double *C, int n, double *b)
+{
+    int i, k, c;
+    for (i = 0; i < n; ++i) {
+        double inv = 1.0 / C[i * n + i], *bi = b + (size_t)i * UP;
+        for (k = 0; k < i; ++k) {
+            double f = C[i * n + k];
+            const double *bk = b + (size_t)k * UP;
+            if (f != 0.0)
+                for (c = 0; c < UP; ++c) bi[c] -= f * bk[c];
+        }
+        for (c = 0; c < UP; ++c) bi[c] *= inv;
+    }
+}
+
+/* out[u] += sum_c f[c] JT[9 l + e0 + c * es][u] (a row of B_u: three entries of vec(E_l)). */
+static void add_je3(const double *JT, int l, int e0, int es, const double *f, double *out)
+{
+    int uu, lo = 6 * PJ(l), hi = 6 * PK(l);
+    const double *J0 = JT + (size_t)(9 * l + e0) * U, *J1 = J0 + (size_t)es * U, *J2 = J1 + (size_t)es * U;
+    for (uu = lo; uu < hi; ++uu) out[uu] += f[0] * J0[uu] + f[1] * J1[uu] + f[2] * J2[uu];
+}
+
 /* Kuu, Kul (active columns), Bu, Bl (active rows) and s += 4 l_e of one point; returns the active count. */
 static int assemble_kkt(const nec_ws *ws, const double *xb, const double *D, const double *w, const double *lam,
                         double *s, kkt_scratch *k)
@@ -124,13 +148,10 @@ static int assemble_kkt(const nec_ws *ws, const double *xb, const double *D, con
             k->Kul[(2 * jj + a) * L + na] = wl * s1;
             k->Kul[(2 * kk + a) * L + na] = wl * s2;
         }
-        for (a = 0; a < 2; ++a) {  /* rows u_j, a: d(E x~_k)_a; rows u_k, a: d(E^T x~_j)_a */
-            for (c = 0; c < 9; ++c) h[c] = 0.0;
-            for (c = 0; c < 3; ++c) h[a + 3 * c] = cl * xk[c];
-            add_je(ws->JT, l, h, k->Bu + (2 * jj + a) * UP);
-            for (c = 0; c < 9; ++c) h[c] = 0.0;
-            for (c = 0; c < 3; ++c) h[c + 3 * a] = cl * xj[c];
-            add_je(ws->JT, l, h, k->Bu + (2 * kk + a) * UP);
+        for (c = 0; c < 3; ++c) { h[c] = cl * xk[c]; h[3 + c] = cl * xj[c]; }
+        for (a = 0; a < 2; ++a) {  /* rows u_j, a: d(E x~_k)_a (entries a + 3c); rows u_k, a: d(E^T x~_j)_a (c + 3a) */
+            add_je3(ws->JT, l, a, 3, h, k->Bu + (2 * jj + a) * UP);
+            add_je3(ws->JT, l, 3 * a, 1, h + 3, k->Bu + (2 * kk + a) * UP);
         }
         for (a = 0; a < 3; ++a)
             for (c = 0; c < 3; ++c) {
@@ -145,24 +166,31 @@ static int assemble_kkt(const nec_ws *ws, const double *xb, const double *D, con
     return na;
 }
 
-/* Hu (upper triangle, row stride U) += f sum_r Z_r Z_r^T over the nr rows of Z (row stride UP, zero
- * padding): 4 x 8 tiles accumulated in registers over all rows (the per-point cost at m >= 6). */
-static void rank_update(double *Hu, const double *Z, int nr, double f)
+/* Hp (UP x UP, tiles on and above the diagonal) += 4 (sum_r Q_r Q_r^T - sum_r Z_r Z_r^T) over the rows
+ * of Z (nz) and Q (nq) (row stride UP, zero padding): 4 x 8 tiles accumulated in registers over all rows
+ * (the largest per-point cost at m >= 6); k->Hp is folded into Hu once per evaluation. */
+static void rank_update(double *Hp, const double *Z, int nz, const double *Q, int nq)
 {
     int i0, j0, r, a, b;
     for (i0 = 0; i0 < U; i0 += 4)
         for (j0 = i0 & ~7; j0 < U; j0 += 8) {
             double acc[4][8] = {{0.0}};
-            for (r = 0; r < nr; ++r) {
+            for (r = 0; r < nz; ++r) {
                 const double *zr = Z + (size_t)r * UP;
                 for (a = 0; a < 4; ++a) {
-                    double za = i0 + a < UP ? zr[i0 + a] : 0.0;
-                    for (b = 0; b < 8; ++b) acc[a][b] += za * zr[j0 + b];
+                    double za = zr[i0 + a];
+                    for (b = 0; b < 8; ++b) acc[a][b] -= za * zr[j0 + b];
                 }
             }
-            for (a = 0; a < 4 && i0 + a < U; ++a)
-                for (b = 0; b < 8 && j0 + b < U; ++b)
-                    if (j0 + b >= i0 + a) Hu[(i0 + a) * U + j0 + b] += f * acc[a][b];
+            for (r = 0; r < nq; ++r) {
+                const double *qr = Q + (size_t)r * UP;
+                for (a = 0; a < 4; ++a) {
+                    double qa = qr[i0 + a];
+                    for (b = 0; b < 8; ++b) acc[a][b] += qa * qr[j0 + b];
+                }
+            }
+            for (a = 0; a < 4; ++a)
+                for (b = 0; b < 8; ++b) Hp[(i0 + a) * UP + j0 + b] += 4.0 * acc[a][b];
         }
 }
 
@@ -215,7 +243,7 @@ static int point_hessian(const nec_ws *ws, const double *xb, const double *D, co
     int na = assemble_kkt(ws, xb, D, w, lam, s, k), a, b, q;
     augment_correction(Hu, k, na);
     if (nec_i_chol(k->Kuu, NU) != 0) goto lu;
-    nec_i_forward(k->Kuu, NU, k->Bu, UP, UP);     /* Z = C^-1 B_u */
+    forward_up(k->Kuu, NU, k->Bu);                /* Z = C^-1 B_u */
     nec_i_forward(k->Kuu, NU, k->Kul, na, L);     /* Ma = C^-1 Kul */
     for (a = 0; a < na * na; ++a) k->N[a] = 0.0;
     for (q = 0; q < NU; ++q) {                     /* N = Ma^T Ma - diag(1 - w), by rows of Ma */
@@ -238,9 +266,8 @@ static int point_hessian(const nec_ws *ws, const double *xb, const double *D, co
             if (f != 0.0) for (b = 0; b < UP; ++b) Ya[b] -= f * Zq[b];
         }
     }
-    nec_i_forward(k->N, na, k->Bl, UP, UP);        /* Q = Cn^-1 Y */
-    rank_update(Hu, k->Bu, NU, -4.0);
-    rank_update(Hu, k->Bl, na, 4.0);
+    forward_up(k->N, na, k->Bl);                   /* Q = Cn^-1 Y */
+    rank_update(k->Hp, k->Bu, NU, k->Bl, na);
     return 0;
 lu:
     /* the factorizations above overwrote Kuu / Kul / Bu: assemble again (s only once) */
@@ -272,19 +299,21 @@ static int corrected_evaluate(int n, const double *x, const double *D, const dou
 {
     nec_ws *ws = nec_i_ws_alloc(L, D);
     kkt_scratch *k = NULL;
-    double Rs[9 * M], ps[3 * M], C2[4 * M], start[3 * M], xb[3 * M], lam[L], F = 0.0;
+    nec_frames fr;
+    double start[3 * M], xb[3 * M], lam[L], F = 0.0;
     int i, rc = 0, want = gradient != NULL || hessian != NULL, stuck = 0, maxit = 0, singular = 0;
     if (!ws) return NEC_ERR_MEMORY;
     if (hessian && !(k = (kkt_scratch *)malloc(sizeof(kkt_scratch)))) { nec_i_ws_free(ws); return NEC_ERR_MEMORY; }
+    if (k) memset(k->Hp, 0, sizeof(k->Hp));
     nec_i_motion_kernels(ws, R, P, NULL, NULL);
     memset(ws->Hu, 0, sizeof(double) * U * U);
     memset(ws->s, 0, sizeof(double) * NE);
-    nec_i_camera_frames(R, P, D, Rs, ps, C2);
+    nec_i_camera_frames(R, P, D, &fr);
     for (i = 0; i < n; ++i) {
         const double *xi = x + (size_t)3 * M * i, *wi = mask + (size_t)L * i;
         double t;
         int it, l;
-        nec_i_triangulated_start(xi, Rs, ps, C2, start);
+        nec_i_triangulated_start(xi, &fr, start);
         if (!nec_i_project_point(ws->e, xi, D, wi, start, xb, lam, &t, &it)) ++stuck;
         if (it > maxit) maxit = it;
         if (terms) terms[i] = t;
@@ -300,6 +329,11 @@ static int corrected_evaluate(int n, const double *x, const double *D, const dou
                     for (c = 0; c < 3; ++c) ws->s[9 * l + a + 3 * c] += 4.0 * wi[l] * lam[l] * xj[a] * xk[c];
             }
         }
+    }
+    if (k) {  /* the tiles of the rank updates, upper triangle */
+        int a, b;
+        for (a = 0; a < U; ++a)
+            for (b = a; b < U; ++b) ws->Hu[a * U + b] += k->Hp[a * UP + b];
     }
     *value = singular ? NAN : F;
     if (info) { info->stuck = stuck; info->iterations = maxit; info->singular = singular; }
