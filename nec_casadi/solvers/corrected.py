@@ -25,9 +25,10 @@ import numpy as np
 
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError
-from nec_casadi.objective.losses import Loss
+from nec_casadi.objective.losses import Loss, make_loss
 from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult, riemannian_newton
+from nec_casadi.status import Status
 
 ESTIMATORS = ("corrected", "fn")  # the first is the default
 
@@ -38,10 +39,15 @@ def check_estimator(estimator: str) -> None:
         raise InputError(f"unknown estimator {estimator!r} (use {', '.join(ESTIMATORS)})")
 
 
+def c_supports(visible: np.ndarray | None, rho: Loss) -> bool:
+    """Whether the generated C has the corrected estimator for these tracks and this loss."""
+    return (visible is None or bool(np.all(visible))) and rho.trivial
+
+
 def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Motion | NewtonResult,
                      options: NewtonOptions | None = None, visible: np.ndarray | None = None,
-                     loss: Loss | str = "trivial", loss_scale: float | None = None,
-                     ) -> tuple[NewtonResult, ConstrainedReducedCost]:
+                     loss: Loss | str = "trivial", loss_scale: float | None = None, backend: str = "python",
+                     ) -> tuple[NewtonResult, object]:
     """Minimize the reduced constrained objective f = sum_i rho(t_i) from ``start``.
 
     x: (n, m, 3) calibrated points, D: (m, 3, 3) metric blocks, mask: (n, 2m-3) the F_n
@@ -49,18 +55,33 @@ def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Moti
     cost's.  ``start``: a motion (estimate_motion passes the 8-point
     initialization: with the exact Hessian, 3-7 iterations at m = 6-8) or an F_n result
     (its minimum is the start; iterations and history then count both stages).
+    ``backend``: "python" (ConstrainedReducedCost, the CasADi VM) or "c" (the whole
+    iteration in the generated C, nec_corrected.c: the same steps; the cost returned is
+    the C one, :class:`nec_casadi.backends.generated_corrected.CCorrectedCost`; complete
+    tracks and the trivial loss only, :func:`c_supports`, else the Python cost).
     Returns the Newton result on f and the cost (``last`` holds the corrected points).
     References: paper eq. 4.3-4.4, 4.16.
     """
-    cost = ConstrainedReducedCost(x, D, mask, visible=visible, loss=loss, loss_scale=loss_scale)
+    first = start if isinstance(start, Motion) else start.motion
+    rho = make_loss(loss, loss_scale)
+    if backend not in ("python", "c"):
+        raise InputError(f"unknown backend {backend!r} (use python or c)")
+    if backend == "c" and c_supports(visible, rho):
+        from nec_casadi.backends.generated_corrected import CCorrectedCost, solve_c_corrected
+
+        cost = CCorrectedCost(x, D, mask)
+        res = solve_c_corrected(x, D, mask, first, options)
+        res = replace(res, status=Status(res.status))
+    else:
+        cost = ConstrainedReducedCost(x, D, mask, visible=visible, loss=rho)
+        res = riemannian_newton(cost, first, options)
     if isinstance(start, Motion):
-        return riemannian_newton(cost, start, options), cost
-    res = riemannian_newton(cost, start.motion, options)
+        return res, cost
     return replace(res, iterations=start.iterations + res.iterations,
                    history=tuple(start.history) + tuple(res.history)), cost
 
 
-def corrected_notes(cost: ConstrainedReducedCost, motion: Motion) -> list[str]:
+def corrected_notes(cost, motion: Motion) -> list[str]:
     """A note when the projection onto (4.4) did not converge for some point at the result."""
     proj = cost.project(motion)
     if proj.converged:

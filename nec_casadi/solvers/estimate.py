@@ -23,7 +23,12 @@ from nec_casadi.geometry import essential, motion_errors
 from nec_casadi.objective.constraints import ConstraintSelection, constraint_pairs, select
 from nec_casadi.objective.losses import Loss, make_loss, robust_scale, term_outliers
 from nec_casadi.objective.visibility import group_by_visibility, union_pairs
-from nec_casadi.solvers.corrected import check_estimator, corrected_notes, refine_corrected
+from nec_casadi.solvers.corrected import (
+    c_supports,
+    check_estimator,
+    corrected_notes,
+    refine_corrected,
+)
 from nec_casadi.solvers.initialization import (
     MIN_POINTS,
     check_baseline,
@@ -193,7 +198,8 @@ def estimate_motion(
     where the robust solve then starts) or "start" (the rule on the terms at the start).
     ``estimator``: "corrected" (the default: the constrained optimum (4.3)-(4.4) with the
     corrected points eliminated exactly, :mod:`nec_casadi.solvers.corrected`, any visibility
-    and loss; docs/optimality.md) or "fn" (the paper's F_n (4.18)).  With ``robust`` the
+    and loss; in C with ``backend="c"`` for complete tracks and the trivial loss;
+    docs/optimality.md) or "fn" (the paper's F_n (4.18)).  With ``robust`` the
     Cauchy stage uses F_n and the final stage the estimator.
     References: paper eq. 4.16-4.18, Section 5, Section 6.1.
     """
@@ -250,7 +256,7 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
     for attempt in range(2):  # the Grammian rule at the start, then once at the estimate (fixed in each solve)
         cost = make_cost(x, D, sel.mask, visible, rho, backend=backend)
         if estimator == "corrected":  # the constrained optimum (4.3)-(4.4) without 3D points
-            res, cost = refine_corrected(x, D, sel.mask, start, options, visible, rho)
+            res, cost = refine_corrected(x, D, sel.mask, start, options, visible, rho, backend=backend)
         elif backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
             res = _solve_c(x, D, sel.mask, visible, start, options, rho)
         else:
@@ -265,8 +271,9 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
     solver = None  # the solver of the second-start check: riemannian_newton on cost, or the C iteration
     if estimator == "corrected":
         notes.extend(corrected_notes(cost, res.motion))
-        if backend == "c":
-            notes.append("estimator 'corrected' ran in Python (the generated C has F_n only)")
+        if backend == "c" and not c_supports(visible, rho):
+            notes.append("estimator 'corrected' ran in Python: its generated C has complete tracks and the "
+                         "trivial loss only")
     elif backend == "c":
         final_mask = sel.mask
 
