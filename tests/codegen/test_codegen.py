@@ -230,7 +230,7 @@ def test_header_status_codes_are_nec_casadi_status():
 
     text = (TEMPLATES / "nec_solver.h").read_text()
     found = {name.lower(): int(code) for name, code in re.findall(r"^#define NEC_([A-Z_]+) (\d+)\s*$", text, re.M)
-             if not name.startswith(("LOSS_", "REDUCE_", "ERR_"))}
+             if not name.startswith(("LOSS_", "REDUCE_", "ERR_", "CORRECTED_"))}
     assert found == {s.value: code for s, code in C_CODES.items()}
     comment = text[: text.index("#ifndef NEC_SOLVER_H")]
     for status, code in C_CODES.items():  # the header comment lists every status
