@@ -14,8 +14,10 @@
  *      derivations/corrected.py).  A point not settled after NEC_CORRECTED_ITERATIONS (12)
  *      passes, or whose G is not positive definite, keeps the start and the term at the start
  *      (the first pass), exactly as project_points: "stuck" (a nearly singular Grammian).
- * Per-point LM stops on its own step (Python stops when every point's step is small: the
- * extra steps of a converged point move it by round-off only).
+ * Per-point LM stops on its own step, at NEC_TRIANGULATION_RTOL = 1e-12 (1 + |X|) where Python
+ * stops at 1e-14 for every point at once: from there Python's further steps are rejected round-off
+ * (measured: after 4 of its 9-17 steps X is within 1e-12), so the starts agree to about 1e-12,
+ * far below the tolerance 1e-10 of the corrected points, and the LM costs half.
  *
  * References: paper eq. 4.3-4.4, 4.10-4.16; Section 4 (optimal triangulation).
  */
@@ -23,6 +25,8 @@
 
 #include <math.h>
 #include <string.h>
+
+#define NEC_TRIANGULATION_RTOL 1e-12
 
 /* ------------------------------------------------------------------ small dense algebra */
 
@@ -261,7 +265,7 @@ void nec_i_triangulated_start(const double *x, const nec_frames *fr, double *sta
             cost = cn;
             lm /= 10.0;
         } else lm *= 10.0;
-        for (b = 0; b < 3; ++b) if (!(fabs(g[b]) <= 1e-14 * (1.0 + fabs(X[b])))) small = 0.0;
+        for (b = 0; b < 3; ++b) if (!(fabs(g[b]) <= NEC_TRIANGULATION_RTOL * (1.0 + fabs(X[b])))) small = 0.0;
         if (small != 0.0) break;
     }
     for (j = 0; j < M; ++j) {
