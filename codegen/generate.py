@@ -9,8 +9,8 @@
 - ``nec_config.h``: M, the number of constraints L = 2M-3, the tangent
   dimension 6M-7 and the kernels' work sizes;
 - ``nec_solver.h``: the API; the solver (templates/, LIBRARY_SOURCES), one
-  concept per file: ``nec_linalg.c`` (eigensolver, 3x3 helpers, sphere basis,
-  geodesic), ``nec_objective.c`` (workspace, kernels of complete tracks,
+  concept per file: ``nec_linalg.c`` (3x3 helpers, sphere basis,
+  geodesic), ``nec_eigen.c`` (the eigensolver), ``nec_objective.c`` (workspace, kernels of complete tracks,
   per-point loops for G (4.14), its solve and the exact Hessian terms;
   nec_evaluate), ``nec_assemble.c`` (moments, gradient and Hessian assembly),
   ``nec_newton.c`` (the trust-region Riemannian Newton method of
@@ -49,9 +49,9 @@ from nec_casadi.codegen.kernels import all_kernels
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 # The .c files of libnec (every build lists these: templates/Makefile's OBJ, c_backend, the tests);
 # nec_kernels.c is CasADi's output, the others are templates.
-LIBRARY_SOURCES = ("nec_linalg.c", "nec_objective.c", "nec_assemble.c", "nec_newton.c", "nec_select.c",
-                   "nec_pixels.c", "nec_composed_jets.c", "nec_visibility.c", "nec_corrected_points.c",
-                   "nec_corrected.c", "nec_kernels.c")
+LIBRARY_SOURCES = ("nec_linalg.c", "nec_eigen.c", "nec_objective.c", "nec_assemble.c", "nec_newton.c",
+                   "nec_select.c", "nec_pixels.c", "nec_composed_jets.c", "nec_visibility.c",
+                   "nec_corrected_points.c", "nec_corrected.c", "nec_kernels.c")
 TEMPLATE_FILES = ("nec_solver.h", "nec_internal.h", *(f for f in LIBRARY_SOURCES if f != "nec_kernels.c"),
                   "nec_solve_main.c", "Makefile")
 MAX_VIEWS = 60

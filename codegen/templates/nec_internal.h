@@ -8,7 +8,7 @@
  * workspace (nec_ws): slot l = constraint l for complete tracks, one slot per
  * distinct pair used for tracks with missing observations.
  *
- * Files: nec_linalg.c (eigensolver, 3x3 helpers, sphere basis, geodesic),
+ * Files: nec_linalg.c (3x3 helpers, sphere basis, geodesic), nec_eigen.c (nec_eigh),
  * nec_objective.c (workspace, kernels of complete tracks, per-point terms,
  * nec_evaluate), nec_assemble.c (moments, gradient and Hessian), nec_newton.c,
  * nec_select.c, nec_pixels.c (nec_solve), nec_composed_jets.c (E_jk of any span)

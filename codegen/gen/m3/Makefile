@@ -10,7 +10,7 @@ CFLAGS += -std=c99 -Wall
 AR ?= ar
 
 # the library's sources in the order of LIBRARY_SOURCES (codegen/generate.py)
-OBJ = nec_linalg.o nec_objective.o nec_assemble.o nec_newton.o nec_select.o nec_pixels.o \
+OBJ = nec_linalg.o nec_eigen.o nec_objective.o nec_assemble.o nec_newton.o nec_select.o nec_pixels.o \
       nec_composed_jets.o nec_visibility.o nec_corrected_points.o nec_corrected.o nec_kernels.o
 
 all: libnec.a nec_solve
@@ -20,6 +20,9 @@ nec_kernels.o: nec_kernels.c nec_kernels.h nec_config.h
 
 nec_linalg.o: nec_linalg.c nec_solver.h nec_internal.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_linalg.c -o $@
+
+nec_eigen.o: nec_eigen.c nec_solver.h nec_internal.h nec_config.h
+	$(CC) $(CFLAGS) -c nec_eigen.c -o $@
 
 nec_objective.o: nec_objective.c nec_solver.h nec_internal.h nec_kernels.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_objective.c -o $@

@@ -7,8 +7,7 @@
 /*
  * nec_linalg.c: generic numerics and the geometry of the motion manifold, in C99.
  *
- * The cyclic-Jacobi eigensolver nec_eigh (trust-region step, constraint
- * selection), small 3x3 and vector helpers, and the manifold
+ * Small 3x3 and vector helpers, and the manifold (the eigensolver nec_eigh is in nec_eigen.c)
  * SO(3)^(M-1) x S^(3M-4) of nec_casadi.solvers.manifold: the Householder basis V of the
  * sphere's tangent space (5.7), Rodrigues' formula and the geodesic (5.8)-(5.9).
  * The Cholesky factorization and triangular solves of the per-point code are in
@@ -18,70 +17,7 @@
  */
 #include "nec_internal.h"
 
-#include <float.h>
 #include <math.h>
-
-/* ------------------------------------------------------------------ eigensolver */
-
-/* Cyclic Jacobi, eigenvalues ascending, eigenvectors in the columns of Q (API: nec_solver.h). */
-void nec_eigh(int n, const double *A, double *lam, double *Q)
-{
-    double a[DD * DD];
-    int i, j, p, q, r, sweep;
-    for (i = 0; i < n * n; ++i) a[i] = A[i];
-    for (i = 0; i < n; ++i)
-        for (j = 0; j < n; ++j) Q[i * n + j] = (i == j) ? 1.0 : 0.0;
-    for (sweep = 0; sweep < 100; ++sweep) {
-        int rotated = 0;
-        for (p = 0; p < n - 1; ++p) {
-            for (q = p + 1; q < n; ++q) {
-                double apq = a[p * n + q], app = a[p * n + p], aqq = a[q * n + q];
-                double theta, t, c, s;
-                if (apq == 0.0) continue;
-                if (fabs(apq) <= DBL_EPSILON * 0.25 * sqrt(fabs(app) * fabs(aqq))) {
-                    a[p * n + q] = a[q * n + p] = 0.0;
-                    continue;
-                }
-                rotated = 1;
-                theta = 0.5 * (aqq - app) / apq;
-                if (fabs(theta) > 1e150) t = 0.5 / theta;
-                else {
-                    t = 1.0 / (fabs(theta) + sqrt(1.0 + theta * theta));
-                    if (theta < 0.0) t = -t;
-                }
-                c = 1.0 / sqrt(1.0 + t * t);
-                s = t * c;
-                a[p * n + p] = app - t * apq;
-                a[q * n + q] = aqq + t * apq;
-                a[p * n + q] = a[q * n + p] = 0.0;
-                for (r = 0; r < n; ++r) {
-                    double arp, arq;
-                    if (r == p || r == q) continue;
-                    arp = a[r * n + p]; arq = a[r * n + q];
-                    a[r * n + p] = a[p * n + r] = c * arp - s * arq;
-                    a[r * n + q] = a[q * n + r] = s * arp + c * arq;
-                }
-                for (r = 0; r < n; ++r) {
-                    double qrp = Q[r * n + p], qrq = Q[r * n + q];
-                    Q[r * n + p] = c * qrp - s * qrq;
-                    Q[r * n + q] = s * qrp + c * qrq;
-                }
-            }
-        }
-        if (!rotated) break;
-    }
-    for (i = 0; i < n; ++i) lam[i] = a[i * n + i];
-    for (i = 0; i < n - 1; ++i) { /* selection sort, ascending */
-        int k = i;
-        for (j = i + 1; j < n; ++j) if (lam[j] < lam[k]) k = j;
-        if (k != i) {
-            double tmp = lam[i]; lam[i] = lam[k]; lam[k] = tmp;
-            for (r = 0; r < n; ++r) {
-                tmp = Q[r * n + i]; Q[r * n + i] = Q[r * n + k]; Q[r * n + k] = tmp;
-            }
-        }
-    }
-}
 
 /* ------------------------------------------------------------------ manifold */
 

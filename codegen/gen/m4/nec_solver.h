@@ -165,8 +165,8 @@ int nec_newton(int n, const double *x, const double *D, const int *visible, cons
  * Hessian (sensitivity of each point's KKT system).  Complete tracks only (visible NULL or all
  * nonzero, else NEC_ERR_INPUT) and the trivial loss; x, D, mask as for nec_evaluate.
  */
-#define NEC_CORRECTED_ITERATIONS 12
-#define NEC_CORRECTED_RTOL 1e-10
+#define NEC_CORRECTED_ITERATIONS 12 /* project_points max_iterations */
+#define NEC_CORRECTED_RTOL 1e-10   /* project_points rtol (calibrated units) */
 
 typedef struct {
     int stuck;      /* points whose correction did not settle (they keep the triangulated start) */
