@@ -29,7 +29,7 @@ ROW_KEYS = {
 ISSUE_METHODS = {
     "nec_c", "nec_c_default_start", "nec_c_solver", "nec_python", "ipopt_constrained", "ipopt_bundle", "opencv_5pt_ransac",
     "opencv_5pt_lmeds", "poselib_trivial", "poselib_default", "pycolmap_two_view", "pycolmap_ba",
-    "nec_python_corrected",
+    "nec_python_corrected", "nec_c_corrected", "nec_c_corrected_solver",
 }
 
 
