@@ -209,3 +209,28 @@ def test_corrected_c_sanitizers_clean(driver_input, tmp_path):
     proc = subprocess.run([str(exe), str(d / "input.bin")], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
     _check_output(proc.stdout, expected)
+
+
+def test_points_that_do_not_settle_give_finite_equal_values_in_c_and_python():
+    """Rectilinear XX-XX-XX seed 19: near the F_n minimum some points' correction does not settle
+    (nearly singular G); both costs keep their start, stay finite and agree."""
+    from nec_casadi.backends.generated_corrected import CCorrectedCost
+    from nec_casadi.data.tracks import noise_metric
+    from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost
+    from nec_casadi.solvers.estimate import estimate_motion
+    from tests.conftest import scene
+
+    tr = scene("XX-XX-XX", points=50, noise=1.0, seed=19)
+    est = estimate_motion(tr, estimator="fn")
+    x, D = tr.calibrated(), noise_metric(tr.K, tr.m)
+    py, c = ConstrainedReducedCost(x, D, est.selection.mask), CCorrectedCost(x, D, est.selection.mask)
+    rng = np.random.default_rng(0)
+    stuck = 0
+    for _ in range(12):
+        pt = py.manifold.exp(est.motion, py.manifold.random_tangent_vector(est.motion, rng), 0.05 * rng.random())
+        a, b = py.evaluate(pt), c.evaluate(pt)
+        stuck += py.last.stuck
+        assert np.isfinite(a.value) and np.isfinite(b.value)
+        assert b.value == pytest.approx(a.value, rel=1e-6)
+        assert np.abs(a.gradient - b.gradient).max() <= 1e-5 * np.abs(a.gradient).max()
+    assert stuck >= 1  # the case exercises the rule (measured: points stuck at 2 of the 12 motions)

@@ -160,7 +160,8 @@ void nec_i_triangulated_start(const double *x, const nec_frames *fr, double *sta
 /* One correction pass at xbar (complete track, e of the L constraints); returns t. */
 double nec_i_correction_pass(const double *e, const double *x, const double *xbar, const double *D, const double *w,
                              double *aj, double *ak, double *G, double *alpha, double *xt);
-/* The correction iterated from start: xbar, multipliers alpha, term t; 1 when settled. */
+/* The correction iterated from start: xbar, multipliers alpha, term t; 1 when settled, 0 when
+ * stuck (the start kept), -1 when lost (G singular at the start: its distance, no derivative). */
 int nec_i_project_point(const double *e, const double *x, const double *D, const double *w, const double *start,
                         double *xbar, double *alpha, double *t, int *iterations);
 

@@ -312,14 +312,17 @@ static int corrected_evaluate(int n, const double *x, const double *D, const dou
     for (i = 0; i < n; ++i) {
         const double *xi = x + (size_t)3 * M * i, *wi = mask + (size_t)L * i;
         double t;
-        int it, l;
+        int it, l, settled;
         nec_i_triangulated_start(xi, &fr, start);
-        if (!nec_i_project_point(ws->e, xi, D, wi, start, xb, lam, &t, &it)) ++stuck;
+        settled = nec_i_project_point(ws->e, xi, D, wi, start, xb, lam, &t, &it);
+        if (settled != 1) ++stuck;
         if (it > maxit) maxit = it;
         if (terms) terms[i] = t;
         if (points) memcpy(points + (size_t)3 * M * i, xb, sizeof(xb));
         F += t;
-        if (hessian) {
+        if (settled == -1) {
+            /* lost: G singular at the start, the term without derivative */
+        } else if (hessian) {
             if (point_hessian(ws, xb, D, wi, lam, ws->s, ws->Hu, k) != 0) ++singular;
         } else if (gradient) {
             for (l = 0; l < L; ++l) {

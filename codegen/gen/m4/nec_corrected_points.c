@@ -373,5 +373,16 @@ int nec_i_project_point(const double *e, const double *x, const double *D, const
     memcpy(alpha, alpha0, sizeof(alpha0));
     *t = first;
     *iterations = it > NEC_CORRECTED_ITERATIONS ? NEC_CORRECTED_ITERATIONS : it;
-    return 0;
+    if (isfinite(first)) return 0;
+    /* G singular even at the start: the start's own constrained distance 4 |x~ - x|^2_D, no
+     * derivative (project_points and ConstrainedReducedCost.evaluate in corrected_cost.py) */
+    *t = 0.0;
+    for (i = 0; i < M; ++i) {
+        const double *Dv = D + 9 * i;
+        double r0 = start[3 * i] - x[3 * i], r1 = start[3 * i + 1] - x[3 * i + 1];
+        double det = Dv[0] * Dv[4] - Dv[1] * Dv[3];
+        *t += 4.0 * (Dv[4] * r0 * r0 - (Dv[1] + Dv[3]) * r0 * r1 + Dv[0] * r1 * r1) / det;
+    }
+    for (i = 0; i < L; ++i) alpha[i] = 0.0;
+    return -1;
 }
