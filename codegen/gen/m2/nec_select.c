@@ -16,7 +16,12 @@
  * point keeps the constraints a greedy pass (consecutive pairs first, then
  * next-but-one) can add while G stays well conditioned; without, or when none can
  * be kept, it is left out.  degenerate_configuration: at least half of the points
- * are singular (rectilinear-like motion).
+ * are singular (rectilinear-like motion).  nec_select_constraints applies this absolute
+ * rule only (the pipeline of nec_solve); nec_select_noise adds the noise-grounded rule of
+ * nec_casadi.objective.constraints.select (a gradient within noise_k standard deviations of
+ * its noise, sigma estimated from the residuals, the epipoles' uncertainty as quadratic forms)
+ * and is what estimate_motion(backend="c") uses.  The reciprocal condition needs the extreme
+ * eigenvalues only: Householder tridiagonalization and implicit QL (eigvalsh).
  *
  * References: paper eq. 4.4, 4.8, 4.14, Comment 1.
  */
