@@ -110,14 +110,14 @@ static void eigvalsh(int n, double *a, double *d)
                 double g, r, s, c, p, f, b;
                 if (iter++ == 60) break;
                 g = (d[l + 1] - d[l]) / (2.0 * e[l]);
-                r = hypot(g, 1.0);
+                r = sqrt(g * g + 1.0);  /* the scaled G has a unit diagonal: no overflow */
                 g = d[m] - d[l] + e[l] / (g + (g >= 0.0 ? fabs(r) : -fabs(r)));
                 s = c = 1.0;
                 p = 0.0;
                 for (i = m - 1; i >= l; --i) {
                     f = s * e[i];
                     b = c * e[i];
-                    e[i + 1] = (r = hypot(f, g));
+                    e[i + 1] = (r = sqrt(f * f + g * g));
                     if (r == 0.0) { d[i + 1] -= p; e[m] = 0.0; break; }
                     s = f / r;
                     c = g / r;
@@ -154,7 +154,7 @@ double nec_i_masked_rcond(const double *G, int nl, const double *w, const double
         if (d[a] <= 1e-300 || (ref && g <= 1e-14 * ref[idx[a]])) return 0.0;
     }
     for (a = 0; a < nk; ++a)
-        for (b = 0; b < nk; ++b) C[a * nk + b] = G[idx[a] * nl + idx[b]] / d[a] / d[b];
+        for (b = 0; b < nk; ++b) C[a * nk + b] = G[idx[a] * nl + idx[b]] / d[a] / d[b];  /* as reciprocal_condition */
     eigvalsh(nk, C, lam);
     rc = (lam[0] > 0.0 ? lam[0] : 0.0) / (lam[nk - 1] > 1e-300 ? lam[nk - 1] : 1e-300);
     return rc;
