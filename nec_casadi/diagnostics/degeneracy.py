@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nec_casadi.data.tracks import noise_metric
+from nec_casadi.diagnostics.consistency import pair_consistency
 from nec_casadi.errors import DegenerateGeometryError
 from nec_casadi.geometry import project_to_so3, so3_exp
 
@@ -345,8 +346,10 @@ def wrong_minimum_evidence(res, x: np.ndarray, visible: np.ndarray, motion) -> b
 def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: str, motion,
                     options=None, solve=None) -> Degeneracy:
     """The one hook of the estimate: too few points (an error), observability at the noise,
-    and the second-start check (run only on :func:`wrong_minimum_evidence`), as one
-    :class:`Degeneracy` (notes include the second start's).
+    the consistency of the estimate with each consecutive pair alone
+    (:func:`nec_casadi.diagnostics.consistency.pair_consistency`: wrong minima, tracks wrong in a
+    next-but-one pair) and the second-start check (run only on :func:`wrong_minimum_evidence`),
+    as one :class:`Degeneracy` (notes include those of the last two).
 
     ``res``: the NewtonResult; ``motion``: the oriented result; ``solve``: the estimate's
     solver for the second start (see :func:`second_start_notes`); the rest as in the estimate.
@@ -354,9 +357,11 @@ def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: 
     check_enough_points(mask, tracks.m, tracks.n)
     verdict = judge_degeneracy(x, tracks.visible, tracks.K, metric, res.value, mask, motion, res.hessian,
                                res.converged)
-    extra = []
+    pairs = pair_consistency(x, tracks.visible, noise_metric(tracks.K, tracks.m, metric), mask, motion,
+                             res.converged, getattr(cost, "loss", "trivial"))
+    extra = list(pairs.notes)
     if wrong_minimum_evidence(res, x, tracks.visible, motion):
-        extra = second_start_notes(cost, x, tracks.visible, res.value, res.converged, options, tracks.K, metric,
-                                   solve)
+        extra += second_start_notes(cost, x, tracks.visible, res.value, res.converged, options, tracks.K, metric,
+                                    solve)
     return Degeneracy(verdict.sigma, verdict.pairs, verdict.scale_std, verdict.notes + tuple(extra),
                       verdict.degenerate, verdict.directions, verdict.status)

@@ -1,0 +1,242 @@
+"""Does the multi-view estimate fit each consecutive pair about as well as that pair alone does?
+
+A wrong local minimum of F_n (4.18), or tracks that are wrong in a next-but-one pair,
+shows as a conflict between the constraints: the estimate's motion of a consecutive
+pair (j, j+1) fits that pair's epipolar constraints much worse than the best two-view
+motion of the same points.  The test is a likelihood ratio, grounded in the noise:
+
+- per pair, the two-view terms 4 c_i^2 / G_i (c_i = x_j^T E x_{j+1}, G_i its gradient's
+  squared norm in the metric D: eq. 4.17, the two-view F_n) at the estimate's pair
+  motion, F_j(est), and at the two-view minimum nearest to it, F_j* (Gauss-Newton on
+  the 5-dimensional pair manifold from the estimate and from the pair's 8-point motion);
+- the noise level of the unrestricted model, the pairs alone:
+  s^2 = sum_j F_j* / sum_j (n_j - 5);
+- T_j = (F_j(est) - F_j*) / s^2.  At the global minimum of correct data, T_j is,
+  to first order, a weighted sum of 5 chi-square(1) variables with weights in [0, 1]
+  (the m-view estimate is the efficient one: Var(pair alone - m-view) = Var(pair alone)
+  - Var(m-view)), so it is below 5 F(5, dof) at the 0.999 quantile; a larger T_j names
+  the pair.
+
+The Gauss-Newton is stopped early once the pair is flagged (the stopped value is an
+upper bound on F_j*, so the verdict holds) or once its predicted decrease (the score
+statistic) is below SCORE_STOP of the threshold; a pair not converged counts with its
+last value (a lower bound on T_j: the test never flags more than it should).  Cost:
+about m - 1 small vectorized passes over the points; no CasADi, no extra m-view solve.
+
+Measured (docs/real_images.md, "Wrong or ill-conditioned estimates"): every wrong local
+minimum of XX-YY-XY at 3 px over seeds 0-299 flagged (7 of 7, T up to 208), none of the
+688 converged generic trials of benchmarks/bench_degeneracy.py (max T 14.9), templeRing
+13-16-19 with SIFT flagged (T = 63 and 146).
+
+References: paper eq. 4.17 (two views), 4.18, Section 5 (Hessian, noise), Comment 5.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nec_casadi.geometry import so3_exp
+
+Z_999 = 3.090  # one-sided 0.1% normal quantile
+PAIR_DOF = 5  # a two-view motion: rotation and translation direction
+STEPS = 12  # Gauss-Newton steps per pair at most
+SCORE_STOP = 0.05  # stop once the predicted decrease is below this fraction of the threshold x s^2
+GATE = 0.25  # a pair whose score is below this fraction of the threshold is not refined
+FD_STEP = 1e-7  # forward-difference step of the pair Jacobian (radians)
+
+
+@dataclass(frozen=True)
+class PairFit:
+    """One consecutive pair: its F_n at the estimate and alone, and the statistic T."""
+
+    pair: str
+    points: int
+    at_estimate: float  # F_j(est), two-view terms at the estimate's pair motion
+    alone: float  # F_j*, the two-view minimum nearest to it (an upper bound when not converged)
+    statistic: float  # T_j = (F_j(est) - F_j*) / s^2
+    threshold: float  # 5 F(5, dof) at 0.999
+
+    @property
+    def consistent(self) -> bool:
+        return not self.statistic > self.threshold
+
+
+@dataclass(frozen=True)
+class Consistency:
+    """Verdict of :func:`pair_consistency`; ``status`` "consistent", "inconsistent" or "untested"."""
+
+    status: str
+    pairs: tuple[PairFit, ...]
+    sigma2: float  # s^2: the pairs' F_n per degree of freedom (4 sigma^2 in the units of the metric)
+    notes: tuple[str, ...]
+
+
+def f_quantile(d1: float, d2: float, z: float = Z_999) -> float:
+    """Quantile of F(d1, d2) at normal quantile z (Paulson's cube-root approximation, no scipy)."""
+    a, b = 1.0 - 2.0 / (9.0 * d2), 1.0 - 2.0 / (9.0 * d1)
+    s1, s2 = 2.0 / (9.0 * d1), 2.0 / (9.0 * d2)
+    qa = a * a - z * z * s2
+    disc = a * a * b * b - qa * (b * b - z * z * s1)
+    if qa <= 0 or disc < 0:
+        return float("inf")  # too few dof for the approximation: never flag
+    u = (a * b + np.sqrt(disc)) / qa
+    return float(u**3)
+
+
+def pair_residuals(Rs: np.ndarray, ps: np.ndarray, a: np.ndarray, b: np.ndarray, Da: np.ndarray,
+                   Db: np.ndarray) -> np.ndarray:
+    """Whitened two-view residuals (k, n), z = 2 c / sqrt(G), for each motion (R, p) of a stack.
+
+    c = a^T E b with E = R^T hat(p) (x_j^T E_jk x_k = 0, eq. 4.2), G = (E b)^T Da (E b) +
+    (E^T a)^T Db (E^T a): sum z^2 is the two-view F_n (4.17).  References: paper eq. 4.17.
+    """
+    P = np.zeros((len(ps), 3, 3))
+    P[:, 0, 1], P[:, 0, 2], P[:, 1, 2] = -ps[:, 2], ps[:, 1], -ps[:, 0]
+    P -= np.transpose(P, (0, 2, 1))  # hat(p) of each motion
+    E = np.transpose(Rs, (0, 2, 1)) @ P  # (k, 3, 3)
+    Eb = np.matmul(b[None], np.transpose(E, (0, 2, 1)))  # (k, n, 3): E b
+    Ea = np.matmul(a[None], E)  # E^T a
+    c = np.sum(a[None] * Eb, axis=2)
+    G = np.sum((Eb @ Da) * Eb, axis=2) + np.sum((Ea @ Db) * Ea, axis=2)
+    return 2.0 * c / np.sqrt(np.maximum(G, 1e-300))
+
+
+def pair_value(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: np.ndarray,
+               p: np.ndarray) -> float:
+    """The two-view F_n (4.17) of the points (a, b) at (R, p).  References: paper eq. 4.17."""
+    return float(np.sum(pair_residuals(R[None], (p / np.linalg.norm(p))[None], a, b, Da, Db) ** 2))
+
+
+def _tangent(p: np.ndarray) -> np.ndarray:
+    """An orthonormal basis (3, 2) of the plane normal to p."""
+    u = p / np.linalg.norm(p)
+    _, _, vt = np.linalg.svd(u[None])
+    return vt[1:].T
+
+
+def _retract(R: np.ndarray, p: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    q = p + _tangent(p) @ d[3:]
+    return so3_exp(d[:3]) @ R, q / np.linalg.norm(q)
+
+
+def _stack(R: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R, p) and its 5 forward-difference probes."""
+    moves = [_retract(R, p, FD_STEP * e) for e in np.eye(PAIR_DOF)]
+    return np.stack([R] + [m[0] for m in moves]), np.stack([p] + [m[1] for m in moves])
+
+
+def _gauss_newton_step(R: np.ndarray, p: np.ndarray, a, b, Da, Db) -> tuple[float, np.ndarray, float]:
+    """(F at (R, p), the Gauss-Newton step, its predicted decrease of F: the score statistic x s^2)."""
+    Rs, ps = _stack(R, p)
+    z = pair_residuals(Rs, ps, a, b, Da, Db)
+    J = ((z[1:] - z[0]) / FD_STEP).T  # (n, 5), forward differences
+    step, *_ = np.linalg.lstsq(J, -z[0], rcond=None)
+    return float(np.sum(z[0] ** 2)), step, float(np.sum((J @ step) ** 2))
+
+
+def pair_score(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: np.ndarray,
+               p: np.ndarray) -> tuple[float, float]:
+    """(F at (R, p), the Gauss-Newton predicted decrease of F there): the cheap score test.
+
+    References: paper eq. 4.17.
+    """
+    value, _, predicted = _gauss_newton_step(R, p / np.linalg.norm(p), a, b, Da, Db)
+    return value, predicted
+
+
+def refine_pair(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: np.ndarray, p: np.ndarray,
+                stop_below: float = 0.0) -> tuple[float, float]:
+    """(F at (R, p), F at the two-view minimum nearest to it), by Gauss-Newton with step halving.
+
+    Stops when the predicted decrease is below ``stop_below`` (F units), when no step
+    decreases F, or after STEPS steps.  References: paper eq. 4.17.
+    """
+    p = p / np.linalg.norm(p)
+    start = best = None
+    for _ in range(STEPS):
+        value, step, predicted = _gauss_newton_step(R, p, a, b, Da, Db)
+        start = value if start is None else start
+        best = value
+        if predicted < stop_below:
+            break
+        t = 1.0
+        while t > 1e-3:  # step halving: accept the first decrease
+            Rn, pn = _retract(R, p, t * step)
+            if pair_value(a, b, Da, Db, Rn, pn) < best:
+                R, p = Rn, pn
+                break
+            t *= 0.5
+        else:
+            break
+    return start, min(best, pair_value(a, b, Da, Db, R, p))
+
+
+def linear_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The pair's own 8-point motion (a second start of its two-view minimum: a narrow, ill-conditioned
+    pair can sit in a long valley from the estimate's side).  References: paper Section 6.1."""
+    from nec_casadi.solvers.initialization import decompose_essential, eight_point_essential
+
+    return decompose_essential(eight_point_essential(a, b), a, b)
+
+
+def consecutive_columns(visible: np.ndarray) -> np.ndarray:
+    """(n, m-1): the mask column of each point's constraint on (j, j+1), -1 when it has none.
+
+    A point seen in v_0 < ... < v_{r-1} has its consecutive visible pairs first (4.4 on its
+    views, nec_casadi.objective.visibility.visible_pairs): (j, j+1) is column rank(j).
+    """
+    vis = np.asarray(visible, bool)
+    rank = np.cumsum(vis, axis=1) - 1
+    both = vis[:, :-1] & vis[:, 1:]
+    return np.where(both, rank[:, :-1], -1)
+
+
+def pair_consistency(x: np.ndarray, visible: np.ndarray, D: np.ndarray, mask: np.ndarray, motion,
+                     converged: bool = True, loss: str = "trivial") -> Consistency:
+    """The likelihood-ratio test of the estimate against each consecutive pair alone (module doc).
+
+    x (n, m, 3) calibrated points, visible (n, m), D (m, 3, 3) the noise metric, mask (n, 2m-3)
+    at the estimate, ``motion`` the estimate.  Untested with 2 views (the pair is the estimate),
+    a robust loss (F_n no sum of squares) or a non-converged solve.
+    References: paper eq. 4.17, 4.18.
+    """
+    n, m, _ = x.shape
+    if m < 3 or not converged or loss != "trivial":
+        return Consistency("untested", (), float("nan"), ())
+    cols = consecutive_columns(visible)
+    used = []
+    for j in range(m - 1):
+        c = cols[:, j]
+        ok = c >= 0
+        ok[ok] = np.asarray(mask)[np.nonzero(ok)[0], c[ok]] > 0
+        used.append(np.nonzero(ok)[0])
+    dof = sum(max(len(u) - PAIR_DOF, 0) for u in used)
+    if dof < 1 or any(len(u) <= PAIR_DOF for u in used):
+        return Consistency("untested", (), float("nan"), ())
+    thr = PAIR_DOF * f_quantile(PAIR_DOF, dof)
+    data = [(x[u, j], x[u, j + 1], D[j], D[j + 1], motion.rotations[j], motion.translations[j])
+            for j, u in enumerate(used)]
+    scores = [pair_score(*d) for d in data]  # one vectorized pass per pair
+    s2_hat = sum(max(v - q, 0.0) for v, q in scores) / dof  # the pairs' minima by their quadratic models
+    fits = []
+    for (j, u), d, (value, predicted) in zip(enumerate(used), data, scores):
+        alone = value - predicted
+        if predicted > GATE * thr * s2_hat:  # the score is evidence: the likelihood ratio decides
+            value, alone = refine_pair(*d, stop_below=SCORE_STOP * thr * s2_hat)
+            alone = min(alone, refine_pair(*d[:4], *linear_pair(d[0], d[1]), stop_below=SCORE_STOP * thr * s2_hat)[1])
+        fits.append((f"{j + 1}-{j + 2}", len(u), value, alone))
+    s2 = sum(f[3] for f in fits) / dof
+    pairs = tuple(PairFit(name, k, at, alone, (at - alone) / s2 if s2 > 0 else 0.0, thr)
+                  for name, k, at, alone in fits)
+    bad = [f for f in pairs if not f.consistent]
+    notes = ()
+    if bad:
+        notes = (
+            f"suspect minimum: the {m}-view estimate fits pair(s) {', '.join(f.pair for f in bad)} much worse "
+            f"than those two views alone do (likelihood ratio {', '.join(f'{f.statistic:.1f}' for f in bad)} "
+            f"x the pairs' noise level, threshold {thr:.1f} at 0.1%): the next-but-one constraints pull the "
+            "estimate away from the consecutive pairs, a wrong local minimum or tracks wrong in a next-but-one "
+            "pair; its errors may be far above the predicted uncertainty (try another --init, check the tracks)",)
+    return Consistency("inconsistent" if bad else "consistent", pairs, float(s2), notes)
