@@ -38,7 +38,7 @@ def basis_name(m: int) -> str:
 class Uncertainty:
     """Predicted spread of an estimate; ``meaningful`` False (with ``reason``) when it is not."""
 
-    status: str  # ok | not_converged | flat_directions | no_redundancy | robust_loss
+    status: str  # ok | not_converged | flat_directions | no_redundancy | robust_loss | suspect_minimum
     meaningful: bool
     reason: str | None
     sigma: float  # noise std in the units of the metric
@@ -87,10 +87,18 @@ def _finite(v: float | None) -> float | None:
     return float(v) if v is not None and np.isfinite(v) else None
 
 
+SUSPECT = "suspect minimum"  # the prefix of the notes of nec_casadi.diagnostics.{consistency,degeneracy}
+
+
 def motion_uncertainty(hessian: np.ndarray, objective: float, mask: np.ndarray, motion: Motion,
                        converged: bool = True, loss: str = "trivial", metric: str = "pixel",
-                       null_rtol: float = 1e-7) -> Uncertainty:
+                       null_rtol: float = 1e-7, notes: tuple[str, ...] = ()) -> Uncertainty:
     """Uncertainty at an F_n minimum from its Hessian (tangent basis), value and constraint mask.
+
+    ``notes``: the estimate's; a "suspect minimum" note (a wrong local minimum, or constraints
+    in conflict) makes it not meaningful: the covariance is that of a minimum the data do not
+    support, its errors are not covered (templeRing 13-16-19: 5.0 / 0.5 deg predicted,
+    12.9 / 22.8 deg wrong).
 
     References: paper Sections 1 and 5; eq. 4.18 and its erratum (F_n = 4 x reprojection).
     """
@@ -109,6 +117,10 @@ def motion_uncertainty(hessian: np.ndarray, objective: float, mask: np.ndarray, 
     elif loss != "trivial":
         status = "robust_loss"
         reason = f"the {loss} loss was minimized: F_n is no sum of squares and does not estimate sigma"
+    elif any(n.startswith(SUSPECT) for n in notes):
+        status = "suspect_minimum"
+        reason = ("the estimate may be a wrong local minimum (see its notes): the covariance of that minimum "
+                  "does not bound its error")
     units = "px" if metric == "pixel" else "calibrated"
     return Uncertainty(status, status == "ok", reason, rep.sigma, units, rep.dof, N, rep.covariance,
                        basis_name(motion.views), rep.rotation_deg, rep.translation_deg, rep.scale)

@@ -68,7 +68,7 @@ class MotionEstimate:
         from nec_casadi.diagnostics.uncertainty import motion_uncertainty
 
         return motion_uncertainty(self.hessian, self.objective, self.selection.mask, self.motion,
-                                  self.converged, self.loss, self.metric, self.null_rtol)
+                                  self.converged, self.loss, self.metric, self.null_rtol, self.notes)
 
     def to_json(self) -> dict:
         out = {
