@@ -110,10 +110,11 @@ def pair_value(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: 
 
 
 def _tangent(p: np.ndarray) -> np.ndarray:
-    """An orthonormal basis (3, 2) of the plane normal to p."""
-    u = p / np.linalg.norm(p)
-    _, _, vt = np.linalg.svd(u[None])
-    return vt[1:].T
+    """An orthonormal basis (3, 2) of the plane normal to the unit vector p."""
+    e = np.eye(3)[int(np.argmin(np.abs(p)))]
+    u = np.cross(p, e)
+    u /= np.linalg.norm(u)
+    return np.stack([u, np.cross(p, u)], axis=1)
 
 
 def _retract(R: np.ndarray, p: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -121,10 +122,16 @@ def _retract(R: np.ndarray, p: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, n
     return so3_exp(d[:3]) @ R, q / np.linalg.norm(q)
 
 
+ROTATION_PROBES = np.stack([so3_exp(FD_STEP * e) for e in np.eye(3)])  # exp(h e_k)
+
+
 def _stack(R: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(R, p) and its 5 forward-difference probes."""
-    moves = [_retract(R, p, FD_STEP * e) for e in np.eye(PAIR_DOF)]
-    return np.stack([R] + [m[0] for m in moves]), np.stack([p] + [m[1] for m in moves])
+    """(R, p) and its 5 forward-difference probes (3 rotations, 2 translation directions)."""
+    q = p[None] + FD_STEP * _tangent(p).T  # (2, 3)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    Rs = np.concatenate([R[None], ROTATION_PROBES @ R, np.stack([R, R])])
+    ps = np.concatenate([np.stack([p] * 4), q])
+    return Rs, ps
 
 
 def _gauss_newton_step(R: np.ndarray, p: np.ndarray, a, b, Da, Db) -> tuple[float, np.ndarray, float]:
