@@ -14,6 +14,7 @@ from pathlib import Path
 
 from nec_casadi.cli.commands.track import add_tracking_arguments, options, tracking_inputs
 from nec_casadi.data.tracks import Tracks
+from nec_casadi.diagnostics.uncertainty import SUSPECT
 from nec_casadi.errors import InputError
 from nec_casadi.images.tracking import track_images
 from nec_casadi.pipeline import (
@@ -53,6 +54,7 @@ def _warnings(est, rec, kept) -> list[str]:
         out.append(f"the solver did not converge (status {est.status})")
     elif est.status == Status.CONVERGED_DEGENERATE:
         out.append("the Hessian has flat directions at the solution: " + "; ".join(est.degenerate_directions))
+    out.extend(n for n in est.notes if n.startswith(SUSPECT))  # a wrong minimum or conflicting constraints
     if rec.status != "ok":
         out.append("more than 10% of the triangulated points are behind camera 1")
     if kept.mean() < 0.7:
