@@ -14,8 +14,14 @@ motion of the same points.  The test is a likelihood ratio, grounded in the nois
 - T_j = (F_j(est) - F_j*) / s^2.  At the global minimum of correct data, T_j is,
   to first order, a weighted sum of 5 chi-square(1) variables with weights in [0, 1]
   (the m-view estimate is the efficient one: Var(pair alone - m-view) = Var(pair alone)
-  - Var(m-view)), so it is below 5 F(5, dof) at the 0.999 quantile; a larger T_j names
-  the pair.
+  - Var(m-view)), so it is below 5 F(5, dof) at the 0.999 quantile;
+- a pair is named when T_j is above that threshold (significant) *and* F_j(est) is
+  above EXCESS_MIN = 2 times F_j* (large: the conflict costs the pair more than all
+  of its noise).  The second condition keeps real sequences with many tracks from
+  being named for small model errors that the test resolves (VGG house 0-9 from the
+  images: T = 34.7 on 4-5 with F_j(est) / F_j* = 1.26, rotation errors 0.05-0.27 deg;
+  the named cases below have 2.9 to 23); under the null it only matters for pairs of
+  fewer than about 10 points (E[T_j] <= 5 against F_j* about (n_j - 5) s^2).
 
 The Gauss-Newton is stopped early once the pair is flagged (the stopped value is an
 upper bound on F_j*, so the verdict holds) or once its predicted decrease (the score
@@ -23,10 +29,10 @@ statistic) is below SCORE_STOP of the threshold; a pair not converged counts wit
 last value (a lower bound on T_j: the test never flags more than it should).  Cost:
 about m - 1 small vectorized passes over the points; no CasADi, no extra m-view solve.
 
-Measured (docs/real_images.md, "Wrong or ill-conditioned estimates"): every wrong local
-minimum of XX-YY-XY at 3 px over seeds 0-299 flagged (7 of 7, T up to 208), none of the
-688 converged generic trials of benchmarks/bench_degeneracy.py (max T 14.9), templeRing
-13-16-19 with SIFT flagged (T = 63 and 146).
+Measured (docs/real_images.md, "Wrong or ill-conditioned estimates"; benchmarks/bench_consistency.py):
+every wrong local minimum of XX-YY-XY at 3 px over seeds 0-299 named (7 of 7), no right
+estimate of the 688 converged generic trials of benchmarks/bench_degeneracy.py (largest T
+14.9), templeRing 13-16-19 with SIFT named (T = 74.9 and 181.8), no real sequence that works.
 
 References: paper eq. 4.17 (two views), 4.18, Section 5 (Hessian, noise), Comment 5.
 """
@@ -44,6 +50,7 @@ PAIR_DOF = 5  # a two-view motion: rotation and translation direction
 STEPS = 12  # Gauss-Newton steps per pair at most
 SCORE_STOP = 0.05  # stop once the predicted decrease is below this fraction of the threshold x s^2
 GATE = 0.25  # a pair whose score is below this fraction of the threshold is not refined
+EXCESS_MIN = 2.0  # F_j(est) / F_j* above which a significant conflict is also a large one
 FD_STEP = 1e-7  # forward-difference step of the pair Jacobian (radians)
 
 
@@ -57,10 +64,16 @@ class PairFit:
     alone: float  # F_j*, the two-view minimum nearest to it (an upper bound when not converged)
     statistic: float  # T_j = (F_j(est) - F_j*) / s^2
     threshold: float  # 5 F(5, dof) at 0.999
+    rotation_shift_deg: float = 0.0  # rotation angle between the estimate's pair and the pair alone
+    translation_shift_deg: float = 0.0  # angle between their translation directions
+    rotation_std_deg: float = float("nan")  # the estimate's predicted std of this pair (8 sigma^2 H^-1)
+    translation_std_deg: float = float("nan")
 
     @property
     def consistent(self) -> bool:
-        return not self.statistic > self.threshold
+        """Not both significant (T_j above the threshold) and large (the conflict costs the pair more
+        than all of its noise: F_j(est) above EXCESS_MIN x F_j*)."""
+        return not (self.statistic > self.threshold and self.at_estimate > EXCESS_MIN * self.alone)
 
 
 @dataclass(frozen=True)
@@ -144,18 +157,19 @@ def _gauss_newton_step(R: np.ndarray, p: np.ndarray, a, b, Da, Db) -> tuple[floa
 
 
 def pair_score(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: np.ndarray,
-               p: np.ndarray) -> tuple[float, float]:
-    """(F at (R, p), the Gauss-Newton predicted decrease of F there): the cheap score test.
-
-    References: paper eq. 4.17.
+               p: np.ndarray) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """(F at (R, p), the Gauss-Newton predicted decrease of F there, the R and p after that step):
+    the cheap score test.  References: paper eq. 4.17.
     """
-    value, _, predicted = _gauss_newton_step(R, p / np.linalg.norm(p), a, b, Da, Db)
-    return value, predicted
+    p = p / np.linalg.norm(p)
+    value, step, predicted = _gauss_newton_step(R, p, a, b, Da, Db)
+    return (value, predicted, *_retract(R, p, step))
 
 
 def refine_pair(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: np.ndarray, p: np.ndarray,
-                stop_below: float = 0.0) -> tuple[float, float]:
-    """(F at (R, p), F at the two-view minimum nearest to it), by Gauss-Newton with step halving.
+                stop_below: float = 0.0) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """(F at (R, p), F at the two-view minimum nearest to it, that minimum's R and p), by Gauss-Newton
+    with step halving.
 
     Stops when the predicted decrease is below ``stop_below`` (F units), when no step
     decreases F, or after STEPS steps.  References: paper eq. 4.17.
@@ -177,7 +191,7 @@ def refine_pair(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R:
             t *= 0.5
         else:
             break
-    return start, min(best, pair_value(a, b, Da, Db, R, p))
+    return start, min(best, pair_value(a, b, Da, Db, R, p)), R, p
 
 
 def linear_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -200,8 +214,15 @@ def consecutive_columns(visible: np.ndarray) -> np.ndarray:
     return np.where(both, rank[:, :-1], -1)
 
 
+def shift_deg(R1: np.ndarray, p1: np.ndarray, R2: np.ndarray, p2: np.ndarray) -> tuple[float, float]:
+    """(rotation angle of R2 R1^T, angle between the lines of p1 and p2), degrees."""
+    c = np.clip((np.trace(R2 @ R1.T) - 1.0) / 2.0, -1.0, 1.0)
+    q = abs(float(p1 @ p2)) / (np.linalg.norm(p1) * np.linalg.norm(p2))
+    return float(np.degrees(np.arccos(c))), float(np.degrees(np.arccos(min(q, 1.0))))
+
+
 def pair_consistency(x: np.ndarray, visible: np.ndarray, D: np.ndarray, mask: np.ndarray, motion,
-                     converged: bool = True, loss: str = "trivial") -> Consistency:
+                     converged: bool = True, loss: str = "trivial", predicted_std=None) -> Consistency:
     """The likelihood-ratio test of the estimate against each consecutive pair alone (module doc).
 
     x (n, m, 3) calibrated points, visible (n, m), D (m, 3, 3) the noise metric, mask (n, 2m-3)
@@ -226,24 +247,30 @@ def pair_consistency(x: np.ndarray, visible: np.ndarray, D: np.ndarray, mask: np
     data = [(x[u, j], x[u, j + 1], D[j], D[j + 1], motion.rotations[j], motion.translations[j])
             for j, u in enumerate(used)]
     scores = [pair_score(*d) for d in data]  # one vectorized pass per pair
-    s2_hat = sum(max(v - q, 0.0) for v, q in scores) / dof  # the pairs' minima by their quadratic models
+    s2_hat = sum(max(s[0] - s[1], 0.0) for s in scores) / dof  # the pairs' minima by their quadratic models
     fits = []
-    for (j, u), d, (value, predicted) in zip(enumerate(used), data, scores):
+    for (j, u), d, (value, predicted, R, p) in zip(enumerate(used), data, scores):
         alone = value - predicted
         if predicted > GATE * thr * s2_hat:  # the score is evidence: the likelihood ratio decides
-            value, alone = refine_pair(*d, stop_below=SCORE_STOP * thr * s2_hat)
-            alone = min(alone, refine_pair(*d[:4], *linear_pair(d[0], d[1]), stop_below=SCORE_STOP * thr * s2_hat)[1])
-        fits.append((f"{j + 1}-{j + 2}", len(u), value, alone))
+            stop = SCORE_STOP * thr * s2_hat
+            runs = [refine_pair(*d, stop_below=stop), refine_pair(*d[:4], *linear_pair(d[0], d[1]), stop_below=stop)]
+            _, alone, R, p = min(runs, key=lambda r: r[1])
+        fits.append((j, len(u), value, alone, shift_deg(d[4], d[5], R, p)))
     s2 = sum(f[3] for f in fits) / dof
-    pairs = tuple(PairFit(name, k, at, alone, (at - alone) / s2 if s2 > 0 else 0.0, thr)
-                  for name, k, at, alone in fits)
+    std = (np.full(m - 1, np.nan), np.full(m - 1, np.nan)) if predicted_std is None else predicted_std
+    pairs = tuple(PairFit(f"{j + 1}-{j + 2}", k, at, alone, (at - alone) / s2 if s2 > 0 else 0.0, thr,
+                          sh[0], sh[1], float(std[0][j]), float(std[1][j]))
+                  for j, k, at, alone, sh in fits)
     bad = [f for f in pairs if not f.consistent]
     notes = ()
     if bad:
+        detail = "; ".join(
+            f"pair {f.pair}: F_n {f.at_estimate:.4g} at the estimate, {f.alone:.4g} alone, likelihood ratio "
+            f"{f.statistic:.1f} (threshold {f.threshold:.1f} at 0.1%), the pair alone {f.rotation_shift_deg:.2g} deg "
+            f"of rotation away (predicted std {f.rotation_std_deg:.2g} deg)" for f in bad)
         notes = (
             f"suspect minimum: the {m}-view estimate fits pair(s) {', '.join(f.pair for f in bad)} much worse "
-            f"than those two views alone do (likelihood ratio {', '.join(f'{f.statistic:.1f}' for f in bad)} "
-            f"x the pairs' noise level, threshold {thr:.1f} at 0.1%): the next-but-one constraints pull the "
-            "estimate away from the consecutive pairs, a wrong local minimum or tracks wrong in a next-but-one "
-            "pair; its errors may be far above the predicted uncertainty (try another --init, check the tracks)",)
+            f"than those two views alone do ({detail}): the next-but-one constraints pull the estimate away from "
+            "the consecutive pairs, a wrong local minimum or tracks wrong in a next-but-one pair; its errors may "
+            "be far above the predicted uncertainty (try another --init, check the tracks)",)
     return Consistency("inconsistent" if bad else "consistent", pairs, float(s2), notes)

@@ -343,6 +343,17 @@ def wrong_minimum_evidence(res, x: np.ndarray, visible: np.ndarray, motion) -> b
     return bool(np.any(front[seen > 0] / seen[seen > 0] < FRONT_FRACTION_MIN))
 
 
+def predicted_std(res, mask: np.ndarray, motion) -> tuple[np.ndarray, np.ndarray] | None:
+    """Per-pair rotation and translation std (deg) from Cov = 8 sigma^2 H^-1, None if not available."""
+    from nec_casadi.diagnostics.observability import sensitivity_report
+
+    try:
+        rep = sensitivity_report(res.hessian, res.value, int(np.count_nonzero(mask)), motion)
+    except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
+        return None
+    return rep.rotation_deg, rep.translation_deg
+
+
 def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: str, motion,
                     options=None, solve=None) -> Degeneracy:
     """The one hook of the estimate: too few points (an error), observability at the noise,
@@ -358,7 +369,7 @@ def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: 
     verdict = judge_degeneracy(x, tracks.visible, tracks.K, metric, res.value, mask, motion, res.hessian,
                                res.converged)
     pairs = pair_consistency(x, tracks.visible, noise_metric(tracks.K, tracks.m, metric), mask, motion,
-                             res.converged, getattr(cost, "loss", "trivial"))
+                             res.converged, getattr(cost, "loss", "trivial"), predicted_std(res, mask, motion))
     extra = list(pairs.notes)
     if wrong_minimum_evidence(res, x, tracks.visible, motion):
         extra += second_start_notes(cost, x, tracks.visible, res.value, res.converged, options, tracks.K, metric,

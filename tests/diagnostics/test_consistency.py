@@ -46,9 +46,10 @@ def test_refine_pair_reaches_the_two_view_newton_minimum():
     R, p = tr.truth.rotations[0], tr.truth.translations[0]
     cost = NormalizedEpipolarCost(x[:, 0:2], D[0:2], np.ones((tr.n, 1)))
     newton = riemannian_newton(cost, Motion(R[None], p[None]))
-    start, alone = refine_pair(x[:, 0], x[:, 1], D[0], D[1], R, p)
+    start, alone, R_alone, _ = refine_pair(x[:, 0], x[:, 1], D[0], D[1], R, p)
     assert start == pytest.approx(cost.value(Motion(R[None], p[None])), rel=1e-10)
     assert alone == pytest.approx(newton.value, rel=1e-6)
+    assert np.allclose(R_alone, newton.motion.rotations[0], atol=1e-5)
 
 
 def test_f_quantile_against_tables():
@@ -76,7 +77,11 @@ def test_wrong_local_minimum_is_noted():
     x, D = tr.calibrated(), noise_metric(tr.K, tr.m, "pixel")
     verdict = pair_consistency(x, tr.visible, D, est.selection.mask, est.motion)
     assert verdict.status == "inconsistent"
-    assert max(f.statistic for f in verdict.pairs) > 2 * verdict.pairs[0].threshold
+    named = [f for f in verdict.pairs if not f.consistent]
+    # measured: pairs 2-3 and 3-4, T 50.6 and 46.4 against 25.2, F_n 3.9 and 9.5 x their own
+    assert named and all(f.statistic > 1.5 * f.threshold and f.at_estimate > 3 * f.alone for f in named)
+    std = est.uncertainty.rotation_deg  # the shifts are not covered by the predicted uncertainty
+    assert all(f.rotation_shift_deg > 2 * std[int(f.pair[0]) - 1] for f in named)
     assert not est.uncertainty.meaningful and est.uncertainty.status == "suspect_minimum"
 
 
