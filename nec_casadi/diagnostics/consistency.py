@@ -122,12 +122,18 @@ def pair_value(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: 
     return float(np.sum(pair_residuals(R[None], (p / np.linalg.norm(p))[None], a, b, Da, Db) ** 2))
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of two 3-vectors (np.cross costs about 0.1 ms a call)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def _tangent(p: np.ndarray) -> np.ndarray:
     """An orthonormal basis (3, 2) of the plane normal to the unit vector p."""
-    e = np.eye(3)[int(np.argmin(np.abs(p)))]
-    u = np.cross(p, e)
-    u /= np.linalg.norm(u)
-    return np.stack([u, np.cross(p, u)], axis=1)
+    e = np.zeros(3)
+    e[int(np.argmin(np.abs(p)))] = 1.0
+    u = _cross(p, e)
+    u /= np.sqrt(u @ u)
+    return np.stack([u, _cross(p, u)], axis=1)
 
 
 def _retract(R: np.ndarray, p: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
