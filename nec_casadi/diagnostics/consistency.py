@@ -8,7 +8,8 @@ motion of the same points.  The test is a likelihood ratio, grounded in the nois
 - per pair, the two-view terms 4 c_i^2 / G_i (c_i = x_j^T E x_{j+1}, G_i its gradient's
   squared norm in the metric D: eq. 4.17, the two-view F_n) at the estimate's pair
   motion, F_j(est), and at the two-view minimum nearest to it, F_j* (Gauss-Newton on
-  the 5-dimensional pair manifold from the estimate and from the pair's 8-point motion);
+  the 5-dimensional pair manifold from the estimate, and from the pair's 8-point motion
+  when that one does not converge);
 - the noise level of the unrestricted model, the pairs alone:
   s^2 = sum_j F_j* / sum_j (n_j - 5);
 - T_j = (F_j(est) - F_j*) / s^2.  At the global minimum of correct data, T_j is,
@@ -22,6 +23,11 @@ motion of the same points.  The test is a likelihood ratio, grounded in the nois
   images: T = 34.7 on 4-5 with F_j(est) / F_j* = 1.26, rotation errors 0.05-0.27 deg;
   the named cases below have 2.9 to 23); under the null it only matters for pairs of
   fewer than about 10 points (E[T_j] <= 5 against F_j* about (n_j - 5) s^2).
+
+With more than MAX_POINTS points in a pair the test uses an even subset of them: the
+m-view estimate, which uses all the data, is still the efficient one relative to the
+subset's pair alone, so the bound holds; gross conflicts (the named cases below have
+20-33 points per pair) keep their power, and the cost stays bounded.
 
 The Gauss-Newton is stopped early once the pair is flagged (the stopped value is an
 upper bound on F_j*, so the verdict holds) or once its predicted decrease (the score
@@ -50,6 +56,7 @@ PAIR_DOF = 5  # a two-view motion: rotation and translation direction
 STEPS = 12  # Gauss-Newton steps per pair at most
 SCORE_STOP = 0.05  # stop once the predicted decrease is below this fraction of the threshold x s^2
 GATE = 0.25  # a pair whose score is below this fraction of the threshold is not refined
+MAX_POINTS = 300  # points per pair at most (an even subset: the test stays valid, its cost bounded)
 EXCESS_MIN = 2.0  # F_j(est) / F_j* above which a significant conflict is also a large one
 FD_STEP = 1e-7  # forward-difference step of the pair Jacobian (radians)
 
@@ -173,20 +180,22 @@ def pair_score(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: 
 
 
 def refine_pair(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: np.ndarray, p: np.ndarray,
-                stop_below: float = 0.0) -> tuple[float, float, np.ndarray, np.ndarray]:
-    """(F at (R, p), F at the two-view minimum nearest to it, that minimum's R and p), by Gauss-Newton
-    with step halving.
+                stop_below: float = 0.0) -> tuple[float, float, np.ndarray, np.ndarray, bool]:
+    """(F at (R, p), F at the two-view minimum nearest to it, that minimum's R and p, converged), by
+    Gauss-Newton with step halving.
 
-    Stops when the predicted decrease is below ``stop_below`` (F units), when no step
-    decreases F, or after STEPS steps.  References: paper eq. 4.17.
+    Converged: the predicted decrease fell below ``stop_below`` (F units); it also stops when
+    no step decreases F or after STEPS steps.  References: paper eq. 4.17.
     """
     p = p / np.linalg.norm(p)
     start = best = None
+    converged = False
     for _ in range(STEPS):
         value, step, predicted = _gauss_newton_step(R, p, a, b, Da, Db)
         start = value if start is None else start
         best = value
         if predicted < stop_below:
+            converged = True
             break
         t = 1.0
         while t > 1e-3:  # step halving: accept the first decrease
@@ -197,7 +206,7 @@ def refine_pair(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R:
             t *= 0.5
         else:
             break
-    return start, min(best, pair_value(a, b, Da, Db, R, p)), R, p
+    return start, min(best, pair_value(a, b, Da, Db, R, p)), R, p, converged
 
 
 def linear_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -245,7 +254,8 @@ def pair_consistency(x: np.ndarray, visible: np.ndarray, D: np.ndarray, mask: np
         c = cols[:, j]
         ok = c >= 0
         ok[ok] = np.asarray(mask)[np.nonzero(ok)[0], c[ok]] > 0
-        used.append(np.nonzero(ok)[0])
+        idx = np.nonzero(ok)[0]
+        used.append(idx[:: -(-idx.size // MAX_POINTS)] if idx.size > MAX_POINTS else idx)  # even subset
     dof = sum(max(len(u) - PAIR_DOF, 0) for u in used)
     if dof < 1 or any(len(u) <= PAIR_DOF for u in used):
         return Consistency("untested", (), float("nan"), ())
@@ -257,10 +267,13 @@ def pair_consistency(x: np.ndarray, visible: np.ndarray, D: np.ndarray, mask: np
     fits = []
     for (j, u), d, (value, predicted, R, p) in zip(enumerate(used), data, scores):
         alone = value - predicted
-        if predicted > GATE * thr * s2_hat:  # the score is evidence: the likelihood ratio decides
+        own = max(value - predicted, 0.0) / (len(u) - PAIR_DOF)  # this pair's level, when s2_hat is inflated
+        if predicted > GATE * thr * min(s2_hat, own):  # the score is evidence: the likelihood ratio decides
             stop = SCORE_STOP * thr * s2_hat
-            runs = [refine_pair(*d, stop_below=stop), refine_pair(*d[:4], *linear_pair(d[0], d[1]), stop_below=stop)]
-            _, alone, R, p = min(runs, key=lambda r: r[1])
+            runs = [refine_pair(*d, stop_below=stop)]
+            if not runs[0][4]:  # a long valley from the estimate's side: also from the pair's 8-point motion
+                runs.append(refine_pair(*d[:4], *linear_pair(d[0], d[1]), stop_below=stop))
+            _, alone, R, p, _ = min(runs, key=lambda r: r[1])
         fits.append((j, len(u), value, alone, shift_deg(d[4], d[5], R, p)))
     s2 = sum(f[3] for f in fits) / dof
     std = (np.full(m - 1, np.nan), np.full(m - 1, np.nan)) if predicted_std is None else predicted_std

@@ -46,9 +46,9 @@ def test_refine_pair_reaches_the_two_view_newton_minimum():
     R, p = tr.truth.rotations[0], tr.truth.translations[0]
     cost = NormalizedEpipolarCost(x[:, 0:2], D[0:2], np.ones((tr.n, 1)))
     newton = riemannian_newton(cost, Motion(R[None], p[None]))
-    start, alone, R_alone, _ = refine_pair(x[:, 0], x[:, 1], D[0], D[1], R, p)
+    start, alone, R_alone, _, converged = refine_pair(x[:, 0], x[:, 1], D[0], D[1], R, p, stop_below=1e-8)
     assert start == pytest.approx(cost.value(Motion(R[None], p[None])), rel=1e-10)
-    assert alone == pytest.approx(newton.value, rel=1e-6)
+    assert converged and alone == pytest.approx(newton.value, rel=1e-6)
     assert np.allclose(R_alone, newton.motion.rotations[0], atol=1e-5)
 
 
