@@ -20,7 +20,7 @@ motion of the same points.  The test is a likelihood ratio, grounded in the nois
   above EXCESS_MIN = 2 times F_j* (large: the conflict costs the pair more than all
   of its noise).  The second condition keeps real sequences with many tracks from
   being named for small model errors that the test resolves (VGG house 0-9 from the
-  images: T = 34.7 on 4-5 with F_j(est) / F_j* = 1.26, rotation errors 0.05-0.27 deg;
+  images: T = 34.4 on 4-5 with F_j(est) / F_j* = 1.26, rotation errors 0.05-0.27 deg;
   the named cases below have 2.9 to 23); under the null it only matters for pairs of
   fewer than about 10 points (E[T_j] <= 5 against F_j* about (n_j - 5) s^2).
 
