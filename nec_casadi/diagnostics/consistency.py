@@ -29,11 +29,14 @@ m-view estimate, which uses all the data, is still the efficient one relative to
 subset's pair alone, so the bound holds; gross conflicts (the named cases below have
 20-33 points per pair) keep their power, and the cost stays bounded.
 
-The Gauss-Newton is stopped early once the pair is flagged (the stopped value is an
-upper bound on F_j*, so the verdict holds) or once its predicted decrease (the score
-statistic) is below SCORE_STOP of the threshold; a pair not converged counts with its
-last value (a lower bound on T_j: the test never flags more than it should).  Cost:
-about m - 1 small vectorized passes over the points; no CasADi, no extra m-view solve.
+Every pair gets its score, the Gauss-Newton predicted decrease at the estimate (one
+vectorized pass with forward-difference probes).  A pair whose score is below GATE of
+the threshold, in the pooled level s^2 or in its own level when that is lower, counts
+with its quadratic-model minimum (value - score); the others are refined until the
+predicted decrease is below SCORE_STOP of the threshold.  A refinement that stops
+unconverged counts with its last value, an upper bound on F_j*: a lower bound on T_j,
+so the test never names more than it should.  Cost: about m - 1 small vectorized
+passes over at most MAX_POINTS points; no CasADi, no extra m-view solve.
 
 Measured (docs/real_images.md, "Wrong or ill-conditioned estimates"; benchmarks/bench_consistency.py):
 every wrong local minimum of XX-YY-XY at 3 px over seeds 0-299 named (7 of 7), no right
