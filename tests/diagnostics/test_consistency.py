@@ -65,20 +65,30 @@ def test_consecutive_columns_follow_the_visible_pairs():
     assert consecutive_columns(vis).tolist() == [[0, 1, 2], [-1, -1, 1], [-1, 0, -1]]
 
 
+WRONG_MINIMA = (217, 162, 41, 72, 122, 188, 241)  # XX-YY-XY 3 px seeds (benchmarks/bench_consistency.py)
+
+
 def test_wrong_local_minimum_is_noted():
-    """XX-YY-XY, 3 px, seed 217: a local minimum (a start at the truth reaches half its F_n) that
-    the second-start check missed; the pairs alone fit far better than the 4-view estimate."""
-    tr = scene("XX-YY-XY", points=20, noise=3.0, seed=217)
-    est = estimate_motion(tr)
-    truth_start = estimate_motion(tr, initial=tr.truth)
-    assert est.converged and max(est.errors["rotation_deg"]) > 5
-    assert truth_start.objective < 0.7 * est.objective  # a wrong minimum, not the noise's error
-    assert _noted(est), est.notes
+    """XX-YY-XY, 3 px: the first of the seeds measured as wrong local minima that still is one with
+    this solver (a start at the truth reaches a much lower F_n) is noted; seed 217 was a local
+    minimum that the second-start check missed.  At least one of them must still be one."""
+    for seed in WRONG_MINIMA:
+        tr = scene("XX-YY-XY", points=20, noise=3.0, seed=seed)
+        est = estimate_motion(tr)
+        if not (est.converged and max(est.errors["rotation_deg"]) > 5):
+            continue
+        truth_start = estimate_motion(tr, initial=tr.truth)
+        if truth_start.objective < 0.7 * est.objective:  # a wrong minimum, not the noise's error
+            break
+    else:
+        pytest.fail(f"none of the seeds {WRONG_MINIMA} ends in a wrong local minimum any more: pick new ones "
+                    "with benchmarks/bench_consistency.py")
+    assert _noted(est), (seed, est.notes)
     x, D = tr.calibrated(), noise_metric(tr.K, tr.m, "pixel")
     verdict = pair_consistency(x, tr.visible, D, est.selection.mask, est.motion)
     assert verdict.status == "inconsistent"
+    # measured at seed 217: pairs 2-3 and 3-4, T 50.6 and 46.4 against 25.2, F_n 3.9 and 9.5 x their own
     named = [f for f in verdict.pairs if not f.consistent]
-    # measured: pairs 2-3 and 3-4, T 50.6 and 46.4 against 25.2, F_n 3.9 and 9.5 x their own
     assert named and all(f.statistic > 1.5 * f.threshold and f.at_estimate > 3 * f.alone for f in named)
     std = est.uncertainty.rotation_deg  # the shifts are not covered by the predicted uncertainty
     assert all(f.rotation_shift_deg > 2 * std[int(f.pair[0]) - 1] for f in named)

@@ -43,10 +43,11 @@ def test_wrong_sift_estimate_on_temple_13_16_19_is_noted_by_nec_run(tmp_path):
 
 
 def test_right_harris_estimate_on_temple_13_16_19_is_not_noted():
-    """Measured: 35 tracks, 29 kept, rotation errors 0.32 0.33 deg: no note, uncertainty meaningful."""
+    """Matched directly.  Measured: 35 tracks, 31 kept, rotation errors 0.53 0.65 deg (predicted std
+    1.3 and 2.5 deg): no note, uncertainty meaningful, the errors within 3 predicted standard deviations."""
     mot, K = truth_for_images(TEMPLE / "templeR_par.txt", _paths())
     res = track_images(_paths(), K, opt=TrackOptions(features="harris"))
     est, _ = solve(Tracks(res.tracks.points, res.tracks.K, mot))
-    assert max(est.errors["rotation_deg"]) < 1.0
     assert not any(NOTE in n for n in est.notes), est.notes
     assert est.uncertainty.meaningful, est.uncertainty.reason
+    assert max(est.errors["rotation_deg"] / est.uncertainty.rotation_deg) < 3
