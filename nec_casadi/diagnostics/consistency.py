@@ -8,8 +8,7 @@ motion of the same points.  The test is a likelihood ratio, grounded in the nois
 - per pair, the two-view terms 4 c_i^2 / G_i (c_i = x_j^T E x_{j+1}, G_i its gradient's
   squared norm in the metric D: eq. 4.17, the two-view F_n) at the estimate's pair
   motion, F_j(est), and at the two-view minimum nearest to it, F_j* (Gauss-Newton on
-  the 5-dimensional pair manifold from the estimate, and from the pair's 8-point motion
-  when that one does not converge);
+  the 5-dimensional pair manifold from the estimate and from the pair's 8-point motion);
 - the noise level of the unrestricted model, the pairs alone:
   s^2 = sum_j F_j* / sum_j (n_j - 5);
 - T_j = (F_j(est) - F_j*) / s^2.  At the global minimum of correct data, T_j is,
@@ -32,8 +31,8 @@ subset's pair alone, so the bound holds; gross conflicts (the named cases below 
 Every pair gets its score, the Gauss-Newton predicted decrease at the estimate (one
 vectorized pass with forward-difference probes).  A pair whose score is below GATE of
 the threshold, in the pooled level s^2 or in its own level when that is lower, counts
-with its quadratic-model minimum (value - score); the others are refined until the
-predicted decrease is below SCORE_STOP of the threshold.  A refinement that stops
+with its quadratic-model minimum (value - score); the others are refined from both
+starts until the predicted decrease is below SCORE_STOP of the threshold.  A refinement that stops
 unconverged counts with its last value, an upper bound on F_j*: a lower bound on T_j,
 so the test never names more than it should.  Cost: about m - 1 small vectorized
 passes over at most MAX_POINTS points; no CasADi, no extra m-view solve.
@@ -213,8 +212,9 @@ def refine_pair(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R:
 
 
 def linear_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The pair's own 8-point motion (a second start of its two-view minimum: a narrow, ill-conditioned
-    pair can sit in a long valley from the estimate's side).  References: paper Section 6.1."""
+    """The pair's own 8-point motion: a second start of its two-view minimum (near a wrong m-view
+    minimum the pair can sit in a two-view local minimum too, or in a long valley).
+    References: paper Section 6.1."""
     from nec_casadi.solvers.initialization import decompose_essential, eight_point_essential
 
     return decompose_essential(eight_point_essential(a, b), a, b)
@@ -273,9 +273,9 @@ def pair_consistency(x: np.ndarray, visible: np.ndarray, D: np.ndarray, mask: np
         own = max(value - predicted, 0.0) / (len(u) - PAIR_DOF)  # this pair's level, when s2_hat is inflated
         if predicted > GATE * thr * min(s2_hat, own):  # the score is evidence: the likelihood ratio decides
             stop = SCORE_STOP * thr * s2_hat
-            runs = [refine_pair(*d, stop_below=stop)]
-            if not runs[0][4]:  # a long valley from the estimate's side: also from the pair's 8-point motion
-                runs.append(refine_pair(*d[:4], *linear_pair(d[0], d[1]), stop_below=stop))
+            # from the estimate's side, and from the pair's 8-point motion: the pair may itself sit in a
+            # two-view local minimum near the estimate, or in a long valley (templeRing 13-16-19, pair 2-3)
+            runs = [refine_pair(*d, stop_below=stop), refine_pair(*d[:4], *linear_pair(d[0], d[1]), stop_below=stop)]
             _, alone, R, p, _ = min(runs, key=lambda r: r[1])
         fits.append((j, len(u), value, alone, shift_deg(d[4], d[5], R, p)))
     s2 = sum(f[3] for f in fits) / dof
