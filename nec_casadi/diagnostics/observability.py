@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nec_casadi.data.motion import Motion
+from nec_casadi.diagnostics.notes import name_direction
 from nec_casadi.geometry import essential
 from nec_casadi.objective.constraints import (
     NOISE_K,
@@ -51,7 +52,6 @@ from nec_casadi.objective.constraints import (
     residual_levels,
     select,
 )
-from nec_casadi.solvers.estimate import name_direction
 from nec_casadi.solvers.manifold import sphere_basis
 from nec_casadi.status import Status
 
