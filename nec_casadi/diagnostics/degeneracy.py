@@ -27,7 +27,7 @@ References: paper Section 6.1 (initialization, T/R ratio), Comment 5, Sections 1
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -67,6 +67,8 @@ class Degeneracy:
     degenerate: bool
     directions: tuple[str, ...]
     status: str  # "observable", "translation_unobservable", "scale_unobservable" or "untested"
+    rotation_std: tuple[float, ...] = ()  # per pair, deg, from 8 sigma^2 H^-1 (empty when untested)
+    translation_std: tuple[float, ...] = ()
 
 
 def minimum_points(m: int) -> int:
@@ -188,9 +190,10 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
         return Degeneracy(sigma, (), (), (), False, (), "untested")
     try:
         cov = motion_covariance(hessian, objective, int(round(N)), m)[0]  # the sensitivity report's numbers
-        _, tra_std, scale_std = motion_std(cov, motion)
+        rot_std, tra_std, scale_std = motion_std(cov, motion)
     except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
-        tra_std, scale_std = np.full(m - 1, np.nan), np.full(max(m - 2, 0), np.nan)
+        rot_std = tra_std = np.full(m - 1, np.nan)
+        scale_std = np.full(max(m - 2, 0), np.nan)
     D = noise_metric(K, m, metric)
     tests = []
     for j in range(m - 1):
@@ -231,7 +234,8 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
             directions.append(f"relative scale {i + 1} (not determined at this noise)")
     status = ("translation_unobservable" if bad else "scale_unobservable" if scale_bad else "observable")
     return Degeneracy(float(sigma), tuple(tests), tuple(float(s) for s in scale_std), tuple(notes),
-                      bool(bad or scale_bad), tuple(directions), status)
+                      bool(bad or scale_bad), tuple(directions), status,
+                      tuple(float(s) for s in rot_std), tuple(float(s) for s in tra_std))
 
 
 SECOND_START_MAX_POINTS = 200  # wrong minima are a small-n effect; above this the check is skipped
@@ -370,11 +374,12 @@ def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: 
     check_enough_points(mask, tracks.m, tracks.n)
     verdict = judge_degeneracy(x, tracks.visible, tracks.K, metric, res.value, mask, motion, res.hessian,
                                res.converged)
+    std = (verdict.rotation_std, verdict.translation_std) if verdict.rotation_std else (
+        predicted_std(res, mask, motion) if res.converged else None)  # the verdict's covariance, when it has one
     pairs = pair_consistency(x, tracks.visible, noise_metric(tracks.K, tracks.m, metric), mask, motion,
-                             res.converged, getattr(cost, "loss", "trivial"), predicted_std(res, mask, motion))
+                             res.converged, getattr(cost, "loss", "trivial"), std)
     extra = list(pairs.notes)
     if wrong_minimum_evidence(res, x, tracks.visible, motion, counts):
         extra += second_start_notes(cost, x, tracks.visible, res.value, res.converged, options, tracks.K, metric,
                                     solve)
-    return Degeneracy(verdict.sigma, verdict.pairs, verdict.scale_std, verdict.notes + tuple(extra),
-                      verdict.degenerate, verdict.directions, verdict.status)
+    return replace(verdict, notes=verdict.notes + tuple(extra))
