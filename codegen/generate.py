@@ -52,7 +52,7 @@ TEMPLATES = Path(__file__).resolve().parent / "templates"
 LIBRARY_SOURCES = ("nec_linalg.c", "nec_eigen.c", "nec_objective.c", "nec_assemble.c", "nec_newton.c",
                    "nec_select.c", "nec_pixels.c", "nec_composed_jets.c", "nec_visibility.c",
                    "nec_corrected_points.c", "nec_corrected.c", "nec_kernels.c")
-TEMPLATE_FILES = ("nec_solver.h", "nec_internal.h", *(f for f in LIBRARY_SOURCES if f != "nec_kernels.c"),
+TEMPLATE_FILES = ("nec_solver.h", "nec_internal.h", "nec_dense.h", *(f for f in LIBRARY_SOURCES if f != "nec_kernels.c"),
                   "nec_solve_main.c", "Makefile")
 MAX_VIEWS = 60
 

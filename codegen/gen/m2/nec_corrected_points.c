@@ -28,6 +28,7 @@
  * References: paper eq. 4.3-4.4, 4.10-4.16; Section 4 (optimal triangulation).
  */
 #include "nec_internal.h"
+#include "nec_dense.h"
 
 #include <math.h>
 #include <string.h>
@@ -35,51 +36,6 @@
 #define NEC_TRIANGULATION_RTOL 1e-12
 
 /* ------------------------------------------------------------------ small dense algebra */
-
-int nec_i_chol(double *G, int n)
-{
-    int i, j, k;
-    for (j = 0; j < n; ++j) {
-        double d = G[j * n + j];
-        for (k = 0; k < j; ++k) d -= G[j * n + k] * G[j * n + k];
-        if (!(d > 0.0)) return -1;
-        d = sqrt(d);
-        G[j * n + j] = d;
-        for (i = j + 1; i < n; ++i) {
-            double s = G[i * n + j];
-            for (k = 0; k < j; ++k) s -= G[i * n + k] * G[j * n + k];
-            G[i * n + j] = s / d;
-        }
-    }
-    return 0;
-}
-
-/* b (n x ncol, row-major, leading dimension ld) <- C^-1 b, C lower triangular (row-major n x n). */
-void nec_i_forward(const double *C, int n, double *b, int ncol, int ld)
-{
-    int i, k, c;
-    for (i = 0; i < n; ++i) {
-        double inv = 1.0 / C[i * n + i], *bi = b + (size_t)i * ld;
-        for (k = 0; k < i; ++k) {
-            double f = C[i * n + k];
-            const double *bk = b + (size_t)k * ld;
-            if (f != 0.0)
-                for (c = 0; c < ncol; ++c) bi[c] -= f * bk[c];
-        }
-        for (c = 0; c < ncol; ++c) bi[c] *= inv;
-    }
-}
-
-/* b <- C^-T b, one column. */
-void nec_i_backward(const double *C, int n, double *b)
-{
-    int i, k;
-    for (i = n - 1; i >= 0; --i) {
-        double s = b[i];
-        for (k = i + 1; k < n; ++k) s -= C[k * n + i] * b[k];
-        b[i] = s / C[i * n + i];
-    }
-}
 
 /* In-place LU with partial pivoting of A (n x n row-major), piv (n); -1 when singular. */
 int nec_i_lu(double *A, int n, int *piv)
@@ -324,12 +280,12 @@ double nec_i_correction_pass(const double *e, const double *x, const double *xba
                 }
             G[l * L + q] = G[q * L + l] = g;
         }
-    if (nec_i_chol(G, L) != 0) return NAN;
+    if (nec_d_chol(G, L) != 0) return NAN;
     {
         double bt[L];
         memcpy(bt, alpha, sizeof(bt));
-        nec_i_forward(G, L, alpha, 1, 1);
-        nec_i_backward(G, L, alpha);
+        nec_d_forward(G, L, alpha, 1, 1);
+        nec_d_backward(G, L, alpha);
         for (l = 0; l < L; ++l) t += bt[l] * alpha[l];
     }
     for (v = 0; v < 3 * M; ++v) Aa[v] = 0.0;

@@ -24,7 +24,7 @@ nec_linalg.o: nec_linalg.c nec_solver.h nec_internal.h nec_config.h
 nec_eigen.o: nec_eigen.c nec_solver.h nec_internal.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_eigen.c -o $@
 
-nec_objective.o: nec_objective.c nec_solver.h nec_internal.h nec_kernels.h nec_config.h
+nec_objective.o: nec_objective.c nec_solver.h nec_internal.h nec_dense.h nec_kernels.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_objective.c -o $@
 
 nec_assemble.o: nec_assemble.c nec_solver.h nec_internal.h nec_config.h
@@ -45,10 +45,10 @@ nec_composed_jets.o: nec_composed_jets.c nec_solver.h nec_internal.h nec_config.
 nec_visibility.o: nec_visibility.c nec_solver.h nec_internal.h nec_kernels.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_visibility.c -o $@
 
-nec_corrected_points.o: nec_corrected_points.c nec_solver.h nec_internal.h nec_config.h
+nec_corrected_points.o: nec_corrected_points.c nec_solver.h nec_internal.h nec_dense.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_corrected_points.c -o $@
 
-nec_corrected.o: nec_corrected.c nec_solver.h nec_internal.h nec_config.h
+nec_corrected.o: nec_corrected.c nec_solver.h nec_internal.h nec_dense.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_corrected.c -o $@
 
 libnec.a: $(OBJ)

@@ -33,6 +33,7 @@
  * References: paper eq. 4.3-4.7, 4.10-4.18, 5.10-5.15.
  */
 #include "nec_internal.h"
+#include "nec_dense.h"
 
 #include <math.h>
 #include <stdio.h>
@@ -90,7 +91,7 @@ static void augment(kkt_scratch *k, const double *w, int na)
     }
 }
 
-/* b (n x UP, row-major) <- C^-1 b, C lower triangular n x n (nec_i_forward with the column count known). */
+/* b (n x UP, row-major) <- C^-1 b, C lower triangular n x n (nec_d_forward with the column count known). */
 static void forward_up(const double *C, int n, double *b)
 {
     int i, k, c;
@@ -242,9 +243,9 @@ static int point_hessian(const nec_ws *ws, const double *xb, const double *D, co
 {
     int na = assemble_kkt(ws, xb, D, w, lam, s, k), a, b, q;
     augment_correction(Hu, k, na);
-    if (nec_i_chol(k->Kuu, NU) != 0) goto lu;
+    if (nec_d_chol(k->Kuu, NU) != 0) goto lu;
     forward_up(k->Kuu, NU, k->Bu);                /* Z = C^-1 B_u */
-    nec_i_forward(k->Kuu, NU, k->Kul, na, L);     /* Ma = C^-1 Kul */
+    nec_d_forward(k->Kuu, NU, k->Kul, na, L);     /* Ma = C^-1 Kul */
     for (a = 0; a < na * na; ++a) k->N[a] = 0.0;
     for (q = 0; q < NU; ++q) {                     /* N = Ma^T Ma - diag(1 - w), by rows of Ma */
         const double *Mq = k->Kul + q * L;
@@ -257,7 +258,7 @@ static int point_hessian(const nec_ws *ws, const double *xb, const double *D, co
         k->N[a * na + a] -= 1.0 - w[k->act[a]];
         for (b = a + 1; b < na; ++b) k->N[b * na + a] = k->N[a * na + b];
     }
-    if (nec_i_chol(k->N, na) != 0) goto lu;
+    if (nec_d_chol(k->N, na) != 0) goto lu;
     for (a = 0; a < na; ++a) {                     /* Y = B_lambda - Ma^T Z (in Bl) */
         double *Ya = k->Bl + a * UP;
         for (q = 0; q < NU; ++q) {

@@ -144,9 +144,6 @@ void nec_i_composed_jets(int j, int k, const double *R, const double *P, const d
                          double *J, double *H, double *work);
 
 /* nec_corrected_points.c: small dense algebra and the corrected points of one point. */
-int nec_i_chol(double *G, int n);  /* in place, lower, row-major; -1 when not positive definite */
-void nec_i_forward(const double *C, int n, double *b, int ncol, int ld);  /* b <- C^-1 b */
-void nec_i_backward(const double *C, int n, double *b);                  /* b <- C^-T b, one column */
 int nec_i_lu(double *A, int n, int *piv);  /* partial pivoting, in place; -1 when singular */
 void nec_i_lu_solve(const double *A, int n, const int *piv, double *b, int ncol);
 /* Poses relative to view 0 (Rs, ps), metric factors C_j (C_j^T C_j = D_j2^-1, upper 2x2 row-major) and

@@ -29,6 +29,7 @@
  */
 #include "nec_internal.h"
 #include "nec_kernels.h"
+#include "nec_dense.h"
 
 #include <math.h>
 #include <stdlib.h>
@@ -122,57 +123,6 @@ void nec_i_motion_kernels(nec_ws *ws, const double *R, const double *P, const do
 
 
 /* ------------------------------------------------------------------ Cholesky */
-
-/* Here rather than in nec_linalg.c: inlined into point_terms they are specialized to nl = L and
- * ncol = 1 or U (in another translation unit nec_evaluate is about 1.5x slower at M = 2). */
-
-/* In-place Cholesky G = C C^T (lower, row-major); returns 0, or -1 if not positive definite. */
-static int cholesky(double *G, int n)
-{
-    int i, j, k;
-    for (j = 0; j < n; ++j) {
-        double d = G[j * n + j];
-        for (k = 0; k < j; ++k) d -= G[j * n + k] * G[j * n + k];
-        if (!(d > 0.0)) return -1;
-        d = sqrt(d);
-        G[j * n + j] = d;
-        for (i = j + 1; i < n; ++i) {
-            double s = G[i * n + j];
-            for (k = 0; k < j; ++k) s -= G[i * n + k] * G[j * n + k];
-            G[i * n + j] = s / d;
-        }
-    }
-    return 0;
-}
-
-/* Forward substitution C y = b in place (b has ncol columns, row-major n x ncol). */
-static void forward(const double *C, int n, double *b, int ncol)
-{
-    int i, k, c;
-    for (i = 0; i < n; ++i) {
-        for (k = 0; k < i; ++k) {
-            double f = C[i * n + k];
-            if (f != 0.0)
-                for (c = 0; c < ncol; ++c) b[i * ncol + c] -= f * b[k * ncol + c];
-        }
-        if (ncol == 1) b[i] /= C[i * n + i];
-        else {  /* one division per row */
-            double inv = 1.0 / C[i * n + i];
-            for (c = 0; c < ncol; ++c) b[i * ncol + c] *= inv;
-        }
-    }
-}
-
-/* Backward substitution C^T y = b in place (one column). */
-static void backward(const double *C, int n, double *b)
-{
-    int i, k;
-    for (i = n - 1; i >= 0; --i) {
-        double s = b[i];
-        for (k = i + 1; k < n; ++k) s -= C[k * n + i] * b[k];
-        b[i] = s / C[i * n + i];
-    }
-}
 
 /* ------------------------------------------------------------------ per point */
 
@@ -338,10 +288,10 @@ NEC_INLINE double point_terms(nec_ws *ws, const nec_pattern *pt, int full, const
     int l, i, v, c, q, uu, rr;
 
     point_grammian(ws, pt, full, x, D, w, aj, ak, b, G);
-    if (cholesky(G, nl) != 0) { *rho_out = NAN; return NAN; }
+    if (nec_d_chol(G, nl) != 0) { *rho_out = NAN; return NAN; }
     for (l = 0; l < nl; ++l) alpha[l] = b[l];
-    forward(G, nl, alpha, 1);
-    backward(G, nl, alpha);
+    nec_d_forward(G, nl, alpha, 1, 1);
+    nec_d_backward(G, nl, alpha);
     for (l = 0; l < nl; ++l) t += b[l] * alpha[l];
     loss_of(loss, scale, t, &rho, &d1, &d2);
     *rho_out = rho;
@@ -412,7 +362,7 @@ NEC_INLINE double point_terms(nec_ws *ws, const nec_pattern *pt, int full, const
     }
     for (l = 0; l < nl; ++l) add_row(JT, P_SLOT(l), P_J(l), P_K(l), hs + 9 * l, Wm + l * U);
     /* Hu += 2 d1 Z^T Z with Z = C^-1 W (G = C C^T), upper triangle, rank-one updates by rows */
-    forward(G, nl, Wm, U);
+    nec_d_forward(G, nl, Wm, U, U);
     for (l = 0; l < nl; ++l) {
         const double *Zl = Wm + l * U;
         for (uu = 0; uu < U; ++uu) {
