@@ -81,9 +81,9 @@ def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Moti
                    history=tuple(start.history) + tuple(res.history)), cost
 
 
-def corrected_notes(cost, motion: Motion) -> list[str]:
-    """A note when the projection onto (4.4) did not converge for some point at the result."""
-    proj = cost.project(motion)
+def corrected_notes(proj) -> list[str]:
+    """A note when the projection onto (4.4) at the result (``cost.project(motion)``) did not
+    converge for some point."""
     if proj.converged:
         return []
     return [f"corrected estimator: for {proj.stuck} point(s) the correction (4.16) did not settle in "

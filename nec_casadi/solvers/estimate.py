@@ -234,13 +234,14 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
     rho = make_loss(loss, None if isinstance(loss_scale, str) else loss_scale)
     iterations = 0
     for attempt in range(2):  # the Grammian rule at the start, then once at the estimate (fixed in each solve)
-        cost = make_cost(x, D, sel.mask, visible, rho, backend=backend)
         if estimator == "corrected":  # the constrained optimum (4.3)-(4.4) without 3D points
             res, cost = refine_corrected(x, D, sel.mask, start, options, visible, rho, backend=backend)
-        elif backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
-            res = _solve_c(x, D, sel.mask, visible, start, options, rho)
         else:
-            res = riemannian_newton(cost, start, options)
+            cost = make_cost(x, D, sel.mask, visible, rho, backend=backend)
+            if backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
+                res = _solve_c(x, D, sel.mask, visible, start, options, rho)
+            else:
+                res = riemannian_newton(cost, start, options)
         iterations += res.iterations
         again = None if attempt else reselect(x, D, res, sel, grammian_threshold, reduce, visible, backend)
         if again is None:
@@ -249,8 +250,11 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
         sel, start = again[0], res.motion
     res = replace(res, iterations=iterations)  # both solves counted
     solver = None  # the solver of the second-start check: riemannian_newton on cost, or the C iteration
+    terms = None  # the result's terms when already computed
     if estimator == "corrected":
-        notes.extend(corrected_notes(cost, res.motion))
+        proj = cost.project(res.motion)  # once: its note, and the terms of the result (invariant under P -> -P)
+        terms = proj.terms
+        notes.extend(corrected_notes(proj))
         if backend == "c" and not c_supports(visible, rho):
             notes.append("estimator 'corrected' ran in Python: its generated C has complete tracks and the "
                          "trivial loss only")
@@ -259,13 +263,13 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
 
         def solver(s: Motion) -> NewtonResult:
             return _solve_c(x, D, final_mask, visible, s, options, rho)
-    est = finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options, solver)
+    est = finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options, solver, terms)
     return replace(est, estimator=estimator)
 
 
 def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, initial: Motion,
                       sel: ConstraintSelection, metric: str, loss: str, notes: list,
-                      options: NewtonOptions | None, solver=None) -> MotionEstimate:
+                      options: NewtonOptions | None, solver=None, terms: np.ndarray | None = None) -> MotionEstimate:
     """Sign by cheirality, flat Hessian directions, errors against the truth: the result.
 
     ``solver``: start -> NewtonResult, the estimate's own iteration for the second-start
@@ -306,7 +310,7 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
         hessian=res.hessian, hessian_eigenvalues=lam, selection=sel,
         degenerate=bool(flat) or sel.degenerate_configuration or verdict.degenerate,
         degenerate_directions=directions,
-        metric=metric, loss=loss, terms=cost.terms(motion), errors=errors, notes=tuple(notes),
+        metric=metric, loss=loss, terms=cost.terms(motion) if terms is None else terms, errors=errors, notes=tuple(notes),
         null_rtol=opt.degenerate_rtol,
     )
 
