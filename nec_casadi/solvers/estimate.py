@@ -15,6 +15,7 @@ from functools import cached_property
 
 import numpy as np
 
+from nec_casadi.backends.blas_threads import single_threaded_blas
 from nec_casadi.backends.casadi_vm import NormalizedEpipolarCost
 from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import Tracks, noise_metric
@@ -150,6 +151,7 @@ def initial_motion(x: np.ndarray, visible: np.ndarray) -> Motion:
     return Motion(np.array(Rs), np.array([ps[j] * scales[j] for j in range(m - 1)])).normalized()
 
 
+@single_threaded_blas
 def estimate_motion(
     tracks: Tracks,
     initial: Motion | None = None,

@@ -1,0 +1,63 @@
+"""The BLAS thread count during an estimate: one thread by default.
+
+Every dense matrix of an estimate is small (the motion's 6m-7 tangent coordinates, one
+point's KKT system), and a multithreaded BLAS spends more on waking its threads than on
+the arithmetic: numpy's eigh of a 53 x 53 matrix (m = 10) takes 0.30 ms with one OpenBLAS
+thread and 30 ms with two on a busy 2-core machine; the whole m = 10 estimate_motion call
+falls from 213 to 48 ms there (benchmarks: docs/benchmarks.md).  So the public entry
+points run with the BLAS limited to ``NEC_BLAS_THREADS`` threads (default 1; 0 leaves the
+BLAS as it is), restored afterwards, through threadpoolctl.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from collections.abc import Callable
+from contextlib import contextmanager, nullcontext
+from typing import TypeVar
+
+from nec_casadi.errors import InputError
+
+F = TypeVar("F", bound=Callable)
+_controller = None
+
+
+def blas_thread_limit() -> int:
+    """The limit from ``NEC_BLAS_THREADS`` (default 1; 0: no limit)."""
+    raw = os.environ.get("NEC_BLAS_THREADS", "1").strip()
+    try:
+        value = int(raw)
+    except ValueError:
+        raise InputError(f"NEC_BLAS_THREADS must be a non-negative integer, got {raw!r}") from None
+    if value < 0:
+        raise InputError(f"NEC_BLAS_THREADS must be a non-negative integer, got {raw!r}")
+    return value
+
+
+@contextmanager
+def limited_blas(threads: int | None = None):
+    """Run the block with the BLAS limited to ``threads`` (default: blas_thread_limit())."""
+    global _controller
+    threads = blas_thread_limit() if threads is None else threads
+    if threads == 0:
+        with nullcontext():
+            yield
+        return
+    if _controller is None:  # created once, after numpy has loaded its BLAS
+        from threadpoolctl import ThreadpoolController
+
+        _controller = ThreadpoolController()
+    with _controller.limit(limits=threads, user_api="blas"):
+        yield
+
+
+def single_threaded_blas(func: F) -> F:
+    """Decorator: ``func`` runs under :func:`limited_blas`."""
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        with limited_blas():
+            return func(*args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]
