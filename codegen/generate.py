@@ -51,7 +51,7 @@ TEMPLATES = Path(__file__).resolve().parent / "templates"
 # nec_kernels.c is CasADi's output, the others are templates.
 LIBRARY_SOURCES = ("nec_linalg.c", "nec_eigen.c", "nec_objective.c", "nec_assemble.c", "nec_newton.c",
                    "nec_select.c", "nec_pixels.c", "nec_composed_jets.c", "nec_visibility.c",
-                   "nec_corrected_points.c", "nec_corrected.c", "nec_kernels.c")
+                   "nec_corrected_points.c", "nec_chart.c", "nec_corrected.c", "nec_kernels.c")
 TEMPLATE_FILES = ("nec_solver.h", "nec_internal.h", "nec_dense.h", *(f for f in LIBRARY_SOURCES if f != "nec_kernels.c"),
                   "nec_solve_main.c", "Makefile")
 MAX_VIEWS = 60
@@ -212,6 +212,9 @@ def source_fingerprint() -> str:
     import hashlib
 
     h = hashlib.sha256(ca.__version__.encode())
-    for p in [Path(__file__), Path(__file__).with_name("kernels.py")] + [TEMPLATES / f for f in TEMPLATE_FILES]:
+    from nec_casadi.objective import chart as chart_module
+
+    chart = Path(chart_module.__file__)
+    for p in [Path(__file__), Path(__file__).with_name("kernels.py"), chart] + [TEMPLATES / f for f in TEMPLATE_FILES]:
         h.update(p.read_bytes())
     return h.hexdigest()[:16]

@@ -34,6 +34,7 @@ import numpy as np
 from nec_casadi.objective.constraints import constraint_pairs
 from nec_casadi.objective.functions import essential_4_2, essential_5_14
 from nec_casadi.objective.functions import hat as _hat
+from nec_casadi.objective.chart import reprojection_chart_4_3
 
 
 def local_pose(tag: str):
@@ -94,8 +95,11 @@ def essential_curvature(skip: bool) -> ca.Function:
 
 
 def all_kernels() -> list[ca.Function]:
-    """The four kernels of the generated code (independent of M)."""
-    return [essential_jets(False), essential_jets(True), essential_curvature(False), essential_curvature(True)]
+    """The kernels of the generated code (independent of M): the four of the essential matrices and
+    ``reprojection_chart_4_3`` (objective/chart.py: one (point, view) term of the corrected cost in
+    the chart of its 3D point and its derivatives, used by nec_chart.c)."""
+    return [essential_jets(False), essential_jets(True), essential_curvature(False), essential_curvature(True),
+            reprojection_chart_4_3()]
 
 
 def motion_jets_u(m: int, R: np.ndarray, P: np.ndarray, s: np.ndarray | None = None):

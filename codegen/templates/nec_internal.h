@@ -148,6 +148,8 @@ typedef struct {
 void nec_i_camera_frames(const double *R, const double *P, const double *D, nec_frames *fr);
 /* The projections (3M) of the optimally triangulated point (DLT + Levenberg-Marquardt). */
 void nec_i_triangulated_start(const double *x, const nec_frames *fr, double *start);
+/* The same, with the 3D point X (3, view 0's frame) also returned. */
+void nec_i_triangulated_point(const double *x, const nec_frames *fr, double *start, double *X);
 /* One correction pass at xbar (complete track, e of the L constraints); returns t. */
 double nec_i_correction_pass(const double *e, const double *x, const double *xbar, const double *D, const double *w,
                              double *aj, double *ak, double *G, double *alpha, double *xt);
@@ -155,5 +157,31 @@ double nec_i_correction_pass(const double *e, const double *x, const double *xba
  * stuck (the start kept), -1 when lost (G singular at the start: its distance, no derivative). */
 int nec_i_project_point(const double *e, const double *x, const double *D, const double *w, const double *start,
                         double *xbar, double *alpha, double *t, int *iterations);
+
+/* nec_chart.c: the chart evaluation of a fully constrained point (docs/codegen.md, "The chart
+ * evaluation").  Scratch and accumulators of one evaluation; a = the cameras of views 0..M-1. */
+typedef struct {
+    double a[12 * NEC_M];                    /* vec(A_k) column-major, b_k; view 0: (I, 0) */
+    double W[4 * NEC_M];                     /* D_k2^-1, column-major */
+    double RT[27 * (NEC_M - 1)];             /* per camera k >= 1: vec(A_k hat(e_i)), i = 0..2 */
+    double Ja[12 * (NEC_M - 1) * NEC_U];     /* da/du: row 12 (k-1) + e, NEC_U columns */
+    double ga[12 * (NEC_M - 1)];             /* s_a = sum over chart points of g_a */
+    double Haa[144 * (NEC_M - 1)];           /* sum of H_aa per camera (12 x 12) */
+    double S6[NEC_U * NEC_U];                /* sum of F6 F6^T (upper triangle) */
+    double F6[3 * NEC_U], gpt[12 * (NEC_M - 1)], Hpt[144 * (NEC_M - 1)], Hac[36 * (NEC_M - 1)];
+    double Jphi[NEC_U * NEC_U], Y[NEC_U * (NEC_U + 12)];
+    int derivs;
+} nec_chart;
+/* The cameras, W_k and (derivs) Ja at (R, P); accumulators cleared. */
+void nec_i_chart_setup(nec_chart *ch, const double *R, const double *P, const double *D, int derivs);
+/* One point (x: 3M, w: its mask, X: its triangulated 3D point in view 0's frame): 1 when it takes the
+ * chart (t, xb (3M) set; want 1: s_a, want 2: also sum H_aa and S6 accumulated), 0 when it takes the
+ * KKT path.  *steps: the polish steps accepted. */
+int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const double *X, int want, double *t,
+                      double *xb, int *steps);
+/* gu = Ja^T s_a (U); with Hu: Hu (upper) += Ja^T (sum H_red) Ja, Hc (full) += the curvature of s_a^T a(u). */
+void nec_i_chart_motion(nec_chart *ch, const double *R, double *gu, double *Hu, double *Hc);
+/* nec_i_finish with gu_extra (U, may be NULL) added to the u-gradient JT^T s. */
+int nec_i_finish_with(const nec_ws *ws, const double *P, const double *gu_extra, double *gradient, double *hessian);
 
 #endif

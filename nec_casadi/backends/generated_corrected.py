@@ -35,7 +35,33 @@ from nec_casadi.solvers.corrected_cost import Projection
 from nec_casadi.solvers.manifold import MotionManifold
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult
 
+PATHS = ("chart", "kkt")  # NEC_PATH_CHART, NEC_PATH_KKT of nec_solver.h; the first is the default
 GAPS = "estimator 'corrected' needs complete tracks (every point in every view); use --estimator fn"
+
+
+def _path_code(path: str) -> int:
+    """NEC_PATH_* of a path name; one-line InputError otherwise."""
+    if path not in PATHS:
+        raise InputError(f"unknown path {path!r} (use {', '.join(PATHS)})")
+    return PATHS.index(path)
+
+
+def _declare(lib) -> None:
+    """Argument types of the path-aware entry points (nec_corrected_*_path, nec_camera_poses_jets)."""
+    c_int, vp = ctypes.c_int, ctypes.c_void_p
+    lib.nec_corrected_evaluate_path.argtypes = [c_int, vp, vp, vp, vp, vp, vp, c_int, vp, vp, vp, vp, vp,
+                                                ctypes.POINTER(CorrectedInfo), vp]
+    lib.nec_corrected_newton_path.argtypes = [c_int, vp, vp, vp, vp, vp, vp, vp, c_int, vp, vp]
+    lib.nec_camera_poses_jets.argtypes = [vp, vp, vp, vp, vp, vp]
+    for f in (lib.nec_corrected_evaluate_path, lib.nec_corrected_newton_path, lib.nec_camera_poses_jets):
+        f.restype = c_int
+
+
+def corrected_library(m: int):
+    """The compiled solver for ``m`` views with the corrected entry points declared."""
+    lib = load_library(m, cflags())
+    _declare(lib)
+    return lib
 
 
 def _arrays(x, D, mask, visible):
@@ -57,18 +83,24 @@ class CCorrectedCost:
     """f(R, P) = 4 min_{x~ on (4.4)} sum |x~ - x|^2_D by the compiled C (the cost contract).
 
     Same arguments as :class:`nec_casadi.solvers.corrected_cost.ConstrainedReducedCost`;
-    ``visible`` must be None or all True.  ``last``: the :class:`Projection` of the latest
-    :meth:`evaluate`.  References: paper eq. 4.3-4.4, 4.16.
+    ``visible`` must be None or all True.  ``path``: "chart" (a fully constrained point in the
+    chart of its 3D point, nec_chart.c; the others by the KKT path) or "kkt" (every point by the
+    fixed-point passes and the KKT system), as ConstrainedReducedCost's.  ``last``: the
+    :class:`Projection` of the latest :meth:`evaluate`; ``charted``: which points of the latest
+    call used the chart.  References: paper eq. 4.3-4.4, 4.16.
     """
 
-    def __init__(self, x, D, mask, visible=None, loss: str = "trivial", loss_scale: float = 1.0):
+    def __init__(self, x, D, mask, visible=None, loss: str = "trivial", loss_scale: float = 1.0,
+                 path: str = "chart"):
         if loss != "trivial":
             raise InputError(f"estimator 'corrected' supports loss 'trivial' only, got {loss!r}")
+        self.path = _path_code(path)
         self.X, self.D, self.mask = _arrays(x, D, mask, visible)
         self.n, self.m = self.mask.shape[0], self.D.shape[0]
         self.manifold = MotionManifold(self.m)
-        self.lib = load_library(self.m, cflags())
+        self.lib = corrected_library(self.m)
         self.last: Projection | None = None
+        self.charted = np.zeros(self.n, bool)
 
     def _call(self, point: Motion, derivs: bool):
         d = 6 * self.m - 7
@@ -78,12 +110,15 @@ class CCorrectedCost:
         g = np.zeros(d) if derivs else None
         H = np.zeros((d, d)) if derivs else None
         t, pts, info = np.zeros(self.n), np.zeros((self.n, 3 * self.m)), CorrectedInfo()
-        rc = self.lib.nec_corrected_evaluate(
+        chart = np.zeros(self.n, np.intc)
+        rc = self.lib.nec_corrected_evaluate_path(
             self.n, self.X.ctypes.data, self.D.ctypes.data, None, self.mask.ctypes.data, R.ctypes.data,
-            P.ctypes.data, val.ctypes.data, None if g is None else g.ctypes.data,
-            None if H is None else H.ctypes.data, t.ctypes.data, pts.ctypes.data, ctypes.byref(info))
+            P.ctypes.data, self.path, val.ctypes.data, None if g is None else g.ctypes.data,
+            None if H is None else H.ctypes.data, t.ctypes.data, pts.ctypes.data, ctypes.byref(info),
+            chart.ctypes.data)
         if rc != 0:
             raise SolverError(f"C corrected evaluation failed (code {rc})")
+        self.charted = chart.astype(bool)
         proj = Projection(np.ascontiguousarray(pts.T), t, int(info.iterations), info.stuck == 0, int(info.stuck))
         return float(val[0]), g, H, proj
 
@@ -115,20 +150,21 @@ class CCorrectedCost:
 
 
 def solve_c_corrected(x, D, mask, initial: Motion, options: NewtonOptions | None = None,
-                      visible=None) -> NewtonResult:
+                      visible=None, path: str = "chart") -> NewtonResult:
     """The trust-region Newton on the corrected objective, the whole iteration in C.
 
-    Same arguments and result as ``riemannian_newton(ConstrainedReducedCost(x, D, mask), initial,
-    options)``.  References: paper eq. 4.3-4.4; Section 5.
+    Same arguments and result as ``riemannian_newton(ConstrainedReducedCost(x, D, mask,
+    path=path), initial, options)``.  References: paper eq. 4.3-4.4; Section 5.
     """
+    code = _path_code(path)
     X, Dc, W = _arrays(x, D, mask, visible)
     n, m = W.shape[0], Dc.shape[0]
-    lib = load_library(m, cflags())
+    lib = corrected_library(m)
     opt = c_options(options, "trivial", 1.0)
     res = result_type(m)()
     R = np.ascontiguousarray(initial.rotations.reshape(-1), dtype=float)
     p = np.ascontiguousarray(initial.translations.reshape(-1), dtype=float)
     hist = np.empty(3 * max(opt.max_iterations, 1))
-    rc = lib.nec_corrected_newton(n, X.ctypes.data, Dc.ctypes.data, None, W.ctypes.data, R.ctypes.data,
-                                  p.ctypes.data, ctypes.byref(opt), ctypes.byref(res), hist.ctypes.data)
+    rc = lib.nec_corrected_newton_path(n, X.ctypes.data, Dc.ctypes.data, None, W.ctypes.data, R.ctypes.data,
+                                       p.ctypes.data, ctypes.byref(opt), code, ctypes.byref(res), hist.ctypes.data)
     return newton_result(rc, res, m, hist)

@@ -187,6 +187,12 @@ static void dlt_vector(const double *A, double *v)
 /* The start of one point (3M): [pi(R_j X + p_j), 1] of its optimally triangulated point X. */
 void nec_i_triangulated_start(const double *x, const nec_frames *fr, double *start)
 {
+    double X[3];
+    nec_i_triangulated_point(x, fr, start, X);
+}
+
+void nec_i_triangulated_point(const double *x, const nec_frames *fr, double *start, double *Xout)
+{
     const double *Rs = fr->Rs, *ps = fr->ps, *C2 = fr->C2;
     double A[16] = {0.0}, Q[4], X[3], y[2 * M], rb[2][2 * M], Jb[2][6 * M], w, cost, lm = 1e-3;
     double *r = rb[0], *J = Jb[0], *rn = rb[1], *Jn = Jb[1];
@@ -239,6 +245,7 @@ void nec_i_triangulated_start(const double *x, const nec_frames *fr, double *sta
         start[3 * j + 2] = 1.0;
         for (a = 0; a < 3; ++a) if (!isfinite(start[3 * j + a])) start[3 * j + a] = x[3 * j + a];
     }
+    memcpy(Xout, X, sizeof(X));
 }
 
 /* ------------------------------------------------------------------ the correction, iterated */

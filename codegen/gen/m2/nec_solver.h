@@ -189,6 +189,31 @@ int nec_corrected_newton(int n, const double *x, const double *D, const int *vis
                          const double *R0, const double *p0, const nec_options *opt, nec_result *out,
                          double *history);
 
+/* Which per-point evaluation the corrected estimator uses (docs/codegen.md, "The chart evaluation"):
+ * NEC_PATH_CHART (the default of the two functions above): a point whose constraints are all kept
+ * (mask 1) and whose triangulated point passes the checks is evaluated in the chart of its 3D point
+ * (3 unknowns), the others by the fixed-point passes and their KKT system; NEC_PATH_KKT: every point
+ * by the KKT path (tests, measurements).  Same numbers to rounding. */
+#define NEC_PATH_CHART 0
+#define NEC_PATH_KKT 1
+
+/* nec_corrected_evaluate with the path; chart (n ints, may be NULL) receives 1 for the points
+ * evaluated in the chart.  An unknown path is NEC_ERR_INPUT. */
+int nec_corrected_evaluate_path(int n, const double *x, const double *D, const int *visible, const double *mask,
+                                const double *R, const double *P, int path, double *value, double *gradient,
+                                double *hessian, double *terms, double *points, nec_corrected_info *info, int *chart);
+
+/* nec_corrected_newton with the path. */
+int nec_corrected_newton_path(int n, const double *x, const double *D, const int *visible, const double *mask,
+                              const double *R0, const double *p0, const nec_options *opt, int path, nec_result *out,
+                              double *history);
+
+/* The cameras of views 2..M relative to view 1 (a: 12 (M-1), vec(A_k) column-major then b_k; q_k =
+ * A_k q_1 + b_k), Ja = da/ddelta (12 (M-1) x NEC_D, row-major) along the geodesics and, when s (12 (M-1))
+ * and H are given, H = the Hessian of s^T a(delta) at delta = 0 (NEC_D^2): objective/chart.py
+ * camera_poses_jets / camera_poses_curvature, as nec_corrected uses them.  0 or NEC_ERR_MEMORY. */
+int nec_camera_poses_jets(const double *R, const double *P, const double *s, double *a, double *Ja, double *H);
+
 /* Per-point masks at a motion, one rule for every track (nec_casadi.objective.constraints): a
  * point whose Grammian over its constraints has reciprocal condition (diagonally scaled) below
  * threshold, or a vanished column, is singular; it keeps a greedy independent subset of its

@@ -112,6 +112,11 @@ static int add_moments(nec_ws *ws)
 
 int nec_i_finish(const nec_ws *ws, const double *P, double *gradient, double *hessian)
 {
+    return nec_i_finish_with(ws, P, NULL, gradient, hessian);
+}
+
+int nec_i_finish_with(const nec_ws *ws, const double *P, const double *gu_extra, double *gradient, double *hessian)
+{
     double V[NP * NC], gu[U], gp = 0.0;
     const int ne = 9 * ws->nslots;
     int i, a, b;
@@ -119,7 +124,7 @@ int nec_i_finish(const nec_ws *ws, const double *P, double *gradient, double *he
     for (a = 0; a < U; ++a) {
         double s = 0.0;
         for (i = 0; i < ne; ++i) s += ws->JT[(size_t)i * U + a] * ws->s[i];
-        gu[a] = s;
+        gu[a] = gu_extra ? s + gu_extra[a] : s;
     }
     nec_i_sphere_basis(P, V);
     for (i = 0; i < M - 1; ++i)

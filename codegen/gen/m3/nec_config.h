@@ -13,7 +13,7 @@
 #define NEC_CASADI_VERSION "3.8.2"
 /* work sizes: the maximum over the kernels of nec_kernels.h */
 #define NEC_KERNEL_SZ_ARG 5
-#define NEC_KERNEL_SZ_RES 2
+#define NEC_KERNEL_SZ_RES 6
 #define NEC_KERNEL_SZ_IW 0
-#define NEC_KERNEL_SZ_W 119
+#define NEC_KERNEL_SZ_W 127
 #endif

@@ -294,18 +294,31 @@ static int input_check(int n, const int *visible, const nec_options *opt, char *
     return 0;
 }
 
+/* One evaluation's scratch: the KKT blocks and the chart accumulators (one malloc). */
+typedef struct {
+    kkt_scratch k;
+    nec_chart ch;
+} corrected_scratch;
+
 static int corrected_evaluate(int n, const double *x, const double *D, const double *mask, const double *R,
-                              const double *P, double *value, double *gradient, double *hessian, double *terms,
-                              double *points, nec_corrected_info *info)
+                              const double *P, int path, double *value, double *gradient, double *hessian,
+                              double *terms, double *points, nec_corrected_info *info, int *chart)
 {
     nec_ws *ws = nec_i_ws_alloc(L, D);
+    corrected_scratch *sc = NULL;
     kkt_scratch *k = NULL;
+    nec_chart *ch = NULL;
     nec_frames fr;
-    double start[3 * M], xb[3 * M], lam[L], F = 0.0;
-    int i, rc = 0, want = gradient != NULL || hessian != NULL, stuck = 0, maxit = 0, singular = 0;
+    double start[3 * M], xb[3 * M], lam[L], X[3], F = 0.0, gu[U];
+    int i, rc = 0, want = gradient != NULL || hessian != NULL, stuck = 0, maxit = 0, singular = 0, ncharted = 0;
+    int use_chart = path == NEC_PATH_CHART, level = hessian ? 2 : want ? 1 : 0;
     if (!ws) return NEC_ERR_MEMORY;
-    if (hessian && !(k = (kkt_scratch *)malloc(sizeof(kkt_scratch)))) { nec_i_ws_free(ws); return NEC_ERR_MEMORY; }
-    if (k) memset(k->Hp, 0, sizeof(k->Hp));
+    if ((hessian || use_chart) && !(sc = (corrected_scratch *)malloc(sizeof(corrected_scratch)))) {
+        nec_i_ws_free(ws);
+        return NEC_ERR_MEMORY;
+    }
+    if (sc && hessian) { k = &sc->k; memset(k->Hp, 0, sizeof(k->Hp)); }
+    if (sc && use_chart) { ch = &sc->ch; nec_i_chart_setup(ch, R, P, D, level); }
     nec_i_motion_kernels(ws, R, P, NULL, NULL);
     memset(ws->Hu, 0, sizeof(double) * U * U);
     memset(ws->s, 0, sizeof(double) * NE);
@@ -314,7 +327,16 @@ static int corrected_evaluate(int n, const double *x, const double *D, const dou
         const double *xi = x + (size_t)3 * M * i, *wi = mask + (size_t)L * i;
         double t;
         int it, l, settled;
-        nec_i_triangulated_start(xi, &fr, start);
+        nec_i_triangulated_point(xi, &fr, start, X);
+        if (ch && nec_i_chart_point(ch, xi, wi, X, level, &t, xb, &it)) {
+            ++ncharted;
+            if (chart) chart[i] = 1;
+            if (terms) terms[i] = t;
+            if (points) memcpy(points + (size_t)3 * M * i, xb, sizeof(xb));
+            F += t;
+            continue;
+        }
+        if (chart) chart[i] = 0;
         settled = nec_i_project_point(ws->e, xi, D, wi, start, xb, lam, &t, &it);
         if (settled != 1) ++stuck;
         if (it > maxit) maxit = it;
@@ -346,25 +368,35 @@ static int corrected_evaluate(int n, const double *x, const double *D, const dou
             memset(ws->Hc, 0, sizeof(double) * U * U);
             nec_i_motion_kernels(ws, R, P, ws->s, ws->Hc);
         }
-        rc = nec_i_finish(ws, P, gradient, hessian);
+        if (ch && ncharted) nec_i_chart_motion(ch, R, gu, hessian ? ws->Hu : NULL, ws->Hc);
+        rc = nec_i_finish_with(ws, P, ch && ncharted ? gu : NULL, gradient, hessian);
     }
-    free(k);
+    free(sc);
     nec_i_ws_free(ws);
     return rc;
+}
+
+int nec_corrected_evaluate_path(int n, const double *x, const double *D, const int *visible, const double *mask,
+                                const double *R, const double *P, int path, double *value, double *gradient,
+                                double *hessian, double *terms, double *points, nec_corrected_info *info, int *chart)
+{
+    char msg[160];
+    int rc = input_check(n, visible, NULL, msg, sizeof(msg));
+    if (rc) return rc;
+    if (path != NEC_PATH_CHART && path != NEC_PATH_KKT) return NEC_ERR_INPUT;
+    return corrected_evaluate(n, x, D, mask, R, P, path, value, gradient, hessian, terms, points, info, chart);
 }
 
 int nec_corrected_evaluate(int n, const double *x, const double *D, const int *visible, const double *mask,
                            const double *R, const double *P, double *value, double *gradient, double *hessian,
                            double *terms, double *points, nec_corrected_info *info)
 {
-    char msg[160];
-    int rc = input_check(n, visible, NULL, msg, sizeof(msg));
-    if (rc) return rc;
-    return corrected_evaluate(n, x, D, mask, R, P, value, gradient, hessian, terms, points, info);
+    return nec_corrected_evaluate_path(n, x, D, visible, mask, R, P, NEC_PATH_CHART, value, gradient, hessian,
+                                       terms, points, info, NULL);
 }
 
 typedef struct {
-    int n;
+    int n, path;
     const double *x, *D, *mask;
 } corrected_problem;
 
@@ -373,16 +405,27 @@ static int evaluate_corrected(void *ctx, const nec_options *o, const double *R, 
 {
     const corrected_problem *pb = (const corrected_problem *)ctx;
     (void)o;
-    return corrected_evaluate(pb->n, pb->x, pb->D, pb->mask, R, P, F, g, H, NULL, NULL, NULL);
+    return corrected_evaluate(pb->n, pb->x, pb->D, pb->mask, R, P, pb->path, F, g, H, NULL, NULL, NULL, NULL);
+}
+
+int nec_corrected_newton_path(int n, const double *x, const double *D, const int *visible, const double *mask,
+                              const double *R0, const double *p0, const nec_options *opt, int path, nec_result *out,
+                              double *history)
+{
+    corrected_problem pb;
+    int rc = input_check(n, visible, opt, out->message, sizeof(out->message));
+    if (!rc && path != NEC_PATH_CHART && path != NEC_PATH_KKT) {
+        snprintf(out->message, sizeof(out->message), "corrected estimator: unknown path %d (0 chart, 1 kkt)", path);
+        rc = NEC_ERR_INPUT;
+    }
+    if (rc) { out->status = rc; return rc; }
+    pb.n = n; pb.x = x; pb.D = D; pb.mask = mask; pb.path = path;
+    return nec_i_newton(evaluate_corrected, &pb, R0, p0, opt, out, history);
 }
 
 int nec_corrected_newton(int n, const double *x, const double *D, const int *visible, const double *mask,
                          const double *R0, const double *p0, const nec_options *opt, nec_result *out,
                          double *history)
 {
-    corrected_problem pb;
-    int rc = input_check(n, visible, opt, out->message, sizeof(out->message));
-    if (rc) { out->status = rc; return rc; }
-    pb.n = n; pb.x = x; pb.D = D; pb.mask = mask;
-    return nec_i_newton(evaluate_corrected, &pb, R0, p0, opt, out, history);
+    return nec_corrected_newton_path(n, x, D, visible, mask, R0, p0, opt, NEC_PATH_CHART, out, history);
 }

@@ -95,6 +95,24 @@ int essential_curvature_5_14_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, 
 #define essential_curvature_5_14_SZ_RES 1
 #define essential_curvature_5_14_SZ_IW 0
 #define essential_curvature_5_14_SZ_W 0
+int reprojection_chart_4_3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int reprojection_chart_4_3_checkout(void);
+void reprojection_chart_4_3_release(int mem);
+void reprojection_chart_4_3_incref(void);
+void reprojection_chart_4_3_decref(void);
+casadi_int reprojection_chart_4_3_n_in(void);
+casadi_int reprojection_chart_4_3_n_out(void);
+casadi_real reprojection_chart_4_3_default_in(casadi_int i);
+const char* reprojection_chart_4_3_name_in(casadi_int i);
+const char* reprojection_chart_4_3_name_out(casadi_int i);
+const casadi_int* reprojection_chart_4_3_sparsity_in(casadi_int i);
+const casadi_int* reprojection_chart_4_3_sparsity_out(casadi_int i);
+int reprojection_chart_4_3_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int reprojection_chart_4_3_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define reprojection_chart_4_3_SZ_ARG 5
+#define reprojection_chart_4_3_SZ_RES 6
+#define reprojection_chart_4_3_SZ_IW 0
+#define reprojection_chart_4_3_SZ_W 0
 void nec_kernels_casadi_version(int* major, int* minor, int* patch);
 int nec_kernels_casadi_int_size(void);
 int nec_kernels_casadi_real_size(void);

@@ -1,0 +1,502 @@
+/*
+ * nec_chart.c: the corrected cost of a fully constrained point in the chart of its 3D point
+ * (nec_casadi.objective.chart; the rule of docs/codegen.md "The chart evaluation", the same as
+ * ConstrainedReducedCost(path="chart") in Python).
+ *
+ * For a point of a complete track whose 2M-3 constraints are all kept (mask 1), the feasible
+ * set of (4.4) is locally the set of projections x~_k = pi(h_k), h_k = [A_k | b_k] X of one
+ * homogeneous 3D point X (A_k, b_k: the camera of view k relative to view 0, a_k = (vec A_k
+ * column-major, b_k)).  So the per-point minimum t = 4 min sum_k d_k^T W_k d_k (d_k = pi(h_k) - x_k,
+ * W_k = D_k2^-1), its gradient and its Hessian in the motion follow from 3 unknowns: in the
+ * chart X = Xh + N c (Xh unit, N = the Householder basis of its complement, exactly as
+ * solvers/manifold.sphere_basis), with the kernel reprojection_chart_4_3 per view,
+ *     g_a = dt/da (envelope),   H_red = H_aa - H_ac H_cc^-1 H_ca = H_aa - F F^T,  F = H_ac L^-T,
+ * L L^T = H_cc.  Per point: Xh from the triangulated start, polished by up to 5 Newton steps on c
+ * (accepted when t does not increase), then a final check (H_cc positive definite with every
+ * pivot L_jj^2 > 1e-12 max_j H_cc[j,j], |h_k[2]| > 1e-12 |h_k|); a point that fails it, or has a
+ * mask entry below 1, or a non-finite start, takes the KKT path of nec_corrected.c.
+ *
+ * Speed (the motion level): the columns of Ja_k = da_k/du are tangent to SE(3) at (A_k, b_k), so
+ * Ja_k = T6_k Jphi_k with T6_k = [vec(A_k hat(e_i)) | e_b,i] and Jphi_k = diag(I/2, I) T6_k^T Ja_k.
+ * Per point only F6 = T6^T F (6 x 3 per camera) and S6 += F6 F6^T (6(M-1) square) are formed;
+ * sum H_aa stays 12 x 12 per camera.  Once per evaluation:
+ *     Ja^T (sum H_red) Ja = Ja^T blockdiag(sum H_aa) Ja - Jphi^T S6 Jphi,
+ * plus the curvature of s_a^T a(u) (s_a = sum g_a) in u.  The cameras' jets in the natural
+ * coordinates u of kernels.py (R_i(u) = R_i (I + W + W^2/2), p_i(u) = p_i + dp_i):
+ *     A_{k+1} = R_k(u) A_k,  b_{k+1} = R_k(u) b_k + p_k(u)  (A_0 = I, b_0 = 0),
+ * forward for Ja, and by the adjoints Lambda_i = S_{i+1} + R_{i+1}^T Lambda_{i+1} (S_k = the 3x3 of s
+ * on A_k), lambda_i likewise on b, for the Hessian of s^T a:
+ *     block i (omega_a, omega_b):  <G_i, Sym_ab A_i> + gamma_i . Sym_ab b_i,  Sym_ab = (h_a h_b + h_b h_a)/2,
+ *     blocks i < j (omega_a of j, column q of i):  [sum_c dA_j,c/du_q x G_j,c + db_j/du_q x gamma_j]_a,
+ * G_i = R_i^T Lambda_i, gamma_i = R_i^T lambda_i, h_a = hat(e_a).  nec_camera_poses_jets maps them to the
+ * tangent coordinates as the essentials (Je = Je_u T, Hess = T^T H_u T - (g_p . P) I_c) and is checked
+ * against camera_poses_jets / camera_poses_curvature (tests/codegen/test_chart_c.py).
+ *
+ * References: paper eq. 4.1, 4.3-4.4, 5.6-5.10, 5.15.
+ */
+#include "nec_internal.h"
+#include "nec_kernels.h"
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define NCAM (NEC_M - 1)
+#define NA (12 * NCAM)
+#define CHART_STEPS 5
+#define CHART_CTOL 1e-13
+#define CHART_SMALL_STEP 1e-8  /* accepted even if t rises by rounding (HP's solvers/corrected_chart.py) */
+#define CHART_PIVOT 1e-12
+#define CHART_DEPTH 1e-12
+
+/* ------------------------------------------------------------------ the cameras and their jets */
+
+static void hat_of(int a, double *h)  /* hat(e_a), row-major */
+{
+    memset(h, 0, 9 * sizeof(double));
+    if (a == 0) { h[5] = -1.0; h[7] = 1.0; }
+    else if (a == 1) { h[2] = 1.0; h[6] = -1.0; }
+    else { h[1] = -1.0; h[3] = 1.0; }
+}
+
+/* Y (column-major 3x3, a vec(A) block) = R Z, R row-major, Z column-major. */
+static void rmul(const double *R, const double *Z, double *Y)
+{
+    int r, c;
+    for (c = 0; c < 3; ++c)
+        for (r = 0; r < 3; ++r) Y[r + 3 * c] = R[3 * r] * Z[3 * c] + R[3 * r + 1] * Z[1 + 3 * c] + R[3 * r + 2] * Z[2 + 3 * c];
+}
+
+void nec_i_chart_setup(nec_chart *ch, const double *R, const double *P, const double *D, int derivs)
+{
+    int k, i, a, q, r, c;
+    memset(ch->a, 0, sizeof(ch->a));
+    ch->a[0] = ch->a[4] = ch->a[8] = 1.0;
+    for (k = 1; k < M; ++k) {  /* a_k = (R A_{k-1}, R b_{k-1} + p) */
+        const double *Ri = R + 9 * (k - 1), *pi = P + 3 * (k - 1), *ap = ch->a + 12 * (k - 1);
+        double *ak = ch->a + 12 * k;
+        rmul(Ri, ap, ak);
+        for (r = 0; r < 3; ++r) ak[9 + r] = Ri[3 * r] * ap[9] + Ri[3 * r + 1] * ap[10] + Ri[3 * r + 2] * ap[11] + pi[r];
+    }
+    for (k = 0; k < M; ++k) {
+        const double *Dk = D + 9 * k;
+        double det = Dk[0] * Dk[4] - Dk[1] * Dk[3];
+        ch->W[4 * k] = Dk[4] / det; ch->W[4 * k + 1] = -Dk[3] / det;
+        ch->W[4 * k + 2] = -Dk[1] / det; ch->W[4 * k + 3] = Dk[0] / det;
+    }
+    for (k = 1; k < M; ++k)  /* T6 rotation rows: vec(A_k hat(e_i)) */
+        for (i = 0; i < 3; ++i) {
+            double h[9], *o = ch->RT + 27 * (k - 1) + 9 * i;
+            const double *A = ch->a + 12 * k;
+            hat_of(i, h);
+            for (c = 0; c < 3; ++c)
+                for (r = 0; r < 3; ++r) o[r + 3 * c] = A[r] * h[c] + A[r + 3] * h[3 + c] + A[r + 6] * h[6 + c];
+        }
+    memset(ch->ga, 0, sizeof(ch->ga));
+    ch->derivs = derivs;
+    if (!derivs) return;
+    memset(ch->Haa, 0, sizeof(ch->Haa));
+    memset(ch->S6, 0, sizeof(ch->S6));
+    memset(ch->Ja, 0, sizeof(ch->Ja));
+    for (k = 1; k < M; ++k) {  /* rows of camera k from those of k-1 (forward) */
+        const double *Ri = R + 9 * (k - 1), *ap = ch->a + 12 * (k - 1);
+        double *Jk = ch->Ja + (size_t)12 * (k - 1) * U;
+        const double *Jp = k > 1 ? ch->Ja + (size_t)12 * (k - 2) * U : NULL;
+        for (q = 0; q < 6 * (k - 1); ++q) {  /* earlier blocks: R times the previous camera's column */
+            double Z[12], Y[9];
+            for (r = 0; r < 12; ++r) Z[r] = Jp[(size_t)r * U + q];
+            rmul(Ri, Z, Y);
+            for (r = 0; r < 9; ++r) Jk[(size_t)r * U + q] = Y[r];
+            for (r = 0; r < 3; ++r) Jk[(size_t)(9 + r) * U + q] = Ri[3 * r] * Z[9] + Ri[3 * r + 1] * Z[10] + Ri[3 * r + 2] * Z[11];
+        }
+        for (a = 0; a < 3; ++a) {  /* block k-1: omega_a -> R hat(e_a) (A_{k-1}, b_{k-1}); dp_a -> e_a on b */
+            double h[9], Rh[9], Y[9];
+            int col = 6 * (k - 1) + a;
+            hat_of(a, h);
+            nec_i_mat3_mul(Ri, h, Rh);
+            rmul(Rh, ap, Y);
+            for (r = 0; r < 9; ++r) Jk[(size_t)r * U + col] = Y[r];
+            for (r = 0; r < 3; ++r) Jk[(size_t)(9 + r) * U + col] = Rh[3 * r] * ap[9] + Rh[3 * r + 1] * ap[10] + Rh[3 * r + 2] * ap[11];
+            Jk[(size_t)(9 + a) * U + col + 3] = 1.0;
+        }
+    }
+}
+
+/* Hc (U x U, full) += Hessian in u of s^T a(u) (s: NA, the cameras of views 1..M-1). */
+static void camera_curvature(const nec_chart *ch, const double *R, const double *s, double *Hc)
+{
+    double Lam[9], lam[3], G[9 * NCAM], gam[3 * NCAM];
+    int i, j, a, b, r, c, q;
+    memset(Lam, 0, sizeof(Lam));
+    memset(lam, 0, sizeof(lam));
+    for (i = M - 2; i >= 0; --i) {  /* Lambda_i = S_{i+1} + R_{i+1}^T Lambda_{i+1}; G_i = R_i^T Lambda_i */
+        const double *S = s + 12 * i, *Ri = R + 9 * i;
+        double *Gi = G + 9 * i, *gi = gam + 3 * i;
+        if (i < M - 2) {
+            const double *Rn = R + 9 * (i + 1);
+            double T[9], t3[3];
+            for (c = 0; c < 3; ++c)
+                for (r = 0; r < 3; ++r) T[r + 3 * c] = Rn[r] * Lam[3 * c] + Rn[3 + r] * Lam[1 + 3 * c] + Rn[6 + r] * Lam[2 + 3 * c];
+            for (r = 0; r < 3; ++r) t3[r] = Rn[r] * lam[0] + Rn[3 + r] * lam[1] + Rn[6 + r] * lam[2];
+            memcpy(Lam, T, sizeof(T));
+            memcpy(lam, t3, sizeof(t3));
+        } else {
+            memset(Lam, 0, sizeof(Lam));
+            memset(lam, 0, sizeof(lam));
+        }
+        for (r = 0; r < 9; ++r) Lam[r] += S[r];
+        for (r = 0; r < 3; ++r) lam[r] += S[9 + r];
+        for (c = 0; c < 3; ++c)
+            for (r = 0; r < 3; ++r) Gi[r + 3 * c] = Ri[r] * Lam[3 * c] + Ri[3 + r] * Lam[1 + 3 * c] + Ri[6 + r] * Lam[2 + 3 * c];
+        for (r = 0; r < 3; ++r) gi[r] = Ri[r] * lam[0] + Ri[3 + r] * lam[1] + Ri[6 + r] * lam[2];
+    }
+    for (i = 0; i < M - 1; ++i) {  /* block i, omega-omega: <G_i, Sym_ab A_i> + gamma_i . Sym_ab b_i */
+        const double *A = ch->a + 12 * i, *Gi = G + 9 * i, *gi = gam + 3 * i;
+        for (a = 0; a < 3; ++a)
+            for (b = 0; b < 3; ++b) {
+                double ha[9], hb[9], Sy[9], v = 0.0;
+                hat_of(a, ha);
+                hat_of(b, hb);
+                for (r = 0; r < 3; ++r)
+                    for (c = 0; c < 3; ++c) {
+                        double x = 0.0;
+                        for (q = 0; q < 3; ++q) x += ha[3 * r + q] * hb[3 * q + c] + hb[3 * r + q] * ha[3 * q + c];
+                        Sy[3 * r + c] = 0.5 * x;
+                    }
+                for (r = 0; r < 3; ++r)
+                    for (c = 0; c < 3; ++c) {
+                        double sa = Sy[3 * r] * A[3 * c] + Sy[3 * r + 1] * A[1 + 3 * c] + Sy[3 * r + 2] * A[2 + 3 * c];
+                        v += Gi[r + 3 * c] * sa;
+                    }
+                for (r = 0; r < 3; ++r) v += gi[r] * (Sy[3 * r] * A[9] + Sy[3 * r + 1] * A[10] + Sy[3 * r + 2] * A[11]);
+                Hc[(6 * i + a) * U + 6 * i + b] += v;
+            }
+    }
+    for (j = 1; j < M - 1; ++j) {  /* blocks i < j: omega_a of j against column q < 6j */
+        const double *Gj = G + 9 * j, *gj = gam + 3 * j, *Jj = ch->Ja + (size_t)12 * (j - 1) * U;
+        for (q = 0; q < 6 * j; ++q) {
+            double v[3] = {0.0, 0.0, 0.0}, Y[12];
+            for (r = 0; r < 12; ++r) Y[r] = Jj[(size_t)r * U + q];
+            for (c = 0; c < 4; ++c) {  /* Y_c x G_c (c = 3: db x gamma) */
+                const double *y = Y + 3 * c, *g = c < 3 ? Gj + 3 * c : gj;
+                v[0] += y[1] * g[2] - y[2] * g[1];
+                v[1] += y[2] * g[0] - y[0] * g[2];
+                v[2] += y[0] * g[1] - y[1] * g[0];
+            }
+            for (a = 0; a < 3; ++a) {
+                Hc[(6 * j + a) * U + q] += v[a];
+                Hc[q * U + 6 * j + a] += v[a];
+            }
+        }
+    }
+}
+
+/* ------------------------------------------------------------------ one point */
+
+/* N (4x3 column-major) = sphere_basis(X): the Householder construction of solvers/manifold.py. */
+static void basis4(const double *X, double *N)
+{
+    double v[4], nv = 0.0, s;
+    int i, c, col, k = 0;
+    for (i = 1; i < 4; ++i) if (fabs(X[i]) > fabs(X[k])) k = i;
+    s = X[k] >= 0.0 ? 1.0 : -1.0;
+    for (i = 0; i < 4; ++i) v[i] = X[i] - (i == k ? s : 0.0);
+    for (i = 0; i < 4; ++i) nv += v[i] * v[i];
+    for (i = 0; i < 4; ++i) {
+        col = 0;
+        for (c = 0; c < 4; ++c) {
+            double h;
+            if (c == k) continue;
+            h = (i == c) ? 1.0 : 0.0;
+            if (!(nv < 1e-30)) h -= 2.0 * v[i] * v[c] / nv;
+            N[i + 4 * col] = h;
+            ++col;
+        }
+    }
+}
+
+static void project4(const double *a, const double *X, double *h)
+{
+    int r;
+    for (r = 0; r < 3; ++r) h[r] = a[r] * X[0] + a[r + 3] * X[1] + a[r + 6] * X[2] + a[9 + r] * X[3];
+}
+
+/* sum over the views of t, g_c (3), H_cc (3x3 row-major) at Xh with N = sphere_basis(Xh), by the
+ * chain through h_k (the kernel's t, g_c, H_cc; the polish only). */
+static double chart_light(const nec_chart *ch, const double *x, const double *Xh, const double *N, double *g,
+                          double *H)
+{
+    double t = 0.0;
+    int k, r, c, j;
+    memset(g, 0, 3 * sizeof(double));
+    memset(H, 0, 9 * sizeof(double));
+    for (k = 0; k < M; ++k) {
+        const double *a = ch->a + 12 * k, *W = ch->W + 4 * k;
+        double h[3], Jc[9], p, q, d0, d1, r0, r1, iz, gh[3], Hh[9], P2[6], WP[6], HJ[9];
+        project4(a, Xh, h);
+        for (r = 0; r < 3; ++r)
+            for (j = 0; j < 3; ++j)
+                Jc[3 * r + j] = a[r] * N[4 * j] + a[r + 3] * N[1 + 4 * j] + a[r + 6] * N[2 + 4 * j] + a[9 + r] * N[3 + 4 * j];
+        iz = 1.0 / h[2];
+        p = h[0] * iz; q = h[1] * iz;
+        d0 = p - x[3 * k]; d1 = q - x[3 * k + 1];
+        r0 = W[0] * d0 + W[2] * d1; r1 = W[1] * d0 + W[3] * d1;
+        t += 4.0 * (d0 * r0 + d1 * r1);
+        gh[0] = 8.0 * r0 * iz; gh[1] = 8.0 * r1 * iz; gh[2] = -8.0 * (p * r0 + q * r1) * iz;
+        P2[0] = iz; P2[1] = 0.0; P2[2] = -p * iz; P2[3] = 0.0; P2[4] = iz; P2[5] = -q * iz;  /* dpi/dh, 2x3 */
+        for (c = 0; c < 3; ++c) { WP[c] = W[0] * P2[c] + W[2] * P2[3 + c]; WP[3 + c] = W[1] * P2[c] + W[3] * P2[3 + c]; }
+        for (r = 0; r < 3; ++r)
+            for (c = 0; c < 3; ++c) Hh[3 * r + c] = 8.0 * (P2[r] * WP[c] + P2[3 + r] * WP[3 + c]);
+        Hh[2] -= 8.0 * r0 * iz * iz; Hh[6] -= 8.0 * r0 * iz * iz;
+        Hh[5] -= 8.0 * r1 * iz * iz; Hh[7] -= 8.0 * r1 * iz * iz;
+        Hh[8] += 16.0 * (p * r0 + q * r1) * iz * iz;
+        for (j = 0; j < 3; ++j) g[j] += Jc[j] * gh[0] + Jc[3 + j] * gh[1] + Jc[6 + j] * gh[2];
+        for (r = 0; r < 3; ++r)
+            for (j = 0; j < 3; ++j) HJ[3 * r + j] = Hh[3 * r] * Jc[j] + Hh[3 * r + 1] * Jc[3 + j] + Hh[3 * r + 2] * Jc[6 + j];
+        for (r = 0; r < 3; ++r)
+            for (j = 0; j < 3; ++j) H[3 * r + j] += Jc[r] * HJ[j] + Jc[3 + r] * HJ[3 + j] + Jc[6 + r] * HJ[6 + j];
+    }
+    return t;
+}
+
+/* Cholesky of a 3x3 (row-major, in place, lower); with floor > 0 every pivot must exceed it. */
+static int chol3(double *A, double floor_)
+{
+    int j, i, k;
+    for (j = 0; j < 3; ++j) {
+        double d = A[4 * j];
+        for (k = 0; k < j; ++k) d -= A[3 * j + k] * A[3 * j + k];
+        if (!(d > floor_)) return -1;
+        d = sqrt(d);
+        A[4 * j] = d;
+        for (i = j + 1; i < 3; ++i) {
+            double s = A[3 * i + j];
+            for (k = 0; k < j; ++k) s -= A[3 * i + k] * A[3 * j + k];
+            A[3 * i + j] = s / d;
+        }
+    }
+    return 0;
+}
+
+/* y <- L^-1 y (3), L lower from chol3 */
+static void lsolve3(const double *Lc, double *y)
+{
+    y[0] /= Lc[0];
+    y[1] = (y[1] - Lc[3] * y[0]) / Lc[4];
+    y[2] = (y[2] - Lc[6] * y[0] - Lc[7] * y[1]) / Lc[8];
+}
+
+static void normalize4(double *X)
+{
+    double s = sqrt(X[0] * X[0] + X[1] * X[1] + X[2] * X[2] + X[3] * X[3]);
+    int i;
+    for (i = 0; i < 4; ++i) X[i] /= s;
+}
+
+int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const double *X, int want, double *t,
+                      double *xb, int *steps)
+{
+    const double *arg[NEC_KERNEL_SZ_ARG + 1];
+    double *res[NEC_KERNEL_SZ_RES + 1];
+    casadi_int iw[NEC_KERNEL_SZ_IW + 1];
+    double wk[NEC_KERNEL_SZ_W + 1];
+    double Xh[4], N[12], g[3], H[9], tt, Hcc[9], tk, gc[3], Hk[9], ga[12], Hac[36], Haa[144], big = 0.0;
+    double *Hacs = ch->Hac;
+    int i, k, r, j, it;
+    *steps = 0;
+    for (i = 0; i < L; ++i) if (w[i] != 1.0) return 0;
+    for (i = 0; i < 3; ++i) if (!isfinite(X[i])) return 0;
+    Xh[0] = X[0]; Xh[1] = X[1]; Xh[2] = X[2]; Xh[3] = 1.0;
+    normalize4(Xh);
+    basis4(Xh, N);
+    tt = chart_light(ch, x, Xh, N, g, H);
+    for (it = 0; it < CHART_STEPS; ++it) {  /* polish: Newton on c, accepted when t does not increase */
+        double Lc[9], c[3], Xn[4], Nn[12], gn[3], Hn[9], tn, cn;
+        memcpy(Lc, H, sizeof(Lc));
+        if (chol3(Lc, 0.0) != 0) break;
+        memcpy(c, g, sizeof(c));
+        lsolve3(Lc, c);
+        c[2] /= Lc[8];  /* back substitution L^T c = y */
+        c[1] = (c[1] - Lc[7] * c[2]) / Lc[4];
+        c[0] = (c[0] - Lc[3] * c[1] - Lc[6] * c[2]) / Lc[0];
+        for (r = 0; r < 3; ++r) c[r] = -c[r];
+        cn = sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]);
+        if (cn <= CHART_CTOL) break;
+        for (r = 0; r < 4; ++r) Xn[r] = Xh[r] + N[r] * c[0] + N[4 + r] * c[1] + N[8 + r] * c[2];
+        normalize4(Xn);
+        basis4(Xn, Nn);
+        tn = chart_light(ch, x, Xn, Nn, gn, Hn);
+        if (!(tn <= tt) && !(cn <= CHART_SMALL_STEP)) break;
+        memcpy(Xh, Xn, sizeof(Xh)); memcpy(N, Nn, sizeof(N)); memcpy(g, gn, sizeof(g)); memcpy(H, Hn, sizeof(H));
+        tt = tn;
+        ++*steps;
+    }
+    /* the final check (on the polish's H_cc), then the derivatives by the kernel */
+    for (j = 0; j < 3; ++j) if (fabs(H[4 * j]) > big) big = fabs(H[4 * j]);
+    if (!isfinite(tt) || chol3(H, CHART_PIVOT * big) != 0) return 0;
+    memset(Hcc, 0, sizeof(Hcc));
+    tt = 0.0;
+    for (k = 0; k < M; ++k) {
+        const double *a = ch->a + 12 * k;
+        double h[3], nh;
+        project4(a, Xh, h);
+        nh = sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]);
+        if (!(fabs(h[2]) > CHART_DEPTH * nh)) return 0;
+        arg[0] = x + 3 * k; arg[1] = ch->W + 4 * k; arg[2] = Xh; arg[3] = N; arg[4] = a;
+        res[0] = &tk; res[1] = gc; res[2] = Hk; res[3] = ga; res[4] = Haa; res[5] = Hac;
+        reprojection_chart_4_3(arg, res, iw, wk, 0);
+        tt += tk;
+        for (r = 0; r < 9; ++r) Hcc[r] += Hk[r];  /* symmetric: column-major = row-major */
+        if (k > 0 && want) {
+            memcpy(ch->gpt + 12 * (k - 1), ga, sizeof(ga));
+            memcpy(ch->Hpt + 144 * (k - 1), Haa, sizeof(Haa));
+            memcpy(Hacs + 36 * (k - 1), Hac, sizeof(Hac));
+        }
+        xb[3 * k] = h[0] / h[2]; xb[3 * k + 1] = h[1] / h[2]; xb[3 * k + 2] = 1.0;
+    }
+    if (!isfinite(tt) || chol3(Hcc, 0.0) != 0) return 0;
+    *t = tt;
+    if (!want) return 1;
+    for (r = 0; r < NA; ++r) ch->ga[r] += ch->gpt[r];
+    if (want < 2) return 1;
+    for (r = 0; r < 144 * NCAM; ++r) ch->Haa[r] += ch->Hpt[r];
+    for (k = 0; k < NCAM; ++k) {  /* F_k = H_ac,k L^-T by rows; F6_k = T6_k^T F_k */
+        const double *Hk_ = Hacs + 36 * k, *RT = ch->RT + 27 * k;
+        double F[36], *F6 = ch->F6 + 18 * k;
+        for (r = 0; r < 12; ++r) {
+            double y[3] = {Hk_[r], Hk_[r + 12], Hk_[r + 24]};
+            lsolve3(Hcc, y);
+            F[3 * r] = y[0]; F[3 * r + 1] = y[1]; F[3 * r + 2] = y[2];
+        }
+        for (i = 0; i < 3; ++i)
+            for (j = 0; j < 3; ++j) {
+                double s = 0.0;
+                for (r = 0; r < 9; ++r) s += RT[9 * i + r] * F[3 * r + j];
+                F6[3 * i + j] = s;
+                F6[3 * (3 + i) + j] = F[3 * (9 + i) + j];
+            }
+    }
+    for (r = 0; r < U; ++r) {  /* S6 += F6 F6^T, upper triangle */
+        const double *fr = ch->F6 + 3 * r;
+        double *Sr = ch->S6 + (size_t)r * U;
+        for (j = r; j < U; ++j) Sr[j] += fr[0] * ch->F6[3 * j] + fr[1] * ch->F6[3 * j + 1] + fr[2] * ch->F6[3 * j + 2];
+    }
+    return 1;
+}
+
+/* ------------------------------------------------------------------ the motion level */
+
+void nec_i_chart_motion(nec_chart *ch, const double *R, double *gu, double *Hu, double *Hc)
+{
+    int k, a, b, e, r;
+    for (a = 0; a < U; ++a) {  /* gu = Ja^T s_a */
+        double s = 0.0;
+        for (e = 0; e < NA; ++e) s += ch->Ja[(size_t)e * U + a] * ch->ga[e];
+        gu[a] = s;
+    }
+    if (!Hu) return;
+    for (k = 0; k < NCAM; ++k) {  /* Ja_k^T (sum H_aa,k) Ja_k, and Jphi_k */
+        const double *Jk = ch->Ja + (size_t)12 * k * U, *Hk = ch->Haa + 144 * k, *RT = ch->RT + 27 * k;
+        double *Y = ch->Y;
+        for (e = 0; e < 12; ++e)
+            for (b = 0; b < U; ++b) {
+                double s = 0.0;
+                for (r = 0; r < 12; ++r) s += Hk[e + 12 * r] * Jk[(size_t)r * U + b];
+                Y[(size_t)e * U + b] = s;
+            }
+        for (e = 0; e < 12; ++e)
+            for (a = 0; a < U; ++a) {
+                double f = Jk[(size_t)e * U + a];
+                if (f == 0.0) continue;
+                for (b = a; b < U; ++b) Hu[(size_t)a * U + b] += f * Y[(size_t)e * U + b];
+            }
+        for (a = 0; a < 3; ++a)
+            for (b = 0; b < U; ++b) {
+                double s = 0.0;
+                for (r = 0; r < 9; ++r) s += RT[9 * a + r] * Jk[(size_t)r * U + b];
+                ch->Jphi[(size_t)(6 * k + a) * U + b] = 0.5 * s;
+                ch->Jphi[(size_t)(6 * k + 3 + a) * U + b] = Jk[(size_t)(9 + a) * U + b];
+            }
+    }
+    for (a = 0; a < U; ++a)  /* S6 full */
+        for (b = 0; b < a; ++b) ch->S6[(size_t)a * U + b] = ch->S6[(size_t)b * U + a];
+    for (a = 0; a < U; ++a)  /* Y = S6 Jphi (U x U) */
+        for (b = 0; b < U; ++b) ch->Y[(size_t)a * U + b] = 0.0;
+    for (a = 0; a < U; ++a)
+        for (r = 0; r < U; ++r) {
+            double f = ch->S6[(size_t)a * U + r];
+            const double *Jr = ch->Jphi + (size_t)r * U;
+            double *Ya = ch->Y + (size_t)a * U;
+            if (f == 0.0) continue;
+            for (b = 0; b < U; ++b) Ya[b] += f * Jr[b];
+        }
+    for (r = 0; r < U; ++r)  /* Hu -= Jphi^T Y */
+        for (a = 0; a < U; ++a) {
+            double f = ch->Jphi[(size_t)r * U + a];
+            const double *Yr = ch->Y + (size_t)r * U;
+            if (f == 0.0) continue;
+            for (b = a; b < U; ++b) Hu[(size_t)a * U + b] -= f * Yr[b];
+        }
+    camera_curvature(ch, R, ch->ga, Hc);
+}
+
+/* ------------------------------------------------------------------ the cameras' jets, public (tests) */
+
+int nec_camera_poses_jets(const double *R, const double *P, const double *s, double *a, double *Ja, double *H)
+{
+    nec_chart *ch = (nec_chart *)calloc(1, sizeof(nec_chart));
+    double V[NP * NC], *Hc = NULL, gp = 0.0;
+    int i, b, c, q, k;
+    if (!ch) return NEC_ERR_MEMORY;
+    {
+        double D1[9 * NEC_M];
+        for (i = 0; i < 9 * M; ++i) D1[i] = (i % 9 == 0 || i % 9 == 4) ? 1.0 : 0.0;
+        nec_i_chart_setup(ch, R, P, D1, 1);
+    }
+    nec_i_sphere_basis(P, V);
+    memcpy(a, ch->a + 12, sizeof(double) * NA);
+    for (i = 0; i < NA; ++i) {  /* Ja T: omega columns copy; c columns = sum_k dp_k V_k */
+        const double *Ji = ch->Ja + (size_t)i * U;
+        for (k = 0; k < M - 1; ++k)
+            for (b = 0; b < 3; ++b) Ja[(size_t)i * DD + 3 * k + b] = Ji[6 * k + b];
+        for (c = 0; c < NC; ++c) {
+            double v = 0.0;
+            for (k = 0; k < M - 1; ++k)
+                for (b = 0; b < 3; ++b) v += Ji[6 * k + 3 + b] * V[(3 * k + b) * NC + c];
+            Ja[(size_t)i * DD + 3 * (M - 1) + c] = v;
+        }
+    }
+    if (s && H) {
+        double *T = (double *)calloc((size_t)U * DD, sizeof(double));
+        Hc = (double *)calloc((size_t)U * U, sizeof(double));
+        if (!Hc || !T) { free(T); free(Hc); free(ch); return NEC_ERR_MEMORY; }
+        camera_curvature(ch, R, s, Hc);
+        for (k = 0; k < M - 1; ++k)
+            for (b = 0; b < 3; ++b) {
+                double gpk = 0.0;
+                for (i = 0; i < NA; ++i) gpk += ch->Ja[(size_t)i * U + 6 * k + 3 + b] * s[i];
+                gp += gpk * P[3 * k + b];
+            }
+        for (k = 0; k < M - 1; ++k)
+            for (b = 0; b < 3; ++b) {
+                T[(6 * k + b) * DD + 3 * k + b] = 1.0;
+                for (c = 0; c < NC; ++c) T[(6 * k + 3 + b) * DD + 3 * (M - 1) + c] = V[(3 * k + b) * NC + c];
+            }
+        for (i = 0; i < DD; ++i)
+            for (q = 0; q < DD; ++q) {
+                double v = 0.0;
+                int x1, x2;
+                for (x1 = 0; x1 < U; ++x1) {
+                    double t1 = T[x1 * DD + i];
+                    if (t1 == 0.0) continue;
+                    for (x2 = 0; x2 < U; ++x2) v += t1 * Hc[x1 * U + x2] * T[x2 * DD + q];
+                }
+                if (i == q && i >= 3 * (M - 1)) v -= gp;
+                H[i * DD + q] = v;
+            }
+        free(Hc);
+        free(T);
+    }
+    free(ch);
+    return 0;
+}
