@@ -31,10 +31,10 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
+from nec_casadi.objective.chart import reprojection_chart_4_3
 from nec_casadi.objective.constraints import constraint_pairs
 from nec_casadi.objective.functions import essential_4_2, essential_5_14
 from nec_casadi.objective.functions import hat as _hat
-from nec_casadi.objective.chart import reprojection_chart_4_3
 
 
 def local_pose(tag: str):

@@ -5,7 +5,7 @@ Value, gradient, Hessian, terms and corrected points of ``CCorrectedCost`` equal
 C Newton (``solve_c_corrected``) takes the steps of the Python Newton on the Python cost;
 ``estimate_motion(backend="c", estimator="corrected")`` equals the Python backend; gaps and
 robust losses are one-line input errors (Python and C API); the new C code runs clean under
-valgrind and ASan/UBSan (a small driver on the committed M = 3 code).
+valgrind and ASan/UBSan (a small driver on the committed M = 3 code, both paths: chart and kkt).
 """
 
 from __future__ import annotations
@@ -152,6 +152,10 @@ int main(int argc, char **argv) {
     printf("%d %.17g %d\n", rc, v, info.stuck);
     rc = nec_corrected_newton(n, x, D, NULL, mask, R, p, NULL, &res, hist);
     printf("%d %d %.17g\n", rc, res.iterations, res.value);
+    rc = nec_corrected_evaluate_path(n, x, D, NULL, mask, R, p, NEC_PATH_KKT, &v, g, H, t, pts, &info, NULL);
+    printf("%d %.17g %d\n", rc, v, info.stuck);
+    rc = nec_corrected_newton_path(n, x, D, NULL, mask, R, p, NULL, NEC_PATH_KKT, &res, hist);
+    printf("%d %d %.17g\n", rc, res.iterations, res.value);
     free(x); free(mask); free(t); free(pts);
     return 0;
 }
@@ -183,10 +187,13 @@ def _build_driver(d, flags: str):
 
 
 def _check_output(out: str, expected) -> None:
-    ev, nt = out.split("\n")[:2]
-    assert ev.split()[0] == "0" and ev.split()[2] == "0"
-    rc, it, value = nt.split()
-    assert int(rc) == 0 and int(it) == expected.iterations and abs(float(value) - expected.value) < 1e-9 * expected.value
+    """The chart path (evaluation, Newton), then the KKT path: the same numbers."""
+    ev, nt, ev_kkt, nt_kkt = out.split("\n")[:4]
+    assert ev.split()[0] == "0" and ev.split()[2] == "0" and ev_kkt.split()[0] == "0"
+    assert abs(float(ev_kkt.split()[1]) - float(ev.split()[1])) < 1e-12 * float(ev.split()[1])
+    for line in (nt, nt_kkt):
+        rc, it, value = line.split()
+        assert int(rc) == 0 and int(it) == expected.iterations and abs(float(value) - expected.value) < 1e-9 * expected.value
 
 
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind not installed")

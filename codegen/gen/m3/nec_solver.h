@@ -194,8 +194,8 @@ int nec_corrected_newton(int n, const double *x, const double *D, const int *vis
  * (mask 1) and whose triangulated point passes the checks is evaluated in the chart of its 3D point
  * (3 unknowns), the others by the fixed-point passes and their KKT system; NEC_PATH_KKT: every point
  * by the KKT path (tests, measurements).  Same numbers to rounding. */
-#define NEC_PATH_CHART 0
-#define NEC_PATH_KKT 1
+#define NEC_PATH_CHART 0 /* the default */
+#define NEC_PATH_KKT 1   /* every point by the KKT system */
 
 /* nec_corrected_evaluate with the path; chart (n ints, may be NULL) receives 1 for the points
  * evaluated in the chart.  An unknown path is NEC_ERR_INPUT. */
