@@ -18,7 +18,11 @@ import numpy as np
 import pytest
 
 from nec_casadi.backends.casadi_vm import motion_arrays
-from nec_casadi.backends.generated_corrected import CCorrectedCost, corrected_library, solve_c_corrected
+from nec_casadi.backends.generated_corrected import (
+    CCorrectedCost,
+    corrected_library,
+    solve_c_corrected,
+)
 from nec_casadi.errors import InputError
 from nec_casadi.objective.chart import camera_poses_curvature, camera_poses_jets
 from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost
