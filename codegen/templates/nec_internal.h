@@ -159,7 +159,11 @@ int nec_i_project_point(const double *e, const double *x, const double *D, const
                         double *xbar, double *alpha, double *t, int *iterations);
 
 /* nec_chart.c: the chart evaluation of a fully constrained point (docs/codegen.md, "The chart
- * evaluation").  Scratch and accumulators of one evaluation; a = the cameras of views 0..M-1. */
+ * evaluation").  One view's chain through h_k at the chart centre (row-major 3x3s). */
+typedef struct {
+    double h[3], Jc[9], gh[3], Hh[9], HJ[9];
+} nec_chart_view;
+/* Scratch and accumulators of one evaluation; a = the cameras of views 0..M-1. */
 typedef struct {
     double a[12 * NEC_M];                    /* vec(A_k) column-major, b_k; view 0: (I, 0) */
     double W[4 * NEC_M];                     /* D_k2^-1, column-major */
@@ -168,8 +172,9 @@ typedef struct {
     double ga[12 * (NEC_M - 1)];             /* s_a = sum over chart points of g_a */
     double Haa[144 * (NEC_M - 1)];           /* sum of H_aa per camera (12 x 12) */
     double S6[NEC_U * NEC_U];                /* sum of F6 F6^T (upper triangle) */
-    double F6[3 * NEC_U], gpt[12 * (NEC_M - 1)], Hpt[144 * (NEC_M - 1)], Hac[36 * (NEC_M - 1)];
+    double F6[3 * NEC_U];
     double Jphi[NEC_U * NEC_U], Y[NEC_U * (NEC_U + 12)];
+    nec_chart_view va[NEC_M], vb[NEC_M];     /* the chains at the accepted and at the trial point */
     int derivs;
 } nec_chart;
 /* The cameras, W_k and (derivs) Ja at (R, P); accumulators cleared. */

@@ -47,7 +47,8 @@ def _path_code(path: str) -> int:
 
 
 def _declare(lib) -> None:
-    """Argument types of the path-aware entry points (nec_corrected_*_path, nec_camera_poses_jets)."""
+    """Argument types of the path-aware entry points (nec_corrected_*_path) and of the chart's checks
+    (nec_camera_poses_jets, nec_chart_kernel_difference)."""
     c_int, vp = ctypes.c_int, ctypes.c_void_p
     lib.nec_corrected_evaluate_path.argtypes = [c_int, vp, vp, vp, vp, vp, vp, c_int, vp, vp, vp, vp, vp,
                                                 ctypes.POINTER(CorrectedInfo), vp]
@@ -55,6 +56,8 @@ def _declare(lib) -> None:
     lib.nec_camera_poses_jets.argtypes = [vp, vp, vp, vp, vp, vp]
     for f in (lib.nec_corrected_evaluate_path, lib.nec_corrected_newton_path, lib.nec_camera_poses_jets):
         f.restype = c_int
+    lib.nec_chart_kernel_difference.argtypes = [vp] * 5
+    lib.nec_chart_kernel_difference.restype = ctypes.c_double
 
 
 def corrected_library(m: int):

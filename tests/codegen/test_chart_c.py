@@ -1,6 +1,6 @@
 """The chart evaluation of the corrected cost in the generated C (nec_chart.c, path "chart").
 
-The cameras' jets of the C (forward recursion for Ja, adjoints for the curvature, mapped to the
+The C chain through h_k equals the CasADi kernel reprojection_chart_4_3; the cameras' jets of the C (forward recursion for Ja, adjoints for the curvature, mapped to the
 tangent coordinates) equal objective/chart.py camera_poses_jets / camera_poses_curvature; the C
 chart path equals the C KKT path and the Python KKT path (value, terms, gradient, Hessian) at
 the truth and at a perturbed motion (m = 3, 4, 6); a point with a dropped constraint takes the
@@ -123,3 +123,27 @@ def test_unknown_path_is_a_one_line_input_error():
         with pytest.raises(InputError) as err:
             call()
         assert "\n" not in str(err.value) and "path" in str(err.value)
+
+
+def test_chain_equals_the_casadi_kernel():
+    """nec_chart.c's derivatives through h (t, g_c, H_cc, g_a, H_aa, H_ac) = reprojection_chart_4_3."""
+    from nec_casadi.objective.chart import reprojection_chart_4_3
+    from nec_casadi.solvers.manifold import sphere_basis
+
+    lib = corrected_library(3)
+    rng = np.random.default_rng(7)
+    f = reprojection_chart_4_3()
+    for _ in range(20):
+        A = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        a = np.r_[A.ravel(order="F"), rng.normal(size=3)]
+        Xh = np.r_[rng.normal(size=2), 4.0 + rng.random(), 1.0]
+        Xh /= np.linalg.norm(Xh)
+        N = np.asfortranarray(sphere_basis(Xh))
+        h = A @ Xh[:3] + a[9:] * Xh[3]
+        x = h[:2] / h[2] + 1e-3 * rng.normal(size=2)
+        W = np.linalg.inv(np.array([[2.0, 0.3], [0.3, 1.0]]) * 1e-6)
+        scale = max(float(np.abs(np.array(v)).max()) for v in f(x, W, Xh, N, a))
+        Wc, Nc = W.ravel(order="F").copy(), N.ravel(order="F").copy()
+        diff = lib.nec_chart_kernel_difference(x.ctypes.data, Wc.ctypes.data, Xh.ctypes.data, Nc.ctypes.data,
+                                               a.ctypes.data)
+        assert diff < 1e-12 * scale, (diff, scale)

@@ -227,42 +227,73 @@ static void project4(const double *a, const double *X, double *h)
     for (r = 0; r < 3; ++r) h[r] = a[r] * X[0] + a[r + 3] * X[1] + a[r + 6] * X[2] + a[9 + r] * X[3];
 }
 
-/* sum over the views of t, g_c (3), H_cc (3x3 row-major) at Xh with N = sphere_basis(Xh), by the
- * chain through h_k (the kernel's t, g_c, H_cc; the polish only). */
-static double chart_light(const nec_chart *ch, const double *x, const double *Xh, const double *N, double *g,
-                          double *H)
+/* One view's term t_k = 4 d^T W d at Xh and its chain through h_k = [A_k | b_k] X (X = Xh + N c, c = 0):
+ * v->h, v->Jc = dh/dc = [A_k | b_k] N (3x3 row-major), v->gh = dt/dh, v->Hh = d2t/dh2 (row-major). */
+static double view_chain(const double *a, const double *W, const double *x, const double *Xh, const double *N,
+                         nec_chart_view *v)
+{
+    double *h = v->h, *Jc = v->Jc, *gh = v->gh, *Hh = v->Hh, p, q, d0, d1, r0, r1, iz, P2[6], WP[6];
+    int r, c, j;
+    project4(a, Xh, h);
+    for (r = 0; r < 3; ++r)
+        for (j = 0; j < 3; ++j)
+            Jc[3 * r + j] = a[r] * N[4 * j] + a[r + 3] * N[1 + 4 * j] + a[r + 6] * N[2 + 4 * j] + a[9 + r] * N[3 + 4 * j];
+    iz = 1.0 / h[2];
+    p = h[0] * iz; q = h[1] * iz;
+    d0 = p - x[0]; d1 = q - x[1];
+    r0 = W[0] * d0 + W[2] * d1; r1 = W[1] * d0 + W[3] * d1;
+    gh[0] = 8.0 * r0 * iz; gh[1] = 8.0 * r1 * iz; gh[2] = -8.0 * (p * r0 + q * r1) * iz;
+    P2[0] = iz; P2[1] = 0.0; P2[2] = -p * iz; P2[3] = 0.0; P2[4] = iz; P2[5] = -q * iz;  /* dpi/dh, 2x3 */
+    for (c = 0; c < 3; ++c) { WP[c] = W[0] * P2[c] + W[2] * P2[3 + c]; WP[3 + c] = W[1] * P2[c] + W[3] * P2[3 + c]; }
+    for (r = 0; r < 3; ++r)
+        for (c = 0; c < 3; ++c) Hh[3 * r + c] = 8.0 * (P2[r] * WP[c] + P2[3 + r] * WP[3 + c]);
+    Hh[2] -= 8.0 * r0 * iz * iz; Hh[6] -= 8.0 * r0 * iz * iz;  /* the curvature of pi */
+    Hh[5] -= 8.0 * r1 * iz * iz; Hh[7] -= 8.0 * r1 * iz * iz;
+    Hh[8] += 16.0 * (p * r0 + q * r1) * iz * iz;
+    for (r = 0; r < 3; ++r)
+        for (j = 0; j < 3; ++j) v->HJ[3 * r + j] = Hh[3 * r] * Jc[j] + Hh[3 * r + 1] * Jc[3 + j] + Hh[3 * r + 2] * Jc[6 + j];
+    return 4.0 * (d0 * r0 + d1 * r1);
+}
+
+/* sum over the views of t, g_c (3), H_cc (3x3 row-major) at Xh with N = sphere_basis(Xh); the views'
+ * chains in v (M).  g_c = Jc^T gh, H_cc = Jc^T Hh Jc: the kernel's t, g_c, H_cc. */
+static double chart_sums(const nec_chart *ch, const double *x, const double *Xh, const double *N, double *g,
+                         double *H, nec_chart_view *v)
 {
     double t = 0.0;
-    int k, r, c, j;
+    int k, r, j;
     memset(g, 0, 3 * sizeof(double));
     memset(H, 0, 9 * sizeof(double));
     for (k = 0; k < M; ++k) {
-        const double *a = ch->a + 12 * k, *W = ch->W + 4 * k;
-        double h[3], Jc[9], p, q, d0, d1, r0, r1, iz, gh[3], Hh[9], P2[6], WP[6], HJ[9];
-        project4(a, Xh, h);
-        for (r = 0; r < 3; ++r)
-            for (j = 0; j < 3; ++j)
-                Jc[3 * r + j] = a[r] * N[4 * j] + a[r + 3] * N[1 + 4 * j] + a[r + 6] * N[2 + 4 * j] + a[9 + r] * N[3 + 4 * j];
-        iz = 1.0 / h[2];
-        p = h[0] * iz; q = h[1] * iz;
-        d0 = p - x[3 * k]; d1 = q - x[3 * k + 1];
-        r0 = W[0] * d0 + W[2] * d1; r1 = W[1] * d0 + W[3] * d1;
-        t += 4.0 * (d0 * r0 + d1 * r1);
-        gh[0] = 8.0 * r0 * iz; gh[1] = 8.0 * r1 * iz; gh[2] = -8.0 * (p * r0 + q * r1) * iz;
-        P2[0] = iz; P2[1] = 0.0; P2[2] = -p * iz; P2[3] = 0.0; P2[4] = iz; P2[5] = -q * iz;  /* dpi/dh, 2x3 */
-        for (c = 0; c < 3; ++c) { WP[c] = W[0] * P2[c] + W[2] * P2[3 + c]; WP[3 + c] = W[1] * P2[c] + W[3] * P2[3 + c]; }
-        for (r = 0; r < 3; ++r)
-            for (c = 0; c < 3; ++c) Hh[3 * r + c] = 8.0 * (P2[r] * WP[c] + P2[3 + r] * WP[3 + c]);
-        Hh[2] -= 8.0 * r0 * iz * iz; Hh[6] -= 8.0 * r0 * iz * iz;
-        Hh[5] -= 8.0 * r1 * iz * iz; Hh[7] -= 8.0 * r1 * iz * iz;
-        Hh[8] += 16.0 * (p * r0 + q * r1) * iz * iz;
-        for (j = 0; j < 3; ++j) g[j] += Jc[j] * gh[0] + Jc[3 + j] * gh[1] + Jc[6 + j] * gh[2];
-        for (r = 0; r < 3; ++r)
-            for (j = 0; j < 3; ++j) HJ[3 * r + j] = Hh[3 * r] * Jc[j] + Hh[3 * r + 1] * Jc[3 + j] + Hh[3 * r + 2] * Jc[6 + j];
+        nec_chart_view *vk = v + k;
+        const double *Jc = vk->Jc, *HJ = vk->HJ;
+        t += view_chain(ch->a + 12 * k, ch->W + 4 * k, x + 3 * k, Xh, N, vk);
+        for (j = 0; j < 3; ++j) g[j] += Jc[j] * vk->gh[0] + Jc[3 + j] * vk->gh[1] + Jc[6 + j] * vk->gh[2];
         for (r = 0; r < 3; ++r)
             for (j = 0; j < 3; ++j) H[3 * r + j] += Jc[r] * HJ[j] + Jc[3 + r] * HJ[3 + j] + Jc[6 + r] * HJ[6 + j];
     }
     return t;
+}
+
+/* The kernel's g_a (12), H_aa (12x12, column-major) and H_ac (12x3, column-major) of one view from its
+ * chain: h = (Xh^T (x) I_3) a, so g_a[r + 3c] = X_c gh_r, H_aa = (X X^T) (x) Hh and
+ * H_ac[(r, c), j] = X_c (Hh Jc)_rj + gh_r N_cj (c = 3: b). */
+static void view_a_jets(const nec_chart_view *v, const double *Xh, const double *N, double *ga, double *Haa,
+                        double *Hac)
+{
+    int r, c, r2, c2, j;
+    for (c = 0; c < 4; ++c)
+        for (r = 0; r < 3; ++r) {
+            int e = c < 3 ? r + 3 * c : 9 + r;
+            if (ga) ga[e] = Xh[c] * v->gh[r];
+            if (!Haa) continue;
+            for (c2 = 0; c2 < 4; ++c2)
+                for (r2 = 0; r2 < 3; ++r2) {
+                    int e2 = c2 < 3 ? r2 + 3 * c2 : 9 + r2;
+                    Haa[e + 12 * e2] = Xh[c] * Xh[c2] * v->Hh[3 * r + r2];
+                }
+            for (j = 0; j < 3; ++j) Hac[e + 12 * j] = Xh[c] * v->HJ[3 * r + j] + v->gh[r] * N[c + 4 * j];
+        }
 }
 
 /* Cholesky of a 3x3 (row-major, in place, lower); with floor > 0 every pivot must exceed it. */
@@ -302,12 +333,8 @@ static void normalize4(double *X)
 int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const double *X, int want, double *t,
                       double *xb, int *steps)
 {
-    const double *arg[NEC_KERNEL_SZ_ARG + 1];
-    double *res[NEC_KERNEL_SZ_RES + 1];
-    casadi_int iw[NEC_KERNEL_SZ_IW + 1];
-    double wk[NEC_KERNEL_SZ_W + 1];
-    double Xh[4], N[12], g[3], H[9], tt, Hcc[9], tk, gc[3], Hk[9], ga[12], Hac[36], Haa[144], big = 0.0;
-    double *Hacs = ch->Hac;
+    double Xh[4], N[12], g[3], H[9], tt, big = 0.0, Haa[144], Hac[36];
+    nec_chart_view *cur = ch->va, *cand = ch->vb;
     int i, k, r, j, it;
     *steps = 0;
     for (i = 0; i < L; ++i) if (w[i] != 1.0) return 0;
@@ -315,9 +342,10 @@ int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const dou
     Xh[0] = X[0]; Xh[1] = X[1]; Xh[2] = X[2]; Xh[3] = 1.0;
     normalize4(Xh);
     basis4(Xh, N);
-    tt = chart_light(ch, x, Xh, N, g, H);
+    tt = chart_sums(ch, x, Xh, N, g, H, cur);
     for (it = 0; it < CHART_STEPS; ++it) {  /* polish: Newton on c, accepted when t does not increase */
         double Lc[9], c[3], Xn[4], Nn[12], gn[3], Hn[9], tn, cn;
+        nec_chart_view *sw;
         memcpy(Lc, H, sizeof(Lc));
         if (chol3(Lc, 0.0) != 0) break;
         memcpy(c, g, sizeof(c));
@@ -331,63 +359,86 @@ int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const dou
         for (r = 0; r < 4; ++r) Xn[r] = Xh[r] + N[r] * c[0] + N[4 + r] * c[1] + N[8 + r] * c[2];
         normalize4(Xn);
         basis4(Xn, Nn);
-        tn = chart_light(ch, x, Xn, Nn, gn, Hn);
+        tn = chart_sums(ch, x, Xn, Nn, gn, Hn, cand);
+        ++*steps;
         if (!(tn <= tt) && !(cn <= CHART_SMALL_STEP)) break;
         memcpy(Xh, Xn, sizeof(Xh)); memcpy(N, Nn, sizeof(N)); memcpy(g, gn, sizeof(g)); memcpy(H, Hn, sizeof(H));
+        sw = cur; cur = cand; cand = sw;
         tt = tn;
-        ++*steps;
     }
-    /* the final check (on the polish's H_cc), then the derivatives by the kernel */
+    /* the final check at the last accepted Xh */
     for (j = 0; j < 3; ++j) if (fabs(H[4 * j]) > big) big = fabs(H[4 * j]);
-    if (!isfinite(tt) || chol3(H, CHART_PIVOT * big) != 0) return 0;
-    memset(Hcc, 0, sizeof(Hcc));
-    tt = 0.0;
+    if (!isfinite(tt) || chol3(H, CHART_PIVOT * big) != 0) return 0;  /* H <- L */
     for (k = 0; k < M; ++k) {
-        const double *a = ch->a + 12 * k;
-        double h[3], nh;
-        project4(a, Xh, h);
-        nh = sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]);
-        if (!(fabs(h[2]) > CHART_DEPTH * nh)) return 0;
-        arg[0] = x + 3 * k; arg[1] = ch->W + 4 * k; arg[2] = Xh; arg[3] = N; arg[4] = a;
-        res[0] = &tk; res[1] = gc; res[2] = Hk; res[3] = ga; res[4] = Haa; res[5] = Hac;
-        reprojection_chart_4_3(arg, res, iw, wk, 0);
-        tt += tk;
-        for (r = 0; r < 9; ++r) Hcc[r] += Hk[r];  /* symmetric: column-major = row-major */
-        if (k > 0 && want) {
-            memcpy(ch->gpt + 12 * (k - 1), ga, sizeof(ga));
-            memcpy(ch->Hpt + 144 * (k - 1), Haa, sizeof(Haa));
-            memcpy(Hacs + 36 * (k - 1), Hac, sizeof(Hac));
-        }
+        const double *h = cur[k].h;
+        if (!(fabs(h[2]) > CHART_DEPTH * sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]))) return 0;
+    }
+    for (k = 0; k < M; ++k) {
+        const double *h = cur[k].h;
         xb[3 * k] = h[0] / h[2]; xb[3 * k + 1] = h[1] / h[2]; xb[3 * k + 2] = 1.0;
     }
-    if (!isfinite(tt) || chol3(Hcc, 0.0) != 0) return 0;
     *t = tt;
     if (!want) return 1;
-    for (r = 0; r < NA; ++r) ch->ga[r] += ch->gpt[r];
-    if (want < 2) return 1;
-    for (r = 0; r < 144 * NCAM; ++r) ch->Haa[r] += ch->Hpt[r];
-    for (k = 0; k < NCAM; ++k) {  /* F_k = H_ac,k L^-T by rows; F6_k = T6_k^T F_k */
-        const double *Hk_ = Hacs + 36 * k, *RT = ch->RT + 27 * k;
-        double F[36], *F6 = ch->F6 + 18 * k;
-        for (r = 0; r < 12; ++r) {
-            double y[3] = {Hk_[r], Hk_[r + 12], Hk_[r + 24]};
-            lsolve3(Hcc, y);
-            F[3 * r] = y[0]; F[3 * r + 1] = y[1]; F[3 * r + 2] = y[2];
-        }
-        for (i = 0; i < 3; ++i)
-            for (j = 0; j < 3; ++j) {
-                double s = 0.0;
-                for (r = 0; r < 9; ++r) s += RT[9 * i + r] * F[3 * r + j];
-                F6[3 * i + j] = s;
-                F6[3 * (3 + i) + j] = F[3 * (9 + i) + j];
+    for (k = 1; k < M; ++k) {
+        double ga[12];
+        view_a_jets(cur + k, Xh, N, ga, want > 1 ? Haa : NULL, Hac);
+        for (r = 0; r < 12; ++r) ch->ga[12 * (k - 1) + r] += ga[r];
+        if (want < 2) continue;
+        {
+            const double *RT = ch->RT + 27 * (k - 1);
+            double F[36], *F6 = ch->F6 + 18 * (k - 1), *Hs = ch->Haa + 144 * (k - 1);
+            for (r = 0; r < 144; ++r) Hs[r] += Haa[r];
+            for (r = 0; r < 12; ++r) {  /* F_k = H_ac,k L^-T by rows; F6_k = T6_k^T F_k */
+                double y[3] = {Hac[r], Hac[r + 12], Hac[r + 24]};
+                lsolve3(H, y);
+                F[3 * r] = y[0]; F[3 * r + 1] = y[1]; F[3 * r + 2] = y[2];
             }
+            for (i = 0; i < 3; ++i)
+                for (j = 0; j < 3; ++j) {
+                    double sv = 0.0;
+                    for (r = 0; r < 9; ++r) sv += RT[9 * i + r] * F[3 * r + j];
+                    F6[3 * i + j] = sv;
+                    F6[3 * (3 + i) + j] = F[3 * (9 + i) + j];
+                }
+        }
     }
+    if (want < 2) return 1;
     for (r = 0; r < U; ++r) {  /* S6 += F6 F6^T, upper triangle */
         const double *fr = ch->F6 + 3 * r;
         double *Sr = ch->S6 + (size_t)r * U;
         for (j = r; j < U; ++j) Sr[j] += fr[0] * ch->F6[3 * j] + fr[1] * ch->F6[3 * j + 1] + fr[2] * ch->F6[3 * j + 2];
     }
     return 1;
+}
+
+/* The chain of nec_chart.c against the CasADi kernel reprojection_chart_4_3 at one (point, view): the
+ * largest absolute difference over its six outputs (tests/codegen/test_chart_c.py). */
+double nec_chart_kernel_difference(const double *x, const double *W, const double *Xh, const double *N, const double *a)
+{
+    const double *arg[NEC_KERNEL_SZ_ARG + 1];
+    double *res[NEC_KERNEL_SZ_RES + 1];
+    casadi_int iw[NEC_KERNEL_SZ_IW + 1];
+    double wk[NEC_KERNEL_SZ_W + 1], kt, kg[3], kH[9], kga[12], kHaa[144], kHac[36];
+    double ga[12], Haa[144], Hac[36], gc[3] = {0.0, 0.0, 0.0}, Hcc[9], t, big = 0.0;
+    nec_chart_view v;
+    int r, j;
+    arg[0] = x; arg[1] = W; arg[2] = Xh; arg[3] = N; arg[4] = a;
+    res[0] = &kt; res[1] = kg; res[2] = kH; res[3] = kga; res[4] = kHaa; res[5] = kHac;
+    reprojection_chart_4_3(arg, res, iw, wk, 0);
+    t = view_chain(a, W, x, Xh, N, &v);
+    for (j = 0; j < 3; ++j) gc[j] = v.Jc[j] * v.gh[0] + v.Jc[3 + j] * v.gh[1] + v.Jc[6 + j] * v.gh[2];
+    for (r = 0; r < 3; ++r)
+        for (j = 0; j < 3; ++j) Hcc[3 * r + j] = v.Jc[r] * v.HJ[j] + v.Jc[3 + r] * v.HJ[3 + j] + v.Jc[6 + r] * v.HJ[6 + j];
+    view_a_jets(&v, Xh, N, ga, Haa, Hac);
+#define NEC_CHART_DIFF(p, q) do { double dd = fabs((p) - (q)); if (!(dd <= big)) big = dd; } while (0)
+    NEC_CHART_DIFF(t, kt);
+    for (r = 0; r < 3; ++r) NEC_CHART_DIFF(gc[r], kg[r]);
+    for (r = 0; r < 9; ++r) NEC_CHART_DIFF(Hcc[r], kH[r]);  /* symmetric */
+    for (r = 0; r < 12; ++r) NEC_CHART_DIFF(ga[r], kga[r]);
+    for (r = 0; r < 144; ++r) NEC_CHART_DIFF(Haa[r], kHaa[r]);
+    for (r = 0; r < 36; ++r) NEC_CHART_DIFF(Hac[r], kHac[r]);
+#undef NEC_CHART_DIFF
+    return big;
 }
 
 /* ------------------------------------------------------------------ the motion level */

@@ -214,6 +214,10 @@ int nec_corrected_newton_path(int n, const double *x, const double *D, const int
  * camera_poses_jets / camera_poses_curvature, as nec_corrected uses them.  0 or NEC_ERR_MEMORY. */
 int nec_camera_poses_jets(const double *R, const double *P, const double *s, double *a, double *Ja, double *H);
 
+/* The largest absolute difference between nec_chart.c's chain and the CasADi kernel reprojection_chart_4_3
+ * (objective/chart.py) at one (point, view): x (2), W (2x2), Xh (4), N (4x3 column-major), a (12). */
+double nec_chart_kernel_difference(const double *x, const double *W, const double *Xh, const double *N, const double *a);
+
 /* Per-point masks at a motion, one rule for every track (nec_casadi.objective.constraints): a
  * point whose Grammian over its constraints has reciprocal condition (diagonally scaled) below
  * threshold, or a vanished column, is singular; it keeps a greedy independent subset of its
