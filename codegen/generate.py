@@ -4,8 +4,9 @@
 
 - ``nec_kernels.c/.h``: CasADi ``CodeGenerator`` output of the per-constraint
   kernels ``essential_jets_4_2``, ``essential_jets_5_14``,
-  ``essential_curvature_4_2``, ``essential_curvature_5_14`` (codegen/kernels.py);
-  they do not depend on M or n (the C code loops over constraints and points);
+  ``essential_curvature_4_2``, ``essential_curvature_5_14`` and the per-(point, view)
+  ``reprojection_chart_4_3`` (codegen/kernels.py); they do not depend on M or n (the C
+  code loops over constraints and points);
 - ``nec_config.h``: M, the number of constraints L = 2M-3, the tangent
   dimension 6M-7 and the kernels' work sizes;
 - ``nec_solver.h``: the API; the solver (templates/, LIBRARY_SOURCES), one
@@ -23,7 +24,8 @@
 - ``nec_corrected_points.c``, ``nec_corrected.c``: the corrected estimator
   (nec_casadi.solvers.corrected): per point the triangulated start, the correction
   (4.16) iterated to its fixed point and the KKT sensitivity; ``nec_corrected_evaluate``
-  and ``nec_corrected_newton`` (complete tracks, trivial loss);
+  and ``nec_corrected_newton`` (complete tracks, trivial loss); ``nec_chart.c``: the same
+  for a fully constrained point in the chart of its 3D point (3 unknowns), the default path;
 - ``nec_solve_main.c``, ``Makefile`` (``make`` builds ``libnec.a`` and
   ``nec_solve``) and ``sample_input.txt`` (a simulated Table 6.1 scene).
 

@@ -9,18 +9,24 @@
  * column-major, b_k)).  So the per-point minimum t = 4 min sum_k d_k^T W_k d_k (d_k = pi(h_k) - x_k,
  * W_k = D_k2^-1), its gradient and its Hessian in the motion follow from 3 unknowns: in the
  * chart X = Xh + N c (Xh unit, N = the Householder basis of its complement, exactly as
- * solvers/manifold.sphere_basis), with the kernel reprojection_chart_4_3 per view,
+ * solvers/manifold.sphere_basis), per view the derivatives of objective/chart.py's kernel
+ * reprojection_chart_4_3 at c = 0, here through h_k (h = (X^T (x) I_3) a is bilinear):
+ *     g_c = Jc^T gh, H_cc = Jc^T Hh Jc (Jc = [A_k | b_k] N), g_a = X (x) gh, H_aa = (X X^T) (x) Hh,
+ *     H_ac[(r, c), j] = X_c (Hh Jc)_rj + gh_r N_cj,    gh, Hh = the derivatives of 4 d^T W d in h
+ * (the kernel itself is in nec_kernels.c; nec_chart_kernel_difference compares the two), then
  *     g_a = dt/da (envelope),   H_red = H_aa - H_ac H_cc^-1 H_ca = H_aa - F F^T,  F = H_ac L^-T,
  * L L^T = H_cc.  Per point: Xh from the triangulated start, polished by up to 5 Newton steps on c
- * (accepted when t does not increase), then a final check (H_cc positive definite with every
- * pivot L_jj^2 > 1e-12 max_j H_cc[j,j], |h_k[2]| > 1e-12 |h_k|); a point that fails it, or has a
- * mask entry below 1, or a non-finite start, takes the KKT path of nec_corrected.c.
+ * (accepted when t does not increase, or when |c| <= 1e-8: below that the decrease of t is under
+ * its rounding, as solvers/corrected_chart.py), then a final check (H_cc positive definite with
+ * every pivot L_jj^2 > 1e-12 max_j |H_cc[j,j]|, |h_k[2]| > 1e-12 |h_k|, t finite); a point that
+ * fails it, or has a mask entry below 1, or a non-finite start, takes the KKT path of
+ * nec_corrected.c.  The final check and the derivatives reuse the polish's last chains.
  *
  * Speed (the motion level): the columns of Ja_k = da_k/du are tangent to SE(3) at (A_k, b_k), so
  * Ja_k = T6_k Jphi_k with T6_k = [vec(A_k hat(e_i)) | e_b,i] and Jphi_k = diag(I/2, I) T6_k^T Ja_k.
  * Per point only F6 = T6^T F (6 x 3 per camera) and S6 += F6 F6^T (6(M-1) square) are formed;
- * sum H_aa stays 12 x 12 per camera.  Once per evaluation:
- *     Ja^T (sum H_red) Ja = Ja^T blockdiag(sum H_aa) Ja - Jphi^T S6 Jphi,
+ * sum H_aa stays 12 x 12 per camera.  Once per evaluation, as Ja_k = T6_k Jphi_k:
+ *     Ja^T (sum H_red) Ja = Jphi^T (blockdiag(T6_k^T sum H_aa,k T6_k) - S6) Jphi,
  * plus the curvature of s_a^T a(u) (s_a = sum g_a) in u.  The cameras' jets in the natural
  * coordinates u of kernels.py (R_i(u) = R_i (I + W + W^2/2), p_i(u) = p_i + dp_i):
  *     A_{k+1} = R_k(u) A_k,  b_{k+1} = R_k(u) b_k + p_k(u)  (A_0 = I, b_0 = 0),
@@ -439,55 +445,66 @@ double nec_chart_kernel_difference(const double *x, const double *W, const doubl
 
 void nec_i_chart_motion(nec_chart *ch, const double *R, double *gu, double *Hu, double *Hc)
 {
-    int k, a, b, e, r;
+    double *M6 = ch->S6, *Y = ch->Y;
+    int k, a, b, e, r, q;
     for (a = 0; a < U; ++a) {  /* gu = Ja^T s_a */
         double s = 0.0;
         for (e = 0; e < NA; ++e) s += ch->Ja[(size_t)e * U + a] * ch->ga[e];
         gu[a] = s;
     }
     if (!Hu) return;
-    for (k = 0; k < NCAM; ++k) {  /* Ja_k^T (sum H_aa,k) Ja_k, and Jphi_k */
+    for (a = 0; a < U; ++a)  /* M6 = -S6, full */
+        for (b = a; b < U; ++b) M6[(size_t)a * U + b] = M6[(size_t)b * U + a] = -M6[(size_t)a * U + b];
+    for (k = 0; k < NCAM; ++k) {  /* M6 += blockdiag T6_k^T (sum H_aa,k) T6_k; Jphi_k = diag(I/2, I) T6_k^T Ja_k */
         const double *Jk = ch->Ja + (size_t)12 * k * U, *Hk = ch->Haa + 144 * k, *RT = ch->RT + 27 * k;
-        double *Y = ch->Y;
+        double T6[72], HT[72];  /* T6 (12 x 6, row-major), HT = H_aa T6 */
+        int hi = 6 * (k + 1);    /* camera k+1 depends on the blocks 0..k of u */
+        memset(T6, 0, sizeof(T6));
+        for (a = 0; a < 3; ++a) {
+            for (e = 0; e < 9; ++e) T6[6 * e + a] = RT[9 * a + e];
+            T6[6 * (9 + a) + 3 + a] = 1.0;
+        }
         for (e = 0; e < 12; ++e)
-            for (b = 0; b < U; ++b) {
+            for (q = 0; q < 6; ++q) {
                 double s = 0.0;
-                for (r = 0; r < 12; ++r) s += Hk[e + 12 * r] * Jk[(size_t)r * U + b];
-                Y[(size_t)e * U + b] = s;
+                for (r = 0; r < 12; ++r) s += Hk[e + 12 * r] * T6[6 * r + q];
+                HT[6 * e + q] = s;
             }
-        for (e = 0; e < 12; ++e)
-            for (a = 0; a < U; ++a) {
-                double f = Jk[(size_t)e * U + a];
-                if (f == 0.0) continue;
-                for (b = a; b < U; ++b) Hu[(size_t)a * U + b] += f * Y[(size_t)e * U + b];
+        for (a = 0; a < 6; ++a)
+            for (q = 0; q < 6; ++q) {
+                double s = 0.0;
+                for (e = 0; e < 12; ++e) s += T6[6 * e + a] * HT[6 * e + q];
+                M6[(size_t)(6 * k + a) * U + 6 * k + q] += s;
             }
         for (a = 0; a < 3; ++a)
             for (b = 0; b < U; ++b) {
                 double s = 0.0;
-                for (r = 0; r < 9; ++r) s += RT[9 * a + r] * Jk[(size_t)r * U + b];
+                if (b < hi) for (r = 0; r < 9; ++r) s += RT[9 * a + r] * Jk[(size_t)r * U + b];
                 ch->Jphi[(size_t)(6 * k + a) * U + b] = 0.5 * s;
-                ch->Jphi[(size_t)(6 * k + 3 + a) * U + b] = Jk[(size_t)(9 + a) * U + b];
+                ch->Jphi[(size_t)(6 * k + 3 + a) * U + b] = b < hi ? Jk[(size_t)(9 + a) * U + b] : 0.0;
             }
     }
-    for (a = 0; a < U; ++a)  /* S6 full */
-        for (b = 0; b < a; ++b) ch->S6[(size_t)a * U + b] = ch->S6[(size_t)b * U + a];
-    for (a = 0; a < U; ++a)  /* Y = S6 Jphi (U x U) */
-        for (b = 0; b < U; ++b) ch->Y[(size_t)a * U + b] = 0.0;
-    for (a = 0; a < U; ++a)
+    for (a = 0; a < U; ++a) {  /* Y = M6 Jphi (row r of Jphi: columns below 6 (r / 6 + 1)) */
+        double *Ya = Y + (size_t)a * U;
+        for (b = 0; b < U; ++b) Ya[b] = 0.0;
         for (r = 0; r < U; ++r) {
-            double f = ch->S6[(size_t)a * U + r];
+            double f = M6[(size_t)a * U + r];
             const double *Jr = ch->Jphi + (size_t)r * U;
-            double *Ya = ch->Y + (size_t)a * U;
+            int hi = 6 * (r / 6 + 1);
             if (f == 0.0) continue;
-            for (b = 0; b < U; ++b) Ya[b] += f * Jr[b];
+            for (b = 0; b < hi; ++b) Ya[b] += f * Jr[b];
         }
-    for (r = 0; r < U; ++r)  /* Hu -= Jphi^T Y */
-        for (a = 0; a < U; ++a) {
-            double f = ch->Jphi[(size_t)r * U + a];
-            const double *Yr = ch->Y + (size_t)r * U;
+    }
+    for (r = 0; r < U; ++r) {  /* Hu += Jphi^T Y (upper) */
+        const double *Yr = Y + (size_t)r * U, *Jr = ch->Jphi + (size_t)r * U;
+        int hi = 6 * (r / 6 + 1);
+        for (a = 0; a < hi; ++a) {
+            double f = Jr[a];
+            double *Ha = Hu + (size_t)a * U;
             if (f == 0.0) continue;
-            for (b = a; b < U; ++b) Hu[(size_t)a * U + b] -= f * Yr[b];
+            for (b = a; b < U; ++b) Ha[b] += f * Yr[b];
         }
+    }
     camera_curvature(ch, R, ch->ga, Hc);
 }
 

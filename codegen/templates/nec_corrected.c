@@ -24,6 +24,11 @@
  * point far from its optimum), a pivoted LU of the whole K instead.  In natural coordinates u
  * (the kernels' Je_u, ws->JT); nec_i_finish maps to the tangent coordinates.
  *
+ * Path (NEC_PATH_CHART, the default): a point whose constraints are all kept and whose triangulated
+ * point passes the checks of nec_chart.c is evaluated in the chart of its 3D point (3 unknowns; no
+ * passes, no KKT system) and enters the Hessian through nec_i_chart_motion; the others take the
+ * path above.  NEC_PATH_KKT: every point by the path above.
+ *
  * References: paper eq. 4.3-4.7, 4.10-4.18, 5.10-5.15.
  */
 #include "nec_internal.h"

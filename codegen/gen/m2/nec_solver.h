@@ -162,8 +162,10 @@ int nec_newton(int n, const double *x, const double *D, const int *visible, cons
  * NEC_CORRECTED_ITERATIONS passes, until no coordinate moves by more than NEC_CORRECTED_RTOL)
  * from the projections of the optimally triangulated point; a point that does not settle keeps
  * that start ("stuck", nearly singular Grammian).  Exact gradient (envelope theorem) and exact
- * Hessian (sensitivity of each point's KKT system).  Complete tracks only (visible NULL or all
- * nonzero, else NEC_ERR_INPUT) and the trivial loss; x, D, mask as for nec_evaluate.
+ * Hessian (sensitivity of each point's KKT system).  By default a point with all constraints
+ * kept is evaluated instead in the chart of its 3D point (NEC_PATH_CHART below; the same numbers).
+ * Complete tracks only (visible NULL or all nonzero, else NEC_ERR_INPUT) and the trivial loss;
+ * x, D, mask as for nec_evaluate.
  */
 #define NEC_CORRECTED_ITERATIONS 12 /* project_points max_iterations */
 #define NEC_CORRECTED_RTOL 1e-10   /* project_points rtol (calibrated units) */
