@@ -336,12 +336,40 @@ static void normalize4(double *X)
     for (i = 0; i < 4; ++i) X[i] /= s;
 }
 
+/* The same in the cameras' SE(3) tangent coordinates phi (a = T6 phi to first order): with
+ * G = dh/dphi = (X^T (x) I_3) T6 (3x6: columns A_k hat(e_i) X_{1:3}, then X_4 I), T6^T H_aa T6 = G^T Hh G
+ * (added to H6, 6x6 row-major) and B6 = T6^T H_ac = G^T Hh Jc + Q^T N (6x3 row-major), Q = T6^T (gh (x) I_4)
+ * (Q[c][i] = (A_k hat(e_i))^T gh at row c < 3, Q[3][3 + i] = gh_i). */
+static void view_phi_jets(const nec_chart_view *v, const double *Xh, const double *N, const double *RT, double *H6,
+                          double *B6)
+{
+    double G[18], HG[18], Q[24];
+    int r, c, p, q, j;
+    memset(G, 0, sizeof(G));
+    memset(Q, 0, sizeof(Q));
+    for (p = 0; p < 3; ++p) {
+        const double *T = RT + 9 * p;
+        for (r = 0; r < 3; ++r) G[6 * r + p] = T[r] * Xh[0] + T[r + 3] * Xh[1] + T[r + 6] * Xh[2];
+        G[6 * p + 3 + p] = Xh[3];
+        for (c = 0; c < 3; ++c) Q[6 * c + p] = T[3 * c] * v->gh[0] + T[3 * c + 1] * v->gh[1] + T[3 * c + 2] * v->gh[2];
+        Q[18 + 3 + p] = v->gh[p];
+    }
+    for (r = 0; r < 3; ++r)
+        for (q = 0; q < 6; ++q) HG[6 * r + q] = v->Hh[3 * r] * G[q] + v->Hh[3 * r + 1] * G[6 + q] + v->Hh[3 * r + 2] * G[12 + q];
+    for (p = 0; p < 6; ++p) {
+        for (q = p; q < 6; ++q) H6[6 * p + q] += G[p] * HG[q] + G[6 + p] * HG[6 + q] + G[12 + p] * HG[12 + q];
+        for (j = 0; j < 3; ++j)
+            B6[3 * p + j] = G[p] * v->HJ[j] + G[6 + p] * v->HJ[3 + j] + G[12 + p] * v->HJ[6 + j]
+                            + Q[p] * N[4 * j] + Q[6 + p] * N[1 + 4 * j] + Q[12 + p] * N[2 + 4 * j] + Q[18 + p] * N[3 + 4 * j];
+    }
+}
+
 int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const double *X, int want, double *t,
                       double *xb, int *steps)
 {
-    double Xh[4], N[12], g[3], H[9], tt, big = 0.0, Haa[144], Hac[36];
+    double Xh[4], N[12], g[3], H[9], tt, big = 0.0;
     nec_chart_view *cur = ch->va, *cand = ch->vb;
-    int i, k, r, j, it;
+    int i, k, r, j, c, it;
     *steps = 0;
     for (i = 0; i < L; ++i) if (w[i] != 1.0) return 0;
     for (i = 0; i < 3; ++i) if (!isfinite(X[i])) return 0;
@@ -386,33 +414,25 @@ int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const dou
     *t = tt;
     if (!want) return 1;
     for (k = 1; k < M; ++k) {
-        double ga[12];
-        view_a_jets(cur + k, Xh, N, ga, want > 1 ? Haa : NULL, Hac);
-        for (r = 0; r < 12; ++r) ch->ga[12 * (k - 1) + r] += ga[r];
+        const nec_chart_view *vk = cur + k;
+        double *gs = ch->ga + 12 * (k - 1), B6[18];
+        for (c = 0; c < 4; ++c)  /* g_a = X (x) gh */
+            for (r = 0; r < 3; ++r) gs[c < 3 ? r + 3 * c : 9 + r] += Xh[c] * vk->gh[r];
         if (want < 2) continue;
-        {
-            const double *RT = ch->RT + 27 * (k - 1);
-            double F[36], *F6 = ch->F6 + 18 * (k - 1), *Hs = ch->Haa + 144 * (k - 1);
-            for (r = 0; r < 144; ++r) Hs[r] += Haa[r];
-            for (r = 0; r < 12; ++r) {  /* F_k = H_ac,k L^-T by rows; F6_k = T6_k^T F_k */
-                double y[3] = {Hac[r], Hac[r + 12], Hac[r + 24]};
-                lsolve3(H, y);
-                F[3 * r] = y[0]; F[3 * r + 1] = y[1]; F[3 * r + 2] = y[2];
-            }
-            for (i = 0; i < 3; ++i)
-                for (j = 0; j < 3; ++j) {
-                    double sv = 0.0;
-                    for (r = 0; r < 9; ++r) sv += RT[9 * i + r] * F[3 * r + j];
-                    F6[3 * i + j] = sv;
-                    F6[3 * (3 + i) + j] = F[3 * (9 + i) + j];
-                }
+        view_phi_jets(vk, Xh, N, ch->RT + 27 * (k - 1), ch->Haa + 36 * (k - 1), B6);
+        for (r = 0; r < 6; ++r) {  /* F6_k = T6_k^T H_ac,k L^-T by rows, stored by columns */
+            double *y = B6 + 3 * r;
+            lsolve3(H, y);
+            for (j = 0; j < 3; ++j) ch->F6[j * U + 6 * (k - 1) + r] = y[j];
         }
     }
     if (want < 2) return 1;
-    for (r = 0; r < U; ++r) {  /* S6 += F6 F6^T, upper triangle */
-        const double *fr = ch->F6 + 3 * r;
-        double *Sr = ch->S6 + (size_t)r * U;
-        for (j = r; j < U; ++j) Sr[j] += fr[0] * ch->F6[3 * j] + fr[1] * ch->F6[3 * j + 1] + fr[2] * ch->F6[3 * j + 2];
+    {
+        const double *f0 = ch->F6, *f1 = ch->F6 + U, *f2 = ch->F6 + 2 * U;
+        for (r = 0; r < U; ++r) {  /* S6 += F6 F6^T, upper triangle */
+            double a0 = f0[r], a1 = f1[r], a2 = f2[r], *Sr = ch->S6 + (size_t)r * U;
+            for (j = r; j < U; ++j) Sr[j] += a0 * f0[j] + a1 * f1[j] + a2 * f2[j];
+        }
     }
     return 1;
 }
@@ -461,27 +481,11 @@ void nec_i_chart_motion(nec_chart *ch, const double *R, double *gu, double *Hu, 
     if (!Hu) return;
     for (a = 0; a < U; ++a)  /* M6 = -S6, full */
         for (b = a; b < U; ++b) M6[(size_t)a * U + b] = M6[(size_t)b * U + a] = -M6[(size_t)a * U + b];
-    for (k = 0; k < NCAM; ++k) {  /* M6 += blockdiag T6_k^T (sum H_aa,k) T6_k; Jphi_k = diag(I/2, I) T6_k^T Ja_k */
-        const double *Jk = ch->Ja + (size_t)12 * k * U, *Hk = ch->Haa + 144 * k, *RT = ch->RT + 27 * k;
-        double T6[72], HT[72];  /* T6 (12 x 6, row-major), HT = H_aa T6 */
+    for (k = 0; k < NCAM; ++k) {  /* M6 += blockdiag H6_k (= T6_k^T sum H_aa,k T6_k); Jphi_k = diag(I/2, I) T6_k^T Ja_k */
+        const double *Jk = ch->Ja + (size_t)12 * k * U, *Hk = ch->Haa + 36 * k, *RT = ch->RT + 27 * k;
         int hi = 6 * (k + 1);    /* camera k+1 depends on the blocks 0..k of u */
-        memset(T6, 0, sizeof(T6));
-        for (a = 0; a < 3; ++a) {
-            for (e = 0; e < 9; ++e) T6[6 * e + a] = RT[9 * a + e];
-            T6[6 * (9 + a) + 3 + a] = 1.0;
-        }
-        for (e = 0; e < 12; ++e)
-            for (q = 0; q < 6; ++q) {
-                double s = 0.0;
-                for (r = 0; r < 12; ++r) s += Hk[e + 12 * r] * T6[6 * r + q];
-                HT[6 * e + q] = s;
-            }
         for (a = 0; a < 6; ++a)
-            for (q = 0; q < 6; ++q) {
-                double s = 0.0;
-                for (e = 0; e < 12; ++e) s += T6[6 * e + a] * HT[6 * e + q];
-                M6[(size_t)(6 * k + a) * U + 6 * k + q] += s;
-            }
+            for (q = 0; q < 6; ++q) M6[(size_t)(6 * k + a) * U + 6 * k + q] += Hk[a <= q ? 6 * a + q : 6 * q + a];
         for (a = 0; a < 3; ++a)
             for (b = 0; b < U; ++b) {
                 double s = 0.0;
