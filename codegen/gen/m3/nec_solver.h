@@ -162,8 +162,10 @@ int nec_newton(int n, const double *x, const double *D, const int *visible, cons
  * NEC_CORRECTED_ITERATIONS passes, until no coordinate moves by more than NEC_CORRECTED_RTOL)
  * from the projections of the optimally triangulated point; a point that does not settle keeps
  * that start ("stuck", nearly singular Grammian).  Exact gradient (envelope theorem) and exact
- * Hessian (sensitivity of each point's KKT system).  Complete tracks only (visible NULL or all
- * nonzero, else NEC_ERR_INPUT) and the trivial loss; x, D, mask as for nec_evaluate.
+ * Hessian (sensitivity of each point's KKT system).  By default a point with all constraints
+ * kept is evaluated instead in the chart of its 3D point (NEC_PATH_CHART below; the same numbers).
+ * Complete tracks only (visible NULL or all nonzero, else NEC_ERR_INPUT) and the trivial loss;
+ * x, D, mask as for nec_evaluate.
  */
 #define NEC_CORRECTED_ITERATIONS 12 /* project_points max_iterations */
 #define NEC_CORRECTED_RTOL 1e-10   /* project_points rtol (calibrated units) */
@@ -188,6 +190,35 @@ int nec_corrected_evaluate(int n, const double *x, const double *D, const int *v
 int nec_corrected_newton(int n, const double *x, const double *D, const int *visible, const double *mask,
                          const double *R0, const double *p0, const nec_options *opt, nec_result *out,
                          double *history);
+
+/* Which per-point evaluation the corrected estimator uses (docs/codegen.md, "The chart evaluation"):
+ * NEC_PATH_CHART (the default of the two functions above): a point whose constraints are all kept
+ * (mask 1) and whose triangulated point passes the checks is evaluated in the chart of its 3D point
+ * (3 unknowns), the others by the fixed-point passes and their KKT system; NEC_PATH_KKT: every point
+ * by the KKT path (tests, measurements).  Same numbers to rounding. */
+#define NEC_PATH_CHART 0 /* the default */
+#define NEC_PATH_KKT 1   /* every point by the KKT system */
+
+/* nec_corrected_evaluate with the path; chart (n ints, may be NULL) receives 1 for the points
+ * evaluated in the chart.  An unknown path is NEC_ERR_INPUT. */
+int nec_corrected_evaluate_path(int n, const double *x, const double *D, const int *visible, const double *mask,
+                                const double *R, const double *P, int path, double *value, double *gradient,
+                                double *hessian, double *terms, double *points, nec_corrected_info *info, int *chart);
+
+/* nec_corrected_newton with the path. */
+int nec_corrected_newton_path(int n, const double *x, const double *D, const int *visible, const double *mask,
+                              const double *R0, const double *p0, const nec_options *opt, int path, nec_result *out,
+                              double *history);
+
+/* The cameras of views 2..M relative to view 1 (a: 12 (M-1), vec(A_k) column-major then b_k; q_k =
+ * A_k q_1 + b_k), Ja = da/ddelta (12 (M-1) x NEC_D, row-major) along the geodesics and, when s (12 (M-1))
+ * and H are given, H = the Hessian of s^T a(delta) at delta = 0 (NEC_D^2): objective/chart.py
+ * camera_poses_jets / camera_poses_curvature, as nec_corrected uses them.  0 or NEC_ERR_MEMORY. */
+int nec_camera_poses_jets(const double *R, const double *P, const double *s, double *a, double *Ja, double *H);
+
+/* The largest absolute difference between nec_chart.c's chain and the CasADi kernel reprojection_chart_4_3
+ * (objective/chart.py) at one (point, view): x (2), W (2x2), Xh (4), N (4x3 column-major), a (12). */
+double nec_chart_kernel_difference(const double *x, const double *W, const double *Xh, const double *N, const double *a);
 
 /* Per-point masks at a motion, one rule for every track (nec_casadi.objective.constraints): a
  * point whose Grammian over its constraints has reciprocal condition (diagonally scaled) below

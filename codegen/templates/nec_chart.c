@@ -1,0 +1,574 @@
+/*
+ * nec_chart.c: the corrected cost of a fully constrained point in the chart of its 3D point
+ * (nec_casadi.objective.chart; the rule of docs/codegen.md "The chart evaluation", the same as
+ * ConstrainedReducedCost(path="chart") in Python).
+ *
+ * For a point of a complete track whose 2M-3 constraints are all kept (mask 1), the feasible
+ * set of (4.4) is locally the set of projections x~_k = pi(h_k), h_k = [A_k | b_k] X of one
+ * homogeneous 3D point X (A_k, b_k: the camera of view k relative to view 0, a_k = (vec A_k
+ * column-major, b_k)).  So the per-point minimum t = 4 min sum_k d_k^T W_k d_k (d_k = pi(h_k) - x_k,
+ * W_k = D_k2^-1), its gradient and its Hessian in the motion follow from 3 unknowns: in the
+ * chart X = Xh + N c (Xh unit, N = the Householder basis of its complement, exactly as
+ * solvers/manifold.sphere_basis), per view the derivatives of objective/chart.py's kernel
+ * reprojection_chart_4_3 at c = 0, here through h_k (h = (X^T (x) I_3) a is bilinear):
+ *     g_c = Jc^T gh, H_cc = Jc^T Hh Jc (Jc = [A_k | b_k] N), g_a = X (x) gh, H_aa = (X X^T) (x) Hh,
+ *     H_ac[(r, c), j] = X_c (Hh Jc)_rj + gh_r N_cj,    gh, Hh = the derivatives of 4 d^T W d in h
+ * (the kernel itself is in nec_kernels.c; nec_chart_kernel_difference compares the two), then
+ *     g_a = dt/da (envelope),   H_red = H_aa - H_ac H_cc^-1 H_ca = H_aa - F F^T,  F = H_ac L^-T,
+ * L L^T = H_cc.  Per point: Xh from the triangulated start, polished by up to 5 Newton steps on c
+ * (accepted when t does not increase, or when |c| <= 1e-8: below that the decrease of t is under
+ * its rounding, as solvers/corrected_chart.py), then a final check (H_cc positive definite with
+ * every pivot L_jj^2 > 1e-12 max_j |H_cc[j,j]|, |h_k[2]| > 1e-12 |h_k|, t finite); a point that
+ * fails it, or has a mask entry below 1, or a non-finite start, takes the KKT path of
+ * nec_corrected.c.  The final check and the derivatives reuse the polish's last chains.
+ *
+ * Speed (the motion level): the columns of Ja_k = da_k/du are tangent to SE(3) at (A_k, b_k), so
+ * Ja_k = T6_k Jphi_k with T6_k = [vec(A_k hat(e_i)) | e_b,i] and Jphi_k = diag(I/2, I) T6_k^T Ja_k.
+ * Per point only F6 = T6^T F (6 x 3 per camera) and S6 += F6 F6^T (6(M-1) square) are formed;
+ * sum H_aa stays 12 x 12 per camera.  Once per evaluation, as Ja_k = T6_k Jphi_k:
+ *     Ja^T (sum H_red) Ja = Jphi^T (blockdiag(T6_k^T sum H_aa,k T6_k) - S6) Jphi,
+ * plus the curvature of s_a^T a(u) (s_a = sum g_a) in u.  The cameras' jets in the natural
+ * coordinates u of kernels.py (R_i(u) = R_i (I + W + W^2/2), p_i(u) = p_i + dp_i):
+ *     A_{k+1} = R_k(u) A_k,  b_{k+1} = R_k(u) b_k + p_k(u)  (A_0 = I, b_0 = 0),
+ * forward for Ja, and by the adjoints Lambda_i = S_{i+1} + R_{i+1}^T Lambda_{i+1} (S_k = the 3x3 of s
+ * on A_k), lambda_i likewise on b, for the Hessian of s^T a:
+ *     block i (omega_a, omega_b):  <G_i, Sym_ab A_i> + gamma_i . Sym_ab b_i,  Sym_ab = (h_a h_b + h_b h_a)/2,
+ *     blocks i < j (omega_a of j, column q of i):  [sum_c dA_j,c/du_q x G_j,c + db_j/du_q x gamma_j]_a,
+ * G_i = R_i^T Lambda_i, gamma_i = R_i^T lambda_i, h_a = hat(e_a).  nec_camera_poses_jets maps them to the
+ * tangent coordinates as the essentials (Je = Je_u T, Hess = T^T H_u T - (g_p . P) I_c) and is checked
+ * against camera_poses_jets / camera_poses_curvature (tests/codegen/test_chart_c.py).
+ *
+ * References: paper eq. 4.1, 4.3-4.4, 5.6-5.10, 5.15.
+ */
+#include "nec_internal.h"
+#include "nec_kernels.h"
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define NCAM (NEC_M - 1)
+#define NA (12 * NCAM)
+#define CHART_STEPS 5
+#define CHART_CTOL 1e-13
+#define CHART_SMALL_STEP 1e-8  /* accepted even if t rises by rounding (HP's solvers/corrected_chart.py) */
+#define CHART_PIVOT 1e-12
+#define CHART_DEPTH 1e-12
+
+/* ------------------------------------------------------------------ the cameras and their jets */
+
+static void hat_of(int a, double *h)  /* hat(e_a), row-major */
+{
+    memset(h, 0, 9 * sizeof(double));
+    if (a == 0) { h[5] = -1.0; h[7] = 1.0; }
+    else if (a == 1) { h[2] = 1.0; h[6] = -1.0; }
+    else { h[1] = -1.0; h[3] = 1.0; }
+}
+
+/* Y (column-major 3x3, a vec(A) block) = R Z, R row-major, Z column-major. */
+static void rmul(const double *R, const double *Z, double *Y)
+{
+    int r, c;
+    for (c = 0; c < 3; ++c)
+        for (r = 0; r < 3; ++r) Y[r + 3 * c] = R[3 * r] * Z[3 * c] + R[3 * r + 1] * Z[1 + 3 * c] + R[3 * r + 2] * Z[2 + 3 * c];
+}
+
+void nec_i_chart_setup(nec_chart *ch, const double *R, const double *P, const double *D, int derivs)
+{
+    int k, i, a, q, r, c;
+    memset(ch->a, 0, sizeof(ch->a));
+    ch->a[0] = ch->a[4] = ch->a[8] = 1.0;
+    for (k = 1; k < M; ++k) {  /* a_k = (R A_{k-1}, R b_{k-1} + p) */
+        const double *Ri = R + 9 * (k - 1), *pi = P + 3 * (k - 1), *ap = ch->a + 12 * (k - 1);
+        double *ak = ch->a + 12 * k;
+        rmul(Ri, ap, ak);
+        for (r = 0; r < 3; ++r) ak[9 + r] = Ri[3 * r] * ap[9] + Ri[3 * r + 1] * ap[10] + Ri[3 * r + 2] * ap[11] + pi[r];
+    }
+    for (k = 0; k < M; ++k) {
+        const double *Dk = D + 9 * k;
+        double det = Dk[0] * Dk[4] - Dk[1] * Dk[3];
+        ch->W[4 * k] = Dk[4] / det; ch->W[4 * k + 1] = -Dk[3] / det;
+        ch->W[4 * k + 2] = -Dk[1] / det; ch->W[4 * k + 3] = Dk[0] / det;
+    }
+    for (k = 1; k < M; ++k)  /* T6 rotation rows: vec(A_k hat(e_i)) */
+        for (i = 0; i < 3; ++i) {
+            double h[9], *o = ch->RT + 27 * (k - 1) + 9 * i;
+            const double *A = ch->a + 12 * k;
+            hat_of(i, h);
+            for (c = 0; c < 3; ++c)
+                for (r = 0; r < 3; ++r) o[r + 3 * c] = A[r] * h[c] + A[r + 3] * h[3 + c] + A[r + 6] * h[6 + c];
+        }
+    memset(ch->ga, 0, sizeof(ch->ga));
+    ch->derivs = derivs;
+    if (!derivs) return;
+    memset(ch->Haa, 0, sizeof(ch->Haa));
+    memset(ch->S6, 0, sizeof(ch->S6));
+    memset(ch->Ja, 0, sizeof(ch->Ja));
+    for (k = 1; k < M; ++k) {  /* rows of camera k from those of k-1 (forward) */
+        const double *Ri = R + 9 * (k - 1), *ap = ch->a + 12 * (k - 1);
+        double *Jk = ch->Ja + (size_t)12 * (k - 1) * U;
+        const double *Jp = k > 1 ? ch->Ja + (size_t)12 * (k - 2) * U : NULL;
+        for (q = 0; q < 6 * (k - 1); ++q) {  /* earlier blocks: R times the previous camera's column */
+            double Z[12], Y[9];
+            for (r = 0; r < 12; ++r) Z[r] = Jp[(size_t)r * U + q];
+            rmul(Ri, Z, Y);
+            for (r = 0; r < 9; ++r) Jk[(size_t)r * U + q] = Y[r];
+            for (r = 0; r < 3; ++r) Jk[(size_t)(9 + r) * U + q] = Ri[3 * r] * Z[9] + Ri[3 * r + 1] * Z[10] + Ri[3 * r + 2] * Z[11];
+        }
+        for (a = 0; a < 3; ++a) {  /* block k-1: omega_a -> R hat(e_a) (A_{k-1}, b_{k-1}); dp_a -> e_a on b */
+            double h[9], Rh[9], Y[9];
+            int col = 6 * (k - 1) + a;
+            hat_of(a, h);
+            nec_i_mat3_mul(Ri, h, Rh);
+            rmul(Rh, ap, Y);
+            for (r = 0; r < 9; ++r) Jk[(size_t)r * U + col] = Y[r];
+            for (r = 0; r < 3; ++r) Jk[(size_t)(9 + r) * U + col] = Rh[3 * r] * ap[9] + Rh[3 * r + 1] * ap[10] + Rh[3 * r + 2] * ap[11];
+            Jk[(size_t)(9 + a) * U + col + 3] = 1.0;
+        }
+    }
+}
+
+/* Hc (U x U, full) += Hessian in u of s^T a(u) (s: NA, the cameras of views 1..M-1). */
+static void camera_curvature(const nec_chart *ch, const double *R, const double *s, double *Hc)
+{
+    double Lam[9], lam[3], G[9 * NCAM], gam[3 * NCAM];
+    int i, j, a, b, r, c, q;
+    memset(Lam, 0, sizeof(Lam));
+    memset(lam, 0, sizeof(lam));
+    for (i = M - 2; i >= 0; --i) {  /* Lambda_i = S_{i+1} + R_{i+1}^T Lambda_{i+1}; G_i = R_i^T Lambda_i */
+        const double *S = s + 12 * i, *Ri = R + 9 * i;
+        double *Gi = G + 9 * i, *gi = gam + 3 * i;
+        if (i < M - 2) {
+            const double *Rn = R + 9 * (i + 1);
+            double T[9], t3[3];
+            for (c = 0; c < 3; ++c)
+                for (r = 0; r < 3; ++r) T[r + 3 * c] = Rn[r] * Lam[3 * c] + Rn[3 + r] * Lam[1 + 3 * c] + Rn[6 + r] * Lam[2 + 3 * c];
+            for (r = 0; r < 3; ++r) t3[r] = Rn[r] * lam[0] + Rn[3 + r] * lam[1] + Rn[6 + r] * lam[2];
+            memcpy(Lam, T, sizeof(T));
+            memcpy(lam, t3, sizeof(t3));
+        } else {
+            memset(Lam, 0, sizeof(Lam));
+            memset(lam, 0, sizeof(lam));
+        }
+        for (r = 0; r < 9; ++r) Lam[r] += S[r];
+        for (r = 0; r < 3; ++r) lam[r] += S[9 + r];
+        for (c = 0; c < 3; ++c)
+            for (r = 0; r < 3; ++r) Gi[r + 3 * c] = Ri[r] * Lam[3 * c] + Ri[3 + r] * Lam[1 + 3 * c] + Ri[6 + r] * Lam[2 + 3 * c];
+        for (r = 0; r < 3; ++r) gi[r] = Ri[r] * lam[0] + Ri[3 + r] * lam[1] + Ri[6 + r] * lam[2];
+    }
+    for (i = 0; i < M - 1; ++i) {  /* block i, omega-omega: <G_i, Sym_ab A_i> + gamma_i . Sym_ab b_i */
+        const double *A = ch->a + 12 * i, *Gi = G + 9 * i, *gi = gam + 3 * i;
+        for (a = 0; a < 3; ++a)
+            for (b = 0; b < 3; ++b) {
+                double ha[9], hb[9], Sy[9], v = 0.0;
+                hat_of(a, ha);
+                hat_of(b, hb);
+                for (r = 0; r < 3; ++r)
+                    for (c = 0; c < 3; ++c) {
+                        double x = 0.0;
+                        for (q = 0; q < 3; ++q) x += ha[3 * r + q] * hb[3 * q + c] + hb[3 * r + q] * ha[3 * q + c];
+                        Sy[3 * r + c] = 0.5 * x;
+                    }
+                for (r = 0; r < 3; ++r)
+                    for (c = 0; c < 3; ++c) {
+                        double sa = Sy[3 * r] * A[3 * c] + Sy[3 * r + 1] * A[1 + 3 * c] + Sy[3 * r + 2] * A[2 + 3 * c];
+                        v += Gi[r + 3 * c] * sa;
+                    }
+                for (r = 0; r < 3; ++r) v += gi[r] * (Sy[3 * r] * A[9] + Sy[3 * r + 1] * A[10] + Sy[3 * r + 2] * A[11]);
+                Hc[(6 * i + a) * U + 6 * i + b] += v;
+            }
+    }
+    for (j = 1; j < M - 1; ++j) {  /* blocks i < j: omega_a of j against column q < 6j */
+        const double *Gj = G + 9 * j, *gj = gam + 3 * j, *Jj = ch->Ja + (size_t)12 * (j - 1) * U;
+        for (q = 0; q < 6 * j; ++q) {
+            double v[3] = {0.0, 0.0, 0.0}, Y[12];
+            for (r = 0; r < 12; ++r) Y[r] = Jj[(size_t)r * U + q];
+            for (c = 0; c < 4; ++c) {  /* Y_c x G_c (c = 3: db x gamma) */
+                const double *y = Y + 3 * c, *g = c < 3 ? Gj + 3 * c : gj;
+                v[0] += y[1] * g[2] - y[2] * g[1];
+                v[1] += y[2] * g[0] - y[0] * g[2];
+                v[2] += y[0] * g[1] - y[1] * g[0];
+            }
+            for (a = 0; a < 3; ++a) {
+                Hc[(6 * j + a) * U + q] += v[a];
+                Hc[q * U + 6 * j + a] += v[a];
+            }
+        }
+    }
+}
+
+/* ------------------------------------------------------------------ one point */
+
+/* N (4x3 column-major) = sphere_basis(X): the Householder construction of solvers/manifold.py. */
+static void basis4(const double *X, double *N)
+{
+    double v[4], nv = 0.0, s;
+    int i, c, col, k = 0;
+    for (i = 1; i < 4; ++i) if (fabs(X[i]) > fabs(X[k])) k = i;
+    s = X[k] >= 0.0 ? 1.0 : -1.0;
+    for (i = 0; i < 4; ++i) v[i] = X[i] - (i == k ? s : 0.0);
+    for (i = 0; i < 4; ++i) nv += v[i] * v[i];
+    for (i = 0; i < 4; ++i) {
+        col = 0;
+        for (c = 0; c < 4; ++c) {
+            double h;
+            if (c == k) continue;
+            h = (i == c) ? 1.0 : 0.0;
+            if (!(nv < 1e-30)) h -= 2.0 * v[i] * v[c] / nv;
+            N[i + 4 * col] = h;
+            ++col;
+        }
+    }
+}
+
+static void project4(const double *a, const double *X, double *h)
+{
+    int r;
+    for (r = 0; r < 3; ++r) h[r] = a[r] * X[0] + a[r + 3] * X[1] + a[r + 6] * X[2] + a[9 + r] * X[3];
+}
+
+/* One view's term t_k = 4 d^T W d at Xh and its chain through h_k = [A_k | b_k] X (X = Xh + N c, c = 0):
+ * v->h, v->Jc = dh/dc = [A_k | b_k] N (3x3 row-major), v->gh = dt/dh, v->Hh = d2t/dh2 (row-major). */
+static double view_chain(const double *a, const double *W, const double *x, const double *Xh, const double *N,
+                         nec_chart_view *v)
+{
+    double *h = v->h, *Jc = v->Jc, *gh = v->gh, *Hh = v->Hh, p, q, d0, d1, r0, r1, iz, P2[6], WP[6];
+    int r, c, j;
+    project4(a, Xh, h);
+    for (r = 0; r < 3; ++r)
+        for (j = 0; j < 3; ++j)
+            Jc[3 * r + j] = a[r] * N[4 * j] + a[r + 3] * N[1 + 4 * j] + a[r + 6] * N[2 + 4 * j] + a[9 + r] * N[3 + 4 * j];
+    iz = 1.0 / h[2];
+    p = h[0] * iz; q = h[1] * iz;
+    d0 = p - x[0]; d1 = q - x[1];
+    r0 = W[0] * d0 + W[2] * d1; r1 = W[1] * d0 + W[3] * d1;
+    gh[0] = 8.0 * r0 * iz; gh[1] = 8.0 * r1 * iz; gh[2] = -8.0 * (p * r0 + q * r1) * iz;
+    P2[0] = iz; P2[1] = 0.0; P2[2] = -p * iz; P2[3] = 0.0; P2[4] = iz; P2[5] = -q * iz;  /* dpi/dh, 2x3 */
+    for (c = 0; c < 3; ++c) { WP[c] = W[0] * P2[c] + W[2] * P2[3 + c]; WP[3 + c] = W[1] * P2[c] + W[3] * P2[3 + c]; }
+    for (r = 0; r < 3; ++r)
+        for (c = 0; c < 3; ++c) Hh[3 * r + c] = 8.0 * (P2[r] * WP[c] + P2[3 + r] * WP[3 + c]);
+    Hh[2] -= 8.0 * r0 * iz * iz; Hh[6] -= 8.0 * r0 * iz * iz;  /* the curvature of pi */
+    Hh[5] -= 8.0 * r1 * iz * iz; Hh[7] -= 8.0 * r1 * iz * iz;
+    Hh[8] += 16.0 * (p * r0 + q * r1) * iz * iz;
+    for (r = 0; r < 3; ++r)
+        for (j = 0; j < 3; ++j) v->HJ[3 * r + j] = Hh[3 * r] * Jc[j] + Hh[3 * r + 1] * Jc[3 + j] + Hh[3 * r + 2] * Jc[6 + j];
+    return 4.0 * (d0 * r0 + d1 * r1);
+}
+
+/* sum over the views of t, g_c (3), H_cc (3x3 row-major) at Xh with N = sphere_basis(Xh); the views'
+ * chains in v (M).  g_c = Jc^T gh, H_cc = Jc^T Hh Jc: the kernel's t, g_c, H_cc. */
+static double chart_sums(const nec_chart *ch, const double *x, const double *Xh, const double *N, double *g,
+                         double *H, nec_chart_view *v)
+{
+    double t = 0.0;
+    int k, r, j;
+    memset(g, 0, 3 * sizeof(double));
+    memset(H, 0, 9 * sizeof(double));
+    for (k = 0; k < M; ++k) {
+        nec_chart_view *vk = v + k;
+        const double *Jc = vk->Jc, *HJ = vk->HJ;
+        t += view_chain(ch->a + 12 * k, ch->W + 4 * k, x + 3 * k, Xh, N, vk);
+        for (j = 0; j < 3; ++j) g[j] += Jc[j] * vk->gh[0] + Jc[3 + j] * vk->gh[1] + Jc[6 + j] * vk->gh[2];
+        for (r = 0; r < 3; ++r)
+            for (j = 0; j < 3; ++j) H[3 * r + j] += Jc[r] * HJ[j] + Jc[3 + r] * HJ[3 + j] + Jc[6 + r] * HJ[6 + j];
+    }
+    return t;
+}
+
+/* The kernel's g_a (12), H_aa (12x12, column-major) and H_ac (12x3, column-major) of one view from its
+ * chain: h = (Xh^T (x) I_3) a, so g_a[r + 3c] = X_c gh_r, H_aa = (X X^T) (x) Hh and
+ * H_ac[(r, c), j] = X_c (Hh Jc)_rj + gh_r N_cj (c = 3: b). */
+static void view_a_jets(const nec_chart_view *v, const double *Xh, const double *N, double *ga, double *Haa,
+                        double *Hac)
+{
+    int r, c, r2, c2, j;
+    for (c = 0; c < 4; ++c)
+        for (r = 0; r < 3; ++r) {
+            int e = c < 3 ? r + 3 * c : 9 + r;
+            if (ga) ga[e] = Xh[c] * v->gh[r];
+            if (!Haa) continue;
+            for (c2 = 0; c2 < 4; ++c2)
+                for (r2 = 0; r2 < 3; ++r2) {
+                    int e2 = c2 < 3 ? r2 + 3 * c2 : 9 + r2;
+                    Haa[e + 12 * e2] = Xh[c] * Xh[c2] * v->Hh[3 * r + r2];
+                }
+            for (j = 0; j < 3; ++j) Hac[e + 12 * j] = Xh[c] * v->HJ[3 * r + j] + v->gh[r] * N[c + 4 * j];
+        }
+}
+
+/* Cholesky of a 3x3 (row-major, in place, lower); with floor > 0 every pivot must exceed it. */
+static int chol3(double *A, double floor_)
+{
+    int j, i, k;
+    for (j = 0; j < 3; ++j) {
+        double d = A[4 * j];
+        for (k = 0; k < j; ++k) d -= A[3 * j + k] * A[3 * j + k];
+        if (!(d > floor_)) return -1;
+        d = sqrt(d);
+        A[4 * j] = d;
+        for (i = j + 1; i < 3; ++i) {
+            double s = A[3 * i + j];
+            for (k = 0; k < j; ++k) s -= A[3 * i + k] * A[3 * j + k];
+            A[3 * i + j] = s / d;
+        }
+    }
+    return 0;
+}
+
+/* y <- L^-1 y (3), L lower from chol3 */
+static void lsolve3(const double *Lc, double *y)
+{
+    y[0] /= Lc[0];
+    y[1] = (y[1] - Lc[3] * y[0]) / Lc[4];
+    y[2] = (y[2] - Lc[6] * y[0] - Lc[7] * y[1]) / Lc[8];
+}
+
+static void normalize4(double *X)
+{
+    double s = sqrt(X[0] * X[0] + X[1] * X[1] + X[2] * X[2] + X[3] * X[3]);
+    int i;
+    for (i = 0; i < 4; ++i) X[i] /= s;
+}
+
+/* The same in the cameras' SE(3) tangent coordinates phi (a = T6 phi to first order): with
+ * G = dh/dphi = (X^T (x) I_3) T6 (3x6: columns A_k hat(e_i) X_{1:3}, then X_4 I), T6^T H_aa T6 = G^T Hh G
+ * (added to H6, 6x6 row-major) and B6 = T6^T H_ac = G^T Hh Jc + Q^T N (6x3 row-major), Q = T6^T (gh (x) I_4)
+ * (Q[c][i] = (A_k hat(e_i))^T gh at row c < 3, Q[3][3 + i] = gh_i). */
+static void view_phi_jets(const nec_chart_view *v, const double *Xh, const double *N, const double *RT, double *H6,
+                          double *B6)
+{
+    double G[18], HG[18], Q[24];
+    int r, c, p, q, j;
+    memset(G, 0, sizeof(G));
+    memset(Q, 0, sizeof(Q));
+    for (p = 0; p < 3; ++p) {
+        const double *T = RT + 9 * p;
+        for (r = 0; r < 3; ++r) G[6 * r + p] = T[r] * Xh[0] + T[r + 3] * Xh[1] + T[r + 6] * Xh[2];
+        G[6 * p + 3 + p] = Xh[3];
+        for (c = 0; c < 3; ++c) Q[6 * c + p] = T[3 * c] * v->gh[0] + T[3 * c + 1] * v->gh[1] + T[3 * c + 2] * v->gh[2];
+        Q[18 + 3 + p] = v->gh[p];
+    }
+    for (r = 0; r < 3; ++r)
+        for (q = 0; q < 6; ++q) HG[6 * r + q] = v->Hh[3 * r] * G[q] + v->Hh[3 * r + 1] * G[6 + q] + v->Hh[3 * r + 2] * G[12 + q];
+    for (p = 0; p < 6; ++p) {
+        for (q = p; q < 6; ++q) H6[6 * p + q] += G[p] * HG[q] + G[6 + p] * HG[6 + q] + G[12 + p] * HG[12 + q];
+        for (j = 0; j < 3; ++j)
+            B6[3 * p + j] = G[p] * v->HJ[j] + G[6 + p] * v->HJ[3 + j] + G[12 + p] * v->HJ[6 + j]
+                            + Q[p] * N[4 * j] + Q[6 + p] * N[1 + 4 * j] + Q[12 + p] * N[2 + 4 * j] + Q[18 + p] * N[3 + 4 * j];
+    }
+}
+
+int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const double *X, int want, double *t,
+                      double *xb, int *steps)
+{
+    double Xh[4], N[12], g[3], H[9], tt, big = 0.0;
+    nec_chart_view *cur = ch->va, *cand = ch->vb;
+    int i, k, r, j, c, it;
+    *steps = 0;
+    for (i = 0; i < L; ++i) if (w[i] != 1.0) return 0;
+    for (i = 0; i < 3; ++i) if (!isfinite(X[i])) return 0;
+    Xh[0] = X[0]; Xh[1] = X[1]; Xh[2] = X[2]; Xh[3] = 1.0;
+    normalize4(Xh);
+    basis4(Xh, N);
+    tt = chart_sums(ch, x, Xh, N, g, H, cur);
+    for (it = 0; it < CHART_STEPS; ++it) {  /* polish: Newton on c, accepted when t does not increase */
+        double Lc[9], c[3], Xn[4], Nn[12], gn[3], Hn[9], tn, cn;
+        nec_chart_view *sw;
+        memcpy(Lc, H, sizeof(Lc));
+        if (chol3(Lc, 0.0) != 0) break;
+        memcpy(c, g, sizeof(c));
+        lsolve3(Lc, c);
+        c[2] /= Lc[8];  /* back substitution L^T c = y */
+        c[1] = (c[1] - Lc[7] * c[2]) / Lc[4];
+        c[0] = (c[0] - Lc[3] * c[1] - Lc[6] * c[2]) / Lc[0];
+        for (r = 0; r < 3; ++r) c[r] = -c[r];
+        cn = sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]);
+        if (cn <= CHART_CTOL) break;
+        for (r = 0; r < 4; ++r) Xn[r] = Xh[r] + N[r] * c[0] + N[4 + r] * c[1] + N[8 + r] * c[2];
+        normalize4(Xn);
+        basis4(Xn, Nn);
+        tn = chart_sums(ch, x, Xn, Nn, gn, Hn, cand);
+        ++*steps;
+        if (!(tn <= tt) && !(cn <= CHART_SMALL_STEP)) break;
+        memcpy(Xh, Xn, sizeof(Xh)); memcpy(N, Nn, sizeof(N)); memcpy(g, gn, sizeof(g)); memcpy(H, Hn, sizeof(H));
+        sw = cur; cur = cand; cand = sw;
+        tt = tn;
+    }
+    /* the final check at the last accepted Xh */
+    for (j = 0; j < 3; ++j) if (fabs(H[4 * j]) > big) big = fabs(H[4 * j]);
+    if (!isfinite(tt) || chol3(H, CHART_PIVOT * big) != 0) return 0;  /* H <- L */
+    for (k = 0; k < M; ++k) {
+        const double *h = cur[k].h;
+        if (!(fabs(h[2]) > CHART_DEPTH * sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]))) return 0;
+    }
+    for (k = 0; k < M; ++k) {
+        const double *h = cur[k].h;
+        xb[3 * k] = h[0] / h[2]; xb[3 * k + 1] = h[1] / h[2]; xb[3 * k + 2] = 1.0;
+    }
+    *t = tt;
+    if (!want) return 1;
+    for (k = 1; k < M; ++k) {
+        const nec_chart_view *vk = cur + k;
+        double *gs = ch->ga + 12 * (k - 1), B6[18];
+        for (c = 0; c < 4; ++c)  /* g_a = X (x) gh */
+            for (r = 0; r < 3; ++r) gs[c < 3 ? r + 3 * c : 9 + r] += Xh[c] * vk->gh[r];
+        if (want < 2) continue;
+        view_phi_jets(vk, Xh, N, ch->RT + 27 * (k - 1), ch->Haa + 36 * (k - 1), B6);
+        for (r = 0; r < 6; ++r) {  /* F6_k = T6_k^T H_ac,k L^-T by rows, stored by columns */
+            double *y = B6 + 3 * r;
+            lsolve3(H, y);
+            for (j = 0; j < 3; ++j) ch->F6[j * U + 6 * (k - 1) + r] = y[j];
+        }
+    }
+    if (want < 2) return 1;
+    {
+        const double *f0 = ch->F6, *f1 = ch->F6 + U, *f2 = ch->F6 + 2 * U;
+        for (r = 0; r < U; ++r) {  /* S6 += F6 F6^T, upper triangle */
+            double a0 = f0[r], a1 = f1[r], a2 = f2[r], *Sr = ch->S6 + (size_t)r * U;
+            for (j = r; j < U; ++j) Sr[j] += a0 * f0[j] + a1 * f1[j] + a2 * f2[j];
+        }
+    }
+    return 1;
+}
+
+/* The chain of nec_chart.c against the CasADi kernel reprojection_chart_4_3 at one (point, view): the
+ * largest absolute difference over its six outputs (tests/codegen/test_chart_c.py). */
+double nec_chart_kernel_difference(const double *x, const double *W, const double *Xh, const double *N, const double *a)
+{
+    const double *arg[NEC_KERNEL_SZ_ARG + 1];
+    double *res[NEC_KERNEL_SZ_RES + 1];
+    casadi_int iw[NEC_KERNEL_SZ_IW + 1];
+    double wk[NEC_KERNEL_SZ_W + 1], kt, kg[3], kH[9], kga[12], kHaa[144], kHac[36];
+    double ga[12], Haa[144], Hac[36], gc[3] = {0.0, 0.0, 0.0}, Hcc[9], t, big = 0.0;
+    nec_chart_view v;
+    int r, j;
+    arg[0] = x; arg[1] = W; arg[2] = Xh; arg[3] = N; arg[4] = a;
+    res[0] = &kt; res[1] = kg; res[2] = kH; res[3] = kga; res[4] = kHaa; res[5] = kHac;
+    reprojection_chart_4_3(arg, res, iw, wk, 0);
+    t = view_chain(a, W, x, Xh, N, &v);
+    for (j = 0; j < 3; ++j) gc[j] = v.Jc[j] * v.gh[0] + v.Jc[3 + j] * v.gh[1] + v.Jc[6 + j] * v.gh[2];
+    for (r = 0; r < 3; ++r)
+        for (j = 0; j < 3; ++j) Hcc[3 * r + j] = v.Jc[r] * v.HJ[j] + v.Jc[3 + r] * v.HJ[3 + j] + v.Jc[6 + r] * v.HJ[6 + j];
+    view_a_jets(&v, Xh, N, ga, Haa, Hac);
+#define NEC_CHART_DIFF(p, q) do { double dd = fabs((p) - (q)); if (!(dd <= big)) big = dd; } while (0)
+    NEC_CHART_DIFF(t, kt);
+    for (r = 0; r < 3; ++r) NEC_CHART_DIFF(gc[r], kg[r]);
+    for (r = 0; r < 9; ++r) NEC_CHART_DIFF(Hcc[r], kH[r]);  /* symmetric */
+    for (r = 0; r < 12; ++r) NEC_CHART_DIFF(ga[r], kga[r]);
+    for (r = 0; r < 144; ++r) NEC_CHART_DIFF(Haa[r], kHaa[r]);
+    for (r = 0; r < 36; ++r) NEC_CHART_DIFF(Hac[r], kHac[r]);
+#undef NEC_CHART_DIFF
+    return big;
+}
+
+/* ------------------------------------------------------------------ the motion level */
+
+void nec_i_chart_motion(nec_chart *ch, const double *R, double *gu, double *Hu, double *Hc)
+{
+    double *M6 = ch->S6, *Y = ch->Y;
+    int k, a, b, e, r, q;
+    for (a = 0; a < U; ++a) {  /* gu = Ja^T s_a */
+        double s = 0.0;
+        for (e = 0; e < NA; ++e) s += ch->Ja[(size_t)e * U + a] * ch->ga[e];
+        gu[a] = s;
+    }
+    if (!Hu) return;
+    for (a = 0; a < U; ++a)  /* M6 = -S6, full */
+        for (b = a; b < U; ++b) M6[(size_t)a * U + b] = M6[(size_t)b * U + a] = -M6[(size_t)a * U + b];
+    for (k = 0; k < NCAM; ++k) {  /* M6 += blockdiag H6_k (= T6_k^T sum H_aa,k T6_k); Jphi_k = diag(I/2, I) T6_k^T Ja_k */
+        const double *Jk = ch->Ja + (size_t)12 * k * U, *Hk = ch->Haa + 36 * k, *RT = ch->RT + 27 * k;
+        int hi = 6 * (k + 1);    /* camera k+1 depends on the blocks 0..k of u */
+        for (a = 0; a < 6; ++a)
+            for (q = 0; q < 6; ++q) M6[(size_t)(6 * k + a) * U + 6 * k + q] += Hk[a <= q ? 6 * a + q : 6 * q + a];
+        for (a = 0; a < 3; ++a)
+            for (b = 0; b < U; ++b) {
+                double s = 0.0;
+                if (b < hi) for (r = 0; r < 9; ++r) s += RT[9 * a + r] * Jk[(size_t)r * U + b];
+                ch->Jphi[(size_t)(6 * k + a) * U + b] = 0.5 * s;
+                ch->Jphi[(size_t)(6 * k + 3 + a) * U + b] = b < hi ? Jk[(size_t)(9 + a) * U + b] : 0.0;
+            }
+    }
+    for (a = 0; a < U; ++a) {  /* Y = M6 Jphi (row r of Jphi: columns below 6 (r / 6 + 1)) */
+        double *Ya = Y + (size_t)a * U;
+        for (b = 0; b < U; ++b) Ya[b] = 0.0;
+        for (r = 0; r < U; ++r) {
+            double f = M6[(size_t)a * U + r];
+            const double *Jr = ch->Jphi + (size_t)r * U;
+            int hi = 6 * (r / 6 + 1);
+            if (f == 0.0) continue;
+            for (b = 0; b < hi; ++b) Ya[b] += f * Jr[b];
+        }
+    }
+    for (r = 0; r < U; ++r) {  /* Hu += Jphi^T Y (upper) */
+        const double *Yr = Y + (size_t)r * U, *Jr = ch->Jphi + (size_t)r * U;
+        int hi = 6 * (r / 6 + 1);
+        for (a = 0; a < hi; ++a) {
+            double f = Jr[a];
+            double *Ha = Hu + (size_t)a * U;
+            if (f == 0.0) continue;
+            for (b = a; b < U; ++b) Ha[b] += f * Yr[b];
+        }
+    }
+    camera_curvature(ch, R, ch->ga, Hc);
+}
+
+/* ------------------------------------------------------------------ the cameras' jets, public (tests) */
+
+int nec_camera_poses_jets(const double *R, const double *P, const double *s, double *a, double *Ja, double *H)
+{
+    nec_chart *ch = (nec_chart *)calloc(1, sizeof(nec_chart));
+    double V[NP * NC], *Hc = NULL, gp = 0.0;
+    int i, b, c, q, k;
+    if (!ch) return NEC_ERR_MEMORY;
+    {
+        double D1[9 * NEC_M];
+        for (i = 0; i < 9 * M; ++i) D1[i] = (i % 9 == 0 || i % 9 == 4) ? 1.0 : 0.0;
+        nec_i_chart_setup(ch, R, P, D1, 1);
+    }
+    nec_i_sphere_basis(P, V);
+    memcpy(a, ch->a + 12, sizeof(double) * NA);
+    for (i = 0; i < NA; ++i) {  /* Ja T: omega columns copy; c columns = sum_k dp_k V_k */
+        const double *Ji = ch->Ja + (size_t)i * U;
+        for (k = 0; k < M - 1; ++k)
+            for (b = 0; b < 3; ++b) Ja[(size_t)i * DD + 3 * k + b] = Ji[6 * k + b];
+        for (c = 0; c < NC; ++c) {
+            double v = 0.0;
+            for (k = 0; k < M - 1; ++k)
+                for (b = 0; b < 3; ++b) v += Ji[6 * k + 3 + b] * V[(3 * k + b) * NC + c];
+            Ja[(size_t)i * DD + 3 * (M - 1) + c] = v;
+        }
+    }
+    if (s && H) {
+        double *T = (double *)calloc((size_t)U * DD, sizeof(double));
+        Hc = (double *)calloc((size_t)U * U, sizeof(double));
+        if (!Hc || !T) { free(T); free(Hc); free(ch); return NEC_ERR_MEMORY; }
+        camera_curvature(ch, R, s, Hc);
+        for (k = 0; k < M - 1; ++k)
+            for (b = 0; b < 3; ++b) {
+                double gpk = 0.0;
+                for (i = 0; i < NA; ++i) gpk += ch->Ja[(size_t)i * U + 6 * k + 3 + b] * s[i];
+                gp += gpk * P[3 * k + b];
+            }
+        for (k = 0; k < M - 1; ++k)
+            for (b = 0; b < 3; ++b) {
+                T[(6 * k + b) * DD + 3 * k + b] = 1.0;
+                for (c = 0; c < NC; ++c) T[(6 * k + 3 + b) * DD + 3 * (M - 1) + c] = V[(3 * k + b) * NC + c];
+            }
+        for (i = 0; i < DD; ++i)
+            for (q = 0; q < DD; ++q) {
+                double v = 0.0;
+                int x1, x2;
+                for (x1 = 0; x1 < U; ++x1) {
+                    double t1 = T[x1 * DD + i];
+                    if (t1 == 0.0) continue;
+                    for (x2 = 0; x2 < U; ++x2) v += t1 * Hc[x1 * U + x2] * T[x2 * DD + q];
+                }
+                if (i == q && i >= 3 * (M - 1)) v -= gp;
+                H[i * DD + q] = v;
+            }
+        free(Hc);
+        free(T);
+    }
+    free(ch);
+    return 0;
+}
