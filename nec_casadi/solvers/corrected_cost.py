@@ -25,6 +25,7 @@ from nec_casadi.comparisons.bundle import triangulate
 from nec_casadi.comparisons.constrained import Measurements
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError
+from nec_casadi.objective.chart import camera_poses_curvature, camera_poses_jets
 from nec_casadi.objective.constraints import constraint_pairs
 from nec_casadi.objective.corrected import (
     constrained_kkt_4_5,
@@ -40,7 +41,16 @@ from nec_casadi.objective.visibility import (
     pair_jets_4_2,
     union_pairs,
 )
+from nec_casadi.solvers.corrected_chart import (
+    ChartData,
+    ChartPoints,
+    block_cameras,
+    chart_motion_derivatives,
+    chart_points,
+)
 from nec_casadi.solvers.manifold import MotionManifold
+
+PATHS = ("chart", "kkt")
 
 
 @dataclass(frozen=True)
@@ -52,6 +62,16 @@ class Projection:
     iterations: int
     converged: bool
     stuck: int = 0  # points whose iteration did not settle (kept at the triangulated start)
+    chart: int = 0  # points evaluated in the chart of their 3D point (solvers/corrected_chart.py)
+
+
+class _Columns:
+    """Some columns (points) of a _Data, for project_points on the KKT-path points only."""
+
+    def __init__(self, data, which: np.ndarray):
+        self.n, self.m, self.D, self.Dflat = which.size, data.m, data.D, data.Dflat
+        self.X = np.ascontiguousarray(data.X[:, which])
+        self.mask = np.ascontiguousarray(data.mask[:, which])
 
 
 class _Data:
@@ -190,8 +210,19 @@ class _Block(_Data):
 
     def __init__(self, index, x, D, mask, views, rows, d: int):
         super().__init__(x, D, mask)
-        self.index, self.views, self.rows = index, tuple(views), rows
-        self._kkt = constrained_kkt_4_5(self.m, d).map(f"nec_kkt{self.n}", "serial", self.n, [2, 3, 4], [])
+        self.index, self.views, self.rows, self.d = index, tuple(views), rows, d
+        self._kkt_maps: dict[int, object] = {}
+        # the chart's candidates: every constraint of the point's pattern kept
+        self.eligible = np.nonzero(np.all(self.mask == 1.0, axis=0))[0]
+        W = np.stack([np.linalg.inv(Dj[:2, :2]) for Dj in self.D])
+        self.chart = ChartData(self.X.T.reshape(self.n, self.m, 3)[:, :, :2], W)
+
+    def kkt(self, count: int):
+        """constrained_kkt_4_5 mapped over ``count`` points (the KKT-path points of the block)."""
+        if count not in self._kkt_maps:
+            self._kkt_maps[count] = constrained_kkt_4_5(self.m, self.d).map(
+                f"nec_kkt{count}", "serial", count, [2, 3, 4], [])
+        return self._kkt_maps[count]
 
 
 def _blocks(x, D, mask, visible, m: int):
@@ -225,23 +256,31 @@ class ConstrainedReducedCost:
     is a function of the motion alone and a trust-region method on it decreases the exact
     constrained objective (the loss ``rho`` on each point's term: a robust reprojection
     error without 3D points).  ``last`` holds the projection of the latest evaluation.
+    ``path``: "chart" (default) evaluates every point whose constraints are all kept in the
+    chart of its 3D point (solvers/corrected_chart.py: 3 unknowns, no fixed-point passes)
+    and the others by their KKT system; "kkt" uses the KKT system for every point.  The
+    fixed-xbar Hessian (``exact_hessian=False``) always uses the KKT path's projection.
     References: paper eq. 4.3-4.4, 4.16.
     """
 
     def __init__(self, x, D, mask, exact_hessian: bool = True, visible=None,
-                 loss: str | Loss = "trivial", loss_scale: float | None = None):
+                 loss: str | Loss = "trivial", loss_scale: float | None = None, path: str = "chart"):
+        if path not in PATHS:
+            raise InputError(f"unknown corrected-cost path {path!r} (use {', '.join(PATHS)})")
         x, mask, D = np.asarray(x, float), np.asarray(mask, float), np.asarray(D, float)
         self.n, self.m = x.shape[0], x.shape[1]
         self.manifold = MotionManifold(self.m)
         self.rho = make_loss(loss, loss_scale)
         self.loss, self.loss_scale = self.rho.name, self.rho.scale
         self.exact_hessian = exact_hessian
+        self.path = path if exact_hessian else "kkt"
         vis = np.isfinite(x).all(axis=2) if visible is None else np.asarray(visible, bool)
         self.visible = None if np.all(vis) else vis
         if not exact_hessian and self.visible is not None:
             raise InputError("the fixed-xbar Hessian (exact_hessian=False) needs complete tracks")
         x = np.where(vis[:, :, None], x, np.nan)
         self.blocks, self.pairs, self.jets, self.curv = _blocks(x, D, mask, self.visible, self.m)
+        self.cam_jets, self.cam_curv = camera_poses_jets(self.m), camera_poses_curvature(self.m)
         self.X = np.zeros((3 * self.m, self.n))
         for b in self.blocks:
             self.X[_point_rows(b.views), b.index[:, None]] = b.X.T
@@ -250,26 +289,57 @@ class ConstrainedReducedCost:
         self.last: Projection | None = None
         self._linearized = LinearizedCost(x, D, mask) if not exact_hessian else None
 
-    def start_points(self, point: Motion) -> np.ndarray:
+    def start_points(self, point: Motion, structure=None) -> np.ndarray:
         """Projections of the points optimally triangulated at the motion (3m, n): feasible."""
-        y = triangulate(self.meas, point).projections
+        y = (triangulate(self.meas, point) if structure is None else structure).projections
         h = np.concatenate([y, np.ones(y.shape[:2] + (1,))], axis=2)
         xt = np.einsum("jab,ijb->ija", self.Kinv, h)
         return np.ascontiguousarray(np.where(np.isfinite(xt), xt, self.X.T.reshape(xt.shape)).reshape(self.n, -1).T)
 
     def project_at(self, point: Motion, e) -> Projection:
-        """The fixed point of the correction (4.16) of every point at the motion."""
-        start = self.start_points(point)
+        """Every point's constrained optimum at the motion: chart points, then the fixed point
+        of the correction (4.16) for the others."""
+        return self._project(point, e)[0]
+
+    def _cameras(self, point: Motion) -> np.ndarray:
+        return np.array(self.cam_jets(*motion_arrays(point))[0]).ravel()
+
+    def _chart(self, b: _Block, X: np.ndarray, a: np.ndarray | None) -> tuple[ChartPoints | None, np.ndarray]:
+        """The block's chart points (None on the KKT path) and its KKT-path points (block-local)."""
+        if self.path != "chart" or b.eligible.size == 0:
+            return None, np.arange(b.n)
+        cand = b.eligible[np.isfinite(X[b.index[b.eligible]]).all(axis=1)]
+        if cand.size == 0:
+            return None, np.arange(b.n)
+        ch, _ = chart_points(b.chart, cand, X[b.index[cand]], block_cameras(b.views, a))
+        kkt = np.ones(b.n, bool)
+        kkt[ch.index] = False
+        return ch, np.nonzero(kkt)[0]
+
+    def _project(self, point: Motion, e, a: np.ndarray | None = None):
+        structure = triangulate(self.meas, point)
+        start = self.start_points(point, structure)
+        if self.path == "chart" and a is None:
+            a = self._cameras(point)
         e = np.array(e).ravel()
         pts, t = self.X.copy(), np.zeros(self.n)
-        its, stuck = 0, 0
+        its, stuck, chart, charts, kkts = 0, 0, 0, [], []
         for b in self.blocks:
             rows = _point_rows(b.views)
-            pb = project_points(b, e[b.rows], np.ascontiguousarray(start[rows][:, b.index]))
-            pts[rows[:, None], b.index[None, :]] = pb.points
-            t[b.index] = pb.terms
-            its, stuck = max(its, pb.iterations), stuck + pb.stuck
-        return Projection(pts, t, its, stuck == 0, stuck)
+            ch, kkt = self._chart(b, structure.points, a)
+            if ch is not None:
+                pts[rows[:, None], b.index[ch.index][None, :]] = ch.points
+                t[b.index[ch.index]] = ch.terms
+                its, chart = max(its, ch.steps), chart + ch.index.size
+            if kkt.size:
+                data = b if kkt.size == b.n else _Columns(b, kkt)
+                pb = project_points(data, e[b.rows], np.ascontiguousarray(start[rows][:, b.index[kkt]]))
+                pts[rows[:, None], b.index[kkt][None, :]] = pb.points
+                t[b.index[kkt]] = pb.terms
+                its, stuck = max(its, pb.iterations), stuck + pb.stuck
+            charts.append(ch)
+            kkts.append(kkt)
+        return Projection(pts, t, its, stuck == 0, stuck, chart), charts, kkts
 
     def project(self, point: Motion) -> Projection:
         R, P, V = motion_arrays(point)
@@ -284,10 +354,12 @@ class ConstrainedReducedCost:
         return float(np.sum(self.rho(self.terms(point))[0]))
 
     def evaluate(self, point: Motion) -> Evaluation:
-        """Value, exact gradient (envelope) and exact Hessian (KKT sensitivity) of f."""
+        """Value, exact gradient (envelope) and exact Hessian (KKT sensitivity or chart) of f."""
         R, P, V = motion_arrays(point)
         e, Je = self.jets(R, P, V)
-        proj = self.project_at(point, e)
+        a, Ja = (np.array(v) for v in self.cam_jets(R, P, V)) if self.path == "chart" else (None, None)
+        a = None if a is None else a.ravel()
+        proj, charts, kkts = self._project(point, e, a)
         self.last = proj
         if not self.exact_hessian:
             self._linearized.xbar = proj.points
@@ -295,29 +367,50 @@ class ConstrainedReducedCost:
         e, Je = np.array(e).ravel(), np.array(Je)
         d = self.manifold.dim
         H, s4 = np.zeros((d, d)), np.zeros(e.size)
+        sa = None if a is None else np.zeros(a.size)
         r, d1, d2 = self.rho(proj.terms)
-        for b in self.blocks:
-            rows = _point_rows(b.views)
-            xt = np.ascontiguousarray(proj.points[rows][:, b.index])
-            K, B, le = (np.array(v) for v in b._kkt(b.X, xt, b.Dflat, e[b.rows], Je[b.rows], b.mask))
-            n, sz = b.n, K.shape[0]
-            Kn = K.reshape(sz, n, sz).transpose(1, 0, 2)
-            Bn = B.reshape(sz, n, d).transpose(1, 0, 2)
-            # a point whose KKT system is not finite (G singular at its start, the projection
-            # stuck) keeps its term but adds no derivative: counted in the stuck note
-            ok = np.isfinite(Kn).all(axis=(1, 2)) & np.isfinite(Bn).all(axis=(1, 2)) & np.isfinite(le).all(axis=0)
-            w = np.where(ok, d1[b.index], 0.0)
-            if not ok.all():
-                Kn, Bn, le = Kn.copy(), Bn.copy(), np.where(ok[None, :], le, 0.0)
-                Kn[~ok], Bn[~ok] = np.eye(sz), 0.0
-            H -= 4.0 * np.einsum("nsd,nse->de", Bn * w[:, None, None], np.linalg.solve(Kn, Bn), optimize=True)
-            s_b = 4.0 * le  # (9 L_b, n): d t_i / d e
-            s4[b.rows] += s_b @ w
-            if not self.rho.trivial:
-                gi = Je[b.rows].T @ s_b
-                H += (gi * np.where(ok, d2[b.index], 0.0)[None, :]) @ gi.T
+        for b, ch, kkt in zip(self.blocks, charts, kkts):
+            if kkt.size:
+                Hb, sb = self._kkt_part(b, kkt, proj, e, Je, d1, d2)
+                H += Hb
+                s4[b.rows] += sb
+            if ch is not None:
+                gi = b.index[ch.index]
+                der = b.chart.full_eval(ch.index, ch.Xh, ch.N, block_cameras(b.views, a))[1]
+                s_b, H_b = chart_motion_derivatives(der, b.views, d1[gi], None if self.rho.trivial else d2[gi], Ja)
+                sa += s_b
+                H += H_b
         H += np.array(self.curv(R, P, V, s4))
-        return Evaluation(float(r.sum()), Je.T @ s4, (H + H.T) / 2, proj.terms)
+        g = Je.T @ s4
+        if sa is not None and proj.chart:
+            H += np.array(self.cam_curv(R, P, V, sa))
+            g = g + Ja.T @ sa
+        return Evaluation(float(r.sum()), g, (H + H.T) / 2, proj.terms)
+
+    def _kkt_part(self, b: _Block, kkt: np.ndarray, proj: Projection, e, Je, d1, d2):
+        """Hessian and d t / d e (weighted by rho') of the block's KKT-path points ``kkt``."""
+        d = self.manifold.dim
+        rows = _point_rows(b.views)
+        idx = b.index[kkt]
+        xt = np.ascontiguousarray(proj.points[rows][:, idx])
+        X, mask = (b.X, b.mask) if kkt.size == b.n else (b.X[:, kkt], b.mask[:, kkt])
+        K, B, le = (np.array(v) for v in b.kkt(kkt.size)(X, xt, b.Dflat, e[b.rows], Je[b.rows], mask))
+        n, sz = kkt.size, K.shape[0]
+        Kn = K.reshape(sz, n, sz).transpose(1, 0, 2)
+        Bn = B.reshape(sz, n, d).transpose(1, 0, 2)
+        # a point whose KKT system is not finite (G singular at its start, the projection
+        # stuck) keeps its term but adds no derivative: counted in the stuck note
+        ok = np.isfinite(Kn).all(axis=(1, 2)) & np.isfinite(Bn).all(axis=(1, 2)) & np.isfinite(le).all(axis=0)
+        w = np.where(ok, d1[idx], 0.0)
+        if not ok.all():
+            Kn, Bn, le = Kn.copy(), Bn.copy(), np.where(ok[None, :], le, 0.0)
+            Kn[~ok], Bn[~ok] = np.eye(sz), 0.0
+        H = -4.0 * np.einsum("nsd,nse->de", Bn * w[:, None, None], np.linalg.solve(Kn, Bn), optimize=True)
+        s_b = 4.0 * le  # (9 L_b, n): d t_i / d e
+        if not self.rho.trivial:
+            gi = Je[b.rows].T @ s_b
+            H += (gi * np.where(ok, d2[idx], 0.0)[None, :]) @ gi.T
+        return H, s_b @ w
 
     def gradient(self, point: Motion) -> np.ndarray:
         return self.evaluate(point).gradient
