@@ -33,32 +33,6 @@ import casadi as ca
 from nec_casadi.objective.functions import geodesic_point, motion_symbols
 
 
-def _chart_term(x, W, Xh, N, a, c):
-    """4 d^T W d at X = Xh + N c, with h = [A | b] X (A = reshape(a[:9]) column-major)."""
-    A, b = ca.reshape(a[:9], 3, 3), a[9:12]
-    X = Xh + N @ c
-    h = A @ X[:3] + b * X[3]
-    d = h[:2] / h[2] - x
-    return 4 * ca.dot(d, W @ d)
-
-
-@cache
-def reprojection_chart_polish_4_3() -> ca.Function:
-    """The (point, view) term and its c-derivatives only (the polish's Newton steps on c).
-
-    Inputs as reprojection_chart_4_3; outputs t, g_c (3), H_cc (3x3) at c = 0.
-    References: paper eq. 4.1, 4.3.
-    """
-    x, W = ca.SX.sym("x", 2), ca.SX.sym("W", 2, 2)
-    Xh, N, a = ca.SX.sym("Xh", 4), ca.SX.sym("N", 4, 3), ca.SX.sym("a", 12)
-    c = ca.SX.sym("c", 3)
-    t = _chart_term(x, W, Xh, N, a, c)
-    H, g = ca.hessian(t, c)
-    out = ca.substitute([t, g, H], [c], [ca.SX.zeros(3)])
-    return ca.Function("reprojection_chart_polish_4_3", [x, W, Xh, N, a], out,
-                       ["x", "W", "Xh", "N", "a"], ["t", "g_c", "H_cc"])
-
-
 @cache
 def reprojection_chart_4_3() -> ca.Function:
     """One (point, view) term 4 d^T W d and its derivatives in (c, a) at the chart centre c = 0.
@@ -71,7 +45,11 @@ def reprojection_chart_4_3() -> ca.Function:
     x, W = ca.SX.sym("x", 2), ca.SX.sym("W", 2, 2)
     Xh, N, a = ca.SX.sym("Xh", 4), ca.SX.sym("N", 4, 3), ca.SX.sym("a", 12)
     c = ca.SX.sym("c", 3)
-    t = _chart_term(x, W, Xh, N, a, c)
+    A, b = ca.reshape(a[:9], 3, 3), a[9:12]
+    X = Xh + N @ c
+    h = A @ X[:3] + b * X[3]
+    d = h[:2] / h[2] - x
+    t = 4 * ca.dot(d, W @ d)
     z = ca.vertcat(c, a)
     H, g = ca.hessian(t, z)
     out = [t, g[:3], H[:3, :3], g[3:], H[3:, 3:], H[3:, :3]]

@@ -18,20 +18,23 @@ of the KKT system of size 4r-3.  The rule (the same in the generated C, nec_char
    H_cc[j, j] and |h_k[2]| > DEPTH_TOL |h_k| in every visible view; otherwise the point takes
    the KKT path (solvers/corrected_cost.py).
 
-All points of a block are evaluated at once: the per-(point, view) kernels are mapped over
-columns (view-major: column j k + i is view j of point i), the 3x3 factorizations and the
-Schur complements are numpy batches.  References: paper eq. 4.1, 4.3-4.4, 5.7.
+All points of a block are evaluated at once, in numpy batches, by the structure of the
+kernel of objective/chart.py reprojection_chart_4_3 (which the tests compare with): the
+term of view k depends on (c, a) only through h = P_k X (P_k = [A_k | b_k], X = Xh + N c),
+linear in a for fixed X and in c for fixed a, so with t_h, t_hh its derivatives in h,
+M = P_k N and a = vec(P_k) (column-major, 12 entries):
+
+    g_c = M^T t_h,   H_cc = M^T t_hh M,   g_a = X (x) t_h,   H_aa = (X X^T) (x) t_hh,
+    H_ac[3p + i, j] = N[p, j] t_h[i] + X_p (t_hh M)[i, j].
+
+References: paper eq. 4.1, 4.3-4.4, 5.7.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cache
 
-import casadi as ca
 import numpy as np
-
-from nec_casadi.objective.chart import reprojection_chart_4_3, reprojection_chart_polish_4_3
 
 POLISH_STEPS = 5
 STEP_TOL = 1e-13
@@ -42,23 +45,58 @@ DEPTH_TOL = 1e-12
 
 @dataclass(frozen=True)
 class ChartPoints:
-    """The chart points of one block at one motion (block-local ``index``, k of them)."""
+    """The chart points of one block at one motion (block-local ``index``, k of them, r views).
+
+    Per view j (first axis): h, t_h (r, k, 3), t_hh and M = P_j N (r, k, 3, 3); L: the
+    Cholesky factor of H_cc (k, 3, 3), all at the per-point minimum Xh.
+    """
 
     index: np.ndarray  # (k,) positions in the block
     Xh: np.ndarray  # (k, 4) unit homogeneous 3D points at the per-point minimum
     N: np.ndarray  # (k, 4, 3) sphere_basis(Xh)
-    terms: np.ndarray  # (k,) t = 4 sum_k d_k^T W_k d_k
+    terms: np.ndarray  # (k,) t = 4 sum_j d_j^T W_j d_j
     points: np.ndarray  # (3r, k) the corrected points x~ = [h[:2] / h[2], 1] per view
+    t_h: np.ndarray
+    t_hh: np.ndarray
+    M: np.ndarray
+    L: np.ndarray
     steps: int  # polish steps taken (the most of any point)
 
 
 @dataclass(frozen=True)
-class ChartDerivatives:
-    """Per point and view: g_a (k, r, 12), H_aa (k, r, 12, 12) and F = H_ac L^-T (k, r, 12, 3)."""
+class _Local:
+    """One evaluation of the points' terms and c-derivatives (see ChartPoints)."""
 
-    g_a: np.ndarray
-    H_aa: np.ndarray
-    F: np.ndarray
+    t: np.ndarray
+    g_c: np.ndarray
+    H_cc: np.ndarray
+    h: np.ndarray
+    t_h: np.ndarray
+    t_hh: np.ndarray
+    M: np.ndarray
+
+
+def reprojection_h(x: np.ndarray, W: np.ndarray, h: np.ndarray):
+    """t = 4 d^T W d with d = h[:2] / h[2] - x and its first two derivatives in h.
+
+    x (..., 2), W (..., 2, 2) broadcast against h (..., 3).  References: paper eq. 4.1, 4.3.
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z = 1.0 / h[..., 2]
+        u = h[..., :2] * z[..., None]
+        d = u - x
+        Wd = np.einsum("...ab,...b->...a", W, d)
+        t = 4.0 * np.einsum("...a,...a->...", d, Wd)
+        Ju = np.zeros(h.shape[:-1] + (2, 3))
+        Ju[..., 0, 0] = Ju[..., 1, 1] = z
+        Ju[..., :, 2] = -u * z[..., None]
+        t_h = 8.0 * np.einsum("...ab,...a->...b", Ju, Wd)
+        t_hh = 8.0 * np.einsum("...ab,...ac,...cd->...bd", Ju, W, Ju)
+        cross = -8.0 * Wd * (z * z)[..., None]
+        t_hh[..., :2, 2] += cross
+        t_hh[..., 2, :2] += cross
+        t_hh[..., 2, 2] += 16.0 * np.einsum("...a,...a->...", Wd, u) * z * z
+    return t, t_h, t_hh
 
 
 def sphere_bases(P: np.ndarray) -> np.ndarray:
@@ -116,74 +154,45 @@ def backward3(L: np.ndarray, Y: np.ndarray) -> np.ndarray:
     return Z
 
 
-@cache
-def _mapped(name: str, count: int) -> ca.Function:
-    f = reprojection_chart_4_3() if name == "full" else reprojection_chart_polish_4_3()
-    return f.map(count, "serial")
-
-
 class ChartData:
-    """One block's measured points, metrics and cameras in the column layout of the kernels.
-
-    x: (n, r, 2) image-plane measurements, W: (r, 2, 2) inverses of D's 2x2 blocks.
-    """
+    """One block's measured points and metrics: x (n, r, 2) image-plane points, W (r, 2, 2)
+    the inverses of D's 2x2 blocks."""
 
     def __init__(self, x: np.ndarray, W: np.ndarray):
         self.n, self.r = x.shape[0], x.shape[1]
         self.x = np.ascontiguousarray(x.transpose(1, 0, 2))  # (r, n, 2)
         self.W = W
 
-    def columns(self, which: np.ndarray, Xh: np.ndarray, N: np.ndarray, cams: np.ndarray) -> list:
-        """Kernel inputs for the points ``which`` (Xh (k, 4), N (k, 4, 3)), cams (r, 12)."""
-        k, r = Xh.shape[0], self.r
-        x = self.x[:, which].reshape(r * k, 2).T
-        W = np.repeat(self.W, k, axis=0).transpose(1, 0, 2).reshape(2, 2 * r * k)
-        Xc = np.tile(Xh, (r, 1)).T
-        Nc = np.tile(N, (r, 1, 1)).transpose(1, 0, 2).reshape(4, 3 * r * k)
-        a = np.repeat(cams, k, axis=0).T
-        return [x, W, Xc, Nc, a]
-
-    def polish_eval(self, which, Xh, N, cams):
-        """t (k,), g_c (k, 3), H_cc (k, 3, 3) summed over the views."""
-        k, r = Xh.shape[0], self.r
-        t, g, H = (np.array(v) for v in _mapped("polish", r * k)(*self.columns(which, Xh, N, cams)))
-        t = t.reshape(r, k).sum(axis=0)
-        g = g.T.reshape(r, k, 3).sum(axis=0)
-        H = H.reshape(3, r, k, 3).transpose(1, 2, 0, 3).sum(axis=0)
-        return t, g, H
-
-    def full_eval(self, which, Xh, N, cams) -> tuple[np.ndarray, ChartDerivatives]:
-        """H_cc (k, 3, 3) and the derivatives in the cameras of the block's views."""
-        k, r = Xh.shape[0], self.r
-        _, _, Hcc, ga, Haa, Hac = (np.array(v) for v in _mapped("full", r * k)(*self.columns(which, Xh, N, cams)))
-        Hcc = Hcc.reshape(3, r, k, 3).transpose(1, 2, 0, 3).sum(axis=0)
-        ga = ga.T.reshape(r, k, 12).transpose(1, 0, 2)
-        Haa = Haa.reshape(12, r, k, 12).transpose(2, 1, 0, 3)
-        Hac = Hac.reshape(12, r, k, 3).transpose(2, 1, 0, 3)
-        L, piv = cholesky3(Hcc)
-        # F = H_ac L^-T, so that H_ac H_cc^-1 H_ca = F F^T
-        Ft = forward3(L, Hac.reshape(k, 12 * r, 3).transpose(0, 2, 1))
-        return piv, ChartDerivatives(ga, Haa, Ft.transpose(0, 2, 1).reshape(k, r, 12, 3))
+    def local(self, which: np.ndarray, Xh: np.ndarray, N: np.ndarray, P: np.ndarray) -> _Local:
+        """Terms and c-derivatives of the points ``which`` at Xh (k, 4), N (k, 4, 3); P (r, 3, 4)."""
+        h = np.einsum("jab,kb->jka", P, Xh)
+        t, t_h, t_hh = reprojection_h(self.x[:, which], self.W[:, None], h)
+        M = np.einsum("jab,kbc->jkac", P, N)
+        g = np.einsum("jkac,jka->kc", M, t_h)
+        H = np.einsum("jkac,jkab,jkbd->kcd", M, t_hh, M, optimize=True)
+        return _Local(t.sum(axis=0), g, H, h, t_h, t_hh, M)
 
 
-def chart_points(data: ChartData, which: np.ndarray, X: np.ndarray, cams: np.ndarray) -> tuple[ChartPoints, np.ndarray]:
+def chart_points(data: ChartData, which: np.ndarray, X: np.ndarray, P: np.ndarray) -> tuple[ChartPoints, np.ndarray]:
     """Polish and check the candidate points ``which`` (block-local) from their starts X (k, 3).
 
-    Returns the accepted chart points and the rejected candidates (for the KKT path).
+    P: (r, 3, 4) the cameras [A | b] of the block's views.  Returns the accepted chart points
+    and the rejected candidates (for the KKT path).
     References: paper eq. 4.3-4.4 (the per-point minimum), 5.7 (the chart's basis).
     """
     Xh = np.concatenate([X, np.ones((X.shape[0], 1))], axis=1)
     Xh /= np.linalg.norm(Xh, axis=1)[:, None]
     N = sphere_bases(Xh)
-    t, g, H = data.polish_eval(which, Xh, N, cams)
+    cur = data.local(which, Xh, N, P)
     active, steps = np.ones(which.size, bool), 0
     for _ in range(POLISH_STEPS):
-        L, piv = cholesky3(H)
+        L, piv = cholesky3(cur.H_cc)
         active &= chol_ok(piv)
         c = np.zeros((which.size, 3))
         if active.any():
-            c[active] = -backward3(L[active], forward3(L[active], g[active][:, :, None]))[:, :, 0]
-        active &= np.linalg.norm(c, axis=1) > STEP_TOL
+            c[active] = -backward3(L[active], forward3(L[active], cur.g_c[active][:, :, None]))[:, :, 0]
+        size = np.linalg.norm(c, axis=1)
+        active &= size > STEP_TOL
         act = np.nonzero(active)[0]
         if act.size == 0:
             break
@@ -191,20 +200,27 @@ def chart_points(data: ChartData, which: np.ndarray, X: np.ndarray, cams: np.nda
         Xn = Xh[act] + np.einsum("kab,kb->ka", N[act], c[act])
         Xn /= np.linalg.norm(Xn, axis=1)[:, None]
         Nn = sphere_bases(Xn)
-        tn, gn, Hn = data.polish_eval(which[act], Xn, Nn, cams)
-        better = (tn <= t[act]) | (np.linalg.norm(c[act], axis=1) <= SMALL_STEP)
+        new = data.local(which[act], Xn, Nn, P)
+        better = (new.t <= cur.t[act]) | (size[act] <= SMALL_STEP)
         up = act[better]
-        Xh[up], N[up], t[up], g[up], H[up] = Xn[better], Nn[better], tn[better], gn[better], Hn[better]
+        Xh[up], N[up] = Xn[better], Nn[better]
+        for name in ("t", "g_c", "H_cc"):
+            getattr(cur, name)[up] = getattr(new, name)[better]
+        for name in ("h", "t_h", "t_hh", "M"):
+            getattr(cur, name)[:, up] = getattr(new, name)[:, better]
         active[act[~better]] = False
-    _, piv = cholesky3(H)
-    h = np.einsum("jab,kb->jka", cams_matrices(cams), Xh)  # (r, k, 3)
+    L, piv = cholesky3(cur.H_cc)
+    h = cur.h
     depth = np.abs(h[:, :, 2]) > DEPTH_TOL * np.linalg.norm(h, axis=2)
-    diag = np.max(np.abs(np.einsum("kaa->ka", H)), axis=1)
+    diag = np.max(np.abs(np.einsum("kaa->ka", cur.H_cc)), axis=1)
     good = (np.all(np.isfinite(piv) & (piv > PIVOT_TOL * diag[:, None]), axis=1) & depth.all(axis=0)
-            & np.isfinite(t))
-    xt = np.concatenate([h[:, good, :2] / h[:, good, 2:3], np.ones((h.shape[0], int(good.sum()), 1))], axis=2)
-    pts = xt.transpose(0, 2, 1).reshape(-1, int(good.sum()))
-    return ChartPoints(which[good], Xh[good], N[good], t[good], pts, steps), which[~good]
+            & np.isfinite(cur.t))
+    k = int(good.sum())
+    with np.errstate(invalid="ignore", divide="ignore"):
+        xt = np.concatenate([h[:, good, :2] / h[:, good, 2:3], np.ones((h.shape[0], k, 1))], axis=2)
+    pts = xt.transpose(0, 2, 1).reshape(-1, k)
+    return ChartPoints(which[good], Xh[good], N[good], cur.t[good], pts, cur.t_h[:, good], cur.t_hh[:, good],
+                       cur.M[:, good], L[good], steps), which[~good]
 
 
 def cams_matrices(cams: np.ndarray) -> np.ndarray:
@@ -217,30 +233,49 @@ IDENTITY_CAMERA = np.r_[np.eye(3).ravel(), np.zeros(3)]  # view 1's [I | 0] in t
 
 
 def block_cameras(views, a: np.ndarray) -> np.ndarray:
-    """(r, 12) cameras of the given global views from a (the 12(m-1) cameras of views 2..m)."""
-    return np.stack([IDENTITY_CAMERA if v == 0 else a[12 * (v - 1): 12 * v] for v in views])
+    """[A | b] (r, 3, 4) of the given global views from a (the 12(m-1) cameras of views 2..m)."""
+    return cams_matrices(np.stack([IDENTITY_CAMERA if v == 0 else a[12 * (v - 1): 12 * v] for v in views]))
 
 
-def chart_motion_derivatives(der: ChartDerivatives, views, w: np.ndarray, w2: np.ndarray | None,
+def camera_derivatives(ch: ChartPoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """g_a (k, r, 12), H_aa (k, r, 12, 12) and H_ac (k, r, 12, 3) per point and view
+    (a = vec([A | b]) column-major), from the structure in the module docstring."""
+    X, N = ch.Xh, ch.N
+    k, r = X.shape[0], ch.t_h.shape[0]
+    g = np.einsum("kp,jka->kjpa", X, ch.t_h).reshape(k, r, 12)
+    Haa = np.einsum("kp,kq,jkab->kjpaqb", X, X, ch.t_hh).reshape(k, r, 12, 12)
+    TM = np.einsum("jkab,jkbc->jkac", ch.t_hh, ch.M)
+    Hac = np.einsum("kpc,jka->kjpac", N, ch.t_h) + np.einsum("kp,jkac->kjpac", X, TM)
+    return g, Haa, Hac.reshape(k, r, 12, 3)
+
+
+def chart_motion_derivatives(ch: ChartPoints, views, w: np.ndarray, w2: np.ndarray | None,
                              Ja: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The chart points' part of the gradient in a and of the Hessian in the motion.
 
     s_a = sum_i w_i g_a,i (12(m-1)); H = Ja^T [sum_i w_i H_red,i] Ja + sum_i w2_i (Ja^T g_a,i)
-    (Ja^T g_a,i)^T with H_red = H_aa - F F^T (w = rho', w2 = rho''; None for the trivial
-    loss), without the curvature of the cameras (camera_poses_curvature(s_a)).  View 1's
-    camera is fixed: its derivatives are dropped.  References: paper eq. 5.10, 5.15.
+    (Ja^T g_a,i)^T with H_red = H_aa - H_ac H_cc^-1 H_ca (w = rho', w2 = rho''; None for the
+    trivial loss), without the curvature of the cameras (camera_poses_curvature(s_a)).  View
+    1's camera is fixed: its derivatives are dropped.  References: paper eq. 5.10, 5.15.
     """
     loc = [j for j, v in enumerate(views) if v > 0]
     slots = np.array([views[j] - 1 for j in loc])
     Jv = Ja.reshape(-1, 12, Ja.shape[1])[slots]  # (r', 12, d)
-    ga, F = der.g_a[:, loc], der.F[:, loc]
+    X, th, thh = ch.Xh, ch.t_h[loc], ch.t_hh[loc]
     s = np.zeros((Ja.shape[0] // 12, 12))
-    s[slots] = np.einsum("k,kja->ja", w, ga)
-    Haa = np.einsum("k,kjab->jab", w, der.H_aa[:, loc])
+    s[slots] = np.einsum("k,kp,jka->jpa", w, X, th, optimize=True).reshape(len(loc), 12)
+    Haa = np.einsum("k,kp,kq,jkab->jpaqb", w, X, X, thh, optimize=True).reshape(len(loc), 12, 12)
     H = np.einsum("jad,jab,jbe->de", Jv, Haa, Jv, optimize=True)
-    G = np.einsum("jad,kjac->kdc", Jv, F, optimize=True)
-    H -= np.einsum("k,kdc,kec->de", w, G, G, optimize=True)
+    # H_ac L^-T, projected on the motion: G_i = sum_j Jv_j^T H_ac,ij L_i^-T  (k, d, 3)
+    TM = np.einsum("jkab,jkbc->jkac", thh, ch.M[loc])
+    Jp = Jv.reshape(len(loc), 4, 3, -1)  # rows (p, a) of vec([A | b])
+    JX = np.einsum("jpae,kp->jkae", Jp, X, optimize=True)  # d h_j / d delta at fixed X
+    Hd = (np.einsum("jpae,kpc,jka->kec", Jp, ch.N, th, optimize=True)
+          + np.einsum("jkae,jkac->kec", JX, TM, optimize=True))
+    Linv = forward3(ch.L, np.broadcast_to(np.eye(3), ch.L.shape).copy())
+    G = np.einsum("kec,kdc->ked", Hd, Linv)
+    H -= np.einsum("k,ked,kfd->ef", w, G, G, optimize=True)
     if w2 is not None:
-        q = np.einsum("jad,kja->kd", Jv, ga, optimize=True)
+        q = np.einsum("jkae,jka->ke", JX, th, optimize=True)
         H += np.einsum("k,kd,ke->de", w2, q, q, optimize=True)
     return s.ravel(), H

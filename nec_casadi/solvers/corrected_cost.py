@@ -376,8 +376,7 @@ class ConstrainedReducedCost:
                 s4[b.rows] += sb
             if ch is not None:
                 gi = b.index[ch.index]
-                der = b.chart.full_eval(ch.index, ch.Xh, ch.N, block_cameras(b.views, a))[1]
-                s_b, H_b = chart_motion_derivatives(der, b.views, d1[gi], None if self.rho.trivial else d2[gi], Ja)
+                s_b, H_b = chart_motion_derivatives(ch, b.views, d1[gi], None if self.rho.trivial else d2[gi], Ja)
                 sa += s_b
                 H += H_b
         H += np.array(self.curv(R, P, V, s4))
