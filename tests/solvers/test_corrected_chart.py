@@ -11,14 +11,20 @@ import numpy as np
 import pytest
 
 import nec_casadi.solvers.corrected as corrected
-from nec_casadi.data.tracks import Tracks, noise_metric
-from nec_casadi.errors import InputError
 from nec_casadi.backends.casadi_vm import motion_arrays
+from nec_casadi.data.tracks import noise_metric
+from nec_casadi.errors import InputError
 from nec_casadi.objective.chart import camera_poses_jets, reprojection_chart_4_3
-from nec_casadi.solvers.corrected_chart import block_cameras, camera_derivatives, chart_points, sphere_bases
+from nec_casadi.solvers.corrected_chart import (
+    block_cameras,
+    camera_derivatives,
+    chart_points,
+    sphere_bases,
+)
 from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost
 from nec_casadi.solvers.estimate import estimate_motion
 from nec_casadi.solvers.manifold import sphere_basis, taylor_slopes
+from nec_casadi.studies.bench.cases import case_trials, simulated_case
 from tests.conftest import scene
 from tests.solvers.test_corrected_general import _gappy
 
@@ -157,30 +163,31 @@ def test_the_estimator_reaches_the_same_minimum_on_both_paths(motions, seed, mon
                        kkt.motion.normalized().stacked_translation, atol=1e-7)
 
 
-def _baseline_point_tracks(seed=0, motions="ZY-XZ-YX", n=20, where=2.0, offset=1e-9):
-    """A scene with one extra point on the baseline of views 1 and 2 of a perturbed motion,
-    measured there without noise in those views (at their epipoles: the constraint (1, 2) of
-    (4.4) has a vanishing gradient, its Grammian is singular) and with 1 px in the others."""
-    tr = scene(motions, points=n, noise=1.0, seed=seed)
-    cost = _costs(tr)[0]
-    pt = _perturbed(cost, tr.truth.normalized(), seed=seed, size=0.003)
-    Rs, ps = pt.camera_poses()
-    X = where * (-Rs[1].T @ ps[1]) + offset * np.array([1.0, -1.0, 0.5])
-    h = np.einsum("jab,jbc,c->ja", tr.K, Rs, X) + np.einsum("jab,jb->ja", tr.K, ps)
-    y = h[:, :2] / h[:, 2:3]
-    y[2:] += np.random.default_rng(seed).normal(size=(tr.m - 2, 2))
-    return Tracks(np.concatenate([tr.points, y[None]]), tr.K, tr.truth), pt
+def test_a_point_the_kkt_path_leaves_stuck_is_smooth_with_the_chart(monkeypatch):
+    """m6_n100_1px trial 4 (the benchmark's scene): at one motion of the KKT-path estimator's
+    iteration a point's fixed-point passes do not settle (``stuck``: it keeps its triangulated
+    term, a kink in the objective); the chart evaluates it, and finite differences of the
+    objective match the chart's gradient and Hessian there."""
+    trial = case_trials(simulated_case(6, 100, 1.0, 5))[4]
+    seen = []
+    base = corrected.ConstrainedReducedCost
 
+    class Recording(base):
+        def evaluate(self, point):
+            ev = super().evaluate(point)
+            if self.last.stuck:
+                seen.append((self, point))
+            return ev
 
-def test_a_point_on_a_baseline_is_smooth_with_the_chart():
-    """The old path's fixed-point passes do not settle for a point at the epipoles of views
-    1-2 (``stuck``, a kink in the objective); the chart evaluates it from its 3D point."""
-    tr, pt = _baseline_point_tracks()
-    chart, kkt = _costs(tr)
-    kkt.evaluate(pt)
-    ev = chart.evaluate(pt)
-    assert kkt.last.stuck >= 1 and chart.last.stuck == 0 and chart.last.chart == tr.n
-    _finite_differences(chart, pt, ev, seed=6)
+    monkeypatch.setattr(corrected, "ConstrainedReducedCost", lambda *a, **k: Recording(*a, path="kkt", **k))
+    estimate_motion(trial.tracks, estimator="corrected")
+    assert seen, "the KKT path no longer leaves a point stuck on this scene: pick another"
+    kkt, motion = seen[0]
+    x, D = trial.tracks.calibrated(), noise_metric(trial.tracks.K, trial.tracks.m)
+    chart = ConstrainedReducedCost(x, D, kkt.blocks[0].mask.T, path="chart")
+    ev = chart.evaluate(motion)
+    assert chart.last.stuck == 0 and chart.last.chart >= trial.tracks.n - 2
+    _finite_differences(chart, motion, ev, seed=7)
 
 
 def test_path_option_errors():
