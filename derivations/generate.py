@@ -38,6 +38,7 @@ MODULES = (
     "library_crosscheck",
     "corrected",
     "noise_grammian",
+    "chart",
 )
 FILES = ("derivations.md", "checks.json", "errata.md")
 
