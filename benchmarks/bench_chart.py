@@ -1,6 +1,7 @@
 """The chart evaluation of the corrected cost against the KKT path (issue 13: speed, smoothness).
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_chart.py [--cases m6_n100 m10_n100 m10_n1000] [--trials 5]
+    python benchmarks/bench_chart.py --rectilinear [--trials 10]
 
 Per case (nec_casadi.studies.bench.cases.simulated_case at 1 px, seeds 0..trials-1) and per
 path of ConstrainedReducedCost ("kkt" = before, "chart" = after): the whole call
@@ -10,7 +11,12 @@ settle) and the range of the number of chart points per evaluation.  Both paths 
 process, one after the other (timings on a shared machine are noisy: compare the ratio;
 OPENBLAS_NUM_THREADS=1 avoids BLAS threads spinning against other processes).
 
-References: paper eq. 4.3-4.4; docs/optimality.md "The chart evaluation".
+``--rectilinear``: on the rectilinear motions XX-XX, ZZ-ZZ, XX-XX-XX (50 points, 1 px, seeds
+0..trials-1, where (4.4) is not sufficient and most Grammians are singular) the mean
+rotation errors of F_n, corrected on both paths and bundle adjustment (Ipopt, started at
+the chart path's estimate), and how many corrected solves did not converge.
+
+References: paper eq. 4.3-4.4, Comment 2; docs/optimality.md "The chart evaluation".
 """
 
 from __future__ import annotations
@@ -69,12 +75,44 @@ def summary(name: str, res: dict) -> str:
             f"{lo}-{hi})\n{' ' * len(name)}  kkt / chart time {tk / tc:.2f}, objectives equal to {obj:.1e} relative")
 
 
+def rectilinear(trials: int) -> None:
+    import numpy as np
+
+    from nec_casadi.comparisons.bundle import solve_bundle, triangulate
+    from nec_casadi.comparisons.constrained import measurements
+    from nec_casadi.data.scenes import SceneSpec, simulate
+    from nec_casadi.geometry import rotation_error_deg
+
+    for motions in ("XX-XX", "ZZ-ZZ", "XX-XX-XX"):
+        err = {"fn": [], "kkt": [], "chart": [], "bundle": []}
+        failed = {"kkt": 0, "chart": 0}
+        for seed in range(trials):
+            tr = simulate(SceneSpec(motions=motions, points=50, noise_px=1.0, seed=seed))
+            err["fn"].append(np.mean(estimate_motion(tr, estimator="fn").errors["rotation_deg"]))
+            for path in ("kkt", "chart"):
+                corrected.ConstrainedReducedCost = lambda *a, p=path, **k: ConstrainedReducedCost(*a, path=p, **k)
+                est = estimate_motion(tr, estimator="corrected")
+                err[path].append(np.mean(est.errors["rotation_deg"]))
+                failed[path] += not str(est.status).startswith("converged")
+            corrected.ConstrainedReducedCost = ConstrainedReducedCost
+            meas = measurements(tr)
+            ba = solve_bundle(meas, est.motion, triangulate(meas, est.motion).points)
+            err["bundle"].append(np.mean([rotation_error_deg(a, b) for a, b in zip(ba.motion.rotations,
+                                                                                   tr.truth.rotations)]))
+        print(f"{motions:9s} mean rotation error (deg): " + ", ".join(f"{k} {np.mean(v):.4f}" for k, v in err.items())
+              + f"; not converged: kkt {failed['kkt']}, chart {failed['chart']} of {trials}", flush=True)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--cases", nargs="*", default=["m6_n100", "m10_n100", "m10_n1000"])
     p.add_argument("--trials", type=int, default=5)
     p.add_argument("--json", help="write the per-trial rows to this file")
+    p.add_argument("--rectilinear", action="store_true", help="accuracy on rectilinear motion instead")
     args = p.parse_args(argv)
+    if args.rectilinear:
+        rectilinear(args.trials)
+        return 0
     allres = {}
     for name in args.cases:
         m, n = (int(v[1:]) for v in name.split("_"))
