@@ -223,6 +223,21 @@ def chart_points(data: ChartData, which: np.ndarray, X: np.ndarray, P: np.ndarra
                        cur.M[:, good], L[good], steps), which[~good]
 
 
+def split_points(data: ChartData, eligible: np.ndarray, X: np.ndarray, P: np.ndarray):
+    """The block's chart points (None if there are none) and its KKT-path points (block-local).
+
+    eligible: the points whose constraints are all kept; X (n, 3) every point's triangulated
+    start; P (r, 3, 4) the cameras of the block's views.
+    """
+    cand = eligible[np.isfinite(X[eligible]).all(axis=1)]
+    if cand.size == 0:
+        return None, np.arange(data.n)
+    ch, _ = chart_points(data, cand, X[cand], P)
+    kkt = np.ones(data.n, bool)
+    kkt[ch.index] = False
+    return ch, np.nonzero(kkt)[0]
+
+
 def cams_matrices(cams: np.ndarray) -> np.ndarray:
     """[A | b] (r, 3, 4) from the stacked cameras (r, 12): vec(A) column-major, then b."""
     A = cams[:, :9].reshape(-1, 3, 3).transpose(0, 2, 1)

@@ -43,10 +43,9 @@ from nec_casadi.objective.visibility import (
 )
 from nec_casadi.solvers.corrected_chart import (
     ChartData,
-    ChartPoints,
     block_cameras,
     chart_motion_derivatives,
-    chart_points,
+    split_points,
 )
 from nec_casadi.solvers.manifold import MotionManifold
 
@@ -304,18 +303,6 @@ class ConstrainedReducedCost:
     def _cameras(self, point: Motion) -> np.ndarray:
         return np.array(self.cam_jets(*motion_arrays(point))[0]).ravel()
 
-    def _chart(self, b: _Block, X: np.ndarray, a: np.ndarray | None) -> tuple[ChartPoints | None, np.ndarray]:
-        """The block's chart points (None on the KKT path) and its KKT-path points (block-local)."""
-        if self.path != "chart" or b.eligible.size == 0:
-            return None, np.arange(b.n)
-        cand = b.eligible[np.isfinite(X[b.index[b.eligible]]).all(axis=1)]
-        if cand.size == 0:
-            return None, np.arange(b.n)
-        ch, _ = chart_points(b.chart, cand, X[b.index[cand]], block_cameras(b.views, a))
-        kkt = np.ones(b.n, bool)
-        kkt[ch.index] = False
-        return ch, np.nonzero(kkt)[0]
-
     def _project(self, point: Motion, e, a: np.ndarray | None = None):
         structure = triangulate(self.meas, point)
         start = self.start_points(point, structure)
@@ -326,7 +313,8 @@ class ConstrainedReducedCost:
         its, stuck, chart, charts, kkts = 0, 0, 0, [], []
         for b in self.blocks:
             rows = _point_rows(b.views)
-            ch, kkt = self._chart(b, structure.points, a)
+            ch, kkt = (split_points(b.chart, b.eligible, structure.points[b.index], block_cameras(b.views, a))
+                       if self.path == "chart" else (None, np.arange(b.n)))
             if ch is not None:
                 pts[rows[:, None], b.index[ch.index][None, :]] = ch.points
                 t[b.index[ch.index]] = ch.terms
