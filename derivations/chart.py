@@ -25,6 +25,17 @@ library's kernel: the bases $N$ and $N' = N Q + \\hat X w^T$ ($Q$ a rotation; $X
 w^T c) + N Q c$ is the projective point of $Q c / (1 + w^T c)$, a nonlinear change of chart)
 give the same reduced Hessian at the minimum and different ones away from it.
 
+**Where the two differ.** Near a point on the plane of three camera centres (the trifocal
+plane of views k, k+1, k+2) the epipolar lines of x~_k and x~_{k+1} in view k+2 coincide
+and (4.4) no longer pins x~_{k+2}: its feasible set contains points that are the projections
+of no 3D point (checked below with exact rationals); rectilinear motion (Comment 2) puts
+every point there.  The chart's value is then the (higher) minimum over projections of 3D
+points, the reprojection error; the KKT path's the minimum over (4.4).  Measured
+(benchmarks/bench_chart.py m10_n1000, trial 1, at the KKT path's final motion): one point of
+1000 differs (KKT 65.127, chart 65.195; its x~ satisfy (4.4) to 3e-15 but other pairs'
+epipolar constraints only to 3e-4), the one closest to a trifocal plane of consecutive
+views (sine of the angle 1.2e-6; median over the points 0.1); the others agree to 1e-9.
+
 **Note (the paper is silent).** The paper eliminates $\\tilde x$ through the multipliers of
 (4.5)-(4.16) and iterates "between the camera motion and triangulated structure" (after
 (4.17)) without saying how; it does not use the parametrization by the 3D point nor the
@@ -101,6 +112,32 @@ def _rank_of_chart(r: int = 3) -> tuple[bool, bool]:
     J = u.jacobian(Xs).subs(dict(zip(Xs, X0)))
     N = sp.Matrix.hstack(*sp.Matrix([X0.T]).nullspace())
     return J.rank() == 3 and is_zero(J * X0), (J * N).rank() == 3
+
+
+def _trifocal_plane() -> tuple[bool, bool, bool]:
+    """Exact rationals, 3 views: for X on the plane of the three camera centres, the points
+    x~_3(s) = P_3 X + s v with v along the (common) epipolar line of view 3 satisfy the three
+    constraints of (4.4) for every s, but for s = 1 no 3D point projects to (x~_1, x~_2, x~_3(s))."""
+    rng = ExactRNG(7)
+    P = [sp.eye(3).row_join(sp.zeros(3, 1))]
+    for _ in range(2):
+        P.append(rng.rotation().row_join(rng.vector()))
+    C = [-(Pk[:, :3].T * Pk[:, 3]) for Pk in P]  # centres in view 1's frame (C_1 = 0)
+    X = (C[1] * sp.Rational(1, 3) + C[2] * sp.Rational(1, 2)).col_join(sp.Matrix([1]))
+    x = [Pk * X for Pk in P]
+
+    def E(j, k):  # (4.2) for the pair j < k: R_kj^T hat(p_kj)
+        Rkj = P[k][:, :3] * P[j][:, :3].T
+        return Rkj.T * hat(P[k][:, 3] - Rkj * P[j][:, 3])
+
+    s_ = sp.Symbol("s")
+    v = (E(0, 2).T * x[0]).cross(x[2])  # along the epipolar line of x~_1 in view 3
+    x3 = x[2] + s_ * v
+    on = all(is_zero((a.T * E(j, k) * b)[0]) for (j, k), a, b in (((0, 1), x[0], x[1]), ((1, 2), x[1], x3),
+                                                                    ((0, 2), x[0], x3)))
+    stack = sp.Matrix.vstack(*[hat(xk) * Pk for xk, Pk in zip([x[0], x[1], x3.subs(s_, 1)], P)])
+    at0 = sp.Matrix.vstack(*[hat(xk) * Pk for xk, Pk in zip(x, P)])
+    return on, stack.rank() == 4, at0.rank() == 3
 
 
 def _chart_change_symbolic() -> bool:
@@ -180,6 +217,7 @@ def derive() -> Section:
     on = _on_constraints()
     rank_x, rank_c = _rank_of_chart()
     sym = _chart_change_symbolic()
+    tri = _trifocal_plane()
     lib = _chart_change_library()
     text = __doc__.split("\n\n", 1)[1].split("References:")[0].strip()
     checks = (
@@ -196,5 +234,12 @@ def derive() -> Section:
               f"reduced Hessian at the polished minimum (relative difference {bound_text(lib['minimum'], 1e-9)}) "
               f"and a different one 1e-3 away from it ({'above' if lib['away'] > 1e-6 else 'below'} 1e-6)",
               lib["minimum"] < 1e-9 and lib["away"] > 1e-6, "symbolic+numeric"),
+    )
+    checks += (
+        check("4.4 (sufficiency)", "exact rationals, 3 views: for a point on the plane of the three camera "
+              "centres the constraints of (4.4) are satisfied by a 1-parameter family x~_3(s) along the common "
+              "epipolar line, of which only s = 0 is the projection of a 3D point (rank 4 of the stacked "
+              "hat(x~_k) P_k at s = 1, rank 3 at s = 0): there (4.4)'s feasible set is larger than the chart's",
+              all(tri)),
     )
     return Section("chart", "The chart of a fully constrained point (3D point parametrization)", text, checks)
