@@ -4,7 +4,7 @@ A point with every constraint of (4.4) kept is evaluated from its 3D point (3 un
 its term, gradient and Hessian must be the KKT path's (objective/corrected.py
 constrained_kkt_4_5), for complete tracks, gaps and robust losses; a masked point takes the
 KKT path and the mixture stays consistent; the estimator reaches the same minimum.
-References: paper eq. 4.3-4.4, 5.7, 5.10, 5.15; /work/briefs/s3/chart_spec.md.
+References: paper eq. 4.3-4.4, 5.7, 5.10, 5.15; docs/optimality.md "The chart evaluation".
 """
 
 import numpy as np
