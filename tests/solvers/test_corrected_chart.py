@@ -163,31 +163,19 @@ def test_the_estimator_reaches_the_same_minimum_on_both_paths(motions, seed, mon
                        kkt.motion.normalized().stacked_translation, atol=1e-7)
 
 
-def test_a_point_the_kkt_path_leaves_stuck_is_smooth_with_the_chart(monkeypatch):
-    """m6_n100_1px trial 4 (the benchmark's scene): at one motion of the KKT-path estimator's
-    iteration a point's fixed-point passes do not settle (``stuck``: it keeps its triangulated
-    term, a kink in the objective); the chart evaluates it, and finite differences of the
-    objective match the chart's gradient and Hessian there."""
-    trial = case_trials(simulated_case(6, 100, 1.0, 5))[4]
-    seen = []
-    base = corrected.ConstrainedReducedCost
-
-    class Recording(base):
-        def evaluate(self, point):
-            ev = super().evaluate(point)
-            if self.last.stuck:
-                seen.append((self, point))
-            return ev
-
-    monkeypatch.setattr(corrected, "ConstrainedReducedCost", lambda *a, **k: Recording(*a, path="kkt", **k))
-    estimate_motion(trial.tracks, estimator="corrected")
-    assert seen, "the KKT path no longer leaves a point stuck on this scene: pick another"
-    kkt, motion = seen[0]
+def test_a_point_the_kkt_path_leaves_stuck_is_smooth_with_the_chart():
+    """m10_n100_1px trial 0 (the benchmark's scene) at its 8-point start, every constraint
+    kept: the KKT path's fixed-point passes do not settle for two points (``stuck``: they keep
+    their triangulated term, a kink in the objective); the chart evaluates every point, and
+    finite differences of the objective match the chart's gradient and Hessian there."""
+    trial = case_trials(simulated_case(10, 100, 1.0, 1))[0]
     x, D = trial.tracks.calibrated(), noise_metric(trial.tracks.K, trial.tracks.m)
-    chart = ConstrainedReducedCost(x, D, kkt.blocks[0].mask.T, path="chart")
-    ev = chart.evaluate(motion)
-    assert chart.last.stuck == 0 and chart.last.chart >= trial.tracks.n - 2
-    _finite_differences(chart, motion, ev, seed=7)
+    mask = np.ones((trial.tracks.n, 17))
+    chart, kkt = (ConstrainedReducedCost(x, D, mask, path=p) for p in ("chart", "kkt"))
+    assert kkt.project(trial.initial).stuck >= 1, "the KKT path no longer leaves a point stuck here: pick another"
+    ev = chart.evaluate(trial.initial)
+    assert chart.last.stuck == 0 and chart.last.chart == trial.tracks.n
+    _finite_differences(chart, trial.initial, ev, seed=7)
 
 
 def test_path_option_errors():
