@@ -43,7 +43,7 @@ class Recording(ConstrainedReducedCost):
 
 
 def run(m: int, n: int, path: str, trials: int) -> list[dict]:
-    corrected.ConstrainedReducedCost = lambda *a, **k: Recording(*a, path=path, **k)
+    corrected.ConstrainedReducedCost = lambda *a, **k: Recording(*a, **{**k, "path": path})
     out = []
     for t in case_trials(simulated_case(m, n, 1.0, trials)):
         Recording.log = []
@@ -90,7 +90,7 @@ def rectilinear(trials: int) -> None:
             tr = simulate(SceneSpec(motions=motions, points=50, noise_px=1.0, seed=seed))
             err["fn"].append(np.mean(estimate_motion(tr, estimator="fn").errors["rotation_deg"]))
             for path in ("kkt", "chart"):
-                corrected.ConstrainedReducedCost = lambda *a, p=path, **k: ConstrainedReducedCost(*a, path=p, **k)
+                corrected.ConstrainedReducedCost = lambda *a, p=path, **k: ConstrainedReducedCost(*a, **{**k, "path": p})
                 est = estimate_motion(tr, estimator="corrected")
                 err[path].append(np.mean(est.errors["rotation_deg"]))
                 failed[path] += not str(est.status).startswith("converged")

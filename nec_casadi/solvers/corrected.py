@@ -10,7 +10,10 @@ by the trust-region Riemannian Newton method of solvers/newton.py: every evaluat
 projects the points onto the constraints at the motion (the correction (4.16) iterated
 to its fixed point), the gradient is exact (envelope theorem, derivations/corrected.py),
 the Hessian is exact (the sensitivity of each point's KKT system, objective/corrected.py
-constrained_kkt_4_5; the Hessian at fixed xbar alone makes the trust region creep).  A step is accepted only when the
+constrained_kkt_4_5; the Hessian at fixed xbar alone makes the trust region creep).  A point
+with every constraint kept is evaluated, by default, in the chart of its 3D point (3 unknowns
+instead of the KKT system's 4r-3, the same term and derivatives: objective/chart.py,
+solvers/corrected_chart.py, derivations/chart.py).  A step is accepted only when the
 exact constrained objective decreases, so the passes cannot oscillate; the fixed point
 is a stationary point of (4.3)-(4.4).
 
@@ -47,7 +50,7 @@ def c_supports(visible: np.ndarray | None, rho: Loss) -> bool:
 def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Motion | NewtonResult,
                      options: NewtonOptions | None = None, visible: np.ndarray | None = None,
                      loss: Loss | str = "trivial", loss_scale: float | None = None, backend: str = "python",
-                     ) -> tuple[NewtonResult, object]:
+                     path: str = "chart") -> tuple[NewtonResult, object]:
     """Minimize the reduced constrained objective f = sum_i rho(t_i) from ``start``.
 
     x: (n, m, 3) calibrated points, D: (m, 3, 3) metric blocks, mask: (n, 2m-3) the F_n
@@ -59,6 +62,9 @@ def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Moti
     iteration in the generated C, nec_corrected.c: the same steps; the cost returned is
     the C one, :class:`nec_casadi.backends.generated_corrected.CCorrectedCost`; complete
     tracks and the trivial loss only, :func:`c_supports`, else the Python cost).
+    ``path``: how each point's term and derivatives are evaluated, "chart" (the default:
+    a point with every constraint kept by its 3D point's chart, solvers/corrected_chart.py;
+    the others by their KKT system) or "kkt" (every point by its KKT system; docs/optimality.md).
     Returns the Newton result on f and the cost (``last`` holds the corrected points).
     References: paper eq. 4.3-4.4, 4.16.
     """
@@ -69,11 +75,11 @@ def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Moti
     if backend == "c" and c_supports(visible, rho):
         from nec_casadi.backends.generated_corrected import CCorrectedCost, solve_c_corrected
 
-        cost = CCorrectedCost(x, D, mask)
-        res = solve_c_corrected(x, D, mask, first, options)
+        cost = CCorrectedCost(x, D, mask, path=path)
+        res = solve_c_corrected(x, D, mask, first, options, path=path)
         res = replace(res, status=Status(res.status))
     else:
-        cost = ConstrainedReducedCost(x, D, mask, visible=visible, loss=rho)
+        cost = ConstrainedReducedCost(x, D, mask, visible=visible, loss=rho, path=path)
         res = riemannian_newton(cost, first, options)
     if isinstance(start, Motion):
         return res, cost

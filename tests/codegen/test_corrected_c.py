@@ -220,7 +220,8 @@ def test_corrected_c_sanitizers_clean(driver_input, tmp_path):
 
 def test_points_that_do_not_settle_give_finite_equal_values_in_c_and_python():
     """Rectilinear XX-XX-XX seed 19: near the F_n minimum some points' correction does not settle
-    (nearly singular G); both costs keep their start, stay finite and agree."""
+    (nearly singular G); both costs keep their start, stay finite and agree.  The KKT path of both
+    (the chart, the default, has no stuck points here: tests/codegen/test_chart_c.py)."""
     from nec_casadi.backends.generated_corrected import CCorrectedCost
     from nec_casadi.data.tracks import noise_metric
     from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost
@@ -230,7 +231,8 @@ def test_points_that_do_not_settle_give_finite_equal_values_in_c_and_python():
     tr = scene("XX-XX-XX", points=50, noise=1.0, seed=19)
     est = estimate_motion(tr, estimator="fn")
     x, D = tr.calibrated(), noise_metric(tr.K, tr.m)
-    py, c = ConstrainedReducedCost(x, D, est.selection.mask), CCorrectedCost(x, D, est.selection.mask)
+    py = ConstrainedReducedCost(x, D, est.selection.mask, path="kkt")
+    c = CCorrectedCost(x, D, est.selection.mask, path="kkt")
     rng = np.random.default_rng(0)
     stuck = 0
     for _ in range(12):

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import nec_casadi.solvers.corrected as corrected
+import nec_casadi.solvers.estimate as estimate
 from nec_casadi.backends.casadi_vm import motion_arrays
 from nec_casadi.data.tracks import noise_metric
 from nec_casadi.errors import InputError
@@ -154,8 +155,8 @@ def test_a_masked_point_takes_the_kkt_path_and_the_mixture_is_consistent(gaps):
 def test_the_estimator_reaches_the_same_minimum_on_both_paths(motions, seed, monkeypatch):
     tr = scene(motions, points=30, noise=1.0, seed=seed)
     chart = estimate_motion(tr, estimator="corrected")
-    base = corrected.ConstrainedReducedCost
-    monkeypatch.setattr(corrected, "ConstrainedReducedCost", lambda *a, **k: base(*a, path="kkt", **k))
+    base = corrected.refine_corrected
+    monkeypatch.setattr(estimate, "refine_corrected", lambda *a, **k: base(*a, **{**k, "path": "kkt"}))
     kkt = estimate_motion(tr, estimator="corrected")
     assert chart.converged and kkt.converged, (chart.status, kkt.status)
     assert chart.objective == pytest.approx(kkt.objective, rel=1e-9)
