@@ -35,6 +35,8 @@ points, the reprojection error; the KKT path's the minimum over (4.4).  Measured
 1000 differs (KKT 65.127, chart 65.195; its x~ satisfy (4.4) to 3e-15 but other pairs'
 epipolar constraints only to 3e-4), the one closest to a trifocal plane of consecutive
 views (sine of the angle 1.2e-6; median over the points 0.1); the others agree to 1e-9.
+The paper states the condition (Section 3, Fig. 3.2: two coplanarity constraints suffice when
+"Centers of camera and the point are not coplanar"); the chart needs no such condition.
 
 **Note (the paper is silent).** The paper eliminates $\\tilde x$ through the multipliers of
 (4.5)-(4.16) and iterates "between the camera motion and triangulated structure" (after
