@@ -35,7 +35,7 @@ def test_runtime_dependencies_are_ranges_and_constraints_pin_the_generated_files
                 if line and not line.startswith("#"))
     assert {"casadi", "sympy"} <= set(pins)
     names = {re.split(r"[<>=\[ ]", d)[0] for d in project["dependencies"]}
-    assert {"casadi", "sympy", "numpy", "opencv-python-headless"} == names
+    assert {"casadi", "sympy", "numpy", "opencv-python-headless", "threadpoolctl"} == names
     assert "-c constraints.txt" in (ROOT / ".ci" / "run").read_text()
     # every optional package the code imports is in an extra
     extras = " ".join(" ".join(v) for v in project["optional-dependencies"].values())
