@@ -233,21 +233,26 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
                      f"terms at the {'start' if start is initial else 'plain F_n minimum'})")
     rho = make_loss(loss, None if isinstance(loss_scale, str) else loss_scale)
     iterations = 0
-    for attempt in range(2):  # the Grammian rule at the start, then once at the estimate (fixed in each solve)
+    opt = options or NewtonOptions()
+    for attempt in range(2):  # to within the noise at the start's selection, then to the end at the estimate's
+        stage = replace(opt, decrement_rtol=max(opt.decrement_rtol, coarse_rtol(sel.mask, tracks.m))) \
+            if attempt == 0 else options
         if estimator == "corrected":  # the constrained optimum (4.3)-(4.4) without 3D points
-            res, cost = refine_corrected(x, D, sel.mask, start, options, visible, rho, backend=backend)
+            res, cost = refine_corrected(x, D, sel.mask, start, stage, visible, rho, backend=backend)
         else:
             cost = make_cost(x, D, sel.mask, visible, rho, backend=backend)
             if backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
-                res = _solve_c(x, D, sel.mask, visible, start, options, rho)
+                res = _solve_c(x, D, sel.mask, visible, start, stage, rho)
             else:
-                res = riemannian_newton(cost, start, options)
+                res = riemannian_newton(cost, start, stage)
         iterations += res.iterations
-        again = None if attempt else reselect(x, D, res, sel, grammian_threshold, reduce, visible, backend)
-        if again is None:
+        if attempt or not Status(res.status).converged:
             break
-        notes.append(again[1])
-        sel, start = again[0], res.motion
+        again = reselect(x, D, res, sel, grammian_threshold, reduce, visible, backend)
+        if again is not None:
+            notes.append(again[1])
+            sel = again[0]
+        start = res.motion  # the second solve starts there: 0-1 iterations when no mask changed
     res = replace(res, iterations=iterations)  # both solves counted
     solver = None  # the solver of the second-start check: riemannian_newton on cost, or the C iteration
     terms = None  # the result's terms when already computed
@@ -316,6 +321,21 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
 
 
 DEFAULT_GRAMMIAN_THRESHOLD = MIN_GRAMMIAN_THRESHOLD  # the Grammian rule without robust
+RESELECT_STD = 0.1  # the re-selection happens once the Newton step is below this many standard deviations
+
+
+def coarse_rtol(mask: np.ndarray, m: int, std: float = RESELECT_STD) -> float:
+    """Decrement tolerance of the first solve: stop once the Newton step is within ``std`` standard deviations.
+
+    With sigma^2 = (F / 4) / (N - d) (N constraints used, d = 6m-7) and Cov = 8 sigma^2 H^-1
+    (nec_casadi.diagnostics.observability), the Newton step p = -H^-1 g has
+    p^T Cov^-1 p = dec (N - d) / (2 F), dec = g^T H^-1 g; so dec / 2 <= std^2 F / (N - d).
+    There the selection rule sees the estimate's epipoles (:func:`reselect`) as well as at the
+    minimum, and the second solve ends the iteration on the final masks (quadratic: 1-2 steps).
+    References: paper Section 5; Comment 1.
+    """
+    dof = int(np.count_nonzero(mask)) - (6 * m - 7)
+    return std**2 / max(dof, 1)
 
 
 def orient_by_cheirality(motion: Motion, x: np.ndarray, visible: np.ndarray,

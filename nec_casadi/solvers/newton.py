@@ -17,6 +17,8 @@ import numpy as np
 from nec_casadi.data.motion import Motion
 from nec_casadi.status import Status
 
+NOISE_FACTOR = 100.0  # a rejected step predicting < NOISE_FACTOR x the decrement tolerance: converged
+
 
 @dataclass(frozen=True)
 class NewtonOptions:
@@ -88,6 +90,19 @@ def trust_region_step(g: np.ndarray, H: np.ndarray, radius: float) -> np.ndarray
     return Q @ (-a / (lam + hi))
 
 
+def first_radius(newton_positive: np.ndarray, initial_radius: float) -> float:
+    """The first trust-region radius: min(initial_radius, |p+|), p+ the Newton step on the positive part of H.
+
+    Measured on the corrected objective from the 8-point start (n = 100, 1 px): at m = 4 the start is
+    0.05-0.10 from the minimum, |p+| 0.04-0.12 and the step at the default radius 0.3 is rejected
+    (rho -0.8..-3.8); |p+| is the scale of the start's error where the model holds.  Floored at
+    initial_radius / 1000 (a start at the minimum keeps a usable radius).
+    References: paper Section 5.
+    """
+    pplus = float(np.linalg.norm(newton_positive))
+    return min(initial_radius, max(pplus, 1e-3 * initial_radius))
+
+
 def _stalled(history: list, opt: NewtonOptions) -> bool:
     """No real progress over a window with a small trust region: an ill-conditioned valley.
 
@@ -122,6 +137,9 @@ def riemannian_newton(cost, x0: Motion, options: NewtonOptions | None = None) ->
         top = max(abs(lam[-1]), 1e-300)
         good = lam > opt.degenerate_rtol * top
         a = Q.T @ g
+        if it == 1:  # the first radius: the start's own scale (history records it)
+            radius = first_radius(a[good] / lam[good], opt.initial_radius)
+            history[-1] = (F, history[-1][1], radius)
         dec = float(np.sum(a[good] ** 2 / lam[good]))
         g_flat = float(np.linalg.norm(a[~good]))
         tol = max(opt.decrement_rtol * abs(F), opt.decrement_atol * float(np.mean(np.abs(lam))))
@@ -145,6 +163,11 @@ def riemannian_newton(cost, x0: Motion, options: NewtonOptions | None = None) ->
             if pn <= opt.step_tol:
                 status = Status.CONVERGED_STEP
                 break
+        elif 0.0 < pred <= NOISE_FACTOR * tol:
+            # the model's decrease is below the precision at which F is evaluated (the corrected
+            # cost's projection): no step can be verified any more, x is the minimum to that precision
+            status = Status.CONVERGED_DECREMENT
+            break
         if _stalled(history, opt):
             status = Status.STALLED_ILL_CONDITIONED
             break

@@ -25,6 +25,7 @@
 #include <string.h>
 
 #define NEC_STALL_RING 128
+#define NEC_NOISE_FACTOR 100.0 /* newton.NOISE_FACTOR: a rejected step predicting less than this x tol: converged */
 
 void nec_default_options(nec_options *opt)
 {
@@ -184,6 +185,15 @@ int nec_i_newton(nec_i_evaluator evaluate, void *ctx, const double *R0, const do
             else gflat += a[k] * a[k];
             meanl += fabs(lam[k]);
         }
+        if (it == 1) { /* newton.first_radius: min(initial_radius, |p+|), floored at initial_radius / 1000 */
+            double pplus = 0.0;
+            for (k = 0; k < DD; ++k) if (lam[k] > o.degenerate_rtol * top) pplus += (a[k] / lam[k]) * (a[k] / lam[k]);
+            pplus = sqrt(pplus);
+            if (pplus < 1e-3 * o.initial_radius) pplus = 1e-3 * o.initial_radius;
+            radius = pplus < o.initial_radius ? pplus : o.initial_radius;
+            if (history) history[3 * (hl - 1) + 2] = radius;
+            Rh[(hl - 1) % NEC_STALL_RING] = radius;
+        }
         meanl /= DD;
         tol = o.decrement_rtol * fabs(cur->F);
         if (o.decrement_atol * meanl > tol) tol = o.decrement_atol * meanl;
@@ -214,6 +224,10 @@ int nec_i_newton(nec_i_evaluator evaluate, void *ctx, const double *R0, const do
         if (rho > o.eta && isfinite(nxt->F)) {
             nec_point *tmp = cur; cur = nxt; nxt = tmp;
             if (pn <= o.step_tol) { status = NEC_CONVERGED_STEP; break; }
+        } else if (pred > 0.0 && pred <= NEC_NOISE_FACTOR * tol) {
+            /* the model's decrease is below the precision of F: converged (newton.riemannian_newton) */
+            status = NEC_CONVERGED_DECREMENT;
+            break;
         }
         if (o.stall_window > 0 && o.stall_window < NEC_STALL_RING && hl > o.stall_window) {
             double F_old = Fh[(hl - 1 - o.stall_window) % NEC_STALL_RING], F_new = Fh[(hl - 1) % NEC_STALL_RING];
