@@ -321,7 +321,7 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
 
 
 DEFAULT_GRAMMIAN_THRESHOLD = MIN_GRAMMIAN_THRESHOLD  # the Grammian rule without robust
-RESELECT_STD = 0.1  # the re-selection happens once the Newton step is below this many standard deviations
+RESELECT_STD = 1.0  # the re-selection happens once the Newton step is below this many standard deviations
 
 
 def coarse_rtol(mask: np.ndarray, m: int, std: float = RESELECT_STD) -> float:
