@@ -8,6 +8,7 @@ References: paper Section 5.
 """
 
 import numpy as np
+import pytest
 
 from nec_casadi.backends.casadi_vm import Evaluation
 from nec_casadi.solvers.newton import NewtonOptions, first_radius, riemannian_newton
@@ -68,6 +69,6 @@ def test_noise_floor_ends_converged_instead_of_collapsing_the_radius():
 def test_noise_free_quadratic_takes_one_newton_step():
     cost = NoisyQuadratic(11, 0.0)
     res = riemannian_newton(cost, (cost.c + 0.01).view(Point), NewtonOptions())
-    assert first_radius(-np.linalg.solve(cost.A, cost.A @ np.full(11, 0.01)), 0.3) == np.sqrt(11) * 0.01
+    assert first_radius(-np.linalg.solve(cost.A, cost.A @ np.full(11, 0.01)), 0.3) == pytest.approx(np.sqrt(11) * 0.01)
     assert res.converged and res.iterations == 1
     assert np.allclose(np.asarray(res.motion), cost.c, atol=1e-12)
