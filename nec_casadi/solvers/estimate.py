@@ -44,6 +44,7 @@ from nec_casadi.solvers.initialization import (
     relative_scale,
     signed_front_counts,
 )
+from nec_casadi.solvers.manifold import MotionManifold
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult, riemannian_newton
 from nec_casadi.solvers.robust import MIN_GRAMMIAN_THRESHOLD, robust_estimate
 from nec_casadi.status import Status
@@ -232,27 +233,32 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
         notes.append(f"robust {loss} loss, scale {loss_scale:.4g} (9 median(L) x the per-dof level of the "
                      f"terms at the {'start' if start is initial else 'plain F_n minimum'})")
     rho = make_loss(loss, None if isinstance(loss_scale, str) else loss_scale)
-    iterations = 0
-    opt = options or NewtonOptions()
-    for attempt in range(2):  # to within the noise at the start's selection, then to the end at the estimate's
-        stage = replace(opt, decrement_rtol=max(opt.decrement_rtol, coarse_rtol(sel.mask, tracks.m))) \
-            if attempt == 0 else options
+    def solve(mask, begin: Motion, stage: NewtonOptions | None):
         if estimator == "corrected":  # the constrained optimum (4.3)-(4.4) without 3D points
-            res, cost = refine_corrected(x, D, sel.mask, start, stage, visible, rho, backend=backend)
-        else:
-            cost = make_cost(x, D, sel.mask, visible, rho, backend=backend)
-            if backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
-                res = _solve_c(x, D, sel.mask, visible, start, stage, rho)
-            else:
-                res = riemannian_newton(cost, start, stage)
-        iterations += res.iterations
-        if attempt or not Status(res.status).converged:
-            break
-        again = reselect(x, D, res, sel, grammian_threshold, reduce, visible, backend)
+            return refine_corrected(x, D, mask, begin, stage, visible, rho, backend=backend)
+        cost = make_cost(x, D, mask, visible, rho, backend=backend)
+        if backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
+            return _solve_c(x, D, mask, visible, begin, stage, rho), cost
+        return riemannian_newton(cost, begin, stage), cost
+
+    # the selection rule at the start, then once at the estimate: the first solve stops within
+    # RESELECT_STD std of its minimum (finishing it when that stop is not in the quadratic region),
+    # the rule is applied at the predicted minimum, the second solve ends on the final masks
+    opt = options or NewtonOptions()
+    res, cost = solve(sel.mask, start, replace(opt, decrement_rtol=max(opt.decrement_rtol,
+                                                                      coarse_rtol(sel.mask, tracks.m))))
+    iterations, finished = res.iterations, False
+    if Status(res.status).converged and not settled(res):
+        res, cost = solve(sel.mask, res.motion, options)
+        iterations, finished = iterations + res.iterations, True
+    if Status(res.status).converged:
+        again = reselect(x, D, predicted_minimum(res), sel, grammian_threshold, reduce, visible, backend)
         if again is not None:
             notes.append(again[1])
             sel = again[0]
-        start = res.motion  # the second solve starts there: 0-1 iterations when no mask changed
+        if again is not None or not finished:
+            res, cost = solve(sel.mask, res.motion, options)
+            iterations += res.iterations
     res = replace(res, iterations=iterations)  # both solves counted
     solver = None  # the solver of the second-start check: riemannian_newton on cost, or the C iteration
     terms = None  # the result's terms when already computed
@@ -336,6 +342,40 @@ def coarse_rtol(mask: np.ndarray, m: int, std: float = RESELECT_STD) -> float:
     """
     dof = int(np.count_nonzero(mask)) - (6 * m - 7)
     return std**2 / max(dof, 1)
+
+
+SETTLED_DECREASE = 0.25  # the first solve's last step lowered F by at most this fraction: near its minimum
+
+
+def settled(res: NewtonResult) -> bool:
+    """Whether a coarse stop is in Newton's quadratic region: Hessian positive definite and the
+    last accepted step lowered F by at most SETTLED_DECREASE of it (the std rule, relative to
+    F, is then loose by at most sqrt(1.25); measured at m = 8, n = 100: last steps of 1-11%).
+
+    Far from the minimum F is inflated, so the decrement rule of :func:`coarse_rtol` (relative
+    to F) is loose there (fig6.2, m = 2, 5 px, 20 points: a stop after one step at 7.5x the
+    minimum's F with an indefinite Hessian).  References: paper Section 5.
+    """
+    lam = np.linalg.eigvalsh(res.hessian)
+    if not (lam[0] > 1e-7 * abs(lam[-1])):
+        return False
+    before = [F for F, _, _ in res.history if F > res.value]
+    return not before or before[-1] - res.value <= SETTLED_DECREASE * abs(res.value)
+
+
+def predicted_minimum(res: NewtonResult) -> NewtonResult:
+    """``res`` moved by its Newton step -H^-1 g along the geodesic (5.8)-(5.9): where the minimum is predicted.
+
+    The first solve stops within RESELECT_STD standard deviations of its minimum; the selection
+    rule moves with the epipoles at that scale, so it is applied at the Newton prediction of the
+    minimum (error second order in the step), not at the stopping point.  ``res`` unchanged when
+    its Hessian is not positive definite.  References: paper eq. 5.8-5.10 (Newton step).
+    """
+    lam, Q = np.linalg.eigh(res.hessian)
+    if not (lam[0] > 0 and np.all(np.isfinite(res.gradient))):
+        return res
+    step = -(Q @ ((Q.T @ res.gradient) / lam))
+    return replace(res, motion=MotionManifold(res.motion.views).exp(res.motion, step))
 
 
 def orient_by_cheirality(motion: Motion, x: np.ndarray, visible: np.ndarray,

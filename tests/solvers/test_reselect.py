@@ -1,10 +1,12 @@
-"""The re-selection inside estimate_motion: at 1 std of the first minimum, then one solve to the end.
+"""The re-selection inside estimate_motion: near the first minimum, then one solve to the end.
 
 Before (main up to this change) the first solve ran to full convergence on the start's
 masks, the selection rule was re-applied there and a second full solve followed.  Now the
 first solve stops once the Newton step is within RESELECT_STD standard deviations
-(:func:`nec_casadi.solvers.estimate.coarse_rtol`), re-selects there and the second solve
-finishes on the final masks.  Same masks, same minimum, fewer iterations.
+(:func:`nec_casadi.solvers.estimate.coarse_rtol`; finished first when that stop is not
+:func:`~nec_casadi.solvers.estimate.settled`), the rule is applied at the Newton prediction
+of the minimum and the second solve finishes on the final masks.  Same masks, same
+minimum, fewer iterations.
 References: paper Section 5, Comment 1.
 """
 
@@ -20,8 +22,12 @@ from nec_casadi.solvers.estimate import (
     RESELECT_STD,
     coarse_rtol,
     estimate_motion,
+    make_cost,
+    predicted_minimum,
+    settled,
 )
-from nec_casadi.solvers.newton import NewtonOptions
+from nec_casadi.solvers.manifold import MotionManifold
+from nec_casadi.solvers.newton import NewtonOptions, riemannian_newton
 from nec_casadi.studies.bench.cases import case_trials, simulated_case
 
 
@@ -57,6 +63,37 @@ def test_same_minimum_in_fewer_iterations(m, seed, before, now):
     assert est.iterations <= now  # main: `before`
 
 
+def fig6_2_pair(noise: float, trial: int, pair: int):
+    """A two-view problem of ``nec reproduce fig6.2`` (20 points)."""
+    import dataclasses
+
+    from nec_casadi.data.scenes import simulate
+    from nec_casadi.studies.reproduce import figure_specs
+    from nec_casadi.studies.reproduce.trials import pair_tracks, scene_seed
+
+    sp = [s for s in figure_specs("fig6.2", trials=trial + 1) if (s.scene.noise_px, s.trial) == (noise, trial)][0]
+    scene = dataclasses.replace(sp.scene, seed=scene_seed(sp.seed, sp.figure, sp.setting_index, sp.trial))
+    return pair_tracks(simulate(scene), pair)
+
+
+def test_a_coarse_stop_far_from_the_minimum_is_finished_first():
+    """fig6.2, 5 px, trial 6, views 2-3 (F_n): the coarse rule alone stopped after one step at
+    F = 6958 (minimum 929.6, indefinite Hessian) and re-selected there: other masks, F 318.0."""
+    tr = fig6_2_pair(5.0, 6, 1)
+    est = estimate_motion(tr, estimator="fn")
+    x, D = tr.calibrated(), noise_metric(tr.K, 2, "auto")
+    sel = select(x, D, est.initial, DEFAULT_GRAMMIAN_THRESHOLD, True, None)
+    cost = make_cost(x, D, sel.mask)
+    coarse = riemannian_newton(cost, est.initial, NewtonOptions(decrement_rtol=coarse_rtol(sel.mask, 2)))
+    assert coarse.converged and not settled(coarse)
+    full = riemannian_newton(cost, est.initial)
+    again = reselect(x, D, full, sel, DEFAULT_GRAMMIAN_THRESHOLD, True, None)
+    mask = sel.mask if again is None else again[0].mask
+    ref = riemannian_newton(make_cost(x, D, mask), full.motion)
+    assert np.array_equal(est.selection.mask, mask)
+    assert est.objective == pytest.approx(ref.value, rel=1e-9)
+
+
 def test_first_solve_stops_within_the_std_of_its_minimum():
     """The coarse decrement rule against the motion covariance 8 sigma^2 H^-1 of the diagnostics."""
     t = trial(6, 0)
@@ -72,9 +109,11 @@ def test_first_solve_stops_within_the_std_of_its_minimum():
     std2 = float(p @ np.linalg.solve(cov, p))  # the Newton step in standard deviations, squared
     assert std2 <= RESELECT_STD**2
     # and the full solve ends within that distance of where the coarse one stopped
-    d = full.motion.normalized()
-    gap = res.motion.normalized()
-    assert np.max(np.abs(d.stacked_translation - gap.stacked_translation)) < 3 * RESELECT_STD * np.sqrt(np.max(np.diag(cov)))
+    assert settled(res)
+    # the selection is applied at the Newton prediction of the minimum: second order in the step
+    M = MotionManifold(6)
+    near, far = M.dist(predicted_minimum(res).motion, full.motion), M.dist(res.motion, full.motion)
+    assert near < 0.1 * far and near < 10 * far**2, (near, far)
 
 
 @pytest.mark.parametrize("m,seed", [(4, 0), pytest.param(8, 0, marks=pytest.mark.slow)])
@@ -86,3 +125,21 @@ def test_python_equals_c(m, seed):
     assert c.iterations == py.iterations
     assert c.objective == pytest.approx(py.objective, rel=1e-9)
     assert np.array_equal(c.selection.mask, py.selection.mask)
+
+
+def test_settled_rule():
+    from nec_casadi.data.motion import Motion
+    from nec_casadi.solvers.newton import NewtonResult
+    from nec_casadi.status import Status
+
+    m = Motion(np.eye(3)[None], np.array([[1.0, 0.0, 0.0]]))
+    pd, indefinite = np.diag([1.0, 2.0, 3.0, 4.0, 5.0]), np.diag([-1.0, 2.0, 3.0, 4.0, 5.0])
+
+    def result(H, values):
+        hist = tuple((F, 1.0, 0.3) for F in values)
+        return NewtonResult(m, values[-1], np.zeros(5), H, len(values) - 1, Status.CONVERGED_DECREMENT, hist)
+
+    assert settled(result(pd, [120.0, 100.0, 100.0]))  # the last step lowered F by 20%
+    assert not settled(result(pd, [200.0, 100.0, 100.0]))  # by 50%: not yet near the minimum
+    assert not settled(result(indefinite, [100.5, 100.0, 100.0]))
+    assert settled(result(pd, [100.0]))  # stopped at the start
