@@ -252,12 +252,13 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
         res, cost = solve(sel.mask, res.motion, options)
         iterations, finished = iterations + res.iterations, True
     if Status(res.status).converged:
-        again = reselect(x, D, predicted_minimum(res), sel, grammian_threshold, reduce, visible, backend)
+        guess = predicted_minimum(res)
+        again = reselect(x, D, guess, sel, grammian_threshold, reduce, visible, backend)
         if again is not None:
             notes.append(again[1])
             sel = again[0]
         if again is not None or not finished:
-            res, cost = solve(sel.mask, res.motion, options)
+            res, cost = solve(sel.mask, guess.motion, options)
             iterations += res.iterations
     res = replace(res, iterations=iterations)  # both solves counted
     solver = None  # the solver of the second-start check: riemannian_newton on cost, or the C iteration

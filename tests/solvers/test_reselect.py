@@ -49,7 +49,7 @@ def previous_flow(t):
 
 
 # (m, seed, iterations on main before this change, iterations measured now)
-CASES = [(8, 0, 19, 6), (10, 1, 24, 10)]
+CASES = [(8, 0, 19, 6), (10, 1, 24, 9)]
 
 
 @pytest.mark.parametrize("m,seed,before,now", CASES)
