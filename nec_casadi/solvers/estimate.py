@@ -44,8 +44,8 @@ from nec_casadi.solvers.initialization import (
     relative_scale,
     signed_front_counts,
 )
-from nec_casadi.solvers.manifold import MotionManifold
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult, riemannian_newton
+from nec_casadi.solvers.reselection import coarse_rtol, predicted_minimum, settled
 from nec_casadi.solvers.robust import MIN_GRAMMIAN_THRESHOLD, robust_estimate
 from nec_casadi.status import Status
 
@@ -328,57 +328,6 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
 
 
 DEFAULT_GRAMMIAN_THRESHOLD = MIN_GRAMMIAN_THRESHOLD  # the Grammian rule without robust
-RESELECT_STD = 1.0  # the re-selection happens once the Newton step is below this many standard deviations
-
-
-def coarse_rtol(mask: np.ndarray, m: int, std: float = RESELECT_STD) -> float:
-    """Decrement tolerance of the first solve: stop once the Newton step is within ``std`` standard deviations.
-
-    With sigma^2 = (F / 4) / (N - d) (N constraints used, d = 6m-7) and Cov = 8 sigma^2 H^-1
-    (nec_casadi.diagnostics.observability), the Newton step p = -H^-1 g has
-    p^T Cov^-1 p = dec (N - d) / (2 F), dec = g^T H^-1 g; so dec / 2 <= std^2 F / (N - d).
-    There the selection rule sees the estimate's epipoles (:func:`reselect`) as well as at the
-    minimum, and the second solve ends the iteration on the final masks (quadratic: 1-2 steps).
-    References: paper Section 5; Comment 1.
-    """
-    dof = int(np.count_nonzero(mask)) - (6 * m - 7)
-    return std**2 / max(dof, 1)
-
-
-SETTLED_DECREASE = 0.25  # the first solve's last step lowered F by at most this fraction: near its minimum
-
-
-def settled(res: NewtonResult) -> bool:
-    """Whether a coarse stop is in Newton's quadratic region: Hessian positive definite and the
-    last accepted step lowered F by at most SETTLED_DECREASE of it (the std rule, relative to
-    F, is then loose by at most sqrt(1.25); measured at m = 8, n = 100: last steps of 1-11%).
-
-    Far from the minimum F is inflated, so the decrement rule of :func:`coarse_rtol` (relative
-    to F) is loose there (fig6.2, m = 2, 5 px, 20 points: a stop after one step at 7.5x the
-    minimum's F with an indefinite Hessian).  References: paper Section 5.
-    """
-    lam = np.linalg.eigvalsh(res.hessian)
-    if not (lam[0] > 1e-7 * abs(lam[-1])):
-        return False
-    before = [F for F, _, _ in res.history if F > res.value]
-    return not before or before[-1] - res.value <= SETTLED_DECREASE * abs(res.value)
-
-
-def predicted_minimum(res: NewtonResult) -> NewtonResult:
-    """``res`` moved by its Newton step -H^-1 g along the geodesic (5.8)-(5.9): where the minimum is predicted.
-
-    The first solve stops within RESELECT_STD standard deviations of its minimum; the selection
-    rule moves with the epipoles at that scale, so it is applied at the Newton prediction of the
-    minimum (error second order in the step), not at the stopping point.  ``res`` unchanged when
-    its Hessian is not positive definite.  References: paper eq. 5.8-5.10 (Newton step).
-    """
-    lam, Q = np.linalg.eigh(res.hessian)
-    if not (lam[0] > 0 and np.all(np.isfinite(res.gradient))):
-        return res
-    step = -(Q @ ((Q.T @ res.gradient) / lam))
-    return replace(res, motion=MotionManifold(res.motion.views).exp(res.motion, step))
-
-
 def orient_by_cheirality(motion: Motion, x: np.ndarray, visible: np.ndarray,
                          counts: tuple | None = None) -> tuple[Motion, bool]:
     """Reverse the stacked translation when that puts decisively more points in front of the cameras.

@@ -17,17 +17,10 @@ from nec_casadi.data.tracks import noise_metric
 from nec_casadi.diagnostics.observability import motion_covariance, reselect
 from nec_casadi.objective.constraints import select
 from nec_casadi.solvers.corrected import refine_corrected
-from nec_casadi.solvers.estimate import (
-    DEFAULT_GRAMMIAN_THRESHOLD,
-    RESELECT_STD,
-    coarse_rtol,
-    estimate_motion,
-    make_cost,
-    predicted_minimum,
-    settled,
-)
+from nec_casadi.solvers.estimate import DEFAULT_GRAMMIAN_THRESHOLD, estimate_motion, make_cost
 from nec_casadi.solvers.manifold import MotionManifold
 from nec_casadi.solvers.newton import NewtonOptions, riemannian_newton
+from nec_casadi.solvers.reselection import RESELECT_STD, coarse_rtol, predicted_minimum, settled
 from nec_casadi.studies.bench.cases import case_trials, simulated_case
 
 

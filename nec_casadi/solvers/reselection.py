@@ -1,0 +1,74 @@
+"""The two solves around the re-selection of constraints: where the first one stops (issue 13 item 3).
+
+estimate_motion selects the constraints at the start, solves, re-applies the selection
+rule at the estimate (its epipoles and their uncertainty) and solves again on the final
+masks.  The first solve need not converge: it stops once its Newton step is within
+RESELECT_STD standard deviations (:func:`coarse_rtol`), provided it is in Newton's quadratic
+region (:func:`settled`; else it is finished), and the rule is applied at the Newton
+prediction of its minimum (:func:`predicted_minimum`).  Measured (benchmarks/bench_iterations.py,
+docs/optimality.md "Iterations"): the masks and minima of the previous rule (a full first
+solve), 1-4 fewer iterations.
+
+References: paper Section 5 (Newton), Comment 1 (Grammian).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from nec_casadi.solvers.manifold import MotionManifold
+from nec_casadi.solvers.newton import NewtonResult
+
+RESELECT_STD = 1.0  # the first solve stops once its Newton step is below this many standard deviations
+# (measured, 20 trials n = 100: 1 and 3 reach main's minima; 10 stops before the quadratic region)
+
+
+def coarse_rtol(mask: np.ndarray, m: int, std: float = RESELECT_STD) -> float:
+    """Decrement tolerance of the first solve: stop once the Newton step is within ``std`` standard deviations.
+
+    With sigma^2 = (F / 4) / (N - d) (N constraints used, d = 6m-7) and Cov = 8 sigma^2 H^-1
+    (nec_casadi.diagnostics.observability), the Newton step p = -H^-1 g has
+    p^T Cov^-1 p = dec (N - d) / (2 F), dec = g^T H^-1 g; so dec / 2 <= std^2 F / (N - d).
+    The selection rule is applied at the Newton prediction of the minimum from there
+    (:func:`predicted_minimum`, error second order) and the second solve ends the iteration
+    on the final masks (quadratic: 1-2 steps).
+    References: paper Section 5; Comment 1.
+    """
+    dof = int(np.count_nonzero(mask)) - (6 * m - 7)
+    return std**2 / max(dof, 1)
+
+
+SETTLED_DECREASE = 0.25  # the first solve's last step lowered F by at most this fraction: near its minimum
+
+
+def settled(res: NewtonResult) -> bool:
+    """Whether a coarse stop is in Newton's quadratic region: Hessian positive definite and the
+    last accepted step lowered F by at most SETTLED_DECREASE of it (the std rule, relative to
+    F, is then loose by at most sqrt(1.25); measured at m = 8, n = 100: last steps of 1-11%).
+
+    Far from the minimum F is inflated, so the decrement rule of :func:`coarse_rtol` (relative
+    to F) is loose there (fig6.2, m = 2, 5 px, 20 points: a stop after one step at 7.5x the
+    minimum's F with an indefinite Hessian).  References: paper Section 5.
+    """
+    lam = np.linalg.eigvalsh(res.hessian)
+    if not (lam[0] > 1e-7 * abs(lam[-1])):
+        return False
+    before = [F for F, _, _ in res.history if F > res.value]
+    return not before or before[-1] - res.value <= SETTLED_DECREASE * abs(res.value)
+
+
+def predicted_minimum(res: NewtonResult) -> NewtonResult:
+    """``res`` moved by its Newton step -H^-1 g along the geodesic (5.8)-(5.9): where the minimum is predicted.
+
+    The first solve stops within RESELECT_STD standard deviations of its minimum; the selection
+    rule moves with the epipoles at that scale, so it is applied at the Newton prediction of the
+    minimum (error second order in the step), not at the stopping point.  ``res`` unchanged when
+    its Hessian is not positive definite.  References: paper eq. 5.8-5.10 (Newton step).
+    """
+    lam, Q = np.linalg.eigh(res.hessian)
+    if not (lam[0] > 0 and np.all(np.isfinite(res.gradient))):
+        return res
+    step = -(Q @ ((Q.T @ res.gradient) / lam))
+    return replace(res, motion=MotionManifold(res.motion.views).exp(res.motion, step))
