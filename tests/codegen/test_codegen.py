@@ -314,8 +314,10 @@ def check_against_python(exe, K, init, pts):
     status, it, F, mot = parse_output(proc.stdout, pts.shape[1])
     # the standalone nec_solve keeps the absolute Grammian rule (docs/codegen.md): compare with it
     absolute = functools.partial(constraints.select, noise_k=0.0)
+    # and one solve: no re-selection, so no first solve stopped short of it (solvers/reselection.py)
     with mock.patch.object(estimate_module, "select", absolute), \
-            mock.patch.object(observability, "reselect", lambda *a, **k: None):
+            mock.patch.object(observability, "reselect", lambda *a, **k: None), \
+            mock.patch.object(estimate_module, "coarse_rtol", lambda *a, **k: 0.0):
         ref = estimate_motion(Tracks(pts, K), initial=init, backend="python", estimator="fn")
     assert status == ref.status.replace("converged_degenerate", status)
     assert it == ref.iterations
