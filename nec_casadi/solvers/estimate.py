@@ -245,9 +245,9 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
     # RESELECT_STD std of its minimum (finishing it when that stop is not in the quadratic region),
     # the rule is applied at the predicted minimum, the second solve ends on the final masks
     opt = options or NewtonOptions()
-    res, cost = solve(sel.mask, start, replace(opt, decrement_rtol=max(opt.decrement_rtol,
-                                                                      coarse_rtol(sel.mask, tracks.m))))
-    iterations, finished = res.iterations, False
+    coarse = coarse_rtol(sel.mask, tracks.m)
+    res, cost = solve(sel.mask, start, replace(opt, decrement_rtol=max(opt.decrement_rtol, coarse)))
+    iterations, finished = res.iterations, coarse <= opt.decrement_rtol
     if Status(res.status).converged and not settled(res):
         res, cost = solve(sel.mask, res.motion, options)
         iterations, finished = iterations + res.iterations, True

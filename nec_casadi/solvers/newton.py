@@ -17,7 +17,8 @@ import numpy as np
 from nec_casadi.data.motion import Motion
 from nec_casadi.status import Status
 
-NOISE_FACTOR = 100.0  # a rejected step predicting < NOISE_FACTOR x the decrement tolerance: converged
+NOISE_RTOL = 1e-11  # a rejected step predicting a decrease below NOISE_RTOL |F|: converged (F's precision)
+NOISE_FACTOR = 100.0  # ... or below NOISE_FACTOR x the absolute decrement tolerance (F near 0)
 
 
 @dataclass(frozen=True)
@@ -93,10 +94,11 @@ def trust_region_step(g: np.ndarray, H: np.ndarray, radius: float) -> np.ndarray
 def first_radius(newton_positive: np.ndarray, initial_radius: float) -> float:
     """The first trust-region radius: min(initial_radius, |p+|), p+ the Newton step on the positive part of H.
 
-    Measured on the corrected objective from the 8-point start (n = 100, 1 px): at m = 4 the start is
-    0.05-0.10 from the minimum, |p+| 0.04-0.12 and the step at the default radius 0.3 is rejected
-    (rho -0.8..-3.8); |p+| is the scale of the start's error where the model holds.  Floored at
-    initial_radius / 1000 (a start at the minimum keeps a usable radius).
+    Used when the Hessian at the start is positive definite (p+ is then the Newton step); with an
+    indefinite one the radius stays initial_radius: clipping it to |p+| there (at m = 4 the start
+    is 0.05-0.10 from the minimum, |p+| 0.04-0.12, the step at 0.3 rejected) saved an iteration
+    but sent F_n on XY-XY seed 1 (20 points) to a higher minimum (164.77 against 160.08).
+    Floored at initial_radius / 1000 (a start at the minimum keeps a usable radius).
     References: paper Section 5.
     """
     pplus = float(np.linalg.norm(newton_positive))
@@ -137,8 +139,8 @@ def riemannian_newton(cost, x0: Motion, options: NewtonOptions | None = None) ->
         top = max(abs(lam[-1]), 1e-300)
         good = lam > opt.degenerate_rtol * top
         a = Q.T @ g
-        if it == 1:  # the first radius: the start's own scale (history records it)
-            radius = first_radius(a[good] / lam[good], opt.initial_radius)
+        if it == 1 and lam[0] > opt.degenerate_rtol * top:  # Hessian positive definite: the start's own scale
+            radius = first_radius(a / lam, opt.initial_radius)
             history[-1] = (F, history[-1][1], radius)
         dec = float(np.sum(a[good] ** 2 / lam[good]))
         g_flat = float(np.linalg.norm(a[~good]))
@@ -163,7 +165,8 @@ def riemannian_newton(cost, x0: Motion, options: NewtonOptions | None = None) ->
             if pn <= opt.step_tol:
                 status = Status.CONVERGED_STEP
                 break
-        elif 0.0 < pred <= NOISE_FACTOR * tol:
+        elif 0.0 < pred <= max(NOISE_RTOL * abs(F), NOISE_FACTOR * opt.decrement_atol * float(np.mean(np.abs(lam)))):
+            # (not relative to tol: estimate_motion's first solve has a coarse decrement_rtol)
             # the model's decrease is below the precision at which F is evaluated (the corrected
             # cost's projection): no step can be verified any more, x is the minimum to that precision
             status = Status.CONVERGED_DECREMENT

@@ -45,7 +45,7 @@ SETTLED_DECREASE = 0.25  # the first solve's last step lowered F by at most this
 
 def settled(res: NewtonResult) -> bool:
     """Whether a coarse stop is in Newton's quadratic region: Hessian positive definite and the
-    last accepted step lowered F by at most SETTLED_DECREASE of it (the std rule, relative to
+    last accepted step (there must be one) lowered F by at most SETTLED_DECREASE of it (the std rule, relative to
     F, is then loose by at most sqrt(1.25); measured at m = 8, n = 100: last steps of 1-11%).
 
     Far from the minimum F is inflated, so the decrement rule of :func:`coarse_rtol` (relative
@@ -55,8 +55,8 @@ def settled(res: NewtonResult) -> bool:
     lam = np.linalg.eigvalsh(res.hessian)
     if not (lam[0] > 1e-7 * abs(lam[-1])):
         return False
-    before = [F for F, _, _ in res.history if F > res.value]
-    return not before or before[-1] - res.value <= SETTLED_DECREASE * abs(res.value)
+    before = [F for F, _, _ in res.history if F > res.value]  # F before each accepted step
+    return bool(before) and before[-1] - res.value <= SETTLED_DECREASE * abs(res.value)
 
 
 def predicted_minimum(res: NewtonResult) -> NewtonResult:

@@ -274,7 +274,9 @@ def test_nec_solve_with_missing_observations_matches_nec_solve_python(built5, tm
                           "--init", str(ipath)], capture_output=True, text=True, timeout=120)
     assert cli.returncode == 0, cli.stderr
     ref = json.loads(cli.stdout)
-    assert status == ref["status"].replace("converged_degenerate", status) and it == ref["iterations"]
+    # the CLI's first solve stops near its minimum for the re-selection and a second one ends it
+    # (solvers/reselection.py); the standalone nec_solve has one solve: the counts may differ by 1
+    assert status == ref["status"].replace("converged_degenerate", status) and abs(it - ref["iterations"]) <= 1
     assert F == pytest.approx(ref["objective"], rel=1e-9)
     seen_once = int(np.sum(np.sum(np.all(np.isfinite(pts), axis=2), axis=1) < 2))
     assert seen_once >= 1 and int(counts[6].rstrip(",")) == seen_once + len(ref["unobservable_points"])

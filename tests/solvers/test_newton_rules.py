@@ -1,8 +1,8 @@
 """The iteration-saving rules of Riemannian Newton: first radius, noise floor (issue 13 item 3).
 
 first_radius: min(initial_radius, |p+|), p+ the Newton step on the positive part of H.
-The noise rule: a rejected step whose predicted decrease is below NOISE_FACTOR x the
-decrement tolerance ends converged (the corrected cost is evaluated to ~1e-12 relative;
+The noise rule: a rejected step whose predicted decrease is below NOISE_RTOL |F| (1e-11,
+100x the default decrement tolerance) ends converged (the corrected cost is evaluated to ~1e-12 relative;
 before, the radius shrank by 4 per rejected step until it collapsed: 10-15 wasted iterations).
 References: paper Section 5.
 """

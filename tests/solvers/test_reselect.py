@@ -69,16 +69,15 @@ def fig6_2_pair(noise: float, trial: int, pair: int):
     return pair_tracks(simulate(scene), pair)
 
 
-def test_a_coarse_stop_far_from_the_minimum_is_finished_first():
-    """fig6.2, 5 px, trial 6, views 2-3 (F_n): the coarse rule alone stopped after one step at
-    F = 6958 (minimum 929.6, indefinite Hessian) and re-selected there: other masks, F 318.0."""
+def test_fig6_2_two_view_case_keeps_its_masks_and_minimum():
+    """fig6.2, 5 px, trial 6, views 2-3 (F_n): an early version stopped the first solve after one
+    step at F = 6958 (minimum 929.6, indefinite Hessian; the noise rule relative to the coarse
+    tolerance) and re-selected there: other masks, F 318.0 (now: NOISE_RTOL, settled)."""
     tr = fig6_2_pair(5.0, 6, 1)
     est = estimate_motion(tr, estimator="fn")
     x, D = tr.calibrated(), noise_metric(tr.K, 2, "auto")
     sel = select(x, D, est.initial, DEFAULT_GRAMMIAN_THRESHOLD, True, None)
     cost = make_cost(x, D, sel.mask)
-    coarse = riemannian_newton(cost, est.initial, NewtonOptions(decrement_rtol=coarse_rtol(sel.mask, 2)))
-    assert coarse.converged and not settled(coarse)
     full = riemannian_newton(cost, est.initial)
     again = reselect(x, D, full, sel, DEFAULT_GRAMMIAN_THRESHOLD, True, None)
     mask = sel.mask if again is None else again[0].mask
@@ -135,4 +134,4 @@ def test_settled_rule():
     assert settled(result(pd, [120.0, 100.0, 100.0]))  # the last step lowered F by 20%
     assert not settled(result(pd, [200.0, 100.0, 100.0]))  # by 50%: not yet near the minimum
     assert not settled(result(indefinite, [100.5, 100.0, 100.0]))
-    assert settled(result(pd, [100.0]))  # stopped at the start
+    assert not settled(result(pd, [100.0]))  # stopped at the start: no step to judge by

@@ -25,7 +25,8 @@
 #include <string.h>
 
 #define NEC_STALL_RING 128
-#define NEC_NOISE_FACTOR 100.0 /* newton.NOISE_FACTOR: a rejected step predicting less than this x tol: converged */
+#define NEC_NOISE_RTOL 1e-11  /* newton.NOISE_RTOL: a rejected step predicting less than this x |F|: converged */
+#define NEC_NOISE_FACTOR 100.0 /* newton.NOISE_FACTOR: ... or less than this x the absolute tolerance */
 
 void nec_default_options(nec_options *opt)
 {
@@ -185,9 +186,9 @@ int nec_i_newton(nec_i_evaluator evaluate, void *ctx, const double *R0, const do
             else gflat += a[k] * a[k];
             meanl += fabs(lam[k]);
         }
-        if (it == 1) { /* newton.first_radius: min(initial_radius, |p+|), floored at initial_radius / 1000 */
+        if (it == 1 && lam[0] > o.degenerate_rtol * top) { /* newton.first_radius (H positive definite) */
             double pplus = 0.0;
-            for (k = 0; k < DD; ++k) if (lam[k] > o.degenerate_rtol * top) pplus += (a[k] / lam[k]) * (a[k] / lam[k]);
+            for (k = 0; k < DD; ++k) pplus += (a[k] / lam[k]) * (a[k] / lam[k]);
             pplus = sqrt(pplus);
             if (pplus < 1e-3 * o.initial_radius) pplus = 1e-3 * o.initial_radius;
             radius = pplus < o.initial_radius ? pplus : o.initial_radius;
@@ -224,7 +225,7 @@ int nec_i_newton(nec_i_evaluator evaluate, void *ctx, const double *R0, const do
         if (rho > o.eta && isfinite(nxt->F)) {
             nec_point *tmp = cur; cur = nxt; nxt = tmp;
             if (pn <= o.step_tol) { status = NEC_CONVERGED_STEP; break; }
-        } else if (pred > 0.0 && pred <= NEC_NOISE_FACTOR * tol) {
+        } else if (pred > 0.0 && (pred <= NEC_NOISE_RTOL * fabs(cur->F) || pred <= NEC_NOISE_FACTOR * o.decrement_atol * meanl)) {
             /* the model's decrease is below the precision of F: converged (newton.riemannian_newton) */
             status = NEC_CONVERGED_DECREMENT;
             break;
