@@ -49,8 +49,7 @@ def settled(res: NewtonResult) -> bool:
     F, is then loose by at most sqrt(1.25); measured at m = 8, n = 100: last steps of 1-11%).
 
     Far from the minimum F is inflated, so the decrement rule of :func:`coarse_rtol` (relative
-    to F) is loose there (fig6.2, m = 2, 5 px, 20 points: a stop after one step at 7.5x the
-    minimum's F with an indefinite Hessian).  References: paper Section 5.
+    to F) is loose there.  References: paper Section 5.
     """
     lam = np.linalg.eigvalsh(res.hessian)
     if not (lam[0] > 1e-7 * abs(lam[-1])):
