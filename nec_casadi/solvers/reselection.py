@@ -41,18 +41,24 @@ def coarse_rtol(mask: np.ndarray, m: int, std: float = RESELECT_STD) -> float:
 
 
 SETTLED_DECREASE = 0.25  # the first solve's last step lowered F by at most this fraction: near its minimum
+SETTLED_STEP = 0.01  # ... and its Newton step is at most this long (radians / sphere arc)
 
 
 def settled(res: NewtonResult) -> bool:
-    """Whether a coarse stop is in Newton's quadratic region: Hessian positive definite and the
+    """Whether a coarse stop is in Newton's quadratic region: Hessian positive definite, Newton
+    step at most SETTLED_STEP (the selection moves with the epipoles in absolute terms: in
+    fig6.2's 5 px two-view trials 1 std is 6-9 deg and the Newton prediction is 1-4 deg off,
+    enough to change the masks; at n = 100, m = 8-10 the step there is ~0.004) and the
     last accepted step (there must be one) lowered F by at most SETTLED_DECREASE of it (the std rule, relative to
     F, is then loose by at most sqrt(1.25); measured at m = 8, n = 100: last steps of 1-11%).
 
     Far from the minimum F is inflated, so the decrement rule of :func:`coarse_rtol` (relative
     to F) is loose there.  References: paper Section 5.
     """
-    lam = np.linalg.eigvalsh(res.hessian)
+    lam, Q = np.linalg.eigh(res.hessian)
     if not (lam[0] > 1e-7 * abs(lam[-1])):
+        return False
+    if np.linalg.norm((Q.T @ res.gradient) / lam) > SETTLED_STEP:
         return False
     before = [F for F, _, _ in res.history if F > res.value]  # F before each accepted step
     return bool(before) and before[-1] - res.value <= SETTLED_DECREASE * abs(res.value)

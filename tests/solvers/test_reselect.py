@@ -72,7 +72,8 @@ def fig6_2_pair(noise: float, trial: int, pair: int):
 def test_fig6_2_two_view_case_keeps_its_masks_and_minimum():
     """fig6.2, 5 px, trial 6, views 2-3 (F_n): an early version stopped the first solve after one
     step at F = 6958 (minimum 929.6, indefinite Hessian; the noise rule relative to the coarse
-    tolerance) and re-selected there: other masks, F 318.0 (now: NOISE_RTOL, settled)."""
+    tolerance) and re-selected there: other masks, F 318.0; 1 std is 6-9 deg in these trials
+    (now: NOISE_RTOL, and settled needs a Newton step <= SETTLED_STEP)."""
     tr = fig6_2_pair(5.0, 6, 1)
     est = estimate_motion(tr, estimator="fn")
     x, D = tr.calibrated(), noise_metric(tr.K, 2, "auto")
@@ -127,11 +128,13 @@ def test_settled_rule():
     m = Motion(np.eye(3)[None], np.array([[1.0, 0.0, 0.0]]))
     pd, indefinite = np.diag([1.0, 2.0, 3.0, 4.0, 5.0]), np.diag([-1.0, 2.0, 3.0, 4.0, 5.0])
 
-    def result(H, values):
+    def result(H, values, g=np.zeros(5)):
         hist = tuple((F, 1.0, 0.3) for F in values)
-        return NewtonResult(m, values[-1], np.zeros(5), H, len(values) - 1, Status.CONVERGED_DECREMENT, hist)
+        return NewtonResult(m, values[-1], g, H, len(values) - 1, Status.CONVERGED_DECREMENT, hist)
 
     assert settled(result(pd, [120.0, 100.0, 100.0]))  # the last step lowered F by 20%
     assert not settled(result(pd, [200.0, 100.0, 100.0]))  # by 50%: not yet near the minimum
     assert not settled(result(indefinite, [100.5, 100.0, 100.0]))
     assert not settled(result(pd, [100.0]))  # stopped at the start: no step to judge by
+    assert settled(result(pd, [120.0, 100.0, 100.0], np.full(5, 0.004)))  # Newton step 0.0048
+    assert not settled(result(pd, [120.0, 100.0, 100.0], np.full(5, 0.01)))  # 0.012 > SETTLED_STEP
