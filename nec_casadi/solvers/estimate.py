@@ -46,6 +46,7 @@ from nec_casadi.solvers.initialization import (
     signed_front_counts,
 )
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult, riemannian_newton
+from nec_casadi.solvers.reselection import coarse_rtol, predicted_minimum, settled
 from nec_casadi.solvers.robust import MIN_GRAMMIAN_THRESHOLD, robust_estimate
 from nec_casadi.status import Status
 
@@ -234,22 +235,33 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
         notes.append(f"robust {loss} loss, scale {loss_scale:.4g} (9 median(L) x the per-dof level of the "
                      f"terms at the {'start' if start is initial else 'plain F_n minimum'})")
     rho = make_loss(loss, None if isinstance(loss_scale, str) else loss_scale)
-    iterations = 0
-    for attempt in range(2):  # the Grammian rule at the start, then once at the estimate (fixed in each solve)
+    def solve(mask, begin: Motion, stage: NewtonOptions | None):
         if estimator == "corrected":  # the constrained optimum (4.3)-(4.4) without 3D points
-            res, cost = refine_corrected(x, D, sel.mask, start, options, visible, rho, backend=backend)
-        else:
-            cost = make_cost(x, D, sel.mask, visible, rho, backend=backend)
-            if backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
-                res = _solve_c(x, D, sel.mask, visible, start, options, rho)
-            else:
-                res = riemannian_newton(cost, start, options)
-        iterations += res.iterations
-        again = None if attempt else reselect(x, D, res, sel, grammian_threshold, reduce, visible, backend)
-        if again is None:
-            break
-        notes.append(again[1])
-        sel, start = again[0], res.motion
+            return refine_corrected(x, D, mask, begin, stage, visible, rho, backend=backend)
+        cost = make_cost(x, D, mask, visible, rho, backend=backend)
+        if backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
+            return _solve_c(x, D, mask, visible, begin, stage, rho), cost
+        return riemannian_newton(cost, begin, stage), cost
+
+    # the selection rule at the start, then once at the estimate: the first solve stops within
+    # RESELECT_STD std of its minimum (finishing it when that stop is not in the quadratic region),
+    # the rule is applied at the predicted minimum, the second solve ends on the final masks
+    opt = options or NewtonOptions()
+    coarse = coarse_rtol(sel.mask, tracks.m)
+    res, cost = solve(sel.mask, start, replace(opt, decrement_rtol=max(opt.decrement_rtol, coarse)))
+    iterations, finished = res.iterations, coarse <= opt.decrement_rtol
+    if Status(res.status).converged and not settled(res):
+        res, cost = solve(sel.mask, res.motion, options)
+        iterations, finished = iterations + res.iterations, True
+    if Status(res.status).converged:
+        guess = predicted_minimum(res)
+        again = reselect(x, D, guess, sel, grammian_threshold, reduce, visible, backend)
+        if again is not None:
+            notes.append(again[1])
+            sel = again[0]
+        if again is not None or not finished:
+            res, cost = solve(sel.mask, guess.motion, options)
+            iterations += res.iterations
     res = replace(res, iterations=iterations)  # both solves counted
     solver = None  # the solver of the second-start check: riemannian_newton on cost, or the C iteration
     terms = None  # the result's terms when already computed
@@ -318,8 +330,6 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
 
 
 DEFAULT_GRAMMIAN_THRESHOLD = MIN_GRAMMIAN_THRESHOLD  # the Grammian rule without robust
-
-
 def orient_by_cheirality(motion: Motion, x: np.ndarray, visible: np.ndarray,
                          counts: tuple | None = None) -> tuple[Motion, bool]:
     """Reverse the stacked translation when that puts decisively more points in front of the cameras.
