@@ -10,8 +10,10 @@
 - issue 13 item 5 (:func:`speed_targets`): at (m, n) = (6, 100) and (10, 1000) the C
   solver <= 0.5x pycolmap bundle adjustment and the whole call <= 1.0x; at m = 2, n = 100
   the C solver <= 0.5x PoseLib's TRIVIAL refinement and the whole call <= 2x.  The whole
-  call is judged twice: ``nec_c`` (from the shared start, as the peers) and
-  ``nec_c_default_start`` (estimate_motion's own initialization included).
+  call is judged twice: ``nec_c`` / ``nec_c_corrected`` (F_n / the default corrected
+  estimator, from the shared start, as the peers) and ``nec_c_default_start``
+  (estimate_motion's default, its own initialization included); the C solver for both
+  estimators (``nec_c_solver``: F_n, ``nec_c_corrected_solver``: corrected).
 
 Each target is a small record with ``status`` "met", "missed" or "not_measured"
 (a method unavailable or a case not in the run).
@@ -82,11 +84,17 @@ SPEED_TARGETS = (  # (case, peer, our method, largest time ratio ours / peer), i
     ("m2_n100_1px", "poselib_trivial", "nec_c_solver", 0.5),
     ("m2_n100_1px", "poselib_trivial", "nec_c", 2.0),
     ("m2_n100_1px", "poselib_trivial", "nec_c_default_start", 2.0),
+    ("m2_n100_1px", "poselib_trivial", "nec_c_corrected_solver", 0.5),
+    ("m2_n100_1px", "poselib_trivial", "nec_c_corrected", 2.0),
     ("m6_n100_1px", "pycolmap_ba", "nec_c_solver", 0.5),
+    ("m6_n100_1px", "pycolmap_ba", "nec_c_corrected_solver", 0.5),
     ("m6_n100_1px", "pycolmap_ba", "nec_c", 1.0),
+    ("m6_n100_1px", "pycolmap_ba", "nec_c_corrected", 1.0),
     ("m6_n100_1px", "pycolmap_ba", "nec_c_default_start", 1.0),
     ("m10_n1000_1px", "pycolmap_ba", "nec_c_solver", 0.5),
+    ("m10_n1000_1px", "pycolmap_ba", "nec_c_corrected_solver", 0.5),
     ("m10_n1000_1px", "pycolmap_ba", "nec_c", 1.0),
+    ("m10_n1000_1px", "pycolmap_ba", "nec_c_corrected", 1.0),
     ("m10_n1000_1px", "pycolmap_ba", "nec_c_default_start", 1.0),
 )
 
