@@ -4,9 +4,9 @@ The C chain through h_k equals the CasADi kernel reprojection_chart_4_3; the cam
 tangent coordinates) equal objective/chart.py camera_poses_jets / camera_poses_curvature; the C
 chart path equals the C KKT path and the Python KKT path (value, terms, gradient, Hessian) at
 the truth and at a perturbed motion (m = 3, 4, 6); a point with a dropped constraint takes the
-KKT path; the C Newton reaches the same minimum on both paths; Taylor slopes 2 and 3 of the
-chart evaluation.  valgrind / ASan of the chart code: tests/codegen/test_corrected_c.py (its
-driver evaluates both paths).
+KKT path; the C Newton reaches the same minimum on both paths.  Taylor slopes 2 and 3 of both
+paths, and valgrind / ASan of the chart code: tests/codegen/test_corrected_c.py (its driver
+evaluates both paths).
 """
 
 from __future__ import annotations
@@ -94,26 +94,6 @@ def test_newton_reaches_the_same_minimum_on_both_paths():
     assert np.abs(rc.motion.rotations - rk.motion.rotations).max() < 1e-9
     assert np.abs(rc.motion.translations - rk.motion.translations).max() < 1e-9
     assert rel(rc.value, rk.value) < 1e-9
-
-
-@pytest.mark.parametrize("m", [3, 6])
-def test_chart_taylor_slopes(m):
-    tr, x, D, mask = problem(m, 20, seed=30 + m)
-    c = CCorrectedCost(x, D, mask)
-    mot = initial_motion(x, tr.visible).normalized()
-    ev = c.evaluate(mot)
-    assert c.charted.all()
-    delta = np.random.default_rng(5).normal(size=6 * m - 7)
-    hs = np.array([1e-2, 5e-3, 2.5e-3, 1.25e-3])
-    r1, r2 = [], []
-    for h in hs:
-        f = c.value(c.manifold.exp(mot, delta, h))
-        lin = ev.value + h * ev.gradient @ delta
-        r1.append(abs(f - lin))
-        r2.append(abs(f - lin - 0.5 * h * h * delta @ ev.hessian @ delta))
-    s1 = np.polyfit(np.log(hs), np.log(r1), 1)[0]
-    s2 = np.polyfit(np.log(hs), np.log(r2), 1)[0]
-    assert 1.8 < s1 < 2.2 and 2.7 < s2 < 3.3, (s1, s2)
 
 
 def test_unknown_path_is_a_one_line_input_error():

@@ -27,7 +27,7 @@ from nec_casadi.solvers.estimate import estimate_motion, initial_motion
 from nec_casadi.solvers.newton import riemannian_newton
 from tests.codegen.test_codegen import build
 from tests.codegen.test_reader import SANITIZE, sanitizers_supported
-from tests.conftest import REPO
+from tests.conftest import REPO, assert_taylor_slopes
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 MOTIONS = {2: "XY", 3: "XY-YZ", 4: "XY-YZ-ZX", 6: "XY-YZ-ZX-XY-YZ"}
@@ -60,23 +60,17 @@ def test_c_evaluation_equals_python(m, n):
         assert rel(c.terms(mot), ep.terms) < 1e-9 and rel(c.value(mot), ep.value) < 1e-12
 
 
-@pytest.mark.parametrize("m", [3, 4])
-def test_c_evaluation_taylor_slopes(m):
-    tr, x, D, mask = problem(m, 25, seed=11)
-    c = CCorrectedCost(x, D, mask)
+@pytest.mark.parametrize("m,n,seed,path", [(3, 25, 11, "kkt"), (4, 25, 11, "kkt"), (3, 20, 33, "chart"),
+                                         (4, 20, 34, "chart"), (6, 20, 36, "chart")])
+def test_c_evaluation_taylor_slopes(m, n, seed, path):
+    """Slopes 2 and 3 of the Taylor remainders at the 8-point start, on both evaluation paths."""
+    tr, x, D, mask = problem(m, n, seed=seed)
+    c = CCorrectedCost(x, D, mask, path=path)
     mot = initial_motion(x, tr.visible).normalized()
     ev = c.evaluate(mot)
-    delta = np.random.default_rng(5).normal(size=6 * m - 7)
-    hs = np.array([1e-2, 5e-3, 2.5e-3, 1.25e-3])
-    r1, r2 = [], []
-    for h in hs:
-        f = c.value(c.manifold.exp(mot, delta, h))
-        lin = ev.value + h * ev.gradient @ delta
-        r1.append(abs(f - lin))
-        r2.append(abs(f - lin - 0.5 * h * h * delta @ ev.hessian @ delta))
-    s1 = np.polyfit(np.log(hs), np.log(r1), 1)[0]
-    s2 = np.polyfit(np.log(hs), np.log(r2), 1)[0]
-    assert 1.8 < s1 < 2.2 and 2.7 < s2 < 3.3, (s1, s2)
+    if path == "chart":
+        assert c.charted.all()
+    assert_taylor_slopes(c, mot, ev, np.random.default_rng(5), ts=np.array([1e-2, 5e-3, 2.5e-3, 1.25e-3]))
 
 
 @pytest.mark.parametrize("m,n,seed", [(2, 40, 0), (3, 25, 1), (4, 20, 2)])

@@ -18,7 +18,7 @@ from nec_casadi.geometry import rotation_error_deg
 from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost, LinearizedCost
 from nec_casadi.solvers.estimate import estimate_motion
 from nec_casadi.solvers.manifold import taylor_slopes
-from tests.conftest import scene
+from tests.conftest import assert_taylor_slopes, scene
 
 
 def _setup(motions, seed, n=20):
@@ -47,12 +47,7 @@ def test_taylor_slopes_reduced_constrained_objective(motions, seed):
     cost = ConstrainedReducedCost(x, D, mask)
     pt = tr.truth.normalized()
     ev = cost.evaluate(pt)
-    ts = np.logspace(-4, -2, 7)
-    for _ in range(2):
-        d = cost.manifold.random_tangent_vector(pt, rng)
-        s2 = taylor_slopes(cost.manifold, cost.value, pt, d, ev.gradient, ts=ts)
-        s3 = taylor_slopes(cost.manifold, cost.value, pt, d, ev.gradient, ev.hessian, ts=ts)
-        assert abs(s2 - 2) < 0.1 and abs(s3 - 3) < 0.15, (s2, s3)
+    assert_taylor_slopes(cost, pt, ev, rng)
     # the fixed-xbar Hessian is only a model of it: it differs
     lin = LinearizedCost(x, D, mask, cost.last.points).evaluate(pt)
     assert np.allclose(lin.gradient, ev.gradient, rtol=1e-7, atol=1e-9 * np.abs(ev.gradient).max())

@@ -24,9 +24,9 @@ from nec_casadi.solvers.corrected_chart import (
 )
 from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost
 from nec_casadi.solvers.estimate import estimate_motion
-from nec_casadi.solvers.manifold import sphere_basis, taylor_slopes
+from nec_casadi.solvers.manifold import sphere_basis
 from nec_casadi.studies.bench.cases import case_trials, simulated_case
-from tests.conftest import scene
+from tests.conftest import assert_taylor_slopes, scene
 from tests.solvers.test_corrected_general import _gappy
 
 CASES = {  # name: (tracks, loss, scale)
@@ -118,13 +118,7 @@ def test_taylor_slopes_of_the_chart_path(name):
     cost = _costs(tr)[0]
     pt = _perturbed(cost, tr.truth.normalized(), seed=1, size=0.01)
     ev = cost.evaluate(pt)
-    rng = np.random.default_rng(2)
-    ts = np.logspace(-4, -2, 7)
-    for _ in range(2):
-        d = cost.manifold.random_tangent_vector(pt, rng)
-        s2 = taylor_slopes(cost.manifold, cost.value, pt, d, ev.gradient, ts=ts)
-        s3 = taylor_slopes(cost.manifold, cost.value, pt, d, ev.gradient, ev.hessian, ts=ts)
-        assert abs(s2 - 2) < 0.1 and abs(s3 - 3) < 0.15, (s2, s3)
+    assert_taylor_slopes(cost, pt, ev, np.random.default_rng(2))
 
 
 def _finite_differences(cost, pt, ev, seed, t=1e-5):
