@@ -11,14 +11,15 @@
 #include <math.h>
 #include <stddef.h>
 
-/* In-place Cholesky G = C C^T (lower, row-major); returns 0, or -1 if not positive definite. */
-static inline int nec_d_chol(double *G, int n)
+/* In-place Cholesky G = C C^T (lower, row-major); returns 0, or -1 as soon as a pivot C_jj^2 is not
+ * above ``floor_`` (0: not positive definite). */
+static inline int nec_d_chol_floor(double *G, int n, double floor_)
 {
     int i, j, k;
     for (j = 0; j < n; ++j) {
         double d = G[j * n + j];
         for (k = 0; k < j; ++k) d -= G[j * n + k] * G[j * n + k];
-        if (!(d > 0.0)) return -1;
+        if (!(d > floor_)) return -1;
         d = sqrt(d);
         G[j * n + j] = d;
         for (i = j + 1; i < n; ++i) {
@@ -28,6 +29,12 @@ static inline int nec_d_chol(double *G, int n)
         }
     }
     return 0;
+}
+
+/* In-place Cholesky G = C C^T (lower, row-major); returns 0, or -1 if not positive definite. */
+static inline int nec_d_chol(double *G, int n)
+{
+    return nec_d_chol_floor(G, n, 0.0);
 }
 
 /* b <- C^-1 b in place: b has ncol columns, row-major with leading dimension ld (>= ncol). */

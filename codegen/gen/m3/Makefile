@@ -48,7 +48,7 @@ nec_visibility.o: nec_visibility.c nec_solver.h nec_internal.h nec_kernels.h nec
 nec_corrected_points.o: nec_corrected_points.c nec_solver.h nec_internal.h nec_dense.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_corrected_points.c -o $@
 
-nec_chart.o: nec_chart.c nec_solver.h nec_internal.h nec_kernels.h nec_config.h
+nec_chart.o: nec_chart.c nec_solver.h nec_internal.h nec_dense.h nec_kernels.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_chart.c -o $@
 
 nec_corrected.o: nec_corrected.c nec_solver.h nec_internal.h nec_dense.h nec_config.h

@@ -47,6 +47,7 @@
  * References: paper eq. 4.1, 4.3-4.4, 5.6-5.10, 5.15.
  */
 #include "nec_internal.h"
+#include "nec_dense.h"
 #include "nec_kernels.h"
 
 #include <math.h>
@@ -302,33 +303,6 @@ static void view_a_jets(const nec_chart_view *v, const double *Xh, const double 
         }
 }
 
-/* Cholesky of a 3x3 (row-major, in place, lower); with floor > 0 every pivot must exceed it. */
-static int chol3(double *A, double floor_)
-{
-    int j, i, k;
-    for (j = 0; j < 3; ++j) {
-        double d = A[4 * j];
-        for (k = 0; k < j; ++k) d -= A[3 * j + k] * A[3 * j + k];
-        if (!(d > floor_)) return -1;
-        d = sqrt(d);
-        A[4 * j] = d;
-        for (i = j + 1; i < 3; ++i) {
-            double s = A[3 * i + j];
-            for (k = 0; k < j; ++k) s -= A[3 * i + k] * A[3 * j + k];
-            A[3 * i + j] = s / d;
-        }
-    }
-    return 0;
-}
-
-/* y <- L^-1 y (3), L lower from chol3 */
-static void lsolve3(const double *Lc, double *y)
-{
-    y[0] /= Lc[0];
-    y[1] = (y[1] - Lc[3] * y[0]) / Lc[4];
-    y[2] = (y[2] - Lc[6] * y[0] - Lc[7] * y[1]) / Lc[8];
-}
-
 static void normalize4(double *X)
 {
     double s = sqrt(X[0] * X[0] + X[1] * X[1] + X[2] * X[2] + X[3] * X[3]);
@@ -381,9 +355,9 @@ int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const dou
         double Lc[9], c[3], Xn[4], Nn[12], gn[3], Hn[9], tn, cn;
         nec_chart_view *sw;
         memcpy(Lc, H, sizeof(Lc));
-        if (chol3(Lc, 0.0) != 0) break;
+        if (nec_d_chol(Lc, 3) != 0) break;
         memcpy(c, g, sizeof(c));
-        lsolve3(Lc, c);
+        nec_d_forward(Lc, 3, c, 1, 1);
         c[2] /= Lc[8];  /* back substitution L^T c = y */
         c[1] = (c[1] - Lc[7] * c[2]) / Lc[4];
         c[0] = (c[0] - Lc[3] * c[1] - Lc[6] * c[2]) / Lc[0];
@@ -402,7 +376,7 @@ int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const dou
     }
     /* the final check at the last accepted Xh */
     for (j = 0; j < 3; ++j) if (fabs(H[4 * j]) > big) big = fabs(H[4 * j]);
-    if (!isfinite(tt) || chol3(H, CHART_PIVOT * big) != 0) return 0;  /* H <- L */
+    if (!isfinite(tt) || nec_d_chol_floor(H, 3, CHART_PIVOT * big) != 0) return 0;  /* H <- L */
     for (k = 0; k < M; ++k) {
         const double *h = cur[k].h;
         if (!(fabs(h[2]) > CHART_DEPTH * sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]))) return 0;
@@ -422,7 +396,7 @@ int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const dou
         view_phi_jets(vk, Xh, N, ch->RT + 27 * (k - 1), ch->Haa + 36 * (k - 1), B6);
         for (r = 0; r < 6; ++r) {  /* F6_k = T6_k^T H_ac,k L^-T by rows, stored by columns */
             double *y = B6 + 3 * r;
-            lsolve3(H, y);
+            nec_d_forward(H, 3, y, 1, 1);
             for (j = 0; j < 3; ++j) ch->F6[j * U + 6 * (k - 1) + r] = y[j];
         }
     }
