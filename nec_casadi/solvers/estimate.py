@@ -46,7 +46,7 @@ from nec_casadi.solvers.initialization import (
     signed_front_counts,
 )
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult, riemannian_newton
-from nec_casadi.solvers.reselection import coarse_rtol, predicted_minimum, settled
+from nec_casadi.solvers.reselection import coarse_rtol, hessian_eigen, predicted_minimum, settled
 from nec_casadi.solvers.robust import MIN_GRAMMIAN_THRESHOLD, robust_estimate
 from nec_casadi.status import Status
 
@@ -250,11 +250,12 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
     coarse = coarse_rtol(sel.mask, tracks.m)
     res, cost = solve(sel.mask, start, replace(opt, decrement_rtol=max(opt.decrement_rtol, coarse)))
     iterations, finished = res.iterations, coarse <= opt.decrement_rtol
-    if Status(res.status).converged and not settled(res):
+    eigen = hessian_eigen(res) if Status(res.status).converged else None
+    if eigen is not None and not settled(res, eigen):
         res, cost = solve(sel.mask, res.motion, options)
-        iterations, finished = iterations + res.iterations, True
+        iterations, finished, eigen = iterations + res.iterations, True, None
     if Status(res.status).converged:
-        guess = predicted_minimum(res)
+        guess = predicted_minimum(res, eigen)
         again = reselect(x, D, guess, sel, grammian_threshold, reduce, visible, backend)
         if again is not None:
             notes.append(again[1])
@@ -330,6 +331,8 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
 
 
 DEFAULT_GRAMMIAN_THRESHOLD = MIN_GRAMMIAN_THRESHOLD  # the Grammian rule without robust
+
+
 def orient_by_cheirality(motion: Motion, x: np.ndarray, visible: np.ndarray,
                          counts: tuple | None = None) -> tuple[Motion, bool]:
     """Reverse the stacked translation when that puts decisively more points in front of the cameras.

@@ -44,7 +44,12 @@ SETTLED_DECREASE = 0.25  # the first solve's last step lowered F by at most this
 SETTLED_STEP = 0.01  # ... and its Newton step is at most this long (radians / sphere arc)
 
 
-def settled(res: NewtonResult) -> bool:
+def hessian_eigen(res: NewtonResult) -> tuple[np.ndarray, np.ndarray]:
+    """The eigendecomposition of the result's Hessian, shared by :func:`settled` and :func:`predicted_minimum`."""
+    return np.linalg.eigh(res.hessian)
+
+
+def settled(res: NewtonResult, eigen: tuple[np.ndarray, np.ndarray] | None = None) -> bool:
     """Whether a coarse stop is in Newton's quadratic region: Hessian positive definite, Newton
     step at most SETTLED_STEP (the selection moves with the epipoles in absolute terms: in
     fig6.2's 5 px two-view trials 1 std is 6-9 deg and the Newton prediction is 1-4 deg off,
@@ -53,9 +58,10 @@ def settled(res: NewtonResult) -> bool:
     F, is then loose by at most sqrt(1.25); measured at m = 8, n = 100: last steps of 1-11%).
 
     Far from the minimum F is inflated, so the decrement rule of :func:`coarse_rtol` (relative
-    to F) is loose there.  References: paper Section 5.
+    to F) is loose there.  ``eigen``: :func:`hessian_eigen` of ``res`` when already computed.
+    References: paper Section 5.
     """
-    lam, Q = np.linalg.eigh(res.hessian)
+    lam, Q = hessian_eigen(res) if eigen is None else eigen
     if not (lam[0] > 1e-7 * abs(lam[-1])):
         return False
     if np.linalg.norm((Q.T @ res.gradient) / lam) > SETTLED_STEP:
@@ -64,15 +70,16 @@ def settled(res: NewtonResult) -> bool:
     return bool(before) and before[-1] - res.value <= SETTLED_DECREASE * abs(res.value)
 
 
-def predicted_minimum(res: NewtonResult) -> NewtonResult:
+def predicted_minimum(res: NewtonResult, eigen: tuple[np.ndarray, np.ndarray] | None = None) -> NewtonResult:
     """``res`` moved by its Newton step -H^-1 g along the geodesic (5.8)-(5.9): where the minimum is predicted.
 
     The first solve stops within RESELECT_STD standard deviations of its minimum; the selection
     rule moves with the epipoles at that scale, so it is applied at the Newton prediction of the
     minimum (error second order in the step), not at the stopping point.  ``res`` unchanged when
-    its Hessian is not positive definite.  References: paper eq. 5.8-5.10 (Newton step).
+    its Hessian is not positive definite; ``eigen`` as in :func:`settled`.
+    References: paper eq. 5.8-5.10 (Newton step).
     """
-    lam, Q = np.linalg.eigh(res.hessian)
+    lam, Q = hessian_eigen(res) if eigen is None else eigen
     if not (lam[0] > 0 and np.all(np.isfinite(res.gradient))):
         return res
     step = -(Q @ ((Q.T @ res.gradient) / lam))
