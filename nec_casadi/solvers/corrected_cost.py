@@ -305,7 +305,7 @@ class ConstrainedReducedCost:
 
     def _project(self, point: Motion, e, a: np.ndarray | None = None):
         structure = triangulate(self.meas, point)
-        start = self.start_points(point, structure)
+        start = None  # the KKT path's starts, built when a block has KKT-path points
         if self.path == "chart" and a is None:
             a = self._cameras(point)
         e = np.array(e).ravel()
@@ -320,6 +320,7 @@ class ConstrainedReducedCost:
                 t[b.index[ch.index]] = ch.terms
                 its, chart = max(its, ch.steps), chart + ch.index.size
             if kkt.size:
+                start = self.start_points(point, structure) if start is None else start
                 data = b if kkt.size == b.n else _Columns(b, kkt)
                 pb = project_points(data, e[b.rows], np.ascontiguousarray(start[rows][:, b.index[kkt]]))
                 pts[rows[:, None], b.index[kkt][None, :]] = pb.points
@@ -367,7 +368,8 @@ class ConstrainedReducedCost:
                 s_b, H_b = chart_motion_derivatives(ch, b.views, d1[gi], None if self.rho.trivial else d2[gi], Ja)
                 sa += s_b
                 H += H_b
-        H += np.array(self.curv(R, P, V, s4))
+        if any(kkt.size for kkt in kkts):  # the essentials' curvature of the KKT-path points (zero without them)
+            H += np.array(self.curv(R, P, V, s4))
         g = Je.T @ s4
         if sa is not None and proj.chart:
             H += np.array(self.cam_curv(R, P, V, sa))
