@@ -14,7 +14,7 @@ from __future__ import annotations
 import functools
 import os
 from collections.abc import Callable
-from contextlib import contextmanager, nullcontext
+from contextlib import contextmanager
 from typing import TypeVar
 
 from nec_casadi.errors import InputError
@@ -41,8 +41,7 @@ def limited_blas(threads: int | None = None):
     global _controller
     threads = blas_thread_limit() if threads is None else threads
     if threads == 0:
-        with nullcontext():
-            yield
+        yield
         return
     if _controller is None:  # created once, after numpy has loaded its BLAS
         from threadpoolctl import ThreadpoolController
