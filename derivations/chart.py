@@ -38,6 +38,15 @@ views (sine of the angle 1.2e-6; median over the points 0.1); the others agree t
 The paper states the condition (Section 3, Fig. 3.2: two coplanarity constraints suffice when
 "Centers of camera and the point are not coplanar"); the chart needs no such condition.
 
+**The Gauss-Newton model.** With $d = \pi(h) - x$, the term $t = 4 d^T W d$ has
+$t_{hh} = 8 J_\pi^T W J_\pi + (\text{terms linear in } d)$ and $t_h = 8 J_\pi^T W d$; the bilinear
+$h = [A | b] X$ adds $\partial^2 h / \partial a \partial c$, met only by $t_h$, and the cameras'
+curvature in the motion is met only by $g_a$, linear in $d$ too.  Dropping every term linear in
+the residuals leaves the reduced Hessian of the whitened residuals, $J_a^T (I - \Pi_c) J_a$,
+positive semi-definite (Newton's step where the exact Hessian is indefinite, solvers/newton.py),
+and equal to the exact one where the residuals vanish (checked symbolically: the difference of
+the two $t_{hh}$ is linear in $x$ and zero at $x = \pi(h)$, where $t_h = 0$).  Not in the paper.
+
 **Note (the paper is silent).** The paper eliminates $\\tilde x$ through the multipliers of
 (4.5)-(4.16) and iterates "between the camera motion and triangulated structure" (after
 (4.17)) without saying how; it does not use the parametrization by the 3D point nor the
@@ -215,12 +224,31 @@ def _chart_change_library() -> dict:
     return out
 
 
+def _gauss_newton_part() -> tuple[bool, bool]:
+    """t_hh - 8 Ju^T W Ju is linear in x and vanishes with t_h at x = pi(h) (symbolic h, x, W)."""
+    h = sp.Matrix(sp.symbols("h0:3"))
+    x = sp.Matrix(sp.symbols("x0:2"))
+    w0, w1, w2 = sp.symbols("w0:3")
+    W = sp.Matrix([[w0, w1], [w1, w2]])
+    u = sp.Matrix([h[0] / h[2], h[1] / h[2]])
+    d = u - x
+    t = 4 * (d.T * W * d)[0, 0]
+    t_h = sp.Matrix([t]).jacobian(h).T
+    Ju = u.jacobian(h)
+    rest = (sp.hessian(t, h) - 8 * Ju.T * W * Ju).applyfunc(sp.simplify)
+    linear = all(is_zero(sp.diff(e, xa, xb)) for e in rest for xa in x for xb in x)
+    at_zero = {x[0]: u[0], x[1]: u[1]}
+    zero = is_zero(rest.subs(at_zero)) and is_zero(t_h.subs(at_zero))
+    return linear, zero
+
+
 def derive() -> Section:
     on = _on_constraints()
     rank_x, rank_c = _rank_of_chart()
     sym = _chart_change_symbolic()
     tri = _trifocal_plane()
     lib = _chart_change_library()
+    gn_linear, gn_zero = _gauss_newton_part()
     text = __doc__.split("\n\n", 1)[1].split("References:")[0].strip()
     checks = (
         check("4.4 (chart)", "for 3 views with generic rotations and translations, the projections "
@@ -243,5 +271,8 @@ def derive() -> Section:
               "epipolar line, of which only s = 0 is the projection of a 3D point (rank 4 of the stacked "
               "hat(x~_k) P_k at s = 1, rank 3 at s = 0): there (4.4)'s feasible set is larger than the chart's",
               all(tri)),
+        check("Gauss-Newton model", "t = 4 d^T W d, d = pi(h) - x (symbolic h, x, symmetric W): t_hh - 8 J_pi^T W J_pi "
+              "is linear in x and vanishes, with t_h, at x = pi(h): the model equals the exact Hessian at zero "
+              "residual", gn_linear and gn_zero),
     )
     return Section("chart", "The chart of a fully constrained point (3D point parametrization)", text, checks)

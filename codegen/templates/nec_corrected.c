@@ -299,8 +299,10 @@ typedef struct {
     nec_chart ch;
 } corrected_scratch;
 
+/* model: the Gauss-Newton model in hessian instead of the exact Hessian (chart points by nec_chart.c's
+ * model, KKT-path points exact, no curvature of the essentials or the cameras: corrected_cost.model_hessian). */
 static int corrected_evaluate(int n, const double *x, const double *D, const double *mask, const double *R,
-                              const double *P, int path, double *value, double *gradient, double *hessian,
+                              const double *P, int path, int model, double *value, double *gradient, double *hessian,
                               double *terms, double *points, nec_corrected_info *info, int *chart)
 {
     nec_ws *ws = nec_i_ws_alloc(L, D);
@@ -310,7 +312,7 @@ static int corrected_evaluate(int n, const double *x, const double *D, const dou
     nec_frames fr;
     double start[3 * M], xb[3 * M], lam[L], X[3], F = 0.0, gu[U];
     int i, rc = 0, want = gradient != NULL || hessian != NULL, stuck = 0, maxit = 0, singular = 0, ncharted = 0;
-    int use_chart = path == NEC_PATH_CHART, level = hessian ? 2 : want ? 1 : 0;
+    int use_chart = path == NEC_PATH_CHART, level = hessian ? (model ? 3 : 2) : want ? 1 : 0;
     if (!ws) return NEC_ERR_MEMORY;
     if ((hessian || use_chart) && !(sc = (corrected_scratch *)malloc(sizeof(corrected_scratch)))) {
         nec_i_ws_free(ws);
@@ -365,9 +367,9 @@ static int corrected_evaluate(int n, const double *x, const double *D, const dou
     if (want) {
         if (hessian) {
             memset(ws->Hc, 0, sizeof(double) * U * U);
-            nec_i_motion_kernels(ws, R, P, ws->s, ws->Hc);
+            if (!model) nec_i_motion_kernels(ws, R, P, ws->s, ws->Hc);
         }
-        if (ch && ncharted) nec_i_chart_motion(ch, R, gu, hessian ? ws->Hu : NULL, ws->Hc);
+        if (ch && ncharted) nec_i_chart_motion(ch, R, gu, hessian ? ws->Hu : NULL, model ? NULL : ws->Hc);
         rc = nec_i_finish_with(ws, P, ch && ncharted ? gu : NULL, gradient, hessian);
     }
     free(sc);
@@ -383,7 +385,17 @@ int nec_corrected_evaluate_path(int n, const double *x, const double *D, const i
     int rc = input_check(n, visible, NULL, msg, sizeof(msg));
     if (rc) return rc;
     if (path != NEC_PATH_CHART && path != NEC_PATH_KKT) return NEC_ERR_INPUT;
-    return corrected_evaluate(n, x, D, mask, R, P, path, value, gradient, hessian, terms, points, info, chart);
+    return corrected_evaluate(n, x, D, mask, R, P, path, 0, value, gradient, hessian, terms, points, info, chart);
+}
+
+int nec_corrected_model(int n, const double *x, const double *D, const int *visible, const double *mask,
+                        const double *R, const double *P, double *hessian)
+{
+    char msg[160];
+    double F, g[DD];
+    int rc = input_check(n, visible, NULL, msg, sizeof(msg));
+    if (rc) return rc;
+    return corrected_evaluate(n, x, D, mask, R, P, NEC_PATH_CHART, 1, &F, g, hessian, NULL, NULL, NULL, NULL);
 }
 
 int nec_corrected_evaluate(int n, const double *x, const double *D, const int *visible, const double *mask,
@@ -404,7 +416,15 @@ static int evaluate_corrected(void *ctx, const nec_options *o, const double *R, 
 {
     const corrected_problem *pb = (const corrected_problem *)ctx;
     (void)o;
-    return corrected_evaluate(pb->n, pb->x, pb->D, pb->mask, R, P, pb->path, F, g, H, NULL, NULL, NULL, NULL);
+    return corrected_evaluate(pb->n, pb->x, pb->D, pb->mask, R, P, pb->path, 0, F, g, H, NULL, NULL, NULL, NULL);
+}
+
+static int model_corrected(void *ctx, const nec_options *o, const double *R, const double *P, double *H)
+{
+    const corrected_problem *pb = (const corrected_problem *)ctx;
+    double F, g[DD];
+    (void)o;
+    return corrected_evaluate(pb->n, pb->x, pb->D, pb->mask, R, P, pb->path, 1, &F, g, H, NULL, NULL, NULL, NULL);
 }
 
 int nec_corrected_newton_path(int n, const double *x, const double *D, const int *visible, const double *mask,
@@ -419,7 +439,8 @@ int nec_corrected_newton_path(int n, const double *x, const double *D, const int
     }
     if (rc) { out->status = rc; return rc; }
     pb.n = n; pb.x = x; pb.D = D; pb.mask = mask; pb.path = path;
-    return nec_i_newton(evaluate_corrected, &pb, R0, p0, opt, out, history);
+    return nec_i_newton(evaluate_corrected, path == NEC_PATH_CHART ? model_corrected : NULL, &pb, R0, p0, opt, out,
+                        history);
 }
 
 int nec_corrected_newton(int n, const double *x, const double *D, const int *visible, const double *mask,

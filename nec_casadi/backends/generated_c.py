@@ -136,7 +136,7 @@ class _Options(ctypes.Structure):
         ("grammian_threshold", ctypes.c_double), ("loss", ctypes.c_int),
         ("loss_scale", ctypes.c_double), ("stall_window", ctypes.c_int),
         ("stall_rtol", ctypes.c_double), ("stall_radius", ctypes.c_double),
-        ("reduce", ctypes.c_int),
+        ("reduce", ctypes.c_int), ("model", ctypes.c_int),
     ]
 
 
@@ -238,7 +238,7 @@ def c_options(options: NewtonOptions | None, loss: str, loss_scale: float, thres
     _check_loss(loss, loss_scale)
     return _Options(o.max_iterations, o.decrement_rtol, o.decrement_atol, o.step_tol, o.initial_radius,
                     o.max_radius, o.eta, o.degenerate_rtol, threshold, LOSS_CODES[loss], float(loss_scale),
-                    o.stall_window, o.stall_rtol, o.stall_radius, _reduce_code(reduce))
+                    o.stall_window, o.stall_rtol, o.stall_radius, _reduce_code(reduce), int(bool(o.model)))
 
 
 def _error_name(rc: int) -> str:

@@ -54,7 +54,9 @@ def _declare(lib) -> None:
                                                 ctypes.POINTER(CorrectedInfo), vp]
     lib.nec_corrected_newton_path.argtypes = [c_int, vp, vp, vp, vp, vp, vp, vp, c_int, vp, vp]
     lib.nec_camera_poses_jets.argtypes = [vp, vp, vp, vp, vp, vp]
-    for f in (lib.nec_corrected_evaluate_path, lib.nec_corrected_newton_path, lib.nec_camera_poses_jets):
+    lib.nec_corrected_model.argtypes = [c_int, vp, vp, vp, vp, vp, vp, vp]
+    for f in (lib.nec_corrected_evaluate_path, lib.nec_corrected_newton_path, lib.nec_camera_poses_jets,
+              lib.nec_corrected_model):
         f.restype = c_int
     lib.nec_chart_kernel_difference.argtypes = [vp] * 5
     lib.nec_chart_kernel_difference.restype = ctypes.c_double
@@ -140,6 +142,20 @@ class CCorrectedCost:
         F, g, H, proj = self._call(point, True)
         self.last = proj
         return Evaluation(F, g, H, proj.terms)
+
+    def model_hessian(self, point: Motion) -> np.ndarray | None:
+        """The Gauss-Newton model of the Hessian (nec_corrected_model; ConstrainedReducedCost.model_hessian)."""
+        if self.path != _path_code("chart"):
+            return None
+        d = 6 * self.m - 7
+        R = np.ascontiguousarray(point.rotations.reshape(-1), dtype=float)
+        P = np.ascontiguousarray(point.stacked_translation, dtype=float)
+        H = np.zeros((d, d))
+        rc = self.lib.nec_corrected_model(self.n, self.X.ctypes.data, self.D.ctypes.data, None, self.mask.ctypes.data,
+                                          R.ctypes.data, P.ctypes.data, H.ctypes.data)
+        if rc != 0:
+            raise SolverError(f"C corrected model failed (code {rc})")
+        return H
 
     def gradient(self, point: Motion) -> np.ndarray:
         return self.evaluate(point).gradient

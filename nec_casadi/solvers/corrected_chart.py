@@ -27,6 +27,13 @@ M = P_k N and a = vec(P_k) (column-major, 12 entries):
     g_c = M^T t_h,   H_cc = M^T t_hh M,   g_a = X (x) t_h,   H_aa = (X X^T) (x) t_hh,
     H_ac[3p + i, j] = N[p, j] t_h[i] + X_p (t_hh M)[i, j].
 
+The Gauss-Newton model (:func:`chart_motion_derivatives` with ``gauss_newton``): t = |r|^2 with the
+whitened residuals r_k = 2 W_k^(1/2) d_k, so t_hh = 8 Ju^T W Ju + (terms linear in d), and the bilinear
+h = P_k X adds d^2 h / da dc, met only by t_h (linear in d).  Dropping every term linear in the
+residuals (those, and the cameras' curvature) leaves H_gn = Ja^T Jr_a^T (I - Pi_c) Jr_a Ja, Pi_c the
+projection on the range of Jr_c = d r / d c: positive semi-definite, and equal to the exact reduced
+Hessian where the residuals vanish (derivations/chart.py; tests/solvers/test_corrected_model.py).
+
 References: paper eq. 4.1, 4.3-4.4, 5.7.
 """
 
@@ -61,6 +68,7 @@ class ChartPoints:
     M: np.ndarray
     L: np.ndarray
     steps: int  # polish steps taken (the most of any point)
+    h: np.ndarray | None = None  # (r, k, 3) the views' h = P_j Xh
 
 
 @dataclass(frozen=True)
@@ -97,6 +105,20 @@ def reprojection_h(x: np.ndarray, W: np.ndarray, h: np.ndarray):
         t_hh[..., 2, :2] += cross
         t_hh[..., 2, 2] += 16.0 * np.einsum("...a,...a->...", Wd, u) * z * z
     return t, t_h, t_hh
+
+
+def gauss_newton_hh(h: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """8 Ju^T W Ju: the part of reprojection_h's t_hh without the residual d (Ju = d pi / d h).
+
+    h (..., 3), W (..., 2, 2) broadcast against it.  References: paper eq. 4.1, 4.3.
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z = 1.0 / h[..., 2]
+        u = h[..., :2] * z[..., None]
+        Ju = np.zeros(h.shape[:-1] + (2, 3))
+        Ju[..., 0, 0] = Ju[..., 1, 1] = z
+        Ju[..., :, 2] = -u * z[..., None]
+        return 8.0 * np.einsum("...ab,...ac,...cd->...bd", Ju, W, Ju)
 
 
 def sphere_bases(P: np.ndarray) -> np.ndarray:
@@ -220,7 +242,7 @@ def chart_points(data: ChartData, which: np.ndarray, X: np.ndarray, P: np.ndarra
         xt = np.concatenate([h[:, good, :2] / h[:, good, 2:3], np.ones((h.shape[0], k, 1))], axis=2)
     pts = xt.transpose(0, 2, 1).reshape(-1, k)
     return ChartPoints(which[good], Xh[good], N[good], cur.t[good], pts, cur.t_h[:, good], cur.t_hh[:, good],
-                       cur.M[:, good], L[good], steps), which[~good]
+                       cur.M[:, good], L[good], steps, h[:, good]), which[~good]
 
 
 def split_points(data: ChartData, eligible: np.ndarray, X: np.ndarray, P: np.ndarray):
@@ -265,18 +287,22 @@ def camera_derivatives(ch: ChartPoints) -> tuple[np.ndarray, np.ndarray, np.ndar
 
 
 def chart_motion_derivatives(ch: ChartPoints, views, w: np.ndarray, w2: np.ndarray | None,
-                             Ja: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                             Ja: np.ndarray, W: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The chart points' part of the gradient in a and of the Hessian in the motion.
 
     s_a = sum_i w_i g_a,i (12(m-1)); H = Ja^T [sum_i w_i H_red,i] Ja + sum_i w2_i (Ja^T g_a,i)
     (Ja^T g_a,i)^T with H_red = H_aa - H_ac H_cc^-1 H_ca (w = rho', w2 = rho''; None for the
     trivial loss), without the curvature of the cameras (camera_poses_curvature(s_a)).  View
-    1's camera is fixed: its derivatives are dropped.  References: paper eq. 5.10, 5.15.
+    1's camera is fixed: its derivatives are dropped.  ``W`` (r, 2, 2), the block's metrics:
+    instead the Gauss-Newton model of the module docstring (t_hh -> 8 Ju^T W Ju, no N t_h term,
+    H_cc of the model), positive semi-definite.  References: paper eq. 5.10, 5.15.
     """
     loc = [j for j, v in enumerate(views) if v > 0]
     slots = np.array([views[j] - 1 for j in loc])
     Jv = Ja.reshape(-1, 12, Ja.shape[1])[slots]  # (r', 12, d)
-    X, th, thh = ch.Xh, ch.t_h[loc], ch.t_hh[loc]
+    model = W is not None
+    thh_all = gauss_newton_hh(ch.h, W[:, None]) if model else ch.t_hh
+    X, th, thh = ch.Xh, ch.t_h[loc], thh_all[loc]
     s = np.zeros((Ja.shape[0] // 12, 12))
     s[slots] = np.einsum("k,kp,jka->jpa", w, X, th, optimize=True).reshape(len(loc), 12)
     Haa = np.einsum("k,kp,kq,jkab->jpaqb", w, X, X, thh, optimize=True).reshape(len(loc), 12, 12)
@@ -285,12 +311,19 @@ def chart_motion_derivatives(ch: ChartPoints, views, w: np.ndarray, w2: np.ndarr
     TM = np.einsum("jkab,jkbc->jkac", thh, ch.M[loc])
     Jp = Jv.reshape(len(loc), 4, 3, -1)  # rows (p, a) of vec([A | b])
     JX = np.einsum("jpae,kp->jkae", Jp, X, optimize=True)  # d h_j / d delta at fixed X
-    Hd = (np.einsum("jpae,kpc,jka->kec", Jp, ch.N, th, optimize=True)
-          + np.einsum("jkae,jkac->kec", JX, TM, optimize=True))
-    Linv = forward3(ch.L, np.broadcast_to(np.eye(3), ch.L.shape).copy())
+    Hd = np.einsum("jkae,jkac->kec", JX, TM, optimize=True)
+    L = ch.L
+    if model:  # H_cc of the model over every view (a point whose factorization fails keeps H_aa: PSD)
+        L, piv = cholesky3(np.einsum("jkac,jkab,jkbd->kcd", ch.M, thh_all, ch.M, optimize=True))
+        bad = ~chol_ok(piv)
+        L[bad] = 0.0
+        L[bad, np.arange(3)[:, None], np.arange(3)[:, None]] = np.inf  # L^-1 = 0: no reduction
+    else:  # d^2 h / da dc, met by t_h
+        Hd += np.einsum("jpae,kpc,jka->kec", Jp, ch.N, th, optimize=True)
+    Linv = forward3(L, np.broadcast_to(np.eye(3), L.shape).copy())
     G = np.einsum("kec,kdc->ked", Hd, Linv)
     H -= np.einsum("k,ked,kfd->ef", w, G, G, optimize=True)
-    if w2 is not None:
+    if w2 is not None and not model:  # (the model keeps w = rho' >= 0 only: IRLS)
         q = np.einsum("jkae,jka->ke", JX, th, optimize=True)
         H += np.einsum("k,kd,ke->de", w2, q, q, optimize=True)
     return s.ravel(), H

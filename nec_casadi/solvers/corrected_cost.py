@@ -286,6 +286,7 @@ class ConstrainedReducedCost:
         self.meas = metric_measurements(x, D)
         self.Kinv = np.linalg.inv(self.meas.Kmeas)
         self.last: Projection | None = None
+        self._state: tuple = (None,)  # (motion, charts, Ja, rho', the KKT points' Hessian) of the last evaluate
         self._linearized = LinearizedCost(x, D, mask) if not exact_hessian else None
 
     def start_points(self, point: Motion, structure=None) -> np.ndarray:
@@ -358,11 +359,15 @@ class ConstrainedReducedCost:
         H, s4 = np.zeros((d, d)), np.zeros(e.size)
         sa = None if a is None else np.zeros(a.size)
         r, d1, d2 = self.rho(proj.terms)
+        H_kkt = np.zeros((d, d))
         for b, ch, kkt in zip(self.blocks, charts, kkts):
             if kkt.size:
                 Hb, sb = self._kkt_part(b, kkt, proj, e, Je, d1, d2)
-                H += Hb
+                H_kkt += Hb
                 s4[b.rows] += sb
+        H += H_kkt
+        self._state = (point, charts, Ja, d1, H_kkt)  # what model_hessian needs at this point
+        for b, ch, kkt in zip(self.blocks, charts, kkts):
             if ch is not None:
                 gi = b.index[ch.index]
                 s_b, H_b = chart_motion_derivatives(ch, b.views, d1[gi], None if self.rho.trivial else d2[gi], Ja)
@@ -375,6 +380,24 @@ class ConstrainedReducedCost:
             H += np.array(self.cam_curv(R, P, V, sa))
             g = g + Ja.T @ sa
         return Evaluation(float(r.sum()), g, (H + H.T) / 2, proj.terms)
+
+    def model_hessian(self, point: Motion) -> np.ndarray | None:
+        """The Gauss-Newton model of the Hessian at ``point``: the chart points' positive semi-definite
+        part (solvers/corrected_chart.py, rho' weights) plus the KKT-path points' exact part, without
+        the cameras' and the essentials' curvature (first order in the residuals).  The Newton step uses
+        it where the exact Hessian is indefinite (solvers/newton.py).  None on the KKT path alone
+        (its reduced Hessian has no such split).  References: paper eq. 4.3-4.4, Section 5.
+        """
+        if self.path != "chart" or not self.exact_hessian:
+            return None
+        if self._state[0] is not point:
+            self.evaluate(point)
+        _, charts, Ja, d1, Hm = self._state
+        Hm = Hm.copy()
+        for b, ch in zip(self.blocks, charts):
+            if ch is not None:
+                Hm += chart_motion_derivatives(ch, b.views, d1[b.index[ch.index]], None, Ja, b.chart.W)[1]
+        return (Hm + Hm.T) / 2
 
     def _kkt_part(self, b: _Block, kkt: np.ndarray, proj: Projection, e, Je, d1, d2):
         """Hessian and d t / d e (weighted by rho') of the block's KKT-path points ``kkt``."""

@@ -4,6 +4,12 @@ Section 5's steps 1-3 (gradient g and Hessian H in the orthonormal basis
 (5.6)-(5.7), Newton step delta = -H^-1 g, update along the geodesic (5.8)-(5.9))
 with a trust region (exact subproblem by eigendecomposition, so an indefinite or
 singular Hessian is handled) and stopping rules that end in a named status.
+Where the exact Hessian is not positive definite and the cost offers a positive
+semi-definite model (``cost.model_hessian(point)``: the Gauss-Newton part of the
+corrected cost, solvers/corrected_chart.py), the step is taken on the model: far
+from the minimum the terms linear in the residuals make H indefinite and the exact
+trust-region step creeps along the boundary; near it H is positive definite and the
+iteration is exact Newton, with its quadratic convergence (``NewtonOptions.model``).
 
 References: paper Section 5 (Riemannian Newton's algorithm), eq. 5.8-5.13.
 """
@@ -36,6 +42,7 @@ class NewtonOptions:
     stall_window: int = 20  # iterations over which progress is judged
     stall_rtol: float = 1e-2  # ... stalled when F fell by less than this fraction in the window
     stall_radius: float = 0.1  # ... while the trust region stayed below this radius
+    model: bool = True  # step on the cost's positive semi-definite model where H is indefinite
 
 
 @dataclass(frozen=True)
@@ -59,9 +66,10 @@ class NewtonResult:
         return float(np.linalg.norm(self.gradient))
 
 
-def trust_region_step(g: np.ndarray, H: np.ndarray, radius: float) -> np.ndarray:
-    """Exact minimizer of g^T p + p^T H p / 2 over |p| <= radius (More-Sorensen by eigh)."""
-    lam, Q = np.linalg.eigh(H)
+def trust_region_step(g: np.ndarray, H: np.ndarray, radius: float, eigen: tuple | None = None) -> np.ndarray:
+    """Exact minimizer of g^T p + p^T H p / 2 over |p| <= radius (More-Sorensen by eigh; ``eigen``:
+    H's (lam, Q) when known)."""
+    lam, Q = np.linalg.eigh(H) if eigen is None else eigen
     a = Q.T @ g
     lmin = lam[0]
     scale = max(abs(lam[-1]), 1e-300)
@@ -119,8 +127,22 @@ def _stalled(history: list, opt: NewtonOptions) -> bool:
     return small and (F_old - F_new) <= opt.stall_rtol * abs(F_new)
 
 
+def step_hessian(cost, x: Motion, H: np.ndarray, opt: NewtonOptions):
+    """(the Hessian of the step's model, its eigh): H, or the cost's model where H is not
+    positive definite (module docstring).  References: paper Section 5."""
+    lam, Q = np.linalg.eigh(H)
+    model = getattr(cost, "model_hessian", None) if opt.model else None
+    if model is None or lam[0] > opt.degenerate_rtol * max(abs(lam[-1]), 1e-300):
+        return H, lam, Q
+    Hm = model(x)
+    if Hm is None or not np.all(np.isfinite(Hm)):
+        return H, lam, Q
+    return (Hm, *np.linalg.eigh(Hm))
+
+
 def riemannian_newton(cost, x0: Motion, options: NewtonOptions | None = None) -> NewtonResult:
-    """Minimize ``cost`` (with ``.manifold`` and ``.evaluate(point)``) from x0."""
+    """Minimize ``cost`` (with ``.manifold`` and ``.evaluate(point)``, optionally
+    ``.model_hessian(point)``) from x0."""
     opt = options or NewtonOptions()
     M = cost.manifold
     x = x0.normalized()
@@ -135,7 +157,7 @@ def riemannian_newton(cost, x0: Motion, options: NewtonOptions | None = None) ->
         if not (np.isfinite(F) and np.all(np.isfinite(g)) and np.all(np.isfinite(H))):
             status = Status.NON_FINITE
             break
-        lam, Q = np.linalg.eigh(H)
+        H, lam, Q = step_hessian(cost, x, H, opt)
         top = max(abs(lam[-1]), 1e-300)
         good = lam > opt.degenerate_rtol * top
         a = Q.T @ g
@@ -149,7 +171,7 @@ def riemannian_newton(cost, x0: Motion, options: NewtonOptions | None = None) ->
             status = Status.CONVERGED_DECREMENT
             it -= 1
             break
-        p = trust_region_step(g, H, radius)
+        p = trust_region_step(g, H, radius, (lam, Q))
         pred = -(g @ p + 0.5 * p @ H @ p)
         x_new = M.exp(x, p)
         ev_new = cost.evaluate(x_new)

@@ -115,7 +115,10 @@ int nec_i_all_visible(int n, const int *visible);
 /* nec_newton.c: the trust-region Newton iteration on an evaluator (value, gradient, Hessian at (R, P)). */
 typedef int (*nec_i_evaluator)(void *ctx, const nec_options *o, const double *R, const double *P,
                                double *F, double *g, double *H);
-int nec_i_newton(nec_i_evaluator f, void *ctx, const double *R0, const double *p0,
+/* A positive semi-definite model of the Hessian at (R, P) (DD x DD, row-major), for the steps where the
+ * exact one is indefinite (NULL: none; solvers/newton.py step_hessian). */
+typedef int (*nec_i_modeler)(void *ctx, const nec_options *o, const double *R, const double *P, double *H);
+int nec_i_newton(nec_i_evaluator f, nec_i_modeler model, void *ctx, const double *R0, const double *p0,
                  const nec_options *opt, nec_result *out, double *history);
 
 /* nec_pixels.c: checks of nec_solve and the pixel conversion: x = K^-1 [u v 1] (0 where
@@ -186,11 +189,12 @@ typedef struct {
 /* The cameras, W_k and (derivs) Ja at (R, P); accumulators cleared. */
 void nec_i_chart_setup(nec_chart *ch, const double *R, const double *P, const double *D, int derivs);
 /* One point (x: 3M, w: its mask, X: its triangulated 3D point in view 0's frame): 1 when it takes the
- * chart (t, xb (3M) set; want 1: s_a, want 2: also sum H_aa and S6 accumulated), 0 when it takes the
- * KKT path.  *steps: the polish steps accepted. */
+ * chart (t, xb (3M) set; want 1: s_a, want 2: also sum H_aa and S6 accumulated, want 3: the same for
+ * the Gauss-Newton model), 0 when it takes the KKT path.  *steps: the polish steps accepted. */
 int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const double *X, int want, double *t,
                       double *xb, int *steps);
-/* gu = Ja^T s_a (U); with Hu: Hu (upper) += Ja^T (sum H_red) Ja, Hc (full) += the curvature of s_a^T a(u). */
+/* gu = Ja^T s_a (U); with Hu: Hu (upper) += Ja^T (sum H_red) Ja, Hc (full, unless NULL) += the curvature of
+ * s_a^T a(u). */
 void nec_i_chart_motion(nec_chart *ch, const double *R, double *gu, double *Hu, double *Hc);
 /* nec_i_finish with gu_extra (U, may be NULL) added to the u-gradient JT^T s. */
 int nec_i_finish_with(const nec_ws *ws, const double *P, const double *gu_extra, double *gradient, double *hessian);

@@ -44,6 +44,11 @@
  * tangent coordinates as the essentials (Je = Je_u T, Hess = T^T H_u T - (g_p . P) I_c) and is checked
  * against camera_poses_jets / camera_poses_curvature (tests/codegen/test_chart_c.py).
  *
+ * The Gauss-Newton model (want == 3; solvers/corrected_chart.py, the same rule): per view Hh -> 8 P2^T W P2
+ * (the curvature of pi dropped), the Q^T N term of B6 dropped, L from the model's H_cc (a point whose
+ * factorization fails keeps its H6 without reduction), no cameras' curvature: positive semi-definite,
+ * the step's Hessian of nec_newton.c where the exact one is indefinite.
+ *
  * References: paper eq. 4.1, 4.3-4.4, 5.6-5.10, 5.15.
  */
 #include "nec_internal.h"
@@ -315,7 +320,7 @@ static void normalize4(double *X)
  * (added to H6, 6x6 row-major) and B6 = T6^T H_ac = G^T Hh Jc + Q^T N (6x3 row-major), Q = T6^T (gh (x) I_4)
  * (Q[c][i] = (A_k hat(e_i))^T gh at row c < 3, Q[3][3 + i] = gh_i). */
 static void view_phi_jets(const nec_chart_view *v, const double *Xh, const double *N, const double *RT, double *H6,
-                          double *B6)
+                          double *B6, int model)
 {
     double G[18], HG[18], Q[24];
     int r, c, p, q, j;
@@ -334,8 +339,37 @@ static void view_phi_jets(const nec_chart_view *v, const double *Xh, const doubl
         for (q = p; q < 6; ++q) H6[6 * p + q] += G[p] * HG[q] + G[6 + p] * HG[6 + q] + G[12 + p] * HG[12 + q];
         for (j = 0; j < 3; ++j)
             B6[3 * p + j] = G[p] * v->HJ[j] + G[6 + p] * v->HJ[3 + j] + G[12 + p] * v->HJ[6 + j]
-                            + Q[p] * N[4 * j] + Q[6 + p] * N[1 + 4 * j] + Q[12 + p] * N[2 + 4 * j] + Q[18 + p] * N[3 + 4 * j];
+                            + (model ? 0.0 : Q[p] * N[4 * j] + Q[6 + p] * N[1 + 4 * j] + Q[12 + p] * N[2 + 4 * j]
+                                             + Q[18 + p] * N[3 + 4 * j]);
     }
+}
+
+/* The model's chain of one view (want == 3): Hh <- 8 P2^T W P2 (no curvature of pi), HJ <- Hh Jc. */
+static void gauss_newton_view(nec_chart_view *v, const double *W)
+{
+    double iz = 1.0 / v->h[2], p = v->h[0] * iz, q = v->h[1] * iz, P2[6], WP[6];
+    int r, c, j;
+    P2[0] = iz; P2[1] = 0.0; P2[2] = -p * iz; P2[3] = 0.0; P2[4] = iz; P2[5] = -q * iz;
+    for (c = 0; c < 3; ++c) { WP[c] = W[0] * P2[c] + W[2] * P2[3 + c]; WP[3 + c] = W[1] * P2[c] + W[3] * P2[3 + c]; }
+    for (r = 0; r < 3; ++r)
+        for (c = 0; c < 3; ++c) v->Hh[3 * r + c] = 8.0 * (P2[r] * WP[c] + P2[3 + r] * WP[3 + c]);
+    for (r = 0; r < 3; ++r)
+        for (j = 0; j < 3; ++j)
+            v->HJ[3 * r + j] = v->Hh[3 * r] * v->Jc[j] + v->Hh[3 * r + 1] * v->Jc[3 + j] + v->Hh[3 * r + 2] * v->Jc[6 + j];
+}
+
+/* The model's Cholesky factor of H_cc = sum_k Jc^T Hh Jc over the views (in H); 0 when it fails. */
+static int gauss_newton_factor(nec_chart *ch, nec_chart_view *v, double *H)
+{
+    int k, r, j;
+    memset(H, 0, 9 * sizeof(double));
+    for (k = 0; k < M; ++k) {
+        gauss_newton_view(v + k, ch->W + 4 * k);
+        for (r = 0; r < 3; ++r)
+            for (j = 0; j < 3; ++j)
+                H[3 * r + j] += v[k].Jc[r] * v[k].HJ[j] + v[k].Jc[3 + r] * v[k].HJ[3 + j] + v[k].Jc[6 + r] * v[k].HJ[6 + j];
+    }
+    return nec_d_chol(H, 3) == 0;
 }
 
 int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const double *X, int want, double *t,
@@ -343,7 +377,7 @@ int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const dou
 {
     double Xh[4], N[12], g[3], H[9], tt, big = 0.0;
     nec_chart_view *cur = ch->va, *cand = ch->vb;
-    int i, k, r, j, c, it;
+    int i, k, r, j, c, it, reduce = 1;
     *steps = 0;
     for (i = 0; i < L; ++i) if (w[i] != 1.0) return 0;
     for (i = 0; i < 3; ++i) if (!isfinite(X[i])) return 0;
@@ -387,20 +421,21 @@ int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const dou
     }
     *t = tt;
     if (!want) return 1;
+    if (want == 3 && !gauss_newton_factor(ch, cur, H)) reduce = 0;
     for (k = 1; k < M; ++k) {
         const nec_chart_view *vk = cur + k;
         double *gs = ch->ga + 12 * (k - 1), B6[18];
         for (c = 0; c < 4; ++c)  /* g_a = X (x) gh */
             for (r = 0; r < 3; ++r) gs[c < 3 ? r + 3 * c : 9 + r] += Xh[c] * vk->gh[r];
         if (want < 2) continue;
-        view_phi_jets(vk, Xh, N, ch->RT + 27 * (k - 1), ch->Haa + 36 * (k - 1), B6);
+        view_phi_jets(vk, Xh, N, ch->RT + 27 * (k - 1), ch->Haa + 36 * (k - 1), B6, want == 3);
         for (r = 0; r < 6; ++r) {  /* F6_k = T6_k^T H_ac,k L^-T by rows, stored by columns */
             double *y = B6 + 3 * r;
             nec_d_forward(H, 3, y, 1, 1);
             for (j = 0; j < 3; ++j) ch->F6[j * U + 6 * (k - 1) + r] = y[j];
         }
     }
-    if (want < 2) return 1;
+    if (want < 2 || !reduce) return 1;
     {
         const double *f0 = ch->F6, *f1 = ch->F6 + U, *f2 = ch->F6 + 2 * U;
         for (r = 0; r < U; ++r) {  /* S6 += F6 F6^T, upper triangle */
@@ -489,7 +524,7 @@ void nec_i_chart_motion(nec_chart *ch, const double *R, double *gu, double *Hu, 
             for (b = a; b < U; ++b) Ha[b] += f * Yr[b];
         }
     }
-    camera_curvature(ch, R, ch->ga, Hc);
+    if (Hc) camera_curvature(ch, R, ch->ga, Hc);  /* (none in the model) */
 }
 
 /* ------------------------------------------------------------------ the cameras' jets, public (tests) */

@@ -45,6 +45,7 @@ void nec_default_options(nec_options *opt)
     opt->stall_rtol = 1e-2;
     opt->stall_radius = 0.1;
     opt->reduce = NEC_REDUCE_EACH;
+    opt->model = 1;
 }
 
 const char *nec_status_name(int status)
@@ -139,15 +140,16 @@ int nec_newton(int n, const double *x, const double *D, const int *visible, cons
     problem pb;
     pb.n = n; pb.x = x; pb.D = D; pb.mask = mask;
     pb.visible = nec_i_all_visible(n, visible) ? NULL : visible;
-    return nec_i_newton(evaluate_problem, &pb, R0, p0, opt, out, history);
+    return nec_i_newton(evaluate_problem, NULL, &pb, R0, p0, opt, out, history);
 }
 
-int nec_i_newton(nec_i_evaluator evaluate, void *ctx, const double *R0, const double *p0,
+int nec_i_newton(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx, const double *R0, const double *p0,
                  const nec_options *opt, nec_result *out, double *history)
 {
     nec_options o;
     nec_point *cur = (nec_point *)malloc(sizeof(nec_point));
     nec_point *nxt = (nec_point *)malloc(sizeof(nec_point));
+    double *Hs;  /* the Hessian of the step's model: cur->H, or the model where cur->H is indefinite */
     double lam[DD], Q[DD * DD], a[DD], p[DD], radius, nP, tol = 0.0;
     double Fh[NEC_STALL_RING], Rh[NEC_STALL_RING]; /* last F and radius: the stall rule (newton._stalled) */
     int i, k, it = 0, status = NEC_MAX_ITERATIONS, rc, hl = 0;
@@ -179,6 +181,17 @@ int nec_i_newton(nec_i_evaluator evaluate, void *ctx, const double *R0, const do
         nec_eigh(DD, cur->H, lam, Q);
         top = fabs(lam[DD - 1]);
         if (top < 1e-300) top = 1e-300;
+        Hs = cur->H;
+        if (model && o.model && !(lam[0] > o.degenerate_rtol * top)) {  /* newton.step_hessian */
+            rc = model(ctx, &o, cur->R, cur->P, nxt->H);
+            if (rc) { free(cur); free(nxt); out->status = rc; return rc; }
+            if (nec_i_all_finite(nxt->H, DD * DD)) {
+                Hs = nxt->H;
+                nec_eigh(DD, Hs, lam, Q);
+                top = fabs(lam[DD - 1]);
+                if (top < 1e-300) top = 1e-300;
+            }
+        }
         for (k = 0; k < DD; ++k) {
             a[k] = 0.0;
             for (i = 0; i < DD; ++i) a[k] += Q[i * DD + k] * cur->g[i];
@@ -206,7 +219,7 @@ int nec_i_newton(nec_i_evaluator evaluate, void *ctx, const double *R0, const do
         trust_region_step(cur->g, lam, Q, radius, p);
         for (i = 0; i < DD; ++i) {
             double hp = 0.0;
-            for (k = 0; k < DD; ++k) hp += cur->H[i * DD + k] * p[k];
+            for (k = 0; k < DD; ++k) hp += Hs[i * DD + k] * p[k];
             gp += cur->g[i] * p[i];
             pHp += p[i] * hp;
         }

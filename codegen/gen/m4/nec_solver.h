@@ -86,6 +86,7 @@ typedef struct {
     double stall_rtol;      /* 1e-2: stalled when F fell by less than this fraction in the window */
     double stall_radius;    /* 0.1: ... while the trust region stayed below this radius */
     int reduce;             /* NEC_REDUCE_EACH: what nec_solve's selection does with a singular point */
+    int model;              /* 1: step on the cost's positive semi-definite model where H is indefinite */
 } nec_options;
 
 typedef struct {
@@ -204,6 +205,11 @@ int nec_corrected_newton(int n, const double *x, const double *D, const int *vis
 int nec_corrected_evaluate_path(int n, const double *x, const double *D, const int *visible, const double *mask,
                                 const double *R, const double *P, int path, double *value, double *gradient,
                                 double *hessian, double *terms, double *points, nec_corrected_info *info, int *chart);
+
+/* The Gauss-Newton model of the corrected cost's Hessian at (R, P) (NEC_D^2, row-major; chart path):
+ * what nec_corrected_newton steps on where the exact Hessian is indefinite (ConstrainedReducedCost.model_hessian). */
+int nec_corrected_model(int n, const double *x, const double *D, const int *visible, const double *mask,
+                        const double *R, const double *P, double *hessian);
 
 /* nec_corrected_newton with the path. */
 int nec_corrected_newton_path(int n, const double *x, const double *D, const int *visible, const double *mask,
