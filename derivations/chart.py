@@ -38,14 +38,14 @@ views (sine of the angle 1.2e-6; median over the points 0.1); the others agree t
 The paper states the condition (Section 3, Fig. 3.2: two coplanarity constraints suffice when
 "Centers of camera and the point are not coplanar"); the chart needs no such condition.
 
-**The Gauss-Newton model.** With $d = \pi(h) - x$, the term $t = 4 d^T W d$ has
-$t_{hh} = 8 J_\pi^T W J_\pi + (\text{terms linear in } d)$ and $t_h = 8 J_\pi^T W d$; the bilinear
-$h = [A | b] X$ adds $\partial^2 h / \partial a \partial c$, met only by $t_h$, and the cameras'
+**The Gauss-Newton model.** With $d = \\pi(h) - x$, the term $t = 4 d^T W d$ has
+$t_{hh} = 8 J_\\pi^T W J_\\pi + (\\text{terms linear in } d)$ and $t_h = 8 J_\\pi^T W d$; the bilinear
+$h = [A | b] X$ adds $\\partial^2 h / \\partial a \\partial c$, met only by $t_h$, and the cameras'
 curvature in the motion is met only by $g_a$, linear in $d$ too.  Dropping every term linear in
-the residuals leaves the reduced Hessian of the whitened residuals, $J_a^T (I - \Pi_c) J_a$,
+the residuals leaves the reduced Hessian of the whitened residuals, $J_a^T (I - \\Pi_c) J_a$,
 positive semi-definite (Newton's step where the exact Hessian is indefinite, solvers/newton.py),
 and equal to the exact one where the residuals vanish (checked symbolically: the difference of
-the two $t_{hh}$ is linear in $x$ and zero at $x = \pi(h)$, where $t_h = 0$).  Not in the paper.
+the two $t_{hh}$ is linear in $x$ and zero at $x = \\pi(h)$, where $t_h = 0$).  Not in the paper.
 
 **Note (the paper is silent).** The paper eliminates $\\tilde x$ through the multipliers of
 (4.5)-(4.16) and iterates "between the camera motion and triangulated structure" (after
