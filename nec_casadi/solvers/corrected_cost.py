@@ -360,14 +360,14 @@ class ConstrainedReducedCost:
         sa = None if a is None else np.zeros(a.size)
         r, d1, d2 = self.rho(proj.terms)
         H_kkt = np.zeros((d, d))
-        for b, ch, kkt in zip(self.blocks, charts, kkts):
+        for b, kkt in zip(self.blocks, kkts):
             if kkt.size:
                 Hb, sb = self._kkt_part(b, kkt, proj, e, Je, d1, d2)
                 H_kkt += Hb
                 s4[b.rows] += sb
         H += H_kkt
         self._state = (point, charts, Ja, d1, H_kkt)  # what model_hessian needs at this point
-        for b, ch, kkt in zip(self.blocks, charts, kkts):
+        for b, ch in zip(self.blocks, charts):
             if ch is not None:
                 gi = b.index[ch.index]
                 s_b, H_b = chart_motion_derivatives(ch, b.views, d1[gi], None if self.rho.trivial else d2[gi], Ja)
