@@ -206,12 +206,15 @@ def grammian_report(
 
 
 def reselect(x, D, res, sel, threshold: float, reduce: bool,
-             visible, backend: str = "python") -> tuple | None:
+             visible, backend: str = "python", masks=None) -> tuple | None:
     """The selection rule again at a converged estimate: (selection, note) when its masks differ.
 
     The noise rule needs the epipoles of the estimate and their uncertainty (8 sigma^2 H^-1),
     not those of the start (issue 13 item 2): a point at an epipole of the true motion is
-    seen there only when the motion is close.  ``backend``: that of the selection (select).
+    seen there only when the motion is close.  ``backend``: that of the selection (select);
+    ``masks``: the estimator's own map of a selection to its masks (solvers.corrected
+    keep_noise_flagged), applied before comparing; with it, unchanged masks whose
+    ``noise_kept`` moved give (selection, None): the flags at the estimate, nothing to re-solve.
     References: paper Comment 1; nec_casadi.objective.constraints.
     """
     if not Status(res.status).converged:
@@ -219,9 +222,10 @@ def reselect(x, D, res, sel, threshold: float, reduce: bool,
     cov = motion_covariance(res.hessian, res.value, int(np.count_nonzero(sel.mask)), res.motion.views)[0]
     again = select(x, D, res.motion, threshold, reduce, visible, covariance=cov if np.all(np.isfinite(cov)) else None,
                    backend=backend)
+    again = masks(again) if masks else again
     changed = int(np.sum(np.any(again.mask != sel.mask, axis=1)))
-    if not changed:
-        return None
+    if not changed:  # the estimator's masks stand; the flags of its own map may have moved
+        return (again, None) if masks and again.noise_kept != sel.noise_kept else None
     return again, (f"constraint selection re-applied at the estimate: {changed} point(s) changed "
                    f"({len(again.reduced)} reduced, {len(again.unobservable)} left out); re-solved from there")
 

@@ -137,6 +137,7 @@ class ConstraintSelection:
     snr: np.ndarray | None = None  # (n,) min_l G_ll / (sigma^2 u_l) (inf when the noise rule is off)
     sigma: float = float("nan")  # noise level of the rule (units of the metric D)
     noise_k: float = 0.0  # the rule: singular when snr < noise_k^2 (0: absolute rule only)
+    noise_kept: tuple[int, ...] = ()  # flagged by the noise rule alone, all constraints kept (solvers.corrected)
 
 
 NOISE_K = 3.0  # a gradient combination within 3 standard deviations of its own noise is not informative

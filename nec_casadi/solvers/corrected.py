@@ -28,6 +28,7 @@ import numpy as np
 
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError
+from nec_casadi.objective.constraints import ConstraintSelection
 from nec_casadi.objective.losses import Loss, make_loss
 from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult, riemannian_newton
@@ -45,6 +46,45 @@ def check_estimator(estimator: str) -> None:
 def c_supports(visible: np.ndarray | None, rho: Loss) -> bool:
     """Whether the generated C has the corrected estimator for these tracks and this loss."""
     return (visible is None or bool(np.all(visible))) and rho.trivial
+
+
+def keep_noise_flagged(sel: ConstraintSelection, visible: np.ndarray | None) -> ConstraintSelection:
+    """The corrected estimator's masks: a point the noise rule alone reduces keeps every constraint.
+
+    The noise rule (nec_casadi.objective.constraints.select) drops a constraint whose gradient
+    in x is within noise_k standard deviations of its noise: there the first-order elimination
+    of F_n (4.16) breaks down.  The corrected estimator eliminates x~ exactly (the chart of the
+    point's 3D point, or the fixed point of (4.16) and its KKT system) and never linearizes at
+    x, so such a point loses nothing by keeping its constraints, and dropping them discards
+    information bundle adjustment uses (docs/optimality.md, "The noise rule and the corrected
+    estimator").  Points whose full Grammian fails the dependence threshold (rectilinear motion,
+    a trifocal plane) keep the reduced set.  ``noise_kept`` lists the points so kept (they are
+    no longer in ``reduced`` / ``unobservable``).  References: paper eq. 4.4, 4.14, Comment 1.
+    """
+    seen = np.full(sel.mask.shape[0], sel.mask.shape[1]) if visible is None else (
+        2 * np.asarray(visible, bool).sum(axis=1) - 3)
+    noisy = (seen >= 1) & (sel.rcond >= sel.threshold)
+    if sel.snr is not None and sel.noise_k > 0:
+        noisy &= sel.snr < sel.noise_k**2
+    else:
+        noisy &= False
+    if not noisy.any():
+        return sel
+    mask = sel.mask.copy()
+    mask[noisy] = np.arange(mask.shape[1])[None, :] < seen[noisy][:, None]
+    kept = np.flatnonzero(noisy)
+    drop = set(kept.tolist())
+    return replace(sel, mask=mask, reduced=tuple(i for i in sel.reduced if i not in drop),
+                   unobservable=tuple(i for i in sel.unobservable if i not in drop), noise_kept=tuple(kept.tolist()))
+
+
+def noise_kept_notes(sel: ConstraintSelection) -> list[str]:
+    """What :func:`keep_noise_flagged` did, as a note."""
+    if not sel.noise_kept:
+        return []
+    return [f"{len(sel.noise_kept)} point(s) have an epipolar gradient within {sel.noise_k:g} standard deviations "
+            "of its noise (near an epipole; F_n would reduce their constraints): the corrected estimator keeps "
+            "them all, it eliminates the corrected points exactly"]
 
 
 def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Motion | NewtonResult,

@@ -34,6 +34,8 @@ from nec_casadi.solvers.corrected import (
     c_supports,
     check_estimator,
     corrected_notes,
+    keep_noise_flagged,
+    noise_kept_notes,
     refine_corrected,
 )
 from nec_casadi.solvers.initialization import (
@@ -102,6 +104,7 @@ class MotionEstimate:
             "points_used": int(np.sum(self.selection.mask.sum(axis=1) > 0)),
             "unobservable_points": list(self.selection.unobservable),
             "reduced_constraint_points": len(self.selection.reduced),
+            "noise_flagged_points_kept": list(self.selection.noise_kept),
             "degenerate_configuration": self.selection.degenerate_configuration,
             "initial": self.initial.to_json(),
             "notes": list(self.notes),
@@ -221,7 +224,9 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
     initial = initial.normalized()
     D = noise_metric(tracks.K, tracks.m, metric)
     used_metric = "pixel" if (metric == "auto" and tracks.K is not None) or metric == "pixel" else "calibrated"
+    masks = (lambda s: keep_noise_flagged(s, visible)) if estimator == "corrected" else None  # its own masks
     sel = select(x, D, initial, grammian_threshold, reduce, visible, backend=backend)
+    sel = masks(sel) if masks else sel
     notes = selection_notes(sel, visible)
     dof = sel.mask.sum(axis=1)
     start = initial
@@ -256,11 +261,12 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
         iterations, finished, eigen = iterations + res.iterations, True, None
     if Status(res.status).converged:
         guess = predicted_minimum(res, eigen)
-        again = reselect(x, D, guess, sel, grammian_threshold, reduce, visible, backend)
+        again = reselect(x, D, guess, sel, grammian_threshold, reduce, visible, backend, masks)
+        moved = again is not None and again[1] is not None  # the masks changed: re-solve on them
         if again is not None:
-            notes.append(again[1])
+            notes.extend([again[1]] if moved else [])
             sel = again[0]
-        if again is not None or not finished:
+        if moved or not finished:
             res, cost = solve(sel.mask, guess.motion, options)
             iterations += res.iterations
     res = replace(res, iterations=iterations)  # both solves counted
@@ -269,7 +275,7 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
     if estimator == "corrected":
         proj = cost.project(res.motion)  # once: its note, and the terms of the result (invariant under P -> -P)
         terms = proj.terms
-        notes.extend(corrected_notes(proj))
+        notes.extend(corrected_notes(proj) + noise_kept_notes(sel))
         if backend == "c" and not c_supports(visible, rho):
             notes.append("estimator 'corrected' ran in Python: its generated C has complete tracks and the "
                          "trivial loss only")

@@ -51,7 +51,7 @@ def test_the_point_on_a_baseline_is_flagged_by_diagnostics_and_selection(seed):
     assert g.snr[7] < NOISE_K**2 < np.min(others) and np.min(others) > 100 * g.snr[7]
     assert g.sigma == pytest.approx(0.3, rel=0.25)  # px: the pixel metric
     est = estimate_motion(tr)
-    assert 7 in est.selection.reduced + est.selection.unobservable
+    assert 7 in est.selection.reduced + est.selection.unobservable + est.selection.noise_kept  # flagged
 
 
 def test_the_absolute_rule_misses_it():

@@ -16,7 +16,7 @@ import pytest
 from nec_casadi.data.tracks import noise_metric
 from nec_casadi.diagnostics.observability import motion_covariance, reselect
 from nec_casadi.objective.constraints import select
-from nec_casadi.solvers.corrected import refine_corrected
+from nec_casadi.solvers.corrected import keep_noise_flagged, refine_corrected
 from nec_casadi.solvers.estimate import DEFAULT_GRAMMIAN_THRESHOLD, estimate_motion, make_cost
 from nec_casadi.solvers.manifold import MotionManifold
 from nec_casadi.solvers.newton import NewtonOptions, riemannian_newton
@@ -29,13 +29,14 @@ def trial(m: int, seed: int):
 
 
 def previous_flow(t):
-    """The rule before: full solve on the start's masks, re-select at its minimum, full re-solve."""
+    """The rule before: full solve on the start's masks, re-select at its minimum, full re-solve
+    (the corrected estimator's masks: solvers.corrected.keep_noise_flagged)."""
     x = t.tracks.calibrated()
     D = noise_metric(t.tracks.K, t.tracks.m, "auto")
-    sel = select(x, D, t.initial, DEFAULT_GRAMMIAN_THRESHOLD, True, None)
+    sel = keep_noise_flagged(select(x, D, t.initial, DEFAULT_GRAMMIAN_THRESHOLD, True, None), None)
     res, _ = refine_corrected(x, D, sel.mask, t.initial)
-    again = reselect(x, D, res, sel, DEFAULT_GRAMMIAN_THRESHOLD, True, None)
-    if again is not None:
+    again = reselect(x, D, res, sel, DEFAULT_GRAMMIAN_THRESHOLD, True, None, masks=lambda s: keep_noise_flagged(s, None))
+    if again is not None and again[1] is not None:
         sel = again[0]
         res, _ = refine_corrected(x, D, sel.mask, res.motion)
     return res, sel
