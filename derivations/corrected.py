@@ -203,7 +203,8 @@ def _library(seed: int = 0) -> dict:
     from nec_casadi.comparisons.constrained import measurements, solve_constrained
     from nec_casadi.data.scenes import SceneSpec, simulate
     from nec_casadi.data.tracks import noise_metric
-    from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost, LinearizedCost
+    from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost
+    from nec_casadi.solvers.corrected_kkt import LinearizedCost
     from nec_casadi.solvers.estimate import estimate_motion
 
     tr = simulate(SceneSpec(motions="XX-YY", points=20, noise_px=1.0, seed=seed))

@@ -31,7 +31,7 @@ from nec_casadi.backends.generated_c import (
 )
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError, SolverError
-from nec_casadi.solvers.corrected_cost import Projection
+from nec_casadi.solvers.corrected_kkt import Projection
 from nec_casadi.solvers.manifold import MotionManifold
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult
 

@@ -1,248 +1,41 @@
 """The corrected normalized epipolar cost on the motion manifold (CasADi VM).
 
-:class:`LinearizedCost`: sum_i t_i(xbar_i; motion) for fixed linearization points
-xbar, with the exact Riemannian gradient and Hessian (the structured chain rule of
-objective/corrected.py).  :func:`project_points`: at a fixed motion, iterate the
-correction xbar <- x~(xbar) (4.16) to its fixed point, the exact constrained optimum
-(4.3)-(4.4) of every point.  :class:`ConstrainedReducedCost`: the reduced objective
+:class:`ConstrainedReducedCost`: the reduced objective
 f(motion) = sum_i t_i(xbar_i*(motion); motion) = 4 min_{x~ on (4.4)} sum |x~ - x|^2_D,
 with its exact gradient (envelope: the xbar-derivative of t vanishes at the fixed
-point, derivations/corrected.py) and its exact Hessian (sensitivity of each point's KKT
-system, objective/corrected.py constrained_kkt_4_5; ``exact_hessian=False`` gives the
-fixed-xbar Hessian instead, with which the trust region creeps).
+point, derivations/corrected.py) and its exact Hessian: a fully constrained point in the
+chart of its 3D point (solvers/corrected_chart.py), the others by the sensitivity of their
+KKT system (solvers/corrected_kkt.py, objective/corrected.py constrained_kkt_4_5;
+``exact_hessian=False`` gives the fixed-xbar Hessian instead, with which the trust region
+creeps); and the Gauss-Newton model of that Hessian (:meth:`~ConstrainedReducedCost.model_hessian`).
 
 References: paper eq. 4.3-4.4, 4.16-4.18, 5.10-5.15.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from nec_casadi.backends.casadi_vm import Evaluation, motion_arrays
 from nec_casadi.comparisons.bundle import triangulate
-from nec_casadi.comparisons.constrained import Measurements
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError
 from nec_casadi.objective.chart import camera_poses_curvature, camera_poses_jets
-from nec_casadi.objective.constraints import constraint_pairs
-from nec_casadi.objective.corrected import (
-    constrained_kkt_4_5,
-    corrected_points_4_16,
-    normalized_epipolar_corrected_4_18,
-    normalized_epipolar_corrected_4_18_pieces,
-)
-from nec_casadi.objective.functions import curvature_5_15, motion_jets_5_10
 from nec_casadi.objective.losses import Loss, make_loss
-from nec_casadi.objective.visibility import (
-    group_by_visibility,
-    pair_curvature_5_15,
-    pair_jets_4_2,
-    union_pairs,
-)
-from nec_casadi.solvers.corrected_chart import (
-    ChartData,
-    block_cameras,
-    chart_motion_derivatives,
-    split_points,
+from nec_casadi.solvers.corrected_chart import block_cameras, chart_motion_derivatives, split_points
+from nec_casadi.solvers.corrected_kkt import (
+    Block,
+    Columns,
+    LinearizedCost,
+    Projection,
+    metric_measurements,
+    point_rows,
+    project_points,
+    visibility_blocks,
 )
 from nec_casadi.solvers.manifold import MotionManifold
 
 PATHS = ("chart", "kkt")
-
-
-@dataclass(frozen=True)
-class Projection:
-    """Fixed point of the correction at one motion.  ``points``: (3m, n) column per point."""
-
-    points: np.ndarray
-    terms: np.ndarray  # t_i at the fixed point (4 x squared correction)
-    iterations: int
-    converged: bool
-    stuck: int = 0  # points whose iteration did not settle (kept at the triangulated start)
-    chart: int = 0  # points evaluated in the chart of their 3D point (solvers/corrected_chart.py)
-
-
-class _Columns:
-    """Some columns (points) of a _Data, for project_points on the KKT-path points only."""
-
-    def __init__(self, data, which: np.ndarray):
-        self.n, self.m, self.D, self.Dflat = which.size, data.m, data.D, data.Dflat
-        self.X = np.ascontiguousarray(data.X[:, which])
-        self.mask = np.ascontiguousarray(data.mask[:, which])
-
-
-class _Data:
-    """Column-major data arrays shared by the costs (x, D, mask as the F_n cost)."""
-
-    def __init__(self, x, D, mask):
-        self.n, self.m = x.shape[0], x.shape[1]
-        self.manifold = MotionManifold(self.m)
-        self.X = np.ascontiguousarray(np.where(np.isfinite(x), x, 0.0).reshape(self.n, -1).T)
-        self.Dflat = np.concatenate([Dj.T.reshape(-1) for Dj in D])
-        self.D = np.asarray(D, float)
-        self.mask = np.ascontiguousarray(np.asarray(mask, float).T)
-        self.jets = motion_jets_5_10(self.m)
-        self.curv = curvature_5_15(self.m)
-
-
-def project_points(data: _Data, e, start: np.ndarray | None = None, max_iterations: int = 12,
-                   rtol: float = 1e-10) -> Projection:
-    """Iterate xbar <- x - D A(xbar) G(xbar)^-1 bt / 2 from ``start`` (default x) at motion e.
-
-    A point is done once no coordinate moves by more than rtol (calibrated units); its
-    term is t at that xbar (error second order in the move: t is stationary there).  A
-    point not done after ``max_iterations`` (a nearly singular Grammian, where the fixed
-    point is not isolated and the iteration wanders by round-off) keeps ``start``: the
-    projection of its optimally triangulated point, feasible and smooth in the motion.
-    References: paper eq. 4.16 (re-linearized), 4.3-4.4.
-    """
-    step = corrected_points_4_16(data.m).map(data.n, "serial")
-    xbar = (data.X if start is None else start).copy()
-    first, t = None, np.zeros(data.n)
-    done = np.zeros(data.n, bool)
-    for it in range(1, max_iterations + 1):
-        xt, tn = step(data.X, xbar, data.Dflat, e, data.mask)
-        xt, tn = np.array(xt), np.array(tn).ravel()
-        first = tn if first is None else first
-        moved = np.max(np.abs(xt - xbar), axis=0) if xt.size else np.zeros(data.n)
-        now = ~done & (moved <= rtol)
-        t[now] = tn[now]
-        done |= now
-        live = ~done
-        xbar[:, live] = xt[:, live]
-        if done.all():
-            return Projection(xbar, t, it, True)
-    stuck = ~done
-    if start is not None:
-        xbar[:, stuck] = start[:, stuck]
-        t[stuck] = first[stuck]
-    else:
-        t[stuck] = tn[stuck]
-    lost = stuck & ~np.isfinite(t)  # G singular even at the start: the feasible start's own distance
-    t[lost] = 4.0 * squared_distance(data, xbar[:, lost], lost)
-    return Projection(xbar, t, max_iterations, False, int(stuck.sum()))
-
-
-def squared_distance(data: _Data, xt: np.ndarray, which: np.ndarray) -> np.ndarray:
-    """|x~ - x|^2_D per point (the objective of (4.3)) for the points ``which``; xt (3m, k)."""
-    out = np.zeros(xt.shape[1])
-    for j in range(data.m):
-        r = xt[3 * j: 3 * j + 2] - data.X[3 * j: 3 * j + 2][:, which]
-        out += np.einsum("ak,ab,bk->k", r, np.linalg.inv(data.D[j][:2, :2]), r)
-    return out
-
-
-def metric_measurements(x: np.ndarray, D: np.ndarray) -> Measurements:
-    """Measurements in the units of the metric D: y = C x with C^T C the inverse of D's 2x2 block.
-
-    For the pixel metric D_j = diag(K2^-1 K2^-T, 0) this is K up to a rotation of the
-    image plane; |C (x~ - x)|^2 = (x~ - x)^T D^+ (x~ - x), the objective of (4.3).
-    """
-    m = x.shape[1]
-    C = np.repeat(np.eye(3)[None], m, axis=0)
-    for j in range(m):
-        C[j, :2, :2] = np.linalg.cholesky(np.linalg.inv(D[j][:2, :2])).T
-    vis = np.isfinite(x).all(axis=2)
-    xx = np.where(vis[:, :, None], x, 0.0)
-    y = np.einsum("jab,ijb->ija", C, xx)[:, :, :2]
-    return Measurements(xx, np.where(vis[:, :, None], y, np.nan), C, vis, np.asarray(D, float), "metric")
-
-
-class LinearizedCost(_Data):
-    """sum_i t_i(xbar_i; R, P) for fixed xbar (3m, n): value, exact gradient and Hessian."""
-
-    def __init__(self, x, D, mask, xbar: np.ndarray | None = None):
-        super().__init__(x, D, mask)
-        self.xbar = self.X if xbar is None else np.ascontiguousarray(xbar)
-        self._value = normalized_epipolar_corrected_4_18(self.m).map(self.n, "serial")
-        self._pieces = normalized_epipolar_corrected_4_18_pieces(self.m).map(
-            f"nec_corrected_pieces{self.n}", "serial", self.n, [2, 3, 4], []
-        )
-
-    def terms(self, point: Motion) -> np.ndarray:
-        R, P, V = motion_arrays(point)
-        e, _ = self.jets(R, P, V)
-        return np.array(self._value(self.X, self.xbar, self.Dflat, e, self.mask)).ravel()
-
-    def value(self, point: Motion) -> float:
-        return float(np.sum(self.terms(point)))
-
-    def evaluate(self, point: Motion) -> Evaluation:
-        """Value, Riemannian gradient and exact Hessian (basis coordinates, paper eq. 5.10)."""
-        R, P, V = motion_arrays(point)
-        e, Je = self.jets(R, P, V)
-        return self.evaluate_at(R, P, V, e, Je)
-
-    def evaluate_at(self, R, P, V, e, Je) -> Evaluation:
-        t, dFde, W, S, Y = self._pieces(self.X, self.xbar, self.Dflat, e, Je, self.mask)
-        t = np.array(t).ravel()
-        s = np.array(dFde).sum(axis=1)
-        g = np.array(Je).T @ s
-        H = self._contract(np.array(W), np.array(S), np.array(Y)) + np.array(self.curv(R, P, V, s))
-        return Evaluation(float(t.sum()), g, (H + H.T) / 2, t)
-
-    def _contract(self, W, S, Y) -> np.ndarray:
-        """sum_i 2 W_i^T G_i^-1 W_i - 2 Y_i^T D Y_i (mapped outputs side by side per point)."""
-        d, n, m = self.manifold.dim, self.n, self.m
-        L = W.shape[0]
-        H = 2.0 * np.einsum("lnd,lne->de", W.reshape(L, n, d), S.reshape(L, n, d), optimize=True)
-        Yn = Y.reshape(m, 3, n, d)
-        for j in range(m):
-            DY = np.einsum("ab,bnd->and", self.D[j], Yn[j])
-            H -= 2.0 * np.einsum("and,ane->de", Yn[j], DY, optimize=True)
-        return H
-
-    def gradient(self, point: Motion) -> np.ndarray:
-        return self.evaluate(point).gradient
-
-    def hessian(self, point: Motion) -> np.ndarray:
-        return self.evaluate(point).hessian
-
-
-class _Block(_Data):
-    """The points of one visibility pattern over their r visible views (r = m: complete tracks).
-
-    ``rows``: the rows of the cost's stacked essentials e for this pattern's pairs.
-    """
-
-    def __init__(self, index, x, D, mask, views, rows, d: int):
-        super().__init__(x, D, mask)
-        self.index, self.views, self.rows, self.d = index, tuple(views), rows, d
-        self._kkt_maps: dict[int, object] = {}
-        # the chart's candidates: every constraint of the point's pattern kept
-        self.eligible = np.nonzero(np.all(self.mask == 1.0, axis=0))[0]
-        W = np.stack([np.linalg.inv(Dj[:2, :2]) for Dj in self.D])
-        self.chart = ChartData(self.X.T.reshape(self.n, self.m, 3)[:, :, :2], W)
-
-    def kkt(self, count: int):
-        """constrained_kkt_4_5 mapped over ``count`` points (the KKT-path points of the block)."""
-        if count not in self._kkt_maps:
-            self._kkt_maps[count] = constrained_kkt_4_5(self.m, self.d).map(
-                f"nec_kkt{count}", "serial", count, [2, 3, 4], [])
-        return self._kkt_maps[count]
-
-
-def _blocks(x, D, mask, visible, m: int):
-    """The blocks of the points and the stacked pairs: all points in one block when complete.
-
-    Returns (blocks, pairs, jets, curvature): e, de/ddelta of the pairs and their (5.15).
-    """
-    d = 6 * m - 7
-    if visible is None or np.all(visible):
-        pairs = tuple(constraint_pairs(m))
-        rows = np.arange(9 * len(pairs))
-        block = _Block(np.arange(x.shape[0]), x, D, mask, range(m), rows, d)
-        return [block], pairs, motion_jets_5_10(m), curvature_5_15(m)
-    groups, _ = group_by_visibility(visible, mask)
-    pairs = union_pairs(groups)
-    where = {p: i for i, p in enumerate(pairs)}
-    blocks = []
-    for g in groups:
-        rows = np.concatenate([9 * where[p] + np.arange(9) for p in g.pairs])
-        blocks.append(_Block(g.index, x[g.index][:, list(g.views)], D[list(g.views)], g.mask, g.views, rows, d))
-    return blocks, pairs, pair_jets_4_2(m, pairs), pair_curvature_5_15(m, pairs)
 
 
 class ConstrainedReducedCost:
@@ -278,11 +71,11 @@ class ConstrainedReducedCost:
         if not exact_hessian and self.visible is not None:
             raise InputError("the fixed-xbar Hessian (exact_hessian=False) needs complete tracks")
         x = np.where(vis[:, :, None], x, np.nan)
-        self.blocks, self.pairs, self.jets, self.curv = _blocks(x, D, mask, self.visible, self.m)
+        self.blocks, self.pairs, self.jets, self.curv = visibility_blocks(x, D, mask, self.visible, self.m)
         self.cam_jets, self.cam_curv = camera_poses_jets(self.m), camera_poses_curvature(self.m)
         self.X = np.zeros((3 * self.m, self.n))
         for b in self.blocks:
-            self.X[_point_rows(b.views), b.index[:, None]] = b.X.T
+            self.X[point_rows(b.views), b.index[:, None]] = b.X.T
         self.meas = metric_measurements(x, D)
         self.Kinv = np.linalg.inv(self.meas.Kmeas)
         self.last: Projection | None = None
@@ -313,7 +106,7 @@ class ConstrainedReducedCost:
         pts, t = self.X.copy(), np.zeros(self.n)
         its, stuck, chart, charts, kkts = 0, 0, 0, [], []
         for b in self.blocks:
-            rows = _point_rows(b.views)
+            rows = point_rows(b.views)
             ch, kkt = (split_points(b.chart, b.eligible, structure.points[b.index], block_cameras(b.views, a))
                        if self.path == "chart" else (None, np.arange(b.n)))
             if ch is not None:
@@ -322,7 +115,7 @@ class ConstrainedReducedCost:
                 its, chart = max(its, ch.steps), chart + ch.index.size
             if kkt.size:
                 start = self.start_points(point, structure) if start is None else start
-                data = b if kkt.size == b.n else _Columns(b, kkt)
+                data = b if kkt.size == b.n else Columns(b, kkt)
                 pb = project_points(data, e[b.rows], np.ascontiguousarray(start[rows][:, b.index[kkt]]))
                 pts[rows[:, None], b.index[kkt][None, :]] = pb.points
                 t[b.index[kkt]] = pb.terms
@@ -399,10 +192,10 @@ class ConstrainedReducedCost:
                 Hm += chart_motion_derivatives(ch, b.views, d1[b.index[ch.index]], None, Ja, b.chart.W)[1]
         return (Hm + Hm.T) / 2
 
-    def _kkt_part(self, b: _Block, kkt: np.ndarray, proj: Projection, e, Je, d1, d2):
+    def _kkt_part(self, b: Block, kkt: np.ndarray, proj: Projection, e, Je, d1, d2):
         """Hessian and d t / d e (weighted by rho') of the block's KKT-path points ``kkt``."""
         d = self.manifold.dim
-        rows = _point_rows(b.views)
+        rows = point_rows(b.views)
         idx = b.index[kkt]
         xt = np.ascontiguousarray(proj.points[rows][:, idx])
         X, mask = (b.X, b.mask) if kkt.size == b.n else (b.X[:, kkt], b.mask[:, kkt])
@@ -433,8 +226,3 @@ class ConstrainedReducedCost:
     def constrained_objective(self, point: Motion) -> float:
         """min_{x~ on (4.4)} sum |x~ - x|^2_D at the motion (units of the metric squared)."""
         return float(np.sum(self.terms(point))) / 4.0
-
-
-def _point_rows(views) -> np.ndarray:
-    """Rows of the (3m, n) point arrays for the given views."""
-    return np.concatenate([3 * v + np.arange(3) for v in views])

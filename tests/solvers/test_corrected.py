@@ -15,7 +15,8 @@ from nec_casadi.comparisons.constrained import measurements, solve_constrained
 from nec_casadi.data.tracks import noise_metric
 from nec_casadi.errors import InputError
 from nec_casadi.geometry import rotation_error_deg
-from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost, LinearizedCost
+from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost
+from nec_casadi.solvers.corrected_kkt import LinearizedCost
 from nec_casadi.solvers.estimate import estimate_motion
 from nec_casadi.solvers.manifold import taylor_slopes
 from tests.conftest import assert_taylor_slopes, scene
