@@ -226,3 +226,20 @@ def test_accuracy_targets_use_pycolmap_when_it_ran():
     assert out["nec_python mean rotation error within 2% of pycolmap_ba at m8_n100_1px"]["status"] == "missed"
     only_ipopt = accuracy_targets([r for r in rows if r["method"] != "pycolmap_ba"])
     assert len(only_ipopt) == 2 and all("ipopt_bundle" in t["target"] for t in only_ipopt)
+
+
+def test_ipopt_constrained_uses_the_corrected_estimators_masks():
+    """The Ipopt (4.3)-(4.4) comparison on a case whose selection flags a point (the issue's baseline
+    case): it runs (an array was passed as ``reduce`` before) and reaches the corrected estimate."""
+    from nec_casadi.geometry import rotation_error_deg
+    from nec_casadi.solvers.estimate import estimate_motion
+    from nec_casadi.studies.bench.cases import Trial
+    from nec_casadi.studies.bench.ours import ipopt_run
+    from tests.diagnostics.test_noise_grammian import _baseline_case
+
+    tr = _baseline_case(3)
+    est = estimate_motion(tr)
+    trial = Trial(tr, tr.calibrated(), est.initial, 250.0, 3)
+    motion, _, status = ipopt_run(trial, "constrained")
+    assert status == "Solve_Succeeded"
+    assert max(rotation_error_deg(a, b) for a, b in zip(motion.rotations, est.motion.rotations)) < 1e-5

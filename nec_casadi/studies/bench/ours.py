@@ -16,6 +16,7 @@ import importlib
 from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import noise_metric
 from nec_casadi.objective.constraints import constraint_pairs, select_constraints
+from nec_casadi.solvers.corrected import keep_noise_flagged
 from nec_casadi.solvers.estimate import essentials_of, estimate_motion, orient_by_cheirality
 from nec_casadi.studies.bench.cases import Trial
 
@@ -45,6 +46,14 @@ def nec_c_solver_prepare(trial: Trial) -> tuple:
     D = noise_metric(tr.K, tr.m, "auto")
     sel = select_constraints(x, essentials_of(initial), D, constraint_pairs(tr.m), 1e-9, True)
     return x, D, sel.mask, initial
+
+
+def nec_c_corrected_solver_prepare(trial: Trial) -> tuple:
+    """Untimed: :func:`nec_c_solver_prepare` with the corrected estimator's masks
+    (solvers.corrected.keep_noise_flagged), as ``estimate_motion`` makes them."""
+    x, D, mask, initial = nec_c_solver_prepare(trial)
+    sel = select_constraints(x, essentials_of(initial), D, constraint_pairs(trial.tracks.m), 1e-9, True)
+    return x, D, keep_noise_flagged(sel, None).mask, initial
 
 
 def nec_c_solver_solve(prepared: tuple):
@@ -95,8 +104,9 @@ def ipopt_run(trial: Trial, kind: str) -> tuple[Motion, int, str]:
     """Ipopt from the shared start (motion, iterations, status); timed whole (set-up of the NLP for these data included).
 
     Constrained (4.3)-(4.4): the corrected points start at the projections of the
-    points optimally triangulated at the start, with the same constraint
-    selection as F_n.  Bundle adjustment: the points start at that triangulation.
+    points optimally triangulated at the start, with the corrected estimator's constraint
+    selection at the start (solvers.corrected.keep_noise_flagged).  Bundle adjustment: the
+    points start at that triangulation.
     """
     from nec_casadi.comparisons.bundle import solve_bundle, triangulate
     from nec_casadi.comparisons.constrained import measurements, solve_constrained
@@ -104,8 +114,8 @@ def ipopt_run(trial: Trial, kind: str) -> tuple[Motion, int, str]:
     meas = measurements(trial.tracks)
     structure = triangulate(meas, trial.initial)
     if kind == "constrained":
-        sel = select_constraints(trial.x, essentials_of(trial.initial), meas.D,
-                                 constraint_pairs(trial.tracks.m), 1e-9, trial.tracks.visible)
+        sel = keep_noise_flagged(select_constraints(trial.x, essentials_of(trial.initial), meas.D,
+                                                    constraint_pairs(trial.tracks.m), 1e-9, True), None)
         out = solve_constrained(meas, trial.initial, structure.projections, sel.mask)
     else:
         out = solve_bundle(meas, trial.initial, structure.points)

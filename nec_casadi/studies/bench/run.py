@@ -71,7 +71,8 @@ METHODS = (
            "corrected estimator (constrained optimum (4.3)-(4.4)), the whole call, generated C backend"),
     Method("nec_c_corrected_solver", ours.nec_c_available, ours.nec_c_corrected_solver_solve,
            "generated_corrected.solve_c_corrected alone: the C Newton on the corrected objective, inputs "
-           "prepared untimed as for nec_c_solver", prepare=ours.nec_c_solver_prepare, finish=ours.nec_c_solver_finish),
+           "prepared untimed as for nec_c_solver with the estimator's masks",
+           prepare=ours.nec_c_corrected_solver_prepare, finish=ours.nec_c_solver_finish),
     Method("nec_python", lambda: None, partial(ours.nec_solve, backend="python"),
            "F_n (4.18), Riemannian Newton, CasADi virtual machine"),
     Method("nec_python_corrected", lambda: None, partial(ours.nec_solve, backend="python", estimator="corrected"),
