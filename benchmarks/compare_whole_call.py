@@ -121,8 +121,12 @@ def compare(old: dict, new: dict) -> dict:
     worst: dict[str, float] = {}
     mismatches: list[str] = []
 
+    where: dict[str, str] = {}
+
     def num(key: str, a, b) -> None:
-        worst[key] = max(worst.get(key, 0.0), rel(a, b))
+        d = rel(a, b)
+        if d > worst.get(key, 0.0) or key not in worst:
+            worst[key], where[key] = d, name
 
     for name, o in old.items():
         n = new[name]
@@ -156,7 +160,7 @@ def compare(old: dict, new: dict) -> dict:
             num("consistency F_j*", [f[3] for f in oc[2]], [f[3] for f in nc[2]])
             num("consistency T_j", [f[4] for f in oc[2]], [f[4] for f in nc[2]])
     return {"estimates": len(old), "errors_raised": sum("error" in o for o in old.values()),
-            "largest_relative_difference": worst, "mismatches": mismatches}
+            "largest_relative_difference": worst, "largest_in": where, "mismatches": mismatches}
 
 
 def main(argv=None) -> int:

@@ -31,6 +31,43 @@ def so3_exp(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(th) / th * W + (1.0 - np.cos(th)) / th**2 * W @ W
 
 
+def dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """sum(a * b, axis=-1) of 3-vectors, written out: the same sum in the same order as np.sum
+    over a last axis of length 3, without its slow reduction over tiny rows."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def hat_stack(w: np.ndarray) -> np.ndarray:
+    """:func:`hat` of each row of w (k, 3), as (k, 3, 3).  References: paper eq. 2.1."""
+    W = np.zeros(w.shape[:-1] + (3, 3))
+    W[..., 0, 1], W[..., 0, 2], W[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
+    return W - np.swapaxes(W, -1, -2)
+
+
+def norms(v: np.ndarray) -> np.ndarray:
+    """np.linalg.norm of each row of v (k, d), with the same rounding as the 1-D call (its dot)."""
+    return np.sqrt((v[:, None, :] @ v[:, :, None])[:, 0, 0])
+
+
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of 3-vectors (..., 3), written out (np.cross costs about 0.1 ms a call)."""
+    a0, a1, a2, b0, b1, b2 = a[..., 0], a[..., 1], a[..., 2], b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def so3_exp_stack(w: np.ndarray) -> np.ndarray:
+    """:func:`so3_exp` of each row of w (k, 3), as (k, 3, 3), in one pass with the same operations
+    in the same order (the same floating-point result).  References: paper eq. 5.8."""
+    w = np.asarray(w, dtype=float)
+    th = norms(w)
+    W = hat_stack(w)
+    small = th < 1e-8
+    ts = np.where(small, 1.0, th)
+    a = np.where(small, 1.0, np.sin(ts) / ts)[:, None, None]
+    b = np.where(small, 0.5, (1.0 - np.cos(ts)) / ts**2)[:, None, None]
+    return np.eye(3) + a * W + (b * W) @ W
+
+
 def so3_log(R: np.ndarray) -> np.ndarray:
     """Rotation vector w with so3_exp(w) = R and |w| <= pi."""
     R = np.asarray(R, dtype=float)
@@ -57,6 +94,18 @@ def project_to_so3(M: np.ndarray) -> np.ndarray:
     if np.linalg.det(R) < 0:
         U[:, -1] *= -1
         R = U @ Vt
+    return R
+
+
+def project_to_so3_stack(M: np.ndarray) -> np.ndarray:
+    """:func:`project_to_so3` of each matrix of a stack (k, 3, 3), one batched SVD."""
+    U, _, Vt = np.linalg.svd(M)
+    R = U @ Vt
+    neg = np.linalg.det(R) < 0
+    if np.any(neg):
+        U = U.copy()
+        U[neg, :, -1] *= -1
+        R[neg] = U[neg] @ Vt[neg]
     return R
 
 
@@ -149,8 +198,17 @@ def scale_errors(t_est: np.ndarray, t_true: np.ndarray) -> np.ndarray:
 
 
 def motion_errors(rotations, translations, true_rotations, true_translations) -> dict:
-    """Per-pair errors of Section 6.1 as plain lists (JSON-ready)."""
-    rot = [rotation_error_deg(a, b) for a, b in zip(rotations, true_rotations)]
-    tra = [translation_error_deg(a, b) for a, b in zip(translations, true_translations)]
-    sc = scale_errors(np.asarray(translations), np.asarray(true_translations)).tolist()
-    return {"rotation_deg": rot, "translation_deg": tra, "scale_error": sc}
+    """Per-pair errors of Section 6.1 as plain lists (JSON-ready): :func:`rotation_error_deg` and
+    :func:`translation_error_deg` of each pair, evaluated for all pairs in one pass."""
+    Re, Rt = np.asarray(rotations, float), np.asarray(true_rotations, float)
+    M = Rt @ np.swapaxes(Re, 1, 2)
+    c = (np.trace(M, axis1=1, axis2=2) - 1.0) / 2.0
+    v = np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], axis=1)
+    rot = np.degrees(np.arctan2(0.5 * np.sqrt(np.sum(v * v, axis=1)), c))
+    a, b = np.asarray(translations, float), np.asarray(true_translations, float)
+    cross = np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                      a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+    tra = np.degrees(np.arctan2(np.sqrt(np.sum(cross * cross, axis=1)), np.sum(a * b, axis=1)))
+    tra = np.where((np.sum(a * a, axis=1) == 0) | (np.sum(b * b, axis=1) == 0), np.nan, tra)
+    sc = scale_errors(a, b).tolist()
+    return {"rotation_deg": rot.tolist(), "translation_deg": tra.tolist(), "scale_error": sc}

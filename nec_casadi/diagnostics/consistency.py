@@ -51,7 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nec_casadi.geometry import so3_exp
+from nec_casadi.geometry import cross3, dot3, hat_stack, norms, so3_exp, so3_exp_stack
 
 Z_999 = 3.090  # one-sided 0.1% normal quantile
 PAIR_DOF = 5  # a two-view motion: rotation and translation direction
@@ -112,16 +112,21 @@ def pair_residuals(Rs: np.ndarray, ps: np.ndarray, a: np.ndarray, b: np.ndarray,
     """Whitened two-view residuals (k, n), z = 2 c / sqrt(G), for each motion (R, p) of a stack.
 
     c = a^T E b with E = R^T hat(p) (x_j^T E_jk x_k = 0, eq. 4.2), G = (E b)^T Da (E b) +
-    (E^T a)^T Db (E^T a): sum z^2 is the two-view F_n (4.17).  References: paper eq. 4.17.
+    (E^T a)^T Db (E^T a): sum z^2 is the two-view F_n (4.17).  One pair of
+    :func:`pair_residuals_batch`.  References: paper eq. 4.17.
     """
-    P = np.zeros((len(ps), 3, 3))
-    P[:, 0, 1], P[:, 0, 2], P[:, 1, 2] = -ps[:, 2], ps[:, 1], -ps[:, 0]
-    P -= np.transpose(P, (0, 2, 1))  # hat(p) of each motion
-    E = np.transpose(Rs, (0, 2, 1)) @ P  # (k, 3, 3)
-    Eb = np.matmul(b[None], np.transpose(E, (0, 2, 1)))  # (k, n, 3): E b
-    Ea = np.matmul(a[None], E)  # E^T a
-    c = np.sum(a[None] * Eb, axis=2)
-    G = np.sum((Eb @ Da) * Eb, axis=2) + np.sum((Ea @ Db) * Ea, axis=2)
+    return pair_residuals_batch(Rs[None], ps[None], a[None], b[None], Da[None], Db[None])[0]
+
+
+def pair_residuals_batch(Rs: np.ndarray, ps: np.ndarray, a: np.ndarray, b: np.ndarray, Da: np.ndarray,
+                         Db: np.ndarray) -> np.ndarray:
+    """:func:`pair_residuals` of k pairs with equal point counts: Rs (k, q, 3, 3), ps (k, q, 3),
+    a, b (k, n, 3), Da, Db (k, 3, 3); (k, q, n).  References: paper eq. 4.17."""
+    E = np.swapaxes(Rs, 2, 3) @ hat_stack(ps)  # (k, q, 3, 3)
+    Eb = b[:, None] @ np.swapaxes(E, 2, 3)  # (k, q, n, 3): E b
+    Ea = a[:, None] @ E  # E^T a
+    c = dot3(a[:, None], Eb)
+    G = dot3(Eb @ Da[:, None], Eb) + dot3(Ea @ Db[:, None], Ea)
     return 2.0 * c / np.sqrt(np.maximum(G, 1e-300))
 
 
@@ -131,52 +136,85 @@ def pair_value(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: 
     return float(np.sum(pair_residuals(R[None], (p / np.linalg.norm(p))[None], a, b, Da, Db) ** 2))
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b of two 3-vectors (np.cross costs about 0.1 ms a call)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+def pair_values(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: np.ndarray,
+                p: np.ndarray) -> np.ndarray:
+    """:func:`pair_value` of k pairs at once (R (k, 3, 3), p (k, 3)); (k,)."""
+    q = p / norms(p)[:, None]
+    return np.sum(pair_residuals_batch(R[:, None], q[:, None], a, b, Da, Db)[:, 0] ** 2, axis=1)
 
 
 def _tangent(p: np.ndarray) -> np.ndarray:
-    """An orthonormal basis (3, 2) of the plane normal to the unit vector p."""
-    e = np.zeros(3)
-    e[int(np.argmin(np.abs(p)))] = 1.0
-    u = _cross(p, e)
-    u /= np.sqrt(u @ u)
-    return np.stack([u, _cross(p, u)], axis=1)
+    """An orthonormal basis (k, 3, 2) of the plane normal to each unit vector of p (k, 3)."""
+    e = np.zeros_like(p)
+    e[np.arange(len(p)), np.argmin(np.abs(p), axis=1)] = 1.0
+    u = cross3(p, e)
+    u /= norms(u)[:, None]
+    return np.stack([u, cross3(p, u)], axis=2)
 
 
 def _retract(R: np.ndarray, p: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    q = p + _tangent(p) @ d[3:]
-    return so3_exp(d[:3]) @ R, q / np.linalg.norm(q)
+    """(R, p) (k, 3, 3), (k, 3) moved by the tangent steps d (k, 5)."""
+    q = p + (_tangent(p) @ d[:, 3:, None])[:, :, 0]
+    return so3_exp_stack(d[:, :3]) @ R, q / norms(q)[:, None]
 
 
 ROTATION_PROBES = np.stack([so3_exp(FD_STEP * e) for e in np.eye(3)])  # exp(h e_k)
 
 
 def _stack(R: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(R, p) and its 5 forward-difference probes (3 rotations, 2 translation directions)."""
-    q = p[None] + FD_STEP * _tangent(p).T  # (2, 3)
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    Rs = np.concatenate([R[None], ROTATION_PROBES @ R, np.stack([R, R])])
-    ps = np.concatenate([np.stack([p] * 4), q])
+    """Each (R, p) of a stack and its 5 forward-difference probes (3 rotations, 2 translation
+    directions): (k, 6, 3, 3), (k, 6, 3)."""
+    q = p[:, None] + FD_STEP * np.swapaxes(_tangent(p), 1, 2)  # (k, 2, 3)
+    q /= np.sqrt(dot3(q, q))[:, :, None]
+    Rs = np.concatenate([R[:, None], ROTATION_PROBES[None] @ R[:, None], R[:, None], R[:, None]], axis=1)
+    ps = np.concatenate([np.repeat(p[:, None], 4, axis=1), q], axis=1)
     return Rs, ps
 
 
-def _gauss_newton_step(R: np.ndarray, p: np.ndarray, a, b, Da, Db) -> tuple[float, np.ndarray, float]:
-    """(F at (R, p), the Gauss-Newton step, its predicted decrease of F: the score statistic x s^2)."""
+def gauss_newton_steps(J: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The Gauss-Newton steps argmin |J_i^T d + r_i| of a stack: J (k, d, N) (transposed Jacobians),
+    r (k, N); (k, d).  np.linalg.lstsq of each, batched: one thin SVD of the stack, singular
+    values below lstsq's default cutoff (machine eps x max(N, d) of the largest) dropped, so a
+    rank-deficient J gets lstsq's minimum-norm step (equal to lstsq's to rounding)."""
+    U, sv, Vt = np.linalg.svd(np.swapaxes(J, 1, 2), full_matrices=False)  # J^T = U S V^T
+    cut = np.finfo(float).eps * max(J.shape[1:]) * sv[:, :1]
+    inv = np.where(sv > cut, 1.0 / np.where(sv > cut, sv, 1.0), 0.0)
+    c = (np.swapaxes(U, 1, 2) @ r[:, :, None])[:, :, 0] * inv
+    return -(np.swapaxes(Vt, 1, 2) @ c[:, :, None])[:, :, 0]
+
+
+def _gauss_newton_step(R: np.ndarray, p: np.ndarray, a, b, Da, Db) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For k pairs at (R, p): (F there, the Gauss-Newton step (k, 5), its predicted decrease of F:
+    the score statistic x s^2), all pairs' residuals and probes in one pass.
+
+    The 5-column least squares stays np.linalg.lstsq per pair: the forward-difference Jacobian
+    carries the residuals' rounding times 1 / FD_STEP, and any other solver (normal equations,
+    a batched SVD) moves the refined two-view minima by up to 1e-7 relative.
+    """
     Rs, ps = _stack(R, p)
-    z = pair_residuals(Rs, ps, a, b, Da, Db)
-    J = ((z[1:] - z[0]) / FD_STEP).T  # (n, 5), forward differences
-    step, *_ = np.linalg.lstsq(J, -z[0], rcond=None)
-    return float(np.sum(z[0] ** 2)), step, float(np.sum((J @ step) ** 2))
+    z = pair_residuals_batch(Rs, ps, a, b, Da, Db)  # (k, 6, n)
+    Jt = (z[:, 1:] - z[:, :1]) / FD_STEP  # (k, 5, n), forward differences
+    value, step, predicted = np.empty(len(R)), np.empty((len(R), PAIR_DOF)), np.empty(len(R))
+    for i in range(len(R)):
+        J = Jt[i].T
+        step[i] = np.linalg.lstsq(J, -z[i, 0], rcond=None)[0]
+        value[i], predicted[i] = np.sum(z[i, 0] ** 2), np.sum((J @ step[i]) ** 2)
+    return value, step, predicted
 
 
 def pair_score(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: np.ndarray,
                p: np.ndarray) -> tuple[float, float, np.ndarray, np.ndarray]:
     """(F at (R, p), the Gauss-Newton predicted decrease of F there, the R and p after that step):
-    the cheap score test.  References: paper eq. 4.17.
+    the cheap score test.  One pair of :func:`pair_scores`.  References: paper eq. 4.17.
     """
-    p = p / np.linalg.norm(p)
+    value, predicted, Rn, pn = pair_scores(a[None], b[None], Da[None], Db[None], R[None], np.asarray(p)[None])
+    return float(value[0]), float(predicted[0]), Rn[0], pn[0]
+
+
+def pair_scores(a, b, Da, Db, R, p):
+    """:func:`pair_score` of k pairs with equal point counts: (values, predicted decreases, R, p
+    after the step), (k,) and (k, 3, 3), (k, 3).  References: paper eq. 4.17."""
+    p = p / norms(p)[:, None]
     value, step, predicted = _gauss_newton_step(R, p, a, b, Da, Db)
     return (value, predicted, *_retract(R, p, step))
 
@@ -187,28 +225,46 @@ def refine_pair(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R:
     Gauss-Newton with step halving.
 
     Converged: the predicted decrease fell below ``stop_below`` (F units); it also stops when
-    no step decreases F or after STEPS steps.  References: paper eq. 4.17.
+    no step decreases F or after STEPS steps.  One run of :func:`refine_pairs`.
+    References: paper eq. 4.17.
     """
-    p = p / np.linalg.norm(p)
-    start = best = None
-    converged = False
-    for _ in range(STEPS):
-        value, step, predicted = _gauss_newton_step(R, p, a, b, Da, Db)
-        start = value if start is None else start
-        best = value
-        if predicted < stop_below:
-            converged = True
+    out = refine_pairs(a[None], b[None], Da[None], Db[None], R[None], np.asarray(p)[None], np.array([stop_below]))
+    return float(out[0][0]), float(out[1][0]), out[2][0], out[3][0], bool(out[4][0])
+
+
+def refine_pairs(a, b, Da, Db, R, p, stop_below: np.ndarray):
+    """:func:`refine_pair` of k runs with equal point counts at once, each with its own stop rules:
+    (start values, values at the minima, R, p, converged), (k,) each and (k, 3, 3), (k, 3).
+
+    The runs step together: one Gauss-Newton pass for the running ones, then the step halving
+    (accept the first decrease, at most 10 halvings) for all of them at each trial length.
+    """
+    k = len(R)
+    R, p = R.copy(), p / norms(p)[:, None]
+    start, best = np.full(k, np.nan), np.full(k, np.nan)
+    converged = np.zeros(k, bool)
+    active = np.ones(k, bool)
+    for it in range(STEPS):
+        idx = np.nonzero(active)[0]
+        if idx.size == 0:
             break
+        value, step, predicted = _gauss_newton_step(R[idx], p[idx], a[idx], b[idx], Da[idx], Db[idx])
+        if it == 0:
+            start[idx] = value
+        best[idx] = value
+        done = predicted < stop_below[idx]
+        converged[idx[done]] = True
+        active[idx[done]] = False
+        search, step = idx[~done], step[~done]
         t = 1.0
-        while t > 1e-3:  # step halving: accept the first decrease
-            Rn, pn = _retract(R, p, t * step)
-            if pair_value(a, b, Da, Db, Rn, pn) < best:
-                R, p = Rn, pn
-                break
+        while t > 1e-3 and search.size:  # step halving: accept the first decrease
+            Rn, pn = _retract(R[search], p[search], t * step)
+            lower = pair_values(a[search], b[search], Da[search], Db[search], Rn, pn) < best[search]
+            R[search[lower]], p[search[lower]] = Rn[lower], pn[lower]
+            search, step = search[~lower], step[~lower]
             t *= 0.5
-        else:
-            break
-    return start, min(best, pair_value(a, b, Da, Db, R, p)), R, p, converged
+        active[search] = False  # no step decreased F
+    return start, np.minimum(best, pair_values(a, b, Da, Db, R, p)), R, p, converged
 
 
 def linear_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -218,6 +274,18 @@ def linear_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     from nec_casadi.solvers.initialization import decompose_essential, eight_point_essential
 
     return decompose_essential(eight_point_essential(a, b), a, b)
+
+
+def linear_pair_stack(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`linear_pair` of k pairs at once (a, b (k, n, 3)), batched when every pair is well posed
+    (:func:`nec_casadi.solvers.initialization.essential_stack`), else pair by pair (which raises)."""
+    from nec_casadi.solvers.initialization import essential_stack
+
+    fit = essential_stack(a, b)
+    if fit is not None and np.all(fit[2]):
+        return fit[0], fit[1]
+    pairs = [linear_pair(ai, bi) for ai, bi in zip(a, b)]
+    return np.array([q[0] for q in pairs]), np.array([q[1] for q in pairs])
 
 
 def consecutive_columns(visible: np.ndarray) -> np.ndarray:
@@ -263,21 +331,47 @@ def pair_consistency(x: np.ndarray, visible: np.ndarray, D: np.ndarray, mask: np
     if dof < 1 or any(len(u) <= PAIR_DOF for u in used):
         return Consistency("untested", (), float("nan"), ())
     thr = PAIR_DOF * f_quantile(PAIR_DOF, dof)
-    data = [(x[u, j], x[u, j + 1], D[j], D[j + 1], motion.rotations[j], motion.translations[j])
-            for j, u in enumerate(used)]
-    scores = [pair_score(*d) for d in data]  # one vectorized pass per pair
-    s2_hat = sum(max(s[0] - s[1], 0.0) for s in scores) / dof  # the pairs' minima by their quadratic models
-    fits = []
-    for (j, u), d, (value, predicted, R, p) in zip(enumerate(used), data, scores):
-        alone = value - predicted
-        own = max(value - predicted, 0.0) / (len(u) - PAIR_DOF)  # this pair's level, when s2_hat is inflated
+    Rm, Pm = motion.rotations, motion.translations
+    groups = [[j for j in range(m - 1) if len(used[j]) == size] for size in sorted({len(u) for u in used})]
+
+    def batch(js):  # the pairs js (equal point counts) as stacks: a, b, Da, Db
+        return (np.stack([x[used[j], j] for j in js]), np.stack([x[used[j], j + 1] for j in js]), D[js],
+                D[[j + 1 for j in js]])
+
+    scores: dict[int, tuple] = {}
+    for js in groups:  # every pair's score, one vectorized pass per point count
+        value, predicted, R, p = pair_scores(*batch(js), Rm[js], Pm[js])
+        scores.update({j: (float(value[i]), float(predicted[i]), R[i], p[i]) for i, j in enumerate(js)})
+    s2_hat = sum(max(scores[j][0] - scores[j][1], 0.0) for j in range(m - 1)) / dof  # the quadratic models' minima
+    gated = []
+    for j in range(m - 1):
+        value, predicted = scores[j][:2]
+        own = max(value - predicted, 0.0) / (len(used[j]) - PAIR_DOF)  # this pair's level, when s2_hat is inflated
         if predicted > GATE * thr * min(s2_hat, own):  # the score is evidence: the likelihood ratio decides
-            stop = SCORE_STOP * thr * s2_hat
-            # from the estimate's side, and from the pair's 8-point motion: the pair may itself sit in a
-            # two-view local minimum near the estimate, or in a long valley (templeRing 13-16-19, pair 2-3)
-            runs = [refine_pair(*d, stop_below=stop), refine_pair(*d[:4], *linear_pair(d[0], d[1]), stop_below=stop)]
-            _, alone, R, p, _ = min(runs, key=lambda r: r[1])
-        fits.append((j, len(u), value, alone, shift_deg(d[4], d[5], R, p)))
+            gated.append(j)
+    refined = {}
+    stop = SCORE_STOP * thr * s2_hat
+    for js in ([j for j in g if j in gated] for g in groups):
+        if not js:
+            continue
+        # from the estimate's side, and from the pair's 8-point motion: the pair may itself sit in a
+        # two-view local minimum near the estimate, or in a long valley (templeRing 13-16-19, pair 2-3)
+        a, b, Da, Db = batch(js)
+        R8, p8 = linear_pair_stack(a, b)
+        k = len(js)
+        twice = [np.concatenate([v, v]) for v in (a, b, Da, Db)]
+        _, alone, R, p, _ = refine_pairs(*twice, np.concatenate([Rm[js], R8]), np.concatenate([Pm[js], p8]),
+                                         np.full(2 * k, stop))
+        for i, j in enumerate(js):
+            w = i if alone[i] <= alone[k + i] else k + i  # the lower run; the estimate's side on a tie
+            refined[j] = (float(alone[w]), R[w], p[w])
+    fits = []
+    for j in range(m - 1):
+        value, predicted, R, p = scores[j]
+        alone = value - predicted
+        if j in refined:
+            alone, R, p = refined[j]
+        fits.append((j, len(used[j]), value, alone, shift_deg(Rm[j], Pm[j], R, p)))
     s2 = sum(f[3] for f in fits) / dof
     std = (np.full(m - 1, np.nan), np.full(m - 1, np.nan)) if predicted_std is None else predicted_std
     pairs = tuple(PairFit(f"{j + 1}-{j + 2}", k, at, alone, (at - alone) / s2 if s2 > 0 else 0.0, thr,

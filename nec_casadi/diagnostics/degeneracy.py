@@ -32,9 +32,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from nec_casadi.data.tracks import noise_metric
-from nec_casadi.diagnostics.consistency import pair_consistency
+from nec_casadi.diagnostics.consistency import gauss_newton_steps, pair_consistency
 from nec_casadi.errors import DegenerateGeometryError
-from nec_casadi.geometry import project_to_so3, so3_exp
+from nec_casadi.geometry import dot3, project_to_so3_stack, so3_exp, so3_exp_stack
 
 Z_ONE_PERCENT = 2.326  # one-sided 1% normal quantile
 SCALE_STD_MAX = 0.5
@@ -86,40 +86,35 @@ def check_enough_points(mask: np.ndarray, m: int, n_total: int) -> None:
             f"unseen): at least {need} are needed for the {6 * m - 7} unknowns of {m} views")
 
 
-def _transfer(R: np.ndarray, a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray):
-    """Whitened residuals (n, 2) of b ~ pi(R a), or None when a point falls behind the camera."""
-    z = transfer_stack(R[None], a, b, D1, D2)
-    return None if z[0] is None else z[0]
-
-
-def transfer_stack(Rs: np.ndarray, a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray) -> list:
-    """Whitened residuals (n, 2) of b ~ pi(R a) for each R of a stack (k, 3, 3); None where a point
-    falls behind the camera.
+def transfer_batch(Rs: np.ndarray, a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray):
+    """Whitened residuals z (k, q, n, 2) of b ~ pi(R a) for each rotation R of k stacks of q
+    (Rs (k, q, 3, 3); a, b (k, n, 3); D1, D2 (k, 2, 2) the pairs' noise metrics), and
+    behind (k, q): a point falls behind the camera.
 
     2 x 2 algebra written out element-wise (linear time, no batched tiny matmuls), all the
-    rotations in one pass: C = D2 + J D1 J^T, W = C^-1 = L L^T (Cholesky), z = L^T r.
+    rotations of all the pairs in one pass: C = D2 + J D1 J^T, W = C^-1 = L L^T (Cholesky), z = L^T r.
     """
-    y = np.matmul(a[None], np.transpose(Rs, (0, 2, 1)))  # (k, n, 3), slice i = a @ Rs[i].T
-    behind = np.any(y[:, :, 2] <= 1e-12 * np.sqrt(np.sum(y * y, axis=2)), axis=1)
-    w = y[:, :, 2]
-    u0, u1 = y[:, :, 0] / w, y[:, :, 1] / w
-    r0, r1 = b[None, :, 0] - u0, b[None, :, 1] - u1
-    R = Rs[:, :, :, None]  # (k, 3, 3, 1): R[:, i, j] broadcasts over the points
-    j11 = (R[:, 0, 0] - u0 * R[:, 2, 0]) / w
-    j12 = (R[:, 0, 1] - u0 * R[:, 2, 1]) / w
-    j21 = (R[:, 1, 0] - u1 * R[:, 2, 0]) / w
-    j22 = (R[:, 1, 1] - u1 * R[:, 2, 1]) / w
-    d11, d12, d22 = D1[0, 0], D1[0, 1], D1[1, 1]
-    c11 = D2[0, 0] + j11 * (d11 * j11 + d12 * j12) + j12 * (d12 * j11 + d22 * j12)
-    c12 = D2[0, 1] + j11 * (d11 * j21 + d12 * j22) + j12 * (d12 * j21 + d22 * j22)
-    c22 = D2[1, 1] + j21 * (d11 * j21 + d12 * j22) + j22 * (d12 * j21 + d22 * j22)
+    y = a[:, None] @ np.swapaxes(Rs, 2, 3)  # (k, q, n, 3), slice [i, l] = a[i] @ Rs[i, l].T
+    y0, y1, w = y[..., 0], y[..., 1], y[..., 2]
+    behind = np.any(w <= 1e-12 * np.sqrt(y0 * y0 + y1 * y1 + w * w), axis=2)
+    u0, u1 = y0 / w, y1 / w
+    r0, r1 = b[:, None, :, 0] - u0, b[:, None, :, 1] - u1
+    R = Rs[..., None]  # (k, q, 3, 3, 1): R[..., i, j, :] broadcasts over the points
+    j11 = (R[:, :, 0, 0] - u0 * R[:, :, 2, 0]) / w
+    j12 = (R[:, :, 0, 1] - u0 * R[:, :, 2, 1]) / w
+    j21 = (R[:, :, 1, 0] - u1 * R[:, :, 2, 0]) / w
+    j22 = (R[:, :, 1, 1] - u1 * R[:, :, 2, 1]) / w
+    d11, d12, d22 = (D1[:, i, j, None, None] for i, j in ((0, 0), (0, 1), (1, 1)))
+    e11, e12, e22 = (D2[:, i, j, None, None] for i, j in ((0, 0), (0, 1), (1, 1)))
+    c11 = e11 + j11 * (d11 * j11 + d12 * j12) + j12 * (d12 * j11 + d22 * j12)
+    c12 = e12 + j11 * (d11 * j21 + d12 * j22) + j12 * (d12 * j21 + d22 * j22)
+    c22 = e22 + j21 * (d11 * j21 + d12 * j22) + j22 * (d12 * j21 + d22 * j22)
     det = np.maximum(c11 * c22 - c12**2, 1e-300)
     w11, w12, w22 = c22 / det, -c12 / det, c11 / det
     l11 = np.sqrt(np.maximum(w11, 1e-300))
     l21 = w12 / l11
     l22 = np.sqrt(np.maximum(w22 - l21**2, 0.0))
-    z = np.stack([l11 * r0 + l21 * r1, l22 * r1], axis=2)
-    return [None if behind[i] else z[i] for i in range(len(Rs))]
+    return np.stack([l11 * r0 + l21 * r1, l22 * r1], axis=3), behind
 
 
 FD_STEP = 1e-7  # forward-difference step of the rotation-only Gauss-Newton (radians)
@@ -129,8 +124,8 @@ PROBES = np.stack([np.eye(3)] + [so3_exp(FD_STEP * np.eye(3)[k]) for k in range(
 
 
 def _with_probes(R: np.ndarray) -> np.ndarray:
-    """R and its three forward-difference probes exp(h e_k) R, as one stack (4, 3, 3)."""
-    return PROBES @ R
+    """Each R of a stack (k, 3, 3) and its three forward-difference probes exp(h e_k) R: (k, 4, 3, 3)."""
+    return PROBES[None] @ R[:, None]
 
 
 STOP_MARGIN = 100.0  # stop once S_R exceeds stop_above by this many times the last decrease
@@ -145,40 +140,62 @@ def rotation_only_residual(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.
     iteration converges linearly (each decrease about 1e-2 of the previous one), so once
     S_R - ``stop_above`` exceeds STOP_MARGIN times the last decrease, the remaining steps
     cannot bring S_R down to ``stop_above``: the test's verdict is settled and the loop stops
-    (S_R then exceeds its converged value by about 1e-4 relative).
+    (S_R then exceeds its converged value by about 1e-4 relative).  One pair of
+    :func:`rotation_only_residuals`.
     """
-    na = a / np.linalg.norm(a, axis=1, keepdims=True)
-    nb = b / np.linalg.norm(b, axis=1, keepdims=True)
-    R = project_to_so3(nb.T @ na)
-    r, *probes = transfer_stack(_with_probes(R), a, b, D1, D2)
-    if r is None:
-        return float("inf")
-    best = float(np.sum(r**2))
+    stop = None if stop_above is None else np.array([stop_above], float)
+    return float(rotation_only_residuals(a[None], b[None], D1[None], D2[None], steps, stop)[0])
+
+
+def rotation_only_residuals(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray, steps: int = 5,
+                            stop_above: np.ndarray | None = None) -> np.ndarray:
+    """:func:`rotation_only_residual` of k pairs with equal point counts at once: a, b (k, n, 3),
+    D1, D2 (k, 2, 2), ``stop_above`` (k,) or None; S_R (k,).
+
+    One Gauss-Newton over all pairs: the pairs' candidates and probes in one transfer pass per
+    step, one batched least-squares solve (:func:`nec_casadi.diagnostics.consistency.gauss_newton_steps`); each pair keeps its own stop rules (a probe
+    behind the camera, no decrease, the verdict settled), and stops alone.
+    """
+    k, n = a.shape[:2]
+    na = a / np.sqrt(dot3(a, a))[..., None]
+    nb = b / np.sqrt(dot3(b, b))[..., None]
+    R = project_to_so3_stack(np.swapaxes(nb, 1, 2) @ na)
+    z, behind = transfer_batch(_with_probes(R), a, b, D1, D2)
+    r, probes, probes_behind = z[:, 0], z[:, 1:], behind[:, 1:]
+    best = np.where(behind[:, 0], np.inf, np.sum(r.reshape(k, -1) ** 2, axis=1))
+    active = ~behind[:, 0]
     for it in range(steps):
-        if any(rk is None for rk in probes):
-            return best
-        J = np.stack([((rk - r) / FD_STEP).ravel() for rk in probes], axis=1)
-        step, *_ = np.linalg.lstsq(J, -r.ravel(), rcond=None)
-        Rn = so3_exp(step) @ R
-        # the candidate's probes are needed only if it is accepted and another step follows
-        stack = _with_probes(Rn) if it + 1 < steps else Rn[None]
-        rn, *probes = transfer_stack(stack, a, b, D1, D2)
-        if rn is None or float(np.sum(rn**2)) >= best:
+        active &= ~np.any(probes_behind, axis=1)
+        idx = np.nonzero(active)[0]
+        if idx.size == 0:
             break
-        value = float(np.sum(rn**2))
-        decrease = best - value
-        R, r, best = Rn, rn, value
-        if stop_above is not None and best - stop_above > STOP_MARGIN * decrease:
-            break
+        J = ((probes[idx] - r[idx, None]) / FD_STEP).reshape(idx.size, 3, 2 * n)
+        Rn = so3_exp_stack(gauss_newton_steps(J, r[idx].reshape(idx.size, -1))) @ R[idx]
+        # the candidates' probes are needed only if they are accepted and another step follows
+        more = it + 1 < steps
+        zn, bn = transfer_batch(_with_probes(Rn) if more else Rn[:, None], a[idx], b[idx], D1[idx], D2[idx])
+        value = np.sum(zn[:, 0].reshape(idx.size, -1) ** 2, axis=1)
+        ok = ~bn[:, 0] & (value < best[idx])
+        active[idx[~ok]] = False
+        acc = idx[ok]
+        decrease = best[acc] - value[ok]
+        R[acc], r[acc], best[acc] = Rn[ok], zn[ok, 0], value[ok]
+        if more:
+            probes[acc], probes_behind[acc] = zn[ok, 1:], bn[ok, 1:]
+        if stop_above is not None:
+            active[acc[best[acc] - stop_above[acc] > STOP_MARGIN * decrease]] = False
     return best
 
 
 def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objective: float,
-                     mask: np.ndarray, motion, hessian: np.ndarray, converged: bool = True) -> Degeneracy:
+                     mask: np.ndarray, motion, hessian: np.ndarray, converged: bool = True,
+                     D: np.ndarray | None = None) -> Degeneracy:
     """Whether each translation and relative scale is observable at the estimated noise.
 
     x (n, m, 3) calibrated points, visible (n, m), K as in Tracks, metric "pixel" or
-    "calibrated", objective F_n and mask (n, 2m-3) at the estimate, hessian of F_n there.
+    "calibrated", objective F_n and mask (n, 2m-3) at the estimate, hessian of F_n there;
+    ``D`` the noise metric of (K, metric) when already known.  The pure-rotation fits of
+    all pairs with equal point counts run as one batch (:func:`rotation_only_residuals`).
     """
     from nec_casadi.diagnostics.observability import motion_covariance, motion_std, noise_sigma
 
@@ -194,21 +211,27 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
     except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
         rot_std = tra_std = np.full(m - 1, np.nan)
         scale_std = np.full(max(m - 2, 0), np.nan)
-    D = noise_metric(K, m, metric)
-    tests = []
+    D = noise_metric(K, m, metric) if D is None else D
+    used = np.asarray(mask).sum(axis=1) > 0
+    plans = []  # (pair j, its points, the even subset, threshold, dof)
     for j in range(m - 1):
-        ok = visible[:, j] & visible[:, j + 1] & (mask.sum(axis=1) > 0)
+        ok = visible[:, j] & visible[:, j + 1] & used
         nj = int(np.sum(ok))
-        dof_r = 2 * nj - 3
-        if dof_r < 1:
+        if 2 * nj - 3 < 1:
             continue
         idx = np.nonzero(ok)[0][:: max(1, nj // TEST_POINTS)]  # an even subset: linear time, ample power
         dof_r = 2 * idx.size - 3
-        thr = 1.0 + Z_ONE_PERCENT * np.sqrt(2.0 / dof_r + 2.0 / max(dof, 1))
-        S = rotation_only_residual(x[idx, j], x[idx, j + 1], D[j][:2, :2], D[j + 1][:2, :2],
-                                   stop_above=thr * dof_r * sigma**2)
-        T = S / dof_r / sigma**2
-        tests.append(PairTest(f"{j + 1}-{j + 2}", nj, float(T), float(thr), float(tra_std[j])))
+        plans.append((j, nj, idx, 1.0 + Z_ONE_PERCENT * np.sqrt(2.0 / dof_r + 2.0 / max(dof, 1)), dof_r))
+    S = {}
+    for size in sorted({p[2].size for p in plans}):  # the pairs of equal point counts in one batch
+        group = [p for p in plans if p[2].size == size]
+        res = rotation_only_residuals(
+            np.stack([x[idx, j] for j, _, idx, _, _ in group]), np.stack([x[idx, j + 1] for j, _, idx, _, _ in group]),
+            np.stack([D[j][:2, :2] for j, *_ in group]), np.stack([D[j + 1][:2, :2] for j, *_ in group]),
+            stop_above=np.array([thr * dof_r * sigma**2 for *_, thr, dof_r in group]))
+        S.update({p[0]: float(v) for p, v in zip(group, res)})
+    tests = [PairTest(f"{j + 1}-{j + 2}", nj, float(S[j] / dof_r / sigma**2), float(thr), float(tra_std[j]))
+             for j, nj, _, thr, dof_r in plans]
     notes, directions = [], []
     bad = [t for t in tests if not t.observable]
     low = [t for t in bad if t.statistic < 2.0 - t.threshold]  # significantly below 1

@@ -11,7 +11,7 @@ import numpy as np
 
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import DegenerateGeometryError, InputError
-from nec_casadi.geometry import project_to_so3
+from nec_casadi.geometry import dot3, project_to_so3, project_to_so3_stack
 
 MIN_POINTS = 8
 
@@ -82,12 +82,19 @@ def triangulate_depths(x1, x2, R, p):
     The 2 x 2 normal equations of A = [R x1, -x2], A^T A l = -A^T p, solved element-wise
     (linear time and memory).
     """
-    Rx1 = x1 @ R.T
-    a11 = np.sum(Rx1 * Rx1, axis=1)
-    a12 = -np.sum(Rx1 * x2, axis=1)
-    a22 = np.sum(x2 * x2, axis=1)
-    b1 = -(Rx1 @ p)
-    b2 = x2 @ p
+    l1, l2 = triangulate_depths_stack(x1[None], x2[None], R[None], np.asarray(p)[None])
+    return l1[0], l2[0]
+
+
+def triangulate_depths_stack(x1: np.ndarray, x2: np.ndarray, R: np.ndarray, p: np.ndarray):
+    """:func:`triangulate_depths` of k pairs at once: x1, x2 (k, n, 3), R (k, 3, 3), p (k, 3);
+    depths (k, n) each.  References: paper Section 6.1."""
+    Rx1 = x1 @ np.swapaxes(R, 1, 2)
+    a11 = dot3(Rx1, Rx1)
+    a12 = -dot3(Rx1, x2)
+    a22 = dot3(x2, x2)
+    b1 = -(Rx1 @ p[:, :, None])[..., 0]
+    b2 = (x2 @ p[:, :, None])[..., 0]
     det = a11 * a22 - a12**2
     det = np.where(np.abs(det) < 1e-300, 1e-300, det)
     l1 = (a22 * b1 - a12 * b2) / det
@@ -108,18 +115,16 @@ def front_counts(motion, x: np.ndarray, visible: np.ndarray, sign: float = 1.0) 
 def signed_front_counts(motion, x: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`front_counts` for both signs of the translations from one triangulation per pair:
     (in front with +P, in front with -P, seen).  The depths are linear in p, so those of -p are
-    the negated depths of p (exactly, in floating point).  References: paper Section 6.1.
+    the negated depths of p (exactly, in floating point).  All pairs are triangulated in one
+    pass over every point; a pair counts only the points both of its views see.
+    References: paper Section 6.1.
     """
-    front = np.zeros(motion.views - 1, int)
-    behind = np.zeros(motion.views - 1, int)
-    seen = np.zeros(motion.views - 1, int)
-    for j in range(motion.views - 1):
-        ok = visible[:, j] & visible[:, j + 1]
-        seen[j] = int(np.sum(ok))
-        if seen[j]:
-            l1, l2 = triangulate_depths(x[ok, j], x[ok, j + 1], motion.rotations[j], motion.translations[j])
-            front[j] = int(np.sum((l1 > 0) & (l2 > 0)))
-            behind[j] = int(np.sum((l1 < 0) & (l2 < 0)))
+    ok = np.asarray(visible[:, :-1] & visible[:, 1:]).T  # (m-1, n)
+    seen = ok.sum(axis=1)
+    xs = np.swapaxes(np.where(np.isfinite(x), x, 0.0), 0, 1)  # (m, n, 3); any value where unseen
+    l1, l2 = triangulate_depths_stack(xs[:-1], xs[1:], motion.rotations, motion.translations)
+    front = np.sum(ok & (l1 > 0) & (l2 > 0), axis=1)
+    behind = np.sum(ok & (l1 < 0) & (l2 < 0), axis=1)
     return front, behind, seen
 
 
@@ -152,7 +157,10 @@ def rotation_only_rms(x1: np.ndarray, x2: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.arccos(c) ** 2)))
 
 
-def check_baseline(x1, x2, R, p, pair_name: str, tol: float = 1e-7) -> None:
+BASELINE_TOL = 1e-7  # rad RMS: a pure rotation explains the pair exactly (no translation defined)
+
+
+def check_baseline(x1, x2, R, p, pair_name: str, tol: float = BASELINE_TOL) -> None:
     """Raise when a pure rotation explains the pair's points exactly (no translation defined).
 
     Noise-free pure rotation, zero baseline or all points at infinity give a
@@ -181,25 +189,149 @@ def relative_scale(x_prev, x_mid, x_next, Ra, pa, Rb, pb) -> float:
 def linear_initialization(x: np.ndarray, check_translation: bool = True) -> Motion:
     """8-point per consecutive pair, scales by triangulation; unit stacked translation.
 
-    x: (n, m, 3) calibrated points, complete tracks.  References: paper Section 6.1.
+    x: (n, m, 3) calibrated points, complete tracks.  All m - 1 pairs in one batched pass
+    (:func:`linear_pairs`: the same steps as :func:`eight_point_essential`,
+    :func:`decompose_essential`, :func:`check_baseline` and :func:`relative_scale` per pair,
+    the same errors in the same order).  References: paper Section 6.1.
     """
     n, m, _ = x.shape
     if n < MIN_POINTS:
         raise InputError(f"the 8-point initialization needs at least 8 tracks seen in all views (got {n})")
+    Rs, ps, depths = linear_pairs(x, check_translation)
+    l1, l2 = depths
+    scales = [1.0]
+    for j in range(m - 2):
+        scales.append(scales[-1] * median_ratio(l2[j], l1[j + 1]))
+    P = ps * np.array(scales)[:, None]
+    return Motion(Rs, P).normalized()
+
+
+def median_ratio(l_mid_a: np.ndarray, l_mid_b: np.ndarray) -> float:
+    """The relative scale of :func:`relative_scale` from the middle-frame depths of its two pairs."""
+    ok = (l_mid_a > 0) & (l_mid_b > 0) & np.isfinite(l_mid_a) & np.isfinite(l_mid_b)
+    v = l_mid_a[ok] / l_mid_b[ok]
+    k = v.size
+    if k < 3:
+        return 1.0
+    part = np.partition(v, [(k - 1) // 2, k // 2])  # np.median's value, without its overhead
+    ratio = part[k // 2] if k % 2 else (part[k // 2 - 1] + part[k // 2]) / 2.0
+    return float(ratio) if np.isfinite(ratio) and ratio > 0 else 1.0
+
+
+def view_normalization(x) -> np.ndarray | None:
+    """The normalization T (k, 3, 3) of :func:`_normalize` of each point set (n, 3) of x;
+    None when a set has non-finite or identical points (then :func:`_normalize` raises)."""
+    if not all(np.all(np.isfinite(xi)) for xi in x):
+        return None
+    c = np.stack([xi[:, :2].mean(axis=0) for xi in x])  # (k, 2), each summed as _normalize does
+    d = np.stack([xi[:, :2] for xi in x]) - c[:, None]
+    spread = np.mean(np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]), axis=1)
+    if not np.all(spread > 1e-12 * (1.0 + np.max(np.abs(c), axis=1))):
+        return None
+    s = np.sqrt(2) / spread
+    T = np.zeros((len(x), 3, 3))
+    T[:, 0, 0] = T[:, 1, 1] = s
+    T[:, 0, 2], T[:, 1, 2], T[:, 2, 2] = -s * c[:, 0], -s * c[:, 1], 1.0
+    return T
+
+
+def essential_stack(x1: np.ndarray, x2: np.ndarray):
+    """:func:`eight_point_essential` and :func:`decompose_essential` of k point-set pairs at once
+    (x1, x2 (k, n, 3)): (R (k, 3, 3), p (k, 3), rank (k,) bool: the design has rank 8), or None when
+    a set has non-finite or identical points.  One batched QR, SVD and triangulation per step.
+    References: paper Section 6.1.
+    """
+    T = view_normalization(list(x1) + list(x2))
+    if T is None:
+        return None
+    k = x1.shape[0]
+    Ta, Tb = T[:k], T[k:]
+    s, Vt = design_svd_stack(x2 @ np.swapaxes(Tb, 1, 2), x1 @ np.swapaxes(Ta, 1, 2))
+    F = Vt[:, -1].reshape(-1, 3, 3)
+    U, _, Vt = np.linalg.svd(np.swapaxes(Tb, 1, 2) @ F @ Ta)
+    R, p = decompose_essential_stack((U * np.array([1.0, 1.0, 0.0])) @ Vt, x1, x2)
+    return R, p, s[:, 7] > RANK_RTOL * s[:, 0]
+
+
+def linear_pairs(x: np.ndarray, check_translation: bool = True):
+    """(R (m-1, 3, 3), p (m-1, 3), depths (l1, l2) (m-1, n) at (R, p)) of every consecutive pair.
+
+    The 8-point estimate, its decomposition by positive depths and the baseline check of each
+    pair, all pairs batched (:func:`essential_stack`); the rules and the errors (first failing
+    pair first) are those of the per-pair functions, which run instead when a view has non-finite
+    or identical points (their errors name it).  References: paper Section 6.1.
+    """
+    xs = np.swapaxes(x, 0, 1)  # (m, n, 3)
+    fit = essential_stack(xs[:-1], xs[1:])
+    if fit is None:
+        return _per_pair(x, check_translation)
+    R, p, rank = fit
+    rot = rotation_only_rms_stack(xs[:-1], xs[1:]) if check_translation else None
+    for j in range(x.shape[1] - 1):
+        if not rank[j]:
+            eight_point_essential(x[:, j], x[:, j + 1])  # raises its rank error
+        if rot is not None and rot[j] < BASELINE_TOL:
+            check_baseline(x[:, j], x[:, j + 1], R[j], p[j], f"{j + 1}-{j + 2}")  # raises
+    return R, p, triangulate_depths_stack(xs[:-1], xs[1:], R, p)
+
+
+def _per_pair(x: np.ndarray, check_translation: bool):
+    """:func:`linear_pairs` one pair at a time (the per-pair functions raise their errors)."""
     Rs, ps = [], []
-    for j in range(m - 1):
-        Eh = eight_point_essential(x[:, j], x[:, j + 1])
-        R, p = decompose_essential(Eh, x[:, j], x[:, j + 1])
+    for j in range(x.shape[1] - 1):
+        R, p = decompose_essential(eight_point_essential(x[:, j], x[:, j + 1]), x[:, j], x[:, j + 1])
         if check_translation:
             check_baseline(x[:, j], x[:, j + 1], R, p, f"{j + 1}-{j + 2}")
         Rs.append(R)
         ps.append(p)
-    scales = [1.0]
-    for j in range(m - 2):
-        s = relative_scale(x[:, j], x[:, j + 1], x[:, j + 2], Rs[j], ps[j], Rs[j + 1], ps[j + 1])
-        scales.append(scales[-1] * s)
-    P = np.array([ps[j] * scales[j] for j in range(m - 1)])
-    return Motion(np.array(Rs), P).normalized()
+    Rs, ps = np.array(Rs), np.array(ps)
+    xs = np.swapaxes(x, 0, 1)
+    return Rs, ps, triangulate_depths_stack(xs[:-1], xs[1:], Rs, ps)
+
+
+def design_svd_stack(b: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`design_svd` of k pairs at once: b, a (k, n, 3); singular values (k, 9), V^T (k, 9, 9)."""
+    k = a.shape[0]
+    R = np.zeros((k, 0, 9))
+    for i in range(0, a.shape[1], CHUNK):
+        block = (b[:, i:i + CHUNK, :, None] * a[:, i:i + CHUNK, None, :]).reshape(k, -1, 9)
+        R = np.linalg.qr(np.concatenate([R, block], axis=1), mode="r")
+    if R.shape[1] < 9:
+        R = np.concatenate([R, np.zeros((k, 9 - R.shape[1], 9))], axis=1)
+    _, s, Vt = np.linalg.svd(R)
+    return s, Vt
+
+
+W_Z = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]])
+
+
+def decompose_essential_stack(Ehat: np.ndarray, x1: np.ndarray, x2: np.ndarray):
+    """:func:`decompose_essential` of k pairs at once: Ehat (k, 3, 3), x1, x2 (k, n, 3); (R, p)."""
+    k = Ehat.shape[0]
+    U, _, Vt = np.linalg.svd(Ehat)
+    U = np.where((np.linalg.det(U) < 0)[:, None, None], -U, U)
+    Vt = np.where((np.linalg.det(Vt) < 0)[:, None, None], -Vt, Vt)
+    cand = project_to_so3_stack(np.concatenate([U @ W_Z @ Vt, U @ W_Z.T @ Vt]))  # (2k, 3, 3)
+    p = U[:, :, 2]
+    l1, l2 = triangulate_depths_stack(np.concatenate([x1, x1]), np.concatenate([x2, x2]), cand,
+                                      np.concatenate([p, p]))
+    pos = np.sum((l1 > 0) & (l2 > 0), axis=1).reshape(2, k)
+    neg = np.sum((l1 < 0) & (l2 < 0), axis=1).reshape(2, k)
+    counts = np.stack([pos[0], neg[0], pos[1], neg[1]], axis=1)  # the order of decompose_essential
+    best = np.argmax(counts, axis=1)  # the first of equal counts, as its strict >
+    rows = np.arange(k)
+    R = cand.reshape(2, k, 3, 3)[best // 2, rows]
+    p = np.where((best % 2 == 1)[:, None], -p, p)
+    return R, p / np.array([np.linalg.norm(q) for q in p])[:, None]  # the norm decompose_essential takes
+
+
+def rotation_only_rms_stack(x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+    """:func:`rotation_only_rms` of k pairs at once: x1, x2 (k, n, 3); (k,) radians."""
+    a = x1 / np.sqrt(dot3(x1, x1))[..., None]
+    b = x2 / np.sqrt(dot3(x2, x2))[..., None]
+    R = project_to_so3_stack(np.swapaxes(b, 1, 2) @ a)
+    c = np.clip(dot3(a @ np.swapaxes(R, 1, 2), b), -1, 1)
+    return np.sqrt(np.mean(np.arccos(c) ** 2, axis=1))
 
 
 def eight_point_motion(x: np.ndarray) -> Motion:
