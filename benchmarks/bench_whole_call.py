@@ -1,16 +1,24 @@
 """Where the whole ``estimate_motion(tracks, backend="c")`` call spends its time (issue 13 item 5).
 
-    python benchmarks/bench_whole_call.py --m 6 --n 100 [--trials 10] [--repeats 2]
-    python benchmarks/bench_whole_call.py --m 6 --n 100 --base /tmp/base   # A/B against another tree
+    python benchmarks/bench_whole_call.py --profile --m 6 --n 100 [--trials 10] [--repeats 2]
+    python benchmarks/bench_whole_call.py [--base /tmp/base] [--out docs/bench_whole_call.json]
 
-The first form profiles the call (cProfile, one BLAS thread) on the ``nec bench`` scenes
-(``studies.bench.cases.simulated_case(m, n, 1.0, trials)``) and prints the share of each
-step: initialization, selection, C solves (and the second start of the degeneracy check),
-the degeneracy verdict, uncertainty, notes, JSON.  The second form times the call with this
-tree and with ``--base`` (a directory holding another ``nec_casadi`` package, e.g. made by
-``git archive <commit> nec_casadi | tar -x -C /tmp/base``), interleaved in fresh processes,
-and prints the median of per-trial medians of each and their ratio.  Timings are noisy on a
-shared machine: compare ratios of one run.
+``--profile`` profiles the call (cProfile, one BLAS thread) on the ``nec bench`` scenes
+(``studies.bench.cases.simulated_case(m, n, 1.0, trials)``) and prints the share of each step.
+
+The default form times the call (no profiler) at (m, n) = (2, 100), (6, 100), (10, 100),
+(10, 1000) (``--cases 6x100,10x1000`` for others), NEC_BLAS_THREADS=1 (the default), each trial
+``--repeats`` times after a warm-up call, and splits it by stage with timing wrappers around
+the stage functions of ``solvers.estimate``: initialization (``initial_motion``), selection
+(``select`` and ``observability.reselect``), solves (``refine_corrected``, ``_solve_c``,
+``riemannian_newton``), finalize (``finalize_estimate``: cheirality, notes, the degeneracy and
+consistency verdicts), other (the rest: the corrected projection, notes).  Reported: the median
+over trials of the per-trial median over repeats, per stage, and "non-solver" = whole - solves.
+With ``--base`` (a directory holding another ``nec_casadi`` package, e.g. made by
+``git archive <commit> nec_casadi | tar -x -C /tmp/base``) the same runs are made with it,
+interleaved with this tree in fresh processes (``--rounds`` rounds; the median over rounds is
+reported), with the ratios this tree / base.  Timings are noisy on a shared machine: compare
+ratios of one run.
 """
 
 from __future__ import annotations
@@ -19,9 +27,11 @@ import argparse
 import cProfile
 import json
 import os
+import platform
 import pstats
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -29,34 +39,61 @@ import numpy as np
 PARTS = (  # (label, function name, file part or None)
     ("initialization (8-point, scales)", "initial_motion", None),
     ("selection (constraints.select)", "select", "constraints.py"),
-    ("C solves (all)", "solve_c", None),
+    ("C solves (all)", "solve_c_corrected", None),
+    ("", "solve_c", None),
     ("  second start (starts + solve)", "second_start_notes", None),
-    ("cheirality sign and notes", "orient_by_cheirality", None),
-    ("", "cheirality_notes", None),
-    ("degeneracy verdict (judge_degeneracy)", "judge_degeneracy", None),
-    ("  pure-rotation Gauss-Newton", "rotation_only_residual", None),
-    ("sensitivity reports (verdict + uncertainty)", "sensitivity_report", "observability"),
+    ("finalize_estimate", "finalize_estimate", None),
+    ("  degeneracy verdict (judge_degeneracy)", "judge_degeneracy", None),
+    ("    pure-rotation Gauss-Newton", "rotation_only_residuals", None),
+    ("", "rotation_only_residual", None),
+    ("  pair consistency", "pair_consistency", None),
     ("uncertainty", "motion_uncertainty", None),
     ("to_json", "to_json", "estimate.py"),
 )
 
-TIMER = r'''
-import sys, time, json
+STAGES = r'''
+import json, sys, time
 import numpy as np
-from nec_casadi.studies.bench.threads import limit_threads
-limit_threads(1)
 from nec_casadi.studies.bench.cases import simulated_case, case_trials
-from nec_casadi.solvers.estimate import estimate_motion
-m, n, trials, reps = map(int, sys.argv[1:5])
-tr = case_trials(simulated_case(m, n, 1.0, trials))
-for t in tr: estimate_motion(t.tracks, backend="c").to_json()
-med = []
-for t in tr:
-    ts = []
-    for _ in range(reps):
-        t0 = time.perf_counter(); estimate_motion(t.tracks, backend="c").to_json(); ts.append(time.perf_counter() - t0)
-    med.append(np.median(ts))
-print(json.dumps(float(np.median(med))))
+import nec_casadi.solvers.estimate as est
+import nec_casadi.diagnostics.observability as obs
+
+clock = {}
+
+def timed(stage, f):
+    def wrapper(*args, **kw):
+        t0 = time.perf_counter()
+        try:
+            return f(*args, **kw)
+        finally:
+            clock[stage] = clock.get(stage, 0.0) + time.perf_counter() - t0
+    return wrapper
+
+est.initial_motion = timed("initialization", est.initial_motion)
+est.select = timed("selection", est.select)
+obs.reselect = timed("selection", obs.reselect)
+for name in ("refine_corrected", "_solve_c", "riemannian_newton"):
+    setattr(est, name, timed("solves", getattr(est, name)))
+est.finalize_estimate = timed("finalize", est.finalize_estimate)
+cases, trials, reps = json.loads(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+out = {}
+for m, n in cases:
+    med = []
+    for t in case_trials(simulated_case(m, n, 1.0, trials)):
+        est.estimate_motion(t.tracks, backend="c")  # warm-up (compiled solver loaded)
+        runs = []
+        for _ in range(reps):
+            clock.clear()
+            t0 = time.perf_counter()
+            est.estimate_motion(t.tracks, backend="c")
+            whole = time.perf_counter() - t0
+            run = {k: clock.get(k, 0.0) for k in ("initialization", "selection", "solves", "finalize")}
+            run["other"] = whole - sum(run.values())
+            run["whole"], run["non-solver"] = whole, whole - run["solves"]
+            runs.append(run)
+        med.append({k: float(np.median([r[k] for r in runs])) for k in runs[0]})
+    out[f"m{m}_n{n}"] = {k: 1e3 * float(np.median([r[k] for r in med])) for k in med[0]}
+print(json.dumps(out))
 '''
 
 
@@ -94,36 +131,68 @@ def profile(m: int, n: int, trials: int, repeats: int) -> None:
         print(f"  {label:46s} {t / calls * 1e3:8.3f} ms {100 * t / whole:5.1f} %")
 
 
-def ab(m: int, n: int, trials: int, repeats: int, base: Path, rounds: int) -> None:
+def stages(tree: Path, cases: list, trials: int, repeats: int) -> dict:
+    """Per-stage medians (ms) of each case, run with the nec_casadi of ``tree`` in a fresh process."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | {"PYTHONPATH": str(tree),
+                                                                         "NEC_BLAS_THREADS": "1"}
+    out = subprocess.run([sys.executable, "-c", STAGES, json.dumps(cases), str(trials), str(repeats)],
+                         capture_output=True, text=True, env=env, cwd="/")
+    if out.returncode != 0:
+        raise SystemExit(f"{tree} failed: {out.stderr.strip().splitlines()[-1]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def timing(cases: list, trials: int, repeats: int, base: Path | None, rounds: int) -> dict:
     here = Path(__file__).resolve().parents[1]
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | {"OPENBLAS_NUM_THREADS": "1"}
-    res: dict[str, list[float]] = {"base": [], "this tree": []}
-    for _ in range(rounds):
-        for name, path in (("base", base), ("this tree", here)):
-            out = subprocess.run([sys.executable, "-c", TIMER, str(m), str(n), str(trials), str(repeats)],
-                                 capture_output=True, text=True, env=env | {"PYTHONPATH": str(path)}, cwd="/")
-            if out.returncode != 0:
-                raise SystemExit(f"{name} failed: {out.stderr.strip().splitlines()[-1]}")
-            res[name].append(json.loads(out.stdout.strip().splitlines()[-1]))
-    b, t = float(np.median(res["base"])), float(np.median(res["this tree"]))
-    print(f"(m, n) = ({m}, {n}): base {b * 1e3:.2f} ms, this tree {t * 1e3:.2f} ms, ratio {t / b:.2f} "
-          f"(rounds: base {[round(v * 1e3, 2) for v in res['base']]}, "
-          f"this tree {[round(v * 1e3, 2) for v in res['this tree']]})")
+    trees = {"this tree": here} if base is None else {"base": base, "this tree": here}
+    runs: dict[str, list[dict]] = {name: [] for name in trees}
+    load0, t0 = os.getloadavg()[0], time.time()
+    for _ in range(rounds if base is not None else 1):
+        for name, tree in trees.items():
+            runs[name].append(stages(tree, cases, trials, repeats))
+    result: dict = {"machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+                                "python": platform.python_version(), "numpy": np.__version__,
+                                "load_average_1min_at_start": load0, "load_average_1min_at_end": os.getloadavg()[0],
+                                "wall_time_s": round(time.time() - t0, 1)},
+                    "protocol": {"trials": trials, "repeats": repeats, "rounds": len(runs["this tree"]),
+                                 "NEC_BLAS_THREADS": 1, "call": "estimate_motion(tracks, backend='c')",
+                                 "statistic": "median over rounds of the median over trials of the median "
+                                              "over repeats, ms"},
+                    "trees": {name: str(tree) for name, tree in trees.items()}, "cases": {}}
+    for m, n in cases:
+        key = f"m{m}_n{n}"
+        entry = {}
+        for name in trees:
+            stage_names = runs[name][0][key]
+            entry[name] = {k: round(float(np.median([r[key][k] for r in runs[name]])), 3) for k in stage_names}
+        if base is not None:
+            entry["ratio this tree / base"] = {k: round(entry["this tree"][k] / entry["base"][k], 3)
+                                               for k in entry["base"] if entry["base"][k] > 0}
+        result["cases"][key] = entry
+    return result
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--m", type=int, default=2)
+    p.add_argument("--profile", action="store_true", help="cProfile breakdown of one case (--m, --n)")
+    p.add_argument("--m", type=int, default=6)
     p.add_argument("--n", type=int, default=100)
+    p.add_argument("--cases", default="2x100,6x100,10x100,10x1000", help="m x n list of the timing form")
     p.add_argument("--trials", type=int, default=10)
-    p.add_argument("--repeats", type=int, default=2)
-    p.add_argument("--base", type=Path, help="a directory holding another nec_casadi package (A/B timing)")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--base", type=Path, help="a directory holding another nec_casadi package (before/after)")
     p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--out", type=Path, help="write the timing JSON here")
     args = p.parse_args(argv)
-    if args.base is not None:
-        ab(args.m, args.n, args.trials, args.repeats, args.base, args.rounds)
-    else:
+    if args.profile:
         profile(args.m, args.n, args.trials, args.repeats)
+        return 0
+    cases = [[int(v) for v in c.split("x")] for c in args.cases.split(",")]
+    result = timing(cases, args.trials, args.repeats, args.base, args.rounds)
+    text = json.dumps(result, indent=1)
+    print(text)
+    if args.out is not None:
+        args.out.write_text(text + "\n")
     return 0
 
 

@@ -86,35 +86,56 @@ def check_enough_points(mask: np.ndarray, m: int, n_total: int) -> None:
             f"unseen): at least {need} are needed for the {6 * m - 7} unknowns of {m} views")
 
 
-def transfer_batch(Rs: np.ndarray, a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray):
-    """Whitened residuals z (k, q, n, 2) of b ~ pi(R a) for each rotation R of k stacks of q
-    (Rs (k, q, 3, 3); a, b (k, n, 3); D1, D2 (k, 2, 2) the pairs' noise metrics), and
-    behind (k, q): a point falls behind the camera.
+CACHE_ELEMENTS = 8192  # transfer_batch works on at most about this many (pair, rotation, point) triples at once
 
-    2 x 2 algebra written out element-wise (linear time, no batched tiny matmuls), all the
-    rotations of all the pairs in one pass: C = D2 + J D1 J^T, W = C^-1 = L L^T (Cholesky), z = L^T r.
+
+def transfer_batch(Rs: np.ndarray, aT: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray):
+    """:func:`transfer_block` in blocks of points small enough for the cache (about 1.6x faster at
+    9 pairs x 4 rotations x 1000 points than one pass over the whole stack)."""
+    k, q = Rs.shape[:2]
+    n = aT.shape[2]
+    step = max(64, CACHE_ELEMENTS // max(k * q, 1))
+    if n <= step:
+        return transfer_block(Rs, aT, b, D1, D2)
+    parts = [transfer_block(Rs, aT[:, :, i:i + step], b[:, i:i + step], D1, D2) for i in range(0, n, step)]
+    return np.concatenate([z for z, _ in parts], axis=3), np.any([h for _, h in parts], axis=0)
+
+
+def transfer_block(Rs: np.ndarray, aT: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray):
+    """Whitened residuals z (k, q, 2, n) of b ~ pi(R a) for each rotation R of k stacks of q
+    (Rs (k, q, 3, 3); aT (k, 3, n) the points a by coordinate, b (k, n, 3); D1, D2 (k, 2, 2) the
+    pairs' noise metrics), and behind (k, q): a point falls behind the camera.
+
+    2 x 2 algebra written out element-wise on contiguous coordinate rows (linear time, no batched
+    tiny matmuls), all the rotations of all the pairs in one pass: C = D2 + J D1 J^T,
+    W = C^-1 = L L^T (Cholesky), z = L^T r.
     """
-    y = a[:, None] @ np.swapaxes(Rs, 2, 3)  # (k, q, n, 3), slice [i, l] = a[i] @ Rs[i, l].T
-    y0, y1, w = y[..., 0], y[..., 1], y[..., 2]
+    y = Rs @ aT[:, None]  # (k, q, 3, n): R a, by coordinate
+    y0, y1, w = y[:, :, 0], y[:, :, 1], y[:, :, 2]
     behind = np.any(w <= 1e-12 * np.sqrt(y0 * y0 + y1 * y1 + w * w), axis=2)
-    u0, u1 = y0 / w, y1 / w
+    iw = 1.0 / w
+    u0, u1 = y0 * iw, y1 * iw
     r0, r1 = b[:, None, :, 0] - u0, b[:, None, :, 1] - u1
     R = Rs[..., None]  # (k, q, 3, 3, 1): R[..., i, j, :] broadcasts over the points
-    j11 = (R[:, :, 0, 0] - u0 * R[:, :, 2, 0]) / w
-    j12 = (R[:, :, 0, 1] - u0 * R[:, :, 2, 1]) / w
-    j21 = (R[:, :, 1, 0] - u1 * R[:, :, 2, 0]) / w
-    j22 = (R[:, :, 1, 1] - u1 * R[:, :, 2, 1]) / w
+    j11 = (R[:, :, 0, 0] - u0 * R[:, :, 2, 0]) * iw
+    j12 = (R[:, :, 0, 1] - u0 * R[:, :, 2, 1]) * iw
+    j21 = (R[:, :, 1, 0] - u1 * R[:, :, 2, 0]) * iw
+    j22 = (R[:, :, 1, 1] - u1 * R[:, :, 2, 1]) * iw
     d11, d12, d22 = (D1[:, i, j, None, None] for i, j in ((0, 0), (0, 1), (1, 1)))
     e11, e12, e22 = (D2[:, i, j, None, None] for i, j in ((0, 0), (0, 1), (1, 1)))
-    c11 = e11 + j11 * (d11 * j11 + d12 * j12) + j12 * (d12 * j11 + d22 * j12)
-    c12 = e12 + j11 * (d11 * j21 + d12 * j22) + j12 * (d12 * j21 + d22 * j22)
-    c22 = e22 + j21 * (d11 * j21 + d12 * j22) + j22 * (d12 * j21 + d22 * j22)
+    if not (np.any(d12) or np.any(e12)):  # diagonal metrics (square pixels): the sums without the zeros
+        c11 = e11 + j11 * (d11 * j11) + j12 * (d22 * j12)
+        c12 = j11 * (d11 * j21) + j12 * (d22 * j22)
+        c22 = e22 + j21 * (d11 * j21) + j22 * (d22 * j22)
+    else:
+        c11 = e11 + j11 * (d11 * j11 + d12 * j12) + j12 * (d12 * j11 + d22 * j12)
+        c12 = e12 + j11 * (d11 * j21 + d12 * j22) + j12 * (d12 * j21 + d22 * j22)
+        c22 = e22 + j21 * (d11 * j21 + d12 * j22) + j22 * (d12 * j21 + d22 * j22)
     det = np.maximum(c11 * c22 - c12**2, 1e-300)
-    w11, w12, w22 = c22 / det, -c12 / det, c11 / det
-    l11 = np.sqrt(np.maximum(w11, 1e-300))
-    l21 = w12 / l11
-    l22 = np.sqrt(np.maximum(w22 - l21**2, 0.0))
-    return np.stack([l11 * r0 + l21 * r1, l22 * r1], axis=3), behind
+    l11 = np.sqrt(np.maximum(c22 / det, 1e-300))  # W = [[c22, -c12], [-c12, c11]] / det
+    l21 = -c12 / det / l11
+    l22 = np.sqrt(np.maximum(c11 / det - l21**2, 0.0))
+    return np.stack([l11 * r0 + l21 * r1, l22 * r1], axis=2), behind
 
 
 FD_STEP = 1e-7  # forward-difference step of the rotation-only Gauss-Newton (radians)
@@ -157,10 +178,11 @@ def rotation_only_residuals(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np
     behind the camera, no decrease, the verdict settled), and stops alone.
     """
     k, n = a.shape[:2]
+    aT = np.ascontiguousarray(np.swapaxes(a, 1, 2))
     na = a / np.sqrt(dot3(a, a))[..., None]
     nb = b / np.sqrt(dot3(b, b))[..., None]
     R = project_to_so3_stack(np.swapaxes(nb, 1, 2) @ na)
-    z, behind = transfer_batch(_with_probes(R), a, b, D1, D2)
+    z, behind = transfer_batch(_with_probes(R), aT, b, D1, D2)
     r, probes, probes_behind = z[:, 0], z[:, 1:], behind[:, 1:]
     best = np.where(behind[:, 0], np.inf, np.sum(r.reshape(k, -1) ** 2, axis=1))
     active = ~behind[:, 0]
@@ -171,19 +193,19 @@ def rotation_only_residuals(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np
             break
         J = ((probes[idx] - r[idx, None]) / FD_STEP).reshape(idx.size, 3, 2 * n)
         Rn = so3_exp_stack(gauss_newton_steps(J, r[idx].reshape(idx.size, -1))) @ R[idx]
-        # the candidates' probes are needed only if they are accepted and another step follows
-        more = it + 1 < steps
-        zn, bn = transfer_batch(_with_probes(Rn) if more else Rn[:, None], a[idx], b[idx], D1[idx], D2[idx])
+        zn, bn = transfer_batch(Rn[:, None], aT[idx], b[idx], D1[idx], D2[idx])
         value = np.sum(zn[:, 0].reshape(idx.size, -1) ** 2, axis=1)
         ok = ~bn[:, 0] & (value < best[idx])
         active[idx[~ok]] = False
         acc = idx[ok]
         decrease = best[acc] - value[ok]
         R[acc], r[acc], best[acc] = Rn[ok], zn[ok, 0], value[ok]
-        if more:
-            probes[acc], probes_behind[acc] = zn[ok, 1:], bn[ok, 1:]
         if stop_above is not None:
             active[acc[best[acc] - stop_above[acc] > STOP_MARGIN * decrease]] = False
+        go = acc[active[acc]]
+        if it + 1 < steps and go.size:  # the probes only of accepted candidates that step again
+            zp, bp = transfer_batch(PROBES[None, 1:] @ R[go, None], aT[go], b[go], D1[go], D2[go])
+            probes[go], probes_behind[go] = zp, bp
     return best
 
 
