@@ -183,17 +183,23 @@ def gauss_newton_steps(J: np.ndarray, r: np.ndarray) -> np.ndarray:
     return -(np.swapaxes(Vt, 1, 2) @ c[:, :, None])[:, :, 0]
 
 
-def _gauss_newton_step(R: np.ndarray, p: np.ndarray, a, b, Da, Db) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For k pairs at (R, p): (F there, the Gauss-Newton step (k, 5), its predicted decrease of F:
-    the score statistic x s^2), all pairs' residuals and probes in one pass.
+def _gauss_newton_step(R: np.ndarray, p: np.ndarray, a, b, Da, Db, per_pair: bool = True):
+    """For k pairs at (R, p): (F there (k,), the Gauss-Newton step (k, 5), its predicted decrease
+    of F (k,): the score statistic x s^2), all pairs' residuals and probes in one pass.
 
-    The 5-column least squares stays np.linalg.lstsq per pair: the forward-difference Jacobian
-    carries the residuals' rounding times 1 / FD_STEP, and any other solver (normal equations,
-    a batched SVD) moves the refined two-view minima by up to 1e-7 relative.
+    ``per_pair``: the 5-column least squares by np.linalg.lstsq pair by pair (the refinement: the
+    forward-difference Jacobian carries the residuals' rounding times 1 / FD_STEP, and over its
+    iterations any other solver moves the refined two-view minima by up to 1e-7 relative); else
+    one batched SVD solve (:func:`gauss_newton_steps`, the single score step: equal to lstsq's to
+    rounding).
     """
     Rs, ps = _stack(R, p)
     z = pair_residuals_batch(Rs, ps, a, b, Da, Db)  # (k, 6, n)
     Jt = (z[:, 1:] - z[:, :1]) / FD_STEP  # (k, 5, n), forward differences
+    if not per_pair:
+        step = gauss_newton_steps(Jt, z[:, 0])
+        pred = (np.swapaxes(Jt, 1, 2) @ step[:, :, None])[:, :, 0]
+        return np.sum(z[:, 0] ** 2, axis=1), step, np.sum(pred**2, axis=1)
     value, step, predicted = np.empty(len(R)), np.empty((len(R), PAIR_DOF)), np.empty(len(R))
     for i in range(len(R)):
         J = Jt[i].T
@@ -215,7 +221,7 @@ def pair_scores(a, b, Da, Db, R, p):
     """:func:`pair_score` of k pairs with equal point counts: (values, predicted decreases, R, p
     after the step), (k,) and (k, 3, 3), (k, 3).  References: paper eq. 4.17."""
     p = p / norms(p)[:, None]
-    value, step, predicted = _gauss_newton_step(R, p, a, b, Da, Db)
+    value, step, predicted = _gauss_newton_step(R, p, a, b, Da, Db, per_pair=False)
     return (value, predicted, *_retract(R, p, step))
 
 

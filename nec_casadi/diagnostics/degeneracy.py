@@ -107,8 +107,9 @@ def transfer_block(Rs: np.ndarray, aT: np.ndarray, b: np.ndarray, D1: np.ndarray
     pairs' noise metrics), and behind (k, q): a point falls behind the camera.
 
     2 x 2 algebra written out element-wise on contiguous coordinate rows (linear time, no batched
-    tiny matmuls), all the rotations of all the pairs in one pass: C = D2 + J D1 J^T,
-    W = C^-1 = L L^T (Cholesky), z = L^T r.
+    tiny matmuls), all the rotations of all the pairs in one pass: C = D2 + J D1 J^T (J = d pi(R x)
+    / dx), z = L^T r with W = C^-1 = L L^T (Cholesky), in closed form: l22 = 1 / sqrt(c22),
+    (l11, l21) = (c22, -c12) / sqrt(c22 det C).
     """
     y = Rs @ aT[:, None]  # (k, q, 3, n): R a, by coordinate
     y0, y1, w = y[:, :, 0], y[:, :, 1], y[:, :, 2]
@@ -123,19 +124,17 @@ def transfer_block(Rs: np.ndarray, aT: np.ndarray, b: np.ndarray, D1: np.ndarray
     j22 = (R[:, :, 1, 1] - u1 * R[:, :, 2, 1]) * iw
     d11, d12, d22 = (D1[:, i, j, None, None] for i, j in ((0, 0), (0, 1), (1, 1)))
     e11, e12, e22 = (D2[:, i, j, None, None] for i, j in ((0, 0), (0, 1), (1, 1)))
-    if not (np.any(d12) or np.any(e12)):  # diagonal metrics (square pixels): the sums without the zeros
-        c11 = e11 + j11 * (d11 * j11) + j12 * (d22 * j12)
-        c12 = j11 * (d11 * j21) + j12 * (d22 * j22)
-        c22 = e22 + j21 * (d11 * j21) + j22 * (d22 * j22)
+    if not (np.any(D1[:, 0, 1]) or np.any(D2[:, 0, 1])) and np.array_equal(D1[:, 0, 0], D1[:, 1, 1]):
+        c11 = e11 + d11 * (j11 * j11 + j12 * j12)  # isotropic D1, diagonal D2 (square pixels)
+        c12 = d11 * (j11 * j21 + j12 * j22)
+        c22 = e22 + d11 * (j21 * j21 + j22 * j22)
     else:
         c11 = e11 + j11 * (d11 * j11 + d12 * j12) + j12 * (d12 * j11 + d22 * j12)
         c12 = e12 + j11 * (d11 * j21 + d12 * j22) + j12 * (d12 * j21 + d22 * j22)
         c22 = e22 + j21 * (d11 * j21 + d12 * j22) + j22 * (d12 * j21 + d22 * j22)
-    det = np.maximum(c11 * c22 - c12**2, 1e-300)
-    l11 = np.sqrt(np.maximum(c22 / det, 1e-300))  # W = [[c22, -c12], [-c12, c11]] / det
-    l21 = -c12 / det / l11
-    l22 = np.sqrt(np.maximum(c11 / det - l21**2, 0.0))
-    return np.stack([l11 * r0 + l21 * r1, l22 * r1], axis=2), behind
+    s22 = np.sqrt(np.maximum(c22, 1e-300))
+    scale = s22 * np.sqrt(np.maximum(c11 * c22 - c12 * c12, 1e-300))
+    return np.stack([(c22 * r0 - c12 * r1) / scale, r1 / s22], axis=2), behind
 
 
 FD_STEP = 1e-7  # forward-difference step of the rotation-only Gauss-Newton (radians)
@@ -193,7 +192,10 @@ def rotation_only_residuals(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np
             break
         J = ((probes[idx] - r[idx, None]) / FD_STEP).reshape(idx.size, 3, 2 * n)
         Rn = so3_exp_stack(gauss_newton_steps(J, r[idx].reshape(idx.size, -1))) @ R[idx]
-        zn, bn = transfer_batch(Rn[:, None], aT[idx], b[idx], D1[idx], D2[idx])
+        # the candidates' probes are needed only for those accepted that step again: in the same pass
+        # when the stack is small (one pass costs more than its points), else in a second pass for them
+        joint = it + 1 < steps and 4 * idx.size * n <= CACHE_ELEMENTS
+        zn, bn = transfer_batch(_with_probes(Rn) if joint else Rn[:, None], aT[idx], b[idx], D1[idx], D2[idx])
         value = np.sum(zn[:, 0].reshape(idx.size, -1) ** 2, axis=1)
         ok = ~bn[:, 0] & (value < best[idx])
         active[idx[~ok]] = False
@@ -203,7 +205,10 @@ def rotation_only_residuals(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np
         if stop_above is not None:
             active[acc[best[acc] - stop_above[acc] > STOP_MARGIN * decrease]] = False
         go = acc[active[acc]]
-        if it + 1 < steps and go.size:  # the probes only of accepted candidates that step again
+        if joint:
+            pos = np.searchsorted(idx, go)
+            probes[go], probes_behind[go] = zn[pos, 1:], bn[pos, 1:]
+        elif it + 1 < steps and go.size:
             zp, bp = transfer_batch(PROBES[None, 1:] @ R[go, None], aT[go], b[go], D1[go], D2[go])
             probes[go], probes_behind[go] = zp, bp
     return best
@@ -405,7 +410,8 @@ def predicted_std(res, mask: np.ndarray, motion) -> tuple[np.ndarray, np.ndarray
 
 
 def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: str, motion,
-                    options=None, solve=None, counts: tuple | None = None) -> Degeneracy:
+                    options=None, solve=None, counts: tuple | None = None, D: np.ndarray | None = None,
+                    visible: np.ndarray | None = None) -> Degeneracy:
     """The one hook of the estimate: too few points (an error), observability at the noise,
     the consistency of the estimate with each consecutive pair alone
     (:func:`nec_casadi.diagnostics.consistency.pair_consistency`: wrong minima, tracks wrong in a
@@ -414,17 +420,19 @@ def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: 
 
     ``res``: the NewtonResult; ``motion``: the oriented result; ``solve``: the estimate's
     solver for the second start (see :func:`second_start_notes`); ``counts``: the cheirality
-    counts (in front, seen) of ``motion`` when known; the rest as in the estimate.
+    counts (in front, seen) of ``motion`` when known; ``D`` the noise metric of (tracks.K, metric)
+    and ``visible`` tracks.visible when known; the rest as in the estimate.
     """
     check_enough_points(mask, tracks.m, tracks.n)
-    verdict = judge_degeneracy(x, tracks.visible, tracks.K, metric, res.value, mask, motion, res.hessian,
-                               res.converged)
+    visible = tracks.visible if visible is None else visible
+    D = noise_metric(tracks.K, tracks.m, metric) if D is None else D
+    verdict = judge_degeneracy(x, visible, tracks.K, metric, res.value, mask, motion, res.hessian,
+                               res.converged, D)
     std = (verdict.rotation_std, verdict.translation_std) if verdict.rotation_std else (
         predicted_std(res, mask, motion) if res.converged else None)  # the verdict's covariance, when it has one
-    pairs = pair_consistency(x, tracks.visible, noise_metric(tracks.K, tracks.m, metric), mask, motion,
-                             res.converged, getattr(cost, "loss", "trivial"), std)
+    pairs = pair_consistency(x, visible, D, mask, motion, res.converged, getattr(cost, "loss", "trivial"), std)
     extra = list(pairs.notes)
-    if wrong_minimum_evidence(res, x, tracks.visible, motion, counts):
-        extra += second_start_notes(cost, x, tracks.visible, res.value, res.converged, options, tracks.K, metric,
+    if wrong_minimum_evidence(res, x, visible, motion, counts):
+        extra += second_start_notes(cost, x, visible, res.value, res.converged, options, tracks.K, metric,
                                     solve)
     return replace(verdict, notes=verdict.notes + tuple(extra))

@@ -292,8 +292,9 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
     """
     from nec_casadi.diagnostics.degeneracy import assess_estimate
 
-    front, behind, seen = signed_front_counts(res.motion, x, tracks.visible)  # both signs, one triangulation
-    motion, flipped = orient_by_cheirality(res.motion, x, tracks.visible, (front, behind))
+    vis = tracks.visible  # once: a property that recomputes
+    front, behind, seen = signed_front_counts(res.motion, x, vis)  # both signs, one triangulation
+    motion, flipped = orient_by_cheirality(res.motion, x, vis, (front, behind))
     if flipped:
         front, behind = behind, front
     if flipped:
@@ -302,7 +303,7 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
     from nec_casadi.diagnostics.uncertainty import reverse_translation
 
     res = replace(res, motion=motion, hessian=reverse_translation(res.hessian, tracks.m) if flipped else res.hessian)
-    notes.extend(cheirality_notes(motion, x, tracks.visible, (front, seen)))
+    notes.extend(cheirality_notes(motion, x, vis, (front, seen)))
     notes.extend(grammian_notes(res, sel))
     lam, Q = np.linalg.eigh(res.hessian)
     top = max(abs(lam[-1]), 1e-300)
@@ -310,7 +311,7 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
     flat = [i for i in range(lam.size) if lam[i] <= opt.degenerate_rtol * top]
     directions = tuple(name_direction(Q[:, i], tracks.m, motion.stacked_translation) for i in flat)
     verdict = assess_estimate(res, cost, tracks, x, sel.mask, metric, motion, options, solver,
-                              (front, seen))  # issue 14
+                              (front, seen), noise_metric(tracks.K, tracks.m, metric), vis)  # issue 14
     notes.extend(verdict.notes)
     directions += verdict.directions
     converged = Status(res.status).converged
