@@ -218,34 +218,39 @@ def median_ratio(l_mid_a: np.ndarray, l_mid_b: np.ndarray) -> float:
     return float(ratio) if np.isfinite(ratio) and ratio > 0 else 1.0
 
 
-def view_normalization(x) -> np.ndarray | None:
-    """The normalization T (k, 3, 3) of :func:`_normalize` of each point set (n, 3) of x;
-    None when a set has non-finite or identical points (then :func:`_normalize` raises)."""
-    if not all(np.all(np.isfinite(xi)) for xi in x):
+def view_normalization(x: np.ndarray) -> np.ndarray | None:
+    """The normalization T (s, 3, 3) of :func:`_normalize` of each point set x[:, i] of x (n, s, 3)
+    (the same sums in the same order: bitwise its T); None when a set has non-finite or identical
+    points (then :func:`_normalize` raises)."""
+    if not np.all(np.isfinite(x)):
         return None
-    c = np.stack([xi[:, :2].mean(axis=0) for xi in x])  # (k, 2), each summed as _normalize does
-    d = np.stack([xi[:, :2] for xi in x]) - c[:, None]
-    spread = np.mean(np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]), axis=1)
+    c = x[:, :, :2].mean(axis=0)  # (s, 2): summed over the points in order, as _normalize's mean
+    d = np.swapaxes(x[:, :, :2], 0, 1) - c[:, None]  # (s, n, 2)
+    # each set's distances contiguous: np.mean sums them pairwise, as _normalize's mean of one set
+    spread = np.mean(np.ascontiguousarray(np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])), axis=1)
     if not np.all(spread > 1e-12 * (1.0 + np.max(np.abs(c), axis=1))):
         return None
     s = np.sqrt(2) / spread
-    T = np.zeros((len(x), 3, 3))
+    T = np.zeros((x.shape[1], 3, 3))
     T[:, 0, 0] = T[:, 1, 1] = s
     T[:, 0, 2], T[:, 1, 2], T[:, 2, 2] = -s * c[:, 0], -s * c[:, 1], 1.0
     return T
 
 
-def essential_stack(x1: np.ndarray, x2: np.ndarray):
+def essential_stack(x1: np.ndarray, x2: np.ndarray, T: tuple | None = None):
     """:func:`eight_point_essential` and :func:`decompose_essential` of k point-set pairs at once
     (x1, x2 (k, n, 3)): (R (k, 3, 3), p (k, 3), rank (k,) bool: the design has rank 8), or None when
     a set has non-finite or identical points.  One batched QR, SVD and triangulation per step.
+    ``T``: the normalizations (Ta, Tb) of the sets when known (:func:`view_normalization`).
     References: paper Section 6.1.
     """
-    T = view_normalization(list(x1) + list(x2))
-    if T is None:
-        return None
     k = x1.shape[0]
-    Ta, Tb = T[:k], T[k:]
+    if T is None:
+        T = view_normalization(np.swapaxes(np.concatenate([x1, x2]), 0, 1))
+        if T is None:
+            return None
+        T = (T[:k], T[k:])
+    Ta, Tb = T
     s, Vt = design_svd_stack(x2 @ np.swapaxes(Tb, 1, 2), x1 @ np.swapaxes(Ta, 1, 2))
     F = Vt[:, -1].reshape(-1, 3, 3)
     U, _, Vt = np.linalg.svd(np.swapaxes(Tb, 1, 2) @ F @ Ta)
@@ -262,9 +267,10 @@ def linear_pairs(x: np.ndarray, check_translation: bool = True):
     or identical points (their errors name it).  References: paper Section 6.1.
     """
     xs = np.swapaxes(x, 0, 1)  # (m, n, 3)
-    fit = essential_stack(xs[:-1], xs[1:])
-    if fit is None:
+    T = view_normalization(x)  # each view once
+    if T is None:
         return _per_pair(x, check_translation)
+    fit = essential_stack(xs[:-1], xs[1:], (T[:-1], T[1:]))
     R, p, rank = fit
     rot = rotation_only_rms_stack(xs[:-1], xs[1:]) if check_translation else None
     for j in range(x.shape[1] - 1):
