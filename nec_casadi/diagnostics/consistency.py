@@ -183,7 +183,8 @@ def gauss_newton_steps(J: np.ndarray, r: np.ndarray) -> np.ndarray:
     return -(np.swapaxes(Vt, 1, 2) @ c[:, :, None])[:, :, 0]
 
 
-def _gauss_newton_step(R: np.ndarray, p: np.ndarray, a, b, Da, Db, per_pair: bool = True):
+def _gauss_newton_step(R: np.ndarray, p: np.ndarray, a, b, Da, Db, per_pair: bool = True,
+                       weight: np.ndarray | None = None):
     """For k pairs at (R, p): (F there (k,), the Gauss-Newton step (k, 5), its predicted decrease
     of F (k,): the score statistic x s^2), all pairs' residuals and probes in one pass.
 
@@ -191,10 +192,12 @@ def _gauss_newton_step(R: np.ndarray, p: np.ndarray, a, b, Da, Db, per_pair: boo
     forward-difference Jacobian carries the residuals' rounding times 1 / FD_STEP, and over its
     iterations any other solver moves the refined two-view minima by up to 1e-7 relative); else
     one batched SVD solve (:func:`gauss_newton_steps`, the single score step: equal to lstsq's to
-    rounding).
+    rounding).  ``weight`` (k, n): residual weights (0 for padding points), batched solve only.
     """
     Rs, ps = _stack(R, p)
     z = pair_residuals_batch(Rs, ps, a, b, Da, Db)  # (k, 6, n)
+    if weight is not None:
+        z = z * weight[:, None]
     Jt = (z[:, 1:] - z[:, :1]) / FD_STEP  # (k, 5, n), forward differences
     if not per_pair:
         step = gauss_newton_steps(Jt, z[:, 0])
@@ -217,11 +220,13 @@ def pair_score(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: 
     return float(value[0]), float(predicted[0]), Rn[0], pn[0]
 
 
-def pair_scores(a, b, Da, Db, R, p):
-    """:func:`pair_score` of k pairs with equal point counts: (values, predicted decreases, R, p
-    after the step), (k,) and (k, 3, 3), (k, 3).  References: paper eq. 4.17."""
+def pair_scores(a, b, Da, Db, R, p, weight: np.ndarray | None = None):
+    """:func:`pair_score` of k pairs at once: (values, predicted decreases, R, p after the step),
+    (k,) and (k, 3, 3), (k, 3).  a, b (k, n, 3); ``weight`` (k, n) 1 for a pair's points and 0 for
+    padding (pairs with fewer points, padded with copies of a point: their residuals are zeroed,
+    so they add nothing to F, J or the step).  References: paper eq. 4.17."""
     p = p / norms(p)[:, None]
-    value, step, predicted = _gauss_newton_step(R, p, a, b, Da, Db, per_pair=False)
+    value, step, predicted = _gauss_newton_step(R, p, a, b, Da, Db, per_pair=False, weight=weight)
     return (value, predicted, *_retract(R, p, step))
 
 
@@ -344,10 +349,14 @@ def pair_consistency(x: np.ndarray, visible: np.ndarray, D: np.ndarray, mask: np
         return (np.stack([x[used[j], j] for j in js]), np.stack([x[used[j], j + 1] for j in js]), D[js],
                 D[[j + 1 for j in js]])
 
-    scores: dict[int, tuple] = {}
-    for js in groups:  # every pair's score, one vectorized pass per point count
-        value, predicted, R, p = pair_scores(*batch(js), Rm[js], Pm[js])
-        scores.update({j: (float(value[i]), float(predicted[i]), R[i], p[i]) for i, j in enumerate(js)})
+    # every pair's score in one vectorized pass: pairs with fewer points padded to the largest count
+    size = max(len(u) for u in used)
+    pad = [np.concatenate([u, np.full(size - len(u), u[0])]) for u in used]
+    weight = np.array([np.arange(size) < len(u) for u in used], float)
+    value, predicted, R, p = pair_scores(np.stack([x[u, j] for j, u in enumerate(pad)]),
+                                         np.stack([x[u, j + 1] for j, u in enumerate(pad)]), D[:-1], D[1:],
+                                         Rm, Pm, weight)
+    scores = {j: (float(value[j]), float(predicted[j]), R[j], p[j]) for j in range(m - 1)}
     s2_hat = sum(max(scores[j][0] - scores[j][1], 0.0) for j in range(m - 1)) / dof  # the quadratic models' minima
     gated = []
     for j in range(m - 1):

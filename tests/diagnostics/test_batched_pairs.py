@@ -104,3 +104,16 @@ def test_refine_pairs_batch_is_each_run_alone():
         assert np.allclose([start[j], alone[j]], one[:2], rtol=1e-12, atol=0), j
         assert np.allclose(R[j], one[2], atol=1e-12) and conv[j] == one[4]
         assert alone[j] <= start[j]
+
+
+def test_padded_scores_are_the_unpadded_ones():
+    """Pairs of different point counts in one pass: padding points (weight 0) change nothing."""
+    tr, a, b, Da, Db = _pairs(points=40)
+    Rs, ps = tr.truth.rotations, tr.truth.translations
+    counts = [40, 31, 25][: len(a)]
+    weight = np.array([np.arange(40) < c for c in counts], float)
+    got = pair_scores(a, b, Da, Db, Rs, ps, weight)
+    for j, c in enumerate(counts):
+        one = pair_score(a[j, :c], b[j, :c], Da[j], Db[j], Rs[j], ps[j])
+        assert np.allclose([got[0][j], got[1][j]], one[:2], rtol=1e-12, atol=0)
+        assert np.allclose(got[2][j], one[2], atol=1e-14) and np.allclose(got[3][j], one[3], atol=1e-14)
