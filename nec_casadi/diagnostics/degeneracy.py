@@ -89,22 +89,24 @@ def check_enough_points(mask: np.ndarray, m: int, n_total: int) -> None:
 CACHE_ELEMENTS = 8192  # transfer_batch works on at most about this many (pair, rotation, point) triples at once
 
 
-def transfer_batch(Rs: np.ndarray, aT: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray):
+def transfer_batch(Rs: np.ndarray, aT: np.ndarray, bT: np.ndarray, D1: np.ndarray, D2: np.ndarray):
     """:func:`transfer_block` in blocks of points small enough for the cache (about 1.6x faster at
     9 pairs x 4 rotations x 1000 points than one pass over the whole stack)."""
     k, q = Rs.shape[:2]
     n = aT.shape[2]
-    step = max(64, CACHE_ELEMENTS // max(k * q, 1))
-    if n <= step:
-        return transfer_block(Rs, aT, b, D1, D2)
-    parts = [transfer_block(Rs, aT[:, :, i:i + step], b[:, i:i + step], D1, D2) for i in range(0, n, step)]
+    blocks = -(-n // max(64, CACHE_ELEMENTS // max(k * q, 1)))
+    if blocks <= 1:
+        return transfer_block(Rs, aT, bT, D1, D2)
+    step = -(-n // blocks)  # blocks of equal size
+    parts = [transfer_block(Rs, aT[:, :, i:i + step], bT[:, :, i:i + step], D1, D2) for i in range(0, n, step)]
     return np.concatenate([z for z, _ in parts], axis=3), np.any([h for _, h in parts], axis=0)
 
 
-def transfer_block(Rs: np.ndarray, aT: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray):
+def transfer_block(Rs: np.ndarray, aT: np.ndarray, bT: np.ndarray, D1: np.ndarray, D2: np.ndarray):
     """Whitened residuals z (k, q, 2, n) of b ~ pi(R a) for each rotation R of k stacks of q
-    (Rs (k, q, 3, 3); aT (k, 3, n) the points a by coordinate, b (k, n, 3); D1, D2 (k, 2, 2) the
-    pairs' noise metrics), and behind (k, q): a point falls behind the camera.
+    (Rs (k, q, 3, 3); aT (k, 3, n) and bT (k, 2, n) the points a and the image coordinates of b,
+    by coordinate; D1, D2 (k, 2, 2) the pairs' noise metrics), and behind (k, q): a point falls
+    behind the camera (depth at most 1e-12 |R a| = 1e-12 |a|).
 
     2 x 2 algebra written out element-wise on contiguous coordinate rows (linear time, no batched
     tiny matmuls), all the rotations of all the pairs in one pass: C = D2 + J D1 J^T (J = d pi(R x)
@@ -113,10 +115,11 @@ def transfer_block(Rs: np.ndarray, aT: np.ndarray, b: np.ndarray, D1: np.ndarray
     """
     y = Rs @ aT[:, None]  # (k, q, 3, n): R a, by coordinate
     y0, y1, w = y[:, :, 0], y[:, :, 1], y[:, :, 2]
-    behind = np.any(w <= 1e-12 * np.sqrt(y0 * y0 + y1 * y1 + w * w), axis=2)
+    length = np.sqrt(aT[:, 0] * aT[:, 0] + aT[:, 1] * aT[:, 1] + aT[:, 2] * aT[:, 2])  # |a| = |R a|
+    behind = np.any(w <= 1e-12 * length[:, None], axis=2)
     iw = 1.0 / w
     u0, u1 = y0 * iw, y1 * iw
-    r0, r1 = b[:, None, :, 0] - u0, b[:, None, :, 1] - u1
+    r0, r1 = bT[:, None, 0] - u0, bT[:, None, 1] - u1
     R = Rs[..., None]  # (k, q, 3, 3, 1): R[..., i, j, :] broadcasts over the points
     j11 = (R[:, :, 0, 0] - u0 * R[:, :, 2, 0]) * iw
     j12 = (R[:, :, 0, 1] - u0 * R[:, :, 2, 1]) * iw
@@ -134,7 +137,10 @@ def transfer_block(Rs: np.ndarray, aT: np.ndarray, b: np.ndarray, D1: np.ndarray
         c22 = e22 + j21 * (d11 * j21 + d12 * j22) + j22 * (d12 * j21 + d22 * j22)
     s22 = np.sqrt(np.maximum(c22, 1e-300))
     scale = s22 * np.sqrt(np.maximum(c11 * c22 - c12 * c12, 1e-300))
-    return np.stack([(c22 * r0 - c12 * r1) / scale, r1 / s22], axis=2), behind
+    z = np.empty(y0.shape[:2] + (2,) + y0.shape[2:])
+    np.divide(c22 * r0 - c12 * r1, scale, out=z[:, :, 0])
+    np.divide(r1, s22, out=z[:, :, 1])
+    return z, behind
 
 
 FD_STEP = 1e-7  # forward-difference step of the rotation-only Gauss-Newton (radians)
@@ -178,10 +184,11 @@ def rotation_only_residuals(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np
     """
     k, n = a.shape[:2]
     aT = np.ascontiguousarray(np.swapaxes(a, 1, 2))
+    bT = np.ascontiguousarray(np.swapaxes(b[:, :, :2], 1, 2))
     na = a / np.sqrt(dot3(a, a))[..., None]
     nb = b / np.sqrt(dot3(b, b))[..., None]
     R = project_to_so3_stack(np.swapaxes(nb, 1, 2) @ na)
-    z, behind = transfer_batch(_with_probes(R), aT, b, D1, D2)
+    z, behind = transfer_batch(_with_probes(R), aT, bT, D1, D2)
     r, probes, probes_behind = z[:, 0], z[:, 1:], behind[:, 1:]
     best = np.where(behind[:, 0], np.inf, np.sum(r.reshape(k, -1) ** 2, axis=1))
     active = ~behind[:, 0]
@@ -195,7 +202,7 @@ def rotation_only_residuals(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np
         # the candidates' probes are needed only for those accepted that step again: in the same pass
         # when the stack is small (one pass costs more than its points), else in a second pass for them
         joint = it + 1 < steps and 4 * idx.size * n <= CACHE_ELEMENTS
-        zn, bn = transfer_batch(_with_probes(Rn) if joint else Rn[:, None], aT[idx], b[idx], D1[idx], D2[idx])
+        zn, bn = transfer_batch(_with_probes(Rn) if joint else Rn[:, None], aT[idx], bT[idx], D1[idx], D2[idx])
         value = np.sum(zn[:, 0].reshape(idx.size, -1) ** 2, axis=1)
         ok = ~bn[:, 0] & (value < best[idx])
         active[idx[~ok]] = False
@@ -209,7 +216,7 @@ def rotation_only_residuals(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np
             pos = np.searchsorted(idx, go)
             probes[go], probes_behind[go] = zn[pos, 1:], bn[pos, 1:]
         elif it + 1 < steps and go.size:
-            zp, bp = transfer_batch(PROBES[None, 1:] @ R[go, None], aT[go], b[go], D1[go], D2[go])
+            zp, bp = transfer_batch(PROBES[None, 1:] @ R[go, None], aT[go], bT[go], D1[go], D2[go])
             probes[go], probes_behind[go] = zp, bp
     return best
 

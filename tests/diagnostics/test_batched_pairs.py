@@ -51,9 +51,10 @@ def test_rotation_only_residuals_cache_blocks_do_not_change_the_result():
     _, a, b, Da, Db = _pairs("XX-YY", points=3 * CACHE_ELEMENTS // 8)
     D1, D2 = Da[:, :2, :2], Db[:, :2, :2]
     R = np.stack([so3_exp([0.1, -0.2, 0.05 * j]) for j in range(2)])[:, None].repeat(4, axis=1)
-    aT = np.swapaxes(a, 1, 2).copy()
-    z, behind = transfer_batch(R, aT, b, D1, D2)
-    parts = [transfer_batch(R[:, :1], aT[:, :, i:i + 50], b[:, i:i + 50], D1, D2)[0] for i in range(0, a.shape[1], 50)]
+    aT, bT = np.swapaxes(a, 1, 2).copy(), np.swapaxes(b[:, :, :2], 1, 2).copy()
+    z, behind = transfer_batch(R, aT, bT, D1, D2)
+    parts = [transfer_batch(R[:, :1], aT[:, :, i:i + 50], bT[:, :, i:i + 50], D1, D2)[0]
+             for i in range(0, a.shape[1], 50)]
     assert np.allclose(z[:, :1], np.concatenate(parts, axis=3), rtol=1e-14, atol=1e-300)
     assert not behind.any()
 
@@ -69,7 +70,7 @@ def test_transfer_whitening_is_the_cholesky_factor_of_the_inverse_covariance(gen
     if general:  # a skewed pixel grid: off-diagonal metric terms
         D1 = np.array([[2e-6, 4e-7], [4e-7, 1e-6]])
     R = so3_exp([0.05, -0.1, 0.2])
-    z, _ = transfer_batch(R[None, None], a.T[None].copy(), b[None], D1[None], D2[None])
+    z, _ = transfer_batch(R[None, None], a.T[None].copy(), b[:, :2].T[None].copy(), D1[None], D2[None])
     z = z[0, 0].T  # (n, 2)
     for i in range(n):
         y = R @ a[i]
