@@ -118,3 +118,24 @@ def test_padded_scores_are_the_unpadded_ones():
         one = pair_score(a[j, :c], b[j, :c], Da[j], Db[j], Rs[j], ps[j])
         assert np.allclose([got[0][j], got[1][j]], one[:2], rtol=1e-12, atol=0)
         assert np.allclose(got[2][j], one[2], atol=1e-14) and np.allclose(got[3][j], one[3], atol=1e-14)
+
+
+@pytest.mark.parametrize("skew", [0.0, 3e-7])
+def test_pair_residuals_row_layout_is_the_matrix_one_bitwise(skew):
+    """A stack large enough for the coordinate-row path gives, bitwise, what each small call gives."""
+    from nec_casadi.diagnostics.consistency import ROW_LAYOUT_MIN, pair_residuals_batch
+
+    tr, a, b, Da, Db = _pairs(points=300)
+    Da = Da.copy()
+    Da[:, 0, 1] = Da[:, 1, 0] = skew  # 0: the diagonal fast path; else the general products
+    rng = np.random.default_rng(3)
+    k, q = len(a), 6
+    Rs = np.stack([[so3_exp(rng.normal(scale=0.1, size=3)) @ R for _ in range(q)] for R in tr.truth.rotations])
+    ps = tr.truth.translations[:, None] + rng.normal(scale=0.1, size=(k, q, 3))
+    assert k * q * a.shape[1] >= ROW_LAYOUT_MIN > 100
+    z = pair_residuals_batch(Rs, ps, a, b, Da, Db)
+    for j in range(k):
+        for i in range(q):
+            small = pair_residuals_batch(Rs[j:j + 1, i:i + 1], ps[j:j + 1, i:i + 1], a[j:j + 1, :100], b[j:j + 1, :100],
+                                         Da[j:j + 1], Db[j:j + 1])
+            assert np.array_equal(z[j, i, :100], small[0, 0])
