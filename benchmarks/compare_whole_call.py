@@ -159,6 +159,9 @@ def compare(old: dict, new: dict) -> dict:
             num("consistency F_j(est)", [f[2] for f in oc[2]], [f[2] for f in nc[2]])
             num("consistency F_j*", [f[3] for f in oc[2]], [f[3] for f in nc[2]])
             num("consistency T_j", [f[4] for f in oc[2]], [f[4] for f in nc[2]])
+            worst["consistency rotation shift (abs, deg)"] = max(
+                worst.get("consistency rotation shift (abs, deg)", 0.0),
+                max([abs(f[5] - g[5]) for f, g in zip(oc[2], nc[2])], default=0.0))
     return {"estimates": len(old), "errors_raised": sum("error" in o for o in old.values()),
             "largest_relative_difference": worst, "largest_in": where, "mismatches": mismatches}
 

@@ -343,9 +343,14 @@ def consecutive_columns(visible: np.ndarray) -> np.ndarray:
 
 def shift_deg(R1: np.ndarray, p1: np.ndarray, R2: np.ndarray, p2: np.ndarray) -> tuple[float, float]:
     """(rotation angle of R2 R1^T, angle between the lines of p1 and p2), degrees."""
-    c = np.clip((np.trace(R2 @ R1.T) - 1.0) / 2.0, -1.0, 1.0)
-    q = abs(float(p1 @ p2)) / (np.linalg.norm(p1) * np.linalg.norm(p2))
-    return float(np.degrees(np.arccos(c))), float(np.degrees(np.arccos(min(q, 1.0))))
+    return shift_degs(R1[None], np.asarray(p1)[None], R2[None], np.asarray(p2)[None])[0]
+
+
+def shift_degs(R1: np.ndarray, p1: np.ndarray, R2: np.ndarray, p2: np.ndarray) -> list[tuple[float, float]]:
+    """:func:`shift_deg` of k motion pairs at once (R (k, 3, 3), p (k, 3))."""
+    c = np.clip((np.trace(R2 @ np.swapaxes(R1, 1, 2), axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    q = np.abs(dot3(p1, p2)) / (norms(p1) * norms(p2))
+    return list(zip(np.degrees(np.arccos(c)).tolist(), np.degrees(np.arccos(np.minimum(q, 1.0))).tolist()))
 
 
 def pair_consistency(x: np.ndarray, visible: np.ndarray, D: np.ndarray, mask: np.ndarray, motion,
@@ -416,7 +421,9 @@ def pair_consistency(x: np.ndarray, visible: np.ndarray, D: np.ndarray, mask: np
         alone = value - predicted
         if j in refined:
             alone, R, p = refined[j]
-        fits.append((j, len(used[j]), value, alone, shift_deg(Rm[j], Pm[j], R, p)))
+        fits.append((j, len(used[j]), value, alone, R, p))
+    shifts = shift_degs(Rm, Pm, np.array([f[4] for f in fits]), np.array([f[5] for f in fits]))
+    fits = [(j, k, at, alone, sh) for (j, k, at, alone, _, _), sh in zip(fits, shifts)]
     s2 = sum(f[3] for f in fits) / dof
     std = (np.full(m - 1, np.nan), np.full(m - 1, np.nan)) if predicted_std is None else predicted_std
     pairs = tuple(PairFit(f"{j + 1}-{j + 2}", k, at, alone, (at - alone) / s2 if s2 > 0 else 0.0, thr,
