@@ -179,8 +179,9 @@ def rotation_only_residuals(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np
     D1, D2 (k, 2, 2), ``stop_above`` (k,) or None; S_R (k,).
 
     One Gauss-Newton over all pairs: the pairs' candidates and probes in one transfer pass per
-    step, one batched least-squares solve (:func:`nec_casadi.diagnostics.consistency.gauss_newton_steps`); each pair keeps its own stop rules (a probe
-    behind the camera, no decrease, the verdict settled), and stops alone.
+    step, one batched least-squares solve (:func:`nec_casadi.diagnostics.consistency.gauss_newton_steps`);
+    each pair keeps its own stop rules (a probe behind the camera, no decrease, the verdict settled),
+    and stops alone.
     """
     k, n = a.shape[:2]
     aT = np.ascontiguousarray(np.swapaxes(a, 1, 2))
@@ -197,12 +198,16 @@ def rotation_only_residuals(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np
         idx = np.nonzero(active)[0]
         if idx.size == 0:
             break
-        J = ((probes[idx] - r[idx, None]) / FD_STEP).reshape(idx.size, 3, 2 * n)
-        Rn = so3_exp_stack(gauss_newton_steps(J, r[idx].reshape(idx.size, -1))) @ R[idx]
+
+        def take(v, idx=idx):  # the running pairs' rows (no copy while every pair runs)
+            return v if idx.size == k else v[idx]
+
+        J = ((take(probes) - take(r)[:, None]) / FD_STEP).reshape(idx.size, 3, 2 * n)
+        Rn = so3_exp_stack(gauss_newton_steps(J, take(r).reshape(idx.size, -1))) @ take(R)
         # the candidates' probes are needed only for those accepted that step again: in the same pass
         # when the stack is small (one pass costs more than its points), else in a second pass for them
         joint = it + 1 < steps and 4 * idx.size * n <= CACHE_ELEMENTS
-        zn, bn = transfer_batch(_with_probes(Rn) if joint else Rn[:, None], aT[idx], bT[idx], D1[idx], D2[idx])
+        zn, bn = transfer_batch(_with_probes(Rn) if joint else Rn[:, None], take(aT), take(bT), take(D1), take(D2))
         value = np.sum(zn[:, 0].reshape(idx.size, -1) ** 2, axis=1)
         ok = ~bn[:, 0] & (value < best[idx])
         active[idx[~ok]] = False
