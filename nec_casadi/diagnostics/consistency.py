@@ -206,6 +206,8 @@ def gauss_newton_steps(J: np.ndarray, r: np.ndarray) -> np.ndarray:
     r (k, N); (k, d).  np.linalg.lstsq of each, batched: one thin SVD of the stack, singular
     values below lstsq's default cutoff (machine eps x max(N, d) of the largest) dropped, so a
     rank-deficient J gets lstsq's minimum-norm step (equal to lstsq's to rounding)."""
+    if len(J) == 1:  # one system: lstsq itself is cheaper than the batched route
+        return np.linalg.lstsq(J[0].T, -r[0], rcond=None)[0][None]
     U, sv, Vt = np.linalg.svd(np.swapaxes(J, 1, 2), full_matrices=False)  # J^T = U S V^T
     cut = np.finfo(float).eps * max(J.shape[1:]) * sv[:, :1]
     inv = np.where(sv > cut, 1.0 / np.where(sv > cut, sv, 1.0), 0.0)

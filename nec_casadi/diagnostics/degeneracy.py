@@ -34,7 +34,7 @@ import numpy as np
 from nec_casadi.data.tracks import noise_metric
 from nec_casadi.diagnostics.consistency import gauss_newton_steps, pair_consistency
 from nec_casadi.errors import DegenerateGeometryError
-from nec_casadi.geometry import dot3, project_to_so3_stack, so3_exp, so3_exp_stack
+from nec_casadi.geometry import dot3, project_to_so3, project_to_so3_stack, so3_exp, so3_exp_stack
 
 Z_ONE_PERCENT = 2.326  # one-sided 1% normal quantile
 SCALE_STD_MAX = 0.5
@@ -89,24 +89,34 @@ def check_enough_points(mask: np.ndarray, m: int, n_total: int) -> None:
 CACHE_ELEMENTS = 8192  # transfer_batch works on at most about this many (pair, rotation, point) triples at once
 
 
-def transfer_batch(Rs: np.ndarray, aT: np.ndarray, bT: np.ndarray, D1: np.ndarray, D2: np.ndarray):
+def isotropic(D1: np.ndarray, D2: np.ndarray) -> bool:
+    """Whether the metrics (k, 2, 2) of :func:`transfer_block` are isotropic (D1) and diagonal (D2)."""
+    return not (np.any(D1[:, 0, 1]) or np.any(D2[:, 0, 1])) and np.array_equal(D1[:, 0, 0], D1[:, 1, 1])
+
+
+def transfer_batch(Rs: np.ndarray, aT: np.ndarray, bT: np.ndarray, D1: np.ndarray, D2: np.ndarray,
+                   iso: bool | None = None):
     """:func:`transfer_block` in blocks of points small enough for the cache (about 1.6x faster at
-    9 pairs x 4 rotations x 1000 points than one pass over the whole stack)."""
+    9 pairs x 4 rotations x 1000 points than one pass over the whole stack).  ``iso``:
+    :func:`isotropic` of (D1, D2) when known."""
     k, q = Rs.shape[:2]
     n = aT.shape[2]
+    iso = isotropic(D1, D2) if iso is None else iso
     blocks = -(-n // max(64, CACHE_ELEMENTS // max(k * q, 1)))
     if blocks <= 1:
-        return transfer_block(Rs, aT, bT, D1, D2)
+        return transfer_block(Rs, aT, bT, D1, D2, iso)
     step = -(-n // blocks)  # blocks of equal size
-    parts = [transfer_block(Rs, aT[:, :, i:i + step], bT[:, :, i:i + step], D1, D2) for i in range(0, n, step)]
+    parts = [transfer_block(Rs, aT[:, :, i:i + step], bT[:, :, i:i + step], D1, D2, iso) for i in range(0, n, step)]
     return np.concatenate([z for z, _ in parts], axis=3), np.any([h for _, h in parts], axis=0)
 
 
-def transfer_block(Rs: np.ndarray, aT: np.ndarray, bT: np.ndarray, D1: np.ndarray, D2: np.ndarray):
+def transfer_block(Rs: np.ndarray, aT: np.ndarray, bT: np.ndarray, D1: np.ndarray, D2: np.ndarray,
+                   iso: bool = False):
     """Whitened residuals z (k, q, 2, n) of b ~ pi(R a) for each rotation R of k stacks of q
     (Rs (k, q, 3, 3); aT (k, 3, n) and bT (k, 2, n) the points a and the image coordinates of b,
     by coordinate; D1, D2 (k, 2, 2) the pairs' noise metrics), and behind (k, q): a point falls
-    behind the camera (depth at most 1e-12 |R a| = 1e-12 |a|).
+    behind the camera (depth at most 1e-12 |R a| = 1e-12 |a|).  ``iso``: D1 isotropic and D2
+    diagonal (:func:`isotropic`), the sums then without the zero terms.
 
     2 x 2 algebra written out element-wise on contiguous coordinate rows (linear time, no batched
     tiny matmuls), all the rotations of all the pairs in one pass: C = D2 + J D1 J^T (J = d pi(R x)
@@ -127,7 +137,7 @@ def transfer_block(Rs: np.ndarray, aT: np.ndarray, bT: np.ndarray, D1: np.ndarra
     j22 = (R[:, :, 1, 1] - u1 * R[:, :, 2, 1]) * iw
     d11, d12, d22 = (D1[:, i, j, None, None] for i, j in ((0, 0), (0, 1), (1, 1)))
     e11, e12, e22 = (D2[:, i, j, None, None] for i, j in ((0, 0), (0, 1), (1, 1)))
-    if not (np.any(D1[:, 0, 1]) or np.any(D2[:, 0, 1])) and np.array_equal(D1[:, 0, 0], D1[:, 1, 1]):
+    if iso:
         c11 = e11 + d11 * (j11 * j11 + j12 * j12)  # isotropic D1, diagonal D2 (square pixels)
         c12 = d11 * (j11 * j21 + j12 * j22)
         c22 = e22 + d11 * (j21 * j21 + j22 * j22)
@@ -166,11 +176,38 @@ def rotation_only_residual(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.
     iteration converges linearly (each decrease about 1e-2 of the previous one), so once
     S_R - ``stop_above`` exceeds STOP_MARGIN times the last decrease, the remaining steps
     cannot bring S_R down to ``stop_above``: the test's verdict is settled and the loop stops
-    (S_R then exceeds its converged value by about 1e-4 relative).  One pair of
-    :func:`rotation_only_residuals`.
+    (S_R then exceeds its converged value by about 1e-4 relative).  The one-pair loop of
+    :func:`rotation_only_residuals` (which it runs for a single pair: its bookkeeping costs more
+    than one pair's arithmetic), with the same transfer residuals.
     """
-    stop = None if stop_above is None else np.array([stop_above], float)
-    return float(rotation_only_residuals(a[None], b[None], D1[None], D2[None], steps, stop)[0])
+    aT, bT = np.ascontiguousarray(a.T)[None], np.ascontiguousarray(b[:, :2].T)[None]
+    D1, D2 = D1[None], D2[None]
+    iso = isotropic(D1, D2)
+    na = a / np.sqrt(dot3(a, a))[:, None]
+    nb = b / np.sqrt(dot3(b, b))[:, None]
+    R = project_to_so3(nb.T @ na)
+    z, behind = transfer_block(_with_probes(R[None]), aT, bT, D1, D2, iso)
+    if behind[0, 0]:
+        return float("inf")
+    r, probes, probes_behind = z[0, 0], z[0, 1:], behind[0, 1:]
+    best = float(np.sum(r**2))
+    for it in range(steps):
+        if probes_behind.any():
+            return best
+        J = ((probes - r) / FD_STEP).reshape(3, -1)
+        Rn = so3_exp(np.linalg.lstsq(J.T, -r.ravel(), rcond=None)[0]) @ R
+        more = it + 1 < steps  # the candidate's probes are needed only if it is accepted and steps again
+        zn, bn = transfer_block((_with_probes(Rn[None]) if more else Rn[None, None]), aT, bT, D1, D2, iso)
+        value = float(np.sum(zn[0, 0] ** 2))
+        if bn[0, 0] or value >= best:
+            break
+        decrease = best - value
+        R, r, best = Rn, zn[0, 0], value
+        if more:
+            probes, probes_behind = zn[0, 1:], bn[0, 1:]
+        if stop_above is not None and best - stop_above > STOP_MARGIN * decrease:
+            break
+    return best
 
 
 def rotation_only_residuals(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray, steps: int = 5,
@@ -184,12 +221,16 @@ def rotation_only_residuals(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np
     and stops alone.
     """
     k, n = a.shape[:2]
+    if k == 1:
+        return np.array([rotation_only_residual(a[0], b[0], D1[0], D2[0], steps,
+                                                None if stop_above is None else float(stop_above[0]))])
     aT = np.ascontiguousarray(np.swapaxes(a, 1, 2))
     bT = np.ascontiguousarray(np.swapaxes(b[:, :, :2], 1, 2))
+    iso = isotropic(D1, D2)
     na = a / np.sqrt(dot3(a, a))[..., None]
     nb = b / np.sqrt(dot3(b, b))[..., None]
     R = project_to_so3_stack(np.swapaxes(nb, 1, 2) @ na)
-    z, behind = transfer_batch(_with_probes(R), aT, bT, D1, D2)
+    z, behind = transfer_batch(_with_probes(R), aT, bT, D1, D2, iso)
     r, probes, probes_behind = z[:, 0], z[:, 1:], behind[:, 1:]
     best = np.where(behind[:, 0], np.inf, np.sum(r.reshape(k, -1) ** 2, axis=1))
     active = ~behind[:, 0]
@@ -207,7 +248,8 @@ def rotation_only_residuals(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np
         # the candidates' probes are needed only for those accepted that step again: in the same pass
         # when the stack is small (one pass costs more than its points), else in a second pass for them
         joint = it + 1 < steps and 4 * idx.size * n <= CACHE_ELEMENTS
-        zn, bn = transfer_batch(_with_probes(Rn) if joint else Rn[:, None], take(aT), take(bT), take(D1), take(D2))
+        zn, bn = transfer_batch(_with_probes(Rn) if joint else Rn[:, None], take(aT), take(bT), take(D1), take(D2),
+                                iso)
         value = np.sum(zn[:, 0].reshape(idx.size, -1) ** 2, axis=1)
         ok = ~bn[:, 0] & (value < best[idx])
         active[idx[~ok]] = False
@@ -221,7 +263,7 @@ def rotation_only_residuals(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np
             pos = np.searchsorted(idx, go)
             probes[go], probes_behind[go] = zn[pos, 1:], bn[pos, 1:]
         elif it + 1 < steps and go.size:
-            zp, bp = transfer_batch(PROBES[None, 1:] @ R[go, None], aT[go], bT[go], D1[go], D2[go])
+            zp, bp = transfer_batch(PROBES[None, 1:] @ R[go, None], aT[go], bT[go], D1[go], D2[go], iso)
             probes[go], probes_behind[go] = zp, bp
     return best
 

@@ -197,8 +197,8 @@ def linear_initialization(x: np.ndarray, check_translation: bool = True) -> Moti
     n, m, _ = x.shape
     if n < MIN_POINTS:
         raise InputError(f"the 8-point initialization needs at least 8 tracks seen in all views (got {n})")
-    Rs, ps, depths = linear_pairs(x, check_translation)
-    l1, l2 = depths
+    Rs, ps, depths = linear_pairs(x, check_translation, depths=m > 2)
+    l1, l2 = depths if m > 2 else (None, None)
     scales = [1.0]
     for j in range(m - 2):
         scales.append(scales[-1] * median_ratio(l2[j], l1[j + 1]))
@@ -258,8 +258,9 @@ def essential_stack(x1: np.ndarray, x2: np.ndarray, T: tuple | None = None):
     return R, p, s[:, 7] > RANK_RTOL * s[:, 0]
 
 
-def linear_pairs(x: np.ndarray, check_translation: bool = True):
-    """(R (m-1, 3, 3), p (m-1, 3), depths (l1, l2) (m-1, n) at (R, p)) of every consecutive pair.
+def linear_pairs(x: np.ndarray, check_translation: bool = True, depths: bool = True):
+    """(R (m-1, 3, 3), p (m-1, 3), depths (l1, l2) (m-1, n) at (R, p), None unless ``depths``) of
+    every consecutive pair.
 
     The 8-point estimate, its decomposition by positive depths and the baseline check of each
     pair, all pairs batched (:func:`essential_stack`); the rules and the errors (first failing
@@ -278,7 +279,7 @@ def linear_pairs(x: np.ndarray, check_translation: bool = True):
             eight_point_essential(x[:, j], x[:, j + 1])  # raises its rank error
         if rot is not None and rot[j] < BASELINE_TOL:
             check_baseline(x[:, j], x[:, j + 1], R[j], p[j], f"{j + 1}-{j + 2}")  # raises
-    return R, p, triangulate_depths_stack(xs[:-1], xs[1:], R, p)
+    return R, p, triangulate_depths_stack(xs[:-1], xs[1:], R, p) if depths else None
 
 
 def _per_pair(x: np.ndarray, check_translation: bool):
