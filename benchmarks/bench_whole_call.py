@@ -16,8 +16,8 @@ consistency verdicts), other (the rest: the corrected projection, notes).  Repor
 over trials of the per-trial median over repeats, per stage, and "non-solver" = whole - solves.
 With ``--base`` (a directory holding another ``nec_casadi`` package, e.g. made by
 ``git archive <commit> nec_casadi | tar -x -C /tmp/base``) the same runs are made with it,
-interleaved with this tree in fresh processes (``--rounds`` rounds; the median over rounds is
-reported), with the ratios this tree / base.  Timings are noisy on a shared machine: compare
+interleaved with this tree case by case in fresh processes (``--rounds`` rounds; the median and
+the minimum over rounds are reported, and the median of the per-round ratios this tree / base).  Timings are noisy on a shared machine: compare
 ratios of one run.
 """
 
@@ -143,31 +143,37 @@ def stages(tree: Path, cases: list, trials: int, repeats: int) -> dict:
 
 
 def timing(cases: list, trials: int, repeats: int, base: Path | None, rounds: int) -> dict:
+    """Each case in its own fresh process per tree, the trees interleaved case by case in each round
+    (so a change of the machine's load hits both); the per-round ratios give the ratio."""
     here = Path(__file__).resolve().parents[1]
     trees = {"this tree": here} if base is None else {"base": base, "this tree": here}
-    runs: dict[str, list[dict]] = {name: [] for name in trees}
+    runs: dict[str, dict[str, list[dict]]] = {name: {} for name in trees}
     load0, t0 = os.getloadavg()[0], time.time()
     for _ in range(rounds if base is not None else 1):
-        for name, tree in trees.items():
-            runs[name].append(stages(tree, cases, trials, repeats))
+        for m, n in cases:
+            for name, tree in trees.items():
+                runs[name].setdefault(f"m{m}_n{n}", []).extend(stages(tree, [[m, n]], trials, repeats).values())
     result: dict = {"machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
                                 "python": platform.python_version(), "numpy": np.__version__,
                                 "load_average_1min_at_start": load0, "load_average_1min_at_end": os.getloadavg()[0],
                                 "wall_time_s": round(time.time() - t0, 1)},
-                    "protocol": {"trials": trials, "repeats": repeats, "rounds": len(runs["this tree"]),
+                    "protocol": {"trials": trials, "repeats": repeats, "rounds": rounds if base is not None else 1,
                                  "NEC_BLAS_THREADS": 1, "call": "estimate_motion(tracks, backend='c')",
-                                 "statistic": "median over rounds of the median over trials of the median "
-                                              "over repeats, ms"},
+                                 "statistic": "per round: the median over trials of the median over repeats (ms); "
+                                              "reported: the median and the minimum over rounds, and the median "
+                                              "over rounds of the per-round ratio this tree / base"},
                     "trees": {name: str(tree) for name, tree in trees.items()}, "cases": {}}
     for m, n in cases:
         key = f"m{m}_n{n}"
-        entry = {}
+        entry: dict = {}
         for name in trees:
-            stage_names = runs[name][0][key]
-            entry[name] = {k: round(float(np.median([r[key][k] for r in runs[name]])), 3) for k in stage_names}
+            rs = runs[name][key]
+            entry[name] = {k: round(float(np.median([r[k] for r in rs])), 3) for k in rs[0]}
+            entry[f"{name} (minimum over rounds)"] = {k: round(float(np.min([r[k] for r in rs])), 3) for k in rs[0]}
         if base is not None:
-            entry["ratio this tree / base"] = {k: round(entry["this tree"][k] / entry["base"][k], 3)
-                                               for k in entry["base"] if entry["base"][k] > 0}
+            pairs = list(zip(runs["base"][key], runs["this tree"][key]))
+            entry["ratio this tree / base"] = {k: round(float(np.median([t[k] / b[k] for b, t in pairs])), 3)
+                                               for k in pairs[0][0] if all(b[k] > 0 for b, _ in pairs)}
         result["cases"][key] = entry
     return result
 
@@ -183,12 +189,14 @@ def main(argv=None) -> int:
     p.add_argument("--base", type=Path, help="a directory holding another nec_casadi package (before/after)")
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--out", type=Path, help="write the timing JSON here")
+    p.add_argument("--note", default="", help="recorded in the JSON (e.g. the commits compared)")
     args = p.parse_args(argv)
     if args.profile:
         profile(args.m, args.n, args.trials, args.repeats)
         return 0
     cases = [[int(v) for v in c.split("x")] for c in args.cases.split(",")]
     result = timing(cases, args.trials, args.repeats, args.base, args.rounds)
+    result["note"] = args.note
     text = json.dumps(result, indent=1)
     print(text)
     if args.out is not None:
