@@ -1,5 +1,7 @@
 """The diagnostics batched over the consecutive pairs give the per-pair results (seeded invariants).
 
+(nec_casadi.diagnostics.rotation_only and .two_view: the pure-rotation fit and the two-view pieces.)
+
 Batching must not couple the pairs: a stack of k pairs gives what k one-pair calls give, each
 pair with its own stop rules.  The closed-form whitening of the transfer residuals is checked
 against the 2 x 2 algebra done with matrices.  The comparison with the previous per-pair code
@@ -10,17 +12,19 @@ import numpy as np
 import pytest
 
 from nec_casadi.data.tracks import noise_metric
-from nec_casadi.diagnostics.consistency import (
-    pair_score,
-    pair_scores,
-    refine_pair,
-    refine_pairs,
-)
-from nec_casadi.diagnostics.degeneracy import (
+from nec_casadi.diagnostics.rotation_only import (
     CACHE_ELEMENTS,
     rotation_only_residual,
     rotation_only_residuals,
     transfer_batch,
+)
+from nec_casadi.diagnostics.two_view import (
+    ROW_LAYOUT_MIN,
+    pair_residuals_batch,
+    pair_score,
+    pair_scores,
+    refine_pair,
+    refine_pairs,
 )
 from nec_casadi.geometry import so3_exp
 from tests.conftest import scene
@@ -123,8 +127,6 @@ def test_padded_scores_are_the_unpadded_ones():
 @pytest.mark.parametrize("skew", [0.0, 3e-7])
 def test_pair_residuals_row_layout_is_the_matrix_one_bitwise(skew):
     """A stack large enough for the coordinate-row path gives, bitwise, what each small call gives."""
-    from nec_casadi.diagnostics.consistency import ROW_LAYOUT_MIN, pair_residuals_batch
-
     tr, a, b, Da, Db = _pairs(points=300)
     Da = Da.copy()
     Da[:, 0, 1] = Da[:, 1, 0] = skew  # 0: the diagonal fast path; else the general products

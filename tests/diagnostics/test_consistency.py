@@ -15,9 +15,8 @@ from nec_casadi.diagnostics.consistency import (
     consecutive_columns,
     f_quantile,
     pair_consistency,
-    pair_residuals,
-    refine_pair,
 )
+from nec_casadi.diagnostics.two_view import pair_residuals, refine_pair
 from nec_casadi.solvers.estimate import estimate_motion
 from nec_casadi.solvers.newton import riemannian_newton
 from tests.conftest import scene

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from nec_casadi.diagnostics.degeneracy import minimum_points, rotation_only_residual
+from nec_casadi.diagnostics.degeneracy import minimum_points
+from nec_casadi.diagnostics.rotation_only import rotation_only_residual
 from nec_casadi.geometry import so3_exp
 from nec_casadi.solvers.estimate import estimate_motion
 from tests.conftest import scene

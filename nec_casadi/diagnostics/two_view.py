@@ -1,0 +1,247 @@
+"""The two-view F_n (4.17) of consecutive pairs, batched: residuals, Gauss-Newton scores and refinements.
+
+The pieces of the consistency test (:mod:`nec_casadi.diagnostics.consistency`) that work on one
+consecutive pair (j, j+1) alone, written for a stack of k pairs (or refinement runs) at once: the
+whitened two-view residuals z = 2 c / sqrt(G) of each motion of a stack (sum z^2 is the two-view
+F_n), the Gauss-Newton step on the 5-dimensional pair manifold with a forward-difference Jacobian
+(the score: its predicted decrease of F), Gauss-Newton with step halving to the nearest two-view
+minimum, and the pair's own 8-point motion.  Batching does not couple the pairs: each keeps its
+own stop rules, and the results are those of one-pair calls (bitwise where the refinement's
+forward differences would amplify any rounding change: tests/diagnostics/test_batched_pairs.py).
+
+References: paper eq. 4.17 (two views), 4.2 (E), Section 6.1 (the 8-point motion).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nec_casadi.geometry import cross3, dot3, hat_stack, norms, so3_exp, so3_exp_stack
+
+PAIR_DOF = 5  # a two-view motion: rotation and translation direction
+STEPS = 12  # Gauss-Newton steps per pair at most
+FD_STEP = 1e-7  # forward-difference step of the pair Jacobian (radians)
+
+
+def pair_residuals(Rs: np.ndarray, ps: np.ndarray, a: np.ndarray, b: np.ndarray, Da: np.ndarray,
+                   Db: np.ndarray) -> np.ndarray:
+    """Whitened two-view residuals (k, n), z = 2 c / sqrt(G), for each motion (R, p) of a stack.
+
+    c = a^T E b with E = R^T hat(p) (x_j^T E_jk x_k = 0, eq. 4.2), G = (E b)^T Da (E b) +
+    (E^T a)^T Db (E^T a): sum z^2 is the two-view F_n (4.17).  One pair of
+    :func:`pair_residuals_batch`.  References: paper eq. 4.17.
+    """
+    return pair_residuals_batch(Rs[None], ps[None], a[None], b[None], Da[None], Db[None])[0]
+
+
+ROW_LAYOUT_MIN = 4096  # (pair, motion, point) triples from which pair_residuals_batch works on coordinate rows
+
+
+def pair_residuals_batch(Rs: np.ndarray, ps: np.ndarray, a: np.ndarray, b: np.ndarray, Da: np.ndarray,
+                         Db: np.ndarray) -> np.ndarray:
+    """:func:`pair_residuals` of k pairs with equal point counts: Rs (k, q, 3, 3), ps (k, q, 3),
+    a, b (k, n, 3), Da, Db (k, 3, 3); (k, q, n).
+
+    Large stacks are worked on coordinate rows (E b and E^T a as (k, q, 3, n); with diagonal
+    metrics whose third entry is 0, noise_metric's blocks for square pixels or calibrated, G is
+    summed without the zero terms): the same floating-point result as the matrix products, about
+    1.4x faster at 9 pairs x 6 motions x 250 points, slower on small stacks.  References: paper eq. 4.17.
+    """
+    E = np.swapaxes(Rs, 2, 3) @ hat_stack(ps)  # (k, q, 3, 3)
+    if E.shape[0] * E.shape[1] * a.shape[1] >= ROW_LAYOUT_MIN:
+        return _residual_rows(E, a, b, Da, Db)
+    Eb = b[:, None] @ np.swapaxes(E, 2, 3)  # (k, q, n, 3): E b
+    Ea = a[:, None] @ E  # E^T a
+    c = dot3(a[:, None], Eb)
+    G = dot3(Eb @ Da[:, None], Eb) + dot3(Ea @ Db[:, None], Ea)
+    return 2.0 * c / np.sqrt(np.maximum(G, 1e-300))
+
+
+def _residual_rows(E: np.ndarray, a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray) -> np.ndarray:
+    """:func:`pair_residuals_batch` from the essentials E (k, q, 3, 3), on coordinate rows."""
+    aT = np.ascontiguousarray(np.swapaxes(a, 1, 2))[:, None]  # (k, 1, 3, n)
+    bT = np.ascontiguousarray(np.swapaxes(b, 1, 2))[:, None]
+    Eb = E @ bT  # (k, q, 3, n): E b
+    Ea = np.swapaxes(E, 2, 3) @ aT  # E^T a
+    c = aT[:, :, 0] * Eb[:, :, 0] + aT[:, :, 1] * Eb[:, :, 1] + aT[:, :, 2] * Eb[:, :, 2]
+    if not (np.any(Da[:, 0, 1]) or np.any(Db[:, 0, 1]) or np.any(Da[:, 2]) or np.any(Db[:, 2])):
+        da0, da1, db0, db1 = (M[:, None, i, i, None] for M in (Da, Db) for i in (0, 1))
+        G = ((Eb[:, :, 0] * da0) * Eb[:, :, 0] + (Eb[:, :, 1] * da1) * Eb[:, :, 1]) + (
+            (Ea[:, :, 0] * db0) * Ea[:, :, 0] + (Ea[:, :, 1] * db1) * Ea[:, :, 1])
+    else:
+        DEb = np.swapaxes(Da, 1, 2)[:, None] @ Eb
+        DEa = np.swapaxes(Db, 1, 2)[:, None] @ Ea
+        G = (DEb[:, :, 0] * Eb[:, :, 0] + DEb[:, :, 1] * Eb[:, :, 1] + DEb[:, :, 2] * Eb[:, :, 2]) + (
+            DEa[:, :, 0] * Ea[:, :, 0] + DEa[:, :, 1] * Ea[:, :, 1] + DEa[:, :, 2] * Ea[:, :, 2])
+    return 2.0 * c / np.sqrt(np.maximum(G, 1e-300))
+
+
+def pair_value(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: np.ndarray,
+               p: np.ndarray) -> float:
+    """The two-view F_n (4.17) of the points (a, b) at (R, p).  References: paper eq. 4.17."""
+    return float(np.sum(pair_residuals(R[None], (p / np.linalg.norm(p))[None], a, b, Da, Db) ** 2))
+
+
+def pair_values(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: np.ndarray,
+                p: np.ndarray) -> np.ndarray:
+    """:func:`pair_value` of k pairs at once (R (k, 3, 3), p (k, 3)); (k,)."""
+    q = p / norms(p)[:, None]
+    return np.sum(pair_residuals_batch(R[:, None], q[:, None], a, b, Da, Db)[:, 0] ** 2, axis=1)
+
+
+def _tangent(p: np.ndarray) -> np.ndarray:
+    """An orthonormal basis (k, 3, 2) of the plane normal to each unit vector of p (k, 3)."""
+    e = np.zeros_like(p)
+    e[np.arange(len(p)), np.argmin(np.abs(p), axis=1)] = 1.0
+    u = cross3(p, e)
+    u /= norms(u)[:, None]
+    return np.stack([u, cross3(p, u)], axis=2)
+
+
+def _retract(R: np.ndarray, p: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R, p) (k, 3, 3), (k, 3) moved by the tangent steps d (k, 5)."""
+    q = p + (_tangent(p) @ d[:, 3:, None])[:, :, 0]
+    return so3_exp_stack(d[:, :3]) @ R, q / norms(q)[:, None]
+
+
+ROTATION_PROBES = np.stack([so3_exp(FD_STEP * e) for e in np.eye(3)])  # exp(h e_k)
+
+
+def _stack(R: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each (R, p) of a stack and its 5 forward-difference probes (3 rotations, 2 translation
+    directions): (k, 6, 3, 3), (k, 6, 3)."""
+    q = p[:, None] + FD_STEP * np.swapaxes(_tangent(p), 1, 2)  # (k, 2, 3)
+    q /= np.sqrt(dot3(q, q))[:, :, None]
+    Rs = np.concatenate([R[:, None], ROTATION_PROBES[None] @ R[:, None], R[:, None], R[:, None]], axis=1)
+    ps = np.concatenate([np.repeat(p[:, None], 4, axis=1), q], axis=1)
+    return Rs, ps
+
+
+def gauss_newton_steps(J: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The Gauss-Newton steps argmin |J_i^T d + r_i| of a stack: J (k, d, N) (transposed Jacobians),
+    r (k, N); (k, d).  np.linalg.lstsq of each, batched: one thin SVD of the stack, singular
+    values below lstsq's default cutoff (machine eps x max(N, d) of the largest) dropped, so a
+    rank-deficient J gets lstsq's minimum-norm step (equal to lstsq's to rounding)."""
+    if len(J) == 1:  # one system: lstsq itself is cheaper than the batched route
+        return np.linalg.lstsq(J[0].T, -r[0], rcond=None)[0][None]
+    U, sv, Vt = np.linalg.svd(np.swapaxes(J, 1, 2), full_matrices=False)  # J^T = U S V^T
+    cut = np.finfo(float).eps * max(J.shape[1:]) * sv[:, :1]
+    inv = np.where(sv > cut, 1.0 / np.where(sv > cut, sv, 1.0), 0.0)
+    c = (np.swapaxes(U, 1, 2) @ r[:, :, None])[:, :, 0] * inv
+    return -(np.swapaxes(Vt, 1, 2) @ c[:, :, None])[:, :, 0]
+
+
+def _gauss_newton_step(R: np.ndarray, p: np.ndarray, a, b, Da, Db, per_pair: bool = True,
+                       weight: np.ndarray | None = None):
+    """For k pairs at (R, p): (F there (k,), the Gauss-Newton step (k, 5), its predicted decrease
+    of F (k,): the score statistic x s^2), all pairs' residuals and probes in one pass.
+
+    ``per_pair``: the 5-column least squares by np.linalg.lstsq pair by pair (the refinement: the
+    forward-difference Jacobian carries the residuals' rounding times 1 / FD_STEP, and over its
+    iterations any other solver moves the refined two-view minima by up to 1e-7 relative); else
+    one batched SVD solve (:func:`gauss_newton_steps`, the single score step: equal to lstsq's to
+    rounding).  ``weight`` (k, n): residual weights (0 for padding points), batched solve only.
+    """
+    Rs, ps = _stack(R, p)
+    z = pair_residuals_batch(Rs, ps, a, b, Da, Db)  # (k, 6, n)
+    if weight is not None:
+        z = z * weight[:, None]
+    Jt = (z[:, 1:] - z[:, :1]) / FD_STEP  # (k, 5, n), forward differences
+    if not per_pair:
+        step = gauss_newton_steps(Jt, z[:, 0])
+        pred = (np.swapaxes(Jt, 1, 2) @ step[:, :, None])[:, :, 0]
+        return np.sum(z[:, 0] ** 2, axis=1), step, np.sum(pred**2, axis=1)
+    value, step, predicted = np.empty(len(R)), np.empty((len(R), PAIR_DOF)), np.empty(len(R))
+    for i in range(len(R)):
+        J = Jt[i].T
+        step[i] = np.linalg.lstsq(J, -z[i, 0], rcond=None)[0]
+        value[i], predicted[i] = np.sum(z[i, 0] ** 2), np.sum((J @ step[i]) ** 2)
+    return value, step, predicted
+
+
+def pair_score(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: np.ndarray,
+               p: np.ndarray) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """(F at (R, p), the Gauss-Newton predicted decrease of F there, the R and p after that step):
+    the cheap score test.  One pair of :func:`pair_scores`.  References: paper eq. 4.17.
+    """
+    value, predicted, Rn, pn = pair_scores(a[None], b[None], Da[None], Db[None], R[None], np.asarray(p)[None])
+    return float(value[0]), float(predicted[0]), Rn[0], pn[0]
+
+
+def pair_scores(a, b, Da, Db, R, p, weight: np.ndarray | None = None):
+    """:func:`pair_score` of k pairs at once: (values, predicted decreases, R, p after the step),
+    (k,) and (k, 3, 3), (k, 3).  a, b (k, n, 3); ``weight`` (k, n) 1 for a pair's points and 0 for
+    padding (pairs with fewer points, padded with copies of a point: their residuals are zeroed,
+    so they add nothing to F, J or the step).  References: paper eq. 4.17."""
+    p = p / norms(p)[:, None]
+    value, step, predicted = _gauss_newton_step(R, p, a, b, Da, Db, per_pair=False, weight=weight)
+    return (value, predicted, *_retract(R, p, step))
+
+
+def refine_pair(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: np.ndarray, p: np.ndarray,
+                stop_below: float = 0.0) -> tuple[float, float, np.ndarray, np.ndarray, bool]:
+    """(F at (R, p), F at the two-view minimum nearest to it, that minimum's R and p, converged), by
+    Gauss-Newton with step halving.
+
+    Converged: the predicted decrease fell below ``stop_below`` (F units); it also stops when
+    no step decreases F or after STEPS steps.  One run of :func:`refine_pairs`.
+    References: paper eq. 4.17.
+    """
+    out = refine_pairs(a[None], b[None], Da[None], Db[None], R[None], np.asarray(p)[None], np.array([stop_below]))
+    return float(out[0][0]), float(out[1][0]), out[2][0], out[3][0], bool(out[4][0])
+
+
+def refine_pairs(a, b, Da, Db, R, p, stop_below: np.ndarray):
+    """:func:`refine_pair` of k runs with equal point counts at once, each with its own stop rules:
+    (start values, values at the minima, R, p, converged), (k,) each and (k, 3, 3), (k, 3).
+
+    The runs step together: one Gauss-Newton pass for the running ones, then the step halving
+    (accept the first decrease, at most 10 halvings) for all of them at each trial length.
+    """
+    k = len(R)
+    R, p = R.copy(), p / norms(p)[:, None]
+    start, best = np.full(k, np.nan), np.full(k, np.nan)
+    converged = np.zeros(k, bool)
+    active = np.ones(k, bool)
+    for it in range(STEPS):
+        idx = np.nonzero(active)[0]
+        if idx.size == 0:
+            break
+        value, step, predicted = _gauss_newton_step(R[idx], p[idx], a[idx], b[idx], Da[idx], Db[idx])
+        if it == 0:
+            start[idx] = value
+        best[idx] = value
+        done = predicted < stop_below[idx]
+        converged[idx[done]] = True
+        active[idx[done]] = False
+        search, step = idx[~done], step[~done]
+        t = 1.0
+        while t > 1e-3 and search.size:  # step halving: accept the first decrease
+            Rn, pn = _retract(R[search], p[search], t * step)
+            lower = pair_values(a[search], b[search], Da[search], Db[search], Rn, pn) < best[search]
+            R[search[lower]], p[search[lower]] = Rn[lower], pn[lower]
+            search, step = search[~lower], step[~lower]
+            t *= 0.5
+        active[search] = False  # no step decreased F
+    return start, np.minimum(best, pair_values(a, b, Da, Db, R, p)), R, p, converged
+
+
+def linear_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The pair's own 8-point motion: a second start of its two-view minimum (near a wrong m-view
+    minimum the pair can sit in a two-view local minimum too, or in a long valley).
+    References: paper Section 6.1."""
+    from nec_casadi.solvers.initialization import decompose_essential, eight_point_essential
+
+    return decompose_essential(eight_point_essential(a, b), a, b)
+
+
+def linear_pair_stack(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`linear_pair` of k pairs at once (a, b (k, n, 3)), batched when every pair is well posed
+    (:func:`nec_casadi.solvers.initialization.essential_stack`), else pair by pair (which raises)."""
+    from nec_casadi.solvers.initialization import essential_stack
+
+    fit = essential_stack(a, b)
+    if fit is not None and np.all(fit[2]):
+        return fit[0], fit[1]
+    pairs = [linear_pair(ai, bi) for ai, bi in zip(a, b)]
+    return np.array([q[0] for q in pairs]), np.array([q[1] for q in pairs])
