@@ -124,11 +124,16 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
     S = {}
     for size in sorted({p[2].size for p in plans}):  # the pairs of equal point counts in one batch
         group = [p for p in plans if p[2].size == size]
-        res = rotation_only_residuals(
-            np.stack([x[idx, j] for j, _, idx, _, _ in group]), np.stack([x[idx, j + 1] for j, _, idx, _, _ in group]),
-            np.stack([D[j][:2, :2] for j, *_ in group]), np.stack([D[j + 1][:2, :2] for j, *_ in group]),
-            stop_above=np.array([thr * dof_r * sigma**2 for *_, thr, dof_r in group]))
-        S.update({p[0]: float(v) for p, v in zip(group, res)})
+        js = [p[0] for p in group]
+        if all(np.array_equal(p[2], group[0][2]) for p in group):  # the same points (complete tracks)
+            xs = np.swapaxes(x[group[0][2]], 0, 1)  # (m, n', 3): one gather for all the pairs
+            a, b = xs[js], xs[[j + 1 for j in js]]
+        else:
+            a = np.stack([x[idx, j] for j, _, idx, _, _ in group])
+            b = np.stack([x[idx, j + 1] for j, _, idx, _, _ in group])
+        res = rotation_only_residuals(a, b, D[js][:, :2, :2], D[[j + 1 for j in js]][:, :2, :2],
+                                      stop_above=np.array([thr * dof_r * sigma**2 for *_, thr, dof_r in group]))
+        S.update({j: float(v) for j, v in zip(js, res)})
     tests = [PairTest(f"{j + 1}-{j + 2}", nj, float(S[j] / dof_r / sigma**2), float(thr), float(tra_std[j]))
              for j, nj, _, thr, dof_r in plans]
     notes, directions = [], []

@@ -121,7 +121,7 @@ def signed_front_counts(motion, x: np.ndarray, visible: np.ndarray) -> tuple[np.
     """
     ok = np.asarray(visible[:, :-1] & visible[:, 1:]).T  # (m-1, n)
     seen = ok.sum(axis=1)
-    xs = np.swapaxes(np.where(np.isfinite(x), x, 0.0), 0, 1)  # (m, n, 3); any value where unseen
+    xs = np.swapaxes(x if ok.all() else np.where(np.isfinite(x), x, 0.0), 0, 1)  # (m, n, 3); any value where unseen
     l1, l2 = triangulate_depths_stack(xs[:-1], xs[1:], motion.rotations, motion.translations)
     front = np.sum(ok & (l1 > 0) & (l2 > 0), axis=1)
     behind = np.sum(ok & (l1 < 0) & (l2 < 0), axis=1)
