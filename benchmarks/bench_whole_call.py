@@ -59,14 +59,15 @@ import nec_casadi.solvers.estimate as est
 import nec_casadi.diagnostics.observability as obs
 
 clock = {}
+now = time.perf_counter if sys.argv[4] == "wall" else time.process_time
 
 def timed(stage, f):
     def wrapper(*args, **kw):
-        t0 = time.perf_counter()
+        t0 = now()
         try:
             return f(*args, **kw)
         finally:
-            clock[stage] = clock.get(stage, 0.0) + time.perf_counter() - t0
+            clock[stage] = clock.get(stage, 0.0) + now() - t0
     return wrapper
 
 est.initial_motion = timed("initialization", est.initial_motion)
@@ -84,9 +85,9 @@ for m, n in cases:
         runs = []
         for _ in range(reps):
             clock.clear()
-            t0 = time.perf_counter()
+            t0 = now()
             est.estimate_motion(t.tracks, backend="c")
-            whole = time.perf_counter() - t0
+            whole = now() - t0
             run = {k: clock.get(k, 0.0) for k in ("initialization", "selection", "solves", "finalize")}
             run["other"] = whole - sum(run.values())
             run["whole"], run["non-solver"] = whole, whole - run["solves"]
@@ -131,18 +132,20 @@ def profile(m: int, n: int, trials: int, repeats: int) -> None:
         print(f"  {label:46s} {t / calls * 1e3:8.3f} ms {100 * t / whole:5.1f} %")
 
 
-def stages(tree: Path, cases: list, trials: int, repeats: int) -> dict:
-    """Per-stage medians (ms) of each case, run with the nec_casadi of ``tree`` in a fresh process."""
+def stages(tree: Path, cases: list, trials: int, repeats: int, clock: str = "wall") -> dict:
+    """Per-stage medians (ms) of each case, run with the nec_casadi of ``tree`` in a fresh process;
+    ``clock`` "wall" (perf_counter) or "cpu" (process_time: the process's own CPU time, less
+    sensitive to other processes on a loaded machine)."""
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | {"PYTHONPATH": str(tree),
                                                                          "NEC_BLAS_THREADS": "1"}
-    out = subprocess.run([sys.executable, "-c", STAGES, json.dumps(cases), str(trials), str(repeats)],
+    out = subprocess.run([sys.executable, "-c", STAGES, json.dumps(cases), str(trials), str(repeats), clock],
                          capture_output=True, text=True, env=env, cwd="/")
     if out.returncode != 0:
         raise SystemExit(f"{tree} failed: {out.stderr.strip().splitlines()[-1]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def timing(cases: list, trials: int, repeats: int, base: Path | None, rounds: int) -> dict:
+def timing(cases: list, trials: int, repeats: int, base: Path | None, rounds: int, clock: str = "wall") -> dict:
     """Each case in its own fresh process per tree, the trees interleaved case by case in each round
     (so a change of the machine's load hits both); the per-round ratios give the ratio."""
     here = Path(__file__).resolve().parents[1]
@@ -152,13 +155,14 @@ def timing(cases: list, trials: int, repeats: int, base: Path | None, rounds: in
     for _ in range(rounds if base is not None else 1):
         for m, n in cases:
             for name, tree in trees.items():
-                runs[name].setdefault(f"m{m}_n{n}", []).extend(stages(tree, [[m, n]], trials, repeats).values())
+                runs[name].setdefault(f"m{m}_n{n}", []).extend(stages(tree, [[m, n]], trials, repeats, clock).values())
     result: dict = {"machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
                                 "python": platform.python_version(), "numpy": np.__version__,
                                 "load_average_1min_at_start": load0, "load_average_1min_at_end": os.getloadavg()[0],
                                 "wall_time_s": round(time.time() - t0, 1)},
                     "protocol": {"trials": trials, "repeats": repeats, "rounds": rounds if base is not None else 1,
                                  "NEC_BLAS_THREADS": 1, "call": "estimate_motion(tracks, backend='c')",
+                                 "clock": clock,
                                  "statistic": "per round: the median over trials of the median over repeats (ms); "
                                               "reported: the median and the minimum over rounds, and the median "
                                               "over rounds of the per-round ratio this tree / base"},
@@ -190,12 +194,14 @@ def main(argv=None) -> int:
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--out", type=Path, help="write the timing JSON here")
     p.add_argument("--note", default="", help="recorded in the JSON (e.g. the commits compared)")
+    p.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                   help="wall time, or the process's CPU time (steadier on a loaded machine)")
     args = p.parse_args(argv)
     if args.profile:
         profile(args.m, args.n, args.trials, args.repeats)
         return 0
     cases = [[int(v) for v in c.split("x")] for c in args.cases.split(",")]
-    result = timing(cases, args.trials, args.repeats, args.base, args.rounds)
+    result = timing(cases, args.trials, args.repeats, args.base, args.rounds, args.clock)
     result["note"] = args.note
     text = json.dumps(result, indent=1)
     print(text)
