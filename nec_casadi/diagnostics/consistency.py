@@ -139,6 +139,7 @@ def pair_consistency(x: np.ndarray, visible: np.ndarray, D: np.ndarray, mask: np
     References: paper eq. 4.17, 4.18.
     """
     n, m, _ = x.shape
+    D = np.asarray(D, float)
     if m < 3 or not converged or loss != "trivial":
         return Consistency("untested", (), float("nan"), ())
     cols = consecutive_columns(visible)

@@ -110,7 +110,7 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
     except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
         rot_std = tra_std = np.full(m - 1, np.nan)
         scale_std = np.full(max(m - 2, 0), np.nan)
-    D = noise_metric(K, m, metric) if D is None else D
+    D = noise_metric(K, m, metric) if D is None else np.asarray(D, float)
     used = np.asarray(mask).sum(axis=1) > 0
     plans = []  # (pair j, its points, the even subset, threshold, dof)
     for j in range(m - 1):
