@@ -1,13 +1,13 @@
 """Where the whole ``estimate_motion(tracks, backend="c")`` call spends its time (issue 13 item 5).
 
-    python benchmarks/bench_whole_call.py --profile --m 6 --n 100 [--trials 10] [--repeats 2]
+    python benchmarks/bench_whole_call.py --m 6 --n 100 [--trials 10] [--repeats 2]   # profile
     python benchmarks/bench_whole_call.py [--base /tmp/base] [--out docs/bench_whole_call.json]
 
-``--profile`` profiles the call (cProfile, one BLAS thread) on the ``nec bench`` scenes
+``--m`` without ``--base`` (or ``--profile``) profiles the call (cProfile, one BLAS thread) on the ``nec bench`` scenes
 (``studies.bench.cases.simulated_case(m, n, 1.0, trials)``) and prints the share of each step.
 
-The default form times the call (no profiler) at (m, n) = (2, 100), (6, 100), (10, 100),
-(10, 1000) (``--cases 6x100,10x1000`` for others), NEC_BLAS_THREADS=1 (the default), each trial
+The timing form times the call (no profiler) at (m, n) = (2, 100), (6, 100), (10, 100),
+(10, 1000) (``--cases 6x100,10x1000`` or ``--m 6 --n 100`` for others), NEC_BLAS_THREADS=1 (the default), each trial
 ``--repeats`` times after a warm-up call, and splits it by stage with timing wrappers around
 the stage functions of ``solvers.estimate``: initialization (``initial_motion``), selection
 (``select`` and ``observability.reselect``), solves (``refine_corrected``, ``_solve_c``,
@@ -185,9 +185,9 @@ def timing(cases: list, trials: int, repeats: int, base: Path | None, rounds: in
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--profile", action="store_true", help="cProfile breakdown of one case (--m, --n)")
-    p.add_argument("--m", type=int, default=6)
+    p.add_argument("--m", type=int, help="one case (with --n): profiled, or timed with --base")
     p.add_argument("--n", type=int, default=100)
-    p.add_argument("--cases", default="2x100,6x100,10x100,10x1000", help="m x n list of the timing form")
+    p.add_argument("--cases", help="m x n list of the timing form (default 2x100,6x100,10x100,10x1000)")
     p.add_argument("--trials", type=int, default=10)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--base", type=Path, help="a directory holding another nec_casadi package (before/after)")
@@ -197,10 +197,11 @@ def main(argv=None) -> int:
     p.add_argument("--clock", choices=("wall", "cpu"), default="wall",
                    help="wall time, or the process's CPU time (steadier on a loaded machine)")
     args = p.parse_args(argv)
-    if args.profile:
-        profile(args.m, args.n, args.trials, args.repeats)
+    if args.profile or (args.m is not None and args.base is None and args.cases is None):
+        profile(6 if args.m is None else args.m, args.n, args.trials, args.repeats)
         return 0
-    cases = [[int(v) for v in c.split("x")] for c in args.cases.split(",")]
+    text = args.cases or (f"{args.m}x{args.n}" if args.m is not None else "2x100,6x100,10x100,10x1000")
+    cases = [[int(v) for v in c.split("x")] for c in text.split(",")]
     result = timing(cases, args.trials, args.repeats, args.base, args.rounds, args.clock)
     result["note"] = args.note
     text = json.dumps(result, indent=1)
