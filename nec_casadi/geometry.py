@@ -98,7 +98,9 @@ def project_to_so3(M: np.ndarray) -> np.ndarray:
 
 
 def project_to_so3_stack(M: np.ndarray) -> np.ndarray:
-    """:func:`project_to_so3` of each matrix of a stack (k, 3, 3), one batched SVD."""
+    """:func:`project_to_so3` of each matrix of a stack (k, 3, 3), one batched SVD.
+    References: paper eq. 5.8 (SO(3)).
+    """
     U, _, Vt = np.linalg.svd(M)
     R = U @ Vt
     neg = np.linalg.det(R) < 0
@@ -199,7 +201,9 @@ def scale_errors(t_est: np.ndarray, t_true: np.ndarray) -> np.ndarray:
 
 def motion_errors(rotations, translations, true_rotations, true_translations) -> dict:
     """Per-pair errors of Section 6.1 as plain lists (JSON-ready): :func:`rotation_error_deg` and
-    :func:`translation_error_deg` of each pair, evaluated for all pairs in one pass."""
+    :func:`translation_error_deg` of each pair, evaluated for all pairs in one pass.
+    References: Section 6.1 (error measures).
+    """
     Re, Rt = np.asarray(rotations, float), np.asarray(true_rotations, float)
     M = Rt @ np.swapaxes(Re, 1, 2)
     c = (np.trace(M, axis1=1, axis2=2) - 1.0) / 2.0

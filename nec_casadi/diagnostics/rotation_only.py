@@ -29,7 +29,9 @@ def transfer_batch(Rs: np.ndarray, aT: np.ndarray, bT: np.ndarray, D1: np.ndarra
                    iso: bool | None = None):
     """:func:`transfer_block` in blocks of points small enough for the cache (about 1.6x faster at
     9 pairs x 4 rotations x 1000 points than one pass over the whole stack).  ``iso``:
-    :func:`isotropic` of (D1, D2) when known."""
+    :func:`isotropic` of (D1, D2) when known.
+    References: paper eq. 4.9 (D).
+    """
     k, q = Rs.shape[:2]
     n = aT.shape[2]
     iso = isotropic(D1, D2) if iso is None else iso
@@ -53,6 +55,7 @@ def transfer_block(Rs: np.ndarray, aT: np.ndarray, bT: np.ndarray, D1: np.ndarra
     tiny matmuls), all the rotations of all the pairs in one pass: C = D2 + J D1 J^T (J = d pi(R x)
     / dx), z = L^T r with W = C^-1 = L L^T (Cholesky), in closed form: l22 = 1 / sqrt(c22),
     (l11, l21) = (c22, -c12) / sqrt(c22 det C).
+    References: paper eq. 4.9 (D), Section 6.1.
     """
     y = Rs @ aT[:, None]  # (k, q, 3, n): R a, by coordinate
     y0, y1, w = y[:, :, 0], y[:, :, 1], y[:, :, 2]
@@ -110,6 +113,7 @@ def rotation_only_residual(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.
     (S_R then exceeds its converged value by about 1e-4 relative).  The one-pair loop of
     :func:`rotation_only_residuals` (which it runs for a single pair: its bookkeeping costs more
     than one pair's arithmetic), with the same transfer residuals.
+    References: paper Section 6.1 (T/R ratio), eq. 4.9.
     """
     aT, bT = np.ascontiguousarray(a.T)[None], np.ascontiguousarray(b[:, :2].T)[None]
     D1, D2 = D1[None], D2[None]
@@ -150,6 +154,7 @@ def rotation_only_residuals(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np
     step, one batched least-squares solve (:func:`nec_casadi.diagnostics.two_view.gauss_newton_steps`);
     each pair keeps its own stop rules (a probe behind the camera, no decrease, the verdict settled),
     and stops alone.
+    References: paper Section 6.1 (T/R ratio), eq. 4.9.
     """
     k, n = a.shape[:2]
     if k == 1:

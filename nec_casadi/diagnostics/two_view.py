@@ -84,7 +84,9 @@ def pair_value(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: 
 
 def pair_values(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: np.ndarray,
                 p: np.ndarray) -> np.ndarray:
-    """:func:`pair_value` of k pairs at once (R (k, 3, 3), p (k, 3)); (k,)."""
+    """:func:`pair_value` of k pairs at once (R (k, 3, 3), p (k, 3)); (k,).
+    References: paper eq. 4.17.
+    """
     q = p / norms(p)[:, None]
     return np.sum(pair_residuals_batch(R[:, None], q[:, None], a, b, Da, Db)[:, 0] ** 2, axis=1)
 
@@ -121,7 +123,9 @@ def gauss_newton_steps(J: np.ndarray, r: np.ndarray) -> np.ndarray:
     """The Gauss-Newton steps argmin |J_i^T d + r_i| of a stack: J (k, d, N) (transposed Jacobians),
     r (k, N); (k, d).  np.linalg.lstsq of each, batched: one thin SVD of the stack, singular
     values below lstsq's default cutoff (machine eps x max(N, d) of the largest) dropped, so a
-    rank-deficient J gets lstsq's minimum-norm step (equal to lstsq's to rounding)."""
+    rank-deficient J gets lstsq's minimum-norm step (equal to lstsq's to rounding).
+    References: paper eq. 4.17 (the pair manifold's Gauss-Newton).
+    """
     if len(J) == 1:  # one system: lstsq itself is cheaper than the batched route
         return np.linalg.lstsq(J[0].T, -r[0], rcond=None)[0][None]
     U, sv, Vt = np.linalg.svd(np.swapaxes(J, 1, 2), full_matrices=False)  # J^T = U S V^T
@@ -197,6 +201,7 @@ def refine_pairs(a, b, Da, Db, R, p, stop_below: np.ndarray):
 
     The runs step together: one Gauss-Newton pass for the running ones, then the step halving
     (accept the first decrease, at most 10 halvings) for all of them at each trial length.
+    References: paper eq. 4.17.
     """
     k = len(R)
     R, p = R.copy(), p / norms(p)[:, None]
@@ -237,7 +242,9 @@ def linear_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def linear_pair_stack(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`linear_pair` of k pairs at once (a, b (k, n, 3)), batched when every pair is well posed
-    (:func:`nec_casadi.solvers.initialization.essential_stack`), else pair by pair (which raises)."""
+    (:func:`nec_casadi.solvers.initialization.essential_stack`), else pair by pair (which raises).
+    References: paper Section 6.1.
+    """
     from nec_casadi.solvers.initialization import essential_stack
 
     fit = essential_stack(a, b)

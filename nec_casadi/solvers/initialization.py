@@ -207,7 +207,9 @@ def linear_initialization(x: np.ndarray, check_translation: bool = True) -> Moti
 
 
 def median_ratio(l_mid_a: np.ndarray, l_mid_b: np.ndarray) -> float:
-    """The relative scale of :func:`relative_scale` from the middle-frame depths of its two pairs."""
+    """The relative scale of :func:`relative_scale` from the middle-frame depths of its two pairs.
+    References: paper Section 6.1.
+    """
     ok = (l_mid_a > 0) & (l_mid_b > 0) & np.isfinite(l_mid_a) & np.isfinite(l_mid_b)
     v = l_mid_a[ok] / l_mid_b[ok]
     k = v.size
@@ -221,7 +223,9 @@ def median_ratio(l_mid_a: np.ndarray, l_mid_b: np.ndarray) -> float:
 def view_normalization(x: np.ndarray) -> np.ndarray | None:
     """The normalization T (s, 3, 3) of :func:`_normalize` of each point set x[:, i] of x (n, s, 3)
     (the same sums in the same order: bitwise its T); None when a set has non-finite or identical
-    points (then :func:`_normalize` raises)."""
+    points (then :func:`_normalize` raises).
+    References: paper Section 6.1 (Hartley normalization of the 8-point step).
+    """
     if not np.all(np.isfinite(x)):
         return None
     c = x[:, :, :2].mean(axis=0)  # (s, 2): summed over the points in order, as _normalize's mean
@@ -297,7 +301,9 @@ def _per_pair(x: np.ndarray, check_translation: bool):
 
 
 def design_svd_stack(b: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`design_svd` of k pairs at once: b, a (k, n, 3); singular values (k, 9), V^T (k, 9, 9)."""
+    """:func:`design_svd` of k pairs at once: b, a (k, n, 3); singular values (k, 9), V^T (k, 9, 9).
+    References: paper Section 6.1.
+    """
     k = a.shape[0]
     R = np.zeros((k, 0, 9))
     for i in range(0, a.shape[1], CHUNK):
@@ -313,7 +319,9 @@ W_Z = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]])
 
 
 def decompose_essential_stack(Ehat: np.ndarray, x1: np.ndarray, x2: np.ndarray):
-    """:func:`decompose_essential` of k pairs at once: Ehat (k, 3, 3), x1, x2 (k, n, 3); (R, p)."""
+    """:func:`decompose_essential` of k pairs at once: Ehat (k, 3, 3), x1, x2 (k, n, 3); (R, p).
+    References: paper Section 6.1, eq. 4.2.
+    """
     k = Ehat.shape[0]
     U, _, Vt = np.linalg.svd(Ehat)
     U = np.where((np.linalg.det(U) < 0)[:, None, None], -U, U)
@@ -333,7 +341,9 @@ def decompose_essential_stack(Ehat: np.ndarray, x1: np.ndarray, x2: np.ndarray):
 
 
 def rotation_only_rms_stack(x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
-    """:func:`rotation_only_rms` of k pairs at once: x1, x2 (k, n, 3); (k,) radians."""
+    """:func:`rotation_only_rms` of k pairs at once: x1, x2 (k, n, 3); (k,) radians.
+    References: paper Section 6.1.
+    """
     a = x1 / np.sqrt(dot3(x1, x1))[..., None]
     b = x2 / np.sqrt(dot3(x2, x2))[..., None]
     R = project_to_so3_stack(np.swapaxes(b, 1, 2) @ a)
