@@ -51,16 +51,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nec_casadi.geometry import so3_exp
+from nec_casadi.diagnostics.two_view import PAIR_DOF, linear_pair_stack, pair_scores, refine_pairs
+from nec_casadi.geometry import dot3, norms
 
 Z_999 = 3.090  # one-sided 0.1% normal quantile
-PAIR_DOF = 5  # a two-view motion: rotation and translation direction
-STEPS = 12  # Gauss-Newton steps per pair at most
 SCORE_STOP = 0.05  # stop once the predicted decrease is below this fraction of the threshold x s^2
 GATE = 0.25  # a pair whose score is below this fraction of the threshold is not refined
 MAX_POINTS = 300  # points per pair at most (an even subset: the test stays valid, its cost bounded)
 EXCESS_MIN = 2.0  # F_j(est) / F_j* above which a significant conflict is also a large one
-FD_STEP = 1e-7  # forward-difference step of the pair Jacobian (radians)
 
 
 @dataclass(frozen=True)
@@ -107,119 +105,6 @@ def f_quantile(d1: float, d2: float, z: float = Z_999) -> float:
     return float(u**3)
 
 
-def pair_residuals(Rs: np.ndarray, ps: np.ndarray, a: np.ndarray, b: np.ndarray, Da: np.ndarray,
-                   Db: np.ndarray) -> np.ndarray:
-    """Whitened two-view residuals (k, n), z = 2 c / sqrt(G), for each motion (R, p) of a stack.
-
-    c = a^T E b with E = R^T hat(p) (x_j^T E_jk x_k = 0, eq. 4.2), G = (E b)^T Da (E b) +
-    (E^T a)^T Db (E^T a): sum z^2 is the two-view F_n (4.17).  References: paper eq. 4.17.
-    """
-    P = np.zeros((len(ps), 3, 3))
-    P[:, 0, 1], P[:, 0, 2], P[:, 1, 2] = -ps[:, 2], ps[:, 1], -ps[:, 0]
-    P -= np.transpose(P, (0, 2, 1))  # hat(p) of each motion
-    E = np.transpose(Rs, (0, 2, 1)) @ P  # (k, 3, 3)
-    Eb = np.matmul(b[None], np.transpose(E, (0, 2, 1)))  # (k, n, 3): E b
-    Ea = np.matmul(a[None], E)  # E^T a
-    c = np.sum(a[None] * Eb, axis=2)
-    G = np.sum((Eb @ Da) * Eb, axis=2) + np.sum((Ea @ Db) * Ea, axis=2)
-    return 2.0 * c / np.sqrt(np.maximum(G, 1e-300))
-
-
-def pair_value(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: np.ndarray,
-               p: np.ndarray) -> float:
-    """The two-view F_n (4.17) of the points (a, b) at (R, p).  References: paper eq. 4.17."""
-    return float(np.sum(pair_residuals(R[None], (p / np.linalg.norm(p))[None], a, b, Da, Db) ** 2))
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b of two 3-vectors (np.cross costs about 0.1 ms a call)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
-def _tangent(p: np.ndarray) -> np.ndarray:
-    """An orthonormal basis (3, 2) of the plane normal to the unit vector p."""
-    e = np.zeros(3)
-    e[int(np.argmin(np.abs(p)))] = 1.0
-    u = _cross(p, e)
-    u /= np.sqrt(u @ u)
-    return np.stack([u, _cross(p, u)], axis=1)
-
-
-def _retract(R: np.ndarray, p: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    q = p + _tangent(p) @ d[3:]
-    return so3_exp(d[:3]) @ R, q / np.linalg.norm(q)
-
-
-ROTATION_PROBES = np.stack([so3_exp(FD_STEP * e) for e in np.eye(3)])  # exp(h e_k)
-
-
-def _stack(R: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(R, p) and its 5 forward-difference probes (3 rotations, 2 translation directions)."""
-    q = p[None] + FD_STEP * _tangent(p).T  # (2, 3)
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    Rs = np.concatenate([R[None], ROTATION_PROBES @ R, np.stack([R, R])])
-    ps = np.concatenate([np.stack([p] * 4), q])
-    return Rs, ps
-
-
-def _gauss_newton_step(R: np.ndarray, p: np.ndarray, a, b, Da, Db) -> tuple[float, np.ndarray, float]:
-    """(F at (R, p), the Gauss-Newton step, its predicted decrease of F: the score statistic x s^2)."""
-    Rs, ps = _stack(R, p)
-    z = pair_residuals(Rs, ps, a, b, Da, Db)
-    J = ((z[1:] - z[0]) / FD_STEP).T  # (n, 5), forward differences
-    step, *_ = np.linalg.lstsq(J, -z[0], rcond=None)
-    return float(np.sum(z[0] ** 2)), step, float(np.sum((J @ step) ** 2))
-
-
-def pair_score(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: np.ndarray,
-               p: np.ndarray) -> tuple[float, float, np.ndarray, np.ndarray]:
-    """(F at (R, p), the Gauss-Newton predicted decrease of F there, the R and p after that step):
-    the cheap score test.  References: paper eq. 4.17.
-    """
-    p = p / np.linalg.norm(p)
-    value, step, predicted = _gauss_newton_step(R, p, a, b, Da, Db)
-    return (value, predicted, *_retract(R, p, step))
-
-
-def refine_pair(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: np.ndarray, p: np.ndarray,
-                stop_below: float = 0.0) -> tuple[float, float, np.ndarray, np.ndarray, bool]:
-    """(F at (R, p), F at the two-view minimum nearest to it, that minimum's R and p, converged), by
-    Gauss-Newton with step halving.
-
-    Converged: the predicted decrease fell below ``stop_below`` (F units); it also stops when
-    no step decreases F or after STEPS steps.  References: paper eq. 4.17.
-    """
-    p = p / np.linalg.norm(p)
-    start = best = None
-    converged = False
-    for _ in range(STEPS):
-        value, step, predicted = _gauss_newton_step(R, p, a, b, Da, Db)
-        start = value if start is None else start
-        best = value
-        if predicted < stop_below:
-            converged = True
-            break
-        t = 1.0
-        while t > 1e-3:  # step halving: accept the first decrease
-            Rn, pn = _retract(R, p, t * step)
-            if pair_value(a, b, Da, Db, Rn, pn) < best:
-                R, p = Rn, pn
-                break
-            t *= 0.5
-        else:
-            break
-    return start, min(best, pair_value(a, b, Da, Db, R, p)), R, p, converged
-
-
-def linear_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The pair's own 8-point motion: a second start of its two-view minimum (near a wrong m-view
-    minimum the pair can sit in a two-view local minimum too, or in a long valley).
-    References: paper Section 6.1."""
-    from nec_casadi.solvers.initialization import decompose_essential, eight_point_essential
-
-    return decompose_essential(eight_point_essential(a, b), a, b)
-
-
 def consecutive_columns(visible: np.ndarray) -> np.ndarray:
     """(n, m-1): the mask column of each point's constraint on (j, j+1), -1 when it has none.
 
@@ -234,9 +119,14 @@ def consecutive_columns(visible: np.ndarray) -> np.ndarray:
 
 def shift_deg(R1: np.ndarray, p1: np.ndarray, R2: np.ndarray, p2: np.ndarray) -> tuple[float, float]:
     """(rotation angle of R2 R1^T, angle between the lines of p1 and p2), degrees."""
-    c = np.clip((np.trace(R2 @ R1.T) - 1.0) / 2.0, -1.0, 1.0)
-    q = abs(float(p1 @ p2)) / (np.linalg.norm(p1) * np.linalg.norm(p2))
-    return float(np.degrees(np.arccos(c))), float(np.degrees(np.arccos(min(q, 1.0))))
+    return shift_degs(R1[None], np.asarray(p1)[None], R2[None], np.asarray(p2)[None])[0]
+
+
+def shift_degs(R1: np.ndarray, p1: np.ndarray, R2: np.ndarray, p2: np.ndarray) -> list[tuple[float, float]]:
+    """:func:`shift_deg` of k motion pairs at once (R (k, 3, 3), p (k, 3))."""
+    c = np.clip((np.trace(R2 @ np.swapaxes(R1, 1, 2), axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    q = np.abs(dot3(p1, p2)) / (norms(p1) * norms(p2))
+    return list(zip(np.degrees(np.arccos(c)).tolist(), np.degrees(np.arccos(np.minimum(q, 1.0))).tolist()))
 
 
 def pair_consistency(x: np.ndarray, visible: np.ndarray, D: np.ndarray, mask: np.ndarray, motion,
@@ -249,6 +139,7 @@ def pair_consistency(x: np.ndarray, visible: np.ndarray, D: np.ndarray, mask: np
     References: paper eq. 4.17, 4.18.
     """
     n, m, _ = x.shape
+    D = np.asarray(D, float)
     if m < 3 or not converged or loss != "trivial":
         return Consistency("untested", (), float("nan"), ())
     cols = consecutive_columns(visible)
@@ -263,21 +154,53 @@ def pair_consistency(x: np.ndarray, visible: np.ndarray, D: np.ndarray, mask: np
     if dof < 1 or any(len(u) <= PAIR_DOF for u in used):
         return Consistency("untested", (), float("nan"), ())
     thr = PAIR_DOF * f_quantile(PAIR_DOF, dof)
-    data = [(x[u, j], x[u, j + 1], D[j], D[j + 1], motion.rotations[j], motion.translations[j])
-            for j, u in enumerate(used)]
-    scores = [pair_score(*d) for d in data]  # one vectorized pass per pair
-    s2_hat = sum(max(s[0] - s[1], 0.0) for s in scores) / dof  # the pairs' minima by their quadratic models
-    fits = []
-    for (j, u), d, (value, predicted, R, p) in zip(enumerate(used), data, scores):
-        alone = value - predicted
-        own = max(value - predicted, 0.0) / (len(u) - PAIR_DOF)  # this pair's level, when s2_hat is inflated
+    Rm, Pm = motion.rotations, motion.translations
+    groups = [[j for j in range(m - 1) if len(used[j]) == size] for size in sorted({len(u) for u in used})]
+
+    def batch(js):  # the pairs js (equal point counts) as stacks: a, b, Da, Db
+        return (np.stack([x[used[j], j] for j in js]), np.stack([x[used[j], j + 1] for j in js]), D[js],
+                D[[j + 1 for j in js]])
+
+    # every pair's score in one vectorized pass: pairs with fewer points padded to the largest count
+    size = max(len(u) for u in used)
+    pad = [np.concatenate([u, np.full(size - len(u), u[0])]) for u in used]
+    weight = np.array([np.arange(size) < len(u) for u in used], float)
+    value, predicted, R, p = pair_scores(np.stack([x[u, j] for j, u in enumerate(pad)]),
+                                         np.stack([x[u, j + 1] for j, u in enumerate(pad)]), D[:-1], D[1:],
+                                         Rm, Pm, weight)
+    scores = {j: (float(value[j]), float(predicted[j]), R[j], p[j]) for j in range(m - 1)}
+    s2_hat = sum(max(scores[j][0] - scores[j][1], 0.0) for j in range(m - 1)) / dof  # the quadratic models' minima
+    gated = []
+    for j in range(m - 1):
+        value, predicted = scores[j][:2]
+        own = max(value - predicted, 0.0) / (len(used[j]) - PAIR_DOF)  # this pair's level, when s2_hat is inflated
         if predicted > GATE * thr * min(s2_hat, own):  # the score is evidence: the likelihood ratio decides
-            stop = SCORE_STOP * thr * s2_hat
-            # from the estimate's side, and from the pair's 8-point motion: the pair may itself sit in a
-            # two-view local minimum near the estimate, or in a long valley (templeRing 13-16-19, pair 2-3)
-            runs = [refine_pair(*d, stop_below=stop), refine_pair(*d[:4], *linear_pair(d[0], d[1]), stop_below=stop)]
-            _, alone, R, p, _ = min(runs, key=lambda r: r[1])
-        fits.append((j, len(u), value, alone, shift_deg(d[4], d[5], R, p)))
+            gated.append(j)
+    refined = {}
+    stop = SCORE_STOP * thr * s2_hat
+    for js in ([j for j in g if j in gated] for g in groups):
+        if not js:
+            continue
+        # from the estimate's side, and from the pair's 8-point motion: the pair may itself sit in a
+        # two-view local minimum near the estimate, or in a long valley (templeRing 13-16-19, pair 2-3)
+        a, b, Da, Db = batch(js)
+        R8, p8 = linear_pair_stack(a, b)
+        k = len(js)
+        twice = [np.concatenate([v, v]) for v in (a, b, Da, Db)]
+        _, alone, R, p, _ = refine_pairs(*twice, np.concatenate([Rm[js], R8]), np.concatenate([Pm[js], p8]),
+                                         np.full(2 * k, stop))
+        for i, j in enumerate(js):
+            w = i if alone[i] <= alone[k + i] else k + i  # the lower run; the estimate's side on a tie
+            refined[j] = (float(alone[w]), R[w], p[w])
+    fits = []
+    for j in range(m - 1):
+        value, predicted, R, p = scores[j]
+        alone = value - predicted
+        if j in refined:
+            alone, R, p = refined[j]
+        fits.append((j, len(used[j]), value, alone, R, p))
+    shifts = shift_degs(Rm, Pm, np.array([f[4] for f in fits]), np.array([f[5] for f in fits]))
+    fits = [(j, k, at, alone, sh) for (j, k, at, alone, _, _), sh in zip(fits, shifts)]
     s2 = sum(f[3] for f in fits) / dof
     std = (np.full(m - 1, np.nan), np.full(m - 1, np.nan)) if predicted_std is None else predicted_std
     pairs = tuple(PairFit(f"{j + 1}-{j + 2}", k, at, alone, (at - alone) / s2 if s2 > 0 else 0.0, thr,

@@ -33,8 +33,8 @@ import numpy as np
 
 from nec_casadi.data.tracks import noise_metric
 from nec_casadi.diagnostics.consistency import pair_consistency
+from nec_casadi.diagnostics.rotation_only import rotation_only_residuals
 from nec_casadi.errors import DegenerateGeometryError
-from nec_casadi.geometry import project_to_so3, so3_exp
 
 Z_ONE_PERCENT = 2.326  # one-sided 1% normal quantile
 SCALE_STD_MAX = 0.5
@@ -86,99 +86,15 @@ def check_enough_points(mask: np.ndarray, m: int, n_total: int) -> None:
             f"unseen): at least {need} are needed for the {6 * m - 7} unknowns of {m} views")
 
 
-def _transfer(R: np.ndarray, a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray):
-    """Whitened residuals (n, 2) of b ~ pi(R a), or None when a point falls behind the camera."""
-    z = transfer_stack(R[None], a, b, D1, D2)
-    return None if z[0] is None else z[0]
-
-
-def transfer_stack(Rs: np.ndarray, a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray) -> list:
-    """Whitened residuals (n, 2) of b ~ pi(R a) for each R of a stack (k, 3, 3); None where a point
-    falls behind the camera.
-
-    2 x 2 algebra written out element-wise (linear time, no batched tiny matmuls), all the
-    rotations in one pass: C = D2 + J D1 J^T, W = C^-1 = L L^T (Cholesky), z = L^T r.
-    """
-    y = np.matmul(a[None], np.transpose(Rs, (0, 2, 1)))  # (k, n, 3), slice i = a @ Rs[i].T
-    behind = np.any(y[:, :, 2] <= 1e-12 * np.sqrt(np.sum(y * y, axis=2)), axis=1)
-    w = y[:, :, 2]
-    u0, u1 = y[:, :, 0] / w, y[:, :, 1] / w
-    r0, r1 = b[None, :, 0] - u0, b[None, :, 1] - u1
-    R = Rs[:, :, :, None]  # (k, 3, 3, 1): R[:, i, j] broadcasts over the points
-    j11 = (R[:, 0, 0] - u0 * R[:, 2, 0]) / w
-    j12 = (R[:, 0, 1] - u0 * R[:, 2, 1]) / w
-    j21 = (R[:, 1, 0] - u1 * R[:, 2, 0]) / w
-    j22 = (R[:, 1, 1] - u1 * R[:, 2, 1]) / w
-    d11, d12, d22 = D1[0, 0], D1[0, 1], D1[1, 1]
-    c11 = D2[0, 0] + j11 * (d11 * j11 + d12 * j12) + j12 * (d12 * j11 + d22 * j12)
-    c12 = D2[0, 1] + j11 * (d11 * j21 + d12 * j22) + j12 * (d12 * j21 + d22 * j22)
-    c22 = D2[1, 1] + j21 * (d11 * j21 + d12 * j22) + j22 * (d12 * j21 + d22 * j22)
-    det = np.maximum(c11 * c22 - c12**2, 1e-300)
-    w11, w12, w22 = c22 / det, -c12 / det, c11 / det
-    l11 = np.sqrt(np.maximum(w11, 1e-300))
-    l21 = w12 / l11
-    l22 = np.sqrt(np.maximum(w22 - l21**2, 0.0))
-    z = np.stack([l11 * r0 + l21 * r1, l22 * r1], axis=2)
-    return [None if behind[i] else z[i] for i in range(len(Rs))]
-
-
-FD_STEP = 1e-7  # forward-difference step of the rotation-only Gauss-Newton (radians)
-
-
-PROBES = np.stack([np.eye(3)] + [so3_exp(FD_STEP * np.eye(3)[k]) for k in range(3)])  # I, exp(h e_k)
-
-
-def _with_probes(R: np.ndarray) -> np.ndarray:
-    """R and its three forward-difference probes exp(h e_k) R, as one stack (4, 3, 3)."""
-    return PROBES @ R
-
-
-STOP_MARGIN = 100.0  # stop once S_R exceeds stop_above by this many times the last decrease
-
-
-def rotation_only_residual(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray,
-                           steps: int = 5, stop_above: float | None = None) -> float:
-    """S_R: the whitened squared transfer residual of the best pure rotation (inf if none fits).
-
-    Gauss-Newton on the rotation with a forward-difference Jacobian; each candidate is
-    evaluated together with its three probes (one vectorized pass per step).  The
-    iteration converges linearly (each decrease about 1e-2 of the previous one), so once
-    S_R - ``stop_above`` exceeds STOP_MARGIN times the last decrease, the remaining steps
-    cannot bring S_R down to ``stop_above``: the test's verdict is settled and the loop stops
-    (S_R then exceeds its converged value by about 1e-4 relative).
-    """
-    na = a / np.linalg.norm(a, axis=1, keepdims=True)
-    nb = b / np.linalg.norm(b, axis=1, keepdims=True)
-    R = project_to_so3(nb.T @ na)
-    r, *probes = transfer_stack(_with_probes(R), a, b, D1, D2)
-    if r is None:
-        return float("inf")
-    best = float(np.sum(r**2))
-    for it in range(steps):
-        if any(rk is None for rk in probes):
-            return best
-        J = np.stack([((rk - r) / FD_STEP).ravel() for rk in probes], axis=1)
-        step, *_ = np.linalg.lstsq(J, -r.ravel(), rcond=None)
-        Rn = so3_exp(step) @ R
-        # the candidate's probes are needed only if it is accepted and another step follows
-        stack = _with_probes(Rn) if it + 1 < steps else Rn[None]
-        rn, *probes = transfer_stack(stack, a, b, D1, D2)
-        if rn is None or float(np.sum(rn**2)) >= best:
-            break
-        value = float(np.sum(rn**2))
-        decrease = best - value
-        R, r, best = Rn, rn, value
-        if stop_above is not None and best - stop_above > STOP_MARGIN * decrease:
-            break
-    return best
-
-
 def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objective: float,
-                     mask: np.ndarray, motion, hessian: np.ndarray, converged: bool = True) -> Degeneracy:
+                     mask: np.ndarray, motion, hessian: np.ndarray, converged: bool = True,
+                     D: np.ndarray | None = None) -> Degeneracy:
     """Whether each translation and relative scale is observable at the estimated noise.
 
     x (n, m, 3) calibrated points, visible (n, m), K as in Tracks, metric "pixel" or
-    "calibrated", objective F_n and mask (n, 2m-3) at the estimate, hessian of F_n there.
+    "calibrated", objective F_n and mask (n, 2m-3) at the estimate, hessian of F_n there;
+    ``D`` the noise metric of (K, metric) when already known.  The pure-rotation fits of
+    all pairs with equal point counts run as one batch (:func:`rotation_only_residuals`).
     """
     from nec_casadi.diagnostics.observability import motion_covariance, motion_std, noise_sigma
 
@@ -194,21 +110,32 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
     except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
         rot_std = tra_std = np.full(m - 1, np.nan)
         scale_std = np.full(max(m - 2, 0), np.nan)
-    D = noise_metric(K, m, metric)
-    tests = []
+    D = noise_metric(K, m, metric) if D is None else np.asarray(D, float)
+    used = np.asarray(mask).sum(axis=1) > 0
+    plans = []  # (pair j, its points, the even subset, threshold, dof)
     for j in range(m - 1):
-        ok = visible[:, j] & visible[:, j + 1] & (mask.sum(axis=1) > 0)
+        ok = visible[:, j] & visible[:, j + 1] & used
         nj = int(np.sum(ok))
-        dof_r = 2 * nj - 3
-        if dof_r < 1:
+        if 2 * nj - 3 < 1:
             continue
         idx = np.nonzero(ok)[0][:: max(1, nj // TEST_POINTS)]  # an even subset: linear time, ample power
         dof_r = 2 * idx.size - 3
-        thr = 1.0 + Z_ONE_PERCENT * np.sqrt(2.0 / dof_r + 2.0 / max(dof, 1))
-        S = rotation_only_residual(x[idx, j], x[idx, j + 1], D[j][:2, :2], D[j + 1][:2, :2],
-                                   stop_above=thr * dof_r * sigma**2)
-        T = S / dof_r / sigma**2
-        tests.append(PairTest(f"{j + 1}-{j + 2}", nj, float(T), float(thr), float(tra_std[j])))
+        plans.append((j, nj, idx, 1.0 + Z_ONE_PERCENT * np.sqrt(2.0 / dof_r + 2.0 / max(dof, 1)), dof_r))
+    S = {}
+    for size in sorted({p[2].size for p in plans}):  # the pairs of equal point counts in one batch
+        group = [p for p in plans if p[2].size == size]
+        js = [p[0] for p in group]
+        if all(np.array_equal(p[2], group[0][2]) for p in group):  # the same points (complete tracks)
+            xs = np.swapaxes(x[group[0][2]], 0, 1)  # (m, n', 3): one gather for all the pairs
+            a, b = xs[js], xs[[j + 1 for j in js]]
+        else:
+            a = np.stack([x[idx, j] for j, _, idx, _, _ in group])
+            b = np.stack([x[idx, j + 1] for j, _, idx, _, _ in group])
+        res = rotation_only_residuals(a, b, D[js][:, :2, :2], D[[j + 1 for j in js]][:, :2, :2],
+                                      stop_above=np.array([thr * dof_r * sigma**2 for *_, thr, dof_r in group]))
+        S.update({j: float(v) for j, v in zip(js, res)})
+    tests = [PairTest(f"{j + 1}-{j + 2}", nj, float(S[j] / dof_r / sigma**2), float(thr), float(tra_std[j]))
+             for j, nj, _, thr, dof_r in plans]
     notes, directions = [], []
     bad = [t for t in tests if not t.observable]
     low = [t for t in bad if t.statistic < 2.0 - t.threshold]  # significantly below 1
@@ -360,7 +287,8 @@ def predicted_std(res, mask: np.ndarray, motion) -> tuple[np.ndarray, np.ndarray
 
 
 def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: str, motion,
-                    options=None, solve=None, counts: tuple | None = None) -> Degeneracy:
+                    options=None, solve=None, counts: tuple | None = None, D: np.ndarray | None = None,
+                    visible: np.ndarray | None = None) -> Degeneracy:
     """The one hook of the estimate: too few points (an error), observability at the noise,
     the consistency of the estimate with each consecutive pair alone
     (:func:`nec_casadi.diagnostics.consistency.pair_consistency`: wrong minima, tracks wrong in a
@@ -369,17 +297,19 @@ def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: 
 
     ``res``: the NewtonResult; ``motion``: the oriented result; ``solve``: the estimate's
     solver for the second start (see :func:`second_start_notes`); ``counts``: the cheirality
-    counts (in front, seen) of ``motion`` when known; the rest as in the estimate.
+    counts (in front, seen) of ``motion`` when known; ``D`` the noise metric of (tracks.K, metric)
+    and ``visible`` tracks.visible when known; the rest as in the estimate.
     """
     check_enough_points(mask, tracks.m, tracks.n)
-    verdict = judge_degeneracy(x, tracks.visible, tracks.K, metric, res.value, mask, motion, res.hessian,
-                               res.converged)
+    visible = tracks.visible if visible is None else visible
+    D = noise_metric(tracks.K, tracks.m, metric) if D is None else D
+    verdict = judge_degeneracy(x, visible, tracks.K, metric, res.value, mask, motion, res.hessian,
+                               res.converged, D)
     std = (verdict.rotation_std, verdict.translation_std) if verdict.rotation_std else (
         predicted_std(res, mask, motion) if res.converged else None)  # the verdict's covariance, when it has one
-    pairs = pair_consistency(x, tracks.visible, noise_metric(tracks.K, tracks.m, metric), mask, motion,
-                             res.converged, getattr(cost, "loss", "trivial"), std)
+    pairs = pair_consistency(x, visible, D, mask, motion, res.converged, getattr(cost, "loss", "trivial"), std)
     extra = list(pairs.notes)
-    if wrong_minimum_evidence(res, x, tracks.visible, motion, counts):
-        extra += second_start_notes(cost, x, tracks.visible, res.value, res.converged, options, tracks.K, metric,
+    if wrong_minimum_evidence(res, x, visible, motion, counts):
+        extra += second_start_notes(cost, x, visible, res.value, res.converged, options, tracks.K, metric,
                                     solve)
     return replace(verdict, notes=verdict.notes + tuple(extra))
