@@ -89,6 +89,9 @@ void nec_i_full_pattern(nec_pattern *pt);
 void nec_i_motion_kernels(nec_ws *ws, const double *R, const double *P, const double *s, double *Hc);
 void nec_i_point_grammian(const nec_ws *ws, const nec_pattern *pt, const double *x, const double *D,
                           const double *w, double *aj, double *ak, double *b, double *G);
+/* The same for a complete track (the 2M-3 pairs of (4.4), slot l = constraint l), pairs known at compile time. */
+void nec_i_point_grammian_full(const nec_ws *ws, const double *x, const double *D, const double *w, double *aj,
+                               double *ak, double *b, double *G);
 double nec_i_point_terms(nec_ws *ws, const nec_pattern *pt, const double *x, const double *D,
                          const double *w, int loss, double scale,
                          double *rho_out, int want_derivs);
@@ -99,6 +102,9 @@ double nec_i_point_terms(nec_ws *ws, const nec_pattern *pt, const double *x, con
 double *nec_i_moment_of(nec_ws *ws, int a, int b, int ja, int ka, int jb, int kb, int v, int sa, int sb);
 /* gradient / hessian (either may be NULL) from ws->JT, ws->s, ws->Hu and the curvature ws->Hc. */
 int nec_i_finish(const nec_ws *ws, const double *P, double *gradient, double *hessian);
+
+/* nec_eigen.c: lambda_min and lambda_max of the symmetric n x n a (row-major, overwritten), n <= L. */
+void nec_i_extreme_eigenvalues(int n, double *a, double *lmin, double *lmax);
 
 /* nec_select.c */
 /* lambda_min / lambda_max of the diagonally scaled G (nl x nl) restricted to w; ref may be NULL. */

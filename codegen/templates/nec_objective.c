@@ -163,7 +163,10 @@ NEC_INLINE void point_grammian(const nec_ws *ws, const nec_pattern *pt, int full
         b[l] = bl;
     }
     for (l = 0; l < nl; ++l) {
-        for (q = l; q < nl; ++q) {
+        /* constraints more than 4 apart in the order of (4.8) share no view (l = 2a: (v_a, v_a+1),
+         * 2a+1: (v_a, v_a+2)): G is banded, and the entries outside the band are 0 */
+        for (q = l + 5; q < nl; ++q) G[l * nl + q] = G[q * nl + l] = 0.0;
+        for (q = l; q < nl && q <= l + 4; ++q) {
             /* sum over views shared by constraints l and q of a_l[v]^T D_v a_q[v] */
             int vl[2], vq[2], il, iq;
             const double *al[2], *aq[2];
@@ -379,6 +382,12 @@ void nec_i_point_grammian(const nec_ws *ws, const nec_pattern *pt, const double 
                           const double *w, double *aj, double *ak, double *b, double *G)
 {
     point_grammian(ws, pt, 0, x, D, w, aj, ak, b, G);
+}
+
+void nec_i_point_grammian_full(const nec_ws *ws, const double *x, const double *D, const double *w, double *aj,
+                               double *ak, double *b, double *G)
+{
+    point_grammian(ws, NULL, 1, x, D, w, aj, ak, b, G);
 }
 
 double nec_i_point_terms(nec_ws *ws, const nec_pattern *pt, const double *x, const double *D,

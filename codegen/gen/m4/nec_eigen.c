@@ -11,11 +11,14 @@
  * ascending, eigenvectors in the columns of Q.  About 4/3 n^3 + 3 n^3 flops against the many
  * sweeps of cyclic Jacobi (the previous solver): at n = 29 (m = 6) 0.26 ms -> about 0.03 ms, at
  * n = 53 (m = 10) 1.5 ms -> about 0.1 ms per call, a fixed cost of every Newton iteration.
+ * nec_i_extreme_eigenvalues: lambda_min and lambda_max only (the reciprocal condition of the
+ * constraint selection, nec_select.c), by tridiagonalization and Laguerre's iteration at both ends.
  *
  * References: paper Section 5 (the Newton step needs the Hessian's spectrum).
  */
 #include "nec_internal.h"
 
+#include <float.h>
 #include <math.h>
 
 /* Householder tridiagonalization of V (n x n row-major, symmetric on entry): on exit V holds the
@@ -152,4 +155,183 @@ void nec_eigh(int n, const double *A, double *lam, double *Q)
             for (r = 0; r < n; ++r) { tmp = Q[r * n + i]; Q[r * n + i] = Q[r * n + k]; Q[r * n + k] = tmp; }
         }
     }
+}
+
+/* ------------------------------------------------------------------ extreme eigenvalues only */
+
+/* Householder tridiagonalization of the symmetric n x n a (row-major, full storage, overwritten;
+ * n <= NEC_L): d the diagonal, e the sub-diagonal e[0..n-2].  The rank-2 update acts on the whole
+ * trailing block, both triangles (contiguous rows: about 2 n^3 flops that vectorize, faster at
+ * these sizes than the 4/3 n^3 of one triangle with strided columns).  A reflector is 0 beyond the
+ * last nonzero t of its column: the update is then a cross (rows and columns < t), the first steps
+ * of a band matrix such as the scaled G (bandwidth 4 in the order of (4.8)). */
+static void tridiagonal_of(int n, double *a, double *d, double *e)
+{
+    double v[L], w[L];
+    int k, i, j;
+    for (k = 0; k < n - 2; ++k) {
+        const double *row = a + k * n + k + 1;
+        const int s = n - k - 1;
+        double xn = 0.0, alpha, beta, K = 0.0;
+        int t = s;
+        d[k] = a[k * n + k];
+        while (t > 1 && row[t - 1] == 0.0) --t;
+        for (i = 1; i < t; ++i) xn += row[i] * row[i];
+        if (xn == 0.0) { e[k] = row[0]; continue; }  /* already tridiagonal in this column */
+        xn += row[0] * row[0];
+        alpha = row[0] > 0.0 ? -sqrt(xn) : sqrt(xn);
+        e[k] = alpha;
+        for (i = 0; i < t; ++i) v[i] = row[i];
+        v[0] -= alpha;
+        beta = 1.0 / (xn - alpha * row[0]);  /* 2 / (v . v) */
+        for (i = 0; i < s; ++i) {  /* w = beta A22 v, then w -= (beta / 2) (w . v) v */
+            const double *ai = a + (k + 1 + i) * n + k + 1;
+            double u = 0.0;
+            for (j = 0; j < t; ++j) u += ai[j] * v[j];
+            w[i] = beta * u;
+        }
+        for (i = 0; i < t; ++i) K += w[i] * v[i];
+        K *= 0.5 * beta;
+        for (i = 0; i < t; ++i) w[i] -= K * v[i];
+        for (i = 0; i < t; ++i) {  /* A22 -= v w^T + w v^T */
+            double *ai = a + (k + 1 + i) * n + k + 1, vi = v[i], wi = w[i];
+            for (j = 0; j < t; ++j) ai[j] -= vi * w[j] + wi * v[j];
+            for (; j < s; ++j) ai[j] -= vi * w[j];
+        }
+        for (; i < s; ++i) {
+            double *ai = a + (k + 1 + i) * n + k + 1, wi = w[i];
+            for (j = 0; j < t; ++j) ai[j] -= wi * v[j];
+        }
+    }
+    if (n >= 2) { d[n - 2] = a[(n - 2) * n + n - 2]; e[n - 2] = a[(n - 2) * n + n - 1]; }
+    d[n - 1] = a[(n - 1) * n + n - 1];
+}
+
+/* At the shifts s[0], s[1]: g = p'/p and h = g^2 - p''/p of p(s) = det(T - s I), T the tridiagonal
+ * (d, e2 = e^2), from the LDL^T pivots q_i of T - s I and their derivatives in s (g = sum q_i'/q_i,
+ * h = sum (q_i'/q_i)^2 - q_i''/q_i), and neg = the pivots <= 0 (Sylvester: eigenvalues below s).
+ * Both shifts in one loop so that their division chains overlap. */
+static void laguerre_sums(int n, const double *d, const double *e2, const double *s, double *g, double *h,
+                          int *neg)
+{
+    double q[2], q1[2] = {-1.0, -1.0}, q2[2] = {0.0, 0.0};
+    int i, c;
+    q[0] = d[0] - s[0];
+    q[1] = d[0] - s[1];
+    g[0] = g[1] = h[0] = h[1] = 0.0;
+    neg[0] = neg[1] = 0;
+    for (i = 1; i <= n; ++i)
+        for (c = 0; c < 2; ++c) {
+            double qq = q[c] != 0.0 ? q[c] : -1e-300, r = 1.0 / qq, a = q1[c] * r, t;
+            g[c] += a;
+            h[c] += a * a - q2[c] * r;
+            neg[c] += qq <= 0.0;
+            if (i == n) continue;
+            t = e2[i - 1] * r;
+            q[c] = d[i] - s[c] - t;
+            q2[c] = t * r * (q2[c] - 2.0 * a * q1[c]);
+            q1[c] = -1.0 + t * a;
+        }
+}
+
+/* lambda_min (s[0]) and lambda_max (s[1]) of the tridiagonal (d, e), n >= 2, by Laguerre's iteration
+ * from outside the spectrum (monotone and cubically convergent: p has real roots): the lower end
+ * from 0 when T is positive definite there (T comes from a positive semi-definite G: lambda_min is
+ * near), else from the Gershgorin bound, the upper end from the Gershgorin bound.  Each iterate stays
+ * on its side, checked by the pivots' signs; rounding that crosses the root ends it there.
+ * Returns 0, or -1 when an end does not settle in 100 iterations. */
+static int laguerre_extremes(int n, const double *d, const double *e, double *s)
+{
+    double e2[L], lo = d[0], hi = d[0], g[2], h[2], span;
+    int i, c, it, neg[2], done[2] = {0, 0}, from0;
+    for (i = 0; i < n; ++i) {
+        double r = (i > 0 ? fabs(e[i - 1]) : 0.0) + (i < n - 1 ? fabs(e[i]) : 0.0);
+        if (d[i] - r < lo) lo = d[i] - r;
+        if (d[i] + r > hi) hi = d[i] + r;
+        if (i < n - 1) e2[i] = e[i] * e[i];
+    }
+    span = fabs(lo) + fabs(hi) + 1e-300;
+    from0 = lo < 0.0;
+    s[0] = from0 ? 0.0 : lo - 4.0 * DBL_EPSILON * span;
+    s[1] = hi + 4.0 * DBL_EPSILON * span;
+    for (it = 0; it < 100 && !(done[0] && done[1]); ++it) {
+        laguerre_sums(n, d, e2, s, g, h, neg);
+        if (from0 && neg[0] != 0) { s[0] = lo - 4.0 * DBL_EPSILON * span; from0 = 0; continue; }
+        from0 = 0;
+        for (c = 0; c < 2; ++c) {
+            double disc, step;
+            if (done[c]) continue;
+            if (neg[c] != (c ? n : 0)) { done[c] = 1; continue; }  /* crossed by rounding: s is the root */
+            disc = (n - 1) * (n * h[c] - g[c] * g[c]);
+            disc = sqrt(disc > 0.0 ? disc : 0.0);
+            step = -n / (c ? g[c] + disc : g[c] - disc);
+            if (!(c ? step < 0.0 : step > 0.0) || !isfinite(step)) { done[c] = 1; continue; }
+            if (fabs(step) <= 16.0 * DBL_EPSILON * fabs(s[c]) + DBL_EPSILON * DBL_EPSILON * span) done[c] = 1;
+            s[c] += step;
+        }
+    }
+    return done[0] && done[1] ? 0 : -1;
+}
+
+/* Eigenvalues (ascending) of the tridiagonal (d, e) by the implicit QL iteration with Wilkinson shifts,
+ * no eigenvectors (tqli; the path of LAPACK's dsterf): the fallback of nec_i_extreme_eigenvalues. */
+static void tridiagonal_eigenvalues(int n, double *d, double *e)
+{
+    int i, j, l, m, iter;
+    e[n - 1] = 0.0;
+    for (l = 0; l < n; ++l) {
+        iter = 0;
+        do {
+            for (m = l; m < n - 1; ++m) {
+                double dd = fabs(d[m]) + fabs(d[m + 1]);
+                if (fabs(e[m]) <= DBL_EPSILON * dd) break;
+            }
+            if (m != l) {
+                double g, r, s, c, p, f, b;
+                if (iter++ == 60) break;
+                g = (d[l + 1] - d[l]) / (2.0 * e[l]);
+                r = hypot(g, 1.0);
+                g = d[m] - d[l] + e[l] / (g + (g >= 0.0 ? fabs(r) : -fabs(r)));
+                s = c = 1.0;
+                p = 0.0;
+                for (i = m - 1; i >= l; --i) {
+                    f = s * e[i];
+                    b = c * e[i];
+                    e[i + 1] = (r = hypot(f, g));
+                    if (r == 0.0) { d[i + 1] -= p; e[m] = 0.0; break; }
+                    s = f / r;
+                    c = g / r;
+                    g = d[i + 1] - p;
+                    r = (d[i] - g) * s + 2.0 * c * b;
+                    d[i + 1] = g + (p = s * r);
+                    g = c * r - b;
+                }
+                if (r == 0.0 && i >= l) continue;
+                d[l] -= p;
+                e[l] = g;
+                e[m] = 0.0;
+            }
+        } while (m != l);
+    }
+    for (i = 1; i < n; ++i) {  /* insertion sort, ascending */
+        double v = d[i];
+        for (j = i - 1; j >= 0 && d[j] > v; --j) d[j + 1] = d[j];
+        d[j + 1] = v;
+    }
+}
+
+/* lambda_min and lambda_max of the symmetric n x n a (row-major, overwritten), 1 <= n <= NEC_L: the
+ * reciprocal condition of the constraint selection needs these only.  Tridiagonalization, then
+ * Laguerre at both ends (O(n) per iteration, a few iterations) instead of all n eigenvalues by QL
+ * (about 4x the time at n = 17); QL when Laguerre does not settle.  Both are backward stable for T:
+ * they differ by a few eps * lambda_max in lambda_min, as LAPACK's eigvalsh does from either. */
+void nec_i_extreme_eigenvalues(int n, double *a, double *lmin, double *lmax)
+{
+    double d[L], e[L], s[2];
+    tridiagonal_of(n, a, d, e);
+    if (n == 1) { *lmin = *lmax = d[0]; return; }
+    if (laguerre_extremes(n, d, e, s) == 0) { *lmin = s[0]; *lmax = s[1]; return; }
+    tridiagonal_eigenvalues(n, d, e);
+    *lmin = d[0];
+    *lmax = d[n - 1];
 }

@@ -21,13 +21,12 @@
  * nec_casadi.objective.constraints.select (a gradient within noise_k standard deviations of
  * its noise, sigma estimated from the residuals, the epipoles' uncertainty as quadratic forms)
  * and is what estimate_motion(backend="c") uses.  The reciprocal condition needs the extreme
- * eigenvalues only: Householder tridiagonalization and implicit QL (eigvalsh).
+ * eigenvalues only (nec_i_extreme_eigenvalues, nec_eigen.c).
  *
  * References: paper eq. 4.4, 4.8, 4.14, Comment 1.
  */
 #include "nec_internal.h"
 
-#include <float.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -57,107 +56,25 @@ static void column_scales(const nec_ws *ws, const nec_pattern *pt, const double 
     }
 }
 
-/* Eigenvalues (ascending) of the symmetric n x n matrix a (row-major, overwritten): Householder
- * tridiagonalization, then the implicit QL iteration with Wilkinson shifts (tred2 / tqli without
- * eigenvectors, as LAPACK's dsterf path of numpy.linalg.eigvalsh), O(n^3) with a small constant:
- * the selection needs only lambda_min / lambda_max. */
-static void eigvalsh(int n, double *a, double *d)
-{
-    double e[L];
-    int i, j, k, l, m, iter;
-    for (i = n - 1; i > 0; --i) {
-        double h = 0.0, scale = 0.0;
-        l = i - 1;
-        if (l > 0) {
-            for (k = 0; k <= l; ++k) scale += fabs(a[i * n + k]);
-            if (scale == 0.0) e[i] = a[i * n + l];
-            else {
-                double f, g, hh;
-                for (k = 0; k <= l; ++k) { a[i * n + k] /= scale; h += a[i * n + k] * a[i * n + k]; }
-                f = a[i * n + l];
-                g = f >= 0.0 ? -sqrt(h) : sqrt(h);
-                e[i] = scale * g;
-                h -= f * g;
-                a[i * n + l] = f - g;
-                f = 0.0;
-                for (j = 0; j <= l; ++j) {
-                    g = 0.0;
-                    for (k = 0; k <= j; ++k) g += a[j * n + k] * a[i * n + k];
-                    for (k = j + 1; k <= l; ++k) g += a[k * n + j] * a[i * n + k];
-                    e[j] = g / h;
-                    f += e[j] * a[i * n + j];
-                }
-                hh = f / (h + h);
-                for (j = 0; j <= l; ++j) {
-                    f = a[i * n + j];
-                    e[j] = g = e[j] - hh * f;
-                    for (k = 0; k <= j; ++k) a[j * n + k] -= f * e[k] + g * a[i * n + k];
-                }
-            }
-        } else e[i] = a[i * n + l];
-    }
-    for (i = 0; i < n; ++i) d[i] = a[i * n + i];
-    for (i = 1; i < n; ++i) e[i - 1] = e[i];
-    if (n > 0) e[n - 1] = 0.0;
-    for (l = 0; l < n; ++l) {
-        iter = 0;
-        do {
-            for (m = l; m < n - 1; ++m) {
-                double dd = fabs(d[m]) + fabs(d[m + 1]);
-                if (fabs(e[m]) <= DBL_EPSILON * dd) break;
-            }
-            if (m != l) {
-                double g, r, s, c, p, f, b;
-                if (iter++ == 60) break;
-                g = (d[l + 1] - d[l]) / (2.0 * e[l]);
-                r = sqrt(g * g + 1.0);  /* the scaled G has a unit diagonal: no overflow */
-                g = d[m] - d[l] + e[l] / (g + (g >= 0.0 ? fabs(r) : -fabs(r)));
-                s = c = 1.0;
-                p = 0.0;
-                for (i = m - 1; i >= l; --i) {
-                    f = s * e[i];
-                    b = c * e[i];
-                    e[i + 1] = (r = sqrt(f * f + g * g));
-                    if (r == 0.0) { d[i + 1] -= p; e[m] = 0.0; break; }
-                    s = f / r;
-                    c = g / r;
-                    g = d[i + 1] - p;
-                    r = (d[i] - g) * s + 2.0 * c * b;
-                    d[i + 1] = g + (p = s * r);
-                    g = c * r - b;
-                }
-                if (r == 0.0 && i >= l) continue;
-                d[l] -= p;
-                e[l] = g;
-                e[m] = 0.0;
-            }
-        } while (m != l);
-    }
-    for (i = 1; i < n; ++i) {  /* insertion sort, ascending */
-        double v = d[i];
-        for (j = i - 1; j >= 0 && d[j] > v; --j) d[j + 1] = d[j];
-        d[j + 1] = v;
-    }
-}
-
 /* lambda_min / lambda_max of the diagonally scaled G restricted to the constraints in w:
  * nec_casadi.objective.constraints._masked_rcond / reciprocal_condition. */
 double nec_i_masked_rcond(const double *G, int nl, const double *w, const double *ref)
 {
     int idx[L] = {0}, nk = 0, a, b;  /* = {0}: gcc -Wmaybe-uninitialized at L = 1 */
-    double C[L * L], lam[L], d[L], rc;
+    double C[L * L], inv[L], lmin, lmax;
     for (a = 0; a < nl; ++a) if (w[a] != 0.0) idx[nk++] = a;
     if (nk == 0) return 0.0;
     for (a = 0; a < nk; ++a) {
-        double g = G[idx[a] * nl + idx[a]];
-        d[a] = sqrt(g > 0.0 ? g : 0.0);
-        if (d[a] <= 1e-300 || (ref && g <= 1e-14 * ref[idx[a]])) return 0.0;
+        double g = G[idx[a] * nl + idx[a]], d = sqrt(g > 0.0 ? g : 0.0);
+        if (d <= 1e-300 || (ref && g <= 1e-14 * ref[idx[a]])) return 0.0;
+        inv[a] = 1.0 / d;
     }
-    for (a = 0; a < nk; ++a)
-        for (b = 0; b < nk; ++b) C[a * nk + b] = G[idx[a] * nl + idx[b]] / d[a] / d[b];  /* as reciprocal_condition */
-    eigvalsh(nk, C, lam);
-    rc = (lam[0] > 0.0 ? lam[0] : 0.0) / (lam[nk - 1] > 1e-300 ? lam[nk - 1] : 1e-300);
-    return rc;
+    for (a = 0; a < nk; ++a) {  /* the scaling of reciprocal_condition, by the inverse scales */
+        const double *Ga = G + idx[a] * nl;
+        for (b = 0; b < nk; ++b) C[a * nk + b] = Ga[idx[b]] * inv[a] * inv[b];
+    }
+    nec_i_extreme_eigenvalues(nk, C, &lmin, &lmax);
+    return (lmin > 0.0 ? lmin : 0.0) / (lmax > 1e-300 ? lmax : 1e-300);
 }
 
 /* The workspace with every used pair's E at (R, P), and each point's pattern. */
@@ -207,7 +124,8 @@ static void point_system(const pairs_at *pa, const nec_pattern *pt, const double
     double aj[3 * L], ak[3 * L], b[L], ones[L];
     int l;
     for (l = 0; l < L; ++l) ones[l] = 1.0;
-    nec_i_point_grammian(pa->ws, pt, xi, D, ones, aj, ak, b, G);
+    if (pa->visible) nec_i_point_grammian(pa->ws, pt, xi, D, ones, aj, ak, b, G);
+    else nec_i_point_grammian_full(pa->ws, xi, D, ones, aj, ak, b, G);
     column_scales(pa->ws, pt, xi, D, ref);
 }
 
@@ -313,10 +231,18 @@ static int cmp_double(const void *a, const void *b)
     return (x > y) - (x < y);
 }
 
-/* The median of v[0..n) (sorted in place), as numpy.median: the mean of the two middle values. */
+/* The median of v[0..n) (sorted in place), as numpy.median: the mean of the two middle values.
+ * Insertion sort for a point's constraints (n <= L), qsort over the points. */
 static double median(double *v, int n)
 {
-    qsort(v, (size_t)n, sizeof(double), cmp_double);
+    if (n <= 32) {
+        int i, j;
+        for (i = 1; i < n; ++i) {
+            double t = v[i];
+            for (j = i - 1; j >= 0 && v[j] > t; --j) v[j + 1] = v[j];
+            v[j + 1] = t;
+        }
+    } else qsort(v, (size_t)n, sizeof(double), cmp_double);
     return (n % 2) ? v[n / 2] : (v[n / 2 - 1] + v[n / 2]) / 2.0;
 }
 
@@ -379,7 +305,8 @@ int nec_select_noise(int n, const double *x, const double *D, const int *visible
         level[i] = NAN;
         if (pt.nl == 0) continue;
         ++seen;
-        nec_i_point_grammian(pa.ws, &pt, xi, D, ones, aj, ak, b, G);
+        if (pa.visible) nec_i_point_grammian(pa.ws, &pt, xi, D, ones, aj, ak, b, G);
+        else nec_i_point_grammian_full(pa.ws, xi, D, ones, aj, ak, b, G);
         column_scales(pa.ws, &pt, xi, D, ref);
         rcond[i] = nec_i_masked_rcond(G, pt.nl, ones, ref);
         ok = rcond[i] > 0.0;
