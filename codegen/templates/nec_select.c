@@ -67,7 +67,7 @@ double nec_i_masked_rcond(const double *G, int nl, const double *w, const double
         const double *Ga = G + idx[a] * nl;
         for (b = 0; b < nk; ++b) C[a * nk + b] = Ga[idx[b]] * inv[a] * inv[b];
     }
-    nec_i_extreme_eigenvalues(nk, C, &lmin, &lmax);
+    nec_i_extreme_eigenvalues(nk, C, 1, &lmin, &lmax);  /* C = S G S: positive semi-definite */
     return (lmin > 0.0 ? lmin : 0.0) / (lmax > 1e-300 ? lmax : 1e-300);
 }
 

@@ -322,16 +322,36 @@ static void tridiagonal_eigenvalues(int n, double *d, double *e)
 
 /* lambda_min and lambda_max of the symmetric n x n a (row-major, overwritten), 1 <= n <= NEC_L: the
  * reciprocal condition of the constraint selection needs these only.  Tridiagonalization, then
- * Laguerre at both ends (O(n) per iteration, a few iterations) instead of all n eigenvalues by QL
+ * Laguerre at both ends (O(n) per iteration, about 5 iterations) instead of all n eigenvalues by QL
  * (about 4x the time at n = 17); QL when Laguerre does not settle.  Both are backward stable for T:
- * they differ by a few eps * lambda_max in lambda_min, as LAPACK's eigvalsh does from either. */
-void nec_i_extreme_eigenvalues(int n, double *a, double *lmin, double *lmax)
+ * they differ by a few eps * max |lambda| in lambda_min, as LAPACK's eigvalsh does from either.
+ * psd != 0: the caller knows a is positive semi-definite (up to rounding), so its largest entry is
+ * on the diagonal, the only part read for the range check; far from 1 (2^+-400) a is scaled by a
+ * power of 2 first (exact).  NaN when an entry is not finite. */
+void nec_i_extreme_eigenvalues(int n, double *a, int psd, double *lmin, double *lmax)
 {
-    double d[L], e[L], s[2];
+    double d[L], e[L], s[2], big = 0.0, sum = 0.0, f = 1.0;
+    int i, ex = 0;
+    for (i = 0; i < n * n; i += psd ? n + 1 : 1) {  /* positive semi-definite: |a_ij| <= max a_ii */
+        double t = fabs(a[i]);
+        big = t > big ? t : big;
+    }
+    if (!isfinite(big)) { *lmin = *lmax = NAN; return; }
+    if (big == 0.0) { *lmin = *lmax = 0.0; return; }
+    if (big < 0x1p-400 || big > 0x1p400) {  /* a / 2^ex, exact: no underflow or overflow in the squares below */
+        frexp(big, &ex);
+        f = ldexp(1.0, -ex);
+        for (i = 0; i < n * n; ++i) a[i] *= f;
+    }
     tridiagonal_of(n, a, d, e);
-    if (n == 1) { *lmin = *lmax = d[0]; return; }
-    if (laguerre_extremes(n, d, e, s) == 0) { *lmin = s[0]; *lmax = s[1]; return; }
-    tridiagonal_eigenvalues(n, d, e);
-    *lmin = d[0];
-    *lmax = d[n - 1];
+    for (i = 0; i < n; ++i) sum += fabs(d[i]) + (i < n - 1 ? fabs(e[i]) : 0.0);
+    if (!isfinite(sum)) { *lmin = *lmax = NAN; return; }  /* a NaN entry */
+    if (n == 1) s[0] = s[1] = d[0];
+    else if (laguerre_extremes(n, d, e, s) != 0) {
+        tridiagonal_eigenvalues(n, d, e);
+        s[0] = d[0];
+        s[1] = d[n - 1];
+    }
+    *lmin = ldexp(s[0], ex);
+    *lmax = ldexp(s[1], ex);
 }

@@ -109,8 +109,9 @@ double *nec_i_moment_of(nec_ws *ws, int a, int b, int ja, int ka, int jb, int kb
 /* gradient / hessian (either may be NULL) from ws->JT, ws->s, ws->Hu and the curvature ws->Hc. */
 int nec_i_finish(const nec_ws *ws, const double *P, double *gradient, double *hessian);
 
-/* nec_eigen.c: lambda_min and lambda_max of the symmetric n x n a (row-major, overwritten), n <= L. */
-void nec_i_extreme_eigenvalues(int n, double *a, double *lmin, double *lmax);
+/* nec_eigen.c: lambda_min and lambda_max of the symmetric n x n a (row-major, overwritten), n <= L;
+ * psd != 0 when a is known positive semi-definite (its range is then read from the diagonal). */
+void nec_i_extreme_eigenvalues(int n, double *a, int psd, double *lmin, double *lmax);
 
 /* nec_select.c */
 /* lambda_min / lambda_max of the diagonally scaled G (nl x nl) restricted to w; ref may be NULL. */
