@@ -313,11 +313,22 @@ class CNormalizedEpipolarCost:
 
 def _motion_of(res, m: int) -> Motion:
     """The motion of a result struct: R and p are its first 12(m-1) doubles."""
-    Rp = np.frombuffer(res, dtype=float, count=12 * (m - 1)).copy()
-    R, p = Rp[: 9 * (m - 1)].reshape(m - 1, 3, 3), Rp[9 * (m - 1):].reshape(m - 1, 3)
-    if np.isfinite(Rp).all():
+    return _motion_from(np.frombuffer(res, dtype=float, count=12 * (m - 1)).copy(), m)
+
+
+def _motion_from(Rp: np.ndarray, m: int) -> Motion:
+    """The Motion of R (9(m-1)) then p (3(m-1)) in ``Rp`` (views of it); checked finite."""
+    R, p = Rp[: 9 * (m - 1)].reshape(m - 1, 3, 3), Rp[9 * (m - 1): 12 * (m - 1)].reshape(m - 1, 3)
+    if math.isfinite(Rp.dot(Rp)) or np.isfinite(Rp).all():  # the dot: one call (an overflow falls through)
         return Motion.trusted(R, p)
     return Motion(R, p)  # raises InputError naming the problem
+
+
+@cache
+def _solver(m: int):
+    """(library, result struct type) of the hot paths solve_c and select_noise_c: cflags() is read once
+    per process and number of views (load_library itself is keyed by the flags)."""
+    return load_library(m, cflags()), result_type(m)
 
 
 def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, loss: str = "trivial",
@@ -342,20 +353,20 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
         return solve_c_corrected(x, D, mask, initial, options, visible=visible)
     x = np.asarray(x, float)
     n, m = x.shape[0], x.shape[1]
-    lib = load_library(m, cflags())
+    lib, Res = _solver(m)
     opt = c_options(options, loss, float(loss_scale))
-    res = result_type(m)()
+    res = Res()
     nx, nd, nw = 3 * m * n, 9 * m, n * (2 * m - 3)
     D, mask = np.asarray(D, float), np.asarray(mask, float)
     if D.size != nd or mask.size != nw:
         raise InputError(f"D must be ({m}, 3, 3) and mask ({n}, {2 * m - 3}); got {D.shape} and {mask.shape}")
-    vis = visibility_array(visible, n, m)
+    vis = None if visible is None else visibility_array(visible, n, m)
     # one buffer for every array argument: a single pointer look-up (each costs about 1 us)
     hl = 3 * max(opt.max_iterations, 1)
     buf = np.concatenate((x.ravel(), D.ravel(), mask.ravel(), initial.rotations.ravel(),
                           initial.translations.ravel(), np.empty(hl)))
     X = buf[:nx]
-    if not np.isfinite(X).all():  # unseen observations: not read, zeroed
+    if not math.isfinite(X.dot(X)) and not np.isfinite(X).all():  # unseen observations: not read, zeroed
         X[~np.isfinite(X)] = 0.0
     at = buf.ctypes.data
     o_d = at + 8 * nx
@@ -363,19 +374,24 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     o_r = o_w + 8 * nw
     o_p = o_r + 8 * 9 * (m - 1)
     o_h = o_p + 8 * 3 * (m - 1)
-    rc = lib.nec_newton(n, at, o_d, _ptr(vis), o_w, o_r, o_p, ctypes.byref(opt), ctypes.byref(res), o_h)
+    rc = lib.nec_newton(n, at, o_d, None if vis is None else vis.ctypes.data, o_w, o_r, o_p, ctypes.byref(opt),
+                        ctypes.byref(res), o_h)
     return newton_result(rc, res, m, buf[buf.size - hl:])
 
 
 def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
-    """The NewtonResult of a nec_newton call (rc, its result struct, its history buffer)."""
+    """The NewtonResult of a nec_newton call (rc, its result struct, its history buffer).
+
+    R, p, value, gradient and Hessian are consecutive doubles of the struct: one copy, then views.
+    """
     if rc < 0:
         raise InputError(res.message.decode() or f"C solver error ({_error_name(rc)})")
     d = 6 * m - 7
+    k = 12 * (m - 1)
+    out = np.frombuffer(res, dtype=float, count=k + 1 + d + d * d).copy()
     hist = history[: 3 * res.history_length].reshape(-1, 3).tolist()
-    H = np.frombuffer(res.hessian, dtype=float).reshape(d, d).copy()
-    return NewtonResult(_motion_of(res, m), float(res.value), np.frombuffer(res.gradient, dtype=float).copy(), H,
-                        int(res.iterations), from_code(int(res.status)), tuple(map(tuple, hist)))
+    return NewtonResult(_motion_from(out, m), float(out[k]), out[k + 1: k + 1 + d], out[k + 1 + d:].reshape(d, d),
+                        res.iterations, from_code(res.status), tuple(map(tuple, hist)))
 
 
 @dataclass(frozen=True)
@@ -433,7 +449,7 @@ def select_noise_c(x, D, motion: Motion, threshold: float, reduce: bool, visible
     """
     x = np.asarray(x, float)
     n, m = x.shape[0], x.shape[1]
-    lib = load_library(m, cflags())
+    lib = _solver(m)[0]
     vis = visibility_array(visible, n, m)
     X, Dc = _points(x), _c(np.asarray(D, float).reshape(m, 9))
     R, P = _c(motion.rotations.reshape(-1)), _c(motion.stacked_translation)

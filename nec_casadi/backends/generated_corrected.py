@@ -16,6 +16,7 @@ References: paper eq. 4.3-4.4, 4.16-4.18; Section 5.
 from __future__ import annotations
 
 import ctypes
+from functools import cache
 
 import numpy as np
 
@@ -62,7 +63,13 @@ def _declare(lib) -> None:
 
 def corrected_library(m: int):
     """The compiled solver for ``m`` views with the corrected entry points declared."""
-    lib = load_library(m, cflags())
+    return _declared(load_library(m, cflags()))
+
+
+@cache
+def _declared(lib):
+    """``lib`` with the argument types of :func:`_declare` set, once per library (each call of
+    _declare costs about as much as a small solve)."""
     _declare(lib)
     return lib
 
