@@ -319,7 +319,7 @@ def _motion_of(res, m: int) -> Motion:
 def _motion_from(Rp: np.ndarray, m: int) -> Motion:
     """The Motion of R (9(m-1)) then p (3(m-1)) in ``Rp`` (views of it); checked finite."""
     R, p = Rp[: 9 * (m - 1)].reshape(m - 1, 3, 3), Rp[9 * (m - 1): 12 * (m - 1)].reshape(m - 1, 3)
-    if math.isfinite(Rp.dot(Rp)) or np.isfinite(Rp).all():  # the dot: one call (an overflow falls through)
+    if math.isfinite(sum(Rp[: 12 * (m - 1)].tolist())) or np.isfinite(Rp).all():  # an overflow falls through
         return Motion.trusted(R, p)
     return Motion(R, p)  # raises InputError naming the problem
 
@@ -368,7 +368,7 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     X = buf[:nx]
     if not math.isfinite(X.dot(X)) and not np.isfinite(X).all():  # unseen observations: not read, zeroed
         X[~np.isfinite(X)] = 0.0
-    at = buf.ctypes.data
+    at = ctypes.addressof(ctypes.c_char.from_buffer(buf))  # = buf.ctypes.data, in half the time
     o_d = at + 8 * nx
     o_w = o_d + 8 * nd
     o_r = o_w + 8 * nw
@@ -389,9 +389,9 @@ def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
     d = 6 * m - 7
     k = 12 * (m - 1)
     out = np.frombuffer(res, dtype=float, count=k + 1 + d + d * d).copy()
-    hist = history[: 3 * res.history_length].reshape(-1, 3).tolist()
-    return NewtonResult(_motion_from(out, m), float(out[k]), out[k + 1: k + 1 + d], out[k + 1 + d:].reshape(d, d),
-                        res.iterations, from_code(res.status), tuple(map(tuple, hist)))
+    h = history[: 3 * res.history_length].tolist()
+    return NewtonResult(_motion_from(out, m), out.item(k), out[k + 1: k + 1 + d], out[k + 1 + d:].reshape(d, d),
+                        res.iterations, from_code(res.status), tuple(zip(h[0::3], h[1::3], h[2::3])))
 
 
 @dataclass(frozen=True)

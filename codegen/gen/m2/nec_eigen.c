@@ -84,6 +84,15 @@ static void tridiagonalize(int n, double *V, double *d, double *e)
     e[0] = 0.0;
 }
 
+/* sqrt(a^2 + b^2) without libm's hypot (a call of about 40 cycles, most of nec_eigh's rotations)
+ * where the squares neither overflow nor underflow, hypot beyond. */
+static inline double hypot_fast(double a, double b)
+{
+    const double aa = fabs(a), bb = fabs(b), big = aa > bb ? aa : bb;
+    if (big > 1e150 || (big < 1e-150 && big > 0.0)) return hypot(a, b);
+    return sqrt(a * a + b * b);
+}
+
 /* Implicit QL on the tridiagonal (d, e), rotations accumulated into V's columns. */
 static void tridiagonal_ql(int n, double *V, double *d, double *e)
 {
@@ -100,7 +109,7 @@ static void tridiagonal_ql(int n, double *V, double *d, double *e)
         if (m > l) {
             iter = 0;
             do {
-                double g = d[l], p = (d[l + 1] - g) / (2.0 * e[l]), r = hypot(p, 1.0), dl1, h, c, c2, c3, el1, s, s2;
+                double g = d[l], p = (d[l + 1] - g) / (2.0 * e[l]), r = hypot_fast(p, 1.0), dl1, h, c, c2, c3, el1, s, s2;
                 if (p < 0) r = -r;
                 d[l] = e[l] / (p + r);
                 d[l + 1] = e[l] * (p + r);
@@ -114,7 +123,7 @@ static void tridiagonal_ql(int n, double *V, double *d, double *e)
                     c3 = c2; c2 = c; s2 = s;
                     g = c * e[i];
                     h = c * p;
-                    r = hypot(p, e[i]);
+                    r = hypot_fast(p, e[i]);
                     e[i + 1] = s * r;
                     s = e[i] / r;
                     c = p / r;

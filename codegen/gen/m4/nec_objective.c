@@ -384,6 +384,124 @@ NEC_INLINE double point_terms(nec_ws *ws, const nec_pattern *pt, int full, const
     return t;
 }
 
+#if NEC_M == 2
+/* point_terms for M = 2 (one constraint, pair (0, 1)): the general code at L = 1 written out (the
+ * pairs of list_pairs: the two views, side 0 then 1; no loops over constraints, shared views and pair
+ * lists), with G summed in independent parts, alpha = b / G by one division (the general code's
+ * Cholesky solve: two), and the Hessian part 2 d1 W^T G^-1 W (+ d2 g g^T) summed over the points in
+ * the 9 entries of E (S, upper triangle; W = hs^T Je, g = dE^T Je with one Je for every point), mapped
+ * to u once per evaluation (m2_finish): the same quantities to rounding. */
+NEC_INLINE double point_terms_m2(nec_ws *ws, const double *x, const double *D, const double *w, int loss,
+                                 double scale, double *rho_out, int want_derivs, double *restrict S)
+{
+    const double *E = ws->e, *x0 = x, *x1 = x + 3, *D0 = D, *D1 = D + 9;
+    double *restrict sv = ws->s;
+    const double wl = w[0];
+    double aj[3], ak[3], b = 0.0, g = 0.0, alpha, t, rho, d1, d2, r0[3], r1[3], f, dE[9], hs[9], g0[3], g1[3];
+    double cq;
+    int r, c, i, e, q;
+    for (r = 0; r < 3; ++r) {
+        double s1 = 0.0, s2 = 0.0;
+        for (c = 0; c < 3; ++c) {
+            s1 += E[r + 3 * c] * x1[c];
+            s2 += E[c + 3 * r] * x0[c];
+        }
+        aj[r] = wl * s1;
+        ak[r] = wl * s2;
+    }
+    for (r = 0; r < 3; ++r) b += x0[r] * aj[r] + x1[r] * ak[r];
+    {  /* G = aj^T D0 aj + ak^T D1 ak + 1 - w: independent partial sums (short dependency chains) */
+        double q0[3], q1[3];
+        for (r = 0; r < 3; ++r) {
+            q0[r] = aj[r] * (D0[3 * r] * aj[0] + D0[3 * r + 1] * aj[1] + D0[3 * r + 2] * aj[2]);
+            q1[r] = ak[r] * (D1[3 * r] * ak[0] + D1[3 * r + 1] * ak[1] + D1[3 * r + 2] * ak[2]);
+        }
+        g = ((q0[0] + q0[1]) + q0[2]) + ((q1[0] + q1[1]) + q1[2]) + (1.0 - wl);
+    }
+    if (!(g > 0.0)) { *rho_out = NAN; return NAN; }
+    alpha = b / g;  /* G^-1 b: one division (the Cholesky factor C only scales W below) */
+    t = b * alpha;
+    loss_of(loss, scale, t, &rho, &d1, &d2);
+    *rho_out = rho;
+    if (!want_derivs) return t;
+    for (i = 0; i < 3; ++i) {
+        double s0 = 0.0, s1 = 0.0;
+        for (c = 0; c < 3; ++c) { s0 += D0[3 * i + c] * (aj[c] * alpha); s1 += D1[3 * i + c] * (ak[c] * alpha); }
+        r0[i] = s0;
+        r1[i] = s1;
+    }
+    f = 2.0 * alpha * wl;
+    for (r = 0; r < 3; ++r)
+        for (c = 0; c < 3; ++c) {
+            double qv = 2.0 * x0[r] * x1[c] - r0[r] * x1[c] - x0[r] * r1[c];
+            dE[r + 3 * c] = f * qv;
+            hs[r + 3 * c] = wl * qv;
+        }
+    for (i = 0; i < 9; ++i) sv[i] += d1 * dE[i];
+    for (c = 0; c < 3; ++c) {
+        double gj = 0.0, gk = 0.0;
+        for (i = 0; i < 3; ++i) { gj += D0[3 * i + c] * aj[i]; gk += D1[3 * i + c] * ak[i]; }
+        g0[c] = gj;
+        g1[c] = gk;
+    }
+    cq = alpha * wl;
+    for (c = 0; c < 3; ++c) {  /* side 0: hs += -cq g0 x1^T (vec_form) */
+        double vc = -cq * x1[c];
+        for (r = 0; r < 3; ++r) hs[r + 3 * c] += g0[r] * vc;
+    }
+    for (c = 0; c < 3; ++c) {  /* side 1: hs += -cq x0 g1^T */
+        double vc = -cq * g1[c];
+        for (r = 0; r < 3; ++r) hs[r + 3 * c] += x0[r] * vc;
+    }
+    f = d1 * cq * cq;
+    if (f != 0.0 && !ws->oom) {  /* the moments of -2 Y^T D Y: sides 0 (x1 x1^T) and 1 (x0 x0^T) */
+        double *m0 = ws->mom[ws->tri[0][4]].m, *m1 = ws->mom[ws->tri[1][4]].m;
+        for (r = 0; r < 3; ++r) {
+            double fr = f * x1[r];
+            for (c = 0; c < 3; ++c) m0[3 * r + c] += fr * x1[c];
+        }
+        for (r = 0; r < 3; ++r) {
+            double fr = f * x0[r];
+            for (c = 0; c < 3; ++c) m1[3 * r + c] += fr * x0[c];
+        }
+    }
+    {  /* S += 2 d1 G^-1 hs hs^T (+ d2 dE dE^T): the Hessian part 2 W^T G^-1 W (+ rho'' g g^T) in e, W = hs^T Je */
+        const double z = 2.0 * d1 / g;
+        for (e = 0; e < 9; ++e) {
+            const double ze = z * hs[e];
+            for (q = e; q < 9; ++q) S[9 * e + q] += ze * hs[q];
+        }
+        if (loss != NEC_LOSS_TRIVIAL && d2 != 0.0)
+            for (e = 0; e < 9; ++e) {
+                const double ze = d2 * dE[e];
+                for (q = e; q < 9; ++q) S[9 * e + q] += ze * dE[q];
+            }
+    }
+    return t;
+}
+#endif
+
+#if NEC_M == 2
+/* Hu (upper) += Je^T S Je, S the symmetric 9 x 9 sum of point_terms_m2 (upper triangle given). */
+static void m2_finish(nec_ws *ws, const double *S)
+{
+    double T[9 * U];  /* S Je */
+    int e, f, uu, q;
+    for (e = 0; e < 9; ++e)
+        for (uu = 0; uu < U; ++uu) {
+            double acc = 0.0;
+            for (f = 0; f < 9; ++f) acc += (e <= f ? S[9 * e + f] : S[9 * f + e]) * ws->JT[(size_t)f * U + uu];
+            T[e * U + uu] = acc;
+        }
+    for (uu = 0; uu < U; ++uu)
+        for (q = uu; q < U; ++q) {
+            double acc = 0.0;
+            for (e = 0; e < 9; ++e) acc += ws->JT[(size_t)e * U + uu] * T[e * U + q];
+            ws->Hu[uu * U + q] += acc;
+        }
+}
+#endif
+
 void nec_i_point_grammian(const nec_ws *ws, const nec_pattern *pt, const double *x, const double *D,
                           const double *w, double *aj, double *ak, double *b, double *G)
 {
@@ -417,12 +535,28 @@ static int evaluate_complete(int n, const double *x, const double *D, const doub
     nec_i_motion_kernels(ws, R, P, NULL, NULL);
     memset(ws->Hu, 0, sizeof(double) * U * U);
     memset(ws->s, 0, sizeof(double) * NE);
+#if NEC_M == 2
+    {
+        double S[81] = {0.0};
+        if (want && n > 0) list_pairs(ws, &pt);  /* the moments of point_terms_m2 */
+        for (i = 0; i < n; ++i) {
+            double rho, t = ws->ntri == 2 ? point_terms_m2(ws, x + (size_t)3 * M * i, D, mask + (size_t)L * i, loss,
+                                                           loss_scale, &rho, want, S)
+                                          : point_terms(ws, &pt, 1, x + (size_t)3 * M * i, D, mask + (size_t)L * i,
+                                                        loss, loss_scale, &rho, want);
+            if (terms) terms[i] = t;
+            F += rho;
+        }
+        if (want) m2_finish(ws, S);
+    }
+#else
     for (i = 0; i < n; ++i) {
         double rho, t = point_terms(ws, &pt, 1, x + (size_t)3 * M * i, D, mask + (size_t)L * i,
                                     loss, loss_scale, &rho, want);
         if (terms) terms[i] = t;
         F += rho;
     }
+#endif
     *value = F;
     if (!want) { nec_i_ws_free(ws); return 0; }
     if (hessian) {
