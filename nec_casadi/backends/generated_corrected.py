@@ -109,28 +109,37 @@ class CCorrectedCost:
         self.n, self.m = self.mask.shape[0], self.D.shape[0]
         self.manifold = MotionManifold(self.m)
         self.lib = corrected_library(self.m)
+        self._addr = (self.X.ctypes.data, self.D.ctypes.data, self.mask.ctypes.data)  # the arrays are kept
         self.last: Projection | None = None
         self.charted = np.zeros(self.n, bool)
 
     def _call(self, point: Motion, derivs: bool):
-        d = 6 * self.m - 7
-        R = np.ascontiguousarray(point.rotations.reshape(-1), dtype=float)
-        P = np.ascontiguousarray(point.stacked_translation, dtype=float)
-        val = np.zeros(1)
-        g = np.zeros(d) if derivs else None
-        H = np.zeros((d, d)) if derivs else None
-        t, pts, info = np.zeros(self.n), np.zeros((self.n, 3 * self.m)), CorrectedInfo()
-        chart = np.zeros(self.n, np.intc)
+        d, n, m = 6 * self.m - 7, self.n, self.m
+        # one buffer for the motion and every float output: R, P | value, g, H, t, points (one address)
+        nin, nout = 12 * (m - 1), 1 + (d + d * d if derivs else 0) + n + 3 * m * n
+        buf = np.empty(nin + nout)
+        buf[: 9 * (m - 1)] = point.rotations.reshape(-1)
+        buf[9 * (m - 1): nin] = point.stacked_translation
+        at = ctypes.addressof(ctypes.c_char.from_buffer(buf))
+        o_v = at + 8 * nin
+        o_g = o_v + 8
+        o_t = o_g + (8 * (d + d * d) if derivs else 0)
+        o_x = o_t + 8 * n
+        info, chart = CorrectedInfo(), np.zeros(n, np.intc)
         rc = self.lib.nec_corrected_evaluate_path(
-            self.n, self.X.ctypes.data, self.D.ctypes.data, None, self.mask.ctypes.data, R.ctypes.data,
-            P.ctypes.data, self.path, val.ctypes.data, None if g is None else g.ctypes.data,
-            None if H is None else H.ctypes.data, t.ctypes.data, pts.ctypes.data, ctypes.byref(info),
+            n, self._addr[0], self._addr[1], None, self._addr[2], at, at + 8 * 9 * (m - 1), self.path, o_v,
+            o_g if derivs else None, o_g + 8 * d if derivs else None, o_t, o_x, ctypes.byref(info),
             chart.ctypes.data)
         if rc != 0:
             raise SolverError(f"C corrected evaluation failed (code {rc})")
+        out = buf[nin:]
+        g = out[1: 1 + d] if derivs else None
+        H = out[1 + d: 1 + d + d * d].reshape(d, d) if derivs else None
+        k = 1 + (d + d * d if derivs else 0)
+        t, pts = out[k: k + n], out[k + n:].reshape(n, 3 * m)
         self.charted = chart.astype(bool)
         proj = Projection(np.ascontiguousarray(pts.T), t, int(info.iterations), info.stuck == 0, int(info.stuck))
-        return float(val[0]), g, H, proj
+        return out.item(0), g, H, proj
 
     def project(self, point: Motion) -> Projection:
         """The corrected points and terms at the motion (fixed points of the correction (4.16))."""

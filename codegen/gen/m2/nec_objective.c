@@ -482,6 +482,108 @@ NEC_INLINE double point_terms_m2(nec_ws *ws, const double *x, const double *D, c
 #endif
 
 #if NEC_M == 2
+#define M2_LANES 4  /* points per block of point_terms_m2_block: one AVX2 register of doubles per quantity */
+
+/* Per-lane sums of point_terms_m2_block over the blocks of an evaluation (reduced by m2_reduce). */
+typedef struct {
+    double S[81][M2_LANES], s[9][M2_LANES], m0[9][M2_LANES], m1[9][M2_LANES];
+} m2_lanes;
+
+/* point_terms_m2 on M2_LANES consecutive points at once (x, w: the first one's), every quantity a
+ * lane vector (the loops over lanes vectorize); the sums go to per-lane accumulators.  A point whose
+ * G is not positive definite has t = rho = NaN and contributes nothing else, as in point_terms_m2. */
+NEC_INLINE void point_terms_m2_block(const nec_ws *ws, const double *x, const double *D, const double *w,
+                                     int loss, double scale, double *t_out, double *rho_out, m2_lanes *acc)
+{
+    enum { K = M2_LANES };
+    const double *E = ws->e, *D0 = D, *D1 = D + 9;
+    double x0[3][K], x1[3][K], wl[K], aj[3][K], ak[3][K], b[K], g[K], alpha[K], d1[K], d2[K], z[K], cq[K];
+    double r0[3][K], r1[3][K], g0[3][K], g1[3][K], dE[9][K], hs[9][K];
+    int k, r, c, e, q;
+    for (k = 0; k < K; ++k) {
+        for (c = 0; c < 3; ++c) { x0[c][k] = x[6 * k + c]; x1[c][k] = x[6 * k + 3 + c]; }
+        wl[k] = w[k];
+    }
+    for (r = 0; r < 3; ++r)
+        for (k = 0; k < K; ++k) {
+            aj[r][k] = wl[k] * (E[r] * x1[0][k] + E[r + 3] * x1[1][k] + E[r + 6] * x1[2][k]);
+            ak[r][k] = wl[k] * (E[3 * r] * x0[0][k] + E[3 * r + 1] * x0[1][k] + E[3 * r + 2] * x0[2][k]);
+        }
+    for (k = 0; k < K; ++k) {
+        double q0 = 0.0, q1 = 0.0, bk = 0.0;
+        for (r = 0; r < 3; ++r) {
+            bk += x0[r][k] * aj[r][k] + x1[r][k] * ak[r][k];
+            q0 += aj[r][k] * (D0[3 * r] * aj[0][k] + D0[3 * r + 1] * aj[1][k] + D0[3 * r + 2] * aj[2][k]);
+            q1 += ak[r][k] * (D1[3 * r] * ak[0][k] + D1[3 * r + 1] * ak[1][k] + D1[3 * r + 2] * ak[2][k]);
+        }
+        b[k] = bk;
+        g[k] = q0 + q1 + (1.0 - wl[k]);
+    }
+    for (k = 0; k < K; ++k) {
+        const int ok = g[k] > 0.0;
+        const double t = ok ? b[k] * (b[k] / g[k]) : NAN;
+        alpha[k] = ok ? b[k] / g[k] : 0.0;
+        t_out[k] = t;
+        if (loss == NEC_LOSS_TRIVIAL) { rho_out[k] = t; d1[k] = ok ? 1.0 : 0.0; d2[k] = 0.0; }
+        else {
+            loss_of(loss, scale, t, rho_out + k, d1 + k, d2 + k);
+            if (!ok) d1[k] = d2[k] = 0.0;
+        }
+        z[k] = ok ? 2.0 * d1[k] / g[k] : 0.0;
+        cq[k] = alpha[k] * wl[k];
+    }
+    for (r = 0; r < 3; ++r)
+        for (k = 0; k < K; ++k) {
+            const double a0 = aj[0][k] * alpha[k], a1 = aj[1][k] * alpha[k], a2 = aj[2][k] * alpha[k];
+            const double b0 = ak[0][k] * alpha[k], b1 = ak[1][k] * alpha[k], b2 = ak[2][k] * alpha[k];
+            r0[r][k] = D0[3 * r] * a0 + D0[3 * r + 1] * a1 + D0[3 * r + 2] * a2;
+            r1[r][k] = D1[3 * r] * b0 + D1[3 * r + 1] * b1 + D1[3 * r + 2] * b2;
+            g0[r][k] = D0[r] * aj[0][k] + D0[3 + r] * aj[1][k] + D0[6 + r] * aj[2][k];
+            g1[r][k] = D1[r] * ak[0][k] + D1[3 + r] * ak[1][k] + D1[6 + r] * ak[2][k];
+        }
+    for (r = 0; r < 3; ++r)
+        for (c = 0; c < 3; ++c)
+            for (k = 0; k < K; ++k) {
+                const double qv = 2.0 * x0[r][k] * x1[c][k] - r0[r][k] * x1[c][k] - x0[r][k] * r1[c][k];
+                dE[r + 3 * c][k] = 2.0 * alpha[k] * wl[k] * qv;
+                /* W's own term, then sides 0 (-cq g0 x1^T) and 1 (-cq x0 g1^T) of list_pairs */
+                hs[r + 3 * c][k] = wl[k] * qv + g0[r][k] * (-cq[k] * x1[c][k]) + x0[r][k] * (-cq[k] * g1[c][k]);
+            }
+    for (e = 0; e < 9; ++e)
+        for (k = 0; k < K; ++k) acc->s[e][k] += d1[k] * dE[e][k];
+    for (r = 0; r < 3; ++r)
+        for (c = 0; c < 3; ++c)
+            for (k = 0; k < K; ++k) {
+                const double fm = d1[k] * cq[k] * cq[k];
+                acc->m0[3 * r + c][k] += fm * x1[r][k] * x1[c][k];
+                acc->m1[3 * r + c][k] += fm * x0[r][k] * x0[c][k];
+            }
+    for (e = 0; e < 9; ++e)
+        for (q = e; q < 9; ++q)
+            for (k = 0; k < K; ++k) acc->S[9 * e + q][k] += z[k] * hs[e][k] * hs[q][k];
+    if (loss != NEC_LOSS_TRIVIAL)
+        for (e = 0; e < 9; ++e)
+            for (q = e; q < 9; ++q)
+                for (k = 0; k < K; ++k) acc->S[9 * e + q][k] += d2[k] * dE[e][k] * dE[q][k];
+}
+
+/* The lane sums into S, ws->s and the two moments of list_pairs. */
+static void m2_reduce(nec_ws *ws, const m2_lanes *acc, double *S)
+{
+    double *m0 = ws->mom[ws->tri[0][4]].m, *m1 = ws->mom[ws->tri[1][4]].m;
+    int e, k;
+    for (e = 0; e < 81; ++e)
+        for (k = 0; k < M2_LANES; ++k) S[e] += acc->S[e][k];
+    for (e = 0; e < 9; ++e)
+        for (k = 0; k < M2_LANES; ++k) {
+            ws->s[e] += acc->s[e][k];
+            m0[e] += acc->m0[e][k];
+            m1[e] += acc->m1[e][k];
+        }
+}
+#endif
+
+#if NEC_M == 2
 /* Hu (upper) += Je^T S Je, S the symmetric 9 x 9 sum of point_terms_m2 (upper triangle given). */
 static void m2_finish(nec_ws *ws, const double *S)
 {
@@ -539,7 +641,23 @@ static int evaluate_complete(int n, const double *x, const double *D, const doub
     {
         double S[81] = {0.0};
         if (want && n > 0) list_pairs(ws, &pt);  /* the moments of point_terms_m2 */
-        for (i = 0; i < n; ++i) {
+        i = 0;
+        if (want && ws->ntri == 2 && !ws->oom && n >= M2_LANES) {  /* blocks of M2_LANES points, then the rest */
+            m2_lanes lanes, *acc = &lanes;
+            memset(acc, 0, sizeof(lanes));
+            for (; i + M2_LANES <= n; i += M2_LANES) {
+                double t[M2_LANES], rho[M2_LANES];
+                int k;
+                point_terms_m2_block(ws, x + (size_t)3 * M * i, D, mask + (size_t)L * i, loss, loss_scale, t, rho,
+                                     acc);
+                for (k = 0; k < M2_LANES; ++k) {
+                    if (terms) terms[i + k] = t[k];
+                    F += rho[k];
+                }
+            }
+            m2_reduce(ws, acc, S);
+        }
+        for (; i < n; ++i) {
             double rho, t = ws->ntri == 2 ? point_terms_m2(ws, x + (size_t)3 * M * i, D, mask + (size_t)L * i, loss,
                                                            loss_scale, &rho, want, S)
                                           : point_terms(ws, &pt, 1, x + (size_t)3 * M * i, D, mask + (size_t)L * i,

@@ -22,6 +22,9 @@
 #include "nec_internal.h"
 
 #include <stdlib.h>
+#include <string.h>
+
+#define NEC_SMALL 1024  /* U * U and U * DD up to this many doubles live on the stack (M <= 6) */
 
 /* ------------------------------------------------------------------ moments */
 
@@ -63,12 +66,13 @@ double *nec_i_moment_of(nec_ws *ws, int a, int b, int ja, int ka, int jb, int kb
  * is Dsym_v on one index of E and y z^T on the other (docs/codegen.md, "Moments"). */
 static int add_moments(nec_ws *ws)
 {
-    double *Hy, KJ[9 * U], Ds[9];
+    double *Hy, KJ[9 * U], Ds[9], small[NEC_SMALL];
     int t, e, f, uu, q, d, o, k;
     if (ws->oom) return NEC_ERR_MEMORY;
     if (!ws->nmom || !ws->D) return 0;
-    Hy = (double *)calloc((size_t)U * U, sizeof(double));
+    Hy = U * U <= NEC_SMALL ? small : (double *)malloc(sizeof(double) * (size_t)U * U);
     if (!Hy) return NEC_ERR_MEMORY;
+    memset(Hy, 0, sizeof(double) * (size_t)U * U);
     for (t = 0; t < ws->nmom; ++t) {
         const nec_moment *mo = ws->mom + t;
         const double *Dv = ws->D + 9 * mo->v, *Mo = mo->m, *JTa = ws->JT + (size_t)9 * mo->a * U,
@@ -104,7 +108,7 @@ static int add_moments(nec_ws *ws)
     }
     for (uu = 0; uu < U; ++uu)
         for (q = uu; q < U; ++q) ws->Hu[uu * U + q] -= 2.0 * Hy[uu * U + q];
-    free(Hy);
+    if (Hy != small) free(Hy);
     return 0;
 }
 
@@ -140,12 +144,13 @@ int nec_i_finish_with(const nec_ws *ws, const double *P, const double *gu_extra,
         }
     }
     if (hessian) {
-        double *T, *HT;
-        int rc = add_moments((nec_ws *)ws);
+        double *T, *HT, small[2 * NEC_SMALL];
+        int rc = add_moments((nec_ws *)ws), onstack = U * DD <= NEC_SMALL;
         if (rc) return rc;
-        T = (double *)calloc((size_t)U * DD, sizeof(double));
-        HT = (double *)malloc(sizeof(double) * (size_t)U * DD);
-        if (!T || !HT) { free(T); free(HT); return NEC_ERR_MEMORY; }
+        T = onstack ? small : (double *)malloc(sizeof(double) * (size_t)U * DD);
+        HT = onstack ? small + NEC_SMALL : (double *)malloc(sizeof(double) * (size_t)U * DD);
+        if (!T || !HT) { if (!onstack) { free(T); free(HT); } return NEC_ERR_MEMORY; }
+        memset(T, 0, sizeof(double) * (size_t)U * DD);
         for (a = 0; a < U; ++a)  /* full symmetric Hu = points (upper) + curvature */
             for (b = a; b < U; ++b) {
                 double h = ws->Hu[a * U + b] + 0.5 * (ws->Hc[a * U + b] + ws->Hc[b * U + a]);
@@ -173,8 +178,7 @@ int nec_i_finish_with(const nec_ws *ws, const double *P, const double *gu_extra,
             }
         for (a = 0; a < DD; ++a)
             for (b = 0; b < a; ++b) hessian[a * DD + b] = hessian[b * DD + a];
-        free(T);
-        free(HT);
+        if (!onstack) { free(T); free(HT); }
     }
     return 0;
 }
