@@ -366,29 +366,41 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     buf = np.concatenate((x.ravel(), D.ravel(), mask.ravel(), initial.rotations.ravel(),
                           initial.translations.ravel(), np.empty(hl)))
     X = buf[:nx]
-    if not math.isfinite(X.dot(X)) and not np.isfinite(X).all():  # unseen observations: not read, zeroed
-        X[~np.isfinite(X)] = 0.0
+    if vis is not None:  # unseen observations: not read, zeroed
+        _zero_non_finite(X)
     at = ctypes.addressof(ctypes.c_char.from_buffer(buf))  # = buf.ctypes.data, in half the time
     o_d = at + 8 * nx
     o_w = o_d + 8 * nd
     o_r = o_w + 8 * nw
     o_p = o_r + 8 * 9 * (m - 1)
     o_h = o_p + 8 * 3 * (m - 1)
-    rc = lib.nec_newton(n, at, o_d, None if vis is None else vis.ctypes.data, o_w, o_r, o_p, ctypes.byref(opt),
-                        ctypes.byref(res), o_h)
+    args = (n, at, o_d, None if vis is None else vis.ctypes.data, o_w, o_r, o_p, ctypes.byref(opt), ctypes.byref(res),
+            o_h)
+    rc = lib.nec_newton(*args)
+    if rc >= 0 and not math.isfinite(res.value) and _zero_non_finite(X):
+        rc = lib.nec_newton(*args)  # a non-finite x: zeroed as an unseen observation (checked only then)
     return newton_result(rc, res, m, buf[buf.size - hl:])
+
+
+def _zero_non_finite(X: np.ndarray) -> bool:
+    """Zero the non-finite entries of X in place; True when there were any."""
+    if math.isfinite(X.dot(X)) or np.isfinite(X).all():  # the dot: one call (an overflow falls through)
+        return False
+    X[~np.isfinite(X)] = 0.0
+    return True
 
 
 def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
     """The NewtonResult of a nec_newton call (rc, its result struct, its history buffer).
 
-    R, p, value, gradient and Hessian are consecutive doubles of the struct: one copy, then views.
+    R, p, value, gradient and Hessian are consecutive doubles of the struct: views of one array over
+    its memory (the struct, made for this call, lives as long as they do).
     """
     if rc < 0:
         raise InputError(res.message.decode() or f"C solver error ({_error_name(rc)})")
     d = 6 * m - 7
     k = 12 * (m - 1)
-    out = np.frombuffer(res, dtype=float, count=k + 1 + d + d * d).copy()
+    out = np.frombuffer(res, dtype=float, count=k + 1 + d + d * d)
     h = history[: 3 * res.history_length].tolist()
     return NewtonResult(_motion_from(out, m), out.item(k), out[k + 1: k + 1 + d], out[k + 1 + d:].reshape(d, d),
                         res.iterations, from_code(res.status), tuple(zip(h[0::3], h[1::3], h[2::3])))
