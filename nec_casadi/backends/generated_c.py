@@ -316,10 +316,11 @@ def _motion_of(res, m: int) -> Motion:
     return _motion_from(np.frombuffer(res, dtype=float, count=12 * (m - 1)).copy(), m)
 
 
-def _motion_from(Rp: np.ndarray, m: int) -> Motion:
-    """The Motion of R (9(m-1)) then p (3(m-1)) in ``Rp`` (views of it); checked finite."""
+def _motion_from(Rp: np.ndarray, m: int, finite: bool = False) -> Motion:
+    """The Motion of R (9(m-1)) then p (3(m-1)) in ``Rp`` (views of it); checked finite unless ``finite``
+    (a solver result with a finite value: its motion was evaluated, a non-finite entry would make F NaN)."""
     R, p = Rp[: 9 * (m - 1)].reshape(m - 1, 3, 3), Rp[9 * (m - 1): 12 * (m - 1)].reshape(m - 1, 3)
-    if math.isfinite(sum(Rp[: 12 * (m - 1)].tolist())) or np.isfinite(Rp).all():  # an overflow falls through
+    if finite or math.isfinite(sum(Rp[: 12 * (m - 1)].tolist())) or np.isfinite(Rp).all():  # overflow: falls through
         return Motion.trusted(R, p)
     return Motion(R, p)  # raises InputError naming the problem
 
@@ -402,7 +403,9 @@ def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
     k = 12 * (m - 1)
     out = np.frombuffer(res, dtype=float, count=k + 1 + d + d * d)
     h = history[: 3 * res.history_length].tolist()
-    return NewtonResult(_motion_from(out, m), out.item(k), out[k + 1: k + 1 + d], out[k + 1 + d:].reshape(d, d),
+    value = out.item(k)
+    return NewtonResult(_motion_from(out, m, math.isfinite(value)), value, out[k + 1: k + 1 + d],
+                        out[k + 1 + d:].reshape(d, d),
                         res.iterations, from_code(res.status), tuple(zip(h[0::3], h[1::3], h[2::3])))
 
 
