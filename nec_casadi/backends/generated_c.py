@@ -364,8 +364,7 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     vis = None if visible is None else visibility_array(visible, n, m)
     # one buffer for every array argument: a single pointer look-up (each costs about 1 us)
     hl = 3 * max(opt.max_iterations, 1)
-    buf = np.concatenate((x.ravel(), D.ravel(), mask.ravel(), initial.rotations.ravel(),
-                          initial.translations.ravel(), np.empty(hl)))
+    buf = np.concatenate((x, D, mask, initial.rotations, initial.translations, np.empty(hl)), axis=None)
     X = buf[:nx]
     if vis is not None:  # unseen observations: not read, zeroed
         _zero_non_finite(X)

@@ -584,11 +584,26 @@ static void m2_reduce(nec_ws *ws, const m2_lanes *acc, double *S)
 #endif
 
 #if NEC_M == 2
-/* Hu (upper) += Je^T S Je, S the symmetric 9 x 9 sum of point_terms_m2 (upper triangle given). */
-static void m2_finish(nec_ws *ws, const double *S)
+/* Hu (upper) += Je^T S Je, S the symmetric 9 x 9 sum of point_terms_m2 (upper triangle given), after
+ * S -= 2 K of the two moments of -2 Y^T D Y (add_moments' K, in e: K[(d, o), (d', o')] = Dsym_v[d, d']
+ * m[o, o'], (d, o) = e index d + 3 o on side 0 (view 0), o + 3 d on side 1 (view 1)); the moments are
+ * then used up (nmom = 0: add_moments skips them). */
+static void m2_finish(nec_ws *ws, double *S)
 {
     double T[9 * U];  /* S Je */
-    int e, f, uu, q;
+    int e, f, uu, q, side;
+    for (side = 0; side < 2 && ws->ntri == 2 && ws->D; ++side) {
+        const double *Dv = ws->D + 9 * side, *Mo = ws->mom[ws->tri[side][4]].m;
+        int d, o, d2, o2;
+        for (d = 0; d < 3; ++d)
+            for (o = 0; o < 3; ++o)
+                for (d2 = 0; d2 < 3; ++d2)
+                    for (o2 = 0; o2 < 3; ++o2) {
+                        const int a = side ? o + 3 * d : d + 3 * o, b = side ? o2 + 3 * d2 : d2 + 3 * o2;
+                        if (a <= b) S[9 * a + b] -= 2.0 * (0.5 * (Dv[3 * d + d2] + Dv[3 * d2 + d])) * Mo[3 * o + o2];
+                    }
+    }
+    if (ws->ntri == 2) ws->nmom = 0;
     for (e = 0; e < 9; ++e)
         for (uu = 0; uu < U; ++uu) {
             double acc = 0.0;
