@@ -339,7 +339,7 @@ static void tridiagonal_eigenvalues(int n, double *d, double *e)
  * power of 2 first (exact).  NaN when an entry is not finite. */
 void nec_i_extreme_eigenvalues(int n, double *a, int psd, double *lmin, double *lmax)
 {
-    double d[L], e[L], s[2], big = 0.0, sum = 0.0, f = 1.0;
+    double d[L + 1], e[L + 1], s[2], big = 0.0, sum = 0.0, f = 1.0;  /* + 1: gcc -Warray-bounds at L = 1 */
     int i, ex = 0;
     for (i = 0; i < n * n; i += psd ? n + 1 : 1) {  /* positive semi-definite: |a_ij| <= max a_ii */
         double t = fabs(a[i]);
