@@ -313,11 +313,23 @@ class CNormalizedEpipolarCost:
 
 def _motion_of(res, m: int) -> Motion:
     """The motion of a result struct: R and p are its first 12(m-1) doubles."""
-    Rp = np.frombuffer(res, dtype=float, count=12 * (m - 1)).copy()
-    R, p = Rp[: 9 * (m - 1)].reshape(m - 1, 3, 3), Rp[9 * (m - 1):].reshape(m - 1, 3)
-    if np.isfinite(Rp).all():
+    return _motion_from(np.frombuffer(res, dtype=float, count=12 * (m - 1)).copy(), m)
+
+
+def _motion_from(Rp: np.ndarray, m: int, finite: bool = False) -> Motion:
+    """The Motion of R (9(m-1)) then p (3(m-1)) in ``Rp`` (views of it); checked finite unless ``finite``
+    (a solver result with a finite value: its motion was evaluated, a non-finite entry would make F NaN)."""
+    R, p = Rp[: 9 * (m - 1)].reshape(m - 1, 3, 3), Rp[9 * (m - 1): 12 * (m - 1)].reshape(m - 1, 3)
+    if finite or math.isfinite(sum(Rp[: 12 * (m - 1)].tolist())) or np.isfinite(Rp).all():  # overflow: falls through
         return Motion.trusted(R, p)
     return Motion(R, p)  # raises InputError naming the problem
+
+
+@cache
+def _solver(m: int):
+    """(library, result struct type) of the hot paths solve_c and select_noise_c: cflags() is read once
+    per process and number of views (load_library itself is keyed by the flags)."""
+    return load_library(m, cflags()), result_type(m)
 
 
 def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, loss: str = "trivial",
@@ -342,40 +354,58 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
         return solve_c_corrected(x, D, mask, initial, options, visible=visible)
     x = np.asarray(x, float)
     n, m = x.shape[0], x.shape[1]
-    lib = load_library(m, cflags())
+    lib, Res = _solver(m)
     opt = c_options(options, loss, float(loss_scale))
-    res = result_type(m)()
+    res = Res()
     nx, nd, nw = 3 * m * n, 9 * m, n * (2 * m - 3)
     D, mask = np.asarray(D, float), np.asarray(mask, float)
     if D.size != nd or mask.size != nw:
         raise InputError(f"D must be ({m}, 3, 3) and mask ({n}, {2 * m - 3}); got {D.shape} and {mask.shape}")
-    vis = visibility_array(visible, n, m)
+    vis = None if visible is None else visibility_array(visible, n, m)
     # one buffer for every array argument: a single pointer look-up (each costs about 1 us)
     hl = 3 * max(opt.max_iterations, 1)
-    buf = np.concatenate((x.ravel(), D.ravel(), mask.ravel(), initial.rotations.ravel(),
-                          initial.translations.ravel(), np.empty(hl)))
+    buf = np.concatenate((x, D, mask, initial.rotations, initial.translations, np.empty(hl)), axis=None)
     X = buf[:nx]
-    if not np.isfinite(X).all():  # unseen observations: not read, zeroed
-        X[~np.isfinite(X)] = 0.0
-    at = buf.ctypes.data
+    if vis is not None:  # unseen observations: not read, zeroed
+        _zero_non_finite(X)
+    at = ctypes.addressof(ctypes.c_char.from_buffer(buf))  # = buf.ctypes.data, in half the time
     o_d = at + 8 * nx
     o_w = o_d + 8 * nd
     o_r = o_w + 8 * nw
     o_p = o_r + 8 * 9 * (m - 1)
     o_h = o_p + 8 * 3 * (m - 1)
-    rc = lib.nec_newton(n, at, o_d, _ptr(vis), o_w, o_r, o_p, ctypes.byref(opt), ctypes.byref(res), o_h)
+    args = (n, at, o_d, None if vis is None else vis.ctypes.data, o_w, o_r, o_p, ctypes.byref(opt), ctypes.byref(res),
+            o_h)
+    rc = lib.nec_newton(*args)
+    if rc >= 0 and not math.isfinite(res.value) and _zero_non_finite(X):
+        rc = lib.nec_newton(*args)  # a non-finite x: zeroed as an unseen observation (checked only then)
     return newton_result(rc, res, m, buf[buf.size - hl:])
 
 
+def _zero_non_finite(X: np.ndarray) -> bool:
+    """Zero the non-finite entries of X in place; True when there were any."""
+    if math.isfinite(X.dot(X)) or np.isfinite(X).all():  # the dot: one call (an overflow falls through)
+        return False
+    X[~np.isfinite(X)] = 0.0
+    return True
+
+
 def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
-    """The NewtonResult of a nec_newton call (rc, its result struct, its history buffer)."""
+    """The NewtonResult of a nec_newton call (rc, its result struct, its history buffer).
+
+    R, p, value, gradient and Hessian are consecutive doubles of the struct: views of one array over
+    its memory (the struct, made for this call, lives as long as they do).
+    """
     if rc < 0:
         raise InputError(res.message.decode() or f"C solver error ({_error_name(rc)})")
     d = 6 * m - 7
-    hist = history[: 3 * res.history_length].reshape(-1, 3).tolist()
-    H = np.frombuffer(res.hessian, dtype=float).reshape(d, d).copy()
-    return NewtonResult(_motion_of(res, m), float(res.value), np.frombuffer(res.gradient, dtype=float).copy(), H,
-                        int(res.iterations), from_code(int(res.status)), tuple(map(tuple, hist)))
+    k = 12 * (m - 1)
+    out = np.frombuffer(res, dtype=float, count=k + 1 + d + d * d)
+    h = history[: 3 * res.history_length].tolist()
+    value = out.item(k)
+    return NewtonResult(_motion_from(out, m, math.isfinite(value)), value, out[k + 1: k + 1 + d],
+                        out[k + 1 + d:].reshape(d, d),
+                        res.iterations, from_code(res.status), tuple(zip(h[0::3], h[1::3], h[2::3])))
 
 
 @dataclass(frozen=True)
@@ -433,7 +463,7 @@ def select_noise_c(x, D, motion: Motion, threshold: float, reduce: bool, visible
     """
     x = np.asarray(x, float)
     n, m = x.shape[0], x.shape[1]
-    lib = load_library(m, cflags())
+    lib = _solver(m)[0]
     vis = visibility_array(visible, n, m)
     X, Dc = _points(x), _c(np.asarray(D, float).reshape(m, 9))
     R, P = _c(motion.rotations.reshape(-1)), _c(motion.stacked_translation)
