@@ -38,6 +38,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nec_casadi.geometry import hat_stack
+
 
 def constraint_pairs(m: int) -> list[tuple[int, int]]:
     """0-based view pairs (j, k) of (4.4) in the order of (4.8)."""
@@ -154,16 +156,6 @@ def gradient_noise(E: list[np.ndarray], D: np.ndarray, pairs) -> np.ndarray:
     return np.array([2.0 * np.trace(D[j] @ E[l] @ D[k] @ E[l].T) for l, (j, k) in enumerate(pairs)])
 
 
-_EPS = np.zeros((3, 3, 3))  # Levi-Civita: hat(v)_ac = eps_abc v_b
-_EPS[0, 1, 2] = _EPS[1, 2, 0] = _EPS[2, 0, 1] = 1.0
-_EPS[0, 2, 1] = _EPS[2, 1, 0] = _EPS[1, 0, 2] = -1.0
-
-
-def _hats(v: np.ndarray) -> np.ndarray:
-    """hat(v) (2.1) of a stack of vectors v (..., 3)."""
-    return np.einsum("abc,...b->...ac", _EPS, v)
-
-
 def essential_derivatives(motion, pairs) -> np.ndarray:
     """dE_l / d delta_a (L, d, 3, 3) along the tangent basis of the motion manifold (5.6)-(5.7).
 
@@ -181,7 +173,7 @@ def essential_derivatives(motion, pairs) -> np.ndarray:
     P = motion.stacked_translation
     dR = np.zeros((m - 1, d, 3, 3))
     for i in range(m - 1):
-        dR[i, 3 * i: 3 * i + 3] = Rs[i] @ _hats(np.eye(3))
+        dR[i, 3 * i: 3 * i + 3] = Rs[i] @ hat_stack(np.eye(3))
     dp = np.zeros((m - 1, d, 3))
     dp[:, nr:] = sphere_basis(P).T.reshape(d - nr, m - 1, 3).transpose(1, 0, 2)
     out = np.zeros((len(pairs), d, 3, 3))
@@ -191,7 +183,7 @@ def essential_derivatives(motion, pairs) -> np.ndarray:
             dRc = dR[i] @ R + Rs[i] @ dRc
             dpc = dR[i] @ p + dpc @ Rs[i].T + dp[i]
             R, p = Rs[i] @ R, Rs[i] @ p + ps[i]
-        out[l] = dRc.transpose(0, 2, 1) @ _hats(p) + R.T @ _hats(dpc)
+        out[l] = dRc.transpose(0, 2, 1) @ hat_stack(p) + R.T @ hat_stack(dpc)
     return out
 
 
