@@ -84,41 +84,46 @@ class _Local:
     M: np.ndarray
 
 
-def reprojection_h(x: np.ndarray, W: np.ndarray, h: np.ndarray):
-    """t = 4 d^T W d with d = h[:2] / h[2] - x and its first two derivatives in h.
-
-    x (..., 2), W (..., 2, 2) broadcast against h (..., 3).  References: paper eq. 4.1, 4.3.
-    """
+def projection_jacobian(h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(z = 1 / h[2], u = pi(h), Ju = d pi / d h (..., 2, 3)) of the projection pi(h) = h[:2] / h[2]."""
     with np.errstate(invalid="ignore", divide="ignore"):
         z = 1.0 / h[..., 2]
         u = h[..., :2] * z[..., None]
-        d = u - x
-        Wd = np.einsum("...ab,...b->...a", W, d)
-        t = 4.0 * np.einsum("...a,...a->...", d, Wd)
         Ju = np.zeros(h.shape[:-1] + (2, 3))
         Ju[..., 0, 0] = Ju[..., 1, 1] = z
         Ju[..., :, 2] = -u * z[..., None]
+    return z, u, Ju
+
+
+def gauss_newton_hh(h: np.ndarray, W: np.ndarray, Ju: np.ndarray | None = None) -> np.ndarray:
+    """8 Ju^T W Ju: the part of reprojection_h's t_hh without the residual d (Ju = d pi / d h).
+
+    h (..., 3), W (..., 2, 2) broadcast against it; ``Ju``: :func:`projection_jacobian`'s, when known.
+    References: paper eq. 4.1, 4.3.
+    """
+    Ju = projection_jacobian(h)[2] if Ju is None else Ju
+    with np.errstate(invalid="ignore"):
+        return 8.0 * np.einsum("...ab,...ac,...cd->...bd", Ju, W, Ju)
+
+
+def reprojection_h(x: np.ndarray, W: np.ndarray, h: np.ndarray):
+    """t = 4 d^T W d with d = h[:2] / h[2] - x and its first two derivatives in h:
+    t_hh = :func:`gauss_newton_hh` + the curvature of pi met by the residual.
+
+    x (..., 2), W (..., 2, 2) broadcast against h (..., 3).  References: paper eq. 4.1, 4.3.
+    """
+    z, u, Ju = projection_jacobian(h)
+    t_hh = gauss_newton_hh(h, W, Ju)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = u - x
+        Wd = np.einsum("...ab,...b->...a", W, d)
+        t = 4.0 * np.einsum("...a,...a->...", d, Wd)
         t_h = 8.0 * np.einsum("...ab,...a->...b", Ju, Wd)
-        t_hh = 8.0 * np.einsum("...ab,...ac,...cd->...bd", Ju, W, Ju)
         cross = -8.0 * Wd * (z * z)[..., None]
         t_hh[..., :2, 2] += cross
         t_hh[..., 2, :2] += cross
         t_hh[..., 2, 2] += 16.0 * np.einsum("...a,...a->...", Wd, u) * z * z
     return t, t_h, t_hh
-
-
-def gauss_newton_hh(h: np.ndarray, W: np.ndarray) -> np.ndarray:
-    """8 Ju^T W Ju: the part of reprojection_h's t_hh without the residual d (Ju = d pi / d h).
-
-    h (..., 3), W (..., 2, 2) broadcast against it.  References: paper eq. 4.1, 4.3.
-    """
-    with np.errstate(invalid="ignore", divide="ignore"):
-        z = 1.0 / h[..., 2]
-        u = h[..., :2] * z[..., None]
-        Ju = np.zeros(h.shape[:-1] + (2, 3))
-        Ju[..., 0, 0] = Ju[..., 1, 1] = z
-        Ju[..., :, 2] = -u * z[..., None]
-        return 8.0 * np.einsum("...ab,...ac,...cd->...bd", Ju, W, Ju)
 
 
 def sphere_bases(P: np.ndarray) -> np.ndarray:
