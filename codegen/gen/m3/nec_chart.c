@@ -239,13 +239,25 @@ static void project4(const double *a, const double *X, double *h)
     for (r = 0; r < 3; ++r) h[r] = a[r] * X[0] + a[r + 3] * X[1] + a[r + 6] * X[2] + a[9 + r] * X[3];
 }
 
+/* Hh = 8 P2^T W P2 (3x3 row-major), P2 = dpi/dh (2x3) at h: the part of d2t/dh2 without the residual
+ * (the Gauss-Newton part; view_chain adds the curvature of pi). */
+static void gauss_newton_hh(const double *h, const double *W, double *Hh)
+{
+    double iz = 1.0 / h[2], p = h[0] * iz, q = h[1] * iz, P2[6], WP[6];
+    int r, c;
+    P2[0] = iz; P2[1] = 0.0; P2[2] = -p * iz; P2[3] = 0.0; P2[4] = iz; P2[5] = -q * iz;  /* dpi/dh, 2x3 */
+    for (c = 0; c < 3; ++c) { WP[c] = W[0] * P2[c] + W[2] * P2[3 + c]; WP[3 + c] = W[1] * P2[c] + W[3] * P2[3 + c]; }
+    for (r = 0; r < 3; ++r)
+        for (c = 0; c < 3; ++c) Hh[3 * r + c] = 8.0 * (P2[r] * WP[c] + P2[3 + r] * WP[3 + c]);
+}
+
 /* One view's term t_k = 4 d^T W d at Xh and its chain through h_k = [A_k | b_k] X (X = Xh + N c, c = 0):
  * v->h, v->Jc = dh/dc = [A_k | b_k] N (3x3 row-major), v->gh = dt/dh, v->Hh = d2t/dh2 (row-major). */
 static double view_chain(const double *a, const double *W, const double *x, const double *Xh, const double *N,
                          nec_chart_view *v)
 {
-    double *h = v->h, *Jc = v->Jc, *gh = v->gh, *Hh = v->Hh, p, q, d0, d1, r0, r1, iz, P2[6], WP[6];
-    int r, c, j;
+    double *h = v->h, *Jc = v->Jc, *gh = v->gh, *Hh = v->Hh, p, q, d0, d1, r0, r1, iz;
+    int r, j;
     project4(a, Xh, h);
     for (r = 0; r < 3; ++r)
         for (j = 0; j < 3; ++j)
@@ -255,10 +267,7 @@ static double view_chain(const double *a, const double *W, const double *x, cons
     d0 = p - x[0]; d1 = q - x[1];
     r0 = W[0] * d0 + W[2] * d1; r1 = W[1] * d0 + W[3] * d1;
     gh[0] = 8.0 * r0 * iz; gh[1] = 8.0 * r1 * iz; gh[2] = -8.0 * (p * r0 + q * r1) * iz;
-    P2[0] = iz; P2[1] = 0.0; P2[2] = -p * iz; P2[3] = 0.0; P2[4] = iz; P2[5] = -q * iz;  /* dpi/dh, 2x3 */
-    for (c = 0; c < 3; ++c) { WP[c] = W[0] * P2[c] + W[2] * P2[3 + c]; WP[3 + c] = W[1] * P2[c] + W[3] * P2[3 + c]; }
-    for (r = 0; r < 3; ++r)
-        for (c = 0; c < 3; ++c) Hh[3 * r + c] = 8.0 * (P2[r] * WP[c] + P2[3 + r] * WP[3 + c]);
+    gauss_newton_hh(h, W, Hh);
     Hh[2] -= 8.0 * r0 * iz * iz; Hh[6] -= 8.0 * r0 * iz * iz;  /* the curvature of pi */
     Hh[5] -= 8.0 * r1 * iz * iz; Hh[7] -= 8.0 * r1 * iz * iz;
     Hh[8] += 16.0 * (p * r0 + q * r1) * iz * iz;
@@ -347,12 +356,8 @@ static void view_phi_jets(const nec_chart_view *v, const double *Xh, const doubl
 /* The model's chain of one view (want == 3): Hh <- 8 P2^T W P2 (no curvature of pi), HJ <- Hh Jc. */
 static void gauss_newton_view(nec_chart_view *v, const double *W)
 {
-    double iz = 1.0 / v->h[2], p = v->h[0] * iz, q = v->h[1] * iz, P2[6], WP[6];
-    int r, c, j;
-    P2[0] = iz; P2[1] = 0.0; P2[2] = -p * iz; P2[3] = 0.0; P2[4] = iz; P2[5] = -q * iz;
-    for (c = 0; c < 3; ++c) { WP[c] = W[0] * P2[c] + W[2] * P2[3 + c]; WP[3 + c] = W[1] * P2[c] + W[3] * P2[3 + c]; }
-    for (r = 0; r < 3; ++r)
-        for (c = 0; c < 3; ++c) v->Hh[3 * r + c] = 8.0 * (P2[r] * WP[c] + P2[3 + r] * WP[3 + c]);
+    int r, j;
+    gauss_newton_hh(v->h, W, v->Hh);
     for (r = 0; r < 3; ++r)
         for (j = 0; j < 3; ++j)
             v->HJ[3 * r + j] = v->Hh[3 * r] * v->Jc[j] + v->Hh[3 * r + 1] * v->Jc[3 + j] + v->Hh[3 * r + 2] * v->Jc[6 + j];
