@@ -284,17 +284,19 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
 
         def solver(s: Motion) -> NewtonResult:
             return _solve_c(x, D, final_mask, visible, s, options, rho)
-    est = finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options, solver, terms)
+    est = finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options, solver, terms, D)
     return replace(est, estimator=estimator)
 
 
 def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, initial: Motion,
                       sel: ConstraintSelection, metric: str, loss: str, notes: list,
-                      options: NewtonOptions | None, solver=None, terms: np.ndarray | None = None) -> MotionEstimate:
+                      options: NewtonOptions | None, solver=None, terms: np.ndarray | None = None,
+                      D: np.ndarray | None = None) -> MotionEstimate:
     """Sign by cheirality, flat Hessian directions, errors against the truth: the result.
 
     ``solver``: start -> NewtonResult, the estimate's own iteration for the second-start
-    check of :func:`nec_casadi.diagnostics.degeneracy.assess_estimate` (None: Python Newton on ``cost``).
+    check of :func:`nec_casadi.diagnostics.degeneracy.assess_estimate` (None: Python Newton on ``cost``);
+    ``D``: the noise metric of ``metric`` when already computed.
     """
     from nec_casadi.diagnostics.degeneracy import assess_estimate
 
@@ -317,7 +319,8 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
     flat = [i for i in range(lam.size) if lam[i] <= opt.degenerate_rtol * top]
     directions = tuple(name_direction(Q[:, i], tracks.m, motion.stacked_translation) for i in flat)
     verdict = assess_estimate(res, cost, tracks, x, sel.mask, metric, motion, options, solver,
-                              (front, seen), noise_metric(tracks.K, tracks.m, metric), vis)  # issue 14
+                              (front, seen), noise_metric(tracks.K, tracks.m, metric) if D is None else D,
+                              vis)  # issue 14
     notes.extend(verdict.notes)
     directions += verdict.directions
     converged = Status(res.status).converged
