@@ -183,7 +183,7 @@ int nec_i_newton(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx, const
         if (top < 1e-300) top = 1e-300;
         Hs = cur->H;
         if (model && o.model && !(lam[0] > o.degenerate_rtol * top)) {  /* newton.step_hessian */
-            rc = model(ctx, &o, cur->R, cur->P, nxt->H);
+            rc = model(ctx, &o, cur->R, cur->P, nxt->H);  /* nxt->H is free until the trial evaluation below */
             if (rc) { free(cur); free(nxt); out->status = rc; return rc; }
             if (nec_i_all_finite(nxt->H, DD * DD)) {
                 Hs = nxt->H;
