@@ -130,7 +130,8 @@ def shift_degs(R1: np.ndarray, p1: np.ndarray, R2: np.ndarray, p2: np.ndarray) -
 
 
 def pair_consistency(x: np.ndarray, visible: np.ndarray, D: np.ndarray, mask: np.ndarray, motion,
-                     converged: bool = True, loss: str = "trivial", predicted_std=None) -> Consistency:
+                     converged: bool = True, loss: str = "trivial", predicted_std=None,
+                     backend: str = "python") -> Consistency:
     """The likelihood-ratio test of the estimate against each consecutive pair alone (module doc).
 
     x (n, m, 3) calibrated points, visible (n, m), D (m, 3, 3) the noise metric, mask (n, 2m-3)

@@ -88,7 +88,7 @@ def check_enough_points(mask: np.ndarray, m: int, n_total: int) -> None:
 
 def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objective: float,
                      mask: np.ndarray, motion, hessian: np.ndarray, converged: bool = True,
-                     D: np.ndarray | None = None) -> Degeneracy:
+                     D: np.ndarray | None = None, backend: str = "python") -> Degeneracy:
     """Whether each translation and relative scale is observable at the estimated noise.
 
     x (n, m, 3) calibrated points, visible (n, m), K as in Tracks, metric "pixel" or
@@ -288,7 +288,7 @@ def predicted_std(res, mask: np.ndarray, motion) -> tuple[np.ndarray, np.ndarray
 
 def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: str, motion,
                     options=None, solve=None, counts: tuple | None = None, D: np.ndarray | None = None,
-                    visible: np.ndarray | None = None) -> Degeneracy:
+                    visible: np.ndarray | None = None, backend: str = "python") -> Degeneracy:
     """The one hook of the estimate: too few points (an error), observability at the noise,
     the consistency of the estimate with each consecutive pair alone
     (:func:`nec_casadi.diagnostics.consistency.pair_consistency`: wrong minima, tracks wrong in a
@@ -298,16 +298,18 @@ def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: 
     ``res``: the NewtonResult; ``motion``: the oriented result; ``solve``: the estimate's
     solver for the second start (see :func:`second_start_notes`); ``counts``: the cheirality
     counts (in front, seen) of ``motion`` when known; ``D`` the noise metric of (tracks.K, metric)
-    and ``visible`` tracks.visible when known; the rest as in the estimate.
+    and ``visible`` tracks.visible when known; ``backend`` that of the estimate (its kernels:
+    "c" runs the generated C mirrors); the rest as in the estimate.
     """
     check_enough_points(mask, tracks.m, tracks.n)
     visible = tracks.visible if visible is None else visible
     D = noise_metric(tracks.K, tracks.m, metric) if D is None else D
     verdict = judge_degeneracy(x, visible, tracks.K, metric, res.value, mask, motion, res.hessian,
-                               res.converged, D)
+                               res.converged, D, backend)
     std = (verdict.rotation_std, verdict.translation_std) if verdict.rotation_std else (
         predicted_std(res, mask, motion) if res.converged else None)  # the verdict's covariance, when it has one
-    pairs = pair_consistency(x, visible, D, mask, motion, res.converged, getattr(cost, "loss", "trivial"), std)
+    pairs = pair_consistency(x, visible, D, mask, motion, res.converged, getattr(cost, "loss", "trivial"), std,
+                             backend)
     extra = list(pairs.notes)
     if wrong_minimum_evidence(res, x, visible, motion, counts):
         extra += second_start_notes(cost, x, visible, res.value, res.converged, options, tracks.K, metric,

@@ -121,8 +121,10 @@ def essentials_of(motion: Motion) -> list[np.ndarray]:
     return [essential(*motion.pair(j, k)) for j, k in constraint_pairs(motion.views)]
 
 
-def initial_motion(x: np.ndarray, visible: np.ndarray) -> Motion:
+def initial_motion(x: np.ndarray, visible: np.ndarray, backend: str = "python") -> Motion:
     """The one initialization: 8-point per consecutive pair, relative scales by triangulation.
+
+    ``backend``: that of the estimate ("c": the generated C mirror of the complete-track path).
 
     Complete tracks: :func:`nec_casadi.solvers.initialization.linear_initialization`.
     With gaps, each pair uses the points both views see and each scale the points
@@ -218,7 +220,7 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
     x, vis = tracks.calibrated(), tracks.visible
     visible = None if np.all(vis) else vis
     if initial is None:
-        initial = initial_motion(x, vis)
+        initial = initial_motion(x, vis, backend)
     elif initial.views != tracks.m:
         raise InputError(f"initial motion has {initial.views} views, tracks have {tracks.m}")
     initial = initial.normalized()
@@ -284,19 +286,21 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
 
         def solver(s: Motion) -> NewtonResult:
             return _solve_c(x, D, final_mask, visible, s, options, rho)
-    est = finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options, solver, terms, D)
+    est = finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options, solver, terms, D,
+                            backend)
     return replace(est, estimator=estimator)
 
 
 def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, initial: Motion,
                       sel: ConstraintSelection, metric: str, loss: str, notes: list,
                       options: NewtonOptions | None, solver=None, terms: np.ndarray | None = None,
-                      D: np.ndarray | None = None) -> MotionEstimate:
+                      D: np.ndarray | None = None, backend: str = "python") -> MotionEstimate:
     """Sign by cheirality, flat Hessian directions, errors against the truth: the result.
 
     ``solver``: start -> NewtonResult, the estimate's own iteration for the second-start
     check of :func:`nec_casadi.diagnostics.degeneracy.assess_estimate` (None: Python Newton on ``cost``);
-    ``D``: the noise metric of ``metric`` when already computed.
+    ``D``: the noise metric of ``metric`` when already computed; ``backend``: that of the
+    estimate, for the diagnostics' kernels (assess_estimate).
     """
     from nec_casadi.diagnostics.degeneracy import assess_estimate
 
@@ -320,7 +324,7 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
     directions = tuple(name_direction(Q[:, i], tracks.m, motion.stacked_translation) for i in flat)
     verdict = assess_estimate(res, cost, tracks, x, sel.mask, metric, motion, options, solver,
                               (front, seen), noise_metric(tracks.K, tracks.m, metric) if D is None else D,
-                              vis)  # issue 14
+                              vis, backend)  # issue 14
     notes.extend(verdict.notes)
     directions += verdict.directions
     converged = Status(res.status).converged
