@@ -291,7 +291,6 @@ def noise_metric(K: np.ndarray | None, m: int, metric: str = "auto") -> np.ndarr
         return D
     if K is None:
         raise InputError("the pixel noise metric needs K")
-    for j in range(m):
-        K2inv = np.linalg.inv(K[j][:2, :2])
-        D[j, :2, :2] = K2inv @ K2inv.T
+    K2inv = np.linalg.inv(np.asarray(K, float)[:, :2, :2])  # all views at once
+    D[:, :2, :2] = K2inv @ np.swapaxes(K2inv, 1, 2)
     return D

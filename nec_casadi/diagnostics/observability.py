@@ -206,7 +206,7 @@ def grammian_report(
 
 
 def reselect(x, D, res, sel, threshold: float, reduce: bool,
-             visible, backend: str = "python", masks=None) -> tuple | None:
+             visible, backend: str = "python", masks=None, eigen=None) -> tuple | None:
     """The selection rule again at a converged estimate: (selection, note) when its masks differ.
 
     The noise rule needs the epipoles of the estimate and their uncertainty (8 sigma^2 H^-1),
@@ -214,12 +214,14 @@ def reselect(x, D, res, sel, threshold: float, reduce: bool,
     seen there only when the motion is close.  ``backend``: that of the selection (select);
     ``masks``: the estimator's own map of a selection to its masks (solvers.corrected
     keep_noise_flagged), applied before comparing; with it, unchanged masks whose
-    ``noise_kept`` moved give (selection, None): the flags at the estimate, nothing to re-solve.
+    ``noise_kept`` moved give (selection, None): the flags at the estimate, nothing to re-solve;
+    ``eigen``: that of ``res.hessian`` when known (solvers.reselection.hessian_eigen).
     References: paper Comment 1; nec_casadi.objective.constraints.
     """
     if not Status(res.status).converged:
         return None
-    cov = motion_covariance(res.hessian, res.value, int(np.count_nonzero(sel.mask)), res.motion.views)[0]
+    cov = motion_covariance(res.hessian, res.value, int(np.count_nonzero(sel.mask)), res.motion.views,
+                            eigen=eigen)[0]
     again = select(x, D, res.motion, threshold, reduce, visible, covariance=cov if np.all(np.isfinite(cov)) else None,
                    backend=backend)
     again = masks(again) if masks else again
@@ -355,15 +357,16 @@ def motion_std(cov: np.ndarray, motion: Motion) -> tuple[np.ndarray, np.ndarray,
     return rot, np.array(tra), np.array(scale)
 
 
-def motion_covariance(hessian: np.ndarray, objective: float, constraints: int, m: int, null_rtol: float = 1e-6):
+def motion_covariance(hessian: np.ndarray, objective: float, constraints: int, m: int, null_rtol: float = 1e-6,
+                      eigen: tuple[np.ndarray, np.ndarray] | None = None):
     """Cov = 8 sigma^2 H^-1 at an F_n optimum (pseudo-inverse: the near-null directions, eigenvalues
     at most ``null_rtol`` times the largest, left out), with what it is made of.
 
-    Returns (cov, eigenvalues, eigenvectors, near-null flags, sigma, dof) of the symmetrized Hessian.
+    Returns (cov, eigenvalues, eigenvectors, near-null flags, sigma, dof) of the symmetrized Hessian;
+    ``eigen``: its eigendecomposition when already computed (solvers.reselection.hessian_eigen).
     References: paper Sections 1 and 5; the derivation in the module docstring.
     """
-    H = (hessian + hessian.T) / 2
-    lam, Q = np.linalg.eigh(H)
+    lam, Q = np.linalg.eigh((hessian + hessian.T) / 2) if eigen is None else eigen
     top = max(abs(lam[-1]), 1e-300)
     null = lam <= null_rtol * top
     sigma, dof = noise_sigma(objective, constraints, m)

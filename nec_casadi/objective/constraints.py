@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nec_casadi.geometry import hat_stack
+from nec_casadi.geometry import cross3, hat_stack
 
 
 def constraint_pairs(m: int) -> list[tuple[int, int]]:
@@ -171,20 +171,37 @@ def essential_derivatives(motion, pairs) -> np.ndarray:
     d, nr = 6 * m - 7, 3 * (m - 1)
     Rs, ps = motion.rotations, motion.translations
     P = motion.stacked_translation
+    views = np.arange(m - 1)
     dR = np.zeros((m - 1, d, 3, 3))
-    for i in range(m - 1):
-        dR[i, 3 * i: 3 * i + 3] = Rs[i] @ hat_stack(np.eye(3))
+    dR[views[:, None], 3 * views[:, None] + np.arange(3)] = Rs[:, None] @ hat_stack(np.eye(3))  # R_i hat(e_a)
     dp = np.zeros((m - 1, d, 3))
     dp[:, nr:] = sphere_basis(P).T.reshape(d - nr, m - 1, 3).transpose(1, 0, 2)
-    out = np.zeros((len(pairs), d, 3, 3))
-    for l, (j, k) in enumerate(pairs):
-        R, p, dRc, dpc = Rs[j], ps[j], dR[j], dp[j]
-        for i in range(j + 1, k):
-            dRc = dR[i] @ R + Rs[i] @ dRc
-            dpc = dR[i] @ p + dpc @ Rs[i].T + dp[i]
-            R, p = Rs[i] @ R, Rs[i] @ p + ps[i]
-        out[l] = dRc.transpose(0, 2, 1) @ hat_stack(p) + R.T @ hat_stack(dpc)
-    return out
+    if not {k - j for j, k in pairs} <= {1, 2}:  # longer spans (not pairs of (4.4)): composed pair by pair
+        return np.array([_composed_derivative(Rs, ps, dR, dp, j, k) for j, k in pairs])
+    # span 1: (R_j, p_j) itself; span 2: composed once with view j+1 (at rows m-1+j), all pairs at once
+    R, p, dRc, dpc = Rs, ps, dR, dp
+    if m > 2:
+        Ri = Rs[1:]
+        R = np.concatenate([Rs, Ri @ Rs[:-1]])
+        p = np.concatenate([ps, (Ri @ ps[:-1, :, None])[..., 0] + ps[1:]])
+        dRc = np.concatenate([dR, dR[1:] @ Rs[:-1, None] + Ri[:, None] @ dR[:-1]])
+        dpc = np.concatenate([dp, (dR[1:] @ ps[:-1, None, :, None])[..., 0] + dp[:-1] @ np.swapaxes(Ri, 1, 2)
+                              + dp[1:]])
+    rows = np.array([j if k == j + 1 else m - 1 + j for j, k in pairs], dtype=int)
+    R, p, dRc, dpc = R[rows], p[rows], dRc[rows], dpc[rows]
+    # row r of X hat(v) is X_r x v: dE = dR^T hat(p) + R^T hat(dp) by rows, without batched 3 x 3 products
+    return cross3(np.swapaxes(dRc, 2, 3), p[:, None, None, :]) + cross3(np.swapaxes(R, 1, 2)[:, None],
+                                                                        dpc[:, :, None, :])
+
+
+def _composed_derivative(Rs, ps, dR, dp, j: int, k: int) -> np.ndarray:
+    """dE of the pair (j, k) of :func:`essential_derivatives` by composing j+1, ..., k-1 one at a time."""
+    R, p, dRc, dpc = Rs[j], ps[j], dR[j], dp[j]
+    for i in range(j + 1, k):
+        dRc = dR[i] @ R + Rs[i] @ dRc
+        dpc = dR[i] @ p + dpc @ Rs[i].T + dp[i]
+        R, p = Rs[i] @ R, Rs[i] @ p + ps[i]
+    return dRc.transpose(0, 2, 1) @ hat_stack(p) + R.T @ hat_stack(dpc)
 
 
 def motion_gradient_noise(x: np.ndarray, dE: np.ndarray, D: np.ndarray, local_pairs, cov: np.ndarray) -> np.ndarray:
@@ -209,10 +226,11 @@ def motion_gradient_noise(x: np.ndarray, dE: np.ndarray, D: np.ndarray, local_pa
 def noise_forms(dE: np.ndarray, Dj: np.ndarray, Dk: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The 3 x 3 forms (A, B) of :func:`motion_gradient_noise` for one pair: dE (d, 3, 3) along the
     tangent basis, S = Cov(vec dE) = dE^T C dE, A[q, s] = sum_pr D_j[p, r] S[pq, rs],
-    B[q, s] = sum_pr D_k[p, r] S[qp, sr].  References: paper eq. 4.14."""
-    F = dE.reshape(dE.shape[0], 9)
-    S = (F.T @ cov @ F).reshape(3, 3, 3, 3)
-    return np.einsum("pr,pqrs->qs", Dj, S), np.einsum("pr,qpsr->qs", Dk, S)
+    B[q, s] = sum_pr D_k[p, r] S[qp, sr].  Stacks of pairs too: dE (L, d, 3, 3), Dj and Dk (L, 3, 3)
+    give A, B (L, 3, 3).  References: paper eq. 4.14."""
+    F = dE.reshape(dE.shape[:-2] + (9,))
+    S = (np.swapaxes(F, -1, -2) @ cov @ F).reshape(dE.shape[:-3] + (3, 3, 3, 3))
+    return np.einsum("...pr,...pqrs->...qs", Dj, S), np.einsum("...pr,...qpsr->...qs", Dk, S)
 
 
 def residual_levels(b: np.ndarray, G: np.ndarray, rc: np.ndarray) -> np.ndarray:
@@ -348,8 +366,9 @@ def select(x: np.ndarray, D: np.ndarray, motion, threshold: float = 1e-9, reduce
         forms = None
         if with_cov:
             forms = np.zeros((m, m, 2, 3, 3))
-            for (j, k), dE in zip(union, dEs):
-                forms[j, k] = noise_forms(dE, D[j], D[k], covariance)
+            if union:  # all pairs at once
+                js, ks = [j for j, _ in union], [k for _, k in union]
+                forms[js, ks, 0], forms[js, ks, 1] = noise_forms(dEs, D[js], D[ks], covariance)
         sigma2 = float("nan") if sigma is None else float(sigma) ** 2
         mask, rc, snr, sigma2, noise_k = select_noise_c(x, D, motion, threshold, reduce, visible, group,
                                                         len(patterns), noise_k, sigma2, forms)

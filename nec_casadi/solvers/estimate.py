@@ -262,8 +262,9 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
         res, cost = solve(sel.mask, res.motion, options)
         iterations, finished, eigen = iterations + res.iterations, True, None
     if Status(res.status).converged:
+        eigen = hessian_eigen(res) if eigen is None else eigen  # one decomposition: the prediction and the covariance
         guess = predicted_minimum(res, eigen)
-        again = reselect(x, D, guess, sel, grammian_threshold, reduce, visible, backend, masks)
+        again = reselect(x, D, guess, sel, grammian_threshold, reduce, visible, backend, masks, eigen)
         moved = again is not None and again[1] is not None  # the masks changed: re-solve on them
         if again is not None:
             notes.extend([again[1]] if moved else [])

@@ -16,7 +16,7 @@ from collections.abc import Callable
 import numpy as np
 
 from nec_casadi.data.motion import Motion
-from nec_casadi.geometry import so3_exp, so3_log, sphere_exp, sphere_log
+from nec_casadi.geometry import so3_exp, so3_exp_stack, so3_log, sphere_exp, sphere_log
 
 
 def sphere_basis(P: np.ndarray) -> np.ndarray:
@@ -62,7 +62,7 @@ class MotionManifold:
         """The geodesic (5.8)-(5.9) at time t."""
         m = self.m
         delta = np.asarray(delta, float) * t
-        Rs = np.array([point.rotations[i] @ so3_exp(delta[3 * i: 3 * i + 3]) for i in range(m - 1)])
+        Rs = point.rotations @ so3_exp_stack(delta[: 3 * (m - 1)].reshape(m - 1, 3))
         V = self.basis(point)
         P = sphere_exp(point.stacked_translation, V @ delta[3 * (m - 1):])
         P = P / np.linalg.norm(P)

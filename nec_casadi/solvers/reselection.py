@@ -45,8 +45,9 @@ SETTLED_STEP = 0.01  # ... and its Newton step is at most this long (radians / s
 
 
 def hessian_eigen(res: NewtonResult) -> tuple[np.ndarray, np.ndarray]:
-    """The eigendecomposition of the result's Hessian, shared by :func:`settled` and :func:`predicted_minimum`."""
-    return np.linalg.eigh(res.hessian)
+    """The eigendecomposition of the result's symmetrized Hessian, shared by :func:`settled`,
+    :func:`predicted_minimum` and the re-selection's covariance (observability.motion_covariance)."""
+    return np.linalg.eigh((res.hessian + res.hessian.T) / 2)
 
 
 def settled(res: NewtonResult, eigen: tuple[np.ndarray, np.ndarray] | None = None) -> bool:
