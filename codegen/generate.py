@@ -53,7 +53,7 @@ TEMPLATES = Path(__file__).resolve().parent / "templates"
 # nec_kernels.c is CasADi's output, the others are templates.
 LIBRARY_SOURCES = ("nec_linalg.c", "nec_eigen.c", "nec_objective.c", "nec_assemble.c", "nec_newton.c",
                    "nec_select.c", "nec_pixels.c", "nec_composed_jets.c", "nec_visibility.c",
-                   "nec_corrected_points.c", "nec_chart.c", "nec_corrected.c", "nec_kernels.c")
+                   "nec_corrected_points.c", "nec_chart.c", "nec_corrected.c", "nec_initialize.c", "nec_kernels.c")
 TEMPLATE_FILES = ("nec_solver.h", "nec_internal.h", "nec_dense.h", *(f for f in LIBRARY_SOURCES if f != "nec_kernels.c"),
                   "nec_solve_main.c", "Makefile")
 MAX_VIEWS = 60

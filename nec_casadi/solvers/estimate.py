@@ -124,7 +124,8 @@ def essentials_of(motion: Motion) -> list[np.ndarray]:
 def initial_motion(x: np.ndarray, visible: np.ndarray, backend: str = "python") -> Motion:
     """The one initialization: 8-point per consecutive pair, relative scales by triangulation.
 
-    ``backend``: that of the estimate ("c": the generated C mirror of the complete-track path).
+    ``backend``: that of the estimate ("c": the generated C mirror of the complete-track path,
+    :func:`nec_casadi.backends.generated_initialization.initialize_c`; the Python where it defers).
 
     Complete tracks: :func:`nec_casadi.solvers.initialization.linear_initialization`.
     With gaps, each pair uses the points both views see and each scale the points
@@ -133,6 +134,12 @@ def initial_motion(x: np.ndarray, visible: np.ndarray, backend: str = "python") 
     """
     n, m, _ = x.shape
     if np.all(visible):
+        if backend == "c":
+            from nec_casadi.backends.generated_initialization import initialize_c
+
+            motion = initialize_c(x)  # None where the Python raises or decides: it runs then
+            if motion is not None:
+                return motion
         return linear_initialization(x)
     Rs, ps = [], []
     for j in range(m - 1):
