@@ -32,6 +32,9 @@
 #define INIT_SPREAD_RTOL 1e-12  /* the identical-points rule of view_normalization */
 #define INIT_MARGIN 4.0         /* the C defers to the Python within this factor of a threshold */
 #define INIT_CHUNK 64           /* rows of the design reduced per QR step */
+#ifndef INIT_PRECONDITION
+#define INIT_PRECONDITION 1 /* pivoted QR steps before the Jacobi SVD of the design */
+#endif
 #define INIT_SWEEPS 60          /* Jacobi sweeps before giving up (about 6-10 are needed) */
 
 /* One-sided (Hestenes) Jacobi SVD of the rows x cols matrix A stored by columns (A[c rows + r]),
@@ -39,29 +42,39 @@
  * A's columns are U S, V (V[c cols + r], column c the right singular vector c) and s the singular
  * values, descending (A's and V's columns sorted with them).  Returns 0, or -1 when the sweeps
  * do not settle. */
-static int jacobi_svd(int rows, int cols, double *A, double *V, double *s)
+static inline int jacobi_svd(int rows, int cols, double *A, double *V, double *s)
 {
-    int sweep, p, q, r, rotated = 1;
+    double nrm[9];  /* the squared column norms, recomputed each sweep and updated by each rotation */
+    int sweep, p, q, r, k, rotated = 1;
     for (p = 0; p < cols * cols; ++p) V[p] = 0.0;
     for (p = 0; p < cols; ++p) V[p * cols + p] = 1.0;
     for (sweep = 0; sweep < INIT_SWEEPS && rotated; ++sweep) {
         rotated = 0;
+        for (p = 0; p < cols; ++p) {
+            double a = 0.0;
+            for (r = 0; r < rows; ++r) a += A[p * rows + r] * A[p * rows + r];
+            nrm[p] = a;
+        }
         for (p = 0; p < cols - 1; ++p)
             for (q = p + 1; q < cols; ++q) {
                 double *ap = A + p * rows, *aq = A + q * rows, *vp = V + p * cols, *vq = V + q * cols;
-                double alpha = 0.0, beta = 0.0, gamma = 0.0, zeta, t, c, sn;
-                for (r = 0; r < rows; ++r) {
-                    alpha += ap[r] * ap[r];
-                    beta += aq[r] * aq[r];
-                    gamma += ap[r] * aq[r];
+                double g3[3] = {0.0, 0.0, 0.0}, gamma, zeta, t, c, sn;
+                for (r = 0; r + 2 < rows; r += 3) {  /* three partial sums: a shorter dependency chain */
+                    g3[0] += ap[r] * aq[r];
+                    g3[1] += ap[r + 1] * aq[r + 1];
+                    g3[2] += ap[r + 2] * aq[r + 2];
                 }
-                if (!(fabs(gamma) > DBL_EPSILON * sqrt(alpha) * sqrt(beta))) continue;
+                for (; r < rows; ++r) g3[0] += ap[r] * aq[r];
+                gamma = (g3[0] + g3[1]) + g3[2];
+                if (!(fabs(gamma) > DBL_EPSILON * sqrt(nrm[p]) * sqrt(nrm[q]))) continue;
                 rotated = 1;
-                zeta = (beta - alpha) / (2.0 * gamma);
+                zeta = (nrm[q] - nrm[p]) / (2.0 * gamma);
                 t = fabs(zeta) > 1e150 ? 0.5 / zeta
                                        : (zeta >= 0.0 ? 1.0 : -1.0) / (fabs(zeta) + sqrt(1.0 + zeta * zeta));
                 c = 1.0 / sqrt(1.0 + t * t);
                 sn = c * t;
+                nrm[p] -= t * gamma;  /* the norms after the rotation (Rutishauser) */
+                nrm[q] += t * gamma;
                 for (r = 0; r < rows; ++r) {
                     const double x = ap[r], y = aq[r];
                     ap[r] = c * x - sn * y;
@@ -77,7 +90,7 @@ static int jacobi_svd(int rows, int cols, double *A, double *V, double *s)
     if (rotated) return -1;
     for (p = 0; p < cols; ++p) s[p] = nec_i_norm(A + p * rows, rows);
     for (p = 0; p < cols - 1; ++p) {  /* selection sort, descending */
-        int k = p;
+        k = p;
         for (q = p + 1; q < cols; ++q) if (s[q] > s[k]) k = q;
         if (k != p) {
             double tmp = s[p]; s[p] = s[k]; s[k] = tmp;
@@ -187,7 +200,7 @@ static void pair_design(int n, const double *x, int j, const double *ta, const d
     for (r = 0; r < 9; ++r) Mr[r] = 0.0;
     for (i = 0; i < n; ++i) {
         const double *x1 = x + i * 3 * M + 3 * j, *x2 = x1 + 3;
-        double a[3], b[3], na, nb;
+        double a[3], b[3], ua[3], ub[3], na, nb;
         normalized(ta, x1, a);
         normalized(tb, x2, b);
         for (r = 0; r < 3; ++r)
@@ -195,8 +208,9 @@ static void pair_design(int n, const double *x, int j, const double *ta, const d
         if (++k == INIT_CHUNK) { qr_update(R, B, k); k = 0; }
         na = sqrt(x1[0] * x1[0] + x1[1] * x1[1] + x1[2] * x1[2]);
         nb = sqrt(x2[0] * x2[0] + x2[1] * x2[1] + x2[2] * x2[2]);
+        for (r = 0; r < 3; ++r) { ua[r] = x1[r] / na; ub[r] = x2[r] / nb; }
         for (r = 0; r < 3; ++r)
-            for (c = 0; c < 3; ++c) Mr[3 * r + c] += (x2[r] / nb) * (x1[c] / na);
+            for (c = 0; c < 3; ++c) Mr[3 * r + c] += ub[r] * ua[c];
     }
     if (k > 0) qr_update(R, B, k);
 }
@@ -218,18 +232,86 @@ static int no_baseline(int n, const double *Mr)
     return !(low > 0.0 && sqrt(low) >= INIT_MARGIN * INIT_BASELINE_TOL);
 }
 
+/* Householder QR with column pivoting of the 9 x 9 A stored by columns (A[9c + r]), in place:
+ * on exit A's upper triangle is R of A P = Q R; the reflectors H_k = I - tau_k h_k h_k^T
+ * (h_k[r] = 0 for r < k, h_k[k] = 1) give Q = H_0 ... H_8. */
+static void qr_pivoted9(double *A, double hv[9][9], double *tau)
+{
+    int k, c, r;
+    for (k = 0; k < 9; ++k) {
+        double *ak = A + 9 * k, alpha, xn = 0.0, beta, best = -1.0;
+        int piv = k;
+        for (c = k; c < 9; ++c) {  /* the column of largest remaining norm */
+            double nc = 0.0;
+            for (r = k; r < 9; ++r) nc += A[9 * c + r] * A[9 * c + r];
+            if (nc > best) { best = nc; piv = c; }
+        }
+        if (piv != k)
+            for (r = 0; r < 9; ++r) { double tmp = ak[r]; ak[r] = A[9 * piv + r]; A[9 * piv + r] = tmp; }
+        alpha = ak[k];
+        for (r = k + 1; r < 9; ++r) xn += ak[r] * ak[r];
+        tau[k] = 0.0;
+        for (r = 0; r < 9; ++r) hv[k][r] = 0.0;
+        if (xn == 0.0) continue;
+        beta = sqrt(alpha * alpha + xn);
+        if (alpha > 0.0) beta = -beta;
+        tau[k] = (beta - alpha) / beta;
+        hv[k][k] = 1.0;
+        for (r = k + 1; r < 9; ++r) hv[k][r] = ak[r] / (alpha - beta);
+        for (c = k + 1; c < 9; ++c) {
+            double *ac = A + 9 * c, w = 0.0;
+            for (r = k; r < 9; ++r) w += hv[k][r] * ac[r];
+            w *= tau[k];
+            for (r = k; r < 9; ++r) ac[r] -= w * hv[k][r];
+        }
+        ak[k] = beta;
+        for (r = k + 1; r < 9; ++r) ak[r] = 0.0;
+    }
+}
+
+/* Singular values s (descending) and the smallest right singular vector v of the 9 x 9 upper
+ * triangle R (row-major), by Jacobi on a preconditioned factor (Drmac and Veselic): the QR with
+ * column pivoting Y^T P = Q R' gives Y = P R'^T Q^T, so Y's right singular vectors are Q times
+ * those of R'^T.  From Y = R, INIT_PRECONDITION such steps, then one-sided Jacobi on the last
+ * R'^T, whose columns are nearly orthogonal (fewer sweeps than on R itself).  Orthogonal
+ * transformations only: V as accurate as Jacobi on R.  Returns 0, or -1 when the sweeps do not
+ * settle. */
+static int design_svd(const double *R, double *s, double *v)
+{
+    double A[81], X[81], Vx[81], hv[INIT_PRECONDITION][9][9], tau[INIT_PRECONDITION][9];
+    int k, c, r, step;
+    for (k = 0; k < 81; ++k) A[k] = R[k];  /* Y^T by columns (A[9c + r] = Y[c][r]) is Y row-major */
+    for (step = 0; step < INIT_PRECONDITION; ++step) {
+        qr_pivoted9(A, hv[step], tau[step]);
+        /* the next Y = R'^T: Y^T = R' by columns is R' itself, the upper triangle of A */
+        for (c = 0; c < 9; ++c)
+            for (r = c + 1; r < 9; ++r) A[9 * c + r] = 0.0;
+    }
+    /* X = R'^T by columns: X[9c + r] = R'[c][r] = A[9r + c] */
+    for (c = 0; c < 9; ++c)
+        for (r = 0; r < 9; ++r) X[9 * c + r] = A[9 * r + c];
+    if (jacobi_svd(9, 9, X, Vx, s) != 0) return -1;
+    for (r = 0; r < 9; ++r) v[r] = Vx[72 + r];
+    for (step = INIT_PRECONDITION - 1; step >= 0; --step)
+        for (k = 8; k >= 0; --k) {  /* v <- Q v = H_0 ... H_8 v */
+            double w = 0.0;
+            if (tau[step][k] == 0.0) continue;
+            for (r = k; r < 9; ++r) w += hv[step][k][r] * v[r];
+            w *= tau[step][k];
+            for (r = k; r < 9; ++r) v[r] -= w * hv[step][k][r];
+        }
+    return 0;
+}
+
 /* The essential matrix of pair j from the design's triangle: F = the smallest right singular
  * vector (F[r][c] = v[3r + c]), E = Tb^T F Ta.  Returns 0, or 1 when the rank test s[7] >
  * RANK_RTOL s[0] is not passed with margin, or the SVD does not settle. */
 static int pair_essential(const double *R, const double *ta, const double *tb, double *E)
 {
-    double A[81], V[81], s[9], F[9], Ta[9], Tb[9], TbF[9], TbT[9];
+    double s[9], F[9], Ta[9], Tb[9], TbF[9], TbT[9];
     int r, c;
-    for (r = 0; r < 9; ++r)
-        for (c = 0; c < 9; ++c) A[9 * c + r] = R[9 * r + c];
-    if (jacobi_svd(9, 9, A, V, s) != 0) return 1;
+    if (design_svd(R, s, F) != 0) return 1;
     if (!(s[7] > INIT_MARGIN * INIT_RANK_RTOL * s[0])) return 1;
-    for (r = 0; r < 9; ++r) F[r] = V[8 * 9 + r];
     normalization_matrix(ta, Ta);
     normalization_matrix(tb, Tb);
     for (r = 0; r < 3; ++r)

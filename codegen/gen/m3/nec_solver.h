@@ -258,6 +258,24 @@ int nec_select_noise(int n, const double *x, const double *D, const int *visible
 int nec_essential_jets(int j, int k, const double *R, const double *P, const double *s, double *e,
                        double *J, double *H);
 
+/* ------------------------------------------------------------------ linear initialization */
+/* The C mirror of nec_casadi.solvers.initialization.linear_initialization(x, check_translation=True)
+ * for complete tracks (nec_initialize.c): per consecutive pair the normalized 8-point estimate, its
+ * decomposition by positive depths and the baseline rule, then the relative scales by the median
+ * ratio of the middle-frame depths.  x: n * 3 NEC_M doubles (point i, view j at x[i 3M + 3j]).
+ * Outputs R ((NEC_M-1) * 9, row-major) and P ((NEC_M-1) * 3, unit norm).  Returns NEC_INIT_OK, or a
+ * positive code where the Python raises or decides (the caller then runs the Python path, which
+ * raises its own error or decides): */
+#define NEC_INIT_OK 0
+#define NEC_INIT_FEW_POINTS 1 /* n < 8 */
+#define NEC_INIT_NON_FINITE 2 /* NaN or inf in x or in the result */
+#define NEC_INIT_IDENTICAL 3  /* a view's points (nearly) all at one point */
+#define NEC_INIT_RANK 4       /* a pair's design has rank below 8 (or close to it) */
+#define NEC_INIT_BASELINE 5   /* a pure rotation (nearly) explains a pair */
+#define NEC_INIT_AMBIGUOUS 6  /* a tie of the depth counts, an ill-determined SVD */
+#define NEC_INIT_MEMORY 7     /* malloc failed */
+int nec_initialize(int n, const double *x, double *R, double *P);
+
 /* Symmetric eigen-decomposition (cyclic Jacobi): ascending lam, Q row-major with
  * eigenvectors as columns.  A is dim x dim row-major, dim <= NEC_D. */
 void nec_eigh(int dim, const double *A, double *lam, double *Q);
