@@ -190,6 +190,29 @@ static void depths(const double *R, const double *p, const double *x1, const dou
     *l2 = (a11 * b2 - a12 * b1) / det;
 }
 
+/* The signs of the depths of depths() without its divisions: l = num / det with det clamped to
+ * 1e-300 where |det| < 1e-300 (det >= 0 but for rounding), so l > 0 exactly when num and det
+ * have one strict sign (but for an underflow of the quotient to 0).  *pos: both depths > 0,
+ * *neg: both < 0 (the points in front with -p). */
+static inline void depth_signs(const double *R, const double *p, const double *x1, const double *x2, int *pos,
+                               int *neg)
+{
+    double Rx[3], a11, a12, a22, b1, b2, det, n1, n2;
+    int r;
+    for (r = 0; r < 3; ++r) Rx[r] = R[3 * r] * x1[0] + R[3 * r + 1] * x1[1] + R[3 * r + 2] * x1[2];
+    a11 = Rx[0] * Rx[0] + Rx[1] * Rx[1] + Rx[2] * Rx[2];
+    a12 = -(Rx[0] * x2[0] + Rx[1] * x2[1] + Rx[2] * x2[2]);
+    a22 = x2[0] * x2[0] + x2[1] * x2[1] + x2[2] * x2[2];
+    b1 = -(Rx[0] * p[0] + Rx[1] * p[1] + Rx[2] * p[2]);
+    b2 = x2[0] * p[0] + x2[1] * p[1] + x2[2] * p[2];
+    det = a11 * a22 - a12 * a12;
+    n1 = a22 * b1 - a12 * b2;
+    n2 = a11 * b2 - a12 * b1;
+    if (!(fabs(det) < 1e-300) && det < 0.0) { n1 = -n1; n2 = -n2; }
+    *pos += n1 > 0.0 && n2 > 0.0;
+    *neg += n1 < 0.0 && n2 < 0.0;
+}
+
 /* The design of pair j reduced to its 9 x 9 triangle R, and Mr = sum_i b_i a_i^T of the unit
  * rays a = x_j / |x_j|, b = x_{j+1} / |x_{j+1}| (rotation_only_rms's b^T a), in one pass. */
 static void pair_design(int n, const double *x, int j, const double *ta, const double *tb, double *R, double *Mr)
@@ -208,7 +231,9 @@ static void pair_design(int n, const double *x, int j, const double *ta, const d
         if (++k == INIT_CHUNK) { qr_update(R, B, k); k = 0; }
         na = sqrt(x1[0] * x1[0] + x1[1] * x1[1] + x1[2] * x1[2]);
         nb = sqrt(x2[0] * x2[0] + x2[1] * x2[1] + x2[2] * x2[2]);
-        for (r = 0; r < 3; ++r) { ua[r] = x1[r] / na; ub[r] = x2[r] / nb; }
+        na = 1.0 / na;  /* the unit rays (a rounding apart from the Python's quotients: a bound is taken) */
+        nb = 1.0 / nb;
+        for (r = 0; r < 3; ++r) { ua[r] = x1[r] * na; ub[r] = x2[r] * nb; }
         for (r = 0; r < 3; ++r)
             for (c = 0; c < 3; ++c) Mr[3 * r + c] += ub[r] * ua[c];
     }
@@ -346,12 +371,8 @@ static int decompose(int n, const double *x, int j, const double *E, double *Rou
         }
     for (i = 0; i < n; ++i) {
         const double *x1 = x + i * 3 * M + 3 * j, *x2 = x1 + 3;
-        for (c = 0; c < 2; ++c) {
-            double l1, l2;
-            depths(cand[c], u3, x1, x2, &l1, &l2);
-            count[2 * c] += l1 > 0.0 && l2 > 0.0;
-            count[2 * c + 1] += l1 < 0.0 && l2 < 0.0;
-        }
+        depth_signs(cand[0], u3, x1, x2, count, count + 1);
+        depth_signs(cand[1], u3, x1, x2, count + 2, count + 3);
     }
     for (c = 1; c < 4; ++c) if (count[c] > count[best]) best = c;
     for (c = 0; c < 4; ++c) if (c != best && count[c] == count[best]) return 1;

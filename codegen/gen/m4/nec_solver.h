@@ -266,7 +266,7 @@ int nec_essential_jets(int j, int k, const double *R, const double *P, const dou
  * Outputs R ((NEC_M-1) * 9, row-major) and P ((NEC_M-1) * 3, unit norm).  Returns NEC_INIT_OK, or a
  * positive code where the Python raises or decides (the caller then runs the Python path, which
  * raises its own error or decides): */
-#define NEC_INIT_OK 0
+#define NEC_INIT_OK 0         /* R and P are the motion (not Status codes: these are the C's deferrals) */
 #define NEC_INIT_FEW_POINTS 1 /* n < 8 */
 #define NEC_INIT_NON_FINITE 2 /* NaN or inf in x or in the result */
 #define NEC_INIT_IDENTICAL 3  /* a view's points (nearly) all at one point */
