@@ -66,7 +66,7 @@ static inline int jacobi_svd(int rows, int cols, double *A, double *V, double *s
                 }
                 for (; r < rows; ++r) g3[0] += ap[r] * aq[r];
                 gamma = (g3[0] + g3[1]) + g3[2];
-                if (!(fabs(gamma) > DBL_EPSILON * sqrt(nrm[p]) * sqrt(nrm[q]))) continue;
+                if (!(gamma * gamma > (DBL_EPSILON * DBL_EPSILON) * nrm[p] * nrm[q])) continue;  /* |cos| <= eps */
                 rotated = 1;
                 zeta = (nrm[q] - nrm[p]) / (2.0 * gamma);
                 t = fabs(zeta) > 1e150 ? 0.5 / zeta
@@ -104,12 +104,22 @@ static inline int jacobi_svd(int rows, int cols, double *A, double *V, double *s
 /* R <- the triangle of the QR of [R; B]: R 9 x 9 upper triangular (row-major), B k x 9 stored by
  * columns (B[c INIT_CHUNK + r]), overwritten.  One Householder reflector per column acting on R's
  * row c and B's rows (R is zero below its diagonal): LAPACK's dlarfg / dlarf on the stacked matrix. */
+/* sum_r a[r] b[r], r < k, in eight partial sums (vectorizable: an order of the sum of its own). */
+static inline double dot_chunk(const double *a, const double *b, int k)
+{
+    double s[8] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
+    int r, i;
+    for (r = 0; r + 8 <= k; r += 8)
+        for (i = 0; i < 8; ++i) s[i] += a[r + i] * b[r + i];
+    for (; r < k; ++r) s[r & 7] += a[r] * b[r];
+    return ((s[0] + s[1]) + (s[2] + s[3])) + ((s[4] + s[5]) + (s[6] + s[7]));
+}
+
 static void qr_update(double *R, double *B, int k)
 {
     int c, j, r;
     for (c = 0; c < 9; ++c) {
-        double *bc = B + c * INIT_CHUNK, alpha = R[c * 9 + c], xn = 0.0, beta, tau, scale;
-        for (r = 0; r < k; ++r) xn += bc[r] * bc[r];
+        double *bc = B + c * INIT_CHUNK, alpha = R[c * 9 + c], xn = dot_chunk(bc, bc, k), beta, tau, scale;
         if (xn == 0.0) continue;  /* nothing below the diagonal: H = I */
         beta = sqrt(alpha * alpha + xn);
         if (alpha > 0.0) beta = -beta;
@@ -117,9 +127,7 @@ static void qr_update(double *R, double *B, int k)
         scale = 1.0 / (alpha - beta);
         for (r = 0; r < k; ++r) bc[r] *= scale;  /* v = (1, bc) */
         for (j = c + 1; j < 9; ++j) {
-            double *bj = B + j * INIT_CHUNK, w = R[c * 9 + j];
-            for (r = 0; r < k; ++r) w += bc[r] * bj[r];
-            w *= tau;
+            double *bj = B + j * INIT_CHUNK, w = (R[c * 9 + j] + dot_chunk(bc, bj, k)) * tau;
             R[c * 9 + j] -= w;
             for (r = 0; r < k; ++r) bj[r] -= w * bc[r];
         }
@@ -208,9 +216,9 @@ static inline void depth_signs(const double *R, const double *p, const double *x
     det = a11 * a22 - a12 * a12;
     n1 = a22 * b1 - a12 * b2;
     n2 = a11 * b2 - a12 * b1;
-    if (!(fabs(det) < 1e-300) && det < 0.0) { n1 = -n1; n2 = -n2; }
-    *pos += n1 > 0.0 && n2 > 0.0;
-    *neg += n1 < 0.0 && n2 < 0.0;
+    if (det <= -1e-300) { n1 = -n1; n2 = -n2; }  /* det < 0 and not clamped */
+    *pos += (n1 > 0.0) & (n2 > 0.0);
+    *neg += (n1 < 0.0) & (n2 < 0.0);
 }
 
 /* The design of pair j reduced to its 9 x 9 triangle R, and Mr = sum_i b_i a_i^T of the unit
@@ -427,7 +435,10 @@ static int scale_translations(int n, const double *x, const double *R, double *P
             const double *x1 = x + i * 3 * M + 3 * j;
             double l1, l2;
             depths(R + 9 * j, P + 3 * j, x1, x1 + 3, &l1, &l2);
-            if (j > 0 && l2prev[i] > 0.0 && l1 > 0.0 && isfinite(l2prev[i]) && isfinite(l1)) v[k++] = l2prev[i] / l1;
+            if (j > 0) {  /* branch-free: the ratio is written, kept when both depths are positive and finite */
+                v[k] = l2prev[i] / l1;
+                k += (l2prev[i] > 0.0) & (l1 > 0.0) & (l2prev[i] <= DBL_MAX) & (l1 <= DBL_MAX);
+            }
             l2prev[i] = l2;
         }
         if (j > 0) scale *= median_ratio(v, k);
