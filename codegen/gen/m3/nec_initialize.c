@@ -38,10 +38,8 @@
 #define INIT_SPREAD_RTOL 1e-12  /* the identical-points rule of view_normalization */
 #define INIT_MARGIN 4.0         /* the C defers to the Python within this factor of a threshold */
 #define INIT_CHUNK 64           /* rows of the design reduced per QR step */
-#ifndef INIT_PRECONDITION
-#define INIT_PRECONDITION 1 /* pivoted QR steps before the Jacobi SVD of the design */
-#endif
-#define INIT_SWEEPS 60          /* Jacobi sweeps before giving up (about 6-10 are needed) */
+#define INIT_PRECONDITION 1     /* pivoted QR steps before the Jacobi SVD of the design (more: no gain) */
+#define INIT_SWEEPS 60          /* Jacobi sweeps before giving up (about 5 are needed) */
 
 /* One-sided (Hestenes) Jacobi SVD of the rows x cols matrix A stored by columns (A[c rows + r]),
  * cols <= 9: plane rotations of column pairs until every pair is orthogonal to rounding; on exit
@@ -148,11 +146,11 @@ static int view_normalization(int n, const double *x, int j, double *t)
 {
     double c0 = 0.0, c1 = 0.0, spread = 0.0, big;
     int i;
-    for (i = 0; i < n; ++i) { c0 += x[i * 3 * M + 3 * j]; c1 += x[i * 3 * M + 3 * j + 1]; }
+    for (i = 0; i < n; ++i) { c0 += x[(size_t)i * (3 * M) + 3 * j]; c1 += x[(size_t)i * (3 * M) + 3 * j + 1]; }
     c0 /= n;
     c1 /= n;
     for (i = 0; i < n; ++i) {
-        const double dx = x[i * 3 * M + 3 * j] - c0, dy = x[i * 3 * M + 3 * j + 1] - c1;
+        const double dx = x[(size_t)i * (3 * M) + 3 * j] - c0, dy = x[(size_t)i * (3 * M) + 3 * j + 1] - c1;
         spread += sqrt(dx * dx + dy * dy);
     }
     spread /= n;
@@ -236,7 +234,7 @@ static void pair_design(int n, const double *x, int j, const double *ta, const d
     for (r = 0; r < 81; ++r) R[r] = 0.0;
     for (r = 0; r < 9; ++r) Mr[r] = 0.0;
     for (i = 0; i < n; ++i) {
-        const double *x1 = x + i * 3 * M + 3 * j, *x2 = x1 + 3;
+        const double *x1 = x + (size_t)i * (3 * M) + 3 * j, *x2 = x1 + 3;
         double a[3], b[3], ua[3], ub[3], na, nb;
         normalized(ta, x1, a);
         normalized(tb, x2, b);
@@ -384,7 +382,7 @@ static int decompose(int n, const double *x, int j, const double *E, double *Rou
             cand[1][3 * r + c] = -a + b;
         }
     for (i = 0; i < n; ++i) {
-        const double *x1 = x + i * 3 * M + 3 * j, *x2 = x1 + 3;
+        const double *x1 = x + (size_t)i * (3 * M) + 3 * j, *x2 = x1 + 3;
         depth_signs(cand[0], u3, x1, x2, count, count + 1);
         depth_signs(cand[1], u3, x1, x2, count + 2, count + 3);
     }
@@ -438,7 +436,7 @@ static int scale_translations(int n, const double *x, const double *R, double *P
     for (j = 0; j < M - 1; ++j) {
         int k = 0;
         for (i = 0; i < n; ++i) {
-            const double *x1 = x + i * 3 * M + 3 * j;
+            const double *x1 = x + (size_t)i * (3 * M) + 3 * j;
             double l1, l2;
             depths(R + 9 * j, P + 3 * j, x1, x1 + 3, &l1, &l2);
             if (j > 0) {  /* branch-free: the ratio is written, kept when both depths are positive and finite */
@@ -460,7 +458,8 @@ int nec_initialize(int n, const double *x, double *R, double *P)
     double t[NEC_M][3], Rd[81], Mr[9], E[9], norm;
     int j, rc;
     if (n < INIT_MIN_POINTS) return NEC_INIT_FEW_POINTS;
-    if (!nec_i_all_finite(x, 3 * M * n)) return NEC_INIT_NON_FINITE;
+    for (j = 0; j < n; ++j)  /* by point: n 3M may exceed an int */
+        if (!nec_i_all_finite(x + (size_t)j * (3 * M), 3 * M)) return NEC_INIT_NON_FINITE;
     for (j = 0; j < M; ++j)
         if (view_normalization(n, x, j, t[j]) != 0) return NEC_INIT_IDENTICAL;
     for (j = 0; j < M - 1; ++j) {
