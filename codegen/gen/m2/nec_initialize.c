@@ -73,9 +73,15 @@ static inline int jacobi_svd(int rows, int cols, double *A, double *V, double *s
                 if (!(gamma * gamma > (DBL_EPSILON * DBL_EPSILON) * nrm[p] * nrm[q])) continue;  /* |cos| <= eps */
                 rotated = 1;
                 zeta = (nrm[q] - nrm[p]) / (2.0 * gamma);
-                t = fabs(zeta) > 1e150 ? 0.5 / zeta
-                                       : (zeta >= 0.0 ? 1.0 : -1.0) / (fabs(zeta) + sqrt(1.0 + zeta * zeta));
-                c = 1.0 / sqrt(1.0 + t * t);
+                if (fabs(zeta) > 1e150) {
+                    t = 0.5 / zeta;
+                    c = 1.0;
+                } else {  /* with h = sqrt(1 + zeta^2): t = sign(zeta) / (|zeta| + h) and c = 1 / sqrt(1 + t^2)
+                           * = sqrt((1 + |zeta| / h) / 2), two chains after h instead of one */
+                    const double h = sqrt(1.0 + zeta * zeta), az = fabs(zeta);
+                    t = (zeta >= 0.0 ? 1.0 : -1.0) / (az + h);
+                    c = sqrt(0.5 + 0.5 * (az / h));
+                }
                 sn = c * t;
                 nrm[p] -= t * gamma;  /* the norms after the rotation (Rutishauser) */
                 nrm[q] += t * gamma;
