@@ -26,6 +26,8 @@
   (4.16) iterated to its fixed point and the KKT sensitivity; ``nec_corrected_evaluate``
   and ``nec_corrected_newton`` (complete tracks, trivial loss); ``nec_chart.c``: the same
   for a fully constrained point in the chart of its 3D point (3 unknowns), the default path;
+- ``nec_initialize.c``: the linear initialization of complete tracks (nec_initialize, the C
+  mirror of nec_casadi.solvers.initialization.linear_initialization);
 - ``nec_solve_main.c``, ``Makefile`` (``make`` builds ``libnec.a`` and
   ``nec_solve``) and ``sample_input.txt`` (a simulated Table 6.1 scene).
 
