@@ -360,9 +360,10 @@ static int pair_essential(const double *R, const double *ta, const double *tb, d
 
 /* decompose_essential_stack of one pair: the SVD E = U S V^T (u3 = u1 x u2 and det V = +1, so
  * that E's projection U diag(1, 1, 0) V^T is kept), the candidates U W V^T and U W^T V^T with
- * p = +-u3, the one with most points in front of both cameras.  Returns 0, or 1 when E's second
- * singular value is not well above 0 or two candidates tie for the most (the Python's choice
- * then depends on LAPACK's signs: it decides). */
+ * p = +-u3, the one with most points in front of both cameras (the count stops once the leader
+ * is ahead of every other by more than the points left: the same argmax).  Returns 0, or 1 when
+ * E's second singular value is not well above 0 or two candidates tie for the most (the Python's
+ * choice then depends on LAPACK's signs: it decides). */
 static int decompose(int n, const double *x, int j, const double *E, double *Rout, double *pout)
 {
     double A[9], V[9], s[3], u1[3], u2[3], u3[3], v3[3], cand[2][9], np_;
@@ -385,6 +386,14 @@ static int decompose(int n, const double *x, int j, const double *E, double *Rou
         const double *x1 = x + (size_t)i * (3 * M) + 3 * j, *x2 = x1 + 3;
         depth_signs(cand[0], u3, x1, x2, count, count + 1);
         depth_signs(cand[1], u3, x1, x2, count + 2, count + 3);
+        if ((i & 63) == 63) {  /* the leader's margin over the others above the points left: decided */
+            int hi = count[0], hi2 = -1;
+            for (c = 1; c < 4; ++c) {
+                if (count[c] > hi) { hi2 = hi; hi = count[c]; }
+                else if (count[c] > hi2) hi2 = count[c];
+            }
+            if (hi - hi2 > n - 1 - i) break;
+        }
     }
     for (c = 1; c < 4; ++c) if (count[c] > count[best]) best = c;
     for (c = 0; c < 4; ++c) if (c != best && count[c] == count[best]) return 1;
