@@ -104,8 +104,12 @@ static inline int jacobi_svd(int rows, int cols, double *A, double *V, double *s
         for (q = p + 1; q < cols; ++q) if (s[q] > s[k]) k = q;
         if (k != p) {
             double tmp = s[p]; s[p] = s[k]; s[k] = tmp;
-            for (r = 0; r < rows; ++r) { tmp = A[p * rows + r]; A[p * rows + r] = A[k * rows + r]; A[k * rows + r] = tmp; }
-            for (r = 0; r < cols; ++r) { tmp = V[p * cols + r]; V[p * cols + r] = V[k * cols + r]; V[k * cols + r] = tmp; }
+            for (r = 0; r < rows; ++r) {
+                tmp = A[p * rows + r]; A[p * rows + r] = A[k * rows + r]; A[k * rows + r] = tmp;
+            }
+            for (r = 0; r < cols; ++r) {
+                tmp = V[p * cols + r]; V[p * cols + r] = V[k * cols + r]; V[k * cols + r] = tmp;
+            }
         }
     }
     return 0;
