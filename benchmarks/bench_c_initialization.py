@@ -7,7 +7,8 @@ calibrated complete tracks of each seeded trial) at (m, n) = (2, 100), (6, 100),
 (10, 1000) (``--cases 6x100,10x1000`` for others), one BLAS thread: per trial, after a warm-up
 call of each, ``--repeats`` calls of the two interleaved (so a change of the machine's load hits
 both); reported per case the median over trials of the per-trial median (us) of each, the median
-of the per-trial ratios Python / C, and the largest difference of their motions (rotations and
+of the per-trial ratios Python / C, the minima over all calls (the least disturbed by other
+processes) and their ratio, and the largest difference of their motions (rotations and
 translations; tests/codegen/test_initialize_c.py holds it below 1e-9).  Timings are noisy on a
 shared machine: compare the ratios of one run.
 
@@ -33,9 +34,9 @@ from nec_casadi.studies.bench.threads import limit_threads
 DEFAULT_CASES = "2x100,6x100,10x100,10x1000"
 
 
-def time_pair(x: np.ndarray, repeats: int, now=time.perf_counter) -> tuple[float, float, float]:
-    """(Python us, C us, largest motion difference) of one trial: medians over ``repeats`` interleaved calls
-    timed by ``now``."""
+def time_pair(x: np.ndarray, repeats: int, now=time.perf_counter) -> tuple[float, float, float, float, float]:
+    """(Python us, C us, largest motion difference, Python minimum us, C minimum us) of one trial: medians
+    and minima over ``repeats`` interleaved calls timed by ``now``."""
     py, c = linear_initialization(x), initialize_c(x)
     if c is None:
         raise SystemExit("the C initialization deferred to the Python on a bench scene")
@@ -49,7 +50,7 @@ def time_pair(x: np.ndarray, repeats: int, now=time.perf_counter) -> tuple[float
         t2 = now()
         tp.append(t1 - t0)
         tc.append(t2 - t1)
-    return 1e6 * float(np.median(tp)), 1e6 * float(np.median(tc)), diff
+    return 1e6 * float(np.median(tp)), 1e6 * float(np.median(tc)), diff, 1e6 * min(tp), 1e6 * min(tc)
 
 
 def run(cases: list[tuple[int, int]], trials: int, repeats: int, clock: str = "wall") -> dict:
@@ -61,10 +62,12 @@ def run(cases: list[tuple[int, int]], trials: int, repeats: int, clock: str = "w
     out: dict = {"cases": {}}
     for m, n in cases:
         rows = [time_pair(t.x, repeats, now) for t in case_trials(simulated_case(m, n, 1.0, trials))]
-        py, c, diff = (np.array(v) for v in zip(*rows))
+        py, c, diff, py_min, c_min = (np.array(v) for v in zip(*rows))
         out["cases"][f"m{m}_n{n}"] = {
             "python_us": round(float(np.median(py)), 1), "c_us": round(float(np.median(c)), 1),
             "ratio_python_over_c": round(float(np.median(py / c)), 2),
+            "python_us_minimum": round(float(py_min.min()), 1), "c_us_minimum": round(float(c_min.min()), 1),
+            "ratio_of_minima": round(float(py_min.min() / c_min.min()), 2),
             "max_motion_difference": float(diff.max()),
         }
     out["machine"] = {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
@@ -74,7 +77,7 @@ def run(cases: list[tuple[int, int]], trials: int, repeats: int, clock: str = "w
     out["protocol"] = {"trials": trials, "repeats": repeats, "threads": 1, "clock": clock,
                        "calls": "linear_initialization(x) and initialize_c(x), interleaved",
                        "statistic": "median over trials of the per-trial median over repeats (us); ratio: median "
-                                    "over trials of the per-trial ratio"}
+                                    "over trials of the per-trial ratio; minimum: over every call of the case"}
     return out
 
 
