@@ -86,6 +86,54 @@ def check_enough_points(mask: np.ndarray, m: int, n_total: int) -> None:
             f"unseen): at least {need} are needed for the {6 * m - 7} unknowns of {m} views")
 
 
+def rotation_only_python(x: np.ndarray, plans: list, D: np.ndarray, stops: list) -> dict:
+    """S_R of each plan (j, n_j, its points, threshold, dof) of :func:`judge_degeneracy` by
+    :func:`rotation_only_residuals`, the pairs of equal point counts in one batch; {j: S_R}.
+    ``stops``: the settled-verdict thresholds of the plans.  References: paper Section 6.1.
+    """
+    S = {}
+    for size in sorted({p[2].size for p in plans}):  # the pairs of equal point counts in one batch
+        group = [p for p in plans if p[2].size == size]
+        js = [p[0] for p in group]
+        if all(np.array_equal(p[2], group[0][2]) for p in group):  # the same points (complete tracks)
+            xs = np.swapaxes(x[group[0][2]], 0, 1)  # (m, n', 3): one gather for all the pairs
+            a, b = xs[js], xs[[j + 1 for j in js]]
+        else:
+            a = np.stack([x[idx, j] for j, _, idx, _, _ in group])
+            b = np.stack([x[idx, j + 1] for j, _, idx, _, _ in group])
+        stop = np.array([s for p, s in zip(plans, stops) if p[2].size == size])
+        res = rotation_only_residuals(a, b, D[js][:, :2, :2], D[[j + 1 for j in js]][:, :2, :2], stop_above=stop)
+        S.update({j: float(v) for j, v in zip(js, res)})
+    return S
+
+
+def rotation_only_c(x: np.ndarray, plans: list, D: np.ndarray, stops: list) -> dict:
+    """:func:`rotation_only_python` by the generated C (nec_rotation_only.c), every pair in one call;
+    the points gathered once (complete tracks: one (m, n', 3) copy whose consecutive views are the
+    pairs' a and b).  References: paper Section 6.1.
+    """
+    from nec_casadi.backends.generated_rotation_only import rotation_only_packed
+
+    js = [p[0] for p in plans]
+    idx0 = plans[0][2]
+    if all(p[2] is idx0 or np.array_equal(p[2], idx0) for p in plans):  # complete tracks
+        xs = np.ascontiguousarray(x.transpose(1, 0, 2)[:, idx0])  # (m, n', 3), one gather
+        if js == list(range(js[0], js[0] + len(js))):  # consecutive pairs: contiguous views, no copy
+            a, b = xs[js[0]:js[-1] + 1], xs[js[0] + 1:js[-1] + 2]
+        else:
+            a, b = xs[js], xs[[j + 1 for j in js]]
+        a, b = a.reshape(-1, 3), b.reshape(-1, 3)
+    else:
+        a = np.concatenate([x[idx, j] for j, _, idx, _, _ in plans])
+        b = np.concatenate([x[idx, j + 1] for j, _, idx, _, _ in plans])
+    counts = np.array([p[2].size for p in plans], np.int32)
+    D2 = np.ascontiguousarray(D[:, :2, :2])
+    res = rotation_only_packed(counts, np.ascontiguousarray(a, float), np.ascontiguousarray(b, float),
+                               np.ascontiguousarray(D2[js]), np.ascontiguousarray(D2[[j + 1 for j in js]]),
+                               stop_above=np.array(stops, float), m=x.shape[1])
+    return {j: float(v) for j, v in zip(js, res)}
+
+
 def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objective: float,
                      mask: np.ndarray, motion, hessian: np.ndarray, converged: bool = True,
                      D: np.ndarray | None = None, backend: str = "python") -> Degeneracy:
@@ -94,7 +142,9 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
     x (n, m, 3) calibrated points, visible (n, m), K as in Tracks, metric "pixel" or
     "calibrated", objective F_n and mask (n, 2m-3) at the estimate, hessian of F_n there;
     ``D`` the noise metric of (K, metric) when already known.  The pure-rotation fits of
-    all pairs with equal point counts run as one batch (:func:`rotation_only_residuals`).
+    all pairs with equal point counts run as one batch (:func:`rotation_only_residuals`);
+    ``backend`` "c": all pairs in one call of the generated C (:func:`rotation_only_c`, the same
+    S_R to rounding), "python": numpy.
     """
     from nec_casadi.diagnostics.observability import motion_covariance, motion_std, noise_sigma
 
@@ -121,19 +171,9 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
         idx = np.nonzero(ok)[0][:: max(1, nj // TEST_POINTS)]  # an even subset: linear time, ample power
         dof_r = 2 * idx.size - 3
         plans.append((j, nj, idx, 1.0 + Z_ONE_PERCENT * np.sqrt(2.0 / dof_r + 2.0 / max(dof, 1)), dof_r))
-    S = {}
-    for size in sorted({p[2].size for p in plans}):  # the pairs of equal point counts in one batch
-        group = [p for p in plans if p[2].size == size]
-        js = [p[0] for p in group]
-        if all(np.array_equal(p[2], group[0][2]) for p in group):  # the same points (complete tracks)
-            xs = np.swapaxes(x[group[0][2]], 0, 1)  # (m, n', 3): one gather for all the pairs
-            a, b = xs[js], xs[[j + 1 for j in js]]
-        else:
-            a = np.stack([x[idx, j] for j, _, idx, _, _ in group])
-            b = np.stack([x[idx, j + 1] for j, _, idx, _, _ in group])
-        res = rotation_only_residuals(a, b, D[js][:, :2, :2], D[[j + 1 for j in js]][:, :2, :2],
-                                      stop_above=np.array([thr * dof_r * sigma**2 for *_, thr, dof_r in group]))
-        S.update({j: float(v) for j, v in zip(js, res)})
+    stops = [thr * dof_r * sigma**2 for *_, thr, dof_r in plans]
+    S = (rotation_only_c(x, plans, D, stops) if backend == "c" and plans else
+         rotation_only_python(x, plans, D, stops))
     tests = [PairTest(f"{j + 1}-{j + 2}", nj, float(S[j] / dof_r / sigma**2), float(thr), float(tra_std[j]))
              for j, nj, _, thr, dof_r in plans]
     notes, directions = [], []
