@@ -262,6 +262,19 @@ int nec_essential_jets(int j, int k, const double *R, const double *P, const dou
  * eigenvectors as columns.  A is dim x dim row-major, dim <= NEC_D. */
 void nec_eigh(int dim, const double *A, double *lam, double *Q);
 
+/* ---- pure-rotation test (nec_rotation_only.c; Python mirror:
+ * nec_casadi.diagnostics.rotation_only.rotation_only_residuals) ----
+ * S_R of k pairs: pair j has counts[j] points, its points a (3 doubles each: homogeneous
+ * calibrated, view j) and b (the same points in view j+1, image coordinates b[0], b[1] with
+ * b[2] = 1), the pairs' points one after the other; D1, D2: the pairs' 2x2 noise metrics (4
+ * doubles each, row-major) of views j and j+1.  S[j] = sum r^T (D2 + J D1 J^T)^-1 r of the best
+ * pure rotation b ~ pi(R a) (Procrustes start, then at most ``steps`` forward-difference
+ * Gauss-Newton steps, each pair with its own stop rules; stop_above NULL or k thresholds of the
+ * settled verdict); inf when a point of the start falls behind.  Does not depend on NEC_M.
+ * Returns 0 or NEC_ERR_INPUT (k, steps or a count negative, a NULL array). */
+int nec_rotation_only(int k, const int *counts, const double *a, const double *b, const double *D1,
+                      const double *D2, int steps, const double *stop_above, double *S);
+
 #ifdef __cplusplus
 }
 #endif
