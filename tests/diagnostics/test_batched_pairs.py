@@ -37,17 +37,25 @@ def _pairs(motions="XX-YY-XY", points=40, noise=1.0, seed=3, metric="pixel"):
     return tr, x[:-1], x[1:], D[:-1], D[1:]
 
 
+@pytest.mark.parametrize("backend", ["python", "c"])
 @pytest.mark.parametrize("stop", [None, 1e-3, 1.0])
-def test_rotation_only_residuals_batch_is_each_pair_alone(stop):
+def test_rotation_only_residuals_batch_is_each_pair_alone(stop, backend):
+    """The batch (numpy, or the generated C: nec_rotation_only.c) gives each pair's one-pair numpy fit."""
+    from nec_casadi.backends.generated_rotation_only import rotation_only_residuals_c
+
     _, a, b, Da, Db = _pairs("XX-YY-ZX-YZ-XX", points=60)
     D1, D2 = Da[:, :2, :2], Db[:, :2, :2]
     alone = np.array([rotation_only_residual(a[j], b[j], D1[j], D2[j]) for j in range(len(a))])
     bound = None if stop is None else stop * alone  # 1e-3: settled early; 1.0: at the verdict's edge
-    batch = rotation_only_residuals(a, b, D1, D2, stop_above=bound)
+    batched = rotation_only_residuals if backend == "python" else rotation_only_residuals_c
+    batch = batched(a, b, D1, D2, stop_above=bound)
     single = [rotation_only_residual(a[j], b[j], D1[j], D2[j], stop_above=None if bound is None else bound[j])
               for j in range(len(a))]
-    assert np.allclose(batch, single, rtol=1e-12, atol=0)
-    assert np.all(batch >= alone * (1 - 1e-12))  # an early stop only ever leaves S_R higher
+    # C: its own rounding (normal equations, FMA) through the 1 / FD_STEP of the Jacobian; about 1e-12
+    # after an early stop (S_R off its minimum, first order in the step), 1e-15 at the minimum
+    rtol = 1e-12 if backend == "python" else 1e-9
+    assert np.allclose(batch, single, rtol=rtol, atol=0)
+    assert np.all(batch >= alone * (1 - rtol))  # an early stop only ever leaves S_R higher
 
 
 def test_rotation_only_residuals_cache_blocks_do_not_change_the_result():

@@ -9,32 +9,49 @@ from nec_casadi.geometry import so3_exp
 from nec_casadi.solvers.estimate import estimate_motion
 from tests.conftest import scene
 
+BACKENDS = ["python", "c"]  # "c": the solve and judge_degeneracy's pure-rotation test in the generated C
+
 
 def _unobservable(est) -> bool:
     return any("not observable at this noise" in n for n in est.notes)
 
 
-def test_no_false_alarm_on_generic_scenes():
+def _rotation_only(backend: str):
+    """rotation_only_residual of the backend (the C kernel through its wrapper for "c")."""
+    if backend == "python":
+        return rotation_only_residual
+    from nec_casadi.backends.generated_rotation_only import rotation_only_residuals_c
+
+    def c(a, b, D1, D2, steps=5, stop_above=None):
+        return float(rotation_only_residuals_c([a], [b], D1[None], D2[None], steps,
+                                               None if stop_above is None else np.array([stop_above]))[0])
+    return c
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_no_false_alarm_on_generic_scenes(backend):
     """XX-YY and XY-YY, 1 px, T/R 1: never "not observable" (benchmarks/bench_degeneracy.py: 0 in 688)."""
     for seed in range(12):
         for motions in ("XX-YY", "XY-YY"):
-            est = estimate_motion(scene(motions, points=20, noise=1.0, seed=seed))
+            est = estimate_motion(scene(motions, points=20, noise=1.0, seed=seed), backend=backend)
             assert not _unobservable(est), (motions, seed, est.notes)
             assert est.status != "converged_degenerate", (motions, seed)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("ratio", [0.0, 1e-6])
-def test_pure_rotation_and_tiny_baseline_flagged(ratio):
+def test_pure_rotation_and_tiny_baseline_flagged(ratio, backend):
     flagged = converged = 0
     for seed in range(10):
-        est = estimate_motion(scene("XX-YY", points=20, noise=1.0, seed=seed, tr_ratio=ratio))
+        est = estimate_motion(scene("XX-YY", points=20, noise=1.0, seed=seed, tr_ratio=ratio), backend=backend)
         if est.converged:
             converged += 1
             flagged += _unobservable(est) and est.status == "converged_degenerate"
     assert converged >= 5 and flagged >= converged - 1, (flagged, converged)
 
 
-def test_rotation_only_residual_is_chi_square():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_rotation_only_residual_is_chi_square(backend):
     """Pure rotation with unit noise in both images: S_R / (2n - 3) close to 1 (whitened residuals)."""
     rng = np.random.default_rng(7)
     n = 4000
@@ -47,7 +64,7 @@ def test_rotation_only_residual_is_chi_square():
     a_noisy[:, :2] += rng.normal(scale=s, size=(n, 2))
     b_noisy[:, :2] += rng.normal(scale=s, size=(n, 2))
     D = np.eye(2) * s**2
-    ratio = rotation_only_residual(a_noisy, b_noisy, D, D) / (2 * n - 3)
+    ratio = _rotation_only(backend)(a_noisy, b_noisy, D, D) / (2 * n - 3)
     assert 0.9 < ratio < 1.1, ratio
 
 
@@ -55,7 +72,8 @@ def test_minimum_points():
     assert [minimum_points(m) for m in (2, 3, 4, 10)] == [5, 4, 4, 4]
 
 
-def test_early_stop_keeps_the_residual_above_the_verdict():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_early_stop_keeps_the_residual_above_the_verdict(backend):
     """stop_above: S_R of a translating pair stays within 1e-3 of the converged value, above the bound."""
     from nec_casadi.data.tracks import noise_metric
 
@@ -63,9 +81,10 @@ def test_early_stop_keeps_the_residual_above_the_verdict():
     x = tr.calibrated()
     D = noise_metric(tr.K, tr.m, "pixel")
     args = (x[:, 0], x[:, 1], D[0][:2, :2], D[1][:2, :2])
-    full = rotation_only_residual(*args)
+    fit = _rotation_only(backend)
+    full = fit(*args)
     bound = 1e-3 * full  # far below: the verdict "observable" is settled early
-    early = rotation_only_residual(*args, stop_above=bound)
+    early = fit(*args, stop_above=bound)
     assert full <= early <= full * (1 + 1e-3) and early > bound
 
 
