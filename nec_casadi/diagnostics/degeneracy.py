@@ -86,6 +86,57 @@ def check_enough_points(mask: np.ndarray, m: int, n_total: int) -> None:
             f"unseen): at least {need} are needed for the {6 * m - 7} unknowns of {m} views")
 
 
+def test_plans(visible: np.ndarray, mask: np.ndarray, dof: int) -> list:
+    """Per consecutive pair j with 2 n_j - 3 >= 1 points seen in both views and used in F_n:
+    (j, n_j, the points tested (an even subset of at most about TEST_POINTS: linear time, ample
+    power), the threshold 1 + z sqrt(2 / dof_r + 2 / dof), dof_r = 2 n' - 3).  When every pair has
+    every used point (complete tracks) the plans share one index array.
+    References: paper Section 6.1.
+    """
+    used = np.asarray(mask).sum(axis=1) > 0
+    ok = visible[:, :-1] & visible[:, 1:] & used[:, None]  # (n, m-1)
+    counts = ok.sum(axis=0)
+    n_used = int(used.sum())
+    shared = np.nonzero(used)[0][:: max(1, n_used // TEST_POINTS)] if np.all(counts == n_used) else None
+    plans = []
+    for j, nj in enumerate(int(c) for c in counts):
+        if 2 * nj - 3 < 1:
+            continue
+        idx = shared if shared is not None else np.nonzero(ok[:, j])[0][:: max(1, nj // TEST_POINTS)]
+        dof_r = 2 * idx.size - 3
+        plans.append((j, nj, idx, 1.0 + Z_ONE_PERCENT * np.sqrt(2.0 / dof_r + 2.0 / max(dof, 1)), dof_r))
+    return plans
+
+
+def pair_std(cov: np.ndarray, motion) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`nec_casadi.diagnostics.observability.motion_std` without its loops over the pairs (the
+    same formulas, equal to rounding): the RMS rotation angle (deg) sqrt(tr Cov_omega_i), the
+    translation direction angle (deg) sqrt(tr(B_i) - u_i^T B_i u_i) / |p_i| (= tr(Pi B_i Pi), Pi =
+    I - u_i u_i^T, B_i the block of Cov_dP = V Cov_c V^T) and the relative-scale std
+    sqrt(a^T Cov_dP a), a = d log(|p_{i+1}| / |p_i|).
+    References: paper Sections 1 and 5 (covariance 8 sigma^2 H^-1).
+    """
+    from nec_casadi.solvers.manifold import sphere_basis
+
+    m = motion.views
+    k = 3 * (m - 1)  # the rotations' coordinates come first
+    rot = np.degrees(np.sqrt(np.diagonal(cov)[:k].reshape(m - 1, 3).sum(axis=1)))
+    P = motion.stacked_translation
+    V = sphere_basis(P)
+    CP = (V @ cov[k:, k:] @ V.T).reshape(m - 1, 3, m - 1, 3)  # Cov_dP by (pair, coordinate) blocks
+    ps = P.reshape(m - 1, 3)
+    pn = np.sqrt(np.sum(ps * ps, axis=1))
+    u = ps / pn[:, None]
+    B = np.einsum("iaib->iab", CP)  # the diagonal blocks B_i
+    normal = np.trace(B, axis1=1, axis2=2) - np.einsum("ia,iab,ib->i", u, B, u)
+    tra = np.degrees(np.sqrt(np.maximum(normal, 0.0)) / pn)
+    w = u / pn[:, None]  # d log|p_i| / dp_i
+    q = np.einsum("ia,iajb,jb->ij", w, CP, w)
+    d = np.diagonal(q)
+    scale = np.sqrt(np.maximum(d[1:] + d[:-1] - np.diagonal(q, 1) - np.diagonal(q, -1), 0.0))
+    return rot, tra, scale
+
+
 def rotation_only_python(x: np.ndarray, plans: list, D: np.ndarray, stops: list) -> dict:
     """S_R of each plan (j, n_j, its points, threshold, dof) of :func:`judge_degeneracy` by
     :func:`rotation_only_residuals`, the pairs of equal point counts in one batch; {j: S_R}.
@@ -144,7 +195,7 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
     ``D`` the noise metric of (K, metric) when already known.  The pure-rotation fits of
     all pairs with equal point counts run as one batch (:func:`rotation_only_residuals`);
     ``backend`` "c": all pairs in one call of the generated C (:func:`rotation_only_c`, the same
-    S_R to rounding), "python": numpy.
+    S_R to rounding) and the predicted std without loops (:func:`pair_std`), "python": numpy.
     """
     from nec_casadi.diagnostics.observability import motion_covariance, motion_std, noise_sigma
 
@@ -156,21 +207,12 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
         return Degeneracy(sigma, (), (), (), False, (), "untested")
     try:
         cov = motion_covariance(hessian, objective, int(round(N)), m)[0]  # the sensitivity report's numbers
-        rot_std, tra_std, scale_std = motion_std(cov, motion)
+        rot_std, tra_std, scale_std = motion_std(cov, motion) if backend == "python" else pair_std(cov, motion)
     except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
         rot_std = tra_std = np.full(m - 1, np.nan)
         scale_std = np.full(max(m - 2, 0), np.nan)
     D = noise_metric(K, m, metric) if D is None else np.asarray(D, float)
-    used = np.asarray(mask).sum(axis=1) > 0
-    plans = []  # (pair j, its points, the even subset, threshold, dof)
-    for j in range(m - 1):
-        ok = visible[:, j] & visible[:, j + 1] & used
-        nj = int(np.sum(ok))
-        if 2 * nj - 3 < 1:
-            continue
-        idx = np.nonzero(ok)[0][:: max(1, nj // TEST_POINTS)]  # an even subset: linear time, ample power
-        dof_r = 2 * idx.size - 3
-        plans.append((j, nj, idx, 1.0 + Z_ONE_PERCENT * np.sqrt(2.0 / dof_r + 2.0 / max(dof, 1)), dof_r))
+    plans = test_plans(visible, mask, dof)
     stops = [thr * dof_r * sigma**2 for *_, thr, dof_r in plans]
     S = (rotation_only_c(x, plans, D, stops) if backend == "c" and plans else
          rotation_only_python(x, plans, D, stops))

@@ -103,3 +103,19 @@ def test_second_start_needs_evidence():
     two = scene("XY", points=30, noise=1.0, seed=1)
     e2 = estimate_motion(two, backend="c")
     assert not wrong_minimum_evidence(res, two.calibrated(), two.visible, e2.motion)
+
+
+@pytest.mark.parametrize("m", [2, 3, 6, 10])
+def test_pair_std_is_motion_std(m):
+    """judge_degeneracy's loop-free std (backend "c") gives observability.motion_std's numbers."""
+    from nec_casadi.data.motion import Motion
+    from nec_casadi.diagnostics.degeneracy import pair_std
+    from nec_casadi.diagnostics.observability import motion_std
+
+    rng = np.random.default_rng(m)
+    d = 6 * m - 7
+    A = rng.normal(size=(d, d))
+    cov = 1e-4 * A @ A.T
+    mo = Motion(np.stack([so3_exp(rng.normal(size=3)) for _ in range(m - 1)]), rng.normal(size=(m - 1, 3)))
+    for got, want in zip(pair_std(cov, mo.normalized()), motion_std(cov, mo.normalized())):
+        assert got.shape == want.shape and np.allclose(got, want, rtol=1e-13, atol=0)
