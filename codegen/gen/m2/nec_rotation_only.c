@@ -157,6 +157,12 @@ static inline void ro_whiten(const double *R, const double *y, const double *b, 
     z[1] = r1 * sdet * inv;
 }
 
+/* Depth w at most RO_BEHIND |a| (len2 = |a|^2), without the square root: the point is behind. */
+static inline int ro_behind(double w, double len2)
+{
+    return w <= 0.0 || w * w <= RO_BEHIND * RO_BEHIND * len2;
+}
+
 static inline void ro_rotate(const double *R, const double *a, double *y)
 {
     y[0] = R[0] * a[0] + R[1] * a[1] + R[2] * a[2];
@@ -172,7 +178,7 @@ static int ro_value(int n, const double *a, const double *b, const ro_metric *g,
     for (i = 0; i < n; ++i) {
         const double *ai = a + 3 * i;
         ro_rotate(R, ai, y);
-        if (y[2] <= RO_BEHIND * sqrt(ai[0] * ai[0] + ai[1] * ai[1] + ai[2] * ai[2])) return 0;
+        if (ro_behind(y[2], ai[0] * ai[0] + ai[1] * ai[1] + ai[2] * ai[2])) return 0;
         ro_whiten(R, y, b + 3 * i, g, z);
         s += z[0] * z[0] + z[1] * z[1];
     }
@@ -241,11 +247,11 @@ static int ro_full(int n, const double *a, const double *b, const ro_metric *g, 
     }
     for (i = 0; i < n; ++i) {
         const double *ai = a + 3 * i;
-        double lim = RO_BEHIND * sqrt(ai[0] * ai[0] + ai[1] * ai[1] + ai[2] * ai[2]);
+        double len2 = ai[0] * ai[0] + ai[1] * ai[1] + ai[2] * ai[2];
         ro_lanes(Rq, ai, b + 3 * i, g, w, z0, z1);
-        if (w[0] <= lim) return 0;
+        if (ro_behind(w[0], len2)) return 0;
         s += z0[0] * z0[0] + z1[0] * z1[0];
-        if (!probes || w[1] <= lim || w[2] <= lim || w[3] <= lim) {
+        if (!probes || ro_behind(w[1], len2) || ro_behind(w[2], len2) || ro_behind(w[3], len2)) {
             probes = 0;
             continue;
         }
