@@ -166,21 +166,20 @@ def rotation_only_c(x: np.ndarray, plans: list, D: np.ndarray, stops: list) -> d
     from nec_casadi.backends.generated_rotation_only import rotation_only_packed
 
     js = [p[0] for p in plans]
+    first, second = (slice(js[0], js[-1] + 1), slice(js[0] + 1, js[-1] + 2)) if js == list(
+        range(js[0], js[0] + len(js))) else (js, [j + 1 for j in js])  # consecutive pairs: views, no copies
     idx0 = plans[0][2]
     if all(p[2] is idx0 or np.array_equal(p[2], idx0) for p in plans):  # complete tracks
-        xs = np.ascontiguousarray(x.transpose(1, 0, 2)[:, idx0])  # (m, n', 3), one gather
-        if js == list(range(js[0], js[0] + len(js))):  # consecutive pairs: contiguous views, no copy
-            a, b = xs[js[0]:js[-1] + 1], xs[js[0] + 1:js[-1] + 2]
-        else:
-            a, b = xs[js], xs[[j + 1 for j in js]]
-        a, b = a.reshape(-1, 3), b.reshape(-1, 3)
+        xt = x.transpose(1, 0, 2)
+        xs = np.ascontiguousarray(xt if idx0.size == x.shape[0] else xt[:, idx0])  # (m, n', 3): one copy
+        a, b = xs[first].reshape(-1, 3), xs[second].reshape(-1, 3)
     else:
         a = np.concatenate([x[idx, j] for j, _, idx, _, _ in plans])
         b = np.concatenate([x[idx, j + 1] for j, _, idx, _, _ in plans])
     counts = np.array([p[2].size for p in plans], np.int32)
     D2 = np.ascontiguousarray(D[:, :2, :2])
     res = rotation_only_packed(counts, np.ascontiguousarray(a, float), np.ascontiguousarray(b, float),
-                               np.ascontiguousarray(D2[js]), np.ascontiguousarray(D2[[j + 1 for j in js]]),
+                               np.ascontiguousarray(D2[first]), np.ascontiguousarray(D2[second]),
                                stop_above=np.array(stops, float), m=x.shape[1])
     return {j: float(v) for j, v in zip(js, res)}
 
