@@ -5,7 +5,9 @@ best pure rotation x_{j+1} ~ R x_j (Procrustes on the bearings, then Gauss-Newto
 transfer residuals r = x_{j+1} - pi(R x_j), covariance D_{j+1} + J D_j J^T, J = d pi(R x) / dx)
 and its residual S_R = sum r^T (D_{j+1} + J D_j J^T)^-1 r.  All pairs of equal point counts in
 one pass per step (:func:`rotation_only_residuals`), each with its own stop rules; one pair alone
-by :func:`rotation_only_residual`.
+by :func:`rotation_only_residual`.  The generated C mirror (the same steps, S_R equal to
+rounding): codegen/templates/nec_rotation_only.c through
+:func:`nec_casadi.backends.generated_rotation_only.rotation_only_residuals_c`.
 
 References: paper eq. 4.9 (D), Section 6.1 (T/R ratio, pure rotation).
 """
