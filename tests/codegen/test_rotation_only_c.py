@@ -29,7 +29,6 @@ from nec_casadi.diagnostics.rotation_only import rotation_only_residual, rotatio
 from nec_casadi.errors import InputError
 from nec_casadi.geometry import project_to_so3
 from nec_casadi.solvers.estimate import estimate_motion
-from tests.codegen.test_codegen import build
 from tests.codegen.test_reader import SANITIZE, sanitizers_supported
 from tests.conftest import REPO
 
@@ -256,11 +255,11 @@ def test_rotation_only_c_sanitizers_clean(tmp_path):
     (tmp_path / "input.bin").write_bytes(data.astype("<f8").tobytes())
     for f in (REPO / "codegen" / "gen" / "m3").iterdir():
         shutil.copy(f, tmp_path / f.name)
-    proc = build(tmp_path, SANITIZE)
-    assert proc.returncode == 0, proc.stderr
     (tmp_path / "driver.c").write_text(DRIVER)
-    cmd = ["gcc", *SANITIZE.split(), "-std=c99", f"-I{tmp_path}", str(tmp_path / "driver.c"),
-           str(tmp_path / "libnec.a"), "-lm", "-o", str(tmp_path / "driver")]
+    # the kernel and what it calls (nec_i_mat3_mul, nec_eigh): seconds, not the whole library's build
+    cmd = ["gcc", *SANITIZE.split(), "-std=c99", "-Wall", f"-I{tmp_path}",
+           *(str(tmp_path / f) for f in ("driver.c", "nec_rotation_only.c", "nec_linalg.c", "nec_eigen.c")),
+           "-lm", "-o", str(tmp_path / "driver")]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     proc = subprocess.run([str(tmp_path / "driver"), str(tmp_path / "input.bin")], capture_output=True, text=True,
