@@ -7,7 +7,7 @@ metric, rays reversed behind the camera): S_R of
 and without ``stop_above``, and ``judge_degeneracy(..., backend="c")`` gives the Python verdicts
 (PairTest.observable, Degeneracy.status and notes).  Points behind a camera (at the start: inf;
 at a probe: the start's value), the corner cases (no points, two points, zero steps), input
-errors, and the C code under ASan/UBSan (a small driver on the committed M = 3 code).
+errors, and the C code under ASan/UBSan and valgrind (a small driver on the committed M = 3 code).
 """
 
 from __future__ import annotations
@@ -238,11 +238,15 @@ int main(int argc, char **argv) {
 """
 
 
-def test_rotation_only_c_sanitizers_clean(tmp_path):
-    """Pairs of different counts (one of them with a point behind, one with two points) under ASan/UBSan:
-    no report, the numbers of the cached library (to 1e-9: -O1 without FMA against -O3 -march=native)."""
-    if not sanitizers_supported(tmp_path):
+@pytest.mark.parametrize("tool", ["sanitizers", "valgrind"])
+def test_rotation_only_c_memory_clean(tool, tmp_path):
+    """Pairs of different counts (one of them with a point behind, one with two points) under ASan/UBSan
+    or valgrind: no report, the numbers of the cached library (to 1e-9: -O1 without FMA against -O3
+    -march=native), the error codes of bad calls."""
+    if tool == "sanitizers" and not sanitizers_supported(tmp_path):
         pytest.skip("gcc has no AddressSanitizer / UBSan runtime here")
+    if tool == "valgrind" and shutil.which("valgrind") is None:
+        pytest.skip("valgrind not installed")
     tr, metric = case_tracks("gaps", 4, 20, 3)
     a, b, D1, D2 = pair_points(tr, metric)
     a[1] = a[1].copy()
@@ -257,13 +261,16 @@ def test_rotation_only_c_sanitizers_clean(tmp_path):
         shutil.copy(f, tmp_path / f.name)
     (tmp_path / "driver.c").write_text(DRIVER)
     # the kernel and what it calls (nec_i_mat3_mul, nec_eigh): seconds, not the whole library's build
-    cmd = ["gcc", *SANITIZE.split(), "-std=c99", "-Wall", f"-I{tmp_path}",
+    flags = SANITIZE.split() if tool == "sanitizers" else ["-O2", "-g"]
+    cmd = ["gcc", *flags, "-std=c99", "-Wall", f"-I{tmp_path}",
            *(str(tmp_path / f) for f in ("driver.c", "nec_rotation_only.c", "nec_linalg.c", "nec_eigen.c")),
            "-lm", "-o", str(tmp_path / "driver")]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
-    proc = subprocess.run([str(tmp_path / "driver"), str(tmp_path / "input.bin")], capture_output=True, text=True,
-                          timeout=120)
+    run = [str(tmp_path / "driver"), str(tmp_path / "input.bin")]
+    if tool == "valgrind":
+        run = ["valgrind", "--error-exitcode=9", "--leak-check=full", "-q", *run]
+    proc = subprocess.run(run, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
     lines = proc.stdout.split("\n")
     for line, st in ((lines[0], None), (lines[1], stop)):
@@ -271,7 +278,7 @@ def test_rotation_only_c_sanitizers_clean(tmp_path):
         assert rc == "0"
         assert_same(np.array([float(v) for v in vals]), rotation_only_residuals_c(a, b, D1, D2, stop_above=st))
     assert lines[2].split() == ["-1", "-1"]
-    assert np.isinf(float(lines[0].split()[2]))
+    assert np.isinf(float(lines[0].split()[2]))  # the pair with a point behind
 
 
 @pytest.mark.parametrize("layout", ["few", "fewer", "split"])
