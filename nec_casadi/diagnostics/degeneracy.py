@@ -113,7 +113,8 @@ def pair_std(cov: np.ndarray, motion) -> tuple[np.ndarray, np.ndarray, np.ndarra
     same formulas, equal to rounding): the RMS rotation angle (deg) sqrt(tr Cov_omega_i), the
     translation direction angle (deg) sqrt(tr(B_i) - u_i^T B_i u_i) / |p_i| (= tr(Pi B_i Pi), Pi =
     I - u_i u_i^T, B_i the block of Cov_dP = V Cov_c V^T) and the relative-scale std
-    sqrt(a^T Cov_dP a), a = d log(|p_{i+1}| / |p_i|).
+    sqrt(a^T Cov_dP a), a = d log(|p_{i+1}| / |p_i|) = w_{i+1} - w_i, w_i = u_i / |p_i| in block i:
+    with Y = V^T [w_0 ... w_{m-2}] (block-diagonal), q = Y^T Cov_c Y holds every w_i^T Cov_dP w_j.
     References: paper Sections 1 and 5 (covariance 8 sigma^2 H^-1).
     """
     from nec_casadi.solvers.manifold import sphere_basis
@@ -123,16 +124,17 @@ def pair_std(cov: np.ndarray, motion) -> tuple[np.ndarray, np.ndarray, np.ndarra
     rot = np.degrees(np.sqrt(np.diagonal(cov)[:k].reshape(m - 1, 3).sum(axis=1)))
     P = motion.stacked_translation
     V = sphere_basis(P)
-    CP = (V @ cov[k:, k:] @ V.T).reshape(m - 1, 3, m - 1, 3)  # Cov_dP by (pair, coordinate) blocks
+    C = cov[k:, k:]
+    trace = ((V @ C) * V).sum(axis=1).reshape(m - 1, 3).sum(axis=1)  # tr B_i
     ps = P.reshape(m - 1, 3)
-    pn = np.sqrt(np.sum(ps * ps, axis=1))
-    u = ps / pn[:, None]
-    B = np.einsum("iaib->iab", CP)  # the diagonal blocks B_i
-    normal = np.trace(B, axis1=1, axis2=2) - np.einsum("ia,iab,ib->i", u, B, u)
-    tra = np.degrees(np.sqrt(np.maximum(normal, 0.0)) / pn)
-    w = u / pn[:, None]  # d log|p_i| / dp_i
-    q = np.einsum("ia,iajb,jb->ij", w, CP, w)
+    pn2 = (ps * ps).sum(axis=1)
+    pn = np.sqrt(pn2)
+    W = np.zeros((k, m - 1))
+    W[np.arange(k), np.repeat(np.arange(m - 1), 3)] = (ps / pn2[:, None]).ravel()  # w_i = u_i / |p_i|
+    Y = V.T @ W
+    q = Y.T @ C @ Y
     d = np.diagonal(q)
+    tra = np.degrees(np.sqrt(np.maximum(trace - d * pn2, 0.0)) / pn)  # u^T B u = |p|^2 w^T B w
     scale = np.sqrt(np.maximum(d[1:] + d[:-1] - np.diagonal(q, 1) - np.diagonal(q, -1), 0.0))
     return rot, tra, scale
 
