@@ -71,7 +71,7 @@ def one_case(m: int, n: int, repeats: int) -> dict:
     args = judge_inputs(tracks)
     x, vis, _, _, objective, mask, _, _, _, D = args
     sigma, dof = noise_sigma(objective, int(np.sum(mask)), m)
-    plans = degeneracy.test_plans(vis, mask, dof)
+    plans = degeneracy.pair_plans(vis, mask, dof)
     stops = [thr * dof_r * sigma**2 for *_, thr, dof_r in plans]
     fns = {
         "judge_python": lambda: JUDGE(*args, backend="python"),

@@ -86,7 +86,7 @@ def check_enough_points(mask: np.ndarray, m: int, n_total: int) -> None:
             f"unseen): at least {need} are needed for the {6 * m - 7} unknowns of {m} views")
 
 
-def test_plans(visible: np.ndarray, mask: np.ndarray, dof: int) -> list:
+def pair_plans(visible: np.ndarray, mask: np.ndarray, dof: int) -> list:
     """Per consecutive pair j with 2 n_j - 3 >= 1 points seen in both views and used in F_n:
     (j, n_j, the points tested (an even subset of at most about TEST_POINTS: linear time, ample
     power), the threshold 1 + z sqrt(2 / dof_r + 2 / dof), dof_r = 2 n' - 3).  When every pair has
@@ -213,7 +213,7 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
         rot_std = tra_std = np.full(m - 1, np.nan)
         scale_std = np.full(max(m - 2, 0), np.nan)
     D = noise_metric(K, m, metric) if D is None else np.asarray(D, float)
-    plans = test_plans(visible, mask, dof)
+    plans = pair_plans(visible, mask, dof)
     stops = [thr * dof_r * sigma**2 for *_, thr, dof_r in plans]
     S = (rotation_only_c(x, plans, D, stops) if backend == "c" and plans else
          rotation_only_python(x, plans, D, stops))

@@ -286,7 +286,7 @@ def test_judge_pairs_with_a_pair_left_out(layout):
     """Gaps: view 2 sees 1 point (pairs 1-2 and 2-3 left out), 12 points (pairs of different sizes), or
     view 2 sees the first 20 points and view 3 the others (pair 2-3 left out: pairs 1-2 and 3-4, not
     consecutive); C and Python give the same S_R per pair."""
-    from nec_casadi.diagnostics.degeneracy import rotation_only_c, rotation_only_python, test_plans
+    from nec_casadi.diagnostics.degeneracy import pair_plans, rotation_only_c, rotation_only_python
 
     tr = simulate(SceneSpec(motions="XY-YZ-ZX", points=40, noise_px=1.0, seed=21))
     pts = tr.points.copy()
@@ -297,7 +297,7 @@ def test_judge_pairs_with_a_pair_left_out(layout):
         pts[(1 if layout == "few" else 12):, 1] = np.nan
     tr = Tracks(pts, tr.K, tr.truth)
     x, D = tr.calibrated(), noise_metric(tr.K, tr.m, "pixel")
-    plans = test_plans(tr.visible, np.ones((tr.n, 3)), 100)
+    plans = pair_plans(tr.visible, np.ones((tr.n, 3)), 100)
     assert [p[0] for p in plans] == {"few": [2], "fewer": [0, 1, 2], "split": [0, 2]}[layout]
     stops = [5.0 * p[4] for p in plans]
     py, c = rotation_only_python(x, plans, D, stops), rotation_only_c(x, plans, D, stops)
