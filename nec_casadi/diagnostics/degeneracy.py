@@ -86,6 +86,106 @@ def check_enough_points(mask: np.ndarray, m: int, n_total: int) -> None:
             f"unseen): at least {need} are needed for the {6 * m - 7} unknowns of {m} views")
 
 
+def pair_plans(visible: np.ndarray, mask: np.ndarray, dof: int) -> list:
+    """Per consecutive pair j with 2 n_j - 3 >= 1 points seen in both views and used in F_n:
+    (j, n_j, the points tested (an even subset of at most about TEST_POINTS: linear time, ample
+    power), the threshold 1 + z sqrt(2 / dof_r + 2 / dof), dof_r = 2 n' - 3).  When every pair has
+    every used point (complete tracks) the plans share one index array.
+    References: paper Section 6.1.
+    """
+    used = np.asarray(mask).sum(axis=1) > 0
+    ok = visible[:, :-1] & visible[:, 1:] & used[:, None]  # (n, m-1)
+    counts = ok.sum(axis=0)
+    n_used = int(used.sum())
+    shared = np.nonzero(used)[0][:: max(1, n_used // TEST_POINTS)] if np.all(counts == n_used) else None
+    plans = []
+    for j, nj in enumerate(int(c) for c in counts):
+        if 2 * nj - 3 < 1:
+            continue
+        idx = shared if shared is not None else np.nonzero(ok[:, j])[0][:: max(1, nj // TEST_POINTS)]
+        dof_r = 2 * idx.size - 3
+        plans.append((j, nj, idx, 1.0 + Z_ONE_PERCENT * np.sqrt(2.0 / dof_r + 2.0 / max(dof, 1)), dof_r))
+    return plans
+
+
+def pair_std(cov: np.ndarray, motion) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`nec_casadi.diagnostics.observability.motion_std` without its loops over the pairs (the
+    same formulas, equal to rounding): the RMS rotation angle (deg) sqrt(tr Cov_omega_i), the
+    translation direction angle (deg) sqrt(tr(B_i) - u_i^T B_i u_i) / |p_i| (= tr(Pi B_i Pi), Pi =
+    I - u_i u_i^T, B_i the block of Cov_dP = V Cov_c V^T) and the relative-scale std
+    sqrt(a^T Cov_dP a), a = d log(|p_{i+1}| / |p_i|) = w_{i+1} - w_i, w_i = u_i / |p_i| in block i:
+    with Y = V^T [w_0 ... w_{m-2}] (block-diagonal), q = Y^T Cov_c Y holds every w_i^T Cov_dP w_j.
+    References: paper Sections 1 and 5 (covariance 8 sigma^2 H^-1).
+    """
+    from nec_casadi.solvers.manifold import sphere_basis
+
+    m = motion.views
+    k = 3 * (m - 1)  # the rotations' coordinates come first
+    rot = np.degrees(np.sqrt(np.diagonal(cov)[:k].reshape(m - 1, 3).sum(axis=1)))
+    P = motion.stacked_translation
+    V = sphere_basis(P)
+    C = cov[k:, k:]
+    trace = ((V @ C) * V).sum(axis=1).reshape(m - 1, 3).sum(axis=1)  # tr B_i
+    ps = P.reshape(m - 1, 3)
+    pn2 = (ps * ps).sum(axis=1)
+    pn = np.sqrt(pn2)
+    W = np.zeros((k, m - 1))
+    W[np.arange(k), np.repeat(np.arange(m - 1), 3)] = (ps / pn2[:, None]).ravel()  # w_i = u_i / |p_i|
+    Y = V.T @ W
+    q = Y.T @ C @ Y
+    d = np.diagonal(q)
+    tra = np.degrees(np.sqrt(np.maximum(trace - d * pn2, 0.0)) / pn)  # u^T B u = |p|^2 w^T B w
+    scale = np.sqrt(np.maximum(d[1:] + d[:-1] - np.diagonal(q, 1) - np.diagonal(q, -1), 0.0))
+    return rot, tra, scale
+
+
+def rotation_only_python(x: np.ndarray, plans: list, D: np.ndarray, stops: list) -> dict:
+    """S_R of each plan (j, n_j, its points, threshold, dof) of :func:`judge_degeneracy` by
+    :func:`rotation_only_residuals`, the pairs of equal point counts in one batch; {j: S_R}.
+    ``stops``: the settled-verdict thresholds of the plans.  References: paper Section 6.1.
+    """
+    S = {}
+    for size in sorted({p[2].size for p in plans}):  # the pairs of equal point counts in one batch
+        group = [p for p in plans if p[2].size == size]
+        js = [p[0] for p in group]
+        if all(np.array_equal(p[2], group[0][2]) for p in group):  # the same points (complete tracks)
+            xs = np.swapaxes(x[group[0][2]], 0, 1)  # (m, n', 3): one gather for all the pairs
+            a, b = xs[js], xs[[j + 1 for j in js]]
+        else:
+            a = np.stack([x[idx, j] for j, _, idx, _, _ in group])
+            b = np.stack([x[idx, j + 1] for j, _, idx, _, _ in group])
+        stop = np.array([s for p, s in zip(plans, stops) if p[2].size == size])
+        res = rotation_only_residuals(a, b, D[js][:, :2, :2], D[[j + 1 for j in js]][:, :2, :2], stop_above=stop)
+        S.update({j: float(v) for j, v in zip(js, res)})
+    return S
+
+
+def rotation_only_c(x: np.ndarray, plans: list, D: np.ndarray, stops: list) -> dict:
+    """:func:`rotation_only_python` by the generated C (nec_rotation_only.c), every pair in one call;
+    the points gathered once (complete tracks: one (m, n', 3) copy whose consecutive views are the
+    pairs' a and b).  References: paper Section 6.1.
+    """
+    from nec_casadi.backends.generated_rotation_only import rotation_only_packed
+
+    js = [p[0] for p in plans]
+    first, second = (slice(js[0], js[-1] + 1), slice(js[0] + 1, js[-1] + 2)) if js == list(
+        range(js[0], js[0] + len(js))) else (js, [j + 1 for j in js])  # consecutive pairs: views, no copies
+    idx0 = plans[0][2]
+    if all(p[2] is idx0 or np.array_equal(p[2], idx0) for p in plans):  # complete tracks
+        xt = x.transpose(1, 0, 2)
+        xs = np.ascontiguousarray(xt if idx0.size == x.shape[0] else xt[:, idx0])  # (m, n', 3): one copy
+        a, b = xs[first].reshape(-1, 3), xs[second].reshape(-1, 3)
+    else:
+        a = np.concatenate([x[idx, j] for j, _, idx, _, _ in plans])
+        b = np.concatenate([x[idx, j + 1] for j, _, idx, _, _ in plans])
+    counts = np.array([p[2].size for p in plans], np.int32)
+    D2 = np.ascontiguousarray(D[:, :2, :2])
+    res = rotation_only_packed(counts, np.ascontiguousarray(a, float), np.ascontiguousarray(b, float),
+                               np.ascontiguousarray(D2[first]), np.ascontiguousarray(D2[second]),
+                               stop_above=np.array(stops, float), m=x.shape[1])
+    return {j: float(v) for j, v in zip(js, res)}
+
+
 def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objective: float,
                      mask: np.ndarray, motion, hessian: np.ndarray, converged: bool = True,
                      D: np.ndarray | None = None, backend: str = "python") -> Degeneracy:
@@ -94,7 +194,9 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
     x (n, m, 3) calibrated points, visible (n, m), K as in Tracks, metric "pixel" or
     "calibrated", objective F_n and mask (n, 2m-3) at the estimate, hessian of F_n there;
     ``D`` the noise metric of (K, metric) when already known.  The pure-rotation fits of
-    all pairs with equal point counts run as one batch (:func:`rotation_only_residuals`).
+    all pairs with equal point counts run as one batch (:func:`rotation_only_residuals`);
+    ``backend`` "c": all pairs in one call of the generated C (:func:`rotation_only_c`, the same
+    S_R to rounding) and the predicted std without loops (:func:`pair_std`), "python": numpy.
     """
     from nec_casadi.diagnostics.observability import motion_covariance, motion_std, noise_sigma
 
@@ -106,34 +208,15 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
         return Degeneracy(sigma, (), (), (), False, (), "untested")
     try:
         cov = motion_covariance(hessian, objective, int(round(N)), m)[0]  # the sensitivity report's numbers
-        rot_std, tra_std, scale_std = motion_std(cov, motion)
+        rot_std, tra_std, scale_std = motion_std(cov, motion) if backend == "python" else pair_std(cov, motion)
     except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
         rot_std = tra_std = np.full(m - 1, np.nan)
         scale_std = np.full(max(m - 2, 0), np.nan)
     D = noise_metric(K, m, metric) if D is None else np.asarray(D, float)
-    used = np.asarray(mask).sum(axis=1) > 0
-    plans = []  # (pair j, its points, the even subset, threshold, dof)
-    for j in range(m - 1):
-        ok = visible[:, j] & visible[:, j + 1] & used
-        nj = int(np.sum(ok))
-        if 2 * nj - 3 < 1:
-            continue
-        idx = np.nonzero(ok)[0][:: max(1, nj // TEST_POINTS)]  # an even subset: linear time, ample power
-        dof_r = 2 * idx.size - 3
-        plans.append((j, nj, idx, 1.0 + Z_ONE_PERCENT * np.sqrt(2.0 / dof_r + 2.0 / max(dof, 1)), dof_r))
-    S = {}
-    for size in sorted({p[2].size for p in plans}):  # the pairs of equal point counts in one batch
-        group = [p for p in plans if p[2].size == size]
-        js = [p[0] for p in group]
-        if all(np.array_equal(p[2], group[0][2]) for p in group):  # the same points (complete tracks)
-            xs = np.swapaxes(x[group[0][2]], 0, 1)  # (m, n', 3): one gather for all the pairs
-            a, b = xs[js], xs[[j + 1 for j in js]]
-        else:
-            a = np.stack([x[idx, j] for j, _, idx, _, _ in group])
-            b = np.stack([x[idx, j + 1] for j, _, idx, _, _ in group])
-        res = rotation_only_residuals(a, b, D[js][:, :2, :2], D[[j + 1 for j in js]][:, :2, :2],
-                                      stop_above=np.array([thr * dof_r * sigma**2 for *_, thr, dof_r in group]))
-        S.update({j: float(v) for j, v in zip(js, res)})
+    plans = pair_plans(visible, mask, dof)
+    stops = [thr * dof_r * sigma**2 for *_, thr, dof_r in plans]
+    S = (rotation_only_c(x, plans, D, stops) if backend == "c" and plans else
+         rotation_only_python(x, plans, D, stops))
     tests = [PairTest(f"{j + 1}-{j + 2}", nj, float(S[j] / dof_r / sigma**2), float(thr), float(tra_std[j]))
              for j, nj, _, thr, dof_r in plans]
     notes, directions = [], []
