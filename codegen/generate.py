@@ -26,6 +26,8 @@
   (4.16) iterated to its fixed point and the KKT sensitivity; ``nec_corrected_evaluate``
   and ``nec_corrected_newton`` (complete tracks, trivial loss); ``nec_chart.c``: the same
   for a fully constrained point in the chart of its 3D point (3 unknowns), the default path;
+- ``nec_pair_scores.c``: the two-view scores and refinements of the pair-consistency test
+  (nec_casadi.diagnostics.two_view pair_scores / refine_pairs; nec_pair_scores, nec_pair_refine);
 - ``nec_solve_main.c``, ``Makefile`` (``make`` builds ``libnec.a`` and
   ``nec_solve``) and ``sample_input.txt`` (a simulated Table 6.1 scene).
 
@@ -53,7 +55,8 @@ TEMPLATES = Path(__file__).resolve().parent / "templates"
 # nec_kernels.c is CasADi's output, the others are templates.
 LIBRARY_SOURCES = ("nec_linalg.c", "nec_eigen.c", "nec_objective.c", "nec_assemble.c", "nec_newton.c",
                    "nec_select.c", "nec_pixels.c", "nec_composed_jets.c", "nec_visibility.c",
-                   "nec_corrected_points.c", "nec_chart.c", "nec_corrected.c", "nec_kernels.c")
+                   "nec_corrected_points.c", "nec_chart.c", "nec_corrected.c", "nec_pair_scores.c",
+                   "nec_kernels.c")
 TEMPLATE_FILES = ("nec_solver.h", "nec_internal.h", "nec_dense.h", *(f for f in LIBRARY_SOURCES if f != "nec_kernels.c"),
                   "nec_solve_main.c", "Makefile")
 MAX_VIEWS = 60

@@ -256,6 +256,23 @@ int nec_essential_jets(int j, int k, const double *R, const double *P, const dou
  * eigenvectors as columns.  A is dim x dim row-major, dim <= NEC_D. */
 void nec_eigh(int dim, const double *A, double *lam, double *Q);
 
+/* ---- The pair-consistency scores (nec_pair_scores.c; the C mirror of
+ * nec_casadi.diagnostics.two_view.pair_scores and refine_pairs).  k consecutive pairs, pair i with
+ * counts[i] >= 1 points: its points a, b (3 doubles a point, the pairs one after another), its
+ * metric blocks Da, Db (9 each, row-major), its motion R (9, row-major), p (3, any nonzero length).
+ * nec_pair_scores: the two-view F_n (4.17) at (R, p / |p|), the predicted decrease of its
+ * Gauss-Newton step (forward-difference Jacobian on SO(3) x S^2, minimum-norm step) and (R, p) after
+ * that step: value, predicted (k), Rn (9k), pn (3k).  nec_pair_refine: Gauss-Newton with step halving
+ * from (R, p), at most 12 steps, run i converged when its predicted decrease is below stop_below[i]:
+ * start (F at the start), best (F at the end), Rn, pn, converged (k ints).
+ * Return 0, NEC_ERR_INPUT (k < 0, a count < 1) or NEC_ERR_MEMORY. */
+int nec_pair_scores(int k, const int *counts, const double *a, const double *b, const double *Da,
+                    const double *Db, const double *R, const double *p, double *value, double *predicted,
+                    double *Rn, double *pn);
+int nec_pair_refine(int k, const int *counts, const double *a, const double *b, const double *Da,
+                    const double *Db, const double *R, const double *p, const double *stop_below, double *start,
+                    double *best, double *Rn, double *pn, int *converged);
+
 #ifdef __cplusplus
 }
 #endif

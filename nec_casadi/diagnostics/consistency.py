@@ -129,6 +129,86 @@ def shift_degs(R1: np.ndarray, p1: np.ndarray, R2: np.ndarray, p2: np.ndarray) -
     return list(zip(np.degrees(np.arccos(c)).tolist(), np.degrees(np.arccos(np.minimum(q, 1.0))).tolist()))
 
 
+def used_points(visible: np.ndarray, mask: np.ndarray, m: int) -> list[np.ndarray]:
+    """The points of each consecutive pair (j, j+1) that the test uses: seen in both views with that
+    constraint kept (mask > 0), an even subset of them beyond MAX_POINTS."""
+    mask = np.asarray(mask)
+    if visible is None or np.all(visible):  # complete tracks: (j, j+1) is mask column j
+        idx = [np.flatnonzero(mask[:, j] > 0) for j in range(m - 1)]
+    else:
+        cols = consecutive_columns(visible)
+        idx = []
+        for j in range(m - 1):
+            c = cols[:, j]
+            ok = c >= 0
+            ok[ok] = mask[np.nonzero(ok)[0], c[ok]] > 0
+            idx.append(np.nonzero(ok)[0])
+    return [i[:: -(-i.size // MAX_POINTS)] if i.size > MAX_POINTS else i for i in idx]  # even subset
+
+
+def _gathered(x: np.ndarray, used: list[np.ndarray], js) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(counts, a, b) of the pairs js: their points one pair after another (the C layout)."""
+    counts = np.array([len(used[j]) for j in js], np.intc)
+    rows = np.concatenate([used[j] for j in js])
+    cols = np.repeat(np.asarray(js, int), counts)
+    return counts, x[rows, cols], x[rows, cols + 1]
+
+
+def _scores(x, D, used, Rm, Pm, backend: str):
+    """Every pair's (value, predicted decrease, R, p after the step) at the estimate, in one pass."""
+    m = x.shape[1]
+    if backend == "c":
+        from nec_casadi.backends.generated_pair_scores import pair_scores_c
+
+        counts, a, b = _gathered(x, used, range(m - 1))
+        return pair_scores_c(counts, a, b, D[:-1], D[1:], Rm, Pm, m)
+    # pairs with fewer points padded to the largest count
+    size = max(len(u) for u in used)
+    pad = [np.concatenate([u, np.full(size - len(u), u[0])]) for u in used]
+    weight = np.array([np.arange(size) < len(u) for u in used], float)
+    return pair_scores(np.stack([x[u, j] for j, u in enumerate(pad)]),
+                       np.stack([x[u, j + 1] for j, u in enumerate(pad)]), D[:-1], D[1:], Rm, Pm, weight)
+
+
+def _refined(x, D, used, gated, Rm, Pm, stop: float, backend: str) -> dict:
+    """pair -> (F_j*, R, p) of the gated pairs, refined from the estimate's side and from the pair's
+    8-point motion (the pair may itself sit in a two-view local minimum near the estimate, or in a long
+    valley: templeRing 13-16-19, pair 2-3); the lower run, the estimate's side on a tie."""
+    m = x.shape[1]
+    groups = [[j for j in gated if len(used[j]) == size] for size in sorted({len(used[j]) for j in gated})]
+    runs = []  # (pairs, a, b, 8-point R, p) of each group of equal point counts
+    for js in groups:
+        a, b = np.stack([x[used[j], j] for j in js]), np.stack([x[used[j], j + 1] for j in js])
+        runs.append((js, a, b, *linear_pair_stack(a, b)))
+    refined = {}
+    if backend == "c" and runs:
+        from nec_casadi.backends.generated_pair_scores import refine_pairs_c
+
+        js = [j for r in runs for j in r[0]]
+        k = len(js)
+        counts, a, b = _gathered(x, used, js)
+        R8, p8 = np.concatenate([r[3] for r in runs]), np.concatenate([r[4] for r in runs])
+        nxt = [j + 1 for j in js]
+        _, alone, R, p, _ = refine_pairs_c(np.concatenate([counts, counts]), np.concatenate([a, a]),
+                                           np.concatenate([b, b]), np.concatenate([D[js], D[js]]),
+                                           np.concatenate([D[nxt], D[nxt]]), np.concatenate([Rm[js], R8]),
+                                           np.concatenate([Pm[js], p8]), np.full(2 * k, stop), m)
+        for i, j in enumerate(js):
+            w = i if alone[i] <= alone[k + i] else k + i
+            refined[j] = (float(alone[w]), R[w], p[w])
+        return refined
+    for js, a, b, R8, p8 in runs:
+        k = len(js)
+        Da, Db = D[js], D[[j + 1 for j in js]]
+        twice = [np.concatenate([v, v]) for v in (a, b, Da, Db)]
+        _, alone, R, p, _ = refine_pairs(*twice, np.concatenate([Rm[js], R8]), np.concatenate([Pm[js], p8]),
+                                         np.full(2 * k, stop))
+        for i, j in enumerate(js):
+            w = i if alone[i] <= alone[k + i] else k + i  # the lower run; the estimate's side on a tie
+            refined[j] = (float(alone[w]), R[w], p[w])
+    return refined
+
+
 def pair_consistency(x: np.ndarray, visible: np.ndarray, D: np.ndarray, mask: np.ndarray, motion,
                      converged: bool = True, loss: str = "trivial", predicted_std=None,
                      backend: str = "python") -> Consistency:
@@ -136,39 +216,22 @@ def pair_consistency(x: np.ndarray, visible: np.ndarray, D: np.ndarray, mask: np
 
     x (n, m, 3) calibrated points, visible (n, m), D (m, 3, 3) the noise metric, mask (n, 2m-3)
     at the estimate, ``motion`` the estimate.  Untested with 2 views (the pair is the estimate),
-    a robust loss (F_n no sum of squares) or a non-converged solve.
+    a robust loss (F_n no sum of squares) or a non-converged solve.  ``backend`` "c": the
+    two-view scores and refinements in the generated C (nec_pair_scores.c; the same numbers to
+    rounding), "python": numpy.
     References: paper eq. 4.17, 4.18.
     """
     n, m, _ = x.shape
     D = np.asarray(D, float)
     if m < 3 or not converged or loss != "trivial":
         return Consistency("untested", (), float("nan"), ())
-    cols = consecutive_columns(visible)
-    used = []
-    for j in range(m - 1):
-        c = cols[:, j]
-        ok = c >= 0
-        ok[ok] = np.asarray(mask)[np.nonzero(ok)[0], c[ok]] > 0
-        idx = np.nonzero(ok)[0]
-        used.append(idx[:: -(-idx.size // MAX_POINTS)] if idx.size > MAX_POINTS else idx)  # even subset
+    used = used_points(visible, mask, m)
     dof = sum(max(len(u) - PAIR_DOF, 0) for u in used)
     if dof < 1 or any(len(u) <= PAIR_DOF for u in used):
         return Consistency("untested", (), float("nan"), ())
     thr = PAIR_DOF * f_quantile(PAIR_DOF, dof)
     Rm, Pm = motion.rotations, motion.translations
-    groups = [[j for j in range(m - 1) if len(used[j]) == size] for size in sorted({len(u) for u in used})]
-
-    def batch(js):  # the pairs js (equal point counts) as stacks: a, b, Da, Db
-        return (np.stack([x[used[j], j] for j in js]), np.stack([x[used[j], j + 1] for j in js]), D[js],
-                D[[j + 1 for j in js]])
-
-    # every pair's score in one vectorized pass: pairs with fewer points padded to the largest count
-    size = max(len(u) for u in used)
-    pad = [np.concatenate([u, np.full(size - len(u), u[0])]) for u in used]
-    weight = np.array([np.arange(size) < len(u) for u in used], float)
-    value, predicted, R, p = pair_scores(np.stack([x[u, j] for j, u in enumerate(pad)]),
-                                         np.stack([x[u, j + 1] for j, u in enumerate(pad)]), D[:-1], D[1:],
-                                         Rm, Pm, weight)
+    value, predicted, R, p = _scores(x, D, used, Rm, Pm, backend)  # every pair's score in one pass
     scores = {j: (float(value[j]), float(predicted[j]), R[j], p[j]) for j in range(m - 1)}
     s2_hat = sum(max(scores[j][0] - scores[j][1], 0.0) for j in range(m - 1)) / dof  # the quadratic models' minima
     gated = []
@@ -177,22 +240,7 @@ def pair_consistency(x: np.ndarray, visible: np.ndarray, D: np.ndarray, mask: np
         own = max(value - predicted, 0.0) / (len(used[j]) - PAIR_DOF)  # this pair's level, when s2_hat is inflated
         if predicted > GATE * thr * min(s2_hat, own):  # the score is evidence: the likelihood ratio decides
             gated.append(j)
-    refined = {}
-    stop = SCORE_STOP * thr * s2_hat
-    for js in ([j for j in g if j in gated] for g in groups):
-        if not js:
-            continue
-        # from the estimate's side, and from the pair's 8-point motion: the pair may itself sit in a
-        # two-view local minimum near the estimate, or in a long valley (templeRing 13-16-19, pair 2-3)
-        a, b, Da, Db = batch(js)
-        R8, p8 = linear_pair_stack(a, b)
-        k = len(js)
-        twice = [np.concatenate([v, v]) for v in (a, b, Da, Db)]
-        _, alone, R, p, _ = refine_pairs(*twice, np.concatenate([Rm[js], R8]), np.concatenate([Pm[js], p8]),
-                                         np.full(2 * k, stop))
-        for i, j in enumerate(js):
-            w = i if alone[i] <= alone[k + i] else k + i  # the lower run; the estimate's side on a tie
-            refined[j] = (float(alone[w]), R[w], p[w])
+    refined = _refined(x, D, used, gated, Rm, Pm, SCORE_STOP * thr * s2_hat, backend)
     fits = []
     for j in range(m - 1):
         value, predicted, R, p = scores[j]

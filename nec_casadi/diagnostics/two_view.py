@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nec_casadi.geometry import cross3, dot3, hat_stack, norms, so3_exp, so3_exp_stack
+from nec_casadi.geometry import cross3, dot3, hat_stack
 
 PAIR_DOF = 5  # a two-view motion: rotation and translation direction
 STEPS = 12  # Gauss-Newton steps per pair at most
@@ -34,7 +34,17 @@ def pair_residuals(Rs: np.ndarray, ps: np.ndarray, a: np.ndarray, b: np.ndarray,
     return pair_residuals_batch(Rs[None], ps[None], a[None], b[None], Da[None], Db[None])[0]
 
 
-ROW_LAYOUT_MIN = 4096  # (pair, motion, point) triples from which pair_residuals_batch works on coordinate rows
+def mat3(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A @ B of (stacks of) 3x3 matrices written out, (A_r0 B_0c + A_r1 B_1c) + A_r2 B_2c: one rounding
+    per product and sum in a fixed order (numpy's matmul may use fused multiply-adds and another
+    order), the order of the C mirror nec_pair_scores.c."""
+    return (A[..., :, 0, None] * B[..., None, 0, :] + A[..., :, 1, None] * B[..., None, 1, :]) + (
+        A[..., :, 2, None] * B[..., None, 2, :])
+
+
+def unit(v: np.ndarray) -> np.ndarray:
+    """Each 3-vector of v (..., 3) over its length sqrt((v_0^2 + v_1^2) + v_2^2)."""
+    return v / np.sqrt(dot3(v, v))[..., None]
 
 
 def pair_residuals_batch(Rs: np.ndarray, ps: np.ndarray, a: np.ndarray, b: np.ndarray, Da: np.ndarray,
@@ -42,44 +52,35 @@ def pair_residuals_batch(Rs: np.ndarray, ps: np.ndarray, a: np.ndarray, b: np.nd
     """:func:`pair_residuals` of k pairs with equal point counts: Rs (k, q, 3, 3), ps (k, q, 3),
     a, b (k, n, 3), Da, Db (k, 3, 3); (k, q, n).
 
-    Large stacks are worked on coordinate rows (E b and E^T a as (k, q, 3, n); with diagonal
-    metrics whose third entry is 0, noise_metric's blocks for square pixels or calibrated, G is
-    summed without the zero terms): the same floating-point result as the matrix products, about
-    1.4x faster at 9 pairs x 6 motions x 250 points, slower on small stacks.  References: paper eq. 4.17.
+    On coordinate rows (E b and E^T a as (k, q, 3, n)), every product and sum written out in the
+    order of the C mirror (nec_pair_scores.c): the forward-difference Jacobian of
+    :func:`pair_scores` amplifies any rounding difference by 1 / FD_STEP, so both compute the same
+    bits.  With diagonal metrics whose third entry is 0 (noise_metric's blocks for square pixels or
+    calibrated) G is summed without the zero terms (the same value).  References: paper eq. 4.17.
     """
-    E = np.swapaxes(Rs, 2, 3) @ hat_stack(ps)  # (k, q, 3, 3)
-    if E.shape[0] * E.shape[1] * a.shape[1] >= ROW_LAYOUT_MIN:
-        return _residual_rows(E, a, b, Da, Db)
-    Eb = b[:, None] @ np.swapaxes(E, 2, 3)  # (k, q, n, 3): E b
-    Ea = a[:, None] @ E  # E^T a
-    c = dot3(a[:, None], Eb)
-    G = dot3(Eb @ Da[:, None], Eb) + dot3(Ea @ Db[:, None], Ea)
-    return 2.0 * c / np.sqrt(np.maximum(G, 1e-300))
-
-
-def _residual_rows(E: np.ndarray, a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray) -> np.ndarray:
-    """:func:`pair_residuals_batch` from the essentials E (k, q, 3, 3), on coordinate rows."""
-    aT = np.ascontiguousarray(np.swapaxes(a, 1, 2))[:, None]  # (k, 1, 3, n)
-    bT = np.ascontiguousarray(np.swapaxes(b, 1, 2))[:, None]
-    Eb = E @ bT  # (k, q, 3, n): E b
-    Ea = np.swapaxes(E, 2, 3) @ aT  # E^T a
-    c = aT[:, :, 0] * Eb[:, :, 0] + aT[:, :, 1] * Eb[:, :, 1] + aT[:, :, 2] * Eb[:, :, 2]
-    if not (np.any(Da[:, 0, 1]) or np.any(Db[:, 0, 1]) or np.any(Da[:, 2]) or np.any(Db[:, 2])):
+    E = mat3(np.swapaxes(Rs, 2, 3), hat_stack(ps))[..., None]  # (k, q, 3, 3, 1)
+    a0, a1, a2 = (np.ascontiguousarray(a[:, None, :, i]) for i in range(3))  # (k, 1, n)
+    b0, b1, b2 = (np.ascontiguousarray(b[:, None, :, i]) for i in range(3))
+    Eb = [(E[:, :, r, 0] * b0 + E[:, :, r, 1] * b1) + E[:, :, r, 2] * b2 for r in range(3)]  # (k, q, n)
+    Ea = [(a0 * E[:, :, 0, c] + a1 * E[:, :, 1, c]) + a2 * E[:, :, 2, c] for c in range(3)]
+    c = (a0 * Eb[0] + a1 * Eb[1]) + a2 * Eb[2]
+    if not any(np.any(M[:, i, j]) for M in (Da, Db) for i, j in ((0, 1), (1, 0), (0, 2), (1, 2), (2, 0), (2, 1),
+                                                                   (2, 2))):
         da0, da1, db0, db1 = (M[:, None, i, i, None] for M in (Da, Db) for i in (0, 1))
-        G = ((Eb[:, :, 0] * da0) * Eb[:, :, 0] + (Eb[:, :, 1] * da1) * Eb[:, :, 1]) + (
-            (Ea[:, :, 0] * db0) * Ea[:, :, 0] + (Ea[:, :, 1] * db1) * Ea[:, :, 1])
+        G = ((Eb[0] * da0) * Eb[0] + (Eb[1] * da1) * Eb[1]) + ((Ea[0] * db0) * Ea[0] + (Ea[1] * db1) * Ea[1])
     else:
-        DEb = np.swapaxes(Da, 1, 2)[:, None] @ Eb
-        DEa = np.swapaxes(Db, 1, 2)[:, None] @ Ea
-        G = (DEb[:, :, 0] * Eb[:, :, 0] + DEb[:, :, 1] * Eb[:, :, 1] + DEb[:, :, 2] * Eb[:, :, 2]) + (
-            DEa[:, :, 0] * Ea[:, :, 0] + DEa[:, :, 1] * Ea[:, :, 1] + DEa[:, :, 2] * Ea[:, :, 2])
+        Dq = [M[:, None, :, :, None] for M in (Da, Db)]  # (k, 1, 3, 3, 1)
+        G = 0.0
+        for V, M in zip((Eb, Ea), Dq):
+            DV = [(V[0] * M[:, :, 0, j] + V[1] * M[:, :, 1, j]) + V[2] * M[:, :, 2, j] for j in range(3)]
+            G = G + ((DV[0] * V[0] + DV[1] * V[1]) + DV[2] * V[2])
     return 2.0 * c / np.sqrt(np.maximum(G, 1e-300))
 
 
 def pair_value(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: np.ndarray,
                p: np.ndarray) -> float:
     """The two-view F_n (4.17) of the points (a, b) at (R, p).  References: paper eq. 4.17."""
-    return float(np.sum(pair_residuals(R[None], (p / np.linalg.norm(p))[None], a, b, Da, Db) ** 2))
+    return float(np.sum(pair_residuals(R[None], unit(p)[None], a, b, Da, Db) ** 2))
 
 
 def pair_values(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: np.ndarray,
@@ -87,7 +88,7 @@ def pair_values(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R:
     """:func:`pair_value` of k pairs at once (R (k, 3, 3), p (k, 3)); (k,).
     References: paper eq. 4.17.
     """
-    q = p / norms(p)[:, None]
+    q = unit(p)
     return np.sum(pair_residuals_batch(R[:, None], q[:, None], a, b, Da, Db)[:, 0] ** 2, axis=1)
 
 
@@ -95,18 +96,31 @@ def _tangent(p: np.ndarray) -> np.ndarray:
     """An orthonormal basis (k, 3, 2) of the plane normal to each unit vector of p (k, 3)."""
     e = np.zeros_like(p)
     e[np.arange(len(p)), np.argmin(np.abs(p), axis=1)] = 1.0
-    u = cross3(p, e)
-    u /= norms(u)[:, None]
+    u = unit(cross3(p, e))
     return np.stack([u, cross3(p, u)], axis=2)
 
 
 def _retract(R: np.ndarray, p: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(R, p) (k, 3, 3), (k, 3) moved by the tangent steps d (k, 5)."""
-    q = p + (_tangent(p) @ d[:, 3:, None])[:, :, 0]
-    return so3_exp_stack(d[:, :3]) @ R, q / norms(q)[:, None]
+    """(R, p) (k, 3, 3), (k, 3) moved by the tangent steps d (k, 5), written out as in the C mirror."""
+    T = _tangent(p)
+    q = p + (T[:, :, 0] * d[:, 3, None] + T[:, :, 1] * d[:, 4, None])
+    return mat3(exp_rotations(d[:, :3]), R), unit(q)
 
 
-ROTATION_PROBES = np.stack([so3_exp(FD_STEP * e) for e in np.eye(3)])  # exp(h e_k)
+def exp_rotations(w: np.ndarray) -> np.ndarray:
+    """:func:`nec_casadi.geometry.so3_exp_stack` of each row of w (k, 3) with its products written
+    out (:func:`mat3`): I + a W + (b W) W, a = sin t / t, b = (1 - cos t) / t^2 (1 and 1/2 below
+    t = 1e-8), t = |w|.  References: paper eq. 5.8."""
+    th = np.sqrt(dot3(w, w))
+    W = hat_stack(w)
+    small = th < 1e-8
+    ts = np.where(small, 1.0, th)
+    a = np.where(small, 1.0, np.sin(ts) / ts)[:, None, None]
+    b = np.where(small, 0.5, (1.0 - np.cos(ts)) / ts**2)[:, None, None]
+    return (np.eye(3) + a * W) + mat3(b * W, W)
+
+
+ROTATION_PROBES = exp_rotations(FD_STEP * np.eye(3))  # exp(h e_k)
 
 
 def _stack(R: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -114,7 +128,7 @@ def _stack(R: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     directions): (k, 6, 3, 3), (k, 6, 3)."""
     q = p[:, None] + FD_STEP * np.swapaxes(_tangent(p), 1, 2)  # (k, 2, 3)
     q /= np.sqrt(dot3(q, q))[:, :, None]
-    Rs = np.concatenate([R[:, None], ROTATION_PROBES[None] @ R[:, None], R[:, None], R[:, None]], axis=1)
+    Rs = np.concatenate([R[:, None], mat3(ROTATION_PROBES[None], R[:, None]), R[:, None], R[:, None]], axis=1)
     ps = np.concatenate([np.repeat(p[:, None], 4, axis=1), q], axis=1)
     return Rs, ps
 
@@ -177,7 +191,7 @@ def pair_scores(a, b, Da, Db, R, p, weight: np.ndarray | None = None):
     (k,) and (k, 3, 3), (k, 3).  a, b (k, n, 3); ``weight`` (k, n) 1 for a pair's points and 0 for
     padding (pairs with fewer points, padded with copies of a point: their residuals are zeroed,
     so they add nothing to F, J or the step).  References: paper eq. 4.17."""
-    p = p / norms(p)[:, None]
+    p = unit(p)
     value, step, predicted = _gauss_newton_step(R, p, a, b, Da, Db, per_pair=False, weight=weight)
     return (value, predicted, *_retract(R, p, step))
 
@@ -204,7 +218,7 @@ def refine_pairs(a, b, Da, Db, R, p, stop_below: np.ndarray):
     References: paper eq. 4.17.
     """
     k = len(R)
-    R, p = R.copy(), p / norms(p)[:, None]
+    R, p = R.copy(), unit(p)
     start, best = np.full(k, np.nan), np.full(k, np.nan)
     converged = np.zeros(k, bool)
     active = np.ones(k, bool)

@@ -19,7 +19,6 @@ from nec_casadi.diagnostics.rotation_only import (
     transfer_batch,
 )
 from nec_casadi.diagnostics.two_view import (
-    ROW_LAYOUT_MIN,
     pair_residuals_batch,
     pair_score,
     pair_scores,
@@ -125,8 +124,9 @@ def test_padded_scores_are_the_unpadded_ones():
 
 
 @pytest.mark.parametrize("skew", [0.0, 3e-7])
-def test_pair_residuals_row_layout_is_the_matrix_one_bitwise(skew):
-    """A stack large enough for the coordinate-row path gives, bitwise, what each small call gives."""
+def test_pair_residuals_of_a_large_stack_are_each_small_call_bitwise(skew):
+    """A large stack (6 motions of each pair, 300 points) gives, bitwise, what each small call gives
+    (the written-out products do not depend on the stack's shape; the C mirror relies on it)."""
     tr, a, b, Da, Db = _pairs(points=300)
     Da = Da.copy()
     Da[:, 0, 1] = Da[:, 1, 0] = skew  # 0: the diagonal fast path; else the general products
@@ -134,7 +134,6 @@ def test_pair_residuals_row_layout_is_the_matrix_one_bitwise(skew):
     k, q = len(a), 6
     Rs = np.stack([[so3_exp(rng.normal(scale=0.1, size=3)) @ R for _ in range(q)] for R in tr.truth.rotations])
     ps = tr.truth.translations[:, None] + rng.normal(scale=0.1, size=(k, q, 3))
-    assert k * q * a.shape[1] >= ROW_LAYOUT_MIN > 100
     z = pair_residuals_batch(Rs, ps, a, b, Da, Db)
     for j in range(k):
         for i in range(q):
