@@ -31,10 +31,11 @@
 #define PAIR_STEPS 12  /* two_view.STEPS */
 #define FD_STEP 1e-7   /* two_view.FD_STEP */
 #define PROBES 6       /* the motion and its 5 forward-difference probes */
+#define M_PI_VALUE 3.14159265358979323846
 
 /* With AVX the loop over the points runs 4 points at a time by intrinsics (the compiler does not
  * vectorize sqrt under errno rules): the same IEEE operations lane by lane, no fused multiply-add,
- * so the same bits as the scalar loop. */
+ * so the same bits as the scalar loop.  (8 at a time with AVX-512 measured no faster.) */
 #if defined(__AVX__)
 #include <immintrin.h>
 #define NEC_PAIR_AVX 1
@@ -150,38 +151,40 @@ static void pair_z(const double *E, int n, const double *restrict rows, const do
                  db21 = Db[7], db22 = Db[8];
     int i = 0;
 #ifdef NEC_PAIR_AVX
-#define V(x) _mm256_set1_pd(x)
-#define MUL _mm256_mul_pd
-#define ADD _mm256_add_pd
-#define DOT3(x0, y0, x1, y1, x2, y2) ADD(ADD(MUL(x0, y0), MUL(x1, y1)), MUL(x2, y2))
-    {
-        const __m256d E00 = V(e00), E01 = V(e01), E02 = V(e02), E10 = V(e10), E11 = V(e11), E12 = V(e12),
-                      E20 = V(e20), E21 = V(e21), E22 = V(e22);
-        const __m256d A00 = V(da00), A01 = V(da01), A02 = V(da02), A10 = V(da10), A11 = V(da11), A12 = V(da12),
-                      A20 = V(da20), A21 = V(da21), A22 = V(da22);
-        const __m256d B00 = V(db00), B01 = V(db01), B02 = V(db02), B10 = V(db10), B11 = V(db11), B12 = V(db12),
-                      B20 = V(db20), B21 = V(db21), B22 = V(db22);
-        const __m256d two = V(2.0), tiny = V(1e-300);
-        for (; i + 4 <= n; i += 4) {
-            __m256d x0 = _mm256_loadu_pd(a0 + i), x1 = _mm256_loadu_pd(a1 + i), x2 = _mm256_loadu_pd(a2 + i);
-            __m256d y0 = _mm256_loadu_pd(b0 + i), y1 = _mm256_loadu_pd(b1 + i), y2 = _mm256_loadu_pd(b2 + i);
-            __m256d Eb0 = DOT3(E00, y0, E01, y1, E02, y2), Eb1 = DOT3(E10, y0, E11, y1, E12, y2);
-            __m256d Eb2 = DOT3(E20, y0, E21, y1, E22, y2);
-            __m256d Ea0 = DOT3(x0, E00, x1, E10, x2, E20), Ea1 = DOT3(x0, E01, x1, E11, x2, E21);
-            __m256d Ea2 = DOT3(x0, E02, x1, E12, x2, E22);
-            __m256d c = DOT3(x0, Eb0, x1, Eb1, x2, Eb2);
-            __m256d ga = DOT3(DOT3(Eb0, A00, Eb1, A10, Eb2, A20), Eb0, DOT3(Eb0, A01, Eb1, A11, Eb2, A21), Eb1,
-                              DOT3(Eb0, A02, Eb1, A12, Eb2, A22), Eb2);
-            __m256d gb = DOT3(DOT3(Ea0, B00, Ea1, B10, Ea2, B20), Ea0, DOT3(Ea0, B01, Ea1, B11, Ea2, B21), Ea1,
-                              DOT3(Ea0, B02, Ea1, B12, Ea2, B22), Ea2);
-            __m256d G = _mm256_max_pd(tiny, ADD(ga, gb));  /* np.maximum(G, 1e-300): NaN (2nd operand) kept */
-            _mm256_storeu_pd(z + i, _mm256_div_pd(MUL(two, c), _mm256_sqrt_pd(G)));
-        }
+    /* the scalar loop below on W points at a time: T the vector type, P the intrinsics' prefix */
+#define PAIR_Z_LOOP(T, P, W)                                                                                   \
+    {                                                                                                          \
+        const T E00 = P##_set1_pd(e00), E01 = P##_set1_pd(e01), E02 = P##_set1_pd(e02);                        \
+        const T E10 = P##_set1_pd(e10), E11 = P##_set1_pd(e11), E12 = P##_set1_pd(e12);                       \
+        const T E20 = P##_set1_pd(e20), E21 = P##_set1_pd(e21), E22 = P##_set1_pd(e22);                       \
+        const T A00 = P##_set1_pd(da00), A01 = P##_set1_pd(da01), A02 = P##_set1_pd(da02);                     \
+        const T A10 = P##_set1_pd(da10), A11 = P##_set1_pd(da11), A12 = P##_set1_pd(da12);                     \
+        const T A20 = P##_set1_pd(da20), A21 = P##_set1_pd(da21), A22 = P##_set1_pd(da22);                     \
+        const T B00 = P##_set1_pd(db00), B01 = P##_set1_pd(db01), B02 = P##_set1_pd(db02);                     \
+        const T B10 = P##_set1_pd(db10), B11 = P##_set1_pd(db11), B12 = P##_set1_pd(db12);                     \
+        const T B20 = P##_set1_pd(db20), B21 = P##_set1_pd(db21), B22 = P##_set1_pd(db22);                     \
+        const T two = P##_set1_pd(2.0), tiny = P##_set1_pd(1e-300);                                            \
+        for (; i + W <= n; i += W) {                                                                           \
+            T x0 = P##_loadu_pd(a0 + i), x1 = P##_loadu_pd(a1 + i), x2 = P##_loadu_pd(a2 + i);                 \
+            T y0 = P##_loadu_pd(b0 + i), y1 = P##_loadu_pd(b1 + i), y2 = P##_loadu_pd(b2 + i);                 \
+            T Eb0 = DOT3(P, E00, y0, E01, y1, E02, y2), Eb1 = DOT3(P, E10, y0, E11, y1, E12, y2);              \
+            T Eb2 = DOT3(P, E20, y0, E21, y1, E22, y2);                                                        \
+            T Ea0 = DOT3(P, x0, E00, x1, E10, x2, E20), Ea1 = DOT3(P, x0, E01, x1, E11, x2, E21);              \
+            T Ea2 = DOT3(P, x0, E02, x1, E12, x2, E22);                                                        \
+            T c = DOT3(P, x0, Eb0, x1, Eb1, x2, Eb2);                                                          \
+            T ga = DOT3(P, DOT3(P, Eb0, A00, Eb1, A10, Eb2, A20), Eb0, DOT3(P, Eb0, A01, Eb1, A11, Eb2, A21),  \
+                        Eb1, DOT3(P, Eb0, A02, Eb1, A12, Eb2, A22), Eb2);                                      \
+            T gb = DOT3(P, DOT3(P, Ea0, B00, Ea1, B10, Ea2, B20), Ea0, DOT3(P, Ea0, B01, Ea1, B11, Ea2, B21),  \
+                        Ea1, DOT3(P, Ea0, B02, Ea1, B12, Ea2, B22), Ea2);                                      \
+            T G = P##_max_pd(tiny, P##_add_pd(ga, gb)); /* np.maximum(G, 1e-300): a NaN (2nd operand) kept */ \
+            P##_storeu_pd(z + i, P##_div_pd(P##_mul_pd(two, c), P##_sqrt_pd(G)));                              \
+        }                                                                                                      \
     }
+#define DOT3(P, x0, y0, x1, y1, x2, y2) \
+    P##_add_pd(P##_add_pd(P##_mul_pd(x0, y0), P##_mul_pd(x1, y1)), P##_mul_pd(x2, y2))
+    PAIR_Z_LOOP(__m256d, _mm256, 4)
 #undef DOT3
-#undef ADD
-#undef MUL
-#undef V
+#undef PAIR_Z_LOOP
 #endif
     for (; i < n; ++i) {
         double Eb0 = (e00 * b0[i] + e01 * b1[i]) + e02 * b2[i];
@@ -231,6 +234,38 @@ static double pair_value(const double *R, const double *p, int n, const double *
 
 /* ------------------------------------------------------------------ least squares */
 
+/* When the triangular R (5 x 5, row-major) has every singular value surely above lstsq's cutoff
+ * eps max(nmax, 5) s_max (s_min >= 1 / |R^-1|_F, s_max <= |R|_F, with a factor 4 to spare), the
+ * minimum-norm step is the unique least-squares one: d = R^-1 c by back substitution; returns 1.
+ * Otherwise 0 (the SVD decides which directions to drop). */
+static int pair_full_rank_solve(const double *A, const double *c, int nmax, double *d)
+{
+    double Ri[PAIR_DOF * PAIR_DOF], fr = 0.0, fi = 0.0;
+    int j, l, t;
+    for (j = 0; j < PAIR_DOF; ++j)
+        if (!(fabs(A[j * PAIR_DOF + j]) > 0.0)) return 0;
+    memset(Ri, 0, sizeof(Ri));
+    for (j = PAIR_DOF - 1; j >= 0; --j) {  /* R^-1, upper triangular, column by column from the end */
+        Ri[j * PAIR_DOF + j] = 1.0 / A[j * PAIR_DOF + j];
+        for (l = j + 1; l < PAIR_DOF; ++l) {
+            double t2 = 0.0;
+            for (t = j + 1; t <= l; ++t) t2 += A[j * PAIR_DOF + t] * Ri[t * PAIR_DOF + l];
+            Ri[j * PAIR_DOF + l] = -t2 / A[j * PAIR_DOF + j];
+        }
+    }
+    for (j = 0; j < PAIR_DOF * PAIR_DOF; ++j) {
+        fr += A[j] * A[j];
+        fi += Ri[j] * Ri[j];
+    }
+    if (!(1.0 / sqrt(fi) > 4.0 * DBL_EPSILON * (double)(nmax > PAIR_DOF ? nmax : PAIR_DOF) * sqrt(fr))) return 0;
+    for (j = PAIR_DOF - 1; j >= 0; --j) {
+        double t2 = c[j];
+        for (l = j + 1; l < PAIR_DOF; ++l) t2 -= A[j * PAIR_DOF + l] * d[l];
+        d[j] = t2 / A[j * PAIR_DOF + j];
+    }
+    return 1;
+}
+
 /* d = argmin |J d + r| of minimum norm (np.linalg.lstsq, rcond None, cutoff eps max(nmax, 5) s_max).
  * J is given by columns (5 x n, column j at J + j n) and overwritten, r (n) too. */
 static void pair_lstsq(double *J, double *r, int n, int nmax, double *d)
@@ -264,6 +299,7 @@ static void pair_lstsq(double *J, double *r, int n, int nmax, double *d)
         c[j] = -r[j];
         for (l = j; l < PAIR_DOF; ++l) A[j * PAIR_DOF + l] = J[(size_t)l * n + j];
     }
+    if (pair_full_rank_solve(A, c, nmax, d)) return;
     /* one-sided Jacobi SVD of A: A V = U S (columns of A rotated until orthogonal) */
     for (i = 0; i < PAIR_DOF * PAIR_DOF; ++i) V[i] = (i % (PAIR_DOF + 1) == 0) ? 1.0 : 0.0;
     for (sweep = 0; sweep < 60; ++sweep) {
@@ -353,19 +389,138 @@ static void pair_step(const double *R, const double *p, int n, int nmax, const d
     *predicted = pair_dot(r, r, n);  /* |J d|^2 */
 }
 
-/* Offsets of each pair's points, the largest count; NEC_ERR_INPUT on k < 0 or a count < 1. */
-static int pair_offsets(int k, const int *counts, size_t *offset, int *nmax)
+/* two_view.refine_pairs of one run from (R, p) (|p| = 1), in place: Gauss-Newton with step halving. */
+static void pair_refine_one(double *R, double *p, int n, const double *rows, const double *Da, const double *Db,
+                            double *ws, double stop_below, double *start, double *best, int *converged)
 {
+    double bst = NAN, F_end;
+    int c, it;
+    *start = NAN;
+    *converged = 0;
+    for (it = 0; it < PAIR_STEPS; ++it) {
+        double value, pred, d[PAIR_DOF], t = 1.0;
+        int found = 0;
+        pair_step(R, p, n, n, rows, Da, Db, ws, &value, d, &pred);  /* per_pair: its own size in the cutoff */
+        if (it == 0) *start = value;
+        bst = value;
+        if (pred < stop_below) {
+            *converged = 1;
+            break;
+        }
+        while (t > 1e-3) {  /* step halving: accept the first decrease */
+            double dt[PAIR_DOF], Rt[9], pt[3];
+            for (c = 0; c < PAIR_DOF; ++c) dt[c] = t * d[c];
+            pair_retract(R, p, dt, Rt, pt);
+            if (pair_value(Rt, pt, n, rows, Da, Db, ws) < bst) {
+                memcpy(R, Rt, sizeof(Rt));
+                memcpy(p, pt, sizeof(pt));
+                found = 1;
+                break;
+            }
+            t *= 0.5;
+        }
+        if (!found) break;  /* no step decreased F */
+    }
+    F_end = pair_value(R, p, n, rows, Da, Db, ws);
+    *best = (isnan(bst) || isnan(F_end)) ? NAN : (F_end < bst ? F_end : bst);  /* np.minimum */
+}
+
+/* consistency.shift_degs of one pair: the rotation angle of R2 R1^T and the angle between the lines
+ * of p1 and p2, degrees. */
+static void pair_shift(const double *R1, const double *p1, const double *R2, const double *p2, double *shift)
+{
+    double tr = 0.0, c, q;
     int i;
+    for (i = 0; i < 9; ++i) tr += R2[i] * R1[i];
+    c = (tr - 1.0) / 2.0;
+    c = c < -1.0 ? -1.0 : (c > 1.0 ? 1.0 : c);
+    q = fabs(p1[0] * p2[0] + p1[1] * p2[1] + p1[2] * p2[2]) / (pair_norm(p1) * pair_norm(p2));
+    shift[0] = acos(c) * (180.0 / M_PI_VALUE);
+    shift[1] = acos(q < 1.0 ? q : 1.0) * (180.0 / M_PI_VALUE);
+}
+
+/* Where pair i's points are: rows of a and b (x == NULL), or x[idx[o_i + t], views[i]] and
+ * x[idx[o_i + t], views[i] + 1] of x (n x m x 3) with o_i the offset of pair i in idx. */
+typedef struct {
+    const double *a, *b;            /* the pairs' points one after another (x == NULL) */
+    const double *x;                /* or the points of every view */
+    const int *views, *idx;
+    int n, m;
+} pair_source;
+
+static void pair_gather(const pair_source *src, int i, size_t offset, int count, double *rows)
+{
+    int t, c;
+    if (!src->x) {
+        pair_rows(count, src->a + 3 * offset, src->b + 3 * offset, rows);
+        return;
+    }
+    for (t = 0; t < count; ++t) {
+        const double *xa = src->x + 3 * ((size_t)src->idx[offset + t] * src->m + src->views[i]);
+        for (c = 0; c < 3; ++c) {
+            rows[(size_t)c * count + t] = xa[c];
+            rows[(size_t)(3 + c) * count + t] = xa[3 + c];
+        }
+    }
+}
+
+/* Offsets of each pair's points, the largest count; NEC_ERR_INPUT on a count < 1 or, with x, a view
+ * or point index out of range. */
+static int pair_offsets(const pair_source *src, int k, const int *counts, size_t *offset, int *nmax)
+{
+    int i, t;
     size_t at = 0;
     *nmax = 0;
     for (i = 0; i < k; ++i) {
         if (counts[i] < 1) return NEC_ERR_INPUT;
+        if (src->x && (src->views[i] < 0 || src->views[i] > src->m - 2)) return NEC_ERR_INPUT;
         offset[i] = at;
+        if (src->x)
+            for (t = 0; t < counts[i]; ++t)
+                if (src->idx[at + t] < 0 || src->idx[at + t] >= src->n) return NEC_ERR_INPUT;
         at += (size_t)counts[i];
         if (counts[i] > *nmax) *nmax = counts[i];
     }
     return 0;
+}
+
+/* The scores (refine == 0) or refinements of k pairs; the metric blocks of pair i at Da + 9 da[i],
+ * Db + 9 db[i] (da, db NULL: i).  shift (2k) may be NULL. */
+static int pair_run(const pair_source *src, int k, const int *counts, const double *Da, const double *Db,
+                    const int *da, const int *db, const double *R, const double *p, int refine,
+                    const double *stop_below, double *start, double *best, double *Rn, double *pn, int *converged,
+                    double *shift)
+{
+    size_t *offset;
+    double *work;
+    int i, nmax, rc;
+    if (k < 0 || (k > 0 && !counts)) return NEC_ERR_INPUT;
+    if (k == 0) return 0;
+    offset = malloc(sizeof(size_t) * (size_t)k);
+    if (!offset) return NEC_ERR_MEMORY;
+    rc = pair_offsets(src, k, counts, offset, &nmax);
+    work = rc ? NULL : malloc(sizeof(double) * 18 * (size_t)nmax);  /* rows (6 n), then pair_step's 12 n */
+    if (!rc && !work) rc = NEC_ERR_MEMORY;
+    for (i = 0; i < k && !rc; ++i) {
+        const double *Dai = Da + 9 * (da ? da[i] : i), *Dbi = Db + 9 * (db ? db[i] : i);
+        double *Ri = Rn + 9 * i, *pi = pn + 3 * i, *rows = work, *ws = work + 6 * (size_t)counts[i];
+        double q[3], d[PAIR_DOF], np_ = pair_norm(p + 3 * i);
+        int c, n = counts[i];
+        pair_gather(src, i, offset[i], n, rows);
+        for (c = 0; c < 3; ++c) q[c] = p[3 * i + c] / np_;
+        if (!refine) {
+            pair_step(R + 9 * i, q, n, nmax, rows, Dai, Dbi, ws, start + i, d, best + i);
+            pair_retract(R + 9 * i, q, d, Ri, pi);
+        } else {
+            memcpy(Ri, R + 9 * i, sizeof(double) * 9);
+            memcpy(pi, q, sizeof(q));
+            pair_refine_one(Ri, pi, n, rows, Dai, Dbi, ws, stop_below[i], start + i, best + i, converged + i);
+        }
+        if (shift) pair_shift(R + 9 * i, p + 3 * i, Ri, pi, shift + 2 * i);
+    }
+    free(work);
+    free(offset);
+    return rc;
 }
 
 /* ------------------------------------------------------------------ API */
@@ -374,84 +529,49 @@ int nec_pair_scores(int k, const int *counts, const double *a, const double *b, 
                     const double *Db, const double *R, const double *p, double *value, double *predicted,
                     double *Rn, double *pn)
 {
-    size_t *offset;
-    double *work;
-    int i, nmax, rc;
-    if (k < 0 || (k > 0 && !counts)) return NEC_ERR_INPUT;
-    if (k == 0) return 0;
-    offset = malloc(sizeof(size_t) * (size_t)k);
-    if (!offset) return NEC_ERR_MEMORY;
-    rc = pair_offsets(k, counts, offset, &nmax);
-    work = rc ? NULL : malloc(sizeof(double) * 18 * (size_t)nmax);  /* rows (6 n), then pair_step's 12 n */
-    if (!rc && !work) rc = NEC_ERR_MEMORY;
-    for (i = 0; i < k && !rc; ++i) {
-        double q[3], d[PAIR_DOF], np_ = pair_norm(p + 3 * i);
-        int c;
-        for (c = 0; c < 3; ++c) q[c] = p[3 * i + c] / np_;
-        pair_rows(counts[i], a + 3 * offset[i], b + 3 * offset[i], work);
-        pair_step(R + 9 * i, q, counts[i], nmax, work, Da + 9 * i, Db + 9 * i, work + 6 * (size_t)counts[i],
-                  value + i, d, predicted + i);
-        pair_retract(R + 9 * i, q, d, Rn + 9 * i, pn + 3 * i);
-    }
-    free(work);
-    free(offset);
-    return rc;
+    pair_source src = {a, b, NULL, NULL, NULL, 0, 0};
+    return pair_run(&src, k, counts, Da, Db, NULL, NULL, R, p, 0, NULL, value, predicted, Rn, pn, NULL, NULL);
 }
 
 int nec_pair_refine(int k, const int *counts, const double *a, const double *b, const double *Da,
                     const double *Db, const double *R, const double *p, const double *stop_below, double *start,
                     double *best, double *Rn, double *pn, int *converged)
 {
-    size_t *offset;
-    double *work;
-    int i, nmax, rc;
-    if (k < 0 || (k > 0 && !counts)) return NEC_ERR_INPUT;
+    pair_source src = {a, b, NULL, NULL, NULL, 0, 0};
+    if (k > 0 && !stop_below) return NEC_ERR_INPUT;
+    return pair_run(&src, k, counts, Da, Db, NULL, NULL, R, p, 1, stop_below, start, best, Rn, pn, converged, NULL);
+}
+
+int nec_pair_scores_views(int n, int m, const double *x, const double *D, int k, const int *views,
+                          const int *counts, const int *idx, const double *R, const double *p, double *out)
+{
+    pair_source src = {NULL, NULL, x, views, idx, n, m};
+    int *nxt, i, rc;
+    if (n < 1 || m < 2 || k < 0 || !x || !D || (k > 0 && (!views || !idx))) return NEC_ERR_INPUT;
     if (k == 0) return 0;
-    offset = malloc(sizeof(size_t) * (size_t)k);
-    if (!offset) return NEC_ERR_MEMORY;
-    rc = pair_offsets(k, counts, offset, &nmax);
-    work = rc ? NULL : malloc(sizeof(double) * 18 * (size_t)nmax);  /* rows (6 n), then pair_step's 12 n */
-    if (!rc && !work) rc = NEC_ERR_MEMORY;
-    for (i = 0; i < k && !rc; ++i) {
-        const double *Dai = Da + 9 * i, *Dbi = Db + 9 * i;
-        double *Ri = Rn + 9 * i, *pi = pn + 3 * i, np_ = pair_norm(p + 3 * i), bst = NAN, F_end;
-        int c, it, n = counts[i];
-        double *rows = work, *ws = work + 6 * (size_t)n;
-        pair_rows(n, a + 3 * offset[i], b + 3 * offset[i], rows);
-        memcpy(Ri, R + 9 * i, sizeof(double) * 9);
-        for (c = 0; c < 3; ++c) pi[c] = p[3 * i + c] / np_;
-        start[i] = NAN;
-        converged[i] = 0;
-        for (it = 0; it < PAIR_STEPS; ++it) {
-            double value, pred, d[PAIR_DOF], t = 1.0;
-            int found = 0;
-            /* per_pair: lstsq of this pair alone (its own size in the cutoff) */
-            pair_step(Ri, pi, n, n, rows, Dai, Dbi, ws, &value, d, &pred);
-            if (it == 0) start[i] = value;
-            bst = value;
-            if (pred < stop_below[i]) {
-                converged[i] = 1;
-                break;
-            }
-            while (t > 1e-3) {  /* step halving: accept the first decrease */
-                double dt[PAIR_DOF], Rt[9], pt[3];
-                for (c = 0; c < PAIR_DOF; ++c) dt[c] = t * d[c];
-                pair_retract(Ri, pi, dt, Rt, pt);
-                if (pair_value(Rt, pt, n, rows, Dai, Dbi, ws) < bst) {
-                    memcpy(Ri, Rt, sizeof(Rt));
-                    memcpy(pi, pt, sizeof(pt));
-                    found = 1;
-                    break;
-                }
-                t *= 0.5;
-            }
-            if (!found) break;  /* no step decreased F */
-        }
-        F_end = pair_value(Ri, pi, n, rows, Dai, Dbi, ws);
-        best[i] = F_end < bst ? F_end : bst;  /* np.minimum; NaN propagates as there */
-        if (isnan(bst) || isnan(F_end)) best[i] = NAN;
-    }
-    free(work);
-    free(offset);
+    nxt = malloc(sizeof(int) * (size_t)k);
+    if (!nxt) return NEC_ERR_MEMORY;
+    for (i = 0; i < k; ++i) nxt[i] = views[i] + 1;
+    rc = pair_run(&src, k, counts, D, D, views, nxt, R, p, 0, NULL, out, out + k, out + 2 * (size_t)k,
+                  out + 11 * (size_t)k, NULL, out + 14 * (size_t)k);
+    free(nxt);
+    return rc;
+}
+
+int nec_pair_refine_views(int n, int m, const double *x, const double *D, int k, const int *views,
+                          const int *counts, const int *idx, const double *R, const double *p,
+                          const double *stop_below, double *out)
+{
+    pair_source src = {NULL, NULL, x, views, idx, n, m};
+    int *nxt, i, rc;
+    if (n < 1 || m < 2 || k < 0 || !x || !D || (k > 0 && (!views || !idx || !stop_below))) return NEC_ERR_INPUT;
+    if (k == 0) return 0;
+    nxt = malloc(sizeof(int) * (size_t)k * 2);
+    if (!nxt) return NEC_ERR_MEMORY;
+    for (i = 0; i < k; ++i) nxt[i] = views[i] + 1;
+    rc = pair_run(&src, k, counts, D, D, views, nxt, R, p, 1, stop_below, out, out + k, out + 2 * (size_t)k,
+                  out + 11 * (size_t)k, nxt + k, out + 14 * (size_t)k);
+    for (i = 0; i < k && !rc; ++i) out[16 * (size_t)k + i] = nxt[k + i];
+    free(nxt);
     return rc;
 }

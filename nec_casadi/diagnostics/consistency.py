@@ -129,72 +129,68 @@ def shift_degs(R1: np.ndarray, p1: np.ndarray, R2: np.ndarray, p2: np.ndarray) -
     return list(zip(np.degrees(np.arccos(c)).tolist(), np.degrees(np.arccos(np.minimum(q, 1.0))).tolist()))
 
 
-def used_points(visible: np.ndarray, mask: np.ndarray, m: int) -> list[np.ndarray]:
+def used_points(visible: np.ndarray, mask: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
     """The points of each consecutive pair (j, j+1) that the test uses: seen in both views with that
-    constraint kept (mask > 0), an even subset of them beyond MAX_POINTS."""
+    constraint kept (mask > 0), an even subset of them beyond MAX_POINTS.  (indices, counts): the
+    pairs' point indices one pair after another (pair j's are the next counts[j]).
+    """
     mask = np.asarray(mask)
     if visible is None or np.all(visible):  # complete tracks: (j, j+1) is mask column j
-        idx = [np.flatnonzero(mask[:, j] > 0) for j in range(m - 1)]
+        use = mask[:, : m - 1] > 0
     else:
         cols = consecutive_columns(visible)
-        idx = []
-        for j in range(m - 1):
-            c = cols[:, j]
-            ok = c >= 0
-            ok[ok] = mask[np.nonzero(ok)[0], c[ok]] > 0
-            idx.append(np.nonzero(ok)[0])
-    return [i[:: -(-i.size // MAX_POINTS)] if i.size > MAX_POINTS else i for i in idx]  # even subset
-
-
-def _gathered(x: np.ndarray, used: list[np.ndarray], js) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(counts, a, b) of the pairs js: their points one pair after another (the C layout)."""
-    counts = np.array([len(used[j]) for j in js], np.intc)
-    rows = np.concatenate([used[j] for j in js])
-    cols = np.repeat(np.asarray(js, int), counts)
-    return counts, x[rows, cols], x[rows, cols + 1]
+        use = np.take_along_axis(mask, np.maximum(cols, 0), axis=1) > 0
+        use &= cols >= 0
+    pair, idx = np.nonzero(use.T)
+    counts = np.bincount(pair, minlength=m - 1)
+    if counts.max() > MAX_POINTS:  # an even subset of the larger pairs
+        parts = np.split(idx, np.cumsum(counts)[:-1])
+        parts = [i[:: -(-i.size // MAX_POINTS)] if i.size > MAX_POINTS else i for i in parts]
+        idx, counts = np.concatenate(parts), np.array([len(i) for i in parts])
+    return idx, counts
 
 
 def _scores(x, D, used, Rm, Pm, backend: str):
-    """Every pair's (value, predicted decrease, R, p after the step) at the estimate, in one pass."""
+    """Every pair's (value, predicted decrease, R, p after the step, shifts or None) at the estimate,
+    in one pass."""
     m = x.shape[1]
     if backend == "c":
-        from nec_casadi.backends.generated_pair_scores import pair_scores_c
+        from nec_casadi.backends.generated_pair_scores import view_pair_scores_c
 
-        counts, a, b = _gathered(x, used, range(m - 1))
-        return pair_scores_c(counts, a, b, D[:-1], D[1:], Rm, Pm, m)
+        return view_pair_scores_c(x, D, np.arange(m - 1), used[1], used[0], Rm, Pm)
     # pairs with fewer points padded to the largest count
-    size = max(len(u) for u in used)
-    pad = [np.concatenate([u, np.full(size - len(u), u[0])]) for u in used]
-    weight = np.array([np.arange(size) < len(u) for u in used], float)
-    return pair_scores(np.stack([x[u, j] for j, u in enumerate(pad)]),
-                       np.stack([x[u, j + 1] for j, u in enumerate(pad)]), D[:-1], D[1:], Rm, Pm, weight)
+    parts = np.split(used[0], np.cumsum(used[1])[:-1])
+    size = max(len(u) for u in parts)
+    pad = [np.concatenate([u, np.full(size - len(u), u[0])]) for u in parts]
+    weight = np.array([np.arange(size) < len(u) for u in parts], float)
+    return (*pair_scores(np.stack([x[u, j] for j, u in enumerate(pad)]),
+                         np.stack([x[u, j + 1] for j, u in enumerate(pad)]), D[:-1], D[1:], Rm, Pm, weight), None)
 
 
 def _refined(x, D, used, gated, Rm, Pm, stop: float, backend: str) -> dict:
     """pair -> (F_j*, R, p) of the gated pairs, refined from the estimate's side and from the pair's
     8-point motion (the pair may itself sit in a two-view local minimum near the estimate, or in a long
     valley: templeRing 13-16-19, pair 2-3); the lower run, the estimate's side on a tie."""
-    m = x.shape[1]
-    groups = [[j for j in gated if len(used[j]) == size] for size in sorted({len(used[j]) for j in gated})]
+    parts = np.split(used[0], np.cumsum(used[1])[:-1])
+    sizes = sorted({len(parts[j]) for j in gated})
     runs = []  # (pairs, a, b, 8-point R, p) of each group of equal point counts
-    for js in groups:
-        a, b = np.stack([x[used[j], j] for j in js]), np.stack([x[used[j], j + 1] for j in js])
+    for js in ([j for j in gated if len(parts[j]) == size] for size in sizes):
+        a, b = np.stack([x[parts[j], j] for j in js]), np.stack([x[parts[j], j + 1] for j in js])
         runs.append((js, a, b, *linear_pair_stack(a, b)))
     refined = {}
     if backend == "c" and runs:
-        from nec_casadi.backends.generated_pair_scores import refine_pairs_c
+        from nec_casadi.backends.generated_pair_scores import view_pair_refine_c
 
         js = [j for r in runs for j in r[0]]
         k = len(js)
-        counts, a, b = _gathered(x, used, js)
         R8, p8 = np.concatenate([r[3] for r in runs]), np.concatenate([r[4] for r in runs])
-        nxt = [j + 1 for j in js]
-        _, alone, R, p, _ = refine_pairs_c(np.concatenate([counts, counts]), np.concatenate([a, a]),
-                                           np.concatenate([b, b]), np.concatenate([D[js], D[js]]),
-                                           np.concatenate([D[nxt], D[nxt]]), np.concatenate([Rm[js], R8]),
-                                           np.concatenate([Pm[js], p8]), np.full(2 * k, stop), m)
+        views = np.array(js + js)
+        _, alone, R, p, _, _ = view_pair_refine_c(x, D, views, [len(parts[j]) for j in views],
+                                                  np.concatenate([parts[j] for j in views]),
+                                                  np.concatenate([Rm[js], R8]), np.concatenate([Pm[js], p8]),
+                                                  np.full(2 * k, stop))
         for i, j in enumerate(js):
-            w = i if alone[i] <= alone[k + i] else k + i
+            w = i if alone[i] <= alone[k + i] else k + i  # the lower run; the estimate's side on a tie
             refined[j] = (float(alone[w]), R[w], p[w])
         return refined
     for js, a, b, R8, p8 in runs:
@@ -226,35 +222,31 @@ def pair_consistency(x: np.ndarray, visible: np.ndarray, D: np.ndarray, mask: np
     if m < 3 or not converged or loss != "trivial":
         return Consistency("untested", (), float("nan"), ())
     used = used_points(visible, mask, m)
-    dof = sum(max(len(u) - PAIR_DOF, 0) for u in used)
-    if dof < 1 or any(len(u) <= PAIR_DOF for u in used):
+    counts = used[1].tolist()
+    dof = sum(max(c - PAIR_DOF, 0) for c in counts)
+    if dof < 1 or min(counts) <= PAIR_DOF:
         return Consistency("untested", (), float("nan"), ())
     thr = PAIR_DOF * f_quantile(PAIR_DOF, dof)
     Rm, Pm = motion.rotations, motion.translations
-    value, predicted, R, p = _scores(x, D, used, Rm, Pm, backend)  # every pair's score in one pass
-    scores = {j: (float(value[j]), float(predicted[j]), R[j], p[j]) for j in range(m - 1)}
-    s2_hat = sum(max(scores[j][0] - scores[j][1], 0.0) for j in range(m - 1)) / dof  # the quadratic models' minima
-    gated = []
-    for j in range(m - 1):
-        value, predicted = scores[j][:2]
-        own = max(value - predicted, 0.0) / (len(used[j]) - PAIR_DOF)  # this pair's level, when s2_hat is inflated
-        if predicted > GATE * thr * min(s2_hat, own):  # the score is evidence: the likelihood ratio decides
-            gated.append(j)
-    refined = _refined(x, D, used, gated, Rm, Pm, SCORE_STOP * thr * s2_hat, backend)
-    fits = []
-    for j in range(m - 1):
-        value, predicted, R, p = scores[j]
-        alone = value - predicted
-        if j in refined:
-            alone, R, p = refined[j]
-        fits.append((j, len(used[j]), value, alone, R, p))
-    shifts = shift_degs(Rm, Pm, np.array([f[4] for f in fits]), np.array([f[5] for f in fits]))
-    fits = [(j, k, at, alone, sh) for (j, k, at, alone, _, _), sh in zip(fits, shifts)]
-    s2 = sum(f[3] for f in fits) / dof
+    value, predicted, R, p, shifts = _scores(x, D, used, Rm, Pm, backend)  # every pair's score in one pass
+    value, predicted = value.tolist(), predicted.tolist()
+    s2_hat = sum(max(v - q, 0.0) for v, q in zip(value, predicted)) / dof  # the quadratic models' minima
+    gated = [j for j in range(m - 1)  # the score is evidence (own: this pair's level, when s2_hat is inflated)
+             if predicted[j] > GATE * thr * min(s2_hat, max(value[j] - predicted[j], 0.0) / (counts[j] - PAIR_DOF))]
+    alone = [v - q for v, q in zip(value, predicted)]
+    if gated:
+        refined = _refined(x, D, used, gated, Rm, Pm, SCORE_STOP * thr * s2_hat, backend)
+        R, p = R.copy(), p.copy()
+        for j, (a, Rj, pj) in refined.items():
+            alone[j], R[j], p[j] = a, Rj, pj
+        shifts = None
+    shifts = shift_degs(Rm, Pm, R, p) if shifts is None else shifts.tolist()
+    s2 = sum(alone) / dof
     std = (np.full(m - 1, np.nan), np.full(m - 1, np.nan)) if predicted_std is None else predicted_std
-    pairs = tuple(PairFit(f"{j + 1}-{j + 2}", k, at, alone, (at - alone) / s2 if s2 > 0 else 0.0, thr,
-                          sh[0], sh[1], float(std[0][j]), float(std[1][j]))
-                  for j, k, at, alone, sh in fits)
+    rs, ts = np.asarray(std[0], float).tolist(), np.asarray(std[1], float).tolist()
+    pairs = tuple(PairFit(f"{j + 1}-{j + 2}", counts[j], value[j], alone[j],
+                          (value[j] - alone[j]) / s2 if s2 > 0 else 0.0, thr, shifts[j][0], shifts[j][1], rs[j], ts[j])
+                  for j in range(m - 1))
     bad = [f for f in pairs if not f.consistent]
     notes = ()
     if bad:
