@@ -266,10 +266,22 @@ static int pair_full_rank_solve(const double *A, const double *c, int nmax, doub
     return 1;
 }
 
-/* d = argmin |J d + r| of minimum norm (np.linalg.lstsq, rcond None, cutoff eps max(nmax, 5) s_max).
- * J is given by columns (5 x n, column j at J + j n) and overwritten, r (n) too. */
-static void pair_lstsq(double *J, double *r, int n, int nmax, double *d)
+/* x . y left to right (nec_casadi.diagnostics.householder.sequential_dot): the refinement's least
+ * squares, which numpy mirrors operation by operation. */
+static double pair_dot_seq(const double *x, const double *y, int n)
 {
+    double s = 0.0;
+    int i;
+    for (i = 0; i < n; ++i) s += x[i] * y[i];
+    return s;
+}
+
+/* d = argmin |J d + r| of minimum norm (np.linalg.lstsq, rcond None, cutoff eps max(nmax, 5) s_max):
+ * nec_casadi.diagnostics.householder.householder_steps (sequential != 0: the same operations).
+ * J is given by columns (5 x n, column j at J + j n) and overwritten, r (n) too. */
+static void pair_lstsq(double *J, double *r, int n, int nmax, int sequential, double *d)
+{
+    double (*dot)(const double *, const double *, int) = sequential ? pair_dot_seq : pair_dot;
     double A[PAIR_DOF * PAIR_DOF], V[PAIR_DOF * PAIR_DOF], c[PAIR_DOF], s[PAIR_DOF], smax = 0.0, cut;
     int j, i, l, sweep, rot;
     memset(A, 0, sizeof(A));
@@ -278,19 +290,19 @@ static void pair_lstsq(double *J, double *r, int n, int nmax, double *d)
     for (j = 0; j < PAIR_DOF; ++j) {
         double *x = J + (size_t)j * n, nx = 0.0, alpha, v0, vv, beta;
         if (j >= n) break;
-        nx = sqrt(pair_dot(x + j, x + j, n - j));
+        nx = sqrt(dot(x + j, x + j, n - j));
         if (nx == 0.0) continue;  /* a zero column below the diagonal: nothing to reflect */
         alpha = x[j] > 0.0 ? -nx : nx;
         v0 = x[j] - alpha;
-        vv = v0 * v0 + pair_dot(x + j + 1, x + j + 1, n - j - 1);
+        vv = v0 * v0 + dot(x + j + 1, x + j + 1, n - j - 1);
         x[j] = v0;
         beta = vv > 0.0 ? 2.0 / vv : 0.0;
         for (l = j + 1; l < PAIR_DOF; ++l) {  /* H y = y - beta v (v^T y) on the remaining columns */
-            double *y = J + (size_t)l * n, t = beta * pair_dot(x + j, y + j, n - j);
+            double *y = J + (size_t)l * n, t = beta * dot(x + j, y + j, n - j);
             for (i = j; i < n; ++i) y[i] -= t * x[i];
         }
         {
-            double t = beta * pair_dot(x + j, r + j, n - j);
+            double t = beta * dot(x + j, r + j, n - j);
             for (i = j; i < n; ++i) r[i] -= t * x[i];
         }
         x[j] = alpha;
@@ -350,9 +362,11 @@ static void pair_lstsq(double *J, double *r, int n, int nmax, double *d)
 /* ------------------------------------------------------------------ one Gauss-Newton pass */
 
 /* two_view._gauss_newton_step of one pair at (R, p), |p| = 1: F (value), the step d and its predicted
- * decrease.  work: 12 n doubles. */
-static void pair_step(const double *R, const double *p, int n, int nmax, const double *rows, const double *Da,
-                      const double *Db, double *work, double *value, double *d, double *predicted)
+ * decrease.  sequential: the refinement's least squares (per_pair, sequential sums: the arithmetic
+ * numpy mirrors), else the scores' (four-chain sums; numpy's batched SVD agrees to rounding).
+ * work: 12 n doubles. */
+static void pair_step(const double *R, const double *p, int n, int nmax, int sequential, const double *rows,
+                      const double *Da, const double *Db, double *work, double *value, double *d, double *predicted)
 {
     static const double axes[3][3] = {{FD_STEP, 0.0, 0.0}, {0.0, FD_STEP, 0.0}, {0.0, 0.0, FD_STEP}};
     double *z = work, *J = work + PROBES * (size_t)n, *r = J + PAIR_DOF * (size_t)n;
@@ -380,7 +394,7 @@ static void pair_step(const double *R, const double *p, int n, int nmax, const d
     F = pair_dot(z, z, n);
     memcpy(r, z, sizeof(double) * (size_t)n);
     memcpy(z + n, J, sizeof(double) * PAIR_DOF * (size_t)n);  /* keep J: the QR overwrites it */
-    pair_lstsq(J, r, n, nmax, d);
+    pair_lstsq(J, r, n, nmax, sequential, d);
     {
         const double *J0 = z + n, *J1 = J0 + n, *J2 = J1 + n, *J3 = J2 + n, *J4 = J3 + n;
         for (i = 0; i < n; ++i) r[i] = (((J0[i] * d[0] + J1[i] * d[1]) + J2[i] * d[2]) + J3[i] * d[3]) + J4[i] * d[4];
@@ -400,7 +414,7 @@ static void pair_refine_one(double *R, double *p, int n, const double *rows, con
     for (it = 0; it < PAIR_STEPS; ++it) {
         double value, pred, d[PAIR_DOF], t = 1.0;
         int found = 0;
-        pair_step(R, p, n, n, rows, Da, Db, ws, &value, d, &pred);  /* per_pair: its own size in the cutoff */
+        pair_step(R, p, n, n, 1, rows, Da, Db, ws, &value, d, &pred);  /* per_pair: its own size in the cutoff */
         if (it == 0) *start = value;
         bst = value;
         if (pred < stop_below) {
@@ -509,7 +523,7 @@ static int pair_run(const pair_source *src, int k, const int *counts, const doub
         pair_gather(src, i, offset[i], n, rows);
         for (c = 0; c < 3; ++c) q[c] = p[3 * i + c] / np_;
         if (!refine) {
-            pair_step(R + 9 * i, q, n, nmax, rows, Dai, Dbi, ws, start + i, d, best + i);
+            pair_step(R + 9 * i, q, n, nmax, 0, rows, Dai, Dbi, ws, start + i, d, best + i);
             pair_retract(R + 9 * i, q, d, Ri, pi);
         } else {
             memcpy(Ri, R + 9 * i, sizeof(double) * 9);

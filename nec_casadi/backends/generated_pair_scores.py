@@ -63,7 +63,8 @@ def pair_scores_c(counts, a, b, Da, Db, R, p, m: int = 3):
                                          Db.ctypes.data, R.ctypes.data, p.ctypes.data, at, at + 8 * k,
                                          at + 16 * k, at + 16 * k + 72 * k)
     if rc != 0:
-        raise SolverError(f"C pair scores failed (code {rc})")
+        raise (InputError("pair scores: a pair without points") if rc == -1 else
+               SolverError(f"C pair scores failed (code {rc})"))
     return out[:k], out[k:2 * k], out[2 * k:11 * k].reshape(k, 3, 3), out[11 * k:].reshape(k, 3)
 
 
@@ -81,7 +82,8 @@ def refine_pairs_c(counts, a, b, Da, Db, R, p, stop_below, m: int = 3):
                                          Db.ctypes.data, R.ctypes.data, p.ctypes.data, stop.ctypes.data, at,
                                          at + 8 * k, at + 16 * k, at + 16 * k + 72 * k, conv.ctypes.data)
     if rc != 0:
-        raise SolverError(f"C pair refinement failed (code {rc})")
+        raise (InputError("pair refinement: a pair without points") if rc == -1 else
+               SolverError(f"C pair refinement failed (code {rc})"))
     return (out[:k], out[k:2 * k], out[2 * k:11 * k].reshape(k, 3, 3), out[11 * k:].reshape(k, 3),
             conv.astype(bool))
 
@@ -113,6 +115,8 @@ def _view_call(refine: bool, x: np.ndarray, D: np.ndarray, views, counts, idx, R
     else:
         rc = lib.nec_pair_scores_views(n, m, x.ctypes.data, at + 8 * (head - 9 * m), k, ia, ia + 4 * k, ia + 8 * k,
                                        at, at + 72 * k, at + 8 * head)
+    if rc == -1:  # NEC_ERR_INPUT
+        raise InputError("pair scores: a pair without points, or a view or point index out of range")
     if rc != 0:
         raise SolverError(f"C pair {'refinement' if refine else 'scores'} failed (code {rc})")
     return buf[head:]

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from nec_casadi.diagnostics.householder import householder_steps
 from nec_casadi.geometry import cross3, dot3, hat_stack
 
 PAIR_DOF = 5  # a two-view motion: rotation and translation direction
@@ -154,11 +155,12 @@ def _gauss_newton_step(R: np.ndarray, p: np.ndarray, a, b, Da, Db, per_pair: boo
     """For k pairs at (R, p): (F there (k,), the Gauss-Newton step (k, 5), its predicted decrease
     of F (k,): the score statistic x s^2), all pairs' residuals and probes in one pass.
 
-    ``per_pair``: the 5-column least squares by np.linalg.lstsq pair by pair (the refinement: the
-    forward-difference Jacobian carries the residuals' rounding times 1 / FD_STEP, and over its
-    iterations any other solver moves the refined two-view minima by up to 1e-7 relative); else
-    one batched SVD solve (:func:`gauss_newton_steps`, the single score step: equal to lstsq's to
-    rounding).  ``weight`` (k, n): residual weights (0 for padding points), batched solve only.
+    ``per_pair``: the 5-column least squares in the fixed arithmetic of
+    :func:`nec_casadi.diagnostics.householder.householder_steps`, each pair on its own (the
+    refinement: the forward-difference Jacobian carries the iterates' rounding times 1 / FD_STEP, so
+    its steps must be those of the C mirror bit for bit); else one batched SVD solve
+    (:func:`gauss_newton_steps`, the single score step: equal to lstsq's to rounding).  ``weight``
+    (k, n): residual weights (0 for padding points), batched solve only.
     """
     Rs, ps = _stack(R, p)
     z = pair_residuals_batch(Rs, ps, a, b, Da, Db)  # (k, 6, n)
@@ -169,12 +171,18 @@ def _gauss_newton_step(R: np.ndarray, p: np.ndarray, a, b, Da, Db, per_pair: boo
         step = gauss_newton_steps(Jt, z[:, 0])
         pred = (np.swapaxes(Jt, 1, 2) @ step[:, :, None])[:, :, 0]
         return np.sum(z[:, 0] ** 2, axis=1), step, np.sum(pred**2, axis=1)
-    value, step, predicted = np.empty(len(R)), np.empty((len(R), PAIR_DOF)), np.empty(len(R))
-    for i in range(len(R)):
-        J = Jt[i].T
-        step[i] = np.linalg.lstsq(J, -z[i, 0], rcond=None)[0]
-        value[i], predicted[i] = np.sum(z[i, 0] ** 2), np.sum((J @ step[i]) ** 2)
-    return value, step, predicted
+    J = np.swapaxes(Jt, 1, 2)  # (k, n, 5)
+    step = householder_steps(J, z[:, 0])
+    return np.sum(z[:, 0] ** 2, axis=1), step, np.sum(dot5(J, step) ** 2, axis=1)
+
+
+def dot5(J: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """J d of a stack, J (k, n, 5), d (k, 5): (((J_0 d_0 + J_1 d_1) + J_2 d_2) + J_3 d_3) + J_4 d_4,
+    as nec_pair_scores.c (the predicted decrease is compared with the stop rule)."""
+    out = J[:, :, 0] * d[:, None, 0]
+    for i in range(1, PAIR_DOF):
+        out = out + J[:, :, i] * d[:, None, i]
+    return out
 
 
 def pair_score(a: np.ndarray, b: np.ndarray, Da: np.ndarray, Db: np.ndarray, R: np.ndarray,

@@ -11,7 +11,8 @@ AR ?= ar
 
 # the library's sources in the order of LIBRARY_SOURCES (codegen/generate.py)
 OBJ = nec_linalg.o nec_eigen.o nec_objective.o nec_assemble.o nec_newton.o nec_select.o nec_pixels.o \
-      nec_composed_jets.o nec_visibility.o nec_corrected_points.o nec_chart.o nec_corrected.o nec_kernels.o
+      nec_composed_jets.o nec_visibility.o nec_corrected_points.o nec_chart.o nec_corrected.o nec_pair_scores.o \
+      nec_kernels.o
 
 all: libnec.a nec_solve
 
@@ -53,6 +54,9 @@ nec_chart.o: nec_chart.c nec_solver.h nec_internal.h nec_dense.h nec_kernels.h n
 
 nec_corrected.o: nec_corrected.c nec_solver.h nec_internal.h nec_dense.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_corrected.c -o $@
+
+nec_pair_scores.o: nec_pair_scores.c nec_solver.h nec_config.h
+	$(CC) $(CFLAGS) -c nec_pair_scores.c -o $@
 
 libnec.a: $(OBJ)
 	$(AR) rcs $@ $(OBJ)

@@ -262,6 +262,34 @@ int nec_essential_jets(int j, int k, const double *R, const double *P, const dou
  * eigenvectors as columns.  A is dim x dim row-major, dim <= NEC_D. */
 void nec_eigh(int dim, const double *A, double *lam, double *Q);
 
+/* ---- The pair-consistency scores (nec_pair_scores.c; the C mirror of
+ * nec_casadi.diagnostics.two_view.pair_scores and refine_pairs).  k consecutive pairs, pair i with
+ * counts[i] >= 1 points: its points a, b (3 doubles a point, the pairs one after another), its
+ * metric blocks Da, Db (9 each, row-major), its motion R (9, row-major), p (3, any nonzero length).
+ * nec_pair_scores: the two-view F_n (4.17) at (R, p / |p|), the predicted decrease of its
+ * Gauss-Newton step (forward-difference Jacobian on SO(3) x S^2, minimum-norm step) and (R, p) after
+ * that step: value, predicted (k), Rn (9k), pn (3k).  nec_pair_refine: Gauss-Newton with step halving
+ * from (R, p), at most 12 steps, run i converged when its predicted decrease is below stop_below[i]:
+ * start (F at the start), best (F at the end), Rn, pn, converged (k ints).
+ * Return 0, NEC_ERR_INPUT (k < 0, a count < 1, an index out of range) or NEC_ERR_MEMORY. */
+int nec_pair_scores(int k, const int *counts, const double *a, const double *b, const double *Da,
+                    const double *Db, const double *R, const double *p, double *value, double *predicted,
+                    double *Rn, double *pn);
+int nec_pair_refine(int k, const int *counts, const double *a, const double *b, const double *Da,
+                    const double *Db, const double *R, const double *p, const double *stop_below, double *start,
+                    double *best, double *Rn, double *pn, int *converged);
+/* The same for pairs (views[i], views[i] + 1) of x (n x m x 3, row-major: the points of every view;
+ * m >= 2 views, not necessarily NEC_M) with the metric D (m x 9): pair i's points are the rows
+ * idx[o_i], ..., idx[o_i + counts[i] - 1] (o_i = counts[0] + ... + counts[i-1]), each in [0, n).
+ * out: nec_pair_scores_views value | predicted | Rn | pn | shift (16k doubles), nec_pair_refine_views
+ * start | best | Rn | pn | shift | converged (1 or 0; 17k doubles); shift (2 per pair): the rotation
+ * angle of Rn R^T and the angle between the lines of p and pn, degrees. */
+int nec_pair_scores_views(int n, int m, const double *x, const double *D, int k, const int *views,
+                          const int *counts, const int *idx, const double *R, const double *p, double *out);
+int nec_pair_refine_views(int n, int m, const double *x, const double *D, int k, const int *views,
+                          const int *counts, const int *idx, const double *R, const double *p,
+                          const double *stop_below, double *out);
+
 #ifdef __cplusplus
 }
 #endif
