@@ -5,6 +5,8 @@ at 3 px noted, no note on the generic cases) and docs/real_images.md ("Wrong or
 ill-conditioned estimates").
 """
 
+import shutil
+
 import numpy as np
 import pytest
 
@@ -22,6 +24,14 @@ from nec_casadi.solvers.newton import riemannian_newton
 from tests.conftest import scene
 
 NOTE = "than those two views alone"
+
+
+@pytest.fixture(params=["python", "c"])
+def backend(request):
+    """pair_consistency's two backends: numpy, and the generated C scores (nec_pair_scores.c)."""
+    if request.param == "c" and shutil.which("gcc") is None:
+        pytest.skip("the C backend needs gcc")
+    return request.param
 
 
 def _noted(est) -> bool:
@@ -67,7 +77,7 @@ def test_consecutive_columns_follow_the_visible_pairs():
 WRONG_MINIMA = (217, 162, 41, 72, 122, 188, 241)  # XX-YY-XY 3 px seeds (benchmarks/bench_consistency.py)
 
 
-def test_wrong_local_minimum_is_noted():
+def test_wrong_local_minimum_is_noted(backend):
     """XX-YY-XY, 3 px: the first of the seeds measured as wrong local minima that still is one with
     this solver (a start at the truth reaches a much lower F_n) is noted; seed 217 was a local
     minimum that the second-start check missed.  At least one of them must still be one."""
@@ -84,7 +94,7 @@ def test_wrong_local_minimum_is_noted():
                     "with benchmarks/bench_consistency.py")
     assert _noted(est), (seed, est.notes)
     x, D = tr.calibrated(), noise_metric(tr.K, tr.m, "pixel")
-    verdict = pair_consistency(x, tr.visible, D, est.selection.mask, est.motion)
+    verdict = pair_consistency(x, tr.visible, D, est.selection.mask, est.motion, backend=backend)
     assert verdict.status == "inconsistent"
     # measured at seed 217: pairs 2-3 and 3-4, T 50.6 and 46.4 against 25.2, F_n 3.9 and 9.5 x their own
     named = [f for f in verdict.pairs if not f.consistent]
@@ -96,7 +106,7 @@ def test_wrong_local_minimum_is_noted():
 
 
 @pytest.mark.parametrize("motions,noise", [("XX-YY", 1.0), ("XY-YY", 1.0), ("XX-YY-XY", 3.0)])
-def test_no_note_on_generic_scenes(motions, noise):
+def test_no_note_on_generic_scenes(motions, noise, backend):
     """Right estimates (rotation error within the noise) carry no note and pass the test by a margin."""
     for seed in range(6):
         tr = scene(motions, points=20, noise=noise, seed=seed)
@@ -104,12 +114,12 @@ def test_no_note_on_generic_scenes(motions, noise):
         assert est.converged and max(est.errors["rotation_deg"]) < 5, (seed, est.errors)
         assert not _noted(est), (seed, est.notes)
         x, D = tr.calibrated(), noise_metric(tr.K, tr.m, "pixel")
-        verdict = pair_consistency(x, tr.visible, D, est.selection.mask, est.motion)
+        verdict = pair_consistency(x, tr.visible, D, est.selection.mask, est.motion, backend=backend)
         assert verdict.status == "consistent"
         assert all(f.statistic < 0.8 * f.threshold for f in verdict.pairs), verdict.pairs
 
 
-def test_a_temple_like_motion_is_inconsistent_in_a_narrow_configuration():
+def test_a_temple_like_motion_is_inconsistent_in_a_narrow_configuration(backend):
     """A narrow, ill-conditioned configuration (20 deg field of view, 20 points): its estimate is
     not noted; a motion like the wrong templeRing 13-16-19 estimate (second translation collapsed
     to 5%, its rotation 17 deg off) is inconsistent with the second pair alone."""
@@ -122,23 +132,24 @@ def test_a_temple_like_motion_is_inconsistent_in_a_narrow_configuration():
     Rs[1] = so3_exp([0.0, 0.0, 0.3]) @ Rs[1]
     ps[1] = 0.05 * ps[1]
     two = pair_consistency(tr.calibrated(), tr.visible, noise_metric(tr.K, tr.m, "pixel"),
-                           est.selection.mask, Motion(Rs, ps))
+                           est.selection.mask, Motion(Rs, ps), backend=backend)
     assert two.status == "inconsistent" and not two.pairs[1].consistent
 
 
-def test_untested_cases():
+def test_untested_cases(backend):
     tr = scene("XX", points=20, noise=1.0, seed=0)  # two views: the pair is the estimate
     est = estimate_motion(tr)
     x, D = tr.calibrated(), noise_metric(tr.K, tr.m, "pixel")
-    assert pair_consistency(x, tr.visible, D, est.selection.mask, est.motion).status == "untested"
+    assert pair_consistency(x, tr.visible, D, est.selection.mask, est.motion, backend=backend).status == "untested"
     tr3 = scene("XX-YY", points=20, noise=1.0, seed=0)
     e3 = estimate_motion(tr3)
     x3, D3 = tr3.calibrated(), noise_metric(tr3.K, tr3.m, "pixel")
     for kw in ({"converged": False}, {"loss": "cauchy"}):
-        assert pair_consistency(x3, tr3.visible, D3, e3.selection.mask, e3.motion, **kw).status == "untested"
+        assert pair_consistency(x3, tr3.visible, D3, e3.selection.mask, e3.motion, backend=backend,
+                                **kw).status == "untested"
 
 
-def test_missing_observations_use_the_visible_pairs():
+def test_missing_observations_use_the_visible_pairs(backend):
     """With 30% of the observations removed the test still runs (on each pair's co-visible points)."""
     tr = scene("XX-YY-XY", points=40, noise=1.0, seed=3)
     rng = np.random.default_rng(0)
@@ -149,6 +160,6 @@ def test_missing_observations_use_the_visible_pairs():
     gap = Tracks(pts, tr.K, tr.truth)
     est = estimate_motion(gap)
     x, D = gap.calibrated(), noise_metric(gap.K, gap.m, "pixel")
-    verdict = pair_consistency(x, gap.visible, D, est.selection.mask, est.motion)
+    verdict = pair_consistency(x, gap.visible, D, est.selection.mask, est.motion, backend=backend)
     assert verdict.status == "consistent" and len(verdict.pairs) == 3
     assert verdict.pairs[2].points < tr.n
