@@ -135,8 +135,12 @@ def used_points(visible: np.ndarray, mask: np.ndarray, m: int) -> tuple[np.ndarr
     pairs' point indices one pair after another (pair j's are the next counts[j]).
     """
     mask = np.asarray(mask)
-    if visible is None or np.all(visible):  # complete tracks: (j, j+1) is mask column j
+    n = mask.shape[0]
+    if visible is None or visible.all():  # complete tracks: (j, j+1) is mask column j
         use = mask[:, : m - 1] > 0
+        if use.all():  # every consecutive constraint kept (the common case): no search
+            idx = np.arange(n) if n <= MAX_POINTS else np.arange(n)[:: -(-n // MAX_POINTS)]
+            return np.tile(idx, m - 1), np.full(m - 1, len(idx))
     else:
         cols = consecutive_columns(visible)
         use = np.take_along_axis(mask, np.maximum(cols, 0), axis=1) > 0
