@@ -35,7 +35,9 @@ with its quadratic-model minimum (value - score); the others are refined from bo
 starts until the predicted decrease is below SCORE_STOP of the threshold.  A refinement that stops
 unconverged counts with its last value, an upper bound on F_j*: a lower bound on T_j,
 so the test never names more than it should.  Cost: about m - 1 small vectorized
-passes over at most MAX_POINTS points; no CasADi, no extra m-view solve.
+passes over at most MAX_POINTS points; no CasADi, no extra m-view solve.  With backend "c"
+the scores and refinements run in the generated C (nec_pair_scores.c, the same numbers):
+benchmarks/bench_c_pair_scores.py, docs/bench_c_pair_scores.json.
 
 Measured (docs/real_images.md, "Wrong or ill-conditioned estimates"; benchmarks/bench_consistency.py):
 every wrong local minimum of XX-YY-XY at 3 px over seeds 0-299 named (7 of 7), no right

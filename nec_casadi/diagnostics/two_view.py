@@ -9,6 +9,14 @@ minimum, and the pair's own 8-point motion.  Batching does not couple the pairs:
 own stop rules, and the results are those of one-pair calls (bitwise where the refinement's
 forward differences would amplify any rounding change: tests/diagnostics/test_batched_pairs.py).
 
+The generated C mirror (codegen/templates/nec_pair_scores.c, backends/generated_pair_scores.py)
+computes the same bits: the forward differences amplify a rounding change by 1 / FD_STEP, so the
+products of the residuals, the probes and the retraction are written out here in the C order
+(:func:`mat3`, :func:`unit`, :func:`exp_rotations`; numpy's matmul may use fused multiply-adds) and
+the refinement solves its least squares in the fixed arithmetic of
+:mod:`nec_casadi.diagnostics.householder`.  Scores and refinements of C and numpy agree to about
+1e-14 (tests/codegen/test_pair_scores_c.py).
+
 References: paper eq. 4.17 (two views), 4.2 (E), Section 6.1 (the 8-point motion).
 """
 
