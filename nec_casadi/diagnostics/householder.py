@@ -23,6 +23,13 @@ DOF = 5  # columns: the pair manifold's dimension
 EPS = float(np.finfo(float).eps)
 
 
+def ieee_div(a: float, b: float) -> float:
+    """a / b with the IEEE result for b = 0 (inf or NaN, as the C mirror), not ZeroDivisionError."""
+    if b != 0.0:
+        return a / b
+    return math.nan if a == 0.0 or math.isnan(a) else math.copysign(math.inf, a) * math.copysign(1.0, b)
+
+
 def sequential_dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """sum_i x_i y_i over the last axis, left to right (0.0 when empty)."""
     if x.shape[-1] == 0:
@@ -74,7 +81,7 @@ def full_rank_solve(A: list[float], c: list[float], nmax: int) -> list[float] | 
     for j in range(DOF * DOF):
         fr += A[j] * A[j]
         fi += Ri[j] * Ri[j]
-    if not (1.0 / math.sqrt(fi) > 4.0 * EPS * float(max(nmax, DOF)) * math.sqrt(fr)):
+    if not (ieee_div(1.0, math.sqrt(fi)) > 4.0 * EPS * float(max(nmax, DOF)) * math.sqrt(fr)):
         return None
     d = [0.0] * DOF
     for j in range(DOF - 1, -1, -1):
@@ -128,7 +135,7 @@ def jacobi_solve(A: list[float], c: list[float], nmax: int) -> list[float]:
         t = 0.0
         for i in range(DOF):
             t += A[i * DOF + j] * c[i]
-        t /= s[j] * s[j]
+        t = ieee_div(t, s[j] * s[j])
         for i in range(DOF):
             d[i] += V[i * DOF + j] * t
     return d

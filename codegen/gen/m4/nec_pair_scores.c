@@ -17,12 +17,16 @@
  *     = (u, p x u), u = p x e / |p x e|, e the axis of the smallest |p_i| (two_view._tangent);
  *   - the Gauss-Newton step d = -J^+ z (minimum norm, singular values below eps max(N, 5) s_max
  *     dropped as np.linalg.lstsq does; N the largest point count of the call, the padded size of
- *     the Python stack): Householder QR of J (N x 5), then a one-sided Jacobi SVD of its R factor;
+ *     the Python stack): Householder QR of J (N x 5), then back substitution when R is surely of
+ *     full rank, else a one-sided Jacobi SVD of R;
  *   - the predicted decrease |J d|^2 and the retraction (exp(d_rot) R, (p + T d_tr) / |.|).
- * Every formula in the order of the numpy code (no FMA contraction under -std=c99), so the values
- * agree with it to rounding.  The refinement (nec_pair_refine) is two_view.refine_pairs: Gauss-Newton
- * with step halving (accept the first decrease, 10 halvings at most), STEPS steps at most, each run
- * with its own stop rule (predicted decrease below stop_below).
+ * The forward differences amplify any rounding change by 1 / FD_STEP, so every product and sum of
+ * the residuals, probes and retraction is done in the order of the numpy code (two_view's mat3,
+ * unit, exp_rotations), with no FMA contraction (ISO C mode, -std=c99, as the library is built; a
+ * GNU-mode build for an FMA target may differ from numpy in the Jacobian's last bits): the same bits.  The refinement (nec_pair_refine) is two_view.refine_pairs: Gauss-Newton with step halving
+ * (accept the first decrease, 10 halvings at most), PAIR_STEPS steps at most, each run with its own
+ * stop rule (predicted decrease below stop_below); its least squares use sequential sums, operation
+ * by operation as nec_casadi.diagnostics.householder, so both take the same steps.
  *
  * References: paper eq. 4.2, 4.17 (two views); 5.8 (Rodrigues).
  */
@@ -251,7 +255,7 @@ static int pair_full_rank_solve(const double *A, const double *c, int nmax, doub
     for (j = 0; j < PAIR_DOF; ++j)
         if (!(fabs(A[j * PAIR_DOF + j]) > 0.0)) return 0;
     memset(Ri, 0, sizeof(Ri));
-    for (j = PAIR_DOF - 1; j >= 0; --j) {  /* R^-1, upper triangular, column by column from the end */
+    for (j = PAIR_DOF - 1; j >= 0; --j) {  /* R^-1, upper triangular, row by row from the last */
         Ri[j * PAIR_DOF + j] = 1.0 / A[j * PAIR_DOF + j];
         for (l = j + 1; l < PAIR_DOF; ++l) {
             double t2 = 0.0;
