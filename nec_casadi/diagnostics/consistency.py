@@ -138,7 +138,7 @@ def used_points(visible: np.ndarray, mask: np.ndarray, m: int) -> tuple[np.ndarr
     """
     mask = np.asarray(mask)
     n = mask.shape[0]
-    if visible is None or visible.all():  # complete tracks: (j, j+1) is mask column j
+    if visible is None or np.asarray(visible).all():  # complete tracks: (j, j+1) is mask column j
         use = mask[:, : m - 1] > 0
         if use.all():  # every consecutive constraint kept (the common case): no search
             idx = np.arange(n) if n <= MAX_POINTS else np.arange(n)[:: -(-n // MAX_POINTS)]
