@@ -39,10 +39,10 @@ def sequential_dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 def householder_qr(J: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """R (k, 5, 5) upper triangular and c = -(Q^T r)[:5] (k, 5) of J (k, N, 5), r (k, N), a stack
-    (each system on its own: the same numbers as one call per system)."""
+    (each system on its own: the same numbers as one call per system).  The columns of J and r are
+    reflected together (the sums along the last axis run left to right in each row)."""
     k, N = r.shape
-    X = np.array(np.swapaxes(J, 1, 2))  # (k, 5, N): the columns, overwritten by the reflections
-    r = np.array(r, dtype=float)
+    X = np.concatenate([np.swapaxes(J, 1, 2), np.asarray(r, float)[:, None]], axis=1)  # (k, 6, N)
     for j in range(min(DOF, N)):
         x = X[:, j, j:]
         nx = np.sqrt(sequential_dot(x, x))
@@ -52,15 +52,15 @@ def householder_qr(J: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray
         vv = v0 * v0 + sequential_dot(x[:, 1:], x[:, 1:])
         x[:, 0] = np.where(live, v0, x[:, 0])
         beta = np.where(live & (vv > 0.0), 2.0 / np.where(vv > 0.0, vv, 1.0), 0.0)
-        for y in [X[:, col, j:] for col in range(j + 1, DOF)] + [r[:, j:]]:
-            t = beta * sequential_dot(x, y)
-            y -= np.where(live, t, 0.0)[:, None] * x
+        Y = X[:, j + 1:, j:]  # the remaining columns and r
+        t = beta[:, None] * sequential_dot(x[:, None], Y)
+        Y -= np.where(live[:, None], t, 0.0)[:, :, None] * x[:, None]
         x[:, 0] = np.where(live, alpha, x[:, 0])
     R = np.zeros((k, DOF, DOF))
     c = np.zeros((k, DOF))
     for j in range(min(DOF, N)):
-        c[:, j] = -r[:, j]
-        R[:, j, j:] = X[:, j:, j]
+        c[:, j] = -X[:, DOF, j]
+        R[:, j, j:] = X[:, j:DOF, j]
     return R, c
 
 

@@ -56,6 +56,9 @@ def unit(v: np.ndarray) -> np.ndarray:
     return v / np.sqrt(dot3(v, v))[..., None]
 
 
+OFF_DIAGONAL = [1, 2, 3, 5, 6, 7, 8]  # the entries of a 3x3 block (row-major) but D_00 and D_11
+
+
 def pair_residuals_batch(Rs: np.ndarray, ps: np.ndarray, a: np.ndarray, b: np.ndarray, Da: np.ndarray,
                          Db: np.ndarray) -> np.ndarray:
     """:func:`pair_residuals` of k pairs with equal point counts: Rs (k, q, 3, 3), ps (k, q, 3),
@@ -73,8 +76,7 @@ def pair_residuals_batch(Rs: np.ndarray, ps: np.ndarray, a: np.ndarray, b: np.nd
     Eb = [(E[:, :, r, 0] * b0 + E[:, :, r, 1] * b1) + E[:, :, r, 2] * b2 for r in range(3)]  # (k, q, n)
     Ea = [(a0 * E[:, :, 0, c] + a1 * E[:, :, 1, c]) + a2 * E[:, :, 2, c] for c in range(3)]
     c = (a0 * Eb[0] + a1 * Eb[1]) + a2 * Eb[2]
-    if not any(np.any(M[:, i, j]) for M in (Da, Db) for i, j in ((0, 1), (1, 0), (0, 2), (1, 2), (2, 0), (2, 1),
-                                                                   (2, 2))):
+    if not np.any(np.concatenate([Da, Db]).reshape(-1, 9)[:, OFF_DIAGONAL]):
         da0, da1, db0, db1 = (M[:, None, i, i, None] for M in (Da, Db) for i in (0, 1))
         G = ((Eb[0] * da0) * Eb[0] + (Eb[1] * da1) * Eb[1]) + ((Ea[0] * db0) * Ea[0] + (Ea[1] * db1) * Ea[1])
     else:
