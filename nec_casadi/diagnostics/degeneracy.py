@@ -108,37 +108,6 @@ def pair_plans(visible: np.ndarray, mask: np.ndarray, dof: int) -> list:
     return plans
 
 
-def pair_std(cov: np.ndarray, motion) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`nec_casadi.diagnostics.observability.motion_std` without its loops over the pairs (the
-    same formulas, equal to rounding): the RMS rotation angle (deg) sqrt(tr Cov_omega_i), the
-    translation direction angle (deg) sqrt(tr(B_i) - u_i^T B_i u_i) / |p_i| (= tr(Pi B_i Pi), Pi =
-    I - u_i u_i^T, B_i the block of Cov_dP = V Cov_c V^T) and the relative-scale std
-    sqrt(a^T Cov_dP a), a = d log(|p_{i+1}| / |p_i|) = w_{i+1} - w_i, w_i = u_i / |p_i| in block i:
-    with Y = V^T [w_0 ... w_{m-2}] (block-diagonal), q = Y^T Cov_c Y holds every w_i^T Cov_dP w_j.
-    References: paper Sections 1 and 5 (covariance 8 sigma^2 H^-1).
-    """
-    from nec_casadi.solvers.manifold import sphere_basis
-
-    m = motion.views
-    k = 3 * (m - 1)  # the rotations' coordinates come first
-    rot = np.degrees(np.sqrt(np.diagonal(cov)[:k].reshape(m - 1, 3).sum(axis=1)))
-    P = motion.stacked_translation
-    V = sphere_basis(P)
-    C = cov[k:, k:]
-    trace = ((V @ C) * V).sum(axis=1).reshape(m - 1, 3).sum(axis=1)  # tr B_i
-    ps = P.reshape(m - 1, 3)
-    pn2 = (ps * ps).sum(axis=1)
-    pn = np.sqrt(pn2)
-    W = np.zeros((k, m - 1))
-    W[np.arange(k), np.repeat(np.arange(m - 1), 3)] = (ps / pn2[:, None]).ravel()  # w_i = u_i / |p_i|
-    Y = V.T @ W
-    q = Y.T @ C @ Y
-    d = np.diagonal(q)
-    tra = np.degrees(np.sqrt(np.maximum(trace - d * pn2, 0.0)) / pn)  # u^T B u = |p|^2 w^T B w
-    scale = np.sqrt(np.maximum(d[1:] + d[:-1] - np.diagonal(q, 1) - np.diagonal(q, -1), 0.0))
-    return rot, tra, scale
-
-
 def rotation_only_python(x: np.ndarray, plans: list, D: np.ndarray, stops: list) -> dict:
     """S_R of each plan (j, n_j, its points, threshold, dof) of :func:`judge_degeneracy` by
     :func:`rotation_only_residuals`, the pairs of equal point counts in one batch; {j: S_R}.
@@ -188,7 +157,7 @@ def rotation_only_c(x: np.ndarray, plans: list, D: np.ndarray, stops: list) -> d
 
 def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objective: float,
                      mask: np.ndarray, motion, hessian: np.ndarray, converged: bool = True,
-                     D: np.ndarray | None = None, backend: str = "python") -> Degeneracy:
+                     D: np.ndarray | None = None, backend: str = "python", eigen=None) -> Degeneracy:
     """Whether each translation and relative scale is observable at the estimated noise.
 
     x (n, m, 3) calibrated points, visible (n, m), K as in Tracks, metric "pixel" or
@@ -196,7 +165,8 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
     ``D`` the noise metric of (K, metric) when already known.  The pure-rotation fits of
     all pairs with equal point counts run as one batch (:func:`rotation_only_residuals`);
     ``backend`` "c": all pairs in one call of the generated C (:func:`rotation_only_c`, the same
-    S_R to rounding) and the predicted std without loops (:func:`pair_std`), "python": numpy.
+    S_R to rounding), "python": numpy; ``eigen``: the eigendecomposition of the symmetrized
+    ``hessian`` when known (observability.motion_covariance).
     """
     from nec_casadi.diagnostics.observability import motion_covariance, motion_std, noise_sigma
 
@@ -207,8 +177,8 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
     if not (converged and np.isfinite(sigma) and sigma > 0):  # sigma of a non-minimum means nothing
         return Degeneracy(sigma, (), (), (), False, (), "untested")
     try:
-        cov = motion_covariance(hessian, objective, int(round(N)), m)[0]  # the sensitivity report's numbers
-        rot_std, tra_std, scale_std = motion_std(cov, motion) if backend == "python" else pair_std(cov, motion)
+        cov = motion_covariance(hessian, objective, int(round(N)), m, eigen=eigen)[0]  # the sensitivity report's
+        rot_std, tra_std, scale_std = motion_std(cov, motion)
     except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
         rot_std = tra_std = np.full(m - 1, np.nan)
         scale_std = np.full(max(m - 2, 0), np.nan)
@@ -371,7 +341,7 @@ def predicted_std(res, mask: np.ndarray, motion) -> tuple[np.ndarray, np.ndarray
 
 def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: str, motion,
                     options=None, solve=None, counts: tuple | None = None, D: np.ndarray | None = None,
-                    visible: np.ndarray | None = None, backend: str = "python") -> Degeneracy:
+                    visible: np.ndarray | None = None, backend: str = "python", eigen=None) -> Degeneracy:
     """The one hook of the estimate: too few points (an error), observability at the noise,
     the consistency of the estimate with each consecutive pair alone
     (:func:`nec_casadi.diagnostics.consistency.pair_consistency`: wrong minima, tracks wrong in a
@@ -382,13 +352,14 @@ def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: 
     solver for the second start (see :func:`second_start_notes`); ``counts``: the cheirality
     counts (in front, seen) of ``motion`` when known; ``D`` the noise metric of (tracks.K, metric)
     and ``visible`` tracks.visible when known; ``backend`` that of the estimate (its kernels:
-    "c" runs the generated C mirrors); the rest as in the estimate.
+    "c" runs the generated C mirrors); ``eigen`` the eigendecomposition of the symmetrized
+    ``res.hessian`` when known; the rest as in the estimate.
     """
     check_enough_points(mask, tracks.m, tracks.n)
     visible = tracks.visible if visible is None else visible
     D = noise_metric(tracks.K, tracks.m, metric) if D is None else D
     verdict = judge_degeneracy(x, visible, tracks.K, metric, res.value, mask, motion, res.hessian,
-                               res.converged, D, backend)
+                               res.converged, D, backend, eigen)
     std = (verdict.rotation_std, verdict.translation_std) if verdict.rotation_std else (
         predicted_std(res, mask, motion) if res.converged else None)  # the verdict's covariance, when it has one
     pairs = pair_consistency(x, visible, D, mask, motion, res.converged, getattr(cost, "loss", "trivial"), std,

@@ -332,29 +332,33 @@ def noise_sigma(objective: float, constraints: int, m: int) -> tuple[float, int]
 
 
 def motion_std(cov: np.ndarray, motion: Motion) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Predicted RMS rotation angle (deg), translation direction angle (deg) and relative-scale std."""
+    """Predicted RMS rotation angle (deg), translation direction angle (deg) and relative-scale std.
+
+    All pairs at once: the RMS angle sqrt(tr Cov_omega_i), the translation direction angle
+    sqrt(tr(B_i) - u_i^T B_i u_i) / |p_i| (= tr(Pi B_i Pi), Pi = I - u_i u_i^T, B_i the block of
+    Cov_dP = V Cov_c V^T) and the relative-scale std sqrt(a^T Cov_dP a), a = d log(|p_{i+1}| / |p_i|)
+    = w_{i+1} - w_i, w_i = u_i / |p_i| in block i: with Y = V^T [w_0 ... w_{m-2}] (block-diagonal),
+    q = Y^T Cov_c Y holds every w_i^T Cov_dP w_j (tests/diagnostics/test_observability.py checks
+    it against the per-pair formulas).  References: paper Sections 1 and 5 (covariance 8 sigma^2 H^-1).
+    """
     m = motion.views
-    k = 3 * (m - 1)
-    rot = np.degrees(np.sqrt([np.trace(cov[3 * i: 3 * i + 3, 3 * i: 3 * i + 3]) for i in range(m - 1)]))
+    k = 3 * (m - 1)  # the rotations' coordinates come first
+    rot = np.degrees(np.sqrt(np.diagonal(cov)[:k].reshape(m - 1, 3).sum(axis=1)))
     P = motion.stacked_translation
     V = sphere_basis(P)
-    CP = V @ cov[k:, k:] @ V.T  # covariance of dP
+    C = cov[k:, k:]
+    trace = ((V @ C) * V).sum(axis=1).reshape(m - 1, 3).sum(axis=1)  # tr B_i
     ps = P.reshape(m - 1, 3)
-    tra, lin = [], []
-    for i in range(m - 1):
-        pn = np.linalg.norm(ps[i])
-        u = ps[i] / pn
-        Pi = np.eye(3) - np.outer(u, u)
-        B = CP[3 * i: 3 * i + 3, 3 * i: 3 * i + 3]
-        tra.append(np.degrees(np.sqrt(max(np.trace(Pi @ B @ Pi), 0.0)) / pn))
-        a = np.zeros(k)
-        a[3 * i: 3 * i + 3] = u / pn  # d log|p_i|
-        lin.append(a)
-    scale = []
-    for i in range(m - 2):
-        a = lin[i + 1] - lin[i]  # d log(|p_{i+1}| / |p_i|)
-        scale.append(np.sqrt(max(a @ CP @ a, 0.0)))
-    return rot, np.array(tra), np.array(scale)
+    pn2 = (ps * ps).sum(axis=1)
+    pn = np.sqrt(pn2)
+    W = np.zeros((k, m - 1))
+    W[np.arange(k), np.repeat(np.arange(m - 1), 3)] = (ps / pn2[:, None]).ravel()  # w_i = u_i / |p_i|
+    Y = V.T @ W
+    q = Y.T @ C @ Y
+    d = np.diagonal(q)
+    tra = np.degrees(np.sqrt(np.maximum(trace - d * pn2, 0.0)) / pn)  # u^T B u = |p|^2 w^T B w
+    scale = np.sqrt(np.maximum(d[1:] + d[:-1] - np.diagonal(q, 1) - np.diagonal(q, -1), 0.0))
+    return rot, tra, scale
 
 
 def motion_covariance(hessian: np.ndarray, objective: float, constraints: int, m: int, null_rtol: float = 1e-6,

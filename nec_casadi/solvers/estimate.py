@@ -325,14 +325,14 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
     res = replace(res, motion=motion, hessian=reverse_translation(res.hessian, tracks.m) if flipped else res.hessian)
     notes.extend(cheirality_notes(motion, x, vis, (front, seen)))
     notes.extend(grammian_notes(res, sel))
-    lam, Q = np.linalg.eigh(res.hessian)
+    lam, Q = np.linalg.eigh((res.hessian + res.hessian.T) / 2)  # once: the flat directions and the verdict's covariance
     top = max(abs(lam[-1]), 1e-300)
     opt = options or NewtonOptions()
     flat = [i for i in range(lam.size) if lam[i] <= opt.degenerate_rtol * top]
     directions = tuple(name_direction(Q[:, i], tracks.m, motion.stacked_translation) for i in flat)
     verdict = assess_estimate(res, cost, tracks, x, sel.mask, metric, motion, options, solver,
                               (front, seen), noise_metric(tracks.K, tracks.m, metric) if D is None else D,
-                              vis, backend)  # issue 14
+                              vis, backend, (lam, Q))  # issue 14
     notes.extend(verdict.notes)
     directions += verdict.directions
     converged = Status(res.status).converged

@@ -105,11 +105,33 @@ def test_second_start_needs_evidence():
     assert not wrong_minimum_evidence(res, two.calibrated(), two.visible, e2.motion)
 
 
+def loop_std(cov, motion):
+    """The per-pair formulas of the predicted std (the reference of observability.motion_std)."""
+    from nec_casadi.solvers.manifold import sphere_basis
+
+    m, k = motion.views, 3 * (motion.views - 1)
+    rot = np.degrees(np.sqrt([np.trace(cov[3 * i: 3 * i + 3, 3 * i: 3 * i + 3]) for i in range(m - 1)]))
+    P = motion.stacked_translation
+    V = sphere_basis(P)
+    CP = V @ cov[k:, k:] @ V.T
+    ps = P.reshape(m - 1, 3)
+    tra, lin = [], []
+    for i in range(m - 1):
+        pn = np.linalg.norm(ps[i])
+        u = ps[i] / pn
+        Pi = np.eye(3) - np.outer(u, u)
+        tra.append(np.degrees(np.sqrt(max(np.trace(Pi @ CP[3 * i: 3 * i + 3, 3 * i: 3 * i + 3] @ Pi), 0.0)) / pn))
+        a = np.zeros(k)
+        a[3 * i: 3 * i + 3] = u / pn
+        lin.append(a)
+    scale = [np.sqrt(max((lin[i + 1] - lin[i]) @ CP @ (lin[i + 1] - lin[i]), 0.0)) for i in range(m - 2)]
+    return rot, np.array(tra), np.array(scale)
+
+
 @pytest.mark.parametrize("m", [2, 3, 6, 10])
-def test_pair_std_is_motion_std(m):
-    """judge_degeneracy's loop-free std (backend "c") gives observability.motion_std's numbers."""
+def test_motion_std_is_the_per_pair_formulas(m):
+    """observability.motion_std (all pairs at once) gives the per-pair formulas' numbers."""
     from nec_casadi.data.motion import Motion
-    from nec_casadi.diagnostics.degeneracy import pair_std
     from nec_casadi.diagnostics.observability import motion_std
 
     rng = np.random.default_rng(m)
@@ -117,5 +139,5 @@ def test_pair_std_is_motion_std(m):
     A = rng.normal(size=(d, d))
     cov = 1e-4 * A @ A.T
     mo = Motion(np.stack([so3_exp(rng.normal(size=3)) for _ in range(m - 1)]), rng.normal(size=(m - 1, 3)))
-    for got, want in zip(pair_std(cov, mo.normalized()), motion_std(cov, mo.normalized())):
-        assert got.shape == want.shape and np.allclose(got, want, rtol=1e-13, atol=0)
+    for got, want in zip(motion_std(cov, mo.normalized()), loop_std(cov, mo.normalized())):
+        assert got.shape == want.shape and np.allclose(got, want, rtol=1e-12, atol=0)
