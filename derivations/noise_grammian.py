@@ -80,7 +80,7 @@ def derive() -> Section:
     ok4 = is_zero(_expect_quadratic(size_m, list(w)) - formula)
 
     # the library on an exact rational case
-    from nec_casadi.objective.constraints import gradient_noise
+    from nec_casadi.objective.epipolar_noise import gradient_noise
 
     rng = ExactRNG(13)
     En = sp.Matrix(3, 3, [rng.rational(-5, 5) for _ in range(9)])

@@ -40,17 +40,15 @@ import numpy as np
 from nec_casadi.data.motion import Motion
 from nec_casadi.diagnostics.notes import name_direction
 from nec_casadi.geometry import essential
-from nec_casadi.objective.constraints import (
+from nec_casadi.objective.constraints import constraint_pairs, grammians, select
+from nec_casadi.objective.epipolar_noise import (
     NOISE_K,
-    constraint_pairs,
     essential_derivatives,
     gradient_noise,
     gradient_snr,
-    grammians,
     motion_gradient_noise,
     noise_level,
     residual_levels,
-    select,
 )
 from nec_casadi.solvers.manifold import sphere_basis
 from nec_casadi.status import Status

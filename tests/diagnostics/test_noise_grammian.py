@@ -15,16 +15,18 @@ from nec_casadi.comparisons.compare import compare_methods
 from nec_casadi.data.tracks import Tracks, noise_metric
 from nec_casadi.geometry import essential
 from nec_casadi.objective.constraints import (
-    NOISE_K,
     constraint_pairs,
+    grammians,
+    reciprocal_condition,
+    select,
+)
+from nec_casadi.objective.epipolar_noise import (
+    NOISE_K,
     essential_derivatives,
     gradient_noise,
-    grammians,
     motion_gradient_noise,
     noise_level,
-    reciprocal_condition,
     residual_levels,
-    select,
 )
 from nec_casadi.solvers.estimate import estimate_motion
 from nec_casadi.solvers.manifold import MotionManifold
