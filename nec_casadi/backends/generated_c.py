@@ -151,7 +151,8 @@ def result_type(m: int):
         ("status", ctypes.c_int), ("history_length", ctypes.c_int),
         ("points_used", ctypes.c_int), ("points_left_out", ctypes.c_int),
         ("points_reduced", ctypes.c_int), ("degenerate_configuration", ctypes.c_int),
-        ("message", ctypes.c_char * 160),
+        ("message", ctypes.c_char * 160), ("eigen_valid", ctypes.c_int),
+        ("eigenvalues", ctypes.c_double * d), ("eigenvectors", ctypes.c_double * (d * d)),
     ]})
 
 
@@ -403,9 +404,13 @@ def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
     out = np.frombuffer(res, dtype=float, count=k + 1 + d + d * d)
     h = history[: 3 * res.history_length].tolist()
     value = out.item(k)
+    eigen = None
+    if res.eigen_valid:  # the Newton's last decomposition is that of this Hessian: no second eigh
+        lam = np.frombuffer(res.eigenvalues, dtype=float)
+        eigen = (lam, np.frombuffer(res.eigenvectors, dtype=float).reshape(d, d))
     return NewtonResult(_motion_from(out, m, math.isfinite(value)), value, out[k + 1: k + 1 + d],
                         out[k + 1 + d:].reshape(d, d),
-                        res.iterations, from_code(res.status), tuple(zip(h[0::3], h[1::3], h[2::3])))
+                        res.iterations, from_code(res.status), tuple(zip(h[0::3], h[1::3], h[2::3])), eigen)
 
 
 @dataclass(frozen=True)

@@ -322,10 +322,16 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
                      "the sign is fixed by positive depths")
     from nec_casadi.diagnostics.uncertainty import reverse_translation
 
-    res = replace(res, motion=motion, hessian=reverse_translation(res.hessian, tracks.m) if flipped else res.hessian)
+    eigen = hessian_eigen(res)  # once: the flat directions and the verdict's covariance
+    if flipped:  # S H S with S = diag(I, -I): the same eigenvalues, eigenvectors S Q
+        s = np.where(np.arange(res.hessian.shape[0]) < 3 * (tracks.m - 1), 1.0, -1.0)
+        eigen = (eigen[0], s[:, None] * eigen[1])
+        res = replace(res, motion=motion, hessian=reverse_translation(res.hessian, tracks.m), eigen=eigen)
+    else:
+        res = replace(res, motion=motion)
     notes.extend(cheirality_notes(motion, x, vis, (front, seen)))
     notes.extend(grammian_notes(res, sel))
-    lam, Q = np.linalg.eigh((res.hessian + res.hessian.T) / 2)  # once: the flat directions and the verdict's covariance
+    lam, Q = eigen
     top = max(abs(lam[-1]), 1e-300)
     opt = options or NewtonOptions()
     flat = [i for i in range(lam.size) if lam[i] <= opt.degenerate_rtol * top]

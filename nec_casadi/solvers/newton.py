@@ -56,6 +56,9 @@ class NewtonResult:
     iterations: int
     status: Status  # a str enum: compares equal to its JSON string
     history: tuple = field(default_factory=tuple)  # (F, |g|, radius) per iteration
+    # (eigenvalues ascending, eigenvectors as columns) of the symmetrized hessian when the solver already
+    # has them (the C Newton's last decomposition), else None: solvers.reselection.hessian_eigen computes them
+    eigen: tuple | None = field(default=None, compare=False, repr=False)
 
     @property
     def converged(self) -> bool:

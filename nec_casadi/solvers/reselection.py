@@ -46,7 +46,10 @@ SETTLED_STEP = 0.01  # ... and its Newton step is at most this long (radians / s
 
 def hessian_eigen(res: NewtonResult) -> tuple[np.ndarray, np.ndarray]:
     """The eigendecomposition of the result's symmetrized Hessian, shared by :func:`settled`,
-    :func:`predicted_minimum` and the re-selection's covariance (observability.motion_covariance)."""
+    :func:`predicted_minimum` and the re-selection's covariance (observability.motion_covariance):
+    the solver's own (``res.eigen``, the C Newton's last nec_eigh) when it has it."""
+    if res.eigen is not None:
+        return res.eigen
     return np.linalg.eigh((res.hessian + res.hessian.T) / 2)
 
 

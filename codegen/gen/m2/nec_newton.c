@@ -152,7 +152,7 @@ int nec_i_newton(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx, const
     double *Hs;  /* the Hessian of the step's model: cur->H, or the model where cur->H is indefinite */
     double lam[DD], Q[DD * DD], a[DD], p[DD], radius, nP, tol = 0.0;
     double Fh[NEC_STALL_RING], Rh[NEC_STALL_RING]; /* last F and radius: the stall rule (newton._stalled) */
-    int i, k, it = 0, status = NEC_MAX_ITERATIONS, rc, hl = 0;
+    int i, k, it = 0, status = NEC_MAX_ITERATIONS, rc, hl = 0, eig_cur = 0; /* eig_cur: lam, Q are of cur->H */
     if (opt) o = *opt; else nec_default_options(&o);
     if (!cur || !nxt) { free(cur); free(nxt); out->status = NEC_ERR_MEMORY; return NEC_ERR_MEMORY; }
     nP = nec_i_norm(p0, NP);
@@ -179,6 +179,7 @@ int nec_i_newton(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx, const
             break;
         }
         nec_eigh(DD, cur->H, lam, Q);
+        eig_cur = 1;
         top = fabs(lam[DD - 1]);
         if (top < 1e-300) top = 1e-300;
         Hs = cur->H;
@@ -187,6 +188,7 @@ int nec_i_newton(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx, const
             if (rc) { free(cur); free(nxt); out->status = rc; return rc; }
             if (nec_i_all_finite(nxt->H, DD * DD)) {
                 Hs = nxt->H;
+                eig_cur = 0;  /* lam, Q now of the model */
                 nec_eigh(DD, Hs, lam, Q);
                 top = fabs(lam[DD - 1]);
                 if (top < 1e-300) top = 1e-300;
@@ -237,6 +239,7 @@ int nec_i_newton(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx, const
         }
         if (rho > o.eta && isfinite(nxt->F)) {
             nec_point *tmp = cur; cur = nxt; nxt = tmp;
+            eig_cur = 0;
             if (pn <= o.step_tol) { status = NEC_CONVERGED_STEP; break; }
         } else if (pred > 0.0 && (pred <= NEC_NOISE_RTOL * fabs(cur->F) || pred <= NEC_NOISE_FACTOR * o.decrement_atol * meanl)) {
             /* the model's decrease is below the precision of F: converged (newton.riemannian_newton) */
@@ -271,6 +274,11 @@ int nec_i_newton(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx, const
     out->status = status;
     out->history_length = hl;
     out->message[0] = '\0';
+    out->eigen_valid = eig_cur;  /* the last decomposition, free for the caller (reselection.hessian_eigen) */
+    if (eig_cur) {
+        memcpy(out->eigenvalues, lam, sizeof(lam));
+        memcpy(out->eigenvectors, Q, sizeof(Q));
+    }
     free(cur);
     free(nxt);
     return status;

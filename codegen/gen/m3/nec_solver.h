@@ -103,6 +103,9 @@ typedef struct {
     int points_reduced;       /* points using a reduced constraint set */
     int degenerate_configuration; /* 1 when most points had a singular Grammian */
     char message[160];        /* what went wrong, for error codes */
+    int eigen_valid;          /* 1: eigenvalues/eigenvectors are those of `hessian` (the Newton's last eigh) */
+    double eigenvalues[NEC_D];    /* ascending, of the symmetrized hessian (nec_eigh), when eigen_valid */
+    double eigenvectors[NEC_D * NEC_D]; /* row-major, eigenvectors as columns, when eigen_valid */
 } nec_result;
 
 /* Defaults of nec_casadi.solvers.newton.NewtonOptions. */
