@@ -194,11 +194,12 @@ static void cross3(const double *a, const double *b, double *c)
     c[2] = a[0] * b[1] - a[1] * b[0];
 }
 
-/* Depths (l1, l2) with l2 x2 = R l1 x1 + p by the 2 x 2 normal equations, as
- * triangulate_depths_stack (the same formula and the same clamp of the determinant). */
-static void depths(const double *R, const double *p, const double *x1, const double *x2, double *l1, double *l2)
+/* The 2 x 2 normal equations of l2 x2 = R l1 x1 + p (triangulate_depths_stack): the numerators
+ * n1, n2 of l1 = n1 / det, l2 = n2 / det and the determinant det (unclamped). */
+static inline void depth_terms(const double *R, const double *p, const double *x1, const double *x2, double *n1,
+                               double *n2, double *det)
 {
-    double Rx[3], a11, a12, a22, b1, b2, det;
+    double Rx[3], a11, a12, a22, b1, b2;
     int r;
     for (r = 0; r < 3; ++r) Rx[r] = R[3 * r] * x1[0] + R[3 * r + 1] * x1[1] + R[3 * r + 2] * x1[2];
     a11 = Rx[0] * Rx[0] + Rx[1] * Rx[1] + Rx[2] * Rx[2];
@@ -206,10 +207,19 @@ static void depths(const double *R, const double *p, const double *x1, const dou
     a22 = x2[0] * x2[0] + x2[1] * x2[1] + x2[2] * x2[2];
     b1 = -(Rx[0] * p[0] + Rx[1] * p[1] + Rx[2] * p[2]);
     b2 = x2[0] * p[0] + x2[1] * p[1] + x2[2] * p[2];
-    det = a11 * a22 - a12 * a12;
+    *det = a11 * a22 - a12 * a12;
+    *n1 = a22 * b1 - a12 * b2;
+    *n2 = a11 * b2 - a12 * b1;
+}
+
+/* Depths (l1, l2), as triangulate_depths_stack (the same formula and the same clamp of the determinant). */
+static void depths(const double *R, const double *p, const double *x1, const double *x2, double *l1, double *l2)
+{
+    double n1, n2, det;
+    depth_terms(R, p, x1, x2, &n1, &n2, &det);
     if (fabs(det) < 1e-300) det = 1e-300;
-    *l1 = (a22 * b1 - a12 * b2) / det;
-    *l2 = (a11 * b2 - a12 * b1) / det;
+    *l1 = n1 / det;
+    *l2 = n2 / det;
 }
 
 /* The signs of the depths of depths() without its divisions: l = num / det with det clamped to
@@ -219,17 +229,8 @@ static void depths(const double *R, const double *p, const double *x1, const dou
 static inline void depth_signs(const double *R, const double *p, const double *x1, const double *x2, int *pos,
                                int *neg)
 {
-    double Rx[3], a11, a12, a22, b1, b2, det, n1, n2;
-    int r;
-    for (r = 0; r < 3; ++r) Rx[r] = R[3 * r] * x1[0] + R[3 * r + 1] * x1[1] + R[3 * r + 2] * x1[2];
-    a11 = Rx[0] * Rx[0] + Rx[1] * Rx[1] + Rx[2] * Rx[2];
-    a12 = -(Rx[0] * x2[0] + Rx[1] * x2[1] + Rx[2] * x2[2]);
-    a22 = x2[0] * x2[0] + x2[1] * x2[1] + x2[2] * x2[2];
-    b1 = -(Rx[0] * p[0] + Rx[1] * p[1] + Rx[2] * p[2]);
-    b2 = x2[0] * p[0] + x2[1] * p[1] + x2[2] * p[2];
-    det = a11 * a22 - a12 * a12;
-    n1 = a22 * b1 - a12 * b2;
-    n2 = a11 * b2 - a12 * b1;
+    double n1, n2, det;
+    depth_terms(R, p, x1, x2, &n1, &n2, &det);
     if (det <= -1e-300) { n1 = -n1; n2 = -n2; }  /* det < 0 and not clamped */
     *pos += (n1 > 0.0) & (n2 > 0.0);
     *neg += (n1 < 0.0) & (n2 < 0.0);

@@ -34,23 +34,6 @@
 #define RO_STOP_MARGIN 100.0 /* rotation_only.STOP_MARGIN */
 #define RO_BEHIND 1e-12      /* a point is behind when its depth is at most this times |a| */
 
-/* so3_exp of nec_casadi.geometry (Rodrigues; the second-order series below 1e-8): E = exp(hat(w)). */
-static void ro_exp(const double *w, double *E)
-{
-    double th = sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
-    double W[9] = {0.0, -w[2], w[1], w[2], 0.0, -w[0], -w[1], w[0], 0.0}, WW[9], a, b;
-    int i;
-    nec_i_mat3_mul(W, W, WW);
-    if (th < 1e-8) {
-        a = 1.0;
-        b = 0.5;
-    } else {
-        a = sin(th) / th;
-        b = (1.0 - cos(th)) / (th * th);
-    }
-    for (i = 0; i < 9; ++i) E[i] = a * W[i] + b * WW[i] + (i % 4 == 0 ? 1.0 : 0.0);
-}
-
 /* The closest rotation to A3 (3x3 row-major) in the Frobenius norm (geometry.project_to_so3):
  * one-sided Jacobi on the columns of A3 (G = A3 V with orthogonal columns, G = U S), then
  * R = [u1, u2, u1 x u2] [v1, v2, det(V) v3]^T for the singular values s1 >= s2 >= s3, which is
@@ -316,7 +299,7 @@ static double ro_pair(int n, const double *a, const double *b, const ro_metric *
         int more = it + 1 < steps;
         if (probe_behind) break;
         ro_step(A, gr, 2 * n, d);
-        ro_exp(d, E);
+        nec_i_so3_exp(d, E);
         nec_i_mat3_mul(E, R, Rn);
         if (!ro_value(n, a, b, g, Rn, &value) || !(value < best)) break;
         decrease = best - value;
@@ -340,7 +323,7 @@ int nec_rotation_only(int k, const int *counts, const double *a, const double *b
     for (j = 0; j < 3; ++j) { /* the probes exp(FD_STEP e_k) (rotation_only.PROBES) */
         double w[3] = {0.0, 0.0, 0.0};
         w[j] = RO_FD_STEP;
-        ro_exp(w, P + 9 * j);
+        nec_i_so3_exp(w, P + 9 * j);
     }
     for (j = 0; j < k; ++j) {
         const double *d = D1 + 4 * j, *e = D2 + 4 * j;

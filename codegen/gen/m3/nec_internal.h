@@ -82,6 +82,8 @@ typedef struct {
 void nec_i_sphere_basis(const double *P, double *V);
 /* (Rn, Pn) = the geodesic (5.8)-(5.9) from (R, P) along the tangent vector delta (DD). */
 void nec_i_manifold_exp(const double *R, const double *P, const double *delta, double *Rn, double *Pn);
+/* E = exp(hat(w)) by Rodrigues' formula (geometry.so3_exp), row-major. */
+void nec_i_so3_exp(const double *w, double *E);
 void nec_i_mat3_mul(const double *A, const double *B, double *C);  /* C = A B, 3x3 row-major */
 double nec_i_norm(const double *v, int n);
 int nec_i_all_finite(const double *v, int n);

@@ -63,7 +63,7 @@ void nec_i_mat3_mul(const double *A, const double *B, double *C)
 }
 
 /* Rodrigues' formula: nec_casadi.geometry.so3_exp.  References: paper eq. 5.8. */
-static void so3_exp(const double *w, double *E)
+void nec_i_so3_exp(const double *w, double *E)
 {
     double W[9], W2[9], th = sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]), a, b;
     int i;
@@ -88,7 +88,7 @@ void nec_i_manifold_exp(const double *R, const double *P, const double *delta, d
     double V[NP * NC], X[NP], Ei[9], s, nP;
     int i, c;
     for (i = 0; i < M - 1; ++i) {
-        so3_exp(delta + 3 * i, Ei);
+        nec_i_so3_exp(delta + 3 * i, Ei);
         nec_i_mat3_mul(R + 9 * i, Ei, Rn + 9 * i);
     }
     nec_i_sphere_basis(P, V);

@@ -53,7 +53,8 @@
 
 /* ------------------------------------------------------------------ small geometry */
 
-/* so3_exp_stack of one w (geometry.so3_exp_stack: th < 1e-8 takes a = 1, b = 0.5): E row-major. */
+/* so3_exp_stack of one w (geometry.so3_exp_stack: th < 1e-8 takes a = 1, b = 0.5): E row-major.  Not
+ * nec_i_so3_exp: the products in numpy's order ((b W) W), for bit-equal forward differences. */
 static void pair_exp(const double *w, double *E)
 {
     double th = sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]), a, b;
