@@ -210,6 +210,15 @@ int nec_corrected_newton_path(int n, const double *x, const double *D, const int
                               const double *R0, const double *p0, const nec_options *opt, int path, nec_result *out,
                               double *history);
 
+/* nec_corrected_newton_path that also returns the projection at the returned motion (out->R, out->p):
+ * the terms (n), the corrected points (n * 3 * NEC_M, may be NULL) and the info of the Newton's own
+ * evaluation there (no extra evaluation; the same iterates as nec_corrected_newton_path, bit for bit).
+ * terms and points equal nec_corrected_evaluate_path's at that motion bit for bit; info's stuck and
+ * iterations too, info.singular counts the singular KKT matrices of that evaluation's Hessian. */
+int nec_corrected_newton_terms(int n, const double *x, const double *D, const int *visible, const double *mask,
+                               const double *R0, const double *p0, const nec_options *opt, int path, nec_result *out,
+                               double *history, double *terms, double *points, nec_corrected_info *info);
+
 /* The cameras of views 2..M relative to view 1 (a: 12 (M-1), vec(A_k) column-major then b_k; q_k =
  * A_k q_1 + b_k), Ja = da/ddelta (12 (M-1) x NEC_D, row-major) along the geodesics and, when s (12 (M-1))
  * and H are given, H = the Hessian of s^T a(delta) at delta = 0 (NEC_D^2): objective/chart.py

@@ -54,10 +54,12 @@ def _declare(lib) -> None:
     lib.nec_corrected_evaluate_path.argtypes = [c_int, vp, vp, vp, vp, vp, vp, c_int, vp, vp, vp, vp, vp,
                                                 ctypes.POINTER(CorrectedInfo), vp]
     lib.nec_corrected_newton_path.argtypes = [c_int, vp, vp, vp, vp, vp, vp, vp, c_int, vp, vp]
+    lib.nec_corrected_newton_terms.argtypes = [c_int, vp, vp, vp, vp, vp, vp, vp, c_int, vp, vp, vp, vp,
+                                               ctypes.POINTER(CorrectedInfo)]
     lib.nec_camera_poses_jets.argtypes = [vp, vp, vp, vp, vp, vp]
     lib.nec_corrected_model.argtypes = [c_int, vp, vp, vp, vp, vp, vp, vp]
-    for f in (lib.nec_corrected_evaluate_path, lib.nec_corrected_newton_path, lib.nec_camera_poses_jets,
-              lib.nec_corrected_model):
+    for f in (lib.nec_corrected_evaluate_path, lib.nec_corrected_newton_path, lib.nec_corrected_newton_terms,
+              lib.nec_camera_poses_jets, lib.nec_corrected_model):
         f.restype = c_int
     lib.nec_chart_kernel_difference.argtypes = [vp] * 5
     lib.nec_chart_kernel_difference.restype = ctypes.c_double
@@ -114,6 +116,7 @@ class CCorrectedCost:
         self._addr = (self.X.ctypes.data, self.D.ctypes.data, self.mask.ctypes.data)  # the arrays are kept
         self.last: Projection | None = None
         self.charted = np.zeros(self.n, bool)
+        self._kept: tuple[bytes, Projection] | None = None  # (motion bytes, its projection): see keep()
 
     def _call(self, point: Motion, derivs: bool):
         d, n, m = 6 * self.m - 7, self.n, self.m
@@ -144,8 +147,19 @@ class CCorrectedCost:
         return out.item(0), g, H, proj
 
     def project(self, point: Motion) -> Projection:
-        """The corrected points and terms at the motion (fixed points of the correction (4.16))."""
+        """The corrected points and terms at the motion (fixed points of the correction (4.16)).
+
+        The projection given to :meth:`keep` when ``point`` equals its motion bit for bit (the C
+        solve's own evaluation there: the same numbers), else evaluated.
+        """
+        if self._kept is not None and self._kept[0] == _motion_bytes(point):
+            return self._kept[1]
         return self._call(point, False)[3]
+
+    def keep(self, point: Motion, projection: Projection) -> None:
+        """Remember ``projection`` as the projection at ``point`` (:func:`solve_c_corrected_projected`'s,
+        evaluated by the C Newton at the motion it returned) for :meth:`project`."""
+        self._kept = (_motion_bytes(point), projection)
 
     def terms(self, point: Motion) -> np.ndarray:
         return self.project(point).terms
@@ -184,13 +198,14 @@ class CCorrectedCost:
         return float(np.sum(self.terms(point))) / 4.0
 
 
-def solve_c_corrected(x, D, mask, initial: Motion, options: NewtonOptions | None = None,
-                      visible=None, path: str = "chart") -> NewtonResult:
-    """The trust-region Newton on the corrected objective, the whole iteration in C.
+def _motion_bytes(point: Motion) -> bytes:
+    """The motion's rotations and translations as float64 bytes (bit-for-bit identity)."""
+    return (np.ascontiguousarray(point.rotations, dtype=float).tobytes()
+            + np.ascontiguousarray(point.translations, dtype=float).tobytes())
 
-    Same arguments and result as ``riemannian_newton(ConstrainedReducedCost(x, D, mask,
-    path=path), initial, options)``.  References: paper eq. 4.3-4.4; Section 5.
-    """
+
+def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected: bool):
+    """One C Newton call: nec_corrected_newton_terms (projected) or nec_corrected_newton_path."""
     code = _path_code(path)
     X, Dc, W = _arrays(x, D, mask, visible)
     n, m = W.shape[0], Dc.shape[0]
@@ -200,6 +215,33 @@ def solve_c_corrected(x, D, mask, initial: Motion, options: NewtonOptions | None
     R = np.ascontiguousarray(initial.rotations.reshape(-1), dtype=float)
     p = np.ascontiguousarray(initial.translations.reshape(-1), dtype=float)
     hist = np.empty(3 * max(opt.max_iterations, 1))
-    rc = lib.nec_corrected_newton_path(n, X.ctypes.data, Dc.ctypes.data, None, W.ctypes.data, R.ctypes.data,
-                                       p.ctypes.data, ctypes.byref(opt), code, ctypes.byref(res), hist.ctypes.data)
-    return newton_result(rc, res, m, hist)
+    args = (n, X.ctypes.data, Dc.ctypes.data, None, W.ctypes.data, R.ctypes.data, p.ctypes.data, ctypes.byref(opt),
+            code, ctypes.byref(res), hist.ctypes.data)
+    if not projected:
+        return newton_result(lib.nec_corrected_newton_path(*args), res, m, hist), None
+    t, pts, info = np.empty(n), np.empty((n, 3 * m)), CorrectedInfo()
+    rc = lib.nec_corrected_newton_terms(*args, t.ctypes.data, pts.ctypes.data, ctypes.byref(info))
+    result = newton_result(rc, res, m, hist)
+    return result, Projection(np.ascontiguousarray(pts.T), t, int(info.iterations), info.stuck == 0, int(info.stuck))
+
+
+def solve_c_corrected(x, D, mask, initial: Motion, options: NewtonOptions | None = None,
+                      visible=None, path: str = "chart") -> NewtonResult:
+    """The trust-region Newton on the corrected objective, the whole iteration in C.
+
+    Same arguments and result as ``riemannian_newton(ConstrainedReducedCost(x, D, mask,
+    path=path), initial, options)``.  References: paper eq. 4.3-4.4; Section 5.
+    """
+    return _newton(x, D, mask, initial, options, visible, path, False)[0]
+
+
+def solve_c_corrected_projected(x, D, mask, initial: Motion, options: NewtonOptions | None = None,
+                                visible=None, path: str = "chart") -> tuple[NewtonResult, Projection]:
+    """:func:`solve_c_corrected` and the projection at the motion it returns (nec_corrected_newton_terms).
+
+    The projection (terms, corrected points, iterations, stuck) is the C Newton's own evaluation at
+    its result: equal bit for bit to ``CCorrectedCost(x, D, mask, path=path).project(result.motion)``,
+    without evaluating again.  References: paper eq. 4.3-4.4, 4.16; Section 5.
+    """
+    res, proj = _newton(x, D, mask, initial, options, visible, path, True)
+    return res, proj

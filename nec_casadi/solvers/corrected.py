@@ -105,7 +105,8 @@ def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Moti
     ``path``: how each point's term and derivatives are evaluated, "chart" (the default:
     a point with every constraint kept by its 3D point's chart, solvers/corrected_chart.py;
     the others by their KKT system) or "kkt" (every point by its KKT system; docs/optimality.md).
-    Returns the Newton result on f and the cost (``last`` holds the corrected points).
+    Returns the Newton result on f and the cost (``last`` holds the corrected points; the C cost's
+    ``project(result.motion)`` is the C solve's own projection there, not evaluated again).
     References: paper eq. 4.3-4.4, 4.16.
     """
     first = start if isinstance(start, Motion) else start.motion
@@ -113,10 +114,11 @@ def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Moti
     if backend not in ("python", "c"):
         raise InputError(f"unknown backend {backend!r} (use python or c)")
     if backend == "c" and c_supports(visible, rho):
-        from nec_casadi.backends.generated_corrected import CCorrectedCost, solve_c_corrected
+        from nec_casadi.backends.generated_corrected import CCorrectedCost, solve_c_corrected_projected
 
         cost = CCorrectedCost(x, D, mask, path=path)
-        res = solve_c_corrected(x, D, mask, first, options, path=path)
+        res, proj = solve_c_corrected_projected(x, D, mask, first, options, path=path)
+        cost.keep(res.motion, proj)  # cost.project(res.motion) returns it: no evaluation after the solve
         res = replace(res, status=Status(res.status))
     else:
         cost = ConstrainedReducedCost(x, D, mask, visible=visible, loss=rho, path=path)
