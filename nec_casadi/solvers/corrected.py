@@ -114,7 +114,10 @@ def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Moti
     if backend not in ("python", "c"):
         raise InputError(f"unknown backend {backend!r} (use python or c)")
     if backend == "c" and c_supports(visible, rho):
-        from nec_casadi.backends.generated_corrected import CCorrectedCost, solve_c_corrected_projected
+        from nec_casadi.backends.generated_corrected import (
+            CCorrectedCost,
+            solve_c_corrected_projected,
+        )
 
         cost = CCorrectedCost(x, D, mask, path=path)
         res, proj = solve_c_corrected_projected(x, D, mask, first, options, path=path)

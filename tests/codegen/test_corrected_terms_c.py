@@ -21,7 +21,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from nec_casadi.backends.generated_corrected import CCorrectedCost, solve_c_corrected, solve_c_corrected_projected
+from nec_casadi.backends.generated_corrected import (
+    CCorrectedCost,
+    solve_c_corrected,
+    solve_c_corrected_projected,
+)
 from nec_casadi.data.scenes import SceneSpec, simulate
 from nec_casadi.data.tracks import noise_metric
 from nec_casadi.solvers.estimate import estimate_motion, initial_motion
