@@ -7,7 +7,10 @@
 f(motion) = sum_i t_i = 4 min_{x~ on (4.4)} sum |x~ - x|^2_D, its exact gradient and
 Hessian, evaluated by ``nec_corrected_evaluate``.  :func:`solve_c_corrected` runs the whole
 trust-region Newton iteration on it in C (``nec_corrected_newton``), the same steps as
-``riemannian_newton(ConstrainedReducedCost(x, D, mask), initial, options)``.  Complete tracks
+``riemannian_newton(ConstrainedReducedCost(x, D, mask), initial, options)``;
+:func:`solve_c_corrected_projected` also returns the projection at its result, the C Newton's own
+evaluation there (``nec_corrected_newton_terms``; :meth:`CCorrectedCost.keep` makes ``project``
+return it, no evaluation after the solve).  Complete tracks
 and the trivial loss only (one-line :class:`~nec_casadi.errors.InputError` otherwise).
 
 References: paper eq. 4.3-4.4, 4.16-4.18; Section 5.

@@ -283,7 +283,7 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
     solver = None  # the solver of the second-start check: riemannian_newton on cost, or the C iteration
     terms = None  # the result's terms when already computed
     if estimator == "corrected":
-        proj = cost.project(res.motion)  # once: its note, and the terms of the result (invariant under P -> -P)
+        proj = cost.project(res.motion)  # note, terms (invariant under P -> -P); C: the solve's own
         terms = proj.terms
         notes.extend(corrected_notes(proj) + noise_kept_notes(sel))
         if backend == "c" and not c_supports(visible, rho):
