@@ -40,6 +40,7 @@ PARTS = (  # (label, function name, file part or None)
     ("initialization (8-point, scales)", "initial_motion", None),
     ("selection (constraints.select)", "select", "constraints.py"),
     ("C solves (all)", "solve_c_corrected", None),
+    ("", "solve_c_corrected_projected", None),
     ("", "solve_c", None),
     ("  second start (starts + solve)", "second_start_notes", None),
     ("finalize_estimate", "finalize_estimate", None),
