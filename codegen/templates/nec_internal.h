@@ -19,6 +19,8 @@
 
 #include "nec_solver.h"
 
+#include <stddef.h>
+
 #define M NEC_M
 #define L NEC_L
 #define U NEC_U
@@ -76,6 +78,13 @@ typedef struct {
 void nec_i_sphere_basis(const double *P, double *V);
 /* (Rn, Pn) = the geodesic (5.8)-(5.9) from (R, P) along the tangent vector delta (DD). */
 void nec_i_manifold_exp(const double *R, const double *P, const double *delta, double *Rn, double *Pn);
+/* nec_corrected.c for nec_corrected_newton.c: one evaluation of the corrected objective (model: the
+ * Gauss-Newton model in hessian; chart: which points took the chart path, or NULL) and the checks of
+ * its entries (0 or NEC_ERR_INPUT with the message in msg). */
+int nec_i_corrected_evaluate(int n, const double *x, const double *D, const double *mask, const double *R,
+                             const double *P, int path, int model, double *value, double *gradient, double *hessian,
+                             double *terms, double *points, nec_corrected_info *info, int *chart);
+int nec_i_corrected_input_check(int n, const int *visible, const nec_options *opt, char *msg, size_t len);
 /* E = exp(hat(w)) by Rodrigues' formula (geometry.so3_exp), row-major. */
 void nec_i_so3_exp(const double *w, double *E);
 void nec_i_mat3_mul(const double *A, const double *B, double *C);  /* C = A B, 3x3 row-major */

@@ -8,7 +8,7 @@
  * nec_corrected.c: the corrected estimator in C (nec_casadi.solvers.corrected): the reduced
  * constrained objective
  *     f(R, P) = sum_i t_i(xbar_i*(R, P)) = 4 min_{x~ on (4.4)} sum_i |x~_i - x_i|^2_D,
- * its exact Riemannian gradient and Hessian, and the trust-region Newton on it (nec_i_newton).
+ * its exact Riemannian gradient and Hessian.
  * Complete tracks and the trivial loss only.
  *
  * Per point (nec_corrected_points.c gives xbar = x~ and the multipliers lambda = G^-1 bt at
@@ -35,9 +35,7 @@
  * passes, no KKT system) and enters the Hessian through nec_i_chart_motion; the others take the
  * path above.  NEC_PATH_KKT: every point by the path above.
  *
- * nec_corrected_newton_terms also returns the projection (terms, corrected points, info) at the motion
- * it returns: its evaluator keeps each evaluation's projection in one of two slots (keyed by the
- * nec_point it evaluates) and the slot whose motion equals the result bit for bit is the answer.
+ * The trust-region Newton on f (nec_corrected_newton*) is in nec_corrected_newton.c.
  *
  * References: paper eq. 4.3-4.7, 4.10-4.18, 5.10-5.15.
  */
@@ -289,7 +287,7 @@ lu:
     return kkt_lu(ws, w, Hu, k, na);
 }
 
-static int input_check(int n, const int *visible, const nec_options *opt, char *msg, size_t len)
+int nec_i_corrected_input_check(int n, const int *visible, const nec_options *opt, char *msg, size_t len)
 {
     if (n < 1) { snprintf(msg, len, "corrected estimator: need at least one point (n = %d)", n); return NEC_ERR_INPUT; }
     if (visible && !nec_i_all_visible(n, visible)) {
@@ -311,9 +309,9 @@ typedef struct {
 
 /* model: the Gauss-Newton model in hessian instead of the exact Hessian (chart points by nec_chart.c's
  * model, KKT-path points exact, no curvature of the essentials or the cameras: corrected_cost.model_hessian). */
-static int corrected_evaluate(int n, const double *x, const double *D, const double *mask, const double *R,
-                              const double *P, int path, int model, double *value, double *gradient, double *hessian,
-                              double *terms, double *points, nec_corrected_info *info, int *chart)
+int nec_i_corrected_evaluate(int n, const double *x, const double *D, const double *mask, const double *R,
+                             const double *P, int path, int model, double *value, double *gradient, double *hessian,
+                             double *terms, double *points, nec_corrected_info *info, int *chart)
 {
     nec_ws *ws = nec_i_ws_alloc(L, D);
     corrected_scratch *sc = NULL;
@@ -392,10 +390,10 @@ int nec_corrected_evaluate_path(int n, const double *x, const double *D, const i
                                 double *hessian, double *terms, double *points, nec_corrected_info *info, int *chart)
 {
     char msg[160];
-    int rc = input_check(n, visible, NULL, msg, sizeof(msg));
+    int rc = nec_i_corrected_input_check(n, visible, NULL, msg, sizeof(msg));
     if (rc) return rc;
     if (path != NEC_PATH_CHART && path != NEC_PATH_KKT) return NEC_ERR_INPUT;
-    return corrected_evaluate(n, x, D, mask, R, P, path, 0, value, gradient, hessian, terms, points, info, chart);
+    return nec_i_corrected_evaluate(n, x, D, mask, R, P, path, 0, value, gradient, hessian, terms, points, info, chart);
 }
 
 int nec_corrected_model(int n, const double *x, const double *D, const int *visible, const double *mask,
@@ -403,9 +401,9 @@ int nec_corrected_model(int n, const double *x, const double *D, const int *visi
 {
     char msg[160];
     double F, g[DD];
-    int rc = input_check(n, visible, NULL, msg, sizeof(msg));
+    int rc = nec_i_corrected_input_check(n, visible, NULL, msg, sizeof(msg));
     if (rc) return rc;
-    return corrected_evaluate(n, x, D, mask, R, P, NEC_PATH_CHART, 1, &F, g, hessian, NULL, NULL, NULL, NULL);
+    return nec_i_corrected_evaluate(n, x, D, mask, R, P, NEC_PATH_CHART, 1, &F, g, hessian, NULL, NULL, NULL, NULL);
 }
 
 int nec_corrected_evaluate(int n, const double *x, const double *D, const int *visible, const double *mask,
@@ -414,140 +412,4 @@ int nec_corrected_evaluate(int n, const double *x, const double *D, const int *v
 {
     return nec_corrected_evaluate_path(n, x, D, visible, mask, R, P, NEC_PATH_CHART, value, gradient, hessian,
                                        terms, points, info, NULL);
-}
-
-/* The projection of one evaluation kept by the Newton (nec_corrected_newton_terms): the motion it was
- * evaluated at (bit for bit), the terms, the corrected points (or none) and the info. */
-typedef struct {
-    const double *key;  /* the R the evaluator was called with (cur->R or nxt->R of nec_i_newton) */
-    double R[9 * (M - 1)], P[NP];
-    double *terms, *points;
-    nec_corrected_info info;
-    int valid;
-} kept_projection;
-
-typedef struct {
-    int n, path;
-    const double *x, *D, *mask;
-    kept_projection *kept;  /* two slots (NULL: nec_corrected_newton_path keeps nothing) */
-    int latest;             /* the slot written last */
-} corrected_problem;
-
-/* The slot for an evaluation at R: the one last written at the same address (the Newton evaluates its
- * current and its trial point, two nec_point that swap on acceptance), else the older one. */
-static kept_projection *slot_for(corrected_problem *pb, const double *R)
-{
-    int s = pb->kept[0].key == R ? 0 : pb->kept[1].key == R ? 1 : 1 - pb->latest;
-    pb->latest = s;
-    return pb->kept + s;
-}
-
-static int evaluate_corrected(void *ctx, const nec_options *o, const double *R, const double *P, double *F,
-                              double *g, double *H)
-{
-    corrected_problem *pb = (corrected_problem *)ctx;
-    kept_projection *kp;
-    int rc;
-    (void)o;
-    if (!pb->kept)
-        return corrected_evaluate(pb->n, pb->x, pb->D, pb->mask, R, P, pb->path, 0, F, g, H, NULL, NULL, NULL, NULL);
-    kp = slot_for(pb, R);
-    kp->valid = 0;
-    kp->key = R;
-    memcpy(kp->R, R, sizeof(kp->R));
-    memcpy(kp->P, P, sizeof(kp->P));
-    rc = corrected_evaluate(pb->n, pb->x, pb->D, pb->mask, R, P, pb->path, 0, F, g, H, kp->terms, kp->points,
-                            &kp->info, NULL);
-    kp->valid = rc == 0;
-    return rc;
-}
-
-static int model_corrected(void *ctx, const nec_options *o, const double *R, const double *P, double *H)
-{
-    const corrected_problem *pb = (const corrected_problem *)ctx;
-    double F, g[DD];
-    (void)o;
-    return corrected_evaluate(pb->n, pb->x, pb->D, pb->mask, R, P, pb->path, 1, &F, g, H, NULL, NULL, NULL, NULL);
-}
-
-/* Input and path checks of the Newton entries; 0 or the error (out->status and message set). */
-static int newton_check(int n, const int *visible, const nec_options *opt, int path, nec_result *out)
-{
-    int rc = input_check(n, visible, opt, out->message, sizeof(out->message));
-    if (!rc && path != NEC_PATH_CHART && path != NEC_PATH_KKT) {
-        snprintf(out->message, sizeof(out->message), "corrected estimator: unknown path %d (0 chart, 1 kkt)", path);
-        rc = NEC_ERR_INPUT;
-    }
-    if (rc) out->status = rc;
-    return rc;
-}
-
-int nec_corrected_newton_path(int n, const double *x, const double *D, const int *visible, const double *mask,
-                              const double *R0, const double *p0, const nec_options *opt, int path, nec_result *out,
-                              double *history)
-{
-    corrected_problem pb;
-    int rc = newton_check(n, visible, opt, path, out);
-    if (rc) return rc;
-    pb.n = n; pb.x = x; pb.D = D; pb.mask = mask; pb.path = path; pb.kept = NULL; pb.latest = 1;
-    return nec_i_newton(evaluate_corrected, path == NEC_PATH_CHART ? model_corrected : NULL, &pb, R0, p0, opt, out,
-                        history);
-}
-
-/* The kept slot evaluated at the returned motion (out->R, out->p bit for bit), or NULL. */
-static const kept_projection *final_slot(const kept_projection *kept, const nec_result *out)
-{
-    int s;
-    for (s = 0; s < 2; ++s) {
-        const kept_projection *kp = kept + s;
-        if (kp->valid && memcmp(kp->R, out->R, sizeof(kp->R)) == 0 && memcmp(kp->P, out->p, sizeof(kp->P)) == 0)
-            return kp;
-    }
-    return NULL;
-}
-
-int nec_corrected_newton_terms(int n, const double *x, const double *D, const int *visible, const double *mask,
-                               const double *R0, const double *p0, const nec_options *opt, int path, nec_result *out,
-                               double *history, double *terms, double *points, nec_corrected_info *info)
-{
-    corrected_problem pb;
-    kept_projection kept[2];
-    const kept_projection *fin;
-    size_t np = points ? (size_t)3 * M * n : 0;
-    double *buf;
-    int rc = newton_check(n, visible, opt, path, out), s, status;
-    if (rc) return rc;
-    if (!(buf = (double *)malloc(sizeof(double) * 2 * ((size_t)n + np)))) { out->status = NEC_ERR_MEMORY; return NEC_ERR_MEMORY; }
-    memset(kept, 0, sizeof(kept));
-    for (s = 0; s < 2; ++s) {
-        kept[s].terms = buf + (size_t)s * (n + np);
-        kept[s].points = points ? kept[s].terms + n : NULL;
-    }
-    pb.n = n; pb.x = x; pb.D = D; pb.mask = mask; pb.path = path; pb.kept = kept; pb.latest = 1;
-    status = nec_i_newton(evaluate_corrected, path == NEC_PATH_CHART ? model_corrected : NULL, &pb, R0, p0, opt, out,
-                          history);
-    if (status < 0) { free(buf); return status; }
-    fin = final_slot(kept, out);
-    if (fin) {
-        if (terms) memcpy(terms, fin->terms, sizeof(double) * n);
-        if (points) memcpy(points, fin->points, sizeof(double) * np);
-        if (info) *info = fin->info;
-    } else {  /* not kept (an evaluator call pattern other than nec_i_newton's): once more, without derivatives */
-        double F, R[9 * (M - 1)], P[NP];
-        nec_corrected_info in;
-        memcpy(R, out->R, sizeof(R));
-        memcpy(P, out->p, sizeof(P));
-        rc = corrected_evaluate(n, x, D, mask, R, P, path, 0, &F, NULL, NULL, terms, points, &in, NULL);
-        if (rc) { free(buf); out->status = rc; return rc; }
-        if (info) *info = in;
-    }
-    free(buf);
-    return status;
-}
-
-int nec_corrected_newton(int n, const double *x, const double *D, const int *visible, const double *mask,
-                         const double *R0, const double *p0, const nec_options *opt, nec_result *out,
-                         double *history)
-{
-    return nec_corrected_newton_path(n, x, D, visible, mask, R0, p0, opt, NEC_PATH_CHART, out, history);
 }
