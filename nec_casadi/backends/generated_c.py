@@ -453,13 +453,14 @@ def select_c(x, D, motion: Motion, threshold: float = 1e-9, reduce: bool = True,
 
 
 def select_noise_c(x, D, motion: Motion, threshold: float, reduce: bool, visible, group, ngroups: int,
-                   noise_k: float, sigma2: float, forms) -> tuple:
+                   noise_k: float, sigma2: float, covariance=None) -> tuple:
     """The noise-grounded selection rule in C (nec_select_noise), the mirror of
     :func:`nec_casadi.objective.constraints.select` (which calls it with ``backend="c"``).
 
-    ``group``: None or (n,) visibility-pattern ids; ``sigma2``: NaN to estimate it; ``forms``: None or
-    (m, m, 2, 3, 3) quadratic forms of the epipoles' uncertainty.  Returns (mask, rcond, snr,
-    sigma2, noise_k used).  References: paper eq. 4.14, Comment 1.
+    ``group``: None or (n,) visibility-pattern ids; ``sigma2``: NaN to estimate it; ``covariance``:
+    None or the motion's (d, d) covariance in the tangent basis (the epipoles' uncertainty, whose
+    quadratic forms the C computes: nec_noise_forms).  Returns (mask, rcond, snr, sigma2, noise_k
+    used).  References: paper eq. 4.14, Comment 1.
     """
     x = np.asarray(x, float)
     n, m = x.shape[0], x.shape[1]
@@ -468,7 +469,8 @@ def select_noise_c(x, D, motion: Motion, threshold: float, reduce: bool, visible
     X, Dc = _points(x), _c(np.asarray(D, float).reshape(m, 9))
     R, P = _c(motion.rotations.reshape(-1)), _c(motion.stacked_translation)
     grp = None if group is None else np.ascontiguousarray(group, dtype=np.int32)
-    F = None if forms is None else _c(forms)
+    d = 6 * m - 7
+    F = None if covariance is None else _c(np.asarray(covariance, float).reshape(d, d))
     mask, rcond, snr, info = np.zeros((n, 2 * m - 3)), np.zeros(n), np.zeros(n), np.zeros(2)
     rc = lib.nec_select_noise(n, _ptr(X), _ptr(Dc), _ptr(vis), _ptr(grp), max(int(ngroups), 1), _ptr(R), _ptr(P),
                               float(threshold), _reduce_code(reduce), float(noise_k), float(sigma2), _ptr(F),

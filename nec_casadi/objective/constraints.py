@@ -46,7 +46,6 @@ from nec_casadi.objective.epipolar_noise import (
     gradient_noise,
     gradient_snr,
     motion_gradient_noise,
-    noise_forms,
     noise_level,
     residual_levels,
 )
@@ -227,21 +226,16 @@ def select(x: np.ndarray, D: np.ndarray, motion, threshold: float = 1e-9, reduce
         group = np.asarray(group).ravel()
         patterns = [(np.nonzero(group == g)[0], [int(v) for v in np.nonzero(pat)[0]]) for g, pat in enumerate(pats)]
     with_cov = covariance is not None and noise_k > 0
-    union = sorted({p for _, views in patterns if len(views) >= 2 for p in visible_pairs(views)})
-    dEs = essential_derivatives(motion, union) if with_cov and union else None
-    if backend == "c":  # the same rule in C (nec_select_noise)
+    if backend == "c":  # the same rule in C (nec_select_noise; the epipoles' forms too, nec_noise_forms)
         from nec_casadi.backends.generated_c import select_noise_c
 
-        forms = None
-        if with_cov:
-            forms = np.zeros((m, m, 2, 3, 3))
-            if union:  # all pairs at once
-                js, ks = [j for j, _ in union], [k for _, k in union]
-                forms[js, ks, 0], forms[js, ks, 1] = noise_forms(dEs, D[js], D[ks], covariance)
         sigma2 = float("nan") if sigma is None else float(sigma) ** 2
         mask, rc, snr, sigma2, noise_k = select_noise_c(x, D, motion, threshold, reduce, visible, group,
-                                                        len(patterns), noise_k, sigma2, forms)
+                                                        len(patterns), noise_k, sigma2,
+                                                        covariance if with_cov else None)
         return _selection(mask, rc, threshold, counts, snr, sigma2, noise_k)
+    union = sorted({p for _, views in patterns if len(views) >= 2 for p in visible_pairs(views)})
+    dEs = essential_derivatives(motion, union) if with_cov and union else None
     mask, rc, snr = np.zeros((n, 2 * m - 3)), np.zeros(n), np.full(n, np.inf)
     slot = {p: i for i, p in enumerate(union)}
     Es = [essential(*motion.pair(j, k)) for j, k in union]

@@ -240,15 +240,24 @@ int nec_select_constraints(int n, const double *x, const double *D, const int *v
  * mirror): a point is singular when its reciprocal condition is below threshold or a constraint
  * gradient is within noise_k standard deviations of its noise, G_ll < noise_k^2 (sigma^2 u_l +
  * x_k^T A x_k + x_j^T B x_j) with u_l = 2 tr(D_j E_l D_k E_l^T); sigma2 NaN: estimated as the median
- * over the points of median_l (b_l / 2)^2 / G_ll / 0.4549.  forms: NULL or M * M * 18 doubles, A then
- * B (3x3 row-major) of pair (j, k) at 18 (j M + k): the epipoles' uncertainty.  group: NULL (one
+ * over the points of median_l (b_l / 2)^2 / G_ll / 0.4549.  cov: NULL or the motion's covariance
+ * (NEC_D x NEC_D row-major, tangent basis): the epipoles' uncertainty, the forms A, B of each used
+ * pair computed as nec_noise_forms does (ignored when noise_k <= 0).  group: NULL (one
  * group) or n ids < ngroups (the visibility patterns): a group whose noise is not finite and positive
  * everywhere has the noise part off; when at least half the points seen twice have a gradient in the
  * noise the noise part is off (the configuration, not points).  Outputs mask (n * NEC_L), rcond (n),
  * snr (n: min_l G_ll / noise_l, inf when off), info = {sigma2, noise_k used}.  Returns 0 or an error. */
 int nec_select_noise(int n, const double *x, const double *D, const int *visible, const int *group, int ngroups,
                      const double *R, const double *P, double threshold, int reduce, double noise_k,
-                     double sigma2, const double *forms, double *mask, double *rcond, double *snr, double *info);
+                     double sigma2, const double *cov, double *mask, double *rcond, double *snr, double *info);
+
+/* The epipoles' uncertainty of the pairs (j[s], k[s]) (0 <= j < k < NEC_M), the quadratic forms of
+ * nec_casadi.objective.epipolar_noise.noise_forms: with dE_a = dE/d delta_a along the tangent basis
+ * (5.6)-(5.7) and cov (NEC_D x NEC_D row-major) the motion's covariance, A = sum_ab cov_ab dE_a^T D_j dE_b,
+ * B = sum_ab cov_ab dE_a D_k dE_b^T; forms: 18 np doubles, A then B (3x3 row-major) per pair.
+ * Returns 0, NEC_ERR_INPUT (a bad pair) or NEC_ERR_MEMORY. */
+int nec_noise_forms(int np, const int *j, const int *k, const double *R, const double *P, const double *D,
+                    const double *cov, double *forms);
 
 /* The essential matrix E_jk (0 <= j < k < NEC_M) of arbitrary span at (R, P), composed
  * as above: e (9, column-major), J (9 x 6(k-j), J[a + 9 b]) in the local coordinates
