@@ -105,3 +105,38 @@ def test_masked_rcond_equals_the_python_one(lib):
         want = C.masked_rcond(G[None], w[None], ref[None])[0]
         got = lib.nec_i_masked_rcond(np.ascontiguousarray(G).ctypes.data, L, w.ctypes.data, ref.ctypes.data)
         assert abs(got - want) <= 1e-14, (trial, got, want)
+
+
+@pytest.mark.parametrize("cov_scale", [None, 3e-3, 3e-2])
+@pytest.mark.parametrize("gaps", [False, True])
+def test_select_c_equals_python_at_m6(cov_scale, gaps):
+    """select(backend="c") at M = 6 (L = 9), complete tracks and gaps (spans up to 4 in the pair table),
+    with and without a motion covariance (the epipoles' forms computed in C, nec_noise_forms): the
+    same masks, decisions, rcond, snr and sigma as the Python rule."""
+    from nec_casadi.data.tracks import Tracks, noise_metric
+    from nec_casadi.solvers.manifold import MotionManifold
+    from tests.conftest import scene
+
+    rng = np.random.default_rng(21)
+    tr = scene("XY-YZ-ZX-XY-YZ", points=60, seed=3)
+    if gaps:
+        pts = tr.points.copy()
+        pts[rng.random(pts.shape[:2]) < 0.25] = np.nan
+        pts[::5, 1:M - 1] = np.nan
+        tr = Tracks(pts, tr.K, tr.truth)
+    x, D = tr.calibrated(), noise_metric(tr.K, tr.m)
+    vis = None if np.all(tr.visible) else tr.visible
+    d = 6 * M - 7
+    B = rng.standard_normal((d, d)) * (cov_scale or 0.0)
+    kw = {} if cov_scale is None else {"covariance": B @ B.T}
+    motion = MotionManifold(M).exp(tr.truth.normalized(), 0.01 * rng.standard_normal(d))
+    for sigma in (None, 0.01):
+        c = C.select(x, D, motion, 1e-9, True, vis, sigma=sigma, backend="c", **kw)
+        py = C.select(x, D, motion, 1e-9, True, vis, sigma=sigma, **kw)
+        assert np.array_equal(c.mask, py.mask)
+        assert (c.reduced, c.unobservable, c.unseen, c.noise_k) == (py.reduced, py.unobservable, py.unseen, py.noise_k)
+        np.testing.assert_allclose(c.rcond, py.rcond, rtol=1e-8, atol=1e-14)
+        assert c.sigma == pytest.approx(py.sigma, rel=1e-10)
+        fin = np.isfinite(py.snr)
+        assert np.array_equal(np.isfinite(c.snr), fin)
+        np.testing.assert_allclose(c.snr[fin], py.snr[fin], rtol=1e-8)

@@ -256,9 +256,11 @@ def test_c_selection_equals_the_python_one(name, tr):
     vis = None if np.all(tr.visible) else tr.visible
     d = 6 * tr.m - 7
     B = rng.standard_normal((d, d)) * 3e-3
+    covs = ({"covariance": B @ B.T}, {"covariance": 100.0 * B @ B.T}, {"covariance": B @ B.T, "sigma": 0.01},
+            {"covariance": B @ B.T, "noise_k": 0.0})  # the epipoles' forms in C (nec_noise_forms)
     for motion in (tr.truth.normalized(), MotionManifold(tr.m).exp(tr.truth.normalized(), 0.02 * rng.standard_normal(d))):
         for threshold in (1e-9, 1e-4):
-            for kw in ({}, {"covariance": B @ B.T}, {"noise_k": 0.0}, {"sigma": 0.01}):
+            for kw in ({}, {"noise_k": 0.0}, {"sigma": 0.01}) + covs:
                 for reduce in (True, False):
                     c = C.select(x, D, motion, threshold, reduce, vis, backend="c", **kw)
                     py = C.select(x, D, motion, threshold, reduce, vis, **kw)
