@@ -19,8 +19,9 @@
  * are singular (rectilinear-like motion).  nec_select_constraints applies this absolute
  * rule only (the pipeline of nec_solve); nec_select_noise adds the noise-grounded rule of
  * nec_casadi.objective.constraints.select (a gradient within noise_k standard deviations of
- * its noise, sigma estimated from the residuals, the epipoles' uncertainty as quadratic forms)
- * and is what estimate_motion(backend="c") uses.  The reciprocal condition needs the extreme
+ * its noise, sigma estimated from the residuals, the epipoles' uncertainty as quadratic forms
+ * computed here from the motion's covariance, nec_noise_forms) and is what
+ * estimate_motion(backend="c") uses.  The reciprocal condition needs the extreme
  * eigenvalues only (nec_i_extreme_eigenvalues, nec_eigen.c).
  *
  * References: paper eq. 4.4, 4.8, 4.14, Comment 1.
