@@ -269,6 +269,20 @@ def build(d, cflags="-O2"):
     return proc
 
 
+def build_driver(d, flags: str):
+    """The committed M = 3 code copied into d, built into libnec.a with ``flags``, and d/driver.c
+    linked against it (the C tests' drivers, under sanitizers or not): the driver's path."""
+    for f in (GEN / "m3").iterdir():
+        shutil.copy(f, d / f.name)
+    proc = build(d, flags)
+    assert proc.returncode == 0, proc.stderr
+    cmd = ["gcc", *flags.split(), "-std=c99", f"-I{d}", str(d / "driver.c"), str(d / "libnec.a"), "-lm",
+           "-o", str(d / "driver")]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return d / "driver"
+
+
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     """The committed generated code for M = 2, 3, 4, built in a temp copy."""

@@ -25,9 +25,9 @@ from nec_casadi.errors import InputError
 from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost
 from nec_casadi.solvers.estimate import estimate_motion, initial_motion
 from nec_casadi.solvers.newton import riemannian_newton
-from tests.codegen.test_codegen import build
+from tests.codegen.test_codegen import build_driver
 from tests.codegen.test_reader import SANITIZE, sanitizers_supported
-from tests.conftest import REPO, assert_taylor_slopes
+from tests.conftest import assert_taylor_slopes
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 MOTIONS = {2: "XY", 3: "XY-YZ", 4: "XY-YZ-ZX", 6: "XY-YZ-ZX-XY-YZ"}
@@ -168,18 +168,6 @@ def driver_input(tmp_path_factory):
     return d, solve_c_corrected(x, D, mask, x0)
 
 
-def _build_driver(d, flags: str):
-    for f in (REPO / "codegen" / "gen" / "m3").iterdir():
-        shutil.copy(f, d / f.name)
-    proc = build(d, flags)
-    assert proc.returncode == 0, proc.stderr
-    cmd = ["gcc", *flags.split(), "-std=c99", f"-I{d}", str(d / "driver.c"), str(d / "libnec.a"), "-lm",
-           "-o", str(d / "driver")]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
-    return d / "driver"
-
-
 def _check_output(out: str, expected) -> None:
     """The chart path (evaluation, Newton), then the KKT path: the same numbers."""
     ev, nt, ev_kkt, nt_kkt = out.split("\n")[:4]
@@ -194,7 +182,7 @@ def _check_output(out: str, expected) -> None:
 def test_corrected_c_valgrind_clean(driver_input, tmp_path):
     d, expected = driver_input
     shutil.copy(d / "driver.c", tmp_path / "driver.c")
-    exe = _build_driver(tmp_path, "-O2 -g")
+    exe = build_driver(tmp_path, "-O2 -g")
     proc = subprocess.run(["valgrind", "--error-exitcode=9", "--leak-check=full", "-q", str(exe), str(d / "input.bin")],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
@@ -206,7 +194,7 @@ def test_corrected_c_sanitizers_clean(driver_input, tmp_path):
     if not sanitizers_supported(tmp_path):
         pytest.skip("gcc has no AddressSanitizer / UBSan runtime here")
     shutil.copy(d / "driver.c", tmp_path / "driver.c")
-    exe = _build_driver(tmp_path, SANITIZE)
+    exe = build_driver(tmp_path, SANITIZE)
     proc = subprocess.run([str(exe), str(d / "input.bin")], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
     _check_output(proc.stdout, expected)

@@ -31,9 +31,9 @@ from nec_casadi.data.tracks import noise_metric
 from nec_casadi.solvers.estimate import estimate_motion, initial_motion
 from nec_casadi.solvers.newton import NewtonOptions
 from nec_casadi.studies.bench.cases import GENERIC
-from tests.codegen.test_codegen import build
+from tests.codegen.test_codegen import build_driver
 from tests.codegen.test_reader import SANITIZE, sanitizers_supported
-from tests.conftest import REPO, scene
+from tests.conftest import scene
 from tests.diagnostics.test_noise_grammian import _baseline_case
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
@@ -238,14 +238,8 @@ def test_newton_terms_sanitizers_clean(tmp_path):
     x0 = initial_motion(x, tr.visible).normalized()
     data = np.concatenate([[20.0], x.ravel(), D.ravel(), mask.ravel(), x0.rotations.ravel(), x0.translations.ravel()])
     (tmp_path / "input.bin").write_bytes(data.astype("<f8").tobytes())
-    for f in (REPO / "codegen" / "gen" / "m3").iterdir():
-        shutil.copy(f, tmp_path / f.name)
     (tmp_path / "driver.c").write_text(DRIVER)
-    assert build(tmp_path, SANITIZE).returncode == 0
-    exe = tmp_path / "driver"
-    proc = subprocess.run(["gcc", *SANITIZE.split(), "-std=c99", f"-I{tmp_path}", str(tmp_path / "driver.c"),
-                           str(tmp_path / "libnec.a"), "-lm", "-o", str(exe)], capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
+    exe = build_driver(tmp_path, SANITIZE)
     proc = subprocess.run([str(exe), str(tmp_path / "input.bin")], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and proc.stderr == "", proc.stdout + proc.stderr
     lines = proc.stdout.split("\n")[:6]

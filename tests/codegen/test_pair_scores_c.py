@@ -31,9 +31,9 @@ from nec_casadi.diagnostics.two_view import pair_scores, refine_pairs
 from nec_casadi.errors import InputError
 from nec_casadi.geometry import so3_exp
 from nec_casadi.solvers.estimate import estimate_motion
-from tests.codegen.test_codegen import build
+from tests.codegen.test_codegen import build_driver
 from tests.codegen.test_reader import SANITIZE, sanitizers_supported
-from tests.conftest import REPO, scene
+from tests.conftest import scene
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="the C backend needs gcc")
 AXES = ("XX", "YY", "ZX", "YZ")
@@ -263,15 +263,7 @@ def test_pair_scores_c_sanitizers_clean(tmp_path):
     data = np.concatenate([[n, m], x.ravel(), D.ravel(), R.ravel(), p.ravel()])
     (tmp_path / "input.bin").write_bytes(data.astype("<f8").tobytes())
     (tmp_path / "driver.c").write_text(DRIVER)
-    for f in (REPO / "codegen" / "gen" / "m3").iterdir():
-        shutil.copy(f, tmp_path / f.name)
-    proc = build(tmp_path, SANITIZE)
-    assert proc.returncode == 0, proc.stderr
-    exe = tmp_path / "driver"
-    cmd = ["gcc", *SANITIZE.split(), "-std=c99", f"-I{tmp_path}", str(tmp_path / "driver.c"),
-           str(tmp_path / "libnec.a"), "-lm", "-o", str(exe)]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
+    exe = build_driver(tmp_path, SANITIZE)
     proc = subprocess.run([str(exe), str(tmp_path / "input.bin")], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr[-2000:]
     lines = proc.stdout.split("\n")

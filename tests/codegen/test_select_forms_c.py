@@ -24,9 +24,8 @@ import pytest
 from nec_casadi.data.motion import Motion
 from nec_casadi.geometry import so3_exp
 from nec_casadi.objective.epipolar_noise import essential_derivatives, noise_forms
-from tests.codegen.test_codegen import build
+from tests.codegen.test_codegen import build_driver
 from tests.codegen.test_reader import SANITIZE, sanitizers_supported
-from tests.conftest import REPO
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="the C backend needs gcc")
 VP = ctypes.c_void_p
@@ -187,15 +186,7 @@ def test_select_noise_with_a_covariance_sanitizers_clean(tmp_path):
                            (B @ B.T).ravel(), visible.astype(float).ravel(), np.asarray(group, float).ravel()])
     (tmp_path / "input.bin").write_bytes(data.astype("<f8").tobytes())
     (tmp_path / "driver.c").write_text(DRIVER)
-    for f in (REPO / "codegen" / "gen" / "m3").iterdir():
-        shutil.copy(f, tmp_path / f.name)
-    proc = build(tmp_path, SANITIZE)
-    assert proc.returncode == 0, proc.stderr
-    exe = tmp_path / "driver"
-    cmd = ["gcc", *SANITIZE.split(), "-std=c99", f"-I{tmp_path}", str(tmp_path / "driver.c"),
-           str(tmp_path / "libnec.a"), "-lm", "-o", str(exe)]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
+    exe = build_driver(tmp_path, SANITIZE)
     run = subprocess.run([str(exe)], capture_output=True, text=True, cwd=tmp_path)
     assert run.returncode == 0, run.stderr
     assert "runtime error" not in run.stderr and "AddressSanitizer" not in run.stderr, run.stderr
