@@ -30,7 +30,7 @@
  *
  * References: paper eq. 4.2, 4.17 (two views); 5.8 (Rodrigues).
  */
-#include "nec_solver.h"
+#include "nec_internal.h"
 
 #include <float.h>
 #include <math.h>
@@ -74,22 +74,6 @@ static void pair_exp(const double *w, double *E)
         }
 }
 
-/* C = A B, 3x3 row-major. */
-static void pair_mul3(const double *A, const double *B, double *C)
-{
-    int r, c;
-    for (r = 0; r < 3; ++r)
-        for (c = 0; c < 3; ++c)
-            C[3 * r + c] = A[3 * r] * B[c] + A[3 * r + 1] * B[3 + c] + A[3 * r + 2] * B[6 + c];
-}
-
-static void pair_cross(const double *a, const double *b, double *c)
-{
-    c[0] = a[1] * b[2] - a[2] * b[1];
-    c[1] = a[2] * b[0] - a[0] * b[2];
-    c[2] = a[0] * b[1] - a[1] * b[0];
-}
-
 static double pair_norm(const double *v)
 {
     return sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
@@ -102,10 +86,10 @@ static void pair_tangent(const double *p, double *T)
     int k = 0, i;
     for (i = 1; i < 3; ++i) if (fabs(p[i]) < fabs(p[k])) k = i;  /* np.argmin: the first smallest */
     e[k] = 1.0;
-    pair_cross(p, e, u);
+    nec_i_cross3(p, e, u);
     nu = pair_norm(u);
     for (i = 0; i < 3; ++i) u[i] /= nu;
-    pair_cross(p, u, w);
+    nec_i_cross3(p, u, w);
     for (i = 0; i < 3; ++i) {
         T[2 * i] = u[i];
         T[2 * i + 1] = w[i];
@@ -122,7 +106,7 @@ static void pair_retract(const double *R, const double *p, const double *d, doub
     nq = pair_norm(q);
     for (i = 0; i < 3; ++i) pn[i] = q[i] / nq;
     pair_exp(d, E);
-    pair_mul3(E, R, Rn);
+    nec_i_mat3_mul(E, R, Rn);
 }
 
 /* ------------------------------------------------------------------ residuals */
@@ -388,7 +372,7 @@ static void pair_step(const double *R, const double *p, int n, int nmax, int seq
     pair_z(E, n, rows, Da, Db, z);
     for (k = 0; k < 3; ++k) {  /* ROTATION_PROBES[k] @ R */
         pair_exp(axes[k], Pk);
-        pair_mul3(Pk, R, Rk);
+        nec_i_mat3_mul(Pk, R, Rk);
         pair_essential(Rk, p, E);
         pair_z(E, n, rows, Da, Db, z + (size_t)(1 + k) * n);
     }

@@ -94,6 +94,7 @@ int nec_i_corrected_input_check(int n, const int *visible, const nec_options *op
 /* E = exp(hat(w)) by Rodrigues' formula (geometry.so3_exp), row-major. */
 void nec_i_so3_exp(const double *w, double *E);
 void nec_i_mat3_mul(const double *A, const double *B, double *C);  /* C = A B, 3x3 row-major */
+void nec_i_cross3(const double *a, const double *b, double *c);     /* c = a x b */
 double nec_i_norm(const double *v, int n);
 int nec_i_all_finite(const double *v, int n);
 void nec_i_colmajor3(const double *R, double *Rk);

@@ -51,6 +51,14 @@ static void hat3(const double *w, double *W)
     W[6] = -w[1]; W[7] = w[0];  W[8] = 0.0;
 }
 
+/* c = a x b (3-vectors). */
+void nec_i_cross3(const double *a, const double *b, double *c)
+{
+    c[0] = a[1] * b[2] - a[2] * b[1];
+    c[1] = a[2] * b[0] - a[0] * b[2];
+    c[2] = a[0] * b[1] - a[1] * b[0];
+}
+
 void nec_i_mat3_mul(const double *A, const double *B, double *C)
 {
     int i, j, k;

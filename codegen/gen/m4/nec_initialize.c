@@ -187,13 +187,6 @@ static void normalization_matrix(const double *t, double *T)
     T[6] = 0.0;  T[7] = 0.0;  T[8] = 1.0;
 }
 
-static void cross3(const double *a, const double *b, double *c)
-{
-    c[0] = a[1] * b[2] - a[2] * b[1];
-    c[1] = a[2] * b[0] - a[0] * b[2];
-    c[2] = a[0] * b[1] - a[1] * b[0];
-}
-
 /* The 2 x 2 normal equations of l2 x2 = R l1 x1 + p (triangulate_depths_stack): the numerators
  * n1, n2 of l1 = n1 / det, l2 = n2 / det and the determinant det (unclamped). */
 static inline void depth_terms(const double *R, const double *p, const double *x1, const double *x2, double *n1,
@@ -383,8 +376,8 @@ static int decompose(int n, const double *x, int j, const double *E, double *Rou
         for (c = 0; c < 3; ++c) A[3 * c + r] = E[3 * r + c];
     if (jacobi_svd(3, 3, A, V, s) != 0 || !(s[1] > 1e-8 * s[0])) return 1;
     for (r = 0; r < 3; ++r) { u1[r] = A[r] / s[0]; u2[r] = A[3 + r] / s[1]; }
-    cross3(u1, u2, u3);
-    cross3(V, V + 3, v3);  /* det V = +1 */
+    nec_i_cross3(u1, u2, u3);
+    nec_i_cross3(V, V + 3, v3);  /* det V = +1 */
     np_ = nec_i_norm(u3, 3);
     for (r = 0; r < 3; ++r) u3[r] /= np_;
     for (r = 0; r < 3; ++r)
