@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nec_casadi.backends.c_abi import Options, declare, result_type
 from nec_casadi.backends.casadi_vm import Evaluation
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError, SolverError
@@ -53,7 +54,6 @@ ERRORS = {-1: "input_error", -2: "calibration_error", -3: "memory_error"}
 # (the cache key includes the CPU, see host_cpu); the generated Makefile for
 # embedding stays portable (-O3).  NEC_CFLAGS overrides, e.g. NEC_CFLAGS=-O3.
 DEFAULT_CFLAGS = ("-O3", "-march=native")
-_vp = ctypes.c_void_p  # arrays are passed by address (a.ctypes.data): cheaper than data_as
 
 
 def cflags() -> tuple[str, ...]:
@@ -125,67 +125,10 @@ def build_library(m: int, flags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
     return lib
 
 
-class _Options(ctypes.Structure):
-    """nec_options of nec_solver.h."""
-
-    _fields_ = [
-        ("max_iterations", ctypes.c_int), ("decrement_rtol", ctypes.c_double),
-        ("decrement_atol", ctypes.c_double), ("step_tol", ctypes.c_double),
-        ("initial_radius", ctypes.c_double), ("max_radius", ctypes.c_double),
-        ("eta", ctypes.c_double), ("degenerate_rtol", ctypes.c_double),
-        ("grammian_threshold", ctypes.c_double), ("loss", ctypes.c_int),
-        ("loss_scale", ctypes.c_double), ("stall_window", ctypes.c_int),
-        ("stall_rtol", ctypes.c_double), ("stall_radius", ctypes.c_double),
-        ("reduce", ctypes.c_int), ("model", ctypes.c_int),
-    ]
-
-
-@cache
-def result_type(m: int):
-    """The ctypes type of nec_result for ``m`` views."""
-    d = 6 * m - 7
-    return type(f"_Result{m}", (ctypes.Structure,), {"_fields_": [
-        ("R", ctypes.c_double * 9 * (m - 1)), ("p", ctypes.c_double * 3 * (m - 1)),
-        ("value", ctypes.c_double), ("gradient", ctypes.c_double * d),
-        ("hessian", ctypes.c_double * (d * d)), ("iterations", ctypes.c_int),
-        ("status", ctypes.c_int), ("history_length", ctypes.c_int),
-        ("points_used", ctypes.c_int), ("points_left_out", ctypes.c_int),
-        ("points_reduced", ctypes.c_int), ("degenerate_configuration", ctypes.c_int),
-        ("message", ctypes.c_char * 160), ("eigen_valid", ctypes.c_int),
-        ("eigenvalues", ctypes.c_double * d), ("eigenvectors", ctypes.c_double * (d * d)),
-    ]})
-
-
-class CorrectedInfo(ctypes.Structure):
-    """nec_corrected_info of nec_solver.h."""
-
-    _fields_ = [("stuck", ctypes.c_int), ("iterations", ctypes.c_int), ("singular", ctypes.c_int)]
-
-
 @cache
 def load_library(m: int, flags: tuple[str, ...] = DEFAULT_CFLAGS) -> ctypes.CDLL:
-    """The compiled solver for ``m`` views, with argument types declared."""
-    lib = ctypes.CDLL(str(build_library(m, flags)))
-    Res = ctypes.POINTER(result_type(m))
-    Opt = ctypes.POINTER(_Options)
-    c_int, c_double = ctypes.c_int, ctypes.c_double
-    lib.nec_evaluate.argtypes = [c_int, _vp, _vp, _vp, _vp, c_int, c_double, _vp, _vp, _vp, _vp, _vp, _vp]
-    lib.nec_newton.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, _vp, Opt, Res, _vp]
-    lib.nec_solve.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, Opt, Res]
-    lib.nec_select_constraints.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, c_double, c_int, _vp, Res]
-    lib.nec_select_noise.argtypes = [c_int, _vp, _vp, _vp, _vp, c_int, _vp, _vp, c_double, c_int, c_double,
-                                     c_double, _vp, _vp, _vp, _vp, _vp]
-    lib.nec_select_noise.restype = c_int
-    lib.nec_essential_jets.argtypes = [c_int, c_int, _vp, _vp, _vp, _vp, _vp, _vp]
-    lib.nec_eigh.argtypes = [c_int, _vp, _vp, _vp]
-    lib.nec_corrected_evaluate.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, _vp, _vp, _vp, _vp, _vp, _vp,
-                                           ctypes.POINTER(CorrectedInfo)]
-    lib.nec_corrected_newton.argtypes = [c_int, _vp, _vp, _vp, _vp, _vp, _vp, Opt, Res, _vp]
-    for f in (lib.nec_evaluate, lib.nec_newton, lib.nec_solve, lib.nec_select_constraints, lib.nec_essential_jets,
-              lib.nec_corrected_evaluate, lib.nec_corrected_newton):
-        f.restype = c_int
-    lib.nec_eigh.restype = None
-    return lib
+    """The compiled solver for ``m`` views, every entry point's signature declared (c_abi), once."""
+    return declare(ctypes.CDLL(str(build_library(m, flags))), m)  # every signature: c_abi.signatures
 
 
 def _ptr(a: np.ndarray | None):
@@ -237,7 +180,7 @@ def c_options(options: NewtonOptions | None, loss: str, loss_scale: float, thres
     """The C options struct nec_options (cached: NewtonOptions is frozen; treat the struct as read-only)."""
     o = options or NewtonOptions()
     _check_loss(loss, loss_scale)
-    return _Options(o.max_iterations, o.decrement_rtol, o.decrement_atol, o.step_tol, o.initial_radius,
+    return Options(o.max_iterations, o.decrement_rtol, o.decrement_atol, o.step_tol, o.initial_radius,
                     o.max_radius, o.eta, o.degenerate_rtol, threshold, LOSS_CODES[loss], float(loss_scale),
                     o.stall_window, o.stall_rtol, o.stall_radius, _reduce_code(reduce), int(bool(o.model)))
 

@@ -19,13 +19,12 @@ References: paper eq. 4.3-4.4, 4.16-4.18; Section 5.
 from __future__ import annotations
 
 import ctypes
-from functools import cache
 
 import numpy as np
 
+from nec_casadi.backends.c_abi import CorrectedInfo
 from nec_casadi.backends.casadi_vm import Evaluation
 from nec_casadi.backends.generated_c import (
-    CorrectedInfo,
     c_options,
     cflags,
     load_library,
@@ -50,35 +49,9 @@ def _path_code(path: str) -> int:
     return PATHS.index(path)
 
 
-def _declare(lib) -> None:
-    """Argument types of the path-aware entry points (nec_corrected_*_path) and of the chart's checks
-    (nec_camera_poses_jets, nec_chart_kernel_difference)."""
-    c_int, vp = ctypes.c_int, ctypes.c_void_p
-    lib.nec_corrected_evaluate_path.argtypes = [c_int, vp, vp, vp, vp, vp, vp, c_int, vp, vp, vp, vp, vp,
-                                                ctypes.POINTER(CorrectedInfo), vp]
-    lib.nec_corrected_newton_path.argtypes = [c_int, vp, vp, vp, vp, vp, vp, vp, c_int, vp, vp]
-    lib.nec_corrected_newton_terms.argtypes = [c_int, vp, vp, vp, vp, vp, vp, vp, c_int, vp, vp, vp, vp,
-                                               ctypes.POINTER(CorrectedInfo)]
-    lib.nec_camera_poses_jets.argtypes = [vp, vp, vp, vp, vp, vp]
-    lib.nec_corrected_model.argtypes = [c_int, vp, vp, vp, vp, vp, vp, vp]
-    for f in (lib.nec_corrected_evaluate_path, lib.nec_corrected_newton_path, lib.nec_corrected_newton_terms,
-              lib.nec_camera_poses_jets, lib.nec_corrected_model):
-        f.restype = c_int
-    lib.nec_chart_kernel_difference.argtypes = [vp] * 5
-    lib.nec_chart_kernel_difference.restype = ctypes.c_double
-
-
 def corrected_library(m: int):
-    """The compiled solver for ``m`` views with the corrected entry points declared."""
-    return _declared(load_library(m, cflags()))
-
-
-@cache
-def _declared(lib):
-    """``lib`` with the argument types of :func:`_declare` set, once per library (each call of
-    _declare costs about as much as a small solve)."""
-    _declare(lib)
-    return lib
+    """The compiled solver for ``m`` views (its corrected entry points declared with the others: c_abi)."""
+    return load_library(m, cflags())
 
 
 def _arrays(x, D, mask, visible):

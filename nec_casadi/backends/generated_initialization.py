@@ -13,9 +13,6 @@ References: paper Section 6.1 (the 8-point initialization, scales by triangulati
 
 from __future__ import annotations
 
-import ctypes
-from functools import cache
-
 import numpy as np
 
 from nec_casadi.backends.generated_c import cflags, load_library
@@ -26,14 +23,6 @@ FALLBACK_CODES = {1: "few_points", 2: "non_finite", 3: "identical", 4: "rank", 5
                   7: "memory"}
 
 
-@cache
-def _declared(lib):
-    """``lib`` with the argument types of nec_initialize set (once per library)."""
-    lib.nec_initialize.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
-    lib.nec_initialize.restype = ctypes.c_int
-    return lib
-
-
 def initialize_code(x: np.ndarray) -> tuple[int, Motion | None]:
     """(the NEC_INIT_* code, the motion when the code is 0) of nec_initialize on x (n, m, 3).
 
@@ -42,7 +31,7 @@ def initialize_code(x: np.ndarray) -> tuple[int, Motion | None]:
     n, m = x.shape[0], x.shape[1]
     X = np.ascontiguousarray(x, dtype=float)
     out = np.empty(12 * (m - 1))  # R then P: one buffer
-    fn = _declared(load_library(m, cflags())).nec_initialize
+    fn = load_library(m, cflags()).nec_initialize
     at = out.ctypes.data
     code = fn(n, X.ctypes.data, at, at + 8 * 9 * (m - 1))
     if code != 0:

@@ -14,27 +14,15 @@ References: paper eq. 4.17 (two views).
 
 from __future__ import annotations
 
-import ctypes
-from functools import cache
-
 import numpy as np
 
 from nec_casadi.backends.generated_c import cflags, load_library
 from nec_casadi.errors import InputError, SolverError
 
 
-@cache
 def pair_library(m: int):
-    """The compiled library for ``m`` views with nec_pair_scores / nec_pair_refine declared (once)."""
-    lib = load_library(m, cflags())
-    vp = ctypes.c_void_p
-    lib.nec_pair_scores.argtypes = [ctypes.c_int] + [vp] * 11
-    lib.nec_pair_refine.argtypes = [ctypes.c_int] + [vp] * 13
-    lib.nec_pair_scores_views.argtypes = [ctypes.c_int, ctypes.c_int, vp, vp, ctypes.c_int] + [vp] * 6
-    lib.nec_pair_refine_views.argtypes = [ctypes.c_int, ctypes.c_int, vp, vp, ctypes.c_int] + [vp] * 7
-    for f in (lib.nec_pair_scores, lib.nec_pair_refine, lib.nec_pair_scores_views, lib.nec_pair_refine_views):
-        f.restype = ctypes.c_int
-    return lib
+    """The compiled library for ``m`` views (nec_pair_scores / nec_pair_refine declared with the rest: c_abi)."""
+    return load_library(m, cflags())
 
 
 def _inputs(counts, a, b, Da, Db, R, p):

@@ -14,9 +14,7 @@ References: paper eq. 4.9 (D), Section 6.1 (T/R ratio, pure rotation).
 
 from __future__ import annotations
 
-import ctypes
 from collections.abc import Sequence
-from functools import cache
 
 import numpy as np
 
@@ -24,18 +22,9 @@ from nec_casadi.backends.generated_c import cflags, load_library
 from nec_casadi.errors import InputError, SolverError
 
 
-@cache
-def _declared(lib):
-    """``lib`` with nec_rotation_only's argument types set (once per library)."""
-    vp = ctypes.c_void_p
-    lib.nec_rotation_only.argtypes = [ctypes.c_int, vp, vp, vp, vp, vp, ctypes.c_int, vp, vp]
-    lib.nec_rotation_only.restype = ctypes.c_int
-    return lib
-
-
 def rotation_only_library(m: int = 2):
-    """The compiled library for ``m`` views with ``nec_rotation_only`` declared."""
-    return _declared(load_library(m, cflags()))
+    """The compiled library for ``m`` views (``nec_rotation_only`` declared with the rest: c_abi)."""
+    return load_library(m, cflags())
 
 
 def rotation_only_packed(counts: np.ndarray, a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray,

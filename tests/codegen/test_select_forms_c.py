@@ -34,10 +34,7 @@ VP = ctypes.c_void_p
 def library(m: int):
     from nec_casadi.backends.generated_c import cflags, load_library
 
-    lib = load_library(m, cflags())
-    lib.nec_noise_forms.argtypes = [ctypes.c_int, VP, VP, VP, VP, VP, VP, VP]
-    lib.nec_noise_forms.restype = ctypes.c_int
-    return lib
+    return load_library(m, cflags())  # nec_noise_forms declared with the rest (backends/c_abi.py)
 
 
 def forms_c(lib, motion: Motion, pairs, D: np.ndarray, cov: np.ndarray) -> tuple[int, np.ndarray]:
