@@ -261,7 +261,10 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
     # RESELECT_STD std of its minimum (finishing it when that stop is not in the quadratic region),
     # the rule is applied at the predicted minimum, the second solve ends on the final masks
     opt = options or NewtonOptions()
-    coarse = coarse_rtol(sel.mask, tracks.m)
+    # one constraint per point (m = 2): the corrected estimator keeps its noise-flagged points, so its masks
+    # move only with an exact rank loss (a point at the epipole), and a coarse first solve would only add a
+    # solve: the first solve is the whole one (the rule is still applied at its predicted minimum)
+    coarse = opt.decrement_rtol if masks is not None and sel.mask.shape[1] == 1 else coarse_rtol(sel.mask, tracks.m)
     res, cost = solve(sel.mask, start, replace(opt, decrement_rtol=max(opt.decrement_rtol, coarse)))
     iterations, finished = res.iterations, coarse <= opt.decrement_rtol
     eigen = hessian_eigen(res) if Status(res.status).converged else None

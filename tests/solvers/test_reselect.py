@@ -139,3 +139,24 @@ def test_settled_rule():
     assert not settled(result(pd, [100.0]))  # stopped at the start: no step to judge by
     assert settled(result(pd, [120.0, 100.0, 100.0], np.full(5, 0.004)))  # Newton step 0.0048
     assert not settled(result(pd, [120.0, 100.0, 100.0], np.full(5, 0.01)))  # 0.012 > SETTLED_STEP
+
+
+@pytest.mark.parametrize("backend", ["python", "c"])
+@pytest.mark.parametrize("seed", [0, 3])
+def test_two_views_corrected_is_one_whole_solve(backend, seed):
+    """m = 2, corrected: one constraint per point and the noise-flagged points kept, so the masks move
+    only with an exact rank loss; the first solve is the whole solve (no coarse stop, no second solve):
+    the estimate is refine_corrected from the start on the start's masks, iteration for iteration."""
+    t = trial(2, seed)
+    est = estimate_motion(t.tracks, initial=t.initial, backend=backend)
+    x = t.tracks.calibrated()
+    D = noise_metric(t.tracks.K, 2, "auto")
+    sel = keep_noise_flagged(select(x, D, t.initial, DEFAULT_GRAMMIAN_THRESHOLD, True, None), None)
+    ref, _ = refine_corrected(x, D, sel.mask, t.initial, backend=backend)
+    assert est.converged and np.array_equal(est.selection.mask, sel.mask)
+    assert est.iterations == ref.iterations
+    assert est.objective == ref.value
+    # the coarse rule of the other cases would split it into two solves: the same minimum
+    coarse = NewtonOptions(decrement_rtol=coarse_rtol(sel.mask, 2))
+    first, _ = refine_corrected(x, D, sel.mask, t.initial, coarse, backend=backend)
+    assert first.iterations < ref.iterations
