@@ -205,14 +205,14 @@ def motion_errors(rotations, translations, true_rotations, true_translations) ->
     References: Section 6.1 (error measures).
     """
     Re, Rt = np.asarray(rotations, float), np.asarray(true_rotations, float)
-    M = Rt @ np.swapaxes(Re, 1, 2)
-    c = (np.trace(M, axis1=1, axis2=2) - 1.0) / 2.0
-    v = np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], axis=1)
-    rot = np.degrees(np.arctan2(0.5 * np.sqrt(np.sum(v * v, axis=1)), c))
+    M = (Rt @ np.swapaxes(Re, 1, 2)).reshape(-1, 9)
+    c = (M[:, 0] + M[:, 4] + M[:, 8] - 1.0) / 2.0
+    v = M[:, [7, 2, 3]] - M[:, [5, 6, 1]]  # the skew part of M, as in rotation_error_deg
+    rot = np.degrees(np.arctan2(0.5 * np.sqrt(dot3(v, v)), c))
     a, b = np.asarray(translations, float), np.asarray(true_translations, float)
-    cross = np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-                      a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
-    tra = np.degrees(np.arctan2(np.sqrt(np.sum(cross * cross, axis=1)), np.sum(a * b, axis=1)))
-    tra = np.where((np.sum(a * a, axis=1) == 0) | (np.sum(b * b, axis=1) == 0), np.nan, tra)
+    cross = cross3(a, b)
+    aa, bb = dot3(a, a), dot3(b, b)
+    tra = np.degrees(np.arctan2(np.sqrt(dot3(cross, cross)), dot3(a, b)))
+    tra[(aa == 0) | (bb == 0)] = np.nan
     sc = scale_errors(a, b).tolist()
     return {"rotation_deg": rot.tolist(), "translation_deg": tra.tolist(), "scale_error": sc}

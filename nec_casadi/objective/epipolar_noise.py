@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from nec_casadi.geometry import cross3, hat_stack
+from nec_casadi.objective.losses import median
 
 NOISE_K = 3.0  # a gradient combination within 3 standard deviations of its own noise is not informative
 
@@ -133,7 +134,7 @@ def noise_level(levels: np.ndarray) -> float:
     """sigma^2 = the median of :func:`residual_levels` over the points (robust to outliers and
     to the nearly singular points the rule judges); NaN when no point is well conditioned."""
     v = levels[np.isfinite(levels)]
-    return float(np.median(v)) if v.size else float("nan")
+    return median(v)
 
 
 def gradient_snr(G: np.ndarray, noise: np.ndarray) -> np.ndarray:

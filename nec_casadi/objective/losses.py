@@ -86,13 +86,26 @@ def chi2_quantile(k, z: float) -> np.ndarray:
     return k * (1 - 2 / (9 * k) + z * np.sqrt(2 / (9 * k))) ** 3
 
 
+def median(v: np.ndarray) -> float:
+    """np.median of a 1-D array without NaN (the same value: the middle element, or the mean of the
+    two middle ones), by one partition; np.median's generality costs more than the partition at n ~ 100."""
+    n = v.size
+    if n == 0:
+        return float("nan")
+    h = n // 2
+    if n % 2:
+        return float(np.partition(v, h)[h])
+    a = np.partition(v, (h - 1, h))
+    return float((a[h - 1] + a[h]) / 2.0)
+
+
 def term_level(terms: np.ndarray, dof: np.ndarray) -> float:
     """Robust per-dof level s^2 of the terms: median of t_i / median(chi2(L_i)) over used points."""
     terms, dof = np.asarray(terms, float), np.asarray(dof, float)
     ok = (dof > 0) & np.isfinite(terms)
     if not np.any(ok):
         return 0.0
-    return float(np.median(terms[ok] / chi2_quantile(dof[ok], 0.0)))
+    return median(terms[ok] / chi2_quantile(dof[ok], 0.0))
 
 
 def robust_scale(terms: np.ndarray, dof: np.ndarray) -> float:
@@ -101,7 +114,7 @@ def robust_scale(terms: np.ndarray, dof: np.ndarray) -> float:
     used = dof > 0
     if not np.any(used):
         return 1.0
-    c = 9.0 * float(np.median(dof[used])) * term_level(terms, dof)
+    c = 9.0 * median(dof[used]) * term_level(terms, dof)
     return c if np.isfinite(c) and c > 0 else 1.0
 
 

@@ -212,15 +212,15 @@ def estimate_motion(
                                   stage_estimator or estimator)
 
         return robust_estimate(single, tracks, initial, loss, loss_scale, grammian_threshold)
-    est = _estimate_once(tracks, initial, metric, loss, loss_scale, options, backend, grammian_threshold, reduce,
-                         estimator)
-    return replace(est, notes=est.notes + tuple(outlier_notes(est.terms, est.selection.mask.sum(axis=1), loss)))
+    return _estimate_once(tracks, initial, metric, loss, loss_scale, options, backend, grammian_threshold, reduce,
+                          estimator, outliers=True)
 
 
 def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: str, loss_scale,
                    options: NewtonOptions | None, backend: str, grammian_threshold: float | None,
-                   reduce: bool, estimator: str = "corrected") -> MotionEstimate:
-    """One estimate: initialization, selection, loss scale, Newton (the steps of estimate_motion)."""
+                   reduce: bool, estimator: str = "corrected", outliers: bool = False) -> MotionEstimate:
+    """One estimate: initialization, selection, loss scale, Newton (the steps of estimate_motion);
+    ``outliers``: with the note of many chi-square outliers among the terms (outlier_notes)."""
     from nec_casadi.diagnostics.observability import reselect
 
     grammian_threshold = DEFAULT_GRAMMIAN_THRESHOLD if grammian_threshold is None else grammian_threshold
@@ -273,7 +273,8 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
         iterations, finished, eigen = iterations + res.iterations, True, None
     if Status(res.status).converged:
         eigen = hessian_eigen(res) if eigen is None else eigen  # one decomposition: the prediction and the covariance
-        guess = predicted_minimum(res, eigen)
+        # a finished solve is at its minimum to the decrement tolerance: the rule applies there
+        guess = res if finished else predicted_minimum(res, eigen)
         again = reselect(x, D, guess, sel, grammian_threshold, reduce, visible, backend, masks, eigen)
         moved = again is not None and again[1] is not None  # the masks changed: re-solve on them
         if again is not None:
@@ -282,7 +283,7 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
         if moved or not finished:
             res, cost = solve(sel.mask, guess.motion, options)
             iterations += res.iterations
-    res = replace(res, iterations=iterations)  # both solves counted
+    res = res if res.iterations == iterations else replace(res, iterations=iterations)  # both solves counted
     solver = None  # the solver of the second-start check: riemannian_newton on cost, or the C iteration
     terms = None  # the result's terms when already computed
     if estimator == "corrected":
@@ -297,21 +298,22 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
 
         def solver(s: Motion) -> NewtonResult:
             return _solve_c(x, D, final_mask, visible, s, options, rho)
-    est = finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options, solver, terms, D,
-                            backend)
-    return replace(est, estimator=estimator)
+    return finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options, solver, terms, D,
+                             backend, estimator, outliers)
 
 
 def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, initial: Motion,
                       sel: ConstraintSelection, metric: str, loss: str, notes: list,
                       options: NewtonOptions | None, solver=None, terms: np.ndarray | None = None,
-                      D: np.ndarray | None = None, backend: str = "python") -> MotionEstimate:
+                      D: np.ndarray | None = None, backend: str = "python", estimator: str = "fn",
+                      outliers: bool = False) -> MotionEstimate:
     """Sign by cheirality, flat Hessian directions, errors against the truth: the result.
 
     ``solver``: start -> NewtonResult, the estimate's own iteration for the second-start
     check of :func:`nec_casadi.diagnostics.degeneracy.assess_estimate` (None: Python Newton on ``cost``);
     ``D``: the noise metric of ``metric`` when already computed; ``backend``: that of the
-    estimate, for the diagnostics' kernels (assess_estimate).
+    estimate, for the diagnostics' kernels (assess_estimate); ``estimator``: the one that ran (the
+    result's field); ``outliers``: the result's notes end with :func:`outlier_notes` of its terms.
     """
     from nec_casadi.diagnostics.degeneracy import assess_estimate
 
@@ -346,6 +348,9 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
     directions += verdict.directions
     converged = Status(res.status).converged
     status = Status.CONVERGED_DEGENERATE if (flat or verdict.degenerate) and converged else Status(res.status)
+    terms = cost.terms(motion) if terms is None else terms
+    if outliers:
+        notes.extend(outlier_notes(terms, sel.mask.sum(axis=1), loss))
     errors = None
     if tracks.truth is not None:
         errors = motion_errors(motion.rotations, motion.translations, tracks.truth.rotations,
@@ -356,8 +361,8 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
         hessian=res.hessian, hessian_eigenvalues=lam, selection=sel,
         degenerate=bool(flat) or sel.degenerate_configuration or verdict.degenerate,
         degenerate_directions=directions,
-        metric=metric, loss=loss, terms=cost.terms(motion) if terms is None else terms, errors=errors, notes=tuple(notes),
-        null_rtol=opt.degenerate_rtol,
+        metric=metric, loss=loss, terms=terms, errors=errors, notes=tuple(notes),
+        null_rtol=opt.degenerate_rtol, estimator=estimator,
     )
 
 

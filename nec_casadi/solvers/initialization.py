@@ -12,6 +12,7 @@ import numpy as np
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import DegenerateGeometryError, InputError
 from nec_casadi.geometry import dot3, project_to_so3, project_to_so3_stack
+from nec_casadi.objective.losses import median
 
 MIN_POINTS = 8
 
@@ -215,9 +216,8 @@ def median_ratio(l_mid_a: np.ndarray, l_mid_b: np.ndarray) -> float:
     k = v.size
     if k < 3:
         return 1.0
-    part = np.partition(v, [(k - 1) // 2, k // 2])  # np.median's value, without its overhead
-    ratio = part[k // 2] if k % 2 else (part[k // 2 - 1] + part[k // 2]) / 2.0
-    return float(ratio) if np.isfinite(ratio) and ratio > 0 else 1.0
+    ratio = median(v)
+    return ratio if np.isfinite(ratio) and ratio > 0 else 1.0
 
 
 def view_normalization(x: np.ndarray) -> np.ndarray | None:
