@@ -20,7 +20,7 @@ from typing import TypeVar
 from nec_casadi.errors import InputError
 
 F = TypeVar("F", bound=Callable)
-_controller = None
+_controllers: list | None = None
 
 
 def blas_thread_limit() -> int:
@@ -35,20 +35,38 @@ def blas_thread_limit() -> int:
     return value
 
 
+def blas_controllers() -> list:
+    """threadpoolctl's controllers of the loaded BLAS libraries (found once, after numpy has loaded its BLAS)."""
+    global _controllers
+    if _controllers is None:
+        from threadpoolctl import ThreadpoolController
+
+        _controllers = [c for c in ThreadpoolController().lib_controllers if c.user_api == "blas"]
+    return _controllers
+
+
 @contextmanager
 def limited_blas(threads: int | None = None):
-    """Run the block with the BLAS limited to ``threads`` (default: blas_thread_limit())."""
-    global _controller
+    """Run the block with the BLAS limited to ``threads`` (default: blas_thread_limit()), restored after.
+
+    What ``threadpoolctl.ThreadpoolController().limit(limits=threads, user_api="blas")`` does, by each
+    library's get/set calls (a few us; the controller's limit() reads every library's info, ~20 us a call).
+    """
     threads = blas_thread_limit() if threads is None else threads
     if threads == 0:
         yield
         return
-    if _controller is None:  # created once, after numpy has loaded its BLAS
-        from threadpoolctl import ThreadpoolController
-
-        _controller = ThreadpoolController()
-    with _controller.limit(limits=threads, user_api="blas"):
+    libs = blas_controllers()
+    before = [c.get_num_threads() for c in libs]
+    for c, b in zip(libs, before):
+        if b != threads:
+            c.set_num_threads(threads)
+    try:
         yield
+    finally:
+        for c, b in zip(libs, before):
+            if b is not None and b != threads:
+                c.set_num_threads(b)
 
 
 def single_threaded_blas(func: F) -> F:
