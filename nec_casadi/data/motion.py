@@ -61,7 +61,7 @@ class Motion:
         n = float(np.linalg.norm(self.translations))
         if n == 0.0:
             raise InputError("motion has zero translation: the stacked translation has no direction")
-        return Motion(self.rotations, self.translations / n)
+        return Motion.trusted(self.rotations, self.translations / n)  # finite: each |p_ij| / n <= 1
 
     def pair(self, j: int, k: int) -> tuple[np.ndarray, np.ndarray]:
         """(R_kj, p_kj) mapping frame j to frame k (0-based, j < k)."""

@@ -292,11 +292,14 @@ def select_constraints(
 def _selection(mask, rc, threshold, counts, snr, sigma2, noise_k) -> ConstraintSelection:
     seen = counts >= 2
     singular = seen & ((rc < threshold) | (snr < noise_k**2))
-    used = mask.sum(axis=1) > 0
-    unobs = tuple(np.flatnonzero(singular & ~used).tolist())
-    reduced = tuple(np.flatnonzero(singular & used).tolist())
-    degenerate = bool(np.any(seen) and np.sum(singular) >= 0.5 * np.sum(seen))
-    unseen = tuple(np.flatnonzero(~seen).tolist())
+    nseen, nsing = int(np.count_nonzero(seen)), int(np.count_nonzero(singular))
+    unobs = reduced = ()
+    if nsing:
+        used = mask.sum(axis=1) > 0
+        unobs = tuple(np.flatnonzero(singular & ~used).tolist())
+        reduced = tuple(np.flatnonzero(singular & used).tolist())
+    degenerate = bool(nseen and nsing >= 0.5 * nseen)
+    unseen = tuple(np.flatnonzero(~seen).tolist()) if nseen < seen.size else ()
     sigma = float(np.sqrt(sigma2)) if np.isfinite(sigma2) else float("nan")
     return ConstraintSelection(mask, rc, threshold, unobs, reduced, degenerate, unseen, snr, sigma, noise_k)
 
