@@ -50,7 +50,12 @@ class Tracks:
                 raise InputError("truth must be a Motion")
             if self.truth.views != m:
                 raise InputError(f"truth has {self.truth.views - 1} motions, expected {m - 1}")
-        x = self.calibrated()
+        x = self._calibrate()
+        x.flags.writeable = False
+        object.__setattr__(self, "_calibrated", x)  # computed once: the tracks are immutable
+        vis = np.all(np.isfinite(pts), axis=2)
+        vis.flags.writeable = False
+        object.__setattr__(self, "_visible", vis)
         big = np.abs(x[..., :2]) > MAX_ABS
         if np.any(big):
             i, j = (int(v) for v in np.argwhere(big)[0][:2])
@@ -67,7 +72,8 @@ class Tracks:
 
     @property
     def visible(self) -> np.ndarray:
-        return np.all(np.isfinite(self.points), axis=2)
+        """(n, m) bool, which views see each track (a fresh array)."""
+        return self._visible.copy()
 
     def complete(self) -> Tracks:
         """Only the tracks seen in every view."""
@@ -77,7 +83,11 @@ class Tracks:
         return Tracks(self.points[keep], self.K, self.truth)
 
     def calibrated(self) -> np.ndarray:
-        """Homogeneous calibrated coordinates x = K^-1 [u, v, 1], (n, m, 3)."""
+        """Homogeneous calibrated coordinates x = K^-1 [u, v, 1], (n, m, 3) (NaN where unseen; a fresh copy of
+        the array computed once by the constructor, which checks it)."""
+        return self._calibrated.copy()
+
+    def _calibrate(self) -> np.ndarray:
         h = np.concatenate([self.points, np.ones(self.points.shape[:2] + (1,))], axis=2)
         if self.K is None:
             return h
