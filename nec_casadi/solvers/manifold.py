@@ -12,6 +12,7 @@ References: paper eq. 5.3-5.9.
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import cache
 
 import numpy as np
 
@@ -26,16 +27,24 @@ def sphere_basis(P: np.ndarray) -> np.ndarray:
     """
     P = np.asarray(P, float)
     N = P.size
-    e = np.zeros(N)
     k = int(np.argmax(np.abs(P)))
-    e[k] = 1.0
-    s = 1.0 if P[k] >= 0 else -1.0
-    v = P - s * e
+    cols, eye = _basis_columns(N, k)
+    v = P.copy()
+    v[k] = P[k] - (1.0 if P[k] >= 0 else -1.0)  # v = P - s e_k
     nv = v @ v
-    Hm = np.eye(N) if nv < 1e-30 else np.eye(N) - 2.0 * np.outer(v, v) / nv
-    # Hm maps s*e_k to P; its other columns span P's complement.
-    cols = [i for i in range(N) if i != k]
-    return Hm[:, cols]
+    if nv < 1e-30:
+        return eye.copy()
+    # the columns other than k of Hm = I - 2 v v^T / nv, which maps s e_k to P: they span P's complement
+    return eye - 2.0 * np.multiply.outer(v, v[cols]) / nv
+
+
+@cache
+def _basis_columns(N: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The indices other than k of N, and those columns of the identity (read-only)."""
+    cols = np.array([i for i in range(N) if i != k])
+    eye = np.eye(N)[:, cols]
+    eye.flags.writeable = False
+    return cols, eye
 
 
 class MotionManifold:
