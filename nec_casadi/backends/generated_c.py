@@ -30,6 +30,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import threading
 from dataclasses import dataclass
 from functools import cache, lru_cache
 from pathlib import Path
@@ -255,20 +256,6 @@ class CNormalizedEpipolarCost:
         return self.evaluate(point).hessian
 
 
-def _motion_of(res, m: int) -> Motion:
-    """The motion of a result struct: R and p are its first 12(m-1) doubles."""
-    return _motion_from(np.frombuffer(res, dtype=float, count=12 * (m - 1)).copy(), m)
-
-
-def _motion_from(Rp: np.ndarray, m: int, finite: bool = False) -> Motion:
-    """The Motion of R (9(m-1)) then p (3(m-1)) in ``Rp`` (views of it); checked finite unless ``finite``
-    (a solver result with a finite value: its motion was evaluated, a non-finite entry would make F NaN)."""
-    R, p = Rp[: 9 * (m - 1)].reshape(m - 1, 3, 3), Rp[9 * (m - 1): 12 * (m - 1)].reshape(m - 1, 3)
-    if finite or math.isfinite(sum(Rp[: 12 * (m - 1)].tolist())) or np.isfinite(Rp).all():  # overflow: falls through
-        return Motion.trusted(R, p)
-    return Motion(R, p)  # raises InputError naming the problem
-
-
 @cache
 def _solver(m: int):
     """(library, result struct type) of the hot paths solve_c and select_noise_c: cflags() is read once
@@ -276,15 +263,88 @@ def _solver(m: int):
     return load_library(m, cflags()), result_type(m)
 
 
+@lru_cache(maxsize=64)
+def _plan(m: int, options: NewtonOptions | None, loss: str, loss_scale: float) -> tuple:
+    """What solve_c needs per (m, options, loss): (nec_newton, byref of the options struct, result type,
+    history length).  Cached (NewtonOptions is frozen: a changed option is another key)."""
+    lib, res_type = _solver(m)
+    opt = c_options(options, loss, loss_scale)
+    return lib.nec_newton, ctypes.byref(opt), res_type, 3 * max(opt.max_iterations, 1)
+
+
+class Workspace:
+    """The input buffer of nec_newton for n points, m views, hl history doubles, reused by one thread.
+
+    One float64 array holds x (n, m, 3), D (m, 3, 3), mask (n, 2m-3), R0 (m-1, 3, 3), p0 (m-1, 3) and the
+    history (hl): the inputs are copied into its views (no allocation, no pointer look-up per call; each
+    look-up costs about 1 us) and the history is read into a tuple before the next call.
+    """
+
+    __slots__ = ("buf", "x", "X", "D", "mask", "R", "p", "history", "addresses")
+
+    def __init__(self, n: int, m: int, hl: int):
+        sizes = (3 * m * n, 9 * m, n * (2 * m - 3), 9 * (m - 1), 3 * (m - 1), hl)
+        self.buf = np.zeros(sum(sizes))
+        ends = np.cumsum((0, *sizes)).tolist()
+        part = [self.buf[a:b] for a, b in zip(ends[:-1], ends[1:])]
+        self.X, self.x = part[0], part[0].reshape(n, m, 3)
+        self.D, self.mask = part[1].reshape(m, 3, 3), part[2].reshape(n, 2 * m - 3)
+        self.R, self.p, self.history = part[3].reshape(m - 1, 3, 3), part[4].reshape(m - 1, 3), part[5]
+        at = self.buf.ctypes.data
+        self.addresses = tuple(at + 8 * e for e in ends[:-1])  # x, D, mask, R0, p0, history
+
+
+_LOCAL = threading.local()  # each thread its own workspaces: ctypes releases the GIL during the call
+WORKSPACES_PER_THREAD = 8
+
+
+def workspace(n: int, m: int, hl: int) -> Workspace:
+    """This thread's Workspace for (n, m, hl), made on first use (at most WORKSPACES_PER_THREAD kept)."""
+    spaces = getattr(_LOCAL, "spaces", None)
+    if spaces is None:
+        spaces = _LOCAL.spaces = {}
+    ws = spaces.get((n, m, hl))
+    if ws is None:
+        if len(spaces) >= WORKSPACES_PER_THREAD:
+            spaces.clear()
+        ws = spaces[(n, m, hl)] = Workspace(n, m, hl)
+    return ws
+
+
+def _shaped(a, shape: tuple, n: int, m: int, D, mask) -> np.ndarray:
+    """``a`` as float64 of ``shape`` when it holds that many entries; one-line InputError otherwise."""
+    a = np.asarray(a, float)
+    if a.size != math.prod(shape):
+        D, mask = np.asarray(D), np.asarray(mask)
+        raise InputError(f"D must be ({m}, 3, 3) and mask ({n}, {2 * m - 3}); got {D.shape} and {mask.shape}")
+    return a.reshape(shape)
+
+
+def _load(ws: Workspace, x: np.ndarray, D, mask, initial: Motion, n: int, m: int) -> None:
+    """Copy the inputs into the workspace (casting to float64), shapes checked (one-line InputError)."""
+    ws.x[...] = x
+    if type(D) is not np.ndarray or D.shape != ws.D.shape:
+        D = _shaped(D, ws.D.shape, n, m, D, mask)
+    ws.D[...] = D
+    if type(mask) is not np.ndarray or mask.shape != ws.mask.shape:
+        mask = _shaped(mask, ws.mask.shape, n, m, D, mask)
+    ws.mask[...] = mask
+    R, p = initial.rotations, initial.translations
+    if R.shape != ws.R.shape or p.shape != ws.p.shape:
+        raise InputError(f"the initial motion has {R.shape[0]} motions; x has {m} views (needs {m - 1})")
+    ws.R[...] = R
+    ws.p[...] = p
+
+
 def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, loss: str = "trivial",
             loss_scale: float = 1.0, visible=None, estimator: str = "fn") -> NewtonResult:
     """The whole Riemannian Newton iteration (nec_casadi.solvers.newton) in C.
 
     Same arguments as ``riemannian_newton(NormalizedEpipolarCost(x, D, mask, visible, loss, loss_scale),
-    initial, options)`` and the same result type.  The Python side only lays out
-    the arrays (no copy when they are already contiguous float64) and wraps the
-    result, a few microseconds per call.  ``estimator="corrected"``: the corrected
-    estimator (:func:`nec_casadi.backends.generated_corrected.solve_c_corrected`).
+    initial, options)`` and the same result type.  The Python side only copies the
+    arrays into this thread's workspace (cached with the options struct per shape and
+    options) and wraps the result, a few microseconds per call.  ``estimator="corrected"``:
+    the corrected estimator (:func:`nec_casadi.backends.generated_corrected.solve_c_corrected`).
     References: paper Section 5.
     """
     if estimator != "fn":
@@ -297,33 +357,22 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
             raise InputError(f"estimator 'corrected' supports loss 'trivial' only, got {loss!r}")
         return solve_c_corrected(x, D, mask, initial, options, visible=visible)
     x = np.asarray(x, float)
+    if x.ndim != 3 or x.shape[2] != 3 or x.shape[1] < 2:
+        raise InputError(f"x must be (n, m, 3) with m >= 2 views; got {x.shape}")
     n, m = x.shape[0], x.shape[1]
-    lib, Res = _solver(m)
-    opt = c_options(options, loss, float(loss_scale))
-    res = Res()
-    nx, nd, nw = 3 * m * n, 9 * m, n * (2 * m - 3)
-    D, mask = np.asarray(D, float), np.asarray(mask, float)
-    if D.size != nd or mask.size != nw:
-        raise InputError(f"D must be ({m}, 3, 3) and mask ({n}, {2 * m - 3}); got {D.shape} and {mask.shape}")
+    newton, opt, res_type, hl = _plan(m, options, loss, loss_scale)
+    ws = workspace(n, m, hl)
+    _load(ws, x, D, mask, initial, n, m)
     vis = None if visible is None else visibility_array(visible, n, m)
-    # one buffer for every array argument: a single pointer look-up (each costs about 1 us)
-    hl = 3 * max(opt.max_iterations, 1)
-    buf = np.concatenate((x, D, mask, initial.rotations, initial.translations, np.empty(hl)), axis=None)
-    X = buf[:nx]
     if vis is not None:  # unseen observations: not read, zeroed
-        _zero_non_finite(X)
-    at = ctypes.addressof(ctypes.c_char.from_buffer(buf))  # = buf.ctypes.data, in half the time
-    o_d = at + 8 * nx
-    o_w = o_d + 8 * nd
-    o_r = o_w + 8 * nw
-    o_p = o_r + 8 * 9 * (m - 1)
-    o_h = o_p + 8 * 3 * (m - 1)
-    args = (n, at, o_d, None if vis is None else vis.ctypes.data, o_w, o_r, o_p, ctypes.byref(opt), ctypes.byref(res),
-            o_h)
-    rc = lib.nec_newton(*args)
-    if rc >= 0 and not math.isfinite(res.value) and _zero_non_finite(X):
-        rc = lib.nec_newton(*args)  # a non-finite x: zeroed as an unseen observation (checked only then)
-    return newton_result(rc, res, m, buf[buf.size - hl:])
+        _zero_non_finite(ws.X)
+    res = res_type()
+    a_x, a_d, a_w, a_r, a_p, a_h = ws.addresses
+    args = (n, a_x, a_d, None if vis is None else vis.ctypes.data, a_w, a_r, a_p, opt, ctypes.byref(res), a_h)
+    rc = newton(*args)
+    if rc >= 0 and not math.isfinite(res.value) and _zero_non_finite(ws.X):
+        rc = newton(*args)  # a non-finite x: zeroed as an unseen observation (checked only then)
+    return newton_result(rc, res, m, ws.history)
 
 
 def _zero_non_finite(X: np.ndarray) -> bool:
@@ -334,26 +383,42 @@ def _zero_non_finite(X: np.ndarray) -> bool:
     return True
 
 
+RESULT_FIELDS = ("R", "p", "value", "gradient", "hessian", "iterations", "status", "history_length", "eigen_valid",
+                 "eigenvalues", "eigenvectors")
+
+
+@cache
+def result_dtype(m: int) -> np.dtype:
+    """A numpy structured dtype over nec_result of ``m`` views (the ctypes struct's offsets and size)
+    with the fields of RESULT_FIELDS in their mathematical shapes: R (m-1, 3, 3), p (m-1, 3),
+    hessian and eigenvectors (d, d).  ``np.frombuffer(res, result_dtype(m)).item()`` gives every field
+    in one call, the arrays as views of the struct's memory."""
+    t, d = result_type(m), 6 * m - 7
+    shapes = {"R": (m - 1, 3, 3), "p": (m - 1, 3), "gradient": (d,), "hessian": (d, d), "eigenvalues": (d,),
+              "eigenvectors": (d, d)}
+    formats = [("<f8", shapes[f]) if f in shapes else ("<f8" if f == "value" else "<i4") for f in RESULT_FIELDS]
+    return np.dtype({"names": list(RESULT_FIELDS), "formats": formats, "itemsize": ctypes.sizeof(t),
+                     "offsets": [getattr(t, f).offset for f in RESULT_FIELDS]})
+
+
 def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
     """The NewtonResult of a nec_newton call (rc, its result struct, its history buffer).
 
-    R, p, value, gradient and Hessian are consecutive doubles of the struct: views of one array over
-    its memory (the struct, made for this call, lives as long as they do).
+    R, p, gradient, Hessian and the eigen pair are views of the struct's memory (the struct, made for
+    this call, lives as long as they do); the history is copied into a tuple.
     """
     if rc < 0:
         raise InputError(res.message.decode() or f"C solver error ({_error_name(rc)})")
-    d = 6 * m - 7
-    k = 12 * (m - 1)
-    out = np.frombuffer(res, dtype=float, count=k + 1 + d + d * d)
-    h = history[: 3 * res.history_length].tolist()
-    value = out.item(k)
-    eigen = None
-    if res.eigen_valid:  # the Newton's last decomposition is that of this Hessian: no second eigh
-        lam = np.frombuffer(res.eigenvalues, dtype=float)
-        eigen = (lam, np.frombuffer(res.eigenvectors, dtype=float).reshape(d, d))
-    return NewtonResult(_motion_from(out, m, math.isfinite(value)), value, out[k + 1: k + 1 + d],
-                        out[k + 1 + d:].reshape(d, d),
-                        res.iterations, from_code(res.status), tuple(zip(h[0::3], h[1::3], h[2::3])), eigen)
+    R, p, value, g, H, iterations, status, k, eigen_valid, lam, Q = np.frombuffer(res, result_dtype(m)).item()
+    h = history[: 3 * k].tolist()
+    # a finite value: the motion was evaluated, a non-finite entry would have made it NaN
+    if math.isfinite(value) or (np.isfinite(R).all() and np.isfinite(p).all()):
+        motion = Motion.trusted(R, p)
+    else:
+        motion = Motion(R, p)  # raises InputError naming the problem
+    # eigen_valid: the Newton's last decomposition is that of this Hessian (no second eigh)
+    return NewtonResult(motion, value, g, H, iterations, from_code(status), tuple(zip(*[iter(h)] * 3)),
+                        (lam, Q) if eigen_valid else None)
 
 
 @dataclass(frozen=True)
