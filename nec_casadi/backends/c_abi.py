@@ -59,7 +59,8 @@ def signatures(m: int) -> dict:
     Res, Opt, Info = ctypes.POINTER(result_type(m)), ctypes.POINTER(Options), ctypes.POINTER(CorrectedInfo)
     return {
         "nec_evaluate": (i, [i, vp, vp, vp, vp, i, f, vp, vp, vp, vp, vp, vp]),
-        "nec_newton": (i, [i, vp, vp, vp, vp, vp, vp, Opt, Res, vp]),
+        # options and result by address (generated_c.solve_c passes the ints; a byref is accepted too)
+        "nec_newton": (i, [i, vp, vp, vp, vp, vp, vp, vp, vp, vp]),
         "nec_solve": (i, [i, vp, vp, vp, vp, vp, Opt, Res]),
         "nec_select_constraints": (i, [i, vp, vp, vp, vp, vp, f, i, vp, Res]),
         "nec_select_noise": (i, [i, vp, vp, vp, vp, i, vp, vp, f, i, f, f, vp, vp, vp, vp, vp]),

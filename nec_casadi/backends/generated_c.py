@@ -31,7 +31,7 @@ import shutil
 import subprocess
 import tempfile
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from functools import cache, lru_cache
 from pathlib import Path
 
@@ -46,7 +46,7 @@ from nec_casadi.objective.losses import LOSS_CODES
 from nec_casadi.objective.visibility import visible_pairs
 from nec_casadi.solvers.manifold import MotionManifold
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult
-from nec_casadi.status import from_code
+from nec_casadi.status import BY_CODE
 
 # NEC_LOSS_* of nec_solver.h
 # C error codes (NEC_ERR_*, negative)
@@ -265,11 +265,12 @@ def _solver(m: int):
 
 @lru_cache(maxsize=64)
 def _plan(m: int, options: NewtonOptions | None, loss: str, loss_scale: float) -> tuple:
-    """What solve_c needs per (m, options, loss): (nec_newton, byref of the options struct, result type,
-    history length).  Cached (NewtonOptions is frozen: a changed option is another key)."""
+    """What solve_c needs per (m, options, loss): (nec_newton, the options struct, its address, the result
+    type, the history length).  Cached (NewtonOptions is frozen: a changed option is another key); the
+    struct is kept alive with its address."""
     lib, res_type = _solver(m)
     opt = c_options(options, loss, loss_scale)
-    return lib.nec_newton, ctypes.byref(opt), res_type, 3 * max(opt.max_iterations, 1)
+    return lib.nec_newton, opt, ctypes.addressof(opt), res_type, 3 * max(opt.max_iterations, 1)
 
 
 class Workspace:
@@ -320,8 +321,9 @@ def _shaped(a, shape: tuple, n: int, m: int, D, mask) -> np.ndarray:
     return a.reshape(shape)
 
 
-def _load(ws: Workspace, x: np.ndarray, D, mask, initial: Motion, n: int, m: int) -> None:
-    """Copy the inputs into the workspace (casting to float64), shapes checked (one-line InputError)."""
+def load_inputs(ws: Workspace, x: np.ndarray, D, mask, initial: Motion, n: int, m: int) -> None:
+    """Copy the inputs of nec_newton (or nec_corrected_newton*, the same layout) into the workspace,
+    cast to float64, shapes checked (one-line InputError).  x: (n, m, 3) float64."""
     ws.x[...] = x
     if type(D) is not np.ndarray or D.shape != ws.D.shape:
         D = _shaped(D, ws.D.shape, n, m, D, mask)
@@ -360,15 +362,15 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     if x.ndim != 3 or x.shape[2] != 3 or x.shape[1] < 2:
         raise InputError(f"x must be (n, m, 3) with m >= 2 views; got {x.shape}")
     n, m = x.shape[0], x.shape[1]
-    newton, opt, res_type, hl = _plan(m, options, loss, loss_scale)
+    newton, _, opt, res_type, hl = _plan(m, options, loss, loss_scale)
     ws = workspace(n, m, hl)
-    _load(ws, x, D, mask, initial, n, m)
+    load_inputs(ws, x, D, mask, initial, n, m)
     vis = None if visible is None else visibility_array(visible, n, m)
     if vis is not None:  # unseen observations: not read, zeroed
         _zero_non_finite(ws.X)
     res = res_type()
     a_x, a_d, a_w, a_r, a_p, a_h = ws.addresses
-    args = (n, a_x, a_d, None if vis is None else vis.ctypes.data, a_w, a_r, a_p, opt, ctypes.byref(res), a_h)
+    args = (n, a_x, a_d, None if vis is None else vis.ctypes.data, a_w, a_r, a_p, opt, ctypes.addressof(res), a_h)
     rc = newton(*args)
     if rc >= 0 and not math.isfinite(res.value) and _zero_non_finite(ws.X):
         rc = newton(*args)  # a non-finite x: zeroed as an unseen observation (checked only then)
@@ -417,8 +419,27 @@ def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
     else:
         motion = Motion(R, p)  # raises InputError naming the problem
     # eigen_valid: the Newton's last decomposition is that of this Hessian (no second eigh)
-    return NewtonResult(motion, value, g, H, iterations, from_code(status), tuple(zip(*[iter(h)] * 3)),
-                        (lam, Q) if eigen_valid else None)
+    return _new_result(motion, value, g, H, iterations, BY_CODE[status], tuple(zip(*[iter(h)] * 3)),
+                       (lam, Q) if eigen_valid else None)
+
+
+_FIELDS = ("motion", "value", "gradient", "hessian", "iterations", "status", "history", "eigen")
+# the frozen dataclass's __init__ sets each field by object.__setattr__ (about 1.9 us for the eight); its
+# instance dict is filled directly instead (0.6 us), the same object, while NewtonResult has exactly these
+# fields and no __post_init__ (else its constructor is used)
+_DIRECT = (tuple(f.name for f in fields(NewtonResult)) == _FIELDS and not hasattr(NewtonResult, "__post_init__")
+           and not hasattr(NewtonResult, "__slots__"))
+
+
+def _new_result(motion, value, gradient, hessian, iterations, status, history, eigen) -> NewtonResult:
+    """NewtonResult(motion, value, gradient, hessian, iterations, status, history, eigen)."""
+    if not _DIRECT:
+        return NewtonResult(motion, value, gradient, hessian, iterations, status, history, eigen)
+    r = object.__new__(NewtonResult)
+    d = r.__dict__
+    d["motion"], d["value"], d["gradient"], d["hessian"] = motion, value, gradient, hessian
+    d["iterations"], d["status"], d["history"], d["eigen"] = iterations, status, history, eigen
+    return r
 
 
 @dataclass(frozen=True)
