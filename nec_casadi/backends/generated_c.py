@@ -132,8 +132,15 @@ def load_library(m: int, flags: tuple[str, ...] = DEFAULT_CFLAGS) -> ctypes.CDLL
     return declare(ctypes.CDLL(str(build_library(m, flags))), m)  # every signature: c_abi.signatures
 
 
-def _ptr(a: np.ndarray | None):
-    return None if a is None else a.ctypes.data
+def _ptr(a: np.ndarray | None) -> int | None:
+    """The address of a C-contiguous array's data (None for None): through a ctypes view of its buffer
+    (about 0.5 us) where it is writable and not empty, else numpy's ``a.ctypes.data`` (about 1.5 us)."""
+    if a is None:
+        return None
+    try:
+        return ctypes.addressof(ctypes.c_char.from_buffer(a))
+    except (TypeError, ValueError, BufferError):
+        return a.ctypes.data
 
 
 def _c(a) -> np.ndarray:
@@ -370,7 +377,7 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
         _zero_non_finite(ws.X)
     res = res_type()
     a_x, a_d, a_w, a_r, a_p, a_h = ws.addresses
-    args = (n, a_x, a_d, None if vis is None else vis.ctypes.data, a_w, a_r, a_p, opt, ctypes.addressof(res), a_h)
+    args = (n, a_x, a_d, _ptr(vis), a_w, a_r, a_p, opt, ctypes.addressof(res), a_h)
     rc = newton(*args)
     if rc >= 0 and not math.isfinite(res.value) and _zero_non_finite(ws.X):
         rc = newton(*args)  # a non-finite x: zeroed as an unseen observation (checked only then)
