@@ -319,6 +319,24 @@ def workspace(n: int, m: int, hl: int) -> Workspace:
     return ws
 
 
+def _session(n: int, m: int, options: NewtonOptions | None, loss: str, loss_scale) -> tuple:
+    """(nec_newton, options address, result type, workspace, options struct) of this thread for a call's
+    shape and options: one dictionary look-up on the hot path (the struct is kept with its address)."""
+    key = (n, m, options, loss, loss_scale)
+    try:
+        return _LOCAL.sessions[key]
+    except AttributeError:
+        _LOCAL.sessions = {}
+    except KeyError:
+        pass
+    newton, opt, address, res_type, hl = _plan(m, options, loss, loss_scale)  # checks the loss (InputError)
+    sessions = _LOCAL.sessions
+    if len(sessions) >= 8 * WORKSPACES_PER_THREAD:
+        sessions.clear()
+    s = sessions[key] = (newton, address, res_type, workspace(n, m, hl), opt)
+    return s
+
+
 def _shaped(a, shape: tuple, n: int, m: int, D, mask) -> np.ndarray:
     """``a`` as float64 of ``shape`` when it holds that many entries; one-line InputError otherwise."""
     a = np.asarray(a, float)
@@ -369,8 +387,7 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     if x.ndim != 3 or x.shape[2] != 3 or x.shape[1] < 2:
         raise InputError(f"x must be (n, m, 3) with m >= 2 views; got {x.shape}")
     n, m = x.shape[0], x.shape[1]
-    newton, _, opt, res_type, hl = _plan(m, options, loss, loss_scale)
-    ws = workspace(n, m, hl)
+    newton, opt, res_type, ws, _ = _session(n, m, options, loss, loss_scale)
     load_inputs(ws, x, D, mask, initial, n, m)
     vis = None if visible is None else visibility_array(visible, n, m)
     if vis is not None:  # unseen observations: not read, zeroed
