@@ -394,7 +394,7 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
         _zero_non_finite(ws.X)
     res = res_type()
     a_x, a_d, a_w, a_r, a_p, a_h = ws.addresses
-    args = (n, a_x, a_d, _ptr(vis), a_w, a_r, a_p, opt, ctypes.addressof(res), a_h)
+    args = (n, a_x, a_d, None if vis is None else _ptr(vis), a_w, a_r, a_p, opt, ctypes.addressof(res), a_h)
     rc = newton(*args)
     if rc >= 0 and not math.isfinite(res.value) and _zero_non_finite(ws.X):
         rc = newton(*args)  # a non-finite x: zeroed as an unseen observation (checked only then)
@@ -439,7 +439,7 @@ def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
     h = history[: 3 * k].tolist()
     # a finite value: the motion was evaluated, a non-finite entry would have made it NaN
     if math.isfinite(value) or (np.isfinite(R).all() and np.isfinite(p).all()):
-        motion = Motion.trusted(R, p)
+        motion = _trusted_motion(R, p)
     else:
         motion = Motion(R, p)  # raises InputError naming the problem
     # eigen_valid: the Newton's last decomposition is that of this Hessian (no second eigh)
@@ -448,11 +448,23 @@ def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
 
 
 _FIELDS = ("motion", "value", "gradient", "hessian", "iterations", "status", "history", "eigen")
-# the frozen dataclass's __init__ sets each field by object.__setattr__ (about 1.9 us for the eight); its
-# instance dict is filled directly instead (0.6 us), the same object, while NewtonResult has exactly these
-# fields and no __post_init__ (else its constructor is used)
+# A frozen dataclass's __init__ sets each field by object.__setattr__ (about 1.9 us for NewtonResult's eight,
+# 0.5 us for Motion.trusted's two); their instance dict is filled directly instead (0.6 us, 0.2 us): the same
+# objects, while the classes have exactly these fields and no slots (else their constructors are used).
 _DIRECT = (tuple(f.name for f in fields(NewtonResult)) == _FIELDS and not hasattr(NewtonResult, "__post_init__")
            and not hasattr(NewtonResult, "__slots__"))
+_DIRECT_MOTION = (tuple(f.name for f in fields(Motion)) == ("rotations", "translations")
+                  and not hasattr(Motion, "__slots__"))
+
+
+def _trusted_motion(R: np.ndarray, p: np.ndarray) -> Motion:
+    """Motion.trusted(R, p): (m-1, 3, 3) and (m-1, 3) float arrays known to be finite."""
+    if not _DIRECT_MOTION:
+        return Motion.trusted(R, p)
+    motion = object.__new__(Motion)
+    d = motion.__dict__
+    d["rotations"], d["translations"] = R, p
+    return motion
 
 
 def _new_result(motion, value, gradient, hessian, iterations, status, history, eigen) -> NewtonResult:

@@ -81,7 +81,8 @@ def _same_array(a: np.ndarray, b: np.ndarray) -> bool:
 
 def assert_identical(a: NewtonResult, b: NewtonResult) -> None:
     """Every field of the two results equal bit for bit (arrays: dtype, shape and bytes)."""
-    assert type(a) is type(b)
+    assert type(a) is type(b) and type(a.motion) is type(b.motion)
+    assert list(vars(a)) == list(vars(b)) and list(vars(a.motion)) == list(vars(b.motion))  # the same fields
     for f in dataclasses.fields(NewtonResult):
         u, v = getattr(a, f.name), getattr(b, f.name)
         if f.name == "motion":
@@ -122,6 +123,9 @@ def test_solve_c_equals_the_plain_wrapper(m, n, seed, loss, scale, gaps):
     got = solve_c(x, D, mask, init, None, loss, scale, visible=vis)
     assert_identical(got, ref)
     assert got.iterations > 0 and len(got.history) == got.iterations + 1 and (got.eigen is not None or gaps)
+    assert repr(got) == repr(ref) and dataclasses.replace(got, value=1.0).value == 1.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        got.value = 0.0
     again = solve_c(x, D, mask, init, None, loss, scale, visible=vis)  # the reused workspace
     assert_identical(again, ref)
     assert_identical(got, ref)  # the first result untouched by the second call
