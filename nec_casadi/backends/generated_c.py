@@ -18,6 +18,12 @@ of the generator, its templates, the CasADi version and (for -march=native)
 the CPU, so a change of any of them rebuilds.  The build writes to a temporary name and renames, so concurrent
 first uses cannot load a half-written library.
 
+The hot path :func:`solve_c` (about 7 us of Python around the C Newton at m = 2, n = 100, warm; 15 us
+right after other work: benchmarks/bench_solve_c_wrapper.py) copies its inputs into a per-thread
+:class:`Workspace` whose addresses are known, finds the options struct and the entry point with one
+look-up per (n, m, options, loss), and reads the whole result struct with one structured-dtype
+``item()`` (:func:`result_dtype`); :func:`newton_result` serves the corrected solve too.
+
 References: paper eq. 4.18, 5.10-5.15; Section 5 (Riemannian Newton).
 """
 
