@@ -33,6 +33,7 @@ from nec_casadi.backends import generated_c
 from nec_casadi.studies.bench import ours, peers
 from nec_casadi.studies.bench.cases import simulated_case
 from nec_casadi.studies.bench.run import case_trials
+from nec_casadi.studies.bench.threads import limit_threads
 
 
 def load_module(path: str):
@@ -67,6 +68,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--old", help="another generated_c.py to interleave with the current one")
     args = ap.parse_args()
+    limit_threads(1)  # as nec bench: OpenBLAS on one thread (no worker spinning after the prepare)
     trials = case_trials(simulated_case(2, 100, 1.0, 10))
     versions = {"current": generated_c.solve_c}
     if args.old:

@@ -19,10 +19,10 @@ the CPU, so a change of any of them rebuilds.  The build writes to a temporary n
 first uses cannot load a half-written library.
 
 The hot path :func:`solve_c` (about 7 us of Python around the C Newton at m = 2, n = 100, warm; 15 us
-right after other work: benchmarks/bench_solve_c_wrapper.py) copies its inputs into a per-thread
-:class:`Workspace` whose addresses are known, finds the options struct and the entry point with one
-look-up per (n, m, options, loss), and reads the whole result struct with one structured-dtype
-``item()`` (:func:`result_dtype`); :func:`newton_result` serves the corrected solve too.
+right after other work: benchmarks/bench_solve_c_wrapper.py) finds the options struct, the entry point
+and this thread's workspace with one look-up per (n, m, options, loss), copies its inputs into the
+workspace and reads the result struct in one call (nec_casadi.backends.c_marshal, which the corrected
+solve shares).
 
 References: paper eq. 4.18, 5.10-5.15; Section 5 (Riemannian Newton).
 """
@@ -37,13 +37,20 @@ import shutil
 import subprocess
 import tempfile
 import threading
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from functools import cache, lru_cache
 from pathlib import Path
 
 import numpy as np
 
 from nec_casadi.backends.c_abi import Options, declare, result_type
+from nec_casadi.backends.c_marshal import (
+    WORKSPACES_PER_THREAD,
+    error_name,
+    load_inputs,
+    newton_result,
+    workspace,
+)
 from nec_casadi.backends.casadi_vm import Evaluation
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError, SolverError
@@ -52,11 +59,7 @@ from nec_casadi.objective.losses import LOSS_CODES
 from nec_casadi.objective.visibility import visible_pairs
 from nec_casadi.solvers.manifold import MotionManifold
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult
-from nec_casadi.status import BY_CODE
 
-# NEC_LOSS_* of nec_solver.h
-# C error codes (NEC_ERR_*, negative)
-ERRORS = {-1: "input_error", -2: "calibration_error", -3: "memory_error"}
 # The cached library is built on the machine that runs it, so it targets that CPU
 # (the cache key includes the CPU, see host_cpu); the generated Makefile for
 # embedding stays portable (-O3).  NEC_CFLAGS overrides, e.g. NEC_CFLAGS=-O3.
@@ -199,10 +202,6 @@ def c_options(options: NewtonOptions | None, loss: str, loss_scale: float, thres
                     o.stall_window, o.stall_rtol, o.stall_radius, _reduce_code(reduce), int(bool(o.model)))
 
 
-def _error_name(rc: int) -> str:
-    return ERRORS.get(rc, f"code {rc}")
-
-
 class CNormalizedEpipolarCost:
     """F_n(R, P) = sum_i rho(t_i) evaluated by the compiled C kernels (the cost contract).
 
@@ -247,7 +246,7 @@ class CNormalizedEpipolarCost:
                                    LOSS_CODES[self.loss], self.loss_scale, _ptr(R), _ptr(P), _ptr(val), _ptr(g),
                                    _ptr(H), _ptr(t))
         if rc != 0:
-            raise SolverError(f"C evaluation failed ({_error_name(rc)})")
+            raise SolverError(f"C evaluation failed ({error_name(rc)})")
         return float(val[0]), g, H, t
 
     def terms(self, point: Motion) -> np.ndarray:
@@ -286,43 +285,7 @@ def _plan(m: int, options: NewtonOptions | None, loss: str, loss_scale: float) -
     return lib.nec_newton, opt, ctypes.addressof(opt), res_type, 3 * max(opt.max_iterations, 1)
 
 
-class Workspace:
-    """The input buffer of nec_newton for n points, m views, hl history doubles, reused by one thread.
-
-    One float64 array holds x (n, m, 3), D (m, 3, 3), mask (n, 2m-3), R0 (m-1, 3, 3), p0 (m-1, 3) and the
-    history (hl): the inputs are copied into its views (no allocation, no pointer look-up per call; each
-    look-up costs about 1 us) and the history is read into a tuple before the next call.
-    """
-
-    __slots__ = ("buf", "x", "X", "D", "mask", "R", "p", "history", "addresses")
-
-    def __init__(self, n: int, m: int, hl: int):
-        sizes = (3 * m * n, 9 * m, n * (2 * m - 3), 9 * (m - 1), 3 * (m - 1), hl)
-        self.buf = np.zeros(sum(sizes))
-        ends = np.cumsum((0, *sizes)).tolist()
-        part = [self.buf[a:b] for a, b in zip(ends[:-1], ends[1:])]
-        self.X, self.x = part[0], part[0].reshape(n, m, 3)
-        self.D, self.mask = part[1].reshape(m, 3, 3), part[2].reshape(n, 2 * m - 3)
-        self.R, self.p, self.history = part[3].reshape(m - 1, 3, 3), part[4].reshape(m - 1, 3), part[5]
-        at = self.buf.ctypes.data
-        self.addresses = tuple(at + 8 * e for e in ends[:-1])  # x, D, mask, R0, p0, history
-
-
-_LOCAL = threading.local()  # each thread its own workspaces: ctypes releases the GIL during the call
-WORKSPACES_PER_THREAD = 8
-
-
-def workspace(n: int, m: int, hl: int) -> Workspace:
-    """This thread's Workspace for (n, m, hl), made on first use (at most WORKSPACES_PER_THREAD kept)."""
-    spaces = getattr(_LOCAL, "spaces", None)
-    if spaces is None:
-        spaces = _LOCAL.spaces = {}
-    ws = spaces.get((n, m, hl))
-    if ws is None:
-        if len(spaces) >= WORKSPACES_PER_THREAD:
-            spaces.clear()
-        ws = spaces[(n, m, hl)] = Workspace(n, m, hl)
-    return ws
+_SESSIONS = threading.local()  # per thread: ctypes releases the GIL during the call
 
 
 def _session(n: int, m: int, options: NewtonOptions | None, loss: str, loss_scale) -> tuple:
@@ -330,43 +293,20 @@ def _session(n: int, m: int, options: NewtonOptions | None, loss: str, loss_scal
     shape and options: one dictionary look-up on the hot path (the struct is kept with its address)."""
     key = (n, m, options, loss, loss_scale)
     try:
-        return _LOCAL.sessions[key]
+        return _SESSIONS.sessions[key]
     except AttributeError:
-        _LOCAL.sessions = {}
+        _SESSIONS.sessions = {}
     except KeyError:
         pass
+    except TypeError:  # an unhashable loss scale (or options): the loss check names it
+        _check_loss(loss, loss_scale)
+        raise
     newton, opt, address, res_type, hl = _plan(m, options, loss, loss_scale)  # checks the loss (InputError)
-    sessions = _LOCAL.sessions
+    sessions = _SESSIONS.sessions
     if len(sessions) >= 8 * WORKSPACES_PER_THREAD:
         sessions.clear()
     s = sessions[key] = (newton, address, res_type, workspace(n, m, hl), opt)
     return s
-
-
-def _shaped(a, shape: tuple, n: int, m: int, D, mask) -> np.ndarray:
-    """``a`` as float64 of ``shape`` when it holds that many entries; one-line InputError otherwise."""
-    a = np.asarray(a, float)
-    if a.size != math.prod(shape):
-        D, mask = np.asarray(D), np.asarray(mask)
-        raise InputError(f"D must be ({m}, 3, 3) and mask ({n}, {2 * m - 3}); got {D.shape} and {mask.shape}")
-    return a.reshape(shape)
-
-
-def load_inputs(ws: Workspace, x: np.ndarray, D, mask, initial: Motion, n: int, m: int) -> None:
-    """Copy the inputs of nec_newton (or nec_corrected_newton*, the same layout) into the workspace,
-    cast to float64, shapes checked (one-line InputError).  x: (n, m, 3) float64."""
-    ws.x[...] = x
-    if type(D) is not np.ndarray or D.shape != ws.D.shape:
-        D = _shaped(D, ws.D.shape, n, m, D, mask)
-    ws.D[...] = D
-    if type(mask) is not np.ndarray or mask.shape != ws.mask.shape:
-        mask = _shaped(mask, ws.mask.shape, n, m, D, mask)
-    ws.mask[...] = mask
-    R, p = initial.rotations, initial.translations
-    if R.shape != ws.R.shape or p.shape != ws.p.shape:
-        raise InputError(f"the initial motion has {R.shape[0]} motions; x has {m} views (needs {m - 1})")
-    ws.R[...] = R
-    ws.p[...] = p
 
 
 def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, loss: str = "trivial",
@@ -415,75 +355,6 @@ def _zero_non_finite(X: np.ndarray) -> bool:
     return True
 
 
-RESULT_FIELDS = ("R", "p", "value", "gradient", "hessian", "iterations", "status", "history_length", "eigen_valid",
-                 "eigenvalues", "eigenvectors")
-
-
-@cache
-def result_dtype(m: int) -> np.dtype:
-    """A numpy structured dtype over nec_result of ``m`` views (the ctypes struct's offsets and size)
-    with the fields of RESULT_FIELDS in their mathematical shapes: R (m-1, 3, 3), p (m-1, 3),
-    hessian and eigenvectors (d, d).  ``np.frombuffer(res, result_dtype(m)).item()`` gives every field
-    in one call, the arrays as views of the struct's memory."""
-    t, d = result_type(m), 6 * m - 7
-    shapes = {"R": (m - 1, 3, 3), "p": (m - 1, 3), "gradient": (d,), "hessian": (d, d), "eigenvalues": (d,),
-              "eigenvectors": (d, d)}
-    formats = [("<f8", shapes[f]) if f in shapes else ("<f8" if f == "value" else "<i4") for f in RESULT_FIELDS]
-    return np.dtype({"names": list(RESULT_FIELDS), "formats": formats, "itemsize": ctypes.sizeof(t),
-                     "offsets": [getattr(t, f).offset for f in RESULT_FIELDS]})
-
-
-def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
-    """The NewtonResult of a nec_newton call (rc, its result struct, its history buffer).
-
-    R, p, gradient, Hessian and the eigen pair are views of the struct's memory (the struct, made for
-    this call, lives as long as they do); the history is copied into a tuple.
-    """
-    if rc < 0:
-        raise InputError(res.message.decode() or f"C solver error ({_error_name(rc)})")
-    R, p, value, g, H, iterations, status, k, eigen_valid, lam, Q = np.frombuffer(res, result_dtype(m)).item()
-    h = history[: 3 * k].tolist()
-    # a finite value: the motion was evaluated, a non-finite entry would have made it NaN
-    if math.isfinite(value) or (np.isfinite(R).all() and np.isfinite(p).all()):
-        motion = _trusted_motion(R, p)
-    else:
-        motion = Motion(R, p)  # raises InputError naming the problem
-    # eigen_valid: the Newton's last decomposition is that of this Hessian (no second eigh)
-    return _new_result(motion, value, g, H, iterations, BY_CODE[status], tuple(zip(*[iter(h)] * 3)),
-                       (lam, Q) if eigen_valid else None)
-
-
-_FIELDS = ("motion", "value", "gradient", "hessian", "iterations", "status", "history", "eigen")
-# A frozen dataclass's __init__ sets each field by object.__setattr__ (about 1.9 us for NewtonResult's eight,
-# 0.5 us for Motion.trusted's two); their instance dict is filled directly instead (0.6 us, 0.2 us): the same
-# objects, while the classes have exactly these fields and no slots (else their constructors are used).
-_DIRECT = (tuple(f.name for f in fields(NewtonResult)) == _FIELDS and not hasattr(NewtonResult, "__post_init__")
-           and not hasattr(NewtonResult, "__slots__"))
-_DIRECT_MOTION = (tuple(f.name for f in fields(Motion)) == ("rotations", "translations")
-                  and not hasattr(Motion, "__slots__"))
-
-
-def _trusted_motion(R: np.ndarray, p: np.ndarray) -> Motion:
-    """Motion.trusted(R, p): (m-1, 3, 3) and (m-1, 3) float arrays known to be finite."""
-    if not _DIRECT_MOTION:
-        return Motion.trusted(R, p)
-    motion = object.__new__(Motion)
-    d = motion.__dict__
-    d["rotations"], d["translations"] = R, p
-    return motion
-
-
-def _new_result(motion, value, gradient, hessian, iterations, status, history, eigen) -> NewtonResult:
-    """NewtonResult(motion, value, gradient, hessian, iterations, status, history, eigen)."""
-    if not _DIRECT:
-        return NewtonResult(motion, value, gradient, hessian, iterations, status, history, eigen)
-    r = object.__new__(NewtonResult)
-    d = r.__dict__
-    d["motion"], d["value"], d["gradient"], d["hessian"] = motion, value, gradient, hessian
-    d["iterations"], d["status"], d["history"], d["eigen"] = iterations, status, history, eigen
-    return r
-
-
 @dataclass(frozen=True)
 class CSelection:
     """The C constraint selection (nec_select_constraints): masks and which points are affected."""
@@ -518,7 +389,7 @@ def select_c(x, D, motion: Motion, threshold: float = 1e-9, reduce: bool = True,
     rc = lib.nec_select_constraints(n, _ptr(X), _ptr(Dc), _ptr(vis), _ptr(R), _ptr(P), float(threshold), code,
                                     _ptr(mask), ctypes.byref(res))
     if rc != 0:
-        raise SolverError(f"C selection failed ({_error_name(rc)})")
+        raise SolverError(f"C selection failed ({error_name(rc)})")
     r = np.full(n, m) if vis is None else vis.sum(axis=1)
     kept = mask.sum(axis=1)
     seen = r >= 2
@@ -552,7 +423,7 @@ def select_noise_c(x, D, motion: Motion, threshold: float, reduce: bool, visible
                               float(threshold), _reduce_code(reduce), float(noise_k), float(sigma2), _ptr(F),
                               _ptr(mask), _ptr(rcond), _ptr(snr), _ptr(info))
     if rc != 0:
-        raise SolverError(f"C selection failed ({_error_name(rc)})")
+        raise SolverError(f"C selection failed ({error_name(rc)})")
     return mask, rcond, snr, float(info[0]), float(info[1])
 
 
@@ -568,5 +439,5 @@ def essential_jets_c(m: int, j: int, k: int, motion: Motion, s=None):
     R, P = _c(motion.rotations.reshape(-1)), _c(motion.stacked_translation)
     rc = lib.nec_essential_jets(j, k, _ptr(R), _ptr(P), _ptr(sv), _ptr(e), _ptr(J), _ptr(H))
     if rc != 0:
-        raise SolverError(f"nec_essential_jets failed ({_error_name(rc)})")
+        raise SolverError(f"nec_essential_jets failed ({error_name(rc)})")
     return e, J.reshape(N, 9).T, (None if s is None else H.reshape(N, N).T)

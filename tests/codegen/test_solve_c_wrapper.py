@@ -194,7 +194,7 @@ def test_bad_input_is_a_one_line_input_error():
     _one_line_input_error(lambda: solve_c(x, D, mask[:3], init), r"mask \(20, 3\)")
     _one_line_input_error(lambda: solve_c(x, D, mask, other), "initial motion has 1 motions")
     _one_line_input_error(lambda: solve_c(x, D, mask, init, loss="l1"), "unknown loss")
-    for scale in (-1.0, float("nan"), 0.0, "2"):
+    for scale in (-1.0, float("nan"), 0.0, "2", [1.0]):
         _one_line_input_error(lambda s=scale: solve_c(x, D, mask, init, loss="huber", loss_scale=s), "scale")
     _one_line_input_error(lambda: solve_c(x, D, mask, init, visible=np.ones((20, 2), bool)), "visible must be")
     flat = Motion.trusted(init.rotations, np.zeros_like(init.translations))
