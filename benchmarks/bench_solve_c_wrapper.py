@@ -7,7 +7,7 @@ medians over repeats x 10 trials, in microseconds (wall clock, perf_counter):
 - ``solve_c`` "cold": the call right after an untimed prepare (as the bench times it) and "warm" (the
   third call in a row on the same inputs); the C ``nec_newton`` alone, warm (the wrapper = the difference);
 - with ``--old``: the same for another version of generated_c.py (e.g. from ``git show REV:...``), the
-  calls interleaved with the current one (the machine's load drifts);
+  calls interleaved with the current one (the machine's load drifts), each first in half the rounds;
 - ``poselib_refine`` as the bench times it (cold: first of three after our call; the median of three,
   the bench's figure) and ``poselib.refine_relative_pose`` alone on prepared arguments: the difference is
   the Python glue the bench times on PoseLib's side (pixel arrays, CameraPose, chain -> Motion).
@@ -80,9 +80,12 @@ def main() -> None:
         peers.poselib_refine(t)
     import poselib
 
-    for _ in range(args.repeats):
-        for t in trials:
-            for name, solve in versions.items():
+    for r in range(args.repeats):
+        for i, t in enumerate(trials):
+            order = list(versions.items())
+            if (r + i) % 2:  # alternate which version runs first after PoseLib (the other finds the C warm)
+                order.reverse()
+            for name, solve in order:
                 p = ours.nec_c_solver_prepare(t)
                 t0 = time.perf_counter()
                 solve(*p)
