@@ -12,10 +12,10 @@ medians over repeats x 10 trials, in microseconds (wall clock, perf_counter):
   the bench's figure) and ``poselib.refine_relative_pose`` alone on prepared arguments: the difference is
   the Python glue the bench times on PoseLib's side (pixel arrays, CameraPose, chain -> Motion).
 
-Measured (2 shared cores, loaded; ``--repeats 15 --old <generated_c.py of 8d85bb1>``, one run): solve_c cold
-45.4 us (old 53.7), warm 25.1 (old 31.5), nec_newton alone 18.1: the wrapper 7.0 us warm (old 13.3);
-poselib_refine cold 134, median of 3 96, refine_relative_pose alone 55 (so about 40 us of the bench's
-PoseLib time is Python glue); bench-like ratio 0.46-0.47 (old 0.55-0.56).
+Measured (2 shared cores, loaded; ``--repeats 16 --old <generated_c.py of 8d85bb1>``, one run): solve_c cold
+44.6 us (old 56.5), warm 26.3 (old 33.4), nec_newton alone 19.7: the wrapper 6.7 us warm (old 13.8);
+poselib_refine cold 132, median of 3 108, refine_relative_pose alone 56 (so about 50 us of the bench's
+PoseLib figure is Python glue); bench-like ratio 0.41 (old 0.52); under heavier load 0.48-0.50 (old 0.59-0.61).
 References: paper Section 5 (the Newton), nec_casadi.studies.bench (the protocol).
 """
 
