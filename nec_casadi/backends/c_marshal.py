@@ -45,7 +45,7 @@ class Workspace:
     __slots__ = ("buf", "x", "X", "D", "mask", "R", "p", "history", "addresses")
 
     def __init__(self, n: int, m: int, hl: int):
-        sizes = (3 * m * n, 9 * m, n * (2 * m - 3), 9 * (m - 1), 3 * (m - 1), hl)
+        sizes = workspace_sizes(n, m, hl)
         self.buf = np.zeros(sum(sizes))
         ends = np.cumsum((0, *sizes)).tolist()
         part = [self.buf[a:b] for a, b in zip(ends[:-1], ends[1:])]
@@ -56,12 +56,28 @@ class Workspace:
         self.addresses = tuple(at + 8 * e for e in ends[:-1])  # x, D, mask, R0, p0, history
 
 
+def workspace_sizes(n: int, m: int, hl: int) -> tuple[int, ...]:
+    """The doubles of x, D, mask, R0, p0 and the history in a Workspace."""
+    return 3 * m * n, 9 * m, n * (2 * m - 3), 9 * (m - 1), 3 * (m - 1), hl
+
+
 _LOCAL = threading.local()  # each thread its own workspaces: ctypes releases the GIL during the call
 WORKSPACES_PER_THREAD = 8
+# larger workspaces (n above about 2800 points at m = 10) are made per call, not kept: the C solve takes
+# milliseconds there, and a thread then retains at most WORKSPACES_PER_THREAD x 1 MB
+KEPT_WORKSPACE_DOUBLES = 1 << 17
+
+
+def kept(n: int, m: int, hl: int) -> bool:
+    """Whether the Workspace of (n, m, hl) is small enough to be kept between calls."""
+    return sum(workspace_sizes(n, m, hl)) <= KEPT_WORKSPACE_DOUBLES
 
 
 def workspace(n: int, m: int, hl: int) -> Workspace:
-    """This thread's Workspace for (n, m, hl), made on first use (at most WORKSPACES_PER_THREAD kept)."""
+    """This thread's Workspace for (n, m, hl), made on first use (at most WORKSPACES_PER_THREAD kept; a
+    large one is made anew for every call, see KEPT_WORKSPACE_DOUBLES)."""
+    if not kept(n, m, hl):
+        return Workspace(n, m, hl)
     spaces = getattr(_LOCAL, "spaces", None)
     if spaces is None:
         spaces = _LOCAL.spaces = {}

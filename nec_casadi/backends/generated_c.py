@@ -47,6 +47,7 @@ from nec_casadi.backends.c_abi import Options, declare, result_type
 from nec_casadi.backends.c_marshal import (
     WORKSPACES_PER_THREAD,
     error_name,
+    kept,
     load_inputs,
     newton_result,
     workspace,
@@ -289,8 +290,9 @@ _SESSIONS = threading.local()  # per thread: ctypes releases the GIL during the 
 
 
 def _session(n: int, m: int, options: NewtonOptions | None, loss: str, loss_scale) -> tuple:
-    """(nec_newton, options address, result type, workspace, options struct) of this thread for a call's
-    shape and options: one dictionary look-up on the hot path (the struct is kept with its address)."""
+    """(nec_newton, options address, result type, workspace or None, history length, options struct) of
+    this thread for a call's shape and options: one dictionary look-up on the hot path (the struct is kept
+    with its address; the workspace only when it is kept between calls, c_marshal.kept, else None)."""
     key = (n, m, options, loss, loss_scale)
     try:
         return _SESSIONS.sessions[key]
@@ -303,9 +305,9 @@ def _session(n: int, m: int, options: NewtonOptions | None, loss: str, loss_scal
         raise
     newton, opt, address, res_type, hl = _plan(m, options, loss, loss_scale)  # checks the loss (InputError)
     sessions = _SESSIONS.sessions
-    if len(sessions) >= 8 * WORKSPACES_PER_THREAD:
+    if len(sessions) >= 2 * WORKSPACES_PER_THREAD:  # at most this many kept workspaces referenced
         sessions.clear()
-    s = sessions[key] = (newton, address, res_type, workspace(n, m, hl), opt)
+    s = sessions[key] = (newton, address, res_type, workspace(n, m, hl) if kept(n, m, hl) else None, hl, opt)
     return s
 
 
@@ -333,7 +335,9 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     if x.ndim != 3 or x.shape[2] != 3 or x.shape[1] < 2:
         raise InputError(f"x must be (n, m, 3) with m >= 2 views; got {x.shape}")
     n, m = x.shape[0], x.shape[1]
-    newton, opt, res_type, ws, _ = _session(n, m, options, loss, loss_scale)
+    newton, opt, res_type, ws, hl, _ = _session(n, m, options, loss, loss_scale)
+    if ws is None:  # a large problem: its own workspace
+        ws = workspace(n, m, hl)
     load_inputs(ws, x, D, mask, initial, n, m)
     vis = None if visible is None else visibility_array(visible, n, m)
     if vis is not None:  # unseen observations: not read, zeroed

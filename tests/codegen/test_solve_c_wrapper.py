@@ -160,6 +160,21 @@ def test_workspaces_are_per_shape_and_per_thread():
         assert_identical(r, refs[k % 5])
 
 
+def test_large_workspaces_are_made_per_call(monkeypatch):
+    from nec_casadi.backends import c_marshal
+
+    x, D, mask, init, _ = complete_problem(2, 37, 13)  # a shape no other test uses: no cached session
+    ref = reference_solve_c(x, D, mask, init)
+    assert c_marshal.workspace(37, 2, 300) is c_marshal.workspace(37, 2, 300)
+    monkeypatch.setattr(c_marshal, "KEPT_WORKSPACE_DOUBLES", 100)
+    assert c_marshal.workspace(37, 2, 300) is not c_marshal.workspace(37, 2, 300)
+    for _ in range(2):
+        assert_identical(solve_c(x[:, ::-1].copy(), D, mask, init, dataclasses.replace(NewtonOptions(), eta=2e-4)),
+                         reference_solve_c(x[:, ::-1].copy(), D, mask, init,
+                                           dataclasses.replace(NewtonOptions(), eta=2e-4)))
+        assert_identical(solve_c(x, D, mask, init), ref)
+
+
 def test_inputs_of_other_layouts_and_dtypes_give_the_same_result():
     x, D, mask, init, _ = complete_problem(3, 20, 10)
     ref = solve_c(x, D, mask, init)
