@@ -18,6 +18,12 @@ of the generator, its templates, the CasADi version and (for -march=native)
 the CPU, so a change of any of them rebuilds.  The build writes to a temporary name and renames, so concurrent
 first uses cannot load a half-written library.
 
+The hot path :func:`solve_c` (about 7 us of Python around the C Newton at m = 2, n = 100, warm; 15 us
+right after other work: benchmarks/bench_solve_c_wrapper.py) finds the options struct, the entry point
+and this thread's workspace with one look-up per (n, m, options, loss), copies its inputs into the
+workspace and reads the result struct in one call (nec_casadi.backends.c_marshal, which the corrected
+solve shares).
+
 References: paper eq. 4.18, 5.10-5.15; Section 5 (Riemannian Newton).
 """
 
@@ -30,6 +36,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import threading
 from dataclasses import dataclass
 from functools import cache, lru_cache
 from pathlib import Path
@@ -37,6 +44,14 @@ from pathlib import Path
 import numpy as np
 
 from nec_casadi.backends.c_abi import Options, declare, result_type
+from nec_casadi.backends.c_marshal import (
+    WORKSPACES_PER_THREAD,
+    error_name,
+    kept,
+    load_inputs,
+    newton_result,
+    workspace,
+)
 from nec_casadi.backends.casadi_vm import Evaluation
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError, SolverError
@@ -45,11 +60,7 @@ from nec_casadi.objective.losses import LOSS_CODES
 from nec_casadi.objective.visibility import visible_pairs
 from nec_casadi.solvers.manifold import MotionManifold
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult
-from nec_casadi.status import from_code
 
-# NEC_LOSS_* of nec_solver.h
-# C error codes (NEC_ERR_*, negative)
-ERRORS = {-1: "input_error", -2: "calibration_error", -3: "memory_error"}
 # The cached library is built on the machine that runs it, so it targets that CPU
 # (the cache key includes the CPU, see host_cpu); the generated Makefile for
 # embedding stays portable (-O3).  NEC_CFLAGS overrides, e.g. NEC_CFLAGS=-O3.
@@ -131,8 +142,15 @@ def load_library(m: int, flags: tuple[str, ...] = DEFAULT_CFLAGS) -> ctypes.CDLL
     return declare(ctypes.CDLL(str(build_library(m, flags))), m)  # every signature: c_abi.signatures
 
 
-def _ptr(a: np.ndarray | None):
-    return None if a is None else a.ctypes.data
+def _ptr(a: np.ndarray | None) -> int | None:
+    """The address of a C-contiguous array's data (None for None): through a ctypes view of its buffer
+    (about 0.5 us) where it is writable and not empty, else numpy's ``a.ctypes.data`` (about 1.5 us)."""
+    if a is None:
+        return None
+    try:
+        return ctypes.addressof(ctypes.c_char.from_buffer(a))
+    except (TypeError, ValueError, BufferError):
+        return a.ctypes.data
 
 
 def _c(a) -> np.ndarray:
@@ -185,10 +203,6 @@ def c_options(options: NewtonOptions | None, loss: str, loss_scale: float, thres
                     o.stall_window, o.stall_rtol, o.stall_radius, _reduce_code(reduce), int(bool(o.model)))
 
 
-def _error_name(rc: int) -> str:
-    return ERRORS.get(rc, f"code {rc}")
-
-
 class CNormalizedEpipolarCost:
     """F_n(R, P) = sum_i rho(t_i) evaluated by the compiled C kernels (the cost contract).
 
@@ -233,7 +247,7 @@ class CNormalizedEpipolarCost:
                                    LOSS_CODES[self.loss], self.loss_scale, _ptr(R), _ptr(P), _ptr(val), _ptr(g),
                                    _ptr(H), _ptr(t))
         if rc != 0:
-            raise SolverError(f"C evaluation failed ({_error_name(rc)})")
+            raise SolverError(f"C evaluation failed ({error_name(rc)})")
         return float(val[0]), g, H, t
 
     def terms(self, point: Motion) -> np.ndarray:
@@ -255,20 +269,6 @@ class CNormalizedEpipolarCost:
         return self.evaluate(point).hessian
 
 
-def _motion_of(res, m: int) -> Motion:
-    """The motion of a result struct: R and p are its first 12(m-1) doubles."""
-    return _motion_from(np.frombuffer(res, dtype=float, count=12 * (m - 1)).copy(), m)
-
-
-def _motion_from(Rp: np.ndarray, m: int, finite: bool = False) -> Motion:
-    """The Motion of R (9(m-1)) then p (3(m-1)) in ``Rp`` (views of it); checked finite unless ``finite``
-    (a solver result with a finite value: its motion was evaluated, a non-finite entry would make F NaN)."""
-    R, p = Rp[: 9 * (m - 1)].reshape(m - 1, 3, 3), Rp[9 * (m - 1): 12 * (m - 1)].reshape(m - 1, 3)
-    if finite or math.isfinite(sum(Rp[: 12 * (m - 1)].tolist())) or np.isfinite(Rp).all():  # overflow: falls through
-        return Motion.trusted(R, p)
-    return Motion(R, p)  # raises InputError naming the problem
-
-
 @cache
 def _solver(m: int):
     """(library, result struct type) of the hot paths solve_c and select_noise_c: cflags() is read once
@@ -276,15 +276,50 @@ def _solver(m: int):
     return load_library(m, cflags()), result_type(m)
 
 
+@lru_cache(maxsize=64)
+def _plan(m: int, options: NewtonOptions | None, loss: str, loss_scale: float) -> tuple:
+    """What solve_c needs per (m, options, loss): (nec_newton, the options struct, its address, the result
+    type, the history length).  Cached (NewtonOptions is frozen: a changed option is another key); the
+    struct is kept alive with its address."""
+    lib, res_type = _solver(m)
+    opt = c_options(options, loss, loss_scale)
+    return lib.nec_newton, opt, ctypes.addressof(opt), res_type, 3 * max(opt.max_iterations, 1)
+
+
+_SESSIONS = threading.local()  # per thread: ctypes releases the GIL during the call
+
+
+def _session(n: int, m: int, options: NewtonOptions | None, loss: str, loss_scale) -> tuple:
+    """(nec_newton, options address, result type, workspace or None, history length, options struct) of
+    this thread for a call's shape and options: one dictionary look-up on the hot path (the struct is kept
+    with its address; the workspace only when it is kept between calls, c_marshal.kept, else None)."""
+    key = (n, m, options, loss, loss_scale)
+    try:
+        return _SESSIONS.sessions[key]
+    except AttributeError:
+        _SESSIONS.sessions = {}
+    except KeyError:
+        pass
+    except TypeError:  # an unhashable loss scale (or options): the loss check names it
+        _check_loss(loss, loss_scale)
+        raise
+    newton, opt, address, res_type, hl = _plan(m, options, loss, loss_scale)  # checks the loss (InputError)
+    sessions = _SESSIONS.sessions
+    if len(sessions) >= 2 * WORKSPACES_PER_THREAD:  # at most this many kept workspaces referenced
+        sessions.clear()
+    s = sessions[key] = (newton, address, res_type, workspace(n, m, hl) if kept(n, m, hl) else None, hl, opt)
+    return s
+
+
 def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, loss: str = "trivial",
             loss_scale: float = 1.0, visible=None, estimator: str = "fn") -> NewtonResult:
     """The whole Riemannian Newton iteration (nec_casadi.solvers.newton) in C.
 
     Same arguments as ``riemannian_newton(NormalizedEpipolarCost(x, D, mask, visible, loss, loss_scale),
-    initial, options)`` and the same result type.  The Python side only lays out
-    the arrays (no copy when they are already contiguous float64) and wraps the
-    result, a few microseconds per call.  ``estimator="corrected"``: the corrected
-    estimator (:func:`nec_casadi.backends.generated_corrected.solve_c_corrected`).
+    initial, options)`` and the same result type.  The Python side only copies the
+    arrays into this thread's workspace (cached with the options struct per shape and
+    options) and wraps the result, a few microseconds per call.  ``estimator="corrected"``:
+    the corrected estimator (:func:`nec_casadi.backends.generated_corrected.solve_c_corrected`).
     References: paper Section 5.
     """
     if estimator != "fn":
@@ -297,33 +332,23 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
             raise InputError(f"estimator 'corrected' supports loss 'trivial' only, got {loss!r}")
         return solve_c_corrected(x, D, mask, initial, options, visible=visible)
     x = np.asarray(x, float)
+    if x.ndim != 3 or x.shape[2] != 3 or x.shape[1] < 2:
+        raise InputError(f"x must be (n, m, 3) with m >= 2 views; got {x.shape}")
     n, m = x.shape[0], x.shape[1]
-    lib, Res = _solver(m)
-    opt = c_options(options, loss, float(loss_scale))
-    res = Res()
-    nx, nd, nw = 3 * m * n, 9 * m, n * (2 * m - 3)
-    D, mask = np.asarray(D, float), np.asarray(mask, float)
-    if D.size != nd or mask.size != nw:
-        raise InputError(f"D must be ({m}, 3, 3) and mask ({n}, {2 * m - 3}); got {D.shape} and {mask.shape}")
+    newton, opt, res_type, ws, hl, _ = _session(n, m, options, loss, loss_scale)
+    if ws is None:  # a large problem: its own workspace
+        ws = workspace(n, m, hl)
+    load_inputs(ws, x, D, mask, initial, n, m)
     vis = None if visible is None else visibility_array(visible, n, m)
-    # one buffer for every array argument: a single pointer look-up (each costs about 1 us)
-    hl = 3 * max(opt.max_iterations, 1)
-    buf = np.concatenate((x, D, mask, initial.rotations, initial.translations, np.empty(hl)), axis=None)
-    X = buf[:nx]
     if vis is not None:  # unseen observations: not read, zeroed
-        _zero_non_finite(X)
-    at = ctypes.addressof(ctypes.c_char.from_buffer(buf))  # = buf.ctypes.data, in half the time
-    o_d = at + 8 * nx
-    o_w = o_d + 8 * nd
-    o_r = o_w + 8 * nw
-    o_p = o_r + 8 * 9 * (m - 1)
-    o_h = o_p + 8 * 3 * (m - 1)
-    args = (n, at, o_d, None if vis is None else vis.ctypes.data, o_w, o_r, o_p, ctypes.byref(opt), ctypes.byref(res),
-            o_h)
-    rc = lib.nec_newton(*args)
-    if rc >= 0 and not math.isfinite(res.value) and _zero_non_finite(X):
-        rc = lib.nec_newton(*args)  # a non-finite x: zeroed as an unseen observation (checked only then)
-    return newton_result(rc, res, m, buf[buf.size - hl:])
+        _zero_non_finite(ws.X)
+    res = res_type()
+    a_x, a_d, a_w, a_r, a_p, a_h = ws.addresses
+    args = (n, a_x, a_d, None if vis is None else _ptr(vis), a_w, a_r, a_p, opt, ctypes.addressof(res), a_h)
+    rc = newton(*args)
+    if rc >= 0 and not math.isfinite(res.value) and _zero_non_finite(ws.X):
+        rc = newton(*args)  # a non-finite x: zeroed as an unseen observation (checked only then)
+    return newton_result(rc, res, m, ws.history)
 
 
 def _zero_non_finite(X: np.ndarray) -> bool:
@@ -332,28 +357,6 @@ def _zero_non_finite(X: np.ndarray) -> bool:
         return False
     X[~np.isfinite(X)] = 0.0
     return True
-
-
-def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
-    """The NewtonResult of a nec_newton call (rc, its result struct, its history buffer).
-
-    R, p, value, gradient and Hessian are consecutive doubles of the struct: views of one array over
-    its memory (the struct, made for this call, lives as long as they do).
-    """
-    if rc < 0:
-        raise InputError(res.message.decode() or f"C solver error ({_error_name(rc)})")
-    d = 6 * m - 7
-    k = 12 * (m - 1)
-    out = np.frombuffer(res, dtype=float, count=k + 1 + d + d * d)
-    h = history[: 3 * res.history_length].tolist()
-    value = out.item(k)
-    eigen = None
-    if res.eigen_valid:  # the Newton's last decomposition is that of this Hessian: no second eigh
-        lam = np.frombuffer(res.eigenvalues, dtype=float)
-        eigen = (lam, np.frombuffer(res.eigenvectors, dtype=float).reshape(d, d))
-    return NewtonResult(_motion_from(out, m, math.isfinite(value)), value, out[k + 1: k + 1 + d],
-                        out[k + 1 + d:].reshape(d, d),
-                        res.iterations, from_code(res.status), tuple(zip(h[0::3], h[1::3], h[2::3])), eigen)
 
 
 @dataclass(frozen=True)
@@ -390,7 +393,7 @@ def select_c(x, D, motion: Motion, threshold: float = 1e-9, reduce: bool = True,
     rc = lib.nec_select_constraints(n, _ptr(X), _ptr(Dc), _ptr(vis), _ptr(R), _ptr(P), float(threshold), code,
                                     _ptr(mask), ctypes.byref(res))
     if rc != 0:
-        raise SolverError(f"C selection failed ({_error_name(rc)})")
+        raise SolverError(f"C selection failed ({error_name(rc)})")
     r = np.full(n, m) if vis is None else vis.sum(axis=1)
     kept = mask.sum(axis=1)
     seen = r >= 2
@@ -424,7 +427,7 @@ def select_noise_c(x, D, motion: Motion, threshold: float, reduce: bool, visible
                               float(threshold), _reduce_code(reduce), float(noise_k), float(sigma2), _ptr(F),
                               _ptr(mask), _ptr(rcond), _ptr(snr), _ptr(info))
     if rc != 0:
-        raise SolverError(f"C selection failed ({_error_name(rc)})")
+        raise SolverError(f"C selection failed ({error_name(rc)})")
     return mask, rcond, snr, float(info[0]), float(info[1])
 
 
@@ -440,5 +443,5 @@ def essential_jets_c(m: int, j: int, k: int, motion: Motion, s=None):
     R, P = _c(motion.rotations.reshape(-1)), _c(motion.stacked_translation)
     rc = lib.nec_essential_jets(j, k, _ptr(R), _ptr(P), _ptr(sv), _ptr(e), _ptr(J), _ptr(H))
     if rc != 0:
-        raise SolverError(f"nec_essential_jets failed ({_error_name(rc)})")
+        raise SolverError(f"nec_essential_jets failed ({error_name(rc)})")
     return e, J.reshape(N, 9).T, (None if s is None else H.reshape(N, N).T)
