@@ -15,7 +15,6 @@ from __future__ import annotations
 import ctypes
 import math
 import threading
-from dataclasses import fields
 from functools import cache
 
 import numpy as np
@@ -145,40 +144,10 @@ def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
     h = history[: 3 * k].tolist()
     # a finite value: the motion was evaluated, a non-finite entry would have made it NaN
     if math.isfinite(value) or (np.isfinite(R).all() and np.isfinite(p).all()):
-        motion = _trusted_motion(R, p)
+        motion = Motion.trusted(R, p)
     else:
         motion = Motion(R, p)  # raises InputError naming the problem
     # eigen_valid: the Newton's last decomposition is that of this Hessian (no second eigh)
-    return _new_result(motion, value, g, H, iterations, BY_CODE[status], tuple(zip(*[iter(h)] * 3)),
-                       (lam, Q) if eigen_valid else None)
+    return NewtonResult(motion, value, g, H, iterations, BY_CODE[status], tuple(zip(*[iter(h)] * 3)),
+                        (lam, Q) if eigen_valid else None)
 
-
-_FIELDS = ("motion", "value", "gradient", "hessian", "iterations", "status", "history", "eigen")
-# A frozen dataclass's __init__ sets each field by object.__setattr__ (about 1.9 us for NewtonResult's eight,
-# 0.5 us for Motion.trusted's two); their instance dict is filled directly instead (0.6 us, 0.2 us): the same
-# objects, while the classes have exactly these fields and no slots (else their constructors are used).
-_DIRECT = (tuple(f.name for f in fields(NewtonResult)) == _FIELDS and not hasattr(NewtonResult, "__post_init__")
-           and not hasattr(NewtonResult, "__slots__"))
-_DIRECT_MOTION = (tuple(f.name for f in fields(Motion)) == ("rotations", "translations")
-                  and not hasattr(Motion, "__slots__"))
-
-
-def _trusted_motion(R: np.ndarray, p: np.ndarray) -> Motion:
-    """Motion.trusted(R, p): (m-1, 3, 3) and (m-1, 3) float arrays known to be finite."""
-    if not _DIRECT_MOTION:
-        return Motion.trusted(R, p)
-    motion = object.__new__(Motion)
-    d = motion.__dict__
-    d["rotations"], d["translations"] = R, p
-    return motion
-
-
-def _new_result(motion, value, gradient, hessian, iterations, status, history, eigen) -> NewtonResult:
-    """NewtonResult(motion, value, gradient, hessian, iterations, status, history, eigen)."""
-    if not _DIRECT:
-        return NewtonResult(motion, value, gradient, hessian, iterations, status, history, eigen)
-    r = object.__new__(NewtonResult)
-    d = r.__dict__
-    d["motion"], d["value"], d["gradient"], d["hessian"] = motion, value, gradient, hessian
-    d["iterations"], d["status"], d["history"], d["eigen"] = iterations, status, history, eigen
-    return r
