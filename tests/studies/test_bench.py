@@ -30,6 +30,7 @@ ISSUE_METHODS = {
     "nec_c", "nec_c_default_start", "nec_c_solver", "nec_python", "ipopt_constrained", "ipopt_bundle", "opencv_5pt_ransac",
     "opencv_5pt_lmeds", "poselib_trivial", "poselib_default", "pycolmap_two_view", "pycolmap_ba",
     "nec_python_corrected", "nec_c_fn_default_start", "nec_c_corrected", "nec_c_corrected_solver",
+    "poselib_trivial_whole", "pycolmap_ba_whole",
 }
 
 
@@ -243,3 +244,22 @@ def test_ipopt_constrained_uses_the_corrected_estimators_masks():
     motion, _, status = ipopt_run(trial, "constrained")
     assert status == "Solve_Succeeded"
     assert max(rotation_error_deg(a, b) for a, b in zip(motion.rotations, est.motion.rotations)) < 1e-5
+
+
+@pytest.mark.parametrize("bare,whole", [("poselib_trivial", "poselib_trivial_whole"), ("pycolmap_ba", "pycolmap_ba_whole")])
+def test_peer_alone_and_from_the_tracks_give_the_same_motion(bare, whole):
+    """The peer's library call alone (inputs built untimed, as our solvers') and as a user calls it from
+    the tracks (inputs built in the timed call) are the same computation; only the timed part differs."""
+    from nec_casadi.studies.bench.cases import case_trials, simulated_case
+    from nec_casadi.studies.bench.run import METHODS
+
+    by_name = {m.name: m for m in METHODS}
+    a, b = by_name[bare], by_name[whole]
+    if a.unavailable():
+        pytest.skip(a.unavailable())
+    assert a.prepare is not None and b.prepare is None  # what is timed differs
+    trial = case_trials(simulated_case(3, 30, 1.0, 1))[0]
+    (ma, sa), (mb, sb) = a.call(trial, []), b.call(trial, [])
+    assert sa == sb
+    assert np.allclose(ma.rotations, mb.rotations, atol=1e-12) and np.allclose(ma.translations, mb.translations,
+                                                                                atol=1e-12)

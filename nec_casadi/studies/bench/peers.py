@@ -103,24 +103,45 @@ TRIVIAL_OPTIONS = {"loss_type": "TRIVIAL", "max_iterations": 100, "gradient_tol"
                    "step_tol": 1e-14}
 
 
-def poselib_refine(trial: Trial, initial: Motion | None = None,
-                   options: dict | None = None) -> tuple[Motion, str]:
-    """poselib.refine_relative_pose per pair from the shared start, TRIVIAL loss (Sampson, 4.17)."""
+def poselib_prepare(trial: Trial, initial: Motion | None = None, options: dict | None = None) -> tuple:
+    """PoseLib's inputs per pair: the pixel points, the start's pose, the camera and the options."""
+    init = initial or trial.initial
+    pairs = [(*_pair_points(trial, j), poselib_pose(init.rotations[j], init.translations[j]))
+             for j in range(trial.tracks.m - 1)]
+    return pairs, _poselib_camera(trial), dict(TRIVIAL_OPTIONS if options is None else options)
+
+
+def poselib_refine_prepared(prepared: tuple) -> tuple[list, list, str]:
+    """poselib.refine_relative_pose of each pair of :func:`poselib_prepare` (the library's calls alone):
+    (rotations, unit translations, status)."""
     import poselib
 
-    init = initial or trial.initial
-    cam = _poselib_camera(trial)
-    opts = dict(TRIVIAL_OPTIONS if options is None else options)
+    pairs, cam, opts = prepared
     Rs, ts, status = [], [], "ok"
-    for j in range(trial.tracks.m - 1):
-        a, b = _pair_points(trial, j)
-        pose, info = poselib.refine_relative_pose(
-            a, b, poselib_pose(init.rotations[j], init.translations[j]), cam, cam, opts)
+    for a, b, start in pairs:
+        pose, info = poselib.refine_relative_pose(a, b, start, cam, cam, opts)
         if info.get("iterations", 0) >= opts.get("max_iterations", 100):
             status = "max_iterations"
         Rs.append(pose.R)
         ts.append(pose.t)
+    return Rs, ts, status
+
+
+def poselib_trivial_whole(trial: Trial) -> tuple[list, list, str]:
+    """PoseLib as a user calls it from the tracks: its inputs built, then its refinement of each pair."""
+    return poselib_refine_prepared(poselib_prepare(trial))
+
+
+def poselib_finish(trial: Trial, refined: tuple) -> tuple[Motion, str]:
+    """The per-pair poses as one motion (:func:`chain`: scales by triangulation), for scoring."""
+    Rs, ts, status = refined
     return chain(trial, Rs, ts), status
+
+
+def poselib_refine(trial: Trial, initial: Motion | None = None,
+                   options: dict | None = None) -> tuple[Motion, str]:
+    """poselib.refine_relative_pose per pair from the shared start, TRIVIAL loss (Sampson, 4.17)."""
+    return poselib_finish(trial, poselib_refine_prepared(poselib_prepare(trial, initial, options)))
 
 
 def poselib_estimate(trial: Trial) -> tuple[Motion, str]:
@@ -180,9 +201,9 @@ def pycolmap_two_view(trial: Trial) -> tuple[Motion, str]:
     return chain(trial, Rs, ts), status
 
 
-def pycolmap_bundle(trial: Trial, initial: Motion | None = None) -> tuple[Motion, str]:
-    """pycolmap.bundle_adjustment over all views (Ceres, trivial loss, one thread) from the
-    shared start with linearly triangulated points; intrinsics fixed."""
+def pycolmap_ba_prepare(trial: Trial, initial: Motion | None = None):
+    """Bundle adjustment's input: a pycolmap.Reconstruction of the shared start (every view's pose,
+    the points linearly triangulated, one PINHOLE camera)."""
     import pycolmap
 
     from nec_casadi.studies.bench.metrics import triangulate_dlt
@@ -200,6 +221,14 @@ def pycolmap_bundle(trial: Trial, initial: Motion | None = None) -> tuple[Motion
     for i in range(trial.tracks.n):
         track = pycolmap.Track([pycolmap.TrackElement(j + 1, i) for j in range(trial.tracks.m)])
         rec.add_point3D(X[i], track)
+    return rec
+
+
+def pycolmap_ba_solve(rec):
+    """pycolmap.bundle_adjustment of the reconstruction in place (Ceres, trivial loss, one thread,
+    intrinsics fixed): the library's call alone."""
+    import pycolmap
+
     opts = pycolmap.BundleAdjustmentOptions()
     opts.refine_focal_length = False
     opts.refine_principal_point = False
@@ -208,10 +237,19 @@ def pycolmap_bundle(trial: Trial, initial: Motion | None = None) -> tuple[Motion
     opts.ceres.solver_options.num_threads = 1
     with _quiet_stderr():
         pycolmap.bundle_adjustment(rec, opts)
+    return rec
+
+
+def pycolmap_ba_whole(trial: Trial):
+    """Bundle adjustment as a user calls it from the tracks: triangulation, the reconstruction, the solve."""
+    return pycolmap_ba_solve(pycolmap_ba_prepare(trial))
+
+
+def pycolmap_ba_finish(trial: Trial, rec) -> tuple[Motion, str]:
+    """The consecutive motions of the adjusted reconstruction."""
     poses = []
     for j in range(trial.tracks.m):
-        T = rec.image(j + 1).cam_from_world()
-        M = T.matrix()
+        M = rec.image(j + 1).cam_from_world().matrix()
         poses.append((M[:, :3], M[:, 3]))
     rot, tra = [], []
     for (Ra, ta), (Rb, tb) in zip(poses[:-1], poses[1:]):
@@ -219,6 +257,12 @@ def pycolmap_bundle(trial: Trial, initial: Motion | None = None) -> tuple[Motion
         rot.append(R)
         tra.append(tb - R @ ta)
     return Motion(np.array(rot), np.array(tra)).normalized(), "ok"
+
+
+def pycolmap_bundle(trial: Trial, initial: Motion | None = None) -> tuple[Motion, str]:
+    """pycolmap.bundle_adjustment over all views (Ceres, trivial loss, one thread) from the
+    shared start with linearly triangulated points; intrinsics fixed."""
+    return pycolmap_ba_finish(trial, pycolmap_ba_solve(pycolmap_ba_prepare(trial, initial)))
 
 
 @contextlib.contextmanager

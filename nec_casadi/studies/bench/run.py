@@ -86,14 +86,23 @@ METHODS = (
            "cv2.findEssentialMat RANSAC 1 px + recoverPose per pair"),
     Method("opencv_5pt_lmeds", peers.opencv_available, partial(peers.opencv_5pt, method="lmeds"),
            "cv2.findEssentialMat LMedS + recoverPose per pair"),
-    Method("poselib_trivial", peers.poselib_available, peers.poselib_refine,
-           "poselib.refine_relative_pose, TRIVIAL loss, per pair from the shared start"),
+    Method("poselib_trivial", peers.poselib_available, peers.poselib_refine_prepared,
+           "poselib.refine_relative_pose alone, TRIVIAL loss, per pair from the shared start (its inputs "
+           "built untimed, as nec_c_solver's)", prepare=peers.poselib_prepare, finish=peers.poselib_finish),
+    Method("poselib_trivial_whole", peers.poselib_available, peers.poselib_trivial_whole,
+           "poselib_trivial as a user calls it from the tracks: its inputs (pixel points, start poses, "
+           "camera) built in the timed call", finish=peers.poselib_finish),
     Method("poselib_default", peers.poselib_available, peers.poselib_estimate,
            "poselib.estimate_relative_pose, defaults (LO-RANSAC 1 px, Cauchy refinement)"),
     Method("pycolmap_two_view", peers.pycolmap_available, peers.pycolmap_two_view,
            "pycolmap.estimate_calibrated_two_view_geometry per pair"),
-    Method("pycolmap_ba", peers.pycolmap_available, peers.pycolmap_bundle,
-           "pycolmap.bundle_adjustment over all views from the shared start"),
+    Method("pycolmap_ba", peers.pycolmap_available, peers.pycolmap_ba_solve,
+           "pycolmap.bundle_adjustment alone over all views from the shared start (the reconstruction "
+           "with linearly triangulated points built untimed, as nec_c_solver's inputs)",
+           prepare=peers.pycolmap_ba_prepare, finish=peers.pycolmap_ba_finish),
+    Method("pycolmap_ba_whole", peers.pycolmap_available, peers.pycolmap_ba_whole,
+           "pycolmap_ba as a user calls it from the tracks: triangulation and the reconstruction built in "
+           "the timed call", finish=peers.pycolmap_ba_finish),
 )
 METHOD_NAMES = tuple(m.name for m in METHODS)
 SLOW_S = 0.5  # stop repeating a trial once its repeats took this long

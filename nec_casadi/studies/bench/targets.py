@@ -9,7 +9,11 @@
 - m = 4 and 6: time ratio and accuracy difference against pycolmap bundle adjustment.
 - issue 13 item 5 (:func:`speed_targets`): at (m, n) = (6, 100) and (10, 1000) the C
   solver <= 0.5x pycolmap bundle adjustment and the whole call <= 1.0x; at m = 2, n = 100
-  the C solver <= 0.5x PoseLib's TRIVIAL refinement and the whole call <= 2x.  The whole
+  the C solver <= 0.5x PoseLib's TRIVIAL refinement and the whole call <= 2x.  A solver is
+  judged against the peer's library call alone (``poselib_trivial``, ``pycolmap_ba``: both
+  sides' inputs built untimed), a whole call against the peer as a user calls it from the
+  tracks (``poselib_trivial_whole``, ``pycolmap_ba_whole``: its inputs, e.g. the triangulated
+  reconstruction, built in the timed call).  The whole
   call is judged twice: ``nec_c`` / ``nec_c_corrected`` (F_n / the default corrected
   estimator, from the shared start, as the peers) and ``nec_c_default_start``
   (estimate_motion's default, its own initialization included); the C solver for both
@@ -45,13 +49,14 @@ def _judge(value, ok) -> str:
 def targets(results: list[dict]) -> list[dict]:
     out = []
     for ours in ("nec_c_solver", "nec_c", "nec_python"):
-        r = _ratio(results, "m2_n100_1px", ours, "poselib_trivial")
-        a, b = _row(results, "m2_n100_1px", ours), _row(results, "m2_n100_1px", "poselib_trivial")
+        peer = "poselib_trivial" if ours == "nec_c_solver" else "poselib_trivial_whole"  # alone / from the tracks
+        r = _ratio(results, "m2_n100_1px", ours, peer)
+        a, b = _row(results, "m2_n100_1px", ours), _row(results, "m2_n100_1px", peer)
         same = None
         if a is not None and b is not None:
             same = a.get("rotation_diff_to_nec_python_deg_max"), b.get("rotation_diff_to_nec_python_deg_max")
         out.append({
-            "target": f"{ours} no slower than poselib_trivial at m2_n100_1px",
+            "target": f"{ours} no slower than {peer} at m2_n100_1px",
             "ratio": r, "status": _judge(r, lambda v: v <= 1.0) if ours != "nec_python" else "info",
             "rotation_diff_to_nec_python_deg_max": same,
         })
@@ -65,11 +70,11 @@ def targets(results: list[dict]) -> list[dict]:
                         "ratio": r, "status": "info"})
     for case in ("m4_n100_1px", "m6_n100_1px", "m4_n1000_1px", "m6_n1000_1px"):
         for ours in ("nec_c", "nec_python"):
-            a, b = _row(results, case, ours), _row(results, case, "pycolmap_ba")
+            a, b = _row(results, case, ours), _row(results, case, "pycolmap_ba_whole")
             if a is None or b is None:
                 continue
             out.append({
-                "target": f"{ours} vs pycolmap_ba at {case} (report)", "status": "info",
+                "target": f"{ours} vs pycolmap_ba_whole at {case} (report)", "status": "info",
                 "time_ratio_pycolmap_ba_to_ours": b["time_s_median"] / a["time_s_median"],
                 "rotation_deg_median": [a["rotation_deg_median"], b["rotation_deg_median"]],
                 "translation_deg_median": [a["translation_deg_median"], b["translation_deg_median"]],
@@ -81,21 +86,23 @@ def targets(results: list[dict]) -> list[dict]:
 
 
 SPEED_TARGETS = (  # (case, peer, our method, largest time ratio ours / peer), issue 13 item 5
+    # a solver against the peer's library call alone (both with their inputs built untimed), a whole
+    # call against the peer called as a user calls it from the tracks (its inputs built in the call)
     ("m2_n100_1px", "poselib_trivial", "nec_c_solver", 0.5),
-    ("m2_n100_1px", "poselib_trivial", "nec_c", 2.0),
-    ("m2_n100_1px", "poselib_trivial", "nec_c_default_start", 2.0),
     ("m2_n100_1px", "poselib_trivial", "nec_c_corrected_solver", 0.5),
-    ("m2_n100_1px", "poselib_trivial", "nec_c_corrected", 2.0),
+    ("m2_n100_1px", "poselib_trivial_whole", "nec_c", 2.0),
+    ("m2_n100_1px", "poselib_trivial_whole", "nec_c_corrected", 2.0),
+    ("m2_n100_1px", "poselib_trivial_whole", "nec_c_default_start", 2.0),
     ("m6_n100_1px", "pycolmap_ba", "nec_c_solver", 0.5),
     ("m6_n100_1px", "pycolmap_ba", "nec_c_corrected_solver", 0.5),
-    ("m6_n100_1px", "pycolmap_ba", "nec_c", 1.0),
-    ("m6_n100_1px", "pycolmap_ba", "nec_c_corrected", 1.0),
-    ("m6_n100_1px", "pycolmap_ba", "nec_c_default_start", 1.0),
+    ("m6_n100_1px", "pycolmap_ba_whole", "nec_c", 1.0),
+    ("m6_n100_1px", "pycolmap_ba_whole", "nec_c_corrected", 1.0),
+    ("m6_n100_1px", "pycolmap_ba_whole", "nec_c_default_start", 1.0),
     ("m10_n1000_1px", "pycolmap_ba", "nec_c_solver", 0.5),
     ("m10_n1000_1px", "pycolmap_ba", "nec_c_corrected_solver", 0.5),
-    ("m10_n1000_1px", "pycolmap_ba", "nec_c", 1.0),
-    ("m10_n1000_1px", "pycolmap_ba", "nec_c_corrected", 1.0),
-    ("m10_n1000_1px", "pycolmap_ba", "nec_c_default_start", 1.0),
+    ("m10_n1000_1px", "pycolmap_ba_whole", "nec_c", 1.0),
+    ("m10_n1000_1px", "pycolmap_ba_whole", "nec_c_corrected", 1.0),
+    ("m10_n1000_1px", "pycolmap_ba_whole", "nec_c_default_start", 1.0),
 )
 
 
