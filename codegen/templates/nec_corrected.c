@@ -27,7 +27,9 @@
  * Path (NEC_PATH_CHART, the default): a point whose constraints are all kept and whose triangulated
  * point passes the checks of nec_chart.c is evaluated in the chart of its 3D point (3 unknowns; no
  * passes, no KKT system) and enters the Hessian through nec_i_chart_motion; the others take the
- * path above.  NEC_PATH_KKT: every point by the path above.
+ * path above.  NEC_PATH_KKT: every point by the path above.  NEC_START_MEASURED (or-ed into either):
+ * a point whose passes from xbar = x settle at a strict local minimum (nec_i_measured_point) is a
+ * KKT-path point without triangulation; the others as without the flag.
  *
  * The trust-region Newton on f (nec_corrected_newton*) is in nec_corrected_newton.c.
  *
@@ -314,7 +316,7 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
     nec_frames fr;
     double start[3 * M], xb[3 * M], lam[L], X[3], F = 0.0, gu[U];
     int i, rc = 0, want = gradient != NULL || hessian != NULL, stuck = 0, maxit = 0, singular = 0, ncharted = 0;
-    int use_chart = path == NEC_PATH_CHART, level = hessian ? (model ? 3 : 2) : want ? 1 : 0;
+    int use_chart = NEC_PATH_BASE(path) == NEC_PATH_CHART, measured = (path & NEC_START_MEASURED) != 0, level = hessian ? (model ? 3 : 2) : want ? 1 : 0;
     if (!ws) return NEC_ERR_MEMORY;
     if ((hessian || use_chart) && !(sc = (corrected_scratch *)malloc(sizeof(corrected_scratch)))) {
         nec_i_ws_free(ws);
@@ -329,18 +331,20 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
     for (i = 0; i < n; ++i) {
         const double *xi = x + (size_t)3 * M * i, *wi = mask + (size_t)L * i;
         double t;
-        int it, l, settled;
-        nec_i_triangulated_point(xi, &fr, start, X);
-        if (ch && nec_i_chart_point(ch, xi, wi, X, level, &t, xb, &it)) {
-            ++ncharted;
-            if (chart) chart[i] = 1;
-            if (terms) terms[i] = t;
-            if (points) memcpy(points + (size_t)3 * M * i, xb, sizeof(xb));
-            F += t;
-            continue;
+        int it, l, settled = measured && nec_i_measured_point(ws->e, xi, D, wi, xb, lam, &t, &it);
+        if (!settled) {
+            nec_i_triangulated_point(xi, &fr, start, X);
+            if (ch && nec_i_chart_point(ch, xi, wi, X, level, &t, xb, &it)) {
+                ++ncharted;
+                if (chart) chart[i] = 1;
+                if (terms) terms[i] = t;
+                if (points) memcpy(points + (size_t)3 * M * i, xb, sizeof(xb));
+                F += t;
+                continue;
+            }
+            settled = nec_i_project_point(ws->e, xi, D, wi, start, xb, lam, &t, &it);
         }
         if (chart) chart[i] = 0;
-        settled = nec_i_project_point(ws->e, xi, D, wi, start, xb, lam, &t, &it);
         if (settled != 1) ++stuck;
         if (it > maxit) maxit = it;
         if (terms) terms[i] = t;
@@ -386,7 +390,7 @@ int nec_corrected_evaluate_path(int n, const double *x, const double *D, const i
     char msg[160];
     int rc = nec_i_corrected_input_check(n, visible, NULL, msg, sizeof(msg));
     if (rc) return rc;
-    if (path != NEC_PATH_CHART && path != NEC_PATH_KKT) return NEC_ERR_INPUT;
+    if (!NEC_PATH_VALID(path)) return NEC_ERR_INPUT;
     return nec_i_corrected_evaluate(n, x, D, mask, R, P, path, 0, value, gradient, hessian, terms, points, info, chart);
 }
 

@@ -39,14 +39,19 @@ from nec_casadi.solvers.manifold import MotionManifold
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult
 
 PATHS = ("chart", "kkt")  # NEC_PATH_CHART, NEC_PATH_KKT of nec_solver.h; the first is the default
+STARTS = ("triangulated", "measured")  # without / with NEC_START_MEASURED (ConstrainedReducedCost's start)
+START_MEASURED = 2  # NEC_START_MEASURED of nec_solver.h
 GAPS = "estimator 'corrected' needs complete tracks (every point in every view); use --estimator fn"
 
 
-def _path_code(path: str) -> int:
-    """NEC_PATH_* of a path name; one-line InputError otherwise."""
+def _path_code(path: str, start: str = "triangulated") -> int:
+    """NEC_PATH_* of a path name, or-ed with NEC_START_MEASURED for the measured start; one-line
+    InputError otherwise."""
     if path not in PATHS:
         raise InputError(f"unknown path {path!r} (use {', '.join(PATHS)})")
-    return PATHS.index(path)
+    if start not in STARTS:
+        raise InputError(f"unknown start {start!r} (use {', '.join(STARTS)})")
+    return PATHS.index(path) | (START_MEASURED if start == "measured" else 0)
 
 
 def corrected_library(m: int):
@@ -77,14 +82,15 @@ class CCorrectedCost:
     chart of its 3D point, nec_chart.c; the others by the KKT path) or "kkt" (every point by the
     fixed-point passes and the KKT system), as ConstrainedReducedCost's.  ``last``: the
     :class:`Projection` of the latest :meth:`evaluate`; ``charted``: which points of the latest
-    call used the chart.  References: paper eq. 4.3-4.4, 4.16.
+    call used the chart.  ``start``: "triangulated" or "measured" (NEC_START_MEASURED), as
+    ConstrainedReducedCost's.  References: paper eq. 4.3-4.4, 4.16.
     """
 
     def __init__(self, x, D, mask, visible=None, loss: str = "trivial", loss_scale: float = 1.0,
-                 path: str = "chart"):
+                 path: str = "chart", start: str = "triangulated"):
         if loss != "trivial":
             raise InputError(f"estimator 'corrected' supports loss 'trivial' only, got {loss!r}")
-        self.path = _path_code(path)
+        self.path = _path_code(path, start)
         self.X, self.D, self.mask = _arrays(x, D, mask, visible)
         self.n, self.m = self.mask.shape[0], self.D.shape[0]
         self.manifold = MotionManifold(self.m)
@@ -151,7 +157,7 @@ class CCorrectedCost:
 
     def model_hessian(self, point: Motion) -> np.ndarray | None:
         """The Gauss-Newton model of the Hessian (nec_corrected_model; ConstrainedReducedCost.model_hessian)."""
-        if self.path != _path_code("chart"):
+        if self.path & ~START_MEASURED != _path_code("chart"):
             return None
         d = 6 * self.m - 7
         R = np.ascontiguousarray(point.rotations.reshape(-1), dtype=float)
@@ -180,9 +186,9 @@ def _motion_bytes(point: Motion) -> bytes:
             + np.ascontiguousarray(point.translations, dtype=float).tobytes())
 
 
-def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected: bool):
+def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected: bool, start: str = "triangulated"):
     """One C Newton call: nec_corrected_newton_terms (projected) or nec_corrected_newton_path."""
-    code = _path_code(path)
+    code = _path_code(path, start)
     X, Dc, W = _arrays(x, D, mask, visible)
     n, m = W.shape[0], Dc.shape[0]
     lib = corrected_library(m)
@@ -202,22 +208,23 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
 
 
 def solve_c_corrected(x, D, mask, initial: Motion, options: NewtonOptions | None = None,
-                      visible=None, path: str = "chart") -> NewtonResult:
+                      visible=None, path: str = "chart", start: str = "triangulated") -> NewtonResult:
     """The trust-region Newton on the corrected objective, the whole iteration in C.
 
     Same arguments and result as ``riemannian_newton(ConstrainedReducedCost(x, D, mask,
-    path=path), initial, options)``.  References: paper eq. 4.3-4.4; Section 5.
+    path=path, start=start), initial, options)``.  References: paper eq. 4.3-4.4; Section 5.
     """
-    return _newton(x, D, mask, initial, options, visible, path, False)[0]
+    return _newton(x, D, mask, initial, options, visible, path, False, start)[0]
 
 
 def solve_c_corrected_projected(x, D, mask, initial: Motion, options: NewtonOptions | None = None,
-                                visible=None, path: str = "chart") -> tuple[NewtonResult, Projection]:
+                                visible=None, path: str = "chart",
+                                start: str = "triangulated") -> tuple[NewtonResult, Projection]:
     """:func:`solve_c_corrected` and the projection at the motion it returns (nec_corrected_newton_terms).
 
     The projection (terms, corrected points, iterations, stuck) is the C Newton's own evaluation at
     its result: equal bit for bit to ``CCorrectedCost(x, D, mask, path=path).project(result.motion)``,
     without evaluating again.  References: paper eq. 4.3-4.4, 4.16; Section 5.
     """
-    res, proj = _newton(x, D, mask, initial, options, visible, path, True)
+    res, proj = _newton(x, D, mask, initial, options, visible, path, True, start)
     return res, proj

@@ -28,6 +28,7 @@ from nec_casadi.solvers.corrected_kkt import (
     Columns,
     LinearizedCost,
     Projection,
+    measured_points,
     metric_measurements,
     point_rows,
     project_points,
@@ -36,6 +37,7 @@ from nec_casadi.solvers.corrected_kkt import (
 from nec_casadi.solvers.manifold import MotionManifold
 
 PATHS = ("chart", "kkt")
+STARTS = ("triangulated", "measured")  # where the passes of (4.16) start; "measured": xbar = x, then fallback
 
 
 class ConstrainedReducedCost:
@@ -52,13 +54,22 @@ class ConstrainedReducedCost:
     chart of its 3D point (solvers/corrected_chart.py: 3 unknowns, no fixed-point passes)
     and the others by their KKT system; "kkt" uses the KKT system for every point.  The
     fixed-xbar Hessian (``exact_hessian=False``) always uses the KKT path's projection.
+    ``start``: "triangulated" (default) starts the passes of (4.16) of a KKT-path point at the
+    projections of its optimally triangulated point; "measured" first iterates them from xbar = x
+    for every point (no 3D point; Kanatani's iterated Sampson correction at m = 2) and keeps a point
+    there when it settles at a strict local minimum (corrected_kkt.measured_points); the others take
+    the path above (docs/optimality.md, "The two-view start").
     References: paper eq. 4.3-4.4, 4.16.
     """
 
     def __init__(self, x, D, mask, exact_hessian: bool = True, visible=None,
-                 loss: str | Loss = "trivial", loss_scale: float | None = None, path: str = "chart"):
+                 loss: str | Loss = "trivial", loss_scale: float | None = None, path: str = "chart",
+                 start: str = "triangulated"):
         if path not in PATHS:
             raise InputError(f"unknown corrected-cost path {path!r} (use {', '.join(PATHS)})")
+        if start not in STARTS:
+            raise InputError(f"unknown corrected-cost start {start!r} (use {', '.join(STARTS)})")
+        self.start = start
         x, mask, D = np.asarray(x, float), np.asarray(mask, float), np.asarray(D, float)
         self.n, self.m = x.shape[0], x.shape[1]
         self.manifold = MotionManifold(self.m)
@@ -98,8 +109,8 @@ class ConstrainedReducedCost:
         return np.array(self.cam_jets(*motion_arrays(point))[0]).ravel()
 
     def _project(self, point: Motion, e, a: np.ndarray | None = None):
-        structure = triangulate(self.meas, point)
-        start = None  # the KKT path's starts, built when a block has KKT-path points
+        structure = None  # the triangulated points, built when a point needs them
+        start = None  # the KKT path's triangulated starts, built when a block has such points
         if self.path == "chart" and a is None:
             a = self._cameras(point)
         e = np.array(e).ravel()
@@ -107,19 +118,31 @@ class ConstrainedReducedCost:
         its, stuck, chart, charts, kkts = 0, 0, 0, [], []
         for b in self.blocks:
             rows = point_rows(b.views)
-            ch, kkt = (split_points(b.chart, b.eligible, structure.points[b.index], block_cameras(b.views, a))
-                       if self.path == "chart" else (None, np.arange(b.n)))
-            if ch is not None:
-                pts[rows[:, None], b.index[ch.index][None, :]] = ch.points
-                t[b.index[ch.index]] = ch.terms
-                its, chart = max(its, ch.steps), chart + ch.index.size
-            if kkt.size:
-                start = self.start_points(point, structure) if start is None else start
-                data = b if kkt.size == b.n else Columns(b, kkt)
-                pb = project_points(data, e[b.rows], np.ascontiguousarray(start[rows][:, b.index[kkt]]))
-                pts[rows[:, None], b.index[kkt][None, :]] = pb.points
-                t[b.index[kkt]] = pb.terms
-                its, stuck = max(its, pb.iterations), stuck + pb.stuck
+            rest, kkt = np.arange(b.n), np.zeros(0, int)
+            if self.start == "measured":
+                ms = measured_points(b, e[b.rows])
+                kkt, rest = np.nonzero(ms.ok)[0], np.nonzero(~ms.ok)[0]
+                pts[rows[:, None], b.index[kkt][None, :]] = ms.points[:, kkt]
+                t[b.index[kkt]] = ms.terms[kkt]
+                its = max(its, int(ms.passes[kkt].max(initial=0)))
+            ch = None
+            if rest.size:
+                structure = triangulate(self.meas, point) if structure is None else structure
+                ch, tri = (split_points(b.chart, np.intersect1d(b.eligible, rest), structure.points[b.index],
+                                        block_cameras(b.views, a)) if self.path == "chart" else (None, rest))
+                tri = np.intersect1d(tri, rest)
+                if ch is not None:
+                    pts[rows[:, None], b.index[ch.index][None, :]] = ch.points
+                    t[b.index[ch.index]] = ch.terms
+                    its, chart = max(its, ch.steps), chart + ch.index.size
+                if tri.size:
+                    start = self.start_points(point, structure) if start is None else start
+                    data = b if tri.size == b.n else Columns(b, tri)
+                    pb = project_points(data, e[b.rows], np.ascontiguousarray(start[rows][:, b.index[tri]]))
+                    pts[rows[:, None], b.index[tri][None, :]] = pb.points
+                    t[b.index[tri]] = pb.terms
+                    its, stuck = max(its, pb.iterations), stuck + pb.stuck
+                kkt = np.union1d(kkt, tri)
             charts.append(ch)
             kkts.append(kkt)
         return Projection(pts, t, its, stuck == 0, stuck, chart), charts, kkts

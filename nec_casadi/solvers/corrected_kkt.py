@@ -73,6 +73,28 @@ class PointData:
         self.curv = curvature_5_15(self.m)
 
 
+def _passes(data: PointData, e, xbar: np.ndarray, max_iterations: int, rtol: float):
+    """The passes xbar <- x~(xbar) (4.16) from ``xbar`` (modified): (xbar, t, done, first, passes, last t).
+
+    ``passes``: per point, the pass at which it settled (max_iterations when not).
+    """
+    step = corrected_points_4_16(data.m).map(data.n, "serial")
+    first, t, tn = None, np.zeros(data.n), np.zeros(data.n)
+    done, passes = np.zeros(data.n, bool), np.full(data.n, max_iterations)
+    for it in range(1, max_iterations + 1):
+        xt, tn = step(data.X, xbar, data.Dflat, e, data.mask)
+        xt, tn = np.array(xt), np.array(tn).ravel()
+        first = tn if first is None else first
+        moved = np.max(np.abs(xt - xbar), axis=0) if xt.size else np.zeros(data.n)
+        now = ~done & (moved <= rtol)
+        t[now], passes[now] = tn[now], it
+        done |= now
+        xbar[:, ~done] = xt[:, ~done]
+        if done.all():
+            break
+    return xbar, t, done, first, passes, tn
+
+
 def project_points(data: PointData, e, start: np.ndarray | None = None, max_iterations: int = 12,
                    rtol: float = 1e-10) -> Projection:
     """Iterate xbar <- x - D A(xbar) G(xbar)^-1 bt / 2 from ``start`` (default x) at motion e.
@@ -84,22 +106,10 @@ def project_points(data: PointData, e, start: np.ndarray | None = None, max_iter
     projection of its optimally triangulated point, feasible and smooth in the motion.
     References: paper eq. 4.16 (re-linearized), 4.3-4.4.
     """
-    step = corrected_points_4_16(data.m).map(data.n, "serial")
-    xbar = (data.X if start is None else start).copy()
-    first, t = None, np.zeros(data.n)
-    done = np.zeros(data.n, bool)
-    for it in range(1, max_iterations + 1):
-        xt, tn = step(data.X, xbar, data.Dflat, e, data.mask)
-        xt, tn = np.array(xt), np.array(tn).ravel()
-        first = tn if first is None else first
-        moved = np.max(np.abs(xt - xbar), axis=0) if xt.size else np.zeros(data.n)
-        now = ~done & (moved <= rtol)
-        t[now] = tn[now]
-        done |= now
-        live = ~done
-        xbar[:, live] = xt[:, live]
-        if done.all():
-            return Projection(xbar, t, it, True)
+    xbar, t, done, first, passes, tn = _passes(data, e, (data.X if start is None else start).copy(),
+                                               max_iterations, rtol)
+    if done.all():
+        return Projection(xbar, t, int(passes.max(initial=0)), True)
     stuck = ~done
     if start is not None:
         xbar[:, stuck] = start[:, stuck]
@@ -109,6 +119,86 @@ def project_points(data: PointData, e, start: np.ndarray | None = None, max_iter
     lost = stuck & ~np.isfinite(t)  # G singular even at the start: the feasible start's own distance
     t[lost] = 4.0 * squared_distance(data, xbar[:, lost], lost)
     return Projection(xbar, t, max_iterations, False, int(stuck.sum()))
+
+
+@dataclass(frozen=True)
+class MeasuredStart:
+    """The passes of (4.16) from the measured points (xbar = x) of one block.
+
+    ``ok`` (block-local): the points that settled at a strict local minimum of (4.3)-(4.4)
+    (:func:`second_order_ok`); the others take the triangulated start.  ``passes``: per point.
+    """
+
+    points: np.ndarray
+    terms: np.ndarray
+    ok: np.ndarray
+    passes: np.ndarray
+
+
+def measured_points(data: PointData, e, max_iterations: int = 12, rtol: float = 1e-10) -> MeasuredStart:
+    """The correction (4.16) iterated from xbar = x (Kanatani's iterated Sampson correction at m = 2).
+
+    No 3D point: a point is accepted when its passes settle (as project_points) with G positive
+    definite and :func:`second_order_ok` holds at its fixed point.  References: paper eq. 4.16, 4.3-4.4.
+    """
+    xbar, t, done, _, passes, _ = _passes(data, e, data.X.copy(), max_iterations, rtol)
+    ok = done & np.isfinite(t)
+    if ok.any():
+        idx = np.nonzero(ok)[0]
+        ok[idx] = second_order_ok(data, e, xbar[:, idx], idx)
+    return MeasuredStart(xbar, t, ok, passes)
+
+
+def second_order_ok(data: PointData, e, xbar: np.ndarray, which: np.ndarray) -> np.ndarray:
+    """Whether the augmented Lagrangian Hessian of each point at its fixed point xbar is positive definite.
+
+    Kuu = blockdiag(2 D_j2^-1) + sum_l w_l lambda_l (E_l2 at (u_j, u_k)), lambda = G^-1 bt at xbar,
+    augmented by g_a c_a c_a^T for the constraints with w_a = 1 (c_a = column a of Kul,
+    g_a = mean diag(Kuu) / |c_a|^2: nec_corrected.c's augment).  The augmented KKT matrix is
+    congruent to K, so a positive definite Kuu' means K has one negative eigenvalue per kept
+    constraint: the reduced Hessian on the constraints' tangent space is positive definite, a strict
+    local minimum (not a saddle of the up to six stationary points of the two-view problem).
+    Sufficient, not necessary (a too small g_a rejects a minimum: it then takes the triangulated
+    start).  The C's nec_i_measured_check is the same test (Cholesky).  References: paper eq. 4.3-4.4, 4.10.
+    """
+    m, k = data.m, which.size
+    L = 2 * m - 3
+    pairs = constraint_pairs(m)
+    x, w = data.X[:, which], data.mask[:, which]
+    Es = [np.asarray(e[9 * l: 9 * l + 9], float).reshape(3, 3).T for l in range(L)]
+    xb = xbar.reshape(m, 3, k)
+    aj = np.stack([w[l] * (Es[l] @ xb[j]) for l, (j, _) in enumerate(pairs)])  # (L, 3, k)
+    ak = np.stack([w[l] * (Es[l].T @ xb[kk]) for l, (_, kk) in enumerate(pairs)])
+    z = (2.0 * x - xbar).reshape(m, 3, k)
+    bt = np.stack([np.einsum("ak,ak->k", z[j], aj[l]) + np.einsum("ak,ak->k", z[kk], ak[l])
+                   for l, (j, kk) in enumerate(pairs)]).T  # (k, L)
+    G = np.zeros((k, L, L))
+    for l, (j, kk) in enumerate(pairs):
+        G[:, l, l] += 1.0 - w[l]
+        for q, (jq, kq) in enumerate(pairs):
+            for vl, al in ((j, aj[l]), (kk, ak[l])):
+                for vq, aq in ((jq, aj[q]), (kq, ak[q])):
+                    if vl == vq:
+                        G[:, l, q] += np.einsum("ak,ab,bk->k", al, data.D[vl], aq)
+    lam = np.linalg.solve(G, bt[:, :, None])[:, :, 0]
+    NU = 2 * m
+    Kuu = np.zeros((k, NU, NU))
+    Kul = np.zeros((k, NU, L))
+    for j in range(m):
+        Kuu[:, 2 * j: 2 * j + 2, 2 * j: 2 * j + 2] = 2.0 * np.linalg.inv(data.D[j][:2, :2])
+    for l, (j, kk) in enumerate(pairs):
+        blk = (w[l] * lam[:, l])[:, None, None] * Es[l][None, :2, :2]
+        Kuu[:, 2 * j: 2 * j + 2, 2 * kk: 2 * kk + 2] += blk
+        Kuu[:, 2 * kk: 2 * kk + 2, 2 * j: 2 * j + 2] += blk.transpose(0, 2, 1)
+        Kul[:, 2 * j: 2 * j + 2, l] = aj[l][:2].T
+        Kul[:, 2 * kk: 2 * kk + 2, l] = ak[l][:2].T
+    sc = np.trace(Kuu, axis1=1, axis2=2) / NU
+    for l in range(L):
+        c = Kul[:, :, l]
+        cc = np.einsum("ka,ka->k", c, c)
+        g = np.where((w[l] == 1.0) & (cc > 0.0), sc / np.where(cc > 0.0, cc, 1.0), 0.0)
+        Kuu += g[:, None, None] * np.einsum("ka,kb->kab", c, c)
+    return np.linalg.eigvalsh((Kuu + Kuu.transpose(0, 2, 1)) / 2)[:, 0] > 0.0
 
 
 def squared_distance(data: PointData, xt: np.ndarray, which: np.ndarray) -> np.ndarray:
