@@ -247,11 +247,44 @@ void nec_i_triangulated_point(const double *x, const nec_frames *fr, double *sta
 /* One pass at xbar: aj, ak (3 L: the blocks w E xbar_k, w E^T xbar_j of A), bt = A^T (2x - xbar),
  * G = A^T D A + diag(1 - w) factored in place (Cholesky), alpha, the corrected xt; returns t
  * (NaN when G is not positive definite).  References: paper eq. 4.10-4.16 (at xbar). */
+#if NEC_M == 2
+/* Two views, one constraint: G is the scalar a_j^T D_0 a_j + a_k^T D_1 a_k + 1 - w, alpha = bt / G (the
+ * general pass below with its 1 x 1 Cholesky; the same numbers to rounding). */
+static double pass_two_views(const double *e, const double *x, const double *xbar, const double *D, double w,
+                             double *aj, double *ak, double *G, double *alpha, double *xt)
+{
+    const double *E = e, *xj = xbar, *xk = xbar + 3;
+    double bl = 0.0, g = 1.0 - w, da[3], db[3], al;
+    int r;
+    for (r = 0; r < 3; ++r) {
+        aj[r] = w * (E[r] * xk[0] + E[r + 3] * xk[1] + E[r + 6] * xk[2]);
+        ak[r] = w * (E[3 * r] * xj[0] + E[3 * r + 1] * xj[1] + E[3 * r + 2] * xj[2]);
+    }
+    for (r = 0; r < 3; ++r) {
+        bl += (2.0 * x[r] - xj[r]) * aj[r] + (2.0 * x[3 + r] - xk[r]) * ak[r];
+        da[r] = D[3 * r] * aj[0] + D[3 * r + 1] * aj[1] + D[3 * r + 2] * aj[2];
+        db[r] = D[9 + 3 * r] * ak[0] + D[9 + 3 * r + 1] * ak[1] + D[9 + 3 * r + 2] * ak[2];
+    }
+    for (r = 0; r < 3; ++r) g += aj[r] * da[r] + ak[r] * db[r];
+    G[0] = g;
+    if (!(g > 0.0)) return NAN;
+    al = alpha[0] = bl / g;
+    for (r = 0; r < 3; ++r) {
+        xt[r] = x[r] - 0.5 * da[r] * al;
+        xt[3 + r] = x[3 + r] - 0.5 * db[r] * al;
+    }
+    return bl * al;
+}
+#endif
+
 double nec_i_correction_pass(const double *e, const double *x, const double *xbar, const double *D, const double *w,
                              double *aj, double *ak, double *G, double *alpha, double *xt)
 {
     double Aa[3 * M], t = 0.0;
     int l, q, r, c, v;
+#if NEC_M == 2
+    if (1) return pass_two_views(e, x, xbar, D, w[0], aj, ak, G, alpha, xt);
+#endif
     for (l = 0; l < L; ++l) {
         const double *E = e + 9 * l, *xj = xbar + 3 * PJ(l), *xk = xbar + 3 * PK(l);
         const double *zj = x + 3 * PJ(l), *zk = x + 3 * PK(l);

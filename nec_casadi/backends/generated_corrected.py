@@ -34,24 +34,22 @@ from nec_casadi.backends.generated_c import (
 )
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError, SolverError
+from nec_casadi.solvers.corrected_cost import default_start
 from nec_casadi.solvers.corrected_kkt import Projection
 from nec_casadi.solvers.manifold import MotionManifold
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult
 
 PATHS = ("chart", "kkt")  # NEC_PATH_CHART, NEC_PATH_KKT of nec_solver.h; the first is the default
-STARTS = ("triangulated", "measured")  # without / with NEC_START_MEASURED (ConstrainedReducedCost's start)
 START_MEASURED = 2  # NEC_START_MEASURED of nec_solver.h
 GAPS = "estimator 'corrected' needs complete tracks (every point in every view); use --estimator fn"
 
 
-def _path_code(path: str, start: str = "triangulated") -> int:
-    """NEC_PATH_* of a path name, or-ed with NEC_START_MEASURED for the measured start; one-line
-    InputError otherwise."""
+def _path_code(path: str, m: int, start: str | None = None) -> int:
+    """NEC_PATH_* of a path name, or-ed with NEC_START_MEASURED for the measured start (``start`` None:
+    corrected_cost.default_start(m)); one-line InputError otherwise."""
     if path not in PATHS:
         raise InputError(f"unknown path {path!r} (use {', '.join(PATHS)})")
-    if start not in STARTS:
-        raise InputError(f"unknown start {start!r} (use {', '.join(STARTS)})")
-    return PATHS.index(path) | (START_MEASURED if start == "measured" else 0)
+    return PATHS.index(path) | (START_MEASURED if default_start(m, start) == "measured" else 0)
 
 
 def corrected_library(m: int):
@@ -87,12 +85,12 @@ class CCorrectedCost:
     """
 
     def __init__(self, x, D, mask, visible=None, loss: str = "trivial", loss_scale: float = 1.0,
-                 path: str = "chart", start: str = "triangulated"):
+                 path: str = "chart", start: str | None = None):
         if loss != "trivial":
             raise InputError(f"estimator 'corrected' supports loss 'trivial' only, got {loss!r}")
-        self.path = _path_code(path, start)
         self.X, self.D, self.mask = _arrays(x, D, mask, visible)
         self.n, self.m = self.mask.shape[0], self.D.shape[0]
+        self.path = _path_code(path, self.m, start)
         self.manifold = MotionManifold(self.m)
         self.lib = corrected_library(self.m)
         self._addr = (self.X.ctypes.data, self.D.ctypes.data, self.mask.ctypes.data)  # the arrays are kept
@@ -157,7 +155,7 @@ class CCorrectedCost:
 
     def model_hessian(self, point: Motion) -> np.ndarray | None:
         """The Gauss-Newton model of the Hessian (nec_corrected_model; ConstrainedReducedCost.model_hessian)."""
-        if self.path & ~START_MEASURED != _path_code("chart"):
+        if self.path & ~START_MEASURED != PATHS.index("chart"):
             return None
         d = 6 * self.m - 7
         R = np.ascontiguousarray(point.rotations.reshape(-1), dtype=float)
@@ -186,11 +184,11 @@ def _motion_bytes(point: Motion) -> bytes:
             + np.ascontiguousarray(point.translations, dtype=float).tobytes())
 
 
-def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected: bool, start: str = "triangulated"):
+def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected: bool, start: str | None = None):
     """One C Newton call: nec_corrected_newton_terms (projected) or nec_corrected_newton_path."""
-    code = _path_code(path, start)
     X, Dc, W = _arrays(x, D, mask, visible)
     n, m = W.shape[0], Dc.shape[0]
+    code = _path_code(path, m, start)
     lib = corrected_library(m)
     opt = c_options(options, "trivial", 1.0)
     res = result_type(m)()
@@ -208,7 +206,7 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
 
 
 def solve_c_corrected(x, D, mask, initial: Motion, options: NewtonOptions | None = None,
-                      visible=None, path: str = "chart", start: str = "triangulated") -> NewtonResult:
+                      visible=None, path: str = "chart", start: str | None = None) -> NewtonResult:
     """The trust-region Newton on the corrected objective, the whole iteration in C.
 
     Same arguments and result as ``riemannian_newton(ConstrainedReducedCost(x, D, mask,
@@ -219,7 +217,7 @@ def solve_c_corrected(x, D, mask, initial: Motion, options: NewtonOptions | None
 
 def solve_c_corrected_projected(x, D, mask, initial: Motion, options: NewtonOptions | None = None,
                                 visible=None, path: str = "chart",
-                                start: str = "triangulated") -> tuple[NewtonResult, Projection]:
+                                start: str | None = None) -> tuple[NewtonResult, Projection]:
     """:func:`solve_c_corrected` and the projection at the motion it returns (nec_corrected_newton_terms).
 
     The projection (terms, corrected points, iterations, stuck) is the C Newton's own evaluation at

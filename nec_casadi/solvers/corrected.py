@@ -90,7 +90,7 @@ def noise_kept_notes(sel: ConstraintSelection) -> list[str]:
 def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Motion | NewtonResult,
                      options: NewtonOptions | None = None, visible: np.ndarray | None = None,
                      loss: Loss | str = "trivial", loss_scale: float | None = None, backend: str = "python",
-                     path: str = "chart") -> tuple[NewtonResult, object]:
+                     path: str = "chart", correction_start: str | None = None) -> tuple[NewtonResult, object]:
     """Minimize the reduced constrained objective f = sum_i rho(t_i) from ``start``.
 
     x: (n, m, 3) calibrated points, D: (m, 3, 3) metric blocks, mask: (n, 2m-3) the F_n
@@ -105,6 +105,10 @@ def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Moti
     ``path``: how each point's term and derivatives are evaluated, "chart" (the default:
     a point with every constraint kept by its 3D point's chart, solvers/corrected_chart.py;
     the others by their KKT system) or "kkt" (every point by its KKT system; docs/optimality.md).
+    ``correction_start``: where each point's passes of (4.16) start (the costs' ``start``), "triangulated" or "measured" (xbar = x, no 3D
+    point; a point that does not settle at a strict local minimum there takes the path above); None
+    (default): "measured" at m = 2, "triangulated" otherwise (corrected_cost.default_start;
+    docs/optimality.md, "The two-view start").
     Returns the Newton result on f and the cost (``last`` holds the corrected points; the C cost's
     ``project(result.motion)`` is the C solve's own projection there, not evaluated again).
     References: paper eq. 4.3-4.4, 4.16.
@@ -119,12 +123,12 @@ def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Moti
             solve_c_corrected_projected,
         )
 
-        cost = CCorrectedCost(x, D, mask, path=path)
-        res, proj = solve_c_corrected_projected(x, D, mask, first, options, path=path)
+        cost = CCorrectedCost(x, D, mask, path=path, start=correction_start)
+        res, proj = solve_c_corrected_projected(x, D, mask, first, options, path=path, start=correction_start)
         cost.keep(res.motion, proj)  # cost.project(res.motion) returns it: no evaluation after the solve
         res = replace(res, status=Status(res.status))
     else:
-        cost = ConstrainedReducedCost(x, D, mask, visible=visible, loss=rho, path=path)
+        cost = ConstrainedReducedCost(x, D, mask, visible=visible, loss=rho, path=path, start=correction_start)
         res = riemannian_newton(cost, first, options)
     if isinstance(start, Motion):
         return res, cost

@@ -40,6 +40,16 @@ PATHS = ("chart", "kkt")
 STARTS = ("triangulated", "measured")  # where the passes of (4.16) start; "measured": xbar = x, then fallback
 
 
+def default_start(m: int, start: str | None = None) -> str:
+    """The start of the passes of (4.16): ``start`` if given, else "measured" at m = 2 (the same minima as
+    the triangulated start, twice as fast: docs/optimality.md, "The two-view start"), else "triangulated".
+    One-line InputError for an unknown start."""
+    start = ("measured" if m == 2 else "triangulated") if start is None else start
+    if start not in STARTS:
+        raise InputError(f"unknown corrected-cost start {start!r} (use {', '.join(STARTS)})")
+    return start
+
+
 class ConstrainedReducedCost:
     """f(motion) = sum_i rho(t_i(xbar_i*(motion))): (4.3)-(4.4) with x~ eliminated exactly.
 
@@ -54,24 +64,22 @@ class ConstrainedReducedCost:
     chart of its 3D point (solvers/corrected_chart.py: 3 unknowns, no fixed-point passes)
     and the others by their KKT system; "kkt" uses the KKT system for every point.  The
     fixed-xbar Hessian (``exact_hessian=False``) always uses the KKT path's projection.
-    ``start``: "triangulated" (default) starts the passes of (4.16) of a KKT-path point at the
+    ``start``: "triangulated" (the default at m > 2) starts the passes of (4.16) of a KKT-path point at the
     projections of its optimally triangulated point; "measured" first iterates them from xbar = x
     for every point (no 3D point; Kanatani's iterated Sampson correction at m = 2) and keeps a point
     there when it settles at a strict local minimum (corrected_kkt.measured_points); the others take
-    the path above (docs/optimality.md, "The two-view start").
+    the path above (the default at m = 2: :func:`default_start`; docs/optimality.md, "The two-view start").
     References: paper eq. 4.3-4.4, 4.16.
     """
 
     def __init__(self, x, D, mask, exact_hessian: bool = True, visible=None,
                  loss: str | Loss = "trivial", loss_scale: float | None = None, path: str = "chart",
-                 start: str = "triangulated"):
+                 start: str | None = None):
         if path not in PATHS:
             raise InputError(f"unknown corrected-cost path {path!r} (use {', '.join(PATHS)})")
-        if start not in STARTS:
-            raise InputError(f"unknown corrected-cost start {start!r} (use {', '.join(STARTS)})")
-        self.start = start
         x, mask, D = np.asarray(x, float), np.asarray(mask, float), np.asarray(D, float)
         self.n, self.m = x.shape[0], x.shape[1]
+        self.start = default_start(self.m, start)
         self.manifold = MotionManifold(self.m)
         self.rho = make_loss(loss, loss_scale)
         self.loss, self.loss_scale = self.rho.name, self.rho.scale
