@@ -213,6 +213,9 @@ int nec_corrected_evaluate_path(int n, const double *x, const double *D, const i
  * what nec_corrected_newton steps on where the exact Hessian is indefinite (ConstrainedReducedCost.model_hessian). */
 int nec_corrected_model(int n, const double *x, const double *D, const int *visible, const double *mask,
                         const double *R, const double *P, double *hessian);
+/* nec_corrected_model with the path (NEC_PATH_CHART, or-ed with NEC_START_MEASURED or not; else NEC_ERR_INPUT). */
+int nec_corrected_model_path(int n, const double *x, const double *D, const int *visible, const double *mask,
+                             const double *R, const double *P, int path, double *hessian);
 
 /* nec_corrected_newton with the path. */
 int nec_corrected_newton_path(int n, const double *x, const double *D, const int *visible, const double *mask,

@@ -70,6 +70,7 @@ def signatures(m: int) -> dict:
         "nec_corrected_evaluate": (i, [i, vp, vp, vp, vp, vp, vp, vp, vp, vp, vp, vp, Info]),
         "nec_corrected_evaluate_path": (i, [i, vp, vp, vp, vp, vp, vp, i, vp, vp, vp, vp, vp, Info, vp]),
         "nec_corrected_model": (i, [i, vp, vp, vp, vp, vp, vp, vp]),
+        "nec_corrected_model_path": (i, [i, vp, vp, vp, vp, vp, vp, i, vp]),
         "nec_corrected_newton": (i, [i, vp, vp, vp, vp, vp, vp, Opt, Res, vp]),
         "nec_corrected_newton_path": (i, [i, vp, vp, vp, vp, vp, vp, vp, i, vp, vp]),
         "nec_corrected_newton_terms": (i, [i, vp, vp, vp, vp, vp, vp, vp, i, vp, vp, vp, vp, Info]),

@@ -154,15 +154,16 @@ class CCorrectedCost:
         return Evaluation(F, g, H, proj.terms)
 
     def model_hessian(self, point: Motion) -> np.ndarray | None:
-        """The Gauss-Newton model of the Hessian (nec_corrected_model; ConstrainedReducedCost.model_hessian)."""
+        """The Gauss-Newton model of the Hessian (nec_corrected_model_path; ConstrainedReducedCost.model_hessian)."""
         if self.path & ~START_MEASURED != PATHS.index("chart"):
             return None
         d = 6 * self.m - 7
         R = np.ascontiguousarray(point.rotations.reshape(-1), dtype=float)
         P = np.ascontiguousarray(point.stacked_translation, dtype=float)
         H = np.zeros((d, d))
-        rc = self.lib.nec_corrected_model(self.n, self.X.ctypes.data, self.D.ctypes.data, None, self.mask.ctypes.data,
-                                          R.ctypes.data, P.ctypes.data, H.ctypes.data)
+        rc = self.lib.nec_corrected_model_path(self.n, self.X.ctypes.data, self.D.ctypes.data, None,
+                                               self.mask.ctypes.data, R.ctypes.data, P.ctypes.data, self.path,
+                                               H.ctypes.data)
         if rc != 0:
             raise SolverError(f"C corrected model failed (code {rc})")
         return H

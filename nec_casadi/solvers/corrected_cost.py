@@ -123,7 +123,7 @@ class ConstrainedReducedCost:
             a = self._cameras(point)
         e = np.array(e).ravel()
         pts, t = self.X.copy(), np.zeros(self.n)
-        its, stuck, chart, charts, kkts = 0, 0, 0, [], []
+        its, stuck, chart, charts, kkts, meas = 0, 0, 0, [], [], []
         for b in self.blocks:
             rows = point_rows(b.views)
             rest, kkt = np.arange(b.n), np.zeros(0, int)
@@ -133,6 +133,7 @@ class ConstrainedReducedCost:
                 pts[rows[:, None], b.index[kkt][None, :]] = ms.points[:, kkt]
                 t[b.index[kkt]] = ms.terms[kkt]
                 its = max(its, int(ms.passes[kkt].max(initial=0)))
+            meas.append(kkt)
             ch = None
             if rest.size:
                 structure = triangulate(self.meas, point) if structure is None else structure
@@ -153,7 +154,9 @@ class ConstrainedReducedCost:
                 kkt = np.union1d(kkt, tri)
             charts.append(ch)
             kkts.append(kkt)
-        return Projection(pts, t, its, stuck == 0, stuck, chart), charts, kkts
+        if self.start != "measured":
+            meas = [np.zeros(0, int)] * len(self.blocks)
+        return Projection(pts, t, its, stuck == 0, stuck, chart), charts, kkts, meas
 
     def project(self, point: Motion) -> Projection:
         R, P, V = motion_arrays(point)
@@ -173,7 +176,7 @@ class ConstrainedReducedCost:
         e, Je = self.jets(R, P, V)
         a, Ja = (np.array(v) for v in self.cam_jets(R, P, V)) if self.path == "chart" else (None, None)
         a = None if a is None else a.ravel()
-        proj, charts, kkts = self._project(point, e, a)
+        proj, charts, kkts, meas = self._project(point, e, a)
         self.last = proj
         if not self.exact_hessian:
             self._linearized.xbar = proj.points
@@ -183,14 +186,16 @@ class ConstrainedReducedCost:
         H, s4 = np.zeros((d, d)), np.zeros(e.size)
         sa = None if a is None else np.zeros(a.size)
         r, d1, d2 = self.rho(proj.terms)
-        H_kkt = np.zeros((d, d))
-        for b, kkt in zip(self.blocks, kkts):
-            if kkt.size:
-                Hb, sb = self._kkt_part(b, kkt, proj, e, Je, d1, d2)
-                H_kkt += Hb
-                s4[b.rows] += sb
-        H += H_kkt
-        self._state = (point, charts, Ja, d1, H_kkt)  # what model_hessian needs at this point
+        H_kkt = np.zeros((d, d))  # of the KKT-path points from the triangulated start
+        H_meas = np.zeros((d, d))  # of those from the measured start
+        for b, kkt, ms in zip(self.blocks, kkts, meas):
+            for part, Hp in ((kkt, H_kkt),) if ms.size == 0 else ((ms, H_meas), (np.setdiff1d(kkt, ms), H_kkt)):
+                if part.size:
+                    Hb, sb = self._kkt_part(b, part, proj, e, Je, d1, d2)
+                    Hp += Hb
+                    s4[b.rows] += sb
+        H += H_kkt + H_meas
+        self._state = (point, charts, Ja, d1, H_kkt, (meas, proj, e, Je))  # what model_hessian needs
         for b, ch in zip(self.blocks, charts):
             if ch is not None:
                 gi = b.index[ch.index]
@@ -207,7 +212,8 @@ class ConstrainedReducedCost:
 
     def model_hessian(self, point: Motion) -> np.ndarray | None:
         """The Gauss-Newton model of the Hessian at ``point``: the chart points' positive semi-definite
-        part (solvers/corrected_chart.py, rho' weights) plus the KKT-path points' exact part, without
+        part (solvers/corrected_chart.py, rho' weights), the same model of the measured-start points
+        (by their KKT system, :meth:`_kkt_part` gauss_newton) plus the other KKT-path points' exact part, without
         the cameras' and the essentials' curvature (first order in the residuals).  The Newton step uses
         it where the exact Hessian is indefinite (solvers/newton.py).  None on the KKT path alone
         (its reduced Hessian has no such split).  References: paper eq. 4.3-4.4, Section 5.
@@ -216,15 +222,23 @@ class ConstrainedReducedCost:
             return None
         if self._state[0] is not point:
             self.evaluate(point)
-        _, charts, Ja, d1, Hm = self._state
+        _, charts, Ja, d1, Hm, (meas, proj, e, Je) = self._state
         Hm = Hm.copy()
+        for b, ms in zip(self.blocks, meas):  # measured-start points: the chart's model, by their KKT system
+            if ms.size:
+                Hm += self._kkt_part(b, ms, proj, e, Je, d1, None, gauss_newton=True)[0]
         for b, ch in zip(self.blocks, charts):
             if ch is not None:
                 Hm += chart_motion_derivatives(ch, b.views, d1[b.index[ch.index]], None, Ja, b.chart.W)[1]
         return (Hm + Hm.T) / 2
 
-    def _kkt_part(self, b: Block, kkt: np.ndarray, proj: Projection, e, Je, d1, d2):
-        """Hessian and d t / d e (weighted by rho') of the block's KKT-path points ``kkt``."""
+    def _kkt_part(self, b: Block, kkt: np.ndarray, proj: Projection, e, Je, d1, d2, gauss_newton: bool = False):
+        """Hessian and d t / d e (weighted by rho') of the block's KKT-path points ``kkt``.
+
+        ``gauss_newton``: the sensitivity with the multipliers' second-order terms dropped (Kuu =
+        blockdiag(2 D_j2^-1), B_u = 0): 4 B_lambda^T N^-1 B_lambda, the Gauss-Newton model of the
+        reprojection error with the point eliminated (what the chart's model is for a point with
+        every constraint kept; the C's point_hessian with gn set)."""
         d = self.manifold.dim
         rows = point_rows(b.views)
         idx = b.index[kkt]
@@ -234,6 +248,13 @@ class ConstrainedReducedCost:
         n, sz = kkt.size, K.shape[0]
         Kn = K.reshape(sz, n, sz).transpose(1, 0, 2)
         Bn = B.reshape(sz, n, d).transpose(1, 0, 2)
+        if gauss_newton:
+            nu = 2 * b.m
+            Kn, Bn = Kn.copy(), Bn.copy()
+            Kn[:, :nu, :nu] = 0.0
+            for j in range(b.m):
+                Kn[:, 2 * j: 2 * j + 2, 2 * j: 2 * j + 2] = 2.0 * np.linalg.inv(b.D[j][:2, :2])
+            Bn[:, :nu] = 0.0
         # a point whose KKT system is not finite (G singular at its start, the projection
         # stuck) keeps its term but adds no derivative: counted in the stuck note
         ok = np.isfinite(Kn).all(axis=(1, 2)) & np.isfinite(Bn).all(axis=(1, 2)) & np.isfinite(le).all(axis=0)
@@ -243,7 +264,7 @@ class ConstrainedReducedCost:
             Kn[~ok], Bn[~ok] = np.eye(sz), 0.0
         H = -4.0 * np.einsum("nsd,nse->de", Bn * w[:, None, None], np.linalg.solve(Kn, Bn), optimize=True)
         s_b = 4.0 * le  # (9 L_b, n): d t_i / d e
-        if not self.rho.trivial:
+        if not self.rho.trivial and d2 is not None:
             gi = Je[b.rows].T @ s_b
             H += (gi * np.where(ok, d2[idx], 0.0)[None, :]) @ gi.T
         return H, s_b @ w
