@@ -245,7 +245,7 @@ def chart_points(data: ChartData, which: np.ndarray, X: np.ndarray, P: np.ndarra
     k = int(good.sum())
     with np.errstate(invalid="ignore", divide="ignore"):
         xt = np.concatenate([h[:, good, :2] / h[:, good, 2:3], np.ones((h.shape[0], k, 1))], axis=2)
-    pts = xt.transpose(0, 2, 1).reshape(-1, k)
+    pts = xt.transpose(0, 2, 1).reshape(3 * h.shape[0], k)  # k may be 0 (no candidate passes)
     return ChartPoints(which[good], Xh[good], N[good], cur.t[good], pts, cur.t_h[:, good], cur.t_hh[:, good],
                        cur.M[:, good], L[good], steps, h[:, good]), which[~good]
 

@@ -66,12 +66,14 @@ def test_measured_points_settle_at_strict_minima_in_a_few_passes():
     assert ms.ok.all() and ms.passes.max() <= 6  # measured: 3-5 passes at 1 px
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered")  # the triangulation of the point on the baseline
 def test_a_point_on_the_epipoles_falls_back_to_the_triangulated_start():
-    """Forward translation, no rotation: x = (0, 0, 1) in both views is both epipoles, G = 0 exactly."""
-    tr, x, D, mask = _problem(points=20, motions="ZX", noise_px=1.0, seed=5)
+    """Forward translation, no rotation (1 deg from the truth): x = (0, 0, 1) in both views is both
+    epipoles, G = 0 exactly."""
+    tr, x, D, mask = _problem(points=20, motions="ZX", noise_px=1.0, seed=5, rotation_deg=1.0)
     x = x.copy()
     x[0] = [0.0, 0.0, 1.0]
-    mot = Motion(np.eye(3)[None], np.array([[0.0, 0.0, 1.0]])).normalized()
+    mot = Motion(np.eye(3)[None], np.array([[0.0, 0.0, 1.0]]))
     tri = ConstrainedReducedCost(x, D, mask, path="kkt", start="triangulated")
     mea = ConstrainedReducedCost(x, D, mask, path="kkt", start="measured")
     ms = measured_points(mea.blocks[0], _essentials(mea, mot))

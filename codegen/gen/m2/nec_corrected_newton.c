@@ -80,8 +80,9 @@ static int model_corrected(void *ctx, const nec_options *o, const double *R, con
 static int newton_check(int n, const int *visible, const nec_options *opt, int path, nec_result *out)
 {
     int rc = nec_i_corrected_input_check(n, visible, opt, out->message, sizeof(out->message));
-    if (!rc && path != NEC_PATH_CHART && path != NEC_PATH_KKT) {
-        snprintf(out->message, sizeof(out->message), "corrected estimator: unknown path %d (0 chart, 1 kkt)", path);
+    if (!rc && !NEC_PATH_VALID(path)) {
+        snprintf(out->message, sizeof(out->message),
+                 "corrected estimator: unknown path %d (0 chart, 1 kkt; + 2 for the measured start)", path);
         rc = NEC_ERR_INPUT;
     }
     if (rc) out->status = rc;
@@ -96,7 +97,7 @@ int nec_corrected_newton_path(int n, const double *x, const double *D, const int
     int rc = newton_check(n, visible, opt, path, out);
     if (rc) return rc;
     pb.n = n; pb.x = x; pb.D = D; pb.mask = mask; pb.path = path; pb.kept = NULL; pb.latest = 1;
-    return nec_i_newton(evaluate_corrected, path == NEC_PATH_CHART ? model_corrected : NULL, &pb, R0, p0, opt, out,
+    return nec_i_newton(evaluate_corrected, NEC_PATH_BASE(path) == NEC_PATH_CHART ? model_corrected : NULL, &pb, R0, p0, opt, out,
                         history);
 }
 
@@ -130,7 +131,7 @@ int nec_corrected_newton_terms(int n, const double *x, const double *D, const in
         kept[s].points = points ? kept[s].terms + n : NULL;
     }
     pb.n = n; pb.x = x; pb.D = D; pb.mask = mask; pb.path = path; pb.kept = kept; pb.latest = 1;
-    status = nec_i_newton(evaluate_corrected, path == NEC_PATH_CHART ? model_corrected : NULL, &pb, R0, p0, opt, out,
+    status = nec_i_newton(evaluate_corrected, NEC_PATH_BASE(path) == NEC_PATH_CHART ? model_corrected : NULL, &pb, R0, p0, opt, out,
                           history);
     if (status < 0) { free(buf); return status; }
     fin = final_slot(kept, out);

@@ -202,9 +202,15 @@ int nec_corrected_newton(int n, const double *x, const double *D, const int *vis
  * by the KKT path (tests, measurements).  Same numbers to rounding. */
 #define NEC_PATH_CHART 0 /* the default */
 #define NEC_PATH_KKT 1   /* every point by the KKT system */
+/* A flag or-ed into the path (ConstrainedReducedCost(start="measured"), docs/optimality.md, "The two-view
+ * start"): every point first iterates the passes from xbar = x (no 3D point; at NEC_M = 2 Kanatani's iterated
+ * Sampson correction) and is a KKT-path point there when it settles at a strict local minimum (the augmented
+ * Lagrangian Hessian positive definite); the others take the path as without the flag. */
+#define NEC_START_MEASURED 2
 
 /* nec_corrected_evaluate with the path; chart (n ints, may be NULL) receives 1 for the points
- * evaluated in the chart.  An unknown path is NEC_ERR_INPUT. */
+ * evaluated in the chart.  path: NEC_PATH_CHART or NEC_PATH_KKT, or-ed with NEC_START_MEASURED or not;
+ * another value is NEC_ERR_INPUT. */
 int nec_corrected_evaluate_path(int n, const double *x, const double *D, const int *visible, const double *mask,
                                 const double *R, const double *P, int path, double *value, double *gradient,
                                 double *hessian, double *terms, double *points, nec_corrected_info *info, int *chart);
@@ -213,6 +219,9 @@ int nec_corrected_evaluate_path(int n, const double *x, const double *D, const i
  * what nec_corrected_newton steps on where the exact Hessian is indefinite (ConstrainedReducedCost.model_hessian). */
 int nec_corrected_model(int n, const double *x, const double *D, const int *visible, const double *mask,
                         const double *R, const double *P, double *hessian);
+/* nec_corrected_model with the path (NEC_PATH_CHART, or-ed with NEC_START_MEASURED or not; else NEC_ERR_INPUT). */
+int nec_corrected_model_path(int n, const double *x, const double *D, const int *visible, const double *mask,
+                             const double *R, const double *P, int path, double *hessian);
 
 /* nec_corrected_newton with the path. */
 int nec_corrected_newton_path(int n, const double *x, const double *D, const int *visible, const double *mask,

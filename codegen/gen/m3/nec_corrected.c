@@ -33,7 +33,9 @@
  * Path (NEC_PATH_CHART, the default): a point whose constraints are all kept and whose triangulated
  * point passes the checks of nec_chart.c is evaluated in the chart of its 3D point (3 unknowns; no
  * passes, no KKT system) and enters the Hessian through nec_i_chart_motion; the others take the
- * path above.  NEC_PATH_KKT: every point by the path above.
+ * path above.  NEC_PATH_KKT: every point by the path above.  NEC_START_MEASURED (or-ed into either):
+ * a point whose passes from xbar = x settle at a strict local minimum (nec_i_measured_point) is a
+ * KKT-path point without triangulation; the others as without the flag.
  *
  * The trust-region Newton on f (nec_corrected_newton*) is in nec_corrected_newton.c.
  *
@@ -122,9 +124,11 @@ static void add_je3(const double *JT, int l, int e0, int es, const double *f, do
     for (uu = lo; uu < hi; ++uu) out[uu] += f[0] * J0[uu] + f[1] * J1[uu] + f[2] * J2[uu];
 }
 
-/* Kuu, Kul (active columns), Bu, Bl (active rows) and s += 4 l_e of one point; returns the active count. */
+/* Kuu, Kul (active columns), Bu, Bl (active rows) and s += 4 l_e of one point; returns the active count.
+ * gn: the multipliers' second-order terms dropped (Kuu = blockdiag(2 W_j), Bu = 0): the Gauss-Newton model
+ * of a measured-start point (corrected_cost._kkt_part gauss_newton; the chart's model of such a point). */
 static int assemble_kkt(const nec_ws *ws, const double *xb, const double *D, const double *w, const double *lam,
-                        double *s, kkt_scratch *k)
+                        double *s, kkt_scratch *k, int gn)
 {
     int j, l, a, b, c, na = 0;
     memset(k->Kuu, 0, sizeof(k->Kuu));
@@ -139,7 +143,7 @@ static int assemble_kkt(const nec_ws *ws, const double *xb, const double *D, con
     }
     for (l = 0; l < L; ++l) {
         const double *E = ws->e + 9 * l;
-        double xj[3], xk[3], wl = w[l], cl = w[l] * lam[l], h[9];
+        double xj[3], xk[3], wl = w[l], cl = gn ? 0.0 : w[l] * lam[l], h[9];
         int jj = PJ(l), kk = PK(l);
         if (wl == 0.0) continue;
         xj[0] = xb[3 * jj]; xj[1] = xb[3 * jj + 1]; xj[2] = 1.0;
@@ -246,9 +250,9 @@ static void augment_correction(double *Hu, const kkt_scratch *k, int na)
 
 /* One point's part of the exact Hessian: Hu += -4 B^T K^-1 B; s += 4 l_e.  0, or -1 (K singular). */
 static int point_hessian(const nec_ws *ws, const double *xb, const double *D, const double *w, const double *lam,
-                         double *s, double *Hu, kkt_scratch *k)
+                         double *s, double *Hu, kkt_scratch *k, int gn)
 {
-    int na = assemble_kkt(ws, xb, D, w, lam, s, k), a, b, q;
+    int na = assemble_kkt(ws, xb, D, w, lam, s, k, gn), a, b, q;
     augment_correction(Hu, k, na);
     if (nec_d_chol(k->Kuu, NU) != 0) goto lu;
     forward_up(k->Kuu, NU, k->Bu);                /* Z = C^-1 B_u */
@@ -282,7 +286,7 @@ lu:
     {
         double s_dummy[9 * L];
         memset(s_dummy, 0, sizeof(s_dummy));
-        na = assemble_kkt(ws, xb, D, w, lam, s_dummy, k);
+        na = assemble_kkt(ws, xb, D, w, lam, s_dummy, k, gn);
     }
     return kkt_lu(ws, w, Hu, k, na);
 }
@@ -308,7 +312,8 @@ typedef struct {
 } corrected_scratch;
 
 /* model: the Gauss-Newton model in hessian instead of the exact Hessian (chart points by nec_chart.c's
- * model, KKT-path points exact, no curvature of the essentials or the cameras: corrected_cost.model_hessian). */
+ * model, measured-start points by their Gauss-Newton KKT model (the same model), the other KKT-path points
+ * exact, no curvature of the essentials or the cameras: corrected_cost.model_hessian). */
 int nec_i_corrected_evaluate(int n, const double *x, const double *D, const double *mask, const double *R,
                              const double *P, int path, int model, double *value, double *gradient, double *hessian,
                              double *terms, double *points, nec_corrected_info *info, int *chart)
@@ -320,7 +325,7 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
     nec_frames fr;
     double start[3 * M], xb[3 * M], lam[L], X[3], F = 0.0, gu[U];
     int i, rc = 0, want = gradient != NULL || hessian != NULL, stuck = 0, maxit = 0, singular = 0, ncharted = 0;
-    int use_chart = path == NEC_PATH_CHART, level = hessian ? (model ? 3 : 2) : want ? 1 : 0;
+    int use_chart = NEC_PATH_BASE(path) == NEC_PATH_CHART, measured = (path & NEC_START_MEASURED) != 0, level = hessian ? (model ? 3 : 2) : want ? 1 : 0;
     if (!ws) return NEC_ERR_MEMORY;
     if ((hessian || use_chart) && !(sc = (corrected_scratch *)malloc(sizeof(corrected_scratch)))) {
         nec_i_ws_free(ws);
@@ -335,18 +340,20 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
     for (i = 0; i < n; ++i) {
         const double *xi = x + (size_t)3 * M * i, *wi = mask + (size_t)L * i;
         double t;
-        int it, l, settled;
-        nec_i_triangulated_point(xi, &fr, start, X);
-        if (ch && nec_i_chart_point(ch, xi, wi, X, level, &t, xb, &it)) {
-            ++ncharted;
-            if (chart) chart[i] = 1;
-            if (terms) terms[i] = t;
-            if (points) memcpy(points + (size_t)3 * M * i, xb, sizeof(xb));
-            F += t;
-            continue;
+        int it, l, settled = measured && nec_i_measured_point(ws->e, xi, D, wi, xb, lam, &t, &it), gn = settled && model;
+        if (!settled) {
+            nec_i_triangulated_point(xi, &fr, start, X);
+            if (ch && nec_i_chart_point(ch, xi, wi, X, level, &t, xb, &it)) {
+                ++ncharted;
+                if (chart) chart[i] = 1;
+                if (terms) terms[i] = t;
+                if (points) memcpy(points + (size_t)3 * M * i, xb, sizeof(xb));
+                F += t;
+                continue;
+            }
+            settled = nec_i_project_point(ws->e, xi, D, wi, start, xb, lam, &t, &it);
         }
         if (chart) chart[i] = 0;
-        settled = nec_i_project_point(ws->e, xi, D, wi, start, xb, lam, &t, &it);
         if (settled != 1) ++stuck;
         if (it > maxit) maxit = it;
         if (terms) terms[i] = t;
@@ -355,7 +362,7 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
         if (settled == -1) {
             /* lost: G singular at the start, the term without derivative */
         } else if (hessian) {
-            if (point_hessian(ws, xb, D, wi, lam, ws->s, ws->Hu, k) != 0) ++singular;
+            if (point_hessian(ws, xb, D, wi, lam, ws->s, ws->Hu, k, gn) != 0) ++singular;
         } else if (gradient) {
             for (l = 0; l < L; ++l) {
                 int jj = PJ(l), kk = PK(l), a, c;
@@ -392,18 +399,25 @@ int nec_corrected_evaluate_path(int n, const double *x, const double *D, const i
     char msg[160];
     int rc = nec_i_corrected_input_check(n, visible, NULL, msg, sizeof(msg));
     if (rc) return rc;
-    if (path != NEC_PATH_CHART && path != NEC_PATH_KKT) return NEC_ERR_INPUT;
+    if (!NEC_PATH_VALID(path)) return NEC_ERR_INPUT;
     return nec_i_corrected_evaluate(n, x, D, mask, R, P, path, 0, value, gradient, hessian, terms, points, info, chart);
 }
 
-int nec_corrected_model(int n, const double *x, const double *D, const int *visible, const double *mask,
-                        const double *R, const double *P, double *hessian)
+int nec_corrected_model_path(int n, const double *x, const double *D, const int *visible, const double *mask,
+                             const double *R, const double *P, int path, double *hessian)
 {
     char msg[160];
     double F, g[DD];
     int rc = nec_i_corrected_input_check(n, visible, NULL, msg, sizeof(msg));
     if (rc) return rc;
-    return nec_i_corrected_evaluate(n, x, D, mask, R, P, NEC_PATH_CHART, 1, &F, g, hessian, NULL, NULL, NULL, NULL);
+    if (NEC_PATH_BASE(path) != NEC_PATH_CHART || !NEC_PATH_VALID(path)) return NEC_ERR_INPUT;
+    return nec_i_corrected_evaluate(n, x, D, mask, R, P, path, 1, &F, g, hessian, NULL, NULL, NULL, NULL);
+}
+
+int nec_corrected_model(int n, const double *x, const double *D, const int *visible, const double *mask,
+                        const double *R, const double *P, double *hessian)
+{
+    return nec_corrected_model_path(n, x, D, visible, mask, R, P, NEC_PATH_CHART, hessian);
 }
 
 int nec_corrected_evaluate(int n, const double *x, const double *D, const int *visible, const double *mask,

@@ -185,6 +185,13 @@ double nec_i_correction_pass(const double *e, const double *x, const double *xba
  * stuck (the start kept), -1 when lost (G singular at the start: its distance, no derivative). */
 int nec_i_project_point(const double *e, const double *x, const double *D, const double *w, const double *start,
                         double *xbar, double *alpha, double *t, int *iterations);
+/* The correction iterated from xbar = x (NEC_START_MEASURED): 1 when it settled at a strict local minimum
+ * (xbar, alpha, t, iterations as nec_i_project_point), else 0 (the caller takes the triangulated start). */
+int nec_i_measured_point(const double *e, const double *x, const double *D, const double *w, double *xbar,
+                         double *alpha, double *t, int *iterations);
+/* A valid path argument of the corrected entries (NEC_PATH_* or-ed with NEC_START_MEASURED or not). */
+#define NEC_PATH_VALID(p) (((p) & ~NEC_START_MEASURED) == NEC_PATH_CHART || ((p) & ~NEC_START_MEASURED) == NEC_PATH_KKT)
+#define NEC_PATH_BASE(p) ((p) & ~NEC_START_MEASURED)
 
 /* nec_chart.c: the chart evaluation of a fully constrained point (docs/codegen.md, "The chart
  * evaluation").  One view's chain through h_k at the chart centre (row-major 3x3s). */
