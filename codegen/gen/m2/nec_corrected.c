@@ -291,6 +291,82 @@ lu:
     return kkt_lu(ws, w, Hu, k, na);
 }
 
+#if NEC_M == 2
+/* point_hessian for two views (one constraint): K (5 x 5) and B (5 x U) assembled as assemble_kkt does
+ * (the same entries), K X = B by Gaussian elimination with partial pivoting, Hu (upper) -= 4 B^T X; no
+ * augmentation, Schur complement or scratch (the same numbers to rounding).  0, or -1 (K singular). */
+static int point_hessian2(const nec_ws *ws, const double *xb, const double *D, double w, double lam, double *s,
+                          double *Hu, int gn)
+{
+    const double *E = ws->e, *JT = ws->JT;
+    const double x1[3] = {xb[0], xb[1], 1.0}, x2[3] = {xb[3], xb[4], 1.0};
+    double K[5][5], B[5][U], X[5][U], cl = gn ? 0.0 : w * lam, h[9];
+    int a, b, c, r, u;
+    for (a = 0; a < 3; ++a)
+        for (c = 0; c < 3; ++c) {
+            h[a + 3 * c] = w * x1[a] * x2[c];
+            s[a + 3 * c] += 4.0 * lam * h[a + 3 * c];
+        }
+    if (w == 0.0) return 0;  /* no constraint: no derivative (assemble_kkt: no active constraint) */
+    for (r = 0; r < 2; ++r) {  /* 2 W_j = 2 D_j2^-1 */
+        const double *Dj = D + 9 * r;
+        double det = Dj[0] * Dj[4] - Dj[1] * Dj[3];
+        for (a = 0; a < 5; ++a) K[2 * r][a] = K[2 * r + 1][a] = 0.0;
+        K[2 * r][2 * r] = 2.0 * Dj[4] / det;
+        K[2 * r][2 * r + 1] = -2.0 * Dj[1] / det;
+        K[2 * r + 1][2 * r] = -2.0 * Dj[3] / det;
+        K[2 * r + 1][2 * r + 1] = 2.0 * Dj[0] / det;
+    }
+    for (a = 0; a < 2; ++a) {
+        double s1 = 0.0, s2 = 0.0;
+        for (b = 0; b < 2; ++b) K[a][2 + b] = K[2 + b][a] = cl * E[a + 3 * b];
+        for (c = 0; c < 3; ++c) { s1 += E[a + 3 * c] * x2[c]; s2 += E[c + 3 * a] * x1[c]; }
+        K[a][4] = K[4][a] = w * s1;
+        K[2 + a][4] = K[4][2 + a] = w * s2;
+    }
+    K[4][4] = 1.0 - w;
+    for (u = 0; u < U; ++u) {
+        double bl = 0.0;
+        for (a = 0; a < 2; ++a) {
+            B[a][u] = cl * (x2[0] * JT[a * U + u] + x2[1] * JT[(a + 3) * U + u] + x2[2] * JT[(a + 6) * U + u]);
+            B[2 + a][u] = cl * (x1[0] * JT[3 * a * U + u] + x1[1] * JT[(3 * a + 1) * U + u]
+                                + x1[2] * JT[(3 * a + 2) * U + u]);
+        }
+        for (c = 0; c < 9; ++c) bl += h[c] * JT[c * U + u];
+        B[4][u] = bl;
+    }
+    memcpy(X, B, sizeof(X));
+    for (c = 0; c < 5; ++c) {  /* elimination with partial pivoting on K, applied to X */
+        int p = c;
+        for (r = c + 1; r < 5; ++r) if (fabs(K[r][c]) > fabs(K[p][c])) p = r;
+        if (!(fabs(K[p][c]) > 0.0)) return -1;
+        if (p != c) {
+            for (a = 0; a < 5; ++a) { double tk = K[c][a]; K[c][a] = K[p][a]; K[p][a] = tk; }
+            for (u = 0; u < U; ++u) { double tx = X[c][u]; X[c][u] = X[p][u]; X[p][u] = tx; }
+        }
+        for (r = c + 1; r < 5; ++r) {
+            double f = K[r][c] / K[c][c];
+            if (f == 0.0) continue;
+            for (a = c + 1; a < 5; ++a) K[r][a] -= f * K[c][a];
+            for (u = 0; u < U; ++u) X[r][u] -= f * X[c][u];
+        }
+    }
+    for (c = 4; c >= 0; --c) {
+        double inv = 1.0 / K[c][c];
+        for (a = c + 1; a < 5; ++a)
+            for (u = 0; u < U; ++u) X[c][u] -= K[c][a] * X[a][u];
+        for (u = 0; u < U; ++u) X[c][u] *= inv;
+    }
+    for (r = 0; r < 5; ++r)
+        for (a = 0; a < U; ++a) {
+            double f = -4.0 * B[r][a];
+            if (f == 0.0) continue;
+            for (b = a; b < U; ++b) Hu[a * U + b] += f * X[r][b];
+        }
+    return 0;
+}
+#endif
+
 int nec_i_corrected_input_check(int n, const int *visible, const nec_options *opt, char *msg, size_t len)
 {
     if (n < 1) { snprintf(msg, len, "corrected estimator: need at least one point (n = %d)", n); return NEC_ERR_INPUT; }
@@ -325,6 +401,10 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
     nec_frames fr;
     double start[3 * M], xb[3 * M], lam[L], X[3], F = 0.0, gu[U];
     int i, rc = 0, want = gradient != NULL || hessian != NULL, stuck = 0, maxit = 0, singular = 0, ncharted = 0;
+#if NEC_M == 2
+    struct { double xb[6 * NEC_MEASURED_LANES], lam[NEC_MEASURED_LANES], t[NEC_MEASURED_LANES];
+             int it[NEC_MEASURED_LANES], ok[NEC_MEASURED_LANES]; } lane;
+#endif
     int use_chart = NEC_PATH_BASE(path) == NEC_PATH_CHART, measured = (path & NEC_START_MEASURED) != 0, level = hessian ? (model ? 3 : 2) : want ? 1 : 0;
     if (!ws) return NEC_ERR_MEMORY;
     if ((hessian || use_chart) && !(sc = (corrected_scratch *)malloc(sizeof(corrected_scratch)))) {
@@ -340,7 +420,23 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
     for (i = 0; i < n; ++i) {
         const double *xi = x + (size_t)3 * M * i, *wi = mask + (size_t)L * i;
         double t;
-        int it, l, settled = measured && nec_i_measured_point(ws->e, xi, D, wi, xb, lam, &t, &it), gn = settled && model;
+        int it, l, settled, gn;
+#if NEC_M == 2
+        settled = 0;
+        if (measured) {  /* the two-view passes, NEC_MEASURED_LANES points at a time */
+            int p = i % NEC_MEASURED_LANES;
+            if (p == 0)
+                nec_i_measured_points2(ws->e, xi, D, wi, n - i < NEC_MEASURED_LANES ? n - i : NEC_MEASURED_LANES,
+                                       lane.xb, lane.lam, lane.t, lane.it, lane.ok);
+            if ((settled = lane.ok[p]) != 0) {
+                memcpy(xb, lane.xb + 6 * p, sizeof(xb));
+                lam[0] = lane.lam[p]; t = lane.t[p]; it = lane.it[p];
+            }
+        }
+#else
+        settled = measured && nec_i_measured_point(ws->e, xi, D, wi, xb, lam, &t, &it);
+#endif
+        gn = settled && model;
         if (!settled) {
             nec_i_triangulated_point(xi, &fr, start, X);
             if (ch && nec_i_chart_point(ch, xi, wi, X, level, &t, xb, &it)) {
@@ -362,7 +458,11 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
         if (settled == -1) {
             /* lost: G singular at the start, the term without derivative */
         } else if (hessian) {
+#if NEC_M == 2
+            if (point_hessian2(ws, xb, D, wi[0], lam[0], ws->s, ws->Hu, gn) != 0) ++singular;
+#else
             if (point_hessian(ws, xb, D, wi, lam, ws->s, ws->Hu, k, gn) != 0) ++singular;
+#endif
         } else if (gradient) {
             for (l = 0; l < L; ++l) {
                 int jj = PJ(l), kk = PK(l), a, c;

@@ -206,7 +206,7 @@ int nec_corrected_newton(int n, const double *x, const double *D, const int *vis
  * start"): every point first iterates the passes from xbar = x (no 3D point; at NEC_M = 2 Kanatani's iterated
  * Sampson correction) and is a KKT-path point there when it settles at a strict local minimum (the augmented
  * Lagrangian Hessian positive definite); the others take the path as without the flag. */
-#define NEC_START_MEASURED 2
+#define NEC_START_MEASURED 2 /* or-ed into NEC_PATH_CHART or NEC_PATH_KKT */
 
 /* nec_corrected_evaluate with the path; chart (n ints, may be NULL) receives 1 for the points
  * evaluated in the chart.  path: NEC_PATH_CHART or NEC_PATH_KKT, or-ed with NEC_START_MEASURED or not;

@@ -441,3 +441,69 @@ int nec_i_measured_point(const double *e, const double *x, const double *D, cons
     if (nec_i_project_point(e, x, D, w, x, xbar, alpha, t, iterations) != 1) return 0;
     return measured_check(e, xbar, D, w, alpha);
 }
+
+#if NEC_M == 2
+/* nec_i_measured_point for NEC_MEASURED_LANES points at once (two views): the same passes lane by lane
+ * (pass_two_views written over lanes, so that the compiler keeps the independent points in one vector
+ * register and the passes' latency is paid once per group), a lane frozen once it settled, exactly as
+ * nec_i_project_point from xbar = x; then measured_check per settled lane.  count <= NEC_MEASURED_LANES
+ * points from x (3M each), w (one each); xbar (3M each), alpha, t, iterations, ok (one each). */
+void nec_i_measured_points2(const double *e, const double *x, const double *D, const double *w, int count,
+                            double *xbar, double *alpha, double *t, int *iterations, int *ok)
+{
+    enum { P = NEC_MEASURED_LANES };
+    double X[6][P], XB[6][P], W[P], AL[P], T[P];
+    int live[P], done[P], its[P], it, p, r, any;
+    for (p = 0; p < P; ++p) {
+        int q = p < count ? p : 0;  /* padding lanes repeat point 0, their results unused */
+        for (r = 0; r < 6; ++r) XB[r][p] = X[r][p] = x[6 * q + r];
+        W[p] = w[q];
+        live[p] = 1; done[p] = 0; its[p] = NEC_CORRECTED_ITERATIONS; AL[p] = T[p] = 0.0;
+    }
+    for (it = 1; it <= NEC_CORRECTED_ITERATIONS; ++it) {
+        double aj[3][P], ak[3][P], da[3][P], db[3][P], bl[P], g[P], al[P], mv[P];
+        for (r = 0; r < 3; ++r)
+            for (p = 0; p < P; ++p) {
+                aj[r][p] = W[p] * (e[r] * XB[3][p] + e[r + 3] * XB[4][p] + e[r + 6] * XB[5][p]);
+                ak[r][p] = W[p] * (e[3 * r] * XB[0][p] + e[3 * r + 1] * XB[1][p] + e[3 * r + 2] * XB[2][p]);
+            }
+        for (p = 0; p < P; ++p) { bl[p] = 0.0; g[p] = 1.0 - W[p]; mv[p] = 0.0; }
+        for (r = 0; r < 3; ++r)
+            for (p = 0; p < P; ++p) {
+                bl[p] += (2.0 * X[r][p] - XB[r][p]) * aj[r][p] + (2.0 * X[3 + r][p] - XB[3 + r][p]) * ak[r][p];
+                da[r][p] = D[3 * r] * aj[0][p] + D[3 * r + 1] * aj[1][p] + D[3 * r + 2] * aj[2][p];
+                db[r][p] = D[9 + 3 * r] * ak[0][p] + D[9 + 3 * r + 1] * ak[1][p] + D[9 + 3 * r + 2] * ak[2][p];
+            }
+        for (r = 0; r < 3; ++r)
+            for (p = 0; p < P; ++p) g[p] += aj[r][p] * da[r][p] + ak[r][p] * db[r][p];
+        for (p = 0; p < P; ++p) al[p] = bl[p] / g[p];
+        for (r = 0; r < 3; ++r)
+            for (p = 0; p < P; ++p) {
+                double d0 = fabs(X[r][p] - 0.5 * da[r][p] * al[p] - XB[r][p]);
+                double d1 = fabs(X[3 + r][p] - 0.5 * db[r][p] * al[p] - XB[3 + r][p]);
+                mv[p] = !(d0 <= mv[p]) ? d0 : mv[p];
+                mv[p] = !(d1 <= mv[p]) ? d1 : mv[p];
+            }
+        any = 0;
+        for (p = 0; p < P; ++p) {
+            int bad = !(g[p] > 0.0) || !isfinite(bl[p] * al[p]), now = live[p] && !bad && mv[p] <= NEC_CORRECTED_RTOL;
+            if (now) { done[p] = 1; its[p] = it; T[p] = bl[p] * al[p]; AL[p] = al[p]; }
+            if (bad) live[p] = 0;
+            live[p] = live[p] && !now;
+            any |= live[p];
+        }
+        if (!any) break;
+        for (r = 0; r < 3; ++r)
+            for (p = 0; p < P; ++p)
+                if (live[p]) {
+                    XB[r][p] = X[r][p] - 0.5 * da[r][p] * al[p];
+                    XB[3 + r][p] = X[3 + r][p] - 0.5 * db[r][p] * al[p];
+                }
+    }
+    for (p = 0; p < count; ++p) {
+        for (r = 0; r < 6; ++r) xbar[6 * p + r] = XB[r][p];
+        alpha[p] = AL[p]; t[p] = T[p]; iterations[p] = its[p];
+        ok[p] = done[p] && measured_check(e, xbar + 6 * p, D, w + p, alpha + p);
+    }
+}
+#endif
