@@ -312,7 +312,8 @@ double nec_i_correction_pass(const double *e, const double *x, const double *xba
                     for (r = 0; r < 3; ++r)
                         for (c = 0; c < 3; ++c) g += al[il][r] * Dv[3 * r + c] * aq[iq][c];
                 }
-            G[l * L + q] = G[q * L + l] = g;
+            G[l * L + q] = g;
+            G[q * L + l] = g;
         }
     if (nec_d_chol(G, L) != 0) return NAN;
     {
@@ -437,6 +438,56 @@ int nec_i_measured_point(const double *e, const double *x, const double *D, cons
 }
 
 #if NEC_M == 2
+/* measured_check over lanes (two views, one constraint): Kuu' (4 x 4) per lane and its LDL^T pivots
+ * (positive definite when all are > 0, as the Cholesky of measured_check); ok[p] &= the result. */
+static void lanes_check(const double *e, double XB[6][NEC_MEASURED_LANES], const double *D,
+                        const double *W, const double *AL, int *ok)
+{
+    enum { P = NEC_MEASURED_LANES };
+    double K[4][4][P], c[4][P], Lf[4][4][P], d[4][P];
+    int a, b, j, k, p;
+    for (p = 0; p < P; ++p) {
+        double cl = W[p] * AL[p], sc, cc, g;
+        for (a = 0; a < 4; ++a)
+            for (b = 0; b < 4; ++b) K[a][b][p] = 0.0;
+        for (j = 0; j < 2; ++j) {
+            const double *Dj = D + 9 * j;
+            double det = Dj[0] * Dj[4] - Dj[1] * Dj[3];
+            K[2 * j][2 * j][p] = 2.0 * Dj[4] / det;
+            K[2 * j][2 * j + 1][p] = -2.0 * Dj[1] / det;
+            K[2 * j + 1][2 * j][p] = -2.0 * Dj[3] / det;
+            K[2 * j + 1][2 * j + 1][p] = 2.0 * Dj[0] / det;
+        }
+        for (a = 0; a < 2; ++a) {
+            double s1 = 0.0, s2 = 0.0;
+            for (b = 0; b < 2; ++b) {
+                K[a][2 + b][p] += cl * e[a + 3 * b];
+                K[2 + b][a][p] += cl * e[a + 3 * b];
+            }
+            for (b = 0; b < 3; ++b) { s1 += e[a + 3 * b] * XB[3 + b][p]; s2 += e[b + 3 * a] * XB[b][p]; }
+            c[a][p] = W[p] * s1;
+            c[2 + a][p] = W[p] * s2;
+        }
+        sc = (K[0][0][p] + K[1][1][p] + K[2][2][p] + K[3][3][p]) / 4.0;
+        cc = c[0][p] * c[0][p] + c[1][p] * c[1][p] + c[2][p] * c[2][p] + c[3][p] * c[3][p];
+        g = W[p] == 1.0 && cc > 0.0 ? sc / cc : 0.0;  /* the augmentation of the kept constraint */
+        for (a = 0; a < 4; ++a)
+            for (b = 0; b < 4; ++b) K[a][b][p] += g * c[a][p] * c[b][p];
+    }
+    for (j = 0; j < 4; ++j) {  /* LDL^T, lanes innermost */
+        for (p = 0; p < P; ++p) d[j][p] = K[j][j][p];
+        for (k = 0; k < j; ++k)
+            for (p = 0; p < P; ++p) d[j][p] -= Lf[j][k][p] * Lf[j][k][p] * d[k][p];
+        for (a = j + 1; a < 4; ++a) {
+            for (p = 0; p < P; ++p) Lf[a][j][p] = K[a][j][p];
+            for (k = 0; k < j; ++k)
+                for (p = 0; p < P; ++p) Lf[a][j][p] -= Lf[a][k][p] * Lf[j][k][p] * d[k][p];
+            for (p = 0; p < P; ++p) Lf[a][j][p] /= d[j][p];
+        }
+    }
+    for (p = 0; p < P; ++p) ok[p] = ok[p] && d[0][p] > 0.0 && d[1][p] > 0.0 && d[2][p] > 0.0 && d[3][p] > 0.0;
+}
+
 /* nec_i_measured_point for NEC_MEASURED_LANES points at once (two views): the same passes lane by lane
  * (pass_two_views written over lanes, so that the compiler keeps the independent points in one vector
  * register and the passes' latency is paid once per group), a lane frozen once it settled, exactly as
@@ -446,13 +497,13 @@ void nec_i_measured_points2(const double *e, const double *x, const double *D, c
                             double *xbar, double *alpha, double *t, int *iterations, int *ok)
 {
     enum { P = NEC_MEASURED_LANES };
-    double X[6][P], XB[6][P], W[P], AL[P], T[P];
-    int live[P], done[P], its[P], it, p, r, any;
+    double X[6][P], XB[6][P], W[P], AL[P], T[P], LV[P], DN[P], ITS[P], anyl;
+    int done[P], its[P], it, p, r;
     for (p = 0; p < P; ++p) {
         int q = p < count ? p : 0;  /* padding lanes repeat point 0, their results unused */
         for (r = 0; r < 6; ++r) XB[r][p] = X[r][p] = x[6 * q + r];
         W[p] = w[q];
-        live[p] = 1; done[p] = 0; its[p] = NEC_CORRECTED_ITERATIONS; AL[p] = T[p] = 0.0;
+        LV[p] = 1.0; DN[p] = 0.0; ITS[p] = NEC_CORRECTED_ITERATIONS; AL[p] = T[p] = 0.0;
     }
     for (it = 1; it <= NEC_CORRECTED_ITERATIONS; ++it) {
         double aj[3][P], ak[3][P], da[3][P], db[3][P], bl[P], g[P], al[P], mv[P];
@@ -461,16 +512,23 @@ void nec_i_measured_points2(const double *e, const double *x, const double *D, c
                 aj[r][p] = W[p] * (e[r] * XB[3][p] + e[r + 3] * XB[4][p] + e[r + 6] * XB[5][p]);
                 ak[r][p] = W[p] * (e[3 * r] * XB[0][p] + e[3 * r + 1] * XB[1][p] + e[3 * r + 2] * XB[2][p]);
             }
-        for (p = 0; p < P; ++p) { bl[p] = 0.0; g[p] = 1.0 - W[p]; mv[p] = 0.0; }
         for (r = 0; r < 3; ++r)
             for (p = 0; p < P; ++p) {
-                bl[p] += (2.0 * X[r][p] - XB[r][p]) * aj[r][p] + (2.0 * X[3 + r][p] - XB[3 + r][p]) * ak[r][p];
                 da[r][p] = D[3 * r] * aj[0][p] + D[3 * r + 1] * aj[1][p] + D[3 * r + 2] * aj[2][p];
                 db[r][p] = D[9 + 3 * r] * ak[0][p] + D[9 + 3 * r + 1] * ak[1][p] + D[9 + 3 * r + 2] * ak[2][p];
             }
-        for (r = 0; r < 3; ++r)
-            for (p = 0; p < P; ++p) g[p] += aj[r][p] * da[r][p] + ak[r][p] * db[r][p];
-        for (p = 0; p < P; ++p) al[p] = bl[p] / g[p];
+        for (p = 0; p < P; ++p) {  /* bt and G as two 3-term sums each (shorter chains) */
+            double bj = (2.0 * X[0][p] - XB[0][p]) * aj[0][p] + (2.0 * X[1][p] - XB[1][p]) * aj[1][p]
+                        + (2.0 * X[2][p] - XB[2][p]) * aj[2][p];
+            double bk = (2.0 * X[3][p] - XB[3][p]) * ak[0][p] + (2.0 * X[4][p] - XB[4][p]) * ak[1][p]
+                        + (2.0 * X[5][p] - XB[5][p]) * ak[2][p];
+            double gj = aj[0][p] * da[0][p] + aj[1][p] * da[1][p] + aj[2][p] * da[2][p];
+            double gk = ak[0][p] * db[0][p] + ak[1][p] * db[1][p] + ak[2][p] * db[2][p];
+            bl[p] = bj + bk;
+            g[p] = (1.0 - W[p]) + (gj + gk);
+            mv[p] = 0.0;
+            al[p] = bl[p] / g[p];
+        }
         for (r = 0; r < 3; ++r)
             for (p = 0; p < P; ++p) {
                 double d0 = fabs(X[r][p] - 0.5 * da[r][p] * al[p] - XB[r][p]);
@@ -478,26 +536,30 @@ void nec_i_measured_points2(const double *e, const double *x, const double *D, c
                 mv[p] = !(d0 <= mv[p]) ? d0 : mv[p];
                 mv[p] = !(d1 <= mv[p]) ? d1 : mv[p];
             }
-        any = 0;
-        for (p = 0; p < P; ++p) {
-            int bad = !(g[p] > 0.0) || !isfinite(bl[p] * al[p]), now = live[p] && !bad && mv[p] <= NEC_CORRECTED_RTOL;
-            if (now) { done[p] = 1; its[p] = it; T[p] = bl[p] * al[p]; AL[p] = al[p]; }
-            if (bad) live[p] = 0;
-            live[p] = live[p] && !now;
-            any |= live[p];
+        anyl = 0.0;
+        for (p = 0; p < P; ++p) {  /* branch-free over lanes (flags as 0 / 1 doubles) */
+            double tn = bl[p] * al[p];
+            int good = g[p] > 0.0 && tn - tn == 0.0, now = LV[p] != 0.0 && good && mv[p] <= NEC_CORRECTED_RTOL;
+            DN[p] = now ? 1.0 : DN[p];
+            ITS[p] = now ? (double)it : ITS[p];
+            T[p] = now ? tn : T[p];
+            AL[p] = now ? al[p] : AL[p];
+            LV[p] = LV[p] != 0.0 && good && !now ? 1.0 : 0.0;
+            anyl += LV[p];
         }
-        if (!any) break;
+        if (anyl == 0.0) break;
         for (r = 0; r < 3; ++r)
-            for (p = 0; p < P; ++p)
-                if (live[p]) {
-                    XB[r][p] = X[r][p] - 0.5 * da[r][p] * al[p];
-                    XB[3 + r][p] = X[3 + r][p] - 0.5 * db[r][p] * al[p];
-                }
+            for (p = 0; p < P; ++p) {
+                XB[r][p] = LV[p] != 0.0 ? X[r][p] - 0.5 * da[r][p] * al[p] : XB[r][p];
+                XB[3 + r][p] = LV[p] != 0.0 ? X[3 + r][p] - 0.5 * db[r][p] * al[p] : XB[3 + r][p];
+            }
     }
+    for (p = 0; p < P; ++p) { done[p] = DN[p] != 0.0; its[p] = (int)ITS[p]; }
+    lanes_check(e, XB, D, W, AL, done);
     for (p = 0; p < count; ++p) {
         for (r = 0; r < 6; ++r) xbar[6 * p + r] = XB[r][p];
         alpha[p] = AL[p]; t[p] = T[p]; iterations[p] = its[p];
-        ok[p] = done[p] && measured_check(e, xbar + 6 * p, D, w + p, alpha + p);
+        ok[p] = done[p];
     }
 }
 #endif

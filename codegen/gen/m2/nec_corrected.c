@@ -357,13 +357,121 @@ static int point_hessian2(const nec_ws *ws, const double *xb, const double *D, d
             for (u = 0; u < U; ++u) X[c][u] -= K[c][a] * X[a][u];
         for (u = 0; u < U; ++u) X[c][u] *= inv;
     }
-    for (r = 0; r < 5; ++r)
-        for (a = 0; a < U; ++a) {
-            double f = -4.0 * B[r][a];
-            if (f == 0.0) continue;
-            for (b = a; b < U; ++b) Hu[a * U + b] += f * X[r][b];
-        }
+    {  /* B^T X in registers, then one update of Hu (no chain through memory from point to point) */
+        double Hl[U][U];
+        for (a = 0; a < U; ++a)
+            for (b = a; b < U; ++b) {
+                double acc = 0.0;
+                for (r = 0; r < 5; ++r) acc += B[r][a] * X[r][b];
+                Hl[a][b] = acc;
+            }
+        for (a = 0; a < U; ++a)
+            for (b = a; b < U; ++b) Hu[a * U + b] -= 4.0 * Hl[a][b];
+    }
     return 0;
+}
+
+/* point_hessian2 for the settled lanes of a group of measured points at once (ok[p]; xb 6 per lane, w and lam
+ * one per lane): the augmented K' = [[Kuu + g c c^T, c], [c^T, 1 - w]] (g as measured_check's: Kuu + g c c^T is
+ * what that check found positive definite) and B' = [Bu + g c B_lambda; B_lambda], LDL^T of K' without pivoting,
+ * Z = L^-1 B', and Hu (upper) -= 4 (sum_r Z_r^T Z_r / d_r - g B_lambda^T B_lambda) (the augmented identity of
+ * derivations/corrected.py; the same numbers as point_hessian2 to rounding), every lane in the vector registers.
+ * done[p] = 1 for the lanes so added; a lane whose pivots fail (done 0) is left to point_hessian2.  s untouched. */
+static void lanes_hessian2(const nec_ws *ws, const double *xb, const double *D, const double *w, const double *lam,
+                           const int *ok, int count, int gn, double *Hu, int *done)
+{
+    enum { P = NEC_MEASURED_LANES };
+    const double *E = ws->e, *JT = ws->JT;
+    double x1[3][P], x2[3][P], wl[P], cl[P], g[P], K[5][5][P], B[5][U][P], d[5][P], bl0[U][P];
+    int a, b, c, r, u, p, j;
+    double W2[2][4];
+    for (j = 0; j < 2; ++j) {
+        const double *Dj = D + 9 * j;
+        double det = Dj[0] * Dj[4] - Dj[1] * Dj[3];
+        W2[j][0] = 2.0 * Dj[4] / det; W2[j][1] = -2.0 * Dj[1] / det;
+        W2[j][2] = -2.0 * Dj[3] / det; W2[j][3] = 2.0 * Dj[0] / det;
+    }
+    for (p = 0; p < P; ++p) {  /* a lane not settled (or padding) computes a point without constraint: zero */
+        int q = p < count && ok[p] ? p : -1;
+        for (r = 0; r < 3; ++r) {
+            x1[r][p] = q < 0 ? (r == 2) : xb[6 * q + r];
+            x2[r][p] = q < 0 ? (r == 2) : xb[6 * q + 3 + r];
+        }
+        wl[p] = q < 0 ? 0.0 : w[q];
+        cl[p] = gn || q < 0 ? 0.0 : w[q] * lam[q];
+    }
+    for (p = 0; p < P; ++p) {
+        double sc, cc = 0.0;
+        for (j = 0; j < 2; ++j) {
+            K[2 * j][2 * j][p] = W2[j][0]; K[2 * j][2 * j + 1][p] = W2[j][1];
+            K[2 * j + 1][2 * j][p] = W2[j][2]; K[2 * j + 1][2 * j + 1][p] = W2[j][3];
+        }
+        for (a = 0; a < 2; ++a) {
+            for (b = 0; b < 2; ++b) K[a][2 + b][p] = K[2 + b][a][p] = cl[p] * E[a + 3 * b];
+            K[a][4][p] = wl[p] * (E[a] * x2[0][p] + E[a + 3] * x2[1][p] + E[a + 6] * x2[2][p]);
+            K[2 + a][4][p] = wl[p] * (E[3 * a] * x1[0][p] + E[3 * a + 1] * x1[1][p] + E[3 * a + 2] * x1[2][p]);
+        }
+        for (a = 0; a < 4; ++a) { K[4][a][p] = K[a][4][p]; cc += K[a][4][p] * K[a][4][p]; }
+        K[4][4][p] = 1.0 - wl[p];
+        sc = (K[0][0][p] + K[1][1][p] + K[2][2][p] + K[3][3][p]) / 4.0;
+        g[p] = wl[p] == 1.0 && cc > 0.0 ? sc / cc : 0.0;
+        for (a = 0; a < 4; ++a)
+            for (b = 0; b < 4; ++b) K[a][b][p] += g[p] * K[a][4][p] * K[b][4][p];
+    }
+    for (u = 0; u < U; ++u)
+        for (p = 0; p < P; ++p) {
+            double bl = 0.0;
+            for (a = 0; a < 3; ++a)
+                for (c = 0; c < 3; ++c) bl += x1[a][p] * x2[c][p] * JT[(a + 3 * c) * U + u];
+            B[4][u][p] = wl[p] * bl;
+            for (a = 0; a < 2; ++a) {
+                B[a][u][p] = cl[p] * (x2[0][p] * JT[a * U + u] + x2[1][p] * JT[(a + 3) * U + u]
+                                      + x2[2][p] * JT[(a + 6) * U + u]) + g[p] * K[a][4][p] * B[4][u][p];
+                B[2 + a][u][p] = cl[p] * (x1[0][p] * JT[3 * a * U + u] + x1[1][p] * JT[(3 * a + 1) * U + u]
+                                          + x1[2][p] * JT[(3 * a + 2) * U + u]) + g[p] * K[2 + a][4][p] * B[4][u][p];
+            }
+        }
+    for (j = 0; j < 5; ++j) {  /* LDL^T in place: K[i][j] (i > j) <- L_ij, d_j (lanes innermost) */
+        int i, k;
+        for (p = 0; p < P; ++p) d[j][p] = K[j][j][p];
+        for (k = 0; k < j; ++k)
+            for (p = 0; p < P; ++p) d[j][p] -= K[j][k][p] * K[j][k][p] * d[k][p];
+        for (i = j + 1; i < 5; ++i) {
+            for (k = 0; k < j; ++k)
+                for (p = 0; p < P; ++p) K[i][j][p] -= K[i][k][p] * K[j][k][p] * d[k][p];
+            for (p = 0; p < P; ++p) K[i][j][p] /= d[j][p];
+        }
+    }
+    for (p = 0; p < P; ++p) {
+        int good = d[0][p] > 0.0 && d[1][p] > 0.0 && d[2][p] > 0.0 && d[3][p] > 0.0 && d[4][p] != 0.0
+                   && isfinite(d[4][p]) && isfinite(K[4][3][p]) && isfinite(K[4][2][p]);
+        done[p] = p < count && ok[p] && good;
+        if (!good) {  /* a zero contribution; the point is left to point_hessian2 */
+            for (j = 0; j < 5; ++j) {
+                d[j][p] = 1.0;
+                for (a = 0; a < j; ++a) K[j][a][p] = 0.0;
+                for (u = 0; u < U; ++u) B[j][u][p] = 0.0;
+            }
+            g[p] = 0.0;
+        }
+    }
+    memcpy(bl0, B[4], sizeof(bl0));  /* B_lambda itself, for the augmentation's correction */
+    for (j = 1; j < 5; ++j)  /* Z = L^-1 B' in B */
+        for (a = 0; a < j; ++a)
+            for (u = 0; u < U; ++u)
+                for (p = 0; p < P; ++p) B[j][u][p] -= K[j][a][p] * B[a][u][p];
+    for (j = 0; j < 5; ++j)
+        for (p = 0; p < P; ++p) d[j][p] = 1.0 / d[j][p];
+    for (a = 0; a < U; ++a)
+        for (b = a; b < U; ++b) {
+            double sum = 0.0;
+            for (p = 0; p < P; ++p) {
+                double acc = -g[p] * bl0[a][p] * bl0[b][p];
+                for (r = 0; r < 5; ++r) acc += B[r][a][p] * B[r][b][p] * d[r][p];
+                sum += acc;
+            }
+            Hu[a * U + b] -= 4.0 * sum;
+        }
 }
 #endif
 
@@ -403,7 +511,7 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
     int i, rc = 0, want = gradient != NULL || hessian != NULL, stuck = 0, maxit = 0, singular = 0, ncharted = 0;
 #if NEC_M == 2
     struct { double xb[6 * NEC_MEASURED_LANES], lam[NEC_MEASURED_LANES], t[NEC_MEASURED_LANES];
-             int it[NEC_MEASURED_LANES], ok[NEC_MEASURED_LANES]; } lane;
+             int it[NEC_MEASURED_LANES], ok[NEC_MEASURED_LANES], hd[NEC_MEASURED_LANES]; } lane;
 #endif
     int use_chart = NEC_PATH_BASE(path) == NEC_PATH_CHART, measured = (path & NEC_START_MEASURED) != 0, level = hessian ? (model ? 3 : 2) : want ? 1 : 0;
     if (!ws) return NEC_ERR_MEMORY;
@@ -422,13 +530,17 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
         double t;
         int it, l, settled, gn;
 #if NEC_M == 2
+        int lanes = 0, measured_lane = 0;
         settled = 0;
         if (measured) {  /* the two-view passes, NEC_MEASURED_LANES points at a time */
             int p = i % NEC_MEASURED_LANES;
-            if (p == 0)
-                nec_i_measured_points2(ws->e, xi, D, wi, n - i < NEC_MEASURED_LANES ? n - i : NEC_MEASURED_LANES,
-                                       lane.xb, lane.lam, lane.t, lane.it, lane.ok);
-            if ((settled = lane.ok[p]) != 0) {
+            if (p == 0) {
+                int count = n - i < NEC_MEASURED_LANES ? n - i : NEC_MEASURED_LANES;
+                nec_i_measured_points2(ws->e, xi, D, wi, count, lane.xb, lane.lam, lane.t, lane.it, lane.ok);
+                if (hessian) lanes_hessian2(ws, lane.xb, D, wi, lane.lam, lane.ok, count, model, ws->Hu, lane.hd);
+            }
+            lanes = hessian && lane.ok[p] && lane.hd[p];
+            if ((settled = measured_lane = lane.ok[p]) != 0) {
                 memcpy(xb, lane.xb + 6 * p, sizeof(xb));
                 lam[0] = lane.lam[p]; t = lane.t[p]; it = lane.it[p];
             }
@@ -459,7 +571,14 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
             /* lost: G singular at the start, the term without derivative */
         } else if (hessian) {
 #if NEC_M == 2
-            if (point_hessian2(ws, xb, D, wi[0], lam[0], ws->s, ws->Hu, gn) != 0) ++singular;
+            if (lanes) {  /* its Hessian added by lanes_hessian2: s only */
+                int a, c;
+                for (a = 0; a < 3; ++a)
+                    for (c = 0; c < 3; ++c)
+                        ws->s[a + 3 * c] += 4.0 * lam[0] * (wi[0] * (a < 2 ? xb[a] : 1.0) * (c < 2 ? xb[3 + c] : 1.0));
+            } else if (measured_lane ? point_hessian2(ws, xb, D, wi[0], lam[0], ws->s, ws->Hu, gn) != 0
+                                     : point_hessian(ws, xb, D, wi, lam, ws->s, ws->Hu, k, gn) != 0)
+                ++singular;  /* point_hessian2 for a measured point its lane left, the general path for the others */
 #else
             if (point_hessian(ws, xb, D, wi, lam, ws->s, ws->Hu, k, gn) != 0) ++singular;
 #endif

@@ -191,7 +191,7 @@ int nec_i_measured_point(const double *e, const double *x, const double *D, cons
                          double *alpha, double *t, int *iterations);
 #if NEC_M == 2
 /* nec_i_measured_point for up to NEC_MEASURED_LANES consecutive points (x, w, xbar of point p at 6 p, p). */
-#define NEC_MEASURED_LANES 4
+#define NEC_MEASURED_LANES 8
 void nec_i_measured_points2(const double *e, const double *x, const double *D, const double *w, int count,
                             double *xbar, double *alpha, double *t, int *iterations, int *ok);
 #endif
