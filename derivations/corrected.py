@@ -89,6 +89,21 @@ def _m2_value() -> bool:
     return is_zero((dx.T * dx)[0] - r**2 / G) and is_zero(A.T * dx + sp.Matrix([r]))
 
 
+def _two_view_passes() -> tuple[bool, bool]:
+    """m = 2, the measured start: the pass at xbar = x is the Sampson correction (x~ = x - c(x) D A / G,
+    t = 4 c(x)^2 / G, the F_n term), and the pass at any xbar is Kanatani's iterated correction
+    x~ = x - D A (c(xbar) + A^T (x - xbar)) / G with A = E.Xbar (ConstrainedReducedCost(start="measured"))."""
+    x, xb, E = _generic(2)
+    X, XB, D = stack(x), stack(xb), big_D(2)
+    A0, A = pseudo_array(E, x, 2), pseudo_array(E, xb, 2)
+    G0, G = grammian(A0, D)[0], grammian(A, D)[0]
+    c0, c = _c(E, x, 2)[0], _c(E, xb, 2)[0]
+    bt0, bt = (A0.T * X)[0], (A.T * (2 * X - XB))[0]
+    sampson = is_zero(X - D * A0 * bt0 / G0 / 2 - (X - c0 * D * A0 / G0)) and sp.expand(bt0**2 / G0 - 4 * c0**2 / G0) == 0
+    kanatani = is_zero(D * A * bt / G / 2 - D * A * (c + (A.T * (X - XB))[0]) / G)
+    return sampson, kanatani
+
+
 def _envelope(m: int, seed: int) -> tuple[bool, bool]:
     """Exact rationals: xbar feasible, x = xbar + D A mu / 2; then xbar is the fixed point and
     the in-plane gradient of t(xbar') at xbar' = xbar (x fixed) is exactly zero."""
@@ -240,6 +255,11 @@ def derive() -> Section:
         check("4.12-4.14", f"x~ = x - D (E.Xbar) alpha / 2 satisfies the linearized constraints iff G alpha = bt "
               f"({ms})", all(v["lin"] for v in ids.values())),
         check("4.15", "m = 2: the correction's squared length is r^2 / G = t / 4", _m2_value()),
+        check("4.16", "m = 2: the pass from the measured points (xbar = x) is the Sampson correction "
+              "x~ = x - c(x) D A / G with t = 4 c(x)^2 / G (the F_n term), and the pass at any xbar is Kanatani's "
+              "iterated optimal correction x~ = x - D A (c(xbar) + A^T (x - xbar)) / G, A = E.Xbar: the measured "
+              "start iterates it to the same fixed point (docs/optimality.md, 'The two-view start')",
+              all(_two_view_passes())),
         check("4.12", "exact rationals (m = 2, 3): for x = xbar + D A(xbar) mu / 2 with xbar feasible, xbar is the "
               "fixed point of the correction (multipliers alpha = mu)", all(v[0] for v in env.values())),
         check("envelope", "exact rationals (m = 2, 3): at the fixed point the gradient of t in the image-plane "
