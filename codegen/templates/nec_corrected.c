@@ -376,7 +376,7 @@ static void lanes_hessian2(const nec_ws *ws, const double *xb, const double *D, 
 {
     enum { P = NEC_MEASURED_LANES };
     const double *E = ws->e, *JT = ws->JT;
-    double x1[3][P], x2[3][P], wl[P], cl[P], g[P], K[5][5][P], B[5][U][P], d[5][P], bl0[U][P];
+    double x1[3][P], x2[3][P], wl[P], cl[P], g[P], K[5][5][P], B[5][U][P], d[5][P], id[5][P], bl0[U][P];
     int a, b, c, r, u, p, j;
     double W2[2][4];
     for (j = 0; j < 2; ++j) {
@@ -430,10 +430,11 @@ static void lanes_hessian2(const nec_ws *ws, const double *xb, const double *D, 
         for (p = 0; p < P; ++p) d[j][p] = K[j][j][p];
         for (k = 0; k < j; ++k)
             for (p = 0; p < P; ++p) d[j][p] -= K[j][k][p] * K[j][k][p] * d[k][p];
+        for (p = 0; p < P; ++p) id[j][p] = 1.0 / d[j][p];  /* one division per pivot */
         for (i = j + 1; i < 5; ++i) {
             for (k = 0; k < j; ++k)
                 for (p = 0; p < P; ++p) K[i][j][p] -= K[i][k][p] * K[j][k][p] * d[k][p];
-            for (p = 0; p < P; ++p) K[i][j][p] /= d[j][p];
+            for (p = 0; p < P; ++p) K[i][j][p] *= id[j][p];
         }
     }
     for (p = 0; p < P; ++p) {
@@ -442,7 +443,7 @@ static void lanes_hessian2(const nec_ws *ws, const double *xb, const double *D, 
         done[p] = p < count && ok[p] && good;
         if (!good) {  /* a zero contribution; the point is left to point_hessian2 */
             for (j = 0; j < 5; ++j) {
-                d[j][p] = 1.0;
+                d[j][p] = id[j][p] = 1.0;
                 for (a = 0; a < j; ++a) K[j][a][p] = 0.0;
                 for (u = 0; u < U; ++u) B[j][u][p] = 0.0;
             }
@@ -454,14 +455,12 @@ static void lanes_hessian2(const nec_ws *ws, const double *xb, const double *D, 
         for (a = 0; a < j; ++a)
             for (u = 0; u < U; ++u)
                 for (p = 0; p < P; ++p) B[j][u][p] -= K[j][a][p] * B[a][u][p];
-    for (j = 0; j < 5; ++j)
-        for (p = 0; p < P; ++p) d[j][p] = 1.0 / d[j][p];
     for (a = 0; a < U; ++a)
         for (b = a; b < U; ++b) {
             double sum = 0.0;
             for (p = 0; p < P; ++p) {
                 double acc = -g[p] * bl0[a][p] * bl0[b][p];
-                for (r = 0; r < 5; ++r) acc += B[r][a][p] * B[r][b][p] * d[r][p];
+                for (r = 0; r < 5; ++r) acc += B[r][a][p] * B[r][b][p] * id[r][p];
                 sum += acc;
             }
             Hu[a * U + b] -= 4.0 * sum;

@@ -450,7 +450,7 @@ static void lanes_check(const double *e, double XB[6][NEC_MEASURED_LANES], const
                         const double *W, const double *AL, int *ok)
 {
     enum { P = NEC_MEASURED_LANES };
-    double K[4][4][P], c[4][P], Lf[4][4][P], d[4][P];
+    double K[4][4][P], c[4][P], Lf[4][4][P], d[4][P], id[P];
     int a, b, j, k, p;
     for (p = 0; p < P; ++p) {
         double cl = W[p] * AL[p], sc, cc, g;
@@ -484,11 +484,12 @@ static void lanes_check(const double *e, double XB[6][NEC_MEASURED_LANES], const
         for (p = 0; p < P; ++p) d[j][p] = K[j][j][p];
         for (k = 0; k < j; ++k)
             for (p = 0; p < P; ++p) d[j][p] -= Lf[j][k][p] * Lf[j][k][p] * d[k][p];
+        for (p = 0; p < P; ++p) id[p] = 1.0 / d[j][p];  /* one division per pivot */
         for (a = j + 1; a < 4; ++a) {
             for (p = 0; p < P; ++p) Lf[a][j][p] = K[a][j][p];
             for (k = 0; k < j; ++k)
                 for (p = 0; p < P; ++p) Lf[a][j][p] -= Lf[a][k][p] * Lf[j][k][p] * d[k][p];
-            for (p = 0; p < P; ++p) Lf[a][j][p] /= d[j][p];
+            for (p = 0; p < P; ++p) Lf[a][j][p] *= id[p];
         }
     }
     for (p = 0; p < P; ++p) ok[p] = ok[p] && d[0][p] > 0.0 && d[1][p] > 0.0 && d[2][p] > 0.0 && d[3][p] > 0.0;
