@@ -247,11 +247,44 @@ void nec_i_triangulated_point(const double *x, const nec_frames *fr, double *sta
 /* One pass at xbar: aj, ak (3 L: the blocks w E xbar_k, w E^T xbar_j of A), bt = A^T (2x - xbar),
  * G = A^T D A + diag(1 - w) factored in place (Cholesky), alpha, the corrected xt; returns t
  * (NaN when G is not positive definite).  References: paper eq. 4.10-4.16 (at xbar). */
+#if NEC_M == 2
+/* Two views, one constraint: G is the scalar a_j^T D_0 a_j + a_k^T D_1 a_k + 1 - w, alpha = bt / G (the
+ * general pass below with its 1 x 1 Cholesky; the same numbers to rounding). */
+static double pass_two_views(const double *e, const double *x, const double *xbar, const double *D, double w,
+                             double *aj, double *ak, double *G, double *alpha, double *xt)
+{
+    const double *E = e, *xj = xbar, *xk = xbar + 3;
+    double bl = 0.0, g = 1.0 - w, da[3], db[3], al;
+    int r;
+    for (r = 0; r < 3; ++r) {
+        aj[r] = w * (E[r] * xk[0] + E[r + 3] * xk[1] + E[r + 6] * xk[2]);
+        ak[r] = w * (E[3 * r] * xj[0] + E[3 * r + 1] * xj[1] + E[3 * r + 2] * xj[2]);
+    }
+    for (r = 0; r < 3; ++r) {
+        bl += (2.0 * x[r] - xj[r]) * aj[r] + (2.0 * x[3 + r] - xk[r]) * ak[r];
+        da[r] = D[3 * r] * aj[0] + D[3 * r + 1] * aj[1] + D[3 * r + 2] * aj[2];
+        db[r] = D[9 + 3 * r] * ak[0] + D[9 + 3 * r + 1] * ak[1] + D[9 + 3 * r + 2] * ak[2];
+    }
+    for (r = 0; r < 3; ++r) g += aj[r] * da[r] + ak[r] * db[r];
+    G[0] = g;
+    if (!(g > 0.0)) return NAN;
+    al = alpha[0] = bl / g;
+    for (r = 0; r < 3; ++r) {
+        xt[r] = x[r] - 0.5 * da[r] * al;
+        xt[3 + r] = x[3 + r] - 0.5 * db[r] * al;
+    }
+    return bl * al;
+}
+#endif
+
 double nec_i_correction_pass(const double *e, const double *x, const double *xbar, const double *D, const double *w,
                              double *aj, double *ak, double *G, double *alpha, double *xt)
 {
     double Aa[3 * M], t = 0.0;
     int l, q, r, c, v;
+#if NEC_M == 2
+    if (1) return pass_two_views(e, x, xbar, D, w[0], aj, ak, G, alpha, xt);
+#endif
     for (l = 0; l < L; ++l) {
         const double *E = e + 9 * l, *xj = xbar + 3 * PJ(l), *xk = xbar + 3 * PK(l);
         const double *zj = x + 3 * PJ(l), *zk = x + 3 * PK(l);
@@ -279,7 +312,8 @@ double nec_i_correction_pass(const double *e, const double *x, const double *xba
                     for (r = 0; r < 3; ++r)
                         for (c = 0; c < 3; ++c) g += al[il][r] * Dv[3 * r + c] * aq[iq][c];
                 }
-            G[l * L + q] = G[q * L + l] = g;
+            G[l * L + q] = g;
+            G[q * L + l] = g;
         }
     if (nec_d_chol(G, L) != 0) return NAN;
     {
@@ -343,3 +377,190 @@ int nec_i_project_point(const double *e, const double *x, const double *D, const
     for (i = 0; i < L; ++i) alpha[i] = 0.0;
     return -1;
 }
+
+/* ------------------------------------------------------------------ the measured start */
+
+/* The second-order test at a fixed point xbar with multipliers lam (corrected_kkt.second_order_ok):
+ * Kuu = blockdiag(2 D_j2^-1) + sum_l w_l lam_l (E_l2 at (u_j, u_k)), augmented by g_a c_a c_a^T for the
+ * constraints with w_a = 1 (c_a the column of Kul, g_a = mean diag(Kuu) / |c_a|^2, as augment() of
+ * nec_corrected.c); 1 when its Cholesky succeeds (then K has one negative eigenvalue per kept
+ * constraint: a strict local minimum of (4.3)-(4.4)). */
+static int measured_check(const double *e, const double *xb, const double *D, const double *w, const double *lam)
+{
+    double K[4 * M * M], c[2 * M][L], sc = 0.0;
+    int j, l, a, b, r;
+    memset(K, 0, sizeof(K));
+    for (j = 0; j < M; ++j) {
+        const double *Dj = D + 9 * j;
+        double det = Dj[0] * Dj[4] - Dj[1] * Dj[3];
+        K[(2 * j) * 2 * M + 2 * j] = 2.0 * Dj[4] / det;
+        K[(2 * j) * 2 * M + 2 * j + 1] = -2.0 * Dj[1] / det;
+        K[(2 * j + 1) * 2 * M + 2 * j] = -2.0 * Dj[3] / det;
+        K[(2 * j + 1) * 2 * M + 2 * j + 1] = 2.0 * Dj[0] / det;
+    }
+    for (l = 0; l < L; ++l) {
+        const double *E = e + 9 * l, *xj = xb + 3 * PJ(l), *xk = xb + 3 * PK(l);
+        double cl = w[l] * lam[l];
+        int jj = PJ(l), kk = PK(l);
+        for (r = 0; r < 2 * M; ++r) c[r][l] = 0.0;
+        if (w[l] == 0.0) continue;
+        for (a = 0; a < 2; ++a)
+            for (b = 0; b < 2; ++b) {
+                K[(2 * jj + a) * 2 * M + 2 * kk + b] += cl * E[a + 3 * b];
+                K[(2 * kk + b) * 2 * M + 2 * jj + a] += cl * E[a + 3 * b];
+            }
+        for (a = 0; a < 2; ++a) {
+            double s1 = 0.0, s2 = 0.0;
+            for (b = 0; b < 3; ++b) { s1 += E[a + 3 * b] * xk[b]; s2 += E[b + 3 * a] * xj[b]; }
+            c[2 * jj + a][l] = w[l] * s1;
+            c[2 * kk + a][l] = w[l] * s2;
+        }
+    }
+    for (r = 0; r < 2 * M; ++r) sc += K[r * 2 * M + r];
+    sc /= 2 * M;
+    for (l = 0; l < L; ++l) {
+        double cc = 0.0, g;
+        if (w[l] != 1.0) continue;
+        for (r = 0; r < 2 * M; ++r) cc += c[r][l] * c[r][l];
+        if (!(cc > 0.0)) continue;
+        g = sc / cc;
+        for (a = 0; a < 2 * M; ++a)
+            for (b = 0; b < 2 * M; ++b) K[a * 2 * M + b] += g * c[a][l] * c[b][l];
+    }
+    return nec_d_chol(K, 2 * M) == 0;
+}
+
+int nec_i_measured_point(const double *e, const double *x, const double *D, const double *w, double *xbar,
+                         double *alpha, double *t, int *iterations)
+{
+    if (nec_i_project_point(e, x, D, w, x, xbar, alpha, t, iterations) != 1) return 0;
+    return measured_check(e, xbar, D, w, alpha);
+}
+
+#if NEC_M == 2
+/* measured_check over lanes (two views, one constraint): Kuu' (4 x 4) per lane and its LDL^T pivots
+ * (positive definite when all are > 0, as the Cholesky of measured_check); ok[p] &= the result. */
+static void lanes_check(const double *e, double XB[6][NEC_MEASURED_LANES], const double *D,
+                        const double *W, const double *AL, int *ok)
+{
+    enum { P = NEC_MEASURED_LANES };
+    double K[4][4][P], c[4][P], Lf[4][4][P], d[4][P], id[P];
+    int a, b, j, k, p;
+    for (p = 0; p < P; ++p) {
+        double cl = W[p] * AL[p], sc, cc, g;
+        for (a = 0; a < 4; ++a)
+            for (b = 0; b < 4; ++b) K[a][b][p] = 0.0;
+        for (j = 0; j < 2; ++j) {
+            const double *Dj = D + 9 * j;
+            double det = Dj[0] * Dj[4] - Dj[1] * Dj[3];
+            K[2 * j][2 * j][p] = 2.0 * Dj[4] / det;
+            K[2 * j][2 * j + 1][p] = -2.0 * Dj[1] / det;
+            K[2 * j + 1][2 * j][p] = -2.0 * Dj[3] / det;
+            K[2 * j + 1][2 * j + 1][p] = 2.0 * Dj[0] / det;
+        }
+        for (a = 0; a < 2; ++a) {
+            double s1 = 0.0, s2 = 0.0;
+            for (b = 0; b < 2; ++b) {
+                K[a][2 + b][p] += cl * e[a + 3 * b];
+                K[2 + b][a][p] += cl * e[a + 3 * b];
+            }
+            for (b = 0; b < 3; ++b) { s1 += e[a + 3 * b] * XB[3 + b][p]; s2 += e[b + 3 * a] * XB[b][p]; }
+            c[a][p] = W[p] * s1;
+            c[2 + a][p] = W[p] * s2;
+        }
+        sc = (K[0][0][p] + K[1][1][p] + K[2][2][p] + K[3][3][p]) / 4.0;
+        cc = c[0][p] * c[0][p] + c[1][p] * c[1][p] + c[2][p] * c[2][p] + c[3][p] * c[3][p];
+        g = W[p] == 1.0 && cc > 0.0 ? sc / cc : 0.0;  /* the augmentation of the kept constraint */
+        for (a = 0; a < 4; ++a)
+            for (b = 0; b < 4; ++b) K[a][b][p] += g * c[a][p] * c[b][p];
+    }
+    for (j = 0; j < 4; ++j) {  /* LDL^T, lanes innermost */
+        for (p = 0; p < P; ++p) d[j][p] = K[j][j][p];
+        for (k = 0; k < j; ++k)
+            for (p = 0; p < P; ++p) d[j][p] -= Lf[j][k][p] * Lf[j][k][p] * d[k][p];
+        for (p = 0; p < P; ++p) id[p] = 1.0 / d[j][p];  /* one division per pivot */
+        for (a = j + 1; a < 4; ++a) {
+            for (p = 0; p < P; ++p) Lf[a][j][p] = K[a][j][p];
+            for (k = 0; k < j; ++k)
+                for (p = 0; p < P; ++p) Lf[a][j][p] -= Lf[a][k][p] * Lf[j][k][p] * d[k][p];
+            for (p = 0; p < P; ++p) Lf[a][j][p] *= id[p];
+        }
+    }
+    for (p = 0; p < P; ++p) ok[p] = ok[p] && d[0][p] > 0.0 && d[1][p] > 0.0 && d[2][p] > 0.0 && d[3][p] > 0.0;
+}
+
+/* nec_i_measured_point for NEC_MEASURED_LANES points at once (two views): the same passes lane by lane
+ * (pass_two_views written over lanes, so that the compiler keeps the independent points in one vector
+ * register and the passes' latency is paid once per group), a lane frozen once it settled, exactly as
+ * nec_i_project_point from xbar = x; then measured_check per settled lane.  count <= NEC_MEASURED_LANES
+ * points from x (3M each), w (one each); xbar (3M each), alpha, t, iterations, ok (one each). */
+void nec_i_measured_points2(const double *e, const double *x, const double *D, const double *w, int count,
+                            double *xbar, double *alpha, double *t, int *iterations, int *ok)
+{
+    enum { P = NEC_MEASURED_LANES };
+    double X[6][P], XB[6][P], W[P], AL[P], T[P], LV[P], DN[P], ITS[P], anyl;
+    int done[P], its[P], it, p, r;
+    for (p = 0; p < P; ++p) {
+        int q = p < count ? p : 0;  /* padding lanes repeat point 0, their results unused */
+        for (r = 0; r < 6; ++r) XB[r][p] = X[r][p] = x[6 * q + r];
+        W[p] = w[q];
+        LV[p] = 1.0; DN[p] = 0.0; ITS[p] = NEC_CORRECTED_ITERATIONS; AL[p] = T[p] = 0.0;
+    }
+    for (it = 1; it <= NEC_CORRECTED_ITERATIONS; ++it) {
+        double aj[3][P], ak[3][P], da[3][P], db[3][P], bl[P], g[P], al[P], mv[P];
+        for (r = 0; r < 3; ++r)
+            for (p = 0; p < P; ++p) {
+                aj[r][p] = W[p] * (e[r] * XB[3][p] + e[r + 3] * XB[4][p] + e[r + 6] * XB[5][p]);
+                ak[r][p] = W[p] * (e[3 * r] * XB[0][p] + e[3 * r + 1] * XB[1][p] + e[3 * r + 2] * XB[2][p]);
+            }
+        for (r = 0; r < 3; ++r)
+            for (p = 0; p < P; ++p) {
+                da[r][p] = D[3 * r] * aj[0][p] + D[3 * r + 1] * aj[1][p] + D[3 * r + 2] * aj[2][p];
+                db[r][p] = D[9 + 3 * r] * ak[0][p] + D[9 + 3 * r + 1] * ak[1][p] + D[9 + 3 * r + 2] * ak[2][p];
+            }
+        for (p = 0; p < P; ++p) {  /* bt and G as two 3-term sums each (shorter chains) */
+            double bj = (2.0 * X[0][p] - XB[0][p]) * aj[0][p] + (2.0 * X[1][p] - XB[1][p]) * aj[1][p]
+                        + (2.0 * X[2][p] - XB[2][p]) * aj[2][p];
+            double bk = (2.0 * X[3][p] - XB[3][p]) * ak[0][p] + (2.0 * X[4][p] - XB[4][p]) * ak[1][p]
+                        + (2.0 * X[5][p] - XB[5][p]) * ak[2][p];
+            double gj = aj[0][p] * da[0][p] + aj[1][p] * da[1][p] + aj[2][p] * da[2][p];
+            double gk = ak[0][p] * db[0][p] + ak[1][p] * db[1][p] + ak[2][p] * db[2][p];
+            bl[p] = bj + bk;
+            g[p] = (1.0 - W[p]) + (gj + gk);
+            mv[p] = 0.0;
+            al[p] = bl[p] / g[p];
+        }
+        for (r = 0; r < 3; ++r)
+            for (p = 0; p < P; ++p) {
+                double d0 = fabs(X[r][p] - 0.5 * da[r][p] * al[p] - XB[r][p]);
+                double d1 = fabs(X[3 + r][p] - 0.5 * db[r][p] * al[p] - XB[3 + r][p]);
+                mv[p] = !(d0 <= mv[p]) ? d0 : mv[p];
+                mv[p] = !(d1 <= mv[p]) ? d1 : mv[p];
+            }
+        anyl = 0.0;
+        for (p = 0; p < P; ++p) {  /* branch-free over lanes (flags as 0 / 1 doubles) */
+            double tn = bl[p] * al[p];
+            int good = g[p] > 0.0 && tn - tn == 0.0, now = LV[p] != 0.0 && good && mv[p] <= NEC_CORRECTED_RTOL;
+            DN[p] = now ? 1.0 : DN[p];
+            ITS[p] = now ? (double)it : ITS[p];
+            T[p] = now ? tn : T[p];
+            AL[p] = now ? al[p] : AL[p];
+            LV[p] = LV[p] != 0.0 && good && !now ? 1.0 : 0.0;
+            anyl += LV[p];
+        }
+        if (anyl == 0.0) break;
+        for (r = 0; r < 3; ++r)
+            for (p = 0; p < P; ++p) {
+                XB[r][p] = LV[p] != 0.0 ? X[r][p] - 0.5 * da[r][p] * al[p] : XB[r][p];
+                XB[3 + r][p] = LV[p] != 0.0 ? X[3 + r][p] - 0.5 * db[r][p] * al[p] : XB[3 + r][p];
+            }
+    }
+    for (p = 0; p < P; ++p) { done[p] = DN[p] != 0.0; its[p] = (int)ITS[p]; }
+    lanes_check(e, XB, D, W, AL, done);
+    for (p = 0; p < count; ++p) {
+        for (r = 0; r < 6; ++r) xbar[6 * p + r] = XB[r][p];
+        alpha[p] = AL[p]; t[p] = T[p]; iterations[p] = its[p];
+        ok[p] = done[p];
+    }
+}
+#endif

@@ -34,19 +34,22 @@ from nec_casadi.backends.generated_c import (
 )
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError, SolverError
+from nec_casadi.solvers.corrected_cost import default_start
 from nec_casadi.solvers.corrected_kkt import Projection
 from nec_casadi.solvers.manifold import MotionManifold
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult
 
 PATHS = ("chart", "kkt")  # NEC_PATH_CHART, NEC_PATH_KKT of nec_solver.h; the first is the default
+START_MEASURED = 2  # NEC_START_MEASURED of nec_solver.h
 GAPS = "estimator 'corrected' needs complete tracks (every point in every view); use --estimator fn"
 
 
-def _path_code(path: str) -> int:
-    """NEC_PATH_* of a path name; one-line InputError otherwise."""
+def _path_code(path: str, m: int, start: str | None = None) -> int:
+    """NEC_PATH_* of a path name, or-ed with NEC_START_MEASURED for the measured start (``start`` None:
+    corrected_cost.default_start(m)); one-line InputError otherwise."""
     if path not in PATHS:
         raise InputError(f"unknown path {path!r} (use {', '.join(PATHS)})")
-    return PATHS.index(path)
+    return PATHS.index(path) | (START_MEASURED if default_start(m, start) == "measured" else 0)
 
 
 def corrected_library(m: int):
@@ -77,16 +80,17 @@ class CCorrectedCost:
     chart of its 3D point, nec_chart.c; the others by the KKT path) or "kkt" (every point by the
     fixed-point passes and the KKT system), as ConstrainedReducedCost's.  ``last``: the
     :class:`Projection` of the latest :meth:`evaluate`; ``charted``: which points of the latest
-    call used the chart.  References: paper eq. 4.3-4.4, 4.16.
+    call used the chart.  ``start``: "triangulated" or "measured" (NEC_START_MEASURED), as
+    ConstrainedReducedCost's.  References: paper eq. 4.3-4.4, 4.16.
     """
 
     def __init__(self, x, D, mask, visible=None, loss: str = "trivial", loss_scale: float = 1.0,
-                 path: str = "chart"):
+                 path: str = "chart", start: str | None = None):
         if loss != "trivial":
             raise InputError(f"estimator 'corrected' supports loss 'trivial' only, got {loss!r}")
-        self.path = _path_code(path)
         self.X, self.D, self.mask = _arrays(x, D, mask, visible)
         self.n, self.m = self.mask.shape[0], self.D.shape[0]
+        self.path = _path_code(path, self.m, start)
         self.manifold = MotionManifold(self.m)
         self.lib = corrected_library(self.m)
         self._addr = (self.X.ctypes.data, self.D.ctypes.data, self.mask.ctypes.data)  # the arrays are kept
@@ -150,15 +154,16 @@ class CCorrectedCost:
         return Evaluation(F, g, H, proj.terms)
 
     def model_hessian(self, point: Motion) -> np.ndarray | None:
-        """The Gauss-Newton model of the Hessian (nec_corrected_model; ConstrainedReducedCost.model_hessian)."""
-        if self.path != _path_code("chart"):
+        """The Gauss-Newton model of the Hessian (nec_corrected_model_path; ConstrainedReducedCost.model_hessian)."""
+        if self.path & ~START_MEASURED != PATHS.index("chart"):
             return None
         d = 6 * self.m - 7
         R = np.ascontiguousarray(point.rotations.reshape(-1), dtype=float)
         P = np.ascontiguousarray(point.stacked_translation, dtype=float)
         H = np.zeros((d, d))
-        rc = self.lib.nec_corrected_model(self.n, self.X.ctypes.data, self.D.ctypes.data, None, self.mask.ctypes.data,
-                                          R.ctypes.data, P.ctypes.data, H.ctypes.data)
+        rc = self.lib.nec_corrected_model_path(self.n, self.X.ctypes.data, self.D.ctypes.data, None,
+                                               self.mask.ctypes.data, R.ctypes.data, P.ctypes.data, self.path,
+                                               H.ctypes.data)
         if rc != 0:
             raise SolverError(f"C corrected model failed (code {rc})")
         return H
@@ -180,11 +185,11 @@ def _motion_bytes(point: Motion) -> bytes:
             + np.ascontiguousarray(point.translations, dtype=float).tobytes())
 
 
-def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected: bool):
+def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected: bool, start: str | None = None):
     """One C Newton call: nec_corrected_newton_terms (projected) or nec_corrected_newton_path."""
-    code = _path_code(path)
     X, Dc, W = _arrays(x, D, mask, visible)
     n, m = W.shape[0], Dc.shape[0]
+    code = _path_code(path, m, start)
     lib = corrected_library(m)
     opt = c_options(options, "trivial", 1.0)
     res = result_type(m)()
@@ -202,22 +207,23 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
 
 
 def solve_c_corrected(x, D, mask, initial: Motion, options: NewtonOptions | None = None,
-                      visible=None, path: str = "chart") -> NewtonResult:
+                      visible=None, path: str = "chart", start: str | None = None) -> NewtonResult:
     """The trust-region Newton on the corrected objective, the whole iteration in C.
 
     Same arguments and result as ``riemannian_newton(ConstrainedReducedCost(x, D, mask,
-    path=path), initial, options)``.  References: paper eq. 4.3-4.4; Section 5.
+    path=path, start=start), initial, options)``.  References: paper eq. 4.3-4.4; Section 5.
     """
-    return _newton(x, D, mask, initial, options, visible, path, False)[0]
+    return _newton(x, D, mask, initial, options, visible, path, False, start)[0]
 
 
 def solve_c_corrected_projected(x, D, mask, initial: Motion, options: NewtonOptions | None = None,
-                                visible=None, path: str = "chart") -> tuple[NewtonResult, Projection]:
+                                visible=None, path: str = "chart",
+                                start: str | None = None) -> tuple[NewtonResult, Projection]:
     """:func:`solve_c_corrected` and the projection at the motion it returns (nec_corrected_newton_terms).
 
     The projection (terms, corrected points, iterations, stuck) is the C Newton's own evaluation at
     its result: equal bit for bit to ``CCorrectedCost(x, D, mask, path=path).project(result.motion)``,
     without evaluating again.  References: paper eq. 4.3-4.4, 4.16; Section 5.
     """
-    res, proj = _newton(x, D, mask, initial, options, visible, path, True)
+    res, proj = _newton(x, D, mask, initial, options, visible, path, True, start)
     return res, proj

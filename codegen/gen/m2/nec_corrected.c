@@ -33,7 +33,9 @@
  * Path (NEC_PATH_CHART, the default): a point whose constraints are all kept and whose triangulated
  * point passes the checks of nec_chart.c is evaluated in the chart of its 3D point (3 unknowns; no
  * passes, no KKT system) and enters the Hessian through nec_i_chart_motion; the others take the
- * path above.  NEC_PATH_KKT: every point by the path above.
+ * path above.  NEC_PATH_KKT: every point by the path above.  NEC_START_MEASURED (or-ed into either):
+ * a point whose passes from xbar = x settle at a strict local minimum (nec_i_measured_point) is a
+ * KKT-path point without triangulation; the others as without the flag.
  *
  * The trust-region Newton on f (nec_corrected_newton*) is in nec_corrected_newton.c.
  *
@@ -122,9 +124,11 @@ static void add_je3(const double *JT, int l, int e0, int es, const double *f, do
     for (uu = lo; uu < hi; ++uu) out[uu] += f[0] * J0[uu] + f[1] * J1[uu] + f[2] * J2[uu];
 }
 
-/* Kuu, Kul (active columns), Bu, Bl (active rows) and s += 4 l_e of one point; returns the active count. */
+/* Kuu, Kul (active columns), Bu, Bl (active rows) and s += 4 l_e of one point; returns the active count.
+ * gn: the multipliers' second-order terms dropped (Kuu = blockdiag(2 W_j), Bu = 0): the Gauss-Newton model
+ * of a measured-start point (corrected_cost._kkt_part gauss_newton; the chart's model of such a point). */
 static int assemble_kkt(const nec_ws *ws, const double *xb, const double *D, const double *w, const double *lam,
-                        double *s, kkt_scratch *k)
+                        double *s, kkt_scratch *k, int gn)
 {
     int j, l, a, b, c, na = 0;
     memset(k->Kuu, 0, sizeof(k->Kuu));
@@ -139,7 +143,7 @@ static int assemble_kkt(const nec_ws *ws, const double *xb, const double *D, con
     }
     for (l = 0; l < L; ++l) {
         const double *E = ws->e + 9 * l;
-        double xj[3], xk[3], wl = w[l], cl = w[l] * lam[l], h[9];
+        double xj[3], xk[3], wl = w[l], cl = gn ? 0.0 : w[l] * lam[l], h[9];
         int jj = PJ(l), kk = PK(l);
         if (wl == 0.0) continue;
         xj[0] = xb[3 * jj]; xj[1] = xb[3 * jj + 1]; xj[2] = 1.0;
@@ -246,9 +250,9 @@ static void augment_correction(double *Hu, const kkt_scratch *k, int na)
 
 /* One point's part of the exact Hessian: Hu += -4 B^T K^-1 B; s += 4 l_e.  0, or -1 (K singular). */
 static int point_hessian(const nec_ws *ws, const double *xb, const double *D, const double *w, const double *lam,
-                         double *s, double *Hu, kkt_scratch *k)
+                         double *s, double *Hu, kkt_scratch *k, int gn)
 {
-    int na = assemble_kkt(ws, xb, D, w, lam, s, k), a, b, q;
+    int na = assemble_kkt(ws, xb, D, w, lam, s, k, gn), a, b, q;
     augment_correction(Hu, k, na);
     if (nec_d_chol(k->Kuu, NU) != 0) goto lu;
     forward_up(k->Kuu, NU, k->Bu);                /* Z = C^-1 B_u */
@@ -282,10 +286,193 @@ lu:
     {
         double s_dummy[9 * L];
         memset(s_dummy, 0, sizeof(s_dummy));
-        na = assemble_kkt(ws, xb, D, w, lam, s_dummy, k);
+        na = assemble_kkt(ws, xb, D, w, lam, s_dummy, k, gn);
     }
     return kkt_lu(ws, w, Hu, k, na);
 }
+
+#if NEC_M == 2
+/* point_hessian for two views (one constraint): K (5 x 5) and B (5 x U) assembled as assemble_kkt does
+ * (the same entries), K X = B by Gaussian elimination with partial pivoting, Hu (upper) -= 4 B^T X; no
+ * augmentation, Schur complement or scratch (the same numbers to rounding).  0, or -1 (K singular). */
+static int point_hessian2(const nec_ws *ws, const double *xb, const double *D, double w, double lam, double *s,
+                          double *Hu, int gn)
+{
+    const double *E = ws->e, *JT = ws->JT;
+    const double x1[3] = {xb[0], xb[1], 1.0}, x2[3] = {xb[3], xb[4], 1.0};
+    double K[5][5], B[5][U], X[5][U], cl = gn ? 0.0 : w * lam, h[9];
+    int a, b, c, r, u;
+    for (a = 0; a < 3; ++a)
+        for (c = 0; c < 3; ++c) {
+            h[a + 3 * c] = w * x1[a] * x2[c];
+            s[a + 3 * c] += 4.0 * lam * h[a + 3 * c];
+        }
+    if (w == 0.0) return 0;  /* no constraint: no derivative (assemble_kkt: no active constraint) */
+    for (r = 0; r < 2; ++r) {  /* 2 W_j = 2 D_j2^-1 */
+        const double *Dj = D + 9 * r;
+        double det = Dj[0] * Dj[4] - Dj[1] * Dj[3];
+        for (a = 0; a < 5; ++a) K[2 * r][a] = K[2 * r + 1][a] = 0.0;
+        K[2 * r][2 * r] = 2.0 * Dj[4] / det;
+        K[2 * r][2 * r + 1] = -2.0 * Dj[1] / det;
+        K[2 * r + 1][2 * r] = -2.0 * Dj[3] / det;
+        K[2 * r + 1][2 * r + 1] = 2.0 * Dj[0] / det;
+    }
+    for (a = 0; a < 2; ++a) {
+        double s1 = 0.0, s2 = 0.0;
+        for (b = 0; b < 2; ++b) K[a][2 + b] = K[2 + b][a] = cl * E[a + 3 * b];
+        for (c = 0; c < 3; ++c) { s1 += E[a + 3 * c] * x2[c]; s2 += E[c + 3 * a] * x1[c]; }
+        K[a][4] = K[4][a] = w * s1;
+        K[2 + a][4] = K[4][2 + a] = w * s2;
+    }
+    K[4][4] = 1.0 - w;
+    for (u = 0; u < U; ++u) {
+        double bl = 0.0;
+        for (a = 0; a < 2; ++a) {
+            B[a][u] = cl * (x2[0] * JT[a * U + u] + x2[1] * JT[(a + 3) * U + u] + x2[2] * JT[(a + 6) * U + u]);
+            B[2 + a][u] = cl * (x1[0] * JT[3 * a * U + u] + x1[1] * JT[(3 * a + 1) * U + u]
+                                + x1[2] * JT[(3 * a + 2) * U + u]);
+        }
+        for (c = 0; c < 9; ++c) bl += h[c] * JT[c * U + u];
+        B[4][u] = bl;
+    }
+    memcpy(X, B, sizeof(X));
+    for (c = 0; c < 5; ++c) {  /* elimination with partial pivoting on K, applied to X */
+        int p = c;
+        for (r = c + 1; r < 5; ++r) if (fabs(K[r][c]) > fabs(K[p][c])) p = r;
+        if (!(fabs(K[p][c]) > 0.0)) return -1;
+        if (p != c) {
+            for (a = 0; a < 5; ++a) { double tk = K[c][a]; K[c][a] = K[p][a]; K[p][a] = tk; }
+            for (u = 0; u < U; ++u) { double tx = X[c][u]; X[c][u] = X[p][u]; X[p][u] = tx; }
+        }
+        for (r = c + 1; r < 5; ++r) {
+            double f = K[r][c] / K[c][c];
+            if (f == 0.0) continue;
+            for (a = c + 1; a < 5; ++a) K[r][a] -= f * K[c][a];
+            for (u = 0; u < U; ++u) X[r][u] -= f * X[c][u];
+        }
+    }
+    for (c = 4; c >= 0; --c) {
+        double inv = 1.0 / K[c][c];
+        for (a = c + 1; a < 5; ++a)
+            for (u = 0; u < U; ++u) X[c][u] -= K[c][a] * X[a][u];
+        for (u = 0; u < U; ++u) X[c][u] *= inv;
+    }
+    {  /* B^T X in registers, then one update of Hu (no chain through memory from point to point) */
+        double Hl[U][U];
+        for (a = 0; a < U; ++a)
+            for (b = a; b < U; ++b) {
+                double acc = 0.0;
+                for (r = 0; r < 5; ++r) acc += B[r][a] * X[r][b];
+                Hl[a][b] = acc;
+            }
+        for (a = 0; a < U; ++a)
+            for (b = a; b < U; ++b) Hu[a * U + b] -= 4.0 * Hl[a][b];
+    }
+    return 0;
+}
+
+/* point_hessian2 for the settled lanes of a group of measured points at once (ok[p]; xb 6 per lane, w and lam
+ * one per lane): the augmented K' = [[Kuu + g c c^T, c], [c^T, 1 - w]] (g as measured_check's: Kuu + g c c^T is
+ * what that check found positive definite) and B' = [Bu + g c B_lambda; B_lambda], LDL^T of K' without pivoting,
+ * Z = L^-1 B', and Hu (upper) -= 4 (sum_r Z_r^T Z_r / d_r - g B_lambda^T B_lambda) (the augmented identity of
+ * derivations/corrected.py; the same numbers as point_hessian2 to rounding), every lane in the vector registers.
+ * done[p] = 1 for the lanes so added; a lane whose pivots fail (done 0) is left to point_hessian2.  s untouched. */
+static void lanes_hessian2(const nec_ws *ws, const double *xb, const double *D, const double *w, const double *lam,
+                           const int *ok, int count, int gn, double *Hu, int *done)
+{
+    enum { P = NEC_MEASURED_LANES };
+    const double *E = ws->e, *JT = ws->JT;
+    double x1[3][P], x2[3][P], wl[P], cl[P], g[P], K[5][5][P], B[5][U][P], d[5][P], id[5][P], bl0[U][P];
+    int a, b, c, r, u, p, j;
+    double W2[2][4];
+    for (j = 0; j < 2; ++j) {
+        const double *Dj = D + 9 * j;
+        double det = Dj[0] * Dj[4] - Dj[1] * Dj[3];
+        W2[j][0] = 2.0 * Dj[4] / det; W2[j][1] = -2.0 * Dj[1] / det;
+        W2[j][2] = -2.0 * Dj[3] / det; W2[j][3] = 2.0 * Dj[0] / det;
+    }
+    for (p = 0; p < P; ++p) {  /* a lane not settled (or padding) computes a point without constraint: zero */
+        int q = p < count && ok[p] ? p : -1;
+        for (r = 0; r < 3; ++r) {
+            x1[r][p] = q < 0 ? (r == 2) : xb[6 * q + r];
+            x2[r][p] = q < 0 ? (r == 2) : xb[6 * q + 3 + r];
+        }
+        wl[p] = q < 0 ? 0.0 : w[q];
+        cl[p] = gn || q < 0 ? 0.0 : w[q] * lam[q];
+    }
+    for (p = 0; p < P; ++p) {
+        double sc, cc = 0.0;
+        for (j = 0; j < 2; ++j) {
+            K[2 * j][2 * j][p] = W2[j][0]; K[2 * j][2 * j + 1][p] = W2[j][1];
+            K[2 * j + 1][2 * j][p] = W2[j][2]; K[2 * j + 1][2 * j + 1][p] = W2[j][3];
+        }
+        for (a = 0; a < 2; ++a) {
+            for (b = 0; b < 2; ++b) K[a][2 + b][p] = K[2 + b][a][p] = cl[p] * E[a + 3 * b];
+            K[a][4][p] = wl[p] * (E[a] * x2[0][p] + E[a + 3] * x2[1][p] + E[a + 6] * x2[2][p]);
+            K[2 + a][4][p] = wl[p] * (E[3 * a] * x1[0][p] + E[3 * a + 1] * x1[1][p] + E[3 * a + 2] * x1[2][p]);
+        }
+        for (a = 0; a < 4; ++a) { K[4][a][p] = K[a][4][p]; cc += K[a][4][p] * K[a][4][p]; }
+        K[4][4][p] = 1.0 - wl[p];
+        sc = (K[0][0][p] + K[1][1][p] + K[2][2][p] + K[3][3][p]) / 4.0;
+        g[p] = wl[p] == 1.0 && cc > 0.0 ? sc / cc : 0.0;
+        for (a = 0; a < 4; ++a)
+            for (b = 0; b < 4; ++b) K[a][b][p] += g[p] * K[a][4][p] * K[b][4][p];
+    }
+    for (u = 0; u < U; ++u)
+        for (p = 0; p < P; ++p) {
+            double bl = 0.0;
+            for (a = 0; a < 3; ++a)
+                for (c = 0; c < 3; ++c) bl += x1[a][p] * x2[c][p] * JT[(a + 3 * c) * U + u];
+            B[4][u][p] = wl[p] * bl;
+            for (a = 0; a < 2; ++a) {
+                B[a][u][p] = cl[p] * (x2[0][p] * JT[a * U + u] + x2[1][p] * JT[(a + 3) * U + u]
+                                      + x2[2][p] * JT[(a + 6) * U + u]) + g[p] * K[a][4][p] * B[4][u][p];
+                B[2 + a][u][p] = cl[p] * (x1[0][p] * JT[3 * a * U + u] + x1[1][p] * JT[(3 * a + 1) * U + u]
+                                          + x1[2][p] * JT[(3 * a + 2) * U + u]) + g[p] * K[2 + a][4][p] * B[4][u][p];
+            }
+        }
+    for (j = 0; j < 5; ++j) {  /* LDL^T in place: K[i][j] (i > j) <- L_ij, d_j (lanes innermost) */
+        int i, k;
+        for (p = 0; p < P; ++p) d[j][p] = K[j][j][p];
+        for (k = 0; k < j; ++k)
+            for (p = 0; p < P; ++p) d[j][p] -= K[j][k][p] * K[j][k][p] * d[k][p];
+        for (p = 0; p < P; ++p) id[j][p] = 1.0 / d[j][p];  /* one division per pivot */
+        for (i = j + 1; i < 5; ++i) {
+            for (k = 0; k < j; ++k)
+                for (p = 0; p < P; ++p) K[i][j][p] -= K[i][k][p] * K[j][k][p] * d[k][p];
+            for (p = 0; p < P; ++p) K[i][j][p] *= id[j][p];
+        }
+    }
+    for (p = 0; p < P; ++p) {
+        int good = d[0][p] > 0.0 && d[1][p] > 0.0 && d[2][p] > 0.0 && d[3][p] > 0.0 && d[4][p] != 0.0
+                   && isfinite(d[4][p]) && isfinite(K[4][3][p]) && isfinite(K[4][2][p]);
+        done[p] = p < count && ok[p] && good;
+        if (!good) {  /* a zero contribution; the point is left to point_hessian2 */
+            for (j = 0; j < 5; ++j) {
+                d[j][p] = id[j][p] = 1.0;
+                for (a = 0; a < j; ++a) K[j][a][p] = 0.0;
+                for (u = 0; u < U; ++u) B[j][u][p] = 0.0;
+            }
+            g[p] = 0.0;
+        }
+    }
+    memcpy(bl0, B[4], sizeof(bl0));  /* B_lambda itself, for the augmentation's correction */
+    for (j = 1; j < 5; ++j)  /* Z = L^-1 B' in B */
+        for (a = 0; a < j; ++a)
+            for (u = 0; u < U; ++u)
+                for (p = 0; p < P; ++p) B[j][u][p] -= K[j][a][p] * B[a][u][p];
+    for (a = 0; a < U; ++a)
+        for (b = a; b < U; ++b) {
+            double sum = 0.0;
+            for (p = 0; p < P; ++p) {
+                double acc = -g[p] * bl0[a][p] * bl0[b][p];
+                for (r = 0; r < 5; ++r) acc += B[r][a][p] * B[r][b][p] * id[r][p];
+                sum += acc;
+            }
+            Hu[a * U + b] -= 4.0 * sum;
+        }
+}
+#endif
 
 int nec_i_corrected_input_check(int n, const int *visible, const nec_options *opt, char *msg, size_t len)
 {
@@ -308,7 +495,8 @@ typedef struct {
 } corrected_scratch;
 
 /* model: the Gauss-Newton model in hessian instead of the exact Hessian (chart points by nec_chart.c's
- * model, KKT-path points exact, no curvature of the essentials or the cameras: corrected_cost.model_hessian). */
+ * model, measured-start points by their Gauss-Newton KKT model (the same model), the other KKT-path points
+ * exact, no curvature of the essentials or the cameras: corrected_cost.model_hessian). */
 int nec_i_corrected_evaluate(int n, const double *x, const double *D, const double *mask, const double *R,
                              const double *P, int path, int model, double *value, double *gradient, double *hessian,
                              double *terms, double *points, nec_corrected_info *info, int *chart)
@@ -320,7 +508,11 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
     nec_frames fr;
     double start[3 * M], xb[3 * M], lam[L], X[3], F = 0.0, gu[U];
     int i, rc = 0, want = gradient != NULL || hessian != NULL, stuck = 0, maxit = 0, singular = 0, ncharted = 0;
-    int use_chart = path == NEC_PATH_CHART, level = hessian ? (model ? 3 : 2) : want ? 1 : 0;
+#if NEC_M == 2
+    struct { double xb[6 * NEC_MEASURED_LANES], lam[NEC_MEASURED_LANES], t[NEC_MEASURED_LANES];
+             int it[NEC_MEASURED_LANES], ok[NEC_MEASURED_LANES], hd[NEC_MEASURED_LANES]; } lane;
+#endif
+    int use_chart = NEC_PATH_BASE(path) == NEC_PATH_CHART, measured = (path & NEC_START_MEASURED) != 0, level = hessian ? (model ? 3 : 2) : want ? 1 : 0;
     if (!ws) return NEC_ERR_MEMORY;
     if ((hessian || use_chart) && !(sc = (corrected_scratch *)malloc(sizeof(corrected_scratch)))) {
         nec_i_ws_free(ws);
@@ -335,18 +527,40 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
     for (i = 0; i < n; ++i) {
         const double *xi = x + (size_t)3 * M * i, *wi = mask + (size_t)L * i;
         double t;
-        int it, l, settled;
-        nec_i_triangulated_point(xi, &fr, start, X);
-        if (ch && nec_i_chart_point(ch, xi, wi, X, level, &t, xb, &it)) {
-            ++ncharted;
-            if (chart) chart[i] = 1;
-            if (terms) terms[i] = t;
-            if (points) memcpy(points + (size_t)3 * M * i, xb, sizeof(xb));
-            F += t;
-            continue;
+        int it, l, settled, gn;
+#if NEC_M == 2
+        int lanes = 0, measured_lane = 0;
+        settled = 0;
+        if (measured) {  /* the two-view passes, NEC_MEASURED_LANES points at a time */
+            int p = i % NEC_MEASURED_LANES;
+            if (p == 0) {
+                int count = n - i < NEC_MEASURED_LANES ? n - i : NEC_MEASURED_LANES;
+                nec_i_measured_points2(ws->e, xi, D, wi, count, lane.xb, lane.lam, lane.t, lane.it, lane.ok);
+                if (hessian) lanes_hessian2(ws, lane.xb, D, wi, lane.lam, lane.ok, count, model, ws->Hu, lane.hd);
+            }
+            lanes = hessian && lane.ok[p] && lane.hd[p];
+            if ((settled = measured_lane = lane.ok[p]) != 0) {
+                memcpy(xb, lane.xb + 6 * p, sizeof(xb));
+                lam[0] = lane.lam[p]; t = lane.t[p]; it = lane.it[p];
+            }
+        }
+#else
+        settled = measured && nec_i_measured_point(ws->e, xi, D, wi, xb, lam, &t, &it);
+#endif
+        gn = settled && model;
+        if (!settled) {
+            nec_i_triangulated_point(xi, &fr, start, X);
+            if (ch && nec_i_chart_point(ch, xi, wi, X, level, &t, xb, &it)) {
+                ++ncharted;
+                if (chart) chart[i] = 1;
+                if (terms) terms[i] = t;
+                if (points) memcpy(points + (size_t)3 * M * i, xb, sizeof(xb));
+                F += t;
+                continue;
+            }
+            settled = nec_i_project_point(ws->e, xi, D, wi, start, xb, lam, &t, &it);
         }
         if (chart) chart[i] = 0;
-        settled = nec_i_project_point(ws->e, xi, D, wi, start, xb, lam, &t, &it);
         if (settled != 1) ++stuck;
         if (it > maxit) maxit = it;
         if (terms) terms[i] = t;
@@ -355,7 +569,18 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
         if (settled == -1) {
             /* lost: G singular at the start, the term without derivative */
         } else if (hessian) {
-            if (point_hessian(ws, xb, D, wi, lam, ws->s, ws->Hu, k) != 0) ++singular;
+#if NEC_M == 2
+            if (lanes) {  /* its Hessian added by lanes_hessian2: s only */
+                int a, c;
+                for (a = 0; a < 3; ++a)
+                    for (c = 0; c < 3; ++c)
+                        ws->s[a + 3 * c] += 4.0 * lam[0] * (wi[0] * (a < 2 ? xb[a] : 1.0) * (c < 2 ? xb[3 + c] : 1.0));
+            } else if (measured_lane ? point_hessian2(ws, xb, D, wi[0], lam[0], ws->s, ws->Hu, gn) != 0
+                                     : point_hessian(ws, xb, D, wi, lam, ws->s, ws->Hu, k, gn) != 0)
+                ++singular;  /* point_hessian2 for a measured point its lane left, the general path for the others */
+#else
+            if (point_hessian(ws, xb, D, wi, lam, ws->s, ws->Hu, k, gn) != 0) ++singular;
+#endif
         } else if (gradient) {
             for (l = 0; l < L; ++l) {
                 int jj = PJ(l), kk = PK(l), a, c;
@@ -392,18 +617,25 @@ int nec_corrected_evaluate_path(int n, const double *x, const double *D, const i
     char msg[160];
     int rc = nec_i_corrected_input_check(n, visible, NULL, msg, sizeof(msg));
     if (rc) return rc;
-    if (path != NEC_PATH_CHART && path != NEC_PATH_KKT) return NEC_ERR_INPUT;
+    if (!NEC_PATH_VALID(path)) return NEC_ERR_INPUT;
     return nec_i_corrected_evaluate(n, x, D, mask, R, P, path, 0, value, gradient, hessian, terms, points, info, chart);
 }
 
-int nec_corrected_model(int n, const double *x, const double *D, const int *visible, const double *mask,
-                        const double *R, const double *P, double *hessian)
+int nec_corrected_model_path(int n, const double *x, const double *D, const int *visible, const double *mask,
+                             const double *R, const double *P, int path, double *hessian)
 {
     char msg[160];
     double F, g[DD];
     int rc = nec_i_corrected_input_check(n, visible, NULL, msg, sizeof(msg));
     if (rc) return rc;
-    return nec_i_corrected_evaluate(n, x, D, mask, R, P, NEC_PATH_CHART, 1, &F, g, hessian, NULL, NULL, NULL, NULL);
+    if (NEC_PATH_BASE(path) != NEC_PATH_CHART || !NEC_PATH_VALID(path)) return NEC_ERR_INPUT;
+    return nec_i_corrected_evaluate(n, x, D, mask, R, P, path, 1, &F, g, hessian, NULL, NULL, NULL, NULL);
+}
+
+int nec_corrected_model(int n, const double *x, const double *D, const int *visible, const double *mask,
+                        const double *R, const double *P, double *hessian)
+{
+    return nec_corrected_model_path(n, x, D, visible, mask, R, P, NEC_PATH_CHART, hessian);
 }
 
 int nec_corrected_evaluate(int n, const double *x, const double *D, const int *visible, const double *mask,
