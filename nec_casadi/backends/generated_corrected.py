@@ -23,6 +23,7 @@ import ctypes
 import numpy as np
 
 from nec_casadi.backends.c_abi import CorrectedInfo
+from nec_casadi.backends.c_marshal import load_inputs, workspace
 from nec_casadi.backends.casadi_vm import Evaluation
 from nec_casadi.backends.generated_c import (
     c_options,
@@ -186,23 +187,31 @@ def _motion_bytes(point: Motion) -> bytes:
 
 
 def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected: bool, start: str | None = None):
-    """One C Newton call: nec_corrected_newton_terms (projected) or nec_corrected_newton_path."""
-    X, Dc, W = _arrays(x, D, mask, visible)
-    n, m = W.shape[0], Dc.shape[0]
+    """One C Newton call: nec_corrected_newton_terms (projected) or nec_corrected_newton_path.
+
+    The inputs go through this thread's workspace of the F_n Newton (c_marshal: the same layout, no
+    per-call allocation or pointer look-up); the result struct is read as the F_n Newton's.
+    """
+    x = np.asarray(x, float)
+    if x.ndim != 3 or x.shape[2] != 3:
+        raise InputError(f"x must be (n, m, 3); got {x.shape}")
+    n, m = x.shape[0], x.shape[1]
+    if visibility_array(visible, n, m) is not None or not np.isfinite(x).all():
+        raise InputError(GAPS)
     code = _path_code(path, m, start)
     lib = corrected_library(m)
     opt = c_options(options, "trivial", 1.0)
+    hl = 3 * max(opt.max_iterations, 1)
+    ws = workspace(n, m, hl)
+    load_inputs(ws, x, D, mask, initial, n, m)
+    ax, aD, amask, aR, ap, ah = ws.addresses
     res = result_type(m)()
-    R = np.ascontiguousarray(initial.rotations.reshape(-1), dtype=float)
-    p = np.ascontiguousarray(initial.translations.reshape(-1), dtype=float)
-    hist = np.empty(3 * max(opt.max_iterations, 1))
-    args = (n, X.ctypes.data, Dc.ctypes.data, None, W.ctypes.data, R.ctypes.data, p.ctypes.data, ctypes.byref(opt),
-            code, ctypes.byref(res), hist.ctypes.data)
+    args = (n, ax, aD, None, amask, aR, ap, ctypes.byref(opt), code, ctypes.byref(res), ah)
     if not projected:
-        return newton_result(lib.nec_corrected_newton_path(*args), res, m, hist), None
+        return newton_result(lib.nec_corrected_newton_path(*args), res, m, ws.history), None
     t, pts, info = np.empty(n), np.empty((n, 3 * m)), CorrectedInfo()
     rc = lib.nec_corrected_newton_terms(*args, t.ctypes.data, pts.ctypes.data, ctypes.byref(info))
-    result = newton_result(rc, res, m, hist)
+    result = newton_result(rc, res, m, ws.history)
     return result, Projection(np.ascontiguousarray(pts.T), t, int(info.iterations), info.stuck == 0, int(info.stuck))
 
 
