@@ -58,14 +58,20 @@ def corrected_library(m: int):
     return load_library(m, cflags())
 
 
-def _arrays(x, D, mask, visible):
-    """x (n, 3m), D (m, 9), mask (n, 2m-3) as contiguous float64; gaps are an InputError."""
+def _complete_points(x, visible) -> np.ndarray:
+    """x as float64 (n, m, 3) of complete tracks; another shape or gaps are an InputError."""
     x = np.asarray(x, float)
     if x.ndim != 3 or x.shape[2] != 3:
         raise InputError(f"x must be (n, m, 3); got {x.shape}")
-    n, m = x.shape[0], x.shape[1]
-    if visibility_array(visible, n, m) is not None or not np.isfinite(x).all():
+    if visibility_array(visible, x.shape[0], x.shape[1]) is not None or not np.isfinite(x).all():
         raise InputError(GAPS)
+    return x
+
+
+def _arrays(x, D, mask, visible):
+    """x (n, 3m), D (m, 9), mask (n, 2m-3) as contiguous float64; gaps are an InputError."""
+    x = _complete_points(x, visible)
+    n, m = x.shape[0], x.shape[1]
     D, mask = np.asarray(D, float), np.asarray(mask, float)
     if D.size != 9 * m or mask.size != n * (2 * m - 3):
         raise InputError(f"D must be ({m}, 3, 3) and mask ({n}, {2 * m - 3}); got {D.shape} and {mask.shape}")
@@ -192,12 +198,8 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
     The inputs go through this thread's workspace of the F_n Newton (c_marshal: the same layout, no
     per-call allocation or pointer look-up); the result struct is read as the F_n Newton's.
     """
-    x = np.asarray(x, float)
-    if x.ndim != 3 or x.shape[2] != 3:
-        raise InputError(f"x must be (n, m, 3); got {x.shape}")
+    x = _complete_points(x, visible)
     n, m = x.shape[0], x.shape[1]
-    if visibility_array(visible, n, m) is not None or not np.isfinite(x).all():
-        raise InputError(GAPS)
     code = _path_code(path, m, start)
     lib = corrected_library(m)
     opt = c_options(options, "trivial", 1.0)
