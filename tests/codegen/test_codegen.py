@@ -269,10 +269,10 @@ def build(d, cflags="-O2"):
     return proc
 
 
-def build_driver(d, flags: str):
-    """The committed M = 3 code copied into d, built into libnec.a with ``flags``, and d/driver.c
+def build_driver(d, flags: str, m: int = 3):
+    """The committed code of ``m`` views copied into d, built into libnec.a with ``flags``, and d/driver.c
     linked against it (the C tests' drivers, under sanitizers or not): the driver's path."""
-    for f in (GEN / "m3").iterdir():
+    for f in (GEN / f"m{m}").iterdir():
         shutil.copy(f, d / f.name)
     proc = build(d, flags)
     assert proc.returncode == 0, proc.stderr
@@ -281,6 +281,36 @@ def build_driver(d, flags: str):
     proc = subprocess.run(cmd, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     return d / "driver"
+
+
+CORRECTED_DRIVER_INPUTS = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include "nec_solver.h"
+/* reads n, then x (n 3M), D (9M), mask (n L), R0, p0 as doubles (write_corrected_input) */
+#define READ_CORRECTED_INPUTS                                                                                \
+    FILE *f = fopen(argv[1], "rb");                                                                          \
+    double nd, *x, D[9 * NEC_M], *mask, R[9 * (NEC_M - 1)], p[3 * (NEC_M - 1)], v, g[NEC_D], H[NEC_D * NEC_D]; \
+    double *t, *pts, hist[300];                                                                              \
+    nec_corrected_info info;                                                                                 \
+    nec_result res;                                                                                          \
+    int n, rc;                                                                                               \
+    if (!f || fread(&nd, 8, 1, f) != 1) return 3;                                                            \
+    n = (int)nd;                                                                                             \
+    x = malloc(sizeof(double) * 3 * NEC_M * n); mask = malloc(sizeof(double) * NEC_L * n);                   \
+    t = malloc(sizeof(double) * n); pts = malloc(sizeof(double) * 3 * NEC_M * n);                            \
+    if (fread(x, 8, 3 * NEC_M * n, f) + fread(D, 8, 9 * NEC_M, f) + fread(mask, 8, NEC_L * n, f)             \
+        + fread(R, 8, 9 * (NEC_M - 1), f) + fread(p, 8, 3 * (NEC_M - 1), f) == 0) return 3;                  \
+    fclose(f)
+#define FREE_CORRECTED_INPUTS free(x); free(mask); free(t); free(pts)
+"""
+
+
+def write_corrected_input(path, x, D, mask, motion) -> None:
+    """The input file of a CORRECTED_DRIVER_INPUTS driver: n, x, D, mask, R0, p0 as little-endian doubles."""
+    data = np.concatenate([[float(x.shape[0])], np.ravel(x), np.ravel(D), np.ravel(mask), motion.rotations.ravel(),
+                           motion.translations.ravel()])
+    path.write_bytes(data.astype("<f8").tobytes())
 
 
 @pytest.fixture(scope="module")

@@ -25,7 +25,7 @@ from nec_casadi.errors import InputError
 from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost
 from nec_casadi.solvers.estimate import estimate_motion, initial_motion
 from nec_casadi.solvers.newton import riemannian_newton
-from tests.codegen.test_codegen import build_driver
+from tests.codegen.test_codegen import CORRECTED_DRIVER_INPUTS, build_driver, write_corrected_input
 from tests.codegen.test_reader import SANITIZE, sanitizers_supported
 from tests.conftest import assert_taylor_slopes
 
@@ -123,25 +123,10 @@ def test_gaps_and_robust_losses_are_one_line_input_errors():
     assert rc == -1 and b"complete tracks" in res.message
 
 
-DRIVER = r"""
-#include <stdio.h>
-#include <stdlib.h>
-#include "nec_solver.h"
-/* reads n, then x (n 3M), D (9M), mask (n L), R0, p0 as doubles; evaluates and solves */
+DRIVER = CORRECTED_DRIVER_INPUTS + r"""
+/* evaluates and solves: the chart path, then the KKT path */
 int main(int argc, char **argv) {
-    FILE *f = fopen(argv[1], "rb");
-    double nd, *x, D[9 * NEC_M], *mask, R[9 * (NEC_M - 1)], p[3 * (NEC_M - 1)], v, g[NEC_D], H[NEC_D * NEC_D];
-    double *t, *pts, hist[300];
-    nec_corrected_info info;
-    nec_result res;
-    int n, rc;
-    if (!f || fread(&nd, 8, 1, f) != 1) return 3;
-    n = (int)nd;
-    x = malloc(sizeof(double) * 3 * NEC_M * n); mask = malloc(sizeof(double) * NEC_L * n);
-    t = malloc(sizeof(double) * n); pts = malloc(sizeof(double) * 3 * NEC_M * n);
-    if (fread(x, 8, 3 * NEC_M * n, f) + fread(D, 8, 9 * NEC_M, f) + fread(mask, 8, NEC_L * n, f)
-        + fread(R, 8, 9 * (NEC_M - 1), f) + fread(p, 8, 3 * (NEC_M - 1), f) == 0) return 3;
-    fclose(f);
+    READ_CORRECTED_INPUTS;
     rc = nec_corrected_evaluate(n, x, D, NULL, mask, R, p, &v, g, H, t, pts, &info);
     printf("%d %.17g %d\n", rc, v, info.stuck);
     rc = nec_corrected_newton(n, x, D, NULL, mask, R, p, NULL, &res, hist);
@@ -150,7 +135,7 @@ int main(int argc, char **argv) {
     printf("%d %.17g %d\n", rc, v, info.stuck);
     rc = nec_corrected_newton_path(n, x, D, NULL, mask, R, p, NULL, NEC_PATH_KKT, &res, hist);
     printf("%d %d %.17g\n", rc, res.iterations, res.value);
-    free(x); free(mask); free(t); free(pts);
+    FREE_CORRECTED_INPUTS;
     return 0;
 }
 """
@@ -162,8 +147,7 @@ def driver_input(tmp_path_factory):
     tr, x, D, mask = problem(3, 20, seed=8)
     mask[0, 2] = 0.0
     x0 = initial_motion(x, tr.visible).normalized()
-    data = np.concatenate([[20.0], x.ravel(), D.ravel(), mask.ravel(), x0.rotations.ravel(), x0.translations.ravel()])
-    (d / "input.bin").write_bytes(data.astype("<f8").tobytes())
+    write_corrected_input(d / "input.bin", x, D, mask, x0)
     (d / "driver.c").write_text(DRIVER)
     return d, solve_c_corrected(x, D, mask, x0)
 

@@ -28,7 +28,7 @@ from nec_casadi.errors import InputError
 from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost
 from nec_casadi.solvers.estimate import initial_motion
 from nec_casadi.solvers.newton import riemannian_newton
-from tests.codegen.test_codegen import GEN, build
+from tests.codegen.test_codegen import CORRECTED_DRIVER_INPUTS, build_driver, write_corrected_input
 from tests.codegen.test_corrected_c import problem, rel
 from tests.codegen.test_reader import SANITIZE, sanitizers_supported
 
@@ -126,25 +126,11 @@ def test_the_flag_is_checked():
                                         p.ctypes.data, 3, H.ctypes.data) == -1  # the model is the chart path's
 
 
-DRIVER = r"""
-#include <stdio.h>
-#include <stdlib.h>
-#include "nec_solver.h"
-/* reads n, then x (n 3M), D (9M), mask (n L), R0, p0 as doubles; the measured start on both paths */
+DRIVER = CORRECTED_DRIVER_INPUTS + r"""
+/* the measured start on both paths, then its Gauss-Newton model */
 int main(int argc, char **argv) {
-    FILE *f = fopen(argv[1], "rb");
-    double nd, *x, D[9 * NEC_M], *mask, R[9 * (NEC_M - 1)], p[3 * (NEC_M - 1)], v, g[NEC_D], H[NEC_D * NEC_D];
-    double *t, *pts, hist[300];
-    nec_corrected_info info;
-    nec_result res;
-    int n, rc, path;
-    if (!f || fread(&nd, 8, 1, f) != 1) return 3;
-    n = (int)nd;
-    x = malloc(sizeof(double) * 3 * NEC_M * n); mask = malloc(sizeof(double) * NEC_L * n);
-    t = malloc(sizeof(double) * n); pts = malloc(sizeof(double) * 3 * NEC_M * n);
-    if (fread(x, 8, 3 * NEC_M * n, f) + fread(D, 8, 9 * NEC_M, f) + fread(mask, 8, NEC_L * n, f)
-        + fread(R, 8, 9 * (NEC_M - 1), f) + fread(p, 8, 3 * (NEC_M - 1), f) == 0) return 3;
-    fclose(f);
+    int path;
+    READ_CORRECTED_INPUTS;
     for (path = NEC_PATH_CHART; path <= NEC_PATH_KKT; ++path) {
         rc = nec_corrected_evaluate_path(n, x, D, NULL, mask, R, p, path | NEC_START_MEASURED, &v, g, H, t, pts, &info,
                                          NULL);
@@ -154,7 +140,7 @@ int main(int argc, char **argv) {
     }
     rc = nec_corrected_model_path(n, x, D, NULL, mask, R, p, NEC_PATH_CHART | NEC_START_MEASURED, H);
     printf("%d %.17g\n", rc, H[0]);
-    free(x); free(mask); free(t); free(pts);
+    FREE_CORRECTED_INPUTS;
     return 0;
 }
 """
@@ -166,23 +152,14 @@ def driver_input(tmp_path_factory):
     tr, x, D, mask = problem(2, 20, seed=8, noise=3.0)
     x, mask = _with_special_points(x, mask)
     x0 = initial_motion(x, tr.visible).normalized()
-    data = np.concatenate([[20.0], x.ravel(), D.ravel(), mask.ravel(), x0.rotations.ravel(), x0.translations.ravel()])
-    (d / "input.bin").write_bytes(data.astype("<f8").tobytes())
+    write_corrected_input(d / "input.bin", x, D, mask, x0)
     return d, solve_c_corrected(x, D, mask, x0, start="measured")
 
 
 def _driver(tmp_path, flags: str):
     """The committed M = 2 code built into libnec.a with ``flags`` and the driver linked against it."""
-    for f in (GEN / "m2").iterdir():
-        shutil.copy(f, tmp_path / f.name)
-    proc = build(tmp_path, flags)
-    assert proc.returncode == 0, proc.stderr
     (tmp_path / "driver.c").write_text(DRIVER)
-    cmd = ["gcc", *flags.split(), "-std=c99", f"-I{tmp_path}", str(tmp_path / "driver.c"), str(tmp_path / "libnec.a"),
-           "-lm", "-o", str(tmp_path / "driver")]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
-    return tmp_path / "driver"
+    return build_driver(tmp_path, flags, m=2)
 
 
 def _check(out: str, expected) -> None:
