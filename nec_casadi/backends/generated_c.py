@@ -20,7 +20,7 @@ first uses cannot load a half-written library.
 
 The hot path :func:`solve_c` (about 7 us of Python around the C Newton at m = 2, n = 100, warm; 15 us
 right after other work: benchmarks/bench_solve_c_wrapper.py) finds the options struct, the entry point
-and this thread's workspace with one look-up per (n, m, options, loss), copies its inputs into the
+and this thread's workspace (one look-up per (m, options, loss) and one per shape), copies its inputs into the
 workspace and reads the result struct in one call (nec_casadi.backends.c_marshal, which the corrected
 solve shares).
 
@@ -36,7 +36,6 @@ import os
 import shutil
 import subprocess
 import tempfile
-import threading
 from dataclasses import dataclass
 from functools import cache, lru_cache
 from pathlib import Path
@@ -45,9 +44,7 @@ import numpy as np
 
 from nec_casadi.backends.c_abi import Options, declare, result_type
 from nec_casadi.backends.c_marshal import (
-    WORKSPACES_PER_THREAD,
     error_name,
-    kept,
     load_inputs,
     newton_result,
     workspace,
@@ -286,39 +283,14 @@ def _plan(m: int, options: NewtonOptions | None, loss: str, loss_scale: float) -
     return lib.nec_newton, opt, ctypes.addressof(opt), res_type, 3 * max(opt.max_iterations, 1)
 
 
-_SESSIONS = threading.local()  # per thread: ctypes releases the GIL during the call
-
-
-def _session(n: int, m: int, options: NewtonOptions | None, loss: str, loss_scale) -> tuple:
-    """(nec_newton, options address, result type, workspace or None, history length, options struct) of
-    this thread for a call's shape and options: one dictionary look-up on the hot path (the struct is kept
-    with its address; the workspace only when it is kept between calls, c_marshal.kept, else None)."""
-    key = (n, m, options, loss, loss_scale)
-    try:
-        return _SESSIONS.sessions[key]
-    except AttributeError:
-        _SESSIONS.sessions = {}
-    except KeyError:
-        pass
-    except TypeError:  # an unhashable loss scale (or options): the loss check names it
-        _check_loss(loss, loss_scale)
-        raise
-    newton, opt, address, res_type, hl = _plan(m, options, loss, loss_scale)  # checks the loss (InputError)
-    sessions = _SESSIONS.sessions
-    if len(sessions) >= 2 * WORKSPACES_PER_THREAD:  # at most this many kept workspaces referenced
-        sessions.clear()
-    s = sessions[key] = (newton, address, res_type, workspace(n, m, hl) if kept(n, m, hl) else None, hl, opt)
-    return s
-
-
 def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, loss: str = "trivial",
             loss_scale: float = 1.0, visible=None, estimator: str = "fn") -> NewtonResult:
     """The whole Riemannian Newton iteration (nec_casadi.solvers.newton) in C.
 
     Same arguments as ``riemannian_newton(NormalizedEpipolarCost(x, D, mask, visible, loss, loss_scale),
     initial, options)`` and the same result type.  The Python side only copies the
-    arrays into this thread's workspace (cached with the options struct per shape and
-    options) and wraps the result, a few microseconds per call.  ``estimator="corrected"``:
+    arrays into this thread's workspace (c_marshal.workspace, kept per shape; the options struct
+    cached per options, _plan) and wraps the result, a few microseconds per call.  ``estimator="corrected"``:
     the corrected estimator (:func:`nec_casadi.backends.generated_corrected.solve_c_corrected`).
     References: paper Section 5.
     """
@@ -335,16 +307,19 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     if x.ndim != 3 or x.shape[2] != 3 or x.shape[1] < 2:
         raise InputError(f"x must be (n, m, 3) with m >= 2 views; got {x.shape}")
     n, m = x.shape[0], x.shape[1]
-    newton, opt, res_type, ws, hl, _ = _session(n, m, options, loss, loss_scale)
-    if ws is None:  # a large problem: its own workspace
-        ws = workspace(n, m, hl)
+    try:
+        newton, _, address, res_type, hl = _plan(m, options, loss, loss_scale)  # checks the loss (InputError)
+    except TypeError:  # an unhashable loss scale (or options): the loss check names it
+        _check_loss(loss, loss_scale)
+        raise
+    ws = workspace(n, m, hl)  # this thread's, kept per shape (a large one made for this call)
     load_inputs(ws, x, D, mask, initial, n, m)
     vis = None if visible is None else visibility_array(visible, n, m)
     if vis is not None:  # unseen observations: not read, zeroed
         _zero_non_finite(ws.X)
     res = res_type()
     a_x, a_d, a_w, a_r, a_p, a_h = ws.addresses
-    args = (n, a_x, a_d, None if vis is None else _ptr(vis), a_w, a_r, a_p, opt, ctypes.addressof(res), a_h)
+    args = (n, a_x, a_d, None if vis is None else _ptr(vis), a_w, a_r, a_p, address, ctypes.addressof(res), a_h)
     rc = newton(*args)
     if rc >= 0 and not math.isfinite(res.value) and _zero_non_finite(ws.X):
         rc = newton(*args)  # a non-finite x: zeroed as an unseen observation (checked only then)
