@@ -154,8 +154,6 @@ class ConstrainedReducedCost:
                 kkt = np.union1d(kkt, tri)
             charts.append(ch)
             kkts.append(kkt)
-        if self.start != "measured":
-            meas = [np.zeros(0, int)] * len(self.blocks)
         return Projection(pts, t, its, stuck == 0, stuck, chart), charts, kkts, meas
 
     def project(self, point: Motion) -> Projection:
