@@ -7,6 +7,8 @@ References: paper eq. 2.1 (hat), 4.1-4.2 (essential matrix), 5.8-5.9
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -200,19 +202,27 @@ def scale_errors(t_est: np.ndarray, t_true: np.ndarray) -> np.ndarray:
 
 
 def motion_errors(rotations, translations, true_rotations, true_translations) -> dict:
-    """Per-pair errors of Section 6.1 as plain lists (JSON-ready): :func:`rotation_error_deg` and
-    :func:`translation_error_deg` of each pair, evaluated for all pairs in one pass.
+    """Per-pair errors of Section 6.1 as plain lists (JSON-ready): :func:`rotation_error_deg`,
+    :func:`translation_error_deg` and :func:`scale_errors`, the same formulas per pair on Python
+    floats (m - 1 pairs: a loop over tiny rows costs less than numpy's calls on them).
     References: Section 6.1 (error measures).
     """
-    Re, Rt = np.asarray(rotations, float), np.asarray(true_rotations, float)
-    M = (Rt @ np.swapaxes(Re, 1, 2)).reshape(-1, 9)
-    c = (M[:, 0] + M[:, 4] + M[:, 8] - 1.0) / 2.0
-    v = M[:, [7, 2, 3]] - M[:, [5, 6, 1]]  # the skew part of M, as in rotation_error_deg
-    rot = np.degrees(np.arctan2(0.5 * np.sqrt(dot3(v, v)), c))
-    a, b = np.asarray(translations, float), np.asarray(true_translations, float)
-    cross = cross3(a, b)
-    aa, bb = dot3(a, a), dot3(b, b)
-    tra = np.degrees(np.arctan2(np.sqrt(dot3(cross, cross)), dot3(a, b)))
-    tra[(aa == 0) | (bb == 0)] = np.nan
-    sc = scale_errors(a, b).tolist()
-    return {"rotation_deg": rot.tolist(), "translation_deg": tra.tolist(), "scale_error": sc}
+    M = (np.asarray(true_rotations, float) @ np.swapaxes(np.asarray(rotations, float), 1, 2)).tolist()
+    A, B = np.asarray(translations, float).tolist(), np.asarray(true_translations, float).tolist()
+    rot, tra, na, nb = [], [], [], []
+    for (m0, m1, m2), a, b in zip(M, A, B):
+        v0, v1, v2 = m2[1] - m1[2], m0[2] - m2[0], m1[0] - m0[1]  # the skew part of M
+        rot.append(math.degrees(math.atan2(0.5 * math.sqrt(v0 * v0 + v1 * v1 + v2 * v2),
+                                           (m0[0] + m1[1] + m2[2] - 1.0) / 2.0)))
+        c0, c1, c2 = a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
+        aa, bb = a[0] * a[0] + a[1] * a[1] + a[2] * a[2], b[0] * b[0] + b[1] * b[1] + b[2] * b[2]
+        tra.append(math.nan if aa == 0 or bb == 0 else math.degrees(
+            math.atan2(math.sqrt(c0 * c0 + c1 * c1 + c2 * c2), a[0] * b[0] + a[1] * b[1] + a[2] * b[2])))
+        na.append(math.sqrt(aa))
+        nb.append(math.sqrt(bb))
+    sc = []
+    for i in range(len(na) - 1):  # |s_est - s_true| / s_true of s = |p_{i+1}| / |p_i| (scale_errors)
+        se = na[i + 1] / na[i] if na[i] > 0 else math.nan
+        st = nb[i + 1] / nb[i] if nb[i] > 0 else math.nan
+        sc.append(abs(se - st) / st if st != 0 else (math.nan if se != se or se == 0 else math.copysign(math.inf, se)))
+    return {"rotation_deg": rot, "translation_deg": tra, "scale_error": sc}

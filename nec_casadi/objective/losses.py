@@ -119,10 +119,17 @@ def robust_scale(terms: np.ndarray, dof: np.ndarray) -> float:
 
 
 def term_outliers(terms: np.ndarray, dof: np.ndarray, z: float = Z999) -> np.ndarray:
-    """Tracks whose term exceeds the chi-square(L_i) quantile at z, at the robust level s^2."""
+    """Tracks whose term exceeds the chi-square(L_i) quantile at z, at the robust level s^2.
+
+    :func:`term_level` and :func:`chi2_quantile` written out (the same values in fewer array
+    passes: the quantile at z = 0 is k (1 - 2 / (9 k))^3)."""
     terms, dof = np.asarray(terms, float), np.asarray(dof, float)
     ok = dof > 0
-    if not np.any(ok):
+    if not ok.any():
         return np.zeros(terms.shape, bool)
-    s2 = max(term_level(terms, dof), 1e-300)
-    return ok & (terms > chi2_quantile(np.maximum(dof, 1), z) * s2)
+    level = ok & np.isfinite(terms)
+    kl = dof[level]
+    s2 = max(median(terms[level] / (kl * (1 - 2 / (9 * kl)) ** 3)) if level.any() else 0.0, 1e-300)
+    k = np.maximum(dof, 1)
+    a = 2 / (9 * k)
+    return ok & (terms > k * (1 - a + z * np.sqrt(a)) ** 3 * s2)

@@ -120,13 +120,17 @@ def signed_front_counts(motion, x: np.ndarray, visible: np.ndarray) -> tuple[np.
     pass over every point; a pair counts only the points both of its views see.
     References: paper Section 6.1.
     """
-    ok = np.asarray(visible[:, :-1] & visible[:, 1:]).T  # (m-1, n)
-    seen = ok.sum(axis=1)
-    xs = np.swapaxes(x if ok.all() else np.where(np.isfinite(x), x, 0.0), 0, 1)  # (m, n, 3); any value where unseen
+    n, m = x.shape[0], x.shape[1]
+    complete = bool(np.all(visible))
+    ok = None if complete else np.asarray(visible[:, :-1] & visible[:, 1:]).T  # (m-1, n)
+    seen = np.full(m - 1, n) if complete else ok.sum(axis=1)
+    xs = np.swapaxes(x if complete else np.where(np.isfinite(x), x, 0.0), 0, 1)  # (m, n, 3); any value where unseen
     l1, l2 = triangulate_depths_stack(xs[:-1], xs[1:], motion.rotations, motion.translations)
-    front = np.sum(ok & (l1 > 0) & (l2 > 0), axis=1)
-    behind = np.sum(ok & (l1 < 0) & (l2 < 0), axis=1)
-    return front, behind, seen
+    pos, neg = (l1 > 0) & (l2 > 0), (l1 < 0) & (l2 < 0)
+    if not complete:
+        pos &= ok
+        neg &= ok
+    return pos.sum(axis=1), neg.sum(axis=1), seen
 
 
 def decompose_essential(Ehat: np.ndarray, x1: np.ndarray, x2: np.ndarray):
