@@ -9,7 +9,7 @@ import pytest
 
 from nec_casadi.cli.main import main
 from nec_casadi.data.tracks import Tracks
-from nec_casadi.objective.losses import make_loss, robust_scale, term_outliers
+from nec_casadi.objective.losses import Z999, chi2_quantile, make_loss, robust_scale, term_level, term_outliers
 from nec_casadi.solvers.estimate import estimate_motion
 from nec_casadi.status import Status
 from tests.conftest import scene
@@ -62,6 +62,21 @@ def test_one_scale_rule_and_one_outlier_rule_on_chi_square_terms():
     t[:100] *= 100
     assert np.all(term_outliers(t, dof)[:100])
     assert make_loss("cauchy", robust_scale(t, dof)).scale > 0
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_outlier_rule_is_the_level_and_quantile_composed(seed):
+    """term_outliers (written out) = the rule composed of term_level and chi2_quantile, entry for entry,
+    with fractional, zero and integer dofs and NaN / inf terms."""
+    rng = np.random.default_rng(seed)
+    n = 150
+    dof = [rng.integers(0, 12, n).astype(float), rng.uniform(0.0, 3.0, n), np.ones(n)][seed % 3]
+    t = rng.chisquare(np.maximum(dof, 1)) * 10.0 ** rng.uniform(-6, 3)
+    t[rng.random(n) < 0.1] *= 100
+    t[rng.integers(0, n, 2)] = [np.inf, np.nan]
+    for z in (Z999, 1.0):
+        ref = (dof > 0) & (t > chi2_quantile(np.maximum(dof, 1), z) * max(term_level(t, dof), 1e-300))
+        assert np.array_equal(term_outliers(t, dof, z), ref)
 
 
 def test_nec_solve_robust_writes_rejected_tracks(tmp_path, capsys):
