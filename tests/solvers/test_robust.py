@@ -9,7 +9,14 @@ import pytest
 
 from nec_casadi.cli.main import main
 from nec_casadi.data.tracks import Tracks
-from nec_casadi.objective.losses import Z999, chi2_quantile, make_loss, robust_scale, term_level, term_outliers
+from nec_casadi.objective.losses import (
+    Z999,
+    chi2_quantile,
+    make_loss,
+    robust_scale,
+    term_level,
+    term_outliers,
+)
 from nec_casadi.solvers.estimate import estimate_motion
 from nec_casadi.status import Status
 from tests.conftest import scene
