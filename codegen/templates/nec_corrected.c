@@ -286,6 +286,8 @@ lu:
 }
 
 #if NEC_M == 2
+#define NUT (U * (U + 1) / 2)  /* entries of the upper triangle of Hu */
+
 /* point_hessian for two views (one constraint): K (5 x 5) and B (5 x U) assembled as assemble_kkt does
  * (the same entries), K X = B by Gaussian elimination with partial pivoting, Hu (upper) -= 4 B^T X; no
  * augmentation, Schur complement or scratch (the same numbers to rounding).  0, or -1 (K singular). */
@@ -369,15 +371,17 @@ static int point_hessian2(const nec_ws *ws, const double *xb, const double *D, d
  * one per lane): the augmented K' = [[Kuu + g c c^T, c], [c^T, 1 - w]] (g as measured_check's: Kuu + g c c^T is
  * what that check found positive definite) and B' = [Bu + g c B_lambda; B_lambda], LDL^T of K' without pivoting,
  * Z = L^-1 B', and Hu (upper) -= 4 (sum_r Z_r^T Z_r / d_r - g B_lambda^T B_lambda) (the augmented identity of
- * derivations/corrected.py; the same numbers as point_hessian2 to rounding), every lane in the vector registers.
+ * derivations/corrected.py; the same numbers as point_hessian2 to rounding), every lane in the vector registers,
+ * the sums kept per lane in HL (entry e of the upper triangle, row by row; fold_lanes2 adds them to Hu once per
+ * evaluation: a sum over the lanes here would be a sequential reduction the compiler does not vectorize).
  * done[p] = 1 for the lanes so added; a lane whose pivots fail (done 0) is left to point_hessian2.  s untouched. */
 static void lanes_hessian2(const nec_ws *ws, const double *xb, const double *D, const double *w, const double *lam,
-                           const int *ok, int count, int gn, double *Hu, int *done)
+                           const int *ok, int count, int gn, double HL[NUT][NEC_MEASURED_LANES], int *done)
 {
     enum { P = NEC_MEASURED_LANES };
     const double *E = ws->e, *JT = ws->JT;
     double x1[3][P], x2[3][P], wl[P], cl[P], g[P], K[5][5][P], B[5][U][P], d[5][P], id[5][P], bl0[U][P];
-    int a, b, c, r, u, p, j;
+    int a, b, c, e, r, u, p, j;
     double W2[2][4];
     for (j = 0; j < 2; ++j) {
         const double *Dj = D + 9 * j;
@@ -455,14 +459,23 @@ static void lanes_hessian2(const nec_ws *ws, const double *xb, const double *D, 
         for (a = 0; a < j; ++a)
             for (u = 0; u < U; ++u)
                 for (p = 0; p < P; ++p) B[j][u][p] -= K[j][a][p] * B[a][u][p];
-    for (a = 0; a < U; ++a)
-        for (b = a; b < U; ++b) {
-            double sum = 0.0;
+    for (a = 0, e = 0; a < U; ++a)
+        for (b = a; b < U; ++b, ++e)
             for (p = 0; p < P; ++p) {
                 double acc = -g[p] * bl0[a][p] * bl0[b][p];
                 for (r = 0; r < 5; ++r) acc += B[r][a][p] * B[r][b][p] * id[r][p];
-                sum += acc;
+                HL[e][p] += acc;
             }
+}
+
+/* Hu (upper) -= 4 (the lanes' sums of lanes_hessian2), once per evaluation. */
+static void fold_lanes2(double HL[NUT][NEC_MEASURED_LANES], double *Hu)
+{
+    int a, b, e, p;
+    for (a = 0, e = 0; a < U; ++a)
+        for (b = a; b < U; ++b, ++e) {
+            double sum = 0.0;
+            for (p = 0; p < NEC_MEASURED_LANES; ++p) sum += HL[e][p];
             Hu[a * U + b] -= 4.0 * sum;
         }
 }
@@ -504,7 +517,8 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
     int i, rc = 0, want = gradient != NULL || hessian != NULL, stuck = 0, maxit = 0, singular = 0, ncharted = 0;
 #if NEC_M == 2
     struct { double xb[6 * NEC_MEASURED_LANES], lam[NEC_MEASURED_LANES], t[NEC_MEASURED_LANES];
-             int it[NEC_MEASURED_LANES], ok[NEC_MEASURED_LANES], hd[NEC_MEASURED_LANES]; } lane;
+             int it[NEC_MEASURED_LANES], ok[NEC_MEASURED_LANES], hd[NEC_MEASURED_LANES];
+             double hl[NUT][NEC_MEASURED_LANES]; } lane;
 #endif
     int use_chart = NEC_PATH_BASE(path) == NEC_PATH_CHART, measured = (path & NEC_START_MEASURED) != 0, level = hessian ? (model ? 3 : 2) : want ? 1 : 0;
     if (!ws) return NEC_ERR_MEMORY;
@@ -516,6 +530,9 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
     if (sc && use_chart) { ch = &sc->ch; nec_i_chart_setup(ch, R, P, D, level); }
     nec_i_motion_kernels(ws, R, P, NULL, NULL);
     memset(ws->Hu, 0, sizeof(double) * U * U);
+#if NEC_M == 2
+    if (measured && hessian) memset(lane.hl, 0, sizeof(lane.hl));
+#endif
     memset(ws->s, 0, sizeof(double) * NE);
     nec_i_camera_frames(R, P, D, &fr);
     for (i = 0; i < n; ++i) {
@@ -530,7 +547,7 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
             if (p == 0) {
                 int count = n - i < NEC_MEASURED_LANES ? n - i : NEC_MEASURED_LANES;
                 nec_i_measured_points2(ws->e, xi, D, wi, count, lane.xb, lane.lam, lane.t, lane.it, lane.ok);
-                if (hessian) lanes_hessian2(ws, lane.xb, D, wi, lane.lam, lane.ok, count, model, ws->Hu, lane.hd);
+                if (hessian) lanes_hessian2(ws, lane.xb, D, wi, lane.lam, lane.ok, count, model, lane.hl, lane.hd);
             }
             lanes = hessian && lane.ok[p] && lane.hd[p];
             if ((settled = measured_lane = lane.ok[p]) != 0) {
@@ -584,6 +601,9 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
             }
         }
     }
+#if NEC_M == 2
+    if (measured && hessian) fold_lanes2(lane.hl, ws->Hu);
+#endif
     if (k) {  /* the tiles of the rank updates, upper triangle */
         int a, b;
         for (a = 0; a < U; ++a)
