@@ -498,8 +498,12 @@ void nec_i_measured_points2(const double *e, const double *x, const double *D, c
                             double *xbar, double *alpha, double *t, int *iterations, int *ok)
 {
     enum { P = NEC_MEASURED_LANES };
-    double X[6][P], XB[6][P], W[P], AL[P], T[P], LV[P], DN[P], ITS[P], anyl;
-    int done[P], its[P], it, p, r;
+    double X[6][P], XB[6][P], W[P], AL[P], T[P], LV[P], DN[P], ITS[P];
+    const double e0 = e[0], e1 = e[1], e2 = e[2], e3 = e[3], e4 = e[4], e5 = e[5], e6 = e[6], e7 = e[7], e8 = e[8];
+    const double d00 = D[0], d01 = D[1], d02 = D[2], d10 = D[3], d11 = D[4], d12 = D[5], d20 = D[6], d21 = D[7];
+    const double d22 = D[8], f00 = D[9], f01 = D[10], f02 = D[11], f10 = D[12], f11 = D[13], f12 = D[14];
+    const double f20 = D[15], f21 = D[16], f22 = D[17];
+    int done[P], its[P], it, p, r, anyl;
     for (p = 0; p < P; ++p) {
         int q = p < count ? p : 0;  /* padding lanes repeat point 0, their results unused */
         for (r = 0; r < 6; ++r) XB[r][p] = X[r][p] = x[6 * q + r];
@@ -507,53 +511,42 @@ void nec_i_measured_points2(const double *e, const double *x, const double *D, c
         LV[p] = 1.0; DN[p] = 0.0; ITS[p] = NEC_CORRECTED_ITERATIONS; AL[p] = T[p] = 0.0;
     }
     for (it = 1; it <= NEC_CORRECTED_ITERATIONS; ++it) {
-        double aj[3][P], ak[3][P], da[3][P], db[3][P], bl[P], g[P], al[P], mv[P];
-        for (r = 0; r < 3; ++r)
-            for (p = 0; p < P; ++p) {
-                aj[r][p] = W[p] * (e[r] * XB[3][p] + e[r + 3] * XB[4][p] + e[r + 6] * XB[5][p]);
-                ak[r][p] = W[p] * (e[3 * r] * XB[0][p] + e[3 * r + 1] * XB[1][p] + e[3 * r + 2] * XB[2][p]);
-            }
-        for (r = 0; r < 3; ++r)
-            for (p = 0; p < P; ++p) {
-                da[r][p] = D[3 * r] * aj[0][p] + D[3 * r + 1] * aj[1][p] + D[3 * r + 2] * aj[2][p];
-                db[r][p] = D[9 + 3 * r] * ak[0][p] + D[9 + 3 * r + 1] * ak[1][p] + D[9 + 3 * r + 2] * ak[2][p];
-            }
-        for (p = 0; p < P; ++p) {  /* bt and G as two 3-term sums each (shorter chains) */
-            double bj = (2.0 * X[0][p] - XB[0][p]) * aj[0][p] + (2.0 * X[1][p] - XB[1][p]) * aj[1][p]
-                        + (2.0 * X[2][p] - XB[2][p]) * aj[2][p];
-            double bk = (2.0 * X[3][p] - XB[3][p]) * ak[0][p] + (2.0 * X[4][p] - XB[4][p]) * ak[1][p]
-                        + (2.0 * X[5][p] - XB[5][p]) * ak[2][p];
-            double gj = aj[0][p] * da[0][p] + aj[1][p] * da[1][p] + aj[2][p] * da[2][p];
-            double gk = ak[0][p] * db[0][p] + ak[1][p] * db[1][p] + ak[2][p] * db[2][p];
-            bl[p] = bj + bk;
-            g[p] = (1.0 - W[p]) + (gj + gk);
-            mv[p] = 0.0;
-            al[p] = bl[p] / g[p];
-        }
-        for (r = 0; r < 3; ++r)
-            for (p = 0; p < P; ++p) {
-                double d0 = fabs(X[r][p] - 0.5 * da[r][p] * al[p] - XB[r][p]);
-                double d1 = fabs(X[3 + r][p] - 0.5 * db[r][p] * al[p] - XB[3 + r][p]);
-                mv[p] = !(d0 <= mv[p]) ? d0 : mv[p];
-                mv[p] = !(d1 <= mv[p]) ? d1 : mv[p];
-            }
-        anyl = 0.0;
-        for (p = 0; p < P; ++p) {  /* branch-free over lanes (flags as 0 / 1 doubles) */
-            double tn = bl[p] * al[p];
-            int good = g[p] > 0.0 && tn - tn == 0.0, now = LV[p] != 0.0 && good && mv[p] <= NEC_CORRECTED_RTOL;
+        const double itd = (double)it;  /* here, not in the lanes' loop: a conversion there is not if-converted */
+        anyl = 0;
+        for (p = 0; p < P; ++p) {  /* one pass of every lane: the body branch-free (the compiler vectorizes over p) */
+            const double xb0 = XB[0][p], xb1 = XB[1][p], xb2 = XB[2][p], xb3 = XB[3][p], xb4 = XB[4][p], xb5 = XB[5][p];
+            const double wp = W[p];
+            double aj0 = wp * (e0 * xb3 + e3 * xb4 + e6 * xb5), aj1 = wp * (e1 * xb3 + e4 * xb4 + e7 * xb5);
+            double aj2 = wp * (e2 * xb3 + e5 * xb4 + e8 * xb5);
+            double ak0 = wp * (e0 * xb0 + e1 * xb1 + e2 * xb2), ak1 = wp * (e3 * xb0 + e4 * xb1 + e5 * xb2);
+            double ak2 = wp * (e6 * xb0 + e7 * xb1 + e8 * xb2);
+            double da0 = d00 * aj0 + d01 * aj1 + d02 * aj2, da1 = d10 * aj0 + d11 * aj1 + d12 * aj2;
+            double da2 = d20 * aj0 + d21 * aj1 + d22 * aj2;
+            double db0 = f00 * ak0 + f01 * ak1 + f02 * ak2, db1 = f10 * ak0 + f11 * ak1 + f12 * ak2;
+            double db2 = f20 * ak0 + f21 * ak1 + f22 * ak2;
+            /* bt and G as two 3-term sums each (shorter chains) */
+            double bj = (2.0 * X[0][p] - xb0) * aj0 + (2.0 * X[1][p] - xb1) * aj1 + (2.0 * X[2][p] - xb2) * aj2;
+            double bk = (2.0 * X[3][p] - xb3) * ak0 + (2.0 * X[4][p] - xb4) * ak1 + (2.0 * X[5][p] - xb5) * ak2;
+            double gj = aj0 * da0 + aj1 * da1 + aj2 * da2, gk = ak0 * db0 + ak1 * db1 + ak2 * db2;
+            double bl = bj + bk, g = (1.0 - wp) + (gj + gk), al = bl / g, tn = bl * al;
+            double t0 = X[0][p] - 0.5 * da0 * al, t1 = X[1][p] - 0.5 * da1 * al, t2 = X[2][p] - 0.5 * da2 * al;
+            double t3 = X[3][p] - 0.5 * db0 * al, t4 = X[4][p] - 0.5 * db1 * al, t5 = X[5][p] - 0.5 * db2 * al;
+            /* settled: no coordinate moves by more than the tolerance (NaN: not settled); & not &&: no branches */
+            int still = (fabs(t0 - xb0) <= NEC_CORRECTED_RTOL) & (fabs(t1 - xb1) <= NEC_CORRECTED_RTOL)
+                        & (fabs(t2 - xb2) <= NEC_CORRECTED_RTOL) & (fabs(t3 - xb3) <= NEC_CORRECTED_RTOL)
+                        & (fabs(t4 - xb4) <= NEC_CORRECTED_RTOL) & (fabs(t5 - xb5) <= NEC_CORRECTED_RTOL);
+            int good = (g > 0.0) & (tn - tn == 0.0), live = LV[p] != 0.0, now = live & good & still;
+            int next = live & good & !now;
             DN[p] = now ? 1.0 : DN[p];
-            ITS[p] = now ? (double)it : ITS[p];
+            ITS[p] = now ? itd : ITS[p];
             T[p] = now ? tn : T[p];
-            AL[p] = now ? al[p] : AL[p];
-            LV[p] = LV[p] != 0.0 && good && !now ? 1.0 : 0.0;
-            anyl += LV[p];
+            AL[p] = now ? al : AL[p];
+            LV[p] = next ? 1.0 : 0.0;
+            XB[0][p] = next ? t0 : xb0; XB[1][p] = next ? t1 : xb1; XB[2][p] = next ? t2 : xb2;
+            XB[3][p] = next ? t3 : xb3; XB[4][p] = next ? t4 : xb4; XB[5][p] = next ? t5 : xb5;
+            anyl |= next;
         }
-        if (anyl == 0.0) break;
-        for (r = 0; r < 3; ++r)
-            for (p = 0; p < P; ++p) {
-                XB[r][p] = LV[p] != 0.0 ? X[r][p] - 0.5 * da[r][p] * al[p] : XB[r][p];
-                XB[3 + r][p] = LV[p] != 0.0 ? X[3 + r][p] - 0.5 * db[r][p] * al[p] : XB[3 + r][p];
-            }
+        if (!anyl) break;
     }
     for (p = 0; p < P; ++p) { done[p] = DN[p] != 0.0; its[p] = (int)ITS[p]; }
     lanes_check(e, XB, D, W, AL, done);
