@@ -444,49 +444,37 @@ static void lanes_check(const double *e, double XB[6][NEC_MEASURED_LANES], const
                         const double *W, const double *AL, int *ok)
 {
     enum { P = NEC_MEASURED_LANES };
-    double K[4][4][P], c[4][P], Lf[4][4][P], d[4][P], id[P];
-    int a, b, j, k, p;
-    for (p = 0; p < P; ++p) {
-        double cl = W[p] * AL[p], sc, cc, g;
-        for (a = 0; a < 4; ++a)
-            for (b = 0; b < 4; ++b) K[a][b][p] = 0.0;
-        for (j = 0; j < 2; ++j) {
-            const double *Dj = D + 9 * j;
-            double det = Dj[0] * Dj[4] - Dj[1] * Dj[3];
-            K[2 * j][2 * j][p] = 2.0 * Dj[4] / det;
-            K[2 * j][2 * j + 1][p] = -2.0 * Dj[1] / det;
-            K[2 * j + 1][2 * j][p] = -2.0 * Dj[3] / det;
-            K[2 * j + 1][2 * j + 1][p] = 2.0 * Dj[0] / det;
-        }
-        for (a = 0; a < 2; ++a) {
-            double s1 = 0.0, s2 = 0.0;
-            for (b = 0; b < 2; ++b) {
-                K[a][2 + b][p] += cl * e[a + 3 * b];
-                K[2 + b][a][p] += cl * e[a + 3 * b];
-            }
-            for (b = 0; b < 3; ++b) { s1 += e[a + 3 * b] * XB[3 + b][p]; s2 += e[b + 3 * a] * XB[b][p]; }
-            c[a][p] = W[p] * s1;
-            c[2 + a][p] = W[p] * s2;
-        }
-        sc = (K[0][0][p] + K[1][1][p] + K[2][2][p] + K[3][3][p]) / 4.0;
-        cc = c[0][p] * c[0][p] + c[1][p] * c[1][p] + c[2][p] * c[2][p] + c[3][p] * c[3][p];
-        g = W[p] == 1.0 && cc > 0.0 ? sc / cc : 0.0;  /* the augmentation of the kept constraint */
-        for (a = 0; a < 4; ++a)
-            for (b = 0; b < 4; ++b) K[a][b][p] += g * c[a][p] * c[b][p];
+    const double e0 = e[0], e1 = e[1], e2 = e[2], e3 = e[3], e4 = e[4], e5 = e[5], e6 = e[6], e7 = e[7];
+    double W2[2][4], OK[P];
+    int j, p;
+    for (j = 0; j < 2; ++j) {
+        const double *Dj = D + 9 * j;
+        double det = Dj[0] * Dj[4] - Dj[1] * Dj[3];
+        W2[j][0] = 2.0 * Dj[4] / det; W2[j][1] = -2.0 * Dj[1] / det;
+        W2[j][2] = -2.0 * Dj[3] / det; W2[j][3] = 2.0 * Dj[0] / det;
     }
-    for (j = 0; j < 4; ++j) {  /* LDL^T, lanes innermost */
-        for (p = 0; p < P; ++p) d[j][p] = K[j][j][p];
-        for (k = 0; k < j; ++k)
-            for (p = 0; p < P; ++p) d[j][p] -= Lf[j][k][p] * Lf[j][k][p] * d[k][p];
-        for (p = 0; p < P; ++p) id[p] = 1.0 / d[j][p];  /* one division per pivot */
-        for (a = j + 1; a < 4; ++a) {
-            for (p = 0; p < P; ++p) Lf[a][j][p] = K[a][j][p];
-            for (k = 0; k < j; ++k)
-                for (p = 0; p < P; ++p) Lf[a][j][p] -= Lf[a][k][p] * Lf[j][k][p] * d[k][p];
-            for (p = 0; p < P; ++p) Lf[a][j][p] *= id[p];
-        }
+    for (p = 0; p < P; ++p) OK[p] = ok[p] ? 1.0 : 0.0;
+    for (p = 0; p < P; ++p) {  /* one branch-free body per lane (the compiler vectorizes over p) */
+        const double wp = W[p], cl = wp * AL[p], sc = (W2[0][0] + W2[0][3] + W2[1][0] + W2[1][3]) / 4.0;
+        const double c0 = wp * (e0 * XB[3][p] + e3 * XB[4][p] + e6 * XB[5][p]);
+        const double c1 = wp * (e1 * XB[3][p] + e4 * XB[4][p] + e7 * XB[5][p]);
+        const double c2 = wp * (e0 * XB[0][p] + e1 * XB[1][p] + e2 * XB[2][p]);
+        const double c3 = wp * (e3 * XB[0][p] + e4 * XB[1][p] + e5 * XB[2][p]);
+        const double cc = c0 * c0 + c1 * c1 + c2 * c2 + c3 * c3;
+        double g = sc / (cc > 0.0 ? cc : 1.0), gc0, gc1, gc2, gc3, d0, d1, d2, d3, L10, L20, L21, L30, L31, L32;
+        g = (wp == 1.0) & (cc > 0.0) ? g : 0.0;  /* the augmentation of the kept constraint */
+        gc0 = g * c0; gc1 = g * c1; gc2 = g * c2; gc3 = g * c3;
+        d0 = W2[0][0] + gc0 * c0;
+        L10 = (W2[0][2] + gc1 * c0) / d0; L20 = (cl * e0 + gc2 * c0) / d0; L30 = (cl * e3 + gc3 * c0) / d0;
+        d1 = W2[0][3] + gc1 * c1 - L10 * L10 * d0;
+        L21 = (cl * e1 + gc2 * c1 - L20 * L10 * d0) / d1;
+        L31 = (cl * e4 + gc3 * c1 - L30 * L10 * d0) / d1;
+        d2 = W2[1][0] + gc2 * c2 - L20 * L20 * d0 - L21 * L21 * d1;
+        L32 = (W2[1][2] + gc3 * c2 - L30 * L20 * d0 - L31 * L21 * d1) / d2;
+        d3 = W2[1][3] + gc3 * c3 - L30 * L30 * d0 - L31 * L31 * d1 - L32 * L32 * d2;
+        OK[p] = (OK[p] != 0.0) & (d0 > 0.0) & (d1 > 0.0) & (d2 > 0.0) & (d3 > 0.0) ? 1.0 : 0.0;
     }
-    for (p = 0; p < P; ++p) ok[p] = ok[p] && d[0][p] > 0.0 && d[1][p] > 0.0 && d[2][p] > 0.0 && d[3][p] > 0.0;
+    for (p = 0; p < P; ++p) ok[p] = OK[p] != 0.0;
 }
 
 /* nec_i_measured_point for NEC_MEASURED_LANES points at once (two views): the same passes lane by lane
