@@ -375,16 +375,18 @@ static int point_hessian2(const nec_ws *ws, const double *xb, const double *D, d
  * whose body is one lane's point (gcc vectorizes it over the lanes); the sums kept per lane in HL (entry e of the
  * upper triangle, row by row) and SL (s += 4 l_e, the entries of vec(E)), folded into Hu and s once per
  * evaluation by fold_lanes2 (a sum over the lanes here would be a sequential reduction left scalar).
- * done[p] = 1 for the lanes so added; a lane whose pivots fail (done 0) is left to point_hessian2. */
+ * done[p] = 1 for the lanes so added; a lane whose pivots fail (done 0) is left to point_hessian2.  check: ok comes
+ * from nec_i_measured_points2 without its second-order test (lanes_check), made here instead: the first four
+ * pivots of this LDL^T are that test's (the same expressions when not gn), ok[p] cleared where they fail. */
 static void lanes_hessian2(const nec_ws *ws, const double *xb, const double *D, const double *w, const double *lam,
-                           const int *ok, int count, int gn, double HL[NUT][NEC_MEASURED_LANES],
+                           int *ok, int count, int gn, int check, double HL[NUT][NEC_MEASURED_LANES],
                            double SL[9][NEC_MEASURED_LANES], int *done)
 {
     enum { P = NEC_MEASURED_LANES };
     const double *E = ws->e, *JT = ws->JT;
     const double E0 = E[0], E1 = E[1], E2 = E[2], E3 = E[3], E4 = E[4], E5 = E[5], E6 = E[6], E7 = E[7];
-    double W2[2][4], X1[3][P], X2[3][P], WL[P], LM[P], OK[P], GD[P], ID[5][P], LF[10][P], GC[4][P], GG[P], CL[P];
-    double Z[5][U][P], B0[U][P];
+    double W2[2][4], X1[3][P], X2[3][P], WL[P], LM[P], OK[P], GD[P], PD[P], ID[5][P], LF[10][P], GC[4][P], GG[P];
+    double XX[9][P], C1[3][P], C2[3][P], Z[5][U][P], B0[U][P];
     int p, j, r, u, a, b, e;
     for (j = 0; j < 2; ++j) {
         const double *Dj = D + 9 * j;
@@ -430,26 +432,30 @@ static void lanes_hessian2(const nec_ws *ws, const double *xb, const double *D, 
         d3 = K33 - L30 * L30 * d0 - L31 * L31 * d1 - L32 * L32 * d2; id3 = 1.0 / d3;
         L43 = (c3 - L40 * L30 * d0 - L41 * L31 * d1 - L42 * L32 * d2) * id3;
         d4 = (1.0 - wl) - L40 * L40 * d0 - L41 * L41 * d1 - L42 * L42 * d2 - L43 * L43 * d3;
-        GD[p] = (d0 > 0.0) & (d1 > 0.0) & (d2 > 0.0) & (d3 > 0.0) & (d4 != 0.0) & (d4 - d4 == 0.0)
-                & (L43 - L43 == 0.0) & (L42 - L42 == 0.0) & (OK[p] != 0.0) ? 1.0 : 0.0;
+        PD[p] = (d0 > 0.0) & (d1 > 0.0) & (d2 > 0.0) & (d3 > 0.0) ? 1.0 : 0.0;  /* lanes_check's test */
+        GD[p] = (PD[p] != 0.0) & (d4 != 0.0) & (d4 - d4 == 0.0) & (L43 - L43 == 0.0) & (L42 - L42 == 0.0)
+                & (OK[p] != 0.0) ? 1.0 : 0.0;
+        XX[0][p] = x10 * x20; XX[1][p] = x11 * x20; XX[2][p] = x12 * x20;  /* vec(x~_1 x~_2^T) */
+        XX[3][p] = x10 * x21; XX[4][p] = x11 * x21; XX[5][p] = x12 * x21;
+        XX[6][p] = x10 * x22; XX[7][p] = x11 * x22; XX[8][p] = x12 * x22;
+        C1[0][p] = cl * x10; C1[1][p] = cl * x11; C1[2][p] = cl * x12;
+        C2[0][p] = cl * x20; C2[1][p] = cl * x21; C2[2][p] = cl * x22;
         ID[0][p] = id0; ID[1][p] = id1; ID[2][p] = id2; ID[3][p] = id3; ID[4][p] = 1.0 / d4;
         LF[0][p] = L10; LF[1][p] = L20; LF[2][p] = L21; LF[3][p] = L30; LF[4][p] = L31;
         LF[5][p] = L32; LF[6][p] = L40; LF[7][p] = L41; LF[8][p] = L42; LF[9][p] = L43;
-        GC[0][p] = gc0; GC[1][p] = gc1; GC[2][p] = gc2; GC[3][p] = gc3; GG[p] = g; CL[p] = cl;
+        GC[0][p] = gc0; GC[1][p] = gc1; GC[2][p] = gc2; GC[3][p] = gc3; GG[p] = g;
     }
     for (u = 0; u < U; ++u) {  /* column u of B' (rows u_1, u_2, lambda) and of Z = L^-1 B' */
         const double J0 = JT[u], J1 = JT[U + u], J2 = JT[2 * U + u], J3 = JT[3 * U + u], J4 = JT[4 * U + u];
         const double J5 = JT[5 * U + u], J6 = JT[6 * U + u], J7 = JT[7 * U + u], J8 = JT[8 * U + u];
         for (p = 0; p < P; ++p) {
-            const double x10 = X1[0][p], x11 = X1[1][p], x12 = X1[2][p], x20 = X2[0][p], x21 = X2[1][p];
-            const double x22 = X2[2][p], cl = CL[p];
-            double bl = x10 * x20 * J0 + x10 * x21 * J3 + x10 * x22 * J6 + x11 * x20 * J1 + x11 * x21 * J4
-                        + x11 * x22 * J7 + x12 * x20 * J2 + x12 * x21 * J5 + x12 * x22 * J8;
+            double bl = XX[0][p] * J0 + XX[3][p] * J3 + XX[6][p] * J6 + XX[1][p] * J1 + XX[4][p] * J4
+                        + XX[7][p] * J7 + XX[2][p] * J2 + XX[5][p] * J5 + XX[8][p] * J8;
             double b4 = WL[p] * bl, z0, z1, z2, z3;
-            z0 = cl * (x20 * J0 + x21 * J3 + x22 * J6) + GC[0][p] * b4;
-            z1 = cl * (x20 * J1 + x21 * J4 + x22 * J7) + GC[1][p] * b4;
-            z2 = cl * (x10 * J0 + x11 * J1 + x12 * J2) + GC[2][p] * b4;
-            z3 = cl * (x10 * J3 + x11 * J4 + x12 * J5) + GC[3][p] * b4;
+            z0 = C2[0][p] * J0 + C2[1][p] * J3 + C2[2][p] * J6 + GC[0][p] * b4;
+            z1 = C2[0][p] * J1 + C2[1][p] * J4 + C2[2][p] * J7 + GC[1][p] * b4;
+            z2 = C1[0][p] * J0 + C1[1][p] * J1 + C1[2][p] * J2 + GC[2][p] * b4;
+            z3 = C1[0][p] * J3 + C1[1][p] * J4 + C1[2][p] * J5 + GC[3][p] * b4;
             z1 -= LF[0][p] * z0;
             z2 -= LF[1][p] * z0 + LF[2][p] * z1;
             z3 -= LF[3][p] * z0 + LF[4][p] * z1 + LF[5][p] * z2;
@@ -473,6 +479,8 @@ static void lanes_hessian2(const nec_ws *ws, const double *xb, const double *D, 
         SL[6][p] += f * (wl * x10); SL[7][p] += f * (wl * x11); SL[8][p] += f * wl;
     }
     for (p = 0; p < P; ++p) done[p] = GD[p] != 0.0;
+    if (check)
+        for (p = 0; p < count; ++p) ok[p] = ok[p] && PD[p] != 0.0;
 }
 
 /* Hu (upper) -= 4 and s += the lanes' sums of lanes_hessian2, once per evaluation. */
@@ -558,8 +566,11 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
             int p = i % NEC_MEASURED_LANES;
             if (p == 0) {
                 int count = n - i < NEC_MEASURED_LANES ? n - i : NEC_MEASURED_LANES;
-                nec_i_measured_points2(ws->e, xi, D, wi, count, lane.xb, lane.lam, lane.t, lane.it, lane.ok);
-                if (hessian) lanes_hessian2(ws, lane.xb, D, wi, lane.lam, lane.ok, count, model, lane.hl, lane.sl, lane.hd);
+                /* the exact Hessian makes the second-order test of the settled points with its factorization */
+                int fused = hessian && !model;
+                nec_i_measured_points2(ws->e, xi, D, wi, count, lane.xb, lane.lam, lane.t, lane.it, lane.ok, !fused);
+                if (hessian)
+                    lanes_hessian2(ws, lane.xb, D, wi, lane.lam, lane.ok, count, model, fused, lane.hl, lane.sl, lane.hd);
             }
             lanes = hessian && lane.ok[p] && lane.hd[p];
             if ((settled = measured_lane = lane.ok[p]) != 0) {

@@ -462,16 +462,19 @@ static void lanes_check(const double *e, double XB[6][NEC_MEASURED_LANES], const
         const double c3 = wp * (e3 * XB[0][p] + e4 * XB[1][p] + e5 * XB[2][p]);
         const double cc = c0 * c0 + c1 * c1 + c2 * c2 + c3 * c3;
         double g = sc / (cc > 0.0 ? cc : 1.0), gc0, gc1, gc2, gc3, d0, d1, d2, d3, L10, L20, L21, L30, L31, L32;
+        double id0, id1, id2;
         g = (wp == 1.0) & (cc > 0.0) ? g : 0.0;  /* the augmentation of the kept constraint */
         gc0 = g * c0; gc1 = g * c1; gc2 = g * c2; gc3 = g * c3;
-        d0 = W2[0][0] + gc0 * c0;
-        L10 = (W2[0][2] + gc1 * c0) / d0; L20 = (cl * e0 + gc2 * c0) / d0; L30 = (cl * e3 + gc3 * c0) / d0;
-        d1 = W2[0][3] + gc1 * c1 - L10 * L10 * d0;
-        L21 = (cl * e1 + gc2 * c1 - L20 * L10 * d0) / d1;
-        L31 = (cl * e4 + gc3 * c1 - L30 * L10 * d0) / d1;
-        d2 = W2[1][0] + gc2 * c2 - L20 * L20 * d0 - L21 * L21 * d1;
-        L32 = (W2[1][2] + gc3 * c2 - L30 * L20 * d0 - L31 * L21 * d1) / d2;
-        d3 = W2[1][3] + gc3 * c3 - L30 * L30 * d0 - L31 * L31 * d1 - L32 * L32 * d2;
+        /* the pivots as lanes_hessian2 of nec_corrected.c computes them (the same expressions: its test of
+         * them, when it makes this one, decides alike) */
+        d0 = W2[0][0] + gc0 * c0; id0 = 1.0 / d0;
+        L10 = (W2[0][2] + gc1 * c0) * id0; L20 = (cl * e0 + gc2 * c0) * id0; L30 = (cl * e3 + gc3 * c0) * id0;
+        d1 = (W2[0][3] + gc1 * c1) - L10 * L10 * d0; id1 = 1.0 / d1;
+        L21 = ((cl * e1 + gc2 * c1) - L20 * L10 * d0) * id1;
+        L31 = ((cl * e4 + gc3 * c1) - L30 * L10 * d0) * id1;
+        d2 = (W2[1][0] + gc2 * c2) - L20 * L20 * d0 - L21 * L21 * d1; id2 = 1.0 / d2;
+        L32 = ((W2[1][2] + gc3 * c2) - L30 * L20 * d0 - L31 * L21 * d1) * id2;
+        d3 = (W2[1][3] + gc3 * c3) - L30 * L30 * d0 - L31 * L31 * d1 - L32 * L32 * d2;
         OK[p] = (OK[p] != 0.0) & (d0 > 0.0) & (d1 > 0.0) & (d2 > 0.0) & (d3 > 0.0) ? 1.0 : 0.0;
     }
     for (p = 0; p < P; ++p) ok[p] = OK[p] != 0.0;
@@ -480,10 +483,11 @@ static void lanes_check(const double *e, double XB[6][NEC_MEASURED_LANES], const
 /* nec_i_measured_point for NEC_MEASURED_LANES points at once (two views): the same passes lane by lane
  * (pass_two_views written over lanes, so that the compiler keeps the independent points in one vector
  * register and the passes' latency is paid once per group), a lane frozen once it settled, exactly as
- * nec_i_project_point from xbar = x; then measured_check per settled lane.  count <= NEC_MEASURED_LANES
+ * nec_i_project_point from xbar = x; then measured_check per settled lane (check 0: not here, the caller's
+ * lanes_hessian2 makes it with its factorization: ok is then "settled").  count <= NEC_MEASURED_LANES
  * points from x (3M each), w (one each); xbar (3M each), alpha, t, iterations, ok (one each). */
 void nec_i_measured_points2(const double *e, const double *x, const double *D, const double *w, int count,
-                            double *xbar, double *alpha, double *t, int *iterations, int *ok)
+                            double *xbar, double *alpha, double *t, int *iterations, int *ok, int check)
 {
     enum { P = NEC_MEASURED_LANES };
     double X[6][P], XB[6][P], W[P], AL[P], T[P], LV[P], DN[P], ITS[P];
@@ -537,7 +541,7 @@ void nec_i_measured_points2(const double *e, const double *x, const double *D, c
         if (!anyl) break;
     }
     for (p = 0; p < P; ++p) { done[p] = DN[p] != 0.0; its[p] = (int)ITS[p]; }
-    lanes_check(e, XB, D, W, AL, done);
+    if (check) lanes_check(e, XB, D, W, AL, done);
     for (p = 0; p < count; ++p) {
         for (r = 0; r < 6; ++r) xbar[6 * p + r] = XB[r][p];
         alpha[p] = AL[p]; t[p] = T[p]; iterations[p] = its[p];
