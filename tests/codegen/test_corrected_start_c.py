@@ -107,6 +107,28 @@ def test_c_newton_with_the_measured_start_equals_python_and_the_triangulated_sta
     assert rel(rc.value, rt.value) < 1e-10
 
 
+def test_c_lanes_with_outliers_agree_across_evaluations_and_with_python():
+    """m = 2, 37 points (four whole groups of NEC_MEASURED_LANES lanes and one of five), half of them moved
+    by 0.01 to 3 (calibrated units) in one image: some points' passes do not settle (the fallback).  The
+    value alone, the gradient and the Hessian evaluations (the second-order test made by lanes_check, or by
+    lanes_hessian2 with its own factorization) take the same points and the same terms, equal to Python's."""
+    tr, x, D, mask = problem(2, 37, seed=4)
+    rng = np.random.default_rng(4)
+    x = x.copy()
+    x[::2, 1, :2] += np.geomspace(1e-2, 3.0, 19)[:, None] * rng.standard_normal((19, 2))
+    mot = tr.truth.normalized()
+    c = CCorrectedCost(x, D, mask, start="measured")
+    proj = c.project(mot)  # the value alone
+    charted = c.charted.copy()
+    b = c.evaluate(mot)
+    a = ConstrainedReducedCost(x, D, mask, start="measured").evaluate(mot)
+    assert 0 < charted.sum() < 10 and np.array_equal(c.charted, charted)
+    assert np.abs(c.last.points - proj.points).max() < 1e-12 and rel(proj.terms, b.terms) < 1e-12
+    assert rel(b.terms, a.terms) < 1e-10
+    assert rel(b.gradient, a.gradient) < 1e-10 and rel(b.hessian, a.hessian) < 1e-10
+    assert rel(c.model_hessian(mot), ConstrainedReducedCost(x, D, mask, start="measured").model_hessian(mot)) < 1e-10
+
+
 def test_the_flag_is_checked():
     tr, x, D, mask = problem(2, 10, seed=1)
     with pytest.raises(InputError) as err:

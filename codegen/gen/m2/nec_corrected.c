@@ -292,6 +292,8 @@ lu:
 }
 
 #if NEC_M == 2
+#define NUT (U * (U + 1) / 2)  /* entries of the upper triangle of Hu */
+
 /* point_hessian for two views (one constraint): K (5 x 5) and B (5 x U) assembled as assemble_kkt does
  * (the same entries), K X = B by Gaussian elimination with partial pivoting, Hu (upper) -= 4 B^T X; no
  * augmentation, Schur complement or scratch (the same numbers to rounding).  0, or -1 (K singular). */
@@ -375,16 +377,23 @@ static int point_hessian2(const nec_ws *ws, const double *xb, const double *D, d
  * one per lane): the augmented K' = [[Kuu + g c c^T, c], [c^T, 1 - w]] (g as measured_check's: Kuu + g c c^T is
  * what that check found positive definite) and B' = [Bu + g c B_lambda; B_lambda], LDL^T of K' without pivoting,
  * Z = L^-1 B', and Hu (upper) -= 4 (sum_r Z_r^T Z_r / d_r - g B_lambda^T B_lambda) (the augmented identity of
- * derivations/corrected.py; the same numbers as point_hessian2 to rounding), every lane in the vector registers.
- * done[p] = 1 for the lanes so added; a lane whose pivots fail (done 0) is left to point_hessian2.  s untouched. */
+ * derivations/corrected.py; the same numbers as point_hessian2 to rounding).  One branch-free loop over the lanes
+ * whose body is one lane's point (gcc vectorizes it over the lanes); the sums kept per lane in HL (entry e of the
+ * upper triangle, row by row) and SL (s += 4 l_e, the entries of vec(E)), folded into Hu and s once per
+ * evaluation by fold_lanes2 (a sum over the lanes here would be a sequential reduction left scalar).
+ * done[p] = 1 for the lanes so added; a lane whose pivots fail (done 0) is left to point_hessian2.  check: ok comes
+ * from nec_i_measured_points2 without its second-order test (lanes_check), made here instead: the first four
+ * pivots of this LDL^T are that test's (the same expressions when not gn), ok[p] cleared where they fail. */
 static void lanes_hessian2(const nec_ws *ws, const double *xb, const double *D, const double *w, const double *lam,
-                           const int *ok, int count, int gn, double *Hu, int *done)
+                           int *ok, int count, int gn, int check, double HL[NUT][NEC_MEASURED_LANES],
+                           double SL[9][NEC_MEASURED_LANES], int *done)
 {
     enum { P = NEC_MEASURED_LANES };
     const double *E = ws->e, *JT = ws->JT;
-    double x1[3][P], x2[3][P], wl[P], cl[P], g[P], K[5][5][P], B[5][U][P], d[5][P], id[5][P], bl0[U][P];
-    int a, b, c, r, u, p, j;
-    double W2[2][4];
+    const double E0 = E[0], E1 = E[1], E2 = E[2], E3 = E[3], E4 = E[4], E5 = E[5], E6 = E[6], E7 = E[7];
+    double W2[2][4], X1[3][P], X2[3][P], WL[P], LM[P], OK[P], GD[P], PD[P], ID[5][P], LF[10][P], GC[4][P], GG[P];
+    double XX[9][P], C1[3][P], C2[3][P], Z[5][U][P], B0[U][P];
+    int p, j, r, u, a, b, e;
     for (j = 0; j < 2; ++j) {
         const double *Dj = D + 9 * j;
         double det = Dj[0] * Dj[4] - Dj[1] * Dj[3];
@@ -394,83 +403,107 @@ static void lanes_hessian2(const nec_ws *ws, const double *xb, const double *D, 
     for (p = 0; p < P; ++p) {  /* a lane not settled (or padding) computes a point without constraint: zero */
         int q = p < count && ok[p] ? p : -1;
         for (r = 0; r < 3; ++r) {
-            x1[r][p] = q < 0 ? (r == 2) : xb[6 * q + r];
-            x2[r][p] = q < 0 ? (r == 2) : xb[6 * q + 3 + r];
+            X1[r][p] = q < 0 ? (r == 2) : xb[6 * q + r];
+            X2[r][p] = q < 0 ? (r == 2) : xb[6 * q + 3 + r];
         }
-        wl[p] = q < 0 ? 0.0 : w[q];
-        cl[p] = gn || q < 0 ? 0.0 : w[q] * lam[q];
+        WL[p] = q < 0 ? 0.0 : w[q];
+        LM[p] = q < 0 ? 0.0 : lam[q];
+        OK[p] = q < 0 ? 0.0 : 1.0;
     }
-    for (p = 0; p < P; ++p) {
-        double sc, cc = 0.0;
-        for (j = 0; j < 2; ++j) {
-            K[2 * j][2 * j][p] = W2[j][0]; K[2 * j][2 * j + 1][p] = W2[j][1];
-            K[2 * j + 1][2 * j][p] = W2[j][2]; K[2 * j + 1][2 * j + 1][p] = W2[j][3];
-        }
-        for (a = 0; a < 2; ++a) {
-            for (b = 0; b < 2; ++b) K[a][2 + b][p] = K[2 + b][a][p] = cl[p] * E[a + 3 * b];
-            K[a][4][p] = wl[p] * (E[a] * x2[0][p] + E[a + 3] * x2[1][p] + E[a + 6] * x2[2][p]);
-            K[2 + a][4][p] = wl[p] * (E[3 * a] * x1[0][p] + E[3 * a + 1] * x1[1][p] + E[3 * a + 2] * x1[2][p]);
-        }
-        for (a = 0; a < 4; ++a) { K[4][a][p] = K[a][4][p]; cc += K[a][4][p] * K[a][4][p]; }
-        K[4][4][p] = 1.0 - wl[p];
-        sc = (K[0][0][p] + K[1][1][p] + K[2][2][p] + K[3][3][p]) / 4.0;
-        g[p] = wl[p] == 1.0 && cc > 0.0 ? sc / cc : 0.0;
-        for (a = 0; a < 4; ++a)
-            for (b = 0; b < 4; ++b) K[a][b][p] += g[p] * K[a][4][p] * K[b][4][p];
+    for (p = 0; p < P; ++p) {  /* K', its LDL^T and the pivots' test, lane by lane */
+        const double x10 = X1[0][p], x11 = X1[1][p], x12 = X1[2][p], x20 = X2[0][p], x21 = X2[1][p], x22 = X2[2][p];
+        const double wl = WL[p], cl = gn ? 0.0 : wl * LM[p];
+        double c0, c1, c2, c3, cc, sc, g, gc0, gc1, gc2, gc3, id0, id1, id2, id3;
+        double K00, K10, K11, K20, K21, K22, K30, K31, K32, K33, d0, d1, d2, d3, d4;
+        double L10, L20, L21, L30, L31, L32, L40, L41, L42, L43;
+        c0 = wl * (E0 * x20 + E3 * x21 + E6 * x22);
+        c1 = wl * (E1 * x20 + E4 * x21 + E7 * x22);
+        c2 = wl * (E0 * x10 + E1 * x11 + E2 * x12);
+        c3 = wl * (E3 * x10 + E4 * x11 + E5 * x12);
+        cc = c0 * c0 + c1 * c1 + c2 * c2 + c3 * c3;
+        sc = (W2[0][0] + W2[0][3] + W2[1][0] + W2[1][3]) / 4.0;
+        g = sc / (cc > 0.0 ? cc : 1.0);  /* the division unconditional (a conditional one is not if-converted) */
+        g = (wl == 1.0) & (cc > 0.0) ? g : 0.0;
+        gc0 = g * c0; gc1 = g * c1; gc2 = g * c2; gc3 = g * c3;
+        K00 = W2[0][0] + gc0 * c0; K10 = W2[0][2] + gc1 * c0; K11 = W2[0][3] + gc1 * c1;
+        K20 = cl * E0 + gc2 * c0; K21 = cl * E1 + gc2 * c1; K22 = W2[1][0] + gc2 * c2;
+        K30 = cl * E3 + gc3 * c0; K31 = cl * E4 + gc3 * c1; K32 = W2[1][2] + gc3 * c2; K33 = W2[1][3] + gc3 * c3;
+        d0 = K00; id0 = 1.0 / d0;
+        L10 = K10 * id0; L20 = K20 * id0; L30 = K30 * id0; L40 = c0 * id0;
+        d1 = K11 - L10 * L10 * d0; id1 = 1.0 / d1;
+        L21 = (K21 - L20 * L10 * d0) * id1; L31 = (K31 - L30 * L10 * d0) * id1; L41 = (c1 - L40 * L10 * d0) * id1;
+        d2 = K22 - L20 * L20 * d0 - L21 * L21 * d1; id2 = 1.0 / d2;
+        L32 = (K32 - L30 * L20 * d0 - L31 * L21 * d1) * id2;
+        L42 = (c2 - L40 * L20 * d0 - L41 * L21 * d1) * id2;
+        d3 = K33 - L30 * L30 * d0 - L31 * L31 * d1 - L32 * L32 * d2; id3 = 1.0 / d3;
+        L43 = (c3 - L40 * L30 * d0 - L41 * L31 * d1 - L42 * L32 * d2) * id3;
+        d4 = (1.0 - wl) - L40 * L40 * d0 - L41 * L41 * d1 - L42 * L42 * d2 - L43 * L43 * d3;
+        PD[p] = (d0 > 0.0) & (d1 > 0.0) & (d2 > 0.0) & (d3 > 0.0) ? 1.0 : 0.0;  /* lanes_check's test */
+        GD[p] = (PD[p] != 0.0) & (d4 != 0.0) & (d4 - d4 == 0.0) & (L43 - L43 == 0.0) & (L42 - L42 == 0.0)
+                & (OK[p] != 0.0) ? 1.0 : 0.0;
+        XX[0][p] = x10 * x20; XX[1][p] = x11 * x20; XX[2][p] = x12 * x20;  /* vec(x~_1 x~_2^T) */
+        XX[3][p] = x10 * x21; XX[4][p] = x11 * x21; XX[5][p] = x12 * x21;
+        XX[6][p] = x10 * x22; XX[7][p] = x11 * x22; XX[8][p] = x12 * x22;
+        C1[0][p] = cl * x10; C1[1][p] = cl * x11; C1[2][p] = cl * x12;
+        C2[0][p] = cl * x20; C2[1][p] = cl * x21; C2[2][p] = cl * x22;
+        ID[0][p] = id0; ID[1][p] = id1; ID[2][p] = id2; ID[3][p] = id3; ID[4][p] = 1.0 / d4;
+        LF[0][p] = L10; LF[1][p] = L20; LF[2][p] = L21; LF[3][p] = L30; LF[4][p] = L31;
+        LF[5][p] = L32; LF[6][p] = L40; LF[7][p] = L41; LF[8][p] = L42; LF[9][p] = L43;
+        GC[0][p] = gc0; GC[1][p] = gc1; GC[2][p] = gc2; GC[3][p] = gc3; GG[p] = g;
     }
-    for (u = 0; u < U; ++u)
+    for (u = 0; u < U; ++u) {  /* column u of B' (rows u_1, u_2, lambda) and of Z = L^-1 B' */
+        const double J0 = JT[u], J1 = JT[U + u], J2 = JT[2 * U + u], J3 = JT[3 * U + u], J4 = JT[4 * U + u];
+        const double J5 = JT[5 * U + u], J6 = JT[6 * U + u], J7 = JT[7 * U + u], J8 = JT[8 * U + u];
         for (p = 0; p < P; ++p) {
-            double bl = 0.0;
-            for (a = 0; a < 3; ++a)
-                for (c = 0; c < 3; ++c) bl += x1[a][p] * x2[c][p] * JT[(a + 3 * c) * U + u];
-            B[4][u][p] = wl[p] * bl;
-            for (a = 0; a < 2; ++a) {
-                B[a][u][p] = cl[p] * (x2[0][p] * JT[a * U + u] + x2[1][p] * JT[(a + 3) * U + u]
-                                      + x2[2][p] * JT[(a + 6) * U + u]) + g[p] * K[a][4][p] * B[4][u][p];
-                B[2 + a][u][p] = cl[p] * (x1[0][p] * JT[3 * a * U + u] + x1[1][p] * JT[(3 * a + 1) * U + u]
-                                          + x1[2][p] * JT[(3 * a + 2) * U + u]) + g[p] * K[2 + a][4][p] * B[4][u][p];
-            }
-        }
-    for (j = 0; j < 5; ++j) {  /* LDL^T in place: K[i][j] (i > j) <- L_ij, d_j (lanes innermost) */
-        int i, k;
-        for (p = 0; p < P; ++p) d[j][p] = K[j][j][p];
-        for (k = 0; k < j; ++k)
-            for (p = 0; p < P; ++p) d[j][p] -= K[j][k][p] * K[j][k][p] * d[k][p];
-        for (p = 0; p < P; ++p) id[j][p] = 1.0 / d[j][p];  /* one division per pivot */
-        for (i = j + 1; i < 5; ++i) {
-            for (k = 0; k < j; ++k)
-                for (p = 0; p < P; ++p) K[i][j][p] -= K[i][k][p] * K[j][k][p] * d[k][p];
-            for (p = 0; p < P; ++p) K[i][j][p] *= id[j][p];
+            double bl = XX[0][p] * J0 + XX[3][p] * J3 + XX[6][p] * J6 + XX[1][p] * J1 + XX[4][p] * J4
+                        + XX[7][p] * J7 + XX[2][p] * J2 + XX[5][p] * J5 + XX[8][p] * J8;
+            double b4 = WL[p] * bl, z0, z1, z2, z3;
+            z0 = C2[0][p] * J0 + C2[1][p] * J3 + C2[2][p] * J6 + GC[0][p] * b4;
+            z1 = C2[0][p] * J1 + C2[1][p] * J4 + C2[2][p] * J7 + GC[1][p] * b4;
+            z2 = C1[0][p] * J0 + C1[1][p] * J1 + C1[2][p] * J2 + GC[2][p] * b4;
+            z3 = C1[0][p] * J3 + C1[1][p] * J4 + C1[2][p] * J5 + GC[3][p] * b4;
+            z1 -= LF[0][p] * z0;
+            z2 -= LF[1][p] * z0 + LF[2][p] * z1;
+            z3 -= LF[3][p] * z0 + LF[4][p] * z1 + LF[5][p] * z2;
+            Z[4][u][p] = b4 - (LF[6][p] * z0 + LF[7][p] * z1 + LF[8][p] * z2 + LF[9][p] * z3);
+            Z[0][u][p] = z0; Z[1][u][p] = z1; Z[2][u][p] = z2; Z[3][u][p] = z3; B0[u][p] = b4;
         }
     }
-    for (p = 0; p < P; ++p) {
-        int good = d[0][p] > 0.0 && d[1][p] > 0.0 && d[2][p] > 0.0 && d[3][p] > 0.0 && d[4][p] != 0.0
-                   && isfinite(d[4][p]) && isfinite(K[4][3][p]) && isfinite(K[4][2][p]);
-        done[p] = p < count && ok[p] && good;
-        if (!good) {  /* a zero contribution; the point is left to point_hessian2 */
-            for (j = 0; j < 5; ++j) {
-                d[j][p] = id[j][p] = 1.0;
-                for (a = 0; a < j; ++a) K[j][a][p] = 0.0;
-                for (u = 0; u < U; ++u) B[j][u][p] = 0.0;
-            }
-            g[p] = 0.0;
-        }
-    }
-    memcpy(bl0, B[4], sizeof(bl0));  /* B_lambda itself, for the augmentation's correction */
-    for (j = 1; j < 5; ++j)  /* Z = L^-1 B' in B */
-        for (a = 0; a < j; ++a)
-            for (u = 0; u < U; ++u)
-                for (p = 0; p < P; ++p) B[j][u][p] -= K[j][a][p] * B[a][u][p];
-    for (a = 0; a < U; ++a)
-        for (b = a; b < U; ++b) {
-            double sum = 0.0;
+    for (a = 0, e = 0; a < U; ++a)
+        for (b = a; b < U; ++b, ++e)
             for (p = 0; p < P; ++p) {
-                double acc = -g[p] * bl0[a][p] * bl0[b][p];
-                for (r = 0; r < 5; ++r) acc += B[r][a][p] * B[r][b][p] * id[r][p];
-                sum += acc;
+                double acc = -GG[p] * B0[a][p] * B0[b][p] + Z[0][a][p] * Z[0][b][p] * ID[0][p]
+                             + Z[1][a][p] * Z[1][b][p] * ID[1][p] + Z[2][a][p] * Z[2][b][p] * ID[2][p]
+                             + Z[3][a][p] * Z[3][b][p] * ID[3][p] + Z[4][a][p] * Z[4][b][p] * ID[4][p];
+                HL[e][p] += GD[p] != 0.0 ? acc : 0.0;
             }
+    for (p = 0; p < P; ++p) {  /* s += 4 l_e = 4 lambda w vec(x~_1 x~_2^T) (x~_j = [u_j; 1]) */
+        const double x10 = X1[0][p], x11 = X1[1][p], x20 = X2[0][p], x21 = X2[1][p], wl = WL[p];
+        const double f = GD[p] != 0.0 ? 4.0 * LM[p] : 0.0;
+        SL[0][p] += f * (wl * x10 * x20); SL[1][p] += f * (wl * x11 * x20); SL[2][p] += f * (wl * x20);
+        SL[3][p] += f * (wl * x10 * x21); SL[4][p] += f * (wl * x11 * x21); SL[5][p] += f * (wl * x21);
+        SL[6][p] += f * (wl * x10); SL[7][p] += f * (wl * x11); SL[8][p] += f * wl;
+    }
+    for (p = 0; p < P; ++p) done[p] = GD[p] != 0.0;
+    if (check)
+        for (p = 0; p < count; ++p) ok[p] = ok[p] && PD[p] != 0.0;
+}
+
+/* Hu (upper) -= 4 and s += the lanes' sums of lanes_hessian2, once per evaluation. */
+static void fold_lanes2(double HL[NUT][NEC_MEASURED_LANES], double SL[9][NEC_MEASURED_LANES], double *Hu, double *s)
+{
+    int a, b, e, p;
+    for (a = 0, e = 0; a < U; ++a)
+        for (b = a; b < U; ++b, ++e) {
+            double sum = 0.0;
+            for (p = 0; p < NEC_MEASURED_LANES; ++p) sum += HL[e][p];
             Hu[a * U + b] -= 4.0 * sum;
         }
+    for (e = 0; e < 9; ++e) {
+        double sum = 0.0;
+        for (p = 0; p < NEC_MEASURED_LANES; ++p) sum += SL[e][p];
+        s[e] += sum;
+    }
 }
 #endif
 
@@ -510,7 +543,8 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
     int i, rc = 0, want = gradient != NULL || hessian != NULL, stuck = 0, maxit = 0, singular = 0, ncharted = 0;
 #if NEC_M == 2
     struct { double xb[6 * NEC_MEASURED_LANES], lam[NEC_MEASURED_LANES], t[NEC_MEASURED_LANES];
-             int it[NEC_MEASURED_LANES], ok[NEC_MEASURED_LANES], hd[NEC_MEASURED_LANES]; } lane;
+             int it[NEC_MEASURED_LANES], ok[NEC_MEASURED_LANES], hd[NEC_MEASURED_LANES];
+             double hl[NUT][NEC_MEASURED_LANES], sl[9][NEC_MEASURED_LANES]; } lane;
 #endif
     int use_chart = NEC_PATH_BASE(path) == NEC_PATH_CHART, measured = (path & NEC_START_MEASURED) != 0, level = hessian ? (model ? 3 : 2) : want ? 1 : 0;
     if (!ws) return NEC_ERR_MEMORY;
@@ -522,6 +556,9 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
     if (sc && use_chart) { ch = &sc->ch; nec_i_chart_setup(ch, R, P, D, level); }
     nec_i_motion_kernels(ws, R, P, NULL, NULL);
     memset(ws->Hu, 0, sizeof(double) * U * U);
+#if NEC_M == 2
+    if (measured && hessian) { memset(lane.hl, 0, sizeof(lane.hl)); memset(lane.sl, 0, sizeof(lane.sl)); }
+#endif
     memset(ws->s, 0, sizeof(double) * NE);
     nec_i_camera_frames(R, P, D, &fr);
     for (i = 0; i < n; ++i) {
@@ -535,8 +572,11 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
             int p = i % NEC_MEASURED_LANES;
             if (p == 0) {
                 int count = n - i < NEC_MEASURED_LANES ? n - i : NEC_MEASURED_LANES;
-                nec_i_measured_points2(ws->e, xi, D, wi, count, lane.xb, lane.lam, lane.t, lane.it, lane.ok);
-                if (hessian) lanes_hessian2(ws, lane.xb, D, wi, lane.lam, lane.ok, count, model, ws->Hu, lane.hd);
+                /* the exact Hessian makes the second-order test of the settled points with its factorization */
+                int fused = hessian && !model;
+                nec_i_measured_points2(ws->e, xi, D, wi, count, lane.xb, lane.lam, lane.t, lane.it, lane.ok, !fused);
+                if (hessian)
+                    lanes_hessian2(ws, lane.xb, D, wi, lane.lam, lane.ok, count, model, fused, lane.hl, lane.sl, lane.hd);
             }
             lanes = hessian && lane.ok[p] && lane.hd[p];
             if ((settled = measured_lane = lane.ok[p]) != 0) {
@@ -570,11 +610,7 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
             /* lost: G singular at the start, the term without derivative */
         } else if (hessian) {
 #if NEC_M == 2
-            if (lanes) {  /* its Hessian added by lanes_hessian2: s only */
-                int a, c;
-                for (a = 0; a < 3; ++a)
-                    for (c = 0; c < 3; ++c)
-                        ws->s[a + 3 * c] += 4.0 * lam[0] * (wi[0] * (a < 2 ? xb[a] : 1.0) * (c < 2 ? xb[3 + c] : 1.0));
+            if (lanes) {  /* its Hessian and its part of s added by lanes_hessian2 */
             } else if (measured_lane ? point_hessian2(ws, xb, D, wi[0], lam[0], ws->s, ws->Hu, gn) != 0
                                      : point_hessian(ws, xb, D, wi, lam, ws->s, ws->Hu, k, gn) != 0)
                 ++singular;  /* point_hessian2 for a measured point its lane left, the general path for the others */
@@ -590,6 +626,9 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
             }
         }
     }
+#if NEC_M == 2
+    if (measured && hessian) fold_lanes2(lane.hl, lane.sl, ws->Hu, ws->s);
+#endif
     if (k) {  /* the tiles of the rank updates, upper triangle */
         int a, b;
         for (a = 0; a < U; ++a)

@@ -193,7 +193,7 @@ int nec_i_measured_point(const double *e, const double *x, const double *D, cons
 /* nec_i_measured_point for up to NEC_MEASURED_LANES consecutive points (x, w, xbar of point p at 6 p, p). */
 #define NEC_MEASURED_LANES 8
 void nec_i_measured_points2(const double *e, const double *x, const double *D, const double *w, int count,
-                            double *xbar, double *alpha, double *t, int *iterations, int *ok);
+                            double *xbar, double *alpha, double *t, int *iterations, int *ok, int check);
 #endif
 /* A valid path argument of the corrected entries (NEC_PATH_* or-ed with NEC_START_MEASURED or not). */
 #define NEC_PATH_VALID(p) (((p) & ~NEC_START_MEASURED) == NEC_PATH_CHART || ((p) & ~NEC_START_MEASURED) == NEC_PATH_KKT)
