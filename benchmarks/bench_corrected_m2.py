@@ -1,0 +1,111 @@
+"""The m = 2 corrected C solve (the measured start) against PoseLib alone, interleaved, warm.
+
+    python benchmarks/bench_corrected_m2.py [--old OLD.so] [--rounds 30] [--json out.json]
+
+On the ten trials of ``simulated_case(2, 100, 1.0, 10)`` (the bench's m2_n100_1px, their shared
+start), with the inputs of ``ours.nec_c_corrected_solver_prepare``: ``solve_c_corrected`` as the
+bench times it (the Python call), the C Newton alone (``nec_corrected_newton_path`` through ctypes on
+the loaded workspace: the call less the wrapper), and PoseLib's ``refine_relative_pose`` alone
+(``peers.poselib_refine_prepared``, TRIVIAL loss, the same start).  ``--old``: a second compiled
+library (e.g. built from another commit: ``PYTHONPATH=<its worktree> python -c "from
+nec_casadi.backends.generated_c import build_library; print(build_library(2))"``) timed in the same
+rounds, its motions and iteration counts compared with this tree's.  Each round calls every method
+20 times per trial; the best round per trial is kept (the ratios hold on a shared machine), the
+mean over the trials reported.  References: paper eq. 4.3-4.4; Section 5.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from nec_casadi.backends import generated_corrected as gcor
+from nec_casadi.backends.c_abi import declare
+from nec_casadi.backends.c_marshal import load_inputs, workspace
+from nec_casadi.backends.generated_c import build_library, c_options, result_type
+from nec_casadi.studies.bench import ours, peers
+from nec_casadi.studies.bench.cases import case_trials, simulated_case
+
+CALLS = 20  # calls per method, trial and round
+CHART_MEASURED = gcor.PATHS.index("chart") | gcor.START_MEASURED  # the default path code at m = 2
+
+
+def solve_with(lib, prep):
+    """solve_c_corrected(*prep) on the library ``lib`` (the module's library look-up replaced)."""
+    orig = gcor.corrected_library
+    gcor.corrected_library = lambda m: lib
+    try:
+        return gcor.solve_c_corrected(*prep)
+    finally:
+        gcor.corrected_library = orig
+
+
+def raw_call(lib, prep):
+    """A closure calling nec_corrected_newton_path on the prepared workspace (no wrapper)."""
+    x, D, mask, start = prep
+    x = np.asarray(x, float)
+    n, m = x.shape[0], x.shape[1]
+    ws = workspace(n, m, 300)
+    load_inputs(ws, x, D, mask, start, n, m)
+    opt, res = c_options(None, "trivial", 1.0), result_type(m)()
+    ax, aD, amask, aR, ap, ah = ws.addresses
+    args = (n, ax, aD, None, amask, aR, ap, ctypes.byref(opt), CHART_MEASURED, ctypes.byref(res), ah)
+    return lambda: lib.nec_corrected_newton_path(*args)
+
+
+def best_times(fns: dict, rounds: int) -> dict:
+    """Per method: the mean over the trials of the best round's time per call (s)."""
+    best = {k: [np.inf] * len(v) for k, v in fns.items()}
+    for _ in range(rounds):
+        for i in range(len(next(iter(fns.values())))):
+            for k, v in fns.items():
+                t0 = time.perf_counter()
+                for _ in range(CALLS):
+                    v[i]()
+                best[k][i] = min(best[k][i], (time.perf_counter() - t0) / CALLS)
+    return {k: float(np.mean(v)) for k, v in best.items()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--old", type=Path, help="another compiled m = 2 library to time beside this tree's")
+    ap.add_argument("--rounds", type=int, default=30)
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args()
+    libs = {"new": declare(ctypes.CDLL(str(build_library(2))), 2)}
+    if args.old:
+        libs["old"] = declare(ctypes.CDLL(str(args.old)), 2)
+    trials = case_trials(simulated_case(2, 100, 1.0, 10))
+    preps = [ours.nec_c_corrected_solver_prepare(t) for t in trials]
+    pls = [peers.poselib_prepare(t) for t in trials]
+    row = {"iterations": [solve_with(libs["new"], p).iterations for p in preps]}
+    if "old" in libs:
+        a = [solve_with(libs["old"], p) for p in preps]
+        b = [solve_with(libs["new"], p) for p in preps]
+        row["same_iterations"] = all(x.iterations == y.iterations for x, y in zip(a, b))
+        row["motion_diff_max"] = max(float(max(np.abs(x.motion.rotations - y.motion.rotations).max(),
+                                               np.abs(x.motion.translations - y.motion.translations).max()))
+                                     for x, y in zip(a, b))
+    fns = {"poselib": [lambda q=q: peers.poselib_refine_prepared(q) for q in pls]}
+    for name, lib in libs.items():
+        fns[f"{name}_solve"] = [lambda p=p, lib=lib: solve_with(lib, p) for p in preps]
+        fns[f"{name}_c"] = [raw_call(lib, p) for p in preps]
+    t = best_times(fns, args.rounds)
+    row.update({f"{k}_us": round(v * 1e6, 2) for k, v in t.items()})
+    for name in libs:
+        row[f"{name}_solve_over_poselib"] = round(t[f"{name}_solve"] / t["poselib"], 3)
+        row[f"{name}_c_over_poselib"] = round(t[f"{name}_c"] / t["poselib"], 3)
+    if "old" in libs:
+        row["new_c_over_old_c"] = round(t["new_c"] / t["old_c"], 3)
+    print(json.dumps(row))
+    if args.json:
+        args.json.write_text(json.dumps(row, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
