@@ -190,7 +190,8 @@ int nec_i_project_point(const double *e, const double *x, const double *D, const
 int nec_i_measured_point(const double *e, const double *x, const double *D, const double *w, double *xbar,
                          double *alpha, double *t, int *iterations);
 #if NEC_M == 2
-/* nec_i_measured_point for up to NEC_MEASURED_LANES consecutive points (x, w, xbar of point p at 6 p, p). */
+/* nec_i_measured_point for up to NEC_MEASURED_LANES consecutive points (x, w, xbar of point p at 6 p, p);
+ * check 0: ok is "settled", the second-order test left to the caller (lanes_hessian2 of nec_corrected.c). */
 #define NEC_MEASURED_LANES 8
 void nec_i_measured_points2(const double *e, const double *x, const double *D, const double *w, int count,
                             double *xbar, double *alpha, double *t, int *iterations, int *ok, int check);
