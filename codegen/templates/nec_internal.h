@@ -163,7 +163,8 @@ void nec_i_composed_jets(int j, int k, const double *R, const double *P, const d
 int nec_i_lu(double *A, int n, int *piv);  /* partial pivoting, in place; -1 when singular */
 void nec_i_lu_solve(const double *A, int n, const int *piv, double *b, int ncol);
 /* Poses relative to view 0 (Rs, ps), metric factors C_j (C_j^T C_j = D_j2^-1, upper 2x2 row-major) and
- * Kmeas_j R_j, Kmeas_j p_j (Kmeas_j = diag(C_j, 1): the metric units of the reprojection error). */
+ * Kmeas_j R_j, Kmeas_j p_j (Kmeas_j = diag(C_j, 1): the metric units of the reprojection error), these two
+ * by entry then view (KR[(3 a + b) M + j], Kp[a M + j]). */
 typedef struct {
     double Rs[9 * NEC_M], ps[3 * NEC_M], C2[4 * NEC_M], KR[9 * NEC_M], Kp[3 * NEC_M];
 } nec_frames;
