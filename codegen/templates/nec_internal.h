@@ -199,6 +199,10 @@ void nec_i_measured_points2(const double *e, const double *x, const double *D, c
 typedef struct {
     double h[3], Jc[9], gh[3], Hh[9], HJ[9];
 } nec_chart_view;
+/* The same of every view at once, by entry then view (the views are the vector lanes), and each view's t. */
+typedef struct {
+    double h[3][NEC_M], Jc[9][NEC_M], gh[3][NEC_M], Hh[9][NEC_M], HJ[9][NEC_M], t[NEC_M];
+} nec_chart_views;
 /* Scratch and accumulators of one evaluation; a = the cameras of views 0..M-1. */
 typedef struct {
     double a[12 * NEC_M];                    /* vec(A_k) column-major, b_k; view 0: (I, 0) */
@@ -210,7 +214,8 @@ typedef struct {
     double S6[NEC_U * NEC_U];                /* sum of F6 F6^T (upper triangle) */
     double F6[3 * NEC_U];                    /* one point's F6 by columns (3 x NEC_U) */
     double Jphi[NEC_U * NEC_U], Y[NEC_U * (NEC_U + 12)];
-    nec_chart_view va[NEC_M], vb[NEC_M];     /* the chains at the accepted and at the trial point */
+    double aT[12][NEC_M], WT[4][NEC_M];      /* a and W by entry then view (the lanes of the chains) */
+    nec_chart_views va, vb;                  /* the chains at the accepted and at the trial point */
     int derivs;
 } nec_chart;
 /* The cameras, W_k and (derivs) Ja at (R, P); accumulators cleared. */
