@@ -468,15 +468,17 @@ int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const dou
         if (want < 2) continue;
         lane_view(cur, k, &vk);
         view_phi_jets(&vk, Xh, N, ch->RT + 27 * (k - 1), ch->Haa + 36 * (k - 1), B6, want == 3);
-        for (r = 0; r < 6; ++r) {  /* F6_k = T6_k^T H_ac,k L^-T by rows, stored by columns */
-            double *y = B6 + 3 * r;
-            nec_d_forward(H, 3, y, 1, 1);
-            for (j = 0; j < 3; ++j) ch->F6[j * U + 6 * (k - 1) + r] = y[j];
-        }
+        for (r = 0; r < 6; ++r)  /* B6 by columns: F6 below */
+            for (j = 0; j < 3; ++j) ch->F6[j * U + 6 * (k - 1) + r] = B6[3 * r + j];
     }
     if (want < 2 || !reduce) return 1;
     {
-        const double *f0 = ch->F6, *f1 = ch->F6 + U, *f2 = ch->F6 + 2 * U;
+        double *f0 = ch->F6, *f1 = ch->F6 + U, *f2 = ch->F6 + 2 * U;
+        for (r = 0; r < U; ++r) {  /* F6 = T6^T H_ac L^-T: every row's forward substitution at once */
+            f0[r] = f0[r] / H[0];
+            f1[r] = (f1[r] - H[3] * f0[r]) / H[4];
+            f2[r] = (f2[r] - H[6] * f0[r] - H[7] * f1[r]) / H[8];
+        }
         for (r = 0; r < U; ++r) {  /* S6 += F6 F6^T, upper triangle */
             double a0 = f0[r], a1 = f1[r], a2 = f2[r], *Sr = ch->S6 + (size_t)r * U;
             for (j = r; j < U; ++j) Sr[j] += a0 * f0[j] + a1 * f1[j] + a2 * f2[j];
