@@ -111,6 +111,8 @@ void nec_i_camera_frames(const double *R, const double *P, const double *D, nec_
             KR[(3 + b) * M + j] = C[3] * Rj[3 + b];
             KR[(6 + b) * M + j] = Rj[6 + b];
         }
+        for (b = 0; b < 9; ++b) fr->RsT[b * M + j] = Rj[b];
+        for (b = 0; b < 3; ++b) fr->psT[b * M + j] = pj[b];
         fr->Kp[j] = C[0] * pj[0] + C[1] * pj[1];
         fr->Kp[M + j] = C[3] * pj[1];
         fr->Kp[2 * M + j] = pj[2];
@@ -201,6 +203,28 @@ static void dlt_vector(const double *A, double *v)
     }
 }
 
+/* Per view j (the vector lanes) the DLT rows r_a = x_a P_2 - P_a (a = 0, 1; P = [R_j | p_j]) as their part of
+ * A^T A (upper: 00 01 02 03 11 12 13 22 23 33) in Aj, and the measured point in metric units y = C_j x_j. */
+static void dlt_rows(const double *restrict x, const nec_frames *restrict fr, double (*restrict Aj)[M],
+                     double *restrict y0, double *restrict y1)
+{
+    const double *RT = fr->RsT, *pT = fr->psT, *C2 = fr->C2;
+    int j;
+    for (j = 0; j < M; ++j) {
+        double x0 = x[3 * j], x1 = x[3 * j + 1];
+        double a0 = x0 * RT[6 * M + j] - RT[j], a1 = x0 * RT[7 * M + j] - RT[M + j];
+        double a2 = x0 * RT[8 * M + j] - RT[2 * M + j], a3 = x0 * pT[2 * M + j] - pT[j];
+        double b0 = x1 * RT[6 * M + j] - RT[3 * M + j], b1 = x1 * RT[7 * M + j] - RT[4 * M + j];
+        double b2 = x1 * RT[8 * M + j] - RT[5 * M + j], b3 = x1 * pT[2 * M + j] - pT[M + j];
+        Aj[0][j] = a0 * a0 + b0 * b0; Aj[1][j] = a0 * a1 + b0 * b1; Aj[2][j] = a0 * a2 + b0 * b2;
+        Aj[3][j] = a0 * a3 + b0 * b3; Aj[4][j] = a1 * a1 + b1 * b1; Aj[5][j] = a1 * a2 + b1 * b2;
+        Aj[6][j] = a1 * a3 + b1 * b3; Aj[7][j] = a2 * a2 + b2 * b2; Aj[8][j] = a2 * a3 + b2 * b3;
+        Aj[9][j] = a3 * a3 + b3 * b3;
+        y0[j] = C2[4 * j] * x0 + C2[4 * j + 1] * x1;
+        y1[j] = C2[4 * j + 3] * x1;
+    }
+}
+
 /* The start of one point (3M): [pi(R_j X + p_j), 1] of its optimally triangulated point X. */
 void nec_i_triangulated_start(const double *x, const nec_frames *fr, double *start)
 {
@@ -215,20 +239,14 @@ void nec_i_triangulated_start(const double *x, const nec_frames *fr, double *sta
  * NEC_TRIANGULATION_RTOL (1 + |X|) (taken without evaluating: the minimum to that accuracy). */
 void nec_i_triangulated_point(const double *x, const nec_frames *fr, double *start, double *Xout)
 {
-    const double *Rs = fr->Rs, *ps = fr->ps, *C2 = fr->C2;
-    double A[10] = {0.0}, Q[4], X[3], y0[M], y1[M], w, cost, lm = 1e-3, JtJ[6], g[3];
-    int j, a, b, c, e, it;
-    for (j = 0; j < M; ++j) {  /* DLT: smallest eigenvector of A^T A, rows x_a P_2 - P_a */
-        const double *Rj = Rs + 9 * j, *pj = ps + 3 * j, *xj = x + 3 * j;
-        for (a = 0; a < 2; ++a) {
-            double row[4];
-            for (b = 0; b < 3; ++b) row[b] = xj[a] * Rj[6 + b] - Rj[3 * a + b];
-            row[3] = xj[a] * pj[2] - pj[a];
-            for (b = 0, e = 0; b < 4; ++b)
-                for (c = b; c < 4; ++c, ++e) A[e] += row[b] * row[c];
-        }
-        y0[j] = C2[4 * j] * xj[0] + C2[4 * j + 1] * xj[1];
-        y1[j] = C2[4 * j + 3] * xj[1];
+    const double *Rs = fr->Rs, *ps = fr->ps;
+    double A[10], Aj[10][M], Q[4], X[3], y0[M], y1[M], w, cost, lm = 1e-3, JtJ[6], g[3];
+    int j, a, b, e, it;
+    dlt_rows(x, fr, Aj, y0, y1);
+    for (e = 0; e < 10; ++e) {  /* A^T A, the views in their order */
+        double s = 0.0;
+        for (j = 0; j < M; ++j) s += Aj[e][j];
+        A[e] = s;
     }
     dlt_vector(A, Q);
     w = Q[3];

@@ -167,6 +167,7 @@ void nec_i_lu_solve(const double *A, int n, const int *piv, double *b, int ncol)
  * by entry then view (KR[(3 a + b) M + j], Kp[a M + j]). */
 typedef struct {
     double Rs[9 * NEC_M], ps[3 * NEC_M], C2[4 * NEC_M], KR[9 * NEC_M], Kp[3 * NEC_M];
+    double RsT[9 * NEC_M], psT[3 * NEC_M];  /* Rs, ps by entry then view (RsT[(3 a + b) M + j]) */
 } nec_frames;
 void nec_i_camera_frames(const double *R, const double *P, const double *D, nec_frames *fr);
 /* The projections (3M) of the optimally triangulated point (DLT + Levenberg-Marquardt). */
