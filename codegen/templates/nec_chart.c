@@ -60,6 +60,7 @@
 #define CHART_SMALL_STEP 1e-8  /* accepted even if t rises by rounding (HP's solvers/corrected_chart.py) */
 #define CHART_PIVOT 1e-12
 #define CHART_DEPTH 1e-12
+#define NEC_UNROLL _Pragma("GCC unroll 8")  /* the small loops inside a loop over the views (vector lanes) */
 
 /* ------------------------------------------------------------------ the cameras and their jets */
 
@@ -108,6 +109,8 @@ void nec_i_chart_setup(nec_chart *ch, const double *R, const double *P, const do
             for (c = 0; c < 3; ++c)
                 for (r = 0; r < 3; ++r) o[r + 3 * c] = A[r] * h[c] + A[r + 3] * h[3 + c] + A[r + 6] * h[6 + c];
         }
+    for (k = 0; k < NCAM; ++k)
+        for (r = 0; r < 27; ++r) ch->RTT[r * NCAM + k] = ch->RT[27 * k + r];
     memset(ch->ga, 0, sizeof(ch->ga));
     ch->derivs = derivs;
     if (!derivs) return;
@@ -357,30 +360,62 @@ static void normalize4(double *X)
 /* The same in the cameras' SE(3) tangent coordinates phi (a = T6 phi to first order): with
  * G = dh/dphi = (X^T (x) I_3) T6 (3x6: columns A_k hat(e_i) X_{1:3}, then X_4 I), T6^T H_aa T6 = G^T Hh G
  * (added to H6, 6x6 row-major) and B6 = T6^T H_ac = G^T Hh Jc + Q^T N (6x3 row-major), Q = T6^T (gh (x) I_4)
- * (Q[c][i] = (A_k hat(e_i))^T gh at row c < 3, Q[3][3 + i] = gh_i). */
-static void view_phi_jets(const nec_chart_view *v, const double *Xh, const double *N, const double *RT, double *H6,
-                          double *B6, int model)
+ * (Q[c][i] = (A_k hat(e_i))^T gh at row c < 3, Q[3][3 + i] = gh_i); the model drops Q^T N.  Every camera
+ * k = 1..M-1 at once (the vector lanes), the structural zeros of G and Q left out; H6 in HaaT (by entry
+ * 6 p + q, q >= p, then camera: ch->Haa), B6 in B6T (by entry 3 p + j, then camera). */
+static void phi_lanes(const nec_chart_views *restrict v, const double *restrict Xh, const double *restrict N,
+                      const double *restrict RTT, double *restrict HaaT, double *restrict B6T, int model)
 {
-    double G[18], HG[18], Q[24];
-    int r, c, p, q, j;
-    memset(G, 0, sizeof(G));
-    memset(Q, 0, sizeof(Q));
-    for (p = 0; p < 3; ++p) {
-        const double *T = RT + 9 * p;
-        for (r = 0; r < 3; ++r) G[6 * r + p] = T[r] * Xh[0] + T[r + 3] * Xh[1] + T[r + 6] * Xh[2];
-        G[6 * p + 3 + p] = Xh[3];
-        for (c = 0; c < 3; ++c) Q[6 * c + p] = T[3 * c] * v->gh[0] + T[3 * c + 1] * v->gh[1] + T[3 * c + 2] * v->gh[2];
-        Q[18 + 3 + p] = v->gh[p];
+    const double X0 = Xh[0], X1 = Xh[1], X2 = Xh[2], X3 = Xh[3], qn = model ? 0.0 : 1.0;  /* the Q^T N term or not */
+    int k;
+    for (k = 1; k < M; ++k) {
+        const int kc = k - 1;
+        double G[3][3], HG[3][6], Q[3][3];
+        int r, p, q, j;
+#define gh(r) v->gh[r][k]
+#define Hh(e) v->Hh[e][k]
+#define HJ(e) v->HJ[e][k]
+        NEC_UNROLL
+        for (p = 0; p < 3; ++p)  /* G[r][p] (p < 3; G[r][3 + p] = X3 delta_rp), Q[c][p] (the rest of Q: gh at (3, 3 + p)) */
+            NEC_UNROLL
+            for (r = 0; r < 3; ++r) {
+                const double *T = RTT + (size_t)NCAM * 9 * p;
+                G[r][p] = T[r * NCAM + kc] * X0 + T[(r + 3) * NCAM + kc] * X1 + T[(r + 6) * NCAM + kc] * X2;
+                Q[r][p] = T[3 * r * NCAM + kc] * gh(0) + T[(3 * r + 1) * NCAM + kc] * gh(1)
+                          + T[(3 * r + 2) * NCAM + kc] * gh(2);
+            }
+        NEC_UNROLL
+        for (r = 0; r < 3; ++r) {
+            NEC_UNROLL
+            for (q = 0; q < 3; ++q) HG[r][q] = Hh(3 * r) * G[0][q] + Hh(3 * r + 1) * G[1][q] + Hh(3 * r + 2) * G[2][q];
+            NEC_UNROLL
+            for (q = 0; q < 3; ++q) HG[r][3 + q] = Hh(3 * r + q) * X3;
+        }
+        NEC_UNROLL
+        for (p = 0; p < 3; ++p) {
+            NEC_UNROLL
+            for (q = p; q < 3; ++q)
+                HaaT[(6 * p + q) * NCAM + kc] += G[0][p] * HG[0][q] + G[1][p] * HG[1][q] + G[2][p] * HG[2][q];
+            NEC_UNROLL
+            for (q = 3; q < 6; ++q)
+                HaaT[(6 * p + q) * NCAM + kc] += G[0][p] * HG[0][q] + G[1][p] * HG[1][q] + G[2][p] * HG[2][q];
+            NEC_UNROLL
+            for (j = 0; j < 3; ++j)
+                B6T[(3 * p + j) * NCAM + kc] = G[0][p] * HJ(j) + G[1][p] * HJ(3 + j) + G[2][p] * HJ(6 + j)
+                                               + qn * (Q[0][p] * N[4 * j] + Q[1][p] * N[1 + 4 * j] + Q[2][p] * N[2 + 4 * j]);
+        }
+        NEC_UNROLL
+        for (p = 3; p < 6; ++p) {
+            NEC_UNROLL
+            for (q = p; q < 6; ++q) HaaT[(6 * p + q) * NCAM + kc] += X3 * HG[p - 3][q];
+            NEC_UNROLL
+            for (j = 0; j < 3; ++j)
+                B6T[(3 * p + j) * NCAM + kc] = X3 * HJ(3 * (p - 3) + j) + qn * (gh(p - 3) * N[3 + 4 * j]);
+        }
     }
-    for (r = 0; r < 3; ++r)
-        for (q = 0; q < 6; ++q) HG[6 * r + q] = v->Hh[3 * r] * G[q] + v->Hh[3 * r + 1] * G[6 + q] + v->Hh[3 * r + 2] * G[12 + q];
-    for (p = 0; p < 6; ++p) {
-        for (q = p; q < 6; ++q) H6[6 * p + q] += G[p] * HG[q] + G[6 + p] * HG[6 + q] + G[12 + p] * HG[12 + q];
-        for (j = 0; j < 3; ++j)
-            B6[3 * p + j] = G[p] * v->HJ[j] + G[6 + p] * v->HJ[3 + j] + G[12 + p] * v->HJ[6 + j]
-                            + (model ? 0.0 : Q[p] * N[4 * j] + Q[6 + p] * N[1 + 4 * j] + Q[12 + p] * N[2 + 4 * j]
-                                             + Q[18 + p] * N[3 + 4 * j]);
-    }
+#undef gh
+#undef Hh
+#undef HJ
 }
 
 /* The model's chains (want == 3): per view Hh <- 8 P2^T W P2 (no curvature of pi), HJ <- Hh Jc, and the
@@ -461,17 +496,16 @@ int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const dou
     if (!want) return 1;
     if (want == 3 && !gauss_newton_factor(ch, cur, H)) reduce = 0;
     for (k = 1; k < M; ++k) {
-        nec_chart_view vk;
-        double *gs = ch->ga + 12 * (k - 1), B6[18];
+        double *gs = ch->ga + 12 * (k - 1);
         for (c = 0; c < 4; ++c)  /* g_a = X (x) gh */
             for (r = 0; r < 3; ++r) gs[c < 3 ? r + 3 * c : 9 + r] += Xh[c] * cur->gh[r][k];
-        if (want < 2) continue;
-        lane_view(cur, k, &vk);
-        view_phi_jets(&vk, Xh, N, ch->RT + 27 * (k - 1), ch->Haa + 36 * (k - 1), B6, want == 3);
-        for (r = 0; r < 6; ++r)  /* B6 by columns: F6 below */
-            for (j = 0; j < 3; ++j) ch->F6[j * U + 6 * (k - 1) + r] = B6[3 * r + j];
     }
-    if (want < 2 || !reduce) return 1;
+    if (want < 2) return 1;
+    phi_lanes(cur, Xh, N, ch->RTT, ch->Haa, ch->B6T, want == 3);
+    for (k = 0; k < NCAM; ++k)  /* B6 by columns: F6 below */
+        for (r = 0; r < 6; ++r)
+            for (j = 0; j < 3; ++j) ch->F6[j * U + 6 * k + r] = ch->B6T[(3 * r + j) * NCAM + k];
+    if (!reduce) return 1;
     {
         double *f0 = ch->F6, *f1 = ch->F6 + U, *f2 = ch->F6 + 2 * U;
         for (r = 0; r < U; ++r) {  /* F6 = T6^T H_ac L^-T: every row's forward substitution at once */
@@ -543,10 +577,10 @@ void nec_i_chart_motion(nec_chart *ch, const double *R, double *gu, double *Hu, 
     for (a = 0; a < U; ++a)  /* M6 = -S6, full */
         for (b = a; b < U; ++b) M6[(size_t)a * U + b] = M6[(size_t)b * U + a] = -M6[(size_t)a * U + b];
     for (k = 0; k < NCAM; ++k) {  /* M6 += blockdiag H6_k (= T6_k^T sum H_aa,k T6_k); Jphi_k = diag(I/2, I) T6_k^T Ja_k */
-        const double *Jk = ch->Ja + (size_t)12 * k * U, *Hk = ch->Haa + 36 * k, *RT = ch->RT + 27 * k;
+        const double *Jk = ch->Ja + (size_t)12 * k * U, *Hk = ch->Haa + k, *RT = ch->RT + 27 * k;
         int hi = 6 * (k + 1);    /* camera k+1 depends on the blocks 0..k of u */
         for (a = 0; a < 6; ++a)
-            for (q = 0; q < 6; ++q) M6[(size_t)(6 * k + a) * U + 6 * k + q] += Hk[a <= q ? 6 * a + q : 6 * q + a];
+            for (q = 0; q < 6; ++q) M6[(size_t)(6 * k + a) * U + 6 * k + q] += Hk[(a <= q ? 6 * a + q : 6 * q + a) * NCAM];
         for (a = 0; a < 3; ++a)
             for (b = 0; b < U; ++b) {
                 double s = 0.0;

@@ -211,7 +211,8 @@ typedef struct {
     double RT[27 * (NEC_M - 1)];             /* per camera k >= 1: vec(A_k hat(e_i)), i = 0..2 */
     double Ja[12 * (NEC_M - 1) * NEC_U];     /* da/du: row 12 (k-1) + e, NEC_U columns */
     double ga[12 * (NEC_M - 1)];             /* s_a = sum over chart points of g_a */
-    double Haa[36 * (NEC_M - 1)];            /* H6_k = T6_k^T (sum of H_aa) T6_k per camera (6 x 6, upper) */
+    double Haa[36 * (NEC_M - 1)];            /* H6_k = T6_k^T (sum of H_aa) T6_k (6 x 6, upper): Haa[(6 p + q) (M-1) + k-1] */
+    double RTT[27 * (NEC_M - 1)], B6T[18 * (NEC_M - 1)];  /* RT by entry then camera; one point's B6 likewise */
     double S6[NEC_U * NEC_U];                /* sum of F6 F6^T (upper triangle) */
     double F6[3 * NEC_U];                    /* one point's F6 by columns (3 x NEC_U) */
     double Jphi[NEC_U * NEC_U], Y[NEC_U * (NEC_U + 12)];
