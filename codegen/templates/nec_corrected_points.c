@@ -21,7 +21,7 @@
  * NEC_TRIANGULATION_SMALL = 1e-9 (1 + |X|) is accepted even if the cost rises by rounding (without
  * it a fifth of the points spent 5-8 more evaluations shrinking such a step by the damping), and a
  * step below the stop is taken without evaluating.  The normal equations are formed per view
- * (views innermost), solved by LDL^T; the DLT's 4x4 by LDL^T too (both positive definite).
+ * (views innermost), solved by the adjugate (one division); the DLT's 4x4 by LDL^T (positive definite).
  *
  * References: paper eq. 4.3-4.4, 4.10-4.16; Section 4 (optimal triangulation).
  */
@@ -155,17 +155,17 @@ static double reprojection_normal(const nec_frames *fr, const double *y0, const 
     return cost;
 }
 
-/* x <- A^-1 b for the symmetric positive definite 3x3 A (upper: 00 01 02 11 12 22) by LDL^T, no pivoting
- * (the damped normal equations of the LM: the floor keeps them definite). */
+/* x <- A^-1 b for the symmetric positive definite 3x3 A (upper: 00 01 02 11 12 22) by its adjugate and one
+ * division (the damped normal equations of the LM: the floor keeps them definite; a step's rounding error,
+ * relative cond(A) eps, only slows the LM's contraction, whose fixed point g = 0 does not depend on it). */
 static void solve3_spd(const double *A, const double *b, double *x)
 {
-    double d0 = A[0], i0 = 1.0 / d0, l10 = A[1] * i0, l20 = A[2] * i0;
-    double d1 = A[3] - l10 * A[1], i1 = 1.0 / d1, l21 = (A[4] - l20 * A[1]) * i1;
-    double d2 = A[5] - l20 * A[2] - l21 * l21 * d1, i2 = 1.0 / d2;
-    double z0 = b[0], z1 = b[1] - l10 * z0, z2 = b[2] - l20 * z0 - l21 * z1;
-    x[2] = z2 * i2;
-    x[1] = z1 * i1 - l21 * x[2];
-    x[0] = z0 * i0 - l10 * x[1] - l20 * x[2];
+    double c00 = A[3] * A[5] - A[4] * A[4], c01 = A[2] * A[4] - A[1] * A[5], c02 = A[1] * A[4] - A[2] * A[3];
+    double c11 = A[0] * A[5] - A[2] * A[2], c12 = A[1] * A[2] - A[0] * A[4], c22 = A[0] * A[3] - A[1] * A[1];
+    double id = 1.0 / (A[0] * c00 + A[1] * c01 + A[2] * c02);
+    x[0] = (c00 * b[0] + c01 * b[1] + c02 * b[2]) * id;
+    x[1] = (c01 * b[0] + c11 * b[1] + c12 * b[2]) * id;
+    x[2] = (c02 * b[0] + c12 * b[1] + c22 * b[2]) * id;
 }
 
 /* The DLT point: the eigenvector v (4) of the smallest eigenvalue of A^T A (4x4 upper: 00 01 02 03 11 12 13
