@@ -66,6 +66,7 @@
 #define CHART_SMALL_STEP 1e-8  /* accepted even if t rises by rounding (HP's solvers/corrected_chart.py) */
 #define CHART_PIVOT 1e-12
 #define CHART_DEPTH 1e-12
+#define NEC_UNROLL _Pragma("GCC unroll 8")  /* the small loops inside a loop over the views (vector lanes) */
 
 /* ------------------------------------------------------------------ the cameras and their jets */
 
@@ -102,6 +103,10 @@ void nec_i_chart_setup(nec_chart *ch, const double *R, const double *P, const do
         ch->W[4 * k] = Dk[4] / det; ch->W[4 * k + 1] = -Dk[3] / det;
         ch->W[4 * k + 2] = -Dk[1] / det; ch->W[4 * k + 3] = Dk[0] / det;
     }
+    for (k = 0; k < M; ++k) {  /* by entry then view: the lanes of chart_lanes */
+        for (r = 0; r < 12; ++r) ch->aT[r][k] = ch->a[12 * k + r];
+        for (r = 0; r < 4; ++r) ch->WT[r][k] = ch->W[4 * k + r];
+    }
     for (k = 1; k < M; ++k)  /* T6 rotation rows: vec(A_k hat(e_i)) */
         for (i = 0; i < 3; ++i) {
             double h[9], *o = ch->RT + 27 * (k - 1) + 9 * i;
@@ -110,6 +115,8 @@ void nec_i_chart_setup(nec_chart *ch, const double *R, const double *P, const do
             for (c = 0; c < 3; ++c)
                 for (r = 0; r < 3; ++r) o[r + 3 * c] = A[r] * h[c] + A[r + 3] * h[3 + c] + A[r + 6] * h[6 + c];
         }
+    for (k = 0; k < NCAM; ++k)
+        for (r = 0; r < 27; ++r) ch->RTT[r * NCAM + k] = ch->RT[27 * k + r];
     memset(ch->ga, 0, sizeof(ch->ga));
     ch->derivs = derivs;
     if (!derivs) return;
@@ -233,14 +240,8 @@ static void basis4(const double *X, double *N)
     }
 }
 
-static void project4(const double *a, const double *X, double *h)
-{
-    int r;
-    for (r = 0; r < 3; ++r) h[r] = a[r] * X[0] + a[r + 3] * X[1] + a[r + 6] * X[2] + a[9 + r] * X[3];
-}
-
 /* Hh = 8 P2^T W P2 (3x3 row-major), P2 = dpi/dh (2x3) at h: the part of d2t/dh2 without the residual
- * (the Gauss-Newton part; view_chain adds the curvature of pi). */
+ * (the Gauss-Newton part; chart_lanes adds the curvature of pi). */
 static void gauss_newton_hh(const double *h, const double *W, double *Hh)
 {
     double iz = 1.0 / h[2], p = h[0] * iz, q = h[1] * iz, P2[6], WP[6];
@@ -251,49 +252,87 @@ static void gauss_newton_hh(const double *h, const double *W, double *Hh)
         for (c = 0; c < 3; ++c) Hh[3 * r + c] = 8.0 * (P2[r] * WP[c] + P2[3 + r] * WP[3 + c]);
 }
 
-/* One view's term t_k = 4 d^T W d at Xh and its chain through h_k = [A_k | b_k] X (X = Xh + N c, c = 0):
- * v->h, v->Jc = dh/dc = [A_k | b_k] N (3x3 row-major), v->gh = dt/dh, v->Hh = d2t/dh2 (row-major). */
-static double view_chain(const double *a, const double *W, const double *x, const double *Xh, const double *N,
-                         nec_chart_view *v)
+/* The chains of every view at Xh, N = sphere_basis(Xh) (the views are the vector lanes), in v: per view
+ * t_k = 4 d^T W d and its chain through h_k = [A_k | b_k] X (X = Xh + N c, c = 0): h, Jc = dh/dc = [A_k | b_k] N,
+ * gh = dt/dh, Hh = d2t/dh2 (row-major), HJ = Hh Jc.  Returns t = sum_k t_k, and g_c = sum Jc^T gh (3),
+ * H_cc = sum Jc^T Hh Jc (3x3 row-major) summed in the views' order: the kernel's t, g_c, H_cc.
+ * aT, WT: the cameras and the metrics by entry then view; xT: the point's x_k, y_k. */
+static double chart_lanes(const double *restrict aT, const double *restrict WT, const double *restrict xT,
+                          const double *restrict Xh, const double *restrict N, double *g, double *H,
+                          nec_chart_views *restrict v)
 {
-    double *h = v->h, *Jc = v->Jc, *gh = v->gh, *Hh = v->Hh, p, q, d0, d1, r0, r1, iz;
-    int r, j;
-    project4(a, Xh, h);
-    for (r = 0; r < 3; ++r)
-        for (j = 0; j < 3; ++j)
-            Jc[3 * r + j] = a[r] * N[4 * j] + a[r + 3] * N[1 + 4 * j] + a[r + 6] * N[2 + 4 * j] + a[9 + r] * N[3 + 4 * j];
-    iz = 1.0 / h[2];
-    p = h[0] * iz; q = h[1] * iz;
-    d0 = p - x[0]; d1 = q - x[1];
-    r0 = W[0] * d0 + W[2] * d1; r1 = W[1] * d0 + W[3] * d1;
-    gh[0] = 8.0 * r0 * iz; gh[1] = 8.0 * r1 * iz; gh[2] = -8.0 * (p * r0 + q * r1) * iz;
-    gauss_newton_hh(h, W, Hh);
-    Hh[2] -= 8.0 * r0 * iz * iz; Hh[6] -= 8.0 * r0 * iz * iz;  /* the curvature of pi */
-    Hh[5] -= 8.0 * r1 * iz * iz; Hh[7] -= 8.0 * r1 * iz * iz;
-    Hh[8] += 16.0 * (p * r0 + q * r1) * iz * iz;
-    for (r = 0; r < 3; ++r)
-        for (j = 0; j < 3; ++j) v->HJ[3 * r + j] = Hh[3 * r] * Jc[j] + Hh[3 * r + 1] * Jc[3 + j] + Hh[3 * r + 2] * Jc[6 + j];
-    return 4.0 * (d0 * r0 + d1 * r1);
-}
-
-/* sum over the views of t, g_c (3), H_cc (3x3 row-major) at Xh with N = sphere_basis(Xh); the views'
- * chains in v (M).  g_c = Jc^T gh, H_cc = Jc^T Hh Jc: the kernel's t, g_c, H_cc. */
-static double chart_sums(const nec_chart *ch, const double *x, const double *Xh, const double *N, double *g,
-                         double *H, nec_chart_view *v)
-{
-    double t = 0.0;
+    double gl[3][M], Hl[9][M], t = 0.0;
+    const double X0 = Xh[0], X1 = Xh[1], X2 = Xh[2], X3 = Xh[3];
     int k, r, j;
-    memset(g, 0, 3 * sizeof(double));
-    memset(H, 0, 9 * sizeof(double));
-    for (k = 0; k < M; ++k) {
-        nec_chart_view *vk = v + k;
-        const double *Jc = vk->Jc, *HJ = vk->HJ;
-        t += view_chain(ch->a + 12 * k, ch->W + 4 * k, x + 3 * k, Xh, N, vk);
-        for (j = 0; j < 3; ++j) g[j] += Jc[j] * vk->gh[0] + Jc[3 + j] * vk->gh[1] + Jc[6 + j] * vk->gh[2];
-        for (r = 0; r < 3; ++r)
-            for (j = 0; j < 3; ++j) H[3 * r + j] += Jc[r] * HJ[j] + Jc[3 + r] * HJ[3 + j] + Jc[6 + r] * HJ[6 + j];
+#define A_(e) aT[(e) * M + k]
+#define JC_(r, j) (A_(r) * N[4 * (j)] + A_((r) + 3) * N[1 + 4 * (j)] + A_((r) + 6) * N[2 + 4 * (j)] + A_(9 + (r)) * N[3 + 4 * (j)])
+    for (k = 0; k < M; ++k) {  /* every statement per view: one vector over the views */
+        double h0 = A_(0) * X0 + A_(3) * X1 + A_(6) * X2 + A_(9) * X3;
+        double h1 = A_(1) * X0 + A_(4) * X1 + A_(7) * X2 + A_(10) * X3;
+        double h2 = A_(2) * X0 + A_(5) * X1 + A_(8) * X2 + A_(11) * X3;
+        double J00 = JC_(0, 0), J01 = JC_(0, 1), J02 = JC_(0, 2), J10 = JC_(1, 0), J11 = JC_(1, 1), J12 = JC_(1, 2);
+        double J20 = JC_(2, 0), J21 = JC_(2, 1), J22 = JC_(2, 2);
+        double W0 = WT[k], W1 = WT[M + k], W2 = WT[2 * M + k], W3 = WT[3 * M + k];
+        double iz = 1.0 / h2, p = h0 * iz, q = h1 * iz, d0 = p - xT[k], d1 = q - xT[M + k];
+        double r0 = W0 * d0 + W2 * d1, r1 = W1 * d0 + W3 * d1;
+        double gh0 = 8.0 * r0 * iz, gh1 = 8.0 * r1 * iz, gh2 = -8.0 * (p * r0 + q * r1) * iz;
+        /* Hh = 8 P2^T W P2 (P2 = dpi/dh = [[iz, 0, -p iz], [0, iz, -q iz]]), then the curvature of pi */
+        double P02 = -p * iz, P12 = -q * iz;
+        double WP00 = W0 * iz, WP01 = W2 * iz, WP02 = W0 * P02 + W2 * P12;
+        double WP10 = W1 * iz, WP11 = W3 * iz, WP12 = W1 * P02 + W3 * P12;
+        double H00 = 8.0 * (iz * WP00), H01 = 8.0 * (iz * WP01), H02 = 8.0 * (iz * WP02);
+        double H10 = 8.0 * (iz * WP10), H11 = 8.0 * (iz * WP11), H12 = 8.0 * (iz * WP12);
+        double H20 = 8.0 * (P02 * WP00 + P12 * WP10), H21 = 8.0 * (P02 * WP01 + P12 * WP11);
+        double H22 = 8.0 * (P02 * WP02 + P12 * WP12);
+        H02 -= 8.0 * r0 * iz * iz; H20 -= 8.0 * r0 * iz * iz;
+        H12 -= 8.0 * r1 * iz * iz; H21 -= 8.0 * r1 * iz * iz;
+        H22 += 16.0 * (p * r0 + q * r1) * iz * iz;
+        v->h[0][k] = h0; v->h[1][k] = h1; v->h[2][k] = h2;
+        v->Jc[0][k] = J00; v->Jc[1][k] = J01; v->Jc[2][k] = J02; v->Jc[3][k] = J10; v->Jc[4][k] = J11;
+        v->Jc[5][k] = J12; v->Jc[6][k] = J20; v->Jc[7][k] = J21; v->Jc[8][k] = J22;
+        v->Hh[0][k] = H00; v->Hh[1][k] = H01; v->Hh[2][k] = H02; v->Hh[3][k] = H10; v->Hh[4][k] = H11;
+        v->Hh[5][k] = H12; v->Hh[6][k] = H20; v->Hh[7][k] = H21; v->Hh[8][k] = H22;
+        v->gh[0][k] = gh0; v->gh[1][k] = gh1; v->gh[2][k] = gh2;
+        v->t[k] = 4.0 * (d0 * r0 + d1 * r1);
+        gl[0][k] = J00 * gh0 + J10 * gh1 + J20 * gh2;
+        gl[1][k] = J01 * gh0 + J11 * gh1 + J21 * gh2;
+        gl[2][k] = J02 * gh0 + J12 * gh1 + J22 * gh2;
+    }
+#undef JC_
+#undef A_
+    for (k = 0; k < M; ++k) {  /* HJ = Hh Jc, H_cc contributions Jc^T HJ */
+#define HH_(r, s) v->Hh[3 * (r) + (s)][k]
+#define JJ_(s, j) v->Jc[3 * (s) + (j)][k]
+#define HJ_(r, j) (HH_(r, 0) * JJ_(0, j) + HH_(r, 1) * JJ_(1, j) + HH_(r, 2) * JJ_(2, j))
+        double B00 = HJ_(0, 0), B01 = HJ_(0, 1), B02 = HJ_(0, 2), B10 = HJ_(1, 0), B11 = HJ_(1, 1), B12 = HJ_(1, 2);
+        double B20 = HJ_(2, 0), B21 = HJ_(2, 1), B22 = HJ_(2, 2);
+        v->HJ[0][k] = B00; v->HJ[1][k] = B01; v->HJ[2][k] = B02; v->HJ[3][k] = B10; v->HJ[4][k] = B11;
+        v->HJ[5][k] = B12; v->HJ[6][k] = B20; v->HJ[7][k] = B21; v->HJ[8][k] = B22;
+#define HC_(r, j, B0, B1, B2) Hl[3 * (r) + (j)][k] = JJ_(0, r) * B0 + JJ_(1, r) * B1 + JJ_(2, r) * B2
+        HC_(0, 0, B00, B10, B20); HC_(0, 1, B01, B11, B21); HC_(0, 2, B02, B12, B22);
+        HC_(1, 0, B00, B10, B20); HC_(1, 1, B01, B11, B21); HC_(1, 2, B02, B12, B22);
+        HC_(2, 0, B00, B10, B20); HC_(2, 1, B01, B11, B21); HC_(2, 2, B02, B12, B22);
+#undef HC_
+#undef HJ_
+#undef JJ_
+#undef HH_
+    }
+    for (r = 0; r < 3; ++r) g[r] = 0.0;
+    for (r = 0; r < 9; ++r) H[r] = 0.0;
+    for (k = 0; k < M; ++k) {  /* the sums in the views' order */
+        t += v->t[k];
+        for (r = 0; r < 3; ++r) g[r] += gl[r][k];
+        for (j = 0; j < 9; ++j) H[j] += Hl[j][k];
     }
     return t;
+}
+
+/* One view of the lanes as a nec_chart_view. */
+static void lane_view(const nec_chart_views *v, int k, nec_chart_view *o)
+{
+    int r;
+    for (r = 0; r < 3; ++r) { o->h[r] = v->h[r][k]; o->gh[r] = v->gh[r][k]; }
+    for (r = 0; r < 9; ++r) { o->Jc[r] = v->Jc[r][k]; o->Hh[r] = v->Hh[r][k]; o->HJ[r] = v->HJ[r][k]; }
 }
 
 /* The kernel's g_a (12), H_aa (12x12, column-major) and H_ac (12x3, column-major) of one view from its
@@ -327,72 +366,108 @@ static void normalize4(double *X)
 /* The same in the cameras' SE(3) tangent coordinates phi (a = T6 phi to first order): with
  * G = dh/dphi = (X^T (x) I_3) T6 (3x6: columns A_k hat(e_i) X_{1:3}, then X_4 I), T6^T H_aa T6 = G^T Hh G
  * (added to H6, 6x6 row-major) and B6 = T6^T H_ac = G^T Hh Jc + Q^T N (6x3 row-major), Q = T6^T (gh (x) I_4)
- * (Q[c][i] = (A_k hat(e_i))^T gh at row c < 3, Q[3][3 + i] = gh_i). */
-static void view_phi_jets(const nec_chart_view *v, const double *Xh, const double *N, const double *RT, double *H6,
-                          double *B6, int model)
+ * (Q[c][i] = (A_k hat(e_i))^T gh at row c < 3, Q[3][3 + i] = gh_i); the model drops Q^T N.  Every camera
+ * k = 1..M-1 at once (the vector lanes), the structural zeros of G and Q left out; H6 in HaaT (by entry
+ * 6 p + q, q >= p, then camera: ch->Haa), B6 in B6T (by entry 3 p + j, then camera). */
+static void phi_lanes(const nec_chart_views *restrict v, const double *restrict Xh, const double *restrict N,
+                      const double *restrict RTT, double *restrict HaaT, double *restrict B6T, int model)
 {
-    double G[18], HG[18], Q[24];
-    int r, c, p, q, j;
-    memset(G, 0, sizeof(G));
-    memset(Q, 0, sizeof(Q));
-    for (p = 0; p < 3; ++p) {
-        const double *T = RT + 9 * p;
-        for (r = 0; r < 3; ++r) G[6 * r + p] = T[r] * Xh[0] + T[r + 3] * Xh[1] + T[r + 6] * Xh[2];
-        G[6 * p + 3 + p] = Xh[3];
-        for (c = 0; c < 3; ++c) Q[6 * c + p] = T[3 * c] * v->gh[0] + T[3 * c + 1] * v->gh[1] + T[3 * c + 2] * v->gh[2];
-        Q[18 + 3 + p] = v->gh[p];
+    const double X0 = Xh[0], X1 = Xh[1], X2 = Xh[2], X3 = Xh[3], qn = model ? 0.0 : 1.0;  /* the Q^T N term or not */
+    int k;
+    for (k = 1; k < M; ++k) {
+        const int kc = k - 1;
+        double G[3][3], HG[3][6], Q[3][3];
+        int r, p, q, j;
+#define gh(r) v->gh[r][k]
+#define Hh(e) v->Hh[e][k]
+#define HJ(e) v->HJ[e][k]
+        NEC_UNROLL
+        for (p = 0; p < 3; ++p)  /* G[r][p] (p < 3; G[r][3 + p] = X3 delta_rp), Q[c][p] (the rest of Q: gh at (3, 3 + p)) */
+            NEC_UNROLL
+            for (r = 0; r < 3; ++r) {
+                const double *T = RTT + (size_t)NCAM * 9 * p;
+                G[r][p] = T[r * NCAM + kc] * X0 + T[(r + 3) * NCAM + kc] * X1 + T[(r + 6) * NCAM + kc] * X2;
+                Q[r][p] = T[3 * r * NCAM + kc] * gh(0) + T[(3 * r + 1) * NCAM + kc] * gh(1)
+                          + T[(3 * r + 2) * NCAM + kc] * gh(2);
+            }
+        NEC_UNROLL
+        for (r = 0; r < 3; ++r) {
+            NEC_UNROLL
+            for (q = 0; q < 3; ++q) HG[r][q] = Hh(3 * r) * G[0][q] + Hh(3 * r + 1) * G[1][q] + Hh(3 * r + 2) * G[2][q];
+            NEC_UNROLL
+            for (q = 0; q < 3; ++q) HG[r][3 + q] = Hh(3 * r + q) * X3;
+        }
+        NEC_UNROLL
+        for (p = 0; p < 3; ++p) {
+            NEC_UNROLL
+            for (q = p; q < 3; ++q)
+                HaaT[(6 * p + q) * NCAM + kc] += G[0][p] * HG[0][q] + G[1][p] * HG[1][q] + G[2][p] * HG[2][q];
+            NEC_UNROLL
+            for (q = 3; q < 6; ++q)
+                HaaT[(6 * p + q) * NCAM + kc] += G[0][p] * HG[0][q] + G[1][p] * HG[1][q] + G[2][p] * HG[2][q];
+            NEC_UNROLL
+            for (j = 0; j < 3; ++j)
+                B6T[(3 * p + j) * NCAM + kc] = G[0][p] * HJ(j) + G[1][p] * HJ(3 + j) + G[2][p] * HJ(6 + j)
+                                               + qn * (Q[0][p] * N[4 * j] + Q[1][p] * N[1 + 4 * j] + Q[2][p] * N[2 + 4 * j]);
+        }
+        NEC_UNROLL
+        for (p = 3; p < 6; ++p) {
+            NEC_UNROLL
+            for (q = p; q < 6; ++q) HaaT[(6 * p + q) * NCAM + kc] += X3 * HG[p - 3][q];
+            NEC_UNROLL
+            for (j = 0; j < 3; ++j)
+                B6T[(3 * p + j) * NCAM + kc] = X3 * HJ(3 * (p - 3) + j) + qn * (gh(p - 3) * N[3 + 4 * j]);
+        }
     }
-    for (r = 0; r < 3; ++r)
-        for (q = 0; q < 6; ++q) HG[6 * r + q] = v->Hh[3 * r] * G[q] + v->Hh[3 * r + 1] * G[6 + q] + v->Hh[3 * r + 2] * G[12 + q];
-    for (p = 0; p < 6; ++p) {
-        for (q = p; q < 6; ++q) H6[6 * p + q] += G[p] * HG[q] + G[6 + p] * HG[6 + q] + G[12 + p] * HG[12 + q];
-        for (j = 0; j < 3; ++j)
-            B6[3 * p + j] = G[p] * v->HJ[j] + G[6 + p] * v->HJ[3 + j] + G[12 + p] * v->HJ[6 + j]
-                            + (model ? 0.0 : Q[p] * N[4 * j] + Q[6 + p] * N[1 + 4 * j] + Q[12 + p] * N[2 + 4 * j]
-                                             + Q[18 + p] * N[3 + 4 * j]);
-    }
+#undef gh
+#undef Hh
+#undef HJ
 }
 
-/* The model's chain of one view (want == 3): Hh <- 8 P2^T W P2 (no curvature of pi), HJ <- Hh Jc. */
-static void gauss_newton_view(nec_chart_view *v, const double *W)
+/* The model's chains (want == 3): per view Hh <- 8 P2^T W P2 (no curvature of pi), HJ <- Hh Jc, and the
+ * Cholesky factor of H_cc = sum_k Jc^T Hh Jc over the views (in H, their order); 0 when it fails. */
+static int gauss_newton_factor(const nec_chart *ch, nec_chart_views *v, double *H)
 {
-    int r, j;
-    gauss_newton_hh(v->h, W, v->Hh);
-    for (r = 0; r < 3; ++r)
-        for (j = 0; j < 3; ++j)
-            v->HJ[3 * r + j] = v->Hh[3 * r] * v->Jc[j] + v->Hh[3 * r + 1] * v->Jc[3 + j] + v->Hh[3 * r + 2] * v->Jc[6 + j];
-}
-
-/* The model's Cholesky factor of H_cc = sum_k Jc^T Hh Jc over the views (in H); 0 when it fails. */
-static int gauss_newton_factor(nec_chart *ch, nec_chart_view *v, double *H)
-{
+    double Hl[9][M];
     int k, r, j;
-    memset(H, 0, 9 * sizeof(double));
     for (k = 0; k < M; ++k) {
-        gauss_newton_view(v + k, ch->W + 4 * k);
+        double h[3], Hh[9];
+        for (r = 0; r < 3; ++r) h[r] = v->h[r][k];
+        gauss_newton_hh(h, ch->W + 4 * k, Hh);
+        for (r = 0; r < 3; ++r)
+            for (j = 0; j < 3; ++j) {
+                v->Hh[3 * r + j][k] = Hh[3 * r + j];
+                v->HJ[3 * r + j][k] = Hh[3 * r] * v->Jc[j][k] + Hh[3 * r + 1] * v->Jc[3 + j][k] + Hh[3 * r + 2] * v->Jc[6 + j][k];
+            }
+    }
+    for (k = 0; k < M; ++k)
         for (r = 0; r < 3; ++r)
             for (j = 0; j < 3; ++j)
-                H[3 * r + j] += v[k].Jc[r] * v[k].HJ[j] + v[k].Jc[3 + r] * v[k].HJ[3 + j] + v[k].Jc[6 + r] * v[k].HJ[6 + j];
-    }
+                Hl[3 * r + j][k] = v->Jc[r][k] * v->HJ[j][k] + v->Jc[3 + r][k] * v->HJ[3 + j][k]
+                                   + v->Jc[6 + r][k] * v->HJ[6 + j][k];
+    for (r = 0; r < 9; ++r) H[r] = 0.0;
+    for (k = 0; k < M; ++k)
+        for (r = 0; r < 9; ++r) H[r] += Hl[r][k];
     return nec_d_chol(H, 3) == 0;
 }
 
 int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const double *X, int want, double *t,
                       double *xb, int *steps)
 {
-    double Xh[4], N[12], g[3], H[9], tt, big = 0.0;
-    nec_chart_view *cur = ch->va, *cand = ch->vb;
+    double Xh[4], N[12], g[3], H[9], tt, big = 0.0, xT[2 * M];
+    nec_chart_views *cur = &ch->va, *cand = &ch->vb;
     int i, k, r, j, c, it, reduce = 1;
     *steps = 0;
     for (i = 0; i < L; ++i) if (w[i] != 1.0) return 0;
     for (i = 0; i < 3; ++i) if (!isfinite(X[i])) return 0;
+    for (k = 0; k < M; ++k) { xT[k] = x[3 * k]; xT[M + k] = x[3 * k + 1]; }
     Xh[0] = X[0]; Xh[1] = X[1]; Xh[2] = X[2]; Xh[3] = 1.0;
     normalize4(Xh);
     basis4(Xh, N);
-    tt = chart_sums(ch, x, Xh, N, g, H, cur);
+    tt = chart_lanes(ch->aT[0], ch->WT[0], xT, Xh, N, g, H, cur);
     for (it = 0; it < CHART_STEPS; ++it) {  /* polish: Newton on c, accepted when t does not increase */
         double Lc[9], c[3], Xn[4], Nn[12], gn[3], Hn[9], tn, cn;
-        nec_chart_view *sw;
+        nec_chart_views *sw;
         memcpy(Lc, H, sizeof(Lc));
         if (nec_d_chol(Lc, 3) != 0) break;
         memcpy(c, g, sizeof(c));
@@ -406,7 +481,7 @@ int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const dou
         for (r = 0; r < 4; ++r) Xn[r] = Xh[r] + N[r] * c[0] + N[4 + r] * c[1] + N[8 + r] * c[2];
         normalize4(Xn);
         basis4(Xn, Nn);
-        tn = chart_sums(ch, x, Xn, Nn, gn, Hn, cand);
+        tn = chart_lanes(ch->aT[0], ch->WT[0], xT, Xn, Nn, gn, Hn, cand);
         ++*steps;
         if (!(tn <= tt) && !(cn <= CHART_SMALL_STEP)) break;
         memcpy(Xh, Xn, sizeof(Xh)); memcpy(N, Nn, sizeof(N)); memcpy(g, gn, sizeof(g)); memcpy(H, Hn, sizeof(H));
@@ -417,32 +492,33 @@ int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const dou
     for (j = 0; j < 3; ++j) if (fabs(H[4 * j]) > big) big = fabs(H[4 * j]);
     if (!isfinite(tt) || nec_d_chol_floor(H, 3, CHART_PIVOT * big) != 0) return 0;  /* H <- L */
     for (k = 0; k < M; ++k) {
-        const double *h = cur[k].h;
-        if (!(fabs(h[2]) > CHART_DEPTH * sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]))) return 0;
+        double h0 = cur->h[0][k], h1 = cur->h[1][k], h2 = cur->h[2][k];
+        if (!(fabs(h2) > CHART_DEPTH * sqrt(h0 * h0 + h1 * h1 + h2 * h2))) return 0;
     }
     for (k = 0; k < M; ++k) {
-        const double *h = cur[k].h;
-        xb[3 * k] = h[0] / h[2]; xb[3 * k + 1] = h[1] / h[2]; xb[3 * k + 2] = 1.0;
+        xb[3 * k] = cur->h[0][k] / cur->h[2][k]; xb[3 * k + 1] = cur->h[1][k] / cur->h[2][k]; xb[3 * k + 2] = 1.0;
     }
     *t = tt;
     if (!want) return 1;
     if (want == 3 && !gauss_newton_factor(ch, cur, H)) reduce = 0;
     for (k = 1; k < M; ++k) {
-        const nec_chart_view *vk = cur + k;
-        double *gs = ch->ga + 12 * (k - 1), B6[18];
+        double *gs = ch->ga + 12 * (k - 1);
         for (c = 0; c < 4; ++c)  /* g_a = X (x) gh */
-            for (r = 0; r < 3; ++r) gs[c < 3 ? r + 3 * c : 9 + r] += Xh[c] * vk->gh[r];
-        if (want < 2) continue;
-        view_phi_jets(vk, Xh, N, ch->RT + 27 * (k - 1), ch->Haa + 36 * (k - 1), B6, want == 3);
-        for (r = 0; r < 6; ++r) {  /* F6_k = T6_k^T H_ac,k L^-T by rows, stored by columns */
-            double *y = B6 + 3 * r;
-            nec_d_forward(H, 3, y, 1, 1);
-            for (j = 0; j < 3; ++j) ch->F6[j * U + 6 * (k - 1) + r] = y[j];
-        }
+            for (r = 0; r < 3; ++r) gs[c < 3 ? r + 3 * c : 9 + r] += Xh[c] * cur->gh[r][k];
     }
-    if (want < 2 || !reduce) return 1;
+    if (want < 2) return 1;
+    phi_lanes(cur, Xh, N, ch->RTT, ch->Haa, ch->B6T, want == 3);
+    for (k = 0; k < NCAM; ++k)  /* B6 by columns: F6 below */
+        for (r = 0; r < 6; ++r)
+            for (j = 0; j < 3; ++j) ch->F6[j * U + 6 * k + r] = ch->B6T[(3 * r + j) * NCAM + k];
+    if (!reduce) return 1;
     {
-        const double *f0 = ch->F6, *f1 = ch->F6 + U, *f2 = ch->F6 + 2 * U;
+        double *f0 = ch->F6, *f1 = ch->F6 + U, *f2 = ch->F6 + 2 * U;
+        for (r = 0; r < U; ++r) {  /* F6 = T6^T H_ac L^-T: every row's forward substitution at once */
+            f0[r] = f0[r] / H[0];
+            f1[r] = (f1[r] - H[3] * f0[r]) / H[4];
+            f2[r] = (f2[r] - H[6] * f0[r] - H[7] * f1[r]) / H[8];
+        }
         for (r = 0; r < U; ++r) {  /* S6 += F6 F6^T, upper triangle */
             double a0 = f0[r], a1 = f1[r], a2 = f2[r], *Sr = ch->S6 + (size_t)r * U;
             for (j = r; j < U; ++j) Sr[j] += a0 * f0[j] + a1 * f1[j] + a2 * f2[j];
@@ -460,12 +536,23 @@ double nec_chart_kernel_difference(const double *x, const double *W, const doubl
     casadi_int iw[NEC_KERNEL_SZ_IW + 1];
     double wk[NEC_KERNEL_SZ_W + 1], kt, kg[3], kH[9], kga[12], kHaa[144], kHac[36];
     double ga[12], Haa[144], Hac[36], gc[3] = {0.0, 0.0, 0.0}, Hcc[9], t, big = 0.0;
+    double aT[12 * M], WT[4 * M], xT[2 * M], gs[3], Hs[9];
     nec_chart_view v;
-    int r, j;
+    nec_chart_views *vs = (nec_chart_views *)malloc(sizeof(nec_chart_views));
+    int r, j, k;
+    if (!vs) return NAN;
     arg[0] = x; arg[1] = W; arg[2] = Xh; arg[3] = N; arg[4] = a;
     res[0] = &kt; res[1] = kg; res[2] = kH; res[3] = kga; res[4] = kHaa; res[5] = kHac;
     reprojection_chart_4_3(arg, res, iw, wk, 0);
-    t = view_chain(a, W, x, Xh, N, &v);
+    for (k = 0; k < M; ++k) {  /* chart_lanes with every view (a, W, x): lane 0 */
+        for (r = 0; r < 12; ++r) aT[r * M + k] = a[r];
+        for (r = 0; r < 4; ++r) WT[r * M + k] = W[r];
+        xT[k] = x[0]; xT[M + k] = x[1];
+    }
+    chart_lanes(aT, WT, xT, Xh, N, gs, Hs, vs);
+    lane_view(vs, 0, &v);
+    t = vs->t[0];
+    free(vs);
     for (j = 0; j < 3; ++j) gc[j] = v.Jc[j] * v.gh[0] + v.Jc[3 + j] * v.gh[1] + v.Jc[6 + j] * v.gh[2];
     for (r = 0; r < 3; ++r)
         for (j = 0; j < 3; ++j) Hcc[3 * r + j] = v.Jc[r] * v.HJ[j] + v.Jc[3 + r] * v.HJ[3 + j] + v.Jc[6 + r] * v.HJ[6 + j];
@@ -496,10 +583,10 @@ void nec_i_chart_motion(nec_chart *ch, const double *R, double *gu, double *Hu, 
     for (a = 0; a < U; ++a)  /* M6 = -S6, full */
         for (b = a; b < U; ++b) M6[(size_t)a * U + b] = M6[(size_t)b * U + a] = -M6[(size_t)a * U + b];
     for (k = 0; k < NCAM; ++k) {  /* M6 += blockdiag H6_k (= T6_k^T sum H_aa,k T6_k); Jphi_k = diag(I/2, I) T6_k^T Ja_k */
-        const double *Jk = ch->Ja + (size_t)12 * k * U, *Hk = ch->Haa + 36 * k, *RT = ch->RT + 27 * k;
+        const double *Jk = ch->Ja + (size_t)12 * k * U, *Hk = ch->Haa + k, *RT = ch->RT + 27 * k;
         int hi = 6 * (k + 1);    /* camera k+1 depends on the blocks 0..k of u */
         for (a = 0; a < 6; ++a)
-            for (q = 0; q < 6; ++q) M6[(size_t)(6 * k + a) * U + 6 * k + q] += Hk[a <= q ? 6 * a + q : 6 * q + a];
+            for (q = 0; q < 6; ++q) M6[(size_t)(6 * k + a) * U + 6 * k + q] += Hk[(a <= q ? 6 * a + q : 6 * q + a) * NCAM];
         for (a = 0; a < 3; ++a)
             for (b = 0; b < U; ++b) {
                 double s = 0.0;

@@ -23,7 +23,11 @@
  * Per-point LM stops on its own step, at NEC_TRIANGULATION_RTOL = 1e-12 (1 + |X|) where Python
  * stops at 1e-14 for every point at once: from there Python's further steps are rejected round-off
  * (measured: after 4 of its 9-17 steps X is within 1e-12), so the starts agree to about 1e-12,
- * far below the tolerance 1e-10 of the corrected points, and the LM costs half.
+ * far below the tolerance 1e-10 of the corrected points, and the LM costs half.  A step below
+ * NEC_TRIANGULATION_SMALL = 1e-9 (1 + |X|) is accepted even if the cost rises by rounding (without
+ * it a fifth of the points spent 5-8 more evaluations shrinking such a step by the damping), and a
+ * step below the stop is taken without evaluating.  The normal equations are formed per view
+ * (views innermost), solved by the adjugate (one division); the DLT's 4x4 by LDL^T (positive definite).
  *
  * References: paper eq. 4.3-4.4, 4.10-4.16; Section 4 (optimal triangulation).
  */
@@ -34,6 +38,7 @@
 #include <string.h>
 
 #define NEC_TRIANGULATION_RTOL 1e-12
+#define NEC_TRIANGULATION_SMALL 1e-9
 
 /* ------------------------------------------------------------------ small dense algebra */
 
@@ -85,7 +90,8 @@ void nec_i_lu_solve(const double *A, int n, const int *piv, double *b, int ncol)
 /* ------------------------------------------------------------------ the start: triangulation */
 
 /* Poses of every view relative to view 0 (Motion.camera_poses) and, per view, the metric factor
- * C_j (upper 2x2: np.linalg.cholesky(inv(D_j2)).T), Kmeas_j R_j and Kmeas_j p_j (Kmeas_j = diag(C_j, 1)). */
+ * C_j (upper 2x2: np.linalg.cholesky(inv(D_j2)).T), Kmeas_j R_j and Kmeas_j p_j (Kmeas_j = diag(C_j, 1);
+ * stored by entry, then view: KR[(3 a + b) M + j], Kp[a M + j], so that the views are the inner loop). */
 void nec_i_camera_frames(const double *R, const double *P, const double *D, nec_frames *fr)
 {
     double *Rs = fr->Rs, *ps = fr->ps;
@@ -104,83 +110,124 @@ void nec_i_camera_frames(const double *R, const double *P, const double *D, nec_
         const double *Dj = D + 9 * j, *Rj = Rs + 9 * j, *pj = ps + 3 * j;
         double det = Dj[0] * Dj[4] - Dj[1] * Dj[3];
         double a00 = Dj[4] / det, a10 = -Dj[3] / det, a11 = Dj[0] / det;
-        double l00 = sqrt(a00), l10 = a10 / l00, l11 = sqrt(a11 - l10 * l10), *C = fr->C2 + 4 * j, *KR = fr->KR + 9 * j;
+        double l00 = sqrt(a00), l10 = a10 / l00, l11 = sqrt(a11 - l10 * l10), *C = fr->C2 + 4 * j, *KR = fr->KR;
         C[0] = l00; C[1] = l10; C[2] = 0.0; C[3] = l11;
         for (b = 0; b < 3; ++b) {
-            KR[b] = C[0] * Rj[b] + C[1] * Rj[3 + b];
-            KR[3 + b] = C[3] * Rj[3 + b];
-            KR[6 + b] = Rj[6 + b];
+            KR[b * M + j] = C[0] * Rj[b] + C[1] * Rj[3 + b];
+            KR[(3 + b) * M + j] = C[3] * Rj[3 + b];
+            KR[(6 + b) * M + j] = Rj[6 + b];
         }
-        fr->Kp[3 * j] = C[0] * pj[0] + C[1] * pj[1];
-        fr->Kp[3 * j + 1] = C[3] * pj[1];
-        fr->Kp[3 * j + 2] = pj[2];
+        for (b = 0; b < 9; ++b) fr->RsT[b * M + j] = Rj[b];
+        for (b = 0; b < 3; ++b) fr->psT[b * M + j] = pj[b];
+        fr->Kp[j] = C[0] * pj[0] + C[1] * pj[1];
+        fr->Kp[M + j] = C[3] * pj[1];
+        fr->Kp[2 * M + j] = pj[2];
     }
 }
 
-/* Residuals r (2M) and Jacobian J (2M x 3) of the reprojection in metric units
- * (bundle._residual_jacobian): h = Kmeas_j (R_j X + p_j), r = h_2 / h_z - y; returns sum r^2. */
-static double reprojection(const nec_frames *fr, const double *y, const double *X, double *r, double *J)
+/* The reprojection in metric units (bundle._residual_jacobian) at X: h = Kmeas_j (R_j X + p_j),
+ * r = h_2 / h_z - y, J = dr/dX; returns sum r^2 and the normal equations g = J^T r (3) and
+ * JtJ = J^T J (upper: 00 01 02 11 12 22), the views innermost (vectorized). */
+static double reprojection_normal(const nec_frames *fr, const double *y0, const double *y1, const double *X,
+                                  double *g, double *JtJ)
 {
-    double cost = 0.0;
-    int j, a, b;
+    const double *KR = fr->KR, *Kp = fr->Kp;
+    double r0[M], r1[M], J0[3][M], J1[3][M], cost = 0.0;
+    int j, b, c, e;
     for (j = 0; j < M; ++j) {
-        const double *KR = fr->KR + 9 * j, *Kp = fr->Kp + 3 * j;
-        double h[3], z, iz;
-        for (a = 0; a < 3; ++a) h[a] = KR[3 * a] * X[0] + KR[3 * a + 1] * X[1] + KR[3 * a + 2] * X[2] + Kp[a];
-        z = fabs(h[2]) > 1e-300 ? h[2] : 1e-300;
-        iz = 1.0 / z;
-        for (a = 0; a < 2; ++a) {
-            double pr = h[a] * iz;
-            r[2 * j + a] = pr - y[2 * j + a];
-            cost += r[2 * j + a] * r[2 * j + a];
-            for (b = 0; b < 3; ++b) J[(2 * j + a) * 3 + b] = (KR[3 * a + b] - pr * KR[6 + b]) * iz;
+        double h0 = KR[j] * X[0] + KR[M + j] * X[1] + KR[2 * M + j] * X[2] + Kp[j];
+        double h1 = KR[3 * M + j] * X[0] + KR[4 * M + j] * X[1] + KR[5 * M + j] * X[2] + Kp[M + j];
+        double h2 = KR[6 * M + j] * X[0] + KR[7 * M + j] * X[1] + KR[8 * M + j] * X[2] + Kp[2 * M + j];
+        double z = fabs(h2) > 1e-300 ? h2 : 1e-300, iz = 1.0 / z, p = h0 * iz, q = h1 * iz;
+        r0[j] = p - y0[j];
+        r1[j] = q - y1[j];
+        for (b = 0; b < 3; ++b) {
+            J0[b][j] = (KR[b * M + j] - p * KR[(6 + b) * M + j]) * iz;
+            J1[b][j] = (KR[(3 + b) * M + j] - q * KR[(6 + b) * M + j]) * iz;
         }
     }
+    for (j = 0; j < M; ++j) cost += r0[j] * r0[j] + r1[j] * r1[j];
+    for (b = 0; b < 3; ++b) {
+        double s = 0.0;
+        for (j = 0; j < M; ++j) s += J0[b][j] * r0[j] + J1[b][j] * r1[j];
+        g[b] = s;
+    }
+    for (b = 0, e = 0; b < 3; ++b)
+        for (c = b; c < 3; ++c, ++e) {
+            double s = 0.0;
+            for (j = 0; j < M; ++j) s += J0[b][j] * J0[c][j] + J1[b][j] * J1[c][j];
+            JtJ[e] = s;
+        }
     return cost;
 }
 
-/* 3x3 solve by Gaussian elimination with partial pivoting (np.linalg.solve). */
-static void solve3(double *A, double *b)
+/* x <- A^-1 b for the symmetric positive definite 3x3 A (upper: 00 01 02 11 12 22) by its adjugate and one
+ * division (the damped normal equations of the LM: the floor keeps them definite; a step's rounding error,
+ * relative cond(A) eps, only slows the LM's contraction, whose fixed point g = 0 does not depend on it). */
+static void solve3_spd(const double *A, const double *b, double *x)
 {
-    int i, j, k;
-    for (k = 0; k < 3; ++k) {
-        int p = k;
-        for (i = k + 1; i < 3; ++i) if (fabs(A[3 * i + k]) > fabs(A[3 * p + k])) p = i;
-        if (p != k) {
-            for (j = 0; j < 3; ++j) { double t = A[3 * k + j]; A[3 * k + j] = A[3 * p + j]; A[3 * p + j] = t; }
-            { double t = b[k]; b[k] = b[p]; b[p] = t; }
-        }
-        for (i = k + 1; i < 3; ++i) {
-            double f = A[3 * i + k] / A[3 * k + k];
-            for (j = k; j < 3; ++j) A[3 * i + j] -= f * A[3 * k + j];
-            b[i] -= f * b[k];
-        }
+    double c00 = A[3] * A[5] - A[4] * A[4], c01 = A[2] * A[4] - A[1] * A[5], c02 = A[1] * A[4] - A[2] * A[3];
+    double c11 = A[0] * A[5] - A[2] * A[2], c12 = A[1] * A[2] - A[0] * A[4], c22 = A[0] * A[3] - A[1] * A[1];
+    double id = 1.0 / (A[0] * c00 + A[1] * c01 + A[2] * c02);
+    x[0] = (c00 * b[0] + c01 * b[1] + c02 * b[2]) * id;
+    x[1] = (c01 * b[0] + c11 * b[1] + c12 * b[2]) * id;
+    x[2] = (c02 * b[0] + c12 * b[1] + c22 * b[2]) * id;
+}
+
+/* The DLT point: the eigenvector v (4) of the smallest eigenvalue of A^T A (4x4 upper: 00 01 02 03 11 12 13
+ * 22 23 33; positive semi-definite; the smallest right singular vector of the DLT matrix, as
+ * geometry.triangulate_homogeneous) by three steps of inverse iteration with a shift of 1e-13 trace (the
+ * eigenvalue ratio is the squared relative noise, so the error after three steps is far below the accuracy
+ * LM needs from its start; the start only seeds the LM, whose converged optimum is what is used).  The
+ * shifted matrix is positive definite: LDL^T without pivoting; (0, 0, 0, 1) if a pivot fails. */
+static void dlt_vector(const double *A, double *v)
+{
+    double tr = A[0] + A[4] + A[7] + A[9], sh = 1e-13 * tr + 1e-300;
+    double d0 = A[0] + sh, i0, l10, l20, l30, d1, i1, l21, l31, d2, i2, l32, d3, i3, nv;
+    int it, i;
+    i0 = 1.0 / d0; l10 = A[1] * i0; l20 = A[2] * i0; l30 = A[3] * i0;
+    d1 = A[4] + sh - l10 * A[1]; i1 = 1.0 / d1;
+    l21 = (A[5] - l20 * A[1]) * i1; l31 = (A[6] - l30 * A[1]) * i1;
+    d2 = A[7] + sh - l20 * A[2] - l21 * l21 * d1; i2 = 1.0 / d2;
+    l32 = (A[8] - l30 * A[2] - l31 * l21 * d1) * i2;
+    d3 = A[9] + sh - l30 * A[3] - l31 * l31 * d1 - l32 * l32 * d2; i3 = 1.0 / d3;
+    if (!(d0 > 0.0 && d1 > 0.0 && d2 > 0.0 && d3 > 0.0) || !isfinite(i0 + i1 + i2 + i3)) {
+        v[0] = v[1] = v[2] = 0.0; v[3] = 1.0;
+        return;
     }
-    for (i = 2; i >= 0; --i) {
-        double s = b[i];
-        for (j = i + 1; j < 3; ++j) s -= A[3 * i + j] * b[j];
-        b[i] = s / A[3 * i + i];
+    v[0] = v[1] = v[2] = v[3] = 0.5;
+    for (it = 0; it < 3; ++it) {
+        double z0 = v[0], z1 = v[1] - l10 * z0, z2 = v[2] - l20 * z0 - l21 * z1, z3 = v[3] - l30 * z0 - l31 * z1 - l32 * z2;
+        v[3] = z3 * i3;
+        v[2] = z2 * i2 - l32 * v[3];
+        v[1] = z1 * i1 - l21 * v[2] - l31 * v[3];
+        v[0] = z0 * i0 - l10 * v[1] - l20 * v[2] - l30 * v[3];
+        nv = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + v[3] * v[3]);
+        if (!(nv > 0.0) || !isfinite(nv)) { v[0] = v[1] = v[2] = 0.0; v[3] = 1.0; return; }
+        nv = 1.0 / nv;
+        for (i = 0; i < 4; ++i) v[i] *= nv;
     }
 }
 
-/* The DLT point: the eigenvector v (4) of the smallest eigenvalue of A^T A (4x4, positive semi-definite;
- * the smallest right singular vector of the DLT matrix, as geometry.triangulate_homogeneous) by three
- * steps of inverse iteration with a shift of 1e-13 trace (the eigenvalue ratio is the squared relative
- * noise, so the error after three steps is far below the accuracy LM needs from its start; the start
- * only seeds the LM, whose converged optimum is what is used). */
-static void dlt_vector(const double *A, double *v)
+/* Per view j (the vector lanes) the DLT rows r_a = x_a P_2 - P_a (a = 0, 1; P = [R_j | p_j]) as their part of
+ * A^T A (upper: 00 01 02 03 11 12 13 22 23 33) in Aj, and the measured point in metric units y = C_j x_j. */
+static void dlt_rows(const double *restrict x, const nec_frames *restrict fr, double (*restrict Aj)[M],
+                     double *restrict y0, double *restrict y1)
 {
-    double F[16], tr = A[0] + A[5] + A[10] + A[15], nv;
-    int piv[4], i, it;
-    for (i = 0; i < 16; ++i) F[i] = A[i];
-    for (i = 0; i < 4; ++i) F[5 * i] += 1e-13 * tr + 1e-300;
-    v[0] = v[1] = v[2] = 0.5; v[3] = 0.5;
-    if (nec_i_lu(F, 4, piv) != 0) { v[0] = v[1] = v[2] = 0.0; v[3] = 1.0; return; }
-    for (it = 0; it < 3; ++it) {
-        nec_i_lu_solve(F, 4, piv, v, 1);
-        nv = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2] + v[3] * v[3]);
-        if (!(nv > 0.0) || !isfinite(nv)) { v[0] = v[1] = v[2] = 0.0; v[3] = 1.0; return; }
-        for (i = 0; i < 4; ++i) v[i] /= nv;
+    const double *RT = fr->RsT, *pT = fr->psT, *C2 = fr->C2;
+    int j;
+    for (j = 0; j < M; ++j) {
+        double x0 = x[3 * j], x1 = x[3 * j + 1];
+        double a0 = x0 * RT[6 * M + j] - RT[j], a1 = x0 * RT[7 * M + j] - RT[M + j];
+        double a2 = x0 * RT[8 * M + j] - RT[2 * M + j], a3 = x0 * pT[2 * M + j] - pT[j];
+        double b0 = x1 * RT[6 * M + j] - RT[3 * M + j], b1 = x1 * RT[7 * M + j] - RT[4 * M + j];
+        double b2 = x1 * RT[8 * M + j] - RT[5 * M + j], b3 = x1 * pT[2 * M + j] - pT[M + j];
+        Aj[0][j] = a0 * a0 + b0 * b0; Aj[1][j] = a0 * a1 + b0 * b1; Aj[2][j] = a0 * a2 + b0 * b2;
+        Aj[3][j] = a0 * a3 + b0 * b3; Aj[4][j] = a1 * a1 + b1 * b1; Aj[5][j] = a1 * a2 + b1 * b2;
+        Aj[6][j] = a1 * a3 + b1 * b3; Aj[7][j] = a2 * a2 + b2 * b2; Aj[8][j] = a2 * a3 + b2 * b3;
+        Aj[9][j] = a3 * a3 + b3 * b3;
+        y0[j] = C2[4 * j] * x0 + C2[4 * j + 1] * x1;
+        y1[j] = C2[4 * j + 3] * x1;
     }
 }
 
@@ -191,50 +238,46 @@ void nec_i_triangulated_start(const double *x, const nec_frames *fr, double *sta
     nec_i_triangulated_point(x, fr, start, X);
 }
 
+/* The LM of bundle.triangulate on one point from the DLT: steps -(JtJ + lm diag JtJ + floor)^-1 g, accepted
+ * when the cost does not rise or the step is below NEC_TRIANGULATION_SMALL (1 + |X|) (a Gauss-Newton step
+ * that small is exact to rounding; the cost's change is below its rounding, so the test would reject it by
+ * chance and the damping would shrink it over several evaluations), stopped once a step is below
+ * NEC_TRIANGULATION_RTOL (1 + |X|) (taken without evaluating: the minimum to that accuracy). */
 void nec_i_triangulated_point(const double *x, const nec_frames *fr, double *start, double *Xout)
 {
-    const double *Rs = fr->Rs, *ps = fr->ps, *C2 = fr->C2;
-    double A[16] = {0.0}, Q[4], X[3], y[2 * M], rb[2][2 * M], Jb[2][6 * M], w, cost, lm = 1e-3;
-    double *r = rb[0], *J = Jb[0], *rn = rb[1], *Jn = Jb[1];
-    int j, a, b, c, it;
-    for (j = 0; j < M; ++j) {  /* DLT: smallest eigenvector of A^T A, rows x_a P_2 - P_a */
-        const double *Rj = Rs + 9 * j, *pj = ps + 3 * j, *xj = x + 3 * j;
-        for (a = 0; a < 2; ++a) {
-            double row[4];
-            for (b = 0; b < 3; ++b) row[b] = xj[a] * Rj[6 + b] - Rj[3 * a + b];
-            row[3] = xj[a] * pj[2] - pj[a];
-            for (b = 0; b < 4; ++b) for (c = 0; c < 4; ++c) A[4 * b + c] += row[b] * row[c];
-        }
-        y[2 * j] = C2[4 * j] * xj[0] + C2[4 * j + 1] * xj[1];
-        y[2 * j + 1] = C2[4 * j + 3] * xj[1];
+    const double *Rs = fr->Rs, *ps = fr->ps;
+    double A[10], Aj[10][M], Q[4], X[3], y0[M], y1[M], w, cost, lm = 1e-3, JtJ[6], g[3];
+    int j, a, b, e, it;
+    dlt_rows(x, fr, Aj, y0, y1);
+    for (e = 0; e < 10; ++e) {  /* A^T A, the views in their order */
+        double s = 0.0;
+        for (j = 0; j < M; ++j) s += Aj[e][j];
+        A[e] = s;
     }
     dlt_vector(A, Q);
     w = Q[3];
     if (fabs(w) < 1e-12) w = w < 0.0 ? -1e-12 : 1e-12;
     for (a = 0; a < 3; ++a) X[a] = Q[a] / w;
-    cost = reprojection(fr, y, X, r, J);
+    cost = reprojection_normal(fr, y0, y1, X, g, JtJ);
     for (it = 0; it < 30; ++it) {  /* Levenberg-Marquardt (bundle.triangulate) */
-        double JtJ[9] = {0.0}, g[3] = {0.0}, Xn[3], floor_, cn, small = 1.0;
-        for (a = 0; a < 2 * M; ++a)
-            for (b = 0; b < 3; ++b) {
-                g[b] += J[3 * a + b] * r[a];
-                for (c = 0; c < 3; ++c) JtJ[3 * b + c] += J[3 * a + b] * J[3 * a + c];
-            }
-        floor_ = 1e-12 * (JtJ[0] + JtJ[4] + JtJ[8]) + 1e-300;
-        for (b = 0; b < 3; ++b) JtJ[4 * b] += lm * JtJ[4 * b] + floor_;
-        solve3(JtJ, g);
-        for (b = 0; b < 3; ++b) Xn[b] = X[b] - g[b];
-        cn = reprojection(fr, y, Xn, rn, Jn);
-        if (isfinite(cn) && cn <= cost) {
-            double *tmp = r;
-            r = rn; rn = tmp;
-            tmp = J; J = Jn; Jn = tmp;
-            memcpy(X, Xn, sizeof(X));
+        double K[6], step[3], Xn[3], gn[3], Hn[6], floor_ = 1e-12 * (JtJ[0] + JtJ[3] + JtJ[5]) + 1e-300, cn;
+        int small = 1, tiny = 1;
+        memcpy(K, JtJ, sizeof(K));
+        K[0] += lm * K[0] + floor_; K[3] += lm * K[3] + floor_; K[5] += lm * K[5] + floor_;
+        solve3_spd(K, g, step);
+        for (b = 0; b < 3; ++b) {
+            double s = 1.0 + fabs(X[b]);
+            Xn[b] = X[b] - step[b];
+            if (!(fabs(step[b]) <= NEC_TRIANGULATION_RTOL * s)) small = 0;
+            if (!(fabs(step[b]) <= NEC_TRIANGULATION_SMALL * s)) tiny = 0;
+        }
+        if (small) { memcpy(X, Xn, sizeof(X)); break; }
+        cn = reprojection_normal(fr, y0, y1, Xn, gn, Hn);
+        if (isfinite(cn) && (cn <= cost || tiny)) {
+            memcpy(X, Xn, sizeof(X)); memcpy(g, gn, sizeof(g)); memcpy(JtJ, Hn, sizeof(JtJ));
             cost = cn;
             lm /= 10.0;
         } else lm *= 10.0;
-        for (b = 0; b < 3; ++b) if (!(fabs(g[b]) <= NEC_TRIANGULATION_RTOL * (1.0 + fabs(X[b])))) small = 0.0;
-        if (small != 0.0) break;
     }
     for (j = 0; j < M; ++j) {
         const double *Rj = Rs + 9 * j;

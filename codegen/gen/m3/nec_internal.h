@@ -169,9 +169,11 @@ void nec_i_composed_jets(int j, int k, const double *R, const double *P, const d
 int nec_i_lu(double *A, int n, int *piv);  /* partial pivoting, in place; -1 when singular */
 void nec_i_lu_solve(const double *A, int n, const int *piv, double *b, int ncol);
 /* Poses relative to view 0 (Rs, ps), metric factors C_j (C_j^T C_j = D_j2^-1, upper 2x2 row-major) and
- * Kmeas_j R_j, Kmeas_j p_j (Kmeas_j = diag(C_j, 1): the metric units of the reprojection error). */
+ * Kmeas_j R_j, Kmeas_j p_j (Kmeas_j = diag(C_j, 1): the metric units of the reprojection error), these two
+ * by entry then view (KR[(3 a + b) M + j], Kp[a M + j]). */
 typedef struct {
     double Rs[9 * NEC_M], ps[3 * NEC_M], C2[4 * NEC_M], KR[9 * NEC_M], Kp[3 * NEC_M];
+    double RsT[9 * NEC_M], psT[3 * NEC_M];  /* Rs, ps by entry then view (RsT[(3 a + b) M + j]) */
 } nec_frames;
 void nec_i_camera_frames(const double *R, const double *P, const double *D, nec_frames *fr);
 /* The projections (3M) of the optimally triangulated point (DLT + Levenberg-Marquardt). */
@@ -204,6 +206,10 @@ void nec_i_measured_points2(const double *e, const double *x, const double *D, c
 typedef struct {
     double h[3], Jc[9], gh[3], Hh[9], HJ[9];
 } nec_chart_view;
+/* The same of every view at once, by entry then view (the views are the vector lanes), and each view's t. */
+typedef struct {
+    double h[3][NEC_M], Jc[9][NEC_M], gh[3][NEC_M], Hh[9][NEC_M], HJ[9][NEC_M], t[NEC_M];
+} nec_chart_views;
 /* Scratch and accumulators of one evaluation; a = the cameras of views 0..M-1. */
 typedef struct {
     double a[12 * NEC_M];                    /* vec(A_k) column-major, b_k; view 0: (I, 0) */
@@ -211,11 +217,13 @@ typedef struct {
     double RT[27 * (NEC_M - 1)];             /* per camera k >= 1: vec(A_k hat(e_i)), i = 0..2 */
     double Ja[12 * (NEC_M - 1) * NEC_U];     /* da/du: row 12 (k-1) + e, NEC_U columns */
     double ga[12 * (NEC_M - 1)];             /* s_a = sum over chart points of g_a */
-    double Haa[36 * (NEC_M - 1)];            /* H6_k = T6_k^T (sum of H_aa) T6_k per camera (6 x 6, upper) */
+    double Haa[36 * (NEC_M - 1)];            /* H6_k = T6_k^T (sum of H_aa) T6_k (6 x 6, upper): Haa[(6 p + q) (M-1) + k-1] */
+    double RTT[27 * (NEC_M - 1)], B6T[18 * (NEC_M - 1)];  /* RT by entry then camera; one point's B6 likewise */
     double S6[NEC_U * NEC_U];                /* sum of F6 F6^T (upper triangle) */
     double F6[3 * NEC_U];                    /* one point's F6 by columns (3 x NEC_U) */
     double Jphi[NEC_U * NEC_U], Y[NEC_U * (NEC_U + 12)];
-    nec_chart_view va[NEC_M], vb[NEC_M];     /* the chains at the accepted and at the trial point */
+    double aT[12][NEC_M], WT[4][NEC_M];      /* a and W by entry then view (the lanes of the chains) */
+    nec_chart_views va, vb;                  /* the chains at the accepted and at the trial point */
     int derivs;
 } nec_chart;
 /* The cameras, W_k and (derivs) Ja at (R, P); accumulators cleared. */
