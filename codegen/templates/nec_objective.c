@@ -476,7 +476,15 @@ NEC_INLINE double point_terms_m2(nec_ws *ws, const double *x, const double *D, c
 #endif
 
 #if NEC_M == 2
-#define M2_LANES 4  /* points per block of point_terms_m2_block: one AVX2 register of doubles per quantity */
+/* points per block of point_terms_m2_block: one vector register of doubles per quantity (AVX-512: 8,
+ * with evaluate_complete compiled for 512-bit vectors, M2_VECTOR_WIDTH; else 4, AVX2) */
+#if defined(__AVX512F__) && defined(__GNUC__) && !defined(__clang__)
+#define M2_LANES 8
+#define M2_VECTOR_WIDTH __attribute__((target("prefer-vector-width=512")))
+#else
+#define M2_LANES 4
+#define M2_VECTOR_WIDTH
+#endif
 
 /* Per-lane sums of point_terms_m2_block over the blocks of an evaluation (reduced by m2_reduce). */
 typedef struct {
@@ -598,10 +606,12 @@ static void m2_finish(nec_ws *ws, double *S)
                     }
     }
     if (ws->ntri == 2) ws->nmom = 0;
+    for (e = 1; e < 9; ++e)  /* the lower triangle from the upper: S in full, the loops below branch-free */
+        for (f = 0; f < e; ++f) S[9 * e + f] = S[9 * f + e];
     for (e = 0; e < 9; ++e)
         for (uu = 0; uu < U; ++uu) {
             double acc = 0.0;
-            for (f = 0; f < 9; ++f) acc += (e <= f ? S[9 * e + f] : S[9 * f + e]) * ws->JT[(size_t)f * U + uu];
+            for (f = 0; f < 9; ++f) acc += S[9 * e + f] * ws->JT[(size_t)f * U + uu];
             T[e * U + uu] = acc;
         }
     for (uu = 0; uu < U; ++uu)
@@ -632,8 +642,12 @@ double nec_i_point_terms(nec_ws *ws, const nec_pattern *pt, const double *x, con
     return point_terms(ws, pt, 0, x, D, w, loss, scale, rho_out, want_derivs);
 }
 
+#ifndef M2_VECTOR_WIDTH
+#define M2_VECTOR_WIDTH
+#endif
+
 /* nec_evaluate for complete tracks: point_terms inlined with the compile-time pairs of (4.4). */
-static int evaluate_complete(int n, const double *x, const double *D, const double *mask, int loss,
+M2_VECTOR_WIDTH static int evaluate_complete(int n, const double *x, const double *D, const double *mask, int loss,
                              double loss_scale, const double *R, const double *P, double *value,
                              double *gradient, double *hessian, double *terms)
 {
