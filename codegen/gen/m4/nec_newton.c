@@ -18,6 +18,7 @@
  * References: paper Section 5 (Newton), eq. 5.8-5.13.
  */
 #include "nec_internal.h"
+#include "nec_dense.h"
 
 #include <math.h>
 #include <stdio.h>
@@ -116,6 +117,43 @@ back:
     }
 }
 
+/* The Newton step -H^-1 g and the decrement g^T H^-1 g by Cholesky, where that is enough: returns 1 when
+ * H (symmetric part) is positive definite with lambda_min > rtol lambda_max for certain, by the bounds
+ * lambda_max <= tr H and lambda_min = 1 / |H^-1|_2 >= 1 / |C^-1|_F^2 (H = C C^T); 0 otherwise (the
+ * caller decomposes H).  Then the eigendecomposition's uses in nec_i_newton are all known without it:
+ * no eigenvalue is degenerate (gflat = 0), sum |lambda| = tr H, and the trust-region step is the Newton
+ * step when it fits (trust_region_step's first case); the same quantities to rounding. */
+static int newton_by_cholesky(const double *H, const double *g, double rtol, double *pn, double *dec,
+                              double *trace)
+{
+    double C[DD * DD], Ci[DD * DD], y[DD], tr = 0.0, f = 0.0, s;
+    int i, j, k;
+    for (i = 0; i < DD; ++i) {
+        for (j = 0; j <= i; ++j) C[i * DD + j] = 0.5 * (H[i * DD + j] + H[j * DD + i]);
+        tr += C[i * DD + i];
+    }
+    if (nec_d_chol(C, DD) != 0) return 0;
+    for (j = 0; j < DD; ++j) {  /* Ci = C^-1 (lower), column by column */
+        for (i = 0; i < j; ++i) Ci[i * DD + j] = 0.0;
+        Ci[j * DD + j] = 1.0 / C[j * DD + j];
+        for (i = j + 1; i < DD; ++i) {
+            s = 0.0;
+            for (k = j; k < i; ++k) s += C[i * DD + k] * Ci[k * DD + j];
+            Ci[i * DD + j] = -s / C[i * DD + i];
+        }
+    }
+    for (i = 0; i < DD * DD; ++i) f += Ci[i] * Ci[i];
+    if (!(f * tr * (rtol > 1e-14 ? rtol : 1e-14) < 1.0) || !isfinite(f * tr)) return 0;
+    for (i = 0; i < DD; ++i) y[i] = g[i];
+    nec_d_forward(C, DD, y, 1, 1);
+    *dec = 0.0;
+    for (i = 0; i < DD; ++i) *dec += y[i] * y[i];
+    nec_d_backward(C, DD, y);
+    for (i = 0; i < DD; ++i) pn[i] = -y[i];
+    *trace = tr;
+    return 1;
+}
+
 typedef struct {
     double R[9 * (M - 1)], P[NP], F, g[DD], H[DD * DD];
 } nec_point;
@@ -150,9 +188,10 @@ int nec_i_newton(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx, const
     nec_point *cur = (nec_point *)malloc(sizeof(nec_point));
     nec_point *nxt = (nec_point *)malloc(sizeof(nec_point));
     double *Hs;  /* the Hessian of the step's model: cur->H, or the model where cur->H is indefinite */
-    double lam[DD], Q[DD * DD], a[DD], p[DD], radius, nP, tol = 0.0;
+    double lam[DD], Q[DD * DD], a[DD], p[DD], pnewton[DD], radius, nP, tol = 0.0;
     double Fh[NEC_STALL_RING], Rh[NEC_STALL_RING]; /* last F and radius: the stall rule (newton._stalled) */
-    int i, k, it = 0, status = NEC_MAX_ITERATIONS, rc, hl = 0, eig_cur = 0; /* eig_cur: lam, Q are of cur->H */
+    /* eig_cur: 1 lam, Q are of cur->H, 2 cur->H was not decomposed (Cholesky) but would have been */
+    int i, k, it = 0, status = NEC_MAX_ITERATIONS, rc, hl = 0, eig_cur = 0, chol;
     if (opt) o = *opt; else nec_default_options(&o);
     if (!cur || !nxt) { free(cur); free(nxt); out->status = NEC_ERR_MEMORY; return NEC_ERR_MEMORY; }
     nP = nec_i_norm(p0, NP);
@@ -178,12 +217,20 @@ int nec_i_newton(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx, const
             status = NEC_NON_FINITE;
             break;
         }
-        nec_eigh(DD, cur->H, lam, Q);
-        eig_cur = 1;
-        top = fabs(lam[DD - 1]);
-        if (top < 1e-300) top = 1e-300;
         Hs = cur->H;
-        if (model && o.model && !(lam[0] > o.degenerate_rtol * top)) {  /* newton.step_hessian */
+        /* H safely positive definite: the decrement and the Newton step by Cholesky, H decomposed only
+         * when the step meets the trust region (or for the result, eig_cur = 2) */
+        chol = newton_by_cholesky(cur->H, cur->g, o.degenerate_rtol, pnewton, &dec, &meanl);
+        if (chol) {
+            eig_cur = 2;
+            top = 1e-300;
+        } else {
+            nec_eigh(DD, cur->H, lam, Q);
+            eig_cur = 1;
+            top = fabs(lam[DD - 1]);
+            if (top < 1e-300) top = 1e-300;
+        }
+        if (!chol && model && o.model && !(lam[0] > o.degenerate_rtol * top)) {  /* newton.step_hessian */
             rc = model(ctx, &o, cur->R, cur->P, nxt->H);  /* nxt->H is free until the trial evaluation below */
             if (rc) { free(cur); free(nxt); out->status = rc; return rc; }
             if (nec_i_all_finite(nxt->H, DD * DD)) {
@@ -194,17 +241,20 @@ int nec_i_newton(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx, const
                 if (top < 1e-300) top = 1e-300;
             }
         }
-        for (k = 0; k < DD; ++k) {
+        for (k = 0; k < DD && !chol; ++k) {
             a[k] = 0.0;
             for (i = 0; i < DD; ++i) a[k] += Q[i * DD + k] * cur->g[i];
             if (lam[k] > o.degenerate_rtol * top) dec += a[k] * a[k] / lam[k];
             else gflat += a[k] * a[k];
             meanl += fabs(lam[k]);
         }
-        if (it == 1 && lam[0] > o.degenerate_rtol * top) { /* newton.first_radius (H positive definite) */
+        if (it == 1 && (chol || lam[0] > o.degenerate_rtol * top)) { /* newton.first_radius (H positive definite) */
             double pplus = 0.0;
-            for (k = 0; k < DD; ++k) pplus += (a[k] / lam[k]) * (a[k] / lam[k]);
-            pplus = sqrt(pplus);
+            if (chol) pplus = nec_i_norm(pnewton, DD);
+            else {
+                for (k = 0; k < DD; ++k) pplus += (a[k] / lam[k]) * (a[k] / lam[k]);
+                pplus = sqrt(pplus);
+            }
             if (pplus < 1e-3 * o.initial_radius) pplus = 1e-3 * o.initial_radius;
             radius = pplus < o.initial_radius ? pplus : o.initial_radius;
             if (history) history[3 * (hl - 1) + 2] = radius;
@@ -218,7 +268,14 @@ int nec_i_newton(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx, const
             it -= 1;
             break;
         }
-        trust_region_step(cur->g, lam, Q, radius, p);
+        if (chol && nec_i_norm(pnewton, DD) <= radius) memcpy(p, pnewton, sizeof(p));
+        else {
+            if (chol) {  /* the step meets the trust region: the exact step needs the decomposition */
+                nec_eigh(DD, cur->H, lam, Q);
+                eig_cur = 1;
+            }
+            trust_region_step(cur->g, lam, Q, radius, p);
+        }
         for (i = 0; i < DD; ++i) {
             double hp = 0.0;
             for (k = 0; k < DD; ++k) hp += Hs[i * DD + k] * p[k];
@@ -274,6 +331,10 @@ int nec_i_newton(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx, const
     out->status = status;
     out->history_length = hl;
     out->message[0] = '\0';
+    if (eig_cur == 2) {  /* as if decomposed at the top of the last iteration */
+        nec_eigh(DD, cur->H, lam, Q);
+        eig_cur = 1;
+    }
     out->eigen_valid = eig_cur;  /* the last decomposition, free for the caller (reselection.hessian_eigen) */
     if (eig_cur) {
         memcpy(out->eigenvalues, lam, sizeof(lam));
