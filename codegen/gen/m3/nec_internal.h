@@ -102,6 +102,11 @@ void nec_i_colmajor3(const double *R, double *Rk);
 /* nec_objective.c */
 nec_ws *nec_i_ws_alloc(int nslots, const double *D);
 void nec_i_ws_free(nec_ws *ws);
+/* nec_evaluate of complete tracks in a workspace of nec_i_ws_alloc(L, D) reused across the calls (the
+ * same D), reset here: nec_newton's evaluations without an allocation each. */
+int nec_i_evaluate_complete(nec_ws *ws, int n, const double *x, const double *D, const double *mask, int loss,
+                            double loss_scale, const double *R, const double *P, double *value, double *gradient,
+                            double *hessian, double *terms);
 void nec_i_full_pattern(nec_pattern *pt);
 /* Complete tracks: e and JT, or (s given) Hc += the curvature H_u(s), by the CasADi kernels. */
 void nec_i_motion_kernels(nec_ws *ws, const double *R, const double *P, const double *s, double *Hc);

@@ -162,12 +162,16 @@ typedef struct {
     int n;
     const double *x, *D, *mask;
     const int *visible;  /* NULL for complete tracks (resolved once, before the iteration) */
+    nec_ws *ws;          /* complete tracks: the workspace of every evaluation */
 } problem;
 
 static int evaluate_problem(void *ctx, const nec_options *o, const double *R, const double *P, double *F,
                             double *g, double *H)
 {
     const problem *pb = (const problem *)ctx;
+    if (pb->ws)
+        return nec_i_evaluate_complete(pb->ws, pb->n, pb->x, pb->D, pb->mask, o->loss, o->loss_scale, R, P, F, g,
+                                       H, NULL);
     return nec_evaluate(pb->n, pb->x, pb->D, pb->visible, pb->mask, o->loss, o->loss_scale, R, P, F, g, H,
                         NULL);
 }
@@ -176,9 +180,14 @@ int nec_newton(int n, const double *x, const double *D, const int *visible, cons
                const double *R0, const double *p0, const nec_options *opt, nec_result *out, double *history)
 {
     problem pb;
+    int rc;
     pb.n = n; pb.x = x; pb.D = D; pb.mask = mask;
     pb.visible = nec_i_all_visible(n, visible) ? NULL : visible;
-    return nec_i_newton(evaluate_problem, NULL, &pb, R0, p0, opt, out, history);
+    pb.ws = NULL;
+    if (!pb.visible && !(pb.ws = nec_i_ws_alloc(L, D))) { out->status = NEC_ERR_MEMORY; return NEC_ERR_MEMORY; }
+    rc = nec_i_newton(evaluate_problem, NULL, &pb, R0, p0, opt, out, history);
+    nec_i_ws_free(pb.ws);
+    return rc;
 }
 
 int nec_i_newton(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx, const double *R0, const double *p0,

@@ -494,7 +494,7 @@ NEC_INLINE double point_terms_m2(nec_ws *ws, const double *x, const double *D, c
 
 /* Per-lane sums of point_terms_m2_block over the blocks of an evaluation (reduced by m2_reduce). */
 typedef struct {
-    double S[81][M2_LANES], s[9][M2_LANES], m0[9][M2_LANES], m1[9][M2_LANES];
+    double S[45][M2_LANES], s[9][M2_LANES], m0[9][M2_LANES], m1[9][M2_LANES];  /* S: the upper triangle, by rows */
 } m2_lanes;
 
 /* point_terms_m2 on M2_LANES consecutive points at once (x, w: the first one's), every quantity a
@@ -507,7 +507,7 @@ NEC_INLINE void point_terms_m2_block(const nec_ws *ws, const double *x, const do
     const double *E = ws->e, *D0 = D, *D1 = D + 9;
     double x0[3][K], x1[3][K], wl[K], aj[3][K], ak[3][K], b[K], g[K], alpha[K], d1[K], d2[K], z[K], cq[K];
     double r0[3][K], r1[3][K], g0[3][K], g1[3][K], dE[9][K], hs[9][K];
-    int k, r, c, e, q;
+    int k, r, c, e, q, i;
     for (k = 0; k < K; ++k) {
         for (c = 0; c < 3; ++c) { x0[c][k] = x[6 * k + c]; x1[c][k] = x[6 * k + 3 + c]; }
         wl[k] = w[k];
@@ -566,22 +566,23 @@ NEC_INLINE void point_terms_m2_block(const nec_ws *ws, const double *x, const do
                 acc->m0[3 * r + c][k] += fm * x1[r][k] * x1[c][k];
                 acc->m1[3 * r + c][k] += fm * x0[r][k] * x0[c][k];
             }
-    for (e = 0; e < 9; ++e)
-        for (q = e; q < 9; ++q)
-            for (k = 0; k < K; ++k) acc->S[9 * e + q][k] += z[k] * hs[e][k] * hs[q][k];
+    for (e = 0, i = 0; e < 9; ++e)
+        for (q = e; q < 9; ++q, ++i)
+            for (k = 0; k < K; ++k) acc->S[i][k] += z[k] * hs[e][k] * hs[q][k];
     if (loss != NEC_LOSS_TRIVIAL)
-        for (e = 0; e < 9; ++e)
-            for (q = e; q < 9; ++q)
-                for (k = 0; k < K; ++k) acc->S[9 * e + q][k] += d2[k] * dE[e][k] * dE[q][k];
+        for (e = 0, i = 0; e < 9; ++e)
+            for (q = e; q < 9; ++q, ++i)
+                for (k = 0; k < K; ++k) acc->S[i][k] += d2[k] * dE[e][k] * dE[q][k];
 }
 
 /* The lane sums into S, ws->s and the two moments of list_pairs. */
 static void m2_reduce(nec_ws *ws, const m2_lanes *acc, double *S)
 {
     double *m0 = ws->mom[ws->tri[0][4]].m, *m1 = ws->mom[ws->tri[1][4]].m;
-    int e, k;
-    for (e = 0; e < 81; ++e)
-        for (k = 0; k < M2_LANES; ++k) S[e] += acc->S[e][k];
+    int e, q, i, k;
+    for (e = 0, i = 0; e < 9; ++e)
+        for (q = e; q < 9; ++q, ++i)
+            for (k = 0; k < M2_LANES; ++k) S[9 * e + q] += acc->S[i][k];
     for (e = 0; e < 9; ++e)
         for (k = 0; k < M2_LANES; ++k) {
             ws->s[e] += acc->s[e][k];
@@ -600,16 +601,19 @@ static void m2_finish(nec_ws *ws, double *S)
 {
     double T[9 * U];  /* S Je */
     int e, f, uu, q, side;
-    for (side = 0; side < 2 && ws->ntri == 2 && ws->D; ++side) {
+    for (side = 0; side < 2 && ws->ntri == 2 && ws->D; ++side) {  /* both triangles: the lower one is
+                                                                    * overwritten from the upper below */
         const double *Dv = ws->D + 9 * side, *Mo = ws->mom[ws->tri[side][4]].m;
+        double Ds2[9];  /* 2 Dsym_v */
         int d, o, d2, o2;
         for (d = 0; d < 3; ++d)
-            for (o = 0; o < 3; ++o)
+            for (d2 = 0; d2 < 3; ++d2) Ds2[3 * d + d2] = 2.0 * (0.5 * (Dv[3 * d + d2] + Dv[3 * d2 + d]));
+        for (d = 0; d < 3; ++d)
+            for (o = 0; o < 3; ++o) {
+                double *row = S + 9 * (side ? o + 3 * d : d + 3 * o);
                 for (d2 = 0; d2 < 3; ++d2)
-                    for (o2 = 0; o2 < 3; ++o2) {
-                        const int a = side ? o + 3 * d : d + 3 * o, b = side ? o2 + 3 * d2 : d2 + 3 * o2;
-                        if (a <= b) S[9 * a + b] -= 2.0 * (0.5 * (Dv[3 * d + d2] + Dv[3 * d2 + d])) * Mo[3 * o + o2];
-                    }
+                    for (o2 = 0; o2 < 3; ++o2) row[side ? o2 + 3 * d2 : d2 + 3 * o2] -= Ds2[3 * d + d2] * Mo[3 * o + o2];
+            }
     }
     if (ws->ntri == 2) ws->nmom = 0;
     for (e = 1; e < 9; ++e)  /* the lower triangle from the upper: S in full, the loops below branch-free */
@@ -652,16 +656,18 @@ double nec_i_point_terms(nec_ws *ws, const nec_pattern *pt, const double *x, con
 #define M2_VECTOR_WIDTH
 #endif
 
-/* nec_evaluate for complete tracks: point_terms inlined with the compile-time pairs of (4.4). */
-M2_VECTOR_WIDTH static int evaluate_complete(int n, const double *x, const double *D, const double *mask, int loss,
-                             double loss_scale, const double *R, const double *P, double *value,
-                             double *gradient, double *hessian, double *terms)
+/* nec_evaluate for complete tracks: point_terms inlined with the compile-time pairs of (4.4), in ws (reset
+ * first: no moments, pairs not listed). */
+M2_VECTOR_WIDTH int nec_i_evaluate_complete(nec_ws *ws, int n, const double *x, const double *D, const double *mask,
+                                            int loss, double loss_scale, const double *R, const double *P,
+                                            double *value, double *gradient, double *hessian, double *terms)
 {
-    nec_ws *ws = nec_i_ws_alloc(L, D);
     nec_pattern pt;
     double F = 0.0;
-    int i, rc, want = (gradient != NULL || hessian != NULL);
-    if (!ws) return NEC_ERR_MEMORY;
+    int i, want = (gradient != NULL || hessian != NULL);
+    ws->nmom = ws->oom = 0;
+    ws->ntri = -1;
+    memset(ws->mkey, 0, sizeof(int) * (size_t)ws->nslots * (size_t)ws->nslots);
     nec_i_full_pattern(&pt);
     nec_i_motion_kernels(ws, R, P, NULL, NULL);
     memset(ws->Hu, 0, sizeof(double) * U * U);
@@ -705,12 +711,22 @@ M2_VECTOR_WIDTH static int evaluate_complete(int n, const double *x, const doubl
     }
 #endif
     *value = F;
-    if (!want) { nec_i_ws_free(ws); return 0; }
+    if (!want) return 0;
     if (hessian) {
         memset(ws->Hc, 0, sizeof(double) * U * U);
         nec_i_motion_kernels(ws, R, P, ws->s, ws->Hc);
     }
-    rc = nec_i_finish(ws, P, gradient, hessian);
+    return nec_i_finish(ws, P, gradient, hessian);
+}
+
+static int evaluate_complete(int n, const double *x, const double *D, const double *mask, int loss,
+                             double loss_scale, const double *R, const double *P, double *value,
+                             double *gradient, double *hessian, double *terms)
+{
+    nec_ws *ws = nec_i_ws_alloc(L, D);
+    int rc;
+    if (!ws) return NEC_ERR_MEMORY;
+    rc = nec_i_evaluate_complete(ws, n, x, D, mask, loss, loss_scale, R, P, value, gradient, hessian, terms);
     nec_i_ws_free(ws);
     return rc;
 }
