@@ -477,13 +477,14 @@ NEC_INLINE double point_terms_m2(nec_ws *ws, const double *x, const double *D, c
 
 #if NEC_M == 2
 /* points per block of point_terms_m2_block: one vector register of doubles per quantity (AVX-512: 8,
- * with evaluate_complete compiled for 512-bit vectors, M2_VECTOR_WIDTH; else 4, AVX2) */
+ * with nec_i_evaluate_complete compiled for 512-bit vectors and with a * b + c contracted to fused
+ * multiply-adds, NEC_EVALUATE_TUNING: about 1.5x and 1.1x faster; the sums' rounding differs by a few
+ * ulps, -std=c99 contracts nothing elsewhere; else 4, AVX2) */
 #if defined(__AVX512F__) && defined(__GNUC__) && !defined(__clang__)
 #define M2_LANES 8
-#define M2_VECTOR_WIDTH __attribute__((target("prefer-vector-width=512")))
+#define NEC_EVALUATE_TUNING __attribute__((target("prefer-vector-width=512"), optimize("fp-contract=fast")))
 #else
 #define M2_LANES 4
-#define M2_VECTOR_WIDTH
 #endif
 
 /* Per-lane sums of point_terms_m2_block over the blocks of an evaluation (reduced by m2_reduce). */
@@ -646,13 +647,13 @@ double nec_i_point_terms(nec_ws *ws, const nec_pattern *pt, const double *x, con
     return point_terms(ws, pt, 0, x, D, w, loss, scale, rho_out, want_derivs);
 }
 
-#ifndef M2_VECTOR_WIDTH
-#define M2_VECTOR_WIDTH
+#ifndef NEC_EVALUATE_TUNING
+#define NEC_EVALUATE_TUNING
 #endif
 
 /* nec_evaluate for complete tracks: point_terms inlined with the compile-time pairs of (4.4), in ws (reset
  * first: no moments, pairs not listed). */
-M2_VECTOR_WIDTH int nec_i_evaluate_complete(nec_ws *ws, int n, const double *x, const double *D, const double *mask,
+NEC_EVALUATE_TUNING int nec_i_evaluate_complete(nec_ws *ws, int n, const double *x, const double *D, const double *mask,
                                             int loss, double loss_scale, const double *R, const double *P,
                                             double *value, double *gradient, double *hessian, double *terms)
 {

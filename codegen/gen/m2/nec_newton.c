@@ -9,7 +9,8 @@
  * in C99.
  *
  * nec_i_newton iterates on any evaluator of (F, gradient, Hessian): the exact
- * trust-region step by eigendecomposition (More-Sorensen), the update along the
+ * trust-region step by eigendecomposition (More-Sorensen; the Newton step and the
+ * decrement by Cholesky where H is safely positive definite and the step fits), the update along the
  * geodesic (nec_linalg.c), the decrement, step, trust-region and stall rules that
  * end in the status codes of nec_solver.h.  nec_newton runs it on nec_evaluate
  * (complete tracks or, with visible, missing observations).  Also the default
