@@ -13,8 +13,11 @@ On the 10 trials of ``nec bench``'s m2_n100_1px, as ``nec bench`` times its meth
 - ``C alone``: the C ``nec_newton`` call of each library (inputs in the workspace, after the prepare).
 Every old result is checked against the current one (motion to 1e-12, the same iterations).
 
-Measured (2 shared cores, loaded; one run, ``--old daebaa2 --rounds 10``): see docs/benchmarks.md and the
-commit messages of the m2fn branch.
+Measured (2 shared cores, load 0.4; one run, ``--old daebaa2 --rounds 10``, medians in us and / PoseLib):
+current 33.0 (0.52), old 38.9 (0.61), old C behind the current Python 35.9 (0.57); the C call alone 14.3
+(0.23) against 21.4 (0.34); PoseLib 63.5.  Warm (the C alone, repeated on the same inputs) the C Newton
+went from 17.5 to 8.8 us: the cold caches after the prepare and the Python around the call (about
+18 us of the bench's 38, per-line timing) are most of what is left.
 References: paper Section 5 (the Newton), nec_casadi.studies.bench (the protocol).
 """
 
