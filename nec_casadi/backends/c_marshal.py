@@ -148,19 +148,6 @@ def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
     else:
         motion = Motion(R, p)  # raises InputError naming the problem
     # eigen_valid: the Newton's last decomposition is that of this Hessian (no second eigh)
-    return trusted_result(motion, value, g, H, iterations, BY_CODE[status], tuple(zip(*[iter(h)] * 3)),
-                          (lam, Q) if eigen_valid else None)
-
-
-def trusted_result(motion: Motion, value: float, gradient: np.ndarray, hessian: np.ndarray, iterations: int,
-                   status, history: tuple, eigen: tuple | None) -> NewtonResult:
-    """``NewtonResult(motion, value, ...)`` without the frozen dataclass's __init__ (one object.__setattr__
-    per field: about 1.5 us of the 10 us around the C Newton at m = 2): the same frozen object, its fields
-    set in its __dict__ in the dataclass's order, for the solver's own outputs (types known) on the hot path
-    (tests/codegen/test_solve_c_wrapper.py: the same fields in the same order, frozen, equal repr)."""
-    r = object.__new__(NewtonResult)
-    d = r.__dict__
-    d["motion"], d["value"], d["gradient"], d["hessian"] = motion, value, gradient, hessian
-    d["iterations"], d["status"], d["history"], d["eigen"] = iterations, status, history, eigen
-    return r
+    return NewtonResult(motion, value, g, H, iterations, BY_CODE[status], tuple(zip(*[iter(h)] * 3)),
+                        (lam, Q) if eigen_valid else None)
 
