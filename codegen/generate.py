@@ -32,6 +32,8 @@
   (nec_casadi.diagnostics.rotation_only, its C mirror; independent of M);
 - ``nec_pair_scores.c``: the two-view scores and refinements of the pair-consistency test
   (nec_casadi.diagnostics.two_view pair_scores / refine_pairs; nec_pair_scores, nec_pair_refine);
+- ``nec_estimate.c``: the whole two-view estimate in one call (nec_estimate_two_view, the C mirror of
+  the clean path of nec_casadi.solvers.estimate at M = 2; a defer code elsewhere);
 - ``nec_solve_main.c``, ``Makefile`` (``make`` builds ``libnec.a`` and
   ``nec_solve``) and ``sample_input.txt`` (a simulated Table 6.1 scene).
 
@@ -60,7 +62,8 @@ TEMPLATES = Path(__file__).resolve().parent / "templates"
 LIBRARY_SOURCES = ("nec_linalg.c", "nec_eigen.c", "nec_objective.c", "nec_assemble.c", "nec_newton.c",
                    "nec_select.c", "nec_pixels.c", "nec_composed_jets.c", "nec_visibility.c",
                    "nec_corrected_points.c", "nec_chart.c", "nec_corrected.c", "nec_corrected_newton.c",
-                   "nec_initialize.c", "nec_rotation_only.c", "nec_pair_scores.c", "nec_kernels.c")
+                   "nec_initialize.c", "nec_rotation_only.c", "nec_pair_scores.c", "nec_estimate.c",
+                   "nec_kernels.c")
 TEMPLATE_FILES = ("nec_solver.h", "nec_internal.h", "nec_dense.h", *(f for f in LIBRARY_SOURCES if f != "nec_kernels.c"),
                   "nec_solve_main.c", "Makefile")
 MAX_VIEWS = 60

@@ -224,6 +224,12 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
     from nec_casadi.diagnostics.observability import reselect
 
     grammian_threshold = DEFAULT_GRAMMIAN_THRESHOLD if grammian_threshold is None else grammian_threshold
+    if backend == "c" and tracks.m == 2 and loss == "trivial" and outliers:  # the whole estimate in one C call
+        from nec_casadi.backends.generated_estimate import estimate_two_view_c
+
+        fast = estimate_two_view_c(tracks, initial, metric, options, grammian_threshold, reduce, estimator)
+        if fast is not None:  # None: out of its scope or not the clean case (a defer code): the Python runs
+            return fast
     x, vis = tracks.calibrated(), tracks.visible
     visible = None if np.all(vis) else vis
     if initial is None:

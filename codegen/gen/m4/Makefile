@@ -12,7 +12,8 @@ AR ?= ar
 # the library's sources in the order of LIBRARY_SOURCES (codegen/generate.py)
 OBJ = nec_linalg.o nec_eigen.o nec_objective.o nec_assemble.o nec_newton.o nec_select.o nec_pixels.o \
       nec_composed_jets.o nec_visibility.o nec_corrected_points.o nec_chart.o nec_corrected.o \
-      nec_corrected_newton.o nec_initialize.o nec_rotation_only.o nec_pair_scores.o nec_kernels.o
+      nec_corrected_newton.o nec_initialize.o nec_rotation_only.o nec_pair_scores.o nec_estimate.o \
+      nec_kernels.o
 
 all: libnec.a nec_solve
 
@@ -66,6 +67,9 @@ nec_rotation_only.o: nec_rotation_only.c nec_solver.h nec_internal.h nec_config.
 
 nec_pair_scores.o: nec_pair_scores.c nec_solver.h nec_internal.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_pair_scores.c -o $@
+
+nec_estimate.o: nec_estimate.c nec_solver.h nec_internal.h nec_config.h
+	$(CC) $(CFLAGS) -c nec_estimate.c -o $@
 
 libnec.a: $(OBJ)
 	$(AR) rcs $@ $(OBJ)

@@ -351,6 +351,49 @@ int nec_pair_refine_views(int n, int m, const double *x, const double *D, int k,
                           const int *counts, const int *idx, const double *R, const double *p,
                           const double *stop_below, double *out);
 
+/* ---- The whole two-view estimate in one call (nec_estimate.c; the C mirror of the clean path of
+ * nec_casadi.solvers.estimate._estimate_once at M = 2: backends/generated_estimate.py) ----
+ * x (n * 6), D (18) as for nec_evaluate (complete tracks); R0, p0: the start, or NULL (the
+ * initialization, nec_initialize); opt: the Newton options (loss trivial); estimator NEC_EST_CORRECTED
+ * or NEC_EST_FN; threshold, reduce: the selection's.  out: NEC_EST_SIZE(n) doubles at the offsets
+ * below (the normalized start, the final motion and its value, gradient, Hessian and eigenvalues, the
+ * iterations of every solve, the status, the start's selection: sigma^2, noise_k, mask, rcond, snr; the
+ * terms).  Returns 0 when the estimate is clean (no note, no error, no flip, nothing flat, every test
+ * outside a band around its threshold), else a positive NEC_EST_* code (the caller runs the Python:
+ * out then holds nothing of use).  Every M compiles it; M != 2 returns NEC_EST_UNSUPPORTED. */
+#define NEC_EST_CORRECTED 0
+#define NEC_EST_FN 1
+#define NEC_EST_UNSUPPORTED 1   /* M != 2, n < 8, a non-finite x, another loss or estimator */
+#define NEC_EST_INITIALIZE 2    /* nec_initialize deferred, or the start has no translation */
+#define NEC_EST_SELECTION 3     /* a singular or noise-flagged point at the start, or the noise rule off */
+#define NEC_EST_SOLVE 4         /* an error, no convergence, no eigen pair, the settled test in its band */
+#define NEC_EST_RESELECTION 5   /* the selection at the estimate flags a point (or is near doing so) */
+#define NEC_EST_PROJECTION 6    /* corrected: points whose correction did not settle (a note) */
+#define NEC_EST_CHEIRALITY 7    /* a flip, a cheirality note, or a depth within rounding of 0 */
+#define NEC_EST_FLAT 8          /* a flat Hessian direction */
+#define NEC_EST_ROTATION_ONLY 9 /* the pure-rotation statistic not decisively above its threshold */
+#define NEC_EST_OUTLIERS 10     /* many chi-square outliers among the terms (or near it) */
+#define NEC_EST_MEMORY 11       /* malloc failed */
+#define NEC_EST_R0 0            /* 9: the normalized start */
+#define NEC_EST_P0 9            /* 3 */
+#define NEC_EST_R 12            /* 9: the estimate */
+#define NEC_EST_P 21            /* 3 */
+#define NEC_EST_VALUE 24
+#define NEC_EST_GRADIENT 25     /* 5 */
+#define NEC_EST_HESSIAN 30      /* 25, row-major */
+#define NEC_EST_EIGENVALUES 55  /* 5, ascending */
+#define NEC_EST_ITERATIONS 60
+#define NEC_EST_STATUS 61
+#define NEC_EST_SIGMA2 62       /* the selection's noise level (squared) */
+#define NEC_EST_NOISE_K 63      /* the noise rule's k as used */
+#define NEC_EST_MASK(n) 64      /* n */
+#define NEC_EST_RCOND(n) (64 + (n))
+#define NEC_EST_SNR(n) (64 + 2 * (n))
+#define NEC_EST_TERMS(n) (64 + 3 * (n))
+#define NEC_EST_SIZE(n) (64 + 4 * (n))
+int nec_estimate_two_view(int n, const double *x, const double *D, const double *R0, const double *p0,
+                          const nec_options *opt, int estimator, double threshold, int reduce, double *out);
+
 #ifdef __cplusplus
 }
 #endif

@@ -1,0 +1,122 @@
+"""The whole two-view estimate in one C call (nec_estimate.c), for ``estimate_motion(backend="c")``.
+
+:func:`estimate_two_view_c` is the C mirror of the clean path of
+:func:`nec_casadi.solvers.estimate.estimate_motion` at m = 2 (complete tracks, the trivial loss, no
+robust pass; estimator "corrected" or "fn"; any start, metric, options, Grammian threshold and
+reduce): initialization, selection, the solves and the re-selection, the cheirality, flat-direction,
+pure-rotation and outlier tests of finalize_estimate, each by the C entry the Python path's backend
+"c" calls with the same inputs.  It returns the :class:`~nec_casadi.solvers.estimate.MotionEstimate`
+built from the C numbers with the constructors the Python uses, or None wherever the Python would
+raise, note, flip or decide near a threshold (a NEC_EST_* code, :data:`DEFER_CODES`): the caller
+then runs the Python from scratch, so every message has one source.  The errors against the truth
+are computed here, in Python (geometry.motion_errors).  tests/backends/test_generated_estimate.py
+compares the two paths field by field.
+
+References: paper Section 6.1, eq. 4.3-4.4, 4.14, 4.16-4.18, Comment 1, Section 5.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+from functools import cache
+
+import numpy as np
+
+from nec_casadi.backends.generated_c import c_options, cflags, load_library
+from nec_casadi.data.motion import Motion
+from nec_casadi.data.tracks import Tracks, noise_metric
+from nec_casadi.geometry import motion_errors
+from nec_casadi.objective.constraints import ConstraintSelection
+from nec_casadi.solvers.newton import NewtonOptions
+from nec_casadi.status import BY_CODE
+
+ENABLED = True  # the hook of solvers.estimate._estimate_once takes this path (tests switch it off)
+ESTIMATOR_CODES = {"corrected": 0, "fn": 1}  # NEC_EST_CORRECTED, NEC_EST_FN of nec_solver.h
+DEFER_CODES = {1: "unsupported", 2: "initialization", 3: "selection", 4: "solve", 5: "reselection",
+               6: "projection", 7: "cheirality", 8: "flat", 9: "rotation_only", 10: "outliers", 11: "memory"}
+FIXED = 64  # NEC_EST_MASK(n): the doubles before the per-point arrays (mask, rcond, snr, terms)
+METRICS = ("auto", "pixel", "calibrated")
+last_code = 0  # the code of the latest call (0: the C result; tests count the paths taken)
+
+
+@cache
+def _entry(m: int):
+    """nec_estimate_two_view of the library for ``m`` views, its signature declared."""
+    fn = load_library(m, cflags()).nec_estimate_two_view
+    vp = ctypes.c_void_p
+    fn.restype = ctypes.c_int
+    fn.argtypes = [ctypes.c_int, vp, vp, vp, vp, vp, ctypes.c_int, ctypes.c_double, ctypes.c_int, vp]
+    return fn
+
+
+def supported(tracks: Tracks, initial: Motion | None, metric: str, options, threshold, reduce,
+              estimator: str) -> bool:
+    """Whether the call is in the C path's scope (the rest of the checks are the C's: defer codes)."""
+    return (ENABLED and tracks.m == 2 and estimator in ESTIMATOR_CODES and metric in METRICS
+            and (initial is None or (isinstance(initial, Motion) and initial.views == 2))
+            and (options is None or isinstance(options, NewtonOptions))
+            and isinstance(reduce, (bool, np.bool_)) and isinstance(threshold, (int, float))
+            and not isinstance(threshold, bool))
+
+
+def estimate_code(tracks: Tracks, initial: Motion | None, metric: str, options: NewtonOptions | None,
+                  threshold: float, reduce: bool, estimator: str) -> tuple[int, np.ndarray, np.ndarray]:
+    """(the NEC_EST_* code, the output buffer, x) of one nec_estimate_two_view call (0: the clean case).
+
+    References: paper Section 6.1, eq. 4.3-4.4, 4.18.
+    """
+    x = tracks.calibrated()  # (n, 2, 3), a fresh C-contiguous copy; NaN where unseen (the C defers)
+    n = x.shape[0]
+    D = noise_metric(tracks.K, 2, metric)
+    opt = c_options(options, "trivial", 1.0)
+    out = np.empty(FIXED + 4 * n)
+    R0 = p0 = None
+    if initial is not None:
+        start = np.concatenate((initial.rotations.reshape(-1), initial.translations.reshape(-1)))
+        R0 = start.ctypes.data
+        p0 = R0 + 72
+    code = _entry(2)(n, x.ctypes.data, D.ctypes.data, R0, p0, ctypes.addressof(opt), ESTIMATOR_CODES[estimator],
+                     float(threshold), int(reduce), out.ctypes.data)
+    return code, out, x
+
+
+def estimate_two_view_c(tracks: Tracks, initial: Motion | None, metric: str, options: NewtonOptions | None,
+                        threshold: float, reduce: bool, estimator: str):
+    """The MotionEstimate of ``estimate_motion(tracks, initial, metric, options=options, backend="c",
+    grammian_threshold=threshold, reduce=reduce, estimator=estimator)`` by one C call, or None (the
+    Python path runs: out of scope, or a defer code).
+
+    References: paper Section 6.1, eq. 4.3-4.4, 4.14, 4.18, Section 5.
+    """
+    global last_code
+    from nec_casadi.solvers.estimate import MotionEstimate
+
+    if not supported(tracks, initial, metric, options, threshold, reduce, estimator):
+        last_code = -1
+        return None
+    code, out, _ = estimate_code(tracks, initial, metric, options, threshold, reduce, estimator)
+    last_code = code
+    if code != 0:
+        return None
+    n = tracks.n
+    v = out.tolist()[:FIXED]  # the scalars as Python floats, in one call
+    sigma2, noise_k = v[62], v[63]
+    sel = ConstraintSelection(out[FIXED: FIXED + n].reshape(n, 1), out[FIXED + n: FIXED + 2 * n], threshold,
+                              (), (), False, (), out[FIXED + 2 * n: FIXED + 3 * n],
+                              math.sqrt(sigma2) if math.isfinite(sigma2) else float("nan"), noise_k)
+    motion = Motion.trusted(out[12:21].reshape(1, 3, 3), out[21:24].reshape(1, 3))
+    status = BY_CODE[int(v[61])]
+    errors = None
+    if tracks.truth is not None:
+        errors = motion_errors(motion.rotations, motion.translations, tracks.truth.rotations,
+                               tracks.truth.translations)
+    used_metric = "pixel" if (metric == "auto" and tracks.K is not None) or metric == "pixel" else "calibrated"
+    return MotionEstimate(
+        motion=motion, initial=Motion.trusted(out[0:9].reshape(1, 3, 3), out[9:12].reshape(1, 3)),
+        objective=v[24], iterations=int(v[60]), status=str(status), converged=status.converged,
+        gradient_norm=float(np.linalg.norm(out[25:30])), hessian=out[30:55].reshape(5, 5),
+        hessian_eigenvalues=out[55:60], selection=sel, degenerate=False, degenerate_directions=(),
+        metric=used_metric, loss="trivial", terms=out[FIXED + 3 * n: FIXED + 4 * n], errors=errors, notes=(),
+        null_rtol=(options or NewtonOptions()).degenerate_rtol, estimator=estimator,
+    )
