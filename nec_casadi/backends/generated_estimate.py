@@ -100,7 +100,7 @@ def estimate_two_view_c(tracks: Tracks, initial: Motion | None, metric: str, opt
     if code != 0:
         return None
     n = tracks.n
-    v = out.tolist()[:FIXED]  # the scalars as Python floats, in one call
+    v = out[:FIXED].tolist()  # the scalars as Python floats, in one call
     sigma2, noise_k = v[62], v[63]
     sel = ConstraintSelection(out[FIXED: FIXED + n].reshape(n, 1), out[FIXED + n: FIXED + 2 * n], threshold,
                               (), (), False, (), out[FIXED + 2 * n: FIXED + 3 * n],

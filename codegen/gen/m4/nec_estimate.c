@@ -22,8 +22,11 @@
  *      (corrected: the solve's projection; fn: nec_evaluate) and losses.term_outliers.
  * The C returns 0 only in the clean case: no note, no error, no flip, nothing flat, every test decided
  * outside a band around its threshold where the C computes a number in another order than numpy
- * (EST_BAND); otherwise a positive NEC_EST_* code and the Python runs from scratch (it raises, notes
- * or decides; every message from one place).  backends/generated_estimate.py builds the result.
+ * (EST_ROUND_BAND, EST_SELECT_BAND, EST_BAND); otherwise a positive NEC_EST_* code and the Python
+ * runs from scratch (it raises, notes or decides; every message from one place).  The start's
+ * normalization follows np.linalg.norm's order, so the C's start is the Python's bit for bit; the
+ * predicted minimum of fn's coarse stop is not (numpy's products), so fn's second solve starts within
+ * rounding of the Python's.  backends/generated_estimate.py builds the result.
  *
  * References: paper Section 6.1 (initialization), eq. 4.14 and Comment 1 (selection), eq. 4.3-4.4,
  * 4.16-4.18 and Section 5 (the solve), Sections 1 and 5 (covariance 8 sigma^2 H^-1).
@@ -36,7 +39,9 @@
 
 #define EST_MIN_POINTS 8         /* initialization.MIN_POINTS: fewer, the Python runs */
 #define EST_NOISE_K 3.0          /* epipolar_noise.NOISE_K */
-#define EST_BAND 1.5             /* a statistic the C computes in another order: decided outside this factor */
+#define EST_BAND 1.5             /* the pure-rotation statistic (its stop rule from sigma in another order) */
+#define EST_ROUND_BAND (1.0 + 1e-6) /* a number the C sums in another order than numpy (the settled step, the
+                                       outlier threshold): decided outside this factor */
 #define EST_SELECT_BAND 1.01     /* the re-selection's snr (its covariance and motion in another order) */
 #define EST_DEPTH_RTOL 1e-8      /* a triangulated depth this close to 0 (relative): its sign is uncertain */
 #define EST_SETTLED_STEP 0.01    /* reselection.SETTLED_STEP */
@@ -87,8 +92,8 @@ static int settled(const nec_result *r, const double *history)
         step += a * a;
     }
     step = sqrt(step);
-    if (step > EST_SETTLED_STEP * EST_BAND) return 0;
-    if (step > EST_SETTLED_STEP / EST_BAND) return -1;
+    if (step > EST_SETTLED_STEP * EST_ROUND_BAND) return 0;
+    if (step > EST_SETTLED_STEP / EST_ROUND_BAND) return -1;
     for (i = 0; i < r->history_length; ++i)
         if (history[3 * i] > r->value) { before = history[3 * i]; found = 1; }
     return found && before - r->value <= EST_SETTLED_DECREASE * fabs(r->value);
@@ -235,7 +240,7 @@ static int outliers(int n, const double *terms)
     if (s2 < 1e-300) s2 = 1e-300;
     q = 1.0 - a + EST_Z999 * sqrt(a);
     thr = q * q * q * s2;
-    for (i = 0; i < n; ++i) count += terms[i] > thr / EST_BAND;
+    for (i = 0; i < n; ++i) count += terms[i] > thr / EST_ROUND_BAND;
     return count <= EST_OUTLIER_FRACTION * n ? 0 : NEC_EST_OUTLIERS;
 }
 
