@@ -60,6 +60,30 @@ def supported(tracks: Tracks, initial: Motion | None, metric: str, options, thre
             and not isinstance(threshold, bool))
 
 
+_BLOCKS: dict = {}  # (metric, K's bytes) -> (D of noise_metric, its address): the same blocks, computed once
+BLOCKS_KEPT = 64
+
+
+def metric_blocks(K: np.ndarray | None, metric: str) -> tuple[np.ndarray, int]:
+    """``noise_metric(K, 2, metric)`` (C-contiguous) and its address, kept per (metric, K's values).
+
+    References: paper eq. 4.9.
+    """
+    key = (metric, None if K is None else K.tobytes())
+    hit = _BLOCKS.get(key)
+    if hit is None:
+        if len(_BLOCKS) >= BLOCKS_KEPT:
+            _BLOCKS.clear()
+        D = np.ascontiguousarray(noise_metric(K, 2, metric), dtype=float)
+        hit = _BLOCKS[key] = (D, D.ctypes.data)
+    return hit
+
+
+def _address(a: np.ndarray) -> int:
+    """The data address of a writable C-contiguous array (cheaper than ``a.ctypes.data``)."""
+    return ctypes.addressof(ctypes.c_char.from_buffer(a))
+
+
 def estimate_code(tracks: Tracks, initial: Motion | None, metric: str, options: NewtonOptions | None,
                   threshold: float, reduce: bool, estimator: str) -> tuple[int, np.ndarray, np.ndarray]:
     """(the NEC_EST_* code, the output buffer, x) of one nec_estimate_two_view call (0: the clean case).
@@ -68,16 +92,16 @@ def estimate_code(tracks: Tracks, initial: Motion | None, metric: str, options: 
     """
     x = tracks.calibrated()  # (n, 2, 3), a fresh C-contiguous copy; NaN where unseen (the C defers)
     n = x.shape[0]
-    D = noise_metric(tracks.K, 2, metric)
+    D = metric_blocks(tracks.K, metric)[1]
     opt = c_options(options, "trivial", 1.0)
     out = np.empty(FIXED + 4 * n)
     R0 = p0 = None
     if initial is not None:
         start = np.concatenate((initial.rotations.reshape(-1), initial.translations.reshape(-1)))
-        R0 = start.ctypes.data
+        R0 = _address(start)
         p0 = R0 + 72
-    code = _entry(2)(n, x.ctypes.data, D.ctypes.data, R0, p0, ctypes.addressof(opt), ESTIMATOR_CODES[estimator],
-                     float(threshold), int(reduce), out.ctypes.data)
+    code = _entry(2)(n, _address(x), D, R0, p0, ctypes.addressof(opt), ESTIMATOR_CODES[estimator],
+                     float(threshold), int(reduce), _address(out))
     return code, out, x
 
 

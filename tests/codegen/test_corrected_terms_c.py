@@ -21,6 +21,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from nec_casadi.backends import generated_estimate
 from nec_casadi.backends.generated_corrected import (
     CCorrectedCost,
     solve_c_corrected,
@@ -173,6 +174,7 @@ def test_estimate_terms_and_notes_unchanged(kind, m, n, noise, seed, monkeypatch
 
     monkeypatch.setattr(CCorrectedCost, "keep", spy_keep)
     monkeypatch.setattr(CCorrectedCost, "project", spy_project)
+    monkeypatch.setattr(generated_estimate, "ENABLED", False)  # the Python steps' wiring (m = 2: not one C call)
     new = estimate_motion(tr, backend="c")
     assert returned and returned[-1] is kept[-1]  # the estimate's projection is the solve's own
     monkeypatch.setattr(CCorrectedCost, "keep", lambda self, point, projection: None)
