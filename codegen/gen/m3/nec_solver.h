@@ -361,8 +361,8 @@ int nec_pair_refine_views(int n, int m, const double *x, const double *D, int k,
  * terms).  Returns 0 when the estimate is clean (no note, no error, no flip, nothing flat, every test
  * outside a band around its threshold), else a positive NEC_EST_* code (the caller runs the Python:
  * out then holds nothing of use).  Every M compiles it; M != 2 returns NEC_EST_UNSUPPORTED. */
-#define NEC_EST_CORRECTED 0
-#define NEC_EST_FN 1
+#define NEC_EST_CORRECTED 0     /* the estimators */
+#define NEC_EST_FN 1            /* F_n (4.18) */
 #define NEC_EST_UNSUPPORTED 1   /* M != 2, n < 8, a non-finite x, another loss or estimator */
 #define NEC_EST_INITIALIZE 2    /* nec_initialize deferred, or the start has no translation */
 #define NEC_EST_SELECTION 3     /* a singular or noise-flagged point at the start, or the noise rule off */
@@ -378,12 +378,12 @@ int nec_pair_refine_views(int n, int m, const double *x, const double *D, int k,
 #define NEC_EST_P0 9            /* 3 */
 #define NEC_EST_R 12            /* 9: the estimate */
 #define NEC_EST_P 21            /* 3 */
-#define NEC_EST_VALUE 24
+#define NEC_EST_VALUE 24        /* its objective */
 #define NEC_EST_GRADIENT 25     /* 5 */
 #define NEC_EST_HESSIAN 30      /* 25, row-major */
 #define NEC_EST_EIGENVALUES 55  /* 5, ascending */
-#define NEC_EST_ITERATIONS 60
-#define NEC_EST_STATUS 61
+#define NEC_EST_ITERATIONS 60   /* of every solve */
+#define NEC_EST_STATUS 61       /* the last solve's NEC_CONVERGED_* */
 #define NEC_EST_SIGMA2 62       /* the selection's noise level (squared) */
 #define NEC_EST_NOISE_K 63      /* the noise rule's k as used */
 #define NEC_EST_MASK(n) 64      /* n */
