@@ -54,6 +54,7 @@ def supported(tracks: Tracks, initial: Motion | None, metric: str, options, thre
               estimator: str) -> bool:
     """Whether the call is in the C path's scope (the rest of the checks are the C's: defer codes)."""
     return (ENABLED and tracks.m == 2 and estimator in ESTIMATOR_CODES and metric in METRICS
+            and (metric != "pixel" or tracks.K is not None)  # else the Python's error, in its order
             and (initial is None or (isinstance(initial, Motion) and initial.views == 2))
             and (options is None or isinstance(options, NewtonOptions))
             and isinstance(reduce, (bool, np.bool_)) and isinstance(threshold, (int, float))

@@ -101,8 +101,9 @@ def assert_same(a, b) -> None:
     assert abs(a.objective - b.objective) <= 1e-12 * abs(b.objective)
     scale = np.abs(b.hessian).max()
     assert abs(a.gradient_norm - b.gradient_norm) <= 1e-14 * scale
-    assert close(a.hessian, b.hessian, 1e-9, 1e-12 * scale) and close(a.hessian_eigenvalues, b.hessian_eigenvalues,
-                                                                        1e-9, 1e-12 * scale)
+    # measured here: corrected bit for bit; fn within 2e-14 of the Hessian's scale, terms 8e-11 relative
+    assert close(a.hessian, b.hessian, 0.0, 1e-12 * scale) and close(a.hessian_eigenvalues, b.hessian_eigenvalues,
+                                                                       0.0, 1e-12 * scale)
     assert close(a.terms, b.terms, 1e-9, 1e-15)
     sa, sb = a.selection, b.selection
     assert np.array_equal(sa.mask, sb.mask) and sa.mask.shape == sb.mask.shape
