@@ -9,7 +9,7 @@ pure-rotation and outlier tests of finalize_estimate, each by the C entry the Py
 built from the C numbers with the constructors the Python uses, or None wherever the Python would
 raise, note, flip or decide near a threshold (a NEC_EST_* code, :data:`DEFER_CODES`): the caller
 then runs the Python from scratch, so every message has one source.  The errors against the truth
-are computed here, in Python (geometry.motion_errors).  tests/backends/test_generated_estimate.py
+are computed here, in Python (geometry.motion_errors).  tests/solvers/test_estimate_c.py
 compares the two paths field by field.
 
 References: paper Section 6.1, eq. 4.3-4.4, 4.14, 4.16-4.18, Comment 1, Section 5.
@@ -37,6 +37,7 @@ DEFER_CODES = {1: "unsupported", 2: "initialization", 3: "selection", 4: "solve"
                6: "projection", 7: "cheirality", 8: "flat", 9: "rotation_only", 10: "outliers", 11: "memory"}
 FIXED = 64  # NEC_EST_MASK(n): the doubles before the per-point arrays (mask, rcond, snr, terms)
 METRICS = ("auto", "pixel", "calibrated")
+DEFAULT_NULL_RTOL = NewtonOptions().degenerate_rtol
 last_code = 0  # the code of the latest call (0: the C result; tests count the paths taken)
 
 
@@ -126,9 +127,9 @@ def estimate_two_view_c(tracks: Tracks, initial: Motion | None, metric: str, opt
         return None
     n = tracks.n
     v = out[:FIXED].tolist()  # the scalars as Python floats, in one call
+    per = out[FIXED:].reshape(4, n)  # mask, rcond, snr, terms
     sigma2, noise_k = v[62], v[63]
-    sel = ConstraintSelection(out[FIXED: FIXED + n].reshape(n, 1), out[FIXED + n: FIXED + 2 * n], threshold,
-                              (), (), False, (), out[FIXED + 2 * n: FIXED + 3 * n],
+    sel = ConstraintSelection(per[0].reshape(n, 1), per[1], threshold, (), (), False, (), per[2],
                               math.sqrt(sigma2) if math.isfinite(sigma2) else float("nan"), noise_k)
     motion = Motion.trusted(out[12:21].reshape(1, 3, 3), out[21:24].reshape(1, 3))
     status = BY_CODE[int(v[61])]
@@ -142,6 +143,6 @@ def estimate_two_view_c(tracks: Tracks, initial: Motion | None, metric: str, opt
         objective=v[24], iterations=int(v[60]), status=str(status), converged=status.converged,
         gradient_norm=float(np.linalg.norm(out[25:30])), hessian=out[30:55].reshape(5, 5),
         hessian_eigenvalues=out[55:60], selection=sel, degenerate=False, degenerate_directions=(),
-        metric=used_metric, loss="trivial", terms=out[FIXED + 3 * n: FIXED + 4 * n], errors=errors, notes=(),
-        null_rtol=(options or NewtonOptions()).degenerate_rtol, estimator=estimator,
+        metric=used_metric, loss="trivial", terms=per[3], errors=errors, notes=(),
+        null_rtol=DEFAULT_NULL_RTOL if options is None else options.degenerate_rtol, estimator=estimator,
     )
