@@ -6,8 +6,8 @@
 two-view scenes (lateral and forward motion, small baselines, n = 20..300, 0.3-3 px, pixel and
 calibrated metrics, given starts and options) and both estimators the results are equal field by
 field, and the C path is taken on most of them (counted); the defer cases (a pure rotation, a point
-at the epipoles, outliers, a flip, too few points) give the Python's result exactly; the committed
-M = 2 code runs clean under ASan/UBSan and valgrind.
+at the epipoles, a tiny baseline, outliers, a flip, too few points) give the Python's result exactly;
+the committed M = 2 code runs clean under ASan/UBSan and valgrind.
 References: paper Section 6.1, eq. 4.3-4.4, 4.14, 4.18, Comment 1, Section 5.
 """
 
@@ -163,6 +163,7 @@ def defer_cases():
     flip = Motion(base.truth.rotations, -base.truth.translations)
     return [
         ("pure rotation", simulate(SceneSpec(motions="XY", points=60, noise_px=1.0, tr_ratio=0.0, seed=2)), {}),
+        ("tiny baseline", simulate(SceneSpec(motions="XY", points=100, noise_px=1.0, tr_ratio=0.02, seed=1)), {}),
         ("point at the epipoles", _at_epipoles(base), {}),
         ("outliers", _outliers(simulate(SceneSpec(motions="XX", points=100, noise_px=1.0, seed=4))), {}),
         ("flip", base, {"initial": flip}),
@@ -174,6 +175,8 @@ def test_defer_cases_give_the_python_result(estimator):
     for name, tracks, kw in defer_cases():
         a, code, b = both(tracks, estimator, **kw)
         assert code > 0, name  # deferred: the Python ran, with its notes
+        if name == "tiny baseline":  # the pure-rotation test explains the pair within the noise
+            assert ge.DEFER_CODES[code] == "rotation_only" and "not observable" in b.notes[0]
         assert b.notes, name
         assert a.to_json() == b.to_json(), name
         assert a.notes == b.notes and np.array_equal(a.motion.translations, b.motion.translations), name
