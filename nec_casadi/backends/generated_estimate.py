@@ -24,10 +24,12 @@ from functools import cache
 import numpy as np
 
 from nec_casadi.backends.generated_c import c_options, cflags, load_library
+from nec_casadi.backends.generated_corrected import PATHS, START_MEASURED
 from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import Tracks, noise_metric
 from nec_casadi.geometry import motion_errors
 from nec_casadi.objective.constraints import ConstraintSelection
+from nec_casadi.solvers.corrected_cost import default_start
 from nec_casadi.solvers.newton import NewtonOptions
 from nec_casadi.status import BY_CODE
 
@@ -47,8 +49,15 @@ def _entry(m: int):
     fn = load_library(m, cflags()).nec_estimate_two_view
     vp = ctypes.c_void_p
     fn.restype = ctypes.c_int
-    fn.argtypes = [ctypes.c_int, vp, vp, vp, vp, vp, ctypes.c_int, ctypes.c_double, ctypes.c_int, vp]
+    fn.argtypes = [ctypes.c_int, vp, vp, vp, vp, vp, ctypes.c_int, ctypes.c_int, ctypes.c_double, ctypes.c_int, vp]
     return fn
+
+
+@cache
+def corrected_path() -> int:
+    """The path code of estimate_motion's corrected solve at m = 2: refine_corrected's default path ("chart")
+    with corrected_cost.default_start(2) (NEC_START_MEASURED or-ed in for "measured")."""
+    return PATHS.index("chart") | (START_MEASURED if default_start(2) == "measured" else 0)
 
 
 def supported(tracks: Tracks, initial: Motion | None, metric: str, options, threshold, reduce,
@@ -102,7 +111,7 @@ def estimate_code(tracks: Tracks, initial: Motion | None, metric: str, options: 
         start = np.concatenate((initial.rotations.reshape(-1), initial.translations.reshape(-1)))
         R0 = _address(start)
         p0 = R0 + 72
-    code = _entry(2)(n, _address(x), D, R0, p0, ctypes.addressof(opt), ESTIMATOR_CODES[estimator],
+    code = _entry(2)(n, _address(x), D, R0, p0, ctypes.addressof(opt), ESTIMATOR_CODES[estimator], corrected_path(),
                      float(threshold), int(reduce), _address(out))
     return code, out, x
 

@@ -197,7 +197,7 @@ def test_too_few_points_raise_the_python_error():
     assert messages[0] == messages[1] and ge.DEFER_CODES[codes[0]] == "unsupported"  # n < 8: the C defers
 
 
-DRIVER = CORRECTED_DRIVER_INPUTS + r"""
+DRIVER = CORRECTED_DRIVER_INPUTS + f"#define PATH {ge.corrected_path()}\n" + r"""
 int main(int argc, char **argv)
 {
     nec_options opt;
@@ -209,7 +209,7 @@ int main(int argc, char **argv)
     out = malloc(sizeof(double) * NEC_EST_SIZE(n));
     for (e = 0; e < 2; ++e)
         for (s = 0; s < 2; ++s) {
-            int code = nec_estimate_two_view(n, x, D, s ? R : NULL, s ? p : NULL, &opt, e, 1e-9, 1, out);
+            int code = nec_estimate_two_view(n, x, D, s ? R : NULL, s ? p : NULL, &opt, e, PATH, 1e-9, 1, out);
             printf("%d %.17g %d\n", code, code ? 0.0 : out[NEC_EST_VALUE], code ? 0 : (int)out[NEC_EST_ITERATIONS]);
         }
     free(out);

@@ -56,7 +56,7 @@
 
 #if NEC_M == 2
 typedef struct {
-    int n, fn;
+    int n, fn, path;
     const double *x, *D;
     double *mask, *terms, *history;
     nec_corrected_info info;
@@ -67,14 +67,14 @@ static int converged(int status)
     return status == NEC_CONVERGED_DECREMENT || status == NEC_CONVERGED_STEP;
 }
 
-/* One solve from (R, P): the corrected Newton with its projection (the measured start of M = 2,
- * corrected_cost.default_start) or the F_n Newton; the clean path needs it converged with its eigen pair. */
+/* One solve from (R, P): the corrected Newton with its projection (on pb->path: refine_corrected's default,
+ * the chart path from corrected_cost.default_start) or the F_n Newton; the clean path needs it converged
+ * with its eigen pair. */
 static int solve(est_problem *pb, const double *R, const double *P, const nec_options *o, nec_result *res)
 {
     int rc = pb->fn ? nec_newton(pb->n, pb->x, pb->D, NULL, pb->mask, R, P, o, res, pb->history)
-                    : nec_corrected_newton_terms(pb->n, pb->x, pb->D, NULL, pb->mask, R, P, o,
-                                                 NEC_PATH_CHART | NEC_START_MEASURED, res, pb->history, pb->terms,
-                                                 NULL, &pb->info);
+                    : nec_corrected_newton_terms(pb->n, pb->x, pb->D, NULL, pb->mask, R, P, o, pb->path, res,
+                                                 pb->history, pb->terms, NULL, &pb->info);
     if (rc < 0 || !converged(res->status) || !res->eigen_valid) return NEC_EST_SOLVE;
     return 0;
 }
@@ -306,14 +306,14 @@ static int estimate(est_problem *pb, const double *R0, const double *P0, const n
 #endif
 
 int nec_estimate_two_view(int n, const double *x, const double *D, const double *R0, const double *p0,
-                          const nec_options *opt, int estimator, double threshold, int reduce, double *out)
+                          const nec_options *opt, int estimator, int path, double threshold, int reduce, double *out)
 {
 #if NEC_M == 2
     est_problem pb;
     double Ri[9], Pi[3], nrm;
     int rc, hl = 3 * (opt->max_iterations > 1 ? opt->max_iterations : 1);
     if (n < EST_MIN_POINTS || (estimator != NEC_EST_CORRECTED && estimator != NEC_EST_FN) ||
-        !nec_i_all_finite(x, 6 * n) || opt->loss != NEC_LOSS_TRIVIAL)
+        !nec_i_all_finite(x, 6 * n) || opt->loss != NEC_LOSS_TRIVIAL || !NEC_PATH_VALID(path))
         return NEC_EST_UNSUPPORTED;
     if (!R0) {
         if (nec_initialize(n, x, Ri, Pi) != NEC_INIT_OK) return NEC_EST_INITIALIZE;
@@ -328,6 +328,7 @@ int nec_estimate_two_view(int n, const double *x, const double *D, const double 
     memcpy(out + NEC_EST_P0, Pi, sizeof(Pi));
     pb.n = n;
     pb.fn = estimator == NEC_EST_FN;
+    pb.path = path;
     pb.x = x;
     pb.D = D;
     pb.mask = out + NEC_EST_MASK(n);
@@ -339,7 +340,8 @@ int nec_estimate_two_view(int n, const double *x, const double *D, const double 
     free(pb.history);
     return rc;
 #else
-    (void)n; (void)x; (void)D; (void)R0; (void)p0; (void)opt; (void)estimator; (void)threshold; (void)reduce;
+    (void)n; (void)x; (void)D; (void)R0; (void)p0; (void)opt; (void)estimator; (void)path; (void)threshold;
+    (void)reduce;
     (void)out;
     return NEC_EST_UNSUPPORTED;
 #endif

@@ -355,7 +355,8 @@ int nec_pair_refine_views(int n, int m, const double *x, const double *D, int k,
  * nec_casadi.solvers.estimate._estimate_once at M = 2: backends/generated_estimate.py) ----
  * x (n * 6), D (18) as for nec_evaluate (complete tracks); R0, p0: the start, or NULL (the
  * initialization, nec_initialize); opt: the Newton options (loss trivial); estimator NEC_EST_CORRECTED
- * or NEC_EST_FN; threshold, reduce: the selection's.  out: NEC_EST_SIZE(n) doubles at the offsets
+ * or NEC_EST_FN; path: the corrected solve's (NEC_PATH_*, or-ed with NEC_START_MEASURED or not); threshold,
+ * reduce: the selection's.  out: NEC_EST_SIZE(n) doubles at the offsets
  * below (the normalized start, the final motion and its value, gradient, Hessian and eigenvalues, the
  * iterations of every solve, the status, the start's selection: sigma^2, noise_k, mask, rcond, snr; the
  * terms).  Returns 0 when the estimate is clean (no note, no error, no flip, nothing flat, every test
@@ -392,7 +393,7 @@ int nec_pair_refine_views(int n, int m, const double *x, const double *D, int k,
 #define NEC_EST_TERMS(n) (64 + 3 * (n))
 #define NEC_EST_SIZE(n) (64 + 4 * (n))
 int nec_estimate_two_view(int n, const double *x, const double *D, const double *R0, const double *p0,
-                          const nec_options *opt, int estimator, double threshold, int reduce, double *out);
+                          const nec_options *opt, int estimator, int path, double threshold, int reduce, double *out);
 
 #ifdef __cplusplus
 }
