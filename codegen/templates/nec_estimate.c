@@ -61,9 +61,9 @@ static int converged(int status)
     return status == NEC_CONVERGED_DECREMENT || status == NEC_CONVERGED_STEP;
 }
 
-/* One solve from (R, P): the corrected Newton with its projection (on pb->path: refine_corrected's default,
- * the chart path from corrected_cost.default_start) or the F_n Newton; the clean path needs it converged
- * with its eigen pair. */
+/* One solve from (R, P): the corrected Newton with its projection (pb->path: refine_corrected's default, the
+ * chart path with the start of corrected_cost.default_start(2)) or the F_n Newton; the clean path needs it
+ * converged with its eigen pair. */
 static int solve(est_problem *pb, const double *R, const double *P, const nec_options *o, nec_result *res)
 {
     int rc = pb->fn ? nec_newton(pb->n, pb->x, pb->D, NULL, pb->mask, R, P, o, res, pb->history)
