@@ -33,7 +33,7 @@ from nec_casadi.solvers.corrected_cost import default_start
 from nec_casadi.solvers.newton import NewtonOptions
 from nec_casadi.status import BY_CODE
 
-ENABLED = True  # the hook of solvers.estimate._estimate_once takes this path (tests switch it off)
+ENABLED = True  # the hook of solvers.estimate.estimate_motion takes this path (tests switch it off)
 ESTIMATOR_CODES = {"corrected": 0, "fn": 1}  # NEC_EST_CORRECTED, NEC_EST_FN of nec_solver.h
 DEFER_CODES = {1: "unsupported", 2: "initialization", 3: "selection", 4: "solve", 5: "reselection",
                6: "projection", 7: "cheirality", 8: "flat", 9: "rotation_only", 10: "outliers", 11: "memory"}

@@ -15,7 +15,7 @@ from functools import cached_property
 
 import numpy as np
 
-from nec_casadi.backends.blas_threads import single_threaded_blas
+from nec_casadi.backends.blas_threads import blas_thread_limit, single_threaded_blas
 from nec_casadi.backends.casadi_vm import NormalizedEpipolarCost
 from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import Tracks, noise_metric
@@ -164,7 +164,6 @@ def initial_motion(x: np.ndarray, visible: np.ndarray, backend: str = "python") 
     return Motion(np.array(Rs), np.array([ps[j] * scales[j] for j in range(m - 1)])).normalized()
 
 
-@single_threaded_blas
 def estimate_motion(
     tracks: Tracks,
     initial: Motion | None = None,
@@ -206,6 +205,23 @@ def estimate_motion(
         raise InputError(f"loss scale must be a number, None or 'start', got {loss_scale!r}")
     make_loss(loss, None if isinstance(loss_scale, str) else loss_scale)  # validate before any work
     check_estimator(estimator)
+    blas_thread_limit()  # validate NEC_BLAS_THREADS on every path
+    if backend == "c" and tracks.m == 2 and loss == "trivial" and not robust:  # the whole estimate in one C call
+        from nec_casadi.backends.generated_estimate import estimate_two_view_c
+
+        threshold = DEFAULT_GRAMMIAN_THRESHOLD if grammian_threshold is None else grammian_threshold
+        fast = estimate_two_view_c(tracks, initial, metric, options, threshold, reduce, estimator)  # no BLAS
+        if fast is not None:  # None: out of its scope or not the clean case (a defer code): the Python runs
+            return fast
+    return _estimate_limited(tracks, initial, metric, loss, loss_scale, options, backend, grammian_threshold, reduce,
+                             robust, estimator)
+
+
+@single_threaded_blas
+def _estimate_limited(tracks: Tracks, initial: Motion | None, metric: str, loss: str, loss_scale,
+                      options: NewtonOptions | None, backend: str, grammian_threshold: float | None,
+                      reduce: bool, robust: bool, estimator: str) -> MotionEstimate:
+    """The steps of :func:`estimate_motion` (validated arguments) with the BLAS limited (blas_threads)."""
     if robust:
         def single(tr, start, stage_loss, stage_scale, threshold, stage_estimator):
             return _estimate_once(tr, start, metric, stage_loss, stage_scale, options, backend, threshold, reduce,
@@ -224,12 +240,6 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
     from nec_casadi.diagnostics.observability import reselect
 
     grammian_threshold = DEFAULT_GRAMMIAN_THRESHOLD if grammian_threshold is None else grammian_threshold
-    if backend == "c" and tracks.m == 2 and loss == "trivial" and outliers:  # the whole estimate in one C call
-        from nec_casadi.backends.generated_estimate import estimate_two_view_c
-
-        fast = estimate_two_view_c(tracks, initial, metric, options, grammian_threshold, reduce, estimator)
-        if fast is not None:  # None: out of its scope or not the clean case (a defer code): the Python runs
-            return fast
     x, vis = tracks.calibrated(), tracks.visible
     visible = None if np.all(vis) else vis
     if initial is None:

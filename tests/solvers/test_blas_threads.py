@@ -53,3 +53,12 @@ def test_cli_bad_value_exits_2_with_one_line(tmp_path):
     assert proc.returncode == 2, proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "NEC_BLAS_THREADS" in lines[0], proc.stderr
+
+
+def test_bad_value_is_an_input_error_on_the_two_view_c_path(monkeypatch):
+    """The one-call C estimate at m = 2 uses no BLAS, yet a bad NEC_BLAS_THREADS is reported there too."""
+    tracks = scene("XX", points=40, noise=1.0, seed=1)
+    assert estimate.estimate_motion(tracks, backend="c").converged
+    monkeypatch.setenv("NEC_BLAS_THREADS", "two")
+    with pytest.raises(InputError, match="NEC_BLAS_THREADS"):
+        estimate.estimate_motion(tracks, backend="c")
