@@ -95,6 +95,9 @@ def grammian_notes(res, sel: ConstraintSelection) -> list[str]:
             f"(nec solve --grammian-threshold {NEAR_SINGULAR_RCOND:g}, as nec run does)"]
 
 
+FRONT_FRACTION_NOTE = 0.8  # a pair with fewer of its points in front of both cameras: a spurious minimum
+
+
 def cheirality_notes(motion: Motion, x: np.ndarray, visible: np.ndarray, counts: tuple | None = None) -> list[str]:
     """A note for each pair where most triangulated points lie behind a camera (a spurious minimum).
 
@@ -103,7 +106,7 @@ def cheirality_notes(motion: Motion, x: np.ndarray, visible: np.ndarray, counts:
     front, seen = front_counts(motion, x, visible) if counts is None else counts
     for j in np.nonzero(seen)[0]:
         frac = float(front[j] / seen[j])
-        if frac < 0.8:
+        if frac < FRONT_FRACTION_NOTE:
             out.append(f"pair {j + 1}-{j + 2}: only {100 * frac:.0f}% of the points are in front of both "
                        "cameras: a spurious minimum (try another initialization)")
     return out

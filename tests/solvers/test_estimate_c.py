@@ -16,6 +16,7 @@ from __future__ import annotations
 import itertools
 import shutil
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -264,3 +265,30 @@ def test_estimate_valgrind_clean(driver_input, tmp_path):
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
     _check(proc.stdout, expected)
+
+
+def test_mirrored_constants_equal_the_python_ones():
+    """Every EST_* constant nec_estimate.c copies from the Python steps it mirrors has the Python's value."""
+    import inspect
+    import re
+
+    from nec_casadi.codegen import templates
+
+    from nec_casadi.backends import generated_rotation_only
+    from nec_casadi.diagnostics import degeneracy, notes, observability
+    from nec_casadi.objective import epipolar_noise, losses
+    from nec_casadi.solvers import initialization, reselection
+
+    text = (Path(templates.__file__).parent / "nec_estimate.c").read_text()
+    found = {k: float(v) for k, v in re.findall(r"#define EST_(\w+)\s+([0-9.eE+-]+)\s", text)}
+    default = {name: p.default for name, p in inspect.signature(observability.motion_covariance).parameters.items()}
+    steps = inspect.signature(generated_rotation_only.rotation_only_packed).parameters["steps"].default
+    python = {
+        "MIN_POINTS": initialization.MIN_POINTS, "NOISE_K": epipolar_noise.NOISE_K,
+        "SETTLED_STEP": reselection.SETTLED_STEP, "SETTLED_DECREASE": reselection.SETTLED_DECREASE,
+        "NULL_RTOL": default["null_rtol"], "Z_ONE_PERCENT": degeneracy.Z_ONE_PERCENT,
+        "TEST_POINTS": degeneracy.TEST_POINTS, "ROTATION_STEPS": steps, "Z999": losses.Z999,
+        "OUTLIER_FRACTION": notes.OUTLIER_FRACTION, "FRONT_FRACTION": notes.FRONT_FRACTION_NOTE,
+    }
+    assert set(python) <= set(found), set(python) - set(found)
+    assert {k: found[k] for k in python} == {k: float(v) for k, v in python.items()}
