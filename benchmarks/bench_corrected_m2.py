@@ -35,10 +35,13 @@ CALLS = 20  # calls per method, trial and round
 CHART_MEASURED = gcor.PATHS.index("chart") | gcor.START_MEASURED  # the default path code at m = 2
 
 
+LOOKUPS: dict = {}  # one library look-up function per library: the wrapper keeps its plans per look-up
+
+
 def solve_with(lib, prep):
     """solve_c_corrected(*prep) on the library ``lib`` (the module's library look-up replaced)."""
     orig = gcor.corrected_library
-    gcor.corrected_library = lambda m: lib
+    gcor.corrected_library = LOOKUPS.setdefault(id(lib), lambda m: lib)
     try:
         return gcor.solve_c_corrected(*prep)
     finally:

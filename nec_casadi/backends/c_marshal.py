@@ -138,9 +138,15 @@ def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
     R, p, gradient, Hessian and the eigen pair are views of the struct's memory (the struct, made for
     this call, lives as long as they do); the history is copied into a tuple.
     """
+    return read_result(rc, res, result_dtype(m), history)
+
+
+def read_result(rc: int, res, dtype: np.dtype, history) -> NewtonResult:
+    """:func:`newton_result` with the struct's dtype (result_dtype(m)) given and the history buffer an
+    ndarray or a memoryview of float64 (Plan.history: slicing and tolist() without a numpy view)."""
     if rc < 0:
         raise InputError(res.message.decode() or f"C solver error ({error_name(rc)})")
-    R, p, value, g, H, iterations, status, k, eigen_valid, lam, Q = np.frombuffer(res, result_dtype(m)).item()
+    R, p, value, g, H, iterations, status, k, eigen_valid, lam, Q = np.frombuffer(res, dtype).item()
     h = history[: 3 * k].tolist()
     # a finite value: the motion was evaluated, a non-finite entry would have made it NaN
     if math.isfinite(value) or (np.isfinite(R).all() and np.isfinite(p).all()):
@@ -151,3 +157,44 @@ def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
     return NewtonResult(motion, value, g, H, iterations, BY_CODE[status], tuple(zip(*[iter(h)] * 3)),
                         (lam, Q) if eigen_valid else None)
 
+
+
+class Plan:
+    """What one C Newton entry needs per thread, shape and options, looked up once per call (:func:`plan`).
+
+    ``ws`` this thread's Workspace; ``entry`` the ctypes function; ``head`` its arguments before the
+    result struct's address and the history's (x, D, visible=None, mask, R0, p0 and the options struct's
+    addresses, fixed for the workspace's life); ``tail`` the history's address; ``res_type`` and
+    ``dtype`` the result struct's ctypes type and numpy dtype; ``history`` a memoryview of the
+    workspace's history; ``keep`` the objects the addresses point into (the options struct).
+    """
+
+    __slots__ = ("ws", "entry", "head", "tail", "res_type", "dtype", "history", "keep")
+
+    def __init__(self, ws: Workspace, entry, head: tuple, m: int, keep=None):
+        self.ws, self.entry, self.head, self.tail = ws, entry, head, ws.addresses[5]
+        self.res_type, self.dtype = result_type(m), result_dtype(m)
+        self.history, self.keep = memoryview(ws.history), keep
+
+
+PLANS_PER_THREAD = 16
+
+
+def plans() -> dict:
+    """This thread's plans (key -> Plan, the callers' keys), at most PLANS_PER_THREAD kept."""
+    found = getattr(_LOCAL, "plans", None)
+    if found is None:
+        found = _LOCAL.plans = {}
+    return found
+
+
+def keep_plan(key, plan: Plan) -> Plan:
+    """``plan`` kept under ``key`` in this thread's plans when its workspace is a kept one (see
+    KEPT_WORKSPACE_DOUBLES: a large one is made per call, and so is its plan)."""
+    ws = plan.ws
+    if kept(ws.x.shape[0], ws.x.shape[1], ws.history.shape[0]):
+        found = plans()
+        if len(found) >= PLANS_PER_THREAD:
+            found.clear()
+        found[key] = plan
+    return plan

@@ -44,9 +44,13 @@ import numpy as np
 
 from nec_casadi.backends.c_abi import Options, declare, result_type
 from nec_casadi.backends.c_marshal import (
+    Plan,
     error_name,
+    keep_plan,
     load_inputs,
-    newton_result,
+    newton_result,  # noqa: F401 (re-exported: generated_c.newton_result is the result reader's old home)
+    plans,
+    read_result,
     workspace,
 )
 from nec_casadi.backends.casadi_vm import Evaluation
@@ -304,26 +308,37 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
             raise InputError(f"estimator 'corrected' supports loss 'trivial' only, got {loss!r}")
         return solve_c_corrected(x, D, mask, initial, options, visible=visible)
     x = np.asarray(x, float)
-    if x.ndim != 3 or x.shape[2] != 3 or x.shape[1] < 2:
-        raise InputError(f"x must be (n, m, 3) with m >= 2 views; got {x.shape}")
-    n, m = x.shape[0], x.shape[1]
-    try:
-        newton, _, address, res_type, hl = _plan(m, options, loss, loss_scale)  # checks the loss (InputError)
+    shape = x.shape
+    if len(shape) != 3 or shape[2] != 3 or shape[1] < 2:
+        raise InputError(f"x must be (n, m, 3) with m >= 2 views; got {shape}")
+    n, m = shape[0], shape[1]
+    try:  # this thread's plan of (n, m, options, loss): workspace, entry point, fixed arguments
+        plan = plans().get((n, m, options, loss, loss_scale)) or _fn_plan(n, m, options, loss, loss_scale)
     except TypeError:  # an unhashable loss scale (or options): the loss check names it
         _check_loss(loss, loss_scale)
         raise
-    ws = workspace(n, m, hl)  # this thread's, kept per shape (a large one made for this call)
+    ws = plan.ws
     load_inputs(ws, x, D, mask, initial, n, m)
-    vis = None if visible is None else visibility_array(visible, n, m)
-    if vis is not None:  # unseen observations: not read, zeroed
+    res = plan.res_type()
+    if visible is None or (vis := visibility_array(visible, n, m)) is None:
+        args = (*plan.head, ctypes.addressof(res), plan.tail)
+    else:  # unseen observations: not read, zeroed
         _zero_non_finite(ws.X)
-    res = res_type()
-    a_x, a_d, a_w, a_r, a_p, a_h = ws.addresses
-    args = (n, a_x, a_d, None if vis is None else _ptr(vis), a_w, a_r, a_p, address, ctypes.addressof(res), a_h)
-    rc = newton(*args)
+        h = plan.head
+        args = (*h[:3], _ptr(vis), *h[4:], ctypes.addressof(res), plan.tail)
+    rc = plan.entry(*args)
     if rc >= 0 and not math.isfinite(res.value) and _zero_non_finite(ws.X):
-        rc = newton(*args)  # a non-finite x: zeroed as an unseen observation (checked only then)
-    return newton_result(rc, res, m, ws.history)
+        rc = plan.entry(*args)  # a non-finite x: zeroed as an unseen observation (checked only then)
+    return read_result(rc, res, plan.dtype, plan.history)
+
+
+def _fn_plan(n: int, m: int, options: NewtonOptions | None, loss: str, loss_scale: float) -> Plan:
+    """The Plan of solve_c for (n, m, options, loss) in this thread (kept when its workspace is)."""
+    newton, opt, address, _, hl = _plan(m, options, loss, loss_scale)  # checks the loss (InputError)
+    ws = workspace(n, m, hl)  # this thread's, kept per shape (a large one made for this call)
+    a_x, a_d, a_w, a_r, a_p, _ = ws.addresses
+    plan = Plan(ws, newton, (n, a_x, a_d, None, a_w, a_r, a_p, address), m, opt)
+    return keep_plan((n, m, options, loss, loss_scale), plan)
 
 
 def _zero_non_finite(X: np.ndarray) -> bool:

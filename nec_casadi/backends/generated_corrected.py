@@ -19,18 +19,24 @@ References: paper eq. 4.3-4.4, 4.16-4.18; Section 5.
 from __future__ import annotations
 
 import ctypes
+import math
 
 import numpy as np
 
 from nec_casadi.backends.c_abi import CorrectedInfo
-from nec_casadi.backends.c_marshal import load_inputs, workspace
+from nec_casadi.backends.c_marshal import (
+    Plan,
+    keep_plan,
+    load_inputs,
+    plans,
+    read_result,
+    workspace,
+)
 from nec_casadi.backends.casadi_vm import Evaluation
 from nec_casadi.backends.generated_c import (
     c_options,
     cflags,
     load_library,
-    newton_result,
-    result_type,
     visibility_array,
 )
 from nec_casadi.data.motion import Motion
@@ -198,23 +204,40 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
     The inputs go through this thread's workspace of the F_n Newton (c_marshal: the same layout, no
     per-call allocation or pointer look-up); the result struct is read as the F_n Newton's.
     """
-    x = _complete_points(x, visible)
-    n, m = x.shape[0], x.shape[1]
+    x = np.asarray(x, float)
+    shape = x.shape
+    if len(shape) != 3 or shape[2] != 3:
+        raise InputError(f"x must be (n, m, 3); got {shape}")
+    n, m = shape[0], shape[1]
+    if visible is not None and visibility_array(visible, n, m) is not None:
+        raise InputError(GAPS)
+    key = (corrected_library, projected, n, m, options, path, start)  # the library look-up: replaceable
+    plan = plans().get(key) or _corrected_plan(key, n, m, options, path, start, projected)
+    ws = plan.ws
+    load_inputs(ws, x, D, mask, initial, n, m)
+    X = ws.X
+    if not math.isfinite(X.dot(X)) and not np.isfinite(X).all():  # the dot: one call (an overflow falls through)
+        raise InputError(GAPS)
+    res = plan.res_type()
+    if not projected:
+        return read_result(plan.entry(*plan.head, ctypes.addressof(res), plan.tail), res, plan.dtype,
+                           plan.history), None
+    t, pts, info = np.empty(n), np.empty((n, 3 * m)), CorrectedInfo()
+    rc = plan.entry(*plan.head, ctypes.addressof(res), plan.tail, t.ctypes.data, pts.ctypes.data, ctypes.byref(info))
+    result = read_result(rc, res, plan.dtype, plan.history)
+    return result, Projection(np.ascontiguousarray(pts.T), t, int(info.iterations), info.stuck == 0, int(info.stuck))
+
+
+def _corrected_plan(key: tuple, n: int, m: int, options, path: str, start: str | None, projected: bool) -> Plan:
+    """The Plan of :func:`_newton` (nec_corrected_newton_terms when ``projected``, else
+    nec_corrected_newton_path) for this thread (kept under ``key`` when its workspace is)."""
     code = _path_code(path, m, start)
     lib = corrected_library(m)
     opt = c_options(options, "trivial", 1.0)
-    hl = 3 * max(opt.max_iterations, 1)
-    ws = workspace(n, m, hl)
-    load_inputs(ws, x, D, mask, initial, n, m)
-    ax, aD, amask, aR, ap, ah = ws.addresses
-    res = result_type(m)()
-    args = (n, ax, aD, None, amask, aR, ap, ctypes.byref(opt), code, ctypes.byref(res), ah)
-    if not projected:
-        return newton_result(lib.nec_corrected_newton_path(*args), res, m, ws.history), None
-    t, pts, info = np.empty(n), np.empty((n, 3 * m)), CorrectedInfo()
-    rc = lib.nec_corrected_newton_terms(*args, t.ctypes.data, pts.ctypes.data, ctypes.byref(info))
-    result = newton_result(rc, res, m, ws.history)
-    return result, Projection(np.ascontiguousarray(pts.T), t, int(info.iterations), info.stuck == 0, int(info.stuck))
+    ws = workspace(n, m, 3 * max(opt.max_iterations, 1))
+    ax, aD, amask, aR, ap, _ = ws.addresses
+    entry = lib.nec_corrected_newton_terms if projected else lib.nec_corrected_newton_path
+    return keep_plan(key, Plan(ws, entry, (n, ax, aD, None, amask, aR, ap, ctypes.addressof(opt), code), m, opt))
 
 
 def solve_c_corrected(x, D, mask, initial: Motion, options: NewtonOptions | None = None,
