@@ -216,7 +216,7 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
     ws = plan.ws
     load_inputs(ws, x, D, mask, initial, n, m)
     X = ws.X
-    if not math.isfinite(X.dot(X)) and not np.isfinite(X).all():  # the dot: one call (an overflow falls through)
+    if not math.isfinite(X.sum()) and not np.isfinite(X).all():  # the sum: one call (an overflow falls through)
         raise InputError(GAPS)
     res = plan.res_type()
     if not projected:

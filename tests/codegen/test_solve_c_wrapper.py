@@ -16,6 +16,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
+from nec_casadi.backends.c_abi import CorrectedInfo
 from nec_casadi.backends.generated_c import (
     c_options,
     cflags,
@@ -25,10 +26,19 @@ from nec_casadi.backends.generated_c import (
     solve_c,
     visibility_array,
 )
+from nec_casadi.backends.generated_corrected import (
+    GAPS,
+    PATHS,
+    START_MEASURED,
+    solve_c_corrected,
+    solve_c_corrected_projected,
+)
 from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import Tracks, noise_metric
 from nec_casadi.errors import InputError
 from nec_casadi.objective.constraints import constraint_pairs, select_constraints
+from nec_casadi.solvers.corrected_cost import default_start
+from nec_casadi.solvers.corrected_kkt import Projection
 from nec_casadi.solvers.estimate import essentials_of
 from nec_casadi.solvers.initialization import linear_initialization
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult
@@ -215,3 +225,97 @@ def test_bad_input_is_a_one_line_input_error():
     flat = Motion.trusted(init.rotations, np.zeros_like(init.translations))
     _one_line_input_error(lambda: solve_c(x, D, mask, flat), "zero translation")
     _one_line_input_error(lambda: solve_c(x, D, mask, init, estimator="best"), "unknown estimator")
+
+
+def reference_solve_c_corrected(x, D, mask, initial: Motion, options=None, path="chart", start=None,
+                                projected=False):
+    """The corrected wrapper written plainly (as reference_solve_c): fresh contiguous copies of the inputs,
+    one result struct read field by field through ctypes, the projection's arrays fresh."""
+    x = np.asarray(x, float)
+    n, m = x.shape[0], x.shape[1]
+    d = 6 * m - 7
+    lib, opt, res = load_library(m, cflags()), c_options(options, "trivial", 1.0), result_type(m)()
+    code = PATHS.index(path) | (START_MEASURED if default_start(m, start) == "measured" else 0)
+    X = np.array(x.reshape(n, 3 * m), order="C")
+    Dc = np.array(np.asarray(D, float).reshape(-1), order="C")
+    W = np.array(np.asarray(mask, float).reshape(-1), order="C")
+    R0 = np.array(initial.rotations.reshape(-1), order="C")
+    p0 = np.array(initial.translations.reshape(-1), order="C")
+    hist = np.empty(3 * max(opt.max_iterations, 1))
+    args = (n, X.ctypes.data, Dc.ctypes.data, None, W.ctypes.data, R0.ctypes.data, p0.ctypes.data,
+            ctypes.byref(opt), code, ctypes.byref(res), hist.ctypes.data)
+    if projected:
+        t, pts, info = np.empty(n), np.empty((n, 3 * m)), CorrectedInfo()
+        rc = lib.nec_corrected_newton_terms(*args, t.ctypes.data, pts.ctypes.data, ctypes.byref(info))
+    else:
+        rc = lib.nec_corrected_newton_path(*args)
+    assert rc >= 0
+    eigen = None
+    if res.eigen_valid:
+        eigen = (np.array(res.eigenvalues[:]), np.array(res.eigenvectors[:]).reshape(d, d))
+    h = hist[: 3 * res.history_length].reshape(-1, 3).tolist()
+    motion = Motion(np.array(res.R[:]).reshape(m - 1, 3, 3), np.array(res.p[:]).reshape(m - 1, 3))
+    result = NewtonResult(motion, float(res.value), np.array(res.gradient[:]),
+                          np.array(res.hessian[:]).reshape(d, d), int(res.iterations), from_code(res.status),
+                          tuple(map(tuple, h)), eigen)
+    if not projected:
+        return result
+    return result, Projection(pts.T.copy(), t, int(info.iterations), info.stuck == 0, int(info.stuck))
+
+
+def assert_same_projection(a, b) -> None:
+    assert _same_array(a.points, b.points) and _same_array(a.terms, b.terms)
+    assert (a.iterations, a.converged, a.stuck) == (b.iterations, b.converged, b.stuck)
+
+
+@pytest.mark.parametrize("m,n,seed", [(2, 40, 21), (3, 25, 22)])
+@pytest.mark.parametrize("path", ["chart", "kkt"])
+@pytest.mark.parametrize("start", [None, "triangulated"])
+def test_solve_c_corrected_equals_the_plain_wrapper(m, n, seed, path, start):
+    x, D, mask, init, _ = complete_problem(m, n, seed)
+    ref = reference_solve_c_corrected(x, D, mask, init, None, path, start)
+    got = solve_c_corrected(x, D, mask, init, path=path, start=start)
+    assert_identical(got, ref)
+    assert got.iterations > 0 and got.eigen is not None
+    assert_identical(solve_c_corrected(x, D, mask, init, path=path, start=start), ref)  # the reused plan
+    assert_identical(got, ref)  # the first result untouched by the second call
+    ref_p, ref_proj = reference_solve_c_corrected(x, D, mask, init, None, path, start, projected=True)
+    assert_identical(ref_p, ref)
+    for _ in range(2):
+        got_p, proj = solve_c_corrected_projected(x, D, mask, init, path=path, start=start)
+        assert_identical(got_p, ref)
+        assert_same_projection(proj, ref_proj)
+    short = NewtonOptions(max_iterations=1)  # other options: another plan, the same workspace layout
+    assert_identical(solve_c_corrected(x, D, mask, init, short, path=path, start=start),
+                     reference_solve_c_corrected(x, D, mask, init, short, path, start))
+
+
+def test_solve_c_corrected_threads_and_shapes():
+    problems = [complete_problem(2, 30, 23), complete_problem(3, 20, 24), complete_problem(2, 41, 25)]
+    refs = [reference_solve_c_corrected(*p[:4]) for p in problems]
+    with ThreadPoolExecutor(2) as pool:
+        got = list(pool.map(lambda k: solve_c_corrected(*problems[k % 3][:4]), range(12)))
+    for k, r in enumerate(got):
+        assert_identical(r, refs[k % 3])
+
+
+def test_solve_c_corrected_bad_input_is_a_one_line_input_error():
+    x, D, mask, init, _ = complete_problem(2, 20, 26)
+    hole, huge = x.copy(), x.copy()
+    hole[4, 1, 0] = np.nan
+    _one_line_input_error(lambda: solve_c_corrected(hole, D, mask, init), "complete tracks")
+    vis = np.ones((20, 2), bool)
+    vis[3, 0] = False
+    _one_line_input_error(lambda: solve_c_corrected(x, D, mask, init, visible=vis), "complete tracks")
+    assert_identical(solve_c_corrected(x, D, mask, init, visible=np.ones((20, 2), bool)),
+                     reference_solve_c_corrected(x, D, mask, init))
+    _one_line_input_error(lambda: solve_c_corrected(x[:, :, :2], D, mask, init), r"x must be \(n, m, 3\)")
+    _one_line_input_error(lambda: solve_c_corrected(x, D[:1], mask, init), r"D must be \(2, 3, 3\)")
+    _one_line_input_error(lambda: solve_c_corrected(x, D, mask, init, path="best"), "unknown path")
+    _one_line_input_error(lambda: solve_c_corrected(x, D, mask, init, start="best"), "unknown corrected-cost start")
+    huge[5, 0] = [1.7e308, 1.7e308, 1.0]  # finite, their sum overflows: not a gap
+    try:
+        with np.errstate(over="ignore"):
+            solve_c_corrected(huge, D, mask, init)
+    except InputError as err:
+        assert GAPS not in str(err)
