@@ -4,8 +4,11 @@
 mask (n, 2m-3), R0, p0 and the history, its addresses computed once; :func:`load_inputs` copies a
 call's inputs into it (shapes checked: one-line InputError).  :func:`newton_result` reads a
 ``nec_result`` struct with one structured-dtype ``item()`` (:func:`result_dtype`: every field in its
-mathematical shape, the arrays views of the struct) into a :class:`NewtonResult`.  At m = 2, n = 100 the
-Python around the C Newton is about 7 us warm (benchmarks/bench_solve_c_wrapper.py).
+mathematical shape, the arrays views of the struct) into a :class:`NewtonResult` (:func:`read_result`:
+the same with the dtype given).  :class:`Plan` (:func:`plans`, :func:`keep_plan`): per thread and caller's
+key (shape, options, ...) the workspace, the entry point and its fixed arguments, so that a call makes one
+dict look-up.  At m = 2, n = 100 the Python around the C Newton is about 7 us warm
+(benchmarks/bench_solve_c_wrapper.py).
 
 References: codegen/templates/nec_solver.h (nec_result), paper Section 5 (the solver's result).
 """
@@ -166,15 +169,17 @@ class Plan:
     result struct's address and the history's (x, D, visible=None, mask, R0, p0 and the options struct's
     addresses, fixed for the workspace's life); ``tail`` the history's address; ``res_type`` and
     ``dtype`` the result struct's ctypes type and numpy dtype; ``history`` a memoryview of the
-    workspace's history; ``keep`` the objects the addresses point into (the options struct).
+    workspace's history; ``keep`` the objects the addresses point into (the options struct); ``ones``
+    None or a vector of ones as long as x (``ws.X.dot(plan.ones)``: one BLAS call to check x finite).
     """
 
-    __slots__ = ("ws", "entry", "head", "tail", "res_type", "dtype", "history", "keep")
+    __slots__ = ("ws", "entry", "head", "tail", "res_type", "dtype", "history", "keep", "ones")
 
-    def __init__(self, ws: Workspace, entry, head: tuple, m: int, keep=None):
+    def __init__(self, ws: Workspace, entry, head: tuple, m: int, keep=None, ones: bool = False):
         self.ws, self.entry, self.head, self.tail = ws, entry, head, ws.addresses[5]
         self.res_type, self.dtype = result_type(m), result_dtype(m)
         self.history, self.keep = memoryview(ws.history), keep
+        self.ones = np.ones(ws.X.shape[0]) if ones else None
 
 
 PLANS_PER_THREAD = 16

@@ -19,10 +19,12 @@ the CPU, so a change of any of them rebuilds.  The build writes to a temporary n
 first uses cannot load a half-written library.
 
 The hot path :func:`solve_c` (about 7 us of Python around the C Newton at m = 2, n = 100, warm; 15 us
-right after other work: benchmarks/bench_solve_c_wrapper.py) finds the options struct, the entry point
-and this thread's workspace (one look-up per (m, options, loss) and one per shape), copies its inputs into the
-workspace and reads the result struct in one call (nec_casadi.backends.c_marshal, which the corrected
-solve shares).
+right after other work: benchmarks/bench_solve_c_wrapper.py) finds this thread's
+:class:`~nec_casadi.backends.c_marshal.Plan` of (n, m, options, loss) (workspace, entry point, the fixed
+arguments: one dict look-up), copies its inputs into the workspace and reads the result struct in one
+call (nec_casadi.backends.c_marshal, which the corrected solve shares).  What is left is the result's
+construction (NewtonResult, Motion, the history tuple, the arrays' views: about 4 us warm), five small
+copies (about 1.3 us) and the ctypes call (about 0.9 us for its ten arguments, 0.06 us each).
 
 References: paper eq. 4.18, 5.10-5.15; Section 5 (Riemannian Newton).
 """
@@ -293,8 +295,8 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
 
     Same arguments as ``riemannian_newton(NormalizedEpipolarCost(x, D, mask, visible, loss, loss_scale),
     initial, options)`` and the same result type.  The Python side only copies the
-    arrays into this thread's workspace (c_marshal.workspace, kept per shape; the options struct
-    cached per options, _plan) and wraps the result, a few microseconds per call.  ``estimator="corrected"``:
+    arrays into this thread's workspace (the Plan of (n, m, options, loss): c_marshal.plans, its workspace
+    kept per shape, the options struct per options) and wraps the result, a few microseconds per call.  ``estimator="corrected"``:
     the corrected estimator (:func:`nec_casadi.backends.generated_corrected.solve_c_corrected`).
     References: paper Section 5.
     """

@@ -202,7 +202,10 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
     """One C Newton call: nec_corrected_newton_terms (projected) or nec_corrected_newton_path.
 
     The inputs go through this thread's workspace of the F_n Newton (c_marshal: the same layout, no
-    per-call allocation or pointer look-up); the result struct is read as the F_n Newton's.
+    per-call allocation or pointer look-up), found with the entry point and its fixed arguments in this
+    thread's Plan of (look-up, projected, n, m, options, path, start): one dict look-up per call (the
+    library look-up ``corrected_library`` is part of the key, so replacing it takes effect); the result
+    struct is read as the F_n Newton's.
     """
     x = np.asarray(x, float)
     shape = x.shape
@@ -215,8 +218,8 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
     plan = plans().get(key) or _corrected_plan(key, n, m, options, path, start, projected)
     ws = plan.ws
     load_inputs(ws, x, D, mask, initial, n, m)
-    X = ws.X
-    if not math.isfinite(X.sum()) and not np.isfinite(X).all():  # the sum: one call (an overflow falls through)
+    X = ws.X  # finite: the sum of its entries is (one BLAS call; an overflow falls through to the full check)
+    if not math.isfinite(X.dot(plan.ones)) and not np.isfinite(X).all():
         raise InputError(GAPS)
     res = plan.res_type()
     if not projected:
@@ -237,7 +240,8 @@ def _corrected_plan(key: tuple, n: int, m: int, options, path: str, start: str |
     ws = workspace(n, m, 3 * max(opt.max_iterations, 1))
     ax, aD, amask, aR, ap, _ = ws.addresses
     entry = lib.nec_corrected_newton_terms if projected else lib.nec_corrected_newton_path
-    return keep_plan(key, Plan(ws, entry, (n, ax, aD, None, amask, aR, ap, ctypes.addressof(opt), code), m, opt))
+    return keep_plan(key, Plan(ws, entry, (n, ax, aD, None, amask, aR, ap, ctypes.addressof(opt), code), m, opt,
+                                ones=True))
 
 
 def solve_c_corrected(x, D, mask, initial: Motion, options: NewtonOptions | None = None,
