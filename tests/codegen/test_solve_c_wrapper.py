@@ -190,6 +190,10 @@ def test_inputs_of_other_layouts_and_dtypes_give_the_same_result():
     ref = solve_c(x, D, mask, init)
     assert_identical(solve_c(np.asfortranarray(x), D.reshape(3, 9), mask.ravel().tolist(), init), ref)
     assert_identical(solve_c(x.tolist(), D.tolist(), mask.astype(np.float32), init), ref)
+    frozen = x.copy()
+    frozen.flags.writeable = False  # not read in place (no writable buffer): copied
+    assert_identical(solve_c(frozen, D, mask, init), ref)
+    assert_identical(solve_c(x[:, ::-1][:, ::-1], D, mask, init), ref)  # a strided view: copied
 
 
 def test_non_finite_point_is_zeroed_as_unseen():
@@ -285,6 +289,10 @@ def test_solve_c_corrected_equals_the_plain_wrapper(m, n, seed, path, start):
         got_p, proj = solve_c_corrected_projected(x, D, mask, init, path=path, start=start)
         assert_identical(got_p, ref)
         assert_same_projection(proj, ref_proj)
+    frozen = x.copy()
+    frozen.flags.writeable = False
+    for other in (np.asfortranarray(x), frozen, x.tolist()):  # copied into the workspace, not read in place
+        assert_identical(solve_c_corrected(other, D, mask, init, path=path, start=start), ref)
     short = NewtonOptions(max_iterations=1)  # other options: another plan, the same workspace layout
     assert_identical(solve_c_corrected(x, D, mask, init, short, path=path, start=start),
                      reference_solve_c_corrected(x, D, mask, init, short, path, start))
@@ -304,6 +312,7 @@ def test_solve_c_corrected_bad_input_is_a_one_line_input_error():
     hole, huge = x.copy(), x.copy()
     hole[4, 1, 0] = np.nan
     _one_line_input_error(lambda: solve_c_corrected(hole, D, mask, init), "complete tracks")
+    _one_line_input_error(lambda: solve_c_corrected(np.asfortranarray(hole), D, mask, init), "complete tracks")
     vis = np.ones((20, 2), bool)
     vis[3, 0] = False
     _one_line_input_error(lambda: solve_c_corrected(x, D, mask, init, visible=vis), "complete tracks")
