@@ -104,12 +104,6 @@ def load_inputs(ws: Workspace, x: np.ndarray, D, mask, initial: Motion, n: int, 
     """Copy the inputs of nec_newton (or nec_corrected_newton*, the same layout) into the workspace,
     cast to float64, shapes checked (one-line InputError).  x: (n, m, 3) float64."""
     ws.x[...] = x
-    load_others(ws, D, mask, initial, n, m)
-
-
-def load_others(ws: Workspace, D, mask, initial: Motion, n: int, m: int) -> None:
-    """:func:`load_inputs` but x: D, mask, R0 and p0 copied into the workspace (x read in place by the C
-    where :func:`address_of` gives its address)."""
     if type(D) is not np.ndarray or D.shape != ws.D.shape:
         D = _shaped(D, ws.D.shape, n, m, D, mask)
     ws.D[...] = D
@@ -121,15 +115,6 @@ def load_others(ws: Workspace, D, mask, initial: Motion, n: int, m: int) -> None
         raise InputError(f"the initial motion has {R.shape[0]} motions; x has {m} views (needs {m - 1})")
     ws.R[...] = R
     ws.p[...] = p
-
-
-def address_of(a: np.ndarray) -> int | None:
-    """The address of ``a``'s data when ``a`` is C-contiguous, writable and not empty (about 0.3 us: the
-    C then reads it in place, without a copy into the workspace), else None."""
-    try:
-        return ctypes.addressof(ctypes.c_char.from_buffer(a))
-    except (TypeError, ValueError, BufferError):
-        return None
 
 
 RESULT_FIELDS = ("R", "p", "value", "gradient", "hessian", "iterations", "status", "history_length", "eigen_valid",

@@ -47,11 +47,9 @@ import numpy as np
 from nec_casadi.backends.c_abi import Options, declare, result_type
 from nec_casadi.backends.c_marshal import (
     Plan,
-    address_of,
     error_name,
     keep_plan,
-    load_inputs,  # noqa: F401 (re-exported: benchmarks/bench_solve_c_wrapper.py)
-    load_others,
+    load_inputs,
     newton_result,  # noqa: F401 (re-exported: generated_c.newton_result is the result reader's old home)
     plans,
     read_result,
@@ -321,26 +319,18 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     except TypeError:  # an unhashable loss scale (or options): the loss check names it
         _check_loss(loss, loss_scale)
         raise
-    ws, h = plan.ws, plan.head
-    load_others(ws, D, mask, initial, n, m)
+    ws = plan.ws
+    load_inputs(ws, x, D, mask, initial, n, m)
     res = plan.res_type()
     if visible is None or (vis := visibility_array(visible, n, m)) is None:
-        a_x = address_of(x)  # the caller's x read in place (C-contiguous float64), else copied
-        if a_x is None:
-            ws.x[...] = x
-            a_x = h[1]
-        args = (n, a_x, *h[2:], ctypes.addressof(res), plan.tail)
+        args = (*plan.head, ctypes.addressof(res), plan.tail)
     else:  # unseen observations: not read, zeroed
-        ws.x[...] = x
         _zero_non_finite(ws.X)
+        h = plan.head
         args = (*h[:3], _ptr(vis), *h[4:], ctypes.addressof(res), plan.tail)
     rc = plan.entry(*args)
-    if rc >= 0 and not math.isfinite(res.value):  # a non-finite x: zeroed as an unseen observation
-        if args[1] != h[1]:  # x was read in place: the workspace's copy, zeroed (checked only then)
-            ws.x[...] = x
-            args = (n, h[1], *args[2:])
-        if _zero_non_finite(ws.X):
-            rc = plan.entry(*args)
+    if rc >= 0 and not math.isfinite(res.value) and _zero_non_finite(ws.X):
+        rc = plan.entry(*args)  # a non-finite x: zeroed as an unseen observation (checked only then)
     return read_result(rc, res, plan.dtype, plan.history)
 
 

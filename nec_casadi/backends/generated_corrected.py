@@ -26,9 +26,8 @@ import numpy as np
 from nec_casadi.backends.c_abi import CorrectedInfo
 from nec_casadi.backends.c_marshal import (
     Plan,
-    address_of,
     keep_plan,
-    load_others,
+    load_inputs,
     plans,
     read_result,
     workspace,
@@ -217,21 +216,17 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
         raise InputError(GAPS)
     key = (corrected_library, projected, n, m, options, path, start)  # the library look-up: replaceable
     plan = plans().get(key) or _corrected_plan(key, n, m, options, path, start, projected)
-    ws, h = plan.ws, plan.head
-    load_others(ws, D, mask, initial, n, m)
-    a_x = address_of(x)  # the caller's x read in place (C-contiguous float64), else copied
-    if a_x is None:
-        ws.x[...] = x
-        x, a_x = ws.x, h[1]
-    # finite: the sum of its entries is (one BLAS call; an overflow falls through to the full check)
-    if not math.isfinite(np.vdot(x, plan.ones)) and not np.isfinite(x).all():
+    ws = plan.ws
+    load_inputs(ws, x, D, mask, initial, n, m)
+    X = ws.X  # finite: the sum of its entries is (one BLAS call; an overflow falls through to the full check)
+    if not math.isfinite(X.dot(plan.ones)) and not np.isfinite(X).all():
         raise InputError(GAPS)
     res = plan.res_type()
-    args = (n, a_x, *h[2:], ctypes.addressof(res), plan.tail)
     if not projected:
-        return read_result(plan.entry(*args), res, plan.dtype, plan.history), None
+        return read_result(plan.entry(*plan.head, ctypes.addressof(res), plan.tail), res, plan.dtype,
+                           plan.history), None
     t, pts, info = np.empty(n), np.empty((n, 3 * m)), CorrectedInfo()
-    rc = plan.entry(*args, t.ctypes.data, pts.ctypes.data, ctypes.byref(info))
+    rc = plan.entry(*plan.head, ctypes.addressof(res), plan.tail, t.ctypes.data, pts.ctypes.data, ctypes.byref(info))
     result = read_result(rc, res, plan.dtype, plan.history)
     return result, Projection(np.ascontiguousarray(pts.T), t, int(info.iterations), info.stuck == 0, int(info.stuck))
 
