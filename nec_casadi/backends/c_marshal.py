@@ -87,6 +87,7 @@ def workspace(n: int, m: int, hl: int) -> Workspace:
     if ws is None:
         if len(spaces) >= WORKSPACES_PER_THREAD:
             spaces.clear()
+            plans().clear()  # a plan holds its workspace: at most WORKSPACES_PER_THREAD kept, in either
         ws = spaces[(n, m, hl)] = Workspace(n, m, hl)
     return ws
 
@@ -161,9 +162,8 @@ def read_result(rc: int, res, dtype: np.dtype, history) -> NewtonResult:
                         (lam, Q) if eigen_valid else None)
 
 
-
 class Plan:
-    """What one C Newton entry needs per thread, shape and options, looked up once per call (:func:`plan`).
+    """What one C Newton entry needs per thread, shape and options, looked up once per call (:func:`plans`).
 
     ``ws`` this thread's Workspace; ``entry`` the ctypes function; ``head`` its arguments before the
     result struct's address and the history's (x, D, visible=None, mask, R0, p0 and the options struct's
@@ -186,7 +186,8 @@ PLANS_PER_THREAD = 16
 
 
 def plans() -> dict:
-    """This thread's plans (key -> Plan, the callers' keys), at most PLANS_PER_THREAD kept."""
+    """This thread's plans (key -> Plan, the callers' keys), at most PLANS_PER_THREAD kept, cleared with
+    the workspaces (so that the plans hold no workspace beyond :func:`workspace`'s)."""
     found = getattr(_LOCAL, "plans", None)
     if found is None:
         found = _LOCAL.plans = {}

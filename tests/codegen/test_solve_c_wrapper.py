@@ -328,3 +328,20 @@ def test_solve_c_corrected_bad_input_is_a_one_line_input_error():
             solve_c_corrected(huge, D, mask, init)
     except InputError as err:
         assert GAPS not in str(err)
+
+
+def test_plans_hold_no_workspace_beyond_the_kept_ones():
+    from nec_casadi.backends import c_marshal
+
+    x, D, mask, init, _ = complete_problem(2, 40, 27)
+    ref = reference_solve_c(x, D, mask, init)
+    for k in range(c_marshal.WORKSPACES_PER_THREAD + 3):  # more shapes than workspaces are kept
+        sub = slice(0, 20 + k)
+        assert_identical(solve_c(x[sub], D, mask[sub], init), reference_solve_c(x[sub], D, mask[sub], init))
+        assert_identical(solve_c_corrected(x[sub], D, mask[sub], init),
+                         reference_solve_c_corrected(x[sub], D, mask[sub], init))
+        held = list(c_marshal.plans().values())
+        assert 0 < len(held) <= c_marshal.PLANS_PER_THREAD
+        for p in held:  # each plan's workspace is the kept one of its shape
+            assert c_marshal.workspace(*p.ws.x.shape[:2], p.ws.history.shape[0]) is p.ws
+    assert_identical(solve_c(x, D, mask, init), ref)
