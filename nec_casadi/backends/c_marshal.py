@@ -118,6 +118,15 @@ def load_inputs(ws: Workspace, x: np.ndarray, D, mask, initial: Motion, n: int, 
     ws.p[...] = p
 
 
+def address(a: np.ndarray) -> int:
+    """The address of a writable C-contiguous array's data: through a ctypes view of its buffer (about
+    0.3 us against 1.4 for ``a.ctypes.data``, which an empty or read-only array falls back to)."""
+    try:
+        return ctypes.addressof(ctypes.c_char.from_buffer(a))
+    except (TypeError, ValueError, BufferError):
+        return a.ctypes.data
+
+
 RESULT_FIELDS = ("R", "p", "value", "gradient", "hessian", "iterations", "status", "history_length", "eigen_valid",
                  "eigenvalues", "eigenvectors")
 

@@ -26,6 +26,7 @@ import numpy as np
 from nec_casadi.backends.c_abi import CorrectedInfo
 from nec_casadi.backends.c_marshal import (
     Plan,
+    address,
     keep_plan,
     load_inputs,
     plans,
@@ -226,7 +227,7 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
         return read_result(plan.entry(*plan.head, ctypes.addressof(res), plan.tail), res, plan.dtype,
                            plan.history), None
     t, pts, info = np.empty(n), np.empty((n, 3 * m)), CorrectedInfo()
-    rc = plan.entry(*plan.head, ctypes.addressof(res), plan.tail, t.ctypes.data, pts.ctypes.data, ctypes.byref(info))
+    rc = plan.entry(*plan.head, ctypes.addressof(res), plan.tail, address(t), address(pts), ctypes.byref(info))
     result = read_result(rc, res, plan.dtype, plan.history)
     return result, Projection(np.ascontiguousarray(pts.T), t, int(info.iterations), info.stuck == 0, int(info.stuck))
 
