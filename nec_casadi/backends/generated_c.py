@@ -47,6 +47,7 @@ import numpy as np
 from nec_casadi.backends.c_abi import Options, declare, result_type
 from nec_casadi.backends.c_marshal import (
     Plan,
+    address,
     error_name,
     keep_plan,
     load_inputs,
@@ -148,12 +149,7 @@ def load_library(m: int, flags: tuple[str, ...] = DEFAULT_CFLAGS) -> ctypes.CDLL
 def _ptr(a: np.ndarray | None) -> int | None:
     """The address of a C-contiguous array's data (None for None): through a ctypes view of its buffer
     (about 0.5 us) where it is writable and not empty, else numpy's ``a.ctypes.data`` (about 1.5 us)."""
-    if a is None:
-        return None
-    try:
-        return ctypes.addressof(ctypes.c_char.from_buffer(a))
-    except (TypeError, ValueError, BufferError):
-        return a.ctypes.data
+    return None if a is None else address(a)
 
 
 def _c(a) -> np.ndarray:

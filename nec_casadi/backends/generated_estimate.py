@@ -23,6 +23,7 @@ from functools import cache
 
 import numpy as np
 
+from nec_casadi.backends.c_marshal import address
 from nec_casadi.backends.generated_c import c_options, cflags, load_library
 from nec_casadi.backends.generated_corrected import PATHS, START_MEASURED
 from nec_casadi.data.motion import Motion
@@ -90,11 +91,6 @@ def metric_blocks(K: np.ndarray | None, metric: str) -> tuple[np.ndarray, int]:
     return hit
 
 
-def _address(a: np.ndarray) -> int:
-    """The data address of a writable C-contiguous array (cheaper than ``a.ctypes.data``)."""
-    return ctypes.addressof(ctypes.c_char.from_buffer(a))
-
-
 def estimate_code(tracks: Tracks, initial: Motion | None, metric: str, options: NewtonOptions | None,
                   threshold: float, reduce: bool, estimator: str) -> tuple[int, np.ndarray, np.ndarray]:
     """(the NEC_EST_* code, the output buffer, x) of one nec_estimate_two_view call (0: the clean case).
@@ -109,10 +105,10 @@ def estimate_code(tracks: Tracks, initial: Motion | None, metric: str, options: 
     R0 = p0 = None
     if initial is not None:
         start = np.concatenate((initial.rotations.reshape(-1), initial.translations.reshape(-1)))
-        R0 = _address(start)
+        R0 = address(start)
         p0 = R0 + 72
-    code = _entry(2)(n, _address(x), D, R0, p0, ctypes.addressof(opt), ESTIMATOR_CODES[estimator], corrected_path(),
-                     float(threshold), int(reduce), _address(out))
+    code = _entry(2)(n, address(x), D, R0, p0, ctypes.addressof(opt), ESTIMATOR_CODES[estimator], corrected_path(),
+                     float(threshold), int(reduce), address(out))
     return code, out, x
 
 
