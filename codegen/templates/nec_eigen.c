@@ -15,18 +15,21 @@
 #include <float.h>
 #include <math.h>
 
-/* Householder tridiagonalization of V (n x n row-major, symmetric on entry): on exit V holds the
- * orthogonal transformation, d the diagonal and e the sub-diagonal (e[0] = 0). */
-static void tridiagonalize(int n, double *V, double *d, double *e)
+/* Householder tridiagonalization (tred2 of EISPACK, JAMA's arrangement) of the symmetric n x n matrix in
+ * W, kept transposed: W[b * n + a] is JAMA's V[a][b], so that the O(n^3) loops, which run down V's
+ * columns, run along W's rows (contiguous, the element-wise ones vectorized); the same operations in the
+ * same order as on V, the same results.  On exit W holds the transpose of the orthogonal transformation,
+ * d the diagonal and e the sub-diagonal (e[0] = 0). */
+static void tridiagonalize(int n, double *W, double *d, double *e)
 {
     int i, j, k;
-    for (j = 0; j < n; ++j) d[j] = V[(n - 1) * n + j];
+    for (j = 0; j < n; ++j) d[j] = W[j * n + n - 1];
     for (i = n - 1; i > 0; --i) {
         double scale = 0.0, h = 0.0;
         for (k = 0; k < i; ++k) scale += fabs(d[k]);
         if (scale == 0.0) {
             e[i] = d[i - 1];
-            for (j = 0; j < i; ++j) { d[j] = V[(i - 1) * n + j]; V[i * n + j] = 0.0; V[j * n + i] = 0.0; }
+            for (j = 0; j < i; ++j) { d[j] = W[j * n + i - 1]; W[j * n + i] = 0.0; W[i * n + j] = 0.0; }
         } else {
             double f, g, hh;
             for (k = 0; k < i; ++k) { d[k] /= scale; h += d[k] * d[k]; }
@@ -38,10 +41,11 @@ static void tridiagonalize(int n, double *V, double *d, double *e)
             d[i - 1] = f - g;
             for (j = 0; j < i; ++j) e[j] = 0.0;
             for (j = 0; j < i; ++j) {
+                const double *wj = W + j * n;
                 f = d[j];
-                V[j * n + i] = f;
-                g = e[j] + V[j * n + j] * f;
-                for (k = j + 1; k <= i - 1; ++k) { g += V[k * n + j] * d[k]; e[k] += V[k * n + j] * f; }
+                W[i * n + j] = f;
+                g = e[j] + wj[j] * f;
+                for (k = j + 1; k <= i - 1; ++k) { g += wj[k] * d[k]; e[k] += wj[k] * f; }
                 e[j] = g;
             }
             f = 0.0;
@@ -49,32 +53,33 @@ static void tridiagonalize(int n, double *V, double *d, double *e)
             hh = f / (h + h);
             for (j = 0; j < i; ++j) e[j] -= hh * d[j];
             for (j = 0; j < i; ++j) {
+                double *wj = W + j * n;
                 f = d[j];
                 g = e[j];
-                for (k = j; k <= i - 1; ++k) V[k * n + j] -= (f * e[k] + g * d[k]);
-                d[j] = V[(i - 1) * n + j];
-                V[i * n + j] = 0.0;
+                for (k = j; k <= i - 1; ++k) wj[k] -= (f * e[k] + g * d[k]);
+                d[j] = W[j * n + i - 1];
+                W[j * n + i] = 0.0;
             }
         }
         d[i] = h;
     }
     for (i = 0; i < n - 1; ++i) {  /* accumulate the transformations */
-        double h;
-        V[(n - 1) * n + i] = V[i * n + i];
-        V[i * n + i] = 1.0;
+        double h, *wi1 = W + (i + 1) * n;
+        W[i * n + n - 1] = W[i * n + i];
+        W[i * n + i] = 1.0;
         h = d[i + 1];
         if (h != 0.0) {
-            for (k = 0; k <= i; ++k) d[k] = V[k * n + i + 1] / h;
+            for (k = 0; k <= i; ++k) d[k] = wi1[k] / h;
             for (j = 0; j <= i; ++j) {
-                double g = 0.0;
-                for (k = 0; k <= i; ++k) g += V[k * n + i + 1] * V[k * n + j];
-                for (k = 0; k <= i; ++k) V[k * n + j] -= g * d[k];
+                double g = 0.0, *wj = W + j * n;
+                for (k = 0; k <= i; ++k) g += wi1[k] * wj[k];
+                for (k = 0; k <= i; ++k) wj[k] -= g * d[k];
             }
         }
-        for (k = 0; k <= i; ++k) V[k * n + i + 1] = 0.0;
+        for (k = 0; k <= i; ++k) wi1[k] = 0.0;
     }
-    for (j = 0; j < n; ++j) { d[j] = V[(n - 1) * n + j]; V[(n - 1) * n + j] = 0.0; }
-    V[(n - 1) * n + n - 1] = 1.0;
+    for (j = 0; j < n; ++j) { d[j] = W[j * n + n - 1]; W[j * n + n - 1] = 0.0; }
+    W[(n - 1) * n + n - 1] = 1.0;
     e[0] = 0.0;
 }
 
@@ -87,8 +92,20 @@ static inline double hypot_fast(double a, double b)
     return sqrt(a * a + b * b);
 }
 
-/* Implicit QL on the tridiagonal (d, e), rotations accumulated into V's columns. */
-static void tridiagonal_ql(int n, double *V, double *d, double *e)
+/* (wi, wi1) <- (c wi - s wi1, s wi + c wi1), element-wise: one Givens rotation of two rows of W. */
+static inline void rotate_rows(int n, double *restrict wi, double *restrict wi1, double c, double s)
+{
+    int k;
+    for (k = 0; k < n; ++k) {
+        const double h = wi1[k], w = wi[k];
+        wi1[k] = s * w + c * h;
+        wi[k] = c * w - s * h;
+    }
+}
+
+/* Implicit QL on the tridiagonal (d, e), rotations accumulated into the rows of W (the transposed V of
+ * JAMA: each rotation combines two contiguous rows, vectorized). */
+static void tridiagonal_ql(int n, double *W, double *d, double *e)
 {
     const double eps = 2.220446049250313e-16;
     double f = 0.0, tst1 = 0.0;
@@ -123,12 +140,7 @@ static void tridiagonal_ql(int n, double *V, double *d, double *e)
                     c = p / r;
                     p = c * d[i] - s * g;
                     d[i + 1] = h + s * (c * g + s * d[i]);
-                    for (k = 0; k < n; ++k) {
-                        double *vk = V + k * n;
-                        h = vk[i + 1];
-                        vk[i + 1] = s * vk[i] + c * h;
-                        vk[i] = c * vk[i] - s * h;
-                    }
+                    rotate_rows(n, W + i * n, W + (i + 1) * n, c, s);
                 }
                 p = -s * s2 * c3 * el1 * e[l] / dl1;
                 e[l] = s * p;
@@ -148,16 +160,18 @@ void nec_eigh(int n, const double *A, double *lam, double *Q)
     int i, j, r;
     for (i = 0; i < n; ++i)
         for (j = 0; j <= i; ++j) Q[i * n + j] = Q[j * n + i] = 0.5 * (A[i * n + j] + A[j * n + i]);
-    tridiagonalize(n, Q, lam, e);
+    tridiagonalize(n, Q, lam, e);  /* Q holds the transposed eigenvectors (rows) until the end */
     tridiagonal_ql(n, Q, lam, e);
-    for (i = 0; i < n - 1; ++i) {  /* selection sort, ascending */
+    for (i = 0; i < n - 1; ++i) {  /* selection sort, ascending: swaps of rows */
         int k = i;
         for (j = i + 1; j < n; ++j) if (lam[j] < lam[k]) k = j;
         if (k != i) {
             double tmp = lam[i]; lam[i] = lam[k]; lam[k] = tmp;
-            for (r = 0; r < n; ++r) { tmp = Q[r * n + i]; Q[r * n + i] = Q[r * n + k]; Q[r * n + k] = tmp; }
+            for (r = 0; r < n; ++r) { tmp = Q[i * n + r]; Q[i * n + r] = Q[k * n + r]; Q[k * n + r] = tmp; }
         }
     }
+    for (i = 0; i < n; ++i)  /* the eigenvectors as columns */
+        for (j = 0; j < i; ++j) { double tmp = Q[i * n + j]; Q[i * n + j] = Q[j * n + i]; Q[j * n + i] = tmp; }
 }
 
 /* ------------------------------------------------------------------ extreme eigenvalues only */

@@ -112,6 +112,55 @@ static int add_moments(nec_ws *ws)
     return 0;
 }
 
+/* hessian = T^T Hu T - gp I_c, Hu <- its symmetric whole (points' upper triangle + the symmetrized
+ * curvature Hc).  T (U x DD) is the identity from the omega coordinates 6i + a of u to the tangent's
+ * 3i + a and V (5.7) from the dp coordinates 6i + 3 + a to the sphere's 3(M-1) + b: T^T Hu T is Hu on
+ * the rotation block, (Hu_{.,dp} V) on the cross block and V^T Hu_{dp,dp} V on the sphere's, the
+ * products over the dp rows only (the other rows of T are 0 there; each sum in the order of the dense
+ * product, the same numbers).  References: paper eq. 5.7. */
+static int project_hessian(double *Hu, const double *Hc, const double *V, double gp, double *hessian)
+{
+    double *HV, small[2 * NEC_SMALL];
+    const int onstack = U * NC <= 2 * NEC_SMALL, R0 = 3 * (M - 1);
+    int a, b, i, k;
+    HV = onstack ? small : (double *)malloc(sizeof(double) * (size_t)U * NC);
+    if (!HV) return NEC_ERR_MEMORY;
+    for (a = 0; a < U; ++a)  /* full symmetric Hu = points (upper) + curvature */
+        for (b = a; b < U; ++b) {
+            double h = Hu[a * U + b] + 0.5 * (Hc[a * U + b] + Hc[b * U + a]);
+            Hu[a * U + b] = Hu[b * U + a] = h;
+        }
+    for (a = 0; a < U; ++a) {  /* HV = Hu_{., dp} V (U x NC) */
+        double *hv = HV + a * NC;
+        for (b = 0; b < NC; ++b) hv[b] = 0.0;
+        for (i = 0; i < M - 1; ++i)
+            for (k = 0; k < 3; ++k) {
+                const double h = Hu[a * U + 6 * i + 3 + k], *v = V + (3 * i + k) * NC;
+                for (b = 0; b < NC; ++b) hv[b] += h * v[b];
+            }
+    }
+    for (i = 0; i < M - 1; ++i)  /* rows of the rotation block: Hu's, then the cross block */
+        for (k = 0; k < 3; ++k) {
+            const int r = 3 * i + k, ur = 6 * i + k;
+            int j, l;
+            for (j = i; j < M - 1; ++j)
+                for (l = j == i ? k : 0; l < 3; ++l) hessian[r * DD + 3 * j + l] = Hu[ur * U + 6 * j + l];
+            for (b = 0; b < NC; ++b) hessian[r * DD + R0 + b] = HV[ur * NC + b];
+        }
+    for (a = 0; a < NC; ++a)  /* the sphere's block: V^T HV_{dp, .} */
+        for (b = a; b < NC; ++b) {
+            double s = 0.0;
+            for (i = 0; i < M - 1; ++i)
+                for (k = 0; k < 3; ++k) s += V[(3 * i + k) * NC + a] * HV[(6 * i + 3 + k) * NC + b];
+            if (a == b) s -= gp;
+            hessian[(R0 + a) * DD + R0 + b] = s;
+        }
+    for (a = 0; a < DD; ++a)
+        for (b = 0; b < a; ++b) hessian[a * DD + b] = hessian[b * DD + a];
+    if (!onstack) free(HV);
+    return 0;
+}
+
 /* ------------------------------------------------------------------ gradient and Hessian */
 
 int nec_i_finish(const nec_ws *ws, const double *P, double *gradient, double *hessian)
@@ -124,12 +173,15 @@ int nec_i_finish_with(const nec_ws *ws, const double *P, const double *gu_extra,
     double V[NP * NC], gu[U], gp = 0.0;
     const int ne = 9 * ws->nslots;
     int i, a, b;
-    /* u-gradient, then T^T: omega parts copy, c part = sum_i V_i^T g_{p_i} */
-    for (a = 0; a < U; ++a) {
-        double s = 0.0;
-        for (i = 0; i < ne; ++i) s += ws->JT[(size_t)i * U + a] * ws->s[i];
-        gu[a] = gu_extra ? s + gu_extra[a] : s;
+    /* u-gradient (the rows of JT in turn: each gu[a] summed in the order of i, contiguous), then T^T: omega
+     * parts copy, c part = sum_i V_i^T g_{p_i} */
+    for (a = 0; a < U; ++a) gu[a] = 0.0;
+    for (i = 0; i < ne; ++i) {
+        const double *row = ws->JT + (size_t)i * U, si = ws->s[i];
+        for (a = 0; a < U; ++a) gu[a] += row[a] * si;
     }
+    if (gu_extra)
+        for (a = 0; a < U; ++a) gu[a] += gu_extra[a];
     nec_i_sphere_basis(P, V);
     for (i = 0; i < M - 1; ++i)
         for (a = 0; a < 3; ++a) gp += gu[6 * i + 3 + a] * P[3 * i + a];
@@ -144,41 +196,9 @@ int nec_i_finish_with(const nec_ws *ws, const double *P, const double *gu_extra,
         }
     }
     if (hessian) {
-        double *T, *HT, small[2 * NEC_SMALL];
-        int rc = add_moments((nec_ws *)ws), onstack = U * DD <= NEC_SMALL;
+        int rc = add_moments((nec_ws *)ws);
         if (rc) return rc;
-        T = onstack ? small : (double *)malloc(sizeof(double) * (size_t)U * DD);
-        HT = onstack ? small + NEC_SMALL : (double *)malloc(sizeof(double) * (size_t)U * DD);
-        if (!T || !HT) { if (!onstack) { free(T); free(HT); } return NEC_ERR_MEMORY; }
-        memset(T, 0, sizeof(double) * (size_t)U * DD);
-        for (a = 0; a < U; ++a)  /* full symmetric Hu = points (upper) + curvature */
-            for (b = a; b < U; ++b) {
-                double h = ws->Hu[a * U + b] + 0.5 * (ws->Hc[a * U + b] + ws->Hc[b * U + a]);
-                ws->Hu[a * U + b] = ws->Hu[b * U + a] = h;
-            }
-        for (i = 0; i < M - 1; ++i)
-            for (a = 0; a < 3; ++a) {
-                T[(6 * i + a) * DD + 3 * i + a] = 1.0;
-                for (b = 0; b < NC; ++b) T[(6 * i + 3 + a) * DD + 3 * (M - 1) + b] = V[(3 * i + a) * NC + b];
-            }
-        for (a = 0; a < U; ++a)
-            for (b = 0; b < DD; ++b) {
-                double s = 0.0;
-                int k;
-                for (k = 0; k < U; ++k) s += ws->Hu[a * U + k] * T[k * DD + b];
-                HT[a * DD + b] = s;
-            }
-        for (a = 0; a < DD; ++a)
-            for (b = a; b < DD; ++b) {
-                double s = 0.0;
-                int k;
-                for (k = 0; k < U; ++k) s += T[k * DD + a] * HT[k * DD + b];
-                if (a == b && a >= 3 * (M - 1)) s -= gp;
-                hessian[a * DD + b] = s;
-            }
-        for (a = 0; a < DD; ++a)
-            for (b = 0; b < a; ++b) hessian[a * DD + b] = hessian[b * DD + a];
-        if (!onstack) { free(T); free(HT); }
+        return project_hessian(ws->Hu, ws->Hc, V, gp, hessian);
     }
     return 0;
 }
