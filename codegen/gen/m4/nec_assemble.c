@@ -98,13 +98,20 @@ static int add_moments(nec_ws *ws)
                     KJ[(mo->sa ? o + 3 * d : d + 3 * o) * U + uu] = acc;
                 }
         }
-        for (uu = mo->lo_a; uu < mo->hi_a; ++uu)
-            for (q = mo->lo_b; q < mo->hi_b; ++q) {
-                double acc = 0.0;
-                for (e = 0; e < 9; ++e) acc += JTa[(size_t)e * U + uu] * KJ[e * U + q];
-                Hy[uu * U + q] += acc;
-                if (mo->a != mo->b) Hy[q * U + uu] += acc;
+        /* Hy += Je_a^T (K Je_b) (and its transpose): per row uu, the sums over e in turn along q
+         * (contiguous rows of KJ, vectorized), each in the order of e.  A cell (r, c), r <= c (the ones
+         * read), still gets its row r's term before its column's, as in the loop over (uu, q). */
+        for (uu = mo->lo_a; uu < mo->hi_a; ++uu) {
+            double acc[U];
+            for (q = mo->lo_b; q < mo->hi_b; ++q) acc[q] = 0.0;
+            for (e = 0; e < 9; ++e) {
+                const double ja = JTa[(size_t)e * U + uu], *kj = KJ + e * U;
+                for (q = mo->lo_b; q < mo->hi_b; ++q) acc[q] += ja * kj[q];
             }
+            for (q = mo->lo_b; q < mo->hi_b; ++q) Hy[uu * U + q] += acc[q];
+            if (mo->a != mo->b)
+                for (q = mo->lo_b; q < mo->hi_b; ++q) Hy[q * U + uu] += acc[q];
+        }
     }
     for (uu = 0; uu < U; ++uu)
         for (q = uu; q < U; ++q) ws->Hu[uu * U + q] -= 2.0 * Hy[uu * U + q];
