@@ -46,7 +46,27 @@ static void tridiagonalize(int n, double *W, double *d, double *e)
             h -= f * g;
             d[i - 1] = f - g;
             for (j = 0; j < i; ++j) e[j] = 0.0;
-            for (j = 0; j < i; ++j) {
+            for (j = 0; j + 1 < i; j += 2) {  /* columns j, j + 1 together: two independent sums, each e[k]
+                                                * still gets column j's term before column j + 1's */
+                const double *wj = W + j * n, *wj1 = wj + n, f1 = d[j + 1];
+                double g1;
+                f = d[j];
+                W[i * n + j] = f;
+                W[i * n + j + 1] = f1;
+                g = e[j] + wj[j] * f;
+                g += wj[j + 1] * d[j + 1];
+                e[j + 1] += wj[j + 1] * f;
+                g1 = e[j + 1] + wj1[j + 1] * f1;
+                for (k = j + 2; k <= i - 1; ++k) {
+                    g += wj[k] * d[k];
+                    e[k] += wj[k] * f;
+                    g1 += wj1[k] * d[k];
+                    e[k] += wj1[k] * f1;
+                }
+                e[j] = g;
+                e[j + 1] = g1;
+            }
+            for (; j < i; ++j) {
                 const double *wj = W + j * n;
                 f = d[j];
                 W[i * n + j] = f;
@@ -76,7 +96,12 @@ static void tridiagonalize(int n, double *W, double *d, double *e)
         h = d[i + 1];
         if (h != 0.0) {
             for (k = 0; k <= i; ++k) d[k] = wi1[k] / h;
-            for (j = 0; j <= i; ++j) {
+            for (j = 0; j + 1 <= i; j += 2) {  /* rows j, j + 1 together: two independent sums */
+                double g = 0.0, g1 = 0.0, *wj = W + j * n, *wj1 = wj + n;
+                for (k = 0; k <= i; ++k) { g += wi1[k] * wj[k]; g1 += wi1[k] * wj1[k]; }
+                for (k = 0; k <= i; ++k) { wj[k] -= g * d[k]; wj1[k] -= g1 * d[k]; }
+            }
+            for (; j <= i; ++j) {
                 double g = 0.0, *wj = W + j * n;
                 for (k = 0; k <= i; ++k) g += wi1[k] * wj[k];
                 for (k = 0; k <= i; ++k) wj[k] -= g * d[k];
