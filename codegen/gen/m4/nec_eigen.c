@@ -10,7 +10,11 @@
  * with Wilkinson-like shifts (tred2 / tql2 of EISPACK, in the arrangement of JAMA), eigenvalues
  * ascending, eigenvectors in the columns of Q.  About 4/3 n^3 + 3 n^3 flops against the many
  * sweeps of cyclic Jacobi (the previous solver): at n = 29 (m = 6) 0.26 ms -> about 0.03 ms, at
- * n = 53 (m = 10) 1.5 ms -> about 0.1 ms per call, a fixed cost of every Newton iteration.
+ * n = 53 (m = 10) 1.5 ms -> about 0.1 ms per call, a fixed cost of every Newton iteration.  The
+ * matrix is kept transposed (the eigenvectors in rows until the end), so that the O(n^3) loops run
+ * along contiguous rows (the rotations vectorized) and independent sums run two at a time: the same
+ * operations in the same order as JAMA's, the same eigenpairs bit for bit, 44 -> 31 us at n = 29 and
+ * 200 -> 120 us at n = 53 (the QL's sqrt/division chain of each rotation is most of what is left).
  * nec_i_extreme_eigenvalues: lambda_min and lambda_max only (the reciprocal condition of the
  * constraint selection, nec_select.c), by tridiagonalization and Laguerre's iteration at both ends.
  *
