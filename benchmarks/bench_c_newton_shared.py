@@ -10,6 +10,12 @@ and ``ours.nec_c_corrected_solver_prepare`` (corrected: ``nec_corrected_newton_p
 the C call alone (inputs in the workspace untimed), old and new alternating call by call; each round calls
 each library 10 times per trial, the best round per trial kept, the mean over the trials reported in us.
 Every old result is checked against the new one (motion to 1e-12, the same iteration count).
+
+Measured (2 shared cores, old = main at d131a8b, new = the transposed nec_eigh and the structured T^T H T of
+nec_assemble.c, ``--rounds 3``, one run): C alone new/old F_n m3 1.00, m6 0.92, m8 0.91, m10 0.88; corrected
+m3 0.99, m6 0.86, m8 0.85, m10 0.77; every motion bit for bit equal (|diff| 0) and every iteration count the
+same.  nec_eigh alone (random SPD, best of 30 x 50 calls): 44 -> 31 us at d = 29, 200 -> 120 us at d = 53,
+the eigenpairs bit for bit equal.
 References: paper Section 5 (the Newton).
 """
 
