@@ -160,16 +160,12 @@ static int reselect(est_problem *pb, const double *R, const double *P, const nec
  * at least 80% of the points are in front whatever the sign of the depths within rounding of 0. */
 static int cheirality(int n, const double *x, const double *R, const double *p)
 {
-    int i, r, pos = 0, neg = 0, unsure = 0;
+    int i, pos = 0, neg = 0, unsure = 0;
     for (i = 0; i < n; ++i) {
         const double *x1 = x + 6 * i, *x2 = x1 + 3;
-        double Rx[3], a11, a12, a22, b1, b2, det, l1, l2;
-        for (r = 0; r < 3; ++r) Rx[r] = R[3 * r] * x1[0] + R[3 * r + 1] * x1[1] + R[3 * r + 2] * x1[2];
-        a11 = Rx[0] * Rx[0] + Rx[1] * Rx[1] + Rx[2] * Rx[2];
-        a12 = -(Rx[0] * x2[0] + Rx[1] * x2[1] + Rx[2] * x2[2]);
-        a22 = x2[0] * x2[0] + x2[1] * x2[1] + x2[2] * x2[2];
-        b1 = -(Rx[0] * p[0] + Rx[1] * p[1] + Rx[2] * p[2]);
-        b2 = x2[0] * p[0] + x2[1] * p[1] + x2[2] * p[2];
+        double s[5], a11, a12, a22, b1, b2, det, l1, l2;
+        nec_i_depth_system(R, p, x1, x2, s);
+        a11 = s[0], a12 = s[1], a22 = s[2], b1 = s[3], b2 = s[4];
         det = a11 * a22 - a12 * a12;
         if (!(fabs(det) > EST_DEPTH_RTOL * a11 * a22)) { unsure++; continue; }
         l1 = (a22 * b1 - a12 * b2) / det;

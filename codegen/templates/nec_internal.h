@@ -239,4 +239,20 @@ void nec_i_chart_motion(nec_chart *ch, const double *R, double *gu, double *Hu, 
 /* nec_i_finish with gu_extra (U, may be NULL) added to the u-gradient JT^T s. */
 int nec_i_finish_with(const nec_ws *ws, const double *P, const double *gu_extra, double *gradient, double *hessian);
 
+/* The 2 x 2 normal equations of l2 x2 = R l1 x1 + p (initialization.triangulate_depths_stack):
+ * s = (a11, a12, a22, b1, b2) of [a11 a12; a12 a22] (l1, l2) = (b1, b2); shared by nec_initialize.c and
+ * nec_estimate.c (the same expressions in the same order as the numpy). */
+static inline void nec_i_depth_system(const double *R, const double *p, const double *x1, const double *x2,
+                                      double *s)
+{
+    double Rx[3];
+    int r;
+    for (r = 0; r < 3; ++r) Rx[r] = R[3 * r] * x1[0] + R[3 * r + 1] * x1[1] + R[3 * r + 2] * x1[2];
+    s[0] = Rx[0] * Rx[0] + Rx[1] * Rx[1] + Rx[2] * Rx[2];
+    s[1] = -(Rx[0] * x2[0] + Rx[1] * x2[1] + Rx[2] * x2[2]);
+    s[2] = x2[0] * x2[0] + x2[1] * x2[1] + x2[2] * x2[2];
+    s[3] = -(Rx[0] * p[0] + Rx[1] * p[1] + Rx[2] * p[2]);
+    s[4] = x2[0] * p[0] + x2[1] * p[1] + x2[2] * p[2];
+}
+
 #endif

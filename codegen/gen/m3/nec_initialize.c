@@ -192,17 +192,11 @@ static void normalization_matrix(const double *t, double *T)
 static inline void depth_terms(const double *R, const double *p, const double *x1, const double *x2, double *n1,
                                double *n2, double *det)
 {
-    double Rx[3], a11, a12, a22, b1, b2;
-    int r;
-    for (r = 0; r < 3; ++r) Rx[r] = R[3 * r] * x1[0] + R[3 * r + 1] * x1[1] + R[3 * r + 2] * x1[2];
-    a11 = Rx[0] * Rx[0] + Rx[1] * Rx[1] + Rx[2] * Rx[2];
-    a12 = -(Rx[0] * x2[0] + Rx[1] * x2[1] + Rx[2] * x2[2]);
-    a22 = x2[0] * x2[0] + x2[1] * x2[1] + x2[2] * x2[2];
-    b1 = -(Rx[0] * p[0] + Rx[1] * p[1] + Rx[2] * p[2]);
-    b2 = x2[0] * p[0] + x2[1] * p[1] + x2[2] * p[2];
-    *det = a11 * a22 - a12 * a12;
-    *n1 = a22 * b1 - a12 * b2;
-    *n2 = a11 * b2 - a12 * b1;
+    double s[5];
+    nec_i_depth_system(R, p, x1, x2, s);
+    *det = s[0] * s[2] - s[1] * s[1];
+    *n1 = s[2] * s[3] - s[1] * s[4];
+    *n2 = s[0] * s[4] - s[1] * s[3];
 }
 
 /* Depths (l1, l2), as triangulate_depths_stack (the same formula and the same clamp of the determinant). */
