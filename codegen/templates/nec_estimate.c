@@ -207,12 +207,6 @@ static int rotation_only(int n, const double *x, const double *D, double value)
     return S / (2 * size - 3) / (sigma * sigma) > EST_BAND * thr ? 0 : NEC_EST_ROTATION_ONLY;
 }
 
-static int cmp_double(const void *a, const void *b)
-{
-    double u = *(const double *)a, v = *(const double *)b;
-    return (u > v) - (u < v);
-}
-
 /* losses.term_outliers with one constraint per point (dof 1) and notes.outlier_notes: 0 when the count
  * beyond the chi-square quantile, counted at a threshold lowered by the band, is at most 5% of the points. */
 static int outliers(int n, const double *terms)
@@ -224,8 +218,7 @@ static int outliers(int n, const double *terms)
         if (!isfinite(terms[i])) { free(v); return NEC_EST_OUTLIERS; }
         v[i] = terms[i] / (c * c * c);
     }
-    qsort(v, (size_t)n, sizeof(double), cmp_double);
-    s2 = n % 2 ? v[n / 2] : (v[n / 2 - 1] + v[n / 2]) / 2.0;
+    s2 = nec_i_median(v, n);
     free(v);
     if (s2 < 1e-300) s2 = 1e-300;
     q = 1.0 - a + EST_Z999 * sqrt(a);

@@ -233,8 +233,8 @@ static int cmp_double(const void *a, const void *b)
 }
 
 /* The median of v[0..n) (sorted in place), as numpy.median: the mean of the two middle values.
- * Insertion sort for a point's constraints (n <= L), qsort over the points. */
-static double median(double *v, int n)
+ * Insertion sort for a point's constraints (n <= L), qsort over the points.  Shared (nec_internal.h). */
+double nec_i_median(double *v, int n)
 {
     if (n <= 32) {
         int i, j;
@@ -454,14 +454,14 @@ int nec_select_noise(int n, const double *x, const double *D, const int *visible
             }
             c2[l] = (b[l] / 2.0) * (b[l] / 2.0) / g;
         }
-        if (ok) { level[i] = median(c2, pt.nl) / 0.4549; ++nlev; }
+        if (ok) { level[i] = nec_i_median(c2, pt.nl) / 0.4549; ++nlev; }
     }
     if (noise_k > 0.0 && isnan(sigma2)) {  /* sigma^2 = the median level over the points (noise_level) */
         double *tmp = (double *)malloc(sizeof(double) * (nlev > 0 ? (size_t)nlev : 1));
         int t = 0;
         if (!tmp) { rc = NEC_ERR_MEMORY; goto done; }
         for (i = 0; i < n; ++i) if (isfinite(level[i])) tmp[t++] = level[i];
-        sigma2 = t ? median(tmp, t) : NAN;
+        sigma2 = t ? nec_i_median(tmp, t) : NAN;
         free(tmp);
     }
     if (noise_k <= 0.0) sigma2 = NAN;

@@ -245,6 +245,9 @@ void nec_i_chart_motion(nec_chart *ch, const double *R, double *gu, double *Hu, 
 /* nec_i_finish with gu_extra (U, may be NULL) added to the u-gradient JT^T s. */
 int nec_i_finish_with(const nec_ws *ws, const double *P, const double *gu_extra, double *gradient, double *hessian);
 
+/* The median of v[0..n) as numpy.median (v sorted in place; nec_select.c). */
+double nec_i_median(double *v, int n);
+
 /* The 2 x 2 normal equations of l2 x2 = R l1 x1 + p (initialization.triangulate_depths_stack):
  * s = (a11, a12, a22, b1, b2) of [a11 a12; a12 a22] (l1, l2) = (b1, b2); shared by nec_initialize.c and
  * nec_estimate.c (the same expressions in the same order as the numpy). */
