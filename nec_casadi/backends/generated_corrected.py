@@ -65,12 +65,13 @@ def corrected_library(m: int):
     return load_library(m, cflags())
 
 
-def _complete_points(x, visible) -> np.ndarray:
-    """x as float64 (n, m, 3) of complete tracks; another shape or gaps are an InputError."""
+def _complete_points(x, visible, finite: bool = True) -> np.ndarray:
+    """x as float64 (n, m, 3) of complete tracks; another shape or gaps are an InputError.  ``finite``
+    False: the caller checks the entries finite itself (_newton, on its workspace copy)."""
     x = np.asarray(x, float)
     if x.ndim != 3 or x.shape[2] != 3:
         raise InputError(f"x must be (n, m, 3); got {x.shape}")
-    if visibility_array(visible, x.shape[0], x.shape[1]) is not None or not np.isfinite(x).all():
+    if visibility_array(visible, x.shape[0], x.shape[1]) is not None or (finite and not np.isfinite(x).all()):
         raise InputError(GAPS)
     return x
 
@@ -208,13 +209,8 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
     library look-up ``corrected_library`` is part of the key, so replacing it takes effect); the result
     struct is read as the F_n Newton's.
     """
-    x = np.asarray(x, float)
-    shape = x.shape
-    if len(shape) != 3 or shape[2] != 3:
-        raise InputError(f"x must be (n, m, 3); got {shape}")
-    n, m = shape[0], shape[1]
-    if visible is not None and visibility_array(visible, n, m) is not None:
-        raise InputError(GAPS)
+    x = _complete_points(x, visible, finite=False)
+    n, m = x.shape[0], x.shape[1]
     key = (corrected_library, projected, n, m, options, path, start)  # the library look-up: replaceable
     plan = plans().get(key) or _corrected_plan(key, n, m, options, path, start, projected)
     ws = plan.ws
