@@ -51,7 +51,6 @@ from nec_casadi.backends.c_marshal import (
     error_name,
     keep_plan,
     load_inputs,
-    newton_result,  # noqa: F401 (re-exported: generated_c.newton_result is the result reader's old home)
     plans,
     read_result,
     workspace,
@@ -275,16 +274,6 @@ def _solver(m: int):
     return load_library(m, cflags()), result_type(m)
 
 
-@lru_cache(maxsize=64)
-def _plan(m: int, options: NewtonOptions | None, loss: str, loss_scale: float) -> tuple:
-    """What solve_c needs per (m, options, loss): (nec_newton, the options struct, its address, the result
-    type, the history length).  Cached (NewtonOptions is frozen: a changed option is another key); the
-    struct is kept alive with its address."""
-    lib, res_type = _solver(m)
-    opt = c_options(options, loss, loss_scale)
-    return lib.nec_newton, opt, ctypes.addressof(opt), res_type, 3 * max(opt.max_iterations, 1)
-
-
 def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, loss: str = "trivial",
             loss_scale: float = 1.0, visible=None, estimator: str = "fn") -> NewtonResult:
     """The whole Riemannian Newton iteration (nec_casadi.solvers.newton) in C.
@@ -332,10 +321,10 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
 
 def _fn_plan(n: int, m: int, options: NewtonOptions | None, loss: str, loss_scale: float) -> Plan:
     """The Plan of solve_c for (n, m, options, loss) in this thread (kept when its workspace is)."""
-    newton, opt, address, _, hl = _plan(m, options, loss, loss_scale)  # checks the loss (InputError)
-    ws = workspace(n, m, hl)  # this thread's, kept per shape (a large one made for this call)
+    opt = c_options(options, loss, loss_scale)  # checks the loss (InputError); the plan keeps it alive
+    ws = workspace(n, m, 3 * max(opt.max_iterations, 1))  # this thread's, kept per shape (a large one made per call)
     a_x, a_d, a_w, a_r, a_p, _ = ws.addresses
-    plan = Plan(ws, newton, (n, a_x, a_d, None, a_w, a_r, a_p, address), m, opt)
+    plan = Plan(ws, _solver(m)[0].nec_newton, (n, a_x, a_d, None, a_w, a_r, a_p, ctypes.addressof(opt)), m, opt)
     return keep_plan((n, m, options, loss, loss_scale), plan)
 
 
