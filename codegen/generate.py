@@ -12,8 +12,8 @@
 - ``nec_solver.h``: the API; the solver (templates/, LIBRARY_SOURCES), one
   concept per file: ``nec_linalg.c`` (3x3 helpers, sphere basis,
   geodesic), ``nec_eigen.c`` (the eigensolver), ``nec_objective.c`` (workspace, kernels of complete tracks,
-  per-point loops for G (4.14), its solve and the exact Hessian terms;
-  nec_evaluate), ``nec_assemble.c`` (moments, gradient and Hessian assembly),
+  nec_evaluate) with the per-point loops for G (4.14), its solve and the exact Hessian terms inlined from
+  ``nec_point_terms.h`` (``nec_point_terms_m2.h`` at M = 2; TEMPLATE_HEADERS), ``nec_assemble.c`` (moments, gradient and Hessian assembly),
   ``nec_newton.c`` (the trust-region Riemannian Newton method of
   nec_casadi.solvers.newton), ``nec_select.c`` (constraint selection), ``nec_pixels.c``
   (nec_solve from pixels);
@@ -64,8 +64,10 @@ LIBRARY_SOURCES = ("nec_linalg.c", "nec_eigen.c", "nec_objective.c", "nec_assemb
                    "nec_corrected_points.c", "nec_chart.c", "nec_corrected.c", "nec_corrected_newton.c",
                    "nec_initialize.c", "nec_rotation_only.c", "nec_pair_scores.c", "nec_estimate.c",
                    "nec_kernels.c")
-TEMPLATE_FILES = ("nec_solver.h", "nec_internal.h", "nec_dense.h", *(f for f in LIBRARY_SOURCES if f != "nec_kernels.c"),
-                  "nec_solve_main.c", "Makefile")
+# The concept headers of static inline code, each included by the files that inline it (templates/Makefile).
+TEMPLATE_HEADERS = ("nec_point_terms.h", "nec_point_terms_m2.h")
+TEMPLATE_FILES = ("nec_solver.h", "nec_internal.h", "nec_dense.h", *TEMPLATE_HEADERS,
+                  *(f for f in LIBRARY_SOURCES if f != "nec_kernels.c"), "nec_solve_main.c", "Makefile")
 MAX_VIEWS = 60
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import ctypes
 import filecmp
 import functools
+import re
 import shutil
 import subprocess
 import sys
@@ -19,7 +20,13 @@ from unittest import mock
 
 import numpy as np
 import pytest
-from nec_casadi.codegen.generate import LIBRARY_SOURCES, TEMPLATES, generate, read_sample_input
+from nec_casadi.codegen.generate import (
+    LIBRARY_SOURCES,
+    TEMPLATE_FILES,
+    TEMPLATES,
+    generate,
+    read_sample_input,
+)
 from nec_casadi.codegen.kernels import all_kernels, jets_in_delta
 
 from nec_casadi.backends.casadi_vm import NormalizedEpipolarCost, motion_arrays
@@ -467,6 +474,32 @@ def test_makefile_builds_the_library_sources():
     assert obj.split("=", 1)[1].split() == [f[:-2] + ".o" for f in LIBRARY_SOURCES]
     for f in LIBRARY_SOURCES:
         assert f"{f[:-2]}.o: {f} " in text and f"-c {f} -o $@" in text, f
+
+
+def included(name: str, seen: set[str] | None = None) -> set[str]:
+    """The local headers a template includes, directly or through another one."""
+    seen = set() if seen is None else seen
+    path = TEMPLATES / name
+    text = path.read_text() if path.exists() else ""
+    for h in re.findall(r'^#include "([^"]+)"', text, flags=re.M):
+        if h not in seen:
+            seen.add(h)
+            included(h, seen)
+    return seen
+
+
+def test_makefile_rules_list_every_included_header():
+    """Each object's rule in templates/Makefile depends on every header its source includes (the
+    concept headers of static inline code among them), and every template header is shipped."""
+    text = (TEMPLATES / "Makefile").read_text().replace("\\\n", " ")
+    rules = {ln.split(":", 1)[0]: set(ln.split(":", 1)[1].split()) for ln in text.splitlines()
+             if re.match(r"^nec_\w+\.o:", ln)}
+    for f in LIBRARY_SOURCES:
+        if f == "nec_kernels.c":
+            continue
+        missing = included(f) - rules[f[:-2] + ".o"]
+        assert not missing, (f, missing)
+        assert included(f) <= set(TEMPLATE_FILES) | {"nec_kernels.h", "nec_config.h"}, f
 
 
 @needs_make

@@ -26,13 +26,14 @@ nec_linalg.o: nec_linalg.c nec_solver.h nec_internal.h nec_config.h
 nec_eigen.o: nec_eigen.c nec_solver.h nec_internal.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_eigen.c -o $@
 
-nec_objective.o: nec_objective.c nec_solver.h nec_internal.h nec_dense.h nec_kernels.h nec_config.h
+nec_objective.o: nec_objective.c nec_solver.h nec_internal.h nec_dense.h nec_point_terms.h nec_point_terms_m2.h \
+                 nec_kernels.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_objective.c -o $@
 
 nec_assemble.o: nec_assemble.c nec_solver.h nec_internal.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_assemble.c -o $@
 
-nec_newton.o: nec_newton.c nec_solver.h nec_internal.h nec_config.h
+nec_newton.o: nec_newton.c nec_solver.h nec_internal.h nec_dense.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_newton.c -o $@
 
 nec_select.o: nec_select.c nec_solver.h nec_internal.h nec_config.h

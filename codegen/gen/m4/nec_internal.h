@@ -15,8 +15,8 @@
  * distinct pair used for tracks with missing observations.
  *
  * Files: nec_linalg.c (3x3 helpers, sphere basis, geodesic), nec_eigen.c (nec_eigh),
- * nec_objective.c (workspace, kernels of complete tracks, per-point terms,
- * nec_evaluate), nec_assemble.c (moments, gradient and Hessian), nec_newton.c,
+ * nec_objective.c (workspace, kernels of complete tracks, nec_evaluate; the per-point terms in
+ * nec_point_terms.h, nec_point_terms_m2.h), nec_assemble.c (moments, gradient and Hessian), nec_newton.c,
  * nec_select.c, nec_pixels.c (nec_solve), nec_composed_jets.c (E_jk of any span)
  * and nec_visibility.c (missing observations: the visible != NULL branch of the API).
  */
@@ -99,7 +99,7 @@ double nec_i_norm(const double *v, int n);
 int nec_i_all_finite(const double *v, int n);
 void nec_i_colmajor3(const double *R, double *Rk);
 
-/* nec_objective.c */
+/* nec_objective.c (the per-point terms: nec_point_terms.h) */
 nec_ws *nec_i_ws_alloc(int nslots, const double *D);
 void nec_i_ws_free(nec_ws *ws);
 /* nec_evaluate of complete tracks in a workspace of nec_i_ws_alloc(L, D) reused across the calls (the
