@@ -25,7 +25,8 @@
   estimator (nec_casadi.solvers.corrected): per point the triangulated start, the correction
   (4.16) iterated to its fixed point and the KKT sensitivity; ``nec_corrected_evaluate``
   and ``nec_corrected_newton`` (complete tracks, trivial loss); ``nec_chart.c``: the same
-  for a fully constrained point in the chart of its 3D point (3 unknowns), the default path;
+  for a fully constrained point in the chart of its 3D point (3 unknowns), the default path, with the
+  cameras' jets and the motion level in ``nec_chart_motion.c``;
 - ``nec_initialize.c``: the linear initialization of complete tracks (nec_initialize, the C
   mirror of nec_casadi.solvers.initialization.linear_initialization);
 - ``nec_rotation_only.c``: the pure-rotation test of the degeneracy diagnostics
@@ -61,9 +62,9 @@ TEMPLATES = Path(__file__).resolve().parent / "templates"
 # nec_kernels.c is CasADi's output, the others are templates.
 LIBRARY_SOURCES = ("nec_linalg.c", "nec_eigen.c", "nec_objective.c", "nec_assemble.c", "nec_newton.c",
                    "nec_select.c", "nec_pixels.c", "nec_composed_jets.c", "nec_visibility.c",
-                   "nec_corrected_points.c", "nec_chart.c", "nec_corrected.c", "nec_corrected_newton.c",
-                   "nec_initialize.c", "nec_rotation_only.c", "nec_pair_scores.c", "nec_estimate.c",
-                   "nec_kernels.c")
+                   "nec_corrected_points.c", "nec_chart.c", "nec_chart_motion.c", "nec_corrected.c",
+                   "nec_corrected_newton.c", "nec_initialize.c", "nec_rotation_only.c", "nec_pair_scores.c",
+                   "nec_estimate.c", "nec_kernels.c")
 # The concept headers of static inline code, each included by the files that inline it (templates/Makefile).
 TEMPLATE_HEADERS = ("nec_point_terms.h", "nec_point_terms_m2.h")
 TEMPLATE_FILES = ("nec_solver.h", "nec_internal.h", "nec_dense.h", *TEMPLATE_HEADERS,

@@ -232,15 +232,15 @@ typedef struct {
     nec_chart_views va, vb;                  /* the chains at the accepted and at the trial point */
     int derivs;
 } nec_chart;
-/* The cameras, W_k and (derivs) Ja at (R, P); accumulators cleared. */
+/* nec_chart_motion.c: the cameras, W_k and (derivs) Ja at (R, P); accumulators cleared. */
 void nec_i_chart_setup(nec_chart *ch, const double *R, const double *P, const double *D, int derivs);
 /* One point (x: 3M, w: its mask, X: its triangulated 3D point in view 0's frame): 1 when it takes the
  * chart (t, xb (3M) set; want 1: s_a, want 2: also sum H_aa and S6 accumulated, want 3: the same for
  * the Gauss-Newton model), 0 when it takes the KKT path.  *steps: the polish steps accepted. */
 int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const double *X, int want, double *t,
                       double *xb, int *steps);
-/* gu = Ja^T s_a (U); with Hu: Hu (upper) += Ja^T (sum H_red) Ja, Hc (full, unless NULL) += the curvature of
- * s_a^T a(u). */
+/* nec_chart_motion.c: gu = Ja^T s_a (U); with Hu: Hu (upper) += Ja^T (sum H_red) Ja, Hc (full, unless
+ * NULL) += the curvature of s_a^T a(u). */
 void nec_i_chart_motion(nec_chart *ch, const double *R, double *gu, double *Hu, double *Hc);
 /* nec_i_finish with gu_extra (U, may be NULL) added to the u-gradient JT^T s. */
 int nec_i_finish_with(const nec_ws *ws, const double *P, const double *gu_extra, double *gradient, double *hessian);

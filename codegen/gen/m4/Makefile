@@ -11,9 +11,9 @@ AR ?= ar
 
 # the library's sources in the order of LIBRARY_SOURCES (codegen/generate.py)
 OBJ = nec_linalg.o nec_eigen.o nec_objective.o nec_assemble.o nec_newton.o nec_select.o nec_pixels.o \
-      nec_composed_jets.o nec_visibility.o nec_corrected_points.o nec_chart.o nec_corrected.o \
-      nec_corrected_newton.o nec_initialize.o nec_rotation_only.o nec_pair_scores.o nec_estimate.o \
-      nec_kernels.o
+      nec_composed_jets.o nec_visibility.o nec_corrected_points.o nec_chart.o nec_chart_motion.o \
+      nec_corrected.o nec_corrected_newton.o nec_initialize.o nec_rotation_only.o nec_pair_scores.o \
+      nec_estimate.o nec_kernels.o
 
 all: libnec.a nec_solve
 
@@ -53,6 +53,9 @@ nec_corrected_points.o: nec_corrected_points.c nec_solver.h nec_internal.h nec_d
 
 nec_chart.o: nec_chart.c nec_solver.h nec_internal.h nec_dense.h nec_kernels.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_chart.c -o $@
+
+nec_chart_motion.o: nec_chart_motion.c nec_solver.h nec_internal.h nec_config.h
+	$(CC) $(CFLAGS) -c nec_chart_motion.c -o $@
 
 nec_corrected.o: nec_corrected.c nec_solver.h nec_internal.h nec_dense.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_corrected.c -o $@
