@@ -15,7 +15,9 @@
   nec_evaluate) with the per-point loops for G (4.14), its solve and the exact Hessian terms inlined from
   ``nec_point_terms.h`` (``nec_point_terms_m2.h`` at M = 2; TEMPLATE_HEADERS), ``nec_assemble.c`` (moments, gradient and Hessian assembly),
   ``nec_newton.c`` (the trust-region Riemannian Newton method of
-  nec_casadi.solvers.newton), ``nec_select.c`` (constraint selection), ``nec_pixels.c``
+  nec_casadi.solvers.newton), ``nec_select.c`` (constraint selection; the noise-grounded rule in
+  ``nec_select_noise.c``, the epipoles' uncertainty in ``nec_noise_forms.c``, what both rules share in
+  ``nec_select.h``), ``nec_pixels.c``
   (nec_solve from pixels);
 - ``nec_visibility.c``: the same for tracks with missing observations (each point
   over its visible views, nec_casadi.objective.visibility; the ``visible != NULL``
@@ -61,12 +63,12 @@ TEMPLATES = Path(__file__).resolve().parent / "templates"
 # The .c files of libnec (every build lists these: templates/Makefile's OBJ, c_backend, the tests);
 # nec_kernels.c is CasADi's output, the others are templates.
 LIBRARY_SOURCES = ("nec_linalg.c", "nec_eigen.c", "nec_objective.c", "nec_assemble.c", "nec_newton.c",
-                   "nec_select.c", "nec_pixels.c", "nec_composed_jets.c", "nec_visibility.c",
-                   "nec_corrected_points.c", "nec_chart.c", "nec_chart_motion.c", "nec_corrected.c",
-                   "nec_corrected_newton.c", "nec_initialize.c", "nec_rotation_only.c", "nec_pair_scores.c",
-                   "nec_estimate.c", "nec_kernels.c")
+                   "nec_select.c", "nec_select_noise.c", "nec_noise_forms.c", "nec_pixels.c",
+                   "nec_composed_jets.c", "nec_visibility.c", "nec_corrected_points.c", "nec_chart.c",
+                   "nec_chart_motion.c", "nec_corrected.c", "nec_corrected_newton.c", "nec_initialize.c",
+                   "nec_rotation_only.c", "nec_pair_scores.c", "nec_estimate.c", "nec_kernels.c")
 # The concept headers of static inline code, each included by the files that inline it (templates/Makefile).
-TEMPLATE_HEADERS = ("nec_point_terms.h", "nec_point_terms_m2.h")
+TEMPLATE_HEADERS = ("nec_point_terms.h", "nec_point_terms_m2.h", "nec_select.h")
 TEMPLATE_FILES = ("nec_solver.h", "nec_internal.h", "nec_dense.h", *TEMPLATE_HEADERS,
                   *(f for f in LIBRARY_SOURCES if f != "nec_kernels.c"), "nec_solve_main.c", "Makefile")
 MAX_VIEWS = 60

@@ -10,10 +10,10 @@ CFLAGS += -std=c99 -Wall
 AR ?= ar
 
 # the library's sources in the order of LIBRARY_SOURCES (codegen/generate.py)
-OBJ = nec_linalg.o nec_eigen.o nec_objective.o nec_assemble.o nec_newton.o nec_select.o nec_pixels.o \
-      nec_composed_jets.o nec_visibility.o nec_corrected_points.o nec_chart.o nec_chart_motion.o \
-      nec_corrected.o nec_corrected_newton.o nec_initialize.o nec_rotation_only.o nec_pair_scores.o \
-      nec_estimate.o nec_kernels.o
+OBJ = nec_linalg.o nec_eigen.o nec_objective.o nec_assemble.o nec_newton.o nec_select.o \
+      nec_select_noise.o nec_noise_forms.o nec_pixels.o nec_composed_jets.o nec_visibility.o \
+      nec_corrected_points.o nec_chart.o nec_chart_motion.o nec_corrected.o nec_corrected_newton.o \
+      nec_initialize.o nec_rotation_only.o nec_pair_scores.o nec_estimate.o nec_kernels.o
 
 all: libnec.a nec_solve
 
@@ -36,8 +36,14 @@ nec_assemble.o: nec_assemble.c nec_solver.h nec_internal.h nec_config.h
 nec_newton.o: nec_newton.c nec_solver.h nec_internal.h nec_dense.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_newton.c -o $@
 
-nec_select.o: nec_select.c nec_solver.h nec_internal.h nec_config.h
+nec_select.o: nec_select.c nec_solver.h nec_internal.h nec_select.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_select.c -o $@
+
+nec_select_noise.o: nec_select_noise.c nec_solver.h nec_internal.h nec_select.h nec_config.h
+	$(CC) $(CFLAGS) -c nec_select_noise.c -o $@
+
+nec_noise_forms.o: nec_noise_forms.c nec_solver.h nec_internal.h nec_config.h
+	$(CC) $(CFLAGS) -c nec_noise_forms.c -o $@
 
 nec_pixels.o: nec_pixels.c nec_solver.h nec_internal.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_pixels.c -o $@

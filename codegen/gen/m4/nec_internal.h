@@ -17,7 +17,7 @@
  * Files: nec_linalg.c (3x3 helpers, sphere basis, geodesic), nec_eigen.c (nec_eigh),
  * nec_objective.c (workspace, kernels of complete tracks, nec_evaluate; the per-point terms in
  * nec_point_terms.h, nec_point_terms_m2.h), nec_assemble.c (moments, gradient and Hessian), nec_newton.c,
- * nec_select.c, nec_pixels.c (nec_solve), nec_composed_jets.c (E_jk of any span)
+ * nec_select.c, nec_select_noise.c, nec_noise_forms.c (the selection rules; nec_select.h), nec_pixels.c (nec_solve), nec_composed_jets.c (E_jk of any span)
  * and nec_visibility.c (missing observations: the visible != NULL branch of the API).
  */
 #ifndef NEC_INTERNAL_H
@@ -135,6 +135,9 @@ void nec_i_extreme_eigenvalues(int n, double *a, int psd, double *lmin, double *
 double nec_i_masked_rcond(const double *G, int nl, const double *w, const double *ref);
 /* 1 when visible is NULL or every entry of visible (n * M) is nonzero: the complete-track path. */
 int nec_i_all_visible(int n, const int *visible);
+/* nec_noise_forms.c: nec_noise_forms without the checks of its pairs (0 or NEC_ERR_MEMORY). */
+int nec_i_noise_forms(int np, const int *js, const int *ks, const double *R, const double *P, const double *D,
+                      const double *cov, double *forms);
 
 /* nec_newton.c: the trust-region Newton iteration on an evaluator (value, gradient, Hessian at (R, P)). */
 typedef int (*nec_i_evaluator)(void *ctx, const nec_options *o, const double *R, const double *P,
@@ -245,7 +248,7 @@ void nec_i_chart_motion(nec_chart *ch, const double *R, double *gu, double *Hu, 
 /* nec_i_finish with gu_extra (U, may be NULL) added to the u-gradient JT^T s. */
 int nec_i_finish_with(const nec_ws *ws, const double *P, const double *gu_extra, double *gradient, double *hessian);
 
-/* The median of v[0..n) as numpy.median (v sorted in place; nec_select.c). */
+/* The median of v[0..n) as numpy.median (v sorted in place; nec_select_noise.c). */
 double nec_i_median(double *v, int n);
 
 /* The 2 x 2 normal equations of l2 x2 = R l1 x1 + p (initialization.triangulate_depths_stack):
