@@ -34,7 +34,8 @@
 - ``nec_rotation_only.c``: the pure-rotation test of the degeneracy diagnostics
   (nec_casadi.diagnostics.rotation_only, its C mirror; independent of M);
 - ``nec_pair_scores.c``: the two-view scores and refinements of the pair-consistency test
-  (nec_casadi.diagnostics.two_view pair_scores / refine_pairs; nec_pair_scores, nec_pair_refine);
+  (nec_casadi.diagnostics.two_view pair_scores / refine_pairs; nec_pair_scores, nec_pair_refine), with
+  the residuals in ``nec_pair_residuals.h`` and the least squares of a step in ``nec_pair_lstsq.h``;
 - ``nec_estimate.c``: the whole two-view estimate in one call (nec_estimate_two_view, the C mirror of
   the clean path of nec_casadi.solvers.estimate at M = 2; a defer code elsewhere);
 - ``nec_solve_main.c``, ``Makefile`` (``make`` builds ``libnec.a`` and
@@ -68,7 +69,7 @@ LIBRARY_SOURCES = ("nec_linalg.c", "nec_eigen.c", "nec_objective.c", "nec_assemb
                    "nec_chart_motion.c", "nec_corrected.c", "nec_corrected_newton.c", "nec_initialize.c",
                    "nec_rotation_only.c", "nec_pair_scores.c", "nec_estimate.c", "nec_kernels.c")
 # The concept headers of static inline code, each included by the files that inline it (templates/Makefile).
-TEMPLATE_HEADERS = ("nec_point_terms.h", "nec_point_terms_m2.h", "nec_select.h")
+TEMPLATE_HEADERS = ("nec_point_terms.h", "nec_point_terms_m2.h", "nec_select.h", "nec_pair_residuals.h", "nec_pair_lstsq.h")
 TEMPLATE_FILES = ("nec_solver.h", "nec_internal.h", "nec_dense.h", *TEMPLATE_HEADERS,
                   *(f for f in LIBRARY_SOURCES if f != "nec_kernels.c"), "nec_solve_main.c", "Makefile")
 MAX_VIEWS = 60

@@ -75,8 +75,10 @@ nec_initialize.o: nec_initialize.c nec_solver.h nec_internal.h nec_config.h
 nec_rotation_only.o: nec_rotation_only.c nec_solver.h nec_internal.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_rotation_only.c -o $@
 
-nec_pair_scores.o: nec_pair_scores.c nec_solver.h nec_internal.h nec_config.h
+nec_pair_scores.o: nec_pair_scores.c nec_solver.h nec_internal.h nec_pair_residuals.h nec_pair_lstsq.h \
+                   nec_config.h
 	$(CC) $(CFLAGS) -c nec_pair_scores.c -o $@
+
 
 nec_estimate.o: nec_estimate.c nec_solver.h nec_internal.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_estimate.c -o $@

@@ -8,8 +8,9 @@
  * nec_select.h: what the two selection rules share (nec_select.c: nec_select_constraints, the absolute
  * rule; nec_select_noise.c: nec_select_noise, the noise-grounded one): the workspace with every used
  * pair's essential matrix at the motion (pairs_at), each point's pattern, its Grammian G (4.14) over the
- * pattern and the reference sizes of G's diagonal.  static inline: each rule's per-point loop inlines
- * them (the library is built without LTO).
+ * pattern and the reference sizes of G's diagonal.  Static functions, each rule's file its own copy: the
+ * per-point loops keep them in their translation unit (the library is built without LTO), and both rules
+ * use every one.
  *
  * References: paper eq. 4.4, 4.14, Comment 1.
  */
@@ -24,8 +25,8 @@
 /* Reference size of each diagonal entry of G (nec_casadi.objective.constraints.column_scales):
  * |E_l|^2 |x_j|^2 |x_k|^2 (tr D_j + tr D_k) / 2 for the point's pairs; an entry below 1e-14 of
  * it is a vanished column (a point at an epipole). */
-static inline void column_scales(const nec_ws *ws, const nec_pattern *pt, const double *x, const double *D,
-                                 double *ref)
+static void column_scales(const nec_ws *ws, const nec_pattern *pt, const double *x, const double *D,
+                          double *ref)
 {
     int l, r;
     for (l = 0; l < pt->nl; ++l) {
@@ -47,8 +48,8 @@ typedef struct {
     nec_pattern full;
 } pairs_at;
 
-static inline int pairs_at_open(pairs_at *pa, int n, const double *D, const int *visible, const double *R,
-                                const double *P)
+static int pairs_at_open(pairs_at *pa, int n, const double *D, const int *visible, const double *R,
+                         const double *P)
 {
     pa->tab = NULL;
     pa->visible = nec_i_all_visible(n, visible) ? NULL : visible;
@@ -67,21 +68,21 @@ static inline int pairs_at_open(pairs_at *pa, int n, const double *D, const int 
     return nec_i_pair_kernels(pa->ws, pa->tab, R, P, NULL, NULL);
 }
 
-static inline void pairs_at_close(pairs_at *pa)
+static void pairs_at_close(pairs_at *pa)
 {
     nec_i_ws_free(pa->ws);
     free(pa->tab);
 }
 
-static inline void pattern_of(const pairs_at *pa, int i, nec_pattern *pt)
+static void pattern_of(const pairs_at *pa, int i, nec_pattern *pt)
 {
     if (pa->visible) nec_i_point_pattern(pa->visible + (size_t)M * i, pa->tab, pt);
     else *pt = pa->full;
 }
 
 /* G and the column references of point i over its pattern. */
-static inline void point_system(const pairs_at *pa, const nec_pattern *pt, const double *xi, const double *D,
-                                double *G, double *ref)
+static void point_system(const pairs_at *pa, const nec_pattern *pt, const double *xi, const double *D,
+                         double *G, double *ref)
 {
     double aj[3 * L], ak[3 * L], b[L], ones[L];
     int l;
