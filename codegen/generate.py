@@ -30,7 +30,7 @@
   for a fully constrained point in the chart of its 3D point (3 unknowns), the default path, with the
   cameras' jets and the motion level in ``nec_chart_motion.c``;
 - ``nec_initialize.c``: the linear initialization of complete tracks (nec_initialize, the C
-  mirror of nec_casadi.solvers.initialization.linear_initialization);
+  mirror of nec_casadi.solvers.initialization.linear_initialization), its QR and SVDs in ``nec_init_svd.h``;
 - ``nec_rotation_only.c``: the pure-rotation test of the degeneracy diagnostics
   (nec_casadi.diagnostics.rotation_only, its C mirror; independent of M);
 - ``nec_pair_scores.c``: the two-view scores and refinements of the pair-consistency test
@@ -69,7 +69,7 @@ LIBRARY_SOURCES = ("nec_linalg.c", "nec_eigen.c", "nec_objective.c", "nec_assemb
                    "nec_chart_motion.c", "nec_corrected.c", "nec_corrected_newton.c", "nec_initialize.c",
                    "nec_rotation_only.c", "nec_pair_scores.c", "nec_estimate.c", "nec_kernels.c")
 # The concept headers of static inline code, each included by the files that inline it (templates/Makefile).
-TEMPLATE_HEADERS = ("nec_point_terms.h", "nec_point_terms_m2.h", "nec_select.h", "nec_pair_residuals.h", "nec_pair_lstsq.h")
+TEMPLATE_HEADERS = ("nec_point_terms.h", "nec_point_terms_m2.h", "nec_select.h", "nec_pair_residuals.h", "nec_pair_lstsq.h", "nec_init_svd.h")
 TEMPLATE_FILES = ("nec_solver.h", "nec_internal.h", "nec_dense.h", *TEMPLATE_HEADERS,
                   *(f for f in LIBRARY_SOURCES if f != "nec_kernels.c"), "nec_solve_main.c", "Makefile")
 MAX_VIEWS = 60

@@ -69,7 +69,7 @@ nec_corrected.o: nec_corrected.c nec_solver.h nec_internal.h nec_dense.h nec_con
 nec_corrected_newton.o: nec_corrected_newton.c nec_solver.h nec_internal.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_corrected_newton.c -o $@
 
-nec_initialize.o: nec_initialize.c nec_solver.h nec_internal.h nec_config.h
+nec_initialize.o: nec_initialize.c nec_solver.h nec_internal.h nec_init_svd.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_initialize.c -o $@
 
 nec_rotation_only.o: nec_rotation_only.c nec_solver.h nec_internal.h nec_config.h
