@@ -5,7 +5,7 @@ forward-difference Jacobian: a rounding change of one ulp in an iterate changes 
 about 1e-9 relative (1 / FD_STEP), and over the iterations the refined minima drift apart by up to
 1e-6 relative.  np.linalg.lstsq (LAPACK) cannot be mirrored in C, so the refinement solves its
 5-column least squares here, operation by operation as ``pair_lstsq(..., sequential = 1)`` in
-codegen/templates/nec_pair_scores.c: Householder QR with sequential sums (np.add.accumulate), then
+codegen/templates/nec_pair_lstsq.h: Householder QR with sequential sums (np.add.accumulate), then
 back substitution when the triangular factor is surely of full rank, else a one-sided Jacobi SVD of
 it with lstsq's cutoff (eps max(N, 5) s_max) for the minimum-norm step.  The C and numpy
 refinements then take the same steps, bit for bit.

@@ -1,4 +1,4 @@
-"""The epipoles' uncertainty forms in C (nec_noise_forms, nec_select.c) against the Python reference.
+"""The epipoles' uncertainty forms in C (nec_noise_forms, nec_noise_forms.c) against the Python reference.
 
 The re-selection at an estimate judges each gradient against its noise including the motion's
 uncertainty: per pair (j, k) the 3 x 3 forms A, B of S = dE^T Cov dE

@@ -16,9 +16,15 @@
  *
  * Files: nec_linalg.c (3x3 helpers, sphere basis, geodesic), nec_eigen.c (nec_eigh),
  * nec_objective.c (workspace, kernels of complete tracks, nec_evaluate; the per-point terms in
- * nec_point_terms.h, nec_point_terms_m2.h), nec_assemble.c (moments, gradient and Hessian), nec_newton.c,
- * nec_select.c, nec_select_noise.c, nec_noise_forms.c (the selection rules; nec_select.h), nec_pixels.c (nec_solve), nec_composed_jets.c (E_jk of any span)
- * and nec_visibility.c (missing observations: the visible != NULL branch of the API).
+ * nec_point_terms.h and nec_point_terms_m2.h), nec_assemble.c (moments, gradient and Hessian),
+ * nec_newton.c, nec_select.c and nec_select_noise.c (the two selection rules, what they share in
+ * nec_select.h; the epipoles' uncertainty in nec_noise_forms.c), nec_pixels.c (nec_solve),
+ * nec_composed_jets.c (E_jk of any span), nec_visibility.c (missing observations: the visible != NULL
+ * branch of the API), nec_corrected_points.c, nec_chart.c and nec_chart_motion.c, nec_corrected.c,
+ * nec_corrected_newton.c (the corrected estimator), nec_initialize.c (nec_init_svd.h), nec_rotation_only.c,
+ * nec_pair_scores.c (nec_pair_residuals.h, nec_pair_lstsq.h) and nec_estimate.c.  Those concept headers
+ * hold static code, included by the files named with them (its loops stay in their callers' translation
+ * units: the library is built without LTO).
  */
 #ifndef NEC_INTERNAL_H
 #define NEC_INTERNAL_H
