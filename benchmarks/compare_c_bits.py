@@ -10,8 +10,9 @@ and tracks with gaps), each entry point is called on both libraries with the sam
 return code and result-struct field (nec_result by field: padding is not compared) must be equal byte for
 byte.  It prints one line per m (calls compared, mismatches) and exits 1 on any mismatch.
 
-Measured (the split of the five large templates, session 9, old = main at 7029143, one run): m = 2, 3, 4, 6,
--O3 -march=native and -O3: 0 mismatches of every output of the 25 entry points.
+Measured (the split of the five large templates, session 9, old = main at 7029143, one run): m = 2, 3, 4, 6
+(130, 134, 140, 158 calls), -O3 -march=native and -O3: 0 mismatches.  The comparison sees rounding: the
+-O3 library against the -march=native one at m = 2 (FMA lanes) differs in 20 of the 130 calls.
 References: codegen/templates/nec_solver.h (the C API).
 """
 
