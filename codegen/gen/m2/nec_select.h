@@ -21,7 +21,6 @@
 
 #include <stdlib.h>
 
-
 /* Reference size of each diagonal entry of G (nec_casadi.objective.constraints.column_scales):
  * |E_l|^2 |x_j|^2 |x_k|^2 (tr D_j + tr D_k) / 2 for the point's pairs; an entry below 1e-14 of
  * it is a vanished column (a point at an epipole). */

@@ -13,11 +13,11 @@
  *   Y = (dA) alpha, W = b' - (dA)^T r - A^T D Y,
  *   H1 = 2 W^T G^-1 W - 2 Y^T D Y,
  * added as rho'(t) dt/de, rho'(t) H1 (+ rho''(t) g g^T) to the workspace, the part -2 Y^T D Y as
- * moments (nec_i_moment_of, nec_assemble.c).  Every function is static (NEC_INLINE: always inlined)
- * and the header is included by nec_objective.c alone: nec_evaluate inlines point_terms with the 2M-3
- * pairs of (4.4) known at compile time (full = 1), nec_i_point_terms runs it on a run-time pair list
- * (full = 0, nec_visibility.c); the library is built without LTO, so in another translation unit
- * these loops would be calls.
+ * moments (nec_i_moment_of, nec_assemble.c).  Every function is static (the per-point ones NEC_INLINE:
+ * always inlined) and the header is included by nec_objective.c alone: nec_evaluate inlines point_terms
+ * with the 2M-3 pairs of (4.4) known at compile time (full = 1), nec_i_point_terms runs it on a run-time
+ * pair list (full = 0, nec_visibility.c); the library is built without LTO, so in another translation
+ * unit these loops would be calls.
  *
  * References: paper eq. 4.2, 4.4, 4.9-4.18, 5.10-5.15.
  */
