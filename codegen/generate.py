@@ -12,10 +12,12 @@
 - ``nec_solver.h``: the API; the solver (templates/, LIBRARY_SOURCES), one
   concept per file: ``nec_linalg.c`` (3x3 helpers, sphere basis,
   geodesic), ``nec_eigen.c`` (the eigensolver), ``nec_objective.c`` (workspace, kernels of complete tracks,
-  per-point loops for G (4.14), its solve and the exact Hessian terms;
-  nec_evaluate), ``nec_assemble.c`` (moments, gradient and Hessian assembly),
+  nec_evaluate) with the per-point loops for G (4.14), its solve and the exact Hessian terms inlined from
+  ``nec_point_terms.h`` (``nec_point_terms_m2.h`` at M = 2; TEMPLATE_HEADERS), ``nec_assemble.c`` (moments, gradient and Hessian assembly),
   ``nec_newton.c`` (the trust-region Riemannian Newton method of
-  nec_casadi.solvers.newton), ``nec_select.c`` (constraint selection), ``nec_pixels.c``
+  nec_casadi.solvers.newton), ``nec_select.c`` (constraint selection; the noise-grounded rule in
+  ``nec_select_noise.c``, the epipoles' uncertainty in ``nec_noise_forms.c``, what both rules share in
+  ``nec_select.h``), ``nec_pixels.c``
   (nec_solve from pixels);
 - ``nec_visibility.c``: the same for tracks with missing observations (each point
   over its visible views, nec_casadi.objective.visibility; the ``visible != NULL``
@@ -25,13 +27,15 @@
   estimator (nec_casadi.solvers.corrected): per point the triangulated start, the correction
   (4.16) iterated to its fixed point and the KKT sensitivity; ``nec_corrected_evaluate``
   and ``nec_corrected_newton`` (complete tracks, trivial loss); ``nec_chart.c``: the same
-  for a fully constrained point in the chart of its 3D point (3 unknowns), the default path;
+  for a fully constrained point in the chart of its 3D point (3 unknowns), the default path, with the
+  cameras' jets and the motion level in ``nec_chart_motion.c``;
 - ``nec_initialize.c``: the linear initialization of complete tracks (nec_initialize, the C
-  mirror of nec_casadi.solvers.initialization.linear_initialization);
+  mirror of nec_casadi.solvers.initialization.linear_initialization), its QR and SVDs in ``nec_init_svd.h``;
 - ``nec_rotation_only.c``: the pure-rotation test of the degeneracy diagnostics
   (nec_casadi.diagnostics.rotation_only, its C mirror; independent of M);
 - ``nec_pair_scores.c``: the two-view scores and refinements of the pair-consistency test
-  (nec_casadi.diagnostics.two_view pair_scores / refine_pairs; nec_pair_scores, nec_pair_refine);
+  (nec_casadi.diagnostics.two_view pair_scores / refine_pairs; nec_pair_scores, nec_pair_refine), with
+  the residuals in ``nec_pair_residuals.h`` and the least squares of a step in ``nec_pair_lstsq.h``;
 - ``nec_estimate.c``: the whole two-view estimate in one call (nec_estimate_two_view, the C mirror of
   the clean path of nec_casadi.solvers.estimate at M = 2; a defer code elsewhere);
 - ``nec_solve_main.c``, ``Makefile`` (``make`` builds ``libnec.a`` and
@@ -60,12 +64,14 @@ TEMPLATES = Path(__file__).resolve().parent / "templates"
 # The .c files of libnec (every build lists these: templates/Makefile's OBJ, c_backend, the tests);
 # nec_kernels.c is CasADi's output, the others are templates.
 LIBRARY_SOURCES = ("nec_linalg.c", "nec_eigen.c", "nec_objective.c", "nec_assemble.c", "nec_newton.c",
-                   "nec_select.c", "nec_pixels.c", "nec_composed_jets.c", "nec_visibility.c",
-                   "nec_corrected_points.c", "nec_chart.c", "nec_corrected.c", "nec_corrected_newton.c",
-                   "nec_initialize.c", "nec_rotation_only.c", "nec_pair_scores.c", "nec_estimate.c",
-                   "nec_kernels.c")
-TEMPLATE_FILES = ("nec_solver.h", "nec_internal.h", "nec_dense.h", *(f for f in LIBRARY_SOURCES if f != "nec_kernels.c"),
-                  "nec_solve_main.c", "Makefile")
+                   "nec_select.c", "nec_select_noise.c", "nec_noise_forms.c", "nec_pixels.c",
+                   "nec_composed_jets.c", "nec_visibility.c", "nec_corrected_points.c", "nec_chart.c",
+                   "nec_chart_motion.c", "nec_corrected.c", "nec_corrected_newton.c", "nec_initialize.c",
+                   "nec_rotation_only.c", "nec_pair_scores.c", "nec_estimate.c", "nec_kernels.c")
+# The concept headers of static inline code, each included by the files that inline it (templates/Makefile).
+TEMPLATE_HEADERS = ("nec_point_terms.h", "nec_point_terms_m2.h", "nec_select.h", "nec_pair_residuals.h", "nec_pair_lstsq.h", "nec_init_svd.h")
+TEMPLATE_FILES = ("nec_solver.h", "nec_internal.h", "nec_dense.h", *TEMPLATE_HEADERS,
+                  *(f for f in LIBRARY_SOURCES if f != "nec_kernels.c"), "nec_solve_main.c", "Makefile")
 MAX_VIEWS = 60
 
 

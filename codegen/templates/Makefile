@@ -6,10 +6,10 @@ CFLAGS += -std=c99 -Wall
 AR ?= ar
 
 # the library's sources in the order of LIBRARY_SOURCES (codegen/generate.py)
-OBJ = nec_linalg.o nec_eigen.o nec_objective.o nec_assemble.o nec_newton.o nec_select.o nec_pixels.o \
-      nec_composed_jets.o nec_visibility.o nec_corrected_points.o nec_chart.o nec_corrected.o \
-      nec_corrected_newton.o nec_initialize.o nec_rotation_only.o nec_pair_scores.o nec_estimate.o \
-      nec_kernels.o
+OBJ = nec_linalg.o nec_eigen.o nec_objective.o nec_assemble.o nec_newton.o nec_select.o \
+      nec_select_noise.o nec_noise_forms.o nec_pixels.o nec_composed_jets.o nec_visibility.o \
+      nec_corrected_points.o nec_chart.o nec_chart_motion.o nec_corrected.o nec_corrected_newton.o \
+      nec_initialize.o nec_rotation_only.o nec_pair_scores.o nec_estimate.o nec_kernels.o
 
 all: libnec.a nec_solve
 
@@ -22,17 +22,24 @@ nec_linalg.o: nec_linalg.c nec_solver.h nec_internal.h nec_config.h
 nec_eigen.o: nec_eigen.c nec_solver.h nec_internal.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_eigen.c -o $@
 
-nec_objective.o: nec_objective.c nec_solver.h nec_internal.h nec_dense.h nec_kernels.h nec_config.h
+nec_objective.o: nec_objective.c nec_solver.h nec_internal.h nec_dense.h nec_point_terms.h nec_point_terms_m2.h \
+                 nec_kernels.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_objective.c -o $@
 
 nec_assemble.o: nec_assemble.c nec_solver.h nec_internal.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_assemble.c -o $@
 
-nec_newton.o: nec_newton.c nec_solver.h nec_internal.h nec_config.h
+nec_newton.o: nec_newton.c nec_solver.h nec_internal.h nec_dense.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_newton.c -o $@
 
-nec_select.o: nec_select.c nec_solver.h nec_internal.h nec_config.h
+nec_select.o: nec_select.c nec_solver.h nec_internal.h nec_select.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_select.c -o $@
+
+nec_select_noise.o: nec_select_noise.c nec_solver.h nec_internal.h nec_select.h nec_config.h
+	$(CC) $(CFLAGS) -c nec_select_noise.c -o $@
+
+nec_noise_forms.o: nec_noise_forms.c nec_solver.h nec_internal.h nec_config.h
+	$(CC) $(CFLAGS) -c nec_noise_forms.c -o $@
 
 nec_pixels.o: nec_pixels.c nec_solver.h nec_internal.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_pixels.c -o $@
@@ -49,20 +56,25 @@ nec_corrected_points.o: nec_corrected_points.c nec_solver.h nec_internal.h nec_d
 nec_chart.o: nec_chart.c nec_solver.h nec_internal.h nec_dense.h nec_kernels.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_chart.c -o $@
 
+nec_chart_motion.o: nec_chart_motion.c nec_solver.h nec_internal.h nec_config.h
+	$(CC) $(CFLAGS) -c nec_chart_motion.c -o $@
+
 nec_corrected.o: nec_corrected.c nec_solver.h nec_internal.h nec_dense.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_corrected.c -o $@
 
 nec_corrected_newton.o: nec_corrected_newton.c nec_solver.h nec_internal.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_corrected_newton.c -o $@
 
-nec_initialize.o: nec_initialize.c nec_solver.h nec_internal.h nec_config.h
+nec_initialize.o: nec_initialize.c nec_solver.h nec_internal.h nec_init_svd.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_initialize.c -o $@
 
 nec_rotation_only.o: nec_rotation_only.c nec_solver.h nec_internal.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_rotation_only.c -o $@
 
-nec_pair_scores.o: nec_pair_scores.c nec_solver.h nec_internal.h nec_config.h
+nec_pair_scores.o: nec_pair_scores.c nec_solver.h nec_internal.h nec_pair_residuals.h nec_pair_lstsq.h \
+                   nec_config.h
 	$(CC) $(CFLAGS) -c nec_pair_scores.c -o $@
+
 
 nec_estimate.o: nec_estimate.c nec_solver.h nec_internal.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_estimate.c -o $@

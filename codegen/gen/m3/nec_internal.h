@@ -15,10 +15,16 @@
  * distinct pair used for tracks with missing observations.
  *
  * Files: nec_linalg.c (3x3 helpers, sphere basis, geodesic), nec_eigen.c (nec_eigh),
- * nec_objective.c (workspace, kernels of complete tracks, per-point terms,
- * nec_evaluate), nec_assemble.c (moments, gradient and Hessian), nec_newton.c,
- * nec_select.c, nec_pixels.c (nec_solve), nec_composed_jets.c (E_jk of any span)
- * and nec_visibility.c (missing observations: the visible != NULL branch of the API).
+ * nec_objective.c (workspace, kernels of complete tracks, nec_evaluate; the per-point terms in
+ * nec_point_terms.h and nec_point_terms_m2.h), nec_assemble.c (moments, gradient and Hessian),
+ * nec_newton.c, nec_select.c and nec_select_noise.c (the two selection rules, what they share in
+ * nec_select.h; the epipoles' uncertainty in nec_noise_forms.c), nec_pixels.c (nec_solve),
+ * nec_composed_jets.c (E_jk of any span), nec_visibility.c (missing observations: the visible != NULL
+ * branch of the API), nec_corrected_points.c, nec_chart.c and nec_chart_motion.c, nec_corrected.c,
+ * nec_corrected_newton.c (the corrected estimator), nec_initialize.c (nec_init_svd.h), nec_rotation_only.c,
+ * nec_pair_scores.c (nec_pair_residuals.h, nec_pair_lstsq.h) and nec_estimate.c.  Those concept headers
+ * hold static code, included by the files named with them (its loops stay in their callers' translation
+ * units: the library is built without LTO).
  */
 #ifndef NEC_INTERNAL_H
 #define NEC_INTERNAL_H
@@ -99,7 +105,7 @@ double nec_i_norm(const double *v, int n);
 int nec_i_all_finite(const double *v, int n);
 void nec_i_colmajor3(const double *R, double *Rk);
 
-/* nec_objective.c */
+/* nec_objective.c (the per-point terms: nec_point_terms.h) */
 nec_ws *nec_i_ws_alloc(int nslots, const double *D);
 void nec_i_ws_free(nec_ws *ws);
 /* nec_evaluate of complete tracks in a workspace of nec_i_ws_alloc(L, D) reused across the calls (the
@@ -135,6 +141,9 @@ void nec_i_extreme_eigenvalues(int n, double *a, int psd, double *lmin, double *
 double nec_i_masked_rcond(const double *G, int nl, const double *w, const double *ref);
 /* 1 when visible is NULL or every entry of visible (n * M) is nonzero: the complete-track path. */
 int nec_i_all_visible(int n, const int *visible);
+/* nec_noise_forms.c: nec_noise_forms without the checks of its pairs (0 or NEC_ERR_MEMORY). */
+int nec_i_noise_forms(int np, const int *js, const int *ks, const double *R, const double *P, const double *D,
+                      const double *cov, double *forms);
 
 /* nec_newton.c: the trust-region Newton iteration on an evaluator (value, gradient, Hessian at (R, P)). */
 typedef int (*nec_i_evaluator)(void *ctx, const nec_options *o, const double *R, const double *P,
@@ -232,20 +241,20 @@ typedef struct {
     nec_chart_views va, vb;                  /* the chains at the accepted and at the trial point */
     int derivs;
 } nec_chart;
-/* The cameras, W_k and (derivs) Ja at (R, P); accumulators cleared. */
+/* nec_chart_motion.c: the cameras, W_k and (derivs) Ja at (R, P); accumulators cleared. */
 void nec_i_chart_setup(nec_chart *ch, const double *R, const double *P, const double *D, int derivs);
 /* One point (x: 3M, w: its mask, X: its triangulated 3D point in view 0's frame): 1 when it takes the
  * chart (t, xb (3M) set; want 1: s_a, want 2: also sum H_aa and S6 accumulated, want 3: the same for
  * the Gauss-Newton model), 0 when it takes the KKT path.  *steps: the polish steps accepted. */
 int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const double *X, int want, double *t,
                       double *xb, int *steps);
-/* gu = Ja^T s_a (U); with Hu: Hu (upper) += Ja^T (sum H_red) Ja, Hc (full, unless NULL) += the curvature of
- * s_a^T a(u). */
+/* nec_chart_motion.c: gu = Ja^T s_a (U); with Hu: Hu (upper) += Ja^T (sum H_red) Ja, Hc (full, unless
+ * NULL) += the curvature of s_a^T a(u). */
 void nec_i_chart_motion(nec_chart *ch, const double *R, double *gu, double *Hu, double *Hc);
 /* nec_i_finish with gu_extra (U, may be NULL) added to the u-gradient JT^T s. */
 int nec_i_finish_with(const nec_ws *ws, const double *P, const double *gu_extra, double *gradient, double *hessian);
 
-/* The median of v[0..n) as numpy.median (v sorted in place; nec_select.c). */
+/* The median of v[0..n) as numpy.median (v sorted in place; nec_select_noise.c). */
 double nec_i_median(double *v, int n);
 
 /* The 2 x 2 normal equations of l2 x2 = R l1 x1 + p (initialization.triangulate_depths_stack):
