@@ -26,39 +26,40 @@ import numpy as np
 
 from nec_casadi.backends import generated_corrected as gcor
 from nec_casadi.backends.c_abi import declare
-from nec_casadi.backends.c_marshal import load_inputs, workspace
+from nec_casadi.backends.c_marshal import Workspace, load_inputs
 from nec_casadi.backends.generated_c import build_library, c_options, result_type
 from nec_casadi.studies.bench import ours, peers
 from nec_casadi.studies.bench.cases import case_trials, simulated_case
 
 CALLS = 20  # calls per method, trial and round
-CHART_MEASURED = gcor.PATHS.index("chart") | gcor.START_MEASURED  # the default path code at m = 2
+OLD_START = "given"  # the old library's Newton start (a library before NEC_START_FN knows no other)
+CODE = gcor.newton_path_code("chart", 2)  # the default path code of the Newton entries at m = 2
 
 
 LOOKUPS: dict = {}  # one library look-up function per library: the wrapper keeps its plans per look-up
 
 
-def solve_with(lib, prep):
+def solve_with(lib, prep, newton_start=None):
     """solve_c_corrected(*prep) on the library ``lib`` (the module's library look-up replaced)."""
     orig = gcor.corrected_library
     gcor.corrected_library = LOOKUPS.setdefault(id(lib), lambda m: lib)
     try:
-        return gcor.solve_c_corrected(*prep)
+        return gcor.solve_c_corrected(*prep, newton_start=newton_start)
     finally:
         gcor.corrected_library = orig
 
 
-def raw_call(lib, prep):
+def raw_call(lib, prep, code=None):
     """A closure calling nec_corrected_newton_path on the prepared workspace (no wrapper)."""
     x, D, mask, start = prep
     x = np.asarray(x, float)
     n, m = x.shape[0], x.shape[1]
-    ws = workspace(n, m, 300)
+    ws = Workspace(n, m, 600)  # its own (the thread's are shared by the calls of one shape); both stages' rows
     load_inputs(ws, x, D, mask, start, n, m)
     opt, res = c_options(None, "trivial", 1.0), result_type(m)()
     ax, aD, amask, aR, ap, ah = ws.addresses
-    args = (n, ax, aD, None, amask, aR, ap, ctypes.byref(opt), CHART_MEASURED, ctypes.byref(res), ah)
-    return lambda: lib.nec_corrected_newton_path(*args)
+    args = (n, ax, aD, None, amask, aR, ap, ctypes.byref(opt), CODE if code is None else code, ctypes.byref(res), ah)
+    return lambda ws=ws: lib.nec_corrected_newton_path(*args)  # ws kept alive by the closure
 
 
 def best_times(fns: dict, rounds: int) -> dict:
@@ -88,7 +89,7 @@ def main() -> None:
     pls = [peers.poselib_prepare(t) for t in trials]
     row = {"iterations": [solve_with(libs["new"], p).iterations for p in preps]}
     if "old" in libs:
-        a = [solve_with(libs["old"], p) for p in preps]
+        a = [solve_with(libs["old"], p, OLD_START) for p in preps]
         b = [solve_with(libs["new"], p) for p in preps]
         row["same_iterations"] = all(x.iterations == y.iterations for x, y in zip(a, b))
         row["motion_diff_max"] = max(float(max(np.abs(x.motion.rotations - y.motion.rotations).max(),
@@ -96,8 +97,10 @@ def main() -> None:
                                      for x, y in zip(a, b))
     fns = {"poselib": [lambda q=q: peers.poselib_refine_prepared(q) for q in pls]}
     for name, lib in libs.items():
-        fns[f"{name}_solve"] = [lambda p=p, lib=lib: solve_with(lib, p) for p in preps]
-        fns[f"{name}_c"] = [raw_call(lib, p) for p in preps]
+        ns = OLD_START if name == "old" else None
+        code = gcor.newton_path_code("chart", 2, newton_start=ns)
+        fns[f"{name}_solve"] = [lambda p=p, lib=lib, ns=ns: solve_with(lib, p, ns) for p in preps]
+        fns[f"{name}_c"] = [raw_call(lib, p, code) for p in preps]
     t = best_times(fns, args.rounds)
     row.update({f"{k}_us": round(v * 1e6, 2) for k, v in t.items()})
     for name in libs:

@@ -42,13 +42,14 @@ from nec_casadi.backends.generated_c import (
 )
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError, SolverError
-from nec_casadi.solvers.corrected_cost import default_start
+from nec_casadi.solvers.corrected_cost import default_newton_start, default_start
 from nec_casadi.solvers.corrected_kkt import Projection
 from nec_casadi.solvers.manifold import MotionManifold
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult
 
 PATHS = ("chart", "kkt")  # NEC_PATH_CHART, NEC_PATH_KKT of nec_solver.h; the first is the default
 START_MEASURED = 2  # NEC_START_MEASURED of nec_solver.h
+START_FN = 4  # NEC_START_FN of nec_solver.h: the Newton entries run F_n's Newton first
 GAPS = "estimator 'corrected' needs complete tracks (every point in every view); use --estimator fn"
 
 
@@ -58,6 +59,12 @@ def _path_code(path: str, m: int, start: str | None = None) -> int:
     if path not in PATHS:
         raise InputError(f"unknown path {path!r} (use {', '.join(PATHS)})")
     return PATHS.index(path) | (START_MEASURED if default_start(m, start) == "measured" else 0)
+
+
+def newton_path_code(path: str, m: int, start: str | None = None, newton_start: str | None = None) -> int:
+    """The path code of the Newton entries: :func:`_path_code` or-ed with NEC_START_FN for the F_n stage
+    (``newton_start`` None: corrected_cost.default_newton_start(m)).  References: paper eq. 4.18."""
+    return _path_code(path, m, start) | (START_FN if default_newton_start(m, newton_start) == "fn" else 0)
 
 
 def corrected_library(m: int):
@@ -200,19 +207,20 @@ def _motion_bytes(point: Motion) -> bytes:
             + np.ascontiguousarray(point.translations, dtype=float).tobytes())
 
 
-def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected: bool, start: str | None = None):
+def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected: bool, start: str | None = None,
+            newton_start: str | None = None):
     """One C Newton call: nec_corrected_newton_terms (projected) or nec_corrected_newton_path.
 
     The inputs go through this thread's workspace of the F_n Newton (c_marshal: the same layout, no
     per-call allocation or pointer look-up), found with the entry point and its fixed arguments in this
-    thread's Plan of (look-up, projected, n, m, options, path, start): one dict look-up per call (the
-    library look-up ``corrected_library`` is part of the key, so replacing it takes effect); the result
+    thread's Plan of (look-up, projected, n, m, options, path, start, newton_start): one dict look-up per call
+    (the library look-up ``corrected_library`` is part of the key, so replacing it takes effect); the result
     struct is read as the F_n Newton's.
     """
     x = _complete_points(x, visible, finite=False)
     n, m = x.shape[0], x.shape[1]
-    key = (corrected_library, projected, n, m, options, path, start)  # the library look-up: replaceable
-    plan = plans().get(key) or _corrected_plan(key, n, m, options, path, start, projected)
+    key = (corrected_library, projected, n, m, options, path, start, newton_start)  # the look-up: replaceable
+    plan = plans().get(key) or _corrected_plan(key, n, m, options, path, start, newton_start, projected)
     ws = plan.ws
     load_inputs(ws, x, D, mask, initial, n, m)
     X = ws.X  # finite: the sum of its entries is (one BLAS call; an overflow falls through to the full check)
@@ -228,13 +236,15 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
     return result, Projection(np.ascontiguousarray(pts.T), t, int(info.iterations), info.stuck == 0, int(info.stuck))
 
 
-def _corrected_plan(key: tuple, n: int, m: int, options, path: str, start: str | None, projected: bool) -> Plan:
+def _corrected_plan(key: tuple, n: int, m: int, options, path: str, start: str | None, newton_start: str | None,
+                    projected: bool) -> Plan:
     """The Plan of :func:`_newton` (nec_corrected_newton_terms when ``projected``, else
-    nec_corrected_newton_path) for this thread (kept under ``key`` when its workspace is)."""
-    code = _path_code(path, m, start)
+    nec_corrected_newton_path) for this thread (kept under ``key`` when its workspace is); with the F_n stage
+    the history has room for both stages' rows."""
+    code = newton_path_code(path, m, start, newton_start)
     lib = corrected_library(m)
     opt = c_options(options, "trivial", 1.0)
-    ws = workspace(n, m, 3 * max(opt.max_iterations, 1))
+    ws = workspace(n, m, (6 if code & START_FN else 3) * max(opt.max_iterations, 1))
     ax, aD, amask, aR, ap, _ = ws.addresses
     entry = lib.nec_corrected_newton_terms if projected else lib.nec_corrected_newton_path
     return keep_plan(key, Plan(ws, entry, (n, ax, aD, None, amask, aR, ap, ctypes.addressof(opt), code), m, opt,
@@ -242,23 +252,27 @@ def _corrected_plan(key: tuple, n: int, m: int, options, path: str, start: str |
 
 
 def solve_c_corrected(x, D, mask, initial: Motion, options: NewtonOptions | None = None,
-                      visible=None, path: str = "chart", start: str | None = None) -> NewtonResult:
+                      visible=None, path: str = "chart", start: str | None = None,
+                      newton_start: str | None = None) -> NewtonResult:
     """The trust-region Newton on the corrected objective, the whole iteration in C.
 
     Same arguments and result as ``riemannian_newton(ConstrainedReducedCost(x, D, mask,
-    path=path, start=start), initial, options)``.  References: paper eq. 4.3-4.4; Section 5.
+    path=path, start=start), initial, options)`` for ``newton_start="given"``; "fn" (the default at
+    m = 2, corrected_cost.default_newton_start) runs F_n's Newton from ``initial`` first and the corrected
+    Newton from its minimum, as ``refine_corrected(..., newton_start="fn")`` (iterations and history of
+    both stages).  References: paper eq. 4.3-4.4, 4.18; Section 5.
     """
-    return _newton(x, D, mask, initial, options, visible, path, False, start)[0]
+    return _newton(x, D, mask, initial, options, visible, path, False, start, newton_start)[0]
 
 
 def solve_c_corrected_projected(x, D, mask, initial: Motion, options: NewtonOptions | None = None,
-                                visible=None, path: str = "chart",
-                                start: str | None = None) -> tuple[NewtonResult, Projection]:
+                                visible=None, path: str = "chart", start: str | None = None,
+                                newton_start: str | None = None) -> tuple[NewtonResult, Projection]:
     """:func:`solve_c_corrected` and the projection at the motion it returns (nec_corrected_newton_terms).
 
     The projection (terms, corrected points, iterations, stuck) is the C Newton's own evaluation at
     its result: equal bit for bit to ``CCorrectedCost(x, D, mask, path=path).project(result.motion)``,
     without evaluating again.  References: paper eq. 4.3-4.4, 4.16; Section 5.
     """
-    res, proj = _newton(x, D, mask, initial, options, visible, path, True, start)
+    res, proj = _newton(x, D, mask, initial, options, visible, path, True, start, newton_start)
     return res, proj

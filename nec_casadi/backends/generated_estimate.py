@@ -25,12 +25,11 @@ import numpy as np
 
 from nec_casadi.backends.c_marshal import address
 from nec_casadi.backends.generated_c import c_options, cflags, load_library
-from nec_casadi.backends.generated_corrected import PATHS, START_MEASURED
+from nec_casadi.backends.generated_corrected import newton_path_code
 from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import Tracks, noise_metric
 from nec_casadi.geometry import motion_errors
 from nec_casadi.objective.constraints import ConstraintSelection
-from nec_casadi.solvers.corrected_cost import default_start
 from nec_casadi.solvers.newton import NewtonOptions
 from nec_casadi.status import BY_CODE
 
@@ -57,8 +56,9 @@ def _entry(m: int):
 @cache
 def corrected_path() -> int:
     """The path code of estimate_motion's corrected solve at m = 2: refine_corrected's default path ("chart")
-    with corrected_cost.default_start(2) (NEC_START_MEASURED or-ed in for "measured")."""
-    return PATHS.index("chart") | (START_MEASURED if default_start(2) == "measured" else 0)
+    with corrected_cost.default_start(2) (NEC_START_MEASURED or-ed in for "measured") and its default Newton
+    start (NEC_START_FN or-ed in for "fn": newton_path_code)."""
+    return newton_path_code("chart", 2)
 
 
 def supported(tracks: Tracks, initial: Motion | None, metric: str, options, threshold, reduce,

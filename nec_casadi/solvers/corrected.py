@@ -26,11 +26,16 @@ from dataclasses import replace
 
 import numpy as np
 
+from nec_casadi.backends.casadi_vm import NormalizedEpipolarCost
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError
 from nec_casadi.objective.constraints import ConstraintSelection
 from nec_casadi.objective.losses import Loss, make_loss
-from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost
+from nec_casadi.solvers.corrected_cost import (
+    FN_STAGE_RTOL,
+    ConstrainedReducedCost,
+    default_newton_start,
+)
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult, riemannian_newton
 from nec_casadi.status import Status
 
@@ -90,7 +95,8 @@ def noise_kept_notes(sel: ConstraintSelection) -> list[str]:
 def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Motion | NewtonResult,
                      options: NewtonOptions | None = None, visible: np.ndarray | None = None,
                      loss: Loss | str = "trivial", loss_scale: float | None = None, backend: str = "python",
-                     path: str = "chart", correction_start: str | None = None) -> tuple[NewtonResult, object]:
+                     path: str = "chart", correction_start: str | None = None,
+                     newton_start: str | None = None) -> tuple[NewtonResult, object]:
     """Minimize the reduced constrained objective f = sum_i rho(t_i) from ``start``.
 
     x: (n, m, 3) calibrated points, D: (m, 3, 3) metric blocks, mask: (n, 2m-3) the F_n
@@ -109,6 +115,11 @@ def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Moti
     point; a point that does not settle at a strict local minimum there takes the path above); None
     (default): "measured" at m = 2, "triangulated" otherwise (corrected_cost.default_start;
     docs/optimality.md, "The two-view start").
+    ``newton_start``: "fn" (F_n's Newton (4.18) from ``start`` on the same mask and loss first, then the corrected
+    Newton from its minimum; iterations and history count both stages; in C one call, NEC_START_FN) or "given"
+    (the corrected Newton from ``start``); None (default): "given" when ``start`` is an F_n result, else
+    corrected_cost.default_newton_start(m) ("fn" at m = 2: 1 corrected iteration instead of 2-3, the same
+    minimum; docs/optimality.md, "The F_n stage").
     Returns the Newton result on f and the cost (``last`` holds the corrected points; the C cost's
     ``project(result.motion)`` is the C solve's own projection there, not evaluated again).
     References: paper eq. 4.3-4.4, 4.16.
@@ -117,6 +128,8 @@ def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Moti
     rho = make_loss(loss, loss_scale)
     if backend not in ("python", "c"):
         raise InputError(f"unknown backend {backend!r} (use python or c)")
+    stage = "given" if newton_start is None and not isinstance(start, Motion) else newton_start
+    stage = default_newton_start(np.asarray(D).shape[0], stage)
     if backend == "c" and c_supports(visible, rho):
         from nec_casadi.backends.generated_corrected import (
             CCorrectedCost,
@@ -124,16 +137,56 @@ def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Moti
         )
 
         cost = CCorrectedCost(x, D, mask, path=path, start=correction_start)
-        res, proj = solve_c_corrected_projected(x, D, mask, first, options, path=path, start=correction_start)
+        res, proj = solve_c_corrected_projected(x, D, mask, first, options, path=path, start=correction_start,
+                                                newton_start=stage)  # the F_n stage inside the C call
         cost.keep(res.motion, proj)  # cost.project(res.motion) returns it: no evaluation after the solve
         res = replace(res, status=Status(res.status))
     else:
         cost = ConstrainedReducedCost(x, D, mask, visible=visible, loss=rho, path=path, start=correction_start)
-        res = riemannian_newton(cost, first, options)
+        res = fn_stage_newton(cost, NormalizedEpipolarCost(x, D, mask, visible, loss=rho), first,
+                              options) if stage == "fn" else riemannian_newton(cost, first, options)
     if isinstance(start, Motion):
         return res, cost
     return replace(res, iterations=start.iterations + res.iterations,
                    history=tuple(start.history) + tuple(res.history)), cost
+
+
+class FirstHessian:
+    """A cost whose first evaluation carries ``hessian`` (F_n's at its minimum, the same point) instead of its
+    own: the model of the corrected Newton's first step after the F_n stage (nec_corrected_newton.c
+    evaluates that point without the Hessian).  ``first``: the point of that evaluation.
+    References: paper eq. 4.18, 5.10."""
+
+    def __init__(self, cost, hessian: np.ndarray):
+        self.cost, self.hessian, self.first = cost, hessian, None
+        self.manifold = cost.manifold
+        if hasattr(cost, "model_hessian"):
+            self.model_hessian = cost.model_hessian
+
+    def evaluate(self, point: Motion):
+        ev = self.cost.evaluate(point)
+        if self.first is None and np.all(np.isfinite(self.hessian)):
+            self.first = point
+            return replace(ev, hessian=np.array(self.hessian, float))
+        return ev
+
+
+def fn_stage_newton(cost, fn_cost, start: Motion, options: NewtonOptions | None) -> NewtonResult:
+    """The F_n stage (newton_start="fn"): F_n's Newton (4.18) on ``fn_cost`` (the same mask and loss) from ``start`` (the
+    decrement tolerance at least FN_STAGE_RTOL), then the corrected Newton on ``cost`` from its minimum, its first
+    step on F_n's Hessian there (:class:`FirstHessian`; a result at that point gets the exact Hessian); iterations
+    and history of both stages.  nec_corrected_newton.c with NEC_START_FN takes the same steps.
+    References: paper eq. 4.3-4.4, 4.18; Section 5."""
+    opt = options or NewtonOptions()
+    fn = riemannian_newton(fn_cost, start, replace(opt, decrement_rtol=max(opt.decrement_rtol, FN_STAGE_RTOL)))
+    model = FirstHessian(cost, fn.hessian)
+    res = riemannian_newton(model, fn.motion, options)
+    at = model.first
+    if at is not None and np.array_equal(res.motion.rotations, at.rotations) and np.array_equal(
+            res.motion.translations, at.translations):  # no step accepted: its Hessian is F_n's
+        ev = cost.evaluate(res.motion)
+        res = replace(res, value=ev.value, gradient=ev.gradient, hessian=ev.hessian, eigen=None)
+    return replace(res, iterations=fn.iterations + res.iterations, history=tuple(fn.history) + tuple(res.history))
 
 
 def corrected_notes(proj) -> list[str]:

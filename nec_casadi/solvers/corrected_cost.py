@@ -50,6 +50,21 @@ def default_start(m: int, start: str | None = None) -> str:
     return start
 
 
+NEWTON_STARTS = ("fn", "given")  # where the corrected Newton starts: F_n's minimum from the given start, or the start
+FN_STAGE_RTOL = 1e-8  # the F_n stage's decrement tolerance (at least; NEC_FN_STAGE_RTOL of nec_corrected_newton.c)
+
+
+def default_newton_start(m: int, newton_start: str | None = None) -> str:
+    """Where the corrected Newton starts: ``newton_start`` if given, else "fn" at m = 2 (F_n's Newton (4.18) from
+    the given start first, then the corrected Newton from F_n's minimum: 1 corrected iteration instead of 2-3, the
+    same minimum; docs/optimality.md, "The F_n stage"), else "given" (at m >= 6 F_n has other basins).  One-line
+    InputError for an unknown value.  References: paper eq. 4.18; Section 5."""
+    newton_start = ("fn" if m == 2 else "given") if newton_start is None else newton_start
+    if newton_start not in NEWTON_STARTS:
+        raise InputError(f"unknown corrected Newton start {newton_start!r} (use {', '.join(NEWTON_STARTS)})")
+    return newton_start
+
+
 class ConstrainedReducedCost:
     """f(motion) = sum_i rho(t_i(xbar_i*(motion))): (4.3)-(4.4) with x~ eliminated exactly.
 

@@ -98,8 +98,8 @@ def test_c_newton_with_the_measured_start_equals_python_and_the_triangulated_sta
     tr, x, D, mask = problem(2, 40, seed, noise)
     start = initial_motion(x, tr.visible).normalized()
     rp = riemannian_newton(ConstrainedReducedCost(x, D, mask, start="measured"), start)
-    rc = solve_c_corrected(x, D, mask, start, start="measured")
-    rt = solve_c_corrected(x, D, mask, start, start="triangulated")
+    rc = solve_c_corrected(x, D, mask, start, start="measured", newton_start="given")  # rp's steps: no F_n stage
+    rt = solve_c_corrected(x, D, mask, start, start="triangulated", newton_start="given")
     assert rc.status == rp.status and rc.iterations == rp.iterations <= rt.iterations
     for r in (rp, rt):
         assert np.abs(rc.motion.rotations - r.motion.rotations).max() < 1e-9
@@ -139,7 +139,7 @@ def test_the_flag_is_checked():
     X, Dc = np.ascontiguousarray(x.reshape(10, 6)), np.ascontiguousarray(D.reshape(2, 9))
     R, p = np.ascontiguousarray(mot.rotations.ravel()), np.ascontiguousarray(mot.translations.ravel())
     v = ctypes.c_double()
-    for path, rc in ((3, 0), (4, -1), (-1, -1)):
+    for path, rc in ((3, 0), (7, 0), (8, -1), (-1, -1)):  # NEC_START_FN (4) is the Newton's: ignored here
         assert lib.nec_corrected_evaluate_path(10, X.ctypes.data, Dc.ctypes.data, None, mask.ctypes.data, R.ctypes.data,
                                                p.ctypes.data, path, ctypes.byref(v), None, None, None, None, None,
                                                None) == rc
@@ -175,7 +175,7 @@ def driver_input(tmp_path_factory):
     x, mask = _with_special_points(x, mask)
     x0 = initial_motion(x, tr.visible).normalized()
     write_corrected_input(d / "input.bin", x, D, mask, x0)
-    return d, solve_c_corrected(x, D, mask, x0, start="measured")
+    return d, solve_c_corrected(x, D, mask, x0, start="measured", newton_start="given")  # the driver's path
 
 
 def _driver(tmp_path, flags: str):

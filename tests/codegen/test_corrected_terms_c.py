@@ -29,6 +29,7 @@ from nec_casadi.backends.generated_corrected import (
 )
 from nec_casadi.data.scenes import SceneSpec, simulate
 from nec_casadi.data.tracks import noise_metric
+from nec_casadi.solvers.corrected_cost import default_newton_start
 from nec_casadi.solvers.estimate import estimate_motion, initial_motion
 from nec_casadi.solvers.newton import NewtonOptions
 from nec_casadi.studies.bench.cases import GENERIC
@@ -84,10 +85,11 @@ def test_projection_equals_project_at_the_result(m, n, noise, seed, path):
 
 @pytest.mark.parametrize("m,seed,k", [(2, 0, 0), (2, 0, 1), (3, 1, 0), (3, 1, 1), (6, 2, 0), (6, 2, 1)])
 def test_max_iterations_zero_and_one(m, seed, k):
-    """0: the start's own evaluation is the answer; 1: one step, accepted or not."""
+    """0: the start's own evaluation is the answer; 1: one step, accepted or not (in each stage: the F_n stage
+    at m = 2, corrected_cost.default_newton_start)."""
     tr, x, D, mask, start = generic(m, 100, 1.0, seed)
     res, _ = assert_same_solve_and_projection(x, D, mask, start, NewtonOptions(max_iterations=k))
-    assert res.iterations == k
+    assert res.iterations == k * (2 if default_newton_start(m) == "fn" else 1)
 
 
 def rejected_step(x, D, mask, start):

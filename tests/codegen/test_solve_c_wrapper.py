@@ -28,8 +28,7 @@ from nec_casadi.backends.generated_c import (
 )
 from nec_casadi.backends.generated_corrected import (
     GAPS,
-    PATHS,
-    START_MEASURED,
+    newton_path_code,
     solve_c_corrected,
     solve_c_corrected_projected,
 )
@@ -37,7 +36,6 @@ from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import Tracks, noise_metric
 from nec_casadi.errors import InputError
 from nec_casadi.objective.constraints import constraint_pairs, select_constraints
-from nec_casadi.solvers.corrected_cost import default_start
 from nec_casadi.solvers.corrected_kkt import Projection
 from nec_casadi.solvers.estimate import essentials_of
 from nec_casadi.solvers.initialization import linear_initialization
@@ -239,13 +237,13 @@ def reference_solve_c_corrected(x, D, mask, initial: Motion, options=None, path=
     n, m = x.shape[0], x.shape[1]
     d = 6 * m - 7
     lib, opt, res = load_library(m, cflags()), c_options(options, "trivial", 1.0), result_type(m)()
-    code = PATHS.index(path) | (START_MEASURED if default_start(m, start) == "measured" else 0)
+    code = newton_path_code(path, m, start)  # with NEC_START_FN at m = 2 (the F_n stage)
     X = np.array(x.reshape(n, 3 * m), order="C")
     Dc = np.array(np.asarray(D, float).reshape(-1), order="C")
     W = np.array(np.asarray(mask, float).reshape(-1), order="C")
     R0 = np.array(initial.rotations.reshape(-1), order="C")
     p0 = np.array(initial.translations.reshape(-1), order="C")
-    hist = np.empty(3 * max(opt.max_iterations, 1))
+    hist = np.empty(6 * max(opt.max_iterations, 1))  # both stages' rows
     args = (n, X.ctypes.data, Dc.ctypes.data, None, W.ctypes.data, R0.ctypes.data, p0.ctypes.data,
             ctypes.byref(opt), code, ctypes.byref(res), hist.ctypes.data)
     if projected:

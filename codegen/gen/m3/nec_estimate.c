@@ -300,7 +300,7 @@ int nec_estimate_two_view(int n, const double *x, const double *D, const double 
 #if NEC_M == 2
     est_problem pb;
     double Ri[9], Pi[3], nrm;
-    int rc, hl = 3 * (opt->max_iterations > 1 ? opt->max_iterations : 1);
+    int rc, hl = 6 * (opt->max_iterations > 1 ? opt->max_iterations : 1);  /* NEC_START_FN: two stages' rows */
     if (n < EST_MIN_POINTS || (estimator != NEC_EST_CORRECTED && estimator != NEC_EST_FN) ||
         !nec_i_all_finite(x, 6 * n) || opt->loss != NEC_LOSS_TRIVIAL || !NEC_PATH_VALID(path))
         return NEC_EST_UNSUPPORTED;

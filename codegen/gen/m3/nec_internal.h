@@ -203,9 +203,9 @@ int nec_i_measured_point(const double *e, const double *x, const double *D, cons
 void nec_i_measured_points2(const double *e, const double *x, const double *D, const double *w, int count,
                             double *xbar, double *alpha, double *t, int *iterations, int *ok, int check);
 #endif
-/* A valid path argument of the corrected entries (NEC_PATH_* or-ed with NEC_START_MEASURED or not). */
-#define NEC_PATH_VALID(p) (((p) & ~NEC_START_MEASURED) == NEC_PATH_CHART || ((p) & ~NEC_START_MEASURED) == NEC_PATH_KKT)
-#define NEC_PATH_BASE(p) ((p) & ~NEC_START_MEASURED)
+/* A valid path argument of the corrected entries (NEC_PATH_* or-ed with NEC_START_MEASURED, NEC_START_FN or not). */
+#define NEC_PATH_BASE(p) ((p) & ~(NEC_START_MEASURED | NEC_START_FN))
+#define NEC_PATH_VALID(p) (NEC_PATH_BASE(p) == NEC_PATH_CHART || NEC_PATH_BASE(p) == NEC_PATH_KKT)
 
 /* nec_chart.c: the chart evaluation of a fully constrained point (docs/codegen.md, "The chart
  * evaluation").  One view's chain through h_k at the chart centre (row-major 3x3s). */
