@@ -32,7 +32,6 @@ from nec_casadi.studies.bench import ours, peers
 from nec_casadi.studies.bench.cases import case_trials, simulated_case
 
 CALLS = 20  # calls per method, trial and round
-OLD_START = "given"  # the old library's Newton start (a library before NEC_START_FN knows no other)
 CODE = gcor.newton_path_code("chart", 2)  # the default path code of the Newton entries at m = 2
 
 
@@ -78,9 +77,12 @@ def best_times(fns: dict, rounds: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--old", type=Path, help="another compiled m = 2 library to time beside this tree's")
+    ap.add_argument("--old-start", default="given", choices=("given", "fn"),
+                    help="the old library's Newton start (given: a library before NEC_START_FN knows no other)")
     ap.add_argument("--rounds", type=int, default=30)
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
+    old_start = args.old_start
     libs = {"new": declare(ctypes.CDLL(str(build_library(2))), 2)}
     if args.old:
         libs["old"] = declare(ctypes.CDLL(str(args.old)), 2)
@@ -89,7 +91,7 @@ def main() -> None:
     pls = [peers.poselib_prepare(t) for t in trials]
     row = {"iterations": [solve_with(libs["new"], p).iterations for p in preps]}
     if "old" in libs:
-        a = [solve_with(libs["old"], p, OLD_START) for p in preps]
+        a = [solve_with(libs["old"], p, old_start) for p in preps]
         b = [solve_with(libs["new"], p) for p in preps]
         row["same_iterations"] = all(x.iterations == y.iterations for x, y in zip(a, b))
         row["motion_diff_max"] = max(float(max(np.abs(x.motion.rotations - y.motion.rotations).max(),
@@ -97,7 +99,7 @@ def main() -> None:
                                      for x, y in zip(a, b))
     fns = {"poselib": [lambda q=q: peers.poselib_refine_prepared(q) for q in pls]}
     for name, lib in libs.items():
-        ns = OLD_START if name == "old" else None
+        ns = old_start if name == "old" else None
         code = gcor.newton_path_code("chart", 2, newton_start=ns)
         fns[f"{name}_solve"] = [lambda p=p, lib=lib, ns=ns: solve_with(lib, p, ns) for p in preps]
         fns[f"{name}_c"] = [raw_call(lib, p, code) for p in preps]

@@ -115,7 +115,7 @@ static int fn_stage(int n, const double *x, const double *D, const double *mask,
     int rc;
     if (opt) o = *opt; else nec_default_options(&o);
     if (o.decrement_rtol < NEC_FN_STAGE_RTOL) o.decrement_rtol = NEC_FN_STAGE_RTOL;
-    rc = nec_newton(n, x, D, NULL, mask, *R, *P, &o, first, *history);
+    rc = nec_i_newton_stage(n, x, D, mask, *R, *P, &o, first, *history);  /* its eigen pair is not used */
     if (rc < 0) { *out = *first; return rc; }
     *R = first->R[0];
     *P = first->p[0];

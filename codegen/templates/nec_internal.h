@@ -138,6 +138,10 @@ typedef int (*nec_i_evaluator)(void *ctx, const nec_options *o, const double *R,
 typedef int (*nec_i_modeler)(void *ctx, const nec_options *o, const double *R, const double *P, double *H);
 int nec_i_newton(nec_i_evaluator f, nec_i_modeler model, void *ctx, const double *R0, const double *p0,
                  const nec_options *opt, nec_result *out, double *history);
+/* nec_newton of complete tracks without the result's eigen pair where the loop did not decompose the Hessian
+ * (eigen_valid 0 then; the same iterates and result): the F_n stage of nec_corrected_newton.c (NEC_START_FN). */
+int nec_i_newton_stage(int n, const double *x, const double *D, const double *mask, const double *R0, const double *p0,
+                       const nec_options *opt, nec_result *out, double *history);
 
 /* nec_pixels.c: checks of nec_solve and the pixel conversion: x = K^-1 [u v 1] (0 where
  * visible[i M + j] == 0 when visible is given), D_j = diag(K2^-1 K2^-T, 0).  x: n * 3M, D: 9M.

@@ -177,8 +177,14 @@ static int evaluate_problem(void *ctx, const nec_options *o, const double *R, co
                         NULL);
 }
 
-int nec_newton(int n, const double *x, const double *D, const int *visible, const double *mask,
-               const double *R0, const double *p0, const nec_options *opt, nec_result *out, double *history)
+static int newton_loop(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx, const double *R0, const double *p0,
+                       const nec_options *opt, nec_result *out, double *history, int eigen);
+
+/* nec_newton; eigen 0: the result's eigen pair is not computed where the loop did not decompose its Hessian
+ * (out->eigen_valid 0 then; the same iterates and result otherwise). */
+static int newton_fn(int n, const double *x, const double *D, const int *visible, const double *mask,
+                     const double *R0, const double *p0, const nec_options *opt, nec_result *out, double *history,
+                     int eigen)
 {
     problem pb;
     int rc;
@@ -186,13 +192,31 @@ int nec_newton(int n, const double *x, const double *D, const int *visible, cons
     pb.visible = nec_i_all_visible(n, visible) ? NULL : visible;
     pb.ws = NULL;
     if (!pb.visible && !(pb.ws = nec_i_ws_alloc(L, D))) { out->status = NEC_ERR_MEMORY; return NEC_ERR_MEMORY; }
-    rc = nec_i_newton(evaluate_problem, NULL, &pb, R0, p0, opt, out, history);
+    rc = newton_loop(evaluate_problem, NULL, &pb, R0, p0, opt, out, history, eigen);
     nec_i_ws_free(pb.ws);
     return rc;
 }
 
+int nec_newton(int n, const double *x, const double *D, const int *visible, const double *mask,
+               const double *R0, const double *p0, const nec_options *opt, nec_result *out, double *history)
+{
+    return newton_fn(n, x, D, visible, mask, R0, p0, opt, out, history, 1);
+}
+
+int nec_i_newton_stage(int n, const double *x, const double *D, const double *mask, const double *R0, const double *p0,
+                       const nec_options *opt, nec_result *out, double *history)
+{
+    return newton_fn(n, x, D, NULL, mask, R0, p0, opt, out, history, 0);
+}
+
 int nec_i_newton(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx, const double *R0, const double *p0,
                  const nec_options *opt, nec_result *out, double *history)
+{
+    return newton_loop(evaluate, model, ctx, R0, p0, opt, out, history, 1);
+}
+
+static int newton_loop(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx, const double *R0, const double *p0,
+                       const nec_options *opt, nec_result *out, double *history, int eigen)
 {
     nec_options o;
     nec_point *cur = (nec_point *)malloc(sizeof(nec_point));
@@ -341,9 +365,11 @@ int nec_i_newton(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx, const
     out->status = status;
     out->history_length = hl;
     out->message[0] = '\0';
-    if (eig_cur == 2) {  /* as if decomposed at the top of the last iteration */
+    if (eig_cur == 2 && eigen) {  /* as if decomposed at the top of the last iteration */
         nec_eigh(DD, cur->H, lam, Q);
         eig_cur = 1;
+    } else if (eig_cur == 2) {
+        eig_cur = 0;
     }
     out->eigen_valid = eig_cur;  /* the last decomposition, free for the caller (reselection.hessian_eigen) */
     if (eig_cur) {
