@@ -211,7 +211,7 @@ int nec_corrected_newton(int n, const double *x, const double *D, const int *vis
  * newton_start="fn", docs/optimality.md, "The F_n stage"): F_n's Newton (4.18, nec_newton with the same mask and
  * options) from (R0, p0) first, then the corrected Newton from its minimum; iterations and history count both
  * stages (the history then needs room for 2 max_iterations rows).  The evaluation entries ignore it. */
-#define NEC_START_FN 4
+#define NEC_START_FN 4 /* or-ed into the path of nec_corrected_newton_path, _terms */
 
 /* nec_corrected_evaluate with the path; chart (n ints, may be NULL) receives 1 for the points
  * evaluated in the chart.  path: NEC_PATH_CHART or NEC_PATH_KKT, or-ed with NEC_START_MEASURED or not;
