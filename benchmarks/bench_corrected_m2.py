@@ -1,6 +1,6 @@
-"""The m = 2 corrected C solve (the measured start) against PoseLib alone, interleaved, warm.
+"""The m = 2 corrected C solve (the default path) against PoseLib alone, interleaved, warm and cold.
 
-    python benchmarks/bench_corrected_m2.py [--old OLD.so] [--rounds 30] [--json out.json]
+    python benchmarks/bench_corrected_m2.py [--old OLD.so] [--old-start given|fn] [--rounds 30] [--json out.json]
 
 On the ten trials of ``simulated_case(2, 100, 1.0, 10)`` (the bench's m2_n100_1px, their shared
 start), with the inputs of ``ours.nec_c_corrected_solver_prepare``: ``solve_c_corrected`` as the
@@ -9,9 +9,12 @@ the loaded workspace: the call less the wrapper), and PoseLib's ``refine_relativ
 (``peers.poselib_refine_prepared``, TRIVIAL loss, the same start).  ``--old``: a second compiled
 library (e.g. built from another commit: ``PYTHONPATH=<its worktree> python -c "from
 nec_casadi.backends.generated_c import build_library; print(build_library(2))"``) timed in the same
-rounds, its motions and iteration counts compared with this tree's.  Each round calls every method
-20 times per trial; the best round per trial is kept (the ratios hold on a shared machine), the
-mean over the trials reported.  References: paper eq. 4.3-4.4; Section 5.
+rounds, its motions and iteration counts compared with this tree's (``--old-start``: its Newton start,
+"given" for a library before NEC_START_FN).  Warm (``*_us``): each round calls every method 20 times
+per trial; the best round per trial is kept (the ratios hold on a shared machine), the mean over the
+trials reported.  Cold (``cold_*_us``), the protocol of ``nec bench``: before every single timed call
+the trial's inputs are prepared untimed (``nec_c_corrected_solver_prepare``, ``poselib_prepare``), the
+methods interleaved; the median over rounds x trials.  References: paper eq. 4.3-4.4, 4.18; Section 5.
 """
 
 from __future__ import annotations
@@ -74,6 +77,31 @@ def best_times(fns: dict, rounds: int) -> dict:
     return {k: float(np.mean(v)) for k, v in best.items()}
 
 
+def cold_times(makers: dict, trials, rounds: int) -> dict:
+    """Per method: the median time (s) of single calls, each right after its inputs were prepared untimed
+    (``makers[k](i, trial)`` prepares and returns the call), the methods interleaved."""
+    times = {k: [] for k in makers}
+    for _ in range(rounds):
+        for i, t in enumerate(trials):
+            for k, make in makers.items():
+                call = make(i, t)
+                t0 = time.perf_counter()
+                call()
+                times[k].append(time.perf_counter() - t0)
+    return {k: float(np.median(v)) for k, v in times.items()}
+
+
+def cold_makers(libs: dict, raws: dict, old_start: str) -> dict:
+    """The cold methods: PoseLib, and per library the Python call and the C call (each after a prepare)."""
+    makers = {"poselib": lambda i, t: (lambda q=peers.poselib_prepare(t): peers.poselib_refine_prepared(q))}
+    for name, lib in libs.items():
+        ns = old_start if name == "old" else None
+        makers[f"{name}_solve"] = lambda i, t, lib=lib, ns=ns: (
+            lambda p=ours.nec_c_corrected_solver_prepare(t): solve_with(lib, p, ns))
+        makers[f"{name}_c"] = lambda i, t, name=name: (ours.nec_c_corrected_solver_prepare(t), raws[name][i])[1]
+    return makers
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--old", type=Path, help="another compiled m = 2 library to time beside this tree's")
@@ -105,6 +133,11 @@ def main() -> None:
         fns[f"{name}_c"] = [raw_call(lib, p, code) for p in preps]
     t = best_times(fns, args.rounds)
     row.update({f"{k}_us": round(v * 1e6, 2) for k, v in t.items()})
+    raws = {name: fns[f"{name}_c"] for name in libs}
+    c = cold_times(cold_makers(libs, raws, old_start), trials, max(1, args.rounds // 3))
+    row.update({f"cold_{k}_us": round(v * 1e6, 2) for k, v in c.items()})
+    for name in libs:
+        row[f"cold_{name}_solve_over_poselib"] = round(c[f"{name}_solve"] / c["poselib"], 3)
     for name in libs:
         row[f"{name}_solve_over_poselib"] = round(t[f"{name}_solve"] / t["poselib"], 3)
         row[f"{name}_c_over_poselib"] = round(t[f"{name}_c"] / t["poselib"], 3)
