@@ -129,7 +129,7 @@ def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Moti
     if backend not in ("python", "c"):
         raise InputError(f"unknown backend {backend!r} (use python or c)")
     stage = "given" if newton_start is None and not isinstance(start, Motion) else newton_start
-    stage = default_newton_start(np.asarray(D).shape[0], stage)
+    stage = default_newton_start(np.shape(x)[1] if np.ndim(x) == 3 else 0, stage)  # a bad x: the costs' error
     if backend == "c" and c_supports(visible, rho):
         from nec_casadi.backends.generated_corrected import (
             CCorrectedCost,
