@@ -29,7 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import bench_codegen as bc  # noqa: E402
 
-from nec_casadi.backends.generated_c import c_options, cflags, load_library, result_type  # noqa: E402
+from nec_casadi.backends.c_build import cflags, load_library
+from nec_casadi.backends.generated_c import c_options, result_type  # noqa: E402
 
 VP, CI, CD = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
 

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 from nec_casadi.codegen.generate import LIBRARY_SOURCES
 
-from nec_casadi.backends import c_marshal, generated_c
+from nec_casadi.backends import c_build, c_marshal, generated_c
 from nec_casadi.backends.c_abi import declare
 from nec_casadi.studies.bench import ours, peers
 from nec_casadi.studies.bench.cases import simulated_case
@@ -46,10 +46,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def old_library(rev: str, out: Path) -> ctypes.CDLL:
-    """codegen/gen/m2 of ``rev`` compiled as generated_c.build_library compiles the current one."""
+    """codegen/gen/m2 of ``rev`` compiled as c_build.build_library compiles the current one."""
     subprocess.run(f"git -C {ROOT} archive {rev} codegen/gen/m2 | tar -x -C {out}", shell=True, check=True)
     src, lib = out / "codegen" / "gen" / "m2", out / "libold.so"
-    subprocess.run([generated_c.compiler(), *generated_c.cflags(), "-std=c99", "-fPIC", "-shared", "-o", str(lib),
+    subprocess.run([c_build.compiler(), *c_build.cflags(), "-std=c99", "-fPIC", "-shared", "-o", str(lib),
                     *(str(src / f) for f in LIBRARY_SOURCES), "-lm"], check=True)
     return declare(ctypes.CDLL(str(lib)), 2)
 
@@ -123,7 +123,7 @@ def main() -> None:
     args = ap.parse_args()
     limit_threads(1)  # as nec bench
     trials = case_trials(simulated_case(2, 100, 1.0, 10))
-    current = generated_c.load_library(2, generated_c.cflags())
+    current = c_build.load_library(2, c_build.cflags())
     solvers = {"current": generated_c.solve_c}
     alone = {"current C alone": c_alone(current.nec_newton)}
     tmp = tempfile.TemporaryDirectory()

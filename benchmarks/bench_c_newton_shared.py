@@ -29,8 +29,9 @@ from pathlib import Path
 import numpy as np
 
 from nec_casadi.backends.c_abi import declare
+from nec_casadi.backends.c_build import cflags, load_library
 from nec_casadi.backends.c_marshal import load_inputs, workspace
-from nec_casadi.backends.generated_c import c_options, cflags, load_library, result_type
+from nec_casadi.backends.generated_c import c_options, result_type
 from nec_casadi.backends.generated_corrected import PATHS, START_MEASURED
 from nec_casadi.solvers.corrected_cost import default_start
 from nec_casadi.studies.bench import ours

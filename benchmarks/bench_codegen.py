@@ -42,8 +42,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from nec_casadi.codegen.generate import generate, sample_spec  # noqa: E402
 from nec_casadi.codegen.kernels import essential_curvature, essential_jets  # noqa: E402
 
+from nec_casadi.backends.c_build import cflags, load_library
 from nec_casadi.backends.casadi_vm import NormalizedEpipolarCost  # noqa: E402
-from nec_casadi.backends.generated_c import CNormalizedEpipolarCost, cflags, load_library, solve_c  # noqa: E402
+from nec_casadi.backends.generated_c import CNormalizedEpipolarCost, solve_c  # noqa: E402
 from nec_casadi.data.scenes import simulate  # noqa: E402
 from nec_casadi.data.tracks import noise_metric  # noqa: E402
 from nec_casadi.objective.constraints import constraint_pairs, select_constraints  # noqa: E402

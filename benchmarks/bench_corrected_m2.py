@@ -29,8 +29,9 @@ import numpy as np
 
 from nec_casadi.backends import generated_corrected as gcor
 from nec_casadi.backends.c_abi import declare
+from nec_casadi.backends.c_build import build_library
 from nec_casadi.backends.c_marshal import Workspace, load_inputs
-from nec_casadi.backends.generated_c import build_library, c_options, result_type
+from nec_casadi.backends.generated_c import c_options, result_type
 from nec_casadi.studies.bench import ours, peers
 from nec_casadi.studies.bench.cases import case_trials, simulated_case
 

@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from nec_casadi.backends import generated_c
+from nec_casadi.backends import c_build, generated_c
 from nec_casadi.studies.bench import ours, peers
 from nec_casadi.studies.bench.cases import simulated_case
 from nec_casadi.studies.bench.run import case_trials
@@ -50,7 +50,7 @@ def c_alone(prepared, repeats: int = 3) -> float:
     x, D, mask, initial = prepared
     n, m = x.shape[0], x.shape[1]
     opt, res_type = generated_c.c_options(None, "trivial", 1.0), generated_c.result_type(m)
-    newton = generated_c.load_library(m, generated_c.cflags()).nec_newton
+    newton = c_build.load_library(m, c_build.cflags()).nec_newton
     ws = generated_c.workspace(n, m, 3 * opt.max_iterations)
     generated_c.load_inputs(ws, x, D, mask, initial, n, m)
     res = res_type()

@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from nec_casadi.backends.c_abi import CorrectedInfo, Options, declare, result_type
-from nec_casadi.backends.generated_c import build_library, c_options
+from nec_casadi.backends.c_build import build_library
+from nec_casadi.backends.generated_c import c_options
 from nec_casadi.data.tracks import noise_metric
 from nec_casadi.studies.bench.cases import case_trials, simulated_case
 

@@ -1,6 +1,6 @@
 """The ctypes mirror of codegen/templates/nec_solver.h: its structs and every entry point's signature.
 
-One table for the whole library: :func:`nec_casadi.backends.generated_c.load_library` declares it
+One table for the whole library: :func:`nec_casadi.backends.c_build.load_library` declares it
 once per compiled library, and each step's wrapper (generated_c, generated_corrected,
 generated_initialization, generated_rotation_only, generated_pair_scores) calls the declared
 functions directly.  Arrays are passed by address (``a.ctypes.data``: cheaper than ``data_as``).

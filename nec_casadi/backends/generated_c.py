@@ -11,12 +11,7 @@ None (or all True) is the fast complete-track path of the C code; otherwise a po
 seen in views v_0 < ... < v_{r-1} uses (4.4) on that sub-sequence and the first 2r-3
 entries of its mask row (nec_casadi.objective.visibility.visible_pairs order).
 
-The shared library is built per number of views M (and compiler flags) with
-``gcc -O3 -march=native`` into the user cache folder (``$NEC_CACHE_DIR``, else
-``$XDG_CACHE_HOME/nec-casadi``, else ``~/.cache/nec-casadi``), keyed by a hash
-of the generator, its templates, the CasADi version and (for -march=native)
-the CPU, so a change of any of them rebuilds.  The build writes to a temporary name and renames, so concurrent
-first uses cannot load a half-written library.
+The library is compiled and loaded by :mod:`nec_casadi.backends.c_build`.
 
 The hot path :func:`solve_c` (about 7 us of Python around the C Newton at m = 2, n = 100, warm; 15 us
 right after other work: benchmarks/bench_solve_c_wrapper.py) finds this thread's
@@ -32,19 +27,14 @@ References: paper eq. 4.18, 5.10-5.15; Section 5 (Riemannian Newton).
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import math
-import os
-import shutil
-import subprocess
-import tempfile
 from dataclasses import dataclass
 from functools import cache, lru_cache
-from pathlib import Path
 
 import numpy as np
 
-from nec_casadi.backends.c_abi import Options, declare, result_type
+from nec_casadi.backends.c_abi import Options, result_type
+from nec_casadi.backends.c_build import cflags, load_library
 from nec_casadi.backends.c_marshal import (
     Plan,
     address,
@@ -63,86 +53,6 @@ from nec_casadi.objective.losses import LOSS_CODES
 from nec_casadi.objective.visibility import visible_pairs
 from nec_casadi.solvers.manifold import MotionManifold
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult
-
-# The cached library is built on the machine that runs it, so it targets that CPU
-# (the cache key includes the CPU, see host_cpu); the generated Makefile for
-# embedding stays portable (-O3).  NEC_CFLAGS overrides, e.g. NEC_CFLAGS=-O3.
-DEFAULT_CFLAGS = ("-O3", "-march=native")
-
-
-def cflags() -> tuple[str, ...]:
-    """Compiler flags: env NEC_CFLAGS (e.g. "-O3") or DEFAULT_CFLAGS."""
-    env = os.environ.get("NEC_CFLAGS")
-    return tuple(env.split()) if env else DEFAULT_CFLAGS
-
-
-@cache
-def host_cpu() -> str:
-    """The CPU model and feature flags (Linux /proc/cpuinfo), else platform's names.
-
-    Part of the cache key of -march=native builds, so a cache folder shared by
-    different machines never loads code built for another CPU.
-    """
-    import platform
-
-    try:
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-        keep = [ln for ln in lines if ln.split(":")[0].strip() in ("model name", "flags", "Features", "CPU part")]
-        seen = list(dict.fromkeys(keep))
-        if seen:
-            return "\n".join(seen)
-    except OSError:
-        pass
-    return f"{platform.machine()} {platform.processor()}"
-
-
-def cache_dir() -> Path:
-    """Where compiled solvers are kept (env NEC_CACHE_DIR overrides)."""
-    if os.environ.get("NEC_CACHE_DIR"):
-        return Path(os.environ["NEC_CACHE_DIR"])
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "nec-casadi"
-
-
-def compiler() -> str:
-    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
-    if not cc:
-        raise SolverError("the C backend needs a C compiler (gcc) on PATH")
-    return cc
-
-
-def build_library(m: int, flags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
-    """Generate and compile the solver for ``m`` views (cached); the .so path."""
-    from nec_casadi.codegen.generate import LIBRARY_SOURCES, generate, source_fingerprint
-
-    native = "-march=native" in flags
-    key = hashlib.sha256(repr((m, flags, source_fingerprint(), host_cpu() if native else "")).encode())
-    key = key.hexdigest()[:16]
-    target_dir = cache_dir() / f"m{m}-{key}"
-    lib = target_dir / f"libnec_m{m}.so"
-    if lib.exists():
-        return lib
-    target_dir.mkdir(parents=True, exist_ok=True)
-    src = Path(tempfile.mkdtemp(prefix="build-", dir=target_dir))
-    generate(m, src, command=f"nec_casadi.backends.generated_c.build_library({m}, {flags!r})")
-    tmp = src / lib.name
-    cmd = [compiler(), *flags, "-std=c99", "-fPIC", "-shared", "-o", str(tmp),
-           *(str(src / f) for f in LIBRARY_SOURCES), "-lm"]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0 and native:  # a compiler without -march=native: build portable code
-        shutil.rmtree(src, ignore_errors=True)
-        return build_library(m, tuple(f for f in flags if f != "-march=native"))
-    if proc.returncode != 0:
-        raise SolverError(f"compiling the C solver failed: {proc.stderr.strip()[:400]}")
-    tmp.replace(lib)
-    shutil.rmtree(src, ignore_errors=True)
-    return lib
-
-
-@cache
-def load_library(m: int, flags: tuple[str, ...] = DEFAULT_CFLAGS) -> ctypes.CDLL:
-    """The compiled solver for ``m`` views, every entry point's signature declared (c_abi), once."""
-    return declare(ctypes.CDLL(str(build_library(m, flags))), m)  # every signature: c_abi.signatures
 
 
 def _ptr(a: np.ndarray | None) -> int | None:

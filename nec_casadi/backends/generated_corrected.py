@@ -24,6 +24,7 @@ import math
 import numpy as np
 
 from nec_casadi.backends.c_abi import CorrectedInfo
+from nec_casadi.backends.c_build import cflags, load_library
 from nec_casadi.backends.c_marshal import (
     Plan,
     address,
@@ -34,12 +35,7 @@ from nec_casadi.backends.c_marshal import (
     workspace,
 )
 from nec_casadi.backends.casadi_vm import Evaluation
-from nec_casadi.backends.generated_c import (
-    c_options,
-    cflags,
-    load_library,
-    visibility_array,
-)
+from nec_casadi.backends.generated_c import c_options, visibility_array
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError, SolverError
 from nec_casadi.solvers.corrected_cost import default_newton_start, default_start

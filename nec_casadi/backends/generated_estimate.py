@@ -23,8 +23,9 @@ from functools import cache
 
 import numpy as np
 
+from nec_casadi.backends.c_build import cflags, load_library
 from nec_casadi.backends.c_marshal import address
-from nec_casadi.backends.generated_c import c_options, cflags, load_library
+from nec_casadi.backends.generated_c import c_options
 from nec_casadi.backends.generated_corrected import newton_path_code
 from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import Tracks, noise_metric

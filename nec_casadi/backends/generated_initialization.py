@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nec_casadi.backends.generated_c import cflags, load_library
+from nec_casadi.backends.c_build import cflags, load_library
 from nec_casadi.data.motion import Motion
 
 # NEC_INIT_* of nec_solver.h (0 is NEC_INIT_OK)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nec_casadi.backends.generated_c import cflags, load_library
+from nec_casadi.backends.c_build import cflags, load_library
 from nec_casadi.errors import InputError, SolverError
 
 

@@ -7,7 +7,7 @@ Gauss-Newton and stop rules; S_R equal to rounding), and it also takes pairs of 
 counts (tracks with gaps) as sequences.  :func:`rotation_only_packed` is the lean entry of
 ``judge_degeneracy(..., backend="c")``: the pairs' points already one after the other.  The kernel
 does not depend on M: it runs in the library of the estimate's ``m`` (loaded once, see
-:func:`nec_casadi.backends.generated_c.load_library`).
+:func:`nec_casadi.backends.c_build.load_library`).
 
 References: paper eq. 4.9 (D), Section 6.1 (T/R ratio, pure rotation).
 """
@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from nec_casadi.backends.generated_c import cflags, load_library
+from nec_casadi.backends.c_build import cflags, load_library
 from nec_casadi.errors import InputError, SolverError
 
 

@@ -105,7 +105,7 @@ def _call_kernel(lib, f, args):
 
 
 def test_compiled_kernels_match_casadi_functions():
-    from nec_casadi.backends.generated_c import load_library
+    from nec_casadi.backends.c_build import load_library
 
     lib = load_library(3)
     rng = np.random.default_rng(7)
@@ -134,7 +134,7 @@ def test_c_cost_matches_casadi_cost(m, loss):
 
 
 def test_jacobi_eigh_matches_numpy():
-    from nec_casadi.backends.generated_c import load_library
+    from nec_casadi.backends.c_build import load_library
 
     lib = load_library(4)
     rng = np.random.default_rng(3)
@@ -210,7 +210,7 @@ def test_c_constraint_selection_matches_python(motions, noise, seed):
 
 
 def test_library_is_cached(tmp_path, monkeypatch):
-    from nec_casadi.backends.generated_c import build_library
+    from nec_casadi.backends.c_build import build_library
 
     monkeypatch.setenv("NEC_CACHE_DIR", str(tmp_path))
     a = build_library(2)

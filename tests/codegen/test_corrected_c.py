@@ -17,7 +17,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from nec_casadi.backends.generated_c import cflags, load_library, result_type, solve_c
+from nec_casadi.backends.c_build import cflags, load_library
+from nec_casadi.backends.generated_c import result_type, solve_c
 from nec_casadi.backends.generated_corrected import CCorrectedCost, solve_c_corrected
 from nec_casadi.data.scenes import SceneSpec, simulate
 from nec_casadi.data.tracks import noise_metric

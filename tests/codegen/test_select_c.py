@@ -26,7 +26,7 @@ L = 2 * M - 3
 
 @pytest.fixture(scope="module")
 def lib():
-    from nec_casadi.backends.generated_c import cflags, load_library
+    from nec_casadi.backends.c_build import cflags, load_library
 
     lib = load_library(M, cflags())
     vp = ctypes.c_void_p

@@ -32,7 +32,7 @@ VP = ctypes.c_void_p
 
 
 def library(m: int):
-    from nec_casadi.backends.generated_c import cflags, load_library
+    from nec_casadi.backends.c_build import cflags, load_library
 
     return load_library(m, cflags())  # nec_noise_forms declared with the rest (backends/c_abi.py)
 

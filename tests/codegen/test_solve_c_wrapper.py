@@ -17,10 +17,9 @@ import numpy as np
 import pytest
 
 from nec_casadi.backends.c_abi import CorrectedInfo
+from nec_casadi.backends.c_build import cflags, load_library
 from nec_casadi.backends.generated_c import (
     c_options,
-    cflags,
-    load_library,
     result_type,
     select_c,
     solve_c,
