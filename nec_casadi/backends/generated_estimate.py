@@ -5,7 +5,7 @@
 robust pass; estimator "corrected" or "fn"; any start, metric, options, Grammian threshold and
 reduce): initialization, selection, the solves and the re-selection, the cheirality, flat-direction,
 pure-rotation and outlier tests of finalize_estimate, each by the C entry the Python path's backend
-"c" calls with the same inputs.  It returns the :class:`~nec_casadi.solvers.estimate.MotionEstimate`
+"c" calls with the same inputs.  It returns the :class:`~nec_casadi.solvers.estimate_result.MotionEstimate`
 built from the C numbers with the constructors the Python uses, or None wherever the Python would
 raise, note, flip or decide near a threshold (a NEC_EST_* code, :data:`DEFER_CODES`): the caller
 then runs the Python from scratch, so every message has one source.  The errors against the truth
@@ -122,7 +122,7 @@ def estimate_two_view_c(tracks: Tracks, initial: Motion | None, metric: str, opt
     References: paper Section 6.1, eq. 4.3-4.4, 4.14, 4.18, Section 5.
     """
     global last_code
-    from nec_casadi.solvers.estimate import MotionEstimate
+    from nec_casadi.solvers.estimate_result import MotionEstimate
 
     if not supported(tracks, initial, metric, options, threshold, reduce, estimator):
         last_code = -1

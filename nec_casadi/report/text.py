@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from nec_casadi.geometry import so3_log
-from nec_casadi.solvers.estimate import MotionEstimate
+from nec_casadi.solvers.estimate_result import MotionEstimate
 
 
 def _fmt_vec(v) -> str:

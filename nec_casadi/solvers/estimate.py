@@ -10,8 +10,7 @@ References: paper eq. 4.18, Section 5, Section 6.1.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
-from functools import cached_property
+from dataclasses import replace
 
 import numpy as np
 
@@ -20,15 +19,11 @@ from nec_casadi.backends.casadi_vm import NormalizedEpipolarCost
 from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import Tracks, noise_metric
 from nec_casadi.diagnostics.notes import (
-    cheirality_notes,
-    grammian_notes,
-    name_direction,
-    outlier_notes,
     selection_notes,
 )
 from nec_casadi.errors import InputError
-from nec_casadi.geometry import essential, motion_errors
-from nec_casadi.objective.constraints import ConstraintSelection, constraint_pairs, select
+from nec_casadi.geometry import essential
+from nec_casadi.objective.constraints import constraint_pairs, select
 from nec_casadi.objective.losses import Loss, make_loss, robust_scale
 from nec_casadi.solvers.corrected import (
     c_supports,
@@ -38,6 +33,10 @@ from nec_casadi.solvers.corrected import (
     noise_kept_notes,
     refine_corrected,
 )
+from nec_casadi.solvers.estimate_result import (
+    MotionEstimate,
+    finalize_estimate,
+)
 from nec_casadi.solvers.initialization import (
     MIN_POINTS,
     check_baseline,
@@ -45,75 +44,11 @@ from nec_casadi.solvers.initialization import (
     eight_point_essential,
     linear_initialization,
     relative_scale,
-    signed_front_counts,
 )
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult, riemannian_newton
 from nec_casadi.solvers.reselection import coarse_rtol, hessian_eigen, predicted_minimum, settled
 from nec_casadi.solvers.robust import MIN_GRAMMIAN_THRESHOLD, robust_estimate
 from nec_casadi.status import Status
-
-
-@dataclass(frozen=True)
-class MotionEstimate:
-    """Result of :func:`estimate_motion`.  ``status`` is the solver's named stop."""
-
-    motion: Motion
-    initial: Motion
-    objective: float
-    iterations: int
-    status: str
-    converged: bool
-    gradient_norm: float
-    hessian: np.ndarray
-    hessian_eigenvalues: np.ndarray
-    selection: ConstraintSelection
-    degenerate: bool
-    degenerate_directions: tuple[str, ...]
-    metric: str
-    loss: str
-    terms: np.ndarray
-    errors: dict | None = None
-    notes: tuple[str, ...] = ()
-    rejected_tracks: tuple[int, ...] = ()  # tracks left out by the robust pass (input indices)
-    null_rtol: float = 1e-7  # the flat-direction rule of the solve (NewtonOptions.degenerate_rtol)
-    estimator: str = "fn"  # the estimator that ran: "fn" (4.18) or "corrected" ((4.3)-(4.4))
-
-    @cached_property
-    def uncertainty(self):
-        """Predicted spread, nec_casadi.diagnostics.uncertainty.Uncertainty (computed on first use)."""
-        from nec_casadi.diagnostics.uncertainty import motion_uncertainty
-
-        return motion_uncertainty(self.hessian, self.objective, self.selection.mask, self.motion,
-                                  self.converged, self.loss, self.metric, self.null_rtol, self.notes)
-
-    def to_json(self) -> dict:
-        out = {
-            "rotations": self.motion.rotations.tolist(),
-            "translations": self.motion.translations.tolist(),
-            "objective": self.objective,
-            "iterations": self.iterations,
-            "status": self.status,
-            "converged": self.converged,
-            "gradient_norm": self.gradient_norm,
-            "hessian_eigenvalues": self.hessian_eigenvalues.tolist(),
-            "degenerate": self.degenerate,
-            "degenerate_directions": list(self.degenerate_directions),
-            "metric": self.metric,
-            "loss": self.loss,
-            "estimator": self.estimator,
-            "points_used": int(np.sum(self.selection.mask.sum(axis=1) > 0)),
-            "unobservable_points": list(self.selection.unobservable),
-            "reduced_constraint_points": len(self.selection.reduced),
-            "noise_flagged_points_kept": list(self.selection.noise_kept),
-            "degenerate_configuration": self.selection.degenerate_configuration,
-            "initial": self.initial.to_json(),
-            "notes": list(self.notes),
-            "rejected_tracks": list(self.rejected_tracks),
-        }
-        if self.errors is not None:
-            out["errors"] = self.errors
-        out["uncertainty"] = self.uncertainty.to_json()
-        return out
 
 
 def essentials_of(motion: Motion) -> list[np.ndarray]:
@@ -318,89 +253,7 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
                              backend, estimator, outliers)
 
 
-def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, initial: Motion,
-                      sel: ConstraintSelection, metric: str, loss: str, notes: list,
-                      options: NewtonOptions | None, solver=None, terms: np.ndarray | None = None,
-                      D: np.ndarray | None = None, backend: str = "python", estimator: str = "fn",
-                      outliers: bool = False) -> MotionEstimate:
-    """Sign by cheirality, flat Hessian directions, errors against the truth: the result.
-
-    ``solver``: start -> NewtonResult, the estimate's own iteration for the second-start
-    check of :func:`nec_casadi.diagnostics.degeneracy.assess_estimate` (None: Python Newton on ``cost``);
-    ``D``: the noise metric of ``metric`` when already computed; ``backend``: that of the
-    estimate, for the diagnostics' kernels (assess_estimate); ``estimator``: the one that ran (the
-    result's field); ``outliers``: the result's notes end with :func:`outlier_notes` of its terms.
-    """
-    from nec_casadi.diagnostics.degeneracy import assess_estimate
-
-    vis = tracks.visible  # once: a property that recomputes
-    front, behind, seen = signed_front_counts(res.motion, x, vis)  # both signs, one triangulation
-    motion, flipped = orient_by_cheirality(res.motion, x, vis, (front, behind))
-    if flipped:
-        front, behind = behind, front
-    if flipped:
-        notes.append("stacked translation reversed after the solve: F_n(R, -P) = F_n(R, P), "
-                     "the sign is fixed by positive depths")
-    from nec_casadi.diagnostics.uncertainty import reverse_translation
-
-    eigen = hessian_eigen(res)  # once: the flat directions and the verdict's covariance
-    if flipped:  # S H S with S = diag(I, -I): the same eigenvalues, eigenvectors S Q
-        s = np.where(np.arange(res.hessian.shape[0]) < 3 * (tracks.m - 1), 1.0, -1.0)
-        eigen = (eigen[0], s[:, None] * eigen[1])
-        res = replace(res, motion=motion, hessian=reverse_translation(res.hessian, tracks.m), eigen=eigen)
-    else:
-        res = replace(res, motion=motion)
-    notes.extend(cheirality_notes(motion, x, vis, (front, seen)))
-    notes.extend(grammian_notes(res, sel))
-    lam, Q = eigen
-    top = max(abs(lam[-1]), 1e-300)
-    opt = options or NewtonOptions()
-    flat = [i for i in range(lam.size) if lam[i] <= opt.degenerate_rtol * top]
-    directions = tuple(name_direction(Q[:, i], tracks.m, motion.stacked_translation) for i in flat)
-    verdict = assess_estimate(res, cost, tracks, x, sel.mask, metric, motion, options, solver,
-                              (front, seen), noise_metric(tracks.K, tracks.m, metric) if D is None else D,
-                              vis, backend, (lam, Q))  # issue 14
-    notes.extend(verdict.notes)
-    directions += verdict.directions
-    converged = Status(res.status).converged
-    status = Status.CONVERGED_DEGENERATE if (flat or verdict.degenerate) and converged else Status(res.status)
-    terms = cost.terms(motion) if terms is None else terms
-    if outliers:
-        notes.extend(outlier_notes(terms, sel.mask.sum(axis=1), loss))
-    errors = None
-    if tracks.truth is not None:
-        errors = motion_errors(motion.rotations, motion.translations, tracks.truth.rotations,
-                               tracks.truth.translations)
-    return MotionEstimate(
-        motion=motion, initial=initial, objective=res.value, iterations=res.iterations,
-        status=str(status), converged=status.converged, gradient_norm=res.gradient_norm,
-        hessian=res.hessian, hessian_eigenvalues=lam, selection=sel,
-        degenerate=bool(flat) or sel.degenerate_configuration or verdict.degenerate,
-        degenerate_directions=directions,
-        metric=metric, loss=loss, terms=terms, errors=errors, notes=tuple(notes),
-        null_rtol=opt.degenerate_rtol, estimator=estimator,
-    )
-
-
 DEFAULT_GRAMMIAN_THRESHOLD = MIN_GRAMMIAN_THRESHOLD  # the Grammian rule without robust
-
-
-def orient_by_cheirality(motion: Motion, x: np.ndarray, visible: np.ndarray,
-                         counts: tuple | None = None) -> tuple[Motion, bool]:
-    """Reverse the stacked translation when that puts decisively more points in front of the cameras.
-
-    F_n is invariant under P -> -P (paper eq. 5.2 with lambda = -1), so the sign is
-    not determined by the objective; it is by cheirality, as in the 8-point initialization.
-    Only a reversal that more than doubles the count of points in front is taken: at a
-    spurious minimum both signs put about half the points in front, and flipping there
-    is arbitrary (cheirality_notes reports such minima).  ``counts``: (in front with +P, with -P)
-    per pair when already known (:func:`nec_casadi.solvers.initialization.signed_front_counts`).
-    """
-    front, behind = signed_front_counts(motion, x, visible)[:2] if counts is None else counts
-    pos, neg = int(front.sum()), int(behind.sum())
-    if neg > 2 * pos:  # decisively behind the cameras: the other sign of P
-        return Motion(motion.rotations, -motion.translations), True
-    return motion, False
 
 
 def make_cost(x, D, mask, visible=None, loss: Loss | str = "trivial", loss_scale: float | None = None,

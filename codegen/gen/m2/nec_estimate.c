@@ -6,7 +6,7 @@
  */
 /*
  * nec_estimate.c: the whole two-view estimate in one call, the C mirror of the clean path of
- * nec_casadi.solvers.estimate._estimate_once and finalize_estimate at M = 2 (complete tracks,
+ * nec_casadi.solvers.estimate._estimate_once and estimate_result.finalize_estimate at M = 2 (complete tracks,
  * the trivial loss, no robust pass; estimator corrected or fn).
  *
  * The steps, each by the C entry the Python's backend "c" calls, with the same inputs:

@@ -17,7 +17,8 @@ from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import noise_metric
 from nec_casadi.objective.constraints import constraint_pairs, select_constraints
 from nec_casadi.solvers.corrected import keep_noise_flagged
-from nec_casadi.solvers.estimate import essentials_of, estimate_motion, orient_by_cheirality
+from nec_casadi.solvers.estimate import essentials_of, estimate_motion
+from nec_casadi.solvers.estimate_result import orient_by_cheirality
 from nec_casadi.studies.bench.cases import Trial
 
 
