@@ -23,9 +23,10 @@
   over its visible views, nec_casadi.objective.visibility; the ``visible != NULL``
   branch of the one API), with the jets of composed essential matrices of any span
   (``nec_composed_jets.c``); ``nec_internal.h`` is what the C files share;
-- ``nec_corrected_points.c``, ``nec_corrected.c``, ``nec_corrected_newton.c``: the corrected
+- ``nec_triangulation.c``, ``nec_corrected_points.c``, ``nec_corrected.c``, ``nec_corrected_newton.c``: the corrected
   estimator (nec_casadi.solvers.corrected): per point the triangulated start, the correction
-  (4.16) iterated to its fixed point and the KKT sensitivity; ``nec_corrected_evaluate``
+  (4.16) iterated to its fixed point (the measured start's two-view lanes in ``nec_measured_lanes2.c``)
+  and the KKT sensitivity (``nec_corrected_kkt.h``, at M = 2 ``nec_corrected_lanes2.h``); ``nec_corrected_evaluate``
   and ``nec_corrected_newton`` (complete tracks, trivial loss); ``nec_chart.c``: the same
   for a fully constrained point in the chart of its 3D point (3 unknowns), the default path, with the
   cameras' jets and the motion level in ``nec_chart_motion.c``;
@@ -65,11 +66,12 @@ TEMPLATES = Path(__file__).resolve().parent / "templates"
 # nec_kernels.c is CasADi's output, the others are templates.
 LIBRARY_SOURCES = ("nec_linalg.c", "nec_eigen.c", "nec_objective.c", "nec_assemble.c", "nec_newton.c",
                    "nec_select.c", "nec_select_noise.c", "nec_noise_forms.c", "nec_pixels.c",
-                   "nec_composed_jets.c", "nec_visibility.c", "nec_corrected_points.c", "nec_chart.c",
-                   "nec_chart_motion.c", "nec_corrected.c", "nec_corrected_newton.c", "nec_initialize.c",
+                   "nec_composed_jets.c", "nec_visibility.c", "nec_triangulation.c", "nec_corrected_points.c",
+                   "nec_measured_lanes2.c", "nec_chart.c", "nec_chart_motion.c", "nec_corrected.c", "nec_corrected_newton.c", "nec_initialize.c",
                    "nec_rotation_only.c", "nec_pair_scores.c", "nec_estimate.c", "nec_kernels.c")
 # The concept headers of static inline code, each included by the files that inline it (templates/Makefile).
-TEMPLATE_HEADERS = ("nec_point_terms.h", "nec_point_terms_m2.h", "nec_select.h", "nec_pair_residuals.h", "nec_pair_lstsq.h", "nec_init_svd.h")
+TEMPLATE_HEADERS = ("nec_point_terms.h", "nec_point_terms_m2.h", "nec_select.h", "nec_pair_residuals.h", "nec_pair_lstsq.h",
+                    "nec_init_svd.h", "nec_corrected_kkt.h", "nec_corrected_lanes2.h")
 TEMPLATE_FILES = ("nec_solver.h", "nec_internal.h", "nec_dense.h", *TEMPLATE_HEADERS,
                   *(f for f in LIBRARY_SOURCES if f != "nec_kernels.c"), "nec_solve_main.c", "Makefile")
 MAX_VIEWS = 60

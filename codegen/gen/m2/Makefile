@@ -12,8 +12,8 @@ AR ?= ar
 # the library's sources in the order of LIBRARY_SOURCES (codegen/generate.py)
 OBJ = nec_linalg.o nec_eigen.o nec_objective.o nec_assemble.o nec_newton.o nec_select.o \
       nec_select_noise.o nec_noise_forms.o nec_pixels.o nec_composed_jets.o nec_visibility.o \
-      nec_corrected_points.o nec_chart.o nec_chart_motion.o nec_corrected.o nec_corrected_newton.o \
-      nec_initialize.o nec_rotation_only.o nec_pair_scores.o nec_estimate.o nec_kernels.o
+      nec_triangulation.o nec_corrected_points.o nec_measured_lanes2.o nec_chart.o nec_chart_motion.o \
+      nec_corrected.o nec_corrected_newton.o nec_initialize.o nec_rotation_only.o nec_pair_scores.o nec_estimate.o nec_kernels.o
 
 all: libnec.a nec_solve
 
@@ -54,8 +54,14 @@ nec_composed_jets.o: nec_composed_jets.c nec_solver.h nec_internal.h nec_config.
 nec_visibility.o: nec_visibility.c nec_solver.h nec_internal.h nec_kernels.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_visibility.c -o $@
 
+nec_triangulation.o: nec_triangulation.c nec_solver.h nec_internal.h nec_config.h
+	$(CC) $(CFLAGS) -c nec_triangulation.c -o $@
+
 nec_corrected_points.o: nec_corrected_points.c nec_solver.h nec_internal.h nec_dense.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_corrected_points.c -o $@
+
+nec_measured_lanes2.o: nec_measured_lanes2.c nec_solver.h nec_internal.h nec_config.h
+	$(CC) $(CFLAGS) -c nec_measured_lanes2.c -o $@
 
 nec_chart.o: nec_chart.c nec_solver.h nec_internal.h nec_dense.h nec_kernels.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_chart.c -o $@
@@ -63,7 +69,8 @@ nec_chart.o: nec_chart.c nec_solver.h nec_internal.h nec_dense.h nec_kernels.h n
 nec_chart_motion.o: nec_chart_motion.c nec_solver.h nec_internal.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_chart_motion.c -o $@
 
-nec_corrected.o: nec_corrected.c nec_solver.h nec_internal.h nec_dense.h nec_config.h
+nec_corrected.o: nec_corrected.c nec_solver.h nec_internal.h nec_dense.h nec_corrected_kkt.h \
+                 nec_corrected_lanes2.h nec_config.h
 	$(CC) $(CFLAGS) -c nec_corrected.c -o $@
 
 nec_corrected_newton.o: nec_corrected_newton.c nec_solver.h nec_internal.h nec_config.h

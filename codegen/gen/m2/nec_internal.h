@@ -20,7 +20,8 @@
  * nec_newton.c, nec_select.c and nec_select_noise.c (the two selection rules, what they share in
  * nec_select.h; the epipoles' uncertainty in nec_noise_forms.c), nec_pixels.c (nec_solve),
  * nec_composed_jets.c (E_jk of any span), nec_visibility.c (missing observations: the visible != NULL
- * branch of the API), nec_corrected_points.c, nec_chart.c and nec_chart_motion.c, nec_corrected.c,
+ * branch of the API), nec_triangulation.c, nec_corrected_points.c and nec_measured_lanes2.c, nec_chart.c
+ * and nec_chart_motion.c, nec_corrected.c (nec_corrected_kkt.h, nec_corrected_lanes2.h),
  * nec_corrected_newton.c (the corrected estimator), nec_initialize.c (nec_init_svd.h), nec_rotation_only.c,
  * nec_pair_scores.c (nec_pair_residuals.h, nec_pair_lstsq.h) and nec_estimate.c.  Those concept headers
  * hold static code, included by the files named with them (its loops stay in their callers' translation
@@ -183,9 +184,10 @@ int nec_i_evaluate_visible(int n, const double *x, const double *D, const int *v
 void nec_i_composed_jets(int j, int k, const double *R, const double *P, const double *s, double *e,
                          double *J, double *H, double *work);
 
-/* nec_corrected_points.c: small dense algebra and the corrected points of one point. */
+/* nec_linalg.c: the pivoted LU of the KKT systems (nec_corrected_kkt.h). */
 int nec_i_lu(double *A, int n, int *piv);  /* partial pivoting, in place; -1 when singular */
 void nec_i_lu_solve(const double *A, int n, const int *piv, double *b, int ncol);
+/* nec_triangulation.c: the cameras' frames and the optimally triangulated point (the corrected points' start). */
 /* Poses relative to view 0 (Rs, ps), metric factors C_j (C_j^T C_j = D_j2^-1, upper 2x2 row-major) and
  * Kmeas_j R_j, Kmeas_j p_j (Kmeas_j = diag(C_j, 1): the metric units of the reprojection error), these two
  * by entry then view (KR[(3 a + b) M + j], Kp[a M + j]). */
@@ -198,7 +200,8 @@ void nec_i_camera_frames(const double *R, const double *P, const double *D, nec_
 void nec_i_triangulated_start(const double *x, const nec_frames *fr, double *start);
 /* The same, with the 3D point X (3, view 0's frame) also returned. */
 void nec_i_triangulated_point(const double *x, const nec_frames *fr, double *start, double *X);
-/* One correction pass at xbar (complete track, e of the L constraints); returns t. */
+/* nec_corrected_points.c: the corrected points of one point.  One correction pass at xbar (complete track,
+ * e of the L constraints); returns t. */
 double nec_i_correction_pass(const double *e, const double *x, const double *xbar, const double *D, const double *w,
                              double *aj, double *ak, double *G, double *alpha, double *xt);
 /* The correction iterated from start: xbar, multipliers alpha, term t; 1 when settled, 0 when
@@ -210,8 +213,8 @@ int nec_i_project_point(const double *e, const double *x, const double *D, const
 int nec_i_measured_point(const double *e, const double *x, const double *D, const double *w, double *xbar,
                          double *alpha, double *t, int *iterations);
 #if NEC_M == 2
-/* nec_i_measured_point for up to NEC_MEASURED_LANES consecutive points (x, w, xbar of point p at 6 p, p);
- * check 0: ok is "settled", the second-order test left to the caller (lanes_hessian2 of nec_corrected.c). */
+/* nec_measured_lanes2.c: nec_i_measured_point for up to NEC_MEASURED_LANES consecutive points (x, w, xbar of
+ * point p at 6 p, p); check 0: ok is "settled", the second-order test left to the caller (lanes_hessian2 of nec_corrected_lanes2.h). */
 #define NEC_MEASURED_LANES 8
 void nec_i_measured_points2(const double *e, const double *x, const double *D, const double *w, int count,
                             double *xbar, double *alpha, double *t, int *iterations, int *ok, int check);

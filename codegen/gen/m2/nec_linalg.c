@@ -11,7 +11,8 @@
  * SO(3)^(M-1) x S^(3M-4) of nec_casadi.solvers.manifold: the Householder basis V of the
  * sphere's tangent space (5.7), Rodrigues' formula and the geodesic (5.8)-(5.9).
  * The Cholesky factorization and triangular solves of the per-point code are in
- * nec_objective.c, where they are inlined into point_terms.
+ * nec_dense.h, where they are inlined into their callers; the pivoted LU (nec_i_lu, nec_i_lu_solve)
+ * of the corrected estimator's KKT systems is here.
  *
  * References: paper eq. 5.5-5.9; Section 5.
  */
@@ -126,4 +127,51 @@ int nec_i_all_finite(const double *v, int n)
     int i;
     for (i = 0; i < n; ++i) if (!isfinite(v[i])) return 0;
     return 1;
+}
+
+/* ------------------------------------------------------------------ LU (the corrected estimator's KKT systems) */
+
+/* In-place LU with partial pivoting of A (n x n row-major), piv (n); -1 when singular. */
+int nec_i_lu(double *A, int n, int *piv)
+{
+    int i, j, k;
+    for (k = 0; k < n; ++k) {
+        int p = k;
+        double big = fabs(A[k * n + k]);
+        for (i = k + 1; i < n; ++i) if (fabs(A[i * n + k]) > big) { big = fabs(A[i * n + k]); p = i; }
+        piv[k] = p;
+        if (!(big > 0.0)) return -1;
+        if (p != k)
+            for (j = 0; j < n; ++j) { double t = A[k * n + j]; A[k * n + j] = A[p * n + j]; A[p * n + j] = t; }
+        for (i = k + 1; i < n; ++i) {
+            double f = A[i * n + k] / A[k * n + k];
+            A[i * n + k] = f;
+            if (f != 0.0) for (j = k + 1; j < n; ++j) A[i * n + j] -= f * A[k * n + j];
+        }
+    }
+    return 0;
+}
+
+/* b (n x ncol row-major) <- A^-1 b from nec_i_lu. */
+void nec_i_lu_solve(const double *A, int n, const int *piv, double *b, int ncol)
+{
+    int i, k, c;
+    for (k = 0; k < n; ++k)
+        if (piv[k] != k)
+            for (c = 0; c < ncol; ++c) {
+                double t = b[k * ncol + c]; b[k * ncol + c] = b[piv[k] * ncol + c]; b[piv[k] * ncol + c] = t;
+            }
+    for (i = 0; i < n; ++i)
+        for (k = 0; k < i; ++k) {
+            double f = A[i * n + k];
+            if (f != 0.0) for (c = 0; c < ncol; ++c) b[i * ncol + c] -= f * b[k * ncol + c];
+        }
+    for (i = n - 1; i >= 0; --i) {
+        double inv = 1.0 / A[i * n + i];
+        for (k = i + 1; k < n; ++k) {
+            double f = A[i * n + k];
+            if (f != 0.0) for (c = 0; c < ncol; ++c) b[i * ncol + c] -= f * b[k * ncol + c];
+        }
+        for (c = 0; c < ncol; ++c) b[i * ncol + c] *= inv;
+    }
 }

@@ -7,7 +7,7 @@
 /*
  * nec_dense.h: the small dense Cholesky and triangular solves of the per-point work (the
  * Grammian G of (4.14) in nec_objective.c and nec_corrected_points.c, the KKT blocks of
- * (4.3)-(4.5) in nec_corrected.c).  static inline, so that each caller specializes them to its
+ * (4.3)-(4.5) in nec_corrected_kkt.h).  static inline, so that each caller specializes them to its
  * sizes: in another translation unit nec_evaluate is about 1.5x slower at M = 2.
  * Matrices are row-major; C is the lower Cholesky factor, G = C C^T.
  */
