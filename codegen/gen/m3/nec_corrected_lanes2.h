@@ -10,8 +10,8 @@
  * NEC_MEASURED_LANES points (nec_i_measured_points2, nec_measured_lanes2.c), lanes_hessian2 (the augmented
  * K', its LDL^T over the lanes, vectorized) with fold_lanes2 (its sums folded into Hu and s once per
  * evaluation).  The same numbers as point_hessian to rounding (derivations/corrected.py, "augmented").
- * Every function is static and the header is included by nec_corrected.c alone (after
- * nec_corrected_kkt.h), so that these loops stay in nec_i_corrected_evaluate's translation unit.
+ * Every function is static and the header is included by nec_corrected.c alone, so that these loops
+ * stay in nec_i_corrected_evaluate's translation unit (the library is built without LTO).
  *
  * References: paper eq. 4.3-4.7, 4.10, 5.10-5.15.
  */
