@@ -13,6 +13,8 @@ byte.  It prints one line per m (calls compared, mismatches) and exits 1 on any 
 Measured (the split of the five large templates, session 9, old = main at 7029143, one run): m = 2, 3, 4, 6
 (130, 134, 140, 158 calls), -O3 -march=native and -O3: 0 mismatches.  The comparison sees rounding: the
 -O3 library against the -march=native one at m = 2 (FMA lanes) differs in 20 of the 130 calls.
+The split of nec_corrected.c and nec_corrected_points.c (session 9, old = main at 0230962): 0 mismatches at
+m = 2, 3, 4, 6, 10 (130, 134, 140, 158, 218 calls), both flag sets.
 References: codegen/templates/nec_solver.h (the C API).
 """
 

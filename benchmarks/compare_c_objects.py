@@ -17,6 +17,9 @@ nec_select_noise (each rule's file has its own copy of nec_select.h's static hel
 differently: pairs_at_open inlined, point_system not), nec_noise_forms (its tail call is to
 forms_of_pairs renamed nec_i_noise_forms) and at m = 3 with -march=native nec_i_masked_rcond (two spill
 slots swapped).
+The split of nec_corrected.c and nec_corrected_points.c (old = main at 0230962): m = 2, 3, 4, both flag sets, every
+function identical (179, 176, 176); m = 6 -O3 all 174, -march=native 173 (nec_i_triangulated_point: the same
+1021 instructions, another stack-slot layout); m = 10 173 (measured_check: two registers swapped).
 References: codegen/templates/ (the library's sources).
 """
 

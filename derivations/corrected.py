@@ -133,7 +133,7 @@ def _envelope(m: int, seed: int) -> tuple[bool, bool]:
 
 
 def _kkt_blocks(m: int) -> dict:
-    """The KKT blocks of one point written out (as nec_corrected.c assembles them) against SymPy's
+    """The KKT blocks of one point written out (as nec_corrected_kkt.h assembles them) against SymPy's
     derivatives of l(u, lambda; E) = sum_j du_j^T W_j du_j + sum_l lambda_l x~_j^T E_l x~_k.
 
     Kuu = blockdiag(2 W_j) + lambda_l E_l[:2, :2] at (u_j, u_k); Kul = (E_l x~_k)_2 at u_j,
@@ -274,7 +274,7 @@ def derive() -> Section:
     )
     kkt = {m: _kkt_blocks(m) for m in (2, 3)}
     checks += (
-        check("4.5-4.7", "the KKT blocks of one point as the C assembles them (nec_corrected.c): K = d2l/dy2 with "
+        check("4.5-4.7", "the KKT blocks of one point as the C assembles them (nec_corrected_kkt.h): K = d2l/dy2 with "
               "Kuu = blockdiag(2 W_j) + lambda_l E_l[:2,:2] at (u_j, u_k), Kul = the image-plane rows of E.X~, "
               "B = d2l/dy dE and l_e = dl/dE = lambda_l x~_j x~_k^T, against SymPy's derivatives (m = 2, 3)",
               all(all(v.values()) for v in kkt.values())),

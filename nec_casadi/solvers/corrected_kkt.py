@@ -154,7 +154,7 @@ def second_order_ok(data: PointData, e, xbar: np.ndarray, which: np.ndarray) -> 
 
     Kuu = blockdiag(2 D_j2^-1) + sum_l w_l lambda_l (E_l2 at (u_j, u_k)), lambda = G^-1 bt at xbar,
     augmented by g_a c_a c_a^T for the constraints with w_a = 1 (c_a = column a of Kul,
-    g_a = mean diag(Kuu) / |c_a|^2: nec_corrected.c's augment).  The augmented KKT matrix is
+    g_a = mean diag(Kuu) / |c_a|^2: nec_corrected_kkt.h's augment).  The augmented KKT matrix is
     congruent to K, so a positive definite Kuu' means K has one negative eigenvalue per kept
     constraint: the reduced Hessian on the constraints' tangent space is positive definite, a strict
     local minimum (not a saddle of the up to six stationary points of the two-view problem).
