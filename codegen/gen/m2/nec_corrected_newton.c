@@ -113,15 +113,14 @@ static int newton_check(int n, const int *visible, const nec_options *opt, int p
 /* The F_n stage (NEC_START_FN): F_n's Newton from (*R, *P) with the same mask and options (the decrement
  * tolerance at least NEC_FN_STAGE_RTOL), its history rows at *history; then *R, *P point at its minimum (in
  * first), *history past its rows, pb->first_H at its Hessian.  0, or its error (out set). */
-static int fn_stage(int n, const double *x, const double *D, const double *mask, const nec_options *opt,
-                    nec_result *first, const double **R, const double **P, double **history, corrected_problem *pb,
-                    nec_result *out)
+static int fn_stage(corrected_problem *pb, const nec_options *opt, nec_result *first, const double **R,
+                    const double **P, double **history, nec_result *out)
 {
     nec_options o;
     int rc;
     if (opt) o = *opt; else nec_default_options(&o);
     if (o.decrement_rtol < NEC_FN_STAGE_RTOL) o.decrement_rtol = NEC_FN_STAGE_RTOL;
-    rc = nec_i_newton_stage(n, x, D, mask, *R, *P, &o, first, *history);  /* its eigen pair is not used */
+    rc = nec_i_newton_stage(pb->n, pb->x, pb->D, pb->mask, *R, *P, &o, first, *history);  /* its eigen pair is not used */
     if (rc < 0) { *out = *first; return rc; }
     *R = first->R[0];
     *P = first->p[0];
@@ -157,22 +156,30 @@ static void problem_init(corrected_problem *pb, int n, const double *x, const do
     pb->n = n; pb->x = x; pb->D = D; pb->mask = mask; pb->path = path; pb->latest = 1;
 }
 
+/* The Newton of both entries on pb from (R0, p0): the F_n stage first when the path has NEC_START_FN, then the
+ * corrected Newton (nec_i_newton), both stages counted in out (merge_stages).  Its status, or an error (< 0). */
+static int corrected_stages(corrected_problem *pb, const double *R0, const double *p0, const nec_options *opt,
+                            nec_result *out, double *history)
+{
+    nec_result first;
+    const double *R = R0, *P = p0;
+    int rc, status, staged = (pb->path & NEC_START_FN) != 0;
+    if (staged && (rc = fn_stage(pb, opt, &first, &R, &P, &history, out)) != 0) return rc;
+    status = nec_i_newton(evaluate_corrected, NEC_PATH_BASE(pb->path) == NEC_PATH_CHART ? model_corrected : NULL, pb,
+                          R, P, opt, out, history);
+    if (status >= 0 && staged && (rc = merge_stages(pb, &first, out)) != 0) return rc;
+    return status;
+}
+
 int nec_corrected_newton_path(int n, const double *x, const double *D, const int *visible, const double *mask,
                               const double *R0, const double *p0, const nec_options *opt, int path, nec_result *out,
                               double *history)
 {
     corrected_problem pb;
-    nec_result first;
-    const double *R = R0, *P = p0;
-    int rc = newton_check(n, visible, opt, path, out), status;
+    int rc = newton_check(n, visible, opt, path, out);
     if (rc) return rc;
     problem_init(&pb, n, x, D, mask, path);
-    if ((path & NEC_START_FN) && (rc = fn_stage(n, x, D, mask, opt, &first, &R, &P, &history, &pb, out)) != 0)
-        return rc;
-    status = nec_i_newton(evaluate_corrected, NEC_PATH_BASE(path) == NEC_PATH_CHART ? model_corrected : NULL, &pb, R, P,
-                          opt, out, history);
-    if (status >= 0 && (path & NEC_START_FN) && (rc = merge_stages(&pb, &first, out)) != 0) return rc;
-    return status;
+    return corrected_stages(&pb, R0, p0, opt, out, history);
 }
 
 /* The kept slot evaluated at the returned motion (out->R, out->p bit for bit), or NULL. */
@@ -194,15 +201,11 @@ int nec_corrected_newton_terms(int n, const double *x, const double *D, const in
     corrected_problem pb;
     kept_projection kept[2];
     const kept_projection *fin;
-    nec_result first;
-    const double *R = R0, *P = p0;
     size_t np = points ? (size_t)3 * M * n : 0;
     double *buf;
     int rc = newton_check(n, visible, opt, path, out), s, status;
     if (rc) return rc;
     problem_init(&pb, n, x, D, mask, path);
-    if ((path & NEC_START_FN) && (rc = fn_stage(n, x, D, mask, opt, &first, &R, &P, &history, &pb, out)) != 0)
-        return rc;
     if (!(buf = (double *)malloc(sizeof(double) * 2 * ((size_t)n + np)))) { out->status = NEC_ERR_MEMORY; return NEC_ERR_MEMORY; }
     memset(kept, 0, sizeof(kept));
     for (s = 0; s < 2; ++s) {
@@ -210,10 +213,8 @@ int nec_corrected_newton_terms(int n, const double *x, const double *D, const in
         kept[s].points = points ? kept[s].terms + n : NULL;
     }
     pb.kept = kept;
-    status = nec_i_newton(evaluate_corrected, NEC_PATH_BASE(path) == NEC_PATH_CHART ? model_corrected : NULL, &pb, R, P,
-                          opt, out, history);
+    status = corrected_stages(&pb, R0, p0, opt, out, history);
     if (status < 0) { free(buf); return status; }
-    if ((path & NEC_START_FN) && (rc = merge_stages(&pb, &first, out)) != 0) { free(buf); return rc; }
     fin = final_slot(kept, out);
     if (fin) {
         if (terms) memcpy(terms, fin->terms, sizeof(double) * n);
