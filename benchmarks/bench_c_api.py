@@ -6,7 +6,7 @@ OLD_DIR holds libnec_m2.so and libnec_m4.so built from an earlier commit with th
 signatures (nec_newton(n, x, D, mask, ...), nec_evaluate(n, x, D, mask, ...)), e.g.
 
     git worktree add /tmp/old 5663d2b
-    (cd /tmp/old && NEC_CACHE_DIR=/tmp/oldcache python -c "from nec_casadi.backends.generated_c import \\
+    (cd /tmp/old && NEC_CACHE_DIR=/tmp/oldcache python -c "from nec_casadi.backends.c_build import \\
         build_library as b, _cflags as f; import shutil; [shutil.copy(b(m, f()), '/tmp/oldlib') for m in (2, 4)]")
 
 Times (CPU, best of interleaved rounds, every call order: bench_codegen.interleaved, bench_codegen.problem

@@ -3,7 +3,7 @@
     python benchmarks/bench_c_newton_shared.py --old-dir DIR [--views 3,6,8,10] [--rounds 5]
 
 DIR holds ``old_m{m}.so``: the library of another revision, e.g. built from a worktree at that revision with
-``PYTHONPATH=<worktree> NEC_CACHE_DIR=/tmp/old python -c "from nec_casadi.backends.generated_c import
+``PYTHONPATH=<worktree> NEC_CACHE_DIR=/tmp/old python -c "from nec_casadi.backends.c_build import
 build_library; print(build_library(6))"`` (the same flags as this tree's).  On the ten trials of
 ``simulated_case(m, 100, 1.0, 10)``, with the inputs of ``ours.nec_c_solver_prepare`` (F_n: ``nec_newton``)
 and ``ours.nec_c_corrected_solver_prepare`` (corrected: ``nec_corrected_newton_path``, the default path),

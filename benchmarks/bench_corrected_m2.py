@@ -8,7 +8,7 @@ bench times it (the Python call), the C Newton alone (``nec_corrected_newton_pat
 the loaded workspace: the call less the wrapper), and PoseLib's ``refine_relative_pose`` alone
 (``peers.poselib_refine_prepared``, TRIVIAL loss, the same start).  ``--old``: a second compiled
 library (e.g. built from another commit: ``PYTHONPATH=<its worktree> python -c "from
-nec_casadi.backends.generated_c import build_library; print(build_library(2))"``) timed in the same
+nec_casadi.backends.c_build import build_library; print(build_library(2))"``) timed in the same
 rounds, its motions and iteration counts compared with this tree's (``--old-start``: its Newton start,
 "given" for a library before NEC_START_FN).  Warm (``*_us``): each round calls every method 20 times
 per trial; the best round per trial is kept (the ratios hold on a shared machine), the mean over the

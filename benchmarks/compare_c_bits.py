@@ -3,8 +3,8 @@
     python benchmarks/compare_c_bits.py --old-dir DIR [--views 2,3,4,6] [--prefix old_] [--flags "-O3 -march=native"]
 
 DIR holds ``{prefix}m{m}.so``: the library of another revision built with the same flags, e.g. from a worktree
-at that revision with ``NEC_CACHE_DIR=/tmp/old python -c "from nec_casadi.backends.generated_c import
-build_library; print(build_library(6))"`` (or ``build_library(6, ('-O3',))`` for the portable flags).  The new
+at that revision with ``NEC_CACHE_DIR=/tmp/old python -c "from nec_casadi.backends.c_build import
+build_library; print(build_library(6))"`` (``generated_c`` in revisions before c_build.py; or ``build_library(6, ('-O3',))`` for the portable flags).  The new
 one is this tree's ``build_library(m, flags)``.  On seeded Table 6.1 scenes (two trials per m, complete tracks
 and tracks with gaps), each entry point is called on both libraries with the same inputs; every output array,
 return code and result-struct field (nec_result by field: padding is not compared) must be equal byte for
@@ -158,14 +158,16 @@ def calls(m: int, seed: int) -> dict:
             o = [z(1), z(d), z(d * d), z(n), z(n * 3 * m), CorrectedInfo(), z(n, dtype=np.intc)]
             return o, [n, x, D, None, mask, R, P, path, *o]
         out[f"corrected_evaluate_path/{path}"] = ("nec_corrected_evaluate_path", cep)
+    for path in range(8):  # the Newton entries also with NEC_START_FN (4): the history then holds both stages
+        hl = 600 if path & 4 else 300
 
-        def cnp(path=path):
-            res, h = Res(), z(300)
+        def cnp(path=path, hl=hl):
+            res, h = Res(), z(hl)
             return [res, h], [n, x, D, None, mask, R, P, opt, path, res, h]
         out[f"corrected_newton_path/{path}"] = ("nec_corrected_newton_path", cnp)
 
-        def cnt(path=path):
-            res, h, t, pts, info = Res(), z(300), z(n), z(n * 3 * m), CorrectedInfo()
+        def cnt(path=path, hl=hl):
+            res, h, t, pts, info = Res(), z(hl), z(n), z(n * 3 * m), CorrectedInfo()
             return [res, h, t, pts, info], [n, x, D, None, mask, R, P, opt, path, res, h, t, pts, info]
         out[f"corrected_newton_terms/{path}"] = ("nec_corrected_newton_terms", cnt)
     for path in (0, 2):
