@@ -200,9 +200,11 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
         notes.append(f"robust {loss} loss, scale {loss_scale:.4g} (9 median(L) x the per-dof level of the "
                      f"terms at the {'start' if start is initial else 'plain F_n minimum'})")
     rho = make_loss(loss, None if isinstance(loss_scale, str) else loss_scale)
-    def solve(mask, begin: Motion, stage: NewtonOptions | None):
+    def solve(mask, begin: Motion, stage: NewtonOptions | None, again: bool = False):
         if estimator == "corrected":  # the constrained optimum (4.3)-(4.4) without 3D points
-            return refine_corrected(x, D, mask, begin, stage, visible, rho, backend=backend)
+            # a re-solve (again) starts at a corrected result: the corrected Newton from there (no F_n stage)
+            return refine_corrected(x, D, mask, begin, stage, visible, rho, backend=backend,
+                                    newton_start="given" if again else None)
         cost = make_cost(x, D, mask, visible, rho, backend=backend)
         if backend == "c":  # the whole iteration in C: the same steps as newton.riemannian_newton
             return _solve_c(x, D, mask, visible, begin, stage, rho), cost
@@ -220,7 +222,7 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
     iterations, finished = res.iterations, coarse <= opt.decrement_rtol
     eigen = hessian_eigen(res) if Status(res.status).converged else None
     if eigen is not None and not settled(res, eigen):
-        res, cost = solve(sel.mask, res.motion, options)
+        res, cost = solve(sel.mask, res.motion, options, again=True)
         iterations, finished, eigen = iterations + res.iterations, True, None
     if Status(res.status).converged:
         eigen = hessian_eigen(res) if eigen is None else eigen  # one decomposition: the prediction and the covariance
@@ -232,7 +234,7 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
             notes.extend([again[1]] if moved else [])
             sel = again[0]
         if moved or not finished:
-            res, cost = solve(sel.mask, guess.motion, options)
+            res, cost = solve(sel.mask, guess.motion, options, again=True)
             iterations += res.iterations
     res = res if res.iterations == iterations else replace(res, iterations=iterations)  # both solves counted
     solver = None  # the solver of the second-start check: riemannian_newton on cost, or the C iteration

@@ -160,3 +160,31 @@ def test_two_views_corrected_is_one_whole_solve(backend, seed):
     coarse = NewtonOptions(decrement_rtol=coarse_rtol(sel.mask, 2))
     first, _ = refine_corrected(x, D, sel.mask, t.initial, coarse, backend=backend)
     assert first.iterations < ref.iterations
+
+
+@pytest.mark.parametrize("backend", ["python", "c"])
+def test_two_view_re_solve_starts_at_the_corrected_result(monkeypatch, backend):
+    """A re-solve of the corrected estimator at m = 2 (forced here: the first solve judged not settled, the C
+    one-call estimate deferring to the Python steps) runs the corrected Newton from the first solve's result
+    (newton_start "given"), not the F_n stage again: the same minimum, at most one further iteration."""
+    import nec_casadi.backends.generated_estimate as ge
+    import nec_casadi.solvers.estimate as est
+
+    t = trial(2, 3)
+    plain = estimate_motion(t.tracks, t.initial, backend=backend)
+    calls = []
+
+    def spy(*args, **kw):
+        out = refine_corrected(*args, **kw)
+        calls.append((kw.get("newton_start"), out[0].iterations))
+        return out
+
+    monkeypatch.setattr(est, "refine_corrected", spy)
+    monkeypatch.setattr(est, "settled", lambda res, eigen: False)
+    monkeypatch.setattr(ge, "estimate_two_view_c", lambda *args, **kw: None)
+    forced = estimate_motion(t.tracks, t.initial, backend=backend)
+    assert [c[0] for c in calls] == [None, "given"]
+    assert calls[1][1] <= 1
+    assert forced.iterations == plain.iterations + calls[1][1]
+    R, p = forced.motion.rotations, forced.motion.translations
+    assert np.abs(R - plain.motion.rotations).max() < 1e-9 and np.abs(p - plain.motion.translations).max() < 1e-9

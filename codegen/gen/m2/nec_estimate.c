@@ -70,10 +70,13 @@ static int converged(int status)
 /* One solve from (R, P): the corrected Newton with its projection (pb->path: refine_corrected's default, the
  * chart path with the start of corrected_cost.default_start(2)) or the F_n Newton; the clean path needs it
  * converged with its eigen pair. */
-static int solve(est_problem *pb, const double *R, const double *P, const nec_options *o, nec_result *res)
+static int solve(est_problem *pb, const double *R, const double *P, const nec_options *o, int again,
+                 nec_result *res)
 {
+    /* a re-solve (again) starts at a corrected result: the corrected Newton from there, without the F_n stage */
+    int path = again ? pb->path & ~NEC_START_FN : pb->path;
     int rc = pb->fn ? nec_newton(pb->n, pb->x, pb->D, NULL, pb->mask, R, P, o, res, pb->history)
-                    : nec_corrected_newton_terms(pb->n, pb->x, pb->D, NULL, pb->mask, R, P, o, pb->path, res,
+                    : nec_corrected_newton_terms(pb->n, pb->x, pb->D, NULL, pb->mask, R, P, o, path, res,
                                                  pb->history, pb->terms, NULL, &pb->info);
     if (rc < 0 || !converged(res->status) || !res->eigen_valid) return NEC_EST_SOLVE;
     return 0;
@@ -249,13 +252,13 @@ static int estimate(est_problem *pb, const double *R0, const double *P0, const n
     out[NEC_EST_SIGMA2] = info[0];
     out[NEC_EST_NOISE_K] = info[1];
     if (coarse > o.decrement_rtol) o.decrement_rtol = coarse;
-    if ((rc = solve(pb, R0, P0, &o, &res))) return rc;
+    if ((rc = solve(pb, R0, P0, &o, 0, &res))) return rc;
     iterations = res.iterations;
     if ((s = settled(&res, pb->history)) < 0) return NEC_EST_SOLVE;
     if (!s) {  /* not in the quadratic region: the whole solve from there */
         memcpy(Rg, res.R, sizeof(Rg));
         memcpy(Pg, res.p, sizeof(Pg));
-        if ((rc = solve(pb, Rg, Pg, opt, &res))) return rc;
+        if ((rc = solve(pb, Rg, Pg, opt, 1, &res))) return rc;
         iterations += res.iterations;
         finished = 1;
     }
@@ -267,7 +270,7 @@ static int estimate(est_problem *pb, const double *R0, const double *P0, const n
     }
     if ((rc = reselect(pb, Rg, Pg, &res, threshold, reduce))) return rc;
     if (!finished) {
-        if ((rc = solve(pb, Rg, Pg, opt, &res))) return rc;
+        if ((rc = solve(pb, Rg, Pg, opt, 1, &res))) return rc;
         iterations += res.iterations;
     }
     if (!pb->fn && pb->info.stuck != 0) return NEC_EST_PROJECTION;  /* corrected_notes */
