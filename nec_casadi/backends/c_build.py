@@ -7,6 +7,10 @@ into the user cache folder (``$NEC_CACHE_DIR``, else ``$XDG_CACHE_HOME/nec-casad
 name and renames, so concurrent first uses cannot load a half-written library.  :func:`load_library`
 declares every entry point's signature (nec_casadi.backends.c_abi) once per process.
 
+The CPython extension of the Newton calls (backends/c_extension.c, :func:`build_extension`) is built
+and cached the same way, its key also holding the Python version and ABI tag and numpy's version
+(nec_casadi.backends.c_extension loads it).
+
 References: codegen/generate.py (the sources), codegen/templates/nec_solver.h (the entry points).
 """
 
@@ -97,6 +101,58 @@ def build_library(m: int, flags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
     tmp.replace(lib)
     shutil.rmtree(src, ignore_errors=True)
     return lib
+
+
+EXTENSION_SOURCE = Path(__file__).with_name("c_extension.c")
+EXTENSION_NAME = "nec_c_extension"  # PyInit_nec_c_extension
+
+
+def extension_key(flags: tuple[str, ...]) -> str:
+    """The cache key of the CPython extension: its source, the flags, the CPU (-march=native), the
+    Python version and ABI tag, numpy's version and headers."""
+    import sys
+    import sysconfig
+
+    import numpy as np
+
+    native = "-march=native" in flags
+    parts = (EXTENSION_SOURCE.read_bytes(), flags, host_cpu() if native else "", sys.version,
+             sysconfig.get_config_var("EXT_SUFFIX"), sysconfig.get_config_var("SOABI"), np.__version__,
+             np.get_include())
+    return hashlib.sha256(repr(parts).encode()).hexdigest()[:16]
+
+
+def build_extension(flags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
+    """Compile the CPython extension (backends/c_extension.c) against this Python's and numpy's headers
+    (cached as the library is); its path.  SolverError naming the reason when it cannot be built (no
+    Python.h, no compiler, gcc failed).  References: docs/codegen.md, "The CPython extension"."""
+    import sys
+    import sysconfig
+
+    import numpy as np
+
+    include = Path(sysconfig.get_paths()["include"])
+    if not (include / "Python.h").is_file():
+        raise SolverError(f"Python.h not found in {include} (install the Python development headers)")
+    target_dir = cache_dir() / f"ext-{extension_key(flags)}"
+    ext = target_dir / f"{EXTENSION_NAME}{sysconfig.get_config_var('EXT_SUFFIX') or '.so'}"
+    if ext.exists():
+        return ext
+    target_dir.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix="build-", dir=target_dir)) / ext.name
+    link = ["-undefined", "dynamic_lookup"] if sys.platform == "darwin" else []
+    cmd = [compiler(), *flags, "-fPIC", "-shared", f"-I{include}", f"-I{np.get_include()}", "-o", str(tmp),
+           str(EXTENSION_SOURCE), *link, "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0 and "-march=native" in flags:  # a compiler without -march=native: portable code
+        shutil.rmtree(tmp.parent, ignore_errors=True)
+        return build_extension(tuple(f for f in flags if f != "-march=native"))
+    if proc.returncode != 0:
+        shutil.rmtree(tmp.parent, ignore_errors=True)
+        raise SolverError(f"compiling the CPython extension failed: {proc.stderr.strip()[:400]}")
+    tmp.replace(ext)
+    shutil.rmtree(tmp.parent, ignore_errors=True)
+    return ext
 
 
 @cache

@@ -154,11 +154,16 @@ def newton_result(rc: int, res, m: int, history: np.ndarray) -> NewtonResult:
     return read_result(rc, res, result_dtype(m), history)
 
 
+def raise_error(rc: int, message: bytes) -> None:
+    """Raise the InputError of a C error code (rc < 0) with the result struct's message."""
+    raise InputError(message.decode() or f"C solver error ({error_name(rc)})")
+
+
 def read_result(rc: int, res, dtype: np.dtype, history) -> NewtonResult:
     """:func:`newton_result` with the struct's dtype (result_dtype(m)) given and the history buffer an
     ndarray or a memoryview of float64 (Plan.history: slicing and tolist() without a numpy view)."""
     if rc < 0:
-        raise InputError(res.message.decode() or f"C solver error ({error_name(rc)})")
+        raise_error(rc, res.message)
     R, p, value, g, H, iterations, status, k, eigen_valid, lam, Q = np.frombuffer(res, dtype).item()
     h = history[: 3 * k].tolist()
     # a finite value: the motion was evaluated, a non-finite entry would have made it NaN
@@ -179,16 +184,18 @@ class Plan:
     addresses, fixed for the workspace's life); ``tail`` the history's address; ``res_type`` and
     ``dtype`` the result struct's ctypes type and numpy dtype; ``history`` a memoryview of the
     workspace's history; ``keep`` the objects the addresses point into (the options struct); ``ones``
-    None or a vector of ones as long as x (``ws.X.dot(plan.ones)``: one BLAS call to check x finite).
+    None or a vector of ones as long as x (``ws.X.dot(plan.ones)``: one BLAS call to check x finite);
+    ``ext`` None or the CPython extension's Caller of this entry on this workspace (c_extension.caller).
     """
 
-    __slots__ = ("ws", "entry", "head", "tail", "res_type", "dtype", "history", "keep", "ones")
+    __slots__ = ("ws", "entry", "head", "tail", "res_type", "dtype", "history", "keep", "ones", "ext")
 
-    def __init__(self, ws: Workspace, entry, head: tuple, m: int, keep=None, ones: bool = False):
+    def __init__(self, ws: Workspace, entry, head: tuple, m: int, keep=None, ones: bool = False, ext=None):
         self.ws, self.entry, self.head, self.tail = ws, entry, head, ws.addresses[5]
         self.res_type, self.dtype = result_type(m), result_dtype(m)
         self.history, self.keep = memoryview(ws.history), keep
         self.ones = np.ones(ws.X.shape[0]) if ones else None
+        self.ext = ext
 
 
 PLANS_PER_THREAD = 16
@@ -201,6 +208,14 @@ def plans() -> dict:
     if found is None:
         found = _LOCAL.plans = {}
     return found
+
+
+def swap_plans(found: dict) -> dict:
+    """Make ``found`` this thread's plans and return the previous ones (benchmarks and tests that interleave
+    plans made with and without the CPython extension, env NEC_EXTENSION being read when a plan is made)."""
+    previous = plans()
+    _LOCAL.plans = found
+    return previous
 
 
 def keep_plan(key, plan: Plan) -> Plan:

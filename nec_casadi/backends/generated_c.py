@@ -35,6 +35,7 @@ import numpy as np
 
 from nec_casadi.backends.c_abi import Options, result_type
 from nec_casadi.backends.c_build import cflags, load_library
+from nec_casadi.backends.c_extension import caller
 from nec_casadi.backends.c_marshal import (
     Plan,
     address,
@@ -214,6 +215,14 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     except TypeError:  # an unhashable loss scale (or options): the loss check names it
         _check_loss(loss, loss_scale)
         raise
+    ext = plan.ext
+    if ext is not None:  # the CPython extension: one compiled call (c_extension)
+        vis = None if visible is None else visibility_array(visible, n, m)
+        out = ext.run(x, D, mask, initial, vis)
+        if out is NotImplemented:  # another dtype, shape or layout: the Python conversion (its InputError)
+            load_inputs(plan.ws, x, D, mask, initial, n, m)
+            out = ext.loaded(vis)
+        return out
     ws = plan.ws
     load_inputs(ws, x, D, mask, initial, n, m)
     res = plan.res_type()
@@ -234,7 +243,9 @@ def _fn_plan(n: int, m: int, options: NewtonOptions | None, loss: str, loss_scal
     opt = c_options(options, loss, loss_scale)  # checks the loss (InputError); the plan keeps it alive
     ws = workspace(n, m, 3 * max(opt.max_iterations, 1))  # this thread's, kept per shape (a large one made per call)
     a_x, a_d, a_w, a_r, a_p, _ = ws.addresses
-    plan = Plan(ws, _solver(m)[0].nec_newton, (n, a_x, a_d, None, a_w, a_r, a_p, ctypes.addressof(opt)), m, opt)
+    entry = _solver(m)[0].nec_newton
+    plan = Plan(ws, entry, (n, a_x, a_d, None, a_w, a_r, a_p, ctypes.addressof(opt)), m, opt,
+                ext=caller("newton", entry, ws, m, opt))
     return keep_plan((n, m, options, loss, loss_scale), plan)
 
 

@@ -25,6 +25,7 @@ import numpy as np
 
 from nec_casadi.backends.c_abi import CorrectedInfo
 from nec_casadi.backends.c_build import cflags, load_library
+from nec_casadi.backends.c_extension import caller
 from nec_casadi.backends.c_marshal import (
     Plan,
     address,
@@ -217,11 +218,17 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
     n, m = x.shape[0], x.shape[1]
     key = (corrected_library, projected, n, m, options, path, start, newton_start)  # the look-up: replaceable
     plan = plans().get(key) or _corrected_plan(key, n, m, options, path, start, newton_start, projected)
+    ext = plan.ext
+    if ext is not None:  # the CPython extension: one compiled call (c_extension)
+        out = ext.run(x, D, mask, initial)
+        if out is NotImplemented:  # another dtype, shape or layout, or a non-finite x: the Python checks
+            load_inputs(plan.ws, x, D, mask, initial, n, m)
+            _check_finite(plan)
+            out = ext.loaded()
+        return out if projected else (out, None)
     ws = plan.ws
     load_inputs(ws, x, D, mask, initial, n, m)
-    X = ws.X  # finite: the sum of its entries is (one BLAS call; an overflow falls through to the full check)
-    if not math.isfinite(X.dot(plan.ones)) and not np.isfinite(X).all():
-        raise InputError(GAPS)
+    _check_finite(plan)
     res = plan.res_type()
     if not projected:
         return read_result(plan.entry(*plan.head, ctypes.addressof(res), plan.tail), res, plan.dtype,
@@ -230,6 +237,13 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
     rc = plan.entry(*plan.head, ctypes.addressof(res), plan.tail, address(t), address(pts), ctypes.byref(info))
     result = read_result(rc, res, plan.dtype, plan.history)
     return result, Projection(np.ascontiguousarray(pts.T), t, int(info.iterations), info.stuck == 0, int(info.stuck))
+
+
+def _check_finite(plan: Plan) -> None:
+    """The loaded x finite, else the one-line InputError GAPS."""
+    X = plan.ws.X  # finite: the sum of its entries is (one BLAS call; an overflow falls through to the full check)
+    if not math.isfinite(X.dot(plan.ones)) and not np.isfinite(X).all():
+        raise InputError(GAPS)
 
 
 def _corrected_plan(key: tuple, n: int, m: int, options, path: str, start: str | None, newton_start: str | None,
@@ -243,8 +257,9 @@ def _corrected_plan(key: tuple, n: int, m: int, options, path: str, start: str |
     ws = workspace(n, m, (6 if code & START_FN else 3) * max(opt.max_iterations, 1))
     ax, aD, amask, aR, ap, _ = ws.addresses
     entry = lib.nec_corrected_newton_terms if projected else lib.nec_corrected_newton_path
+    ext = caller("terms" if projected else "path", entry, ws, m, opt, code, check_finite=True)
     return keep_plan(key, Plan(ws, entry, (n, ax, aD, None, amask, aR, ap, ctypes.addressof(opt), code), m, opt,
-                                ones=True))
+                                ones=True, ext=ext))
 
 
 def solve_c_corrected(x, D, mask, initial: Motion, options: NewtonOptions | None = None,
