@@ -80,9 +80,8 @@ def _configure(module) -> None:
                      tuple(BY_CODE[i] for i in range(len(BY_CODE))), raise_error)
 
 
-@cache
-def _load() -> tuple[object | None, str]:
-    """(the configured module, why) or (None, why not): built and imported once per process."""
+def load_extension() -> tuple[object | None, str]:
+    """(the configured module, its path) or (None, why not): built (cached on disk) and imported."""
     try:
         path = build_extension(cflags())
         spec = importlib.util.spec_from_file_location(EXTENSION_NAME, path)
@@ -94,6 +93,12 @@ def _load() -> tuple[object | None, str]:
         LOG.debug(reason)
         return None, reason
     return module, f"the CPython extension {path}"
+
+
+@cache
+def _load() -> tuple[object | None, str]:
+    """:func:`load_extension` once per process."""
+    return load_extension()
 
 
 def extension_status() -> ExtensionStatus:
