@@ -192,23 +192,29 @@ def test_threads_each_their_workspace_and_the_gil_released():
         assert_identical(r, corrected[k % 2][0])
         assert_same_projection(proj, corrected[k % 2][1])
     # the GIL released during the call: with a switch interval of 1000 s the waiting thread can run only
-    # where the GIL is released on purpose, and it runs while this thread is in the C (before `done`)
-    x, D, mask, init, _ = complete_problem(4, 800, 43)
+    # where the GIL is released on purpose, and it runs while this thread is in the C (before `done`); a
+    # call of about 40 ms, up to 3 tries (a loaded machine may wake the thread late; with the GIL held
+    # during the call every try sees done)
+    x, D, mask, init, _ = complete_problem(4, 1500, 43)
     opt = NewtonOptions(max_iterations=60, decrement_rtol=0.0, decrement_atol=0.0, step_tol=0.0, stall_window=1000)
     solve_c(x, D, mask, init, opt)  # the plan made, the library loaded
-    go, seen, state = threading.Event(), [], {"done": False}
-    waiter = threading.Thread(target=lambda: (go.wait(), seen.append(state["done"])))
-    waiter.start()
-    interval = sys.getswitchinterval()
-    sys.setswitchinterval(1000.0)
-    try:
-        go.set()
-        solve_c(x, D, mask, init, opt)
-        state["done"] = True
-    finally:
-        sys.setswitchinterval(interval)
-    waiter.join()
-    assert seen == [False]
+    seen = []
+    for _ in range(3):
+        go, state = threading.Event(), {"done": False}
+        waiter = threading.Thread(target=lambda g=go, s=state: (g.wait(), seen.append(s["done"])))
+        waiter.start()
+        interval = sys.getswitchinterval()
+        sys.setswitchinterval(1000.0)
+        try:
+            go.set()
+            solve_c(x, D, mask, init, opt)
+            state["done"] = True
+        finally:
+            sys.setswitchinterval(interval)
+        waiter.join()
+        if not seen[-1]:
+            break
+    assert seen[-1] is False, seen
 
 
 def test_large_workspaces_are_made_per_call(monkeypatch):
