@@ -164,7 +164,8 @@ def test_bad_input_raises_the_same_one_line_input_error(monkeypatch):
              lambda: solve_c(x, D, mask, init, visible=np.ones((20, 2), bool)),
              lambda: solve_c_corrected(hole, D, mask, init), lambda: solve_c_corrected(x, D[:1], mask, init),
              lambda: solve_c_corrected_projected(hole, D, mask, init), lambda: solve_c_corrected(x, D, mask, flat),
-             lambda: solve_c_corrected_projected(x, D, mask, flat), lambda: solve_c(x, D, mask, init, loss="l1")]
+             lambda: solve_c_corrected_projected(x, D, mask, flat), lambda: solve_c(x, D, mask, init, loss="l1"),
+             lambda: solve_c_corrected(x[:0], D, mask[:0], init)]
     for call in calls:
         ref, got = on_both_paths(monkeypatch, lambda c=call: raised(c))
         assert got == ref and got
@@ -173,6 +174,7 @@ def test_bad_input_raises_the_same_one_line_input_error(monkeypatch):
     skew = Motion.trusted(2.0 * init.rotations, init.translations)
     odd = [lambda: solve_c(x, D, np.zeros_like(mask), init), lambda: solve_c(x, D, mask, skew),
            lambda: solve_c(x[:2], D, mask[:2], init), lambda: solve_c_corrected(x[:1], D, mask[:1], init),
+           lambda: solve_c(x[:0], D, mask[:0], init),
            lambda: solve_c_corrected_projected(x, D, mask, nan)[0]]
     for call in odd:  # not errors of the C: the same results (NaN entries too: pickle holds the bits)
         ref, got = on_both_paths(monkeypatch, call)
