@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import os
 import pickle
 import shutil
 import sys
 import sysconfig
 import threading
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -36,8 +38,17 @@ from tests.codegen.test_solve_c_wrapper import assert_identical, assert_same_pro
 from tests.conftest import scene
 
 STATUS = c_extension.extension_status() if shutil.which("gcc") else None
-pytestmark = pytest.mark.skipif(STATUS is None or not STATUS.used,
-                                reason=f"the CPython extension is not used here: {STATUS and STATUS.reason}")
+USED = pytest.mark.skipif(STATUS is None or not STATUS.used,
+                          reason=f"the CPython extension is not used here: {STATUS and STATUS.reason}")
+BUILDABLE = (shutil.which("gcc") is not None and (Path(sysconfig.get_paths()["include"]) / "Python.h").is_file()
+             and os.environ.get("NEC_EXTENSION", "1").strip() != "0")
+
+
+@pytest.mark.skipif(not BUILDABLE, reason="no gcc, no Python.h or NEC_EXTENSION=0: the ctypes path is expected")
+def test_the_extension_is_used_where_it_can_be_built():
+    """Not skipped when gcc and Python.h are there: a build error of c_extension.c fails here rather than
+    skipping the comparisons below."""
+    assert STATUS is not None and STATUS.used, STATUS
 
 
 MOTIONS = {2: "XY", 3: "XY-YZ", 4: "XY-YZ-ZX"}
@@ -81,6 +92,7 @@ def raised(call) -> str:
     return str(err.value)
 
 
+@USED
 @pytest.mark.parametrize("m,n,seed", [(2, 40, 31), (3, 30, 32), (4, 45, 33)])
 @pytest.mark.parametrize("loss,scale", [("trivial", 1.0), ("huber", 2.0)])
 @pytest.mark.parametrize("gaps", [False, True])
@@ -91,6 +103,7 @@ def test_solve_c_is_bit_for_bit_the_ctypes_path(monkeypatch, m, n, seed, loss, s
     assert repr(got) == repr(ref) and pickle.dumps(got) == pickle.dumps(ref)
 
 
+@USED
 @pytest.mark.parametrize("m,n,seed", [(2, 40, 34), (3, 25, 35), (4, 20, 36)])
 @pytest.mark.parametrize("path,newton_start", [("chart", None), ("kkt", "given")])
 def test_solve_c_corrected_is_bit_for_bit_the_ctypes_path(monkeypatch, m, n, seed, path, newton_start):
@@ -107,6 +120,7 @@ def test_solve_c_corrected_is_bit_for_bit_the_ctypes_path(monkeypatch, m, n, see
     assert list(vars(got_p)) == list(vars(ref_p)) and got_p.chart == ref_p.chart
 
 
+@USED
 def test_results_are_indistinguishable_dataclasses():
     x, D, mask, init, _ = complete_problem(2, 30, 37)
     got = solve_c(x, D, mask, init)
@@ -128,6 +142,7 @@ def test_results_are_indistinguishable_dataclasses():
         assert a.flags.c_contiguous and a.flags.owndata and a.flags.writeable and a.dtype == np.float64
 
 
+@USED
 def test_the_non_finite_x_recall_and_other_layouts(monkeypatch):
     x, D, mask, init, _ = complete_problem(3, 20, 38)
     hole = x.copy()
@@ -150,6 +165,7 @@ def test_the_non_finite_x_recall_and_other_layouts(monkeypatch):
         assert_identical(got, ref)
 
 
+@USED
 def test_bad_input_raises_the_same_one_line_input_error(monkeypatch):
     x, D, mask, init, _ = complete_problem(3, 20, 39)
     two = complete_problem(2, 20, 39)[3]
@@ -181,6 +197,7 @@ def test_bad_input_raises_the_same_one_line_input_error(monkeypatch):
         assert pickle.dumps(got) == pickle.dumps(ref) and repr(got) == repr(ref)
 
 
+@USED
 def test_threads_each_their_workspace_and_the_gil_released():
     problems = [complete_problem(2, 30, 40), gap_problem(3, 30, 41), complete_problem(4, 20, 42)]
     refs = [solve_c(*p[:4], visible=p[4]) for p in problems]
@@ -219,6 +236,7 @@ def test_threads_each_their_workspace_and_the_gil_released():
     assert seen[-1] is False, seen
 
 
+@USED
 def test_large_workspaces_are_made_per_call(monkeypatch):
     x, D, mask, init, _ = complete_problem(2, 29, 44)
     ref = solve_c(x, D, mask, init)
@@ -233,7 +251,6 @@ def test_ctypes_when_the_extension_cannot_be_built(monkeypatch, tmp_path):
     status = c_extension.extension_status()
     assert not status.used and status.reason == "NEC_EXTENSION=0"
     monkeypatch.delenv("NEC_EXTENSION")
-    assert c_extension.extension_status().used
     monkeypatch.setenv("NEC_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(sysconfig, "get_paths", lambda: {"include": str(tmp_path)})
     with pytest.raises(SolverError, match="Python.h not found"):
