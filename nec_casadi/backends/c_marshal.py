@@ -6,9 +6,10 @@ call's inputs into it (shapes checked: one-line InputError).  :func:`newton_resu
 ``nec_result`` struct with one structured-dtype ``item()`` (:func:`result_dtype`: every field in its
 mathematical shape, the arrays views of the struct) into a :class:`NewtonResult` (:func:`read_result`:
 the same with the dtype given).  :class:`Plan` (:func:`plans`, :func:`keep_plan`): per thread and caller's
-key (shape, options, ...) the workspace, the entry point and its fixed arguments, so that a call makes one
-dict look-up.  At m = 2, n = 100 the Python around the C Newton is about 7 us warm
-(benchmarks/bench_solve_c_wrapper.py).
+key (shape, options, ...) the workspace, the entry point and its fixed arguments (and the CPython
+extension's Caller on them, nec_casadi.backends.c_extension), so that a call makes one dict look-up.  At
+m = 2, n = 100 the Python around the C Newton is about 8 us warm on the ctypes path, 1.4 us through the
+extension (benchmarks/bench_solve_c_wrapper.py).
 
 References: codegen/templates/nec_solver.h (nec_result), paper Section 5 (the solver's result).
 """

@@ -13,13 +13,14 @@ entries of its mask row (nec_casadi.objective.visibility.visible_pairs order).
 
 The library is compiled and loaded by :mod:`nec_casadi.backends.c_build`.
 
-The hot path :func:`solve_c` (about 7 us of Python around the C Newton at m = 2, n = 100, warm; 15 us
-right after other work: benchmarks/bench_solve_c_wrapper.py) finds this thread's
-:class:`~nec_casadi.backends.c_marshal.Plan` of (n, m, options, loss) (workspace, entry point, the fixed
-arguments: one dict look-up), copies its inputs into the workspace and reads the result struct in one
-call (nec_casadi.backends.c_marshal, which the corrected solve shares).  What is left is the result's
-construction (NewtonResult, Motion, the history tuple, the arrays' views: about 4 us warm), five small
-copies (about 1.3 us) and the ctypes call (about 0.9 us for its ten arguments, 0.06 us each).
+The hot path :func:`solve_c` finds this thread's :class:`~nec_casadi.backends.c_marshal.Plan` of (n, m,
+options, loss) (workspace, entry point, the fixed arguments: one dict look-up) and makes one compiled call:
+the CPython extension's ``Caller.run`` (nec_casadi.backends.c_extension: the inputs checked and copied
+into the workspace, the C Newton with the GIL released, the NewtonResult built in C; about 1.4 us around
+the C Newton at m = 2, n = 100 warm, benchmarks/bench_solve_c_wrapper.py).  Without the extension
+(NEC_EXTENSION=0, no Python.h, a failed build) the ctypes path: the inputs copied into the workspace and
+the result struct read in one call (nec_casadi.backends.c_marshal, which the corrected solve shares;
+about 8 us warm).
 
 References: paper eq. 4.18, 5.10-5.15; Section 5 (Riemannian Newton).
 """
