@@ -13,13 +13,14 @@ entries of its mask row (nec_casadi.objective.visibility.visible_pairs order).
 
 The library is compiled and loaded by :mod:`nec_casadi.backends.c_build`.
 
-The hot path :func:`solve_c` (about 7 us of Python around the C Newton at m = 2, n = 100, warm; 15 us
-right after other work: benchmarks/bench_solve_c_wrapper.py) finds this thread's
-:class:`~nec_casadi.backends.c_marshal.Plan` of (n, m, options, loss) (workspace, entry point, the fixed
-arguments: one dict look-up), copies its inputs into the workspace and reads the result struct in one
-call (nec_casadi.backends.c_marshal, which the corrected solve shares).  What is left is the result's
-construction (NewtonResult, Motion, the history tuple, the arrays' views: about 4 us warm), five small
-copies (about 1.3 us) and the ctypes call (about 0.9 us for its ten arguments, 0.06 us each).
+The hot path :func:`solve_c` finds this thread's :class:`~nec_casadi.backends.c_marshal.Plan` of (n, m,
+options, loss) (workspace, entry point, the fixed arguments: one dict look-up) and makes one compiled call:
+the CPython extension's ``Caller.run`` (nec_casadi.backends.c_extension: the inputs checked and copied
+into the workspace, the C Newton with the GIL released, the NewtonResult built in C; about 1.4 us around
+the C Newton at m = 2, n = 100 warm, benchmarks/bench_solve_c_wrapper.py).  Without the extension
+(NEC_EXTENSION=0, no Python.h, a failed build) the ctypes path: the inputs copied into the workspace and
+the result struct read in one call (nec_casadi.backends.c_marshal, which the corrected solve shares;
+about 8 us warm).
 
 References: paper eq. 4.18, 5.10-5.15; Section 5 (Riemannian Newton).
 """
@@ -35,6 +36,7 @@ import numpy as np
 
 from nec_casadi.backends.c_abi import Options, result_type
 from nec_casadi.backends.c_build import cflags, load_library
+from nec_casadi.backends.c_extension import caller
 from nec_casadi.backends.c_marshal import (
     Plan,
     address,
@@ -214,6 +216,14 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     except TypeError:  # an unhashable loss scale (or options): the loss check names it
         _check_loss(loss, loss_scale)
         raise
+    ext = plan.ext
+    if ext is not None:  # the CPython extension: one compiled call (c_extension)
+        vis = None if visible is None else visibility_array(visible, n, m)
+        out = ext.run(x, D, mask, initial, vis)
+        if out is NotImplemented:  # another dtype, shape or layout: the Python conversion (its InputError)
+            load_inputs(plan.ws, x, D, mask, initial, n, m)
+            out = ext.loaded(vis)
+        return out
     ws = plan.ws
     load_inputs(ws, x, D, mask, initial, n, m)
     res = plan.res_type()
@@ -234,7 +244,9 @@ def _fn_plan(n: int, m: int, options: NewtonOptions | None, loss: str, loss_scal
     opt = c_options(options, loss, loss_scale)  # checks the loss (InputError); the plan keeps it alive
     ws = workspace(n, m, 3 * max(opt.max_iterations, 1))  # this thread's, kept per shape (a large one made per call)
     a_x, a_d, a_w, a_r, a_p, _ = ws.addresses
-    plan = Plan(ws, _solver(m)[0].nec_newton, (n, a_x, a_d, None, a_w, a_r, a_p, ctypes.addressof(opt)), m, opt)
+    entry = _solver(m)[0].nec_newton
+    plan = Plan(ws, entry, (n, a_x, a_d, None, a_w, a_r, a_p, ctypes.addressof(opt)), m, opt,
+                ext=caller("newton", entry, ws, m, opt))
     return keep_plan((n, m, options, loss, loss_scale), plan)
 
 
