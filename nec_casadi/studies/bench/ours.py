@@ -41,19 +41,23 @@ def nec_c_solver_prepare(trial: Trial) -> tuple:
     ``tracks.calibrated()``, ``noise_metric(tracks.K, m)`` (metric "auto") and the
     constraint mask of ``select_constraints`` at the (normalized) shared start.
     """
+    x, D, sel, initial = _selected(trial)
+    return x, D, sel.mask, initial
+
+
+def _selected(trial: Trial) -> tuple:
+    """The calibrated points, the noise metric, the selection at the normalized shared start, that start."""
     tr = trial.tracks
     x = tr.calibrated()
     initial = trial.initial.normalized()
     D = noise_metric(tr.K, tr.m, "auto")
-    sel = select_constraints(x, essentials_of(initial), D, constraint_pairs(tr.m), 1e-9, True)
-    return x, D, sel.mask, initial
+    return x, D, select_constraints(x, essentials_of(initial), D, constraint_pairs(tr.m), 1e-9, True), initial
 
 
 def nec_c_corrected_solver_prepare(trial: Trial) -> tuple:
     """Untimed: :func:`nec_c_solver_prepare` with the corrected estimator's masks
     (solvers.corrected.keep_noise_flagged), as ``estimate_motion`` makes them."""
-    x, D, mask, initial = nec_c_solver_prepare(trial)
-    sel = select_constraints(x, essentials_of(initial), D, constraint_pairs(trial.tracks.m), 1e-9, True)
+    x, D, sel, initial = _selected(trial)
     return x, D, keep_noise_flagged(sel, None).mask, initial
 
 
