@@ -26,6 +26,17 @@
 #if NEC_M == 2
 #define NUT (U * (U + 1) / 2)  /* entries of the upper triangle of Hu */
 
+/* lanes_hessian2's loops in one 8-wide vector where the target has them (AVX-512: gcc's default for
+ * -march=native there is 4-wide, two registers per lane group; noinline: a function of another target
+ * setting is not inlined into its caller anyway); elsewhere nothing.  Lane by lane the same operations, so
+ * the same numbers.  Measured (m = 2, n = 100, C driver): the exact evaluation 7.5 -> 6.5 us.  Not for the
+ * passes of nec_measured_lanes2.c: latency-bound, they are slower in one register than in two. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__AVX512F__) && NEC_MEASURED_LANES == 8
+#define NEC_LANES_WIDE __attribute__((noinline, target("prefer-vector-width=512")))
+#else
+#define NEC_LANES_WIDE
+#endif
+
 /* point_hessian for two views (one constraint): K (5 x 5) and B (5 x U) assembled as assemble_kkt does
  * (the same entries), K X = B by Gaussian elimination with partial pivoting, Hu (upper) -= 4 B^T X; no
  * augmentation, Schur complement or scratch (the same numbers to rounding).  0, or -1 (K singular). */
@@ -116,7 +127,7 @@ static int point_hessian2(const nec_ws *ws, const double *xb, const double *D, d
  * done[p] = 1 for the lanes so added; a lane whose pivots fail (done 0) is left to point_hessian2.  check: ok comes
  * from nec_i_measured_points2 without its second-order test (lanes_check), made here instead: the first four
  * pivots of this LDL^T are that test's (the same expressions when not gn), ok[p] cleared where they fail. */
-static void lanes_hessian2(const nec_ws *ws, const double *xb, const double *D, const double *w, const double *lam,
+NEC_LANES_WIDE static void lanes_hessian2(const nec_ws *ws, const double *xb, const double *D, const double *w, const double *lam,
                            int *ok, int count, int gn, int check, double HL[NUT][NEC_MEASURED_LANES],
                            double SL[9][NEC_MEASURED_LANES], int *done)
 {
