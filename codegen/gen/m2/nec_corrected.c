@@ -72,26 +72,32 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
     nec_frames fr;
     double start[3 * M], xb[3 * M], lam[L], X[3], F = 0.0, gu[U];
     int i, rc = 0, want = gradient != NULL || hessian != NULL, stuck = 0, maxit = 0, singular = 0, ncharted = 0;
+    int frames = 0;  /* fr computed (at the first point that needs its triangulation) */
 #if NEC_M == 2
+    corrected_scratch local;  /* small at two views: on the stack (no allocation per evaluation) */
     struct { double xb[6 * NEC_MEASURED_LANES], lam[NEC_MEASURED_LANES], t[NEC_MEASURED_LANES];
              int it[NEC_MEASURED_LANES], ok[NEC_MEASURED_LANES], hd[NEC_MEASURED_LANES];
              double hl[NUT][NEC_MEASURED_LANES], sl[9][NEC_MEASURED_LANES]; } lane;
 #endif
     int use_chart = NEC_PATH_BASE(path) == NEC_PATH_CHART, measured = (path & NEC_START_MEASURED) != 0, level = hessian ? (model ? 3 : 2) : want ? 1 : 0;
     if (!ws) return NEC_ERR_MEMORY;
+#if NEC_M == 2
+    if (hessian || use_chart) sc = &local;
+#else
     if ((hessian || use_chart) && !(sc = (corrected_scratch *)malloc(sizeof(corrected_scratch)))) {
         nec_i_ws_free(ws);
         return NEC_ERR_MEMORY;
     }
+#endif
     if (sc && hessian) { k = &sc->k; memset(k->Hp, 0, sizeof(k->Hp)); }
-    if (sc && use_chart) { ch = &sc->ch; nec_i_chart_setup(ch, R, P, D, level); }
+    /* the chart (ch) and the camera frames (fr) are set up at the first point that takes the triangulated start:
+     * with the measured start at two views usually none */
     nec_i_motion_kernels(ws, R, P, NULL, NULL);
     memset(ws->Hu, 0, sizeof(double) * U * U);
 #if NEC_M == 2
     if (measured && hessian) { memset(lane.hl, 0, sizeof(lane.hl)); memset(lane.sl, 0, sizeof(lane.sl)); }
 #endif
     memset(ws->s, 0, sizeof(double) * NE);
-    nec_i_camera_frames(R, P, D, &fr);
     for (i = 0; i < n; ++i) {
         const double *xi = x + (size_t)3 * M * i, *wi = mask + (size_t)L * i;
         double t;
@@ -120,6 +126,8 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
 #endif
         gn = settled && model;
         if (!settled) {
+            if (!frames) { nec_i_camera_frames(R, P, D, &fr); frames = 1; }
+            if (sc && use_chart && !ch) { ch = &sc->ch; nec_i_chart_setup(ch, R, P, D, level); }
             nec_i_triangulated_point(xi, &fr, start, X);
             if (ch && nec_i_chart_point(ch, xi, wi, X, level, &t, xb, &it)) {
                 ++ncharted;
@@ -175,7 +183,9 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
         if (ch && ncharted) nec_i_chart_motion(ch, R, gu, hessian ? ws->Hu : NULL, model ? NULL : ws->Hc);
         rc = nec_i_finish_with(ws, P, ch && ncharted ? gu : NULL, gradient, hessian);
     }
+#if NEC_M != 2
     free(sc);
+#endif
     nec_i_ws_free(ws);
     return rc;
 }
