@@ -30,8 +30,9 @@
  * -march=native there is 4-wide, two registers per lane group; noinline: a function of another target
  * setting is not inlined into its caller anyway); elsewhere nothing.  Lane by lane the same operations, so
  * the same numbers.  Measured (m = 2, n = 100, C driver): the exact evaluation 7.5 -> 6.5 us.  Not for the
- * passes of nec_measured_lanes2.c: latency-bound, they are slower in one register than in two. */
-#if defined(__GNUC__) && !defined(__clang__) && defined(__AVX512F__) && NEC_MEASURED_LANES == 8
+ * passes of nec_measured_lanes2.c: slower in one register than in two (3.8 -> 4.3 us per evaluation).  gcc 8 on
+ * (the target option's first version). */
+#if defined(__GNUC__) && __GNUC__ >= 8 && !defined(__clang__) && defined(__AVX512F__) && NEC_MEASURED_LANES == 8
 #define NEC_LANES_WIDE __attribute__((noinline, target("prefer-vector-width=512")))
 #else
 #define NEC_LANES_WIDE
