@@ -104,64 +104,6 @@ def _two_view_passes() -> tuple[bool, bool]:
     return sampson, kanatani
 
 
-def _rot2(rng: ExactRNG) -> sp.Matrix:
-    """An exact rational 2 x 2 rotation ((1 - t^2, 2t) / (1 + t^2))."""
-    t = rng.rational()
-    c, s = (1 - t**2) / (1 + t**2), 2 * t / (1 + t**2)
-    return sp.Matrix([[c, -s], [s, c]])
-
-
-def _two_view_newton(seed: int = 5) -> dict:
-    """m = 2, Newton's method on a point's multiplier (nec_measured_lanes2.c, newton_lanes2), exact rationals for
-    the frame and symbolic in a, b, lambda: with D_j = L_j L_j^T (the upper-left 2 x 2 blocks, lower L_j) and
-    L_1^T E~ L_2 = U diag(s) V^T, u_1 = L_1 U a, u_2 = L_2 V b turn c = x~_1^T E x~_2 (x~_j = (u_j, 1)) into
-    s_0 a_0 b_0 + s_1 a_1 b_1 + p.a + q.b + e_33 and |u - y|^2_D^-1 into |a - ya|^2 + |b - yb|^2; for fixed lambda
-    the decoupled 2 x 2 solves are the Lagrangian's stationary point; phi'(lambda) = -n^T K^-1 n; the dual
-    function d = |a - ya|^2 + |b - yb|^2 + lambda phi has d' = phi (so 4 d, the library's term, is stationary
-    at the root); the first step from lambda = 0 is the Sampson multiplier 2 c(x) / G (the first pass's alpha)."""
-    rng = ExactRNG(seed)
-    L1 = sp.Matrix([[rng.rational(0.5, 2), 0], [rng.rational(), rng.rational(0.5, 2)]])
-    L2 = sp.Matrix([[rng.rational(0.5, 2), 0], [rng.rational(), rng.rational(0.5, 2)]])
-    Um, Vm, S = _rot2(rng), _rot2(rng), sp.diag(rng.rational(), rng.rational())
-    Et = L1.T.inv() * Um * S * Vm.T * L2.inv()  # E~ with that frame
-    f1, f2, e33 = rng.vector(2), rng.vector(2), rng.rational()
-    E = sp.Matrix(sp.BlockMatrix([[Et, f1], [f2.T, sp.Matrix([[e33]])]]))
-    a, b, y1, y2 = (sp.Matrix(sp.symbols(f"{n}0 {n}1")) for n in ("a", "b", "y", "z"))
-    lam = sp.Symbol("lam")
-    u1, u2 = L1 * Um * a, L2 * Vm * b
-    c = (sp.Matrix([*u1, 1]).T * E * sp.Matrix([*u2, 1]))[0]
-    p, q = Um.T * L1.T * f1, Vm.T * L2.T * f2
-    s0, s1 = S[0, 0], S[1, 1]
-    c_frame = s0 * a[0] * b[0] + s1 * a[1] * b[1] + (p.T * a)[0] + (q.T * b)[0] + e33
-    ya, yb = Um.T * L1.inv() * y1, Vm.T * L2.inv() * y2
-    W1, W2 = (L1 * L1.T).inv(), (L2 * L2.T).inv()
-    dist = ((u1 - y1).T * W1 * (u1 - y1) + (u2 - y2).T * W2 * (u2 - y2))[0]
-    dist_frame = ((a - ya).T * (a - ya) + (b - yb).T * (b - yb))[0]
-    # the decoupled solves for fixed lambda
-    sol = {}
-    for i, si in enumerate((s0, s1)):
-        K2 = sp.Matrix([[2, lam * si], [lam * si, 2]])
-        ab = K2.LUsolve(sp.Matrix([2 * ya[i] - lam * p[i], 2 * yb[i] - lam * q[i]]))
-        sol[a[i]], sol[b[i]] = ab[0], ab[1]
-    lagr = dist_frame + lam * c_frame
-    stationary = is_zero(sp.Matrix([sp.diff(lagr, v) for v in (*a, *b)]).subs(sol))
-    phi = c_frame.subs(sol)
-    n = sp.Matrix([sp.diff(c_frame, v) for v in (a[0], b[0], a[1], b[1])]).subs(sol)
-    K = sp.diag(sp.Matrix([[2, lam * s0], [lam * s0, 2]]), sp.Matrix([[2, lam * s1], [lam * s1, 2]]))
-    dphi = is_zero(sp.diff(phi, lam) + (n.T * K.LUsolve(n))[0])
-    dual = dist_frame.subs(sol) + lam * phi
-    dual_ok = is_zero(sp.diff(dual, lam) - phi)
-    # the first step from lambda = 0 against the Sampson multiplier 2 c(x) / G, G = grad c^T D grad c at x
-    at0 = {lam: 0}
-    step = (-phi / sp.diff(phi, lam)).subs(at0)
-    X1, X2 = sp.Matrix([*y1, 1]), sp.Matrix([*y2, 1])
-    cx = (X1.T * E * X2)[0]
-    g1, g2 = (E * X2)[:2, 0], (E.T * X1)[:2, 0]
-    G = (g1.T * L1 * L1.T * g1 + g2.T * L2 * L2.T * g2)[0]
-    return {"frame": is_zero(c - c_frame) and is_zero(dist - dist_frame), "stationary": stationary,
-            "dphi": dphi, "dual": dual_ok, "sampson": is_zero(step - 2 * cx / G)}
-
-
 def _envelope(m: int, seed: int) -> tuple[bool, bool]:
     """Exact rationals: xbar feasible, x = xbar + D A mu / 2; then xbar is the fixed point and
     the in-plane gradient of t(xbar') at xbar' = xbar (x fixed) is exactly zero."""
@@ -318,13 +260,6 @@ def derive() -> Section:
               "iterated optimal correction x~ = x - D A (c(xbar) + A^T (x - xbar)) / G, A = E.Xbar: the measured "
               "start iterates it to the same fixed point (docs/optimality.md, 'The two-view start')",
               all(_two_view_passes())),
-        check("4.12-4.16", "m = 2, Newton's method on the multiplier (the C's measured start, nec_measured_lanes2.c): "
-              "in the frame u_1 = L_1 U a, u_2 = L_2 V b (D_j = L_j L_j^T, L_1^T E~ L_2 = U diag(s) V^T) the constraint is "
-              "s_0 a_0 b_0 + s_1 a_1 b_1 + p.a + q.b + e_33 and the distance |a - ya|^2 + |b - yb|^2; with lambda fixed "
-              "the two decoupled 2 x 2 solves are the Lagrangian's stationary point; phi'(lambda) = -n^T K^-1 n; the "
-              "dual function d = distance + lambda phi has d' = phi (4 d, the term, is stationary at the root); the "
-              "first step from lambda = 0 is the Sampson multiplier 2 c(x) / G, the first pass's alpha (exact "
-              "rationals for the frame, symbolic in y, lambda)", all(_two_view_newton().values())),
         check("4.12", "exact rationals (m = 2, 3): for x = xbar + D A(xbar) mu / 2 with xbar feasible, xbar is the "
               "fixed point of the correction (multipliers alpha = mu)", all(v[0] for v in env.values())),
         check("envelope", "exact rationals (m = 2, 3): at the fixed point the gradient of t in the image-plane "

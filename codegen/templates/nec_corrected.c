@@ -69,7 +69,6 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
     int frames = 0;  /* fr computed (at the first point that needs its triangulation) */
 #if NEC_M == 2
     corrected_scratch local;  /* small at two views: on the stack (no allocation per evaluation) */
-    nec_newton2 frame;        /* the frame of the measured points' Newton (nec_measured_lanes2.c) */
     struct { double xb[6 * NEC_MEASURED_LANES], lam[NEC_MEASURED_LANES], t[NEC_MEASURED_LANES];
              int it[NEC_MEASURED_LANES], ok[NEC_MEASURED_LANES], hd[NEC_MEASURED_LANES];
              double hl[NUT][NEC_MEASURED_LANES], sl[9][NEC_MEASURED_LANES]; } lane;
@@ -106,9 +105,7 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
                 int count = n - i < NEC_MEASURED_LANES ? n - i : NEC_MEASURED_LANES;
                 /* the exact Hessian makes the second-order test of the settled points with its factorization */
                 int fused = hessian && !model;
-                if (i == 0) nec_i_newton2_frame(ws->e, D, &frame);
-                nec_i_measured_points2(ws->e, xi, D, wi, count, lane.xb, lane.lam, lane.t, lane.it, lane.ok, !fused,
-                                       &frame);
+                nec_i_measured_points2(ws->e, xi, D, wi, count, lane.xb, lane.lam, lane.t, lane.it, lane.ok, !fused);
                 if (hessian)
                     lanes_hessian2(ws, lane.xb, D, wi, lane.lam, lane.ok, count, model, fused, lane.hl, lane.sl, lane.hd);
             }

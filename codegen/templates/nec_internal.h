@@ -210,17 +210,8 @@ int nec_i_measured_point(const double *e, const double *x, const double *D, cons
 /* nec_measured_lanes2.c: nec_i_measured_point for up to NEC_MEASURED_LANES consecutive points (x, w, xbar of
  * point p at 6 p, p); check 0: ok is "settled", the second-order test left to the caller (lanes_hessian2 of nec_corrected_lanes2.h). */
 #define NEC_MEASURED_LANES 8
-/* The frame of Newton's method on the multiplier at one motion (nec_measured_lanes2.c; ok 0: the passes). */
-typedef struct {
-    double s0, s1, p0, p1, q0, q1, e33, bscale;
-    double B1[4], B2[4], P1[4], P2[4];  /* row-major */
-    int ok;
-} nec_newton2;
-void nec_i_newton2_frame(const double *e, const double *D, nec_newton2 *frame);
-/* frame: from nec_i_newton2_frame at the same e, D (NULL: the passes for every group). */
 void nec_i_measured_points2(const double *e, const double *x, const double *D, const double *w, int count,
-                            double *xbar, double *alpha, double *t, int *iterations, int *ok, int check,
-                            const nec_newton2 *frame);
+                            double *xbar, double *alpha, double *t, int *iterations, int *ok, int check);
 #endif
 /* A valid path argument of the corrected entries (NEC_PATH_* or-ed with NEC_START_MEASURED, NEC_START_FN or not). */
 #define NEC_PATH_BASE(p) ((p) & ~(NEC_START_MEASURED | NEC_START_FN))

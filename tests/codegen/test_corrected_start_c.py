@@ -66,24 +66,20 @@ def test_c_measured_start_equals_python(m, path):
 @pytest.mark.parametrize("path", ["chart", "kkt"])
 def test_c_fallback_of_a_point_whose_passes_do_not_settle(path):
     """Small baseline, 3 px, seed 8, at the true motion: point 80's passes from x do not settle
-    (tests/solvers/test_corrected_start.py): in Python it takes the triangulated start.  The C's Newton
-    on the multiplier (nec_measured_lanes2.c) settles it from x, at the triangulated start's term (to
-    rounding): the measured cost equals the triangulated one, in C as in Python, and C = Python on the
-    chart path.  (On the KKT path the triangulated start of point 80 itself differs: the C's LM stops at
-    1e-12, Python's at 1e-14; from the C's start the passes settle, 92.10, from Python's they wander and
-    keep the first pass, 93.21.)"""
+    (tests/solvers/test_corrected_start.py); it takes the triangulated start, and the measured cost
+    equals the triangulated one, in C as in Python.  On the chart path C = Python; on the KKT path the
+    triangulated start of point 80 itself differs (the C's LM stops at 1e-12, Python's at 1e-14; from
+    the C's start the passes settle, 92.10, from Python's they wander and keep the first pass, 93.21)."""
     tr = simulate(SceneSpec(motions="ZY", points=100, noise_px=3.0, tr_ratio=0.02, seed=8))
     x, D, mask = tr.calibrated(), noise_metric(tr.K, tr.m), np.ones((100, 1))
     mot = tr.truth.normalized()
     c = CCorrectedCost(x, D, mask, path=path, start="measured")
     b, t = c.evaluate(mot), CCorrectedCost(x, D, mask, path=path, start="triangulated").evaluate(mot)
     assert rel(b.terms, t.terms) < 1e-10 and rel(b.gradient, t.gradient) < 1e-9 and rel(b.hessian, t.hessian) < 1e-9
-    assert abs(b.terms[80] - t.terms[80]) <= 1e-12 * t.terms[80]
+    assert b.terms[80] == t.terms[80]
     if path == "chart":
-        assert not c.charted.any()  # Newton settles point 80 from x
-        py = ConstrainedReducedCost(x, D, mask, path=path, start="measured")
-        a = py.evaluate(mot)
-        assert py.last.chart == 1  # the passes do not: Python takes the chart for it
+        assert c.charted.tolist() == [i == 80 for i in range(100)]
+        a = ConstrainedReducedCost(x, D, mask, path=path, start="measured").evaluate(mot)
         assert rel(b.terms, a.terms) < 1e-10 and rel(b.gradient, a.gradient) < 1e-10
         assert rel(b.hessian, a.hessian) < 1e-10
 
@@ -113,10 +109,9 @@ def test_c_newton_with_the_measured_start_equals_python_and_the_triangulated_sta
 
 def test_c_lanes_with_outliers_agree_across_evaluations_and_with_python():
     """m = 2, 37 points (four whole groups of NEC_MEASURED_LANES lanes and one of five), half of them moved
-    by 0.01 to 3 (calibrated units) in one image: some points' passes do not settle (Python's fallback to the
-    chart); the C's Newton on the multiplier settles every one of them, at the same terms.  The value alone,
-    the gradient and the Hessian evaluations (the second-order test made by lanes_check, or by lanes_hessian2
-    with its own factorization) take the same points and the same terms, equal to Python's."""
+    by 0.01 to 3 (calibrated units) in one image: some points' passes do not settle (the fallback).  The
+    value alone, the gradient and the Hessian evaluations (the second-order test made by lanes_check, or by
+    lanes_hessian2 with its own factorization) take the same points and the same terms, equal to Python's."""
     tr, x, D, mask = problem(2, 37, seed=4)
     rng = np.random.default_rng(4)
     x = x.copy()
@@ -126,9 +121,8 @@ def test_c_lanes_with_outliers_agree_across_evaluations_and_with_python():
     proj = c.project(mot)  # the value alone
     charted = c.charted.copy()
     b = c.evaluate(mot)
-    py = ConstrainedReducedCost(x, D, mask, start="measured")
-    a = py.evaluate(mot)
-    assert 0 < py.last.chart < 10 and charted.sum() <= py.last.chart and np.array_equal(c.charted, charted)
+    a = ConstrainedReducedCost(x, D, mask, start="measured").evaluate(mot)
+    assert 0 < charted.sum() < 10 and np.array_equal(c.charted, charted)
     assert np.abs(c.last.points - proj.points).max() < 1e-12 and rel(proj.terms, b.terms) < 1e-12
     assert rel(b.terms, a.terms) < 1e-10
     assert rel(b.gradient, a.gradient) < 1e-10 and rel(b.hessian, a.hessian) < 1e-10
