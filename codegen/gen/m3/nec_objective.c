@@ -36,23 +36,32 @@
  * slower at M = 2 (the compiler sees less of what the point loop may assume). */
 
 
-nec_ws *nec_i_ws_alloc(int nslots, const double *D)
+/* The fields of a workspace over nslots slots whose doubles start at mem (NEC_WS_DOUBLES(nslots) of them). */
+static void ws_setup(nec_ws *ws, double *mem, int *mkey, int nslots, const double *D)
 {
-    size_t ne = (size_t)9 * (nslots > 0 ? nslots : 1), ns = (size_t)(nslots > 0 ? nslots : 1);
-    nec_ws *ws = (nec_ws *)malloc(sizeof(nec_ws) + sizeof(double) * (2 * ne + ne * U + 2 * U * U));
-    if (!ws) return NULL;
+    size_t ne = (size_t)9 * (nslots > 0 ? nslots : 1);
     ws->nslots = nslots;
-    ws->e = (double *)(ws + 1);
+    ws->e = mem;
     ws->s = ws->e + ne;
     ws->JT = ws->s + ne;
     ws->Hu = ws->JT + ne * U;
     ws->Hc = ws->Hu + U * U;
-    ws->mkey = (int *)calloc(ns * ns, sizeof(int));  /* zero pages: touched only where used */
+    ws->mkey = mkey;
     ws->mom = NULL;
     ws->nmom = ws->capmom = ws->oom = 0;
     ws->D = D;
     ws->ntri = -1;
-    if (!ws->mkey) { free(ws); return NULL; }
+}
+
+nec_ws *nec_i_ws_alloc(int nslots, const double *D)
+{
+    size_t ns = (size_t)(nslots > 0 ? nslots : 1);
+    nec_ws *ws = (nec_ws *)malloc(sizeof(nec_ws) + sizeof(double) * NEC_WS_DOUBLES(nslots));
+    int *mkey;
+    if (!ws) return NULL;
+    mkey = (int *)calloc(ns * ns, sizeof(int));  /* zero pages: touched only where used */
+    if (!mkey) { free(ws); return NULL; }
+    ws_setup(ws, (double *)(ws + 1), mkey, nslots, D);
     return ws;
 }
 
@@ -62,6 +71,19 @@ void nec_i_ws_free(nec_ws *ws)
     free(ws->mkey);
     free(ws->mom);
     free(ws);
+}
+
+nec_ws *nec_i_ws_place(nec_ws *ws, double *mem, int *mkey, int nslots, const double *D)
+{
+    size_t ns = (size_t)(nslots > 0 ? nslots : 1);
+    memset(mkey, 0, sizeof(int) * ns * ns);
+    ws_setup(ws, mem, mkey, nslots, D);
+    return ws;
+}
+
+void nec_i_ws_release(nec_ws *ws)
+{
+    free(ws->mom);
 }
 
 /* The 2M-3 constraints of (4.4) of a complete track, slot l = constraint l. */

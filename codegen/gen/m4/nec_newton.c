@@ -159,6 +159,20 @@ typedef struct {
     double R[9 * (M - 1)], P[NP], F, g[DD], H[DD * DD];
 } nec_point;
 
+/* The loop's two iterates: on the stack up to four views (at most a few kB; no allocation per solve, which
+ * a cold call pays for), allocated beyond. */
+#define NEC_POINTS_ON_STACK (NEC_M <= 4)
+
+static void release_points(nec_point *a, nec_point *b)
+{
+#if NEC_POINTS_ON_STACK
+    (void)a; (void)b;
+#else
+    free(a);
+    free(b);
+#endif
+}
+
 typedef struct {
     int n;
     const double *x, *D, *mask;
@@ -188,12 +202,25 @@ static int newton_fn(int n, const double *x, const double *D, const int *visible
 {
     problem pb;
     int rc;
+#if NEC_M == 2
+    nec_ws ws_local;  /* small at two views: on the stack (no allocation per solve) */
+    double ws_mem[NEC_WS_DOUBLES(L)];
+    int ws_key[L * L];
+#endif
     pb.n = n; pb.x = x; pb.D = D; pb.mask = mask;
     pb.visible = nec_i_all_visible(n, visible) ? NULL : visible;
     pb.ws = NULL;
+#if NEC_M == 2
+    if (!pb.visible) pb.ws = nec_i_ws_place(&ws_local, ws_mem, ws_key, L, D);
+#else
     if (!pb.visible && !(pb.ws = nec_i_ws_alloc(L, D))) { out->status = NEC_ERR_MEMORY; return NEC_ERR_MEMORY; }
+#endif
     rc = newton_loop(evaluate_problem, NULL, &pb, R0, p0, opt, out, history, eigen);
+#if NEC_M == 2
+    if (pb.ws) nec_i_ws_release(pb.ws);
+#else
     nec_i_ws_free(pb.ws);
+#endif
     return rc;
 }
 
@@ -219,18 +246,23 @@ static int newton_loop(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx,
                        const nec_options *opt, nec_result *out, double *history, int eigen)
 {
     nec_options o;
+#if NEC_POINTS_ON_STACK
+    nec_point iterates[2];
+    nec_point *cur = iterates, *nxt = iterates + 1;
+#else
     nec_point *cur = (nec_point *)malloc(sizeof(nec_point));
     nec_point *nxt = (nec_point *)malloc(sizeof(nec_point));
+#endif
     double *Hs;  /* the Hessian of the step's model: cur->H, or the model where cur->H is indefinite */
     double lam[DD], Q[DD * DD], a[DD], p[DD], pnewton[DD], radius, nP, tol = 0.0;
     double Fh[NEC_STALL_RING], Rh[NEC_STALL_RING]; /* last F and radius: the stall rule (newton._stalled) */
     /* eig_cur: 1 lam, Q are of cur->H, 2 cur->H was not decomposed (Cholesky) but would have been */
     int i, k, it = 0, status = NEC_MAX_ITERATIONS, rc, hl = 0, eig_cur = 0, chol;
     if (opt) o = *opt; else nec_default_options(&o);
-    if (!cur || !nxt) { free(cur); free(nxt); out->status = NEC_ERR_MEMORY; return NEC_ERR_MEMORY; }
+    if (!cur || !nxt) { release_points(cur, nxt); out->status = NEC_ERR_MEMORY; return NEC_ERR_MEMORY; }
     nP = nec_i_norm(p0, NP);
     if (!(nP > 0.0) || !isfinite(nP)) {
-        free(cur); free(nxt);
+        release_points(cur, nxt);
         out->status = NEC_ERR_INPUT;
         snprintf(out->message, sizeof(out->message), "initial motion has zero translation");
         return NEC_ERR_INPUT;
@@ -238,7 +270,7 @@ static int newton_loop(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx,
     memcpy(cur->R, R0, sizeof(cur->R));
     for (i = 0; i < NP; ++i) cur->P[i] = p0[i] / nP;
     rc = evaluate(ctx, &o, cur->R, cur->P, &cur->F, cur->g, cur->H);
-    if (rc) { free(cur); free(nxt); out->status = rc; return rc; }
+    if (rc) { release_points(cur, nxt); out->status = rc; return rc; }
     radius = o.initial_radius;
     for (it = 1; it <= o.max_iterations; ++it) {
         double top, dec = 0.0, gflat = 0.0, meanl = 0.0, gn, pred, actual, rho, pn, gp = 0.0, pHp = 0.0;
@@ -266,7 +298,7 @@ static int newton_loop(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx,
         }
         if (!chol && model && o.model && !(lam[0] > o.degenerate_rtol * top)) {  /* newton.step_hessian */
             rc = model(ctx, &o, cur->R, cur->P, nxt->H);  /* nxt->H is free until the trial evaluation below */
-            if (rc) { free(cur); free(nxt); out->status = rc; return rc; }
+            if (rc) { release_points(cur, nxt); out->status = rc; return rc; }
             if (nec_i_all_finite(nxt->H, DD * DD)) {
                 Hs = nxt->H;
                 eig_cur = 0;  /* lam, Q now of the model */
@@ -319,7 +351,7 @@ static int newton_loop(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx,
         pred = -(gp + 0.5 * pHp);
         nec_i_manifold_exp(cur->R, cur->P, p, nxt->R, nxt->P);
         rc = evaluate(ctx, &o, nxt->R, nxt->P, &nxt->F, nxt->g, nxt->H);
-        if (rc) { free(cur); free(nxt); out->status = rc; return rc; }
+        if (rc) { release_points(cur, nxt); out->status = rc; return rc; }
         actual = cur->F - nxt->F;
         rho = pred > 0.0 ? actual / pred : (actual >= 0.0 ? 1.0 : -1.0);
         pn = nec_i_norm(p, DD);
@@ -376,7 +408,6 @@ static int newton_loop(nec_i_evaluator evaluate, nec_i_modeler model, void *ctx,
         memcpy(out->eigenvalues, lam, sizeof(lam));
         memcpy(out->eigenvectors, Q, sizeof(Q));
     }
-    free(cur);
-    free(nxt);
+    release_points(cur, nxt);
     return status;
 }
