@@ -174,7 +174,10 @@ def run_case(case: BenchCase, methods, repeats: int, log=None) -> list[dict]:
     """All methods on all trials of one case; rows in the order of ``methods``.
 
     Trials are the outer loop and methods the inner one, so that a change of
-    machine load during the run affects all methods alike.
+    machine load during the run affects all methods alike; the methods' order turns by one
+    per trial (trial k starts with method k mod the count), so that no method always
+    follows the same one: what the method before leaves in the caches (a 2 ms bundle
+    adjustment evicts them, a small refinement does not) is spread over all methods.
     """
     try:
         trials = case_trials(case)
@@ -197,8 +200,9 @@ def run_case(case: BenchCase, methods, repeats: int, log=None) -> list[dict]:
         except Exception as exc:  # noqa: BLE001 - a peer failing must not stop the run
             failures[method.name].append(_failure(exc))
     spent = {m.name: 0.0 for m in live}
-    for t in trials:
-        for method in live:
+    for k, t in enumerate(trials):
+        turn = k % len(live) if live else 0
+        for method in live[turn:] + live[:turn]:
             if spent[method.name] > BUDGET_S:
                 continue
             t0 = time.perf_counter()
