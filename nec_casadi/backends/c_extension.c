@@ -8,8 +8,8 @@
  * thread, one shape and options) from the entry point's address in the already loaded solver library
  * (ctypes.cast(fn, c_void_p).value: no second copy of the library), the workspace's addresses
  * (c_marshal.Workspace), the options struct's address and the offsets of nec_result's fields (the
- * ctypes mirror c_abi.result_type(m), the same layout the ctypes path reads).  Caller.run copies the
- * arrays into the workspace when they are float64, C-contiguous and of the exact shapes (else it
+ * ctypes mirror c_abi.result_type(m), the same layout the ctypes path reads).  Caller.run reads the
+ * arrays in place when they are float64, C-contiguous and of the exact shapes (else it
  * returns NotImplemented and the Python conversion path loads the workspace and raises the one-line
  * InputError as before; Caller.loaded then calls on the loaded workspace), calls the entry point with
  * the GIL released, and builds the NewtonResult (and the Projection) as the Python path does:
@@ -211,19 +211,31 @@ static PyObject *projection(Caller *c, PyObject *terms, const double *points, co
     return build(projection_type, projection_names, v, 6);
 }
 
-/* The entry point on the loaded workspace, then the result; vis: NULL or the (n, m) int32 visibility. */
-static PyObject *call_loaded(Caller *c, const int *vis)
+/* The inputs of one call: the workspace's (loaded by the Python path), or the caller's arrays read in place. */
+typedef struct { const double *x, *D, *mask, *R, *p; } inputs;
+
+/* The entry point on the inputs, then the result; vis: NULL or the (n, m) int32 visibility.  x is changed only
+ * in the workspace: a call that zeroes entries (unseen or non-finite observations) copies x there first. */
+static PyObject *call_on(Caller *c, const inputs *in, const int *vis)
 {
     Py_ssize_t nx = (Py_ssize_t)3 * c->m * c->n;
     memset(c->res, 0, (size_t)c->off[O_SIZE]); /* as a fresh ctypes struct */
     if (c->kind == KIND_FN) {
         newton_fn f = (newton_fn)c->entry;
+        const double *x = in->x;
         int rc;
-        if (vis) zero_non_finite(c->x, nx); /* unseen observations: not read, zeroed */
         Py_BEGIN_ALLOW_THREADS
-        rc = f(c->n, c->x, c->D, vis, c->mask, c->R, c->p, c->opt, c->res, c->history);
-        if (rc >= 0 && !isfinite(*res_doubles(c, O_VALUE)) && zero_non_finite(c->x, nx))
-            rc = f(c->n, c->x, c->D, vis, c->mask, c->R, c->p, c->opt, c->res, c->history); /* a non-finite x */
+        if (vis) { /* unseen observations: not read, zeroed */
+            if (x != c->x) memcpy(c->x, x, sizeof(double) * (size_t)nx);
+            x = c->x;
+            zero_non_finite(c->x, nx);
+        }
+        rc = f(c->n, x, in->D, vis, in->mask, in->R, in->p, c->opt, c->res, c->history);
+        if (rc >= 0 && !isfinite(*res_doubles(c, O_VALUE))) { /* a non-finite x: zeroed as unseen, once more */
+            if (x != c->x) memcpy(c->x, x, sizeof(double) * (size_t)nx);
+            if (zero_non_finite(c->x, nx))
+                rc = f(c->n, c->x, in->D, vis, in->mask, in->R, in->p, c->opt, c->res, c->history);
+        }
         Py_END_ALLOW_THREADS
         return newton_result(c, rc);
     }
@@ -231,7 +243,7 @@ static PyObject *call_loaded(Caller *c, const int *vis)
         path_fn f = (path_fn)c->entry;
         int rc;
         Py_BEGIN_ALLOW_THREADS
-        rc = f(c->n, c->x, c->D, NULL, c->mask, c->R, c->p, c->opt, c->code, c->res, c->history);
+        rc = f(c->n, in->x, in->D, NULL, in->mask, in->R, in->p, c->opt, c->code, c->res, c->history);
         Py_END_ALLOW_THREADS
         return newton_result(c, rc);
     }
@@ -248,7 +260,7 @@ static PyObject *call_loaded(Caller *c, const int *vis)
     double *tt = (double *)PyArray_DATA((PyArrayObject *)t);
     int rc;
     Py_BEGIN_ALLOW_THREADS
-    rc = f(c->n, c->x, c->D, NULL, c->mask, c->R, c->p, c->opt, c->code, c->res, c->history, tt, pts, &info);
+    rc = f(c->n, in->x, in->D, NULL, in->mask, in->R, in->p, c->opt, c->code, c->res, c->history, tt, pts, &info);
     Py_END_ALLOW_THREADS
     PyObject *result = newton_result(c, rc), *proj = NULL, *out = NULL;
     if (result) proj = projection(c, t, pts, &info);
@@ -304,16 +316,16 @@ static PyObject *Caller_run(Caller *c, PyObject *const *args, Py_ssize_t nargs)
     if (!aR) Py_RETURN_NOTIMPLEMENTED;
     PyObject *ap = attribute_array(args[3], s_translations, 2, sp, &p);
     if (!ap) { Py_DECREF(aR); Py_RETURN_NOTIMPLEMENTED; }
-    Py_ssize_t nx = (Py_ssize_t)3 * m * n;
-    memcpy(c->x, x, sizeof(double) * (size_t)nx);
-    memcpy(c->D, D, sizeof(double) * 9 * (size_t)m);
-    memcpy(c->mask, w, sizeof(double) * (size_t)n * (size_t)(2 * m - 3));
-    memcpy(c->R, R, sizeof(double) * 9 * (size_t)(m - 1));
-    memcpy(c->p, p, sizeof(double) * 3 * (size_t)(m - 1));
+    /* read in place (no copy into the workspace): the arguments and aR, ap are held until the call returns */
+    inputs in = {x, D, w, R, p};
+    PyObject *out;
+    if (c->check_finite && !finite_all(x, (Py_ssize_t)3 * m * n))
+        out = Py_NewRef(Py_NotImplemented); /* the Python path names it */
+    else
+        out = call_on(c, &in, vis);
     Py_DECREF(aR);
     Py_DECREF(ap);
-    if (c->check_finite && !finite_all(c->x, nx)) Py_RETURN_NOTIMPLEMENTED; /* the Python path names it */
-    return call_loaded(c, vis);
+    return out;
 }
 
 PyDoc_STRVAR(loaded_doc, "loaded([visible]): the Newton result on the workspace as loaded by the Python path.");
@@ -329,7 +341,8 @@ static PyObject *Caller_loaded(Caller *c, PyObject *const *args, Py_ssize_t narg
         PyErr_SetString(PyExc_TypeError, "visible must be None or an int32 C-contiguous (n, m) array");
         return NULL;
     }
-    return call_loaded(c, vis);
+    inputs in = {c->x, c->D, c->mask, c->R, c->p};
+    return call_on(c, &in, vis);
 }
 
 static PyMethodDef Caller_methods[] = {

@@ -4,7 +4,7 @@
 (c_marshal.Plan: per thread, shape and options): a ``nec_c_extension.Caller`` holding the entry
 point's address in the already loaded solver library (``ctypes.cast(fn, c_void_p).value``), the
 workspace's addresses, the options struct's and the offsets of nec_result's fields (the ctypes mirror
-c_abi.result_type).  ``Caller.run(x, D, mask, initial[, visible])`` checks and copies the arrays,
+c_abi.result_type).  ``Caller.run(x, D, mask, initial[, visible])`` checks the arrays (read in place),
 calls with the GIL released and builds the NewtonResult (and Projection) in C; it returns
 NotImplemented for inputs that need the Python conversion (another dtype, shape or layout), which
 then loads the workspace (raising the one-line InputError as before) and calls ``Caller.loaded``.

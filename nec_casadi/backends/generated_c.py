@@ -15,8 +15,8 @@ The library is compiled and loaded by :mod:`nec_casadi.backends.c_build`.
 
 The hot path :func:`solve_c` finds this thread's :class:`~nec_casadi.backends.c_marshal.Plan` of (n, m,
 options, loss) (workspace, entry point, the fixed arguments: one dict look-up) and makes one compiled call:
-the CPython extension's ``Caller.run`` (nec_casadi.backends.c_extension: the inputs checked and copied
-into the workspace, the C Newton with the GIL released, the NewtonResult built in C; about 1.4 us around
+the CPython extension's ``Caller.run`` (nec_casadi.backends.c_extension: the inputs checked and read in
+place, the C Newton with the GIL released, the NewtonResult built in C; about 1.4 us around
 the C Newton at m = 2, n = 100 warm, benchmarks/bench_solve_c_wrapper.py).  Without the extension
 (NEC_EXTENSION=0, no Python.h, a failed build) the ctypes path: the inputs copied into the workspace and
 the result struct read in one call (nec_casadi.backends.c_marshal, which the corrected solve shares;

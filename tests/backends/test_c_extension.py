@@ -160,9 +160,12 @@ def test_the_non_finite_x_recall_and_other_layouts(monkeypatch):
         assert_identical(got, solve_c(x, D, mask, init))
     vis = np.ones((20, 3), bool)
     vis[2, 0] = False
+    before = hole.copy()
     for v in (vis, vis.astype(np.int64), np.asfortranarray(visibility_array(vis, 20, 3))):
         ref, got = on_both_paths(monkeypatch, lambda v=v: solve_c(hole, D, mask, init, visible=v))
         assert_identical(got, ref)
+    # the extension reads the arrays in place: the zeroing of unseen / non-finite entries is the workspace's
+    assert np.array_equal(hole, before, equal_nan=True) and np.isnan(hole[3, 1]).all()
 
 
 @USED
