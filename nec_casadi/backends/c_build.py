@@ -89,18 +89,33 @@ def build_library(m: int, flags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
     target_dir.mkdir(parents=True, exist_ok=True)
     src = Path(tempfile.mkdtemp(prefix="build-", dir=target_dir))
     generate(m, src, command=f"nec_casadi.backends.c_build.build_library({m}, {flags!r})")
-    tmp = src / lib.name
-    cmd = [compiler(), *flags, "-std=c99", "-fPIC", "-shared", "-o", str(tmp),
-           *(str(src / f) for f in LIBRARY_SOURCES), "-lm"]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0 and native:  # a compiler without -march=native: build portable code
-        shutil.rmtree(src, ignore_errors=True)
-        return build_library(m, tuple(f for f in flags if f != "-march=native"))
-    if proc.returncode != 0:
-        raise SolverError(f"compiling the C solver failed: {proc.stderr.strip()[:400]}")
-    tmp.replace(lib)
-    shutil.rmtree(src, ignore_errors=True)
+    if not compile_shared(lib, src, flags, ["-std=c99", "-fPIC", "-shared"],
+                          [str(src / f) for f in LIBRARY_SOURCES], ["-lm"], "the C solver"):
+        return build_library(m, portable(flags))
     return lib
+
+
+def portable(flags: tuple[str, ...]) -> tuple[str, ...]:
+    """``flags`` without -march=native (for a compiler that does not know it)."""
+    return tuple(f for f in flags if f != "-march=native")
+
+
+def compile_shared(out: Path, build_dir: Path, flags: tuple[str, ...], options: list[str], inputs: list[str],
+                   libs: list[str], what: str) -> bool:
+    """Compile ``inputs`` into the shared object ``out`` inside ``build_dir`` (then renamed, so that a
+    concurrent first use never loads a half-written file; build_dir removed): True; False when it failed
+    with -march=native (the caller builds portable code); SolverError naming ``what`` otherwise."""
+    tmp = build_dir / out.name
+    cmd = [compiler(), *flags, *options, "-o", str(tmp), *inputs, *libs]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode == 0:
+        tmp.replace(out)
+    shutil.rmtree(build_dir, ignore_errors=True)
+    if proc.returncode == 0:
+        return True
+    if "-march=native" in flags:
+        return False
+    raise SolverError(f"compiling {what} failed: {proc.stderr.strip()[:400]}")
 
 
 EXTENSION_SOURCE = Path(__file__).with_name("c_extension.c")
@@ -139,19 +154,11 @@ def build_extension(flags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
     if ext.exists():
         return ext
     target_dir.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix="build-", dir=target_dir)) / ext.name
+    build_dir = Path(tempfile.mkdtemp(prefix="build-", dir=target_dir))
     link = ["-undefined", "dynamic_lookup"] if sys.platform == "darwin" else []
-    cmd = [compiler(), *flags, "-fPIC", "-shared", f"-I{include}", f"-I{np.get_include()}", "-o", str(tmp),
-           str(EXTENSION_SOURCE), *link, "-lm"]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0 and "-march=native" in flags:  # a compiler without -march=native: portable code
-        shutil.rmtree(tmp.parent, ignore_errors=True)
-        return build_extension(tuple(f for f in flags if f != "-march=native"))
-    if proc.returncode != 0:
-        shutil.rmtree(tmp.parent, ignore_errors=True)
-        raise SolverError(f"compiling the CPython extension failed: {proc.stderr.strip()[:400]}")
-    tmp.replace(ext)
-    shutil.rmtree(tmp.parent, ignore_errors=True)
+    if not compile_shared(ext, build_dir, flags, ["-fPIC", "-shared", f"-I{include}", f"-I{np.get_include()}"],
+                          [str(EXTENSION_SOURCE)], [*link, "-lm"], "the CPython extension"):
+        return build_extension(portable(flags))
     return ext
 
 
