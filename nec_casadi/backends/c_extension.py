@@ -101,10 +101,15 @@ def _load() -> tuple[object | None, str]:
     return load_extension()
 
 
+def _disabled() -> bool:
+    """env NEC_EXTENSION=0: the ctypes path for the Plans made from now on."""
+    return os.environ.get("NEC_EXTENSION", "1").strip() == "0"
+
+
 def extension_status() -> ExtensionStatus:
     """Which path a Plan made now takes (env NEC_EXTENSION=0: ctypes) and why; builds the extension on
     first use."""
-    if os.environ.get("NEC_EXTENSION", "1").strip() == "0":
+    if _disabled():
         return ExtensionStatus("ctypes", "NEC_EXTENSION=0")
     module, reason = _load()
     return ExtensionStatus("extension" if module is not None else "ctypes", reason)
@@ -112,7 +117,7 @@ def extension_status() -> ExtensionStatus:
 
 def extension():
     """The configured extension module, or None (NEC_EXTENSION=0, or it could not be built)."""
-    if os.environ.get("NEC_EXTENSION", "1").strip() == "0":
+    if _disabled():
         LOG.debug("NEC_EXTENSION=0: the ctypes path is used")
         return None
     return _load()[0]

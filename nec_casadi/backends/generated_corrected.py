@@ -214,24 +214,21 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
     (the library look-up ``corrected_library`` is part of the key, so replacing it takes effect); the result
     struct is read as the F_n Newton's.
     """
-    shape = x.shape if type(x) is np.ndarray else ()
-    if visible is not None or len(shape) != 3 or shape[2] != 3:  # else an ndarray the extension checks itself
-        x = _complete_points(x, visible, finite=False)
-        shape = x.shape
-    n, m = shape[0], shape[1]
+    if visible is not None or type(x) is not np.ndarray or x.dtype != np.float64 or x.ndim != 3 or x.shape[2] != 3:
+        x = _complete_points(x, visible, finite=False)  # else already what it returns (its checks hold)
+    n, m = x.shape[0], x.shape[1]
     key = (corrected_library, projected, n, m, options, path, start, newton_start)  # the look-up: replaceable
     plan = plans().get(key) or _corrected_plan(key, n, m, options, path, start, newton_start, projected)
     ext = plan.ext
     if ext is not None:  # the CPython extension: one compiled call (c_extension)
         out = ext.run(x, D, mask, initial)
         if out is NotImplemented:  # another dtype, shape or layout, or a non-finite x: the Python checks
-            x = _complete_points(x, visible, finite=False)
             load_inputs(plan.ws, x, D, mask, initial, n, m)
             _check_finite(plan)
             out = ext.loaded()
         return out if projected else (out, None)
     ws = plan.ws
-    load_inputs(ws, _complete_points(x, visible, finite=False), D, mask, initial, n, m)
+    load_inputs(ws, x, D, mask, initial, n, m)
     _check_finite(plan)
     res = plan.res_type()
     if not projected:
