@@ -206,13 +206,22 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
         if loss != "trivial":
             raise InputError(f"estimator 'corrected' supports loss 'trivial' only, got {loss!r}")
         return solve_c_corrected(x, D, mask, initial, options, visible=visible)
+    if visible is None and type(x) is np.ndarray:  # a plan made before (the key below): its compiled call
+        try:
+            plan = plans().get((x.shape, options, loss, loss_scale))
+        except TypeError:  # an unhashable loss scale (or options): below
+            plan = None
+        if plan is not None and plan.ext is not None:
+            out = plan.ext.run(x, D, mask, initial, None)
+            if out is not NotImplemented:
+                return out
     x = np.asarray(x, float)
     shape = x.shape
     if len(shape) != 3 or shape[2] != 3 or shape[1] < 2:
         raise InputError(f"x must be (n, m, 3) with m >= 2 views; got {shape}")
     n, m = shape[0], shape[1]
-    try:  # this thread's plan of (n, m, options, loss): workspace, entry point, fixed arguments
-        plan = plans().get((n, m, options, loss, loss_scale)) or _fn_plan(n, m, options, loss, loss_scale)
+    try:  # this thread's plan of (x's shape, options, loss): workspace, entry point, fixed arguments
+        plan = plans().get((shape, options, loss, loss_scale)) or _fn_plan(n, m, options, loss, loss_scale)
     except TypeError:  # an unhashable loss scale (or options): the loss check names it
         _check_loss(loss, loss_scale)
         raise
@@ -247,7 +256,7 @@ def _fn_plan(n: int, m: int, options: NewtonOptions | None, loss: str, loss_scal
     entry = _solver(m)[0].nec_newton
     plan = Plan(ws, entry, (n, a_x, a_d, None, a_w, a_r, a_p, ctypes.addressof(opt)), m, opt,
                 ext=caller("newton", entry, ws, m, opt))
-    return keep_plan((n, m, options, loss, loss_scale), plan)
+    return keep_plan(((n, m, 3), options, loss, loss_scale), plan)
 
 
 def _zero_non_finite(X: np.ndarray) -> bool:

@@ -217,7 +217,7 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
     if visible is not None or type(x) is not np.ndarray or x.dtype != np.float64 or x.ndim != 3 or x.shape[2] != 3:
         x = _complete_points(x, visible, finite=False)  # else already what it returns (its checks hold)
     n, m = x.shape[0], x.shape[1]
-    key = (corrected_library, projected, n, m, options, path, start, newton_start)  # the look-up: replaceable
+    key = (corrected_library, projected, x.shape, options, path, start, newton_start)  # the look-up: replaceable
     plan = plans().get(key) or _corrected_plan(key, n, m, options, path, start, newton_start, projected)
     ext = plan.ext
     if ext is not None:  # the CPython extension: one compiled call (c_extension)
@@ -274,6 +274,12 @@ def solve_c_corrected(x, D, mask, initial: Motion, options: NewtonOptions | None
     Newton from its minimum, as ``refine_corrected(..., newton_start="fn")`` (iterations and history of
     both stages).  References: paper eq. 4.3-4.4, 4.18; Section 5.
     """
+    if visible is None and type(x) is np.ndarray:  # a plan made before (_newton's key): its compiled call
+        plan = plans().get((corrected_library, False, x.shape, options, path, start, newton_start))
+        if plan is not None and plan.ext is not None:
+            out = plan.ext.run(x, D, mask, initial)
+            if out is not NotImplemented:
+                return out
     return _newton(x, D, mask, initial, options, visible, path, False, start, newton_start)[0]
 
 
@@ -286,5 +292,11 @@ def solve_c_corrected_projected(x, D, mask, initial: Motion, options: NewtonOpti
     its result: equal bit for bit to ``CCorrectedCost(x, D, mask, path=path).project(result.motion)``,
     without evaluating again.  References: paper eq. 4.3-4.4, 4.16; Section 5.
     """
+    if visible is None and type(x) is np.ndarray:  # a plan made before (_newton's key): its compiled call
+        plan = plans().get((corrected_library, True, x.shape, options, path, start, newton_start))
+        if plan is not None and plan.ext is not None:
+            out = plan.ext.run(x, D, mask, initial)
+            if out is not NotImplemented:
+                return out
     res, proj = _newton(x, D, mask, initial, options, visible, path, True, start, newton_start)
     return res, proj

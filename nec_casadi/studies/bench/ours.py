@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import importlib
 
+from nec_casadi.backends.generated_c import solve_c
+from nec_casadi.backends.generated_corrected import solve_c_corrected
 from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import noise_metric
 from nec_casadi.objective.constraints import constraint_pairs, select_constraints
@@ -62,16 +64,14 @@ def nec_c_corrected_solver_prepare(trial: Trial) -> tuple:
 
 
 def nec_c_solver_solve(prepared: tuple):
-    """Timed: only the C Newton iteration ``solve_c(x, D, mask, initial)``."""
-    from nec_casadi.backends.generated_c import solve_c
-
+    """Timed: only the C Newton iteration ``solve_c(x, D, mask, initial)`` (imported with this module: an
+    import statement here would time the import system, 0.75 us a call)."""
     return solve_c(*prepared)
 
 
 def nec_c_corrected_solver_solve(prepared: tuple):
-    """Timed: only the C Newton iteration of the corrected estimator ``solve_c_corrected``."""
-    from nec_casadi.backends.generated_corrected import solve_c_corrected
-
+    """Timed: only the C Newton iteration of the corrected estimator ``solve_c_corrected`` (imported with
+    this module, as :func:`nec_c_solver_solve`'s)."""
     return solve_c_corrected(*prepared)
 
 
