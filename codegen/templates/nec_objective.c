@@ -67,7 +67,9 @@ void nec_i_ws_free(nec_ws *ws)
     free(ws);
 }
 
-nec_ws *nec_i_ws_place(nec_ws *ws, double *mem, int *mkey, int nslots, const double *D)
+/* The workspace of nec_i_ws_alloc in the caller's memory (mem: NEC_WS_DOUBLES(nslots) doubles, mkey:
+ * nslots^2 ints, zeroed here), released by ws_release (its moments). */
+static nec_ws *ws_place(nec_ws *ws, double *mem, int *mkey, int nslots, const double *D)
 {
     size_t ns = (size_t)(nslots > 0 ? nslots : 1);
     memset(mkey, 0, sizeof(int) * ns * ns);
@@ -75,9 +77,28 @@ nec_ws *nec_i_ws_place(nec_ws *ws, double *mem, int *mkey, int nslots, const dou
     return ws;
 }
 
-void nec_i_ws_release(nec_ws *ws)
+static void ws_release(nec_ws *ws)
 {
     free(ws->mom);
+}
+
+nec_ws *nec_i_ws_open(nec_ws_local *local, const double *D)
+{
+#if NEC_M == 2
+    return ws_place(&local->ws, local->mem, local->key, L, D);
+#else
+    (void)local;
+    return nec_i_ws_alloc(L, D);
+#endif
+}
+
+void nec_i_ws_close(nec_ws *ws)
+{
+#if NEC_M == 2
+    if (ws) ws_release(ws);
+#else
+    nec_i_ws_free(ws);
+#endif
 }
 
 /* The 2M-3 constraints of (4.4) of a complete track, slot l = constraint l. */

@@ -65,14 +65,8 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
                              const double *P, int path, int model, double *value, double *gradient, double *hessian,
                              double *terms, double *points, nec_corrected_info *info, int *chart)
 {
-#if NEC_M == 2
-    nec_ws ws_local;  /* small at two views: on the stack (no allocation per evaluation) */
-    double ws_mem[NEC_WS_DOUBLES(L)];
-    int ws_key[L * L];
-    nec_ws *ws = nec_i_ws_place(&ws_local, ws_mem, ws_key, L, D);
-#else
-    nec_ws *ws = nec_i_ws_alloc(L, D);
-#endif
+    nec_ws_local ws_local;  /* the evaluation's workspace (nec_i_ws_open: on this stack at two views) */
+    nec_ws *ws = nec_i_ws_open(&ws_local, D);
     corrected_scratch *sc = NULL;
     kkt_scratch *k = NULL;
     nec_chart *ch = NULL;
@@ -92,7 +86,7 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
     if (hessian || use_chart) sc = &local;
 #else
     if ((hessian || use_chart) && !(sc = (corrected_scratch *)malloc(sizeof(corrected_scratch)))) {
-        nec_i_ws_free(ws);
+        nec_i_ws_close(ws);
         return NEC_ERR_MEMORY;
     }
 #endif
@@ -192,10 +186,8 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
     }
 #if NEC_M != 2
     free(sc);
-    nec_i_ws_free(ws);
-#else
-    nec_i_ws_release(ws);
 #endif
+    nec_i_ws_close(ws);
     return rc;
 }
 

@@ -109,12 +109,22 @@ void nec_i_colmajor3(const double *R, double *Rk);
 /* nec_objective.c (the per-point terms: nec_point_terms.h) */
 nec_ws *nec_i_ws_alloc(int nslots, const double *D);
 void nec_i_ws_free(nec_ws *ws);
-/* The doubles of a workspace over nslots slots; nec_i_ws_place: the workspace of nec_i_ws_alloc in the
- * caller's memory (mem: NEC_WS_DOUBLES(nslots) doubles, mkey: nslots^2 ints, zeroed here), released by
- * nec_i_ws_release (its moments), for a small workspace on the stack (no allocation per evaluation). */
+/* The doubles of a workspace over nslots slots (nec_i_ws_alloc's, or in a nec_ws_local). */
 #define NEC_WS_DOUBLES(nslots) ((size_t)9 * ((nslots) > 0 ? (nslots) : 1) * (2 + U) + 2 * U * U)
-nec_ws *nec_i_ws_place(nec_ws *ws, double *mem, int *mkey, int nslots, const double *D);
-void nec_i_ws_release(nec_ws *ws);
+/* The workspace of a complete track's L slots for one call: held in the caller's nec_ws_local (on its stack)
+ * at two views, where it is a few kB (no allocation per call), allocated beyond.  nec_i_ws_open: the
+ * workspace, NULL when out of memory (M > 2 only); nec_i_ws_close releases it (NULL: nothing). */
+typedef struct {
+#if NEC_M == 2
+    nec_ws ws;
+    double mem[NEC_WS_DOUBLES(L)];
+    int key[L * L];
+#else
+    char unused;
+#endif
+} nec_ws_local;
+nec_ws *nec_i_ws_open(nec_ws_local *local, const double *D);
+void nec_i_ws_close(nec_ws *ws);
 /* nec_evaluate of complete tracks in a workspace of nec_i_ws_alloc(L, D) reused across the calls (the
  * same D), reset here: nec_newton's evaluations without an allocation each. */
 int nec_i_evaluate_complete(nec_ws *ws, int n, const double *x, const double *D, const double *mask, int loss,

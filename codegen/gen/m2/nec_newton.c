@@ -202,25 +202,13 @@ static int newton_fn(int n, const double *x, const double *D, const int *visible
 {
     problem pb;
     int rc;
-#if NEC_M == 2
-    nec_ws ws_local;  /* small at two views: on the stack (no allocation per solve) */
-    double ws_mem[NEC_WS_DOUBLES(L)];
-    int ws_key[L * L];
-#endif
+    nec_ws_local ws_local;  /* the evaluations' workspace (nec_i_ws_open: on this stack at two views) */
     pb.n = n; pb.x = x; pb.D = D; pb.mask = mask;
     pb.visible = nec_i_all_visible(n, visible) ? NULL : visible;
     pb.ws = NULL;
-#if NEC_M == 2
-    if (!pb.visible) pb.ws = nec_i_ws_place(&ws_local, ws_mem, ws_key, L, D);
-#else
-    if (!pb.visible && !(pb.ws = nec_i_ws_alloc(L, D))) { out->status = NEC_ERR_MEMORY; return NEC_ERR_MEMORY; }
-#endif
+    if (!pb.visible && !(pb.ws = nec_i_ws_open(&ws_local, D))) { out->status = NEC_ERR_MEMORY; return NEC_ERR_MEMORY; }
     rc = newton_loop(evaluate_problem, NULL, &pb, R0, p0, opt, out, history, eigen);
-#if NEC_M == 2
-    if (pb.ws) nec_i_ws_release(pb.ws);
-#else
-    nec_i_ws_free(pb.ws);
-#endif
+    nec_i_ws_close(pb.ws);
     return rc;
 }
 
