@@ -75,14 +75,22 @@ def compiler() -> str:
     return cc
 
 
-def build_library(m: int, flags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
-    """Generate and compile the solver for ``m`` views (cached); the .so path."""
-    from nec_casadi.codegen.generate import LIBRARY_SOURCES, generate, source_fingerprint
+def library_key(m: int, flags: tuple[str, ...]) -> str:
+    """The cache key of the solver for ``m`` views (its folder is ``m{m}-{key}``): the number of views,
+    the flags, the generator's source fingerprint, the CPU (-march=native).  Computed without building
+    (``nec cache`` uses it to tell the current builds)."""
+    from nec_casadi.codegen.generate import source_fingerprint
 
     native = "-march=native" in flags
     key = hashlib.sha256(repr((m, flags, source_fingerprint(), host_cpu() if native else "")).encode())
-    key = key.hexdigest()[:16]
-    target_dir = cache_dir() / f"m{m}-{key}"
+    return key.hexdigest()[:16]
+
+
+def build_library(m: int, flags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
+    """Generate and compile the solver for ``m`` views (cached); the .so path."""
+    from nec_casadi.codegen.generate import LIBRARY_SOURCES, generate
+
+    target_dir = cache_dir() / f"m{m}-{library_key(m, flags)}"
     lib = target_dir / f"libnec_m{m}.so"
     if lib.exists():
         return lib
