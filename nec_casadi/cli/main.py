@@ -25,6 +25,7 @@ COMMANDS = {
     "compare": "normalized vs constrained (Ipopt) vs bundle adjustment on one tracks file",
     "derive": "regenerate (or --check) the SymPy derivations in derivations/out/",
     "codegen": "generate C code (kernels and a standalone Riemannian Newton solver)",
+    "cache": "list, prune or clear the compiled C libraries (the build cache)",
     "reproduce": "reproduce the paper's Figures 6.2-6.4",
     "calibrate": "Zhang calibration from chessboard images",
     "track": "features (Harris + correlation, SIFT or ORB), LMedS and tracking (Section 7.1)",
