@@ -24,6 +24,7 @@ import re
 import shutil
 import sysconfig
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -98,8 +99,8 @@ def current_name(root: Path, kind: str, m: int | None, flags: tuple[str, ...]) -
     def name(fl: tuple[str, ...]) -> str:
         return f"m{m}-{c_build.library_key(m, fl)}" if kind == "solver" else f"ext-{c_build.extension_key(fl)}"
 
-    names = {name(flags)}
-    native = next(iter(names))
+    native = name(flags)
+    names = {native}
     if "-march=native" in flags and not (root / native / library_file(kind, m)).is_file():
         names.add(name(c_build.portable(flags)))
     return names
@@ -192,6 +193,7 @@ def removable(path: Path, root: Path) -> bool:
 
 def remove(paths: list[Path], root: Path) -> None:
     """Remove each folder (never through a link); InputError naming the first failure, after trying all."""
+    paths = [p for p in paths if os.path.lexists(p)]  # one gone meanwhile (another prune) is not an error
     for p in paths:
         if not removable(p, root):
             raise InputError(f"refusing to remove {p}: not a build folder of {root}")
@@ -220,7 +222,7 @@ def clear_cache(dry_run: bool = False, now: float | None = None) -> CacheRemoval
     return removal(lambda e: True, dry_run, now)
 
 
-def removal(stale, dry_run: bool, now: float | None) -> CacheRemoval:
+def removal(stale: Callable[[CacheEntry], bool], dry_run: bool, now: float | None) -> CacheRemoval:
     """Remove the entries ``stale`` selects (but busy ones) and the old temporaries of the others
     (the busy ones' too: only their fresh build-* folder is a running compile)."""
     now = time.time() if now is None else now
