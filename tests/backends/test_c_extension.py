@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nec_casadi.backends import c_build, c_extension, c_marshal
+from nec_casadi.backends import c_build, c_extension, c_marshal, generated_c, generated_corrected
 from nec_casadi.backends.generated_c import select_c, solve_c, visibility_array
 from nec_casadi.backends.generated_corrected import solve_c_corrected, solve_c_corrected_projected
 from nec_casadi.data.motion import Motion
@@ -237,6 +237,27 @@ def test_threads_each_their_workspace_and_the_gil_released():
         if not seen[-1]:
             break
     assert seen[-1] is False, seen
+
+
+@USED
+def test_a_second_call_takes_the_fast_path(monkeypatch):
+    """A plan made before is found by its key without the conversion path (which would raise here)."""
+    x, D, mask, init, _ = complete_problem(2, 30, 45)
+    first, first_c, first_p = solve_c(x, D, mask, init), solve_c_corrected(x, D, mask, init), \
+        solve_c_corrected_projected(x, D, mask, init)
+
+    def boom(*args, **kwargs):
+        raise AssertionError("the conversion path was taken")
+
+    monkeypatch.setattr(generated_c, "plans", boom)
+    monkeypatch.setattr(generated_corrected, "_newton", boom)
+    assert_identical(solve_c(x, D, mask, init), first)
+    assert_identical(solve_c_corrected(x, D, mask, init), first_c)
+    res, proj = solve_c_corrected_projected(x, D, mask, init)
+    assert_identical(res, first_p[0])
+    assert_same_projection(proj, first_p[1])
+    with pytest.raises(AssertionError):  # another shape: no plan yet
+        solve_c(x[:20], D, mask[:20], init)
 
 
 @USED
