@@ -16,6 +16,7 @@ import shutil
 import sys
 import sysconfig
 import threading
+import types
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -249,7 +250,7 @@ def test_a_second_call_takes_the_fast_path(monkeypatch):
     def boom(*args, **kwargs):
         raise AssertionError("the conversion path was taken")
 
-    monkeypatch.setattr(generated_c, "plans", boom)
+    monkeypatch.setattr(generated_c, "np", types.SimpleNamespace(ndarray=np.ndarray, asarray=boom))
     monkeypatch.setattr(generated_corrected, "_newton", boom)
     assert_identical(solve_c(x, D, mask, init), first)
     assert_identical(solve_c_corrected(x, D, mask, init), first_c)
