@@ -240,6 +240,18 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
     return result, Projection(np.ascontiguousarray(pts.T), t, int(info.iterations), info.stuck == 0, int(info.stuck))
 
 
+def _planned_call(projected: bool, x, D, mask, initial: Motion, options, path: str, start: str | None,
+                  newton_start: str | None):
+    """The compiled call of a plan made before (:func:`_newton`'s key, complete tracks), or NotImplemented
+    (no such plan, no extension, or inputs its Caller does not take as they are: :func:`_newton` then)."""
+    if type(x) is not np.ndarray:
+        return NotImplemented
+    plan = plans().get((corrected_library, projected, x.shape, options, path, start, newton_start))
+    if plan is None or plan.ext is None:
+        return NotImplemented
+    return plan.ext.run(x, D, mask, initial)
+
+
 def _check_finite(plan: Plan) -> None:
     """The loaded x finite, else the one-line InputError GAPS."""
     X = plan.ws.X  # finite: the sum of its entries is (one BLAS call; an overflow falls through to the full check)
@@ -274,12 +286,10 @@ def solve_c_corrected(x, D, mask, initial: Motion, options: NewtonOptions | None
     Newton from its minimum, as ``refine_corrected(..., newton_start="fn")`` (iterations and history of
     both stages).  References: paper eq. 4.3-4.4, 4.18; Section 5.
     """
-    if visible is None and type(x) is np.ndarray:  # a plan made before (_newton's key): its compiled call
-        plan = plans().get((corrected_library, False, x.shape, options, path, start, newton_start))
-        if plan is not None and plan.ext is not None:
-            out = plan.ext.run(x, D, mask, initial)
-            if out is not NotImplemented:
-                return out
+    if visible is None:
+        out = _planned_call(False, x, D, mask, initial, options, path, start, newton_start)
+        if out is not NotImplemented:
+            return out
     return _newton(x, D, mask, initial, options, visible, path, False, start, newton_start)[0]
 
 
@@ -292,11 +302,9 @@ def solve_c_corrected_projected(x, D, mask, initial: Motion, options: NewtonOpti
     its result: equal bit for bit to ``CCorrectedCost(x, D, mask, path=path).project(result.motion)``,
     without evaluating again.  References: paper eq. 4.3-4.4, 4.16; Section 5.
     """
-    if visible is None and type(x) is np.ndarray:  # a plan made before (_newton's key): its compiled call
-        plan = plans().get((corrected_library, True, x.shape, options, path, start, newton_start))
-        if plan is not None and plan.ext is not None:
-            out = plan.ext.run(x, D, mask, initial)
-            if out is not NotImplemented:
-                return out
+    if visible is None:
+        out = _planned_call(True, x, D, mask, initial, options, path, start, newton_start)
+        if out is not NotImplemented:
+            return out
     res, proj = _newton(x, D, mask, initial, options, visible, path, True, start, newton_start)
     return res, proj
