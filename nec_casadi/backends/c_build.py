@@ -21,6 +21,8 @@ import hashlib
 import os
 import shutil
 import subprocess
+import sys
+import sysconfig
 import tempfile
 from functools import cache
 from pathlib import Path
@@ -86,16 +88,33 @@ def library_key(m: int, flags: tuple[str, ...]) -> str:
     return key.hexdigest()[:16]
 
 
+TEMPORARY_PREFIX = "build-"  # a build's temporary folder inside its cache folder (c_cache prunes old ones)
+
+
+def library_file(m: int) -> str:
+    """The solver library's file name in its cache folder."""
+    return f"libnec_m{m}.so"
+
+
+def extension_file() -> str:
+    """The CPython extension's file name in its cache folder."""
+    return f"{EXTENSION_NAME}{sysconfig.get_config_var('EXT_SUFFIX') or '.so'}"
+
+
+def temporary_build_dir(out: Path) -> Path:
+    """A fresh temporary folder beside ``out`` (its cache folder made first) for compile_shared."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return Path(tempfile.mkdtemp(prefix=TEMPORARY_PREFIX, dir=out.parent))
+
+
 def build_library(m: int, flags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
     """Generate and compile the solver for ``m`` views (cached); the .so path."""
     from nec_casadi.codegen.generate import LIBRARY_SOURCES, generate
 
-    target_dir = cache_dir() / f"m{m}-{library_key(m, flags)}"
-    lib = target_dir / f"libnec_m{m}.so"
+    lib = cache_dir() / f"m{m}-{library_key(m, flags)}" / library_file(m)
     if lib.exists():
         return lib
-    target_dir.mkdir(parents=True, exist_ok=True)
-    src = Path(tempfile.mkdtemp(prefix="build-", dir=target_dir))
+    src = temporary_build_dir(lib)
     generate(m, src, command=f"nec_casadi.backends.c_build.build_library({m}, {flags!r})")
     if not compile_shared(lib, src, flags, ["-std=c99", "-fPIC", "-shared"],
                           [str(src / f) for f in LIBRARY_SOURCES], ["-lm"], "the C solver"):
@@ -133,8 +152,6 @@ EXTENSION_NAME = "nec_c_extension"  # PyInit_nec_c_extension
 def extension_key(flags: tuple[str, ...]) -> str:
     """The cache key of the CPython extension: its source, the flags, the CPU (-march=native), the
     Python version and ABI tag, numpy's version and headers."""
-    import sys
-    import sysconfig
 
     import numpy as np
 
@@ -149,20 +166,16 @@ def build_extension(flags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
     """Compile the CPython extension (backends/c_extension.c) against this Python's and numpy's headers
     (cached as the library is); its path.  SolverError naming the reason when it cannot be built (no
     Python.h, no compiler, gcc failed).  References: docs/codegen.md, "The CPython extension"."""
-    import sys
-    import sysconfig
 
     import numpy as np
 
     include = Path(sysconfig.get_paths()["include"])
     if not (include / "Python.h").is_file():
         raise SolverError(f"Python.h not found in {include} (install the Python development headers)")
-    target_dir = cache_dir() / f"ext-{extension_key(flags)}"
-    ext = target_dir / f"{EXTENSION_NAME}{sysconfig.get_config_var('EXT_SUFFIX') or '.so'}"
+    ext = cache_dir() / f"ext-{extension_key(flags)}" / extension_file()
     if ext.exists():
         return ext
-    target_dir.mkdir(parents=True, exist_ok=True)
-    build_dir = Path(tempfile.mkdtemp(prefix="build-", dir=target_dir))
+    build_dir = temporary_build_dir(ext)
     link = ["-undefined", "dynamic_lookup"] if sys.platform == "darwin" else []
     if not compile_shared(ext, build_dir, flags, ["-fPIC", "-shared", f"-I{include}", f"-I{np.get_include()}"],
                           [str(EXTENSION_SOURCE)], [*link, "-lm"], "the CPython extension"):

@@ -22,7 +22,6 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import sysconfig
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -33,7 +32,7 @@ from nec_casadi.errors import InputError
 
 SOLVER_FOLDER = re.compile(r"m([0-9]{1,4})-[0-9a-f]{16}")
 EXTENSION_FOLDER = re.compile(r"ext-[0-9a-f]{16}")
-TEMPORARY_PREFIX = "build-"  # tempfile.mkdtemp(prefix="build-") of build_library / build_extension
+TEMPORARY_PREFIX = c_build.TEMPORARY_PREFIX  # the temporary folders of build_library / build_extension
 TEMPORARY_MAX_AGE = 3600.0  # seconds: an older build-* folder is a crashed compile
 
 
@@ -88,9 +87,7 @@ def folder_kind(name: str) -> tuple[str, int | None] | None:
 
 def library_file(kind: str, m: int | None) -> str:
     """The library's file name inside a build folder (as build_library / build_extension write it)."""
-    if kind == "solver":
-        return f"libnec_m{m}.so"
-    return f"{c_build.EXTENSION_NAME}{sysconfig.get_config_var('EXT_SUFFIX') or '.so'}"
+    return c_build.library_file(m) if kind == "solver" else c_build.extension_file()
 
 
 def current_name(root: Path, kind: str, m: int | None, flags: tuple[str, ...]) -> set[str]:
