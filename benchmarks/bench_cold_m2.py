@@ -33,6 +33,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_corrected_m2 import solve_with  # this folder (the script's own, first on sys.path)
 
 from nec_casadi.backends import generated_corrected as gcor
 from nec_casadi.backends.c_abi import declare
@@ -41,21 +42,6 @@ from nec_casadi.studies.bench import ours, peers
 from nec_casadi.studies.bench.cases import case_trials, simulated_case
 
 REPEATS = 5  # nec bench --repeats 5
-
-
-def with_library(lib):
-    """solve_c_corrected with the library ``lib`` in place of the cached build (its own plans)."""
-    def look_up(m):
-        return lib
-
-    def solve(prep):
-        saved = gcor.corrected_library
-        gcor.corrected_library = look_up
-        try:
-            return gcor.solve_c_corrected(*prep)
-        finally:
-            gcor.corrected_library = saved
-    return solve
 
 
 def methods(trials, libs: dict) -> dict:
@@ -84,7 +70,7 @@ def methods(trials, libs: dict) -> dict:
            "poselib": (PP, peers.poselib_refine_prepared, PF),
            "poselib_heavy": (poselib_heavy, peers.poselib_refine_prepared, lambda t, r: None)}
     for name, lib in libs.items():
-        out[f"solve[{name}]"] = (OP, with_library(lib), OF)
+        out[f"solve[{name}]"] = (OP, lambda p, lib=lib: solve_with(lib, p), OF)
     return out
 
 
@@ -130,7 +116,7 @@ def same_bits(libs: dict, trials) -> bool:
     for lib in libs.values():
         for t in trials:
             p = ours.nec_c_corrected_solver_prepare(t)
-            a, b = gcor.solve_c_corrected(*p), with_library(lib)(p)
+            a, b = gcor.solve_c_corrected(*p), solve_with(lib, p)
             if a.motion.rotations.tobytes() != b.motion.rotations.tobytes() or a.iterations != b.iterations:
                 return False
     return True
