@@ -13,8 +13,9 @@ entries of its mask row (nec_casadi.objective.visibility.visible_pairs order).
 
 The library is compiled and loaded by :mod:`nec_casadi.backends.c_build`.
 
-The hot path :func:`solve_c` finds this thread's :class:`~nec_casadi.backends.c_marshal.Plan` of (n, m,
-options, loss) (workspace, entry point, the fixed arguments: one dict look-up) and makes one compiled call:
+The hot path :func:`solve_c` finds this thread's :class:`~nec_casadi.backends.c_marshal.Plan` of (x's
+shape, options, loss) (workspace, entry point, the fixed arguments: one dict look-up, before any conversion
+when it was made by an earlier call) and makes one compiled call:
 the CPython extension's ``Caller.run`` (nec_casadi.backends.c_extension: the inputs checked and read in
 place, the C Newton with the GIL released, the NewtonResult built in C; about 1.4 us around
 the C Newton at m = 2, n = 100 warm, benchmarks/bench_solve_c_wrapper.py).  Without the extension
@@ -191,9 +192,10 @@ def solve_c(x, D, mask, initial: Motion, options: NewtonOptions | None = None, l
     """The whole Riemannian Newton iteration (nec_casadi.solvers.newton) in C.
 
     Same arguments as ``riemannian_newton(NormalizedEpipolarCost(x, D, mask, visible, loss, loss_scale),
-    initial, options)`` and the same result type.  The Python side only copies the
-    arrays into this thread's workspace (the Plan of (n, m, options, loss): c_marshal.plans, its workspace
-    kept per shape, the options struct per options) and wraps the result, a few microseconds per call.  ``estimator="corrected"``:
+    initial, options)`` and the same result type.  The Python side finds this thread's Plan of (x's shape,
+    options, loss) (c_marshal.plans: its workspace kept per shape, the options struct per options) and makes
+    its compiled call (c_extension: the arrays read in place), else copies the arrays into the workspace and
+    wraps the result (the ctypes path), a few microseconds per call.  ``estimator="corrected"``:
     the corrected estimator (:func:`nec_casadi.backends.generated_corrected.solve_c_corrected`).
     References: paper Section 5.
     """
