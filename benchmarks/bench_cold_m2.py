@@ -65,7 +65,11 @@ def methods(trials, libs: dict) -> dict:
         OP(t)
         return PP(t)
 
+    def prepare_python(t):  # the selection by the Python select_constraints (the same masks)
+        return ours.nec_c_corrected_solver_prepare(t, "python")
+
     out = {"solve": (OP, solve, OF), "ext_run": (OP, lambda p: plan.ext.run(*p), OF),
+           "solve_python_prepare": (prepare_python, solve, OF),
            "solve_light": (ours_light, solve, lambda t, r: None),
            "poselib": (PP, peers.poselib_refine_prepared, PF),
            "poselib_heavy": (poselib_heavy, peers.poselib_refine_prepared, lambda t, r: None)}

@@ -263,3 +263,20 @@ def test_peer_alone_and_from_the_tracks_give_the_same_motion(bare, whole):
     assert sa == sb
     assert np.allclose(ma.rotations, mb.rotations, atol=1e-12) and np.allclose(ma.translations, mb.translations,
                                                                                 atol=1e-12)
+
+
+@pytest.mark.parametrize("m,seed", [(2, 0), (2, 3), (6, 1)])
+def test_solver_prepare_selects_as_the_c_backend_and_as_python(m, seed):
+    """The C solvers' untimed prepare selects in C, as ``estimate_motion(backend="c")`` does: the masks of the
+    Python ``select_constraints`` (the prepare of the earlier sessions), so the timed solve is the same call, bit for
+    bit."""
+    from nec_casadi.backends.generated_corrected import solve_c_corrected
+    from nec_casadi.studies.bench import ours
+    from nec_casadi.studies.bench.cases import case_trials
+
+    trial = case_trials(simulated_case(m, 60, 1.0, seed + 1))[seed]
+    c, py = ours.nec_c_corrected_solver_prepare(trial), ours.nec_c_corrected_solver_prepare(trial, "python")
+    assert np.array_equal(c[2], py[2]) and np.array_equal(c[0], py[0]) and np.array_equal(c[1], py[1])
+    assert np.array_equal(ours.nec_c_solver_prepare(trial)[2], ours._selected(trial, "python")[2].mask)
+    a, b = solve_c_corrected(*c), solve_c_corrected(*py)
+    assert a.motion.rotations.tobytes() == b.motion.rotations.tobytes() and a.iterations == b.iterations

@@ -17,7 +17,7 @@ from nec_casadi.backends.generated_c import solve_c
 from nec_casadi.backends.generated_corrected import solve_c_corrected
 from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import noise_metric
-from nec_casadi.objective.constraints import constraint_pairs, select_constraints
+from nec_casadi.objective.constraints import constraint_pairs, select, select_constraints
 from nec_casadi.solvers.corrected import keep_noise_flagged
 from nec_casadi.solvers.estimate import essentials_of, estimate_motion
 from nec_casadi.solvers.estimate_result import orient_by_cheirality
@@ -38,28 +38,34 @@ def nec_solve_default_start(trial: Trial, backend: str = "c", estimator: str = "
 
 
 def nec_c_solver_prepare(trial: Trial) -> tuple:
-    """Untimed: the inputs of ``c_backend.solve_c`` exactly as ``estimate_motion`` makes them.
+    """Untimed: the inputs of ``c_backend.solve_c`` exactly as ``estimate_motion(backend="c")`` makes them.
 
     ``tracks.calibrated()``, ``noise_metric(tracks.K, m)`` (metric "auto") and the
-    constraint mask of ``select_constraints`` at the (normalized) shared start.
+    constraint mask of the selection at the (normalized) shared start, run by the C as that call runs it
+    (``select(..., backend="c")``: the masks of ``select_constraints``, tests/objective/test_constraints_fast.py).
     """
     x, D, sel, initial = _selected(trial)
     return x, D, sel.mask, initial
 
 
-def _selected(trial: Trial) -> tuple:
-    """The calibrated points, the noise metric, the selection at the normalized shared start, that start."""
+def _selected(trial: Trial, backend: str = "c") -> tuple:
+    """The calibrated points, the noise metric, the selection at the normalized shared start (in C, or the Python
+    ``select_constraints``: the same masks), that start."""
     tr = trial.tracks
     x = tr.calibrated()
     initial = trial.initial.normalized()
     D = noise_metric(tr.K, tr.m, "auto")
+    if backend == "c":
+        return x, D, select(x, D, initial, 1e-9, True, backend="c"), initial
     return x, D, select_constraints(x, essentials_of(initial), D, constraint_pairs(tr.m), 1e-9, True), initial
 
 
-def nec_c_corrected_solver_prepare(trial: Trial) -> tuple:
+def nec_c_corrected_solver_prepare(trial: Trial, selection: str = "c") -> tuple:
     """Untimed: :func:`nec_c_solver_prepare` with the corrected estimator's masks
-    (solvers.corrected.keep_noise_flagged), as ``estimate_motion`` makes them."""
-    x, D, sel, initial = _selected(trial)
+    (solvers.corrected.keep_noise_flagged), as ``estimate_motion`` makes them.  ``selection="python"``: the
+    selection by the Python ``select_constraints`` (the same masks; the prepare of the tenth and eleventh
+    sessions' measurements, benchmarks/bench_cold_m2.py)."""
+    x, D, sel, initial = _selected(trial, selection)
     return x, D, keep_noise_flagged(sel, None).mask, initial
 
 
