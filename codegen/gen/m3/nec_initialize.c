@@ -220,30 +220,12 @@ static int decompose(int n, const double *x, int j, const double *E, double *Rou
     return 0;
 }
 
-/* The k-th smallest of a[0..n-1] (Wirth's selection; a is reordered, a[0..k-1] <= a[k]). */
-static double kth_smallest(double *a, int n, int k)
-{
-    int l = 0, h = n - 1;
-    while (l < h) {
-        const double piv = a[k];
-        int i = l, j = h;
-        do {
-            while (a[i] < piv) ++i;
-            while (piv < a[j]) --j;
-            if (i <= j) { double t = a[i]; a[i] = a[j]; a[j] = t; ++i; --j; }
-        } while (i <= j);
-        if (j < k) l = i;
-        if (k < i) h = j;
-    }
-    return a[k];
-}
-
 /* median_ratio of the k ratios in v (reordered). */
 static double median_ratio(double *v, int k)
 {
     double ratio;
     if (k < 3) return 1.0;
-    ratio = kth_smallest(v, k, k / 2);
+    ratio = nec_i_kth_smallest(v, k, k / 2);
     if (k % 2 == 0) {
         double lo = v[0];
         int i;

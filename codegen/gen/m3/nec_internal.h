@@ -277,8 +277,10 @@ void nec_i_chart_motion(nec_chart *ch, const double *R, double *gu, double *Hu, 
 /* nec_i_finish with gu_extra (U, may be NULL) added to the u-gradient JT^T s. */
 int nec_i_finish_with(const nec_ws *ws, const double *P, const double *gu_extra, double *gradient, double *hessian);
 
-/* The median of v[0..n) as numpy.median (v sorted in place; nec_select_noise.c). */
+/* The median of the finite v[0..n) as numpy.median (v reordered in place; nec_select_noise.c) and the k-th
+ * smallest of a[0..n) (Wirth's selection, a reordered; nec_linalg.c). */
 double nec_i_median(double *v, int n);
+double nec_i_kth_smallest(double *a, int n, int k);
 
 /* The 2 x 2 normal equations of l2 x2 = R l1 x1 + p (initialization.triangulate_depths_stack):
  * s = (a11, a12, a22, b1, b2) of [a11 a12; a12 a22] (l1, l2) = (b1, b2); shared by nec_initialize.c and

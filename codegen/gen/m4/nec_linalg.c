@@ -12,7 +12,7 @@
  * sphere's tangent space (5.7), Rodrigues' formula and the geodesic (5.8)-(5.9).
  * The Cholesky factorization and triangular solves of the per-point code are in
  * nec_dense.h, where they are inlined into their callers; the pivoted LU (nec_i_lu, nec_i_lu_solve)
- * of the corrected estimator's KKT systems is here.
+ * of the corrected estimator's KKT systems and the k-th smallest (the medians) are here.
  *
  * References: paper eq. 5.5-5.9; Section 5.
  */
@@ -174,4 +174,23 @@ void nec_i_lu_solve(const double *A, int n, const int *piv, double *b, int ncol)
         }
         for (c = 0; c < ncol; ++c) b[i * ncol + c] *= inv;
     }
+}
+
+/* The k-th smallest of a[0..n-1] (Wirth's selection; a is reordered, a[0..k-1] <= a[k]): nec_i_median of
+ * nec_select_noise.c, median_ratio of nec_initialize.c. */
+double nec_i_kth_smallest(double *a, int n, int k)
+{
+    int l = 0, h = n - 1;
+    while (l < h) {
+        const double piv = a[k];
+        int i = l, j = h;
+        do {
+            while (a[i] < piv) ++i;
+            while (piv < a[j]) --j;
+            if (i <= j) { double t = a[i]; a[i] = a[j]; a[j] = t; ++i; --j; }
+        } while (i <= j);
+        if (j < k) l = i;
+        if (k < i) h = j;
+    }
+    return a[k];
 }
