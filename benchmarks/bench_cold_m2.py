@@ -7,12 +7,16 @@ On the 20 trials of ``simulated_case(2, 100, 1.0, 20)`` (the bench's m2_n100_1px
 followed by its untimed finish, the median of the 5; the methods' order turned by one per trial; the median
 over rounds x trials.  The methods:
 
-- ``solve``: ``solve_c_corrected`` (the public call, as ``nec_c_corrected_solver`` times it);
+- ``solve``: ``solve_c_corrected`` (the public call, as ``nec_c_corrected_solver`` times it), its inputs prepared
+  with the selection in C (as ``estimate_motion(backend="c")`` selects; the bench's prepare since the twelfth
+  session);
+- ``solve_python_prepare``: the same call, its inputs prepared with the Python ``select_constraints`` (the same
+  masks; the prepare of the earlier sessions, about 225 us of numpy and LAPACK before the timed call);
 - ``ext_run``: the compiled call of its plan (``Plan.ext.run``), no Python frame of ours around it: what the
   wrapper costs is ``solve`` - ``ext_run``;
 - ``solve_light``: ``solve`` on inputs prepared once per trial, each call after PoseLib's prepare and finish
-  instead of ours (its untimed work is about 20 us of Python against ours 290 us): whether the heavier untimed
-  work of our prepare (the constraint selection) makes our timed call colder than PoseLib's;
+  instead of ours (its untimed work is about 20 us of Python): whether the heavier untimed work of our prepare
+  and finish makes our timed call colder than PoseLib's;
 - ``poselib`` and ``poselib_heavy`` (after our prepare and finish instead of its own): the peer;
 - ``--lib``: ``solve`` with another build of the m = 2 library (e.g. other compiler flags:
   ``NEC_CACHE_DIR=/tmp/c python -c "from nec_casadi.backends.c_build import build_library;
@@ -20,7 +24,8 @@ over rounds x trials.  The methods:
   others (their motions must be the same bits: checked).
 
 Warm (``warm_*``): the same call 20 times in a row, the best of 5 such rounds per trial.  Measured in the
-eleventh session: docs/benchmarks.md, "The call around the two-view solve (eleventh session)".
+eleventh and twelfth sessions: docs/benchmarks.md, "The call around the two-view solve, what the untimed work
+costs (eleventh session)" and "The solvers' prepare selects in C, the medians by selection (twelfth session)".
 References: paper eq. 4.3-4.4, 4.18 (the corrected estimator, its F_n stage).
 """
 
