@@ -31,6 +31,7 @@ from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import Tracks, noise_metric
 from nec_casadi.geometry import motion_errors
 from nec_casadi.objective.constraints import ConstraintSelection
+from nec_casadi.solvers.estimate_result import MotionEstimate
 from nec_casadi.solvers.newton import NewtonOptions
 from nec_casadi.status import BY_CODE
 
@@ -122,8 +123,6 @@ def estimate_two_view_c(tracks: Tracks, initial: Motion | None, metric: str, opt
     References: paper Section 6.1, eq. 4.3-4.4, 4.14, 4.18, Section 5.
     """
     global last_code
-    from nec_casadi.solvers.estimate_result import MotionEstimate
-
     if not supported(tracks, initial, metric, options, threshold, reduce, estimator):
         last_code = -1
         return None
@@ -147,7 +146,7 @@ def estimate_two_view_c(tracks: Tracks, initial: Motion | None, metric: str, opt
     return MotionEstimate(
         motion=motion, initial=Motion.trusted(out[0:9].reshape(1, 3, 3), out[9:12].reshape(1, 3)),
         objective=v[24], iterations=int(v[60]), status=str(status), converged=status.converged,
-        gradient_norm=float(np.linalg.norm(out[25:30])), hessian=out[30:55].reshape(5, 5),
+        gradient_norm=math.sqrt(out[25:30].dot(out[25:30])), hessian=out[30:55].reshape(5, 5),
         hessian_eigenvalues=out[55:60], selection=sel, degenerate=False, degenerate_directions=(),
         metric=used_metric, loss="trivial", terms=per[3], errors=errors, notes=(),
         null_rtol=DEFAULT_NULL_RTOL if options is None else options.degenerate_rtol, estimator=estimator,
