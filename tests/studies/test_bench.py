@@ -277,6 +277,6 @@ def test_solver_prepare_selects_as_the_c_backend_and_as_python(m, seed):
     trial = case_trials(simulated_case(m, 60, 1.0, seed + 1))[seed]
     c, py = ours.nec_c_corrected_solver_prepare(trial), ours.nec_c_corrected_solver_prepare(trial, "python")
     assert np.array_equal(c[2], py[2]) and np.array_equal(c[0], py[0]) and np.array_equal(c[1], py[1])
-    assert np.array_equal(ours.nec_c_solver_prepare(trial)[2], ours._selected(trial, "python")[2].mask)
+    assert np.array_equal(ours.nec_c_solver_prepare(trial)[2], ours.nec_c_solver_prepare(trial, "python")[2])
     a, b = solve_c_corrected(*c), solve_c_corrected(*py)
     assert a.motion.rotations.tobytes() == b.motion.rotations.tobytes() and a.iterations == b.iterations

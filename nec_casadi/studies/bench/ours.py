@@ -37,25 +37,26 @@ def nec_solve_default_start(trial: Trial, backend: str = "c", estimator: str = "
     return est.motion, est.status
 
 
-def nec_c_solver_prepare(trial: Trial) -> tuple:
+def nec_c_solver_prepare(trial: Trial, selection: str = "c") -> tuple:
     """Untimed: the inputs of ``c_backend.solve_c`` exactly as ``estimate_motion(backend="c")`` makes them.
 
     ``tracks.calibrated()``, ``noise_metric(tracks.K, m)`` (metric "auto") and the
     constraint mask of the selection at the (normalized) shared start, run by the C as that call runs it
     (``select(..., backend="c")``: the masks of ``select_constraints``, tests/objective/test_constraints_fast.py).
+    ``selection="python"``: by the Python ``select_constraints`` (the same masks; the earlier sessions' prepare).
     """
-    x, D, sel, initial = _selected(trial)
+    x, D, sel, initial = _selected(trial, selection)
     return x, D, sel.mask, initial
 
 
-def _selected(trial: Trial, backend: str = "c") -> tuple:
+def _selected(trial: Trial, selection: str = "c") -> tuple:
     """The calibrated points, the noise metric, the selection at the normalized shared start (in C, or the Python
     ``select_constraints``: the same masks), that start."""
     tr = trial.tracks
     x = tr.calibrated()
     initial = trial.initial.normalized()
     D = noise_metric(tr.K, tr.m, "auto")
-    if backend == "c":
+    if selection == "c":
         return x, D, select(x, D, initial, 1e-9, True, backend="c"), initial
     return x, D, select_constraints(x, essentials_of(initial), D, constraint_pairs(tr.m), 1e-9, True), initial
 
@@ -63,8 +64,8 @@ def _selected(trial: Trial, backend: str = "c") -> tuple:
 def nec_c_corrected_solver_prepare(trial: Trial, selection: str = "c") -> tuple:
     """Untimed: :func:`nec_c_solver_prepare` with the corrected estimator's masks
     (solvers.corrected.keep_noise_flagged), as ``estimate_motion`` makes them.  ``selection="python"``: the
-    selection by the Python ``select_constraints`` (the same masks; the prepare of the tenth and eleventh
-    sessions' measurements, benchmarks/bench_cold_m2.py)."""
+    selection by the Python ``select_constraints`` (the same masks; the prepare until the eleventh session,
+    benchmarks/bench_cold_m2.py)."""
     x, D, sel, initial = _selected(trial, selection)
     return x, D, keep_noise_flagged(sel, None).mask, initial
 
