@@ -74,8 +74,11 @@ class Recorder:
         return blobs
 
 
+SCENE_POINTS = 44  # not a multiple of 8: the two-view vector blocks (F_n's, the corrected passes') end in a partial one
+
+
 def scene_inputs(m: int, seed: int):
-    trial = case_trials(simulated_case(m, 40, 1.0, seed + 1))[seed]
+    trial = case_trials(simulated_case(m, SCENE_POINTS, 1.0, seed + 1))[seed]
     tr = trial.tracks
     x = np.ascontiguousarray(tr.calibrated(), float).reshape(-1, 3 * m)
     D = np.ascontiguousarray(noise_metric(tr.K, m, "auto"), float).reshape(m, 9)

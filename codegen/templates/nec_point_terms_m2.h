@@ -2,7 +2,9 @@
  * nec_point_terms_m2.h: the per-point terms of F_n (4.18) at M = 2 (one constraint, pair (0, 1)):
  * point_terms of nec_point_terms.h written out for L = 1 (point_terms_m2), the same on a block of
  * M2_LANES consecutive points at once with every quantity a lane vector (point_terms_m2_block, the
- * default path of nec_i_evaluate_complete), the lane sums (m2_reduce) and the Hessian part summed in
+ * path of nec_i_evaluate_complete with derivatives: every block, the last one padded with lanes of x = 0
+ * and weight 0, which add zeros; point_terms_m2 for value-only evaluations), the lane sums (m2_reduce)
+ * and the Hessian part summed in
  * the 9 entries of E, mapped to u once per evaluation (m2_finish).  Static, included by
  * nec_objective.c alone, after nec_point_terms.h (its loss_of, list_pairs and NEC_INLINE): the loops
  * are inlined into nec_i_evaluate_complete (NEC_EVALUATE_TUNING, defined here under AVX-512).

@@ -1,6 +1,7 @@
-"""The M = 2 per-point code of the C cost (point_terms_m2_block on blocks of 4 points, point_terms_m2 on
-the rest; nec_objective.c) against the CasADi cost, and a point whose Grammian is not positive
-definite in a block and in the tail.
+"""The M = 2 per-point code of the C cost (point_terms_m2_block on blocks of M2_LANES points, 8 with AVX-512
+and 4 else, the last block padded with weight-0 lanes; point_terms_m2 for value-only evaluations;
+nec_objective.c) against the CasADi cost, and a point whose Grammian is not positive definite in a block and in
+the last, padded one.
 
 The blocks sum the Hessian part 2 W^T G^-1 W in the entries of E lane by lane: the same quantities
 as the general per-point code up to rounding.  References: paper eq. 4.18, 5.10-5.15.
@@ -19,7 +20,7 @@ from tests.codegen.test_codegen import assert_costs_agree, random_problem
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="the C backend needs gcc")
 
 
-@pytest.mark.parametrize("n", [3, 4, 23])  # tail only, one block, blocks and a tail of 3
+@pytest.mark.parametrize("n", [3, 4, 23])  # one padded block; one block (4 lanes) or padded (8); a padded 7 or 3
 @pytest.mark.parametrize("loss", ["trivial", "huber", "cauchy"])
 def test_m2_blocks_match_casadi_cost(n, loss):
     from nec_casadi.backends.generated_c import CNormalizedEpipolarCost
@@ -32,7 +33,7 @@ def test_m2_blocks_match_casadi_cost(n, loss):
         assert_costs_agree(py, cc, py.manifold.random_point(rng))
 
 
-@pytest.mark.parametrize("bad", [0, 5, 21])  # first block, second block, tail
+@pytest.mark.parametrize("bad", [0, 5, 9, 21])  # first block; second (4 lanes) or first (8); second; the last, padded
 def test_m2_point_without_grammian_has_nan_term_only(bad):
     from nec_casadi.backends.generated_c import CNormalizedEpipolarCost
 

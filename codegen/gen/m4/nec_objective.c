@@ -194,15 +194,23 @@ NEC_EVALUATE_TUNING int nec_i_evaluate_complete(nec_ws *ws, int n, const double 
         double S[81] = {0.0};
         if (want && n > 0) list_pairs(ws, &pt);  /* the moments of point_terms_m2 */
         i = 0;
-        if (want && ws->ntri == 2 && !ws->oom && n >= M2_LANES) {  /* blocks of M2_LANES points, then the rest */
+        if (want && ws->ntri == 2 && !ws->oom && n > 0) {  /* blocks of M2_LANES points, the last one padded */
             m2_lanes lanes, *acc = &lanes;
             memset(acc, 0, sizeof(lanes));
-            for (; i + M2_LANES <= n; i += M2_LANES) {
-                double t[M2_LANES], rho[M2_LANES];
-                int k;
-                point_terms_m2_block(ws, x + (size_t)3 * M * i, D, mask + (size_t)L * i, loss, loss_scale, t, rho,
-                                     acc);
-                for (k = 0; k < M2_LANES; ++k) {
+            for (; i < n; i += M2_LANES) {
+                double t[M2_LANES], rho[M2_LANES], xp[6 * M2_LANES], wp[M2_LANES];
+                const double *xb = x + (size_t)3 * M * i, *wb = mask + (size_t)L * i;
+                int k, r = n - i < M2_LANES ? n - i : M2_LANES;
+                if (r < M2_LANES) {  /* lanes beyond the last point: x = 0 and weight 0 (aj = ak = b = 0, G = 1):
+                                      * no term, every derivative 0, added to their lanes' sums as zeros */
+                    memset(xp, 0, sizeof(xp));
+                    memcpy(xp, xb, sizeof(double) * 6 * (size_t)r);
+                    for (k = 0; k < M2_LANES; ++k) wp[k] = k < r ? wb[k] : 0.0;
+                    xb = xp;
+                    wb = wp;
+                }
+                point_terms_m2_block(ws, xb, D, wb, loss, loss_scale, t, rho, acc);
+                for (k = 0; k < r; ++k) {
                     if (terms) terms[i + k] = t[k];
                     F += rho[k];
                 }
