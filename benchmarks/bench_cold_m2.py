@@ -3,7 +3,9 @@
     python benchmarks/bench_cold_m2.py [--rounds 2] [--lib OTHER.so ...] [--json out.json]
 
 On the 20 trials of ``simulated_case(2, 100, 1.0, 20)`` (the bench's m2_n100_1px), each method timed as
-``nec bench`` times it (``studies/bench/run.py``): per trial 5 calls, each right after its untimed prepare and
+``nec bench`` times it (``studies/bench/run.py``; OpenBLAS and OpenCV on one thread, as there, which this
+script did not do before the twelfth session: no difference was measurable against OPENBLAS_NUM_THREADS=1 in six
+alternated runs): per trial 5 calls, each right after its untimed prepare and
 followed by its untimed finish, the median of the 5; the methods' order turned by one per trial; the median
 over rounds x trials.  The methods:
 
@@ -45,6 +47,7 @@ from nec_casadi.backends.c_abi import declare
 from nec_casadi.backends.c_marshal import plans
 from nec_casadi.studies.bench import ours, peers
 from nec_casadi.studies.bench.cases import case_trials, simulated_case
+from nec_casadi.studies.bench.threads import limit_threads, restore_threads
 
 REPEATS = 5  # nec bench --repeats 5
 
@@ -139,12 +142,14 @@ def main() -> None:
     args = ap.parse_args()
     libs = {p.parent.name or str(p): declare(ctypes.CDLL(str(p)), 2) for p in args.lib}
     trials = case_trials(simulated_case(2, 100, 1.0, 20))
+    threads = limit_threads(1)  # as nec bench runs (studies/bench/run.py): OpenBLAS and OpenCV on one thread
     meth = methods(trials, libs)
     row = {"same_bits": same_bits(libs, trials)} if libs else {}
     cold = bench_protocol(meth, trials, args.rounds)
     row.update({f"{k}_us": round(v * 1e6, 2) for k, v in cold.items()})
     row.update({f"{k}_over_poselib": round(v / cold["poselib"], 3) for k, v in cold.items() if k != "poselib"})
     row.update({f"warm_{k}_us": round(v * 1e6, 2) for k, v in warm(meth, trials[:10]).items()})
+    restore_threads(threads)
     print(json.dumps(row))
     if args.json:
         args.json.write_text(json.dumps(row, indent=1) + "\n")
