@@ -1,6 +1,6 @@
 """The m = 2 corrected solver under ``nec bench``'s protocol: what the untimed work between the calls costs it.
 
-    python benchmarks/bench_cold_m2.py [--rounds 2] [--lib OTHER.so ...] [--json out.json]
+    python benchmarks/bench_cold_m2.py [--rounds 2] [--lib OTHER.so ...] [--sweep MB] [--json out.json]
 
 On the 20 trials of ``simulated_case(2, 100, 1.0, 20)`` (the bench's m2_n100_1px), each method timed as
 ``nec bench`` times it (``studies/bench/run.py``; OpenBLAS and OpenCV on one thread, as there, which this
@@ -86,8 +86,10 @@ def methods(trials, libs: dict) -> dict:
     return out
 
 
-def bench_protocol(meth: dict, trials, rounds: int) -> dict:
-    """Median over rounds x trials of each method's median of REPEATS calls (s)."""
+def bench_protocol(meth: dict, trials, rounds: int, sweep_mb: float = 0.0) -> dict:
+    """Median over rounds x trials of each method's median of REPEATS calls (s); ``sweep_mb``: that many MB of memory
+    written between each prepare and its timed call (a colder machine: 8 MB is beyond this machine's L2)."""
+    sweep = np.zeros(int(sweep_mb * 2**20) // 8)
     names = list(meth)
     med = {k: [] for k in names}
     for _ in range(rounds):
@@ -97,6 +99,8 @@ def bench_protocol(meth: dict, trials, rounds: int) -> dict:
                 times = []
                 for _ in range(REPEATS):
                     p = prep(t)
+                    if sweep.size:
+                        sweep += 1.0
                     t0 = time.perf_counter()
                     r = solve(p)
                     times.append(time.perf_counter() - t0)
@@ -138,6 +142,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--lib", type=Path, action="append", default=[], help="another build of the m = 2 library")
+    ap.add_argument("--sweep", type=float, default=0.0, metavar="MB",
+                    help="write MB of memory before every timed call (colder caches)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     libs = {p.parent.name or str(p): declare(ctypes.CDLL(str(p)), 2) for p in args.lib}
@@ -145,7 +151,7 @@ def main() -> None:
     threads = limit_threads(1)  # as nec bench runs (studies/bench/run.py): OpenBLAS and OpenCV on one thread
     meth = methods(trials, libs)
     row = {"same_bits": same_bits(libs, trials)} if libs else {}
-    cold = bench_protocol(meth, trials, args.rounds)
+    cold = bench_protocol(meth, trials, args.rounds, args.sweep)
     row.update({f"{k}_us": round(v * 1e6, 2) for k, v in cold.items()})
     row.update({f"{k}_over_poselib": round(v / cold["poselib"], 3) for k, v in cold.items() if k != "poselib"})
     row.update({f"warm_{k}_us": round(v * 1e6, 2) for k, v in warm(meth, trials[:10]).items()})
