@@ -41,7 +41,8 @@ class CacheEntry:
     """One build folder: ``kind`` "solver" (``m`` views) or "extension" (``m`` None); ``size_bytes`` of
     its files; ``mtime`` the newest modification in it; ``last_used`` the later of mtime and the
     library's access time; ``current`` as in the module docstring; ``complete`` when the library file is
-    there; ``temporaries`` its build-* folders, ``busy`` when one of them is younger than an hour."""
+    there; ``temporaries`` its build-* folders, ``busy`` when one of them is younger than an hour;
+    ``old_temporaries`` the others (crashed compiles) and ``old_bytes`` their size."""
 
     path: Path
     kind: str
@@ -53,6 +54,8 @@ class CacheEntry:
     complete: bool
     temporaries: tuple[Path, ...] = ()
     busy: bool = False
+    old_temporaries: tuple[Path, ...] = ()
+    old_bytes: int = 0
 
 
 @dataclass(frozen=True)
@@ -117,26 +120,20 @@ def tree_stats(path: Path) -> tuple[int, float]:
     return size, newest
 
 
-def size_of(path: Path) -> int:
-    """Bytes in a folder, 0 when it is gone."""
-    try:
-        return tree_stats(path)[0]
-    except OSError:
-        return 0
-
-
 def temporaries(path: Path) -> list[Path]:
     """The build-* folders (not links) directly inside a build folder."""
     return sorted(p for p in path.iterdir() if p.name.startswith(TEMPORARY_PREFIX)
                   and p.is_dir() and not p.is_symlink())
 
 
-def is_fresh(path: Path, now: float) -> bool:
-    """True when a build-* folder or anything in it changed within TEMPORARY_MAX_AGE."""
+def temporary_stats(path: Path, now: float) -> tuple[bool, int]:
+    """(fresh, bytes) of a build-* folder: fresh when it or anything in it changed within TEMPORARY_MAX_AGE
+    (a compile running); (False, 0) when it is already gone."""
     try:
-        return now - tree_stats(path)[1] < TEMPORARY_MAX_AGE
+        size, newest = tree_stats(path)
     except OSError:
-        return False  # already gone
+        return False, 0
+    return now - newest < TEMPORARY_MAX_AGE, size
 
 
 def cache_entries(now: float | None = None) -> list[CacheEntry]:
@@ -174,8 +171,10 @@ def describe(path: Path, kind: str, m: int | None, current: bool, now: float) ->
     complete = lib.is_file() and not lib.is_symlink()
     used = max(mtime, os.lstat(lib).st_atime) if complete else mtime
     temps = tuple(temporaries(path))
+    stats = [temporary_stats(t, now) for t in temps]
+    old = tuple(t for t, (fresh, _) in zip(temps, stats) if not fresh)
     return CacheEntry(path, kind, m, size, mtime, used, current, complete, temps,
-                      any(is_fresh(t, now) for t in temps))
+                      any(fresh for fresh, _ in stats), old, sum(b for fresh, b in stats if not fresh))
 
 
 def removable(path: Path, root: Path) -> bool:
@@ -228,8 +227,8 @@ def removal(stale: Callable[[CacheEntry], bool], dry_run: bool, now: float | Non
     busy = tuple(e for e in entries if stale(e) and e.busy)
     builds = tuple(e for e in entries if stale(e) and not e.busy)
     kept = tuple(e for e in entries if not stale(e))
-    temps = tuple(t for e in kept + busy for t in e.temporaries if not is_fresh(t, now))
-    freed = sum(e.size_bytes for e in builds) + sum(size_of(t) for t in temps)
+    temps = tuple(t for e in kept + busy for t in e.old_temporaries)
+    freed = sum(e.size_bytes for e in builds) + sum(e.old_bytes for e in kept + busy)
     if not dry_run:
         remove([e.path for e in builds] + list(temps), root)
     return CacheRemoval(root, dry_run, builds, temps, freed, kept, busy)
