@@ -1,7 +1,7 @@
 """What a timed call of ``nec bench`` touches: the cache lines of code and data it fetches, counted by callgrind.
 
     python benchmarks/footprint_cold.py [--case m2_n100_1px] [--methods nec_c_corrected_solver,poselib_trivial]
-        [--trials 10] [--l1i 65536] [--l2 2097152] [--sweep MB] [--json out.json]
+        [--trials 10] [--l1i 65536] [--l2 2097152] [--sweep MB] [--json out.json] [--keep DIR]
 
 The timing of a short call on a shared machine is noisy and drifts with the machine's phases (docs/benchmarks.md,
 "What a cold call costs"); the number of cache lines the call fetches is not.  Each method runs as ``nec bench``
@@ -130,6 +130,7 @@ def main() -> None:
     ap.add_argument("--l2", type=int, default=2097152, help="simulated last level (this machine's L2), bytes")
     ap.add_argument("--sweep", type=float, default=0.0, metavar="MB", help="memory written before each timed call")
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--keep", type=Path, help="copy the callgrind files here (callgrind_annotate reads them)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -145,6 +146,10 @@ def main() -> None:
         names = args.methods.split(",")
         with ThreadPoolExecutor(2) as pool:
             found = dict(zip(names, pool.map(lambda m: measure(m, args, env, Path(tmp)), names)))
+        if args.keep:
+            args.keep.mkdir(parents=True, exist_ok=True)
+            for m in names:
+                shutil.copy(Path(tmp) / f"{m}.callgrind", args.keep / f"{m}.callgrind")
     doc = {"case": args.case, "trials": args.trials, "calls_per_trial": CALLS_PER_TRIAL, "l1i": args.l1i,
            "l2": args.l2, "sweep_mb": args.sweep, "cflags": VALGRIND_CFLAGS, "methods": found}
     print(table(found))

@@ -146,17 +146,19 @@ def compile_shared(out: Path, build_dir: Path, flags: tuple[str, ...], options: 
 
 
 EXTENSION_SOURCE = Path(__file__).with_name("c_extension.c")
+EXTENSION_HEADERS = (Path(__file__).with_name("c_extension_results.h"),)  # included by EXTENSION_SOURCE
 EXTENSION_NAME = "nec_c_extension"  # PyInit_nec_c_extension
 
 
 def extension_key(flags: tuple[str, ...]) -> str:
-    """The cache key of the CPython extension: its source, the flags, the CPU (-march=native), the
-    Python version and ABI tag, numpy's version and headers."""
+    """The cache key of the CPython extension: its source and the headers it includes, the flags, the CPU
+    (-march=native), the Python version and ABI tag, numpy's version and headers."""
 
     import numpy as np
 
     native = "-march=native" in flags
-    parts = (EXTENSION_SOURCE.read_bytes(), flags, host_cpu() if native else "", sys.version,
+    sources = (EXTENSION_SOURCE.read_bytes(), *(h.read_bytes() for h in EXTENSION_HEADERS))
+    parts = (*sources, flags, host_cpu() if native else "", sys.version,
              sysconfig.get_config_var("EXT_SUFFIX"), sysconfig.get_config_var("SOABI"), np.__version__,
              np.get_include())
     return hashlib.sha256(repr(parts).encode()).hexdigest()[:16]

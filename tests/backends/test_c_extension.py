@@ -287,3 +287,18 @@ def test_ctypes_when_the_extension_cannot_be_built(monkeypatch, tmp_path):
         c_build.build_extension(("-O2",))
     module, reason = c_extension.load_extension()
     assert module is None and "compiling the CPython extension failed" in reason and "ctypes" in reason
+
+
+def test_the_extension_key_follows_the_source_and_its_header(tmp_path, monkeypatch):
+    """A change of c_extension_results.h (included by c_extension.c) gives another cache key, so that a stale
+    build is never loaded; the header is where the source includes it, beside it."""
+    assert all(h.parent == c_build.EXTENSION_SOURCE.parent and h.is_file() for h in c_build.EXTENSION_HEADERS)
+    text = c_build.EXTENSION_SOURCE.read_text()
+    assert all(f'#include "{h.name}"' in text for h in c_build.EXTENSION_HEADERS)
+    before = c_build.extension_key(("-O3",))
+    copies = []
+    for h in c_build.EXTENSION_HEADERS:
+        copies.append(tmp_path / h.name)
+        copies[-1].write_bytes(h.read_bytes() + b"\n/* changed */\n")
+    monkeypatch.setattr(c_build, "EXTENSION_HEADERS", tuple(copies))
+    assert c_build.extension_key(("-O3",)) != before
