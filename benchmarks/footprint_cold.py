@@ -1,7 +1,7 @@
 """What a timed call of ``nec bench`` touches: the cache lines of code and data it fetches, counted by callgrind.
 
     python benchmarks/footprint_cold.py [--case m2_n100_1px] [--methods nec_c_corrected_solver,poselib_trivial]
-        [--trials 10] [--l1i 65536] [--l2 2097152] [--sweep MB] [--json out.json] [--keep DIR]
+        [--trials 10] [--l1i 65536] [--l2 2097152] [--sweep MB | --warm] [--json out.json] [--keep DIR]
 
 The timing of a short call on a shared machine is noisy and drifts with the machine's phases (docs/benchmarks.md,
 "What a cold call costs"); the number of cache lines the call fetches is not.  Each method runs as ``nec bench``
@@ -11,7 +11,8 @@ simulated L1 (``--l1i`` code, 48 KB data) and a last level of ``--l2`` bytes (th
 collected only inside the timed call (it is made through a ctypes callback, and callgrind collects within
 ``_CallPythonObject``), the caches are simulated throughout, so that the untimed work between the calls evicts
 what it evicts.  ``--sweep MB`` writes that much memory before each timed call as well (a colder machine: with
-4 MB every line of the call is fetched from beyond the simulated L2).
+4 MB every line of the call is fetched from beyond the simulated L2); ``--warm`` makes the calls back to back
+(every trial prepared first, no finish): what the untimed work adds is the difference.
 
 Reported per call, for each method and each shared object (our solver library, the extension, CPython,
 numpy, libc, PoseLib's module, ...): instructions, L1 code-line misses, L1 data-line misses (read, write),
@@ -45,8 +46,9 @@ CALLS_PER_TRIAL = 2
 WARMUP = 3
 
 
-def child(method_name: str, case_name: str, trials: int, sweep_mb: float) -> None:
-    """Under valgrind: the method's calls as nec bench makes them, each timed call inside a ctypes callback."""
+def child(method_name: str, case_name: str, trials: int, sweep_mb: float, warm: bool = False) -> None:
+    """Under valgrind: the method's calls as nec bench makes them, each timed call inside a ctypes callback;
+    ``warm``: every trial prepared first, then the calls back to back (no untimed work between them)."""
     import numpy as np
 
     from nec_casadi.studies.bench.cases import case_trials, full_cases, quick_cases
@@ -68,13 +70,14 @@ def child(method_name: str, case_name: str, trials: int, sweep_mb: float) -> Non
         slot[1] = method.solve(slot[0])
 
     callback = ctypes.CFUNCTYPE(None)(timed)
-    for t in cases:
+    prepared = [method.prepare(t) if method.prepare else t for t in cases] if warm else None
+    for i, t in enumerate(cases):
         for _ in range(CALLS_PER_TRIAL):
-            slot[0] = method.prepare(t) if method.prepare else t
+            slot[0] = prepared[i] if warm else method.prepare(t) if method.prepare else t
             if sweep.size:
                 sweep += 1.0
             callback()
-            if method.finish:
+            if method.finish and not warm:
                 method.finish(t, slot[1])
 
 
@@ -99,7 +102,7 @@ def measure(method: str, args, env: dict, work: Path) -> dict:
     cmd = ["valgrind", "--tool=callgrind", "--cache-sim=yes", f"--I1={args.l1i},8,64", "--D1=49152,12,64",
            f"--LL={args.l2},16,64", "--toggle-collect=_CallPythonObject", f"--callgrind-out-file={out}",
            sys.executable, __file__, "--child", method, "--case", args.case, "--trials", str(args.trials),
-           "--sweep", str(args.sweep)]
+           "--sweep", str(args.sweep), *(["--warm"] if args.warm else [])]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if proc.returncode != 0 or not out.exists():
         raise SystemExit(f"footprint_cold: {method} failed under valgrind: {proc.stderr.strip()[-400:]}")
@@ -129,12 +132,13 @@ def main() -> None:
     ap.add_argument("--l1i", type=int, default=65536, help="simulated L1 code cache, bytes")
     ap.add_argument("--l2", type=int, default=2097152, help="simulated last level (this machine's L2), bytes")
     ap.add_argument("--sweep", type=float, default=0.0, metavar="MB", help="memory written before each timed call")
+    ap.add_argument("--warm", action="store_true", help="no untimed work between a trial's calls (back to back)")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--keep", type=Path, help="copy the callgrind files here (callgrind_annotate reads them)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        child(args.child, args.case, args.trials, args.sweep)
+        child(args.child, args.case, args.trials, args.sweep, args.warm)
         return
     for tool in ("valgrind", "callgrind_annotate"):
         if shutil.which(tool) is None:
@@ -151,7 +155,7 @@ def main() -> None:
             for m in names:
                 shutil.copy(Path(tmp) / f"{m}.callgrind", args.keep / f"{m}.callgrind")
     doc = {"case": args.case, "trials": args.trials, "calls_per_trial": CALLS_PER_TRIAL, "l1i": args.l1i,
-           "l2": args.l2, "sweep_mb": args.sweep, "cflags": VALGRIND_CFLAGS, "methods": found}
+           "l2": args.l2, "sweep_mb": args.sweep, "warm": args.warm, "cflags": VALGRIND_CFLAGS, "methods": found}
     print(table(found))
     if args.json:
         args.json.write_text(json.dumps(doc, indent=1) + "\n")
