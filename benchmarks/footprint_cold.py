@@ -4,7 +4,7 @@
         [--trials 10] [--l1i 65536] [--l2 2097152] [--sweep MB | --warm] [--json out.json] [--keep DIR]
 
 The timing of a short call on a shared machine is noisy and drifts with the machine's phases (docs/benchmarks.md,
-"What a cold call costs"); the number of cache lines the call fetches is not.  Each method runs as ``nec bench``
+twelfth and thirteenth sessions); the number of cache lines the call fetches is not.  Each method runs as ``nec bench``
 runs it (studies/bench/run.py: per trial, its untimed prepare, the timed call, its untimed finish; twice per
 trial, after three warm-up calls) in a child process under ``valgrind --tool=callgrind --cache-sim=yes`` with a
 simulated L1 (``--l1i`` code, 48 KB data) and a last level of ``--l2`` bytes (this machine's L2: 2 MB); events are
