@@ -46,6 +46,12 @@ CALLS_PER_TRIAL = 2
 WARMUP = 3
 
 
+def die(message: str) -> None:
+    """One line on stderr, exit status 2 (bad input or a missing tool)."""
+    print(f"footprint_cold: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
 def child(method_name: str, case_name: str, trials: int, sweep_mb: float, warm: bool = False) -> None:
     """Under valgrind: the method's calls as nec bench makes them, each timed call inside a ctypes callback;
     ``warm``: every trial prepared first, then the calls back to back (no untimed work between them)."""
@@ -59,7 +65,7 @@ def child(method_name: str, case_name: str, trials: int, sweep_mb: float, warm: 
     method = next(m for m in METHODS if m.name == method_name)
     known = {c.name: c for c in quick_cases() + full_cases(max(trials, WARMUP))}
     if case_name not in known:
-        raise SystemExit(f"footprint_cold: unknown case {case_name} (known: {', '.join(known)})")
+        die(f"unknown case {case_name} (known: {', '.join(known)})")
     cases = case_trials(known[case_name])[:trials]
     sweep = np.zeros(int(sweep_mb * 2**20) // 8)
     for t in cases[:WARMUP]:
@@ -105,7 +111,8 @@ def measure(method: str, args, env: dict, work: Path) -> dict:
            "--sweep", str(args.sweep), *(["--warm"] if args.warm else [])]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if proc.returncode != 0 or not out.exists():
-        raise SystemExit(f"footprint_cold: {method} failed under valgrind: {proc.stderr.strip()[-400:]}")
+        last = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+        die(f"{method} failed under valgrind (exit {proc.returncode}): {last[-300:]}")
     ann = subprocess.run(["callgrind_annotate", f"--show={','.join(EVENTS)}", "--threshold=100", str(out)],
                          capture_output=True, text=True, check=True).stdout
     calls = args.trials * CALLS_PER_TRIAL
@@ -132,7 +139,7 @@ def main() -> None:
     ap.add_argument("--l1i", type=int, default=65536, help="simulated L1 code cache, bytes")
     ap.add_argument("--l2", type=int, default=2097152, help="simulated last level (this machine's L2), bytes")
     ap.add_argument("--sweep", type=float, default=0.0, metavar="MB", help="memory written before each timed call")
-    ap.add_argument("--warm", action="store_true", help="no untimed work between a trial's calls (back to back)")
+    ap.add_argument("--warm", action="store_true", help="every trial prepared first, then the calls back to back")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--keep", type=Path, help="copy the callgrind files here (callgrind_annotate reads them)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
@@ -140,14 +147,20 @@ def main() -> None:
     if args.child:
         child(args.child, args.case, args.trials, args.sweep, args.warm)
         return
+    from nec_casadi.studies.bench.run import METHOD_NAMES
+
+    names = [n.strip() for n in args.methods.split(",") if n.strip()]
+    unknown = [n for n in names if n not in METHOD_NAMES]
+    if unknown or not names:
+        die(f"unknown method {', '.join(unknown) or '(none given)'} "
+                         f"(known: {', '.join(METHOD_NAMES)})")
     for tool in ("valgrind", "callgrind_annotate"):
         if shutil.which(tool) is None:
-            raise SystemExit(f"footprint_cold: needs {tool} (not found on PATH)")
+            die(f"needs {tool} (not found on PATH)")
     with tempfile.TemporaryDirectory(prefix="nec-footprint-") as tmp:
         env = dict(os.environ, NEC_CACHE_DIR=str(Path(tmp) / "cache"), NEC_CFLAGS=VALGRIND_CFLAGS)
-        subprocess.run([sys.executable, __file__, "--child", args.methods.split(",")[0], "--case", args.case,
+        subprocess.run([sys.executable, __file__, "--child", names[0], "--case", args.case,
                         "--trials", "1"], env=env, check=True)  # builds the libraries outside valgrind
-        names = args.methods.split(",")
         with ThreadPoolExecutor(2) as pool:
             found = dict(zip(names, pool.map(lambda m: measure(m, args, env, Path(tmp)), names)))
         if args.keep:
