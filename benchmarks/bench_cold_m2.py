@@ -146,7 +146,10 @@ def main() -> None:
                     help="write MB of memory before every timed call (colder caches)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
-    libs = {p.parent.name or str(p): declare(ctypes.CDLL(str(p)), 2) for p in args.lib}
+    libs = {}
+    for p in args.lib:  # named by its folder (two in one folder: by the file too)
+        name = p.parent.name or str(p)
+        libs[name if name not in libs else f"{name}/{p.name}"] = declare(ctypes.CDLL(str(p)), 2)
     trials = case_trials(simulated_case(2, 100, 1.0, 20))
     threads = limit_threads(1)  # as nec bench runs (studies/bench/run.py): OpenBLAS and OpenCV on one thread
     meth = methods(trials, libs)
