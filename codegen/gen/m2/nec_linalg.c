@@ -177,7 +177,7 @@ void nec_i_lu_solve(const double *A, int n, const int *piv, double *b, int ncol)
 }
 
 /* The k-th smallest of a[0..n-1] (Wirth's selection; a is reordered, a[0..k-1] <= a[k]): nec_i_median of
- * nec_select_noise.c, median_ratio of nec_initialize.c. */
+ * nec_select_noise.c (the medians of the selection, the estimate and the initialization's scales). */
 double nec_i_kth_smallest(double *a, int n, int k)
 {
     int l = 0, h = n - 1;

@@ -220,18 +220,13 @@ static int decompose(int n, const double *x, int j, const double *E, double *Rou
     return 0;
 }
 
-/* median_ratio of the k ratios in v (reordered). */
+/* median_ratio of the k ratios in v (reordered): their median (nec_i_median), 1 for fewer than 3 or a median that
+ * is not finite and positive. */
 static double median_ratio(double *v, int k)
 {
     double ratio;
     if (k < 3) return 1.0;
-    ratio = nec_i_kth_smallest(v, k, k / 2);
-    if (k % 2 == 0) {
-        double lo = v[0];
-        int i;
-        for (i = 1; i < k / 2; ++i) if (v[i] > lo) lo = v[i];
-        ratio = (lo + ratio) / 2.0;
-    }
+    ratio = nec_i_median(v, k);
     return isfinite(ratio) && ratio > 0.0 ? ratio : 1.0;
 }
 
