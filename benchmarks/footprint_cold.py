@@ -57,13 +57,13 @@ def child(method_name: str, case_name: str, trials: int, sweep_mb: float, warm: 
     ``warm``: every trial prepared first, then the calls back to back (no untimed work between them)."""
     import numpy as np
 
-    from nec_casadi.studies.bench.cases import case_trials, full_cases, quick_cases
+    from nec_casadi.studies.bench.cases import case_trials, cases_by_name
     from nec_casadi.studies.bench.run import METHODS
     from nec_casadi.studies.bench.threads import limit_threads
 
     limit_threads(1)
     method = next(m for m in METHODS if m.name == method_name)
-    known = {c.name: c for c in quick_cases() + full_cases(max(trials, WARMUP))}
+    known = cases_by_name(max(trials, WARMUP))
     if case_name not in known:
         die(f"unknown case {case_name} (known: {', '.join(known)})")
     cases = case_trials(known[case_name])[:trials]

@@ -42,7 +42,7 @@ def _select(items, text, key, what):
 
 def run(args: argparse.Namespace) -> int:
     from nec_casadi.studies.bench import METHODS, full_cases, quick_cases, run_benchmark
-    from nec_casadi.studies.bench.cases import BenchCase
+    from nec_casadi.studies.bench.cases import BenchCase, cases_by_name
 
     if args.plots:  # optional dependencies first, before any trial
         require("matplotlib", "plots", "nec bench --plots")
@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     if args.quick and args.trials:
         cases = [BenchCase(c.name, c.m, c.n, c.noise_px, c.motions, args.trials, c.kind) for c in cases]
     if args.cases:
-        pool = {c.name: c for c in quick_cases() + full_cases(args.trials or 10)}
+        pool = cases_by_name(args.trials or 10)
         cases = _select(pool.values(), args.cases, lambda c: c.name, "case")
     methods = _select(METHODS, args.methods, lambda m: m.name, "method")
     if args.methods:  # asked for by name: a missing peer is an error, not an 'unavailable' row

@@ -93,6 +93,11 @@ def full_cases(trials: int = 10) -> list[BenchCase]:
     return cases + optimality_cases(trials)
 
 
+def cases_by_name(trials: int = 10) -> dict[str, BenchCase]:
+    """Every named case (the quick and the full set, the full one's where a name is in both), ``trials`` each."""
+    return {c.name: c for c in quick_cases() + full_cases(trials)}
+
+
 def optimality_cases(trials: int = 10) -> list[BenchCase]:
     """Issue 13's long sequences: m = 8 and 10 generic motions (every point in every view)."""
     return [simulated_case(8, 100, 1.0, trials), simulated_case(10, 100, 1.0, trials),

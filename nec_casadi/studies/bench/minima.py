@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 from nec_casadi.errors import InputError
 from nec_casadi.solvers.estimate import estimate_motion
-from nec_casadi.studies.bench.cases import case_trials, full_cases, quick_cases
+from nec_casadi.studies.bench.cases import case_trials, cases_by_name
 from nec_casadi.studies.bench.metrics import accuracy, rotation_difference_deg
 
 
@@ -36,7 +36,7 @@ def compare_minima(case_name: str, seed: int, backend: str = "python",
                    metric: str = "auto") -> MinimaReport:
     from nec_casadi.studies.bench.peers import pycolmap_bundle
 
-    cases = {c.name: c for c in quick_cases() + full_cases(max(seed + 1, 10))}
+    cases = cases_by_name(max(seed + 1, 10))
     if case_name not in cases:
         raise InputError(f"unknown case {case_name!r}")
     trials = [t for t in case_trials(cases[case_name]) if t.seed == seed]
