@@ -271,8 +271,8 @@ void nec_i_chart_motion(nec_chart *ch, const double *R, double *gu, double *Hu, 
 /* nec_i_finish with gu_extra (U, may be NULL) added to the u-gradient JT^T s. */
 int nec_i_finish_with(const nec_ws *ws, const double *P, const double *gu_extra, double *gradient, double *hessian);
 
-/* The median of the finite v[0..n) as numpy.median (v reordered in place; nec_select_noise.c) and the k-th
- * smallest of a[0..n) (Wirth's selection, a reordered; nec_linalg.c). */
+/* The median of the finite v[0..n) as numpy.median (v reordered in place) and the k-th smallest of a[0..n)
+ * (Wirth's selection, a reordered); both nec_linalg.c. */
 double nec_i_median(double *v, int n);
 double nec_i_kth_smallest(double *a, int n, int k);
 

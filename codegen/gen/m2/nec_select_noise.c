@@ -56,29 +56,6 @@ static double quad3(const double *A, const double *v)
     return s;
 }
 
-/* The median of the finite v[0..n) (reordered in place), as numpy.median: the mean of the two middle
- * values.  Insertion sort for a point's constraints (n <= 32), Wirth's selection over the points (the
- * same elements as a sort picks, in O(n): qsort's comparator calls were 13 us of the two-view estimate at
- * n = 100).  Shared (nec_internal.h). */
-double nec_i_median(double *v, int n)
-{
-    double hi, lo;
-    int i, j;
-    if (n <= 32) {
-        for (i = 1; i < n; ++i) {
-            double t = v[i];
-            for (j = i - 1; j >= 0 && v[j] > t; --j) v[j + 1] = v[j];
-            v[j + 1] = t;
-        }
-        return (n % 2) ? v[n / 2] : (v[n / 2 - 1] + v[n / 2]) / 2.0;
-    }
-    hi = nec_i_kth_smallest(v, n, n / 2);  /* v[0..n/2) <= hi */
-    if (n % 2) return hi;
-    lo = v[0];
-    for (i = 1; i < n / 2; ++i) if (v[i] > lo) lo = v[i];
-    return (lo + hi) / 2.0;
-}
-
 /* The greedy subset of greedy_subset restricted to the informative constraints (inf[l] != 0). */
 static void greedy_informative(const double *G, const double *ref, int nl, double threshold,
                                const unsigned char *inf, double *keep)

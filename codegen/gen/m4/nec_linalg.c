@@ -12,7 +12,8 @@
  * sphere's tangent space (5.7), Rodrigues' formula and the geodesic (5.8)-(5.9).
  * The Cholesky factorization and triangular solves of the per-point code are in
  * nec_dense.h, where they are inlined into their callers; the pivoted LU (nec_i_lu, nec_i_lu_solve)
- * of the corrected estimator's KKT systems and the k-th smallest (the medians) are here.
+ * of the corrected estimator's KKT systems and the medians (nec_i_median by the k-th smallest: the selection's noise
+ * levels, the estimate's outlier rule, the initialization's scales) are here.
  *
  * References: paper eq. 5.5-5.9; Section 5.
  */
@@ -176,8 +177,8 @@ void nec_i_lu_solve(const double *A, int n, const int *piv, double *b, int ncol)
     }
 }
 
-/* The k-th smallest of a[0..n-1] (Wirth's selection; a is reordered, a[0..k-1] <= a[k]): nec_i_median of
- * nec_select_noise.c (the medians of the selection, the estimate and the initialization's scales). */
+/* The k-th smallest of a[0..n-1] (Wirth's selection; a is reordered, a[0..k-1] <= a[k]): nec_i_median's,
+ * below. */
 double nec_i_kth_smallest(double *a, int n, int k)
 {
     int l = 0, h = n - 1;
@@ -193,4 +194,27 @@ double nec_i_kth_smallest(double *a, int n, int k)
         if (k < i) h = j;
     }
     return a[k];
+}
+
+/* The median of the finite v[0..n) (reordered in place), as numpy.median: the mean of the two middle
+ * values.  Insertion sort for a point's constraints (n <= 32), Wirth's selection over the points (the
+ * same elements as a sort picks, in O(n): qsort's comparator calls were 13 us of the two-view estimate at
+ * n = 100).  Shared (nec_internal.h). */
+double nec_i_median(double *v, int n)
+{
+    double hi, lo;
+    int i, j;
+    if (n <= 32) {
+        for (i = 1; i < n; ++i) {
+            double t = v[i];
+            for (j = i - 1; j >= 0 && v[j] > t; --j) v[j + 1] = v[j];
+            v[j + 1] = t;
+        }
+        return (n % 2) ? v[n / 2] : (v[n / 2 - 1] + v[n / 2]) / 2.0;
+    }
+    hi = nec_i_kth_smallest(v, n, n / 2);  /* v[0..n/2) <= hi */
+    if (n % 2) return hi;
+    lo = v[0];
+    for (i = 1; i < n / 2; ++i) if (v[i] > lo) lo = v[i];
+    return (lo + hi) / 2.0;
 }
