@@ -182,7 +182,7 @@ def _refined(x, D, used, gated, Rm, Pm, stop: float, backend: str) -> dict:
     runs = []  # (pairs, a, b, 8-point R, p) of each group of equal point counts
     for js in ([j for j in gated if len(parts[j]) == size] for size in sizes):
         a, b = np.stack([x[parts[j], j] for j in js]), np.stack([x[parts[j], j + 1] for j in js])
-        runs.append((js, a, b, *linear_pair_stack(a, b)))
+        runs.append((js, a, b, *linear_pair_stack(a, b, (Rm[js], Pm[js]))))
     refined = {}
     if backend == "c" and runs:
         from nec_casadi.backends.generated_pair_scores import view_pair_refine_c

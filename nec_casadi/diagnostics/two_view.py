@@ -25,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from nec_casadi.diagnostics.householder import householder_steps
+from nec_casadi.errors import DegenerateGeometryError
 from nec_casadi.geometry import cross3, dot3, hat_stack
 
 PAIR_DOF = 5  # a two-view motion: rotation and translation direction
@@ -272,9 +273,11 @@ def linear_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return decompose_essential(eight_point_essential(a, b), a, b)
 
 
-def linear_pair_stack(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def linear_pair_stack(a: np.ndarray, b: np.ndarray, fallback: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """:func:`linear_pair` of k pairs at once (a, b (k, n, 3)), batched when every pair is well posed
-    (:func:`nec_casadi.solvers.initialization.essential_stack`), else pair by pair (which raises).
+    (:func:`nec_casadi.solvers.initialization.essential_stack`), else pair by pair; a pair without an
+    8-point motion (its design without rank 8: e.g. a noise-free pure rotation, which the degeneracy
+    assessment reports) takes its motion from ``fallback`` ((k, 3, 3), (k, 3): the estimate's).
     References: paper Section 6.1.
     """
     from nec_casadi.solvers.initialization import essential_stack
@@ -282,5 +285,13 @@ def linear_pair_stack(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndar
     fit = essential_stack(a, b)
     if fit is not None and np.all(fit[2]):
         return fit[0], fit[1]
-    pairs = [linear_pair(ai, bi) for ai, bi in zip(a, b)]
+    pairs = [_linear_pair_or(ai, bi, Rf, pf) for ai, bi, Rf, pf in zip(a, b, *fallback)]
     return np.array([q[0] for q in pairs]), np.array([q[1] for q in pairs])
+
+
+def _linear_pair_or(a: np.ndarray, b: np.ndarray, R: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`linear_pair`, or (R, p) where the pair has no 8-point motion."""
+    try:
+        return linear_pair(a, b)
+    except DegenerateGeometryError:
+        return R, p

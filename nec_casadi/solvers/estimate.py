@@ -85,8 +85,8 @@ def initial_motion(x: np.ndarray, visible: np.ndarray, backend: str = "python") 
                 f"initialization needs at least {MIN_POINTS}"
             )
         a, b = x[both, j], x[both, j + 1]
+        check_baseline(a, b, f"{j + 1}-{j + 2}")  # first: a pure rotation leaves the 8-point without rank 8
         R, p = decompose_essential(eight_point_essential(a, b), a, b)
-        check_baseline(a, b, R, p, f"{j + 1}-{j + 2}")
         Rs.append(R)
         ps.append(p)
     scales = [1.0]

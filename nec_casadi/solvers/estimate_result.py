@@ -138,7 +138,7 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
                               (front, seen), noise_metric(tracks.K, tracks.m, metric) if D is None else D,
                               vis, backend, (lam, Q))  # issue 14
     notes.extend(verdict.notes)
-    directions += verdict.directions
+    directions = tuple(dict.fromkeys(directions + verdict.directions))  # each named once (several flat vectors can share a name)
     converged = Status(res.status).converged
     status = Status.CONVERGED_DEGENERATE if (flat or verdict.degenerate) and converged else Status(res.status)
     terms = cost.terms(motion) if terms is None else terms

@@ -165,7 +165,7 @@ def rotation_only_rms(x1: np.ndarray, x2: np.ndarray) -> float:
 BASELINE_TOL = 1e-7  # rad RMS: a pure rotation explains the pair exactly (no translation defined)
 
 
-def check_baseline(x1, x2, R, p, pair_name: str, tol: float = BASELINE_TOL) -> None:
+def check_baseline(x1, x2, pair_name: str, tol: float = BASELINE_TOL) -> None:
     """Raise when a pure rotation explains the pair's points exactly (no translation defined).
 
     Noise-free pure rotation, zero baseline or all points at infinity give a
@@ -282,11 +282,11 @@ def linear_pairs(x: np.ndarray, check_translation: bool = True, depths: bool = T
     fit = essential_stack(xs[:-1], xs[1:], (T[:-1], T[1:]))
     R, p, rank = fit
     rot = rotation_only_rms_stack(xs[:-1], xs[1:]) if check_translation else None
-    for j in range(x.shape[1] - 1):
+    for j in range(x.shape[1] - 1):  # a pure rotation first: it also leaves the design without rank 8
+        if rot is not None and rot[j] < BASELINE_TOL:
+            check_baseline(x[:, j], x[:, j + 1], f"{j + 1}-{j + 2}")  # raises
         if not rank[j]:
             eight_point_essential(x[:, j], x[:, j + 1])  # raises its rank error
-        if rot is not None and rot[j] < BASELINE_TOL:
-            check_baseline(x[:, j], x[:, j + 1], R[j], p[j], f"{j + 1}-{j + 2}")  # raises
     return R, p, triangulate_depths_stack(xs[:-1], xs[1:], R, p) if depths else None
 
 
@@ -294,9 +294,9 @@ def _per_pair(x: np.ndarray, check_translation: bool):
     """:func:`linear_pairs` one pair at a time (the per-pair functions raise their errors)."""
     Rs, ps = [], []
     for j in range(x.shape[1] - 1):
+        if check_translation and np.all(np.isfinite(x[:, j:j + 2])):  # before the 8-point (which names
+            check_baseline(x[:, j], x[:, j + 1], f"{j + 1}-{j + 2}")  # NaN): a pure rotation has no rank-8 design
         R, p = decompose_essential(eight_point_essential(x[:, j], x[:, j + 1]), x[:, j], x[:, j + 1])
-        if check_translation:
-            check_baseline(x[:, j], x[:, j + 1], R, p, f"{j + 1}-{j + 2}")
         Rs.append(R)
         ps.append(p)
     Rs, ps = np.array(Rs), np.array(ps)

@@ -141,3 +141,20 @@ def test_motion_std_is_the_per_pair_formulas(m):
     mo = Motion(np.stack([so3_exp(rng.normal(size=3)) for _ in range(m - 1)]), rng.normal(size=(m - 1, 3)))
     for got, want in zip(motion_std(cov, mo.normalized()), loop_std(cov, mo.normalized())):
         assert got.shape == want.shape and np.allclose(got, want, rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_exact_pure_rotation_from_a_given_start_is_reported_not_raised(backend):
+    """Noise-free pure rotation, m = 3, a start given (so no 8-point refuses it): the pair-consistency
+    check's second start (each pair's 8-point motion, whose design has no rank 8 here) falls back to the
+    estimate's, and the estimate is reported degenerate with each flat direction named once.  Before,
+    the 8-point's DegenerateGeometryError escaped from the diagnostics (with its "general position" text)."""
+    from nec_casadi.data.motion import Motion
+
+    tr = scene("XX-YY", points=20, noise=0.0, seed=0, tr_ratio=0.0)
+    start = Motion(tr.truth.rotations, np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
+    est = estimate_motion(tr, initial=start, backend=backend)
+    assert est.status == "converged_degenerate", est.status
+    assert any("translation" in d for d in est.degenerate_directions), est.degenerate_directions
+    assert len(set(est.degenerate_directions)) == len(est.degenerate_directions), est.degenerate_directions
+    assert np.allclose(est.errors["rotation_deg"], 0.0, atol=1e-6), est.errors

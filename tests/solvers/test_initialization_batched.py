@@ -38,8 +38,9 @@ def per_pair_initialization(x: np.ndarray) -> Motion:
     m = x.shape[1]
     Rs, ps = [], []
     for j in range(m - 1):
+        if np.all(np.isfinite(x[:, j:j + 2])):  # first: a pure rotation has no rank-8 design
+            check_baseline(x[:, j], x[:, j + 1], f"{j + 1}-{j + 2}")
         R, p = decompose_essential(eight_point_essential(x[:, j], x[:, j + 1]), x[:, j], x[:, j + 1])
-        check_baseline(x[:, j], x[:, j + 1], R, p, f"{j + 1}-{j + 2}")
         Rs.append(R)
         ps.append(p)
     scales = [1.0]
@@ -79,8 +80,14 @@ def test_errors_are_the_per_pair_ones_in_order():
     y[:, 2:] = free[:, 2:]  # pairs 1-2 fine, 2-3 mixed, 3-4 a noise-free pure rotation
     cases.append(y)
     y = x.copy()
-    y[:, 2] = x[:, 1]  # view 3 = view 2: pair 2-3 has no epipolar geometry
+    y[:, 2] = x[:, 1]  # view 3 = view 2: pair 2-3 has no baseline
     cases.append(y)
+    y = x.copy()
+    y[7:] = x[0]  # 7 distinct tracks: no epipolar geometry (the design's rank is below 8)
+    cases.append(y)
+    exact = scene("XX-YY-XY", points=20, noise=0.0, seed=0, tr_ratio=0.0).calibrated()
+    cases.append(exact)  # an exact pure rotation: its design has rank below 8 too; named as a pure rotation
+    exact_at = len(cases) - 1
     y = x.copy()
     y[:, 3, :2] = 0.25  # view 4: identical points (the normalization refuses it)
     cases.append(y)
@@ -94,9 +101,10 @@ def test_errors_are_the_per_pair_ones_in_order():
     errors = [_error(linear_initialization, y) for y in cases]
     assert errors == [_error(per_pair_initialization, y) for y in cases]
     text = " ".join(e[1] for e in errors)
-    for kind in ("views 1-2 show no translation", "views 3-4 show no translation", "general position",
-                 "same point", "NaN"):
+    for kind in ("views 1-2 show no translation", "views 3-4 show no translation", "views 2-3 show no translation",
+                 "general position", "same point", "NaN"):
         assert kind in text, (kind, errors)
+    assert errors[exact_at][1].startswith("views 1-2 show no translation"), errors[exact_at]
 
 
 def test_signed_front_counts_triangulate_each_pair_on_its_visible_points():
