@@ -35,16 +35,25 @@ COMMANDS = {
 }
 
 
+class NecArgumentParser(argparse.ArgumentParser):
+    """argparse's parser whose usage errors are one line, ``nec <command>: error: <message>``,
+    and exit status 2 (the usage is in ``--help``, which is unchanged).  The subcommand parsers
+    are of this class too (add_subparsers uses the parent's class)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from nec_casadi.cli.help_format import DefaultsHelpFormatter, version
 
-    parser = argparse.ArgumentParser(
+    parser = NecArgumentParser(
         prog="nec", formatter_class=DefaultsHelpFormatter,
         description="Optimal motion estimation from multiple images by the normalized epipolar "
         "constraint (Ma, Vidal, Hsu, Sastry 2001).",
     )
     parser.add_argument("--version", action="version", version=f"nec {version()}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=NecArgumentParser)
     for name, help_text in COMMANDS.items():
         try:
             mod = importlib.import_module(f"nec_casadi.cli.commands.{name.replace('-', '_')}")
@@ -73,7 +82,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("nec: interrupted", file=sys.stderr)
         return 130
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # as parse_args, but the message names the command (argparse: the top parser's)
+        prog = f"nec {args.command}" if getattr(args, "command", None) else "nec"
+        parser.exit(2, f"{prog}: error: unrecognized arguments: {' '.join(extra)}\n")
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
