@@ -13,17 +13,23 @@ import argparse
 import sys
 from pathlib import Path
 
+from nec_casadi.cli.arg_types import int_in
 from nec_casadi.errors import InputError
 from nec_casadi.optional import MissingDependencyError, require
 from nec_casadi.report.output import write_json_atomic
+
+MAX_TRIALS = 10_000  # bounds no benchmark needs (the documented run: 10 trials, 3 repeats)
+MAX_REPEATS = 1_000
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="the CI set: m2_n100_1px and m4_n50_1px")
     p.add_argument("--json", action="store_true", help="print the JSON document on stdout")
     p.add_argument("--out", help="also write the JSON document to this file")
-    p.add_argument("--trials", type=int, help="trials per simulated case (default 3 quick, 10 full)")
-    p.add_argument("--repeats", type=int, help="timed repeats per trial (default 3)")
+    p.add_argument("--trials", type=int_in(None, MAX_TRIALS),
+                   help=f"trials per simulated case, 1 to {MAX_TRIALS} (default 3 quick, 10 full)")
+    p.add_argument("--repeats", type=int_in(None, MAX_REPEATS),
+                   help=f"timed repeats per trial, 1 to {MAX_REPEATS} (default 3)")
     p.add_argument("--cases", help="comma-separated case names to keep, e.g. m2_n100_1px,house_m3")
     p.add_argument("--methods", help="comma-separated method names to run (default all)")
     p.add_argument("--plots", help="folder to write time-vs-n and time-vs-m plots into")

@@ -14,14 +14,18 @@ import shutil
 import subprocess
 import time
 
+from nec_casadi.cli.arg_types import int_in
 from nec_casadi.errors import InputError, SolverError
+
+MAX_SAMPLE_POINTS = 100_000  # a sample file, not a data set
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--views", type=int, required=True, help="number of views M (2 or more)")
     p.add_argument("--out", required=True, help="output folder (created if missing)")
     p.add_argument("--make", action="store_true", help="also build with make (needs make and a C compiler)")
-    p.add_argument("--sample-points", type=int, default=30, help="points in sample_input.txt")
+    p.add_argument("--sample-points", type=int_in(None, MAX_SAMPLE_POINTS), default=30,
+                   help=f"points in sample_input.txt (1 to {MAX_SAMPLE_POINTS})")
 
 
 def run(args) -> int:

@@ -15,8 +15,7 @@ from nec_casadi.solvers.initialization import eight_point_motion
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_scene_arguments(p)
-    p.set_defaults(scales="1,2")
+    add_scene_arguments(p, scales="1,2")
 
 
 def run(args: argparse.Namespace) -> int:

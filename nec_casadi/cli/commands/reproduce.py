@@ -11,10 +11,13 @@ from __future__ import annotations
 import argparse
 import sys
 
+from nec_casadi.cli.arg_types import int_in, seed
 from nec_casadi.errors import InputError
 from nec_casadi.optional import require
 from nec_casadi.studies.reproduce import FIGURES, figure_module, reproduce_figure
 from nec_casadi.studies.reproduce.executors import default_jobs
+
+MAX_TRIALS = 100_000  # 200 times the paper's 500: a bound, so that a typo does not exhaust memory
 
 
 def _noise_list(text: str) -> tuple[float, ...]:
@@ -29,9 +32,10 @@ def _noise_list(text: str) -> tuple[float, ...]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("figure", choices=list(FIGURES), help="which figure to reproduce")
-    p.add_argument("--trials", type=int, default=None,
-                   help="trials per setting (default: the paper's, 500 for fig6.2, 100 otherwise)")
-    p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    p.add_argument("--trials", type=int_in(None, MAX_TRIALS), default=None,
+                   help=f"trials per setting, 1 to {MAX_TRIALS} (default: the paper's, 500 for fig6.2, "
+                   "100 otherwise)")
+    p.add_argument("--seed", type=seed, default=0, help="base seed, a non-negative integer (default 0)")
     p.add_argument("--out", default=None, help="output directory (default ./reproduce-FIGURE)")
     p.add_argument("--jobs", type=int, default=None,
                    help=f"worker processes (default: all cores, here {default_jobs()})")

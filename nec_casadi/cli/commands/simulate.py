@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from nec_casadi.data.scenes import SceneSpec, simulate
+from nec_casadi.cli.arg_types import int_in, seed
+from nec_casadi.data.scenes import MAX_POINTS, SceneSpec, simulate
 from nec_casadi.errors import InputError
 
 
@@ -20,14 +21,16 @@ def parse_scales(text: str | None) -> tuple[float, ...] | None:
     return vals
 
 
-def add_scene_arguments(p: argparse.ArgumentParser, points: int = 20) -> None:
+def add_scene_arguments(p: argparse.ArgumentParser, points: int = 20, scales: str | None = None) -> None:
     p.add_argument("--motions", default="XX-YY", help="e.g. XY-YY: translation axis then rotation axis per motion")
-    p.add_argument("--points", type=int, default=points, help="number of points")
+    p.add_argument("--points", type=int_in(None, MAX_POINTS), default=points,
+                   help=f"number of points (at most {MAX_POINTS})")
     p.add_argument("--noise-px", type=float, default=1.0, help="image noise std in pixels")
     p.add_argument("--tr-ratio", type=float, default=1.0, help="T/R ratio at the centre of the cloud")
     p.add_argument("--rotation-deg", type=float, default=20.0, help="rotation angle of each motion in degrees")
-    p.add_argument("--scales", help="relative scales of consecutive translations, e.g. 1,2")
-    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument("--scales", default=scales, help="relative scales of consecutive translations, e.g. 1,2"
+                   + (" (default: all 1)" if scales is None else ""))
+    p.add_argument("--seed", type=seed, default=0, help="random seed (a non-negative integer)")
 
 
 def spec_from_args(args) -> SceneSpec:

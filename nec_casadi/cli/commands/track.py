@@ -14,6 +14,7 @@ import argparse
 
 import numpy as np
 
+from nec_casadi.cli.arg_types import float_in, seed
 from nec_casadi.data.tracks import Tracks
 from nec_casadi.errors import InputError
 from nec_casadi.images.calibration import parse_K
@@ -53,7 +54,8 @@ def add_tracking_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--harris-k", type=float, default=0.04, help="Harris k of (7.1) (default 0.04)")
     p.add_argument("--window", type=int, default=7, help="correlation half-window w (default 7: 15x15)")
     p.add_argument("--search", type=int, default=100, help="search half-size s (default 100: 201x201)")
-    p.add_argument("--threshold", type=float, default=0.8, help="correlation threshold (default 0.8)")
+    p.add_argument("--threshold", type=float_in(0, 1), default=0.8,
+                   help="correlation threshold, in (0, 1] (default 0.8)")
     p.add_argument("--subsets", type=int, default=1000, help="LMedS random subsets S (default 1000)")
     p.add_argument("--rho", type=float, default=2.0, help="epipolar re-matching band (px, default 2)")
     p.add_argument("--lmeds-hypotheses", default=None,
@@ -70,7 +72,7 @@ def add_tracking_arguments(p: argparse.ArgumentParser) -> None:
                    "asift pairs above --max-sigma) (default auto)")
     p.add_argument("--no-skip-check", action="store_true",
                    help="do not reject tracks by the (j, j+2) epipolar fit")
-    p.add_argument("--seed", type=int, default=0, help="random seed of the robust fit")
+    p.add_argument("--seed", type=seed, default=0, help="random seed of the robust fit (a non-negative integer)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -79,23 +81,33 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print a summary JSON on stdout")
 
 
-def parse_keep(text: str | None):
+def parse_keep(text: str | None, images: int | None = None):
+    """The --keep indices: at least 2 increasing indices in 0..images-1 (None without --keep)."""
     if text is None:
         return None
     try:
-        return [int(v) for v in text.split(",")]
+        keep = [int(v) for v in text.split(",")]
     except ValueError:
         raise InputError(f"--keep must be comma-separated image indices, got {text!r}") from None
+    if images is not None and (len(keep) < 2 or keep != sorted(set(keep)) or not 0 <= keep[0] <= keep[-1] < images):
+        raise InputError(f"--keep must be at least 2 increasing image indices in 0..{images - 1} "
+                         f"({images} images), got {text!r}")
+    return keep
 
 
 def tracking_inputs(args):
     """(K per image, dist, truth motion or None, keep) from the command line."""
     from nec_casadi.data.datasets import truth_for_images
 
-    keep = parse_keep(args.keep)
+    if len(args.images) < 2:
+        raise InputError(f"tracking needs at least 2 images (got {len(args.images)})")
+    keep = parse_keep(args.keep, len(args.images))
+    if args.min_views is not None and not 2 <= args.min_views <= len(args.images):
+        raise InputError(f"--min-views must be between 2 and {len(args.images)} (the number of images), "
+                         f"got {args.min_views}")
     truth, K_truth = None, None
     if args.truth:
-        sel = args.images if keep is None else [args.images[k] for k in keep if 0 <= k < len(args.images)]
+        sel = args.images if keep is None else [args.images[k] for k in keep]
         truth, _ = truth_for_images(args.truth, sel)
         _, K_truth = truth_for_images(args.truth, args.images) if not args.calib and not args.K else (None, None)
     dist = None
