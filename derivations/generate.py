@@ -23,6 +23,9 @@ from pathlib import Path
 
 from nec_casadi.derivations.common import STATUS_OK, Section
 
+from nec_casadi.errors import InputError
+from nec_casadi.report.output import check_output_dir, write_text_atomic
+
 OUT = Path(__file__).resolve().parent / "out"
 MODULES = (
     "hat_and_essential",
@@ -88,12 +91,14 @@ def _cell(text: str) -> str:
 
 
 def write(files: dict[str, str], folder: Path) -> None:
-    """Write each file via a temporary file and a rename (never a truncated file)."""
-    folder.mkdir(parents=True, exist_ok=True)
+    """Write each file via a temporary file and a rename (never a truncated file); an OSError is
+    an InputError naming the folder (one line in the CLI)."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"--out {folder}: cannot create the folder: {exc.strerror or exc}") from None
     for name, text in files.items():
-        tmp = folder / f".{name}.tmp"
-        tmp.write_text(text, encoding="utf-8")
-        tmp.replace(folder / name)
+        write_text_atomic(folder / name, text)
 
 
 def compare(files: dict[str, str], folder: Path) -> list[str]:
@@ -131,7 +136,9 @@ def main(argv: list[str] | None = None) -> int:
 
 def run(out: Path, check_only: bool) -> int:
     if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"--out {out} is not a folder")
+        raise InputError(f"--out {out} is not a folder")
+    if not check_only:
+        check_output_dir(out, "--out")  # before the work (about 50 s): issue 14
     secs = sections()
     files = render(secs)
     bad = failed(secs)
