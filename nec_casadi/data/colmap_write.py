@@ -86,10 +86,14 @@ def _point_lines(tracks: Tracks, motion: Motion, X: np.ndarray, ids: np.ndarray)
 
 
 def check_model_folder(folder: str | Path) -> None:
-    """Fail before any work when ``folder`` cannot take a text model (call it first)."""
+    """Fail before any work when ``folder`` cannot take a text model (call it first, with the other
+    output paths): not a folder, not writable, under /proc, or holding a binary model."""
+    from nec_casadi.report.output import check_output_dir
+
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise InputError(f"--colmap {folder} exists and is not a folder")
+    check_output_dir(folder, "--colmap")
     shadow = [f for f in BINARY_FILES if (folder / f).exists()]
     if shadow:
         raise InputError(f"--colmap {folder} holds a binary model ({', '.join(shadow)}) that COLMAP "
@@ -101,15 +105,23 @@ def check_model_folder(folder: str | Path) -> None:
         raise InputError(f"--colmap {folder}: {parent} is not a folder")
 
 
+def model_names(names: list[str] | None, m: int) -> list[str]:
+    """The image names of a model (default_names without any): m distinct names without spaces."""
+    names = list(names) if names is not None else default_names(m)
+    if len(names) != m or any(not isinstance(n, str) or not n or any(c.isspace() for c in n) for n in names):
+        raise InputError(f"the COLMAP model needs {m} image names without spaces")
+    if len(set(names)) != m:
+        raise InputError(f"the COLMAP model needs {m} distinct image names")
+    return names
+
+
 def write_colmap_text(folder: str | Path, tracks: Tracks, motion: Motion, points: np.ndarray,
                       names: list[str] | None = None) -> Path:
     """Write cameras.txt, images.txt and points3D.txt of ``motion`` and ``points`` (n, 3, frame 1)."""
     folder = Path(folder)
     if motion.views != tracks.m or points.shape != (tracks.n, 3):
         raise InputError("the COLMAP model needs a motion and a point for each view and track")
-    names = list(names) if names is not None else default_names(tracks.m)
-    if len(names) != tracks.m or any(not n or any(c.isspace() for c in n) for n in names):
-        raise InputError(f"the COLMAP model needs {tracks.m} image names without spaces")
+    names = model_names(names, tracks.m)
     check_model_folder(folder)
     ok = np.all(np.isfinite(points), axis=1) & (np.sum(np.all(np.isfinite(tracks.points), axis=2), axis=1) >= 2)
     ids = np.where(ok, np.cumsum(ok), -1)
@@ -120,12 +132,19 @@ def write_colmap_text(folder: str | Path, tracks: Tracks, motion: Motion, points
     except OSError as exc:
         raise InputError(f"cannot create {folder}: {exc.strerror}") from None
     tmps = []
-    for name, lines in texts.items():
-        tmp = folder / (name + ".tmp")
-        tmp.write_text("\n".join(lines) + "\n")
-        tmps.append((tmp, folder / name))
-    for tmp, final in tmps:
-        tmp.replace(final)
+    try:
+        for name, lines in texts.items():
+            tmp = folder / (name + ".tmp")
+            tmps.append((tmp, folder / name))
+            tmp.write_text("\n".join(lines) + "\n")
+        for tmp, final in tmps:
+            tmp.replace(final)
+    except BaseException as exc:
+        for tmp, _ in tmps:
+            tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise InputError(f"cannot write the COLMAP model in {folder}: {exc.strerror or exc}") from None
+        raise
     return folder
 
 
@@ -144,6 +163,6 @@ def image_names_of(path: str | Path, m: int) -> list[str] | None:
         names = json.loads(Path(path).read_text()).get("images")
     except (OSError, ValueError, AttributeError):
         return None
-    if isinstance(names, list) and len(names) == m and all(isinstance(n, str) for n in names):
-        return names
-    return None
+    from nec_casadi.data.tracks import check_image_names
+
+    return check_image_names(names, m, str(path))

@@ -239,6 +239,7 @@ def tracks_from_json(obj, source: str = "tracks") -> Tracks:
         while isinstance(probe, list) and probe:
             probe, depth = probe[0], depth + 1
         K = numbers(rawK, (3, 3) if depth == 2 else (m, 3, 3), f"{source}: K")
+    check_image_names(obj.get("images"), m, source)
     truth = None
     if obj.get("truth") is not None:
         truth = Motion.from_json(obj["truth"], f"{source}: truth")
@@ -248,6 +249,23 @@ def tracks_from_json(obj, source: str = "tracks") -> Tracks:
         return Tracks(points, K, truth)
     except InputError as exc:
         raise type(exc)(f"{source}: {exc}") from None
+
+
+def check_image_names(names, m: int, source: str = "tracks") -> list[str] | None:
+    """The optional ``images`` field (nec import-colmap writes it, nec solve --colmap reads it): None,
+    or a list of ``m`` distinct non-empty strings; anything else is an InputError naming the field."""
+    if names is None:
+        return None
+    if not isinstance(names, list) or len(names) != m:
+        got = f"{len(names)} entries" if isinstance(names, list) else type(names).__name__
+        raise InputError(f"{source}: 'images' must be a list of {m} image names, one per view (got {got})")
+    for k, name in enumerate(names):
+        if not isinstance(name, str) or not name.strip():
+            raise InputError(f"{source}: 'images' entry {k} must be a non-empty string (got {json.dumps(name)})")
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise InputError(f"{source}: 'images' names must be distinct ({json.dumps(dup[0])} repeats)")
+    return list(names)
 
 
 def _reject_constant(name: str):

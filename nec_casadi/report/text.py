@@ -21,12 +21,23 @@ def _num(v, spec: str) -> str:
     return format(v, spec) if v is not None and np.isfinite(v) else "n/a".rjust(width)
 
 
+def objective_label(estimator: str) -> str:
+    """How the ``objective`` of an estimate is named: F_n (4.18), or 4 x the constrained objective."""
+    return "objective (corrected, 4 x (4.3))" if estimator == "corrected" else "objective F_n (4.18)"
+
+
 def format_estimate(est: MotionEstimate) -> str:
-    """A readable summary: motion per pair, objective, status, diagnostics, errors."""
+    """A readable summary: motion per pair, objective, status, diagnostics, errors.
+
+    The objective is labelled by the estimator that ran: F_n (4.18), or, for the corrected
+    estimator, 4 x the constrained objective (4.3) (README: JSON formats, ``objective``).
+    """
+    name = objective_label(est.estimator)
+    symbol = "objective" if est.estimator == "corrected" else "F_n"
     lines = [
         f"status      {est.status} after {est.iterations} iterations (converged: {est.converged})",
-        f"objective   F_n = {est.objective:.6g} ({est.metric} metric, {est.loss} loss)",
-        f"gradient    |grad F_n| = {est.gradient_norm:.3g}",
+        f"objective   {name.removeprefix('objective ')} = {est.objective:.6g} ({est.metric} metric, {est.loss} loss)",
+        f"gradient    |grad {symbol}| = {est.gradient_norm:.3g}",
         f"Hessian     eigenvalues {est.hessian_eigenvalues.min():.3g} .. {est.hessian_eigenvalues.max():.3g}",
         f"points      {int(np.sum(est.selection.mask.sum(axis=1) > 0))} used, "
         f"{len(est.selection.unobservable)} unobservable, {len(est.selection.reduced)} with reduced constraints",

@@ -20,7 +20,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--out", help="also write the JSON result to this file")
     p.add_argument("--metric", choices=["auto", "pixel", "calibrated"], default="auto",
-                   help="noise metric of every method: pixel (default when K is given) or calibrated")
+                   help="noise metric of every method: pixel or calibrated; auto is pixel when K is given, "
+                   "else calibrated")
     p.add_argument("--init", help="JSON file with an initial motion {rotations, translations}")
     p.add_argument("--ipopt-max-iter", type=int, default=200, help="Ipopt iteration cap")
     p.add_argument("--methods", default=",".join(METHODS),

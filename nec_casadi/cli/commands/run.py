@@ -39,7 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_tracking_arguments(p)
     p.add_argument("--out", required=True, help="output folder (created)")
     p.add_argument("--loss", choices=["trivial", "huber", "cauchy"], default="trivial",
-                   help="loss on the per-point terms of F_n in the final estimate (default: the paper's)")
+                   help="loss on the per-point terms of F_n in the final estimate (default: trivial, the paper's)")
     p.add_argument("--no-reject", action="store_true",
                    help="no robust pass: keep every track (no chi-square rejection by F_n terms)")
     add_estimator_argument(p)
@@ -73,11 +73,11 @@ def run(args: argparse.Namespace) -> int:
             raise InputError("the figures need matplotlib (pip install 'nec-casadi[plots]'), "
                              "or pass --no-figures") from None
     out = Path(check_output_dir(args.out))  # checked before the work (issue 14)
-    K, dist, truth, keep = tracking_inputs(args)
-    if args.colmap:
+    if args.colmap:  # with the other output path, before any work
         from nec_casadi.data.colmap_write import check_model_folder
 
         check_model_folder(args.colmap)
+    K, dist, truth, keep = tracking_inputs(args)
     res = track_images(args.images, K, dist, options(args), keep, args.min_views)
     if res.tracks.n < 8:
         raise InputError(f"only {res.tracks.n} tracks (need at least 8)")
@@ -119,7 +119,10 @@ def run(args: argparse.Namespace) -> int:
         s = res.summary
         print(f"{s['tracks']} tracks ({obj['tracks_rejected_by_terms']} rejected by their F_n term), "
               f"mean epipolar distance {s['mean_epipolar_distance_px']:.3f} px")
-        print(f"status {est.status}, {est.iterations} iterations, F_n = {est.objective:.6g}")
+        from nec_casadi.report.text import objective_label
+
+        print(f"status {est.status}, {est.iterations} iterations, {objective_label(est.estimator)} = "
+              f"{est.objective:.6g}")
         if est.errors is not None:
             print(error_tables(est.errors))
         print(f"wrote {out}/ (motion.json, tracks.json, points.ply"

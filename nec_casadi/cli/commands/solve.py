@@ -29,8 +29,8 @@ EXIT_NOT_CONVERGED = 3  # the solver stopped without converging (the JSON is sti
 def add_estimator_argument(p: argparse.ArgumentParser) -> None:
     """--estimator of nec solve and nec run (nec_casadi.solvers.estimate.choose_estimator)."""
     p.add_argument("--estimator", choices=list(ESTIMATORS), default=ESTIMATORS[0],
-                   help="corrected (default): the constrained optimum (4.3)-(4.4), the corrected points "
-                   "eliminated exactly (docs/optimality.md); fn: the paper's F_n (4.18)")
+                   help="corrected: the constrained optimum (4.3)-(4.4), the corrected points eliminated exactly "
+                   "(docs/optimality.md); fn: the paper's F_n (4.18)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -41,7 +41,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", choices=["python", "c"], default="python",
                    help="python: CasADi virtual machine; c: generated C, compiled on first use")
     p.add_argument("--metric", choices=["auto", "pixel", "calibrated"], default="auto",
-                   help="noise metric of F_n: pixel (default when K is given) or the paper's calibrated D")
+                   help="noise metric of F_n: pixel or the paper's calibrated D; auto is pixel when K is "
+                   "given, else calibrated")
     p.add_argument("--loss", choices=["trivial", "huber", "cauchy"], default="trivial",
                    help="robust loss on the per-point terms of F_n")
     p.add_argument("--loss-scale", type=float, default=None,
@@ -77,18 +78,23 @@ def load_initial(path: str | None) -> Motion | None:
 
 def run(args: argparse.Namespace) -> int:
     check_output_file(args.out)
-    check_positive(args.loss_scale, "--loss-scale")
-    tracks = load_tracks(args.tracks)
-    if args.colmap:
+    if args.colmap:  # every output path before any work (issue 14)
         from nec_casadi.data.colmap_write import check_model_folder
 
         check_model_folder(args.colmap)
+    check_positive(args.loss_scale, "--loss-scale")
+    tracks = load_tracks(args.tracks)
     if args.max_iterations < 1:
         raise InputError("--max-iterations must be at least 1")
     if args.grammian_threshold is not None and not 0 <= args.grammian_threshold < 1:
         raise InputError(f"--grammian-threshold must be in [0, 1), got {args.grammian_threshold:g}")
     if args.table and tracks.truth is None:
         raise InputError(f"{args.tracks}: --table needs a truth in the tracks file")
+    names = None
+    if args.colmap:  # the model's image names, checked before the work
+        from nec_casadi.data.colmap_write import image_names_of, model_names
+
+        names = model_names(image_names_of(args.tracks, tracks.m), tracks.m)
     est = estimate_motion(
         tracks, initial=load_initial(args.init), metric=args.metric, loss=args.loss,
         loss_scale=args.loss_scale, options=NewtonOptions(max_iterations=args.max_iterations),
@@ -99,9 +105,9 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         write_json_atomic(args.out, out)
     if args.colmap:
-        from nec_casadi.data.colmap_write import image_names_of, write_estimate_model
+        from nec_casadi.data.colmap_write import write_estimate_model
 
-        write_estimate_model(args.colmap, tracks, est.motion, image_names_of(args.tracks, tracks.m))
+        write_estimate_model(args.colmap, tracks, est.motion, names)
     if args.json:
         print(json_text(out))
     elif args.table:
