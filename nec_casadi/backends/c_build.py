@@ -103,8 +103,13 @@ def extension_file() -> str:
 
 def temporary_build_dir(out: Path) -> Path:
     """A fresh temporary folder beside ``out`` (its cache folder made first) for compile_shared."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    return Path(tempfile.mkdtemp(prefix=TEMPORARY_PREFIX, dir=out.parent))
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        return Path(tempfile.mkdtemp(prefix=TEMPORARY_PREFIX, dir=out.parent))
+    except OSError as exc:
+        raise SolverError(f"cannot create the C build folder {out.parent}: {exc.strerror or exc} (the cache "
+                          f"folder {cache_dir()} comes from NEC_CACHE_DIR, else XDG_CACHE_HOME or "
+                          "~/.cache: point NEC_CACHE_DIR at a writable folder)") from None
 
 
 def build_library(m: int, flags: tuple[str, ...] = DEFAULT_CFLAGS) -> Path:
