@@ -109,7 +109,6 @@ def robust_start(single: Single, tracks: Tracks, threshold: float,
     vis = tracks.visible
     K = tracks.K if tracks.K is not None else np.broadcast_to(np.eye(3), (tracks.m, 3, 3))
     consensus = np.ones(tracks.n, bool)
-    fits = []
     for j in range(tracks.m - 1):
         both = vis[:, j] & vis[:, j + 1]
         if both.sum() < MIN_MATCHES:
@@ -118,8 +117,7 @@ def robust_start(single: Single, tracks: Tracks, threshold: float,
         fit = lmeds_epipolar(tracks.points[both, j], tracks.points[both, j + 1], K[j], K[j + 1],
                              subsets=subsets, seed=j, refine=False)
         consensus[np.nonzero(both)[0][~fit.inliers]] = False
-        fits.append((both, fit))
-    if consensus.all() or _linear_start_agrees(tracks, K, fits):
+    if consensus.all():
         return None, ()
     sub = Tracks(tracks.points[consensus], tracks.K, tracks.truth)
     try:
@@ -133,35 +131,6 @@ def robust_start(single: Single, tracks: Tracks, threshold: float,
         return single(sub, linear, "cauchy", "start", threshold, "fn").motion, (what,)
     except NecError as exc:
         return linear, (f"{what} (the estimate failed: {exc}; its linear initialization)",)
-
-
-AGREE = 2.0  # the linear start on all tracks agrees with a pair's LMedS fit: its inliers' distances within 2x
-
-
-def _linear_start_agrees(tracks: Tracks, K: np.ndarray, fits: list) -> bool:
-    """Whether the linear initialization on all tracks (the start without :func:`robust_start`) explains
-    every pair's LMedS inliers about as well as the pair's own fit: the median of their squared
-    epipolar distances (7.3) at most AGREE^2 times the fit's.  Then the outliers did not turn the start
-    (the case of matches already filtered by the images front end, ``nec run``) and the consensus
-    estimate is not needed (measured: templeRing 1-4, ``nec run`` 5.0 -> 4.1 s with the same motion).
-    References: paper Section 6.1, eq. 7.3."""
-    from nec_casadi.errors import NecError
-    from nec_casadi.geometry import hat
-    from nec_casadi.images.robust_epipolar import epipolar_distances, pixel_F
-    from nec_casadi.solvers.estimate import initial_motion
-
-    try:
-        linear = initial_motion(tracks.calibrated(), tracks.visible)
-    except NecError:
-        return False
-    for j, (both, fit) in enumerate(fits):
-        R, p = linear.rotations[j], linear.translations[j]
-        u1, u2 = tracks.points[both, j][fit.inliers], tracks.points[both, j + 1][fit.inliers]
-        d2, d1 = epipolar_distances(pixel_F(hat(p) @ R, K[j], K[j + 1]), u1, u2)
-        own = 2.0 * fit.distance[fit.inliers] ** 2  # d1^2 + d2^2 at the fit
-        if not np.median(d1 ** 2 + d2 ** 2) <= AGREE ** 2 * np.median(own):
-            return False
-    return True
 
 
 def _stage(single: Single, tracks: Tracks, initial: Motion, loss: str, loss_scale, threshold: float,

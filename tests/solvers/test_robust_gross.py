@@ -44,15 +44,3 @@ def test_gross_outliers_with_the_fn_estimator():
     est = estimate_motion(tr, robust=True, estimator="fn")
     assert est.converged and set(bad.tolist()) <= set(est.rejected_tracks)
     assert max(est.errors["rotation_deg"]) < 1.0, est.errors["rotation_deg"]
-
-
-@pytest.mark.parametrize("seed", range(4))
-def test_clean_tracks_keep_the_linear_start(seed):
-    """Without gross outliers the linear start on all tracks explains every pair's LMedS inliers (within
-    AGREE of the pair's own fit), so the robust pass starts from it as before: no consensus estimate
-    (its cost was +1 s of `nec run` on templeRing 1-4 for the same motion)."""
-    tr = scene("XX-YY-XY", points=60, noise=1.0, seed=seed)
-    est = estimate_motion(tr, robust=True)
-    assert est.converged, est.status
-    assert not any("LMedS inliers" in n for n in est.notes), est.notes
-    assert max(est.errors["rotation_deg"]) < 1.0, est.errors["rotation_deg"]
