@@ -53,9 +53,9 @@ def gt_tables() -> list[str]:
         name = "-".join(str(v) for v in views) if len(views) < 10 else "0-9 (all 10)"
         if len(views) == 10:  # the default Grammian rule of estimate_motion (1e-9)
             plain = estimate_motion(tr)
-            out.append(_row(f"{name}, plain F_n, Grammian rule 1e-9", plain, f"{tr.n} ({obs} obs.)"))
+            out.append(_row(f"{name}, default estimator, Grammian rule 1e-9", plain, f"{tr.n} ({obs} obs.)"))
         plain = estimate_motion(tr, grammian_threshold=GRAMMIAN_THRESHOLD)
-        out.append(_row(f"{name}, plain F_n, Grammian rule {GRAMMIAN_THRESHOLD:g}", plain, f"{tr.n} ({obs} obs.)"))
+        out.append(_row(f"{name}, default estimator, Grammian rule {GRAMMIAN_THRESHOLD:g}", plain, f"{tr.n} ({obs} obs.)"))
         robust, kept = solve(tr)
         out.append(_row(f"{name}, robust pipeline", robust, f"{int(kept.sum())} kept"))
     return out
