@@ -138,7 +138,7 @@ def run(out: Path, check_only: bool) -> int:
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out} is not a folder")
     if not check_only:
-        check_output_dir(out, "--out")  # before the work (about 50 s): issue 14
+        check_output_dir(out, "--out")  # before the work (about 50 s), as every command checks its outputs
     secs = sections()
     files = render(secs)
     bad = failed(secs)
