@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nec_casadi.data.motion import Motion
+from nec_casadi.objective.cost_inputs import check_cost_inputs, check_point
 from nec_casadi.objective.functions import (
     curvature_5_15,
     motion_jets_5_10,
@@ -65,12 +66,12 @@ class NormalizedEpipolarCost:
     """
 
     def __init__(self, x, D, mask, visible=None, loss: str | Loss = "trivial", loss_scale: float | None = None):
-        x, mask = np.asarray(x, float), np.asarray(mask, float)
+        x, D, mask = check_cost_inputs(x, D, mask, visible)
         self.n, self.m = x.shape[0], x.shape[1]
         self.manifold = MotionManifold(self.m)
         self.rho = make_loss(loss, loss_scale)
         self.loss, self.loss_scale = self.rho.name, self.rho.scale
-        self.D = np.asarray(D, float)
+        self.D = D
         x = np.where(np.isfinite(x), x, 0.0)
         if visible is None or np.all(visible):
             full, groups = np.arange(self.n), []
@@ -87,7 +88,7 @@ class NormalizedEpipolarCost:
 
     def terms(self, point: Motion) -> np.ndarray:
         """The per-point terms t_i (unweighted; 0 for a point without constraints)."""
-        R, P, V = motion_arrays(point)
+        R, P, V = motion_arrays(check_point(point, self.m))
         t = np.zeros(self.n)
         if self._complete is not None:
             t[self.full] = self._complete.terms(R, P, V)
@@ -100,7 +101,7 @@ class NormalizedEpipolarCost:
 
     def evaluate(self, point: Motion) -> Evaluation:
         """Value, Riemannian gradient (5.12) and exact Hessian (5.10) in basis coordinates."""
-        R, P, V = motion_arrays(point)
+        R, P, V = motion_arrays(check_point(point, self.m))
         d = self.manifold.dim
         t, g, H = np.zeros(self.n), np.zeros(d), np.zeros((d, d))
         total = 0.0

@@ -52,6 +52,7 @@ from nec_casadi.backends.casadi_vm import Evaluation
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError, SolverError
 from nec_casadi.objective.constraints import constraint_pairs
+from nec_casadi.objective.cost_inputs import check_cost_inputs, check_point
 from nec_casadi.objective.losses import LOSS_CODES
 from nec_casadi.objective.visibility import visible_pairs
 from nec_casadi.solvers.manifold import MotionManifold
@@ -125,9 +126,7 @@ class CNormalizedEpipolarCost:
     """
 
     def __init__(self, x, D, mask, visible=None, loss: str = "trivial", loss_scale: float = 1.0):
-        x = np.asarray(x, float)
-        if x.ndim != 3 or x.shape[2] != 3:
-            raise InputError(f"x must be (n, m, 3); got {x.shape}")
+        x, D, mask = check_cost_inputs(x, D, mask, visible)
         self.n, self.m = x.shape[0], x.shape[1]
         _check_loss(loss, loss_scale)
         self.manifold = MotionManifold(self.m)
@@ -147,6 +146,7 @@ class CNormalizedEpipolarCost:
         return tuple(sorted({p for v in rows if len(v) >= 2 for p in visible_pairs(v)}))
 
     def _call(self, point: Motion, derivs: bool):
+        check_point(point, self.m)  # the C reads as many views as the cost has
         d = 6 * self.m - 7
         R = _c(point.rotations.reshape(-1))
         P = _c(point.stacked_translation)

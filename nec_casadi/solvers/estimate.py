@@ -10,13 +10,14 @@ References: paper eq. 4.18, Section 5, Section 6.1.
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import replace
 
 import numpy as np
 
 from nec_casadi.backends.blas_threads import blas_thread_limit, single_threaded_blas
 from nec_casadi.backends.casadi_vm import NormalizedEpipolarCost
-from nec_casadi.data.motion import Motion
+from nec_casadi.data.motion import Motion, check_rotations
 from nec_casadi.data.tracks import Tracks, noise_metric
 from nec_casadi.diagnostics.notes import (
     selection_notes,
@@ -134,6 +135,7 @@ def estimate_motion(
     """
     if backend not in ("python", "c"):
         raise InputError(f"unknown backend {backend!r} (use python or c)")
+    check_arguments(tracks, initial, options, grammian_threshold)
     if tracks.m < 2:
         raise InputError("fewer than 2 views")
     if isinstance(loss_scale, str) and loss_scale != "start":
@@ -150,6 +152,28 @@ def estimate_motion(
             return fast
     return _estimate_limited(tracks, initial, metric, loss, loss_scale, options, backend, grammian_threshold, reduce,
                              robust, estimator)
+
+
+def check_arguments(tracks, initial, options, grammian_threshold) -> None:
+    """The types and ranges of estimate_motion's arguments that no later step checks (InputError naming
+    the argument): ``tracks`` a Tracks; ``initial`` None or a Motion whose rotations are rotations and
+    whose translations are finite (a non-rotation start was iterated to non-rotations reported
+    converged); ``options`` None or NewtonOptions; ``grammian_threshold`` None or in [0, 1), as
+    ``nec solve --grammian-threshold``.  References: paper Section 2 (R in SO(3)), eq. 4.14."""
+    if not isinstance(tracks, Tracks):
+        raise InputError(f"tracks must be a Tracks (nec_casadi.Tracks, load_tracks), got {type(tracks).__name__}")
+    if initial is not None:
+        if not isinstance(initial, Motion):
+            raise InputError(f"initial must be a Motion or None, got {type(initial).__name__}")
+        check_rotations(initial.rotations, "initial")
+        if not np.all(np.isfinite(initial.translations)):
+            raise InputError("initial: the translations must be finite")
+    if options is not None and not isinstance(options, NewtonOptions):
+        raise InputError(f"options must be NewtonOptions or None, got {type(options).__name__}")
+    t = grammian_threshold
+    if t is not None and (isinstance(t, bool) or not isinstance(t, numbers.Real) or not 0 <= t < 1):
+        raise InputError(f"grammian_threshold must be a number in [0, 1) (the reciprocal condition of the "
+                         f"Grammian (4.14)), got {t!r}")
 
 
 @single_threaded_blas

@@ -16,11 +16,14 @@ References: paper Section 5 (Riemannian Newton's algorithm), eq. 5.8-5.13.
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from nec_casadi.data.motion import Motion
+from nec_casadi.errors import InputError
 from nec_casadi.status import Status
 
 NOISE_RTOL = 1e-11  # a rejected step predicting a decrease below NOISE_RTOL |F|: converged (F's precision)
@@ -43,6 +46,39 @@ class NewtonOptions:
     stall_rtol: float = 1e-2  # ... stalled when F fell by less than this fraction in the window
     stall_radius: float = 0.1  # ... while the trust region stayed below this radius
     model: bool = True  # step on the cost's positive semi-definite model where H is indefinite
+
+    def __post_init__(self):
+        """Each field of its type and in its range, else InputError naming it (the C backend takes
+        max_iterations as a C int: a larger value wrapped around)."""
+        check_options(self)
+
+
+MAX_ITERATIONS = 1_000_000
+_NONNEGATIVE = ("decrement_rtol", "decrement_atol", "step_tol", "stall_rtol", "stall_radius")
+
+
+def check_options(o: NewtonOptions) -> None:
+    """The ranges of :class:`NewtonOptions` (InputError naming the first field out of its range)."""
+    def integer(name: str, lo: int, hi: int) -> None:
+        v = getattr(o, name)
+        if isinstance(v, bool) or not isinstance(v, numbers.Integral) or not lo <= v <= hi:
+            raise InputError(f"NewtonOptions.{name} must be an integer in [{lo}, {hi}], got {v!r}")
+
+    def real(name: str, ok, what: str) -> None:
+        v = getattr(o, name)
+        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v) or not ok(v):
+            raise InputError(f"NewtonOptions.{name} must be a finite number {what}, got {v!r}")
+
+    integer("max_iterations", 0, MAX_ITERATIONS)
+    integer("stall_window", 1, MAX_ITERATIONS)
+    for name in _NONNEGATIVE:
+        real(name, lambda v: v >= 0, ">= 0")
+    real("initial_radius", lambda v: v > 0, "> 0")
+    real("max_radius", lambda v: v > 0, "> 0")
+    real("eta", lambda v: 0 <= v < 1, "in [0, 1)")
+    real("degenerate_rtol", lambda v: 0 <= v < 1, "in [0, 1)")
+    if not isinstance(o.model, (bool, np.bool_)):
+        raise InputError(f"NewtonOptions.model must be True or False, got {o.model!r}")
 
 
 @dataclass(frozen=True)
