@@ -56,7 +56,7 @@ from nec_casadi.objective.cost_inputs import check_cost_inputs, check_point
 from nec_casadi.objective.losses import LOSS_CODES
 from nec_casadi.objective.visibility import visible_pairs
 from nec_casadi.solvers.manifold import MotionManifold
-from nec_casadi.solvers.newton import NewtonOptions, NewtonResult
+from nec_casadi.solvers.newton import DEFAULT_OPTIONS, NewtonOptions, NewtonResult
 
 
 def _ptr(a: np.ndarray | None) -> int | None:
@@ -108,7 +108,7 @@ def _reduce_code(reduce: bool) -> int:
 def c_options(options: NewtonOptions | None, loss: str, loss_scale: float, threshold: float = 1e-9,
              reduce: bool = True):
     """The C options struct nec_options (cached: NewtonOptions is frozen; treat the struct as read-only)."""
-    o = options or NewtonOptions()
+    o = options or DEFAULT_OPTIONS
     _check_loss(loss, loss_scale)
     return Options(o.max_iterations, o.decrement_rtol, o.decrement_atol, o.step_tol, o.initial_radius,
                     o.max_radius, o.eta, o.degenerate_rtol, threshold, LOSS_CODES[loss], float(loss_scale),

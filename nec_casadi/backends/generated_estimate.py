@@ -32,7 +32,7 @@ from nec_casadi.data.tracks import Tracks, noise_metric
 from nec_casadi.geometry import motion_errors
 from nec_casadi.objective.constraints import ConstraintSelection
 from nec_casadi.solvers.estimate_result import MotionEstimate
-from nec_casadi.solvers.newton import NewtonOptions
+from nec_casadi.solvers.newton import DEFAULT_OPTIONS, NewtonOptions
 from nec_casadi.status import BY_CODE
 
 ENABLED = True  # the hook of solvers.estimate.estimate_motion takes this path (tests switch it off)
@@ -41,7 +41,7 @@ DEFER_CODES = {1: "unsupported", 2: "initialization", 3: "selection", 4: "solve"
                6: "projection", 7: "cheirality", 8: "flat", 9: "rotation_only", 10: "outliers", 11: "memory"}
 FIXED = 64  # NEC_EST_MASK(n): the doubles before the per-point arrays (mask, rcond, snr, terms)
 METRICS = ("auto", "pixel", "calibrated")
-DEFAULT_NULL_RTOL = NewtonOptions().degenerate_rtol
+DEFAULT_NULL_RTOL = DEFAULT_OPTIONS.degenerate_rtol
 last_code = 0  # the code of the latest call (0: the C result; tests count the paths taken)
 
 

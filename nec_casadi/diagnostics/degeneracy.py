@@ -280,7 +280,7 @@ def second_start_notes(cost, x: np.ndarray, visible: np.ndarray, objective: floa
     None: :func:`nec_casadi.solvers.newton.riemannian_newton` on ``cost``.
     """
     from nec_casadi.errors import NecError
-    from nec_casadi.solvers.newton import NewtonOptions, riemannian_newton
+    from nec_casadi.solvers.newton import DEFAULT_OPTIONS, riemannian_newton
 
     n, m, _ = x.shape
     if m < 3 or n > SECOND_START_MAX_POINTS or not converged or not np.all(visible):
@@ -288,7 +288,7 @@ def second_start_notes(cost, x: np.ndarray, visible: np.ndarray, objective: floa
     starts = [("the 8-point pairs with unit relative scales", lambda: unit_scale_start(x))]
     if m >= 4 and n <= PAIRWISE_MAX_POINTS:
         starts.append(("each pair refined alone, then the scales", lambda: pairwise_start(x, K, metric, options)))
-    opt = options or NewtonOptions()
+    opt = options or DEFAULT_OPTIONS
     if solve is None:
         def solve(start):
             return riemannian_newton(cost, start, opt)

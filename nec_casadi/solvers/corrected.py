@@ -36,7 +36,12 @@ from nec_casadi.solvers.corrected_cost import (
     ConstrainedReducedCost,
     default_newton_start,
 )
-from nec_casadi.solvers.newton import NewtonOptions, NewtonResult, riemannian_newton
+from nec_casadi.solvers.newton import (
+    DEFAULT_OPTIONS,
+    NewtonOptions,
+    NewtonResult,
+    riemannian_newton,
+)
 from nec_casadi.status import Status
 
 ESTIMATORS = ("corrected", "fn")  # the first is the default
@@ -177,7 +182,7 @@ def fn_stage_newton(cost, fn_cost, start: Motion, options: NewtonOptions | None)
     step on F_n's Hessian there (:class:`FirstHessian`; a result at that point gets the exact Hessian); iterations
     and history of both stages.  nec_corrected_newton.c with NEC_START_FN takes the same steps.
     References: paper eq. 4.3-4.4, 4.18; Section 5."""
-    opt = options or NewtonOptions()
+    opt = options or DEFAULT_OPTIONS
     fn = riemannian_newton(fn_cost, start, replace(opt, decrement_rtol=max(opt.decrement_rtol, FN_STAGE_RTOL)))
     model = FirstHessian(cost, fn.hessian)
     res = riemannian_newton(model, fn.motion, options)

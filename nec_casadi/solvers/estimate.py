@@ -46,7 +46,12 @@ from nec_casadi.solvers.initialization import (
     linear_initialization,
     relative_scale,
 )
-from nec_casadi.solvers.newton import NewtonOptions, NewtonResult, riemannian_newton
+from nec_casadi.solvers.newton import (
+    DEFAULT_OPTIONS,
+    NewtonOptions,
+    NewtonResult,
+    riemannian_newton,
+)
 from nec_casadi.solvers.reselection import coarse_rtol, hessian_eigen, predicted_minimum, settled
 from nec_casadi.solvers.robust import MIN_GRAMMIAN_THRESHOLD, robust_estimate
 from nec_casadi.status import Status
@@ -237,7 +242,7 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
     # the selection rule at the start, then once at the estimate: the first solve stops within
     # RESELECT_STD std of its minimum (finishing it when that stop is not in the quadratic region),
     # the rule is applied at the predicted minimum, the second solve ends on the final masks
-    opt = options or NewtonOptions()
+    opt = options or DEFAULT_OPTIONS
     # one constraint per point (m = 2): the corrected estimator keeps its noise-flagged points, so its masks
     # move only with an exact rank loss (a point at the epipole), and a coarse first solve would only add a
     # solve: the first solve is the whole one (the rule is still applied at its predicted minimum)

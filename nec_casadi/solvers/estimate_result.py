@@ -26,7 +26,7 @@ from nec_casadi.diagnostics.notes import (
 from nec_casadi.geometry import motion_errors
 from nec_casadi.objective.constraints import ConstraintSelection
 from nec_casadi.solvers.initialization import signed_front_counts
-from nec_casadi.solvers.newton import NewtonOptions, NewtonResult
+from nec_casadi.solvers.newton import DEFAULT_OPTIONS, NewtonOptions, NewtonResult
 from nec_casadi.solvers.reselection import hessian_eigen
 from nec_casadi.status import Status
 
@@ -131,7 +131,7 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
     notes.extend(grammian_notes(res, sel))
     lam, Q = eigen
     top = max(abs(lam[-1]), 1e-300)
-    opt = options or NewtonOptions()
+    opt = options or DEFAULT_OPTIONS
     flat = [i for i in range(lam.size) if lam[i] <= opt.degenerate_rtol * top]
     directions = tuple(name_direction(Q[:, i], tracks.m, motion.stacked_translation) for i in flat)
     verdict = assess_estimate(res, cost, tracks, x, sel.mask, metric, motion, options, solver,

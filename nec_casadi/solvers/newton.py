@@ -81,6 +81,9 @@ def check_options(o: NewtonOptions) -> None:
         raise InputError(f"NewtonOptions.model must be True or False, got {o.model!r}")
 
 
+DEFAULT_OPTIONS = NewtonOptions()  # the defaults, built (and checked) once: `options or DEFAULT_OPTIONS`
+
+
 @dataclass(frozen=True)
 class NewtonResult:
     """Outcome of one Riemannian Newton run."""
@@ -182,7 +185,7 @@ def step_hessian(cost, x: Motion, H: np.ndarray, opt: NewtonOptions):
 def riemannian_newton(cost, x0: Motion, options: NewtonOptions | None = None) -> NewtonResult:
     """Minimize ``cost`` (with ``.manifold`` and ``.evaluate(point)``, optionally
     ``.model_hessian(point)``) from x0."""
-    opt = options or NewtonOptions()
+    opt = options or DEFAULT_OPTIONS
     M = cost.manifold
     x = x0.normalized()
     ev = cost.evaluate(x)
