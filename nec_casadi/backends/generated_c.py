@@ -53,7 +53,7 @@ from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError, SolverError
 from nec_casadi.objective.constraints import constraint_pairs
 from nec_casadi.objective.cost_inputs import check_cost_inputs, check_point
-from nec_casadi.objective.losses import LOSS_CODES
+from nec_casadi.objective.losses import LOSS_CODES, check_scale
 from nec_casadi.objective.visibility import visible_pairs
 from nec_casadi.solvers.manifold import MotionManifold
 from nec_casadi.solvers.newton import DEFAULT_OPTIONS, NewtonOptions, NewtonResult
@@ -95,6 +95,7 @@ def _check_loss(loss: str, loss_scale: float) -> None:
         raise InputError(f"unknown loss {loss!r} (use {', '.join(LOSS_CODES)})")
     if not (isinstance(loss_scale, (int, float)) and math.isfinite(loss_scale) and loss_scale > 0):
         raise InputError(f"the loss scale must be a finite number > 0 (got {loss_scale!r})")
+    check_scale(loss_scale, "the loss scale")  # in SCALE_RANGE, as the Python cost's
 
 
 def _reduce_code(reduce: bool) -> int:

@@ -25,8 +25,8 @@ class Motion:
     translations: np.ndarray  # (m-1, 3)
 
     def __post_init__(self):
-        R = np.asarray(self.rotations, dtype=float).reshape(-1, 3, 3)
-        p = np.asarray(self.translations, dtype=float).reshape(-1, 3)
+        R = _motion_array(self.rotations, "rotations", (3, 3)).reshape(-1, 3, 3)
+        p = _motion_array(self.translations, "translations", (3,)).reshape(-1, 3)
         if R.shape[0] != p.shape[0] or R.shape[0] < 1:
             raise InputError(
                 f"motion needs as many rotations as translations (got {R.shape[0]} and {p.shape[0]})"
@@ -58,10 +58,13 @@ class Motion:
 
     def normalized(self) -> Motion:
         """The same motion with unit-norm stacked translation (paper eq. 5.2)."""
-        n = float(np.linalg.norm(self.translations))
-        if n == 0.0:
+        p = self.translations
+        big = float(np.abs(p).max())
+        if big == 0.0:
             raise InputError("motion has zero translation: the stacked translation has no direction")
-        return Motion.trusted(self.rotations, self.translations / n)  # finite: each |p_ij| / n <= 1
+        if not NORM_SAFE[0] <= big <= NORM_SAFE[1]:  # the sum of squares would overflow or underflow
+            p = p / big
+        return Motion.trusted(self.rotations, p / float(np.linalg.norm(p)))  # finite: each |p_ij| / n <= 1
 
     def pair(self, j: int, k: int) -> tuple[np.ndarray, np.ndarray]:
         """(R_kj, p_kj) mapping frame j to frame k (0-based, j < k)."""
@@ -98,6 +101,23 @@ class Motion:
 
 
 ROTATION_TOL = 1e-6
+NORM_SAFE = (1e-150, 1e150)  # max |p_ij| for which the plain 2-norm neither overflows nor loses digits
+
+
+def _motion_array(value, name: str, block: tuple[int, ...]) -> np.ndarray:
+    """``value`` as a float array of shape ``block`` or (k, *block), else an InputError naming the argument."""
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"motion {name} must be an array of numbers of shape {_shapes(block)}, "
+                         f"got {type(value).__name__}") from None
+    if a.shape[-len(block):] != block or a.ndim > len(block) + 1:
+        raise InputError(f"motion {name} must have shape {_shapes(block)}, got {a.shape}")
+    return a
+
+
+def _shapes(block: tuple[int, ...]) -> str:
+    return f"{block} or (k, {', '.join(map(str, block))})"
 
 
 def check_rotations(R: np.ndarray, source: str = "motion") -> None:

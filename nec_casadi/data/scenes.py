@@ -14,6 +14,7 @@ References: paper Table 6.1, Section 6.1, Figure 6.1.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from numbers import Integral, Real
 
 import numpy as np
 
@@ -70,13 +71,18 @@ def scene_motion(spec: SceneSpec) -> Motion:
     return Motion(np.array(Rs), np.array(ps))
 
 
-MAX_POINTS = 10**7
+MAX_POINTS = 10**6  # a few seconds to simulate (10^7 took over a minute and gigabytes)
+COUNTS = ("points", "seed")
+NUMBERS = ("noise_px", "tr_ratio", "rotation_deg", "fov_deg")
 
 
 def check_spec(spec: SceneSpec) -> None:
     """Every number of a scene finite and in range (an :class:`InputError` otherwise)."""
+    check_spec_types(spec)
     if not 1 <= spec.points <= MAX_POINTS:
         raise InputError(f"a scene needs between 1 and {MAX_POINTS:g} points (got {spec.points})")
+    if spec.seed < 0:
+        raise InputError(f"SceneSpec.seed must be a non-negative integer (got {spec.seed})")
     checks = [("noise std (--noise-px)", spec.noise_px, 0.0, 1e4),
               ("T/R ratio (--tr-ratio)", spec.tr_ratio, 0.0, 1e6),
               ("rotation angle (--rotation-deg)", spec.rotation_deg, -360.0, 360.0),
@@ -89,6 +95,40 @@ def check_spec(spec: SceneSpec) -> None:
         raise InputError(f"depth range must satisfy 0 < near < far < 1e8 (got {spec.depth})")
 
 
+def check_spec_types(spec: SceneSpec) -> None:
+    """Integers for the counts, real numbers for the rest, a string of motions: else an InputError naming the
+    field (a string or a float count reached numpy as a TypeError)."""
+    for name in COUNTS:
+        if not _is_int(getattr(spec, name)):
+            raise InputError(f"SceneSpec.{name} must be an integer, got {_kind(getattr(spec, name))}")
+    values = [(name, getattr(spec, name)) for name in NUMBERS]
+    values += [("scales", v) for v in _sequence(spec.scales, "scales")]
+    values += [("depth", v) for v in _sequence(spec.depth, "depth", 2)]
+    for name, v in values:
+        if isinstance(v, bool) or not isinstance(v, Real):
+            raise InputError(f"SceneSpec.{name} must be a number, got {_kind(v)}")
+    if not isinstance(spec.motions, str):
+        raise InputError(f"SceneSpec.motions must be a string such as 'XX-YY', got {_kind(spec.motions)}")
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, Integral) and not isinstance(v, bool)
+
+
+def _kind(v) -> str:
+    return f"{type(v).__name__} {str(v)[:20]!r}"
+
+
+def _sequence(v, name: str, length: int | None = None) -> tuple:
+    """The entries of an optional tuple field (None: none), its length checked when given."""
+    if v is None and length is None:
+        return ()
+    if not isinstance(v, (tuple, list)) or (length is not None and len(v) != length):
+        want = f"a sequence of {length} numbers" if length else "a sequence of numbers or None"
+        raise InputError(f"SceneSpec.{name} must be {want}, got {_kind(v)}")
+    return tuple(v)
+
+
 def simulate(spec: SceneSpec) -> Tracks:
     """Tracks (pixels, with K and truth) of a seeded random scene.
 
@@ -99,31 +139,41 @@ def simulate(spec: SceneSpec) -> Tracks:
     rng = np.random.default_rng(spec.seed)
     motion = scene_motion(spec)
     m = motion.views
-    half = np.tan(np.radians(spec.fov_deg) / 2)
-    pts, proj = [], []
-    tries = 0
-    while len(pts) < spec.points:
-        tries += 1
-        if tries > 200:
-            raise InputError(f"motion {spec.motions} leaves too few points visible in every view")
-        N = 4 * spec.points
-        z = rng.uniform(spec.depth[0], spec.depth[1], N)
-        X = np.stack([rng.uniform(-1, 1, N) * half * z, rng.uniform(-1, 1, N) * half * z, z], 1)
-        ok = np.ones(N, bool)
-        imgs = []
-        q = X.copy()
-        for j in range(m):
-            if j > 0:
-                q = q @ motion.rotations[j - 1].T + motion.translations[j - 1]
-            uv = FOCAL_PX * q[:, :2] / np.where(q[:, 2:3] > 1.0, q[:, 2:3], 1.0) + IMAGE_PX / 2
-            ok &= (q[:, 2] > 1.0) & np.all((uv >= 0) & (uv <= IMAGE_PX), axis=1)
-            imgs.append(uv)
-        for i in np.nonzero(ok)[0]:
-            if len(pts) < spec.points:
-                pts.append(X[i])
-                proj.append([imgs[j][i] for j in range(m)])
-    uv = np.array(proj)  # (n, m, 2)
+    uv = _visible_projections(spec, motion, rng)  # (n, m, 2)
     uv = uv + rng.normal(scale=spec.noise_px, size=uv.shape)
     K = np.array([[FOCAL_PX, 0, IMAGE_PX / 2], [0, FOCAL_PX, IMAGE_PX / 2], [0, 0, 1.0]])
     return Tracks(uv, np.repeat(K[None], m, axis=0), motion)
 
+
+def _visible_projections(spec: SceneSpec, motion: Motion, rng: np.random.Generator) -> np.ndarray:
+    """The pixels (n, m, 2) of the first n drawn points that every view sees, in drawing order (batches of
+    4n points, at most 200 batches)."""
+    half = np.tan(np.radians(spec.fov_deg) / 2)
+    chunks, have = [], 0
+    for _ in range(200):
+        if have >= spec.points:
+            break
+        N = 4 * spec.points
+        z = rng.uniform(spec.depth[0], spec.depth[1], N)
+        X = np.stack([rng.uniform(-1, 1, N) * half * z, rng.uniform(-1, 1, N) * half * z, z], 1)
+        ok, imgs = _project(X, motion)
+        idx = np.nonzero(ok)[0][: spec.points - have]
+        chunks.append(np.stack([uv[idx] for uv in imgs], axis=1))
+        have += idx.size
+    if have < spec.points:
+        raise InputError(f"motion {spec.motions} leaves too few points visible in every view")
+    return np.concatenate(chunks)
+
+
+def _project(X: np.ndarray, motion: Motion) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Which points (N, 3) of frame 1 every view sees (depth > 1, inside the image) and their pixels per view."""
+    ok = np.ones(X.shape[0], bool)
+    imgs = []
+    q = X.copy()
+    for j in range(motion.views):
+        if j > 0:
+            q = q @ motion.rotations[j - 1].T + motion.translations[j - 1]
+        uv = FOCAL_PX * q[:, :2] / np.where(q[:, 2:3] > 1.0, q[:, 2:3], 1.0) + IMAGE_PX / 2
+        ok &= (q[:, 2] > 1.0) & np.all((uv >= 0) & (uv <= IMAGE_PX), axis=1)
+        imgs.append(uv)
+    return ok, imgs

@@ -180,7 +180,7 @@ def _number(v, where: str) -> float:
         raise InputError(f"{where} is not a number (got {type(v).__name__} {str(v)[:20]!r})")
     f = float(v) if abs(v) < 1e300 or isinstance(v, float) else math.inf
     if not math.isfinite(f):
-        raise InputError(f"{where} is NaN or infinite")
+        raise InputError(f"{where} is NaN or infinite (or beyond the float range)")
     if abs(f) > MAX_ABS:
         raise InputError(f"{where} is {f:.3g}, above {MAX_ABS:g} in absolute value")
     return f
@@ -272,10 +272,16 @@ def _reject_constant(name: str):
     raise InputError(f"non-standard JSON constant {name} (use null for an unseen point)")
 
 
+def _json_int(digits: str) -> int | float:
+    """A JSON integer; one of more than 300 characters as the float it rounds to (|v| >= 1e299, +-inf beyond
+    309 digits), which :func:`_number` refuses as too large: int() raised a ValueError beyond 4300 digits."""
+    return int(digits) if len(digits) <= 300 else float(digits)
+
+
 def parse_json(text: str, source: str):
     """json.loads with every problem (syntax, NaN/Infinity literals, nesting depth) as InputError."""
     try:
-        return json.loads(text, parse_constant=_reject_constant)
+        return json.loads(text, parse_constant=_reject_constant, parse_int=_json_int)
     except json.JSONDecodeError as exc:
         raise InputError(f"{source}: malformed JSON ({exc.msg} at line {exc.lineno})") from None
     except RecursionError:

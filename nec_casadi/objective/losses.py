@@ -28,6 +28,9 @@ from nec_casadi.errors import InputError
 
 LOSS_CODES = {"trivial": 0, "huber": 1, "cauchy": 2}  # the C codes (nec_solver.h NEC_LOSS_*)
 Z999 = 3.090  # standard normal 0.999 quantile
+# c in [1e-50, 1e50]: (1 + t / c)^2 (cauchy) and c^1.5 (huber) stay far from overflow for every term t the
+# data allow (t < 1e16); a scale outside is meaningless for terms in px^2 or calibrated units (1e-300 overflowed)
+SCALE_RANGE = (1e-50, 1e50)
 
 
 @dataclass(frozen=True)
@@ -75,9 +78,17 @@ def make_loss(name: str | Loss = "trivial", scale: float | None = 1.0) -> Loss:
         s = float(s)
     except (TypeError, ValueError):
         raise InputError(f"loss scale must be a number, got {scale!r}") from None
+    return Loss(name, check_scale(s))
+
+
+def check_scale(s: float, name: str = "loss scale") -> float:
+    """``s`` if it is a finite loss scale in SCALE_RANGE, else an InputError naming ``name`` and the range."""
     if not (np.isfinite(s) and s > 0):
-        raise InputError(f"loss scale must be finite and > 0, got {s:g}")
-    return Loss(name, s)
+        raise InputError(f"{name} must be finite and > 0, got {s:g}")
+    if not SCALE_RANGE[0] <= s <= SCALE_RANGE[1]:
+        raise InputError(f"{name} must be in [{SCALE_RANGE[0]:g}, {SCALE_RANGE[1]:g}] (in the units of the "
+                         f"per-point term), got {s:g}")
+    return s
 
 
 def chi2_quantile(k, z: float) -> np.ndarray:
@@ -115,7 +126,7 @@ def robust_scale(terms: np.ndarray, dof: np.ndarray) -> float:
     if not np.any(used):
         return 1.0
     c = 9.0 * median(dof[used]) * term_level(terms, dof)
-    return c if np.isfinite(c) and c > 0 else 1.0
+    return min(max(c, SCALE_RANGE[0]), SCALE_RANGE[1]) if np.isfinite(c) and c > 0 else 1.0
 
 
 def term_outliers(terms: np.ndarray, dof: np.ndarray, z: float = Z999) -> np.ndarray:

@@ -48,8 +48,14 @@ def standard(obj):
 
 
 def json_text(obj, indent: int | None = None) -> str:
-    """Standard JSON text of ``obj`` (no NaN or Infinity literals: those become null)."""
-    return json.dumps(standard(obj), indent=indent, allow_nan=False)
+    """Standard JSON text of ``obj`` (no NaN or Infinity literals: those become null); a value JSON cannot
+    hold (a set, an object, a cycle, an integer of more than 4300 digits) is an InputError naming its type."""
+    try:
+        return json.dumps(standard(obj), indent=indent, allow_nan=False)
+    except RecursionError:
+        raise InputError("cannot write as JSON: a value that contains itself or is nested too deep") from None
+    except (TypeError, ValueError) as exc:  # json's own messages: "Object of type set is not JSON serializable"
+        raise InputError(f"cannot write as JSON: {str(exc).split(';')[0]}") from None
 
 
 def write_text_atomic(path: str | Path, text: str | None = None, writer: Callable[[Path], None] | None = None) -> None:
@@ -87,8 +93,10 @@ def current_umask() -> int:
 
 
 def write_json_atomic(path: str | Path, obj, indent: int = 1) -> None:
-    """Standard JSON (see :func:`json_text`) written atomically."""
-    write_text_atomic(path, json_text(obj, indent=indent) + "\n")
+    """Standard JSON (see :func:`json_text`) written atomically; the text is made before any file is touched,
+    so a value JSON cannot hold is an InputError that leaves no file and an existing ``path`` as it was."""
+    text = json_text(obj, indent=indent)
+    write_text_atomic(path, text + "\n")
 
 
 def check_positive(value: float | None, option: str, upper: float = 1e300) -> float | None:

@@ -13,11 +13,15 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from functools import cache
+from numbers import Integral
 
 import numpy as np
 
 from nec_casadi.data.motion import Motion
+from nec_casadi.errors import InputError
 from nec_casadi.geometry import so3_exp, so3_exp_stack, so3_log, sphere_exp, sphere_log
+
+MAX_VIEWS = 10**4  # m; the dense 6m - 7 Hessian of more views would not fit in memory
 
 
 def sphere_basis(P: np.ndarray) -> np.ndarray:
@@ -51,14 +55,33 @@ class MotionManifold:
     """SO(3)^(m-1) x S^(3m-4) with the metric (5.5)."""
 
     def __init__(self, m: int):
-        if m < 2:
-            raise ValueError("the motion manifold needs m >= 2 views")
-        self.m = m
-        self.dim = 6 * m - 7
+        if isinstance(m, bool) or not isinstance(m, Integral) or not 2 <= m <= MAX_VIEWS:
+            raise InputError(f"the motion manifold needs an integer number of views m in [2, {MAX_VIEWS}], got {m!r}")
+        self.m = int(m)
+        self.dim = 6 * self.m - 7
+
+    def check_point(self, point, name: str = "point") -> Motion:
+        """``point`` if it is a Motion of m views, else an InputError naming the argument."""
+        if not isinstance(point, Motion):
+            raise InputError(f"{name} must be a Motion, got {type(point).__name__}")
+        if point.views != self.m:
+            raise InputError(f"{name} has {point.views} views; the manifold has m = {self.m}")
+        return point
+
+    def check_tangent(self, delta) -> np.ndarray:
+        """``delta`` as float coordinates of length dim = 6m - 7, else an InputError."""
+        try:
+            d = np.asarray(delta, float)
+        except (TypeError, ValueError):
+            raise InputError(f"a tangent vector must be {self.dim} numbers, got {type(delta).__name__}") from None
+        if d.shape != (self.dim,):
+            raise InputError(f"a tangent vector of m = {self.m} views has {self.dim} coordinates (6m - 7); "
+                             f"got shape {d.shape}")
+        return d
 
     def basis(self, point: Motion) -> np.ndarray:
         """V of (5.7) at the point (the rotation part of (5.6) is the identity in coordinates)."""
-        return sphere_basis(point.stacked_translation)
+        return sphere_basis(self.check_point(point).stacked_translation)
 
     def inner_product(self, point: Motion, u: np.ndarray, v: np.ndarray) -> float:
         """Phi(X, Y) of (5.5) in basis coordinates."""
@@ -70,8 +93,8 @@ class MotionManifold:
     def exp(self, point: Motion, delta: np.ndarray, t: float = 1.0) -> Motion:
         """The geodesic (5.8)-(5.9) at time t."""
         m = self.m
-        delta = np.asarray(delta, float) * t
-        Rs = point.rotations @ so3_exp_stack(delta[: 3 * (m - 1)].reshape(m - 1, 3))
+        delta = self.check_tangent(delta) * t
+        Rs = self.check_point(point).rotations @ so3_exp_stack(delta[: 3 * (m - 1)].reshape(m - 1, 3))
         V = self.basis(point)
         P = sphere_exp(point.stacked_translation, V @ delta[3 * (m - 1):])
         P = P / np.linalg.norm(P)
@@ -82,6 +105,8 @@ class MotionManifold:
     def log(self, point: Motion, other: Motion) -> np.ndarray:
         """Coordinates delta with exp(point, delta) = other."""
         m = self.m
+        self.check_point(point)
+        self.check_point(other, "other")
         w = [so3_log(point.rotations[i].T @ other.rotations[i]) for i in range(m - 1)]
         X = sphere_log(point.stacked_translation, other.normalized().stacked_translation)
         return np.concatenate(w + [self.basis(point).T @ X])

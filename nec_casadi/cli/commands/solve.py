@@ -16,7 +16,8 @@ from pathlib import Path
 from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import load_tracks, parse_json
 from nec_casadi.errors import InputError
-from nec_casadi.report.output import check_output_file, check_positive, json_text, write_json_atomic
+from nec_casadi.objective.losses import check_scale
+from nec_casadi.report.output import check_output_file, json_text, write_json_atomic
 from nec_casadi.report.text import format_estimate
 from nec_casadi.solvers.corrected import ESTIMATORS
 from nec_casadi.solvers.estimate import estimate_motion
@@ -82,7 +83,8 @@ def run(args: argparse.Namespace) -> int:
         from nec_casadi.data.colmap_write import check_model_folder
 
         check_model_folder(args.colmap)
-    check_positive(args.loss_scale, "--loss-scale")
+    if args.loss_scale is not None:
+        check_scale(args.loss_scale, "--loss-scale")  # the API's range, before the tracks are read
     tracks = load_tracks(args.tracks)
     if args.max_iterations < 1:
         raise InputError("--max-iterations must be at least 1")
