@@ -19,7 +19,8 @@ from nec_casadi.errors import NecError
 from nec_casadi.solvers.estimate import estimate_motion
 
 CASES = [("XX-YY", 1, 1.0), ("XY-YY", 1, 1.0), ("XX-YY", 5, 1.0), ("ZZ-YY", 1, 1.0), ("XX-YY", 1, 0.3),
-         ("XY-XY", 2, 1.0), ("XX-YY-XY", 3, 1.0), ("XX-YY", 1, 0.0), ("XX-YY", 1, 1e-6)]
+         ("XY-XY", 2, 1.0), ("XX-YY-XY", 3, 1.0), ("XX-YY", 1, 0.0), ("XX-YY", 1, 1e-6),
+         ("XY", 1, 1.0), ("XY", 1, 0.3), ("XY", 1, 0.0), ("XY", 1, 1e-6)]
 
 
 def classify(est) -> tuple[str, str, str]:

@@ -32,6 +32,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from nec_casadi.data.tracks import noise_metric
+from nec_casadi.diagnostics import rotation_null as null_rotation
 from nec_casadi.diagnostics.consistency import pair_consistency
 from nec_casadi.diagnostics.rotation_only import rotation_only_residuals
 from nec_casadi.errors import DegenerateGeometryError
@@ -48,8 +49,9 @@ class PairTest:
     pair: str
     points: int
     statistic: float  # T = (S_R / dof) / sigma^2
-    threshold: float
+    threshold: float  # T's 99th percentile under the null when drawn (rotation_null), else the nominal
     translation_std_deg: float
+    lower: float = 0.0  # below this T is significantly under 1 (the nominal 1 - z sqrt(...)): a suspect minimum
 
     @property
     def observable(self) -> bool:
@@ -155,9 +157,53 @@ def rotation_only_c(x: np.ndarray, plans: list, D: np.ndarray, stops: list) -> d
     return {j: float(v) for j, v in zip(js, res)}
 
 
+def pair_tests(x: np.ndarray, visible: np.ndarray, mask: np.ndarray, D: np.ndarray, sigma: float, dof: int,
+               backend: str, tra_std=None) -> list[PairTest]:
+    """The pure-rotation test of every consecutive pair with points: T = (S_R / dof_r) / sigma^2 against
+    its threshold (the fits stop early once above it).  References: paper Section 6.1.
+    """
+    plans = pair_plans(visible, mask, dof)
+    caps = [null_rotation.cap(thr) for *_, thr, _ in plans]
+    stops = [c * dof_r * sigma**2 for c, (*_, dof_r) in zip(caps, plans)]  # above its cap the verdict is settled
+    S = (rotation_only_c(x, plans, D, stops) if backend == "c" and plans else
+         rotation_only_python(x, plans, D, stops))
+    T = {j: float(S[j] / dof_r / sigma**2) for j, _, _, _, dof_r in plans}
+    thresholds = {j: float(thr) for j, _, _, thr, _ in plans}
+    drawn = [p for p, c in zip(plans, caps) if T[p[0]] < c]  # only these can be pure rotations
+    if drawn:
+        pairs = [(x[idx, j], x[idx, j + 1], D[j, :2, :2], D[j + 1, :2, :2], dof_r, nj)
+                 for j, nj, idx, _, dof_r in drawn]
+        thresholds.update(zip((p[0] for p in drawn), null_rotation.null_thresholds(pairs, dof)))
+    return [PairTest(f"{j + 1}-{j + 2}", nj, T[j], thresholds[j],
+                     float("nan") if tra_std is None else float(tra_std[j]), 2.0 - float(thr))
+            for j, nj, _, thr, _ in plans]
+
+
+def unconverged_verdict(x: np.ndarray, visible: np.ndarray, mask: np.ndarray, D: np.ndarray, sigma: float,
+                        dof: int, backend: str) -> Degeneracy:
+    """The pure-rotation test of a solve that ended before a minimum (stalled, out of iterations).
+
+    Its F_n is above the minimum, so sigma^2 from it is an upper bound of the noise and no test of
+    observability; what the same statistic still says is whether a pure rotation explains a pair's
+    points as well as the estimate does (T at most its threshold).  When it does, the solve's end
+    is explained (a flat translation: a pure rotation or a tiny baseline) and said so; no covariance,
+    scale or suspect-minimum verdict (those need a minimum).  References: paper Section 6.1.
+    """
+    tests = pair_tests(x, visible, mask, D, sigma, dof, backend)
+    bad = [t for t in tests if not t.observable]
+    notes = tuple(f"translation {t.pair} likely not observable: the solve did not converge, and a pure rotation "
+                  f"explains the points as well as the estimate does (rotation-only residual {t.statistic:.2f} x "
+                  f"the estimate's per dof, threshold {t.threshold:.2f}): a pure rotation or a tiny baseline "
+                  "leaves the translation flat" for t in bad)
+    directions = tuple(f"translation {t.pair} direction (likely not observable)" for t in bad)
+    return Degeneracy(float(sigma), tuple(tests), (), notes, bool(bad), directions,
+                      "translation_unobservable" if bad else "untested")
+
+
 def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objective: float,
                      mask: np.ndarray, motion, hessian: np.ndarray, converged: bool = True,
-                     D: np.ndarray | None = None, backend: str = "python", eigen=None) -> Degeneracy:
+                     D: np.ndarray | None = None, backend: str = "python", eigen=None,
+                     flat_stop: bool = False) -> Degeneracy:
     """Whether each translation and relative scale is observable at the estimated noise.
 
     x (n, m, 3) calibrated points, visible (n, m), K as in Tracks, metric "pixel" or
@@ -166,7 +212,9 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
     all pairs with equal point counts run as one batch (:func:`rotation_only_residuals`);
     ``backend`` "c": all pairs in one call of the generated C (:func:`rotation_only_c`, the same
     S_R to rounding), "python": numpy; ``eigen``: the eigendecomposition of the symmetrized
-    ``hessian`` when known (observability.motion_covariance).
+    ``hessian`` when known (observability.motion_covariance); ``flat_stop``: a solve not converged
+    ended by a flat model (stalled ill-conditioned, trust region collapsed), then tested by
+    :func:`unconverged_verdict`.
     """
     from nec_casadi.diagnostics.observability import motion_covariance, motion_std, noise_sigma
 
@@ -174,24 +222,23 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
     N = float(np.sum(mask))
     sigma, dof = noise_sigma(objective, int(round(N)), m)
     units = "px" if metric == "pixel" else "(calibrated units)"
-    if not (converged and np.isfinite(sigma) and sigma > 0):  # sigma of a non-minimum means nothing
+    if not (np.isfinite(sigma) and sigma > 0):
         return Degeneracy(sigma, (), (), (), False, (), "untested")
+    D = noise_metric(K, m, metric) if D is None else np.asarray(D, float)
+    if not converged:  # sigma of a non-minimum is no noise level: compare with the estimate's own fit
+        if not flat_stop:  # out of iterations or non-finite: perhaps far from any minimum, nothing to say
+            return Degeneracy(sigma, (), (), (), False, (), "untested")
+        return unconverged_verdict(x, visible, mask, D, sigma, dof, backend)
     try:
         cov = motion_covariance(hessian, objective, int(round(N)), m, eigen=eigen)[0]  # the sensitivity report's
         rot_std, tra_std, scale_std = motion_std(cov, motion)
     except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
         rot_std = tra_std = np.full(m - 1, np.nan)
         scale_std = np.full(max(m - 2, 0), np.nan)
-    D = noise_metric(K, m, metric) if D is None else np.asarray(D, float)
-    plans = pair_plans(visible, mask, dof)
-    stops = [thr * dof_r * sigma**2 for *_, thr, dof_r in plans]
-    S = (rotation_only_c(x, plans, D, stops) if backend == "c" and plans else
-         rotation_only_python(x, plans, D, stops))
-    tests = [PairTest(f"{j + 1}-{j + 2}", nj, float(S[j] / dof_r / sigma**2), float(thr), float(tra_std[j]))
-             for j, nj, _, thr, dof_r in plans]
+    tests = pair_tests(x, visible, mask, D, sigma, dof, backend, tra_std)
     notes, directions = [], []
     bad = [t for t in tests if not t.observable]
-    low = [t for t in bad if t.statistic < 2.0 - t.threshold]  # significantly below 1
+    low = [t for t in bad if t.statistic < t.lower]  # significantly below 1
     if low:
         notes.append(f"suspect minimum: a pure rotation fits pair(s) {', '.join(t.pair for t in low)} better "
                      f"than the estimate does (rotation-only residual {min(t.statistic for t in low):.2f} x "
@@ -218,6 +265,7 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
                       tuple(float(s) for s in rot_std), tuple(float(s) for s in tra_std))
 
 
+FLAT_STOPS = ("stalled_ill_conditioned", "trust_region_collapsed")  # stops explained by a flat model
 SECOND_START_MAX_POINTS = 200  # wrong minima are a small-n effect; above this the check is skipped
 MUCH_LOWER = 0.8  # a second start below this fraction of F_n makes the result suspect
 
@@ -359,7 +407,7 @@ def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: 
     visible = tracks.visible if visible is None else visible
     D = noise_metric(tracks.K, tracks.m, metric) if D is None else D
     verdict = judge_degeneracy(x, visible, tracks.K, metric, res.value, mask, motion, res.hessian,
-                               res.converged, D, backend, eigen)
+                               res.converged, D, backend, eigen, str(res.status) in FLAT_STOPS)
     std = (verdict.rotation_std, verdict.translation_std) if verdict.rotation_std else (
         predicted_std(res, mask, motion) if res.converged else None)  # the verdict's covariance, when it has one
     pairs = pair_consistency(x, visible, D, mask, motion, res.converged, getattr(cost, "loss", "trivial"), std,
