@@ -275,7 +275,7 @@ def test_mirrored_constants_equal_the_python_ones():
     from nec_casadi.codegen import templates
 
     from nec_casadi.backends import generated_rotation_only
-    from nec_casadi.diagnostics import degeneracy, notes, observability
+    from nec_casadi.diagnostics import degeneracy, notes, observability, rotation_null
     from nec_casadi.objective import epipolar_noise, losses
     from nec_casadi.solvers import initialization, reselection
 
@@ -289,6 +289,7 @@ def test_mirrored_constants_equal_the_python_ones():
         "NULL_RTOL": default["null_rtol"], "Z_ONE_PERCENT": degeneracy.Z_ONE_PERCENT,
         "TEST_POINTS": degeneracy.TEST_POINTS, "ROTATION_STEPS": steps, "Z999": losses.Z999,
         "OUTLIER_FRACTION": notes.OUTLIER_FRACTION, "FRONT_FRACTION": notes.FRONT_FRACTION_NOTE,
+        "CAP_FACTOR": rotation_null.CAP_FACTOR,
     }
     assert set(python) <= set(found), set(python) - set(found)
     assert {k: found[k] for k in python} == {k: float(v) for k, v in python.items()}

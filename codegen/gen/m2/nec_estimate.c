@@ -48,6 +48,7 @@
 #define EST_SETTLED_DECREASE 0.25 /* reselection.SETTLED_DECREASE */
 #define EST_NULL_RTOL 1e-6       /* observability.motion_covariance null_rtol */
 #define EST_Z_ONE_PERCENT 2.326  /* degeneracy.Z_ONE_PERCENT */
+#define EST_CAP_FACTOR 5.0       /* rotation_null.CAP_FACTOR: below its cap the Python draws the null */
 #define EST_TEST_POINTS 5000     /* degeneracy.TEST_POINTS */
 #define EST_ROTATION_STEPS 5     /* generated_rotation_only.rotation_only_packed steps */
 #define EST_Z999 3.090           /* losses.Z999 */
@@ -189,8 +190,9 @@ static int cheirality(int n, const double *x, const double *R, const double *p)
     return 0;
 }
 
-/* degeneracy.judge_degeneracy at M = 2: the pure-rotation statistic of the pair against its threshold
- * (pair_plans, rotation_only_c); 0 when observable by the band (or untested: sigma not positive). */
+/* degeneracy.judge_degeneracy at M = 2: the pure-rotation statistic of the pair against its cap
+ * (pair_plans, rotation_only_c; rotation_null.cap: below it the Python draws the pair's null threshold,
+ * so the C defers); 0 when above the cap by the band (or untested: sigma not positive). */
 static int rotation_only(int n, const double *x, const double *D, double value)
 {
     int dof = n - (6 * M - 7), step = n / EST_TEST_POINTS > 1 ? n / EST_TEST_POINTS : 1, size, i, j, rc;
@@ -199,7 +201,7 @@ static int rotation_only(int n, const double *x, const double *D, double value)
     sigma = sqrt((value > 0.0 ? value : 0.0) / 4.0 / dof);
     if (!(sigma > 0.0)) return 0;
     size = (n + step - 1) / step;
-    thr = 1.0 + EST_Z_ONE_PERCENT * sqrt(2.0 / (2 * size - 3) + 2.0 / dof);
+    thr = 1.0 + EST_CAP_FACTOR * EST_Z_ONE_PERCENT * sqrt(2.0 / (2 * size - 3) + 2.0 / dof);  /* the cap */
     stop = thr * (2 * size - 3) * (sigma * sigma);
     ab = malloc(6 * (size_t)size * sizeof(double));
     if (!ab) return NEC_EST_MEMORY;
