@@ -173,7 +173,8 @@ def pair_tests(x: np.ndarray, visible: np.ndarray, mask: np.ndarray, D: np.ndarr
     if drawn:
         pairs = [(x[idx, j], x[idx, j + 1], D[j, :2, :2], D[j + 1, :2, :2], dof_r, nj)
                  for j, nj, idx, _, dof_r in drawn]
-        thresholds.update(zip((p[0] for p in drawn), null_rotation.null_thresholds(pairs, dof)))
+        drawn_thr = null_rotation.null_thresholds(pairs, dof)
+        thresholds.update((p[0], t) for p, t in zip(drawn, drawn_thr) if t is not None)
     return [PairTest(f"{j + 1}-{j + 2}", nj, T[j], thresholds[j],
                      float("nan") if tra_std is None else float(tra_std[j]), 2.0 - float(thr))
             for j, nj, _, thr, _ in plans]

@@ -65,6 +65,8 @@ def pair_geometry(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray):
     R = project_to_so3(nb.T @ na)
     y = a @ R.T
     w = y[:, 2]
+    if np.any(w <= 1e-12 * np.linalg.norm(a, axis=1)):  # transferred behind the camera: no transfer residual
+        raise np.linalg.LinAlgError("a point transferred behind the camera")
     u0, u1 = y[:, 0] / w, y[:, 1] / w
     Jp = np.zeros((n, 2, 3))  # d pi(y) / dy
     Jp[:, 0, 0] = Jp[:, 1, 1] = 1.0 / w
@@ -115,24 +117,40 @@ def pair_draws(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray, rng
     return s_r, np.min(aa - quad, axis=1)
 
 
-def null_thresholds(pairs: list, dof: int) -> list[float]:
-    """The LEVEL quantile of T* for each tested pair, drawn jointly.
+def null_thresholds(pairs: list, dof: int) -> list[float | None]:
+    """The LEVEL quantile of T* for each tested pair, drawn jointly (None: not drawn, keep the nominal).
 
     ``pairs``: (a, b, D1, D2, dof_r, n_used) of each pair under test (its points, possibly an even
     subset of the used ones, and the pair's constraint count n_used in F_n); ``dof`` F_n's degrees of
     freedom N - (6m - 7).  The tested pairs' S_E* are summed (their translations all flat under the
-    null) with a chi-square for the rest of F_n.  References: Section 6.1.
+    null) with a chi-square for the rest of F_n.  A pair whose linearization is not defined (a point
+    transferred behind the camera, a singular metric, too few points for the rotation's columns) gets
+    None and a chi-square for its part.  References: Section 6.1.
     """
     rng = np.random.default_rng(SEED)
-    draws = []
-    for a, b, D1, D2, _, _ in pairs:
-        idx = np.arange(a.shape[0])[:: max(1, -(-a.shape[0] // MAX_POINTS))]
-        s_r, s_e = pair_draws(a[idx], b[idx], D1, D2, rng)
-        scale = a.shape[0] / idx.size  # a subset's sums scaled to the pair's count
-        draws.append((s_r * scale, s_e * scale))
+    draws = [pair_sample(a, b, D1, D2, rng) for a, b, D1, D2, _, _ in pairs]
     rest = max(dof - sum(nu - 5 for *_, nu in pairs), 0)
-    sigma2 = (sum(s_e for _, s_e in draws) + (rng.chisquare(rest, SAMPLES) if rest else 0.0)) / dof
-    return [float(np.quantile((s_r / p[4]) / sigma2, LEVEL)) for (s_r, _), p in zip(draws, pairs)]
+    rest += sum(max(nu - 5, 0) for d, (*_, nu) in zip(draws, pairs) if d is None)
+    sigma2 = (sum(d[1] for d in draws if d is not None) + (rng.chisquare(rest, SAMPLES) if rest else 0.0)) / dof
+    return [None if d is None else float(np.quantile((d[0] / p[4]) / sigma2, LEVEL)) for d, p in zip(draws, pairs)]
+
+
+def pair_sample(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray, rng):
+    """:func:`pair_draws` on an even subset of at most MAX_POINTS points, its sums scaled to the pair's
+    count; None where the linearization is not defined.  References: Section 6.1.
+    """
+    idx = np.arange(a.shape[0])[:: max(1, -(-a.shape[0] // MAX_POINTS))]
+    if idx.size < 4 or not (np.isfinite(a[idx]).all() and np.isfinite(b[idx]).all()):  # too few, or NaN
+        return None
+    with np.errstate(all="ignore"):
+        try:
+            s_r, s_e = pair_draws(a[idx], b[idx], D1, D2, rng)
+        except np.linalg.LinAlgError:
+            return None
+    if not (np.all(np.isfinite(s_r)) and np.all(np.isfinite(s_e)) and np.all(s_e > 0)):
+        return None
+    scale = a.shape[0] / idx.size
+    return s_r * scale, s_e * scale
 
 
 def cap(nominal: float) -> float:

@@ -108,3 +108,18 @@ def test_a_stalled_solve_of_a_pure_rotation_is_explained():
         cut = estimate_motion(_pair(20, seed, 1.0, "XX-YY-XY")[0], backend="c", estimator="fn",
                               options=NewtonOptions(max_iterations=1))
         assert not cut.converged and not any("observable" in s for s in cut.notes)
+
+
+def test_undefined_linearizations_keep_the_nominal_threshold():
+    """Too few points, a NaN, a singular metric: None (no draw, no warning), and the pair's part of F_n
+    counted as a chi-square."""
+    _, (a, b, D1, D2) = _pair(30, 2)
+    rng = np.random.default_rng(0)
+    nan = a.copy()
+    nan[4, 0] = np.nan
+    with np.errstate(all="raise"):
+        assert rotation_null.pair_sample(a[:3], b[:3], D1, D2, rng) is None
+        assert rotation_null.pair_sample(nan, b, D1, D2, rng) is None
+        assert rotation_null.pair_sample(a, b, 0 * D1, 0 * D2, rng) is None
+        assert rotation_null.pair_sample(a, b, D1, D2, rng) is not None
+    assert rotation_null.null_thresholds([(a[:3], b[:3], D1, D2, 3, 3), (a, b, D1, D2, 57, 30)], 30)[0] is None
