@@ -12,9 +12,13 @@ The test here asks whether a rotation alone explains the points *within the nois
   r = x_{j+1} - pi(R x_j), covariance sigma^2 (D_{j+1} + J D_j J^T), J = d pi(R x) / dx);
   its residual S_R = sum r^T (D_{j+1} + J D_j J^T)^-1 r has 2 n_j - 3 degrees of freedom;
 - likelihood-ratio (F) test: T = (S_R / (2 n_j - 3)) / sigma^2 is about F(2 n_j - 3, N - d)
-  when the pair is a pure rotation; T at most 1 + z sqrt(2 / (2 n_j - 3) + 2 / (N - d))
-  (z = 2.33, 1% one-sided) means a rotation explains the pair within the noise: its
-  translation direction is not observable, nor are the relative scales next to it;
+  when the pair is a pure rotation, were F_n's minimum a regular one; the fixed threshold
+  1 + z sqrt(2 / (2 n_j - 3) + 2 / (N - d)) (z = 2.33, 1% one-sided) stands for pairs far
+  above it, and a pair near it gets the 99th percentile of T under the pure-rotation null
+  drawn for its own points (:mod:`nec_casadi.diagnostics.rotation_null`: F_n's minimum over
+  an undetermined translation direction is below the chi-square, so T's null is above 1 by
+  O(1 / sqrt(n))); T at most its threshold means a rotation explains the pair within the
+  noise: its translation direction is not observable, nor are the relative scales next to it;
 - the predicted angular standard deviation of each translation (and the std of each
   relative scale) from Cov = 8 sigma^2 H^-1 is reported with it.
 
