@@ -19,7 +19,7 @@ import numpy as np
 
 from nec_casadi.data.colmap import BINARY_FILES, rotation_to_quaternion
 from nec_casadi.data.motion import Motion
-from nec_casadi.data.tracks import Tracks
+from nec_casadi.data.tracks import Tracks, check_image_names, read_json_file
 from nec_casadi.errors import InputError
 from nec_casadi.geometry import triangulate_euclidean
 
@@ -156,13 +156,8 @@ def write_estimate_model(folder: str | Path, tracks: Tracks, motion: Motion,
 
 
 def image_names_of(path: str | Path, m: int) -> list[str] | None:
-    """The ``images`` list of a tracks file (written by ``nec import-colmap``), or None."""
-    import json
-
-    try:
-        names = json.loads(Path(path).read_text()).get("images")
-    except (OSError, ValueError, AttributeError):
-        return None
-    from nec_casadi.data.tracks import check_image_names
-
+    """The ``images`` list of a tracks file (written by ``nec import-colmap``), or None; a file that cannot be
+    read or is not JSON is an InputError naming it (was: None, the model silently given default names)."""
+    obj = read_json_file(path)
+    names = obj.get("images") if isinstance(obj, dict) else None
     return check_image_names(names, m, str(path))

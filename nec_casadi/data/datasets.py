@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from nec_casadi.data.motion import Motion
-from nec_casadi.data.tracks import Tracks
+from nec_casadi.data.tracks import Tracks, check_K_views, read_json_file
 from nec_casadi.errors import InputError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -203,17 +203,24 @@ def truth_for_images(truth: str | Path, images: list[str | Path]) -> tuple[Motio
             raise InputError(f"{truth}: no camera for image {missing[0]}")
         cams = [table[n] for n in names]
     else:
-        import json
-
-        try:
-            obj = json.loads(truth.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise InputError(f"cannot read truth file {truth}: {exc}") from None
-        mot = Motion.from_json(obj.get("truth", obj))
-        if mot.views != len(images):
-            raise InputError(f"{truth}: truth has {mot.views} views, {len(images)} images given")
-        K = np.asarray(obj["K"], float) if obj.get("K") is not None else None
-        if K is not None and K.shape == (3, 3):
-            K = np.repeat(K[None], len(images), axis=0)
-        return mot, K
+        return truth_json(truth, len(images))
     return relative_motion(cams), np.array([c.K / c.K[2, 2] for c in cams])
+
+
+def truth_json(path: Path, m: int) -> tuple[Motion, np.ndarray | None]:
+    """A JSON truth file for m images: ``{"rotations", "translations"}`` (optionally under ``truth``) and an
+    optional ``K`` (one 3x3 or m); every problem (syntax, NaN literals, a non-object, a bad K) an InputError."""
+    obj = read_json_file(path)
+    if not isinstance(obj, dict):
+        raise InputError(f"{path}: expected a JSON object with 'rotations' and 'translations' (or 'truth')")
+    mot = Motion.from_json(obj.get("truth", obj), str(path))
+    if mot.views != m:
+        raise InputError(f"{path}: truth has {mot.views} views, {m} images given")
+    if obj.get("K") is None:
+        return mot, None
+    try:
+        check_K_views(obj["K"], m)
+    except InputError as exc:  # a CalibrationError, kept as such
+        raise type(exc)(f"{path}: {exc}") from None
+    K = np.asarray(obj["K"], float)
+    return mot, np.repeat(K[None], m, axis=0) if K.shape == (3, 3) else K

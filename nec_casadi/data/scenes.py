@@ -56,7 +56,9 @@ def parse_motions(text: str) -> list[tuple[str, str]]:
 
 
 def scene_motion(spec: SceneSpec) -> Motion:
-    """The true motion of a scene (unnormalized: ||p_i|| from the T/R ratio)."""
+    """The true motion of a scene (unnormalized: ||p_i|| from the T/R ratio); the spec checked first by
+    :func:`check_spec` (a few microseconds), as :func:`simulate` does."""
+    check_spec(spec)
     pairs = parse_motions(spec.motions)
     scales = spec.scales or tuple([1.0] * len(pairs))
     if len(scales) != len(pairs):
@@ -135,9 +137,8 @@ def simulate(spec: SceneSpec) -> Tracks:
     Points are drawn in camera 1's pyramid and kept only when they are in front
     of every camera (depth > 1 u.f.l.) and inside every image.
     """
-    check_spec(spec)
+    motion = scene_motion(spec)  # checks the spec
     rng = np.random.default_rng(spec.seed)
-    motion = scene_motion(spec)
     m = motion.views
     uv = _visible_projections(spec, motion, rng)  # (n, m, 2)
     uv = uv + rng.normal(scale=spec.noise_px, size=uv.shape)

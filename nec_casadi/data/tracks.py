@@ -96,10 +96,10 @@ class Tracks:
         return x / x[:, :, 2:3]
 
     def to_json(self) -> dict:
-        pts = [
-            [None if not np.all(np.isfinite(p)) else [float(p[0]), float(p[1])] for p in tr]
-            for tr in self.points
-        ]
+        """The tracks file's object: plain lists, ``None`` for an unseen view (numpy's tolist, one pass)."""
+        pts = self.points.tolist()
+        for i, j in np.argwhere(~self._visible).tolist():
+            pts[i][j] = None
         out: dict = {}
         if self.K is not None:
             out["K"] = self.K.tolist()
@@ -290,17 +290,26 @@ def parse_json(text: str, source: str):
         raise InputError(f"{source}: {exc}") from None
 
 
+def read_text_file(path: str | Path) -> str:
+    """The text of a file given by the user; unreadable or not UTF-8 is an InputError naming it."""
+    try:
+        return Path(path).read_text()
+    except OSError as exc:
+        raise InputError(f"cannot read {path}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a UTF-8 text file") from None
+
+
+def read_json_file(path: str | Path):
+    """A JSON file given by the user, read by :func:`parse_json` (every problem an InputError naming it)."""
+    return parse_json(read_text_file(path), str(path))
+
+
 def load_tracks(path: str | Path) -> Tracks:
     """Read a tracks file; every problem becomes an :class:`InputError`."""
     path = Path(path)
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise InputError(f"cannot read {path}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: not a UTF-8 text file") from None
-    try:
-        return tracks_from_json(parse_json(text, str(path)), str(path))
+        return tracks_from_json(read_json_file(path), str(path))
     except RecursionError:
         raise InputError(f"{path}: JSON nested too deep") from None
 

@@ -11,9 +11,10 @@ References: paper eq. 5.3-5.9.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from functools import cache
-from numbers import Integral
+from numbers import Integral, Real
 
 import numpy as np
 
@@ -79,6 +80,19 @@ class MotionManifold:
                              f"got shape {d.shape}")
         return d
 
+    @staticmethod
+    def check_time(t) -> float:
+        """``t`` as a float if it is a finite real number (not a bool), else an InputError naming it."""
+        if isinstance(t, bool) or not isinstance(t, Real):
+            raise InputError(f"the geodesic time t must be a real number, got {type(t).__name__} {str(t)[:20]!r}")
+        try:
+            v = float(t)
+        except OverflowError:
+            raise InputError("the geodesic time t must be finite, got an integer beyond the float range") from None
+        if not math.isfinite(v):
+            raise InputError(f"the geodesic time t must be finite, got {str(t)[:20]}")
+        return v
+
     def basis(self, point: Motion) -> np.ndarray:
         """V of (5.7) at the point (the rotation part of (5.6) is the identity in coordinates)."""
         return sphere_basis(self.check_point(point).stacked_translation)
@@ -93,7 +107,7 @@ class MotionManifold:
     def exp(self, point: Motion, delta: np.ndarray, t: float = 1.0) -> Motion:
         """The geodesic (5.8)-(5.9) at time t."""
         m = self.m
-        delta = self.check_tangent(delta) * t
+        delta = self.check_tangent(delta) * self.check_time(t)
         Rs = self.check_point(point).rotations @ so3_exp_stack(delta[: 3 * (m - 1)].reshape(m - 1, 3))
         V = self.basis(point)
         P = sphere_exp(point.stacked_translation, V @ delta[3 * (m - 1):])

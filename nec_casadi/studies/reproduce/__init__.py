@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from nec_casadi.data.scenes import check_spec
 from nec_casadi.errors import InputError
 from nec_casadi.report.output import check_output_file
 from nec_casadi.studies.reproduce import figure_6_2, figure_6_3, figure_6_4
@@ -58,7 +59,10 @@ def figure_specs(name: str, trials: int | None = None, seed: int = 0, **options)
     trials = mod.DEFAULT_TRIALS if trials is None else int(trials)
     if trials < 1:
         raise InputError(f"--trials must be at least 1 (got {trials})")
-    return mod.specs(trials=trials, seed=seed, **options)
+    specs = mod.specs(trials=trials, seed=seed, **options)
+    for scene in {id(s.scene): s.scene for s in specs}.values():  # --noise inf: an error before any output
+        check_spec(scene)
+    return specs
 
 
 def reproduce_figure(name: str, trials: int | None = None, seed: int = 0, out: str | Path | None = None,

@@ -25,22 +25,32 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
+import io
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from nec_casadi.data.tracks import parse_json
 from nec_casadi.errors import InputError
 from nec_casadi.status import CONVERGED
 
 
 def _load(path: Path):
+    """A summary (JSON, by :func:`~nec_casadi.data.tracks.parse_json`) or the rows of a per-trial CSV; an
+    unreadable, non-UTF-8 or malformed file is an InputError naming it."""
     try:
-        return json.loads(path.read_text()) if path.suffix == ".json" else \
-            list(csv.DictReader(path.open()))
+        text = path.read_text()
     except OSError as exc:
         raise InputError(f"cannot read {path}: {exc.strerror} (run nec reproduce first)") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a UTF-8 text file") from None
+    if path.suffix == ".json":
+        return parse_json(text, str(path))
+    try:
+        return list(csv.DictReader(io.StringIO(text)))
+    except csv.Error as exc:
+        raise InputError(f"{path}: malformed CSV ({exc})") from None
 
 
 def _per_trial(rows, method: str, setting: int, what: str) -> dict[int, float]:

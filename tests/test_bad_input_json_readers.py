@@ -1,0 +1,212 @@
+"""Bad input, JSON readers and writer: every JSON file the user gives is read by the hardened parse_json
+(an InputError naming the file, never a JSONDecodeError, ValueError, AttributeError or a silent default);
+a large tracks file is written by json's C encoder; scene_motion and MotionManifold.exp check their
+arguments (each case failed before its change).
+
+References: README, "Library"; nec_casadi.errors; nec_casadi.report.output.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+
+from nec_casadi.data.colmap_write import image_names_of
+from nec_casadi.data.datasets import truth_for_images
+from nec_casadi.data.scenes import SceneSpec, scene_motion, simulate
+from nec_casadi.data.tracks import Tracks, load_tracks
+from nec_casadi.errors import CalibrationError, InputError
+from nec_casadi.report.output import json_text, standard, write_json_atomic
+from nec_casadi.solvers.manifold import MotionManifold
+from nec_casadi.studies.reproduce.claims import claims
+from nec_casadi.studies.reproduce.claims import main as claims_main
+from tests.test_bad_input_api2 import HUGE, one_line_exit_2
+
+IMAGES = ["a.png", "b.png", "c.png"]
+TRUTH = {"rotations": [np.eye(3).tolist()] * 2, "translations": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]}
+K_OK = [[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]]
+
+
+def _file(tmp_path, text: str | bytes, name: str = "t.json"):
+    path = tmp_path / name
+    path.write_bytes(text if isinstance(text, bytes) else text.encode())
+    return path
+
+
+# --- 1a. a JSON truth file (nec track --truth, truth_for_images) -------------------------------------
+
+BAD_TRUTH = [
+    ("[1, 2]", InputError, "expected a JSON object"),  # was AttributeError: 'list' has no 'get'
+    ('{"rotations": [[[1, 0, 0], [0, 1, 0], [0, 0, 1]]], "translations": [[NaN, 0, 0]]}', InputError,
+     "non-standard JSON constant NaN"),
+    (json.dumps(TRUTH).replace("1.0", HUGE, 1), InputError, r"t.json: rotations\[0\]\[0\]\[0\]"),  # was ValueError: int limit
+    ("[" * 100000 + "]" * 100000, InputError, "t.json: JSON nested too deep"),  # was RecursionError
+    (b'{"K": "\xff"}', InputError, "t.json: not a UTF-8 text file"),  # was UnicodeDecodeError
+    ('{"rotations": 1', InputError, "t.json: malformed JSON"),
+    (json.dumps({**TRUTH, "K": [[1, 2], [3]]}), CalibrationError, "t.json: K must be"),  # was ValueError
+    (json.dumps({**TRUTH, "K": "abc"}), CalibrationError, "t.json: K must be"),  # was ValueError
+    (json.dumps({**TRUTH, "K": [[1.0, 0.0], [0.0, 1.0]]}), CalibrationError, r"t.json: K must be 3x3"),  # was
+    (json.dumps({**TRUTH, "K": [K_OK] * 2}), CalibrationError, r"t.json: K must be 3x3 or 3 matrices"),  # returned
+    (json.dumps({**TRUTH, "K": [[-5.0, 0, 1], [0, 5, 1], [0, 0, 1]]}), CalibrationError, "positive focal"),
+]
+
+
+@pytest.mark.parametrize("text, error, what", BAD_TRUTH)
+def test_truth_json_file(tmp_path, text, error, what):
+    with pytest.raises(error, match=what):
+        truth_for_images(_file(tmp_path, text), IMAGES)
+
+
+@pytest.mark.parametrize("text, error, what", [BAD_TRUTH[0], BAD_TRUTH[3], BAD_TRUTH[6]])
+def test_truth_json_file_on_the_command_line(tmp_path, capsys, text, error, what):
+    """nec track reads --truth before any image: one line, exit 2, no tracks file."""
+    out = tmp_path / "tracks.json"
+    line = one_line_exit_2(["track", *IMAGES, "--truth", _file(tmp_path, text), "--out", out], capsys)
+    assert "t.json" in line and not out.exists()
+
+
+def test_truth_json_file_valid_unchanged(tmp_path):
+    """The same motion and the same K (as given, one 3x3 repeated per image) as before."""
+    mot, K = truth_for_images(_file(tmp_path, json.dumps({"truth": TRUTH, "K": K_OK})), IMAGES)
+    assert mot.rotations.tolist() == TRUTH["rotations"] and mot.translations.tolist() == TRUTH["translations"]
+    assert K.tolist() == [K_OK] * 3
+    assert truth_for_images(_file(tmp_path, json.dumps(TRUTH)), IMAGES)[1] is None
+
+
+# --- 1b. the image names of a tracks file (nec solve --colmap) ---------------------------------------
+
+@pytest.mark.parametrize("text, what", [('{"images": ["a", "b"], "tracks": [', "malformed JSON"),
+                                        ('{"images": ["a", "b"], "x": NaN}', "non-standard JSON constant NaN"),
+                                        (b'{"images": ["\xff"]}', "not a UTF-8 text file")])
+def test_image_names_of_a_malformed_file(tmp_path, text, what):
+    """Was None (the COLMAP model silently written with default names; NaN was even accepted)."""
+    with pytest.raises(InputError, match=f"t.json: {what}"):
+        image_names_of(_file(tmp_path, text), 2)
+
+
+def test_image_names_of_a_file_with_a_huge_integer(tmp_path):
+    """load_tracks reads a >300-digit integer (as a float); image_names_of dropped the names (None)."""
+    assert image_names_of(_file(tmp_path, '{"images": ["a", "b"], "x": ' + HUGE + "}"), 2) == ["a", "b"]
+    with pytest.raises(InputError, match="cannot read"):
+        image_names_of(tmp_path / "missing.json", 2)
+
+
+# --- 1c. the summaries and trial CSVs read by the claims script --------------------------------------
+
+@pytest.mark.parametrize("summary, csv, what", [("{", None, "fig6_2_summary.json: malformed JSON"),
+                                                ('{"x": Infinity}', None, "constant Infinity"),
+                                                (b"\xff", None, "fig6_2_summary.json: not a UTF-8"),
+                                                ("{}", b"trial\n\xff\n", "fig6_2_trials.csv: not a UTF-8")])
+def test_claims_of_malformed_outputs(tmp_path, capsys, summary, csv, what):
+    """Was a JSONDecodeError / UnicodeDecodeError traceback (Infinity was accepted)."""
+    _file(tmp_path, summary, "fig6_2_summary.json")
+    if csv is not None:
+        _file(tmp_path, csv, "fig6_2_trials.csv")
+    with pytest.raises(InputError, match=what):
+        claims(tmp_path)
+    assert claims_main([str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and what.split(":")[0] in err
+
+
+# --- 2. writing a large tracks file -----------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def big_tracks() -> Tracks:
+    """10^4 points (1.25 MB of compact JSON, above PRETTY_MAX_CHARS), two views unseen."""
+    t = simulate(SceneSpec(points=10_000, seed=4))
+    pts = t.points.copy()
+    pts[3, 1] = pts[9998, 0] = np.nan
+    return Tracks(pts, t.K, t.truth)
+
+
+def test_large_tracks_file_uses_the_c_encoder(big_tracks, tmp_path, monkeypatch):
+    """json's pure-Python encoder (indent) took 12 of the 38 s of a 10^6-point nec simulate; refuse it."""
+    def pure_python(*args, **kwargs):
+        raise AssertionError("the pure-Python JSON encoder")
+
+    monkeypatch.setattr(json.encoder, "_make_iterencode", pure_python)
+    path = tmp_path / "big.json"
+    big_tracks.save(path)
+    back = load_tracks(path)
+    assert np.array_equal(back.points, big_tracks.points, equal_nan=True)  # float repr: bit for bit
+    assert np.array_equal(back.K, big_tracks.K)
+    assert np.array_equal(back.truth.translations, big_tracks.truth.translations)
+    lines = path.read_text().splitlines()
+    assert [ln[:9] for ln in lines] == ["{", ' "K": [[[', ' "tracks"', ' "truth":', "}"]
+
+
+def test_large_json_same_values_as_before(big_tracks):
+    """The top-level-indented text holds the values of json.dumps(standard(obj), indent=1)."""
+    obj = {**big_tracks.to_json(), "nan": math.nan, "np": np.float32(0.5), "arr": np.array([1.0, np.inf])}
+    assert json.loads(json_text(obj, indent=1)) == json.loads(json.dumps(standard(obj), indent=1))
+    assert json_text(obj) == json.dumps(standard(obj))
+
+
+def test_small_json_byte_for_byte_as_before(tmp_path):
+    """Below PRETTY_MAX_CHARS the text is json's indent=1 text, as before."""
+    obj = {"a": math.nan, "b": [1.0, -0.0, 5e-324, 1e300], "c": np.arange(3), "d": {"e": (np.int64(4), "é")},
+           1: True}
+    path = tmp_path / "small.json"
+    write_json_atomic(path, obj)
+    assert path.read_text() == json.dumps(standard(obj), indent=1, allow_nan=False) + "\n"
+    t = simulate(SceneSpec(points=30))
+    assert json_text(t.to_json(), 1) == json.dumps(standard(t.to_json()), indent=1)
+
+
+def test_to_json_unchanged(big_tracks):
+    """The one-pass to_json gives the per-point loop's lists (None where unseen)."""
+    ref = [[None if not np.all(np.isfinite(p)) else [float(p[0]), float(p[1])] for p in tr]
+           for tr in big_tracks.points]
+    got = big_tracks.to_json()["tracks"]
+    assert got == ref and got[3][1] is None and got[9998][0] is None
+
+
+def test_large_json_of_a_non_json_value_leaves_no_file(big_tracks, tmp_path):
+    path = tmp_path / "out.json"
+    with pytest.raises(InputError, match="cannot write as JSON: .*set"):
+        write_json_atomic(path, {**big_tracks.to_json(), "bad": {1, 2}})
+    assert os.listdir(tmp_path) == []
+
+
+# --- 3. scene_motion checks its spec -----------------------------------------------------------------
+
+@pytest.mark.parametrize("kw, what", [(dict(noise_px=math.inf), "noise std"), (dict(points="20"), "points"),
+                                      (dict(rotation_deg=math.nan), "rotation angle"),
+                                      (dict(tr_ratio=-1.0), "T/R ratio"), (dict(depth=(5.0, 1.0)), "depth")])
+def test_scene_motion_checks_its_spec(kw, what):
+    """Was a motion (or NaN rotations) for a spec that simulate refuses."""
+    with pytest.raises(InputError, match=what):
+        scene_motion(SceneSpec(**kw))
+
+
+def test_reproduce_with_an_infinite_noise(tmp_path, capsys):
+    """Was exit 0 with every trial 'error: InputError' in the outputs; now refused before any output."""
+    out = tmp_path / "r"
+    line = one_line_exit_2(["reproduce", "fig6.4", "--trials", "1", "--noise", "inf", "--no-plot",
+                            "--no-progress", "--out", out], capsys)
+    assert "noise std" in line and not out.exists()
+
+
+# --- 4. MotionManifold.exp: the time t ---------------------------------------------------------------
+
+@pytest.mark.parametrize("t, what", [("1", "real number, got str"), (None, "real number, got NoneType"),
+                                     (True, "real number, got bool"), ([1.0], "real number, got list"),
+                                     (math.nan, "finite, got nan"), (-math.inf, "finite, got -inf"),
+                                     (10**400, "finite, got an integer beyond")])
+def test_exp_time(t, what):
+    man = MotionManifold(3)
+    point = man.random_point(np.random.default_rng(0))
+    with pytest.raises(InputError, match=f"geodesic time t must be (a )?{what}"):
+        man.exp(point, np.full(11, 0.01), t)
+
+
+def test_exp_time_valid_unchanged():
+    man = MotionManifold(3)
+    point, d = man.random_point(np.random.default_rng(0)), np.full(11, 0.01)
+    for t in (2, 0.5, np.float64(0.5), np.float32(0.25)):
+        assert np.array_equal(man.exp(point, d, t).rotations, man.exp(point, d * float(t)).rotations)
