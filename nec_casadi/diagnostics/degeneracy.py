@@ -186,7 +186,8 @@ def pair_tests(x: np.ndarray, visible: np.ndarray, mask: np.ndarray, D: np.ndarr
 
 def unconverged_verdict(x: np.ndarray, visible: np.ndarray, mask: np.ndarray, D: np.ndarray, sigma: float,
                         dof: int, backend: str) -> Degeneracy:
-    """The pure-rotation test of a solve that ended before a minimum (stalled, out of iterations).
+    """The pure-rotation test of a solve that ended before a minimum by a flat model (FLAT_STOPS; one out of
+    iterations may be far from any minimum, where a rotation can fit as well as the estimate: not tested).
 
     Its F_n is above the minimum, so sigma^2 from it is an upper bound of the noise and no test of
     observability; what the same statistic still says is whether a pure rotation explains a pair's
