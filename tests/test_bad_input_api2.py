@@ -88,9 +88,12 @@ def test_manifold_bad_m(m):
 def test_manifold_bad_tangent_and_point():
     man = MotionManifold(3)
     point = man.random_point(np.random.default_rng(0))
-    for delta in (np.zeros(5), np.zeros(12), np.zeros((11, 1)), "x", None):
-        with pytest.raises(InputError, match="tangent vector"):
-            man.exp(point, delta)
+    for delta in (np.zeros(5), np.zeros(12), np.zeros((11, 1)), "x", None, np.full(11, np.nan),
+                  np.r_[np.zeros(10), np.inf]):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # no RuntimeWarning on the way (a NaN tangent was one)
+            with pytest.raises(InputError, match="tangent vector"):
+                man.exp(point, delta)
     for bad in (None, "x", np.eye(3)):
         with pytest.raises(InputError, match="point must be a Motion"):
             man.exp(bad, np.zeros(11))

@@ -189,7 +189,7 @@ def test_reproduce_with_an_infinite_noise(tmp_path, capsys):
     out = tmp_path / "r"
     line = one_line_exit_2(["reproduce", "fig6.4", "--trials", "1", "--noise", "inf", "--no-plot",
                             "--no-progress", "--out", out], capsys)
-    assert "noise std" in line and not out.exists()
+    assert "noise std (--noise)" in line and "--noise-px" not in line and not out.exists()
 
 
 # --- 4. MotionManifold.exp: the time t ---------------------------------------------------------------

@@ -78,6 +78,8 @@ class MotionManifold:
         if d.shape != (self.dim,):
             raise InputError(f"a tangent vector of m = {self.m} views has {self.dim} coordinates (6m - 7); "
                              f"got shape {d.shape}")
+        if not np.isfinite(d).all():
+            raise InputError("a tangent vector has NaN or infinite coordinates")
         return d
 
     @staticmethod

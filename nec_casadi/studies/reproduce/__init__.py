@@ -61,7 +61,10 @@ def figure_specs(name: str, trials: int | None = None, seed: int = 0, **options)
         raise InputError(f"--trials must be at least 1 (got {trials})")
     specs = mod.specs(trials=trials, seed=seed, **options)
     for scene in {id(s.scene): s.scene for s in specs}.values():  # --noise inf: an error before any output
-        check_spec(scene)
+        try:
+            check_spec(scene)
+        except InputError as exc:  # its option names are nec simulate's; reproduce's noise option is --noise
+            raise InputError(str(exc).replace("--noise-px", "--noise")) from None
     return specs
 
 
