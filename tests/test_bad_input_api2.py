@@ -218,6 +218,13 @@ def test_loss_scale_out_of_range(three_views, backend, loss, scale):
             cost_type(x, D, np.ones((x.shape[0], 3)), loss=loss, loss_scale=scale)
 
 
+def test_loss_scale_an_integer_beyond_the_float_range(three_views):
+    """10**400 reached math.isfinite (C cost: OverflowError) or np.isfinite (TypeError): now named."""
+    x, D = three_views.calibrated(), np.broadcast_to(np.diag([1.0, 1.0, 0.0]), (3, 3, 3))
+    with pytest.raises(InputError, match="beyond the float range"):
+        CNormalizedEpipolarCost(x, D, np.ones((x.shape[0], 3)), loss="cauchy", loss_scale=10**400)
+
+
 def test_loss_scale_range_in_the_cli_and_the_scale_rule(three_views, tmp_path, capsys):
     path = tmp_path / "t.json"
     three_views.save(path)

@@ -93,9 +93,9 @@ def visibility_array(visible, n: int, m: int) -> np.ndarray | None:
 def _check_loss(loss: str, loss_scale: float) -> None:
     if loss not in LOSS_CODES:
         raise InputError(f"unknown loss {loss!r} (use {', '.join(LOSS_CODES)})")
-    if not (isinstance(loss_scale, (int, float)) and math.isfinite(loss_scale) and loss_scale > 0):
+    if not isinstance(loss_scale, (int, float)):
         raise InputError(f"the loss scale must be a finite number > 0 (got {loss_scale!r})")
-    check_scale(loss_scale, "the loss scale")  # in SCALE_RANGE, as the Python cost's
+    check_scale(loss_scale, "the loss scale")  # finite, > 0 and in SCALE_RANGE, as the Python cost's
 
 
 def _reduce_code(reduce: bool) -> int:

@@ -82,7 +82,13 @@ def make_loss(name: str | Loss = "trivial", scale: float | None = 1.0) -> Loss:
 
 
 def check_scale(s: float, name: str = "loss scale") -> float:
-    """``s`` if it is a finite loss scale in SCALE_RANGE, else an InputError naming ``name`` and the range."""
+    """``s`` (as a float) if it is a finite loss scale in SCALE_RANGE, else an InputError naming ``name`` and
+    the range."""
+    try:
+        s = float(s)
+    except OverflowError:  # an integer beyond the float range
+        raise InputError(f"{name} must be in [{SCALE_RANGE[0]:g}, {SCALE_RANGE[1]:g}], got an integer beyond "
+                         "the float range") from None
     if not (np.isfinite(s) and s > 0):
         raise InputError(f"{name} must be finite and > 0, got {s:g}")
     if not SCALE_RANGE[0] <= s <= SCALE_RANGE[1]:
