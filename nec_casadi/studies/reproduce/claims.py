@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nec_casadi.data.tracks import parse_json
+from nec_casadi.data.tracks import parse_json, read_text_file
 from nec_casadi.errors import InputError
 from nec_casadi.status import CONVERGED
 
@@ -40,11 +40,9 @@ def _load(path: Path):
     """A summary (JSON, by :func:`~nec_casadi.data.tracks.parse_json`) or the rows of a per-trial CSV; an
     unreadable, non-UTF-8 or malformed file is an InputError naming it."""
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise InputError(f"cannot read {path}: {exc.strerror} (run nec reproduce first)") from None
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: not a UTF-8 text file") from None
+        text = read_text_file(path)
+    except InputError as exc:
+        raise InputError(f"{exc} (run nec reproduce first)") from None
     if path.suffix == ".json":
         return parse_json(text, str(path))
     try:
