@@ -78,18 +78,24 @@ COUNTS = ("points", "seed")
 NUMBERS = ("noise_px", "tr_ratio", "rotation_deg", "fov_deg")
 
 
-def check_spec(spec: SceneSpec) -> None:
-    """Every number of a scene finite and in range (an :class:`InputError` otherwise)."""
+SIMULATE_OPTIONS = {"noise_px": "--noise-px", "tr_ratio": "--tr-ratio", "rotation_deg": "--rotation-deg",
+                    "scales": "--scales"}  # the command-line option of each field (nec simulate's)
+
+
+def check_spec(spec: SceneSpec, options: dict[str, str] = SIMULATE_OPTIONS) -> None:
+    """Every number of a scene finite and in range (an :class:`InputError` otherwise, naming the field's
+    command-line option in ``options``: ``nec simulate``'s by default)."""
     check_spec_types(spec)
     if not 1 <= spec.points <= MAX_POINTS:
         raise InputError(f"a scene needs between 1 and {MAX_POINTS:g} points (got {spec.points})")
     if spec.seed < 0:
         raise InputError(f"SceneSpec.seed must be a non-negative integer (got {spec.seed})")
-    checks = [("noise std (--noise-px)", spec.noise_px, 0.0, 1e4),
-              ("T/R ratio (--tr-ratio)", spec.tr_ratio, 0.0, 1e6),
-              ("rotation angle (--rotation-deg)", spec.rotation_deg, -360.0, 360.0),
+    o = options
+    checks = [(f"noise std ({o['noise_px']})", spec.noise_px, 0.0, 1e4),
+              (f"T/R ratio ({o['tr_ratio']})", spec.tr_ratio, 0.0, 1e6),
+              (f"rotation angle ({o['rotation_deg']})", spec.rotation_deg, -360.0, 360.0),
               ("field of view", spec.fov_deg, 1e-3, 179.0)]
-    checks += [("relative scale (--scales)", v, 1e-6, 1e6) for v in (spec.scales or ())]
+    checks += [(f"relative scale ({o['scales']})", v, 1e-6, 1e6) for v in (spec.scales or ())]
     for name, v, lo, hi in checks:
         if not (np.isfinite(v) and lo <= v <= hi):
             raise InputError(f"{name} must be a finite number in [{lo:g}, {hi:g}] (got {v:g})")

@@ -15,7 +15,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from nec_casadi.data.scenes import check_spec
+from nec_casadi.data.scenes import SIMULATE_OPTIONS, check_spec
 from nec_casadi.errors import InputError
 from nec_casadi.report.output import check_output_file
 from nec_casadi.studies.reproduce import figure_6_2, figure_6_3, figure_6_4
@@ -53,6 +53,9 @@ def figure_module(name: str):
     return FIGURES[key]
 
 
+REPRODUCE_OPTIONS = {**SIMULATE_OPTIONS, "noise_px": "--noise"}  # the scene fields' options here
+
+
 def figure_specs(name: str, trials: int | None = None, seed: int = 0, **options) -> list[TrialSpec]:
     """The trial specs of a figure (default trial count: the paper's)."""
     mod = figure_module(name)
@@ -61,10 +64,7 @@ def figure_specs(name: str, trials: int | None = None, seed: int = 0, **options)
         raise InputError(f"--trials must be at least 1 (got {trials})")
     specs = mod.specs(trials=trials, seed=seed, **options)
     for scene in {id(s.scene): s.scene for s in specs}.values():  # --noise inf: an error before any output
-        try:
-            check_spec(scene)
-        except InputError as exc:  # its option names are nec simulate's; reproduce's noise option is --noise
-            raise InputError(str(exc).replace("--noise-px", "--noise")) from None
+        check_spec(scene, REPRODUCE_OPTIONS)
     return specs
 
 
