@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nec_casadi.geometry import project_to_so3
+from nec_casadi.diagnostics.rotation_only import procrustes_rotation
 
 SAMPLES = 200      # draws of the null per test
 DIRECTIONS = 150   # epipole directions on the half sphere (the grid's minimum is within 1-3% of 4x as many)
@@ -60,9 +60,7 @@ def pair_geometry(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray):
     algebra element-wise (as rotation_only.transfer_block).  References: eq. 4.9.
     """
     n = a.shape[0]
-    na = a / np.linalg.norm(a, axis=1)[:, None]
-    nb = b / np.linalg.norm(b, axis=1)[:, None]
-    R = project_to_so3(nb.T @ na)
+    R = procrustes_rotation(a, b)
     y = a @ R.T
     w = y[:, 2]
     if np.any(w <= 1e-12 * np.linalg.norm(a, axis=1)):  # transferred behind the camera: no transfer residual

@@ -100,6 +100,14 @@ def _with_probes(R: np.ndarray) -> np.ndarray:
     return PROBES[None] @ R[:, None]
 
 
+def procrustes_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The rotation R best aligning the bearings of a (n, 3) to those of b: b ~ R a (Procrustes), the start
+    of the pure-rotation fit.  References: paper Section 6.1."""
+    na = a / np.sqrt(dot3(a, a))[:, None]
+    nb = b / np.sqrt(dot3(b, b))[:, None]
+    return project_to_so3(nb.T @ na)
+
+
 STOP_MARGIN = 100.0  # stop once S_R exceeds stop_above by this many times the last decrease
 
 
@@ -120,9 +128,7 @@ def rotation_only_residual(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.
     aT, bT = np.ascontiguousarray(a.T)[None], np.ascontiguousarray(b[:, :2].T)[None]
     D1, D2 = D1[None], D2[None]
     iso = isotropic(D1, D2)
-    na = a / np.sqrt(dot3(a, a))[:, None]
-    nb = b / np.sqrt(dot3(b, b))[:, None]
-    R = project_to_so3(nb.T @ na)
+    R = procrustes_rotation(a, b)
     z, behind = transfer_block(_with_probes(R[None]), aT, bT, D1, D2, iso)
     if behind[0, 0]:
         return float("inf")
