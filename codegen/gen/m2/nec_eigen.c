@@ -144,7 +144,7 @@ static void tridiagonal_ql(int n, double *W, double *d, double *e)
 {
     const double eps = 2.220446049250313e-16;
     double f = 0.0, tst1 = 0.0;
-    int i, k, l, m, iter;
+    int i, l, m, iter;
     for (i = 1; i < n; ++i) e[i - 1] = e[i];
     e[n - 1] = 0.0;
     for (l = 0; l < n; ++l) {

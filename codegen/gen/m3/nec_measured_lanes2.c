@@ -19,6 +19,7 @@
 #include <math.h>
 
 #if NEC_M == 2
+NEC_LANE_MATH_BEGIN
 /* measured_check over lanes (two views, one constraint): Kuu' (4 x 4) per lane and its LDL^T pivots
  * (positive definite when all are > 0, as the Cholesky of measured_check); ok[p] &= the result. */
 static void lanes_check(const double *e, double XB[6][NEC_MEASURED_LANES], const double *D,
@@ -153,4 +154,5 @@ void nec_i_measured_points2(const double *e, const double *x, const double *D, c
         ok[p] = done[p];
     }
 }
+NEC_LANE_MATH_END
 #endif

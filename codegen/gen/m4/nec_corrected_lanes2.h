@@ -35,7 +35,7 @@
 #if defined(__GNUC__) && __GNUC__ >= 8 && !defined(__clang__) && defined(__AVX512F__) && NEC_MEASURED_LANES == 8
 #define NEC_LANES_WIDE __attribute__((noinline, target("prefer-vector-width=512")))
 #else
-#define NEC_LANES_WIDE
+#define NEC_LANES_WIDE __attribute__((noinline))
 #endif
 
 /* point_hessian for two views (one constraint): K (5 x 5) and B (5 x U) assembled as assemble_kkt does
@@ -128,6 +128,7 @@ static int point_hessian2(const nec_ws *ws, const double *xb, const double *D, d
  * done[p] = 1 for the lanes so added; a lane whose pivots fail (done 0) is left to point_hessian2.  check: ok comes
  * from nec_i_measured_points2 without its second-order test (lanes_check), made here instead: the first four
  * pivots of this LDL^T are that test's (the same expressions when not gn), ok[p] cleared where they fail. */
+NEC_LANE_MATH_BEGIN
 NEC_LANES_WIDE static void lanes_hessian2(const nec_ws *ws, const double *xb, const double *D, const double *w, const double *lam,
                            int *ok, int count, int gn, int check, double HL[NUT][NEC_MEASURED_LANES],
                            double SL[9][NEC_MEASURED_LANES], int *done)
@@ -232,6 +233,8 @@ NEC_LANES_WIDE static void lanes_hessian2(const nec_ws *ws, const double *xb, co
     if (check)
         for (p = 0; p < count; ++p) ok[p] = ok[p] && PD[p] != 0.0;
 }
+
+NEC_LANE_MATH_END
 
 /* Hu (upper) -= 4 and s += the lanes' sums of lanes_hessian2, once per evaluation. */
 static void fold_lanes2(double HL[NUT][NEC_MEASURED_LANES], double SL[9][NEC_MEASURED_LANES], double *Hu, double *s)

@@ -232,6 +232,22 @@ int nec_i_measured_point(const double *e, const double *x, const double *D, cons
 /* nec_measured_lanes2.c: nec_i_measured_point for up to NEC_MEASURED_LANES consecutive points (x, w, xbar of
  * point p at 6 p, p); check 0: ok is "settled", the second-order test left to the caller (lanes_hessian2 of nec_corrected_lanes2.h). */
 #define NEC_MEASURED_LANES 8
+/* The lane loops (nec_measured_lanes2.c, lanes_hessian2) select with a ? b : c where an arm holds a division or
+ * a comparison of a lane that may be NaN, and keep a lane's state with s[p] = c ? v : s[p], which gcc turns into
+ * a conditional store.  gcc if-converts such a loop, and so vectorizes it, only where the target masks (AVX-512;
+ * AVX2 masks the stores but not the arithmetic) or where it may assume no trap and write a location the source
+ * writes conditionally: without AVX-512 (AVX2; SSE2, the portable -O3 build) the loops stayed scalar.  Both
+ * assumptions hold here: no trap handler is ever installed, and the conditionally stored arrays are the lanes'
+ * own (on the caller's stack, seen by no other thread).  The same numbers either way (benchmarks/compare_c_bits.py:
+ * the same bits); the speed: benchmarks/bench_isa_builds.py.  Clang assumes no traps by default. */
+#if defined(__GNUC__) && !defined(__clang__) && __GNUC__ >= 10
+#define NEC_LANE_MATH_BEGIN \
+    _Pragma("GCC push_options") _Pragma("GCC optimize(\"no-trapping-math\", \"allow-store-data-races\")")
+#define NEC_LANE_MATH_END _Pragma("GCC pop_options")
+#else
+#define NEC_LANE_MATH_BEGIN
+#define NEC_LANE_MATH_END
+#endif
 void nec_i_measured_points2(const double *e, const double *x, const double *D, const double *w, int count,
                             double *xbar, double *alpha, double *t, int *iterations, int *ok, int check);
 #endif
