@@ -113,6 +113,100 @@ def test_claims_of_malformed_outputs(tmp_path, capsys, summary, csv, what):
     assert len(err.strip().splitlines()) == 1 and what.split(":")[0] in err
 
 
+METHODS_6_2 = {k: {"rotation_deg_mean": [e], "translation_deg_mean": [e]}
+              for k, e in (("multi_view", 1.0), ("two_view", 2.0), ("eight_point", 3.0))}
+
+
+def _claims_outputs(tmp_path, **replace):
+    """A small valid set of nec reproduce outputs (fig6.2, fig6.3, fig6.4), each file's text replaceable."""
+    combo = {"rectilinear": False, "translation_deg_mean": 1.0, "translation_deg_median": 1.0,
+             "rotation_deg_mean": 1.0, "status_counts": {"converged": 1}}
+    case = {"motions": "XX-XX", "scales": [1.0, 1.1, 0.9], "status_counts": {"converged": 3}}
+    head = "trial,method,setting_index,status,scale_error,rotation_deg_mean,translation_deg_mean\n"
+    files = {
+        "fig6_2_summary.json": json.dumps({"noise_px": [1.0], "trials": 1, "methods": METHODS_6_2}),
+        "fig6_2_trials.csv": head + "".join(f"0,{k},0,converged,0.1,{e},{e}\n" for k, e in
+                                             (("multi_view", 1), ("two_view", 2), ("eight_point", 3))),
+        "fig6_3_summary.json": json.dumps({"method": "multi_view", "combinations": {
+            k: {**combo, "rectilinear": k[:2] == k[3:]} for k in ("XX-XX", "YY-XX", "ZZ-XX")}}),
+        "fig6_3_trials.csv": head + "".join(f"0,multi_view,{i},converged,0.1,1,1\n" for i in range(3)),
+        "fig6_4_summary.json": json.dumps({"method": "multi_view", "true_scale": 1.0,
+                                           "cases": {"rectilinear": case}}),
+        "fig6_4_trials.csv": head + "".join(f"{t},multi_view,0,converged,0.1,1,1\n" for t in range(3)),
+    }
+    for name, text in {**files, **replace}.items():
+        _file(tmp_path, text, name)
+
+
+def _drop_column(name: str) -> str:
+    """The fig6.2 trial table of _claims_outputs without the column name."""
+    rows = [r.split(",") for r in
+            ["trial,method,setting_index,status,scale_error,rotation_deg_mean,translation_deg_mean",
+             "0,multi_view,0,converged,0.1,1,1", "0,two_view,0,converged,0.1,2,2"]]
+    k = rows[0].index(name)
+    return "".join(",".join(r[:k] + r[k + 1:]) + "\n" for r in rows)
+
+
+def test_claims_of_the_small_valid_outputs(tmp_path):
+    _claims_outputs(tmp_path)
+    c = claims(tmp_path)
+    assert c["fig6.2"]["order_holds"] == {"rotation": [True], "translation": [True]}
+    assert c["fig6.3"]["hardest_axis_by_mean"] == "X" and c["fig6.4"]["rectilinear XX-XX"]["n"] == 3
+
+
+NOT_FIG6_2 = "fig6_2_summary.json: not a summary of nec reproduce fig6.2"
+NOT_TRIALS_6_2 = "fig6_2_trials.csv: not a trial table of nec reproduce fig6.2"
+
+
+@pytest.mark.parametrize("name, text, what", [
+    ("fig6_2_summary.json", "{}", rf"{NOT_FIG6_2} \(no key 'methods'\)"),  # was KeyError
+    ("fig6_2_summary.json", "[1]", rf"{NOT_FIG6_2} \(.*list"),  # was TypeError
+    ("fig6_2_summary.json", '{"noise_px": [1], "trials": 1, "methods": {"multi_view": {}}}',
+     rf"{NOT_FIG6_2} \(no key 'rotation_deg_mean'\)"),  # was KeyError
+    ("fig6_2_summary.json", json.dumps({"noise_px": [1], "trials": 1, "methods": {
+        **METHODS_6_2, "multi_view": {"rotation_deg_mean": "abc", "translation_deg_mean": [1.0]}}}),
+     rf"{NOT_FIG6_2} \(methods.multi_view.rotation_deg_mean is not a list of numbers\)"),  # was TypeError
+    ("fig6_2_summary.json", json.dumps({"noise_px": "1", "trials": 1, "methods": METHODS_6_2}),
+     rf"{NOT_FIG6_2} \(noise_px is not a list of numbers\)"),  # was a claim of the noise levels "1"
+    ("fig6_2_trials.csv", _drop_column("method"), rf"{NOT_TRIALS_6_2} \(no column 'method'\)"),  # was KeyError
+    ("fig6_2_trials.csv", _drop_column("setting_index"), rf"{NOT_TRIALS_6_2} \(no column 'setting_index'\)"),
+    ("fig6_2_trials.csv", _drop_column("trial"), rf"{NOT_TRIALS_6_2} \(no column 'trial'\)"),
+    ("fig6_2_trials.csv", "trial,method,setting_index,rotation_deg_mean\nx,multi_view,0,1\n",
+     rf"{NOT_TRIALS_6_2} \(invalid literal"),  # was ValueError
+    ("fig6_3_summary.json", '{"method": "multi_view", "combinations": {"XX-XX": {"translation_deg_mean": 1}}}',
+     r"fig6_3_summary.json: not a summary of nec reproduce fig6.3 \(no key 'translation_deg_median'\)"),
+    ("fig6_3_summary.json", '{"combinations": {"XX-XX": {"translation_deg_mean": 1, "translation_deg_median": 1, '
+     '"rotation_deg_mean": "1"}}}',
+     r"fig6_3_summary.json: not a summary of nec reproduce fig6.3 \(combinations.XX-XX.rotation_deg_mean is not a "
+     r"number\)"),  # was a numpy UFuncTypeError
+    ("fig6_3_trials.csv", "method,setting_index\nmulti_view,0\n",
+     r"fig6_3_trials.csv: not a trial table of nec reproduce fig6.3 \(no column 'status'\)"),
+    ("fig6_4_summary.json", "{}", r"fig6_4_summary.json: not a summary of nec reproduce fig6.4 \(no key 'cases'\)"),
+    ("fig6_4_summary.json", '{"method": "m", "true_scale": 1, "cases": {"r": {"motions": "XX-XX", "scales": "abc"}}}',
+     r"fig6_4_summary.json: not a summary of nec reproduce fig6.4 \(cases.r.scales is not a list of numbers\)"),
+    ("fig6_4_trials.csv", "method,setting_index,status\nmulti_view,0,converged\n",
+     r"fig6_4_trials.csv: not a trial table of nec reproduce fig6.4 \(no column 'scale_error'\)"),
+])
+def test_claims_of_outputs_without_a_key_or_of_a_wrong_type(tmp_path, capsys, name, text, what):
+    """Was a KeyError / TypeError / ValueError traceback; now one line naming the file, exit 2, nothing on stdout."""
+    _claims_outputs(tmp_path, **{name: text})
+    with pytest.raises(InputError, match=what):
+        claims(tmp_path)
+    assert claims_main([str(tmp_path)]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith(f"claims: error: {tmp_path / name}: not a ")
+
+
+def test_claims_of_a_level_where_a_method_failed(tmp_path):
+    """A mean of None (every trial of the level failed) leaves that level's order unknown (was a TypeError)."""
+    methods = {k: {"rotation_deg_mean": [e, 1.0], "translation_deg_mean": [e, 1.0]}
+               for k, e in (("multi_view", 1.0), ("two_view", None), ("eight_point", 3.0))}
+    _claims_outputs(tmp_path, **{"fig6_2_summary.json": json.dumps(
+        {"noise_px": [1.0, 2.0], "trials": 1, "methods": methods})})
+    assert claims(tmp_path)["fig6.2"]["order_holds"]["rotation"] == [None, False]
+
+
 # --- 2. writing a large tracks file -----------------------------------------------------------------
 
 @pytest.fixture(scope="module")

@@ -27,6 +27,8 @@ import argparse
 import csv
 import io
 import sys
+from collections.abc import Container, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +51,47 @@ def _load(path: Path):
         return list(csv.DictReader(io.StringIO(text)))
     except csv.Error as exc:
         raise InputError(f"{path}: malformed CSV ({exc})") from None
+
+
+@contextmanager
+def _reading(path: Path, figure: str) -> Iterator[None]:
+    """Within it, a missing key or column or a value of the wrong type (KeyError, TypeError, ValueError, ...)
+    met in the values :func:`_load` read from path is a one-line InputError naming path."""
+    what, key = ("a summary", "key") if path.suffix == ".json" else ("a trial table", "column")
+    try:
+        yield
+    except InputError:
+        raise
+    except KeyError as exc:
+        raise InputError(f"{path}: not {what} of nec reproduce {figure} (no {key} {exc.args[0]!r})") from None
+    except (TypeError, ValueError, AttributeError, IndexError) as exc:
+        detail = " ".join(str(exc).split())[:200] or type(exc).__name__
+        raise InputError(f"{path}: not {what} of nec reproduce {figure} ({detail})") from None
+
+
+def _is_number(x) -> bool:
+    """A JSON number (not a bool) or None (the summaries' value where no trial gave a finite one)."""
+    return x is None or (isinstance(x, (int, float)) and not isinstance(x, bool))
+
+
+def _numbers(v, name: str) -> list:
+    """v if it is a list of numbers (or None), else a TypeError naming it."""
+    if not isinstance(v, list) or not all(_is_number(x) for x in v):
+        raise TypeError(f"{name} is not a list of numbers")
+    return v
+
+
+def _number_fields(e: dict, keys: tuple[str, ...], name: str) -> dict:
+    """e if each of its keys holds a number (or None), else a KeyError or TypeError naming the first that does not."""
+    for k in keys:
+        if not _is_number(e[k]):
+            raise TypeError(f"{name}.{k} is not a number")
+    return e
+
+
+def _differences(a: list, b: list) -> list:
+    """b - a level by level, None where either is None."""
+    return [None if x is None or y is None else y - x for x, y in zip(a, b)]
 
 
 def _per_trial(rows, method: str, setting: int, what: str) -> dict[int, float]:
@@ -108,45 +151,52 @@ def win_rate(rows, a: str, b: str, setting: int, what: str) -> float:
     return float(np.mean([ea[t] < eb[t] for t in common])) if common else float("nan")
 
 
-def claim_fig6_2(d: Path) -> dict:
-    s = _load(d / "fig6_2_summary.json")
-    rows = _load(d / "fig6_2_trials.csv")
+def summary_fig6_2(s: dict) -> dict:
+    """The part of claim 1 read from the summary alone (``win_rates`` left empty for the trials to fill).
+
+    A level where a method has no mean (every trial failed) has an order of None."""
     m = s["methods"]
-    out = {"noise_px": s["noise_px"], "trials": s["trials"], "order_holds": {}, "win_rates": {}}
+    out = {"noise_px": _numbers(s["noise_px"], "noise_px"), "trials": s["trials"], "order_holds": {},
+           "win_rates": {}}
     for what in ("rotation", "translation"):
-        mv, tv, ep = (m[k][f"{what}_deg_mean"] for k in ("multi_view", "two_view", "eight_point"))
-        out["order_holds"][what] = [a < b < c for a, b, c in zip(mv, tv, ep)]
-        out["win_rates"][what] = {
-            "multi_view<two_view": [win_rate(rows, "multi_view", "two_view", k, what)
-                                    for k in range(len(s["noise_px"]))],
-            "two_view<eight_point": [win_rate(rows, "two_view", "eight_point", k, what)
-                                     for k in range(len(s["noise_px"]))],
-        }
+        key = f"{what}_deg_mean"
+        mv, tv, ep = (_numbers(m[k][key], f"methods.{k}.{key}") for k in ("multi_view", "two_view", "eight_point"))
+        out["order_holds"][what] = [None if None in (a, b, c) else a < b < c for a, b, c in zip(mv, tv, ep)]
         if "constrained" in m:
-            c = m["constrained"][f"{what}_deg_mean"]
-            out.setdefault("constrained_minus_multi_view", {})[what] = [
-                None if a is None or b is None else b - a for a, b in zip(mv, c)]
+            c = _numbers(m["constrained"][key], f"methods.constrained.{key}")
+            out.setdefault("constrained_minus_multi_view", {})[what] = _differences(mv, c)
     med = s.get("medians", {})
     if med:
         out["translation_deg_median"] = {k: v["translation_deg_median"] for k, v in med.items()}
         if "constrained" in med:
             out["constrained_minus_multi_view_median"] = {
-                what: [None if a is None or b is None else b - a for a, b in
-                       zip(med["multi_view"][f"{what}_deg_median"], med["constrained"][f"{what}_deg_median"])]
+                what: _differences(med["multi_view"][f"{what}_deg_median"], med["constrained"][f"{what}_deg_median"])
                 for what in ("rotation", "translation")}
-    levels = range(len(s["noise_px"]))
     out["status_counts"] = {k: v for k, v in s.get("status_counts", {}).items() if k != "eight_point"}
-    nonlinear = tuple(k for k in ("two_view", "multi_view", "constrained") if k in m)
-    out["reversed_pairs"] = {k: [reversed_pairs(rows, k, i) for i in levels] for k in nonlinear}
-    out["far_off_trials_at_highest_noise"] = far_off_trials(rows, len(s["noise_px"]) - 1,
-                                                            ("eight_point", *nonlinear))
     return out
 
 
-def claim_fig6_3(d: Path) -> dict:
-    s = _load(d / "fig6_3_summary.json")
-    rows = _load(d / "fig6_3_trials.csv")
-    combos = s["combinations"]
+def claim_fig6_2(d: Path) -> dict:
+    """Claim 1 from fig6_2_summary.json and fig6_2_trials.csv; a malformed one is an InputError naming it."""
+    s_path, t_path = d / "fig6_2_summary.json", d / "fig6_2_trials.csv"
+    s, rows = _load(s_path), _load(t_path)
+    with _reading(s_path, "fig6.2"):
+        out = summary_fig6_2(s)
+        nonlinear = tuple(k for k in ("two_view", "multi_view", "constrained") if k in s["methods"])
+    levels = range(len(out["noise_px"]))
+    with _reading(t_path, "fig6.2"):
+        for what in ("rotation", "translation"):
+            out["win_rates"][what] = {f"{a}<{b}": [win_rate(rows, a, b, k, what) for k in levels]
+                                      for a, b in (("multi_view", "two_view"), ("two_view", "eight_point"))}
+        out["reversed_pairs"] = {k: [reversed_pairs(rows, k, i) for i in levels] for k in nonlinear}
+        out["far_off_trials_at_highest_noise"] = far_off_trials(rows, len(levels) - 1, ("eight_point", *nonlinear))
+    return out
+
+
+def summary_fig6_3(combos: dict) -> dict:
+    """The part of claim 2 read from the summary's combinations alone."""
+    means = ("translation_deg_mean", "translation_deg_median", "rotation_deg_mean")
+    combos = {k: _number_fields(e, means, f"combinations.{k}") for k, e in combos.items()}
     axis = {}
     for a in "XYZ":
         g = [e for k, e in combos.items() if k[0] == a]
@@ -162,9 +212,19 @@ def claim_fig6_3(d: Path) -> dict:
             "rectilinear_translation_deg_mean": float(np.mean(rect)),
             "generic_translation_deg_mean": float(np.mean(gen)),
             "worst_combination": worst,
-            "status_counts": {k: e["status_counts"] for k, e in combos.items()},
-            "scale_error_by_status": {k: status_groups(rows, s["method"], i)
-                                      for i, k in enumerate(combos)}}
+            "status_counts": {k: e["status_counts"] for k, e in combos.items()}}
+
+
+def claim_fig6_3(d: Path) -> dict:
+    """Claim 2 from fig6_3_summary.json and fig6_3_trials.csv; a malformed one is an InputError naming it."""
+    s_path, t_path = d / "fig6_3_summary.json", d / "fig6_3_trials.csv"
+    s, rows = _load(s_path), _load(t_path)
+    with _reading(s_path, "fig6.3"):
+        combos = s["combinations"]
+        out, method = summary_fig6_3(combos), s["method"]
+    with _reading(t_path, "fig6.3"):
+        out["scale_error_by_status"] = {k: status_groups(rows, method, i) for i, k in enumerate(combos)}
+    return out
 
 
 def jarque_bera_p(v: np.ndarray) -> float:
@@ -195,18 +255,28 @@ def scale_stats(scales: list, true: float) -> dict:
             "jarque_bera_p_middle_90pct": p}
 
 
-def claim_fig6_4(d: Path) -> dict:
+def summary_fig6_4(s: dict, skip: Container[str]) -> dict[str, tuple[int, dict]]:
+    """Per case "name motions" not in skip: its setting index and the part of claim 3 read from the summary."""
     out = {}
-    for path in sorted(d.glob("fig6_4*_summary.json")):
-        s = _load(path)
-        rows = _load(path.with_name(path.name.replace("_summary.json", "_trials.csv")))
-        for k, (name, c) in enumerate(s["cases"].items()):
-            key = f"{name} {c['motions']}"
-            if key in out:
-                continue
-            out[key] = scale_stats(c["scales"], s["true_scale"])
-            out[key]["status_counts"] = c["status_counts"]
-            out[key]["scale_error_by_status"] = status_groups(rows, s["method"], k)
+    for k, (name, c) in enumerate(s["cases"].items()):
+        key = f"{name} {c['motions']}"
+        if key not in skip:
+            out[key] = (k, {**scale_stats(_numbers(c["scales"], f"cases.{name}.scales"), s["true_scale"]),
+                            "status_counts": c["status_counts"]})
+    return out
+
+
+def claim_fig6_4(d: Path) -> dict:
+    """Claim 3 from every fig6_4*_summary.json and its trials CSV; a malformed one is an InputError naming it."""
+    out = {}
+    for s_path in sorted(d.glob("fig6_4*_summary.json")):
+        t_path = s_path.with_name(s_path.name.replace("_summary.json", "_trials.csv"))
+        s, rows = _load(s_path), _load(t_path)
+        with _reading(s_path, "fig6.4"):
+            cases, method = summary_fig6_4(s, out), s["method"]
+        with _reading(t_path, "fig6.4"):
+            for key, (k, stats) in cases.items():
+                out[key] = {**stats, "scale_error_by_status": status_groups(rows, method, k)}
     return out
 
 
