@@ -291,7 +291,17 @@ def test_reproduce_with_an_infinite_noise(tmp_path, capsys):
 @pytest.mark.parametrize("t, what", [("1", "real number, got str"), (None, "real number, got NoneType"),
                                      (True, "real number, got bool"), ([1.0], "real number, got list"),
                                      (math.nan, "finite, got nan"), (-math.inf, "finite, got -inf"),
-                                     (10**400, "finite, got an integer beyond")])
+                                     (10**400, "finite, got an integer beyond"),
+                                     (np.bool_(True), "real number, got bool"),
+                                     (np.array(True), "real number, got ndarray"),
+                                     (np.complex128(0.5), "real number, got complex128"),
+                                     (np.array(0.5 + 0j), "real number, got ndarray"),
+                                     (np.array("1"), "real number, got ndarray"),
+                                     (np.array(0.5, dtype=object), "real number, got ndarray"),
+                                     (np.array([0.5]), "real number, got ndarray"),
+                                     (np.ones((1, 1)), "real number, got ndarray"),
+                                     (np.array(np.inf), "finite, got inf"), (np.float32(np.nan), "finite, got nan"),
+                                     (np.array(np.nan, dtype=np.float16), "finite, got nan")])
 def test_exp_time(t, what):
     man = MotionManifold(3)
     point = man.random_point(np.random.default_rng(0))
@@ -304,3 +314,14 @@ def test_exp_time_valid_unchanged():
     point, d = man.random_point(np.random.default_rng(0)), np.full(11, 0.01)
     for t in (2, 0.5, np.float64(0.5), np.float32(0.25)):
         assert np.array_equal(man.exp(point, d, t).rotations, man.exp(point, d * float(t)).rotations)
+
+
+@pytest.mark.parametrize("t", [np.array(0.5), np.array(0.25, dtype=np.float32), np.array(2), np.array(3, dtype=np.uint8),
+                               np.float16(0.5), np.int64(2), np.uint8(3), np.array(0.5)[()], np.float64(2) * 0.25])
+def test_exp_time_of_numpy(t):
+    """A 0-d integer or floating array was refused ("must be a real number, got ndarray"); numpy scalars kept."""
+    man = MotionManifold(3)
+    point, d = man.random_point(np.random.default_rng(0)), np.full(11, 0.01)
+    assert MotionManifold.check_time(t) == float(t) and type(MotionManifold.check_time(t)) is float
+    assert np.array_equal(man.exp(point, d, t).translations, man.exp(point, d * float(t)).translations)
+    assert np.array_equal(man.retraction(point, d, t).rotations, man.exp(point, d, float(t)).rotations)

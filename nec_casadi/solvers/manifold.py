@@ -84,7 +84,10 @@ class MotionManifold:
 
     @staticmethod
     def check_time(t) -> float:
-        """``t`` as a float if it is a finite real number (not a bool), else an InputError naming it."""
+        """``t`` as a float if it is a finite real number (not a bool; a numpy scalar or a 0-d integer or
+        floating array included), else an InputError naming it."""
+        if isinstance(t, np.ndarray) and t.ndim == 0 and t.dtype.kind in "iuf":
+            t = t[()]  # the numpy scalar
         if isinstance(t, bool) or not isinstance(t, Real):
             raise InputError(f"the geodesic time t must be a real number, got {type(t).__name__} {str(t)[:20]!r}")
         try:
