@@ -132,6 +132,26 @@ def portable(flags: tuple[str, ...]) -> tuple[str, ...]:
     return tuple(f for f in flags if f != "-march=native")
 
 
+# The compiler's predefined macros of the vector extensions, widest first (vector_extension).
+VECTOR_MACROS = (("__AVX512F__", "avx512f"), ("__AVX2__", "avx2"), ("__AVX__", "avx"), ("__SSE2__", "sse2"),
+                 ("__ARM_NEON", "neon"))
+
+
+def vector_extension(flags: tuple[str, ...]) -> str | None:
+    """The widest vector extension that code built with ``flags`` uses ("avx512f", "avx2", "avx", "sse2", "neon",
+    "none"), from the compiler's predefined macros (``cc -dM -E``); None without a compiler.  The C build's
+    speed depends on it (docs/benchmarks.md, "The lane loops without AVX-512"), so ``nec bench`` records it."""
+    try:
+        proc = subprocess.run([compiler(), *flags, "-dM", "-E", "-x", "c", "-"], input="", capture_output=True,
+                              text=True, timeout=30)
+    except (SolverError, OSError, subprocess.SubprocessError):
+        return None
+    if proc.returncode != 0:
+        return vector_extension(portable(flags)) if "-march=native" in flags else None
+    defined = {line.split()[1] for line in proc.stdout.splitlines() if line.startswith("#define ")}
+    return next((name for macro, name in VECTOR_MACROS if macro in defined), "none")
+
+
 def compile_shared(out: Path, build_dir: Path, flags: tuple[str, ...], options: list[str], inputs: list[str],
                    libs: list[str], what: str) -> bool:
     """Compile ``inputs`` into the shared object ``out`` inside ``build_dir`` (then renamed, so that a

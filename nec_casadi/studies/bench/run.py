@@ -24,6 +24,7 @@ from functools import partial
 
 import numpy as np
 
+from nec_casadi.backends.c_build import cflags, vector_extension
 from nec_casadi.errors import NecError
 from nec_casadi.studies.bench import ours, peers
 from nec_casadi.studies.bench.cases import BenchCase, Trial, case_trials
@@ -253,8 +254,10 @@ def machine() -> dict:
     except OSError:
         pass
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
+    flags = cflags()
     return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
             "python": platform.python_version(),
+            "c_build": {"flags": " ".join(flags), "vector_extension": vector_extension(flags)},
             "load_average_1min_at_start": round(load[0], 2) if load else None}
 
 
