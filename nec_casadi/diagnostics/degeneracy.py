@@ -219,7 +219,7 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
     ``backend`` "c": all pairs in one call of the generated C (:func:`rotation_only_c`, the same
     S_R to rounding), "python": numpy; ``eigen``: the eigendecomposition of the symmetrized
     ``hessian`` when known (observability.motion_covariance); ``flat_stop``: a solve not converged
-    ended by a flat model (stalled ill-conditioned, trust region collapsed), then tested by
+    ended by a flat model (:func:`flat_stop`), then tested by
     :func:`unconverged_verdict`.
     """
     from nec_casadi.diagnostics.observability import motion_covariance, motion_std, noise_sigma
@@ -272,6 +272,10 @@ def judge_degeneracy(x: np.ndarray, visible: np.ndarray, K, metric: str, objecti
 
 
 FLAT_STOPS = ("stalled_ill_conditioned", "trust_region_collapsed")  # stops explained by a flat model
+# A solve out of iterations after this many crept on a flat model too (F_n on noisy three-view pure rotations:
+# 108-118 iterations, 6 of 80 at n = 100, 300); a short budget (max_iterations=1 on generic scenes: 11 false notes
+# in 180) ends anywhere, so it is not tested.
+LONG_SOLVE_ITERATIONS = 50
 SECOND_START_MAX_POINTS = 200  # wrong minima are a small-n effect; above this the check is skipped
 MUCH_LOWER = 0.8  # a second start below this fraction of F_n makes the result suspect
 
@@ -393,6 +397,13 @@ def predicted_std(res, mask: np.ndarray, motion) -> tuple[np.ndarray, np.ndarray
     return rep.rotation_deg, rep.translation_deg
 
 
+def flat_stop(res) -> bool:
+    """Whether an unconverged solve ended by a flat model: a FLAT_STOPS status, or out of iterations after
+    LONG_SOLVE_ITERATIONS or more (the pure-rotation test of :func:`unconverged_verdict` then runs)."""
+    status = str(res.status)
+    return status in FLAT_STOPS or (status == "max_iterations" and res.iterations >= LONG_SOLVE_ITERATIONS)
+
+
 def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: str, motion,
                     options=None, solve=None, counts: tuple | None = None, D: np.ndarray | None = None,
                     visible: np.ndarray | None = None, backend: str = "python", eigen=None) -> Degeneracy:
@@ -413,7 +424,7 @@ def assess_estimate(res, cost, tracks, x: np.ndarray, mask: np.ndarray, metric: 
     visible = tracks.visible if visible is None else visible
     D = noise_metric(tracks.K, tracks.m, metric) if D is None else D
     verdict = judge_degeneracy(x, visible, tracks.K, metric, res.value, mask, motion, res.hessian,
-                               res.converged, D, backend, eigen, str(res.status) in FLAT_STOPS)
+                               res.converged, D, backend, eigen, flat_stop(res))
     std = (verdict.rotation_std, verdict.translation_std) if verdict.rotation_std else (
         predicted_std(res, mask, motion) if res.converged else None)  # the verdict's covariance, when it has one
     pairs = pair_consistency(x, visible, D, mask, motion, res.converged, getattr(cost, "loss", "trivial"), std,

@@ -7,7 +7,7 @@ import pytest
 from nec_casadi.data.scenes import SceneSpec, simulate
 from nec_casadi.data.tracks import noise_metric
 from nec_casadi.diagnostics import rotation_null
-from nec_casadi.diagnostics.degeneracy import judge_degeneracy
+from nec_casadi.diagnostics.degeneracy import LONG_SOLVE_ITERATIONS, flat_stop, judge_degeneracy
 from nec_casadi.geometry import project_to_so3
 from nec_casadi.solvers.estimate import estimate_motion
 from nec_casadi.solvers.newton import NewtonOptions
@@ -108,6 +108,24 @@ def test_a_stalled_solve_of_a_pure_rotation_is_explained():
         cut = estimate_motion(_pair(20, seed, 1.0, "XX-YY-XY")[0], backend="c", estimator="fn",
                               options=NewtonOptions(max_iterations=1))
         assert not cut.converged and not any("observable" in s for s in cut.notes)
+
+
+def test_a_long_solve_out_of_iterations_is_tested_as_a_flat_stop():
+    """F_n on a noisy 3-view pure rotation (n = 300, seed 4) runs out of iterations after 116: explained as a
+    stalled solve is (flat_stop: out of iterations after LONG_SOLVE_ITERATIONS or more); a short budget is not."""
+    t = simulate(SceneSpec(motions="XX-YY", points=300, noise_px=1.0, tr_ratio=0.0, seed=4))
+    est = estimate_motion(t, backend="c", estimator="fn")
+    assert str(est.status) == "max_iterations" and est.iterations >= LONG_SOLVE_ITERATIONS
+    assert any("likely not observable: the solve did not converge" in s for s in est.notes)
+
+    class Res:
+        def __init__(self, status, iterations):
+            self.status, self.iterations = status, iterations
+
+    assert flat_stop(Res("max_iterations", LONG_SOLVE_ITERATIONS))
+    assert not flat_stop(Res("max_iterations", LONG_SOLVE_ITERATIONS - 1))
+    assert flat_stop(Res("stalled_ill_conditioned", 3)) and flat_stop(Res("trust_region_collapsed", 3))
+    assert not flat_stop(Res("non_finite", 200))
 
 
 def test_undefined_linearizations_keep_the_nominal_threshold():
