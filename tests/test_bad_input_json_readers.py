@@ -207,6 +207,19 @@ def test_claims_of_a_level_where_a_method_failed(tmp_path):
     assert claims(tmp_path)["fig6.2"]["order_holds"]["rotation"] == [None, False]
 
 
+def test_claims_of_a_combination_where_every_trial_failed(tmp_path):
+    """Means of None (every trial of the combination failed) are left out of the means over combinations."""
+    ok = {"translation_deg_mean": 2.0, "translation_deg_median": 1.5, "rotation_deg_mean": 0.5}
+    failed = dict.fromkeys(ok, None)
+    combos = {k: {**e, "rectilinear": k[:2] == k[3:], "status_counts": {"converged": 1}}
+              for k, e in (("XX-XX", ok), ("YY-XX", failed), ("ZZ-XX", {**ok, "translation_deg_mean": 3.0}))}
+    _claims_outputs(tmp_path, **{"fig6_3_summary.json": json.dumps({"method": "multi_view", "combinations": combos})})
+    out = claims(tmp_path)["fig6.3"]
+    assert out["by_translation_axis"]["Y"]["translation_deg_mean"] is None
+    assert out["hardest_axis_by_mean"] == "Z" and out["worst_combination"] == "ZZ-XX"
+    assert out["generic_translation_deg_mean"] == 3.0 and out["rectilinear_translation_deg_mean"] == 2.0
+
+
 # --- 2. writing a large tracks file -----------------------------------------------------------------
 
 @pytest.fixture(scope="module")

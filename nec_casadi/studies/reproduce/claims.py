@@ -193,25 +193,37 @@ def claim_fig6_2(d: Path) -> dict:
     return out
 
 
+def _mean_of(values) -> float | None:
+    """The mean of the values that are not None (a combination where every trial failed has None), or None."""
+    v = [x for x in values if x is not None]
+    return float(np.mean(v)) if v else None
+
+
+def _largest(d: dict, value) -> str | None:
+    """The key of d with the largest value(d[key]) that is not None, or None."""
+    keys = [k for k in d if value(d[k]) is not None]
+    return max(keys, key=lambda k: value(d[k])) if keys else None
+
+
 def summary_fig6_3(combos: dict) -> dict:
-    """The part of claim 2 read from the summary's combinations alone."""
+    """The part of claim 2 read from the summary's combinations alone (a combination whose means are None,
+    every trial failed, is left out of the means over combinations)."""
     means = ("translation_deg_mean", "translation_deg_median", "rotation_deg_mean")
     combos = {k: _number_fields(e, means, f"combinations.{k}") for k, e in combos.items()}
     axis = {}
     for a in "XYZ":
         g = [e for k, e in combos.items() if k[0] == a]
-        axis[a] = {"translation_deg_mean": float(np.mean([e["translation_deg_mean"] for e in g])),
-                   "translation_deg_median_of_combinations_mean": float(np.mean([e["translation_deg_median"] for e in g])),
-                   "rotation_deg_mean": float(np.mean([e["rotation_deg_mean"] for e in g]))}
+        axis[a] = {"translation_deg_mean": _mean_of(e["translation_deg_mean"] for e in g),
+                   "translation_deg_median_of_combinations_mean": _mean_of(e["translation_deg_median"] for e in g),
+                   "rotation_deg_mean": _mean_of(e["rotation_deg_mean"] for e in g)}
     rect = [e["translation_deg_mean"] for e in combos.values() if e["rectilinear"]]
     gen = [e["translation_deg_mean"] for e in combos.values() if not e["rectilinear"]]
-    worst = max(combos, key=lambda k: combos[k]["translation_deg_mean"])
     return {"by_translation_axis": axis,
-            "hardest_axis_by_mean": max(axis, key=lambda a: axis[a]["translation_deg_mean"]),
-            "hardest_axis_by_median": max(axis, key=lambda a: axis[a]["translation_deg_median_of_combinations_mean"]),
-            "rectilinear_translation_deg_mean": float(np.mean(rect)),
-            "generic_translation_deg_mean": float(np.mean(gen)),
-            "worst_combination": worst,
+            "hardest_axis_by_mean": _largest(axis, lambda e: e["translation_deg_mean"]),
+            "hardest_axis_by_median": _largest(axis, lambda e: e["translation_deg_median_of_combinations_mean"]),
+            "rectilinear_translation_deg_mean": _mean_of(rect),
+            "generic_translation_deg_mean": _mean_of(gen),
+            "worst_combination": _largest(combos, lambda e: e["translation_deg_mean"]),
             "status_counts": {k: e["status_counts"] for k, e in combos.items()}}
 
 
