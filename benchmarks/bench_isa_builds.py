@@ -95,7 +95,7 @@ def main() -> None:
     pq = [peers.poselib_prepare(t) for t in trials]
     calls["poselib"] = [lambda q=q: peers.poselib_refine_prepared(q) for q in pq]
     warm = {k: warm_time(v, args.rounds) for k, v in calls.items()}
-    cold = {k: cold_time(v, max(1, args.rounds // 2)) for k, v in calls.items()}
+    cold = {k: cold_time(v, args.rounds) for k, v in calls.items()}
     restore_threads(threads)
     row = {"flags": {label(f): f for f in flag_sets}}
     row.update({f"warm_{k}_us": round(v * 1e6, 2) for k, v in warm.items()})

@@ -116,10 +116,14 @@ NEC_INLINE double point_terms_m2(nec_ws *ws, const double *x, const double *D, c
 /* points per block of point_terms_m2_block: one vector register of doubles per quantity (AVX-512: 8,
  * with nec_i_evaluate_complete compiled for 512-bit vectors and with a * b + c contracted to fused
  * multiply-adds, NEC_EVALUATE_TUNING: about 1.5x and 1.1x faster; the sums' rounding differs by a few
- * ulps, -std=c99 contracts nothing elsewhere; else 4, AVX2) */
+ * ulps, -std=c99 contracts nothing elsewhere); AVX2: 8 too, two registers per quantity (the corrected
+ * two-view solve 28.2-28.9 -> 24.6-25.8 us against 4 lanes, benchmarks/bench_isa_builds.py's build; the
+ * lanes' sums in another order: other rounding than 4 lanes); else 4 (SSE2: 8 no faster) */
 #if defined(__AVX512F__) && defined(__GNUC__) && !defined(__clang__)
 #define M2_LANES 8
 #define NEC_EVALUATE_TUNING __attribute__((target("prefer-vector-width=512"), optimize("fp-contract=fast")))
+#elif defined(__AVX2__)
+#define M2_LANES 8
 #else
 #define M2_LANES 4
 #endif
