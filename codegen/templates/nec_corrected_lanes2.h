@@ -29,7 +29,7 @@
 #if defined(__GNUC__) && __GNUC__ >= 8 && !defined(__clang__) && defined(__AVX512F__) && NEC_MEASURED_LANES == 8
 #define NEC_LANES_WIDE __attribute__((noinline, target("prefer-vector-width=512")))
 #else
-#define NEC_LANES_WIDE __attribute__((noinline))
+#define NEC_LANES_WIDE
 #endif
 
 /* point_hessian for two views (one constraint): K (5 x 5) and B (5 x U) assembled as assemble_kkt does
