@@ -17,7 +17,8 @@ as rotation_only.transfer_block), S_R* = |z|^2 less its projection on the rotati
 columns; for an epipole direction p the epipolar residual of point i is the component of z_i along
 u_i(p) = L_i^-1 l_i / |L_i^-1 l_i|, l_i = (pi(R x_j) ; 1) x p (the line through the transferred
 point and the epipole: the first-order F_n term, 4 x the reprojection error), so the pair's F_n/4
-is S_E* = min over p (a fixed grid of directions on the half sphere: p and -p give the same lines)
+is S_E* = min over p (a fixed grid of directions on the half sphere, finer for fewer points:
+:func:`directions`; p and -p give the same lines)
 of sum (u_i . z_i)^2 less its projection on the rotation's columns.  sigma^2* = (sum over the
 tested pairs of S_E* + chi^2(the other degrees of freedom)) / dof, T* = (S_R* / dof_r) / sigma^2*,
 and the threshold is T*'s 99th percentile.  The samples are seeded: the verdict is deterministic.
@@ -25,7 +26,7 @@ Checked against the solves (m = 2, 1 px, one scene's geometry): T*'s mean 1.44, 
 n = 40, 100, 300 against the solves' 1.43, 1.24, 1.13 over 150 scenes; against a direct draw-by-draw
 evaluation and the solves in tests/diagnostics/test_rotation_null.py.  It is drawn only for pairs
 whose T is near the null (:func:`cap`), so a generic scene pays nothing; a pure rotation pays
-about 3-4 ms a pair (n = 100).
+about 22, 11, 6.5 and 6.5 ms a pair at n = 20, 40, 100 and 200 or more (the finer grid of the smaller pairs).
 
 References: paper Section 6.1 (T/R ratio, pure rotation), eq. 4.9 (D), 4.18 (F_n).
 """
@@ -37,11 +38,21 @@ import numpy as np
 from nec_casadi.diagnostics.rotation_only import procrustes_rotation
 
 SAMPLES = 200      # draws of the null per test
-DIRECTIONS = 150   # epipole directions on the half sphere (the grid's minimum is within 1-3% of 4x as many)
+DIRECTIONS = 150   # epipole directions on the half sphere at MAX_POINTS points (directions(n) below)
+MAX_DIRECTIONS = 1500  # the finest grid (at n <= 20)
 LEVEL = 0.99       # the threshold is this quantile of T* (1% of pure rotations called observable)
 CAP_FACTOR = 5.0   # the null is drawn only for T below 1 + CAP_FACTOR (nominal threshold - 1): above, observable
 MAX_POINTS = 200   # the null of a pair with more points uses an even subset of this many, its sums scaled
 SEED = 20011       # the draws' seed (the paper's year and a 1)
+
+
+def directions(n: int) -> int:
+    """The grid's size for a pair of n points: DIRECTIONS x MAX_POINTS direction-points a draw (the cost of
+    the largest pair), so a smaller pair gets a finer grid, between DIRECTIONS and MAX_DIRECTIONS.  A grid's
+    minimum is above the field's minimum over the sphere, so a coarse grid draws too light a tail of T*:
+    two-view pure rotations at n = 20 (200 seeds) called observable 8 times with 150 directions, 4 with 1500
+    (n = 40: 3 and 2 with 750; n = 100: 2 and 2 with 300).  References: Section 6.1."""
+    return int(min(MAX_DIRECTIONS, max(DIRECTIONS, DIRECTIONS * MAX_POINTS // max(n, 1))))
 
 
 def half_sphere(count: int) -> np.ndarray:
@@ -81,7 +92,7 @@ def pair_geometry(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray):
     yx[:, 1, 0], yx[:, 2, 0], yx[:, 2, 1] = y[:, 2], -y[:, 1], y[:, 0]
     Jr = Jp @ yx  # (n, 2, 3)
     Wr = np.stack([l11[:, None] * Jr[:, 0] + l21[:, None] * Jr[:, 1], l22[:, None] * Jr[:, 1]], axis=1)  # L^T Jr
-    P = half_sphere(DIRECTIONS)
+    P = half_sphere(directions(n))
     l0 = P[:, None, 2] * u1 - P[:, None, 1]  # the first two entries of (u0, u1, 1) x p, (G, n)
     l1 = P[:, None, 0] - P[:, None, 2] * u0
     q0, q1 = l0 / l11, (l1 - l21 * l0 / l11) / l22  # L^-1 l (L lower triangular)

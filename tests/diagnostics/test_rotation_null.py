@@ -23,7 +23,7 @@ def _draws_direct(a, b, D1, D2, Z):
     """The null's (S_R*, S_E*) draw by draw from the definitions: C, its Cholesky, the lines (u; 1) x p,
     least squares for the rotation's columns (np.linalg.lstsq), the minimum over the same directions."""
     R = project_to_so3((b / np.linalg.norm(b, axis=1)[:, None]).T @ (a / np.linalg.norm(a, axis=1)[:, None]))
-    P = rotation_null.half_sphere(rotation_null.DIRECTIONS)
+    P = rotation_null.half_sphere(rotation_null.directions(a.shape[0]))
     rows_r, rows_e = [], []
     for i in range(a.shape[0]):
         y = R @ a[i]
@@ -81,9 +81,10 @@ def test_thresholds_are_deterministic_and_above_the_nominal():
     assert first == again and first[0] > nominal
 
 
-@pytest.mark.parametrize("n,least", [(20, 27), (40, 29)])
+@pytest.mark.parametrize("n,least", [(20, 29), (40, 30)])
 def test_two_view_pure_rotation_flagged(n, least):
-    """m = 2, 1 px, 30 seeds: flagged in 29 and 30 (22 and 26 with the fixed threshold)."""
+    """m = 2, 1 px, 30 seeds: flagged in 29 and 30 (22 and 26 with the fixed threshold; 27 and 30 with the
+    150-direction grid at every n: rotation_null.directions)."""
     flagged = sum(any("not observable" in s for s in estimate_motion(_pair(n, seed)[0], backend="c").notes)
                   for seed in range(30))
     assert flagged >= least
@@ -126,6 +127,10 @@ def test_a_long_solve_out_of_iterations_is_tested_as_a_flat_stop():
     assert not flat_stop(Res("max_iterations", LONG_SOLVE_ITERATIONS - 1))
     assert flat_stop(Res("stalled_ill_conditioned", 3)) and flat_stop(Res("trust_region_collapsed", 3))
     assert not flat_stop(Res("non_finite", 200))
+
+
+def test_the_grid_is_finer_for_fewer_points():
+    assert [rotation_null.directions(n) for n in (5, 20, 40, 100, 200, 10_000)] == [1500, 1500, 750, 300, 150, 150]
 
 
 def test_undefined_linearizations_keep_the_nominal_threshold():
