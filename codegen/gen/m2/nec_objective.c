@@ -73,8 +73,9 @@ void nec_i_ws_free(nec_ws *ws)
     free(ws);
 }
 
+#if NEC_M == 2
 /* The workspace of nec_i_ws_alloc in the caller's memory (mem: NEC_WS_DOUBLES(nslots) doubles, mkey:
- * nslots^2 ints, zeroed here), released by ws_release (its moments). */
+ * nslots^2 ints, zeroed here), released by ws_release (its moments).  M = 2 only (nec_i_ws_open). */
 static nec_ws *ws_place(nec_ws *ws, double *mem, int *mkey, int nslots, const double *D)
 {
     size_t ns = (size_t)(nslots > 0 ? nslots : 1);
@@ -87,6 +88,7 @@ static void ws_release(nec_ws *ws)
 {
     free(ws->mom);
 }
+#endif
 
 nec_ws *nec_i_ws_open(nec_ws_local *local, const double *D)
 {
