@@ -47,8 +47,9 @@ SEED = 20011       # the draws' seed (the paper's year and a 1)
 
 
 def directions(n: int) -> int:
-    """The grid's size for a pair of n points: DIRECTIONS x MAX_POINTS direction-points a draw (the cost of
-    the largest pair), so a smaller pair gets a finer grid, between DIRECTIONS and MAX_DIRECTIONS.  A grid's
+    """The grid's size for a pair of n points: DIRECTIONS x MAX_POINTS direction-points a draw, so a smaller
+    pair gets a finer grid, between DIRECTIONS and MAX_DIRECTIONS (the per-direction work dominates: 22 ms a
+    pair at n = 20 against 6.5 ms at 200).  A grid's
     minimum is above the field's minimum over the sphere, so a coarse grid draws too light a tail of T*:
     two-view pure rotations at n = 20 (200 seeds) called observable 8 times with 150 directions, 4 with 1500
     (n = 40: 3 and 2 with 750; n = 100: 2 and 2 with 300).  References: Section 6.1."""
