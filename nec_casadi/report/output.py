@@ -158,15 +158,6 @@ def write_json_atomic(path: str | Path, obj, indent: int = 1) -> None:
     write_text_atomic(path, writer=write)
 
 
-def check_positive(value: float | None, option: str, upper: float = 1e300) -> float | None:
-    """A finite number in (0, upper] (None passes: "use the default")."""
-    if value is None:
-        return None
-    if not (math.isfinite(value) and 0 < value <= upper):
-        raise InputError(f"{option} must be a finite number in (0, {upper:g}] (got {value:g})")
-    return value
-
-
 def _pseudo(path: Path) -> bool:
     s = str(path)
     return any(s == p or s.startswith(p + "/") for p in PSEUDO_FILE_SYSTEMS)
