@@ -12,7 +12,8 @@ the corrected estimator alone (``nec_corrected_newton_path`` through ctypes on a
 m2_n100_1px, its shared start, the inputs of ``ours.nec_c_corrected_solver_prepare``), interleaved with PoseLib's
 ``refine_relative_pose`` (TRIVIAL loss, the same start; PoseLib's wheel is one build for every machine).
 
-Warm: per round, each method is called 5 times on every trial in a row; the best round's mean per call.
+Warm: ``bench_corrected_m2.best_times`` (per round and trial, 20 calls in a row; the best round per trial, the
+mean over the trials), the methods interleaved trial by trial.
 Cold: every call right after a 500 us pure-Python spin (the state between the calls of ``nec bench``), the
 median.  ``--old-dir DIR``: also time ``DIR/<name>.so`` for every flag set, with ``<name>`` the flag set's
 label (native, avx2, sse2 or its flags joined by "_"), e.g. libraries built from another revision's worktree
@@ -29,7 +30,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_corrected_m2 import raw_call  # this folder (the script's own, first on sys.path)
+from bench_corrected_m2 import (  # this folder (the script's own, first on sys.path)
+    best_times,
+    raw_call,
+)
 
 from nec_casadi.backends.c_abi import declare
 from nec_casadi.backends.c_build import build_library
@@ -39,7 +43,6 @@ from nec_casadi.studies.bench.threads import limit_threads, restore_threads
 
 DEFAULT_FLAGS = ("-O3 -march=native", "-O3 -march=native -mno-avx512f", "-O3")
 LABELS = {"-O3 -march=native": "native", "-O3 -march=native -mno-avx512f": "avx2", "-O3": "sse2"}
-CALLS = 5  # calls per trial in a warm round
 SPIN_US = 500.0  # the pure-Python pause before a cold call
 
 
@@ -51,17 +54,6 @@ def spin(us: float) -> None:
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < us * 1e-6:
         pass
-
-
-def warm_time(calls: list, rounds: int) -> float:
-    best = np.inf
-    for _ in range(rounds):
-        t0 = time.perf_counter()
-        for _ in range(CALLS):
-            for c in calls:
-                c()
-        best = min(best, (time.perf_counter() - t0) / (CALLS * len(calls)))
-    return best
 
 
 def cold_time(calls: list, rounds: int) -> float:
@@ -94,7 +86,7 @@ def main() -> None:
     calls = {name: [raw_call(lib, p) for p in prepared] for name, lib in libs.items()}
     pq = [peers.poselib_prepare(t) for t in trials]
     calls["poselib"] = [lambda q=q: peers.poselib_refine_prepared(q) for q in pq]
-    warm = {k: warm_time(v, args.rounds) for k, v in calls.items()}
+    warm = best_times(calls, args.rounds)
     cold = {k: cold_time(v, args.rounds) for k, v in calls.items()}
     restore_threads(threads)
     row = {"flags": {label(f): f for f in flag_sets}}
