@@ -86,8 +86,8 @@ def main(argv: list[str] | None = None) -> int:
     if extra:  # as parse_args, but the message names the command (argparse: the top parser's)
         prog = f"nec {args.command}" if getattr(args, "command", None) else "nec"
         parser.exit(2, f"{prog}: error: unrecognized arguments: {' '.join(extra)}\n")
-    if not getattr(args, "_run", None):
-        parser.print_help()
+    if not getattr(args, "_run", None):  # no command: the usage is the error message (stderr, status 2)
+        parser.print_help(sys.stderr)
         return 2
     try:
         return int(args._run(args) or 0)

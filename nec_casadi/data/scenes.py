@@ -85,6 +85,8 @@ SIMULATE_OPTIONS = {"noise_px": "--noise-px", "tr_ratio": "--tr-ratio", "rotatio
 def check_spec(spec: SceneSpec, options: dict[str, str] = SIMULATE_OPTIONS) -> None:
     """Every number of a scene finite and in range (an :class:`InputError` otherwise, naming the field's
     command-line option in ``options``: ``nec simulate``'s by default)."""
+    if not isinstance(spec, SceneSpec):
+        raise InputError(f"a scene is given as a SceneSpec (e.g. SceneSpec(motions='XX-YY')), got {_kind(spec)}")
     check_spec_types(spec)
     if not 1 <= spec.points <= MAX_POINTS:
         raise InputError(f"a scene needs between 1 and {MAX_POINTS:g} points (got {spec.points})")
@@ -147,7 +149,7 @@ def simulate(spec: SceneSpec) -> Tracks:
     rng = np.random.default_rng(spec.seed)
     m = motion.views
     uv = _visible_projections(spec, motion, rng)  # (n, m, 2)
-    uv = uv + rng.normal(scale=spec.noise_px, size=uv.shape)
+    uv = uv + rng.normal(scale=abs(spec.noise_px), size=uv.shape)  # abs: numpy refuses the scale -0.0
     K = np.array([[FOCAL_PX, 0, IMAGE_PX / 2], [0, FOCAL_PX, IMAGE_PX / 2], [0, 0, 1.0]])
     return Tracks(uv, np.repeat(K[None], m, axis=0), motion)
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +25,7 @@ from nec_casadi.report.output import write_json_atomic
 
 MAX_ABS = 1e8  # |coordinate|, |K entry|, |calibrated coordinate|: products of three stay far from overflow
 K_TOL = 1e-9
+MAX_TEXT_BYTES = 4 << 30  # a user's text file read whole (10^6 tracks through 10 views: about 0.3 GB)
 
 
 @dataclass(frozen=True)
@@ -291,13 +294,28 @@ def parse_json(text: str, source: str):
 
 
 def read_text_file(path: str | Path) -> str:
-    """The text of a file given by the user; unreadable or not UTF-8 is an InputError naming it."""
+    """The text of a file given by the user; unreadable, not UTF-8, a device (``/dev/zero``: endless) or
+    longer than :data:`MAX_TEXT_BYTES` (a pipe that does not end) is an InputError naming it."""
     try:
-        return Path(path).read_text()
+        with open(path_argument(path), "rb") as f:
+            if stat.S_ISCHR(os.fstat(f.fileno()).st_mode) or stat.S_ISBLK(os.fstat(f.fileno()).st_mode):
+                raise InputError(f"{path}: a device, not a file")
+            data = f.read(MAX_TEXT_BYTES + 1)
     except OSError as exc:
         raise InputError(f"cannot read {path}: {exc.strerror or exc}") from None
+    if len(data) > MAX_TEXT_BYTES:
+        raise InputError(f"{path}: longer than {MAX_TEXT_BYTES >> 30} GiB, not read")
+    try:
+        return data.decode("utf-8").replace("\r\n", "\n").replace("\r", "\n")
     except UnicodeDecodeError:
         raise InputError(f"{path}: not a UTF-8 text file") from None
+
+
+def path_argument(path, what: str = "a file path") -> Path:
+    """``path`` as a Path when it is a str or os.PathLike (not bytes), else an InputError naming its type."""
+    if not isinstance(path, (str, os.PathLike)) or isinstance(path, bytes):
+        raise InputError(f"{what} must be a str or a path, got {type(path).__name__}")
+    return Path(path)
 
 
 def read_json_file(path: str | Path):
@@ -307,7 +325,7 @@ def read_json_file(path: str | Path):
 
 def load_tracks(path: str | Path) -> Tracks:
     """Read a tracks file; every problem becomes an :class:`InputError`."""
-    path = Path(path)
+    path = path_argument(path, "the tracks file")
     try:
         return tracks_from_json(read_json_file(path), str(path))
     except RecursionError:

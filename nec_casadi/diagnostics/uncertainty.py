@@ -38,7 +38,7 @@ def basis_name(m: int) -> str:
 class Uncertainty:
     """Predicted spread of an estimate; ``meaningful`` False (with ``reason``) when it is not."""
 
-    status: str  # ok | not_converged | flat_directions | no_redundancy | robust_loss | suspect_minimum
+    status: str  # ok | not_converged | flat_directions | not_observable | no_redundancy | robust_loss | suspect_minimum
     meaningful: bool
     reason: str | None
     sigma: float  # noise std in the units of the metric
@@ -92,13 +92,17 @@ SUSPECT = "suspect minimum"  # the prefix of the notes of nec_casadi.diagnostics
 
 def motion_uncertainty(hessian: np.ndarray, objective: float, mask: np.ndarray, motion: Motion,
                        converged: bool = True, loss: str = "trivial", metric: str = "pixel",
-                       null_rtol: float = 1e-7, notes: tuple[str, ...] = ()) -> Uncertainty:
+                       null_rtol: float = 1e-7, notes: tuple[str, ...] = (),
+                       unobservable: tuple[str, ...] | None = None) -> Uncertainty:
     """Uncertainty at an F_n minimum from its Hessian (tangent basis), value and constraint mask.
 
     ``notes``: the estimate's; a "suspect minimum" note (a wrong local minimum, or constraints
     in conflict) makes it not meaningful: the covariance is that of a minimum the data do not
     support, its errors are not covered (templeRing 13-16-19: 5.0 / 0.5 deg predicted,
-    12.9 / 22.8 deg wrong).
+    12.9 / 22.8 deg wrong).  ``unobservable``: the estimate's degenerate directions when it was found
+    degenerate (a translation a pure rotation explains within the noise, a degenerate configuration), () or
+    None when not: the curvature of such a minimum is the noise's, not the data's (points at 1e5 focal
+    lengths: 2-3 deg of translation std predicted, 73-96 deg wrong), so it is not meaningful either.
 
     References: paper Sections 1 and 5; eq. 4.18 and its erratum (F_n = 4 x reprojection).
     """
@@ -111,6 +115,10 @@ def motion_uncertainty(hessian: np.ndarray, objective: float, mask: np.ndarray, 
         status = "flat_directions"
         reason = ("the Hessian has flat directions, not determined by the data: " + "; ".join(rep.near_null)
                   + " (the covariance is the pseudo-inverse, infinite along them)")
+    elif unobservable is not None:
+        status = "not_observable"
+        reason = ("the estimate is degenerate (" + ("; ".join(unobservable) or "a degenerate configuration")
+                  + "): the curvature there is the noise's, its covariance does not bound the error")
     elif rep.dof <= 0:
         status = "no_redundancy"
         reason = f"{N} constraints for {6 * motion.views - 7} unknowns: no residual to estimate the noise"

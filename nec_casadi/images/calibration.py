@@ -16,8 +16,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from nec_casadi.data.tracks import check_K, numbers, parse_json
+from nec_casadi.data.tracks import check_K, numbers, parse_json, path_argument, read_text_file
 from nec_casadi.errors import CalibrationError, InputError
+from nec_casadi.images.features import read_image_gray
 
 
 @dataclass(frozen=True)
@@ -79,22 +80,23 @@ def pose_warnings(rvecs, std: np.ndarray, K: np.ndarray) -> list[str]:
     return out
 
 
+SQUARE_RANGE = (1e-6, 1e6)  # the board's square size: float32 grids (OpenCV's) hold it to 7 digits
+
+
 def parse_board(text: str) -> tuple[int, int]:
     """'9x6' -> (9, 6) inner corners."""
     try:
         a, b = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise InputError(f"--board must look like 9x6 (inner corners), got {text!r}") from None
-    if a < 2 or b < 2:
-        raise InputError(f"--board needs at least 2x2 inner corners, got {text!r}")
+    if a < 3 or b < 3:  # OpenCV's findChessboardCorners: "should have bigger than 2"
+        raise InputError(f"--board needs at least 3x3 inner corners, got {text!r}")
     return a, b
 
 
 def find_board(path: Path, board: tuple[int, int]) -> tuple[np.ndarray, tuple[int, int]]:
     """Sub-pixel chessboard corners of one image and its size (w, h)."""
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
-    if img is None:
-        raise InputError(f"cannot read image {path}")
+    img = read_image_gray(path)
     ok, corners = cv2.findChessboardCorners(img, board)
     if not ok:
         raise InputError(f"no {board[0]}x{board[1]} chessboard corners found in {path}")
@@ -113,8 +115,8 @@ def calibrate(paths, board=(9, 6), square: float = 0.025, fix_aspect: bool = Fal
     paths = [Path(p) for p in paths]
     if len(paths) < 3:
         raise InputError(f"calibration needs at least 3 chessboard images (got {len(paths)})")
-    if not square > 0:
-        raise InputError("--square must be positive")
+    if not SQUARE_RANGE[0] <= square <= SQUARE_RANGE[1]:
+        raise InputError(f"--square must be a size in [{SQUARE_RANGE[0]:g}, {SQUARE_RANGE[1]:g}] (got {square:g})")
     grid = np.zeros((board[0] * board[1], 3), np.float32)
     grid[:, :2] = np.mgrid[0: board[0], 0: board[1]].T.reshape(-1, 2) * square
     obj, img_pts, used, size = [], [], [], None
@@ -153,13 +155,8 @@ def calibrate(paths, board=(9, 6), square: float = 0.025, fix_aspect: bool = Fal
 
 def load_calibration(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
     """(K, dist) from a calibration JSON (or a tracks JSON with "K"); K may be one per view."""
-    path = Path(path)
-    try:
-        obj = parse_json(path.read_text(), str(path))
-    except OSError as exc:
-        raise InputError(f"cannot read calibration {path}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: not a UTF-8 text file") from None
+    path = path_argument(path, "the calibration file")
+    obj = parse_json(read_text_file(path), str(path))
     if not isinstance(obj, dict) or obj.get("K") is None:
         raise InputError(f"{path}: expected an object with 'K'")
     depth, probe = 0, obj["K"]

@@ -20,6 +20,7 @@ import numpy as np
 from nec_casadi.data.tracks import check_K
 from nec_casadi.errors import InputError
 from nec_casadi.images.calibration import load_calibration, read_opencv_intrinsics
+from nec_casadi.images.features import opencv_quiet
 
 OPENCV_SUFFIXES = (".yml", ".yaml", ".xml")
 DIST_SIZES = (4, 5, 8, 12, 14)  # the lengths of OpenCV's distortion models
@@ -32,14 +33,11 @@ def load_camera(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
         return load_calibration(path)
     if not path.is_file():
         raise InputError(f"cannot read calibration {path}: no such file")
-    level = cv2.utils.logging.getLogLevel()
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)  # no OpenCV lines on stderr
     try:
-        K, dist = read_opencv_intrinsics(path)
+        with opencv_quiet():  # no OpenCV lines on stderr
+            K, dist = read_opencv_intrinsics(path)
     except (cv2.error, SystemError):
         raise InputError(f"{path}: not a readable OpenCV {path.suffix[1:].upper()} file") from None
-    finally:
-        cv2.utils.logging.setLogLevel(level)
     if K.shape != (3, 3):
         raise InputError(f"{path}: camera_matrix must be 3x3, got {'x'.join(map(str, K.shape))}")
     K = check_K(K, f"camera_matrix of {path}")

@@ -10,6 +10,7 @@ References: paper eq. 7.1, Section 7.1.1.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,13 +31,30 @@ class HarrisOptions:
     border: int = 8  # no corners closer to the border (the correlation half-window + 1)
 
 
-def read_gray(path: str | Path) -> np.ndarray:
-    """An image as float32 grey levels in [0, 255]; InputError naming the file if unreadable."""
-    path = Path(path)
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
+@contextmanager
+def opencv_quiet():
+    """OpenCV's log silenced inside (a truncated image or a bad YAML file makes it print lines of its own on
+    stderr, beside our one-line error); the level before restored after."""
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        yield
+    finally:
+        cv2.utils.logging.setLogLevel(level)
+
+
+def read_image_gray(path: Path) -> np.ndarray:
+    """The 8-bit grey image of ``path``; InputError naming the file if it is not a readable image."""
+    with opencv_quiet():
+        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
     if img is None:
         raise InputError(f"cannot read image {path}")
-    return img.astype(np.float32)
+    return img
+
+
+def read_gray(path: str | Path) -> np.ndarray:
+    """An image as float32 grey levels in [0, 255]; InputError naming the file if unreadable."""
+    return read_image_gray(Path(path)).astype(np.float32)
 
 
 def harris_response(img: np.ndarray, opt: HarrisOptions = HarrisOptions()) -> np.ndarray:

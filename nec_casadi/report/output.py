@@ -182,6 +182,8 @@ def check_output_file(path: str | Path | None, option: str = "--out") -> Path | 
         raise InputError(f"{option} {target}: cannot write under /{full.parts[1]}")
     if full.is_dir():
         raise InputError(f"{option} {target} is a folder, not a file")
+    if str(path).endswith(("/", os.sep)):  # Path drops the slash: "out/" would be written as the file "out"
+        raise InputError(f"{option} {path} names a folder (it ends in a slash), not a file")
     if full.exists() and not os.access(full, os.W_OK):
         raise InputError(f"{option} {target} exists and is not writable")
     _writable_folder(full.parent, option, target)

@@ -141,6 +141,9 @@ def estimate_motion(
     if backend not in ("python", "c"):
         raise InputError(f"unknown backend {backend!r} (use python or c)")
     check_arguments(tracks, initial, options, grammian_threshold)
+    for name, flag in (("reduce", reduce), ("robust", robust)):
+        if not isinstance(flag, (bool, np.bool_)):
+            raise InputError(f"{name} must be True or False, got {flag!r}")
     if tracks.m < 2:
         raise InputError("fewer than 2 views")
     if isinstance(loss_scale, str) and loss_scale != "start":

@@ -62,7 +62,8 @@ class MotionEstimate:
         from nec_casadi.diagnostics.uncertainty import motion_uncertainty
 
         return motion_uncertainty(self.hessian, self.objective, self.selection.mask, self.motion,
-                                  self.converged, self.loss, self.metric, self.null_rtol, self.notes)
+                                  self.converged, self.loss, self.metric, self.null_rtol, self.notes,
+                                  self.degenerate_directions if self.degenerate else None)
 
     def to_json(self) -> dict:
         out = {

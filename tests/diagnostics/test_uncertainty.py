@@ -73,6 +73,18 @@ def test_flat_direction_is_not_meaningful():
     assert est.to_json()["uncertainty"]["meaningful"] is False
 
 
+@pytest.mark.parametrize("backend", ["python", "c"])
+def test_an_unobservable_translation_is_not_meaningful(backend):
+    """A pure rotation with noise: the Hessian is not flat (the noise curves it), but the verdict finds the
+    translations not observable; their predicted 2-3 deg did not bound errors of 70-100 deg."""
+    est = estimate_motion(simulate(SceneSpec(motions="XX-YY", points=50, tr_ratio=0.0, seed=3)), backend=backend)
+    assert est.degenerate and est.status == "converged_degenerate"
+    u = est.uncertainty
+    assert u.status == "not_observable" and not u.meaningful
+    assert "translation 1-2 direction (not observable at this noise)" in u.reason
+    assert est.to_json()["uncertainty"]["status"] == "not_observable"
+
+
 def test_not_converged_and_robust_loss_are_not_meaningful():
     tr = simulate(SceneSpec(motions="XX-YY", points=20, noise_px=1.0, seed=4))
     est = estimate_motion(tr, options=NewtonOptions(max_iterations=1))

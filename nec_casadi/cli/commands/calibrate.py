@@ -8,7 +8,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-from nec_casadi.errors import InputError
 from nec_casadi.images.calibration import calibrate, parse_board
 from nec_casadi.report.output import check_output_file, json_text, write_json_atomic
 
@@ -25,8 +24,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     check_output_file(args.out)
-    if not (args.square > 0 and args.square < 1e6):
-        raise InputError(f"--square must be a positive size below 1e6 (got {args.square:g})")
     cal = calibrate(args.images, parse_board(args.board), args.square, args.fix_aspect, args.skip_failures)
     obj = cal.to_json()
     write_json_atomic(args.out, obj)

@@ -22,7 +22,7 @@ MAX_TRIALS = 100_000  # 200 times the paper's 500: a bound, so that a typo does 
 
 def _noise_list(text: str) -> tuple[float, ...]:
     try:
-        vals = tuple(float(v) for v in text.split(",") if v.strip())
+        vals = tuple(float(v) for v in text.split(","))  # an empty item ("1,,2") is a ValueError too
     except ValueError:
         raise argparse.ArgumentTypeError(f"bad noise list {text!r} (use e.g. 0.5,1,2)") from None
     if not vals or any(not (v >= 0) for v in vals):

@@ -21,11 +21,19 @@ def parse_scales(text: str | None) -> tuple[float, ...] | None:
     return vals
 
 
+def unsigned_zero(text: str) -> float:
+    """A float with -0 read as 0 (numpy's normal refuses the scale -0.0; the range is check_spec's)."""
+    return float(text) + 0.0
+
+
+unsigned_zero.__name__ = "float"  # argparse names the type in its messages
+
+
 def add_scene_arguments(p: argparse.ArgumentParser, points: int = 20, scales: str | None = None) -> None:
     p.add_argument("--motions", default="XX-YY", help="e.g. XY-YY: translation axis then rotation axis per motion")
     p.add_argument("--points", type=int_in(None, MAX_POINTS), default=points,
                    help=f"number of points (at most {MAX_POINTS})")
-    p.add_argument("--noise-px", type=float, default=1.0, help="image noise std in pixels")
+    p.add_argument("--noise-px", type=unsigned_zero, default=1.0, help="image noise std in pixels")
     p.add_argument("--tr-ratio", type=float, default=1.0, help="T/R ratio at the centre of the cloud")
     p.add_argument("--rotation-deg", type=float, default=20.0, help="rotation angle of each motion in degrees")
     p.add_argument("--scales", default=scales, help="relative scales of consecutive translations, e.g. 1,2"

@@ -51,7 +51,8 @@ def add_tracking_arguments(p: argparse.ArgumentParser) -> None:
                    f"(default {DescriptorOptions.ratio:g})")
     p.add_argument("--max-features", type=int, default=DescriptorOptions.max_features,
                    help=f"sift/orb: keypoints per image (asift: per simulated view) (default {DescriptorOptions.max_features})")
-    p.add_argument("--harris-k", type=float, default=0.04, help="Harris k of (7.1) (default 0.04)")
+    p.add_argument("--harris-k", type=float_in(0, 0.25), default=0.04,
+                   help="Harris k of (7.1), in (0, 0.25] (default 0.04; from 0.25 on the response is nowhere positive)")
     p.add_argument("--window", type=int, default=7, help="correlation half-window w (default 7: 15x15)")
     p.add_argument("--search", type=int, default=100, help="search half-size s (default 100: 201x201)")
     p.add_argument("--threshold", type=float_in(0, 1), default=0.8,
