@@ -33,16 +33,23 @@ from nec_casadi.comparisons.constrained import (
 from nec_casadi.data.motion import Motion
 from nec_casadi.geometry import triangulate_homogeneous
 
+LAMBDA_MAX = 1e30  # the damping's cap: a step that keeps failing stays tiny (never inf * 0)
+
 
 @dataclass(frozen=True)
 class Structure:
-    """Points triangulated at a fixed motion and their optimal reprojection error."""
+    """Points triangulated at a fixed motion and their optimal reprojection error.
+
+    A point seen in fewer than two views has no depth: its point is NaN, its projection is
+    its measurement where seen (NaN elsewhere) and its residual 0 (index in ``untriangulated``).
+    """
 
     points: np.ndarray  # (n, 3) in frame 1
     projections: np.ndarray  # (n, m, 2) in metric units
     sum_squares: float  # sum over observations of |residual|^2 (units^2)
     rms: float  # sqrt(sum_squares / observations), per image point
     status: str
+    untriangulated: tuple[int, ...] = ()  # points seen in fewer than two views
 
 
 @dataclass(frozen=True)
@@ -56,6 +63,7 @@ class BundleResult:
     time_s: float
     status: str
     converged: bool
+    message: str = ""  # IpoptRun.message
 
 
 def project(meas: Measurements, Rs: np.ndarray, ps: np.ndarray, X: np.ndarray) -> np.ndarray:
@@ -88,9 +96,33 @@ def _residual_jacobian(meas, Rs, ps, X):
 def triangulate(meas: Measurements, motion: Motion, iterations: int = 30) -> Structure:
     """Optimal triangulation at a fixed motion: DLT, then Levenberg-Marquardt per point.
 
+    Points seen in fewer than two views are not triangulated (see :class:`Structure`).
     References: paper Section 4 (optimal triangulation), eq. 4.3.
     """
     Rs, ps = motion.camera_poses()
+    two = meas.visible.sum(axis=1) >= 2
+    X = np.full((meas.n, 3), np.nan)
+    proj = np.where(meas.visible[:, :, None], meas.y, np.nan)
+    total = 0.0
+    if np.any(two):
+        sub = meas if np.all(two) else _points(meas, two)
+        Xs, cost = _levenberg_marquardt(sub, Rs, ps, iterations)
+        X[two] = Xs
+        proj[two] = project(sub, Rs, ps, Xs)
+        total = float(np.sum(cost))
+    rms = float(np.sqrt(total / max(meas.observations, 1)))
+    status = "ok" if np.isfinite(total) else "non_finite"
+    return Structure(X, proj, total, rms, status, tuple(int(i) for i in np.nonzero(~two)[0]))
+
+
+def _points(meas: Measurements, keep: np.ndarray) -> Measurements:
+    """The measurements of the points ``keep`` (a boolean mask)."""
+    return Measurements(meas.x[keep], meas.y[keep], meas.Kmeas, meas.visible[keep], meas.D, meas.metric)
+
+
+def _levenberg_marquardt(meas: Measurements, Rs: np.ndarray, ps: np.ndarray, iterations: int):
+    """DLT points refined by Levenberg-Marquardt, all points at once: (points (n, 3), cost (n,)).
+    Every point is seen in at least two views (else J^T J has rank 2 at best and lam grows unbounded)."""
     X = triangulate_linear(meas, Rs, ps)
     r, J = _residual_jacobian(meas, Rs, ps, X)
     cost = np.sum(r**2, axis=(1, 2))
@@ -110,13 +142,26 @@ def triangulate(meas: Measurements, motion: Motion, iterations: int = 30) -> Str
         r = np.where(better[:, None, None], rn, r)
         J = np.where(better[:, None, None, None], Jn, J)
         cost = np.where(better, cn, cost)
-        lam = np.where(better, lam / 10, lam * 10)
+        lam = np.where(better, lam / 10, np.minimum(lam * 10, LAMBDA_MAX))
         if np.all(np.abs(dX) <= 1e-14 * (1 + np.abs(X))):
             break
-    total = float(np.sum(cost))
-    rms = float(np.sqrt(total / max(meas.observations, 1)))
-    status = "ok" if np.isfinite(total) else "non_finite"
-    return Structure(X, project(meas, Rs, ps, X), total, rms, status)
+    return X, cost
+
+
+def ray_points(meas: Measurements, motion: Motion, points: np.ndarray) -> np.ndarray:
+    """``points`` (n, 3) with each non-finite row replaced by the point at unit depth on its ray in
+    the first view that sees it ((0, 0, 1) in frame 1 for a point seen in no view)."""
+    bad = np.nonzero(~np.all(np.isfinite(points), axis=1))[0]
+    if bad.size == 0:
+        return points
+    Rs, ps = motion.camera_poses()
+    out = points.copy()
+    for i in bad:
+        seen = np.nonzero(meas.visible[i])[0]
+        j = int(seen[0]) if seen.size else 0
+        ray = meas.x[i, j] if seen.size else np.array([0.0, 0.0, 1.0])
+        out[i] = Rs[j].T @ (ray - ps[j])  # q = R_j X + p_j = ray: depth 1 in view j
+    return out
 
 
 def solve_bundle(
@@ -124,11 +169,13 @@ def solve_bundle(
 ) -> BundleResult:
     """Bundle adjustment by Ipopt from ``initial`` and initial points (n, 3) in frame 1.
 
-    The points are rescaled with the motion so that |P| = 1 at the start.
-    References: paper eq. 4.1, 4.3.
+    The points are rescaled with the motion so that |P| = 1 at the start.  A start point that is
+    not finite (:func:`triangulate` leaves points seen in fewer than two views NaN) starts on its
+    ray at unit depth (:func:`ray_points`).  References: paper eq. 4.1, 4.3.
     """
     opt = options or IpoptOptions()
     n, m = meas.n, meas.m
+    points = ray_points(meas, initial, np.asarray(points, float))
     scale = 1.0 / float(np.linalg.norm(initial.translations))
     q, P, Rs, ps = motion_symbols(m)
     X = ca.SX.sym("X", 3 * n)
@@ -154,5 +201,5 @@ def solve_bundle(
     pts = run.x[nm:].reshape(n, 3) / (Pn if Pn > 0 else 1.0)
     return BundleResult(
         motion_from_vector(run.x, m), pts, run.objective, run.iterations, run.time_s,
-        run.status, run.converged,
+        run.status, run.converged, run.message,
     )

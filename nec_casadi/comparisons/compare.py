@@ -14,6 +14,11 @@ for every method: the optimal reprojection error at the method's motion
 RMS per observed image point.  F_n is four times the first-order reprojection
 error, so objective(normalized) / objective(constrained) is about 4.
 
+A method that fails (not converged, or a non-finite objective) keeps its status and its
+last iterate, but its ``objective``, ``reprojection_rms_px``, ``errors`` and ``*_rms`` are
+null: it is left out of ``agreement`` and of every note comparing the methods, and a
+note says why it failed.
+
 References: paper eq. 4.3-4.4, 4.18, Proposition 3.2, Comment 1, Section 5.
 """
 
@@ -33,7 +38,7 @@ from nec_casadi.comparisons.constrained import (
 )
 from nec_casadi.comparisons.normalized_ipopt import solve_normalized_ipopt
 from nec_casadi.data.motion import Motion
-from nec_casadi.data.tracks import Tracks
+from nec_casadi.data.tracks import Tracks, noise_metric
 from nec_casadi.diagnostics.observability import (
     GrammianReport,
     SensitivityReport,
@@ -42,7 +47,8 @@ from nec_casadi.diagnostics.observability import (
 )
 from nec_casadi.errors import InputError
 from nec_casadi.geometry import motion_errors, rotation_error_deg, translation_error_deg
-from nec_casadi.solvers.estimate import estimate_motion
+from nec_casadi.objective.constraints import select
+from nec_casadi.solvers.estimate import check_arguments, estimate_motion
 from nec_casadi.solvers.initialization import linear_initialization
 
 METHODS = ("normalized", "corrected", "normalized_ipopt", "constrained", "bundle")
@@ -52,7 +58,10 @@ AGREE_ROTATION_DEG = 0.002
 
 @dataclass(frozen=True)
 class MethodReport:
-    """One method's estimate on the common scale."""
+    """One method's estimate on the common scale (a failed one: NaN objective and RMS, no errors).
+
+    ``message``: what the solver printed or why it failed ("" when nothing).
+    """
 
     name: str
     motion: Motion
@@ -64,8 +73,10 @@ class MethodReport:
     converged: bool
     errors: dict | None = None
     extra: dict = field(default_factory=dict)
+    message: str = ""
 
     def to_json(self) -> dict:
+        """The JSON of ``methods.<name>`` (NaN becomes null in Comparison.to_json)."""
         out = {
             "rotations": self.motion.rotations.tolist(),
             "translations": self.motion.translations.tolist(),
@@ -75,6 +86,7 @@ class MethodReport:
             "time_s": self.time_s,
             "status": self.status,
             "converged": self.converged,
+            "message": self.message or None,
             **self.extra,
         }
         if self.errors is not None:
@@ -134,15 +146,32 @@ def _errors(tracks: Tracks, motion: Motion) -> dict | None:
     return motion_errors(motion.rotations, motion.translations, T.rotations, T.translations)
 
 
-def _report(name, tracks, meas, motion, objective, iterations, time_s, status, converged, **extra):
+def _report(name, tracks, meas, motion, objective, iterations, time_s, status, converged, message="",
+            **extra) -> MethodReport:
+    """A method's report; a failed one (not converged, or its objective not finite) is reported as such:
+    NaN objective and RMS (null in the JSON), no errors, its ``*_rms`` extras NaN."""
+    objective = float(objective)
+    ok = bool(converged) and bool(np.isfinite(objective))
+    if not ok:
+        if converged:  # a stop rule met at a non-finite objective
+            status, message = "non_finite_objective", message or f"objective {objective} is not finite"
+        extra = {k: (float("nan") if k.endswith("_rms") else v) for k, v in extra.items()}
+        return MethodReport(name, motion, float("nan"), float("nan"), int(iterations), float(time_s), status,
+                            False, None, extra, message)
     rms = triangulate(meas, motion).rms
-    return MethodReport(name, motion, float(objective), rms, int(iterations), float(time_s), status,
-                        bool(converged), _errors(tracks, motion), extra)
+    return MethodReport(name, motion, objective, rms, int(iterations), float(time_s), status, True,
+                        _errors(tracks, motion), extra, message)
+
+
+def succeeded(methods: dict) -> dict:
+    """The methods that converged to a finite objective (those the comparisons use)."""
+    return {k: v for k, v in methods.items() if v.converged and np.isfinite(v.objective)}
 
 
 def agreement(methods: dict) -> list:
-    """Pairwise max rotation and translation angle (deg) between the methods' motions."""
+    """Pairwise max rotation and translation angle (deg) between the motions of the methods that succeeded."""
     out = []
+    methods = succeeded(methods)
     names = list(methods)
     for a in range(len(names)):
         for b in range(a + 1, len(names)):
@@ -169,15 +198,47 @@ def inconsistent_corrections(meas: Measurements, corrected: np.ndarray, motion: 
     return tuple(int(i) for i in np.nonzero(r_t - r_c > tol * scale + 1e-9 * r_t)[0])
 
 
+def _check(options, methods) -> None:
+    """``options`` None or IpoptOptions and ``methods`` a subset of METHODS (InputError naming the bad one)."""
+    if options is not None and not isinstance(options, IpoptOptions):
+        raise InputError(f"options must be IpoptOptions or None, got {type(options).__name__}")
+    if isinstance(methods, str) or not all(isinstance(k, str) for k in methods):
+        raise InputError(f"methods must be a tuple of method names ({', '.join(METHODS)}), got {methods!r}")
+    bad = [k for k in methods if k not in METHODS]
+    if bad:
+        raise InputError(f"unknown method(s) {', '.join(bad)} (use {', '.join(METHODS)})")
+
+
+def start_mask(tracks: Tracks, metric: str, initial: Motion, threshold: float) -> np.ndarray:
+    """The masks the selection rule gives at ``initial``: those of the Riemannian Newton's first solve
+    (solvers.estimate), in the layout of the Ipopt problems (one column per view pair)."""
+    vis = tracks.visible
+    visible = None if np.all(vis) else vis
+    sel = select(tracks.calibrated(), noise_metric(tracks.K, tracks.m, metric), initial, threshold, True, visible)
+    if visible is None:
+        return sel.mask
+    from nec_casadi.objective.visibility import mask_by_pair
+
+    return mask_by_pair(sel.mask, vis)[1]
+
+
 def compare_methods(
     tracks: Tracks, metric: str = "auto", options: IpoptOptions | None = None,
     initial: Motion | None = None, methods: tuple[str, ...] = METHODS,
 ) -> Comparison:
-    """Run the methods from one initialization and collect the diagnostics."""
+    """Run the methods from one initialization and collect the diagnostics.
+
+    Bad arguments raise InputError; a method that fails is reported (its status, a note), never
+    compared.  References: paper eq. 4.3-4.4, 4.18, Section 5.
+    """
+    check_arguments(tracks, initial, None, None)
+    _check(options, methods)
     tracks = usable_tracks(tracks)
     meas = measurements(tracks, metric)
     if initial is None:
         initial = linear_initialization(tracks.complete().calibrated())
+    elif initial.views != tracks.m:
+        raise InputError(f"initial motion has {initial.views} views, tracks have {tracks.m}")
     initial = initial.normalized()
     t0 = time.perf_counter()
     est = estimate_motion(tracks, initial=initial, metric=metric, estimator="fn")  # "normalized": F_n (4.18)
@@ -198,34 +259,51 @@ def compare_methods(
         out["corrected"] = _report("corrected", tracks, meas, cor.motion, cor.objective / 4, cor.iterations,
                                    time.perf_counter() - t1, cor.status, cor.converged,
                                    corrected_rms=float(np.sqrt(cor.objective / 4 / meas.observations)))
-    if "normalized_ipopt" in methods:
-        r = solve_normalized_ipopt(meas, initial, mask, options)
+    if "normalized_ipopt" in methods:  # the masks of the Newton solve: those at the start, then the final ones
+        first = start_mask(tracks, metric, initial, est.selection.threshold)
+        r = solve_normalized_ipopt(meas, initial, mask, options, start_mask=first)
         out["normalized_ipopt"] = _report("normalized_ipopt", tracks, meas, r.motion, r.objective,
-                                          r.iterations, r.time_s, r.status, r.converged)
+                                          r.iterations, r.time_s, r.status, r.converged, r.message,
+                                          stages=r.stages)
     start = triangulate(meas, initial)
     if "bundle" in methods:
         b = solve_bundle(meas, initial, start.points, options)
         out["bundle"] = _report("bundle", tracks, meas, b.motion, b.objective, b.iterations, b.time_s,
-                                b.status, b.converged)
+                                b.status, b.converged, b.message)
     con = None
     if "constrained" in methods:
         t1 = time.perf_counter()
-        con, restart = _constrained(meas, initial, start, mask, options, est.motion, out.get("bundle"))
+        bundle = out.get("bundle")
+        con, restart = _constrained(meas, initial, start, mask, options, est.motion,
+                                    bundle if bundle is not None and bundle.converged else None)
         dt = time.perf_counter() - t1
         extra = {"corrected_rms": float(np.sqrt(con.objective / meas.observations)), "start": restart["start"]}
         if restart.get("note"):
             notes.append(restart["note"])
         out["constrained"] = _report("constrained", tracks, meas, con.motion, con.objective, con.iterations,
-                                     dt, con.status, con.converged, **extra)
+                                     dt, con.status, con.converged, con.message, **extra)
     out = {k: out[k] for k in METHODS if k in out}
     agree = agreement(out)
-    notes += _consistency_notes(out, meas, con)
+    notes += failure_notes(out) + _consistency_notes(out, meas, con)
     sens = sensitivity_report(est.hessian, est.objective, int(mask.sum()), est.motion)
     gram = grammian_report(meas.x, meas.D, est.motion, meas.visible,
                            points=triangulate(meas, est.motion).points, covariance=sens.covariance)
     failed = [k for k, v in out.items() if not v.converged]
     status = "ok" if not failed else "not_converged: " + ", ".join(failed)
     return Comparison(out, agree, gram, sens, meas.units, tuple(notes), status)
+
+
+def failure_notes(out: dict) -> list:
+    """One note per failed method (its status and message: it is in no comparison), and one per
+    method that converged but whose solver printed something."""
+    notes = []
+    for k, r in out.items():
+        if not r.converged:
+            why = f"{r.status}: {r.message}" if r.message else r.status
+            notes.append(f"{k} failed ({why}); its objective is null and it is left out of the comparisons")
+        elif r.message:  # e.g. evaluations Ipopt stepped back from
+            notes.append(f"{k} converged; its solver printed: {r.message}")
+    return notes
 
 
 def _disagree(objective: float, motion: Motion, bundle: MethodReport | None) -> bool:
@@ -256,13 +334,15 @@ def _constrained(meas, initial, start, mask, options, normalized_motion, bundle)
 
 
 def _consistency_notes(out: dict, meas: Measurements, con) -> list:
+    """Notes comparing the methods that succeeded (:func:`succeeded`)."""
     notes = []
+    out = succeeded(out)
     significant = 1e-12 * meas.observations
     fn = {k: out[k].objective for k in ("normalized", "normalized_ipopt") if k in out}
     if len(fn) == 2 and abs(fn["normalized"] - fn["normalized_ipopt"]) > 1e-6 * max(min(fn.values()), significant):
         notes.append(f"Riemannian Newton and Ipopt reached different minima of F_n: {fn['normalized']:.6g} vs "
                      f"{fn['normalized_ipopt']:.6g} (F_n is not convex; same start, same constraint masks)")
-    if "constrained" in out and out["constrained"].objective > significant:
+    if fn and "constrained" in out and out["constrained"].objective > significant:
         best = min(fn, key=fn.get)
         ratio = fn[best] / out["constrained"].objective
         notes.append(f"F_n / constrained optimum = {ratio:.4f} (lowest F_n, from {best}; first order: 4)")

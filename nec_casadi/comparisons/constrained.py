@@ -21,7 +21,11 @@ References: paper eq. 4.2-4.4, 5.14; Proposition 3.2 (sufficiency of (4.4)).
 
 from __future__ import annotations
 
+import io
+import math
+import numbers
 import time
+from contextlib import redirect_stderr, redirect_stdout
 from dataclasses import dataclass
 
 import casadi as ca
@@ -29,6 +33,7 @@ import numpy as np
 
 from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import Tracks, noise_metric
+from nec_casadi.errors import InputError
 from nec_casadi.objective.constraints import constraint_pairs
 from nec_casadi.objective.functions import essential_4_2, essential_5_14
 
@@ -38,22 +43,44 @@ SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 # converged only when the constraints hold to FEASIBILITY_TOL.
 STALLED = "Search_Direction_Becomes_Too_Small"
 FEASIBILITY_TOL = 1e-8
+MAX_ITER = 1_000_000  # as NewtonOptions.max_iterations; Ipopt takes a C int (a larger value wrapped around)
+# the settings of Ipopt's linear_solver option (those the bundled Ipopt lists; ma*, pardiso: HSL or a user library)
+LINEAR_SOLVERS = ("mumps", "spral", "ma27", "ma57", "ma77", "ma86", "ma97", "pardiso", "custom")
+NON_FINITE_START = "non_finite_start"  # the status of a problem whose f, g or first derivatives are not finite at x0
 
 
 @dataclass(frozen=True)
 class IpoptOptions:
-    """Ipopt settings shared by the three formulations (output silenced)."""
+    """Ipopt settings shared by the three formulations (output silenced).
+
+    Each field is checked on construction (InputError naming it): Ipopt itself answers a value
+    out of its range by printing the option's documentation and failing every solve.
+    """
 
     max_iter: int = 200
     tol: float = 1e-10
     acceptable_tol: float = 1e-8
     linear_solver: str = "mumps"
 
+    def __post_init__(self) -> None:
+        """The ranges of the fields (InputError naming the first one out of its range)."""
+        v = self.max_iter
+        if isinstance(v, bool) or not isinstance(v, numbers.Integral) or not 0 <= v <= MAX_ITER:
+            raise InputError(f"IpoptOptions.max_iter must be an integer in [0, {MAX_ITER}], got {v!r}")
+        for name in ("tol", "acceptable_tol"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (math.isfinite(v) and v > 0):
+                raise InputError(f"IpoptOptions.{name} must be a finite number > 0, got {v!r}")
+        if self.linear_solver not in LINEAR_SOLVERS:
+            raise InputError(f"IpoptOptions.linear_solver must be one of {', '.join(LINEAR_SOLVERS)}, "
+                             f"got {self.linear_solver!r}")
+
     def as_dict(self) -> dict:
+        """The nlpsol options: Ipopt silent (print_level 0, no banner), CasADi's timing off."""
         return {
             "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-            "ipopt.max_iter": self.max_iter, "ipopt.tol": self.tol,
-            "ipopt.acceptable_tol": self.acceptable_tol,
+            "ipopt.max_iter": int(self.max_iter), "ipopt.tol": float(self.tol),
+            "ipopt.acceptable_tol": float(self.acceptable_tol),
             "ipopt.linear_solver": self.linear_solver,
             "ipopt.hessian_approximation": "exact",
         }
@@ -216,18 +243,59 @@ class IpoptRun:
     time_s: float
     status: str
     violation: float = float("nan")  # max |g| at the returned point
+    message: str = ""  # the first line Ipopt or CasADi printed during the call ("" when silent)
 
     @property
     def converged(self) -> bool:
-        return self.status in SUCCESS or (self.status == STALLED and self.violation <= FEASIBILITY_TOL)
+        ok = self.status in SUCCESS or (self.status == STALLED and self.violation <= FEASIBILITY_TOL)
+        return ok and bool(np.isfinite(self.objective))
+
+
+def start_defect(solver: ca.Function, x0: np.ndarray) -> str:
+    """Which of x0, f, its gradient, g and its Jacobian is not finite at ``x0``, as a sentence
+    ("" when all are finite).
+
+    Evaluated by the solver's own functions, outside Ipopt (which would stop at once with
+    Invalid_Number_Detected, CasADi printing a warning per evaluation).
+    """
+    if not np.all(np.isfinite(x0)):
+        return "the start point is not finite"
+    f, grad = solver.get_function("nlp_grad_f")(x0, [])
+    g, jac = solver.get_function("nlp_jac_g")(x0, [])
+    for what, v in (("the objective", f), ("its gradient", grad), ("the constraints", g),
+                    ("their Jacobian", jac)):
+        if not np.all(np.isfinite(np.array(v))):
+            return f"{what} is not finite at the start"
+    return ""
+
+
+def _first_line(text: str) -> str:
+    """The first non-blank line of ``text``, stripped of CasADi's time stamp (at most 200 characters)."""
+    line = next((t.strip() for t in text.splitlines() if t.strip()), "")
+    if line.startswith("CasADi - ") and "WARNING(" in line:
+        line = line[line.index("WARNING("):]
+    return line[:200]
 
 
 def run_ipopt(name: str, nlp: dict, x0: np.ndarray, ng: int, options: IpoptOptions) -> IpoptRun:
-    """Solve min f s.t. g = 0 from x0; failures come back as a status string, never raise."""
+    """Solve min f s.t. g = 0 from x0; failures come back as a status string, never raise.
+
+    A start where f, g or their first derivatives are not finite is not passed to Ipopt
+    (status ``non_finite_start``, ``message`` naming the first such quantity).  Whatever Ipopt
+    or CasADi print during the call (option errors, evaluation warnings) is captured, never
+    written to stdout or stderr: its first line is the run's ``message``.  (The capture swaps
+    sys.stdout and sys.stderr for the call: another thread's prints meanwhile are captured too.)
+    """
     t0 = time.perf_counter()
+    x, f, iters, viol = np.asarray(x0, float), float("nan"), 0, float("nan")
+    printed = io.StringIO()
     try:
-        solver = ca.nlpsol(name, "ipopt", nlp, options.as_dict())
-        sol = solver(x0=x0, lbg=np.zeros(ng), ubg=np.zeros(ng))
+        with redirect_stdout(printed), redirect_stderr(printed):
+            solver = ca.nlpsol(name, "ipopt", nlp, options.as_dict())
+            defect = start_defect(solver, x)
+            if defect:
+                return IpoptRun(x, f, 0, time.perf_counter() - t0, NON_FINITE_START, viol, defect)
+            sol = solver(x0=x0, lbg=np.zeros(ng), ubg=np.zeros(ng))
         stats = solver.stats()
         x = np.array(sol["x"]).ravel()
         f = float(sol["f"])
@@ -235,11 +303,10 @@ def run_ipopt(name: str, nlp: dict, x0: np.ndarray, ng: int, options: IpoptOptio
         status = str(stats.get("return_status", "unknown"))
         iters = int(stats.get("iter_count", -1))
     except RuntimeError as exc:
-        x, f, iters, viol = np.asarray(x0, float), float("nan"), 0, float("nan")
         status = "ipopt_error: " + str(exc).strip().splitlines()[-1][:160]
     if not (np.all(np.isfinite(x)) and np.isfinite(f)) and status in SUCCESS:
         status = "non_finite"
-    return IpoptRun(x, f, iters, time.perf_counter() - t0, status, viol)
+    return IpoptRun(x, f, iters, time.perf_counter() - t0, status, viol, _first_line(printed.getvalue()))
 
 
 @dataclass(frozen=True)
@@ -253,6 +320,7 @@ class ConstrainedResult:
     time_s: float
     status: str
     converged: bool
+    message: str = ""  # IpoptRun.message
 
 
 @dataclass(frozen=True)
@@ -309,5 +377,5 @@ def solve_constrained(
     corrected[meas.visible] = run.x[nm:].reshape(-1, 2)
     return ConstrainedResult(
         motion_from_vector(run.x, m), corrected, run.objective, run.iterations, run.time_s,
-        run.status, run.converged,
+        run.status, run.converged, run.message,
     )

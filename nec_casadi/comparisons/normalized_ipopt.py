@@ -13,7 +13,15 @@ point's G is evaluated by CasADi AD over the mapped kernel; it dominates
 A lifted form (y_i with G_i y_i = b_i as constraints) was tried and rejected: it
 was slower and diverged at (6, 200).
 
-References: paper eq. 4.18, 5.1-5.2 (the manifold as constraints).
+Masks: as the Riemannian Newton solve (:func:`nec_casadi.solvers.estimate.estimate_motion`),
+Ipopt starts on the masks the selection rule gives at the start and ends on the final ones.
+At a degenerate start (e.g. parallel translations and equal rotations) the final masks
+make a point's Grammian singular there, and F_n is 0/0.  The masks of a reduced point may
+tie no two consecutive translations together; F_n on them is then invariant under reversing
+the translations of each untied group, whose sign the first solve leaves arbitrary: it is
+fixed by cheirality before the second solve (as the initialization fixes it).
+
+References: paper eq. 4.18, 5.1-5.2 (the manifold as constraints), Comment 1, Section 6.1.
 """
 
 from __future__ import annotations
@@ -34,11 +42,16 @@ from nec_casadi.comparisons.constrained import (
     run_ipopt,
 )
 from nec_casadi.data.motion import Motion
+from nec_casadi.solvers.initialization import signed_front_counts
 
 
 @dataclass(frozen=True)
 class NormalizedIpoptResult:
-    """Ipopt's minimum of F_n (units^2 of the metric)."""
+    """Ipopt's minimum of F_n (units^2 of the metric).
+
+    ``stages``: Ipopt solves run (2: first on the start masks); ``message``: what Ipopt or
+    CasADi printed (IpoptRun.message), or which solve failed.
+    """
 
     motion: Motion
     objective: float
@@ -46,6 +59,8 @@ class NormalizedIpoptResult:
     time_s: float
     status: str
     converged: bool
+    stages: int = 1
+    message: str = ""
 
 
 def normalized_ipopt_problem(meas: Measurements, mask: np.ndarray) -> dict:
@@ -78,14 +93,67 @@ def normalized_ipopt_problem(meas: Measurements, mask: np.ndarray) -> dict:
     return {"x": ca.vertcat(q, P), "f": f, "g": ca.vertcat(*g_)}
 
 
+def tied_groups(meas: Measurements, mask: np.ndarray) -> list[list[int]]:
+    """The consecutive translations (0 .. m-2) grouped by the kept constraints of ``mask`` that span
+    more than one of them (pair (j, k) with k > j + 1 ties p_j .. p_{k-1}); F_n on ``mask`` is
+    invariant under reversing all the translations of one group.  References: paper eq. 5.14."""
+    parent = list(range(meas.m - 1))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            i = parent[i]
+        return i
+
+    for l, (j, k) in enumerate(pairs_of_mask(meas, mask)):
+        if k > j + 1 and np.any(mask[:, l] > 0):
+            for i in range(j + 1, k):
+                parent[root(i)] = root(j)
+    groups: dict[int, list[int]] = {}
+    for i in range(meas.m - 1):
+        groups.setdefault(root(i), []).append(i)
+    return list(groups.values())
+
+
+def orient_groups(meas: Measurements, motion: Motion, mask: np.ndarray) -> Motion:
+    """Reverse the translations of each group of :func:`tied_groups` that has decisively more points
+    behind the cameras than in front (the rule of solvers.estimate_result.orient_by_cheirality)."""
+    front, behind, _ = signed_front_counts(motion, meas.x, meas.visible)
+    signs = np.ones(meas.m - 1)
+    for g in tied_groups(meas, mask):
+        if int(behind[g].sum()) > 2 * int(front[g].sum()):
+            signs[g] = -1.0
+    return Motion(motion.rotations, motion.translations * signs[:, None]) if np.any(signs < 0) else motion
+
+
+def _solve(meas: Measurements, begin: Motion, mask: np.ndarray, opt: IpoptOptions):
+    return run_ipopt("normalized_epipolar_ipopt", normalized_ipopt_problem(meas, mask), motion_start(begin),
+                     meas.m, opt)
+
+
 def solve_normalized_ipopt(
-    meas: Measurements, initial: Motion, mask: np.ndarray, options: IpoptOptions | None = None
+    meas: Measurements, initial: Motion, mask: np.ndarray, options: IpoptOptions | None = None,
+    start_mask: np.ndarray | None = None,
 ) -> NormalizedIpoptResult:
-    """Minimize F_n by Ipopt from ``initial`` with per-point constraint masks ``mask``."""
+    """Minimize F_n by Ipopt from ``initial`` with per-point constraint masks ``mask``.
+
+    ``start_mask``: the masks of the selection rule at ``initial`` (the Riemannian Newton's first
+    solve), same layout as ``mask``; when they differ, Ipopt minimizes F_n on them first, then
+    on ``mask`` from there (translation signs the first masks leave free oriented by
+    :func:`orient_groups`).  A failed first solve is the result (``message`` says so).
+    """
     opt = options or IpoptOptions()
-    nlp = normalized_ipopt_problem(meas, mask)
-    run = run_ipopt("normalized_epipolar_ipopt", nlp, motion_start(initial), meas.m, opt)
+    begin, iterations, time_s, stages = initial, 0, 0.0, 1
+    if start_mask is not None and not np.array_equal(np.asarray(start_mask) > 0, np.asarray(mask) > 0):
+        first = _solve(meas, initial, start_mask, opt)
+        iterations, time_s, stages = first.iterations, first.time_s, 2
+        if not first.converged:
+            note = f"the first solve (the masks selected at the start) ended {first.status}"
+            return NormalizedIpoptResult(motion_from_vector(first.x, meas.m), first.objective, first.iterations,
+                                         first.time_s, first.status, False, 1,
+                                         note + (f": {first.message}" if first.message else ""))
+        begin = orient_groups(meas, motion_from_vector(first.x, meas.m), start_mask)
+    run = _solve(meas, begin, mask, opt)
     return NormalizedIpoptResult(
-        motion_from_vector(run.x, meas.m), run.objective, run.iterations, run.time_s,
-        run.status, run.converged,
+        motion_from_vector(run.x, meas.m), run.objective, iterations + run.iterations, time_s + run.time_s,
+        run.status, run.converged, stages, run.message,
     )

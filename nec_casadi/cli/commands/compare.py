@@ -6,10 +6,14 @@ References: paper eq. 4.3-4.4, 4.18, Comment 1, Section 5.
 from __future__ import annotations
 
 import argparse
+import math
+import sys
+from contextlib import nullcontext, redirect_stdout
 
+from nec_casadi.cli.arg_types import int_in
 from nec_casadi.cli.commands.solve import load_initial
 from nec_casadi.comparisons.compare import METHODS, Comparison, compare_methods
-from nec_casadi.comparisons.constrained import IpoptOptions
+from nec_casadi.comparisons.constrained import MAX_ITER, IpoptOptions
 from nec_casadi.data.tracks import load_tracks
 from nec_casadi.errors import InputError
 from nec_casadi.report.output import check_output_file, json_text, write_json_atomic
@@ -23,17 +27,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="noise metric of every method: pixel or calibrated; auto is pixel when K is given, "
                    "else calibrated")
     p.add_argument("--init", help="JSON file with an initial motion {rotations, translations}")
-    p.add_argument("--ipopt-max-iter", type=int, default=200, help="Ipopt iteration cap")
+    p.add_argument("--ipopt-max-iter", type=int_in(None, MAX_ITER), default=200,
+                   help=f"Ipopt iteration cap, 1 to {MAX_ITER}")
     p.add_argument("--methods", default=",".join(METHODS),
                    help="comma-separated subset of " + ",".join(METHODS) + " (normalized always runs)")
 
 
 def _fmt(v, spec=".4g") -> str:
+    """A table cell: "-" for a missing or non-finite value (a failed method's)."""
     if v is None:
         return "-"
     if isinstance(v, str):
         return v
-    return format(v, spec)
+    return format(v, spec) if math.isfinite(v) else "-"
+
+
+def _error_cell(r, key: str, i: int) -> str:
+    return "-" if r.errors is None else _fmt(r.errors[key][i], ".5f")
 
 
 def format_comparison(c: Comparison) -> str:
@@ -45,11 +55,10 @@ def format_comparison(c: Comparison) -> str:
             ("time (s)", lambda r: _fmt(r.time_s, ".3f")),
             ("status", lambda r: r.status)]
     m = next(iter(c.methods.values())).motion.views
-    first = next(iter(c.methods.values()))
-    if first.errors is not None:
+    if any(r.errors is not None for r in c.methods.values()):  # a truth (failed methods: "-")
         for i in range(m - 1):
-            rows.append((f"rot. error {i + 1}-{i + 2} (deg)", lambda r, i=i: _fmt(r.errors["rotation_deg"][i], ".5f")))
-            rows.append((f"tra. error {i + 1}-{i + 2} (deg)", lambda r, i=i: _fmt(r.errors["translation_deg"][i], ".5f")))
+            rows.append((f"rot. error {i + 1}-{i + 2} (deg)", lambda r, i=i: _error_cell(r, "rotation_deg", i)))
+            rows.append((f"tra. error {i + 1}-{i + 2} (deg)", lambda r, i=i: _error_cell(r, "translation_deg", i)))
     w = max(18, *(len(n) + 2 for n in names), *(len(r.status) + 2 for r in c.methods.values()))
     lines = ["".ljust(26) + "".join(n.ljust(w) for n in names)]
     for label, fn in rows:
@@ -86,6 +95,7 @@ def format_comparison(c: Comparison) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    """``nec compare``: 0 with the table or JSON, InputError (status 2) for bad input."""
     check_output_file(args.out)
     tracks = load_tracks(args.tracks)
     if args.ipopt_max_iter < 1:
@@ -94,8 +104,10 @@ def run(args: argparse.Namespace) -> int:
     bad = [s for s in methods if s not in METHODS]
     if bad:
         raise InputError(f"unknown method(s) {', '.join(bad)} (use {', '.join(METHODS)})")
-    c = compare_methods(tracks, metric=args.metric, options=IpoptOptions(max_iter=args.ipopt_max_iter),
-                        initial=load_initial(args.init), methods=methods)
+    options, initial = IpoptOptions(max_iter=args.ipopt_max_iter), load_initial(args.init)
+    # with --json stdout holds the one JSON object: anything printed on the way goes to stderr
+    with redirect_stdout(sys.stderr) if args.json else nullcontext():
+        c = compare_methods(tracks, metric=args.metric, options=options, initial=initial, methods=methods)
     out = c.to_json()
     if args.out:
         write_json_atomic(args.out, out)
