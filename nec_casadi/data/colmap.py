@@ -10,19 +10,34 @@ chosen views are dropped), and the model's poses as the truth in the project's
 convention: with COLMAP's world-to-camera (R_i, t_i), motion i maps camera frame i to
 frame i+1, R = R_{i+1} R_i^T and p = t_{i+1} - R t_i.
 
+A text model is checked as COLMAP guarantees a valid one (an error names the file and
+line): camera, image and point ids and image names unique, WIDTH and HEIGHT positive,
+every POINTS2D entry with POINT3D_ID != -1 a point of points3D.txt whose TRACK lists
+(IMAGE_ID, POINT2D_IDX), and every TRACK element an existing 2D point of an existing
+image whose POINT3D_ID is that point.  The truth is checked as the tracks reader checks
+it (rotations, translations at most MAX_ABS), so the import never writes a tracks file
+that ``nec solve`` refuses.
+
 References: paper eq. 2.7 (K), 5.1 (the motion of m frames).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from nec_casadi.data.colmap_cameras import MODELS, ColmapCamera
-from nec_casadi.data.motion import Motion
-from nec_casadi.data.tracks import Tracks, check_K
+from nec_casadi.data.colmap_cameras import (
+    MODELS,
+    ColmapCamera,
+    data_lines,
+    parse_fields,
+    read_cameras_text,
+    record_once,
+)
+from nec_casadi.data.motion import Motion, check_rotations
+from nec_casadi.data.tracks import Tracks, numbers
 from nec_casadi.errors import InputError
 
 TEXT_FILES = ("cameras.txt", "images.txt", "points3D.txt")
@@ -40,6 +55,7 @@ class ColmapImage:
     translation: np.ndarray  # (3,)
     xy: np.ndarray  # (k, 2) observed pixels
     point3D_ids: np.ndarray  # (k,) int, -1 where the 2D point has no 3D point
+    line: int = 0  # line of images.txt holding the pose (POINTS2D on the next); 0 for a binary model
 
 
 @dataclass(frozen=True)
@@ -50,11 +66,14 @@ class ColmapModel:
     images: dict[int, ColmapImage]
     tracks: dict[int, list[tuple[int, int]]]
     source: str
+    point_lines: dict[int, int] = field(default_factory=dict)  # point id -> line of points3D.txt
 
 
 def quaternion_to_rotation(q: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z), COLMAP's order, to a rotation matrix."""
-    w, x, y, z = np.asarray(q, float) / np.linalg.norm(q)
+    """Quaternion (w, x, y, z), COLMAP's order, normalized, to a rotation matrix."""
+    q = np.asarray(q, float)
+    q = q / np.max(np.abs(q))  # first to order 1: the norm of entries near 1e300 would overflow
+    w, x, y, z = q / np.linalg.norm(q)
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
@@ -82,64 +101,10 @@ def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
     return q if q[0] >= 0 else -q
 
 
-def _data_lines(path: Path):
-    """(line number, stripped text) of the non-comment lines; every line of images.txt counts."""
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise InputError(f"cannot read {path}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: not a text file") from None
-    return [(i + 1, line.strip()) for i, line in enumerate(text.splitlines())]
-
-
-def _numbers(path: Path, lineno: int, tokens: list[str], kinds: str) -> list:
-    """Parse tokens by ``kinds`` ('i' int, 'f' float); InputError naming file and line."""
-    if len(tokens) < len(kinds):
-        raise InputError(f"{path}:{lineno}: expected at least {len(kinds)} fields, got {len(tokens)}")
-    out = []
-    for tok, kind in zip(tokens, kinds):
-        try:
-            val = int(tok) if kind == "i" else float(tok)
-        except ValueError:
-            what = "an integer" if kind == "i" else "a number"
-            raise InputError(f"{path}:{lineno}: {tok!r} is not {what}") from None
-        if kind == "f" and not np.isfinite(val):
-            raise InputError(f"{path}:{lineno}: NaN or infinite value {tok!r}")
-        out.append(val)
-    return out
-
-
-def read_cameras_text(path: Path) -> dict[int, ColmapCamera]:
-    """cameras.txt: CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]."""
-    cams = {}
-    for lineno, line in _data_lines(path):
-        if not line or line.startswith("#"):
-            continue
-        tok = line.split()
-        if len(tok) < 4:
-            raise InputError(f"{path}:{lineno}: expected CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]")
-        model = tok[1]
-        if model not in MODELS:
-            raise InputError(f"{path}:{lineno}: unsupported camera model {model} (supported: "
-                             f"{', '.join(MODELS)}; undistort the images with colmap image_undistorter)")
-        cid, w, h = _numbers(path, lineno, [tok[0], tok[2], tok[3]], "iii")
-        if len(tok) - 4 != MODELS[model]:
-            raise InputError(f"{path}:{lineno}: {model} has {MODELS[model]} parameters, got {len(tok) - 4}")
-        params = tuple(_numbers(path, lineno, tok[4:], "f" * MODELS[model]))
-        cam = ColmapCamera(cid, model, w, h, params)
-        try:
-            check_K(cam.K, f"camera {cid}")
-        except InputError as exc:
-            raise InputError(f"{path}:{lineno}: {exc}") from None
-        cams[cid] = cam
-    return cams
-
-
 def read_images_text(path: Path) -> dict[int, ColmapImage]:
     """images.txt: per image two lines, IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME, then X Y POINT3D_ID ..."""
-    lines = _data_lines(path)
-    images, i = {}, 0
+    lines = data_lines(path)
+    images, i, ids_seen, names = {}, 0, {}, {}
     while i < len(lines):
         lineno, line = lines[i]
         i += 1
@@ -148,9 +113,12 @@ def read_images_text(path: Path) -> dict[int, ColmapImage]:
         tok = line.split()
         if len(tok) < 10:
             raise InputError(f"{path}:{lineno}: expected IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME")
-        vals = _numbers(path, lineno, tok[:9], "ifffffffi")
+        vals = parse_fields(path, lineno, tok[:9], "ifffffffi")
+        name = " ".join(tok[9:])
+        record_once(ids_seen, vals[0], path, lineno, f"IMAGE_ID {vals[0]}")
+        record_once(names, name, path, lineno, f"image NAME {name}")
         q = np.array(vals[1:5])
-        if np.linalg.norm(q) < 1e-12:
+        if np.max(np.abs(q)) < 1e-12:
             raise InputError(f"{path}:{lineno}: zero quaternion")
         if i >= len(lines):
             raise InputError(f"{path}:{lineno}: image {vals[0]} has no POINTS2D line after it")
@@ -160,40 +128,96 @@ def read_images_text(path: Path) -> dict[int, ColmapImage]:
         if len(ptok) % 3:
             raise InputError(f"{path}:{pl}: POINTS2D must be triples X Y POINT3D_ID (got {len(ptok)} fields)")
         k = len(ptok) // 3
-        parsed = _numbers(path, pl, ptok, "ffi" * k) if k else []
+        parsed = parse_fields(path, pl, ptok, "ffi" * k) if k else []
         xy = np.array([parsed[3 * j: 3 * j + 2] for j in range(k)], float).reshape(k, 2)
         ids = np.array([parsed[3 * j + 2] for j in range(k)], int)
-        images[vals[0]] = ColmapImage(vals[0], " ".join(tok[9:]), vals[8], quaternion_to_rotation(q),
-                                      np.array(vals[5:8]), xy, ids)
+        images[vals[0]] = ColmapImage(vals[0], name, vals[8], quaternion_to_rotation(q),
+                                      np.array(vals[5:8]), xy, ids, lineno)
     return images
 
 
 def read_points_text(path: Path) -> dict[int, list[tuple[int, int]]]:
     """points3D.txt: POINT3D_ID X Y Z R G B ERROR TRACK[] as (IMAGE_ID, POINT2D_IDX)."""
-    tracks = {}
-    for lineno, line in _data_lines(path):
+    return _read_points(path)[0]
+
+
+def _read_points(path: Path) -> tuple[dict[int, list[tuple[int, int]]], dict[int, int]]:
+    """The tracks of points3D.txt and the line of each point (POINT3D_ID unique, not negative)."""
+    tracks, lines = {}, {}
+    for lineno, line in data_lines(path):
         if not line or line.startswith("#"):
             continue
         tok = line.split()
         if len(tok) < 8 or (len(tok) - 8) % 2:
             raise InputError(f"{path}:{lineno}: expected POINT3D_ID X Y Z R G B ERROR (IMAGE_ID POINT2D_IDX)...")
-        pid = _numbers(path, lineno, tok[:1], "i")[0]
-        _numbers(path, lineno, tok[1:8], "fffffff")
-        el = _numbers(path, lineno, tok[8:], "i" * (len(tok) - 8))
+        pid = parse_fields(path, lineno, tok[:1], "i")[0]
+        if pid < 0:
+            raise InputError(f"{path}:{lineno}: POINT3D_ID {pid} is negative (images.txt uses -1 for no point)")
+        record_once(lines, pid, path, lineno, f"POINT3D_ID {pid}")
+        parse_fields(path, lineno, tok[1:8], "fffffff")
+        el = parse_fields(path, lineno, tok[8:], "i" * (len(tok) - 8))
         tracks[pid] = [(el[2 * j], el[2 * j + 1]) for j in range(len(el) // 2)]
-    return tracks
+    return tracks, lines
 
 
 def read_model_text(folder: Path) -> ColmapModel:
-    """The three text files of a COLMAP model folder."""
+    """The three text files of a COLMAP model folder, checked for the consistency of a valid model."""
     cams = read_cameras_text(folder / "cameras.txt")
     images = read_images_text(folder / "images.txt")
-    tracks = read_points_text(folder / "points3D.txt")
+    tracks, point_lines = _read_points(folder / "points3D.txt")
     for im in images.values():
         if im.camera_id not in cams:
-            raise InputError(f"{folder / 'images.txt'}: image {im.name} uses camera {im.camera_id}, "
+            raise InputError(f"{folder / 'images.txt'}:{im.line}: image {im.name} uses camera {im.camera_id}, "
                              f"which {folder / 'cameras.txt'} does not define")
-    return ColmapModel(cams, images, tracks, str(folder))
+    model = ColmapModel(cams, images, tracks, str(folder), point_lines)
+    check_references(model, folder)
+    return model
+
+
+def check_references(model: ColmapModel, folder: Path) -> None:
+    """The POINT3D_IDs of images.txt and the TRACKs of points3D.txt agree, as in a model COLMAP writes.
+
+    In this order (each reported at the line that holds the reference): a POINTS2D entry refers to a
+    point that points3D.txt lacks; a TRACK element names a missing image, a missing 2D point, or a 2D
+    point whose POINT3D_ID is another (or -1); a POINTS2D entry missing from its point's TRACK.
+    """
+    images_txt, points_txt = folder / "images.txt", folder / "points3D.txt"
+    for im in model.images.values():
+        for idx, pid in _referenced(im):
+            if pid not in model.tracks:
+                raise InputError(f"{images_txt}:{im.line + 1}: 2D point {idx} of image {im.image_id} refers "
+                                 f"to POINT3D_ID {pid}, which {points_txt} does not define")
+    for pid, track in model.tracks.items():
+        for iid, idx in track:
+            _check_element(model, pid, iid, idx, f"{points_txt}:{model.point_lines[pid]}", images_txt)
+    listed = {(pid, iid, idx) for pid, track in model.tracks.items() for iid, idx in track}
+    for im in model.images.values():
+        for idx, pid in _referenced(im):
+            if (pid, im.image_id, idx) not in listed:
+                raise InputError(f"{images_txt}:{im.line + 1}: 2D point {idx} of image {im.image_id} refers "
+                                 f"to POINT3D_ID {pid}, whose TRACK ({points_txt}:{model.point_lines[pid]}) "
+                                 f"does not list ({im.image_id}, {idx})")
+
+
+def _referenced(im: ColmapImage) -> list[tuple[int, int]]:
+    """(2D point index, POINT3D_ID) of the 2D points of ``im`` that have a 3D point."""
+    idx = np.nonzero(im.point3D_ids != -1)[0]
+    return list(zip(idx.tolist(), im.point3D_ids[idx].tolist()))
+
+
+def _check_element(model: ColmapModel, pid: int, iid: int, idx: int, at: str, images_txt: Path) -> None:
+    """One TRACK element (IMAGE_ID, POINT2D_IDX) of point ``pid``: an existing 2D point that refers back."""
+    im = model.images.get(iid)
+    if im is None:
+        raise InputError(f"{at}: the TRACK of point {pid} names IMAGE_ID {iid}, which {images_txt} does not define")
+    if not 0 <= idx < len(im.xy):
+        raise InputError(f"{at}: the TRACK of point {pid} names 2D point {idx} of image {iid}, which has "
+                         f"{len(im.xy)} ({images_txt}:{im.line + 1})")
+    own = int(im.point3D_ids[idx])
+    if own != pid:
+        said = "-1 (no 3D point)" if own == -1 else str(own)
+        raise InputError(f"{at}: the TRACK of point {pid} names 2D point {idx} of image {iid}, whose "
+                         f"POINT3D_ID is {said} ({images_txt}:{im.line + 1})")
 
 
 def read_model_binary(folder: Path) -> ColmapModel:
@@ -239,6 +263,10 @@ def read_model(folder: str | Path) -> ColmapModel:
 def choose_images(model: ColmapModel, names: list[str] | None) -> list[ColmapImage]:
     """The images by name in the given order; default every registered image sorted by name."""
     by_name = {im.name: im for im in model.images.values()}
+    if len(by_name) < len(model.images):  # a text model is refused at the line; this is for the others
+        seen = [im.name for im in model.images.values()]
+        dup = next(n for n in seen if seen.count(n) > 1)
+        raise InputError(f"{model.source}: two registered images are named {dup}")
     if names is None:
         return [by_name[n] for n in sorted(by_name)]
     missing = [n for n in names if n not in by_name]
@@ -296,18 +324,42 @@ def tracks_from_model(model: ColmapModel, names: list[str] | None = None) -> Col
     if not np.any(keep):
         raise InputError(f"{model.source}: no 3D point is seen in 2 or more of the chosen images")
     K = np.array([model.cameras[im.camera_id].K for im in chosen])
-    tracks = Tracks(pts[keep], K, truth_motion(chosen))
+    truth = truth_motion(chosen, model.source)
+    try:
+        tracks = Tracks(pts[keep], K, truth)
+    except InputError as exc:
+        raise type(exc)(f"{model.source}: {exc}") from None
     return ColmapImport(tracks, tuple(im.name for im in chosen), int(np.sum(~keep)), bad, repeated)
 
 
-def truth_motion(images: list[ColmapImage]) -> Motion:
-    """Consecutive motions from world-to-camera poses: R = R_{i+1} R_i^T, p = t_{i+1} - R t_i."""
+def truth_motion(images: list[ColmapImage], source: str = "") -> Motion:
+    """Consecutive motions from world-to-camera poses: R = R_{i+1} R_i^T, p = t_{i+1} - R t_i.
+
+    Each is checked as the tracks reader checks a truth (a rotation, each translation entry finite and at
+    most MAX_ABS): an InputError names the images (and their lines of images.txt in ``source``).
+    """
     Rs, ps = [], []
-    for a, b in zip(images[:-1], images[1:]):
+    for k, (a, b) in enumerate(zip(images[:-1], images[1:])):
         R = b.rotation @ a.rotation.T
+        with np.errstate(over="ignore", invalid="ignore"):  # an overflow is the inf that numbers() refuses
+            p = b.translation - R @ a.translation
+        where = f"{_pose_file(source, a)}truth motion {k + 1}, image {a.name} to {b.name}"
+        if b.line:
+            where += f" (line {b.line})"
+        numbers(p.tolist(), (3,), f"{where}: translation")
+        check_rotations(R, where)
         Rs.append(R)
-        ps.append(b.translation - R @ a.translation)
+        ps.append(p)
     return Motion(np.array(Rs), np.array(ps))
+
+
+def _pose_file(source: str, im: ColmapImage) -> str:
+    """'<source>/images.txt:<line>: ' for an image of a text model, '<source>/images.bin: ' otherwise."""
+    if not source:
+        return ""
+    if im.line:
+        return f"{Path(source) / 'images.txt'}:{im.line}: "
+    return f"{Path(source) / 'images.bin'}: "
 
 
 def import_colmap(folder: str | Path, names: list[str] | None = None) -> ColmapImport:

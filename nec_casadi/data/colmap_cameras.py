@@ -16,14 +16,23 @@ SIMPLE_RADIAL and RADIAL are the cases p1 = p2 = 0 (and k2 = 0).  The inverse ha
 closed form; it is found by Newton's method on the 2x2 Jacobian, from the distorted
 point (as COLMAP's ``IterativeUndistortion``).
 
+:func:`read_cameras_text` reads ``cameras.txt`` (CAMERA_ID unique, WIDTH and HEIGHT
+positive, K of the form 2.7) with the line helpers that the other text files of a model
+share (:func:`data_lines`, :func:`parse_fields`, :func:`record_once`: every error names
+the file and line).
+
 References: paper eq. 2.7 (K); Section 2 (x = K^-1 x_im, calibrated coordinates).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+
+from nec_casadi.data.tracks import check_K
+from nec_casadi.errors import InputError
 
 MODELS: dict[str, int] = {"SIMPLE_PINHOLE": 3, "PINHOLE": 4, "SIMPLE_RADIAL": 4, "RADIAL": 5, "OPENCV": 8}
 UNDISTORT_TOL = 1e-12  # normalized units: about 1e-9 px at f = 1000 px
@@ -129,3 +138,68 @@ def undistort_normalized(xd: np.ndarray, dist: np.ndarray) -> tuple[np.ndarray, 
     J = distortion_jacobian(np.where(np.isfinite(x), x, 0.0), dist)
     ok &= (J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]) > 0
     return x, ok
+
+
+def data_lines(path: Path):
+    """(line number, stripped text) of every line, comments and blank ones included (the callers skip them;
+    in images.txt an empty line is an image's empty POINTS2D)."""
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise InputError(f"cannot read {path}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a text file") from None
+    return [(i + 1, line.strip()) for i, line in enumerate(text.splitlines())]
+
+
+def parse_fields(path: Path, lineno: int, tokens: list[str], kinds: str) -> list:
+    """Parse tokens by ``kinds`` ('i' int, 'f' float); InputError naming file and line."""
+    if len(tokens) < len(kinds):
+        raise InputError(f"{path}:{lineno}: expected at least {len(kinds)} fields, got {len(tokens)}")
+    out = []
+    for tok, kind in zip(tokens, kinds):
+        try:
+            val = int(tok) if kind == "i" else float(tok)
+        except ValueError:
+            what = "an integer" if kind == "i" else "a number"
+            raise InputError(f"{path}:{lineno}: {tok!r} is not {what}") from None
+        if kind == "f" and not np.isfinite(val):
+            raise InputError(f"{path}:{lineno}: NaN or infinite value {tok!r}")
+        out.append(val)
+    return out
+
+
+def record_once(seen: dict, key, path: Path, lineno: int, what: str) -> None:
+    """Record ``key`` as defined on ``lineno``; a second definition is an InputError naming both lines."""
+    if key in seen:
+        raise InputError(f"{path}:{lineno}: {what} repeats (first on line {seen[key]})")
+    seen[key] = lineno
+
+
+def read_cameras_text(path: Path) -> dict[int, ColmapCamera]:
+    """cameras.txt: CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]."""
+    cams, seen = {}, {}
+    for lineno, line in data_lines(path):
+        if not line or line.startswith("#"):
+            continue
+        tok = line.split()
+        if len(tok) < 4:
+            raise InputError(f"{path}:{lineno}: expected CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]")
+        model = tok[1]
+        if model not in MODELS:
+            raise InputError(f"{path}:{lineno}: unsupported camera model {model} (supported: "
+                             f"{', '.join(MODELS)}; undistort the images with colmap image_undistorter)")
+        cid, w, h = parse_fields(path, lineno, [tok[0], tok[2], tok[3]], "iii")
+        record_once(seen, cid, path, lineno, f"CAMERA_ID {cid}")
+        if w <= 0 or h <= 0:
+            raise InputError(f"{path}:{lineno}: WIDTH and HEIGHT must be positive (got {w} x {h})")
+        if len(tok) - 4 != MODELS[model]:
+            raise InputError(f"{path}:{lineno}: {model} has {MODELS[model]} parameters, got {len(tok) - 4}")
+        params = tuple(parse_fields(path, lineno, tok[4:], "f" * MODELS[model]))
+        cam = ColmapCamera(cid, model, w, h, params)
+        try:
+            check_K(cam.K, f"camera {cid}")
+        except InputError as exc:
+            raise InputError(f"{path}:{lineno}: {exc}") from None
+        cams[cid] = cam
+    return cams

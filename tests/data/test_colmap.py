@@ -276,8 +276,12 @@ def test_run_colmap_on_templering_loads_in_pycolmap(tmp_path):
 def test_repeated_observation_in_one_image_keeps_the_first(tmp_path):
     tr = scene_with_gaps()
     write_colmap_text(tmp_path, tr, tr.truth, triangulated_points(tr, tr.truth))
+    ims = (tmp_path / "images.txt").read_text().splitlines()
+    k = len(ims[7].split()) // 3  # index of a new 2D point of image 2, a second observation of point 1
+    ims[7] += " 100.5 200.5 1"
+    (tmp_path / "images.txt").write_text("\n".join(ims) + "\n")
     lines = (tmp_path / "points3D.txt").read_text().splitlines()
-    lines[2] += " 2 5"  # point 1 seen again in image 2 (another 2D point)
+    lines[2] += f" 2 {k}"  # point 1's track lists it, as in a model COLMAP writes
     (tmp_path / "points3D.txt").write_text("\n".join(lines) + "\n")
     res = import_colmap(tmp_path)
     assert res.repeated == 1

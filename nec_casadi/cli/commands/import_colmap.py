@@ -1,5 +1,10 @@
 """``nec import-colmap MODEL_DIR --out TRACKS.json``: a COLMAP sparse model as tracks.
 
+The output path is checked first (:func:`~nec_casadi.report.output.check_output_file`, as in
+``nec solve``: a missing folder is an error, never created), the model is read and checked
+(:mod:`nec_casadi.data.colmap`), and the tracks file is written atomically only when every
+check passed, so a refused model leaves no file.
+
 References: paper eq. 2.7 (K), 5.1 (motion); nec_casadi.data.colmap.
 """
 
@@ -7,11 +12,10 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
 from nec_casadi.data.colmap import import_colmap
 from nec_casadi.errors import InputError
-from nec_casadi.report.output import write_json_atomic
+from nec_casadi.report.output import check_output_file, write_json_atomic
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -26,11 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    if out.is_dir():
-        raise InputError(f"--out {out} is a folder (expected a file name)")
-    if not out.parent.exists():
-        raise InputError(f"--out {out}: folder {out.parent} does not exist")
+    out = check_output_file(args.out)  # as every command: before any work, the folder not created
     names = None
     if args.images is not None:
         names = [n.strip() for n in args.images.split(",") if n.strip()]
