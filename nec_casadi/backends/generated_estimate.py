@@ -31,7 +31,7 @@ from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import Tracks, noise_metric
 from nec_casadi.geometry import motion_errors
 from nec_casadi.objective.constraints import ConstraintSelection
-from nec_casadi.solvers.estimate_result import MotionEstimate
+from nec_casadi.solvers.estimate_result import MotionEstimate, repeated_tracks_note
 from nec_casadi.solvers.newton import DEFAULT_OPTIONS, NewtonOptions
 from nec_casadi.status import BY_CODE
 
@@ -114,6 +114,11 @@ def estimate_code(tracks: Tracks, initial: Motion | None, metric: str, options: 
     return code, out, x
 
 
+def used_metric(tracks: Tracks, metric: str) -> str:
+    """The metric ``metric`` stands for: "pixel" or "calibrated" (auto: pixel when K is given)."""
+    return "pixel" if (metric == "auto" and tracks.K is not None) or metric == "pixel" else "calibrated"
+
+
 def estimate_two_view_c(tracks: Tracks, initial: Motion | None, metric: str, options: NewtonOptions | None,
                         threshold: float, reduce: bool, estimator: str):
     """The MotionEstimate of ``estimate_motion(tracks, initial, metric, options=options, backend="c",
@@ -126,13 +131,17 @@ def estimate_two_view_c(tracks: Tracks, initial: Motion | None, metric: str, opt
     if not supported(tracks, initial, metric, options, threshold, reduce, estimator):
         last_code = -1
         return None
-    code, out, _ = estimate_code(tracks, initial, metric, options, threshold, reduce, estimator)
+    code, out, x = estimate_code(tracks, initial, metric, options, threshold, reduce, estimator)
     last_code = code
     if code != 0:
         return None
     n = tracks.n
     v = out[:FIXED].tolist()  # the scalars as Python floats, in one call
     per = out[FIXED:].reshape(4, n)  # mask, rcond, snr, terms
+    if BY_CODE[int(v[61])].converged and repeated_tracks_note(tracks, x, v[24], per[0], used_metric(tracks, metric),
+                                                             "trivial"):
+        last_code = -2  # tracks that repeat one another within the noise: the Python path notes it
+        return None
     sigma2, noise_k = v[62], v[63]
     sel = ConstraintSelection(per[0].reshape(n, 1), per[1], threshold, (), (), False, (), per[2],
                               math.sqrt(sigma2) if math.isfinite(sigma2) else float("nan"), noise_k)
@@ -142,12 +151,11 @@ def estimate_two_view_c(tracks: Tracks, initial: Motion | None, metric: str, opt
     if tracks.truth is not None:
         errors = motion_errors(motion.rotations, motion.translations, tracks.truth.rotations,
                                tracks.truth.translations)
-    used_metric = "pixel" if (metric == "auto" and tracks.K is not None) or metric == "pixel" else "calibrated"
     return MotionEstimate(
         motion=motion, initial=Motion.trusted(out[0:9].reshape(1, 3, 3), out[9:12].reshape(1, 3)),
         objective=v[24], iterations=int(v[60]), status=str(status), converged=status.converged,
         gradient_norm=math.sqrt(out[25:30].dot(out[25:30])), hessian=out[30:55].reshape(5, 5),
         hessian_eigenvalues=out[55:60], selection=sel, degenerate=False, degenerate_directions=(),
-        metric=used_metric, loss="trivial", terms=per[3], errors=errors, notes=(),
+        metric=used_metric(tracks, metric), loss="trivial", terms=per[3], errors=errors, notes=(),
         null_rtol=DEFAULT_NULL_RTOL if options is None else options.degenerate_rtol, estimator=estimator,
     )

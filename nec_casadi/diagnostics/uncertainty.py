@@ -38,7 +38,7 @@ def basis_name(m: int) -> str:
 class Uncertainty:
     """Predicted spread of an estimate; ``meaningful`` False (with ``reason``) when it is not."""
 
-    status: str  # ok | not_converged | flat_directions | not_observable | no_redundancy | robust_loss | suspect_minimum
+    status: str  # ok | not_converged | flat_directions | no_redundancy | robust_loss | suspect_minimum | not_observable
     meaningful: bool
     reason: str | None
     sigma: float  # noise std in the units of the metric
@@ -100,8 +100,8 @@ def motion_uncertainty(hessian: np.ndarray, objective: float, mask: np.ndarray, 
     in conflict) makes it not meaningful: the covariance is that of a minimum the data do not
     support, its errors are not covered (templeRing 13-16-19: 5.0 / 0.5 deg predicted,
     12.9 / 22.8 deg wrong).  ``unobservable``: the estimate's degenerate directions when it was found
-    degenerate (a translation a pure rotation explains within the noise, a degenerate configuration), () or
-    None when not: the curvature of such a minimum is the noise's, not the data's (points at 1e5 focal
+    degenerate (a translation a pure rotation explains within the noise, too few distinct tracks), or None
+    (a degenerate configuration alone, rectilinear-like motion with its reduced constraints, is observable): the curvature of such a minimum is the noise's, not the data's (points at 1e5 focal
     lengths: 2-3 deg of translation std predicted, 73-96 deg wrong), so it is not meaningful either.
 
     References: paper Sections 1 and 5; eq. 4.18 and its erratum (F_n = 4 x reprojection).
@@ -115,10 +115,6 @@ def motion_uncertainty(hessian: np.ndarray, objective: float, mask: np.ndarray, 
         status = "flat_directions"
         reason = ("the Hessian has flat directions, not determined by the data: " + "; ".join(rep.near_null)
                   + " (the covariance is the pseudo-inverse, infinite along them)")
-    elif unobservable is not None:
-        status = "not_observable"
-        reason = ("the estimate is degenerate (" + ("; ".join(unobservable) or "a degenerate configuration")
-                  + "): the curvature there is the noise's, its covariance does not bound the error")
     elif rep.dof <= 0:
         status = "no_redundancy"
         reason = f"{N} constraints for {6 * motion.views - 7} unknowns: no residual to estimate the noise"
@@ -129,6 +125,10 @@ def motion_uncertainty(hessian: np.ndarray, objective: float, mask: np.ndarray, 
         status = "suspect_minimum"
         reason = ("the estimate may be a wrong local minimum (see its notes): the covariance of that minimum "
                   "does not bound its error")
+    elif unobservable is not None:
+        status = "not_observable"
+        reason = ("the estimate is degenerate (" + "; ".join(unobservable)
+                  + "): the curvature there is the noise's, its covariance does not bound the error")
     units = "px" if metric == "pixel" else "calibrated"
     return Uncertainty(status, status == "ok", reason, rep.sigma, units, rep.dof, N, rep.covariance,
                        basis_name(motion.views), rep.rotation_deg, rep.translation_deg, rep.scale)

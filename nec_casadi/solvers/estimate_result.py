@@ -17,6 +17,7 @@ import numpy as np
 
 from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import Tracks, noise_metric
+from nec_casadi.diagnostics.distinct_tracks import distinct_note
 from nec_casadi.diagnostics.notes import (
     cheirality_notes,
     grammian_notes,
@@ -63,7 +64,7 @@ class MotionEstimate:
 
         return motion_uncertainty(self.hessian, self.objective, self.selection.mask, self.motion,
                                   self.converged, self.loss, self.metric, self.null_rtol, self.notes,
-                                  self.degenerate_directions if self.degenerate else None)
+                                  self.degenerate_directions or None)
 
     def to_json(self) -> dict:
         out = {
@@ -141,7 +142,12 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
     notes.extend(verdict.notes)
     directions = tuple(dict.fromkeys(directions + verdict.directions))  # each named once (several flat vectors can share a name)
     converged = Status(res.status).converged
-    status = Status.CONVERGED_DEGENERATE if (flat or verdict.degenerate) and converged else Status(res.status)
+    repeated = repeated_tracks_note(tracks, x, res.value, sel.mask, metric, loss) if converged else None
+    if repeated:
+        notes.append(repeated)
+        directions += (REPEATED_TRACKS,)
+    degenerate = bool(flat) or verdict.degenerate or repeated is not None
+    status = Status.CONVERGED_DEGENERATE if degenerate and converged else Status(res.status)
     terms = cost.terms(motion) if terms is None else terms
     if outliers:
         notes.extend(outlier_notes(terms, sel.mask.sum(axis=1), loss))
@@ -153,11 +159,27 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
         motion=motion, initial=initial, objective=res.value, iterations=res.iterations,
         status=str(status), converged=status.converged, gradient_norm=res.gradient_norm,
         hessian=res.hessian, hessian_eigenvalues=lam, selection=sel,
-        degenerate=bool(flat) or sel.degenerate_configuration or verdict.degenerate,
+        degenerate=degenerate or sel.degenerate_configuration,
         degenerate_directions=directions,
         metric=metric, loss=loss, terms=terms, errors=errors, notes=tuple(notes),
         null_rtol=opt.degenerate_rtol, estimator=estimator,
     )
+
+
+REPEATED_TRACKS = "the whole motion (too few distinct tracks)"  # the degenerate direction of repeated_tracks_note
+
+
+def repeated_tracks_note(tracks: Tracks, x: np.ndarray, objective: float, mask: np.ndarray, metric: str,
+                         loss: str) -> str | None:
+    """:func:`nec_casadi.diagnostics.distinct_tracks.distinct_note` of a converged estimate (the caller's
+    condition: away from a minimum the value does not estimate the noise; nor does a robust loss's, so the
+    trivial loss only), in the metric's units: pixels, or calibrated coordinates."""
+    if loss != "trivial":
+        return None
+    pixel = metric == "pixel" and tracks.K is not None
+    points = tracks.points if pixel else x[..., :2]
+    return distinct_note(points, objective, int(np.count_nonzero(np.asarray(mask) > 0)),
+                         "px" if pixel else "calibrated")
 
 
 def orient_by_cheirality(motion: Motion, x: np.ndarray, visible: np.ndarray,

@@ -1,0 +1,119 @@
+"""Whether the tracks hold enough distinct points to determine the motion once the noise is allowed for.
+
+Identical tracks are refused before the solve (solvers/initialization.py: the 8-point start needs 8
+in general position).  Tracks that differ only by the noise are no better: 4 points each tracked five
+times through two views with 1 px of noise, or points so far away that they all fall within a pixel or
+two, gave converged estimates 150-170 deg from the truth with a predicted rotation std of 3 deg and
+nothing flagged.  k distinct points give k (2m - 3) independent constraints (4.4) for the 6m - 7
+unknowns of the motion, so fewer than :func:`minimum_tracks` = ceil((6m - 7) / (2m - 3)) (5 at m = 2,
+4 from m = 3 on) cannot determine it, whatever the noise.
+
+Two tracks are *apart* when, in some view that sees both, a coordinate of their image points differs by
+more than ``tol`` (tracks without a common view are apart: they cannot be copies).  :func:`distinct_tracks`
+counts greedily (each new representative the first track apart from every earlier one), stopping at
+``cap``; the gaps of one coordinate and the first tracks' pairwise table are tried first (a generic set is
+decided there, in microseconds).  Each is a lower bound of the largest pairwise-apart set, so the count
+is one too: the note can only be short of the truth when the set is nearly degenerate anyway.
+
+The tolerance is SPREAD = 6 times the noise std the estimate implies (sigma^2 = (F / 4) / (N - d), as
+:mod:`nec_casadi.diagnostics.uncertainty`): a coordinate of the difference of two copies of one point has
+std sqrt(2) sigma and exceeds 6 sigma with probability 2e-5.  sigma is used only at a converged estimate
+(the caller's rule) with at least MIN_DOF degrees of freedom: a wrong minimum or 3 degrees of freedom
+inflate it (a stalled solve gave 90 px at 5 px of noise).  No flag in 360 generic scenes (m = 2-6, n = 15-40,
+1 and 5 px, backend c).
+
+References: paper Section 6.1 (the 8-point start), eq. 4.18 (F_n = 4 x the reprojection error).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+SPREAD = 6.0  # tolerance in noise stds
+MIN_DOF = 10  # the fewest degrees of freedom of the noise estimate that sets the tolerance
+FIRST = 16  # tracks tried first
+
+
+def minimum_tracks(m: int) -> int:
+    """The fewest distinct points whose constraints, k (2m - 3), reach the 6m - 7 unknowns.
+    References: paper eq. 4.4 (2m - 3 independent constraints per point), Section 5 (the manifold's dimension)."""
+    return -(-(6 * m - 7) // (2 * m - 3))
+
+
+def noise_std(objective: float, constraints: int, m: int) -> float | None:
+    """sigma = sqrt((F / 4) / (N - (6m - 7))) in the metric's units; None with fewer than MIN_DOF degrees of
+    freedom (then sigma is too uncertain to set a tolerance by: at 3 it is off by 2x in one trial of ten) or
+    without a finite F."""
+    dof = constraints - (6 * m - 7)
+    if dof < MIN_DOF or not math.isfinite(objective) or objective < 0:
+        return None
+    return math.sqrt(objective / 4.0 / dof)
+
+
+def _apart(points: np.ndarray, ref: np.ndarray, tol: float) -> np.ndarray:
+    """Per track of ``points`` (k, m, 2): apart from the track ``ref`` (m, 2)."""
+    d = np.abs(points - ref[None]).max(axis=2)  # (k, m), NaN where either is unseen
+    common = ~np.isnan(d)
+    return ~common.any(axis=1) | (np.where(common, d, 0.0) > tol).any(axis=1)
+
+
+def _greedy(points: np.ndarray, tol: float, cap: int) -> int:
+    left = np.ones(points.shape[0], bool)
+    count = 0
+    while count < cap and left.any():
+        i = int(np.argmax(left))
+        count += 1
+        left &= _apart(points, points[i], tol)
+    return count
+
+
+def _first_apart(points: np.ndarray, tol: float, cap: int) -> bool:
+    """Whether the greedy choice among the tracks ``points`` (k, m, 2) reaches ``cap``: one pairwise table
+    (k x k), then the choice in plain Python (a few microseconds for k = FIRST)."""
+    dv = np.abs(points[:, None] - points[None]).max(axis=3)  # (k, k, m), NaN where either is unseen
+    common = ~np.isnan(dv)
+    apart = (~common.any(axis=2) | (np.where(common, dv, 0.0) > tol).any(axis=2)).tolist()
+    reps: list[int] = []
+    for i, row in enumerate(apart):
+        if all(row[r] for r in reps):
+            reps.append(i)
+            if len(reps) >= cap:
+                return True
+    return False
+
+
+def distinct_tracks(points: np.ndarray, tol: float, cap: int) -> int:
+    """The number (at most ``cap``) of tracks of ``points`` (n, m, 2; NaN where unseen) greedily chosen
+    pairwise apart by more than ``tol`` (each the first track apart from every earlier choice)."""
+    points = np.asarray(points, float)
+    if _gaps(points[:, 0, 0], tol) >= cap or _first_apart(points[:FIRST], tol, cap):
+        return cap
+    return _greedy(points, tol, cap)
+
+
+def _gaps(u: np.ndarray, tol: float) -> int:
+    """Groups of one coordinate's values (NaN left out) split where consecutive sorted values are more than
+    ``tol`` apart: tracks of different groups are apart, so this many can be chosen pairwise apart (a
+    generic set is decided by it, in a few microseconds)."""
+    u = np.sort(u[~np.isnan(u)])
+    return 1 + int(np.count_nonzero(np.diff(u) > tol)) if u.size else 0
+
+
+def distinct_note(points: np.ndarray, objective: float, constraints: int, units: str) -> str | None:
+    """A note when fewer than :func:`minimum_tracks` tracks are apart by more than SPREAD noise stds
+    (``units``: of the points and the metric, "px" or "calibrated"), else None."""
+    m = points.shape[1]
+    need = minimum_tracks(m)
+    sigma = noise_std(objective, constraints, m)
+    if sigma is None:
+        return None
+    tol = SPREAD * sigma
+    k = distinct_tracks(points, tol, need)
+    if k >= need:
+        return None
+    return (f"the motion is not observable: the {points.shape[0]} tracks hold only {k} distinct point(s) "
+            f"beyond the noise (tracks within {SPREAD:g} sigma = {tol:.3g} {units} of one another in every common "
+            f"view counted once), and {m} views need {need} ({need} x {2 * m - 3} constraints for "
+            f"{6 * m - 7} unknowns)")
