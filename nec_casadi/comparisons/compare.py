@@ -14,10 +14,11 @@ for every method: the optimal reprojection error at the method's motion
 RMS per observed image point.  F_n is four times the first-order reprojection
 error, so objective(normalized) / objective(constrained) is about 4.
 
-A method that fails (not converged, or a non-finite objective) keeps its status and its
-last iterate, but its ``objective``, ``reprojection_rms_px``, ``errors`` and ``*_rms`` are
-null: it is left out of ``agreement`` and of every note comparing the methods, and a
-note says why it failed.
+A method that did not converge keeps its status, its last iterate, objective and errors, but is left
+out of ``agreement`` and of every note comparing the methods, and a note says so.  One that
+failed outright (a non-finite objective, Ipopt's ``Invalid_Number_Detected``, a non-finite
+start, an Ipopt error: the iterate and value mean nothing, e.g. F_n = 0.0 after a 0/0) also has
+``objective``, ``reprojection_rms_px``, ``errors`` and ``*_rms`` null.
 
 References: paper eq. 4.3-4.4, 4.18, Proposition 3.2, Comment 1, Section 5.
 """
@@ -31,6 +32,7 @@ import numpy as np
 
 from nec_casadi.comparisons.bundle import solve_bundle, triangulate
 from nec_casadi.comparisons.constrained import (
+    NON_FINITE_START,
     IpoptOptions,
     Measurements,
     measurements,
@@ -146,20 +148,28 @@ def _errors(tracks: Tracks, motion: Motion) -> dict | None:
     return motion_errors(motion.rotations, motion.translations, T.rotations, T.translations)
 
 
+INVALID = ("Invalid_Number_Detected", NON_FINITE_START, "non_finite")  # statuses whose iterate means nothing
+
+
+def failed_outright(status: str, objective: float) -> bool:
+    """Whether a method's result means nothing (its objective not finite, an invalid number, an Ipopt
+    error), as opposed to a result that did not converge."""
+    return not np.isfinite(objective) or status in INVALID or status.startswith("ipopt_error")
+
+
 def _report(name, tracks, meas, motion, objective, iterations, time_s, status, converged, message="",
             **extra) -> MethodReport:
-    """A method's report; a failed one (not converged, or its objective not finite) is reported as such:
-    NaN objective and RMS (null in the JSON), no errors, its ``*_rms`` extras NaN."""
+    """A method's report; one that failed outright (:func:`failed_outright`) has a NaN objective and RMS
+    (null in the JSON), no errors and its ``*_rms`` extras NaN, and is not converged."""
     objective = float(objective)
-    ok = bool(converged) and bool(np.isfinite(objective))
-    if not ok:
+    if failed_outright(status, objective):
         if converged:  # a stop rule met at a non-finite objective
             status, message = "non_finite_objective", message or f"objective {objective} is not finite"
         extra = {k: (float("nan") if k.endswith("_rms") else v) for k, v in extra.items()}
         return MethodReport(name, motion, float("nan"), float("nan"), int(iterations), float(time_s), status,
                             False, None, extra, message)
     rms = triangulate(meas, motion).rms
-    return MethodReport(name, motion, objective, rms, int(iterations), float(time_s), status, True,
+    return MethodReport(name, motion, objective, rms, int(iterations), float(time_s), status, bool(converged),
                         _errors(tracks, motion), extra, message)
 
 
@@ -294,13 +304,15 @@ def compare_methods(
 
 
 def failure_notes(out: dict) -> list:
-    """One note per failed method (its status and message: it is in no comparison), and one per
-    method that converged but whose solver printed something."""
+    """One note per method that failed or did not converge (its status and message: it is in no
+    comparison), and one per method that converged but whose solver printed something."""
     notes = []
     for k, r in out.items():
-        if not r.converged:
-            why = f"{r.status}: {r.message}" if r.message else r.status
+        why = f"{r.status}: {r.message}" if r.message else r.status
+        if not np.isfinite(r.objective):
             notes.append(f"{k} failed ({why}); its objective is null and it is left out of the comparisons")
+        elif not r.converged:
+            notes.append(f"{k} did not converge ({why}); it is left out of the comparisons")
         elif r.message:  # e.g. evaluations Ipopt stepped back from
             notes.append(f"{k} converged; its solver printed: {r.message}")
     return notes

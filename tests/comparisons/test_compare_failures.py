@@ -111,30 +111,41 @@ def one_iteration():
     return compare_methods(scene("XX-YY", points=20, noise=1.0, seed=1), options=IpoptOptions(max_iter=1))
 
 
-def test_failed_methods_are_reported_not_compared(one_iteration):
+def test_unconverged_methods_are_reported_not_compared(one_iteration):
+    """An iteration cap: the last iterate, its objective and errors are kept (an estimate, not converged),
+    but no comparison uses it."""
     c = one_iteration
-    failed = ("normalized_ipopt", "constrained", "bundle")
-    for name in failed:
+    capped = ("normalized_ipopt", "constrained", "bundle")
+    for name in capped:
         r = c.methods[name]
         assert not r.converged and r.status == "Maximum_Iterations_Exceeded"
-        assert np.isnan(r.objective) and np.isnan(r.reprojection_rms_px) and r.errors is None
-        assert any(n.startswith(f"{name} failed (Maximum_Iterations_Exceeded)") for n in c.notes), c.notes
+        assert np.isfinite(r.objective) and np.isfinite(r.reprojection_rms_px) and r.errors is not None
+        assert any(n.startswith(f"{name} did not converge (Maximum_Iterations_Exceeded)") for n in c.notes), c.notes
     for a in c.agreement:
-        assert not set(a["methods"]) & set(failed), a["methods"]
+        assert not set(a["methods"]) & set(capped), a["methods"]
     assert not any("different minima" in n or "F_n / constrained" in n or "optima disagree" in n
                    for n in c.notes), c.notes
-    js = c.to_json()
-    assert all(js["methods"][k]["objective"] is None for k in failed)
-    assert js["methods"]["constrained"]["corrected_rms"] is None
-    assert js["status"] == "not_converged: normalized_ipopt, constrained, bundle"
+    assert c.to_json()["status"] == "not_converged: normalized_ipopt, constrained, bundle"
 
 
-def test_failed_methods_table(tmp_path, capsys):
+def test_a_method_that_failed_outright_has_no_objective():
+    """Ipopt's Invalid_Number_Detected (F_n 0/0) came back as objective 0.0, the lowest F_n."""
+    from nec_casadi.comparisons.compare import _report, failed_outright, failure_notes
+
+    tr = scene("XX-YY", points=20, noise=1.0, seed=1)
+    meas = measurements(tr, "auto")
+    r = _report("normalized_ipopt", tr, meas, tr.truth.normalized(), 0.0, 0, 0.1, "Invalid_Number_Detected", False,
+                "NaN detected for output grad_f_x")
+    assert failed_outright("Invalid_Number_Detected", 0.0) and not failed_outright("Maximum_Iterations_Exceeded", 3.0)
+    assert np.isnan(r.objective) and r.errors is None and not r.converged
+    assert failure_notes({"normalized_ipopt": r})[0].startswith(
+        "normalized_ipopt failed (Invalid_Number_Detected: NaN detected")
+
+
+def test_unconverged_methods_table(tmp_path, capsys):
     assert main(["compare", str(_scene_file(tmp_path)), "--ipopt-max-iter", "1"]) == 0
     text = capsys.readouterr().out
-    objective = next(ln for ln in text.splitlines() if ln.startswith("objective")).split()
-    assert objective[1:] == [objective[1], objective[2], "-", "-", "-"]
-    assert "normalized_ipopt failed" in text
+    assert "normalized_ipopt did not converge" in text
 
 
 def test_compare_api_bad_arguments():
