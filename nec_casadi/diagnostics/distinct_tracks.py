@@ -94,11 +94,11 @@ def distinct_tracks(points: np.ndarray, tol: float, cap: int) -> int:
 
 
 def _gaps(u: np.ndarray, tol: float) -> int:
-    """Groups of one coordinate's values (NaN left out) split where consecutive sorted values are more than
-    ``tol`` apart: tracks of different groups are apart, so this many can be chosen pairwise apart (a
-    generic set is decided by it, in a few microseconds)."""
-    u = np.sort(u[~np.isnan(u)])
-    return 1 + int(np.count_nonzero(np.diff(u) > tol)) if u.size else 0
+    """Groups of one coordinate's values split where consecutive sorted values are more than ``tol`` apart
+    (NaN sorts last and makes no gap): tracks of different groups are apart, so this many can be chosen
+    pairwise apart (a generic set is decided by it, in a few microseconds)."""
+    s = np.sort(u)
+    return 1 + int(np.count_nonzero(s[1:] - s[:-1] > tol))
 
 
 def distinct_note(points: np.ndarray, objective: float, constraints: int, units: str) -> str | None:

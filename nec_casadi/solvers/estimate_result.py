@@ -178,7 +178,7 @@ def repeated_tracks_note(tracks: Tracks, x: np.ndarray, objective: float, mask: 
         return None
     pixel = metric == "pixel" and tracks.K is not None
     points = tracks.points if pixel else x[..., :2]
-    return distinct_note(points, objective, int(np.count_nonzero(np.asarray(mask) > 0)),
+    return distinct_note(points, objective, int(np.count_nonzero(mask)),  # the mask's entries are 0 or 1
                          "px" if pixel else "calibrated")
 
 
