@@ -11,8 +11,8 @@ unknowns of the motion, so fewer than :func:`minimum_tracks` = ceil((6m - 7) / (
 Two tracks are *apart* when, in some view that sees both, a coordinate of their image points differs by
 more than ``tol`` (tracks without a common view are apart: they cannot be copies).  :func:`distinct_tracks`
 counts greedily (each new representative the first track apart from every earlier one), stopping at
-``cap``; the gaps of one coordinate and the first tracks' pairwise table are tried first (a generic set is
-decided there, in microseconds).  Each is a lower bound of the largest pairwise-apart set, so the count
+``cap``; the first ``cap`` tracks in view 1, the gaps of one coordinate and the first tracks' pairwise table
+are tried first (a generic set is decided there, in microseconds).  Each is a lower bound of the largest pairwise-apart set, so the count
 is one too: the note can only be short of the truth when the set is nearly degenerate anyway.
 
 The tolerance is SPREAD = 6 times the noise std the estimate implies (sigma^2 = (F / 4) / (N - d), as
@@ -88,9 +88,21 @@ def distinct_tracks(points: np.ndarray, tol: float, cap: int) -> int:
     """The number (at most ``cap``) of tracks of ``points`` (n, m, 2; NaN where unseen) greedily chosen
     pairwise apart by more than ``tol`` (each the first track apart from every earlier choice)."""
     points = np.asarray(points, float)
-    if _gaps(points[:, 0, 0], tol) >= cap or _first_apart(points[:FIRST], tol, cap):
+    if _leading_apart(points[:cap, 0].tolist(), tol) or _gaps(points[:, 0, 0], tol) >= cap \
+            or _first_apart(points[:FIRST], tol, cap):
         return cap
     return _greedy(points, tol, cap)
+
+
+def _leading_apart(first: list, tol: float) -> bool:
+    """Whether the first tracks' image points in view 1 (``first``: [u, v] each, plain floats) are pairwise
+    more than ``tol`` apart in u or v (then as many tracks are pairwise apart).  In plain Python: at two
+    views and n = 100 the whole check is then about 2 us of the call, where numpy's calls took 8."""
+    for i, (ui, vi) in enumerate(first):
+        for uj, vj in first[:i]:
+            if not (abs(ui - uj) > tol or abs(vi - vj) > tol):  # NaN: not apart here
+                return False
+    return True
 
 
 def _gaps(u: np.ndarray, tol: float) -> int:
