@@ -142,3 +142,17 @@ def test_estimate_flags_are_booleans(name):
     tracks = simulate(SceneSpec(points=20, seed=1))
     with pytest.raises(InputError, match=f"{name} must be True or False"):
         estimate_motion(tracks, **{name: "no"})
+
+
+def test_two_copies_of_one_image_show_no_translation(tmp_path, capsys):
+    """The LMedS stage's 8-point refused them as "rank below 8"; a rotation explains them exactly."""
+    house = data_dir() / "vgg_model_house"
+    frames = sorted(house.rglob("*.pgm"))[:1] if house.is_dir() else []
+    if not frames:
+        pytest.skip(f"the VGG house frames are not in {house}")
+    a, b = tmp_path / "a.pgm", tmp_path / "b.pgm"
+    shutil.copy(frames[0], a)
+    shutil.copy(frames[0], b)
+    out = tmp_path / "t.json"
+    line = run_bad(["track", a, b, "--K", "670,670,384,288", "--out", out], capsys, out)
+    assert "no translation between a.pgm and b.pgm" in line and "the same image twice" in line

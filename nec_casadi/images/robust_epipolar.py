@@ -51,7 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nec_casadi.errors import InputError
+from nec_casadi.errors import DegenerateGeometryError, InputError
 
 MIN_MATCHES = 12
 HYPOTHESES = ("linear", "essential", "five_point")
@@ -173,10 +173,10 @@ def lmeds_epipolar(u1, u2, K1, K2, subsets: int = 1000, seed: int = 0, name: str
     med_best = float(med[best])
     sigma = 1.4826 * (1 + 5.0 / max(n - 8, 1)) * np.sqrt(med_best)
     inl = d2[best] ** 2 + d1[best] ** 2 <= (2.5 * max(sigma, 1e-3)) ** 2
-    return _reweight(E[best], inl, x1, x2, u1, u2, K1, K2, med_best, float(sigma), refine, None)
+    return _reweight(E[best], inl, x1, x2, u1, u2, K1, K2, med_best, float(sigma), refine, None, name)
 
 
-def _reweight(E0, inl, x1, x2, u1, u2, K1, K2, score, sigma, refine, threshold) -> EpipolarFit:
+def _reweight(E0, inl, x1, x2, u1, u2, K1, K2, score, sigma, refine, threshold, name: str = "images") -> EpipolarFit:
     """8-point on the inliers of hypothesis E0, then up to 3 rounds of F_n refinement.
 
     Inliers within 2.5 robust sigma (``threshold`` None, LMedS) or within
@@ -187,8 +187,17 @@ def _reweight(E0, inl, x1, x2, u1, u2, K1, K2, score, sigma, refine, threshold) 
     if inl.sum() >= 8:
         # the least-squares 8-point on all inliers (Rousseeuw's reweighting step):
         # its projection is a far better start than that of the minimal solution
-        from nec_casadi.solvers.initialization import eight_point_essential
+        from nec_casadi.solvers.initialization import (
+            BASELINE_TOL,
+            eight_point_essential,
+            rotation_only_rms,
+        )
 
+        rot = rotation_only_rms(x1[inl], x2[inl])  # first: a pure rotation has no rank-8 design
+        if rot < BASELINE_TOL:
+            raise DegenerateGeometryError(
+                f"no translation between {name} (pure rotation, zero baseline or the same image twice: a rotation "
+                f"alone explains the matches to {rot:.1e} rad RMS)")
         E_best = eight_point_essential(x1[inl], x2[inl])
     for _ in range(3 if refine else 0):
         if inl.sum() < 8:
@@ -251,7 +260,7 @@ def msac_epipolar(u1, u2, K1, K2, subsets: int = 1000, seed: int = 0, name: str 
     d2, d1 = epipolar_distances(pixel_F(best_E, K1, K2), u1, u2)
     inl = (d2**2 + d1**2) / 2 <= threshold**2
     return _reweight(best_E, inl, x1, x2, u1, u2, K1, K2, best_cost / n, _inlier_sigma(d2, d1, inl),
-                     refine, threshold)
+                     refine, threshold, name)
 
 
 def rotation_disagreement_deg(a: EpipolarFit, b: EpipolarFit, u1, u2, K1, K2) -> float:
