@@ -139,7 +139,7 @@ def estimate_two_view_c(tracks: Tracks, initial: Motion | None, metric: str, opt
     v = out[:FIXED].tolist()  # the scalars as Python floats, in one call
     per = out[FIXED:].reshape(4, n)  # mask, rcond, snr, terms
     if BY_CODE[int(v[61])].converged and repeated_tracks_note(tracks, x, v[24], per[0], used_metric(tracks, metric),
-                                                             "trivial"):
+                                                             "trivial", initial is None)[0]:
         last_code = -2  # tracks that repeat one another within the noise: the Python path notes it
         return None
     sigma2, noise_k = v[62], v[63]

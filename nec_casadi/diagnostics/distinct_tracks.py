@@ -6,7 +6,9 @@ times through two views with 1 px of noise, or points so far away that they all 
 two, gave converged estimates 150-170 deg from the truth with a predicted rotation std of 3 deg and
 nothing flagged.  k distinct points give k (2m - 3) independent constraints (4.4) for the 6m - 7
 unknowns of the motion, so fewer than :func:`minimum_tracks` = ceil((6m - 7) / (2m - 3)) (5 at m = 2,
-4 from m = 3 on) cannot determine it, whatever the noise.
+4 from m = 3 on) cannot determine it, whatever the noise.  Between that and 8 the motion is determined
+but the 8-point start is not: from that start the estimate is a "suspect minimum" (4 points in 6 views:
+rotation errors up to 179 deg).
 
 Two tracks are *apart* when, in some view that sees both, a coordinate of their image points differs by
 more than ``tol`` (tracks without a common view are apart: they cannot be copies).  :func:`distinct_tracks`
@@ -32,6 +34,7 @@ import math
 import numpy as np
 
 SPREAD = 6.0  # tolerance in noise stds
+START_TRACKS = 8  # the distinct tracks the 8-point start needs
 MIN_DOF = 10  # the fewest degrees of freedom of the noise estimate that sets the tolerance
 FIRST = 16  # tracks tried first
 
@@ -113,19 +116,26 @@ def _gaps(u: np.ndarray, tol: float) -> int:
     return 1 + int(np.count_nonzero(s[1:] - s[:-1] > tol))
 
 
-def distinct_note(points: np.ndarray, objective: float, constraints: int, units: str) -> str | None:
-    """A note when fewer than :func:`minimum_tracks` tracks are apart by more than SPREAD noise stds
-    (``units``: of the points and the metric, "px" or "calibrated"), else None."""
+def distinct_note(points: np.ndarray, objective: float, constraints: int, units: str,
+                  linear_start: bool = False) -> tuple[str | None, bool]:
+    """(note, degenerate): a note when fewer than :func:`minimum_tracks` tracks are apart by more than SPREAD
+    noise stds (degenerate: the motion is not determined), or, with ``linear_start`` (the estimate started at
+    the 8-point initialization), fewer than START_TRACKS (a "suspect minimum": the start was not determined by
+    the tracks, so the estimate may be a wrong local minimum; 4 points in 6 views gave 129 and 173 deg);
+    (None, False) otherwise.  ``units``: of the points and the metric, "px" or "calibrated"."""
     m = points.shape[1]
     need = minimum_tracks(m)
     sigma = noise_std(objective, constraints, m)
     if sigma is None:
-        return None
+        return None, False
     tol = SPREAD * sigma
-    k = distinct_tracks(points, tol, need)
-    if k >= need:
-        return None
-    return (f"the motion is not observable: the {points.shape[0]} tracks hold only {k} distinct point(s) "
-            f"beyond the noise (tracks within {SPREAD:g} sigma = {tol:.3g} {units} of one another in every common "
-            f"view counted once), and {m} views need {need} ({need} x {2 * m - 3} constraints for "
-            f"{6 * m - 7} unknowns)")
+    k = distinct_tracks(points, tol, START_TRACKS if linear_start else need)
+    counted = (f"the {points.shape[0]} tracks hold only {k} distinct point(s) beyond the noise (tracks within "
+               f"{SPREAD:g} sigma = {tol:.3g} {units} of one another in every common view counted once)")
+    if k < need:
+        return (f"the motion is not observable: {counted}, and {m} views need {need} ({need} x {2 * m - 3} "
+                f"constraints for {6 * m - 7} unknowns)"), True
+    if linear_start and k < START_TRACKS:
+        return (f"suspect minimum: {counted}, fewer than the {START_TRACKS} that determine the linear start; the "
+                "estimate may be a wrong local minimum (give a start: --init, initial=)"), False
+    return None, False

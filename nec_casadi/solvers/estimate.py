@@ -159,7 +159,7 @@ def estimate_motion(
         if fast is not None:  # None: out of its scope or not the clean case (a defer code): the Python runs
             return fast
     return _estimate_limited(tracks, initial, metric, loss, loss_scale, options, backend, grammian_threshold, reduce,
-                             robust, estimator)
+                             robust, estimator, linear_start=initial is None)
 
 
 def check_arguments(tracks, initial, options, grammian_threshold) -> None:
@@ -187,23 +187,26 @@ def check_arguments(tracks, initial, options, grammian_threshold) -> None:
 @single_threaded_blas
 def _estimate_limited(tracks: Tracks, initial: Motion | None, metric: str, loss: str, loss_scale,
                       options: NewtonOptions | None, backend: str, grammian_threshold: float | None,
-                      reduce: bool, robust: bool, estimator: str) -> MotionEstimate:
-    """The steps of :func:`estimate_motion` (validated arguments) with the BLAS limited (blas_threads)."""
+                      reduce: bool, robust: bool, estimator: str, linear_start: bool = False) -> MotionEstimate:
+    """The steps of :func:`estimate_motion` (validated arguments) with the BLAS limited (blas_threads);
+    ``linear_start``: no start was given (every stage's chain began at the 8-point initialization)."""
     if robust:
         def single(tr, start, stage_loss, stage_scale, threshold, stage_estimator):
             return _estimate_once(tr, start, metric, stage_loss, stage_scale, options, backend, threshold, reduce,
-                                  stage_estimator or estimator)
+                                  stage_estimator or estimator, linear_start=linear_start)
 
         return robust_estimate(single, tracks, initial, loss, loss_scale, grammian_threshold)
     return _estimate_once(tracks, initial, metric, loss, loss_scale, options, backend, grammian_threshold, reduce,
-                          estimator, outliers=True)
+                          estimator, outliers=True, linear_start=linear_start)
 
 
 def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: str, loss_scale,
                    options: NewtonOptions | None, backend: str, grammian_threshold: float | None,
-                   reduce: bool, estimator: str = "corrected", outliers: bool = False) -> MotionEstimate:
+                   reduce: bool, estimator: str = "corrected", outliers: bool = False,
+                   linear_start: bool = False) -> MotionEstimate:
     """One estimate: initialization, selection, loss scale, Newton (the steps of estimate_motion);
-    ``outliers``: with the note of many chi-square outliers among the terms (outlier_notes)."""
+    ``outliers``: with the note of many chi-square outliers among the terms (outlier_notes);
+    ``linear_start``: for finalize_estimate's repeated-tracks note."""
     from nec_casadi.diagnostics.observability import reselect
 
     grammian_threshold = DEFAULT_GRAMMIAN_THRESHOLD if grammian_threshold is None else grammian_threshold
@@ -284,7 +287,7 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
         def solver(s: Motion) -> NewtonResult:
             return _solve_c(x, D, final_mask, visible, s, options, rho)
     return finalize_estimate(res, cost, tracks, x, initial, sel, used_metric, loss, notes, options, solver, terms, D,
-                             backend, estimator, outliers)
+                             backend, estimator, outliers, linear_start)
 
 
 DEFAULT_GRAMMIAN_THRESHOLD = MIN_GRAMMIAN_THRESHOLD  # the Grammian rule without robust

@@ -101,14 +101,15 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
                       sel: ConstraintSelection, metric: str, loss: str, notes: list,
                       options: NewtonOptions | None, solver=None, terms: np.ndarray | None = None,
                       D: np.ndarray | None = None, backend: str = "python", estimator: str = "fn",
-                      outliers: bool = False) -> MotionEstimate:
+                      outliers: bool = False, linear_start: bool = False) -> MotionEstimate:
     """Sign by cheirality, flat Hessian directions, errors against the truth: the result.
 
     ``solver``: start -> NewtonResult, the estimate's own iteration for the second-start
     check of :func:`nec_casadi.diagnostics.degeneracy.assess_estimate` (None: Python Newton on ``cost``);
     ``D``: the noise metric of ``metric`` when already computed; ``backend``: that of the
     estimate, for the diagnostics' kernels (assess_estimate); ``estimator``: the one that ran (the
-    result's field); ``outliers``: the result's notes end with :func:`outlier_notes` of its terms.
+    result's field); ``outliers``: the result's notes end with :func:`outlier_notes` of its terms;
+    ``linear_start``: the estimate's chain started at the 8-point initialization (no start was given).
     """
     from nec_casadi.diagnostics.degeneracy import assess_estimate
 
@@ -142,11 +143,13 @@ def finalize_estimate(res: NewtonResult, cost, tracks: Tracks, x: np.ndarray, in
     notes.extend(verdict.notes)
     directions = tuple(dict.fromkeys(directions + verdict.directions))  # each named once (several flat vectors can share a name)
     converged = Status(res.status).converged
-    repeated = repeated_tracks_note(tracks, x, res.value, sel.mask, metric, loss) if converged else None
+    repeated, unobservable = (repeated_tracks_note(tracks, x, res.value, sel.mask, metric, loss, linear_start)
+                              if converged else (None, False))
     if repeated:
         notes.append(repeated)
+    if unobservable:
         directions += (REPEATED_TRACKS,)
-    degenerate = bool(flat) or verdict.degenerate or repeated is not None
+    degenerate = bool(flat) or verdict.degenerate or unobservable
     status = Status.CONVERGED_DEGENERATE if degenerate and converged else Status(res.status)
     terms = cost.terms(motion) if terms is None else terms
     if outliers:
@@ -170,16 +173,16 @@ REPEATED_TRACKS = "the whole motion (too few distinct tracks)"  # the degenerate
 
 
 def repeated_tracks_note(tracks: Tracks, x: np.ndarray, objective: float, mask: np.ndarray, metric: str,
-                         loss: str) -> str | None:
+                         loss: str, linear_start: bool = False) -> tuple[str | None, bool]:
     """:func:`nec_casadi.diagnostics.distinct_tracks.distinct_note` of a converged estimate (the caller's
     condition: away from a minimum the value does not estimate the noise; nor does a robust loss's, so the
     trivial loss only), in the metric's units: pixels, or calibrated coordinates."""
     if loss != "trivial":
-        return None
+        return None, False
     pixel = metric == "pixel" and tracks.K is not None
     points = tracks.points if pixel else x[..., :2]
     return distinct_note(points, objective, int(np.count_nonzero(mask)),  # the mask's entries are 0 or 1
-                         "px" if pixel else "calibrated")
+                         "px" if pixel else "calibrated", linear_start)
 
 
 def orient_by_cheirality(motion: Motion, x: np.ndarray, visible: np.ndarray,

@@ -76,12 +76,41 @@ def test_generic_scenes_are_not_flagged(motions, n, noise):
         x = tr.calibrated()
         est = estimate_motion(tr)
         assert not any("distinct point" in note for note in est.notes), (seed, est.notes)
-        assert distinct_note(tr.points, est.objective, int(est.selection.mask.sum()), "px") is None
+        assert distinct_note(tr.points, est.objective, int(est.selection.mask.sum()), "px", True) == (None, False)
         assert x.shape[0] == n
 
 
 def test_no_redundancy_or_no_objective_gives_no_note():
     pts = np.zeros((3, 2, 2))
-    assert distinct_note(pts, 1.0, 5, "px") is None  # N - d = 0: no noise estimate
-    assert distinct_note(pts, float("nan"), 50, "px") is None
-    assert distinct_note(pts, 1.0, 5 + 9, "px") is None  # 9 degrees of freedom: below MIN_DOF
+    assert distinct_note(pts, 1.0, 5, "px") == (None, False)  # N - d = 0: no noise estimate
+    assert distinct_note(pts, float("nan"), 50, "px") == (None, False)
+    assert distinct_note(pts, 1.0, 5 + 9, "px") == (None, False)  # 9 degrees of freedom: below MIN_DOF
+
+
+def _repeated_views(motions: str, points: int, copies: int, seed: int) -> Tracks:
+    clean = simulate(SceneSpec(motions=motions, points=points, noise_px=0.0, seed=seed))
+    rng = np.random.default_rng(seed)
+    pts = np.repeat(clean.points, copies, axis=0)
+    return Tracks(pts + rng.normal(0, 1.0, pts.shape), clean.K, clean.truth)
+
+
+@pytest.mark.parametrize("backend", ["python", "c"])
+def test_too_few_distinct_tracks_for_the_linear_start_make_a_suspect_minimum(backend):
+    """4 points tracked five times through 6 views: 4 x 9 constraints determine the 29 unknowns, but not the
+    8-point start (seed 2: rotation errors up to 179 deg)."""
+    tr = _repeated_views("XX-YY-ZX-YZ-XX", 4, 5, 2)
+    est = estimate_motion(tr, backend=backend)
+    note = [n for n in est.notes if "distinct point" in n]
+    assert len(note) == 1 and note[0].startswith("suspect minimum: the 20 tracks hold only 4 distinct"), est.notes
+    assert not est.uncertainty.meaningful
+    if est.converged:
+        assert est.uncertainty.status == "suspect_minimum"
+    given = estimate_motion(tr, initial=tr.truth, backend=backend)  # a start given: no suspicion of it
+    assert not any(n.startswith("suspect minimum: the 20 tracks") for n in given.notes), given.notes
+
+
+def test_two_views_with_six_distinct_points_from_the_linear_start():
+    tr = _repeated_views("XY", 6, 4, 3)
+    est = estimate_motion(tr)
+    assert any(n.startswith("suspect minimum: the 24 tracks hold only 6 distinct") for n in est.notes), est.notes
+    assert not est.degenerate or est.degenerate_directions != ("the whole motion (too few distinct tracks)",)
