@@ -73,44 +73,58 @@ def test_the_unedited_model_imports_and_the_tracks_file_loads(tmp_path):
 # 1-3: duplicate names and ids
 
 
-def test_two_images_with_one_name_are_refused_at_the_second(tmp_path):
+# One edit of one line of the model, and the error it must give (the file and line named).
+REFUSED = {
+    "two images with one name, at the second": (
+        "images.txt", IMAGE_1, lambda ln: fields(ln, f9="view_002.png"),
+        r"images.txt:7: image NAME view_002.png repeats \(first on line 5\)"),
+    "a repeated image id": (
+        "images.txt", IMAGE_1, lambda ln: fields(ln, f0="2"),
+        r"images.txt:7: IMAGE_ID 2 repeats \(first on line 5\)"),
+    "a repeated camera id": (
+        "cameras.txt", 6, lambda ln: fields(ln, f0="1"),
+        r"cameras.txt:6: CAMERA_ID 1 repeats \(first on line 4\)"),
+    "a repeated point id": (
+        "points3D.txt", POINT_1 + 1, lambda ln: fields(ln, f0="1"),
+        r"points3D.txt:4: POINT3D_ID 1 repeats \(first on line 3\)"),
+    "a negative point id": (
+        "points3D.txt", POINT_1, lambda ln: fields(ln, f0="-1"),
+        r"points3D.txt:3: POINT3D_ID -1 is negative"),
+    # 4: translations the tracks reader refuses
+    "a huge translation, naming the images and lines": (
+        "images.txt", IMAGE_1, lambda ln: fields(ln, f5="1e300"),
+        r"images.txt:5: truth motion 1, image view_001.png to view_002.png \(line 7\): "
+        r"translation\[0\] is -1e\+300, above 1e\+08"),
+    # 6: POINT3D_ID references against the TRACKs
+    "a 2D point of a missing 3D point": (
+        "images.txt", POINTS2D_1, lambda ln: fields(ln, f2="999"),
+        r"images.txt:6: 2D point 0 of image 1 refers to POINT3D_ID 999, which .*points3D.txt does not define"),
+    "a track element on a 2D point of another point": (  # (image 1, 2D point 5): point 6's
+        "points3D.txt", POINT_1, lambda ln: fields(ln, f9="5"),
+        r"points3D.txt:3: the TRACK of point 1 names 2D point 5 of image 1, whose POINT3D_ID is 6 "
+        r"\(.*images.txt:6\)"),
+    "a track element on a 2D point without a 3D point": (
+        "images.txt", POINTS2D_1, lambda ln: fields(ln, f2="-1"),
+        r"points3D.txt:3: the TRACK of point 1 names 2D point 0 of image 1, whose POINT3D_ID is -1"),
+    "a track element on a missing image": (
+        "points3D.txt", POINT_1, lambda ln: ln + " 9 0",
+        r"points3D.txt:3: the TRACK of point 1 names IMAGE_ID 9, which .*images.txt does not define"),
+    "a track element on a missing 2D point, at its line": (
+        "points3D.txt", POINT_1, lambda ln: fields(ln, f9="999"),
+        r"points3D.txt:3: the TRACK of point 1 names 2D point 999 of image 1, which has 12"),
+    "a 2D point missing from its track": (  # drop (image 3, 0)
+        "points3D.txt", POINT_1, lambda ln: " ".join(ln.split()[:-2]),
+        r"images.txt:10: 2D point 0 of image 3 refers to POINT3D_ID 1, whose TRACK "
+        r"\(.*points3D.txt:3\) does not list \(3, 0\)"),
+}
+
+
+@pytest.mark.parametrize("case", REFUSED)
+def test_an_inconsistent_model_is_refused_at_its_line(tmp_path, case):
+    name, line, change, message = REFUSED[case]
     folder = model(tmp_path)
-    edit(folder, "images.txt", IMAGE_1, lambda ln: fields(ln, f9="view_002.png"))
-    refused(folder, r"images.txt:7: image NAME view_002.png repeats \(first on line 5\)")
-
-
-def test_a_repeated_image_id_is_refused(tmp_path):
-    folder = model(tmp_path)
-    edit(folder, "images.txt", IMAGE_1, lambda ln: fields(ln, f0="2"))
-    refused(folder, r"images.txt:7: IMAGE_ID 2 repeats \(first on line 5\)")
-
-
-def test_a_repeated_camera_id_is_refused(tmp_path):
-    folder = model(tmp_path)
-    edit(folder, "cameras.txt", 6, lambda ln: fields(ln, f0="1"))
-    refused(folder, r"cameras.txt:6: CAMERA_ID 1 repeats \(first on line 4\)")
-
-
-def test_a_repeated_point_id_is_refused(tmp_path):
-    folder = model(tmp_path)
-    edit(folder, "points3D.txt", POINT_1 + 1, lambda ln: fields(ln, f0="1"))
-    refused(folder, r"points3D.txt:4: POINT3D_ID 1 repeats \(first on line 3\)")
-
-
-def test_a_negative_point_id_is_refused(tmp_path):
-    folder = model(tmp_path)
-    edit(folder, "points3D.txt", POINT_1, lambda ln: fields(ln, f0="-1"))
-    refused(folder, r"points3D.txt:3: POINT3D_ID -1 is negative")
-
-
-# 4: translations the tracks reader refuses
-
-
-def test_a_huge_translation_is_refused_naming_the_images_and_lines(tmp_path):
-    folder = model(tmp_path)
-    edit(folder, "images.txt", IMAGE_1, lambda ln: fields(ln, f5="1e300"))
-    refused(folder, r"images.txt:5: truth motion 1, image view_001.png to view_002.png \(line 7\): "
-                    r"translation\[0\] is -1e\+300, above 1e\+08")
+    edit(folder, name, line, change)
+    refused(folder, message)
 
 
 def test_translations_each_in_range_whose_motion_is_not_are_refused(tmp_path):
@@ -144,48 +158,6 @@ def test_width_and_height_must_be_positive(tmp_path, size):
     folder = model(tmp_path)
     edit(folder, "cameras.txt", CAMERA_1, lambda ln: fields(ln, f2=size[0], f3=size[1]))
     refused(folder, r"cameras.txt:4: WIDTH and HEIGHT must be positive")
-
-
-# 6: POINT3D_ID references against the TRACKs
-
-
-def test_a_2d_point_of_a_missing_3d_point_is_refused(tmp_path):
-    folder = model(tmp_path)
-    edit(folder, "images.txt", POINTS2D_1, lambda ln: fields(ln, f2="999"))
-    refused(folder, r"images.txt:6: 2D point 0 of image 1 refers to POINT3D_ID 999, which .*points3D.txt "
-                    "does not define")
-
-
-def test_a_track_element_on_a_2d_point_of_another_point_is_refused(tmp_path):
-    folder = model(tmp_path)
-    edit(folder, "points3D.txt", POINT_1, lambda ln: fields(ln, f9="5"))  # (image 1, 2D point 5): point 6's
-    refused(folder, r"points3D.txt:3: the TRACK of point 1 names 2D point 5 of image 1, whose POINT3D_ID is 6 "
-                    r"\(.*images.txt:6\)")
-
-
-def test_a_track_element_on_a_2d_point_without_a_3d_point_is_refused(tmp_path):
-    folder = model(tmp_path)
-    edit(folder, "images.txt", POINTS2D_1, lambda ln: fields(ln, f2="-1"))
-    refused(folder, r"points3D.txt:3: the TRACK of point 1 names 2D point 0 of image 1, whose POINT3D_ID is -1")
-
-
-def test_a_track_element_on_a_missing_image_is_refused(tmp_path):
-    folder = model(tmp_path)
-    edit(folder, "points3D.txt", POINT_1, lambda ln: ln + " 9 0")
-    refused(folder, r"points3D.txt:3: the TRACK of point 1 names IMAGE_ID 9, which .*images.txt does not define")
-
-
-def test_a_track_element_on_a_missing_2d_point_is_refused_at_its_line(tmp_path):
-    folder = model(tmp_path)
-    edit(folder, "points3D.txt", POINT_1, lambda ln: fields(ln, f9="999"))
-    refused(folder, r"points3D.txt:3: the TRACK of point 1 names 2D point 999 of image 1, which has 12")
-
-
-def test_a_2d_point_missing_from_its_track_is_refused(tmp_path):
-    folder = model(tmp_path)
-    edit(folder, "points3D.txt", POINT_1, lambda ln: " ".join(ln.split()[:-2]))  # drop (image 3, 0)
-    refused(folder, r"images.txt:10: 2D point 0 of image 3 refers to POINT3D_ID 1, whose TRACK "
-                    r"\(.*points3D.txt:3\) does not list \(3, 0\)")
 
 
 def test_2d_points_without_a_3d_point_and_repeated_observations_are_valid(tmp_path):
