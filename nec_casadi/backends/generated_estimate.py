@@ -138,15 +138,15 @@ def estimate_two_view_c(tracks: Tracks, initial: Motion | None, metric: str, opt
     n = tracks.n
     v = out[:FIXED].tolist()  # the scalars as Python floats, in one call
     per = out[FIXED:].reshape(4, n)  # mask, rcond, snr, terms
-    if BY_CODE[int(v[61])].converged and repeated_tracks_note(tracks, x, v[24], per[0], used_metric(tracks, metric),
-                                                             "trivial", initial is None)[0]:
+    status = BY_CODE[int(v[61])]
+    if status.converged and repeated_tracks_note(tracks, x, v[24], per[0], used_metric(tracks, metric), "trivial",
+                                                 initial is None)[0]:
         last_code = -2  # tracks that repeat one another within the noise: the Python path notes it
         return None
     sigma2, noise_k = v[62], v[63]
     sel = ConstraintSelection(per[0].reshape(n, 1), per[1], threshold, (), (), False, (), per[2],
                               math.sqrt(sigma2) if math.isfinite(sigma2) else float("nan"), noise_k)
     motion = Motion.trusted(out[12:21].reshape(1, 3, 3), out[21:24].reshape(1, 3))
-    status = BY_CODE[int(v[61])]
     errors = None
     if tracks.truth is not None:
         errors = motion_errors(motion.rotations, motion.translations, tracks.truth.rotations,

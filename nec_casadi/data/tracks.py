@@ -298,7 +298,8 @@ def read_text_file(path: str | Path) -> str:
     longer than :data:`MAX_TEXT_BYTES` (a pipe that does not end) is an InputError naming it."""
     try:
         with open(path_argument(path), "rb") as f:
-            if stat.S_ISCHR(os.fstat(f.fileno()).st_mode) or stat.S_ISBLK(os.fstat(f.fileno()).st_mode):
+            mode = os.fstat(f.fileno()).st_mode
+            if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
                 raise InputError(f"{path}: a device, not a file")
             data = f.read(MAX_TEXT_BYTES + 1)
     except OSError as exc:

@@ -13,8 +13,8 @@ rotation errors up to 179 deg).
 Two tracks are *apart* when, in some view that sees both, a coordinate of their image points differs by
 more than ``tol`` (tracks without a common view are apart: they cannot be copies).  :func:`distinct_tracks`
 counts greedily (each new representative the first track apart from every earlier one), stopping at
-``cap``; the first ``cap`` tracks in view 1, the gaps of one coordinate and the first tracks' pairwise table
-are tried first (a generic set is decided there, in microseconds).  Each is a lower bound of the largest pairwise-apart set, so the count
+``cap``; the first ``cap`` tracks in view 1 and the gaps of one coordinate are tried first (a generic set
+is decided there, in microseconds).  Each is a lower bound of the largest pairwise-apart set, so the count
 is one too: the note can only be short of the truth when the set is nearly degenerate anyway.
 
 The tolerance is SPREAD = 6 times the noise std the estimate implies (sigma^2 = (F / 4) / (N - d), as
@@ -36,7 +36,6 @@ import numpy as np
 SPREAD = 6.0  # tolerance in noise stds
 START_TRACKS = 8  # the distinct tracks the 8-point start needs
 MIN_DOF = 10  # the fewest degrees of freedom of the noise estimate that sets the tolerance
-FIRST = 16  # tracks tried first
 
 
 def minimum_tracks(m: int) -> int:
@@ -72,27 +71,11 @@ def _greedy(points: np.ndarray, tol: float, cap: int) -> int:
     return count
 
 
-def _first_apart(points: np.ndarray, tol: float, cap: int) -> bool:
-    """Whether the greedy choice among the tracks ``points`` (k, m, 2) reaches ``cap``: one pairwise table
-    (k x k), then the choice in plain Python (a few microseconds for k = FIRST)."""
-    dv = np.abs(points[:, None] - points[None]).max(axis=3)  # (k, k, m), NaN where either is unseen
-    common = ~np.isnan(dv)
-    apart = (~common.any(axis=2) | (np.where(common, dv, 0.0) > tol).any(axis=2)).tolist()
-    reps: list[int] = []
-    for i, row in enumerate(apart):
-        if all(row[r] for r in reps):
-            reps.append(i)
-            if len(reps) >= cap:
-                return True
-    return False
-
-
 def distinct_tracks(points: np.ndarray, tol: float, cap: int) -> int:
     """The number (at most ``cap``) of tracks of ``points`` (n, m, 2; NaN where unseen) greedily chosen
     pairwise apart by more than ``tol`` (each the first track apart from every earlier choice)."""
     points = np.asarray(points, float)
-    if _leading_apart(points[:cap, 0].tolist(), tol) or _gaps(points[:, 0, 0], tol) >= cap \
-            or _first_apart(points[:FIRST], tol, cap):
+    if _leading_apart(points[:cap, 0].tolist(), tol) or _gaps(points[:, 0, 0], tol) >= cap:
         return cap
     return _greedy(points, tol, cap)
 
