@@ -127,6 +127,14 @@ def test_harris_k_range(k, tmp_path, capsys):
     assert "--harris-k" in line and "(0, 0.25]" in line
 
 
+@pytest.mark.parametrize("n", ["0", "1000001", "2147483648"])
+def test_solve_max_iterations_range(n, good, tmp_path, capsys):
+    """Checked at parse time, before the tracks are read (the C backend takes a C int)."""
+    out = tmp_path / "e.json"
+    line = run_bad(["solve", good, "--max-iterations", n, "--out", out], capsys, out)
+    assert "--max-iterations" in line
+
+
 def test_reproduce_noise_list_with_an_empty_item(capsys):
     assert "bad noise list" in run_bad(["reproduce", "fig6.2", "--noise", "1,,2"], capsys)
 

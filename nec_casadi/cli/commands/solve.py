@@ -13,6 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from nec_casadi.cli.arg_types import int_in
 from nec_casadi.data.motion import Motion
 from nec_casadi.data.tracks import load_tracks, parse_json
 from nec_casadi.errors import InputError
@@ -21,7 +22,7 @@ from nec_casadi.report.output import check_output_file, json_text, write_json_at
 from nec_casadi.report.text import format_estimate
 from nec_casadi.solvers.corrected import ESTIMATORS
 from nec_casadi.solvers.estimate import estimate_motion
-from nec_casadi.solvers.newton import NewtonOptions
+from nec_casadi.solvers.newton import MAX_ITERATIONS, NewtonOptions
 from nec_casadi.status import Status
 
 EXIT_NOT_CONVERGED = 3  # the solver stopped without converging (the JSON is still written)
@@ -55,7 +56,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="two-stage robust pass for tracks from any matcher (as nec run): Cauchy start, "
                    "chi-square rejection of tracks by their F_n terms, final --loss estimate on the kept "
                    "tracks; the rejected track indices are in the JSON (rejected_tracks)")
-    p.add_argument("--max-iterations", type=int, default=100, help="Newton iteration limit")
+    p.add_argument("--max-iterations", type=int_in(None, MAX_ITERATIONS), default=100,
+                   help=f"Newton iteration limit, in [1, {MAX_ITERATIONS}] (default 100)")
     p.add_argument("--colmap", metavar="DIR", help="also write the motion and triangulated points as a "
                    "COLMAP text model in DIR (created)")
     p.add_argument("--grammian-threshold", type=float, default=None,
