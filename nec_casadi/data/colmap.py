@@ -110,11 +110,11 @@ def read_images_text(path: Path) -> dict[int, ColmapImage]:
         i += 1
         if not line or line.startswith("#"):
             continue
-        tok = line.split()
+        tok = line.split(None, 9)  # NAME: the rest of the line as written (its own spaces kept)
         if len(tok) < 10:
             raise InputError(f"{path}:{lineno}: expected IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME")
         vals = parse_fields(path, lineno, tok[:9], "ifffffffi")
-        name = " ".join(tok[9:])
+        name = tok[9].strip()
         record_once(ids_seen, vals[0], path, lineno, f"IMAGE_ID {vals[0]}")
         record_once(names, name, path, lineno, f"image NAME {name}")
         q = np.array(vals[1:5])
@@ -179,7 +179,8 @@ def check_references(model: ColmapModel, folder: Path) -> None:
 
     In this order (each reported at the line that holds the reference): a POINTS2D entry refers to a
     point that points3D.txt lacks; a TRACK element names a missing image, a missing 2D point, or a 2D
-    point whose POINT3D_ID is another (or -1); a POINTS2D entry missing from its point's TRACK.
+    point whose POINT3D_ID is another (or -1), or repeats an element of its TRACK; a POINTS2D entry
+    missing from its point's TRACK.
     """
     images_txt, points_txt = folder / "images.txt", folder / "points3D.txt"
     for im in model.images.values():
@@ -188,8 +189,12 @@ def check_references(model: ColmapModel, folder: Path) -> None:
                 raise InputError(f"{images_txt}:{im.line + 1}: 2D point {idx} of image {im.image_id} refers "
                                  f"to POINT3D_ID {pid}, which {points_txt} does not define")
     for pid, track in model.tracks.items():
+        at, seen = f"{points_txt}:{model.point_lines[pid]}", set()
         for iid, idx in track:
-            _check_element(model, pid, iid, idx, f"{points_txt}:{model.point_lines[pid]}", images_txt)
+            _check_element(model, pid, iid, idx, at, images_txt)
+            if (iid, idx) in seen:
+                raise InputError(f"{at}: the TRACK of point {pid} lists ({iid}, {idx}) twice")
+            seen.add((iid, idx))
     listed = {(pid, iid, idx) for pid, track in model.tracks.items() for iid, idx in track}
     for im in model.images.values():
         for idx, pid in _referenced(im):

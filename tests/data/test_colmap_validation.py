@@ -112,6 +112,9 @@ REFUSED = {
     "a track element on a missing 2D point, at its line": (
         "points3D.txt", POINT_1, lambda ln: fields(ln, f9="999"),
         r"points3D.txt:3: the TRACK of point 1 names 2D point 999 of image 1, which has 12"),
+    "a track element listed twice": (  # (image 1, 2D point 0) again at the end
+        "points3D.txt", POINT_1, lambda ln: ln + " " + " ".join(ln.split()[8:10]),
+        r"points3D.txt:3: the TRACK of point 1 lists \(1, 0\) twice"),
     "a 2D point missing from its track": (  # drop (image 3, 0)
         "points3D.txt", POINT_1, lambda ln: " ".join(ln.split()[:-2]),
         r"images.txt:10: 2D point 0 of image 3 refers to POINT3D_ID 1, whose TRACK "
@@ -169,6 +172,15 @@ def test_2d_points_without_a_3d_point_and_repeated_observations_are_valid(tmp_pa
     res = import_colmap(folder)
     assert res.repeated == 1
     assert np.array_equal(res.tracks.points, before.points)
+
+
+def test_an_image_name_keeps_its_own_spaces(tmp_path):
+    """NAME is the rest of the line as written: a run of spaces inside it is kept, not collapsed."""
+    folder = model(tmp_path)
+    edit(folder, "images.txt", IMAGE_1, lambda ln: " ".join(ln.split()[:9]) + " my  view 1.png  ")
+    res = import_colmap(folder)
+    assert res.names[0] == "my  view 1.png"
+    assert import_colmap(folder, ["my  view 1.png", "view_002.png"]).tracks.m == 2
 
 
 def test_the_model_nec_solve_writes_still_imports(tmp_path, capsys):
