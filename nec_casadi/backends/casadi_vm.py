@@ -46,6 +46,20 @@ class Evaluation:
     terms: np.ndarray  # per-point t_i (unweighted)
 
 
+class EvaluatedCost:
+    """The pymanopt-style accessors that every cost shares (F_n and the corrected estimator, both backends):
+    its gradient and Hessian are those of its one ``evaluate(point)`` (an :class:`Evaluation`)."""
+
+    def evaluate(self, point: Motion) -> Evaluation:
+        raise NotImplementedError
+
+    def gradient(self, point: Motion) -> np.ndarray:
+        return self.evaluate(point).gradient
+
+    def hessian(self, point: Motion) -> np.ndarray:
+        return self.evaluate(point).hessian
+
+
 def motion_arrays(point: Motion):
     """R = [R_1 ... R_{m-1}] (3 x 3(m-1)), P and the basis V of (5.7)."""
     R = np.hstack(list(point.rotations))
@@ -53,7 +67,7 @@ def motion_arrays(point: Motion):
     return R, P, sphere_basis(P)
 
 
-class NormalizedEpipolarCost:
+class NormalizedEpipolarCost(EvaluatedCost):
     """F_n(R, P) = sum_i rho(t_i) for fixed data, masks, visibility and metric.
 
     x: (n, m, 3) calibrated points (any value where unseen); D: (m, 3, 3) metric blocks;
@@ -111,13 +125,6 @@ class NormalizedEpipolarCost:
             v, gb, Hb = block.evaluate(R, P, V, self.rho, t, self.full)
             total, g, H = total + v, g + gb, H + Hb
         return Evaluation(total, g, (H + H.T) / 2, t)
-
-    # pymanopt-style accessors
-    def gradient(self, point: Motion) -> np.ndarray:
-        return self.evaluate(point).gradient
-
-    def hessian(self, point: Motion) -> np.ndarray:
-        return self.evaluate(point).hessian
 
 
 def _loss_hessian(Je, dF, d1, d2) -> np.ndarray:

@@ -48,7 +48,7 @@ from nec_casadi.backends.c_marshal import (
     read_result,
     workspace,
 )
-from nec_casadi.backends.casadi_vm import Evaluation
+from nec_casadi.backends.casadi_vm import EvaluatedCost, Evaluation
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError, SolverError
 from nec_casadi.objective.constraints import constraint_pairs
@@ -116,7 +116,7 @@ def c_options(options: NewtonOptions | None, loss: str, loss_scale: float, thres
                     o.stall_window, o.stall_rtol, o.stall_radius, _reduce_code(reduce), int(bool(o.model)))
 
 
-class CNormalizedEpipolarCost:
+class CNormalizedEpipolarCost(EvaluatedCost):
     """F_n(R, P) = sum_i rho(t_i) evaluated by the compiled C kernels (the cost contract).
 
     Same arguments and results as :class:`nec_casadi.backends.casadi_vm.NormalizedEpipolarCost`:
@@ -173,12 +173,6 @@ class CNormalizedEpipolarCost:
     def evaluate(self, point: Motion) -> Evaluation:
         """Value, Riemannian gradient and exact Hessian in basis coordinates (5.10-5.12)."""
         return Evaluation(*self._call(point, True))
-
-    def gradient(self, point: Motion) -> np.ndarray:
-        return self.evaluate(point).gradient
-
-    def hessian(self, point: Motion) -> np.ndarray:
-        return self.evaluate(point).hessian
 
 
 @cache

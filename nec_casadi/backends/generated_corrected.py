@@ -39,7 +39,7 @@ from nec_casadi.backends.casadi_vm import Evaluation
 from nec_casadi.backends.generated_c import c_options, visibility_array
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError, SolverError
-from nec_casadi.solvers.corrected_cost import default_newton_start, default_start
+from nec_casadi.solvers.corrected_cost import CorrectedCost, default_newton_start, default_start
 from nec_casadi.solvers.corrected_kkt import Projection
 from nec_casadi.solvers.manifold import MotionManifold
 from nec_casadi.solvers.newton import NewtonOptions, NewtonResult
@@ -91,7 +91,7 @@ def _arrays(x, D, mask, visible):
             np.ascontiguousarray(mask.reshape(n, 2 * m - 3)))
 
 
-class CCorrectedCost:
+class CCorrectedCost(CorrectedCost):
     """f(R, P) = 4 min_{x~ on (4.4)} sum |x~ - x|^2_D by the compiled C (the cost contract).
 
     Same arguments as :class:`nec_casadi.solvers.corrected_cost.ConstrainedReducedCost`;
@@ -186,16 +186,6 @@ class CCorrectedCost:
         if rc != 0:
             raise SolverError(f"C corrected model failed (code {rc})")
         return H
-
-    def gradient(self, point: Motion) -> np.ndarray:
-        return self.evaluate(point).gradient
-
-    def hessian(self, point: Motion) -> np.ndarray:
-        return self.evaluate(point).hessian
-
-    def constrained_objective(self, point: Motion) -> float:
-        """min_{x~ on (4.4)} sum |x~ - x|^2_D at the motion (units of the metric squared)."""
-        return float(np.sum(self.terms(point))) / 4.0
 
 
 def _motion_bytes(point: Motion) -> bytes:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nec_casadi.backends.casadi_vm import Evaluation, motion_arrays
+from nec_casadi.backends.casadi_vm import EvaluatedCost, Evaluation, motion_arrays
 from nec_casadi.comparisons.bundle import triangulate
 from nec_casadi.data.motion import Motion
 from nec_casadi.errors import InputError
@@ -65,7 +65,19 @@ def default_newton_start(m: int, newton_start: str | None = None) -> str:
     return newton_start
 
 
-class ConstrainedReducedCost:
+class CorrectedCost(EvaluatedCost):
+    """What both backends of the corrected estimator share: the accessors of :class:`EvaluatedCost` and the
+    constrained objective (4.3) from the terms t_i = 4 min |x~_i - x_i|^2_D.  References: paper eq. 4.3-4.4."""
+
+    def terms(self, point: Motion) -> np.ndarray:
+        raise NotImplementedError
+
+    def constrained_objective(self, point: Motion) -> float:
+        """min_{x~ on (4.4)} sum |x~ - x|^2_D at the motion (units of the metric squared)."""
+        return float(np.sum(self.terms(point))) / 4.0
+
+
+class ConstrainedReducedCost(CorrectedCost):
     """f(motion) = sum_i rho(t_i(xbar_i*(motion))): (4.3)-(4.4) with x~ eliminated exactly.
 
     The cost contract of the F_n cost, ``Cost(x, D, mask, visible=None, loss=, loss_scale=)``:
@@ -281,13 +293,3 @@ class ConstrainedReducedCost:
             gi = Je[b.rows].T @ s_b
             H += (gi * np.where(ok, d2[idx], 0.0)[None, :]) @ gi.T
         return H, s_b @ w
-
-    def gradient(self, point: Motion) -> np.ndarray:
-        return self.evaluate(point).gradient
-
-    def hessian(self, point: Motion) -> np.ndarray:
-        return self.evaluate(point).hessian
-
-    def constrained_objective(self, point: Motion) -> float:
-        """min_{x~ on (4.4)} sum |x~ - x|^2_D at the motion (units of the metric squared)."""
-        return float(np.sum(self.terms(point))) / 4.0

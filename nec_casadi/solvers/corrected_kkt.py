@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nec_casadi.backends.casadi_vm import Evaluation, motion_arrays
+from nec_casadi.backends.casadi_vm import EvaluatedCost, Evaluation, motion_arrays
 from nec_casadi.comparisons.constrained import Measurements
 from nec_casadi.data.motion import Motion
 from nec_casadi.objective.constraints import constraint_pairs
@@ -226,7 +226,7 @@ def metric_measurements(x: np.ndarray, D: np.ndarray) -> Measurements:
     return Measurements(xx, np.where(vis[:, :, None], y, np.nan), C, vis, np.asarray(D, float), "metric")
 
 
-class LinearizedCost(PointData):
+class LinearizedCost(PointData, EvaluatedCost):
     """sum_i t_i(xbar_i; R, P) for fixed xbar (3m, n): value, exact gradient and Hessian."""
 
     def __init__(self, x, D, mask, xbar: np.ndarray | None = None):
@@ -269,12 +269,6 @@ class LinearizedCost(PointData):
             DY = np.einsum("ab,bnd->and", self.D[j], Yn[j])
             H -= 2.0 * np.einsum("and,ane->de", Yn[j], DY, optimize=True)
         return H
-
-    def gradient(self, point: Motion) -> np.ndarray:
-        return self.evaluate(point).gradient
-
-    def hessian(self, point: Motion) -> np.ndarray:
-        return self.evaluate(point).hessian
 
 
 class Block(PointData):
