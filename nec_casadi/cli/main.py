@@ -19,9 +19,9 @@ import sys
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 COMMANDS = {
-    "demo": "run a simulated scene end to end (8-point vs normalized epipolar constraint)",
+    "demo": "run a simulated scene end to end (8-point vs F_n vs the corrected estimator)",
     "simulate": "write a simulated Table 6.1 scene as a tracks file",
-    "solve": "estimate the motion of a tracks file by the normalized epipolar constraint",
+    "solve": "estimate the motion of a tracks file (the corrected estimator, or F_n with --estimator fn)",
     "compare": "normalized vs constrained (Ipopt) vs bundle adjustment on one tracks file",
     "derive": "regenerate (or --check) the SymPy derivations in derivations/out/",
     "codegen": "generate C code (kernels and a standalone Riemannian Newton solver)",
