@@ -1,21 +1,27 @@
-"""The files the README and docs/ name exist: a module, test or script renamed or removed leaves no stale reference.
+"""The files and command options the README and docs/ name exist: nothing renamed or removed leaves a stale reference.
 
 Every backticked name ending in .py, .c, .h, .md, .toml or .ipynb in README.md and docs/*.md must be a file git
 tracks: a path with a slash must end a tracked path (``solvers/newton.py`` or ``nec_casadi/solvers/newton.py``),
 a bare name must be the name of a tracked file.  Placeholders (an upper-case folder such as ``DIR/``) and
 ``a.c/.h`` pairs are read as meant.
 
+Every ``--option`` of a ``nec COMMAND ...`` the documents show (inline or in a code block) must be an option of
+that command's parser.
+
 References: none (documentation hygiene).
 """
 
 from __future__ import annotations
 
+import argparse
 import re
 import shutil
 import subprocess
 from pathlib import Path
 
 import pytest
+
+from nec_casadi.cli.main import build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 NAMED = re.compile(r"`([A-Za-z0-9_./-]+\.(?:py|c|h|md|toml|ipynb))`")
@@ -64,3 +70,38 @@ def test_a_stale_reference_is_found():
 def test_every_file_a_document_names_exists(doc):
     path = ROOT / doc if doc == "README.md" else ROOT / "docs" / doc
     assert missing_references(path.read_text(), tracked_files()) == []
+
+
+def command_options() -> dict[str, set[str]]:
+    """Each nec command's option strings, from its parser."""
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return {name: {s for a in sp._actions for s in a.option_strings} for name, sp in sub.choices.items()}
+
+
+def unknown_options(text: str, options: dict[str, set[str]]) -> list[str]:
+    """``command --option`` for each option a shown ``nec command ...`` gives that the command lacks."""
+    text = re.sub(r"\\\n\s*", " ", text)  # shell line continuations
+    shown = re.findall(r"`(nec [^`]+)`", text)
+    for block in re.findall(r"```[a-z]*\n(.*?)```", text, re.S):
+        shown += [ln.strip() for ln in block.splitlines() if ln.strip().startswith("nec ")]
+    bad = []
+    for cmd in shown:
+        tok = cmd.split()
+        if len(tok) < 2 or tok[1] not in options:
+            continue
+        for opt in re.findall(r"(?<![\w-])(--[a-z][a-z0-9-]*)", cmd.split(" #")[0]):
+            if opt not in options[tok[1]]:
+                bad.append(f"{tok[1]} {opt}")
+    return bad
+
+
+def test_an_unknown_option_is_found():
+    options = {"solve": {"--json", "--out"}}
+    assert unknown_options("`nec solve t.json --json` and\n```bash\nnec solve t.json --jsn  # x --y\n```",
+                           options) == ["solve --jsn"]
+
+
+@pytest.mark.parametrize("doc", ["README.md"] + sorted(p.name for p in (ROOT / "docs").glob("*.md")))
+def test_every_option_a_document_shows_exists(doc):
+    path = ROOT / doc if doc == "README.md" else ROOT / "docs" / doc
+    assert unknown_options(path.read_text(), command_options()) == []
