@@ -90,7 +90,7 @@ def test_early_stop_keeps_the_residual_above_the_verdict(backend):
 
 def test_second_start_needs_evidence():
     """A short solve with every point in front gives no evidence; a long one does (m >= 3 only)."""
-    from nec_casadi.diagnostics.degeneracy import SLOW_SOLVE_ITERATIONS, wrong_minimum_evidence
+    from nec_casadi.diagnostics.second_start import SLOW_SOLVE_ITERATIONS, wrong_minimum_evidence
 
     tr = scene("XX-YY", points=30, noise=1.0, seed=1)
     est = estimate_motion(tr, backend="c")
