@@ -35,7 +35,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from nec_casadi.diagnostics.rotation_only import procrustes_rotation
+from nec_casadi.diagnostics.rotation_only import (
+    procrustes_rotation,
+    transfer_covariance,
+    transfer_jacobian,
+)
 
 SAMPLES = 200      # draws of the null per test
 DIRECTIONS = 150   # epipole directions on the half sphere at MAX_POINTS points (directions(n) below)
@@ -69,7 +73,7 @@ def pair_geometry(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray):
     """For the pair's points a, b (n, 3; calibrated, third coordinate 1) and metrics D1, D2 (2, 2):
     the line directions (U0, U1) (each (G, n)) of every grid epipole, the whitened rotation columns of
     the epipolar residuals B (3, G, n) and of the transfer residuals Wr (2n, 3).  The per-point 2 x 2
-    algebra element-wise (as rotation_only.transfer_block).  References: eq. 4.9.
+    algebra element-wise, by rotation_only's transfer_jacobian and transfer_covariance.  References: eq. 4.9.
     """
     n = a.shape[0]
     R = procrustes_rotation(a, b)
@@ -81,10 +85,9 @@ def pair_geometry(a: np.ndarray, b: np.ndarray, D1: np.ndarray, D2: np.ndarray):
     Jp = np.zeros((n, 2, 3))  # d pi(y) / dy
     Jp[:, 0, 0] = Jp[:, 1, 1] = 1.0 / w
     Jp[:, 0, 2], Jp[:, 1, 2] = -u0 / w, -u1 / w
-    J = (Jp @ R)[:, :, :2]  # d pi(R a) / d(a's image coordinates)
-    C = D2[None] + J @ D1[None] @ np.swapaxes(J, 1, 2)
+    c11, c12, c22 = transfer_covariance(transfer_jacobian(R, u0, u1, 1.0 / w), (D1[0, 0], D1[0, 1], D1[1, 1]),
+                                        (D2[0, 0], D2[0, 1], D2[1, 1]))  # C = D2 + J D1 J^T
     # C^-1 = L L^T (z = L^T r), L lower: l22 = 1 / sqrt(c22), (l11, l21) = (c22, -c12) / sqrt(c22 det C)
-    c11, c12, c22 = C[:, 0, 0], C[:, 0, 1], C[:, 1, 1]
     s22 = np.sqrt(c22)
     det = c11 * c22 - c12 * c12
     l11, l21, l22 = s22 / np.sqrt(det), -c12 / (s22 * np.sqrt(det)), 1.0 / s22

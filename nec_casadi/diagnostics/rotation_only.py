@@ -66,27 +66,43 @@ def transfer_block(Rs: np.ndarray, aT: np.ndarray, bT: np.ndarray, D1: np.ndarra
     iw = 1.0 / w
     u0, u1 = y0 * iw, y1 * iw
     r0, r1 = bT[:, None, 0] - u0, bT[:, None, 1] - u1
-    R = Rs[..., None]  # (k, q, 3, 3, 1): R[..., i, j, :] broadcasts over the points
-    j11 = (R[:, :, 0, 0] - u0 * R[:, :, 2, 0]) * iw
-    j12 = (R[:, :, 0, 1] - u0 * R[:, :, 2, 1]) * iw
-    j21 = (R[:, :, 1, 0] - u1 * R[:, :, 2, 0]) * iw
-    j22 = (R[:, :, 1, 1] - u1 * R[:, :, 2, 1]) * iw
     d11, d12, d22 = (D1[:, i, j, None, None] for i, j in ((0, 0), (0, 1), (1, 1)))
     e11, e12, e22 = (D2[:, i, j, None, None] for i, j in ((0, 0), (0, 1), (1, 1)))
-    if iso:
-        c11 = e11 + d11 * (j11 * j11 + j12 * j12)  # isotropic D1, diagonal D2 (square pixels)
-        c12 = d11 * (j11 * j21 + j12 * j22)
-        c22 = e22 + d11 * (j21 * j21 + j22 * j22)
-    else:
-        c11 = e11 + j11 * (d11 * j11 + d12 * j12) + j12 * (d12 * j11 + d22 * j12)
-        c12 = e12 + j11 * (d11 * j21 + d12 * j22) + j12 * (d12 * j21 + d22 * j22)
-        c22 = e22 + j21 * (d11 * j21 + d12 * j22) + j22 * (d12 * j21 + d22 * j22)
+    jac = transfer_jacobian(np.moveaxis(Rs, (2, 3), (0, 1))[..., None], u0, u1, iw)  # R[i, j]: (k, q, 1)
+    c11, c12, c22 = transfer_covariance(jac, (d11, d12, d22), (e11, e12, e22), iso)
     s22 = np.sqrt(np.maximum(c22, 1e-300))
     scale = s22 * np.sqrt(np.maximum(c11 * c22 - c12 * c12, 1e-300))
     z = np.empty(y0.shape[:2] + (2,) + y0.shape[2:])
     np.divide(c22 * r0 - c12 * r1, scale, out=z[:, :, 0])
     np.divide(r1, s22, out=z[:, :, 1])
     return z, behind
+
+
+def transfer_jacobian(R: np.ndarray, u0: np.ndarray, u1: np.ndarray, iw: np.ndarray):
+    """The entries (j11, j12, j21, j22) of J = d pi(R a) / d(a's image coordinates) at the transferred
+    points (u0, u1) = pi(R a), iw = 1 / (R a)_3, element-wise (``R[i, j]`` broadcast against u0: R of shape
+    (3, 3) or (3, 3, ...) with the stack's axes after the entry's).
+    The one 2 x 2 transfer algebra of the pure-rotation fit and of its null (rotation_null.pair_geometry).
+    References: paper Section 6.1 (pure rotation).
+    """
+    return ((R[0, 0] - u0 * R[2, 0]) * iw, (R[0, 1] - u0 * R[2, 1]) * iw,
+            (R[1, 0] - u1 * R[2, 0]) * iw, (R[1, 1] - u1 * R[2, 1]) * iw)
+
+
+def transfer_covariance(jac, d, e, iso: bool = False):
+    """(c11, c12, c22) of the transfer covariance C = D2 + J D1 J^T, element-wise: ``jac`` of
+    :func:`transfer_jacobian`, ``d`` = (d11, d12, d22) of D1 and ``e`` of D2; ``iso``: D1 isotropic and
+    D2 diagonal (:func:`isotropic`), the sums then without the zero terms.  References: paper eq. 4.9 (D).
+    """
+    j11, j12, j21, j22 = jac
+    d11, d12, d22 = d
+    e11, e12, e22 = e
+    if iso:  # isotropic D1, diagonal D2 (square pixels)
+        return (e11 + d11 * (j11 * j11 + j12 * j12), d11 * (j11 * j21 + j12 * j22),
+                e22 + d11 * (j21 * j21 + j22 * j22))
+    return (e11 + j11 * (d11 * j11 + d12 * j12) + j12 * (d12 * j11 + d22 * j12),
+            e12 + j11 * (d11 * j21 + d12 * j22) + j12 * (d12 * j21 + d22 * j22),
+            e22 + j21 * (d11 * j21 + d12 * j22) + j22 * (d12 * j21 + d22 * j22))
 
 
 FD_STEP = 1e-7  # forward-difference step of the rotation-only Gauss-Newton (radians)
