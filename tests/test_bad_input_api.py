@@ -67,9 +67,9 @@ def test_the_cost_at_a_motion_of_other_views(three_views, cost_type):
     cost = cost_type(x, np.broadcast_to(np.diag([1.0, 1.0, 0.0]), (3, 3, 3)), np.ones((x.shape[0], 3)))
     R, p = three_views.truth.rotations, three_views.truth.translations
     for motion in (Motion(R[:1], p[:1]).normalized(), Motion(np.concatenate([R, R, R[:1]]), np.concatenate([p, p, p[:1]]))):
-        with pytest.raises(InputError, match="the cost has 3 views"):
+        with pytest.raises(InputError, match="views; the cost has m = 3"):
             cost.value(motion)
-        with pytest.raises(InputError, match="the cost has 3 views"):
+        with pytest.raises(InputError, match="views; the cost has m = 3"):
             cost.evaluate(motion)
     assert np.isfinite(cost.value(three_views.truth))
 

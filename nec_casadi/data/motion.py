@@ -104,6 +104,16 @@ ROTATION_TOL = 1e-6
 NORM_SAFE = (1e-150, 1e150)  # max |p_ij| for which the plain 2-norm neither overflows nor loses digits
 
 
+def check_motion(point, m: int, name: str, owner: str) -> Motion:
+    """``point`` if it is a Motion of ``m`` views, else an InputError naming it (``name``) and what needs m
+    views (``owner``): the one check of the manifold's points and of the costs' evaluation points."""
+    if not isinstance(point, Motion):
+        raise InputError(f"{name} must be a Motion, got {type(point).__name__}")
+    if point.views != m:
+        raise InputError(f"{name} has {point.views} views; {owner} has m = {m}")
+    return point
+
+
 def _motion_array(value, name: str, block: tuple[int, ...]) -> np.ndarray:
     """``value`` as a float array of shape ``block`` or (k, *block), else an InputError naming the argument."""
     try:

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from nec_casadi.data.motion import Motion
+from nec_casadi.data.motion import Motion, check_motion
 from nec_casadi.errors import InputError
 
 # max |p_ij| at an evaluation point: F_n is invariant to the scale of P, but its products of P overflowed
@@ -52,10 +52,7 @@ def check_cost_inputs(x, D, mask, visible=None) -> tuple[np.ndarray, np.ndarray,
 
 def check_point(point, m: int) -> Motion:
     """``point`` if it is a Motion of ``m`` views, else InputError (the cost's number of views)."""
-    if not isinstance(point, Motion):
-        raise InputError(f"the cost is evaluated at a Motion, got {type(point).__name__}")
-    if point.views != m:
-        raise InputError(f"the cost has {m} views; the motion has {point.views}")
+    check_motion(point, m, "the motion the cost is evaluated at", "the cost")
     p = point.translations.ravel().tolist()  # plain floats: under a microsecond (numpy's calls: 2 us)
     if not (TRANSLATION_RANGE[0] <= max(map(abs, p)) <= TRANSLATION_RANGE[1] and math.isfinite(sum(p))):
         raise InputError(f"the cost is evaluated at a motion whose translation {_translation_problem(p)}")

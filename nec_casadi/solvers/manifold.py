@@ -18,7 +18,7 @@ from numbers import Integral, Real
 
 import numpy as np
 
-from nec_casadi.data.motion import Motion
+from nec_casadi.data.motion import Motion, check_motion
 from nec_casadi.errors import InputError
 from nec_casadi.geometry import so3_exp, so3_exp_stack, so3_log, sphere_exp, sphere_log
 
@@ -63,11 +63,7 @@ class MotionManifold:
 
     def check_point(self, point, name: str = "point") -> Motion:
         """``point`` if it is a Motion of m views, else an InputError naming the argument."""
-        if not isinstance(point, Motion):
-            raise InputError(f"{name} must be a Motion, got {type(point).__name__}")
-        if point.views != self.m:
-            raise InputError(f"{name} has {point.views} views; the manifold has m = {self.m}")
-        return point
+        return check_motion(point, self.m, name, "the manifold")
 
     def check_tangent(self, delta) -> np.ndarray:
         """``delta`` as float coordinates of length dim = 6m - 7, else an InputError."""
