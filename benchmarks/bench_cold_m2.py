@@ -20,6 +20,8 @@ over rounds x trials.  The methods:
   instead of ours (its untimed work is about 20 us of Python): whether the heavier untimed work of our prepare
   and finish makes our timed call colder than PoseLib's;
 - ``poselib`` and ``poselib_heavy`` (after our prepare and finish instead of its own): the peer;
+- ``null_ours`` and ``null_poselib``: an empty timed region after our prepare and after PoseLib's: what the
+  timing itself costs (0.2-0.6 us, eighteenth session);
 - ``--lib``: ``solve`` with another build of the m = 2 library (e.g. other compiler flags:
   ``NEC_CACHE_DIR=/tmp/c python -c "from nec_casadi.backends.c_build import build_library;
   print(build_library(2, ('-O3', '-march=native', '-fno-semantic-interposition')))"``), interleaved with the
@@ -80,7 +82,9 @@ def methods(trials, libs: dict) -> dict:
            "solve_python_prepare": (prepare_python, solve, OF),
            "solve_light": (ours_light, solve, lambda t, r: None),
            "poselib": (PP, peers.poselib_refine_prepared, PF),
-           "poselib_heavy": (poselib_heavy, peers.poselib_refine_prepared, lambda t, r: None)}
+           "poselib_heavy": (poselib_heavy, peers.poselib_refine_prepared, lambda t, r: None),
+           "null_ours": (OP, lambda p: None, lambda t, r: None),  # an empty timed region, our prepare before
+           "null_poselib": (PP, lambda p: None, lambda t, r: None)}  # ... PoseLib's prepare before
     for name, lib in libs.items():
         out[f"solve[{name}]"] = (OP, lambda p, lib=lib: solve_with(lib, p), OF)
     return out
