@@ -140,3 +140,40 @@ def test_every_option_help_states_its_default_and_choices():
             if action.choices:
                 assert "{" + ",".join(map(str, action.choices)) + "}" in text, f"{opt}: choices not listed"
     assert seen > 50
+
+
+def _setuptools_config() -> dict:
+    import tomllib
+
+    return tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+
+
+def _package_folder(package: str, package_dir: dict) -> Path:
+    for prefix, folder in package_dir.items():  # nec_casadi.codegen.templates -> codegen/templates
+        if package == prefix or package.startswith(prefix + "."):
+            return ROOT / folder / Path(*package[len(prefix) + 1:].split(".")) if package != prefix else ROOT / folder
+    return ROOT / Path(*package.split("."))
+
+
+def test_the_wheel_lists_every_package_and_ships_every_file_the_code_reads():
+    """pyproject lists the packages by name: a new subpackage left out of the list, or a data file (a C template,
+    the extension's source) that the package-data globs miss, would be missing from a wheel (`pip install .`
+    without -e) and fail at run time only there."""
+    cfg = _setuptools_config()
+    listed, package_dir = set(cfg["packages"]), cfg["package-dir"]
+    folders = {_package_folder(p, package_dir).resolve(): p for p in listed}
+    assert all(f.is_dir() for f in folders), [p for f, p in folders.items() if not f.is_dir()]
+    tracked = subprocess.run(["git", "ls-files", "nec_casadi", "derivations", "codegen"], cwd=ROOT,
+                             capture_output=True, text=True).stdout.split()
+    if not tracked:
+        pytest.skip("not a git checkout")
+    globs = cfg["package-data"]["*"]
+    unlisted, unshipped = set(), []
+    for name in tracked:
+        path = (ROOT / name).resolve()
+        if path.name == "__init__.py" and path.parent not in folders:
+            unlisted.add(str(path.parent.relative_to(ROOT)))
+        elif path.suffix != ".py" and path.parent in folders and not any(path.match(g) for g in globs):
+            unshipped.append(name)
+    assert not unlisted, f"packages missing from pyproject [tool.setuptools] packages: {sorted(unlisted)}"
+    assert not unshipped, f"files the package-data globs {globs} leave out of the wheel: {unshipped}"
