@@ -1,4 +1,4 @@
-"""What tracks with gaps cost each backend and estimator: the default estimator's C has complete tracks only.
+"""What tracks with gaps cost each backend and estimator (the corrected estimator's C: the chart of the seen views).
 
     python benchmarks/bench_gaps_backend.py [--fraction 0.2] [--repeats 3] [--json out.json]
 
@@ -6,7 +6,7 @@ Table 6.1 scenes (1 px, n = 100, m = 3 and 5, seed 3); "gaps": each observation 
 dropped with probability ``--fraction`` (seeded), so every track keeps at least two views.  Per (tracks,
 estimator, backend) the best of ``--repeats`` ``estimate_motion`` calls (from the tracks, after one warm-up),
 its iterations, and whether the corrected estimator ran in Python (its note).  Measured in the eighteenth
-session: docs/codegen.md, "Tracks with gaps and the C backend".
+session before and after the C took gaps: docs/codegen.md, "Tracks with gaps and the C backend".
 
 References: paper eq. 4.3-4.4, 4.18 (the two estimators); Section 7 (real tracks have gaps).
 """

@@ -187,8 +187,11 @@ def calls(m: int, seed: int) -> dict:
         res, h = Res(), z(300)
         return [res, h], [n, x, D, None, mask, R, P, opt, res, h]
     out["corrected_newton"] = ("nec_corrected_newton", cn)
-    out["corrected_gaps_error"] = ("nec_corrected_evaluate", lambda: (
-        [v := z(1), CorrectedInfo()], [n, xg, D, vis, mask, R, P, v, None, None, None, None, None]))
+    # tracks with gaps: an input error before the eighteenth session, evaluated in the chart since (a
+    # comparison against an older library reports this one call as a mismatch)
+    out["corrected_gaps"] = ("nec_corrected_evaluate", lambda: (
+        [v := z(1), g := z(d), h := z(d * d), ci := CorrectedInfo()], [n, xg, D, vis, mask, R, P, v, g, h, None, None,
+                                                                       ctypes.byref(ci)]))
     s12 = rng.normal(size=12 * (m - 1))
     out["camera_poses_jets"] = ("nec_camera_poses_jets", lambda: (
         [a := z(12 * (m - 1)), Ja := z(12 * (m - 1) * d), H := z(d * d)], [R, P, s12, a, Ja, H]))

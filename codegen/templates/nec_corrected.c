@@ -32,11 +32,11 @@
 #include <stdlib.h>
 #include <string.h>
 
-int nec_i_corrected_input_check(int n, const int *visible, const nec_options *opt, char *msg, size_t len)
+int nec_i_corrected_input_check(int n, const int *visible, const nec_options *opt, int path, char *msg, size_t len)
 {
     if (n < 1) { snprintf(msg, len, "corrected estimator: need at least one point (n = %d)", n); return NEC_ERR_INPUT; }
-    if (visible && !nec_i_all_visible(n, visible)) {
-        snprintf(msg, len, "estimator 'corrected' needs complete tracks (every point in every view)");
+    if (visible && !nec_i_all_visible(n, visible) && NEC_PATH_BASE(path) != NEC_PATH_CHART) {
+        snprintf(msg, len, "estimator 'corrected' on the KKT path needs complete tracks (every point in every view)");
         return NEC_ERR_INPUT;
     }
     if (opt && opt->loss != NEC_LOSS_TRIVIAL) {
@@ -55,9 +55,9 @@ typedef struct {
 /* model: the Gauss-Newton model in hessian instead of the exact Hessian (chart points by nec_chart.c's
  * model, measured-start points by their Gauss-Newton KKT model (the same model), the other KKT-path points
  * exact, no curvature of the essentials or the cameras: corrected_cost.model_hessian). */
-int nec_i_corrected_evaluate(int n, const double *x, const double *D, const double *mask, const double *R,
-                             const double *P, int path, int model, double *value, double *gradient, double *hessian,
-                             double *terms, double *points, nec_corrected_info *info, int *chart)
+int nec_i_corrected_evaluate(int n, const double *x, const double *D, const int *visible, const double *mask,
+                             const double *R, const double *P, int path, int model, double *value, double *gradient,
+                             double *hessian, double *terms, double *points, nec_corrected_info *info, int *chart)
 {
     nec_ws_local ws_local;  /* the evaluation's workspace (nec_i_ws_open: on this stack at two views) */
     nec_ws *ws = nec_i_ws_open(&ws_local, D);
@@ -93,10 +93,39 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
     if (measured && hessian) { memset(lane.hl, 0, sizeof(lane.hl)); memset(lane.sl, 0, sizeof(lane.sl)); }
 #endif
     memset(ws->s, 0, sizeof(double) * NE);
+    if (visible && nec_i_all_visible(n, visible)) visible = NULL;
     for (i = 0; i < n; ++i) {
         const double *xi = x + (size_t)3 * M * i, *wi = mask + (size_t)L * i;
-        double t;
-        int it, l, settled, gn;
+        double t, vis[M], xz[3 * M];
+        int it, l, settled, gn, seen = M, j;
+        if (visible) {  /* a point with gaps: its unseen views' x as 0, in the chart of its seen views only */
+            for (j = 0, seen = 0; j < M; ++j) {
+                int v = visible[(size_t)i * M + j] != 0;
+                vis[j] = v ? 1.0 : 0.0;
+                seen += v;
+                for (l = 0; l < 3; ++l) xz[3 * j + l] = v ? xi[3 * j + l] : 0.0;
+            }
+            if (seen < M) xi = xz;
+        }
+        if (seen < 2) {  /* no constraint (4.4): no term, as the Python cost's (no block) */
+            if (chart) chart[i] = 0;
+            if (terms) terms[i] = 0.0;
+            if (points) memset(points + (size_t)3 * M * i, 0, sizeof(xb));
+            continue;
+        }
+        if (seen < M) {
+            if (!frames) { nec_i_camera_frames(R, P, D, &fr); frames = 1; }
+            if (!ch) { ch = &sc->ch; nec_i_chart_setup(ch, R, P, D, level); }
+            nec_i_triangulated_point(xi, vis, &fr, start, X);
+            if (!nec_i_chart_point(ch, xi, vis, 2 * seen - 3, wi, X, level, &t, xb, &it)) { rc = NEC_ERR_UNSUPPORTED; break; }
+            ++ncharted;
+            if (chart) chart[i] = 1;
+            if (terms) terms[i] = t;
+            if (points) memcpy(points + (size_t)3 * M * i, xb, sizeof(xb));
+            if (it > maxit) maxit = it;
+            F += t;
+            continue;
+        }
 #if NEC_M == 2
         int lanes = 0, measured_lane = 0;
         settled = 0;
@@ -123,8 +152,8 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
         if (!settled) {
             if (!frames) { nec_i_camera_frames(R, P, D, &fr); frames = 1; }
             if (sc && use_chart && !ch) { ch = &sc->ch; nec_i_chart_setup(ch, R, P, D, level); }
-            nec_i_triangulated_point(xi, &fr, start, X);
-            if (ch && nec_i_chart_point(ch, xi, wi, X, level, &t, xb, &it)) {
+            nec_i_triangulated_point(xi, NULL, &fr, start, X);
+            if (ch && nec_i_chart_point(ch, xi, NULL, L, wi, X, level, &t, xb, &it)) {
                 ++ncharted;
                 if (chart) chart[i] = 1;
                 if (terms) terms[i] = t;
@@ -160,6 +189,13 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const doub
             }
         }
     }
+    if (rc) {  /* NEC_ERR_UNSUPPORTED: a point with gaps off the chart */
+#if NEC_M != 2
+        free(sc);
+#endif
+        nec_i_ws_close(ws);
+        return rc;
+    }
 #if NEC_M == 2
     if (measured && hessian) fold_lanes2(lane.hl, lane.sl, ws->Hu, ws->s);
 #endif
@@ -190,10 +226,11 @@ int nec_corrected_evaluate_path(int n, const double *x, const double *D, const i
                                 double *hessian, double *terms, double *points, nec_corrected_info *info, int *chart)
 {
     char msg[160];
-    int rc = nec_i_corrected_input_check(n, visible, NULL, msg, sizeof(msg));
+    int rc = nec_i_corrected_input_check(n, visible, NULL, path, msg, sizeof(msg));
     if (rc) return rc;
     if (!NEC_PATH_VALID(path)) return NEC_ERR_INPUT;
-    return nec_i_corrected_evaluate(n, x, D, mask, R, P, path, 0, value, gradient, hessian, terms, points, info, chart);
+    return nec_i_corrected_evaluate(n, x, D, visible, mask, R, P, path, 0, value, gradient, hessian, terms, points, info,
+                                    chart);
 }
 
 int nec_corrected_model_path(int n, const double *x, const double *D, const int *visible, const double *mask,
@@ -201,10 +238,10 @@ int nec_corrected_model_path(int n, const double *x, const double *D, const int 
 {
     char msg[160];
     double F, g[DD];
-    int rc = nec_i_corrected_input_check(n, visible, NULL, msg, sizeof(msg));
+    int rc = nec_i_corrected_input_check(n, visible, NULL, path, msg, sizeof(msg));
     if (rc) return rc;
     if (NEC_PATH_BASE(path) != NEC_PATH_CHART || !NEC_PATH_VALID(path)) return NEC_ERR_INPUT;
-    return nec_i_corrected_evaluate(n, x, D, mask, R, P, path, 1, &F, g, hessian, NULL, NULL, NULL, NULL);
+    return nec_i_corrected_evaluate(n, x, D, visible, mask, R, P, path, 1, &F, g, hessian, NULL, NULL, NULL, NULL);
 }
 
 int nec_corrected_model(int n, const double *x, const double *D, const int *visible, const double *mask,

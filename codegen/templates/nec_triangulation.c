@@ -64,8 +64,8 @@ void nec_i_camera_frames(const double *R, const double *P, const double *D, nec_
 /* The reprojection in metric units (bundle._residual_jacobian) at X: h = Kmeas_j (R_j X + p_j),
  * r = h_2 / h_z - y, J = dr/dX; returns sum r^2 and the normal equations g = J^T r (3) and
  * JtJ = J^T J (upper: 00 01 02 11 12 22), the views innermost (vectorized). */
-static double reprojection_normal(const nec_frames *fr, const double *y0, const double *y1, const double *X,
-                                  double *g, double *JtJ)
+static double reprojection_normal(const nec_frames *fr, const double *y0, const double *y1, const double *vis,
+                                  const double *X, double *g, double *JtJ)
 {
     const double *KR = fr->KR, *Kp = fr->Kp;
     double r0[M], r1[M], J0[3][M], J1[3][M], cost = 0.0;
@@ -74,7 +74,8 @@ static double reprojection_normal(const nec_frames *fr, const double *y0, const 
         double h0 = KR[j] * X[0] + KR[M + j] * X[1] + KR[2 * M + j] * X[2] + Kp[j];
         double h1 = KR[3 * M + j] * X[0] + KR[4 * M + j] * X[1] + KR[5 * M + j] * X[2] + Kp[M + j];
         double h2 = KR[6 * M + j] * X[0] + KR[7 * M + j] * X[1] + KR[8 * M + j] * X[2] + Kp[2 * M + j];
-        double z = fabs(h2) > 1e-300 ? h2 : 1e-300, iz = 1.0 / z, p = h0 * iz, q = h1 * iz;
+        /* an unseen view (vis 0, y 0): iz = 0, so r = 0 and J = 0 */
+        double z = fabs(h2) > 1e-300 ? h2 : 1e-300, iz = vis[j] != 0.0 ? 1.0 / z : 0.0, p = h0 * iz, q = h1 * iz;
         r0[j] = p - y0[j];
         r1[j] = q - y1[j];
         for (b = 0; b < 3; ++b) {
@@ -147,17 +148,17 @@ static void dlt_vector(const double *A, double *v)
 
 /* Per view j (the vector lanes) the DLT rows r_a = x_a P_2 - P_a (a = 0, 1; P = [R_j | p_j]) as their part of
  * A^T A (upper: 00 01 02 03 11 12 13 22 23 33) in Aj, and the measured point in metric units y = C_j x_j. */
-static void dlt_rows(const double *restrict x, const nec_frames *restrict fr, double (*restrict Aj)[M],
-                     double *restrict y0, double *restrict y1)
+static void dlt_rows(const double *restrict x, const double *restrict vis, const nec_frames *restrict fr,
+                     double (*restrict Aj)[M], double *restrict y0, double *restrict y1)
 {
     const double *RT = fr->RsT, *pT = fr->psT, *C2 = fr->C2;
     int j;
-    for (j = 0; j < M; ++j) {
-        double x0 = x[3 * j], x1 = x[3 * j + 1];
-        double a0 = x0 * RT[6 * M + j] - RT[j], a1 = x0 * RT[7 * M + j] - RT[M + j];
-        double a2 = x0 * RT[8 * M + j] - RT[2 * M + j], a3 = x0 * pT[2 * M + j] - pT[j];
-        double b0 = x1 * RT[6 * M + j] - RT[3 * M + j], b1 = x1 * RT[7 * M + j] - RT[4 * M + j];
-        double b2 = x1 * RT[8 * M + j] - RT[5 * M + j], b3 = x1 * pT[2 * M + j] - pT[M + j];
+    for (j = 0; j < M; ++j) {  /* an unseen view (vis 0, x 0): no rows */
+        double x0 = x[3 * j], x1 = x[3 * j + 1], v = vis[j];
+        double a0 = v * (x0 * RT[6 * M + j] - RT[j]), a1 = v * (x0 * RT[7 * M + j] - RT[M + j]);
+        double a2 = v * (x0 * RT[8 * M + j] - RT[2 * M + j]), a3 = v * (x0 * pT[2 * M + j] - pT[j]);
+        double b0 = v * (x1 * RT[6 * M + j] - RT[3 * M + j]), b1 = v * (x1 * RT[7 * M + j] - RT[4 * M + j]);
+        double b2 = v * (x1 * RT[8 * M + j] - RT[5 * M + j]), b3 = v * (x1 * pT[2 * M + j] - pT[M + j]);
         Aj[0][j] = a0 * a0 + b0 * b0; Aj[1][j] = a0 * a1 + b0 * b1; Aj[2][j] = a0 * a2 + b0 * b2;
         Aj[3][j] = a0 * a3 + b0 * b3; Aj[4][j] = a1 * a1 + b1 * b1; Aj[5][j] = a1 * a2 + b1 * b2;
         Aj[6][j] = a1 * a3 + b1 * b3; Aj[7][j] = a2 * a2 + b2 * b2; Aj[8][j] = a2 * a3 + b2 * b3;
@@ -171,7 +172,7 @@ static void dlt_rows(const double *restrict x, const nec_frames *restrict fr, do
 void nec_i_triangulated_start(const double *x, const nec_frames *fr, double *start)
 {
     double X[3];
-    nec_i_triangulated_point(x, fr, start, X);
+    nec_i_triangulated_point(x, NULL, fr, start, X);
 }
 
 /* The LM of bundle.triangulate on one point from the DLT: steps -(JtJ + lm diag JtJ + floor)^-1 g, accepted
@@ -179,12 +180,16 @@ void nec_i_triangulated_start(const double *x, const nec_frames *fr, double *sta
  * that small is exact to rounding; the cost's change is below its rounding, so the test would reject it by
  * chance and the damping would shrink it over several evaluations), stopped once a step is below
  * NEC_TRIANGULATION_RTOL (1 + |X|) (taken without evaluating: the minimum to that accuracy). */
-void nec_i_triangulated_point(const double *x, const nec_frames *fr, double *start, double *Xout)
+void nec_i_triangulated_point(const double *x, const double *vis, const nec_frames *fr, double *start, double *Xout)
 {
     const double *Rs = fr->Rs, *ps = fr->ps;
-    double A[10], Aj[10][M], Q[4], X[3], y0[M], y1[M], w, cost, lm = 1e-3, JtJ[6], g[3];
+    double A[10], Aj[10][M], Q[4], X[3], y0[M], y1[M], w, cost, lm = 1e-3, JtJ[6], g[3], seen[M];
     int j, a, b, e, it;
-    dlt_rows(x, fr, Aj, y0, y1);
+    if (!vis) {  /* every view seen: the factors of a complete track */
+        for (j = 0; j < M; ++j) seen[j] = 1.0;
+        vis = seen;
+    }
+    dlt_rows(x, vis, fr, Aj, y0, y1);
     for (e = 0; e < 10; ++e) {  /* A^T A, the views in their order */
         double s = 0.0;
         for (j = 0; j < M; ++j) s += Aj[e][j];
@@ -194,7 +199,7 @@ void nec_i_triangulated_point(const double *x, const nec_frames *fr, double *sta
     w = Q[3];
     if (fabs(w) < 1e-12) w = w < 0.0 ? -1e-12 : 1e-12;
     for (a = 0; a < 3; ++a) X[a] = Q[a] / w;
-    cost = reprojection_normal(fr, y0, y1, X, g, JtJ);
+    cost = reprojection_normal(fr, y0, y1, vis, X, g, JtJ);
     for (it = 0; it < 30; ++it) {  /* Levenberg-Marquardt (bundle.triangulate) */
         double K[6], step[3], Xn[3], gn[3], Hn[6], floor_ = 1e-12 * (JtJ[0] + JtJ[3] + JtJ[5]) + 1e-300, cn;
         int small = 1, tiny = 1;
@@ -208,7 +213,7 @@ void nec_i_triangulated_point(const double *x, const nec_frames *fr, double *sta
             if (!(fabs(step[b]) <= NEC_TRIANGULATION_SMALL * s)) tiny = 0;
         }
         if (small) { memcpy(X, Xn, sizeof(X)); break; }
-        cn = reprojection_normal(fr, y0, y1, Xn, gn, Hn);
+        cn = reprojection_normal(fr, y0, y1, vis, Xn, gn, Hn);
         if (isfinite(cn) && (cn <= cost || tiny)) {
             memcpy(X, Xn, sizeof(X)); memcpy(g, gn, sizeof(g)); memcpy(JtJ, Hn, sizeof(JtJ));
             cost = cn;
@@ -223,6 +228,7 @@ void nec_i_triangulated_point(const double *x, const nec_frames *fr, double *sta
         start[3 * j + 1] = q[1] / q[2];
         start[3 * j + 2] = 1.0;
         for (a = 0; a < 3; ++a) if (!isfinite(start[3 * j + a])) start[3 * j + a] = x[3 * j + a];
+        if (vis[j] == 0.0) start[3 * j] = start[3 * j + 1] = start[3 * j + 2] = 0.0;  /* an unseen view: as x */
     }
     memcpy(Xout, X, sizeof(X));
 }

@@ -29,7 +29,7 @@ from nec_casadi.errors import InputError
 from nec_casadi.solvers.newton import NewtonResult
 from nec_casadi.status import BY_CODE
 
-ERRORS = {-1: "input_error", -2: "calibration_error", -3: "memory_error"}  # C error codes (NEC_ERR_*)
+ERRORS = {-1: "input_error", -2: "calibration_error", -3: "memory_error", -4: "unsupported"}  # C codes (NEC_ERR_*)
 
 
 def error_name(rc: int) -> str:

@@ -48,6 +48,12 @@ PATHS = ("chart", "kkt")  # NEC_PATH_CHART, NEC_PATH_KKT of nec_solver.h; the fi
 START_MEASURED = 2  # NEC_START_MEASURED of nec_solver.h
 START_FN = 4  # NEC_START_FN of nec_solver.h: the Newton entries run F_n's Newton first
 GAPS = "estimator 'corrected' needs complete tracks (every point in every view); use --estimator fn"
+UNSUPPORTED = -4  # NEC_ERR_UNSUPPORTED of nec_solver.h
+
+
+class GapsUnsupported(SolverError):
+    """A point with gaps that the corrected estimator's C cannot evaluate (it must take the KKT path: a
+    constraint dropped, or a failed chart check); the caller runs the Python (solvers.corrected)."""
 
 
 def _path_code(path: str, m: int, start: str | None = None) -> int:
@@ -72,30 +78,63 @@ def corrected_library(m: int):
 def _complete_points(x, visible, finite: bool = True) -> np.ndarray:
     """x as float64 (n, m, 3) of complete tracks; another shape or gaps are an InputError.  ``finite``
     False: the caller checks the entries finite itself (_newton, on its workspace copy)."""
-    x = np.asarray(x, float)
-    if x.ndim != 3 or x.shape[2] != 3:
-        raise InputError(f"x must be (n, m, 3); got {x.shape}")
-    if visibility_array(visible, x.shape[0], x.shape[1]) is not None or (finite and not np.isfinite(x).all()):
+    x, vis = _points(x, visible)
+    if vis is not None or (finite and not np.isfinite(x).all()):
         raise InputError(GAPS)
     return x
 
 
+def _points(x, visible) -> tuple[np.ndarray, np.ndarray | None]:
+    """x as float64 (n, m, 3) and the C visibility (n, m) int32, or None for complete tracks."""
+    x = np.asarray(x, float)
+    if x.ndim != 3 or x.shape[2] != 3:
+        raise InputError(f"x must be (n, m, 3); got {x.shape}")
+    return x, visibility_array(visible, x.shape[0], x.shape[1])
+
+
+def _seen_points(x: np.ndarray, vis: np.ndarray) -> np.ndarray:
+    """x (n, m, 3) with its unseen observations 0 (the C reads them as such) and the seen ones finite, else the
+    InputError of the cost contract."""
+    seen = vis.astype(bool)
+    if not np.isfinite(x[seen]).all():
+        raise InputError("x has NaN or infinite entries where a view sees the point")
+    return np.where(seen[:, :, None], x, 0.0)
+
+
 def _arrays(x, D, mask, visible):
-    """x (n, 3m), D (m, 9), mask (n, 2m-3) as contiguous float64; gaps are an InputError."""
-    x = _complete_points(x, visible)
+    """x (n, 3m), D (m, 9), mask (n, 2m-3) as contiguous float64 and the visibility (int32 (n, m), or None for
+    complete tracks; the unseen observations of x then 0).  ``visible`` None: the finite observations are the
+    seen ones, as ConstrainedReducedCost's."""
+    x, vis = _points(x, visible)
+    if visible is None and not np.isfinite(x).all():
+        vis = visibility_array(np.isfinite(x).all(axis=2), x.shape[0], x.shape[1])
+    if vis is None:
+        x = _complete_points(x, None)
+    else:
+        x = _seen_points(x, vis)
     n, m = x.shape[0], x.shape[1]
     D, mask = np.asarray(D, float), np.asarray(mask, float)
     if D.size != 9 * m or mask.size != n * (2 * m - 3):
         raise InputError(f"D must be ({m}, 3, 3) and mask ({n}, {2 * m - 3}); got {D.shape} and {mask.shape}")
     return (np.ascontiguousarray(x.reshape(n, 3 * m)), np.ascontiguousarray(D.reshape(m, 9)),
-            np.ascontiguousarray(mask.reshape(n, 2 * m - 3)))
+            np.ascontiguousarray(mask.reshape(n, 2 * m - 3)), vis)
+
+
+def _raise(rc: int, what: str, message: str = "") -> None:
+    """The error of a failed C corrected call: GapsUnsupported for NEC_ERR_UNSUPPORTED, else SolverError."""
+    if rc == UNSUPPORTED:
+        raise GapsUnsupported(f"{what}: a point with gaps needs the KKT path, which the C does not have")
+    if rc == -1:  # NEC_ERR_INPUT: what the Python checks before did not catch
+        raise InputError(message or f"{what}: the C refused its input")
+    raise SolverError(message or f"{what} failed (code {rc})")
 
 
 class CCorrectedCost(CorrectedCost):
     """f(R, P) = 4 min_{x~ on (4.4)} sum |x~ - x|^2_D by the compiled C (the cost contract).
 
-    Same arguments as :class:`nec_casadi.solvers.corrected_cost.ConstrainedReducedCost`;
-    ``visible`` must be None or all True.  ``path``: "chart" (a fully constrained point in the
+    Same arguments as :class:`nec_casadi.solvers.corrected_cost.ConstrainedReducedCost`.  With gaps
+    (``visible`` not all True) only on the chart path, every point with gaps in the chart of its seen views;
+    one that must take the KKT path raises :class:`GapsUnsupported`.  ``path``: "chart" (a fully constrained point in the
     chart of its 3D point, nec_chart.c; the others by the KKT path) or "kkt" (every point by the
     fixed-point passes and the KKT system), as ConstrainedReducedCost's.  ``last``: the
     :class:`Projection` of the latest :meth:`evaluate`; ``charted``: which points of the latest
@@ -107,9 +146,12 @@ class CCorrectedCost(CorrectedCost):
                  path: str = "chart", start: str | None = None):
         if loss != "trivial":
             raise InputError(f"estimator 'corrected' supports loss 'trivial' only, got {loss!r}")
-        self.X, self.D, self.mask = _arrays(x, D, mask, visible)
+        self.X, self.D, self.mask, self.visible = _arrays(x, D, mask, visible)
         self.n, self.m = self.mask.shape[0], self.D.shape[0]
         self.path = _path_code(path, self.m, start)
+        if self.visible is not None and path != "chart":
+            raise InputError(GAPS.replace("needs complete tracks", "on the KKT path needs complete tracks"))
+        self._vis = None if self.visible is None else self.visible.ctypes.data
         self.manifold = MotionManifold(self.m)
         self.lib = corrected_library(self.m)
         self._addr = (self.X.ctypes.data, self.D.ctypes.data, self.mask.ctypes.data)  # the arrays are kept
@@ -131,11 +173,11 @@ class CCorrectedCost(CorrectedCost):
         o_x = o_t + 8 * n
         info, chart = CorrectedInfo(), np.zeros(n, np.intc)
         rc = self.lib.nec_corrected_evaluate_path(
-            n, self._addr[0], self._addr[1], None, self._addr[2], at, at + 8 * 9 * (m - 1), self.path, o_v,
+            n, self._addr[0], self._addr[1], self._vis, self._addr[2], at, at + 8 * 9 * (m - 1), self.path, o_v,
             o_g if derivs else None, o_g + 8 * d if derivs else None, o_t, o_x, ctypes.byref(info),
             chart.ctypes.data)
         if rc != 0:
-            raise SolverError(f"C corrected evaluation failed (code {rc})")
+            _raise(rc, "C corrected evaluation")
         out = buf[nin:]
         g = out[1: 1 + d] if derivs else None
         H = out[1 + d: 1 + d + d * d].reshape(d, d) if derivs else None
@@ -180,11 +222,11 @@ class CCorrectedCost(CorrectedCost):
         R = np.ascontiguousarray(point.rotations.reshape(-1), dtype=float)
         P = np.ascontiguousarray(point.stacked_translation, dtype=float)
         H = np.zeros((d, d))
-        rc = self.lib.nec_corrected_model_path(self.n, self.X.ctypes.data, self.D.ctypes.data, None,
+        rc = self.lib.nec_corrected_model_path(self.n, self.X.ctypes.data, self.D.ctypes.data, self._vis,
                                                self.mask.ctypes.data, R.ctypes.data, P.ctypes.data, self.path,
                                                H.ctypes.data)
         if rc != 0:
-            raise SolverError(f"C corrected model failed (code {rc})")
+            _raise(rc, "C corrected model")
         return H
 
 
@@ -204,8 +246,11 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
     (the library look-up ``corrected_library`` is part of the key, so replacing it takes effect); the result
     struct is read as the F_n Newton's.
     """
+    vis = None
     if visible is not None or type(x) is not np.ndarray or x.dtype != np.float64 or x.ndim != 3 or x.shape[2] != 3:
-        x = _complete_points(x, visible, finite=False)  # else already what it returns (its checks hold)
+        x, vis = _points(x, visible)  # else already what it returns (its checks hold)
+        if vis is not None:
+            return _newton_gaps(x, vis, D, mask, initial, options, path, projected, start, newton_start)
     n, m = x.shape[0], x.shape[1]
     key = (corrected_library, projected, x.shape, options, path, start, newton_start)  # the look-up: replaceable
     plan = plans().get(key) or _corrected_plan(key, n, m, options, path, start, newton_start, projected)
@@ -227,6 +272,35 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
     t, pts, info = np.empty(n), np.empty((n, 3 * m)), CorrectedInfo()
     rc = plan.entry(*plan.head, ctypes.addressof(res), plan.tail, address(t), address(pts), ctypes.byref(info))
     result = read_result(rc, res, plan.dtype, plan.history)
+    return result, Projection(np.ascontiguousarray(pts.T), t, int(info.iterations), info.stuck == 0, int(info.stuck))
+
+
+def _newton_gaps(x: np.ndarray, vis: np.ndarray, D, mask, initial: Motion, options, path: str, projected: bool,
+                 start: str | None, newton_start: str | None):
+    """:func:`_newton` for tracks with gaps: the plan's workspace and entry, the visibility in place of its NULL,
+    the unseen observations zeroed (the ctypes path; the compiled call takes complete tracks).  A point with gaps
+    off the chart: :class:`GapsUnsupported`."""
+    n, m = x.shape[0], x.shape[1]
+    if path != "chart":
+        raise InputError(GAPS.replace("needs complete tracks", "on the KKT path needs complete tracks"))
+    x = _seen_points(x, vis)
+    key = (corrected_library, projected, x.shape, options, path, start, newton_start)
+    plan = plans().get(key) or _corrected_plan(key, n, m, options, path, start, newton_start, projected)
+    ws = plan.ws
+    load_inputs(ws, x, D, mask, initial, n, m)
+    res = plan.res_type()
+    h = plan.head
+    head = (*h[:3], vis.ctypes.data, *h[4:])
+    if not projected:
+        rc = plan.entry(*head, ctypes.addressof(res), plan.tail)
+    else:
+        t, pts, info = np.empty(n), np.empty((n, 3 * m)), CorrectedInfo()
+        rc = plan.entry(*head, ctypes.addressof(res), plan.tail, address(t), address(pts), ctypes.byref(info))
+    if rc == UNSUPPORTED:
+        _raise(rc, "C corrected Newton")
+    result = read_result(rc, res, plan.dtype, plan.history)
+    if not projected:
+        return result, None
     return result, Projection(np.ascontiguousarray(pts.T), t, int(info.iterations), info.stuck == 0, int(info.stuck))
 
 

@@ -53,9 +53,22 @@ def check_estimator(estimator: str) -> None:
         raise InputError(f"unknown estimator {estimator!r} (use {', '.join(ESTIMATORS)})")
 
 
-def c_supports(visible: np.ndarray | None, rho: Loss) -> bool:
-    """Whether the generated C has the corrected estimator for these tracks and this loss."""
-    return (visible is None or bool(np.all(visible))) and rho.trivial
+def c_supports(visible: np.ndarray | None, rho: Loss, path: str = "chart", newton_start: str = "given") -> bool:
+    """Whether the generated C has the corrected estimator for these tracks, this loss and path: the trivial
+    loss; tracks with gaps on the chart path without the F_n stage (a point with gaps that then must take the
+    KKT path is found only during the solve: :class:`~nec_casadi.backends.generated_corrected.GapsUnsupported`).
+    References: docs/codegen.md, "Tracks with gaps and the C backend"."""
+    complete = visible is None or bool(np.all(visible))
+    return rho.trivial and (complete or (path == "chart" and newton_start != "fn"))
+
+
+def python_reason(visible: np.ndarray | None, rho: Loss) -> str:
+    """Why the corrected estimator of a ``backend="c"`` estimate ran in Python (its note)."""
+    if not rho.trivial:
+        return "its generated C has the trivial loss only"
+    return ("a point with gaps must take the KKT path (a constraint dropped, or a failed chart check), which "
+            "its generated C has for complete tracks only" if visible is not None and not np.all(visible)
+            else "its generated C does not have this path")
 
 
 def keep_noise_flagged(sel: ConstraintSelection, visible: np.ndarray | None) -> ConstraintSelection:
@@ -111,8 +124,8 @@ def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Moti
     (its minimum is the start; iterations and history then count both stages).
     ``backend``: "python" (ConstrainedReducedCost, the CasADi VM) or "c" (the whole
     iteration in the generated C, nec_corrected.c: the same steps; the cost returned is
-    the C one, :class:`nec_casadi.backends.generated_corrected.CCorrectedCost`; complete
-    tracks and the trivial loss only, :func:`c_supports`, else the Python cost).
+    the C one, :class:`nec_casadi.backends.generated_corrected.CCorrectedCost`, where :func:`c_supports`; a
+    point with gaps that must take the KKT path makes the C give up and the Python cost solve instead).
     ``path``: how each point's term and derivatives are evaluated, "chart" (the default:
     a point with every constraint kept by its 3D point's chart, solvers/corrected_chart.py;
     the others by their KKT system) or "kkt" (every point by its KKT system; docs/optimality.md).
@@ -135,18 +148,24 @@ def refine_corrected(x: np.ndarray, D: np.ndarray, mask: np.ndarray, start: Moti
         raise InputError(f"unknown backend {backend!r} (use python or c)")
     stage = "given" if newton_start is None and not isinstance(start, Motion) else newton_start
     stage = default_newton_start(np.shape(x)[1] if np.ndim(x) == 3 else 0, stage)  # a bad x: the costs' error
-    if backend == "c" and c_supports(visible, rho):
+    res = None
+    if backend == "c" and c_supports(visible, rho, path, stage):
         from nec_casadi.backends.generated_corrected import (
             CCorrectedCost,
+            GapsUnsupported,
             solve_c_corrected_projected,
         )
 
-        cost = CCorrectedCost(x, D, mask, path=path, start=correction_start)
-        res, proj = solve_c_corrected_projected(x, D, mask, first, options, path=path, start=correction_start,
-                                                newton_start=stage)  # the F_n stage inside the C call
-        cost.keep(res.motion, proj)  # cost.project(res.motion) returns it: no evaluation after the solve
-        res = replace(res, status=Status(res.status))
-    else:
+        try:
+            cost = CCorrectedCost(x, D, mask, visible=visible, path=path, start=correction_start)
+            res, proj = solve_c_corrected_projected(x, D, mask, first, options, visible=visible, path=path,
+                                                    start=correction_start, newton_start=stage)  # F_n stage in C
+        except GapsUnsupported:  # a point with gaps off the chart: the whole solve in Python
+            res = None
+        else:
+            cost.keep(res.motion, proj)  # cost.project(res.motion) returns it: no evaluation after the solve
+            res = replace(res, status=Status(res.status))
+    if res is None:
         cost = ConstrainedReducedCost(x, D, mask, visible=visible, loss=rho, path=path, start=correction_start)
         res = fn_stage_newton(cost, NormalizedEpipolarCost(x, D, mask, visible, loss=rho), first,
                               options) if stage == "fn" else riemannian_newton(cost, first, options)

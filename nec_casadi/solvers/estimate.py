@@ -27,13 +27,14 @@ from nec_casadi.geometry import essential
 from nec_casadi.objective.constraints import constraint_pairs, select
 from nec_casadi.objective.losses import Loss, make_loss, robust_scale
 from nec_casadi.solvers.corrected import (
-    c_supports,
     check_estimator,
     corrected_notes,
     keep_noise_flagged,
     noise_kept_notes,
+    python_reason,
     refine_corrected,
 )
+from nec_casadi.solvers.corrected_cost import ConstrainedReducedCost
 from nec_casadi.solvers.estimate_result import (
     MotionEstimate,
     finalize_estimate,
@@ -278,9 +279,8 @@ def _estimate_once(tracks: Tracks, initial: Motion | None, metric: str, loss: st
         proj = cost.project(res.motion)  # note, terms (invariant under P -> -P); C: the solve's own
         terms = proj.terms
         notes.extend(corrected_notes(proj) + noise_kept_notes(sel))
-        if backend == "c" and not c_supports(visible, rho):
-            notes.append("estimator 'corrected' ran in Python: its generated C has complete tracks and the "
-                         "trivial loss only")
+        if backend == "c" and isinstance(cost, ConstrainedReducedCost):
+            notes.append(f"estimator 'corrected' ran in Python: {python_reason(visible, rho)}")
     elif backend == "c":
         final_mask = sel.mask
 

@@ -3,8 +3,9 @@
 Value, gradient, Hessian, terms and corrected points of ``CCorrectedCost`` equal
 ``ConstrainedReducedCost`` (m = 2, 3, 4, 6); Taylor slopes 2 and 3 of the C evaluation; the
 C Newton (``solve_c_corrected``) takes the steps of the Python Newton on the Python cost;
-``estimate_motion(backend="c", estimator="corrected")`` equals the Python backend; gaps and
-robust losses are one-line input errors (Python and C API); the new C code runs clean under
+``estimate_motion(backend="c", estimator="corrected")`` equals the Python backend; gaps off the chart
+path and robust losses are one-line input errors (Python and C API; gaps on the chart path:
+test_corrected_gaps_c.py); the new C code runs clean under
 valgrind and ASan/UBSan (a small driver on the committed M = 3 code, both paths: chart and kkt).
 """
 
@@ -97,15 +98,19 @@ def test_estimate_motion_backend_c_equals_python():
     assert not any("ran in Python" in note for note in ec.notes)
 
 
-def test_gaps_and_robust_losses_are_one_line_input_errors():
+def test_gaps_off_the_chart_and_robust_losses_are_one_line_input_errors():
+    """Tracks with gaps take the chart path only (tests/codegen/test_corrected_gaps_c.py); the KKT path, the F_n
+    stage and robust losses with them are refused, in Python and in the C API."""
     tr, x, D, mask = problem(3, 20, seed=6)
     start = tr.truth.normalized()
     gappy = x.copy()
     gappy[2, 1] = np.nan
     vis = np.ones((20, 3), bool)
     vis[2, 1] = False
-    for call in (lambda: CCorrectedCost(gappy, D, mask), lambda: CCorrectedCost(x, D, mask, visible=vis),
-                 lambda: solve_c_corrected(x, D, mask, start, visible=vis),
+    for call in (lambda: CCorrectedCost(gappy, D, mask, path="kkt"),
+                 lambda: CCorrectedCost(x, D, mask, visible=vis, path="kkt"),
+                 lambda: solve_c_corrected(x, D, mask, start, visible=vis, path="kkt"),
+                 lambda: solve_c_corrected(x, D, mask, start, visible=vis, newton_start="fn"),
                  lambda: CCorrectedCost(x, D, mask, loss="huber"),
                  lambda: solve_c(x, D, mask, start, loss="cauchy", estimator="corrected"),
                  lambda: solve_c(x, D, mask, start, estimator="bundle")):
@@ -119,13 +124,14 @@ def test_gaps_and_robust_losses_are_one_line_input_errors():
     R, p = np.ascontiguousarray(start.rotations.ravel()), np.ascontiguousarray(start.translations.ravel())
     V = np.ones(60, np.int32)
     V[7] = 0
-    rc = lib.nec_corrected_newton(20, X.ctypes.data, Dc.ctypes.data, V.ctypes.data, mask.ctypes.data, R.ctypes.data,
-                                  p.ctypes.data, None, ctypes.byref(res), None)
+    rc = lib.nec_corrected_newton_path(20, X.ctypes.data, Dc.ctypes.data, V.ctypes.data, mask.ctypes.data,
+                                       R.ctypes.data, p.ctypes.data, None, 1, ctypes.byref(res), None)  # NEC_PATH_KKT
     assert rc == -1 and b"complete tracks" in res.message
 
 
 DRIVER = CORRECTED_DRIVER_INPUTS + r"""
-/* evaluates and solves: the chart path, then the KKT path */
+/* evaluates and solves: the chart path, then the KKT path, then the chart path with gaps */
+#define GAP_POINTS 4
 int main(int argc, char **argv) {
     READ_CORRECTED_INPUTS;
     rc = nec_corrected_evaluate(n, x, D, NULL, mask, R, p, &v, g, H, t, pts, &info);
@@ -136,6 +142,16 @@ int main(int argc, char **argv) {
     printf("%d %.17g %d\n", rc, v, info.stuck);
     rc = nec_corrected_newton_path(n, x, D, NULL, mask, R, p, NULL, NEC_PATH_KKT, &res, hist);
     printf("%d %d %.17g\n", rc, res.iterations, res.value);
+    {  /* tracks with gaps (GAP_POINTS unseen in the last view): the chart of their seen views */
+        int *vis = malloc(sizeof(int) * NEC_M * n), i;
+        for (i = 0; i < NEC_M * n; ++i) vis[i] = 1;
+        for (i = 1; i <= GAP_POINTS && i < n; ++i) vis[i * NEC_M + NEC_M - 1] = 0;
+        rc = nec_corrected_evaluate(n, x, D, vis, mask, R, p, &v, g, H, t, pts, &info);
+        printf("%d %.17g %d\n", rc, v, info.stuck);
+        rc = nec_corrected_newton(n, x, D, vis, mask, R, p, NULL, &res, hist);
+        printf("%d %d %.17g\n", rc, res.iterations, res.value);
+        free(vis);
+    }
     FREE_CORRECTED_INPUTS;
     return 0;
 }
@@ -150,17 +166,20 @@ def driver_input(tmp_path_factory):
     x0 = initial_motion(x, tr.visible).normalized()
     write_corrected_input(d / "input.bin", x, D, mask, x0)
     (d / "driver.c").write_text(DRIVER)
-    return d, solve_c_corrected(x, D, mask, x0)
+    vis = np.ones(x.shape[:2], bool)
+    vis[1:5, -1] = False  # the driver's GAP_POINTS
+    return d, (solve_c_corrected(x, D, mask, x0), solve_c_corrected(x, D, mask, x0, visible=vis))
 
 
 def _check_output(out: str, expected) -> None:
-    """The chart path (evaluation, Newton), then the KKT path: the same numbers."""
-    ev, nt, ev_kkt, nt_kkt = out.split("\n")[:4]
-    assert ev.split()[0] == "0" and ev.split()[2] == "0" and ev_kkt.split()[0] == "0"
+    """The chart path (evaluation, Newton), then the KKT path: the same numbers; then the chart path with gaps:
+    the numbers of the Python call."""
+    ev, nt, ev_kkt, nt_kkt, ev_gaps, nt_gaps = out.split("\n")[:6]
+    assert ev.split()[0] == "0" and ev.split()[2] == "0" and ev_kkt.split()[0] == "0" and ev_gaps.split()[0] == "0"
     assert abs(float(ev_kkt.split()[1]) - float(ev.split()[1])) < 1e-12 * float(ev.split()[1])
-    for line in (nt, nt_kkt):
+    for line, exp in ((nt, expected[0]), (nt_kkt, expected[0]), (nt_gaps, expected[1])):
         rc, it, value = line.split()
-        assert int(rc) == 0 and int(it) == expected.iterations and abs(float(value) - expected.value) < 1e-9 * expected.value
+        assert int(rc) == 0 and int(it) == exp.iterations and abs(float(value) - exp.value) < 1e-9 * exp.value
 
 
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind not installed")

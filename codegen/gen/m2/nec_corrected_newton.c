@@ -44,6 +44,7 @@ typedef struct {
 typedef struct {
     int n, path;
     const double *x, *D, *mask;
+    const int *visible;     /* NULL: complete tracks */
     kept_projection *kept;  /* two slots (NULL: nec_corrected_newton_path keeps nothing) */
     int latest;             /* the slot written last */
     const double *first_H;  /* NEC_START_FN: F_n's Hessian at its minimum, the first evaluation's H (then NULL) */
@@ -75,14 +76,15 @@ static int evaluate_corrected(void *ctx, const nec_options *o, const double *R, 
         Hx = NULL;
     }
     if (!pb->kept)
-        return nec_i_corrected_evaluate(pb->n, pb->x, pb->D, pb->mask, R, P, pb->path, 0, F, g, Hx, NULL, NULL, NULL,
+        return nec_i_corrected_evaluate(pb->n, pb->x, pb->D, pb->visible, pb->mask, R, P, pb->path, 0, F, g, Hx, NULL, NULL, NULL,
                                         NULL);
     kp = slot_for(pb, R);
     kp->valid = 0;
     kp->key = R;
     memcpy(kp->R, R, sizeof(kp->R));
     memcpy(kp->P, P, sizeof(kp->P));
-    rc = nec_i_corrected_evaluate(pb->n, pb->x, pb->D, pb->mask, R, P, pb->path, 0, F, g, Hx, kp->terms, kp->points,
+    rc = nec_i_corrected_evaluate(pb->n, pb->x, pb->D, pb->visible, pb->mask, R, P, pb->path, 0, F, g, Hx, kp->terms,
+                                  kp->points,
                                   &kp->info, NULL);
     kp->valid = rc == 0;
     return rc;
@@ -93,13 +95,18 @@ static int model_corrected(void *ctx, const nec_options *o, const double *R, con
     const corrected_problem *pb = (const corrected_problem *)ctx;
     double F, g[DD];
     (void)o;
-    return nec_i_corrected_evaluate(pb->n, pb->x, pb->D, pb->mask, R, P, pb->path, 1, &F, g, H, NULL, NULL, NULL, NULL);
+    return nec_i_corrected_evaluate(pb->n, pb->x, pb->D, pb->visible, pb->mask, R, P, pb->path, 1, &F, g, H, NULL, NULL,
+                                    NULL, NULL);
 }
 
 /* Input and path checks of the Newton entries; 0 or the error (out->status and message set). */
 static int newton_check(int n, const int *visible, const nec_options *opt, int path, nec_result *out)
 {
-    int rc = nec_i_corrected_input_check(n, visible, opt, out->message, sizeof(out->message));
+    int rc = nec_i_corrected_input_check(n, visible, opt, path, out->message, sizeof(out->message));
+    if (!rc && (path & NEC_START_FN) && visible && !nec_i_all_visible(n, visible)) {
+        snprintf(out->message, sizeof(out->message), "corrected estimator: the F_n stage needs complete tracks");
+        rc = NEC_ERR_INPUT;
+    }
     if (!rc && !NEC_PATH_VALID(path)) {
         snprintf(out->message, sizeof(out->message),
                  "corrected estimator: unknown path %d (0 chart, 1 kkt; + 2 for the measured start, + 4 for the F_n "
@@ -138,7 +145,8 @@ static int merge_stages(corrected_problem *pb, const nec_result *first, nec_resu
     out->history_length += first->history_length;
     if (memcmp(out->R, pb->first_R, sizeof(pb->first_R)) == 0 && memcmp(out->p, pb->first_P, sizeof(pb->first_P)) == 0) {
         double F, g[DD];
-        int rc = nec_i_corrected_evaluate(pb->n, pb->x, pb->D, pb->mask, pb->first_R, pb->first_P, pb->path, 0, &F, g,
+        int rc = nec_i_corrected_evaluate(pb->n, pb->x, pb->D, pb->visible, pb->mask, pb->first_R, pb->first_P, pb->path, 0,
+                                          &F, g,
                                           out->hessian, NULL, NULL, NULL, NULL);
         if (rc) { out->status = rc; return rc; }
         out->value = F;
@@ -150,10 +158,12 @@ static int merge_stages(corrected_problem *pb, const nec_result *first, nec_resu
 }
 
 /* The corrected problem of the Newton entries (no kept slots, no F_n stage yet). */
-static void problem_init(corrected_problem *pb, int n, const double *x, const double *D, const double *mask, int path)
+static void problem_init(corrected_problem *pb, int n, const double *x, const double *D, const int *visible,
+                         const double *mask, int path)
 {
     memset(pb, 0, sizeof(*pb));
     pb->n = n; pb->x = x; pb->D = D; pb->mask = mask; pb->path = path; pb->latest = 1;
+    pb->visible = visible && !nec_i_all_visible(n, visible) ? visible : NULL;
 }
 
 /* The Newton of both entries on pb from (R0, p0): the F_n stage first when the path has NEC_START_FN, then the
@@ -178,7 +188,7 @@ int nec_corrected_newton_path(int n, const double *x, const double *D, const int
     corrected_problem pb;
     int rc = newton_check(n, visible, opt, path, out);
     if (rc) return rc;
-    problem_init(&pb, n, x, D, mask, path);
+    problem_init(&pb, n, x, D, visible, mask, path);
     return corrected_stages(&pb, R0, p0, opt, out, history);
 }
 
@@ -205,7 +215,7 @@ int nec_corrected_newton_terms(int n, const double *x, const double *D, const in
     double *buf;
     int rc = newton_check(n, visible, opt, path, out), s, status;
     if (rc) return rc;
-    problem_init(&pb, n, x, D, mask, path);
+    problem_init(&pb, n, x, D, visible, mask, path);
     if (!(buf = (double *)malloc(sizeof(double) * 2 * ((size_t)n + np)))) { out->status = NEC_ERR_MEMORY; return NEC_ERR_MEMORY; }
     memset(kept, 0, sizeof(kept));
     for (s = 0; s < 2; ++s) {
@@ -225,7 +235,7 @@ int nec_corrected_newton_terms(int n, const double *x, const double *D, const in
         nec_corrected_info in;
         memcpy(R, out->R, sizeof(R));
         memcpy(P, out->p, sizeof(P));
-        rc = nec_i_corrected_evaluate(n, x, D, mask, R, P, path, 0, &F, NULL, NULL, terms, points, &in, NULL);
+        rc = nec_i_corrected_evaluate(n, x, D, pb.visible, mask, R, P, path, 0, &F, NULL, NULL, terms, points, &in, NULL);
         if (rc) { free(buf); out->status = rc; return rc; }
         if (info) *info = in;
     }

@@ -94,10 +94,10 @@ void nec_i_manifold_exp(const double *R, const double *P, const double *delta, d
 /* nec_corrected.c for nec_corrected_newton.c: one evaluation of the corrected objective (model: the
  * Gauss-Newton model in hessian; chart: which points took the chart path, or NULL) and the checks of
  * its entries (0 or NEC_ERR_INPUT with the message in msg). */
-int nec_i_corrected_evaluate(int n, const double *x, const double *D, const double *mask, const double *R,
-                             const double *P, int path, int model, double *value, double *gradient, double *hessian,
-                             double *terms, double *points, nec_corrected_info *info, int *chart);
-int nec_i_corrected_input_check(int n, const int *visible, const nec_options *opt, char *msg, size_t len);
+int nec_i_corrected_evaluate(int n, const double *x, const double *D, const int *visible, const double *mask,
+                             const double *R, const double *P, int path, int model, double *value, double *gradient,
+                             double *hessian, double *terms, double *points, nec_corrected_info *info, int *chart);
+int nec_i_corrected_input_check(int n, const int *visible, const nec_options *opt, int path, char *msg, size_t len);
 /* E = exp(hat(w)) by Rodrigues' formula (geometry.so3_exp), row-major. */
 void nec_i_so3_exp(const double *w, double *E);
 void nec_i_mat3_mul(const double *A, const double *B, double *C);  /* C = A B, 3x3 row-major */
@@ -214,8 +214,10 @@ typedef struct {
 void nec_i_camera_frames(const double *R, const double *P, const double *D, nec_frames *fr);
 /* The projections (3M) of the optimally triangulated point (DLT + Levenberg-Marquardt). */
 void nec_i_triangulated_start(const double *x, const nec_frames *fr, double *start);
-/* The same, with the 3D point X (3, view 0's frame) also returned. */
-void nec_i_triangulated_point(const double *x, const nec_frames *fr, double *start, double *X);
+/* The same, with the 3D point X (3, view 0's frame) also returned; vis (M factors, 1 seen, 0 not; NULL: every
+ * view seen): a point with gaps triangulated from its seen views (its unseen views' x must be 0, their start
+ * entries are 0, as the Python corrected cost's X of an unseen view). */
+void nec_i_triangulated_point(const double *x, const double *vis, const nec_frames *fr, double *start, double *X);
 /* nec_corrected_points.c: the corrected points of one point.  One correction pass at xbar (complete track,
  * e of the L constraints); returns t. */
 double nec_i_correction_pass(const double *e, const double *x, const double *xbar, const double *D, const double *w,
@@ -284,9 +286,11 @@ typedef struct {
 void nec_i_chart_setup(nec_chart *ch, const double *R, const double *P, const double *D, int derivs);
 /* One point (x: 3M, w: its mask, X: its triangulated 3D point in view 0's frame): 1 when it takes the
  * chart (t, xb (3M) set; want 1: s_a, want 2: also sum H_aa and S6 accumulated, want 3: the same for
- * the Gauss-Newton model), 0 when it takes the KKT path.  *steps: the polish steps accepted. */
-int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const double *X, int want, double *t,
-                      double *xb, int *steps);
+ * the Gauss-Newton model), 0 when it takes the KKT path.  *steps: the polish steps accepted.  vis (M factors,
+ * 1 seen, 0 not; NULL: every view) and nc (its constraints, 2r - 3 for r seen views: the first nc of w must be
+ * 1): a point with gaps in the chart of its seen views (an unseen view's xb 0). */
+int nec_i_chart_point(nec_chart *ch, const double *x, const double *vis, int nc, const double *w, const double *X,
+                      int want, double *t, double *xb, int *steps);
 /* nec_chart_motion.c: gu = Ja^T s_a (U); with Hu: Hu (upper) += Ja^T (sum H_red) Ja, Hc (full, unless
  * NULL) += the curvature of s_a^T a(u). */
 void nec_i_chart_motion(nec_chart *ch, const double *R, double *gu, double *Hu, double *Hc);

@@ -62,6 +62,7 @@ const char *nec_status_name(int status)
     case NEC_ERR_INPUT: return "input_error";
     case NEC_ERR_CALIBRATION: return "calibration_error";
     case NEC_ERR_MEMORY: return "memory_error";
+    case NEC_ERR_UNSUPPORTED: return "unsupported";
     default: return "unknown";
     }
 }

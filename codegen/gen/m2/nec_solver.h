@@ -59,6 +59,9 @@ extern "C" {
                                     fewer constraints than the NEC_D unknowns */
 #define NEC_ERR_CALIBRATION (-2) /* singular or non-upper-triangular K */
 #define NEC_ERR_MEMORY (-3)      /* malloc failed */
+#define NEC_ERR_UNSUPPORTED (-4) /* the corrected estimator at a point with gaps that must take the KKT path (a
+                                    reduced constraint set, or a failed chart check): not in this C; the caller
+                                    runs the Python (nec_casadi.solvers.corrected) */
 
 /* Loss applied to each point's term t_i (nec_casadi.backends.casadi_vm): rho(t) summed. */
 #define NEC_LOSS_TRIVIAL 0
@@ -168,8 +171,10 @@ int nec_newton(int n, const double *x, const double *D, const int *visible, cons
  * that start ("stuck", nearly singular Grammian).  Exact gradient (envelope theorem) and exact
  * Hessian (sensitivity of each point's KKT system).  By default a point with all constraints
  * kept is evaluated instead in the chart of its 3D point (NEC_PATH_CHART below; the same numbers).
- * Complete tracks only (visible NULL or all nonzero, else NEC_ERR_INPUT) and the trivial loss;
- * x, D, mask as for nec_evaluate.
+ * The trivial loss only; x, D, mask, visible as for nec_evaluate.  Tracks with gaps on the chart path only
+ * (NEC_PATH_KKT with gaps: NEC_ERR_INPUT): a point seen in r >= 2 views is evaluated in the chart of its
+ * seen views (one seen once has no term); one that must take the KKT path (a constraint dropped, or a failed
+ * chart check) makes the evaluation NEC_ERR_UNSUPPORTED (docs/codegen.md, "Tracks with gaps and the C backend").
  */
 #define NEC_CORRECTED_ITERATIONS 12 /* project_points max_iterations */
 #define NEC_CORRECTED_RTOL 1e-10   /* project_points rtol (calibrated units) */
@@ -183,7 +188,7 @@ typedef struct {
 /* f, its gradient (NEC_D), Hessian (NEC_D^2, row-major), the terms t_i (n), the corrected
  * points (n * 3 * NEC_M, layout of x) and info at (R, P); any output but value may be NULL
  * (without gradient and Hessian only the points are projected).  Returns 0, NEC_ERR_INPUT
- * (gaps, n < 1) or NEC_ERR_MEMORY. */
+ * (n < 1, gaps on the KKT path), NEC_ERR_UNSUPPORTED or NEC_ERR_MEMORY. */
 int nec_corrected_evaluate(int n, const double *x, const double *D, const int *visible, const double *mask,
                            const double *R, const double *P, double *value, double *gradient, double *hessian,
                            double *terms, double *points, nec_corrected_info *info);

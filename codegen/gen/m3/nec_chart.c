@@ -94,10 +94,11 @@ static void gauss_newton_hh(const double *h, const double *W, double *Hh)
  * t_k = 4 d^T W d and its chain through h_k = [A_k | b_k] X (X = Xh + N c, c = 0): h, Jc = dh/dc = [A_k | b_k] N,
  * gh = dt/dh, Hh = d2t/dh2 (row-major), HJ = Hh Jc.  Returns t = sum_k t_k, and g_c = sum Jc^T gh (3),
  * H_cc = sum Jc^T Hh Jc (3x3 row-major) summed in the views' order: the kernel's t, g_c, H_cc.
- * aT, WT: the cameras and the metrics by entry then view; xT: the point's x_k, y_k. */
+ * aT, WT: the cameras and the metrics by entry then view; xT: the point's x_k, y_k; vT: 1 for a view that sees
+ * the point, 0 for one that does not (its x_k, y_k 0: iz = 0 makes its t, gh and Hh 0). */
 static double chart_lanes(const double *restrict aT, const double *restrict WT, const double *restrict xT,
-                          const double *restrict Xh, const double *restrict N, double *g, double *H,
-                          nec_chart_views *restrict v)
+                          const double *restrict vT, const double *restrict Xh, const double *restrict N, double *g,
+                          double *H, nec_chart_views *restrict v)
 {
     double gl[3][M], Hl[9][M], t = 0.0;
     const double X0 = Xh[0], X1 = Xh[1], X2 = Xh[2], X3 = Xh[3];
@@ -111,7 +112,7 @@ static double chart_lanes(const double *restrict aT, const double *restrict WT, 
         double J00 = JC_(0, 0), J01 = JC_(0, 1), J02 = JC_(0, 2), J10 = JC_(1, 0), J11 = JC_(1, 1), J12 = JC_(1, 2);
         double J20 = JC_(2, 0), J21 = JC_(2, 1), J22 = JC_(2, 2);
         double W0 = WT[k], W1 = WT[M + k], W2 = WT[2 * M + k], W3 = WT[3 * M + k];
-        double iz = 1.0 / h2, p = h0 * iz, q = h1 * iz, d0 = p - xT[k], d1 = q - xT[M + k];
+        double iz = vT[k] != 0.0 ? 1.0 / h2 : 0.0, p = h0 * iz, q = h1 * iz, d0 = p - xT[k], d1 = q - xT[M + k];
         double r0 = W0 * d0 + W2 * d1, r1 = W1 * d0 + W3 * d1;
         double gh0 = 8.0 * r0 * iz, gh1 = 8.0 * r1 * iz, gh2 = -8.0 * (p * r0 + q * r1) * iz;
         /* Hh = 8 P2^T W P2 (P2 = dpi/dh = [[iz, 0, -p iz], [0, iz, -q iz]]), then the curvature of pi */
@@ -262,16 +263,17 @@ static void phi_lanes(const nec_chart_views *restrict v, const double *restrict 
 #undef HJ
 }
 
-/* The model's chains (want == 3): per view Hh <- 8 P2^T W P2 (no curvature of pi), HJ <- Hh Jc, and the
+/* The model's chains (want == 3): per seen view Hh <- 8 P2^T W P2 (no curvature of pi), HJ <- Hh Jc, and the
  * Cholesky factor of H_cc = sum_k Jc^T Hh Jc over the views (in H, their order); 0 when it fails. */
-static int gauss_newton_factor(const nec_chart *ch, nec_chart_views *v, double *H)
+static int gauss_newton_factor(const nec_chart *ch, const double *vT, nec_chart_views *v, double *H)
 {
     double Hl[9][M];
     int k, r, j;
     for (k = 0; k < M; ++k) {
         double h[3], Hh[9];
         for (r = 0; r < 3; ++r) h[r] = v->h[r][k];
-        gauss_newton_hh(h, ch->W + 4 * k, Hh);
+        if (vT[k] != 0.0) gauss_newton_hh(h, ch->W + 4 * k, Hh);
+        else for (r = 0; r < 9; ++r) Hh[r] = 0.0;  /* an unseen view: no term */
         for (r = 0; r < 3; ++r)
             for (j = 0; j < 3; ++j) {
                 v->Hh[3 * r + j][k] = Hh[3 * r + j];
@@ -289,20 +291,24 @@ static int gauss_newton_factor(const nec_chart *ch, nec_chart_views *v, double *
     return nec_d_chol(H, 3) == 0;
 }
 
-int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const double *X, int want, double *t,
-                      double *xb, int *steps)
+int nec_i_chart_point(nec_chart *ch, const double *x, const double *vis, int nc, const double *w, const double *X,
+                      int want, double *t, double *xb, int *steps)
 {
-    double Xh[4], N[12], g[3], H[9], tt, big = 0.0, xT[2 * M];
+    double Xh[4], N[12], g[3], H[9], tt, big = 0.0, xT[2 * M], vT[M];
     nec_chart_views *cur = &ch->va, *cand = &ch->vb;
     int i, k, r, j, c, it, reduce = 1;
     *steps = 0;
-    for (i = 0; i < L; ++i) if (w[i] != 1.0) return 0;
+    for (i = 0; i < nc; ++i) if (w[i] != 1.0) return 0;
     for (i = 0; i < 3; ++i) if (!isfinite(X[i])) return 0;
-    for (k = 0; k < M; ++k) { xT[k] = x[3 * k]; xT[M + k] = x[3 * k + 1]; }
+    for (k = 0; k < M; ++k) {
+        vT[k] = vis ? vis[k] : 1.0;
+        xT[k] = vT[k] != 0.0 ? x[3 * k] : 0.0;
+        xT[M + k] = vT[k] != 0.0 ? x[3 * k + 1] : 0.0;
+    }
     Xh[0] = X[0]; Xh[1] = X[1]; Xh[2] = X[2]; Xh[3] = 1.0;
     normalize4(Xh);
     basis4(Xh, N);
-    tt = chart_lanes(ch->aT[0], ch->WT[0], xT, Xh, N, g, H, cur);
+    tt = chart_lanes(ch->aT[0], ch->WT[0], xT, vT, Xh, N, g, H, cur);
     for (it = 0; it < CHART_STEPS; ++it) {  /* polish: Newton on c, accepted when t does not increase */
         double Lc[9], c[3], Xn[4], Nn[12], gn[3], Hn[9], tn, cn;
         nec_chart_views *sw;
@@ -319,7 +325,7 @@ int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const dou
         for (r = 0; r < 4; ++r) Xn[r] = Xh[r] + N[r] * c[0] + N[4 + r] * c[1] + N[8 + r] * c[2];
         normalize4(Xn);
         basis4(Xn, Nn);
-        tn = chart_lanes(ch->aT[0], ch->WT[0], xT, Xn, Nn, gn, Hn, cand);
+        tn = chart_lanes(ch->aT[0], ch->WT[0], xT, vT, Xn, Nn, gn, Hn, cand);
         ++*steps;
         if (!(tn <= tt) && !(cn <= CHART_SMALL_STEP)) break;
         memcpy(Xh, Xn, sizeof(Xh)); memcpy(N, Nn, sizeof(N)); memcpy(g, gn, sizeof(g)); memcpy(H, Hn, sizeof(H));
@@ -329,16 +335,17 @@ int nec_i_chart_point(nec_chart *ch, const double *x, const double *w, const dou
     /* the final check at the last accepted Xh */
     for (j = 0; j < 3; ++j) if (fabs(H[4 * j]) > big) big = fabs(H[4 * j]);
     if (!isfinite(tt) || nec_d_chol_floor(H, 3, CHART_PIVOT * big) != 0) return 0;  /* H <- L */
-    for (k = 0; k < M; ++k) {
+    for (k = 0; k < M; ++k) {  /* the seen views */
         double h0 = cur->h[0][k], h1 = cur->h[1][k], h2 = cur->h[2][k];
-        if (!(fabs(h2) > CHART_DEPTH * sqrt(h0 * h0 + h1 * h1 + h2 * h2))) return 0;
+        if (vT[k] != 0.0 && !(fabs(h2) > CHART_DEPTH * sqrt(h0 * h0 + h1 * h1 + h2 * h2))) return 0;
     }
-    for (k = 0; k < M; ++k) {
+    for (k = 0; k < M; ++k) {  /* an unseen view's corrected point 0, as the Python cost's */
+        if (vT[k] == 0.0) { xb[3 * k] = xb[3 * k + 1] = xb[3 * k + 2] = 0.0; continue; }
         xb[3 * k] = cur->h[0][k] / cur->h[2][k]; xb[3 * k + 1] = cur->h[1][k] / cur->h[2][k]; xb[3 * k + 2] = 1.0;
     }
     *t = tt;
     if (!want) return 1;
-    if (want == 3 && !gauss_newton_factor(ch, cur, H)) reduce = 0;
+    if (want == 3 && !gauss_newton_factor(ch, vT, cur, H)) reduce = 0;
     for (k = 1; k < M; ++k) {
         double *gs = ch->ga + 12 * (k - 1);
         for (c = 0; c < 4; ++c)  /* g_a = X (x) gh */
@@ -374,7 +381,7 @@ double nec_chart_kernel_difference(const double *x, const double *W, const doubl
     casadi_int iw[NEC_KERNEL_SZ_IW + 1];
     double wk[NEC_KERNEL_SZ_W + 1], kt, kg[3], kH[9], kga[12], kHaa[144], kHac[36];
     double ga[12], Haa[144], Hac[36], gc[3] = {0.0, 0.0, 0.0}, Hcc[9], t, big = 0.0;
-    double aT[12 * M], WT[4 * M], xT[2 * M], gs[3], Hs[9];
+    double aT[12 * M], WT[4 * M], xT[2 * M], vT[M], gs[3], Hs[9];
     nec_chart_view v;
     nec_chart_views *vs = (nec_chart_views *)malloc(sizeof(nec_chart_views));
     int r, j, k;
@@ -386,8 +393,9 @@ double nec_chart_kernel_difference(const double *x, const double *W, const doubl
         for (r = 0; r < 12; ++r) aT[r * M + k] = a[r];
         for (r = 0; r < 4; ++r) WT[r * M + k] = W[r];
         xT[k] = x[0]; xT[M + k] = x[1];
+        vT[k] = 1.0;
     }
-    chart_lanes(aT, WT, xT, Xh, N, gs, Hs, vs);
+    chart_lanes(aT, WT, xT, vT, Xh, N, gs, Hs, vs);
     lane_view(vs, 0, &v);
     t = vs->t[0];
     free(vs);
