@@ -149,8 +149,9 @@ class CCorrectedCost(CorrectedCost):
         self.X, self.D, self.mask, self.visible = _arrays(x, D, mask, visible)
         self.n, self.m = self.mask.shape[0], self.D.shape[0]
         self.path = _path_code(path, self.m, start)
-        if self.visible is not None and path != "chart":
-            raise InputError(GAPS.replace("needs complete tracks", "on the KKT path needs complete tracks"))
+        if self.visible is not None and (path != "chart" or self.m == 2):
+            where = "at two views" if self.m == 2 else "on the KKT path"
+            raise InputError(GAPS.replace("needs complete tracks", f"{where} needs complete tracks"))
         self._vis = None if self.visible is None else self.visible.ctypes.data
         self.manifold = MotionManifold(self.m)
         self.lib = corrected_library(self.m)
@@ -281,8 +282,9 @@ def _newton_gaps(x: np.ndarray, vis: np.ndarray, D, mask, initial: Motion, optio
     the unseen observations zeroed (the ctypes path; the compiled call takes complete tracks).  A point with gaps
     off the chart: :class:`GapsUnsupported`."""
     n, m = x.shape[0], x.shape[1]
-    if path != "chart":
-        raise InputError(GAPS.replace("needs complete tracks", "on the KKT path needs complete tracks"))
+    if path != "chart" or m == 2:
+        where = "at two views" if m == 2 else "on the KKT path"
+        raise InputError(GAPS.replace("needs complete tracks", f"{where} needs complete tracks"))
     x = _seen_points(x, vis)
     key = (corrected_library, projected, x.shape, options, path, start, newton_start)
     plan = plans().get(key) or _corrected_plan(key, n, m, options, path, start, newton_start, projected)

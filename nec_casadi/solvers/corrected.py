@@ -55,11 +55,11 @@ def check_estimator(estimator: str) -> None:
 
 def c_supports(visible: np.ndarray | None, rho: Loss, path: str = "chart", newton_start: str = "given") -> bool:
     """Whether the generated C has the corrected estimator for these tracks, this loss and path: the trivial
-    loss; tracks with gaps on the chart path without the F_n stage (a point with gaps that then must take the
+    loss; tracks with gaps of more than two views on the chart path without the F_n stage (a point with gaps that then must take the
     KKT path is found only during the solve: :class:`~nec_casadi.backends.generated_corrected.GapsUnsupported`).
     References: docs/codegen.md, "Tracks with gaps and the C backend"."""
     complete = visible is None or bool(np.all(visible))
-    return rho.trivial and (complete or (path == "chart" and newton_start != "fn"))
+    return rho.trivial and (complete or (path == "chart" and newton_start != "fn" and np.shape(visible)[1] > 2))
 
 
 def python_reason(visible: np.ndarray | None, rho: Loss) -> str:

@@ -126,7 +126,14 @@ def test_a_point_seen_once_adds_nothing_as_in_python():
     assert not c.charted[0] and np.all(c.project(point).points[:, 0] == 0.0)
 
 
-def test_the_kkt_path_with_gaps_is_an_input_error():
+def test_the_kkt_path_and_two_views_with_gaps_are_input_errors():
     t, x, vis, D, mask = problem(3, seed=5)
     with pytest.raises(InputError, match="KKT path needs complete tracks"):
         CCorrectedCost(x, D, mask, visible=vis, path="kkt")
+    two = vis[:, :2].copy()
+    two[0, 1] = False  # at two views a gap leaves the point no constraint
+    for call in (lambda: CCorrectedCost(x[:, :2], D[:2], mask[:, :1], visible=two),
+                 lambda: solve_c_corrected(x[:, :2], D[:2], mask[:, :1], t.truth.normalized(), visible=two,
+                                           newton_start="given")):
+        with pytest.raises(InputError, match="at two views needs complete tracks"):
+            call()

@@ -41,8 +41,10 @@
 int nec_i_corrected_input_check(int n, const int *visible, const nec_options *opt, int path, char *msg, size_t len)
 {
     if (n < 1) { snprintf(msg, len, "corrected estimator: need at least one point (n = %d)", n); return NEC_ERR_INPUT; }
-    if (visible && !nec_i_all_visible(n, visible) && NEC_PATH_BASE(path) != NEC_PATH_CHART) {
-        snprintf(msg, len, "estimator 'corrected' on the KKT path needs complete tracks (every point in every view)");
+    if (visible && !nec_i_all_visible(n, visible) && (NEC_M == 2 || NEC_PATH_BASE(path) != NEC_PATH_CHART)) {
+        /* at two views a gap leaves a point no constraint, and the measured start's lanes take every point */
+        snprintf(msg, len, "estimator 'corrected' %s needs complete tracks (every point in every view)",
+                 NEC_M == 2 ? "at two views" : "on the KKT path");
         return NEC_ERR_INPUT;
     }
     if (opt && opt->loss != NEC_LOSS_TRIVIAL) {
