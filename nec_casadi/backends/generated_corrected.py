@@ -120,8 +120,17 @@ def _arrays(x, D, mask, visible):
             np.ascontiguousarray(mask.reshape(n, 2 * m - 3)), vis)
 
 
+def _check_gaps_path(path: str, m: int) -> None:
+    """Tracks with gaps take the chart path of more than two views only (nec_i_corrected_input_check); else the
+    one-line InputError."""
+    if path != "chart" or m == 2:
+        where = "at two views" if m == 2 else "on the KKT path"
+        raise InputError(GAPS.replace("needs complete tracks", f"{where} needs complete tracks"))
+
+
 def _raise(rc: int, what: str, message: str = "") -> None:
-    """The error of a failed C corrected call: GapsUnsupported for NEC_ERR_UNSUPPORTED, else SolverError."""
+    """The error of a failed C corrected call: GapsUnsupported for NEC_ERR_UNSUPPORTED, InputError for
+    NEC_ERR_INPUT, else SolverError."""
     if rc == UNSUPPORTED:
         raise GapsUnsupported(f"{what}: a point with gaps needs the KKT path, which the C does not have")
     if rc == -1:  # NEC_ERR_INPUT: what the Python checks before did not catch
@@ -149,9 +158,8 @@ class CCorrectedCost(CorrectedCost):
         self.X, self.D, self.mask, self.visible = _arrays(x, D, mask, visible)
         self.n, self.m = self.mask.shape[0], self.D.shape[0]
         self.path = _path_code(path, self.m, start)
-        if self.visible is not None and (path != "chart" or self.m == 2):
-            where = "at two views" if self.m == 2 else "on the KKT path"
-            raise InputError(GAPS.replace("needs complete tracks", f"{where} needs complete tracks"))
+        if self.visible is not None:
+            _check_gaps_path(path, self.m)
         self._vis = None if self.visible is None else self.visible.ctypes.data
         self.manifold = MotionManifold(self.m)
         self.lib = corrected_library(self.m)
@@ -282,9 +290,7 @@ def _newton_gaps(x: np.ndarray, vis: np.ndarray, D, mask, initial: Motion, optio
     the unseen observations zeroed (the ctypes path; the compiled call takes complete tracks).  A point with gaps
     off the chart: :class:`GapsUnsupported`."""
     n, m = x.shape[0], x.shape[1]
-    if path != "chart" or m == 2:
-        where = "at two views" if m == 2 else "on the KKT path"
-        raise InputError(GAPS.replace("needs complete tracks", f"{where} needs complete tracks"))
+    _check_gaps_path(path, m)
     x = _seen_points(x, vis)
     key = (corrected_library, projected, x.shape, options, path, start, newton_start)
     plan = plans().get(key) or _corrected_plan(key, n, m, options, path, start, newton_start, projected)
