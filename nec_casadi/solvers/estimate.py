@@ -134,7 +134,8 @@ def estimate_motion(
     where the robust solve then starts) or "start" (the rule on the terms at the start).
     ``estimator``: "corrected" (the default: the constrained optimum (4.3)-(4.4) with the
     corrected points eliminated exactly, :mod:`nec_casadi.solvers.corrected`, any visibility
-    and loss; in C with ``backend="c"`` for complete tracks and the trivial loss;
+    and loss; in C with ``backend="c"`` for the trivial loss, tracks with gaps included (a point with gaps that
+    must take the KKT path runs the Python, with a note; docs/codegen.md "Tracks with gaps and the C backend");
     docs/optimality.md) or "fn" (the paper's F_n (4.18)).  With ``robust`` the
     Cauchy stage uses F_n and the final stage the estimator.
     References: paper eq. 4.16-4.18, Section 5, Section 6.1.
