@@ -5,7 +5,8 @@ tracks: a path with a slash must end a tracked path (``solvers/newton.py`` or ``
 a bare name must be the name of a tracked file.  Placeholders (an upper-case folder such as ``DIR/``) and
 ``a.c/.h`` pairs are read as meant.
 
-Every ``--option`` of a ``nec COMMAND ...`` the documents show (inline or in a code block) must be an option of
+Every measurement file ``docs/NAME.json`` they cite is tracked too (other ``.json`` names are mostly a command's
+output in an example).  Every ``--option`` of a ``nec COMMAND ...`` the documents show (inline or in a code block) must be an option of
 that command's parser.
 
 References: none (documentation hygiene).
@@ -105,3 +106,17 @@ def test_an_unknown_option_is_found():
 def test_every_option_a_document_shows_exists(doc):
     path = ROOT / doc if doc == "README.md" else ROOT / "docs" / doc
     assert unknown_options(path.read_text(), command_options()) == []
+
+
+DOCS_JSON = re.compile(r"(?<![\w/])(docs/[A-Za-z0-9_.-]+\.json)")
+
+
+@pytest.mark.parametrize("doc", ["README.md"] + sorted(p.name for p in (ROOT / "docs").glob("*.md")))
+def test_every_measurement_file_a_document_cites_is_tracked(doc):
+    path = ROOT / doc if doc == "README.md" else ROOT / "docs" / doc
+    tracked = set(tracked_files())
+    assert sorted({name for name in DOCS_JSON.findall(path.read_text()) if name not in tracked}) == []
+
+
+def test_a_cited_measurement_file_is_found():
+    assert DOCS_JSON.findall("see docs/bench_x.json (and out/docs/y.json)") == ["docs/bench_x.json"]
