@@ -15,6 +15,7 @@ References: none (documentation hygiene).
 from __future__ import annotations
 
 import argparse
+import functools
 import re
 import shutil
 import subprocess
@@ -28,11 +29,12 @@ ROOT = Path(__file__).resolve().parents[1]
 NAMED = re.compile(r"`([A-Za-z0-9_./-]+\.(?:py|c|h|md|toml|ipynb))`")
 
 
+@functools.cache
 def tracked_files() -> list[str]:
     if shutil.which("git") is None or not (ROOT / ".git").exists():
         pytest.skip("not a git checkout: the tracked files are unknown")
     out = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout
-    return out.split()
+    return tuple(out.split())
 
 
 def named_files(text: str) -> list[str]:
@@ -114,7 +116,7 @@ DOCS_JSON = re.compile(r"(?<![\w/])(docs/[A-Za-z0-9_.-]+\.json)")
 @pytest.mark.parametrize("doc", ["README.md"] + sorted(p.name for p in (ROOT / "docs").glob("*.md")))
 def test_every_measurement_file_a_document_cites_is_tracked(doc):
     path = ROOT / doc if doc == "README.md" else ROOT / "docs" / doc
-    tracked = set(tracked_files())
+    tracked = tracked_files()
     assert sorted({name for name in DOCS_JSON.findall(path.read_text()) if name not in tracked}) == []
 
 

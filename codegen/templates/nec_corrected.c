@@ -115,19 +115,6 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const int 
             if (points) memset(points + (size_t)3 * M * i, 0, sizeof(xb));
             continue;
         }
-        if (seen < M) {
-            if (!frames) { nec_i_camera_frames(R, P, D, &fr); frames = 1; }
-            if (!ch) { ch = &sc->ch; nec_i_chart_setup(ch, R, P, D, level); }
-            nec_i_triangulated_point(xi, vis, &fr, start, X);
-            if (!nec_i_chart_point(ch, xi, vis, 2 * seen - 3, wi, X, level, &t, xb, &it)) { rc = NEC_ERR_UNSUPPORTED; break; }
-            ++ncharted;
-            if (chart) chart[i] = 1;
-            if (terms) terms[i] = t;
-            if (points) memcpy(points + (size_t)3 * M * i, xb, sizeof(xb));
-            if (it > maxit) maxit = it;
-            F += t;
-            continue;
-        }
 #if NEC_M == 2
         int lanes = 0, measured_lane = 0;
         settled = 0;
@@ -148,14 +135,15 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const int 
             }
         }
 #else
-        settled = measured && nec_i_measured_point(ws->e, xi, D, wi, xb, lam, &t, &it);
+        settled = seen == M && measured && nec_i_measured_point(ws->e, xi, D, wi, xb, lam, &t, &it);
 #endif
         gn = settled && model;
-        if (!settled) {
+        if (!settled) {  /* a point with gaps always here (the chart path; gaps are refused at two views) */
+            const double *vp = seen < M ? vis : NULL;  /* the seen views, or NULL: every view */
             if (!frames) { nec_i_camera_frames(R, P, D, &fr); frames = 1; }
             if (sc && use_chart && !ch) { ch = &sc->ch; nec_i_chart_setup(ch, R, P, D, level); }
-            nec_i_triangulated_point(xi, NULL, &fr, start, X);
-            if (ch && nec_i_chart_point(ch, xi, NULL, L, wi, X, level, &t, xb, &it)) {
+            nec_i_triangulated_point(xi, vp, &fr, start, X);
+            if (ch && nec_i_chart_point(ch, xi, vp, vp ? 2 * seen - 3 : L, wi, X, level, &t, xb, &it)) {
                 ++ncharted;
                 if (chart) chart[i] = 1;
                 if (terms) terms[i] = t;
@@ -163,6 +151,7 @@ int nec_i_corrected_evaluate(int n, const double *x, const double *D, const int 
                 F += t;
                 continue;
             }
+            if (vp) { rc = NEC_ERR_UNSUPPORTED; break; }  /* the KKT path of a point with gaps: not in this C */
             settled = nec_i_project_point(ws->e, xi, D, wi, start, xb, lam, &t, &it);
         }
         if (chart) chart[i] = 0;

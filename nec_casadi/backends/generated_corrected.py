@@ -253,18 +253,21 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
     per-call allocation or pointer look-up), found with the entry point and its fixed arguments in this
     thread's Plan of (look-up, projected, n, m, options, path, start, newton_start): one dict look-up per call
     (the library look-up ``corrected_library`` is part of the key, so replacing it takes effect); the result
-    struct is read as the F_n Newton's.
+    struct is read as the F_n Newton's.  Tracks with gaps: the visibility in place of the plan's NULL, the
+    unseen observations zeroed, the ctypes call (the compiled call takes complete tracks); a point with gaps
+    off the chart: :class:`GapsUnsupported`.
     """
     vis = None
     if visible is not None or type(x) is not np.ndarray or x.dtype != np.float64 or x.ndim != 3 or x.shape[2] != 3:
         x, vis = _points(x, visible)  # else already what it returns (its checks hold)
         if vis is not None:
-            return _newton_gaps(x, vis, D, mask, initial, options, path, projected, start, newton_start)
+            _check_gaps_path(path, x.shape[1])
+            x = _seen_points(x, vis)
     n, m = x.shape[0], x.shape[1]
     key = (corrected_library, projected, x.shape, options, path, start, newton_start)  # the look-up: replaceable
     plan = plans().get(key) or _corrected_plan(key, n, m, options, path, start, newton_start, projected)
     ext = plan.ext
-    if ext is not None:  # the CPython extension: one compiled call (c_extension)
+    if ext is not None and vis is None:  # the CPython extension: one compiled call (c_extension)
         out = ext.run(x, D, mask, initial)
         if out is NotImplemented:  # another dtype, shape or layout, or a non-finite x: the Python checks
             load_inputs(plan.ws, x, D, mask, initial, n, m)
@@ -273,42 +276,22 @@ def _newton(x, D, mask, initial: Motion, options, visible, path: str, projected:
         return out if projected else (out, None)
     ws = plan.ws
     load_inputs(ws, x, D, mask, initial, n, m)
-    _check_finite(plan)
+    head = plan.head
+    if vis is None:
+        _check_finite(plan)
+    else:
+        head = (*head[:3], vis.ctypes.data, *head[4:])
     res = plan.res_type()
-    if not projected:
-        return read_result(plan.entry(*plan.head, ctypes.addressof(res), plan.tail), res, plan.dtype,
-                           plan.history), None
-    t, pts, info = np.empty(n), np.empty((n, 3 * m)), CorrectedInfo()
-    rc = plan.entry(*plan.head, ctypes.addressof(res), plan.tail, address(t), address(pts), ctypes.byref(info))
-    result = read_result(rc, res, plan.dtype, plan.history)
-    return result, Projection(np.ascontiguousarray(pts.T), t, int(info.iterations), info.stuck == 0, int(info.stuck))
-
-
-def _newton_gaps(x: np.ndarray, vis: np.ndarray, D, mask, initial: Motion, options, path: str, projected: bool,
-                 start: str | None, newton_start: str | None):
-    """:func:`_newton` for tracks with gaps: the plan's workspace and entry, the visibility in place of its NULL,
-    the unseen observations zeroed (the ctypes path; the compiled call takes complete tracks).  A point with gaps
-    off the chart: :class:`GapsUnsupported`."""
-    n, m = x.shape[0], x.shape[1]
-    _check_gaps_path(path, m)
-    x = _seen_points(x, vis)
-    key = (corrected_library, projected, x.shape, options, path, start, newton_start)
-    plan = plans().get(key) or _corrected_plan(key, n, m, options, path, start, newton_start, projected)
-    ws = plan.ws
-    load_inputs(ws, x, D, mask, initial, n, m)
-    res = plan.res_type()
-    h = plan.head
-    head = (*h[:3], vis.ctypes.data, *h[4:])
     if not projected:
         rc = plan.entry(*head, ctypes.addressof(res), plan.tail)
-    else:
-        t, pts, info = np.empty(n), np.empty((n, 3 * m)), CorrectedInfo()
-        rc = plan.entry(*head, ctypes.addressof(res), plan.tail, address(t), address(pts), ctypes.byref(info))
+        if rc == UNSUPPORTED:
+            _raise(rc, "C corrected Newton")
+        return read_result(rc, res, plan.dtype, plan.history), None
+    t, pts, info = np.empty(n), np.empty((n, 3 * m)), CorrectedInfo()
+    rc = plan.entry(*head, ctypes.addressof(res), plan.tail, address(t), address(pts), ctypes.byref(info))
     if rc == UNSUPPORTED:
         _raise(rc, "C corrected Newton")
     result = read_result(rc, res, plan.dtype, plan.history)
-    if not projected:
-        return result, None
     return result, Projection(np.ascontiguousarray(pts.T), t, int(info.iterations), info.stuck == 0, int(info.stuck))
 
 

@@ -66,9 +66,9 @@ def python_reason(visible: np.ndarray | None, rho: Loss) -> str:
     """Why the corrected estimator of a ``backend="c"`` estimate ran in Python (its note)."""
     if not rho.trivial:
         return "its generated C has the trivial loss only"
-    return ("a point with gaps must take the KKT path (a constraint dropped, or a failed chart check), which "
-            "its generated C has for complete tracks only" if visible is not None and not np.all(visible)
-            else "its generated C does not have this path")
+    # complete tracks with the trivial loss always run in C (c_supports): here the tracks have gaps
+    return ("its generated C takes tracks with gaps on the chart path only (more than two views, no F_n stage) "
+            "and not a point with gaps that must take the KKT path (a constraint dropped, or a failed chart check)")
 
 
 def keep_noise_flagged(sel: ConstraintSelection, visible: np.ndarray | None) -> ConstraintSelection:
